@@ -1,0 +1,17 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// The tensor core: shapes, storage, expressions, views, reductions, matmul,
+// indexing ops, random fill and the thread pool.
+
+#include <samor/core/error.hpp>
+#include <samor/core/version.hpp>
+#include <samor/core/shape.hpp>
+#include <samor/core/storage.hpp>
+#include <samor/core/threads.hpp>
+#include <samor/core/simd.hpp>
+#include <samor/core/functors.hpp>
+#include <samor/core/expr.hpp>
+#include <samor/core/assign.hpp>
+#include <samor/core/tensor.hpp>
+#include <samor/core/views.hpp>
+#include <samor/core/elementwise.hpp>

@@ -1,0 +1,5 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// Everything samor offers, one include.
+
+#include <samor/core.hpp>
