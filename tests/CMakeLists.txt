@@ -1,0 +1,119 @@
+# SPDX-License-Identifier: MIT
+# samor's test suite. Everything here is registered with ctest:
+#
+#   <module>.<Catch2 test name>    one executable samor_test_<module> per folder tests/<module>/,
+#                                  built from all its test_*.cpp, each Catch2 test case a ctest
+#                                  test (labels: <module>; plus `long` for Catch2 tag [long])
+#   headers.self_contained         every include/samor/**/*.hpp compiles on its own, twice
+#   compile_fail.<name>[.control]  see tests/compile_fail/CMakeLists.txt
+#   consumer.*                     downstream projects using find_package / add_subdirectory
+#   single_include.up_to_date      single_include/samor/samor.hpp matches include/
+
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+
+# Test data lives next to the repository (../shared); tests skip when it does not exist.
+get_filename_component(_shared_default "${PROJECT_SOURCE_DIR}/../shared" ABSOLUTE)
+set(SAMOR_SHARED_DIR "${_shared_default}" CACHE PATH "Shared test data (tests skip without it)")
+
+# Tests that drive `cmake --build` on this build tree must not run two ninjas on it at once.
+set(SAMOR_BUILD_TREE_LOCK samor_build_tree)
+
+# ---------------------------------------------------------------------------------------------
+# Unit tests: tests/<module>/**/test_*.cpp -> samor_test_<module>
+# ---------------------------------------------------------------------------------------------
+file(GLOB_RECURSE _test_sources CONFIGURE_DEPENDS RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}"
+     "${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp")
+set(_modules)
+foreach(_src IN LISTS _test_sources)
+  string(REGEX MATCH "^[^/]+/" _dir "${_src}")
+  string(REGEX REPLACE "/$" "" _module "${_dir}")
+  if(_module STREQUAL "" OR _module STREQUAL "consumers" OR _module STREQUAL "compile_fail")
+    continue()
+  endif()
+  list(APPEND _modules "${_module}")
+  list(APPEND _sources_of_${_module} "${_src}")
+endforeach()
+list(REMOVE_DUPLICATES _modules)
+
+foreach(_module IN LISTS _modules)
+  set(_target samor_test_${_module})
+  add_executable(${_target} ${_sources_of_${_module}})
+  target_link_libraries(${_target} PRIVATE samor_under_test samor_warnings Catch2::Catch2WithMain)
+  target_include_directories(${_target} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")  # "catch.hpp"
+  target_compile_definitions(${_target} PRIVATE
+    SAMOR_ASSERT_THROWS
+    SAMOR_SHARED_DIR="${SAMOR_SHARED_DIR}")
+  catch_discover_tests(${_target}
+    TEST_PREFIX "${_module}."
+    PROPERTIES LABELS "${_module}")
+  # Label the Catch2 test cases tagged [long] with the ctest label `long` (the asan test preset
+  # excludes it). Runs after the discovery step above, at build time, like it.
+  set(_labels_file "${CMAKE_CURRENT_BINARY_DIR}/${_target}_long_labels.cmake")
+  add_custom_command(TARGET ${_target} POST_BUILD
+    BYPRODUCTS "${_labels_file}"
+    COMMAND "${CMAKE_COMMAND}" -D "TEST_EXECUTABLE=$<TARGET_FILE:${_target}>"
+            -D "TEST_PREFIX=${_module}." -D "TEST_LABELS=${_module}" -D "OUTPUT=${_labels_file}"
+            -P "${PROJECT_SOURCE_DIR}/cmake/SamorCatchLongLabels.cmake"
+    VERBATIM)
+  set(_labels_include "${CMAKE_CURRENT_BINARY_DIR}/${_target}_long_labels_include.cmake")
+  file(WRITE "${_labels_include}" "if(EXISTS \"${_labels_file}\")\n  include(\"${_labels_file}\")\nendif()\n")
+  set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES "${_labels_include}")
+endforeach()
+
+# ---------------------------------------------------------------------------------------------
+# Every header compiles on its own (include/ only: the single header has no separate headers)
+# ---------------------------------------------------------------------------------------------
+if(NOT SAMOR_USE_SINGLE_INCLUDE)
+  include(SamorHeaderCheck)
+  samor_add_header_check(TEST_LOCK ${SAMOR_BUILD_TREE_LOCK})
+endif()
+
+# ---------------------------------------------------------------------------------------------
+# Compile-fail tests
+# ---------------------------------------------------------------------------------------------
+if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/CMakeLists.txt")
+  add_subdirectory(compile_fail)
+endif()
+
+# ---------------------------------------------------------------------------------------------
+# Downstream consumers (normal configuration only: they use include/ and the install tree)
+# ---------------------------------------------------------------------------------------------
+if(NOT SAMOR_USE_SINGLE_INCLUDE)
+  set(_consumer_common
+    -D "CMAKE_GENERATOR=${CMAKE_GENERATOR}"
+    -D "CMAKE_MAKE_PROGRAM=${CMAKE_MAKE_PROGRAM}"
+    -D "CMAKE_CXX_COMPILER=${CMAKE_CXX_COMPILER}"
+    -D "BUILD_TYPE=$<IF:$<CONFIG:>,Release,$<CONFIG>>"
+    -D "SAMOR_SOURCE_DIR=${PROJECT_SOURCE_DIR}"
+    -D "SAMOR_BUILD_DIR=${PROJECT_BINARY_DIR}")
+  set(_consumer_script "${PROJECT_SOURCE_DIR}/cmake/SamorRunConsumer.cmake")
+  set(_consumer_work "${CMAKE_CURRENT_BINARY_DIR}/consumers")
+  foreach(_mode add_subdirectory find_package_build_tree find_package_install)
+    if(_mode STREQUAL "add_subdirectory")
+      set(_project add_subdirectory)
+    else()
+      set(_project find_package)
+    endif()
+    add_test(NAME consumer.${_mode}
+      COMMAND "${CMAKE_COMMAND}" ${_consumer_common}
+              -D "MODE=${_mode}"
+              -D "CONSUMER_SOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/consumers/${_project}"
+              -D "WORK_DIR=${_consumer_work}/${_mode}"
+              -P "${_consumer_script}")
+    set_tests_properties(consumer.${_mode} PROPERTIES LABELS consumer)
+  endforeach()
+endif()
+
+# ---------------------------------------------------------------------------------------------
+# The committed single header is current
+# ---------------------------------------------------------------------------------------------
+find_package(Python3 COMPONENTS Interpreter)
+if(Python3_Interpreter_FOUND)
+  add_test(NAME single_include.up_to_date
+    COMMAND "${Python3_EXECUTABLE}" "${PROJECT_SOURCE_DIR}/tools/amalgamate.py" --check
+    WORKING_DIRECTORY "${PROJECT_SOURCE_DIR}")
+  set_tests_properties(single_include.up_to_date PROPERTIES LABELS single_include)
+else()
+  message(STATUS "samor: python3 not found; single_include.up_to_date is not registered")
+endif()
