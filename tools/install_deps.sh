@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# SPDX-License-Identifier: MIT
+# Installs the Debian packages samor needs to build, test and run, skipping those present.
+# Runs apt-get as root directly, otherwise through sudo; `apt-get update` only if a first
+# install attempt fails (stale package lists).
+set -euo pipefail
+
+packages=(cmake ninja-build g++ python3 libeigen3-dev libxsimd-dev catch2 libbenchmark-dev
+          nlohmann-json3-dev libstb-dev libcli11-dev)
+
+if ! command -v dpkg-query >/dev/null 2>&1; then
+  echo "install_deps: no dpkg-query (not Debian/Ubuntu); install these yourself: ${packages[*]}" >&2
+  exit 0
+fi
+
+missing=()
+for p in "${packages[@]}"; do
+  status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)
+  if [[ "$status" != "install ok installed" ]]; then
+    missing+=("$p")
+  fi
+done
+
+if ((${#missing[@]} == 0)); then
+  echo "install_deps: all ${#packages[@]} packages present (${packages[*]})"
+  exit 0
+fi
+
+if [[ "$(id -u)" == 0 ]]; then
+  sudo=()
+elif command -v sudo >/dev/null 2>&1; then
+  sudo=(sudo)
+else
+  echo "install_deps: missing ${missing[*]}, and not root and no sudo to install them" >&2
+  exit 1
+fi
+
+export DEBIAN_FRONTEND=noninteractive
+echo "install_deps: installing ${missing[*]}"
+if ! "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"; then
+  echo "install_deps: install failed; running apt-get update and retrying"
+  "${sudo[@]}" apt-get update
+  "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"
+fi
+echo "install_deps: done"
