@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 # samor_add_header_check([TEST_LOCK <resource>])
 #
-# For every include/samor/**/*.hpp, generates <build>/header_check/<path>.cpp that includes the
+# For every include/samor/**/*.hpp, generates <current build dir>/header_check/<path>.cpp that includes the
 # header twice (self-contained, and its include guard works) and compiles them all in the
 # EXCLUDE_FROM_ALL object library samor_header_check. The ctest test headers.self_contained
 # builds that target. The glob uses CONFIGURE_DEPENDS, so new headers are picked up on the next
@@ -10,7 +10,7 @@
 function(samor_add_header_check)
   cmake_parse_arguments(ARG "" "TEST_LOCK" "" ${ARGN})
   set(_include_root "${PROJECT_SOURCE_DIR}/include")
-  set(_out_root "${PROJECT_BINARY_DIR}/header_check")
+  set(_out_root "${CMAKE_CURRENT_BINARY_DIR}/header_check")
   file(GLOB_RECURSE _headers CONFIGURE_DEPENDS RELATIVE "${_include_root}"
        "${_include_root}/samor/*.hpp")
   set(_sources)
