@@ -1,0 +1,2026 @@
+// SPDX-License-Identifier: MIT
+// samor, single-header edition. GENERATED FILE, DO NOT EDIT:
+// made from include/samor/samor.hpp by `python3 tools/amalgamate.py`.
+#pragma once
+// ---- begin samor/samor.hpp ----
+// Everything samor offers, one include.
+
+// ---- begin samor/core.hpp ----
+// The tensor core: shapes, storage, expressions, views, reductions, matmul,
+// indexing ops, random fill and the thread pool.
+
+// ---- begin samor/core/error.hpp ----
+// The exception hierarchy and the internal assertion macro.
+
+#include <stdexcept>
+#include <string>
+
+namespace samor {
+
+/// Base of every exception samor throws for something a caller can get wrong.
+class error : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+/// Dynamic shape mismatch, out-of-range axis or index. The message names the shapes.
+class shape_error : public error {
+ public:
+  using error::error;
+};
+
+/// Malformed input text (BVH, JSON ...). The message names file and line.
+class parse_error : public error {
+ public:
+  using error::error;
+};
+
+/// A file that cannot be read or written, or whose contents do not match what was asked.
+class io_error : public error {
+ public:
+  using error::error;
+};
+
+/// Thrown by SAMOR_ASSERT when SAMOR_ASSERT_THROWS is defined (the tests do).
+class assertion_error : public error {
+ public:
+  using error::error;
+};
+
+}  // namespace samor
+
+// SAMOR_ASSERT checks internal invariants. Off under NDEBUG unless SAMOR_ASSERT_THROWS
+// is defined; a user may define SAMOR_ASSERT before including samor to route it elsewhere.
+#ifndef SAMOR_ASSERT
+#if defined(SAMOR_ASSERT_THROWS)
+#define SAMOR_ASSERT(cond)                                                              \
+  do {                                                                                  \
+    if (!(cond))                                                                        \
+      throw ::samor::assertion_error(std::string(__FILE__ ":") + std::to_string(__LINE__) + \
+                                     ": assertion failed: " #cond);                     \
+  } while (0)
+#elif defined(NDEBUG)
+#define SAMOR_ASSERT(cond) ((void)0)
+#else
+#include <cassert>
+#define SAMOR_ASSERT(cond) assert(cond)
+#endif
+#endif
+// ---- end samor/core/error.hpp ----
+// ---- begin samor/core/version.hpp ----
+
+/// Library version, bumped with every release.
+#define SAMOR_VERSION_MAJOR 0
+#define SAMOR_VERSION_MINOR 1
+#define SAMOR_VERSION_PATCH 0
+
+namespace samor {
+
+/// "MAJOR.MINOR.PATCH" of the headers in use.
+inline constexpr const char* version_string() noexcept { return "0.1.0"; }
+
+}  // namespace samor
+// ---- end samor/core/version.hpp ----
+// ---- begin samor/core/shape.hpp ----
+// Shape<E...>: a static rank with each extent either a compile-time constant or
+// samor::dynamic. Also the runtime helpers every tensor uses: extents arrays,
+// their printing, contiguous strides and the NumPy broadcasting rule.
+
+#include <array>
+#include <cstddef>
+#include <string>
+#include <utility>
+
+
+namespace samor {
+
+/// Signed index and extent type used everywhere (like Eigen::Index).
+using index_t = std::ptrdiff_t;
+
+/// Marks an extent known only at run time.
+inline constexpr index_t dynamic = -1;
+
+/// Runtime extents or strides of a rank-R tensor.
+template <std::size_t R>
+using extents_t = std::array<index_t, R>;
+
+/// A tensor shape: rank sizeof...(E), extent i is E_i or samor::dynamic.
+template <index_t... E>
+struct Shape {
+  static_assert(((E == dynamic || E >= 0) && ...),
+                "samor::Shape: an extent must be >= 0 or samor::dynamic");
+  static constexpr std::size_t rank = sizeof...(E);
+  static constexpr extents_t<rank> static_extents{E...};
+  /// True when every extent is a compile-time constant (the tensor stores no shape).
+  static constexpr bool is_static = ((E != dynamic) && ...);
+  /// Number of elements when static, samor::dynamic otherwise.
+  static constexpr index_t static_size = is_static ? (index_t{1} * ... * (E < 0 ? 1 : E)) : dynamic;
+};
+
+template <class S>
+inline constexpr bool is_shape_v = false;
+template <index_t... E>
+inline constexpr bool is_shape_v<Shape<E...>> = true;
+
+namespace detail {
+template <class Seq>
+struct dynamic_shape_impl;
+template <std::size_t... I>
+struct dynamic_shape_impl<std::index_sequence<I...>> {
+  using type = Shape<((void)I, dynamic)...>;
+};
+
+template <const auto& Arr, class Seq>
+struct shape_from_array_impl;
+template <const auto& Arr, std::size_t... I>
+struct shape_from_array_impl<Arr, std::index_sequence<I...>> {
+  using type = Shape<Arr[I]...>;
+};
+}  // namespace detail
+
+/// Shape<dynamic, ..., dynamic> of rank R.
+template <std::size_t R>
+using dynamic_shape = typename detail::dynamic_shape_impl<std::make_index_sequence<R>>::type;
+
+/// Turns a constexpr std::array of extents into a Shape.
+template <const auto& Arr>
+using shape_from_array =
+    typename detail::shape_from_array_impl<Arr, std::make_index_sequence<Arr.size()>>::type;
+
+/// "(2, 3, dynamic)" style text of a runtime extents array.
+template <std::size_t R>
+std::string shape_string(const extents_t<R>& e) {
+  std::string s = "(";
+  for (std::size_t i = 0; i < R; ++i) {
+    if (i) s += ", ";
+    s += e[i] == dynamic ? std::string("dynamic") : std::to_string(e[i]);
+  }
+  if (R == 1) s += ",";
+  return s + ")";
+}
+
+/// Product of the extents.
+template <std::size_t R>
+constexpr index_t product(const extents_t<R>& e) noexcept {
+  index_t n = 1;
+  for (std::size_t i = 0; i < R; ++i) n *= e[i];
+  return n;
+}
+
+/// Row-major (C order) strides of extents e, in elements.
+template <std::size_t R>
+constexpr extents_t<R> contiguous_strides(const extents_t<R>& e) noexcept {
+  extents_t<R> s{};
+  index_t acc = 1;
+  for (std::size_t i = R; i-- > 0;) {
+    s[i] = acc;
+    acc *= e[i];
+  }
+  return s;
+}
+
+/// Throws shape_error unless e has the static extents of S.
+template <class S>
+void check_extents(const extents_t<S::rank>& e, const char* what) {
+  for (std::size_t i = 0; i < S::rank; ++i) {
+    if (e[i] < 0)
+      throw shape_error(std::string(what) + ": negative extent in " + shape_string(e));
+    if (S::static_extents[i] != dynamic && S::static_extents[i] != e[i])
+      throw shape_error(std::string(what) + ": extents " + shape_string(e) +
+                        " do not match the static shape " + shape_string(S::static_extents));
+  }
+}
+
+/// Normalizes a possibly negative axis (-1 = last) and throws shape_error when out of range.
+inline std::size_t normalize_axis(index_t axis, std::size_t rank, const char* what) {
+  const index_t r = static_cast<index_t>(rank);
+  const index_t a = axis < 0 ? axis + r : axis;
+  if (a < 0 || a >= r)
+    throw shape_error(std::string(what) + ": axis " + std::to_string(axis) +
+                      " is out of range for rank " + std::to_string(rank));
+  return static_cast<std::size_t>(a);
+}
+
+namespace detail {
+
+// Combines two extents under NumPy broadcasting; static-only reasoning.
+// Returns -2 when two static extents conflict.
+constexpr index_t broadcast_extent(index_t a, index_t b) {
+  if (a == 1) return b;
+  if (b == 1) return a;
+  if (a == dynamic) return b;
+  if (b == dynamic) return a;
+  return a == b ? a : -2;
+}
+
+template <class A, class B>
+struct broadcast_shape_impl {
+  static constexpr std::size_t rank = A::rank > B::rank ? A::rank : B::rank;
+  static constexpr extents_t<rank> compute() {
+    extents_t<rank> r{};
+    for (std::size_t i = 0; i < rank; ++i) {
+      const std::size_t pa = rank - A::rank, pb = rank - B::rank;
+      const index_t a = i < pa ? 1 : A::static_extents[i - pa];
+      const index_t b = i < pb ? 1 : B::static_extents[i - pb];
+      r[i] = broadcast_extent(a, b);
+    }
+    return r;
+  }
+  static constexpr extents_t<rank> value = compute();
+  static constexpr bool ok = [] {
+    for (std::size_t i = 0; i < rank; ++i)
+      if (value[i] == -2) return false;
+    return true;
+  }();
+  static constexpr extents_t<rank> cleaned = [] {
+    extents_t<rank> r = value;
+    for (auto& x : r)
+      if (x == -2) x = dynamic;
+    return r;
+  }();
+};
+
+}  // namespace detail
+
+/// The static shape of broadcasting A against B (right-aligned, NumPy rules).
+/// Mismatched static extents are a compile error.
+template <class A, class B>
+struct broadcast_shape {
+  using impl = detail::broadcast_shape_impl<A, B>;
+  static_assert(impl::ok, "samor: static shapes do not broadcast (each extent pair must be equal or 1)");
+  using type = shape_from_array<impl::cleaned>;
+};
+template <class A, class B>
+using broadcast_shape_t = typename broadcast_shape<A, B>::type;
+
+/// Runtime NumPy broadcast of two extents arrays; throws shape_error naming both.
+template <std::size_t RA, std::size_t RB>
+auto broadcast_extents(const extents_t<RA>& a, const extents_t<RB>& b, const char* what) {
+  constexpr std::size_t R = RA > RB ? RA : RB;
+  extents_t<R> r{};
+  for (std::size_t i = 0; i < R; ++i) {
+    const std::size_t pa = R - RA, pb = R - RB;
+    const index_t x = i < pa ? 1 : a[i - pa];
+    const index_t y = i < pb ? 1 : b[i - pb];
+    if (x != y && x != 1 && y != 1)
+      throw shape_error(std::string(what) + ": shapes " + shape_string(a) + " and " +
+                        shape_string(b) + " do not broadcast");
+    r[i] = x == 1 ? y : x;
+  }
+  return r;
+}
+
+/// True when `from` broadcasts to `to` (right-aligned; each extent equal or 1).
+template <std::size_t RF, std::size_t RT>
+constexpr bool broadcasts_to(const extents_t<RF>& from, const extents_t<RT>& to) noexcept {
+  if (RF > RT) return false;
+  for (std::size_t i = 0; i < RF; ++i) {
+    const index_t f = from[i], t = to[i + (RT - RF)];
+    if (f != t && f != 1) return false;
+  }
+  return true;
+}
+
+}  // namespace samor
+// ---- end samor/core/shape.hpp ----
+// ---- begin samor/core/storage.hpp ----
+// AlignedBuffer: the owning, 64-byte aligned element storage behind Tensor.
+
+#include <cstddef>
+#include <cstring>
+#include <new>
+#include <type_traits>
+#include <utility>
+
+
+namespace samor {
+
+/// Alignment of every tensor allocation, in bytes (a cache line, an AVX-512 register).
+inline constexpr std::size_t tensor_alignment = 64;
+
+/// Owning array of n trivially copyable elements, 64-byte aligned. Copy is deep.
+template <class T>
+class AlignedBuffer {
+  static_assert(std::is_trivially_copyable_v<T>, "samor: tensor elements must be trivially copyable");
+
+ public:
+  AlignedBuffer() noexcept = default;
+  explicit AlignedBuffer(index_t n) { allocate(n); }
+  AlignedBuffer(const AlignedBuffer& o) {
+    allocate(o.size_);
+    if (size_) std::memcpy(data_, o.data_, sizeof(T) * static_cast<std::size_t>(size_));
+  }
+  AlignedBuffer(AlignedBuffer&& o) noexcept
+      : data_(std::exchange(o.data_, nullptr)), size_(std::exchange(o.size_, 0)) {}
+  AlignedBuffer& operator=(const AlignedBuffer& o) {
+    if (this != &o) {
+      AlignedBuffer tmp(o);
+      swap(tmp);
+    }
+    return *this;
+  }
+  AlignedBuffer& operator=(AlignedBuffer&& o) noexcept {
+    AlignedBuffer tmp(std::move(o));
+    swap(tmp);
+    return *this;
+  }
+  ~AlignedBuffer() { release(); }
+
+  void swap(AlignedBuffer& o) noexcept {
+    std::swap(data_, o.data_);
+    std::swap(size_, o.size_);
+  }
+
+  /// Reallocates to n elements when the size changes; contents are then unspecified (zeroed).
+  void resize(index_t n) {
+    if (n == size_) return;
+    AlignedBuffer tmp(n);
+    swap(tmp);
+  }
+
+  T* data() noexcept { return data_; }
+  const T* data() const noexcept { return data_; }
+  index_t size() const noexcept { return size_; }
+
+ private:
+  void allocate(index_t n) {
+    if (n < 0) throw shape_error("samor: negative allocation size");
+    if (n == 0) return;
+    const std::size_t bytes =
+        ((sizeof(T) * static_cast<std::size_t>(n) + tensor_alignment - 1) / tensor_alignment) *
+        tensor_alignment;
+    data_ = static_cast<T*>(::operator new(bytes, std::align_val_t(tensor_alignment)));
+    std::memset(static_cast<void*>(data_), 0, bytes);  // tensors start zeroed: no uninitialized reads
+    size_ = n;
+  }
+  void release() noexcept {
+    if (data_) ::operator delete(data_, std::align_val_t(tensor_alignment));
+    data_ = nullptr;
+    size_ = 0;
+  }
+
+  T* data_ = nullptr;
+  index_t size_ = 0;
+};
+
+}  // namespace samor
+// ---- end samor/core/storage.hpp ----
+// ---- begin samor/core/threads.hpp ----
+// The library's thread pool: a fixed set of workers that run a static partition
+// of a task range. The partition depends only on the range and the thread count,
+// so results are deterministic for a given thread count.
+
+#include <algorithm>
+#include <atomic>
+#include <condition_variable>
+#include <cstdlib>
+#include <exception>
+#include <functional>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+
+namespace samor {
+
+namespace detail {
+
+class ThreadPool {
+ public:
+  static ThreadPool& instance() {
+    static ThreadPool pool;
+    return pool;
+  }
+
+  ThreadPool(const ThreadPool&) = delete;
+  ThreadPool& operator=(const ThreadPool&) = delete;
+  ~ThreadPool() { stop_workers(); }
+
+  int num_threads() const noexcept { return num_threads_; }
+
+  void set_num_threads(int n) {
+    if (n < 1) throw error("samor::set_num_threads: the thread count must be >= 1");
+    std::lock_guard<std::mutex> run_lock(run_mutex_);
+    stop_workers();
+    num_threads_ = n;
+    start_workers();
+  }
+
+  // Runs f(chunk) for chunk in [0, chunks) on up to num_threads() threads; chunk c
+  // runs on thread c % num_threads. Nested calls from inside a task run serially.
+  void run(int chunks, const std::function<void(int)>& f) {
+    if (chunks <= 0) return;
+    if (chunks == 1 || num_threads_ == 1 || in_task_) {
+      for (int c = 0; c < chunks; ++c) f(c);
+      return;
+    }
+    std::lock_guard<std::mutex> run_lock(run_mutex_);
+    std::exception_ptr first_error;
+    {
+      std::unique_lock<std::mutex> lk(mutex_);
+      task_ = &f;
+      task_chunks_ = chunks;
+      errors_.assign(static_cast<std::size_t>(num_threads_), nullptr);
+      pending_ = num_threads_ - 1;
+      ++generation_;
+    }
+    cv_start_.notify_all();
+    run_share(0, f);
+    {
+      std::unique_lock<std::mutex> lk(mutex_);
+      cv_done_.wait(lk, [&] { return pending_ == 0; });
+      task_ = nullptr;
+      for (auto& e : errors_)
+        if (e && !first_error) first_error = e;
+    }
+    if (first_error) std::rethrow_exception(first_error);
+  }
+
+ private:
+  ThreadPool() {
+    int n = static_cast<int>(std::thread::hardware_concurrency());
+    if (const char* env = std::getenv("SAMOR_NUM_THREADS")) {
+      const int v = std::atoi(env);
+      if (v > 0) n = v;
+    }
+    num_threads_ = std::max(1, n);
+    start_workers();
+  }
+
+  void run_share(int thread, const std::function<void(int)>& f) {
+    in_task_ = true;
+    try {
+      for (int c = thread; c < task_chunks_; c += num_threads_) f(c);
+    } catch (...) {
+      errors_[static_cast<std::size_t>(thread)] = std::current_exception();
+    }
+    in_task_ = false;
+  }
+
+  void worker(int thread) {
+    unsigned long long seen = 0;
+    for (;;) {
+      const std::function<void(int)>* task = nullptr;
+      {
+        std::unique_lock<std::mutex> lk(mutex_);
+        cv_start_.wait(lk, [&] { return stopping_ || generation_ != seen; });
+        if (stopping_) return;
+        seen = generation_;
+        task = task_;
+      }
+      run_share(thread, *task);
+      {
+        std::lock_guard<std::mutex> lk(mutex_);
+        --pending_;
+      }
+      cv_done_.notify_one();
+    }
+  }
+
+  void start_workers() {
+    stopping_ = false;
+    for (int t = 1; t < num_threads_; ++t) workers_.emplace_back([this, t] { worker(t); });
+  }
+  void stop_workers() {
+    {
+      std::lock_guard<std::mutex> lk(mutex_);
+      stopping_ = true;
+    }
+    cv_start_.notify_all();
+    for (auto& w : workers_) w.join();
+    workers_.clear();
+  }
+
+  int num_threads_ = 1;
+  std::vector<std::thread> workers_;
+  std::mutex run_mutex_;  // one parallel region at a time
+  std::mutex mutex_;
+  std::condition_variable cv_start_, cv_done_;
+  const std::function<void(int)>* task_ = nullptr;
+  int task_chunks_ = 0;
+  int pending_ = 0;
+  unsigned long long generation_ = 0;
+  bool stopping_ = false;
+  std::vector<std::exception_ptr> errors_;
+  static inline thread_local bool in_task_ = false;
+};
+
+}  // namespace detail
+
+/// Number of threads samor's kernels use (default: hardware threads, or $SAMOR_NUM_THREADS).
+inline int num_threads() { return detail::ThreadPool::instance().num_threads(); }
+
+/// Sets the number of threads samor's kernels use (>= 1). Not to be called from inside a kernel.
+inline void set_num_threads(int n) { detail::ThreadPool::instance().set_num_threads(n); }
+
+/// Splits [0, n) into at most num_threads() contiguous ranges of at least `grain`
+/// items and runs f(begin, end) on each, in parallel. The split depends only on
+/// n, grain and the thread count.
+template <class F>
+void parallel_for(index_t n, index_t grain, F&& f) {
+  if (n <= 0) return;
+  const index_t threads = num_threads();
+  const index_t chunks = std::max<index_t>(1, std::min<index_t>(threads, n / std::max<index_t>(grain, 1)));
+  if (chunks == 1) {
+    f(index_t{0}, n);
+    return;
+  }
+  const std::function<void(int)> task = [&](int c) {
+    const index_t b = n * c / chunks, e = n * (c + 1) / chunks;
+    if (b < e) f(b, e);
+  };
+  detail::ThreadPool::instance().run(static_cast<int>(chunks), task);
+}
+
+}  // namespace samor
+// ---- end samor/core/threads.hpp ----
+// ---- begin samor/core/simd.hpp ----
+// The SIMD vocabulary of the kernels, on top of xsimd. Only float and double are
+// vectorized; other element types take the scalar path. xsimd types never appear
+// in public signatures.
+
+#include <cstddef>
+#include <type_traits>
+
+#include <xsimd/xsimd.hpp>
+
+
+namespace samor::simd {
+
+/// True for the element types with a SIMD path.
+template <class T>
+inline constexpr bool vectorizable_v = std::is_same_v<T, float> || std::is_same_v<T, double>;
+
+/// The native register of T for the architecture the translation unit is compiled for.
+template <class T>
+using batch = xsimd::batch<T>;
+
+/// Lanes per register.
+template <class T>
+inline constexpr index_t width = vectorizable_v<T> ? static_cast<index_t>(batch<T>::size) : 1;
+
+template <class T>
+inline batch<T> load(const T* p) noexcept {
+  return batch<T>::load_unaligned(p);
+}
+template <class T>
+inline void store(T* p, const batch<T>& v) noexcept {
+  v.store_unaligned(p);
+}
+template <class T>
+inline batch<T> splat(T v) noexcept {
+  return batch<T>(v);
+}
+template <class T>
+inline T hsum(const batch<T>& v) noexcept {
+  return xsimd::hadd(v);
+}
+template <class T>
+inline T hmax(const batch<T>& v) noexcept {
+  alignas(64) T lanes[batch<T>::size];
+  v.store_aligned(lanes);
+  T m = lanes[0];
+  for (std::size_t i = 1; i < batch<T>::size; ++i) m = lanes[i] > m ? lanes[i] : m;
+  return m;
+}
+
+}  // namespace samor::simd
+// ---- end samor/core/simd.hpp ----
+// ---- begin samor/core/functors.hpp ----
+// The element-wise functors: each has a scalar operator() and, where it pays, a
+// packet() over SIMD registers. Expression nodes differ only by these.
+
+#include <cmath>
+#include <type_traits>
+
+
+namespace samor::ops {
+
+// A functor with `static constexpr bool has_packet = true` provides packet(batch...).
+
+#define SAMOR_DEFINE_UNARY(NAME, SCALAR_EXPR, PACKET_EXPR)            \
+  struct NAME {                                                       \
+    static constexpr bool has_packet = true;                          \
+    template <class T>                                                \
+    T operator()(T x) const noexcept {                                \
+      using std::abs, std::exp, std::log, std::sqrt, std::tanh;       \
+      using std::sin, std::cos, std::erf;                             \
+      return SCALAR_EXPR;                                             \
+    }                                                                 \
+    template <class B>                                                \
+    B packet(const B& x) const noexcept {                             \
+      using T = typename B::value_type;                               \
+      (void)sizeof(T);                                                \
+      return PACKET_EXPR;                                             \
+    }                                                                 \
+  };
+
+SAMOR_DEFINE_UNARY(Neg, -x, -x)
+SAMOR_DEFINE_UNARY(Abs, abs(x), xsimd::abs(x))
+SAMOR_DEFINE_UNARY(Exp, exp(x), xsimd::exp(x))
+SAMOR_DEFINE_UNARY(Log, log(x), xsimd::log(x))
+SAMOR_DEFINE_UNARY(Sqrt, sqrt(x), xsimd::sqrt(x))
+SAMOR_DEFINE_UNARY(Rsqrt, T(1) / sqrt(x), B(T(1)) / xsimd::sqrt(x))
+SAMOR_DEFINE_UNARY(Square, x* x, x* x)
+SAMOR_DEFINE_UNARY(Reciprocal, T(1) / x, B(T(1)) / x)
+SAMOR_DEFINE_UNARY(Tanh, tanh(x), xsimd::tanh(x))
+SAMOR_DEFINE_UNARY(Sin, sin(x), xsimd::sin(x))
+SAMOR_DEFINE_UNARY(Cos, cos(x), xsimd::cos(x))
+// sigmoid(x) = 1 / (1 + exp(-x))
+SAMOR_DEFINE_UNARY(Sigmoid, T(1) / (T(1) + exp(-x)), B(T(1)) / (B(T(1)) + xsimd::exp(-x)))
+SAMOR_DEFINE_UNARY(Relu, x > T(0) ? x : T(0), xsimd::max(x, B(T(0))))
+// GELU with the exact erf form, as torch.nn.GELU() by default: x/2 (1 + erf(x / sqrt 2)).
+SAMOR_DEFINE_UNARY(Gelu, T(0.5) * x * (T(1) + erf(x * T(0.70710678118654752440))),
+                   B(T(0.5)) * x * (B(T(1)) + xsimd::erf(x * B(T(0.70710678118654752440)))))
+// GELU with the tanh approximation (torch approximate='tanh').
+SAMOR_DEFINE_UNARY(GeluTanh,
+                   T(0.5) * x * (T(1) + tanh(T(0.79788456080286535588) * (x + T(0.044715) * x * x * x))),
+                   B(T(0.5)) * x *
+                       (B(T(1)) + xsimd::tanh(B(T(0.79788456080286535588)) * (x + B(T(0.044715)) * x * x * x))))
+#undef SAMOR_DEFINE_UNARY
+
+#define SAMOR_DEFINE_BINARY(NAME, SCALAR_EXPR, PACKET_EXPR)   \
+  struct NAME {                                               \
+    static constexpr bool has_packet = true;                  \
+    template <class T>                                        \
+    T operator()(T a, T b) const noexcept {                   \
+      using std::pow;                                         \
+      return SCALAR_EXPR;                                     \
+    }                                                         \
+    template <class B>                                        \
+    B packet(const B& a, const B& b) const noexcept {         \
+      return PACKET_EXPR;                                     \
+    }                                                         \
+  };
+
+SAMOR_DEFINE_BINARY(Add, a + b, a + b)
+SAMOR_DEFINE_BINARY(Sub, a - b, a - b)
+SAMOR_DEFINE_BINARY(Mul, a* b, a* b)
+SAMOR_DEFINE_BINARY(Div, a / b, a / b)
+SAMOR_DEFINE_BINARY(Minimum, b < a ? b : a, xsimd::min(a, b))
+SAMOR_DEFINE_BINARY(Maximum, a < b ? b : a, xsimd::max(a, b))
+SAMOR_DEFINE_BINARY(Pow, pow(a, b), xsimd::pow(a, b))
+#undef SAMOR_DEFINE_BINARY
+
+/// Converts to U; scalar only (lane counts differ between types).
+template <class U>
+struct Cast {
+  static constexpr bool has_packet = false;
+  template <class T>
+  U operator()(T x) const noexcept {
+    return static_cast<U>(x);
+  }
+};
+
+// The assignment layer computes dst = op(dst, src): AssignOp for `=`, and the
+// binary functors Add, Sub, Mul, Div for `+=`, `-=`, `*=`, `/=`.
+struct AssignOp {
+  static constexpr bool has_packet = true;
+  template <class T>
+  T operator()(T, T s) const noexcept {
+    return s;
+  }
+  template <class B>
+  B packet(const B&, const B& s) const noexcept {
+    return s;
+  }
+};
+
+}  // namespace samor::ops
+// ---- end samor/core/functors.hpp ----
+// ---- begin samor/core/expr.hpp ----
+// The expression vocabulary: the CRTP base Expr<D> of everything element-wise
+// (tensors, views, lazy nodes), the evaluator protocol the assignment layer
+// drives, and how operands are held.
+//
+// An evaluator mirrors its expression for one destination of rank R. Leaves hold a
+// base pointer and one stride per destination axis (0 where they broadcast). The
+// assignment layer may rewrite those strides (dropping and merging axes), then walks
+// the destination line by line: seek() to the start of a line, then scalar(k) or
+// packet(k) along it.
+
+#include <array>
+#include <cstddef>
+#include <type_traits>
+#include <utility>
+
+
+namespace samor {
+
+/// Tag base of every element-wise expression.
+struct ExprTag {};
+
+/// Tag base of computations that write into a destination but are not element-wise
+/// (matmul). A computation has extents() and apply_to(dst_view, op).
+struct ComputationTag {};
+
+template <class T, class S>
+class Tensor;
+
+/// CRTP base of element-wise expressions. `auto x = a + b;` is a lazy expression that
+/// refers to a and b; `.eval()` (or assigning to a Tensor) computes it.
+template <class D>
+struct Expr : ExprTag {
+  const D& derived() const noexcept { return static_cast<const D&>(*this); }
+  /// Computes the expression into a new contiguous Tensor. Defined in tensor.hpp.
+  auto eval() const;
+};
+
+template <class E>
+concept expression = std::is_base_of_v<ExprTag, std::remove_cvref_t<E>>;
+
+template <class E>
+concept computation = std::is_base_of_v<ComputationTag, std::remove_cvref_t<E>>;
+
+template <class T>
+concept arithmetic = std::is_arithmetic_v<std::remove_cvref_t<T>>;
+
+/// Element type of an expression.
+template <class E>
+using value_type_t = typename std::remove_cvref_t<E>::value_type;
+
+/// Static shape of an expression.
+template <class E>
+using shape_type_t = typename std::remove_cvref_t<E>::shape_type;
+
+template <class E>
+inline constexpr std::size_t rank_v = shape_type_t<E>::rank;
+
+namespace detail {
+
+template <class X>
+inline constexpr bool is_owning_tensor_v = false;
+template <class T, class S>
+inline constexpr bool is_owning_tensor_v<Tensor<T, S>> = true;
+
+// Operand storage in expression nodes: an lvalue Tensor by const reference (no copy),
+// everything else (views, nodes, temporaries) by value, so `f() + a` owns f()'s result.
+template <class A>
+using stored_t = std::conditional_t<std::is_lvalue_reference_v<A> &&
+                                        is_owning_tensor_v<std::remove_cvref_t<A>>,
+                                    const std::remove_cvref_t<A>&, std::remove_cvref_t<A>>;
+
+/// Evaluator of a strided leaf (tensor or view) for a rank-R destination.
+template <class T, std::size_t R>
+struct LeafEval {
+  using value_type = T;
+  static constexpr bool simd_ok = simd::vectorizable_v<T>;
+
+  const T* base = nullptr;
+  const T* cur = nullptr;
+  extents_t<R> stride{};  // per destination axis, 0 where broadcast
+  index_t inner = 0;
+
+  // Builds strides for a leaf of rank RL with extents ext/strides st against destination dst.
+  template <std::size_t RL>
+  LeafEval(const T* data, const extents_t<RL>& ext, const extents_t<RL>& st, const extents_t<R>& dst)
+      : base(data), cur(data) {
+    static_assert(RL <= R, "samor: an operand has a higher rank than the destination");
+    for (std::size_t i = 0; i < R; ++i) {
+      if (i < R - RL) {
+        stride[i] = 0;
+      } else {
+        const std::size_t j = i - (R - RL);
+        stride[i] = (ext[j] == 1 && dst[i] != 1) ? 0 : st[j];
+      }
+    }
+  }
+
+  template <class F>
+  void visit_strides(F&& f) {
+    f(stride);
+  }
+  template <class F>
+  void visit_leaves(F&& f) const {
+    f(static_cast<const void*>(base), stride, sizeof(T));
+  }
+  void set_inner(std::size_t nd) { inner = stride[nd - 1]; }
+  bool unit_inner() const { return inner == 0 || inner == 1; }
+  void seek(const extents_t<R>& idx, std::size_t nd) {
+    const T* p = base;
+    for (std::size_t d = 0; d + 1 < nd; ++d) p += idx[d] * stride[d];
+    cur = p;
+  }
+  T scalar(index_t k) const { return cur[k * inner]; }
+  simd::batch<T> packet(index_t k) const requires simd::vectorizable_v<T> {
+    return inner ? simd::load(cur + k) : simd::splat(*cur);
+  }
+};
+
+/// Evaluator of a scalar broadcast to every element.
+template <class T, std::size_t R>
+struct ScalarEval {
+  using value_type = T;
+  static constexpr bool simd_ok = simd::vectorizable_v<T>;
+  T value;
+  template <class F>
+  void visit_strides(F&&) {}
+  template <class F>
+  void visit_leaves(F&&) const {}
+  void set_inner(std::size_t) {}
+  bool unit_inner() const { return true; }
+  void seek(const extents_t<R>&, std::size_t) {}
+  T scalar(index_t) const { return value; }
+  simd::batch<T> packet(index_t) const requires simd::vectorizable_v<T> { return simd::splat(value); }
+};
+
+}  // namespace detail
+
+/// A scalar operand of rank 0 (`a * 2.0f`).
+template <class T>
+class ScalarExpr : public Expr<ScalarExpr<T>> {
+ public:
+  using value_type = T;
+  using shape_type = Shape<>;
+  explicit ScalarExpr(T v) : value_(v) {}
+  extents_t<0> extents() const noexcept { return {}; }
+  template <std::size_t R>
+  detail::ScalarEval<T, R> evaluator(const extents_t<R>&) const {
+    return {value_};
+  }
+
+ private:
+  T value_;
+};
+
+}  // namespace samor
+// ---- end samor/core/expr.hpp ----
+// ---- begin samor/core/assign.hpp ----
+// The assignment layer: the one place that owns element-wise loops. It checks that
+// the source broadcasts to the destination, evaluates into a temporary when the
+// destination overlaps a source in a way a single pass would corrupt, drops unit
+// axes and merges axes that are contiguous for every operand, then runs lines:
+// a SIMD body with a scalar tail where every operand is unit-stride or broadcast
+// along the line, a strided scalar loop otherwise. Large work is split across the
+// thread pool by lines (or by chunks of one long line).
+
+#include <algorithm>
+#include <cstdint>
+#include <string>
+
+
+namespace samor {
+
+/// Element count above which element-wise loops use the thread pool.
+inline constexpr index_t parallel_elementwise_grain = index_t{1} << 15;
+
+namespace detail {
+
+template <std::size_t R>
+struct ByteRange {
+  std::uintptr_t lo, hi;  // [lo, hi)
+};
+
+template <std::size_t R>
+ByteRange<R> byte_range(const void* base, const extents_t<R>& ext, const extents_t<R>& st,
+                        std::size_t elem) {
+  std::intptr_t lo = 0, hi = 0;
+  for (std::size_t d = 0; d < R; ++d) {
+    if (ext[d] <= 0) return {0, 0};
+    const std::intptr_t span = static_cast<std::intptr_t>(st[d] * (ext[d] - 1));
+    (span < 0 ? lo : hi) += span;
+  }
+  const auto b = reinterpret_cast<std::uintptr_t>(base);
+  return {b + static_cast<std::uintptr_t>(lo * static_cast<std::intptr_t>(elem)),
+          b + static_cast<std::uintptr_t>((hi + 1) * static_cast<std::intptr_t>(elem))};
+}
+
+// True when writing dst element by element could change a source value before it is read:
+// some leaf overlaps dst without reading exactly the element being written.
+template <class T, std::size_t R, class Ev>
+bool unsafe_alias(const T* dst, const extents_t<R>& ext, const extents_t<R>& dst_st, const Ev& ev) {
+  const ByteRange<R> d = byte_range<R>(dst, ext, dst_st, sizeof(T));
+  if (d.lo == d.hi) return false;
+  bool unsafe = false;
+  ev.visit_leaves([&](const void* base, const extents_t<R>& st, std::size_t elem) {
+    const ByteRange<R> s = byte_range<R>(base, ext, st, elem);
+    if (s.lo >= d.hi || d.lo >= s.hi) return;                    // disjoint
+    if (base == static_cast<const void*>(dst) && st == dst_st && elem == sizeof(T))
+      return;  // every element reads exactly the element it writes
+    unsafe = true;
+  });
+  return unsafe;
+}
+
+template <class Op>
+inline constexpr bool reads_dst_v = !std::is_same_v<Op, ops::AssignOp>;
+
+// One run of a line: elements [k0, k1) of the line starting at d with stride ds.
+template <class Op, class T, class Ev>
+inline void run_span(T* d, index_t ds, Ev& ev, bool simd_path, index_t k0, index_t k1, Op op) {
+  index_t k = k0;
+  if constexpr (Ev::simd_ok && simd::vectorizable_v<T> && Op::has_packet &&
+                std::is_same_v<typename Ev::value_type, T>) {
+    if (simd_path) {
+      constexpr index_t W = simd::width<T>;
+      for (; k + W <= k1; k += W) {
+        auto s = ev.packet(k);
+        if constexpr (reads_dst_v<Op>) s = op.packet(simd::load(d + k), s);
+        simd::store(d + k, s);
+      }
+      for (; k < k1; ++k) d[k] = op(d[k], static_cast<T>(ev.scalar(k)));
+      return;
+    }
+  }
+  for (; k < k1; ++k) {
+    T& x = d[k * ds];
+    x = op(x, static_cast<T>(ev.scalar(k)));
+  }
+}
+
+// Drops unit axes, then merges neighbours that are contiguous for dst and every leaf.
+// Returns the number of axes left (>= 1).
+template <class T, std::size_t R, class Ev>
+std::size_t collapse_axes(extents_t<R>& ext, extents_t<R>& dst_st, Ev& ev) {
+  std::size_t nd = R;
+  auto erase_axis = [&](std::size_t a) {
+    auto erase = [&](extents_t<R>& s) {
+      for (std::size_t i = a; i + 1 < nd; ++i) s[i] = s[i + 1];
+    };
+    erase(ext);
+    erase(dst_st);
+    ev.visit_strides(erase);
+    --nd;
+  };
+  for (std::size_t a = nd; a-- > 0;)
+    if (ext[a] == 1 && nd > 1) erase_axis(a);
+  if (nd == 1 && ext[0] == 1) {
+    dst_st[0] = 0;
+    ev.visit_strides([](extents_t<R>& s) { s[0] = 0; });
+  }
+  for (std::size_t a = nd - 1; a-- > 0;) {
+    bool ok = dst_st[a] == dst_st[a + 1] * ext[a + 1];
+    ev.visit_strides([&](extents_t<R>& s) { ok = ok && s[a] == s[a + 1] * ext[a + 1]; });
+    if (!ok) continue;
+    ext[a + 1] *= ext[a];
+    erase_axis(a);
+  }
+  return nd;
+}
+
+template <class Op, class T, std::size_t R, class Ev>
+void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op) {
+  const std::size_t nd = collapse_axes<T>(ext, dst_st, ev);
+  ev.set_inner(nd);
+  const index_t len = ext[nd - 1];
+  const index_t ds = dst_st[nd - 1];
+  const bool simd_path = ds == 1 && ev.unit_inner();
+  index_t lines = 1;
+  for (std::size_t a = 0; a + 1 < nd; ++a) lines *= ext[a];
+
+  // Runs lines [l0, l1), elements [k0, k1) of each, with a private copy of the evaluator.
+  auto run_lines = [&](index_t l0, index_t l1, index_t k0, index_t k1) {
+    Ev e = ev;
+    extents_t<R> idx{};
+    index_t rem = l0;
+    for (std::size_t a = nd - 1; a-- > 0;) {
+      idx[a] = rem % ext[a];
+      rem /= ext[a];
+    }
+    for (index_t l = l0; l < l1; ++l) {
+      T* d = dst;
+      for (std::size_t a = 0; a + 1 < nd; ++a) d += idx[a] * dst_st[a];
+      e.seek(idx, nd);
+      run_span(d, ds, e, simd_path, k0, k1, op);
+      for (std::size_t a = nd - 1; a-- > 0;) {  // odometer increment
+        if (++idx[a] < ext[a]) break;
+        idx[a] = 0;
+      }
+    }
+  };
+
+  const index_t total = lines * len;
+  if (total < parallel_elementwise_grain || num_threads() == 1) {
+    run_lines(0, lines, 0, len);
+  } else if (lines >= num_threads()) {
+    parallel_for(lines, std::max<index_t>(1, parallel_elementwise_grain / std::max<index_t>(len, 1)),
+                 [&](index_t b, index_t e) { run_lines(b, e, 0, len); });
+  } else {
+    // Few long lines: split each line into chunks aligned to the SIMD width.
+    constexpr index_t W = simd::width<T>;
+    const index_t blocks = (len + W - 1) / W;
+    parallel_for(blocks, parallel_elementwise_grain / W, [&](index_t b, index_t e) {
+      run_lines(0, lines, b * W, std::min(len, e * W));
+    });
+  }
+}
+
+}  // namespace detail
+
+/// dst = op(dst, e) element-wise over the destination described by (data, extents,
+/// strides); e must broadcast to the destination. Safe when e reads dst: an
+/// overlapping source is first evaluated into a temporary.
+template <class Op = ops::AssignOp, class T, std::size_t R, expression E>
+void assign_strided(T* dst, const extents_t<R>& ext, const extents_t<R>& dst_st, const E& e, Op op = {}) {
+  static_assert(rank_v<E> <= R, "samor: cannot assign an expression of higher rank than the destination");
+  static_assert(std::is_same_v<value_type_t<E>, T>,
+                "samor: element types differ; convert with samor::cast<T>(x)");
+  const auto src_ext = e.extents();
+  if (!broadcasts_to(src_ext, ext))
+    throw shape_error("samor: cannot assign an expression of shape " + shape_string(src_ext) +
+                      " to a destination of shape " + shape_string(ext));
+  if (product(ext) == 0) return;
+  for (std::size_t a = 0; a < R; ++a)
+    if (dst_st[a] == 0 && ext[a] > 1)
+      throw shape_error("samor: cannot write into a broadcast view of shape " + shape_string(ext) +
+                        " (several elements share memory)");
+  auto ev = e.template evaluator<R>(ext);
+  if (detail::unsafe_alias(dst, ext, dst_st, ev)) {
+    AlignedBuffer<T> tmp(product(ext));
+    const extents_t<R> tmp_st = contiguous_strides(ext);
+    detail::run_assignment(tmp.data(), ext, tmp_st, ev, ops::AssignOp{});
+    detail::run_assignment(dst, ext, dst_st, detail::LeafEval<T, R>(tmp.data(), ext, tmp_st, ext), op);
+    return;
+  }
+  detail::run_assignment(dst, ext, dst_st, ev, op);
+}
+
+}  // namespace samor
+// ---- end samor/core/assign.hpp ----
+// ---- begin samor/core/tensor.hpp ----
+// Tensor<T, Shape<...>>: owning, contiguous (row-major), 64-byte aligned.
+// TensorView<T, Shape<...>>: non-owning and strided; a map over user memory or a
+// view (slice, permute, broadcast ...) of another tensor. T may be const.
+// Both are element-wise expressions and share the accessors of StridedBase.
+
+#include <algorithm>
+#include <initializer_list>
+#include <string>
+#include <type_traits>
+#include <utility>
+
+
+namespace samor {
+
+template <class T, class S>
+class TensorView;
+
+namespace detail {
+
+// Holds the extents of a tensor; empty when the shape is fully static.
+template <class S, bool Static = S::is_static>
+struct ExtentsHolder {
+  static constexpr extents_t<S::rank> get() noexcept { return S::static_extents; }
+  void set(const extents_t<S::rank>&) noexcept {}
+};
+template <class S>
+struct ExtentsHolder<S, false> {
+  extents_t<S::rank> value = [] {
+    extents_t<S::rank> e = S::static_extents;
+    for (auto& x : e)
+      if (x == dynamic) x = 0;
+    return e;
+  }();
+  extents_t<S::rank> get() const noexcept { return value; }
+  void set(const extents_t<S::rank>& e) noexcept { value = e; }
+};
+
+template <class X>
+inline constexpr bool is_tensor_view_v = false;
+template <class T, class S>
+inline constexpr bool is_tensor_view_v<TensorView<T, S>> = true;
+
+}  // namespace detail
+
+/// Tensors and views: anything with data(), extents() and strides().
+template <class X>
+concept strided_tensor = detail::is_owning_tensor_v<std::remove_cvref_t<X>> ||
+                         detail::is_tensor_view_v<std::remove_cvref_t<X>>;
+
+namespace detail {
+// The view-making members forward here; defined in views.hpp (included at the end
+// of this header) so that the free functions can see Tensor and TensorView.
+struct ViewOps;
+template <class D>
+struct deferred {
+  using type = ViewOps;
+};
+}  // namespace detail
+
+// Three overloads per view member: on lvalues, const lvalues, and rvalues (refused
+// for owning tensors, whose views would dangle).
+#define SAMOR_VIEW_MEMBER(NAME)                                                            \
+  template <class... A>                                                                    \
+  auto NAME(A&&... a)& {                                                                   \
+    return detail::deferred<D>::type::NAME(self(), std::forward<A>(a)...);                 \
+  }                                                                                        \
+  template <class... A>                                                                    \
+  auto NAME(A&&... a) const& {                                                             \
+    return detail::deferred<D>::type::NAME(self(), std::forward<A>(a)...);                 \
+  }                                                                                        \
+  template <class... A>                                                                    \
+  auto NAME(A&&... a)&& {                                                                  \
+    static_assert(!detail::is_owning_tensor_v<D>,                                          \
+                  "samor: a view of a temporary tensor would dangle; name the tensor first"); \
+    return detail::deferred<D>::type::NAME(self(), std::forward<A>(a)...);                 \
+  }
+
+// The braced-extents forms: `t.reshape({2, 3})`.
+#define SAMOR_VIEW_MEMBER_BRACED(NAME)                                                     \
+  template <std::size_t N>                                                                 \
+  auto NAME(const index_t(&e)[N])& {                                                       \
+    return detail::deferred<D>::type::NAME(self(), e);                                     \
+  }                                                                                        \
+  template <std::size_t N>                                                                 \
+  auto NAME(const index_t(&e)[N]) const& {                                                 \
+    return detail::deferred<D>::type::NAME(self(), e);                                     \
+  }                                                                                        \
+  template <std::size_t N>                                                                 \
+  auto NAME(const index_t(&e)[N])&& {                                                      \
+    static_assert(!detail::is_owning_tensor_v<D>,                                          \
+                  "samor: a view of a temporary tensor would dangle; name the tensor first"); \
+    return detail::deferred<D>::type::NAME(self(), e);                                     \
+  }
+
+/// What Tensor and TensorView share: extents, checked element access, the leaf
+/// evaluator and the view-making members (defined in views.hpp).
+template <class D, class T, class S>
+class StridedBase {
+ public:
+  using value_type = std::remove_const_t<T>;
+  using shape_type = S;
+  static constexpr std::size_t rank = S::rank;
+
+  index_t extent(index_t axis) const {
+    return self().extents()[normalize_axis(axis, rank, "samor::extent")];
+  }
+  /// Number of elements.
+  index_t size() const noexcept { return product(self().extents()); }
+  bool empty() const noexcept { return size() == 0; }
+  /// True when the elements are laid out row-major without gaps.
+  bool is_contiguous() const noexcept {
+    const auto e = self().extents();
+    const auto s = self().strides();
+    index_t expect = 1;
+    for (std::size_t i = rank; i-- > 0;) {
+      if (e[i] != 1 && s[i] != expect) return false;
+      expect *= e[i];
+    }
+    return true;
+  }
+
+  /// Element access, bounds-checked: out-of-range indices throw shape_error.
+  template <std::integral... I>
+  decltype(auto) operator()(I... idx) {
+    static_assert(sizeof...(I) == rank, "samor: wrong number of indices for this tensor's rank");
+    return self().data()[offset_of(extents_t<rank>{static_cast<index_t>(idx)...})];
+  }
+  template <std::integral... I>
+  const value_type& operator()(I... idx) const {
+    static_assert(sizeof...(I) == rank, "samor: wrong number of indices for this tensor's rank");
+    return self().data()[offset_of(extents_t<rank>{static_cast<index_t>(idx)...})];
+  }
+  decltype(auto) at(const extents_t<rank>& idx) { return self().data()[offset_of(idx)]; }
+  const value_type& at(const extents_t<rank>& idx) const { return self().data()[offset_of(idx)]; }
+
+  /// Views (see views.hpp for the free functions and their rules): swap the last two
+  /// axes or two given axes, reorder axes, a range along an axis, one index along an
+  /// axis, new extents over contiguous data, a new unit axis, drop a unit axis,
+  /// repeat along unit axes without copying, flatten to rank 1.
+  SAMOR_VIEW_MEMBER(transpose)
+  SAMOR_VIEW_MEMBER(permute)
+  SAMOR_VIEW_MEMBER(slice)
+  SAMOR_VIEW_MEMBER(select)
+  SAMOR_VIEW_MEMBER(reshape)
+  SAMOR_VIEW_MEMBER_BRACED(reshape)
+  SAMOR_VIEW_MEMBER_BRACED(permute)
+  SAMOR_VIEW_MEMBER_BRACED(broadcast_to)
+  SAMOR_VIEW_MEMBER(unsqueeze)
+  SAMOR_VIEW_MEMBER(squeeze)
+  SAMOR_VIEW_MEMBER(broadcast_to)
+  SAMOR_VIEW_MEMBER(flatten)
+
+  template <std::size_t R>
+  detail::LeafEval<value_type, R> evaluator(const extents_t<R>& dst) const {
+    return detail::LeafEval<value_type, R>(self().data(), self().extents(), self().strides(), dst);
+  }
+
+ protected:
+  index_t offset_of(const extents_t<rank>& idx) const {
+    const auto e = self().extents();
+    const auto s = self().strides();
+    index_t off = 0;
+    for (std::size_t i = 0; i < rank; ++i) {
+      if (idx[i] < 0 || idx[i] >= e[i])
+        throw shape_error("samor: index " + shape_string(idx) + " is out of range for shape " +
+                          shape_string(e));
+      off += idx[i] * s[i];
+    }
+    return off;
+  }
+
+  template <class Op, class E>
+  void assign_expr(const E& e, Op op = {}) {
+    static_assert(!std::is_const_v<T>, "samor: cannot assign through a view of const elements");
+    if constexpr (arithmetic<E>) {
+      assign_strided(self().data(), self().extents(), self().strides(),
+                     ScalarExpr<value_type>(static_cast<value_type>(e)), op);
+    } else if constexpr (computation<E>) {
+      e.apply_to(self().data(), self().extents(), self().strides(), op);
+    } else {
+      static_assert(expression<E>, "samor: the right-hand side is not a tensor expression");
+      assign_strided(self().data(), self().extents(), self().strides(), e, op);
+    }
+  }
+
+ private:
+  D& self() noexcept { return static_cast<D&>(*this); }
+  const D& self() const noexcept { return static_cast<const D&>(*this); }
+};
+
+/// Right-hand sides accepted by assignment and compound assignment.
+template <class E>
+concept assignable_source = expression<E> || computation<E> || arithmetic<E>;
+
+/// Owning, contiguous row-major tensor. A fully static shape stores no extents.
+/// Copies are deep; `t = expr` takes the expression's extents (ranks must agree,
+/// static extents must match); `t.assign(expr)`, `+=` ... broadcast into t's extents.
+template <class T, class S>
+class Tensor : public Expr<Tensor<T, S>>, public StridedBase<Tensor<T, S>, T, S> {
+  static_assert(is_shape_v<S>, "samor::Tensor: the second argument must be a samor::Shape<...>");
+  static_assert(std::is_arithmetic_v<T> && !std::is_const_v<T>,
+                "samor::Tensor: the element type must be a non-const arithmetic type");
+  using Base = StridedBase<Tensor<T, S>, T, S>;
+  friend Base;
+
+ public:
+  using value_type = T;
+  using shape_type = S;
+  static constexpr std::size_t rank = S::rank;
+
+  /// Static shape: allocated and zeroed. Dynamic extents start at 0.
+  Tensor() { buf_.resize(product(ext_.get())); }
+  /// Zero-filled tensor of the given extents (checked against the static ones).
+  explicit Tensor(const extents_t<rank>& ext) { reset(ext); }
+  Tensor(const extents_t<rank>& ext, T value) : Tensor(ext) { std::fill_n(data(), this->size(), value); }
+  /// Row-major values; their count must match the extents.
+  Tensor(const extents_t<rank>& ext, std::initializer_list<T> values) : Tensor(ext) {
+    if (static_cast<index_t>(values.size()) != this->size())
+      throw shape_error("samor::Tensor: " + std::to_string(values.size()) +
+                        " values given for shape " + shape_string(ext));
+    std::copy(values.begin(), values.end(), data());
+  }
+  /// Evaluates an expression or a computation (matmul ...).
+  template <class E>
+    requires((expression<E> || computation<E>) && !std::is_same_v<std::remove_cvref_t<E>, Tensor>)
+  Tensor(const E& e) {  // NOLINT: implicit, so that `Tensor t = a + b;` works
+    static_assert(std::remove_cvref_t<E>::shape_type::rank == rank,
+                  "samor::Tensor: the expression has a different rank");
+    check_static_compatible<typename std::remove_cvref_t<E>::shape_type>();
+    reset(e.extents());
+    this->template assign_expr<ops::AssignOp>(e);
+  }
+
+  Tensor(const Tensor&) = default;
+  Tensor(Tensor&& o) noexcept(!S::is_static) {
+    if constexpr (S::is_static) {
+      buf_ = o.buf_;  // a static tensor always owns its elements, also after a move
+    } else {
+      buf_ = std::move(o.buf_);
+      ext_ = std::exchange(o.ext_, detail::ExtentsHolder<S>{});
+    }
+  }
+  Tensor& operator=(const Tensor&) = default;
+  Tensor& operator=(Tensor&& o) noexcept(!S::is_static) {
+    if (this != &o) {
+      if constexpr (S::is_static) {
+        buf_ = o.buf_;
+      } else {
+        buf_ = std::move(o.buf_);
+        ext_ = std::exchange(o.ext_, detail::ExtentsHolder<S>{});
+      }
+    }
+    return *this;
+  }
+
+  /// Takes the extents of e (alias-safe: `a = a.transpose()` works).
+  template <class E>
+    requires((expression<E> || computation<E>) && !std::is_same_v<std::remove_cvref_t<E>, Tensor>)
+  Tensor& operator=(const E& e) {
+    static_assert(std::remove_cvref_t<E>::shape_type::rank == rank,
+                  "samor::Tensor: the expression has a different rank; use assign() to broadcast");
+    check_static_compatible<typename std::remove_cvref_t<E>::shape_type>();
+    const auto ext = e.extents();
+    if (ext == extents()) {
+      this->template assign_expr<ops::AssignOp>(e);
+    } else {
+      Tensor tmp(e);
+      *this = std::move(tmp);
+    }
+    return *this;
+  }
+  /// Sets every element to v.
+  Tensor& operator=(T v) {
+    std::fill_n(data(), this->size(), v);
+    return *this;
+  }
+  /// Broadcasts e into the current extents.
+  template <assignable_source E>
+  Tensor& assign(const E& e) {
+    this->template assign_expr<ops::AssignOp>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  Tensor& operator+=(const E& e) {
+    this->template assign_expr<ops::Add>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  Tensor& operator-=(const E& e) {
+    this->template assign_expr<ops::Sub>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  Tensor& operator*=(const E& e) {
+    this->template assign_expr<ops::Mul>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  Tensor& operator/=(const E& e) {
+    this->template assign_expr<ops::Div>(e);
+    return *this;
+  }
+
+  /// New extents (checked against the static ones); the contents become zero
+  /// unless the element count is unchanged, in which case they are kept.
+  void resize(const extents_t<rank>& ext) { reset(ext); }
+  Tensor& fill(T v) { return *this = v; }
+
+  T* data() noexcept { return buf_.data(); }
+  const T* data() const noexcept { return buf_.data(); }
+  extents_t<rank> extents() const noexcept { return ext_.get(); }
+  extents_t<rank> strides() const noexcept { return contiguous_strides(ext_.get()); }
+
+  /// A mutable view of the whole tensor.
+  TensorView<T, S> view() & { return TensorView<T, S>(data(), extents(), strides()); }
+  TensorView<const T, S> view() const& { return TensorView<const T, S>(data(), extents(), strides()); }
+  void view() && = delete;  // a view of a temporary would dangle
+
+ private:
+  template <class ES>
+  static constexpr void check_static_compatible() {
+    constexpr bool ok = [] {
+      for (std::size_t i = 0; i < rank; ++i) {
+        const index_t a = S::static_extents[i], b = ES::static_extents[i];
+        if (a != dynamic && b != dynamic && a != b) return false;
+      }
+      return true;
+    }();
+    static_assert(ok, "samor::Tensor: static shapes differ");
+  }
+
+  void reset(const extents_t<rank>& ext) {
+    check_extents<S>(ext, "samor::Tensor");
+    ext_.set(ext);
+    buf_.resize(product(ext));
+  }
+
+  [[no_unique_address]] detail::ExtentsHolder<S> ext_;
+  AlignedBuffer<T> buf_;
+};
+
+/// Non-owning, strided tensor over memory someone else owns. Copying a view makes
+/// another view of the same memory; assigning to a view writes elements (broadcasting).
+template <class T, class S>
+class TensorView : public Expr<TensorView<T, S>>, public StridedBase<TensorView<T, S>, T, S> {
+  static_assert(is_shape_v<S>, "samor::TensorView: the second argument must be a samor::Shape<...>");
+  using Base = StridedBase<TensorView<T, S>, T, S>;
+  friend Base;
+
+ public:
+  using value_type = std::remove_const_t<T>;
+  using shape_type = S;
+  static constexpr std::size_t rank = S::rank;
+
+  /// Contiguous row-major map over user memory.
+  TensorView(T* data, const extents_t<rank>& ext) : TensorView(data, ext, contiguous_strides(ext)) {}
+  /// Map with explicit strides in elements.
+  TensorView(T* data, const extents_t<rank>& ext, const extents_t<rank>& strides)
+      : data_(data), strides_(strides) {
+    check_extents<S>(ext, "samor::TensorView");
+    ext_.set(ext);
+  }
+  TensorView(const TensorView&) = default;
+  /// Mutable to const conversion, and conversion to a shape with fewer static extents.
+  template <class U, class S2>
+    requires(std::is_convertible_v<U*, T*> && S2::rank == rank &&
+             !std::is_same_v<TensorView<U, S2>, TensorView>)
+  TensorView(const TensorView<U, S2>& o)  // NOLINT
+      : TensorView(o.data(), o.extents(), o.strides()) {}
+
+  TensorView& operator=(const TensorView& o) {
+    this->template assign_expr<ops::AssignOp>(o);
+    return *this;
+  }
+  template <assignable_source E>
+  TensorView& operator=(const E& e) {
+    this->template assign_expr<ops::AssignOp>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  TensorView& assign(const E& e) {
+    return *this = e;
+  }
+  template <assignable_source E>
+  TensorView& operator+=(const E& e) {
+    this->template assign_expr<ops::Add>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  TensorView& operator-=(const E& e) {
+    this->template assign_expr<ops::Sub>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  TensorView& operator*=(const E& e) {
+    this->template assign_expr<ops::Mul>(e);
+    return *this;
+  }
+  template <assignable_source E>
+  TensorView& operator/=(const E& e) {
+    this->template assign_expr<ops::Div>(e);
+    return *this;
+  }
+  TensorView& fill(value_type v) { return *this = v; }
+
+  T* data() const noexcept { return data_; }
+  extents_t<rank> extents() const noexcept { return ext_.get(); }
+  extents_t<rank> strides() const noexcept { return strides_; }
+  TensorView view() const noexcept { return *this; }
+
+ private:
+  T* data_;
+  [[no_unique_address]] detail::ExtentsHolder<S> ext_;
+  extents_t<rank> strides_;
+};
+
+template <class D>
+auto Expr<D>::eval() const {
+  using E = D;
+  return Tensor<value_type_t<E>, shape_type_t<E>>(derived());
+}
+
+/// Dynamic-shape aliases for the common case.
+template <class T, std::size_t R>
+using DTensor = Tensor<T, dynamic_shape<R>>;
+template <class T, std::size_t R>
+using DView = TensorView<T, dynamic_shape<R>>;
+
+}  // namespace samor
+
+#undef SAMOR_VIEW_MEMBER
+#undef SAMOR_VIEW_MEMBER_BRACED
+// ---- begin samor/core/views.hpp ----
+// Views without copies: transpose, permute, slice, select, reshape, unsqueeze,
+// squeeze, broadcast_to, flatten. Each returns a TensorView over the same memory
+// (const elements when the source is a const tensor). A view does not keep its
+// source alive.
+
+#include <algorithm>
+#include <string>
+#include <type_traits>
+
+
+namespace samor {
+
+namespace detail {
+
+template <class X>
+struct view_elem;
+template <class T, class S>
+struct view_elem<Tensor<T, S>> {
+  using type = T;
+};
+template <class T, class S>
+struct view_elem<const Tensor<T, S>> {
+  using type = const T;
+};
+template <class T, class S>
+struct view_elem<TensorView<T, S>> {
+  using type = T;
+};
+template <class T, class S>
+struct view_elem<const TensorView<T, S>> {
+  using type = T;
+};
+// Element type (const-qualified where needed) of views of X.
+template <class X>
+using view_elem_t = typename view_elem<std::remove_reference_t<X>>::type;
+
+template <std::size_t R, std::size_t... I>
+constexpr bool is_permutation(const std::array<std::size_t, R>& p) {
+  std::array<bool, R> seen{};
+  for (auto a : p) {
+    if (a >= R || seen[a]) return false;
+    seen[a] = true;
+  }
+  return true;
+}
+
+template <class S, std::size_t... P>
+struct permuted_shape {
+  static constexpr extents_t<S::rank> value{S::static_extents[P]...};
+  using type = shape_from_array<value>;
+};
+
+}  // namespace detail
+
+/// A view of the whole of x.
+template <strided_tensor X>
+auto make_view(X&& x) {
+  using T = detail::view_elem_t<X>;
+  return TensorView<T, shape_type_t<X>>(x.data(), x.extents(), x.strides());
+}
+
+/// Swaps the last two axes (rank >= 2); static extents follow.
+template <strided_tensor X>
+auto transpose(X&& x) {
+  using S = shape_type_t<X>;
+  constexpr std::size_t R = S::rank;
+  static_assert(R >= 2, "samor::transpose: needs rank >= 2 (use permute for other axes)");
+  using T = detail::view_elem_t<X>;
+  constexpr auto swapped = [] {
+    auto e = S::static_extents;
+    std::swap(e[R - 1], e[R - 2]);
+    return e;
+  }();
+  static constexpr extents_t<R> se = swapped;
+  auto e = x.extents();
+  auto s = x.strides();
+  std::swap(e[R - 1], e[R - 2]);
+  std::swap(s[R - 1], s[R - 2]);
+  return TensorView<T, shape_from_array<se>>(x.data(), e, s);
+}
+
+/// Swaps axes a and b (negative axes count from the end).
+template <strided_tensor X>
+auto transpose(X&& x, index_t a, index_t b) {
+  constexpr std::size_t R = rank_v<X>;
+  const std::size_t i = normalize_axis(a, R, "samor::transpose"), j = normalize_axis(b, R, "samor::transpose");
+  auto e = x.extents();
+  auto s = x.strides();
+  std::swap(e[i], e[j]);
+  std::swap(s[i], s[j]);
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R>>(x.data(), e, s);
+}
+
+/// Reorders axes: result axis k is source axis P_k. Static extents follow.
+template <std::size_t... P, strided_tensor X>
+  requires(sizeof...(P) > 0)
+auto permute(X&& x) {
+  using S = shape_type_t<X>;
+  constexpr std::size_t R = S::rank;
+  static_assert(sizeof...(P) == R, "samor::permute: give one axis per dimension");
+  static_assert(detail::is_permutation<R>(std::array<std::size_t, R>{P...}),
+                "samor::permute: the axes must be a permutation of 0..rank-1");
+  const auto e0 = x.extents();
+  const auto s0 = x.strides();
+  return TensorView<detail::view_elem_t<X>, typename detail::permuted_shape<S, P...>::type>(
+      x.data(), extents_t<R>{e0[P]...}, extents_t<R>{s0[P]...});
+}
+
+/// Reorders axes at run time: result axis k is source axis axes[k].
+template <strided_tensor X>
+auto permute(X&& x, const extents_t<rank_v<X>>& axes) {
+  constexpr std::size_t R = rank_v<X>;
+  std::array<std::size_t, R> p{};
+  for (std::size_t k = 0; k < R; ++k) p[k] = normalize_axis(axes[k], R, "samor::permute");
+  if (!detail::is_permutation<R>(p))
+    throw shape_error("samor::permute: " + shape_string(axes) + " is not a permutation of the axes");
+  const auto e0 = x.extents();
+  const auto s0 = x.strides();
+  extents_t<R> e{}, s{};
+  for (std::size_t k = 0; k < R; ++k) {
+    e[k] = e0[p[k]];
+    s[k] = s0[p[k]];
+  }
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R>>(x.data(), e, s);
+}
+
+/// Elements begin, begin+step, ... < end along axis (0 <= begin <= end <= extent, step >= 1).
+template <strided_tensor X>
+auto slice(X&& x, index_t axis, index_t begin, index_t end, index_t step = 1) {
+  constexpr std::size_t R = rank_v<X>;
+  const std::size_t a = normalize_axis(axis, R, "samor::slice");
+  auto e = x.extents();
+  auto s = x.strides();
+  if (step < 1 || begin < 0 || end < begin || end > e[a])
+    throw shape_error("samor::slice: range [" + std::to_string(begin) + ", " + std::to_string(end) +
+                      ") step " + std::to_string(step) + " is invalid for axis " + std::to_string(a) +
+                      " of shape " + shape_string(e));
+  auto* p = x.data() + (e[a] > 0 ? begin * s[a] : 0);
+  e[a] = (end - begin + step - 1) / step;
+  s[a] *= step;
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R>>(p, e, s);
+}
+
+/// The sub-tensor at `index` along axis; rank drops by one.
+template <strided_tensor X>
+auto select(X&& x, index_t axis, index_t index) {
+  constexpr std::size_t R = rank_v<X>;
+  static_assert(R >= 1, "samor::select: needs rank >= 1");
+  const std::size_t a = normalize_axis(axis, R, "samor::select");
+  const auto e0 = x.extents();
+  const auto s0 = x.strides();
+  if (index < 0 || index >= e0[a])
+    throw shape_error("samor::select: index " + std::to_string(index) + " is out of range for axis " +
+                      std::to_string(a) + " of shape " + shape_string(e0));
+  extents_t<R - 1> e{}, s{};
+  for (std::size_t i = 0, k = 0; i < R; ++i)
+    if (i != a) {
+      e[k] = e0[i];
+      s[k++] = s0[i];
+    }
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R - 1>>(x.data() + index * s0[a], e, s);
+}
+
+/// New extents over the same elements; needs contiguous data. One extent may be -1
+/// (inferred).
+template <strided_tensor X, std::size_t R2>
+auto reshape(X&& x, extents_t<R2> ext) {
+  const index_t n = x.size();
+  index_t known = 1;
+  int infer = -1;
+  for (std::size_t i = 0; i < R2; ++i) {
+    if (ext[i] == -1 && infer < 0) {
+      infer = static_cast<int>(i);
+    } else if (ext[i] < 0) {
+      throw shape_error("samor::reshape: invalid target " + shape_string(ext));
+    } else {
+      known *= ext[i];
+    }
+  }
+  if (infer >= 0) {
+    if (known == 0 || n % known != 0)
+      throw shape_error("samor::reshape: cannot infer an extent of " + shape_string(ext) +
+                        " for shape " + shape_string(x.extents()));
+    ext[static_cast<std::size_t>(infer)] = n / known;
+  }
+  if (product(ext) != n)
+    throw shape_error("samor::reshape: cannot view shape " + shape_string(x.extents()) + " as " +
+                      shape_string(ext) + " (element counts differ)");
+  if (!x.is_contiguous())
+    throw shape_error("samor::reshape: shape " + shape_string(x.extents()) +
+                      " is not contiguous; call .eval() first");
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R2>>(x.data(), ext);
+}
+/// Overload so that `reshape(x, {2, 3})` deduces the rank.
+template <strided_tensor X, std::size_t R2>
+auto reshape(X&& x, const index_t (&ext)[R2]) {
+  extents_t<R2> e{};
+  std::copy(ext, ext + R2, e.begin());
+  return reshape(std::forward<X>(x), e);
+}
+/// Reshape to a static shape.
+template <class S2, strided_tensor X>
+  requires is_shape_v<S2>
+auto reshape(X&& x) {
+  static_assert(S2::is_static, "samor::reshape<S>: S must be fully static");
+  if constexpr (shape_type_t<X>::is_static)
+    static_assert(shape_type_t<X>::static_size == S2::static_size,
+                  "samor::reshape<S>: the element counts differ");
+  const auto v = reshape(std::forward<X>(x), S2::static_extents);
+  return TensorView<detail::view_elem_t<X>, S2>(v.data(), S2::static_extents);
+}
+
+/// Inserts an axis of extent 1 at position axis (0..rank).
+template <strided_tensor X>
+auto unsqueeze(X&& x, index_t axis) {
+  constexpr std::size_t R = rank_v<X>;
+  const std::size_t a = normalize_axis(axis, R + 1, "samor::unsqueeze");
+  const auto e0 = x.extents();
+  const auto s0 = x.strides();
+  extents_t<R + 1> e{}, s{};
+  for (std::size_t i = 0, k = 0; i <= R; ++i) {
+    if (i == a) {
+      e[i] = 1;
+      s[i] = (k < R) ? s0[k] * e0[k] : 1;
+    } else {
+      e[i] = e0[k];
+      s[i] = s0[k++];
+    }
+  }
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R + 1>>(x.data(), e, s);
+}
+
+/// Removes an axis of extent 1.
+template <strided_tensor X>
+auto squeeze(X&& x, index_t axis) {
+  constexpr std::size_t R = rank_v<X>;
+  const std::size_t a = normalize_axis(axis, R, "samor::squeeze");
+  if (x.extents()[a] != 1)
+    throw shape_error("samor::squeeze: axis " + std::to_string(a) + " of shape " +
+                      shape_string(x.extents()) + " is not of extent 1");
+  return select(std::forward<X>(x), static_cast<index_t>(a), 0);
+}
+
+/// Repeats x along new leading axes and along its unit axes (NumPy rules) without
+/// copying: those axes get stride 0. The view is read-only.
+template <strided_tensor X, std::size_t R2>
+auto broadcast_to(X&& x, const extents_t<R2>& ext) {
+  constexpr std::size_t R = rank_v<X>;
+  static_assert(R2 >= R, "samor::broadcast_to: the target rank must be at least the source rank");
+  const auto e0 = x.extents();
+  const auto s0 = x.strides();
+  if (!broadcasts_to(e0, ext))
+    throw shape_error("samor::broadcast_to: shape " + shape_string(e0) + " does not broadcast to " +
+                      shape_string(ext));
+  extents_t<R2> s{};
+  for (std::size_t i = 0; i < R2; ++i) {
+    if (i < R2 - R) {
+      s[i] = 0;
+    } else {
+      const std::size_t j = i - (R2 - R);
+      s[i] = e0[j] == ext[i] ? s0[j] : 0;
+    }
+  }
+  using T = std::add_const_t<detail::view_elem_t<X>>;
+  return TensorView<T, dynamic_shape<R2>>(x.data(), ext, s);
+}
+template <strided_tensor X, std::size_t R2>
+auto broadcast_to(X&& x, const index_t (&ext)[R2]) {
+  extents_t<R2> e{};
+  std::copy(ext, ext + R2, e.begin());
+  return broadcast_to(std::forward<X>(x), e);
+}
+
+/// All elements as rank 1 (contiguous data only).
+template <strided_tensor X>
+auto flatten(X&& x) {
+  return reshape(std::forward<X>(x), extents_t<1>{x.size()});
+}
+
+namespace detail {
+struct ViewOps {
+  template <class X, class... A>
+  static auto transpose(X& x, A&&... a) {
+    return samor::transpose(x, std::forward<A>(a)...);
+  }
+  template <class X>
+  static auto permute(X& x, const extents_t<rank_v<X>>& axes) {
+    return samor::permute(x, axes);
+  }
+  template <class X, std::size_t N>
+  static auto permute(X& x, const index_t (&axes)[N]) {
+    static_assert(N == rank_v<X>, "samor::permute: give one axis per dimension");
+    extents_t<N> a{};
+    std::copy(axes, axes + N, a.begin());
+    return samor::permute(x, a);
+  }
+  template <class X, class... A>
+  static auto slice(X& x, A&&... a) {
+    return samor::slice(x, std::forward<A>(a)...);
+  }
+  template <class X, class... A>
+  static auto select(X& x, A&&... a) {
+    return samor::select(x, std::forward<A>(a)...);
+  }
+  template <class X, class A>
+  static auto reshape(X& x, A&& ext) {
+    return samor::reshape(x, std::forward<A>(ext));
+  }
+  template <class X, class... A>
+  static auto unsqueeze(X& x, A&&... a) {
+    return samor::unsqueeze(x, std::forward<A>(a)...);
+  }
+  template <class X, class... A>
+  static auto squeeze(X& x, A&&... a) {
+    return samor::squeeze(x, std::forward<A>(a)...);
+  }
+  template <class X, class A>
+  static auto broadcast_to(X& x, A&& ext) {
+    return samor::broadcast_to(x, std::forward<A>(ext));
+  }
+  template <class X>
+  static auto flatten(X& x) {
+    return samor::flatten(x);
+  }
+};
+}  // namespace detail
+
+}  // namespace samor
+// ---- end samor/core/views.hpp ----
+// ---- end samor/core/tensor.hpp ----
+// ---- begin samor/core/elementwise.hpp ----
+// Lazy element-wise nodes: UnaryExpr<F, A> and BinaryExpr<F, A, B> differ only by
+// their functor (functors.hpp). Binary operands broadcast under NumPy rules; a
+// scalar operand becomes a rank-0 ScalarExpr. Nothing is computed until the
+// expression is assigned or .eval()'d.
+
+#include <string>
+#include <type_traits>
+#include <utility>
+
+
+namespace samor {
+
+namespace detail {
+
+template <class F, class CE>
+struct UnaryEval {
+  using value_type = decltype(std::declval<const F&>()(std::declval<typename CE::value_type>()));
+  static constexpr bool simd_ok = F::has_packet && CE::simd_ok && simd::vectorizable_v<value_type> &&
+                                  std::is_same_v<value_type, typename CE::value_type>;
+  F f;
+  CE c;
+  template <class V>
+  void visit_strides(V&& v) {
+    c.visit_strides(v);
+  }
+  template <class V>
+  void visit_leaves(V&& v) const {
+    c.visit_leaves(v);
+  }
+  void set_inner(std::size_t nd) { c.set_inner(nd); }
+  bool unit_inner() const { return c.unit_inner(); }
+  template <std::size_t R>
+  void seek(const extents_t<R>& idx, std::size_t nd) {
+    c.seek(idx, nd);
+  }
+  value_type scalar(index_t k) const { return f(c.scalar(k)); }
+  auto packet(index_t k) const
+    requires simd_ok
+  {
+    return f.packet(c.packet(k));
+  }
+};
+
+template <class F, class LE, class RE>
+struct BinaryEval {
+  using value_type = typename LE::value_type;
+  static constexpr bool simd_ok = F::has_packet && LE::simd_ok && RE::simd_ok;
+  F f;
+  LE l;
+  RE r;
+  template <class V>
+  void visit_strides(V&& v) {
+    l.visit_strides(v);
+    r.visit_strides(v);
+  }
+  template <class V>
+  void visit_leaves(V&& v) const {
+    l.visit_leaves(v);
+    r.visit_leaves(v);
+  }
+  void set_inner(std::size_t nd) {
+    l.set_inner(nd);
+    r.set_inner(nd);
+  }
+  bool unit_inner() const { return l.unit_inner() && r.unit_inner(); }
+  template <std::size_t R>
+  void seek(const extents_t<R>& idx, std::size_t nd) {
+    l.seek(idx, nd);
+    r.seek(idx, nd);
+  }
+  value_type scalar(index_t k) const { return f(l.scalar(k), r.scalar(k)); }
+  auto packet(index_t k) const
+    requires simd_ok
+  {
+    return f.packet(l.packet(k), r.packet(k));
+  }
+};
+
+}  // namespace detail
+
+/// f(a) element by element.
+template <class F, class A>
+class UnaryExpr : public Expr<UnaryExpr<F, A>> {
+  using AD = std::remove_cvref_t<A>;
+
+ public:
+  using value_type = decltype(std::declval<const F&>()(std::declval<value_type_t<AD>>()));
+  using shape_type = shape_type_t<AD>;
+  static constexpr std::size_t rank = shape_type::rank;
+
+  UnaryExpr(F f, A a) : f_(f), a_(std::forward<A>(a)) {}
+  extents_t<rank> extents() const { return a_.extents(); }
+  template <std::size_t R>
+  auto evaluator(const extents_t<R>& dst) const {
+    using CE = decltype(a_.template evaluator<R>(dst));
+    return detail::UnaryEval<F, CE>{f_, a_.template evaluator<R>(dst)};
+  }
+
+ private:
+  F f_;
+  A a_;  // a const reference for lvalue tensors, a value otherwise
+};
+
+/// f(a, b) element by element, with NumPy broadcasting.
+template <class F, class A, class B>
+class BinaryExpr : public Expr<BinaryExpr<F, A, B>> {
+  using AD = std::remove_cvref_t<A>;
+  using BD = std::remove_cvref_t<B>;
+  static_assert(std::is_same_v<value_type_t<AD>, value_type_t<BD>>,
+                "samor: the operands have different element types; convert one with samor::cast<T>(x)");
+
+ public:
+  using value_type = value_type_t<AD>;
+  using shape_type = broadcast_shape_t<shape_type_t<AD>, shape_type_t<BD>>;
+  static constexpr std::size_t rank = shape_type::rank;
+
+  BinaryExpr(F f, A a, B b)
+      : f_(f), a_(std::forward<A>(a)), b_(std::forward<B>(b)),
+        ext_(broadcast_extents(a_.extents(), b_.extents(), "samor: element-wise operation")) {}
+  extents_t<rank> extents() const { return ext_; }
+  template <std::size_t R>
+  auto evaluator(const extents_t<R>& dst) const {
+    using LE = decltype(a_.template evaluator<R>(dst));
+    using RE = decltype(b_.template evaluator<R>(dst));
+    return detail::BinaryEval<F, LE, RE>{f_, a_.template evaluator<R>(dst), b_.template evaluator<R>(dst)};
+  }
+
+ private:
+  F f_;
+  A a_;
+  B b_;
+  extents_t<rank> ext_;
+};
+
+namespace detail {
+
+template <class F, class A>
+auto make_unary(A&& a) {
+  return UnaryExpr<F, stored_t<A>>(F{}, std::forward<A>(a));
+}
+template <class F, class A, class B>
+auto make_binary(A&& a, B&& b) {
+  if constexpr (arithmetic<A>) {
+    using T = value_type_t<B>;
+    return BinaryExpr<F, ScalarExpr<T>, stored_t<B>>(F{}, ScalarExpr<T>(static_cast<T>(a)),
+                                                     std::forward<B>(b));
+  } else if constexpr (arithmetic<B>) {
+    using T = value_type_t<A>;
+    return BinaryExpr<F, stored_t<A>, ScalarExpr<T>>(F{}, std::forward<A>(a),
+                                                     ScalarExpr<T>(static_cast<T>(b)));
+  } else {
+    return BinaryExpr<F, stored_t<A>, stored_t<B>>(F{}, std::forward<A>(a), std::forward<B>(b));
+  }
+}
+
+}  // namespace detail
+
+/// Operands of binary functions: two expressions, or an expression and a scalar.
+template <class A, class B>
+concept binary_operands = (expression<A> && expression<B>) || (expression<A> && arithmetic<B>) ||
+                          (arithmetic<A> && expression<B>);
+
+#define SAMOR_BINARY_OPERATOR(OP, F)                    \
+  template <class A, class B>                           \
+    requires binary_operands<A, B>                      \
+  auto operator OP(A&& a, B&& b) {                      \
+    return detail::make_binary<ops::F>(std::forward<A>(a), std::forward<B>(b)); \
+  }
+SAMOR_BINARY_OPERATOR(+, Add)
+SAMOR_BINARY_OPERATOR(-, Sub)
+SAMOR_BINARY_OPERATOR(*, Mul)
+SAMOR_BINARY_OPERATOR(/, Div)
+#undef SAMOR_BINARY_OPERATOR
+
+#define SAMOR_BINARY_FUNCTION(NAME, F)                  \
+  template <class A, class B>                           \
+    requires binary_operands<A, B>                      \
+  auto NAME(A&& a, B&& b) {                             \
+    return detail::make_binary<ops::F>(std::forward<A>(a), std::forward<B>(b)); \
+  }
+/// Element-wise minimum and maximum (the reductions are min/max along an axis).
+SAMOR_BINARY_FUNCTION(minimum, Minimum)
+SAMOR_BINARY_FUNCTION(maximum, Maximum)
+SAMOR_BINARY_FUNCTION(pow, Pow)
+#undef SAMOR_BINARY_FUNCTION
+
+template <expression A>
+auto operator-(A&& a) {
+  return detail::make_unary<ops::Neg>(std::forward<A>(a));
+}
+
+#define SAMOR_UNARY_FUNCTION(NAME, F)                         \
+  template <expression A>                                     \
+  auto NAME(A&& a) {                                          \
+    return detail::make_unary<ops::F>(std::forward<A>(a));    \
+  }
+SAMOR_UNARY_FUNCTION(abs, Abs)
+SAMOR_UNARY_FUNCTION(exp, Exp)
+SAMOR_UNARY_FUNCTION(log, Log)
+SAMOR_UNARY_FUNCTION(sqrt, Sqrt)
+SAMOR_UNARY_FUNCTION(rsqrt, Rsqrt)
+SAMOR_UNARY_FUNCTION(square, Square)
+SAMOR_UNARY_FUNCTION(reciprocal, Reciprocal)
+SAMOR_UNARY_FUNCTION(tanh, Tanh)
+SAMOR_UNARY_FUNCTION(sin, Sin)
+SAMOR_UNARY_FUNCTION(cos, Cos)
+SAMOR_UNARY_FUNCTION(sigmoid, Sigmoid)
+SAMOR_UNARY_FUNCTION(relu, Relu)
+SAMOR_UNARY_FUNCTION(gelu, Gelu)
+SAMOR_UNARY_FUNCTION(gelu_tanh, GeluTanh)
+#undef SAMOR_UNARY_FUNCTION
+
+/// Element-wise conversion to U.
+template <class U, expression A>
+auto cast(A&& a) {
+  return UnaryExpr<ops::Cast<U>, detail::stored_t<A>>(ops::Cast<U>{}, std::forward<A>(a));
+}
+
+}  // namespace samor
+// ---- end samor/core/elementwise.hpp ----
+// ---- end samor/core.hpp ----
+// ---- end samor/samor.hpp ----
