@@ -17,7 +17,8 @@ start=$SECONDS
 cmake --build "$dir" -j 1
 echo
 echo "clean -j1 build: $((SECONDS - start))s, compiler $(c++ --version | head -n1), $(date -u +%F)"
-echo "slowest translation units (of $(grep -c '\.o$' "$dir/.ninja_log" || true) compiled):"
 # .ninja_log v5: start_ms end_ms mtime output hash
-awk -F'\t' '!/^#/ && $4 ~ /\.o$/ { printf "%8.1f  %s\n", ($2 - $1) / 1000.0, $4 }' "$dir/.ninja_log" |
-  sort -rn | head -n "$rows" | sed -E 's#CMakeFiles/[^ ]*\.dir/##'
+times=$(awk -F'\t' '!/^#/ && $4 ~ /\.o$/ { printf "%8.1f  %s\n", ($2 - $1) / 1000.0, $4 }' \
+          "$dir/.ninja_log" | sed -E 's#CMakeFiles/[^ ]*\.dir/##' | sort -rn)
+echo "slowest translation units, seconds (of $(grep -c . <<<"$times") compiled):"
+head -n "$rows" <<<"$times"
