@@ -15,3 +15,8 @@
 #include <samor/core/tensor.hpp>
 #include <samor/core/views.hpp>
 #include <samor/core/elementwise.hpp>
+#include <samor/core/reduce.hpp>
+#include <samor/core/matmul.hpp>
+#include <samor/core/indexing.hpp>
+#include <samor/core/random.hpp>
+#include <samor/core/factory.hpp>

@@ -1,0 +1,313 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// matmul(a, b): (..., M, K) x (..., K, N) -> (..., M, N) through Eigen's GEMM,
+// written straight into the destination. Batch axes broadcast (NumPy rules); a
+// batch that only a shares (b of rank 2, the usual x * W) folds into one large
+// GEMM. Transposed operands are views (transpose(w)), mapped to Eigen's column-major
+// layout without copies. Large products are split across the thread pool by rows
+// (or columns) of the destination, one single-threaded GEMM per part, so the
+// result depends only on the thread count.
+
+#include <algorithm>
+#include <string>
+#include <type_traits>
+
+#include <Eigen/Core>
+
+#include <samor/core/elementwise.hpp>
+#include <samor/core/functors.hpp>
+#include <samor/core/tensor.hpp>
+#include <samor/core/threads.hpp>
+
+namespace samor {
+
+/// Multiply-add count above which a single GEMM is split across threads.
+inline constexpr index_t parallel_gemm_grain = index_t{1} << 18;
+
+namespace detail {
+
+// A matrix inside some memory: rows x cols with strides rs, cs (elements).
+template <class T>
+struct MatrixDesc {
+  T* p;
+  index_t rows, cols, rs, cs;
+  MatrixDesc transposed() const { return {p, cols, rows, cs, rs}; }
+  bool unit_cols() const { return cs == 1 || cols == 1; }
+  bool unit_rows() const { return rs == 1 || rows == 1; }
+};
+
+template <class T>
+using EigenRowMajor = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+template <class T>
+using EigenColMajor = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
+using EigenStride = Eigen::OuterStride<>;
+
+// Calls f with an Eigen map of m: row-major when its columns are unit-stride,
+// column-major when its rows are. Needs one of the two (see pack_if_strided).
+template <class T, class F>
+void with_eigen_map(const MatrixDesc<const T>& m, F&& f) {
+  if (m.unit_cols() && !(m.cols == 1 && m.rows > 1 && m.rs == 1)) {
+    f(Eigen::Map<const EigenRowMajor<T>, Eigen::Unaligned, EigenStride>(
+        m.p, m.rows, m.cols, EigenStride(std::max(m.rs, m.cols))));
+  } else {
+    f(Eigen::Map<const EigenColMajor<T>, Eigen::Unaligned, EigenStride>(
+        m.p, m.rows, m.cols, EigenStride(std::max(m.cs, m.rows))));
+  }
+}
+
+// C (row-major, unit column stride) += alpha * A * B for one matrix triple.
+template <class T>
+void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  Eigen::Map<EigenRowMajor<T>, Eigen::Unaligned, EigenStride> cm(c.p, c.rows, c.cols,
+                                                                   EigenStride(std::max(c.rs, c.cols)));
+  with_eigen_map(a, [&](const auto& am) {
+    with_eigen_map(b, [&](const auto& bm) { cm.noalias() += alpha * (am * bm); });
+  });
+}
+
+// Splits one GEMM by rows (or, when there are few, by columns) of C across threads.
+template <class T>
+void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  const index_t work = c.rows * c.cols * a.cols;
+  const index_t threads = num_threads();
+  if (threads == 1 || work < parallel_gemm_grain) {
+    gemm_serial(c, a, b, alpha);
+    return;
+  }
+  if (c.rows >= 16 * threads || c.rows >= c.cols) {
+    parallel_for(c.rows, 8, [&](index_t r0, index_t r1) {
+      gemm_serial<T>({c.p + r0 * c.rs, r1 - r0, c.cols, c.rs, c.cs},
+                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha);
+    });
+  } else {
+    parallel_for(c.cols, 16, [&](index_t c0, index_t c1) {
+      gemm_serial<T>({c.p + c0 * c.cs, c.rows, c1 - c0, c.rs, c.cs}, a,
+                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha);
+    });
+  }
+}
+
+template <class X>
+using matmul_operand_t = std::conditional_t<strided_tensor<X>, stored_t<X>,
+                                            Tensor<value_type_t<X>, shape_type_t<X>>>;
+
+template <class SA, class SB>
+struct matmul_shape {
+  static constexpr std::size_t RA = SA::rank, RB = SB::rank;
+  static_assert(RA >= 2 && RB >= 2, "samor::matmul: both operands need rank >= 2 (use unsqueeze for vectors)");
+  static constexpr index_t KA = SA::static_extents[RA - 1], KB = SB::static_extents[RB - 2];
+  static_assert(KA == dynamic || KB == dynamic || KA == KB,
+                "samor::matmul: the inner extents differ ((..., M, K) x (..., K, N))");
+  static constexpr std::size_t BA = RA - 2, BB = RB - 2;
+  static constexpr std::size_t R = (BA > BB ? BA : BB) + 2;
+  static constexpr extents_t<R> compute() {
+    extents_t<R> e{};
+    for (std::size_t i = 0; i + 2 < R; ++i) {
+      const std::size_t pa = (R - 2) - BA, pb = (R - 2) - BB;
+      const index_t x = i < pa ? 1 : SA::static_extents[i - pa];
+      const index_t y = i < pb ? 1 : SB::static_extents[i - pb];
+      const index_t z = broadcast_extent(x, y);
+      e[i] = z == -2 ? dynamic : z;
+    }
+    e[R - 2] = SA::static_extents[RA - 2];
+    e[R - 1] = SB::static_extents[RB - 1];
+    return e;
+  }
+  static constexpr extents_t<R> value = compute();
+  using type = shape_from_array<value>;
+};
+
+}  // namespace detail
+
+/// The product of two (batched) matrices; a computation evaluated into its
+/// destination by assignment (`c = matmul(a, b)`, `c += matmul(a, b)`, `c -= ...`).
+template <class A, class B>
+class MatmulExpr : public ComputationTag {
+  using AD = std::remove_cvref_t<A>;
+  using BD = std::remove_cvref_t<B>;
+  static_assert(std::is_same_v<value_type_t<AD>, value_type_t<BD>>,
+                "samor::matmul: the operands have different element types");
+  static_assert(std::is_same_v<value_type_t<AD>, float> || std::is_same_v<value_type_t<AD>, double>,
+                "samor::matmul: float and double only");
+
+ public:
+  using value_type = value_type_t<AD>;
+  using shape_type = typename detail::matmul_shape<shape_type_t<AD>, shape_type_t<BD>>::type;
+  static constexpr std::size_t rank = shape_type::rank;
+
+  MatmulExpr(A a, B b) : a_(std::forward<A>(a)), b_(std::forward<B>(b)) {
+    constexpr std::size_t RA = AD::rank, RB = BD::rank;
+    const auto ea = a_.extents();
+    const auto eb = b_.extents();
+    if (ea[RA - 1] != eb[RB - 2])
+      throw shape_error("samor::matmul: inner extents differ: " + shape_string(ea) + " x " + shape_string(eb));
+    extents_t<RA - 2> ba{};
+    extents_t<RB - 2> bb{};
+    for (std::size_t i = 0; i + 2 < RA; ++i) ba[i] = ea[i];
+    for (std::size_t i = 0; i + 2 < RB; ++i) bb[i] = eb[i];
+    const auto batch = broadcast_extents(ba, bb, "samor::matmul (batch axes)");
+    for (std::size_t i = 0; i + 2 < rank; ++i) ext_[i] = batch[i];
+    ext_[rank - 2] = ea[RA - 2];
+    ext_[rank - 1] = eb[RB - 1];
+  }
+
+  extents_t<rank> extents() const { return ext_; }
+  auto eval() const { return Tensor<value_type, shape_type>(*this); }
+
+  /// dst = op(dst, a b) for op in {assign, add, subtract}.
+  template <class Op>
+  void apply_to(value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, Op) const {
+    using T = value_type;
+    static_assert(std::is_same_v<Op, ops::AssignOp> || std::is_same_v<Op, ops::Add> ||
+                      std::is_same_v<Op, ops::Sub>,
+                  "samor::matmul: only =, += and -= take a matmul");
+    if (ext != ext_)
+      throw shape_error("samor::matmul: the product has shape " + shape_string(ext_) +
+                        " but the destination has shape " + shape_string(ext));
+    if (product(ext) == 0) return;
+    for (std::size_t i = 0; i < rank; ++i)
+      if (st[i] == 0 && ext[i] > 1)
+        throw shape_error("samor::matmul: cannot write into a broadcast view");
+    const index_t K = a_.extents()[AD::rank - 1];
+    const bool overlap = overlaps(dst, ext, st, a_) || overlaps(dst, ext, st, b_);
+    const bool dst_ok = st[rank - 1] == 1 || st[rank - 2] == 1 || ext[rank - 1] == 1 || ext[rank - 2] == 1;
+    if (overlap || !dst_ok) {  // compute into a fresh buffer, then combine
+      Tensor<T, dynamic_shape<rank>> tmp(ext_);
+      compute(tmp.data(), tmp.extents(), tmp.strides(), T(1), K);
+      assign_strided(dst, ext, st, tmp, Op{});
+      return;
+    }
+    if constexpr (std::is_same_v<Op, ops::AssignOp>) {
+      assign_strided(dst, ext, st, ScalarExpr<T>(T(0)), ops::AssignOp{});
+    }
+    compute(dst, ext, st, std::is_same_v<Op, ops::Sub> ? T(-1) : T(1), K);
+  }
+
+ private:
+  template <class X>
+  static bool overlaps(const value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, const X& x) {
+    const auto d = detail::byte_range<rank>(dst, ext, st, sizeof(value_type));
+    const auto s = detail::byte_range<std::remove_cvref_t<X>::rank>(x.data(), x.extents(), x.strides(),
+                                                                    sizeof(value_type));
+    return !(s.lo >= d.hi || d.lo >= s.hi);
+  }
+
+  // Broadcast strides over the batch axes of the result for an operand of rank RX.
+  template <std::size_t RX>
+  extents_t<rank> batch_strides(const extents_t<RX>& e, const extents_t<RX>& s) const {
+    extents_t<rank> r{};
+    for (std::size_t i = 0; i + 2 < rank; ++i) {
+      const std::size_t off = rank - RX;
+      r[i] = (i < off || e[i - off] == 1) ? 0 : s[i - off];
+    }
+    return r;
+  }
+
+  // An operand as pointer and strides; one whose matrices have no unit stride (a rare
+  // strided view) is first copied into `pack`.
+  template <class X>
+  static const value_type* resolve(const X& x, Tensor<value_type, dynamic_shape<std::remove_cvref_t<X>::rank>>& pack,
+                                   extents_t<std::remove_cvref_t<X>::rank>& strides) {
+    constexpr std::size_t RX = std::remove_cvref_t<X>::rank;
+    const auto e = x.extents();
+    strides = x.strides();
+    const bool unit = strides[RX - 1] == 1 || strides[RX - 2] == 1 || e[RX - 1] == 1 || e[RX - 2] == 1;
+    if (unit) return x.data();
+    pack = Tensor<value_type, dynamic_shape<RX>>(x);
+    strides = pack.strides();
+    return pack.data();
+  }
+
+  // dst (zeroed, or holding what to add to) += alpha a b.
+  void compute(value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, value_type alpha,
+               index_t K) const {
+    using T = value_type;
+    constexpr std::size_t RA = AD::rank, RB = BD::rank;
+    Tensor<T, dynamic_shape<RA>> pack_a;
+    Tensor<T, dynamic_shape<RB>> pack_b;
+    extents_t<RA> sa{};
+    extents_t<RB> sb{};
+    const T* pa = resolve(a_, pack_a, sa);
+    const T* pb = resolve(b_, pack_b, sb);
+    const extents_t<rank> ba = batch_strides(a_.extents(), sa), bb = batch_strides(b_.extents(), sb);
+    const index_t M = ext[rank - 2], N = ext[rank - 1];
+    const detail::MatrixDesc<const T> am{pa, M, K, sa[RA - 2], sa[RA - 1]};
+    const detail::MatrixDesc<const T> bm{pb, K, N, sb[RB - 2], sb[RB - 1]};
+    const detail::MatrixDesc<T> cm{dst, M, N, st[rank - 2], st[rank - 1]};
+    index_t batches = 1;
+    for (std::size_t i = 0; i + 2 < rank; ++i) batches *= ext[i];
+
+    // A destination with unit row stride: compute C^T = B^T A^T, whose columns are unit-stride.
+    const bool transpose_all = !cm.unit_cols();
+    auto run_one = [&](const detail::MatrixDesc<T>& c, const detail::MatrixDesc<const T>& a,
+                       const detail::MatrixDesc<const T>& b, bool parallel) {
+      const auto cc = transpose_all ? c.transposed() : c;
+      const auto aa = transpose_all ? b.transposed() : a;
+      const auto bb2 = transpose_all ? a.transposed() : b;
+      if (parallel)
+        detail::gemm_parallel(cc, aa, bb2, alpha);
+      else
+        detail::gemm_serial(cc, aa, bb2, alpha);
+    };
+
+    // Fold the batch into M when b is shared by every batch and a and dst stack their
+    // matrices along rows: one GEMM of (batches * M) x K times K x N.
+    bool b_shared = true;
+    for (std::size_t i = 0; i + 2 < rank; ++i) b_shared = b_shared && (bb[i] == 0 || ext[i] == 1);
+    if (batches > 1 && b_shared && !transpose_all && am.cs == 1 && cm.cs == 1) {
+      bool fold = true;
+      index_t expect_a = am.rs * M, expect_c = cm.rs * M;
+      for (std::size_t i = rank - 2; i-- > 0;) {
+        if (ext[i] == 1) continue;
+        fold = fold && ba[i] == expect_a && st[i] == expect_c;
+        expect_a *= ext[i];
+        expect_c *= ext[i];
+      }
+      if (fold) {
+        run_one({dst, M * batches, N, cm.rs, 1}, {pa, M * batches, K, am.rs, 1}, bm, true);
+        return;
+      }
+    }
+
+    auto matrix_at = [&](index_t batch, auto* base, const extents_t<rank>& bst) {
+      index_t off = 0, rem = batch;
+      for (std::size_t i = rank - 2; i-- > 0;) {
+        off += (rem % ext[i]) * bst[i];
+        rem /= ext[i];
+      }
+      return base + off;
+    };
+    auto run_batch = [&](index_t i, bool parallel) {
+      detail::MatrixDesc<const T> a = am, b = bm;
+      detail::MatrixDesc<T> c = cm;
+      a.p = matrix_at(i, pa, ba);
+      b.p = matrix_at(i, pb, bb);
+      c.p = matrix_at(i, dst, st);
+      run_one(c, a, b, parallel);
+    };
+    const bool split_batches = batches >= num_threads() && M * N * K * batches >= parallel_gemm_grain;
+    if (split_batches) {
+      parallel_for(batches, 1, [&](index_t b0, index_t b1) {
+        for (index_t i = b0; i < b1; ++i) run_batch(i, false);
+      });
+    } else {
+      for (index_t i = 0; i < batches; ++i) run_batch(i, true);
+    }
+  }
+
+  A a_;
+  B b_;
+  extents_t<rank> ext_{};
+};
+
+/// (..., M, K) x (..., K, N) -> (..., M, N). Operands are tensors, views (for example
+/// transpose(w)) or expressions, which are evaluated once first.
+template <class A, class B>
+  requires(expression<A> && expression<B>)
+auto matmul(A&& a, B&& b) {
+  using SA = detail::matmul_operand_t<A>;
+  using SB = detail::matmul_operand_t<B>;
+  return MatmulExpr<SA, SB>(std::forward<A>(a), std::forward<B>(b));
+}
+
+}  // namespace samor
