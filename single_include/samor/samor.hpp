@@ -2022,5 +2022,1056 @@ auto cast(A&& a) {
 
 }  // namespace samor
 // ---- end samor/core/elementwise.hpp ----
+// ---- begin samor/core/reduce.hpp ----
+// Reductions along an axis (sum, mean, max, min, argmax, logsumexp), whole-tensor
+// sums, and the fused softmax / log-softmax along an axis. Each views its input as
+// (outer, n, inner) around the axis: rows (inner == 1) reduce with several SIMD
+// accumulators, columns (inner > 1) reduce with SIMD across inner. Every output
+// element is computed by one thread in a fixed order, so results do not depend on
+// the thread count.
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string>
+
+
+namespace samor {
+
+namespace detail {
+
+// Contiguous access to any expression: the tensor's own memory when it already is
+// contiguous, otherwise an evaluated copy.
+template <class E>
+class ContiguousInput {
+ public:
+  using T = value_type_t<E>;
+  static constexpr std::size_t R = rank_v<E>;
+  explicit ContiguousInput(const E& e) {
+    if constexpr (strided_tensor<E>) {
+      if (e.is_contiguous()) {
+        ptr_ = e.data();
+        ext_ = e.extents();
+        return;
+      }
+    }
+    copy_ = Tensor<T, dynamic_shape<R>>(e);
+    ptr_ = copy_.data();
+    ext_ = copy_.extents();
+  }
+  const T* data() const { return ptr_; }
+  const extents_t<R>& extents() const { return ext_; }
+
+ private:
+  const T* ptr_ = nullptr;
+  extents_t<R> ext_{};
+  Tensor<T, dynamic_shape<R>> copy_;
+};
+
+struct AxisSplit {
+  index_t outer, n, inner;
+};
+template <std::size_t R>
+AxisSplit split_at(const extents_t<R>& e, std::size_t a) {
+  AxisSplit s{1, e[a], 1};
+  for (std::size_t i = 0; i < a; ++i) s.outer *= e[i];
+  for (std::size_t i = a + 1; i < R; ++i) s.inner *= e[i];
+  return s;
+}
+template <std::size_t R>
+extents_t<R - 1> drop_axis(const extents_t<R>& e, std::size_t a) {
+  extents_t<R - 1> r{};
+  for (std::size_t i = 0, k = 0; i < R; ++i)
+    if (i != a) r[k++] = e[i];
+  return r;
+}
+
+struct SumReducer {
+  template <class T>
+  static T init() {
+    return T(0);
+  }
+  template <class T>
+  static T combine(T a, T b) {
+    return a + b;
+  }
+  template <class B>
+  static B combine_packet(const B& a, const B& b) {
+    return a + b;
+  }
+  template <class T>
+  static T horizontal(const simd::batch<T>& v) {
+    return simd::hsum(v);
+  }
+};
+struct MaxReducer {
+  template <class T>
+  static T init() {
+    return -std::numeric_limits<T>::infinity();
+  }
+  template <class T>
+  static T combine(T a, T b) {
+    return b > a ? b : a;
+  }
+  template <class B>
+  static B combine_packet(const B& a, const B& b) {
+    return xsimd::max(a, b);
+  }
+  template <class T>
+  static T horizontal(const simd::batch<T>& v) {
+    return simd::hmax(v);
+  }
+};
+struct MinReducer {
+  template <class T>
+  static T init() {
+    return std::numeric_limits<T>::infinity();
+  }
+  template <class T>
+  static T combine(T a, T b) {
+    return b < a ? b : a;
+  }
+  template <class B>
+  static B combine_packet(const B& a, const B& b) {
+    return xsimd::min(a, b);
+  }
+  template <class T>
+  static T horizontal(const simd::batch<T>& v) {
+    return -simd::hmax(-v);
+  }
+};
+
+// Reduces n contiguous values with four independent accumulators.
+template <class Red, class T>
+T reduce_row(const T* p, index_t n) {
+  index_t k = 0;
+  T acc = Red::template init<T>();
+  if constexpr (simd::vectorizable_v<T>) {
+    constexpr index_t W = simd::width<T>;
+    if (n >= 4 * W) {
+      using B = simd::batch<T>;
+      B a0 = simd::load(p), a1 = simd::load(p + W), a2 = simd::load(p + 2 * W), a3 = simd::load(p + 3 * W);
+      for (k = 4 * W; k + 4 * W <= n; k += 4 * W) {
+        a0 = Red::combine_packet(a0, simd::load(p + k));
+        a1 = Red::combine_packet(a1, simd::load(p + k + W));
+        a2 = Red::combine_packet(a2, simd::load(p + k + 2 * W));
+        a3 = Red::combine_packet(a3, simd::load(p + k + 3 * W));
+      }
+      for (; k + W <= n; k += W) a0 = Red::combine_packet(a0, simd::load(p + k));
+      acc = Red::template horizontal<T>(Red::combine_packet(Red::combine_packet(a0, a1), Red::combine_packet(a2, a3)));
+    }
+  }
+  for (; k < n; ++k) acc = Red::combine(acc, p[k]);
+  return acc;
+}
+
+// out[j] = reduce over r of p[r * inner + j], j in [j0, j1).
+template <class Red, class T>
+void reduce_columns(const T* p, index_t n, index_t inner, T* out, index_t j0, index_t j1) {
+  index_t j = j0;
+  if constexpr (simd::vectorizable_v<T>) {
+    constexpr index_t W = simd::width<T>;
+    for (; j + W <= j1; j += W) {
+      auto acc = simd::splat(Red::template init<T>());
+      for (index_t r = 0; r < n; ++r) acc = Red::combine_packet(acc, simd::load(p + r * inner + j));
+      simd::store(out + j, acc);
+    }
+  }
+  for (; j < j1; ++j) {
+    T acc = Red::template init<T>();
+    for (index_t r = 0; r < n; ++r) acc = Red::combine(acc, p[r * inner + j]);
+    out[j] = acc;
+  }
+}
+
+// Runs f(o, j0, j1) over outer rows o and inner ranges, in parallel when large.
+template <class F>
+void for_outer_inner(const AxisSplit& s, F&& f) {
+  const index_t work = s.outer * s.n * s.inner;
+  if (work < parallel_elementwise_grain) {
+    for (index_t o = 0; o < s.outer; ++o) f(o, index_t{0}, s.inner);
+  } else if (s.outer >= num_threads()) {
+    parallel_for(s.outer, 1, [&](index_t b, index_t e) {
+      for (index_t o = b; o < e; ++o) f(o, index_t{0}, s.inner);
+    });
+  } else {
+    parallel_for(s.inner, 64, [&](index_t b, index_t e) {
+      for (index_t o = 0; o < s.outer; ++o) f(o, b, e);
+    });
+  }
+}
+
+template <class Red, class E>
+auto reduce_axis(const E& x, index_t axis, const char* what) {
+  using T = value_type_t<E>;
+  constexpr std::size_t R = rank_v<E>;
+  static_assert(R >= 1, "samor: reductions along an axis need rank >= 1");
+  const std::size_t a = normalize_axis(axis, R, what);
+  const ContiguousInput<E> in(x);
+  const AxisSplit s = split_at(in.extents(), a);
+  if (s.n == 0 && !std::is_same_v<Red, SumReducer>)
+    throw shape_error(std::string(what) + ": axis " + std::to_string(a) + " of shape " +
+                      shape_string(in.extents()) + " is empty");
+  Tensor<T, dynamic_shape<R - 1>> out(drop_axis(in.extents(), a));
+  T* o = out.data();
+  const T* p = in.data();
+  for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
+    const T* base = p + r * s.n * s.inner;
+    if (s.inner == 1)
+      o[r] = reduce_row<Red>(base, s.n);
+    else
+      reduce_columns<Red>(base, s.n, s.inner, o + r * s.inner, j0, j1);
+  });
+  return out;
+}
+
+}  // namespace detail
+
+/// Sum along axis; the axis is removed. `x` may be any expression.
+template <expression E>
+auto sum(const E& x, index_t axis) {
+  return detail::reduce_axis<detail::SumReducer>(x, axis, "samor::sum");
+}
+/// Mean along axis (sum / extent).
+template <expression E>
+auto mean(const E& x, index_t axis) {
+  auto s = detail::reduce_axis<detail::SumReducer>(x, axis, "samor::mean");
+  const index_t n = x.extents()[normalize_axis(axis, rank_v<E>, "samor::mean")];
+  s *= value_type_t<E>(1) / static_cast<value_type_t<E>>(n);
+  return s;
+}
+/// Maximum along axis (throws on an empty axis).
+template <expression E>
+auto max(const E& x, index_t axis) {
+  return detail::reduce_axis<detail::MaxReducer>(x, axis, "samor::max");
+}
+/// Minimum along axis (throws on an empty axis).
+template <expression E>
+auto min(const E& x, index_t axis) {
+  return detail::reduce_axis<detail::MinReducer>(x, axis, "samor::min");
+}
+
+/// Sum of all elements.
+template <expression E>
+value_type_t<E> sum(const E& x) {
+  const detail::ContiguousInput<E> in(x);
+  return detail::reduce_row<detail::SumReducer>(in.data(), product(in.extents()));
+}
+/// Mean of all elements.
+template <expression E>
+value_type_t<E> mean(const E& x) {
+  const detail::ContiguousInput<E> in(x);
+  const index_t n = product(in.extents());
+  if (n == 0) throw shape_error("samor::mean: the tensor is empty");
+  return detail::reduce_row<detail::SumReducer>(in.data(), n) / static_cast<value_type_t<E>>(n);
+}
+/// Largest element (throws when empty).
+template <expression E>
+value_type_t<E> max(const E& x) {
+  const detail::ContiguousInput<E> in(x);
+  const index_t n = product(in.extents());
+  if (n == 0) throw shape_error("samor::max: the tensor is empty");
+  return detail::reduce_row<detail::MaxReducer>(in.data(), n);
+}
+
+/// Index of the first maximum along axis.
+template <expression E>
+auto argmax(const E& x, index_t axis) {
+  using T = value_type_t<E>;
+  constexpr std::size_t R = rank_v<E>;
+  const std::size_t a = normalize_axis(axis, R, "samor::argmax");
+  const detail::ContiguousInput<E> in(x);
+  const detail::AxisSplit s = detail::split_at(in.extents(), a);
+  if (s.n == 0)
+    throw shape_error("samor::argmax: axis " + std::to_string(a) + " of shape " +
+                      shape_string(in.extents()) + " is empty");
+  Tensor<index_t, dynamic_shape<R - 1>> out(detail::drop_axis(in.extents(), a));
+  const T* p = in.data();
+  index_t* o = out.data();
+  detail::for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
+    for (index_t j = j0; j < j1; ++j) {
+      const T* q = p + r * s.n * s.inner + j;
+      index_t best = 0;
+      T bv = q[0];
+      for (index_t k = 1; k < s.n; ++k)
+        if (q[k * s.inner] > bv) {
+          bv = q[k * s.inner];
+          best = k;
+        }
+      o[r * s.inner + j] = best;
+    }
+  });
+  return out;
+}
+
+namespace detail {
+
+// The softmax family on (outer, n, inner): out = softmax (Log = false) or
+// log_softmax (Log = true), or, with Lse, only the log-sum-exp per column.
+template <bool Log, class T>
+void softmax_rows(const T* p, T* out, const AxisSplit& s, index_t r, index_t j0, index_t j1) {
+  const T* base = p + r * s.n * s.inner;
+  T* ob = out + r * s.n * s.inner;
+  if (s.inner == 1) {
+    const T m = reduce_row<MaxReducer>(base, s.n);
+    const T shift = std::isfinite(m) ? m : T(0);
+    T total = 0;
+    index_t k = 0;
+    if constexpr (simd::vectorizable_v<T>) {
+      constexpr index_t W = simd::width<T>;
+      auto acc = simd::splat(T(0));
+      const auto sh = simd::splat(shift);
+      for (; k + W <= s.n; k += W) {
+        auto v = xsimd::exp(simd::load(base + k) - sh);
+        if constexpr (!Log) simd::store(ob + k, v);
+        acc += v;
+      }
+      total = simd::hsum(acc);
+    }
+    for (; k < s.n; ++k) {
+      const T v = std::exp(base[k] - shift);
+      if constexpr (!Log) ob[k] = v;
+      total += v;
+    }
+    if constexpr (Log) {
+      const T l = shift + std::log(total);
+      for (index_t i = 0; i < s.n; ++i) ob[i] = base[i] - l;
+    } else {
+      const T inv = T(1) / total;
+      for (index_t i = 0; i < s.n; ++i) ob[i] *= inv;
+    }
+    return;
+  }
+  for (index_t j = j0; j < j1; ++j) {
+    T m = -std::numeric_limits<T>::infinity();
+    for (index_t k = 0; k < s.n; ++k) m = std::max(m, base[k * s.inner + j]);
+    const T shift = std::isfinite(m) ? m : T(0);
+    T total = 0;
+    for (index_t k = 0; k < s.n; ++k) {
+      const T v = std::exp(base[k * s.inner + j] - shift);
+      if constexpr (!Log) ob[k * s.inner + j] = v;
+      total += v;
+    }
+    if constexpr (Log) {
+      const T l = shift + std::log(total);
+      for (index_t k = 0; k < s.n; ++k) ob[k * s.inner + j] = base[k * s.inner + j] - l;
+    } else {
+      const T inv = T(1) / total;
+      for (index_t k = 0; k < s.n; ++k) ob[k * s.inner + j] *= inv;
+    }
+  }
+}
+
+template <bool Log, class E>
+auto softmax_impl(const E& x, index_t axis, const char* what) {
+  using T = value_type_t<E>;
+  constexpr std::size_t R = rank_v<E>;
+  const std::size_t a = normalize_axis(axis, R, what);
+  const ContiguousInput<E> in(x);
+  const AxisSplit s = split_at(in.extents(), a);
+  Tensor<T, shape_type_t<E>> out(in.extents());
+  for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
+    softmax_rows<Log>(in.data(), out.data(), s, r, j0, j1);
+  });
+  return out;
+}
+
+}  // namespace detail
+
+/// Softmax along axis, max-shifted for stability (a row of -inf gives NaN, as in PyTorch).
+template <expression E>
+auto softmax(const E& x, index_t axis) {
+  static_assert(std::is_floating_point_v<value_type_t<E>>, "samor::softmax: needs floating point");
+  return detail::softmax_impl<false>(x, axis, "samor::softmax");
+}
+/// log(softmax(x)) along axis, computed stably.
+template <expression E>
+auto log_softmax(const E& x, index_t axis) {
+  static_assert(std::is_floating_point_v<value_type_t<E>>, "samor::log_softmax: needs floating point");
+  return detail::softmax_impl<true>(x, axis, "samor::log_softmax");
+}
+
+/// log(sum(exp(x))) along axis, max-shifted for stability.
+template <expression E>
+auto logsumexp(const E& x, index_t axis) {
+  using T = value_type_t<E>;
+  static_assert(std::is_floating_point_v<T>, "samor::logsumexp: needs floating point");
+  constexpr std::size_t R = rank_v<E>;
+  const std::size_t a = normalize_axis(axis, R, "samor::logsumexp");
+  const detail::ContiguousInput<E> in(x);
+  const detail::AxisSplit s = detail::split_at(in.extents(), a);
+  Tensor<T, dynamic_shape<R - 1>> out(detail::drop_axis(in.extents(), a));
+  const T* p = in.data();
+  T* o = out.data();
+  detail::for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
+    for (index_t j = j0; j < j1; ++j) {
+      const T* q = p + r * s.n * s.inner + j;
+      T m = -std::numeric_limits<T>::infinity();
+      for (index_t k = 0; k < s.n; ++k) m = std::max(m, q[k * s.inner]);
+      if (!std::isfinite(m)) {
+        o[r * s.inner + j] = m;  // all -inf (or empty): -inf; +inf stays +inf
+        continue;
+      }
+      T total = 0;
+      for (index_t k = 0; k < s.n; ++k) total += std::exp(q[k * s.inner] - m);
+      o[r * s.inner + j] = m + std::log(total);
+    }
+  });
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/core/reduce.hpp ----
+// ---- begin samor/core/matmul.hpp ----
+// matmul(a, b): (..., M, K) x (..., K, N) -> (..., M, N) through Eigen's GEMM,
+// written straight into the destination. Batch axes broadcast (NumPy rules); a
+// batch that only a shares (b of rank 2, the usual x * W) folds into one large
+// GEMM. Transposed operands are views (transpose(w)), mapped to Eigen's column-major
+// layout without copies. Large products are split across the thread pool by rows
+// (or columns) of the destination, one single-threaded GEMM per part, so the
+// result depends only on the thread count.
+
+#include <algorithm>
+#include <string>
+#include <type_traits>
+
+#include <Eigen/Core>
+
+
+namespace samor {
+
+/// Multiply-add count above which a single GEMM is split across threads.
+inline constexpr index_t parallel_gemm_grain = index_t{1} << 18;
+
+namespace detail {
+
+// A matrix inside some memory: rows x cols with strides rs, cs (elements).
+template <class T>
+struct MatrixDesc {
+  T* p;
+  index_t rows, cols, rs, cs;
+  MatrixDesc transposed() const { return {p, cols, rows, cs, rs}; }
+  bool unit_cols() const { return cs == 1 || cols == 1; }
+  bool unit_rows() const { return rs == 1 || rows == 1; }
+};
+
+template <class T>
+using EigenRowMajor = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+template <class T>
+using EigenColMajor = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
+using EigenStride = Eigen::OuterStride<>;
+
+// Calls f with an Eigen map of m: row-major when its columns are unit-stride,
+// column-major when its rows are. Needs one of the two (see pack_if_strided).
+template <class T, class F>
+void with_eigen_map(const MatrixDesc<const T>& m, F&& f) {
+  if (m.unit_cols() && !(m.cols == 1 && m.rows > 1 && m.rs == 1)) {
+    f(Eigen::Map<const EigenRowMajor<T>, Eigen::Unaligned, EigenStride>(
+        m.p, m.rows, m.cols, EigenStride(std::max(m.rs, m.cols))));
+  } else {
+    f(Eigen::Map<const EigenColMajor<T>, Eigen::Unaligned, EigenStride>(
+        m.p, m.rows, m.cols, EigenStride(std::max(m.cs, m.rows))));
+  }
+}
+
+// C (row-major, unit column stride) += alpha * A * B for one matrix triple.
+template <class T>
+void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  Eigen::Map<EigenRowMajor<T>, Eigen::Unaligned, EigenStride> cm(c.p, c.rows, c.cols,
+                                                                   EigenStride(std::max(c.rs, c.cols)));
+  with_eigen_map(a, [&](const auto& am) {
+    with_eigen_map(b, [&](const auto& bm) { cm.noalias() += alpha * (am * bm); });
+  });
+}
+
+// Splits one GEMM by rows (or, when there are few, by columns) of C across threads.
+template <class T>
+void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  const index_t work = c.rows * c.cols * a.cols;
+  const index_t threads = num_threads();
+  if (threads == 1 || work < parallel_gemm_grain) {
+    gemm_serial(c, a, b, alpha);
+    return;
+  }
+  if (c.rows >= 16 * threads || c.rows >= c.cols) {
+    parallel_for(c.rows, 8, [&](index_t r0, index_t r1) {
+      gemm_serial<T>({c.p + r0 * c.rs, r1 - r0, c.cols, c.rs, c.cs},
+                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha);
+    });
+  } else {
+    parallel_for(c.cols, 16, [&](index_t c0, index_t c1) {
+      gemm_serial<T>({c.p + c0 * c.cs, c.rows, c1 - c0, c.rs, c.cs}, a,
+                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha);
+    });
+  }
+}
+
+template <class X>
+using matmul_operand_t = std::conditional_t<strided_tensor<X>, stored_t<X>,
+                                            Tensor<value_type_t<X>, shape_type_t<X>>>;
+
+template <class SA, class SB>
+struct matmul_shape {
+  static constexpr std::size_t RA = SA::rank, RB = SB::rank;
+  static_assert(RA >= 2 && RB >= 2, "samor::matmul: both operands need rank >= 2 (use unsqueeze for vectors)");
+  static constexpr index_t KA = SA::static_extents[RA - 1], KB = SB::static_extents[RB - 2];
+  static_assert(KA == dynamic || KB == dynamic || KA == KB,
+                "samor::matmul: the inner extents differ ((..., M, K) x (..., K, N))");
+  static constexpr std::size_t BA = RA - 2, BB = RB - 2;
+  static constexpr std::size_t R = (BA > BB ? BA : BB) + 2;
+  static constexpr extents_t<R> compute() {
+    extents_t<R> e{};
+    for (std::size_t i = 0; i + 2 < R; ++i) {
+      const std::size_t pa = (R - 2) - BA, pb = (R - 2) - BB;
+      const index_t x = i < pa ? 1 : SA::static_extents[i - pa];
+      const index_t y = i < pb ? 1 : SB::static_extents[i - pb];
+      const index_t z = broadcast_extent(x, y);
+      e[i] = z == -2 ? dynamic : z;
+    }
+    e[R - 2] = SA::static_extents[RA - 2];
+    e[R - 1] = SB::static_extents[RB - 1];
+    return e;
+  }
+  static constexpr extents_t<R> value = compute();
+  using type = shape_from_array<value>;
+};
+
+}  // namespace detail
+
+/// The product of two (batched) matrices; a computation evaluated into its
+/// destination by assignment (`c = matmul(a, b)`, `c += matmul(a, b)`, `c -= ...`).
+template <class A, class B>
+class MatmulExpr : public ComputationTag {
+  using AD = std::remove_cvref_t<A>;
+  using BD = std::remove_cvref_t<B>;
+  static_assert(std::is_same_v<value_type_t<AD>, value_type_t<BD>>,
+                "samor::matmul: the operands have different element types");
+  static_assert(std::is_same_v<value_type_t<AD>, float> || std::is_same_v<value_type_t<AD>, double>,
+                "samor::matmul: float and double only");
+
+ public:
+  using value_type = value_type_t<AD>;
+  using shape_type = typename detail::matmul_shape<shape_type_t<AD>, shape_type_t<BD>>::type;
+  static constexpr std::size_t rank = shape_type::rank;
+
+  MatmulExpr(A a, B b) : a_(std::forward<A>(a)), b_(std::forward<B>(b)) {
+    constexpr std::size_t RA = AD::rank, RB = BD::rank;
+    const auto ea = a_.extents();
+    const auto eb = b_.extents();
+    if (ea[RA - 1] != eb[RB - 2])
+      throw shape_error("samor::matmul: inner extents differ: " + shape_string(ea) + " x " + shape_string(eb));
+    extents_t<RA - 2> ba{};
+    extents_t<RB - 2> bb{};
+    for (std::size_t i = 0; i + 2 < RA; ++i) ba[i] = ea[i];
+    for (std::size_t i = 0; i + 2 < RB; ++i) bb[i] = eb[i];
+    const auto batch = broadcast_extents(ba, bb, "samor::matmul (batch axes)");
+    for (std::size_t i = 0; i + 2 < rank; ++i) ext_[i] = batch[i];
+    ext_[rank - 2] = ea[RA - 2];
+    ext_[rank - 1] = eb[RB - 1];
+  }
+
+  extents_t<rank> extents() const { return ext_; }
+  auto eval() const { return Tensor<value_type, shape_type>(*this); }
+
+  /// dst = op(dst, a b) for op in {assign, add, subtract}.
+  template <class Op>
+  void apply_to(value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, Op) const {
+    using T = value_type;
+    static_assert(std::is_same_v<Op, ops::AssignOp> || std::is_same_v<Op, ops::Add> ||
+                      std::is_same_v<Op, ops::Sub>,
+                  "samor::matmul: only =, += and -= take a matmul");
+    if (ext != ext_)
+      throw shape_error("samor::matmul: the product has shape " + shape_string(ext_) +
+                        " but the destination has shape " + shape_string(ext));
+    if (product(ext) == 0) return;
+    for (std::size_t i = 0; i < rank; ++i)
+      if (st[i] == 0 && ext[i] > 1)
+        throw shape_error("samor::matmul: cannot write into a broadcast view");
+    const index_t K = a_.extents()[AD::rank - 1];
+    const bool overlap = overlaps(dst, ext, st, a_) || overlaps(dst, ext, st, b_);
+    const bool dst_ok = st[rank - 1] == 1 || st[rank - 2] == 1 || ext[rank - 1] == 1 || ext[rank - 2] == 1;
+    if (overlap || !dst_ok) {  // compute into a fresh buffer, then combine
+      Tensor<T, dynamic_shape<rank>> tmp(ext_);
+      compute(tmp.data(), tmp.extents(), tmp.strides(), T(1), K);
+      assign_strided(dst, ext, st, tmp, Op{});
+      return;
+    }
+    if constexpr (std::is_same_v<Op, ops::AssignOp>) {
+      assign_strided(dst, ext, st, ScalarExpr<T>(T(0)), ops::AssignOp{});
+    }
+    compute(dst, ext, st, std::is_same_v<Op, ops::Sub> ? T(-1) : T(1), K);
+  }
+
+ private:
+  template <class X>
+  static bool overlaps(const value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, const X& x) {
+    const auto d = detail::byte_range<rank>(dst, ext, st, sizeof(value_type));
+    const auto s = detail::byte_range<std::remove_cvref_t<X>::rank>(x.data(), x.extents(), x.strides(),
+                                                                    sizeof(value_type));
+    return !(s.lo >= d.hi || d.lo >= s.hi);
+  }
+
+  // Broadcast strides over the batch axes of the result for an operand of rank RX.
+  template <std::size_t RX>
+  extents_t<rank> batch_strides(const extents_t<RX>& e, const extents_t<RX>& s) const {
+    extents_t<rank> r{};
+    for (std::size_t i = 0; i + 2 < rank; ++i) {
+      const std::size_t off = rank - RX;
+      r[i] = (i < off || e[i - off] == 1) ? 0 : s[i - off];
+    }
+    return r;
+  }
+
+  // An operand as pointer and strides; one whose matrices have no unit stride (a rare
+  // strided view) is first copied into `pack`.
+  template <class X>
+  static const value_type* resolve(const X& x, Tensor<value_type, dynamic_shape<std::remove_cvref_t<X>::rank>>& pack,
+                                   extents_t<std::remove_cvref_t<X>::rank>& strides) {
+    constexpr std::size_t RX = std::remove_cvref_t<X>::rank;
+    const auto e = x.extents();
+    strides = x.strides();
+    const bool unit = strides[RX - 1] == 1 || strides[RX - 2] == 1 || e[RX - 1] == 1 || e[RX - 2] == 1;
+    if (unit) return x.data();
+    pack = Tensor<value_type, dynamic_shape<RX>>(x);
+    strides = pack.strides();
+    return pack.data();
+  }
+
+  // dst (zeroed, or holding what to add to) += alpha a b.
+  void compute(value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, value_type alpha,
+               index_t K) const {
+    using T = value_type;
+    constexpr std::size_t RA = AD::rank, RB = BD::rank;
+    Tensor<T, dynamic_shape<RA>> pack_a;
+    Tensor<T, dynamic_shape<RB>> pack_b;
+    extents_t<RA> sa{};
+    extents_t<RB> sb{};
+    const T* pa = resolve(a_, pack_a, sa);
+    const T* pb = resolve(b_, pack_b, sb);
+    const extents_t<rank> ba = batch_strides(a_.extents(), sa), bb = batch_strides(b_.extents(), sb);
+    const index_t M = ext[rank - 2], N = ext[rank - 1];
+    const detail::MatrixDesc<const T> am{pa, M, K, sa[RA - 2], sa[RA - 1]};
+    const detail::MatrixDesc<const T> bm{pb, K, N, sb[RB - 2], sb[RB - 1]};
+    const detail::MatrixDesc<T> cm{dst, M, N, st[rank - 2], st[rank - 1]};
+    index_t batches = 1;
+    for (std::size_t i = 0; i + 2 < rank; ++i) batches *= ext[i];
+
+    // A destination with unit row stride: compute C^T = B^T A^T, whose columns are unit-stride.
+    const bool transpose_all = !cm.unit_cols();
+    auto run_one = [&](const detail::MatrixDesc<T>& c, const detail::MatrixDesc<const T>& a,
+                       const detail::MatrixDesc<const T>& b, bool parallel) {
+      const auto cc = transpose_all ? c.transposed() : c;
+      const auto aa = transpose_all ? b.transposed() : a;
+      const auto bb2 = transpose_all ? a.transposed() : b;
+      if (parallel)
+        detail::gemm_parallel(cc, aa, bb2, alpha);
+      else
+        detail::gemm_serial(cc, aa, bb2, alpha);
+    };
+
+    // Fold the batch into M when b is shared by every batch and a and dst stack their
+    // matrices along rows: one GEMM of (batches * M) x K times K x N.
+    bool b_shared = true;
+    for (std::size_t i = 0; i + 2 < rank; ++i) b_shared = b_shared && (bb[i] == 0 || ext[i] == 1);
+    if (batches > 1 && b_shared && !transpose_all && am.cs == 1 && cm.cs == 1) {
+      bool fold = true;
+      index_t expect_a = am.rs * M, expect_c = cm.rs * M;
+      for (std::size_t i = rank - 2; i-- > 0;) {
+        if (ext[i] == 1) continue;
+        fold = fold && ba[i] == expect_a && st[i] == expect_c;
+        expect_a *= ext[i];
+        expect_c *= ext[i];
+      }
+      if (fold) {
+        run_one({dst, M * batches, N, cm.rs, 1}, {pa, M * batches, K, am.rs, 1}, bm, true);
+        return;
+      }
+    }
+
+    auto matrix_at = [&](index_t batch, auto* base, const extents_t<rank>& bst) {
+      index_t off = 0, rem = batch;
+      for (std::size_t i = rank - 2; i-- > 0;) {
+        off += (rem % ext[i]) * bst[i];
+        rem /= ext[i];
+      }
+      return base + off;
+    };
+    auto run_batch = [&](index_t i, bool parallel) {
+      detail::MatrixDesc<const T> a = am, b = bm;
+      detail::MatrixDesc<T> c = cm;
+      a.p = matrix_at(i, pa, ba);
+      b.p = matrix_at(i, pb, bb);
+      c.p = matrix_at(i, dst, st);
+      run_one(c, a, b, parallel);
+    };
+    const bool split_batches = batches >= num_threads() && M * N * K * batches >= parallel_gemm_grain;
+    if (split_batches) {
+      parallel_for(batches, 1, [&](index_t b0, index_t b1) {
+        for (index_t i = b0; i < b1; ++i) run_batch(i, false);
+      });
+    } else {
+      for (index_t i = 0; i < batches; ++i) run_batch(i, true);
+    }
+  }
+
+  A a_;
+  B b_;
+  extents_t<rank> ext_{};
+};
+
+/// (..., M, K) x (..., K, N) -> (..., M, N). Operands are tensors, views (for example
+/// transpose(w)) or expressions, which are evaluated once first.
+template <class A, class B>
+  requires(expression<A> && expression<B>)
+auto matmul(A&& a, B&& b) {
+  using SA = detail::matmul_operand_t<A>;
+  using SB = detail::matmul_operand_t<B>;
+  return MatmulExpr<SA, SB>(std::forward<A>(a), std::forward<B>(b));
+}
+
+}  // namespace samor
+// ---- end samor/core/matmul.hpp ----
+// ---- begin samor/core/indexing.hpp ----
+// Index-based ops (index_select, gather, scatter_add) and joining (concat, stack).
+// Indices are checked: an index outside [0, extent) throws shape_error naming it.
+
+#include <string>
+#include <vector>
+
+
+namespace samor {
+
+namespace detail {
+
+inline void check_index(index_t i, index_t extent, const char* what) {
+  if (i < 0 || i >= extent)
+    throw shape_error(std::string(what) + ": index " + std::to_string(i) + " is out of range [0, " +
+                      std::to_string(extent) + ")");
+}
+
+}  // namespace detail
+
+/// Picks entries along axis: out has extent indices.size() there, out[..., k, ...] =
+/// x[..., indices[k], ...]. `indices` is any rank-1 index_t expression.
+template <expression E, expression I>
+auto index_select(const E& x, index_t axis, const I& indices) {
+  static_assert(rank_v<I> == 1, "samor::index_select: indices must have rank 1");
+  static_assert(std::is_same_v<value_type_t<I>, index_t>, "samor::index_select: indices must be index_t");
+  using T = value_type_t<E>;
+  constexpr std::size_t R = rank_v<E>;
+  const std::size_t a = normalize_axis(axis, R, "samor::index_select");
+  const detail::ContiguousInput<E> in(x);
+  const detail::ContiguousInput<I> idx(indices);
+  const detail::AxisSplit s = detail::split_at(in.extents(), a);
+  const index_t m = idx.extents()[0];
+  for (index_t k = 0; k < m; ++k) detail::check_index(idx.data()[k], s.n, "samor::index_select");
+  auto ext = in.extents();
+  ext[a] = m;
+  Tensor<T, dynamic_shape<R>> out(ext);
+  for (index_t o = 0; o < s.outer; ++o)
+    for (index_t k = 0; k < m; ++k)
+      std::copy_n(in.data() + (o * s.n + idx.data()[k]) * s.inner, s.inner, out.data() + (o * m + k) * s.inner);
+  return out;
+}
+
+/// PyTorch's gather: out has the extents of index, and along axis
+/// out[i..., j, k...] = x[i..., index[i..., j, k...], k...]. index has x's rank and
+/// may be smaller than x on the other axes.
+template <expression E, expression I>
+auto gather(const E& x, index_t axis, const I& index) {
+  static_assert(rank_v<I> == rank_v<E>, "samor::gather: index must have the rank of x");
+  static_assert(std::is_same_v<value_type_t<I>, index_t>, "samor::gather: index must be index_t");
+  using T = value_type_t<E>;
+  constexpr std::size_t R = rank_v<E>;
+  const std::size_t a = normalize_axis(axis, R, "samor::gather");
+  const detail::ContiguousInput<E> in(x);
+  const detail::ContiguousInput<I> idx(index);
+  const auto ex = in.extents();
+  const auto ei = idx.extents();
+  for (std::size_t d = 0; d < R; ++d)
+    if (d != a && ei[d] > ex[d])
+      throw shape_error("samor::gather: index shape " + shape_string(ei) + " exceeds " + shape_string(ex) +
+                        " on axis " + std::to_string(d));
+  Tensor<T, dynamic_shape<R>> out(ei);
+  const auto sx = contiguous_strides(ex);
+  extents_t<R> pos{};
+  const index_t n = product(ei);
+  for (index_t lin = 0; lin < n; ++lin) {
+    const index_t j = idx.data()[lin];
+    detail::check_index(j, ex[a], "samor::gather");
+    index_t off = 0;
+    for (std::size_t d = 0; d < R; ++d) off += (d == a ? j : pos[d]) * sx[d];
+    out.data()[lin] = in.data()[off];
+    for (std::size_t d = R; d-- > 0;) {
+      if (++pos[d] < ei[d]) break;
+      pos[d] = 0;
+    }
+  }
+  return out;
+}
+
+/// PyTorch's scatter_add_, in place: along axis,
+/// dst[i..., index[i..., j, k...], k...] += src[i..., j, k...]. index and src have the
+/// same extents, of dst's rank.
+template <class T, class S, expression I, expression E>
+void scatter_add(Tensor<T, S>& dst, index_t axis, const I& index, const E& src) {
+  constexpr std::size_t R = S::rank;
+  static_assert(rank_v<I> == R && rank_v<E> == R, "samor::scatter_add: index and src must have dst's rank");
+  static_assert(std::is_same_v<value_type_t<I>, index_t>, "samor::scatter_add: index must be index_t");
+  static_assert(std::is_same_v<value_type_t<E>, T>, "samor::scatter_add: src must have dst's element type");
+  const std::size_t a = normalize_axis(axis, R, "samor::scatter_add");
+  const detail::ContiguousInput<I> idx(index);
+  const detail::ContiguousInput<E> in(src);
+  const auto ed = dst.extents();
+  const auto ei = idx.extents();
+  if (in.extents() != ei)
+    throw shape_error("samor::scatter_add: index shape " + shape_string(ei) + " and src shape " +
+                      shape_string(in.extents()) + " differ");
+  for (std::size_t d = 0; d < R; ++d)
+    if (d != a && ei[d] > ed[d])
+      throw shape_error("samor::scatter_add: index shape " + shape_string(ei) + " exceeds " +
+                        shape_string(ed) + " on axis " + std::to_string(d));
+  const index_t n = product(ei);
+  for (index_t lin = 0; lin < n; ++lin) detail::check_index(idx.data()[lin], ed[a], "samor::scatter_add");
+  const auto sd = dst.strides();
+  extents_t<R> pos{};
+  for (index_t lin = 0; lin < n; ++lin) {
+    index_t off = 0;
+    for (std::size_t d = 0; d < R; ++d) off += (d == a ? idx.data()[lin] : pos[d]) * sd[d];
+    dst.data()[off] += in.data()[lin];
+    for (std::size_t d = R; d-- > 0;) {
+      if (++pos[d] < ei[d]) break;
+      pos[d] = 0;
+    }
+  }
+}
+
+/// Joins tensors of equal rank along axis; the other extents must agree.
+template <class X>
+auto concat(const std::vector<X>& parts, index_t axis) {
+  static_assert(expression<X>, "samor::concat: parts must be tensor expressions");
+  using T = value_type_t<X>;
+  constexpr std::size_t R = rank_v<X>;
+  if (parts.empty()) throw shape_error("samor::concat: no tensors given");
+  const std::size_t a = normalize_axis(axis, R, "samor::concat");
+  auto ext = parts[0].extents();
+  index_t total = 0;
+  for (const auto& p : parts) {
+    const auto e = p.extents();
+    for (std::size_t d = 0; d < R; ++d)
+      if (d != a && e[d] != ext[d])
+        throw shape_error("samor::concat: shapes " + shape_string(ext) + " and " + shape_string(e) +
+                          " differ off the joining axis " + std::to_string(a));
+    total += e[a];
+  }
+  ext[a] = total;
+  Tensor<T, dynamic_shape<R>> out(ext);
+  index_t at = 0;
+  for (const auto& p : parts) {
+    const index_t n = p.extents()[a];
+    slice(out, static_cast<index_t>(a), at, at + n) = p;
+    at += n;
+  }
+  return out;
+}
+
+/// Stacks tensors of equal extents along a new axis at position axis (0..rank).
+template <class X>
+auto stack(const std::vector<X>& parts, index_t axis) {
+  static_assert(expression<X>, "samor::stack: parts must be tensor expressions");
+  using T = value_type_t<X>;
+  constexpr std::size_t R = rank_v<X>;
+  if (parts.empty()) throw shape_error("samor::stack: no tensors given");
+  const std::size_t a = normalize_axis(axis, R + 1, "samor::stack");
+  const auto e0 = parts[0].extents();
+  extents_t<R + 1> ext{};
+  for (std::size_t i = 0, k = 0; i <= R; ++i) ext[i] = i == a ? static_cast<index_t>(parts.size()) : e0[k++];
+  Tensor<T, dynamic_shape<R + 1>> out(ext);
+  for (std::size_t p = 0; p < parts.size(); ++p) {
+    if (parts[p].extents() != e0)
+      throw shape_error("samor::stack: shapes " + shape_string(e0) + " and " + shape_string(parts[p].extents()) +
+                        " differ");
+    select(out, static_cast<index_t>(a), static_cast<index_t>(p)) = parts[p];
+  }
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/core/indexing.hpp ----
+// ---- begin samor/core/random.hpp ----
+// Rng: an explicit, seeded random generator (xoshiro256**, seeded through
+// splitmix64) whose state can be saved and restored, and the fills that use it.
+// Fills run serially in element order, so they are identical for any thread count.
+
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+
+
+namespace samor {
+
+/// Seeded pseudo-random generator (xoshiro256** by Blackman and Vigna).
+class Rng {
+ public:
+  using state_type = std::array<std::uint64_t, 4>;
+
+  explicit Rng(std::uint64_t seed = 0) { reseed(seed); }
+
+  void reseed(std::uint64_t seed) {
+    std::uint64_t x = seed;
+    for (auto& w : s_) {  // splitmix64
+      x += 0x9e3779b97f4a7c15ULL;
+      std::uint64_t z = x;
+      z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+      z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+      w = z ^ (z >> 31);
+    }
+  }
+
+  /// Next 64 random bits.
+  std::uint64_t next() noexcept {
+    const std::uint64_t result = rotl(s_[1] * 5, 7) * 9;
+    const std::uint64_t t = s_[1] << 17;
+    s_[2] ^= s_[0];
+    s_[3] ^= s_[1];
+    s_[1] ^= s_[2];
+    s_[0] ^= s_[3];
+    s_[2] ^= t;
+    s_[3] = rotl(s_[3], 45);
+    return result;
+  }
+
+  /// Uniform in [0, 1) with 53 random bits.
+  double uniform() noexcept { return static_cast<double>(next() >> 11) * 0x1.0p-53; }
+  /// Uniform in [lo, hi).
+  double uniform(double lo, double hi) noexcept { return lo + (hi - lo) * uniform(); }
+  /// Uniform integer in [0, n), n >= 1 (Lemire's multiply-shift; bias below 2^-64 n).
+  std::uint64_t below(std::uint64_t n) noexcept {
+    return static_cast<std::uint64_t>((static_cast<unsigned __int128>(next()) * n) >> 64);
+  }
+  /// Standard normal sample (Box-Muller; one of the pair).
+  double normal() noexcept {
+    const auto [a, b] = normal_pair();
+    (void)b;
+    return a;
+  }
+  /// Two independent standard normal samples.
+  std::array<double, 2> normal_pair() noexcept {
+    const double u1 = 1.0 - uniform();  // (0, 1]
+    const double u2 = uniform();
+    const double r = std::sqrt(-2.0 * std::log(u1));
+    const double t = 6.283185307179586476925 * u2;
+    return {r * std::cos(t), r * std::sin(t)};
+  }
+
+  const state_type& state() const noexcept { return s_; }
+  void set_state(const state_type& s) { s_ = s; }
+
+ private:
+  static std::uint64_t rotl(std::uint64_t x, int k) noexcept { return (x << k) | (x >> (64 - k)); }
+  state_type s_{};
+};
+
+/// Fills x (a tensor or view) with normal samples of the given mean and std, in element order.
+template <strided_tensor X>
+void fill_normal(X&& x, Rng& rng, double mean = 0.0, double stddev = 1.0) {
+  using T = value_type_t<X>;
+  static_assert(std::is_floating_point_v<T>, "samor::fill_normal: needs floating point");
+  constexpr std::size_t R = rank_v<X>;
+  const auto e = x.extents();
+  const index_t n = product(e);
+  if (n == 0) return;
+  extents_t<R> pos{};
+  const auto st = x.strides();
+  std::array<double, 2> pair{};
+  for (index_t i = 0; i < n; ++i) {
+    if (i % 2 == 0) pair = rng.normal_pair();
+    index_t off = 0;
+    for (std::size_t d = 0; d < R; ++d) off += pos[d] * st[d];
+    x.data()[off] = static_cast<T>(mean + stddev * pair[static_cast<std::size_t>(i % 2)]);
+    for (std::size_t d = R; d-- > 0;) {
+      if (++pos[d] < e[d]) break;
+      pos[d] = 0;
+    }
+  }
+}
+
+/// Fills x with uniform samples in [lo, hi), in element order.
+template <strided_tensor X>
+void fill_uniform(X&& x, Rng& rng, double lo = 0.0, double hi = 1.0) {
+  using T = value_type_t<X>;
+  constexpr std::size_t R = rank_v<X>;
+  const auto e = x.extents();
+  const index_t n = product(e);
+  if (n == 0) return;
+  extents_t<R> pos{};
+  const auto st = x.strides();
+  for (index_t i = 0; i < n; ++i) {
+    index_t off = 0;
+    for (std::size_t d = 0; d < R; ++d) off += pos[d] * st[d];
+    x.data()[off] = static_cast<T>(rng.uniform(lo, hi));
+    for (std::size_t d = R; d-- > 0;) {
+      if (++pos[d] < e[d]) break;
+      pos[d] = 0;
+    }
+  }
+}
+
+}  // namespace samor
+// ---- end samor/core/random.hpp ----
+// ---- begin samor/core/factory.hpp ----
+// Tensor factories: zeros, ones, full, arange, and fill for views.
+
+#include <cmath>
+#include <string>
+
+
+namespace samor {
+
+/// A dynamic-shape tensor of zeros.
+template <class T = float, std::size_t R>
+Tensor<T, dynamic_shape<R>> zeros(const index_t (&ext)[R]) {
+  extents_t<R> e{};
+  std::copy(ext, ext + R, e.begin());
+  return Tensor<T, dynamic_shape<R>>(e);
+}
+/// A dynamic-shape tensor filled with v.
+template <class T = float, std::size_t R>
+Tensor<T, dynamic_shape<R>> full(const index_t (&ext)[R], T v) {
+  extents_t<R> e{};
+  std::copy(ext, ext + R, e.begin());
+  return Tensor<T, dynamic_shape<R>>(e, v);
+}
+/// A dynamic-shape tensor of ones.
+template <class T = float, std::size_t R>
+Tensor<T, dynamic_shape<R>> ones(const index_t (&ext)[R]) {
+  return full<T>(ext, T(1));
+}
+
+/// start, start + step, ... < stop (step != 0), as in NumPy.
+template <class T = index_t>
+Tensor<T, dynamic_shape<1>> arange(T start, T stop, T step = T(1)) {
+  if (step == T(0)) throw shape_error("samor::arange: step must not be zero");
+  const double n = std::ceil((static_cast<double>(stop) - static_cast<double>(start)) / static_cast<double>(step));
+  const index_t count = n > 0 ? static_cast<index_t>(n) : 0;
+  Tensor<T, dynamic_shape<1>> out(extents_t<1>{count});
+  for (index_t i = 0; i < count; ++i) out.data()[i] = static_cast<T>(start + static_cast<T>(i) * step);
+  return out;
+}
+/// 0, 1, ..., n - 1.
+template <class T = index_t>
+Tensor<T, dynamic_shape<1>> arange(T n) {
+  return arange<T>(T(0), n, T(1));
+}
+
+/// Sets every element of a tensor or view to v.
+template <strided_tensor X>
+void fill(X&& x, value_type_t<X> v) {
+  x.fill(v);
+}
+
+}  // namespace samor
+// ---- end samor/core/factory.hpp ----
 // ---- end samor/core.hpp ----
 // ---- end samor/samor.hpp ----
