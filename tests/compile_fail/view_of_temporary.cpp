@@ -1,0 +1,15 @@
+// SPDX-License-Identifier: MIT
+// EXPECT: would dangle
+// A view of a temporary tensor is refused at compile time.
+#include <samor/samor.hpp>
+
+void misuse() {
+  samor::Tensor<float, samor::Shape<2, 3>> a;
+#ifndef SAMOR_COMPILE_FAIL_CONTROL
+  auto v = (a * 2.0f).eval().transpose();
+#else
+  auto e = (a * 2.0f).eval();
+  auto v = e.transpose();
+#endif
+  (void)v;
+}

@@ -1,0 +1,14 @@
+// SPDX-License-Identifier: MIT
+// EXPECT: cannot assign through a view of const elements
+// Views of a const tensor are read-only.
+#include <samor/samor.hpp>
+
+void misuse(const samor::Tensor<float, samor::Shape<2, 3>>& a, samor::Tensor<float, samor::Shape<2, 3>>& m) {
+#ifndef SAMOR_COMPILE_FAIL_CONTROL
+  a.view() = 1.0f;
+#else
+  m.view() = 1.0f;
+#endif
+  (void)a;
+  (void)m;
+}
