@@ -457,8 +457,9 @@ class ThreadPool {
     in_task_ = false;
   }
 
-  void worker(int thread) {
-    unsigned long long seen = 0;
+  // `seen` starts at the generation current when the worker was created, so a
+  // restarted pool does not replay the last task.
+  void worker(int thread, unsigned long long seen) {
     for (;;) {
       const std::function<void(int)>* task = nullptr;
       {
@@ -479,7 +480,8 @@ class ThreadPool {
 
   void start_workers() {
     stopping_ = false;
-    for (int t = 1; t < num_threads_; ++t) workers_.emplace_back([this, t] { worker(t); });
+    const unsigned long long gen = generation_;
+    for (int t = 1; t < num_threads_; ++t) workers_.emplace_back([this, t, gen] { worker(t, gen); });
   }
   void stop_workers() {
     {
