@@ -15,7 +15,7 @@ option(SAMOR_USE_SINGLE_INCLUDE
 # ---------------------------------------------------------------------------------------------
 # Dependencies
 # ---------------------------------------------------------------------------------------------
-include(SamorDependencies)  # Eigen3::Eigen, xsimd (with the phantom-xtl fix), Threads::Threads
+include(SamorDependencies)  # Eigen3::Eigen, xsimd (with the phantom-xtl fix), Threads::Threads, nlohmann_json
 
 # ---------------------------------------------------------------------------------------------
 # The library
@@ -30,7 +30,7 @@ target_include_directories(samor INTERFACE
 target_compile_features(samor INTERFACE cxx_std_20)
 # samor owns threading; Eigen must not start its own OpenMP pool.
 target_compile_definitions(samor INTERFACE EIGEN_DONT_PARALLELIZE)
-target_link_libraries(samor INTERFACE Eigen3::Eigen xsimd Threads::Threads)
+target_link_libraries(samor INTERFACE Eigen3::Eigen xsimd Threads::Threads nlohmann_json::nlohmann_json)
 
 # The same library through the generated single header (tools/amalgamate.py).
 set(SAMOR_SINGLE_INCLUDE_DIR "${PROJECT_SOURCE_DIR}/single_include")
@@ -41,7 +41,7 @@ target_include_directories(samor_single INTERFACE
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}/samor_single>)
 target_compile_features(samor_single INTERFACE cxx_std_20)
 target_compile_definitions(samor_single INTERFACE EIGEN_DONT_PARALLELIZE)
-target_link_libraries(samor_single INTERFACE Eigen3::Eigen xsimd Threads::Threads)
+target_link_libraries(samor_single INTERFACE Eigen3::Eigen xsimd Threads::Threads nlohmann_json::nlohmann_json)
 
 # Opt-in helper for our own benchmarks and examples only; never linked into samor itself.
 add_library(samor_native INTERFACE)

@@ -14,3 +14,6 @@ find_package(xsimd REQUIRED)
 
 set(THREADS_PREFER_PTHREAD_FLAG ON)
 find_package(Threads REQUIRED)
+
+# The JSON header of safetensors checkpoints (samor/io/safetensors.hpp).
+find_package(nlohmann_json 3 REQUIRED)

@@ -43,7 +43,8 @@ foreach(_module IN LISTS _modules)
   target_include_directories(${_target} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")  # "catch.hpp"
   target_compile_definitions(${_target} PRIVATE
     SAMOR_ASSERT_THROWS
-    SAMOR_SHARED_DIR="${SAMOR_SHARED_DIR}")
+    SAMOR_SHARED_DIR="${SAMOR_SHARED_DIR}"
+    SAMOR_TESTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}")  # committed fixtures: tests/<module>/fixtures/
   catch_discover_tests(${_target}
     TEST_PREFIX "${_module}."
     PROPERTIES LABELS "${_module}")

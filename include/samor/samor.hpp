@@ -3,3 +3,4 @@
 // Everything samor offers, one include.
 
 #include <samor/core.hpp>
+#include <samor/io.hpp>

@@ -1,0 +1,5 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// File input and output: safetensors checkpoints.
+
+#include <samor/io/safetensors.hpp>
