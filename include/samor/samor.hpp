@@ -3,4 +3,5 @@
 // Everything samor offers, one include.
 
 #include <samor/core.hpp>
+#include <samor/autograd.hpp>
 #include <samor/io.hpp>

@@ -298,16 +298,24 @@ namespace samor {
 /// Alignment of every tensor allocation, in bytes (a cache line, an AVX-512 register).
 inline constexpr std::size_t tensor_alignment = 64;
 
-/// Owning array of n trivially copyable elements, 64-byte aligned. Copy is deep.
+/// Tag: allocate without zeroing (the caller overwrites every element).
+struct uninitialized_t {
+  explicit uninitialized_t() = default;
+};
+inline constexpr uninitialized_t uninitialized{};
+
+/// Owning array of n trivially copyable elements, 64-byte aligned, zeroed unless
+/// constructed with `uninitialized`. Copy is deep.
 template <class T>
 class AlignedBuffer {
   static_assert(std::is_trivially_copyable_v<T>, "samor: tensor elements must be trivially copyable");
 
  public:
   AlignedBuffer() noexcept = default;
-  explicit AlignedBuffer(index_t n) { allocate(n); }
+  explicit AlignedBuffer(index_t n) { allocate(n, true); }
+  AlignedBuffer(index_t n, uninitialized_t) { allocate(n, false); }
   AlignedBuffer(const AlignedBuffer& o) {
-    allocate(o.size_);
+    allocate(o.size_, false);
     if (size_) std::memcpy(data_, o.data_, sizeof(T) * static_cast<std::size_t>(size_));
   }
   AlignedBuffer(AlignedBuffer&& o) noexcept
@@ -343,14 +351,14 @@ class AlignedBuffer {
   index_t size() const noexcept { return size_; }
 
  private:
-  void allocate(index_t n) {
+  void allocate(index_t n, bool zero) {
     if (n < 0) throw shape_error("samor: negative allocation size");
     if (n == 0) return;
     const std::size_t bytes =
         ((sizeof(T) * static_cast<std::size_t>(n) + tensor_alignment - 1) / tensor_alignment) *
         tensor_alignment;
     data_ = static_cast<T*>(::operator new(bytes, std::align_val_t(tensor_alignment)));
-    std::memset(static_cast<void*>(data_), 0, bytes);  // tensors start zeroed: no uninitialized reads
+    if (zero) std::memset(static_cast<void*>(data_), 0, bytes);
     size_ = n;
   }
   void release() noexcept {
@@ -639,6 +647,27 @@ SAMOR_DEFINE_UNARY(GeluTanh,
                    T(0.5) * x * (T(1) + tanh(T(0.79788456080286535588) * (x + T(0.044715) * x * x * x))),
                    B(T(0.5)) * x *
                        (B(T(1)) + xsimd::tanh(B(T(0.79788456080286535588)) * (x + B(T(0.044715)) * x * x * x))))
+// Derivatives used by the backward rules.
+// d/dx gelu(x) = Phi(x) + x phi(x), Phi the normal CDF, phi its density.
+SAMOR_DEFINE_UNARY(GeluGrad,
+                   T(0.5) * (T(1) + erf(x * T(0.70710678118654752440))) +
+                       x * T(0.39894228040143267794) * exp(T(-0.5) * x * x),
+                   B(T(0.5)) * (B(T(1)) + xsimd::erf(x * B(T(0.70710678118654752440)))) +
+                       x * B(T(0.39894228040143267794)) * xsimd::exp(B(T(-0.5)) * x * x))
+// d/dx of the tanh form: with u = c (x + a x^3), 0.5 (1 + tanh u) + 0.5 x (1 - tanh^2 u) c (1 + 3 a x^2).
+SAMOR_DEFINE_UNARY(GeluTanhGrad,
+                   [&] {
+                     const T t = tanh(T(0.79788456080286535588) * (x + T(0.044715) * x * x * x));
+                     return T(0.5) * (T(1) + t) +
+                            T(0.5) * x * (T(1) - t * t) * T(0.79788456080286535588) * (T(1) + T(3 * 0.044715) * x * x);
+                   }(),
+                   [&] {
+                     const B t = xsimd::tanh(B(T(0.79788456080286535588)) * (x + B(T(0.044715)) * x * x * x));
+                     return B(T(0.5)) * (B(T(1)) + t) + B(T(0.5)) * x * (B(T(1)) - t * t) *
+                                                          B(T(0.79788456080286535588)) * (B(T(1)) + B(T(3 * 0.044715)) * x * x);
+                   }())
+// 1 where x > 0, else 0 (the derivative of relu).
+SAMOR_DEFINE_UNARY(Step, x > T(0) ? T(1) : T(0), xsimd::select(x > B(T(0)), B(T(1)), B(T(0))))
 #undef SAMOR_DEFINE_UNARY
 
 #define SAMOR_DEFINE_BINARY(NAME, SCALAR_EXPR, PACKET_EXPR)   \
@@ -961,7 +990,7 @@ std::size_t collapse_axes(extents_t<R>& ext, extents_t<R>& dst_st, Ev& ev) {
 }
 
 template <class Op, class T, std::size_t R, class Ev>
-void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op) {
+void run_assignment_lines(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev& ev, Op op) {
   const std::size_t nd = collapse_axes<T>(ext, dst_st, ev);
   ev.set_inner(nd);
   const index_t len = ext[nd - 1];
@@ -1004,6 +1033,19 @@ void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op)
     parallel_for(blocks, parallel_elementwise_grain / W, [&](index_t b, index_t e) {
       run_lines(0, lines, b * W, std::min(len, e * W));
     });
+  }
+}
+
+template <class Op, class T, std::size_t R, class Ev>
+void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op) {
+  if constexpr (R == 0) {
+    // A scalar destination: every leaf points at its single element already.
+    (void)ext;
+    (void)dst_st;
+    dst[0] = op(dst[0], static_cast<T>(ev.scalar(0)));
+    return;
+  } else {
+    run_assignment_lines(dst, ext, dst_st, ev, op);
   }
 }
 
@@ -2014,6 +2056,10 @@ SAMOR_UNARY_FUNCTION(sigmoid, Sigmoid)
 SAMOR_UNARY_FUNCTION(relu, Relu)
 SAMOR_UNARY_FUNCTION(gelu, Gelu)
 SAMOR_UNARY_FUNCTION(gelu_tanh, GeluTanh)
+/// Derivatives of gelu, gelu_tanh and relu (used by backward rules).
+SAMOR_UNARY_FUNCTION(gelu_derivative, GeluGrad)
+SAMOR_UNARY_FUNCTION(gelu_tanh_derivative, GeluTanhGrad)
+SAMOR_UNARY_FUNCTION(step, Step)
 #undef SAMOR_UNARY_FUNCTION
 
 /// Element-wise conversion to U.
@@ -3076,6 +3122,1332 @@ void fill(X&& x, value_type_t<X> v) {
 }  // namespace samor
 // ---- end samor/core/factory.hpp ----
 // ---- end samor/core.hpp ----
+// ---- begin samor/autograd.hpp ----
+// Reverse-mode automatic differentiation: the tape, Var, and the differentiable ops.
+
+// ---- begin samor/autograd/tape.hpp ----
+// Reverse-mode automatic differentiation over tensor-level operations.
+//
+// A Tape<T> records nodes in creation order; each node owns (or borrows) a value
+// buffer and, once needed, a gradient buffer, plus the backward rule that pushes its
+// gradient into its inputs. backward() is a reverse loop over the nodes: no
+// recursion, no per-scalar variables. Var<T, R> is a cheap handle (tape, node id)
+// with a rank known at compile time; its extents are dynamic.
+//
+// Buffers are recycled through a size-keyed pool when the tape is cleared, so a
+// training loop that clears its tape every step stops allocating after step one.
+
+#include <cstring>
+#include <deque>
+#include <functional>
+#include <string>
+#include <unordered_map>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
+
+template <class T>
+class Tape;
+template <class T, std::size_t R>
+class Var;
+
+namespace detail {
+inline thread_local int no_grad_depth = 0;
+}
+
+/// While alive, operations on this thread record no backward rules (inference).
+class NoGrad {
+ public:
+  NoGrad() { ++detail::no_grad_depth; }
+  ~NoGrad() { --detail::no_grad_depth; }
+  NoGrad(const NoGrad&) = delete;
+  NoGrad& operator=(const NoGrad&) = delete;
+};
+
+/// True unless a NoGrad scope is active on this thread.
+inline bool grad_enabled() noexcept { return detail::no_grad_depth == 0; }
+
+/// A parameter: a value and the gradient that backward accumulates into.
+template <class T, std::size_t R>
+struct Parameter {
+  Tensor<T, dynamic_shape<R>> value;  // any extents
+  Tensor<T, dynamic_shape<R>> grad;   // same extents as value
+
+  Parameter() = default;
+  explicit Parameter(const extents_t<R>& ext) : value(ext), grad(ext) {}
+  void zero_grad() { grad.fill(T(0)); }
+};
+
+/// The record of a computation, for one element type T.
+template <class T>
+class Tape {
+ public:
+  static constexpr std::size_t max_rank = 8;
+
+  Tape() = default;
+  Tape(const Tape&) = delete;
+  Tape& operator=(const Tape&) = delete;
+
+  /// Number of recorded nodes.
+  std::size_t size() const noexcept { return nodes_.size(); }
+
+  /// Forgets every node; buffers go back to the pool for the next step.
+  void clear() {
+    for (auto& n : nodes_) {
+      recycle(std::move(n.value_buf));
+      recycle(std::move(n.grad_buf));
+    }
+    nodes_.clear();
+  }
+
+  /// A node whose value is a copy of x; no gradient flows into it.
+  template <expression E>
+  Var<T, rank_v<E>> constant(const E& x) {
+    constexpr std::size_t R = rank_v<E>;
+    auto v = make<R>(x.extents(), false);
+    v.value() = x;
+    return v;
+  }
+
+  /// A node that borrows x's memory (no copy); x must outlive the tape's use of it.
+  template <class S>
+  Var<T, S::rank> input(const Tensor<T, S>& x) {
+    return borrow<S::rank>(const_cast<T*>(x.data()), x.extents(), nullptr, false);
+  }
+
+  /// A leaf for a parameter: borrows its value, accumulates into its grad.
+  template <std::size_t R>
+  Var<T, R> parameter(Parameter<T, R>& p) {
+    if (p.grad.extents() != p.value.extents()) p.grad = Tensor<T, dynamic_shape<R>>(p.value.extents());
+    return borrow<R>(p.value.data(), p.value.extents(), p.grad.data(), true);
+  }
+
+  /// A leaf that borrows a tensor and accumulates its gradient into `grad` (same extents).
+  template <std::size_t R>
+  Var<T, R> leaf(Tensor<T, dynamic_shape<R>>& value, Tensor<T, dynamic_shape<R>>& grad) {
+    if (grad.extents() != value.extents())
+      throw shape_error("samor::Tape::leaf: gradient shape " + shape_string(grad.extents()) +
+                        " differs from value shape " + shape_string(value.extents()));
+    return borrow<R>(value.data(), value.extents(), grad.data(), true);
+  }
+
+  /// A fresh node with uninitialized value (the caller writes every element) that
+  /// requires a gradient when `requires_grad` and gradients are enabled.
+  template <std::size_t R>
+  Var<T, R> make(const extents_t<R>& ext, bool requires_grad) {
+    Node& n = push<R>(ext, requires_grad && grad_enabled());
+    n.value_buf = acquire(product(ext), false);
+    n.value = n.value_buf.data();
+    return Var<T, R>(this, static_cast<int>(nodes_.size() - 1));
+  }
+
+  /// A node that aliases part of another node's value with new extents and strides
+  /// (views: reshape, permute, slice ...) and shares its gradient buffer the same way,
+  /// so gradients reach the source with no copy and no backward rule.
+  template <std::size_t R>
+  Var<T, R> alias(int source, T* value, const extents_t<R>& ext, const extents_t<R>& strides) {
+    const bool rg = node(source).requires_grad;
+    Node& n = push<R>(ext, rg);
+    n.value = value;
+    for (std::size_t i = 0; i < R; ++i) n.strides[i] = strides[i];
+    n.strided = true;
+    const int id = static_cast<int>(nodes_.size() - 1);
+    if (rg) {
+      T* sg = grad_ptr(source);
+      Node& a = nodes_[static_cast<std::size_t>(id)];
+      a.grad = sg + (a.value - node(source).value);
+    }
+    return Var<T, R>(this, id);
+  }
+
+  /// Sets the backward rule of node id; ignored when the node needs no gradient.
+  void set_backward(int id, std::function<void()> rule) {
+    Node& n = node(id);
+    if (n.requires_grad) n.backward = std::move(rule);
+  }
+
+  /// Back-propagates from a rank-0 node: its gradient is seeded with 1.
+  template <std::size_t R>
+  void backward(const Var<T, R>& root) {
+    static_assert(R == 0, "samor::Tape::backward: the root must be a scalar (rank 0); reduce it first");
+    Node& r = node(root.id());
+    if (!r.requires_grad) throw error("samor::Tape::backward: the root does not depend on any parameter");
+    grad_ptr(root.id())[0] += T(1);
+    for (int id = root.id(); id >= 0; --id) {
+      Node& n = nodes_[static_cast<std::size_t>(id)];
+      if (n.backward && n.grad) n.backward();
+    }
+  }
+
+  // --- node access (used by Var and the ops) ---
+  std::size_t rank_of(int id) const { return node(id).rank; }
+  bool requires_grad(int id) const { return node(id).requires_grad; }
+  T* value_ptr(int id) const { return node(id).value; }
+  template <std::size_t R>
+  extents_t<R> extents_of(int id) const {
+    const Node& n = node(id);
+    extents_t<R> e{};
+    for (std::size_t i = 0; i < R; ++i) e[i] = n.ext[i];
+    return e;
+  }
+  template <std::size_t R>
+  extents_t<R> strides_of(int id) const {
+    const Node& n = node(id);
+    extents_t<R> s{};
+    if (n.strided) {
+      for (std::size_t i = 0; i < R; ++i) s[i] = n.strides[i];
+    } else {
+      s = contiguous_strides(extents_of<R>(id));
+    }
+    return s;
+  }
+  bool has_grad(int id) const { return node(id).grad != nullptr; }
+  /// The gradient buffer of a node, allocated zeroed on first use. Aliases share
+  /// their source's gradient buffer (same strides as their value).
+  T* grad_ptr(int id) {
+    Node& n = node(id);
+    if (!n.grad) {
+      if (n.strided) throw error("samor::Tape: internal: gradient of an alias requested before its source");
+      n.grad_buf = acquire(n.count, true);
+      n.grad = n.grad_buf.data();
+    }
+    return n.grad;
+  }
+ private:
+  struct Node {
+    std::size_t rank = 0;
+    std::array<index_t, max_rank> ext{};
+    std::array<index_t, max_rank> strides{};
+    index_t count = 0;
+    bool strided = false;  // value/grad use `strides` (alias nodes)
+    bool requires_grad = false;
+    T* value = nullptr;
+    T* grad = nullptr;
+    AlignedBuffer<T> value_buf, grad_buf;
+    std::function<void()> backward;
+  };
+
+  template <std::size_t R>
+  Node& push(const extents_t<R>& ext, bool requires_grad) {
+    static_assert(R <= max_rank, "samor::Tape: rank too large");
+    nodes_.emplace_back();
+    Node& n = nodes_.back();
+    n.rank = R;
+    for (std::size_t i = 0; i < R; ++i) {
+      if (ext[i] < 0) throw shape_error("samor::Tape: negative extent in " + shape_string(ext));
+      n.ext[i] = ext[i];
+    }
+    n.count = product(ext);
+    n.requires_grad = requires_grad;
+    return n;
+  }
+
+  template <std::size_t R>
+  Var<T, R> borrow(T* value, const extents_t<R>& ext, T* grad, bool requires_grad) {
+    Node& n = push<R>(ext, requires_grad && grad_enabled());
+    n.value = value;
+    if (n.requires_grad) n.grad = grad;
+    return Var<T, R>(this, static_cast<int>(nodes_.size() - 1));
+  }
+
+  Node& node(int id) {
+    if (id < 0 || static_cast<std::size_t>(id) >= nodes_.size())
+      throw error("samor::Tape: a Var refers to node " + std::to_string(id) + " of a tape with " +
+                  std::to_string(nodes_.size()) + " nodes (was the tape cleared?)");
+    return nodes_[static_cast<std::size_t>(id)];
+  }
+  const Node& node(int id) const { return const_cast<Tape*>(this)->node(id); }
+
+  AlignedBuffer<T> acquire(index_t n, bool zero) {
+    auto it = pool_.find(n);
+    if (it != pool_.end() && !it->second.empty()) {
+      AlignedBuffer<T> b = std::move(it->second.back());
+      it->second.pop_back();
+      if (zero && n > 0) std::memset(static_cast<void*>(b.data()), 0, sizeof(T) * static_cast<std::size_t>(n));
+      return b;
+    }
+    return zero ? AlignedBuffer<T>(n) : AlignedBuffer<T>(n, uninitialized);
+  }
+  void recycle(AlignedBuffer<T>&& b) {
+    if (b.size() > 0) pool_[b.size()].push_back(std::move(b));
+  }
+
+  std::deque<Node> nodes_;
+  std::unordered_map<index_t, std::vector<AlignedBuffer<T>>> pool_;
+};
+
+/// Handle to a node of a Tape: rank R known at compile time, extents at run time.
+template <class T, std::size_t R>
+class Var {
+ public:
+  using value_type = T;
+  static constexpr std::size_t rank = R;
+
+  Var() = default;
+  Var(Tape<T>* tape, int id) : tape_(tape), id_(id) {}
+
+  Tape<T>& tape() const {
+    if (!tape_) throw error("samor::Var: empty variable");
+    return *tape_;
+  }
+  int id() const noexcept { return id_; }
+  extents_t<R> extents() const { return tape().template extents_of<R>(id_); }
+  index_t extent(index_t axis) const { return extents()[normalize_axis(axis, R, "samor::Var::extent")]; }
+  index_t size() const { return product(extents()); }
+  bool requires_grad() const { return tape().requires_grad(id_); }
+
+  /// The value (writable: ops fill fresh nodes through it).
+  TensorView<T, dynamic_shape<R>> value() const {
+    return TensorView<T, dynamic_shape<R>>(tape().value_ptr(id_), extents(), tape().template strides_of<R>(id_));
+  }
+  /// The gradient, allocated zeroed on first access.
+  TensorView<T, dynamic_shape<R>> grad() const {
+    return TensorView<T, dynamic_shape<R>>(tape().grad_ptr(id_), extents(), tape().template strides_of<R>(id_));
+  }
+  bool has_grad() const { return tape().has_grad(id_); }
+  /// The value of a scalar node.
+  T item() const
+    requires(R == 0)
+  {
+    return tape().value_ptr(id_)[0];
+  }
+
+ private:
+  Tape<T>* tape_ = nullptr;
+  int id_ = -1;
+};
+
+/// Back-propagates from a scalar loss into every parameter it depends on.
+template <class T>
+void backward(const Var<T, 0>& loss) {
+  loss.tape().backward(loss);
+}
+
+/// A copy of v's value that no gradient flows through.
+template <class T, std::size_t R>
+Var<T, R> detach(const Var<T, R>& v) {
+  auto out = v.tape().template make<R>(v.extents(), false);
+  out.value() = v.value();
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/autograd/tape.hpp ----
+// ---- begin samor/autograd/grad_utils.hpp ----
+// Gradient plumbing shared by the backward rules: reducing a broadcast gradient
+// back to an operand's extents and accumulating it.
+
+
+namespace samor::detail {
+
+/// Sums g (extents of the broadcast result) down to `target` extents (NumPy
+/// broadcasting in reverse): leading axes are summed away, unit axes of target summed
+/// with the axis kept.
+template <class T, class SG, std::size_t RT>
+Tensor<T, dynamic_shape<RT>> sum_to(const TensorView<const T, SG>& g, const extents_t<RT>& target) {
+  constexpr std::size_t RG = SG::rank;
+  static_assert(RT <= RG, "samor: cannot reduce a gradient to a higher rank");
+  Tensor<T, dynamic_shape<RT>> cur;
+  const auto ge = g.extents();
+  if constexpr (RG > RT) {
+    // Fold the leading axes into one and sum it away.
+    Tensor<T, dynamic_shape<RG>> full = g;
+    extents_t<RT + 1> folded{};
+    folded[0] = 1;
+    for (std::size_t i = 0; i < RG - RT; ++i) folded[0] *= ge[i];
+    for (std::size_t i = 0; i < RT; ++i) folded[i + 1] = ge[RG - RT + i];
+    cur = sum(reshape(full, folded), 0);
+  } else {
+    cur = g;
+  }
+  for (std::size_t a = 0; a < RT; ++a) {
+    if (target[a] == 1 && cur.extents()[a] != 1) {
+      auto reduced = sum(cur, static_cast<index_t>(a));
+      cur = reduced.unsqueeze(static_cast<index_t>(a)).eval();
+    }
+  }
+  if (cur.extents() != target)
+    throw shape_error("samor: internal: gradient of shape " + shape_string(ge) + " does not reduce to " +
+                      shape_string(target));
+  return cur;
+}
+
+/// dst += g reduced to dst's extents (g may be of higher rank or broadcast).
+template <class T, class SD, class E>
+void accumulate_grad(const TensorView<T, SD>& dst, const E& g) {
+  constexpr std::size_t RD = SD::rank;
+  constexpr std::size_t RG = rank_v<E>;
+  auto d = dst;
+  if constexpr (RG == RD) {
+    if (g.extents() == dst.extents()) {
+      d += g;
+      return;
+    }
+  }
+  if constexpr (RG == 0) {
+    throw shape_error("samor: internal: a scalar gradient cannot reduce to shape " + shape_string(dst.extents()));
+  } else {
+    const Tensor<T, dynamic_shape<RG>> full = g;
+    d += sum_to<T>(TensorView<const T, dynamic_shape<RG>>(full.data(), full.extents()), dst.extents());
+  }
+  (void)RD;
+}
+
+}  // namespace samor::detail
+// ---- end samor/autograd/grad_utils.hpp ----
+// ---- begin samor/autograd/elementwise_ops.hpp ----
+// Differentiable element-wise operations on Var: + - * / with NumPy broadcasting
+// (gradients sum-reduced back to each operand), scalar forms, and the unary
+// functions a model needs. Forward and backward are lazy expressions run by the
+// core's assignment layer, so each is one fused loop.
+
+#include <algorithm>
+
+
+namespace samor {
+
+namespace detail {
+
+template <class T, std::size_t RA, std::size_t RB>
+Tape<T>& same_tape(const Var<T, RA>& a, const Var<T, RB>& b) {
+  if (&a.tape() != &b.tape()) throw error("samor: the operands of an operation live on different tapes");
+  return a.tape();
+}
+
+template <class T, std::size_t RA, std::size_t RB>
+auto binary_node(const Var<T, RA>& a, const Var<T, RB>& b, const char* what) {
+  constexpr std::size_t R = RA > RB ? RA : RB;
+  Tape<T>& tape = same_tape(a, b);
+  const auto ext = broadcast_extents(a.extents(), b.extents(), what);
+  return tape.template make<R>(ext, a.requires_grad() || b.requires_grad());
+}
+
+template <class T, std::size_t R>
+Var<T, R> unary_node(const Var<T, R>& a) {
+  return a.tape().template make<R>(a.extents(), a.requires_grad());
+}
+
+}  // namespace detail
+
+template <class T, std::size_t RA, std::size_t RB>
+auto operator+(const Var<T, RA>& a, const Var<T, RB>& b) {
+  auto out = detail::binary_node(a, b, "samor: add");
+  out.value() = a.value() + b.value();
+  out.tape().set_backward(out.id(), [a, b, out] {
+    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad());
+    if (b.requires_grad()) detail::accumulate_grad(b.grad(), out.grad());
+  });
+  return out;
+}
+
+template <class T, std::size_t RA, std::size_t RB>
+auto operator-(const Var<T, RA>& a, const Var<T, RB>& b) {
+  auto out = detail::binary_node(a, b, "samor: subtract");
+  out.value() = a.value() - b.value();
+  out.tape().set_backward(out.id(), [a, b, out] {
+    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad());
+    if (b.requires_grad()) detail::accumulate_grad(b.grad(), -out.grad());
+  });
+  return out;
+}
+
+template <class T, std::size_t RA, std::size_t RB>
+auto operator*(const Var<T, RA>& a, const Var<T, RB>& b) {
+  auto out = detail::binary_node(a, b, "samor: multiply");
+  out.value() = a.value() * b.value();
+  out.tape().set_backward(out.id(), [a, b, out] {
+    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad() * b.value());
+    if (b.requires_grad()) detail::accumulate_grad(b.grad(), out.grad() * a.value());
+  });
+  return out;
+}
+
+template <class T, std::size_t RA, std::size_t RB>
+auto operator/(const Var<T, RA>& a, const Var<T, RB>& b) {
+  auto out = detail::binary_node(a, b, "samor: divide");
+  out.value() = a.value() / b.value();
+  out.tape().set_backward(out.id(), [a, b, out] {
+    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad() / b.value());
+    // d(a/b)/db = -a/b^2 = -out/b
+    if (b.requires_grad()) detail::accumulate_grad(b.grad(), -(out.grad() * out.value() / b.value()));
+  });
+  return out;
+}
+
+// --- scalar forms ---
+
+template <class T, std::size_t R>
+Var<T, R> operator*(const Var<T, R>& a, T s) {
+  auto out = detail::unary_node(a);
+  out.value() = a.value() * s;
+  out.tape().set_backward(out.id(), [a, out, s] { a.grad() += out.grad() * s; });
+  return out;
+}
+template <class T, std::size_t R>
+Var<T, R> operator*(T s, const Var<T, R>& a) {
+  return a * s;
+}
+template <class T, std::size_t R>
+Var<T, R> operator/(const Var<T, R>& a, T s) {
+  return a * (T(1) / s);
+}
+template <class T, std::size_t R>
+Var<T, R> operator+(const Var<T, R>& a, T s) {
+  auto out = detail::unary_node(a);
+  out.value() = a.value() + s;
+  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  return out;
+}
+template <class T, std::size_t R>
+Var<T, R> operator+(T s, const Var<T, R>& a) {
+  return a + s;
+}
+template <class T, std::size_t R>
+Var<T, R> operator-(const Var<T, R>& a, T s) {
+  return a + (-s);
+}
+template <class T, std::size_t R>
+Var<T, R> operator-(T s, const Var<T, R>& a) {
+  return (-a) + s;
+}
+
+// --- unary functions; the backward rule reads the input x, the output y, or both ---
+
+#define SAMOR_VAR_UNARY(NAME, FORWARD, GRAD)                                   \
+  template <class T, std::size_t R>                                           \
+  Var<T, R> NAME(const Var<T, R>& a) {                                        \
+    auto out = detail::unary_node(a);                                         \
+    {                                                                         \
+      const auto x = a.value();                                               \
+      out.value() = FORWARD;                                                  \
+    }                                                                         \
+    out.tape().set_backward(out.id(), [a, out] {                              \
+      const auto x = a.value();                                               \
+      const auto y = out.value();                                             \
+      const auto g = out.grad();                                              \
+      (void)x;                                                                \
+      (void)y;                                                                \
+      a.grad() += GRAD;                                                       \
+    });                                                                       \
+    return out;                                                               \
+  }
+
+SAMOR_VAR_UNARY(operator-, -x, -g)
+SAMOR_VAR_UNARY(exp, samor::exp(x), g * y)
+SAMOR_VAR_UNARY(log, samor::log(x), g / x)
+SAMOR_VAR_UNARY(sqrt, samor::sqrt(x), g * T(0.5) / y)
+SAMOR_VAR_UNARY(square, samor::square(x), g * x * T(2))
+SAMOR_VAR_UNARY(tanh, samor::tanh(x), g * (T(1) - y * y))
+SAMOR_VAR_UNARY(sigmoid, samor::sigmoid(x), g * y * (T(1) - y))
+SAMOR_VAR_UNARY(relu, samor::relu(x), g * samor::step(x))
+SAMOR_VAR_UNARY(gelu, samor::gelu(x), g * samor::gelu_derivative(x))
+SAMOR_VAR_UNARY(gelu_tanh, samor::gelu_tanh(x), g * samor::gelu_tanh_derivative(x))
+SAMOR_VAR_UNARY(sin, samor::sin(x), g * samor::cos(x))
+SAMOR_VAR_UNARY(cos, samor::cos(x), -(g * samor::sin(x)))
+#undef SAMOR_VAR_UNARY
+
+}  // namespace samor
+// ---- end samor/autograd/elementwise_ops.hpp ----
+// ---- begin samor/autograd/shape_ops.hpp ----
+// Differentiable views and joins of Var: reshape, transpose, permute, slice, select,
+// unsqueeze, squeeze (aliases of the source node: no copy, and the gradient lands
+// in the source's buffer directly), plus contiguous, concat and index_select (copies,
+// with backward rules).
+
+#include <vector>
+
+
+namespace samor {
+
+namespace detail {
+// A node aliasing the view v of a's value.
+template <class T, std::size_t R, class View>
+auto alias_of(const Var<T, R>& a, const View& v) {
+  constexpr std::size_t RV = rank_v<View>;
+  return a.tape().template alias<RV>(a.id(), v.data(), v.extents(), v.strides());
+}
+}  // namespace detail
+
+/// A contiguous copy of a (a no-op alias when a already is contiguous).
+template <class T, std::size_t R>
+Var<T, R> contiguous(const Var<T, R>& a) {
+  if (a.value().is_contiguous()) return a;
+  auto out = a.tape().template make<R>(a.extents(), a.requires_grad());
+  out.value() = a.value();
+  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  return out;
+}
+
+/// New extents over the same elements (one may be -1); copies first when a is strided.
+template <class T, std::size_t R, std::size_t R2>
+Var<T, R2> reshape(const Var<T, R>& a, const extents_t<R2>& ext) {
+  const auto c = contiguous(a);
+  return detail::alias_of(c, reshape(c.value(), ext));
+}
+template <class T, std::size_t R, std::size_t R2>
+Var<T, R2> reshape(const Var<T, R>& a, const index_t (&ext)[R2]) {
+  extents_t<R2> e{};
+  std::copy(ext, ext + R2, e.begin());
+  return reshape(a, e);
+}
+
+/// Swaps the last two axes (a strided alias).
+template <class T, std::size_t R>
+Var<T, R> transpose(const Var<T, R>& a) {
+  return detail::alias_of(a, transpose(a.value()));
+}
+/// Swaps axes i and j.
+template <class T, std::size_t R>
+Var<T, R> transpose(const Var<T, R>& a, index_t i, index_t j) {
+  return detail::alias_of(a, transpose(a.value(), i, j));
+}
+/// Reorders axes: result axis k is source axis axes[k].
+template <class T, std::size_t R>
+Var<T, R> permute(const Var<T, R>& a, const extents_t<R>& axes) {
+  return detail::alias_of(a, permute(a.value(), axes));
+}
+/// Range [begin, end) with step along axis.
+template <class T, std::size_t R>
+Var<T, R> slice(const Var<T, R>& a, index_t axis, index_t begin, index_t end, index_t step = 1) {
+  return detail::alias_of(a, slice(a.value(), axis, begin, end, step));
+}
+/// One index along axis; the rank drops by one.
+template <class T, std::size_t R>
+Var<T, R - 1> select(const Var<T, R>& a, index_t axis, index_t index) {
+  return detail::alias_of(a, select(a.value(), axis, index));
+}
+/// A new axis of extent 1.
+template <class T, std::size_t R>
+Var<T, R + 1> unsqueeze(const Var<T, R>& a, index_t axis) {
+  return detail::alias_of(a, unsqueeze(a.value(), axis));
+}
+/// Drops an axis of extent 1.
+template <class T, std::size_t R>
+Var<T, R - 1> squeeze(const Var<T, R>& a, index_t axis) {
+  return detail::alias_of(a, squeeze(a.value(), axis));
+}
+
+/// Joins along axis; the other extents must agree.
+template <class T, std::size_t R>
+Var<T, R> concat(const std::vector<Var<T, R>>& parts, index_t axis) {
+  if (parts.empty()) throw shape_error("samor::concat: no variables given");
+  const std::size_t a = normalize_axis(axis, R, "samor::concat");
+  std::vector<TensorView<T, dynamic_shape<R>>> views;
+  bool rg = false;
+  for (const auto& p : parts) {
+    if (&p.tape() != &parts[0].tape()) throw error("samor::concat: variables on different tapes");
+    views.push_back(p.value());
+    rg = rg || p.requires_grad();
+  }
+  const auto joined = concat(views, static_cast<index_t>(a));
+  auto out = parts[0].tape().template make<R>(joined.extents(), rg);
+  out.value() = joined;
+  out.tape().set_backward(out.id(), [parts, out, a] {
+    index_t at = 0;
+    for (const auto& p : parts) {
+      const index_t n = p.extents()[a];
+      if (p.requires_grad()) p.grad() += slice(out.grad(), static_cast<index_t>(a), at, at + n);
+      at += n;
+    }
+  });
+  return out;
+}
+
+/// Rows of a picked by indices along axis (an embedding lookup with axis 0); the
+/// backward rule scatter-adds into the picked rows.
+template <class T, std::size_t R, class S>
+Var<T, R> index_select(const Var<T, R>& a, index_t axis, const Tensor<index_t, S>& indices) {
+  static_assert(S::rank == 1, "samor::index_select: indices must have rank 1");
+  const std::size_t ax = normalize_axis(axis, R, "samor::index_select");
+  const auto picked = index_select(a.value(), static_cast<index_t>(ax), indices);  // checks the indices
+  auto out = a.tape().template make<R>(picked.extents(), a.requires_grad());
+  out.value() = picked;
+  Tensor<index_t, dynamic_shape<1>> idx = indices;
+  out.tape().set_backward(out.id(), [a, out, ax, idx] {
+    const auto g = out.grad();
+    auto ga = a.grad();
+    for (index_t k = 0; k < idx.size(); ++k)
+      select(ga, static_cast<index_t>(ax), idx(k)) += select(g, static_cast<index_t>(ax), k);
+  });
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/autograd/shape_ops.hpp ----
+// ---- begin samor/autograd/reduce_ops.hpp ----
+// Differentiable reductions of Var (sum, mean: whole or along an axis) and the
+// softmax family along an axis.
+
+
+namespace samor {
+
+/// Sum of all elements (rank 0).
+template <class T, std::size_t R>
+Var<T, 0> sum(const Var<T, R>& a) {
+  auto out = a.tape().template make<0>({}, a.requires_grad());
+  out.value()() = sum(a.value());
+  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  return out;
+}
+/// Mean of all elements (rank 0).
+template <class T, std::size_t R>
+Var<T, 0> mean(const Var<T, R>& a) {
+  const index_t n = a.size();
+  if (n == 0) throw shape_error("samor::mean: empty variable");
+  auto out = a.tape().template make<0>({}, a.requires_grad());
+  out.value()() = sum(a.value()) / static_cast<T>(n);
+  out.tape().set_backward(out.id(), [a, out, n] { a.grad() += out.grad() * (T(1) / static_cast<T>(n)); });
+  return out;
+}
+/// Sum along axis; the axis is removed.
+template <class T, std::size_t R>
+Var<T, R - 1> sum(const Var<T, R>& a, index_t axis) {
+  const std::size_t ax = normalize_axis(axis, R, "samor::sum");
+  const auto s = sum(a.value(), static_cast<index_t>(ax));
+  auto out = a.tape().template make<R - 1>(s.extents(), a.requires_grad());
+  out.value() = s;
+  out.tape().set_backward(out.id(), [a, out, ax] { a.grad() += out.grad().unsqueeze(static_cast<index_t>(ax)); });
+  return out;
+}
+/// Mean along axis; the axis is removed.
+template <class T, std::size_t R>
+Var<T, R - 1> mean(const Var<T, R>& a, index_t axis) {
+  const std::size_t ax = normalize_axis(axis, R, "samor::mean");
+  const T inv = T(1) / static_cast<T>(a.extents()[ax]);
+  const auto s = sum(a.value(), static_cast<index_t>(ax));
+  auto out = a.tape().template make<R - 1>(s.extents(), a.requires_grad());
+  out.value() = s * inv;
+  out.tape().set_backward(out.id(), [a, out, ax, inv] {
+    a.grad() += out.grad().unsqueeze(static_cast<index_t>(ax)) * inv;
+  });
+  return out;
+}
+
+/// Softmax along axis. Backward: dx = y (g - sum(g y)).
+template <class T, std::size_t R>
+Var<T, R> softmax(const Var<T, R>& a, index_t axis) {
+  const std::size_t ax = normalize_axis(axis, R, "samor::softmax");
+  auto out = a.tape().template make<R>(a.extents(), a.requires_grad());
+  out.value() = softmax(a.value(), static_cast<index_t>(ax));
+  out.tape().set_backward(out.id(), [a, out, ax] {
+    const auto y = out.value();
+    const auto g = out.grad();
+    const auto gy = sum(g * y, static_cast<index_t>(ax));
+    a.grad() += y * (g - gy.unsqueeze(static_cast<index_t>(ax)));
+  });
+  return out;
+}
+/// log(softmax) along axis. Backward: dx = g - softmax(x) sum(g).
+template <class T, std::size_t R>
+Var<T, R> log_softmax(const Var<T, R>& a, index_t axis) {
+  const std::size_t ax = normalize_axis(axis, R, "samor::log_softmax");
+  auto out = a.tape().template make<R>(a.extents(), a.requires_grad());
+  out.value() = log_softmax(a.value(), static_cast<index_t>(ax));
+  out.tape().set_backward(out.id(), [a, out, ax] {
+    const auto y = out.value();
+    const auto g = out.grad();
+    const auto gs = sum(g, static_cast<index_t>(ax));
+    a.grad() += g - samor::exp(y) * gs.unsqueeze(static_cast<index_t>(ax));
+  });
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/autograd/reduce_ops.hpp ----
+// ---- begin samor/autograd/linalg_ops.hpp ----
+// Differentiable matmul (batched, broadcast batches, transposed views) and the
+// fused linear layer y = x W^T + b (PyTorch's weight layout (out, in)).
+
+
+namespace samor {
+
+namespace detail {
+
+// True when operand extents e (rank RE) have the batch axes of a result of rank R.
+template <std::size_t R, std::size_t RE>
+bool same_batch(const extents_t<RE>& e, const extents_t<R>& result) {
+  if constexpr (RE != R) {
+    return false;
+  } else {
+    for (std::size_t i = 0; i + 2 < R; ++i)
+      if (e[i] != result[i]) return false;
+    return true;
+  }
+}
+
+// A (rows, last extent) contiguous 2-D view of x, copying only when x is strided.
+template <class T, std::size_t R>
+class RowsOf {
+ public:
+  explicit RowsOf(const TensorView<T, dynamic_shape<R>>& x) : in_(x) {
+    const auto e = x.extents();
+    cols_ = e[R - 1];
+    rows_ = cols_ ? product(e) / cols_ : 0;
+  }
+  TensorView<const T, dynamic_shape<2>> view() const { return {in_.data(), {rows_, cols_}}; }
+
+ private:
+  ContiguousInput<TensorView<T, dynamic_shape<R>>> in_;
+  index_t rows_ = 0, cols_ = 0;
+};
+template <class T, class S>
+RowsOf<T, S::rank> rows_of(const TensorView<T, S>& x) {
+  return RowsOf<T, S::rank>(x);
+}
+
+}  // namespace detail
+
+/// (..., M, K) x (..., K, N). Backward: dA = dC B^T, dB = A^T dC, each reduced over
+/// the batch axes the operand was broadcast along.
+template <class T, std::size_t RA, std::size_t RB>
+auto matmul(const Var<T, RA>& a, const Var<T, RB>& b) {
+  const auto av = a.value();
+  const auto bv = b.value();
+  const auto prod = matmul(av, bv);  // checks shapes
+  constexpr std::size_t R = decltype(prod)::rank;
+  auto out = a.tape().template make<R>(prod.extents(), a.requires_grad() || b.requires_grad());
+  out.value() = prod;
+  out.tape().set_backward(out.id(), [a, b, out] {
+    const auto g = out.grad();
+    if (a.requires_grad()) {
+      bool direct = false;
+      if constexpr (RA == R) {
+        direct = detail::same_batch<R>(a.extents(), g.extents());
+        if (direct) a.grad() += matmul(g, transpose(b.value()));
+      }
+      if (!direct) detail::accumulate_grad(a.grad(), matmul(g, transpose(b.value())).eval());
+    }
+    if (b.requires_grad()) {
+      if constexpr (RB == 2 && R > 2) {
+        // Shared weights: fold every batch into rows, one GEMM (K x rows) x (rows x N).
+        const auto a2 = detail::rows_of(a.value());
+        const auto g2 = detail::rows_of(g);
+        b.grad() += matmul(transpose(a2.view()), g2.view());
+      } else {
+        bool direct = false;
+        if constexpr (RB == R) {
+          direct = detail::same_batch<R>(b.extents(), g.extents());
+          if (direct) b.grad() += matmul(transpose(a.value()), g);
+        }
+        if (!direct) detail::accumulate_grad(b.grad(), matmul(transpose(a.value()), g).eval());
+      }
+    }
+  });
+  return out;
+}
+
+/// y = x W^T + b over the last axis of x: x (..., in), weight (out, in), bias (out).
+template <class T, std::size_t R>
+Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const std::type_identity_t<Var<T, 1>>* bias) {
+  const index_t in = weight.extents()[1], outf = weight.extents()[0];
+  if (x.extents()[R - 1] != in)
+    throw shape_error("samor::linear: input " + shape_string(x.extents()) + " does not end in the weight's " +
+                      std::to_string(in) + " input features (weight " + shape_string(weight.extents()) + ")");
+  if (bias && bias->extents()[0] != outf)
+    throw shape_error("samor::linear: bias " + shape_string(bias->extents()) + " does not match weight " +
+                      shape_string(weight.extents()));
+  auto ext = x.extents();
+  ext[R - 1] = outf;
+  const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
+  auto out = x.tape().template make<R>(ext, rg);
+  auto y = out.value();
+  y = matmul(x.value(), transpose(weight.value()));
+  if (bias) y += bias->value();
+  const Var<T, 1> b = bias ? *bias : Var<T, 1>();
+  const bool has_bias = bias != nullptr;
+  out.tape().set_backward(out.id(), [x, weight, b, has_bias, out] {
+    const auto g2 = detail::rows_of(out.grad());  // the output gradient is contiguous: no copy
+    if (x.requires_grad()) x.grad() += matmul(out.grad(), weight.value());
+    if (weight.requires_grad()) weight.grad() += matmul(transpose(g2.view()), detail::rows_of(x.value()).view());
+    if (has_bias && b.requires_grad()) b.grad() += sum(g2.view(), 0);
+  });
+  return out;
+}
+template <class T, std::size_t R>
+Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const Var<T, 1>& bias) {
+  return linear(x, weight, &bias);
+}
+
+}  // namespace samor
+// ---- end samor/autograd/linalg_ops.hpp ----
+// ---- begin samor/autograd/nn_ops.hpp ----
+// Fused differentiable kernels for neural networks: layer norm, attention
+// probabilities (scaled scores + additive bias + key padding mask + softmax),
+// temporal convolution and transposed convolution (channels-last), dropout, and
+// the losses (MSE, Smooth-L1, cross-entropy with an ignore index, masked mean).
+// The formulas follow PyTorch's definitions so that its modules are the reference.
+
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <type_traits>
+#include <vector>
+
+
+namespace samor {
+
+namespace detail {
+
+// Runs f(begin, end, chunk) over [0, n) in num_threads() fixed chunks and returns the
+// chunk count, so callers can keep per-chunk partial sums and add them in order.
+template <class F>
+int run_chunks(index_t n, index_t grain, F&& f) {
+  const int chunks = static_cast<int>(std::max<index_t>(1, std::min<index_t>(num_threads(), n / std::max<index_t>(grain, 1))));
+  if (chunks == 1) {
+    f(index_t{0}, n, 0);
+    return 1;
+  }
+  parallel_for(chunks, 1, [&](index_t c0, index_t c1) {
+    for (index_t c = c0; c < c1; ++c) f(n * c / chunks, n * (c + 1) / chunks, static_cast<int>(c));
+  });
+  return chunks;
+}
+
+}  // namespace detail
+
+/// Layer normalization over the last axis (PyTorch LayerNorm, biased variance):
+/// y = (x - mean) / sqrt(var + eps) * gamma + beta. x (..., d), gamma and beta (d).
+template <class T, std::size_t R>
+Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>& beta, T eps = T(1e-5)) {
+  const auto e = x.extents();
+  const index_t d = e[R - 1];
+  if (gamma.extents()[0] != d || beta.extents()[0] != d)
+    throw shape_error("samor::layer_norm: input " + shape_string(e) + " needs gamma and beta of (" +
+                      std::to_string(d) + ",), got " + shape_string(gamma.extents()) + " and " +
+                      shape_string(beta.extents()));
+  const index_t rows = d ? product(e) / d : 0;
+  const auto xin = contiguous(x);
+  const bool rg = x.requires_grad() || gamma.requires_grad() || beta.requires_grad();
+  auto out = x.tape().template make<R>(e, rg);
+  Tensor<T, dynamic_shape<1>> mean_r({rows}), rstd_r({rows});  // per row
+  {
+    const T* xp = xin.value().data();
+    const T* gp = gamma.value().data();
+    const T* bp = beta.value().data();
+    T* yp = out.value().data();
+    T* mp = mean_r.data();
+    T* sp = rstd_r.data();
+    detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const T* xr = xp + r * d;
+        T m = 0;
+        for (index_t j = 0; j < d; ++j) m += xr[j];
+        m /= static_cast<T>(d);
+        T v = 0;
+        for (index_t j = 0; j < d; ++j) v += (xr[j] - m) * (xr[j] - m);
+        v /= static_cast<T>(d);
+        const T rs = T(1) / std::sqrt(v + eps);
+        mp[r] = m;
+        sp[r] = rs;
+        T* yr = yp + r * d;
+        for (index_t j = 0; j < d; ++j) yr[j] = (xr[j] - m) * rs * gp[j] + bp[j];
+      }
+    });
+  }
+  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r, rstd_r, rows, d] {
+    const T* xp = xin.value().data();
+    const T* gp = gamma.value().data();
+    const T* dy = out.grad().data();
+    T* dx = xin.requires_grad() ? xin.grad().data() : nullptr;
+    const bool want_params = gamma.requires_grad() || beta.requires_grad();
+    const int max_chunks = num_threads();
+    std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
+    const int chunks = detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int c) {
+      T* pg = want_params ? partial.data() + 2 * d * c : nullptr;
+      for (index_t r = r0; r < r1; ++r) {
+        const T* xr = xp + r * d;
+        const T* gr = dy + r * d;
+        const T m = mean_r.data()[r], rs = rstd_r.data()[r];
+        T s1 = 0, s2 = 0;  // mean(dxhat), mean(dxhat * xhat)
+        for (index_t j = 0; j < d; ++j) {
+          const T xh = (xr[j] - m) * rs;
+          const T dxh = gr[j] * gp[j];
+          s1 += dxh;
+          s2 += dxh * xh;
+          if (pg) {
+            pg[j] += gr[j] * xh;
+            pg[d + j] += gr[j];
+          }
+        }
+        s1 /= static_cast<T>(d);
+        s2 /= static_cast<T>(d);
+        if (dx) {
+          T* dr = dx + r * d;
+          for (index_t j = 0; j < d; ++j) {
+            const T xh = (xr[j] - m) * rs;
+            dr[j] += rs * (gr[j] * gp[j] - s1 - xh * s2);
+          }
+        }
+      }
+    });
+    if (want_params) {
+      T* dg = gamma.requires_grad() ? gamma.grad().data() : nullptr;
+      T* db = beta.requires_grad() ? beta.grad().data() : nullptr;
+      for (int c = 0; c < chunks; ++c)
+        for (index_t j = 0; j < d; ++j) {
+          if (dg) dg[j] += partial[static_cast<std::size_t>(2 * d * c + j)];
+          if (db) db[j] += partial[static_cast<std::size_t>(2 * d * c + d + j)];
+        }
+    }
+  });
+  return out;
+}
+
+/// Attention probabilities softmax(q k^T * scale + bias + mask) along the keys.
+/// q (B, H, Lq, dh), k (B, H, Lk, dh); bias (H, Lq, Lk) or null, broadcast over B;
+/// key_padding_mask (B, Lk) or null, nonzero = padded key (ignored, as in PyTorch).
+/// A query whose keys are all padded gets all-zero probabilities (PyTorch gives NaN).
+template <class T>
+Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::type_identity_t<Var<T, 3>>* bias,
+                          const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, T scale) {
+  const auto eq = q.extents(), ek = k.extents();
+  const index_t B = eq[0], H = eq[1], Lq = eq[2], Lk = ek[2];
+  if (ek[0] != B || ek[1] != H || ek[3] != eq[3])
+    throw shape_error("samor::attention: q " + shape_string(eq) + " and k " + shape_string(ek) +
+                      " need equal batch, heads and head width");
+  if (bias && bias->extents() != extents_t<3>{H, Lq, Lk})
+    throw shape_error("samor::attention: bias must be (H, Lq, Lk) = " + shape_string(extents_t<3>{H, Lq, Lk}) +
+                      ", got " + shape_string(bias->extents()));
+  if (key_padding_mask && key_padding_mask->extents() != extents_t<2>{B, Lk})
+    throw shape_error("samor::attention: key_padding_mask must be (B, Lk) = " + shape_string(extents_t<2>{B, Lk}) +
+                      ", got " + shape_string(key_padding_mask->extents()));
+  const bool rg = q.requires_grad() || k.requires_grad() || (bias && bias->requires_grad());
+  auto p = q.tape().template make<4>({B, H, Lq, Lk}, rg);
+  auto pv = p.value();
+  pv = matmul(q.value(), transpose(k.value()));
+  T* pp = pv.data();
+  const std::uint8_t* mp = key_padding_mask ? key_padding_mask->data() : nullptr;
+  const Var<T, 3> bvar = bias ? contiguous(*bias) : Var<T, 3>();
+  const T* bp = bias ? bvar.value().data() : nullptr;
+  detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
+    for (index_t r = r0; r < r1; ++r) {
+      const index_t b = r / (H * Lq), hq = r % (H * Lq);  // hq = h * Lq + i
+      T* row = pp + r * Lk;
+      const T* brow = bp ? bp + hq * Lk : nullptr;
+      const std::uint8_t* mrow = mp ? mp + b * Lk : nullptr;
+      T mx = -std::numeric_limits<T>::infinity();
+      for (index_t j = 0; j < Lk; ++j) {
+        T s = row[j] * scale + (brow ? brow[j] : T(0));
+        if (mrow && mrow[j]) s = -std::numeric_limits<T>::infinity();
+        row[j] = s;
+        mx = s > mx ? s : mx;
+      }
+      if (!std::isfinite(mx)) {
+        for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
+        continue;
+      }
+      T total = 0;
+      for (index_t j = 0; j < Lk; ++j) {
+        row[j] = std::exp(row[j] - mx);
+        total += row[j];
+      }
+      const T inv = T(1) / total;
+      for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
+    }
+  });
+  const bool has_bias = bias != nullptr;
+  p.tape().set_backward(p.id(), [q, k, bvar, has_bias, p, scale, B, H, Lq, Lk] {
+    // dS = P * (dP - rowsum(dP * P)), then dq = scale dS k, dk = scale dS^T q, dbias = sum_B dS.
+    const auto pvv = p.value();
+    const auto dp = p.grad();
+    Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk});
+    const T* P = pvv.data();
+    const T* dP = dp.data();
+    T* dS = ds.data();
+    detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const T* pr = P + r * Lk;
+        const T* gr = dP + r * Lk;
+        T dot = 0;
+        for (index_t j = 0; j < Lk; ++j) dot += pr[j] * gr[j];
+        T* sr = dS + r * Lk;
+        for (index_t j = 0; j < Lk; ++j) sr[j] = pr[j] * (gr[j] - dot);
+      }
+    });
+    if (has_bias && bvar.requires_grad()) bvar.grad() += sum(ds, 0);
+    if (q.requires_grad()) q.grad() += matmul(ds * scale, k.value());
+    if (k.requires_grad()) k.grad() += matmul(transpose(ds) * scale, q.value());
+  });
+  return p;
+}
+
+/// Multi-head scaled dot-product attention: softmax(q k^T / sqrt(dh) + bias + mask) v.
+/// q (B, H, Lq, dh), k (B, H, Lk, dh), v (B, H, Lk, dv) -> (B, H, Lq, dv).
+/// If `probs` is given it receives the probabilities (differentiable: a loss on them,
+/// such as attention supervision, back-propagates into q, k and the bias).
+template <class T>
+Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
+                    const std::type_identity_t<Var<T, 3>>* bias = nullptr,
+                    const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                    std::type_identity_t<Var<T, 4>>* probs = nullptr) {
+  const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
+  auto p = attention_probs(q, k, bias, key_padding_mask, scale);
+  if (probs) *probs = p;
+  return matmul(p, v);
+}
+
+namespace detail {
+inline index_t conv_out_length(index_t L, index_t K, index_t stride, index_t pad) {
+  return (L + 2 * pad - K) / stride + 1;
+}
+}  // namespace detail
+
+/// Temporal convolution, channels-last: x (N, L, Cin), weight (Cout, Cin, K) in
+/// PyTorch's layout, bias (Cout) or null -> (N, Lout, Cout) with
+/// Lout = (L + 2 pad - K) / stride + 1. Computed as im2col then one GEMM.
+template <class T>
+Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_identity_t<Var<T, 1>>* bias,
+                 index_t stride, index_t pad) {
+  const auto ex = x.extents(), ew = weight.extents();
+  const index_t N = ex[0], L = ex[1], Cin = ex[2], Cout = ew[0], K = ew[2];
+  if (ew[1] != Cin)
+    throw shape_error("samor::conv1d: input " + shape_string(ex) + " (N, L, Cin) and weight " + shape_string(ew) +
+                      " (Cout, Cin, K) disagree on Cin");
+  if (stride < 1 || pad < 0 || L + 2 * pad < K)
+    throw shape_error("samor::conv1d: stride " + std::to_string(stride) + ", padding " + std::to_string(pad) +
+                      " and kernel " + std::to_string(K) + " do not fit length " + std::to_string(L));
+  if (bias && bias->extents()[0] != Cout) throw shape_error("samor::conv1d: bias must have Cout elements");
+  const index_t Lout = detail::conv_out_length(L, K, stride, pad);
+  const auto xin = contiguous(x);
+  // cols: (N * Lout, Cin * K), column ci * K + kk = x[n, t * stride + kk - pad, ci]
+  Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K});
+  {
+    const T* xp = xin.value().data();
+    T* cp = cols.data();
+    detail::run_chunks(N * Lout, 8, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const index_t n = r / Lout, t = r % Lout;
+        T* crow = cp + r * Cin * K;
+        for (index_t kk = 0; kk < K; ++kk) {
+          const index_t s = t * stride + kk - pad;
+          const T* src = (s >= 0 && s < L) ? xp + (n * L + s) * Cin : nullptr;
+          for (index_t ci = 0; ci < Cin; ++ci) crow[ci * K + kk] = src ? src[ci] : T(0);
+        }
+      }
+    });
+  }
+  const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
+  auto out = x.tape().template make<3>({N, Lout, Cout}, rg);
+  const auto w2 = reshape(contiguous(weight), extents_t<2>{Cout, Cin * K});
+  {
+    auto y2 = reshape(out.value(), extents_t<2>{N * Lout, Cout});
+    y2 = matmul(cols, transpose(w2.value()));
+    if (bias) y2 += bias->value();
+  }
+  const Var<T, 1> b = bias ? *bias : Var<T, 1>();
+  const bool has_bias = bias != nullptr;
+  out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols, N, L, Cin, K, Lout, stride, pad, Cout] {
+    const auto g2 = reshape(out.grad(), extents_t<2>{N * Lout, Cout});
+    if (w2.requires_grad()) w2.grad() += matmul(transpose(g2), cols);
+    if (has_bias && b.requires_grad()) b.grad() += sum(g2, 0);
+    if (xin.requires_grad()) {
+      const Tensor<T, dynamic_shape<2>> dcols = matmul(g2, w2.value());  // (N * Lout, Cin * K)
+      T* dx = xin.grad().data();
+      const T* dc = dcols.data();
+      // col2im: each input row gathers from the output rows that read it (no write races).
+      detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
+        for (index_t r = r0; r < r1; ++r) {
+          const index_t n = r / L, s = r % L;
+          T* dxr = dx + r * Cin;
+          for (index_t kk = 0; kk < K; ++kk) {
+            const index_t num = s + pad - kk;  // = t * stride
+            if (num < 0 || num % stride) continue;
+            const index_t t = num / stride;
+            if (t >= Lout) continue;
+            const T* crow = dc + (n * Lout + t) * Cin * K;
+            for (index_t ci = 0; ci < Cin; ++ci) dxr[ci] += crow[ci * K + kk];
+          }
+        }
+      });
+    }
+  });
+  return out;
+}
+
+/// Transposed temporal convolution, channels-last: x (N, L, Cin), weight (Cin, Cout, K)
+/// in PyTorch's layout, bias (Cout) or null -> (N, Lout, Cout) with
+/// Lout = (L - 1) stride - 2 pad + K.
+template <class T>
+Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_identity_t<Var<T, 1>>* bias,
+                           index_t stride, index_t pad) {
+  const auto ex = x.extents(), ew = weight.extents();
+  const index_t N = ex[0], L = ex[1], Cin = ex[2], Cout = ew[1], K = ew[2];
+  if (ew[0] != Cin)
+    throw shape_error("samor::conv_transpose1d: input " + shape_string(ex) + " (N, L, Cin) and weight " +
+                      shape_string(ew) + " (Cin, Cout, K) disagree on Cin");
+  const index_t Lout = (L - 1) * stride - 2 * pad + K;
+  if (stride < 1 || pad < 0 || Lout < 1)
+    throw shape_error("samor::conv_transpose1d: stride " + std::to_string(stride) + ", padding " +
+                      std::to_string(pad) + " and kernel " + std::to_string(K) + " give no output for length " +
+                      std::to_string(L));
+  if (bias && bias->extents()[0] != Cout) throw shape_error("samor::conv_transpose1d: bias must have Cout elements");
+  const auto xin = contiguous(x);
+  const auto x2 = reshape(xin, extents_t<2>{N * L, Cin});
+  const auto w2 = reshape(contiguous(weight), extents_t<2>{Cin, Cout * K});
+  // ycol: (N * L, Cout * K), column co * K + kk contributes to out[n, t * stride + kk - pad, co]
+  const Tensor<T, dynamic_shape<2>> ycol = matmul(x2.value(), w2.value());
+  const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
+  auto out = x.tape().template make<3>({N, Lout, Cout}, rg);
+  {
+    T* yp = out.value().data();
+    const T* yc = ycol.data();
+    const T* bp = bias ? bias->value().data() : nullptr;
+    detail::run_chunks(N * Lout, 8, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const index_t n = r / Lout, o = r % Lout;
+        T* yr = yp + r * Cout;
+        for (index_t co = 0; co < Cout; ++co) yr[co] = bp ? bp[co] : T(0);
+        for (index_t kk = 0; kk < K; ++kk) {
+          const index_t num = o + pad - kk;  // = t * stride
+          if (num < 0 || num % stride) continue;
+          const index_t t = num / stride;
+          if (t >= L) continue;
+          const T* crow = yc + (n * L + t) * Cout * K;
+          for (index_t co = 0; co < Cout; ++co) yr[co] += crow[co * K + kk];
+        }
+      }
+    });
+  }
+  const Var<T, 1> b = bias ? *bias : Var<T, 1>();
+  const bool has_bias = bias != nullptr;
+  out.tape().set_backward(out.id(), [x2, w2, b, has_bias, out, N, L, K, Lout, stride, pad, Cout] {
+    const T* g = out.grad().data();
+    if (has_bias && b.requires_grad()) b.grad() += sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0);
+    if (!x2.requires_grad() && !w2.requires_grad()) return;
+    Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K});  // gathered from the output gradient
+    T* dc = dycol.data();
+    detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const index_t n = r / L, t = r % L;
+        T* crow = dc + r * Cout * K;
+        for (index_t kk = 0; kk < K; ++kk) {
+          const index_t o = t * stride + kk - pad;
+          const T* gr = (o >= 0 && o < Lout) ? g + (n * Lout + o) * Cout : nullptr;
+          for (index_t co = 0; co < Cout; ++co) crow[co * K + kk] = gr ? gr[co] : T(0);
+        }
+      }
+    });
+    if (x2.requires_grad()) x2.grad() += matmul(dycol, transpose(w2.value()));
+    if (w2.requires_grad()) w2.grad() += matmul(transpose(x2.value()), dycol);
+  });
+  return out;
+}
+
+/// Inverted dropout: zeroes each element with probability p and scales the rest by
+/// 1 / (1 - p). Identity when p == 0 or `training` is false.
+template <class T, std::size_t R>
+Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
+  if (p < T(0) || p >= T(1)) throw error("samor::dropout: p must be in [0, 1), got " + std::to_string(p));
+  if (!training || p == T(0)) return x;
+  Tensor<T, dynamic_shape<R>> mask(x.extents());
+  const T keep = T(1) / (T(1) - p);
+  for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
+  auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
+  out.value() = x.value() * mask;
+  out.tape().set_backward(out.id(), [x, out, mask] { x.grad() += out.grad() * mask; });
+  return out;
+}
+
+/// Mean squared error over all elements.
+template <class T, std::size_t R>
+Var<T, 0> mse_loss(const Var<T, R>& pred, const Var<T, R>& target) {
+  return mean(square(pred - target));
+}
+
+/// Smooth-L1 (Huber with beta) averaged over all elements:
+/// 0.5 d^2 / beta where |d| < beta, |d| - 0.5 beta elsewhere.
+template <class T, std::size_t R>
+Var<T, 0> smooth_l1_loss(const Var<T, R>& pred, const Var<T, R>& target, T beta = T(1)) {
+  if (pred.extents() != target.extents())
+    throw shape_error("samor::smooth_l1_loss: shapes " + shape_string(pred.extents()) + " and " +
+                      shape_string(target.extents()) + " differ");
+  if (!(beta > T(0))) throw error("samor::smooth_l1_loss: beta must be > 0");
+  const index_t n = pred.size();
+  if (n == 0) throw shape_error("samor::smooth_l1_loss: empty input");
+  const auto pc = contiguous(pred), tc = contiguous(target);
+  const T* a = pc.value().data();
+  const T* b = tc.value().data();
+  T total = 0;
+  for (index_t i = 0; i < n; ++i) {
+    const T d = a[i] - b[i], ad = std::abs(d);
+    total += ad < beta ? T(0.5) * d * d / beta : ad - T(0.5) * beta;
+  }
+  auto out = pred.tape().template make<0>({}, pred.requires_grad() || target.requires_grad());
+  out.value()() = total / static_cast<T>(n);
+  out.tape().set_backward(out.id(), [pc, tc, out, n, beta] {
+    const T g = out.grad()() / static_cast<T>(n);
+    const T* a = pc.value().data();
+    const T* b = tc.value().data();
+    T* ga = pc.requires_grad() ? pc.grad().data() : nullptr;
+    T* gb = tc.requires_grad() ? tc.grad().data() : nullptr;
+    for (index_t i = 0; i < n; ++i) {
+      const T d = a[i] - b[i];
+      const T dd = (std::abs(d) < beta ? d / beta : (d > 0 ? T(1) : T(-1))) * g;
+      if (ga) ga[i] += dd;
+      if (gb) gb[i] -= dd;
+    }
+  });
+  return out;
+}
+
+/// Cross-entropy of logits (N, C) against class indices (N), averaged over the
+/// targets that are not ignore_index (PyTorch's default reduction). All ignored:
+/// the loss is 0.
+template <class T>
+Var<T, 0> cross_entropy(const Var<T, 2>& logits, const Tensor<index_t, dynamic_shape<1>>& targets,
+                        index_t ignore_index = -100) {
+  const index_t N = logits.extents()[0], C = logits.extents()[1];
+  if (targets.extents()[0] != N)
+    throw shape_error("samor::cross_entropy: " + std::to_string(targets.extents()[0]) + " targets for logits " +
+                      shape_string(logits.extents()));
+  index_t count = 0;
+  for (index_t i = 0; i < N; ++i) {
+    const index_t t = targets(i);
+    if (t == ignore_index) continue;
+    if (t < 0 || t >= C)
+      throw shape_error("samor::cross_entropy: target " + std::to_string(t) + " at row " + std::to_string(i) +
+                        " is out of range for " + std::to_string(C) + " classes");
+    ++count;
+  }
+  const auto lc = contiguous(logits);
+  Tensor<T, dynamic_shape<2>> logp = log_softmax(lc.value(), 1);  // (N, C)
+  T total = 0;
+  for (index_t i = 0; i < N; ++i)
+    if (targets(i) != ignore_index) total -= logp(i, targets(i));
+  auto out = logits.tape().template make<0>({}, logits.requires_grad());
+  out.value()() = count ? total / static_cast<T>(count) : T(0);
+  out.tape().set_backward(out.id(), [lc, out, logp, targets, ignore_index, count, N, C] {
+    if (!count) return;
+    const T g = out.grad()() / static_cast<T>(count);
+    T* gl = lc.grad().data();
+    for (index_t i = 0; i < N; ++i) {
+      const index_t t = targets(i);
+      if (t == ignore_index) continue;
+      T* row = gl + i * C;
+      const T* lp = logp.data() + i * C;
+      for (index_t c = 0; c < C; ++c) row[c] += g * (std::exp(lp[c]) - (c == t ? T(1) : T(0)));
+    }
+  });
+  return out;
+}
+
+/// sum(x * mask) / sum(mask): the mean over the positions where mask is nonzero
+/// (mask broadcasts to x; a weight mask works too). An all-zero mask gives 0.
+template <class T, std::size_t R, class S>
+Var<T, 0> masked_mean(const Var<T, R>& x, const Tensor<T, S>& mask) {
+  const T denom = sum(mask);
+  auto m = x.tape().input(mask);
+  auto weighted = sum(x * m);
+  if (denom == T(0)) return weighted * T(0);
+  return weighted * (T(1) / denom);
+}
+
+}  // namespace samor
+// ---- end samor/autograd/nn_ops.hpp ----
+// ---- end samor/autograd.hpp ----
 // ---- begin samor/io.hpp ----
 // File input and output: safetensors checkpoints.
 

@@ -118,7 +118,7 @@ std::size_t collapse_axes(extents_t<R>& ext, extents_t<R>& dst_st, Ev& ev) {
 }
 
 template <class Op, class T, std::size_t R, class Ev>
-void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op) {
+void run_assignment_lines(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev& ev, Op op) {
   const std::size_t nd = collapse_axes<T>(ext, dst_st, ev);
   ev.set_inner(nd);
   const index_t len = ext[nd - 1];
@@ -161,6 +161,19 @@ void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op)
     parallel_for(blocks, parallel_elementwise_grain / W, [&](index_t b, index_t e) {
       run_lines(0, lines, b * W, std::min(len, e * W));
     });
+  }
+}
+
+template <class Op, class T, std::size_t R, class Ev>
+void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op) {
+  if constexpr (R == 0) {
+    // A scalar destination: every leaf points at its single element already.
+    (void)ext;
+    (void)dst_st;
+    dst[0] = op(dst[0], static_cast<T>(ev.scalar(0)));
+    return;
+  } else {
+    run_assignment_lines(dst, ext, dst_st, ev, op);
   }
 }
 

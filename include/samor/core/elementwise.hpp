@@ -213,6 +213,10 @@ SAMOR_UNARY_FUNCTION(sigmoid, Sigmoid)
 SAMOR_UNARY_FUNCTION(relu, Relu)
 SAMOR_UNARY_FUNCTION(gelu, Gelu)
 SAMOR_UNARY_FUNCTION(gelu_tanh, GeluTanh)
+/// Derivatives of gelu, gelu_tanh and relu (used by backward rules).
+SAMOR_UNARY_FUNCTION(gelu_derivative, GeluGrad)
+SAMOR_UNARY_FUNCTION(gelu_tanh_derivative, GeluTanhGrad)
+SAMOR_UNARY_FUNCTION(step, Step)
 #undef SAMOR_UNARY_FUNCTION
 
 /// Element-wise conversion to U.

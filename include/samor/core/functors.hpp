@@ -51,6 +51,27 @@ SAMOR_DEFINE_UNARY(GeluTanh,
                    T(0.5) * x * (T(1) + tanh(T(0.79788456080286535588) * (x + T(0.044715) * x * x * x))),
                    B(T(0.5)) * x *
                        (B(T(1)) + xsimd::tanh(B(T(0.79788456080286535588)) * (x + B(T(0.044715)) * x * x * x))))
+// Derivatives used by the backward rules.
+// d/dx gelu(x) = Phi(x) + x phi(x), Phi the normal CDF, phi its density.
+SAMOR_DEFINE_UNARY(GeluGrad,
+                   T(0.5) * (T(1) + erf(x * T(0.70710678118654752440))) +
+                       x * T(0.39894228040143267794) * exp(T(-0.5) * x * x),
+                   B(T(0.5)) * (B(T(1)) + xsimd::erf(x * B(T(0.70710678118654752440)))) +
+                       x * B(T(0.39894228040143267794)) * xsimd::exp(B(T(-0.5)) * x * x))
+// d/dx of the tanh form: with u = c (x + a x^3), 0.5 (1 + tanh u) + 0.5 x (1 - tanh^2 u) c (1 + 3 a x^2).
+SAMOR_DEFINE_UNARY(GeluTanhGrad,
+                   [&] {
+                     const T t = tanh(T(0.79788456080286535588) * (x + T(0.044715) * x * x * x));
+                     return T(0.5) * (T(1) + t) +
+                            T(0.5) * x * (T(1) - t * t) * T(0.79788456080286535588) * (T(1) + T(3 * 0.044715) * x * x);
+                   }(),
+                   [&] {
+                     const B t = xsimd::tanh(B(T(0.79788456080286535588)) * (x + B(T(0.044715)) * x * x * x));
+                     return B(T(0.5)) * (B(T(1)) + t) + B(T(0.5)) * x * (B(T(1)) - t * t) *
+                                                          B(T(0.79788456080286535588)) * (B(T(1)) + B(T(3 * 0.044715)) * x * x);
+                   }())
+// 1 where x > 0, else 0 (the derivative of relu).
+SAMOR_DEFINE_UNARY(Step, x > T(0) ? T(1) : T(0), xsimd::select(x > B(T(0)), B(T(1)), B(T(0))))
 #undef SAMOR_DEFINE_UNARY
 
 #define SAMOR_DEFINE_BINARY(NAME, SCALAR_EXPR, PACKET_EXPR)   \

@@ -15,16 +15,24 @@ namespace samor {
 /// Alignment of every tensor allocation, in bytes (a cache line, an AVX-512 register).
 inline constexpr std::size_t tensor_alignment = 64;
 
-/// Owning array of n trivially copyable elements, 64-byte aligned. Copy is deep.
+/// Tag: allocate without zeroing (the caller overwrites every element).
+struct uninitialized_t {
+  explicit uninitialized_t() = default;
+};
+inline constexpr uninitialized_t uninitialized{};
+
+/// Owning array of n trivially copyable elements, 64-byte aligned, zeroed unless
+/// constructed with `uninitialized`. Copy is deep.
 template <class T>
 class AlignedBuffer {
   static_assert(std::is_trivially_copyable_v<T>, "samor: tensor elements must be trivially copyable");
 
  public:
   AlignedBuffer() noexcept = default;
-  explicit AlignedBuffer(index_t n) { allocate(n); }
+  explicit AlignedBuffer(index_t n) { allocate(n, true); }
+  AlignedBuffer(index_t n, uninitialized_t) { allocate(n, false); }
   AlignedBuffer(const AlignedBuffer& o) {
-    allocate(o.size_);
+    allocate(o.size_, false);
     if (size_) std::memcpy(data_, o.data_, sizeof(T) * static_cast<std::size_t>(size_));
   }
   AlignedBuffer(AlignedBuffer&& o) noexcept
@@ -60,14 +68,14 @@ class AlignedBuffer {
   index_t size() const noexcept { return size_; }
 
  private:
-  void allocate(index_t n) {
+  void allocate(index_t n, bool zero) {
     if (n < 0) throw shape_error("samor: negative allocation size");
     if (n == 0) return;
     const std::size_t bytes =
         ((sizeof(T) * static_cast<std::size_t>(n) + tensor_alignment - 1) / tensor_alignment) *
         tensor_alignment;
     data_ = static_cast<T*>(::operator new(bytes, std::align_val_t(tensor_alignment)));
-    std::memset(static_cast<void*>(data_), 0, bytes);  // tensors start zeroed: no uninitialized reads
+    if (zero) std::memset(static_cast<void*>(data_), 0, bytes);
     size_ = n;
   }
   void release() noexcept {

@@ -1,0 +1,482 @@
+// SPDX-License-Identifier: MIT
+// Fused differentiable kernels for neural networks: layer norm, attention
+// probabilities (scaled scores + additive bias + key padding mask + softmax),
+// temporal convolution and transposed convolution (channels-last), dropout, and
+// the losses (MSE, Smooth-L1, cross-entropy with an ignore index, masked mean).
+// The formulas follow PyTorch's definitions so that its modules are the reference.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <type_traits>
+#include <vector>
+
+#include <samor/autograd/elementwise_ops.hpp>
+#include <samor/autograd/linalg_ops.hpp>
+#include <samor/autograd/reduce_ops.hpp>
+#include <samor/autograd/shape_ops.hpp>
+#include <samor/autograd/tape.hpp>
+#include <samor/core/random.hpp>
+#include <samor/core/threads.hpp>
+
+namespace samor {
+
+namespace detail {
+
+// Runs f(begin, end, chunk) over [0, n) in num_threads() fixed chunks and returns the
+// chunk count, so callers can keep per-chunk partial sums and add them in order.
+template <class F>
+int run_chunks(index_t n, index_t grain, F&& f) {
+  const int chunks = static_cast<int>(std::max<index_t>(1, std::min<index_t>(num_threads(), n / std::max<index_t>(grain, 1))));
+  if (chunks == 1) {
+    f(index_t{0}, n, 0);
+    return 1;
+  }
+  parallel_for(chunks, 1, [&](index_t c0, index_t c1) {
+    for (index_t c = c0; c < c1; ++c) f(n * c / chunks, n * (c + 1) / chunks, static_cast<int>(c));
+  });
+  return chunks;
+}
+
+}  // namespace detail
+
+/// Layer normalization over the last axis (PyTorch LayerNorm, biased variance):
+/// y = (x - mean) / sqrt(var + eps) * gamma + beta. x (..., d), gamma and beta (d).
+template <class T, std::size_t R>
+Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>& beta, T eps = T(1e-5)) {
+  const auto e = x.extents();
+  const index_t d = e[R - 1];
+  if (gamma.extents()[0] != d || beta.extents()[0] != d)
+    throw shape_error("samor::layer_norm: input " + shape_string(e) + " needs gamma and beta of (" +
+                      std::to_string(d) + ",), got " + shape_string(gamma.extents()) + " and " +
+                      shape_string(beta.extents()));
+  const index_t rows = d ? product(e) / d : 0;
+  const auto xin = contiguous(x);
+  const bool rg = x.requires_grad() || gamma.requires_grad() || beta.requires_grad();
+  auto out = x.tape().template make<R>(e, rg);
+  Tensor<T, dynamic_shape<1>> mean_r({rows}), rstd_r({rows});  // per row
+  {
+    const T* xp = xin.value().data();
+    const T* gp = gamma.value().data();
+    const T* bp = beta.value().data();
+    T* yp = out.value().data();
+    T* mp = mean_r.data();
+    T* sp = rstd_r.data();
+    detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const T* xr = xp + r * d;
+        T m = 0;
+        for (index_t j = 0; j < d; ++j) m += xr[j];
+        m /= static_cast<T>(d);
+        T v = 0;
+        for (index_t j = 0; j < d; ++j) v += (xr[j] - m) * (xr[j] - m);
+        v /= static_cast<T>(d);
+        const T rs = T(1) / std::sqrt(v + eps);
+        mp[r] = m;
+        sp[r] = rs;
+        T* yr = yp + r * d;
+        for (index_t j = 0; j < d; ++j) yr[j] = (xr[j] - m) * rs * gp[j] + bp[j];
+      }
+    });
+  }
+  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r, rstd_r, rows, d] {
+    const T* xp = xin.value().data();
+    const T* gp = gamma.value().data();
+    const T* dy = out.grad().data();
+    T* dx = xin.requires_grad() ? xin.grad().data() : nullptr;
+    const bool want_params = gamma.requires_grad() || beta.requires_grad();
+    const int max_chunks = num_threads();
+    std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
+    const int chunks = detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int c) {
+      T* pg = want_params ? partial.data() + 2 * d * c : nullptr;
+      for (index_t r = r0; r < r1; ++r) {
+        const T* xr = xp + r * d;
+        const T* gr = dy + r * d;
+        const T m = mean_r.data()[r], rs = rstd_r.data()[r];
+        T s1 = 0, s2 = 0;  // mean(dxhat), mean(dxhat * xhat)
+        for (index_t j = 0; j < d; ++j) {
+          const T xh = (xr[j] - m) * rs;
+          const T dxh = gr[j] * gp[j];
+          s1 += dxh;
+          s2 += dxh * xh;
+          if (pg) {
+            pg[j] += gr[j] * xh;
+            pg[d + j] += gr[j];
+          }
+        }
+        s1 /= static_cast<T>(d);
+        s2 /= static_cast<T>(d);
+        if (dx) {
+          T* dr = dx + r * d;
+          for (index_t j = 0; j < d; ++j) {
+            const T xh = (xr[j] - m) * rs;
+            dr[j] += rs * (gr[j] * gp[j] - s1 - xh * s2);
+          }
+        }
+      }
+    });
+    if (want_params) {
+      T* dg = gamma.requires_grad() ? gamma.grad().data() : nullptr;
+      T* db = beta.requires_grad() ? beta.grad().data() : nullptr;
+      for (int c = 0; c < chunks; ++c)
+        for (index_t j = 0; j < d; ++j) {
+          if (dg) dg[j] += partial[static_cast<std::size_t>(2 * d * c + j)];
+          if (db) db[j] += partial[static_cast<std::size_t>(2 * d * c + d + j)];
+        }
+    }
+  });
+  return out;
+}
+
+/// Attention probabilities softmax(q k^T * scale + bias + mask) along the keys.
+/// q (B, H, Lq, dh), k (B, H, Lk, dh); bias (H, Lq, Lk) or null, broadcast over B;
+/// key_padding_mask (B, Lk) or null, nonzero = padded key (ignored, as in PyTorch).
+/// A query whose keys are all padded gets all-zero probabilities (PyTorch gives NaN).
+template <class T>
+Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::type_identity_t<Var<T, 3>>* bias,
+                          const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, T scale) {
+  const auto eq = q.extents(), ek = k.extents();
+  const index_t B = eq[0], H = eq[1], Lq = eq[2], Lk = ek[2];
+  if (ek[0] != B || ek[1] != H || ek[3] != eq[3])
+    throw shape_error("samor::attention: q " + shape_string(eq) + " and k " + shape_string(ek) +
+                      " need equal batch, heads and head width");
+  if (bias && bias->extents() != extents_t<3>{H, Lq, Lk})
+    throw shape_error("samor::attention: bias must be (H, Lq, Lk) = " + shape_string(extents_t<3>{H, Lq, Lk}) +
+                      ", got " + shape_string(bias->extents()));
+  if (key_padding_mask && key_padding_mask->extents() != extents_t<2>{B, Lk})
+    throw shape_error("samor::attention: key_padding_mask must be (B, Lk) = " + shape_string(extents_t<2>{B, Lk}) +
+                      ", got " + shape_string(key_padding_mask->extents()));
+  const bool rg = q.requires_grad() || k.requires_grad() || (bias && bias->requires_grad());
+  auto p = q.tape().template make<4>({B, H, Lq, Lk}, rg);
+  auto pv = p.value();
+  pv = matmul(q.value(), transpose(k.value()));
+  T* pp = pv.data();
+  const std::uint8_t* mp = key_padding_mask ? key_padding_mask->data() : nullptr;
+  const Var<T, 3> bvar = bias ? contiguous(*bias) : Var<T, 3>();
+  const T* bp = bias ? bvar.value().data() : nullptr;
+  detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
+    for (index_t r = r0; r < r1; ++r) {
+      const index_t b = r / (H * Lq), hq = r % (H * Lq);  // hq = h * Lq + i
+      T* row = pp + r * Lk;
+      const T* brow = bp ? bp + hq * Lk : nullptr;
+      const std::uint8_t* mrow = mp ? mp + b * Lk : nullptr;
+      T mx = -std::numeric_limits<T>::infinity();
+      for (index_t j = 0; j < Lk; ++j) {
+        T s = row[j] * scale + (brow ? brow[j] : T(0));
+        if (mrow && mrow[j]) s = -std::numeric_limits<T>::infinity();
+        row[j] = s;
+        mx = s > mx ? s : mx;
+      }
+      if (!std::isfinite(mx)) {
+        for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
+        continue;
+      }
+      T total = 0;
+      for (index_t j = 0; j < Lk; ++j) {
+        row[j] = std::exp(row[j] - mx);
+        total += row[j];
+      }
+      const T inv = T(1) / total;
+      for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
+    }
+  });
+  const bool has_bias = bias != nullptr;
+  p.tape().set_backward(p.id(), [q, k, bvar, has_bias, p, scale, B, H, Lq, Lk] {
+    // dS = P * (dP - rowsum(dP * P)), then dq = scale dS k, dk = scale dS^T q, dbias = sum_B dS.
+    const auto pvv = p.value();
+    const auto dp = p.grad();
+    Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk});
+    const T* P = pvv.data();
+    const T* dP = dp.data();
+    T* dS = ds.data();
+    detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const T* pr = P + r * Lk;
+        const T* gr = dP + r * Lk;
+        T dot = 0;
+        for (index_t j = 0; j < Lk; ++j) dot += pr[j] * gr[j];
+        T* sr = dS + r * Lk;
+        for (index_t j = 0; j < Lk; ++j) sr[j] = pr[j] * (gr[j] - dot);
+      }
+    });
+    if (has_bias && bvar.requires_grad()) bvar.grad() += sum(ds, 0);
+    if (q.requires_grad()) q.grad() += matmul(ds * scale, k.value());
+    if (k.requires_grad()) k.grad() += matmul(transpose(ds) * scale, q.value());
+  });
+  return p;
+}
+
+/// Multi-head scaled dot-product attention: softmax(q k^T / sqrt(dh) + bias + mask) v.
+/// q (B, H, Lq, dh), k (B, H, Lk, dh), v (B, H, Lk, dv) -> (B, H, Lq, dv).
+/// If `probs` is given it receives the probabilities (differentiable: a loss on them,
+/// such as attention supervision, back-propagates into q, k and the bias).
+template <class T>
+Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
+                    const std::type_identity_t<Var<T, 3>>* bias = nullptr,
+                    const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                    std::type_identity_t<Var<T, 4>>* probs = nullptr) {
+  const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
+  auto p = attention_probs(q, k, bias, key_padding_mask, scale);
+  if (probs) *probs = p;
+  return matmul(p, v);
+}
+
+namespace detail {
+inline index_t conv_out_length(index_t L, index_t K, index_t stride, index_t pad) {
+  return (L + 2 * pad - K) / stride + 1;
+}
+}  // namespace detail
+
+/// Temporal convolution, channels-last: x (N, L, Cin), weight (Cout, Cin, K) in
+/// PyTorch's layout, bias (Cout) or null -> (N, Lout, Cout) with
+/// Lout = (L + 2 pad - K) / stride + 1. Computed as im2col then one GEMM.
+template <class T>
+Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_identity_t<Var<T, 1>>* bias,
+                 index_t stride, index_t pad) {
+  const auto ex = x.extents(), ew = weight.extents();
+  const index_t N = ex[0], L = ex[1], Cin = ex[2], Cout = ew[0], K = ew[2];
+  if (ew[1] != Cin)
+    throw shape_error("samor::conv1d: input " + shape_string(ex) + " (N, L, Cin) and weight " + shape_string(ew) +
+                      " (Cout, Cin, K) disagree on Cin");
+  if (stride < 1 || pad < 0 || L + 2 * pad < K)
+    throw shape_error("samor::conv1d: stride " + std::to_string(stride) + ", padding " + std::to_string(pad) +
+                      " and kernel " + std::to_string(K) + " do not fit length " + std::to_string(L));
+  if (bias && bias->extents()[0] != Cout) throw shape_error("samor::conv1d: bias must have Cout elements");
+  const index_t Lout = detail::conv_out_length(L, K, stride, pad);
+  const auto xin = contiguous(x);
+  // cols: (N * Lout, Cin * K), column ci * K + kk = x[n, t * stride + kk - pad, ci]
+  Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K});
+  {
+    const T* xp = xin.value().data();
+    T* cp = cols.data();
+    detail::run_chunks(N * Lout, 8, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const index_t n = r / Lout, t = r % Lout;
+        T* crow = cp + r * Cin * K;
+        for (index_t kk = 0; kk < K; ++kk) {
+          const index_t s = t * stride + kk - pad;
+          const T* src = (s >= 0 && s < L) ? xp + (n * L + s) * Cin : nullptr;
+          for (index_t ci = 0; ci < Cin; ++ci) crow[ci * K + kk] = src ? src[ci] : T(0);
+        }
+      }
+    });
+  }
+  const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
+  auto out = x.tape().template make<3>({N, Lout, Cout}, rg);
+  const auto w2 = reshape(contiguous(weight), extents_t<2>{Cout, Cin * K});
+  {
+    auto y2 = reshape(out.value(), extents_t<2>{N * Lout, Cout});
+    y2 = matmul(cols, transpose(w2.value()));
+    if (bias) y2 += bias->value();
+  }
+  const Var<T, 1> b = bias ? *bias : Var<T, 1>();
+  const bool has_bias = bias != nullptr;
+  out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols, N, L, Cin, K, Lout, stride, pad, Cout] {
+    const auto g2 = reshape(out.grad(), extents_t<2>{N * Lout, Cout});
+    if (w2.requires_grad()) w2.grad() += matmul(transpose(g2), cols);
+    if (has_bias && b.requires_grad()) b.grad() += sum(g2, 0);
+    if (xin.requires_grad()) {
+      const Tensor<T, dynamic_shape<2>> dcols = matmul(g2, w2.value());  // (N * Lout, Cin * K)
+      T* dx = xin.grad().data();
+      const T* dc = dcols.data();
+      // col2im: each input row gathers from the output rows that read it (no write races).
+      detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
+        for (index_t r = r0; r < r1; ++r) {
+          const index_t n = r / L, s = r % L;
+          T* dxr = dx + r * Cin;
+          for (index_t kk = 0; kk < K; ++kk) {
+            const index_t num = s + pad - kk;  // = t * stride
+            if (num < 0 || num % stride) continue;
+            const index_t t = num / stride;
+            if (t >= Lout) continue;
+            const T* crow = dc + (n * Lout + t) * Cin * K;
+            for (index_t ci = 0; ci < Cin; ++ci) dxr[ci] += crow[ci * K + kk];
+          }
+        }
+      });
+    }
+  });
+  return out;
+}
+
+/// Transposed temporal convolution, channels-last: x (N, L, Cin), weight (Cin, Cout, K)
+/// in PyTorch's layout, bias (Cout) or null -> (N, Lout, Cout) with
+/// Lout = (L - 1) stride - 2 pad + K.
+template <class T>
+Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_identity_t<Var<T, 1>>* bias,
+                           index_t stride, index_t pad) {
+  const auto ex = x.extents(), ew = weight.extents();
+  const index_t N = ex[0], L = ex[1], Cin = ex[2], Cout = ew[1], K = ew[2];
+  if (ew[0] != Cin)
+    throw shape_error("samor::conv_transpose1d: input " + shape_string(ex) + " (N, L, Cin) and weight " +
+                      shape_string(ew) + " (Cin, Cout, K) disagree on Cin");
+  const index_t Lout = (L - 1) * stride - 2 * pad + K;
+  if (stride < 1 || pad < 0 || Lout < 1)
+    throw shape_error("samor::conv_transpose1d: stride " + std::to_string(stride) + ", padding " +
+                      std::to_string(pad) + " and kernel " + std::to_string(K) + " give no output for length " +
+                      std::to_string(L));
+  if (bias && bias->extents()[0] != Cout) throw shape_error("samor::conv_transpose1d: bias must have Cout elements");
+  const auto xin = contiguous(x);
+  const auto x2 = reshape(xin, extents_t<2>{N * L, Cin});
+  const auto w2 = reshape(contiguous(weight), extents_t<2>{Cin, Cout * K});
+  // ycol: (N * L, Cout * K), column co * K + kk contributes to out[n, t * stride + kk - pad, co]
+  const Tensor<T, dynamic_shape<2>> ycol = matmul(x2.value(), w2.value());
+  const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
+  auto out = x.tape().template make<3>({N, Lout, Cout}, rg);
+  {
+    T* yp = out.value().data();
+    const T* yc = ycol.data();
+    const T* bp = bias ? bias->value().data() : nullptr;
+    detail::run_chunks(N * Lout, 8, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const index_t n = r / Lout, o = r % Lout;
+        T* yr = yp + r * Cout;
+        for (index_t co = 0; co < Cout; ++co) yr[co] = bp ? bp[co] : T(0);
+        for (index_t kk = 0; kk < K; ++kk) {
+          const index_t num = o + pad - kk;  // = t * stride
+          if (num < 0 || num % stride) continue;
+          const index_t t = num / stride;
+          if (t >= L) continue;
+          const T* crow = yc + (n * L + t) * Cout * K;
+          for (index_t co = 0; co < Cout; ++co) yr[co] += crow[co * K + kk];
+        }
+      }
+    });
+  }
+  const Var<T, 1> b = bias ? *bias : Var<T, 1>();
+  const bool has_bias = bias != nullptr;
+  out.tape().set_backward(out.id(), [x2, w2, b, has_bias, out, N, L, K, Lout, stride, pad, Cout] {
+    const T* g = out.grad().data();
+    if (has_bias && b.requires_grad()) b.grad() += sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0);
+    if (!x2.requires_grad() && !w2.requires_grad()) return;
+    Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K});  // gathered from the output gradient
+    T* dc = dycol.data();
+    detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const index_t n = r / L, t = r % L;
+        T* crow = dc + r * Cout * K;
+        for (index_t kk = 0; kk < K; ++kk) {
+          const index_t o = t * stride + kk - pad;
+          const T* gr = (o >= 0 && o < Lout) ? g + (n * Lout + o) * Cout : nullptr;
+          for (index_t co = 0; co < Cout; ++co) crow[co * K + kk] = gr ? gr[co] : T(0);
+        }
+      }
+    });
+    if (x2.requires_grad()) x2.grad() += matmul(dycol, transpose(w2.value()));
+    if (w2.requires_grad()) w2.grad() += matmul(transpose(x2.value()), dycol);
+  });
+  return out;
+}
+
+/// Inverted dropout: zeroes each element with probability p and scales the rest by
+/// 1 / (1 - p). Identity when p == 0 or `training` is false.
+template <class T, std::size_t R>
+Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
+  if (p < T(0) || p >= T(1)) throw error("samor::dropout: p must be in [0, 1), got " + std::to_string(p));
+  if (!training || p == T(0)) return x;
+  Tensor<T, dynamic_shape<R>> mask(x.extents());
+  const T keep = T(1) / (T(1) - p);
+  for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
+  auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
+  out.value() = x.value() * mask;
+  out.tape().set_backward(out.id(), [x, out, mask] { x.grad() += out.grad() * mask; });
+  return out;
+}
+
+/// Mean squared error over all elements.
+template <class T, std::size_t R>
+Var<T, 0> mse_loss(const Var<T, R>& pred, const Var<T, R>& target) {
+  return mean(square(pred - target));
+}
+
+/// Smooth-L1 (Huber with beta) averaged over all elements:
+/// 0.5 d^2 / beta where |d| < beta, |d| - 0.5 beta elsewhere.
+template <class T, std::size_t R>
+Var<T, 0> smooth_l1_loss(const Var<T, R>& pred, const Var<T, R>& target, T beta = T(1)) {
+  if (pred.extents() != target.extents())
+    throw shape_error("samor::smooth_l1_loss: shapes " + shape_string(pred.extents()) + " and " +
+                      shape_string(target.extents()) + " differ");
+  if (!(beta > T(0))) throw error("samor::smooth_l1_loss: beta must be > 0");
+  const index_t n = pred.size();
+  if (n == 0) throw shape_error("samor::smooth_l1_loss: empty input");
+  const auto pc = contiguous(pred), tc = contiguous(target);
+  const T* a = pc.value().data();
+  const T* b = tc.value().data();
+  T total = 0;
+  for (index_t i = 0; i < n; ++i) {
+    const T d = a[i] - b[i], ad = std::abs(d);
+    total += ad < beta ? T(0.5) * d * d / beta : ad - T(0.5) * beta;
+  }
+  auto out = pred.tape().template make<0>({}, pred.requires_grad() || target.requires_grad());
+  out.value()() = total / static_cast<T>(n);
+  out.tape().set_backward(out.id(), [pc, tc, out, n, beta] {
+    const T g = out.grad()() / static_cast<T>(n);
+    const T* a = pc.value().data();
+    const T* b = tc.value().data();
+    T* ga = pc.requires_grad() ? pc.grad().data() : nullptr;
+    T* gb = tc.requires_grad() ? tc.grad().data() : nullptr;
+    for (index_t i = 0; i < n; ++i) {
+      const T d = a[i] - b[i];
+      const T dd = (std::abs(d) < beta ? d / beta : (d > 0 ? T(1) : T(-1))) * g;
+      if (ga) ga[i] += dd;
+      if (gb) gb[i] -= dd;
+    }
+  });
+  return out;
+}
+
+/// Cross-entropy of logits (N, C) against class indices (N), averaged over the
+/// targets that are not ignore_index (PyTorch's default reduction). All ignored:
+/// the loss is 0.
+template <class T>
+Var<T, 0> cross_entropy(const Var<T, 2>& logits, const Tensor<index_t, dynamic_shape<1>>& targets,
+                        index_t ignore_index = -100) {
+  const index_t N = logits.extents()[0], C = logits.extents()[1];
+  if (targets.extents()[0] != N)
+    throw shape_error("samor::cross_entropy: " + std::to_string(targets.extents()[0]) + " targets for logits " +
+                      shape_string(logits.extents()));
+  index_t count = 0;
+  for (index_t i = 0; i < N; ++i) {
+    const index_t t = targets(i);
+    if (t == ignore_index) continue;
+    if (t < 0 || t >= C)
+      throw shape_error("samor::cross_entropy: target " + std::to_string(t) + " at row " + std::to_string(i) +
+                        " is out of range for " + std::to_string(C) + " classes");
+    ++count;
+  }
+  const auto lc = contiguous(logits);
+  Tensor<T, dynamic_shape<2>> logp = log_softmax(lc.value(), 1);  // (N, C)
+  T total = 0;
+  for (index_t i = 0; i < N; ++i)
+    if (targets(i) != ignore_index) total -= logp(i, targets(i));
+  auto out = logits.tape().template make<0>({}, logits.requires_grad());
+  out.value()() = count ? total / static_cast<T>(count) : T(0);
+  out.tape().set_backward(out.id(), [lc, out, logp, targets, ignore_index, count, N, C] {
+    if (!count) return;
+    const T g = out.grad()() / static_cast<T>(count);
+    T* gl = lc.grad().data();
+    for (index_t i = 0; i < N; ++i) {
+      const index_t t = targets(i);
+      if (t == ignore_index) continue;
+      T* row = gl + i * C;
+      const T* lp = logp.data() + i * C;
+      for (index_t c = 0; c < C; ++c) row[c] += g * (std::exp(lp[c]) - (c == t ? T(1) : T(0)));
+    }
+  });
+  return out;
+}
+
+/// sum(x * mask) / sum(mask): the mean over the positions where mask is nonzero
+/// (mask broadcasts to x; a weight mask works too). An all-zero mask gives 0.
+template <class T, std::size_t R, class S>
+Var<T, 0> masked_mean(const Var<T, R>& x, const Tensor<T, S>& mask) {
+  const T denom = sum(mask);
+  auto m = x.tape().input(mask);
+  auto weighted = sum(x * m);
+  if (denom == T(0)) return weighted * T(0);
+  return weighted * (T(1) / denom);
+}
+
+}  // namespace samor
