@@ -836,6 +836,9 @@ struct LeafEval {
   simd::batch<T> packet(index_t k) const requires simd::vectorizable_v<T> {
     return inner ? simd::load(cur + k) : simd::splat(*cur);
   }
+  // Lines where no leaf broadcasts take packet_unit: plain loads, no per-packet test.
+  bool all_unit() const { return inner == 1; }
+  simd::batch<T> packet_unit(index_t k) const requires simd::vectorizable_v<T> { return simd::load(cur + k); }
 };
 
 /// Evaluator of a scalar broadcast to every element.
@@ -853,6 +856,8 @@ struct ScalarEval {
   void seek(const extents_t<R>&, std::size_t) {}
   T scalar(index_t) const { return value; }
   simd::batch<T> packet(index_t) const requires simd::vectorizable_v<T> { return simd::splat(value); }
+  bool all_unit() const { return true; }
+  simd::batch<T> packet_unit(index_t) const requires simd::vectorizable_v<T> { return simd::splat(value); }
 };
 
 }  // namespace detail
@@ -944,6 +949,13 @@ inline void run_span(T* d, index_t ds, Ev& ev, bool simd_path, index_t k0, index
                 std::is_same_v<typename Ev::value_type, T>) {
     if (simd_path) {
       constexpr index_t W = simd::width<T>;
+      if (ev.all_unit()) {  // no leaf broadcasts along this line
+        for (; k + W <= k1; k += W) {
+          auto s = ev.packet_unit(k);
+          if constexpr (reads_dst_v<Op>) s = op.packet(simd::load(d + k), s);
+          simd::store(d + k, s);
+        }
+      }
       for (; k + W <= k1; k += W) {
         auto s = ev.packet(k);
         if constexpr (reads_dst_v<Op>) s = op.packet(simd::load(d + k), s);
@@ -1296,6 +1308,12 @@ class Tensor : public Expr<Tensor<T, S>>, public StridedBase<Tensor<T, S>, T, S>
   Tensor() { buf_.resize(product(ext_.get())); }
   /// Zero-filled tensor of the given extents (checked against the static ones).
   explicit Tensor(const extents_t<rank>& ext) { reset(ext); }
+  /// Tensor whose elements the caller will all overwrite (no zero fill).
+  Tensor(const extents_t<rank>& ext, uninitialized_t) {
+    check_extents<S>(ext, "samor::Tensor");
+    ext_.set(ext);
+    buf_ = AlignedBuffer<T>(product(ext), uninitialized);
+  }
   Tensor(const extents_t<rank>& ext, T value) : Tensor(ext) { std::fill_n(data(), this->size(), value); }
   /// Row-major values; their count must match the extents.
   Tensor(const extents_t<rank>& ext, std::initializer_list<T> values) : Tensor(ext) {
@@ -1311,7 +1329,10 @@ class Tensor : public Expr<Tensor<T, S>>, public StridedBase<Tensor<T, S>, T, S>
     static_assert(std::remove_cvref_t<E>::shape_type::rank == rank,
                   "samor::Tensor: the expression has a different rank");
     check_static_compatible<typename std::remove_cvref_t<E>::shape_type>();
-    reset(e.extents());
+    const auto ext = e.extents();
+    check_extents<S>(ext, "samor::Tensor");
+    ext_.set(ext);
+    buf_ = AlignedBuffer<T>(product(ext), uninitialized);  // the assignment writes every element
     this->template assign_expr<ops::AssignOp>(e);
   }
 
@@ -1887,6 +1908,12 @@ struct UnaryEval {
   {
     return f.packet(c.packet(k));
   }
+  bool all_unit() const { return c.all_unit(); }
+  auto packet_unit(index_t k) const
+    requires simd_ok
+  {
+    return f.packet(c.packet_unit(k));
+  }
 };
 
 template <class F, class LE, class RE>
@@ -1921,6 +1948,12 @@ struct BinaryEval {
     requires simd_ok
   {
     return f.packet(l.packet(k), r.packet(k));
+  }
+  bool all_unit() const { return l.all_unit() && r.all_unit(); }
+  auto packet_unit(index_t k) const
+    requires simd_ok
+  {
+    return f.packet(l.packet_unit(k), r.packet_unit(k));
   }
 };
 
@@ -2213,22 +2246,20 @@ T reduce_row(const T* p, index_t n) {
   return acc;
 }
 
-// out[j] = reduce over r of p[r * inner + j], j in [j0, j1).
+// out[j] = reduce over r of p[r * inner + j], j in [j0, j1). Rows outermost, so the
+// input streams through once; each out[j] still combines r = 0, 1, ... in order.
 template <class Red, class T>
 void reduce_columns(const T* p, index_t n, index_t inner, T* out, index_t j0, index_t j1) {
-  index_t j = j0;
-  if constexpr (simd::vectorizable_v<T>) {
-    constexpr index_t W = simd::width<T>;
-    for (; j + W <= j1; j += W) {
-      auto acc = simd::splat(Red::template init<T>());
-      for (index_t r = 0; r < n; ++r) acc = Red::combine_packet(acc, simd::load(p + r * inner + j));
-      simd::store(out + j, acc);
+  for (index_t j = j0; j < j1; ++j) out[j] = Red::template init<T>();
+  for (index_t r = 0; r < n; ++r) {
+    const T* row = p + r * inner;
+    index_t j = j0;
+    if constexpr (simd::vectorizable_v<T>) {
+      constexpr index_t W = simd::width<T>;
+      for (; j + W <= j1; j += W)
+        simd::store(out + j, Red::combine_packet(simd::load(out + j), simd::load(row + j)));
     }
-  }
-  for (; j < j1; ++j) {
-    T acc = Red::template init<T>();
-    for (index_t r = 0; r < n; ++r) acc = Red::combine(acc, p[r * inner + j]);
-    out[j] = acc;
+    for (; j < j1; ++j) out[j] = Red::combine(out[j], row[j]);
   }
 }
 
@@ -2260,7 +2291,7 @@ auto reduce_axis(const E& x, index_t axis, const char* what) {
   if (s.n == 0 && !std::is_same_v<Red, SumReducer>)
     throw shape_error(std::string(what) + ": axis " + std::to_string(a) + " of shape " +
                       shape_string(in.extents()) + " is empty");
-  Tensor<T, dynamic_shape<R - 1>> out(drop_axis(in.extents(), a));
+  Tensor<T, dynamic_shape<R - 1>> out(drop_axis(in.extents(), a), uninitialized);
   T* o = out.data();
   const T* p = in.data();
   for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
@@ -2417,7 +2448,7 @@ auto softmax_impl(const E& x, index_t axis, const char* what) {
   const std::size_t a = normalize_axis(axis, R, what);
   const ContiguousInput<E> in(x);
   const AxisSplit s = split_at(in.extents(), a);
-  Tensor<T, shape_type_t<E>> out(in.extents());
+  Tensor<T, shape_type_t<E>> out(in.extents(), uninitialized);
   for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
     softmax_rows<Log>(in.data(), out.data(), s, r, j0, j1);
   });
@@ -2448,7 +2479,7 @@ auto logsumexp(const E& x, index_t axis) {
   const std::size_t a = normalize_axis(axis, R, "samor::logsumexp");
   const detail::ContiguousInput<E> in(x);
   const detail::AxisSplit s = detail::split_at(in.extents(), a);
-  Tensor<T, dynamic_shape<R - 1>> out(detail::drop_axis(in.extents(), a));
+  Tensor<T, dynamic_shape<R - 1>> out(detail::drop_axis(in.extents(), a), uninitialized);
   const T* p = in.data();
   T* o = out.data();
   detail::for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {

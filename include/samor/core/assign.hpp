@@ -72,6 +72,13 @@ inline void run_span(T* d, index_t ds, Ev& ev, bool simd_path, index_t k0, index
                 std::is_same_v<typename Ev::value_type, T>) {
     if (simd_path) {
       constexpr index_t W = simd::width<T>;
+      if (ev.all_unit()) {  // no leaf broadcasts along this line
+        for (; k + W <= k1; k += W) {
+          auto s = ev.packet_unit(k);
+          if constexpr (reads_dst_v<Op>) s = op.packet(simd::load(d + k), s);
+          simd::store(d + k, s);
+        }
+      }
       for (; k + W <= k1; k += W) {
         auto s = ev.packet(k);
         if constexpr (reads_dst_v<Op>) s = op.packet(simd::load(d + k), s);

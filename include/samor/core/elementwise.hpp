@@ -44,6 +44,12 @@ struct UnaryEval {
   {
     return f.packet(c.packet(k));
   }
+  bool all_unit() const { return c.all_unit(); }
+  auto packet_unit(index_t k) const
+    requires simd_ok
+  {
+    return f.packet(c.packet_unit(k));
+  }
 };
 
 template <class F, class LE, class RE>
@@ -78,6 +84,12 @@ struct BinaryEval {
     requires simd_ok
   {
     return f.packet(l.packet(k), r.packet(k));
+  }
+  bool all_unit() const { return l.all_unit() && r.all_unit(); }
+  auto packet_unit(index_t k) const
+    requires simd_ok
+  {
+    return f.packet(l.packet_unit(k), r.packet_unit(k));
   }
 };
 

@@ -118,6 +118,9 @@ struct LeafEval {
   simd::batch<T> packet(index_t k) const requires simd::vectorizable_v<T> {
     return inner ? simd::load(cur + k) : simd::splat(*cur);
   }
+  // Lines where no leaf broadcasts take packet_unit: plain loads, no per-packet test.
+  bool all_unit() const { return inner == 1; }
+  simd::batch<T> packet_unit(index_t k) const requires simd::vectorizable_v<T> { return simd::load(cur + k); }
 };
 
 /// Evaluator of a scalar broadcast to every element.
@@ -135,6 +138,8 @@ struct ScalarEval {
   void seek(const extents_t<R>&, std::size_t) {}
   T scalar(index_t) const { return value; }
   simd::batch<T> packet(index_t) const requires simd::vectorizable_v<T> { return simd::splat(value); }
+  bool all_unit() const { return true; }
+  simd::batch<T> packet_unit(index_t) const requires simd::vectorizable_v<T> { return simd::splat(value); }
 };
 
 }  // namespace detail

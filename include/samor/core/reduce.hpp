@@ -146,22 +146,20 @@ T reduce_row(const T* p, index_t n) {
   return acc;
 }
 
-// out[j] = reduce over r of p[r * inner + j], j in [j0, j1).
+// out[j] = reduce over r of p[r * inner + j], j in [j0, j1). Rows outermost, so the
+// input streams through once; each out[j] still combines r = 0, 1, ... in order.
 template <class Red, class T>
 void reduce_columns(const T* p, index_t n, index_t inner, T* out, index_t j0, index_t j1) {
-  index_t j = j0;
-  if constexpr (simd::vectorizable_v<T>) {
-    constexpr index_t W = simd::width<T>;
-    for (; j + W <= j1; j += W) {
-      auto acc = simd::splat(Red::template init<T>());
-      for (index_t r = 0; r < n; ++r) acc = Red::combine_packet(acc, simd::load(p + r * inner + j));
-      simd::store(out + j, acc);
+  for (index_t j = j0; j < j1; ++j) out[j] = Red::template init<T>();
+  for (index_t r = 0; r < n; ++r) {
+    const T* row = p + r * inner;
+    index_t j = j0;
+    if constexpr (simd::vectorizable_v<T>) {
+      constexpr index_t W = simd::width<T>;
+      for (; j + W <= j1; j += W)
+        simd::store(out + j, Red::combine_packet(simd::load(out + j), simd::load(row + j)));
     }
-  }
-  for (; j < j1; ++j) {
-    T acc = Red::template init<T>();
-    for (index_t r = 0; r < n; ++r) acc = Red::combine(acc, p[r * inner + j]);
-    out[j] = acc;
+    for (; j < j1; ++j) out[j] = Red::combine(out[j], row[j]);
   }
 }
 
@@ -193,7 +191,7 @@ auto reduce_axis(const E& x, index_t axis, const char* what) {
   if (s.n == 0 && !std::is_same_v<Red, SumReducer>)
     throw shape_error(std::string(what) + ": axis " + std::to_string(a) + " of shape " +
                       shape_string(in.extents()) + " is empty");
-  Tensor<T, dynamic_shape<R - 1>> out(drop_axis(in.extents(), a));
+  Tensor<T, dynamic_shape<R - 1>> out(drop_axis(in.extents(), a), uninitialized);
   T* o = out.data();
   const T* p = in.data();
   for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
@@ -350,7 +348,7 @@ auto softmax_impl(const E& x, index_t axis, const char* what) {
   const std::size_t a = normalize_axis(axis, R, what);
   const ContiguousInput<E> in(x);
   const AxisSplit s = split_at(in.extents(), a);
-  Tensor<T, shape_type_t<E>> out(in.extents());
+  Tensor<T, shape_type_t<E>> out(in.extents(), uninitialized);
   for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {
     softmax_rows<Log>(in.data(), out.data(), s, r, j0, j1);
   });
@@ -381,7 +379,7 @@ auto logsumexp(const E& x, index_t axis) {
   const std::size_t a = normalize_axis(axis, R, "samor::logsumexp");
   const detail::ContiguousInput<E> in(x);
   const detail::AxisSplit s = detail::split_at(in.extents(), a);
-  Tensor<T, dynamic_shape<R - 1>> out(detail::drop_axis(in.extents(), a));
+  Tensor<T, dynamic_shape<R - 1>> out(detail::drop_axis(in.extents(), a), uninitialized);
   const T* p = in.data();
   T* o = out.data();
   detail::for_outer_inner(s, [&](index_t r, index_t j0, index_t j1) {

@@ -219,6 +219,12 @@ class Tensor : public Expr<Tensor<T, S>>, public StridedBase<Tensor<T, S>, T, S>
   Tensor() { buf_.resize(product(ext_.get())); }
   /// Zero-filled tensor of the given extents (checked against the static ones).
   explicit Tensor(const extents_t<rank>& ext) { reset(ext); }
+  /// Tensor whose elements the caller will all overwrite (no zero fill).
+  Tensor(const extents_t<rank>& ext, uninitialized_t) {
+    check_extents<S>(ext, "samor::Tensor");
+    ext_.set(ext);
+    buf_ = AlignedBuffer<T>(product(ext), uninitialized);
+  }
   Tensor(const extents_t<rank>& ext, T value) : Tensor(ext) { std::fill_n(data(), this->size(), value); }
   /// Row-major values; their count must match the extents.
   Tensor(const extents_t<rank>& ext, std::initializer_list<T> values) : Tensor(ext) {
@@ -234,7 +240,10 @@ class Tensor : public Expr<Tensor<T, S>>, public StridedBase<Tensor<T, S>, T, S>
     static_assert(std::remove_cvref_t<E>::shape_type::rank == rank,
                   "samor::Tensor: the expression has a different rank");
     check_static_compatible<typename std::remove_cvref_t<E>::shape_type>();
-    reset(e.extents());
+    const auto ext = e.extents();
+    check_extents<S>(ext, "samor::Tensor");
+    ext_.set(ext);
+    buf_ = AlignedBuffer<T>(product(ext), uninitialized);  // the assignment writes every element
     this->template assign_expr<ops::AssignOp>(e);
   }
 
