@@ -3,3 +3,4 @@
 // File input and output: safetensors checkpoints.
 
 #include <samor/io/safetensors.hpp>
+#include <samor/io/checkpoint.hpp>

@@ -4,4 +4,6 @@
 
 #include <samor/core.hpp>
 #include <samor/autograd.hpp>
+#include <samor/nn.hpp>
+#include <samor/optim.hpp>
 #include <samor/io.hpp>

@@ -1245,6 +1245,7 @@ class StridedBase {
   SAMOR_VIEW_MEMBER(squeeze)
   SAMOR_VIEW_MEMBER(broadcast_to)
   SAMOR_VIEW_MEMBER(flatten)
+  SAMOR_VIEW_MEMBER(split_axis)
 
   template <std::size_t R>
   detail::LeafEval<value_type, R> evaluator(const extents_t<R>& dst) const {
@@ -1809,6 +1810,31 @@ auto broadcast_to(X&& x, const index_t (&ext)[R2]) {
   return broadcast_to(std::forward<X>(x), e);
 }
 
+/// Splits axis (extent n) into two axes (n / inner, inner); works on any strides.
+template <strided_tensor X>
+auto split_axis(X&& x, index_t axis, index_t inner) {
+  constexpr std::size_t R = rank_v<X>;
+  const std::size_t a = normalize_axis(axis, R, "samor::split_axis");
+  const auto e0 = x.extents();
+  const auto s0 = x.strides();
+  if (inner < 1 || e0[a] % inner)
+    throw shape_error("samor::split_axis: extent " + std::to_string(e0[a]) + " of axis " + std::to_string(a) +
+                      " of shape " + shape_string(e0) + " is not a multiple of " + std::to_string(inner));
+  extents_t<R + 1> e{}, s{};
+  for (std::size_t i = 0, k = 0; i < R; ++i) {
+    if (i == a) {
+      e[k] = e0[i] / inner;
+      s[k++] = s0[i] * inner;
+      e[k] = inner;
+      s[k++] = s0[i];
+    } else {
+      e[k] = e0[i];
+      s[k++] = s0[i];
+    }
+  }
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R + 1>>(x.data(), e, s);
+}
+
 /// All elements as rank 1 (contiguous data only).
 template <strided_tensor X>
 auto flatten(X&& x) {
@@ -1855,6 +1881,10 @@ struct ViewOps {
   template <class X, class A>
   static auto broadcast_to(X& x, A&& ext) {
     return samor::broadcast_to(x, std::forward<A>(ext));
+  }
+  template <class X>
+  static auto split_axis(X& x, index_t axis, index_t inner) {
+    return samor::split_axis(x, axis, inner);
   }
   template <class X>
   static auto flatten(X& x) {
@@ -3749,6 +3779,11 @@ template <class T, std::size_t R>
 Var<T, R - 1> select(const Var<T, R>& a, index_t axis, index_t index) {
   return detail::alias_of(a, select(a.value(), axis, index));
 }
+/// Splits axis into (extent / inner, inner) without a copy, whatever the strides.
+template <class T, std::size_t R>
+Var<T, R + 1> split_axis(const Var<T, R>& a, index_t axis, index_t inner) {
+  return detail::alias_of(a, split_axis(a.value(), axis, inner));
+}
 /// A new axis of extent 1.
 template <class T, std::size_t R>
 Var<T, R + 1> unsqueeze(const Var<T, R>& a, index_t axis) {
@@ -4479,6 +4514,633 @@ Var<T, 0> masked_mean(const Var<T, R>& x, const Tensor<T, S>& mask) {
 }  // namespace samor
 // ---- end samor/autograd/nn_ops.hpp ----
 // ---- end samor/autograd.hpp ----
+// ---- begin samor/nn.hpp ----
+// Neural-network modules as value types with named parameters.
+
+// ---- begin samor/nn/parameters.hpp ----
+// How modules expose their parameters: every module has
+//   template <class F> void for_each_parameter(const std::string& prefix, F&& f)
+// calling f(name, Parameter<T, R>&) for each parameter in a fixed order, with dotted
+// names ("encoder.blocks.2.attn.in_proj.weight"). ParamRef flattens them for
+// optimizers and checkpoints; their state is keyed by the index in this order.
+
+#include <string>
+#include <vector>
+
+
+namespace samor::nn {
+
+/// A parameter seen as flat arrays, with its name and extents.
+template <class T>
+struct ParamRef {
+  std::string name;
+  T* value = nullptr;
+  T* grad = nullptr;
+  std::vector<index_t> shape;
+  index_t size = 0;
+};
+
+/// "prefix.name", or just name at the top level.
+inline std::string join_name(const std::string& prefix, const std::string& name) {
+  return prefix.empty() ? name : prefix + "." + name;
+}
+
+/// Flat list of a module's parameters in its canonical order.
+template <class T, class M>
+std::vector<ParamRef<T>> parameters(M& module, const std::string& prefix = "") {
+  std::vector<ParamRef<T>> out;
+  module.for_each_parameter(prefix, [&](const std::string& name, auto& p) {
+    ParamRef<T> r;
+    r.name = name;
+    r.value = p.value.data();
+    r.grad = p.grad.data();
+    const auto e = p.value.extents();
+    r.shape.assign(e.begin(), e.end());
+    r.size = p.value.size();
+    out.push_back(std::move(r));
+  });
+  return out;
+}
+
+/// Number of scalar parameters.
+template <class T, class M>
+index_t parameter_count(M& module) {
+  index_t n = 0;
+  for (const auto& p : parameters<T>(module)) n += p.size;
+  return n;
+}
+
+/// Sets every gradient of the module to zero.
+template <class M>
+void zero_grad(M& module) {
+  module.for_each_parameter("", [](const std::string&, auto& p) { p.zero_grad(); });
+}
+
+}  // namespace samor::nn
+// ---- end samor/nn/parameters.hpp ----
+// ---- begin samor/nn/layers.hpp ----
+// The basic layers as value types: Linear, Embedding, LayerNorm, Dropout, Conv1d,
+// ConvTranspose1d. Widths are template arguments (checked at compile time where two
+// modules meet, see Sequential) or samor::dynamic with run-time sizes; one
+// implementation serves both. Initialization follows PyTorch's defaults.
+
+#include <cmath>
+#include <string>
+
+
+namespace samor::nn {
+
+namespace detail {
+template <class T, std::size_t R>
+void init_uniform(Parameter<T, R>& p, Rng& rng, double bound) {
+  fill_uniform(p.value, rng, -bound, bound);
+  p.zero_grad();
+}
+inline index_t pick_width(index_t static_width, index_t runtime_width, const char* what) {
+  if (static_width != dynamic) {
+    if (runtime_width != dynamic && runtime_width != static_width)
+      throw shape_error(std::string(what) + ": width " + std::to_string(runtime_width) +
+                        " given for a module declared with width " + std::to_string(static_width));
+    return static_width;
+  }
+  if (runtime_width < 1) throw shape_error(std::string(what) + ": a dynamic width must be given and >= 1");
+  return runtime_width;
+}
+}  // namespace detail
+
+/// y = x W^T + b over the last axis. weight (Out, In), bias (Out).
+template <class T, index_t In = dynamic, index_t Out = dynamic>
+struct Linear {
+  static constexpr index_t in_features_static = In;
+  static constexpr index_t out_features_static = Out;
+
+  Parameter<T, 2> weight;  // (out, in)
+  Parameter<T, 1> bias;    // (out), empty when there is no bias
+  bool has_bias = true;
+
+  /// PyTorch's default init: U(-1/sqrt(in), 1/sqrt(in)) for weight and bias.
+  explicit Linear(Rng& rng, index_t in = In, index_t out = Out, bool with_bias = true) : has_bias(with_bias) {
+    const index_t i = detail::pick_width(In, in, "samor::nn::Linear (in)");
+    const index_t o = detail::pick_width(Out, out, "samor::nn::Linear (out)");
+    weight = Parameter<T, 2>({o, i});
+    bias = Parameter<T, 1>({with_bias ? o : 0});
+    const double bound = 1.0 / std::sqrt(static_cast<double>(i));
+    detail::init_uniform(weight, rng, bound);
+    if (with_bias) detail::init_uniform(bias, rng, bound);
+  }
+  index_t in_features() const { return weight.value.extents()[1]; }
+  index_t out_features() const { return weight.value.extents()[0]; }
+
+  template <std::size_t R>
+  Var<T, R> operator()(Tape<T>& tape, const Var<T, R>& x) {
+    auto w = tape.parameter(weight);
+    if (!has_bias) return linear(x, w, nullptr);
+    auto b = tape.parameter(bias);
+    return linear(x, w, &b);
+  }
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(join_name(prefix, "weight"), weight);
+    if (has_bias) f(join_name(prefix, "bias"), bias);
+  }
+};
+
+/// Rows of a (count, dim) table picked by index; N(0, 1) init as in PyTorch.
+template <class T>
+struct Embedding {
+  Parameter<T, 2> weight;  // (count, dim)
+
+  Embedding(Rng& rng, index_t count, index_t dim) : weight({count, dim}) {
+    fill_normal(weight.value, rng);
+    weight.zero_grad();
+  }
+  /// indices (N) -> (N, dim)
+  Var<T, 2> operator()(Tape<T>& tape, const Tensor<index_t, dynamic_shape<1>>& indices) {
+    return index_select(tape.parameter(weight), 0, indices);
+  }
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(join_name(prefix, "weight"), weight);
+  }
+};
+
+/// Layer normalization over the last axis: gamma = 1, beta = 0 at init.
+template <class T, index_t D = dynamic>
+struct LayerNorm {
+  static constexpr index_t in_features_static = D;
+  static constexpr index_t out_features_static = D;
+  Parameter<T, 1> weight;  // gamma (d)
+  Parameter<T, 1> bias;    // beta (d)
+  T eps = T(1e-5);
+
+  explicit LayerNorm(index_t d = D, T epsilon = T(1e-5)) : eps(epsilon) {
+    const index_t n = detail::pick_width(D, d, "samor::nn::LayerNorm");
+    weight = Parameter<T, 1>({n});
+    bias = Parameter<T, 1>({n});
+    weight.value.fill(T(1));
+  }
+  template <std::size_t R>
+  Var<T, R> operator()(Tape<T>& tape, const Var<T, R>& x) {
+    return layer_norm(x, tape.parameter(weight), tape.parameter(bias), eps);
+  }
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(join_name(prefix, "weight"), weight);
+    f(join_name(prefix, "bias"), bias);
+  }
+};
+
+/// Inverted dropout with its own seeded generator; identity when not training.
+template <class T>
+struct Dropout {
+  T p = T(0);
+  Rng rng;
+  explicit Dropout(T prob = T(0), std::uint64_t seed = 0) : p(prob), rng(seed) {}
+  template <std::size_t R>
+  Var<T, R> operator()(Tape<T>&, const Var<T, R>& x, bool training) {
+    return dropout(x, p, rng, training);
+  }
+  template <class F>
+  void for_each_parameter(const std::string&, F&&) {}
+};
+
+/// Temporal convolution, channels-last (N, L, Cin) -> (N, Lout, Cout); weight in
+/// PyTorch's (Cout, Cin, K) layout, U(-1/sqrt(Cin K), 1/sqrt(Cin K)) init.
+template <class T>
+struct Conv1d {
+  Parameter<T, 3> weight;  // (cout, cin, k)
+  Parameter<T, 1> bias;    // (cout)
+  index_t stride = 1, padding = 0;
+
+  Conv1d(Rng& rng, index_t cin, index_t cout, index_t kernel, index_t stride_ = 1, index_t padding_ = 0)
+      : weight({cout, cin, kernel}), bias({cout}), stride(stride_), padding(padding_) {
+    const double bound = 1.0 / std::sqrt(static_cast<double>(cin * kernel));
+    detail::init_uniform(weight, rng, bound);
+    detail::init_uniform(bias, rng, bound);
+  }
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x) {
+    auto b = tape.parameter(bias);
+    return conv1d(x, tape.parameter(weight), &b, stride, padding);
+  }
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(join_name(prefix, "weight"), weight);
+    f(join_name(prefix, "bias"), bias);
+  }
+};
+
+/// Transposed temporal convolution, channels-last; weight (Cin, Cout, K) as PyTorch,
+/// U(-1/sqrt(Cout K), 1/sqrt(Cout K)) init.
+template <class T>
+struct ConvTranspose1d {
+  Parameter<T, 3> weight;  // (cin, cout, k)
+  Parameter<T, 1> bias;    // (cout)
+  index_t stride = 1, padding = 0;
+
+  ConvTranspose1d(Rng& rng, index_t cin, index_t cout, index_t kernel, index_t stride_ = 1, index_t padding_ = 0)
+      : weight({cin, cout, kernel}), bias({cout}), stride(stride_), padding(padding_) {
+    const double bound = 1.0 / std::sqrt(static_cast<double>(cout * kernel));
+    detail::init_uniform(weight, rng, bound);
+    detail::init_uniform(bias, rng, bound);
+  }
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x) {
+    auto b = tape.parameter(bias);
+    return conv_transpose1d(x, tape.parameter(weight), &b, stride, padding);
+  }
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(join_name(prefix, "weight"), weight);
+    f(join_name(prefix, "bias"), bias);
+  }
+};
+
+}  // namespace samor::nn
+// ---- end samor/nn/layers.hpp ----
+// ---- begin samor/nn/attention.hpp ----
+// MultiHeadAttention and the pre-LayerNorm TransformerBlock.
+//
+// MultiHeadAttention keeps PyTorch's nn.MultiheadAttention layout: one packed input
+// projection in_proj (3d, d) + bias (3d) whose rows are [q; k; v], and out_proj.
+// Self-attention projects all three with one GEMM. An additive per-head bias
+// (H, Lq, Lk) and a key padding mask (B, Lk) (nonzero = padded) are optional.
+
+#include <cstdint>
+#include <string>
+
+
+namespace samor::nn {
+
+/// Options of MultiHeadAttention.
+struct AttentionOptions {
+  index_t d_model = 128;
+  index_t heads = 4;
+};
+
+template <class T>
+struct MultiHeadAttention {
+  index_t d = 0, heads = 0;
+  Parameter<T, 2> in_proj_weight;  // (3d, d): rows [q; k; v]
+  Parameter<T, 1> in_proj_bias;    // (3d)
+  Linear<T> out_proj;              // (d, d)
+
+  MultiHeadAttention(Rng& rng, AttentionOptions o)
+      : d(o.d_model), heads(o.heads), in_proj_weight({3 * o.d_model, o.d_model}), in_proj_bias({3 * o.d_model}),
+        out_proj(rng, o.d_model, o.d_model) {
+    if (o.heads < 1 || o.d_model % o.heads)
+      throw shape_error("samor::nn::MultiHeadAttention: d_model " + std::to_string(o.d_model) +
+                        " is not divisible by heads " + std::to_string(o.heads));
+    // Xavier-uniform as PyTorch for in_proj, zero biases.
+    const double bound = std::sqrt(6.0 / static_cast<double>(o.d_model + 3 * o.d_model));
+    fill_uniform(in_proj_weight.value, rng, -bound, bound);
+    in_proj_weight.zero_grad();
+    out_proj.bias.value.fill(T(0));
+  }
+
+  /// Self-attention: x (B, L, d) -> (B, L, d).
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const Var<T, 3>* bias = nullptr,
+                       const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                       Var<T, 4>* probs = nullptr) {
+    check_width(x, "input");
+    auto w = tape.parameter(in_proj_weight);
+    auto b = tape.parameter(in_proj_bias);
+    auto qkv = linear(x, w, &b);  // (B, L, 3d)
+    return attend(tape, heads_of(slice(qkv, 2, 0, d)), heads_of(slice(qkv, 2, d, 2 * d)),
+                  heads_of(slice(qkv, 2, 2 * d, 3 * d)), bias, key_padding_mask, probs);
+  }
+
+  /// Cross-attention: query (B, Lq, d) attends to memory (B, Lk, d) -> (B, Lq, d).
+  Var<T, 3> cross(Tape<T>& tape, const Var<T, 3>& query, const Var<T, 3>& memory, const Var<T, 3>* bias = nullptr,
+                  const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                  Var<T, 4>* probs = nullptr) {
+    check_width(query, "query");
+    check_width(memory, "memory");
+    auto w = tape.parameter(in_proj_weight);
+    auto b = tape.parameter(in_proj_bias);
+    auto wq = slice(w, 0, 0, d);
+    auto bq = slice(b, 0, 0, d);
+    auto wkv = slice(w, 0, d, 3 * d);
+    auto bkv = slice(b, 0, d, 3 * d);
+    auto q = linear(query, wq, &bq);     // (B, Lq, d)
+    auto kv = linear(memory, wkv, &bkv);  // (B, Lk, 2d)
+    return attend(tape, heads_of(q), heads_of(slice(kv, 2, 0, d)), heads_of(slice(kv, 2, d, 2 * d)), bias,
+                  key_padding_mask, probs);
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(join_name(prefix, "in_proj_weight"), in_proj_weight);
+    f(join_name(prefix, "in_proj_bias"), in_proj_bias);
+    out_proj.for_each_parameter(join_name(prefix, "out_proj"), f);
+  }
+
+ private:
+  void check_width(const Var<T, 3>& x, const char* what) const {
+    if (x.extents()[2] != d)
+      throw shape_error(std::string("samor::nn::MultiHeadAttention: ") + what + " " + shape_string(x.extents()) +
+                        " must end in d_model = " + std::to_string(d));
+  }
+  // (B, L, d) -> (B, H, L, dh) as a strided view.
+  Var<T, 4> heads_of(const Var<T, 3>& x) const {
+    return permute(split_axis(x, 2, d / heads), extents_t<4>{0, 2, 1, 3});  // no copy
+  }
+  Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, 3>* bias,
+                   const Tensor<std::uint8_t, dynamic_shape<2>>* mask, Var<T, 4>* probs) {
+    auto o = attention(q, k, v, bias, mask, probs);  // (B, H, Lq, dh)
+    const auto e = o.extents();
+    auto merged = reshape(permute(o, extents_t<4>{0, 2, 1, 3}), extents_t<3>{e[0], e[2], d});  // (B, Lq, d)
+    return out_proj(tape, merged);
+  }
+};
+
+/// Options of TransformerBlock.
+struct BlockOptions {
+  index_t d_model = 128;
+  index_t heads = 4;
+  index_t ff_mult = 4;
+  double dropout = 0.0;
+};
+
+/// Pre-LayerNorm block: x + attn(ln1(x)), then + ff(ln2(x)) with ff = Linear, GELU, Linear.
+template <class T>
+struct TransformerBlock {
+  LayerNorm<T> ln1, ln2;
+  MultiHeadAttention<T> attn;
+  Linear<T> ff1, ff2;
+  Dropout<T> drop;
+
+  TransformerBlock(Rng& rng, BlockOptions o)
+      : ln1(o.d_model), ln2(o.d_model), attn(rng, {o.d_model, o.heads}), ff1(rng, o.d_model, o.ff_mult * o.d_model),
+        ff2(rng, o.ff_mult * o.d_model, o.d_model), drop(static_cast<T>(o.dropout), rng.next()) {}
+
+  /// x (B, L, d) -> (B, L, d); bias (H, L, L) and the key padding mask (B, L) go to attention.
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const Var<T, 3>* bias = nullptr,
+                       const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                       bool training = false) {
+    auto h = x + drop(tape, attn(tape, ln1(tape, x), bias, key_padding_mask), training);
+    auto f = ff2(tape, gelu(ff1(tape, ln2(tape, h))));
+    return h + drop(tape, f, training);
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    ln1.for_each_parameter(join_name(prefix, "ln1"), f);
+    attn.for_each_parameter(join_name(prefix, "attn"), f);
+    ln2.for_each_parameter(join_name(prefix, "ln2"), f);
+    ff1.for_each_parameter(join_name(prefix, "ff1"), f);
+    ff2.for_each_parameter(join_name(prefix, "ff2"), f);
+  }
+};
+
+}  // namespace samor::nn
+// ---- end samor/nn/attention.hpp ----
+// ---- begin samor/nn/sequential.hpp ----
+// Sequential<M...>: modules applied in order. Where neighbours declare static widths
+// (Linear<T, 128, 512> then Linear<T, 512, 10>), a mismatch is a compile error.
+
+#include <string>
+#include <tuple>
+
+
+namespace samor::nn {
+
+namespace detail {
+template <class M>
+constexpr index_t static_in() {
+  if constexpr (requires { M::in_features_static; }) return M::in_features_static;
+  else return dynamic;
+}
+template <class M>
+constexpr index_t static_out() {
+  if constexpr (requires { M::out_features_static; }) return M::out_features_static;
+  else return dynamic;
+}
+template <class A, class B>
+constexpr bool widths_chain() {
+  return static_out<A>() == dynamic || static_in<B>() == dynamic || static_out<A>() == static_in<B>();
+}
+template <class... M>
+struct chain_ok;
+template <class A>
+struct chain_ok<A> : std::true_type {};
+template <class A, class B, class... Rest>
+struct chain_ok<A, B, Rest...> : std::bool_constant<widths_chain<A, B>() && chain_ok<B, Rest...>::value> {};
+}  // namespace detail
+
+/// Modules applied one after another; module i is named "<prefix>.<i>".
+template <class... M>
+struct Sequential {
+  static_assert(sizeof...(M) > 0, "samor::nn::Sequential: give at least one module");
+  static_assert(detail::chain_ok<M...>::value,
+                "samor::nn::Sequential: a module's static output width differs from the next one's input width");
+  std::tuple<M...> modules;
+
+  explicit Sequential(M... m) : modules(std::move(m)...) {}
+
+  template <class Tape, class X>
+  auto operator()(Tape& tape, const X& x) {
+    return apply<0>(tape, x);
+  }
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    visit<0>(prefix, f);
+  }
+
+ private:
+  template <std::size_t I, class Tape, class X>
+  auto apply(Tape& tape, const X& x) {
+    auto y = std::get<I>(modules)(tape, x);
+    if constexpr (I + 1 < sizeof...(M)) return apply<I + 1>(tape, y);
+    else return y;
+  }
+  template <std::size_t I, class F>
+  void visit(const std::string& prefix, F& f) {
+    std::get<I>(modules).for_each_parameter(join_name(prefix, std::to_string(I)), f);
+    if constexpr (I + 1 < sizeof...(M)) visit<I + 1>(prefix, f);
+  }
+};
+
+/// A module wrapping a parameter-free function of one Var (GELU, ReLU ...).
+template <class F>
+struct Lambda {
+  F fn;
+  template <class Tape, class X>
+  auto operator()(Tape&, const X& x) {
+    return fn(x);
+  }
+  template <class G>
+  void for_each_parameter(const std::string&, G&&) {}
+};
+template <class F>
+Lambda(F) -> Lambda<F>;
+
+}  // namespace samor::nn
+// ---- end samor/nn/sequential.hpp ----
+// ---- end samor/nn.hpp ----
+// ---- begin samor/optim.hpp ----
+// Optimizers, gradient clipping and learning-rate schedules.
+
+// ---- begin samor/optim/adam.hpp ----
+// Adam and AdamW with bias correction, following torch.optim.Adam / AdamW
+// (the same order of operations, so one step matches PyTorch to float rounding).
+// State is keyed by the parameter's index in the module's canonical order, never by
+// address: rebuilding the model or loading a checkpoint keeps the state attached.
+
+#include <cmath>
+#include <string>
+#include <vector>
+
+
+namespace samor::optim {
+
+/// Hyper-parameters of Adam / AdamW.
+struct AdamOptions {
+  double lr = 1e-3;
+  double beta1 = 0.9;
+  double beta2 = 0.999;
+  double eps = 1e-8;
+  double weight_decay = 0.0;
+  /// true: AdamW (decoupled decay p -= lr wd p); false: Adam (L2 term added to the gradient).
+  bool decoupled_weight_decay = false;
+};
+
+/// Adam (or AdamW) over a fixed list of parameters.
+template <class T>
+class Adam {
+ public:
+  explicit Adam(AdamOptions o = {}) : opt_(o) {}
+
+  AdamOptions& options() noexcept { return opt_; }
+  const AdamOptions& options() const noexcept { return opt_; }
+  /// Steps taken so far (PyTorch's `step` state).
+  long long steps() const noexcept { return step_; }
+
+  /// One update of every parameter from its gradient. The list must be the same
+  /// (same count and sizes, in the same order) at every call.
+  void step(const std::vector<nn::ParamRef<T>>& params) {
+    ensure_state(params);
+    ++step_;
+    const double bc1 = 1.0 - std::pow(opt_.beta1, static_cast<double>(step_));
+    const double bc2 = 1.0 - std::pow(opt_.beta2, static_cast<double>(step_));
+    const T lr = static_cast<T>(opt_.lr), b1 = static_cast<T>(opt_.beta1), b2 = static_cast<T>(opt_.beta2);
+    const T eps = static_cast<T>(opt_.eps), wd = static_cast<T>(opt_.weight_decay);
+    const T step_size = static_cast<T>(opt_.lr / bc1);
+    const T sqrt_bc2 = static_cast<T>(std::sqrt(bc2));
+    for (std::size_t i = 0; i < params.size(); ++i) {
+      const auto& p = params[i];
+      T* w = p.value;
+      const T* g = p.grad;
+      T* m = m_[i].data();
+      T* v = v_[i].data();
+      const bool decoupled = opt_.decoupled_weight_decay;
+      for (index_t j = 0; j < p.size; ++j) {
+        T gj = g[j];
+        if (wd != T(0)) {
+          if (decoupled)
+            w[j] *= T(1) - lr * wd;
+          else
+            gj += wd * w[j];
+        }
+        m[j] = m[j] * b1 + (T(1) - b1) * gj;  // torch: exp_avg.lerp_(grad, 1 - beta1)
+        v[j] = v[j] * b2 + (T(1) - b2) * gj * gj;
+        const T denom = std::sqrt(v[j]) / sqrt_bc2 + eps;
+        w[j] -= step_size * (m[j] / denom);
+      }
+    }
+  }
+
+  /// The first and second moments of parameter i (its size), for checkpoints.
+  AlignedBuffer<T>& first_moment(std::size_t i) { return at(m_, i); }
+  AlignedBuffer<T>& second_moment(std::size_t i) { return at(v_, i); }
+  std::size_t state_size() const noexcept { return m_.size(); }
+  /// Restores the step count (with moments set through first/second_moment).
+  void set_steps(long long s) {
+    if (s < 0) throw error("samor::optim::Adam: negative step count");
+    step_ = s;
+  }
+  /// Allocates zeroed state for the parameters if there is none yet; checks sizes otherwise.
+  void ensure_state(const std::vector<nn::ParamRef<T>>& params) {
+    if (m_.empty()) {
+      for (const auto& p : params) {
+        m_.emplace_back(p.size);
+        v_.emplace_back(p.size);
+      }
+      return;
+    }
+    if (m_.size() != params.size())
+      throw error("samor::optim::Adam: state for " + std::to_string(m_.size()) + " parameters, given " +
+                  std::to_string(params.size()));
+    for (std::size_t i = 0; i < params.size(); ++i)
+      if (m_[i].size() != params[i].size)
+        throw error("samor::optim::Adam: parameter " + std::to_string(i) + " ('" + params[i].name + "') has " +
+                    std::to_string(params[i].size) + " elements but its state has " + std::to_string(m_[i].size()));
+  }
+
+ private:
+  AlignedBuffer<T>& at(std::vector<AlignedBuffer<T>>& s, std::size_t i) {
+    if (i >= s.size()) throw error("samor::optim::Adam: no state for parameter " + std::to_string(i));
+    return s[i];
+  }
+  AdamOptions opt_;
+  long long step_ = 0;
+  std::vector<AlignedBuffer<T>> m_, v_;
+};
+
+/// AdamW: Adam with decoupled weight decay (default 0.01, as torch.optim.AdamW).
+template <class T>
+Adam<T> adamw(AdamOptions o = {.lr = 1e-3, .beta1 = 0.9, .beta2 = 0.999, .eps = 1e-8, .weight_decay = 0.01,
+                               .decoupled_weight_decay = true}) {
+  o.decoupled_weight_decay = true;
+  return Adam<T>(o);
+}
+
+}  // namespace samor::optim
+// ---- end samor/optim/adam.hpp ----
+// ---- begin samor/optim/schedule.hpp ----
+// Gradient-norm clipping and learning-rate schedules.
+
+#include <cmath>
+#include <numbers>
+#include <vector>
+
+
+namespace samor::optim {
+
+/// Scales all gradients so that their global L2 norm is at most max_norm, as
+/// torch.nn.utils.clip_grad_norm_ (factor max_norm / (norm + 1e-6)). Returns the norm
+/// before clipping.
+template <class T>
+double clip_grad_norm(const std::vector<nn::ParamRef<T>>& params, double max_norm) {
+  if (!(max_norm > 0)) throw error("samor::optim::clip_grad_norm: max_norm must be > 0");
+  double total = 0;
+  for (const auto& p : params)
+    for (index_t j = 0; j < p.size; ++j) total += static_cast<double>(p.grad[j]) * static_cast<double>(p.grad[j]);
+  const double norm = std::sqrt(total);
+  const double coef = max_norm / (norm + 1e-6);
+  if (coef < 1.0)
+    for (const auto& p : params)
+      for (index_t j = 0; j < p.size; ++j) p.grad[j] = static_cast<T>(p.grad[j] * coef);
+  return norm;
+}
+
+/// Linear warmup from 0 to base over `warmup` steps, then cosine decay to min_lr at
+/// `total` steps (and min_lr after).
+inline double warmup_cosine(long long step, long long warmup, long long total, double base, double min_lr = 0.0) {
+  if (warmup < 0 || total < 1) throw error("samor::optim::warmup_cosine: needs warmup >= 0 and total >= 1");
+  if (step < warmup) return base * static_cast<double>(step + 1) / static_cast<double>(warmup + 1);
+  if (step >= total) return min_lr;
+  const double progress = static_cast<double>(step - warmup) / static_cast<double>(std::max<long long>(1, total - warmup));
+  return min_lr + 0.5 * (base - min_lr) * (1.0 + std::cos(std::numbers::pi * progress));
+}
+
+/// base * gamma^(step / step_size): multiplies the rate by gamma every step_size steps.
+inline double step_decay(long long step, long long step_size, double gamma, double base) {
+  if (step_size < 1) throw error("samor::optim::step_decay: step_size must be >= 1");
+  return base * std::pow(gamma, static_cast<double>(step / step_size));
+}
+
+}  // namespace samor::optim
+// ---- end samor/optim/schedule.hpp ----
+// ---- end samor/optim.hpp ----
 // ---- begin samor/io.hpp ----
 // File input and output: safetensors checkpoints.
 
@@ -4700,17 +5362,26 @@ class SafetensorsWriter {
   template <strided_tensor X>
   void add(std::string name, const X& t) {  // t: any shape
     using T = typename std::remove_cvref_t<X>::value_type;
-    if (name.empty()) throw error("samor::io::SafetensorsWriter::add: empty tensor name");
-    if (name == "__metadata__")
-      throw error("samor::io::SafetensorsWriter::add: '__metadata__' is reserved and cannot name a tensor");
-    if (index_.count(name))
-      throw error("samor::io::SafetensorsWriter::add: duplicate tensor name '" + name + "'");
-    detail::require_utf8(name, "tensor name");
     const auto e = t.extents();
-    Entry entry{name, dtype_of<T>(), std::vector<index_t>(e.begin(), e.end()),
-                detail::to_le_bytes<T>(t.data(), e, t.strides(), t.is_contiguous())};
-    index_.insert(name);
-    entries_.push_back(std::move(entry));
+    add_entry(std::move(name), dtype_of<T>(), std::vector<index_t>(e.begin(), e.end()),
+              detail::to_le_bytes<T>(t.data(), e, t.strides(), t.is_contiguous()));
+  }
+
+  /// Adds the elements of t (in row-major order) under another shape with the same
+  /// element count: for flat buffers (parameter lists) whose rank is only known at run time.
+  template <strided_tensor X>
+  void add_with_shape(std::string name, const X& t, const std::vector<index_t>& shape) {
+    using T = typename std::remove_cvref_t<X>::value_type;
+    index_t n = 1;
+    for (auto d : shape) {
+      if (d < 0) throw error("samor::io::SafetensorsWriter::add_with_shape: negative extent for '" + name + "'");
+      n *= d;
+    }
+    if (n != t.size())
+      throw error("samor::io::SafetensorsWriter::add_with_shape: " + std::to_string(t.size()) +
+                  " elements cannot take the given shape for '" + name + "'");
+    const auto e = t.extents();
+    add_entry(std::move(name), dtype_of<T>(), shape, detail::to_le_bytes<T>(t.data(), e, t.strides(), t.is_contiguous()));
   }
 
   /// Sets a "__metadata__" entry (a later call with the same key replaces the value).
@@ -4807,6 +5478,17 @@ class SafetensorsWriter {
   }
 
  private:
+  void add_entry(std::string name, dtype t, std::vector<index_t> shape, std::vector<std::byte> bytes) {
+    if (name.empty()) throw error("samor::io::SafetensorsWriter::add: empty tensor name");
+    if (name == "__metadata__")
+      throw error("samor::io::SafetensorsWriter::add: '__metadata__' is reserved and cannot name a tensor");
+    if (index_.count(name))
+      throw error("samor::io::SafetensorsWriter::add: duplicate tensor name '" + name + "'");
+    detail::require_utf8(name, "tensor name");
+    index_.insert(name);
+    entries_.push_back(Entry{std::move(name), t, std::move(shape), std::move(bytes)});
+  }
+
   struct Entry {
     std::string name;
     dtype type;
@@ -5117,5 +5799,170 @@ class SafetensorsFile {
 
 #undef SAMOR_IO_POSIX
 // ---- end samor/io/safetensors.hpp ----
+// ---- begin samor/io/checkpoint.hpp ----
+// Training checkpoints on top of safetensors: parameters ("param.<name>"), Adam
+// moments ("adam.m.<name>", "adam.v.<name>"), and in the metadata the step, the
+// optimizer's step count, named RNG states and the caller's own entries (model
+// configuration, normalization statistics ...). Loading validates every name, dtype
+// and shape before anything is copied, so a mismatch leaves the model untouched.
+
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <map>
+#include <string>
+#include <vector>
+
+
+namespace samor::io {
+
+/// What a checkpoint holds besides tensors.
+struct TrainingState {
+  long long step = 0;                                  // the caller's step counter
+  std::map<std::string, Rng::state_type> rngs;        // named generator states
+  std::map<std::string, std::string> metadata;        // free-form (config, statistics ...)
+};
+
+namespace detail {
+
+inline std::string rng_to_string(const Rng::state_type& s) {
+  char buf[4 * 17 + 4];
+  std::snprintf(buf, sizeof buf, "%016llx,%016llx,%016llx,%016llx", static_cast<unsigned long long>(s[0]),
+                static_cast<unsigned long long>(s[1]), static_cast<unsigned long long>(s[2]),
+                static_cast<unsigned long long>(s[3]));
+  return buf;
+}
+inline Rng::state_type rng_from_string(const std::string& text, const std::string& where) {
+  Rng::state_type s{};
+  std::size_t pos = 0;
+  for (int i = 0; i < 4; ++i) {
+    const std::size_t end = i < 3 ? text.find(',', pos) : text.size();
+    if (end == std::string::npos || end - pos != 16)
+      throw io_error(where + ": malformed RNG state '" + text + "'");
+    unsigned long long v = 0;
+    for (std::size_t k = pos; k < end; ++k) {
+      const char c = text[k];
+      const int d = c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : -1;
+      if (d < 0) throw io_error(where + ": malformed RNG state '" + text + "'");
+      v = v * 16 + static_cast<unsigned long long>(d);
+    }
+    s[static_cast<std::size_t>(i)] = v;
+    pos = end + 1;
+  }
+  return s;
+}
+inline long long int_from_string(const std::string& text, const std::string& where) {
+  if (text.empty()) throw io_error(where + ": empty integer");
+  std::size_t used = 0;
+  long long v = 0;
+  try {
+    v = std::stoll(text, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used != text.size()) throw io_error(where + ": '" + text + "' is not an integer");
+  return v;
+}
+
+template <class T>
+void add_flat(SafetensorsWriter& w, const std::string& name, const T* data, const std::vector<index_t>& shape) {
+  index_t n = 1;
+  for (auto e : shape) n *= e;
+  TensorView<const T, dynamic_shape<1>> flat(data, {n});
+  // safetensors wants the real shape: write flat bytes under the given shape.
+  w.add_with_shape(name, flat, shape);
+}
+
+}  // namespace detail
+
+/// Writes parameters, optional Adam state and the training state to path (atomically).
+template <class T>
+void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::ParamRef<T>>& params,
+                     const optim::Adam<T>* adam, const TrainingState& state) {
+  SafetensorsWriter w;
+  for (const auto& p : params) detail::add_flat(w, "param." + p.name, p.value, p.shape);
+  if (adam && adam->state_size() > 0) {
+    auto& a = const_cast<optim::Adam<T>&>(*adam);
+    if (a.state_size() != params.size())
+      throw error("samor::io::save_checkpoint: optimizer state for " + std::to_string(a.state_size()) +
+                  " parameters, given " + std::to_string(params.size()));
+    for (std::size_t i = 0; i < params.size(); ++i) {
+      detail::add_flat(w, "adam.m." + params[i].name, a.first_moment(i).data(), params[i].shape);
+      detail::add_flat(w, "adam.v." + params[i].name, a.second_moment(i).data(), params[i].shape);
+    }
+    w.set_metadata("samor.adam.steps", std::to_string(a.steps()));
+  }
+  w.set_metadata("samor.format", "samor-checkpoint-1");
+  w.set_metadata("samor.step", std::to_string(state.step));
+  for (const auto& [name, s] : state.rngs) w.set_metadata("samor.rng." + name, detail::rng_to_string(s));
+  for (const auto& [k, v] : state.metadata) {
+    if (k.rfind("samor.", 0) == 0)
+      throw error("samor::io::save_checkpoint: metadata key '" + k + "' uses the reserved prefix 'samor.'");
+    w.set_metadata(k, v);
+  }
+  w.write(path);
+}
+
+/// Reads a checkpoint into params (and adam when given). Every tensor is checked
+/// first; on any mismatch io_error names it and nothing is modified.
+template <class T>
+TrainingState load_checkpoint(const std::filesystem::path& path, const std::vector<nn::ParamRef<T>>& params,
+                              optim::Adam<T>* adam) {
+  const auto f = SafetensorsFile::open(path);
+  const std::string where = path.string();
+  const auto& meta = f.metadata();
+  auto meta_at = [&](const std::string& key) -> const std::string& {
+    const auto it = meta.find(key);
+    if (it == meta.end()) throw io_error(where + ": missing metadata '" + key + "' (not a samor checkpoint?)");
+    return it->second;
+  };
+  if (meta_at("samor.format") != "samor-checkpoint-1")
+    throw io_error(where + ": unknown checkpoint format '" + meta_at("samor.format") + "'");
+  auto check = [&](const std::string& name, const std::vector<index_t>& shape) {
+    if (!f.has(name)) throw io_error(where + ": missing tensor '" + name + "'");
+    const auto& info = f.info(name);
+    if (info.dtype != dtype_of<T>())
+      throw io_error(where + ": dtype mismatch: expected " + std::string(dtype_name(dtype_of<T>())) + ", found " +
+                     std::string(dtype_name(info.dtype)) + " (tensor '" + name + "')");
+    if (info.shape != shape) {
+      std::string a = "(", b = "(";
+      for (auto e : shape) a += std::to_string(e) + ",";
+      for (auto e : info.shape) b += std::to_string(e) + ",";
+      throw io_error(where + ": shape mismatch: expected " + a + ") found " + b + ") (tensor '" + name + "')");
+    }
+  };
+  for (const auto& p : params) check("param." + p.name, p.shape);
+  const bool with_adam = adam && meta.count("samor.adam.steps");
+  if (with_adam)
+    for (const auto& p : params) {
+      check("adam.m." + p.name, p.shape);
+      check("adam.v." + p.name, p.shape);
+    }
+  TrainingState st;
+  st.step = detail::int_from_string(meta_at("samor.step"), where + ": samor.step");
+  const long long adam_steps = with_adam ? detail::int_from_string(meta_at("samor.adam.steps"), where) : 0;
+  for (const auto& [k, v] : meta) {
+    if (k.rfind("samor.rng.", 0) == 0) st.rngs[k.substr(10)] = detail::rng_from_string(v, where);
+    else if (k.rfind("samor.", 0) != 0) st.metadata[k] = v;
+  }
+  // Everything is valid: copy.
+  auto copy = [&](const std::string& name, T* dst, index_t n) {
+    const auto bytes = f.raw(name);
+    if (n) std::memcpy(dst, bytes.data(), sizeof(T) * static_cast<std::size_t>(n));
+  };
+  for (const auto& p : params) copy("param." + p.name, p.value, p.size);
+  if (with_adam) {
+    adam->ensure_state(params);
+    for (std::size_t i = 0; i < params.size(); ++i) {
+      copy("adam.m." + params[i].name, adam->first_moment(i).data(), params[i].size);
+      copy("adam.v." + params[i].name, adam->second_moment(i).data(), params[i].size);
+    }
+    adam->set_steps(adam_steps);
+  }
+  return st;
+}
+
+}  // namespace samor::io
+// ---- end samor/io/checkpoint.hpp ----
 // ---- end samor/io.hpp ----
 // ---- end samor/samor.hpp ----

@@ -70,6 +70,11 @@ template <class T, std::size_t R>
 Var<T, R - 1> select(const Var<T, R>& a, index_t axis, index_t index) {
   return detail::alias_of(a, select(a.value(), axis, index));
 }
+/// Splits axis into (extent / inner, inner) without a copy, whatever the strides.
+template <class T, std::size_t R>
+Var<T, R + 1> split_axis(const Var<T, R>& a, index_t axis, index_t inner) {
+  return detail::alias_of(a, split_axis(a.value(), axis, inner));
+}
 /// A new axis of extent 1.
 template <class T, std::size_t R>
 Var<T, R + 1> unsqueeze(const Var<T, R>& a, index_t axis) {

@@ -156,6 +156,7 @@ class StridedBase {
   SAMOR_VIEW_MEMBER(squeeze)
   SAMOR_VIEW_MEMBER(broadcast_to)
   SAMOR_VIEW_MEMBER(flatten)
+  SAMOR_VIEW_MEMBER(split_axis)
 
   template <std::size_t R>
   detail::LeafEval<value_type, R> evaluator(const extents_t<R>& dst) const {

@@ -274,6 +274,31 @@ auto broadcast_to(X&& x, const index_t (&ext)[R2]) {
   return broadcast_to(std::forward<X>(x), e);
 }
 
+/// Splits axis (extent n) into two axes (n / inner, inner); works on any strides.
+template <strided_tensor X>
+auto split_axis(X&& x, index_t axis, index_t inner) {
+  constexpr std::size_t R = rank_v<X>;
+  const std::size_t a = normalize_axis(axis, R, "samor::split_axis");
+  const auto e0 = x.extents();
+  const auto s0 = x.strides();
+  if (inner < 1 || e0[a] % inner)
+    throw shape_error("samor::split_axis: extent " + std::to_string(e0[a]) + " of axis " + std::to_string(a) +
+                      " of shape " + shape_string(e0) + " is not a multiple of " + std::to_string(inner));
+  extents_t<R + 1> e{}, s{};
+  for (std::size_t i = 0, k = 0; i < R; ++i) {
+    if (i == a) {
+      e[k] = e0[i] / inner;
+      s[k++] = s0[i] * inner;
+      e[k] = inner;
+      s[k++] = s0[i];
+    } else {
+      e[k] = e0[i];
+      s[k++] = s0[i];
+    }
+  }
+  return TensorView<detail::view_elem_t<X>, dynamic_shape<R + 1>>(x.data(), e, s);
+}
+
 /// All elements as rank 1 (contiguous data only).
 template <strided_tensor X>
 auto flatten(X&& x) {
@@ -320,6 +345,10 @@ struct ViewOps {
   template <class X, class A>
   static auto broadcast_to(X& x, A&& ext) {
     return samor::broadcast_to(x, std::forward<A>(ext));
+  }
+  template <class X>
+  static auto split_axis(X& x, index_t axis, index_t inner) {
+    return samor::split_axis(x, axis, inner);
   }
   template <class X>
   static auto flatten(X& x) {

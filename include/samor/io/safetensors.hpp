@@ -220,17 +220,26 @@ class SafetensorsWriter {
   template <strided_tensor X>
   void add(std::string name, const X& t) {  // t: any shape
     using T = typename std::remove_cvref_t<X>::value_type;
-    if (name.empty()) throw error("samor::io::SafetensorsWriter::add: empty tensor name");
-    if (name == "__metadata__")
-      throw error("samor::io::SafetensorsWriter::add: '__metadata__' is reserved and cannot name a tensor");
-    if (index_.count(name))
-      throw error("samor::io::SafetensorsWriter::add: duplicate tensor name '" + name + "'");
-    detail::require_utf8(name, "tensor name");
     const auto e = t.extents();
-    Entry entry{name, dtype_of<T>(), std::vector<index_t>(e.begin(), e.end()),
-                detail::to_le_bytes<T>(t.data(), e, t.strides(), t.is_contiguous())};
-    index_.insert(name);
-    entries_.push_back(std::move(entry));
+    add_entry(std::move(name), dtype_of<T>(), std::vector<index_t>(e.begin(), e.end()),
+              detail::to_le_bytes<T>(t.data(), e, t.strides(), t.is_contiguous()));
+  }
+
+  /// Adds the elements of t (in row-major order) under another shape with the same
+  /// element count: for flat buffers (parameter lists) whose rank is only known at run time.
+  template <strided_tensor X>
+  void add_with_shape(std::string name, const X& t, const std::vector<index_t>& shape) {
+    using T = typename std::remove_cvref_t<X>::value_type;
+    index_t n = 1;
+    for (auto d : shape) {
+      if (d < 0) throw error("samor::io::SafetensorsWriter::add_with_shape: negative extent for '" + name + "'");
+      n *= d;
+    }
+    if (n != t.size())
+      throw error("samor::io::SafetensorsWriter::add_with_shape: " + std::to_string(t.size()) +
+                  " elements cannot take the given shape for '" + name + "'");
+    const auto e = t.extents();
+    add_entry(std::move(name), dtype_of<T>(), shape, detail::to_le_bytes<T>(t.data(), e, t.strides(), t.is_contiguous()));
   }
 
   /// Sets a "__metadata__" entry (a later call with the same key replaces the value).
@@ -327,6 +336,17 @@ class SafetensorsWriter {
   }
 
  private:
+  void add_entry(std::string name, dtype t, std::vector<index_t> shape, std::vector<std::byte> bytes) {
+    if (name.empty()) throw error("samor::io::SafetensorsWriter::add: empty tensor name");
+    if (name == "__metadata__")
+      throw error("samor::io::SafetensorsWriter::add: '__metadata__' is reserved and cannot name a tensor");
+    if (index_.count(name))
+      throw error("samor::io::SafetensorsWriter::add: duplicate tensor name '" + name + "'");
+    detail::require_utf8(name, "tensor name");
+    index_.insert(name);
+    entries_.push_back(Entry{std::move(name), t, std::move(shape), std::move(bytes)});
+  }
+
   struct Entry {
     std::string name;
     dtype type;
