@@ -6,4 +6,5 @@
 #include <samor/autograd.hpp>
 #include <samor/nn.hpp>
 #include <samor/optim.hpp>
+#include <samor/skeleton.hpp>
 #include <samor/io.hpp>

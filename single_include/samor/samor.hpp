@@ -5141,6 +5141,399 @@ inline double step_decay(long long step, long long step_size, double gamma, doub
 }  // namespace samor::optim
 // ---- end samor/optim/schedule.hpp ----
 // ---- end samor/optim.hpp ----
+// ---- begin samor/skeleton.hpp ----
+// Skeletons and motion: the joint tree, rotations, forward kinematics.
+
+// ---- begin samor/skeleton/rotation.hpp ----
+// Small fixed-size rotation math in double: 3-vectors, 3x3 matrices, Euler angles in
+// any axis order (as BVH channels give them), unit quaternions with slerp, and the
+// continuous 6D representation (the first two columns of the matrix, Zhou et al. 2019).
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <numbers>
+
+namespace samor {
+
+using Vec3 = std::array<double, 3>;
+/// Row-major 3x3 matrix: m[r][c].
+using Mat3 = std::array<std::array<double, 3>, 3>;
+/// Unit quaternion (w, x, y, z).
+using Quat = std::array<double, 4>;
+
+inline Vec3 operator+(const Vec3& a, const Vec3& b) { return {a[0] + b[0], a[1] + b[1], a[2] + b[2]}; }
+inline Vec3 operator-(const Vec3& a, const Vec3& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
+inline Vec3 operator*(const Vec3& a, double s) { return {a[0] * s, a[1] * s, a[2] * s}; }
+inline double dot(const Vec3& a, const Vec3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+inline Vec3 cross(const Vec3& a, const Vec3& b) {
+  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+}
+inline double norm(const Vec3& a) { return std::sqrt(dot(a, a)); }
+
+inline Mat3 identity3() { return {{{1, 0, 0}, {0, 1, 0}, {0, 0, 1}}}; }
+inline Mat3 operator*(const Mat3& a, const Mat3& b) {
+  Mat3 r{};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) r[i][j] = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
+  return r;
+}
+inline Vec3 operator*(const Mat3& m, const Vec3& v) {
+  return {m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2], m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+          m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2]};
+}
+inline Mat3 transpose(const Mat3& m) {
+  Mat3 r{};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) r[i][j] = m[j][i];
+  return r;
+}
+
+inline double deg_to_rad(double d) { return d * std::numbers::pi / 180.0; }
+inline double rad_to_deg(double r) { return r * 180.0 / std::numbers::pi; }
+
+/// Rotation by `angle` radians about axis 0 (x), 1 (y) or 2 (z).
+inline Mat3 axis_rotation(int axis, double angle) {
+  const double c = std::cos(angle), s = std::sin(angle);
+  switch (axis) {
+    case 0: return {{{1, 0, 0}, {0, c, -s}, {0, s, c}}};
+    case 1: return {{{c, 0, s}, {0, 1, 0}, {-s, 0, c}}};
+    default: return {{{c, -s, 0}, {s, c, 0}, {0, 0, 1}}};
+  }
+}
+
+/// R = R_{axes[0]}(a0) R_{axes[1]}(a1) R_{axes[2]}(a2), angles in degrees: the BVH
+/// convention, where the channel order "Zrotation Xrotation Yrotation" means axes {2, 0, 1}.
+inline Mat3 euler_to_matrix(const std::array<int, 3>& axes, const Vec3& degrees) {
+  return axis_rotation(axes[0], deg_to_rad(degrees[0])) * axis_rotation(axes[1], deg_to_rad(degrees[1])) *
+         axis_rotation(axes[2], deg_to_rad(degrees[2]));
+}
+
+/// Inverse of euler_to_matrix for any of the six orders of three distinct axes
+/// (degrees; the middle angle in [-90, 90]).
+inline Vec3 matrix_to_euler(const std::array<int, 3>& axes, const Mat3& m) {
+  // For R = R_i(a) R_j(b) R_k(c) with (i, j, k) a permutation, sign = +1 for cyclic orders.
+  const int i = axes[0], j = axes[1], k = axes[2];
+  const double sign = ((j - i + 3) % 3 == 1) ? 1.0 : -1.0;
+  const double sb = std::clamp(sign * m[i][k], -1.0, 1.0);
+  const double b = std::asin(sb);
+  double a, c;
+  if (std::abs(sb) < 1.0 - 1e-12) {
+    a = std::atan2(-sign * m[j][k], m[k][k]);
+    c = std::atan2(-sign * m[i][j], m[i][i]);
+  } else {  // gimbal lock: put everything into a
+    a = std::atan2(sign * m[k][j], m[j][j]);
+    c = 0.0;
+  }
+  return {rad_to_deg(a), rad_to_deg(b), rad_to_deg(c)};
+}
+
+/// Unit quaternion of a rotation matrix (Shepperd's method).
+inline Quat matrix_to_quat(const Mat3& m) {
+  const double tr = m[0][0] + m[1][1] + m[2][2];
+  Quat q{};
+  if (tr > 0) {
+    const double s = std::sqrt(tr + 1.0) * 2;
+    q = {0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s};
+  } else if (m[0][0] > m[1][1] && m[0][0] > m[2][2]) {
+    const double s = std::sqrt(1.0 + m[0][0] - m[1][1] - m[2][2]) * 2;
+    q = {(m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s};
+  } else if (m[1][1] > m[2][2]) {
+    const double s = std::sqrt(1.0 + m[1][1] - m[0][0] - m[2][2]) * 2;
+    q = {(m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s};
+  } else {
+    const double s = std::sqrt(1.0 + m[2][2] - m[0][0] - m[1][1]) * 2;
+    q = {(m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s};
+  }
+  const double n = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+  for (auto& x : q) x /= n;
+  return q;
+}
+inline Mat3 quat_to_matrix(const Quat& q) {
+  const double w = q[0], x = q[1], y = q[2], z = q[3];
+  return {{{1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)},
+           {2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)},
+           {2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)}}};
+}
+/// Spherical interpolation from a (t = 0) to b (t = 1) along the shorter arc.
+inline Quat slerp(const Quat& a, Quat b, double t) {
+  double d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3];
+  if (d < 0) {
+    d = -d;
+    for (auto& x : b) x = -x;
+  }
+  Quat r{};
+  if (d > 0.9995) {
+    for (int i = 0; i < 4; ++i) r[i] = a[i] + t * (b[i] - a[i]);
+  } else {
+    const double th = std::acos(d), s = std::sin(th);
+    const double wa = std::sin((1 - t) * th) / s, wb = std::sin(t * th) / s;
+    for (int i = 0; i < 4; ++i) r[i] = wa * a[i] + wb * b[i];
+  }
+  const double n = std::sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]);
+  for (auto& x : r) x /= n;
+  return r;
+}
+
+/// The 6D representation: first two columns of m, (m00, m10, m20, m01, m11, m21).
+inline std::array<double, 6> matrix_to_6d(const Mat3& m) {
+  return {m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1]};
+}
+/// Gram-Schmidt back to a rotation matrix (valid for any non-degenerate input).
+inline Mat3 matrix_from_6d(const std::array<double, 6>& r) {
+  Vec3 a{r[0], r[1], r[2]}, b{r[3], r[4], r[5]};
+  const double na = norm(a);
+  const Vec3 c0 = na > 0 ? a * (1.0 / na) : Vec3{1, 0, 0};
+  Vec3 bb = b - c0 * dot(c0, b);
+  const double nb = norm(bb);
+  Vec3 c1 = nb > 1e-12 ? bb * (1.0 / nb) : (std::abs(c0[0]) < 0.9 ? Vec3{1, 0, 0} : Vec3{0, 1, 0});
+  if (nb <= 1e-12) {
+    c1 = c1 - c0 * dot(c0, c1);
+    c1 = c1 * (1.0 / norm(c1));
+  }
+  const Vec3 c2 = cross(c0, c1);
+  return {{{c0[0], c1[0], c2[0]}, {c0[1], c1[1], c2[1]}, {c0[2], c1[2], c2[2]}}};
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/rotation.hpp ----
+// ---- begin samor/skeleton/skeleton.hpp ----
+// Skeleton: the joint tree of a character (names, parents, rest offsets, the BVH
+// channel layout, End Sites) and Motion: per-frame channel values. Parents always
+// come before their children (the order of a BVH file), so one forward pass visits
+// every joint after its parent.
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+
+namespace samor {
+
+/// A BVH channel.
+enum class Channel : std::uint8_t { x_position, y_position, z_position, x_rotation, y_rotation, z_rotation };
+
+inline constexpr bool is_rotation(Channel c) noexcept { return c >= Channel::x_rotation; }
+/// 0, 1, 2 for x, y, z.
+inline constexpr int channel_axis(Channel c) noexcept { return static_cast<int>(c) % 3; }
+/// "Xposition" ... "Zrotation", as BVH writes them.
+inline const char* channel_name(Channel c) noexcept {
+  static const char* names[] = {"Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"};
+  return names[static_cast<int>(c)];
+}
+
+/// An End Site: a rest offset from its parent joint, no channels.
+struct EndSite {
+  int parent = -1;
+  Vec3 offset{};
+};
+
+/// The joint tree of a character.
+struct Skeleton {
+  std::vector<std::string> names;             // per joint
+  std::vector<int> parents;                   // per joint, -1 for a root; parents[j] < j
+  std::vector<Vec3> offsets;                  // per joint, rest offset from the parent (file units)
+  std::vector<std::vector<Channel>> channels;  // per joint, in file order (0, 3 or 6 typically)
+  std::vector<EndSite> end_sites;             // in file order
+
+  index_t joint_count() const noexcept { return static_cast<index_t>(names.size()); }
+  /// Sum of the channel counts.
+  index_t channel_count() const noexcept {
+    index_t n = 0;
+    for (const auto& c : channels) n += static_cast<index_t>(c.size());
+    return n;
+  }
+  /// Index of joint j's first channel in a frame.
+  std::vector<index_t> channel_offsets() const {
+    std::vector<index_t> o(channels.size());
+    index_t at = 0;
+    for (std::size_t j = 0; j < channels.size(); ++j) {
+      o[j] = at;
+      at += static_cast<index_t>(channels[j].size());
+    }
+    return o;
+  }
+  /// Children of joint j, in order.
+  std::vector<int> children(int j) const {
+    std::vector<int> c;
+    for (std::size_t k = 0; k < parents.size(); ++k)
+      if (parents[k] == j) c.push_back(static_cast<int>(k));
+    return c;
+  }
+  /// Number of edges from the root.
+  int depth(int j) const {
+    int d = 0;
+    for (int p = parents[static_cast<std::size_t>(j)]; p >= 0; p = parents[static_cast<std::size_t>(p)]) ++d;
+    return d;
+  }
+  /// Joints without child joints.
+  std::vector<int> leaves() const {
+    std::vector<bool> has_child(parents.size(), false);
+    for (int p : parents)
+      if (p >= 0) has_child[static_cast<std::size_t>(p)] = true;
+    std::vector<int> l;
+    for (std::size_t j = 0; j < parents.size(); ++j)
+      if (!has_child[j]) l.push_back(static_cast<int>(j));
+    return l;
+  }
+  /// Index of a joint by exact name, or -1.
+  int find(const std::string& name) const {
+    for (std::size_t j = 0; j < names.size(); ++j)
+      if (names[j] == name) return static_cast<int>(j);
+    return -1;
+  }
+  /// Throws samor::error unless the arrays agree and parents precede children.
+  void validate() const {
+    const std::size_t n = names.size();
+    if (parents.size() != n || offsets.size() != n || channels.size() != n)
+      throw error("samor::Skeleton: names, parents, offsets and channels must have one entry per joint");
+    if (n == 0) throw error("samor::Skeleton: no joints");
+    for (std::size_t j = 0; j < n; ++j) {
+      const int p = parents[j];
+      if (p >= static_cast<int>(j) || p < -1)
+        throw error("samor::Skeleton: joint " + std::to_string(j) + " ('" + names[j] + "') has parent " +
+                    std::to_string(p) + "; parents must come before their children");
+    }
+    for (const auto& e : end_sites)
+      if (e.parent < 0 || e.parent >= static_cast<int>(n))
+        throw error("samor::Skeleton: an End Site has parent " + std::to_string(e.parent));
+  }
+};
+
+/// Per-frame channel values of a skeleton (file units and degrees).
+struct Motion {
+  double frame_time = 1.0 / 30.0;        // seconds per frame
+  Tensor<double, dynamic_shape<2>> data;  // (frames, channel_count)
+
+  index_t frames() const noexcept { return data.extents()[0]; }
+  double fps() const noexcept { return frame_time > 0 ? 1.0 / frame_time : 0.0; }
+};
+
+/// The rotation axes of a joint's rotation channels in file order, e.g. {2, 0, 1} for
+/// "Zrotation Xrotation Yrotation"; missing axes are appended (and read as 0 degrees).
+inline std::array<int, 3> rotation_order(const std::vector<Channel>& ch) {
+  std::array<int, 3> order{};
+  int n = 0;
+  bool used[3] = {false, false, false};
+  for (Channel c : ch)
+    if (is_rotation(c) && n < 3 && !used[channel_axis(c)]) {
+      order[static_cast<std::size_t>(n++)] = channel_axis(c);
+      used[channel_axis(c)] = true;
+    }
+  for (int a = 0; a < 3; ++a)
+    if (!used[a]) order[static_cast<std::size_t>(n++)] = a;
+  return order;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/skeleton.hpp ----
+// ---- begin samor/skeleton/kinematics.hpp ----
+// Forward kinematics: per-frame local transforms from the channels (position
+// channels replace the joint's OFFSET; rotation channels compose in file order),
+// then global rotations and positions by one pass over joints in parent order.
+
+#include <string>
+#include <vector>
+
+
+namespace samor {
+
+/// Global joint transforms of a motion.
+struct Pose {
+  Tensor<double, dynamic_shape<3>> positions;  // (T, J, 3), file units
+  std::vector<Mat3> rotations;                  // T * J global rotations, frame-major
+  const Mat3& rotation(index_t t, index_t j, index_t joints) const {
+    return rotations[static_cast<std::size_t>(t * joints + j)];
+  }
+};
+
+/// The local translation and rotation of joint j in one frame of channel values.
+inline void local_transform(const Skeleton& sk, index_t j, const double* frame, index_t first_channel, Vec3& trans,
+                            Mat3& rot) {
+  const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+  trans = sk.offsets[static_cast<std::size_t>(j)];
+  rot = identity3();
+  bool pos_seen[3] = {false, false, false};
+  for (std::size_t c = 0; c < ch.size(); ++c) {
+    const double v = frame[first_channel + static_cast<index_t>(c)];
+    if (is_rotation(ch[c])) {
+      rot = rot * axis_rotation(channel_axis(ch[c]), deg_to_rad(v));
+    } else {
+      const int a = channel_axis(ch[c]);
+      trans[static_cast<std::size_t>(a)] = v;  // position channels replace OFFSET
+      pos_seen[a] = true;
+    }
+  }
+  (void)pos_seen;
+}
+
+/// Global positions (T, J, 3) and rotations of every joint in every frame.
+inline Pose forward_kinematics(const Skeleton& sk, const Motion& m) {
+  sk.validate();
+  const index_t J = sk.joint_count(), T = m.frames();
+  if (m.data.extents()[1] != sk.channel_count())
+    throw shape_error("samor::forward_kinematics: motion has " + std::to_string(m.data.extents()[1]) +
+                      " channels per frame, the skeleton " + std::to_string(sk.channel_count()));
+  const auto first = sk.channel_offsets();
+  Pose pose;
+  pose.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});
+  pose.rotations.assign(static_cast<std::size_t>(T * J), identity3());
+  for (index_t t = 0; t < T; ++t) {
+    const double* frame = m.data.data() + t * m.data.extents()[1];
+    for (index_t j = 0; j < J; ++j) {
+      Vec3 tr;
+      Mat3 r;
+      local_transform(sk, j, frame, first[static_cast<std::size_t>(j)], tr, r);
+      const int p = sk.parents[static_cast<std::size_t>(j)];
+      Mat3& g = pose.rotations[static_cast<std::size_t>(t * J + j)];
+      Vec3 pos;
+      if (p < 0) {
+        g = r;
+        pos = tr;
+      } else {
+        const Mat3& gp = pose.rotations[static_cast<std::size_t>(t * J + p)];
+        g = gp * r;
+        const Vec3 pp{pose.positions(t, p, 0), pose.positions(t, p, 1), pose.positions(t, p, 2)};
+        pos = pp + gp * tr;
+      }
+      for (int a = 0; a < 3; ++a) pose.positions(t, j, a) = pos[static_cast<std::size_t>(a)];
+    }
+  }
+  return pose;
+}
+
+/// Rest-pose global positions (J, 3) from the offsets alone (all channels zero, so
+/// position channels do not apply).
+inline Tensor<double, dynamic_shape<2>> rest_positions(const Skeleton& sk) {
+  sk.validate();
+  const index_t J = sk.joint_count();
+  Tensor<double, dynamic_shape<2>> out({J, 3});
+  for (index_t j = 0; j < J; ++j) {
+    const int p = sk.parents[static_cast<std::size_t>(j)];
+    for (int a = 0; a < 3; ++a)
+      out(j, a) = sk.offsets[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)] + (p >= 0 ? out(p, a) : 0.0);
+  }
+  return out;
+}
+
+/// Global positions (T, E, 3) of the End Sites (in skeleton.end_sites order).
+inline Tensor<double, dynamic_shape<3>> end_site_positions(const Skeleton& sk, const Pose& pose) {
+  const index_t T = pose.positions.extents()[0], J = sk.joint_count();
+  const index_t E = static_cast<index_t>(sk.end_sites.size());
+  Tensor<double, dynamic_shape<3>> out({T, E, 3});
+  for (index_t t = 0; t < T; ++t)
+    for (index_t e = 0; e < E; ++e) {
+      const auto& es = sk.end_sites[static_cast<std::size_t>(e)];
+      const Vec3 off = pose.rotation(t, es.parent, J) * es.offset;
+      for (int a = 0; a < 3; ++a) out(t, e, a) = pose.positions(t, es.parent, a) + off[static_cast<std::size_t>(a)];
+    }
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/kinematics.hpp ----
+// ---- end samor/skeleton.hpp ----
 // ---- begin samor/io.hpp ----
 // File input and output: safetensors checkpoints.
 
