@@ -5,3 +5,8 @@
 #include <samor/skeleton/rotation.hpp>
 #include <samor/skeleton/skeleton.hpp>
 #include <samor/skeleton/kinematics.hpp>
+#include <samor/skeleton/graph.hpp>
+#include <samor/skeleton/canonical.hpp>
+#include <samor/skeleton/features.hpp>
+#include <samor/skeleton/part_slots.hpp>
+#include <samor/skeleton/names.hpp>

@@ -5533,6 +5533,891 @@ inline Tensor<double, dynamic_shape<3>> end_site_positions(const Skeleton& sk, c
 
 }  // namespace samor
 // ---- end samor/skeleton/kinematics.hpp ----
+// ---- begin samor/skeleton/graph.hpp ----
+// The kinematic graph of a skeleton as the transformer sees it: adjacency, hop
+// distance (clipped), and an edge type for every ordered joint pair. Attention heads
+// add a learned bias indexed by (hop, edge type) to their logits.
+
+#include <algorithm>
+#include <cstdint>
+#include <deque>
+#include <vector>
+
+
+namespace samor {
+
+/// Kind of relation of joint j as seen from joint i.
+enum class EdgeType : std::uint8_t {
+  self = 0,          // i == j
+  parent = 1,        // j is i's parent
+  child = 2,         // j is i's child
+  sibling = 3,       // same parent
+  end_effector = 4,  // j is a leaf (no child joints), none of the above
+  other = 5,
+};
+inline constexpr int edge_type_count = 6;
+
+/// Pairwise structure of a skeleton's J joints.
+struct SkeletonGraph {
+  index_t joints = 0;
+  int max_hop = 5;
+  Tensor<std::uint8_t, dynamic_shape<2>> adjacency;  // (J, J): 1 where parent/child
+  Tensor<std::uint8_t, dynamic_shape<2>> hops;       // (J, J): tree distance, clipped at max_hop
+  Tensor<std::uint8_t, dynamic_shape<2>> edge_types; // (J, J): EdgeType of j seen from i
+
+  /// Index into a (max_hop + 1) x edge_type_count bias table.
+  index_t bias_index(index_t i, index_t j) const {
+    return static_cast<index_t>(hops(i, j)) * edge_type_count + static_cast<index_t>(edge_types(i, j));
+  }
+  index_t bias_table_size() const { return (max_hop + 1) * edge_type_count; }
+};
+
+/// Builds the graph of a skeleton (tree distances by breadth-first search from each joint).
+inline SkeletonGraph build_graph(const Skeleton& sk, int max_hop = 5) {
+  sk.validate();
+  if (max_hop < 1 || max_hop > 255) throw error("samor::build_graph: max_hop must be in [1, 255]");
+  const index_t J = sk.joint_count();
+  SkeletonGraph g;
+  g.joints = J;
+  g.max_hop = max_hop;
+  g.adjacency = Tensor<std::uint8_t, dynamic_shape<2>>({J, J});
+  g.hops = Tensor<std::uint8_t, dynamic_shape<2>>({J, J});
+  g.edge_types = Tensor<std::uint8_t, dynamic_shape<2>>({J, J});
+  std::vector<std::vector<int>> nbr(static_cast<std::size_t>(J));
+  std::vector<bool> leaf(static_cast<std::size_t>(J), true);
+  for (index_t j = 0; j < J; ++j) {
+    const int p = sk.parents[static_cast<std::size_t>(j)];
+    if (p >= 0) {
+      nbr[static_cast<std::size_t>(j)].push_back(p);
+      nbr[static_cast<std::size_t>(p)].push_back(static_cast<int>(j));
+      g.adjacency(j, p) = g.adjacency(p, j) = 1;
+      leaf[static_cast<std::size_t>(p)] = false;
+    }
+  }
+  std::vector<int> dist(static_cast<std::size_t>(J));
+  for (index_t i = 0; i < J; ++i) {
+    std::fill(dist.begin(), dist.end(), -1);
+    std::deque<int> queue{static_cast<int>(i)};
+    dist[static_cast<std::size_t>(i)] = 0;
+    while (!queue.empty()) {
+      const int u = queue.front();
+      queue.pop_front();
+      for (int v : nbr[static_cast<std::size_t>(u)])
+        if (dist[static_cast<std::size_t>(v)] < 0) {
+          dist[static_cast<std::size_t>(v)] = dist[static_cast<std::size_t>(u)] + 1;
+          queue.push_back(v);
+        }
+    }
+    for (index_t j = 0; j < J; ++j) {
+      const int d = dist[static_cast<std::size_t>(j)];
+      // Joints of separate trees (several roots) are "far".
+      g.hops(i, j) = static_cast<std::uint8_t>(d < 0 ? max_hop : std::min(d, max_hop));
+      const int pi = sk.parents[static_cast<std::size_t>(i)], pj = sk.parents[static_cast<std::size_t>(j)];
+      EdgeType t = EdgeType::other;
+      if (i == j) t = EdgeType::self;
+      else if (pi == j) t = EdgeType::parent;
+      else if (pj == i) t = EdgeType::child;
+      else if (pi >= 0 && pi == pj) t = EdgeType::sibling;
+      else if (leaf[static_cast<std::size_t>(j)]) t = EdgeType::end_effector;
+      g.edge_types(i, j) = static_cast<std::uint8_t>(t);
+    }
+  }
+  return g;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/graph.hpp ----
+// ---- begin samor/skeleton/canonical.hpp ----
+// The canonical frame of DESIGN.md: Y up (Z-up files detected and turned), scaled so
+// the rest pose's largest bounding-box extent is 1 ("normalized units"), the lowest
+// joint of the clip on the floor (y = 0), the root at the origin at frame 0, facing
+// +Z at frame 0 (the facing is the root's global rotation applied to +Z, projected on
+// the floor: no joint names needed), resampled to a common frame rate (slerp for
+// rotations).
+//
+// The floor comes from the clip rather than from the offsets-only rest pose: BVH rest
+// poses often keep the root at the origin while the motion's channels lift it to
+// standing height, so the offsets alone do not say where the ground is.
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string>
+#include <vector>
+
+
+namespace samor {
+
+/// The feet cue per axis: the leaves lying at the axis' minimum (feet on the floor),
+/// clustered so that the fingers of one hand count once, each cluster scoring how
+/// straight its root-to-leaf vector points along the axis (legs hang nearly straight
+/// below the root; arms reaching forward or toes sticking out do not, mostly).
+template <class S>
+std::array<double, 3> feet_scores(const Tensor<double, S>& pos, const Skeleton& sk) {
+  const index_t J = pos.extents()[0];
+  double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], pos(j, a));
+      hi[a] = std::max(hi[a], pos(j, a));
+    }
+  const double big = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1e-12});
+  std::array<double, 3> score{};
+  for (int a = 0; a < 3; ++a) {
+    std::vector<int> heads;     // first leaf of each cluster
+    std::vector<double> align;  // best alignment in the cluster
+    for (int l : sk.leaves()) {
+      if (pos(l, a) > lo[a] + 0.05 * big) continue;
+      double d[3], n2 = 0;
+      for (int k = 0; k < 3; ++k) {
+        d[k] = pos(l, k) - pos(0, k);
+        n2 += d[k] * d[k];
+      }
+      if (n2 <= 0) continue;
+      const double al = std::abs(d[a]) / std::sqrt(n2);
+      std::size_t c = 0;
+      for (; c < heads.size(); ++c) {
+        double q = 0;
+        for (int k = 0; k < 3; ++k) q += (pos(l, k) - pos(heads[c], k)) * (pos(l, k) - pos(heads[c], k));
+        if (std::sqrt(q) < 0.1 * big) break;
+      }
+      if (c == heads.size()) {
+        heads.push_back(l);
+        align.push_back(al);
+      } else {
+        align[c] = std::max(align[c], al);
+      }
+    }
+    for (double al : align)
+      if (al > 0.85) score[static_cast<std::size_t>(a)] += al;
+  }
+  return score;
+}
+
+/// Which axis of these joint positions (J, 3) points up: 1 (Y) or 2 (Z).
+///
+/// Shape cues first: an elongated body (two thin axes, a snake) lies on the floor, so
+/// up is its thinnest axis among Y and Z; a planar one (one thin axis: a T-pose) has
+/// up among its two wide axes. Between the remaining candidates, the feet cue decides
+/// (see the code). Ties keep Y. For a whole clip prefer detect_clip_up_axis.
+template <class S>
+int detect_up_axis(const Tensor<double, S>& pos, const Skeleton& sk) {
+  const index_t J = pos.extents()[0];
+  double lo[3], hi[3];
+  for (int a = 0; a < 3; ++a) {
+    lo[a] = std::numeric_limits<double>::infinity();
+    hi[a] = -lo[a];
+  }
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], pos(j, a));
+      hi[a] = std::max(hi[a], pos(j, a));
+    }
+  const double ext[3] = {hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]};
+  const double big = std::max({ext[0], ext[1], ext[2]});
+  if (big <= 0) return 1;
+  const bool thin[3] = {ext[0] < 0.15 * big, ext[1] < 0.15 * big, ext[2] < 0.15 * big};
+  const int thin_count = int(thin[0]) + int(thin[1]) + int(thin[2]);
+  if (thin_count >= 2) {
+    if (thin[1] && thin[2]) return ext[2] < ext[1] ? 2 : 1;
+    return thin[1] ? 1 : 2;
+  }
+  std::vector<int> candidates;
+  for (int a : {1, 2})
+    if (!(thin_count == 1 && thin[a])) candidates.push_back(a);
+  if (candidates.size() == 1) return candidates[0];
+  const auto scores = feet_scores(pos, sk);
+  int best = candidates[0];
+  for (int a : candidates)
+    if (scores[static_cast<std::size_t>(a)] > scores[static_cast<std::size_t>(best)] + 1e-9) best = a;
+  return best;
+}
+
+/// Up axis of a clip, 1 (Y) or 2 (Z). With enough frames, the floor decides: the
+/// lowest joint along the vertical stays at the same height (a supporting foot) while
+/// along a horizontal axis it wanders as limbs swing and the body travels. A clear Y
+/// verdict stands; a clear Z verdict stands unless frame 0's feet clearly say Y; an
+/// ambiguous or too short clip is decided by the single-pose cues of frame 0.
+inline int detect_clip_up_axis(const Pose& pose, const Skeleton& sk) {
+  const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
+  Tensor<double, dynamic_shape<2>> frame0({J, 3});
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) frame0(j, a) = pose.positions(0, j, a);
+  if (T >= 10 && J > 1) {
+    double big = 0;
+    for (int a = 0; a < 3; ++a) {
+      double lo = 1e300, hi = -1e300;
+      for (index_t j = 0; j < J; ++j) {
+        lo = std::min(lo, frame0(j, a));
+        hi = std::max(hi, frame0(j, a));
+      }
+      big = std::max(big, hi - lo);
+    }
+    double spread[3] = {0, 0, 0};
+    for (int a : {1, 2}) {
+      double mean = 0, sq = 0;
+      for (index_t t = 0; t < T; ++t) {
+        double lo = 1e300;
+        for (index_t j = 0; j < J; ++j) lo = std::min(lo, pose.positions(t, j, a));
+        mean += lo;
+        sq += lo * lo;
+      }
+      mean /= static_cast<double>(T);
+      spread[a] = std::sqrt(std::max(0.0, sq / static_cast<double>(T) - mean * mean)) / std::max(big, 1e-12);
+    }
+    // BVH's convention is Y up: a Z verdict of the floor stands unless the feet cue of
+    // frame 0 clearly says Y.
+    if (spread[1] < 0.5 * spread[2]) return 1;
+    if (spread[2] < 0.5 * spread[1]) {
+      const auto f = feet_scores(frame0, sk);
+      return f[1] > 1.5 * f[2] + 1e-9 ? 1 : 2;
+    }
+  }
+  return detect_up_axis(frame0, sk);
+}
+
+/// The unrotated pose of frame t: every rotation channel zero, position channels as
+/// in the file (they replace OFFSET; some files pose joints through them), (J, 3).
+inline Tensor<double, dynamic_shape<2>> unrotated_pose(const Skeleton& sk, const Motion& m, index_t t = 0) {
+  const index_t J = sk.joint_count(), C = sk.channel_count();
+  if (m.frames() == 0) return rest_positions(sk);
+  Motion one;
+  one.frame_time = m.frame_time;
+  one.data = Tensor<double, dynamic_shape<2>>({1, C});
+  const auto first = sk.channel_offsets();
+  for (index_t j = 0; j < J; ++j) {
+    const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+    for (std::size_t c = 0; c < ch.size(); ++c) {
+      const index_t k = first[static_cast<std::size_t>(j)] + static_cast<index_t>(c);
+      one.data(0, k) = is_rotation(ch[c]) ? 0.0 : m.data(t, k);
+    }
+  }
+  const Pose p = forward_kinematics(sk, one);
+  Tensor<double, dynamic_shape<2>> out({J, 3});
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) out(j, a) = p.positions(0, j, a);
+  return out;
+}
+
+/// Resamples a motion to `fps` (slerp of every joint's local rotation, linear
+/// interpolation of position channels). Rotations are written back as Euler angles
+/// in each joint's own channel order.
+inline Motion resample(const Skeleton& sk, const Motion& m, double fps) {
+  if (!(fps > 0)) throw error("samor::resample: fps must be > 0");
+  const index_t T = m.frames(), C = sk.channel_count(), J = sk.joint_count();
+  if (T == 0 || !(m.frame_time > 0)) throw error("samor::resample: the motion needs frames and a positive frame time");
+  const double duration = (T - 1) * m.frame_time;
+  const index_t T2 = static_cast<index_t>(std::floor(duration * fps + 1e-9)) + 1;
+  Motion out;
+  out.frame_time = 1.0 / fps;
+  out.data = Tensor<double, dynamic_shape<2>>({T2, C});
+  const auto first = sk.channel_offsets();
+  for (index_t t2 = 0; t2 < T2; ++t2) {
+    const double src = std::min(static_cast<double>(T - 1), t2 * out.frame_time / m.frame_time);
+    const index_t a = static_cast<index_t>(std::floor(src));
+    const index_t b = std::min(a + 1, T - 1);
+    const double w = src - static_cast<double>(a);
+    const double* fa = m.data.data() + a * C;
+    const double* fb = m.data.data() + b * C;
+    double* fo = out.data.data() + t2 * C;
+    for (index_t j = 0; j < J; ++j) {
+      const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+      const index_t c0 = first[static_cast<std::size_t>(j)];
+      bool has_rot = false;
+      for (std::size_t c = 0; c < ch.size(); ++c) {
+        if (is_rotation(ch[c])) has_rot = true;
+        else fo[c0 + static_cast<index_t>(c)] = (1 - w) * fa[c0 + static_cast<index_t>(c)] + w * fb[c0 + static_cast<index_t>(c)];
+      }
+      if (!has_rot) continue;
+      Vec3 ta, tb;
+      Mat3 ra, rb;
+      local_transform(sk, j, fa, c0, ta, ra);
+      local_transform(sk, j, fb, c0, tb, rb);
+      const Mat3 r = quat_to_matrix(slerp(matrix_to_quat(ra), matrix_to_quat(rb), w));
+      // Write the angles back in this joint's order of rotation channels.
+      const auto order = rotation_order(ch);
+      const Vec3 e = matrix_to_euler(order, r);
+      for (std::size_t c = 0, k = 0; c < ch.size(); ++c)
+        if (is_rotation(ch[c])) {
+          // The k-th rotation channel is order[k] (rotation_order keeps file order).
+          fo[c0 + static_cast<index_t>(c)] = e[k++];
+        }
+    }
+  }
+  return out;
+}
+
+/// How a clip was brought into the canonical frame (to undo it on export).
+struct CanonicalFrame {
+  int up_axis = 1;          // of the file: 1 = Y, 2 = Z
+  double scale = 1.0;       // 1 / (largest rest-pose extent in file units)
+  Vec3 origin{};            // normalized = (rotation() * file - origin) * scale
+  double yaw = 0.0;         // radians turned about +Y so that frame 0 faces +Z
+  double fps = 20.0;
+  /// The turn from file axes to Y-up: identity, or -90 degrees about X for Z-up.
+  Mat3 axis_turn() const { return up_axis == 2 ? Mat3{{{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}} : identity3(); }
+  /// Rotation from the (turned) file frame into the canonical frame: R_y(-yaw) * turn.
+  Mat3 rotation() const { return axis_rotation(1, -yaw) * axis_turn(); }
+};
+
+/// A clip in the canonical frame.
+struct CanonicalClip {
+  Skeleton skeleton;                            // as read (file units)
+  Motion motion;                                // resampled (file units)
+  CanonicalFrame frame;
+  Tensor<double, dynamic_shape<3>> positions;   // (T, J, 3) normalized units
+  std::vector<Mat3> global_rotations;           // T * J, canonical frame, acting on the turned offsets
+  std::vector<Mat3> local_rotations;            // T * J, each joint relative to its parent (root: to the canonical frame)
+};
+
+/// Yaw (radians about +Y) of the direction R * (0, 0, 1) projected on the floor.
+inline double facing_yaw(const Mat3& r) {
+  const Vec3 f = r * Vec3{0, 0, 1};
+  if (std::abs(f[0]) + std::abs(f[2]) < 1e-9) return 0.0;  // facing straight up or down
+  return std::atan2(f[0], f[2]);
+}
+
+/// Brings a clip into the canonical frame at `fps` frames per second. Needs >= 1 frame.
+inline CanonicalClip canonicalize(const Skeleton& sk, const Motion& m, double fps = 20.0) {
+  sk.validate();
+  if (m.frames() < 1) throw error("samor::canonicalize: the motion has no frames");
+  CanonicalClip c;
+  c.skeleton = sk;
+  c.motion = std::abs(m.fps() - fps) < 1e-6 ? m : resample(sk, m, fps);
+  c.frame.fps = fps;
+  const Pose pose = forward_kinematics(sk, c.motion);
+  const index_t T = c.motion.frames(), J = sk.joint_count();
+  c.frame.up_axis = detect_clip_up_axis(pose, sk);
+  const Mat3 turn = c.frame.axis_turn();
+  // Scale from the rest pose's bounding box: the unrotated pose of frame 0 (offsets, or
+  // the position channels where the file has them).
+  const auto rest = unrotated_pose(sk, c.motion, 0);
+  double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
+  for (index_t j = 0; j < J; ++j) {
+    const Vec3 p = turn * Vec3{rest(j, 0), rest(j, 1), rest(j, 2)};
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], p[static_cast<std::size_t>(a)]);
+      hi[a] = std::max(hi[a], p[static_cast<std::size_t>(a)]);
+    }
+  }
+  const double extent = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
+  c.frame.scale = extent > 0 ? 1.0 / extent : 1.0;
+  // Facing at frame 0, in the turned frame. Rotations are conjugated by the turn: the
+  // canonical skeleton is the turned one (offsets turn * offset), so a file's rest pose
+  // authored Z-up faces the turned +Z (-Y in the file, Blender's convention).
+  const Mat3 root0 = turn * pose.rotation(0, 0, J) * transpose(turn);
+  c.frame.yaw = facing_yaw(root0);
+  const Mat3 rot = c.frame.rotation();
+  // Positions: rotate, then origin = root at frame 0 on the floor plane, floor = lowest joint.
+  c.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});
+  double floor = 1e300;
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      const Vec3 p = rot * Vec3{pose.positions(t, j, 0), pose.positions(t, j, 1), pose.positions(t, j, 2)};
+      for (int a = 0; a < 3; ++a) c.positions(t, j, a) = p[static_cast<std::size_t>(a)];
+      floor = std::min(floor, p[1]);
+    }
+  const Vec3 origin_rot{c.positions(0, 0, 0), floor, c.positions(0, 0, 2)};
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j)
+      for (int a = 0; a < 3; ++a)
+        c.positions(t, j, a) = (c.positions(t, j, a) - origin_rot[static_cast<std::size_t>(a)]) * c.frame.scale;
+  c.frame.origin = origin_rot;
+  // Rotations in the canonical frame.
+  c.global_rotations.resize(static_cast<std::size_t>(T * J));
+  c.local_rotations.resize(static_cast<std::size_t>(T * J));
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      const Mat3 g = rot * pose.rotation(t, j, J) * transpose(turn);
+      c.global_rotations[static_cast<std::size_t>(t * J + j)] = g;
+      const int p = sk.parents[static_cast<std::size_t>(j)];
+      c.local_rotations[static_cast<std::size_t>(t * J + j)] =
+          p < 0 ? g : transpose(c.global_rotations[static_cast<std::size_t>(t * J + p)]) * g;
+    }
+  return c;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/canonical.hpp ----
+// ---- begin samor/skeleton/features.hpp ----
+// The per-joint feature codec (D = 13) and its inverse.
+//
+// Row of a joint j > root, frame t (facing frame F_t = rotation about +Y by the root's
+// facing yaw at t):
+//   0..2   position relative to the root, in F_t
+//   3..8   6D local rotation (first two columns of the rotation relative to the parent)
+//   9..11  velocity p[t+1] - p[t], in F_t (the last frame repeats the previous one)
+//   12     foot contact: 1 when the joint is near the floor and nearly still
+// Row of the root:
+//   0      facing change yaw[t+1] - yaw[t] (radians per frame)
+//   1      root height
+//   2      0
+//   3..8   6D of the root rotation relative to F_t
+//   9..11  root velocity in F_t
+//   12     contact, as for other joints
+// Decoding integrates the root: yaw_0 = 0 and the root starts above the origin (the
+// canonical frame), so positions come back exactly.
+
+#include <array>
+#include <cmath>
+#include <vector>
+
+
+namespace samor {
+
+inline constexpr index_t feature_dim = 13;
+
+/// Thresholds of the contact label (normalized units, per frame at the clip's rate).
+struct ContactOptions {
+  double height = 0.04;  // at most this far above the floor
+  double speed = 0.01;   // horizontal motion per frame at most this
+};
+
+namespace detail {
+inline double wrap_angle(double a) {
+  while (a > std::numbers::pi) a -= 2 * std::numbers::pi;
+  while (a < -std::numbers::pi) a += 2 * std::numbers::pi;
+  return a;
+}
+}  // namespace detail
+
+/// Features (T, J, 13) of a canonical clip.
+inline Tensor<float, dynamic_shape<3>> encode_features(const CanonicalClip& c, ContactOptions contact = {}) {
+  const index_t T = c.positions.extents()[0], J = c.positions.extents()[1];
+  Tensor<float, dynamic_shape<3>> f({T, J, feature_dim});
+  std::vector<double> yaw(static_cast<std::size_t>(T));
+  for (index_t t = 0; t < T; ++t) yaw[static_cast<std::size_t>(t)] = facing_yaw(c.global_rotations[static_cast<std::size_t>(t * J)]);
+  auto pos = [&](index_t t, index_t j) { return Vec3{c.positions(t, j, 0), c.positions(t, j, 1), c.positions(t, j, 2)}; };
+  // Velocity of joint j at t: p[t+1] - p[t]; the last frame repeats the one before.
+  auto vel = [&](index_t t, index_t j) -> Vec3 {
+    if (T < 2) return {0, 0, 0};
+    const index_t a = t + 1 < T ? t : t - 1;
+    return pos(a + 1, j) - pos(a, j);
+  };
+  for (index_t t = 0; t < T; ++t) {
+    const double yt = yaw[static_cast<std::size_t>(t)];
+    const Mat3 inv_face = axis_rotation(1, -yt);
+    const Vec3 root = pos(t, 0);
+    for (index_t j = 0; j < J; ++j) {
+      float* row = f.data() + (t * J + j) * feature_dim;
+      const Vec3 vg = vel(t, j);
+      const Vec3 v = inv_face * vg;
+      Mat3 local = c.local_rotations[static_cast<std::size_t>(t * J + j)];
+      if (j == 0) {
+        double dyaw = 0;
+        if (T > 1) {
+          const index_t a = t + 1 < T ? t : t - 1;
+          dyaw = detail::wrap_angle(yaw[static_cast<std::size_t>(a + 1)] - yaw[static_cast<std::size_t>(a)]);
+        }
+        row[0] = static_cast<float>(dyaw);
+        row[1] = static_cast<float>(root[1]);
+        row[2] = 0.0f;
+        local = inv_face * c.global_rotations[static_cast<std::size_t>(t * J)];
+      } else {
+        const Vec3 rel = inv_face * (pos(t, j) - root);
+        for (int a = 0; a < 3; ++a) row[a] = static_cast<float>(rel[static_cast<std::size_t>(a)]);
+      }
+      const auto r6 = matrix_to_6d(local);
+      for (int k = 0; k < 6; ++k) row[3 + k] = static_cast<float>(r6[static_cast<std::size_t>(k)]);
+      for (int a = 0; a < 3; ++a) row[9 + a] = static_cast<float>(v[static_cast<std::size_t>(a)]);
+      const double hspeed = std::sqrt(vg[0] * vg[0] + vg[2] * vg[2]);
+      row[12] = (pos(t, j)[1] <= contact.height && hspeed <= contact.speed) ? 1.0f : 0.0f;
+    }
+  }
+  return f;
+}
+
+/// Decoded motion: positions (T, J, 3) in normalized units and the rotations the
+/// features carry (root: global; others: local to their parent).
+struct DecodedMotion {
+  Tensor<double, dynamic_shape<3>> positions;  // (T, J, 3)
+  std::vector<Mat3> rotations;                  // T * J
+};
+
+/// Inverse of encode_features: integrates the root's facing and velocity, then places
+/// every joint at root + F_t * relative position.
+template <class S>
+DecodedMotion decode_features(const Tensor<float, S>& f) {
+  static_assert(S::rank == 3, "samor::decode_features: features must be (T, J, 13)");
+  const index_t T = f.extents()[0], J = f.extents()[1];
+  if (f.extents()[2] != feature_dim)
+    throw shape_error("samor::decode_features: features " + shape_string(f.extents()) + " must end in " +
+                      std::to_string(feature_dim));
+  DecodedMotion d;
+  d.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});
+  d.rotations.resize(static_cast<std::size_t>(T * J));
+  double yaw = 0, x = 0, z = 0;
+  for (index_t t = 0; t < T; ++t) {
+    const float* root = f.data() + t * J * feature_dim;
+    const Mat3 face = axis_rotation(1, yaw);
+    const Vec3 rp{x, static_cast<double>(root[1]), z};
+    for (int a = 0; a < 3; ++a) d.positions(t, 0, a) = rp[static_cast<std::size_t>(a)];
+    for (index_t j = 0; j < J; ++j) {
+      const float* row = f.data() + (t * J + j) * feature_dim;
+      std::array<double, 6> r6{};
+      for (int k = 0; k < 6; ++k) r6[static_cast<std::size_t>(k)] = row[3 + k];
+      Mat3 r = matrix_from_6d(r6);
+      if (j == 0) {
+        r = face * r;
+      } else {
+        const Vec3 p = rp + face * Vec3{row[0], row[1], row[2]};
+        for (int a = 0; a < 3; ++a) d.positions(t, j, a) = p[static_cast<std::size_t>(a)];
+      }
+      d.rotations[static_cast<std::size_t>(t * J + j)] = r;
+    }
+    // Advance the root: velocity is in the facing frame of t.
+    const Vec3 v = face * Vec3{root[9], root[10], root[11]};
+    x += v[0];
+    z += v[2];
+    yaw += root[0];
+  }
+  return d;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/features.hpp ----
+// ---- begin samor/skeleton/part_slots.hpp ----
+// The 8 functional part slots of DESIGN.md for every joint, from the rest pose and
+// the tree alone (no names): root, spine, head, tail, front-left, front-right,
+// hind-left, hind-right. Soft labels (J, 8) feed the attention-supervision loss.
+//
+// The method:
+// 1. Rest pose in the canonical orientation (up axis turned to +Y; characters face
+//    +Z, so their left is +X), scaled to extent 1.
+// 2. Central leaves are the leaves on the sagittal plane (|x - x_root| small): the head
+//    tip is the highest-and-most-forward of them, a tail tip one clearly behind the root.
+// 3. The torso path runs from the root to the head tip, the tail path to the tail tip.
+//    Every other subtree hanging off these paths is a limb when it lies off the
+//    plane (side from the sign of x), or belongs to its attachment joint's slot when
+//    it stays central (a jaw, face bones).
+// 4. Limbs of one side are ranked by where they attach (forward + up): the upper half
+//    are front limbs, the lower half hind limbs, a middle one of an odd count is half
+//    of each. A single limb per side is hind when it hangs below a low attachment
+//    (legs), front otherwise (arms, wings).
+// 5. On the torso path, joints after the last front-limb attachment are head (neck and
+//    head); the others spine; with no limbs, the forward 30% of the path is head.
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <string>
+#include <vector>
+
+
+namespace samor {
+
+/// The functional part slots.
+enum class PartSlot : int { root = 0, spine, head, tail, front_left, front_right, hind_left, hind_right };
+inline constexpr int part_slot_count = 8;
+
+inline const char* part_slot_name(PartSlot s) {
+  static const char* names[] = {"root",       "spine",       "head",      "tail",
+                                "front_left", "front_right", "hind_left", "hind_right"};
+  return names[static_cast<int>(s)];
+}
+/// Parses "hind_left" etc.; throws samor::error on an unknown name.
+inline PartSlot part_slot_from_name(const std::string& n) {
+  for (int i = 0; i < part_slot_count; ++i)
+    if (n == part_slot_name(static_cast<PartSlot>(i))) return static_cast<PartSlot>(i);
+  throw error("samor: unknown part slot '" + n + "' (expected root, spine, head, tail, front_left, front_right, "
+              "hind_left or hind_right)");
+}
+
+/// Soft slot labels of a skeleton's joints.
+struct PartSlots {
+  Tensor<float, dynamic_shape<2>> labels;  // (J, 8), rows sum to 1
+  std::vector<PartSlot> hard;              // argmax per joint
+  /// True when some joint has weight in slot s (slots a rig lacks get no target).
+  bool present(PartSlot s) const {
+    for (index_t j = 0; j < labels.extents()[0]; ++j)
+      if (labels(j, static_cast<int>(s)) > 0) return true;
+    return false;
+  }
+};
+
+/// Computes the part slots of a skeleton from its rest pose (offsets) and tree.
+inline PartSlots part_slots(const Skeleton& sk) {
+  sk.validate();
+  const index_t J = sk.joint_count();
+  const auto rest0 = rest_positions(sk);
+  const int up = detect_up_axis(rest0, sk);
+  const Mat3 turn = up == 2 ? Mat3{{{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}} : identity3();
+  std::vector<Vec3> p(static_cast<std::size_t>(J));
+  double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
+  for (index_t j = 0; j < J; ++j) {
+    p[static_cast<std::size_t>(j)] = turn * Vec3{rest0(j, 0), rest0(j, 1), rest0(j, 2)};
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
+      hi[a] = std::max(hi[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
+    }
+  }
+  const double extent = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1e-12});
+  const Vec3 root = p[0];
+  for (auto& q : p) q = (q - root) * (1.0 / extent);  // root at the origin, extent 1
+  auto x = [&](index_t j) { return p[static_cast<std::size_t>(j)][0]; };
+  auto score = [&](index_t j) { return p[static_cast<std::size_t>(j)][2] + p[static_cast<std::size_t>(j)][1]; };
+  const double central_eps = 0.03;
+
+  std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
+  for (index_t j = 1; j < J; ++j)
+    if (sk.parents[static_cast<std::size_t>(j)] >= 0) kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
+  auto path_to = [&](int leaf) {
+    std::vector<int> path;
+    for (int j = leaf; j >= 0; j = sk.parents[static_cast<std::size_t>(j)]) path.push_back(j);
+    std::reverse(path.begin(), path.end());
+    return path;
+  };
+  // Central leaves (on the sagittal plane) within the root's tree.
+  std::vector<int> central;
+  for (int l : sk.leaves())
+    if (std::abs(x(l)) < central_eps && path_to(l).front() == 0) central.push_back(l);
+  int head_leaf = -1, tail_leaf = -1;
+  for (int l : central)
+    if (head_leaf < 0 || score(l) > score(head_leaf)) head_leaf = l;
+  for (int l : central)
+    if (l != head_leaf && p[static_cast<std::size_t>(l)][2] < -0.1 && (tail_leaf < 0 || p[static_cast<std::size_t>(l)][2] < p[static_cast<std::size_t>(tail_leaf)][2]))
+      tail_leaf = l;
+  std::vector<int> torso = head_leaf >= 0 ? path_to(head_leaf) : std::vector<int>{0};
+  std::vector<int> tail_path = tail_leaf >= 0 ? path_to(tail_leaf) : std::vector<int>{};
+  std::vector<int> on_path(static_cast<std::size_t>(J), 0);  // 1 torso, 2 tail
+  for (int j : torso) on_path[static_cast<std::size_t>(j)] = 1;
+  for (int j : tail_path)
+    if (!on_path[static_cast<std::size_t>(j)]) on_path[static_cast<std::size_t>(j)] = 2;
+
+  // Subtrees hanging off the paths.
+  struct Limb {
+    int start, attach;
+    double cx, score;
+    bool down;
+  };
+  std::vector<Limb> limbs;
+  std::vector<std::pair<int, int>> central_subtrees;  // (start, attach)
+  auto subtree = [&](int s) {
+    std::vector<int> out{s};
+    for (std::size_t i = 0; i < out.size(); ++i)
+      for (int c : kids[static_cast<std::size_t>(out[i])]) out.push_back(c);
+    return out;
+  };
+  for (index_t j = 0; j < J; ++j) {
+    if (!on_path[static_cast<std::size_t>(j)]) continue;
+    for (int c : kids[static_cast<std::size_t>(j)]) {
+      if (on_path[static_cast<std::size_t>(c)]) continue;
+      const auto st = subtree(c);
+      double cx = 0, miny = 1e300;
+      for (int k : st) {
+        cx += x(k);
+        miny = std::min(miny, p[static_cast<std::size_t>(k)][1]);
+      }
+      cx /= static_cast<double>(st.size());
+      if (std::abs(cx) < central_eps) {
+        central_subtrees.push_back({c, static_cast<int>(j)});
+      } else {
+        const double attach_y = p[static_cast<std::size_t>(j)][1];
+        limbs.push_back({c, static_cast<int>(j), cx, score(j), miny < attach_y - 0.15 && attach_y <= 0.05});
+      }
+    }
+  }
+  // Front / hind per side.
+  std::vector<std::array<double, part_slot_count>> lab(static_cast<std::size_t>(J));
+  for (auto& r : lab) r.fill(0.0);
+  std::vector<double> front_weight(limbs.size(), 0.0);
+  for (int side = 0; side < 2; ++side) {  // 0: left (+x), 1: right
+    std::vector<std::size_t> ids;
+    for (std::size_t i = 0; i < limbs.size(); ++i)
+      if ((limbs[i].cx > 0) == (side == 0)) ids.push_back(i);
+    std::sort(ids.begin(), ids.end(), [&](std::size_t a, std::size_t b) { return limbs[a].score > limbs[b].score; });
+    const std::size_t n = ids.size();
+    if (n == 1) {
+      front_weight[ids[0]] = limbs[ids[0]].down ? 0.0 : 1.0;
+    } else {
+      for (std::size_t r = 0; r < n; ++r) {
+        if (n % 2 == 1 && r == n / 2) front_weight[ids[r]] = 0.5;
+        else front_weight[ids[r]] = r < n / 2 ? 1.0 : 0.0;
+      }
+    }
+  }
+  // The last torso joint where a front limb attaches.
+  int last_front_attach = -1;
+  for (std::size_t i = 0; i < limbs.size(); ++i)
+    if (front_weight[i] > 0) {
+      const auto it = std::find(torso.begin(), torso.end(), limbs[i].attach);
+      if (it != torso.end()) last_front_attach = std::max(last_front_attach, static_cast<int>(it - torso.begin()));
+    }
+  // Torso path: root, spine, head.
+  lab[0][static_cast<int>(PartSlot::root)] = 1.0;
+  const std::size_t L = torso.size();
+  for (std::size_t k = 1; k < L; ++k) {
+    bool head;
+    if (last_front_attach >= 0) head = static_cast<int>(k) > last_front_attach;
+    else head = static_cast<double>(k) >= 0.7 * static_cast<double>(L - 1) && L > 2;
+    lab[static_cast<std::size_t>(torso[k])][static_cast<int>(head ? PartSlot::head : PartSlot::spine)] = 1.0;
+  }
+  for (int j : tail_path)
+    if (on_path[static_cast<std::size_t>(j)] == 2) lab[static_cast<std::size_t>(j)][static_cast<int>(PartSlot::tail)] = 1.0;
+  // Limbs.
+  for (std::size_t i = 0; i < limbs.size(); ++i) {
+    const bool left = limbs[i].cx > 0;
+    const PartSlot f = left ? PartSlot::front_left : PartSlot::front_right;
+    const PartSlot h = left ? PartSlot::hind_left : PartSlot::hind_right;
+    for (int k : subtree(limbs[i].start)) {
+      lab[static_cast<std::size_t>(k)][static_cast<int>(f)] = front_weight[i];
+      lab[static_cast<std::size_t>(k)][static_cast<int>(h)] = 1.0 - front_weight[i];
+    }
+  }
+  // Central subtrees, other trees and anything left: inherit from the parent (parents
+  // come first, so one pass suffices).
+  for (index_t j = 1; j < J; ++j) {
+    double s = 0;
+    for (double v : lab[static_cast<std::size_t>(j)]) s += v;
+    if (s > 0) continue;
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (par >= 0) lab[static_cast<std::size_t>(j)] = lab[static_cast<std::size_t>(par)];
+    else lab[static_cast<std::size_t>(j)][static_cast<int>(PartSlot::root)] = 1.0;
+  }
+  PartSlots out;
+  out.labels = Tensor<float, dynamic_shape<2>>({J, part_slot_count});
+  out.hard.resize(static_cast<std::size_t>(J));
+  for (index_t j = 0; j < J; ++j) {
+    int best = 0;
+    for (int s = 0; s < part_slot_count; ++s) {
+      out.labels(j, s) = static_cast<float>(lab[static_cast<std::size_t>(j)][static_cast<std::size_t>(s)]);
+      if (lab[static_cast<std::size_t>(j)][static_cast<std::size_t>(s)] > lab[static_cast<std::size_t>(j)][static_cast<std::size_t>(best)]) best = s;
+    }
+    out.hard[static_cast<std::size_t>(j)] = static_cast<PartSlot>(best);
+  }
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/part_slots.hpp ----
+// ---- begin samor/skeleton/names.hpp ----
+// Joint-name normalization: "mixamorig:LeftForeArm", "Bip01 L Forearm", "wing_L1",
+// "l_elbow", "DEF-thigh.L" -> lower-case word pieces plus a side. Namespaces (up to
+// the last ':'), rig prefixes (Bip01, ORG_, DEF_, BN_ ...), camelCase, separators and
+// digit runs are split; the side comes from Left/Right words, standalone L/R pieces,
+// and .L / _l / l_ style markers.
+
+#include <algorithm>
+#include <cctype>
+#include <string>
+#include <string_view>
+#include <vector>
+
+namespace samor {
+
+/// Which side of the body a joint name says it is on.
+enum class NameSide { none, left, right };
+
+/// A joint name as the name embedder sees it.
+struct NormalizedName {
+  std::vector<std::string> pieces;  // lower-case words and numbers, side words removed
+  NameSide side = NameSide::none;
+  /// "left fore arm" style text: side word first, then the pieces.
+  std::string text() const {
+    std::string s = side == NameSide::left ? "left" : side == NameSide::right ? "right" : "";
+    for (const auto& p : pieces) s += (s.empty() ? "" : " ") + p;
+    return s;
+  }
+};
+
+namespace detail {
+
+inline std::string lower(std::string_view s) {
+  std::string r(s);
+  for (auto& c : r) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return r;
+}
+
+// Splits on separators, camelCase boundaries and letter/digit boundaries.
+inline std::vector<std::string> split_words(std::string_view s) {
+  std::vector<std::string> out;
+  std::string cur;
+  auto flush = [&] {
+    if (!cur.empty()) out.push_back(cur);
+    cur.clear();
+  };
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    const unsigned char c = static_cast<unsigned char>(s[i]);
+    if (!std::isalnum(c)) {
+      flush();
+      continue;
+    }
+    if (!cur.empty()) {
+      const unsigned char prev = static_cast<unsigned char>(cur.back());
+      const bool digit_change = (std::isdigit(prev) != 0) != (std::isdigit(c) != 0);
+      const bool camel = std::islower(prev) && std::isupper(c);
+      // "HTMLParser" -> "HTML", "Parser": an upper followed by upper+lower starts a word.
+      const bool acronym_end = std::isupper(prev) && std::isupper(c) && i + 1 < s.size() &&
+                               std::islower(static_cast<unsigned char>(s[i + 1]));
+      if (digit_change || camel || acronym_end) flush();
+    }
+    cur.push_back(static_cast<char>(c));
+  }
+  flush();
+  return out;
+}
+
+}  // namespace detail
+
+/// Normalizes a joint name (see the header comment).
+inline NormalizedName normalize_joint_name(std::string_view raw) {
+  NormalizedName n;
+  std::string_view s = raw;
+  if (const auto colon = s.rfind(':'); colon != std::string_view::npos) s = s.substr(colon + 1);  // namespaces
+  // Blender-style suffix side markers: ".L", ".R", "_L", "_R", "-L", " L" at the end (any case).
+  auto strip_suffix_side = [&]() {
+    if (s.size() >= 3) {
+      const char sep = s[s.size() - 2], c = static_cast<char>(std::tolower(static_cast<unsigned char>(s.back())));
+      if ((sep == '.' || sep == '_' || sep == '-' || sep == ' ') && (c == 'l' || c == 'r')) {
+        n.side = c == 'l' ? NameSide::left : NameSide::right;
+        s = s.substr(0, s.size() - 2);
+      }
+    }
+  };
+  strip_suffix_side();
+  auto words = detail::split_words(s);
+  std::vector<std::string> lw;
+  for (const auto& w : words) lw.push_back(detail::lower(w));
+  // Rig prefixes.
+  static const char* prefixes[] = {"bip", "org", "def", "mch", "bn", "jnt", "jt", "bone", "mixamorig", "rig", "cc", "base"};
+  while (!lw.empty()) {
+    const std::string& f = lw.front();
+    bool is_prefix = std::find_if(std::begin(prefixes), std::end(prefixes), [&](const char* p) { return f == p; }) !=
+                     std::end(prefixes);
+    if (f == "bip" && lw.size() > 1 && std::all_of(lw[1].begin(), lw[1].end(), ::isdigit)) {
+      lw.erase(lw.begin(), lw.begin() + 2);  // "Bip01"
+      continue;
+    }
+    if (!is_prefix || lw.size() == 1) break;
+    lw.erase(lw.begin());
+  }
+  // Side words and standalone l / r pieces (only where another piece remains).
+  std::vector<std::string> kept;
+  for (std::size_t i = 0; i < lw.size(); ++i) {
+    const std::string& w = lw[i];
+    const bool single = (w == "l" || w == "r") && lw.size() > 1;
+    if (w == "left" || (single && w == "l")) {
+      if (n.side == NameSide::none) n.side = NameSide::left;
+      continue;
+    }
+    if (w == "right" || (single && w == "r")) {
+      if (n.side == NameSide::none) n.side = NameSide::right;
+      continue;
+    }
+    kept.push_back(w);
+  }
+  // Digits: drop leading zeros ("01" -> "1").
+  for (auto& w : kept)
+    if (std::all_of(w.begin(), w.end(), ::isdigit)) {
+      const auto nz = w.find_first_not_of('0');
+      w = nz == std::string::npos ? "0" : w.substr(nz);
+    }
+  n.pieces = std::move(kept);
+  return n;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/names.hpp ----
 // ---- end samor/skeleton.hpp ----
 // ---- begin samor/io.hpp ----
 // File input and output: safetensors checkpoints.

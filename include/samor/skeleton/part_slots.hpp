@@ -1,0 +1,218 @@
+// SPDX-License-Identifier: MIT
+// The 8 functional part slots of DESIGN.md for every joint, from the rest pose and
+// the tree alone (no names): root, spine, head, tail, front-left, front-right,
+// hind-left, hind-right. Soft labels (J, 8) feed the attention-supervision loss.
+//
+// The method:
+// 1. Rest pose in the canonical orientation (up axis turned to +Y; characters face
+//    +Z, so their left is +X), scaled to extent 1.
+// 2. Central leaves are the leaves on the sagittal plane (|x - x_root| small): the head
+//    tip is the highest-and-most-forward of them, a tail tip one clearly behind the root.
+// 3. The torso path runs from the root to the head tip, the tail path to the tail tip.
+//    Every other subtree hanging off these paths is a limb when it lies off the
+//    plane (side from the sign of x), or belongs to its attachment joint's slot when
+//    it stays central (a jaw, face bones).
+// 4. Limbs of one side are ranked by where they attach (forward + up): the upper half
+//    are front limbs, the lower half hind limbs, a middle one of an odd count is half
+//    of each. A single limb per side is hind when it hangs below a low attachment
+//    (legs), front otherwise (arms, wings).
+// 5. On the torso path, joints after the last front-limb attachment are head (neck and
+//    head); the others spine; with no limbs, the forward 30% of the path is head.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include <samor/core/tensor.hpp>
+#include <samor/skeleton/canonical.hpp>
+#include <samor/skeleton/kinematics.hpp>
+#include <samor/skeleton/skeleton.hpp>
+
+namespace samor {
+
+/// The functional part slots.
+enum class PartSlot : int { root = 0, spine, head, tail, front_left, front_right, hind_left, hind_right };
+inline constexpr int part_slot_count = 8;
+
+inline const char* part_slot_name(PartSlot s) {
+  static const char* names[] = {"root",       "spine",       "head",      "tail",
+                                "front_left", "front_right", "hind_left", "hind_right"};
+  return names[static_cast<int>(s)];
+}
+/// Parses "hind_left" etc.; throws samor::error on an unknown name.
+inline PartSlot part_slot_from_name(const std::string& n) {
+  for (int i = 0; i < part_slot_count; ++i)
+    if (n == part_slot_name(static_cast<PartSlot>(i))) return static_cast<PartSlot>(i);
+  throw error("samor: unknown part slot '" + n + "' (expected root, spine, head, tail, front_left, front_right, "
+              "hind_left or hind_right)");
+}
+
+/// Soft slot labels of a skeleton's joints.
+struct PartSlots {
+  Tensor<float, dynamic_shape<2>> labels;  // (J, 8), rows sum to 1
+  std::vector<PartSlot> hard;              // argmax per joint
+  /// True when some joint has weight in slot s (slots a rig lacks get no target).
+  bool present(PartSlot s) const {
+    for (index_t j = 0; j < labels.extents()[0]; ++j)
+      if (labels(j, static_cast<int>(s)) > 0) return true;
+    return false;
+  }
+};
+
+/// Computes the part slots of a skeleton from its rest pose (offsets) and tree.
+inline PartSlots part_slots(const Skeleton& sk) {
+  sk.validate();
+  const index_t J = sk.joint_count();
+  const auto rest0 = rest_positions(sk);
+  const int up = detect_up_axis(rest0, sk);
+  const Mat3 turn = up == 2 ? Mat3{{{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}} : identity3();
+  std::vector<Vec3> p(static_cast<std::size_t>(J));
+  double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
+  for (index_t j = 0; j < J; ++j) {
+    p[static_cast<std::size_t>(j)] = turn * Vec3{rest0(j, 0), rest0(j, 1), rest0(j, 2)};
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
+      hi[a] = std::max(hi[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
+    }
+  }
+  const double extent = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1e-12});
+  const Vec3 root = p[0];
+  for (auto& q : p) q = (q - root) * (1.0 / extent);  // root at the origin, extent 1
+  auto x = [&](index_t j) { return p[static_cast<std::size_t>(j)][0]; };
+  auto score = [&](index_t j) { return p[static_cast<std::size_t>(j)][2] + p[static_cast<std::size_t>(j)][1]; };
+  const double central_eps = 0.03;
+
+  std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
+  for (index_t j = 1; j < J; ++j)
+    if (sk.parents[static_cast<std::size_t>(j)] >= 0) kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
+  auto path_to = [&](int leaf) {
+    std::vector<int> path;
+    for (int j = leaf; j >= 0; j = sk.parents[static_cast<std::size_t>(j)]) path.push_back(j);
+    std::reverse(path.begin(), path.end());
+    return path;
+  };
+  // Central leaves (on the sagittal plane) within the root's tree.
+  std::vector<int> central;
+  for (int l : sk.leaves())
+    if (std::abs(x(l)) < central_eps && path_to(l).front() == 0) central.push_back(l);
+  int head_leaf = -1, tail_leaf = -1;
+  for (int l : central)
+    if (head_leaf < 0 || score(l) > score(head_leaf)) head_leaf = l;
+  for (int l : central)
+    if (l != head_leaf && p[static_cast<std::size_t>(l)][2] < -0.1 && (tail_leaf < 0 || p[static_cast<std::size_t>(l)][2] < p[static_cast<std::size_t>(tail_leaf)][2]))
+      tail_leaf = l;
+  std::vector<int> torso = head_leaf >= 0 ? path_to(head_leaf) : std::vector<int>{0};
+  std::vector<int> tail_path = tail_leaf >= 0 ? path_to(tail_leaf) : std::vector<int>{};
+  std::vector<int> on_path(static_cast<std::size_t>(J), 0);  // 1 torso, 2 tail
+  for (int j : torso) on_path[static_cast<std::size_t>(j)] = 1;
+  for (int j : tail_path)
+    if (!on_path[static_cast<std::size_t>(j)]) on_path[static_cast<std::size_t>(j)] = 2;
+
+  // Subtrees hanging off the paths.
+  struct Limb {
+    int start, attach;
+    double cx, score;
+    bool down;
+  };
+  std::vector<Limb> limbs;
+  std::vector<std::pair<int, int>> central_subtrees;  // (start, attach)
+  auto subtree = [&](int s) {
+    std::vector<int> out{s};
+    for (std::size_t i = 0; i < out.size(); ++i)
+      for (int c : kids[static_cast<std::size_t>(out[i])]) out.push_back(c);
+    return out;
+  };
+  for (index_t j = 0; j < J; ++j) {
+    if (!on_path[static_cast<std::size_t>(j)]) continue;
+    for (int c : kids[static_cast<std::size_t>(j)]) {
+      if (on_path[static_cast<std::size_t>(c)]) continue;
+      const auto st = subtree(c);
+      double cx = 0, miny = 1e300;
+      for (int k : st) {
+        cx += x(k);
+        miny = std::min(miny, p[static_cast<std::size_t>(k)][1]);
+      }
+      cx /= static_cast<double>(st.size());
+      if (std::abs(cx) < central_eps) {
+        central_subtrees.push_back({c, static_cast<int>(j)});
+      } else {
+        const double attach_y = p[static_cast<std::size_t>(j)][1];
+        limbs.push_back({c, static_cast<int>(j), cx, score(j), miny < attach_y - 0.15 && attach_y <= 0.05});
+      }
+    }
+  }
+  // Front / hind per side.
+  std::vector<std::array<double, part_slot_count>> lab(static_cast<std::size_t>(J));
+  for (auto& r : lab) r.fill(0.0);
+  std::vector<double> front_weight(limbs.size(), 0.0);
+  for (int side = 0; side < 2; ++side) {  // 0: left (+x), 1: right
+    std::vector<std::size_t> ids;
+    for (std::size_t i = 0; i < limbs.size(); ++i)
+      if ((limbs[i].cx > 0) == (side == 0)) ids.push_back(i);
+    std::sort(ids.begin(), ids.end(), [&](std::size_t a, std::size_t b) { return limbs[a].score > limbs[b].score; });
+    const std::size_t n = ids.size();
+    if (n == 1) {
+      front_weight[ids[0]] = limbs[ids[0]].down ? 0.0 : 1.0;
+    } else {
+      for (std::size_t r = 0; r < n; ++r) {
+        if (n % 2 == 1 && r == n / 2) front_weight[ids[r]] = 0.5;
+        else front_weight[ids[r]] = r < n / 2 ? 1.0 : 0.0;
+      }
+    }
+  }
+  // The last torso joint where a front limb attaches.
+  int last_front_attach = -1;
+  for (std::size_t i = 0; i < limbs.size(); ++i)
+    if (front_weight[i] > 0) {
+      const auto it = std::find(torso.begin(), torso.end(), limbs[i].attach);
+      if (it != torso.end()) last_front_attach = std::max(last_front_attach, static_cast<int>(it - torso.begin()));
+    }
+  // Torso path: root, spine, head.
+  lab[0][static_cast<int>(PartSlot::root)] = 1.0;
+  const std::size_t L = torso.size();
+  for (std::size_t k = 1; k < L; ++k) {
+    bool head;
+    if (last_front_attach >= 0) head = static_cast<int>(k) > last_front_attach;
+    else head = static_cast<double>(k) >= 0.7 * static_cast<double>(L - 1) && L > 2;
+    lab[static_cast<std::size_t>(torso[k])][static_cast<int>(head ? PartSlot::head : PartSlot::spine)] = 1.0;
+  }
+  for (int j : tail_path)
+    if (on_path[static_cast<std::size_t>(j)] == 2) lab[static_cast<std::size_t>(j)][static_cast<int>(PartSlot::tail)] = 1.0;
+  // Limbs.
+  for (std::size_t i = 0; i < limbs.size(); ++i) {
+    const bool left = limbs[i].cx > 0;
+    const PartSlot f = left ? PartSlot::front_left : PartSlot::front_right;
+    const PartSlot h = left ? PartSlot::hind_left : PartSlot::hind_right;
+    for (int k : subtree(limbs[i].start)) {
+      lab[static_cast<std::size_t>(k)][static_cast<int>(f)] = front_weight[i];
+      lab[static_cast<std::size_t>(k)][static_cast<int>(h)] = 1.0 - front_weight[i];
+    }
+  }
+  // Central subtrees, other trees and anything left: inherit from the parent (parents
+  // come first, so one pass suffices).
+  for (index_t j = 1; j < J; ++j) {
+    double s = 0;
+    for (double v : lab[static_cast<std::size_t>(j)]) s += v;
+    if (s > 0) continue;
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (par >= 0) lab[static_cast<std::size_t>(j)] = lab[static_cast<std::size_t>(par)];
+    else lab[static_cast<std::size_t>(j)][static_cast<int>(PartSlot::root)] = 1.0;
+  }
+  PartSlots out;
+  out.labels = Tensor<float, dynamic_shape<2>>({J, part_slot_count});
+  out.hard.resize(static_cast<std::size_t>(J));
+  for (index_t j = 0; j < J; ++j) {
+    int best = 0;
+    for (int s = 0; s < part_slot_count; ++s) {
+      out.labels(j, s) = static_cast<float>(lab[static_cast<std::size_t>(j)][static_cast<std::size_t>(s)]);
+      if (lab[static_cast<std::size_t>(j)][static_cast<std::size_t>(s)] > lab[static_cast<std::size_t>(j)][static_cast<std::size_t>(best)]) best = s;
+    }
+    out.hard[static_cast<std::size_t>(j)] = static_cast<PartSlot>(best);
+  }
+  return out;
+}
+
+}  // namespace samor
