@@ -10,3 +10,5 @@
 #include <samor/skeleton/features.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/names.hpp>
+#include <samor/skeleton/ik.hpp>
+#include <samor/skeleton/static_skeleton.hpp>

@@ -5696,9 +5696,9 @@ std::array<double, 3> feet_scores(const Tensor<double, S>& pos, const Skeleton& 
 
 /// Which axis of these joint positions (J, 3) points up: 1 (Y) or 2 (Z).
 ///
-/// Shape cues first: an elongated body (two thin axes, a snake) lies on the floor, so
-/// up is its thinnest axis among Y and Z; a planar one (one thin axis: a T-pose) has
-/// up among its two wide axes. Between the remaining candidates, the feet cue decides
+/// Shape cues first: an elongated body (two thin axes: a snake, a pole) says nothing
+/// and keeps BVH's Y; a planar one (one thin axis: a T-pose) has up among its two
+/// wide axes. Between the remaining candidates, the feet cue decides
 /// (see the code). Ties keep Y. For a whole clip prefer detect_clip_up_axis.
 template <class S>
 int detect_up_axis(const Tensor<double, S>& pos, const Skeleton& sk) {
@@ -5718,10 +5718,7 @@ int detect_up_axis(const Tensor<double, S>& pos, const Skeleton& sk) {
   if (big <= 0) return 1;
   const bool thin[3] = {ext[0] < 0.15 * big, ext[1] < 0.15 * big, ext[2] < 0.15 * big};
   const int thin_count = int(thin[0]) + int(thin[1]) + int(thin[2]);
-  if (thin_count >= 2) {
-    if (thin[1] && thin[2]) return ext[2] < ext[1] ? 2 : 1;
-    return thin[1] ? 1 : 2;
-  }
+  if (thin_count >= 2) return 1;  // a pole or a snake: nothing tells, keep BVH's convention
   std::vector<int> candidates;
   for (int a : {1, 2})
     if (!(thin_count == 1 && thin[a])) candidates.push_back(a);
@@ -6418,6 +6415,215 @@ inline NormalizedName normalize_joint_name(std::string_view raw) {
 
 }  // namespace samor
 // ---- end samor/skeleton/names.hpp ----
+// ---- begin samor/skeleton/ik.hpp ----
+// From decoded positions (and optionally rotations) back to BVH channels of a
+// skeleton: the inverse of the canonical frame, then joint rotations top-down.
+//
+// With the 6D rotations of the features, each joint's local rotation is taken as
+// given. From positions alone, a joint with one child gets the smallest rotation
+// (swing, no twist) that points its bone at the child's position; a joint with several
+// children gets the rotation that best maps all rest offsets onto the observed ones
+// (Kabsch / Wahba, by SVD). Joints with position channels get the observed offset, so
+// bone lengths that differ from the rig's rest are reproduced too.
+
+#include <cmath>
+#include <vector>
+
+#include <Eigen/Dense>
+
+
+namespace samor {
+
+namespace detail {
+
+// Smallest rotation taking unit direction a onto unit direction b.
+inline Mat3 rotation_between(Vec3 a, Vec3 b) {
+  const double na = norm(a), nb = norm(b);
+  if (na < 1e-12 || nb < 1e-12) return identity3();
+  a = a * (1 / na);
+  b = b * (1 / nb);
+  const Vec3 v = cross(a, b);
+  const double c = dot(a, b);
+  if (c < -1 + 1e-12) {  // opposite: half turn about any axis perpendicular to a
+    Vec3 axis = std::abs(a[0]) < 0.9 ? cross(a, Vec3{1, 0, 0}) : cross(a, Vec3{0, 1, 0});
+    axis = axis * (1 / norm(axis));
+    Mat3 r{};
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) r[i][j] = 2 * axis[i] * axis[j] - (i == j ? 1 : 0);
+    return r;
+  }
+  const Mat3 vx{{{0, -v[2], v[1]}, {v[2], 0, -v[0]}, {-v[1], v[0], 0}}};
+  Mat3 r = identity3();
+  const double k = 1 / (1 + c);
+  const Mat3 vx2 = vx * vx;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) r[i][j] += vx[i][j] + vx2[i][j] * k;
+  return r;
+}
+
+// Rotation R minimizing sum |R a_i - b_i|^2 (Kabsch), a proper rotation.
+inline Mat3 best_rotation(const std::vector<Vec3>& a, const std::vector<Vec3>& b) {
+  Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
+  for (std::size_t i = 0; i < a.size(); ++i)
+    h += Eigen::Vector3d(b[i][0], b[i][1], b[i][2]) * Eigen::Vector3d(a[i][0], a[i][1], a[i][2]).transpose();
+  Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  const Eigen::Matrix3d u = svd.matrixU(), v = svd.matrixV();
+  Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
+  d(2, 2) = (u * v.transpose()).determinant() < 0 ? -1 : 1;
+  const Eigen::Matrix3d r = u * d * v.transpose();
+  Mat3 out{};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) out[i][j] = r(i, j);
+  return out;
+}
+
+}  // namespace detail
+
+/// Options of motion_from_positions.
+struct IkOptions {
+  bool use_rotations = true;  // take the decoded 6D rotations where available
+};
+
+/// BVH channels of `sk` for decoded motion `d` (normalized units), undoing `frame`
+/// (the canonical frame of the target rig: canonicalize any clip of that rig, or its
+/// rest pose). Frame time 1 / frame.fps.
+inline Motion motion_from_positions(const Skeleton& sk, const CanonicalFrame& frame, const DecodedMotion& d,
+                                    IkOptions opt = {}) {
+  sk.validate();
+  const index_t T = d.positions.extents()[0], J = d.positions.extents()[1];
+  if (J != sk.joint_count())
+    throw shape_error("samor::motion_from_positions: " + std::to_string(J) + " joints decoded for a skeleton of " +
+                      std::to_string(sk.joint_count()));
+  const bool have_rot = opt.use_rotations && static_cast<index_t>(d.rotations.size()) == T * J;
+  const Mat3 turn = frame.axis_turn(), turn_t = transpose(turn);
+  const Mat3 rot_t = transpose(frame.rotation());
+  Motion m;
+  m.frame_time = 1.0 / frame.fps;
+  m.data = Tensor<double, dynamic_shape<2>>({T, sk.channel_count()});
+  const auto first = sk.channel_offsets();
+  std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
+  for (index_t j = 1; j < J; ++j)
+    if (sk.parents[static_cast<std::size_t>(j)] >= 0) kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
+  std::vector<Vec3> p(static_cast<std::size_t>(J));
+  std::vector<Mat3> g(static_cast<std::size_t>(J));
+  for (index_t t = 0; t < T; ++t) {
+    for (index_t j = 0; j < J; ++j) {  // back to file units and axes
+      const Vec3 q{d.positions(t, j, 0), d.positions(t, j, 1), d.positions(t, j, 2)};
+      p[static_cast<std::size_t>(j)] = rot_t * (q * (1.0 / frame.scale) + frame.origin);
+    }
+    for (index_t j = 0; j < J; ++j) {
+      const int par = sk.parents[static_cast<std::size_t>(j)];
+      const Mat3 gp = par >= 0 ? g[static_cast<std::size_t>(par)] : identity3();
+      Mat3 gj;
+      if (have_rot) {
+        // Features carry canonical rotations: the root's global one, the others local.
+        const Mat3 r = d.rotations[static_cast<std::size_t>(t * J + j)];
+        gj = par < 0 ? rot_t * r * turn : gp * (turn_t * r * turn);
+      } else {
+        const auto& ch = kids[static_cast<std::size_t>(j)];
+        std::vector<Vec3> rest, seen;
+        for (int c : ch) {
+          const Vec3 obs = p[static_cast<std::size_t>(c)] - p[static_cast<std::size_t>(j)];
+          if (norm(obs) < 1e-12 || norm(sk.offsets[static_cast<std::size_t>(c)]) < 1e-12) continue;
+          rest.push_back(gp * sk.offsets[static_cast<std::size_t>(c)]);
+          seen.push_back(obs);
+        }
+        if (rest.empty()) gj = gp;
+        else if (rest.size() == 1) gj = detail::rotation_between(rest[0], seen[0]) * gp;
+        else gj = detail::best_rotation(rest, seen) * gp;
+      }
+      g[static_cast<std::size_t>(j)] = gj;
+      const Mat3 local = transpose(gp) * gj;
+      const auto& chs = sk.channels[static_cast<std::size_t>(j)];
+      const Vec3 e = matrix_to_euler(rotation_order(chs), local);
+      const Vec3 off = par < 0 ? p[static_cast<std::size_t>(j)]
+                               : transpose(gp) * (p[static_cast<std::size_t>(j)] - p[static_cast<std::size_t>(par)]);
+      for (std::size_t c = 0, k = 0; c < chs.size(); ++c) {
+        double& v = m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c));
+        if (is_rotation(chs[c])) v = e[k++];
+        else v = off[static_cast<std::size_t>(channel_axis(chs[c]))];
+      }
+    }
+  }
+  return m;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/ik.hpp ----
+// ---- begin samor/skeleton/static_skeleton.hpp ----
+// StaticSkeleton<P...>: a rig whose joint count and parent table are fixed at compile
+// time (P_j is joint j's parent, -1 for the root), checked by static_assert: one root
+// first, parents before children. For users with one fixed rig; it converts to
+// Skeleton, so every algorithm that takes a Skeleton takes it.
+
+#include <array>
+#include <string>
+#include <vector>
+
+
+namespace samor {
+
+namespace detail {
+template <int... P>
+constexpr bool parents_before_children() {
+  constexpr int parents[] = {P...};
+  for (int j = 0; j < static_cast<int>(sizeof...(P)); ++j)
+    if (parents[j] >= j || parents[j] < -1) return false;
+  return true;
+}
+template <int... P>
+constexpr bool single_root_first() {
+  constexpr int parents[] = {P...};
+  if (parents[0] != -1) return false;
+  for (int j = 1; j < static_cast<int>(sizeof...(P)); ++j)
+    if (parents[j] == -1) return false;
+  return true;
+}
+}  // namespace detail
+
+template <int... Parents>
+struct StaticSkeleton {
+  static constexpr std::size_t joint_count = sizeof...(Parents);
+  static_assert(joint_count > 0, "samor::StaticSkeleton: a skeleton needs at least one joint");
+  static_assert(detail::single_root_first<Parents...>(),
+                "samor::StaticSkeleton: joint 0 must be the only root (parent -1)");
+  static_assert(detail::parents_before_children<Parents...>(),
+                "samor::StaticSkeleton: every parent must come before its child (a tree in parent order)");
+  static constexpr std::array<int, joint_count> parents{Parents...};
+
+  std::array<std::string, joint_count> names{};
+  std::array<Vec3, joint_count> offsets{};
+  /// Channels per joint; by default the root has 6 (XYZ position, ZXY rotation), others 3.
+  std::array<std::vector<Channel>, joint_count> channels = default_channels();
+
+  static std::array<std::vector<Channel>, joint_count> default_channels() {
+    std::array<std::vector<Channel>, joint_count> c{};
+    for (std::size_t j = 0; j < joint_count; ++j) {
+      if (j == 0)
+        c[j] = {Channel::x_position, Channel::y_position, Channel::z_position, Channel::z_rotation,
+                Channel::x_rotation, Channel::y_rotation};
+      else
+        c[j] = {Channel::z_rotation, Channel::x_rotation, Channel::y_rotation};
+    }
+    return c;
+  }
+
+  /// The same rig as a run-time Skeleton (End Sites at the leaves are not implied).
+  Skeleton to_skeleton() const {
+    Skeleton s;
+    s.names.assign(names.begin(), names.end());
+    s.parents.assign(parents.begin(), parents.end());
+    s.offsets.assign(offsets.begin(), offsets.end());
+    s.channels.assign(channels.begin(), channels.end());
+    for (std::size_t j = 0; j < joint_count; ++j)
+      if (s.names[j].empty()) s.names[j] = "joint" + std::to_string(j);
+    return s;
+  }
+  operator Skeleton() const { return to_skeleton(); }  // NOLINT: the algorithms take it as is
+};
+
+}  // namespace samor
+// ---- end samor/skeleton/static_skeleton.hpp ----
 // ---- end samor/skeleton.hpp ----
 // ---- begin samor/io.hpp ----
 // File input and output: safetensors checkpoints.

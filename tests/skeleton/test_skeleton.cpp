@@ -288,3 +288,19 @@ TEST_CASE("joint names normalize to word pieces and a side", "[skeleton][names]"
   CHECK(normalize_joint_name("RightArm").side == NameSide::right);
   CHECK(normalize_joint_name("Spine").side == NameSide::none);
 }
+
+TEST_CASE("a compile-time skeleton works with the run-time algorithms", "[skeleton][static]") {
+  // hips -> spine -> head, hips -> left leg, hips -> right leg
+  StaticSkeleton<-1, 0, 1, 0, 0> rig;
+  STATIC_REQUIRE(decltype(rig)::joint_count == 5);
+  STATIC_REQUIRE(decltype(rig)::parents[4] == 0);
+  rig.names = {"hips", "spine", "head", "leg_l", "leg_r"};
+  rig.offsets = {Vec3{0, 1, 0}, Vec3{0, 0.3, 0}, Vec3{0, 0.3, 0}, Vec3{0.1, -0.9, 0}, Vec3{-0.1, -0.9, 0}};
+  const auto rest = rest_positions(rig);  // converts to Skeleton
+  CHECK(rest(2, 1) == Approx(1.6));
+  const SkeletonGraph g = build_graph(rig);
+  CHECK(g.hops(3, 4) == 2);
+  const PartSlots p = part_slots(rig);
+  CHECK(p.hard[3] == PartSlot::hind_left);
+  CHECK(p.hard[2] == PartSlot::head);
+}

@@ -71,9 +71,9 @@ std::array<double, 3> feet_scores(const Tensor<double, S>& pos, const Skeleton& 
 
 /// Which axis of these joint positions (J, 3) points up: 1 (Y) or 2 (Z).
 ///
-/// Shape cues first: an elongated body (two thin axes, a snake) lies on the floor, so
-/// up is its thinnest axis among Y and Z; a planar one (one thin axis: a T-pose) has
-/// up among its two wide axes. Between the remaining candidates, the feet cue decides
+/// Shape cues first: an elongated body (two thin axes: a snake, a pole) says nothing
+/// and keeps BVH's Y; a planar one (one thin axis: a T-pose) has up among its two
+/// wide axes. Between the remaining candidates, the feet cue decides
 /// (see the code). Ties keep Y. For a whole clip prefer detect_clip_up_axis.
 template <class S>
 int detect_up_axis(const Tensor<double, S>& pos, const Skeleton& sk) {
@@ -93,10 +93,7 @@ int detect_up_axis(const Tensor<double, S>& pos, const Skeleton& sk) {
   if (big <= 0) return 1;
   const bool thin[3] = {ext[0] < 0.15 * big, ext[1] < 0.15 * big, ext[2] < 0.15 * big};
   const int thin_count = int(thin[0]) + int(thin[1]) + int(thin[2]);
-  if (thin_count >= 2) {
-    if (thin[1] && thin[2]) return ext[2] < ext[1] ? 2 : 1;
-    return thin[1] ? 1 : 2;
-  }
+  if (thin_count >= 2) return 1;  // a pole or a snake: nothing tells, keep BVH's convention
   std::vector<int> candidates;
   for (int a : {1, 2})
     if (!(thin_count == 1 && thin[a])) candidates.push_back(a);
