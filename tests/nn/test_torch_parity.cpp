@@ -267,11 +267,12 @@ void transformer_block_case(const io::SafetensorsFile& f) {
   Tape<T> tape;
   auto b = tape.parameter(bias);
   auto y = m(tape, tape.parameter(x), &b, &mask, /*training=*/false);
-  // float32: 2e-5. Six chained stages (two LayerNorms, attention, GELU MLP, two residuals)
-  // accumulate float32 rounding: PyTorch's own float32 run is up to 8e-6 away from its float64
-  // run here (attn.in_proj_weight; 4e-6 on x), and samor's float32 is off from float64 by about
-  // as much in other elements, so the two float32 runs differ by up to ~1.4e-5. The float64
-  // check below holds samor to 1e-10 on the same case, which a formula difference would fail.
+  // float32: 2e-5. The chained stages (two LayerNorms, attention, GELU MLP, two residuals)
+  // accumulate float32 rounding: against PyTorch's float64 run of this case, PyTorch's float32
+  // run is off by up to 7.9e-6 and samor's float32 by ~1e-5 (9.8e-6 to 1.1e-5 depending on the
+  // GEMM's accumulation order; both worst on attn.in_proj_weight), so the two float32 runs
+  // differ by up to ~1.5e-5. The float64 check holds samor to 1e-10 on the same case (it is
+  // 4e-14 off), which a formula difference would fail.
   finish(f, tape, y, m, {input_grad("x", x), input_grad("bias", bias)}, reference<T>(2e-5), worst);
 }
 
