@@ -78,6 +78,14 @@ if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/CMakeLists.txt")
 endif()
 
 # ---------------------------------------------------------------------------------------------
+# libFuzzer targets (clang only; not ctest tests): tools/fuzz_bvh.sh
+# ---------------------------------------------------------------------------------------------
+option(SAMOR_BUILD_FUZZERS "Build the libFuzzer targets in tests/fuzz (needs clang)" OFF)
+if(SAMOR_BUILD_FUZZERS)
+  add_subdirectory(fuzz)
+endif()
+
+# ---------------------------------------------------------------------------------------------
 # Downstream consumers (normal configuration only: they use include/ and the install tree)
 # ---------------------------------------------------------------------------------------------
 if(NOT SAMOR_USE_SINGLE_INCLUDE)

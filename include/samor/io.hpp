@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 #pragma once
-// File input and output: safetensors checkpoints.
+// File input and output: BVH motion files, safetensors checkpoints.
 
+#include <samor/io/bvh.hpp>
 #include <samor/io/safetensors.hpp>
 #include <samor/io/checkpoint.hpp>

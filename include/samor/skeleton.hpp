@@ -12,3 +12,4 @@
 #include <samor/skeleton/names.hpp>
 #include <samor/skeleton/ik.hpp>
 #include <samor/skeleton/static_skeleton.hpp>
+#include <samor/skeleton/rest_frame.hpp>

@@ -4,14 +4,15 @@
 // hind-left, hind-right. Soft labels (J, 8) feed the attention-supervision loss.
 //
 // The method:
-// 1. Rest pose in the canonical orientation (up axis turned to +Y; characters face
-//    +Z, so their left is +X), scaled to extent 1.
-// 2. Central leaves are the leaves on the sagittal plane (|x - x_root| small): the head
-//    tip is the highest-and-most-forward of them, a tail tip one clearly behind the root.
+// 1. Rest pose in its body frame (rest_frame.hpp: up, left from mirrored limbs,
+//    forward from toes and head; x = left, y = up, z = forward), scaled to extent 1.
+// 2. The head end is the deepest joint outside mirrored limbs (rest_frame.hpp); a
+//    tail tip the deepest other unpaired joint clearly behind the root. Whatever hangs
+//    below the head end (eyes, jaw) is head.
 // 3. The torso path runs from the root to the head tip, the tail path to the tail tip.
-//    Every other subtree hanging off these paths is a limb when it lies off the
-//    plane (side from the sign of x), or belongs to its attachment joint's slot when
-//    it stays central (a jaw, face bones).
+//    Every other subtree hanging off these paths is a limb when it is one of a
+//    mirrored pair or lies off the mid-plane (side from the sign of x), or belongs to
+//    its attachment joint's slot when it stays central (a jaw, face bones).
 // 4. Limbs of one side are ranked by where they attach (forward + up): the upper half
 //    are front limbs, the lower half hind limbs, a middle one of an odd count is half
 //    of each. A single limb per side is hind when it hangs below a low attachment
@@ -29,6 +30,7 @@
 #include <samor/core/tensor.hpp>
 #include <samor/skeleton/canonical.hpp>
 #include <samor/skeleton/kinematics.hpp>
+#include <samor/skeleton/rest_frame.hpp>
 #include <samor/skeleton/skeleton.hpp>
 
 namespace samor {
@@ -62,17 +64,18 @@ struct PartSlots {
   }
 };
 
-/// Computes the part slots of a skeleton from its rest pose (offsets) and tree.
-inline PartSlots part_slots(const Skeleton& sk) {
+/// Part slots from the tree and a pose of the skeleton: joint positions (J, 3) in file
+/// coordinates. Use the rest pose (part_slots(sk)) when the rig has a natural one, or a
+/// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
+/// along one axis), where only their motion shows the body.
+inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0) {
   sk.validate();
   const index_t J = sk.joint_count();
-  const auto rest0 = rest_positions(sk);
-  const int up = detect_up_axis(rest0, sk);
-  const Mat3 turn = up == 2 ? Mat3{{{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}} : identity3();
+  const RestFrame body = rest_frame(sk, rest0);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
-    p[static_cast<std::size_t>(j)] = turn * Vec3{rest0(j, 0), rest0(j, 1), rest0(j, 2)};
+    p[static_cast<std::size_t>(j)] = body.to_body(Vec3{rest0(j, 0), rest0(j, 1), rest0(j, 2)});
     for (int a = 0; a < 3; ++a) {
       lo[a] = std::min(lo[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
       hi[a] = std::max(hi[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
@@ -94,16 +97,31 @@ inline PartSlots part_slots(const Skeleton& sk) {
     std::reverse(path.begin(), path.end());
     return path;
   };
-  // Central leaves (on the sagittal plane) within the root's tree.
-  std::vector<int> central;
-  for (int l : sk.leaves())
-    if (std::abs(x(l)) < central_eps && path_to(l).front() == 0) central.push_back(l);
-  int head_leaf = -1, tail_leaf = -1;
-  for (int l : central)
-    if (head_leaf < 0 || score(l) > score(head_leaf)) head_leaf = l;
-  for (int l : central)
-    if (l != head_leaf && p[static_cast<std::size_t>(l)][2] < -0.1 && (tail_leaf < 0 || p[static_cast<std::size_t>(l)][2] < p[static_cast<std::size_t>(tail_leaf)][2]))
-      tail_leaf = l;
+  // The head tip ends the longest chain outside the mirrored limbs; a tail tip is
+  // another such leaf behind the root, off the head's path.
+  const int head_leaf = body.head_leaf >= 0 && path_to(body.head_leaf).front() == 0 ? body.head_leaf : -1;
+  int tail_leaf = -1;
+  {
+    std::vector<bool> on_head(static_cast<std::size_t>(J), false);
+    if (head_leaf >= 0)
+      for (int j : path_to(head_leaf)) on_head[static_cast<std::size_t>(j)] = true;
+    for (index_t jj = 0; jj < J; ++jj) {
+      const int l = static_cast<int>(jj);
+      if (on_head[static_cast<std::size_t>(l)] || body.in_pair[static_cast<std::size_t>(l)] || path_to(l).front() != 0)
+        continue;
+      // Away from the head (behind the root, or curled up but pointing away from the head
+      // end) and not far to a side (tails wag, so the side test is loose).
+      const Vec3 hd = head_leaf >= 0 ? p[static_cast<std::size_t>(head_leaf)] : Vec3{0, 0, 1};
+      const bool behind = p[static_cast<std::size_t>(l)][2] < -0.1 || dot(p[static_cast<std::size_t>(l)], hd) < 0;
+      if (!behind || std::abs(x(l)) > 0.3 || norm(p[static_cast<std::size_t>(l)]) < 0.05) continue;
+      // Branching off the head's path close to the root (within two joints).
+      const auto path = path_to(l);
+      std::size_t shared = 0;
+      while (shared < path.size() && on_head[static_cast<std::size_t>(path[shared])]) ++shared;
+      if (shared > 3) continue;
+      if (tail_leaf < 0 || sk.depth(l) > sk.depth(tail_leaf)) tail_leaf = l;
+    }
+  }
   std::vector<int> torso = head_leaf >= 0 ? path_to(head_leaf) : std::vector<int>{0};
   std::vector<int> tail_path = tail_leaf >= 0 ? path_to(tail_leaf) : std::vector<int>{};
   std::vector<int> on_path(static_cast<std::size_t>(J), 0);  // 1 torso, 2 tail
@@ -136,14 +154,35 @@ inline PartSlots part_slots(const Skeleton& sk) {
         miny = std::min(miny, p[static_cast<std::size_t>(k)][1]);
       }
       cx /= static_cast<double>(st.size());
-      if (std::abs(cx) < central_eps) {
+      const bool at_head_end = !torso.empty() && static_cast<int>(j) == torso.back() && head_leaf >= 0;
+      if (at_head_end || (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps)) {
         central_subtrees.push_back({c, static_cast<int>(j)});
       } else {
         const double attach_y = p[static_cast<std::size_t>(j)][1];
-        limbs.push_back({c, static_cast<int>(j), cx, score(j), miny < attach_y - 0.15 && attach_y <= 0.05});
+        // The side from where the limb leaves the torso (its first joint clearly away from
+        // the attachment): a centroid would follow the gait's swing, not the side.
+        double side_x = cx;
+        for (int k : st)
+          if (norm(p[static_cast<std::size_t>(k)] - p[static_cast<std::size_t>(j)]) > 0.02) {
+            side_x = x(k);
+            break;
+          }
+        limbs.push_back({c, static_cast<int>(j), side_x, score(j), miny < attach_y - 0.15 && attach_y <= 0.05});
       }
     }
   }
+  // Two same-shaped limbs leaving one joint are a left and a right one.
+  for (std::size_t a = 0; a < limbs.size(); ++a)
+    for (std::size_t b = a + 1; b < limbs.size(); ++b) {
+      if (limbs[a].attach != limbs[b].attach) continue;
+      if (!body.in_pair[static_cast<std::size_t>(limbs[a].start)] || !body.in_pair[static_cast<std::size_t>(limbs[b].start)])
+        continue;
+      if ((limbs[a].cx > 0) != (limbs[b].cx > 0)) continue;
+      Limb& lower = limbs[a].cx < limbs[b].cx ? limbs[a] : limbs[b];
+      lower.cx = -std::abs(lower.cx) - 1e-9;
+      Limb& upper = limbs[a].cx < limbs[b].cx ? limbs[b] : limbs[a];
+      upper.cx = std::abs(upper.cx) + 1e-9;
+    }
   // Front / hind per side.
   std::vector<std::array<double, part_slot_count>> lab(static_cast<std::size_t>(J));
   for (auto& r : lab) r.fill(0.0);
@@ -214,5 +253,8 @@ inline PartSlots part_slots(const Skeleton& sk) {
   }
   return out;
 }
+
+/// Part slots from the rest pose given by the offsets.
+inline PartSlots part_slots(const Skeleton& sk) { return part_slots(sk, rest_positions(sk)); }
 
 }  // namespace samor

@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# SPDX-License-Identifier: MIT
+# Fuzzes the BVH reader with libFuzzer + AddressSanitizer + UndefinedBehaviorSanitizer.
+#
+#   tools/fuzz_bvh.sh [SECONDS] [SHARED_DIR]       (defaults: 60, ../shared)
+#
+# Configures build/fuzz with clang (CXX, else clang++-14, else clang++), builds
+# samor_fuzz_bvh, seeds a corpus in a temporary directory from SHARED_DIR/data/bvh (big files
+# cut to their first 64 KiB) and runs for SECONDS with -max_len=65536. Exits non-zero on any
+# crash, leak, timeout or sanitizer report; the reproducer (crash-*, leak-*, timeout-*) and
+# the log are kept in build/fuzz/artifacts/. Environment: JOBS (build jobs, default 2),
+# FUZZ_BUILD_DIR (default build/fuzz), FUZZ_WORKERS (parallel fuzzing jobs, default 1).
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+seconds="${1:-60}"
+shared="${2:-$here/../shared}"
+build="${FUZZ_BUILD_DIR:-$here/build/fuzz}"
+jobs="${JOBS:-2}"
+workers="${FUZZ_WORKERS:-1}"
+
+cxx="${CXX:-}"
+if [[ -z "$cxx" || "$("$cxx" --version 2>/dev/null | head -1)" != *clang* ]]; then
+  cxx="$(command -v clang++-14 || command -v clang++ || true)"
+fi
+[[ -n "$cxx" ]] || { echo "fuzz_bvh.sh: clang++ not found" >&2; exit 2; }
+
+gen=()
+command -v ninja >/dev/null && gen=(-G Ninja)
+cmake -S "$here" -B "$build" "${gen[@]}" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_COMPILER="$cxx" \
+  -DSAMOR_BUILD_FUZZERS=ON -DSAMOR_BUILD_BENCHMARKS=OFF -DSAMOR_BUILD_EXAMPLES=OFF >"$build.configure.log" 2>&1 ||
+  { cat "$build.configure.log" >&2; exit 2; }
+cmake --build "$build" --target samor_fuzz_bvh -j "$jobs"
+
+corpus="$(mktemp -d)"
+trap 'rm -rf "$corpus"' EXIT
+if [[ -d "$shared/data/bvh" ]]; then
+  while IFS= read -r -d '' f; do
+    name="$(echo "${f#"$shared/data/bvh/"}" | tr '/' '_')"
+    head -c 65536 "$f" >"$corpus/$name"
+  done < <(find "$shared/data/bvh" -name '*.bvh' -type f -print0)
+else
+  echo "fuzz_bvh.sh: no $shared/data/bvh; starting from an empty corpus" >&2
+fi
+echo "fuzz_bvh.sh: $(ls "$corpus" | wc -l) seed files, ${seconds}s"
+
+artifacts="$build/artifacts"
+mkdir -p "$artifacts"
+log="$artifacts/fuzz.log"
+set +e
+ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:${ASAN_OPTIONS:-}" \
+UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1:${UBSAN_OPTIONS:-}" \
+  "$build/tests/fuzz/samor_fuzz_bvh" "$corpus" -dict="$here/tests/fuzz/bvh.dict" -max_len=65536 -max_total_time="$seconds" -timeout=10 \
+  -rss_limit_mb=4096 -print_final_stats=1 -artifact_prefix="$artifacts/" \
+  $([[ "$workers" -gt 1 ]] && echo "-jobs=$workers -workers=$workers") >"$log" 2>&1
+rc=$?
+set -e
+tail -n 25 "$log"
+if [[ $rc -ne 0 ]] || grep -qE "ERROR: (AddressSanitizer|LeakSanitizer|libFuzzer)|runtime error:|invariant broken|unexpected samor::error" "$log"; then
+  echo "fuzz_bvh.sh: FAILED (exit $rc); see $log and $artifacts/" >&2
+  exit 1
+fi
+echo "fuzz_bvh.sh: no crash, leak or sanitizer report in ${seconds}s"
