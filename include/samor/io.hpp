@@ -5,3 +5,4 @@
 #include <samor/io/bvh.hpp>
 #include <samor/io/safetensors.hpp>
 #include <samor/io/checkpoint.hpp>
+#include <samor/io/render.hpp>

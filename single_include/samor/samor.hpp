@@ -6808,6 +6808,2879 @@ struct StaticSkeleton {
 
 }  // namespace samor
 // ---- end samor/skeleton/static_skeleton.hpp ----
+// ---- begin samor/skeleton/zoo.hpp ----
+// The procedural character zoo: the library's built-in training data. Randomized skeletons of
+// eleven families (bipeds with and without fingers, quadrupeds, insects, spiders, crabs,
+// snakes, birds, fish, robot arms, legged robots; 5 to 96 joints) with joint names in many
+// conventions, procedural clips of the motions that fit each family (walk, trot, run, turn,
+// jump, idle, flap, glide, slither, swim, wave, scuttle, reach) and a caption for every clip.
+// Everything is deterministic for a seed.
+//
+//   samor::Rng rng(7);
+//   auto c = samor::zoo::make_character(samor::zoo::Family::spider, rng);
+//   auto clip = samor::zoo::make_clip(samor::zoo::Family::bird, samor::zoo::MotionType::flap, rng);
+//   auto zoo = samor::zoo::make_zoo(1000, 42);  // families and their motions covered evenly
+//
+// Conventions: Y up, facing +Z at frame 0, +X is the character's left, metres, rest pose with
+// its lowest point on the floor (y = 0), root at the origin of the floor plane at frame 0.
+// Channels: root Xposition Yposition Zposition + three rotations, every other joint three
+// rotations, one rotation order per character (ZXY, ZYX, XYZ, YXZ, YZX or XZY); an End Site
+// on every leaf.
+
+#include <cmath>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+// ---- begin samor/skeleton/detail/zoo_bodies.hpp ----
+// Skeleton builders of the procedural zoo: one randomized body plan per family. Each builds
+// a rest pose in global coordinates (Y up, facing +Z, +X = the character's left, metres),
+// which finish() turns into a samor::Skeleton: joints in depth-first file order, feet on the
+// floor (lowest rest point at y = 0), an End Site on every leaf, a random rotation order and
+// names in a random convention.
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <numeric>
+#include <string>
+#include <utility>
+#include <vector>
+
+// ---- begin samor/skeleton/detail/zoo_naming.hpp ----
+// Joint naming conventions of the procedural zoo: a joint is described once by its meaning
+// (side, words such as {"upperleg"} or {"leg2", "femur"}, a chain index) and rendered in the
+// convention a character was given: mixamo ("mixamorig:LeftUpLeg"), CMU-style camel case
+// ("LeftUpLeg"), 3ds Max Biped ("Bip01 L Thigh", "Bip01_L_Thigh"), snake_case
+// ("left_upper_leg", "tail_03"), Blender ("thigh.L", "tail.002"), Rigify deform bones
+// ("DEF-thigh.L"), "ORG_" / "BN_" prefixes, SMPL's joint-centred names ("L_Knee" for the
+// lower leg, also "l_knee"), URDF and ANYmal robot names ("FL_thigh_joint", "LF_HFE") and
+// numbered rigs ("Bone.007", "joint_12"). These are what a name normalizer has to handle.
+
+#include <array>
+#include <cctype>
+#include <cstdint>
+#include <cstdio>
+#include <map>
+#include <string>
+#include <vector>
+
+namespace samor::zoo {
+
+/// Which side of the body a joint is on (+X is the character's left; it faces +Z).
+enum class Side : std::uint8_t { center, left, right };
+
+/// The joint naming conventions of the zoo.
+enum class Naming : std::uint8_t {
+  mixamo,            // mixamorig:LeftUpLeg, mixamorig:Spine1
+  camel,             // LeftUpLeg, Spine1, Tail3 (CMU / BVH exporters)
+  bip01,             // Bip01 L Thigh, Bip01 Spine1
+  bip01_underscore,  // Bip01_L_Thigh
+  snake_case,        // left_upper_leg, tail_03 (or l_upper_leg, tail3)
+  blender,           // thigh.L, spine.001
+  rigify_def,        // DEF-thigh.L
+  org_prefix,        // ORG_left_upper_leg
+  bn_prefix,         // BN_Thigh_L, BN_Tail_01
+  smpl,              // L_Hip (the upper leg), L_Knee, Pelvis, Spine1
+  smpl_lower,        // l_hip, l_knee
+  urdf,              // FL_thigh_joint, shoulder_lift_joint
+  anymal,            // LF_HAA, LF_HFE, LF_KFE
+  numbered,          // Bone, Bone.001 / joint_1, joint_2
+};
+
+inline const char* naming_name(Naming n) noexcept {
+  static const char* names[] = {"mixamo",     "camel",      "bip01",     "bip01_underscore", "snake_case",
+                                "blender",    "rigify_def", "org_prefix", "bn_prefix",       "smpl",
+                                "smpl_lower", "urdf",       "anymal",    "numbered"};
+  return names[static_cast<int>(n)];
+}
+
+namespace detail {
+
+/// What a joint is, independent of naming convention.
+struct Sem {
+  Side side = Side::center;
+  std::vector<std::string> words;  // lower-case tokens; a few are translated per convention
+  int index = 0;                   // 1-based position in a chain, 0 for none
+  bool always_number = true;       // false: the first of a chain is unnumbered in camel/bip (Spine, Spine1)
+};
+
+inline std::string capitalize(std::string w) {
+  if (!w.empty()) w[0] = static_cast<char>(std::toupper(static_cast<unsigned char>(w[0])));
+  return w;
+}
+inline std::string pad_number(int k, int width) {
+  char buf[16];
+  std::snprintf(buf, sizeof buf, "%0*d", width, k);
+  return buf;
+}
+
+/// Convention-specific words for the tokens of human-like and robot anatomy.
+inline std::string translate(const std::string& w, Naming n) {
+  // columns: camel/mixamo, bip01, snake/org, blender/rigify, smpl, urdf
+  struct Row {
+    const char* token;
+    const char* camel;
+    const char* bip;
+    const char* snake;
+    const char* blender;
+    const char* smpl;
+  };
+  static const Row rows[] = {
+      {"hips", "Hips", "Pelvis", "hips", "pelvis", "Pelvis"},
+      {"clavicle", "Shoulder", "Clavicle", "clavicle", "shoulder", "Collar"},
+      {"upperarm", "Arm", "UpperArm", "upper_arm", "upper_arm", "Shoulder"},
+      {"forearm", "ForeArm", "Forearm", "forearm", "forearm", "Elbow"},
+      {"hand", "Hand", "Hand", "hand", "hand", "Wrist"},
+      {"hipjoint", "HipJoint", "HipJoint", "hip_joint", "hip", "Hip0"},
+      {"upperleg", "UpLeg", "Thigh", "upper_leg", "thigh", "Hip"},
+      {"lowerleg", "Leg", "Calf", "lower_leg", "shin", "Knee"},
+      {"foot", "Foot", "Foot", "foot", "foot", "Ankle"},
+      {"toe", "ToeBase", "Toe0", "toe", "toe", "Foot"},
+      {"headend", "HeadTop_End", "HeadNub", "head_end", "head_end", "Head_End"},
+  };
+  for (const auto& r : rows)
+    if (w == r.token) switch (n) {
+        case Naming::mixamo:
+        case Naming::camel:
+        case Naming::bn_prefix: return r.camel;
+        case Naming::bip01:
+        case Naming::bip01_underscore: return r.bip;
+        case Naming::blender:
+        case Naming::rigify_def: return r.blender;
+        case Naming::smpl:
+        case Naming::smpl_lower: return r.smpl;
+        default: return r.snake;
+      }
+  switch (n) {
+    case Naming::snake_case:
+    case Naming::org_prefix:
+    case Naming::blender:
+    case Naming::rigify_def:
+    case Naming::urdf:
+    case Naming::smpl_lower: return w;
+    default: return capitalize(w);
+  }
+}
+
+/// Per-character variations inside a convention (chosen once per character).
+struct NamingStyle {
+  Naming naming = Naming::snake_case;
+  bool short_side = false;  // snake_case: l_/r_ instead of left_/right_
+  int pad = 2;              // snake_case / bn: zero padding of chain numbers
+  bool bone_style = false;  // numbered: "Bone.001" instead of "joint_1"
+};
+
+inline std::string lower(std::string s) {
+  for (auto& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return s;
+}
+
+inline std::string robot_leg_code(const Sem& s, bool anymal) {
+  // words[0] is "front", "middle" or "hind" for robot legs
+  const std::string& fb = s.words.empty() ? std::string() : s.words[0];
+  const char* lr = s.side == Side::left ? "L" : "R";
+  const char* f = fb == "front" ? "F" : fb == "middle" ? "M" : "H";
+  if (anymal) return std::string(lr) + f;
+  return std::string(f == std::string("H") ? "R" : f) + lr;  // FL, RR (rear), ML
+}
+
+/// The name of a joint with meaning s in style st; `serial` is the joint's index in the file.
+inline std::string format_name(const Sem& s, const NamingStyle& st, int serial) {
+  const Naming n = st.naming;
+  const bool num = s.index > 0;
+  const int k = s.index;
+  auto camel_number = [&]() -> std::string {
+    if (!num) return "";
+    if (!s.always_number) return k == 1 ? "" : std::to_string(k - 1);
+    return std::to_string(k);
+  };
+  std::vector<std::string> w;
+  for (const auto& x : s.words) w.push_back(translate(x, n));
+  auto join = [&](const char* sep) {
+    std::string r;
+    for (std::size_t i = 0; i < w.size(); ++i) r += (i ? sep : "") + w[i];
+    return r;
+  };
+  switch (n) {
+    case Naming::mixamo:
+    case Naming::camel: {
+      std::string side = s.side == Side::left ? "Left" : s.side == Side::right ? "Right" : "";
+      return std::string(n == Naming::mixamo ? "mixamorig:" : "") + side + join("") + camel_number();
+    }
+    case Naming::bip01:
+    case Naming::bip01_underscore: {
+      const char* sep = n == Naming::bip01 ? " " : "_";
+      std::string side = s.side == Side::left ? std::string("L") + sep : s.side == Side::right ? std::string("R") + sep : "";
+      return std::string("Bip01") + sep + side + join("") + camel_number();
+    }
+    case Naming::snake_case:
+    case Naming::org_prefix: {
+      std::string side = s.side == Side::left    ? (st.short_side ? "l_" : "left_")
+                         : s.side == Side::right ? (st.short_side ? "r_" : "right_")
+                                                 : "";
+      std::string r = side + join("_") + (num ? "_" + pad_number(k, st.pad) : "");
+      return n == Naming::org_prefix ? "ORG_" + r : r;
+    }
+    case Naming::blender:
+    case Naming::rigify_def: {
+      std::string r = join("_");
+      if (num) r += s.always_number ? "." + pad_number(k, 2) : (k == 1 ? "" : "." + pad_number(k - 1, 3));
+      if (s.side != Side::center) r += s.side == Side::left ? ".L" : ".R";
+      return n == Naming::rigify_def ? "DEF-" + r : r;
+    }
+    case Naming::bn_prefix: {
+      std::string r = "BN_" + join("_");
+      if (s.side != Side::center) r += s.side == Side::left ? "_L" : "_R";
+      if (num) r += "_" + pad_number(k, st.pad);
+      return r;
+    }
+    case Naming::smpl:
+    case Naming::smpl_lower: {
+      std::string side = s.side == Side::left ? "L_" : s.side == Side::right ? "R_" : "";
+      std::string r = side + join("_") + camel_number();
+      return n == Naming::smpl_lower ? lower(r) : r;
+    }
+    case Naming::urdf:
+    case Naming::anymal: {
+      // robot legs carry {"front"/"middle"/"hind", part}; other joints plain snake case
+      const bool leg = s.words.size() >= 2 && s.side != Side::center &&
+                       (s.words[0] == "front" || s.words[0] == "middle" || s.words[0] == "hind");
+      if (leg) {
+        const std::string part = s.words[1];
+        if (n == Naming::anymal) {
+          static const std::map<std::string, std::string> code = {
+              {"hip", "HAA"}, {"thigh", "HFE"}, {"calf", "KFE"}, {"foot", "FOOT"}, {"ankle", "AFE"}};
+          auto it = code.find(part);
+          return robot_leg_code(s, true) + "_" + (it != code.end() ? it->second : lower(part));
+        }
+        return robot_leg_code(s, false) + "_" + part + (part == "foot" ? "" : "_joint");
+      }
+      std::string side = s.side == Side::left ? "left_" : s.side == Side::right ? "right_" : "";
+      std::string r = side + join("_") + (num ? "_" + std::to_string(k) : "");
+      if (n == Naming::anymal) {
+        std::string c;
+        for (auto& x : w) c += capitalize(x);
+        return (s.side == Side::left ? "L" : s.side == Side::right ? "R" : "") + c + (num ? std::to_string(k) : "");
+      }
+      return r == "base" ? "base_link" : r + "_joint";
+    }
+    case Naming::numbered:
+      if (st.bone_style) return serial == 0 ? "Bone" : "Bone." + pad_number(serial, 3);
+      return "joint_" + std::to_string(serial);
+  }
+  return "joint_" + std::to_string(serial);
+}
+
+}  // namespace detail
+}  // namespace samor::zoo
+// ---- end samor/skeleton/detail/zoo_naming.hpp ----
+// ---- begin samor/skeleton/detail/zoo_types.hpp ----
+// Types of the procedural zoo (samor/skeleton/zoo.hpp): families, motion types, the rig
+// layout of a generated character, clip specifications, and small rotation helpers.
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+
+namespace samor::zoo {
+
+/// Kinds of characters the zoo makes.
+enum class Family : std::uint8_t {
+  biped,          // human-like, no fingers
+  biped_fingers,  // human-like with five-fingered hands
+  quadruped,      // dogs, cats, horses, deer, bears, foxes: spine, neck, head, tail, four legs
+  hexapod,        // insects: six legs, antennae, abdomen
+  spider,         // eight legs, abdomen, pedipalps
+  crab,           // eight walking legs, two claws, eye stalks; walks sideways
+  snake,          // 10 to 40 body segments and a head
+  bird,           // wings, two legs, neck, tail
+  fish,           // body chain, tail fin, pectoral / pelvic / dorsal fins
+  robot_arm,      // fixed base, 4 to 7 revolute joints, optional gripper
+  robot_legged,   // quadruped or hexapod robots
+};
+inline constexpr std::array<Family, 11> all_families = {
+    Family::biped,  Family::biped_fingers, Family::quadruped, Family::hexapod,   Family::spider,      Family::crab,
+    Family::snake,  Family::bird,          Family::fish,      Family::robot_arm, Family::robot_legged};
+
+/// Kinds of motion.
+enum class MotionType : std::uint8_t { walk, trot, run, turn, jump, idle, flap, glide, slither, swim, wave, scuttle, reach };
+inline constexpr std::array<MotionType, 13> all_motion_types = {
+    MotionType::walk, MotionType::trot,  MotionType::run,     MotionType::turn, MotionType::jump,
+    MotionType::idle, MotionType::flap,  MotionType::glide,   MotionType::slither, MotionType::swim,
+    MotionType::wave, MotionType::scuttle, MotionType::reach};
+
+inline const char* family_name(Family f) noexcept {
+  static const char* n[] = {"biped", "biped_fingers", "quadruped", "hexapod",   "spider",      "crab",
+                            "snake", "bird",          "fish",      "robot_arm", "robot_legged"};
+  return n[static_cast<int>(f)];
+}
+inline const char* motion_name(MotionType m) noexcept {
+  static const char* n[] = {"walk", "trot",    "run",  "turn", "jump",    "idle",  "flap",
+                            "glide", "slither", "swim", "wave", "scuttle", "reach"};
+  return n[static_cast<int>(m)];
+}
+
+/// A chain of joints leaving the body (a leg, arm, wing, fin, antenna, finger, claw).
+struct Limb {
+  std::vector<int> joints;  // from the attachment outwards (parents before children)
+  int ik = 0;               // legs: joints[ik], joints[ik + 1] start the two IK segments; the joints
+                            // after them keep the heading (feet stay flat); earlier ones are fixed
+  int tip_site = -1;        // End Site at the tip (index into Skeleton::end_sites), -1 if none
+  Side side = Side::center;
+  int pair = 0;             // 0 = front-most pair
+  Vec3 pole{0, 0, 1};       // legs: the knee's direction in the body frame
+};
+
+/// The functional layout of a zoo skeleton: which joints form which parts. Ground truth for
+/// part-slot labels, and what the motion synthesizer drives.
+struct Rig {
+  int root = 0;
+  std::vector<int> spine;  // from the root towards the chest / head
+  std::vector<int> neck;   // neck joints (head excluded)
+  int head = -1;
+  int jaw = -1;
+  std::vector<int> tail;  // tail chain from the body outwards
+  std::vector<int> body;  // snake / fish: the body chain from the head end backwards
+  std::vector<Limb> legs, arms, wings, fins, antennae, fingers, claws, extras;
+  std::vector<int> arm_axes;  // robot_arm: per joint of arms[0], 0 = pitch (x), 1 = yaw / roll (y)
+  double height = 1;          // rest-pose extents (file units)
+  double length = 1;          // along z
+  double width = 1;           // along x
+  double leg_length = 0;      // rest height of the hips / leg attachments above the floor
+  double stride_ref = 0;      // the foot travel a stance may cover (horizontal, file units)
+  double body_length = 1;     // a characteristic length for speeds (body lengths per second)
+  bool hexapod_robot = false;
+};
+
+/// A generated character.
+struct Character {
+  Skeleton skeleton;
+  Family family = Family::biped;
+  std::string naming;                // the joint naming convention (naming_name(Naming))
+  Rig rig;
+  std::string noun;                  // "person", "dog", "spider", "robot arm" ... (used in captions)
+  std::vector<std::string> traits;   // caption adjectives: "tall", "long-tailed", ...
+};
+
+/// What a clip should show.
+struct ClipSpec {
+  MotionType type = MotionType::walk;
+  double speed = 1.0;  // about 0.5 (slow) to 2 (fast); 1 is a typical pace for the character
+  double style = 0.5;  // 0 (subdued: small steps, low amplitude) to 1 (exaggerated)
+  double turn = 0.0;   // -1 .. 1: heading change (positive = to the character's left)
+  int frames = 80;
+  double fps = 20;
+};
+
+/// A character, its motion, what was asked for and a caption.
+struct Clip {
+  Character character;
+  Motion motion;
+  ClipSpec spec;
+  std::string caption;
+};
+
+namespace detail {
+
+inline Vec3 normalized(const Vec3& v) {
+  const double n = norm(v);
+  return n > 1e-12 ? v * (1.0 / n) : Vec3{0, 0, 0};
+}
+inline Mat3 rot_x(double a) { return axis_rotation(0, a); }
+inline Mat3 rot_y(double a) { return axis_rotation(1, a); }
+inline Mat3 rot_z(double a) { return axis_rotation(2, a); }
+/// Orthonormal frame with columns (d, n', d x n'), n' = n made orthogonal to d.
+inline Mat3 frame_of(const Vec3& d0, const Vec3& n0) {
+  const Vec3 d = normalized(d0);
+  Vec3 n = n0 - d * dot(d, n0);
+  if (norm(n) < 1e-9) n = std::abs(d[1]) < 0.9 ? cross(d, Vec3{0, 1, 0}) : cross(d, Vec3{1, 0, 0});
+  n = normalized(n);
+  const Vec3 b = cross(d, n);
+  return {{{d[0], n[0], b[0]}, {d[1], n[1], b[1]}, {d[2], n[2], b[2]}}};
+}
+/// The rotation taking direction d0 to d1 and (the part orthogonal to d0 of) n0 to n1.
+inline Mat3 align(const Vec3& d0, const Vec3& n0, const Vec3& d1, const Vec3& n1) {
+  return frame_of(d1, n1) * transpose(frame_of(d0, n0));
+}
+inline double smoothstep(double x) {
+  x = std::clamp(x, 0.0, 1.0);
+  return x * x * (3 - 2 * x);
+}
+inline double min_jerk(double x) {
+  x = std::clamp(x, 0.0, 1.0);
+  return x * x * x * (10 + x * (-15 + 6 * x));
+}
+inline constexpr double pi = 3.14159265358979323846;
+
+}  // namespace detail
+}  // namespace samor::zoo
+// ---- end samor/skeleton/detail/zoo_types.hpp ----
+
+namespace samor::zoo::detail {
+
+struct Builder {
+  explicit Builder(Rng& r) : rng(r) {}
+  Rng& rng;
+  std::vector<Vec3> pos;  // rest global positions
+  std::vector<int> parents;
+  std::vector<Sem> sems;
+  std::vector<std::pair<int, Vec3>> sites;  // parent, global position
+
+  double U(double a, double b) { return rng.uniform(a, b); }
+  int I(int a, int b) { return a + static_cast<int>(rng.below(static_cast<std::uint64_t>(b - a + 1))); }
+  bool chance(double p) { return rng.uniform() < p; }
+  template <class T>
+  const T& pick(const std::vector<T>& v) { return v[static_cast<std::size_t>(rng.below(v.size()))]; }
+
+  int add(int parent, Sem s, const Vec3& p) {
+    parents.push_back(parent);
+    pos.push_back(p);
+    sems.push_back(std::move(s));
+    return static_cast<int>(pos.size()) - 1;
+  }
+  int site(int parent, const Vec3& p) {
+    sites.emplace_back(parent, p);
+    return static_cast<int>(sites.size()) - 1;
+  }
+  const Vec3& at(int j) const { return pos[static_cast<std::size_t>(j)]; }
+};
+
+inline Sem S(Side side, std::vector<std::string> words, int index = 0, bool always_number = true) {
+  Sem s;
+  s.side = side;
+  s.words = std::move(words);
+  s.index = index;
+  s.always_number = always_number;
+  return s;
+}
+inline Side side_of(double sx) { return sx > 0 ? Side::left : Side::right; }
+
+struct Weighted {
+  Naming naming;
+  double weight;
+};
+
+inline void remap_rig(Rig& rig, const std::vector<int>& jmap, const std::vector<int>& smap) {
+  auto J = [&](int& j) {
+    if (j >= 0) j = jmap[static_cast<std::size_t>(j)];
+  };
+  auto V = [&](std::vector<int>& v) {
+    for (auto& j : v) J(j);
+  };
+  J(rig.root);
+  J(rig.head);
+  J(rig.jaw);
+  V(rig.spine);
+  V(rig.neck);
+  V(rig.tail);
+  V(rig.body);
+  for (auto* ls : {&rig.legs, &rig.arms, &rig.wings, &rig.fins, &rig.antennae, &rig.fingers, &rig.claws, &rig.extras})
+    for (auto& l : *ls) {
+      V(l.joints);
+      if (l.tip_site >= 0) l.tip_site = smap[static_cast<std::size_t>(l.tip_site)];
+    }
+}
+
+/// Turns a built rest pose into the character.
+inline Character finish(Builder& b, Family family, Rig rig, std::string noun, std::vector<std::string> traits,
+                        const std::vector<Weighted>& conventions) {
+  const int n = static_cast<int>(b.pos.size());
+  // End Sites on leaves that have none: continue the last bone by a third.
+  {
+    std::vector<bool> has_child(static_cast<std::size_t>(n), false), has_site(static_cast<std::size_t>(n), false);
+    for (int j = 0; j < n; ++j)
+      if (b.parents[static_cast<std::size_t>(j)] >= 0) has_child[static_cast<std::size_t>(b.parents[static_cast<std::size_t>(j)])] = true;
+    for (auto& s : b.sites) has_site[static_cast<std::size_t>(s.first)] = true;
+    double floor_y = 1e300;
+    for (auto& p : b.pos) floor_y = std::min(floor_y, p[1]);
+    for (auto& s : b.sites) floor_y = std::min(floor_y, s.second[1]);
+    for (int j = 0; j < n; ++j)
+      if (!has_child[static_cast<std::size_t>(j)] && !has_site[static_cast<std::size_t>(j)]) {
+        const int p = b.parents[static_cast<std::size_t>(j)];
+        Vec3 d = p >= 0 ? (b.at(j) - b.at(p)) * 0.33 : Vec3{0, 0.05, 0};
+        if (norm(d) < 1e-9) d = {0, 0.01, 0};
+        Vec3 e = b.at(j) + d;
+        e[1] = std::max(e[1], floor_y);  // an added End Site never sets the floor
+        b.site(j, e);
+      }
+  }
+  // Floor: lowest rest point at y = 0.
+  double ymin = 1e300;
+  for (auto& p : b.pos) ymin = std::min(ymin, p[1]);
+  for (auto& s : b.sites) ymin = std::min(ymin, s.second[1]);
+  for (auto& p : b.pos) p[1] -= ymin;
+  for (auto& s : b.sites) s.second[1] -= ymin;
+  // Depth-first order (children in insertion order), as a BVH file lists them.
+  std::vector<std::vector<int>> kids(static_cast<std::size_t>(n));
+  int root = -1;
+  for (int j = 0; j < n; ++j) {
+    const int p = b.parents[static_cast<std::size_t>(j)];
+    if (p < 0) root = j;
+    else kids[static_cast<std::size_t>(p)].push_back(j);
+  }
+  std::vector<int> order;
+  std::vector<int> stack{root};
+  while (!stack.empty()) {
+    const int j = stack.back();
+    stack.pop_back();
+    order.push_back(j);
+    const auto& k = kids[static_cast<std::size_t>(j)];
+    for (auto it = k.rbegin(); it != k.rend(); ++it) stack.push_back(*it);
+  }
+  std::vector<int> jmap(static_cast<std::size_t>(n));
+  for (int i = 0; i < n; ++i) jmap[static_cast<std::size_t>(order[static_cast<std::size_t>(i)])] = i;
+  // End Sites sorted by their parent's new index (stable).
+  std::vector<int> sorder(b.sites.size());
+  std::iota(sorder.begin(), sorder.end(), 0);
+  std::stable_sort(sorder.begin(), sorder.end(), [&](int a, int c) {
+    return jmap[static_cast<std::size_t>(b.sites[static_cast<std::size_t>(a)].first)] <
+           jmap[static_cast<std::size_t>(b.sites[static_cast<std::size_t>(c)].first)];
+  });
+  std::vector<int> smap(b.sites.size());
+  for (std::size_t i = 0; i < sorder.size(); ++i) smap[static_cast<std::size_t>(sorder[i])] = static_cast<int>(i);
+  remap_rig(rig, jmap, smap);
+
+  // Convention and rotation order.
+  double total = 0;
+  for (auto& c : conventions) total += c.weight;
+  double r = b.U(0, total);
+  Naming naming = conventions.back().naming;
+  for (auto& c : conventions) {
+    if (r < c.weight) {
+      naming = c.naming;
+      break;
+    }
+    r -= c.weight;
+  }
+  NamingStyle style;
+  style.naming = naming;
+  style.short_side = b.chance(0.35);
+  style.pad = b.chance(0.7) ? 2 : 1;
+  style.bone_style = b.chance(0.5);
+  static const std::array<std::array<int, 3>, 6> orders = {
+      {{2, 0, 1}, {2, 1, 0}, {0, 1, 2}, {1, 0, 2}, {1, 2, 0}, {0, 2, 1}}};  // ZXY ZYX XYZ YXZ YZX XZY
+  static const double order_w[6] = {4, 3, 3, 1, 1, 1};
+  double ro = b.U(0, 13);
+  int oi = 0;
+  while (oi < 5 && ro >= order_w[oi]) ro -= order_w[oi++];
+  const auto& ax = orders[static_cast<std::size_t>(oi)];
+  std::vector<Channel> rot;
+  for (int a : ax) rot.push_back(static_cast<Channel>(3 + a));
+
+  Character c;
+  c.family = family;
+  c.naming = naming_name(naming);
+  c.noun = std::move(noun);
+  c.traits = std::move(traits);
+  Skeleton& sk = c.skeleton;
+  for (int i = 0; i < n; ++i) {
+    const int j = order[static_cast<std::size_t>(i)];
+    const int p = b.parents[static_cast<std::size_t>(j)];
+    sk.names.push_back(format_name(b.sems[static_cast<std::size_t>(j)], style, i));
+    sk.parents.push_back(p >= 0 ? jmap[static_cast<std::size_t>(p)] : -1);
+    sk.offsets.push_back(p >= 0 ? b.at(j) - b.at(p) : b.at(j));
+    std::vector<Channel> ch;
+    if (p < 0) ch = {Channel::x_position, Channel::y_position, Channel::z_position};
+    ch.insert(ch.end(), rot.begin(), rot.end());
+    sk.channels.push_back(ch);
+  }
+  for (int si : sorder) {
+    const auto& s = b.sites[static_cast<std::size_t>(si)];
+    sk.end_sites.push_back({jmap[static_cast<std::size_t>(s.first)], s.second - b.at(s.first)});
+  }
+  // Unique names.
+  for (std::size_t i = 0; i < sk.names.size(); ++i)
+    for (std::size_t k = 0; k < i; ++k)
+      if (sk.names[k] == sk.names[i]) {
+        sk.names[i] += "_" + std::to_string(i);
+        break;
+      }
+  // Extents.
+  double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
+  auto grow = [&](const Vec3& p) {
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], p[static_cast<std::size_t>(a)]);
+      hi[a] = std::max(hi[a], p[static_cast<std::size_t>(a)]);
+    }
+  };
+  for (auto& p : b.pos) grow(p);
+  for (auto& s : b.sites) grow(s.second);
+  rig.width = hi[0] - lo[0];
+  rig.height = hi[1] - lo[1];
+  rig.length = hi[2] - lo[2];
+  c.rig = std::move(rig);
+  sk.validate();
+  return c;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Humans
+// ---------------------------------------------------------------------------------------------
+inline Character build_biped(Rng& rng, bool fingers) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  const bool child = b.chance(0.12);
+  const double H = child ? b.U(1.0, 1.35) : b.U(1.5, 1.95);
+  const double LL = H * b.U(0.5, 0.55);
+  const double ah = H * b.U(0.04, 0.05);
+  const double hipx = H * b.U(0.045, 0.06);
+  const double thigh = (LL - ah) * b.U(0.48, 0.53);
+  const int root = b.add(-1, S(C, {"hips"}), {0, LL + 0.02 * H, 0});
+  rig.root = root;
+  const int nS = b.I(1, 4);
+  const double y0 = LL + 0.02 * H, ynb = H * b.U(0.8, 0.83);
+  int chest = root;
+  for (int k = 1; k <= nS; ++k) {
+    const double f = static_cast<double>(k) / (nS + 1);
+    chest = b.add(chest, S(C, {"spine"}, k, false), {0, y0 + (ynb - y0) * f, -0.01 * H * std::sin(pi * f)});
+    rig.spine.push_back(chest);
+  }
+  const int nN = b.I(1, 2);
+  int nk = chest;
+  for (int k = 1; k <= nN; ++k) {
+    nk = b.add(nk, S(C, {"neck"}, k, false), {0, ynb + 0.03 * H * (k - 1), 0.005 * H * k});
+    rig.neck.push_back(nk);
+  }
+  const int head = b.add(nk, S(C, {"head"}), {0, H * b.U(0.865, 0.885), 0.015 * H});
+  rig.head = head;
+  if (b.chance(0.3)) b.add(head, S(C, {"headend"}), {0, H, 0.02 * H});
+  else b.site(head, {0, H, 0.02 * H});
+  const bool tpose = b.chance(0.6);
+  const double aang = deg_to_rad(b.U(30, 50));
+  const bool clav = b.chance(0.8), meta = b.chance(0.3), hipj = b.chance(0.25), toe = b.chance(0.7);
+  const double ua = H * b.U(0.17, 0.19), fa = H * b.U(0.14, 0.16), shx = H * b.U(0.09, 0.11);
+  for (double sx : {1.0, -1.0}) {
+    const Side sd = side_of(sx);
+    const Vec3 dir = tpose ? Vec3{sx, 0, 0} : Vec3{sx * std::cos(aang), -std::sin(aang), 0};
+    Limb arm;
+    arm.side = sd;
+    int par = chest;
+    if (clav) {
+      par = b.add(par, S(sd, {"clavicle"}), {sx * 0.02 * H, ynb - 0.025 * H, 0.01 * H});
+      arm.joints.push_back(par);
+      arm.ik = 1;
+    }
+    const Vec3 sh{sx * shx, ynb - 0.03 * H, 0};
+    const int up = b.add(par, S(sd, {"upperarm"}), sh);
+    const int fo = b.add(up, S(sd, {"forearm"}), sh + dir * ua);
+    const Vec3 wr = sh + dir * (ua + fa);
+    const int hd = b.add(fo, S(sd, {"hand"}), wr);
+    arm.joints.insert(arm.joints.end(), {up, fo, hd});
+    rig.arms.push_back(arm);
+    if (!fingers) {
+      b.site(hd, wr + dir * (0.09 * H));
+      continue;
+    }
+    const Vec3 fwd{0, 0, 1};
+    const char* names[] = {"fthumb", "findex", "fmiddle", "fring", "fpinky"};
+    const double zoff[] = {0.02, 0.015, 0.004, -0.007, -0.017};
+    const double lenf[] = {1.0, 1.0, 1.08, 1.0, 0.8};
+    for (int f = 0; f < 5; ++f) {
+      Limb fl;
+      fl.side = sd;
+      fl.pair = f;
+      Vec3 d = f == 0 ? normalized(dir * 0.6 + Vec3{0, -0.2, 0.75}) : dir;
+      Vec3 p = f == 0 ? wr + dir * (0.015 * H) + Vec3{0, -0.008 * H, zoff[0] * H}
+                      : wr + dir * (0.045 * H) + fwd * (zoff[f] * H);
+      int par2 = hd;
+      int idx = 1;
+      if (meta && f > 0) {
+        par2 = b.add(par2, S(sd, {names[f]}, idx++), wr + dir * (0.01 * H) + fwd * (zoff[f] * H * 0.6));
+        fl.joints.push_back(par2);
+      }
+      const double seg[] = {0.025, 0.018, 0.014};
+      for (int s = 0; s < 3; ++s) {
+        par2 = b.add(par2, S(sd, {names[f]}, idx++), p);
+        fl.joints.push_back(par2);
+        p = p + d * (seg[s] * H * lenf[f]);
+      }
+      b.site(par2, p);
+      rig.fingers.push_back(fl);
+    }
+  }
+  for (double sx : {1.0, -1.0}) {
+    const Side sd = side_of(sx);
+    Limb leg;
+    leg.side = sd;
+    leg.pole = {0, 0, 1};
+    int par = root;
+    if (hipj) {
+      par = b.add(par, S(sd, {"hipjoint"}), {sx * hipx * 0.4, LL + 0.01 * H, 0});
+      leg.joints.push_back(par);
+      leg.ik = 1;
+    }
+    const int up = b.add(par, S(sd, {"upperleg"}), {sx * hipx, LL, 0});
+    const int lo = b.add(up, S(sd, {"lowerleg"}), {sx * hipx, LL - thigh, 0.004 * H});
+    const int ft = b.add(lo, S(sd, {"foot"}), {sx * hipx, ah, 0});
+    leg.joints.insert(leg.joints.end(), {up, lo, ft});
+    const double fl = H * b.U(0.095, 0.11);
+    if (toe) {
+      const int tj = b.add(ft, S(sd, {"toe"}), {sx * hipx * 1.05, 0.012 * H, fl});
+      leg.joints.push_back(tj);
+      leg.tip_site = b.site(tj, {sx * hipx * 1.05, 0, fl + 0.04 * H});
+    } else {
+      leg.tip_site = b.site(ft, {sx * hipx * 1.05, 0, fl + 0.04 * H});
+    }
+    rig.legs.push_back(leg);
+  }
+  rig.leg_length = LL;
+  rig.stride_ref = 0.75 * LL;
+  rig.body_length = LL;
+  std::vector<std::string> traits;
+  if (H > 1.85) traits.push_back("tall");
+  if (H < 1.6 && !child) traits.push_back("short");
+  if (!child && b.chance(0.3)) traits.push_back(b.pick(std::vector<std::string>{"young", "slim", "stocky", "old"}));
+  const std::string noun = child ? "child" : b.pick(std::vector<std::string>{"person", "man", "woman", "humanoid"});
+  return finish(b, fingers ? Family::biped_fingers : Family::biped, rig, noun, traits,
+                {{Naming::mixamo, 3},
+                 {Naming::camel, 2},
+                 {Naming::bip01, 2},
+                 {Naming::bip01_underscore, 1},
+                 {Naming::snake_case, 2},
+                 {Naming::blender, 2},
+                 {Naming::rigify_def, 1},
+                 {Naming::org_prefix, 1},
+                 {Naming::bn_prefix, 1},
+                 {Naming::smpl, 1},
+                 {Naming::smpl_lower, 1},
+                 {Naming::numbered, 0.3}});
+}
+
+// ---------------------------------------------------------------------------------------------
+// Quadrupeds
+// ---------------------------------------------------------------------------------------------
+struct QuadSpecies {
+  const char* name;
+  double bl0, bl1, leg0, leg1, neck, neck_deg, tail0, tail1;
+  int tn0, tn1;
+  double head, meta;
+};
+
+/// A leg built from (y, z) directions and length fractions, scaled so it reaches the floor.
+inline std::vector<Vec3> leg_points(const Vec3& hip, double height, double sx, const std::vector<std::array<double, 3>>& segs,
+                                    double splay) {
+  // segs: {dir_y, dir_z, fraction}; returns the joint points after hip (the last is the tip)
+  double vy = 0;
+  for (auto& s : segs) vy += -s[0] * s[2];
+  const double k = height / vy;
+  std::vector<Vec3> pts;
+  Vec3 p = hip;
+  for (auto& s : segs) {
+    p = p + Vec3{sx * splay * s[2] * k, s[0] * s[2] * k, s[1] * s[2] * k};
+    pts.push_back(p);
+  }
+  pts.back()[1] = 0;
+  return pts;
+}
+
+inline Character build_quadruped(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  static const QuadSpecies sp[] = {
+      {"dog", 0.5, 0.9, 0.8, 1.0, 0.35, 40, 0.6, 0.9, 3, 10, 0.3, 0.28},
+      {"cat", 0.35, 0.5, 0.7, 0.8, 0.25, 35, 0.8, 1.0, 6, 14, 0.25, 0.3},
+      {"horse", 1.1, 1.5, 1.05, 1.2, 0.6, 50, 0.45, 0.55, 2, 6, 0.45, 0.36},
+      {"deer", 0.9, 1.2, 1.0, 1.2, 0.55, 55, 0.1, 0.15, 1, 2, 0.33, 0.38},
+      {"bear", 1.2, 1.8, 0.5, 0.6, 0.3, 15, 0.06, 0.1, 1, 1, 0.3, 0.15},
+      {"fox", 0.5, 0.75, 0.65, 0.8, 0.3, 35, 0.8, 1.0, 4, 10, 0.28, 0.3},
+      {"wolf", 0.9, 1.2, 0.8, 0.95, 0.35, 35, 0.5, 0.6, 3, 8, 0.3, 0.28},
+  };
+  const QuadSpecies& s = sp[rng.below(7)];
+  const double BL = b.U(s.bl0, s.bl1);
+  const double hh = BL * b.U(s.leg0, s.leg1);
+  const double hs = hh * b.U(0.95, 1.05);
+  const double w = BL * b.U(0.1, 0.14);
+  const int root = b.add(-1, S(C, {"hips"}), {0, hh + 0.06 * BL, 0});
+  rig.root = root;
+  const int nS = b.I(2, 6);
+  int chest = root;
+  const Vec3 c0{0, hh + 0.06 * BL, 0}, c1{0, hs + 0.08 * BL, BL};
+  for (int k = 1; k <= nS; ++k) {
+    const double f = static_cast<double>(k) / nS;
+    chest = b.add(chest, S(C, {"spine"}, k, false), c0 + (c1 - c0) * f + Vec3{0, 0.03 * BL * std::sin(pi * f), 0});
+    rig.spine.push_back(chest);
+  }
+  // neck and head
+  const int nN = s.neck > 0.5 ? b.I(3, 6) : b.I(1, 4);
+  const double NL = BL * s.neck * b.U(0.85, 1.15), na = deg_to_rad(s.neck_deg + b.U(-8, 8));
+  const Vec3 nd{0, std::sin(na), std::cos(na)};
+  int nk = chest;
+  Vec3 p = c1 + Vec3{0, 0.02 * BL, 0.05 * BL};
+  for (int k = 1; k <= nN; ++k) {
+    nk = b.add(nk, S(C, {"neck"}, k, false), p);
+    rig.neck.push_back(nk);
+    p = p + nd * (NL / nN);
+  }
+  const double HL = BL * s.head * b.U(0.85, 1.15);
+  const int head = b.add(nk, S(C, {"head"}), p);
+  rig.head = head;
+  b.site(head, p + Vec3{0, -0.35, 0.94} * HL);
+  if (b.chance(0.35)) {
+    rig.jaw = b.add(head, S(C, {"jaw"}), p + Vec3{0, -0.15, 0.3} * HL);
+    b.site(rig.jaw, p + Vec3{0, -0.3, 0.85} * HL);
+  }
+  if (b.chance(0.4))
+    for (double sx : {1.0, -1.0}) {
+      const int ear = b.add(head, S(side_of(sx), {"ear"}), p + Vec3{sx * 0.25, 0.25, -0.05} * HL);
+      b.site(ear, p + Vec3{sx * 0.3, 0.55, -0.1} * HL);
+      Limb e;
+      e.joints = {ear};
+      e.side = side_of(sx);
+      rig.extras.push_back(e);
+    }
+  // tail
+  const int nT = b.I(s.tn0, s.tn1);
+  const double TL = BL * b.U(s.tail0, s.tail1);
+  double droop = deg_to_rad(b.U(-15, 35));
+  const double ty = hh + 0.08 * BL;
+  if (TL * std::sin(droop) > 0.6 * ty) droop = std::asin(0.6 * ty / TL);
+  Vec3 tp{0, ty, -0.12 * BL};
+  const Vec3 td{0, -std::sin(droop), -std::cos(droop)};
+  int tj = root;
+  for (int k = 1; k <= nT; ++k) {
+    tj = b.add(tj, S(C, {"tail"}, k), tp);
+    rig.tail.push_back(tj);
+    tp = tp + td * (TL / nT);
+  }
+  if (nT > 0) b.site(tj, tp);
+  // legs: front pair first
+  const bool scap = b.chance(0.7), paw = b.chance(0.7), hipj = b.chance(0.3);
+  const double m = s.meta;
+  for (int pair = 0; pair < 2; ++pair)
+    for (double sx : {1.0, -1.0}) {
+      const Side sd = side_of(sx);
+      Limb leg;
+      leg.side = sd;
+      leg.pair = pair;
+      int par = pair == 0 ? chest : root;
+      if (pair == 0) {
+        leg.pole = {0, 0, -1};
+        if (scap) {
+          par = b.add(par, S(sd, {"clavicle"}), {sx * 0.7 * w, hs + 0.1 * BL, BL - 0.04 * BL});
+          leg.joints.push_back(par);
+          leg.ik = 1;
+        }
+        const Vec3 sh{sx * w, hs, BL + 0.02 * BL};
+        const double a1 = deg_to_rad(35), a2 = deg_to_rad(5), a3 = deg_to_rad(12);
+        auto pts = leg_points(sh, hs, sx, {{-std::cos(a1), -std::sin(a1), 0.36}, {-std::cos(a2), std::sin(a2), 0.62 - m},
+                                           {-std::cos(a3), std::sin(a3), m}, {-0.25, 0.97, 0.07}},
+                              0.02);
+        const int up = b.add(par, S(sd, {"upperarm"}), sh);
+        const int fo = b.add(up, S(sd, {"forearm"}), pts[0]);
+        const int hd = b.add(fo, S(sd, {"hand"}), pts[1]);
+        leg.joints.insert(leg.joints.end(), {up, fo, hd});
+        if (paw) {
+          const int pw = b.add(hd, S(sd, {"paw"}), pts[2]);
+          leg.joints.push_back(pw);
+          leg.tip_site = b.site(pw, pts[3]);
+        } else {
+          leg.tip_site = b.site(hd, pts[3]);
+        }
+      } else {
+        leg.pole = {0, 0, 1};
+        if (hipj) {
+          par = b.add(par, S(sd, {"hipjoint"}), {sx * 0.6 * w, hh + 0.03 * BL, 0});
+          leg.joints.push_back(par);
+          leg.ik = 1;
+        }
+        const Vec3 hp{sx * w, hh, 0};
+        const double a1 = deg_to_rad(30), a2 = deg_to_rad(40), a3 = deg_to_rad(10);
+        auto pts = leg_points(hp, hh, sx, {{-std::cos(a1), std::sin(a1), 0.36}, {-std::cos(a2), -std::sin(a2), 0.42},
+                                           {-std::cos(a3), std::sin(a3), m}, {-0.25, 0.97, 0.07}},
+                              0.02);
+        const int up = b.add(par, S(sd, {"upperleg"}), hp);
+        const int lo = b.add(up, S(sd, {"lowerleg"}), pts[0]);
+        const int hk = b.add(lo, S(sd, {"horselink"}), pts[1]);
+        leg.joints.insert(leg.joints.end(), {up, lo, hk});
+        if (paw) {
+          const int pw = b.add(hk, S(sd, {"foot"}), pts[2]);
+          leg.joints.push_back(pw);
+          leg.tip_site = b.site(pw, pts[3]);
+        } else {
+          leg.tip_site = b.site(hk, pts[3]);
+        }
+      }
+      rig.legs.push_back(leg);
+    }
+  rig.leg_length = hh;
+  rig.stride_ref = 0.55 * hh;
+  rig.body_length = BL;
+  std::vector<std::string> traits;
+  if (TL > 0.75 * BL && nT > 0) traits.push_back("long-tailed");
+  if (BL < 0.5) traits.push_back("small");
+  if (BL > 1.3) traits.push_back("large");
+  if (s.neck > 0.5) traits.push_back("long-necked");
+  return finish(b, Family::quadruped, rig, s.name, traits,
+                {{Naming::bip01, 2},
+                 {Naming::bip01_underscore, 1},
+                 {Naming::snake_case, 2},
+                 {Naming::blender, 2},
+                 {Naming::camel, 1},
+                 {Naming::bn_prefix, 2},
+                 {Naming::rigify_def, 1},
+                 {Naming::org_prefix, 1},
+                 {Naming::numbered, 0.3}});
+}
+
+// ---------------------------------------------------------------------------------------------
+// Arthropods: a generic radial leg (coxa, optional trochanter, femur up, tibia down to reach
+// the floor, tarsal segments), and insects, spiders and crabs built from it.
+// ---------------------------------------------------------------------------------------------
+struct RadialLeg {
+  double coxa, troch;  // lengths (0: no trochanter)
+  double femur, femur_up_deg, tibia_down_deg;
+  std::vector<std::array<double, 2>> tarsi;  // {length, down angle deg}
+};
+
+inline Limb add_radial_leg(Builder& b, Rig& rig, int parent, const Vec3& attach, double radial_deg, double sx, int pair,
+                           const RadialLeg& g, const std::vector<std::vector<std::string>>& words) {
+  // words: per segment (coxa, trochanter, femur, tibia, tarsus...) the words of its joint
+  const Side sd = side_of(sx);
+  const double a = deg_to_rad(radial_deg);
+  const Vec3 r{sx * std::cos(a), 0, std::sin(a)};
+  const Vec3 up{0, 1, 0};
+  Limb leg;
+  leg.side = sd;
+  leg.pair = pair;
+  leg.pole = {0, 1, 0};
+  std::size_t wi = 0;
+  auto W = [&](int idx) {
+    Sem s = S(sd, words[std::min(wi, words.size() - 1)], idx);
+    ++wi;
+    return s;
+  };
+  Vec3 p = attach;
+  int j = b.add(parent, W(0), p);
+  leg.joints.push_back(j);
+  p = p + r * g.coxa;
+  if (g.troch > 0) {
+    j = b.add(j, W(0), p);
+    leg.joints.push_back(j);
+    p = p + r * g.troch;
+  } else {
+    ++wi;
+  }
+  leg.ik = static_cast<int>(leg.joints.size());
+  const double fu = deg_to_rad(g.femur_up_deg), td = deg_to_rad(g.tibia_down_deg);
+  j = b.add(j, W(0), p);
+  leg.joints.push_back(j);
+  p = p + r * (g.femur * std::cos(fu)) + up * (g.femur * std::sin(fu));
+  // tibia length so that the tip reaches y = 0
+  double drop = 0;
+  for (auto& t : g.tarsi) drop += t[0] * std::sin(deg_to_rad(t[1]));
+  const double tib = std::max(0.2 * g.femur, (p[1] - drop) / std::sin(td));
+  j = b.add(j, W(0), p);
+  leg.joints.push_back(j);
+  p = p + r * (tib * std::cos(td)) - up * (tib * std::sin(td));
+  for (std::size_t t = 0; t < g.tarsi.size(); ++t) {
+    const bool numbered = words.size() < 4 + g.tarsi.size() + 1 && g.tarsi.size() > 1;  // one word for all tarsi
+    j = b.add(j, W(numbered ? static_cast<int>(t + 1) : 0), p);
+    leg.joints.push_back(j);
+    const double ta = deg_to_rad(g.tarsi[t][1]);
+    p = p + r * (g.tarsi[t][0] * std::cos(ta)) - up * (g.tarsi[t][0] * std::sin(ta));
+  }
+  p[1] = std::max(0.0, p[1]);
+  leg.tip_site = b.site(j, p);
+  rig.legs.push_back(leg);
+  return leg;
+}
+
+inline double radial_reach(const Builder& b, const Limb& l) {
+  const Vec3 h = b.at(l.joints[static_cast<std::size_t>(l.ik)]);
+  const Vec3 t = b.sites[static_cast<std::size_t>(l.tip_site)].second;
+  return std::hypot(t[0] - h[0], t[2] - h[2]);
+}
+
+inline std::vector<Weighted> arthropod_conventions() {
+  return {{Naming::snake_case, 2}, {Naming::blender, 2}, {Naming::camel, 1},      {Naming::bn_prefix, 1},
+          {Naming::org_prefix, 1}, {Naming::bip01, 1},   {Naming::rigify_def, 1}, {Naming::numbered, 0.5}};
+}
+
+inline void add_antenna(Builder& b, Rig& rig, int parent, const Vec3& at, const Vec3& dir, double len, int n, double sx,
+                        const std::string& word) {
+  Limb a;
+  a.side = side_of(sx);
+  int j = parent;
+  Vec3 p = at;
+  for (int k = 1; k <= n; ++k) {
+    j = b.add(j, S(a.side, {word}, n > 1 ? k : 0), p);
+    a.joints.push_back(j);
+    p = p + dir * (len / n);
+  }
+  a.tip_site = b.site(j, p);
+  rig.antennae.push_back(a);
+}
+
+inline Character build_hexapod(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  const double BL = b.U(0.03, 0.12);
+  const double h = BL * b.U(0.12, 0.22);
+  const int root = b.add(-1, S(C, {"thorax"}), {0, h, 0});
+  rig.root = root;
+  const int head = b.add(root, S(C, {"head"}), {0, h + 0.02 * BL, 0.22 * BL});
+  rig.head = head;
+  b.site(head, {0, h + 0.01 * BL, 0.32 * BL});
+  if (b.chance(0.85)) {
+    const int n = b.I(2, 4);
+    const double len = BL * b.U(0.35, 0.7);
+    for (double sx : {1.0, -1.0})
+      add_antenna(b, rig, head, {sx * 0.03 * BL, h + 0.04 * BL, 0.28 * BL}, normalized(Vec3{sx * 0.4, 0.45, 0.8}), len, n, sx,
+                  "antenna");
+  }
+  if (b.chance(0.4))
+    for (double sx : {1.0, -1.0}) {
+      const int mj = b.add(head, S(side_of(sx), {"mandible"}), {sx * 0.02 * BL, h, 0.3 * BL});
+      b.site(mj, {sx * 0.005 * BL, h - 0.01 * BL, 0.36 * BL});
+    }
+  const int nA = b.I(1, 4);
+  int aj = root;
+  Vec3 ap{0, h + 0.01 * BL, -0.12 * BL};
+  for (int k = 1; k <= nA; ++k) {
+    aj = b.add(aj, S(C, {"abdomen"}, nA > 1 ? k : 0), ap);
+    rig.tail.push_back(aj);
+    ap = ap + Vec3{0, -0.03 * BL / nA, -0.5 * BL / nA};
+  }
+  b.site(aj, ap);
+  const bool pairwords = b.chance(0.5), troch = b.chance(0.3);
+  const int ntars = b.I(1, 2);
+  static const char* pw[] = {"front", "mid", "hind"};
+  const double zs[] = {0.12, 0.0, -0.12}, ang[] = {b.U(35, 55), b.U(-10, 10), b.U(-60, -40)};
+  const double fl = BL * b.U(0.25, 0.4), fu = b.U(25, 45), td = b.U(60, 80);
+  double reach = 0;
+  for (int pr = 0; pr < 3; ++pr)
+    for (double sx : {1.0, -1.0}) {
+      RadialLeg g;
+      g.coxa = 0.05 * BL;
+      g.troch = troch ? 0.03 * BL : 0;
+      g.femur = fl * (pr == 2 ? 1.2 : 1.0);
+      g.femur_up_deg = fu;
+      g.tibia_down_deg = td;
+      for (int t = 0; t < ntars; ++t) g.tarsi.push_back({0.15 * BL / ntars, 30.0 - 10 * t});
+      const std::string lw = pairwords ? std::string(pw[pr]) + "_leg" : "leg" + std::to_string(pr + 1);
+      auto leg = add_radial_leg(b, rig, root, {sx * 0.05 * BL, h, zs[pr] * BL}, ang[pr], sx, pr, g,
+                                {{lw, "coxa"}, {lw, "trochanter"}, {lw, "femur"}, {lw, "tibia"}, {lw, "tarsus"}});
+      reach = std::max(reach, radial_reach(b, leg));
+    }
+  rig.leg_length = h;
+  rig.stride_ref = 0.35 * reach;
+  rig.body_length = BL;
+  std::vector<std::string> traits;
+  if (!rig.antennae.empty() && b.chance(0.5)) traits.push_back("six-legged");
+  const std::string noun = b.pick(std::vector<std::string>{"ant", "beetle", "cockroach", "insect"});
+  return finish(b, Family::hexapod, rig, noun, traits, arthropod_conventions());
+}
+
+inline Character build_spider(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  const double BL = b.U(0.02, 0.15);
+  const double h = BL * b.U(0.14, 0.25);
+  const int root = b.add(-1, S(C, {"cephalothorax"}), {0, h, 0});
+  rig.root = root;
+  int par = root;
+  if (b.chance(0.4)) {
+    par = b.add(root, S(C, {"pedicel"}), {0, h, -0.12 * BL});
+    rig.tail.push_back(par);
+  }
+  const int ab = b.add(par, S(C, {"abdomen"}), {0, h + 0.04 * BL, -0.2 * BL});
+  rig.tail.push_back(ab);
+  b.site(ab, {0, h + 0.06 * BL, -0.75 * BL});
+  rig.head = root;
+  if (b.chance(0.7)) {
+    const int n = b.I(2, 3);
+    for (double sx : {1.0, -1.0})
+      add_antenna(b, rig, root, {sx * 0.04 * BL, h, 0.14 * BL}, normalized(Vec3{sx * 0.3, -0.25, 0.9}), 0.2 * BL, n, sx,
+                  "pedipalp");
+  }
+  if (b.chance(0.4))
+    for (double sx : {1.0, -1.0}) {
+      const int cj = b.add(root, S(side_of(sx), {"chelicera"}), {sx * 0.02 * BL, h, 0.16 * BL});
+      b.site(cj, {sx * 0.02 * BL, h - 0.05 * BL, 0.2 * BL});
+    }
+  const bool troch = b.chance(0.4), tarsus = b.chance(0.6);
+  const double fl = BL * b.U(0.4, 0.6), fu = b.U(40, 60), td = b.U(55, 75);
+  const double ang[] = {b.U(50, 65), b.U(20, 30), b.U(-20, -10), b.U(-55, -45)};
+  const double zs[] = {0.1, 0.04, -0.02, -0.08}, lf[] = {1.15, 1.0, 0.9, 1.15};
+  double reach = 0;
+  for (int pr = 0; pr < 4; ++pr)
+    for (double sx : {1.0, -1.0}) {
+      RadialLeg g;
+      g.coxa = 0.05 * BL;
+      g.troch = troch ? 0.03 * BL : 0;
+      g.femur = fl * lf[pr];
+      g.femur_up_deg = fu;
+      g.tibia_down_deg = td;
+      g.tarsi.push_back({0.3 * g.femur, 50});
+      if (tarsus) g.tarsi.push_back({0.15 * g.femur, 25});
+      const std::string lw = "leg" + std::to_string(pr + 1);
+      auto leg = add_radial_leg(b, rig, root, {sx * 0.07 * BL, h, zs[pr] * BL}, ang[pr], sx, pr, g,
+                                {{lw, "coxa"}, {lw, "trochanter"}, {lw, "femur"}, {lw, "tibia"}, {lw, "metatarsus"}, {lw, "tarsus"}});
+      reach = std::max(reach, radial_reach(b, leg));
+    }
+  rig.leg_length = h;
+  rig.stride_ref = 0.3 * reach;
+  rig.body_length = BL;
+  std::vector<std::string> traits;
+  if (BL > 0.1) traits.push_back("large");
+  if (BL < 0.04) traits.push_back("tiny");
+  if (fl > 0.55 * BL) traits.push_back("long-legged");
+  const std::string noun = BL > 0.1 && b.chance(0.5) ? "tarantula" : "spider";
+  return finish(b, Family::spider, rig, noun, traits, arthropod_conventions());
+}
+
+inline Character build_crab(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  const double CW = b.U(0.08, 0.35);
+  const double h = CW * b.U(0.18, 0.3);
+  const int root = b.add(-1, S(C, {"carapace"}), {0, h, 0});
+  rig.root = root;
+  rig.head = root;
+  if (b.chance(0.3)) {
+    const int abd = b.add(root, S(C, {"abdomen"}), {0, h - 0.05 * CW, -0.15 * CW});
+    rig.tail.push_back(abd);
+    b.site(abd, {0, h - 0.07 * CW, -0.3 * CW});
+  }
+  if (b.chance(0.7)) {
+    const int n = b.I(1, 2);
+    for (double sx : {1.0, -1.0})
+      add_antenna(b, rig, root, {sx * 0.08 * CW, h + 0.05 * CW, 0.3 * CW}, normalized(Vec3{sx * 0.2, 0.9, 0.3}), 0.12 * CW, n,
+                  sx, "eyestalk");
+  }
+  // claws
+  const bool pollex = b.chance(0.6);
+  const double cs = b.U(0.8, 1.3);
+  for (double sx : {1.0, -1.0}) {
+    const Side sd = side_of(sx);
+    Limb cl;
+    cl.side = sd;
+    Vec3 p{sx * 0.3 * CW, h, 0.28 * CW};
+    int j = b.add(root, S(sd, {"claw", "coxa"}), p);
+    cl.joints.push_back(j);
+    p = p + Vec3{sx * 0.08, 0.02, 0.08} * (CW * cs);
+    j = b.add(j, S(sd, {"claw", "merus"}), p);
+    cl.joints.push_back(j);
+    p = p + Vec3{sx * 0.15, 0.03, 0.15} * (CW * cs);
+    j = b.add(j, S(sd, {"claw", "carpus"}), p);
+    cl.joints.push_back(j);
+    p = p + Vec3{sx * 0.02, 0.0, 0.12} * (CW * cs);
+    const int prop = b.add(j, S(sd, {"claw", "propodus"}), p);
+    cl.joints.push_back(prop);
+    const Vec3 pd = p + Vec3{0, 0.025, 0.15} * (CW * cs);
+    const int dac = b.add(prop, S(sd, {"claw", "dactyl"}), pd);
+    cl.joints.push_back(dac);
+    cl.tip_site = b.site(dac, pd + Vec3{0, -0.01, 0.12} * (CW * cs));
+    if (pollex) {
+      const Vec3 pp = p + Vec3{0, -0.02, 0.15} * (CW * cs);
+      const int po = b.add(prop, S(sd, {"claw", "pollex"}), pp);
+      b.site(po, pp + Vec3{0, 0.005, 0.12} * (CW * cs));
+    }
+    rig.claws.push_back(cl);
+  }
+  const bool dactyl = b.chance(0.7);
+  const double ml = CW * b.U(0.35, 0.5), mu = b.U(25, 35), td = b.U(45, 60);
+  const double ang[] = {b.U(20, 30), b.U(3, 12), b.U(-15, -5), b.U(-35, -25)};
+  const double zs[] = {0.12, 0.04, -0.04, -0.12};
+  double reach = 0;
+  for (int pr = 0; pr < 4; ++pr)
+    for (double sx : {1.0, -1.0}) {
+      RadialLeg g;
+      g.coxa = 0.06 * CW;
+      g.troch = 0;
+      g.femur = ml * (pr == 3 ? 0.9 : 1.0);
+      g.femur_up_deg = mu;
+      g.tibia_down_deg = td;
+      if (dactyl) {
+        g.tarsi.push_back({0.25 * CW, 65});
+        g.tarsi.push_back({0.15 * CW, 80});
+      } else {
+        g.tarsi.push_back({0.35 * CW, 70});
+      }
+      const std::string lw = "leg" + std::to_string(pr + 1);
+      auto leg = add_radial_leg(b, rig, root, {sx * 0.4 * CW, h, zs[pr] * CW}, ang[pr], sx, pr, g,
+                                {{lw, "coxa"}, {lw, "basis"}, {lw, "merus"}, {lw, "carpus"}, {lw, "propodus"}, {lw, "dactyl"}});
+      reach = std::max(reach, radial_reach(b, leg));
+    }
+  rig.leg_length = h;
+  rig.stride_ref = 0.3 * reach;
+  rig.body_length = CW;
+  std::vector<std::string> traits;
+  if (cs > 1.15) traits.push_back("big-clawed");
+  if (CW < 0.12) traits.push_back("small");
+  return finish(b, Family::crab, rig, "crab", traits, arthropod_conventions());
+}
+
+// ---------------------------------------------------------------------------------------------
+// Snakes and fish
+// ---------------------------------------------------------------------------------------------
+inline Character build_snake(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  const int N = b.I(10, 40);
+  const double SL = b.U(0.6, 3.0);
+  const double seg = SL * 0.9 / N;
+  const int root = b.add(-1, S(C, {"root"}), {0, 0, 0});
+  rig.root = root;
+  const double hl = 0.05 * SL;
+  const int head = b.add(root, S(C, {"head"}), {0, 0, seg * 0.8});
+  rig.head = head;
+  b.site(head, {0, 0, seg * 0.8 + hl});
+  if (b.chance(0.4)) {
+    rig.jaw = b.add(head, S(C, {"jaw"}), {0, 0, seg * 0.8 + 0.2 * hl});
+    b.site(rig.jaw, {0, 0, seg * 0.8 + 0.9 * hl});
+  }
+  if (b.chance(0.2)) {
+    int t = b.add(head, S(C, {"tongue"}, 1), {0, 0, seg * 0.8 + 0.5 * hl});
+    t = b.add(t, S(C, {"tongue"}, 2), {0, 0, seg * 0.8 + 1.0 * hl});
+    b.site(t, {0, 0, seg * 0.8 + 1.5 * hl});
+  }
+  rig.body.push_back(root);
+  const int nspine = static_cast<int>(std::lround(N * b.U(0.7, 0.85)));
+  int j = root;
+  for (int k = 1; k <= N; ++k) {
+    const bool tail = k > nspine;
+    j = b.add(j, S(C, {tail ? "tail" : "spine"}, tail ? k - nspine : k), {0, 0, -seg * k});
+    rig.body.push_back(j);
+  }
+  const int tip = b.site(j, {0, 0, -seg * (N + 0.7)});
+  Limb body;
+  body.joints = rig.body;
+  body.tip_site = tip;
+  rig.extras.push_back(body);
+  rig.body_length = SL;
+  rig.leg_length = 0;
+  std::vector<std::string> traits;
+  if (SL > 2.2) traits.push_back("long");
+  if (SL < 1.0) traits.push_back("small");
+  return finish(b, Family::snake, rig, b.chance(0.85) ? "snake" : "serpent", traits,
+                {{Naming::snake_case, 2},
+                 {Naming::blender, 2},
+                 {Naming::camel, 1},
+                 {Naming::bn_prefix, 2},
+                 {Naming::bip01, 1},
+                 {Naming::org_prefix, 1},
+                 {Naming::numbered, 0.5}});
+}
+
+inline Character build_fish(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  static const char* kinds[] = {"fish", "trout", "shark", "tuna", "goldfish", "carp"};
+  const std::string noun = kinds[rng.below(6)];
+  const double FL = noun == "shark" ? b.U(1.0, 3.0) : noun == "goldfish" ? b.U(0.08, 0.2) : b.U(0.2, 1.2);
+  const double fh = FL * (noun == "goldfish" ? b.U(0.2, 0.3) : b.U(0.1, 0.18));
+  const int root = b.add(-1, S(C, {"root"}), {0, fh, 0});
+  rig.root = root;
+  const int head = b.add(root, S(C, {"head"}), {0, fh, 0.12 * FL});
+  rig.head = head;
+  b.site(head, {0, fh - 0.01 * FL, 0.25 * FL});
+  if (b.chance(0.4)) {
+    rig.jaw = b.add(head, S(C, {"jaw"}), {0, fh - 0.03 * FL, 0.17 * FL});
+    b.site(rig.jaw, {0, fh - 0.04 * FL, 0.25 * FL});
+  }
+  const int nB = b.I(4, 14);
+  rig.body.push_back(root);
+  int j = root;
+  for (int k = 1; k <= nB; ++k) {
+    j = b.add(j, S(C, {"spine"}, k), {0, fh, -0.7 * FL * k / nB});
+    rig.body.push_back(j);
+  }
+  const Vec3 tb = b.at(j);
+  Limb caudal;
+  if (b.chance(0.6)) {
+    const int up = b.add(j, S(C, {"tail", "fin", "upper"}), tb + Vec3{0, 0.02, -0.03} * FL);
+    b.site(up, tb + Vec3{0, 0.12, -0.13} * FL);
+    const int lo = b.add(j, S(C, {"tail", "fin", "lower"}), tb + Vec3{0, -0.02, -0.03} * FL);
+    b.site(lo, tb + Vec3{0, -0.1, -0.12} * FL);
+    caudal.joints = {up, lo};
+  } else {
+    const int tf = b.add(j, S(C, {"tail", "fin"}), tb + Vec3{0, 0, -0.04} * FL);
+    b.site(tf, tb + Vec3{0, 0, -0.15} * FL);
+    caudal.joints = {tf};
+  }
+  rig.tail = caudal.joints;
+  const int np = b.I(1, 2);
+  for (double sx : {1.0, -1.0}) {
+    Limb f;
+    f.side = side_of(sx);
+    Vec3 p{sx * 0.05 * FL, fh - 0.04 * FL, 0.03 * FL};
+    const Vec3 d = normalized(Vec3{sx * 0.7, -0.4, -0.6});
+    int fj = root;
+    for (int k = 1; k <= np; ++k) {
+      fj = b.add(fj, S(f.side, {"pectoral", "fin"}, np > 1 ? k : 0), p);
+      f.joints.push_back(fj);
+      p = p + d * (0.12 * FL / np);
+    }
+    f.tip_site = b.site(fj, p);
+    rig.fins.push_back(f);
+  }
+  const int third = rig.body[static_cast<std::size_t>(std::max(1, nB / 3))];
+  if (b.chance(0.4))
+    for (double sx : {1.0, -1.0}) {
+      Limb f;
+      f.side = side_of(sx);
+      f.pair = 1;
+      const Vec3 p = b.at(third) + Vec3{sx * 0.03, -0.06, 0} * FL;
+      const int fj = b.add(third, S(f.side, {"pelvic", "fin"}), p);
+      f.joints = {fj};
+      f.tip_site = b.site(fj, p + Vec3{sx * 0.02, -0.05, -0.06} * FL);
+      rig.fins.push_back(f);
+    }
+  if (b.chance(0.6)) {
+    const int quarter = rig.body[static_cast<std::size_t>(std::max(1, nB / 4))];
+    const int nd = b.I(1, 2);
+    Limb f;
+    f.pair = 2;
+    int fj = quarter;
+    Vec3 p = b.at(quarter) + Vec3{0, 0.8 * fh, 0};
+    for (int k = 1; k <= nd; ++k) {
+      fj = b.add(fj, S(C, {"dorsal", "fin"}, nd > 1 ? k : 0), p);
+      f.joints.push_back(fj);
+      p = p + Vec3{0, 0.08, -0.06} * (FL / nd);
+    }
+    f.tip_site = b.site(fj, p);
+    rig.fins.push_back(f);
+  }
+  if (b.chance(0.3)) {
+    const int two = rig.body[static_cast<std::size_t>(std::max(1, 2 * nB / 3))];
+    Limb f;
+    f.pair = 3;
+    const Vec3 p = b.at(two) + Vec3{0, -0.7 * fh, 0};
+    const int fj = b.add(two, S(C, {"anal", "fin"}), p);
+    f.joints = {fj};
+    f.tip_site = b.site(fj, p + Vec3{0, -0.04, -0.05} * FL);
+    rig.fins.push_back(f);
+  }
+  rig.body_length = FL;
+  std::vector<std::string> traits;
+  if (FL > 1.5) traits.push_back("large");
+  if (FL < 0.25) traits.push_back("small");
+  return finish(b, Family::fish, rig, noun, traits,
+                {{Naming::snake_case, 2},
+                 {Naming::blender, 2},
+                 {Naming::camel, 1},
+                 {Naming::bn_prefix, 2},
+                 {Naming::bip01, 1},
+                 {Naming::org_prefix, 1},
+                 {Naming::numbered, 0.5}});
+}
+
+// ---------------------------------------------------------------------------------------------
+// Birds
+// ---------------------------------------------------------------------------------------------
+struct BirdSpecies {
+  const char* name;
+  double bl0, bl1, leg, neck;
+  int nn0, nn1;
+  double wing, tail;
+};
+
+inline Character build_bird(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  static const BirdSpecies sp[] = {
+      {"pigeon", 0.25, 0.35, 0.45, 0.35, 3, 5, 1.2, 0.4}, {"crow", 0.35, 0.5, 0.5, 0.3, 3, 5, 1.4, 0.4},
+      {"chicken", 0.35, 0.5, 0.7, 0.4, 3, 6, 0.9, 0.35}, {"duck", 0.4, 0.6, 0.4, 0.5, 4, 7, 1.3, 0.2},
+      {"heron", 0.6, 0.9, 1.3, 1.0, 5, 8, 1.5, 0.25},    {"eagle", 0.6, 0.9, 0.6, 0.35, 3, 5, 1.9, 0.45},
+      {"parrot", 0.3, 0.45, 0.45, 0.3, 3, 4, 1.1, 0.6},
+  };
+  const BirdSpecies& s = sp[rng.below(7)];
+  const double BL = b.U(s.bl0, s.bl1);
+  const double LH = BL * s.leg * b.U(0.9, 1.1);
+  const int root = b.add(-1, S(C, {"hips"}), {0, LH + 0.05 * BL, 0});
+  rig.root = root;
+  const int nS = b.I(1, 3);
+  int chest = root;
+  const Vec3 c0{0, LH + 0.05 * BL, 0}, c1{0, LH + 0.15 * BL, 0.35 * BL};
+  for (int k = 1; k <= nS; ++k) {
+    chest = b.add(chest, S(C, {"spine"}, k, false), c0 + (c1 - c0) * (static_cast<double>(k) / nS));
+    rig.spine.push_back(chest);
+  }
+  const int nN = b.I(s.nn0, s.nn1);
+  const double NL = BL * s.neck * b.U(0.85, 1.15), na = deg_to_rad(b.U(55, 75));
+  const Vec3 nd{0, std::sin(na), std::cos(na)};
+  Vec3 p = c1 + Vec3{0, 0.04 * BL, 0.08 * BL};
+  int nk = chest;
+  for (int k = 1; k <= nN; ++k) {
+    nk = b.add(nk, S(C, {"neck"}, k, false), p);
+    rig.neck.push_back(nk);
+    p = p + nd * (NL / nN);
+  }
+  const int head = b.add(nk, S(C, {"head"}), p);
+  rig.head = head;
+  const double beak = BL * b.U(0.08, 0.2) * (s.name == std::string("heron") ? 1.8 : 1.0);
+  b.site(head, p + Vec3{0, -0.02 * BL, 0.06 * BL + beak});
+  if (b.chance(0.3)) {
+    rig.jaw = b.add(head, S(C, {"beak", "lower"}), p + Vec3{0, -0.03 * BL, 0.05 * BL});
+    b.site(rig.jaw, p + Vec3{0, -0.04 * BL, 0.05 * BL + 0.9 * beak});
+  }
+  // wings
+  const double W = BL * s.wing * b.U(0.9, 1.1);
+  const int nd_ = b.I(0, 2);
+  for (double sx : {1.0, -1.0}) {
+    Limb wing;
+    wing.side = side_of(sx);
+    Vec3 q = c1 + Vec3{sx * 0.1 * BL, 0.04 * BL, -0.02 * BL};
+    const double segs[] = {0.28, 0.32, 0.25};
+    int j = chest;
+    int idx = 1;
+    for (double sg : segs) {
+      j = b.add(j, S(wing.side, {"wing"}, idx++), q);
+      wing.joints.push_back(j);
+      q = q + Vec3{sx, 0, -0.06} * (sg * W);
+    }
+    for (int k = 0; k < nd_; ++k) {
+      j = b.add(j, S(wing.side, {"wing"}, idx++), q);
+      wing.joints.push_back(j);
+      q = q + Vec3{sx, 0, -0.1} * (0.15 * W / nd_);
+    }
+    wing.tip_site = b.site(j, q);
+    rig.wings.push_back(wing);
+  }
+  // tail
+  const int nT = b.I(1, 3);
+  const double TL = BL * s.tail * b.U(0.8, 1.2);
+  Vec3 tp{0, LH + 0.06 * BL, -0.12 * BL};
+  int tj = root;
+  for (int k = 1; k <= nT; ++k) {
+    tj = b.add(tj, S(C, {"tail"}, k), tp);
+    rig.tail.push_back(tj);
+    tp = tp + Vec3{0, 0.25, -0.97} * (TL / nT);
+  }
+  b.site(tj, tp);
+  if (b.chance(0.3))
+    for (double sx : {1.0, -1.0}) {
+      const int fj = b.add(tj, S(side_of(sx), {"tail", "feather"}), tp);
+      b.site(fj, tp + Vec3{sx * 0.12, 0.02, -0.2} * TL);
+    }
+  // legs
+  const bool hipj = b.chance(0.3), toes = b.chance(0.4);
+  for (double sx : {1.0, -1.0}) {
+    const Side sd = side_of(sx);
+    Limb leg;
+    leg.side = sd;
+    leg.pole = {0, 0, 1};
+    int par = root;
+    if (hipj) {
+      par = b.add(par, S(sd, {"hipjoint"}), {sx * 0.06 * BL, LH + 0.04 * BL, 0.02 * BL});
+      leg.joints.push_back(par);
+      leg.ik = 1;
+    }
+    const Vec3 hp{sx * 0.1 * BL, LH, 0.03 * BL};
+    const double fh = 0.03 * LH;
+    const double a1 = deg_to_rad(40), a2 = deg_to_rad(35), a3 = deg_to_rad(8);
+    auto pts = leg_points(hp, LH - fh, sx, {{-std::cos(a1), std::sin(a1), 0.28}, {-std::cos(a2), -std::sin(a2), 0.42},
+                                            {-std::cos(a3), std::sin(a3), 0.3}},
+                          0.0);
+    const int th = b.add(par, S(sd, {"upperleg"}), hp);
+    const int sh = b.add(th, S(sd, {"lowerleg"}), pts[0]);
+    const int ta = b.add(sh, S(sd, {"tarsus"}), pts[1]);
+    Vec3 fp = pts[2];
+    fp[1] = fh;
+    const int ft = b.add(ta, S(sd, {"foot"}), fp);
+    leg.joints.insert(leg.joints.end(), {th, sh, ta, ft});
+    const double tl = 0.25 * LH * (s.name == std::string("heron") ? 0.6 : 1.0);
+    if (toes) {
+      const double angs[] = {0, 25, -25};
+      for (int t = 0; t < 3; ++t) {
+        const double a = deg_to_rad(angs[t]) * sx;
+        const Vec3 tq = fp + Vec3{std::sin(a) * 0.1 * tl, -fh * 0.5, std::cos(a) * 0.1 * tl};
+        const int tjn = b.add(ft, S(sd, {"toe"}, t + 1), tq);
+        const int st = b.site(tjn, Vec3{tq[0] + std::sin(a) * tl, 0, tq[2] + std::cos(a) * tl});
+        if (t == 0) leg.tip_site = st;
+      }
+      const int hx = b.add(ft, S(sd, {"hallux"}), fp + Vec3{0, -fh * 0.5, -0.05 * tl});
+      b.site(hx, fp + Vec3{0, -fh, -0.5 * tl});
+    } else {
+      leg.tip_site = b.site(ft, Vec3{fp[0], 0, fp[2] + tl});
+    }
+    rig.legs.push_back(leg);
+  }
+  rig.leg_length = LH;
+  rig.stride_ref = 0.5 * LH;
+  rig.body_length = BL;
+  std::vector<std::string> traits;
+  if (s.neck >= 0.5) traits.push_back("long-necked");
+  if (BL < 0.32) traits.push_back("small");
+  if (W > 1.6 * BL) traits.push_back("broad-winged");
+  return finish(b, Family::bird, rig, s.name, traits,
+                {{Naming::bip01, 1},
+                 {Naming::snake_case, 2},
+                 {Naming::blender, 2},
+                 {Naming::camel, 1},
+                 {Naming::bn_prefix, 2},
+                 {Naming::rigify_def, 1},
+                 {Naming::org_prefix, 1},
+                 {Naming::numbered, 0.3}});
+}
+
+// ---------------------------------------------------------------------------------------------
+// Robots
+// ---------------------------------------------------------------------------------------------
+inline Character build_robot_arm(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  const int nL = b.I(4, 7);
+  const int root = b.add(-1, S(C, {"base"}), {0, 0, 0});
+  rig.root = root;
+  const double sc = b.U(0.6, 1.4);
+  std::vector<double> len = {b.U(0.08, 0.15), b.U(0.3, 0.55), b.U(0.25, 0.5)};
+  while (static_cast<int>(len.size()) < nL) len.push_back(b.U(0.05, 0.12));
+  std::vector<int> axes;
+  if (nL == 7) axes = {1, 0, 1, 0, 1, 0, 1};
+  else {
+    axes = {1, 0, 0};
+    const int rest[] = {0, 1, 0, 1};
+    for (int k = 3; k < nL; ++k) axes.push_back(rest[k - 3]);
+  }
+  static const std::vector<std::vector<std::string>> ur = {{"shoulder", "pan"}, {"shoulder", "lift"}, {"elbow"},
+                                                           {"wrist"},           {"wrist"},            {"wrist"}};
+  Limb arm;
+  double y = b.U(0.05, 0.15) * sc;
+  int j = root;
+  for (int k = 0; k < nL; ++k) {
+    Sem s = nL == 7 || nL == 4 ? S(C, {"joint"}, k + 1) : (k < 3 ? S(C, ur[static_cast<std::size_t>(k)]) : S(C, {"wrist"}, k - 2));
+    j = b.add(j, s, {0, y, 0});
+    arm.joints.push_back(j);
+    y += len[static_cast<std::size_t>(k)] * sc;
+  }
+  if (b.chance(0.6)) {
+    const int g = b.add(j, S(C, {"gripper"}), {0, y, 0});
+    for (double sx : {1.0, -1.0}) {
+      const int f = b.add(g, S(side_of(sx), {"finger"}), {sx * 0.02 * sc, y + 0.02 * sc, 0});
+      b.site(f, {sx * 0.02 * sc, y + 0.08 * sc, 0});
+    }
+  } else if (b.chance(0.5)) {
+    const int t = b.add(j, S(C, {"tool"}), {0, y, 0});
+    b.site(t, {0, y + 0.05 * sc, 0});
+  } else {
+    b.site(j, {0, y, 0});
+  }
+  rig.arms.push_back(arm);
+  rig.arm_axes = axes;
+  rig.body_length = y;
+  std::vector<std::string> traits;
+  if (y > 1.2) traits.push_back("tall");
+  if (y < 0.75) traits.push_back("small");
+  if (nL == 7) traits.push_back("seven-jointed");
+  return finish(b, Family::robot_arm, rig, b.chance(0.7) ? "robot arm" : "robotic arm", traits,
+                {{Naming::urdf, 3}, {Naming::numbered, 2}, {Naming::snake_case, 1}, {Naming::camel, 1}});
+}
+
+inline Character build_robot_legged(Rng& rng) {
+  Builder b(rng);
+  Rig rig;
+  const Side C = Side::center;
+  const bool hex = b.chance(0.3);
+  rig.hexapod_robot = hex;
+  std::string noun;
+  if (!hex) {
+    const double BL = b.U(0.4, 1.1), L = BL * b.U(0.4, 0.6), w = BL * b.U(0.15, 0.25), hw = 0.08 * BL;
+    const bool foot = b.chance(0.5);
+    const double fr = foot ? 0.04 * L : 0;
+    const int root = b.add(-1, S(C, {"base"}), {0, 2 * L + fr + 0.03 * BL, 0});
+    rig.root = root;
+    const int cfg = b.I(0, 2);  // 0 all knees back, 1 X, 2 all forward
+    for (int pr = 0; pr < 2; ++pr)
+      for (double sx : {1.0, -1.0}) {
+        const Side sd = side_of(sx);
+        const std::string fb = pr == 0 ? "front" : "hind";
+        Limb leg;
+        leg.side = sd;
+        leg.pair = pr;
+        const double z = pr == 0 ? BL / 2 : -BL / 2;
+        const bool back = cfg == 0 || (cfg == 1 && pr == 0);
+        leg.pole = {0, 0, back ? -1.0 : 1.0};
+        const int hip = b.add(root, S(sd, {fb, "hip"}), {sx * w, 2 * L + fr, z});
+        const int th = b.add(hip, S(sd, {fb, "thigh"}), {sx * (w + hw), 2 * L + fr, z});
+        const int ca = b.add(th, S(sd, {fb, "calf"}), {sx * (w + hw), L + fr, z});
+        leg.joints = {hip, th, ca};
+        leg.ik = 1;
+        if (foot) {
+          const int ft = b.add(ca, S(sd, {fb, "foot"}), {sx * (w + hw), fr, z});
+          leg.joints.push_back(ft);
+          leg.tip_site = b.site(ft, {sx * (w + hw), 0, z});
+        } else {
+          leg.tip_site = b.site(ca, {sx * (w + hw), 0, z});
+        }
+        rig.legs.push_back(leg);
+      }
+    if (b.chance(0.4)) {
+      const int h = b.add(root, S(C, {"head"}), {0, 2 * L + fr + 0.05 * BL, BL / 2 + 0.1 * BL});
+      rig.head = h;
+      b.site(h, {0, 2 * L + fr + 0.05 * BL, BL / 2 + 0.2 * BL});
+    }
+    if (b.chance(0.2)) {
+      Limb arm;
+      int j = root;
+      Vec3 p{0, 2 * L + fr + 0.08 * BL, 0.2 * BL};
+      for (int k = 1; k <= 3; ++k) {
+        j = b.add(j, S(C, {"arm"}, k), p);
+        arm.joints.push_back(j);
+        p = p + Vec3{0, 0.02, 0.25} * BL;
+      }
+      arm.tip_site = b.site(j, p);
+      rig.arms.push_back(arm);
+    }
+    rig.leg_length = 2 * L;
+    rig.stride_ref = 0.45 * L;
+    rig.body_length = BL;
+    noun = b.pick(std::vector<std::string>{"robot dog", "quadruped robot", "legged robot"});
+  } else {
+    const double BL = b.U(0.3, 0.8), Lf = BL * b.U(0.35, 0.5), Lt = BL * b.U(0.35, 0.55), co = 0.1 * BL;
+    const int root = b.add(-1, S(C, {"base"}), {0, Lt + 0.02 * BL, 0});
+    rig.root = root;
+    const double ang[] = {40, 0, -40};
+    const double zs[] = {0.35, 0, -0.35};
+    static const char* fb[] = {"front", "middle", "hind"};
+    for (int pr = 0; pr < 3; ++pr)
+      for (double sx : {1.0, -1.0}) {
+        const Side sd = side_of(sx);
+        const double a = deg_to_rad(ang[pr]);
+        const Vec3 r{sx * std::cos(a), 0, std::sin(a)};
+        Limb leg;
+        leg.side = sd;
+        leg.pair = pr;
+        leg.pole = {0, 1, 0};
+        const Vec3 at{sx * 0.2 * BL, Lt, zs[pr] * BL};
+        const int cx = b.add(root, S(sd, {fb[pr], "coxa"}), at);
+        const int fe = b.add(cx, S(sd, {fb[pr], "femur"}), at + r * co);
+        const int ti = b.add(fe, S(sd, {fb[pr], "tibia"}), at + r * (co + Lf));
+        leg.joints = {cx, fe, ti};
+        leg.ik = 1;
+        Vec3 tip = at + r * (co + Lf);
+        tip[1] = 0;
+        leg.tip_site = b.site(ti, tip);
+        rig.legs.push_back(leg);
+      }
+    rig.leg_length = Lt;
+    rig.stride_ref = 0.3 * Lf;
+    rig.body_length = BL;
+    noun = b.pick(std::vector<std::string>{"hexapod robot", "six-legged robot"});
+  }
+  std::vector<std::string> traits;
+  if (b.chance(0.3)) traits.push_back(b.pick(std::vector<std::string>{"small", "sturdy", "nimble"}));
+  std::vector<Weighted> conv = {{Naming::urdf, 3}, {Naming::snake_case, 1}, {Naming::camel, 1}, {Naming::numbered, 0.5}};
+  if (!hex) conv.push_back({Naming::anymal, 2});
+  return finish(b, Family::robot_legged, rig, noun, traits, conv);
+}
+
+}  // namespace samor::zoo::detail
+// ---- end samor/skeleton/detail/zoo_bodies.hpp ----
+// ---- begin samor/skeleton/detail/zoo_motion.hpp ----
+// Motion synthesis of the procedural zoo. Every clip is made per frame as local joint
+// rotations plus a root position:
+//  - a root trajectory (speed, yaw rate, direction of travel; jumps piecewise ballistic);
+//  - legs by analytic two-bone IK towards foot targets of a periodic gait: a foot in stance is
+//    held at the footprint the body will pass over mid-stance, a foot in swing moves between
+//    footprints on an arc; joints below the two IK segments keep the heading (feet stay flat);
+//    the root is lowered where a stance foot would be out of reach, so planted feet never slide;
+//  - the rest (spines, necks, tails, arms, wings, fins, antennae, claws, fingers, snake and fish
+//    bodies, robot arm joints) by oscillators whose amplitude follows the style and whose
+//    frequency follows the speed; snakes follow their own path (no sideways slip).
+// Finally a floor pass lifts the root in the rare frame where a joint would dip below y = 0,
+// and rotations become Euler channels in each joint's order, unwrapped frame to frame.
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <string>
+#include <vector>
+
+
+namespace samor::zoo::detail {
+
+/// Rotation by `angle` radians about a unit axis (Rodrigues).
+inline Mat3 axis_angle(const Vec3& axis, double angle) {
+  const Vec3 k = normalized(axis);
+  const double c = std::cos(angle), s = std::sin(angle), v = 1 - c;
+  return {{{c + k[0] * k[0] * v, k[0] * k[1] * v - k[2] * s, k[0] * k[2] * v + k[1] * s},
+           {k[1] * k[0] * v + k[2] * s, c + k[1] * k[1] * v, k[1] * k[2] * v - k[0] * s},
+           {k[2] * k[0] * v - k[1] * s, k[2] * k[1] * v + k[0] * s, c + k[2] * k[2] * v}}};
+}
+
+/// Root trajectory in the floor plane.
+struct Trajectory {
+  std::function<Vec3(double)> xz;    // (x, 0, z) at time t
+  std::function<double(double)> yaw;  // heading (radians, about +Y; 0 faces +Z)
+};
+
+/// Constant speed v along heading + alpha, constant yaw rate omega, from the origin facing +Z.
+inline Trajectory arc_trajectory(double v, double omega, double alpha) {
+  Trajectory tr;
+  tr.yaw = [omega](double t) { return omega * t; };
+  tr.xz = [v, omega, alpha](double t) -> Vec3 {
+    if (std::abs(omega) < 1e-9) return {v * t * std::sin(alpha), 0, v * t * std::cos(alpha)};
+    const double a0 = alpha, a1 = alpha + omega * t;
+    return {v / omega * (std::cos(a0) - std::cos(a1)), 0, v / omega * (std::sin(a1) - std::sin(a0))};
+  };
+  return tr;
+}
+
+struct Gait {
+  double freq = 0;  // cycles per second; 0: feet stay planted
+  double duty = 1;  // stance fraction of a cycle
+  std::vector<double> phase;  // per leg
+  double lift = 0;  // swing height
+};
+
+struct LegIK {
+  int a = -1, b = -1, c = -1;  // first IK joint, second, ankle (-1: the ankle is the tip End Site)
+  int parent = -1;
+  double la = 0, lb = 0;
+  Vec3 d1r{}, d2r{}, n0{}, tip_from_ankle{}, tip_rel{}, pole{};
+};
+
+struct Synth {
+  const Character& ch;
+  const Skeleton& sk;
+  const Rig& rig;
+  ClipSpec spec;
+  Rng& rng;
+  int T = 0, J = 0;
+  double dt = 0.05;
+  std::vector<Vec3> rest, rest_site;
+  std::vector<std::vector<Mat3>> L;
+  std::vector<Vec3> rootp;
+  std::vector<Mat3> G;
+  std::vector<Vec3> P;
+  std::vector<LegIK> legs;
+
+  Synth(const Character& c, const ClipSpec& s, Rng& r) : ch(c), sk(c.skeleton), rig(c.rig), spec(s), rng(r) {
+    T = std::max(2, spec.frames);
+    J = static_cast<int>(sk.joint_count());
+    dt = 1.0 / spec.fps;
+    const auto rp = rest_positions(sk);
+    for (int j = 0; j < J; ++j) rest.push_back({rp(j, 0), rp(j, 1), rp(j, 2)});
+    for (const auto& e : sk.end_sites) rest_site.push_back(rest[static_cast<std::size_t>(e.parent)] + e.offset);
+    L.assign(static_cast<std::size_t>(T), std::vector<Mat3>(static_cast<std::size_t>(J), identity3()));
+    rootp.assign(static_cast<std::size_t>(T), rest[static_cast<std::size_t>(rig.root)]);
+    G.assign(static_cast<std::size_t>(J), identity3());
+    P.assign(static_cast<std::size_t>(J), Vec3{});
+    for (const auto& l : rig.legs) legs.push_back(make_leg(l));
+  }
+
+  const Vec3& R(int j) const { return rest[static_cast<std::size_t>(j)]; }
+  Mat3& loc(int t, int j) { return L[static_cast<std::size_t>(t)][static_cast<std::size_t>(j)]; }
+  int parent(int j) const { return sk.parents[static_cast<std::size_t>(j)]; }
+  double U(double a, double b) { return rng.uniform(a, b); }
+
+  LegIK make_leg(const Limb& l) const {
+    LegIK g;
+    const auto& js = l.joints;
+    const std::size_t k = static_cast<std::size_t>(l.ik);
+    g.a = js[k];
+    g.b = js[k + 1];
+    g.c = k + 2 < js.size() ? js[k + 2] : -1;
+    g.parent = parent(g.a);
+    const Vec3 tip = l.tip_site >= 0 ? rest_site[static_cast<std::size_t>(l.tip_site)] : R(js.back());
+    const Vec3 ank = g.c >= 0 ? R(g.c) : tip;
+    g.la = norm(R(g.b) - R(g.a));
+    g.lb = norm(ank - R(g.b));
+    g.d1r = normalized(R(g.b) - R(g.a));
+    g.d2r = normalized(ank - R(g.b));
+    g.pole = l.pole;
+    g.n0 = normalized(cross(ank - R(g.a), l.pole));
+    if (norm(g.n0) < 1e-9) g.n0 = normalized(cross(g.d1r, Vec3{1, 0, 0}));
+    g.tip_from_ankle = tip - ank;
+    g.tip_rel = tip - R(rig.root);
+    return g;
+  }
+
+  /// Global rotations and positions of one frame.
+  void fk(int t) {
+    const auto& Lt = L[static_cast<std::size_t>(t)];
+    for (int j = 0; j < J; ++j) {
+      const int p = parent(j);
+      const std::size_t u = static_cast<std::size_t>(j);
+      if (p < 0) {
+        G[u] = Lt[u];
+        P[u] = rootp[static_cast<std::size_t>(t)];
+      } else {
+        G[u] = G[static_cast<std::size_t>(p)] * Lt[u];
+        P[u] = P[static_cast<std::size_t>(p)] + G[static_cast<std::size_t>(p)] * sk.offsets[u];
+      }
+    }
+  }
+
+  /// Where a stance foot is, for a body at time tc of trajectory tr.
+  Vec3 footprint(const LegIK& g, const Trajectory& tr, double tc, double spread = 1.0) const {
+    const Vec3 rel{g.tip_rel[0] * spread, 0, g.tip_rel[2]};
+    Vec3 p = tr.xz(tc) + rot_y(tr.yaw(tc)) * rel;
+    p[1] = R(rig.root)[1] + g.tip_rel[1];
+    return p;
+  }
+
+  struct Foot {
+    Vec3 p;
+    bool stance;
+  };
+  Foot gait_foot(const LegIK& g, const Gait& gait, std::size_t l, const Trajectory& tr, double tau, double spread) const {
+    if (gait.freq <= 0) return {footprint(g, tr, tau, spread), true};
+    const double ph = gait.phase[l];
+    const double u = gait.freq * tau + ph;
+    const double k = std::floor(u), fr = u - k;
+    auto print = [&](double kk) { return footprint(g, tr, (kk + gait.duty / 2 - ph) / gait.freq, spread); };
+    if (fr < gait.duty) return {print(k), true};
+    const double s = (fr - gait.duty) / (1 - gait.duty);
+    const Vec3 a = print(k), b = print(k + 1);
+    Vec3 p = a + (b - a) * smoothstep(s);
+    p[1] += gait.lift * std::sin(pi * s);
+    return {p, false};
+  }
+
+  /// Two-bone IK of leg g towards tip target; the foot keeps heading rotation Rh.
+  void solve_leg(int t, const LegIK& g, const Vec3& tip, const Mat3& Rh) {
+    const Vec3 ankle_t = tip - Rh * g.tip_from_ankle;
+    const Vec3 hip = P[static_cast<std::size_t>(g.a)];
+    Vec3 v = ankle_t - hip;
+    double d = norm(v);
+    const Vec3 u = d > 1e-12 ? v * (1 / d) : Vec3{0, -1, 0};
+    d = std::clamp(d, std::abs(g.la - g.lb) * 1.001 + 1e-9, (g.la + g.lb) * 0.9999);
+    const double x = (g.la * g.la - g.lb * g.lb + d * d) / (2 * d);
+    const double h = std::sqrt(std::max(0.0, g.la * g.la - x * x));
+    const Vec3 pole = Rh * g.pole;
+    Vec3 w = pole - u * dot(u, pole);
+    if (norm(w) < 1e-9) w = Rh * Vec3{0, 0, 1} - u * dot(u, Rh * Vec3{0, 0, 1});
+    w = normalized(w);
+    const Vec3 knee = hip + u * x + w * h;
+    const Vec3 ankle = hip + u * d;
+    Vec3 n = normalized(cross(ankle - hip, pole));
+    if (norm(n) < 1e-9) n = normalized(cross(knee - hip, w));
+    const Mat3 G1 = align(g.d1r, g.n0, knee - hip, n);
+    const Mat3 G2 = align(g.d2r, g.n0, ankle - knee, n);
+    const Mat3& Gp = G[static_cast<std::size_t>(g.parent)];
+    loc(t, g.a) = transpose(Gp) * G1;
+    loc(t, g.b) = transpose(G1) * G2;
+    if (g.c >= 0) loc(t, g.c) = transpose(G2) * Rh;
+  }
+
+  /// How far the root must come down for stance feet to be reachable.
+  double needed_drop(const LegIK& g, const Vec3& tip, const Mat3& Rh) const {
+    const Vec3 ankle_t = tip - Rh * g.tip_from_ankle;
+    const Vec3 hip = P[static_cast<std::size_t>(g.a)];
+    const double reach = (g.la + g.lb) * 0.995;
+    const double dh = std::hypot(hip[0] - ankle_t[0], hip[2] - ankle_t[2]);
+    if (dh >= reach) return hip[1] - ankle_t[1] - 0.3 * reach;
+    const double ymax = ankle_t[1] + std::sqrt(reach * reach - dh * dh);
+    return hip[1] - ymax;
+  }
+
+  void drop_root(int t, double dy) {
+    rootp[static_cast<std::size_t>(t)][1] -= dy;
+    for (auto& p : P) p[1] -= dy;
+  }
+
+  /// Floor pass, then Euler channels.
+  Motion finish() {
+    for (int t = 0; t < T; ++t) {
+      fk(t);
+      double lo = 0;
+      for (int j = 0; j < J; ++j) lo = std::min(lo, P[static_cast<std::size_t>(j)][1]);
+      for (const auto& e : sk.end_sites) {
+        const Vec3 q = P[static_cast<std::size_t>(e.parent)] + G[static_cast<std::size_t>(e.parent)] * e.offset;
+        lo = std::min(lo, q[1]);
+      }
+      if (lo < 0) rootp[static_cast<std::size_t>(t)][1] -= lo;
+    }
+    Motion m;
+    m.frame_time = 1.0 / spec.fps;
+    const index_t C = sk.channel_count();
+    m.data = Tensor<double, dynamic_shape<2>>({static_cast<index_t>(T), C});
+    const auto first = sk.channel_offsets();
+    std::vector<Vec3> prev(static_cast<std::size_t>(J), Vec3{0, 0, 0});
+    for (int t = 0; t < T; ++t)
+      for (int j = 0; j < J; ++j) {
+        const auto& chs = sk.channels[static_cast<std::size_t>(j)];
+        const auto order = rotation_order(chs);
+        Vec3 e = matrix_to_euler(order, L[static_cast<std::size_t>(t)][static_cast<std::size_t>(j)]);
+        for (int a = 0; a < 3; ++a) {
+          double& x = e[static_cast<std::size_t>(a)];
+          const double pv = prev[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)];
+          if (t > 0) x += 360.0 * std::round((pv - x) / 360.0);
+        }
+        prev[static_cast<std::size_t>(j)] = e;
+        int r = 0;
+        for (std::size_t c = 0; c < chs.size(); ++c) {
+          double v;
+          if (is_rotation(chs[c])) v = e[static_cast<std::size_t>(r++)];
+          else v = rootp[static_cast<std::size_t>(t)][static_cast<std::size_t>(channel_axis(chs[c]))];
+          m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c)) = v;
+        }
+      }
+    return m;
+  }
+};
+
+// ---------------------------------------------------------------------------------------------
+// Legged locomotion (bipeds, quadrupeds, insects, spiders, crabs, birds on foot, robots)
+// ---------------------------------------------------------------------------------------------
+struct LegPlan {
+  Trajectory tr;
+  Gait gait;
+  std::function<double(double)> height;  // root height above its rest height (negative: lower)
+  std::function<double(double)> pitch, roll, sway;
+  bool jump = false;
+  double t_off = 0, t_land = 0;  // jump: take-off and landing times
+  double tuck = 0;
+  double spread = 1.0;
+};
+
+inline double speed_adjusted_freq(double v, double duty, double stride_ref, double f_nominal, double f_max) {
+  double f = f_nominal;
+  if (v > 0 && stride_ref > 0) f = std::max(f, v * duty / stride_ref);
+  return std::min(f, f_max);
+}
+
+/// Phase offsets of the gait for a rig's legs (ordered front to back, left then right).
+inline std::vector<double> gait_phases(const Rig& rig, MotionType m, Family f) {
+  std::vector<double> ph;
+  for (const auto& l : rig.legs) {
+    const bool left = l.side == Side::left;
+    const int p = l.pair;
+    double v = 0;
+    if (rig.legs.size() == 2) {
+      v = left ? 0.0 : 0.5;
+    } else if (rig.legs.size() == 4) {
+      const bool front = p == 0;
+      if (m == MotionType::walk || m == MotionType::turn || m == MotionType::idle) {
+        // lateral sequence: LH 0, LF 0.25, RH 0.5, RF 0.75
+        v = front ? (left ? 0.25 : 0.75) : (left ? 0.0 : 0.5);
+      } else if (m == MotionType::run && f == Family::quadruped) {
+        v = front ? (left ? 0.55 : 0.65) : (left ? 0.0 : 0.1);  // rotary gallop
+      } else if (m == MotionType::run) {
+        v = front ? 0.0 : 0.5;  // bound
+        if (!left) v += 0.05;
+      } else {
+        v = (front == left) ? 0.0 : 0.5;  // trot: diagonal pairs
+      }
+    } else {
+      // hexapod tripod (L1 R2 L3 | R1 L2 R3); spider / crab alternating tetrapod (L1 R2 L3 R4 | R1 L2 R3 L4)
+      v = ((p % 2 == 0) == left) ? 0.0 : 0.5;
+      if (rig.legs.size() == 8) v += 0.04 * p;  // slight metachronal ripple front to back
+    }
+    ph.push_back(v);
+  }
+  return ph;
+}
+
+inline void upper_body(Synth& s, int t, double tau, const LegPlan& plan, double cyc);
+
+inline void legged_clip(Synth& s) {
+  const Rig& rig = s.rig;
+  const Family fam = s.ch.family;
+  const MotionType m = s.spec.type;
+  const double sp = s.spec.speed, st = s.spec.style;
+  const double LL = rig.leg_length, BL = rig.body_length;
+  const bool biped = fam == Family::biped || fam == Family::biped_fingers || fam == Family::bird;
+  const bool arthropod = fam == Family::hexapod || fam == Family::spider || fam == Family::crab;
+  LegPlan plan;
+  double v = 0, omega = 0, alpha = 0, duty = 0.6, fnom = 1.0, fmax = 2.5;
+  // speeds: bipeds and quadrupeds in leg lengths per second, small animals in body lengths
+  const double unit = arthropod ? BL : LL;
+  switch (m) {
+    case MotionType::walk:
+      v = (biped ? 1.1 : arthropod ? 1.0 : 0.9) * unit * sp;
+      duty = biped ? 0.62 : arthropod ? 0.6 : 0.72;
+      fnom = (biped ? 0.9 : arthropod ? 1.3 : 0.9) * std::sqrt(sp);
+      break;
+    case MotionType::trot:
+      v = 2.0 * unit * sp;
+      duty = 0.5;
+      fnom = 1.5 * std::sqrt(sp);
+      break;
+    case MotionType::run:
+      v = (biped ? 2.6 : 3.5) * unit * sp;
+      duty = biped ? 0.36 : 0.32;
+      fnom = (biped ? 1.35 : 1.9) * std::sqrt(sp);
+      fmax = 3.0;
+      break;
+    case MotionType::scuttle:
+      v = 2.8 * unit * sp;
+      duty = 0.5;
+      fnom = 2.2 * std::sqrt(sp);
+      fmax = 3.0;
+      break;
+    case MotionType::turn:
+      v = (biped ? 0.4 : 0.3) * unit * s.U(0.0, 1.0) * sp;
+      duty = biped ? 0.65 : 0.7;
+      fnom = (biped ? 0.9 : 1.1) * std::sqrt(sp);
+      break;
+    default: break;
+  }
+  if (fam == Family::crab) alpha = (s.spec.turn >= 0 ? 1 : -1) * pi / 2;  // sideways, to the left for turn >= 0
+  // yaw rate
+  if (m == MotionType::turn) {
+    const double sign = s.spec.turn >= 0 ? 1 : -1;
+    omega = sign * deg_to_rad(50 + 80 * std::min(1.0, std::abs(s.spec.turn))) * std::sqrt(sp);
+  } else if (m != MotionType::jump && m != MotionType::idle && m != MotionType::wave) {
+    omega = fam == Family::crab ? 0.0 : s.spec.turn * 0.6 * std::sqrt(sp);
+  }
+  const double crouch = LL * (biped ? 0.035 : 0.03) * (0.6 + 0.8 * st) + (fam == Family::robot_legged ? 0.12 * LL : 0.0) +
+                        (arthropod ? 0.15 * LL : 0.0);
+  // a stance may sweep a foot no further than its leg can reach (at the standing height)
+  double stride_ref = rig.stride_ref;
+  for (const auto& g : s.legs) {
+    const Vec3 hip = s.R(g.a), ank = s.R(g.c >= 0 ? g.c : g.a) ;
+    Vec3 ankle = g.c >= 0 ? ank : s.R(rig.root) + g.tip_rel;
+    const double dy = hip[1] - crouch - ankle[1];
+    const double dh = std::hypot(hip[0] - ankle[0], hip[2] - ankle[2]);
+    const double reach = 0.97 * (g.la + g.lb);
+    if (reach > dy) stride_ref = std::min(stride_ref, 1.8 * std::max(0.0, std::sqrt(reach * reach - dy * dy) - dh) + 0.3 * stride_ref);
+  }
+  Gait& gait = plan.gait;
+  gait.duty = duty;
+  gait.phase = gait_phases(rig, m, fam);
+  if (m == MotionType::idle || m == MotionType::wave || m == MotionType::jump) {
+    gait.freq = 0;
+  } else {
+    double foot_radius = 0;
+    for (const auto& g : s.legs) foot_radius = std::max(foot_radius, std::hypot(g.tip_rel[0], g.tip_rel[2]));
+    const double sweep_v = std::abs(v) + std::abs(omega) * foot_radius;
+    gait.freq = speed_adjusted_freq(sweep_v, duty, stride_ref, fnom, fmax);
+    const double vmax = stride_ref * gait.freq / duty;
+    if (sweep_v > vmax) {  // too fast for this body: slow the body down
+      v *= vmax / sweep_v;
+      omega *= vmax / sweep_v;
+    }
+  }
+  gait.lift = LL * (biped ? 0.08 : arthropod ? 0.25 : 0.12) * (0.6 + 0.8 * st) * (m == MotionType::run ? 1.5 : 1.0);
+  if (arthropod || fam == Family::robot_legged) gait.lift = std::min(gait.lift, 0.6 * LL);
+  plan.tr = arc_trajectory(v, omega, alpha);
+  const double f = gait.freq;
+  const double bob = (m == MotionType::run ? 0.035 : 0.012) * LL * (0.5 + st) * (f > 0 ? 1 : 0);
+  const double bob_mult = biped ? 2.0 : (gait.phase.size() == 4 && m == MotionType::trot ? 2.0 : 1.0);
+  const double bob_phase = m == MotionType::run && biped ? 0.425 : 0.31;
+  plan.height = [=](double tau) {
+    return -crouch + bob * std::cos(2 * pi * bob_mult * (f * tau - bob_phase));
+  };
+  plan.pitch = [=](double) { return (m == MotionType::run ? deg_to_rad(4 + 6 * st) : deg_to_rad(1.5 * st)) * (biped ? 1 : 0.3); };
+  plan.roll = [=](double tau) { return f > 0 ? deg_to_rad(2 * st) * std::sin(2 * pi * f * tau) : 0.0; };
+  const double sway_f = s.U(0.15, 0.3), sway_a = (m == MotionType::idle || m == MotionType::wave ? 0.02 : 0.0) * LL * (0.5 + st);
+  plan.sway = [=](double tau) { return sway_a * std::sin(2 * pi * sway_f * tau); };
+  if (m == MotionType::idle || m == MotionType::wave) {
+    const double bf = s.U(0.2, 0.35);
+    plan.height = [=](double tau) { return -crouch + 0.004 * LL * std::sin(2 * pi * bf * tau); };
+  }
+  // jump: crouch, push, ballistic flight, landing, recovery
+  if (m == MotionType::jump) {
+    plan.jump = true;
+    const double t0 = s.U(0.2, 0.5), tc = 0.3 + 0.1 * st, tp = 0.15;
+    const double c = LL * (biped ? 0.18 : arthropod ? 0.25 : 0.2) * (0.6 + 0.6 * st);
+    const double hgt = LL * (biped ? 0.25 : 0.35) * (0.5 + 0.7 * st) * std::sqrt(sp);
+    const double tf = std::max(0.3, 2 * std::sqrt(2 * hgt / 9.81));
+    const double g_eff = 8 * hgt / (tf * tf);
+    const double t1 = t0 + tc + tp, t2 = t1 + tf;
+    plan.t_off = t1;
+    plan.t_land = t2;
+    const double D = (sp < 0.75 ? 0.1 : 0.6 * sp) * (biped ? LL : unit) * (0.6 + 0.6 * st);
+    const double yaw_total = s.spec.turn * pi / 2;
+    plan.tr.xz = [=](double tau) -> Vec3 {
+      const double w = std::clamp((tau - t1) / tf, 0.0, 1.0);
+      return {0, 0, D * w};
+    };
+    plan.tr.yaw = [=](double tau) { return yaw_total * smoothstep((tau - t1) / tf); };
+    const double ext = 0.02 * LL;
+    plan.height = [=](double tau) {
+      if (tau < t0) return -crouch;
+      if (tau < t0 + tc) return -crouch - c * smoothstep((tau - t0) / tc);
+      if (tau < t1) {
+        const double q = (tau - t0 - tc) / tp;
+        return -crouch - c + (c + crouch + ext) * q * q;
+      }
+      if (tau < t2) {
+        const double q = tau - t1;
+        return ext + 0.5 * g_eff * tf * q - 0.5 * g_eff * q * q;
+      }
+      const double q = tau - t2;
+      if (q < 0.15) return ext - (ext + crouch + 0.7 * c) * std::sin(pi / 2 * q / 0.15);
+      return -crouch - 0.7 * c * (1 - smoothstep((q - 0.15) / 0.45));
+    };
+    plan.pitch = [=](double tau) {
+      const double k = (tau > t0 && tau < t1) ? smoothstep((tau - t0) / (t1 - t0)) : 0.0;
+      return (biped ? deg_to_rad(15) : deg_to_rad(5)) * k * (1 - smoothstep((tau - t1) / tf));
+    };
+    plan.tuck = std::min(0.6 * hgt, 0.35 * LL);
+  }
+  const double spread = biped ? 0.85 : 1.0;
+  plan.spread = spread;
+
+  for (int t = 0; t < s.T; ++t) {
+    const double tau = t * s.dt;
+    const Vec3 base = plan.tr.xz(tau);
+    const double psi = plan.tr.yaw(tau);
+    const Mat3 Rh = rot_y(psi);
+    Vec3 rp = base + Rh * Vec3{plan.sway(tau), 0, 0};
+    rp[1] = s.R(rig.root)[1] + plan.height(tau);
+    s.rootp[static_cast<std::size_t>(t)] = rp;
+    double yaw_wiggle = 0;
+    if (biped && f > 0) yaw_wiggle = deg_to_rad(4 + 4 * st) * std::sin(2 * pi * f * tau) * (m == MotionType::run ? 1.3 : 1.0);
+    s.loc(t, rig.root) = rot_y(psi + yaw_wiggle) * rot_x(plan.pitch(tau)) * rot_z(plan.roll(tau));
+    const double cyc = f * tau;
+    upper_body(s, t, tau, plan, cyc);
+    s.fk(t);
+    // feet
+    std::vector<Synth::Foot> feet;
+    for (std::size_t l = 0; l < s.legs.size(); ++l) {
+      const LegIK& g = s.legs[l];
+      Synth::Foot ft;
+      if (plan.jump) {
+        const Vec3 a = s.footprint(g, plan.tr, 0.0, spread), b = s.footprint(g, plan.tr, 1e9, spread);
+        if (tau <= plan.t_off) ft = {a, true};
+        else if (tau >= plan.t_land) ft = {b, true};
+        else {
+          const double q = (tau - plan.t_off) / (plan.t_land - plan.t_off);
+          Vec3 p = a + (b - a) * smoothstep(q);
+          p[1] += plan.tuck * std::sin(pi * q);
+          ft = {p, false};
+        }
+      } else {
+        ft = s.gait_foot(g, gait, l, plan.tr, tau, spread);
+      }
+      feet.push_back(ft);
+    }
+    double drop = 0;
+    for (std::size_t l = 0; l < s.legs.size(); ++l)
+      if (feet[l].stance) drop = std::max(drop, s.needed_drop(s.legs[l], feet[l].p, Rh));
+    drop = std::min(drop, 0.4 * LL);
+    if (drop > 0) s.drop_root(t, drop);
+    for (std::size_t l = 0; l < s.legs.size(); ++l) s.solve_leg(t, s.legs[l], feet[l].p, Rh);
+  }
+}
+
+/// Arm of a biped: swing / raise angles about the chest's forward and lateral axes.
+inline void pose_arm(Synth& s, int t, const Limb& arm, double swing, double abduct, double elbow, double wave_fore) {
+  const int up = arm.joints[static_cast<std::size_t>(arm.ik)];
+  const int fo = arm.joints[static_cast<std::size_t>(arm.ik) + 1];
+  const double sx = arm.side == Side::left ? 1 : -1;
+  const Vec3 rest_dir = normalized(s.R(fo) - s.R(up));
+  const Mat3 A = align(rest_dir, Vec3{0, 0, 1}, Vec3{0, -1, 0}, Vec3{0, 0, 1});  // rest -> hanging
+  const Mat3 up_g = rot_z(sx * abduct) * rot_x(-swing);                            // in the chest frame
+  // global rotation of the arm's parent chain down to the upper arm's parent, this frame
+  s.fk(t);
+  const Mat3& Gp = s.G[static_cast<std::size_t>(s.parent(up))];
+  // the chest frame: the parent's rotation relative to its rest (rest rotations are identity)
+  const Mat3 Gup = Gp * up_g * A;
+  s.loc(t, up) = transpose(Gp) * Gup;
+  Mat3 fore = rot_x(-elbow);
+  if (wave_fore != 0) fore = rot_z(sx * wave_fore);
+  s.loc(t, fo) = transpose(A) * fore * A;
+}
+
+inline void upper_body(Synth& s, int t, double tau, const LegPlan& plan, double cyc) {
+  const Rig& rig = s.rig;
+  const Family fam = s.ch.family;
+  const MotionType m = s.spec.type;
+  const double st = s.spec.style, sp = s.spec.speed;
+  const double w = 2 * pi * cyc;
+  const bool moving = plan.gait.freq > 0;
+  auto spread_chain = [&](const std::vector<int>& ch, const Mat3& total_each) {
+    for (int j : ch) s.loc(t, j) = total_each;
+  };
+  if (fam == Family::biped || fam == Family::biped_fingers) {
+    const double ns = std::max<std::size_t>(1, rig.spine.size());
+    const double lean = (m == MotionType::run ? deg_to_rad(6 + 6 * st) : deg_to_rad(2 * st)) -
+                        (m == MotionType::idle ? deg_to_rad(1.5) * std::sin(2 * pi * 0.3 * tau) : 0.0);
+    const double twist = moving ? -deg_to_rad(5 + 6 * st) * std::sin(w) : 0.0;
+    double jump_bend = 0;
+    if (plan.jump) {
+      const double k = plan.height(tau) < -0.05 * rig.leg_length ? std::min(1.0, -plan.height(tau) / (0.2 * rig.leg_length)) : 0.0;
+      jump_bend = deg_to_rad(20) * k;
+    }
+    spread_chain(rig.spine, rot_y(twist / ns) * rot_x((lean + jump_bend) / ns));
+    const double look = (m == MotionType::idle ? deg_to_rad(25 * st + 10) * std::sin(2 * pi * 0.13 * tau) : 0.0);
+    const double neck_pitch = -(lean + jump_bend + plan.pitch(tau)) * 0.7;
+    const double nn = std::max<std::size_t>(1, rig.neck.size() + 1);
+    spread_chain(rig.neck, rot_y(look / nn - twist / nn) * rot_x(neck_pitch / nn));
+    if (rig.head >= 0) s.loc(t, rig.head) = rot_y(look / nn - twist / nn) * rot_x(neck_pitch / nn);
+    // arms
+    const bool run = m == MotionType::run;
+    for (const auto& arm : rig.arms) {
+      const double sx = arm.side == Side::left ? 1 : -1;
+      double swing = 0, abduct = deg_to_rad(8 + 4 * st), elbow = deg_to_rad(12 + 10 * st), wf = 0;
+      if (moving) {
+        const double ph = arm.side == Side::left ? 0.0 : 0.5;
+        swing = -(run ? deg_to_rad(30 + 25 * st) : deg_to_rad(12 + 20 * st)) * std::cos(2 * pi * (cyc + ph)) * std::sqrt(sp);
+        elbow = run ? deg_to_rad(75 + 15 * st) : deg_to_rad(15 + 15 * st) + 0.5 * std::max(0.0, swing);
+      }
+      if (m == MotionType::idle) swing = deg_to_rad(2) * std::sin(2 * pi * 0.3 * tau + sx);
+      if (plan.jump) {
+        const double h = plan.height(tau);
+        const double k = std::clamp(-h / (0.15 * rig.leg_length), 0.0, 1.0);
+        const bool air = tau > plan.t_off && tau < plan.t_land;
+        swing = air ? deg_to_rad(60 + 60 * st) * std::sin(pi * (tau - plan.t_off) / (plan.t_land - plan.t_off)) : -deg_to_rad(35) * k;
+        elbow = deg_to_rad(20 + 20 * k);
+      }
+      if (m == MotionType::wave && (arm.side == Side::right) == (s.spec.turn <= 0)) {
+        const double fw = 1.2 + 0.8 * sp;
+        abduct = deg_to_rad(95 + 20 * st);
+        swing = deg_to_rad(10);
+        wf = deg_to_rad(35 + 15 * st) + deg_to_rad(15 + 15 * st) * std::sin(2 * pi * fw * tau);
+        elbow = 0;
+      }
+      pose_arm(s, t, arm, swing, abduct, elbow, wf);
+      const int hand = arm.joints.back();
+      s.loc(t, hand) = rot_x(-deg_to_rad(run ? 10 : 5) * (0.5 + st));
+    }
+    // fingers curl (about the axis across the palm)
+    for (const auto& fl : rig.fingers) {
+      const bool waving = m == MotionType::wave && (fl.side == Side::right) == (s.spec.turn <= 0);
+      const double curl = waving ? deg_to_rad(5) : m == MotionType::run ? deg_to_rad(55 + 20 * st)
+                                                                        : deg_to_rad(18 + 10 * st) + deg_to_rad(4) * std::sin(2 * pi * 0.25 * tau);
+      for (std::size_t k = 0; k < fl.joints.size(); ++k) {
+        const int j = fl.joints[k];
+        const int c = k + 1 < fl.joints.size() ? fl.joints[k + 1] : -1;
+        const Vec3 d = c >= 0 ? normalized(s.R(c) - s.R(j)) : normalized(s.R(j) - s.R(s.parent(j)));
+        Vec3 axis = cross(d, Vec3{0, -1, 0});  // bends towards the palm (palms face down at rest)
+        if (norm(axis) < 1e-6) axis = {0, 0, 1};
+        s.loc(t, j) = axis_angle(axis, (fl.pair == 0 ? 0.5 : 1.0) * curl);
+      }
+    }
+    return;
+  }
+  if (fam == Family::quadruped || fam == Family::robot_legged) {
+    const double ns = std::max<std::size_t>(1, rig.spine.size());
+    double flex = 0;
+    if (m == MotionType::run) flex = deg_to_rad(6 + 8 * st) * std::sin(w);
+    const double bend = -plan.tr.yaw(tau + 0.1) + plan.tr.yaw(tau);  // lean into a turn
+    spread_chain(rig.spine, rot_y(-bend * 2 / ns) * rot_x(flex / ns));
+    const double nn = std::max<std::size_t>(1, rig.neck.size());
+    double nod = moving ? deg_to_rad(3 + 4 * st) * std::sin(2 * w) : 0.0;
+    double look = 0;
+    if (m == MotionType::idle) {
+      nod = deg_to_rad(10 * st) * (0.5 - 0.5 * std::cos(2 * pi * 0.1 * tau));
+      look = deg_to_rad(10 + 20 * st) * std::sin(2 * pi * 0.12 * tau);
+    }
+    spread_chain(rig.neck, rot_y(look / nn) * rot_x(nod / nn));
+    if (rig.head >= 0 && rig.head != rig.root) s.loc(t, rig.head) = rot_x(-nod * 0.5);
+    if (rig.jaw >= 0) s.loc(t, rig.jaw) = rot_x(deg_to_rad(8 * st) * (0.5 + 0.5 * std::sin(2 * pi * 1.5 * tau)));
+    const double nt = std::max<std::size_t>(1, rig.tail.size());
+    const double wag_f = m == MotionType::idle ? 1.2 + st : std::max(1.0, 2 * plan.gait.freq);
+    const double wag = deg_to_rad(6 + 14 * st) * (m == MotionType::idle ? 1.5 : 1.0);
+    const double lift = deg_to_rad(-5 + 20 * st) / nt;  // positive raises a backward chain
+    for (std::size_t k = 0; k < rig.tail.size(); ++k)
+      s.loc(t, rig.tail[k]) = rot_y(wag / std::sqrt(nt) * std::sin(2 * pi * wag_f * tau - 0.7 * static_cast<double>(k))) *
+                              rot_x(lift);
+    for (const auto& e : rig.extras)
+      for (int j : e.joints) s.loc(t, j) = rot_x(deg_to_rad(5) * std::sin(2 * pi * 0.7 * tau + (e.side == Side::left ? 0 : 2)));
+    for (const auto& a : rig.arms)
+      for (std::size_t k = 0; k < a.joints.size(); ++k)
+        s.loc(t, a.joints[k]) = rot_x(deg_to_rad(k == 0 ? -20.0 : 15.0) + deg_to_rad(5) * std::sin(2 * pi * 0.4 * tau));
+    return;
+  }
+  if (fam == Family::hexapod || fam == Family::spider || fam == Family::crab) {
+    for (const auto& a : rig.antennae) {
+      const double sx = a.side == Side::left ? 1 : -1;
+      const double na = static_cast<double>(a.joints.size());
+      for (std::size_t k = 0; k < a.joints.size(); ++k)
+        s.loc(t, a.joints[k]) = rot_y(sx * deg_to_rad(10 + 10 * st) / na * std::sin(2 * pi * 0.8 * tau + sx + 0.5 * static_cast<double>(k))) *
+                                rot_x(deg_to_rad(8) / na * std::sin(2 * pi * 0.5 * tau + static_cast<double>(k)));
+    }
+    for (std::size_t k = 0; k < rig.tail.size(); ++k)
+      s.loc(t, rig.tail[k]) = rot_x(deg_to_rad(3 + 3 * st) * std::sin(2 * pi * (moving ? cyc : 0.3 * tau)) / (1.0 + static_cast<double>(k)));
+    for (std::size_t c = 0; c < rig.claws.size(); ++c) {
+      const Limb& cl = rig.claws[c];
+      const double sx = cl.side == Side::left ? 1 : -1;
+      const bool waving = m == MotionType::wave && (cl.side == Side::right) == (s.spec.turn <= 0);
+      const double pinch = deg_to_rad(10 + 15 * st) * (0.5 + 0.5 * std::sin(2 * pi * (0.6 + 0.5 * st) * tau + sx));
+      if (waving) {
+        const double fw = 1.0 + 0.6 * sp;
+        s.loc(t, cl.joints[0]) = rot_x(-deg_to_rad(50 + 25 * st)) * rot_y(sx * deg_to_rad(15));
+        s.loc(t, cl.joints[1]) = rot_x(-deg_to_rad(20 + 20 * st) * (0.6 + 0.4 * std::sin(2 * pi * fw * tau)));
+        s.loc(t, cl.joints[2]) = rot_y(sx * deg_to_rad(25) * std::sin(2 * pi * fw * tau));
+      } else {
+        s.loc(t, cl.joints[0]) = rot_x(-deg_to_rad(5 * st) * std::sin(2 * pi * 0.4 * tau));
+        s.loc(t, cl.joints[2]) = rot_y(-sx * deg_to_rad(10));
+      }
+      s.loc(t, cl.joints[4]) = rot_x(pinch);
+    }
+    return;
+  }
+  if (fam == Family::bird) {
+    // folded wings, head bob, tail bob
+    for (const auto& wg : rig.wings) {
+      const double sx = wg.side == Side::left ? 1 : -1;
+      s.loc(t, wg.joints[0]) = rot_y(sx * deg_to_rad(80)) * rot_z(-sx * deg_to_rad(10));
+      s.loc(t, wg.joints[1]) = rot_y(-sx * deg_to_rad(155));
+      s.loc(t, wg.joints[2]) = rot_y(sx * deg_to_rad(150));
+      if (m == MotionType::jump && tau > plan.t_off - 0.1 && tau < plan.t_land + 0.1) {
+        const double q = std::sin(pi * std::clamp((tau - plan.t_off + 0.1) / (plan.t_land - plan.t_off + 0.2), 0.0, 1.0));
+        s.loc(t, wg.joints[0]) = rot_y(sx * deg_to_rad(80 * (1 - q))) * rot_z(sx * deg_to_rad(40 * q * std::sin(2 * pi * 3 * tau)));
+        s.loc(t, wg.joints[1]) = rot_y(-sx * deg_to_rad(155 * (1 - q)));
+        s.loc(t, wg.joints[2]) = rot_y(sx * deg_to_rad(150 * (1 - q)));
+      }
+    }
+    const double nn = std::max<std::size_t>(1, rig.neck.size());
+    double bob = moving ? deg_to_rad(6 + 8 * st) * std::sin(2 * w) : 0.0;
+    double peck = 0, look = 0;
+    if (m == MotionType::idle) {
+      const double q = std::fmod(tau * (0.4 + 0.3 * st), 1.0);
+      peck = q > 0.7 ? deg_to_rad(25 + 20 * st) * std::sin(pi * (q - 0.7) / 0.3) : 0.0;
+      look = deg_to_rad(30) * std::sin(2 * pi * 0.15 * tau);
+    }
+    for (std::size_t k = 0; k < rig.neck.size(); ++k)
+      s.loc(t, rig.neck[k]) = rot_y(look / nn) * rot_x((bob + (k == 0 ? peck * 2 : -peck * 0.3)) / nn);
+    if (rig.head >= 0) s.loc(t, rig.head) = rot_x(-bob * 0.5 / nn);
+    for (std::size_t k = 0; k < rig.tail.size(); ++k) s.loc(t, rig.tail[k]) = rot_x(deg_to_rad(4) * std::sin(w + 1));
+    return;
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Birds in the air
+// ---------------------------------------------------------------------------------------------
+inline void flight_clip(Synth& s) {
+  const Rig& rig = s.rig;
+  const MotionType m = s.spec.type;
+  const double st = s.spec.style, sp = s.spec.speed, BL = rig.body_length;
+  const bool glide = m == MotionType::glide;
+  const double v = (glide ? 4.0 : 3.0) * BL * sp / std::sqrt(BL / 0.4 + 0.5) * 1.5;
+  double omega = s.spec.turn * (glide ? 0.8 : 0.5);
+  if (glide && std::abs(omega) < 0.05) omega = 0;
+  const Trajectory tr = arc_trajectory(v, omega, 0);
+  const double alt = rig.height * s.U(1.5, 4.0);
+  const double ff = std::clamp(2.8 / std::sqrt(BL / 0.3), 1.5, 3.2) * (0.85 + 0.15 * sp);
+  const double amp = deg_to_rad(35 + 25 * st);
+  for (int t = 0; t < s.T; ++t) {
+    const double tau = t * s.dt;
+    const double ph = 2 * pi * ff * tau;
+    Vec3 rp = tr.xz(tau);
+    rp[1] = s.R(rig.root)[1] + alt + (glide ? 0.05 * BL * std::sin(2 * pi * 0.3 * tau) : 0.06 * BL * std::sin(ph + 1.2));
+    s.rootp[static_cast<std::size_t>(t)] = rp;
+    const double bank = -std::atan(v * omega / 9.81) * (glide ? 1.0 : 0.6);
+    s.loc(t, rig.root) = rot_y(tr.yaw(tau)) * rot_z(-bank) * rot_x(deg_to_rad(glide ? -3 : -8));
+    // wings
+    for (const auto& wg : rig.wings) {
+      const double sx = wg.side == Side::left ? 1 : -1;
+      const std::size_t n = wg.joints.size();
+      if (glide) {
+        const double d = deg_to_rad(6 + 6 * st) + deg_to_rad(3) * std::sin(2 * pi * 0.5 * tau + sx);
+        s.loc(t, wg.joints[0]) = rot_z(sx * d) * rot_y(sx * deg_to_rad(5));
+        for (std::size_t k = 1; k < n; ++k) s.loc(t, wg.joints[k]) = rot_z(sx * deg_to_rad(2)) * rot_y(sx * deg_to_rad(4));
+      } else {
+        const double a0 = amp * std::sin(ph) + deg_to_rad(10);
+        const double fold = std::max(0.0, std::cos(ph));  // upstroke folds the wing
+        s.loc(t, wg.joints[0]) = rot_z(sx * a0) * rot_y(sx * deg_to_rad(10) * std::cos(ph));
+        for (std::size_t k = 1; k < n; ++k)
+          s.loc(t, wg.joints[k]) = rot_z(sx * 0.35 * amp * std::sin(ph - 0.6 * static_cast<double>(k))) *
+                                   rot_y(sx * deg_to_rad(k == 1 ? -25.0 : 25.0) * fold);
+      }
+    }
+    // neck forward, tail spread
+    const double nn = std::max<std::size_t>(1, rig.neck.size());
+    for (int j : rig.neck) s.loc(t, j) = rot_x(deg_to_rad(45) / nn);
+    if (rig.head >= 0) s.loc(t, rig.head) = rot_x(-deg_to_rad(30));
+    for (int j : rig.tail) s.loc(t, j) = rot_x(deg_to_rad(3) * std::sin(ph));
+    s.fk(t);
+    for (auto& g : s.legs) {
+      const Mat3& Gr = s.G[static_cast<std::size_t>(rig.root)];
+      const Vec3 tip = s.P[static_cast<std::size_t>(g.a)] + Gr * Vec3{0, -0.35 * rig.leg_length, -0.6 * rig.leg_length};
+      s.solve_leg(t, g, tip, Gr);
+    }
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Snakes: the body follows its own path (lateral undulation without sideways slip)
+// ---------------------------------------------------------------------------------------------
+inline void snake_clip(Synth& s) {
+  const Rig& rig = s.rig;
+  const MotionType m = s.spec.type;
+  const double st = s.spec.style, sp = s.spec.speed, SL = rig.body_length;
+  const double lambda = SL * s.U(0.35, 0.6);
+  const double A = lambda * (0.1 + 0.12 * st);
+  double v = m == MotionType::idle ? 0.0 : 0.35 * SL * sp;
+  double kappa = m == MotionType::turn ? (s.spec.turn >= 0 ? 1 : -1) * (1.0 + 1.5 * std::abs(s.spec.turn)) / SL
+                                       : s.spec.turn * 0.6 / SL;
+  if (m == MotionType::idle) kappa = 0;
+  // centreline: an arc of curvature kappa from the origin facing +Z, plus a sine across it
+  auto centre = [kappa](double u) -> std::pair<Vec3, Vec3> {  // point, unit normal (left)
+    if (std::abs(kappa) < 1e-9) return {Vec3{0, 0, u}, Vec3{1, 0, 0}};
+    const double th = kappa * u;
+    const Vec3 p{(1 - std::cos(th)) / kappa, 0, std::sin(th) / kappa};
+    return {p, Vec3{std::cos(th), 0, -std::sin(th)}};
+  };
+  auto path = [&](double u) {
+    const auto [c, n] = centre(u);
+    return c + n * (A * std::sin(2 * pi * u / lambda));
+  };
+  const double total = SL * 1.2;
+  const std::vector<int>& body = rig.body;
+  const Limb& chain = rig.extras.front();
+  std::vector<double> seg;
+  for (std::size_t k = 1; k < body.size(); ++k) seg.push_back(norm(s.R(body[k]) - s.R(body[k - 1])));
+  const Vec3 tip_r = s.rest_site[static_cast<std::size_t>(chain.tip_site)];
+  seg.push_back(norm(tip_r - s.R(body.back())));
+  const double head_lift = m == MotionType::idle ? 0.0 : 0.0;
+  (void)head_lift;
+  for (int t = 0; t < s.T; ++t) {
+    const double tau = t * s.dt;
+    const double u0 = v * tau;
+    // sample the path behind the root densely and walk chord lengths
+    const int nsamp = 24 * static_cast<int>(body.size()) + 50;
+    std::vector<Vec3> samples;
+    for (int i = 0; i <= nsamp; ++i) samples.push_back(path(u0 - total * i / nsamp));
+    std::vector<Vec3> pts{samples[0]};
+    std::size_t at = 0;
+    for (double len : seg) {
+      const Vec3 from = pts.back();
+      Vec3 found = samples.back();
+      for (std::size_t i = at + 1; i < samples.size(); ++i)
+        if (norm(samples[i] - from) >= len) {
+          const Vec3 a = samples[i - 1], b = samples[i];
+          // solve |a + (b - a) x - from| = len for x in [0, 1]
+          double lo = 0, hi = 1;
+          for (int it = 0; it < 40; ++it) {
+            const double mid = 0.5 * (lo + hi);
+            if (norm(a + (b - a) * mid - from) < len) lo = mid;
+            else hi = mid;
+          }
+          found = a + (b - a) * (0.5 * (lo + hi));
+          at = i - 1;
+          break;
+        }
+      pts.push_back(found);
+    }
+    s.rootp[static_cast<std::size_t>(t)] = pts[0];
+    // each body joint points at the next point (rest direction -Z)
+    Mat3 Gp = identity3();
+    for (std::size_t k = 0; k < body.size(); ++k) {
+      const Vec3 d = normalized(pts[k + 1] - pts[k]);
+      const Vec3 rd = normalized((k + 1 < body.size() ? s.R(body[k + 1]) : tip_r) - s.R(body[k]));
+      const Mat3 Gk = align(rd, Vec3{0, 1, 0}, d, Vec3{0, 1, 0});
+      s.loc(t, body[k]) = transpose(Gp) * Gk;
+      Gp = Gk;
+    }
+    // head looks along the path ahead, raised a little; idle sways
+    if (rig.head >= 0) {
+      const Vec3 ahead = normalized(path(u0 + 0.05 * SL) - pts[0]);
+      const Mat3 Gr = s.loc(t, body[0]);
+      const Vec3 hd = normalized(s.R(rig.head) - s.R(rig.root));
+      Mat3 Gh = align(hd, Vec3{0, 1, 0}, v > 0 ? ahead : Gr * hd, Vec3{0, 1, 0});
+      const double raise = deg_to_rad(8 + 12 * st) + (m == MotionType::idle ? deg_to_rad(10) * std::sin(2 * pi * 0.3 * tau) : 0.0);
+      const double sway = m == MotionType::idle ? deg_to_rad(20 + 15 * st) * std::sin(2 * pi * 0.2 * tau) : 0.0;
+      Gh = rot_y(sway) * Gh;
+      s.loc(t, rig.head) = transpose(Gr) * Gh * rot_x(-raise);
+    }
+    if (rig.jaw >= 0) s.loc(t, rig.jaw) = rot_x(deg_to_rad(6) * (0.5 + 0.5 * std::sin(2 * pi * 0.7 * tau)));
+  }
+  // idle: breathe / shift the S-curve a little so the clip is not static
+  if (m == MotionType::idle)
+    for (int t = 0; t < s.T; ++t) {
+      const double tau = t * s.dt;
+      for (std::size_t k = 1; k < body.size(); ++k)
+        s.loc(t, body[k]) = s.loc(t, body[k]) * rot_y(deg_to_rad(1.5 + 2 * st) * std::sin(2 * pi * 0.25 * tau - 0.3 * static_cast<double>(k)));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fish: a travelling curvature wave along the body, fins beating
+// ---------------------------------------------------------------------------------------------
+inline void fish_clip(Synth& s) {
+  const Rig& rig = s.rig;
+  const MotionType m = s.spec.type;
+  const double st = s.spec.style, sp = s.spec.speed, FL = rig.body_length;
+  const bool idle = m == MotionType::idle;
+  const double v = idle ? 0.05 * FL : 1.2 * FL * sp;
+  double omega = m == MotionType::turn ? (s.spec.turn >= 0 ? 1 : -1) * deg_to_rad(60 + 60 * std::abs(s.spec.turn)) * std::sqrt(sp)
+                                       : s.spec.turn * 0.5;
+  if (idle) omega = 0;
+  const Trajectory tr = arc_trajectory(v, omega, 0);
+  const double f = idle ? 0.6 : std::clamp(1.4 * std::sqrt(sp) / std::sqrt(FL / 0.5), 0.8, 3.0);
+  const double A = deg_to_rad(idle ? 6 + 4 * st : 12 + 14 * st);
+  const double depth = rig.height + FL * s.U(0.2, 0.8);
+  const std::size_t nb = rig.body.size();
+  for (int t = 0; t < s.T; ++t) {
+    const double tau = t * s.dt;
+    const double ph = 2 * pi * f * tau;
+    Vec3 rp = tr.xz(tau);
+    rp[1] = s.R(rig.root)[1] + depth + 0.02 * FL * std::sin(2 * pi * 0.3 * tau);
+    s.rootp[static_cast<std::size_t>(t)] = rp;
+    const double head_yaw = 0.25 * A * std::sin(ph + 0.8);
+    s.loc(t, rig.root) = rot_y(tr.yaw(tau) + head_yaw) * rot_x(deg_to_rad(2) * std::sin(2 * pi * 0.3 * tau));
+    const double bias = -omega * 0.35 / static_cast<double>(nb);
+    for (std::size_t k = 1; k < nb; ++k) {
+      const double x = static_cast<double>(k) / static_cast<double>(nb - 1);
+      const double amp = A * (0.3 + 0.9 * x) / std::sqrt(static_cast<double>(nb)) * 2.0;
+      s.loc(t, rig.body[k]) = rot_y(amp * std::sin(ph - 2 * pi * 0.9 * x) + bias);
+    }
+    for (int j : rig.tail) s.loc(t, j) = rot_y(0.5 * A * std::sin(ph - 2 * pi * 1.0));
+    for (const auto& fn : rig.fins) {
+      const double sx = fn.side == Side::left ? 1 : fn.side == Side::right ? -1 : 0;
+      for (std::size_t k = 0; k < fn.joints.size(); ++k) {
+        if (sx != 0)
+          s.loc(t, fn.joints[k]) = rot_z(sx * deg_to_rad(idle ? 15 + 10 * st : 8 + 6 * st) * std::sin(2 * pi * (idle ? 1.0 : f) * tau + 0.5 * static_cast<double>(k))) *
+                                   rot_y(sx * deg_to_rad(10) * std::sin(ph));
+        else
+          s.loc(t, fn.joints[k]) = rot_z(deg_to_rad(5) * std::sin(ph + 1.0));
+      }
+    }
+    if (rig.jaw >= 0) s.loc(t, rig.jaw) = rot_x(deg_to_rad(5 + 5 * st) * (0.5 + 0.5 * std::sin(2 * pi * 0.8 * tau)));
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Robot arms: joint-space trajectories (minimum jerk between poses, oscillations)
+// ---------------------------------------------------------------------------------------------
+inline void robot_arm_clip(Synth& s) {
+  const Rig& rig = s.rig;
+  const MotionType m = s.spec.type;
+  const double st = s.spec.style, sp = s.spec.speed;
+  const auto& js = rig.arms.front().joints;
+  const auto& ax = rig.arm_axes;
+  const std::size_t n = js.size();
+  // a pose: pan, lift, elbow, wrist pitches keep the tool roughly level
+  auto home = [&](double lift, double elbow) {
+    std::vector<double> q(n, 0.0);
+    q[1] = lift;
+    q[2] = elbow;
+    double acc = lift + elbow;
+    for (std::size_t k = 3; k < n; ++k)
+      if (ax[k] == 0) {
+        q[k] = std::clamp(deg_to_rad(90) - acc, -deg_to_rad(100), deg_to_rad(100)) * 0.5;
+        acc += q[k];
+      }
+    return q;
+  };
+  if (ax[2] == 1) {  // 7-dof (alternating axes): treat joints 1 and 3 as lift and elbow
+  }
+  const std::size_t lift_j = 1, elbow_j = ax[2] == 0 ? 2 : 3;
+  auto pose = [&](double pan, double lift, double elbow) {
+    std::vector<double> q = home(0, 0);
+    q[0] = pan;
+    q[lift_j] = lift;
+    q[elbow_j] = elbow;
+    double acc = lift + elbow;
+    for (std::size_t k = elbow_j + 1; k < n; ++k)
+      if (ax[k] == 0) {
+        q[k] = std::clamp(deg_to_rad(90) - acc, -deg_to_rad(100), deg_to_rad(100)) * 0.6;
+        acc += q[k];
+      }
+    return q;
+  };
+  const double L0 = deg_to_rad(s.U(10, 35)), E0 = deg_to_rad(s.U(30, 70));
+  std::vector<std::vector<double>> keys;
+  std::vector<double> key_t;
+  const double dur = s.T * s.dt;
+  if (m == MotionType::reach) {
+    const int nk = 2 + static_cast<int>(s.rng.below(2));
+    keys.push_back(pose(0, L0, E0));
+    key_t.push_back(0);
+    for (int k = 1; k <= nk; ++k) {
+      const double lift = deg_to_rad(s.U(15, 60)), elbow = deg_to_rad(s.U(20, 100 - 0.0)) * 0.9;
+      const double e = std::min(elbow, deg_to_rad(105) - lift);
+      keys.push_back(pose(deg_to_rad(s.U(-70, 70)), lift, std::max(deg_to_rad(10), e)));
+      key_t.push_back(dur * k / (nk + 1));
+    }
+    keys.push_back(pose(0, L0, E0));
+    key_t.push_back(dur);
+  }
+  const double turn_total = (s.spec.turn >= 0 ? 1 : -1) * deg_to_rad(90 + 90 * std::min(1.0, std::abs(s.spec.turn)));
+  for (int t = 0; t < s.T; ++t) {
+    const double tau = t * s.dt;
+    std::vector<double> q;
+    if (m == MotionType::reach) {
+      std::size_t k = 0;
+      while (k + 2 < key_t.size() && tau > key_t[k + 1]) ++k;
+      const double x = min_jerk((tau - key_t[k]) / (key_t[k + 1] - key_t[k]) * (1.0 + 0.3 * (sp - 1)));
+      q.resize(n);
+      for (std::size_t i = 0; i < n; ++i) q[i] = keys[k][i] + (keys[k + 1][i] - keys[k][i]) * x;
+    } else if (m == MotionType::wave) {
+      const double fw = 0.6 + 0.5 * sp;
+      const double wv = std::sin(2 * pi * fw * tau);
+      q = pose(deg_to_rad(20 + 20 * st) * wv, deg_to_rad(5), deg_to_rad(10 + 10 * st));
+      for (std::size_t k = elbow_j + 1; k < n; ++k)
+        if (ax[k] == 0) q[k] = deg_to_rad(25 + 20 * st) * std::sin(2 * pi * fw * tau + 0.8);
+    } else if (m == MotionType::turn) {
+      const double x = min_jerk(std::min(1.0, tau / (dur * std::clamp(0.9 / sp, 0.4, 1.0))));
+      q = pose(turn_total * x, L0 + deg_to_rad(5) * std::sin(pi * x), E0);
+    } else {  // idle
+      q = pose(deg_to_rad(3 + 4 * st) * std::sin(2 * pi * 0.1 * tau), L0 + deg_to_rad(2) * std::sin(2 * pi * 0.17 * tau),
+               E0 + deg_to_rad(3) * std::sin(2 * pi * 0.13 * tau + 1));
+    }
+    s.rootp[static_cast<std::size_t>(t)] = s.R(rig.root);
+    for (std::size_t k = 0; k < n; ++k) s.loc(t, js[k]) = ax[k] == 0 ? rot_x(q[k]) : rot_y(q[k]);
+  }
+}
+
+}  // namespace samor::zoo::detail
+// ---- end samor/skeleton/detail/zoo_motion.hpp ----
+
+namespace samor::zoo {
+
+/// The motions that make sense for a family (every one of them is implemented for it).
+inline std::vector<MotionType> motions_for(Family f) {
+  using M = MotionType;
+  switch (f) {
+    case Family::biped:
+    case Family::biped_fingers: return {M::walk, M::run, M::turn, M::jump, M::idle, M::wave};
+    case Family::quadruped: return {M::walk, M::trot, M::run, M::turn, M::jump, M::idle};
+    case Family::hexapod: return {M::walk, M::scuttle, M::turn, M::idle};
+    case Family::spider: return {M::walk, M::scuttle, M::turn, M::jump, M::idle};
+    case Family::crab: return {M::walk, M::scuttle, M::turn, M::idle, M::wave};
+    case Family::snake: return {M::slither, M::turn, M::idle};
+    case Family::bird: return {M::walk, M::run, M::turn, M::jump, M::idle, M::flap, M::glide};
+    case Family::fish: return {M::swim, M::turn, M::idle};
+    case Family::robot_arm: return {M::wave, M::reach, M::turn, M::idle};
+    case Family::robot_legged: return {M::walk, M::trot, M::run, M::turn, M::jump, M::idle};
+  }
+  return {};
+}
+
+/// A random character of a family.
+inline Character make_character(Family f, Rng& rng) {
+  switch (f) {
+    case Family::biped: return detail::build_biped(rng, false);
+    case Family::biped_fingers: return detail::build_biped(rng, true);
+    case Family::quadruped: return detail::build_quadruped(rng);
+    case Family::hexapod: return detail::build_hexapod(rng);
+    case Family::spider: return detail::build_spider(rng);
+    case Family::crab: return detail::build_crab(rng);
+    case Family::snake: return detail::build_snake(rng);
+    case Family::bird: return detail::build_bird(rng);
+    case Family::fish: return detail::build_fish(rng);
+    case Family::robot_arm: return detail::build_robot_arm(rng);
+    case Family::robot_legged: return detail::build_robot_legged(rng);
+  }
+  throw error("samor::zoo::make_character: unknown family");
+}
+
+namespace detail {
+
+inline const std::string& choose(Rng& rng, const std::vector<std::string>& v) {
+  return v[static_cast<std::size_t>(rng.below(v.size()))];
+}
+
+inline std::string with_article(const std::string& phrase) {
+  const char c = phrase.empty() ? 'x' : phrase[0];
+  const bool vowel = c == 'a' || c == 'e' || c == 'i' || c == 'o' || c == 'u';
+  return (vowel ? "an " : "a ") + phrase;
+}
+
+/// The caption of a clip: family noun, motion, speed adverb, direction where relevant.
+inline std::string make_caption(const Character& c, const ClipSpec& s, Rng& rng) {
+  using M = MotionType;
+  const Family f = c.family;
+  const bool biped = f == Family::biped || f == Family::biped_fingers;
+  const std::string side = s.turn > 0 ? "left" : "right";
+  const double dur = s.frames / s.fps;
+  std::string subject = c.noun;
+  if (!c.traits.empty() && rng.uniform() < 0.5) subject = choose(rng, c.traits) + " " + subject;
+  subject = rng.uniform() < 0.75 ? with_article(subject) : "the " + subject;
+  std::string verb;
+  bool locomotion = true;
+  const bool slow = s.speed < 0.8, fast = s.speed > 1.3;
+  switch (s.type) {
+    case M::walk:
+      verb = f == Family::crab ? "walks sideways to the " + std::string(s.turn >= 0 ? "left" : "right")
+             : slow           ? choose(rng, {"walks", "strolls", "walks forward"})
+                              : choose(rng, {"walks", "walks forward", "walks ahead"});
+      break;
+    case M::trot: verb = choose(rng, {"trots", "trots forward", "trots along"}); break;
+    case M::run:
+      verb = f == Family::quadruped ? choose(rng, {"gallops", "runs", "races"})
+             : biped               ? (slow ? "jogs" : fast ? choose(rng, {"sprints", "runs fast"}) : choose(rng, {"runs", "runs forward"}))
+             : f == Family::robot_legged ? choose(rng, {"bounds forward", "runs"})
+                                         : "runs";
+      break;
+    case M::scuttle:
+      verb = f == Family::crab ? "scuttles sideways to the " + std::string(s.turn >= 0 ? "left" : "right")
+                               : choose(rng, {"scuttles", "scurries", "scuttles forward"});
+      break;
+    case M::turn: {
+      locomotion = false;
+      double yaw = 0;
+      if (f == Family::robot_arm) yaw = 90 + 90 * std::min(1.0, std::abs(s.turn));
+      else yaw = (50 + 80 * std::min(1.0, std::abs(s.turn))) * std::sqrt(s.speed) * dur;
+      if (f == Family::robot_arm) verb = "rotates its base to the " + side;
+      else if (f == Family::snake) verb = choose(rng, {"slithers in a curve to the ", "turns to the "}) + side;
+      else if (f == Family::fish) verb = choose(rng, {"swims in a turn to the ", "turns to the "}) + side;
+      else if (yaw > 300) verb = choose(rng, {"turns around in a circle to the ", "spins around to the "}) + side;
+      else if (yaw > 150) verb = choose(rng, {"turns around to the ", "turns back to the "}) + side;
+      else verb = choose(rng, {"turns to the ", "turns ", "turns towards the "}) + side;
+      if (verb == "turns " + side) verb = "turns " + side;
+      break;
+    }
+    case M::jump:
+      locomotion = false;
+      verb = f == Family::bird ? (s.speed < 0.75 ? "hops in place" : "hops forward")
+             : f == Family::spider ? (s.speed < 0.75 ? "jumps in place" : "pounces forward")
+             : s.speed < 0.75      ? choose(rng, {"jumps in place", "jumps up"})
+                                   : choose(rng, {"jumps forward", "leaps forward"});
+      if (std::abs(s.turn) > 0.3) verb += ", turning to the " + side;
+      break;
+    case M::idle:
+      locomotion = false;
+      verb = f == Family::fish        ? choose(rng, {"hovers in place", "idles in the water", "floats, gently beating its fins"})
+             : f == Family::snake     ? choose(rng, {"rests, swaying its head", "lies still, raising its head"})
+             : f == Family::robot_arm ? choose(rng, {"holds its pose", "idles with small adjustments"})
+             : f == Family::bird      ? choose(rng, {"stands and pecks at the ground", "stands still, looking around"})
+             : f == Family::crab      ? choose(rng, {"stands still, snapping its claws", "waits, moving its claws"})
+             : s.style > 0.5          ? choose(rng, {"looks around", "stands and looks around"})
+                                      : choose(rng, {"stands still", "stands idle", "waits, breathing calmly"});
+      break;
+    case M::flap: verb = choose(rng, {"flies, flapping its wings", "flaps its wings and flies forward", "flies forward"}); break;
+    case M::glide:
+      verb = choose(rng, {"glides", "soars"});
+      if (std::abs(s.turn) * 0.8 * dur > 5.5) verb += " in a wide circle to the " + side;
+      break;
+    case M::slither: verb = choose(rng, {"slithers forward", "slithers along the ground", "slithers"}); break;
+    case M::swim: verb = choose(rng, {"swims forward", "swims", "swims ahead"}); break;
+    case M::wave:
+      locomotion = false;
+      {
+        const std::string arm = s.turn <= 0 ? "right" : "left";
+        const std::string their = c.noun == "man" ? "his" : c.noun == "woman" ? "her" : c.noun == "humanoid" ? "its" : "their";
+        verb = biped ? choose(rng, {"waves " + their + " " + arm + " hand", "waves " + their + " " + arm + " arm",
+                                    "raises " + their + " " + arm + " arm and waves"})
+               : f == Family::crab ? "waves its " + arm + " claw"
+                                   : choose(rng, {"waves from side to side", "sways back and forth as if waving"});
+      }
+      break;
+    case M::reach: locomotion = false; verb = choose(rng, {"reaches out to several points and returns", "reaches forward and back"}); break;
+  }
+  std::vector<std::string> mods;
+  if (s.type != M::idle) {
+    if (slow) mods.push_back(choose(rng, {"slowly", "leisurely", "at a slow pace"}));
+    else if (fast) mods.push_back(choose(rng, {"quickly", "fast", "briskly", "at a fast pace"}));
+    else if (rng.uniform() < 0.3) mods.push_back(choose(rng, {"at a steady pace", "steadily"}));
+  }
+  const bool calm_verb = verb.find("calmly") != std::string::npos || verb.find("gently") != std::string::npos;
+  if (calm_verb) {
+  } else if (s.style < 0.25) mods.push_back(locomotion && f != Family::snake && f != Family::fish && s.type != M::glide && s.type != M::flap
+                                         ? choose(rng, {"gently", "calmly", "with small steps"})
+                                         : choose(rng, {"gently", "calmly"}));
+  else if (s.style > 0.75)
+    mods.push_back(locomotion && f != Family::snake && f != Family::fish && s.type != M::glide && s.type != M::flap
+                       ? choose(rng, {"energetically", "vigorously", "with big strides"})
+                       : choose(rng, {"energetically", "vigorously"}));
+  if (locomotion && s.type != M::glide && f != Family::crab && std::abs(s.turn) > 0.15)
+    mods.push_back(std::abs(s.turn) * 0.6 * dur > 5.5 ? "in a circle to the " + side : "curving to the " + side);
+  auto one_word = [](const std::string& w) { return w.find(' ') == std::string::npos; };
+  if (mods.size() > 1 && rng.uniform() < 0.5) std::swap(mods[0], mods[1]);
+  std::string out = subject + " " + verb;
+  for (std::size_t i = 0; i < mods.size(); ++i) {
+    if (i == 1 && one_word(mods[0]) && one_word(mods[1])) out += " and " + mods[i];
+    else out += (i == 0 ? " " : ", ") + mods[i];
+  }
+  return out;
+}
+
+inline std::uint64_t mix_seed(std::uint64_t seed, std::uint64_t i) {
+  std::uint64_t z = seed + 0x9e3779b97f4a7c15ULL * (i + 1);
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}
+
+}  // namespace detail
+
+/// A random specification of a motion type.
+inline ClipSpec random_spec(MotionType m, Rng& rng) {
+  ClipSpec s;
+  s.type = m;
+  s.speed = std::exp(rng.uniform(std::log(0.6), std::log(1.7)));
+  s.style = rng.uniform();
+  const double sign = rng.uniform() < 0.5 ? -1.0 : 1.0;
+  switch (m) {
+    case MotionType::turn: s.turn = sign * rng.uniform(0.3, 1.0); break;
+    case MotionType::wave:
+    case MotionType::scuttle: s.turn = sign * rng.uniform(0.2, 1.0); break;
+    case MotionType::idle:
+    case MotionType::reach: s.turn = 0; break;
+    case MotionType::jump: s.turn = rng.uniform() < 0.3 ? rng.uniform(-1.0, 1.0) : 0.0; break;
+    default: s.turn = rng.uniform() < 0.5 ? 0.0 : rng.uniform(-0.7, 0.7); break;
+  }
+  s.frames = 48 + static_cast<int>(rng.below(73));
+  s.fps = 20;
+  return s;
+}
+
+/// A clip of a given character.
+inline Clip make_clip(const Character& c, const ClipSpec& spec, Rng& rng) {
+  if (spec.frames < 2 || !(spec.fps > 0)) throw error("samor::zoo::make_clip: needs frames >= 2 and fps > 0");
+  detail::Synth s(c, spec, rng);
+  using M = MotionType;
+  const Family f = c.family;
+  if (f == Family::robot_arm) {
+    if (spec.type != M::wave && spec.type != M::reach && spec.type != M::turn && spec.type != M::idle)
+      throw error(std::string("samor::zoo::make_clip: a robot arm cannot ") + motion_name(spec.type));
+    detail::robot_arm_clip(s);
+  } else if (f == Family::snake) {
+    detail::snake_clip(s);
+  } else if (f == Family::fish) {
+    detail::fish_clip(s);
+  } else if (f == Family::bird && (spec.type == M::flap || spec.type == M::glide)) {
+    detail::flight_clip(s);
+  } else {
+    detail::legged_clip(s);
+  }
+  Clip clip;
+  clip.motion = s.finish();
+  clip.spec = spec;
+  clip.caption = detail::make_caption(c, spec, rng);
+  clip.character = c;
+  return clip;
+}
+
+/// A random character of the family doing motion m with a random specification.
+inline Clip make_clip(Family f, MotionType m, Rng& rng) {
+  Character c = make_character(f, rng);
+  const ClipSpec spec = random_spec(m, rng);
+  return make_clip(c, spec, rng);
+}
+
+/// Every (family, motion) pair that motions_for allows, in a fixed order.
+inline std::vector<std::pair<Family, MotionType>> zoo_pairs() {
+  std::vector<std::pair<Family, MotionType>> p;
+  for (Family f : all_families)
+    for (MotionType m : motions_for(f)) p.emplace_back(f, m);
+  return p;
+}
+
+/// count clips, each a new character; every consecutive block of zoo_pairs().size() clips
+/// covers every (family, motion) pair once (in a seeded order). Clip i depends only on
+/// (seed, i), so a longer zoo extends a shorter one.
+inline std::vector<Clip> make_zoo(int count, std::uint64_t seed) {
+  const auto pairs = zoo_pairs();
+  const std::size_t P = pairs.size();
+  std::vector<Clip> out;
+  out.reserve(static_cast<std::size_t>(std::max(0, count)));
+  std::vector<std::size_t> perm;
+  std::size_t round = static_cast<std::size_t>(-1);
+  for (int i = 0; i < count; ++i) {
+    const std::size_t r = static_cast<std::size_t>(i) / P;
+    if (r != round) {
+      round = r;
+      perm.resize(P);
+      for (std::size_t k = 0; k < P; ++k) perm[k] = k;
+      Rng pr(detail::mix_seed(seed ^ 0x5a4f4f5a4f4fULL, r));
+      for (std::size_t k = P; k-- > 1;) std::swap(perm[k], perm[static_cast<std::size_t>(pr.below(k + 1))]);
+    }
+    const auto& fm = pairs[perm[static_cast<std::size_t>(i) % P]];
+    Rng rng(detail::mix_seed(seed, static_cast<std::uint64_t>(i)));
+    out.push_back(make_clip(fm.first, fm.second, rng));
+  }
+  return out;
+}
+
+}  // namespace samor::zoo
+// ---- end samor/skeleton/zoo.hpp ----
 // ---- end samor/skeleton.hpp ----
 // ---- begin samor/io.hpp ----
 // File input and output: BVH motion files, safetensors checkpoints.
@@ -8444,5 +11317,444 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
 
 }  // namespace samor::io
 // ---- end samor/io/checkpoint.hpp ----
+// ---- begin samor/io/render.hpp ----
+// Stick-figure rendering of a motion: render_strip draws evenly spaced frames of a pose
+// sequence side by side (orthographic side, three-quarter, front or top view), each panel
+// centred on the root's floor position and all panels at one scale fitted to the motion,
+// with a floor line and floor grid dots (so foot sliding shows), anti-aliased bones and
+// joint dots, the character's left limbs blue and right limbs red (from the rest-pose x
+// sign: +X is the left of a character facing +Z). write_png writes an RGB8 image
+// atomically (temporary file + rename) through stb_image_write when <stb/stb_image_write.h>
+// is available (a private static copy per translation unit), else through a built-in
+// uncompressed encoder; define SAMOR_NO_STB to force the built-in one (needed if the same
+// translation unit includes stb_image_write.h itself before this header with the
+// implementation in it). write_gif writes an animated GIF89a (fixed 6x7x6 colour cube, LZW).
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <system_error>
+#include <vector>
+
+
+#if !defined(SAMOR_NO_STB) && defined(__has_include)
+#if __has_include(<stb/stb_image_write.h>) && !defined(INCLUDE_STB_IMAGE_WRITE_H)
+#define STB_IMAGE_WRITE_STATIC
+#define STB_IMAGE_WRITE_IMPLEMENTATION
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-function"
+#pragma GCC diagnostic ignored "-Wmissing-field-initializers"
+#endif
+#include <stb/stb_image_write.h>
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
+#undef STB_IMAGE_WRITE_IMPLEMENTATION
+#define SAMOR_HAVE_STB_WRITE 1
+#endif
+#endif
+
+namespace samor::io {
+
+/// An 8-bit RGB image, rows top to bottom.
+struct Image {
+  int width = 0, height = 0;
+  std::vector<std::uint8_t> rgb;  // width * height * 3
+
+  Image() = default;
+  Image(int w, int h, std::array<std::uint8_t, 3> fill = {255, 255, 255})
+      : width(w), height(h), rgb(static_cast<std::size_t>(w) * static_cast<std::size_t>(h) * 3) {
+    for (std::size_t i = 0; i < rgb.size(); i += 3) {
+      rgb[i] = fill[0];
+      rgb[i + 1] = fill[1];
+      rgb[i + 2] = fill[2];
+    }
+  }
+  std::uint8_t* at(int x, int y) { return rgb.data() + (static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x)) * 3; }
+  const std::uint8_t* at(int x, int y) const {
+    return rgb.data() + (static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x)) * 3;
+  }
+};
+
+enum class View { side, three_quarter, front, top };
+
+struct RenderOptions {
+  int width = 256, height = 256;  // of one panel
+  int frames = 8;                 // panels in the strip (frames evenly spaced over the motion)
+  View view = View::three_quarter;
+  bool follow_root = true;        // centre each panel on the root's floor position
+  double line_width = 2.0;        // bones, pixels
+  double dot_radius = 2.5;        // joints, pixels
+  bool grid = true;               // floor grid dots
+  std::array<std::uint8_t, 3> background{255, 255, 255};
+  std::array<std::uint8_t, 3> left{40, 90, 220}, right{220, 50, 40}, centre{50, 50, 50};
+  std::array<std::uint8_t, 3> floor{150, 150, 150};
+};
+
+namespace detail {
+
+inline void blend(Image& im, int x, int y, const std::array<std::uint8_t, 3>& c, double a) {
+  if (x < 0 || y < 0 || x >= im.width || y >= im.height || a <= 0) return;
+  a = std::min(1.0, a);
+  std::uint8_t* p = im.at(x, y);
+  for (int k = 0; k < 3; ++k) p[k] = static_cast<std::uint8_t>(std::lround(p[k] * (1 - a) + c[static_cast<std::size_t>(k)] * a));
+}
+
+/// Anti-aliased thick segment (coverage from the distance to the segment), clipped to [x0, x1).
+inline void segment(Image& im, double ax, double ay, double bx, double by, double width,
+                    const std::array<std::uint8_t, 3>& c, int clip0, int clip1) {
+  const double r = width / 2;
+  const int x0 = std::max(clip0, static_cast<int>(std::floor(std::min(ax, bx) - r - 1)));
+  const int x1 = std::min(clip1 - 1, static_cast<int>(std::ceil(std::max(ax, bx) + r + 1)));
+  const int y0 = std::max(0, static_cast<int>(std::floor(std::min(ay, by) - r - 1)));
+  const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(std::max(ay, by) + r + 1)));
+  const double dx = bx - ax, dy = by - ay, l2 = dx * dx + dy * dy;
+  for (int y = y0; y <= y1; ++y)
+    for (int x = x0; x <= x1; ++x) {
+      const double px = x + 0.5 - ax, py = y + 0.5 - ay;
+      double t = l2 > 0 ? (px * dx + py * dy) / l2 : 0.0;
+      t = std::clamp(t, 0.0, 1.0);
+      const double ex = px - t * dx, ey = py - t * dy;
+      const double d = std::sqrt(ex * ex + ey * ey);
+      blend(im, x, y, c, r + 0.5 - d);
+    }
+}
+
+inline std::array<double, 2> project(View v, const Vec3& p) {
+  switch (v) {
+    case View::side: return {p[2], p[1]};
+    case View::front: return {-p[0], p[1]};
+    case View::top: return {p[2], p[0]};
+    case View::three_quarter:
+    default: {
+      const double yaw = deg_to_rad(-55), pitch = deg_to_rad(20);
+      const double x = std::cos(yaw) * p[0] + std::sin(yaw) * p[2];
+      const double z = -std::sin(yaw) * p[0] + std::cos(yaw) * p[2];
+      const double y = std::cos(pitch) * p[1] - std::sin(pitch) * z;
+      return {-x, y};
+    }
+  }
+}
+
+}  // namespace detail
+
+/// A strip of opts.frames stick figures of the pose sequence (positions (T, J, 3)).
+inline Image render_strip(const Skeleton& sk, const Pose& pose, RenderOptions opts = {}) {
+  const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
+  if (J != sk.joint_count()) throw shape_error("samor::io::render_strip: pose has " + std::to_string(J) + " joints, the skeleton " + std::to_string(sk.joint_count()));
+  if (T < 1 || opts.frames < 1 || opts.width < 8 || opts.height < 8) throw error("samor::io::render_strip: nothing to draw");
+  const int n = opts.frames, W = opts.width, H = opts.height;
+  Image im(W * n, H, opts.background);
+  const auto ends = end_site_positions(sk, pose);
+  const index_t E = static_cast<index_t>(sk.end_sites.size());
+  // sides from the rest pose
+  const auto rest = rest_positions(sk);
+  double ext = 0;
+  for (index_t j = 0; j < J; ++j) ext = std::max(ext, std::abs(rest(j, 0)));
+  std::vector<int> side(static_cast<std::size_t>(J), 0);
+  for (index_t j = 0; j < J; ++j) side[static_cast<std::size_t>(j)] = rest(j, 0) > 0.05 * ext ? 1 : rest(j, 0) < -0.05 * ext ? -1 : 0;
+  auto colour = [&](int s) { return s > 0 ? opts.left : s < 0 ? opts.right : opts.centre; };
+  const int root = 0;
+  std::vector<index_t> fr(static_cast<std::size_t>(n));
+  for (int i = 0; i < n; ++i) fr[static_cast<std::size_t>(i)] = n == 1 ? 0 : static_cast<index_t>(std::lround(static_cast<double>(i) * static_cast<double>(T - 1) / (n - 1)));
+  auto P = [&](index_t t, index_t j) { return Vec3{pose.positions(t, j, 0), pose.positions(t, j, 1), pose.positions(t, j, 2)}; };
+  auto Ep = [&](index_t t, index_t e) { return Vec3{ends(t, e, 0), ends(t, e, 1), ends(t, e, 2)}; };
+  auto centre_of = [&](index_t t) {
+    Vec3 c = opts.follow_root ? P(t, root) : P(0, root);
+    c[1] = 0;
+    return c;
+  };
+  // one scale for all panels
+  double umin = 1e300, umax = -1e300, vmin = 1e300, vmax = -1e300;
+  for (int i = 0; i < n; ++i) {
+    const index_t t = fr[static_cast<std::size_t>(i)];
+    const auto c0 = detail::project(opts.view, centre_of(t));
+    auto grow = [&](const Vec3& p) {
+      const auto q = detail::project(opts.view, p);
+      umin = std::min(umin, q[0] - c0[0]);
+      umax = std::max(umax, q[0] - c0[0]);
+      vmin = std::min(vmin, q[1] - c0[1]);
+      vmax = std::max(vmax, q[1] - c0[1]);
+    };
+    for (index_t j = 0; j < J; ++j) grow(P(t, j));
+    for (index_t e = 0; e < E; ++e) grow(Ep(t, e));
+    if (opts.view != View::top) grow(centre_of(t));
+  }
+  const double span = std::max({umax - umin, vmax - vmin, 1e-9});
+  const double scale = 0.84 * std::min(W, H) / span;
+  const double uc = 0.5 * (umin + umax), vc = 0.5 * (vmin + vmax);
+  for (int i = 0; i < n; ++i) {
+    const index_t t = fr[static_cast<std::size_t>(i)];
+    const int ox = i * W;
+    const Vec3 c = centre_of(t);
+    const auto c0 = detail::project(opts.view, c);
+    auto screen = [&](const Vec3& p) -> std::array<double, 2> {
+      const auto q = detail::project(opts.view, p);
+      return {ox + W / 2.0 + (q[0] - c0[0] - uc) * scale, H / 2.0 - (q[1] - c0[1] - vc) * scale};
+    };
+    if (opts.view != View::top) {
+      const double fy = screen(c)[1];
+      detail::segment(im, ox, fy, ox + W, fy, 1.0, opts.floor, ox, ox + W);
+    }
+    if (opts.grid) {
+      // world-fixed floor dots (spacing from the fitted span)
+      const double g = std::pow(10.0, std::floor(std::log10(span / 4)));
+      const double sp = span / g > 20 ? 5 * g : span / g > 8 ? 2 * g : g;
+      for (int a = -12; a <= 12; ++a)
+        for (int b = -12; b <= 12; ++b) {
+          const Vec3 w{std::round(c[0] / sp) * sp + a * sp, 0, std::round(c[2] / sp) * sp + b * sp};
+          const auto q = screen(w);
+          if (q[0] < ox || q[0] >= ox + W) continue;
+          detail::blend(im, static_cast<int>(q[0]), static_cast<int>(q[1]), opts.floor, 0.8);
+        }
+    }
+    if (i > 0) detail::segment(im, ox, 0, ox, H, 1.0, {200, 200, 200}, ox - 1, ox + 1);
+    for (index_t j = 0; j < J; ++j) {
+      const int p = sk.parents[static_cast<std::size_t>(j)];
+      if (p < 0) continue;
+      const auto a = screen(P(t, p)), b = screen(P(t, j));
+      detail::segment(im, a[0], a[1], b[0], b[1], opts.line_width, colour(side[static_cast<std::size_t>(j)]), ox, ox + W);
+    }
+    for (index_t e = 0; e < E; ++e) {
+      const int p = sk.end_sites[static_cast<std::size_t>(e)].parent;
+      const auto a = screen(P(t, p)), b = screen(Ep(t, e));
+      detail::segment(im, a[0], a[1], b[0], b[1], opts.line_width * 0.75, colour(side[static_cast<std::size_t>(p)]), ox, ox + W);
+    }
+    for (index_t j = 0; j < J; ++j) {
+      const auto a = screen(P(t, j));
+      detail::segment(im, a[0], a[1], a[0], a[1], 2 * opts.dot_radius, j == root ? std::array<std::uint8_t, 3>{0, 0, 0} : colour(side[static_cast<std::size_t>(j)]), ox, ox + W);
+    }
+  }
+  return im;
+}
+
+namespace detail {
+
+inline void atomic_write(const std::filesystem::path& path, const std::vector<std::uint8_t>& bytes) {
+  std::filesystem::path tmp = path;
+  tmp += ".tmp";
+  {
+    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
+    if (!f) throw io_error("samor::io: cannot open " + tmp.string() + " for writing");
+    f.write(reinterpret_cast<const char*>(bytes.data()), static_cast<std::streamsize>(bytes.size()));
+    f.flush();
+    if (!f) throw io_error("samor::io: writing " + tmp.string() + " failed");
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) {
+    std::filesystem::remove(tmp, ec);
+    throw io_error("samor::io: cannot rename the temporary file onto " + path.string());
+  }
+}
+
+inline std::uint32_t crc32(const std::uint8_t* p, std::size_t n, std::uint32_t c = 0) {
+  static const auto table = [] {
+    std::array<std::uint32_t, 256> t{};
+    for (std::uint32_t i = 0; i < 256; ++i) {
+      std::uint32_t r = i;
+      for (int k = 0; k < 8; ++k) r = (r & 1) ? 0xedb88320u ^ (r >> 1) : r >> 1;
+      t[i] = r;
+    }
+    return t;
+  }();
+  c = ~c;
+  for (std::size_t i = 0; i < n; ++i) c = table[(c ^ p[i]) & 0xff] ^ (c >> 8);
+  return ~c;
+}
+
+/// A PNG with stored (uncompressed) deflate blocks: no dependencies.
+inline std::vector<std::uint8_t> encode_png_plain(const Image& im) {
+  std::vector<std::uint8_t> raw;
+  const std::size_t row = static_cast<std::size_t>(im.width) * 3;
+  for (int y = 0; y < im.height; ++y) {
+    raw.push_back(0);
+    raw.insert(raw.end(), im.rgb.begin() + static_cast<std::ptrdiff_t>(row * static_cast<std::size_t>(y)),
+               im.rgb.begin() + static_cast<std::ptrdiff_t>(row * static_cast<std::size_t>(y + 1)));
+  }
+  std::vector<std::uint8_t> z{0x78, 0x01};
+  std::uint32_t a = 1, b = 0;
+  for (std::uint8_t v : raw) {
+    a = (a + v) % 65521;
+    b = (b + a) % 65521;
+  }
+  for (std::size_t at = 0; at < raw.size() || at == 0;) {
+    const std::size_t len = std::min<std::size_t>(65535, raw.size() - at);
+    const bool last = at + len >= raw.size();
+    z.push_back(last ? 1 : 0);
+    z.push_back(static_cast<std::uint8_t>(len & 0xff));
+    z.push_back(static_cast<std::uint8_t>(len >> 8));
+    z.push_back(static_cast<std::uint8_t>(~len & 0xff));
+    z.push_back(static_cast<std::uint8_t>((~len >> 8) & 0xff));
+    z.insert(z.end(), raw.begin() + static_cast<std::ptrdiff_t>(at), raw.begin() + static_cast<std::ptrdiff_t>(at + len));
+    at += len;
+    if (last) break;
+  }
+  const std::uint32_t ad = (b << 16) | a;
+  for (int s = 24; s >= 0; s -= 8) z.push_back(static_cast<std::uint8_t>(ad >> s));
+  std::vector<std::uint8_t> out{0x89, 'P', 'N', 'G', 0x0d, 0x0a, 0x1a, 0x0a};
+  auto be32 = [&](std::vector<std::uint8_t>& v, std::uint32_t x) {
+    for (int s = 24; s >= 0; s -= 8) v.push_back(static_cast<std::uint8_t>(x >> s));
+  };
+  auto chunk = [&](const char* type, const std::vector<std::uint8_t>& data) {
+    be32(out, static_cast<std::uint32_t>(data.size()));
+    std::vector<std::uint8_t> td(type, type + 4);
+    td.insert(td.end(), data.begin(), data.end());
+    out.insert(out.end(), td.begin(), td.end());
+    be32(out, crc32(td.data(), td.size()));
+  };
+  std::vector<std::uint8_t> ihdr;
+  be32(ihdr, static_cast<std::uint32_t>(im.width));
+  be32(ihdr, static_cast<std::uint32_t>(im.height));
+  ihdr.insert(ihdr.end(), {8, 2, 0, 0, 0});
+  chunk("IHDR", ihdr);
+  chunk("IDAT", z);
+  chunk("IEND", {});
+  return out;
+}
+
+}  // namespace detail
+
+/// The PNG file bytes of an image.
+inline std::vector<std::uint8_t> encode_png(const Image& im) {
+  if (im.width <= 0 || im.height <= 0 || im.rgb.size() != static_cast<std::size_t>(im.width) * static_cast<std::size_t>(im.height) * 3)
+    throw error("samor::io::encode_png: image size and pixel count disagree");
+#ifdef SAMOR_HAVE_STB_WRITE
+  std::vector<std::uint8_t> out;
+  auto sink = [](void* ctx, void* data, int size) {
+    auto* v = static_cast<std::vector<std::uint8_t>*>(ctx);
+    const auto* d = static_cast<const std::uint8_t*>(data);
+    v->insert(v->end(), d, d + size);
+  };
+  if (!stbi_write_png_to_func(sink, &out, im.width, im.height, 3, im.rgb.data(), im.width * 3))
+    throw io_error("samor::io::encode_png: stb_image_write failed");
+  return out;
+#else
+  return detail::encode_png_plain(im);
+#endif
+}
+
+/// Writes an RGB8 PNG atomically (temporary file, then rename).
+inline void write_png(const std::filesystem::path& path, const Image& im) { detail::atomic_write(path, encode_png(im)); }
+
+/// Writes an animated GIF89a of equally sized frames (delay in hundredths of a second),
+/// quantized to a fixed 6x7x6 colour cube, LZW-compressed, looping forever. Atomic.
+inline void write_gif(const std::filesystem::path& path, const std::vector<Image>& frames, int delay_cs = 5) {
+  if (frames.empty()) throw error("samor::io::write_gif: no frames");
+  const int w = frames[0].width, h = frames[0].height;
+  for (const auto& f : frames)
+    if (f.width != w || f.height != h || f.rgb.size() != static_cast<std::size_t>(w) * static_cast<std::size_t>(h) * 3)
+      throw error("samor::io::write_gif: frames differ in size");
+  std::vector<std::uint8_t> out = {'G', 'I', 'F', '8', '9', 'a'};
+  auto le16 = [&](int v) {
+    out.push_back(static_cast<std::uint8_t>(v & 0xff));
+    out.push_back(static_cast<std::uint8_t>((v >> 8) & 0xff));
+  };
+  le16(w);
+  le16(h);
+  out.insert(out.end(), {0xf7, 0, 0});  // global colour table of 256 entries
+  for (int i = 0; i < 256; ++i) {
+    if (i < 252) {
+      const int r = i / 42, g = (i / 6) % 7, b = i % 6;
+      out.push_back(static_cast<std::uint8_t>(r * 255 / 5));
+      out.push_back(static_cast<std::uint8_t>(g * 255 / 6));
+      out.push_back(static_cast<std::uint8_t>(b * 255 / 5));
+    } else {
+      out.insert(out.end(), {0, 0, 0});
+    }
+  }
+  out.insert(out.end(), {0x21, 0xff, 0x0b, 'N', 'E', 'T', 'S', 'C', 'A', 'P', 'E', '2', '.', '0', 0x03, 0x01, 0, 0, 0});
+  for (const auto& f : frames) {
+    out.insert(out.end(), {0x21, 0xf9, 0x04, 0x00});
+    le16(delay_cs);
+    out.insert(out.end(), {0, 0});
+    out.push_back(0x2c);
+    le16(0);
+    le16(0);
+    le16(w);
+    le16(h);
+    out.push_back(0);
+    // indices
+    std::vector<std::uint8_t> idx(static_cast<std::size_t>(w) * static_cast<std::size_t>(h));
+    for (std::size_t i = 0; i < idx.size(); ++i) {
+      const int r = (f.rgb[3 * i] * 5 + 127) / 255, g = (f.rgb[3 * i + 1] * 6 + 127) / 255, b = (f.rgb[3 * i + 2] * 5 + 127) / 255;
+      idx[i] = static_cast<std::uint8_t>(r * 42 + g * 6 + b);
+    }
+    // LZW, min code size 8, codes up to 12 bits, reset when the table is full
+    const int min_code = 8, clear = 256, eoi = 257;
+    out.push_back(static_cast<std::uint8_t>(min_code));
+    std::vector<std::uint8_t> bytes;
+    std::uint32_t acc = 0;
+    int nbits = 0, width = 9, next = 258;
+    auto emit = [&](int code) {
+      acc |= static_cast<std::uint32_t>(code) << nbits;
+      nbits += width;
+      while (nbits >= 8) {
+        bytes.push_back(static_cast<std::uint8_t>(acc & 0xff));
+        acc >>= 8;
+        nbits -= 8;
+      }
+    };
+    std::vector<int> dict(4096 * 256, -1);  // (prefix code, byte) -> code
+    emit(clear);
+    int prefix = idx[0];
+    for (std::size_t i = 1; i < idx.size(); ++i) {
+      const int c = idx[i];
+      const std::size_t key = static_cast<std::size_t>(prefix) * 256 + static_cast<std::size_t>(c);
+      if (dict[key] >= 0) {
+        prefix = dict[key];
+        continue;
+      }
+      emit(prefix);
+      if (next < 4096) {
+        dict[key] = next++;
+        if (next > (1 << width) && width < 12) ++width;
+      } else {
+        emit(clear);
+        std::fill(dict.begin(), dict.end(), -1);
+        next = 258;
+        width = 9;
+      }
+      prefix = c;
+    }
+    emit(prefix);
+    emit(eoi);
+    if (nbits > 0) bytes.push_back(static_cast<std::uint8_t>(acc & 0xff));
+    for (std::size_t at = 0; at < bytes.size(); at += 255) {
+      const std::size_t len = std::min<std::size_t>(255, bytes.size() - at);
+      out.push_back(static_cast<std::uint8_t>(len));
+      out.insert(out.end(), bytes.begin() + static_cast<std::ptrdiff_t>(at), bytes.begin() + static_cast<std::ptrdiff_t>(at + len));
+    }
+    out.push_back(0);
+  }
+  out.push_back(0x3b);
+  detail::atomic_write(path, out);
+}
+
+/// Frames for write_gif: one panel per motion frame (every `step`-th), same fitting as render_strip.
+inline std::vector<Image> render_frames(const Skeleton& sk, const Pose& pose, RenderOptions opts = {}, int step = 1) {
+  const index_t T = pose.positions.extents()[0];
+  std::vector<Image> out;
+  opts.frames = 1;
+  for (index_t t = 0; t < T; t += std::max(1, step)) {
+    Pose one;
+    const index_t J = pose.positions.extents()[1];
+    one.positions = Tensor<double, dynamic_shape<3>>({1, J, 3});
+    for (index_t j = 0; j < J; ++j)
+      for (int a = 0; a < 3; ++a) one.positions(0, j, a) = pose.positions(t, j, a);
+    one.rotations.assign(pose.rotations.begin() + static_cast<std::ptrdiff_t>(t * J), pose.rotations.begin() + static_cast<std::ptrdiff_t>((t + 1) * J));
+    out.push_back(render_strip(sk, one, opts));
+  }
+  return out;
+}
+
+}  // namespace samor::io
+// ---- end samor/io/render.hpp ----
 // ---- end samor/io.hpp ----
 // ---- end samor/samor.hpp ----

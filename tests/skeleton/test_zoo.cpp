@@ -1,0 +1,424 @@
+// SPDX-License-Identifier: MIT
+// The procedural zoo: determinism, joint counts per family, skeleton well-formedness, floor
+// and radius checks after FK, planted feet, gait phases, every motion moves, speed and style
+// change the motion, captions, naming conventions.
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "../test_util.hpp"
+#include "catch.hpp"
+
+#include <samor/skeleton/kinematics.hpp>
+#include <samor/skeleton/zoo.hpp>
+
+namespace {
+
+using namespace samor;
+using namespace samor::zoo;
+
+double extent(const Character& c) { return std::max({c.rig.height, c.rig.length, c.rig.width}); }
+
+Vec3 at(const Tensor<double, dynamic_shape<3>>& p, index_t t, index_t j) { return {p(t, j, 0), p(t, j, 1), p(t, j, 2)}; }
+
+/// Mean over joints of the path length travelled by each joint, in units of the rest extent.
+double mean_path(const Clip& c) {
+  const auto pose = forward_kinematics(c.character.skeleton, c.motion);
+  const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
+  double s = 0;
+  for (index_t j = 0; j < J; ++j)
+    for (index_t t = 1; t < T; ++t) s += norm(at(pose.positions, t, j) - at(pose.positions, t - 1, j));
+  return s / static_cast<double>(J) / extent(c.character);
+}
+
+/// Largest root-relative joint path (pure articulation, no translation), in extents.
+double articulation(const Clip& c) {
+  const auto pose = forward_kinematics(c.character.skeleton, c.motion);
+  const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
+  double best = 0;
+  for (index_t j = 0; j < J; ++j) {
+    double s = 0;
+    for (index_t t = 1; t < T; ++t) {
+      const Vec3 a = at(pose.positions, t, j) - at(pose.positions, t, 0);
+      const Vec3 b = at(pose.positions, t - 1, j) - at(pose.positions, t - 1, 0);
+      s += norm(a - b);
+    }
+    best = std::max(best, s);
+  }
+  return best / extent(c.character);
+}
+
+bool is_dfs_order(const Skeleton& sk) {
+  // every joint's parent is the previous joint or one of its ancestors
+  for (index_t j = 1; j < sk.joint_count(); ++j) {
+    int a = static_cast<int>(j) - 1;
+    const int p = sk.parents[static_cast<std::size_t>(j)];
+    while (a >= 0 && a != p) a = sk.parents[static_cast<std::size_t>(a)];
+    if (a != p) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+TEST_CASE("zoo: deterministic for a seed, different for another", "[zoo]") {
+  const auto a = make_zoo(24, 7), b = make_zoo(24, 7), c = make_zoo(24, 8);
+  REQUIRE(a.size() == 24);
+  bool any_diff = false;
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    REQUIRE(a[i].character.skeleton.names == b[i].character.skeleton.names);
+    REQUIRE(a[i].caption == b[i].caption);
+    REQUIRE(samor_test::identical(a[i].motion.data, b[i].motion.data));
+    if (a[i].character.skeleton.names != c[i].character.skeleton.names ||
+        !samor_test::identical(a[i].motion.data, c[i].motion.data))
+      any_diff = true;
+  }
+  REQUIRE(any_diff);
+  // a longer zoo extends a shorter one
+  const auto d = make_zoo(30, 7);
+  for (std::size_t i = 0; i < a.size(); ++i) REQUIRE(samor_test::identical(a[i].motion.data, d[i].motion.data));
+}
+
+TEST_CASE("zoo: joint counts per family are realistic and within 5..96", "[zoo]") {
+  Rng rng(11);
+  std::map<Family, std::pair<int, int>> seen;
+  for (Family f : all_families)
+    for (int k = 0; k < 40; ++k) {
+      const Character c = make_character(f, rng);
+      const Skeleton& sk = c.skeleton;
+      const int J = static_cast<int>(sk.joint_count());
+      INFO(family_name(f) << " J=" << J);
+      REQUIRE(J >= 5);
+      REQUIRE(J <= 96);
+      auto& mm = seen.try_emplace(f, 1000, 0).first->second;
+      mm.first = std::min(mm.first, J);
+      mm.second = std::max(mm.second, J);
+      const auto& r = c.rig;
+      switch (f) {
+        case Family::biped:
+        case Family::biped_fingers:
+          REQUIRE(r.legs.size() == 2);
+          REQUIRE(r.arms.size() == 2);
+          REQUIRE(r.fingers.size() == (f == Family::biped_fingers ? 10u : 0u));
+          REQUIRE(c.rig.height > 0.9);
+          REQUIRE(c.rig.height < 2.1);
+          break;
+        case Family::quadruped:
+          REQUIRE(r.legs.size() == 4);
+          REQUIRE(r.spine.size() >= 2);
+          break;
+        case Family::hexapod: REQUIRE(r.legs.size() == 6); break;
+        case Family::spider: REQUIRE(r.legs.size() == 8); break;
+        case Family::crab:
+          REQUIRE(r.legs.size() == 8);
+          REQUIRE(r.claws.size() == 2);
+          break;
+        case Family::snake:
+          REQUIRE(r.body.size() - 1 >= 10);  // body segments behind the root
+          REQUIRE(r.body.size() - 1 <= 40);
+          break;
+        case Family::bird:
+          REQUIRE(r.legs.size() == 2);
+          REQUIRE(r.wings.size() == 2);
+          REQUIRE(!r.tail.empty());
+          break;
+        case Family::fish:
+          REQUIRE(r.body.size() >= 5);
+          REQUIRE(r.fins.size() >= 2);
+          break;
+        case Family::robot_arm:
+          REQUIRE(J <= 12);
+          REQUIRE(r.arms.front().joints.size() >= 4);
+          break;
+        case Family::robot_legged: REQUIRE((r.legs.size() == 4 || r.legs.size() == 6)); break;
+      }
+      // well-formed: file order, channels, End Sites on every leaf, feet on the floor
+      REQUIRE_NOTHROW(sk.validate());
+      REQUIRE(is_dfs_order(sk));
+      REQUIRE(sk.channels[0].size() == 6);
+      for (index_t j = 1; j < sk.joint_count(); ++j) REQUIRE(sk.channels[static_cast<std::size_t>(j)].size() == 3);
+      std::set<int> with_site;
+      for (const auto& e : sk.end_sites) with_site.insert(e.parent);
+      for (int leaf : sk.leaves()) REQUIRE(with_site.count(leaf) == 1);
+      const auto rest = rest_positions(sk);
+      double lo = 1e9;
+      for (index_t j = 0; j < sk.joint_count(); ++j) lo = std::min(lo, rest(j, 1));
+      for (const auto& e : sk.end_sites) lo = std::min(lo, rest(e.parent, 1) + e.offset[1]);
+      REQUIRE(std::abs(lo) < 1e-9);
+      std::set<std::string> names(sk.names.begin(), sk.names.end());
+      REQUIRE(names.size() == sk.names.size());
+    }
+  // the families differ in size as they should
+  REQUIRE(seen[Family::biped].second <= 34);
+  REQUIRE(seen[Family::biped_fingers].first >= 40);
+  REQUIRE(seen[Family::snake].second > seen[Family::snake].first + 10);
+  REQUIRE(seen[Family::robot_arm].second <= 12);
+  REQUIRE(seen[Family::spider].first >= 30);
+}
+
+TEST_CASE("zoo: every joint stays above the floor and inside a sane radius", "[zoo][long]") {
+  const auto zoo = make_zoo(200, 2024);
+  std::set<Family> fams;
+  for (const auto& c : zoo) {
+    fams.insert(c.character.family);
+    const auto pose = forward_kinematics(c.character.skeleton, c.motion);
+    const auto ends = end_site_positions(c.character.skeleton, pose);
+    const double ext = extent(c.character);
+    const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
+    INFO(c.caption << " (" << family_name(c.character.family) << ", " << motion_name(c.spec.type) << ")");
+    REQUIRE(T == c.spec.frames);
+    REQUIRE(c.motion.frame_time == Approx(1.0 / c.spec.fps));
+    double lo = 1e9, far = 0;
+    bool finite = true;
+    for (index_t t = 0; t < T; ++t) {
+      const Vec3 root = at(pose.positions, t, 0);
+      for (index_t j = 0; j < J; ++j) {
+        const Vec3 p = at(pose.positions, t, j);
+        finite = finite && std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]);
+        lo = std::min(lo, p[1]);
+        far = std::max(far, norm(p - root));
+      }
+      for (index_t e = 0; e < ends.extents()[1]; ++e) lo = std::min(lo, ends(t, e, 1));
+      // the root stays within a few body sizes per second of travel of the start
+      const Vec3 r0 = at(pose.positions, 0, 0);
+      REQUIRE(std::hypot(root[0] - r0[0], root[2] - r0[2]) <= 6.0 * ext * (1 + t * c.motion.frame_time));
+      REQUIRE(root[1] <= 6.0 * ext);
+    }
+    REQUIRE(finite);
+    REQUIRE(lo >= -1e-3 * ext);
+    REQUIRE(far <= 1.5 * ext);
+  }
+  REQUIRE(fams.size() == all_families.size());
+}
+
+TEST_CASE("zoo: feet in contact with the floor do not slide", "[zoo]") {
+  // Thresholds: a foot tip (its End Site) is in contact while it is within 1% of the leg
+  // length (rest hip height) of its rest height in two consecutive frames; while in contact
+  // it may move at most 1% of the leg length per frame horizontally. A sliding foot of a
+  // walking human moves 2-5 cm per frame at 20 fps, well above this.
+  Rng rng(5);
+  int checked = 0, contacts = 0;
+  for (Family f : all_families)
+    for (MotionType m : motions_for(f)) {
+      if (m == MotionType::flap || m == MotionType::glide) continue;
+      for (int k = 0; k < 3; ++k) {
+        const Clip c = make_clip(f, m, rng);
+        const auto& rig = c.character.rig;
+        if (rig.legs.empty()) continue;
+        const auto pose = forward_kinematics(c.character.skeleton, c.motion);
+        const auto ends = end_site_positions(c.character.skeleton, pose);
+        const auto rest = rest_positions(c.character.skeleton);
+        const double LL = rig.leg_length, h_thr = 0.01 * LL, v_thr = 0.01 * LL;
+        INFO(c.caption << " (" << family_name(f) << ", " << motion_name(m) << ")");
+        for (const auto& leg : rig.legs) {
+          const auto e = static_cast<index_t>(leg.tip_site);
+          const auto& es = c.character.skeleton.end_sites[static_cast<std::size_t>(e)];
+          const double rest_y = rest(es.parent, 1) + es.offset[1];
+          for (index_t t = 1; t < pose.positions.extents()[0]; ++t) {
+            const bool in0 = ends(t - 1, e, 1) <= rest_y + h_thr, in1 = ends(t, e, 1) <= rest_y + h_thr;
+            if (!(in0 && in1)) continue;
+            ++contacts;
+            const double v = std::hypot(ends(t, e, 0) - ends(t - 1, e, 0), ends(t, e, 2) - ends(t - 1, e, 2));
+            INFO("frame " << t << " speed/leg " << v / LL);
+            REQUIRE(v <= v_thr);
+          }
+        }
+        ++checked;
+      }
+    }
+  REQUIRE(checked > 50);
+  REQUIRE(contacts > 1000);
+}
+
+TEST_CASE("zoo: gaits have the right phase structure", "[zoo]") {
+  // correlation of foot heights over a clip: in phase > 0.5, in anti-phase < -0.5
+  auto corr = [](const std::vector<double>& a, const std::vector<double>& b) {
+    const double n = static_cast<double>(a.size());
+    double ma = 0, mb = 0;
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      ma += a[i] / n;
+      mb += b[i] / n;
+    }
+    double sab = 0, saa = 0, sbb = 0;
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      sab += (a[i] - ma) * (b[i] - mb);
+      saa += (a[i] - ma) * (a[i] - ma);
+      sbb += (b[i] - mb) * (b[i] - mb);
+    }
+    return sab / std::sqrt(saa * sbb + 1e-300);
+  };
+  auto heights = [](const Clip& c) {
+    const auto pose = forward_kinematics(c.character.skeleton, c.motion);
+    const auto ends = end_site_positions(c.character.skeleton, pose);
+    std::vector<std::vector<double>> h;
+    for (const auto& leg : c.character.rig.legs) {
+      std::vector<double> v;
+      for (index_t t = 0; t < ends.extents()[0]; ++t) v.push_back(ends(t, leg.tip_site, 1));
+      h.push_back(v);
+    }
+    return h;
+  };
+  Rng rng(3);
+  for (int k = 0; k < 3; ++k) {
+    Character dog = make_character(Family::quadruped, rng);
+    ClipSpec s{MotionType::trot, 1.0, 0.6, 0.0, 100, 20};
+    const auto h = heights(make_clip(dog, s, rng));  // legs: LF, RF, LH, RH
+    REQUIRE(corr(h[0], h[3]) > 0.5);                 // diagonal pair together
+    REQUIRE(corr(h[1], h[2]) > 0.5);
+    REQUIRE(corr(h[0], h[1]) < -0.5);  // left and right front alternate
+    Character bug = make_character(Family::hexapod, rng);
+    s.type = MotionType::walk;
+    const auto g = heights(make_clip(bug, s, rng));  // L1 R1 L2 R2 L3 R3: tripods L1 R2 L3 | R1 L2 R3
+    REQUIRE(corr(g[0], g[3]) > 0.5);
+    REQUIRE(corr(g[0], g[4]) > 0.5);
+    REQUIRE(corr(g[0], g[1]) < -0.3);
+    Character person = make_character(Family::biped, rng);
+    const auto p = heights(make_clip(person, s, rng));
+    REQUIRE(corr(p[0], p[1]) < -0.3);
+  }
+}
+
+TEST_CASE("zoo: every motion of every family moves; idle moves a little", "[zoo]") {
+  Rng rng(9);
+  for (Family f : all_families)
+    for (MotionType m : motions_for(f)) {
+      double lo = 1e9, hi = 0;
+      for (int k = 0; k < 3; ++k) {
+        const Clip c = make_clip(f, m, rng);
+        const double a = articulation(c), p = mean_path(c);
+        lo = std::min(lo, std::max(a, p));
+        hi = std::max(hi, std::max(a, p));
+      }
+      INFO(family_name(f) << " " << motion_name(m) << " min movement " << lo << " max " << hi);
+      if (m == MotionType::idle) {
+        REQUIRE(lo > 0.005);
+      } else {
+        REQUIRE(lo > 0.1);
+      }
+    }
+}
+
+TEST_CASE("zoo: speed and style change the motion", "[zoo]") {
+  Rng rng(21);
+  for (Family f : {Family::biped, Family::quadruped, Family::spider, Family::snake, Family::fish, Family::bird}) {
+    const Character c = make_character(f, rng);
+    const MotionType m = motions_for(f).front();
+    auto travel = [&](double speed, double style) {
+      ClipSpec s{m, speed, style, 0.0, 80, 20};
+      const Clip clip = make_clip(c, s, rng);
+      const auto pose = forward_kinematics(c.skeleton, clip.motion);
+      const index_t T = pose.positions.extents()[0];
+      return std::hypot(pose.positions(T - 1, 0, 0) - pose.positions(0, 0, 0), pose.positions(T - 1, 0, 2) - pose.positions(0, 0, 2));
+    };
+    INFO(family_name(f));
+    REQUIRE(travel(1.6, 0.5) > 1.5 * travel(0.6, 0.5));
+    if (!c.rig.legs.empty()) {
+      auto lift = [&](double style) {
+        ClipSpec s{m, 1.0, style, 0.0, 80, 20};
+        const Clip clip = make_clip(c, s, rng);
+        const auto pose = forward_kinematics(c.skeleton, clip.motion);
+        const auto ends = end_site_positions(c.skeleton, pose);
+        double top = 0;
+        for (index_t t = 0; t < ends.extents()[0]; ++t) top = std::max(top, ends(t, c.rig.legs[0].tip_site, 1));
+        return top;
+      };
+      REQUIRE(lift(1.0) > 1.3 * lift(0.0));
+    }
+  }
+}
+
+TEST_CASE("zoo: turning clips change heading in the asked direction", "[zoo]") {
+  Rng rng(4);
+  for (Family f : {Family::biped, Family::quadruped, Family::hexapod, Family::fish, Family::robot_legged})
+    for (double dir : {1.0, -1.0}) {
+      const Character c = make_character(f, rng);
+      ClipSpec s{MotionType::turn, 1.0, 0.5, dir * 0.8, 20, 20};  // about 115 degrees in 1 s
+      const Clip clip = make_clip(c, s, rng);
+      const auto pose = forward_kinematics(c.skeleton, clip.motion);
+      const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
+      const Vec3 f0 = pose.rotation(0, 0, J) * Vec3{0, 0, 1}, f1 = pose.rotation(T - 1, 0, J) * Vec3{0, 0, 1};
+      const double yaw = std::atan2(f0[2] * f1[0] - f0[0] * f1[2], f0[0] * f1[0] + f0[2] * f1[2]);  // + = to the left
+      INFO(family_name(f) << " dir " << dir << " yaw " << yaw);
+      REQUIRE(yaw * dir > 0.3);
+      REQUIRE(clip.caption.find(dir > 0 ? "left" : "right") != std::string::npos);
+    }
+}
+
+TEST_CASE("zoo: captions name the character and differ across clips", "[zoo]") {
+  const auto zoo = make_zoo(120, 77);
+  std::set<std::string> distinct;
+  for (const auto& c : zoo) {
+    INFO(c.caption);
+    REQUIRE(!c.caption.empty());
+    REQUIRE(c.caption.find(c.character.noun) != std::string::npos);
+    distinct.insert(c.caption);
+  }
+  REQUIRE(distinct.size() >= 100);
+  // the motion shows in the caption's verb
+  Rng rng(1);
+  REQUIRE(make_clip(Family::snake, MotionType::slither, rng).caption.find("slither") != std::string::npos);
+  REQUIRE(make_clip(Family::fish, MotionType::swim, rng).caption.find("swim") != std::string::npos);
+  REQUIRE(make_clip(Family::bird, MotionType::glide, rng).caption.find_first_of("gs") != std::string::npos);
+  ClipSpec slow{MotionType::walk, 0.6, 0.5, 0.0, 40, 20}, fast{MotionType::walk, 1.6, 0.5, 0.0, 40, 20};
+  const Character p = make_character(Family::biped, rng);
+  const std::string cs = make_clip(p, slow, rng).caption, cf = make_clip(p, fast, rng).caption;
+  REQUIRE((cs.find("slow") != std::string::npos || cs.find("leisurely") != std::string::npos));
+  REQUIRE((cf.find("quick") != std::string::npos || cf.find("fast") != std::string::npos || cf.find("briskly") != std::string::npos));
+}
+
+TEST_CASE("zoo: joint names follow several conventions", "[zoo]") {
+  const auto zoo = make_zoo(200, 31);
+  std::set<std::string> conventions;
+  std::map<std::string, int> patterns = {{"mixamorig:", 0}, {"Bip01", 0}, {".L", 0}, {"DEF-", 0}, {"ORG_", 0},
+                                         {"BN_", 0},        {"left_", 0}, {"L_", 0}, {"_joint", 0}, {"Left", 0}};
+  for (const auto& c : zoo) {
+    conventions.insert(c.character.naming);
+    for (auto& [pat, n] : patterns)
+      for (const auto& name : c.character.skeleton.names)
+        if (name.find(pat) != std::string::npos) {
+          ++n;
+          break;
+        }
+  }
+  REQUIRE(conventions.size() >= 8);
+  int present = 0;
+  for (auto& [pat, n] : patterns) present += n > 0;
+  REQUIRE(present >= 8);
+  // a mixamo biped reads like one
+  Rng rng(2);
+  for (int k = 0; k < 200; ++k) {
+    const Character c = make_character(Family::biped, rng);
+    if (c.naming != "mixamo") continue;
+    REQUIRE(c.skeleton.names[0] == "mixamorig:Hips");
+    REQUIRE(c.skeleton.find("mixamorig:LeftUpLeg") >= 0);
+    REQUIRE(c.skeleton.find("mixamorig:RightForeArm") >= 0);
+    break;
+  }
+  // numbered chains
+  bool tail_numbers = false;
+  for (int k = 0; k < 50 && !tail_numbers; ++k) {
+    const Character c = make_character(Family::quadruped, rng);
+    for (const auto& n : c.skeleton.names) tail_numbers = tail_numbers || n.find("tail_01") != std::string::npos || n.find("Tail1") != std::string::npos;
+  }
+  REQUIRE(tail_numbers);
+}
+
+TEST_CASE("zoo: rotation orders vary between characters", "[zoo]") {
+  Rng rng(6);
+  std::set<std::array<int, 3>> orders;
+  for (int k = 0; k < 60; ++k) orders.insert(rotation_order(make_character(Family::biped, rng).skeleton.channels[0]));
+  REQUIRE(orders.size() >= 3);
+}
+
+TEST_CASE("zoo: make_clip rejects motions a robot arm cannot do", "[zoo]") {
+  Rng rng(1);
+  const Character c = make_character(Family::robot_arm, rng);
+  ClipSpec s{MotionType::walk, 1, 0.5, 0, 40, 20};
+  REQUIRE_THROWS_AS(make_clip(c, s, rng), samor::error);
+  s.frames = 1;
+  s.type = MotionType::idle;
+  REQUIRE_THROWS_AS(make_clip(c, s, rng), samor::error);
+}
