@@ -403,7 +403,7 @@ inline void legged_clip(Synth& s) {
     plan.jump = true;
     const double t0 = s.U(0.2, 0.5), tc = 0.3 + 0.1 * st, tp = 0.15;
     const double c = LL * (biped ? 0.18 : arthropod ? 0.25 : 0.2) * (0.6 + 0.6 * st);
-    const double hgt = LL * (biped ? 0.25 : 0.35) * (0.5 + 0.7 * st) * std::sqrt(sp);
+    const double hgt = (arthropod ? 0.3 * BL : LL * (biped ? 0.25 : 0.35)) * (0.5 + 0.7 * st) * std::sqrt(sp);
     const double tf = std::max(0.3, 2 * std::sqrt(2 * hgt / 9.81));
     const double g_eff = 8 * hgt / (tf * tf);
     const double t1 = t0 + tc + tp, t2 = t1 + tf;
