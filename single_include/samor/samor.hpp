@@ -608,6 +608,33 @@ namespace samor::ops {
 
 // A functor with `static constexpr bool has_packet = true` provides packet(batch...).
 
+/// erf over a register. Float: the rational approximation of Eigen's generic_fast_erf_float
+/// (inputs clamped to [-4, 4], max abs error 3.3e-7 against erf in double over [-10, 10]),
+/// several times faster than xsimd's erf, whose speed was also found to vary from one
+/// process to the next (bench/RESULTS.md). Double: xsimd's erf.
+template <class B>
+B erf_packet(const B& a) noexcept {
+  using T = typename B::value_type;
+  if constexpr (std::is_same_v<T, float>) {
+    const B x = xsimd::max(xsimd::min(a, B(4.f)), B(-4.f));
+    const B x2 = x * x;
+    B p = xsimd::fma(x2, B(-2.72614225801306e-10f), B(2.77068142495902e-08f));
+    p = xsimd::fma(x2, p, B(-2.10102402082508e-06f));
+    p = xsimd::fma(x2, p, B(-5.69250639462346e-05f));
+    p = xsimd::fma(x2, p, B(-7.34990630326855e-04f));
+    p = xsimd::fma(x2, p, B(-2.95459980854025e-03f));
+    p = xsimd::fma(x2, p, B(-1.60960333262415e-02f));
+    p = x * p;
+    B q = xsimd::fma(x2, B(-1.45660718464996e-05f), B(-2.13374055278905e-04f));
+    q = xsimd::fma(x2, q, B(-1.68282697438203e-03f));
+    q = xsimd::fma(x2, q, B(-7.37332916720468e-03f));
+    q = xsimd::fma(x2, q, B(-1.42647390514189e-02f));
+    return p / q;
+  } else {
+    return xsimd::erf(a);
+  }
+}
+
 #define SAMOR_DEFINE_UNARY(NAME, SCALAR_EXPR, PACKET_EXPR)            \
   struct NAME {                                                       \
     static constexpr bool has_packet = true;                          \
@@ -641,7 +668,7 @@ SAMOR_DEFINE_UNARY(Sigmoid, T(1) / (T(1) + exp(-x)), B(T(1)) / (B(T(1)) + xsimd:
 SAMOR_DEFINE_UNARY(Relu, x > T(0) ? x : T(0), xsimd::max(x, B(T(0))))
 // GELU with the exact erf form, as torch.nn.GELU() by default: x/2 (1 + erf(x / sqrt 2)).
 SAMOR_DEFINE_UNARY(Gelu, T(0.5) * x * (T(1) + erf(x * T(0.70710678118654752440))),
-                   B(T(0.5)) * x * (B(T(1)) + xsimd::erf(x * B(T(0.70710678118654752440)))))
+                   B(T(0.5)) * x * (B(T(1)) + erf_packet(x * B(T(0.70710678118654752440)))))
 // GELU with the tanh approximation (torch approximate='tanh').
 SAMOR_DEFINE_UNARY(GeluTanh,
                    T(0.5) * x * (T(1) + tanh(T(0.79788456080286535588) * (x + T(0.044715) * x * x * x))),
@@ -652,7 +679,7 @@ SAMOR_DEFINE_UNARY(GeluTanh,
 SAMOR_DEFINE_UNARY(GeluGrad,
                    T(0.5) * (T(1) + erf(x * T(0.70710678118654752440))) +
                        x * T(0.39894228040143267794) * exp(T(-0.5) * x * x),
-                   B(T(0.5)) * (B(T(1)) + xsimd::erf(x * B(T(0.70710678118654752440)))) +
+                   B(T(0.5)) * (B(T(1)) + erf_packet(x * B(T(0.70710678118654752440)))) +
                        x * B(T(0.39894228040143267794)) * xsimd::exp(B(T(-0.5)) * x * x))
 // d/dx of the tanh form: with u = c (x + a x^3), 0.5 (1 + tanh u) + 0.5 x (1 - tanh^2 u) c (1 + 3 a x^2).
 SAMOR_DEFINE_UNARY(GeluTanhGrad,
@@ -2546,6 +2573,10 @@ auto logsumexp(const E& x, index_t axis) {
 
 #include <Eigen/Core>
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 
 namespace samor {
 
@@ -2583,9 +2614,170 @@ void with_eigen_map(const MatrixDesc<const T>& m, F&& f) {
   }
 }
 
+// Limits of the small-matrix kernel: B (K x N) fits a 16 KiB stack buffer once packed and
+// the product is too small for Eigen's blocking (packing, kernel set-up) to pay off.
+inline constexpr index_t small_gemm_max_n = 64, small_gemm_max_k = 64, small_gemm_max_work = index_t{1} << 16;
+
+template <class T>
+bool use_small_gemm(index_t m, index_t n, index_t k) {
+  return simd::vectorizable_v<T> && n <= small_gemm_max_n && k <= small_gemm_max_k && m * n * k <= small_gemm_max_work;
+}
+
+// ROWS rows of C starting at i0: C[i0 + r, :] += alpha * A[i0 + r, :] * Bp, with Bp the
+// packed (K x NP) copy of B, NP a multiple of the register width, zero padded.
+template <int ROWS, class T>
+void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const T* bp, index_t np, index_t i0,
+                     T alpha) {
+  using B = simd::batch<T>;
+  constexpr index_t W = static_cast<index_t>(B::size);
+  const index_t N = c.cols, K = a.cols;
+  const T* ar[ROWS];
+  for (int r = 0; r < ROWS; ++r) ar[r] = a.p + (i0 + r) * a.rs;
+  for (index_t jb = 0; jb < np; jb += W) {
+    B acc[ROWS];
+    for (int r = 0; r < ROWS; ++r) acc[r] = B(T(0));
+    for (index_t k = 0; k < K; ++k) {
+      const B bv = B::load_aligned(bp + k * np + jb);
+      for (int r = 0; r < ROWS; ++r) acc[r] = xsimd::fma(B(ar[r][k * a.cs]), bv, acc[r]);
+    }
+    const index_t w = std::min(W, N - jb);
+    for (int r = 0; r < ROWS; ++r) {
+      T* cr = c.p + (i0 + r) * c.rs + jb;
+      if (w == W) {
+        (B::load_unaligned(cr) + acc[r] * B(alpha)).store_unaligned(cr);
+      } else {
+        alignas(64) T lanes[B::size];
+        acc[r].store_aligned(lanes);
+        for (index_t j = 0; j < w; ++j) cr[j] += alpha * lanes[j];
+      }
+    }
+  }
+}
+
+#if defined(__AVX512F__)
+#define SAMOR_UNROLL _Pragma("GCC unroll 16")
+// AVX-512 float form: ROWS rows x CB registers of 16 columns of C accumulate in registers
+// (8 or more independent FMA chains hide the FMA latency); B is read in place (row stride
+// brs, unit columns) and the last register of a row is a masked load / store, so nothing
+// is padded.
+template <int ROWS, int CB, bool AUnit>
+void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b,
+                             index_t brs, index_t i0, float alpha) {
+  const index_t N = c.cols, K = a.cols;
+  const index_t acs = AUnit ? 1 : a.cs;
+  const float* ar[ROWS];
+  SAMOR_UNROLL
+  for (int r = 0; r < ROWS; ++r) ar[r] = a.p + (i0 + r) * a.rs;
+  const index_t wl = N - 16 * (CB - 1);  // columns in the last register, 1..16
+  const __mmask16 ml = static_cast<__mmask16>((1u << wl) - 1u);
+  __m512 acc[ROWS][CB];
+  SAMOR_UNROLL
+  for (int r = 0; r < ROWS; ++r) {
+    SAMOR_UNROLL
+    for (int q = 0; q < CB; ++q) acc[r][q] = _mm512_setzero_ps();
+  }
+  for (index_t k = 0; k < K; ++k) {
+    const float* bk = b + k * brs;
+    __m512 bv[CB];
+    SAMOR_UNROLL
+    for (int q = 0; q + 1 < CB; ++q) bv[q] = _mm512_loadu_ps(bk + 16 * q);
+    bv[CB - 1] = _mm512_maskz_loadu_ps(ml, bk + 16 * (CB - 1));
+    SAMOR_UNROLL
+    for (int r = 0; r < ROWS; ++r) {
+      const __m512 av = _mm512_set1_ps(ar[r][k * acs]);
+      SAMOR_UNROLL
+      for (int q = 0; q < CB; ++q) acc[r][q] = _mm512_fmadd_ps(av, bv[q], acc[r][q]);
+    }
+  }
+  const __m512 va = _mm512_set1_ps(alpha);
+  SAMOR_UNROLL
+  for (int r = 0; r < ROWS; ++r) {
+    float* cr = c.p + (i0 + r) * c.rs;
+    SAMOR_UNROLL
+    for (int q = 0; q + 1 < CB; ++q)
+      _mm512_storeu_ps(cr + 16 * q, _mm512_fmadd_ps(acc[r][q], va, _mm512_loadu_ps(cr + 16 * q)));
+    float* cl = cr + 16 * (CB - 1);
+    _mm512_mask_storeu_ps(cl, ml, _mm512_fmadd_ps(acc[r][CB - 1], va, _mm512_maskz_loadu_ps(ml, cl)));
+  }
+}
+template <int CB, bool AUnit>
+void sgemm_small_avx512_cb(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
+                           float alpha) {
+  constexpr int ROWS = CB == 1 ? 8 : 4;
+  const index_t M = c.rows;
+  index_t i = 0;
+  for (; i + ROWS <= M; i += ROWS) sgemm_small_rows_avx512<ROWS, CB, AUnit>(c, a, b, brs, i, alpha);
+  for (; i + 2 <= M; i += 2) sgemm_small_rows_avx512<2, CB, AUnit>(c, a, b, brs, i, alpha);
+  for (; i < M; ++i) sgemm_small_rows_avx512<1, CB, AUnit>(c, a, b, brs, i, alpha);
+}
+template <bool AUnit>
+void sgemm_small_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
+                        float alpha) {
+  switch ((c.cols + 15) / 16) {
+    case 1: sgemm_small_avx512_cb<1, AUnit>(c, a, b, brs, alpha); break;
+    case 2: sgemm_small_avx512_cb<2, AUnit>(c, a, b, brs, alpha); break;
+    case 3: sgemm_small_avx512_cb<3, AUnit>(c, a, b, brs, alpha); break;
+    default: sgemm_small_avx512_cb<4, AUnit>(c, a, b, brs, alpha); break;
+  }
+}
+#undef SAMOR_UNROLL
+#endif
+
+// C (unit column stride) += alpha * A * B for small products (see use_small_gemm), any
+// strides of A and B: B is packed once, then four rows of C at a time stay in registers.
+template <class T>
+void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  constexpr index_t W = simd::width<T>;
+  const index_t M = c.rows, N = c.cols, K = a.cols;
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, float>) {
+    alignas(64) float packed[small_gemm_max_k * small_gemm_max_n];
+    const float* bb = b.p;
+    index_t brs = b.rs;
+    if (!(b.cs == 1 || N == 1)) {  // a transposed view: pack B into (K x N) row-major
+      for (index_t k = 0; k < K; ++k)
+        for (index_t j = 0; j < N; ++j) packed[k * N + j] = b.p[k * b.rs + j * b.cs];
+      bb = packed;
+      brs = N;
+    }
+    if (a.cs == 1 || K == 1)
+      sgemm_small_avx512<true>(c, a, bb, brs, alpha);
+    else
+      sgemm_small_avx512<false>(c, a, bb, brs, alpha);
+    return;
+  }
+#endif
+  const index_t np = (N + W - 1) / W * W;
+  alignas(64) T bp[small_gemm_max_k * ((small_gemm_max_n + W - 1) / W * W)];
+  for (index_t k = 0; k < K; ++k) {
+    T* dst = bp + k * np;
+    const T* src = b.p + k * b.rs;
+    if (b.cs == 1) {
+      for (index_t j = 0; j < N; ++j) dst[j] = src[j];
+    } else {
+      for (index_t j = 0; j < N; ++j) dst[j] = src[j * b.cs];
+    }
+    for (index_t j = N; j < np; ++j) dst[j] = T(0);
+  }
+  index_t i = 0;
+  for (; i + 4 <= M; i += 4) gemm_small_rows<4>(c, a, bp, np, i, alpha);
+  switch (M - i) {
+    case 3: gemm_small_rows<3>(c, a, bp, np, i, alpha); break;
+    case 2: gemm_small_rows<2>(c, a, bp, np, i, alpha); break;
+    case 1: gemm_small_rows<1>(c, a, bp, np, i, alpha); break;
+    default: break;
+  }
+}
+
 // C (row-major, unit column stride) += alpha * A * B for one matrix triple.
 template <class T>
 void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  if constexpr (simd::vectorizable_v<T>) {
+    if (use_small_gemm<T>(c.rows, c.cols, a.cols) && (c.cs == 1 || c.cols == 1)) {
+      gemm_small(c, a, b, alpha);
+      return;
+    }
+  }
   Eigen::Map<EigenRowMajor<T>, Eigen::Unaligned, EigenStride> cm(c.p, c.rows, c.cols,
                                                                    EigenStride(std::max(c.rs, c.cols)));
   with_eigen_map(a, [&](const auto& am) {
@@ -4219,7 +4411,7 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
     // dS = P * (dP - rowsum(dP * P)), then dq = scale dS k, dk = scale dS^T q, dbias = sum_B dS.
     const auto pvv = p.value();
     const auto dp = p.grad();
-    Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk});
+    Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk}, uninitialized);  // every element written below
     const T* P = pvv.data();
     const T* dP = dp.data();
     T* dS = ds.data();
@@ -4234,8 +4426,10 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
       }
     });
     if (has_bias && bvar.requires_grad()) bvar.grad() += sum(ds, 0);
-    if (q.requires_grad()) q.grad() += matmul(ds * scale, k.value());
-    if (k.requires_grad()) k.grad() += matmul(transpose(ds) * scale, q.value());
+    if (!q.requires_grad() && !k.requires_grad()) return;
+    ds *= scale;  // in place: the products below read scale * dS without a temporary each
+    if (q.requires_grad()) q.grad() += matmul(ds, k.value());
+    if (k.requires_grad()) k.grad() += matmul(transpose(ds), q.value());
   });
   return p;
 }
@@ -6143,7 +6337,9 @@ inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, 
 }  // namespace detail
 
 /// The body frame of a pose of a skeleton: joint positions (J, 3) in file coordinates.
-inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest) {
+/// up_axis 1 (Y) or 2 (Z) when known (a clip's canonical frame found it from the whole
+/// motion), 0 to detect it from this pose alone.
+inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest, int up_axis = 0) {
   sk.validate();
   const index_t J = sk.joint_count();
   if (rest.extents() != extents_t<2>{J, 3})
@@ -6151,7 +6347,7 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
                       " joints");
   RestFrame f;
   f.in_pair.assign(static_cast<std::size_t>(J), false);
-  f.up_axis = detect_up_axis(rest, sk);
+  f.up_axis = up_axis == 1 || up_axis == 2 ? up_axis : detect_up_axis(rest, sk);
   f.up = f.up_axis == 2 ? Vec3{0, 0, 1} : Vec3{0, 1, 0};
   auto P = [&](int j) { return Vec3{rest(j, 0), rest(j, 1), rest(j, 2)}; };
   double extent = 0;
@@ -6229,7 +6425,14 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
     if (in_pair[static_cast<std::size_t>(j)]) continue;
     if (head < 0 || sk.depth(static_cast<int>(j)) > sk.depth(head)) head = static_cast<int>(j);
   }
-  if (head >= 0) cue += 2.0 * dot(P(head) - P(0), fwd);
+  if (head >= 0) {
+    cue += 2.0 * dot(P(head) - P(0), fwd);
+    // The face: eyes, jaw, nose hang off the head end and sit ahead of it.
+    std::vector<int> face = kids[static_cast<std::size_t>(head)];
+    for (std::size_t i = 0; i < face.size(); ++i)
+      for (int c : kids[static_cast<std::size_t>(face[i])]) face.push_back(c);
+    for (int k : face) cue += 3.0 * dot(P(k) - P(head), fwd);
+  }
   f.in_pair = in_pair;
   f.head_leaf = head;
   if (cue < 0) fwd = fwd * -1.0;
@@ -6280,10 +6483,11 @@ struct PartSlots {
 /// coordinates. Use the rest pose (part_slots(sk)) when the rig has a natural one, or a
 /// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
-inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0) {
+/// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
+inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0) {
   sk.validate();
   const index_t J = sk.joint_count();
-  const RestFrame body = rest_frame(sk, rest0);
+  const RestFrame body = rest_frame(sk, rest0, up_axis);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
@@ -6355,8 +6559,12 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       for (int c : kids[static_cast<std::size_t>(out[i])]) out.push_back(c);
     return out;
   };
+  // Joints that carry limbs: the paths, and central unpaired subtrees hanging off them
+  // (a separate pelvis under the root that holds the legs), added as they are found.
+  std::vector<bool> trunk(static_cast<std::size_t>(J), false);
+  for (index_t j = 0; j < J; ++j) trunk[static_cast<std::size_t>(j)] = on_path[static_cast<std::size_t>(j)] != 0;
   for (index_t j = 0; j < J; ++j) {
-    if (!on_path[static_cast<std::size_t>(j)]) continue;
+    if (!trunk[static_cast<std::size_t>(j)]) continue;
     for (int c : kids[static_cast<std::size_t>(j)]) {
       if (on_path[static_cast<std::size_t>(c)]) continue;
       const auto st = subtree(c);
@@ -6367,8 +6575,11 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       }
       cx /= static_cast<double>(st.size());
       const bool at_head_end = !torso.empty() && static_cast<int>(j) == torso.back() && head_leaf >= 0;
-      if (at_head_end || (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps)) {
+      if (at_head_end) {
         central_subtrees.push_back({c, static_cast<int>(j)});
+      } else if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
+        central_subtrees.push_back({c, static_cast<int>(j)});
+        trunk[static_cast<std::size_t>(c)] = true;  // children come later in parent order
       } else {
         const double attach_y = p[static_cast<std::size_t>(j)][1];
         // The side from where the limb leaves the torso (its first joint clearly away from
@@ -6464,6 +6675,17 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     out.hard[static_cast<std::size_t>(j)] = static_cast<PartSlot>(best);
   }
   return out;
+}
+
+/// Part slots of a clip: its first frame, with the up axis its canonical frame found
+/// from the whole motion.
+inline PartSlots part_slots(const CanonicalClip& c) {
+  const Pose pose = forward_kinematics(c.skeleton, c.motion);
+  const index_t J = c.skeleton.joint_count();
+  Tensor<double, dynamic_shape<2>> f0({J, 3});
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) f0(j, a) = pose.positions(0, j, a);
+  return part_slots(c.skeleton, f0, c.frame.up_axis);
 }
 
 /// Part slots from the rest pose given by the offsets.

@@ -187,7 +187,7 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
     // dS = P * (dP - rowsum(dP * P)), then dq = scale dS k, dk = scale dS^T q, dbias = sum_B dS.
     const auto pvv = p.value();
     const auto dp = p.grad();
-    Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk});
+    Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk}, uninitialized);  // every element written below
     const T* P = pvv.data();
     const T* dP = dp.data();
     T* dS = ds.data();
@@ -202,8 +202,10 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
       }
     });
     if (has_bias && bvar.requires_grad()) bvar.grad() += sum(ds, 0);
-    if (q.requires_grad()) q.grad() += matmul(ds * scale, k.value());
-    if (k.requires_grad()) k.grad() += matmul(transpose(ds) * scale, q.value());
+    if (!q.requires_grad() && !k.requires_grad()) return;
+    ds *= scale;  // in place: the products below read scale * dS without a temporary each
+    if (q.requires_grad()) q.grad() += matmul(ds, k.value());
+    if (k.requires_grad()) k.grad() += matmul(transpose(ds), q.value());
   });
   return p;
 }

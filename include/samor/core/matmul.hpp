@@ -14,8 +14,13 @@
 
 #include <Eigen/Core>
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 #include <samor/core/elementwise.hpp>
 #include <samor/core/functors.hpp>
+#include <samor/core/simd.hpp>
 #include <samor/core/tensor.hpp>
 #include <samor/core/threads.hpp>
 
@@ -55,9 +60,170 @@ void with_eigen_map(const MatrixDesc<const T>& m, F&& f) {
   }
 }
 
+// Limits of the small-matrix kernel: B (K x N) fits a 16 KiB stack buffer once packed and
+// the product is too small for Eigen's blocking (packing, kernel set-up) to pay off.
+inline constexpr index_t small_gemm_max_n = 64, small_gemm_max_k = 64, small_gemm_max_work = index_t{1} << 16;
+
+template <class T>
+bool use_small_gemm(index_t m, index_t n, index_t k) {
+  return simd::vectorizable_v<T> && n <= small_gemm_max_n && k <= small_gemm_max_k && m * n * k <= small_gemm_max_work;
+}
+
+// ROWS rows of C starting at i0: C[i0 + r, :] += alpha * A[i0 + r, :] * Bp, with Bp the
+// packed (K x NP) copy of B, NP a multiple of the register width, zero padded.
+template <int ROWS, class T>
+void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const T* bp, index_t np, index_t i0,
+                     T alpha) {
+  using B = simd::batch<T>;
+  constexpr index_t W = static_cast<index_t>(B::size);
+  const index_t N = c.cols, K = a.cols;
+  const T* ar[ROWS];
+  for (int r = 0; r < ROWS; ++r) ar[r] = a.p + (i0 + r) * a.rs;
+  for (index_t jb = 0; jb < np; jb += W) {
+    B acc[ROWS];
+    for (int r = 0; r < ROWS; ++r) acc[r] = B(T(0));
+    for (index_t k = 0; k < K; ++k) {
+      const B bv = B::load_aligned(bp + k * np + jb);
+      for (int r = 0; r < ROWS; ++r) acc[r] = xsimd::fma(B(ar[r][k * a.cs]), bv, acc[r]);
+    }
+    const index_t w = std::min(W, N - jb);
+    for (int r = 0; r < ROWS; ++r) {
+      T* cr = c.p + (i0 + r) * c.rs + jb;
+      if (w == W) {
+        (B::load_unaligned(cr) + acc[r] * B(alpha)).store_unaligned(cr);
+      } else {
+        alignas(64) T lanes[B::size];
+        acc[r].store_aligned(lanes);
+        for (index_t j = 0; j < w; ++j) cr[j] += alpha * lanes[j];
+      }
+    }
+  }
+}
+
+#if defined(__AVX512F__)
+#define SAMOR_UNROLL _Pragma("GCC unroll 16")
+// AVX-512 float form: ROWS rows x CB registers of 16 columns of C accumulate in registers
+// (8 or more independent FMA chains hide the FMA latency); B is read in place (row stride
+// brs, unit columns) and the last register of a row is a masked load / store, so nothing
+// is padded.
+template <int ROWS, int CB, bool AUnit>
+void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b,
+                             index_t brs, index_t i0, float alpha) {
+  const index_t N = c.cols, K = a.cols;
+  const index_t acs = AUnit ? 1 : a.cs;
+  const float* ar[ROWS];
+  SAMOR_UNROLL
+  for (int r = 0; r < ROWS; ++r) ar[r] = a.p + (i0 + r) * a.rs;
+  const index_t wl = N - 16 * (CB - 1);  // columns in the last register, 1..16
+  const __mmask16 ml = static_cast<__mmask16>((1u << wl) - 1u);
+  __m512 acc[ROWS][CB];
+  SAMOR_UNROLL
+  for (int r = 0; r < ROWS; ++r) {
+    SAMOR_UNROLL
+    for (int q = 0; q < CB; ++q) acc[r][q] = _mm512_setzero_ps();
+  }
+  for (index_t k = 0; k < K; ++k) {
+    const float* bk = b + k * brs;
+    __m512 bv[CB];
+    SAMOR_UNROLL
+    for (int q = 0; q + 1 < CB; ++q) bv[q] = _mm512_loadu_ps(bk + 16 * q);
+    bv[CB - 1] = _mm512_maskz_loadu_ps(ml, bk + 16 * (CB - 1));
+    SAMOR_UNROLL
+    for (int r = 0; r < ROWS; ++r) {
+      const __m512 av = _mm512_set1_ps(ar[r][k * acs]);
+      SAMOR_UNROLL
+      for (int q = 0; q < CB; ++q) acc[r][q] = _mm512_fmadd_ps(av, bv[q], acc[r][q]);
+    }
+  }
+  const __m512 va = _mm512_set1_ps(alpha);
+  SAMOR_UNROLL
+  for (int r = 0; r < ROWS; ++r) {
+    float* cr = c.p + (i0 + r) * c.rs;
+    SAMOR_UNROLL
+    for (int q = 0; q + 1 < CB; ++q)
+      _mm512_storeu_ps(cr + 16 * q, _mm512_fmadd_ps(acc[r][q], va, _mm512_loadu_ps(cr + 16 * q)));
+    float* cl = cr + 16 * (CB - 1);
+    _mm512_mask_storeu_ps(cl, ml, _mm512_fmadd_ps(acc[r][CB - 1], va, _mm512_maskz_loadu_ps(ml, cl)));
+  }
+}
+template <int CB, bool AUnit>
+void sgemm_small_avx512_cb(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
+                           float alpha) {
+  constexpr int ROWS = CB == 1 ? 8 : 4;
+  const index_t M = c.rows;
+  index_t i = 0;
+  for (; i + ROWS <= M; i += ROWS) sgemm_small_rows_avx512<ROWS, CB, AUnit>(c, a, b, brs, i, alpha);
+  for (; i + 2 <= M; i += 2) sgemm_small_rows_avx512<2, CB, AUnit>(c, a, b, brs, i, alpha);
+  for (; i < M; ++i) sgemm_small_rows_avx512<1, CB, AUnit>(c, a, b, brs, i, alpha);
+}
+template <bool AUnit>
+void sgemm_small_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
+                        float alpha) {
+  switch ((c.cols + 15) / 16) {
+    case 1: sgemm_small_avx512_cb<1, AUnit>(c, a, b, brs, alpha); break;
+    case 2: sgemm_small_avx512_cb<2, AUnit>(c, a, b, brs, alpha); break;
+    case 3: sgemm_small_avx512_cb<3, AUnit>(c, a, b, brs, alpha); break;
+    default: sgemm_small_avx512_cb<4, AUnit>(c, a, b, brs, alpha); break;
+  }
+}
+#undef SAMOR_UNROLL
+#endif
+
+// C (unit column stride) += alpha * A * B for small products (see use_small_gemm), any
+// strides of A and B: B is packed once, then four rows of C at a time stay in registers.
+template <class T>
+void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  constexpr index_t W = simd::width<T>;
+  const index_t M = c.rows, N = c.cols, K = a.cols;
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, float>) {
+    alignas(64) float packed[small_gemm_max_k * small_gemm_max_n];
+    const float* bb = b.p;
+    index_t brs = b.rs;
+    if (!(b.cs == 1 || N == 1)) {  // a transposed view: pack B into (K x N) row-major
+      for (index_t k = 0; k < K; ++k)
+        for (index_t j = 0; j < N; ++j) packed[k * N + j] = b.p[k * b.rs + j * b.cs];
+      bb = packed;
+      brs = N;
+    }
+    if (a.cs == 1 || K == 1)
+      sgemm_small_avx512<true>(c, a, bb, brs, alpha);
+    else
+      sgemm_small_avx512<false>(c, a, bb, brs, alpha);
+    return;
+  }
+#endif
+  const index_t np = (N + W - 1) / W * W;
+  alignas(64) T bp[small_gemm_max_k * ((small_gemm_max_n + W - 1) / W * W)];
+  for (index_t k = 0; k < K; ++k) {
+    T* dst = bp + k * np;
+    const T* src = b.p + k * b.rs;
+    if (b.cs == 1) {
+      for (index_t j = 0; j < N; ++j) dst[j] = src[j];
+    } else {
+      for (index_t j = 0; j < N; ++j) dst[j] = src[j * b.cs];
+    }
+    for (index_t j = N; j < np; ++j) dst[j] = T(0);
+  }
+  index_t i = 0;
+  for (; i + 4 <= M; i += 4) gemm_small_rows<4>(c, a, bp, np, i, alpha);
+  switch (M - i) {
+    case 3: gemm_small_rows<3>(c, a, bp, np, i, alpha); break;
+    case 2: gemm_small_rows<2>(c, a, bp, np, i, alpha); break;
+    case 1: gemm_small_rows<1>(c, a, bp, np, i, alpha); break;
+    default: break;
+  }
+}
+
 // C (row-major, unit column stride) += alpha * A * B for one matrix triple.
 template <class T>
 void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+  if constexpr (simd::vectorizable_v<T>) {
+    if (use_small_gemm<T>(c.rows, c.cols, a.cols) && (c.cs == 1 || c.cols == 1)) {
+      gemm_small(c, a, b, alpha);
+      return;
+    }
+  }
   Eigen::Map<EigenRowMajor<T>, Eigen::Unaligned, EigenStride> cm(c.p, c.rows, c.cols,
                                                                    EigenStride(std::max(c.rs, c.cols)));
   with_eigen_map(a, [&](const auto& am) {

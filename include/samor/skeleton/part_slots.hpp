@@ -68,10 +68,11 @@ struct PartSlots {
 /// coordinates. Use the rest pose (part_slots(sk)) when the rig has a natural one, or a
 /// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
-inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0) {
+/// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
+inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0) {
   sk.validate();
   const index_t J = sk.joint_count();
-  const RestFrame body = rest_frame(sk, rest0);
+  const RestFrame body = rest_frame(sk, rest0, up_axis);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
@@ -143,8 +144,12 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       for (int c : kids[static_cast<std::size_t>(out[i])]) out.push_back(c);
     return out;
   };
+  // Joints that carry limbs: the paths, and central unpaired subtrees hanging off them
+  // (a separate pelvis under the root that holds the legs), added as they are found.
+  std::vector<bool> trunk(static_cast<std::size_t>(J), false);
+  for (index_t j = 0; j < J; ++j) trunk[static_cast<std::size_t>(j)] = on_path[static_cast<std::size_t>(j)] != 0;
   for (index_t j = 0; j < J; ++j) {
-    if (!on_path[static_cast<std::size_t>(j)]) continue;
+    if (!trunk[static_cast<std::size_t>(j)]) continue;
     for (int c : kids[static_cast<std::size_t>(j)]) {
       if (on_path[static_cast<std::size_t>(c)]) continue;
       const auto st = subtree(c);
@@ -155,8 +160,11 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       }
       cx /= static_cast<double>(st.size());
       const bool at_head_end = !torso.empty() && static_cast<int>(j) == torso.back() && head_leaf >= 0;
-      if (at_head_end || (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps)) {
+      if (at_head_end) {
         central_subtrees.push_back({c, static_cast<int>(j)});
+      } else if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
+        central_subtrees.push_back({c, static_cast<int>(j)});
+        trunk[static_cast<std::size_t>(c)] = true;  // children come later in parent order
       } else {
         const double attach_y = p[static_cast<std::size_t>(j)][1];
         // The side from where the limb leaves the torso (its first joint clearly away from
@@ -252,6 +260,17 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     out.hard[static_cast<std::size_t>(j)] = static_cast<PartSlot>(best);
   }
   return out;
+}
+
+/// Part slots of a clip: its first frame, with the up axis its canonical frame found
+/// from the whole motion.
+inline PartSlots part_slots(const CanonicalClip& c) {
+  const Pose pose = forward_kinematics(c.skeleton, c.motion);
+  const index_t J = c.skeleton.joint_count();
+  Tensor<double, dynamic_shape<2>> f0({J, 3});
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) f0(j, a) = pose.positions(0, j, a);
+  return part_slots(c.skeleton, f0, c.frame.up_axis);
 }
 
 /// Part slots from the rest pose given by the offsets.

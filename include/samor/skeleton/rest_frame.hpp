@@ -44,7 +44,9 @@ inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, 
 }  // namespace detail
 
 /// The body frame of a pose of a skeleton: joint positions (J, 3) in file coordinates.
-inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest) {
+/// up_axis 1 (Y) or 2 (Z) when known (a clip's canonical frame found it from the whole
+/// motion), 0 to detect it from this pose alone.
+inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest, int up_axis = 0) {
   sk.validate();
   const index_t J = sk.joint_count();
   if (rest.extents() != extents_t<2>{J, 3})
@@ -52,7 +54,7 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
                       " joints");
   RestFrame f;
   f.in_pair.assign(static_cast<std::size_t>(J), false);
-  f.up_axis = detect_up_axis(rest, sk);
+  f.up_axis = up_axis == 1 || up_axis == 2 ? up_axis : detect_up_axis(rest, sk);
   f.up = f.up_axis == 2 ? Vec3{0, 0, 1} : Vec3{0, 1, 0};
   auto P = [&](int j) { return Vec3{rest(j, 0), rest(j, 1), rest(j, 2)}; };
   double extent = 0;
@@ -130,7 +132,14 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
     if (in_pair[static_cast<std::size_t>(j)]) continue;
     if (head < 0 || sk.depth(static_cast<int>(j)) > sk.depth(head)) head = static_cast<int>(j);
   }
-  if (head >= 0) cue += 2.0 * dot(P(head) - P(0), fwd);
+  if (head >= 0) {
+    cue += 2.0 * dot(P(head) - P(0), fwd);
+    // The face: eyes, jaw, nose hang off the head end and sit ahead of it.
+    std::vector<int> face = kids[static_cast<std::size_t>(head)];
+    for (std::size_t i = 0; i < face.size(); ++i)
+      for (int c : kids[static_cast<std::size_t>(face[i])]) face.push_back(c);
+    for (int k : face) cue += 3.0 * dot(P(k) - P(head), fwd);
+  }
   f.in_pair = in_pair;
   f.head_leaf = head;
   if (cue < 0) fwd = fwd * -1.0;

@@ -1,0 +1,219 @@
+// SPDX-License-Identifier: MIT
+// The skeleton pipeline on the real BVH files of ../shared/data/bvh: up-axis
+// detection, features -> positions, IK round trips back to channels, part slots
+// (checked against what the joint names say, which the slot finder never reads) and
+// name normalization on every rig. Skips when ../shared is absent.
+
+#include <filesystem>
+#include <map>
+#include <optional>
+#include <set>
+
+#include "../test_util.hpp"
+
+#include <samor/io/bvh.hpp>
+#include <samor/skeleton.hpp>
+
+using namespace samor;
+namespace fs = std::filesystem;
+
+namespace {
+
+std::vector<fs::path> shared_bvh_files() {
+  std::vector<fs::path> out;
+  const fs::path dir = fs::path(SAMOR_SHARED_DIR) / "data" / "bvh";
+  if (!fs::is_directory(dir)) return out;
+  for (const auto& e : fs::recursive_directory_iterator(dir))
+    if (e.is_regular_file() && e.path().extension() == ".bvh" && e.path().parent_path().filename() != "malformed")
+      out.push_back(e.path());
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+std::string rig_of(const fs::path& p) { return p.parent_path().filename().string(); }
+
+// At most 200 frames, to keep the suite quick.
+io::BvhData load_short(const fs::path& p) {
+  auto d = io::read_bvh(p);
+  if (d.motion.frames() > 200) d.motion.data = d.motion.data.slice(0, 0, 200).eval();
+  return d;
+}
+
+Tensor<double, dynamic_shape<2>> frame0(const Skeleton& sk, const Motion& m) {
+  const Pose pose = forward_kinematics(sk, m);
+  Tensor<double, dynamic_shape<2>> f({sk.joint_count(), 3});
+  for (index_t j = 0; j < sk.joint_count(); ++j)
+    for (int a = 0; a < 3; ++a) f(j, a) = pose.positions(0, j, a);
+  return f;
+}
+
+// What a name says about the slot: side and limb words, or nothing.
+std::optional<PartSlot> slot_from_name(const std::string& raw) {
+  const NormalizedName n = normalize_joint_name(raw);
+  if (n.side == NameSide::none) return std::nullopt;
+  auto has = [&](std::initializer_list<const char*> words) {
+    for (const auto& p : n.pieces)
+      for (const char* w : words)
+        if (p == w) return true;
+    return false;
+  };
+  const bool left = n.side == NameSide::left;
+  if (has({"arm", "forearm", "hand", "elbow", "wrist", "upperarm"}))
+    return left ? PartSlot::front_left : PartSlot::front_right;
+  if (has({"leg", "thigh", "calf", "knee", "foot", "ankle", "toe", "upleg", "shin"}))
+    return left ? PartSlot::hind_left : PartSlot::hind_right;
+  return std::nullopt;
+}
+
+}  // namespace
+
+TEST_CASE("real files: up axis, features and IK round trips", "[skeleton][shared]") {
+  const auto files = shared_bvh_files();
+  if (files.empty()) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  // The Z-up files of QUIRKS.md, plus two more this detector finds Z-up by their shape
+  // (pybvh60's body stands along Z; MakeHuman 163's face clip too).
+  const std::set<std::string> z_up_rigs = {"human_pybvh24", "human_makehuman75"};
+  double worst_features = 0, worst_ik_pos = 0, worst_ik_rot = 0;
+  for (const auto& path : files) {
+    INFO(path.string());
+    const auto d = load_short(path);
+    const CanonicalClip c = canonicalize(d.skeleton, d.motion, 20.0);
+    if (z_up_rigs.count(rig_of(path))) CHECK(c.frame.up_axis == 2);
+    else if (rig_of(path) != "human_pybvh60" && rig_of(path) != "human_makehuman163") CHECK(c.frame.up_axis == 1);
+    const auto f = encode_features(c);
+    const DecodedMotion dec = decode_features(f);
+    const index_t T = c.positions.extents()[0], J = c.positions.extents()[1];
+    double e = 0;
+    for (index_t t = 0; t < T; ++t)
+      for (index_t j = 0; j < J; ++j)
+        for (int a = 0; a < 3; ++a) e = std::max(e, std::abs(dec.positions(t, j, a) - c.positions(t, j, a)));
+    CHECK(e < 1e-4);
+    worst_features = std::max(worst_features, e);
+    // Back to channels (from positions alone, and with the 6D rotations), then FK again.
+    for (bool with_rotations : {false, true}) {
+      const Motion m = motion_from_positions(d.skeleton, c.frame, dec, {.use_rotations = with_rotations});
+      const Pose pose = forward_kinematics(d.skeleton, m);
+      const Mat3 rot = c.frame.rotation();
+      double ik = 0;
+      for (index_t t = 0; t < T; ++t)
+        for (index_t j = 0; j < J; ++j) {
+          const Vec3 q = rot * Vec3{pose.positions(t, j, 0), pose.positions(t, j, 1), pose.positions(t, j, 2)};
+          for (int a = 0; a < 3; ++a)
+            ik = std::max(ik, std::abs((q[static_cast<std::size_t>(a)] - c.frame.origin[static_cast<std::size_t>(a)]) *
+                                           c.frame.scale - c.positions(t, j, a)));
+        }
+      CHECK(ik < 1e-4);
+      (with_rotations ? worst_ik_rot : worst_ik_pos) = std::max(with_rotations ? worst_ik_rot : worst_ik_pos, ik);
+    }
+  }
+  WARN("worst position error in normalized units: features " << worst_features << ", IK from positions "
+                                                            << worst_ik_pos << ", IK with 6D rotations " << worst_ik_rot);
+}
+
+TEST_CASE("real rigs: part slots agree with what the names say", "[skeleton][shared][parts]") {
+  const auto files = shared_bvh_files();
+  if (files.empty()) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  index_t agree = 0, total = 0;
+  std::map<std::string, std::pair<index_t, index_t>> per_rig;
+  for (const auto& path : files) {
+    const auto d = load_short(path);
+    const PartSlots slots = part_slots(canonicalize(d.skeleton, d.motion, 20.0));
+    for (index_t j = 0; j < d.skeleton.joint_count(); ++j) {
+      const auto expect = slot_from_name(d.skeleton.names[static_cast<std::size_t>(j)]);
+      if (!expect) continue;
+      ++total;
+      auto& r = per_rig[rig_of(path)];
+      ++r.second;
+      if (slots.hard[static_cast<std::size_t>(j)] == *expect) {
+        ++agree;
+        ++r.first;
+      }
+    }
+  }
+  std::string table;
+  for (const auto& [rig, r] : per_rig) table += rig + " " + std::to_string(r.first) + "/" + std::to_string(r.second) + "; ";
+  WARN("limb joints whose slot matches their name: " << agree << " of " << total << " (" << table << ")");
+  REQUIRE(total > 500);
+  CHECK(static_cast<double>(agree) >= 0.80 * static_cast<double>(total));
+}
+
+TEST_CASE("the dog's and the chicken's parts", "[skeleton][shared][parts]") {
+  const fs::path dir = fs::path(SAMOR_SHARED_DIR) / "data" / "bvh";
+  if (!fs::is_directory(dir)) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  struct Expect {
+    const char* file;
+    std::vector<std::pair<const char*, PartSlot>> joints;
+  };
+  const Expect cases[] = {
+      {"dog/Dog_example.bvh",
+       {{"Head", PartSlot::head}, {"Spine1", PartSlot::spine}, {"LeftHand", PartSlot::front_left},
+        {"RightForeArm", PartSlot::front_right}, {"LeftFoot", PartSlot::hind_left}, {"RightUpLeg", PartSlot::hind_right},
+        {"Tail1", PartSlot::tail}, {"Hips", PartSlot::root}}},
+      {"dog/dog_std.bvh",
+       {{"Head", PartSlot::head}, {"LeftArm", PartSlot::front_left}, {"RightHand", PartSlot::front_right},
+        {"LeftLeg", PartSlot::hind_left}, {"RightFoot", PartSlot::hind_right}, {"Tail", PartSlot::tail}}},
+      {"chicken/Chicken_TPOSE.bvh",
+       {{"Bip01_Head", PartSlot::head}, {"BN_Finger_L_02", PartSlot::front_left}, {"BN_Finger_R_01", PartSlot::front_right},
+        {"Bip01_L_Foot", PartSlot::hind_left}, {"Bip01_R_Toe2Nub", PartSlot::hind_right}, {"BN_Tail_03", PartSlot::tail}}},
+      {"chicken/Chicken_Walk.bvh",
+       {{"Bip01_Neck1", PartSlot::head}, {"BN_Finger_L_01", PartSlot::front_left}, {"Bip01_R_Calf", PartSlot::hind_right},
+        {"Bip01_L_Thigh", PartSlot::hind_left}, {"BN_Tail_02", PartSlot::tail}}},
+      {"human_cmu31/01_01.bvh",
+       {{"Head", PartSlot::head}, {"Spine1", PartSlot::spine}, {"LeftForeArm", PartSlot::front_left},
+        {"RThumb", PartSlot::front_right}, {"LeftToeBase", PartSlot::hind_left}, {"RightUpLeg", PartSlot::hind_right}}},
+  };
+  for (const auto& c : cases) {
+    const auto d = load_short(dir / c.file);
+    const PartSlots slots = part_slots(canonicalize(d.skeleton, d.motion, 20.0));
+    for (const auto& [name, slot] : c.joints) {
+      INFO(c.file << ": " << name);
+      const int j = d.skeleton.find(name);
+      REQUIRE(j >= 0);
+      CHECK(part_slot_name(slots.hard[static_cast<std::size_t>(j)]) == std::string(part_slot_name(slot)));
+    }
+  }
+}
+
+TEST_CASE("names of every shared rig normalize to clean pieces", "[skeleton][shared][names]") {
+  const auto files = shared_bvh_files();
+  if (files.empty()) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  std::map<std::string, bool> seen_rig;
+  index_t sided = 0, names = 0;
+  for (const auto& path : files) {
+    if (seen_rig[rig_of(path)]) continue;
+    seen_rig[rig_of(path)] = true;
+    const auto d = io::read_bvh(path);
+    for (const auto& raw : d.skeleton.names) {
+      INFO(rig_of(path) << ": '" << raw << "'");
+      const NormalizedName n = normalize_joint_name(raw);
+      ++names;
+      sided += n.side != NameSide::none;
+      CHECK(!n.text().empty());
+      for (const auto& p : n.pieces) {
+        CHECK(!p.empty());
+        for (char ch : p) CHECK((std::islower(static_cast<unsigned char>(ch)) || std::isdigit(static_cast<unsigned char>(ch))));
+        CHECK(p != "mixamorig");
+        CHECK(p != "left");
+        CHECK(p != "right");
+      }
+      // A side written in the name is found, whatever the convention.
+      const std::string low = detail::lower(raw);
+      if (low.find("left") != std::string::npos) CHECK(n.side == NameSide::left);
+      if (low.find("right") != std::string::npos) CHECK(n.side == NameSide::right);
+    }
+  }
+  CHECK(seen_rig.size() >= 18);
+  CHECK(sided > names / 4);
+}
