@@ -8,3 +8,4 @@
 #include <samor/optim.hpp>
 #include <samor/skeleton.hpp>
 #include <samor/io.hpp>
+#include <samor/data.hpp>

@@ -11979,4 +11979,976 @@ inline std::vector<Image> render_frames(const Skeleton& sk, const Pose& pose, Re
 }  // namespace samor::io
 // ---- end samor/io/render.hpp ----
 // ---- end samor/io.hpp ----
+// ---- begin samor/data.hpp ----
+// The dataset layer: clips (canonical frame, features, graph, part slots, names), curation,
+// loading BVH directories and the procedural zoo, splits by character, training windows and
+// padded batches, normalization statistics.
+
+// ---- begin samor/data/clip.hpp ----
+// MotionClip: one training clip as the tokenizer sees it. A skeleton and its motion go
+// through the canonical frame (skeleton/canonical.hpp: Y up, extent 1, floor, origin,
+// facing +Z, resampled), the D = 13 feature codec (skeleton/features.hpp), the kinematic
+// graph (skeleton/graph.hpp), the part-slot labels (skeleton/part_slots.hpp, from the first
+// frame's pose) and joint-name normalization (skeleton/names.hpp).
+//
+// The character id is a fingerprint of the skeleton alone: the tree, the joint names and
+// the non-root rest offsets divided by the rest pose's largest extent and rounded to 1e-4. Every clip
+// of one rig (and of a uniformly scaled copy of it) has the same id, so splits by character
+// keep a rig's clips together.
+//
+//   auto bvh = samor::io::read_bvh("walk.bvh");
+//   auto clip = samor::data::make_clip(bvh.skeleton, bvh.motion, "walk.bvh", "a person walks");
+//   clip.features;  // (T, J, 13) at 20 fps
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::data {
+
+/// One clip of the dataset, everything the tokenizer needs.
+struct MotionClip {
+  std::string source;     // where it came from: a path relative to the loaded directory, "zoo/..."
+  std::string character;  // character id: character_id(skeleton), 16 hex digits
+  std::string caption;    // text for the generator
+  Skeleton skeleton;      // as read (file units)
+  CanonicalFrame frame;   // how the file was brought into the canonical frame (fps included)
+  Tensor<float, dynamic_shape<3>> features;  // (T, J, 13) normalized units, frame.fps frames per second
+  PartSlots slots;                           // labels (J, 8) from the first frame's pose
+  SkeletonGraph graph;                       // hops, edge_types (J, J)
+  std::vector<NormalizedName> names;         // J normalized joint names
+  Tensor<float, dynamic_shape<2>> rest;      // (J, 3) normalized rest pose: canonical positions of
+                                             // frame 0, used as the pose anchor
+
+  index_t frames() const noexcept { return features.extents()[0]; }
+  index_t joints() const noexcept { return features.extents()[1]; }
+};
+
+namespace detail {
+
+inline void fnv_bytes(std::uint64_t& h, const void* p, std::size_t n) noexcept {
+  const auto* b = static_cast<const unsigned char*>(p);
+  for (std::size_t i = 0; i < n; ++i) {
+    h ^= b[i];
+    h *= 0x100000001b3ULL;
+  }
+}
+inline void fnv_i64(std::uint64_t& h, std::int64_t v) noexcept { fnv_bytes(h, &v, sizeof v); }
+
+inline std::string hex64(std::uint64_t v) {
+  static const char* digits = "0123456789abcdef";
+  std::string s(16, '0');
+  for (int i = 15; i >= 0; --i, v >>= 4) s[static_cast<std::size_t>(i)] = digits[v & 15];
+  return s;
+}
+
+}  // namespace detail
+
+/// The character id of a skeleton: a 64-bit FNV-1a fingerprint (16 hex digits) of the joint
+/// count, the parents, the names and the offsets of non-root joints relative to the rest
+/// pose's largest bounding-box extent, rounded to 1e-4. Root offsets (where the rig stands in
+/// the file), channels and End Sites do not enter.
+inline std::string character_id(const Skeleton& sk) {
+  sk.validate();
+  const auto rest = rest_positions(sk);  // (J, 3) file units
+  const index_t J = sk.joint_count();
+  double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
+  double longest = 0;
+  for (index_t j = 0; j < J; ++j) {
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], rest(j, a));
+      hi[a] = std::max(hi[a], rest(j, a));
+    }
+    longest = std::max(longest, norm(sk.offsets[static_cast<std::size_t>(j)]));
+  }
+  double extent = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
+  if (!(extent > 0)) extent = longest > 0 ? longest : 1.0;
+  std::uint64_t h = 0xcbf29ce484222325ULL;
+  detail::fnv_i64(h, J);
+  for (index_t j = 0; j < J; ++j) {
+    const auto& name = sk.names[static_cast<std::size_t>(j)];
+    detail::fnv_i64(h, sk.parents[static_cast<std::size_t>(j)]);
+    detail::fnv_i64(h, static_cast<std::int64_t>(name.size()));
+    detail::fnv_bytes(h, name.data(), name.size());
+    if (sk.parents[static_cast<std::size_t>(j)] < 0) continue;  // where a root sits is no part of the rig
+    for (int a = 0; a < 3; ++a) {
+      const double v = sk.offsets[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)] / extent;
+      std::int64_t q = std::isfinite(v) ? static_cast<std::int64_t>(std::llround(v * 1e4)) : 0;
+      if (q == 0) q = 0;  // no negative zero
+      detail::fnv_i64(h, q);
+    }
+  }
+  return detail::hex64(h);
+}
+
+/// Builds a clip: canonicalizes the motion at `fps`, encodes the (T, J, 13) features, the
+/// graph, the part slots (from frame 0's forward-kinematics positions in file coordinates)
+/// and the normalized names; the rest anchor is frame 0 of the canonical positions.
+/// Throws samor::error for an invalid skeleton or a motion without frames.
+inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
+                            double fps = 20) {
+  const CanonicalClip c = canonicalize(sk, m, fps);
+  const index_t J = sk.joint_count();
+  MotionClip clip;
+  clip.source = std::move(source);
+  clip.caption = std::move(caption);
+  clip.character = character_id(sk);
+  clip.skeleton = sk;
+  clip.frame = c.frame;
+  clip.features = encode_features(c);  // (T, J, 13)
+  clip.graph = build_graph(sk);
+  // Part slots from frame 0 in file coordinates (J, 3).
+  Motion first;
+  first.frame_time = c.motion.frame_time;
+  first.data = Tensor<double, dynamic_shape<2>>({1, sk.channel_count()});
+  for (index_t k = 0; k < sk.channel_count(); ++k) first.data(0, k) = c.motion.data(0, k);
+  const Pose p0 = forward_kinematics(sk, first);
+  Tensor<double, dynamic_shape<2>> frame0({J, 3});  // (J, 3) file units
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) frame0(j, a) = p0.positions(0, j, a);
+  clip.slots = part_slots(sk, frame0);
+  clip.names.reserve(static_cast<std::size_t>(J));
+  for (const auto& n : sk.names) clip.names.push_back(normalize_joint_name(n));
+  clip.rest = Tensor<float, dynamic_shape<2>>({J, 3});
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) clip.rest(j, a) = static_cast<float>(c.positions(0, j, a));
+  return clip;
+}
+
+}  // namespace samor::data
+// ---- end samor/data/clip.hpp ----
+// ---- begin samor/data/curation.hpp ----
+// Curation (DESIGN.md step 4, from the paper's appendix): which clips enter the dataset.
+// A clip is dropped when its skeleton has fewer than 5 or more than 96 joints, when it is
+// shorter than 16 frames after resampling, when it is near-static (no joint moves more
+// than 0.02 normalized units from where it was at frame 0), when a joint leaves the
+// 3.0-unit radius, or when it exactly duplicates an earlier clip (same character id and
+// bitwise-identical features).
+//
+// The radius is measured from the root, frame by frame (the root-relative positions of
+// the features): a joint three rest-pose extents away from its own root is broken data.
+// Distance travelled does not count, so long walks are kept; windows crop them anyway.
+//
+//   auto cur = samor::data::curate(std::move(clips), {});
+//   for (auto& s : cur.skipped) std::cerr << s.source << ": " << s.reason << "\n";
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <map>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::data {
+
+/// Thresholds of curation.
+struct CurationOptions {
+  index_t min_joints = 5;
+  index_t max_joints = 96;
+  index_t min_frames = 16;        // after resampling to the dataset's frame rate
+  double static_threshold = 0.02; // max displacement of any joint over the clip, normalized units
+  double max_radius = 3.0;        // max distance of any joint from the root, normalized units
+};
+
+/// Why a clip or file did not make it into the dataset.
+enum class SkipKind : std::uint8_t {
+  unreadable,       // the file could not be opened or read
+  parse_error,      // malformed BVH ("FILE:LINE: ...")
+  invalid,          // parsed, but the clip could not be built (samor::error)
+  too_few_joints,
+  too_many_joints,
+  too_short,
+  near_static,
+  out_of_radius,
+  duplicate,
+};
+
+inline const char* skip_kind_name(SkipKind k) noexcept {
+  static const char* n[] = {"unreadable",     "parse_error", "invalid",       "too_few_joints", "too_many_joints",
+                            "too_short",      "near_static", "out_of_radius", "duplicate"};
+  return n[static_cast<int>(k)];
+}
+
+/// A dropped clip or file.
+struct Skipped {
+  std::string source;
+  std::string reason;
+  SkipKind kind = SkipKind::invalid;
+};
+
+/// A rejection: its kind and the message.
+struct Rejection {
+  SkipKind kind;
+  std::string reason;
+};
+
+namespace detail {
+
+inline std::string fmt(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.4g", v);
+  return buf;
+}
+
+}  // namespace detail
+
+/// The joint-count rule alone (usable before a clip is built).
+inline std::optional<Rejection> joint_count_rejection(index_t joints, const CurationOptions& o) {
+  if (joints < o.min_joints)
+    return Rejection{SkipKind::too_few_joints, "fewer than " + std::to_string(o.min_joints) + " joints (" +
+                                                   std::to_string(joints) + ")"};
+  if (joints > o.max_joints)
+    return Rejection{SkipKind::too_many_joints, "more than " + std::to_string(o.max_joints) + " joints (" +
+                                                    std::to_string(joints) + ")"};
+  return std::nullopt;
+}
+
+/// The length rule alone: `frames` counted after resampling.
+inline std::optional<Rejection> frame_count_rejection(index_t frames, double fps, const CurationOptions& o) {
+  if (frames < o.min_frames)
+    return Rejection{SkipKind::too_short, "shorter than " + std::to_string(o.min_frames) + " frames after resampling to " +
+                                              detail::fmt(fps) + " fps (" + std::to_string(frames) + ")"};
+  return std::nullopt;
+}
+
+/// Frames a motion has after canonicalize(sk, m, fps) (the rule of samor::resample).
+inline index_t resampled_frames(const Motion& m, double fps) {
+  const index_t T = m.frames();
+  if (T == 0 || std::abs(m.fps() - fps) < 1e-6 || !(m.frame_time > 0) || !(fps > 0)) return T;
+  return static_cast<index_t>(std::floor((T - 1) * m.frame_time * fps + 1e-9)) + 1;
+}
+
+/// The first curation rule a clip breaks, or nothing. Rules in order: joint count, length,
+/// radius (any frame, any joint: |root-relative position| > max_radius), near-static (the
+/// largest displacement of any joint from its frame-0 position, global positions decoded
+/// from the features, below static_threshold).
+inline std::optional<Rejection> check_clip(const MotionClip& c, const CurationOptions& o) {
+  const index_t T = c.features.extents()[0], J = c.features.extents()[1];
+  if (auto r = joint_count_rejection(c.skeleton.joint_count(), o)) return r;
+  if (auto r = frame_count_rejection(T, c.frame.fps, o)) return r;
+  // Radius: non-root rows 0..2 are the position relative to the root (a rotation of it).
+  double worst = 0;
+  index_t worst_t = 0, worst_j = 0;
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 1; j < J; ++j) {
+      const float* row = c.features.data() + (t * J + j) * feature_dim;
+      const double r = std::sqrt(double(row[0]) * row[0] + double(row[1]) * row[1] + double(row[2]) * row[2]);
+      if (!(r <= worst) || !std::isfinite(r)) {  // NaN counts as leaving
+        worst = std::isfinite(r) ? r : 1e300;
+        worst_t = t;
+        worst_j = j;
+      }
+    }
+  if (!(worst <= o.max_radius))
+    return Rejection{SkipKind::out_of_radius,
+                     "a joint leaves the " + detail::fmt(o.max_radius) + "-unit radius (joint " + std::to_string(worst_j) +
+                         " '" + c.skeleton.names[static_cast<std::size_t>(worst_j)] + "' at frame " +
+                         std::to_string(worst_t) + ": " + detail::fmt(worst) + " from the root)"};
+  // Near-static: global positions (T, J, 3) from the features.
+  const DecodedMotion d = decode_features(c.features);
+  double moved = 0;
+  for (index_t t = 1; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      double q = 0;
+      for (int a = 0; a < 3; ++a) {
+        const double dv = d.positions(t, j, a) - d.positions(0, j, a);
+        q += dv * dv;
+      }
+      moved = std::max(moved, std::sqrt(q));
+    }
+  if (moved < o.static_threshold)
+    return Rejection{SkipKind::near_static, "near-static (no joint moves more than " + detail::fmt(moved) +
+                                                " units; threshold " + detail::fmt(o.static_threshold) + ")"};
+  return std::nullopt;
+}
+
+/// Why a clip is dropped by curation (not counting duplicates), or nothing when it stays.
+inline std::optional<std::string> rejection_reason(const MotionClip& c, const CurationOptions& o = {}) {
+  if (auto r = check_clip(c, o)) return std::move(r->reason);
+  return std::nullopt;
+}
+
+/// Clips that passed curation and what was dropped (in input order).
+struct Curated {
+  std::vector<MotionClip> kept;
+  std::vector<Skipped> skipped;
+};
+
+namespace detail {
+
+/// FNV-1a of the features' extents and bytes.
+inline std::uint64_t feature_hash(const Tensor<float, dynamic_shape<3>>& f) {
+  std::uint64_t h = 0xcbf29ce484222325ULL;
+  for (index_t e : f.extents()) fnv_i64(h, e);
+  fnv_bytes(h, f.data(), static_cast<std::size_t>(f.size()) * sizeof(float));
+  return h;
+}
+
+inline bool same_features(const Tensor<float, dynamic_shape<3>>& a, const Tensor<float, dynamic_shape<3>>& b) {
+  return a.extents() == b.extents() &&
+         std::memcmp(a.data(), b.data(), static_cast<std::size_t>(a.size()) * sizeof(float)) == 0;
+}
+
+}  // namespace detail
+
+/// Drops the clips that break a curation rule and the exact duplicates of earlier kept
+/// clips (same character id, identical features); keeps the order of the rest.
+inline Curated curate(std::vector<MotionClip> clips, const CurationOptions& o = {}) {
+  Curated out;
+  // (character, feature hash) -> indices into out.kept
+  std::map<std::pair<std::string, std::uint64_t>, std::vector<std::size_t>> seen;
+  for (auto& c : clips) {
+    if (auto r = check_clip(c, o)) {
+      out.skipped.push_back({c.source, std::move(r->reason), r->kind});
+      continue;
+    }
+    auto& bucket = seen[{c.character, detail::feature_hash(c.features)}];
+    const MotionClip* dup = nullptr;
+    for (std::size_t k : bucket)
+      if (detail::same_features(out.kept[k].features, c.features)) dup = &out.kept[k];
+    if (dup) {
+      out.skipped.push_back({c.source, "duplicate of " + dup->source + " (character " + c.character + ")",
+                             SkipKind::duplicate});
+      continue;
+    }
+    bucket.push_back(out.kept.size());
+    out.kept.push_back(std::move(c));
+  }
+  return out;
+}
+
+}  // namespace samor::data
+// ---- end samor/data/curation.hpp ----
+// ---- begin samor/data/loader.hpp ----
+// Loading datasets: a directory tree of BVH files, or the procedural zoo.
+//
+// load_bvh_directory walks the tree (sorted paths: the result does not depend on the file
+// system's order), reads every file whose extension is .bvh in any case with read_bvh in
+// strict mode, builds its clip and curates. A file that cannot be read or parsed, whose clip
+// cannot be built, or that curation rejects is reported in `skipped` with the reason
+// (parse errors as "FILE:LINE: ...", FILE relative to the directory); one bad file never
+// throws. The joint-count and length rules run before the clip is built, so a 1-joint
+// object or a 173-joint rest pose costs only its parse.
+//
+// Captions come from the folder and the file name: "human_cmu31/walk-03-sneak.bvh" ->
+// "a human_cmu31 character: walk 03 sneak" (separators become spaces, camelCase splits,
+// lower case).
+//
+//   auto report = samor::data::load_bvh_directory("../shared/data/bvh", {});
+//   auto zoo = samor::data::zoo_clips(1000, 42);
+
+#include <algorithm>
+#include <cctype>
+#include <cstdint>
+#include <exception>
+#include <filesystem>
+#include <string>
+#include <system_error>
+#include <utility>
+#include <vector>
+
+
+namespace samor::data {
+
+/// What load_bvh_directory found.
+struct LoadReport {
+  std::vector<MotionClip> clips;  // kept, in sorted path order
+  std::vector<Skipped> skipped;   // in sorted path order (duplicates last)
+  std::size_t files = 0;          // .bvh files seen
+  /// How many were skipped for this reason.
+  std::size_t count(SkipKind k) const {
+    return static_cast<std::size_t>(
+        std::count_if(skipped.begin(), skipped.end(), [k](const Skipped& s) { return s.kind == k; }));
+  }
+  /// "kept 31 of 60 files; skipped: too_short 9, too_many_joints 3, ..." (kinds in enum order).
+  std::string summary() const {
+    std::string s = "kept " + std::to_string(clips.size()) + " of " + std::to_string(files) + " files";
+    std::string by;
+    for (int k = 0; k <= static_cast<int>(SkipKind::duplicate); ++k)
+      if (const std::size_t n = count(static_cast<SkipKind>(k)))
+        by += (by.empty() ? "" : ", ") + std::string(skip_kind_name(static_cast<SkipKind>(k))) + " " + std::to_string(n);
+    return by.empty() ? s : s + "; skipped: " + by;
+  }
+};
+
+namespace detail {
+
+inline bool has_bvh_extension(const std::filesystem::path& p) {
+  std::string e = p.extension().string();
+  for (auto& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return e == ".bvh";
+}
+
+/// "walk-03-sneak" -> "walk 03 sneak", "Chicken_EggLaying" -> "chicken egg laying".
+inline std::string caption_words(const std::string& stem) {
+  std::string out;
+  auto space = [&] {
+    if (!out.empty() && out.back() != ' ') out += ' ';
+  };
+  for (std::size_t i = 0; i < stem.size(); ++i) {
+    const unsigned char c = static_cast<unsigned char>(stem[i]);
+    if (c == '-' || c == '_' || c == '.' || std::isspace(c)) {
+      space();
+      continue;
+    }
+    if (i > 0 && std::isupper(c) && std::islower(static_cast<unsigned char>(stem[i - 1]))) space();
+    out += static_cast<char>(std::tolower(c));
+  }
+  while (!out.empty() && out.back() == ' ') out.pop_back();
+  return out;
+}
+
+}  // namespace detail
+
+/// The caption of a file from its path relative to the dataset root:
+/// "human_cmu31/walk-03-sneak.bvh" -> "a human_cmu31 character: walk 03 sneak"; a file at the
+/// root: "a character: walk 03 sneak".
+inline std::string caption_from_path(const std::filesystem::path& relative) {
+  const std::string folder = relative.parent_path().filename().string();
+  const std::string words = detail::caption_words(relative.stem().string());
+  return (folder.empty() ? std::string("a character") : "a " + folder + " character") + ": " + words;
+}
+
+/// Loads and curates every .bvh file under `dir` (recursively). Throws samor::io_error only
+/// when `dir` itself is not a readable directory.
+inline LoadReport load_bvh_directory(const std::filesystem::path& dir, CurationOptions options = {}, double fps = 20) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) throw io_error(dir.string() + ": not a directory");
+  std::vector<std::pair<std::string, fs::path>> files;  // (relative generic path, path)
+  for (fs::recursive_directory_iterator it(dir, fs::directory_options::skip_permission_denied, ec), end;
+       !ec && it != end; it.increment(ec)) {
+    std::error_code fe;
+    if (!it->is_regular_file(fe) || !detail::has_bvh_extension(it->path())) continue;
+    files.emplace_back(fs::relative(it->path(), dir, fe).generic_string(), it->path());
+  }
+  if (ec) throw io_error(dir.string() + ": cannot list: " + ec.message());
+  std::sort(files.begin(), files.end());
+  LoadReport report;
+  report.files = files.size();
+  std::vector<MotionClip> built;
+  for (const auto& entry : files) {
+    const std::string& rel = entry.first;  // (not a structured binding: lambdas capture these)
+    const fs::path& path = entry.second;
+    auto skip = [&](SkipKind k, std::string reason) { report.skipped.push_back({rel, std::move(reason), k}); };
+    // Messages of read_bvh start with the path as given; name the file relative to dir.
+    auto relative_message = [&](const std::exception& e) {
+      std::string m = e.what();
+      const std::string full = path.string();
+      if (m.compare(0, full.size(), full) == 0) m = rel + m.substr(full.size());
+      return m;
+    };
+    io::BvhData bvh;
+    try {
+      io::BvhOptions bo;
+      bo.strict = true;
+      bvh = io::read_bvh(path, bo);
+    } catch (const parse_error& e) {
+      skip(SkipKind::parse_error, relative_message(e));
+      continue;
+    } catch (const std::exception& e) {
+      skip(SkipKind::unreadable, relative_message(e));
+      continue;
+    }
+    if (auto r = joint_count_rejection(bvh.skeleton.joint_count(), options)) {
+      skip(r->kind, std::move(r->reason));
+      continue;
+    }
+    if (auto r = frame_count_rejection(resampled_frames(bvh.motion, fps), fps, options)) {
+      skip(r->kind, std::move(r->reason));
+      continue;
+    }
+    try {
+      built.push_back(make_clip(bvh.skeleton, bvh.motion, rel, caption_from_path(fs::path(rel)), fps));
+    } catch (const std::exception& e) {
+      skip(SkipKind::invalid, e.what());
+      continue;
+    }
+  }
+  Curated cur = curate(std::move(built), options);
+  report.clips = std::move(cur.kept);
+  // Curation's rejections back in path order, among the earlier ones.
+  for (auto& s : cur.skipped) report.skipped.push_back(std::move(s));
+  std::stable_sort(report.skipped.begin(), report.skipped.end(), [](const Skipped& a, const Skipped& b) {
+    const bool da = a.kind == SkipKind::duplicate, db = b.kind == SkipKind::duplicate;
+    return da != db ? db : a.source < b.source;
+  });
+  return report;
+}
+
+/// The source name of zoo clip i: "zoo/SEED/I/FAMILY/MOTION".
+inline std::string zoo_source(std::uint64_t seed, int i, const zoo::Clip& c) {
+  return "zoo/" + std::to_string(seed) + "/" + std::to_string(i) + "/" + zoo::family_name(c.character.family) + "/" +
+         zoo::motion_name(c.spec.type);
+}
+
+/// The zoo family of a clip made by zoo_clips ("quadruped", ...), or "" for other clips.
+inline std::string zoo_family(const MotionClip& c) {
+  if (c.source.rfind("zoo/", 0) != 0) return "";
+  std::size_t at = 4;
+  for (int k = 0; k < 2; ++k) {
+    at = c.source.find('/', at);
+    if (at == std::string::npos) return "";
+    ++at;
+  }
+  const std::size_t end = c.source.find('/', at);
+  return c.source.substr(at, end == std::string::npos ? std::string::npos : end - at);
+}
+
+/// `count` clips of the procedural zoo (zoo::make_zoo(count, seed)), each made into a
+/// MotionClip at `fps`: character id from the zoo character's skeleton, caption from the zoo,
+/// source zoo_source(seed, i, clip). Not curated (the zoo makes clips that pass).
+inline std::vector<MotionClip> zoo_clips(int count, std::uint64_t seed, double fps = 20) {
+  const std::vector<zoo::Clip> zc = zoo::make_zoo(count, seed);
+  std::vector<MotionClip> out;
+  out.reserve(zc.size());
+  for (std::size_t i = 0; i < zc.size(); ++i) {
+    const auto& c = zc[i];
+    out.push_back(make_clip(c.character.skeleton, c.motion, zoo_source(seed, static_cast<int>(i), c), c.caption, fps));
+  }
+  return out;
+}
+
+}  // namespace samor::data
+// ---- end samor/data/loader.hpp ----
+// ---- begin samor/data/split.hpp ----
+// Train / validation splits BY CHARACTER (DESIGN.md step 4): every clip of a character lands
+// on the same side, so validation measures unseen skeletons, never unseen clips of a seen
+// rig. split_by_character draws the validation characters with a seeded shuffle of the
+// sorted character ids (deterministic for a seed, independent of clip order);
+// split_by_predicate holds out whatever the caller's function of a clip selects (the dog and
+// the chicken, some zoo families), widened to whole characters.
+//
+//   auto s = samor::data::split_by_character(clips, 0.1, 7);
+//   auto held = samor::data::split_by_predicate(clips, [](const MotionClip& c) {
+//     return c.source.rfind("dog/", 0) == 0 || samor::data::zoo_family(c) == "spider"; });
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <functional>
+#include <set>
+#include <string>
+#include <vector>
+
+
+namespace samor::data {
+
+/// A split: the clips of each side (copies, input order) and their indices into the input.
+struct Split {
+  std::vector<MotionClip> train, validation;
+  std::vector<std::size_t> train_index, validation_index;
+  std::vector<std::string> validation_characters;  // sorted
+};
+
+namespace detail {
+
+inline Split split_by_set(const std::vector<MotionClip>& clips, const std::set<std::string>& held) {
+  Split s;
+  for (std::size_t i = 0; i < clips.size(); ++i) {
+    if (held.count(clips[i].character)) {
+      s.validation.push_back(clips[i]);
+      s.validation_index.push_back(i);
+    } else {
+      s.train.push_back(clips[i]);
+      s.train_index.push_back(i);
+    }
+  }
+  s.validation_characters.assign(held.begin(), held.end());
+  return s;
+}
+
+}  // namespace detail
+
+/// Holds out round(validation_fraction x characters) characters (at least one when the
+/// fraction is > 0 and there are two or more characters; never all of them unless the
+/// fraction is 1). Throws samor::error for a fraction outside [0, 1].
+inline Split split_by_character(const std::vector<MotionClip>& clips, double validation_fraction, std::uint64_t seed) {
+  if (!(validation_fraction >= 0 && validation_fraction <= 1))
+    throw error("samor::data::split_by_character: validation_fraction must be in [0, 1], got " +
+                std::to_string(validation_fraction));
+  std::set<std::string> unique;
+  for (const auto& c : clips) unique.insert(c.character);
+  std::vector<std::string> ids(unique.begin(), unique.end());  // sorted: independent of clip order
+  const std::size_t n = ids.size();
+  std::size_t k = static_cast<std::size_t>(std::llround(validation_fraction * static_cast<double>(n)));
+  if (validation_fraction > 0 && n >= 2) k = std::max<std::size_t>(k, 1);
+  if (validation_fraction < 1 && n >= 2) k = std::min(k, n - 1);
+  Rng rng(seed);
+  for (std::size_t i = n; i-- > 1;) std::swap(ids[i], ids[static_cast<std::size_t>(rng.below(i + 1))]);
+  return detail::split_by_set(clips, std::set<std::string>(ids.begin(), ids.begin() + static_cast<std::ptrdiff_t>(k)));
+}
+
+/// Validation = every clip of every character for which `hold_out` is true on some clip.
+inline Split split_by_predicate(const std::vector<MotionClip>& clips,
+                                const std::function<bool(const MotionClip&)>& hold_out) {
+  std::set<std::string> held;
+  for (const auto& c : clips)
+    if (hold_out(c)) held.insert(c.character);
+  return detail::split_by_set(clips, held);
+}
+
+}  // namespace samor::data
+// ---- end samor/data/split.hpp ----
+// ---- begin samor/data/windows.hpp ----
+// Fixed-length training windows over clips. A window is a clip index and a start frame;
+// make_windows lists starts 0, stride, 2 stride ... while the window of T frames fits, so
+// clips shorter than T frames give no window at all (they are skipped, not padded in time)
+// and the last frames of a clip whose length is not start + T for some start are not
+// covered. sample_windows draws from the list with a caller's Rng: deterministic for its
+// state.
+//
+//   auto w = samor::data::make_windows(train, 64, 16);
+//   samor::Rng rng(1);
+//   auto pick = samor::data::sample_windows(w, 16, rng);  // then make_batch(train, pick, 64)
+
+#include <algorithm>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+
+namespace samor::data {
+
+/// T frames of clips[clip] from `start`.
+struct Window {
+  std::size_t clip = 0;
+  index_t start = 0;
+  bool operator==(const Window&) const = default;
+};
+
+/// Every window of T frames at the given stride, clip by clip. Clips with fewer than T frames
+/// are skipped. Throws samor::error unless T >= 1 and stride >= 1.
+inline std::vector<Window> make_windows(const std::vector<MotionClip>& clips, index_t T, index_t stride) {
+  if (T < 1 || stride < 1)
+    throw error("samor::data::make_windows: T and stride must be >= 1, got T = " + std::to_string(T) +
+                ", stride = " + std::to_string(stride));
+  std::vector<Window> w;
+  for (std::size_t c = 0; c < clips.size(); ++c)
+    for (index_t s = 0; s + T <= clips[c].frames(); s += stride) w.push_back({c, s});
+  return w;
+}
+
+/// `count` windows drawn from `windows`: without replacement while count <= windows.size(),
+/// otherwise whole shuffled passes followed by a partial one (every window at most once per
+/// pass). Advances rng. Throws samor::error when count > 0 and there are no windows.
+inline std::vector<Window> sample_windows(const std::vector<Window>& windows, std::size_t count, Rng& rng) {
+  if (count > 0 && windows.empty()) throw error("samor::data::sample_windows: no windows to sample from");
+  std::vector<Window> out;
+  out.reserve(count);
+  std::vector<std::size_t> order(windows.size());
+  while (out.size() < count) {
+    for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
+    const std::size_t take = std::min(count - out.size(), order.size());
+    // Partial Fisher-Yates: the first `take` entries are a uniform sample without replacement.
+    for (std::size_t i = 0; i < take; ++i) {
+      const std::size_t j = i + static_cast<std::size_t>(rng.below(order.size() - i));
+      std::swap(order[i], order[j]);
+      out.push_back(windows[order[i]]);
+    }
+  }
+  return out;
+}
+
+}  // namespace samor::data
+// ---- end samor/data/windows.hpp ----
+// ---- begin samor/data/batch.hpp ----
+// A batch of windows, joints padded to the batch's largest skeleton. Joint j of sample b is
+// real when j < joint_counts[b]; padded joints carry zeros everywhere and are flagged in
+// joint_mask with 1 (the key_padding_mask convention of autograd/nn_ops.hpp: nonzero =
+// padded key, ignored by attention).
+//
+//   auto batch = samor::data::make_batch(train, windows, 64);
+//   batch.features;    // (B, 64, Jmax, 13)
+//   batch.joint_mask;  // (B, Jmax)
+
+#include <algorithm>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+
+namespace samor::data {
+
+/// Padded tensors of B windows of T frames.
+struct Batch {
+  Tensor<float, dynamic_shape<4>> features;          // (B, T, Jmax, 13); padded joints 0
+  Tensor<std::uint8_t, dynamic_shape<2>> joint_mask;  // (B, Jmax): 1 = padded joint
+  Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax): clip graph hops; padded entries 0
+  Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax): EdgeType; padded entries 0
+  Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8): soft part slots; padded rows 0
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3): normalized rest pose; padded rows 0
+  Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax): tree depth (root 0); padded 0
+  std::vector<index_t> joint_counts;                  // B real joint counts
+  std::vector<std::vector<NormalizedName>> names;     // B lists of joint names (real joints only)
+  std::vector<std::string> captions;                  // B captions
+  std::vector<std::string> characters;                // B character ids
+  std::vector<Window> windows;                        // B windows the batch was made of
+
+  index_t size() const noexcept { return features.extents()[0]; }
+  index_t frames() const noexcept { return features.extents()[1]; }
+  index_t max_joints() const noexcept { return features.extents()[2]; }
+};
+
+/// Builds the batch of `windows` (each T frames of clips[w.clip] from w.start). Throws
+/// samor::error for an empty window list, a clip index out of range or a window that does
+/// not fit its clip.
+inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<Window>& windows, index_t T) {
+  if (windows.empty()) throw error("samor::data::make_batch: no windows");
+  if (T < 1) throw error("samor::data::make_batch: T must be >= 1, got " + std::to_string(T));
+  const index_t B = static_cast<index_t>(windows.size());
+  index_t Jmax = 0;
+  for (const auto& w : windows) {
+    if (w.clip >= clips.size())
+      throw error("samor::data::make_batch: window of clip " + std::to_string(w.clip) + " but there are " +
+                  std::to_string(clips.size()) + " clips");
+    const MotionClip& c = clips[w.clip];
+    if (w.start < 0 || w.start + T > c.frames())
+      throw error("samor::data::make_batch: window [" + std::to_string(w.start) + ", " + std::to_string(w.start + T) +
+                  ") does not fit " + c.source + " (" + std::to_string(c.frames()) + " frames)");
+    Jmax = std::max(Jmax, c.joints());
+  }
+  constexpr index_t D = feature_dim, K = part_slot_count;
+  Batch b;
+  b.features = Tensor<float, dynamic_shape<4>>({B, T, Jmax, D});
+  b.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
+  b.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  b.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  b.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
+  b.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
+  b.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
+  b.windows = windows;
+  for (index_t i = 0; i < B; ++i) {
+    const Window& w = windows[static_cast<std::size_t>(i)];
+    const MotionClip& c = clips[w.clip];
+    const index_t J = c.joints();
+    for (index_t t = 0; t < T; ++t) {
+      const float* src = c.features.data() + (w.start + t) * J * D;  // (J, 13) of frame start + t
+      float* dst = b.features.data() + ((i * T + t) * Jmax) * D;      // (Jmax, 13)
+      std::copy(src, src + J * D, dst);
+    }
+    for (index_t j = 0; j < J; ++j) {
+      b.joint_mask(i, j) = 0;
+      for (index_t k = 0; k < J; ++k) {
+        b.hops(i, j, k) = c.graph.hops(j, k);
+        b.edge_types(i, j, k) = c.graph.edge_types(j, k);
+      }
+      for (index_t s = 0; s < K; ++s) b.part_labels(i, j, s) = c.slots.labels(j, s);
+      for (int a = 0; a < 3; ++a) b.rest(i, j, a) = c.rest(j, a);
+      b.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
+    }
+    b.joint_counts.push_back(J);
+    b.names.push_back(c.names);
+    b.captions.push_back(c.caption);
+    b.characters.push_back(c.character);
+  }
+  return b;
+}
+
+}  // namespace samor::data
+// ---- end samor/data/batch.hpp ----
+// ---- begin samor/data/stats.hpp ----
+// Normalization statistics of the features (DESIGN.md step 6): mean and standard deviation
+// of each of the 13 feature dimensions over a training set, one set for the root rows
+// (joint 0: facing change, root height, ...) and one for every other joint, shared across
+// rigs. A dimension that barely varies (the root's always-zero column 2) gets the std floor
+// (1e-4) instead of a near-zero divisor. The statistics travel with a checkpoint as a JSON
+// string (to_metadata / stats_from_metadata).
+//
+//   auto stats = samor::data::compute_stats(train);
+//   auto x = samor::data::normalize(clip.features, stats);  // (T, J, 13)
+//   auto y = samor::data::denormalize(x, stats);            // == clip.features (to rounding)
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+
+namespace samor::data {
+
+/// Per-dimension mean and std of the root rows and of the other joints' rows.
+struct FeatureStats {
+  static constexpr std::size_t D = static_cast<std::size_t>(feature_dim);
+  std::array<float, D> root_mean{}, root_std{}, joint_mean{}, joint_std{};
+  double std_floor = 1e-4;
+  std::uint64_t root_rows = 0, joint_rows = 0;  // rows the statistics were computed from
+
+  const float* mean(bool root) const noexcept { return root ? root_mean.data() : joint_mean.data(); }
+  const float* std_dev(bool root) const noexcept { return root ? root_std.data() : joint_std.data(); }
+  bool operator==(const FeatureStats&) const = default;
+};
+
+/// Statistics over every frame of every clip (features (T, J, 13); row 0 of a frame is the
+/// root). Sums in double; std is the population std, floored at std_floor. A group without
+/// rows (no clip has a second joint) gets mean 0, std 1.
+inline FeatureStats compute_stats(const std::vector<MotionClip>& clips, double std_floor = 1e-4) {
+  constexpr std::size_t D = FeatureStats::D;
+  FeatureStats st;
+  st.std_floor = std_floor;
+  // Two passes (mean, then squared deviations): no cancellation for large offsets.
+  std::array<double, D> sum_r{}, sum_j{};
+  for (const auto& c : clips) {
+    const index_t T = c.features.extents()[0], J = c.features.extents()[1];
+    if (c.features.extents()[2] != feature_dim)
+      throw shape_error("samor::data::compute_stats: features of " + c.source + " are " +
+                        shape_string(c.features.extents()) + ", expected (T, J, 13)");
+    for (index_t t = 0; t < T; ++t)
+      for (index_t j = 0; j < J; ++j) {
+        const float* row = c.features.data() + (t * J + j) * feature_dim;
+        auto& s = j == 0 ? sum_r : sum_j;
+        for (std::size_t d = 0; d < D; ++d) s[d] += row[d];
+        (j == 0 ? st.root_rows : st.joint_rows) += 1;
+      }
+  }
+  std::array<double, D> mean_r{}, mean_j{};
+  for (std::size_t d = 0; d < D; ++d) {
+    mean_r[d] = st.root_rows ? sum_r[d] / static_cast<double>(st.root_rows) : 0.0;
+    mean_j[d] = st.joint_rows ? sum_j[d] / static_cast<double>(st.joint_rows) : 0.0;
+  }
+  std::array<double, D> sq_r{}, sq_j{};
+  for (const auto& c : clips) {
+    const index_t T = c.features.extents()[0], J = c.features.extents()[1];
+    for (index_t t = 0; t < T; ++t)
+      for (index_t j = 0; j < J; ++j) {
+        const float* row = c.features.data() + (t * J + j) * feature_dim;
+        auto& q = j == 0 ? sq_r : sq_j;
+        const auto& m = j == 0 ? mean_r : mean_j;
+        for (std::size_t d = 0; d < D; ++d) q[d] += (row[d] - m[d]) * (row[d] - m[d]);
+      }
+  }
+  for (std::size_t d = 0; d < D; ++d) {
+    st.root_mean[d] = static_cast<float>(mean_r[d]);
+    st.joint_mean[d] = static_cast<float>(mean_j[d]);
+    st.root_std[d] = st.root_rows ? static_cast<float>(std::max(std::sqrt(sq_r[d] / st.root_rows), std_floor)) : 1.0f;
+    st.joint_std[d] =
+        st.joint_rows ? static_cast<float>(std::max(std::sqrt(sq_j[d] / st.joint_rows), std_floor)) : 1.0f;
+  }
+  return st;
+}
+
+namespace detail {
+
+/// In place over rows of 13: x (..., J, 13), row index j = 0 is the root.
+template <class T, class S, class F>
+void for_each_feature_row(Tensor<T, S>& x, const char* what, F&& f) {
+  constexpr std::size_t R = S::rank;
+  static_assert(R >= 2, "features must be (..., J, 13)");
+  const auto e = x.extents();
+  if (e[R - 1] != feature_dim)
+    throw shape_error(std::string("samor::data::") + what + ": features " + shape_string(e) + " must end in 13");
+  const index_t J = e[R - 2];
+  const index_t rows = J > 0 ? x.size() / feature_dim : 0;
+  for (index_t r = 0; r < rows; ++r) f(x.data() + r * feature_dim, r % J == 0);
+}
+
+}  // namespace detail
+
+/// (x - mean) / std per row group: features (..., J, 13), e.g. (T, J, 13) or (B, T, J, 13).
+template <class S>
+Tensor<float, S> normalize(const Tensor<float, S>& features, const FeatureStats& s) {
+  Tensor<float, S> out = features;
+  detail::for_each_feature_row(out, "normalize", [&](float* row, bool root) {
+    const float* m = s.mean(root);
+    const float* sd = s.std_dev(root);
+    for (index_t d = 0; d < feature_dim; ++d) row[d] = (row[d] - m[d]) / sd[d];
+  });
+  return out;
+}
+
+/// Inverse of normalize: x * std + mean, features (..., J, 13).
+template <class S>
+Tensor<float, S> denormalize(const Tensor<float, S>& features, const FeatureStats& s) {
+  Tensor<float, S> out = features;
+  detail::for_each_feature_row(out, "denormalize", [&](float* row, bool root) {
+    const float* m = s.mean(root);
+    const float* sd = s.std_dev(root);
+    for (index_t d = 0; d < feature_dim; ++d) row[d] = row[d] * sd[d] + m[d];
+  });
+  return out;
+}
+
+/// Normalizes a batch's features (B, T, Jmax, 13) in place; padded joints stay 0.
+inline void normalize(Batch& b, const FeatureStats& s) {
+  b.features = normalize(b.features, s);
+  const index_t B = b.size(), T = b.frames(), Jmax = b.max_joints();
+  for (index_t i = 0; i < B; ++i)
+    for (index_t t = 0; t < T; ++t)
+      for (index_t j = b.joint_counts[static_cast<std::size_t>(i)]; j < Jmax; ++j)
+        std::fill_n(b.features.data() + ((i * T + t) * Jmax + j) * feature_dim, feature_dim, 0.0f);
+}
+
+/// The statistics as a JSON string (for checkpoint metadata): format, version, feature_dim,
+/// std_floor, row counts, and {mean, std} of "root" and "joint". Floats round-trip exactly.
+inline std::string to_metadata(const FeatureStats& s) {
+  nlohmann::ordered_json j;
+  j["format"] = "samor.feature_stats";
+  j["version"] = 1;
+  j["feature_dim"] = feature_dim;
+  j["std_floor"] = s.std_floor;
+  j["root_rows"] = s.root_rows;
+  j["joint_rows"] = s.joint_rows;
+  j["root"] = {{"mean", s.root_mean}, {"std", s.root_std}};
+  j["joint"] = {{"mean", s.joint_mean}, {"std", s.joint_std}};
+  return j.dump();
+}
+
+/// Parses to_metadata's string. Throws samor::parse_error naming what is wrong.
+inline FeatureStats stats_from_metadata(const std::string& text) {
+  auto fail = [](const std::string& why) -> FeatureStats {
+    throw parse_error("samor::data::stats_from_metadata: " + why);
+  };
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    return fail(std::string("not JSON: ") + e.what());
+  }
+  try {
+    if (!j.is_object() || j.value("format", std::string()) != "samor.feature_stats")
+      return fail("not a samor.feature_stats object");
+    if (j.at("version").get<int>() != 1) return fail("unsupported version " + j.at("version").dump());
+    if (j.at("feature_dim").get<index_t>() != feature_dim)
+      return fail("feature_dim " + j.at("feature_dim").dump() + ", this build has 13");
+    FeatureStats s;
+    s.std_floor = j.at("std_floor").get<double>();
+    s.root_rows = j.at("root_rows").get<std::uint64_t>();
+    s.joint_rows = j.at("joint_rows").get<std::uint64_t>();
+    auto read = [&](const char* group, const char* key, std::array<float, FeatureStats::D>& out) {
+      const auto& a = j.at(group).at(key);
+      if (!a.is_array() || a.size() != FeatureStats::D)
+        fail(std::string(group) + "." + key + " must be an array of 13 numbers");
+      for (std::size_t d = 0; d < FeatureStats::D; ++d) {
+        if (!a[d].is_number()) fail(std::string(group) + "." + key + "[" + std::to_string(d) + "] is not a number");
+        out[d] = a[d].get<float>();
+      }
+    };
+    read("root", "mean", s.root_mean);
+    read("root", "std", s.root_std);
+    read("joint", "mean", s.joint_mean);
+    read("joint", "std", s.joint_std);
+    for (std::size_t d = 0; d < FeatureStats::D; ++d)
+      if (!(s.root_std[d] > 0) || !(s.joint_std[d] > 0)) fail("std must be > 0");
+    return s;
+  } catch (const nlohmann::json::exception& e) {
+    return fail(std::string("missing or mistyped field: ") + e.what());
+  }
+}
+
+}  // namespace samor::data
+// ---- end samor/data/stats.hpp ----
+// ---- end samor/data.hpp ----
 // ---- end samor/samor.hpp ----

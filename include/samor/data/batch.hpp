@@ -1,0 +1,101 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// A batch of windows, joints padded to the batch's largest skeleton. Joint j of sample b is
+// real when j < joint_counts[b]; padded joints carry zeros everywhere and are flagged in
+// joint_mask with 1 (the key_padding_mask convention of autograd/nn_ops.hpp: nonzero =
+// padded key, ignored by attention).
+//
+//   auto batch = samor::data::make_batch(train, windows, 64);
+//   batch.features;    // (B, 64, Jmax, 13)
+//   batch.joint_mask;  // (B, Jmax)
+
+#include <algorithm>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <samor/core/error.hpp>
+#include <samor/core/tensor.hpp>
+#include <samor/data/clip.hpp>
+#include <samor/data/windows.hpp>
+#include <samor/skeleton/features.hpp>
+#include <samor/skeleton/part_slots.hpp>
+
+namespace samor::data {
+
+/// Padded tensors of B windows of T frames.
+struct Batch {
+  Tensor<float, dynamic_shape<4>> features;          // (B, T, Jmax, 13); padded joints 0
+  Tensor<std::uint8_t, dynamic_shape<2>> joint_mask;  // (B, Jmax): 1 = padded joint
+  Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax): clip graph hops; padded entries 0
+  Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax): EdgeType; padded entries 0
+  Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8): soft part slots; padded rows 0
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3): normalized rest pose; padded rows 0
+  Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax): tree depth (root 0); padded 0
+  std::vector<index_t> joint_counts;                  // B real joint counts
+  std::vector<std::vector<NormalizedName>> names;     // B lists of joint names (real joints only)
+  std::vector<std::string> captions;                  // B captions
+  std::vector<std::string> characters;                // B character ids
+  std::vector<Window> windows;                        // B windows the batch was made of
+
+  index_t size() const noexcept { return features.extents()[0]; }
+  index_t frames() const noexcept { return features.extents()[1]; }
+  index_t max_joints() const noexcept { return features.extents()[2]; }
+};
+
+/// Builds the batch of `windows` (each T frames of clips[w.clip] from w.start). Throws
+/// samor::error for an empty window list, a clip index out of range or a window that does
+/// not fit its clip.
+inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<Window>& windows, index_t T) {
+  if (windows.empty()) throw error("samor::data::make_batch: no windows");
+  if (T < 1) throw error("samor::data::make_batch: T must be >= 1, got " + std::to_string(T));
+  const index_t B = static_cast<index_t>(windows.size());
+  index_t Jmax = 0;
+  for (const auto& w : windows) {
+    if (w.clip >= clips.size())
+      throw error("samor::data::make_batch: window of clip " + std::to_string(w.clip) + " but there are " +
+                  std::to_string(clips.size()) + " clips");
+    const MotionClip& c = clips[w.clip];
+    if (w.start < 0 || w.start + T > c.frames())
+      throw error("samor::data::make_batch: window [" + std::to_string(w.start) + ", " + std::to_string(w.start + T) +
+                  ") does not fit " + c.source + " (" + std::to_string(c.frames()) + " frames)");
+    Jmax = std::max(Jmax, c.joints());
+  }
+  constexpr index_t D = feature_dim, K = part_slot_count;
+  Batch b;
+  b.features = Tensor<float, dynamic_shape<4>>({B, T, Jmax, D});
+  b.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
+  b.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  b.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  b.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
+  b.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
+  b.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
+  b.windows = windows;
+  for (index_t i = 0; i < B; ++i) {
+    const Window& w = windows[static_cast<std::size_t>(i)];
+    const MotionClip& c = clips[w.clip];
+    const index_t J = c.joints();
+    for (index_t t = 0; t < T; ++t) {
+      const float* src = c.features.data() + (w.start + t) * J * D;  // (J, 13) of frame start + t
+      float* dst = b.features.data() + ((i * T + t) * Jmax) * D;      // (Jmax, 13)
+      std::copy(src, src + J * D, dst);
+    }
+    for (index_t j = 0; j < J; ++j) {
+      b.joint_mask(i, j) = 0;
+      for (index_t k = 0; k < J; ++k) {
+        b.hops(i, j, k) = c.graph.hops(j, k);
+        b.edge_types(i, j, k) = c.graph.edge_types(j, k);
+      }
+      for (index_t s = 0; s < K; ++s) b.part_labels(i, j, s) = c.slots.labels(j, s);
+      for (int a = 0; a < 3; ++a) b.rest(i, j, a) = c.rest(j, a);
+      b.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
+    }
+    b.joint_counts.push_back(J);
+    b.names.push_back(c.names);
+    b.captions.push_back(c.caption);
+    b.characters.push_back(c.character);
+  }
+  return b;
+}
+
+}  // namespace samor::data
