@@ -154,7 +154,7 @@ TEST_CASE("make_clip: shapes, rest anchor, names, graph, part slots", "[data][cl
   CHECK(c.slots.hard[0] == PartSlot::root);
 }
 
-TEST_CASE("character ids follow the rig: topology, names, offsets; not the motion or the scale", "[data][clip]") {
+TEST_CASE("character ids follow the rig: topology, names, offsets, not the motion or the scale", "[data][clip]") {
   const Skeleton a = rig(7);
   const std::string id = character_id(a);
   CHECK(id.size() == 16);
@@ -512,7 +512,7 @@ TEST_CASE("batches pad joints: mask, zeros, graph, labels, rest, depth", "[data]
   CHECK_THROWS_AS(make_batch(clips, {}, T), error);
 }
 
-TEST_CASE("normalization statistics: mean 0, std 1 per dim; inverse; metadata round trip", "[data][stats]") {
+TEST_CASE("normalization statistics: mean 0 and std 1 per dim, inverse, metadata round trip", "[data][stats]") {
   std::vector<MotionClip> clips = zoo_clips(22, 3);
   clips.push_back(clip_of(9, 40));
   const FeatureStats st = compute_stats(clips);
