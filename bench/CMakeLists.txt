@@ -32,3 +32,6 @@ if(OpenMP_CXX_FOUND)
 else()
   message(STATUS "samor: OpenMP not found; bench_gemm_eigen_omp is not built")
 endif()
+
+# Autograd and modules at the reference configuration (counterpart: bench/torch/bench_block.py).
+samor_add_benchmark(bench_nn)
