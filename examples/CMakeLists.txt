@@ -7,3 +7,9 @@ function(samor_add_example name source)
 endfunction()
 
 samor_add_example(samor_least_squares least_squares.cpp)
+
+# The `samor` command-line tool.
+find_package(CLI11 REQUIRED)
+samor_add_example(samor_cli samor_cli.cpp)  # the library owns the target name `samor`
+target_link_libraries(samor_cli PRIVATE CLI11::CLI11)
+set_target_properties(samor_cli PROPERTIES OUTPUT_NAME samor)

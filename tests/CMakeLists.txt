@@ -35,12 +35,28 @@ foreach(_src IN LISTS _test_sources)
   list(APPEND _sources_of_${_module} "${_src}")
 endforeach()
 list(REMOVE_DUPLICATES _modules)
+list(SORT _modules)
+
+# One precompiled header (all of samor + Catch2) shared by every test executable: each
+# test source otherwise re-parses Eigen, xsimd, nlohmann/json and the whole library.
+# Header self-containment is checked separately (headers.self_contained), so the
+# forced include cannot hide a missing #include. SAMOR_TEST_PCH=OFF turns it off.
+option(SAMOR_TEST_PCH "Build the tests with a shared precompiled header" ON)
+set(_pch_owner "")
 
 foreach(_module IN LISTS _modules)
   set(_target samor_test_${_module})
   add_executable(${_target} ${_sources_of_${_module}})
   target_link_libraries(${_target} PRIVATE samor_under_test samor_warnings Catch2::Catch2WithMain)
   target_include_directories(${_target} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")  # "catch.hpp"
+  if(SAMOR_TEST_PCH)
+    if(_pch_owner STREQUAL "")
+      target_precompile_headers(${_target} PRIVATE <samor/samor.hpp> "${CMAKE_CURRENT_SOURCE_DIR}/catch.hpp")
+      set(_pch_owner ${_target})
+    else()
+      target_precompile_headers(${_target} REUSE_FROM ${_pch_owner})
+    endif()
+  endif()
   target_compile_definitions(${_target} PRIVATE
     SAMOR_ASSERT_THROWS
     SAMOR_SHARED_DIR="${SAMOR_SHARED_DIR}"

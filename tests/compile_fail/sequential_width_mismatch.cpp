@@ -6,9 +6,9 @@
 void misuse() {
   samor::Rng rng(0);
 #ifndef SAMOR_COMPILE_FAIL_CONTROL
-  samor::nn::Sequential net(samor::nn::Linear<float, 128, 512>(rng), samor::nn::Linear<float, 256, 10>(rng));
+  samor::nn::Sequential net{samor::nn::Linear<float, 128, 512>{rng}, samor::nn::Linear<float, 256, 10>{rng}};
 #else
-  samor::nn::Sequential net(samor::nn::Linear<float, 128, 512>(rng), samor::nn::Linear<float, 512, 10>(rng));
+  samor::nn::Sequential net{samor::nn::Linear<float, 128, 512>{rng}, samor::nn::Linear<float, 512, 10>{rng}};
 #endif
   (void)net;
 }

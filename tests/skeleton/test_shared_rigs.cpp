@@ -39,14 +39,6 @@ io::BvhData load_short(const fs::path& p) {
   return d;
 }
 
-Tensor<double, dynamic_shape<2>> frame0(const Skeleton& sk, const Motion& m) {
-  const Pose pose = forward_kinematics(sk, m);
-  Tensor<double, dynamic_shape<2>> f({sk.joint_count(), 3});
-  for (index_t j = 0; j < sk.joint_count(); ++j)
-    for (int a = 0; a < 3; ++a) f(j, a) = pose.positions(0, j, a);
-  return f;
-}
-
 // What a name says about the slot: side and limb words, or nothing.
 std::optional<PartSlot> slot_from_name(const std::string& raw) {
   const NormalizedName n = normalize_joint_name(raw);

@@ -1,0 +1,217 @@
+// SPDX-License-Identifier: MIT
+// samor: the command-line tool. One binary, subcommands:
+//   samor inspect FILE... [--json]       joints, frames, fps, units guess, up axis, part slots
+//   samor zoo --out DIR [--count N] [--seed S]   procedural zoo clips as BVH with captions
+//   samor render FILE.bvh --out X.png [--gif] [--view V] [--frames N]   stick-figure strip
+// Errors print FILE:LINE: message (for BVH files) and exit non-zero.
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
+
+#include <samor/samor.hpp>
+
+namespace fs = std::filesystem;
+using namespace samor;
+
+namespace {
+
+// A length scale guess from the largest rest-pose extent (file units).
+std::string units_guess(double extent) {
+  if (extent < 5) return "metres";
+  if (extent < 60) return "decimetres or CMU units";
+  if (extent < 600) return "centimetres";
+  return "millimetres";
+}
+
+int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) {
+  nlohmann::json out = nlohmann::json::array();
+  int failures = 0;
+  for (const auto& f : files) {
+    try {
+      io::BvhOptions opt;
+      opt.strict = !lenient;
+      const io::BvhData d = io::read_bvh(f, opt);
+      for (const auto& w : d.warnings) std::fprintf(stderr, "%s\n", w.c_str());
+      const Skeleton& sk = d.skeleton;
+      const auto rest = unrotated_pose(sk, d.motion, 0);
+      double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
+      for (index_t j = 0; j < sk.joint_count(); ++j)
+        for (int a = 0; a < 3; ++a) {
+          lo[a] = std::min(lo[a], rest(j, a));
+          hi[a] = std::max(hi[a], rest(j, a));
+        }
+      const double extent = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
+      int up = 1;
+      PartSlots slots;
+      if (d.motion.frames() > 0) {
+        const CanonicalClip c = canonicalize(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0);
+        up = c.frame.up_axis;
+        slots = part_slots(c);
+      } else {
+        slots = part_slots(sk);
+      }
+      nlohmann::json j;
+      j["path"] = f;
+      j["joints"] = sk.joint_count();
+      j["end_sites"] = sk.end_sites.size();
+      j["channels"] = sk.channel_count();
+      j["frames"] = d.motion.frames();
+      j["fps"] = d.motion.fps();
+      j["extent"] = extent;
+      j["units_guess"] = units_guess(extent);
+      j["up_axis"] = up == 2 ? "Z" : "Y";
+      nlohmann::json joints = nlohmann::json::array();
+      for (index_t k = 0; k < sk.joint_count(); ++k) {
+        const auto& name = sk.names[static_cast<std::size_t>(k)];
+        joints.push_back({{"name", name},
+                          {"parent", sk.parents[static_cast<std::size_t>(k)]},
+                          {"channels", sk.channels[static_cast<std::size_t>(k)].size()},
+                          {"slot", part_slot_name(slots.hard[static_cast<std::size_t>(k)])},
+                          {"normalized", normalize_joint_name(name).text()}});
+      }
+      j["joint_list"] = joints;
+      if (json) {
+        out.push_back(j);
+      } else {
+        std::printf("%s\n  %ld joints (%zu End Sites), %ld channels, %ld frames at %.2f fps\n", f.c_str(),
+                    static_cast<long>(sk.joint_count()), sk.end_sites.size(), static_cast<long>(sk.channel_count()),
+                    static_cast<long>(d.motion.frames()), d.motion.fps());
+        std::printf("  extent %.3f file units (looks like %s), up axis %s\n", extent, units_guess(extent).c_str(),
+                    up == 2 ? "Z" : "Y");
+        for (index_t k = 0; k < sk.joint_count(); ++k) {
+          const int depth = sk.depth(static_cast<int>(k));
+          std::printf("  %*s%-*s %-12s %s\n", 2 * depth, "", std::max(1, 34 - 2 * depth),
+                      sk.names[static_cast<std::size_t>(k)].c_str(), part_slot_name(slots.hard[static_cast<std::size_t>(k)]),
+                      normalize_joint_name(sk.names[static_cast<std::size_t>(k)]).text().c_str());
+        }
+      }
+    } catch (const samor::error& e) {
+      std::fprintf(stderr, "%s\n", e.what());  // parse errors already read FILE:LINE: message
+      ++failures;
+    }
+  }
+  if (json) std::printf("%s\n", out.dump(2).c_str());
+  return failures ? 1 : 0;
+}
+
+int cmd_zoo(const std::string& dir, int count, std::uint64_t seed) {
+  if (count < 1) {
+    std::fprintf(stderr, "samor zoo: --count must be >= 1\n");
+    return 2;
+  }
+  fs::create_directories(dir);
+  const auto clips = zoo::make_zoo(count, seed);
+  nlohmann::json index = nlohmann::json::array();
+  std::string captions;
+  for (std::size_t i = 0; i < clips.size(); ++i) {
+    const auto& c = clips[i];
+    char name[64];
+    std::snprintf(name, sizeof name, "%04zu_%s_%s.bvh", i, zoo::family_name(c.character.family),
+                  zoo::motion_name(c.spec.type));
+    io::write_bvh(fs::path(dir) / name, c.character.skeleton, c.motion);
+    index.push_back({{"file", name},
+                     {"caption", c.caption},
+                     {"family", zoo::family_name(c.character.family)},
+                     {"motion", zoo::motion_name(c.spec.type)},
+                     {"joints", c.character.skeleton.joint_count()},
+                     {"frames", c.motion.frames()}});
+    captions += std::string(name) + "\t" + c.caption + "\n";
+    std::fprintf(stderr, "\r[%zu/%zu] %s", i + 1, clips.size(), name);
+  }
+  std::fprintf(stderr, "\n");
+  {
+    std::ofstream f(fs::path(dir) / "captions.tsv");
+    f << captions;
+    std::ofstream g(fs::path(dir) / "index.json");
+    g << index.dump(2) << "\n";
+    if (!f || !g) {
+      std::fprintf(stderr, "samor zoo: cannot write the index files in %s\n", dir.c_str());
+      return 1;
+    }
+  }
+  std::printf("wrote %zu clips, captions.tsv and index.json to %s\n", clips.size(), dir.c_str());
+  return 0;
+}
+
+int cmd_render(const std::string& file, const std::string& out, bool gif, const std::string& view, int frames, int size) {
+  try {
+    const io::BvhData d = io::read_bvh(file);
+    if (d.motion.frames() < 1) {
+      std::fprintf(stderr, "%s: no frames to render\n", file.c_str());
+      return 1;
+    }
+    io::RenderOptions opt;
+    opt.frames = frames;
+    opt.width = opt.height = size;
+    if (view == "side") opt.view = io::View::side;
+    else if (view == "front") opt.view = io::View::front;
+    else if (view == "top") opt.view = io::View::top;
+    else if (view == "three_quarter") opt.view = io::View::three_quarter;
+    else {
+      std::fprintf(stderr, "samor render: unknown view '%s' (side, three_quarter, front, top)\n", view.c_str());
+      return 2;
+    }
+    // Render in the canonical frame so every file stands on the floor, Y up, facing +Z.
+    const CanonicalClip c = canonicalize(d.skeleton, d.motion, 20.0);
+    Pose pose;
+    pose.positions = c.positions;
+    pose.rotations = c.global_rotations;
+    if (gif) io::write_gif(out, io::render_frames(d.skeleton, pose, opt, 1));
+    else io::write_png(out, io::render_strip(d.skeleton, pose, opt));
+    std::printf("wrote %s\n", out.c_str());
+    return 0;
+  } catch (const samor::error& e) {
+    std::fprintf(stderr, "%s\n", e.what());
+    return 1;
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"samor: motion of articulated characters of any skeleton (BVH tools, procedural zoo)"};
+  app.require_subcommand(1);
+
+  std::vector<std::string> files;
+  bool json = false, lenient = false;
+  auto* inspect = app.add_subcommand("inspect", "Joints, frames, fps, units guess, up axis and part slot of each joint");
+  inspect->add_option("files", files, "BVH files")->required();
+  inspect->add_flag("--json", json, "Print JSON instead of text");
+  inspect->add_flag("--lenient", lenient, "Accept a frame-count mismatch (reported as a warning)");
+
+  std::string zoo_dir;
+  int count = 16;
+  std::uint64_t seed = 1;
+  auto* zoo_cmd = app.add_subcommand("zoo", "Write procedural zoo clips as BVH, with their captions");
+  zoo_cmd->add_option("--out", zoo_dir, "Output directory")->required();
+  zoo_cmd->add_option("--count", count, "Number of clips")->capture_default_str();
+  zoo_cmd->add_option("--seed", seed, "Random seed (same seed, same clips)")->capture_default_str();
+
+  std::string render_file, render_out, view = "three_quarter";
+  bool gif = false;
+  int frames = 8, size = 256;
+  auto* render = app.add_subcommand("render", "Draw a BVH motion as a strip of stick figures (PNG) or an animated GIF");
+  render->add_option("file", render_file, "BVH file")->required();
+  render->add_option("--out", render_out, "Output .png (or .gif with --gif)")->required();
+  render->add_flag("--gif", gif, "Write an animated GIF of every frame instead of a strip");
+  render->add_option("--view", view, "side, three_quarter, front or top")->capture_default_str();
+  render->add_option("--frames", frames, "Panels in the strip")->capture_default_str()->check(CLI::Range(1, 64));
+  render->add_option("--size", size, "Panel size in pixels")->capture_default_str()->check(CLI::Range(32, 2048));
+
+  CLI11_PARSE(app, argc, argv);
+  try {
+    if (*inspect) return cmd_inspect(files, json, lenient);
+    if (*zoo_cmd) return cmd_zoo(zoo_dir, count, seed);
+    if (*render) return cmd_render(render_file, render_out, gif, view, frames, size);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "samor: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
