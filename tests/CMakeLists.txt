@@ -89,7 +89,9 @@ endif()
 # ---------------------------------------------------------------------------------------------
 # Compile-fail tests
 # ---------------------------------------------------------------------------------------------
-if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/CMakeLists.txt")
+# Only in the include/ build: the single header is the same text, and compiling every case
+# twice more against it (with the sanitizers) cost the CI run five minutes for nothing new.
+if(NOT SAMOR_USE_SINGLE_INCLUDE AND EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/CMakeLists.txt")
   add_subdirectory(compile_fail)
 endif()
 

@@ -12101,16 +12101,8 @@ inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string sou
   clip.frame = c.frame;
   clip.features = encode_features(c);  // (T, J, 13)
   clip.graph = build_graph(sk);
-  // Part slots from frame 0 in file coordinates (J, 3).
-  Motion first;
-  first.frame_time = c.motion.frame_time;
-  first.data = Tensor<double, dynamic_shape<2>>({1, sk.channel_count()});
-  for (index_t k = 0; k < sk.channel_count(); ++k) first.data(0, k) = c.motion.data(0, k);
-  const Pose p0 = forward_kinematics(sk, first);
-  Tensor<double, dynamic_shape<2>> frame0({J, 3});  // (J, 3) file units
-  for (index_t j = 0; j < J; ++j)
-    for (int a = 0; a < 3; ++a) frame0(j, a) = p0.positions(0, j, a);
-  clip.slots = part_slots(sk, frame0);
+  // Part slots from frame 0, with the up axis the canonical frame found from the whole clip.
+  clip.slots = part_slots(c);
   clip.names.reserve(static_cast<std::size_t>(J));
   for (const auto& n : sk.names) clip.names.push_back(normalize_joint_name(n));
   clip.rest = Tensor<float, dynamic_shape<2>>({J, 3});

@@ -116,7 +116,7 @@ TEST_CASE("gradient checks of the composite modules", "[nn][gradcheck]") {
   }
 }
 
-TEST_CASE("an MLP learns a nonlinear regression", "[nn][train]") {
+TEST_CASE("an MLP learns a nonlinear regression", "[nn][train][long]") {
   Rng rng(3);
   nn::Sequential net(nn::Linear<float>(rng, 2, 32), nn::Lambda{[](const auto& v) { return tanh(v); }},
                      nn::Linear<float>(rng, 32, 32), nn::Lambda{[](const auto& v) { return gelu(v); }},
@@ -177,7 +177,7 @@ struct ReverseModel {
 };
 }  // namespace
 
-TEST_CASE("a tiny transformer learns to reverse sequences", "[nn][train]") {
+TEST_CASE("a tiny transformer learns to reverse sequences", "[nn][train][long]") {
   // Tokens 0..V-1, length L; target at position i is the input at L-1-i. Without
   // attention across positions this is impossible (loss stays near log V).
   constexpr index_t V = ReverseModel::V, L = ReverseModel::L, N = 64;
