@@ -9941,14 +9941,92 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed) {
 #include <utility>
 #include <vector>
 
+
+// ---- begin samor/io/atomic_file.hpp ----
+// write_file_atomically: the one way samor writes a file. The bytes go to
+// `<path>.tmp-<pid>` in the same directory, are flushed and fsynced, then renamed over
+// path (and the directory synced, best effort). On any failure the temporary is removed,
+// path is left as it was, and io_error says "<path>: cannot <step> <tmp>: <OS reason>".
+
+#include <cerrno>
+#include <cstddef>
+#include <cstdio>
+#include <filesystem>
+#include <span>
+#include <string>
+#include <system_error>
+
 #if defined(__unix__) || defined(__APPLE__)
 #include <fcntl.h>
 #include <unistd.h>
-#define SAMOR_BVH_POSIX 1
+#define SAMOR_ATOMIC_FILE_POSIX 1
 #elif defined(_WIN32)
 #include <process.h>
 #endif
 
+
+namespace samor::io {
+
+namespace detail {
+inline long current_process_id() noexcept {
+#if defined(SAMOR_ATOMIC_FILE_POSIX)
+  return static_cast<long>(::getpid());
+#elif defined(_WIN32)
+  return static_cast<long>(::_getpid());
+#else
+  return 0;
+#endif
+}
+}  // namespace detail
+
+/// Writes the concatenation of `parts` to path atomically (see the header comment).
+inline void write_file_atomically(const std::filesystem::path& path, std::span<const std::span<const std::byte>> parts) {
+  std::filesystem::path tmp = path;
+  tmp += ".tmp-" + std::to_string(detail::current_process_id());
+  auto fail = [&](const char* what, int err) {
+    std::remove(tmp.string().c_str());
+    throw io_error(path.string() + ": " + what + " " + tmp.string() + ": " + std::generic_category().message(err));
+  };
+  std::FILE* f = std::fopen(tmp.string().c_str(), "wb");
+  if (!f)
+    throw io_error(path.string() + ": cannot create " + tmp.string() + ": " + std::generic_category().message(errno));
+  auto close_and_fail = [&](const char* what) {
+    const int err = errno;
+    std::fclose(f);
+    fail(what, err);
+  };
+  for (const auto& p : parts)
+    if (!p.empty() && std::fwrite(p.data(), 1, p.size(), f) != p.size()) close_and_fail("cannot write");
+  if (std::fflush(f) != 0) close_and_fail("cannot write");
+#if defined(SAMOR_ATOMIC_FILE_POSIX)
+  if (::fsync(::fileno(f)) != 0) close_and_fail("cannot sync");
+#endif
+  if (std::fclose(f) != 0) fail("cannot close", errno);
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) {
+    std::remove(tmp.string().c_str());
+    throw io_error(path.string() + ": cannot rename " + tmp.string() + " over it: " + ec.message());
+  }
+#if defined(SAMOR_ATOMIC_FILE_POSIX)
+  // Make the rename itself durable; best effort (some file systems refuse fsync on directories).
+  const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : ".";
+  const int dfd = ::open(dir.string().c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (dfd >= 0) {
+    (void)::fsync(dfd);
+    ::close(dfd);
+  }
+#endif
+}
+
+/// The same for one contiguous buffer.
+inline void write_file_atomically(const std::filesystem::path& path, std::span<const std::byte> bytes) {
+  const std::span<const std::byte> one[] = {bytes};
+  write_file_atomically(path, std::span<const std::span<const std::byte>>(one));
+}
+
+}  // namespace samor::io
+// ---- end samor/io/atomic_file.hpp ----
 
 namespace samor::io {
 
@@ -10120,16 +10198,6 @@ inline bool channel_from_name(std::string_view s, Channel& c) noexcept {
 
 /// The text of an OS error number.
 inline std::string os_reason(int err) { return std::generic_category().message(err); }
-
-inline long process_id() noexcept {
-#if defined(SAMOR_BVH_POSIX)
-  return static_cast<long>(::getpid());
-#elif defined(_WIN32)
-  return static_cast<long>(::_getpid());
-#else
-  return 0;
-#endif
-}
 
 /// One parse of one text. Not reusable.
 class Reader {
@@ -10680,41 +10748,7 @@ inline std::string format_bvh(const Skeleton& sk, const Motion& m, int precision
 /// it was, and io_error names path and the OS reason.
 inline void write_bvh(const std::filesystem::path& path, const Skeleton& sk, const Motion& m, int precision = 9) {
   const std::string text = format_bvh(sk, m, precision);
-  std::filesystem::path tmp = path;
-  tmp += ".tmp-" + std::to_string(bvh_detail::process_id());
-  auto fail = [&](const std::string& what, int err) {
-    std::remove(tmp.string().c_str());
-    throw io_error(path.string() + ": " + what + " " + tmp.string() + ": " + bvh_detail::os_reason(err));
-  };
-  std::FILE* f = std::fopen(tmp.string().c_str(), "wb");
-  if (!f) throw io_error(path.string() + ": cannot create " + tmp.string() + ": " + bvh_detail::os_reason(errno));
-  if ((!text.empty() && std::fwrite(text.data(), 1, text.size(), f) != text.size()) || std::fflush(f) != 0) {
-    const int err = errno;
-    std::fclose(f);
-    fail("cannot write", err);
-  }
-#if defined(SAMOR_BVH_POSIX)
-  if (::fsync(::fileno(f)) != 0) {
-    const int err = errno;
-    std::fclose(f);
-    fail("cannot sync", err);
-  }
-#endif
-  if (std::fclose(f) != 0) fail("cannot close", errno);
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::remove(tmp.string().c_str());
-    throw io_error(path.string() + ": cannot rename " + tmp.string() + " over it: " + ec.message());
-  }
-#if defined(SAMOR_BVH_POSIX)
-  const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : ".";
-  const int dfd = ::open(dir.string().c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0) {
-    (void)::fsync(dfd);
-    ::close(dfd);
-  }
-#endif
+  write_file_atomically(path, std::as_bytes(std::span(text)));
 }
 
 }  // namespace samor::io
@@ -10749,13 +10783,6 @@ inline void write_bvh(const std::filesystem::path& path, const Skeleton& sk, con
 #include <utility>
 #include <vector>
 
-#if defined(__unix__) || defined(__APPLE__)
-#include <fcntl.h>
-#include <unistd.h>
-#define SAMOR_IO_POSIX 1
-#elif defined(_WIN32)
-#include <process.h>
-#endif
 
 #include <nlohmann/json.hpp>
 
@@ -11001,55 +11028,10 @@ class SafetensorsWriter {
     const std::uint64_t n = head.size();
     for (int i = 0; i < 8; ++i) len[i] = static_cast<std::byte>((n >> (8 * i)) & 0xff);
 
-    std::filesystem::path tmp = path;
-    tmp += ".tmp-" + std::to_string(process_id());
-    std::FILE* f = std::fopen(tmp.string().c_str(), "wb");
-    if (!f) fail(path, "cannot create " + tmp.string(), errno);
-    auto put = [&](const void* p, std::size_t size) {
-      if (size && std::fwrite(p, 1, size, f) != size) {
-        const int err = errno;
-        std::fclose(f);
-        std::remove(tmp.string().c_str());
-        fail(path, "cannot write " + tmp.string(), err);
-      }
-    };
-    put(len, sizeof len);
-    put(head.data(), head.size());
-    for (const auto& e : entries_) put(e.bytes.data(), e.bytes.size());
-    if (std::fflush(f) != 0) {
-      const int err = errno;
-      std::fclose(f);
-      std::remove(tmp.string().c_str());
-      fail(path, "cannot write " + tmp.string(), err);
-    }
-#if defined(SAMOR_IO_POSIX)
-    if (::fsync(::fileno(f)) != 0) {
-      const int err = errno;
-      std::fclose(f);
-      std::remove(tmp.string().c_str());
-      fail(path, "cannot sync " + tmp.string(), err);
-    }
-#endif
-    if (std::fclose(f) != 0) {
-      const int err = errno;
-      std::remove(tmp.string().c_str());
-      fail(path, "cannot close " + tmp.string(), err);
-    }
-    std::error_code ec;
-    std::filesystem::rename(tmp, path, ec);
-    if (ec) {
-      std::remove(tmp.string().c_str());
-      throw io_error(path.string() + ": cannot rename " + tmp.string() + " over it: " + ec.message());
-    }
-#if defined(SAMOR_IO_POSIX)
-    // Make the rename itself durable; best effort (some file systems refuse fsync on directories).
-    const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : ".";
-    const int dfd = ::open(dir.string().c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-    if (dfd >= 0) {
-      (void)::fsync(dfd);
-      ::close(dfd);
-    }
-#endif
+    std::vector<std::span<const std::byte>> pieces = {std::span<const std::byte>(len, sizeof len),
+                                                      std::as_bytes(std::span(head))};
+    for (const auto& e : entries_) pieces.emplace_back(e.bytes);
+    write_file_atomically(path, pieces);
   }
 
  private:
@@ -11070,20 +11052,6 @@ class SafetensorsWriter {
     std::vector<index_t> shape;
     std::vector<std::byte> bytes;  // little-endian, row-major
   };
-
-  static long process_id() noexcept {
-#if defined(SAMOR_IO_POSIX)
-    return static_cast<long>(::getpid());
-#elif defined(_WIN32)
-    return static_cast<long>(::_getpid());
-#else
-    return 0;
-#endif
-  }
-
-  [[noreturn]] static void fail(const std::filesystem::path& path, const std::string& what, int err) {
-    throw io_error(path.string() + ": " + what + ": " + detail::os_reason(err));
-  }
 
   std::vector<Entry> entries_;
   std::set<std::string, std::less<>> index_;
@@ -11372,7 +11340,6 @@ class SafetensorsFile {
 
 }  // namespace samor::io
 
-#undef SAMOR_IO_POSIX
 // ---- end samor/io/safetensors.hpp ----
 // ---- begin samor/io/checkpoint.hpp ----
 // Training checkpoints on top of safetensors: parameters ("param.<name>"), Adam
@@ -11759,21 +11726,7 @@ inline Image render_strip(const Skeleton& sk, const Pose& pose, RenderOptions op
 namespace detail {
 
 inline void atomic_write(const std::filesystem::path& path, const std::vector<std::uint8_t>& bytes) {
-  std::filesystem::path tmp = path;
-  tmp += ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) throw io_error("samor::io: cannot open " + tmp.string() + " for writing");
-    f.write(reinterpret_cast<const char*>(bytes.data()), static_cast<std::streamsize>(bytes.size()));
-    f.flush();
-    if (!f) throw io_error("samor::io: writing " + tmp.string() + " failed");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::filesystem::remove(tmp, ec);
-    throw io_error("samor::io: cannot rename the temporary file onto " + path.string());
-  }
+  write_file_atomically(path, std::as_bytes(std::span(bytes)));
 }
 
 inline std::uint32_t crc32(const std::uint8_t* p, std::size_t n, std::uint32_t c = 0) {

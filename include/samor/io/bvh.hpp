@@ -33,15 +33,9 @@
 #include <utility>
 #include <vector>
 
-#if defined(__unix__) || defined(__APPLE__)
-#include <fcntl.h>
-#include <unistd.h>
-#define SAMOR_BVH_POSIX 1
-#elif defined(_WIN32)
-#include <process.h>
-#endif
 
 #include <samor/core/error.hpp>
+#include <samor/io/atomic_file.hpp>
 #include <samor/core/tensor.hpp>
 #include <samor/skeleton/skeleton.hpp>
 
@@ -215,16 +209,6 @@ inline bool channel_from_name(std::string_view s, Channel& c) noexcept {
 
 /// The text of an OS error number.
 inline std::string os_reason(int err) { return std::generic_category().message(err); }
-
-inline long process_id() noexcept {
-#if defined(SAMOR_BVH_POSIX)
-  return static_cast<long>(::getpid());
-#elif defined(_WIN32)
-  return static_cast<long>(::_getpid());
-#else
-  return 0;
-#endif
-}
 
 /// One parse of one text. Not reusable.
 class Reader {
@@ -775,41 +759,7 @@ inline std::string format_bvh(const Skeleton& sk, const Motion& m, int precision
 /// it was, and io_error names path and the OS reason.
 inline void write_bvh(const std::filesystem::path& path, const Skeleton& sk, const Motion& m, int precision = 9) {
   const std::string text = format_bvh(sk, m, precision);
-  std::filesystem::path tmp = path;
-  tmp += ".tmp-" + std::to_string(bvh_detail::process_id());
-  auto fail = [&](const std::string& what, int err) {
-    std::remove(tmp.string().c_str());
-    throw io_error(path.string() + ": " + what + " " + tmp.string() + ": " + bvh_detail::os_reason(err));
-  };
-  std::FILE* f = std::fopen(tmp.string().c_str(), "wb");
-  if (!f) throw io_error(path.string() + ": cannot create " + tmp.string() + ": " + bvh_detail::os_reason(errno));
-  if ((!text.empty() && std::fwrite(text.data(), 1, text.size(), f) != text.size()) || std::fflush(f) != 0) {
-    const int err = errno;
-    std::fclose(f);
-    fail("cannot write", err);
-  }
-#if defined(SAMOR_BVH_POSIX)
-  if (::fsync(::fileno(f)) != 0) {
-    const int err = errno;
-    std::fclose(f);
-    fail("cannot sync", err);
-  }
-#endif
-  if (std::fclose(f) != 0) fail("cannot close", errno);
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::remove(tmp.string().c_str());
-    throw io_error(path.string() + ": cannot rename " + tmp.string() + " over it: " + ec.message());
-  }
-#if defined(SAMOR_BVH_POSIX)
-  const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : ".";
-  const int dfd = ::open(dir.string().c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0) {
-    (void)::fsync(dfd);
-    ::close(dfd);
-  }
-#endif
+  write_file_atomically(path, std::as_bytes(std::span(text)));
 }
 
 }  // namespace samor::io

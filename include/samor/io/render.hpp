@@ -24,6 +24,7 @@
 #include <vector>
 
 #include <samor/core/error.hpp>
+#include <samor/io/atomic_file.hpp>
 #include <samor/skeleton/kinematics.hpp>
 #include <samor/skeleton/rotation.hpp>
 #include <samor/skeleton/skeleton.hpp>
@@ -223,21 +224,7 @@ inline Image render_strip(const Skeleton& sk, const Pose& pose, RenderOptions op
 namespace detail {
 
 inline void atomic_write(const std::filesystem::path& path, const std::vector<std::uint8_t>& bytes) {
-  std::filesystem::path tmp = path;
-  tmp += ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) throw io_error("samor::io: cannot open " + tmp.string() + " for writing");
-    f.write(reinterpret_cast<const char*>(bytes.data()), static_cast<std::streamsize>(bytes.size()));
-    f.flush();
-    if (!f) throw io_error("samor::io: writing " + tmp.string() + " failed");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::filesystem::remove(tmp, ec);
-    throw io_error("samor::io: cannot rename the temporary file onto " + path.string());
-  }
+  write_file_atomically(path, std::as_bytes(std::span(bytes)));
 }
 
 inline std::uint32_t crc32(const std::uint8_t* p, std::size_t n, std::uint32_t c = 0) {

@@ -29,19 +29,13 @@
 #include <utility>
 #include <vector>
 
-#if defined(__unix__) || defined(__APPLE__)
-#include <fcntl.h>
-#include <unistd.h>
-#define SAMOR_IO_POSIX 1
-#elif defined(_WIN32)
-#include <process.h>
-#endif
 
 #include <nlohmann/json.hpp>
 
 #include <samor/core/error.hpp>
 #include <samor/core/shape.hpp>
 #include <samor/core/tensor.hpp>
+#include <samor/io/atomic_file.hpp>
 
 namespace samor::io {
 
@@ -284,55 +278,10 @@ class SafetensorsWriter {
     const std::uint64_t n = head.size();
     for (int i = 0; i < 8; ++i) len[i] = static_cast<std::byte>((n >> (8 * i)) & 0xff);
 
-    std::filesystem::path tmp = path;
-    tmp += ".tmp-" + std::to_string(process_id());
-    std::FILE* f = std::fopen(tmp.string().c_str(), "wb");
-    if (!f) fail(path, "cannot create " + tmp.string(), errno);
-    auto put = [&](const void* p, std::size_t size) {
-      if (size && std::fwrite(p, 1, size, f) != size) {
-        const int err = errno;
-        std::fclose(f);
-        std::remove(tmp.string().c_str());
-        fail(path, "cannot write " + tmp.string(), err);
-      }
-    };
-    put(len, sizeof len);
-    put(head.data(), head.size());
-    for (const auto& e : entries_) put(e.bytes.data(), e.bytes.size());
-    if (std::fflush(f) != 0) {
-      const int err = errno;
-      std::fclose(f);
-      std::remove(tmp.string().c_str());
-      fail(path, "cannot write " + tmp.string(), err);
-    }
-#if defined(SAMOR_IO_POSIX)
-    if (::fsync(::fileno(f)) != 0) {
-      const int err = errno;
-      std::fclose(f);
-      std::remove(tmp.string().c_str());
-      fail(path, "cannot sync " + tmp.string(), err);
-    }
-#endif
-    if (std::fclose(f) != 0) {
-      const int err = errno;
-      std::remove(tmp.string().c_str());
-      fail(path, "cannot close " + tmp.string(), err);
-    }
-    std::error_code ec;
-    std::filesystem::rename(tmp, path, ec);
-    if (ec) {
-      std::remove(tmp.string().c_str());
-      throw io_error(path.string() + ": cannot rename " + tmp.string() + " over it: " + ec.message());
-    }
-#if defined(SAMOR_IO_POSIX)
-    // Make the rename itself durable; best effort (some file systems refuse fsync on directories).
-    const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : ".";
-    const int dfd = ::open(dir.string().c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-    if (dfd >= 0) {
-      (void)::fsync(dfd);
-      ::close(dfd);
-    }
-#endif
+    std::vector<std::span<const std::byte>> pieces = {std::span<const std::byte>(len, sizeof len),
+                                                      std::as_bytes(std::span(head))};
+    for (const auto& e : entries_) pieces.emplace_back(e.bytes);
+    write_file_atomically(path, pieces);
   }
 
  private:
@@ -353,20 +302,6 @@ class SafetensorsWriter {
     std::vector<index_t> shape;
     std::vector<std::byte> bytes;  // little-endian, row-major
   };
-
-  static long process_id() noexcept {
-#if defined(SAMOR_IO_POSIX)
-    return static_cast<long>(::getpid());
-#elif defined(_WIN32)
-    return static_cast<long>(::_getpid());
-#else
-    return 0;
-#endif
-  }
-
-  [[noreturn]] static void fail(const std::filesystem::path& path, const std::string& what, int err) {
-    throw io_error(path.string() + ": " + what + ": " + detail::os_reason(err));
-  }
 
   std::vector<Entry> entries_;
   std::set<std::string, std::less<>> index_;
@@ -655,4 +590,3 @@ class SafetensorsFile {
 
 }  // namespace samor::io
 
-#undef SAMOR_IO_POSIX
