@@ -4237,6 +4237,7 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const Var<T, 1>& b
 // the losses (MSE, Smooth-L1, cross-entropy with an ignore index, masked mean).
 // The formulas follow PyTorch's definitions so that its modules are the reference.
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -4355,20 +4356,25 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
 }
 
 /// Attention probabilities softmax(q k^T * scale + bias + mask) along the keys.
-/// q (B, H, Lq, dh), k (B, H, Lk, dh); bias (H, Lq, Lk) or null, broadcast over B;
+/// q (B, H, Lq, dh), k (B, H, Lk, dh); bias (G, H, Lq, Lk) or null with B % G == 0: batch
+/// item b uses bias group b / (B / G) (G = 1: one bias for all; G = B: one per item; a
+/// skeleton's graph bias shared by its T frames: B = clips x T, G = clips);
 /// key_padding_mask (B, Lk) or null, nonzero = padded key (ignored, as in PyTorch).
 /// A query whose keys are all padded gets all-zero probabilities (PyTorch gives NaN).
 template <class T>
-Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::type_identity_t<Var<T, 3>>* bias,
+Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::type_identity_t<Var<T, 4>>* bias,
                           const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, T scale) {
   const auto eq = q.extents(), ek = k.extents();
   const index_t B = eq[0], H = eq[1], Lq = eq[2], Lk = ek[2];
   if (ek[0] != B || ek[1] != H || ek[3] != eq[3])
     throw shape_error("samor::attention: q " + shape_string(eq) + " and k " + shape_string(ek) +
                       " need equal batch, heads and head width");
-  if (bias && bias->extents() != extents_t<3>{H, Lq, Lk})
-    throw shape_error("samor::attention: bias must be (H, Lq, Lk) = " + shape_string(extents_t<3>{H, Lq, Lk}) +
-                      ", got " + shape_string(bias->extents()));
+  const index_t G = bias ? bias->extents()[0] : 1;
+  if (bias && (G < 1 || B % G != 0 || bias->extents() != extents_t<4>{G, H, Lq, Lk}))
+    throw shape_error("samor::attention: bias must be (G, H, Lq, Lk) = (G, " + std::to_string(H) + ", " +
+                      std::to_string(Lq) + ", " + std::to_string(Lk) + ") with G dividing the batch " +
+                      std::to_string(B) + ", got " + shape_string(bias->extents()));
+  const index_t per_group = B / G;
   if (key_padding_mask && key_padding_mask->extents() != extents_t<2>{B, Lk})
     throw shape_error("samor::attention: key_padding_mask must be (B, Lk) = " + shape_string(extents_t<2>{B, Lk}) +
                       ", got " + shape_string(key_padding_mask->extents()));
@@ -4378,13 +4384,13 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
   pv = matmul(q.value(), transpose(k.value()));
   T* pp = pv.data();
   const std::uint8_t* mp = key_padding_mask ? key_padding_mask->data() : nullptr;
-  const Var<T, 3> bvar = bias ? contiguous(*bias) : Var<T, 3>();
+  const Var<T, 4> bvar = bias ? contiguous(*bias) : Var<T, 4>();
   const T* bp = bias ? bvar.value().data() : nullptr;
   detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
     for (index_t r = r0; r < r1; ++r) {
       const index_t b = r / (H * Lq), hq = r % (H * Lq);  // hq = h * Lq + i
       T* row = pp + r * Lk;
-      const T* brow = bp ? bp + hq * Lk : nullptr;
+      const T* brow = bp ? bp + ((b / per_group) * H * Lq + hq) * Lk : nullptr;
       const std::uint8_t* mrow = mp ? mp + b * Lk : nullptr;
       T mx = -std::numeric_limits<T>::infinity();
       for (index_t j = 0; j < Lk; ++j) {
@@ -4407,7 +4413,7 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
     }
   });
   const bool has_bias = bias != nullptr;
-  p.tape().set_backward(p.id(), [q, k, bvar, has_bias, p, scale, B, H, Lq, Lk] {
+  p.tape().set_backward(p.id(), [q, k, bvar, has_bias, p, scale, B, H, Lq, Lk, G, per_group] {
     // dS = P * (dP - rowsum(dP * P)), then dq = scale dS k, dk = scale dS^T q, dbias = sum_B dS.
     const auto pvv = p.value();
     const auto dp = p.grad();
@@ -4425,7 +4431,14 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
         for (index_t j = 0; j < Lk; ++j) sr[j] = pr[j] * (gr[j] - dot);
       }
     });
-    if (has_bias && bvar.requires_grad()) bvar.grad() += sum(ds, 0);
+    if (has_bias && bvar.requires_grad()) {
+      if (G == 1) {
+        bvar.grad() += sum(ds, 0);
+      } else {
+        const TensorView<T, dynamic_shape<5>> grouped(ds.data(), {G, per_group, H, Lq, Lk});
+        bvar.grad() += sum(grouped, 1);  // (G, H, Lq, Lk)
+      }
+    }
     if (!q.requires_grad() && !k.requires_grad()) return;
     ds *= scale;  // in place: the products below read scale * dS without a temporary each
     if (q.requires_grad()) q.grad() += matmul(ds, k.value());
@@ -4434,19 +4447,35 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
   return p;
 }
 
+/// The same with one bias (H, Lq, Lk) for every batch item.
+template <class T>
+Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::type_identity_t<Var<T, 3>>* bias,
+                          const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, T scale) {
+  if (!bias) return attention_probs(q, k, static_cast<const Var<T, 4>*>(nullptr), key_padding_mask, scale);
+  const Var<T, 4> b4 = unsqueeze(*bias, 0);  // (1, H, Lq, Lk)
+  return attention_probs(q, k, &b4, key_padding_mask, scale);
+}
+
 /// Multi-head scaled dot-product attention: softmax(q k^T / sqrt(dh) + bias + mask) v.
-/// q (B, H, Lq, dh), k (B, H, Lk, dh), v (B, H, Lk, dv) -> (B, H, Lq, dv).
+/// q (B, H, Lq, dh), k (B, H, Lk, dh), v (B, H, Lk, dv) -> (B, H, Lq, dv); bias (H, Lq, Lk)
+/// or grouped (G, H, Lq, Lk) as attention_probs says.
 /// If `probs` is given it receives the probabilities (differentiable: a loss on them,
 /// such as attention supervision, back-propagates into q, k and the bias).
-template <class T>
-Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
-                    const std::type_identity_t<Var<T, 3>>* bias = nullptr,
+template <class T, std::size_t RB = 3>
+  requires(RB == 3 || RB == 4)
+Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, RB>* bias,
                     const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                     std::type_identity_t<Var<T, 4>>* probs = nullptr) {
   const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
   auto p = attention_probs(q, k, bias, key_padding_mask, scale);
   if (probs) *probs = p;
   return matmul(p, v);
+}
+template <class T>
+Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, std::nullptr_t = nullptr,
+                    const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                    std::type_identity_t<Var<T, 4>>* probs = nullptr) {
+  return attention(q, k, v, static_cast<const Var<T, 4>*>(nullptr), key_padding_mask, probs);
 }
 
 namespace detail {
@@ -4592,6 +4621,56 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
     });
     if (x2.requires_grad()) x2.grad() += matmul(dycol, transpose(w2.value()));
     if (w2.requires_grad()) w2.grad() += matmul(transpose(x2.value()), dycol);
+  });
+  return out;
+}
+
+/// Mean of bags of table rows (PyTorch's EmbeddingBag, mode "mean"): bag i is the rows
+/// weight[indices[offsets[i] .. offsets[i + 1])]; weight (N, d), indices (M), offsets
+/// (bags + 1) non-decreasing from 0 to M -> (bags, d). An empty bag gives zeros. The
+/// backward rule scatter-adds into the picked rows.
+template <class T>
+Var<T, 2> embedding_bag_mean(const Var<T, 2>& weight, const std::vector<index_t>& indices,
+                             const std::vector<index_t>& offsets) {
+  const index_t N = weight.extents()[0], d = weight.extents()[1];
+  if (offsets.empty() || offsets.front() != 0 || offsets.back() != static_cast<index_t>(indices.size()))
+    throw shape_error("samor::embedding_bag_mean: offsets must run from 0 to the " + std::to_string(indices.size()) +
+                      " indices");
+  for (std::size_t i = 1; i < offsets.size(); ++i)
+    if (offsets[i] < offsets[i - 1]) throw shape_error("samor::embedding_bag_mean: offsets must not decrease");
+  for (index_t id : indices)
+    if (id < 0 || id >= N)
+      throw shape_error("samor::embedding_bag_mean: index " + std::to_string(id) + " is out of range for " +
+                        std::to_string(N) + " rows");
+  const index_t bags = static_cast<index_t>(offsets.size()) - 1;
+  const auto wc = contiguous(weight);
+  auto out = weight.tape().template make<2>({bags, d}, weight.requires_grad());
+  T* o = out.value().data();
+  const T* w = wc.value().data();
+  for (index_t b = 0; b < bags; ++b) {
+    T* row = o + b * d;
+    std::fill(row, row + d, T(0));
+    const index_t lo = offsets[static_cast<std::size_t>(b)], hi = offsets[static_cast<std::size_t>(b + 1)];
+    for (index_t m = lo; m < hi; ++m) {
+      const T* src = w + indices[static_cast<std::size_t>(m)] * d;
+      for (index_t c = 0; c < d; ++c) row[c] += src[c];
+    }
+    if (hi > lo)
+      for (index_t c = 0; c < d; ++c) row[c] /= static_cast<T>(hi - lo);
+  }
+  out.tape().set_backward(out.id(), [wc, out, indices, offsets, bags, d] {
+    const auto gc = out.grad();  // contiguous: a fresh node
+    T* gw = wc.grad().data();
+    for (index_t b = 0; b < bags; ++b) {
+      const index_t lo = offsets[static_cast<std::size_t>(b)], hi = offsets[static_cast<std::size_t>(b + 1)];
+      if (hi == lo) continue;
+      const T inv = T(1) / static_cast<T>(hi - lo);
+      const T* g = gc.data() + b * d;
+      for (index_t m = lo; m < hi; ++m) {
+        T* dst = gw + indices[static_cast<std::size_t>(m)] * d;
+        for (index_t c = 0; c < d; ++c) dst[c] += g[c] * inv;
+      }
+    }
   });
   return out;
 }
@@ -4956,13 +5035,40 @@ struct ConvTranspose1d {
 // MultiHeadAttention keeps PyTorch's nn.MultiheadAttention layout: one packed input
 // projection in_proj (3d, d) + bias (3d) whose rows are [q; k; v], and out_proj.
 // Self-attention projects all three with one GEMM. An additive per-head bias
-// (H, Lq, Lk) and a key padding mask (B, Lk) (nonzero = padded) are optional.
+// (H, Lq, Lk), or grouped (G, H, Lq, Lk) (one per group of B / G batch items: a graph
+// bias per skeleton, shared by its frames), and a key padding mask (B, Lk)
+// (nonzero = padded) are optional.
 
+#include <cstddef>
 #include <cstdint>
 #include <string>
 
 
 namespace samor::nn {
+
+/// An optional attention bias: nothing, (H, Lq, Lk) for every batch item, or grouped
+/// (G, H, Lq, Lk) (see attention_probs). Converts implicitly from the pointers.
+template <class T>
+class AttentionBias {
+ public:
+  AttentionBias(std::nullptr_t = nullptr) {}
+  AttentionBias(const Var<T, 3>* b) {
+    if (b) set(unsqueeze(*b, 0));
+  }
+  AttentionBias(const Var<T, 4>* b) {
+    if (b) set(*b);
+  }
+  /// The bias as (G, H, Lq, Lk), or null.
+  const Var<T, 4>* get() const noexcept { return present_ ? &bias_ : nullptr; }
+
+ private:
+  void set(const Var<T, 4>& b) {
+    bias_ = b;
+    present_ = true;
+  }
+  Var<T, 4> bias_;
+  bool present_ = false;
+};
 
 /// Options of MultiHeadAttention.
 struct AttentionOptions {
@@ -4991,7 +5097,7 @@ struct MultiHeadAttention {
   }
 
   /// Self-attention: x (B, L, d) -> (B, L, d).
-  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const Var<T, 3>* bias = nullptr,
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const AttentionBias<T>& bias = {},
                        const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                        Var<T, 4>* probs = nullptr) {
     check_width(x, "input");
@@ -5003,7 +5109,7 @@ struct MultiHeadAttention {
   }
 
   /// Cross-attention: query (B, Lq, d) attends to memory (B, Lk, d) -> (B, Lq, d).
-  Var<T, 3> cross(Tape<T>& tape, const Var<T, 3>& query, const Var<T, 3>& memory, const Var<T, 3>* bias = nullptr,
+  Var<T, 3> cross(Tape<T>& tape, const Var<T, 3>& query, const Var<T, 3>& memory, const AttentionBias<T>& bias = {},
                   const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                   Var<T, 4>* probs = nullptr) {
     check_width(query, "query");
@@ -5037,9 +5143,10 @@ struct MultiHeadAttention {
   Var<T, 4> heads_of(const Var<T, 3>& x) const {
     return permute(split_axis(x, 2, d / heads), extents_t<4>{0, 2, 1, 3});  // no copy
   }
-  Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, 3>* bias,
-                   const Tensor<std::uint8_t, dynamic_shape<2>>* mask, Var<T, 4>* probs) {
-    auto o = attention(q, k, v, bias, mask, probs);  // (B, H, Lq, dh)
+  Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
+                   const AttentionBias<T>& bias, const Tensor<std::uint8_t, dynamic_shape<2>>* mask,
+                   Var<T, 4>* probs) {
+    auto o = attention(q, k, v, bias.get(), mask, probs);  // (B, H, Lq, dh)
     const auto e = o.extents();
     auto merged = reshape(permute(o, extents_t<4>{0, 2, 1, 3}), extents_t<3>{e[0], e[2], d});  // (B, Lq, d)
     return out_proj(tape, merged);
@@ -5066,8 +5173,9 @@ struct TransformerBlock {
       : ln1(o.d_model), ln2(o.d_model), attn(rng, {o.d_model, o.heads}), ff1(rng, o.d_model, o.ff_mult * o.d_model),
         ff2(rng, o.ff_mult * o.d_model, o.d_model), drop(static_cast<T>(o.dropout), rng.next()) {}
 
-  /// x (B, L, d) -> (B, L, d); bias (H, L, L) and the key padding mask (B, L) go to attention.
-  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const Var<T, 3>* bias = nullptr,
+  /// x (B, L, d) -> (B, L, d); bias (H, L, L) or (G, H, L, L) and the key padding mask (B, L)
+  /// go to attention.
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const AttentionBias<T>& bias = {},
                        const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                        bool training = false) {
     auto h = x + drop(tape, attn(tape, ln1(tape, x), bias, key_padding_mask), training);

@@ -139,6 +139,59 @@ TEST_CASE("gradients of attention with bias and key padding mask", "[autograd][g
     }
 }
 
+TEST_CASE("gradients of attention with a grouped bias (one per skeleton, shared by its frames)", "[autograd][gradcheck]") {
+  Tape<double> tape;
+  auto q = random_param<4>({4, 2, 3, 4}, 61);   // 2 clips x 2 frames
+  auto k = random_param<4>({4, 2, 3, 4}, 62);
+  auto v = random_param<4>({4, 2, 3, 2}, 63);
+  auto bias = random_param<4>({2, 2, 3, 3}, 64);  // (G = clips, H, Lq, Lk)
+  gradcheck(tape, [&] {
+    auto Q = tape.parameter(q);
+    auto K = tape.parameter(k);
+    auto V = tape.parameter(v);
+    auto Bi = tape.parameter(bias);
+    return weighted_sum(attention(Q, K, V, &Bi), 1);
+  }, {flat("q", q), flat("k", k), flat("v", v), flat("bias", bias)});
+  // Item n uses group n / 2: the same as the ungrouped op on each half with that group's bias.
+  tape.clear();
+  auto Q = tape.parameter(q);
+  auto K = tape.parameter(k);
+  auto V = tape.parameter(v);
+  auto Bi = tape.parameter(bias);
+  const auto grouped = attention(Q, K, V, &Bi).value().eval();
+  for (index_t g = 0; g < 2; ++g) {
+    auto bg = select(Bi, 0, g);  // (H, Lq, Lk)
+    const auto part = attention(slice(Q, 0, 2 * g, 2 * g + 2), slice(K, 0, 2 * g, 2 * g + 2),
+                                slice(V, 0, 2 * g, 2 * g + 2), &bg).value().eval();
+    for (index_t n = 0; n < 2; ++n)
+      for (index_t h = 0; h < 2; ++h)
+        for (index_t i = 0; i < 3; ++i)
+          for (index_t c = 0; c < 2; ++c) CHECK(part(n, h, i, c) == Approx(grouped(2 * g + n, h, i, c)).epsilon(1e-12));
+  }
+  tape.clear();
+  auto bad = random_param<4>({3, 2, 3, 3}, 65);  // 3 groups do not divide 4 items
+  auto Bb = tape.parameter(bad);
+  CHECK_THROWS_AS(attention(tape.parameter(q), tape.parameter(k), tape.parameter(v), &Bb), shape_error);
+}
+
+TEST_CASE("gradients of embedding_bag_mean; empty bags give zeros", "[autograd][gradcheck]") {
+  Tape<double> tape;
+  auto w = random_param<2>({6, 3}, 66);
+  const std::vector<index_t> idx{0, 5, 5, 2, 1, 3, 3, 3};
+  const std::vector<index_t> off{0, 3, 3, 5, 8};  // bags {0,5,5}, {}, {2,1}, {3,3,3}
+  gradcheck(tape, [&] { return weighted_sum(embedding_bag_mean(tape.parameter(w), idx, off), 1); }, {flat("w", w)});
+  tape.clear();
+  const auto y = embedding_bag_mean(tape.parameter(w), idx, off).value().eval();
+  for (index_t c = 0; c < 3; ++c) {
+    CHECK(y(0, c) == Approx((w.value(0, c) + 2 * w.value(5, c)) / 3));
+    CHECK(y(1, c) == 0.0);
+    CHECK(y(3, c) == Approx(w.value(3, c)));
+  }
+  CHECK_THROWS_AS(embedding_bag_mean(tape.parameter(w), idx, std::vector<index_t>{0, 3, 2, 8}), shape_error);
+  CHECK_THROWS_AS(embedding_bag_mean(tape.parameter(w), std::vector<index_t>{6}, std::vector<index_t>{0, 1}),
+                  shape_error);
+}
+
 TEST_CASE("gradients of strided, padded conv1d and conv_transpose1d", "[autograd][gradcheck]") {
   Tape<double> tape;
   auto x = random_param<3>({2, 9, 3}, 23);

@@ -4,9 +4,12 @@
 // MultiHeadAttention keeps PyTorch's nn.MultiheadAttention layout: one packed input
 // projection in_proj (3d, d) + bias (3d) whose rows are [q; k; v], and out_proj.
 // Self-attention projects all three with one GEMM. An additive per-head bias
-// (H, Lq, Lk) and a key padding mask (B, Lk) (nonzero = padded) are optional.
+// (H, Lq, Lk), or grouped (G, H, Lq, Lk) (one per group of B / G batch items: a graph
+// bias per skeleton, shared by its frames), and a key padding mask (B, Lk)
+// (nonzero = padded) are optional.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <string>
 
@@ -15,6 +18,30 @@
 #include <samor/nn/parameters.hpp>
 
 namespace samor::nn {
+
+/// An optional attention bias: nothing, (H, Lq, Lk) for every batch item, or grouped
+/// (G, H, Lq, Lk) (see attention_probs). Converts implicitly from the pointers.
+template <class T>
+class AttentionBias {
+ public:
+  AttentionBias(std::nullptr_t = nullptr) {}
+  AttentionBias(const Var<T, 3>* b) {
+    if (b) set(unsqueeze(*b, 0));
+  }
+  AttentionBias(const Var<T, 4>* b) {
+    if (b) set(*b);
+  }
+  /// The bias as (G, H, Lq, Lk), or null.
+  const Var<T, 4>* get() const noexcept { return present_ ? &bias_ : nullptr; }
+
+ private:
+  void set(const Var<T, 4>& b) {
+    bias_ = b;
+    present_ = true;
+  }
+  Var<T, 4> bias_;
+  bool present_ = false;
+};
 
 /// Options of MultiHeadAttention.
 struct AttentionOptions {
@@ -43,7 +70,7 @@ struct MultiHeadAttention {
   }
 
   /// Self-attention: x (B, L, d) -> (B, L, d).
-  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const Var<T, 3>* bias = nullptr,
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const AttentionBias<T>& bias = {},
                        const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                        Var<T, 4>* probs = nullptr) {
     check_width(x, "input");
@@ -55,7 +82,7 @@ struct MultiHeadAttention {
   }
 
   /// Cross-attention: query (B, Lq, d) attends to memory (B, Lk, d) -> (B, Lq, d).
-  Var<T, 3> cross(Tape<T>& tape, const Var<T, 3>& query, const Var<T, 3>& memory, const Var<T, 3>* bias = nullptr,
+  Var<T, 3> cross(Tape<T>& tape, const Var<T, 3>& query, const Var<T, 3>& memory, const AttentionBias<T>& bias = {},
                   const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                   Var<T, 4>* probs = nullptr) {
     check_width(query, "query");
@@ -89,9 +116,10 @@ struct MultiHeadAttention {
   Var<T, 4> heads_of(const Var<T, 3>& x) const {
     return permute(split_axis(x, 2, d / heads), extents_t<4>{0, 2, 1, 3});  // no copy
   }
-  Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, 3>* bias,
-                   const Tensor<std::uint8_t, dynamic_shape<2>>* mask, Var<T, 4>* probs) {
-    auto o = attention(q, k, v, bias, mask, probs);  // (B, H, Lq, dh)
+  Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
+                   const AttentionBias<T>& bias, const Tensor<std::uint8_t, dynamic_shape<2>>* mask,
+                   Var<T, 4>* probs) {
+    auto o = attention(q, k, v, bias.get(), mask, probs);  // (B, H, Lq, dh)
     const auto e = o.extents();
     auto merged = reshape(permute(o, extents_t<4>{0, 2, 1, 3}), extents_t<3>{e[0], e[2], d});  // (B, Lq, d)
     return out_proj(tape, merged);
@@ -118,8 +146,9 @@ struct TransformerBlock {
       : ln1(o.d_model), ln2(o.d_model), attn(rng, {o.d_model, o.heads}), ff1(rng, o.d_model, o.ff_mult * o.d_model),
         ff2(rng, o.ff_mult * o.d_model, o.d_model), drop(static_cast<T>(o.dropout), rng.next()) {}
 
-  /// x (B, L, d) -> (B, L, d); bias (H, L, L) and the key padding mask (B, L) go to attention.
-  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const Var<T, 3>* bias = nullptr,
+  /// x (B, L, d) -> (B, L, d); bias (H, L, L) or (G, H, L, L) and the key padding mask (B, L)
+  /// go to attention.
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& x, const AttentionBias<T>& bias = {},
                        const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                        bool training = false) {
     auto h = x + drop(tape, attn(tape, ln1(tape, x), bias, key_padding_mask), training);
