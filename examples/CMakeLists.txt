@@ -13,3 +13,5 @@ find_package(CLI11 REQUIRED)
 samor_add_example(samor_cli samor_cli.cpp)  # the library owns the target name `samor`
 target_link_libraries(samor_cli PRIVATE CLI11::CLI11)
 set_target_properties(samor_cli PROPERTIES OUTPUT_NAME samor)
+
+samor_add_example(samor_train_tokenizer train_tokenizer.cpp)

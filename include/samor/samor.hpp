@@ -9,3 +9,5 @@
 #include <samor/skeleton.hpp>
 #include <samor/io.hpp>
 #include <samor/data.hpp>
+#include <samor/eval.hpp>
+#include <samor/model.hpp>

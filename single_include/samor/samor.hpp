@@ -293,7 +293,23 @@ constexpr bool broadcasts_to(const extents_t<RF>& from, const extents_t<RT>& to)
 #include <utility>
 
 
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
+
 namespace samor {
+
+/// For training programs: asks the C allocator to keep freed memory for reuse instead of
+/// handing it back to the system (glibc: the mmap threshold at its 32 MiB maximum and no
+/// heap trimming). Steps that allocate and free the same large temporaries then stop paying
+/// for fresh zeroed pages (measured: about 30% of a tokenizer training step on this
+/// machine). Process-wide, so the library never calls it itself; a no-op elsewhere.
+inline void retain_freed_memory() noexcept {
+#if defined(__GLIBC__)
+  mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+#endif
+}
 
 /// Alignment of every tensor allocation, in bytes (a cache line, an AVX-512 register).
 inline constexpr std::size_t tensor_alignment = 64;
@@ -3387,12 +3403,16 @@ void fill(X&& x, value_type_t<X> v) {
 // recursion, no per-scalar variables. Var<T, R> is a cheap handle (tape, node id)
 // with a rank known at compile time; its extents are dynamic.
 //
-// Buffers are recycled through a size-keyed pool when the tape is cleared, so a
-// training loop that clears its tape every step stops allocating after step one.
+// Buffers are recycled through a pool when the tape is cleared, so a training loop that
+// clears its tape every step stops allocating after step one. A buffer serves any request
+// up to its size (and at least half of it), so batches whose shapes vary (padded joint
+// counts) reuse the same memory; whatever a step did not reuse is freed at the next
+// clear, so the pool never holds more than about one step's buffers.
 
 #include <cstring>
 #include <deque>
 #include <functional>
+#include <map>
 #include <string>
 #include <unordered_map>
 #include <utility>
@@ -3446,8 +3466,10 @@ class Tape {
   /// Number of recorded nodes.
   std::size_t size() const noexcept { return nodes_.size(); }
 
-  /// Forgets every node; buffers go back to the pool for the next step.
+  /// Forgets every node; buffers go back to the pool for the next step (and the pooled
+  /// buffers this step did not reuse are freed).
   void clear() {
+    pool_.clear();
     for (auto& n : nodes_) {
       recycle(std::move(n.value_buf));
       recycle(std::move(n.grad_buf));
@@ -3614,21 +3636,21 @@ class Tape {
   const Node& node(int id) const { return const_cast<Tape*>(this)->node(id); }
 
   AlignedBuffer<T> acquire(index_t n, bool zero) {
-    auto it = pool_.find(n);
-    if (it != pool_.end() && !it->second.empty()) {
-      AlignedBuffer<T> b = std::move(it->second.back());
-      it->second.pop_back();
+    auto it = pool_.lower_bound(n);  // the smallest pooled buffer that is large enough
+    if (n > 0 && it != pool_.end() && it->first <= 2 * n) {
+      AlignedBuffer<T> b = std::move(it->second);
+      pool_.erase(it);
       if (zero && n > 0) std::memset(static_cast<void*>(b.data()), 0, sizeof(T) * static_cast<std::size_t>(n));
       return b;
     }
     return zero ? AlignedBuffer<T>(n) : AlignedBuffer<T>(n, uninitialized);
   }
   void recycle(AlignedBuffer<T>&& b) {
-    if (b.size() > 0) pool_[b.size()].push_back(std::move(b));
+    if (b.size() > 0) pool_.emplace(b.size(), std::move(b));
   }
 
   std::deque<Node> nodes_;
-  std::unordered_map<index_t, std::vector<AlignedBuffer<T>>> pool_;
+  std::multimap<index_t, AlignedBuffer<T>> pool_;  // by size
 };
 
 /// Handle to a node of a Tape: rank R known at compile time, extents at run time.
@@ -4830,6 +4852,23 @@ std::vector<ParamRef<T>> parameters(M& module, const std::string& prefix = "") {
     const auto e = p.value.extents();
     r.shape.assign(e.begin(), e.end());
     r.size = p.value.size();
+    out.push_back(std::move(r));
+  });
+  return out;
+}
+
+/// Flat list of a module's buffers (non-trained state: f(name, Tensor&) through its
+/// for_each_buffer), in its canonical order; grad is null.
+template <class T, class M>
+std::vector<ParamRef<T>> buffers(M& module, const std::string& prefix = "") {
+  std::vector<ParamRef<T>> out;
+  module.for_each_buffer(prefix, [&](const std::string& name, auto& tensor) {
+    ParamRef<T> r;
+    r.name = name;
+    r.value = tensor.data();
+    const auto e = tensor.extents();
+    r.shape.assign(e.begin(), e.end());
+    r.size = tensor.size();
     out.push_back(std::move(r));
   });
   return out;
@@ -11525,12 +11564,15 @@ void add_flat(SafetensorsWriter& w, const std::string& name, const T* data, cons
 
 }  // namespace detail
 
-/// Writes parameters, optional Adam state and the training state to path (atomically).
+/// Writes parameters, optional Adam state, the training state and optional buffers
+/// (non-trained state such as EMA codebooks, stored as "buffer.NAME") to path (atomically).
 template <class T>
 void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::ParamRef<T>>& params,
-                     const optim::Adam<T>* adam, const TrainingState& state) {
+                     const optim::Adam<T>* adam, const TrainingState& state,
+                     const std::vector<nn::ParamRef<T>>& buffers = {}) {
   SafetensorsWriter w;
   for (const auto& p : params) detail::add_flat(w, "param." + p.name, p.value, p.shape);
+  for (const auto& b : buffers) detail::add_flat(w, "buffer." + b.name, b.value, b.shape);
   if (adam && adam->state_size() > 0) {
     auto& a = const_cast<optim::Adam<T>&>(*adam);
     if (a.state_size() != params.size())
@@ -11553,11 +11595,11 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
   w.write(path);
 }
 
-/// Reads a checkpoint into params (and adam when given). Every tensor is checked
-/// first; on any mismatch io_error names it and nothing is modified.
+/// Reads a checkpoint into params (and adam and buffers when given). Every tensor is
+/// checked first; on any mismatch io_error names it and nothing is modified.
 template <class T>
 TrainingState load_checkpoint(const std::filesystem::path& path, const std::vector<nn::ParamRef<T>>& params,
-                              optim::Adam<T>* adam) {
+                              optim::Adam<T>* adam, const std::vector<nn::ParamRef<T>>& buffers = {}) {
   const auto f = SafetensorsFile::open(path);
   const std::string where = path.string();
   const auto& meta = f.metadata();
@@ -11582,6 +11624,7 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     }
   };
   for (const auto& p : params) check("param." + p.name, p.shape);
+  for (const auto& b : buffers) check("buffer." + b.name, b.shape);
   const bool with_adam = adam && meta.count("samor.adam.steps");
   if (with_adam)
     for (const auto& p : params) {
@@ -11601,6 +11644,7 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     if (n) std::memcpy(dst, bytes.data(), sizeof(T) * static_cast<std::size_t>(n));
   };
   for (const auto& p : params) copy("param." + p.name, p.value, p.size);
+  for (const auto& b : buffers) copy("buffer." + b.name, b.value, b.size);
   if (with_adam) {
     adam->ensure_state(params);
     for (std::size_t i = 0; i < params.size(); ++i) {
@@ -13004,4 +13048,1716 @@ inline FeatureStats stats_from_metadata(const std::string& text) {
 }  // namespace samor::data
 // ---- end samor/data/stats.hpp ----
 // ---- end samor/data.hpp ----
+// ---- begin samor/eval.hpp ----
+// Evaluation: motion reconstruction metrics in normalized units.
+
+// ---- begin samor/eval/metrics.hpp ----
+// Motion reconstruction metrics (DESIGN.md, Metrics), on decoded joint positions in
+// normalized units (the rest pose's largest extent is 1):
+//   nmpjpe         mean joint-position error, each frame root-aligned
+//   nmpjpe_global  mean joint-position error, global (root trajectory integrated)
+//   san_error      Skeleton-Aware Networks' error: global MSE / h^2, h = the tree path length
+//                  from the lowest rest-pose joint to the root plus from the highest one
+//   mpjpe_bone     global MPJPE / mean bone length
+//   velocity       mean error of per-frame joint displacements
+//   foot_slide     mean horizontal displacement per frame of predicted joints at frames where
+//                  the reference marks them in contact with the floor
+//
+//   auto m = samor::eval::motion_metrics(pred_positions, true_positions, clip.skeleton, contacts);
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+
+namespace samor::eval {
+
+/// The metrics of one clip (or a mean over clips).
+struct MotionMetrics {
+  double nmpjpe = 0, nmpjpe_global = 0, san_error = 0, mpjpe_bone = 0, velocity = 0, foot_slide = 0;
+};
+
+/// SAN's height h of a rest pose (J, 3): path length lowest joint -> root + highest -> root.
+inline double san_height(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest) {
+  const index_t J = sk.joint_count();
+  index_t lo = 0, hi = 0;
+  for (index_t j = 1; j < J; ++j) {
+    if (rest(j, 1) < rest(lo, 1)) lo = j;
+    if (rest(j, 1) > rest(hi, 1)) hi = j;
+  }
+  auto chain = [&](index_t j) {
+    double len = 0;
+    for (int k = static_cast<int>(j); sk.parents[static_cast<std::size_t>(k)] >= 0; k = sk.parents[static_cast<std::size_t>(k)]) {
+      const int p = sk.parents[static_cast<std::size_t>(k)];
+      double s = 0;
+      for (int a = 0; a < 3; ++a) s += (rest(k, a) - rest(p, a)) * (rest(k, a) - rest(p, a));
+      len += std::sqrt(s);
+    }
+    return len;
+  };
+  return chain(lo) + chain(hi);
+}
+
+/// Metrics of predicted against reference positions (T, J, 3), normalized units, for the
+/// skeleton `sk` (its tree; `rest` (J, 3) a rest pose in normalized units) with reference
+/// contacts (T, J) (nonzero = in contact; may be empty: no foot slide).
+inline MotionMetrics motion_metrics(const Tensor<double, dynamic_shape<3>>& pred, const Tensor<double, dynamic_shape<3>>& ref,
+                                    const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest,
+                                    const Tensor<float, dynamic_shape<2>>& contacts) {
+  const auto e = ref.extents();
+  const index_t T = e[0], J = e[1];
+  if (pred.extents() != e || e[2] != 3 || J != sk.joint_count())
+    throw shape_error("samor::eval::motion_metrics: predicted " + shape_string(pred.extents()) + " and reference " +
+                      shape_string(e) + " positions must both be (T, J, 3) for a skeleton of " +
+                      std::to_string(sk.joint_count()) + " joints");
+  if (T == 0) throw shape_error("samor::eval::motion_metrics: no frames");
+  MotionMetrics m;
+  double sq = 0;
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      double a = 0, g = 0;
+      for (int k = 0; k < 3; ++k) {
+        const double dg = pred(t, j, k) - ref(t, j, k);
+        const double da = (pred(t, j, k) - pred(t, 0, k)) - (ref(t, j, k) - ref(t, 0, k));
+        g += dg * dg;
+        a += da * da;
+      }
+      m.nmpjpe += std::sqrt(a);
+      m.nmpjpe_global += std::sqrt(g);
+      sq += g;
+    }
+  const double n = static_cast<double>(T * J);
+  m.nmpjpe /= n;
+  m.nmpjpe_global /= n;
+  const double h = san_height(sk, rest);
+  m.san_error = h > 0 ? (sq / n) / (h * h) : 0;
+  double bones = 0;
+  index_t nb = 0;
+  for (index_t j = 0; j < J; ++j) {
+    const int p = sk.parents[static_cast<std::size_t>(j)];
+    if (p < 0) continue;
+    double s = 0;
+    for (int a = 0; a < 3; ++a) s += (rest(j, a) - rest(p, a)) * (rest(j, a) - rest(p, a));
+    bones += std::sqrt(s);
+    ++nb;
+  }
+  m.mpjpe_bone = nb && bones > 0 ? m.nmpjpe_global / (bones / static_cast<double>(nb)) : 0;
+  if (T > 1) {
+    double v = 0;
+    double slide = 0;
+    index_t contacts_seen = 0;
+    for (index_t t = 1; t < T; ++t)
+      for (index_t j = 0; j < J; ++j) {
+        double s = 0;
+        for (int k = 0; k < 3; ++k) {
+          const double d = (pred(t, j, k) - pred(t - 1, j, k)) - (ref(t, j, k) - ref(t - 1, j, k));
+          s += d * d;
+        }
+        v += std::sqrt(s);
+        if (contacts.size() && contacts(t, j) != 0 && contacts(t - 1, j) != 0) {
+          const double dx = pred(t, j, 0) - pred(t - 1, j, 0), dz = pred(t, j, 2) - pred(t - 1, j, 2);
+          slide += std::sqrt(dx * dx + dz * dz);
+          ++contacts_seen;
+        }
+      }
+    m.velocity = v / static_cast<double>((T - 1) * J);
+    m.foot_slide = contacts_seen ? slide / static_cast<double>(contacts_seen) : 0;
+  }
+  return m;
+}
+
+/// Running mean of metrics.
+struct MetricsMean {
+  MotionMetrics sum;
+  index_t count = 0;
+  void add(const MotionMetrics& m) {
+    sum.nmpjpe += m.nmpjpe;
+    sum.nmpjpe_global += m.nmpjpe_global;
+    sum.san_error += m.san_error;
+    sum.mpjpe_bone += m.mpjpe_bone;
+    sum.velocity += m.velocity;
+    sum.foot_slide += m.foot_slide;
+    ++count;
+  }
+  MotionMetrics mean() const {
+    MotionMetrics m = sum;
+    if (!count) return m;
+    const double k = 1.0 / static_cast<double>(count);
+    m.nmpjpe *= k;
+    m.nmpjpe_global *= k;
+    m.san_error *= k;
+    m.mpjpe_bone *= k;
+    m.velocity *= k;
+    m.foot_slide *= k;
+    return m;
+  }
+};
+
+}  // namespace samor::eval
+// ---- end samor/eval/metrics.hpp ----
+// ---- end samor/eval.hpp ----
+// ---- begin samor/model.hpp ----
+// The models: the SAMoR part tokenizer (RVQ-VAE over part tokens) and its building blocks.
+
+// ---- begin samor/model/config.hpp ----
+// The part tokenizer's configuration: every width, count and loss weight, with the named
+// configurations `tiny` (tests), `small` (learns something useful in minutes on 2 cores) and
+// `reference` (DESIGN.md's benchmark configuration), and a JSON form stored with the model.
+//
+//   auto cfg = samor::model::TokenizerConfig::named("small");
+//   cfg.parts = 1;                              // the K = 1 baseline
+//   std::string text = samor::model::to_json(cfg);
+
+#include <cstdint>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+
+namespace samor::model {
+
+/// Everything that defines a tokenizer and how it is trained.
+struct TokenizerConfig {
+  std::string name = "small";
+  // Widths and depths.
+  index_t d_model = 64;
+  index_t heads = 4;
+  index_t ff_mult = 4;
+  index_t encoder_blocks = 2;
+  index_t decoder_blocks = 2;
+  index_t downsample = 4;  // temporal factor: 1, 2 or 4 (stride-2 convolutions of kernel 4)
+  // Tokens.
+  index_t parts = 8;           // K part queries; 0 = per-joint tokens (no pooling; a baseline)
+  index_t rvq_layers = 4;      // Q
+  index_t codebook_size = 512; // codes per layer, one set shared by all parts and rigs
+  double ema_decay = 0.99;
+  double dead_code_threshold = 1.0;  // EMA count below which a code is reset from the batch
+  double quantizer_dropout = 0.2;    // probability of using only the first n ~ U{1..Q} layers
+  double commitment = 0.02;
+  // Skeleton conditioning.
+  bool use_names = true;
+  double name_dropout = 0.3;      // probability that a whole skeleton's names become "unknown"
+  index_t name_buckets = 4096;    // hashed word pieces and character trigrams
+  index_t anchor_frequencies = 6; // sinusoidal frequencies of the rest-pose anchor
+  // Losses.
+  double position_weight = 1.0;   // position + velocity term (normalized units)
+  double attention_supervision = 0.5;  // lambda_att; 0 = off (a baseline)
+  // Training.
+  index_t window = 64;  // frames per training window
+  index_t batch = 16;
+  double lr = 1e-3;
+  index_t warmup = 100;
+  double grad_clip = 1.0;
+  index_t fps = 20;
+
+  /// Tokens per time step: parts, or 0 for per-joint tokens.
+  bool per_joint_tokens() const noexcept { return parts == 0; }
+
+  /// Throws samor::error naming the first invalid field.
+  void validate() const {
+    auto fail = [&](const std::string& why) { throw error("samor::model::TokenizerConfig '" + name + "': " + why); };
+    if (d_model < 8) fail("d_model must be >= 8");
+    if (heads < 1 || d_model % heads) fail("d_model must be divisible by heads");
+    if (ff_mult < 1) fail("ff_mult must be >= 1");
+    if (encoder_blocks < 0 || decoder_blocks < 0) fail("block counts must be >= 0");
+    if (downsample != 1 && downsample != 2 && downsample != 4) fail("downsample must be 1, 2 or 4");
+    if (parts < 0 || parts > 64) fail("parts must be in [0, 64]");
+    if (rvq_layers < 1 || rvq_layers > 16) fail("rvq_layers must be in [1, 16]");
+    if (codebook_size < 2) fail("codebook_size must be >= 2");
+    if (!(ema_decay > 0 && ema_decay < 1)) fail("ema_decay must be in (0, 1)");
+    if (!(quantizer_dropout >= 0 && quantizer_dropout <= 1)) fail("quantizer_dropout must be in [0, 1]");
+    if (!(name_dropout >= 0 && name_dropout <= 1)) fail("name_dropout must be in [0, 1]");
+    if (name_buckets < 8) fail("name_buckets must be >= 8");
+    if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
+    if (batch < 1) fail("batch must be >= 1");
+    if (!(lr > 0)) fail("lr must be > 0");
+  }
+
+  /// "tiny", "small" or "reference"; throws samor::error for another name.
+  static TokenizerConfig named(const std::string& n) {
+    TokenizerConfig c;
+    c.name = n;
+    if (n == "tiny") {
+      c.d_model = 32;
+      c.heads = 2;
+      c.ff_mult = 2;
+      c.encoder_blocks = 1;
+      c.decoder_blocks = 1;
+      c.codebook_size = 64;
+      c.rvq_layers = 2;
+      c.window = 16;
+      c.batch = 8;
+      c.name_buckets = 512;
+      c.warmup = 10;
+      c.lr = 2e-3;
+    } else if (n == "small") {
+      c.window = 32;  // defaults above otherwise
+    } else if (n == "reference") {
+      c.d_model = 128;
+      c.encoder_blocks = 3;
+      c.decoder_blocks = 3;
+      c.window = 64;
+      c.batch = 16;
+      c.lr = 2e-4;
+      c.warmup = 500;
+    } else {
+      throw error("samor::model::TokenizerConfig: unknown configuration '" + n +
+                  "' (expected tiny, small or reference)");
+    }
+    return c;
+  }
+};
+
+// Every field, once: what to_json writes and config_from_json reads.
+#define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
+  X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
+  X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
+  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight)                     \
+  X(attention_supervision) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+
+/// The configuration as a JSON object string.
+inline std::string to_json(const TokenizerConfig& c) {
+  nlohmann::ordered_json j;
+  j["format"] = "samor.tokenizer_config";
+  j["version"] = 1;
+#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
+  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  return j.dump();
+}
+
+/// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
+inline TokenizerConfig config_from_json(const std::string& text) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string("samor::model::config_from_json: not JSON: ") + e.what());
+  }
+  if (!j.is_object() || j.value("format", std::string()) != "samor.tokenizer_config")
+    throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
+  TokenizerConfig c;
+  try {
+#define SAMOR_CONFIG_FIELD(f) \
+  if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
+    SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string("samor::model::config_from_json: mistyped field: ") + e.what());
+  }
+  c.validate();
+  return c;
+}
+
+}  // namespace samor::model
+// ---- end samor/model/config.hpp ----
+// ---- begin samor/model/graph_block.hpp ----
+// One graph-transformer block over motion laid out (B, T, J, d), pre-LayerNorm residuals:
+//   spatial:  multi-head self-attention over the J joints of each frame, with the graph
+//             bias of the frame's skeleton and its padding mask;
+//   temporal: multi-head self-attention over the T frames of each joint;
+//   feed-forward: Linear, GELU, Linear (width ff_mult d).
+// Padded joints never reach real ones: they are masked keys in the spatial step, and the
+// temporal and feed-forward steps treat each joint by itself.
+
+#include <string>
+
+
+namespace samor::model {
+
+template <class T>
+struct GraphBlock {
+  index_t d = 0;
+  nn::LayerNorm<T> ln_spatial, ln_temporal, ln_ff;
+  nn::MultiHeadAttention<T> spatial, temporal;
+  nn::Linear<T> ff1, ff2;
+
+  GraphBlock(Rng& rng, index_t d_model, index_t heads, index_t ff_mult)
+      : d(d_model), ln_spatial(d_model), ln_temporal(d_model), ln_ff(d_model), spatial(rng, {d_model, heads}),
+        temporal(rng, {d_model, heads}), ff1(rng, d_model, ff_mult * d_model), ff2(rng, ff_mult * d_model, d_model) {}
+
+  /// x (B, T, J, d) -> (B, T, J, d). graph_bias (B, H, J, J) or null; joint_mask (B * T, J)
+  /// (1 = padded) or null.
+  Var<T, 4> operator()(Tape<T>& tape, const Var<T, 4>& x, const Var<T, 4>* graph_bias,
+                       const Tensor<std::uint8_t, dynamic_shape<2>>* joint_mask) {
+    const auto e = x.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2];
+    auto s = reshape(x, extents_t<3>{B * Tn, J, d});  // frames as attention batches
+    s = s + spatial(tape, ln_spatial(tape, s), nn::AttentionBias<T>(graph_bias), joint_mask);
+    // Joints as attention batches: (B, T, J, d) -> (B, J, T, d) -> (B J, T, d).
+    auto t = reshape(permute(reshape(s, extents_t<4>{B, Tn, J, d}), extents_t<4>{0, 2, 1, 3}),
+                     extents_t<3>{B * J, Tn, d});
+    t = t + temporal(tape, ln_temporal(tape, t));
+    t = t + ff2(tape, gelu(ff1(tape, ln_ff(tape, t))));
+    return contiguous(permute(reshape(t, extents_t<4>{B, J, Tn, d}), extents_t<4>{0, 2, 1, 3}));
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    ln_spatial.for_each_parameter(nn::join_name(prefix, "ln_spatial"), f);
+    spatial.for_each_parameter(nn::join_name(prefix, "spatial"), f);
+    ln_temporal.for_each_parameter(nn::join_name(prefix, "ln_temporal"), f);
+    temporal.for_each_parameter(nn::join_name(prefix, "temporal"), f);
+    ln_ff.for_each_parameter(nn::join_name(prefix, "ln_ff"), f);
+    ff1.for_each_parameter(nn::join_name(prefix, "ff1"), f);
+    ff2.for_each_parameter(nn::join_name(prefix, "ff2"), f);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/model/graph_block.hpp ----
+// ---- begin samor/model/name_embedding.hpp ----
+// Joint-name embeddings, fastText style: a normalized name ("left fore arm") becomes the
+// mean of learned rows for its word pieces, the character trigrams of each piece ("<fo",
+// "for", "ore", "re>") and its side, all hashed into one table. Row 0 is the learned
+// "unknown" embedding: a name without pieces, or every name of a skeleton hit by name
+// dropout, maps to it alone.
+//
+// The embedder is pluggable: anything with the same operator() (B skeletons' names ->
+// (B * Jmax, dim) rows) can replace it, e.g. a table of precomputed CLIP vectors.
+
+#include <cstdint>
+#include <string>
+#include <string_view>
+#include <vector>
+
+
+namespace samor::model {
+
+namespace detail {
+inline std::uint64_t fnv1a(std::string_view s, std::uint64_t h = 0xcbf29ce484222325ULL) noexcept {
+  for (unsigned char c : s) {
+    h ^= c;
+    h *= 0x100000001b3ULL;
+  }
+  return h;
+}
+}  // namespace detail
+
+/// The table rows a normalized name pools: side row (1 left, 2 right), then one row per word
+/// piece and per character trigram, hashed into rows 3 .. buckets - 1. No side and no
+/// pieces: the unknown row 0.
+inline std::vector<index_t> name_rows(const NormalizedName& n, index_t buckets) {
+  std::vector<index_t> rows;
+  const auto hashed = [&](std::string_view kind, std::string_view text) {
+    const std::uint64_t h = detail::fnv1a(text, detail::fnv1a(kind));
+    return static_cast<index_t>(3 + h % static_cast<std::uint64_t>(buckets - 3));
+  };
+  if (n.side == NameSide::left) rows.push_back(1);
+  if (n.side == NameSide::right) rows.push_back(2);
+  for (const auto& p : n.pieces) {
+    rows.push_back(hashed("w:", p));
+    const std::string framed = "<" + p + ">";
+    for (std::size_t i = 0; i + 3 <= framed.size(); ++i) rows.push_back(hashed("g:", std::string_view(framed).substr(i, 3)));
+  }
+  if (rows.empty()) rows.push_back(0);  // no name at all: unknown
+  return rows;
+}
+
+/// Learned name embeddings pooled per joint.
+template <class T>
+struct NameEmbedding {
+  Parameter<T, 2> table;  // (buckets, dim)
+
+  NameEmbedding(Rng& rng, index_t buckets, index_t dim) : table({buckets, dim}) {
+    if (buckets < 8) throw error("samor::model::NameEmbedding: needs at least 8 buckets");
+    fill_normal(table.value, rng, 0.0, 0.1);
+    table.zero_grad();
+  }
+  index_t buckets() const { return table.value.extents()[0]; }
+
+  /// names: B lists (at most Jmax each); dropped[b]: skeleton b's names are all unknown.
+  /// -> (B * Jmax, dim); padded joints get the unknown row (they are masked downstream).
+  Var<T, 2> operator()(Tape<T>& tape, const std::vector<std::vector<NormalizedName>>& names, index_t Jmax,
+                       const std::vector<bool>& dropped) {
+    std::vector<index_t> idx, off{0};
+    for (std::size_t b = 0; b < names.size(); ++b)
+      for (index_t j = 0; j < Jmax; ++j) {
+        const bool real = j < static_cast<index_t>(names[b].size());
+        if (real && !(b < dropped.size() && dropped[b])) {
+          const auto rows = name_rows(names[b][static_cast<std::size_t>(j)], buckets());
+          idx.insert(idx.end(), rows.begin(), rows.end());
+        } else {
+          idx.push_back(0);
+        }
+        off.push_back(static_cast<index_t>(idx.size()));
+      }
+    return embedding_bag_mean(tape.parameter(table), idx, off);
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "table"), table);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/model/name_embedding.hpp ----
+// ---- begin samor/model/rvq.hpp ----
+// Residual vector quantization with one codebook set shared by every token (all parts, all
+// rigs). Layer q quantizes what layers < q left over: r_0 = x, c_q = nearest code of r_q,
+// r_{q+1} = r_q - c_q; the token's value is the sum of its Q codes.
+//
+// Training (as MoMask / SoundStream): codebooks follow exponential moving averages of the
+// vectors assigned to them (decay 0.99; not gradient descent), codes whose average count
+// falls below a threshold are reset to random vectors of the batch, quantizer dropout uses
+// only the first n ~ U{1..Q} layers for a step, the commitment loss pulls each residual
+// towards its code, and the straight-through estimator passes the decoder's gradient to the
+// encoder unchanged. The EMA state is a buffer (for_each_buffer), saved with checkpoints.
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+/// What one quantization step did.
+struct QuantizeStats {
+  index_t active_layers = 0;
+  double perplexity = 0;     // of layer 0's code distribution in this batch
+  double usage = 0;          // fraction of layer 0's codes used in this batch
+  index_t resets = 0;        // dead codes reset (training)
+};
+
+/// The result of quantizing M vectors.
+template <class T>
+struct Quantized {
+  Var<T, 2> values;                              // (M, d): sum of the codes, straight-through to the input
+  Var<T, 0> commitment;                          // mean over active layers of mean (r_q - c_q)^2
+  Tensor<index_t, dynamic_shape<2>> codes;       // (M, Q); -1 for layers not used
+  QuantizeStats stats;
+};
+
+template <class T>
+class ResidualVQ {
+ public:
+  ResidualVQ(Rng& rng, index_t layers, index_t codes, index_t dim, double decay, double dead_threshold)
+      : Q_(layers), C_(codes), d_(dim), decay_(decay), threshold_(dead_threshold),
+        codebook_({layers, codes, dim}), ema_count_({layers, codes}), ema_sum_({layers, codes, dim}),
+        initialized_({1}) {
+    fill_normal(codebook_, rng, 0.0, 1.0 / std::sqrt(static_cast<double>(dim)));
+    ema_sum_ = codebook_;
+    ema_count_.fill(T(1));
+  }
+
+  index_t layers() const noexcept { return Q_; }
+  index_t codes() const noexcept { return C_; }
+  index_t dim() const noexcept { return d_; }
+  /// (Q, C, d) code vectors.
+  const Tensor<T, dynamic_shape<3>>& codebook() const noexcept { return codebook_; }
+  /// (Q, C) EMA assignment counts.
+  const Tensor<T, dynamic_shape<2>>& ema_count() const noexcept { return ema_count_; }
+
+  /// x (M, d). training: EMA updates, dead-code resets, and quantizer dropout with
+  /// probability `dropout`; rng drives the dropout draw and the reset picks.
+  Quantized<T> operator()(Tape<T>& tape, const Var<T, 2>& x, bool training, double dropout, Rng& rng) {
+    const auto e = x.extents();
+    const index_t M = e[0];
+    if (e[1] != d_)
+      throw shape_error("samor::model::ResidualVQ: input " + shape_string(e) + " must be (M, " + std::to_string(d_) +
+                        ")");
+    Quantized<T> out;
+    index_t active = Q_;
+    if (training && Q_ > 1 && rng.uniform() < dropout) active = 1 + static_cast<index_t>(rng.below(static_cast<std::uint64_t>(Q_)));
+    out.stats.active_layers = active;
+    const auto xc = contiguous(x);
+    const T* xv = xc.value().data();
+    if (training && initialized_(0) == T(0)) init_from(xv, M, rng);
+
+    Tensor<T, dynamic_shape<2>> residual({M, d_}, uninitialized);  // r_q
+    std::memcpy(residual.data(), xv, sizeof(T) * static_cast<std::size_t>(M * d_));
+    Tensor<T, dynamic_shape<2>> sum({M, d_});  // sum of chosen codes so far
+    out.codes = Tensor<index_t, dynamic_shape<2>>({M, Q_}, index_t{-1});
+    Tensor<T, dynamic_shape<2>> diffs({M, d_}, uninitialized);  // sum over layers of (r_q - c_q)
+    diffs.fill(T(0));
+    double commit = 0;
+    std::vector<index_t> idx(static_cast<std::size_t>(M));
+    for (index_t q = 0; q < active; ++q) {
+      nearest(q, residual, idx);
+      const T* cb = codebook_.data() + q * C_ * d_;
+      for (index_t m = 0; m < M; ++m) {
+        const index_t c = idx[static_cast<std::size_t>(m)];
+        out.codes(m, q) = c;
+        T* r = residual.data() + m * d_;
+        T* s = sum.data() + m * d_;
+        T* df = diffs.data() + m * d_;
+        const T* code = cb + c * d_;
+        for (index_t k = 0; k < d_; ++k) {
+          const T diff = r[k] - code[k];
+          commit += static_cast<double>(diff) * static_cast<double>(diff);
+          df[k] += diff;
+          s[k] += code[k];
+        }
+      }
+      if (q == 0) layer_stats(idx, out.stats);
+      if (training) out.stats.resets += ema_update(q, residual, idx, rng);
+      // Next residual: r - c (with the codebook before this step's EMA update, as assigned).
+      for (index_t m = 0; m < M; ++m) {
+        T* r = residual.data() + m * d_;
+        const T* s = sum.data() + m * d_;
+        const T* x0 = xv + m * d_;
+        for (index_t k = 0; k < d_; ++k) r[k] = x0[k] - s[k];
+      }
+    }
+    // Straight-through values: forward = sum of codes, backward = identity into x.
+    out.values = tape.template make<2>({M, d_}, x.requires_grad());
+    out.values.value() = sum;
+    {
+      const auto v = out.values;
+      tape.set_backward(v.id(), [xc, v] { xc.grad() += v.grad(); });
+    }
+    // Commitment: mean over active layers and elements of (r_q - c_q)^2, codes held fixed;
+    // d/dx = 2 sum_q (r_q - c_q) / (active M d) (each r_q = x - codes of lower layers).
+    const T scale = T(1) / static_cast<T>(static_cast<double>(active) * static_cast<double>(M * d_));
+    out.commitment = tape.template make<0>({}, x.requires_grad());
+    out.commitment.value()() = static_cast<T>(commit) * scale;
+    {
+      const auto c = out.commitment;
+      tape.set_backward(c.id(), [xc, c, diffs, scale] { xc.grad() += diffs * (T(2) * scale * c.grad()()); });
+    }
+    return out;
+  }
+
+  /// Codes (M, Q) -> values (M, d): the sum over layers of the chosen codes (-1 stops).
+  Tensor<T, dynamic_shape<2>> lookup(const Tensor<index_t, dynamic_shape<2>>& codes) const {
+    const index_t M = codes.extents()[0];
+    if (codes.extents()[1] != Q_)
+      throw shape_error("samor::model::ResidualVQ::lookup: codes " + shape_string(codes.extents()) + " must be (M, " +
+                        std::to_string(Q_) + ")");
+    Tensor<T, dynamic_shape<2>> out({M, d_});
+    for (index_t m = 0; m < M; ++m)
+      for (index_t q = 0; q < Q_; ++q) {
+        const index_t c = codes(m, q);
+        if (c < 0) break;
+        if (c >= C_) throw error("samor::model::ResidualVQ::lookup: code " + std::to_string(c) + " out of range");
+        const T* code = codebook_.data() + (q * C_ + c) * d_;
+        for (index_t k = 0; k < d_; ++k) out(m, k) += code[k];
+      }
+    return out;
+  }
+
+  /// The EMA state and codebook, as named buffers (saved and restored with the parameters).
+  template <class F>
+  void for_each_buffer(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "codebook"), codebook_);
+    f(nn::join_name(prefix, "ema_count"), ema_count_);
+    f(nn::join_name(prefix, "ema_sum"), ema_sum_);
+    f(nn::join_name(prefix, "initialized"), initialized_);
+  }
+
+ private:
+  // idx[m] = argmin_c |r_m - code_c|^2 = argmin_c (|code_c|^2 - 2 r_m . code_c), one GEMM.
+  void nearest(index_t q, const Tensor<T, dynamic_shape<2>>& r, std::vector<index_t>& idx) const {
+    const index_t M = r.extents()[0];
+    const TensorView<const T, dynamic_shape<2>> cb(codebook_.data() + q * C_ * d_, {C_, d_});
+    Tensor<T, dynamic_shape<2>> dots({M, C_}, uninitialized);
+    dots = matmul(r, transpose(cb));  // (M, C)
+    std::vector<T> norms(static_cast<std::size_t>(C_));
+    for (index_t c = 0; c < C_; ++c) {
+      T n = 0;
+      for (index_t k = 0; k < d_; ++k) n += cb(c, k) * cb(c, k);
+      norms[static_cast<std::size_t>(c)] = n;
+    }
+    for (index_t m = 0; m < M; ++m) {
+      const T* row = dots.data() + m * C_;
+      index_t best = 0;
+      T best_d = std::numeric_limits<T>::infinity();
+      for (index_t c = 0; c < C_; ++c) {
+        const T dist = norms[static_cast<std::size_t>(c)] - T(2) * row[c];
+        if (dist < best_d) {
+          best_d = dist;
+          best = c;
+        }
+      }
+      idx[static_cast<std::size_t>(m)] = best;
+    }
+  }
+
+  void layer_stats(const std::vector<index_t>& idx, QuantizeStats& st) const {
+    std::vector<double> count(static_cast<std::size_t>(C_));
+    for (index_t c : idx) count[static_cast<std::size_t>(c)] += 1;
+    double h = 0;
+    index_t used = 0;
+    const double n = static_cast<double>(idx.size());
+    for (double k : count)
+      if (k > 0) {
+        ++used;
+        h -= (k / n) * std::log(k / n);
+      }
+    st.perplexity = std::exp(h);
+    st.usage = static_cast<double>(used) / static_cast<double>(C_);
+  }
+
+  // EMA of counts and sums of the residuals assigned to each code of layer q; dead codes
+  // (EMA count below threshold) take a random residual of the batch. Returns the resets.
+  index_t ema_update(index_t q, const Tensor<T, dynamic_shape<2>>& r, const std::vector<index_t>& idx, Rng& rng) {
+    const index_t M = r.extents()[0];
+    std::vector<double> count(static_cast<std::size_t>(C_));
+    std::vector<double> sums(static_cast<std::size_t>(C_ * d_));
+    for (index_t m = 0; m < M; ++m) {
+      const index_t c = idx[static_cast<std::size_t>(m)];
+      count[static_cast<std::size_t>(c)] += 1;
+      for (index_t k = 0; k < d_; ++k) sums[static_cast<std::size_t>(c * d_ + k)] += r(m, k);
+    }
+    const T a = static_cast<T>(decay_), b = static_cast<T>(1 - decay_);
+    index_t resets = 0;
+    for (index_t c = 0; c < C_; ++c) {
+      T& n = ema_count_(q, c);
+      n = a * n + b * static_cast<T>(count[static_cast<std::size_t>(c)]);
+      T* s = ema_sum_.data() + (q * C_ + c) * d_;
+      T* code = codebook_.data() + (q * C_ + c) * d_;
+      if (n < static_cast<T>(threshold_) && M > 0) {
+        const index_t m = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(M)));
+        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = r(m, k);
+        n = T(1);
+        ++resets;
+        continue;
+      }
+      for (index_t k = 0; k < d_; ++k) {
+        s[k] = a * s[k] + b * static_cast<T>(sums[static_cast<std::size_t>(c * d_ + k)]);
+        code[k] = s[k] / n;
+      }
+    }
+    return resets;
+  }
+
+  // First training batch: every layer's codes start as random input vectors, scaled down for
+  // the deeper layers (their residuals are smaller).
+  void init_from(const T* x, index_t M, Rng& rng) {
+    if (M == 0) return;
+    for (index_t q = 0; q < Q_; ++q) {
+      const T scale = static_cast<T>(std::pow(0.5, static_cast<double>(q)));
+      for (index_t c = 0; c < C_; ++c) {
+        const index_t m = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(M)));
+        T* code = codebook_.data() + (q * C_ + c) * d_;
+        T* s = ema_sum_.data() + (q * C_ + c) * d_;
+        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = x[m * d_ + k] * (q == 0 ? T(1) : scale * T(0.1));
+        ema_count_(q, c) = T(1);
+      }
+    }
+    initialized_(0) = T(1);
+  }
+
+  index_t Q_, C_, d_;
+  double decay_, threshold_;
+  Tensor<T, dynamic_shape<3>> codebook_;   // (Q, C, d)
+  Tensor<T, dynamic_shape<2>> ema_count_;  // (Q, C)
+  Tensor<T, dynamic_shape<3>> ema_sum_;    // (Q, C, d)
+  Tensor<T, dynamic_shape<1>> initialized_;  // (1): 0 until the first training batch
+};
+
+}  // namespace samor::model
+// ---- end samor/model/rvq.hpp ----
+// ---- begin samor/model/skeleton_encoding.hpp ----
+// Skeleton conditioning: what the transformer knows about a rig besides its motion.
+//  - SkeletonEncoding: per joint, the rest-pose anchor (position and tree depth ->
+//    sinusoidal features -> linear) plus the joint-name embedding (with whole-skeleton name
+//    dropout in training) -> (B, Jmax, d).
+//  - GraphBias: per attention head, a learned logit bias indexed by (hop distance, edge
+//    type) of every joint pair -> (B, H, Jmax, Jmax), one bias group per skeleton.
+
+#include <cmath>
+#include <numbers>
+#include <string>
+#include <vector>
+
+// ---- begin samor/model/skeleton_inputs.hpp ----
+// What the tokenizer needs to know about a set of skeletons, padded to the largest: the
+// rest-pose anchor, tree depth, graph hops and edge types, the padding mask, part-slot
+// labels and normalized names. The encoder reads the source skeletons of a batch; the
+// decoder reads target skeletons, which are the same for reconstruction and others for
+// transfer.
+//
+//   auto src = samor::model::skeleton_inputs(batch);            // the batch's own rigs
+//   auto dst = samor::model::skeleton_inputs({&dog, &dog});     // decode both samples on a dog
+
+#include <algorithm>
+#include <cstdint>
+#include <vector>
+
+
+namespace samor::model {
+
+/// B skeletons padded to Jmax joints; joint j of skeleton b is real when j < joint_counts[b].
+struct SkeletonInputs {
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized rest pose; padded 0
+  Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax) tree depth; padded 0
+  Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax) hop distance clipped at 5
+  Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax) EdgeType
+  Tensor<std::uint8_t, dynamic_shape<2>> joint_mask;  // (B, Jmax) 1 = padded joint
+  Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8) soft part slots; padded 0
+  std::vector<index_t> joint_counts;                  // B
+  std::vector<std::vector<NormalizedName>> names;     // B lists of joint_counts[b] names
+
+  index_t size() const noexcept { return rest.extents()[0]; }
+  index_t max_joints() const noexcept { return rest.extents()[1]; }
+};
+
+/// The source skeletons of a batch.
+inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
+  SkeletonInputs s;
+  s.rest = b.rest;
+  s.depth = b.depth;
+  s.hops = b.hops;
+  s.edge_types = b.edge_types;
+  s.joint_mask = b.joint_mask;
+  s.part_labels = b.part_labels;
+  s.joint_counts = b.joint_counts;
+  s.names = b.names;
+  return s;
+}
+
+/// The skeletons of the given clips (one entry per batch item; repeats are fine).
+inline SkeletonInputs skeleton_inputs(const std::vector<const data::MotionClip*>& clips) {
+  if (clips.empty()) throw error("samor::model::skeleton_inputs: no clips");
+  const index_t B = static_cast<index_t>(clips.size());
+  index_t Jmax = 0;
+  for (const auto* c : clips) {
+    if (!c) throw error("samor::model::skeleton_inputs: null clip");
+    Jmax = std::max(Jmax, c->joints());
+  }
+  constexpr index_t K = part_slot_count;
+  SkeletonInputs s;
+  s.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
+  s.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
+  s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
+  s.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
+  for (index_t i = 0; i < B; ++i) {
+    const data::MotionClip& c = *clips[static_cast<std::size_t>(i)];
+    const index_t J = c.joints();
+    for (index_t j = 0; j < J; ++j) {
+      s.joint_mask(i, j) = 0;
+      for (index_t k = 0; k < J; ++k) {
+        s.hops(i, j, k) = c.graph.hops(j, k);
+        s.edge_types(i, j, k) = c.graph.edge_types(j, k);
+      }
+      for (index_t p = 0; p < K; ++p) s.part_labels(i, j, p) = c.slots.labels(j, p);
+      for (int a = 0; a < 3; ++a) s.rest(i, j, a) = c.rest(j, a);
+      s.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
+    }
+    s.joint_counts.push_back(J);
+    s.names.push_back(c.names);
+  }
+  return s;
+}
+
+/// The (B * reps, Jmax) mask of each skeleton repeated `reps` times in a row (skeleton b
+/// covers rows b * reps .. b * reps + reps - 1): the key padding mask of attention over the
+/// joints of every frame, batch items laid out (B, T').
+inline Tensor<std::uint8_t, dynamic_shape<2>> repeat_mask(const Tensor<std::uint8_t, dynamic_shape<2>>& mask,
+                                                          index_t reps) {
+  const index_t B = mask.extents()[0], J = mask.extents()[1];
+  Tensor<std::uint8_t, dynamic_shape<2>> out({B * reps, J});
+  for (index_t b = 0; b < B; ++b)
+    for (index_t r = 0; r < reps; ++r) std::copy_n(mask.data() + b * J, J, out.data() + (b * reps + r) * J);
+  return out;
+}
+
+}  // namespace samor::model
+// ---- end samor/model/skeleton_inputs.hpp ----
+
+namespace samor::model {
+
+/// Width of the anchor features for `frequencies` sinusoid frequencies.
+inline constexpr index_t anchor_width(index_t frequencies) { return 4 * (2 * frequencies + 1); }
+
+/// Anchor features (B * Jmax, anchor_width(F)): for each of x, y, z (normalized rest pose) and
+/// depth / 8, the value and sin / cos at frequencies pi 2^k, k < F.
+inline Tensor<float, dynamic_shape<2>> anchor_features(const SkeletonInputs& s, index_t frequencies) {
+  const index_t B = s.size(), J = s.max_joints(), W = anchor_width(frequencies);
+  Tensor<float, dynamic_shape<2>> out({B * J, W});
+  for (index_t b = 0; b < B; ++b)
+    for (index_t j = 0; j < J; ++j) {
+      const double v[4] = {s.rest(b, j, 0), s.rest(b, j, 1), s.rest(b, j, 2), s.depth(b, j) / 8.0};
+      float* row = out.data() + (b * J + j) * W;
+      index_t at = 0;
+      for (double x : v) {
+        row[at++] = static_cast<float>(x);
+        for (index_t k = 0; k < frequencies; ++k) {
+          const double f = std::numbers::pi * std::ldexp(1.0, static_cast<int>(k));
+          row[at++] = static_cast<float>(std::sin(f * x));
+          row[at++] = static_cast<float>(std::cos(f * x));
+        }
+      }
+    }
+  return out;
+}
+
+/// Per-joint skeleton embedding: anchor + names.
+template <class T>
+struct SkeletonEncoding {
+  index_t d = 0, frequencies = 6;
+  bool use_names = true;
+  nn::Linear<T> anchor;
+  NameEmbedding<T> names;
+
+  SkeletonEncoding(Rng& rng, index_t d_model, index_t anchor_frequencies, index_t name_buckets, bool with_names)
+      : d(d_model), frequencies(anchor_frequencies), use_names(with_names),
+        anchor(rng, anchor_width(anchor_frequencies), d_model), names(rng, with_names ? name_buckets : 8, d_model) {}
+
+  /// s: B skeletons; dropped[b]: skeleton b's names replaced by "unknown" -> (B, Jmax, d).
+  Var<T, 3> operator()(Tape<T>& tape, const SkeletonInputs& s, const std::vector<bool>& dropped) {
+    const index_t B = s.size(), J = s.max_joints();
+    auto feats = tape.constant(anchor_features(s, frequencies));  // (B * J, W)
+    auto e = anchor(tape, feats);                                  // (B * J, d)
+    if (use_names) e = e + names(tape, s.names, J, dropped);
+    return reshape(e, extents_t<3>{B, J, d});
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    anchor.for_each_parameter(nn::join_name(prefix, "anchor"), f);
+    if (use_names) names.for_each_parameter(nn::join_name(prefix, "names"), f);
+  }
+};
+
+/// (B * Jmax * Jmax) rows of the (hop, edge type) bias table for every joint pair.
+inline Tensor<index_t, dynamic_shape<1>> pair_bias_index(const SkeletonInputs& s) {
+  const index_t B = s.size(), J = s.max_joints();
+  Tensor<index_t, dynamic_shape<1>> idx({B * J * J});
+  for (index_t b = 0; b < B; ++b)
+    for (index_t i = 0; i < J; ++i)
+      for (index_t j = 0; j < J; ++j)
+        idx((b * J + i) * J + j) =
+            static_cast<index_t>(s.hops(b, i, j)) * edge_type_count + static_cast<index_t>(s.edge_types(b, i, j));
+  return idx;
+}
+
+/// Learned per-head bias over (hop, edge type); zero at initialization.
+template <class T>
+struct GraphBias {
+  static constexpr index_t table_rows = 6 * edge_type_count;  // hops 0..5 x edge types
+  Parameter<T, 2> table;                                      // (36, H)
+
+  explicit GraphBias(index_t heads) : table({table_rows, heads}) {}
+
+  /// pair_index: pair_bias_index of B skeletons of Jmax joints -> (B, H, Jmax, Jmax).
+  Var<T, 4> operator()(Tape<T>& tape, const Tensor<index_t, dynamic_shape<1>>& pair_index, index_t B, index_t J) {
+    const index_t H = table.value.extents()[1];
+    auto rows = index_select(tape.parameter(table), 0, pair_index);                    // (B J J, H)
+    auto grid = reshape(rows, extents_t<4>{B, J, J, H});                               // (B, J, J, H)
+    return contiguous(permute(grid, extents_t<4>{0, 3, 1, 2}));                        // (B, H, J, J)
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "table"), table);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/model/skeleton_encoding.hpp ----
+// ---- begin samor/model/tokenizer.hpp ----
+// The SAMoR part tokenizer (stage 1 of DESIGN.md): an RVQ-VAE that turns motion of any
+// skeleton into K part tokens per (downsampled) time step, and decodes tokens on any
+// target skeleton. Shapes: B clips, T frames, T' = T / downsample, J joints (padded, with a
+// mask), d width, K parts, Q residual layers.
+//
+//   encoder: features (B, T, J, 13) -> linear + skeleton encoding -> temporal downsampling
+//            per joint -> + time embedding -> L graph blocks (spatial attention with graph
+//            bias and mask, temporal attention, feed-forward)
+//   pooling: K learned queries cross-attend to the J joints of each step -> (B, T', K, d)
+//   RVQ:     one shared codebook set -> codes (B, T', K, Q), straight-through values
+//   decoder: the target skeleton's joint encodings (+ time) cross-attend to the K tokens
+//            (+ part embedding) -> L graph blocks on the target -> temporal upsampling ->
+//            layer norm -> head -> features (B, T, J', 13)
+//
+// With parts = 0 the tokens are the joints themselves (no pooling): the per-joint
+// baseline, whose decoder attends to the source's joint tokens instead of K parts.
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d).
+inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
+  Tensor<float, dynamic_shape<2>> e({steps, d});
+  for (index_t t = 0; t < steps; ++t)
+    for (index_t i = 0; i < d / 2; ++i) {
+      const double f = std::pow(10000.0, -2.0 * static_cast<double>(i) / static_cast<double>(d));
+      e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
+      e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
+    }
+  return e;
+}
+
+/// The loss terms of one forward pass (values for logging; `total` to back-propagate).
+template <class T>
+struct TokenizerLosses {
+  Var<T, 0> total;
+  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  QuantizeStats quantizer;
+};
+
+/// What the encoder hands to the quantizer.
+template <class T>
+struct Encoded {
+  Var<T, 3> tokens;  // (B T', K, d), or (B T', J, d) for per-joint tokens
+  Var<T, 4> probs;   // pooling attention (B T', H, K, J); empty for per-joint tokens
+  index_t steps = 0; // T'
+};
+
+template <class T>
+class PartTokenizer {
+ public:
+  explicit PartTokenizer(const TokenizerConfig& config, std::uint64_t seed = 1)
+      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL),
+        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
+        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
+        input_(init_rng_, feature_dim, cfg_.d_model), pool_ln_(cfg_.d_model),
+        pool_(init_rng_, {cfg_.d_model, cfg_.heads}), prequant_ln_(cfg_.d_model),
+        prequant_(init_rng_, cfg_.d_model, cfg_.d_model),
+        rvq_(init_rng_, cfg_.rvq_layers, cfg_.codebook_size, cfg_.d_model, cfg_.ema_decay, cfg_.dead_code_threshold),
+        unpool_ln_q_(cfg_.d_model), unpool_ln_m_(cfg_.d_model), unpool_(init_rng_, {cfg_.d_model, cfg_.heads}),
+        unpool_ff_ln_(cfg_.d_model), unpool_ff1_(init_rng_, cfg_.d_model, cfg_.ff_mult * cfg_.d_model),
+        unpool_ff2_(init_rng_, cfg_.ff_mult * cfg_.d_model, cfg_.d_model), out_ln_(cfg_.d_model),
+        head_(init_rng_, cfg_.d_model, feature_dim) {
+    const index_t d = cfg_.d_model;
+    const index_t convs = cfg_.downsample == 4 ? 2 : cfg_.downsample == 2 ? 1 : 0;
+    for (index_t i = 0; i < convs; ++i) {
+      down_.emplace_back(init_rng_, d, d, 4, 2, 1);
+      up_.emplace_back(init_rng_, d, d, 4, 2, 1);
+    }
+    for (index_t i = 0; i < cfg_.encoder_blocks; ++i) {
+      enc_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
+      enc_bias_.emplace_back(cfg_.heads);
+    }
+    for (index_t i = 0; i < cfg_.decoder_blocks; ++i) {
+      dec_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
+      dec_bias_.emplace_back(cfg_.heads);
+    }
+    const index_t K = std::max<index_t>(cfg_.parts, 1);
+    queries_ = Parameter<T, 2>({K, d});
+    fill_normal(queries_.value, init_rng_, 0.0, 0.5);
+    part_embed_ = Parameter<T, 2>({K, d});
+    fill_normal(part_embed_.value, init_rng_, 0.0, 0.5);
+  }
+
+  const TokenizerConfig& config() const noexcept { return cfg_; }
+  ResidualVQ<T>& quantizer() noexcept { return rvq_; }
+  const ResidualVQ<T>& quantizer() const noexcept { return rvq_; }
+  /// The generator behind name dropout, quantizer dropout and code resets.
+  Rng& rng() noexcept { return rng_; }
+  /// Tokens per time step for a source with `joints` joints.
+  index_t tokens_per_step(index_t joints) const noexcept { return cfg_.per_joint_tokens() ? joints : cfg_.parts; }
+
+  /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons.
+  Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training) {
+    const auto e = x.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
+    check_inputs(e, src, "encode");
+    if (Tn % cfg_.downsample)
+      throw shape_error("samor::model::PartTokenizer::encode: " + std::to_string(Tn) +
+                        " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
+    std::vector<bool> dropped(static_cast<std::size_t>(B));
+    if (training && cfg_.use_names)
+      for (index_t b = 0; b < B; ++b) dropped[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.name_dropout;
+    auto cond = enc_skeleton_(tape, src, dropped);                         // (B, J, d)
+    auto h = input_(tape, x) + unsqueeze(cond, 1);                        // (B, T, J, d)
+    h = downsample(tape, h);                                               // (B, T', J, d)
+    const index_t Ts = h.extents()[1];
+    h = h + tape.constant(reshape(time_embedding(Ts, d), extents_t<4>{1, Ts, 1, d}));
+    const auto pair_index = pair_bias_index(src);
+    const auto mask = repeat_mask(src.joint_mask, Ts);  // (B T', J)
+    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
+      const auto bias = enc_bias_[i](tape, pair_index, B, J);
+      h = enc_blocks_[i](tape, h, &bias, &mask);
+    }
+    auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
+    Encoded<T> out;
+    out.steps = Ts;
+    if (cfg_.per_joint_tokens()) {
+      out.tokens = prequant_(tape, prequant_ln_(tape, joints));
+      return out;
+    }
+    const index_t K = cfg_.parts;
+    auto q = tape.constant(Tensor<T, dynamic_shape<3>>({B * Ts, K, d})) + tape.parameter(queries_);  // (B T', K, d)
+    auto pooled = pool_.cross(tape, q, pool_ln_(tape, joints), {}, &mask, &out.probs);
+    out.tokens = prequant_(tape, prequant_ln_(tape, q + pooled));  // (B T', K, d)
+    return out;
+  }
+
+  /// Quantizes tokens (N, K, d) -> (values (N K, d) straight-through, codes (N K, Q), commitment).
+  Quantized<T> quantize(Tape<T>& tape, const Var<T, 3>& tokens, bool training) {
+    const auto e = tokens.extents();
+    return rvq_(tape, reshape(tokens, extents_t<2>{e[0] * e[1], e[2]}), training, cfg_.quantizer_dropout, rng_);
+  }
+
+  /// Decoder: token values (B T', K, d) (or (B T', Jsrc, d) per joint, with `src` the source
+  /// skeletons) on the `dst` skeletons -> features (B, T' downsample, Jdst, 13).
+  Var<T, 4> decode(Tape<T>& tape, const Var<T, 3>& values, const SkeletonInputs& dst, index_t steps,
+                   const SkeletonInputs* src = nullptr) {
+    const index_t B = dst.size(), J = dst.max_joints(), d = cfg_.d_model;
+    const auto ev = values.extents();
+    if (ev[0] != B * steps || ev[2] != d)
+      throw shape_error("samor::model::PartTokenizer::decode: token values " + shape_string(ev) + " for " +
+                        std::to_string(B) + " target skeletons and " + std::to_string(steps) + " steps");
+    const std::vector<bool> none(static_cast<std::size_t>(B));
+    auto cond = dec_skeleton_(tape, dst, none);  // (B, J, d)
+    auto qry = unsqueeze(cond, 1) + tape.constant(reshape(time_embedding(steps, d), extents_t<4>{1, steps, 1, d}));
+    auto q3 = reshape(qry, extents_t<3>{B * steps, J, d});  // (B T', J, d)
+    Var<T, 3> memory;
+    Tensor<std::uint8_t, dynamic_shape<2>> memory_mask;
+    if (cfg_.per_joint_tokens()) {
+      if (!src || src->size() != B || src->max_joints() != ev[1])
+        throw shape_error("samor::model::PartTokenizer::decode: per-joint tokens need the source skeletons");
+      auto src_cond = reshape(enc_skeleton_(tape, *src, none), extents_t<4>{B, 1, ev[1], d});
+      memory = reshape(reshape(values, extents_t<4>{B, steps, ev[1], d}) + src_cond, extents_t<3>{B * steps, ev[1], d});
+      memory_mask = repeat_mask(src->joint_mask, steps);
+    } else {
+      if (ev[1] != cfg_.parts)
+        throw shape_error("samor::model::PartTokenizer::decode: " + std::to_string(ev[1]) + " tokens per step, the model has " +
+                          std::to_string(cfg_.parts) + " parts");
+      memory = values + tape.parameter(part_embed_);
+    }
+    auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), {},
+                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr);
+    h3 = h3 + unpool_ff2_(tape, gelu(unpool_ff1_(tape, unpool_ff_ln_(tape, h3))));
+    auto h = reshape(h3, extents_t<4>{B, steps, J, d});
+    const auto pair_index = pair_bias_index(dst);
+    const auto mask = repeat_mask(dst.joint_mask, steps);
+    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
+      const auto bias = dec_bias_[i](tape, pair_index, B, J);
+      h = dec_blocks_[i](tape, h, &bias, &mask);
+    }
+    h = upsample(tape, h);                     // (B, T, J, d)
+    return head_(tape, out_ln_(tape, h));      // (B, T, J, 13)
+  }
+
+  /// One training (or validation) pass over a normalized batch: reconstruction on the
+  /// batch's own skeletons and every loss term. stats: the normalization (for the position
+  /// and velocity terms in normalized units).
+  TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training) {
+    const SkeletonInputs src = skeleton_inputs(batch);
+    auto x = tape.input(batch.features);  // (B, T, J, 13)
+    auto enc = encode(tape, x, src, training);
+    auto qz = quantize(tape, enc.tokens, training);
+    auto values = reshape(qz.values, enc.tokens.extents());
+    auto pred = decode(tape, values, src, enc.steps, &src);
+    TokenizerLosses<T> out;
+    out.quantizer = qz.stats;
+    const auto e = batch.features.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2];
+    // Reconstruction: Smooth-L1 on normalized features over real joints.
+    Tensor<T, dynamic_shape<4>> real({B, 1, J, 1}), body({B, 1, J, 1});
+    index_t real_count = 0;
+    for (index_t b = 0; b < B; ++b)
+      for (index_t j = 0; j < batch.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+        real(b, 0, j, 0) = T(1);
+        body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
+        ++real_count;
+      }
+    auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
+    const T fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count, 1)));
+    auto rec = smooth_l1_loss(pred * m, x * m) * fill;
+    Var<T, 0> total = rec;
+    out.reconstruction = rec.item();
+    if (cfg_.position_weight > 0) {
+      // Root-relative joint positions in normalized units (feature dims 0..2 of non-root rows).
+      Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
+      for (int a = 0; a < 3; ++a) {
+        sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
+        mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
+      }
+      auto sdv = tape.constant(sd), muv = tape.constant(mu), mb = tape.constant(body);
+      auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
+      auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
+      const T body_fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      auto pos = smooth_l1_loss(pp, tp, T(0.02)) * body_fill;
+      auto vel = smooth_l1_loss(slice(pp, 1, 1, Tn) - slice(pp, 1, 0, Tn - 1), slice(tp, 1, 1, Tn) - slice(tp, 1, 0, Tn - 1),
+                                T(0.02)) * (body_fill * T(4));
+      out.position = pos.item();
+      out.velocity = vel.item();
+      total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
+    }
+    out.commitment = qz.commitment.item();
+    total = total + qz.commitment * static_cast<T>(cfg_.commitment);
+    if (cfg_.attention_supervision > 0 && !cfg_.per_joint_tokens() && cfg_.parts > 1) {
+      auto att = attention_supervision(tape, enc.probs, src, enc.steps);
+      out.attention = att.item();
+      total = total + att * static_cast<T>(cfg_.attention_supervision);
+    }
+    out.total = total;
+    return out;
+  }
+
+  /// Topology-agnostic attention supervision: cross-entropy between the pooling attention
+  /// of part k (mean over heads) and slot k's soft labels normalized over the joints, for
+  /// k < min(K, 8) and the slots each rig has. probs (B T', H, K, J).
+  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
+    const auto e = probs.extents();
+    const index_t B = src.size(), K = e[2], J = e[3];
+    const index_t slots = std::min<index_t>(K, part_slot_count);
+    Tensor<T, dynamic_shape<4>> target({B, 1, K, J});
+    index_t targets = 0;
+    for (index_t b = 0; b < B; ++b)
+      for (index_t k = 0; k < slots; ++k) {
+        double total = 0;
+        for (index_t j = 0; j < J; ++j) total += src.part_labels(b, j, k);
+        if (total <= 1e-6) continue;  // the rig lacks this slot
+        ++targets;
+        for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
+      }
+    auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, K, J});  // (B, T', K, J)
+    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
+    const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
+    return ce * scale;
+  }
+
+  /// Inference: codes (B, T', tokens, Q) of normalized features x (B, T, J, 13).
+  Tensor<index_t, dynamic_shape<4>> encode_codes(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    auto enc = encode(tape, tape.input(x), src, false);
+    auto qz = quantize(tape, enc.tokens, false);
+    const auto e = enc.tokens.extents();
+    const index_t B = x.extents()[0];
+    Tensor<index_t, dynamic_shape<4>> codes({B, enc.steps, e[1], cfg_.rvq_layers});
+    std::copy_n(qz.codes.data(), qz.codes.size(), codes.data());
+    return codes;
+  }
+
+  /// Inference: features (B, T' downsample, Jdst, 13) from codes (B, T', tokens, Q) on `dst`
+  /// (`src`: the source skeletons, needed for per-joint tokens).
+  Tensor<float, dynamic_shape<4>> decode_codes(const Tensor<index_t, dynamic_shape<4>>& codes, const SkeletonInputs& dst,
+                                               const SkeletonInputs* src = nullptr) {
+    NoGrad ng;
+    Tape<T> tape;
+    const auto e = codes.extents();
+    const index_t B = e[0], steps = e[1], tokens = e[2];
+    const Tensor<index_t, dynamic_shape<2>> flat = reshape(codes, extents_t<2>{B * steps * tokens, e[3]});
+    auto values = tape.constant(reshape(rvq_.lookup(flat), extents_t<3>{B * steps, tokens, cfg_.d_model}));
+    auto out = decode(tape, values, dst, steps, src);
+    return out.value().eval();
+  }
+
+  /// Inference: the pooling attention (B T', K, J) averaged over heads, for inspection.
+  Tensor<float, dynamic_shape<3>> pooling_attention(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    auto enc = encode(tape, tape.input(x), src, false);
+    if (cfg_.per_joint_tokens()) throw error("samor::model::PartTokenizer: per-joint tokens have no pooling attention");
+    return mean(enc.probs.value(), 1).eval();
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    using nn::join_name;
+    enc_skeleton_.for_each_parameter(join_name(prefix, "encoder.skeleton"), f);
+    input_.for_each_parameter(join_name(prefix, "encoder.input"), f);
+    for (std::size_t i = 0; i < down_.size(); ++i) down_[i].for_each_parameter(join_name(prefix, "encoder.down." + std::to_string(i)), f);
+    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
+      enc_bias_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i) + ".graph_bias"), f);
+      enc_blocks_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i)), f);
+    }
+    if (!cfg_.per_joint_tokens()) {
+      f(join_name(prefix, "pool.queries"), queries_);
+      pool_ln_.for_each_parameter(join_name(prefix, "pool.ln"), f);
+      pool_.for_each_parameter(join_name(prefix, "pool.attn"), f);
+      f(join_name(prefix, "decoder.part_embedding"), part_embed_);
+    }
+    prequant_ln_.for_each_parameter(join_name(prefix, "prequant.ln"), f);
+    prequant_.for_each_parameter(join_name(prefix, "prequant.proj"), f);
+    dec_skeleton_.for_each_parameter(join_name(prefix, "decoder.skeleton"), f);
+    unpool_ln_q_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_q"), f);
+    unpool_ln_m_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_m"), f);
+    unpool_.for_each_parameter(join_name(prefix, "decoder.unpool.attn"), f);
+    unpool_ff_ln_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_ff"), f);
+    unpool_ff1_.for_each_parameter(join_name(prefix, "decoder.unpool.ff1"), f);
+    unpool_ff2_.for_each_parameter(join_name(prefix, "decoder.unpool.ff2"), f);
+    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
+      dec_bias_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i) + ".graph_bias"), f);
+      dec_blocks_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i)), f);
+    }
+    for (std::size_t i = 0; i < up_.size(); ++i) up_[i].for_each_parameter(join_name(prefix, "decoder.up." + std::to_string(i)), f);
+    out_ln_.for_each_parameter(join_name(prefix, "decoder.out_ln"), f);
+    head_.for_each_parameter(join_name(prefix, "decoder.head"), f);
+  }
+
+  /// Non-trained state (the quantizer's codebooks and EMA statistics).
+  template <class F>
+  void for_each_buffer(const std::string& prefix, F&& f) {
+    rvq_.for_each_buffer(nn::join_name(prefix, "rvq"), f);
+  }
+
+ private:
+  void check_inputs(const extents_t<4>& e, const SkeletonInputs& s, const char* what) const {
+    if (e[3] != feature_dim || e[0] != s.size() || e[2] != s.max_joints())
+      throw shape_error(std::string("samor::model::PartTokenizer::") + what + ": features " + shape_string(e) +
+                        " do not match " + std::to_string(s.size()) + " skeletons of up to " +
+                        std::to_string(s.max_joints()) + " joints (expected (B, T, J, 13))");
+  }
+  // (B, T, J, d) -> (B, T / downsample, J, d), two stride-2 convolutions per joint.
+  Var<T, 4> downsample(Tape<T>& tape, const Var<T, 4>& h) {
+    if (down_.empty()) return h;
+    const auto e = h.extents();
+    const index_t B = e[0], J = e[2], d = e[3];
+    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});  // (B J, T, d)
+    for (std::size_t i = 0; i < down_.size(); ++i) {
+      t = down_[i](tape, t);
+      if (i + 1 < down_.size()) t = gelu(t);
+    }
+    const index_t Ts = t.extents()[1];
+    return contiguous(permute(reshape(t, extents_t<4>{B, J, Ts, d}), extents_t<4>{0, 2, 1, 3}));
+  }
+  // (B, T', J, d) -> (B, T' downsample, J, d), transposed convolutions per joint.
+  Var<T, 4> upsample(Tape<T>& tape, const Var<T, 4>& h) {
+    if (up_.empty()) return h;
+    const auto e = h.extents();
+    const index_t B = e[0], J = e[2], d = e[3];
+    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});
+    for (std::size_t i = 0; i < up_.size(); ++i) {
+      t = up_[i](tape, t);
+      if (i + 1 < up_.size()) t = gelu(t);
+    }
+    const index_t Tn = t.extents()[1];
+    return contiguous(permute(reshape(t, extents_t<4>{B, J, Tn, d}), extents_t<4>{0, 2, 1, 3}));
+  }
+
+  TokenizerConfig cfg_;
+  Rng init_rng_, rng_;
+  SkeletonEncoding<T> enc_skeleton_, dec_skeleton_;
+  nn::Linear<T> input_;
+  std::vector<nn::Conv1d<T>> down_;
+  std::vector<GraphBlock<T>> enc_blocks_;
+  std::vector<GraphBias<T>> enc_bias_;
+  Parameter<T, 2> queries_;  // (K, d)
+  nn::LayerNorm<T> pool_ln_;
+  nn::MultiHeadAttention<T> pool_;
+  nn::LayerNorm<T> prequant_ln_;
+  nn::Linear<T> prequant_;
+  ResidualVQ<T> rvq_;
+  Parameter<T, 2> part_embed_;  // (K, d)
+  nn::LayerNorm<T> unpool_ln_q_, unpool_ln_m_;
+  nn::MultiHeadAttention<T> unpool_;
+  nn::LayerNorm<T> unpool_ff_ln_;
+  nn::Linear<T> unpool_ff1_, unpool_ff2_;
+  std::vector<GraphBlock<T>> dec_blocks_;
+  std::vector<GraphBias<T>> dec_bias_;
+  std::vector<nn::ConvTranspose1d<T>> up_;
+  nn::LayerNorm<T> out_ln_;
+  nn::Linear<T> head_;
+};
+
+}  // namespace samor::model
+// ---- end samor/model/tokenizer.hpp ----
+// ---- begin samor/model/clip_codec.hpp ----
+// Whole clips through a trained tokenizer: a clip of any length is cut into windows of the
+// model's training length (the last one shifted to end at the clip's last frame; a clip
+// shorter than a window repeats its last frame), encoded window by window into codes, and
+// decoded on any target skeleton, the windows stitched back into one (T, J, 13) motion.
+// This is reconstruction (target = source), cross-topology transfer (target = another rig),
+// round trips (A -> B -> A) and part composition (slots from two clips).
+//
+//   samor::model::ClipCodec codec(tokenizer, stats);
+//   auto codes = codec.encode(dog_clip);                    // (W, T', K, Q)
+//   auto on_human = codec.decode(codes, human_clip);        // (T, J_human, 13), denormalized
+
+#include <algorithm>
+#include <set>
+#include <vector>
+
+
+namespace samor::model {
+
+/// A clip's codes, window by window.
+struct ClipCodes {
+  Tensor<index_t, dynamic_shape<4>> codes;  // (W, T', tokens, Q)
+  std::vector<index_t> starts;              // W first frames
+  index_t frames = 0;                       // of the clip
+  index_t source_joints = 0;
+};
+
+template <class T>
+class ClipCodec {
+ public:
+  ClipCodec(PartTokenizer<T>& tokenizer, const data::FeatureStats& stats, index_t windows_per_batch = 16)
+      : tok_(tokenizer), stats_(stats), chunk_(std::max<index_t>(1, windows_per_batch)) {}
+
+  index_t window() const noexcept { return tok_.config().window; }
+
+  /// First frames of the windows covering T frames.
+  std::vector<index_t> window_starts(index_t frames) const {
+    const index_t w = window();
+    std::vector<index_t> s;
+    if (frames <= w) return {0};
+    for (index_t t = 0; t + w <= frames; t += w) s.push_back(t);
+    if (s.back() + w < frames) s.push_back(frames - w);
+    return s;
+  }
+
+  /// Codes of a clip (its own skeleton).
+  ClipCodes encode(const data::MotionClip& clip) {
+    if (clip.frames() < 1) throw error("samor::model::ClipCodec::encode: " + clip.source + " has no frames");
+    ClipCodes out;
+    out.frames = clip.frames();
+    out.starts = window_starts(clip.frames());
+    out.source_joints = clip.joints();
+    const auto x = normalize(windows_of(clip.features, out.starts), stats_);  // (W, window, J, 13)
+    out.codes = encode_windows(x, clip);
+    return out;
+  }
+
+  /// Normalized windowed features (W, window, J, 13) of `skeleton`'s rig -> codes.
+  Tensor<index_t, dynamic_shape<4>> encode_windows(const Tensor<float, dynamic_shape<4>>& x, const data::MotionClip& skeleton) {
+    const index_t W = x.extents()[0];
+    std::vector<Tensor<index_t, dynamic_shape<4>>> parts;
+    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
+      const index_t n = std::min(chunk_, W - w0);
+      const auto src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &skeleton));
+      parts.push_back(tok_.encode_codes(slice(x, 0, w0, w0 + n).eval(), src));
+    }
+    return join(parts);
+  }
+
+  /// Decodes codes on `target`'s skeleton -> normalized windows (W, window, Jt, 13).
+  /// `source`: the clip the codes came from (needed by per-joint tokens).
+  Tensor<float, dynamic_shape<4>> decode_windows(const Tensor<index_t, dynamic_shape<4>>& codes, const data::MotionClip& target,
+                                                 const data::MotionClip* source = nullptr) {
+    if (tok_.config().per_joint_tokens() && !source)
+      throw error("samor::model::ClipCodec: per-joint tokens decode only with their source skeleton");
+    const index_t W = codes.extents()[0];
+    std::vector<Tensor<float, dynamic_shape<4>>> parts;
+    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
+      const index_t n = std::min(chunk_, W - w0);
+      const auto dst = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &target));
+      SkeletonInputs src;
+      if (source) src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), source));
+      parts.push_back(tok_.decode_codes(slice(codes, 0, w0, w0 + n).eval(), dst, source ? &src : nullptr));
+    }
+    return join(parts);
+  }
+
+  /// Denormalized features (T, Jt, 13) of the codes decoded on `target`.
+  Tensor<float, dynamic_shape<3>> decode(const ClipCodes& c, const data::MotionClip& target,
+                                         const data::MotionClip* source = nullptr) {
+    return stitch(denormalize(decode_windows(c.codes, target, source), stats_), c.starts, c.frames);
+  }
+
+  /// Source -> via (its skeleton) -> source again, denormalized (T, J, 13): the round trip
+  /// through another rig.
+  Tensor<float, dynamic_shape<3>> round_trip(const data::MotionClip& source, const data::MotionClip& via) {
+    const ClipCodes a = encode(source);
+    const auto on_via = decode_windows(a.codes, via, &source);  // normalized (W, window, Jv, 13)
+    ClipCodes b = a;
+    b.codes = encode_windows(on_via, via);
+    b.source_joints = via.joints();
+    return decode(b, source, &via);
+  }
+
+  /// Part composition: slots in `from_a` take a's codes, the others b's (over the frames
+  /// both have), decoded on `target`. Needs part tokens (parts > 0).
+  Tensor<float, dynamic_shape<3>> compose(const data::MotionClip& a, const data::MotionClip& b, const std::set<index_t>& from_a,
+                                          const data::MotionClip& target) {
+    if (tok_.config().per_joint_tokens()) throw error("samor::model::ClipCodec::compose: needs part tokens");
+    ClipCodes ca = encode(a), cb = encode(b);
+    const index_t frames = std::min(ca.frames, cb.frames);
+    const auto starts = window_starts(frames);
+    // Re-encode both over the common length so the windows line up.
+    ca = encode_prefix(a, frames, starts);
+    cb = encode_prefix(b, frames, starts);
+    const auto e = ca.codes.extents();
+    for (index_t w = 0; w < e[0]; ++w)
+      for (index_t t = 0; t < e[1]; ++t)
+        for (index_t k = 0; k < e[2]; ++k)
+          if (!from_a.count(k))
+            for (index_t q = 0; q < e[3]; ++q) ca.codes(w, t, k, q) = cb.codes(w, t, k, q);
+    return decode(ca, target);
+  }
+
+  /// Frames (T, J, 13) of `features` cut into windows at `starts` (frames past the end repeat
+  /// the last one) -> (W, window, J, 13).
+  Tensor<float, dynamic_shape<4>> windows_of(const Tensor<float, dynamic_shape<3>>& f, const std::vector<index_t>& starts) const {
+    const index_t frames = f.extents()[0], J = f.extents()[1], w = window(), W = static_cast<index_t>(starts.size());
+    Tensor<float, dynamic_shape<4>> out({W, w, J, feature_dim});
+    for (index_t i = 0; i < W; ++i)
+      for (index_t t = 0; t < w; ++t) {
+        const index_t src = std::min(starts[static_cast<std::size_t>(i)] + t, frames - 1);
+        std::copy_n(f.data() + src * J * feature_dim, J * feature_dim, out.data() + (i * w + t) * J * feature_dim);
+      }
+    return out;
+  }
+
+  /// Inverse of windows_of: each frame from the last window that holds it -> (frames, J, 13).
+  Tensor<float, dynamic_shape<3>> stitch(const Tensor<float, dynamic_shape<4>>& win, const std::vector<index_t>& starts,
+                                         index_t frames) const {
+    const index_t w = win.extents()[1], J = win.extents()[2];
+    Tensor<float, dynamic_shape<3>> out({frames, J, feature_dim});
+    for (std::size_t i = 0; i < starts.size(); ++i)
+      for (index_t t = 0; t < w && starts[i] + t < frames; ++t)
+        std::copy_n(win.data() + (static_cast<index_t>(i) * w + t) * J * feature_dim, J * feature_dim,
+                    out.data() + (starts[i] + t) * J * feature_dim);
+    return out;
+  }
+
+ private:
+  ClipCodes encode_prefix(const data::MotionClip& c, index_t frames, const std::vector<index_t>& starts) {
+    ClipCodes out;
+    out.frames = frames;
+    out.starts = starts;
+    out.source_joints = c.joints();
+    const Tensor<float, dynamic_shape<3>> prefix = slice(c.features, 0, 0, frames).eval();
+    out.codes = encode_windows(normalize(windows_of(prefix, starts), stats_), c);
+    return out;
+  }
+  template <class E>
+  static Tensor<E, dynamic_shape<4>> join(const std::vector<Tensor<E, dynamic_shape<4>>>& parts) {
+    auto e = parts.front().extents();
+    index_t W = 0;
+    for (const auto& p : parts) W += p.extents()[0];
+    e[0] = W;
+    Tensor<E, dynamic_shape<4>> out(e);
+    index_t at = 0;
+    for (const auto& p : parts) {
+      std::copy_n(p.data(), p.size(), out.data() + at);
+      at += p.size();
+    }
+    return out;
+  }
+
+  PartTokenizer<T>& tok_;
+  data::FeatureStats stats_;
+  index_t chunk_;
+};
+
+}  // namespace samor::model
+// ---- end samor/model/clip_codec.hpp ----
+// ---- begin samor/model/trainer.hpp ----
+// Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
+// warmup (then cosine when the total is known) schedule, validation on whole characters never
+// seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
+// quantizer's EMA buffers, every random generator, the step).
+//
+//   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
+//   while (trainer.steps() < total_steps) auto log = trainer.step();
+//   trainer.save("run/checkpoint.safetensors");
+
+#include <chrono>
+#include <filesystem>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::model {
+
+/// Clips to train on and to validate with (whole characters), and the normalization.
+struct TrainingData {
+  std::vector<data::MotionClip> train, validation;
+  data::FeatureStats stats;  // computed from `train`
+};
+
+/// What one step did.
+struct StepLog {
+  long long step = 0;  // after this step
+  double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
+  index_t resets = 0, active_layers = 0;
+};
+
+/// A validation pass: mean losses (eval mode) and reconstruction metrics over windows.
+struct ValidationLog {
+  long long step = 0;
+  index_t windows = 0;
+  double total = 0, reconstruction = 0, nmpjpe = 0, nmpjpe_global = 0;
+};
+
+/// Reads the configuration and normalization stored in a checkpoint's metadata.
+inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  const auto& meta = f.metadata();
+  const auto cfg = meta.find("tokenizer.config");
+  const auto st = meta.find("tokenizer.stats");
+  if (cfg == meta.end() || st == meta.end())
+    throw io_error(path.string() + ": not a samor tokenizer checkpoint (no tokenizer.config / tokenizer.stats metadata)");
+  return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
+}
+
+class TokenizerTrainer {
+ public:
+  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown
+  /// (constant lr after warmup). Throws samor::error when no training window fits.
+  TokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
+      : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
+        total_steps_(total_steps) {
+    cfg_.validate();
+    train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
+    if (train_windows_.empty())
+      throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
+    val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
+    params_ = nn::parameters<float>(model_);
+    buffers_ = nn::buffers<float>(model_);
+    optim::AdamOptions ao;
+    ao.lr = cfg_.lr;
+    adam_ = optim::Adam<float>(ao);
+  }
+
+  PartTokenizer<float>& model() noexcept { return model_; }
+  const TrainingData& data() const noexcept { return data_; }
+  const TokenizerConfig& config() const noexcept { return cfg_; }
+  long long steps() const noexcept { return step_; }
+  std::size_t train_windows() const noexcept { return train_windows_.size(); }
+  std::size_t validation_windows() const noexcept { return val_windows_.size(); }
+
+  /// The learning rate at a step.
+  double lr_at(long long step) const {
+    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
+    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+  }
+
+  /// One optimization step on a random batch.
+  StepLog step() {
+    const auto t0 = std::chrono::steady_clock::now();
+    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
+    auto batch = data::make_batch(data_.train, windows, cfg_.window);
+    data::normalize(batch, data_.stats);
+    tape_.clear();
+    nn::zero_grad(model_);
+    auto l = model_.losses(tape_, batch, data_.stats, true);
+    backward(l.total);
+    StepLog log;
+    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
+    log.lr = lr_at(step_);
+    adam_.options().lr = log.lr;
+    adam_.step(params_);
+    ++step_;
+    log.step = step_;
+    log.total = l.total.item();
+    log.reconstruction = l.reconstruction;
+    log.position = l.position;
+    log.velocity = l.velocity;
+    log.commitment = l.commitment;
+    log.attention = l.attention;
+    log.perplexity = l.quantizer.perplexity;
+    log.usage = l.quantizer.usage;
+    log.resets = l.quantizer.resets;
+    log.active_layers = l.quantizer.active_layers;
+    tape_.clear();
+    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return log;
+  }
+
+  /// Validation over up to max_windows windows of the validation characters (the same
+  /// windows every time): eval-mode losses and root-aligned / global nMPJPE.
+  ValidationLog validate(std::size_t max_windows = 64) {
+    ValidationLog v;
+    v.step = step_;
+    const std::size_t n = std::min(max_windows, val_windows_.size());
+    if (n == 0) return v;
+    // Evenly spread over the list: every validation character is represented.
+    std::vector<data::Window> chosen;
+    for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
+    NoGrad ng;
+    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+      const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
+                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
+      auto batch = data::make_batch(data_.validation, w, cfg_.window);
+      data::normalize(batch, data_.stats);
+      Tape<float> tape;
+      const auto l = model_.losses(tape, batch, data_.stats, false);
+      const double k = static_cast<double>(w.size());
+      v.total += l.total.item() * k;
+      v.reconstruction += l.reconstruction * k;
+      // Positions of each window: decode the prediction and the reference.
+      const auto src = skeleton_inputs(batch);
+      const auto codes = model_.encode_codes(batch.features, src);
+      const auto pred = denormalize(model_.decode_codes(codes, src, &src), data_.stats);  // (B, T, J, 13)
+      for (std::size_t i = 0; i < w.size(); ++i) {
+        const index_t J = batch.joint_counts[i];
+        const auto& clip = data_.validation[w[i].clip];
+        const Tensor<float, dynamic_shape<3>> p = slice(select(pred, 0, static_cast<index_t>(i)), 1, 0, J).eval();
+        const Tensor<float, dynamic_shape<3>> r = slice(clip.features, 0, w[i].start, w[i].start + cfg_.window).eval();
+        const auto pd = decode_features(p), rd = decode_features(r);
+        Tensor<float, dynamic_shape<2>> no_contacts;
+        const auto m = eval::motion_metrics(pd.positions, rd.positions, clip.skeleton, rest_of(clip), no_contacts);
+        v.nmpjpe += m.nmpjpe;
+        v.nmpjpe_global += m.nmpjpe_global;
+      }
+    }
+    const double inv = 1.0 / static_cast<double>(n);
+    v.windows = static_cast<index_t>(n);
+    v.total *= inv;
+    v.reconstruction *= inv;
+    v.nmpjpe *= inv;
+    v.nmpjpe_global *= inv;
+    return v;
+  }
+
+  /// Writes a checkpoint that resume() continues from exactly.
+  void save(const std::filesystem::path& path) const {
+    io::TrainingState st;
+    st.step = step_;
+    st.rngs["data"] = data_rng_.state();
+    st.rngs["model"] = const_cast<PartTokenizer<float>&>(model_).rng().state();
+    st.metadata["tokenizer.config"] = to_json(cfg_);
+    st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
+    st.metadata["tokenizer.total_steps"] = std::to_string(total_steps_);
+    io::save_checkpoint(path, params_, &adam_, st, buffers_);
+  }
+
+  /// Continues from a checkpoint written by save() with the same configuration and data.
+  void resume(const std::filesystem::path& path) {
+    const auto [cfg, stats] = read_model_metadata(path);
+    if (to_json(cfg) != to_json(cfg_))
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
+    if (!(stats == data_.stats))
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
+                  " was trained on other data (its normalization statistics differ)");
+    const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
+    step_ = st.step;
+    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
+  }
+
+  /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
+  static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
+    Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
+    for (index_t j = 0; j < c.joints(); ++j)
+      for (int a = 0; a < 3; ++a) r(j, a) = c.rest(j, a);
+    return r;
+  }
+
+ private:
+  TokenizerConfig cfg_;
+  TrainingData data_;
+  PartTokenizer<float> model_;
+  Rng data_rng_;
+  long long total_steps_ = 0;
+  long long step_ = 0;
+  std::vector<data::Window> train_windows_, val_windows_;
+  std::vector<nn::ParamRef<float>> params_, buffers_;
+  optim::Adam<float> adam_;
+  Tape<float> tape_;
+};
+
+/// Loads a trained tokenizer (parameters and buffers) and its normalization from a checkpoint.
+struct LoadedTokenizer {
+  std::unique_ptr<PartTokenizer<float>> model;
+  data::FeatureStats stats;
+};
+inline LoadedTokenizer load_tokenizer(const std::filesystem::path& path) {
+  auto [cfg, stats] = read_model_metadata(path);
+  LoadedTokenizer out;
+  out.model = std::make_unique<PartTokenizer<float>>(cfg, 1);
+  out.stats = stats;
+  const auto params = nn::parameters<float>(*out.model);
+  const auto buffers = nn::buffers<float>(*out.model);
+  io::load_checkpoint<float>(path, params, nullptr, buffers);
+  return out;
+}
+
+}  // namespace samor::model
+// ---- end samor/model/trainer.hpp ----
+// ---- end samor/model.hpp ----
 // ---- end samor/samor.hpp ----

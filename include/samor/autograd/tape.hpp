@@ -7,13 +7,17 @@
 // recursion, no per-scalar variables. Var<T, R> is a cheap handle (tape, node id)
 // with a rank known at compile time; its extents are dynamic.
 //
-// Buffers are recycled through a size-keyed pool when the tape is cleared, so a
-// training loop that clears its tape every step stops allocating after step one.
+// Buffers are recycled through a pool when the tape is cleared, so a training loop that
+// clears its tape every step stops allocating after step one. A buffer serves any request
+// up to its size (and at least half of it), so batches whose shapes vary (padded joint
+// counts) reuse the same memory; whatever a step did not reuse is freed at the next
+// clear, so the pool never holds more than about one step's buffers.
 #pragma once
 
 #include <cstring>
 #include <deque>
 #include <functional>
+#include <map>
 #include <string>
 #include <unordered_map>
 #include <utility>
@@ -70,8 +74,10 @@ class Tape {
   /// Number of recorded nodes.
   std::size_t size() const noexcept { return nodes_.size(); }
 
-  /// Forgets every node; buffers go back to the pool for the next step.
+  /// Forgets every node; buffers go back to the pool for the next step (and the pooled
+  /// buffers this step did not reuse are freed).
   void clear() {
+    pool_.clear();
     for (auto& n : nodes_) {
       recycle(std::move(n.value_buf));
       recycle(std::move(n.grad_buf));
@@ -238,21 +244,21 @@ class Tape {
   const Node& node(int id) const { return const_cast<Tape*>(this)->node(id); }
 
   AlignedBuffer<T> acquire(index_t n, bool zero) {
-    auto it = pool_.find(n);
-    if (it != pool_.end() && !it->second.empty()) {
-      AlignedBuffer<T> b = std::move(it->second.back());
-      it->second.pop_back();
+    auto it = pool_.lower_bound(n);  // the smallest pooled buffer that is large enough
+    if (n > 0 && it != pool_.end() && it->first <= 2 * n) {
+      AlignedBuffer<T> b = std::move(it->second);
+      pool_.erase(it);
       if (zero && n > 0) std::memset(static_cast<void*>(b.data()), 0, sizeof(T) * static_cast<std::size_t>(n));
       return b;
     }
     return zero ? AlignedBuffer<T>(n) : AlignedBuffer<T>(n, uninitialized);
   }
   void recycle(AlignedBuffer<T>&& b) {
-    if (b.size() > 0) pool_[b.size()].push_back(std::move(b));
+    if (b.size() > 0) pool_.emplace(b.size(), std::move(b));
   }
 
   std::deque<Node> nodes_;
-  std::unordered_map<index_t, std::vector<AlignedBuffer<T>>> pool_;
+  std::multimap<index_t, AlignedBuffer<T>> pool_;  // by size
 };
 
 /// Handle to a node of a Tape: rank R known at compile time, extents at run time.

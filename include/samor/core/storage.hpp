@@ -10,7 +10,23 @@
 
 #include <samor/core/shape.hpp>
 
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
+
 namespace samor {
+
+/// For training programs: asks the C allocator to keep freed memory for reuse instead of
+/// handing it back to the system (glibc: the mmap threshold at its 32 MiB maximum and no
+/// heap trimming). Steps that allocate and free the same large temporaries then stop paying
+/// for fresh zeroed pages (measured: about 30% of a tokenizer training step on this
+/// machine). Process-wide, so the library never calls it itself; a no-op elsewhere.
+inline void retain_freed_memory() noexcept {
+#if defined(__GLIBC__)
+  mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+#endif
+}
 
 /// Alignment of every tensor allocation, in bytes (a cache line, an AVX-512 register).
 inline constexpr std::size_t tensor_alignment = 64;

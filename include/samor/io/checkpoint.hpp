@@ -79,12 +79,15 @@ void add_flat(SafetensorsWriter& w, const std::string& name, const T* data, cons
 
 }  // namespace detail
 
-/// Writes parameters, optional Adam state and the training state to path (atomically).
+/// Writes parameters, optional Adam state, the training state and optional buffers
+/// (non-trained state such as EMA codebooks, stored as "buffer.NAME") to path (atomically).
 template <class T>
 void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::ParamRef<T>>& params,
-                     const optim::Adam<T>* adam, const TrainingState& state) {
+                     const optim::Adam<T>* adam, const TrainingState& state,
+                     const std::vector<nn::ParamRef<T>>& buffers = {}) {
   SafetensorsWriter w;
   for (const auto& p : params) detail::add_flat(w, "param." + p.name, p.value, p.shape);
+  for (const auto& b : buffers) detail::add_flat(w, "buffer." + b.name, b.value, b.shape);
   if (adam && adam->state_size() > 0) {
     auto& a = const_cast<optim::Adam<T>&>(*adam);
     if (a.state_size() != params.size())
@@ -107,11 +110,11 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
   w.write(path);
 }
 
-/// Reads a checkpoint into params (and adam when given). Every tensor is checked
-/// first; on any mismatch io_error names it and nothing is modified.
+/// Reads a checkpoint into params (and adam and buffers when given). Every tensor is
+/// checked first; on any mismatch io_error names it and nothing is modified.
 template <class T>
 TrainingState load_checkpoint(const std::filesystem::path& path, const std::vector<nn::ParamRef<T>>& params,
-                              optim::Adam<T>* adam) {
+                              optim::Adam<T>* adam, const std::vector<nn::ParamRef<T>>& buffers = {}) {
   const auto f = SafetensorsFile::open(path);
   const std::string where = path.string();
   const auto& meta = f.metadata();
@@ -136,6 +139,7 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     }
   };
   for (const auto& p : params) check("param." + p.name, p.shape);
+  for (const auto& b : buffers) check("buffer." + b.name, b.shape);
   const bool with_adam = adam && meta.count("samor.adam.steps");
   if (with_adam)
     for (const auto& p : params) {
@@ -155,6 +159,7 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     if (n) std::memcpy(dst, bytes.data(), sizeof(T) * static_cast<std::size_t>(n));
   };
   for (const auto& p : params) copy("param." + p.name, p.value, p.size);
+  for (const auto& b : buffers) copy("buffer." + b.name, b.value, b.size);
   if (with_adam) {
     adam->ensure_state(params);
     for (std::size_t i = 0; i < params.size(); ++i) {

@@ -45,6 +45,23 @@ std::vector<ParamRef<T>> parameters(M& module, const std::string& prefix = "") {
   return out;
 }
 
+/// Flat list of a module's buffers (non-trained state: f(name, Tensor&) through its
+/// for_each_buffer), in its canonical order; grad is null.
+template <class T, class M>
+std::vector<ParamRef<T>> buffers(M& module, const std::string& prefix = "") {
+  std::vector<ParamRef<T>> out;
+  module.for_each_buffer(prefix, [&](const std::string& name, auto& tensor) {
+    ParamRef<T> r;
+    r.name = name;
+    r.value = tensor.data();
+    const auto e = tensor.extents();
+    r.shape.assign(e.begin(), e.end());
+    r.size = tensor.size();
+    out.push_back(std::move(r));
+  });
+  return out;
+}
+
 /// Number of scalar parameters.
 template <class T, class M>
 index_t parameter_count(M& module) {

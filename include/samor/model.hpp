@@ -1,0 +1,13 @@
+// SPDX-License-Identifier: MIT
+// The models: the SAMoR part tokenizer (RVQ-VAE over part tokens) and its building blocks.
+#pragma once
+
+#include <samor/model/config.hpp>
+#include <samor/model/graph_block.hpp>
+#include <samor/model/name_embedding.hpp>
+#include <samor/model/rvq.hpp>
+#include <samor/model/skeleton_encoding.hpp>
+#include <samor/model/skeleton_inputs.hpp>
+#include <samor/model/tokenizer.hpp>
+#include <samor/model/clip_codec.hpp>
+#include <samor/model/trainer.hpp>

@@ -1,0 +1,187 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// Whole clips through a trained tokenizer: a clip of any length is cut into windows of the
+// model's training length (the last one shifted to end at the clip's last frame; a clip
+// shorter than a window repeats its last frame), encoded window by window into codes, and
+// decoded on any target skeleton, the windows stitched back into one (T, J, 13) motion.
+// This is reconstruction (target = source), cross-topology transfer (target = another rig),
+// round trips (A -> B -> A) and part composition (slots from two clips).
+//
+//   samor::model::ClipCodec codec(tokenizer, stats);
+//   auto codes = codec.encode(dog_clip);                    // (W, T', K, Q)
+//   auto on_human = codec.decode(codes, human_clip);        // (T, J_human, 13), denormalized
+
+#include <algorithm>
+#include <set>
+#include <vector>
+
+#include <samor/core/error.hpp>
+#include <samor/data/clip.hpp>
+#include <samor/data/stats.hpp>
+#include <samor/model/skeleton_inputs.hpp>
+#include <samor/model/tokenizer.hpp>
+#include <samor/skeleton/features.hpp>
+
+namespace samor::model {
+
+/// A clip's codes, window by window.
+struct ClipCodes {
+  Tensor<index_t, dynamic_shape<4>> codes;  // (W, T', tokens, Q)
+  std::vector<index_t> starts;              // W first frames
+  index_t frames = 0;                       // of the clip
+  index_t source_joints = 0;
+};
+
+template <class T>
+class ClipCodec {
+ public:
+  ClipCodec(PartTokenizer<T>& tokenizer, const data::FeatureStats& stats, index_t windows_per_batch = 16)
+      : tok_(tokenizer), stats_(stats), chunk_(std::max<index_t>(1, windows_per_batch)) {}
+
+  index_t window() const noexcept { return tok_.config().window; }
+
+  /// First frames of the windows covering T frames.
+  std::vector<index_t> window_starts(index_t frames) const {
+    const index_t w = window();
+    std::vector<index_t> s;
+    if (frames <= w) return {0};
+    for (index_t t = 0; t + w <= frames; t += w) s.push_back(t);
+    if (s.back() + w < frames) s.push_back(frames - w);
+    return s;
+  }
+
+  /// Codes of a clip (its own skeleton).
+  ClipCodes encode(const data::MotionClip& clip) {
+    if (clip.frames() < 1) throw error("samor::model::ClipCodec::encode: " + clip.source + " has no frames");
+    ClipCodes out;
+    out.frames = clip.frames();
+    out.starts = window_starts(clip.frames());
+    out.source_joints = clip.joints();
+    const auto x = normalize(windows_of(clip.features, out.starts), stats_);  // (W, window, J, 13)
+    out.codes = encode_windows(x, clip);
+    return out;
+  }
+
+  /// Normalized windowed features (W, window, J, 13) of `skeleton`'s rig -> codes.
+  Tensor<index_t, dynamic_shape<4>> encode_windows(const Tensor<float, dynamic_shape<4>>& x, const data::MotionClip& skeleton) {
+    const index_t W = x.extents()[0];
+    std::vector<Tensor<index_t, dynamic_shape<4>>> parts;
+    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
+      const index_t n = std::min(chunk_, W - w0);
+      const auto src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &skeleton));
+      parts.push_back(tok_.encode_codes(slice(x, 0, w0, w0 + n).eval(), src));
+    }
+    return join(parts);
+  }
+
+  /// Decodes codes on `target`'s skeleton -> normalized windows (W, window, Jt, 13).
+  /// `source`: the clip the codes came from (needed by per-joint tokens).
+  Tensor<float, dynamic_shape<4>> decode_windows(const Tensor<index_t, dynamic_shape<4>>& codes, const data::MotionClip& target,
+                                                 const data::MotionClip* source = nullptr) {
+    if (tok_.config().per_joint_tokens() && !source)
+      throw error("samor::model::ClipCodec: per-joint tokens decode only with their source skeleton");
+    const index_t W = codes.extents()[0];
+    std::vector<Tensor<float, dynamic_shape<4>>> parts;
+    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
+      const index_t n = std::min(chunk_, W - w0);
+      const auto dst = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &target));
+      SkeletonInputs src;
+      if (source) src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), source));
+      parts.push_back(tok_.decode_codes(slice(codes, 0, w0, w0 + n).eval(), dst, source ? &src : nullptr));
+    }
+    return join(parts);
+  }
+
+  /// Denormalized features (T, Jt, 13) of the codes decoded on `target`.
+  Tensor<float, dynamic_shape<3>> decode(const ClipCodes& c, const data::MotionClip& target,
+                                         const data::MotionClip* source = nullptr) {
+    return stitch(denormalize(decode_windows(c.codes, target, source), stats_), c.starts, c.frames);
+  }
+
+  /// Source -> via (its skeleton) -> source again, denormalized (T, J, 13): the round trip
+  /// through another rig.
+  Tensor<float, dynamic_shape<3>> round_trip(const data::MotionClip& source, const data::MotionClip& via) {
+    const ClipCodes a = encode(source);
+    const auto on_via = decode_windows(a.codes, via, &source);  // normalized (W, window, Jv, 13)
+    ClipCodes b = a;
+    b.codes = encode_windows(on_via, via);
+    b.source_joints = via.joints();
+    return decode(b, source, &via);
+  }
+
+  /// Part composition: slots in `from_a` take a's codes, the others b's (over the frames
+  /// both have), decoded on `target`. Needs part tokens (parts > 0).
+  Tensor<float, dynamic_shape<3>> compose(const data::MotionClip& a, const data::MotionClip& b, const std::set<index_t>& from_a,
+                                          const data::MotionClip& target) {
+    if (tok_.config().per_joint_tokens()) throw error("samor::model::ClipCodec::compose: needs part tokens");
+    ClipCodes ca = encode(a), cb = encode(b);
+    const index_t frames = std::min(ca.frames, cb.frames);
+    const auto starts = window_starts(frames);
+    // Re-encode both over the common length so the windows line up.
+    ca = encode_prefix(a, frames, starts);
+    cb = encode_prefix(b, frames, starts);
+    const auto e = ca.codes.extents();
+    for (index_t w = 0; w < e[0]; ++w)
+      for (index_t t = 0; t < e[1]; ++t)
+        for (index_t k = 0; k < e[2]; ++k)
+          if (!from_a.count(k))
+            for (index_t q = 0; q < e[3]; ++q) ca.codes(w, t, k, q) = cb.codes(w, t, k, q);
+    return decode(ca, target);
+  }
+
+  /// Frames (T, J, 13) of `features` cut into windows at `starts` (frames past the end repeat
+  /// the last one) -> (W, window, J, 13).
+  Tensor<float, dynamic_shape<4>> windows_of(const Tensor<float, dynamic_shape<3>>& f, const std::vector<index_t>& starts) const {
+    const index_t frames = f.extents()[0], J = f.extents()[1], w = window(), W = static_cast<index_t>(starts.size());
+    Tensor<float, dynamic_shape<4>> out({W, w, J, feature_dim});
+    for (index_t i = 0; i < W; ++i)
+      for (index_t t = 0; t < w; ++t) {
+        const index_t src = std::min(starts[static_cast<std::size_t>(i)] + t, frames - 1);
+        std::copy_n(f.data() + src * J * feature_dim, J * feature_dim, out.data() + (i * w + t) * J * feature_dim);
+      }
+    return out;
+  }
+
+  /// Inverse of windows_of: each frame from the last window that holds it -> (frames, J, 13).
+  Tensor<float, dynamic_shape<3>> stitch(const Tensor<float, dynamic_shape<4>>& win, const std::vector<index_t>& starts,
+                                         index_t frames) const {
+    const index_t w = win.extents()[1], J = win.extents()[2];
+    Tensor<float, dynamic_shape<3>> out({frames, J, feature_dim});
+    for (std::size_t i = 0; i < starts.size(); ++i)
+      for (index_t t = 0; t < w && starts[i] + t < frames; ++t)
+        std::copy_n(win.data() + (static_cast<index_t>(i) * w + t) * J * feature_dim, J * feature_dim,
+                    out.data() + (starts[i] + t) * J * feature_dim);
+    return out;
+  }
+
+ private:
+  ClipCodes encode_prefix(const data::MotionClip& c, index_t frames, const std::vector<index_t>& starts) {
+    ClipCodes out;
+    out.frames = frames;
+    out.starts = starts;
+    out.source_joints = c.joints();
+    const Tensor<float, dynamic_shape<3>> prefix = slice(c.features, 0, 0, frames).eval();
+    out.codes = encode_windows(normalize(windows_of(prefix, starts), stats_), c);
+    return out;
+  }
+  template <class E>
+  static Tensor<E, dynamic_shape<4>> join(const std::vector<Tensor<E, dynamic_shape<4>>>& parts) {
+    auto e = parts.front().extents();
+    index_t W = 0;
+    for (const auto& p : parts) W += p.extents()[0];
+    e[0] = W;
+    Tensor<E, dynamic_shape<4>> out(e);
+    index_t at = 0;
+    for (const auto& p : parts) {
+      std::copy_n(p.data(), p.size(), out.data() + at);
+      at += p.size();
+    }
+    return out;
+  }
+
+  PartTokenizer<T>& tok_;
+  data::FeatureStats stats_;
+  index_t chunk_;
+};
+
+}  // namespace samor::model

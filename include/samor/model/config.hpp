@@ -1,0 +1,154 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// The part tokenizer's configuration: every width, count and loss weight, with the named
+// configurations `tiny` (tests), `small` (learns something useful in minutes on 2 cores) and
+// `reference` (DESIGN.md's benchmark configuration), and a JSON form stored with the model.
+//
+//   auto cfg = samor::model::TokenizerConfig::named("small");
+//   cfg.parts = 1;                              // the K = 1 baseline
+//   std::string text = samor::model::to_json(cfg);
+
+#include <cstdint>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include <samor/core/error.hpp>
+#include <samor/core/shape.hpp>
+
+namespace samor::model {
+
+/// Everything that defines a tokenizer and how it is trained.
+struct TokenizerConfig {
+  std::string name = "small";
+  // Widths and depths.
+  index_t d_model = 64;
+  index_t heads = 4;
+  index_t ff_mult = 4;
+  index_t encoder_blocks = 2;
+  index_t decoder_blocks = 2;
+  index_t downsample = 4;  // temporal factor: 1, 2 or 4 (stride-2 convolutions of kernel 4)
+  // Tokens.
+  index_t parts = 8;           // K part queries; 0 = per-joint tokens (no pooling; a baseline)
+  index_t rvq_layers = 4;      // Q
+  index_t codebook_size = 512; // codes per layer, one set shared by all parts and rigs
+  double ema_decay = 0.99;
+  double dead_code_threshold = 1.0;  // EMA count below which a code is reset from the batch
+  double quantizer_dropout = 0.2;    // probability of using only the first n ~ U{1..Q} layers
+  double commitment = 0.02;
+  // Skeleton conditioning.
+  bool use_names = true;
+  double name_dropout = 0.3;      // probability that a whole skeleton's names become "unknown"
+  index_t name_buckets = 4096;    // hashed word pieces and character trigrams
+  index_t anchor_frequencies = 6; // sinusoidal frequencies of the rest-pose anchor
+  // Losses.
+  double position_weight = 1.0;   // position + velocity term (normalized units)
+  double attention_supervision = 0.5;  // lambda_att; 0 = off (a baseline)
+  // Training.
+  index_t window = 64;  // frames per training window
+  index_t batch = 16;
+  double lr = 1e-3;
+  index_t warmup = 100;
+  double grad_clip = 1.0;
+  index_t fps = 20;
+
+  /// Tokens per time step: parts, or 0 for per-joint tokens.
+  bool per_joint_tokens() const noexcept { return parts == 0; }
+
+  /// Throws samor::error naming the first invalid field.
+  void validate() const {
+    auto fail = [&](const std::string& why) { throw error("samor::model::TokenizerConfig '" + name + "': " + why); };
+    if (d_model < 8) fail("d_model must be >= 8");
+    if (heads < 1 || d_model % heads) fail("d_model must be divisible by heads");
+    if (ff_mult < 1) fail("ff_mult must be >= 1");
+    if (encoder_blocks < 0 || decoder_blocks < 0) fail("block counts must be >= 0");
+    if (downsample != 1 && downsample != 2 && downsample != 4) fail("downsample must be 1, 2 or 4");
+    if (parts < 0 || parts > 64) fail("parts must be in [0, 64]");
+    if (rvq_layers < 1 || rvq_layers > 16) fail("rvq_layers must be in [1, 16]");
+    if (codebook_size < 2) fail("codebook_size must be >= 2");
+    if (!(ema_decay > 0 && ema_decay < 1)) fail("ema_decay must be in (0, 1)");
+    if (!(quantizer_dropout >= 0 && quantizer_dropout <= 1)) fail("quantizer_dropout must be in [0, 1]");
+    if (!(name_dropout >= 0 && name_dropout <= 1)) fail("name_dropout must be in [0, 1]");
+    if (name_buckets < 8) fail("name_buckets must be >= 8");
+    if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
+    if (batch < 1) fail("batch must be >= 1");
+    if (!(lr > 0)) fail("lr must be > 0");
+  }
+
+  /// "tiny", "small" or "reference"; throws samor::error for another name.
+  static TokenizerConfig named(const std::string& n) {
+    TokenizerConfig c;
+    c.name = n;
+    if (n == "tiny") {
+      c.d_model = 32;
+      c.heads = 2;
+      c.ff_mult = 2;
+      c.encoder_blocks = 1;
+      c.decoder_blocks = 1;
+      c.codebook_size = 64;
+      c.rvq_layers = 2;
+      c.window = 16;
+      c.batch = 8;
+      c.name_buckets = 512;
+      c.warmup = 10;
+      c.lr = 2e-3;
+    } else if (n == "small") {
+      c.window = 32;  // defaults above otherwise
+    } else if (n == "reference") {
+      c.d_model = 128;
+      c.encoder_blocks = 3;
+      c.decoder_blocks = 3;
+      c.window = 64;
+      c.batch = 16;
+      c.lr = 2e-4;
+      c.warmup = 500;
+    } else {
+      throw error("samor::model::TokenizerConfig: unknown configuration '" + n +
+                  "' (expected tiny, small or reference)");
+    }
+    return c;
+  }
+};
+
+// Every field, once: what to_json writes and config_from_json reads.
+#define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
+  X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
+  X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
+  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight)                     \
+  X(attention_supervision) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+
+/// The configuration as a JSON object string.
+inline std::string to_json(const TokenizerConfig& c) {
+  nlohmann::ordered_json j;
+  j["format"] = "samor.tokenizer_config";
+  j["version"] = 1;
+#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
+  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  return j.dump();
+}
+
+/// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
+inline TokenizerConfig config_from_json(const std::string& text) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string("samor::model::config_from_json: not JSON: ") + e.what());
+  }
+  if (!j.is_object() || j.value("format", std::string()) != "samor.tokenizer_config")
+    throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
+  TokenizerConfig c;
+  try {
+#define SAMOR_CONFIG_FIELD(f) \
+  if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
+    SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string("samor::model::config_from_json: mistyped field: ") + e.what());
+  }
+  c.validate();
+  return c;
+}
+
+}  // namespace samor::model

@@ -1,0 +1,411 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// The SAMoR part tokenizer (stage 1 of DESIGN.md): an RVQ-VAE that turns motion of any
+// skeleton into K part tokens per (downsampled) time step, and decodes tokens on any
+// target skeleton. Shapes: B clips, T frames, T' = T / downsample, J joints (padded, with a
+// mask), d width, K parts, Q residual layers.
+//
+//   encoder: features (B, T, J, 13) -> linear + skeleton encoding -> temporal downsampling
+//            per joint -> + time embedding -> L graph blocks (spatial attention with graph
+//            bias and mask, temporal attention, feed-forward)
+//   pooling: K learned queries cross-attend to the J joints of each step -> (B, T', K, d)
+//   RVQ:     one shared codebook set -> codes (B, T', K, Q), straight-through values
+//   decoder: the target skeleton's joint encodings (+ time) cross-attend to the K tokens
+//            (+ part embedding) -> L graph blocks on the target -> temporal upsampling ->
+//            layer norm -> head -> features (B, T, J', 13)
+//
+// With parts = 0 the tokens are the joints themselves (no pooling): the per-joint
+// baseline, whose decoder attends to the source's joint tokens instead of K parts.
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <samor/autograd.hpp>
+#include <samor/core/random.hpp>
+#include <samor/data/batch.hpp>
+#include <samor/data/stats.hpp>
+#include <samor/model/config.hpp>
+#include <samor/model/graph_block.hpp>
+#include <samor/model/rvq.hpp>
+#include <samor/model/skeleton_encoding.hpp>
+#include <samor/model/skeleton_inputs.hpp>
+#include <samor/nn/attention.hpp>
+#include <samor/nn/layers.hpp>
+#include <samor/skeleton/part_slots.hpp>
+
+namespace samor::model {
+
+/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d).
+inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
+  Tensor<float, dynamic_shape<2>> e({steps, d});
+  for (index_t t = 0; t < steps; ++t)
+    for (index_t i = 0; i < d / 2; ++i) {
+      const double f = std::pow(10000.0, -2.0 * static_cast<double>(i) / static_cast<double>(d));
+      e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
+      e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
+    }
+  return e;
+}
+
+/// The loss terms of one forward pass (values for logging; `total` to back-propagate).
+template <class T>
+struct TokenizerLosses {
+  Var<T, 0> total;
+  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  QuantizeStats quantizer;
+};
+
+/// What the encoder hands to the quantizer.
+template <class T>
+struct Encoded {
+  Var<T, 3> tokens;  // (B T', K, d), or (B T', J, d) for per-joint tokens
+  Var<T, 4> probs;   // pooling attention (B T', H, K, J); empty for per-joint tokens
+  index_t steps = 0; // T'
+};
+
+template <class T>
+class PartTokenizer {
+ public:
+  explicit PartTokenizer(const TokenizerConfig& config, std::uint64_t seed = 1)
+      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL),
+        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
+        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
+        input_(init_rng_, feature_dim, cfg_.d_model), pool_ln_(cfg_.d_model),
+        pool_(init_rng_, {cfg_.d_model, cfg_.heads}), prequant_ln_(cfg_.d_model),
+        prequant_(init_rng_, cfg_.d_model, cfg_.d_model),
+        rvq_(init_rng_, cfg_.rvq_layers, cfg_.codebook_size, cfg_.d_model, cfg_.ema_decay, cfg_.dead_code_threshold),
+        unpool_ln_q_(cfg_.d_model), unpool_ln_m_(cfg_.d_model), unpool_(init_rng_, {cfg_.d_model, cfg_.heads}),
+        unpool_ff_ln_(cfg_.d_model), unpool_ff1_(init_rng_, cfg_.d_model, cfg_.ff_mult * cfg_.d_model),
+        unpool_ff2_(init_rng_, cfg_.ff_mult * cfg_.d_model, cfg_.d_model), out_ln_(cfg_.d_model),
+        head_(init_rng_, cfg_.d_model, feature_dim) {
+    const index_t d = cfg_.d_model;
+    const index_t convs = cfg_.downsample == 4 ? 2 : cfg_.downsample == 2 ? 1 : 0;
+    for (index_t i = 0; i < convs; ++i) {
+      down_.emplace_back(init_rng_, d, d, 4, 2, 1);
+      up_.emplace_back(init_rng_, d, d, 4, 2, 1);
+    }
+    for (index_t i = 0; i < cfg_.encoder_blocks; ++i) {
+      enc_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
+      enc_bias_.emplace_back(cfg_.heads);
+    }
+    for (index_t i = 0; i < cfg_.decoder_blocks; ++i) {
+      dec_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
+      dec_bias_.emplace_back(cfg_.heads);
+    }
+    const index_t K = std::max<index_t>(cfg_.parts, 1);
+    queries_ = Parameter<T, 2>({K, d});
+    fill_normal(queries_.value, init_rng_, 0.0, 0.5);
+    part_embed_ = Parameter<T, 2>({K, d});
+    fill_normal(part_embed_.value, init_rng_, 0.0, 0.5);
+  }
+
+  const TokenizerConfig& config() const noexcept { return cfg_; }
+  ResidualVQ<T>& quantizer() noexcept { return rvq_; }
+  const ResidualVQ<T>& quantizer() const noexcept { return rvq_; }
+  /// The generator behind name dropout, quantizer dropout and code resets.
+  Rng& rng() noexcept { return rng_; }
+  /// Tokens per time step for a source with `joints` joints.
+  index_t tokens_per_step(index_t joints) const noexcept { return cfg_.per_joint_tokens() ? joints : cfg_.parts; }
+
+  /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons.
+  Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training) {
+    const auto e = x.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
+    check_inputs(e, src, "encode");
+    if (Tn % cfg_.downsample)
+      throw shape_error("samor::model::PartTokenizer::encode: " + std::to_string(Tn) +
+                        " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
+    std::vector<bool> dropped(static_cast<std::size_t>(B));
+    if (training && cfg_.use_names)
+      for (index_t b = 0; b < B; ++b) dropped[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.name_dropout;
+    auto cond = enc_skeleton_(tape, src, dropped);                         // (B, J, d)
+    auto h = input_(tape, x) + unsqueeze(cond, 1);                        // (B, T, J, d)
+    h = downsample(tape, h);                                               // (B, T', J, d)
+    const index_t Ts = h.extents()[1];
+    h = h + tape.constant(reshape(time_embedding(Ts, d), extents_t<4>{1, Ts, 1, d}));
+    const auto pair_index = pair_bias_index(src);
+    const auto mask = repeat_mask(src.joint_mask, Ts);  // (B T', J)
+    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
+      const auto bias = enc_bias_[i](tape, pair_index, B, J);
+      h = enc_blocks_[i](tape, h, &bias, &mask);
+    }
+    auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
+    Encoded<T> out;
+    out.steps = Ts;
+    if (cfg_.per_joint_tokens()) {
+      out.tokens = prequant_(tape, prequant_ln_(tape, joints));
+      return out;
+    }
+    const index_t K = cfg_.parts;
+    auto q = tape.constant(Tensor<T, dynamic_shape<3>>({B * Ts, K, d})) + tape.parameter(queries_);  // (B T', K, d)
+    auto pooled = pool_.cross(tape, q, pool_ln_(tape, joints), {}, &mask, &out.probs);
+    out.tokens = prequant_(tape, prequant_ln_(tape, q + pooled));  // (B T', K, d)
+    return out;
+  }
+
+  /// Quantizes tokens (N, K, d) -> (values (N K, d) straight-through, codes (N K, Q), commitment).
+  Quantized<T> quantize(Tape<T>& tape, const Var<T, 3>& tokens, bool training) {
+    const auto e = tokens.extents();
+    return rvq_(tape, reshape(tokens, extents_t<2>{e[0] * e[1], e[2]}), training, cfg_.quantizer_dropout, rng_);
+  }
+
+  /// Decoder: token values (B T', K, d) (or (B T', Jsrc, d) per joint, with `src` the source
+  /// skeletons) on the `dst` skeletons -> features (B, T' downsample, Jdst, 13).
+  Var<T, 4> decode(Tape<T>& tape, const Var<T, 3>& values, const SkeletonInputs& dst, index_t steps,
+                   const SkeletonInputs* src = nullptr) {
+    const index_t B = dst.size(), J = dst.max_joints(), d = cfg_.d_model;
+    const auto ev = values.extents();
+    if (ev[0] != B * steps || ev[2] != d)
+      throw shape_error("samor::model::PartTokenizer::decode: token values " + shape_string(ev) + " for " +
+                        std::to_string(B) + " target skeletons and " + std::to_string(steps) + " steps");
+    const std::vector<bool> none(static_cast<std::size_t>(B));
+    auto cond = dec_skeleton_(tape, dst, none);  // (B, J, d)
+    auto qry = unsqueeze(cond, 1) + tape.constant(reshape(time_embedding(steps, d), extents_t<4>{1, steps, 1, d}));
+    auto q3 = reshape(qry, extents_t<3>{B * steps, J, d});  // (B T', J, d)
+    Var<T, 3> memory;
+    Tensor<std::uint8_t, dynamic_shape<2>> memory_mask;
+    if (cfg_.per_joint_tokens()) {
+      if (!src || src->size() != B || src->max_joints() != ev[1])
+        throw shape_error("samor::model::PartTokenizer::decode: per-joint tokens need the source skeletons");
+      auto src_cond = reshape(enc_skeleton_(tape, *src, none), extents_t<4>{B, 1, ev[1], d});
+      memory = reshape(reshape(values, extents_t<4>{B, steps, ev[1], d}) + src_cond, extents_t<3>{B * steps, ev[1], d});
+      memory_mask = repeat_mask(src->joint_mask, steps);
+    } else {
+      if (ev[1] != cfg_.parts)
+        throw shape_error("samor::model::PartTokenizer::decode: " + std::to_string(ev[1]) + " tokens per step, the model has " +
+                          std::to_string(cfg_.parts) + " parts");
+      memory = values + tape.parameter(part_embed_);
+    }
+    auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), {},
+                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr);
+    h3 = h3 + unpool_ff2_(tape, gelu(unpool_ff1_(tape, unpool_ff_ln_(tape, h3))));
+    auto h = reshape(h3, extents_t<4>{B, steps, J, d});
+    const auto pair_index = pair_bias_index(dst);
+    const auto mask = repeat_mask(dst.joint_mask, steps);
+    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
+      const auto bias = dec_bias_[i](tape, pair_index, B, J);
+      h = dec_blocks_[i](tape, h, &bias, &mask);
+    }
+    h = upsample(tape, h);                     // (B, T, J, d)
+    return head_(tape, out_ln_(tape, h));      // (B, T, J, 13)
+  }
+
+  /// One training (or validation) pass over a normalized batch: reconstruction on the
+  /// batch's own skeletons and every loss term. stats: the normalization (for the position
+  /// and velocity terms in normalized units).
+  TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training) {
+    const SkeletonInputs src = skeleton_inputs(batch);
+    auto x = tape.input(batch.features);  // (B, T, J, 13)
+    auto enc = encode(tape, x, src, training);
+    auto qz = quantize(tape, enc.tokens, training);
+    auto values = reshape(qz.values, enc.tokens.extents());
+    auto pred = decode(tape, values, src, enc.steps, &src);
+    TokenizerLosses<T> out;
+    out.quantizer = qz.stats;
+    const auto e = batch.features.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2];
+    // Reconstruction: Smooth-L1 on normalized features over real joints.
+    Tensor<T, dynamic_shape<4>> real({B, 1, J, 1}), body({B, 1, J, 1});
+    index_t real_count = 0;
+    for (index_t b = 0; b < B; ++b)
+      for (index_t j = 0; j < batch.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+        real(b, 0, j, 0) = T(1);
+        body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
+        ++real_count;
+      }
+    auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
+    const T fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count, 1)));
+    auto rec = smooth_l1_loss(pred * m, x * m) * fill;
+    Var<T, 0> total = rec;
+    out.reconstruction = rec.item();
+    if (cfg_.position_weight > 0) {
+      // Root-relative joint positions in normalized units (feature dims 0..2 of non-root rows).
+      Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
+      for (int a = 0; a < 3; ++a) {
+        sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
+        mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
+      }
+      auto sdv = tape.constant(sd), muv = tape.constant(mu), mb = tape.constant(body);
+      auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
+      auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
+      const T body_fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      auto pos = smooth_l1_loss(pp, tp, T(0.02)) * body_fill;
+      auto vel = smooth_l1_loss(slice(pp, 1, 1, Tn) - slice(pp, 1, 0, Tn - 1), slice(tp, 1, 1, Tn) - slice(tp, 1, 0, Tn - 1),
+                                T(0.02)) * (body_fill * T(4));
+      out.position = pos.item();
+      out.velocity = vel.item();
+      total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
+    }
+    out.commitment = qz.commitment.item();
+    total = total + qz.commitment * static_cast<T>(cfg_.commitment);
+    if (cfg_.attention_supervision > 0 && !cfg_.per_joint_tokens() && cfg_.parts > 1) {
+      auto att = attention_supervision(tape, enc.probs, src, enc.steps);
+      out.attention = att.item();
+      total = total + att * static_cast<T>(cfg_.attention_supervision);
+    }
+    out.total = total;
+    return out;
+  }
+
+  /// Topology-agnostic attention supervision: cross-entropy between the pooling attention
+  /// of part k (mean over heads) and slot k's soft labels normalized over the joints, for
+  /// k < min(K, 8) and the slots each rig has. probs (B T', H, K, J).
+  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
+    const auto e = probs.extents();
+    const index_t B = src.size(), K = e[2], J = e[3];
+    const index_t slots = std::min<index_t>(K, part_slot_count);
+    Tensor<T, dynamic_shape<4>> target({B, 1, K, J});
+    index_t targets = 0;
+    for (index_t b = 0; b < B; ++b)
+      for (index_t k = 0; k < slots; ++k) {
+        double total = 0;
+        for (index_t j = 0; j < J; ++j) total += src.part_labels(b, j, k);
+        if (total <= 1e-6) continue;  // the rig lacks this slot
+        ++targets;
+        for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
+      }
+    auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, K, J});  // (B, T', K, J)
+    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
+    const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
+    return ce * scale;
+  }
+
+  /// Inference: codes (B, T', tokens, Q) of normalized features x (B, T, J, 13).
+  Tensor<index_t, dynamic_shape<4>> encode_codes(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    auto enc = encode(tape, tape.input(x), src, false);
+    auto qz = quantize(tape, enc.tokens, false);
+    const auto e = enc.tokens.extents();
+    const index_t B = x.extents()[0];
+    Tensor<index_t, dynamic_shape<4>> codes({B, enc.steps, e[1], cfg_.rvq_layers});
+    std::copy_n(qz.codes.data(), qz.codes.size(), codes.data());
+    return codes;
+  }
+
+  /// Inference: features (B, T' downsample, Jdst, 13) from codes (B, T', tokens, Q) on `dst`
+  /// (`src`: the source skeletons, needed for per-joint tokens).
+  Tensor<float, dynamic_shape<4>> decode_codes(const Tensor<index_t, dynamic_shape<4>>& codes, const SkeletonInputs& dst,
+                                               const SkeletonInputs* src = nullptr) {
+    NoGrad ng;
+    Tape<T> tape;
+    const auto e = codes.extents();
+    const index_t B = e[0], steps = e[1], tokens = e[2];
+    const Tensor<index_t, dynamic_shape<2>> flat = reshape(codes, extents_t<2>{B * steps * tokens, e[3]});
+    auto values = tape.constant(reshape(rvq_.lookup(flat), extents_t<3>{B * steps, tokens, cfg_.d_model}));
+    auto out = decode(tape, values, dst, steps, src);
+    return out.value().eval();
+  }
+
+  /// Inference: the pooling attention (B T', K, J) averaged over heads, for inspection.
+  Tensor<float, dynamic_shape<3>> pooling_attention(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    auto enc = encode(tape, tape.input(x), src, false);
+    if (cfg_.per_joint_tokens()) throw error("samor::model::PartTokenizer: per-joint tokens have no pooling attention");
+    return mean(enc.probs.value(), 1).eval();
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    using nn::join_name;
+    enc_skeleton_.for_each_parameter(join_name(prefix, "encoder.skeleton"), f);
+    input_.for_each_parameter(join_name(prefix, "encoder.input"), f);
+    for (std::size_t i = 0; i < down_.size(); ++i) down_[i].for_each_parameter(join_name(prefix, "encoder.down." + std::to_string(i)), f);
+    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
+      enc_bias_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i) + ".graph_bias"), f);
+      enc_blocks_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i)), f);
+    }
+    if (!cfg_.per_joint_tokens()) {
+      f(join_name(prefix, "pool.queries"), queries_);
+      pool_ln_.for_each_parameter(join_name(prefix, "pool.ln"), f);
+      pool_.for_each_parameter(join_name(prefix, "pool.attn"), f);
+      f(join_name(prefix, "decoder.part_embedding"), part_embed_);
+    }
+    prequant_ln_.for_each_parameter(join_name(prefix, "prequant.ln"), f);
+    prequant_.for_each_parameter(join_name(prefix, "prequant.proj"), f);
+    dec_skeleton_.for_each_parameter(join_name(prefix, "decoder.skeleton"), f);
+    unpool_ln_q_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_q"), f);
+    unpool_ln_m_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_m"), f);
+    unpool_.for_each_parameter(join_name(prefix, "decoder.unpool.attn"), f);
+    unpool_ff_ln_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_ff"), f);
+    unpool_ff1_.for_each_parameter(join_name(prefix, "decoder.unpool.ff1"), f);
+    unpool_ff2_.for_each_parameter(join_name(prefix, "decoder.unpool.ff2"), f);
+    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
+      dec_bias_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i) + ".graph_bias"), f);
+      dec_blocks_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i)), f);
+    }
+    for (std::size_t i = 0; i < up_.size(); ++i) up_[i].for_each_parameter(join_name(prefix, "decoder.up." + std::to_string(i)), f);
+    out_ln_.for_each_parameter(join_name(prefix, "decoder.out_ln"), f);
+    head_.for_each_parameter(join_name(prefix, "decoder.head"), f);
+  }
+
+  /// Non-trained state (the quantizer's codebooks and EMA statistics).
+  template <class F>
+  void for_each_buffer(const std::string& prefix, F&& f) {
+    rvq_.for_each_buffer(nn::join_name(prefix, "rvq"), f);
+  }
+
+ private:
+  void check_inputs(const extents_t<4>& e, const SkeletonInputs& s, const char* what) const {
+    if (e[3] != feature_dim || e[0] != s.size() || e[2] != s.max_joints())
+      throw shape_error(std::string("samor::model::PartTokenizer::") + what + ": features " + shape_string(e) +
+                        " do not match " + std::to_string(s.size()) + " skeletons of up to " +
+                        std::to_string(s.max_joints()) + " joints (expected (B, T, J, 13))");
+  }
+  // (B, T, J, d) -> (B, T / downsample, J, d), two stride-2 convolutions per joint.
+  Var<T, 4> downsample(Tape<T>& tape, const Var<T, 4>& h) {
+    if (down_.empty()) return h;
+    const auto e = h.extents();
+    const index_t B = e[0], J = e[2], d = e[3];
+    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});  // (B J, T, d)
+    for (std::size_t i = 0; i < down_.size(); ++i) {
+      t = down_[i](tape, t);
+      if (i + 1 < down_.size()) t = gelu(t);
+    }
+    const index_t Ts = t.extents()[1];
+    return contiguous(permute(reshape(t, extents_t<4>{B, J, Ts, d}), extents_t<4>{0, 2, 1, 3}));
+  }
+  // (B, T', J, d) -> (B, T' downsample, J, d), transposed convolutions per joint.
+  Var<T, 4> upsample(Tape<T>& tape, const Var<T, 4>& h) {
+    if (up_.empty()) return h;
+    const auto e = h.extents();
+    const index_t B = e[0], J = e[2], d = e[3];
+    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});
+    for (std::size_t i = 0; i < up_.size(); ++i) {
+      t = up_[i](tape, t);
+      if (i + 1 < up_.size()) t = gelu(t);
+    }
+    const index_t Tn = t.extents()[1];
+    return contiguous(permute(reshape(t, extents_t<4>{B, J, Tn, d}), extents_t<4>{0, 2, 1, 3}));
+  }
+
+  TokenizerConfig cfg_;
+  Rng init_rng_, rng_;
+  SkeletonEncoding<T> enc_skeleton_, dec_skeleton_;
+  nn::Linear<T> input_;
+  std::vector<nn::Conv1d<T>> down_;
+  std::vector<GraphBlock<T>> enc_blocks_;
+  std::vector<GraphBias<T>> enc_bias_;
+  Parameter<T, 2> queries_;  // (K, d)
+  nn::LayerNorm<T> pool_ln_;
+  nn::MultiHeadAttention<T> pool_;
+  nn::LayerNorm<T> prequant_ln_;
+  nn::Linear<T> prequant_;
+  ResidualVQ<T> rvq_;
+  Parameter<T, 2> part_embed_;  // (K, d)
+  nn::LayerNorm<T> unpool_ln_q_, unpool_ln_m_;
+  nn::MultiHeadAttention<T> unpool_;
+  nn::LayerNorm<T> unpool_ff_ln_;
+  nn::Linear<T> unpool_ff1_, unpool_ff2_;
+  std::vector<GraphBlock<T>> dec_blocks_;
+  std::vector<GraphBias<T>> dec_bias_;
+  std::vector<nn::ConvTranspose1d<T>> up_;
+  nn::LayerNorm<T> out_ln_;
+  nn::Linear<T> head_;
+};
+
+}  // namespace samor::model

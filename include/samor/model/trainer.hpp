@@ -1,0 +1,238 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
+// warmup (then cosine when the total is known) schedule, validation on whole characters never
+// seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
+// quantizer's EMA buffers, every random generator, the step).
+//
+//   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
+//   while (trainer.steps() < total_steps) auto log = trainer.step();
+//   trainer.save("run/checkpoint.safetensors");
+
+#include <chrono>
+#include <filesystem>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <samor/autograd.hpp>
+#include <samor/data/batch.hpp>
+#include <samor/data/clip.hpp>
+#include <samor/data/stats.hpp>
+#include <samor/data/windows.hpp>
+#include <samor/eval/metrics.hpp>
+#include <samor/io/checkpoint.hpp>
+#include <samor/model/clip_codec.hpp>
+#include <samor/model/config.hpp>
+#include <samor/model/tokenizer.hpp>
+#include <samor/optim/adam.hpp>
+#include <samor/optim/schedule.hpp>
+
+namespace samor::model {
+
+/// Clips to train on and to validate with (whole characters), and the normalization.
+struct TrainingData {
+  std::vector<data::MotionClip> train, validation;
+  data::FeatureStats stats;  // computed from `train`
+};
+
+/// What one step did.
+struct StepLog {
+  long long step = 0;  // after this step
+  double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
+  index_t resets = 0, active_layers = 0;
+};
+
+/// A validation pass: mean losses (eval mode) and reconstruction metrics over windows.
+struct ValidationLog {
+  long long step = 0;
+  index_t windows = 0;
+  double total = 0, reconstruction = 0, nmpjpe = 0, nmpjpe_global = 0;
+};
+
+/// Reads the configuration and normalization stored in a checkpoint's metadata.
+inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  const auto& meta = f.metadata();
+  const auto cfg = meta.find("tokenizer.config");
+  const auto st = meta.find("tokenizer.stats");
+  if (cfg == meta.end() || st == meta.end())
+    throw io_error(path.string() + ": not a samor tokenizer checkpoint (no tokenizer.config / tokenizer.stats metadata)");
+  return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
+}
+
+class TokenizerTrainer {
+ public:
+  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown
+  /// (constant lr after warmup). Throws samor::error when no training window fits.
+  TokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
+      : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
+        total_steps_(total_steps) {
+    cfg_.validate();
+    train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
+    if (train_windows_.empty())
+      throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
+    val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
+    params_ = nn::parameters<float>(model_);
+    buffers_ = nn::buffers<float>(model_);
+    optim::AdamOptions ao;
+    ao.lr = cfg_.lr;
+    adam_ = optim::Adam<float>(ao);
+  }
+
+  PartTokenizer<float>& model() noexcept { return model_; }
+  const TrainingData& data() const noexcept { return data_; }
+  const TokenizerConfig& config() const noexcept { return cfg_; }
+  long long steps() const noexcept { return step_; }
+  std::size_t train_windows() const noexcept { return train_windows_.size(); }
+  std::size_t validation_windows() const noexcept { return val_windows_.size(); }
+
+  /// The learning rate at a step.
+  double lr_at(long long step) const {
+    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
+    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+  }
+
+  /// One optimization step on a random batch.
+  StepLog step() {
+    const auto t0 = std::chrono::steady_clock::now();
+    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
+    auto batch = data::make_batch(data_.train, windows, cfg_.window);
+    data::normalize(batch, data_.stats);
+    tape_.clear();
+    nn::zero_grad(model_);
+    auto l = model_.losses(tape_, batch, data_.stats, true);
+    backward(l.total);
+    StepLog log;
+    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
+    log.lr = lr_at(step_);
+    adam_.options().lr = log.lr;
+    adam_.step(params_);
+    ++step_;
+    log.step = step_;
+    log.total = l.total.item();
+    log.reconstruction = l.reconstruction;
+    log.position = l.position;
+    log.velocity = l.velocity;
+    log.commitment = l.commitment;
+    log.attention = l.attention;
+    log.perplexity = l.quantizer.perplexity;
+    log.usage = l.quantizer.usage;
+    log.resets = l.quantizer.resets;
+    log.active_layers = l.quantizer.active_layers;
+    tape_.clear();
+    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return log;
+  }
+
+  /// Validation over up to max_windows windows of the validation characters (the same
+  /// windows every time): eval-mode losses and root-aligned / global nMPJPE.
+  ValidationLog validate(std::size_t max_windows = 64) {
+    ValidationLog v;
+    v.step = step_;
+    const std::size_t n = std::min(max_windows, val_windows_.size());
+    if (n == 0) return v;
+    // Evenly spread over the list: every validation character is represented.
+    std::vector<data::Window> chosen;
+    for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
+    NoGrad ng;
+    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+      const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
+                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
+      auto batch = data::make_batch(data_.validation, w, cfg_.window);
+      data::normalize(batch, data_.stats);
+      Tape<float> tape;
+      const auto l = model_.losses(tape, batch, data_.stats, false);
+      const double k = static_cast<double>(w.size());
+      v.total += l.total.item() * k;
+      v.reconstruction += l.reconstruction * k;
+      // Positions of each window: decode the prediction and the reference.
+      const auto src = skeleton_inputs(batch);
+      const auto codes = model_.encode_codes(batch.features, src);
+      const auto pred = denormalize(model_.decode_codes(codes, src, &src), data_.stats);  // (B, T, J, 13)
+      for (std::size_t i = 0; i < w.size(); ++i) {
+        const index_t J = batch.joint_counts[i];
+        const auto& clip = data_.validation[w[i].clip];
+        const Tensor<float, dynamic_shape<3>> p = slice(select(pred, 0, static_cast<index_t>(i)), 1, 0, J).eval();
+        const Tensor<float, dynamic_shape<3>> r = slice(clip.features, 0, w[i].start, w[i].start + cfg_.window).eval();
+        const auto pd = decode_features(p), rd = decode_features(r);
+        Tensor<float, dynamic_shape<2>> no_contacts;
+        const auto m = eval::motion_metrics(pd.positions, rd.positions, clip.skeleton, rest_of(clip), no_contacts);
+        v.nmpjpe += m.nmpjpe;
+        v.nmpjpe_global += m.nmpjpe_global;
+      }
+    }
+    const double inv = 1.0 / static_cast<double>(n);
+    v.windows = static_cast<index_t>(n);
+    v.total *= inv;
+    v.reconstruction *= inv;
+    v.nmpjpe *= inv;
+    v.nmpjpe_global *= inv;
+    return v;
+  }
+
+  /// Writes a checkpoint that resume() continues from exactly.
+  void save(const std::filesystem::path& path) const {
+    io::TrainingState st;
+    st.step = step_;
+    st.rngs["data"] = data_rng_.state();
+    st.rngs["model"] = const_cast<PartTokenizer<float>&>(model_).rng().state();
+    st.metadata["tokenizer.config"] = to_json(cfg_);
+    st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
+    st.metadata["tokenizer.total_steps"] = std::to_string(total_steps_);
+    io::save_checkpoint(path, params_, &adam_, st, buffers_);
+  }
+
+  /// Continues from a checkpoint written by save() with the same configuration and data.
+  void resume(const std::filesystem::path& path) {
+    const auto [cfg, stats] = read_model_metadata(path);
+    if (to_json(cfg) != to_json(cfg_))
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
+    if (!(stats == data_.stats))
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
+                  " was trained on other data (its normalization statistics differ)");
+    const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
+    step_ = st.step;
+    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
+  }
+
+  /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
+  static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
+    Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
+    for (index_t j = 0; j < c.joints(); ++j)
+      for (int a = 0; a < 3; ++a) r(j, a) = c.rest(j, a);
+    return r;
+  }
+
+ private:
+  TokenizerConfig cfg_;
+  TrainingData data_;
+  PartTokenizer<float> model_;
+  Rng data_rng_;
+  long long total_steps_ = 0;
+  long long step_ = 0;
+  std::vector<data::Window> train_windows_, val_windows_;
+  std::vector<nn::ParamRef<float>> params_, buffers_;
+  optim::Adam<float> adam_;
+  Tape<float> tape_;
+};
+
+/// Loads a trained tokenizer (parameters and buffers) and its normalization from a checkpoint.
+struct LoadedTokenizer {
+  std::unique_ptr<PartTokenizer<float>> model;
+  data::FeatureStats stats;
+};
+inline LoadedTokenizer load_tokenizer(const std::filesystem::path& path) {
+  auto [cfg, stats] = read_model_metadata(path);
+  LoadedTokenizer out;
+  out.model = std::make_unique<PartTokenizer<float>>(cfg, 1);
+  out.stats = stats;
+  const auto params = nn::parameters<float>(*out.model);
+  const auto buffers = nn::buffers<float>(*out.model);
+  io::load_checkpoint<float>(path, params, nullptr, buffers);
+  return out;
+}
+
+}  // namespace samor::model

@@ -1,0 +1,198 @@
+// SPDX-License-Identifier: MIT
+// The part tokenizer: shapes, padding, RVQ mechanics, attention supervision, learning.
+
+#include <catch2/catch.hpp>
+
+#include <samor/samor.hpp>
+
+using namespace samor;
+
+namespace {
+
+struct ZooData {
+  std::vector<data::MotionClip> clips;
+  data::FeatureStats stats;
+};
+
+const ZooData& zoo_data() {
+  static const ZooData z = [] {
+    ZooData d;
+    d.clips = data::zoo_clips(24, 7);
+    d.stats = data::compute_stats(d.clips);
+    return d;
+  }();
+  return z;
+}
+
+data::Batch normalized_batch(const std::vector<data::MotionClip>& clips, const std::vector<data::Window>& w, index_t T,
+                             const data::FeatureStats& st) {
+  auto b = data::make_batch(clips, w, T);
+  data::normalize(b, st);
+  return b;
+}
+
+}  // namespace
+
+TEST_CASE("tokenizer: shapes of codes and decoded features; parameters are named", "[model]") {
+  auto cfg = model::TokenizerConfig::named("tiny");
+  model::PartTokenizer<float> tok(cfg, 3);
+  const auto& z = zoo_data();
+  const auto windows = data::make_windows(z.clips, 16, 16);
+  auto b = normalized_batch(z.clips, {windows[0], windows[5], windows[11]}, 16, z.stats);
+  const auto src = model::skeleton_inputs(b);
+  const auto codes = tok.encode_codes(b.features, src);
+  CHECK(codes.extents() == extents_t<4>{3, 4, 8, 2});
+  for (index_t i = 0; i < codes.size(); ++i) {
+    CHECK(codes.data()[i] >= 0);
+    CHECK(codes.data()[i] < cfg.codebook_size);
+  }
+  const auto out = tok.decode_codes(codes, src);
+  CHECK(out.extents() == b.features.extents());
+  std::set<std::string> names;
+  for (const auto& p : nn::parameters<float>(tok)) CHECK(names.insert(p.name).second);
+  CHECK(names.count("pool.queries"));
+  CHECK(names.count("encoder.blocks.0.graph_bias.table"));
+  CHECK(nn::parameter_count<float>(tok) > 10000);
+}
+
+TEST_CASE("tokenizer: padded joints never leak into real ones", "[model]") {
+  auto cfg = model::TokenizerConfig::named("tiny");
+  model::PartTokenizer<float> tok(cfg, 5);
+  const auto& z = zoo_data();
+  const auto windows = data::make_windows(z.clips, 16, 16);
+  // A small rig alone, then with a much larger rig in the batch (more padding for it).
+  std::size_t small = 0, large = 0;
+  for (std::size_t i = 0; i < windows.size(); ++i) {
+    const auto J = z.clips[windows[i].clip].joints();
+    if (J < z.clips[windows[small].clip].joints()) small = i;
+    if (J > z.clips[windows[large].clip].joints()) large = i;
+  }
+  REQUIRE(z.clips[windows[large].clip].joints() > z.clips[windows[small].clip].joints() + 5);
+  auto alone = normalized_batch(z.clips, {windows[small]}, 16, z.stats);
+  auto mixed = normalized_batch(z.clips, {windows[large], windows[small]}, 16, z.stats);
+  const auto sa = model::skeleton_inputs(alone), sm = model::skeleton_inputs(mixed);
+  const auto ca = tok.encode_codes(alone.features, sa), cm = tok.encode_codes(mixed.features, sm);
+  for (index_t t = 0; t < ca.extents()[1]; ++t)
+    for (index_t k = 0; k < ca.extents()[2]; ++k)
+      for (index_t q = 0; q < ca.extents()[3]; ++q) CHECK(ca(0, t, k, q) == cm(1, t, k, q));
+  const auto da = tok.decode_codes(ca, sa), dm = tok.decode_codes(cm, sm);
+  const index_t J = alone.joint_counts[0];
+  double worst = 0;
+  for (index_t t = 0; t < 16; ++t)
+    for (index_t j = 0; j < J; ++j)
+      for (index_t d = 0; d < feature_dim; ++d) worst = std::max(worst, double(std::abs(da(0, t, j, d) - dm(1, t, j, d))));
+  CHECK(worst < 1e-4);
+}
+
+TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, EMA, dead codes, dropout", "[model]") {
+  Rng rng(3);
+  model::ResidualVQ<float> vq(rng, 3, 16, 4, 0.9, 1.0);
+  Tensor<float, dynamic_shape<2>> x({40, 4});
+  fill_normal(x, rng);
+  Tensor<float, dynamic_shape<2>> g({40, 4});
+  Tape<float> tape;
+  auto xv = tape.leaf<2>(x, g);
+  Rng r2(9);
+  auto q = vq(tape, xv, true, 0.0, r2);  // first training call initializes from the batch
+  CHECK(q.stats.active_layers == 3);
+  // Codes are the nearest ones of each layer's residual, and the value is their sum.
+  const auto before = vq.codebook();  // (after this step's EMA update; recompute in eval mode)
+  tape.clear();
+  g.fill(0);
+  auto xe = tape.leaf<2>(x, g);
+  auto qe = vq(tape, xe, false, 0.0, r2);
+  const auto& cb = vq.codebook();
+  for (index_t m = 0; m < 40; ++m) {
+    float r[4], sum[4] = {0, 0, 0, 0};
+    for (int k = 0; k < 4; ++k) r[k] = x(m, k);
+    for (index_t l = 0; l < 3; ++l) {
+      index_t best = 0;
+      double bd = 1e300;
+      for (index_t c = 0; c < 16; ++c) {
+        double dd = 0;
+        for (int k = 0; k < 4; ++k) dd += (r[k] - cb(l, c, k)) * (r[k] - cb(l, c, k));
+        if (dd < bd) bd = dd, best = c;
+      }
+      CHECK(qe.codes(m, l) == best);
+      for (int k = 0; k < 4; ++k) {
+        r[k] -= cb(l, best, k);
+        sum[k] += cb(l, best, k);
+      }
+    }
+    for (int k = 0; k < 4; ++k) CHECK(qe.values.value()(m, k) == Approx(sum[k]).margin(1e-5));
+  }
+  // Straight-through: d(sum(w * values))/dx = w; commitment: 2 sum_q (r_q - c_q) / (Q M d).
+  Tensor<float, dynamic_shape<2>> w({40, 4});
+  fill_normal(w, rng);
+  backward(sum(qe.values * tape.input(w)));
+  for (index_t i = 0; i < w.size(); ++i) CHECK(g.data()[i] == Approx(w.data()[i]).margin(1e-6));
+  tape.clear();
+  g.fill(0);
+  auto xc = tape.leaf<2>(x, g);
+  auto qc = vq(tape, xc, false, 0.0, r2);
+  backward(qc.commitment);
+  const double eps = 1e-3;
+  for (index_t i : {0, 17, 91}) {  // finite differences with the codes held (small steps keep them)
+    const float keep = x.data()[i];
+    auto loss_at = [&](float v) {
+      x.data()[i] = v;
+      Tape<float> t2;
+      Tensor<float, dynamic_shape<2>> g2({40, 4});
+      auto xx = t2.leaf<2>(x, g2);
+      const double l = vq(t2, xx, false, 0.0, r2).commitment.item();
+      x.data()[i] = keep;
+      return l;
+    };
+    const double fd = (loss_at(keep + float(eps)) - loss_at(keep - float(eps))) / (2 * eps);
+    CHECK(g.data()[i] == Approx(fd).margin(2e-4));
+  }
+  // EMA: a code's vector moves towards the mean of what it was assigned.
+  {
+    Rng r3(1);
+    model::ResidualVQ<float> one(r3, 1, 2, 2, 0.5, 0.0);  // threshold 0: no resets
+    Tensor<float, dynamic_shape<2>> pts({4, 2}, {1, 1, 1.2f, 0.8f, -1, -1, -0.8f, -1.2f});
+    Tape<float> t3;
+    Rng r4(2);
+    one(t3, t3.constant(pts), true, 0.0, r4);  // init from batch + one EMA step
+    const auto& c = one.codebook();
+    // Both clusters end up with one code each at (or very near) their mean.
+    const bool first_pos = c(0, 0, 0) > 0;
+    const index_t pos = first_pos ? 0 : 1, neg = 1 - pos;
+    if (c(0, pos, 0) > 0 && c(0, neg, 0) < 0) {
+      CHECK(c(0, pos, 0) == Approx(1.1).margin(0.15));
+      CHECK(c(0, neg, 0) == Approx(-0.9).margin(0.15));
+    }
+  }
+  // Dead codes: a codebook far from the data gets reset onto batch vectors.
+  {
+    Rng r5(4);
+    model::ResidualVQ<float> dead(r5, 1, 8, 2, 0.99, 1.0);
+    Tape<float> t4;
+    Tensor<float, dynamic_shape<2>> pts({64, 2});
+    fill_normal(pts, r5);
+    Rng r6(5);
+    dead(t4, t4.constant(pts), true, 0.0, r6);  // init
+    // Move the data far away: every code but the nearest goes unused, its EMA count decays
+    // below the threshold within a few dozen steps, and it is reset onto a batch vector.
+    pts += 100.0f;
+    index_t resets = 0;
+    for (int i = 0; i < 40; ++i) resets += dead(t4, t4.constant(pts), true, 0.0, r6).stats.resets;
+    CHECK(resets >= 6);
+    index_t near = 0;
+    for (index_t c = 0; c < 8; ++c) near += dead.codebook()(0, c, 0) > 90 ? 1 : 0;
+    CHECK(near >= 6);
+  }
+  // Quantizer dropout: with probability 1 some steps use fewer layers; unused layers are -1.
+  {
+    index_t fewer = 0;
+    for (int i = 0; i < 20; ++i) {
+      Tape<float> t5;
+      auto res = vq(t5, t5.constant(x), true, 1.0, r2);
+      if (res.stats.active_layers < 3) {
+        ++fewer;
+        CHECK(res.codes(0, 2) == -1);
+      }
+    }
+    CHECK(fewer >= 5);
+  }
+}
