@@ -35,3 +35,7 @@ endif()
 
 # Autograd and modules at the reference configuration (counterpart: bench/torch/bench_block.py).
 samor_add_benchmark(bench_nn)
+
+# The whole tokenizer at the reference configuration: a training step and encode+decode
+# (counterpart: bench/torch/bench_tokenizer.py).
+samor_add_benchmark(bench_tokenizer)

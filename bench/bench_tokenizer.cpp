@@ -1,0 +1,260 @@
+// SPDX-License-Identifier: MIT
+// The whole part tokenizer at the reference configuration (/work/shared/DESIGN.md,
+// "Reference benchmark configuration"): TokenizerConfig::named("reference"), B = 16
+// windows of T = 64 frames, J = 24 joints (padded), D = 13 features, d = 128, 4 heads,
+// 3 + 3 graph blocks, x4 temporal down/upsampling, K = 8, Q = 4, 512 codes, Adam.
+//
+//   tokenizer/train_step     one TokenizerTrainer::step on a fixed batch: tape.clear(),
+//                            zero_grad, losses(training = true), backward(total),
+//                            clip_grad_norm, Adam step (and tape.clear()).
+//   tokenizer/encode_decode  inference on the same batch: encode_codes + decode_codes.
+//
+// The batch: procedural zoo clips (data::zoo_clips) with at most 24 joints and at least 64
+// frames, one 64-frame window per clip (24-joint rigs first), padded to exactly 24 joints,
+// normalized with data::compute_stats of those clips. Counters: `FLOP` (the analytic
+// count per iteration, see tokenizer_flops below), `FLOP/s` (per wall-clock second),
+// `params`, `joints` (mean real joints per window); the label lists each window's real joints.
+// The counterpart in PyTorch: bench/torch/bench_tokenizer.py.
+//
+// Reproduce (repository root):
+//   cmake --preset release && cmake --build build/release --target bench_tokenizer
+//   build/release/bench/bench_tokenizer --benchmark_min_time=2 --benchmark_repetitions=3
+// (one iteration, to check that it runs: --benchmark_min_time=0.01).
+
+#include <benchmark/benchmark.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <samor/autograd.hpp>
+#include <samor/core.hpp>
+#include <samor/data/batch.hpp>
+#include <samor/data/loader.hpp>
+#include <samor/data/stats.hpp>
+#include <samor/data/windows.hpp>
+#include <samor/model/config.hpp>
+#include <samor/model/tokenizer.hpp>
+#include <samor/nn/parameters.hpp>
+#include <samor/optim/adam.hpp>
+#include <samor/optim/schedule.hpp>
+
+namespace {
+
+using samor::index_t;
+
+constexpr index_t kJoints = 24;
+
+// ---------------------------------------------------------------------------------------
+// Analytic FLOP count. Only matrix products are counted, 2 FLOP per multiply-add
+// (element-wise ops, softmax, LayerNorm, GELU, EMA, Adam: not counted). With
+//   B clips, T frames, T' = T / 4, J joints (padded), d width, F = ff_mult d, H heads,
+//   dh = d / H, K parts, Q layers, C codes, R = B T' J (joint rows at the reduced rate):
+// linear(rows, in, out)            = 2 rows in out
+// self-attention on N sequences of L (rows = N L):
+//                                    linear(rows, d, 3d) + linear(rows, d, d)    projections
+//                                  + 2 * 2 N H L L dh                           Q K^T and P V
+// graph block                      = self-attention(N = B T', L = J)            spatial
+//                                  + self-attention(N = B J,  L = T')           temporal
+//                                  + linear(R, d, F) + linear(R, F, d)          feed-forward
+// conv1d (stride 2, kernel k = 4)  = 2 (N Lout) (Cin k) Cout      (im2col GEMM), N = B J
+// conv_transpose1d (kernel 4)      = 2 (N Lin) Cin (Cout k)       (one GEMM, then col2im)
+// forward, differentiable part     = linear(B T J, 13, d) + 2 linear(B J, 52, d)   input, anchors
+//                                  + conv(T -> T/2) + conv(T/2 -> T')               downsampling
+//                                  + L_enc graph blocks
+//                                  + pooling: linear(B T' K, d, d) + linear(R, d, 2d)
+//                                             + 2 * 2 (B T') H K J dh + linear(B T' K, d, d)
+//                                  + prequant linear(B T' K, d, d)
+//                                  + unpooling: linear(R, d, d) + linear(B T' K, d, 2d)
+//                                             + 2 * 2 (B T') H J K dh + linear(R, d, d)
+//                                             + linear(R, d, F) + linear(R, F, d)
+//                                  + L_dec graph blocks
+//                                  + convT(T' -> T/2) + convT(T/2 -> T) + linear(B T J, d, 13)
+// RVQ nearest-code search          = Q * 2 (B T' K) C d            (no backward)
+// training step = 3 * differentiable forward (backward = 2 forward: dX and dW products;
+//                 the few dX no one needs, of the input and anchor linears, are counted)
+//               + RVQ search (all Q layers; quantizer dropout sometimes uses fewer)
+// encode+decode = differentiable forward + RVQ search.
+// At the reference configuration (J = 24 padded joints): graph block 3.35 GFLOP, the four
+// convolutions 4.83, differentiable forward 27.89, RVQ search 1.07; encode+decode 28.96 GFLOP,
+// training step 84.74 GFLOP.
+// ---------------------------------------------------------------------------------------
+struct FlopCount {
+  double forward = 0;  // differentiable part of one forward pass
+  double rvq = 0;      // nearest-code search
+  double train() const { return 3 * forward + rvq; }
+  double inference() const { return forward + rvq; }
+};
+
+FlopCount tokenizer_flops(const samor::model::TokenizerConfig& c, double B, double T, double J) {
+  const double d = static_cast<double>(c.d_model), F = static_cast<double>(c.ff_mult * c.d_model);
+  const double H = static_cast<double>(c.heads), dh = d / H, K = static_cast<double>(c.parts);
+  const double Ts = T / static_cast<double>(c.downsample), R = B * Ts * J;
+  const auto linear = [](double rows, double in, double out) { return 2 * rows * in * out; };
+  const auto self_attention = [&](double N, double L) {
+    return linear(N * L, d, 3 * d) + linear(N * L, d, d) + 2 * 2 * N * H * L * L * dh;
+  };
+  const double block = self_attention(B * Ts, J) + self_attention(B * J, Ts) + linear(R, d, F) + linear(R, F, d);
+  const double N = B * J;  // sequences of the temporal convolutions
+  double convs = 0;
+  for (double L = T; L > Ts; L /= 2) convs += 2 * (N * L / 2) * (d * 4) * d;  // down: output L / 2 frames
+  for (double L = Ts; L < T; L *= 2) convs += 2 * (N * L) * d * (d * 4);      // up: input L frames
+  FlopCount f;
+  f.forward = linear(B * T * J, 13, d) + 2 * linear(B * J, 52, d) + convs +
+              static_cast<double>(c.encoder_blocks + c.decoder_blocks) * block +
+              (linear(B * Ts * K, d, d) + linear(R, d, 2 * d) + 2 * 2 * B * Ts * H * K * J * dh +
+               linear(B * Ts * K, d, d)) +
+              linear(B * Ts * K, d, d) +
+              (linear(R, d, d) + linear(B * Ts * K, d, 2 * d) + 2 * 2 * B * Ts * H * J * K * dh + linear(R, d, d) +
+               linear(R, d, F) + linear(R, F, d)) +
+              linear(B * T * J, d, 13);
+  f.rvq = static_cast<double>(c.rvq_layers) * 2 * (B * Ts * K) * static_cast<double>(c.codebook_size) * d;
+  return f;
+}
+
+// ---------------------------------------------------------------------------------------
+// The fixed batch.
+// ---------------------------------------------------------------------------------------
+
+// Pads a batch's joints to J (padded joints: zero features, mask 1, no graph, no labels).
+samor::data::Batch pad_joints(const samor::data::Batch& b, index_t J) {
+  const index_t B = b.size(), T = b.frames(), J0 = b.max_joints(), D = samor::feature_dim,
+                S = samor::part_slot_count;
+  if (J0 == J) return b;
+  samor::data::Batch p = b;
+  p.features = samor::Tensor<float, samor::dynamic_shape<4>>({B, T, J, D});
+  p.joint_mask = samor::Tensor<std::uint8_t, samor::dynamic_shape<2>>({B, J}, std::uint8_t{1});
+  p.hops = samor::Tensor<std::uint8_t, samor::dynamic_shape<3>>({B, J, J});
+  p.edge_types = samor::Tensor<std::uint8_t, samor::dynamic_shape<3>>({B, J, J});
+  p.part_labels = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, S});
+  p.rest = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, 3});
+  p.depth = samor::Tensor<float, samor::dynamic_shape<2>>({B, J});
+  for (index_t i = 0; i < B; ++i) {
+    for (index_t t = 0; t < T; ++t)
+      for (index_t j = 0; j < J0; ++j)
+        for (index_t k = 0; k < D; ++k) p.features(i, t, j, k) = b.features(i, t, j, k);
+    for (index_t j = 0; j < J0; ++j) {
+      p.joint_mask(i, j) = b.joint_mask(i, j);
+      for (index_t k = 0; k < J0; ++k) {
+        p.hops(i, j, k) = b.hops(i, j, k);
+        p.edge_types(i, j, k) = b.edge_types(i, j, k);
+      }
+      for (index_t s = 0; s < S; ++s) p.part_labels(i, j, s) = b.part_labels(i, j, s);
+      for (int a = 0; a < 3; ++a) p.rest(i, j, a) = b.rest(i, j, a);
+      p.depth(i, j) = b.depth(i, j);
+    }
+  }
+  return p;
+}
+
+struct Fixture {
+  samor::model::TokenizerConfig cfg = samor::model::TokenizerConfig::named("reference");
+  samor::data::Batch batch;
+  samor::data::FeatureStats stats;
+  double mean_joints = 0;
+};
+
+Fixture& fixture() {
+  static std::unique_ptr<Fixture> f;
+  if (f) return *f;
+  f = std::make_unique<Fixture>();
+  const index_t B = f->cfg.batch, T = f->cfg.window;
+  auto all = samor::data::zoo_clips(400, 7);
+  std::vector<samor::data::MotionClip> clips;
+  for (auto& c : all)
+    if (c.joints() <= kJoints && c.frames() >= T) clips.push_back(std::move(c));
+  // Rigs of exactly 24 joints first, then the largest others: the batch is as full as possible.
+  std::stable_sort(clips.begin(), clips.end(), [](const auto& a, const auto& b) { return a.joints() > b.joints(); });
+  if (static_cast<index_t>(clips.size()) < B) throw samor::error("bench_tokenizer: not enough zoo clips");
+  clips.resize(static_cast<std::size_t>(B));
+  std::vector<samor::data::Window> windows;
+  for (std::size_t i = 0; i < clips.size(); ++i) windows.push_back({i, 0});
+  f->stats = samor::data::compute_stats(clips);
+  f->batch = pad_joints(samor::data::make_batch(clips, windows, T), kJoints);
+  samor::data::normalize(f->batch, f->stats);
+  for (index_t j : f->batch.joint_counts) f->mean_joints += static_cast<double>(j) / static_cast<double>(B);
+  return *f;
+}
+
+void set_counters(benchmark::State& state, const Fixture& fx, double flops, double params) {
+  state.counters["FLOP"] = flops;
+  state.counters["FLOP/s"] = benchmark::Counter(flops, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["params"] = params;
+  state.counters["joints"] = fx.mean_joints;
+  std::string label = "J=";
+  for (std::size_t i = 0; i < fx.batch.joint_counts.size(); ++i) {
+    if (i > 0) label += ',';
+    label += std::to_string(fx.batch.joint_counts[i]);
+  }
+  state.SetLabel(label);
+}
+
+void BM_train_step(benchmark::State& state) {
+  samor::retain_freed_memory();
+  samor::set_num_threads(static_cast<int>(state.range(0)));
+  Fixture& fx = fixture();
+  samor::model::PartTokenizer<float> model(fx.cfg, 1);
+  auto params = samor::nn::parameters<float>(model);
+  samor::optim::AdamOptions ao;
+  ao.lr = fx.cfg.lr;
+  samor::optim::Adam<float> adam(ao);
+  samor::Tape<float> tape;
+  auto step = [&] {  // TokenizerTrainer::step without sampling the batch
+    tape.clear();
+    samor::nn::zero_grad(model);
+    auto l = model.losses(tape, fx.batch, fx.stats, true);
+    samor::backward(l.total);
+    benchmark::DoNotOptimize(samor::optim::clip_grad_norm(params, fx.cfg.grad_clip));
+    adam.step(params);
+    benchmark::DoNotOptimize(l.total.item());
+    tape.clear();
+  };
+  for (int i = 0; i < 2; ++i) step();  // codebook init from the data, tape buffer pool
+  for (auto _ : state) {
+    step();
+    benchmark::ClobberMemory();
+  }
+  const auto e = fx.batch.features.extents();
+  set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).train(),
+               static_cast<double>(samor::nn::parameter_count<float>(model)));
+}
+
+void BM_encode_decode(benchmark::State& state) {
+  samor::retain_freed_memory();
+  samor::set_num_threads(static_cast<int>(state.range(0)));
+  Fixture& fx = fixture();
+  samor::model::PartTokenizer<float> model(fx.cfg, 1);
+  const auto src = samor::model::skeleton_inputs(fx.batch);
+  auto once = [&] {
+    const auto codes = model.encode_codes(fx.batch.features, src);
+    const auto out = model.decode_codes(codes, src, &src);
+    benchmark::DoNotOptimize(out.data());
+  };
+  for (int i = 0; i < 2; ++i) once();
+  for (auto _ : state) {
+    once();
+    benchmark::ClobberMemory();
+  }
+  const auto e = fx.batch.features.extents();
+  set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).inference(),
+               static_cast<double>(samor::nn::parameter_count<float>(model)));
+}
+
+}  // namespace
+
+BENCHMARK(BM_train_step)
+    ->Name("tokenizer/train_step")
+    ->ArgName("threads")
+    ->Arg(1)
+    ->Arg(2)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_encode_decode)
+    ->Name("tokenizer/encode_decode")
+    ->ArgName("threads")
+    ->Arg(1)
+    ->Arg(2)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
