@@ -3,6 +3,7 @@
 //   samor inspect FILE... [--json]       joints, frames, fps, units guess, up axis, part slots
 //   samor zoo --out DIR [--count N] [--seed S]   procedural zoo clips as BVH with captions
 //   samor render FILE.bvh --out X.png [--gif] [--view V] [--frames N]   stick-figure strip
+//   samor train / eval / reconstruct / transfer / compose              the part tokenizer (cli_model.cpp)
 // Errors print FILE:LINE: message (for BVH files) and exit non-zero.
 
 #include <cstdio>
@@ -15,6 +16,8 @@
 #include <nlohmann/json.hpp>
 
 #include <samor/samor.hpp>
+
+#include "cli_model.hpp"
 
 namespace fs = std::filesystem;
 using namespace samor;
@@ -204,8 +207,11 @@ int main(int argc, char** argv) {
   render->add_option("--frames", frames, "Panels in the strip")->capture_default_str()->check(CLI::Range(1, 64));
   render->add_option("--size", size, "Panel size in pixels")->capture_default_str()->check(CLI::Range(32, 2048));
 
+  auto model_commands = samor_cli::add_model_commands(app);
+
   CLI11_PARSE(app, argc, argv);
   try {
+    if (const int rc = samor_cli::run_model_command(*model_commands); rc >= 0) return rc;
     if (*inspect) return cmd_inspect(files, json, lenient);
     if (*zoo_cmd) return cmd_zoo(zoo_dir, count, seed);
     if (*render) return cmd_render(render_file, render_out, gif, view, frames, size);

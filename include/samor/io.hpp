@@ -7,3 +7,4 @@
 #include <samor/io/safetensors.hpp>
 #include <samor/io/checkpoint.hpp>
 #include <samor/io/render.hpp>
+#include <samor/io/plot.hpp>

@@ -1,6 +1,12 @@
 // SPDX-License-Identifier: MIT
 // The part tokenizer: shapes, padding, RVQ mechanics, attention supervision, learning.
 
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <set>
+
 #include <catch2/catch.hpp>
 
 #include <samor/samor.hpp>
@@ -195,4 +201,108 @@ TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, E
     }
     CHECK(fewer >= 5);
   }
+}
+
+namespace {
+
+model::TrainingData tiny_data(int clips, std::uint64_t seed) {
+  auto all = data::zoo_clips(clips, seed);
+  auto split = data::split_by_character(all, 0.2, seed);
+  model::TrainingData d;
+  d.stats = data::compute_stats(split.train);
+  d.train = std::move(split.train);
+  d.validation = std::move(split.validation);
+  return d;
+}
+
+// Mean over (sample, present slot k < 8) of the pooling attention mass that part k puts on
+// the joints labelled with slot k: 1 when every part attends only to its own slot.
+double slot_agreement(model::PartTokenizer<float>& tok, const model::TrainingData& d) {
+  const auto windows = data::make_windows(d.validation, tok.config().window, tok.config().window);
+  std::vector<data::Window> w(windows.begin(), windows.begin() + std::min<std::ptrdiff_t>(8, std::ssize(windows)));
+  auto b = data::make_batch(d.validation, w, tok.config().window);
+  data::normalize(b, d.stats);
+  const auto src = model::skeleton_inputs(b);
+  const auto att = tok.pooling_attention(b.features, src);  // (B T', K, J)
+  const index_t B = b.size(), Ts = att.extents()[0] / B, J = att.extents()[2];
+  double total = 0;
+  index_t n = 0;
+  for (index_t i = 0; i < B; ++i)
+    for (index_t k = 0; k < 8; ++k) {
+      double present = 0;
+      for (index_t j = 0; j < J; ++j) present += src.part_labels(i, j, k);
+      if (present <= 0) continue;
+      for (index_t t = 0; t < Ts; ++t) {
+        double mass = 0;
+        for (index_t j = 0; j < J; ++j) mass += att(i * Ts + t, k, j) * src.part_labels(i, j, k);
+        total += mass;
+        ++n;
+      }
+    }
+  return total / static_cast<double>(n);
+}
+
+}  // namespace
+
+TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterrupted run)", "[model]") {
+  auto cfg = model::TokenizerConfig::named("tiny");
+  cfg.batch = 4;
+  const auto d = tiny_data(30, 11);
+  const auto path = std::filesystem::temp_directory_path() / ("samor_resume_" + std::to_string(::getpid()) + ".safetensors");
+  model::TokenizerTrainer straight(cfg, d, 5, 8);
+  std::vector<double> a, b;
+  for (int i = 0; i < 8; ++i) a.push_back(straight.step().total);
+  {
+    model::TokenizerTrainer first(cfg, d, 5, 8);
+    for (int i = 0; i < 4; ++i) b.push_back(first.step().total);
+    first.save(path);
+  }
+  model::TokenizerTrainer second(cfg, d, 5, 8);
+  second.resume(path);
+  CHECK(second.steps() == 4);
+  for (int i = 0; i < 4; ++i) b.push_back(second.step().total);
+  for (int i = 0; i < 8; ++i) CHECK(a[static_cast<std::size_t>(i)] == b[static_cast<std::size_t>(i)]);
+  // A checkpoint of another configuration is refused, naming the file.
+  auto other = cfg;
+  other.d_model = 16;
+  model::TokenizerTrainer wrong(other, d, 5, 8);
+  CHECK_THROWS_WITH(wrong.resume(path), Catch::Contains("another configuration"));
+  // The trained model loads for inference with its normalization.
+  const auto loaded = model::load_tokenizer(path);
+  CHECK(loaded.stats == d.stats);
+  CHECK(loaded.model->config().d_model == cfg.d_model);
+  std::filesystem::remove(path);
+}
+
+TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a clear factor", "[model][long]") {
+  auto cfg = model::TokenizerConfig::named("tiny");
+  const auto d = tiny_data(60, 3);
+  model::TokenizerTrainer t(cfg, d, 2, 300);
+  const auto before = t.validate();  // untrained, on characters it will never see
+  double first = 0, last = 0;
+  for (int i = 0; i < 300; ++i) {
+    const auto s = t.step();
+    REQUIRE(std::isfinite(s.total));
+    if (i < 20) first += s.position / 20;
+    if (i >= 280) last += s.position / 20;
+  }
+  const auto after = t.validate();
+  INFO("position loss " << first << " -> " << last << "; validation nMPJPE " << before.nmpjpe << " -> " << after.nmpjpe);
+  CHECK(last < first / 3);
+  CHECK(after.nmpjpe < before.nmpjpe / 2);
+}
+
+TEST_CASE("attention supervision makes the pooling attention follow the part slots", "[model][long]") {
+  const auto d = tiny_data(60, 4);
+  auto run = [&](double lambda) {
+    auto cfg = model::TokenizerConfig::named("tiny");
+    cfg.attention_supervision = lambda;
+    model::TokenizerTrainer t(cfg, d, 6, 150);
+    for (int i = 0; i < 150; ++i) t.step();
+    return slot_agreement(t.model(), t.data());
+  };
+  const double with = run(0.5), without = run(0.0);
+  INFO("slot agreement with supervision " << with << ", without " << without);
+  CHECK(with > 0.5);
+  CHECK(with > 2 * without);
 }

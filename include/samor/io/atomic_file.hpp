@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <span>
+#include <string_view>
 #include <string>
 #include <system_error>
 
@@ -81,6 +82,11 @@ inline void write_file_atomically(const std::filesystem::path& path, std::span<c
 inline void write_file_atomically(const std::filesystem::path& path, std::span<const std::byte> bytes) {
   const std::span<const std::byte> one[] = {bytes};
   write_file_atomically(path, std::span<const std::span<const std::byte>>(one));
+}
+
+/// The same for text.
+inline void write_file_atomically(const std::filesystem::path& path, std::string_view text) {
+  write_file_atomically(path, std::as_bytes(std::span<const char>(text.data(), text.size())));
 }
 
 }  // namespace samor::io

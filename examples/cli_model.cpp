@@ -1,0 +1,547 @@
+// SPDX-License-Identifier: MIT
+// samor train / eval / reconstruct / transfer / compose: the part tokenizer from the command
+// line. A run directory holds checkpoint.safetensors (the model, its configuration and
+// normalization, the optimizer and generator states), config.json, log.csv,
+// validation.csv and loss.png.
+
+#include "cli_model.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
+#include <samor/samor.hpp>
+
+namespace fs = std::filesystem;
+using namespace samor;
+
+namespace samor_cli {
+
+struct ModelCommands {
+  CLI::App *train = nullptr, *eval = nullptr, *reconstruct = nullptr, *transfer = nullptr, *compose = nullptr;
+  // train
+  std::string out, config = "small", data = "zoo", resume_note;
+  std::vector<std::string> bvh_dirs, exclude, holdout_family;
+  double minutes = 0;
+  long long steps = 0, stop_at = 0;
+  std::uint64_t seed = 1;
+  bool resume = false;
+  int zoo_count = 440;
+  double validation_fraction = 0.1;
+  long long checkpoint_every = 200, validate_every = 200;
+  int parts = -1;  // -1: the configuration's
+  bool no_attention_supervision = false, no_names = false;
+  int threads = 0;
+  // eval and friends
+  std::string model;
+  std::vector<std::string> inputs;
+  bool json = false;
+  std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render;
+};
+
+namespace {
+
+// ---------------------------------------------------------------------------------------------
+// Shared helpers
+// ---------------------------------------------------------------------------------------------
+
+std::string fmt(double v, int precision = 4) {
+  char b[64];
+  std::snprintf(b, sizeof b, "%.*f", precision, v);
+  return b;
+}
+std::string fmt_time(double s) {
+  if (!std::isfinite(s) || s < 0) return "--:--";
+  const long long t = static_cast<long long>(s + 0.5);
+  char b[32];
+  if (t >= 3600) std::snprintf(b, sizeof b, "%lld:%02lld:%02lld", t / 3600, (t / 60) % 60, t % 60);
+  else std::snprintf(b, sizeof b, "%02lld:%02lld", t / 60, t % 60);
+  return b;
+}
+
+// A BVH file as a clip (20 fps canonical frame), strict first, lenient with a warning.
+data::MotionClip clip_from_file(const fs::path& p, double fps) {
+  io::BvhData d;
+  try {
+    d = io::read_bvh(p);
+  } catch (const parse_error&) {
+    io::BvhOptions o;
+    o.strict = false;
+    d = io::read_bvh(p, o);
+    for (const auto& w : d.warnings) std::fprintf(stderr, "samor: warning: %s\n", w.c_str());
+  }
+  return data::make_clip(d.skeleton, d.motion, p.string(), data::caption_from_path(p.filename()), fps);
+}
+
+// Files named on the command line: BVH files, or directories searched recursively.
+std::vector<fs::path> expand_inputs(const std::vector<std::string>& inputs) {
+  std::vector<fs::path> files;
+  for (const auto& in : inputs) {
+    std::error_code ec;
+    if (fs::is_directory(in, ec)) {
+      std::vector<fs::path> found;
+      for (fs::recursive_directory_iterator it(in, fs::directory_options::skip_permission_denied, ec), end;
+           !ec && it != end; it.increment(ec))
+        if (it->is_regular_file(ec) && data::detail::has_bvh_extension(it->path())) found.push_back(it->path());
+      std::sort(found.begin(), found.end());
+      files.insert(files.end(), found.begin(), found.end());
+    } else {
+      files.emplace_back(in);
+    }
+  }
+  return files;
+}
+
+fs::path checkpoint_of(const std::string& model) {
+  const fs::path p(model);
+  std::error_code ec;
+  if (fs::is_directory(p, ec)) return p / "checkpoint.safetensors";
+  return p;
+}
+
+// The rigs round trips go through: one zoo character of each of four families (fixed seed).
+std::vector<data::MotionClip> round_trip_rigs(double fps) {
+  std::vector<data::MotionClip> out;
+  Rng rng(20261213);
+  for (zoo::Family f : {zoo::Family::biped, zoo::Family::quadruped, zoo::Family::bird, zoo::Family::hexapod}) {
+    const auto c = zoo::make_clip(f, zoo::motions_for(f).front(), rng);
+    out.push_back(data::make_clip(c.character.skeleton, c.motion, std::string("zoo/via/") + zoo::family_name(f),
+                                  c.caption, fps));
+  }
+  return out;
+}
+
+// Positions (T, J, 3) of denormalized features.
+Tensor<double, dynamic_shape<3>> positions_of(const Tensor<float, dynamic_shape<3>>& f) {
+  return decode_features(f).positions;
+}
+
+// Writes features decoded on `target` as a BVH of target's skeleton (IK from positions).
+void write_motion(const fs::path& out, const data::MotionClip& target, const Tensor<float, dynamic_shape<3>>& features,
+                  const std::string& render) {
+  auto decoded = decode_features(features);
+  IkOptions ik;
+  ik.use_rotations = false;  // the positions are what the model reconstructs
+  const Motion m = motion_from_positions(target.skeleton, target.frame, decoded, ik);
+  io::write_bvh(out, target.skeleton, m);
+  std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(m.frames()),
+              static_cast<long long>(target.joints()));
+  if (!render.empty()) {
+    io::RenderOptions ro;
+    io::write_png(render, io::render_strip(target.skeleton, forward_kinematics(target.skeleton, m), ro));
+    std::printf("wrote %s\n", render.c_str());
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// samor train
+// ---------------------------------------------------------------------------------------------
+
+struct CsvLog {
+  fs::path path;
+  std::vector<std::string> rows;  // without the header
+  std::string header;
+  void load(long long up_to_step) {  // keep rows of steps <= up_to_step (resume)
+    std::ifstream f(path);
+    std::string line;
+    bool first = true;
+    while (std::getline(f, line)) {
+      if (first) {
+        first = false;
+        continue;
+      }
+      if (std::atoll(line.c_str()) <= up_to_step) rows.push_back(line);
+    }
+  }
+  void save() const {
+    std::string text = header + "\n";
+    for (const auto& r : rows) text += r + "\n";
+    io::write_file_atomically(path, text);
+  }
+};
+
+// The loss curve from the CSV rows: column `col` of train and validation.
+void write_loss_plot(const fs::path& png, const CsvLog& train, const CsvLog& val) {
+  auto column = [](const CsvLog& log, int col, std::vector<double>& x, std::vector<double>& y) {
+    for (const auto& r : log.rows) {
+      std::stringstream ss(r);
+      std::string cell;
+      std::vector<double> v;
+      while (std::getline(ss, cell, ',')) v.push_back(std::atof(cell.c_str()));
+      if (static_cast<int>(v.size()) > col) {
+        x.push_back(v[0]);
+        y.push_back(v[static_cast<std::size_t>(col)]);
+      }
+    }
+  };
+  io::Plot p;
+  std::vector<double> x, y, vx, vy;
+  column(train, 3, x, y);  // reconstruction
+  column(val, 3, vx, vy);  // validation reconstruction
+  // Smooth the training curve (running mean over 20 steps) so the trend shows.
+  std::vector<double> sm(y.size());
+  double acc = 0;
+  for (std::size_t i = 0; i < y.size(); ++i) {
+    acc += y[i];
+    if (i >= 20) acc -= y[i - 20];
+    sm[i] = acc / static_cast<double>(std::min<std::size_t>(i + 1, 20));
+  }
+  p.add("train reconstruction (blue)", x, sm);
+  p.add("validation reconstruction (red)", vx, vy);
+  io::write_png(png, p.render(720, 360));
+}
+
+int cmd_train(ModelCommands& c) {
+  if (c.out.empty()) throw error("samor train: --out RUN_DIR is required");
+  if (c.minutes <= 0 && c.steps <= 0) c.minutes = 10;
+  if (c.data != "zoo" && c.data != "none") throw error("samor train: --data must be zoo or none, got '" + c.data + "'");
+  const fs::path run(c.out);
+  fs::create_directories(run);
+  const fs::path ckpt = run / "checkpoint.safetensors";
+  if (c.threads > 0) set_num_threads(c.threads);
+  samor::retain_freed_memory();
+
+  auto cfg = model::TokenizerConfig::named(c.config);
+  if (c.parts >= 0) cfg.parts = c.parts;
+  if (c.no_attention_supervision) cfg.attention_supervision = 0;
+  if (c.no_names) cfg.use_names = false;
+  if (cfg.parts <= 1) cfg.attention_supervision = 0;  // no slots to supervise
+  cfg.validate();
+
+  // Data: the zoo plus any BVH directories, minus excluded paths.
+  std::vector<data::MotionClip> clips;
+  if (c.data == "zoo") {
+    std::fprintf(stderr, "samor train: building %d zoo clips (seed %llu)...\n", c.zoo_count,
+                 static_cast<unsigned long long>(c.seed));
+    clips = data::zoo_clips(c.zoo_count, c.seed, static_cast<double>(cfg.fps));
+  }
+  for (const auto& dir : c.bvh_dirs) {
+    auto rep = data::load_bvh_directory(dir, {}, static_cast<double>(cfg.fps));
+    std::fprintf(stderr, "samor train: %s: %s\n", dir.c_str(), rep.summary().c_str());
+    for (auto& clip : rep.clips) {
+      clip.source = (fs::path(dir) / clip.source).generic_string();
+      clips.push_back(std::move(clip));
+    }
+  }
+  auto excluded = [&](const data::MotionClip& clip) {
+    for (const auto& e : c.exclude)
+      if (clip.source.find(e) != std::string::npos) return true;
+    return false;
+  };
+  clips.erase(std::remove_if(clips.begin(), clips.end(), excluded), clips.end());
+  if (clips.empty()) throw error("samor train: no training clips (use --data zoo or --bvh DIR)");
+  // Validation: whole characters, never seen in training: held-out families plus a random
+  // fraction of the other characters.
+  const std::set<std::string> families(c.holdout_family.begin(), c.holdout_family.end());
+  for (const auto& f : families) {
+    bool known = false;
+    for (auto fam : zoo::all_families) known = known || f == zoo::family_name(fam);
+    if (!known) throw error("samor train: unknown zoo family '" + f + "' in --holdout-family");
+  }
+  auto by_family = data::split_by_predicate(clips, [&](const data::MotionClip& m) { return families.count(data::zoo_family(m)) > 0; });
+  auto rest = data::split_by_character(by_family.train, c.validation_fraction, c.seed);
+  model::TrainingData td;
+  td.train = std::move(rest.train);
+  td.validation = std::move(by_family.validation);
+  for (auto& v : rest.validation) td.validation.push_back(std::move(v));
+  td.stats = data::compute_stats(td.train);
+  std::fprintf(stderr, "samor train: %zu training clips, %zu validation clips (%zu held-out characters)\n",
+               td.train.size(), td.validation.size(),
+               by_family.validation_characters.size() + rest.validation_characters.size());
+
+  long long total = c.steps;
+  std::unique_ptr<model::TokenizerTrainer> trainer;
+  if (c.resume) {
+    if (!fs::exists(ckpt)) throw error("samor train --resume: " + ckpt.string() + " does not exist");
+    const auto f = io::SafetensorsFile::open(ckpt);
+    const auto it = f.metadata().find("tokenizer.total_steps");
+    const long long stored = it == f.metadata().end() ? 0 : std::atoll(it->second.c_str());
+    if (c.steps > 0 && stored > 0 && stored != c.steps)
+      std::fprintf(stderr, "samor train: the run was planned for %lld steps; continuing to %lld with its schedule\n",
+                   stored, c.steps);
+    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, stored);
+    trainer->resume(ckpt);
+    std::fprintf(stderr, "samor train: resumed %s at step %lld\n", ckpt.string().c_str(), trainer->steps());
+  } else {
+    if (fs::exists(ckpt))
+      throw error("samor train: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
+    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, total);
+  }
+  io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
+  std::fprintf(stderr, "samor train: config %s, %lld parameters, %zu training windows, %zu validation windows\n",
+               cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
+               trainer->train_windows(), trainer->validation_windows());
+
+  CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,grad_norm,perplexity,usage,resets,active_layers,seconds"};
+  CsvLog vlog{run / "validation.csv", {}, "step,windows,total,reconstruction,nmpjpe,nmpjpe_global"};
+  if (c.resume) {
+    log.load(trainer->steps());
+    vlog.load(trainer->steps());
+  }
+  const bool tty = isatty(fileno(stderr));
+  const auto start = std::chrono::steady_clock::now();
+  const long long first = trainer->steps();
+  const long long goal = c.steps > 0 ? c.steps : 0;
+  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
+  auto done = [&] {
+    if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
+    if (goal > 0) return trainer->steps() >= goal;
+    return elapsed() >= c.minutes * 60;
+  };
+  auto save_all = [&] {
+    trainer->save(ckpt);
+    log.save();
+    vlog.save();
+    write_loss_plot(run / "loss.png", log, vlog);
+  };
+  auto validate = [&] {
+    const auto v = trainer->validate();
+    vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.windows) + "," + fmt(v.total, 6) + "," +
+                        fmt(v.reconstruction, 6) + "," + fmt(v.nmpjpe, 6) + "," + fmt(v.nmpjpe_global, 6));
+    std::fprintf(stderr, "%svalidation at step %lld: reconstruction %.4f, nMPJPE %.4f (global %.4f) over %lld windows\n",
+                 tty ? "\r\033[K" : "", v.step, v.reconstruction, v.nmpjpe, v.nmpjpe_global,
+                 static_cast<long long>(v.windows));
+  };
+  double ema_s = 0;
+  while (!done()) {
+    const auto s = trainer->step();
+    if (!std::isfinite(s.total)) throw error("samor train: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
+    ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
+    log.rows.push_back(std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.reconstruction, 6) +
+                       "," + fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," +
+                       fmt(s.attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," +
+                       fmt(s.usage, 4) + "," + std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," +
+                       fmt(s.seconds, 4));
+    double eta = 0, frac = 0;
+    if (goal > 0) {
+      frac = static_cast<double>(s.step) / static_cast<double>(goal);
+      eta = static_cast<double>(goal - s.step) * ema_s;
+    } else {
+      frac = elapsed() / (c.minutes * 60);
+      eta = c.minutes * 60 - elapsed();
+    }
+    const int width = 24, filled = static_cast<int>(std::min(1.0, frac) * width);
+    const std::string bar = std::string(static_cast<std::size_t>(filled), '#') + std::string(static_cast<std::size_t>(width - filled), '.');
+    const std::string line = "[" + bar + "] step " + std::to_string(s.step) + (goal ? "/" + std::to_string(goal) : "") +
+                             "  loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) +
+                             " att " + fmt(s.attention, 3) + " commit " + fmt(s.commitment) + "  ppl " +
+                             fmt(s.perplexity, 1) + " use " + fmt(100 * s.usage, 1) + "%  " + fmt(1.0 / std::max(ema_s, 1e-9), 2) +
+                             " steps/s  ETA " + fmt_time(eta);
+    if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
+    else if (s.step % 50 == 0 || s.step == first + 1) std::fprintf(stderr, "%s\n", line.c_str());
+    if (c.validate_every > 0 && s.step % c.validate_every == 0) validate();
+    if (c.checkpoint_every > 0 && s.step % c.checkpoint_every == 0) save_all();
+  }
+  if (tty) std::fprintf(stderr, "\n");
+  if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer->steps()) validate();
+  save_all();
+  std::printf("trained %lld steps in %s; model: %s; logs: %s, %s, %s\n", trainer->steps() - first,
+              fmt_time(elapsed()).c_str(), ckpt.string().c_str(), (run / "log.csv").string().c_str(),
+              (run / "validation.csv").string().c_str(), (run / "loss.png").string().c_str());
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
+// samor eval
+// ---------------------------------------------------------------------------------------------
+
+int cmd_eval(ModelCommands& c) {
+  samor::retain_freed_memory();
+  auto loaded = model::load_tokenizer(checkpoint_of(c.model));
+  auto& tok = *loaded.model;
+  const double fps = static_cast<double>(tok.config().fps);
+  model::ClipCodec<float> codec(tok, loaded.stats);
+  const auto vias = round_trip_rigs(fps);
+  const auto files = expand_inputs(c.inputs);
+  if (files.empty()) throw error("samor eval: no BVH files found in the given inputs");
+  nlohmann::ordered_json out;
+  out["model"] = checkpoint_of(c.model).string();
+  out["config"] = nlohmann::json::parse(model::to_json(tok.config()));
+  out["files"] = nlohmann::json::array();
+  out["skipped"] = nlohmann::json::array();
+  eval::MetricsMean mean;
+  double rt_sum = 0, usage_sum = 0;
+  index_t rt_n = 0;
+  for (std::size_t i = 0; i < files.size(); ++i) {
+    const auto& f = files[i];
+    try {
+      const auto clip = clip_from_file(f, fps);
+      if (auto why = data::rejection_reason(clip)) throw error(*why);
+      const auto ref = positions_of(data::denormalize(data::normalize(clip.features, loaded.stats), loaded.stats));
+      const auto codes = codec.encode(clip);
+      const auto rec = codec.decode(codes, clip, &clip);
+      Tensor<float, dynamic_shape<2>> contacts({clip.frames(), clip.joints()});
+      for (index_t t = 0; t < clip.frames(); ++t)
+        for (index_t j = 0; j < clip.joints(); ++j) contacts(t, j) = clip.features(t, j, 12);
+      const auto m = eval::motion_metrics(positions_of(rec), ref, clip.skeleton, model::TokenizerTrainer::rest_of(clip), contacts);
+      mean.add(m);
+      // Round trips through the other rigs.
+      double rt = 0;
+      for (const auto& via : vias) {
+        const auto back = codec.round_trip(clip, via);
+        rt += eval::motion_metrics(positions_of(back), ref, clip.skeleton, model::TokenizerTrainer::rest_of(clip), contacts).nmpjpe;
+      }
+      rt /= static_cast<double>(vias.size());
+      rt_sum += rt;
+      ++rt_n;
+      std::set<index_t> used;
+      for (index_t w = 0; w < codes.codes.extents()[0]; ++w)
+        for (index_t t = 0; t < codes.codes.extents()[1]; ++t)
+          for (index_t k = 0; k < codes.codes.extents()[2]; ++k) used.insert(codes.codes(w, t, k, 0));
+      const double usage = static_cast<double>(used.size()) / static_cast<double>(tok.config().codebook_size);
+      usage_sum += usage;
+      out["files"].push_back({{"path", f.string()},
+                              {"joints", clip.joints()},
+                              {"frames", clip.frames()},
+                              {"nmpjpe", m.nmpjpe},
+                              {"nmpjpe_global", m.nmpjpe_global},
+                              {"roundtrip_nmpjpe", rt},
+                              {"san_error", m.san_error},
+                              {"mpjpe_per_bone", m.mpjpe_bone},
+                              {"velocity_error", m.velocity},
+                              {"foot_slide", m.foot_slide},
+                              {"codebook_usage", usage}});
+      if (!c.json)
+        std::printf("%-60s J %3lld T %5lld  nMPJPE %.4f  global %.4f  round trip %.4f  SAN %.5f  vel %.4f  slide %.4f\n",
+                    f.string().c_str(), static_cast<long long>(clip.joints()), static_cast<long long>(clip.frames()),
+                    m.nmpjpe, m.nmpjpe_global, rt, m.san_error, m.velocity, m.foot_slide);
+    } catch (const std::exception& e) {
+      out["skipped"].push_back({{"path", f.string()}, {"reason", e.what()}});
+      if (!c.json) std::printf("%-60s skipped: %s\n", f.string().c_str(), e.what());
+    }
+    if (c.json) std::fprintf(stderr, "\r[%zu/%zu] %s", i + 1, files.size(), f.filename().string().c_str());
+  }
+  if (c.json) std::fprintf(stderr, "\n");
+  const auto mm = mean.mean();
+  out["mean"] = {{"files", mean.count},
+                 {"nmpjpe", mm.nmpjpe},
+                 {"nmpjpe_global", mm.nmpjpe_global},
+                 {"roundtrip_nmpjpe", rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0},
+                 {"san_error", mm.san_error},
+                 {"mpjpe_per_bone", mm.mpjpe_bone},
+                 {"velocity_error", mm.velocity},
+                 {"foot_slide", mm.foot_slide},
+                 {"codebook_usage", mean.count ? usage_sum / static_cast<double>(mean.count) : 0.0}};
+  if (c.json) {
+    std::printf("%s\n", out.dump(2).c_str());
+  } else {
+    std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  round trip %.4f  (%zu skipped)\n",
+                static_cast<long long>(mean.count), mm.nmpjpe, mm.nmpjpe_global,
+                rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0, out["skipped"].size());
+  }
+  return mean.count ? 0 : 1;
+}
+
+// ---------------------------------------------------------------------------------------------
+// samor reconstruct / transfer / compose
+// ---------------------------------------------------------------------------------------------
+
+int cmd_transfer(ModelCommands& c, bool same_rig) {
+  auto loaded = model::load_tokenizer(checkpoint_of(c.model));
+  auto& tok = *loaded.model;
+  const double fps = static_cast<double>(tok.config().fps);
+  model::ClipCodec<float> codec(tok, loaded.stats);
+  const auto src = clip_from_file(c.source, fps);
+  const auto dst = same_rig ? src : clip_from_file(c.target, fps);
+  const auto codes = codec.encode(src);
+  const auto features = codec.decode(codes, dst, &src);
+  write_motion(c.out_file, dst, features, c.render);
+  return 0;
+}
+
+int cmd_compose(ModelCommands& c) {
+  auto loaded = model::load_tokenizer(checkpoint_of(c.model));
+  auto& tok = *loaded.model;
+  const double fps = static_cast<double>(tok.config().fps);
+  if (tok.config().parts != part_slot_count)
+    throw error("samor compose: the model has " + std::to_string(tok.config().parts) + " part tokens; composition needs the 8 slots");
+  std::set<index_t> from_a;
+  std::stringstream ss(c.slots);
+  std::string name;
+  while (std::getline(ss, name, ',')) from_a.insert(static_cast<index_t>(part_slot_from_name(name)));
+  model::ClipCodec<float> codec(tok, loaded.stats);
+  const auto a = clip_from_file(c.a_file, fps), b = clip_from_file(c.b_file, fps);
+  const auto dst = c.target.empty() ? b : clip_from_file(c.target, fps);
+  const auto features = codec.compose(a, b, from_a, dst);
+  write_motion(c.out_file, dst, features, c.render);
+  return 0;
+}
+
+}  // namespace
+
+std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
+  auto c = std::make_shared<ModelCommands>();
+  auto* t = c->train = app.add_subcommand("train", "Train the part tokenizer (zoo by default; add real BVH with --bvh)");
+  t->add_option("--out", c->out, "Run directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
+  t->add_option("--config", c->config, "tiny, small or reference")->capture_default_str();
+  t->add_option("--data", c->data, "zoo (procedural clips) or none (only --bvh)")->capture_default_str();
+  t->add_option("--bvh", c->bvh_dirs, "Directory of BVH files to train on as well (repeatable)");
+  t->add_option("--exclude", c->exclude, "Drop clips whose source path contains this text (repeatable)");
+  t->add_option("--holdout-family", c->holdout_family, "Zoo family kept out of training, validated on (repeatable)");
+  t->add_option("--zoo-clips", c->zoo_count, "Number of zoo clips")->capture_default_str()->check(CLI::Range(1, 100000));
+  t->add_option("--validation", c->validation_fraction, "Fraction of characters held out for validation")
+      ->capture_default_str()->check(CLI::Range(0.0, 0.9));
+  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long (default 10 when --steps is not given)");
+  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
+  mins->excludes(steps);
+  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step, keeping the --steps schedule; --resume continues");
+  t->add_option("--seed", c->seed, "Seed of data, initialization and sampling")->capture_default_str();
+  t->add_flag("--resume", c->resume, "Continue RUN_DIR/checkpoint.safetensors exactly where it stopped");
+  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")->capture_default_str();
+  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")->capture_default_str();
+  t->add_option("--parts", c->parts, "Override K (1: one global query; 0: per-joint tokens, no pooling)");
+  t->add_flag("--no-attention-supervision", c->no_attention_supervision, "Train without attention supervision (baseline)");
+  t->add_flag("--no-names", c->no_names, "Train without joint-name embeddings (baseline)");
+  t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
+
+  auto* e = c->eval = app.add_subcommand("eval", "Reconstruction and round-trip errors of BVH files through a trained model");
+  e->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  e->add_option("inputs", c->inputs, "BVH files or directories")->required();
+  e->add_flag("--json", c->json, "Print JSON (files[], skipped[], mean)");
+
+  auto* r = c->reconstruct = app.add_subcommand("reconstruct", "Encode a BVH file and decode it on its own skeleton");
+  r->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  r->add_option("--in", c->source, "Input BVH")->required();
+  r->add_option("--out", c->out_file, "Output BVH")->required();
+  r->add_option("--render", c->render, "Also draw the result as a PNG strip");
+
+  auto* x = c->transfer = app.add_subcommand("transfer", "The motion of SOURCE on the skeleton of TARGET");
+  x->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  x->add_option("--source", c->source, "BVH whose motion is transferred")->required();
+  x->add_option("--target", c->target, "BVH whose skeleton receives it")->required();
+  x->add_option("--out", c->out_file, "Output BVH")->required();
+  x->add_option("--render", c->render, "Also draw the result as a PNG strip");
+
+  auto* m = c->compose = app.add_subcommand("compose", "Part slots from clip A, the rest from clip B, decoded on a target rig");
+  m->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  m->add_option("--a", c->a_file, "BVH giving the listed slots")->required();
+  m->add_option("--b", c->b_file, "BVH giving the other slots")->required();
+  m->add_option("--slots", c->slots, "Slots taken from A: root,spine,head,tail,front_left,front_right,hind_left,hind_right")
+      ->capture_default_str();
+  m->add_option("--target", c->target, "BVH whose skeleton receives the result (default: B's)");
+  m->add_option("--out", c->out_file, "Output BVH")->required();
+  m->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  return c;
+}
+
+int run_model_command(ModelCommands& c) {
+  if (*c.train) return cmd_train(c);
+  if (*c.eval) return cmd_eval(c);
+  if (*c.reconstruct) return cmd_transfer(c, true);
+  if (*c.transfer) return cmd_transfer(c, false);
+  if (*c.compose) return cmd_compose(c);
+  return -1;
+}
+
+}  // namespace samor_cli
