@@ -365,6 +365,7 @@ int cmd_eval(ModelCommands& c) {
   const auto vias = round_trip_rigs(fps);
   const auto files = expand_inputs(c.inputs);
   if (files.empty()) throw error("samor eval: no BVH files found in the given inputs");
+  const bool tty = isatty(fileno(stderr));
   nlohmann::ordered_json out;
   out["model"] = checkpoint_of(c.model).string();
   out["config"] = nlohmann::json::parse(model::to_json(tok.config()));
@@ -420,9 +421,9 @@ int cmd_eval(ModelCommands& c) {
       out["skipped"].push_back({{"path", f.string()}, {"reason", e.what()}});
       if (!c.json) std::printf("%-60s skipped: %s\n", f.string().c_str(), e.what());
     }
-    if (c.json) std::fprintf(stderr, "\r[%zu/%zu] %s", i + 1, files.size(), f.filename().string().c_str());
+    if (c.json && tty) std::fprintf(stderr, "\r\033[K[%zu/%zu] %s", i + 1, files.size(), f.filename().string().c_str());
   }
-  if (c.json) std::fprintf(stderr, "\n");
+  if (c.json && tty) std::fprintf(stderr, "\n");
   const auto mm = mean.mean();
   out["mean"] = {{"files", mean.count},
                  {"nmpjpe", mm.nmpjpe},

@@ -9,25 +9,49 @@ bash tools/install_deps.sh
 cmake --preset release
 cmake --build --preset release -j "${SAMOR_JOBS:-$(nproc 2>/dev/null || echo 2)}"
 
-# >>> THE MAIN JOB. Until the tokenizer trainer exists (issue "The SAMoR part tokenizer"), it
-# exercises the data side end to end and fits a small model with the tensor core:
-#   1. a procedural zoo sample written as BVH with captions (results/zoo/),
-#   2. every zoo clip inspected (joints, up axis, part slots; results/zoo_inspect.json),
-#   3. stick-figure renders of a few clips (results/renders/*.png),
-#   4. least squares by gradient descent on the tensor core (results/least_squares.csv).
-# The trainer will replace this block with `samor train --out results/run ...`. <<<
+# The main job:
+#   1. train the `small` tokenizer on the procedural zoo for SAMOR_MINUTES (default 8) minutes,
+#      the crab family held out entirely (an unseen topology), 10% of the other characters
+#      held out for validation (results/run: checkpoint, log.csv, validation.csv, loss.png);
+#   2. evaluate it on new zoo characters of every family (seed 99, never trained on) and, when
+#      ../shared is there, on the real chicken and dog BVH files (results/eval_*.json);
+#   3. transfer a biped's walk onto a quadruped and a bird (results/transfer/*.bvh, *.png).
 out="${SAMOR_RESULTS:-results}"
 bin=build/release/examples
-mkdir -p "$out/renders"
-echo "main.sh: writing the procedural zoo to $out/zoo"
-"$bin/samor" zoo --out "$out/zoo" --count "${SAMOR_ZOO_COUNT:-24}" --seed "${SAMOR_SEED:-1}"
-echo "main.sh: inspecting the zoo clips"
-"$bin/samor" inspect --json "$out"/zoo/*.bvh > "$out/zoo_inspect.json"
-n=0
-for f in "$out"/zoo/*.bvh; do
-  "$bin/samor" render "$f" --out "$out/renders/$(basename "${f%.bvh}").png"
-  n=$((n + 1))
-  [[ $n -ge 6 ]] && break
+run="$out/run"
+mkdir -p "$out/transfer"
+if [[ -f "$run/checkpoint.safetensors" && "${SAMOR_FRESH:-0}" != 1 ]]; then
+  echo "main.sh: $run exists; evaluating it (SAMOR_FRESH=1 retrains from scratch)"
+else
+  rm -rf "$run"
+  echo "main.sh: training the small tokenizer for ${SAMOR_MINUTES:-8} minutes into $run"
+  "$bin/samor" train --out "$run" --config small --minutes "${SAMOR_MINUTES:-8}" --holdout-family crab \
+    --seed "${SAMOR_SEED:-1}" "$@"
+fi
+echo "main.sh: held-out zoo characters (seed 99) in $out/eval_zoo"
+rm -rf "$out/eval_zoo"
+"$bin/samor" zoo --out "$out/eval_zoo" --count 44 --seed 99 > /dev/null 2>&1
+"$bin/samor" eval --model "$run" --json "$out"/eval_zoo/*.bvh > "$out/eval_zoo.json"
+shared="$(cd .. && pwd)/shared/data/bvh"
+if [[ -d "$shared" ]]; then
+  "$bin/samor" eval --model "$run" --json "$shared/chicken" "$shared/dog" > "$out/eval_real.json"
+fi
+src=$(ls "$out"/eval_zoo/*_biped_walk.bvh | head -1)
+for family in quadruped bird; do
+  dst=$(ls "$out"/eval_zoo/*_"$family"_*.bvh | head -1)
+  "$bin/samor" transfer --model "$run" --source "$src" --target "$dst" \
+    --out "$out/transfer/biped_walk_on_$family.bvh" --render "$out/transfer/biped_walk_on_$family.png" > /dev/null
 done
-"$bin/samor_least_squares" --out "$out" "$@"
-echo "main.sh: results in $out/ (zoo/*.bvh + captions.tsv, zoo_inspect.json, renders/*.png, least_squares.csv)"
+"$bin/samor" render "$src" --out "$out/transfer/source_biped_walk.png"
+python3 - "$out" <<'PY'
+import json, os, sys
+out = sys.argv[1]
+for name in ("eval_zoo", "eval_real"):
+    p = os.path.join(out, name + ".json")
+    if os.path.exists(p):
+        m = json.load(open(p))["mean"]
+        print(f"main.sh: {name}: {m['files']} files, nMPJPE {m['nmpjpe']:.4f} (global {m['nmpjpe_global']:.4f}), "
+              f"round trip {m['roundtrip_nmpjpe']:.4f}")
+PY
+echo "main.sh: results in $out/: run/ (checkpoint.safetensors, log.csv, validation.csv, loss.png),"
+echo "         eval_zoo.json, eval_real.json, transfer/ (biped walk on a quadruped and a bird: BVH + PNG)"

@@ -5,7 +5,8 @@
 //   nmpjpe         mean joint-position error, each frame root-aligned
 //   nmpjpe_global  mean joint-position error, global (root trajectory integrated)
 //   san_error      Skeleton-Aware Networks' error: global MSE / h^2, h = the tree path length
-//                  from the lowest rest-pose joint to the root plus from the highest one
+//                  from the lowest rest-pose joint to the root plus from the highest one (1,
+//                  the rest pose's extent, when both are the root)
 //   mpjpe_bone     global MPJPE / mean bone length
 //   velocity       mean error of per-frame joint displacements
 //   foot_slide     mean horizontal displacement per frame of predicted joints at frames where
@@ -81,8 +82,9 @@ inline MotionMetrics motion_metrics(const Tensor<double, dynamic_shape<3>>& pred
   const double n = static_cast<double>(T * J);
   m.nmpjpe /= n;
   m.nmpjpe_global /= n;
-  const double h = san_height(sk, rest);
-  m.san_error = h > 0 ? (sq / n) / (h * h) : 0;
+  double h = san_height(sk, rest);
+  if (!(h > 1e-6)) h = 1;  // lowest and highest joint are the root (a snake lying flat): the extent
+  m.san_error = (sq / n) / (h * h);
   double bones = 0;
   index_t nb = 0;
   for (index_t j = 0; j < J; ++j) {

@@ -81,6 +81,7 @@ class Plot {
         if (!std::isfinite(s.x[i]) || !std::isfinite(s.y[i]) || (log_y && !(s.y[i] > 0))) continue;
         const double bx = px(s.x[i]), by = py(s.y[i]);
         if (have) detail::segment(im, ax, ay, bx, by, 1.6, c, 0, width);
+        if (s.x.size() <= 64) detail::segment(im, bx, by, bx, by, 5.0, c, 0, width);  // sparse: dots too
         ax = bx;
         ay = by;
         have = true;
