@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // EXPECT: inner extents differ
 // (2,3) x (4,5) with static shapes: the inner extents 3 and 4 differ.
-#include <samor/samor.hpp>
+#include <samor/core.hpp>  // only the module under test: each case compiles in seconds
 
 void misuse() {
   samor::Tensor<float, samor::Shape<2, 3>> a;

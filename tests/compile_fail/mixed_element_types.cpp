@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // EXPECT: different element types
 // float + double tensors need an explicit cast.
-#include <samor/samor.hpp>
+#include <samor/core.hpp>  // only the module under test: each case compiles in seconds
 
 void misuse() {
   samor::Tensor<float, samor::Shape<2, 3>> a;

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // EXPECT: static output width differs
 // Linear<128, 512> feeding Linear<256, 10>: the widths are known at compile time.
-#include <samor/samor.hpp>
+#include <samor/nn.hpp>  // only the module under test: each case compiles in seconds
 
 void misuse() {
   samor::Rng rng(0);

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // EXPECT: static shapes differ
 // Initializing a (2,3) tensor from a (3,2) expression.
-#include <samor/samor.hpp>
+#include <samor/core.hpp>  // only the module under test: each case compiles in seconds
 
 void misuse() {
   samor::Tensor<float, samor::Shape<3, 2>> a;

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // EXPECT: wrong number of indices
 // Indexing a rank-2 tensor with three indices.
-#include <samor/samor.hpp>
+#include <samor/core.hpp>  // only the module under test: each case compiles in seconds
 
 float misuse() {
   samor::Tensor<float, samor::Shape<2, 3>> a;
