@@ -306,3 +306,46 @@ TEST_CASE("attention supervision makes the pooling attention follow the part slo
   CHECK(with > 0.5);
   CHECK(with > 2 * without);
 }
+
+TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader reads; round trip; compose", "[model]") {
+  auto cfg = model::TokenizerConfig::named("tiny");
+  model::PartTokenizer<float> tok(cfg, 8);
+  const auto& z = zoo_data();
+  model::ClipCodec<float> codec(tok, z.stats, 4);
+  const auto& a = z.clips[0];
+  const auto& b = z.clips[1];
+  REQUIRE(a.frames() > cfg.window);  // several windows, the last one shifted
+  const auto starts = codec.window_starts(a.frames());
+  CHECK(starts.front() == 0);
+  CHECK(starts.back() == a.frames() - cfg.window);
+  // windows_of / stitch invert each other.
+  const auto w = codec.windows_of(a.features, starts);
+  const auto back = codec.stitch(w, starts, a.frames());
+  for (index_t i = 0; i < back.size(); ++i) REQUIRE(back.data()[i] == a.features.data()[i]);
+  const auto codes = codec.encode(a);
+  CHECK(codes.codes.extents()[0] == static_cast<index_t>(starts.size()));
+  const auto on_b = codec.decode(codes, b);  // (T_a, J_b, 13)
+  CHECK(on_b.extents() == extents_t<3>{a.frames(), b.joints(), feature_dim});
+  const auto decoded = decode_features(on_b);
+  IkOptions ik;
+  ik.use_rotations = false;
+  const Motion m = motion_from_positions(b.skeleton, b.frame, decoded, ik);
+  const auto text = io::format_bvh(b.skeleton, m);
+  const auto parsed = io::parse_bvh(text, "transfer.bvh");
+  CHECK(parsed.skeleton.joint_count() == b.joints());
+  CHECK(parsed.motion.frames() == a.frames());
+  for (index_t i = 0; i < parsed.motion.data.size(); ++i) REQUIRE(std::isfinite(parsed.motion.data.data()[i]));
+  const auto rt = codec.round_trip(a, b);
+  CHECK(rt.extents() == a.features.extents());
+  const auto composed = codec.compose(a, b, {static_cast<index_t>(PartSlot::front_left)}, z.clips[2]);
+  CHECK(composed.extents() == extents_t<3>{std::min(a.frames(), b.frames()), z.clips[2].joints(), feature_dim});
+  // Per-joint tokens need their source skeleton to decode.
+  auto pj = cfg;
+  pj.parts = 0;
+  model::PartTokenizer<float> joint_tok(pj, 8);
+  model::ClipCodec<float> joint_codec(joint_tok, z.stats);
+  const auto jc = joint_codec.encode(a);
+  CHECK(jc.codes.extents()[2] == a.joints());
+  CHECK_THROWS_WITH(joint_codec.decode(jc, b), Catch::Contains("source skeleton"));
+  CHECK(joint_codec.decode(jc, b, &a).extents() == extents_t<3>{a.frames(), b.joints(), feature_dim});
+}
