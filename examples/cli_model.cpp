@@ -31,7 +31,7 @@ namespace samor_cli {
 struct ModelCommands {
   CLI::App *train = nullptr, *eval = nullptr, *reconstruct = nullptr, *transfer = nullptr, *compose = nullptr;
   // train
-  std::string out, config = "small", data = "zoo", resume_note;
+  std::string out, config = "small", data = "zoo";
   std::vector<std::string> bvh_dirs, exclude, holdout_family;
   double minutes = 0;
   long long steps = 0, stop_at = 0;
@@ -379,7 +379,7 @@ int cmd_eval(ModelCommands& c) {
     try {
       const auto clip = clip_from_file(f, fps);
       if (auto why = data::rejection_reason(clip)) throw error(*why);
-      const auto ref = positions_of(data::denormalize(data::normalize(clip.features, loaded.stats), loaded.stats));
+      const auto ref = positions_of(clip.features);
       const auto codes = codec.encode(clip);
       const auto rec = codec.decode(codes, clip, &clip);
       Tensor<float, dynamic_shape<2>> contacts({clip.frames(), clip.joints()});

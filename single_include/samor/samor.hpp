@@ -4840,19 +4840,27 @@ inline std::string join_name(const std::string& prefix, const std::string& name)
   return prefix.empty() ? name : prefix + "." + name;
 }
 
+namespace detail {
+// A ParamRef over a tensor's elements (grad: null for buffers).
+template <class T, class X>
+ParamRef<T> param_ref(const std::string& name, X& value, T* grad) {
+  ParamRef<T> r;
+  r.name = name;
+  r.value = value.data();
+  r.grad = grad;
+  const auto e = value.extents();
+  r.shape.assign(e.begin(), e.end());
+  r.size = value.size();
+  return r;
+}
+}  // namespace detail
+
 /// Flat list of a module's parameters in its canonical order.
 template <class T, class M>
 std::vector<ParamRef<T>> parameters(M& module, const std::string& prefix = "") {
   std::vector<ParamRef<T>> out;
   module.for_each_parameter(prefix, [&](const std::string& name, auto& p) {
-    ParamRef<T> r;
-    r.name = name;
-    r.value = p.value.data();
-    r.grad = p.grad.data();
-    const auto e = p.value.extents();
-    r.shape.assign(e.begin(), e.end());
-    r.size = p.value.size();
-    out.push_back(std::move(r));
+    out.push_back(detail::param_ref<T>(name, p.value, p.grad.data()));
   });
   return out;
 }
@@ -4863,13 +4871,7 @@ template <class T, class M>
 std::vector<ParamRef<T>> buffers(M& module, const std::string& prefix = "") {
   std::vector<ParamRef<T>> out;
   module.for_each_buffer(prefix, [&](const std::string& name, auto& tensor) {
-    ParamRef<T> r;
-    r.name = name;
-    r.value = tensor.data();
-    const auto e = tensor.extents();
-    r.shape.assign(e.begin(), e.end());
-    r.size = tensor.size();
-    out.push_back(std::move(r));
+    out.push_back(detail::param_ref<T>(name, tensor, static_cast<T*>(nullptr)));
   });
   return out;
 }
@@ -12884,6 +12886,7 @@ inline std::vector<Window> sample_windows(const std::vector<Window>& windows, st
 #include <algorithm>
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 
@@ -12909,6 +12912,60 @@ struct Batch {
   index_t max_joints() const noexcept { return features.extents()[2]; }
 };
 
+/// B skeletons padded to Jmax joints, without motion: joint j of skeleton b is real when
+/// j < joint_counts[b]. What a model needs to know about the rigs of a batch (the sources) or
+/// of the rigs it decodes onto (the targets).
+struct SkeletonBatch {
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized rest pose; padded 0
+  Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax) tree depth (root 0); padded 0
+  Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax) hop distance clipped at 5; padded 0
+  Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax) EdgeType; padded 0
+  Tensor<std::uint8_t, dynamic_shape<2>> joint_mask;  // (B, Jmax) 1 = padded joint
+  Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8) soft part slots; padded rows 0
+  std::vector<index_t> joint_counts;                  // B
+  std::vector<std::vector<NormalizedName>> names;     // B lists of joint_counts[b] names
+
+  index_t size() const noexcept { return rest.extents()[0]; }
+  index_t max_joints() const noexcept { return rest.extents()[1]; }
+};
+
+/// The skeletons of the given clips, one per batch item (repeats are fine). Throws
+/// samor::error for an empty list or a null clip.
+inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& clips) {
+  if (clips.empty()) throw error("samor::data::make_skeleton_batch: no clips");
+  const index_t B = static_cast<index_t>(clips.size());
+  index_t Jmax = 0;
+  for (const auto* c : clips) {
+    if (!c) throw error("samor::data::make_skeleton_batch: null clip");
+    Jmax = std::max(Jmax, c->joints());
+  }
+  constexpr index_t K = part_slot_count;
+  SkeletonBatch s;
+  s.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
+  s.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
+  s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
+  s.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
+  for (index_t i = 0; i < B; ++i) {
+    const MotionClip& c = *clips[static_cast<std::size_t>(i)];
+    const index_t J = c.joints();
+    for (index_t j = 0; j < J; ++j) {
+      s.joint_mask(i, j) = 0;
+      for (index_t k = 0; k < J; ++k) {
+        s.hops(i, j, k) = c.graph.hops(j, k);
+        s.edge_types(i, j, k) = c.graph.edge_types(j, k);
+      }
+      for (index_t p = 0; p < K; ++p) s.part_labels(i, j, p) = c.slots.labels(j, p);
+      for (int a = 0; a < 3; ++a) s.rest(i, j, a) = c.rest(j, a);
+      s.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
+    }
+    s.joint_counts.push_back(J);
+    s.names.push_back(c.names);
+  }
+  return s;
+}
+
 /// Builds the batch of `windows` (each T frames of clips[w.clip] from w.start). Throws
 /// samor::error for an empty window list, a clip index out of range or a window that does
 /// not fit its clip.
@@ -12927,16 +12984,11 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
                   ") does not fit " + c.source + " (" + std::to_string(c.frames()) + " frames)");
     Jmax = std::max(Jmax, c.joints());
   }
-  constexpr index_t D = feature_dim, K = part_slot_count;
+  constexpr index_t D = feature_dim;
   Batch b;
   b.features = Tensor<float, dynamic_shape<4>>({B, T, Jmax, D});
-  b.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
-  b.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  b.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  b.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
-  b.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
-  b.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
   b.windows = windows;
+  std::vector<const MotionClip*> rigs;
   for (index_t i = 0; i < B; ++i) {
     const Window& w = windows[static_cast<std::size_t>(i)];
     const MotionClip& c = clips[w.clip];
@@ -12946,21 +12998,19 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
       float* dst = b.features.data() + ((i * T + t) * Jmax) * D;      // (Jmax, 13)
       std::copy(src, src + J * D, dst);
     }
-    for (index_t j = 0; j < J; ++j) {
-      b.joint_mask(i, j) = 0;
-      for (index_t k = 0; k < J; ++k) {
-        b.hops(i, j, k) = c.graph.hops(j, k);
-        b.edge_types(i, j, k) = c.graph.edge_types(j, k);
-      }
-      for (index_t s = 0; s < K; ++s) b.part_labels(i, j, s) = c.slots.labels(j, s);
-      for (int a = 0; a < 3; ++a) b.rest(i, j, a) = c.rest(j, a);
-      b.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
-    }
-    b.joint_counts.push_back(J);
-    b.names.push_back(c.names);
+    rigs.push_back(&c);
     b.captions.push_back(c.caption);
     b.characters.push_back(c.character);
   }
+  SkeletonBatch s = make_skeleton_batch(rigs);
+  b.joint_mask = std::move(s.joint_mask);
+  b.hops = std::move(s.hops);
+  b.edge_types = std::move(s.edge_types);
+  b.part_labels = std::move(s.part_labels);
+  b.rest = std::move(s.rest);
+  b.depth = std::move(s.depth);
+  b.joint_counts = std::move(s.joint_counts);
+  b.names = std::move(s.names);
   return b;
 }
 
@@ -13897,20 +13947,8 @@ class ResidualVQ {
 
 namespace samor::model {
 
-/// B skeletons padded to Jmax joints; joint j of skeleton b is real when j < joint_counts[b].
-struct SkeletonInputs {
-  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized rest pose; padded 0
-  Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax) tree depth; padded 0
-  Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax) hop distance clipped at 5
-  Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax) EdgeType
-  Tensor<std::uint8_t, dynamic_shape<2>> joint_mask;  // (B, Jmax) 1 = padded joint
-  Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8) soft part slots; padded 0
-  std::vector<index_t> joint_counts;                  // B
-  std::vector<std::vector<NormalizedName>> names;     // B lists of joint_counts[b] names
-
-  index_t size() const noexcept { return rest.extents()[0]; }
-  index_t max_joints() const noexcept { return rest.extents()[1]; }
-};
+/// B skeletons padded to Jmax joints (data::SkeletonBatch).
+using SkeletonInputs = data::SkeletonBatch;
 
 /// The source skeletons of a batch.
 inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
@@ -13928,38 +13966,7 @@ inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
 
 /// The skeletons of the given clips (one entry per batch item; repeats are fine).
 inline SkeletonInputs skeleton_inputs(const std::vector<const data::MotionClip*>& clips) {
-  if (clips.empty()) throw error("samor::model::skeleton_inputs: no clips");
-  const index_t B = static_cast<index_t>(clips.size());
-  index_t Jmax = 0;
-  for (const auto* c : clips) {
-    if (!c) throw error("samor::model::skeleton_inputs: null clip");
-    Jmax = std::max(Jmax, c->joints());
-  }
-  constexpr index_t K = part_slot_count;
-  SkeletonInputs s;
-  s.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
-  s.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
-  s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
-  s.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
-  for (index_t i = 0; i < B; ++i) {
-    const data::MotionClip& c = *clips[static_cast<std::size_t>(i)];
-    const index_t J = c.joints();
-    for (index_t j = 0; j < J; ++j) {
-      s.joint_mask(i, j) = 0;
-      for (index_t k = 0; k < J; ++k) {
-        s.hops(i, j, k) = c.graph.hops(j, k);
-        s.edge_types(i, j, k) = c.graph.edge_types(j, k);
-      }
-      for (index_t p = 0; p < K; ++p) s.part_labels(i, j, p) = c.slots.labels(j, p);
-      for (int a = 0; a < 3; ++a) s.rest(i, j, a) = c.rest(j, a);
-      s.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
-    }
-    s.joint_counts.push_back(J);
-    s.names.push_back(c.names);
-  }
-  return s;
+  return data::make_skeleton_batch(clips);
 }
 
 /// The (B * reps, Jmax) mask of each skeleton repeated `reps` times in a row (skeleton b
@@ -14111,6 +14118,7 @@ inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) 
 template <class T>
 struct TokenizerLosses {
   Var<T, 0> total;
+  Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
   double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
   QuantizeStats quantizer;
 };
@@ -14164,8 +14172,7 @@ class PartTokenizer {
   const ResidualVQ<T>& quantizer() const noexcept { return rvq_; }
   /// The generator behind name dropout, quantizer dropout and code resets.
   Rng& rng() noexcept { return rng_; }
-  /// Tokens per time step for a source with `joints` joints.
-  index_t tokens_per_step(index_t joints) const noexcept { return cfg_.per_joint_tokens() ? joints : cfg_.parts; }
+  const Rng& rng() const noexcept { return rng_; }
 
   /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons.
   Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training) {
@@ -14261,6 +14268,7 @@ class PartTokenizer {
     auto values = reshape(qz.values, enc.tokens.extents());
     auto pred = decode(tape, values, src, enc.steps, &src);
     TokenizerLosses<T> out;
+    out.prediction = pred;
     out.quantizer = qz.stats;
     const auto e = batch.features.extents();
     const index_t B = e[0], Tn = e[1], J = e[2];
@@ -14491,7 +14499,6 @@ struct ClipCodes {
   Tensor<index_t, dynamic_shape<4>> codes;  // (W, T', tokens, Q)
   std::vector<index_t> starts;              // W first frames
   index_t frames = 0;                       // of the clip
-  index_t source_joints = 0;
 };
 
 template <class T>
@@ -14518,7 +14525,6 @@ class ClipCodec {
     ClipCodes out;
     out.frames = clip.frames();
     out.starts = window_starts(clip.frames());
-    out.source_joints = clip.joints();
     const auto x = normalize(windows_of(clip.features, out.starts), stats_);  // (W, window, J, 13)
     out.codes = encode_windows(x, clip);
     return out;
@@ -14567,7 +14573,6 @@ class ClipCodec {
     const auto on_via = decode_windows(a.codes, via, &source);  // normalized (W, window, Jv, 13)
     ClipCodes b = a;
     b.codes = encode_windows(on_via, via);
-    b.source_joints = via.joints();
     return decode(b, source, &via);
   }
 
@@ -14576,12 +14581,10 @@ class ClipCodec {
   Tensor<float, dynamic_shape<3>> compose(const data::MotionClip& a, const data::MotionClip& b, const std::set<index_t>& from_a,
                                           const data::MotionClip& target) {
     if (tok_.config().per_joint_tokens()) throw error("samor::model::ClipCodec::compose: needs part tokens");
-    ClipCodes ca = encode(a), cb = encode(b);
-    const index_t frames = std::min(ca.frames, cb.frames);
+    // Both over their common length, so the windows line up.
+    const index_t frames = std::min(a.frames(), b.frames());
     const auto starts = window_starts(frames);
-    // Re-encode both over the common length so the windows line up.
-    ca = encode_prefix(a, frames, starts);
-    cb = encode_prefix(b, frames, starts);
+    ClipCodes ca = encode_prefix(a, frames, starts), cb = encode_prefix(b, frames, starts);
     const auto e = ca.codes.extents();
     for (index_t w = 0; w < e[0]; ++w)
       for (index_t t = 0; t < e[1]; ++t)
@@ -14621,7 +14624,6 @@ class ClipCodec {
     ClipCodes out;
     out.frames = frames;
     out.starts = starts;
-    out.source_joints = c.joints();
     const Tensor<float, dynamic_shape<3>> prefix = slice(c.features, 0, 0, frames).eval();
     out.codes = encode_windows(normalize(windows_of(prefix, starts), stats_), c);
     return out;
@@ -14784,10 +14786,8 @@ class TokenizerTrainer {
       const double k = static_cast<double>(w.size());
       v.total += l.total.item() * k;
       v.reconstruction += l.reconstruction * k;
-      // Positions of each window: decode the prediction and the reference.
-      const auto src = skeleton_inputs(batch);
-      const auto codes = model_.encode_codes(batch.features, src);
-      const auto pred = denormalize(model_.decode_codes(codes, src, &src), data_.stats);  // (B, T, J, 13)
+      // Positions of each window: the pass above decoded it already (eval mode).
+      const Tensor<float, dynamic_shape<4>> pred = denormalize(l.prediction.value().eval(), data_.stats);  // (B, T, J, 13)
       for (std::size_t i = 0; i < w.size(); ++i) {
         const index_t J = batch.joint_counts[i];
         const auto& clip = data_.validation[w[i].clip];
@@ -14814,7 +14814,7 @@ class TokenizerTrainer {
     io::TrainingState st;
     st.step = step_;
     st.rngs["data"] = data_rng_.state();
-    st.rngs["model"] = const_cast<PartTokenizer<float>&>(model_).rng().state();
+    st.rngs["model"] = model_.rng().state();
     st.metadata["tokenizer.config"] = to_json(cfg_);
     st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
     st.metadata["tokenizer.total_steps"] = std::to_string(total_steps_);

@@ -102,7 +102,6 @@ TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, E
   auto q = vq(tape, xv, true, 0.0, r2);  // first training call initializes from the batch
   CHECK(q.stats.active_layers == 3);
   // Codes are the nearest ones of each layer's residual, and the value is their sum.
-  const auto before = vq.codebook();  // (after this step's EMA update; recompute in eval mode)
   tape.clear();
   g.fill(0);
   auto xe = tape.leaf<2>(x, g);
@@ -152,22 +151,21 @@ TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, E
     const double fd = (loss_at(keep + float(eps)) - loss_at(keep - float(eps))) / (2 * eps);
     CHECK(g.data()[i] == Approx(fd).margin(2e-4));
   }
-  // EMA: a code's vector moves towards the mean of what it was assigned.
+  // EMA: repeated steps move each code to the mean of the vectors assigned to it, so the two
+  // codes settle on the two cluster means (1.1, 0.9) and (-0.9, -1.1).
   {
     Rng r3(1);
     model::ResidualVQ<float> one(r3, 1, 2, 2, 0.5, 0.0);  // threshold 0: no resets
     Tensor<float, dynamic_shape<2>> pts({4, 2}, {1, 1, 1.2f, 0.8f, -1, -1, -0.8f, -1.2f});
     Tape<float> t3;
     Rng r4(2);
-    one(t3, t3.constant(pts), true, 0.0, r4);  // init from batch + one EMA step
+    for (int i = 0; i < 40; ++i) one(t3, t3.constant(pts), true, 0.0, r4);
     const auto& c = one.codebook();
-    // Both clusters end up with one code each at (or very near) their mean.
-    const bool first_pos = c(0, 0, 0) > 0;
-    const index_t pos = first_pos ? 0 : 1, neg = 1 - pos;
-    if (c(0, pos, 0) > 0 && c(0, neg, 0) < 0) {
-      CHECK(c(0, pos, 0) == Approx(1.1).margin(0.15));
-      CHECK(c(0, neg, 0) == Approx(-0.9).margin(0.15));
-    }
+    const index_t pos = c(0, 0, 0) > c(0, 1, 0) ? 0 : 1, neg = 1 - pos;
+    CHECK(c(0, pos, 0) == Approx(1.1).margin(1e-3));
+    CHECK(c(0, pos, 1) == Approx(0.9).margin(1e-3));
+    CHECK(c(0, neg, 0) == Approx(-0.9).margin(1e-3));
+    CHECK(c(0, neg, 1) == Approx(-1.1).margin(1e-3));
   }
   // Dead codes: a codebook far from the data gets reset onto batch vectors.
   {

@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <samor/core/error.hpp>
@@ -43,6 +44,60 @@ struct Batch {
   index_t max_joints() const noexcept { return features.extents()[2]; }
 };
 
+/// B skeletons padded to Jmax joints, without motion: joint j of skeleton b is real when
+/// j < joint_counts[b]. What a model needs to know about the rigs of a batch (the sources) or
+/// of the rigs it decodes onto (the targets).
+struct SkeletonBatch {
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized rest pose; padded 0
+  Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax) tree depth (root 0); padded 0
+  Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax) hop distance clipped at 5; padded 0
+  Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax) EdgeType; padded 0
+  Tensor<std::uint8_t, dynamic_shape<2>> joint_mask;  // (B, Jmax) 1 = padded joint
+  Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8) soft part slots; padded rows 0
+  std::vector<index_t> joint_counts;                  // B
+  std::vector<std::vector<NormalizedName>> names;     // B lists of joint_counts[b] names
+
+  index_t size() const noexcept { return rest.extents()[0]; }
+  index_t max_joints() const noexcept { return rest.extents()[1]; }
+};
+
+/// The skeletons of the given clips, one per batch item (repeats are fine). Throws
+/// samor::error for an empty list or a null clip.
+inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& clips) {
+  if (clips.empty()) throw error("samor::data::make_skeleton_batch: no clips");
+  const index_t B = static_cast<index_t>(clips.size());
+  index_t Jmax = 0;
+  for (const auto* c : clips) {
+    if (!c) throw error("samor::data::make_skeleton_batch: null clip");
+    Jmax = std::max(Jmax, c->joints());
+  }
+  constexpr index_t K = part_slot_count;
+  SkeletonBatch s;
+  s.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
+  s.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
+  s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
+  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
+  s.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
+  for (index_t i = 0; i < B; ++i) {
+    const MotionClip& c = *clips[static_cast<std::size_t>(i)];
+    const index_t J = c.joints();
+    for (index_t j = 0; j < J; ++j) {
+      s.joint_mask(i, j) = 0;
+      for (index_t k = 0; k < J; ++k) {
+        s.hops(i, j, k) = c.graph.hops(j, k);
+        s.edge_types(i, j, k) = c.graph.edge_types(j, k);
+      }
+      for (index_t p = 0; p < K; ++p) s.part_labels(i, j, p) = c.slots.labels(j, p);
+      for (int a = 0; a < 3; ++a) s.rest(i, j, a) = c.rest(j, a);
+      s.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
+    }
+    s.joint_counts.push_back(J);
+    s.names.push_back(c.names);
+  }
+  return s;
+}
+
 /// Builds the batch of `windows` (each T frames of clips[w.clip] from w.start). Throws
 /// samor::error for an empty window list, a clip index out of range or a window that does
 /// not fit its clip.
@@ -61,16 +116,11 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
                   ") does not fit " + c.source + " (" + std::to_string(c.frames()) + " frames)");
     Jmax = std::max(Jmax, c.joints());
   }
-  constexpr index_t D = feature_dim, K = part_slot_count;
+  constexpr index_t D = feature_dim;
   Batch b;
   b.features = Tensor<float, dynamic_shape<4>>({B, T, Jmax, D});
-  b.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
-  b.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  b.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  b.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
-  b.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
-  b.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
   b.windows = windows;
+  std::vector<const MotionClip*> rigs;
   for (index_t i = 0; i < B; ++i) {
     const Window& w = windows[static_cast<std::size_t>(i)];
     const MotionClip& c = clips[w.clip];
@@ -80,21 +130,19 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
       float* dst = b.features.data() + ((i * T + t) * Jmax) * D;      // (Jmax, 13)
       std::copy(src, src + J * D, dst);
     }
-    for (index_t j = 0; j < J; ++j) {
-      b.joint_mask(i, j) = 0;
-      for (index_t k = 0; k < J; ++k) {
-        b.hops(i, j, k) = c.graph.hops(j, k);
-        b.edge_types(i, j, k) = c.graph.edge_types(j, k);
-      }
-      for (index_t s = 0; s < K; ++s) b.part_labels(i, j, s) = c.slots.labels(j, s);
-      for (int a = 0; a < 3; ++a) b.rest(i, j, a) = c.rest(j, a);
-      b.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
-    }
-    b.joint_counts.push_back(J);
-    b.names.push_back(c.names);
+    rigs.push_back(&c);
     b.captions.push_back(c.caption);
     b.characters.push_back(c.character);
   }
+  SkeletonBatch s = make_skeleton_batch(rigs);
+  b.joint_mask = std::move(s.joint_mask);
+  b.hops = std::move(s.hops);
+  b.edge_types = std::move(s.edge_types);
+  b.part_labels = std::move(s.part_labels);
+  b.rest = std::move(s.rest);
+  b.depth = std::move(s.depth);
+  b.joint_counts = std::move(s.joint_counts);
+  b.names = std::move(s.names);
   return b;
 }
 

@@ -29,7 +29,6 @@ struct ClipCodes {
   Tensor<index_t, dynamic_shape<4>> codes;  // (W, T', tokens, Q)
   std::vector<index_t> starts;              // W first frames
   index_t frames = 0;                       // of the clip
-  index_t source_joints = 0;
 };
 
 template <class T>
@@ -56,7 +55,6 @@ class ClipCodec {
     ClipCodes out;
     out.frames = clip.frames();
     out.starts = window_starts(clip.frames());
-    out.source_joints = clip.joints();
     const auto x = normalize(windows_of(clip.features, out.starts), stats_);  // (W, window, J, 13)
     out.codes = encode_windows(x, clip);
     return out;
@@ -105,7 +103,6 @@ class ClipCodec {
     const auto on_via = decode_windows(a.codes, via, &source);  // normalized (W, window, Jv, 13)
     ClipCodes b = a;
     b.codes = encode_windows(on_via, via);
-    b.source_joints = via.joints();
     return decode(b, source, &via);
   }
 
@@ -114,12 +111,10 @@ class ClipCodec {
   Tensor<float, dynamic_shape<3>> compose(const data::MotionClip& a, const data::MotionClip& b, const std::set<index_t>& from_a,
                                           const data::MotionClip& target) {
     if (tok_.config().per_joint_tokens()) throw error("samor::model::ClipCodec::compose: needs part tokens");
-    ClipCodes ca = encode(a), cb = encode(b);
-    const index_t frames = std::min(ca.frames, cb.frames);
+    // Both over their common length, so the windows line up.
+    const index_t frames = std::min(a.frames(), b.frames());
     const auto starts = window_starts(frames);
-    // Re-encode both over the common length so the windows line up.
-    ca = encode_prefix(a, frames, starts);
-    cb = encode_prefix(b, frames, starts);
+    ClipCodes ca = encode_prefix(a, frames, starts), cb = encode_prefix(b, frames, starts);
     const auto e = ca.codes.extents();
     for (index_t w = 0; w < e[0]; ++w)
       for (index_t t = 0; t < e[1]; ++t)
@@ -159,7 +154,6 @@ class ClipCodec {
     ClipCodes out;
     out.frames = frames;
     out.starts = starts;
-    out.source_joints = c.joints();
     const Tensor<float, dynamic_shape<3>> prefix = slice(c.features, 0, 0, frames).eval();
     out.codes = encode_windows(normalize(windows_of(prefix, starts), stats_), c);
     return out;

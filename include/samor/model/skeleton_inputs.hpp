@@ -21,20 +21,8 @@
 
 namespace samor::model {
 
-/// B skeletons padded to Jmax joints; joint j of skeleton b is real when j < joint_counts[b].
-struct SkeletonInputs {
-  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized rest pose; padded 0
-  Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax) tree depth; padded 0
-  Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax) hop distance clipped at 5
-  Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax) EdgeType
-  Tensor<std::uint8_t, dynamic_shape<2>> joint_mask;  // (B, Jmax) 1 = padded joint
-  Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8) soft part slots; padded 0
-  std::vector<index_t> joint_counts;                  // B
-  std::vector<std::vector<NormalizedName>> names;     // B lists of joint_counts[b] names
-
-  index_t size() const noexcept { return rest.extents()[0]; }
-  index_t max_joints() const noexcept { return rest.extents()[1]; }
-};
+/// B skeletons padded to Jmax joints (data::SkeletonBatch).
+using SkeletonInputs = data::SkeletonBatch;
 
 /// The source skeletons of a batch.
 inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
@@ -52,38 +40,7 @@ inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
 
 /// The skeletons of the given clips (one entry per batch item; repeats are fine).
 inline SkeletonInputs skeleton_inputs(const std::vector<const data::MotionClip*>& clips) {
-  if (clips.empty()) throw error("samor::model::skeleton_inputs: no clips");
-  const index_t B = static_cast<index_t>(clips.size());
-  index_t Jmax = 0;
-  for (const auto* c : clips) {
-    if (!c) throw error("samor::model::skeleton_inputs: null clip");
-    Jmax = std::max(Jmax, c->joints());
-  }
-  constexpr index_t K = part_slot_count;
-  SkeletonInputs s;
-  s.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
-  s.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
-  s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
-  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({B, Jmax}, std::uint8_t{1});
-  s.part_labels = Tensor<float, dynamic_shape<3>>({B, Jmax, K});
-  for (index_t i = 0; i < B; ++i) {
-    const data::MotionClip& c = *clips[static_cast<std::size_t>(i)];
-    const index_t J = c.joints();
-    for (index_t j = 0; j < J; ++j) {
-      s.joint_mask(i, j) = 0;
-      for (index_t k = 0; k < J; ++k) {
-        s.hops(i, j, k) = c.graph.hops(j, k);
-        s.edge_types(i, j, k) = c.graph.edge_types(j, k);
-      }
-      for (index_t p = 0; p < K; ++p) s.part_labels(i, j, p) = c.slots.labels(j, p);
-      for (int a = 0; a < 3; ++a) s.rest(i, j, a) = c.rest(j, a);
-      s.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
-    }
-    s.joint_counts.push_back(J);
-    s.names.push_back(c.names);
-  }
-  return s;
+  return data::make_skeleton_batch(clips);
 }
 
 /// The (B * reps, Jmax) mask of each skeleton repeated `reps` times in a row (skeleton b

@@ -54,6 +54,7 @@ inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) 
 template <class T>
 struct TokenizerLosses {
   Var<T, 0> total;
+  Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
   double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
   QuantizeStats quantizer;
 };
@@ -107,8 +108,7 @@ class PartTokenizer {
   const ResidualVQ<T>& quantizer() const noexcept { return rvq_; }
   /// The generator behind name dropout, quantizer dropout and code resets.
   Rng& rng() noexcept { return rng_; }
-  /// Tokens per time step for a source with `joints` joints.
-  index_t tokens_per_step(index_t joints) const noexcept { return cfg_.per_joint_tokens() ? joints : cfg_.parts; }
+  const Rng& rng() const noexcept { return rng_; }
 
   /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons.
   Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training) {
@@ -204,6 +204,7 @@ class PartTokenizer {
     auto values = reshape(qz.values, enc.tokens.extents());
     auto pred = decode(tape, values, src, enc.steps, &src);
     TokenizerLosses<T> out;
+    out.prediction = pred;
     out.quantizer = qz.stats;
     const auto e = batch.features.extents();
     const index_t B = e[0], Tn = e[1], J = e[2];

@@ -147,10 +147,8 @@ class TokenizerTrainer {
       const double k = static_cast<double>(w.size());
       v.total += l.total.item() * k;
       v.reconstruction += l.reconstruction * k;
-      // Positions of each window: decode the prediction and the reference.
-      const auto src = skeleton_inputs(batch);
-      const auto codes = model_.encode_codes(batch.features, src);
-      const auto pred = denormalize(model_.decode_codes(codes, src, &src), data_.stats);  // (B, T, J, 13)
+      // Positions of each window: the pass above decoded it already (eval mode).
+      const Tensor<float, dynamic_shape<4>> pred = denormalize(l.prediction.value().eval(), data_.stats);  // (B, T, J, 13)
       for (std::size_t i = 0; i < w.size(); ++i) {
         const index_t J = batch.joint_counts[i];
         const auto& clip = data_.validation[w[i].clip];
@@ -177,7 +175,7 @@ class TokenizerTrainer {
     io::TrainingState st;
     st.step = step_;
     st.rngs["data"] = data_rng_.state();
-    st.rngs["model"] = const_cast<PartTokenizer<float>&>(model_).rng().state();
+    st.rngs["model"] = model_.rng().state();
     st.metadata["tokenizer.config"] = to_json(cfg_);
     st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
     st.metadata["tokenizer.total_steps"] = std::to_string(total_steps_);

@@ -28,19 +28,27 @@ inline std::string join_name(const std::string& prefix, const std::string& name)
   return prefix.empty() ? name : prefix + "." + name;
 }
 
+namespace detail {
+// A ParamRef over a tensor's elements (grad: null for buffers).
+template <class T, class X>
+ParamRef<T> param_ref(const std::string& name, X& value, T* grad) {
+  ParamRef<T> r;
+  r.name = name;
+  r.value = value.data();
+  r.grad = grad;
+  const auto e = value.extents();
+  r.shape.assign(e.begin(), e.end());
+  r.size = value.size();
+  return r;
+}
+}  // namespace detail
+
 /// Flat list of a module's parameters in its canonical order.
 template <class T, class M>
 std::vector<ParamRef<T>> parameters(M& module, const std::string& prefix = "") {
   std::vector<ParamRef<T>> out;
   module.for_each_parameter(prefix, [&](const std::string& name, auto& p) {
-    ParamRef<T> r;
-    r.name = name;
-    r.value = p.value.data();
-    r.grad = p.grad.data();
-    const auto e = p.value.extents();
-    r.shape.assign(e.begin(), e.end());
-    r.size = p.value.size();
-    out.push_back(std::move(r));
+    out.push_back(detail::param_ref<T>(name, p.value, p.grad.data()));
   });
   return out;
 }
@@ -51,13 +59,7 @@ template <class T, class M>
 std::vector<ParamRef<T>> buffers(M& module, const std::string& prefix = "") {
   std::vector<ParamRef<T>> out;
   module.for_each_buffer(prefix, [&](const std::string& name, auto& tensor) {
-    ParamRef<T> r;
-    r.name = name;
-    r.value = tensor.data();
-    const auto e = tensor.extents();
-    r.shape.assign(e.begin(), e.end());
-    r.size = tensor.size();
-    out.push_back(std::move(r));
+    out.push_back(detail::param_ref<T>(name, tensor, static_cast<T*>(nullptr)));
   });
   return out;
 }
