@@ -11,3 +11,13 @@
 #include <samor/model/tokenizer.hpp>
 #include <samor/model/clip_codec.hpp>
 #include <samor/model/trainer.hpp>
+#include <samor/model/time_embedding.hpp>
+#include <samor/model/generator_config.hpp>
+#include <samor/model/mask_schedule.hpp>
+#include <samor/model/text_encoder.hpp>
+#include <samor/model/text_table.hpp>
+#include <samor/model/skeleton_pool.hpp>
+#include <samor/model/token_transformer.hpp>
+#include <samor/model/generator.hpp>
+#include <samor/model/generation.hpp>
+#include <samor/model/generator_trainer.hpp>

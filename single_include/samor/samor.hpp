@@ -13212,7 +13212,7 @@ inline FeatureStats stats_from_metadata(const std::string& text) {
 // ---- end samor/data/stats.hpp ----
 // ---- end samor/data.hpp ----
 // ---- begin samor/eval.hpp ----
-// Evaluation: motion reconstruction metrics in normalized units.
+// Evaluation: motion reconstruction metrics in normalized units; metrics of generated motion.
 
 // ---- begin samor/eval/metrics.hpp ----
 // Motion reconstruction metrics (DESIGN.md, Metrics), on decoded joint positions in
@@ -13360,6 +13360,118 @@ struct MetricsMean {
 
 }  // namespace samor::eval
 // ---- end samor/eval/metrics.hpp ----
+// ---- begin samor/eval/generation_metrics.hpp ----
+// Metrics of generated motion, over embeddings (N, E) of motions and of their captions
+// (the generator's retrieval space, or any other):
+//  - R-precision (text-to-motion retrieval, as HumanML3D's evaluation): for each motion, its
+//    own caption among `pool - 1` others drawn at random; top-1 and top-3 hit rates of the
+//    caption ranked by Euclidean distance to the motion.
+//  - Diversity: the mean distance between random pairs of motion embeddings.
+//  - Frechet distance between two sets: |mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a^1/2 S_b S_a^1/2)^1/2),
+//    the covariance square roots from symmetric eigendecompositions (double).
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include <Eigen/Dense>
+
+
+namespace samor::eval {
+
+struct RetrievalScore {
+  double top1 = 0, top3 = 0;
+  index_t queries = 0, pool = 0;
+};
+
+namespace detail {
+inline double row_distance(const Tensor<double, dynamic_shape<2>>& a, index_t i, const Tensor<double, dynamic_shape<2>>& b, index_t j) {
+  double s = 0;
+  for (index_t e = 0; e < a.extents()[1]; ++e) {
+    const double d = a(i, e) - b(j, e);
+    s += d * d;
+  }
+  return std::sqrt(s);
+}
+inline Eigen::MatrixXd as_matrix(const Tensor<double, dynamic_shape<2>>& x) {
+  Eigen::MatrixXd m(x.extents()[0], x.extents()[1]);
+  for (index_t i = 0; i < x.extents()[0]; ++i)
+    for (index_t j = 0; j < x.extents()[1]; ++j) m(i, j) = x(i, j);
+  return m;
+}
+inline Eigen::MatrixXd psd_sqrt(const Eigen::MatrixXd& s) {
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(s);
+  const Eigen::VectorXd ev = es.eigenvalues().cwiseMax(0.0).cwiseSqrt();
+  return es.eigenvectors() * ev.asDiagonal() * es.eigenvectors().transpose();
+}
+}  // namespace detail
+
+/// motion (N, E), text (N, E): row i of each belongs together. Captions that are identical
+/// text should not be drawn as each other's distractors: `group[i]` (N ids, e.g. the caption
+/// index) excludes distractors of the same group; empty means all rows differ.
+inline RetrievalScore r_precision(const Tensor<double, dynamic_shape<2>>& motion, const Tensor<double, dynamic_shape<2>>& text,
+                                  index_t pool, Rng& rng, const std::vector<index_t>& group = {}) {
+  const index_t N = motion.extents()[0];
+  if (text.extents() != motion.extents()) throw shape_error("samor::eval::r_precision: motion and text embeddings differ in shape");
+  if (pool < 2 || N < 2) throw error("samor::eval::r_precision: needs a pool of at least 2 and 2 samples");
+  RetrievalScore r;
+  r.pool = pool;
+  for (index_t i = 0; i < N; ++i) {
+    std::vector<index_t> cand;
+    for (index_t j = 0; j < N; ++j)
+      if (j != i && (group.empty() || group[static_cast<std::size_t>(j)] != group[static_cast<std::size_t>(i)])) cand.push_back(j);
+    if (cand.empty()) continue;
+    // pool - 1 distractors (fewer when there are not enough), partial Fisher-Yates.
+    const index_t m = std::min<index_t>(pool - 1, static_cast<index_t>(cand.size()));
+    for (index_t k = 0; k < m; ++k)
+      std::swap(cand[static_cast<std::size_t>(k)], cand[static_cast<std::size_t>(k + static_cast<index_t>(rng.below(cand.size() - static_cast<std::size_t>(k))))]);
+    const double own = detail::row_distance(motion, i, text, i);
+    index_t closer = 0;
+    for (index_t k = 0; k < m; ++k) closer += detail::row_distance(motion, i, text, cand[static_cast<std::size_t>(k)]) < own;
+    r.top1 += closer < 1;
+    r.top3 += closer < 3;
+    ++r.queries;
+  }
+  if (r.queries) {
+    r.top1 /= static_cast<double>(r.queries);
+    r.top3 /= static_cast<double>(r.queries);
+  }
+  return r;
+}
+
+/// Mean distance between `pairs` random pairs of distinct rows of x (N, E), N >= 2.
+inline double diversity(const Tensor<double, dynamic_shape<2>>& x, index_t pairs, Rng& rng) {
+  const index_t N = x.extents()[0];
+  if (N < 2 || pairs < 1) throw error("samor::eval::diversity: needs 2 samples and at least one pair");
+  double s = 0;
+  for (index_t p = 0; p < pairs; ++p) {
+    const auto i = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(N)));
+    auto j = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(N - 1)));
+    if (j >= i) ++j;
+    s += detail::row_distance(x, i, x, j);
+  }
+  return s / static_cast<double>(pairs);
+}
+
+/// Frechet distance between the Gaussians fitted to the rows of a (N, E) and b (M, E).
+inline double frechet_distance(const Tensor<double, dynamic_shape<2>>& a, const Tensor<double, dynamic_shape<2>>& b) {
+  if (a.extents()[1] != b.extents()[1]) throw shape_error("samor::eval::frechet_distance: embeddings of different widths");
+  if (a.extents()[0] < 2 || b.extents()[0] < 2) throw error("samor::eval::frechet_distance: needs at least 2 samples per set");
+  const Eigen::MatrixXd A = detail::as_matrix(a), Bm = detail::as_matrix(b);
+  const Eigen::RowVectorXd ma = A.colwise().mean(), mb = Bm.colwise().mean();
+  const Eigen::MatrixXd ca = A.rowwise() - ma, cb = Bm.rowwise() - mb;
+  const Eigen::MatrixXd sa = ca.transpose() * ca / static_cast<double>(A.rows() - 1);
+  const Eigen::MatrixXd sb = cb.transpose() * cb / static_cast<double>(Bm.rows() - 1);
+  const Eigen::MatrixXd ra = detail::psd_sqrt(sa);
+  const Eigen::MatrixXd mid = ra * sb * ra;
+  const Eigen::MatrixXd sym = 0.5 * (mid + mid.transpose());
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(sym);
+  const double tr_sqrt = es.eigenvalues().cwiseMax(0.0).cwiseSqrt().sum();
+  return (ma - mb).squaredNorm() + sa.trace() + sb.trace() - 2 * tr_sqrt;
+}
+
+}  // namespace samor::eval
+// ---- end samor/eval/generation_metrics.hpp ----
 // ---- end samor/eval.hpp ----
 // ---- begin samor/model.hpp ----
 // The models: the SAMoR part tokenizer (RVQ-VAE over part tokens) and its building blocks.
@@ -14026,7 +14138,7 @@ struct SkeletonEncoding {
   /// s: B skeletons; dropped[b]: skeleton b's names replaced by "unknown" -> (B, Jmax, d).
   Var<T, 3> operator()(Tape<T>& tape, const SkeletonInputs& s, const std::vector<bool>& dropped) {
     const index_t B = s.size(), J = s.max_joints();
-    auto feats = tape.constant(anchor_features(s, frequencies));  // (B * J, W)
+    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies)));  // (B * J, W)
     auto e = anchor(tape, feats);                                  // (B * J, d)
     if (use_names) e = e + names(tape, s.names, J, dropped);
     return reshape(e, extents_t<3>{B, J, d});
@@ -14099,6 +14211,13 @@ struct GraphBias {
 #include <string>
 #include <vector>
 
+// ---- begin samor/model/time_embedding.hpp ----
+// Sinusoidal position features (Vaswani et al.): step t, channel pair i ->
+// sin(t f_i), cos(t f_i) with f_i = 10000^(-2 i / d). Used for time steps of the tokenizer
+// and the generator and for word positions of the text encoder.
+
+#include <cmath>
+
 
 namespace samor::model {
 
@@ -14113,6 +14232,11 @@ inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) 
     }
   return e;
 }
+
+}  // namespace samor::model
+// ---- end samor/model/time_embedding.hpp ----
+
+namespace samor::model {
 
 /// The loss terms of one forward pass (values for logging; `total` to back-propagate).
 template <class T>
@@ -14594,6 +14718,46 @@ class ClipCodec {
     return decode(ca, target);
   }
 
+  /// Steps per window of codes (window / downsample).
+  index_t window_steps() const noexcept { return window() / tok_.config().downsample; }
+
+  /// A clip's codes as one sequence over its whole length: (S, tokens, Q) with S = frames /
+  /// downsample (the last frames that do not fill a step are dropped); each step from the
+  /// last window that holds it. What the generator trains on.
+  Tensor<index_t, dynamic_shape<3>> encode_sequence(const data::MotionClip& clip) {
+    const index_t ds = tok_.config().downsample, S = clip.frames() / ds;
+    if (S < 1)
+      throw error("samor::model::ClipCodec::encode_sequence: " + clip.source + " has " + std::to_string(clip.frames()) +
+                  " frames, fewer than one token step of " + std::to_string(ds));
+    const auto starts = window_starts(S * ds);  // multiples of ds: S ds and the window are
+    const Tensor<float, dynamic_shape<3>> prefix = slice(clip.features, 0, 0, S * ds).eval();
+    const auto codes = encode_windows(normalize(windows_of(prefix, starts), stats_), clip);  // (W, T', tokens, Q)
+    return stitch_steps(codes, starts, S);
+  }
+
+  /// Decodes a code sequence (S, tokens, Q) on `target` -> denormalized features (S downsample,
+  /// Jt, 13): cut into windows of the model's length (the last one shifted, a short sequence
+  /// padded with its last step), decoded, stitched.
+  Tensor<float, dynamic_shape<3>> decode_sequence(const Tensor<index_t, dynamic_shape<3>>& seq, const data::MotionClip& target) {
+    const index_t ds = tok_.config().downsample, S = seq.extents()[0], tokens = seq.extents()[1], Q = seq.extents()[2];
+    const index_t w = window_steps();
+    std::vector<index_t> starts;  // in steps
+    if (S <= w) {
+      starts = {0};
+    } else {
+      for (index_t t = 0; t + w <= S; t += w) starts.push_back(t);
+      if (starts.back() + w < S) starts.push_back(S - w);
+    }
+    const index_t per = tokens * Q;
+    Tensor<index_t, dynamic_shape<4>> windows({static_cast<index_t>(starts.size()), w, tokens, Q});
+    for (std::size_t i = 0; i < starts.size(); ++i)
+      for (index_t t = 0; t < w; ++t)
+        std::copy_n(seq.data() + std::min(starts[i] + t, S - 1) * per, per, windows.data() + (static_cast<index_t>(i) * w + t) * per);
+    std::vector<index_t> frame_starts;
+    for (index_t s : starts) frame_starts.push_back(s * ds);
+    return stitch(denormalize(decode_windows(windows, target), stats_), frame_starts, S * ds);
+  }
+
   /// Frames (T, J, 13) of `features` cut into windows at `starts` (frames past the end repeat
   /// the last one) -> (W, window, J, 13).
   Tensor<float, dynamic_shape<4>> windows_of(const Tensor<float, dynamic_shape<3>>& f, const std::vector<index_t>& starts) const {
@@ -14620,6 +14784,20 @@ class ClipCodec {
   }
 
  private:
+  // Window codes (W, T', tokens, Q) at frame starts -> (S, tokens, Q), each step from the last
+  // window that holds it.
+  Tensor<index_t, dynamic_shape<3>> stitch_steps(const Tensor<index_t, dynamic_shape<4>>& codes, const std::vector<index_t>& starts,
+                                                 index_t S) const {
+    const auto e = codes.extents();
+    const index_t ds = tok_.config().downsample, per = e[2] * e[3];
+    Tensor<index_t, dynamic_shape<3>> out({S, e[2], e[3]});
+    for (std::size_t i = 0; i < starts.size(); ++i) {
+      const index_t s0 = starts[i] / ds;
+      for (index_t t = 0; t < e[1] && s0 + t < S; ++t)
+        std::copy_n(codes.data() + (static_cast<index_t>(i) * e[1] + t) * per, per, out.data() + (s0 + t) * per);
+    }
+    return out;
+  }
   ClipCodes encode_prefix(const data::MotionClip& c, index_t frames, const std::vector<index_t>& starts) {
     ClipCodes out;
     out.frames = frames;
@@ -14874,5 +15052,1358 @@ inline LoadedTokenizer load_tokenizer(const std::filesystem::path& path) {
 
 }  // namespace samor::model
 // ---- end samor/model/trainer.hpp ----
+// ---- begin samor/model/generator_config.hpp ----
+// The MaskGIT generator's configuration (stage 2 of DESIGN.md): widths and depths of the
+// text encoder, the masked (base-layer) transformer and the residual transformer, the
+// training noise and the learning schedule, with the named configurations `tiny` (tests)
+// and `small` (trains in minutes on 2 cores), and a JSON form stored with the model.
+//
+// The token layout comes from the tokenizer it generates for: `parts` tokens per step
+// (K), `rvq_layers` (Q) codes per token from `codebook_size` codes per layer.
+//
+//   auto cfg = samor::model::GeneratorConfig::named("small");
+//   cfg.adopt(tokenizer.config());   // K, Q and the codebook size of that tokenizer
+
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+
+namespace samor::model {
+
+struct GeneratorConfig {
+  std::string name = "small";
+  // The tokens it generates (from the tokenizer).
+  index_t parts = 8;            // K tokens per step
+  index_t rvq_layers = 4;       // Q codes per token: layer 0 by the masked transformer, 1..Q-1 residual
+  index_t codebook_size = 512;  // codes per layer
+  // Widths and depths.
+  index_t d_model = 128;
+  index_t heads = 4;
+  index_t ff_mult = 4;
+  index_t layers = 4;            // masked transformer blocks
+  index_t residual_layers = 2;   // residual transformer blocks
+  index_t max_steps = 32;        // longest token sequence trained on (T' steps; crops beyond)
+  // Text: the built-in encoder (text_dim = 0) or precomputed sentence vectors of width text_dim.
+  index_t text_dim = 0;
+  index_t text_layers = 2;
+  index_t text_buckets = 8192;   // hashed words and character trigrams
+  index_t max_words = 24;
+  index_t embed_dim = 64;        // the text-motion retrieval space
+  // Training noise.
+  double cond_dropout = 0.1;        // each of text and skeleton replaced by a learned null vector
+  double random_fraction = 0.1;     // of the masked tokens: a random code
+  double mask_fraction = 0.88;      // of the masked tokens: [MASK] (the rest keep their code)
+  double part_mask_probability = 0.2;  // a sample masks whole part slots over a time range instead
+  double contrastive_weight = 0.1;  // text-motion InfoNCE (trains the retrieval embeddings)
+  double residual_weight = 1.0;
+  double dropout = 0.1;
+  // Optimization.
+  index_t batch = 32;
+  double lr = 5e-4;
+  index_t warmup = 200;
+  double grad_clip = 1.0;
+  double weight_decay = 0.01;
+
+  bool builtin_text() const noexcept { return text_dim == 0; }
+  /// Width of the text vector the transformers read.
+  index_t text_width() const noexcept { return builtin_text() ? d_model : text_dim; }
+  /// The [MASK] token id of the masked transformer's vocabulary.
+  index_t mask_id() const noexcept { return codebook_size; }
+
+  /// Takes K, Q and the codebook size from the tokenizer to generate for.
+  void adopt(const TokenizerConfig& t) {
+    if (t.per_joint_tokens())
+      throw error("samor::model::GeneratorConfig: a per-joint-token tokenizer has no fixed token layout to generate");
+    parts = t.parts;
+    rvq_layers = t.rvq_layers;
+    codebook_size = t.codebook_size;
+  }
+
+  /// Throws samor::error naming the first invalid field.
+  void validate() const {
+    auto fail = [&](const std::string& why) { throw error("samor::model::GeneratorConfig '" + name + "': " + why); };
+    if (parts < 1 || parts > 64) fail("parts must be in [1, 64]");
+    if (rvq_layers < 1 || rvq_layers > 16) fail("rvq_layers must be in [1, 16]");
+    if (codebook_size < 2) fail("codebook_size must be >= 2");
+    if (d_model < 8 || heads < 1 || d_model % heads) fail("d_model must be >= 8 and divisible by heads");
+    if (ff_mult < 1 || layers < 1 || residual_layers < 1 || text_layers < 0) fail("layer counts must be >= 1");
+    if (max_steps < 1) fail("max_steps must be >= 1");
+    if (text_dim < 0) fail("text_dim must be >= 0");
+    if (text_buckets < 8 || max_words < 1) fail("text_buckets must be >= 8 and max_words >= 1");
+    if (embed_dim < 2) fail("embed_dim must be >= 2");
+    auto prob = [&](double p, const char* what) {
+      if (!(p >= 0 && p <= 1)) fail(std::string(what) + " must be in [0, 1]");
+    };
+    prob(cond_dropout, "cond_dropout");
+    prob(random_fraction, "random_fraction");
+    prob(mask_fraction, "mask_fraction");
+    prob(part_mask_probability, "part_mask_probability");
+    prob(dropout, "dropout");
+    if (random_fraction + mask_fraction > 1) fail("random_fraction + mask_fraction must be <= 1");
+    if (batch < 2) fail("batch must be >= 2 (the contrastive loss compares samples)");
+    if (!(lr > 0)) fail("lr must be > 0");
+  }
+
+  /// "tiny" or "small"; throws samor::error for another name.
+  static GeneratorConfig named(const std::string& n) {
+    GeneratorConfig c;
+    c.name = n;
+    if (n == "tiny") {
+      c.d_model = 32;
+      c.heads = 2;
+      c.ff_mult = 2;
+      c.layers = 2;
+      c.residual_layers = 1;
+      c.text_layers = 1;
+      c.text_buckets = 512;
+      c.max_steps = 8;
+      c.embed_dim = 16;
+      c.batch = 8;
+      c.lr = 2e-3;
+      c.warmup = 20;
+      c.dropout = 0;
+    } else if (n != "small") {
+      throw error("samor::model::GeneratorConfig: unknown configuration '" + n + "' (expected tiny or small)");
+    }
+    return c;
+  }
+};
+
+#define SAMOR_GENERATOR_CONFIG_FIELDS(X)                                                                      \
+  X(name) X(parts) X(rvq_layers) X(codebook_size) X(d_model) X(heads) X(ff_mult) X(layers) X(residual_layers) \
+  X(max_steps) X(text_dim) X(text_layers) X(text_buckets) X(max_words) X(embed_dim) X(cond_dropout)          \
+  X(random_fraction) X(mask_fraction) X(part_mask_probability) X(contrastive_weight) X(residual_weight)       \
+  X(dropout) X(batch) X(lr) X(warmup) X(grad_clip) X(weight_decay)
+
+/// The configuration as a JSON object string.
+inline std::string to_json(const GeneratorConfig& c) {
+  nlohmann::ordered_json j;
+  j["format"] = "samor.generator_config";
+  j["version"] = 1;
+#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
+  SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  return j.dump();
+}
+
+/// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
+inline GeneratorConfig generator_config_from_json(const std::string& text) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string("samor::model::generator_config_from_json: not JSON: ") + e.what());
+  }
+  if (!j.is_object() || j.value("format", std::string()) != "samor.generator_config")
+    throw parse_error("samor::model::generator_config_from_json: not a samor.generator_config object");
+  GeneratorConfig c;
+  try {
+#define SAMOR_CONFIG_FIELD(f) \
+  if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
+    SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string("samor::model::generator_config_from_json: mistyped field: ") + e.what());
+  }
+  c.validate();
+  return c;
+}
+
+}  // namespace samor::model
+// ---- end samor/model/generator_config.hpp ----
+// ---- begin samor/model/mask_schedule.hpp ----
+// The MaskGIT cosine schedule: the fraction of tokens masked is gamma(r) = cos(pi r / 2)
+// for r in [0, 1]. Training draws r ~ U(0, 1) per sample; decoding in N iterations keeps
+// floor(n gamma((i + 1) / N)) of n tokens masked after iteration i (all n before the first,
+// none after the last).
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+
+
+namespace samor::model {
+
+/// gamma(r) = cos(pi r / 2): 1 at r = 0, 0 at r = 1, r clamped to [0, 1].
+inline double cosine_mask_ratio(double r) noexcept {
+  return std::cos(std::numbers::pi / 2 * std::clamp(r, 0.0, 1.0));
+}
+
+/// Tokens to mask in training for n tokens and a draw u in [0, 1): ceil(gamma(u) n), at least 1
+/// (so every sample has a target).
+inline index_t training_mask_count(index_t n, double u) {
+  if (n < 1) throw error("samor::model::training_mask_count: needs at least one token");
+  const auto m = static_cast<index_t>(std::ceil(cosine_mask_ratio(u) * static_cast<double>(n) - 1e-9));
+  return std::clamp<index_t>(m, 1, n);
+}
+
+/// Tokens still masked after decoding iteration i (0-based) of `iterations` for n tokens to
+/// generate: floor(n gamma((i + 1) / iterations)); 0 after the last iteration.
+inline index_t masked_after_iteration(index_t n, index_t i, index_t iterations) {
+  if (iterations < 1 || i < 0 || i >= iterations)
+    throw error("samor::model::masked_after_iteration: iteration " + std::to_string(i) + " of " +
+                std::to_string(iterations));
+  if (n < 1 || i + 1 == iterations) return 0;
+  const double r = static_cast<double>(i + 1) / static_cast<double>(iterations);
+  return std::min<index_t>(n - 1, static_cast<index_t>(std::floor(cosine_mask_ratio(r) * static_cast<double>(n))));
+}
+
+}  // namespace samor::model
+// ---- end samor/model/mask_schedule.hpp ----
+// ---- begin samor/model/text_encoder.hpp ----
+// The built-in text encoder of the generator: a caption becomes lower-case words
+// ("A spider scuttles to the left, quickly!" -> a spider scuttles to the left quickly),
+// each word the mean of hashed rows for the word and its character trigrams (fastText style, as the joint names), plus a sinusoidal
+// word position, then a small pre-LN transformer with a padding mask and a masked mean over
+// the words, layer-normalized -> one (d) vector per caption. It is trained with the
+// generator; precomputed sentence vectors can replace it (text_table.hpp).
+
+#include <algorithm>
+#include <cctype>
+#include <string>
+#include <string_view>
+#include <vector>
+
+
+namespace samor::model {
+
+/// The words of a text: maximal runs of letters and digits, lower-cased, in order.
+inline std::vector<std::string> text_words(std::string_view text) {
+  std::vector<std::string> out;
+  std::string cur;
+  for (char ch : text) {
+    const auto c = static_cast<unsigned char>(ch);
+    if (std::isalnum(c)) {
+      cur += static_cast<char>(std::tolower(c));
+    } else if (!cur.empty()) {
+      out.push_back(std::move(cur));
+      cur.clear();
+    }
+  }
+  if (!cur.empty()) out.push_back(std::move(cur));
+  return out;
+}
+
+/// The table rows one word pools: the word's own hashed row and one per character trigram of
+/// "<word>", all in rows 1 .. buckets - 1 (row 0 stands for padding).
+inline std::vector<index_t> word_rows(const std::string& word, index_t buckets) {
+  const auto hashed = [&](std::string_view kind, std::string_view s) {
+    return static_cast<index_t>(1 + detail::fnv1a(s, detail::fnv1a(kind)) % static_cast<std::uint64_t>(buckets - 1));
+  };
+  std::vector<index_t> rows{hashed("w:", word)};
+  const std::string framed = "<" + word + ">";
+  for (std::size_t i = 0; i + 3 <= framed.size(); ++i) rows.push_back(hashed("g:", std::string_view(framed).substr(i, 3)));
+  return rows;
+}
+
+template <class T>
+struct TextEncoder {
+  index_t d = 0, max_words = 24;
+  Parameter<T, 2> table;  // (buckets, d)
+  std::vector<nn::TransformerBlock<T>> blocks;
+  nn::LayerNorm<T> out_ln;
+
+  TextEncoder(Rng& rng, index_t buckets, index_t d_model, index_t heads, index_t layers, index_t ff_mult, index_t words)
+      : d(d_model), max_words(words), table({buckets, d_model}), out_ln(d_model) {
+    if (buckets < 8) throw error("samor::model::TextEncoder: needs at least 8 buckets");
+    fill_normal(table.value, rng, 0.0, 0.3);
+    table.zero_grad();
+    for (index_t i = 0; i < layers; ++i) blocks.emplace_back(rng, nn::BlockOptions{d_model, heads, ff_mult, 0.0});
+  }
+  index_t buckets() const { return table.value.extents()[0]; }
+
+  /// B captions -> (B, d). An empty caption encodes as one padding word.
+  Var<T, 2> operator()(Tape<T>& tape, const std::vector<std::string>& captions) {
+    const index_t B = static_cast<index_t>(captions.size());
+    std::vector<std::vector<std::string>> words(captions.size());
+    index_t L = 1;
+    for (std::size_t b = 0; b < captions.size(); ++b) {
+      words[b] = text_words(captions[b]);
+      if (static_cast<index_t>(words[b].size()) > max_words) words[b].resize(static_cast<std::size_t>(max_words));
+      L = std::max<index_t>(L, static_cast<index_t>(words[b].size()));
+    }
+    std::vector<index_t> idx, off{0};
+    Tensor<std::uint8_t, dynamic_shape<2>> pad({B, L});  // nonzero = padding
+    Tensor<T, dynamic_shape<3>> keep({B, L, 1});          // 1 / words on real words
+    for (index_t b = 0; b < B; ++b) {
+      const auto& w = words[static_cast<std::size_t>(b)];
+      const index_t n = static_cast<index_t>(w.size());
+      for (index_t l = 0; l < L; ++l) {
+        if (l < n) {
+          const auto rows = word_rows(w[static_cast<std::size_t>(l)], buckets());
+          idx.insert(idx.end(), rows.begin(), rows.end());
+          keep(b, l, 0) = T(1) / static_cast<T>(n);
+        } else {
+          idx.push_back(0);
+          pad(b, l) = n == 0 && l == 0 ? 0 : 1;  // an empty caption keeps one (padding-row) word
+          if (n == 0 && l == 0) keep(b, l, 0) = T(1);
+        }
+        off.push_back(static_cast<index_t>(idx.size()));
+      }
+    }
+    auto e = embedding_bag_mean(tape.parameter(table), idx, off);  // (B L, d)
+    auto h = reshape(e, extents_t<3>{B, L, d}) + tape.constant(cast<T>(reshape(time_embedding(L, d), extents_t<3>{1, L, d})));
+    for (auto& blk : blocks) h = blk(tape, h, {}, &pad);
+    auto pooled = sum(h * tape.constant(keep), 1);  // (B, d): mean over real words
+    return out_ln(tape, pooled);
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "table"), table);
+    for (std::size_t i = 0; i < blocks.size(); ++i) blocks[i].for_each_parameter(nn::join_name(prefix, "blocks." + std::to_string(i)), f);
+    out_ln.for_each_parameter(nn::join_name(prefix, "out_ln"), f);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/model/text_encoder.hpp ----
+// ---- begin samor/model/text_table.hpp ----
+// Precomputed sentence embeddings (e.g. CLIP or a sentence-transformer run offline) in place
+// of the built-in text encoder: a safetensors file with one F32 tensor "embeddings" (N, E) and
+// the metadata key "captions", a JSON array of the N captions in row order. A generator
+// configured with text_dim = E reads these vectors; a caption that is not in the table is an
+// error naming it (the generator cannot embed new text by itself then).
+//
+//   # Python: write the table
+//   safetensors.torch.save_file({"embeddings": E}, "text.safetensors",
+//                               metadata={"captions": json.dumps(captions)})
+//   auto table = samor::model::TextEmbeddingTable::load("text.safetensors");
+//   auto v = table.lookup({"a dog trots"});   // (1, E)
+
+#include <filesystem>
+#include <map>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+
+namespace samor::model {
+
+class TextEmbeddingTable {
+ public:
+  TextEmbeddingTable() = default;
+  /// rows: (N, E); captions: N texts (unique).
+  TextEmbeddingTable(Tensor<float, dynamic_shape<2>> rows, const std::vector<std::string>& captions) : rows_(std::move(rows)) {
+    if (static_cast<index_t>(captions.size()) != rows_.extents()[0])
+      throw error("samor::model::TextEmbeddingTable: " + std::to_string(captions.size()) + " captions for " +
+                  std::to_string(rows_.extents()[0]) + " embedding rows");
+    for (std::size_t i = 0; i < captions.size(); ++i)
+      if (!index_.emplace(captions[i], static_cast<index_t>(i)).second)
+        throw error("samor::model::TextEmbeddingTable: caption '" + captions[i] + "' appears twice");
+  }
+
+  /// Reads a table; throws samor::io_error naming the file and what is wrong.
+  static TextEmbeddingTable load(const std::filesystem::path& path) {
+    const auto f = io::SafetensorsFile::open(path);
+    if (!f.has("embeddings")) throw io_error(path.string() + ": no tensor 'embeddings' (N, E) of sentence vectors");
+    auto rows = f.read<float, 2>("embeddings");
+    const auto it = f.metadata().find("captions");
+    if (it == f.metadata().end()) throw io_error(path.string() + ": no metadata 'captions' (a JSON array of N strings)");
+    std::vector<std::string> captions;
+    try {
+      captions = nlohmann::json::parse(it->second).get<std::vector<std::string>>();
+    } catch (const nlohmann::json::exception& e) {
+      throw io_error(path.string() + ": metadata 'captions' is not a JSON array of strings: " + e.what());
+    }
+    try {
+      return TextEmbeddingTable(Tensor<float, dynamic_shape<2>>(rows), captions);
+    } catch (const error& e) {
+      throw io_error(path.string() + ": " + e.what());
+    }
+  }
+
+  index_t width() const noexcept { return rows_.extents()[1]; }
+  index_t size() const noexcept { return rows_.extents()[0]; }
+  bool contains(const std::string& caption) const { return index_.count(caption) > 0; }
+
+  /// The vectors of B captions -> (B, E); throws samor::error for a caption not in the table.
+  Tensor<float, dynamic_shape<2>> lookup(const std::vector<std::string>& captions) const {
+    const index_t E = width();
+    Tensor<float, dynamic_shape<2>> out({static_cast<index_t>(captions.size()), E});
+    for (std::size_t b = 0; b < captions.size(); ++b) {
+      const auto it = index_.find(captions[b]);
+      if (it == index_.end())
+        throw error("samor::model::TextEmbeddingTable: no precomputed embedding for the caption '" + captions[b] + "'");
+      std::copy_n(rows_.data() + it->second * E, E, out.data() + static_cast<index_t>(b) * E);
+    }
+    return out;
+  }
+
+ private:
+  Tensor<float, dynamic_shape<2>> rows_;  // (N, E)
+  std::map<std::string, index_t> index_;
+};
+
+}  // namespace samor::model
+// ---- end samor/model/text_table.hpp ----
+// ---- begin samor/model/skeleton_pool.hpp ----
+// The generator's view of a target rig: one pooled vector per skeleton, so that generated
+// tokens fit the rig (a bird's front slots are wings, a snake has no legs). The mean over the
+// real joints of a SkeletonEncoding (rest-pose anchor + joint names), plus a linear map of the
+// rig's part-slot mass (the fraction of its joints in each of the 8 slots), layer-normalized.
+
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+template <class T>
+struct SkeletonPool {
+  SkeletonEncoding<T> joints;
+  nn::Linear<T> slots;  // (8 -> d)
+  nn::LayerNorm<T> ln;
+
+  SkeletonPool(Rng& rng, index_t d, index_t name_buckets)
+      : joints(rng, d, 6, name_buckets, true), slots(rng, part_slot_count, d), ln(d) {}
+
+  /// B skeletons -> (B, d).
+  Var<T, 2> operator()(Tape<T>& tape, const SkeletonInputs& s) {
+    const index_t B = s.size(), J = s.max_joints();
+    const std::vector<bool> none(static_cast<std::size_t>(B));
+    auto per_joint = joints(tape, s, none);  // (B, J, d)
+    Tensor<T, dynamic_shape<3>> w({B, J, 1});
+    Tensor<T, dynamic_shape<2>> mass({B, part_slot_count});
+    for (index_t b = 0; b < B; ++b) {
+      const index_t n = s.joint_counts[static_cast<std::size_t>(b)];
+      for (index_t j = 0; j < n; ++j) {
+        w(b, j, 0) = T(1) / static_cast<T>(n);
+        for (index_t k = 0; k < part_slot_count; ++k) mass(b, k) += static_cast<T>(s.part_labels(b, j, k)) / static_cast<T>(n);
+      }
+    }
+    auto pooled = sum(per_joint * tape.constant(w), 1);  // (B, d)
+    return ln(tape, pooled + slots(tape, tape.constant(mass)));
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    joints.for_each_parameter(nn::join_name(prefix, "joints"), f);
+    slots.for_each_parameter(nn::join_name(prefix, "slots"), f);
+    ln.for_each_parameter(nn::join_name(prefix, "ln"), f);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/model/skeleton_pool.hpp ----
+// ---- begin samor/model/token_transformer.hpp ----
+// The transformer both generator stages share: a token sequence of S steps x K parts laid
+// out time-major (position t K + k), each position's input embedding plus its time
+// (sinusoid) and part (learned) embedding, after two condition tokens: the text vector and
+// the target skeleton's pooled vector, each replaceable by a learned null vector (condition
+// dropout in training; the unconditional pass of classifier-free guidance). Pre-LN
+// transformer blocks with a key padding mask, then a layer norm and a head over the codes.
+//
+//   x (B, S K, d), text (B, E), skeleton (B, d) -> logits (B S K, codes)
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+/// Which conditions each batch item sees (true = replaced by the null vector).
+struct ConditionDrop {
+  std::vector<bool> text, skeleton;  // B each (empty: none dropped)
+};
+
+template <class T>
+struct TokenTransformer {
+  index_t d = 0, parts = 0;
+  Parameter<T, 2> part_embed;               // (K, d)
+  Parameter<T, 2> null_text, null_skeleton;  // (1, d)
+  nn::Linear<T> text_in, skeleton_in;       // (E -> d), (d -> d)
+  std::vector<nn::TransformerBlock<T>> blocks;
+  nn::LayerNorm<T> out_ln;
+  nn::Linear<T> head;  // (d -> codes)
+
+  TokenTransformer(Rng& rng, index_t d_model, index_t heads, index_t ff_mult, index_t layers, index_t K, index_t text_width,
+                   index_t codes, double dropout)
+      : d(d_model), parts(K), part_embed({K, d_model}), null_text({1, d_model}), null_skeleton({1, d_model}),
+        text_in(rng, text_width, d_model), skeleton_in(rng, d_model, d_model), out_ln(d_model), head(rng, d_model, codes) {
+    fill_normal(part_embed.value, rng, 0.0, 0.5);
+    fill_normal(null_text.value, rng, 0.0, 0.5);
+    fill_normal(null_skeleton.value, rng, 0.0, 0.5);
+    for (index_t i = 0; i < layers; ++i) blocks.emplace_back(rng, nn::BlockOptions{d_model, heads, ff_mult, dropout});
+  }
+
+  /// x: (B, S K, d) input embeddings; text (B, E); skeleton (B, d); pad (B, S K) nonzero =
+  /// padded position (or null) -> logits (B S K, codes).
+  Var<T, 2> operator()(Tape<T>& tape, const Var<T, 3>& x, index_t steps, const Var<T, 2>& text, const Var<T, 2>& skeleton,
+                       const ConditionDrop& drop, const Tensor<std::uint8_t, dynamic_shape<2>>* pad, bool training) {
+    const index_t B = x.extents()[0], N = steps * parts;
+    if (x.extents()[1] != N || x.extents()[2] != d)
+      throw shape_error("samor::model::TokenTransformer: inputs " + shape_string(x.extents()) + " for " +
+                        std::to_string(steps) + " steps of " + std::to_string(parts) + " parts, width " + std::to_string(d));
+    auto cond_text = mix(tape, text_in(tape, text), null_text, drop.text, B);                   // (B, d)
+    auto cond_skel = mix(tape, skeleton_in(tape, skeleton), null_skeleton, drop.skeleton, B);  // (B, d)
+    // Position: time sinusoid (S, 1, d) + part embedding (1, K, d) -> (1, S K, d).
+    auto time = tape.constant(cast<T>(reshape(time_embedding(steps, d), extents_t<3>{steps, 1, d})));
+    auto pos = reshape(time + reshape(tape.parameter(part_embed), extents_t<3>{1, parts, d}), extents_t<3>{1, N, d});
+    auto h = concat(std::vector<Var<T, 3>>{unsqueeze(cond_text, 1), unsqueeze(cond_skel, 1), x + pos}, 1);  // (B, 2 + N, d)
+    Tensor<std::uint8_t, dynamic_shape<2>> mask({B, N + 2});
+    if (pad)
+      for (index_t b = 0; b < B; ++b) std::copy_n(pad->data() + b * N, N, mask.data() + b * (N + 2) + 2);
+    for (auto& blk : blocks) h = blk(tape, h, {}, pad ? &mask : nullptr, training);
+    auto out = head(tape, out_ln(tape, slice(h, 1, 2, N + 2)));  // (B, N, codes)
+    return reshape(contiguous(out), extents_t<2>{B * N, out.extents()[2]});
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    using nn::join_name;
+    f(join_name(prefix, "part_embedding"), part_embed);
+    f(join_name(prefix, "null_text"), null_text);
+    f(join_name(prefix, "null_skeleton"), null_skeleton);
+    text_in.for_each_parameter(join_name(prefix, "text_in"), f);
+    skeleton_in.for_each_parameter(join_name(prefix, "skeleton_in"), f);
+    for (std::size_t i = 0; i < blocks.size(); ++i) blocks[i].for_each_parameter(join_name(prefix, "blocks." + std::to_string(i)), f);
+    out_ln.for_each_parameter(join_name(prefix, "out_ln"), f);
+    head.for_each_parameter(join_name(prefix, "head"), f);
+  }
+
+ private:
+  // value (B, d) where drop[b] is false, the null vector where it is true.
+  static Var<T, 2> mix(Tape<T>& tape, const Var<T, 2>& value, Parameter<T, 2>& null, const std::vector<bool>& drop, index_t B) {
+    bool any = false;
+    for (bool x : drop) any = any || x;
+    if (!any) return value;
+    Tensor<T, dynamic_shape<2>> keep({B, 1}), off({B, 1});
+    for (index_t b = 0; b < B; ++b) {
+      const bool dropped = static_cast<std::size_t>(b) < drop.size() && drop[static_cast<std::size_t>(b)];
+      keep(b, 0) = dropped ? T(0) : T(1);
+      off(b, 0) = dropped ? T(1) : T(0);
+    }
+    return value * tape.constant(keep) + tape.parameter(null) * tape.constant(off);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/model/token_transformer.hpp ----
+// ---- begin samor/model/generator.hpp ----
+// The MaskGIT generator (stage 2 of DESIGN.md) over a tokenizer's codes: S steps x K part
+// tokens x Q residual layers per clip.
+//
+//   text:      the built-in TextEncoder (trained with the generator) or precomputed vectors
+//   skeleton:  SkeletonPool of the target rig
+//   base:      TokenTransformer over layer-0 codes with [MASK] tokens -> logits of layer 0
+//   residual:  TokenTransformer over the sum of the embeddings of layers 0 .. q-1 plus a layer
+//              embedding -> logits of layer q (as MoMask)
+//   retrieval: a motion embedding of layer-0 codes and a text embedding in one space,
+//              trained with InfoNCE (the evaluation's R-precision reads it)
+//
+// Training (losses): per sample a mask ratio cos(pi u / 2), u ~ U(0, 1), of the real tokens
+// (or, with part_mask_probability, whole part slots over a time range, as editing asks);
+// of the masked tokens 10% get a random code, 88% [MASK], the rest keep theirs;
+// cross-entropy on the masked positions; the residual stage learns a random layer
+// q in 1..Q-1 from the true lower layers; text and skeleton conditions are each replaced by
+// a learned null vector with probability 0.1 (classifier-free guidance).
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+/// A batch of code sequences for the generator.
+struct GeneratorBatch {
+  Tensor<index_t, dynamic_shape<4>> codes;  // (B, S, K, Q), padded steps hold code 0
+  std::vector<index_t> lengths;             // B real step counts (>= 1)
+  std::vector<std::string> captions;        // B
+  Tensor<float, dynamic_shape<2>> text;     // (B, E) precomputed sentence vectors; empty for the built-in encoder
+  SkeletonInputs skeletons;                 // B rigs
+  index_t size() const noexcept { return codes.extents()[0]; }
+  index_t steps() const noexcept { return codes.extents()[1]; }
+};
+
+/// What one pass computed.
+template <class T>
+struct GeneratorLosses {
+  Var<T, 0> total;
+  double base = 0, residual = 0, contrastive = 0;
+  double base_accuracy = 0, residual_accuracy = 0;  // argmax = target on the predicted positions
+  index_t masked = 0;                               // base-stage targets
+};
+
+template <class T>
+class MaskGenerator {
+ public:
+  explicit MaskGenerator(const GeneratorConfig& config, std::uint64_t seed = 1)
+      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x6e6e6e6e6eULL),
+        skeleton_(init_rng_, cfg_.d_model, 2048),
+        base_embed_({cfg_.codebook_size + 1, cfg_.d_model}),
+        residual_embed_({std::max<index_t>(1, cfg_.rvq_layers) * cfg_.codebook_size, cfg_.d_model}),
+        layer_embed_({cfg_.rvq_layers, cfg_.d_model}),
+        base_(init_rng_, cfg_.d_model, cfg_.heads, cfg_.ff_mult, cfg_.layers, cfg_.parts, cfg_.text_width(),
+              cfg_.codebook_size, cfg_.dropout),
+        residual_(init_rng_, cfg_.d_model, cfg_.heads, cfg_.ff_mult, cfg_.residual_layers, cfg_.parts, cfg_.text_width(),
+                  cfg_.codebook_size, cfg_.dropout),
+        motion_embed_({cfg_.codebook_size, cfg_.embed_dim}),
+        motion_proj_(init_rng_, cfg_.parts * cfg_.embed_dim, cfg_.embed_dim),
+        text_proj_(init_rng_, cfg_.text_width(), cfg_.embed_dim) {
+    if (cfg_.builtin_text())
+      text_.push_back(TextEncoder<T>(init_rng_, cfg_.text_buckets, cfg_.d_model, cfg_.heads, cfg_.text_layers, cfg_.ff_mult,
+                                     cfg_.max_words));
+    for (auto* p : {&base_embed_, &residual_embed_, &layer_embed_, &motion_embed_}) {
+      fill_normal(p->value, init_rng_, 0.0, 0.5);
+      p->zero_grad();
+    }
+  }
+
+  const GeneratorConfig& config() const noexcept { return cfg_; }
+  /// The generator behind training noise and condition dropout.
+  Rng& rng() noexcept { return rng_; }
+  const Rng& rng() const noexcept { return rng_; }
+  /// The states of every dropout layer's generator, in a fixed order (checkpoints save them).
+  std::vector<Rng::state_type> dropout_states() const {
+    std::vector<Rng::state_type> out;
+    for_each_dropout(*this, [&](const auto& d) { out.push_back(d.rng.state()); });
+    return out;
+  }
+  void set_dropout_states(const std::vector<Rng::state_type>& states) {
+    std::size_t i = 0;
+    for_each_dropout(*this, [&](auto& d) {
+      if (i < states.size()) d.rng.set_state(states[i]);
+      ++i;
+    });
+  }
+
+  /// Text vectors (B, E): the built-in encoder of the captions, or the precomputed rows.
+  Var<T, 2> text_vectors(Tape<T>& tape, const std::vector<std::string>& captions, const Tensor<float, dynamic_shape<2>>& precomputed) {
+    if (cfg_.builtin_text()) return text_.front()(tape, captions);
+    if (precomputed.extents()[0] != static_cast<index_t>(captions.size()) || precomputed.extents()[1] != cfg_.text_dim)
+      throw shape_error("samor::model::MaskGenerator: precomputed text vectors " + shape_string(precomputed.extents()) +
+                        " for " + std::to_string(captions.size()) + " captions; the model reads width " +
+                        std::to_string(cfg_.text_dim));
+    return tape.constant(cast<T>(precomputed));
+  }
+
+  /// Pooled target-rig vectors (B, d).
+  Var<T, 2> skeleton_vectors(Tape<T>& tape, const SkeletonInputs& s) { return skeleton_(tape, s); }
+
+  /// Base stage: tokens (B, S K) of layer-0 codes or mask_id() -> logits (B S K, codes).
+  Var<T, 2> base_logits(Tape<T>& tape, const Tensor<index_t, dynamic_shape<2>>& tokens, index_t steps, const Var<T, 2>& text,
+                        const Var<T, 2>& skeleton, const ConditionDrop& drop,
+                        const Tensor<std::uint8_t, dynamic_shape<2>>* pad, bool training) {
+    const index_t B = tokens.extents()[0], N = tokens.extents()[1];
+    const Tensor<index_t, dynamic_shape<1>> flat = reshape(tokens, extents_t<1>{B * N});
+    for (index_t i = 0; i < flat.size(); ++i)
+      if (flat(i) < 0 || flat(i) > cfg_.mask_id())
+        throw shape_error("samor::model::MaskGenerator: token " + std::to_string(flat(i)) + " outside 0.." +
+                          std::to_string(cfg_.mask_id()));
+    auto x = reshape(index_select(tape.parameter(base_embed_), 0, flat), extents_t<3>{B, N, cfg_.d_model});
+    return base_(tape, x, steps, text, skeleton, drop, pad, training);
+  }
+
+  /// Residual stage: codes (B, S K, Q) whose layers below layer[b] are known -> logits
+  /// (B S K, codes) of layer[b] (1 <= layer[b] < Q).
+  Var<T, 2> residual_logits(Tape<T>& tape, const Tensor<index_t, dynamic_shape<3>>& codes, const std::vector<index_t>& layer,
+                            index_t steps, const Var<T, 2>& text, const Var<T, 2>& skeleton, const ConditionDrop& drop,
+                            const Tensor<std::uint8_t, dynamic_shape<2>>* pad, bool training) {
+    const index_t B = codes.extents()[0], N = codes.extents()[1], Q = cfg_.rvq_layers, C = cfg_.codebook_size;
+    if (Q < 2) throw error("samor::model::MaskGenerator: a single RVQ layer has no residual stage");
+    std::vector<index_t> rows, off{0};
+    Tensor<T, dynamic_shape<3>> count({B, 1, 1});
+    Tensor<index_t, dynamic_shape<1>> lidx({B});
+    for (index_t b = 0; b < B; ++b) {
+      const index_t q = layer[static_cast<std::size_t>(b)];
+      if (q < 1 || q >= Q) throw error("samor::model::MaskGenerator: residual layer " + std::to_string(q) + " outside 1.." + std::to_string(Q - 1));
+      count(b, 0, 0) = static_cast<T>(q);
+      lidx(b) = q;
+      for (index_t n = 0; n < N; ++n) {
+        for (index_t l = 0; l < q; ++l) rows.push_back(l * C + codes(b, n, l));
+        off.push_back(static_cast<index_t>(rows.size()));
+      }
+    }
+    // Sum of the lower layers' embeddings: the bag mean times the bag size.
+    auto lower = reshape(embedding_bag_mean(tape.parameter(residual_embed_), rows, off), extents_t<3>{B, N, cfg_.d_model});
+    auto which = unsqueeze(index_select(tape.parameter(layer_embed_), 0, lidx), 1);  // (B, 1, d)
+    auto x = lower * tape.constant(count) + which;
+    return residual_(tape, x, steps, text, skeleton, drop, pad, training);
+  }
+
+  /// Retrieval embedding of layer-0 codes (B, S K) with B real lengths: per part the mean
+  /// code embedding over time, projected, L2-normalized -> (B, embed_dim).
+  Var<T, 2> motion_embedding(Tape<T>& tape, const Tensor<index_t, dynamic_shape<2>>& base_codes, const std::vector<index_t>& lengths,
+                             index_t steps) {
+    const index_t B = base_codes.extents()[0], K = cfg_.parts, E = cfg_.embed_dim;
+    const Tensor<index_t, dynamic_shape<1>> flat = reshape(base_codes, extents_t<1>{B * steps * K});
+    auto e = reshape(index_select(tape.parameter(motion_embed_), 0, flat), extents_t<4>{B, steps, K, E});
+    Tensor<T, dynamic_shape<4>> w({B, steps, 1, 1});
+    for (index_t b = 0; b < B; ++b)
+      for (index_t s = 0; s < lengths[static_cast<std::size_t>(b)]; ++s) w(b, s, 0, 0) = T(1) / static_cast<T>(lengths[static_cast<std::size_t>(b)]);
+    auto per_part = sum(e * tape.constant(w), 1);  // (B, K, E)
+    return l2_normalize(motion_proj_(tape, reshape(per_part, extents_t<2>{B, K * E})));
+  }
+
+  /// Retrieval embedding of text vectors (B, text width) -> (B, embed_dim), L2-normalized.
+  Var<T, 2> text_embedding(Tape<T>& tape, const Var<T, 2>& text) { return l2_normalize(text_proj_(tape, text)); }
+
+  /// One training (or validation) pass.
+  GeneratorLosses<T> losses(Tape<T>& tape, const GeneratorBatch& batch, bool training) {
+    const index_t B = batch.size(), S = batch.steps(), K = cfg_.parts, Q = cfg_.rvq_layers, N = S * K;
+    check_batch(batch);
+    auto text = text_vectors(tape, batch.captions, batch.text);
+    auto skel = skeleton_vectors(tape, batch.skeletons);
+    ConditionDrop drop;
+    drop.text.resize(static_cast<std::size_t>(B));
+    drop.skeleton.resize(static_cast<std::size_t>(B));
+    if (training)
+      for (index_t b = 0; b < B; ++b) {
+        drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+        drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+      }
+    Tensor<std::uint8_t, dynamic_shape<2>> pad({B, N});
+    Tensor<index_t, dynamic_shape<2>> base_codes({B, N});
+    for (index_t b = 0; b < B; ++b)
+      for (index_t n = 0; n < N; ++n) {
+        pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
+        base_codes(b, n) = batch.codes(b, n / K, n % K, 0);
+      }
+    // Base stage: noise the layer-0 tokens.
+    Tensor<index_t, dynamic_shape<2>> tokens = base_codes;
+    Tensor<index_t, dynamic_shape<1>> targets({B * N});
+    targets.fill(-100);
+    index_t masked = 0;
+    for (index_t b = 0; b < B; ++b) {
+      const index_t len = batch.lengths[static_cast<std::size_t>(b)], real = len * K;
+      std::vector<index_t> chosen;
+      const bool whole_parts = rng_.uniform() < cfg_.part_mask_probability;
+      if (whole_parts) {
+        // Whole part slots over a time range: what editing asks the model to fill in.
+        std::vector<bool> slot(static_cast<std::size_t>(K));
+        bool any = false;
+        for (auto&& s : slot) any = (s = rng_.uniform() < 0.5) || any;
+        if (!any) slot[static_cast<std::size_t>(rng_.below(static_cast<std::uint64_t>(K)))] = true;
+        index_t t0 = 0, t1 = len;
+        if (rng_.uniform() < 0.5) {
+          t0 = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len)));
+          t1 = t0 + 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len - t0)));
+        }
+        for (index_t t = t0; t < t1; ++t)
+          for (index_t k = 0; k < K; ++k)
+            if (slot[static_cast<std::size_t>(k)]) chosen.push_back(t * K + k);
+      } else {
+        const index_t m = training ? training_mask_count(real, rng_.uniform()) : training_mask_count(real, 0.5);
+        std::vector<index_t> perm(static_cast<std::size_t>(real));
+        for (index_t i = 0; i < real; ++i) perm[static_cast<std::size_t>(i)] = i;
+        for (index_t i = 0; i < m; ++i) {  // partial Fisher-Yates: the first m of a random order
+          const auto j = static_cast<std::size_t>(i + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(real - i))));
+          std::swap(perm[static_cast<std::size_t>(i)], perm[j]);
+        }
+        chosen.assign(perm.begin(), perm.begin() + m);
+      }
+      for (index_t n : chosen) {
+        targets(b * N + n) = base_codes(b, n);
+        ++masked;
+        const double r = whole_parts ? 0.5 : rng_.uniform();
+        if (!whole_parts && r < cfg_.random_fraction)
+          tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
+        else if (whole_parts || r < cfg_.random_fraction + cfg_.mask_fraction)
+          tokens(b, n) = cfg_.mask_id();
+      }
+    }
+    GeneratorLosses<T> out;
+    auto logits = base_logits(tape, tokens, S, text, skel, drop, &pad, training);
+    auto base_loss = cross_entropy(logits, targets);
+    out.base = base_loss.item();
+    out.masked = masked;
+    out.base_accuracy = accuracy(logits.value(), targets);
+    Var<T, 0> total = base_loss;
+    if (Q > 1 && cfg_.residual_weight > 0) {
+      Tensor<index_t, dynamic_shape<3>> codes({B, N, Q});
+      std::vector<index_t> layer(static_cast<std::size_t>(B));
+      Tensor<index_t, dynamic_shape<1>> rt({B * N});
+      rt.fill(-100);
+      for (index_t b = 0; b < B; ++b) {
+        const index_t q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
+        layer[static_cast<std::size_t>(b)] = q;
+        for (index_t n = 0; n < N; ++n) {
+          for (index_t l = 0; l < Q; ++l) codes(b, n, l) = batch.codes(b, n / K, n % K, l);
+          if (!pad(b, n)) rt(b * N + n) = codes(b, n, q);
+        }
+      }
+      auto rlogits = residual_logits(tape, codes, layer, S, text, skel, drop, &pad, training);
+      auto rloss = cross_entropy(rlogits, rt);
+      out.residual = rloss.item();
+      out.residual_accuracy = accuracy(rlogits.value(), rt);
+      total = total + rloss * static_cast<T>(cfg_.residual_weight);
+    }
+    if (cfg_.contrastive_weight > 0) {
+      auto zt = text_embedding(tape, text);                              // (B, E)
+      auto zm = motion_embedding(tape, base_codes, batch.lengths, S);   // (B, E)
+      auto sim = matmul(zt, transpose(zm)) * T(1 / 0.1);                 // (B, B), temperature 0.1
+      Tensor<index_t, dynamic_shape<1>> diag({B});
+      for (index_t b = 0; b < B; ++b) diag(b) = b;
+      auto nce = (cross_entropy(sim, diag) + cross_entropy(contiguous(transpose(sim)), diag)) * T(0.5);
+      out.contrastive = nce.item();
+      total = total + nce * static_cast<T>(cfg_.contrastive_weight);
+    }
+    out.total = total;
+    return out;
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    using nn::join_name;
+    if (!text_.empty()) text_.front().for_each_parameter(join_name(prefix, "text"), f);
+    skeleton_.for_each_parameter(join_name(prefix, "skeleton"), f);
+    f(join_name(prefix, "base.token_embedding"), base_embed_);
+    base_.for_each_parameter(join_name(prefix, "base"), f);
+    f(join_name(prefix, "residual.token_embedding"), residual_embed_);
+    f(join_name(prefix, "residual.layer_embedding"), layer_embed_);
+    residual_.for_each_parameter(join_name(prefix, "residual"), f);
+    f(join_name(prefix, "retrieval.motion_embedding"), motion_embed_);
+    motion_proj_.for_each_parameter(join_name(prefix, "retrieval.motion_proj"), f);
+    text_proj_.for_each_parameter(join_name(prefix, "retrieval.text_proj"), f);
+  }
+
+ private:
+  template <class Self, class F>
+  static void for_each_dropout(Self& self, F&& f) {
+    auto each = [&](auto& blocks) {
+      for (auto& b : blocks) f(b.drop);
+    };
+    if (!self.text_.empty()) each(self.text_.front().blocks);
+    each(self.base_.blocks);
+    each(self.residual_.blocks);
+  }
+  void check_batch(const GeneratorBatch& b) const {
+    const auto e = b.codes.extents();
+    if (e[2] != cfg_.parts || e[3] != cfg_.rvq_layers)
+      throw shape_error("samor::model::MaskGenerator: codes " + shape_string(e) + " for a generator of " +
+                        std::to_string(cfg_.parts) + " parts and " + std::to_string(cfg_.rvq_layers) + " layers");
+    if (static_cast<index_t>(b.lengths.size()) != e[0] || static_cast<index_t>(b.captions.size()) != e[0] ||
+        b.skeletons.size() != e[0])
+      throw shape_error("samor::model::MaskGenerator: a batch of " + std::to_string(e[0]) +
+                        " code sequences needs as many lengths, captions and skeletons");
+    for (index_t L : b.lengths)
+      if (L < 1 || L > e[1]) throw shape_error("samor::model::MaskGenerator: length " + std::to_string(L) + " outside 1.." + std::to_string(e[1]));
+    for (index_t i = 0; i < b.codes.size(); ++i)
+      if (b.codes.data()[i] < 0 || b.codes.data()[i] >= cfg_.codebook_size)
+        throw shape_error("samor::model::MaskGenerator: code " + std::to_string(b.codes.data()[i]) + " outside the codebook of " +
+                          std::to_string(cfg_.codebook_size));
+  }
+  static Var<T, 2> l2_normalize(const Var<T, 2>& x) {
+    return x / unsqueeze(sqrt(sum(square(x), 1) + T(1e-8)), 1);
+  }
+  // Share of the rows with a target whose argmax is the target.
+  template <class V>
+  static double accuracy(const V& logits, const Tensor<index_t, dynamic_shape<1>>& targets) {
+    const index_t N = logits.extents()[0], C = logits.extents()[1];
+    index_t hit = 0, n = 0;
+    for (index_t i = 0; i < N; ++i) {
+      if (targets(i) < 0) continue;
+      ++n;
+      index_t best = 0;
+      for (index_t c = 1; c < C; ++c)
+        if (logits(i, c) > logits(i, best)) best = c;
+      hit += best == targets(i);
+    }
+    return n ? static_cast<double>(hit) / static_cast<double>(n) : 0.0;
+  }
+
+  GeneratorConfig cfg_;
+  Rng init_rng_, rng_;
+  std::vector<TextEncoder<T>> text_;  // one, or none with precomputed text vectors
+  SkeletonPool<T> skeleton_;
+  Parameter<T, 2> base_embed_;      // (codes + 1, d): layer-0 codes and [MASK]
+  Parameter<T, 2> residual_embed_;  // (Q codes, d): layer l's code c at row l codes + c
+  Parameter<T, 2> layer_embed_;     // (Q, d): which layer the residual stage predicts
+  TokenTransformer<T> base_, residual_;
+  Parameter<T, 2> motion_embed_;  // (codes, embed_dim)
+  nn::Linear<T> motion_proj_, text_proj_;
+};
+
+}  // namespace samor::model
+// ---- end samor/model/generator.hpp ----
+// ---- begin samor/model/generation.hpp ----
+// Generating and editing code sequences with a trained MaskGenerator.
+//
+// Base layer (MaskGIT): all positions to generate start as [MASK]; each of `iterations`
+// steps predicts every masked position (classifier-free guidance: uncond + scale (cond -
+// uncond), the unconditional pass with the text replaced by its null vector, batched with the
+// conditional one), samples a code (temperature, top-k) and keeps the most confident
+// samples, re-masking the rest so that floor(n cos(pi/2 (i+1)/N)) stay masked. Residual
+// layers 1..Q-1 then follow one pass each (their own guidance scale).
+//
+// Editing: a (S, K) mask names the positions to regenerate; every other position keeps the
+// source's codes in every layer, bit for bit, and conditions the prediction of the others.
+//
+//   samor::model::GenerationOptions o;            // 10 iterations, CFG 4 / 5, seed 1
+//   auto cond = samor::model::make_condition(gen, "a bird flaps its wings", {}, rig);
+//   auto codes = samor::model::generate_codes(gen, cond, 20, o);   // (20, K, Q)
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::model {
+
+struct GenerationOptions {
+  index_t iterations = 10;
+  double temperature = 1.0;  // 0: always the most likely code
+  index_t top_k = 0;         // sample among the k most likely codes; 0: all
+  double cfg_scale = 4.0;    // base layer
+  double residual_cfg_scale = 5.0;
+  std::uint64_t seed = 1;
+};
+
+/// One request's conditions, computed once.
+struct GenerationCondition {
+  Tensor<float, dynamic_shape<2>> text;      // (1, E)
+  Tensor<float, dynamic_shape<2>> skeleton;  // (1, d)
+};
+
+/// The conditions of a caption (or its precomputed vector (1, E)) on one target rig.
+template <class T>
+GenerationCondition make_condition(MaskGenerator<T>& g, const std::string& caption, const Tensor<float, dynamic_shape<2>>& precomputed,
+                                   const SkeletonInputs& rig) {
+  if (rig.size() != 1) throw error("samor::model::make_condition: one target skeleton expected, got " + std::to_string(rig.size()));
+  NoGrad ng;
+  Tape<T> tape;
+  GenerationCondition c;
+  c.text = g.text_vectors(tape, {caption}, precomputed).value().eval();
+  c.skeleton = g.skeleton_vectors(tape, rig).value().eval();
+  return c;
+}
+
+namespace detail {
+// Rows repeated: (1, W) -> (n, W).
+inline Tensor<float, dynamic_shape<2>> repeat_rows(const Tensor<float, dynamic_shape<2>>& x, index_t n) {
+  const index_t W = x.extents()[1];
+  Tensor<float, dynamic_shape<2>> out({n, W});
+  for (index_t i = 0; i < n; ++i) std::copy_n(x.data(), W, out.data() + i * W);
+  return out;
+}
+// Guidance from a (2 N, C) pass of [cond; uncond] -> (N, C).
+inline Tensor<float, dynamic_shape<2>> guide(const TensorView<float, dynamic_shape<2>>& both, index_t N, double scale) {
+  const index_t C = both.extents()[1];
+  Tensor<float, dynamic_shape<2>> out({N, C});
+  const auto s = static_cast<float>(scale);
+  for (index_t i = 0; i < N * C; ++i) {
+    const float c = both.data()[i], u = both.data()[N * C + i];
+    out.data()[i] = u + s * (c - u);
+  }
+  return out;
+}
+}  // namespace detail
+
+/// Guided base-layer logits (S K, codes) of tokens (1, S K); scale 1 is the conditional pass alone.
+template <class T>
+Tensor<float, dynamic_shape<2>> guided_base_logits(MaskGenerator<T>& g, const Tensor<index_t, dynamic_shape<2>>& tokens, index_t steps,
+                                                   const GenerationCondition& c, double scale) {
+  NoGrad ng;
+  Tape<T> tape;
+  const index_t N = tokens.extents()[1];
+  if (scale == 1.0)
+    return g.base_logits(tape, tokens, steps, tape.constant(c.text), tape.constant(c.skeleton), {}, nullptr, false).value().eval();
+  Tensor<index_t, dynamic_shape<2>> two({2, N});
+  std::copy_n(tokens.data(), N, two.data());
+  std::copy_n(tokens.data(), N, two.data() + N);
+  ConditionDrop drop{{false, true}, {}};
+  auto both = g.base_logits(tape, two, steps, tape.constant(detail::repeat_rows(c.text, 2)),
+                            tape.constant(detail::repeat_rows(c.skeleton, 2)), drop, nullptr, false);
+  return detail::guide(both.value(), N, scale);
+}
+
+/// Guided residual logits (S K, codes) of layer q from codes (1, S K, Q) with layers < q known.
+template <class T>
+Tensor<float, dynamic_shape<2>> guided_residual_logits(MaskGenerator<T>& g, const Tensor<index_t, dynamic_shape<3>>& codes, index_t q,
+                                                       index_t steps, const GenerationCondition& c, double scale) {
+  NoGrad ng;
+  Tape<T> tape;
+  const index_t N = codes.extents()[1], Q = codes.extents()[2];
+  if (scale == 1.0)
+    return g.residual_logits(tape, codes, {q}, steps, tape.constant(c.text), tape.constant(c.skeleton), {}, nullptr, false)
+        .value().eval();
+  Tensor<index_t, dynamic_shape<3>> two({2, N, Q});
+  std::copy_n(codes.data(), N * Q, two.data());
+  std::copy_n(codes.data(), N * Q, two.data() + N * Q);
+  ConditionDrop drop{{false, true}, {}};
+  auto both = g.residual_logits(tape, two, {q, q}, steps, tape.constant(detail::repeat_rows(c.text, 2)),
+                                tape.constant(detail::repeat_rows(c.skeleton, 2)), drop, nullptr, false);
+  return detail::guide(both.value(), N, scale);
+}
+
+/// Draws a code from one row of logits (C): softmax(logits / temperature) over the top_k most
+/// likely codes (all when 0); temperature 0 picks the most likely. -> (code, its probability).
+inline std::pair<index_t, double> sample_code(const float* logits, index_t C, double temperature, index_t top_k, Rng& rng) {
+  index_t best = 0;
+  for (index_t c = 1; c < C; ++c)
+    if (logits[c] > logits[best]) best = c;
+  double threshold = -std::numeric_limits<double>::infinity();
+  if (top_k > 0 && top_k < C) {
+    std::vector<float> v(logits, logits + C);
+    std::nth_element(v.begin(), v.begin() + (top_k - 1), v.end(), std::greater<float>());
+    threshold = v[static_cast<std::size_t>(top_k - 1)];
+  }
+  const double t = std::max(temperature, 1e-6);
+  std::vector<double> p(static_cast<std::size_t>(C));
+  double z = 0;
+  for (index_t c = 0; c < C; ++c) {
+    const double e = logits[c] >= threshold ? std::exp((logits[c] - logits[best]) / t) : 0.0;
+    p[static_cast<std::size_t>(c)] = e;
+    z += e;
+  }
+  if (temperature <= 0) return {best, p[static_cast<std::size_t>(best)] / z};
+  double u = rng.uniform() * z;
+  for (index_t c = 0; c < C; ++c) {
+    u -= p[static_cast<std::size_t>(c)];
+    if (u < 0) return {c, p[static_cast<std::size_t>(c)] / z};
+  }
+  return {best, p[static_cast<std::size_t>(best)] / z};
+}
+
+/// The (S, K) editing mask: the given part slots over steps [t0, t1) (clamped to S).
+inline Tensor<std::uint8_t, dynamic_shape<2>> part_edit_mask(index_t steps, index_t parts, const std::set<index_t>& slots, index_t t0 = 0,
+                                                             index_t t1 = std::numeric_limits<index_t>::max()) {
+  Tensor<std::uint8_t, dynamic_shape<2>> m({steps, parts});
+  for (index_t s = std::max<index_t>(0, t0); s < std::min(steps, t1); ++s)
+    for (index_t k : slots) {
+      if (k < 0 || k >= parts) throw error("samor::model::part_edit_mask: part " + std::to_string(k) + " outside 0.." + std::to_string(parts - 1));
+      m(s, k) = 1;
+    }
+  return m;
+}
+
+/// Generates codes (S, K, Q) for `steps` steps. With `source` (S, K, Q) and `regenerate`
+/// (S, K), only the positions where regenerate is nonzero are generated; the others keep
+/// the source's codes in every layer.
+template <class T>
+Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const GenerationCondition& c, index_t steps,
+                                                 const GenerationOptions& o, const Tensor<index_t, dynamic_shape<3>>* source = nullptr,
+                                                 const Tensor<std::uint8_t, dynamic_shape<2>>* regenerate = nullptr) {
+  const auto& cfg = g.config();
+  const index_t K = cfg.parts, Q = cfg.rvq_layers, C = cfg.codebook_size, N = steps * K;
+  if (steps < 1) throw error("samor::model::generate_codes: needs at least one step");
+  if (o.iterations < 1) throw error("samor::model::generate_codes: needs at least one iteration");
+  if ((source == nullptr) != (regenerate == nullptr))
+    throw error("samor::model::generate_codes: editing needs both the source codes and the mask of what to regenerate");
+  if (source && (source->extents()[0] != steps || source->extents()[1] != K || source->extents()[2] != Q ||
+                 regenerate->extents()[0] != steps || regenerate->extents()[1] != K))
+    throw shape_error("samor::model::generate_codes: source " + shape_string(source->extents()) + " and mask " +
+                      shape_string(regenerate->extents()) + " for " + std::to_string(steps) + " steps of " + std::to_string(K) +
+                      " parts and " + std::to_string(Q) + " layers");
+  Rng rng(o.seed);
+  Tensor<index_t, dynamic_shape<3>> codes({1, N, Q});  // working layout: position-major
+  std::vector<index_t> todo;                           // positions to generate
+  for (index_t n = 0; n < N; ++n) {
+    const bool gen = !regenerate || (*regenerate)(n / K, n % K) != 0;
+    if (gen) todo.push_back(n);
+    for (index_t q = 0; q < Q; ++q) codes(0, n, q) = source ? (*source)(n / K, n % K, q) : 0;
+  }
+  Tensor<index_t, dynamic_shape<2>> tokens({1, N});
+  for (index_t n = 0; n < N; ++n) tokens(0, n) = codes(0, n, 0);
+  for (index_t n : todo) tokens(0, n) = cfg.mask_id();
+  // Base layer: iterative unmasking.
+  std::vector<index_t> masked = todo;
+  const index_t total = static_cast<index_t>(todo.size());
+  for (index_t it = 0; it < o.iterations && !masked.empty(); ++it) {
+    const auto logits = guided_base_logits(g, tokens, steps, c, o.cfg_scale);  // (N, C)
+    std::vector<std::pair<double, index_t>> conf;                             // (probability, position)
+    for (index_t n : masked) {
+      const auto [code, p] = sample_code(logits.data() + n * C, C, o.temperature, o.top_k, rng);
+      tokens(0, n) = code;
+      conf.emplace_back(p, n);
+    }
+    const index_t keep_masked = masked_after_iteration(total, it, o.iterations);
+    // Re-mask the least confident (ties: the later position first, deterministic).
+    std::sort(conf.begin(), conf.end(), [](const auto& a, const auto& b) { return a.first < b.first || (a.first == b.first && a.second > b.second); });
+    masked.clear();
+    for (index_t i = 0; i < std::min<index_t>(keep_masked, static_cast<index_t>(conf.size())); ++i) {
+      tokens(0, conf[static_cast<std::size_t>(i)].second) = cfg.mask_id();
+      masked.push_back(conf[static_cast<std::size_t>(i)].second);
+    }
+  }
+  for (index_t n : todo) codes(0, n, 0) = tokens(0, n);
+  // Residual layers, one pass each.
+  for (index_t q = 1; q < Q; ++q) {
+    const auto logits = guided_residual_logits(g, codes, q, steps, c, o.residual_cfg_scale);
+    for (index_t n : todo) codes(0, n, q) = sample_code(logits.data() + n * C, C, o.temperature, o.top_k, rng).first;
+  }
+  Tensor<index_t, dynamic_shape<3>> out({steps, K, Q});
+  std::copy_n(codes.data(), codes.size(), out.data());
+  return out;
+}
+
+}  // namespace samor::model
+// ---- end samor/model/generation.hpp ----
+// ---- begin samor/model/generator_trainer.hpp ----
+// Training the MaskGIT generator on the codes a trained tokenizer gives: every clip becomes
+// one code sequence (S, K, Q) with its caption and rig; a step samples a batch, crops long
+// sequences to max_steps at a random step, pads the rest (masked), and runs Adam(W) with
+// warmup and cosine decay; validation is the masked-token accuracy and loss on held-out
+// characters with fixed noise; checkpoints resume exactly (parameters, moments, generators,
+// the step).
+//
+//   auto train = samor::model::encode_clips(codec, clips);          // CodedClip each
+//   samor::model::GeneratorTrainer trainer(cfg, {train, val, {}}, seed, steps);
+//   while (trainer.steps() < steps) trainer.step();
+//   trainer.save("gen/checkpoint.safetensors");
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::model {
+
+/// One clip as the generator sees it.
+struct CodedClip {
+  Tensor<index_t, dynamic_shape<3>> codes;  // (S, K, Q)
+  std::string caption;
+  std::string source;
+  data::MotionClip rig;  // the clip's skeleton (features cut to the first frame: only the rig matters)
+  index_t steps() const noexcept { return codes.extents()[0]; }
+};
+
+/// Keeps a clip's rig and drops its motion (features cut to frame 0).
+inline data::MotionClip rig_only(const data::MotionClip& c) {
+  data::MotionClip r = c;
+  r.features = slice(c.features, 0, 0, 1).eval();
+  return r;
+}
+
+/// Every clip's code sequence through a tokenizer. progress(i, n) after each clip (optional).
+template <class T>
+std::vector<CodedClip> encode_clips(ClipCodec<T>& codec, const std::vector<data::MotionClip>& clips,
+                                    const std::function<void(std::size_t, std::size_t)>& progress = {}) {
+  std::vector<CodedClip> out;
+  out.reserve(clips.size());
+  for (std::size_t i = 0; i < clips.size(); ++i) {
+    CodedClip c;
+    c.codes = codec.encode_sequence(clips[i]);
+    c.caption = clips[i].caption;
+    c.source = clips[i].source;
+    c.rig = rig_only(clips[i]);
+    out.push_back(std::move(c));
+    if (progress) progress(i + 1, clips.size());
+  }
+  return out;
+}
+
+/// A batch of the given clips: sequences longer than max_steps cropped at a random step
+/// (rng), shorter ones padded. text: the table of precomputed vectors, or null.
+inline GeneratorBatch make_generator_batch(const std::vector<CodedClip>& clips, const std::vector<std::size_t>& picks, index_t max_steps,
+                                           Rng& rng, const TextEmbeddingTable* text) {
+  if (picks.empty()) throw error("samor::model::make_generator_batch: no clips picked");
+  GeneratorBatch b;
+  const auto& e0 = clips[picks[0]].codes.extents();
+  const index_t K = e0[1], Q = e0[2];
+  index_t S = 1;
+  for (auto i : picks) S = std::max(S, std::min(max_steps, clips[i].steps()));
+  const index_t B = static_cast<index_t>(picks.size()), per = K * Q;
+  b.codes = Tensor<index_t, dynamic_shape<4>>({B, S, K, Q});
+  std::vector<const data::MotionClip*> rigs;
+  for (index_t bi = 0; bi < B; ++bi) {
+    const auto& c = clips[picks[static_cast<std::size_t>(bi)]];
+    if (c.codes.extents()[1] != K || c.codes.extents()[2] != Q)
+      throw shape_error("samor::model::make_generator_batch: " + c.source + " has codes " + shape_string(c.codes.extents()));
+    const index_t len = std::min(max_steps, c.steps());
+    const index_t start = c.steps() > len ? static_cast<index_t>(rng.below(static_cast<std::uint64_t>(c.steps() - len + 1))) : 0;
+    std::copy_n(c.codes.data() + start * per, len * per, b.codes.data() + bi * S * per);
+    b.lengths.push_back(len);
+    b.captions.push_back(c.caption);
+    rigs.push_back(&c.rig);
+  }
+  b.skeletons = skeleton_inputs(rigs);
+  if (text) b.text = text->lookup(b.captions);
+  return b;
+}
+
+/// Clips to train on and to validate with, and precomputed text vectors where the
+/// configuration reads them.
+struct GeneratorData {
+  std::vector<CodedClip> train, validation;
+  TextEmbeddingTable text;  // used when the configuration's text_dim > 0
+};
+
+struct GeneratorStepLog {
+  long long step = 0;
+  double lr = 0, total = 0, base = 0, residual = 0, contrastive = 0, base_accuracy = 0, residual_accuracy = 0;
+  double grad_norm = 0, seconds = 0;
+};
+
+struct GeneratorValidationLog {
+  long long step = 0;
+  index_t clips = 0;
+  double total = 0, base = 0, residual = 0, base_accuracy = 0, residual_accuracy = 0;
+};
+
+class GeneratorTrainer {
+ public:
+  GeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
+      : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
+        total_steps_(total_steps) {
+    if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
+    if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
+      throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
+                  ", the table has width " + std::to_string(data_.text.width()));
+    params_ = nn::parameters<float>(model_);
+    optim::AdamOptions ao;
+    ao.lr = cfg_.lr;
+    ao.weight_decay = cfg_.weight_decay;
+    ao.decoupled_weight_decay = true;
+    adam_ = optim::Adam<float>(ao);
+  }
+
+  MaskGenerator<float>& model() noexcept { return model_; }
+  const GeneratorConfig& config() const noexcept { return cfg_; }
+  const GeneratorData& data() const noexcept { return data_; }
+  long long steps() const noexcept { return step_; }
+
+  double lr_at(long long step) const {
+    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
+    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+  }
+
+  GeneratorStepLog step() {
+    const auto t0 = std::chrono::steady_clock::now();
+    std::vector<std::size_t> picks;
+    for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(data_rng_.below(data_.train.size())));
+    const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, data_rng_, text_table());
+    tape_.clear();
+    nn::zero_grad(model_);
+    auto l = model_.losses(tape_, batch, true);
+    backward(l.total);
+    GeneratorStepLog log;
+    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
+    log.lr = lr_at(step_);
+    adam_.options().lr = log.lr;
+    adam_.step(params_);
+    ++step_;
+    log.step = step_;
+    log.total = l.total.item();
+    log.base = l.base;
+    log.residual = l.residual;
+    log.contrastive = l.contrastive;
+    log.base_accuracy = l.base_accuracy;
+    log.residual_accuracy = l.residual_accuracy;
+    tape_.clear();
+    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return log;
+  }
+
+  /// Eval-mode losses and accuracies over up to max_clips validation clips (the same clips,
+  /// crops and masks every time; the training generators are left untouched).
+  GeneratorValidationLog validate(std::size_t max_clips = 128) {
+    GeneratorValidationLog v;
+    v.step = step_;
+    const std::size_t n = std::min(max_clips, data_.validation.size());
+    if (n == 0) return v;
+    const auto saved = model_.rng().state();
+    model_.rng() = Rng(0x7a11da7e);
+    Rng crop(0xc409);
+    NoGrad ng;
+    double w = 0;
+    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+      std::vector<std::size_t> picks;
+      for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
+      if (picks.size() < 2) break;  // the contrastive term needs two samples
+      const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
+      Tape<float> tape;
+      const auto l = model_.losses(tape, batch, false);
+      const double k = static_cast<double>(picks.size());
+      v.total += l.total.item() * k;
+      v.base += l.base * k;
+      v.residual += l.residual * k;
+      v.base_accuracy += l.base_accuracy * k;
+      v.residual_accuracy += l.residual_accuracy * k;
+      w += k;
+    }
+    model_.rng().set_state(saved);
+    if (w > 0) {
+      v.total /= w;
+      v.base /= w;
+      v.residual /= w;
+      v.base_accuracy /= w;
+      v.residual_accuracy /= w;
+    }
+    v.clips = static_cast<index_t>(w);
+    return v;
+  }
+
+  /// A checkpoint that resume() continues exactly; `metadata` is stored beside the
+  /// configuration (the CLI records the tokenizer and the text table there).
+  void save(const std::filesystem::path& path, const std::map<std::string, std::string>& metadata = {}) const {
+    io::TrainingState st;
+    st.step = step_;
+    st.rngs["data"] = data_rng_.state();
+    st.rngs["model"] = model_.rng().state();
+    const auto drops = model_.dropout_states();
+    for (std::size_t i = 0; i < drops.size(); ++i) st.rngs["dropout." + std::to_string(i)] = drops[i];
+    st.metadata = metadata;
+    st.metadata["generator.config"] = to_json(cfg_);
+    st.metadata["generator.total_steps"] = std::to_string(total_steps_);
+    io::save_checkpoint(path, params_, &adam_, st);
+  }
+
+  void resume(const std::filesystem::path& path) {
+    const auto f = io::SafetensorsFile::open(path);
+    const auto it = f.metadata().find("generator.config");
+    if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
+    if (to_json(generator_config_from_json(it->second)) != to_json(cfg_))
+      throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
+    const auto st = io::load_checkpoint(path, params_, &adam_);
+    step_ = st.step;
+    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
+    auto drops = model_.dropout_states();
+    for (std::size_t i = 0; i < drops.size(); ++i)
+      if (st.rngs.count("dropout." + std::to_string(i))) drops[i] = st.rngs.at("dropout." + std::to_string(i));
+    model_.set_dropout_states(drops);
+  }
+
+ private:
+  const TextEmbeddingTable* text_table() const { return cfg_.builtin_text() ? nullptr : &data_.text; }
+
+  GeneratorConfig cfg_;
+  GeneratorData data_;
+  MaskGenerator<float> model_;
+  Rng data_rng_;
+  long long total_steps_ = 0, step_ = 0;
+  std::vector<nn::ParamRef<float>> params_;
+  optim::Adam<float> adam_;
+  Tape<float> tape_;
+};
+
+/// A trained generator and the metadata stored with it.
+struct LoadedGenerator {
+  std::unique_ptr<MaskGenerator<float>> model;
+  std::map<std::string, std::string> metadata;
+};
+
+inline LoadedGenerator load_generator(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  const auto it = f.metadata().find("generator.config");
+  if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
+  LoadedGenerator out;
+  out.metadata = f.metadata();
+  out.model = std::make_unique<MaskGenerator<float>>(generator_config_from_json(it->second), 1);
+  io::load_checkpoint<float>(path, nn::parameters<float>(*out.model), nullptr);
+  return out;
+}
+
+}  // namespace samor::model
+// ---- end samor/model/generator_trainer.hpp ----
 // ---- end samor/model.hpp ----
 // ---- end samor/samor.hpp ----

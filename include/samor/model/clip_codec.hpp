@@ -124,6 +124,46 @@ class ClipCodec {
     return decode(ca, target);
   }
 
+  /// Steps per window of codes (window / downsample).
+  index_t window_steps() const noexcept { return window() / tok_.config().downsample; }
+
+  /// A clip's codes as one sequence over its whole length: (S, tokens, Q) with S = frames /
+  /// downsample (the last frames that do not fill a step are dropped); each step from the
+  /// last window that holds it. What the generator trains on.
+  Tensor<index_t, dynamic_shape<3>> encode_sequence(const data::MotionClip& clip) {
+    const index_t ds = tok_.config().downsample, S = clip.frames() / ds;
+    if (S < 1)
+      throw error("samor::model::ClipCodec::encode_sequence: " + clip.source + " has " + std::to_string(clip.frames()) +
+                  " frames, fewer than one token step of " + std::to_string(ds));
+    const auto starts = window_starts(S * ds);  // multiples of ds: S ds and the window are
+    const Tensor<float, dynamic_shape<3>> prefix = slice(clip.features, 0, 0, S * ds).eval();
+    const auto codes = encode_windows(normalize(windows_of(prefix, starts), stats_), clip);  // (W, T', tokens, Q)
+    return stitch_steps(codes, starts, S);
+  }
+
+  /// Decodes a code sequence (S, tokens, Q) on `target` -> denormalized features (S downsample,
+  /// Jt, 13): cut into windows of the model's length (the last one shifted, a short sequence
+  /// padded with its last step), decoded, stitched.
+  Tensor<float, dynamic_shape<3>> decode_sequence(const Tensor<index_t, dynamic_shape<3>>& seq, const data::MotionClip& target) {
+    const index_t ds = tok_.config().downsample, S = seq.extents()[0], tokens = seq.extents()[1], Q = seq.extents()[2];
+    const index_t w = window_steps();
+    std::vector<index_t> starts;  // in steps
+    if (S <= w) {
+      starts = {0};
+    } else {
+      for (index_t t = 0; t + w <= S; t += w) starts.push_back(t);
+      if (starts.back() + w < S) starts.push_back(S - w);
+    }
+    const index_t per = tokens * Q;
+    Tensor<index_t, dynamic_shape<4>> windows({static_cast<index_t>(starts.size()), w, tokens, Q});
+    for (std::size_t i = 0; i < starts.size(); ++i)
+      for (index_t t = 0; t < w; ++t)
+        std::copy_n(seq.data() + std::min(starts[i] + t, S - 1) * per, per, windows.data() + (static_cast<index_t>(i) * w + t) * per);
+    std::vector<index_t> frame_starts;
+    for (index_t s : starts) frame_starts.push_back(s * ds);
+    return stitch(denormalize(decode_windows(windows, target), stats_), frame_starts, S * ds);
+  }
+
   /// Frames (T, J, 13) of `features` cut into windows at `starts` (frames past the end repeat
   /// the last one) -> (W, window, J, 13).
   Tensor<float, dynamic_shape<4>> windows_of(const Tensor<float, dynamic_shape<3>>& f, const std::vector<index_t>& starts) const {
@@ -150,6 +190,20 @@ class ClipCodec {
   }
 
  private:
+  // Window codes (W, T', tokens, Q) at frame starts -> (S, tokens, Q), each step from the last
+  // window that holds it.
+  Tensor<index_t, dynamic_shape<3>> stitch_steps(const Tensor<index_t, dynamic_shape<4>>& codes, const std::vector<index_t>& starts,
+                                                 index_t S) const {
+    const auto e = codes.extents();
+    const index_t ds = tok_.config().downsample, per = e[2] * e[3];
+    Tensor<index_t, dynamic_shape<3>> out({S, e[2], e[3]});
+    for (std::size_t i = 0; i < starts.size(); ++i) {
+      const index_t s0 = starts[i] / ds;
+      for (index_t t = 0; t < e[1] && s0 + t < S; ++t)
+        std::copy_n(codes.data() + (static_cast<index_t>(i) * e[1] + t) * per, per, out.data() + (s0 + t) * per);
+    }
+    return out;
+  }
   ClipCodes encode_prefix(const data::MotionClip& c, index_t frames, const std::vector<index_t>& starts) {
     ClipCodes out;
     out.frames = frames;

@@ -61,7 +61,7 @@ struct SkeletonEncoding {
   /// s: B skeletons; dropped[b]: skeleton b's names replaced by "unknown" -> (B, Jmax, d).
   Var<T, 3> operator()(Tape<T>& tape, const SkeletonInputs& s, const std::vector<bool>& dropped) {
     const index_t B = s.size(), J = s.max_joints();
-    auto feats = tape.constant(anchor_features(s, frequencies));  // (B * J, W)
+    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies)));  // (B * J, W)
     auto e = anchor(tape, feats);                                  // (B * J, d)
     if (use_names) e = e + names(tape, s.names, J, dropped);
     return reshape(e, extents_t<3>{B, J, d});

@@ -32,23 +32,12 @@
 #include <samor/model/rvq.hpp>
 #include <samor/model/skeleton_encoding.hpp>
 #include <samor/model/skeleton_inputs.hpp>
+#include <samor/model/time_embedding.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/skeleton/part_slots.hpp>
 
 namespace samor::model {
-
-/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d).
-inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
-  Tensor<float, dynamic_shape<2>> e({steps, d});
-  for (index_t t = 0; t < steps; ++t)
-    for (index_t i = 0; i < d / 2; ++i) {
-      const double f = std::pow(10000.0, -2.0 * static_cast<double>(i) / static_cast<double>(d));
-      e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
-      e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
-    }
-  return e;
-}
 
 /// The loss terms of one forward pass (values for logging; `total` to back-propagate).
 template <class T>

@@ -1,0 +1,349 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// The MaskGIT generator (stage 2 of DESIGN.md) over a tokenizer's codes: S steps x K part
+// tokens x Q residual layers per clip.
+//
+//   text:      the built-in TextEncoder (trained with the generator) or precomputed vectors
+//   skeleton:  SkeletonPool of the target rig
+//   base:      TokenTransformer over layer-0 codes with [MASK] tokens -> logits of layer 0
+//   residual:  TokenTransformer over the sum of the embeddings of layers 0 .. q-1 plus a layer
+//              embedding -> logits of layer q (as MoMask)
+//   retrieval: a motion embedding of layer-0 codes and a text embedding in one space,
+//              trained with InfoNCE (the evaluation's R-precision reads it)
+//
+// Training (losses): per sample a mask ratio cos(pi u / 2), u ~ U(0, 1), of the real tokens
+// (or, with part_mask_probability, whole part slots over a time range, as editing asks);
+// of the masked tokens 10% get a random code, 88% [MASK], the rest keep theirs;
+// cross-entropy on the masked positions; the residual stage learns a random layer
+// q in 1..Q-1 from the true lower layers; text and skeleton conditions are each replaced by
+// a learned null vector with probability 0.1 (classifier-free guidance).
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <samor/autograd.hpp>
+#include <samor/core/random.hpp>
+#include <samor/model/generator_config.hpp>
+#include <samor/model/mask_schedule.hpp>
+#include <samor/model/skeleton_inputs.hpp>
+#include <samor/model/skeleton_pool.hpp>
+#include <samor/model/text_encoder.hpp>
+#include <samor/model/token_transformer.hpp>
+#include <samor/nn/layers.hpp>
+
+namespace samor::model {
+
+/// A batch of code sequences for the generator.
+struct GeneratorBatch {
+  Tensor<index_t, dynamic_shape<4>> codes;  // (B, S, K, Q), padded steps hold code 0
+  std::vector<index_t> lengths;             // B real step counts (>= 1)
+  std::vector<std::string> captions;        // B
+  Tensor<float, dynamic_shape<2>> text;     // (B, E) precomputed sentence vectors; empty for the built-in encoder
+  SkeletonInputs skeletons;                 // B rigs
+  index_t size() const noexcept { return codes.extents()[0]; }
+  index_t steps() const noexcept { return codes.extents()[1]; }
+};
+
+/// What one pass computed.
+template <class T>
+struct GeneratorLosses {
+  Var<T, 0> total;
+  double base = 0, residual = 0, contrastive = 0;
+  double base_accuracy = 0, residual_accuracy = 0;  // argmax = target on the predicted positions
+  index_t masked = 0;                               // base-stage targets
+};
+
+template <class T>
+class MaskGenerator {
+ public:
+  explicit MaskGenerator(const GeneratorConfig& config, std::uint64_t seed = 1)
+      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x6e6e6e6e6eULL),
+        skeleton_(init_rng_, cfg_.d_model, 2048),
+        base_embed_({cfg_.codebook_size + 1, cfg_.d_model}),
+        residual_embed_({std::max<index_t>(1, cfg_.rvq_layers) * cfg_.codebook_size, cfg_.d_model}),
+        layer_embed_({cfg_.rvq_layers, cfg_.d_model}),
+        base_(init_rng_, cfg_.d_model, cfg_.heads, cfg_.ff_mult, cfg_.layers, cfg_.parts, cfg_.text_width(),
+              cfg_.codebook_size, cfg_.dropout),
+        residual_(init_rng_, cfg_.d_model, cfg_.heads, cfg_.ff_mult, cfg_.residual_layers, cfg_.parts, cfg_.text_width(),
+                  cfg_.codebook_size, cfg_.dropout),
+        motion_embed_({cfg_.codebook_size, cfg_.embed_dim}),
+        motion_proj_(init_rng_, cfg_.parts * cfg_.embed_dim, cfg_.embed_dim),
+        text_proj_(init_rng_, cfg_.text_width(), cfg_.embed_dim) {
+    if (cfg_.builtin_text())
+      text_.push_back(TextEncoder<T>(init_rng_, cfg_.text_buckets, cfg_.d_model, cfg_.heads, cfg_.text_layers, cfg_.ff_mult,
+                                     cfg_.max_words));
+    for (auto* p : {&base_embed_, &residual_embed_, &layer_embed_, &motion_embed_}) {
+      fill_normal(p->value, init_rng_, 0.0, 0.5);
+      p->zero_grad();
+    }
+  }
+
+  const GeneratorConfig& config() const noexcept { return cfg_; }
+  /// The generator behind training noise and condition dropout.
+  Rng& rng() noexcept { return rng_; }
+  const Rng& rng() const noexcept { return rng_; }
+  /// The states of every dropout layer's generator, in a fixed order (checkpoints save them).
+  std::vector<Rng::state_type> dropout_states() const {
+    std::vector<Rng::state_type> out;
+    for_each_dropout(*this, [&](const auto& d) { out.push_back(d.rng.state()); });
+    return out;
+  }
+  void set_dropout_states(const std::vector<Rng::state_type>& states) {
+    std::size_t i = 0;
+    for_each_dropout(*this, [&](auto& d) {
+      if (i < states.size()) d.rng.set_state(states[i]);
+      ++i;
+    });
+  }
+
+  /// Text vectors (B, E): the built-in encoder of the captions, or the precomputed rows.
+  Var<T, 2> text_vectors(Tape<T>& tape, const std::vector<std::string>& captions, const Tensor<float, dynamic_shape<2>>& precomputed) {
+    if (cfg_.builtin_text()) return text_.front()(tape, captions);
+    if (precomputed.extents()[0] != static_cast<index_t>(captions.size()) || precomputed.extents()[1] != cfg_.text_dim)
+      throw shape_error("samor::model::MaskGenerator: precomputed text vectors " + shape_string(precomputed.extents()) +
+                        " for " + std::to_string(captions.size()) + " captions; the model reads width " +
+                        std::to_string(cfg_.text_dim));
+    return tape.constant(cast<T>(precomputed));
+  }
+
+  /// Pooled target-rig vectors (B, d).
+  Var<T, 2> skeleton_vectors(Tape<T>& tape, const SkeletonInputs& s) { return skeleton_(tape, s); }
+
+  /// Base stage: tokens (B, S K) of layer-0 codes or mask_id() -> logits (B S K, codes).
+  Var<T, 2> base_logits(Tape<T>& tape, const Tensor<index_t, dynamic_shape<2>>& tokens, index_t steps, const Var<T, 2>& text,
+                        const Var<T, 2>& skeleton, const ConditionDrop& drop,
+                        const Tensor<std::uint8_t, dynamic_shape<2>>* pad, bool training) {
+    const index_t B = tokens.extents()[0], N = tokens.extents()[1];
+    const Tensor<index_t, dynamic_shape<1>> flat = reshape(tokens, extents_t<1>{B * N});
+    for (index_t i = 0; i < flat.size(); ++i)
+      if (flat(i) < 0 || flat(i) > cfg_.mask_id())
+        throw shape_error("samor::model::MaskGenerator: token " + std::to_string(flat(i)) + " outside 0.." +
+                          std::to_string(cfg_.mask_id()));
+    auto x = reshape(index_select(tape.parameter(base_embed_), 0, flat), extents_t<3>{B, N, cfg_.d_model});
+    return base_(tape, x, steps, text, skeleton, drop, pad, training);
+  }
+
+  /// Residual stage: codes (B, S K, Q) whose layers below layer[b] are known -> logits
+  /// (B S K, codes) of layer[b] (1 <= layer[b] < Q).
+  Var<T, 2> residual_logits(Tape<T>& tape, const Tensor<index_t, dynamic_shape<3>>& codes, const std::vector<index_t>& layer,
+                            index_t steps, const Var<T, 2>& text, const Var<T, 2>& skeleton, const ConditionDrop& drop,
+                            const Tensor<std::uint8_t, dynamic_shape<2>>* pad, bool training) {
+    const index_t B = codes.extents()[0], N = codes.extents()[1], Q = cfg_.rvq_layers, C = cfg_.codebook_size;
+    if (Q < 2) throw error("samor::model::MaskGenerator: a single RVQ layer has no residual stage");
+    std::vector<index_t> rows, off{0};
+    Tensor<T, dynamic_shape<3>> count({B, 1, 1});
+    Tensor<index_t, dynamic_shape<1>> lidx({B});
+    for (index_t b = 0; b < B; ++b) {
+      const index_t q = layer[static_cast<std::size_t>(b)];
+      if (q < 1 || q >= Q) throw error("samor::model::MaskGenerator: residual layer " + std::to_string(q) + " outside 1.." + std::to_string(Q - 1));
+      count(b, 0, 0) = static_cast<T>(q);
+      lidx(b) = q;
+      for (index_t n = 0; n < N; ++n) {
+        for (index_t l = 0; l < q; ++l) rows.push_back(l * C + codes(b, n, l));
+        off.push_back(static_cast<index_t>(rows.size()));
+      }
+    }
+    // Sum of the lower layers' embeddings: the bag mean times the bag size.
+    auto lower = reshape(embedding_bag_mean(tape.parameter(residual_embed_), rows, off), extents_t<3>{B, N, cfg_.d_model});
+    auto which = unsqueeze(index_select(tape.parameter(layer_embed_), 0, lidx), 1);  // (B, 1, d)
+    auto x = lower * tape.constant(count) + which;
+    return residual_(tape, x, steps, text, skeleton, drop, pad, training);
+  }
+
+  /// Retrieval embedding of layer-0 codes (B, S K) with B real lengths: per part the mean
+  /// code embedding over time, projected, L2-normalized -> (B, embed_dim).
+  Var<T, 2> motion_embedding(Tape<T>& tape, const Tensor<index_t, dynamic_shape<2>>& base_codes, const std::vector<index_t>& lengths,
+                             index_t steps) {
+    const index_t B = base_codes.extents()[0], K = cfg_.parts, E = cfg_.embed_dim;
+    const Tensor<index_t, dynamic_shape<1>> flat = reshape(base_codes, extents_t<1>{B * steps * K});
+    auto e = reshape(index_select(tape.parameter(motion_embed_), 0, flat), extents_t<4>{B, steps, K, E});
+    Tensor<T, dynamic_shape<4>> w({B, steps, 1, 1});
+    for (index_t b = 0; b < B; ++b)
+      for (index_t s = 0; s < lengths[static_cast<std::size_t>(b)]; ++s) w(b, s, 0, 0) = T(1) / static_cast<T>(lengths[static_cast<std::size_t>(b)]);
+    auto per_part = sum(e * tape.constant(w), 1);  // (B, K, E)
+    return l2_normalize(motion_proj_(tape, reshape(per_part, extents_t<2>{B, K * E})));
+  }
+
+  /// Retrieval embedding of text vectors (B, text width) -> (B, embed_dim), L2-normalized.
+  Var<T, 2> text_embedding(Tape<T>& tape, const Var<T, 2>& text) { return l2_normalize(text_proj_(tape, text)); }
+
+  /// One training (or validation) pass.
+  GeneratorLosses<T> losses(Tape<T>& tape, const GeneratorBatch& batch, bool training) {
+    const index_t B = batch.size(), S = batch.steps(), K = cfg_.parts, Q = cfg_.rvq_layers, N = S * K;
+    check_batch(batch);
+    auto text = text_vectors(tape, batch.captions, batch.text);
+    auto skel = skeleton_vectors(tape, batch.skeletons);
+    ConditionDrop drop;
+    drop.text.resize(static_cast<std::size_t>(B));
+    drop.skeleton.resize(static_cast<std::size_t>(B));
+    if (training)
+      for (index_t b = 0; b < B; ++b) {
+        drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+        drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+      }
+    Tensor<std::uint8_t, dynamic_shape<2>> pad({B, N});
+    Tensor<index_t, dynamic_shape<2>> base_codes({B, N});
+    for (index_t b = 0; b < B; ++b)
+      for (index_t n = 0; n < N; ++n) {
+        pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
+        base_codes(b, n) = batch.codes(b, n / K, n % K, 0);
+      }
+    // Base stage: noise the layer-0 tokens.
+    Tensor<index_t, dynamic_shape<2>> tokens = base_codes;
+    Tensor<index_t, dynamic_shape<1>> targets({B * N});
+    targets.fill(-100);
+    index_t masked = 0;
+    for (index_t b = 0; b < B; ++b) {
+      const index_t len = batch.lengths[static_cast<std::size_t>(b)], real = len * K;
+      std::vector<index_t> chosen;
+      const bool whole_parts = rng_.uniform() < cfg_.part_mask_probability;
+      if (whole_parts) {
+        // Whole part slots over a time range: what editing asks the model to fill in.
+        std::vector<bool> slot(static_cast<std::size_t>(K));
+        bool any = false;
+        for (auto&& s : slot) any = (s = rng_.uniform() < 0.5) || any;
+        if (!any) slot[static_cast<std::size_t>(rng_.below(static_cast<std::uint64_t>(K)))] = true;
+        index_t t0 = 0, t1 = len;
+        if (rng_.uniform() < 0.5) {
+          t0 = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len)));
+          t1 = t0 + 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len - t0)));
+        }
+        for (index_t t = t0; t < t1; ++t)
+          for (index_t k = 0; k < K; ++k)
+            if (slot[static_cast<std::size_t>(k)]) chosen.push_back(t * K + k);
+      } else {
+        const index_t m = training ? training_mask_count(real, rng_.uniform()) : training_mask_count(real, 0.5);
+        std::vector<index_t> perm(static_cast<std::size_t>(real));
+        for (index_t i = 0; i < real; ++i) perm[static_cast<std::size_t>(i)] = i;
+        for (index_t i = 0; i < m; ++i) {  // partial Fisher-Yates: the first m of a random order
+          const auto j = static_cast<std::size_t>(i + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(real - i))));
+          std::swap(perm[static_cast<std::size_t>(i)], perm[j]);
+        }
+        chosen.assign(perm.begin(), perm.begin() + m);
+      }
+      for (index_t n : chosen) {
+        targets(b * N + n) = base_codes(b, n);
+        ++masked;
+        const double r = whole_parts ? 0.5 : rng_.uniform();
+        if (!whole_parts && r < cfg_.random_fraction)
+          tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
+        else if (whole_parts || r < cfg_.random_fraction + cfg_.mask_fraction)
+          tokens(b, n) = cfg_.mask_id();
+      }
+    }
+    GeneratorLosses<T> out;
+    auto logits = base_logits(tape, tokens, S, text, skel, drop, &pad, training);
+    auto base_loss = cross_entropy(logits, targets);
+    out.base = base_loss.item();
+    out.masked = masked;
+    out.base_accuracy = accuracy(logits.value(), targets);
+    Var<T, 0> total = base_loss;
+    if (Q > 1 && cfg_.residual_weight > 0) {
+      Tensor<index_t, dynamic_shape<3>> codes({B, N, Q});
+      std::vector<index_t> layer(static_cast<std::size_t>(B));
+      Tensor<index_t, dynamic_shape<1>> rt({B * N});
+      rt.fill(-100);
+      for (index_t b = 0; b < B; ++b) {
+        const index_t q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
+        layer[static_cast<std::size_t>(b)] = q;
+        for (index_t n = 0; n < N; ++n) {
+          for (index_t l = 0; l < Q; ++l) codes(b, n, l) = batch.codes(b, n / K, n % K, l);
+          if (!pad(b, n)) rt(b * N + n) = codes(b, n, q);
+        }
+      }
+      auto rlogits = residual_logits(tape, codes, layer, S, text, skel, drop, &pad, training);
+      auto rloss = cross_entropy(rlogits, rt);
+      out.residual = rloss.item();
+      out.residual_accuracy = accuracy(rlogits.value(), rt);
+      total = total + rloss * static_cast<T>(cfg_.residual_weight);
+    }
+    if (cfg_.contrastive_weight > 0) {
+      auto zt = text_embedding(tape, text);                              // (B, E)
+      auto zm = motion_embedding(tape, base_codes, batch.lengths, S);   // (B, E)
+      auto sim = matmul(zt, transpose(zm)) * T(1 / 0.1);                 // (B, B), temperature 0.1
+      Tensor<index_t, dynamic_shape<1>> diag({B});
+      for (index_t b = 0; b < B; ++b) diag(b) = b;
+      auto nce = (cross_entropy(sim, diag) + cross_entropy(contiguous(transpose(sim)), diag)) * T(0.5);
+      out.contrastive = nce.item();
+      total = total + nce * static_cast<T>(cfg_.contrastive_weight);
+    }
+    out.total = total;
+    return out;
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    using nn::join_name;
+    if (!text_.empty()) text_.front().for_each_parameter(join_name(prefix, "text"), f);
+    skeleton_.for_each_parameter(join_name(prefix, "skeleton"), f);
+    f(join_name(prefix, "base.token_embedding"), base_embed_);
+    base_.for_each_parameter(join_name(prefix, "base"), f);
+    f(join_name(prefix, "residual.token_embedding"), residual_embed_);
+    f(join_name(prefix, "residual.layer_embedding"), layer_embed_);
+    residual_.for_each_parameter(join_name(prefix, "residual"), f);
+    f(join_name(prefix, "retrieval.motion_embedding"), motion_embed_);
+    motion_proj_.for_each_parameter(join_name(prefix, "retrieval.motion_proj"), f);
+    text_proj_.for_each_parameter(join_name(prefix, "retrieval.text_proj"), f);
+  }
+
+ private:
+  template <class Self, class F>
+  static void for_each_dropout(Self& self, F&& f) {
+    auto each = [&](auto& blocks) {
+      for (auto& b : blocks) f(b.drop);
+    };
+    if (!self.text_.empty()) each(self.text_.front().blocks);
+    each(self.base_.blocks);
+    each(self.residual_.blocks);
+  }
+  void check_batch(const GeneratorBatch& b) const {
+    const auto e = b.codes.extents();
+    if (e[2] != cfg_.parts || e[3] != cfg_.rvq_layers)
+      throw shape_error("samor::model::MaskGenerator: codes " + shape_string(e) + " for a generator of " +
+                        std::to_string(cfg_.parts) + " parts and " + std::to_string(cfg_.rvq_layers) + " layers");
+    if (static_cast<index_t>(b.lengths.size()) != e[0] || static_cast<index_t>(b.captions.size()) != e[0] ||
+        b.skeletons.size() != e[0])
+      throw shape_error("samor::model::MaskGenerator: a batch of " + std::to_string(e[0]) +
+                        " code sequences needs as many lengths, captions and skeletons");
+    for (index_t L : b.lengths)
+      if (L < 1 || L > e[1]) throw shape_error("samor::model::MaskGenerator: length " + std::to_string(L) + " outside 1.." + std::to_string(e[1]));
+    for (index_t i = 0; i < b.codes.size(); ++i)
+      if (b.codes.data()[i] < 0 || b.codes.data()[i] >= cfg_.codebook_size)
+        throw shape_error("samor::model::MaskGenerator: code " + std::to_string(b.codes.data()[i]) + " outside the codebook of " +
+                          std::to_string(cfg_.codebook_size));
+  }
+  static Var<T, 2> l2_normalize(const Var<T, 2>& x) {
+    return x / unsqueeze(sqrt(sum(square(x), 1) + T(1e-8)), 1);
+  }
+  // Share of the rows with a target whose argmax is the target.
+  template <class V>
+  static double accuracy(const V& logits, const Tensor<index_t, dynamic_shape<1>>& targets) {
+    const index_t N = logits.extents()[0], C = logits.extents()[1];
+    index_t hit = 0, n = 0;
+    for (index_t i = 0; i < N; ++i) {
+      if (targets(i) < 0) continue;
+      ++n;
+      index_t best = 0;
+      for (index_t c = 1; c < C; ++c)
+        if (logits(i, c) > logits(i, best)) best = c;
+      hit += best == targets(i);
+    }
+    return n ? static_cast<double>(hit) / static_cast<double>(n) : 0.0;
+  }
+
+  GeneratorConfig cfg_;
+  Rng init_rng_, rng_;
+  std::vector<TextEncoder<T>> text_;  // one, or none with precomputed text vectors
+  SkeletonPool<T> skeleton_;
+  Parameter<T, 2> base_embed_;      // (codes + 1, d): layer-0 codes and [MASK]
+  Parameter<T, 2> residual_embed_;  // (Q codes, d): layer l's code c at row l codes + c
+  Parameter<T, 2> layer_embed_;     // (Q, d): which layer the residual stage predicts
+  TokenTransformer<T> base_, residual_;
+  Parameter<T, 2> motion_embed_;  // (codes, embed_dim)
+  nn::Linear<T> motion_proj_, text_proj_;
+};
+
+}  // namespace samor::model

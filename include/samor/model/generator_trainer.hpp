@@ -1,0 +1,275 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// Training the MaskGIT generator on the codes a trained tokenizer gives: every clip becomes
+// one code sequence (S, K, Q) with its caption and rig; a step samples a batch, crops long
+// sequences to max_steps at a random step, pads the rest (masked), and runs Adam(W) with
+// warmup and cosine decay; validation is the masked-token accuracy and loss on held-out
+// characters with fixed noise; checkpoints resume exactly (parameters, moments, generators,
+// the step).
+//
+//   auto train = samor::model::encode_clips(codec, clips);          // CodedClip each
+//   samor::model::GeneratorTrainer trainer(cfg, {train, val, {}}, seed, steps);
+//   while (trainer.steps() < steps) trainer.step();
+//   trainer.save("gen/checkpoint.safetensors");
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <samor/autograd.hpp>
+#include <samor/data/batch.hpp>
+#include <samor/data/clip.hpp>
+#include <samor/io/checkpoint.hpp>
+#include <samor/model/clip_codec.hpp>
+#include <samor/model/generator.hpp>
+#include <samor/model/generator_config.hpp>
+#include <samor/model/skeleton_inputs.hpp>
+#include <samor/model/text_table.hpp>
+#include <samor/optim/adam.hpp>
+#include <samor/optim/schedule.hpp>
+
+namespace samor::model {
+
+/// One clip as the generator sees it.
+struct CodedClip {
+  Tensor<index_t, dynamic_shape<3>> codes;  // (S, K, Q)
+  std::string caption;
+  std::string source;
+  data::MotionClip rig;  // the clip's skeleton (features cut to the first frame: only the rig matters)
+  index_t steps() const noexcept { return codes.extents()[0]; }
+};
+
+/// Keeps a clip's rig and drops its motion (features cut to frame 0).
+inline data::MotionClip rig_only(const data::MotionClip& c) {
+  data::MotionClip r = c;
+  r.features = slice(c.features, 0, 0, 1).eval();
+  return r;
+}
+
+/// Every clip's code sequence through a tokenizer. progress(i, n) after each clip (optional).
+template <class T>
+std::vector<CodedClip> encode_clips(ClipCodec<T>& codec, const std::vector<data::MotionClip>& clips,
+                                    const std::function<void(std::size_t, std::size_t)>& progress = {}) {
+  std::vector<CodedClip> out;
+  out.reserve(clips.size());
+  for (std::size_t i = 0; i < clips.size(); ++i) {
+    CodedClip c;
+    c.codes = codec.encode_sequence(clips[i]);
+    c.caption = clips[i].caption;
+    c.source = clips[i].source;
+    c.rig = rig_only(clips[i]);
+    out.push_back(std::move(c));
+    if (progress) progress(i + 1, clips.size());
+  }
+  return out;
+}
+
+/// A batch of the given clips: sequences longer than max_steps cropped at a random step
+/// (rng), shorter ones padded. text: the table of precomputed vectors, or null.
+inline GeneratorBatch make_generator_batch(const std::vector<CodedClip>& clips, const std::vector<std::size_t>& picks, index_t max_steps,
+                                           Rng& rng, const TextEmbeddingTable* text) {
+  if (picks.empty()) throw error("samor::model::make_generator_batch: no clips picked");
+  GeneratorBatch b;
+  const auto& e0 = clips[picks[0]].codes.extents();
+  const index_t K = e0[1], Q = e0[2];
+  index_t S = 1;
+  for (auto i : picks) S = std::max(S, std::min(max_steps, clips[i].steps()));
+  const index_t B = static_cast<index_t>(picks.size()), per = K * Q;
+  b.codes = Tensor<index_t, dynamic_shape<4>>({B, S, K, Q});
+  std::vector<const data::MotionClip*> rigs;
+  for (index_t bi = 0; bi < B; ++bi) {
+    const auto& c = clips[picks[static_cast<std::size_t>(bi)]];
+    if (c.codes.extents()[1] != K || c.codes.extents()[2] != Q)
+      throw shape_error("samor::model::make_generator_batch: " + c.source + " has codes " + shape_string(c.codes.extents()));
+    const index_t len = std::min(max_steps, c.steps());
+    const index_t start = c.steps() > len ? static_cast<index_t>(rng.below(static_cast<std::uint64_t>(c.steps() - len + 1))) : 0;
+    std::copy_n(c.codes.data() + start * per, len * per, b.codes.data() + bi * S * per);
+    b.lengths.push_back(len);
+    b.captions.push_back(c.caption);
+    rigs.push_back(&c.rig);
+  }
+  b.skeletons = skeleton_inputs(rigs);
+  if (text) b.text = text->lookup(b.captions);
+  return b;
+}
+
+/// Clips to train on and to validate with, and precomputed text vectors where the
+/// configuration reads them.
+struct GeneratorData {
+  std::vector<CodedClip> train, validation;
+  TextEmbeddingTable text;  // used when the configuration's text_dim > 0
+};
+
+struct GeneratorStepLog {
+  long long step = 0;
+  double lr = 0, total = 0, base = 0, residual = 0, contrastive = 0, base_accuracy = 0, residual_accuracy = 0;
+  double grad_norm = 0, seconds = 0;
+};
+
+struct GeneratorValidationLog {
+  long long step = 0;
+  index_t clips = 0;
+  double total = 0, base = 0, residual = 0, base_accuracy = 0, residual_accuracy = 0;
+};
+
+class GeneratorTrainer {
+ public:
+  GeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
+      : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
+        total_steps_(total_steps) {
+    if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
+    if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
+      throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
+                  ", the table has width " + std::to_string(data_.text.width()));
+    params_ = nn::parameters<float>(model_);
+    optim::AdamOptions ao;
+    ao.lr = cfg_.lr;
+    ao.weight_decay = cfg_.weight_decay;
+    ao.decoupled_weight_decay = true;
+    adam_ = optim::Adam<float>(ao);
+  }
+
+  MaskGenerator<float>& model() noexcept { return model_; }
+  const GeneratorConfig& config() const noexcept { return cfg_; }
+  const GeneratorData& data() const noexcept { return data_; }
+  long long steps() const noexcept { return step_; }
+
+  double lr_at(long long step) const {
+    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
+    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+  }
+
+  GeneratorStepLog step() {
+    const auto t0 = std::chrono::steady_clock::now();
+    std::vector<std::size_t> picks;
+    for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(data_rng_.below(data_.train.size())));
+    const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, data_rng_, text_table());
+    tape_.clear();
+    nn::zero_grad(model_);
+    auto l = model_.losses(tape_, batch, true);
+    backward(l.total);
+    GeneratorStepLog log;
+    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
+    log.lr = lr_at(step_);
+    adam_.options().lr = log.lr;
+    adam_.step(params_);
+    ++step_;
+    log.step = step_;
+    log.total = l.total.item();
+    log.base = l.base;
+    log.residual = l.residual;
+    log.contrastive = l.contrastive;
+    log.base_accuracy = l.base_accuracy;
+    log.residual_accuracy = l.residual_accuracy;
+    tape_.clear();
+    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return log;
+  }
+
+  /// Eval-mode losses and accuracies over up to max_clips validation clips (the same clips,
+  /// crops and masks every time; the training generators are left untouched).
+  GeneratorValidationLog validate(std::size_t max_clips = 128) {
+    GeneratorValidationLog v;
+    v.step = step_;
+    const std::size_t n = std::min(max_clips, data_.validation.size());
+    if (n == 0) return v;
+    const auto saved = model_.rng().state();
+    model_.rng() = Rng(0x7a11da7e);
+    Rng crop(0xc409);
+    NoGrad ng;
+    double w = 0;
+    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+      std::vector<std::size_t> picks;
+      for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
+      if (picks.size() < 2) break;  // the contrastive term needs two samples
+      const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
+      Tape<float> tape;
+      const auto l = model_.losses(tape, batch, false);
+      const double k = static_cast<double>(picks.size());
+      v.total += l.total.item() * k;
+      v.base += l.base * k;
+      v.residual += l.residual * k;
+      v.base_accuracy += l.base_accuracy * k;
+      v.residual_accuracy += l.residual_accuracy * k;
+      w += k;
+    }
+    model_.rng().set_state(saved);
+    if (w > 0) {
+      v.total /= w;
+      v.base /= w;
+      v.residual /= w;
+      v.base_accuracy /= w;
+      v.residual_accuracy /= w;
+    }
+    v.clips = static_cast<index_t>(w);
+    return v;
+  }
+
+  /// A checkpoint that resume() continues exactly; `metadata` is stored beside the
+  /// configuration (the CLI records the tokenizer and the text table there).
+  void save(const std::filesystem::path& path, const std::map<std::string, std::string>& metadata = {}) const {
+    io::TrainingState st;
+    st.step = step_;
+    st.rngs["data"] = data_rng_.state();
+    st.rngs["model"] = model_.rng().state();
+    const auto drops = model_.dropout_states();
+    for (std::size_t i = 0; i < drops.size(); ++i) st.rngs["dropout." + std::to_string(i)] = drops[i];
+    st.metadata = metadata;
+    st.metadata["generator.config"] = to_json(cfg_);
+    st.metadata["generator.total_steps"] = std::to_string(total_steps_);
+    io::save_checkpoint(path, params_, &adam_, st);
+  }
+
+  void resume(const std::filesystem::path& path) {
+    const auto f = io::SafetensorsFile::open(path);
+    const auto it = f.metadata().find("generator.config");
+    if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
+    if (to_json(generator_config_from_json(it->second)) != to_json(cfg_))
+      throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
+    const auto st = io::load_checkpoint(path, params_, &adam_);
+    step_ = st.step;
+    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
+    auto drops = model_.dropout_states();
+    for (std::size_t i = 0; i < drops.size(); ++i)
+      if (st.rngs.count("dropout." + std::to_string(i))) drops[i] = st.rngs.at("dropout." + std::to_string(i));
+    model_.set_dropout_states(drops);
+  }
+
+ private:
+  const TextEmbeddingTable* text_table() const { return cfg_.builtin_text() ? nullptr : &data_.text; }
+
+  GeneratorConfig cfg_;
+  GeneratorData data_;
+  MaskGenerator<float> model_;
+  Rng data_rng_;
+  long long total_steps_ = 0, step_ = 0;
+  std::vector<nn::ParamRef<float>> params_;
+  optim::Adam<float> adam_;
+  Tape<float> tape_;
+};
+
+/// A trained generator and the metadata stored with it.
+struct LoadedGenerator {
+  std::unique_ptr<MaskGenerator<float>> model;
+  std::map<std::string, std::string> metadata;
+};
+
+inline LoadedGenerator load_generator(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  const auto it = f.metadata().find("generator.config");
+  if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
+  LoadedGenerator out;
+  out.metadata = f.metadata();
+  out.model = std::make_unique<MaskGenerator<float>>(generator_config_from_json(it->second), 1);
+  io::load_checkpoint<float>(path, nn::parameters<float>(*out.model), nullptr);
+  return out;
+}
+
+}  // namespace samor::model
