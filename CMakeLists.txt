@@ -46,6 +46,11 @@ target_link_libraries(samor_single INTERFACE Eigen3::Eigen xsimd Threads::Thread
 # Opt-in helper for our own benchmarks and examples only; never linked into samor itself.
 add_library(samor_native INTERFACE)
 target_compile_options(samor_native INTERFACE -march=native)
+# GCC 12 flags the self-initialized `__Y = __Y` inside its own AVX-512 intrinsic headers
+# (reached through xsimd's exp/erf kernels) as maybe-uninitialized: a false positive.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  target_compile_options(samor_native INTERFACE -Wno-maybe-uninitialized)
+endif()
 
 # What our tests, examples and benchmarks compile against (see SAMOR_USE_SINGLE_INCLUDE).
 # Also defines samor_warnings, the warning flags of our own code.

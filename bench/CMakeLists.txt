@@ -11,10 +11,6 @@ function(samor_add_benchmark name)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE samor_under_test samor_native samor_warnings
                                         benchmark::benchmark_main)
-  # GCC 12 flags _mm512_undefined_ps() inside xsimd's AVX-512 exp/erf kernels (a false positive).
-  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-    target_compile_options(${name} PRIVATE -Wno-maybe-uninitialized)
-  endif()
 endfunction()
 
 samor_add_benchmark(bench_elementwise)
@@ -39,3 +35,6 @@ samor_add_benchmark(bench_nn)
 # The whole tokenizer at the reference configuration: a training step and encode+decode
 # (counterpart: bench/torch/bench_tokenizer.py).
 samor_add_benchmark(bench_tokenizer)
+
+# The MaskGIT generator at the small configuration (counterpart: bench/torch/bench_generator.py).
+samor_add_benchmark(bench_generator)

@@ -10,7 +10,7 @@ samor_add_example(samor_least_squares least_squares.cpp)
 
 # The `samor` command-line tool.
 find_package(CLI11 REQUIRED)
-samor_add_example(samor_cli samor_cli.cpp cli_model.cpp)  # the library owns the target name `samor`
+samor_add_example(samor_cli samor_cli.cpp cli_model.cpp cli_generator.cpp)  # the library owns the target name `samor`
 target_link_libraries(samor_cli PRIVATE CLI11::CLI11)
 set_target_properties(samor_cli PROPERTIES OUTPUT_NAME samor)
 

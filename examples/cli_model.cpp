@@ -6,6 +6,8 @@
 
 #include "cli_model.hpp"
 
+#include "cli_common.hpp"
+
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -56,60 +58,6 @@ namespace {
 // Shared helpers
 // ---------------------------------------------------------------------------------------------
 
-std::string fmt(double v, int precision = 4) {
-  char b[64];
-  std::snprintf(b, sizeof b, "%.*f", precision, v);
-  return b;
-}
-std::string fmt_time(double s) {
-  if (!std::isfinite(s) || s < 0) return "--:--";
-  const long long t = static_cast<long long>(s + 0.5);
-  char b[32];
-  if (t >= 3600) std::snprintf(b, sizeof b, "%lld:%02lld:%02lld", t / 3600, (t / 60) % 60, t % 60);
-  else std::snprintf(b, sizeof b, "%02lld:%02lld", t / 60, t % 60);
-  return b;
-}
-
-// A BVH file as a clip (20 fps canonical frame), strict first, lenient with a warning.
-data::MotionClip clip_from_file(const fs::path& p, double fps) {
-  io::BvhData d;
-  try {
-    d = io::read_bvh(p);
-  } catch (const parse_error&) {
-    io::BvhOptions o;
-    o.strict = false;
-    d = io::read_bvh(p, o);
-    for (const auto& w : d.warnings) std::fprintf(stderr, "samor: warning: %s\n", w.c_str());
-  }
-  return data::make_clip(d.skeleton, d.motion, p.string(), data::caption_from_path(p.filename()), fps);
-}
-
-// Files named on the command line: BVH files, or directories searched recursively.
-std::vector<fs::path> expand_inputs(const std::vector<std::string>& inputs) {
-  std::vector<fs::path> files;
-  for (const auto& in : inputs) {
-    std::error_code ec;
-    if (fs::is_directory(in, ec)) {
-      std::vector<fs::path> found;
-      for (fs::recursive_directory_iterator it(in, fs::directory_options::skip_permission_denied, ec), end;
-           !ec && it != end; it.increment(ec))
-        if (it->is_regular_file(ec) && data::detail::has_bvh_extension(it->path())) found.push_back(it->path());
-      std::sort(found.begin(), found.end());
-      files.insert(files.end(), found.begin(), found.end());
-    } else {
-      files.emplace_back(in);
-    }
-  }
-  return files;
-}
-
-fs::path checkpoint_of(const std::string& model) {
-  const fs::path p(model);
-  std::error_code ec;
-  if (fs::is_directory(p, ec)) return p / "checkpoint.safetensors";
-  return p;
-}
-
 // The rigs round trips go through: one zoo character of each of four families (fixed seed).
 std::vector<data::MotionClip> round_trip_rigs(double fps) {
   std::vector<data::MotionClip> out;
@@ -122,85 +70,9 @@ std::vector<data::MotionClip> round_trip_rigs(double fps) {
   return out;
 }
 
-// Positions (T, J, 3) of denormalized features.
-Tensor<double, dynamic_shape<3>> positions_of(const Tensor<float, dynamic_shape<3>>& f) {
-  return decode_features(f).positions;
-}
-
-// Writes features decoded on `target` as a BVH of target's skeleton (IK from positions).
-void write_motion(const fs::path& out, const data::MotionClip& target, const Tensor<float, dynamic_shape<3>>& features,
-                  const std::string& render) {
-  auto decoded = decode_features(features);
-  IkOptions ik;
-  ik.use_rotations = false;  // the positions are what the model reconstructs
-  const Motion m = motion_from_positions(target.skeleton, target.frame, decoded, ik);
-  io::write_bvh(out, target.skeleton, m);
-  std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(m.frames()),
-              static_cast<long long>(target.joints()));
-  if (!render.empty()) {
-    io::RenderOptions ro;
-    io::write_png(render, io::render_strip(target.skeleton, forward_kinematics(target.skeleton, m), ro));
-    std::printf("wrote %s\n", render.c_str());
-  }
-}
-
 // ---------------------------------------------------------------------------------------------
 // samor train
 // ---------------------------------------------------------------------------------------------
-
-struct CsvLog {
-  fs::path path;
-  std::vector<std::string> rows;  // without the header
-  std::string header;
-  void load(long long up_to_step) {  // keep rows of steps <= up_to_step (resume)
-    std::ifstream f(path);
-    std::string line;
-    bool first = true;
-    while (std::getline(f, line)) {
-      if (first) {
-        first = false;
-        continue;
-      }
-      if (std::atoll(line.c_str()) <= up_to_step) rows.push_back(line);
-    }
-  }
-  void save() const {
-    std::string text = header + "\n";
-    for (const auto& r : rows) text += r + "\n";
-    io::write_file_atomically(path, text);
-  }
-};
-
-// The loss curve from the CSV rows: column `col` of train and validation.
-void write_loss_plot(const fs::path& png, const CsvLog& train, const CsvLog& val) {
-  auto column = [](const CsvLog& log, int col, std::vector<double>& x, std::vector<double>& y) {
-    for (const auto& r : log.rows) {
-      std::stringstream ss(r);
-      std::string cell;
-      std::vector<double> v;
-      while (std::getline(ss, cell, ',')) v.push_back(std::atof(cell.c_str()));
-      if (static_cast<int>(v.size()) > col) {
-        x.push_back(v[0]);
-        y.push_back(v[static_cast<std::size_t>(col)]);
-      }
-    }
-  };
-  io::Plot p;
-  std::vector<double> x, y, vx, vy;
-  column(train, 3, x, y);  // reconstruction
-  column(val, 3, vx, vy);  // validation reconstruction
-  // Smooth the training curve (running mean over 20 steps) so the trend shows.
-  std::vector<double> sm(y.size());
-  double acc = 0;
-  for (std::size_t i = 0; i < y.size(); ++i) {
-    acc += y[i];
-    if (i >= 20) acc -= y[i - 20];
-    sm[i] = acc / static_cast<double>(std::min<std::size_t>(i + 1, 20));
-  }
-  p.add("train reconstruction (blue)", x, sm);
-  p.add("validation reconstruction (red)", vx, vy);
-  io::write_png(png, p.render(720, 360));
-}
 
 int cmd_train(ModelCommands& c) {
   if (c.out.empty()) throw error("samor train: --out RUN_DIR is required");
@@ -303,7 +175,7 @@ int cmd_train(ModelCommands& c) {
     trainer->save(ckpt);
     log.save();
     vlog.save();
-    write_loss_plot(run / "loss.png", log, vlog);
+    write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train reconstruction", "validation reconstruction");
   };
   auto validate = [&] {
     const auto v = trainer->validate();

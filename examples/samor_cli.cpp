@@ -17,6 +17,7 @@
 
 #include <samor/samor.hpp>
 
+#include "cli_generator.hpp"
 #include "cli_model.hpp"
 
 namespace fs = std::filesystem;
@@ -178,7 +179,7 @@ int cmd_render(const std::string& file, const std::string& out, bool gif, const 
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"samor: motion of articulated characters of any skeleton (BVH tools, procedural zoo)"};
+  CLI::App app{"samor: motion of articulated characters of any skeleton (BVH tools, procedural zoo, part tokenizer, text-to-motion generator)"};
   app.require_subcommand(1);
 
   std::vector<std::string> files;
@@ -208,10 +209,12 @@ int main(int argc, char** argv) {
   render->add_option("--size", size, "Panel size in pixels")->capture_default_str()->check(CLI::Range(32, 2048));
 
   auto model_commands = samor_cli::add_model_commands(app);
+  auto generator_commands = samor_cli::add_generator_commands(app);
 
   CLI11_PARSE(app, argc, argv);
   try {
     if (const int rc = samor_cli::run_model_command(*model_commands); rc >= 0) return rc;
+    if (const int rc = samor_cli::run_generator_command(*generator_commands); rc >= 0) return rc;
     if (*inspect) return cmd_inspect(files, json, lenient);
     if (*zoo_cmd) return cmd_zoo(zoo_dir, count, seed);
     if (*render) return cmd_render(render_file, render_out, gif, view, frames, size);

@@ -13399,9 +13399,16 @@ inline Eigen::MatrixXd as_matrix(const Tensor<double, dynamic_shape<2>>& x) {
     for (index_t j = 0; j < x.extents()[1]; ++j) m(i, j) = x(i, j);
   return m;
 }
+// Square roots of eigenvalues clamped at 0 (scalar: Eigen's AVX-512 packet sqrt trips a GCC 12
+// false uninitialized warning inside its own intrinsic headers).
+inline Eigen::VectorXd sqrt_clamped(const Eigen::VectorXd& v) {
+  Eigen::VectorXd out(v.size());
+  for (Eigen::Index i = 0; i < v.size(); ++i) out(i) = std::sqrt(std::max(0.0, v(i)));
+  return out;
+}
 inline Eigen::MatrixXd psd_sqrt(const Eigen::MatrixXd& s) {
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(s);
-  const Eigen::VectorXd ev = es.eigenvalues().cwiseMax(0.0).cwiseSqrt();
+  const Eigen::VectorXd ev = sqrt_clamped(es.eigenvalues());
   return es.eigenvectors() * ev.asDiagonal() * es.eigenvectors().transpose();
 }
 }  // namespace detail
@@ -13466,7 +13473,7 @@ inline double frechet_distance(const Tensor<double, dynamic_shape<2>>& a, const 
   const Eigen::MatrixXd mid = ra * sb * ra;
   const Eigen::MatrixXd sym = 0.5 * (mid + mid.transpose());
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(sym);
-  const double tr_sqrt = es.eigenvalues().cwiseMax(0.0).cwiseSqrt().sum();
+  const double tr_sqrt = detail::sqrt_clamped(es.eigenvalues()).sum();
   return (ma - mb).squaredNorm() + sa.trace() + sb.trace() - 2 * tr_sqrt;
 }
 
@@ -15083,7 +15090,7 @@ struct GeneratorConfig {
   index_t ff_mult = 4;
   index_t layers = 4;            // masked transformer blocks
   index_t residual_layers = 2;   // residual transformer blocks
-  index_t max_steps = 32;        // longest token sequence trained on (T' steps; crops beyond)
+  index_t max_steps = 24;        // longest token sequence trained on (T' steps; crops beyond)
   // Text: the built-in encoder (text_dim = 0) or precomputed sentence vectors of width text_dim.
   index_t text_dim = 0;
   index_t text_layers = 2;
@@ -15099,9 +15106,9 @@ struct GeneratorConfig {
   double residual_weight = 1.0;
   double dropout = 0.1;
   // Optimization.
-  index_t batch = 32;
-  double lr = 5e-4;
-  index_t warmup = 200;
+  index_t batch = 24;
+  double lr = 1e-3;
+  index_t warmup = 100;
   double grad_clip = 1.0;
   double weight_decay = 0.01;
 

@@ -41,9 +41,16 @@ inline Eigen::MatrixXd as_matrix(const Tensor<double, dynamic_shape<2>>& x) {
     for (index_t j = 0; j < x.extents()[1]; ++j) m(i, j) = x(i, j);
   return m;
 }
+// Square roots of eigenvalues clamped at 0 (scalar: Eigen's AVX-512 packet sqrt trips a GCC 12
+// false uninitialized warning inside its own intrinsic headers).
+inline Eigen::VectorXd sqrt_clamped(const Eigen::VectorXd& v) {
+  Eigen::VectorXd out(v.size());
+  for (Eigen::Index i = 0; i < v.size(); ++i) out(i) = std::sqrt(std::max(0.0, v(i)));
+  return out;
+}
 inline Eigen::MatrixXd psd_sqrt(const Eigen::MatrixXd& s) {
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(s);
-  const Eigen::VectorXd ev = es.eigenvalues().cwiseMax(0.0).cwiseSqrt();
+  const Eigen::VectorXd ev = sqrt_clamped(es.eigenvalues());
   return es.eigenvectors() * ev.asDiagonal() * es.eigenvectors().transpose();
 }
 }  // namespace detail
@@ -108,7 +115,7 @@ inline double frechet_distance(const Tensor<double, dynamic_shape<2>>& a, const 
   const Eigen::MatrixXd mid = ra * sb * ra;
   const Eigen::MatrixXd sym = 0.5 * (mid + mid.transpose());
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(sym);
-  const double tr_sqrt = es.eigenvalues().cwiseMax(0.0).cwiseSqrt().sum();
+  const double tr_sqrt = detail::sqrt_clamped(es.eigenvalues()).sum();
   return (ma - mb).squaredNorm() + sa.trace() + sb.trace() - 2 * tr_sqrt;
 }
 

@@ -33,7 +33,7 @@ struct GeneratorConfig {
   index_t ff_mult = 4;
   index_t layers = 4;            // masked transformer blocks
   index_t residual_layers = 2;   // residual transformer blocks
-  index_t max_steps = 32;        // longest token sequence trained on (T' steps; crops beyond)
+  index_t max_steps = 24;        // longest token sequence trained on (T' steps; crops beyond)
   // Text: the built-in encoder (text_dim = 0) or precomputed sentence vectors of width text_dim.
   index_t text_dim = 0;
   index_t text_layers = 2;
@@ -49,9 +49,9 @@ struct GeneratorConfig {
   double residual_weight = 1.0;
   double dropout = 0.1;
   // Optimization.
-  index_t batch = 32;
-  double lr = 5e-4;
-  index_t warmup = 200;
+  index_t batch = 24;
+  double lr = 1e-3;
+  index_t warmup = 100;
   double grad_clip = 1.0;
   double weight_decay = 0.01;
 

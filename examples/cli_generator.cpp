@@ -1,0 +1,486 @@
+// SPDX-License-Identifier: MIT
+// samor train-generator / generate / edit / eval-generator: the MaskGIT generator over a
+// trained tokenizer's codes from the command line. A generator directory holds
+// checkpoint.safetensors (the model, its configuration, the optimizer and generator states,
+// the tokenizer it was trained on), config.json, log.csv, validation.csv and loss.png.
+
+#include "cli_generator.hpp"
+
+#include "cli_common.hpp"
+
+#include <chrono>
+#include <cstdio>
+#include <map>
+#include <set>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
+#include <samor/samor.hpp>
+
+namespace samor_cli {
+
+struct GeneratorCommands {
+  CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr;
+  std::string tokenizer, out, config = "small", data = "zoo", text_table;
+  std::vector<std::string> bvh_dirs, exclude, holdout_family;
+  int zoo_count = 2000;
+  double validation_fraction = 0.05, minutes = 0;
+  long long steps = 0, stop_at = 0, checkpoint_every = 200, validate_every = 200;
+  std::uint64_t seed = 1;
+  bool resume = false;
+  int threads = 0;
+  // generate / edit / eval
+  std::string generator, text, target, source, parts = "hind_left,hind_right", out_file, render;
+  double seconds = 4, from = 0, to = -1;
+  model::GenerationOptions gen;
+  int eval_count = 200;
+  std::uint64_t eval_seed = 99;
+  bool json = false;
+};
+
+namespace {
+
+// The tokenizer of a generator: --tokenizer, or the one recorded in its checkpoint.
+fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator& g) {
+  if (!c.tokenizer.empty()) return checkpoint_of(c.tokenizer);
+  const auto it = g.metadata.find("generator.tokenizer");
+  if (it == g.metadata.end()) throw error("samor: the generator does not record its tokenizer; pass --tokenizer RUN_DIR");
+  return it->second;
+}
+
+// Precomputed text vectors for a caption when the generator reads them (else empty).
+Tensor<float, dynamic_shape<2>> text_vector(const model::MaskGenerator<float>& g, const model::LoadedGenerator& lg,
+                                            const std::string& table_arg, const std::string& caption) {
+  if (g.config().builtin_text()) return {};
+  std::string path = table_arg;
+  if (path.empty()) {
+    const auto it = lg.metadata.find("generator.text_table");
+    if (it == lg.metadata.end()) throw error("samor: the generator reads precomputed text vectors; pass --text-embeddings FILE");
+    path = it->second;
+  }
+  return model::TextEmbeddingTable::load(path).lookup({caption});
+}
+
+model::GenerationOptions checked(model::GenerationOptions o) {
+  if (o.iterations < 1) throw error("samor: --iterations must be >= 1");
+  if (o.temperature < 0) throw error("samor: --temperature must be >= 0");
+  if (o.top_k < 0) throw error("samor: --top-k must be >= 0");
+  return o;
+}
+
+// ---------------------------------------------------------------------------------------------
+// samor train-generator
+// ---------------------------------------------------------------------------------------------
+
+int cmd_train(GeneratorCommands& c) {
+  if (c.minutes <= 0 && c.steps <= 0) c.minutes = 5;
+  if (c.data != "zoo" && c.data != "none") throw error("samor train-generator: --data must be zoo or none, got '" + c.data + "'");
+  if (c.threads > 0) set_num_threads(c.threads);
+  samor::retain_freed_memory();
+  const fs::path run(c.out), ckpt = run / "checkpoint.safetensors";
+  if (!c.resume && fs::exists(ckpt))
+    throw error("samor train-generator: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
+  if (c.resume && !fs::exists(ckpt)) throw error("samor train-generator --resume: " + ckpt.string() + " does not exist");
+  const fs::path tok_path = fs::absolute(checkpoint_of(c.tokenizer));
+  auto loaded = model::load_tokenizer(tok_path);
+  auto& tok = *loaded.model;
+  auto cfg = model::GeneratorConfig::named(c.config);
+  cfg.adopt(tok.config());
+  model::GeneratorData gd;
+  if (!c.text_table.empty()) {
+    gd.text = model::TextEmbeddingTable::load(c.text_table);
+    cfg.text_dim = gd.text.width();
+  }
+  cfg.validate();
+  const double fps = static_cast<double>(tok.config().fps);
+
+  std::vector<data::MotionClip> clips;
+  if (c.data == "zoo") {
+    std::fprintf(stderr, "samor train-generator: building %d zoo clips (seed %llu)...\n", c.zoo_count,
+                 static_cast<unsigned long long>(c.seed));
+    clips = data::zoo_clips(c.zoo_count, c.seed, fps);
+  }
+  for (const auto& dir : c.bvh_dirs) {
+    auto rep = data::load_bvh_directory(dir, {}, fps);
+    std::fprintf(stderr, "samor train-generator: %s: %s\n", dir.c_str(), rep.summary().c_str());
+    for (auto& clip : rep.clips) {
+      clip.source = (fs::path(dir) / clip.source).generic_string();
+      clips.push_back(std::move(clip));
+    }
+  }
+  clips.erase(std::remove_if(clips.begin(), clips.end(),
+                             [&](const data::MotionClip& m) {
+                               for (const auto& e : c.exclude)
+                                 if (m.source.find(e) != std::string::npos) return true;
+                               return false;
+                             }),
+              clips.end());
+  if (clips.empty()) throw error("samor train-generator: no training clips (use --data zoo or --bvh DIR)");
+  const std::set<std::string> families(c.holdout_family.begin(), c.holdout_family.end());
+  auto by_family = data::split_by_predicate(clips, [&](const data::MotionClip& m) { return families.count(data::zoo_family(m)) > 0; });
+  auto rest = data::split_by_character(by_family.train, c.validation_fraction, c.seed);
+  for (auto& v : rest.validation) by_family.validation.push_back(std::move(v));
+  clips.clear();
+
+  model::ClipCodec<float> codec(tok, loaded.stats);
+  const bool tty = isatty(fileno(stderr));
+  auto encode = [&](const std::vector<data::MotionClip>& in, const char* what) {
+    const auto t0 = std::chrono::steady_clock::now();
+    auto out = model::encode_clips(codec, in, [&](std::size_t i, std::size_t n) {
+      if (tty && (i % 20 == 0 || i == n))
+        std::fprintf(stderr, "\r\033[Ksamor train-generator: encoding %s clips %s %zu/%zu", what,
+                     progress_bar(static_cast<double>(i) / static_cast<double>(n)).c_str(), i, n);
+    });
+    if (tty) std::fprintf(stderr, "\n");
+    std::fprintf(stderr, "samor train-generator: %zu %s clips encoded in %.1f s\n", out.size(), what,
+                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    return out;
+  };
+  gd.train = encode(rest.train, "training");
+  gd.validation = encode(by_family.validation, "validation");
+  if (!cfg.builtin_text())
+    for (const auto* set : {&gd.train, &gd.validation})
+      for (const auto& cc : *set)
+        if (!gd.text.contains(cc.caption))
+          throw error("samor train-generator: " + c.text_table + " has no vector for the caption '" + cc.caption + "' (" + cc.source + ")");
+
+  long long total = c.steps;
+  std::unique_ptr<model::GeneratorTrainer> trainer;
+  if (c.resume) {
+    const auto f = io::SafetensorsFile::open(ckpt);
+    const auto it = f.metadata().find("generator.total_steps");
+    total = it == f.metadata().end() ? 0 : std::atoll(it->second.c_str());
+    trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
+    trainer->resume(ckpt);
+    std::fprintf(stderr, "samor train-generator: resumed %s at step %lld\n", ckpt.string().c_str(), trainer->steps());
+  } else {
+    fs::create_directories(run);
+    trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
+  }
+  io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
+  std::fprintf(stderr, "samor train-generator: config %s, %lld parameters, %zu training clips, %zu validation clips\n",
+               cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
+               trainer->data().train.size(), trainer->data().validation.size());
+  std::map<std::string, std::string> meta{{"generator.tokenizer", tok_path.string()}};
+  if (!c.text_table.empty()) meta["generator.text_table"] = fs::absolute(c.text_table).string();
+
+  CsvLog log{run / "log.csv", {}, "step,lr,total,base,residual,contrastive,base_accuracy,residual_accuracy,grad_norm,seconds"};
+  CsvLog vlog{run / "validation.csv", {}, "step,clips,total,base,residual,base_accuracy,residual_accuracy"};
+  if (c.resume) {
+    log.load(trainer->steps());
+    vlog.load(trainer->steps());
+  }
+  const auto start = std::chrono::steady_clock::now();
+  const long long first = trainer->steps();
+  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
+  auto done = [&] {
+    if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
+    if (c.steps > 0) return trainer->steps() >= c.steps;
+    return elapsed() >= c.minutes * 60;
+  };
+  auto save_all = [&] {
+    trainer->save(ckpt, meta);
+    log.save();
+    vlog.save();
+    write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train base cross-entropy", "validation base cross-entropy");
+  };
+  auto validate = [&] {
+    const auto v = trainer->validate();
+    vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.clips) + "," + fmt(v.total, 6) + "," + fmt(v.base, 6) +
+                        "," + fmt(v.residual, 6) + "," + fmt(v.base_accuracy, 6) + "," + fmt(v.residual_accuracy, 6));
+    std::fprintf(stderr, "%svalidation at step %lld: base CE %.4f (accuracy %.3f), residual CE %.4f (accuracy %.3f) over %lld clips\n",
+                 tty ? "\r\033[K" : "", v.step, v.base, v.base_accuracy, v.residual, v.residual_accuracy,
+                 static_cast<long long>(v.clips));
+  };
+  double ema_s = 0;
+  while (!done()) {
+    const auto s = trainer->step();
+    if (!std::isfinite(s.total)) throw error("samor train-generator: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
+    ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
+    log.rows.push_back(std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.base, 6) + "," +
+                       fmt(s.residual, 6) + "," + fmt(s.contrastive, 6) + "," + fmt(s.base_accuracy, 4) + "," +
+                       fmt(s.residual_accuracy, 4) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.seconds, 4));
+    const double frac = c.steps > 0 ? static_cast<double>(s.step) / static_cast<double>(c.steps) : elapsed() / (c.minutes * 60);
+    const double eta = c.steps > 0 ? static_cast<double>(c.steps - s.step) * ema_s : c.minutes * 60 - elapsed();
+    const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (c.steps ? "/" + std::to_string(c.steps) : "") +
+                             "  loss " + fmt(s.total) + " base " + fmt(s.base) + " (acc " + fmt(s.base_accuracy, 3) + ") residual " +
+                             fmt(s.residual) + " (acc " + fmt(s.residual_accuracy, 3) + ") nce " + fmt(s.contrastive, 3) + "  " +
+                             fmt(1.0 / std::max(ema_s, 1e-9), 2) + " steps/s  ETA " + fmt_time(eta);
+    if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
+    else if (s.step % 50 == 0 || s.step == first + 1) std::fprintf(stderr, "%s\n", line.c_str());
+    if (c.validate_every > 0 && s.step % c.validate_every == 0) validate();
+    if (c.checkpoint_every > 0 && s.step % c.checkpoint_every == 0) save_all();
+  }
+  if (tty) std::fprintf(stderr, "\n");
+  if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer->steps()) validate();
+  save_all();
+  std::printf("trained %lld steps in %s; generator: %s; logs: %s, %s, %s\n", trainer->steps() - first, fmt_time(elapsed()).c_str(),
+              ckpt.string().c_str(), (run / "log.csv").string().c_str(), (run / "validation.csv").string().c_str(),
+              (run / "loss.png").string().c_str());
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
+// samor generate / edit
+// ---------------------------------------------------------------------------------------------
+
+int cmd_generate(GeneratorCommands& c, bool edit) {
+  if (c.threads > 0) set_num_threads(c.threads);
+  auto lg = model::load_generator(checkpoint_of(c.generator));
+  auto& g = *lg.model;
+  auto lt = model::load_tokenizer(tokenizer_of(c, lg));
+  auto& tok = *lt.model;
+  if (tok.config().parts != g.config().parts || tok.config().rvq_layers != g.config().rvq_layers ||
+      tok.config().codebook_size != g.config().codebook_size)
+    throw error("samor: the generator's tokens (K " + std::to_string(g.config().parts) + ", Q " + std::to_string(g.config().rvq_layers) +
+                ") do not match the tokenizer's");
+  const double fps = static_cast<double>(tok.config().fps);
+  model::ClipCodec<float> codec(tok, lt.stats);
+  const auto opts = checked(c.gen);
+  const auto t0 = std::chrono::steady_clock::now();
+  if (!edit) {
+    if (!(c.seconds > 0)) throw error("samor generate: --seconds must be > 0");
+    const auto target = clip_from_file(c.target, fps);
+    const index_t steps = std::max<index_t>(1, static_cast<index_t>(std::lround(c.seconds * fps / static_cast<double>(tok.config().downsample))));
+    const auto rig = model::skeleton_inputs({&target});
+    const auto cond = model::make_condition(g, c.text, text_vector(g, lg, c.text_table, c.text), rig);
+    const auto codes = model::generate_codes(g, cond, steps, opts);
+    const double gen_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const auto features = codec.decode_sequence(codes, target);
+    std::printf("generated \"%s\" on %s: %lld steps x %lld parts x %lld layers in %.2f s (decoded in %.2f s)\n", c.text.c_str(),
+                c.target.c_str(), static_cast<long long>(steps), static_cast<long long>(g.config().parts),
+                static_cast<long long>(g.config().rvq_layers), gen_s,
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() - gen_s);
+    write_motion(c.out_file, target, features, c.render);
+    return 0;
+  }
+  const auto source = clip_from_file(c.source, fps);
+  const auto target = c.target.empty() ? source : clip_from_file(c.target, fps);
+  const auto seq = codec.encode_sequence(source);  // (S, K, Q)
+  const index_t S = seq.extents()[0], ds = tok.config().downsample;
+  std::set<index_t> slots;
+  std::stringstream ss(c.parts);
+  std::string name;
+  while (std::getline(ss, name, ',')) {
+    const auto slot = static_cast<index_t>(part_slot_from_name(name));  // throws for an unknown name
+    if (slot >= g.config().parts) throw error("samor edit: slot " + name + " is not among the generator's " + std::to_string(g.config().parts) + " parts");
+    slots.insert(slot);
+  }
+  if (slots.empty()) throw error("samor edit: --parts names no part slot");
+  const index_t t0s = std::max<index_t>(0, static_cast<index_t>(std::floor(c.from * fps / static_cast<double>(ds))));
+  const index_t t1s = c.to < 0 ? S : std::min<index_t>(S, static_cast<index_t>(std::ceil(c.to * fps / static_cast<double>(ds))));
+  if (t1s <= t0s) throw error("samor edit: the time range " + fmt(c.from, 2) + " .. " + fmt(c.to, 2) + " s holds no token step of the " +
+                              fmt(static_cast<double>(S * ds) / fps, 2) + " s clip");
+  const auto mask = model::part_edit_mask(S, g.config().parts, slots, t0s, t1s);
+  const auto rig = model::skeleton_inputs({&target});
+  const auto cond = model::make_condition(g, c.text, text_vector(g, lg, c.text_table, c.text), rig);
+  const auto codes = model::generate_codes(g, cond, S, opts, &seq, &mask);
+  index_t regenerated = 0, kept_same = 0, kept = 0;
+  for (index_t t = 0; t < S; ++t)
+    for (index_t k = 0; k < g.config().parts; ++k) {
+      if (mask(t, k)) {
+        ++regenerated;
+        continue;
+      }
+      ++kept;
+      bool same = true;
+      for (index_t q = 0; q < g.config().rvq_layers; ++q) same = same && codes(t, k, q) == seq(t, k, q);
+      kept_same += same;
+    }
+  std::printf("edited %s: %lld of %lld tokens regenerated (slots %s, steps %lld..%lld); %lld of %lld others identical\n",
+              c.source.c_str(), static_cast<long long>(regenerated), static_cast<long long>(S * g.config().parts), c.parts.c_str(),
+              static_cast<long long>(t0s), static_cast<long long>(t1s - 1), static_cast<long long>(kept_same), static_cast<long long>(kept));
+  write_motion(c.out_file, target, codec.decode_sequence(codes, target), c.render);
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
+// samor eval-generator
+// ---------------------------------------------------------------------------------------------
+
+Tensor<double, dynamic_shape<2>> rows_as_double(const std::vector<Tensor<float, dynamic_shape<2>>>& rows) {
+  const index_t E = rows.front().extents()[1];
+  Tensor<double, dynamic_shape<2>> out({static_cast<index_t>(rows.size()), E});
+  for (std::size_t i = 0; i < rows.size(); ++i)
+    for (index_t e = 0; e < E; ++e) out(static_cast<index_t>(i), e) = rows[i](0, e);
+  return out;
+}
+
+int cmd_eval(GeneratorCommands& c) {
+  if (c.threads > 0) set_num_threads(c.threads);
+  auto lg = model::load_generator(checkpoint_of(c.generator));
+  auto& g = *lg.model;
+  auto lt = model::load_tokenizer(tokenizer_of(c, lg));
+  auto& tok = *lt.model;
+  const double fps = static_cast<double>(tok.config().fps);
+  model::ClipCodec<float> codec(tok, lt.stats);
+  const auto opts = checked(c.gen);
+  std::vector<data::MotionClip> clips;
+  std::string data_name;
+  if (c.source.empty()) {
+    clips = data::zoo_clips(c.eval_count, c.eval_seed, fps);
+    data_name = "zoo seed " + std::to_string(c.eval_seed) + ", " + std::to_string(c.eval_count) + " clips";
+  } else {
+    for (const auto& f : expand_inputs({c.source})) clips.push_back(clip_from_file(f, fps));
+    data_name = c.source;
+  }
+  if (clips.size() < 4) throw error("samor eval-generator: needs at least 4 clips, got " + std::to_string(clips.size()));
+  std::map<std::string, index_t> caption_ids;
+  std::vector<index_t> group;
+  std::vector<Tensor<float, dynamic_shape<2>>> zt, zr, zg;
+  const bool tty = isatty(fileno(stderr));
+  const auto t0 = std::chrono::steady_clock::now();
+  double gen_seconds = 0;
+  index_t tokens = 0;
+  for (std::size_t i = 0; i < clips.size(); ++i) {
+    const auto& clip = clips[i];
+    auto real = codec.encode_sequence(clip);
+    const index_t S = std::min(real.extents()[0], g.config().max_steps);
+    real = slice(real, 0, 0, S).eval();
+    const auto rig = model::skeleton_inputs({&clip});
+    const auto pre = text_vector(g, lg, c.text_table, clip.caption);
+    const auto cond = model::make_condition(g, clip.caption, pre, rig);
+    auto o = opts;
+    o.seed = c.gen.seed * 1000003 + i;
+    const auto tg = std::chrono::steady_clock::now();
+    const auto gen = model::generate_codes(g, cond, S, o);
+    gen_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - tg).count();
+    tokens += gen.size();
+    NoGrad ng;
+    Tape<float> tape;
+    auto base_of = [&](const Tensor<index_t, dynamic_shape<3>>& x) {
+      Tensor<index_t, dynamic_shape<2>> b({1, S * g.config().parts});
+      for (index_t n = 0; n < S * g.config().parts; ++n) b(0, n) = x(n / g.config().parts, n % g.config().parts, 0);
+      return b;
+    };
+    zr.push_back(g.motion_embedding(tape, base_of(real), {S}, S).value().eval());
+    zg.push_back(g.motion_embedding(tape, base_of(gen), {S}, S).value().eval());
+    zt.push_back(g.text_embedding(tape, tape.constant(cond.text)).value().eval());
+    group.push_back(caption_ids.emplace(clip.caption, static_cast<index_t>(caption_ids.size())).first->second);
+    if (tty) std::fprintf(stderr, "\r\033[Ksamor eval-generator: %s %zu/%zu", progress_bar(static_cast<double>(i + 1) / static_cast<double>(clips.size())).c_str(), i + 1, clips.size());
+  }
+  if (tty) std::fprintf(stderr, "\n");
+  const auto T = rows_as_double(zt), R = rows_as_double(zr), G = rows_as_double(zg);
+  Rng rng(c.gen.seed);
+  const index_t pool = std::min<index_t>(32, static_cast<index_t>(clips.size()));
+  const auto rp_real = eval::r_precision(R, T, pool, rng, group);
+  const auto rp_gen = eval::r_precision(G, T, pool, rng, group);
+  const index_t pairs = 300;
+  const double div_real = eval::diversity(R, pairs, rng), div_gen = eval::diversity(G, pairs, rng);
+  const double fid = eval::frechet_distance(G, R);
+  // The floor the Frechet distance reaches between two halves of the real set.
+  const index_t half = R.extents()[0] / 2;
+  const Tensor<double, dynamic_shape<2>> r1 = slice(R, 0, 0, half).eval(), r2 = slice(R, 0, half, 2 * half).eval();
+  const double fid_real = eval::frechet_distance(r1, r2);
+  nlohmann::ordered_json out;
+  out["generator"] = checkpoint_of(c.generator).string();
+  out["data"] = data_name;
+  out["clips"] = clips.size();
+  out["options"] = {{"iterations", opts.iterations}, {"temperature", opts.temperature}, {"top_k", opts.top_k},
+                    {"cfg_scale", opts.cfg_scale}, {"residual_cfg_scale", opts.residual_cfg_scale}};
+  out["r_precision"] = {{"pool", pool}, {"generated_top1", rp_gen.top1}, {"generated_top3", rp_gen.top3},
+                        {"real_top1", rp_real.top1}, {"real_top3", rp_real.top3}, {"chance_top1", 1.0 / static_cast<double>(pool)}};
+  out["diversity"] = {{"generated", div_gen}, {"real", div_real}};
+  out["frechet"] = {{"generated_vs_real", fid}, {"real_half_vs_half", fid_real}};
+  out["timing"] = {{"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()},
+                   {"generation_seconds", gen_seconds}, {"tokens_per_second", static_cast<double>(tokens) / std::max(gen_seconds, 1e-9)}};
+  if (c.json) {
+    std::printf("%s\n", out.dump(2).c_str());
+  } else {
+    std::printf("%zu clips (%s)\n", clips.size(), data_name.c_str());
+    std::printf("R-precision (pool %lld): generated top-1 %.3f top-3 %.3f; real clips top-1 %.3f top-3 %.3f; chance %.3f\n",
+                static_cast<long long>(pool), rp_gen.top1, rp_gen.top3, rp_real.top1, rp_real.top3, 1.0 / static_cast<double>(pool));
+    std::printf("diversity: generated %.3f, real %.3f\n", div_gen, div_real);
+    std::printf("Frechet distance: generated vs real %.4f (real half vs half %.4f)\n", fid, fid_real);
+    std::printf("generation: %.1f tokens/s\n", static_cast<double>(tokens) / std::max(gen_seconds, 1e-9));
+  }
+  return 0;
+}
+
+void add_sampling_options(CLI::App* a, GeneratorCommands& c) {
+  a->add_option("--iterations", c.gen.iterations, "Decoding iterations of the base layer")->capture_default_str();
+  a->add_option("--temperature", c.gen.temperature, "Sampling temperature (0: most likely code)")->capture_default_str();
+  a->add_option("--top-k", c.gen.top_k, "Sample among the k most likely codes (0: all)")->capture_default_str();
+  a->add_option("--cfg", c.gen.cfg_scale, "Classifier-free guidance scale, base layer (1: none)")->capture_default_str();
+  a->add_option("--residual-cfg", c.gen.residual_cfg_scale, "Guidance scale of the residual layers")->capture_default_str();
+  a->add_option("--seed", c.gen.seed, "Sampling seed")->capture_default_str();
+  a->add_option("--tokenizer", c.tokenizer, "Tokenizer run directory (default: the one the generator was trained on)");
+  a->add_option("--text-embeddings", c.text_table, "Precomputed text table (default: the one the generator was trained with)");
+  a->add_option("--threads", c.threads, "Worker threads (default: all cores)");
+}
+
+}  // namespace
+
+std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
+  auto c = std::make_shared<GeneratorCommands>();
+  auto* t = c->train = app.add_subcommand("train-generator", "Train the MaskGIT generator on a tokenizer's codes (zoo captions by default)");
+  t->add_option("--tokenizer", c->tokenizer, "Tokenizer run directory or checkpoint")->required();
+  t->add_option("--out", c->out, "Generator directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
+  t->add_option("--config", c->config, "tiny or small")->capture_default_str();
+  t->add_option("--data", c->data, "zoo (procedural clips with captions) or none (only --bvh)")->capture_default_str();
+  t->add_option("--bvh", c->bvh_dirs, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
+  t->add_option("--exclude", c->exclude, "Drop clips whose source path contains this text (repeatable)");
+  t->add_option("--holdout-family", c->holdout_family, "Zoo family kept out of training, validated on (repeatable)");
+  t->add_option("--zoo-clips", c->zoo_count, "Number of zoo clips")->capture_default_str()->check(CLI::Range(4, 100000));
+  t->add_option("--validation", c->validation_fraction, "Fraction of characters held out for validation")
+      ->capture_default_str()->check(CLI::Range(0.0, 0.9));
+  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long (default 5 when --steps is not given)");
+  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
+  mins->excludes(steps);
+  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step; --resume continues");
+  t->add_option("--seed", c->seed, "Seed of data, initialization and noise")->capture_default_str();
+  t->add_flag("--resume", c->resume, "Continue GEN_DIR/checkpoint.safetensors exactly where it stopped");
+  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")->capture_default_str();
+  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")->capture_default_str();
+  t->add_option("--text-embeddings", c->text_table,
+                "Precomputed sentence vectors (safetensors: 'embeddings' (N, E), metadata 'captions') instead of the built-in encoder");
+  t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
+
+  auto* g = c->generate = app.add_subcommand("generate", "Text to motion on any rig: a clip of TARGET's skeleton doing TEXT");
+  g->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
+  g->add_option("--text", c->text, "What the character does")->required();
+  g->add_option("--target", c->target, "BVH whose skeleton performs it")->required();
+  g->add_option("--seconds", c->seconds, "Length of the clip")->capture_default_str();
+  g->add_option("--out", c->out_file, "Output BVH")->required();
+  g->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  add_sampling_options(g, *c);
+
+  auto* e = c->edit = app.add_subcommand("edit", "Regenerate some part slots of a clip from a prompt; every other slot's tokens stay");
+  e->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
+  e->add_option("--source", c->source, "BVH to edit")->required();
+  e->add_option("--parts", c->parts, "Slots to regenerate: root,spine,head,tail,front_left,front_right,hind_left,hind_right")
+      ->capture_default_str();
+  e->add_option("--text", c->text, "What the regenerated parts do")->required();
+  e->add_option("--from", c->from, "Start of the edited time range (seconds)")->capture_default_str();
+  e->add_option("--to", c->to, "End of the edited time range (seconds; default: the end)");
+  e->add_option("--target", c->target, "BVH whose skeleton receives the result (default: the source's)");
+  e->add_option("--out", c->out_file, "Output BVH")->required();
+  e->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  add_sampling_options(e, *c);
+
+  auto* v = c->eval = app.add_subcommand("eval-generator",
+                                          "Retrieval (R-precision), diversity and Frechet distance of generated motion against real clips");
+  v->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
+  v->add_option("--count", c->eval_count, "Held-out zoo clips (new characters) to caption and regenerate")->capture_default_str()
+      ->check(CLI::Range(4, 100000));
+  v->add_option("--zoo-seed", c->eval_seed, "Seed of the held-out zoo clips")->capture_default_str();
+  v->add_option("--bvh", c->source, "Evaluate on these BVH files (a file or a directory) instead of zoo clips");
+  v->add_flag("--json", c->json, "Print JSON");
+  add_sampling_options(v, *c);
+  return c;
+}
+
+int run_generator_command(GeneratorCommands& c) {
+  if (*c.train) return cmd_train(c);
+  if (*c.generate) return cmd_generate(c, false);
+  if (*c.edit) return cmd_generate(c, true);
+  if (*c.eval) return cmd_eval(c);
+  return -1;
+}
+
+}  // namespace samor_cli
