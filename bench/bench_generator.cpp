@@ -60,7 +60,15 @@ constexpr index_t kClipSteps = 4 * 20 / 4;  // 4 s at 20 fps, downsampled 4x by 
 constexpr index_t kTrainClips = 32;
 
 struct Fixture {
-  samor::model::GeneratorConfig cfg = samor::model::GeneratorConfig::named("small");
+  // "small" with the benchmark's batch shape fixed (batch 32 x 32 steps, as in
+  // bench/torch/bench_generator.py), whatever the named configuration's defaults become.
+  samor::model::GeneratorConfig cfg = [] {
+    auto c = samor::model::GeneratorConfig::named("small");
+    c.batch = 32;
+    c.max_steps = 32;
+    c.lr = 5e-4;
+    return c;
+  }();
   samor::data::MotionClip clip;            // the generation rig and caption
   samor::model::SkeletonInputs rig;        // (1 rig)
   std::vector<samor::model::CodedClip> train;

@@ -15,7 +15,13 @@ cmake --build --preset release -j "${SAMOR_JOBS:-$(nproc 2>/dev/null || echo 2)}
 #      held out for validation (results/run: checkpoint, log.csv, validation.csv, loss.png);
 #   2. evaluate it on new zoo characters of every family (seed 99, never trained on) and, when
 #      ../shared is there, on the real chicken and dog BVH files (results/eval_*.json);
-#   3. transfer a biped's walk onto a quadruped and a bird (results/transfer/*.bvh, *.png).
+#   3. transfer a biped's walk onto a quadruped and a bird (results/transfer/*.bvh, *.png);
+#   4. train the `small` MaskGIT generator on that tokenizer's codes of 2000 captioned zoo clips
+#      for SAMOR_GENERATOR_MINUTES (default 4; 0 skips steps 4-5) minutes (results/generator),
+#      evaluate it on 200 new zoo clips (results/eval_generator.json: R-precision, diversity,
+#      Frechet distance);
+#   5. generate "a bird flaps its wings" on a bird and edit a quadruped's walk so that its hind
+#      legs regenerate from a prompt (results/generate/*.bvh, *.png).
 out="${SAMOR_RESULTS:-results}"
 bin=build/release/examples
 run="$out/run"
@@ -43,6 +49,27 @@ for family in quadruped bird; do
     --out "$out/transfer/biped_walk_on_$family.bvh" --render "$out/transfer/biped_walk_on_$family.png" > /dev/null
 done
 "$bin/samor" render "$src" --out "$out/transfer/source_biped_walk.png"
+
+gen="$out/generator"
+if [[ "${SAMOR_GENERATOR_MINUTES:-4}" != 0 ]]; then
+  if [[ -f "$gen/checkpoint.safetensors" && "${SAMOR_FRESH:-0}" != 1 ]]; then
+    echo "main.sh: $gen exists; evaluating it (SAMOR_FRESH=1 retrains from scratch)"
+  else
+    rm -rf "$gen"
+    echo "main.sh: training the small generator for ${SAMOR_GENERATOR_MINUTES:-4} minutes into $gen"
+    "$bin/samor" train-generator --tokenizer "$run" --out "$gen" --minutes "${SAMOR_GENERATOR_MINUTES:-4}" \
+      --seed "${SAMOR_SEED:-1}"
+  fi
+  "$bin/samor" eval-generator --generator "$gen" --count 200 --json > "$out/eval_generator.json"
+  mkdir -p "$out/generate"
+  bird=$(ls "$out"/eval_zoo/*_bird_*.bvh | head -1)
+  "$bin/samor" generate --generator "$gen" --text "a bird flaps its wings" --target "$bird" --seconds 4 --seed 1 \
+    --out "$out/generate/bird_flaps.bvh" --render "$out/generate/bird_flaps.png" > /dev/null
+  quad=$(ls "$out"/eval_zoo/*_quadruped_*.bvh | head -1)
+  "$bin/samor" render "$quad" --out "$out/generate/quadruped_source.png"
+  "$bin/samor" edit --generator "$gen" --source "$quad" --parts hind_left,hind_right --text "a dog jumps" --seed 1 \
+    --out "$out/generate/quadruped_hind_legs_edited.bvh" --render "$out/generate/quadruped_hind_legs_edited.png"
+fi
 python3 - "$out" <<'PY'
 import json, os, sys
 out = sys.argv[1]
@@ -52,6 +79,15 @@ for name in ("eval_zoo", "eval_real"):
         m = json.load(open(p))["mean"]
         print(f"main.sh: {name}: {m['files']} files, nMPJPE {m['nmpjpe']:.4f} (global {m['nmpjpe_global']:.4f}), "
               f"round trip {m['roundtrip_nmpjpe']:.4f}")
+p = os.path.join(out, "eval_generator.json")
+if os.path.exists(p):
+    g = json.load(open(p))
+    r = g["r_precision"]
+    print(f"main.sh: eval_generator: {g['clips']} clips, R-precision top-3 generated {r['generated_top3']:.3f} "
+          f"(real {r['real_top3']:.3f}, chance {3 * r['chance_top1']:.3f}), Frechet {g['frechet']['generated_vs_real']:.3f} "
+          f"(real vs real {g['frechet']['real_half_vs_half']:.3f}), diversity {g['diversity']['generated']:.3f} "
+          f"(real {g['diversity']['real']:.3f})")
 PY
 echo "main.sh: results in $out/: run/ (checkpoint.safetensors, log.csv, validation.csv, loss.png),"
-echo "         eval_zoo.json, eval_real.json, transfer/ (biped walk on a quadruped and a bird: BVH + PNG)"
+echo "         eval_zoo.json, eval_real.json, transfer/ (biped walk on a quadruped and a bird: BVH + PNG),"
+echo "         generator/ (checkpoint, logs), eval_generator.json, generate/ (text to motion, part editing: BVH + PNG)"
