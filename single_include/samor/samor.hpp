@@ -2458,6 +2458,31 @@ auto argmax(const E& x, index_t axis) {
 
 namespace detail {
 
+/// sum_k exp(in[k] - shift) over n contiguous values, writing each exp to out[k] unless out
+/// is null; SIMD for float and double (out may equal in).
+template <class T>
+T exp_shifted_sum(const T* in, T* out, index_t n, T shift) {
+  T total = 0;
+  index_t k = 0;
+  if constexpr (simd::vectorizable_v<T>) {
+    constexpr index_t W = simd::width<T>;
+    auto acc = simd::splat(T(0));
+    const auto sh = simd::splat(shift);
+    for (; k + W <= n; k += W) {
+      auto v = xsimd::exp(simd::load(in + k) - sh);
+      if (out) simd::store(out + k, v);
+      acc += v;
+    }
+    total = simd::hsum(acc);
+  }
+  for (; k < n; ++k) {
+    const T v = std::exp(in[k] - shift);
+    if (out) out[k] = v;
+    total += v;
+  }
+  return total;
+}
+
 // The softmax family on (outer, n, inner): out = softmax (Log = false) or
 // log_softmax (Log = true), or, with Lse, only the log-sum-exp per column.
 template <bool Log, class T>
@@ -2467,24 +2492,7 @@ void softmax_rows(const T* p, T* out, const AxisSplit& s, index_t r, index_t j0,
   if (s.inner == 1) {
     const T m = reduce_row<MaxReducer>(base, s.n);
     const T shift = std::isfinite(m) ? m : T(0);
-    T total = 0;
-    index_t k = 0;
-    if constexpr (simd::vectorizable_v<T>) {
-      constexpr index_t W = simd::width<T>;
-      auto acc = simd::splat(T(0));
-      const auto sh = simd::splat(shift);
-      for (; k + W <= s.n; k += W) {
-        auto v = xsimd::exp(simd::load(base + k) - sh);
-        if constexpr (!Log) simd::store(ob + k, v);
-        acc += v;
-      }
-      total = simd::hsum(acc);
-    }
-    for (; k < s.n; ++k) {
-      const T v = std::exp(base[k] - shift);
-      if constexpr (!Log) ob[k] = v;
-      total += v;
-    }
+    const T total = exp_shifted_sum(base, Log ? static_cast<T*>(nullptr) : ob, s.n, shift);
     if constexpr (Log) {
       const T l = shift + std::log(total);
       for (index_t i = 0; i < s.n; ++i) ob[i] = base[i] - l;
@@ -4425,12 +4433,7 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
         for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
         continue;
       }
-      T total = 0;
-      for (index_t j = 0; j < Lk; ++j) {
-        row[j] = std::exp(row[j] - mx);
-        total += row[j];
-      }
-      const T inv = T(1) / total;
+      const T inv = T(1) / samor::detail::exp_shifted_sum(row, row, Lk, mx);
       for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
     }
   });
@@ -14224,12 +14227,18 @@ struct GraphBias {
 // and the generator and for word positions of the text encoder.
 
 #include <cmath>
+#include <map>
+#include <utility>
 
 
 namespace samor::model {
 
-/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d).
+/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d). Computed once per (steps, d)
+/// and thread (every forward pass of a model asks for the same few shapes).
 inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
+  thread_local std::map<std::pair<index_t, index_t>, Tensor<float, dynamic_shape<2>>> cache;
+  const auto key = std::make_pair(steps, d);
+  if (const auto it = cache.find(key); it != cache.end()) return it->second;
   Tensor<float, dynamic_shape<2>> e({steps, d});
   for (index_t t = 0; t < steps; ++t)
     for (index_t i = 0; i < d / 2; ++i) {
@@ -14237,6 +14246,7 @@ inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) 
       e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
       e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
     }
+  if (cache.size() < 64) cache.emplace(key, e);
   return e;
 }
 
@@ -16051,20 +16061,18 @@ inline std::pair<index_t, double> sample_code(const float* logits, index_t C, do
   index_t best = 0;
   for (index_t c = 1; c < C; ++c)
     if (logits[c] > logits[best]) best = c;
-  double threshold = -std::numeric_limits<double>::infinity();
+  float threshold = -std::numeric_limits<float>::infinity();
   if (top_k > 0 && top_k < C) {
     std::vector<float> v(logits, logits + C);
     std::nth_element(v.begin(), v.begin() + (top_k - 1), v.end(), std::greater<float>());
     threshold = v[static_cast<std::size_t>(top_k - 1)];
   }
-  const double t = std::max(temperature, 1e-6);
-  std::vector<double> p(static_cast<std::size_t>(C));
-  double z = 0;
-  for (index_t c = 0; c < C; ++c) {
-    const double e = logits[c] >= threshold ? std::exp((logits[c] - logits[best]) / t) : 0.0;
-    p[static_cast<std::size_t>(c)] = e;
-    z += e;
-  }
+  // p_c = exp((l_c - l_best) / t) over the kept codes (SIMD exp), normalized by their sum.
+  const auto inv_t = static_cast<float>(1.0 / std::max(temperature, 1e-6));
+  std::vector<float> p(static_cast<std::size_t>(C));
+  for (index_t c = 0; c < C; ++c)
+    p[static_cast<std::size_t>(c)] = logits[c] >= threshold ? logits[c] * inv_t : -std::numeric_limits<float>::infinity();
+  const double z = samor::detail::exp_shifted_sum(p.data(), p.data(), C, logits[best] * inv_t);
   if (temperature <= 0) return {best, p[static_cast<std::size_t>(best)] / z};
   double u = rng.uniform() * z;
   for (index_t c = 0; c < C; ++c) {

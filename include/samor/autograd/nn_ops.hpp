@@ -179,12 +179,7 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
         for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
         continue;
       }
-      T total = 0;
-      for (index_t j = 0; j < Lk; ++j) {
-        row[j] = std::exp(row[j] - mx);
-        total += row[j];
-      }
-      const T inv = T(1) / total;
+      const T inv = T(1) / samor::detail::exp_shifted_sum(row, row, Lk, mx);
       for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
     }
   });

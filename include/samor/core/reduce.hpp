@@ -285,6 +285,31 @@ auto argmax(const E& x, index_t axis) {
 
 namespace detail {
 
+/// sum_k exp(in[k] - shift) over n contiguous values, writing each exp to out[k] unless out
+/// is null; SIMD for float and double (out may equal in).
+template <class T>
+T exp_shifted_sum(const T* in, T* out, index_t n, T shift) {
+  T total = 0;
+  index_t k = 0;
+  if constexpr (simd::vectorizable_v<T>) {
+    constexpr index_t W = simd::width<T>;
+    auto acc = simd::splat(T(0));
+    const auto sh = simd::splat(shift);
+    for (; k + W <= n; k += W) {
+      auto v = xsimd::exp(simd::load(in + k) - sh);
+      if (out) simd::store(out + k, v);
+      acc += v;
+    }
+    total = simd::hsum(acc);
+  }
+  for (; k < n; ++k) {
+    const T v = std::exp(in[k] - shift);
+    if (out) out[k] = v;
+    total += v;
+  }
+  return total;
+}
+
 // The softmax family on (outer, n, inner): out = softmax (Log = false) or
 // log_softmax (Log = true), or, with Lse, only the log-sum-exp per column.
 template <bool Log, class T>
@@ -294,24 +319,7 @@ void softmax_rows(const T* p, T* out, const AxisSplit& s, index_t r, index_t j0,
   if (s.inner == 1) {
     const T m = reduce_row<MaxReducer>(base, s.n);
     const T shift = std::isfinite(m) ? m : T(0);
-    T total = 0;
-    index_t k = 0;
-    if constexpr (simd::vectorizable_v<T>) {
-      constexpr index_t W = simd::width<T>;
-      auto acc = simd::splat(T(0));
-      const auto sh = simd::splat(shift);
-      for (; k + W <= s.n; k += W) {
-        auto v = xsimd::exp(simd::load(base + k) - sh);
-        if constexpr (!Log) simd::store(ob + k, v);
-        acc += v;
-      }
-      total = simd::hsum(acc);
-    }
-    for (; k < s.n; ++k) {
-      const T v = std::exp(base[k] - shift);
-      if constexpr (!Log) ob[k] = v;
-      total += v;
-    }
+    const T total = exp_shifted_sum(base, Log ? static_cast<T*>(nullptr) : ob, s.n, shift);
     if constexpr (Log) {
       const T l = shift + std::log(total);
       for (index_t i = 0; i < s.n; ++i) ob[i] = base[i] - l;

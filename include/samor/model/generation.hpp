@@ -27,6 +27,7 @@
 
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
+#include <samor/core/reduce.hpp>
 #include <samor/model/generator.hpp>
 #include <samor/model/mask_schedule.hpp>
 
@@ -124,20 +125,18 @@ inline std::pair<index_t, double> sample_code(const float* logits, index_t C, do
   index_t best = 0;
   for (index_t c = 1; c < C; ++c)
     if (logits[c] > logits[best]) best = c;
-  double threshold = -std::numeric_limits<double>::infinity();
+  float threshold = -std::numeric_limits<float>::infinity();
   if (top_k > 0 && top_k < C) {
     std::vector<float> v(logits, logits + C);
     std::nth_element(v.begin(), v.begin() + (top_k - 1), v.end(), std::greater<float>());
     threshold = v[static_cast<std::size_t>(top_k - 1)];
   }
-  const double t = std::max(temperature, 1e-6);
-  std::vector<double> p(static_cast<std::size_t>(C));
-  double z = 0;
-  for (index_t c = 0; c < C; ++c) {
-    const double e = logits[c] >= threshold ? std::exp((logits[c] - logits[best]) / t) : 0.0;
-    p[static_cast<std::size_t>(c)] = e;
-    z += e;
-  }
+  // p_c = exp((l_c - l_best) / t) over the kept codes (SIMD exp), normalized by their sum.
+  const auto inv_t = static_cast<float>(1.0 / std::max(temperature, 1e-6));
+  std::vector<float> p(static_cast<std::size_t>(C));
+  for (index_t c = 0; c < C; ++c)
+    p[static_cast<std::size_t>(c)] = logits[c] >= threshold ? logits[c] * inv_t : -std::numeric_limits<float>::infinity();
+  const double z = samor::detail::exp_shifted_sum(p.data(), p.data(), C, logits[best] * inv_t);
   if (temperature <= 0) return {best, p[static_cast<std::size_t>(best)] / z};
   double u = rng.uniform() * z;
   for (index_t c = 0; c < C; ++c) {
