@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 # samor_add_header_check([TEST_LOCK <resource>])
 #
-# For every include/samor/**/*.hpp, generates <current build dir>/header_check/<path>.cpp that includes the
+# For every module header include/samor/<module>/**/*.hpp, generates <current build dir>/header_check/<path>.cpp that includes the
 # header twice (self-contained, and its include guard works) and compiles them all in the
 # EXCLUDE_FROM_ALL object library samor_header_check. The ctest test headers.self_contained
 # builds that target. The glob uses CONFIGURE_DEPENDS, so new headers are picked up on the next
@@ -11,8 +11,12 @@ function(samor_add_header_check)
   cmake_parse_arguments(ARG "" "TEST_LOCK" "" ${ARGN})
   set(_include_root "${PROJECT_SOURCE_DIR}/include")
   set(_out_root "${CMAKE_CURRENT_BINARY_DIR}/header_check")
+  # The module headers, samor/<module>/*.hpp. The umbrellas (samor/samor.hpp, samor/model.hpp,
+  # ...) only include module headers, so they are self-contained when those are; every test
+  # includes samor/samor.hpp, and the amalgamation walks every umbrella. Leaving them out saves
+  # the check's most expensive translation units (each parses the whole library).
   file(GLOB_RECURSE _headers CONFIGURE_DEPENDS RELATIVE "${_include_root}"
-       "${_include_root}/samor/*.hpp")
+       "${_include_root}/samor/*/*.hpp")
   set(_sources)
   foreach(_h IN LISTS _headers)
     set(_cpp "${_out_root}/${_h}.cpp")

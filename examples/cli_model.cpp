@@ -28,6 +28,10 @@
 namespace fs = std::filesystem;
 using namespace samor;
 
+// The one instantiation of the tokenizer's class templates (declared extern in cli_common.hpp).
+template class samor::model::PartTokenizer<float>;
+template class samor::model::ClipCodec<float>;
+
 namespace samor_cli {
 
 struct ModelCommands {

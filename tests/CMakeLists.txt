@@ -61,8 +61,11 @@ foreach(_module IN LISTS _modules)
     SAMOR_ASSERT_THROWS
     SAMOR_SHARED_DIR="${SAMOR_SHARED_DIR}"
     SAMOR_TESTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}")  # committed fixtures: tests/<module>/fixtures/
+  # -w NoTests: a ctest entry whose name matches no Catch2 test fails instead of passing
+  # silently (a ';' in a test name splits it into two ctest entries that match nothing).
   catch_discover_tests(${_target}
     TEST_PREFIX "${_module}."
+    EXTRA_ARGS -w NoTests
     PROPERTIES LABELS "${_module}")
   # Label the Catch2 test cases tagged [long] with the ctest label `long` (the asan test preset
   # excludes it). Runs after the discovery step above, at build time, like it.

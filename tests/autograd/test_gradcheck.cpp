@@ -174,7 +174,7 @@ TEST_CASE("gradients of attention with a grouped bias (one per skeleton, shared 
   CHECK_THROWS_AS(attention(tape.parameter(q), tape.parameter(k), tape.parameter(v), &Bb), shape_error);
 }
 
-TEST_CASE("gradients of embedding_bag_mean; empty bags give zeros", "[autograd][gradcheck]") {
+TEST_CASE("gradients of embedding_bag_mean, empty bags give zeros", "[autograd][gradcheck]") {
   Tape<double> tape;
   auto w = random_param<2>({6, 3}, 66);
   const std::vector<index_t> idx{0, 5, 5, 2, 1, 3, 3, 3};

@@ -86,7 +86,7 @@ TEST_CASE("reductions accept expressions and strided views", "[core][reduce]") {
   CHECK(samor::max(x) == samor::max(samor::max(x, 1), 0)());
 }
 
-TEST_CASE("argmax picks the first maximum; empty axes are refused", "[core][reduce]") {
+TEST_CASE("argmax picks the first maximum, empty axes are refused", "[core][reduce]") {
   DTensor<float, 2> x({2, 4}, {1, 3, 3, 0, 5, 5, 5, 5});
   const auto am = argmax(x, 1);
   CHECK(am(0) == 1);

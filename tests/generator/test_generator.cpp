@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 // The MaskGIT generator: schedule, text encoding, gradients, guidance, sampling, editing,
-// learning a toy task, training checkpoints, clip code sequences, generation metrics.
+// learning a toy task, training checkpoints, generation metrics. (The tokenizer's code
+// sequences, ClipCodec::encode_sequence / decode_sequence, are tested in tests/model.)
 
 #include <unistd.h>
 
@@ -206,7 +207,7 @@ TEST_CASE("generator: gradients match central differences (double)", "[generator
   CHECK(checked > 60);
 }
 
-TEST_CASE("generator: guidance at scale 1 is the conditional pass; other scales extrapolate", "[generator]") {
+TEST_CASE("generator: guidance at scale 1 is the conditional pass, other scales extrapolate", "[generator]") {
   auto cfg = toy_config();
   model::MaskGenerator<float> g(cfg, 5);
   const auto rig = model::skeleton_inputs({&rigs()[1]});
@@ -250,7 +251,7 @@ TEST_CASE("generator: sampling respects temperature 0 and top-k", "[generator]")
   CHECK(seen.size() == 5);
 }
 
-TEST_CASE("generator: decoding is deterministic for a seed; editing keeps the other slots", "[generator]") {
+TEST_CASE("generator: decoding is deterministic for a seed, editing keeps the other slots", "[generator]") {
   auto cfg = toy_config();
   model::MaskGenerator<float> g(cfg, 6);
   const auto rig = model::skeleton_inputs({&rigs()[2]});
@@ -397,29 +398,6 @@ TEST_CASE("generator: precomputed sentence vectors from a safetensors table", "[
   Tape<float> tape2;
   CHECK_THROWS_AS(g.losses(tape2, batch, true), shape_error);
   fs::remove_all(dir);
-}
-
-TEST_CASE("generator: clip code sequences invert the windowing", "[generator]") {
-  auto tcfg = model::TokenizerConfig::named("tiny");
-  model::PartTokenizer<float> tok(tcfg, 2);
-  auto clips = data::zoo_clips(3, 21);
-  const auto stats = data::compute_stats(clips);
-  model::ClipCodec<float> codec(tok, stats);
-  for (const auto& clip : clips) {
-    const auto seq = codec.encode_sequence(clip);
-    const index_t S = clip.frames() / 4;
-    REQUIRE(seq.extents() == extents_t<3>{S, 8, 2});
-    // The first window's codes are the sequence's first steps; the last window's its last.
-    const auto w = codec.encode(clip);
-    for (index_t t = 0; t < 4; ++t)
-      for (index_t k = 0; k < 8; ++k) CHECK(seq(t, k, 0) == w.codes(0, t, k, 0));
-    const auto f = codec.decode_sequence(seq, clip);
-    CHECK(f.extents() == extents_t<3>{S * 4, clip.joints(), 13});
-    for (index_t i = 0; i < f.size(); ++i) REQUIRE(std::isfinite(f.data()[i]));
-    // A short sequence (fewer steps than a window) decodes to its own length.
-    const Tensor<index_t, dynamic_shape<3>> two = slice(seq, 0, 0, 2).eval();
-    CHECK(codec.decode_sequence(two, clip).extents() == extents_t<3>{8, clip.joints(), 13});
-  }
 }
 
 TEST_CASE("generator: R-precision, diversity and the Frechet distance against references", "[generator]") {

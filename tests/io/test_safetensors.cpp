@@ -555,7 +555,7 @@ TEST_CASE("the writer refuses empty, reserved, duplicate and non-UTF-8 names", "
   CHECK(w.size() == 1);
 }
 
-TEST_CASE("atomic write: replaces an existing file; failures leave it intact and no temp file",
+TEST_CASE("atomic write: replaces an existing file, failures leave it intact and no temp file",
           "[io][safetensors]") {
   TempDir dir;
   const auto path = dir / "ckpt.safetensors";

@@ -39,7 +39,7 @@ data::Batch normalized_batch(const std::vector<data::MotionClip>& clips, const s
 
 }  // namespace
 
-TEST_CASE("tokenizer: shapes of codes and decoded features; parameters are named", "[model]") {
+TEST_CASE("tokenizer: shapes of codes and decoded features, parameters are named", "[model]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(cfg, 3);
   const auto& z = zoo_data();
@@ -305,7 +305,7 @@ TEST_CASE("attention supervision makes the pooling attention follow the part slo
   CHECK(with > 2 * without);
 }
 
-TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader reads; round trip; compose", "[model]") {
+TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader reads, round trip, compose", "[model]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(cfg, 8);
   const auto& z = zoo_data();
@@ -346,4 +346,27 @@ TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader rea
   CHECK(jc.codes.extents()[2] == a.joints());
   CHECK_THROWS_WITH(joint_codec.decode(jc, b), Catch::Contains("source skeleton"));
   CHECK(joint_codec.decode(jc, b, &a).extents() == extents_t<3>{a.frames(), b.joints(), feature_dim});
+}
+
+TEST_CASE("clip codec: code sequences for the generator invert the windowing", "[model]") {
+  auto tcfg = model::TokenizerConfig::named("tiny");
+  model::PartTokenizer<float> tok(tcfg, 2);
+  auto clips = data::zoo_clips(3, 21);
+  const auto stats = data::compute_stats(clips);
+  model::ClipCodec<float> codec(tok, stats);
+  for (const auto& clip : clips) {
+    const auto seq = codec.encode_sequence(clip);
+    const index_t S = clip.frames() / 4;
+    REQUIRE(seq.extents() == extents_t<3>{S, 8, 2});
+    // The first window's codes are the sequence's first steps; the last window's its last.
+    const auto w = codec.encode(clip);
+    for (index_t t = 0; t < 4; ++t)
+      for (index_t k = 0; k < 8; ++k) CHECK(seq(t, k, 0) == w.codes(0, t, k, 0));
+    const auto f = codec.decode_sequence(seq, clip);
+    CHECK(f.extents() == extents_t<3>{S * 4, clip.joints(), 13});
+    for (index_t i = 0; i < f.size(); ++i) REQUIRE(std::isfinite(f.data()[i]));
+    // A short sequence (fewer steps than a window) decodes to its own length.
+    const Tensor<index_t, dynamic_shape<3>> two = slice(seq, 0, 0, 2).eval();
+    CHECK(codec.decode_sequence(two, clip).extents() == extents_t<3>{8, clip.joints(), 13});
+  }
 }

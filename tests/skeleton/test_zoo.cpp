@@ -281,7 +281,7 @@ TEST_CASE("zoo: gaits have the right phase structure", "[zoo]") {
   }
 }
 
-TEST_CASE("zoo: every motion of every family moves; idle moves a little", "[zoo]") {
+TEST_CASE("zoo: every motion of every family moves, idle moves a little", "[zoo]") {
   Rng rng(9);
   for (Family f : all_families)
     for (MotionType m : motions_for(f)) {
