@@ -10,10 +10,13 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <set>
 #include <sstream>
 #include <string>
 #include <system_error>
 #include <vector>
+
+#include <CLI/CLI.hpp>
 
 #include <samor/samor.hpp>
 
@@ -156,6 +159,70 @@ inline void write_loss_plot(const fs::path& png, const CsvLog& train, const CsvL
   p.add(train_label + " (blue)", x, sm);
   p.add(val_label + " (red)", vx, vy);
   io::write_png(png, p.render(720, 360));
+}
+
+// Where training clips come from: the options `train` and `train-generator` share.
+struct ClipSource {
+  std::string data = "zoo";  // zoo or none
+  std::vector<std::string> bvh_dirs, exclude, holdout_family;
+  int zoo_count = 440;
+  double validation_fraction = 0.1;
+};
+
+inline void add_clip_source_options(CLI::App* t, ClipSource& s, const std::string& bvh_help) {
+  t->add_option("--data", s.data, "zoo (procedural clips with captions) or none (only --bvh)")->capture_default_str();
+  t->add_option("--bvh", s.bvh_dirs, bvh_help);
+  t->add_option("--exclude", s.exclude, "Drop clips whose source path contains this text (repeatable)");
+  t->add_option("--holdout-family", s.holdout_family, "Zoo family kept out of training, validated on (repeatable)");
+  t->add_option("--zoo-clips", s.zoo_count, "Number of zoo clips")->capture_default_str()->check(CLI::Range(4, 100000));
+  t->add_option("--validation", s.validation_fraction, "Fraction of characters held out for validation")
+      ->capture_default_str()->check(CLI::Range(0.0, 0.9));
+}
+
+// Training and validation clips: the zoo (seed) plus any BVH directories, minus excluded paths;
+// validation holds whole characters never seen in training: the held-out families plus a random
+// fraction of the other characters. `who` prefixes messages ("samor train").
+struct TrainingClips {
+  std::vector<data::MotionClip> train, validation;
+  std::size_t validation_characters = 0;
+};
+inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed, double fps, const std::string& who) {
+  if (s.data != "zoo" && s.data != "none") throw error(who + ": --data must be zoo or none, got '" + s.data + "'");
+  const std::set<std::string> families(s.holdout_family.begin(), s.holdout_family.end());
+  for (const auto& f : families) {
+    bool known = false;
+    for (auto fam : zoo::all_families) known = known || f == zoo::family_name(fam);
+    if (!known) throw error(who + ": unknown zoo family '" + f + "' in --holdout-family");
+  }
+  std::vector<data::MotionClip> clips;
+  if (s.data == "zoo") {
+    std::fprintf(stderr, "%s: building %d zoo clips (seed %llu)...\n", who.c_str(), s.zoo_count,
+                 static_cast<unsigned long long>(seed));
+    clips = data::zoo_clips(s.zoo_count, seed, fps);
+  }
+  for (const auto& dir : s.bvh_dirs) {
+    auto rep = data::load_bvh_directory(dir, {}, fps);
+    std::fprintf(stderr, "%s: %s: %s\n", who.c_str(), dir.c_str(), rep.summary().c_str());
+    for (auto& clip : rep.clips) {
+      clip.source = (fs::path(dir) / clip.source).generic_string();
+      clips.push_back(std::move(clip));
+    }
+  }
+  auto excluded = [&](const data::MotionClip& clip) {
+    for (const auto& e : s.exclude)
+      if (clip.source.find(e) != std::string::npos) return true;
+    return false;
+  };
+  clips.erase(std::remove_if(clips.begin(), clips.end(), excluded), clips.end());
+  if (clips.empty()) throw error(who + ": no training clips (use --data zoo or --bvh DIR)");
+  auto by_family = data::split_by_predicate(clips, [&](const data::MotionClip& m) { return families.count(data::zoo_family(m)) > 0; });
+  auto rest = data::split_by_character(by_family.train, s.validation_fraction, seed);
+  TrainingClips out;
+  out.train = std::move(rest.train);
+  out.validation = std::move(by_family.validation);
+  for (auto& v : rest.validation) out.validation.push_back(std::move(v));
+  out.validation_characters = by_family.validation_characters.size() + rest.validation_characters.size();
+  return out;
 }
 
 // A one-line progress bar: "[#####.......]" for a fraction in [0, 1].

@@ -26,10 +26,9 @@ namespace samor_cli {
 
 struct GeneratorCommands {
   CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr;
-  std::string tokenizer, out, config = "small", data = "zoo", text_table;
-  std::vector<std::string> bvh_dirs, exclude, holdout_family;
-  int zoo_count = 2000;
-  double validation_fraction = 0.05, minutes = 0;
+  std::string tokenizer, out, config = "small", text_table;
+  ClipSource clips{"zoo", {}, {}, {}, 2000, 0.05};
+  double minutes = 0;
   long long steps = 0, stop_at = 0, checkpoint_every = 200, validate_every = 200;
   std::uint64_t seed = 1;
   bool resume = false;
@@ -79,7 +78,6 @@ model::GenerationOptions checked(model::GenerationOptions o) {
 
 int cmd_train(GeneratorCommands& c) {
   if (c.minutes <= 0 && c.steps <= 0) c.minutes = 5;
-  if (c.data != "zoo" && c.data != "none") throw error("samor train-generator: --data must be zoo or none, got '" + c.data + "'");
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors";
@@ -99,33 +97,7 @@ int cmd_train(GeneratorCommands& c) {
   cfg.validate();
   const double fps = static_cast<double>(tok.config().fps);
 
-  std::vector<data::MotionClip> clips;
-  if (c.data == "zoo") {
-    std::fprintf(stderr, "samor train-generator: building %d zoo clips (seed %llu)...\n", c.zoo_count,
-                 static_cast<unsigned long long>(c.seed));
-    clips = data::zoo_clips(c.zoo_count, c.seed, fps);
-  }
-  for (const auto& dir : c.bvh_dirs) {
-    auto rep = data::load_bvh_directory(dir, {}, fps);
-    std::fprintf(stderr, "samor train-generator: %s: %s\n", dir.c_str(), rep.summary().c_str());
-    for (auto& clip : rep.clips) {
-      clip.source = (fs::path(dir) / clip.source).generic_string();
-      clips.push_back(std::move(clip));
-    }
-  }
-  clips.erase(std::remove_if(clips.begin(), clips.end(),
-                             [&](const data::MotionClip& m) {
-                               for (const auto& e : c.exclude)
-                                 if (m.source.find(e) != std::string::npos) return true;
-                               return false;
-                             }),
-              clips.end());
-  if (clips.empty()) throw error("samor train-generator: no training clips (use --data zoo or --bvh DIR)");
-  const std::set<std::string> families(c.holdout_family.begin(), c.holdout_family.end());
-  auto by_family = data::split_by_predicate(clips, [&](const data::MotionClip& m) { return families.count(data::zoo_family(m)) > 0; });
-  auto rest = data::split_by_character(by_family.train, c.validation_fraction, c.seed);
-  for (auto& v : rest.validation) by_family.validation.push_back(std::move(v));
-  clips.clear();
+  auto clips = load_training_clips(c.clips, c.seed, fps, "samor train-generator");
 
   model::ClipCodec<float> codec(tok, loaded.stats);
   const bool tty = isatty(fileno(stderr));
@@ -141,8 +113,9 @@ int cmd_train(GeneratorCommands& c) {
                  std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     return out;
   };
-  gd.train = encode(rest.train, "training");
-  gd.validation = encode(by_family.validation, "validation");
+  gd.train = encode(clips.train, "training");
+  gd.validation = encode(clips.validation, "validation");
+  clips = {};
   if (!cfg.builtin_text())
     for (const auto* set : {&gd.train, &gd.validation})
       for (const auto& cc : *set)
@@ -422,13 +395,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   t->add_option("--tokenizer", c->tokenizer, "Tokenizer run directory or checkpoint")->required();
   t->add_option("--out", c->out, "Generator directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny or small")->capture_default_str();
-  t->add_option("--data", c->data, "zoo (procedural clips with captions) or none (only --bvh)")->capture_default_str();
-  t->add_option("--bvh", c->bvh_dirs, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
-  t->add_option("--exclude", c->exclude, "Drop clips whose source path contains this text (repeatable)");
-  t->add_option("--holdout-family", c->holdout_family, "Zoo family kept out of training, validated on (repeatable)");
-  t->add_option("--zoo-clips", c->zoo_count, "Number of zoo clips")->capture_default_str()->check(CLI::Range(4, 100000));
-  t->add_option("--validation", c->validation_fraction, "Fraction of characters held out for validation")
-      ->capture_default_str()->check(CLI::Range(0.0, 0.9));
+  add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
   auto* mins = t->add_option("--minutes", c->minutes, "Train for this long (default 5 when --steps is not given)");
   auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
   mins->excludes(steps);

@@ -37,14 +37,12 @@ namespace samor_cli {
 struct ModelCommands {
   CLI::App *train = nullptr, *eval = nullptr, *reconstruct = nullptr, *transfer = nullptr, *compose = nullptr;
   // train
-  std::string out, config = "small", data = "zoo";
-  std::vector<std::string> bvh_dirs, exclude, holdout_family;
+  std::string out, config = "small";
+  ClipSource clips;
   double minutes = 0;
   long long steps = 0, stop_at = 0;
   std::uint64_t seed = 1;
   bool resume = false;
-  int zoo_count = 440;
-  double validation_fraction = 0.1;
   long long checkpoint_every = 200, validate_every = 200;
   int parts = -1;  // -1: the configuration's
   bool no_attention_supervision = false, no_names = false;
@@ -81,7 +79,6 @@ std::vector<data::MotionClip> round_trip_rigs(double fps) {
 int cmd_train(ModelCommands& c) {
   if (c.out.empty()) throw error("samor train: --out RUN_DIR is required");
   if (c.minutes <= 0 && c.steps <= 0) c.minutes = 10;
-  if (c.data != "zoo" && c.data != "none") throw error("samor train: --data must be zoo or none, got '" + c.data + "'");
   const fs::path run(c.out);
   fs::create_directories(run);
   const fs::path ckpt = run / "checkpoint.safetensors";
@@ -95,46 +92,13 @@ int cmd_train(ModelCommands& c) {
   if (cfg.parts <= 1) cfg.attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
-  // Data: the zoo plus any BVH directories, minus excluded paths.
-  std::vector<data::MotionClip> clips;
-  if (c.data == "zoo") {
-    std::fprintf(stderr, "samor train: building %d zoo clips (seed %llu)...\n", c.zoo_count,
-                 static_cast<unsigned long long>(c.seed));
-    clips = data::zoo_clips(c.zoo_count, c.seed, static_cast<double>(cfg.fps));
-  }
-  for (const auto& dir : c.bvh_dirs) {
-    auto rep = data::load_bvh_directory(dir, {}, static_cast<double>(cfg.fps));
-    std::fprintf(stderr, "samor train: %s: %s\n", dir.c_str(), rep.summary().c_str());
-    for (auto& clip : rep.clips) {
-      clip.source = (fs::path(dir) / clip.source).generic_string();
-      clips.push_back(std::move(clip));
-    }
-  }
-  auto excluded = [&](const data::MotionClip& clip) {
-    for (const auto& e : c.exclude)
-      if (clip.source.find(e) != std::string::npos) return true;
-    return false;
-  };
-  clips.erase(std::remove_if(clips.begin(), clips.end(), excluded), clips.end());
-  if (clips.empty()) throw error("samor train: no training clips (use --data zoo or --bvh DIR)");
-  // Validation: whole characters, never seen in training: held-out families plus a random
-  // fraction of the other characters.
-  const std::set<std::string> families(c.holdout_family.begin(), c.holdout_family.end());
-  for (const auto& f : families) {
-    bool known = false;
-    for (auto fam : zoo::all_families) known = known || f == zoo::family_name(fam);
-    if (!known) throw error("samor train: unknown zoo family '" + f + "' in --holdout-family");
-  }
-  auto by_family = data::split_by_predicate(clips, [&](const data::MotionClip& m) { return families.count(data::zoo_family(m)) > 0; });
-  auto rest = data::split_by_character(by_family.train, c.validation_fraction, c.seed);
+  auto clips = load_training_clips(c.clips, c.seed, static_cast<double>(cfg.fps), "samor train");
   model::TrainingData td;
-  td.train = std::move(rest.train);
-  td.validation = std::move(by_family.validation);
-  for (auto& v : rest.validation) td.validation.push_back(std::move(v));
+  td.train = std::move(clips.train);
+  td.validation = std::move(clips.validation);
   td.stats = data::compute_stats(td.train);
   std::fprintf(stderr, "samor train: %zu training clips, %zu validation clips (%zu held-out characters)\n",
-               td.train.size(), td.validation.size(),
-               by_family.validation_characters.size() + rest.validation_characters.size());
+               td.train.size(), td.validation.size(), clips.validation_characters);
 
   long long total = c.steps;
   std::unique_ptr<model::TokenizerTrainer> trainer;
@@ -362,13 +326,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   auto* t = c->train = app.add_subcommand("train", "Train the part tokenizer (zoo by default; add real BVH with --bvh)");
   t->add_option("--out", c->out, "Run directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny, small or reference")->capture_default_str();
-  t->add_option("--data", c->data, "zoo (procedural clips) or none (only --bvh)")->capture_default_str();
-  t->add_option("--bvh", c->bvh_dirs, "Directory of BVH files to train on as well (repeatable)");
-  t->add_option("--exclude", c->exclude, "Drop clips whose source path contains this text (repeatable)");
-  t->add_option("--holdout-family", c->holdout_family, "Zoo family kept out of training, validated on (repeatable)");
-  t->add_option("--zoo-clips", c->zoo_count, "Number of zoo clips")->capture_default_str()->check(CLI::Range(1, 100000));
-  t->add_option("--validation", c->validation_fraction, "Fraction of characters held out for validation")
-      ->capture_default_str()->check(CLI::Range(0.0, 0.9));
+  add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (repeatable)");
   auto* mins = t->add_option("--minutes", c->minutes, "Train for this long (default 10 when --steps is not given)");
   auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
   mins->excludes(steps);
