@@ -189,8 +189,15 @@ TEST_CASE("generator: gradients match central differences (double)", "[generator
   backward(l.total);
   const auto params = nn::parameters<double>(g);
   index_t checked = 0;
+#if defined(__SANITIZE_ADDRESS__)
+  // Under ASan (-O0) every loss evaluation costs ~70 ms: one entry per tensor keeps every
+  // parameter tensor checked at a third of the cost; the release build checks three.
+  const bool few = true;
+#else
+  const bool few = false;
+#endif
   for (const auto& p : params) {
-    for (index_t i : {index_t(0), p.size / 2, p.size - 1}) {
+    for (index_t i : few ? std::vector<index_t>{p.size / 2} : std::vector<index_t>{0, p.size / 2, p.size - 1}) {
       if (p.size == 0) continue;
       const double keep = p.value[i], h = 1e-5;
       p.value[i] = keep + h;
@@ -204,7 +211,7 @@ TEST_CASE("generator: gradients match central differences (double)", "[generator
       ++checked;
     }
   }
-  CHECK(checked > 60);
+  CHECK(checked > (few ? 20 : 60));
 }
 
 TEST_CASE("generator: guidance at scale 1 is the conditional pass, other scales extrapolate", "[generator]") {
