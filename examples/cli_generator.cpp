@@ -52,9 +52,10 @@ fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator& 
   return it->second;
 }
 
-// Precomputed text vectors for a caption when the generator reads them (else empty).
-Tensor<float, dynamic_shape<2>> text_vector(const model::MaskGenerator<float>& g, const model::LoadedGenerator& lg,
-                                            const std::string& table_arg, const std::string& caption) {
+// The precomputed text table a generator reads (--text-embeddings, or the one recorded in its
+// checkpoint), loaded once; an empty table for the built-in text encoder.
+model::TextEmbeddingTable text_table_of(const model::MaskGenerator<float>& g, const model::LoadedGenerator& lg,
+                                        const std::string& table_arg) {
   if (g.config().builtin_text()) return {};
   std::string path = table_arg;
   if (path.empty()) {
@@ -62,7 +63,14 @@ Tensor<float, dynamic_shape<2>> text_vector(const model::MaskGenerator<float>& g
     if (it == lg.metadata.end()) throw error("samor: the generator reads precomputed text vectors; pass --text-embeddings FILE");
     path = it->second;
   }
-  return model::TextEmbeddingTable::load(path).lookup({caption});
+  return model::TextEmbeddingTable::load(path);
+}
+
+// The caption's precomputed vector (1, E), or empty for the built-in encoder.
+Tensor<float, dynamic_shape<2>> text_vector(const model::MaskGenerator<float>& g, const model::TextEmbeddingTable& table,
+                                            const std::string& caption) {
+  if (g.config().builtin_text()) return {};
+  return table.lookup({caption});
 }
 
 model::GenerationOptions checked(model::GenerationOptions o) {
@@ -221,7 +229,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
     const auto target = clip_from_file(c.target, fps);
     const index_t steps = std::max<index_t>(1, static_cast<index_t>(std::lround(c.seconds * fps / static_cast<double>(tok.config().downsample))));
     const auto rig = model::skeleton_inputs({&target});
-    const auto cond = model::make_condition(g, c.text, text_vector(g, lg, c.text_table, c.text), rig);
+    const auto cond = model::make_condition(g, c.text, text_vector(g, text_table_of(g, lg, c.text_table), c.text), rig);
     const auto codes = model::generate_codes(g, cond, steps, opts);
     const double gen_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     const auto features = codec.decode_sequence(codes, target);
@@ -251,7 +259,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
                               fmt(static_cast<double>(S * ds) / fps, 2) + " s clip");
   const auto mask = model::part_edit_mask(S, g.config().parts, slots, t0s, t1s);
   const auto rig = model::skeleton_inputs({&target});
-  const auto cond = model::make_condition(g, c.text, text_vector(g, lg, c.text_table, c.text), rig);
+  const auto cond = model::make_condition(g, c.text, text_vector(g, text_table_of(g, lg, c.text_table), c.text), rig);
   const auto codes = model::generate_codes(g, cond, S, opts, &seq, &mask);
   index_t regenerated = 0, kept_same = 0, kept = 0;
   for (index_t t = 0; t < S; ++t)
@@ -303,6 +311,7 @@ int cmd_eval(GeneratorCommands& c) {
     data_name = c.source;
   }
   if (clips.size() < 4) throw error("samor eval-generator: needs at least 4 clips, got " + std::to_string(clips.size()));
+  const auto table = text_table_of(g, lg, c.text_table);
   std::map<std::string, index_t> caption_ids;
   std::vector<index_t> group;
   std::vector<Tensor<float, dynamic_shape<2>>> zt, zr, zg;
@@ -316,7 +325,7 @@ int cmd_eval(GeneratorCommands& c) {
     const index_t S = std::min(real.extents()[0], g.config().max_steps);
     real = slice(real, 0, 0, S).eval();
     const auto rig = model::skeleton_inputs({&clip});
-    const auto pre = text_vector(g, lg, c.text_table, clip.caption);
+    const auto pre = text_vector(g, table, clip.caption);
     const auto cond = model::make_condition(g, clip.caption, pre, rig);
     auto o = opts;
     o.seed = c.gen.seed * 1000003 + i;

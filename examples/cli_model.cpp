@@ -171,9 +171,7 @@ int cmd_train(ModelCommands& c) {
       frac = elapsed() / (c.minutes * 60);
       eta = c.minutes * 60 - elapsed();
     }
-    const int width = 24, filled = static_cast<int>(std::min(1.0, frac) * width);
-    const std::string bar = std::string(static_cast<std::size_t>(filled), '#') + std::string(static_cast<std::size_t>(width - filled), '.');
-    const std::string line = "[" + bar + "] step " + std::to_string(s.step) + (goal ? "/" + std::to_string(goal) : "") +
+    const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (goal ? "/" + std::to_string(goal) : "") +
                              "  loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) +
                              " att " + fmt(s.attention, 3) + " commit " + fmt(s.commitment) + "  ppl " +
                              fmt(s.perplexity, 1) + " use " + fmt(100 * s.usage, 1) + "%  " + fmt(1.0 / std::max(ema_s, 1e-9), 2) +
