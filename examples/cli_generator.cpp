@@ -45,7 +45,7 @@ struct GeneratorCommands {
 namespace {
 
 // The tokenizer of a generator: --tokenizer, or the one recorded in its checkpoint.
-fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator& g) {
+fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator<>& g) {
   if (!c.tokenizer.empty()) return checkpoint_of(c.tokenizer);
   const auto it = g.metadata.find("generator.tokenizer");
   if (it == g.metadata.end()) throw error("samor: the generator does not record its tokenizer; pass --tokenizer RUN_DIR");
@@ -54,7 +54,7 @@ fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator& 
 
 // The precomputed text table a generator reads (--text-embeddings, or the one recorded in its
 // checkpoint), loaded once; an empty table for the built-in text encoder.
-model::TextEmbeddingTable text_table_of(const model::MaskGenerator<float>& g, const model::LoadedGenerator& lg,
+model::TextEmbeddingTable text_table_of(const model::MaskGenerator<float>& g, const model::LoadedGenerator<>& lg,
                                         const std::string& table_arg) {
   if (g.config().builtin_text()) return {};
   std::string path = table_arg;

@@ -1689,8 +1689,10 @@ auto permute(X&& x) {
 }
 
 /// Reorders axes at run time: result axis k is source axis axes[k].
+// The rank is spelled through shape_type rather than rank_v so that a non-tensor argument (an
+// autograd Var) is a substitution failure in the signature, not a hard error (clang).
 template <strided_tensor X>
-auto permute(X&& x, const extents_t<rank_v<X>>& axes) {
+auto permute(X&& x, const extents_t<std::remove_cvref_t<X>::shape_type::rank>& axes) {
   constexpr std::size_t R = rank_v<X>;
   std::array<std::size_t, R> p{};
   for (std::size_t k = 0; k < R; ++k) p[k] = normalize_axis(axes[k], R, "samor::permute");
@@ -13396,20 +13398,24 @@ inline double row_distance(const Tensor<double, dynamic_shape<2>>& a, index_t i,
   }
   return std::sqrt(s);
 }
-inline Eigen::MatrixXd as_matrix(const Tensor<double, dynamic_shape<2>>& x) {
+// Templates (here and below) so that including this header instantiates no Eigen solver.
+template <class Real>
+Eigen::MatrixXd as_matrix(const Tensor<Real, dynamic_shape<2>>& x) {  // (N, E) in double
   Eigen::MatrixXd m(x.extents()[0], x.extents()[1]);
   for (index_t i = 0; i < x.extents()[0]; ++i)
-    for (index_t j = 0; j < x.extents()[1]; ++j) m(i, j) = x(i, j);
+    for (index_t j = 0; j < x.extents()[1]; ++j) m(i, j) = static_cast<double>(x(i, j));
   return m;
 }
 // Square roots of eigenvalues clamped at 0 (scalar: Eigen's AVX-512 packet sqrt trips a GCC 12
 // false uninitialized warning inside its own intrinsic headers).
-inline Eigen::VectorXd sqrt_clamped(const Eigen::VectorXd& v) {
+template <class Vector>
+Eigen::VectorXd sqrt_clamped(const Vector& v) {
   Eigen::VectorXd out(v.size());
   for (Eigen::Index i = 0; i < v.size(); ++i) out(i) = std::sqrt(std::max(0.0, v(i)));
   return out;
 }
-inline Eigen::MatrixXd psd_sqrt(const Eigen::MatrixXd& s) {
+template <class Matrix>
+Eigen::MatrixXd psd_sqrt(const Matrix& s) {
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(s);
   const Eigen::VectorXd ev = sqrt_clamped(es.eigenvalues());
   return es.eigenvectors() * ev.asDiagonal() * es.eigenvectors().transpose();
@@ -13463,8 +13469,10 @@ inline double diversity(const Tensor<double, dynamic_shape<2>>& x, index_t pairs
   return s / static_cast<double>(pairs);
 }
 
-/// Frechet distance between the Gaussians fitted to the rows of a (N, E) and b (M, E).
-inline double frechet_distance(const Tensor<double, dynamic_shape<2>>& a, const Tensor<double, dynamic_shape<2>>& b) {
+/// Frechet distance between the Gaussians fitted to the rows of a (N, E) and b (M, E),
+/// computed in double whatever Real is.
+template <class Real>
+double frechet_distance(const Tensor<Real, dynamic_shape<2>>& a, const Tensor<Real, dynamic_shape<2>>& b) {
   if (a.extents()[1] != b.extents()[1]) throw shape_error("samor::eval::frechet_distance: embeddings of different widths");
   if (a.extents()[0] < 2 || b.extents()[0] < 2) throw error("samor::eval::frechet_distance: needs at least 2 samples per set");
   const Eigen::MatrixXd A = detail::as_matrix(a), Bm = detail::as_matrix(b);
@@ -14434,7 +14442,8 @@ class PartTokenizer {
         sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
         mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
       }
-      auto sdv = tape.constant(sd), muv = tape.constant(mu), mb = tape.constant(body);
+      auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
+      auto mb = tape.constant(body);                          // (B, 1, J, 1)
       auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
       auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
       const T body_fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
@@ -14857,7 +14866,9 @@ class ClipCodec {
 
 #include <chrono>
 #include <filesystem>
+#include <memory>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -14896,11 +14907,17 @@ inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const 
   return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
 }
 
-class TokenizerTrainer {
+/// A class template only so that including this header instantiates nothing: its members
+/// instantiate the whole model's forward and backward. T is the model's scalar; the
+/// tokenizer trains in float (`TokenizerTrainer`).
+template <class T>
+class BasicTokenizerTrainer {
+  static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
+
  public:
   /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown
   /// (constant lr after warmup). Throws samor::error when no training window fits.
-  TokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
+  BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
         total_steps_(total_steps) {
     cfg_.validate();
@@ -14908,14 +14925,14 @@ class TokenizerTrainer {
     if (train_windows_.empty())
       throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
     val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
-    params_ = nn::parameters<float>(model_);
-    buffers_ = nn::buffers<float>(model_);
+    params_ = nn::parameters<T>(model_);
+    buffers_ = nn::buffers<T>(model_);
     optim::AdamOptions ao;
     ao.lr = cfg_.lr;
-    adam_ = optim::Adam<float>(ao);
+    adam_ = optim::Adam<T>(ao);
   }
 
-  PartTokenizer<float>& model() noexcept { return model_; }
+  PartTokenizer<T>& model() noexcept { return model_; }
   const TrainingData& data() const noexcept { return data_; }
   const TokenizerConfig& config() const noexcept { return cfg_; }
   long long steps() const noexcept { return step_; }
@@ -14976,7 +14993,7 @@ class TokenizerTrainer {
                                         chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
       auto batch = data::make_batch(data_.validation, w, cfg_.window);
       data::normalize(batch, data_.stats);
-      Tape<float> tape;
+      Tape<T> tape;
       const auto l = model_.losses(tape, batch, data_.stats, false);
       const double k = static_cast<double>(w.size());
       v.total += l.total.item() * k;
@@ -15041,29 +15058,33 @@ class TokenizerTrainer {
  private:
   TokenizerConfig cfg_;
   TrainingData data_;
-  PartTokenizer<float> model_;
+  PartTokenizer<T> model_;
   Rng data_rng_;
   long long total_steps_ = 0;
   long long step_ = 0;
   std::vector<data::Window> train_windows_, val_windows_;
-  std::vector<nn::ParamRef<float>> params_, buffers_;
-  optim::Adam<float> adam_;
-  Tape<float> tape_;
+  std::vector<nn::ParamRef<T>> params_, buffers_;
+  optim::Adam<T> adam_;
+  Tape<T> tape_;
 };
 
+using TokenizerTrainer = BasicTokenizerTrainer<float>;
+
 /// Loads a trained tokenizer (parameters and buffers) and its normalization from a checkpoint.
+template <class T = float>
 struct LoadedTokenizer {
-  std::unique_ptr<PartTokenizer<float>> model;
+  std::unique_ptr<PartTokenizer<T>> model;
   data::FeatureStats stats;
 };
-inline LoadedTokenizer load_tokenizer(const std::filesystem::path& path) {
+template <class T = float>
+LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
   auto [cfg, stats] = read_model_metadata(path);
-  LoadedTokenizer out;
-  out.model = std::make_unique<PartTokenizer<float>>(cfg, 1);
+  LoadedTokenizer<T> out;
+  out.model = std::make_unique<PartTokenizer<T>>(cfg, 1);
   out.stats = stats;
-  const auto params = nn::parameters<float>(*out.model);
-  const auto buffers = nn::buffers<float>(*out.model);
-  io::load_checkpoint<float>(path, params, nullptr, buffers);
+  const auto params = nn::parameters<T>(*out.model);
+  const auto buffers = nn::buffers<T>(*out.model);
+  io::load_checkpoint<T>(path, params, nullptr, buffers);
   return out;
 }
 
@@ -16176,6 +16197,7 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
 #include <map>
 #include <memory>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -16264,24 +16286,30 @@ struct GeneratorValidationLog {
   double total = 0, base = 0, residual = 0, base_accuracy = 0, residual_accuracy = 0;
 };
 
-class GeneratorTrainer {
+/// A class template only so that including this header instantiates nothing: its members
+/// instantiate the whole generator's forward and backward. T is the model's scalar; the
+/// generator trains in float (`GeneratorTrainer`).
+template <class T>
+class BasicGeneratorTrainer {
+  static_assert(std::is_floating_point_v<T>, "samor::model::BasicGeneratorTrainer: T is the model's floating-point type");
+
  public:
-  GeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
+  BasicGeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
         total_steps_(total_steps) {
     if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
     if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
       throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
                   ", the table has width " + std::to_string(data_.text.width()));
-    params_ = nn::parameters<float>(model_);
+    params_ = nn::parameters<T>(model_);
     optim::AdamOptions ao;
     ao.lr = cfg_.lr;
     ao.weight_decay = cfg_.weight_decay;
     ao.decoupled_weight_decay = true;
-    adam_ = optim::Adam<float>(ao);
+    adam_ = optim::Adam<T>(ao);
   }
 
-  MaskGenerator<float>& model() noexcept { return model_; }
+  MaskGenerator<T>& model() noexcept { return model_; }
   const GeneratorConfig& config() const noexcept { return cfg_; }
   const GeneratorData& data() const noexcept { return data_; }
   long long steps() const noexcept { return step_; }
@@ -16335,7 +16363,7 @@ class GeneratorTrainer {
       for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
       if (picks.size() < 2) break;  // the contrastive term needs two samples
       const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
-      Tape<float> tape;
+      Tape<T> tape;
       const auto l = model_.losses(tape, batch, false);
       const double k = static_cast<double>(picks.size());
       v.total += l.total.item() * k;
@@ -16393,28 +16421,32 @@ class GeneratorTrainer {
 
   GeneratorConfig cfg_;
   GeneratorData data_;
-  MaskGenerator<float> model_;
+  MaskGenerator<T> model_;
   Rng data_rng_;
   long long total_steps_ = 0, step_ = 0;
-  std::vector<nn::ParamRef<float>> params_;
-  optim::Adam<float> adam_;
-  Tape<float> tape_;
+  std::vector<nn::ParamRef<T>> params_;
+  optim::Adam<T> adam_;
+  Tape<T> tape_;
 };
 
+using GeneratorTrainer = BasicGeneratorTrainer<float>;
+
 /// A trained generator and the metadata stored with it.
+template <class T = float>
 struct LoadedGenerator {
-  std::unique_ptr<MaskGenerator<float>> model;
+  std::unique_ptr<MaskGenerator<T>> model;
   std::map<std::string, std::string> metadata;
 };
 
-inline LoadedGenerator load_generator(const std::filesystem::path& path) {
+template <class T = float>
+LoadedGenerator<T> load_generator(const std::filesystem::path& path) {
   const auto f = io::SafetensorsFile::open(path);
   const auto it = f.metadata().find("generator.config");
   if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
-  LoadedGenerator out;
+  LoadedGenerator<T> out;
   out.metadata = f.metadata();
-  out.model = std::make_unique<MaskGenerator<float>>(generator_config_from_json(it->second), 1);
-  io::load_checkpoint<float>(path, nn::parameters<float>(*out.model), nullptr);
+  out.model = std::make_unique<MaskGenerator<T>>(generator_config_from_json(it->second), 1);
+  io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr);
   return out;
 }
 

@@ -110,8 +110,10 @@ auto permute(X&& x) {
 }
 
 /// Reorders axes at run time: result axis k is source axis axes[k].
+// The rank is spelled through shape_type rather than rank_v so that a non-tensor argument (an
+// autograd Var) is a substitution failure in the signature, not a hard error (clang).
 template <strided_tensor X>
-auto permute(X&& x, const extents_t<rank_v<X>>& axes) {
+auto permute(X&& x, const extents_t<std::remove_cvref_t<X>::shape_type::rank>& axes) {
   constexpr std::size_t R = rank_v<X>;
   std::array<std::size_t, R> p{};
   for (std::size_t k = 0; k < R; ++k) p[k] = normalize_axis(axes[k], R, "samor::permute");

@@ -35,20 +35,24 @@ inline double row_distance(const Tensor<double, dynamic_shape<2>>& a, index_t i,
   }
   return std::sqrt(s);
 }
-inline Eigen::MatrixXd as_matrix(const Tensor<double, dynamic_shape<2>>& x) {
+// Templates (here and below) so that including this header instantiates no Eigen solver.
+template <class Real>
+Eigen::MatrixXd as_matrix(const Tensor<Real, dynamic_shape<2>>& x) {  // (N, E) in double
   Eigen::MatrixXd m(x.extents()[0], x.extents()[1]);
   for (index_t i = 0; i < x.extents()[0]; ++i)
-    for (index_t j = 0; j < x.extents()[1]; ++j) m(i, j) = x(i, j);
+    for (index_t j = 0; j < x.extents()[1]; ++j) m(i, j) = static_cast<double>(x(i, j));
   return m;
 }
 // Square roots of eigenvalues clamped at 0 (scalar: Eigen's AVX-512 packet sqrt trips a GCC 12
 // false uninitialized warning inside its own intrinsic headers).
-inline Eigen::VectorXd sqrt_clamped(const Eigen::VectorXd& v) {
+template <class Vector>
+Eigen::VectorXd sqrt_clamped(const Vector& v) {
   Eigen::VectorXd out(v.size());
   for (Eigen::Index i = 0; i < v.size(); ++i) out(i) = std::sqrt(std::max(0.0, v(i)));
   return out;
 }
-inline Eigen::MatrixXd psd_sqrt(const Eigen::MatrixXd& s) {
+template <class Matrix>
+Eigen::MatrixXd psd_sqrt(const Matrix& s) {
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(s);
   const Eigen::VectorXd ev = sqrt_clamped(es.eigenvalues());
   return es.eigenvectors() * ev.asDiagonal() * es.eigenvectors().transpose();
@@ -102,8 +106,10 @@ inline double diversity(const Tensor<double, dynamic_shape<2>>& x, index_t pairs
   return s / static_cast<double>(pairs);
 }
 
-/// Frechet distance between the Gaussians fitted to the rows of a (N, E) and b (M, E).
-inline double frechet_distance(const Tensor<double, dynamic_shape<2>>& a, const Tensor<double, dynamic_shape<2>>& b) {
+/// Frechet distance between the Gaussians fitted to the rows of a (N, E) and b (M, E),
+/// computed in double whatever Real is.
+template <class Real>
+double frechet_distance(const Tensor<Real, dynamic_shape<2>>& a, const Tensor<Real, dynamic_shape<2>>& b) {
   if (a.extents()[1] != b.extents()[1]) throw shape_error("samor::eval::frechet_distance: embeddings of different widths");
   if (a.extents()[0] < 2 || b.extents()[0] < 2) throw error("samor::eval::frechet_distance: needs at least 2 samples per set");
   const Eigen::MatrixXd A = detail::as_matrix(a), Bm = detail::as_matrix(b);

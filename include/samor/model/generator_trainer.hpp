@@ -19,6 +19,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -118,24 +119,30 @@ struct GeneratorValidationLog {
   double total = 0, base = 0, residual = 0, base_accuracy = 0, residual_accuracy = 0;
 };
 
-class GeneratorTrainer {
+/// A class template only so that including this header instantiates nothing: its members
+/// instantiate the whole generator's forward and backward. T is the model's scalar; the
+/// generator trains in float (`GeneratorTrainer`).
+template <class T>
+class BasicGeneratorTrainer {
+  static_assert(std::is_floating_point_v<T>, "samor::model::BasicGeneratorTrainer: T is the model's floating-point type");
+
  public:
-  GeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
+  BasicGeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
         total_steps_(total_steps) {
     if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
     if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
       throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
                   ", the table has width " + std::to_string(data_.text.width()));
-    params_ = nn::parameters<float>(model_);
+    params_ = nn::parameters<T>(model_);
     optim::AdamOptions ao;
     ao.lr = cfg_.lr;
     ao.weight_decay = cfg_.weight_decay;
     ao.decoupled_weight_decay = true;
-    adam_ = optim::Adam<float>(ao);
+    adam_ = optim::Adam<T>(ao);
   }
 
-  MaskGenerator<float>& model() noexcept { return model_; }
+  MaskGenerator<T>& model() noexcept { return model_; }
   const GeneratorConfig& config() const noexcept { return cfg_; }
   const GeneratorData& data() const noexcept { return data_; }
   long long steps() const noexcept { return step_; }
@@ -189,7 +196,7 @@ class GeneratorTrainer {
       for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
       if (picks.size() < 2) break;  // the contrastive term needs two samples
       const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
-      Tape<float> tape;
+      Tape<T> tape;
       const auto l = model_.losses(tape, batch, false);
       const double k = static_cast<double>(picks.size());
       v.total += l.total.item() * k;
@@ -247,28 +254,32 @@ class GeneratorTrainer {
 
   GeneratorConfig cfg_;
   GeneratorData data_;
-  MaskGenerator<float> model_;
+  MaskGenerator<T> model_;
   Rng data_rng_;
   long long total_steps_ = 0, step_ = 0;
-  std::vector<nn::ParamRef<float>> params_;
-  optim::Adam<float> adam_;
-  Tape<float> tape_;
+  std::vector<nn::ParamRef<T>> params_;
+  optim::Adam<T> adam_;
+  Tape<T> tape_;
 };
 
+using GeneratorTrainer = BasicGeneratorTrainer<float>;
+
 /// A trained generator and the metadata stored with it.
+template <class T = float>
 struct LoadedGenerator {
-  std::unique_ptr<MaskGenerator<float>> model;
+  std::unique_ptr<MaskGenerator<T>> model;
   std::map<std::string, std::string> metadata;
 };
 
-inline LoadedGenerator load_generator(const std::filesystem::path& path) {
+template <class T = float>
+LoadedGenerator<T> load_generator(const std::filesystem::path& path) {
   const auto f = io::SafetensorsFile::open(path);
   const auto it = f.metadata().find("generator.config");
   if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
-  LoadedGenerator out;
+  LoadedGenerator<T> out;
   out.metadata = f.metadata();
-  out.model = std::make_unique<MaskGenerator<float>>(generator_config_from_json(it->second), 1);
-  io::load_checkpoint<float>(path, nn::parameters<float>(*out.model), nullptr);
+  out.model = std::make_unique<MaskGenerator<T>>(generator_config_from_json(it->second), 1);
+  io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr);
   return out;
 }
 

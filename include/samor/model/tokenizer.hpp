@@ -218,7 +218,8 @@ class PartTokenizer {
         sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
         mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
       }
-      auto sdv = tape.constant(sd), muv = tape.constant(mu), mb = tape.constant(body);
+      auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
+      auto mb = tape.constant(body);                          // (B, 1, J, 1)
       auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
       auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
       const T body_fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));

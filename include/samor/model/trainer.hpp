@@ -11,7 +11,9 @@
 
 #include <chrono>
 #include <filesystem>
+#include <memory>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -62,11 +64,17 @@ inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const 
   return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
 }
 
-class TokenizerTrainer {
+/// A class template only so that including this header instantiates nothing: its members
+/// instantiate the whole model's forward and backward. T is the model's scalar; the
+/// tokenizer trains in float (`TokenizerTrainer`).
+template <class T>
+class BasicTokenizerTrainer {
+  static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
+
  public:
   /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown
   /// (constant lr after warmup). Throws samor::error when no training window fits.
-  TokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
+  BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
         total_steps_(total_steps) {
     cfg_.validate();
@@ -74,14 +82,14 @@ class TokenizerTrainer {
     if (train_windows_.empty())
       throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
     val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
-    params_ = nn::parameters<float>(model_);
-    buffers_ = nn::buffers<float>(model_);
+    params_ = nn::parameters<T>(model_);
+    buffers_ = nn::buffers<T>(model_);
     optim::AdamOptions ao;
     ao.lr = cfg_.lr;
-    adam_ = optim::Adam<float>(ao);
+    adam_ = optim::Adam<T>(ao);
   }
 
-  PartTokenizer<float>& model() noexcept { return model_; }
+  PartTokenizer<T>& model() noexcept { return model_; }
   const TrainingData& data() const noexcept { return data_; }
   const TokenizerConfig& config() const noexcept { return cfg_; }
   long long steps() const noexcept { return step_; }
@@ -142,7 +150,7 @@ class TokenizerTrainer {
                                         chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
       auto batch = data::make_batch(data_.validation, w, cfg_.window);
       data::normalize(batch, data_.stats);
-      Tape<float> tape;
+      Tape<T> tape;
       const auto l = model_.losses(tape, batch, data_.stats, false);
       const double k = static_cast<double>(w.size());
       v.total += l.total.item() * k;
@@ -207,29 +215,33 @@ class TokenizerTrainer {
  private:
   TokenizerConfig cfg_;
   TrainingData data_;
-  PartTokenizer<float> model_;
+  PartTokenizer<T> model_;
   Rng data_rng_;
   long long total_steps_ = 0;
   long long step_ = 0;
   std::vector<data::Window> train_windows_, val_windows_;
-  std::vector<nn::ParamRef<float>> params_, buffers_;
-  optim::Adam<float> adam_;
-  Tape<float> tape_;
+  std::vector<nn::ParamRef<T>> params_, buffers_;
+  optim::Adam<T> adam_;
+  Tape<T> tape_;
 };
 
+using TokenizerTrainer = BasicTokenizerTrainer<float>;
+
 /// Loads a trained tokenizer (parameters and buffers) and its normalization from a checkpoint.
+template <class T = float>
 struct LoadedTokenizer {
-  std::unique_ptr<PartTokenizer<float>> model;
+  std::unique_ptr<PartTokenizer<T>> model;
   data::FeatureStats stats;
 };
-inline LoadedTokenizer load_tokenizer(const std::filesystem::path& path) {
+template <class T = float>
+LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
   auto [cfg, stats] = read_model_metadata(path);
-  LoadedTokenizer out;
-  out.model = std::make_unique<PartTokenizer<float>>(cfg, 1);
+  LoadedTokenizer<T> out;
+  out.model = std::make_unique<PartTokenizer<T>>(cfg, 1);
   out.stats = stats;
-  const auto params = nn::parameters<float>(*out.model);
-  const auto buffers = nn::buffers<float>(*out.model);
-  io::load_checkpoint<float>(path, params, nullptr, buffers);
+  const auto params = nn::parameters<T>(*out.model);
+  const auto buffers = nn::buffers<T>(*out.model);
+  io::load_checkpoint<T>(path, params, nullptr, buffers);
   return out;
 }
 
