@@ -1,14 +1,14 @@
 # SPDX-License-Identifier: MIT
-# samor_add_header_check([TEST_LOCK <resource>])
+# samor_add_header_check()
 #
-# For every module header include/samor/<module>/**/*.hpp, generates <current build dir>/header_check/<path>.cpp that includes the
-# header twice (self-contained, and its include guard works) and compiles them all in the
-# EXCLUDE_FROM_ALL object library samor_header_check. The ctest test headers.self_contained
-# builds that target. The glob uses CONFIGURE_DEPENDS, so new headers are picked up on the next
-# build.
+# For every module header include/samor/<module>/**/*.hpp, generates <current build
+# dir>/header_check/<path>.cpp that includes the header twice (self-contained, and its include
+# guard works). The ctest test headers.self_contained parses each of them alone with
+# -fsyntax-only -Wall -Wextra -Werror (clang when installed, else the project's compiler), two
+# at a time, with exactly the flags a consumer of samor::samor gets. The glob uses
+# CONFIGURE_DEPENDS, so new headers are picked up on the next build.
 
 function(samor_add_header_check)
-  cmake_parse_arguments(ARG "" "TEST_LOCK" "" ${ARGN})
   set(_include_root "${PROJECT_SOURCE_DIR}/include")
   set(_out_root "${CMAKE_CURRENT_BINARY_DIR}/header_check")
   # The module headers, samor/<module>/*.hpp. The umbrellas (samor/samor.hpp, samor/model.hpp,
@@ -37,14 +37,36 @@ function(samor_add_header_check)
     return()
   endif()
 
+  # The usage requirements of samor (its include directory, Eigen's, xsimd's, nlohmann's,
+  # its definitions) come from this never-built target, so the check sees exactly what a
+  # consumer of samor::samor sees.
   add_library(samor_header_check OBJECT EXCLUDE_FROM_ALL ${_sources})
   target_link_libraries(samor_header_check PRIVATE samor samor_warnings)
 
-  add_test(NAME headers.self_contained
-    COMMAND "${CMAKE_COMMAND}" --build "${PROJECT_BINARY_DIR}" --config $<CONFIG>
-            --target samor_header_check)
-  set_tests_properties(headers.self_contained PROPERTIES LABELS headers)
-  if(ARG_TEST_LOCK)
-    set_tests_properties(headers.self_contained PROPERTIES RESOURCE_LOCK "${ARG_TEST_LOCK}")
+  # Each header is only parsed and its templates checked (-fsyntax-only: no code is generated
+  # for a header alone anyway), two at a time. clang does it when installed: about 1.3x faster
+  # than GCC here, and a second compiler over every header; GCC builds everything else.
+  find_program(SAMOR_HEADER_CHECK_CXX NAMES clang++-14 clang++ DOC "Compiler of the header self-containment check")
+  if(SAMOR_HEADER_CHECK_CXX)
+    set(_cxx "${SAMOR_HEADER_CHECK_CXX}")
+  else()
+    set(_cxx "${CMAKE_CXX_COMPILER}")
   endif()
+  # Dependency directories as -isystem, except the compiler's own (-isystem /usr/include
+  # breaks libstdc++'s #include_next).
+  set(_prop "$<TARGET_PROPERTY:samor_header_check,INCLUDE_DIRECTORIES>")
+  set(_deps "$<FILTER:$<FILTER:${_prop},EXCLUDE,^${_include_root}$>,EXCLUDE,^/usr/include/?$>")
+  set(_defs "$<TARGET_PROPERTY:samor_header_check,COMPILE_DEFINITIONS>")
+  set(_flags "-fsyntax-only -std=c++20 -Wall -Wextra -Werror -I${_include_root} $<$<BOOL:${_deps}>:-isystem $<JOIN:${_deps}, -isystem >> $<$<BOOL:${_defs}>:-D$<JOIN:${_defs}, -D>>")
+  set(_lines "")
+  foreach(_cpp IN LISTS _sources)
+    string(APPEND _lines "\"${_cxx}\" ${_flags} \"${_cpp}\"\n")
+  endforeach()
+  set(_commands "${CMAKE_CURRENT_BINARY_DIR}/header_check_commands.txt")
+  file(GENERATE OUTPUT "${_commands}" CONTENT "${_lines}")
+
+  # xargs exits non-zero when any compile failed; the compiler names the header.
+  add_test(NAME headers.self_contained
+    COMMAND bash -c "xargs -P 2 -d '\\n' -I CMD sh -c CMD < \"$1\"" header_check "${_commands}")
+  set_tests_properties(headers.self_contained PROPERTIES LABELS headers)
 endfunction()

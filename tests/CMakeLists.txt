@@ -4,7 +4,9 @@
 #   <module>.<Catch2 test name>    one executable samor_test_<module> per folder tests/<module>/,
 #                                  built from all its test_*.cpp, each Catch2 test case a ctest
 #                                  test (labels: <module>; plus `long` for Catch2 tag [long])
-#   headers.self_contained         every include/samor/**/*.hpp compiles on its own, twice
+#   headers.self_contained         every include/samor/*/**.hpp compiles on its own, twice
+#   io.export_imports_into_blender what samor exports imports into Blender (needs Blender)
+#   fuzz.bvh_reader_60s            libFuzzer over the BVH reader for 60 s (needs clang)
 #   compile_fail.<name>[.control]  see tests/compile_fail/CMakeLists.txt
 #   consumer.*                     downstream projects using find_package / add_subdirectory
 #   single_include.up_to_date      single_include/samor/samor.hpp matches include/
@@ -86,7 +88,20 @@ endforeach()
 # ---------------------------------------------------------------------------------------------
 if(NOT SAMOR_USE_SINGLE_INCLUDE)
   include(SamorHeaderCheck)
-  samor_add_header_check(TEST_LOCK ${SAMOR_BUILD_TREE_LOCK})
+  samor_add_header_check()
+endif()
+
+# ---------------------------------------------------------------------------------------------
+# What samor exports imports into Blender (include/ build only; skipped without Blender or
+# ../shared). tests/io/test_bvh_export.cpp checks the committed Blender positions everywhere.
+# ---------------------------------------------------------------------------------------------
+if(NOT SAMOR_USE_SINGLE_INCLUDE)
+  add_executable(samor_export_for_blender io/export_for_blender.cpp)
+  target_link_libraries(samor_export_for_blender PRIVATE samor_under_test samor_warnings)
+  add_test(NAME io.export_imports_into_blender
+    COMMAND bash "${PROJECT_SOURCE_DIR}/tools/blender_export_check.sh"
+            "$<TARGET_FILE:samor_export_for_blender>" "${SAMOR_SHARED_DIR}")
+  set_tests_properties(io.export_imports_into_blender PROPERTIES LABELS "io;blender" SKIP_RETURN_CODE 77)
 endif()
 
 # ---------------------------------------------------------------------------------------------
@@ -99,11 +114,23 @@ if(NOT SAMOR_USE_SINGLE_INCLUDE AND EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_
 endif()
 
 # ---------------------------------------------------------------------------------------------
-# libFuzzer targets (clang only; not ctest tests): tools/fuzz_bvh.sh
+# libFuzzer targets (clang only): tools/fuzz_bvh.sh builds them in a clang build tree of its
+# own; the ctest entry fuzz.bvh_reader_60s runs it for 60 s (include/ build only, where a
+# clang++ exists; the reader is the same text in the single header).
 # ---------------------------------------------------------------------------------------------
 option(SAMOR_BUILD_FUZZERS "Build the libFuzzer targets in tests/fuzz (needs clang)" OFF)
 if(SAMOR_BUILD_FUZZERS)
   add_subdirectory(fuzz)
+elseif(NOT SAMOR_USE_SINGLE_INCLUDE)
+  find_program(SAMOR_FUZZ_CXX NAMES clang++-14 clang++ DOC "clang for the libFuzzer test")
+  if(SAMOR_FUZZ_CXX)
+    add_test(NAME fuzz.bvh_reader_60s
+      COMMAND "${CMAKE_COMMAND}" -E env "CXX=${SAMOR_FUZZ_CXX}" "FUZZ_BUILD_DIR=${PROJECT_BINARY_DIR}/fuzz" JOBS=1
+              bash "${PROJECT_SOURCE_DIR}/tools/fuzz_bvh.sh" 60 "${SAMOR_SHARED_DIR}")
+    set_tests_properties(fuzz.bvh_reader_60s PROPERTIES LABELS fuzz TIMEOUT 600)
+  else()
+    message(STATUS "samor: no clang++; fuzz.bvh_reader_60s is not registered (tools/fuzz_bvh.sh needs clang)")
+  endif()
 endif()
 
 # ---------------------------------------------------------------------------------------------

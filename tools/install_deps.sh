@@ -6,7 +6,8 @@
 set -euo pipefail
 
 packages=(cmake ninja-build g++ python3 libeigen3-dev libxsimd-dev catch2 libbenchmark-dev
-          nlohmann-json3-dev libstb-dev libcli11-dev)
+          nlohmann-json3-dev libstb-dev libcli11-dev
+          clang libclang-rt-dev)  # clang + libFuzzer: the fuzz.bvh_reader_60s test
 
 if ! command -v dpkg-query >/dev/null 2>&1; then
   echo "install_deps: no dpkg-query (not Debian/Ubuntu); install these yourself: ${packages[*]}" >&2
