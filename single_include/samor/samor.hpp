@@ -6492,13 +6492,18 @@ inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, 
 
 /// The body frame of a pose of a skeleton: joint positions (J, 3) in file coordinates.
 /// up_axis 1 (Y) or 2 (Z) when known (a clip's canonical frame found it from the whole
-/// motion), 0 to detect it from this pose alone.
-inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest, int up_axis = 0) {
+/// motion), 0 to detect it from this pose alone. end_tips: where each of sk.end_sites ends
+/// in the same pose (empty: unknown); feet whose toes are End Sites point forward.
+inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest, int up_axis = 0,
+                            const std::vector<Vec3>& end_tips = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
   if (rest.extents() != extents_t<2>{J, 3})
     throw shape_error("samor::rest_frame: positions " + shape_string(rest.extents()) + " for " + std::to_string(J) +
                       " joints");
+  if (!end_tips.empty() && end_tips.size() != sk.end_sites.size())
+    throw shape_error("samor::rest_frame: " + std::to_string(end_tips.size()) + " End Site tips for " +
+                      std::to_string(sk.end_sites.size()) + " End Sites");
   RestFrame f;
   f.in_pair.assign(static_cast<std::size_t>(J), false);
   f.up_axis = up_axis == 1 || up_axis == 2 ? up_axis : detect_up_axis(rest, sk);
@@ -6571,6 +6576,16 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
     if (dot(P(l), f.up) > lo_up + 0.1 * extent) continue;  // feet, paws, toes
     cue += dot(P(l) - P(par), fwd);
   }
+  // Toes that are End Sites: the last segment of a foot on the floor, when it lies more
+  // along the floor than across it (an End Site straight below the ankle says nothing).
+  for (std::size_t e = 0; e < end_tips.size(); ++e) {
+    const int par = sk.end_sites[e].parent;
+    if (dot(end_tips[e], f.up) > lo_up + 0.1 * extent) continue;
+    const Vec3 seg = end_tips[e] - P(par);
+    const double rise = dot(seg, f.up);
+    if (norm(seg - f.up * rise) < std::abs(rise)) continue;
+    cue += dot(seg, fwd);
+  }
   // The head: the deepest joint outside the mirrored limbs (the spine and neck are
   // longer than a tail in the tree; paired eyes or jaw tips below it do not count),
   // wherever it turns; it counts double.
@@ -6638,10 +6653,11 @@ struct PartSlots {
 /// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
 /// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
-inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0) {
+inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
+                            const std::vector<Vec3>& end_tips = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
-  const RestFrame body = rest_frame(sk, rest0, up_axis);
+  const RestFrame body = rest_frame(sk, rest0, up_axis, end_tips);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
@@ -6831,19 +6847,46 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   return out;
 }
 
-/// Part slots of a clip: its first frame, with the up axis its canonical frame found
-/// from the whole motion.
+/// Part slots of a clip, with the up axis its canonical frame found from the whole motion.
+/// Slots belong to the rig, so they come from its own rest pose (OFFSETs, or frame 0's
+/// position channels where a file has them; no rotations) when that pose stands the way the
+/// clip does: the same up axis and at least half of frame 0's height. Some rigs' rests lie
+/// flat or stretch the legs along the body (LAFAN, the shared dog); those use frame 0, which
+/// can be any pose of the motion.
 inline PartSlots part_slots(const CanonicalClip& c) {
   const Pose pose = forward_kinematics(c.skeleton, c.motion);
   const index_t J = c.skeleton.joint_count();
-  Tensor<double, dynamic_shape<2>> f0({J, 3});
+  Tensor<double, dynamic_shape<2>> f0({J, 3});  // (J, 3) frame 0, file coordinates
   for (index_t j = 0; j < J; ++j)
     for (int a = 0; a < 3; ++a) f0(j, a) = pose.positions(0, j, a);
-  return part_slots(c.skeleton, f0, c.frame.up_axis);
+  const auto rest = unrotated_pose(c.skeleton, c.motion, 0);  // (J, 3)
+  const int up = c.frame.up_axis;
+  auto height = [&](const Tensor<double, dynamic_shape<2>>& q) {
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < J; ++j) {
+      lo = std::min(lo, q(j, up));
+      hi = std::max(hi, q(j, up));
+    }
+    return hi - lo;
+  };
+  std::vector<Vec3> tips;
+  if (detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0)) {
+    for (const auto& e : c.skeleton.end_sites)
+      tips.push_back(Vec3{rest(e.parent, 0), rest(e.parent, 1), rest(e.parent, 2)} + e.offset);
+    return part_slots(c.skeleton, rest, up, tips);
+  }
+  const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
+  for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
+  return part_slots(c.skeleton, f0, up, tips);
 }
 
 /// Part slots from the rest pose given by the offsets.
-inline PartSlots part_slots(const Skeleton& sk) { return part_slots(sk, rest_positions(sk)); }
+inline PartSlots part_slots(const Skeleton& sk) {
+  const auto rest = rest_positions(sk);
+  std::vector<Vec3> tips;
+  for (const auto& e : sk.end_sites) tips.push_back(Vec3{rest(e.parent, 0), rest(e.parent, 1), rest(e.parent, 2)} + e.offset);
+  return part_slots(sk, rest, 0, tips);
+}
 
 }  // namespace samor
 // ---- end samor/skeleton/part_slots.hpp ----
@@ -9222,7 +9265,12 @@ inline void legged_clip(Synth& s) {
   Gait& gait = plan.gait;
   gait.duty = duty;
   gait.phase = gait_phases(rig, m, fam);
-  if (m == MotionType::idle || m == MotionType::wave || m == MotionType::jump) {
+  if (m == MotionType::idle && (arthropod || fam == Family::robot_legged)) {
+    // Many legs on a wide stance: swaying the body barely moves anything in normalized
+    // units (curation would drop the clip as near-static), so these shift their feet in
+    // place instead, slowly, a leg group at a time.
+    gait.freq = s.U(0.35, 0.6);
+  } else if (m == MotionType::idle || m == MotionType::wave || m == MotionType::jump) {
     gait.freq = 0;
   } else {
     double foot_radius = 0;
@@ -9236,7 +9284,10 @@ inline void legged_clip(Synth& s) {
     }
   }
   gait.lift = LL * (biped ? 0.08 : arthropod ? 0.25 : 0.12) * (0.6 + 0.8 * st) * (m == MotionType::run ? 1.5 : 1.0);
-  if (arthropod || fam == Family::robot_legged) gait.lift = std::min(gait.lift, 0.6 * LL);
+  if (arthropod || fam == Family::robot_legged) {
+    if (m == MotionType::idle) gait.lift = std::max(gait.lift, 0.3 * LL);  // a visible shift of the feet
+    gait.lift = std::min(gait.lift, 0.6 * LL);
+  }
   plan.tr = arc_trajectory(v, omega, alpha);
   const double f = gait.freq;
   const double bob = (m == MotionType::run ? 0.035 : 0.012) * LL * (0.5 + st) * (f > 0 ? 1 : 0);
@@ -12213,8 +12264,8 @@ class Plot {
 // MotionClip: one training clip as the tokenizer sees it. A skeleton and its motion go
 // through the canonical frame (skeleton/canonical.hpp: Y up, extent 1, floor, origin,
 // facing +Z, resampled), the D = 13 feature codec (skeleton/features.hpp), the kinematic
-// graph (skeleton/graph.hpp), the part-slot labels (skeleton/part_slots.hpp, from the first
-// frame's pose) and joint-name normalization (skeleton/names.hpp).
+// graph (skeleton/graph.hpp), the part-slot labels (skeleton/part_slots.hpp, from the rig's
+// standing rest pose, else the first frame) and joint-name normalization (skeleton/names.hpp).
 //
 // The character id is a fingerprint of the skeleton alone: the tree, the joint names and
 // the non-root rest offsets divided by the rest pose's largest extent and rounded to 1e-4. Every clip
@@ -12311,7 +12362,7 @@ inline std::string character_id(const Skeleton& sk) {
 }
 
 /// Builds a clip: canonicalizes the motion at `fps`, encodes the (T, J, 13) features, the
-/// graph, the part slots (from frame 0's forward-kinematics positions in file coordinates)
+/// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or frame 0)
 /// and the normalized names; the rest anchor is frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,

@@ -3,8 +3,8 @@
 // MotionClip: one training clip as the tokenizer sees it. A skeleton and its motion go
 // through the canonical frame (skeleton/canonical.hpp: Y up, extent 1, floor, origin,
 // facing +Z, resampled), the D = 13 feature codec (skeleton/features.hpp), the kinematic
-// graph (skeleton/graph.hpp), the part-slot labels (skeleton/part_slots.hpp, from the first
-// frame's pose) and joint-name normalization (skeleton/names.hpp).
+// graph (skeleton/graph.hpp), the part-slot labels (skeleton/part_slots.hpp, from the rig's
+// standing rest pose, else the first frame) and joint-name normalization (skeleton/names.hpp).
 //
 // The character id is a fingerprint of the skeleton alone: the tree, the joint names and
 // the non-root rest offsets divided by the rest pose's largest extent and rounded to 1e-4. Every clip
@@ -110,7 +110,7 @@ inline std::string character_id(const Skeleton& sk) {
 }
 
 /// Builds a clip: canonicalizes the motion at `fps`, encodes the (T, J, 13) features, the
-/// graph, the part slots (from frame 0's forward-kinematics positions in file coordinates)
+/// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or frame 0)
 /// and the normalized names; the rest anchor is frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,

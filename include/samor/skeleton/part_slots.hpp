@@ -69,10 +69,11 @@ struct PartSlots {
 /// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
 /// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
-inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0) {
+inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
+                            const std::vector<Vec3>& end_tips = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
-  const RestFrame body = rest_frame(sk, rest0, up_axis);
+  const RestFrame body = rest_frame(sk, rest0, up_axis, end_tips);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
@@ -262,18 +263,45 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   return out;
 }
 
-/// Part slots of a clip: its first frame, with the up axis its canonical frame found
-/// from the whole motion.
+/// Part slots of a clip, with the up axis its canonical frame found from the whole motion.
+/// Slots belong to the rig, so they come from its own rest pose (OFFSETs, or frame 0's
+/// position channels where a file has them; no rotations) when that pose stands the way the
+/// clip does: the same up axis and at least half of frame 0's height. Some rigs' rests lie
+/// flat or stretch the legs along the body (LAFAN, the shared dog); those use frame 0, which
+/// can be any pose of the motion.
 inline PartSlots part_slots(const CanonicalClip& c) {
   const Pose pose = forward_kinematics(c.skeleton, c.motion);
   const index_t J = c.skeleton.joint_count();
-  Tensor<double, dynamic_shape<2>> f0({J, 3});
+  Tensor<double, dynamic_shape<2>> f0({J, 3});  // (J, 3) frame 0, file coordinates
   for (index_t j = 0; j < J; ++j)
     for (int a = 0; a < 3; ++a) f0(j, a) = pose.positions(0, j, a);
-  return part_slots(c.skeleton, f0, c.frame.up_axis);
+  const auto rest = unrotated_pose(c.skeleton, c.motion, 0);  // (J, 3)
+  const int up = c.frame.up_axis;
+  auto height = [&](const Tensor<double, dynamic_shape<2>>& q) {
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < J; ++j) {
+      lo = std::min(lo, q(j, up));
+      hi = std::max(hi, q(j, up));
+    }
+    return hi - lo;
+  };
+  std::vector<Vec3> tips;
+  if (detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0)) {
+    for (const auto& e : c.skeleton.end_sites)
+      tips.push_back(Vec3{rest(e.parent, 0), rest(e.parent, 1), rest(e.parent, 2)} + e.offset);
+    return part_slots(c.skeleton, rest, up, tips);
+  }
+  const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
+  for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
+  return part_slots(c.skeleton, f0, up, tips);
 }
 
 /// Part slots from the rest pose given by the offsets.
-inline PartSlots part_slots(const Skeleton& sk) { return part_slots(sk, rest_positions(sk)); }
+inline PartSlots part_slots(const Skeleton& sk) {
+  const auto rest = rest_positions(sk);
+  std::vector<Vec3> tips;
+  for (const auto& e : sk.end_sites) tips.push_back(Vec3{rest(e.parent, 0), rest(e.parent, 1), rest(e.parent, 2)} + e.offset);
+  return part_slots(sk, rest, 0, tips);
+}
 
 }  // namespace samor

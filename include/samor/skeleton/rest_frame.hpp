@@ -45,13 +45,18 @@ inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, 
 
 /// The body frame of a pose of a skeleton: joint positions (J, 3) in file coordinates.
 /// up_axis 1 (Y) or 2 (Z) when known (a clip's canonical frame found it from the whole
-/// motion), 0 to detect it from this pose alone.
-inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest, int up_axis = 0) {
+/// motion), 0 to detect it from this pose alone. end_tips: where each of sk.end_sites ends
+/// in the same pose (empty: unknown); feet whose toes are End Sites point forward.
+inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest, int up_axis = 0,
+                            const std::vector<Vec3>& end_tips = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
   if (rest.extents() != extents_t<2>{J, 3})
     throw shape_error("samor::rest_frame: positions " + shape_string(rest.extents()) + " for " + std::to_string(J) +
                       " joints");
+  if (!end_tips.empty() && end_tips.size() != sk.end_sites.size())
+    throw shape_error("samor::rest_frame: " + std::to_string(end_tips.size()) + " End Site tips for " +
+                      std::to_string(sk.end_sites.size()) + " End Sites");
   RestFrame f;
   f.in_pair.assign(static_cast<std::size_t>(J), false);
   f.up_axis = up_axis == 1 || up_axis == 2 ? up_axis : detect_up_axis(rest, sk);
@@ -123,6 +128,16 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
     if (par < 0) continue;
     if (dot(P(l), f.up) > lo_up + 0.1 * extent) continue;  // feet, paws, toes
     cue += dot(P(l) - P(par), fwd);
+  }
+  // Toes that are End Sites: the last segment of a foot on the floor, when it lies more
+  // along the floor than across it (an End Site straight below the ankle says nothing).
+  for (std::size_t e = 0; e < end_tips.size(); ++e) {
+    const int par = sk.end_sites[e].parent;
+    if (dot(end_tips[e], f.up) > lo_up + 0.1 * extent) continue;
+    const Vec3 seg = end_tips[e] - P(par);
+    const double rise = dot(seg, f.up);
+    if (norm(seg - f.up * rise) < std::abs(rise)) continue;
+    cue += dot(seg, fwd);
   }
   // The head: the deepest joint outside the mirrored limbs (the spine and neck are
   // longer than a tail in the tree; paired eyes or jaw tips below it do not count),
