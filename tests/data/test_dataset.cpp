@@ -370,14 +370,8 @@ TEST_CASE("zoo clips pass curation, with zoo captions and sources", "[data][load
   for (const auto& c : clips) {
     INFO(c.source << ": " << c.caption);
     CHECK_THAT(c.source, StartsWith("zoo/11/"));
-    const auto why = check_clip(c, {});
-    // Every clip passes, except that some idle clips (crabs, spiders, legged robots standing
-    // nearly still) fall under the near-static threshold: see the [!mayfail] case below.
-    if (why) {
-      INFO(why->reason);
-      CHECK(why->kind == SkipKind::near_static);
-      CHECK_THAT(c.source, Contains("/idle"));
-    }
+    INFO(rejection_reason(c, {}).value_or("kept"));
+    CHECK_FALSE(check_clip(c, {}));  // the zoo makes nothing the curation would drop
     CHECK_FALSE(c.caption.empty());
     families.insert(zoo_family(c));
     characters.insert(c.character);
@@ -393,15 +387,18 @@ TEST_CASE("zoo clips pass curation, with zoo captions and sources", "[data][load
   }
 }
 
-// Known gap between the zoo and curation: the zoo's idle clips of some families move less
-// than the 0.02-unit near-static threshold (zoo_clips(550, 11): 15 of 550, all idle of crabs,
-// spiders and legged robots). Reported, not failing the suite, until the zoo's idles move more.
-TEST_CASE("zoo idle clips move more than the near-static threshold", "[data][zoo][long][!mayfail]") {
-  const auto clips = zoo_clips(static_cast<int>(zoo::zoo_pairs().size()) * 4, 11);
+// The zoo's idle clips of crabs, spiders and legged robots once stood so still that curation
+// dropped them as near-static (15 of 550); they now shift their feet in place. Many clips, so
+// every family's idle is drawn several times.
+TEST_CASE("zoo idle clips move more than the near-static threshold", "[data][zoo][long]") {
+  const auto clips = zoo_clips(static_cast<int>(zoo::zoo_pairs().size()) * 8, 11);
+  std::size_t idle = 0;
   for (const auto& c : clips) {
     INFO(c.source << ": " << c.caption << ": " << rejection_reason(c, {}).value_or("kept"));
     CHECK_FALSE(rejection_reason(c, {}));
+    idle += c.source.find("/idle") != std::string::npos;
   }
+  CHECK(idle >= 40);
 }
 
 TEST_CASE("split by character: no character on both sides, deterministic, order-independent", "[data][split]") {

@@ -367,7 +367,12 @@ inline void legged_clip(Synth& s) {
   Gait& gait = plan.gait;
   gait.duty = duty;
   gait.phase = gait_phases(rig, m, fam);
-  if (m == MotionType::idle || m == MotionType::wave || m == MotionType::jump) {
+  if (m == MotionType::idle && (arthropod || fam == Family::robot_legged)) {
+    // Many legs on a wide stance: swaying the body barely moves anything in normalized
+    // units (curation would drop the clip as near-static), so these shift their feet in
+    // place instead, slowly, a leg group at a time.
+    gait.freq = s.U(0.35, 0.6);
+  } else if (m == MotionType::idle || m == MotionType::wave || m == MotionType::jump) {
     gait.freq = 0;
   } else {
     double foot_radius = 0;
@@ -381,7 +386,10 @@ inline void legged_clip(Synth& s) {
     }
   }
   gait.lift = LL * (biped ? 0.08 : arthropod ? 0.25 : 0.12) * (0.6 + 0.8 * st) * (m == MotionType::run ? 1.5 : 1.0);
-  if (arthropod || fam == Family::robot_legged) gait.lift = std::min(gait.lift, 0.6 * LL);
+  if (arthropod || fam == Family::robot_legged) {
+    if (m == MotionType::idle) gait.lift = std::max(gait.lift, 0.3 * LL);  // a visible shift of the feet
+    gait.lift = std::min(gait.lift, 0.6 * LL);
+  }
   plan.tr = arc_trajectory(v, omega, alpha);
   const double f = gait.freq;
   const double bob = (m == MotionType::run ? 0.035 : 0.012) * LL * (0.5 + st) * (f > 0 ? 1 : 0);
