@@ -95,12 +95,10 @@ endif()
 # What samor exports imports into Blender (include/ build only; skipped without Blender or
 # ../shared). tests/io/test_bvh_export.cpp checks the committed Blender positions everywhere.
 # ---------------------------------------------------------------------------------------------
-if(NOT SAMOR_USE_SINGLE_INCLUDE)
-  add_executable(samor_export_for_blender io/export_for_blender.cpp)
-  target_link_libraries(samor_export_for_blender PRIVATE samor_under_test samor_warnings)
+if(NOT SAMOR_USE_SINGLE_INCLUDE AND TARGET samor_test_io)
   add_test(NAME io.export_imports_into_blender
     COMMAND bash "${PROJECT_SOURCE_DIR}/tools/blender_export_check.sh"
-            "$<TARGET_FILE:samor_export_for_blender>" "${SAMOR_SHARED_DIR}")
+            "$<TARGET_FILE:samor_test_io>" "${SAMOR_SHARED_DIR}")
   set_tests_properties(io.export_imports_into_blender PROPERTIES LABELS "io;blender" SKIP_RETURN_CODE 77)
 endif()
 

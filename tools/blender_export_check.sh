@@ -3,10 +3,10 @@
 # Imports the BVH files samor exports into Blender (the reference BVH client) and checks that
 # Blender places every joint where samor meant it to be.
 #
-#   tools/blender_export_check.sh EXPORTER [SHARED_DIR] [--fixtures DIR]
+#   tools/blender_export_check.sh TEST_IO [SHARED_DIR] [--fixtures DIR]
 #
-# EXPORTER is build/<preset>/tests/samor_export_for_blender (tests/io/export_for_blender.cpp):
-# it writes the cases of tests/io/export_cases.hpp (zoo clips as `samor zoo` writes them, IK
+# TEST_IO is build/<preset>/tests/samor_test_io: its hidden case [write_exports]
+# (tests/io/test_bvh_export.cpp) writes the cases of tests/io/export_cases.hpp (zoo clips as `samor zoo` writes them, IK
 # exports of zoo and real rigs as `samor reconstruct/transfer/generate` write them) with their
 # intended joint positions. Each file goes through SHARED_DIR/tools/blender_fk.py (Blender's
 # importer, no axis conversion, no scale); the positions must agree within 1e-5 of the pose's
@@ -16,7 +16,7 @@
 # SHARED_DIR.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-exporter="${1:?usage: blender_export_check.sh EXPORTER [SHARED_DIR] [--fixtures DIR]}"
+exporter="${1:?usage: blender_export_check.sh TEST_IO [SHARED_DIR] [--fixtures DIR]}"
 shared="${2:-$here/../shared}"
 fixtures=""
 if [[ "${3:-}" == "--fixtures" ]]; then fixtures="${4:?--fixtures needs a directory}"; fi
@@ -26,7 +26,9 @@ command -v blender >/dev/null || { echo "skipped: blender not found (Debian: apt
 
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
-mapfile -t names < <("$exporter" "$shared/data/bvh" "$tmp")
+SAMOR_EXPORT_DIR="$tmp" "$exporter" "[write_exports]" >"$tmp/export.log" 2>&1 ||
+  { echo "writing the export cases failed:" >&2; cat "$tmp/export.log" >&2; exit 1; }
+mapfile -t names <"$tmp/names.txt"
 ((${#names[@]})) || { echo "the exporter wrote no cases" >&2; exit 1; }
 for n in "${names[@]}"; do
   blender -b --factory-startup --python "$shared/tools/blender_fk.py" -- "$tmp/$n.bvh" "$tmp/$n.blender.json" \

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # SPDX-License-Identifier: MIT
 # The test command: installs missing dependencies, then configures, builds and runs the whole
-# ctest suite twice: the `release` preset (include/) and the `asan` preset (ASan+UBSan,
+# ctest suite twice: the `ci` preset (the release build of include/ without the benchmarks) and the `asan` preset (ASan+UBSan,
 # single_include/, without tests labelled `long`). Exits non-zero if anything failed; a failed
 # test phase does not stop the other preset from running.
 set -uo pipefail
@@ -33,7 +33,7 @@ phase() {
 total_start=$SECONDS
 phase install_deps bash tools/install_deps.sh || { echo "dependencies missing; giving up"; exit 1; }
 
-for preset in release asan; do
+for preset in ci asan; do
   phase "${preset}.configure" cmake --preset "$preset" &&
     phase "${preset}.build" cmake --build --preset "$preset" -j "$jobs" &&
     phase "${preset}.test" ctest --preset "$preset" --output-on-failure -j "$jobs"

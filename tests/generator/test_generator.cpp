@@ -168,6 +168,9 @@ TEST_CASE("generator: padded steps do not change the real positions' logits", "[
     for (index_t c = 0; c < 16; ++c) CHECK(a(i, c) == Approx(b(i, c)).margin(1e-4));
 }
 
+// Not in the ASan build: the generator in double is a second instantiation of the whole model
+// (a third of this file's -O0 + ASan compile time) for code ASan already runs in float.
+#if !defined(__SANITIZE_ADDRESS__)
 TEST_CASE("generator: gradients match central differences (double)", "[generator]") {
   auto cfg = toy_config();
   cfg.d_model = 8;
@@ -189,15 +192,8 @@ TEST_CASE("generator: gradients match central differences (double)", "[generator
   backward(l.total);
   const auto params = nn::parameters<double>(g);
   index_t checked = 0;
-#if defined(__SANITIZE_ADDRESS__)
-  // Under ASan (-O0) every loss evaluation costs ~70 ms: one entry per tensor keeps every
-  // parameter tensor checked at a third of the cost; the release build checks three.
-  const bool few = true;
-#else
-  const bool few = false;
-#endif
   for (const auto& p : params) {
-    for (index_t i : few ? std::vector<index_t>{p.size / 2} : std::vector<index_t>{0, p.size / 2, p.size - 1}) {
+    for (index_t i : {index_t{0}, p.size / 2, p.size - 1}) {
       if (p.size == 0) continue;
       const double keep = p.value[i], h = 1e-5;
       p.value[i] = keep + h;
@@ -211,8 +207,9 @@ TEST_CASE("generator: gradients match central differences (double)", "[generator
       ++checked;
     }
   }
-  CHECK(checked > (few ? 20 : 60));
+  CHECK(checked > 60);
 }
+#endif
 
 TEST_CASE("generator: guidance at scale 1 is the conditional pass, other scales extrapolate", "[generator]") {
   auto cfg = toy_config();

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 #pragma once
 // BVH files samor exports, with the joint positions each is meant to carry: the input of the
-// Blender import check (tests/io/export_for_blender.cpp writes them for Blender,
+// Blender import check (the hidden case [write_exports] of test_bvh_export.cpp writes them for Blender,
 // tests/io/test_bvh_export.cpp compares them with the positions Blender computed).
 //
 // Two ways samor writes BVH: the procedural zoo's own channels (`samor zoo`), and IK from

@@ -2,11 +2,16 @@
 // What samor exports imports into Blender with the joint positions samor meant: the cases of
 // export_cases.hpp against the positions Blender's importer computed for them
 // (tests/io/fixtures/bvh_export/, written by tools/blender_export_check.sh --fixtures; the
-// ctest entry io.export_imports_into_blender runs Blender itself where it is installed).
+// ctest entry io.export_imports_into_blender runs Blender itself where it is installed, on the
+// files the hidden case [write_exports] writes).
+// Not in the ASan build: the same zoo, IK and writer code runs under ASan in test_bvh.cpp,
+// test_zoo.cpp and test_skeleton.cpp; this file only adds the comparison with Blender.
+#if !defined(__SANITIZE_ADDRESS__)
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <cstdlib>
 #include <map>
 #include <sstream>
 #include <string>
@@ -86,3 +91,29 @@ TEST_CASE("bvh export: zoo clips and IK exports import into Blender at the inten
   // Six zoo cases always; six more with ../shared.
   CHECK(checked >= (fs::is_directory(shared_bvh_dir) ? 12u : 6u));
 }
+
+// Not a check: writes the export cases for tools/blender_export_check.sh, which runs
+//   SAMOR_EXPORT_DIR=DIR samor_test_io "[write_exports]"
+// DIR/NAME.bvh, DIR/NAME.intended.json ({"names", "frames": [T][J][3]}, file units and axes)
+// and DIR/names.txt (one NAME per line). Hidden ([.]): ctest never runs it.
+TEST_CASE("bvh export: write the export cases for Blender", "[.][write_exports]") {
+  const char* dir = std::getenv("SAMOR_EXPORT_DIR");
+  REQUIRE(dir != nullptr);
+  const fs::path out = dir;
+  fs::create_directories(out);
+  std::ofstream names(out / "names.txt");
+  for (const auto& c : test::export_cases(shared_bvh_dir)) {
+    io::write_bvh(out / (c.name + ".bvh"), c.skeleton, c.motion);
+    nlohmann::json frames = nlohmann::json::array();
+    const auto e = c.intended.extents();
+    for (index_t t = 0; t < e[0]; ++t) {
+      nlohmann::json f = nlohmann::json::array();
+      for (index_t j = 0; j < e[1]; ++j) f.push_back({c.intended(t, j, 0), c.intended(t, j, 1), c.intended(t, j, 2)});
+      frames.push_back(std::move(f));
+    }
+    std::ofstream(out / (c.name + ".intended.json")) << nlohmann::json{{"names", c.skeleton.names}, {"frames", frames}}.dump();
+    names << c.name << "\n";
+  }
+  REQUIRE(names.good());
+}
+#endif  // !__SANITIZE_ADDRESS__
