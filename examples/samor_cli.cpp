@@ -7,6 +7,7 @@
 // Errors print FILE:LINE: message (for BVH files) and exit non-zero.
 
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -219,7 +220,9 @@ int main(int argc, char** argv) {
     if (*zoo_cmd) return cmd_zoo(zoo_dir, count, seed);
     if (*render) return cmd_render(render_file, render_out, gif, view, frames, size);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "samor: %s\n", e.what());
+    // Our messages already name their source ("samor train: ...", "samor::read_bvh: ...").
+    const bool named = std::strncmp(e.what(), "samor", 5) == 0;
+    std::fprintf(stderr, "%s%s\n", named ? "" : "samor: ", e.what());
     return 1;
   }
   return 0;
