@@ -6847,6 +6847,15 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   return out;
 }
 
+namespace detail {
+// End Site tips of a pose without rotations (J, 3): each parent's position plus its offset.
+inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
+  std::vector<Vec3> tips;
+  for (const auto& e : sk.end_sites) tips.push_back(Vec3{pose(e.parent, 0), pose(e.parent, 1), pose(e.parent, 2)} + e.offset);
+  return tips;
+}
+}  // namespace detail
+
 /// Part slots of a clip, with the up axis its canonical frame found from the whole motion.
 /// Slots belong to the rig, so they come from its own rest pose (OFFSETs, or frame 0's
 /// position channels where a file has them; no rotations) when that pose stands the way the
@@ -6869,12 +6878,9 @@ inline PartSlots part_slots(const CanonicalClip& c) {
     }
     return hi - lo;
   };
+  if (detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0))
+    return part_slots(c.skeleton, rest, up, detail::unrotated_end_tips(c.skeleton, rest));
   std::vector<Vec3> tips;
-  if (detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0)) {
-    for (const auto& e : c.skeleton.end_sites)
-      tips.push_back(Vec3{rest(e.parent, 0), rest(e.parent, 1), rest(e.parent, 2)} + e.offset);
-    return part_slots(c.skeleton, rest, up, tips);
-  }
   const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
   for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
   return part_slots(c.skeleton, f0, up, tips);
@@ -6883,9 +6889,7 @@ inline PartSlots part_slots(const CanonicalClip& c) {
 /// Part slots from the rest pose given by the offsets.
 inline PartSlots part_slots(const Skeleton& sk) {
   const auto rest = rest_positions(sk);
-  std::vector<Vec3> tips;
-  for (const auto& e : sk.end_sites) tips.push_back(Vec3{rest(e.parent, 0), rest(e.parent, 1), rest(e.parent, 2)} + e.offset);
-  return part_slots(sk, rest, 0, tips);
+  return part_slots(sk, rest, 0, detail::unrotated_end_tips(sk, rest));
 }
 
 }  // namespace samor
