@@ -6427,19 +6427,26 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
 // hind-left, hind-right. Soft labels (J, 8) feed the attention-supervision loss.
 //
 // The method:
-// 1. Rest pose in its body frame (rest_frame.hpp: up, left from mirrored limbs,
-//    forward from toes and head; x = left, y = up, z = forward), scaled to extent 1.
-// 2. The head end is the deepest joint outside mirrored limbs (rest_frame.hpp); a
-//    tail tip the deepest other unpaired joint clearly behind the root. Whatever hangs
-//    below the head end (eyes, jaw) is head.
+// 1. Rest pose in its body frame (rest_frame.hpp: up, left from the plane that mirrors
+//    same-shaped limbs, forward from toes, limbs and head; x = left, y = up, z = forward),
+//    scaled to extent 1. A clip whose own rest pose does not stand uses its first frame;
+//    one whose every pose folds onto a few points (MakeHuman's zeroed position channels)
+//    uses the OFFSETs.
+// 2. The head end is the deepest joint outside mirrored limbs beyond the torso joint
+//    that carries the largest of them (rest_frame.hpp); a tail tip the deepest other
+//    unpaired joint clearly behind the root. Whatever hangs below the head end (eyes,
+//    jaw) is head.
 // 3. The torso path runs from the root to the head tip, the tail path to the tail tip.
-//    Every other subtree hanging off these paths is a limb when it is one of a
-//    mirrored pair or lies off the mid-plane (side from the sign of x), or belongs to
-//    its attachment joint's slot when it stays central (a jaw, face bones).
-// 4. Limbs of one side are ranked by where they attach (forward + up): the upper half
-//    are front limbs, the lower half hind limbs, a middle one of an odd count is half
-//    of each. A single limb per side is hind when it hangs below a low attachment
-//    (legs), front otherwise (arms, wings).
+//    Every other subtree hanging off the torso is a limb when it is one of a mirrored
+//    pair or lies off the mid-plane (side from the sign of x of its first joint off the
+//    mid-plane), or belongs to its attachment joint's slot when it stays central (a jaw,
+//    face bones). Off the tail only what reaches the floor is a limb (feathers, fins are
+//    tail); what reaches less than a quarter as far as the longest limb (face bones in
+//    mirrored pairs, chelicerae) belongs to its attachment too.
+// 4. Limbs of one side are ranked by where they attach (forward + up, then where their
+//    first joint sits): the upper half are front limbs, the lower half hind limbs, a
+//    middle one of an odd count is half of each. A single limb per side is hind when it
+//    hangs below a low attachment (legs), front otherwise (arms, wings).
 // 5. On the torso path, joints after the last front-limb attachment are head (neck and
 //    head); the others spine; with no limbs, the forward 30% of the path is head.
 
@@ -6452,17 +6459,15 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
 // ---- begin samor/skeleton/rest_frame.hpp ----
 // The body frame of a pose (the rest pose, or a clip's first frame where a rig's bind
 // pose is degenerate), from geometry and the tree alone: up (the up-axis
-// cues), left-right (mirrored sibling subtrees: a left and a right leg hang from the
-// same joint, with the same shape), and forward (toes and paws point forward, a head
-// sits ahead of the root). Rest poses do not always face +Z: a dog authored along +X
+// cues), left-right (the vertical plane that best mirrors same-shaped sibling subtrees
+// onto each other: a left and a right leg hang from the same joint, with the same shape),
+// and forward (toes and paws point forward, paired limbs lean forward, a head sits ahead
+// of the root). Rest poses do not always face +Z: a dog authored along +X
 // needs this to tell its forelegs from its hind legs.
 
-#include <array>
+#include <algorithm>
 #include <cmath>
-#include <functional>
 #include <vector>
-
-#include <Eigen/Dense>
 
 
 namespace samor {
@@ -6481,12 +6486,21 @@ struct RestFrame {
 };
 
 namespace detail {
-// A signature of a subtree's shape: sizes and depths in child order.
+// A signature of a subtree's shape, the same whatever order the file lists children in
+// (MakeHuman's left hand lists its fingers in another order than its right): each joint's
+// depth and child count, then its children's signatures in sorted order. order collects
+// the subtree's joints, j first.
 inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, int depth, std::vector<int>& out,
                               std::vector<int>& order) {
   out.push_back(depth * 1000 + static_cast<int>(kids[static_cast<std::size_t>(j)].size()));
   order.push_back(j);
-  for (int c : kids[static_cast<std::size_t>(j)]) subtree_signature(kids, c, depth + 1, out, order);
+  std::vector<std::vector<int>> child_sigs;
+  for (int c : kids[static_cast<std::size_t>(j)]) {
+    child_sigs.emplace_back();
+    subtree_signature(kids, c, depth + 1, child_sigs.back(), order);
+  }
+  std::sort(child_sigs.begin(), child_sigs.end());
+  for (const auto& cs : child_sigs) out.insert(out.end(), cs.begin(), cs.end());
 }
 }  // namespace detail
 
@@ -6523,48 +6537,151 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
   for (index_t j = 1; j < J; ++j)
     if (sk.parents[static_cast<std::size_t>(j)] >= 0)
       kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
-  // Left-right: differences of corresponding joints of mirrored sibling subtrees.
-  Eigen::Matrix3d m = Eigen::Matrix3d::Zero();
-  int pairs = 0;
-  std::vector<bool> in_pair(static_cast<std::size_t>(J), false);  // inside a mirrored limb
+  // Left-right: the vertical plane that mirrors same-shaped sibling subtrees onto each
+  // other best. A left and a right leg hang from one joint with the same shape; so do a
+  // spider's eight legs, four on each side, which is why the plane is searched (a leg's
+  // nearest same-shaped sibling may be on its own side) rather than read off sibling
+  // differences.
+  struct Group {
+    int parent;
+    std::vector<std::vector<int>> members;  // per sibling: its subtree joints in corresponding order
+    Vec3 centre{0, 0, 0};                   // mean of the members' roots
+  };
+  std::vector<Group> groups;
   for (index_t j = 0; j < J; ++j) {
     const auto& ch = kids[static_cast<std::size_t>(j)];
-    for (std::size_t a = 0; a < ch.size(); ++a)
-      for (std::size_t b = a + 1; b < ch.size(); ++b) {
-        std::vector<int> sa, sb, oa, ob;
-        detail::subtree_signature(kids, ch[a], 0, sa, oa);
-        detail::subtree_signature(kids, ch[b], 0, sb, ob);
-        if (sa != sb) continue;
-        // Same shape: a pair of limbs, whatever the pose (this is what the head search
-        // needs). For the left-right axis they must also look mirrored: equally far from
-        // their parent, at the same height.
-        for (int k : oa) in_pair[static_cast<std::size_t>(k)] = true;
-        for (int k : ob) in_pair[static_cast<std::size_t>(k)] = true;
-        const Vec3 pj = P(static_cast<int>(j));
-        const Vec3 da = P(ch[a]) - pj, db = P(ch[b]) - pj;
-        if (std::abs(norm(da) - norm(db)) > 0.1 * extent || std::abs(dot(da, f.up) - dot(db, f.up)) > 0.1 * extent)
-          continue;
-        // Only the two subtree roots (hips, shoulders): attached at the torso, they stay
-        // mirrored in any pose, while the rest of a limb swings with the gait.
-        for (std::size_t k = 0; k < 1; ++k) {
-          Vec3 v = P(oa[k]) - P(ob[k]);
-          v = v - f.up * dot(v, f.up);
-          const Eigen::Vector3d e(v[0], v[1], v[2]);
-          m += e * e.transpose();
+    std::vector<std::pair<std::vector<int>, std::vector<int>>> sigs;  // (signature, joints)
+    for (int c : ch) {
+      sigs.emplace_back();
+      detail::subtree_signature(kids, c, 0, sigs.back().first, sigs.back().second);
+    }
+    std::vector<bool> used(sigs.size(), false);
+    for (std::size_t a = 0; a < sigs.size(); ++a) {
+      if (used[a]) continue;
+      Group g{static_cast<int>(j), {sigs[a].second}};
+      for (std::size_t b = a + 1; b < sigs.size(); ++b)
+        if (!used[b] && sigs[b].first == sigs[a].first) {
+          used[b] = true;
+          g.members.push_back(sigs[b].second);
         }
-        ++pairs;
+      if (g.members.size() < 2) continue;
+      for (const auto& m : g.members) g.centre = g.centre + P(m[0]) * (1.0 / static_cast<double>(g.members.size()));
+      groups.push_back(std::move(g));
+    }
+  }
+  // Groups inside another group's subtrees (the fingers of a hand, the toes of a foot)
+  // spread along the limb, not across the body: they do not vote on the plane.
+  std::vector<bool> in_group(static_cast<std::size_t>(J), false);
+  for (const Group& g : groups)
+    for (const auto& m : g.members)
+      for (int k : m) in_group[static_cast<std::size_t>(k)] = true;
+  // Cost of mirroring sibling a onto sibling b across the plane with normal n through the
+  // centre of their group's roots (on the mid-plane for a mirrored group, which the parent
+  // need not be when the spine bends): the subtree roots (attached at the torso, they stay
+  // mirrored in any pose while the rest of a limb swings with the gait), plus a little of
+  // the whole subtree (which decides when the roots sit on the parent). In units of the
+  // extent, squared.
+  const double inv_e2 = 1.0 / (extent * extent);
+  auto mirror_cost = [&](const Group& g, std::size_t a, std::size_t b, const Vec3& n, bool whole = true) {
+    const Vec3 o = g.centre;
+    auto mirrored_point = [&](int k) {
+      const Vec3 q = P(k) - o;
+      return o + q - n * (2.0 * dot(q, n));
+    };
+    const auto& ma = g.members[a];
+    const auto& mb = g.members[b];
+    const Vec3 d0 = mirrored_point(ma[0]) - P(mb[0]);
+    if (!whole) return dot(d0, d0) * inv_e2;
+    double sub = 0;
+    for (std::size_t k = 0; k < ma.size(); ++k) {
+      const Vec3 d = mirrored_point(ma[k]) - P(mb[k]);
+      sub += dot(d, d);
+    }
+    // A rectangle of four legs has two mirror planes; bodies are longer than wide, so a
+    // faint preference for near partners picks the one across the body.
+    const Vec3 gap = P(ma[0]) - P(mb[0]);
+    return (dot(d0, d0) + 0.1 * sub / static_cast<double>(ma.size()) + 1e-3 * dot(gap, gap)) * inv_e2;
+  };
+  // Each sibling's best partner across the plane; capped so that an unpaired sibling (an
+  // abdomen beside two chelicerae) adds the same whatever the plane.
+  const double cap = 0.01;  // (0.1 extent)^2
+  auto plane_cost = [&](const Vec3& n) {
+    double total = 0;
+    for (const Group& g : groups) {
+      if (in_group[static_cast<std::size_t>(g.parent)]) continue;
+      for (std::size_t a = 0; a < g.members.size(); ++a) {
+        double best = cap;
+        for (std::size_t b = 0; b < g.members.size(); ++b)
+          if (b != a) best = std::min(best, mirror_cost(g, a, b, n));
+        total += best;
       }
-  }
+    }
+    return total;
+  };
+  const Vec3 h0 = f.up_axis == 2 ? Vec3{1, 0, 0} : Vec3{0, 0, 1};  // two horizontal axes
+  const Vec3 h1 = cross(f.up, h0);
+  auto normal_at = [&](double theta) { return h0 * std::cos(theta) + h1 * std::sin(theta); };
   Vec3 lateral{1, 0, 0};
-  if (pairs > 0 && m.trace() > 1e-12 * extent * extent) {
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(m);
-    const Eigen::Vector3d e = es.eigenvectors().col(2);
-    lateral = {e(0), e(1), e(2)};
-    f.mirrored = true;
+  if (!groups.empty()) {
+    const double pi = 3.14159265358979323846;
+    double best_theta = 0, best_cost = 1e300, worst_cost = 0;
+    const int steps = 180;  // 1 degree
+    for (int i = 0; i < steps; ++i) {
+      const double theta = pi * i / steps;
+      const double c = plane_cost(normal_at(theta));
+      worst_cost = std::max(worst_cost, c);
+      if (c < best_cost) {
+        best_cost = c;
+        best_theta = theta;
+      }
+    }
+    for (double step = pi / steps / 2; step > 1e-4; step /= 2) {  // refine by bisection
+      for (double t : {best_theta - step, best_theta + step}) {
+        const double c = plane_cost(normal_at(t));
+        if (c < best_cost) {
+          best_cost = c;
+          best_theta = t;
+        }
+      }
+    }
+    if (worst_cost - best_cost > 1e-9) {  // some plane mirrors the limbs better than others
+      lateral = normal_at(best_theta);
+      f.mirrored = true;
+    }
   }
-  lateral = lateral - f.up * dot(lateral, f.up);
-  if (norm(lateral) < 1e-9) lateral = f.up_axis == 2 ? Vec3{1, 0, 0} : Vec3{1, 0, 0};
-  lateral = lateral * (1.0 / norm(lateral));
+  // Mirrored limbs: same-shaped siblings on either side of the plane that are each other's
+  // best mirror image, with roots the plane maps within 0.1 of the extent (limbs swing in
+  // a gait pose, roots do not). An abdomen that merely has the shape of a chelicera is not
+  // one, nor a neck that has the shape of a clavicle, nor a mouth beside a head's end.
+  std::vector<bool> in_pair(static_cast<std::size_t>(J), false);
+  for (const Group& g : groups) {
+    const std::size_t n = g.members.size();
+    auto best_partner = [&](std::size_t a) {
+      std::size_t best = a;
+      double c = 1e300;
+      for (std::size_t b = 0; b < n; ++b)
+        if (b != a && mirror_cost(g, a, b, lateral) < c) {
+          c = mirror_cost(g, a, b, lateral);
+          best = b;
+        }
+      return best;
+    };
+    // Where a sibling lies across the plane: its subtree's mean (a pelvis.L and a pelvis.R
+    // may start on the plane; their legs do not).
+    auto side = [&](std::size_t a) {
+      Vec3 c{0, 0, 0};
+      for (int k : g.members[a]) c = c + P(k) * (1.0 / static_cast<double>(g.members[a].size()));
+      return dot(c - g.centre, lateral) / extent;
+    };
+    for (std::size_t a = 0; a < n; ++a) {
+      const std::size_t b = best_partner(a);
+      const bool across = side(a) * side(b) < 0 && std::min(std::abs(side(a)), std::abs(side(b))) > 0.01;
+      const bool paired = !f.mirrored ||  // without a plane, shape is all there is
+                          (best_partner(b) == a && across && mirror_cost(g, a, b, lateral, false) < cap);
+      if (paired)
+        for (int k : g.members[a]) in_pair[static_cast<std::size_t>(k)] = true;
+    }
+  }
   // Forward axis candidate: lateral x up; its sign from toes/paws and the head.
   Vec3 fwd = cross(lateral, f.up);
   double cue = 0;
@@ -6586,14 +6703,64 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
     if (norm(seg - f.up * rise) < std::abs(rise)) continue;
     cue += dot(seg, fwd);
   }
-  // The head: the deepest joint outside the mirrored limbs (the spine and neck are
-  // longer than a tail in the tree; paired eyes or jaw tips below it do not count),
-  // wherever it turns; it counts double.
-  int head = -1;
+  // Paired limbs lean towards the head: a spider's front legs, pedipalps and chelicerae
+  // reach forward, its hind legs less far back; a crab's claws; an insect's antennae.
+  // Each outermost mirrored subtree adds where its deepest joint lies from its root.
+  for (const Group& g : groups) {
+    if (in_pair[static_cast<std::size_t>(g.parent)]) continue;  // fingers, toes: inside a limb
+    for (const auto& m : g.members) {
+      if (!in_pair[static_cast<std::size_t>(m[0])]) continue;
+      int tip = m[0];
+      for (int k : m)
+        if (sk.depth(k) > sk.depth(tip)) tip = k;
+      cue += dot(P(tip) - P(m[0]), fwd);
+    }
+  }
+  // The head end. Mirrored limbs hang off the torso (arms, forelegs, wings, an insect's
+  // antennae on its head) and not off a tail, so the head chain is the one through the
+  // deepest central joint that carries a mirrored limb; its end is the deepest joint
+  // outside the mirrored limbs below that joint (the spine and neck; paired eyes or jaw
+  // tips do not count). Where every limb leaves the root it is the deepest central joint
+  // (a snake's, a fish's without fins too), unless the limbs point away from it. The
+  // head counts double.
+  auto deepest_central = [&](int from) {
+    int best = -1;
+    std::vector<int> todo{from};
+    for (std::size_t i = 0; i < todo.size(); ++i) {
+      const int j = todo[i];
+      if (in_pair[static_cast<std::size_t>(j)]) continue;
+      if (best < 0 || sk.depth(j) > sk.depth(best)) best = j;
+      for (int c : kids[static_cast<std::size_t>(j)]) todo.push_back(c);
+    }
+    return best;
+  };
+  // The carrier of the largest mirrored limb (arms and wings outweigh a bird's two tail
+  // feathers), the deeper one on a tie (forelegs on the chest, hind legs on a pelvis).
+  int carrier = -1;
+  std::size_t carried = 0;
+  bool any_pair = false;
   for (index_t j = 0; j < J; ++j) {
     if (in_pair[static_cast<std::size_t>(j)]) continue;
-    if (head < 0 || sk.depth(static_cast<int>(j)) > sk.depth(head)) head = static_cast<int>(j);
+    std::size_t largest = 0;
+    for (const Group& g : groups)
+      if (g.parent == static_cast<int>(j))
+        for (const auto& m : g.members)
+          if (in_pair[static_cast<std::size_t>(m[0])]) largest = std::max(largest, m.size());
+    if (largest == 0) continue;
+    any_pair = true;
+    if (j == 0 || sk.parents[static_cast<std::size_t>(j)] < 0) continue;
+    if (carrier < 0 || largest > carried || (largest == carried && sk.depth(static_cast<int>(j)) > sk.depth(carrier))) {
+      carrier = static_cast<int>(j);
+      carried = largest;
+    }
   }
+  int head = carrier >= 0 ? carrier : 0;
+  head = deepest_central(head);
+  // Every limb leaves the root: the deepest central chain is the head unless the limbs
+  // and feet clearly say it lies behind (a spider's abdomen), where it is a tail.
+  if (head == 0 ||
+      (carrier < 0 && any_pair && head >= 0 && std::abs(cue) > 0.05 * extent && cue * dot(P(head) - P(0), fwd) < 0))
+    head = -1;
   if (head >= 0) {
     cue += 2.0 * dot(P(head) - P(0), fwd);
     // The face: eyes, jaw, nose hang off the head end and sit ahead of it.
@@ -6673,6 +6840,8 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   auto x = [&](index_t j) { return p[static_cast<std::size_t>(j)][0]; };
   auto score = [&](index_t j) { return p[static_cast<std::size_t>(j)][2] + p[static_cast<std::size_t>(j)][1]; };
   const double central_eps = 0.03;
+  double floor_y = 1e300;
+  for (const auto& q : p) floor_y = std::min(floor_y, q[1]);
 
   std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
   for (index_t j = 1; j < J; ++j)
@@ -6718,7 +6887,7 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   // Subtrees hanging off the paths.
   struct Limb {
     int start, attach;
-    double cx, score;
+    double cx, score, reach;  // side, rank, farthest joint from the attachment
     bool down;
   };
   std::vector<Limb> limbs;
@@ -6729,6 +6898,16 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       for (int c : kids[static_cast<std::size_t>(out[i])]) out.push_back(c);
     return out;
   };
+  auto torso_index = [&](int j) {
+    const auto it = std::find(torso.begin(), torso.end(), j);
+    return it == torso.end() ? -1 : static_cast<int>(it - torso.begin());
+  };
+  int last_pair_attach = static_cast<int>(torso.size());  // torso index; none: nothing is neck
+  for (std::size_t k = 0; k < torso.size(); ++k)
+    for (int c : kids[static_cast<std::size_t>(torso[k])])
+      if (body.in_pair[static_cast<std::size_t>(c)])
+        last_pair_attach = last_pair_attach == static_cast<int>(torso.size()) ? static_cast<int>(k)
+                                                                              : std::max(last_pair_attach, static_cast<int>(k));
   // Joints that carry limbs: the paths, and central unpaired subtrees hanging off them
   // (a separate pelvis under the root that holds the legs), added as they are found.
   std::vector<bool> trunk(static_cast<std::size_t>(J), false);
@@ -6738,36 +6917,64 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     for (int c : kids[static_cast<std::size_t>(j)]) {
       if (on_path[static_cast<std::size_t>(c)]) continue;
       const auto st = subtree(c);
-      double cx = 0, miny = 1e300;
+      double cx = 0, miny = 1e300, reach = 0;
       for (int k : st) {
         cx += x(k);
         miny = std::min(miny, p[static_cast<std::size_t>(k)][1]);
+        reach = std::max(reach, norm(p[static_cast<std::size_t>(k)] - p[static_cast<std::size_t>(j)]));
       }
       cx /= static_cast<double>(st.size());
       const bool at_head_end = !torso.empty() && static_cast<int>(j) == torso.back() && head_leaf >= 0;
-      if (at_head_end) {
+      // Beyond the last mirrored limb on the torso (the neck and head), an unpaired
+      // subtree is part of the head however it turns (a chicken's beak bone).
+      const bool on_neck = on_path[static_cast<std::size_t>(j)] == 1 && torso_index(static_cast<int>(j)) > last_pair_attach &&
+                           !body.in_pair[static_cast<std::size_t>(c)];
+      // Off the tail, only what stands on the floor is a limb (hind legs of a rig rooted
+      // in its spine); tail feathers and fins are tail.
+      const bool tail_part = on_path[static_cast<std::size_t>(j)] == 2 && miny > floor_y + 0.1;
+      if (at_head_end || on_neck || tail_part) {
         central_subtrees.push_back({c, static_cast<int>(j)});
       } else if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
         central_subtrees.push_back({c, static_cast<int>(j)});
         trunk[static_cast<std::size_t>(c)] = true;  // children come later in parent order
       } else {
         const double attach_y = p[static_cast<std::size_t>(j)][1];
-        // The side from where the limb leaves the torso (its first joint clearly away from
-        // the attachment): a centroid would follow the gait's swing, not the side.
+        // The side from where the limb leaves the mid-plane (its first joint clearly to one
+        // side): a centroid would follow the gait's swing, and a clavicle that starts on
+        // the mid-plane (pybvh's shoulders sit 0.02 units across it) says nothing.
         double side_x = cx;
         for (int k : st)
-          if (norm(p[static_cast<std::size_t>(k)] - p[static_cast<std::size_t>(j)]) > 0.02) {
+          if (std::abs(x(k)) > central_eps) {
             side_x = x(k);
             break;
           }
-        limbs.push_back({c, static_cast<int>(j), side_x, score(j), miny < attach_y - 0.15 && attach_y <= 0.05});
+        // Ranked by where the limb leaves the torso: its attachment, then its first joint
+        // (a spider's legs all leave one joint).
+        limbs.push_back(
+            {c, static_cast<int>(j), side_x, score(j) + 0.5 * score(c), reach, miny < attach_y - 0.15 && attach_y <= 0.05});
       }
     }
   }
-  // Two same-shaped limbs leaving one joint are a left and a right one.
+  // A limb reaches away from the body: what reaches less than a quarter as far as the
+  // longest limb (a face's bones, which MakeHuman gives in mirrored pairs; a chelicera; a
+  // head's end bone turned aside) belongs to where it attaches.
+  double longest = 0;
+  for (const Limb& l : limbs) longest = std::max(longest, l.reach);
+  std::erase_if(limbs, [&](const Limb& l) {
+    if (l.reach >= 0.25 * longest) return false;
+    central_subtrees.push_back({l.start, l.attach});
+    return true;
+  });
+  // Two same-shaped limbs leaving one joint, and only two, are a left and a right one (a
+  // spider's eight legs leaving one joint are not: four of them share each side).
+  auto paired_at = [&](int attach) {
+    int n = 0;
+    for (const Limb& l : limbs) n += l.attach == attach && body.in_pair[static_cast<std::size_t>(l.start)];
+    return n;
+  };
   for (std::size_t a = 0; a < limbs.size(); ++a)
     for (std::size_t b = a + 1; b < limbs.size(); ++b) {
-      if (limbs[a].attach != limbs[b].attach) continue;
+      if (limbs[a].attach != limbs[b].attach || paired_at(limbs[a].attach) != 2) continue;
       if (!body.in_pair[static_cast<std::size_t>(limbs[a].start)] || !body.in_pair[static_cast<std::size_t>(limbs[b].start)])
         continue;
       if ((limbs[a].cx > 0) != (limbs[b].cx > 0)) continue;
@@ -6854,7 +7061,37 @@ inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<dou
   for (const auto& e : sk.end_sites) tips.push_back(Vec3{pose(e.parent, 0), pose(e.parent, 1), pose(e.parent, 2)} + e.offset);
   return tips;
 }
+
+// True when more than half of the non-root joints of a pose (J, 3) sit on their parent:
+// a pose that has lost the rig's shape.
+inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
+  const index_t J = sk.joint_count();
+  double extent = 0;
+  for (int a = 0; a < 3; ++a) {
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < J; ++j) {
+      lo = std::min(lo, pose(j, a));
+      hi = std::max(hi, pose(j, a));
+    }
+    extent = std::max(extent, hi - lo);
+  }
+  index_t on_parent = 0;
+  for (index_t j = 1; j < J; ++j) {
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (par < 0) continue;
+    double d2 = 0;
+    for (int a = 0; a < 3; ++a) d2 += (pose(j, a) - pose(par, a)) * (pose(j, a) - pose(par, a));
+    if (std::sqrt(d2) <= 1e-3 * extent) ++on_parent;
+  }
+  return 2 * on_parent > J - 1;
+}
 }  // namespace detail
+
+/// Part slots from the rest pose given by the offsets.
+inline PartSlots part_slots(const Skeleton& sk) {
+  const auto rest = rest_positions(sk);
+  return part_slots(sk, rest, 0, detail::unrotated_end_tips(sk, rest));
+}
 
 /// Part slots of a clip, with the up axis its canonical frame found from the whole motion.
 /// Slots belong to the rig, so they come from its own rest pose (OFFSETs, or frame 0's
@@ -6878,18 +7115,15 @@ inline PartSlots part_slots(const CanonicalClip& c) {
     }
     return hi - lo;
   };
-  if (detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0))
+  if (!detail::collapsed(c.skeleton, rest) && detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0))
     return part_slots(c.skeleton, rest, up, detail::unrotated_end_tips(c.skeleton, rest));
+  // MakeHuman's poses zero the position channels of most joints: the motion folds the body
+  // into a few points (Blender shows the same) and only the OFFSETs keep the rig's shape.
+  if (detail::collapsed(c.skeleton, f0)) return part_slots(c.skeleton);
   std::vector<Vec3> tips;
   const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
   for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
   return part_slots(c.skeleton, f0, up, tips);
-}
-
-/// Part slots from the rest pose given by the offsets.
-inline PartSlots part_slots(const Skeleton& sk) {
-  const auto rest = rest_positions(sk);
-  return part_slots(sk, rest, 0, detail::unrotated_end_tips(sk, rest));
 }
 
 }  // namespace samor

@@ -132,9 +132,9 @@ TEST_CASE("real rigs: part slots agree with what the names say", "[skeleton][sha
   for (const auto& [rig, r] : per_rig) table += rig + " " + std::to_string(r.first) + "/" + std::to_string(r.second) + "; ";
   WARN("limb joints whose slot matches their name: " << agree << " of " << total << " (" << table << ")");
   REQUIRE(total > 500);
-  // 1026 of 1158 when measured (2026-12-13); the misses are the MakeHuman rigs of 163 and 173
-  // joints (beyond the 96 the curation keeps), pybvh24 and pybvh60.
-  CHECK(static_cast<double>(agree) >= 0.87 * static_cast<double>(total));
+  // 1158 of 1158 when measured (2026-12-14; 1026 before the mirror-plane search, the side
+  // from the first joint off the mid-plane and MakeHuman's folded poses).
+  CHECK(static_cast<double>(agree) >= 0.99 * static_cast<double>(total));
 }
 
 TEST_CASE("the dog's and the chicken's parts", "[skeleton][shared][parts]") {

@@ -1,8 +1,10 @@
 // SPDX-License-Identifier: MIT
 // The procedural zoo: determinism, joint counts per family, skeleton well-formedness, floor
 // and radius checks after FK, planted feet, gait phases, every motion moves, speed and style
-// change the motion, captions, naming conventions.
+// change the motion, captions, naming conventions, and part slots against the layout each
+// character was built from.
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <map>
 #include <set>
@@ -12,7 +14,9 @@
 #include "../test_util.hpp"
 #include "catch.hpp"
 
+#include <samor/skeleton/canonical.hpp>
 #include <samor/skeleton/kinematics.hpp>
+#include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/zoo.hpp>
 
 namespace {
@@ -421,4 +425,65 @@ TEST_CASE("zoo: make_clip rejects motions a robot arm cannot do", "[zoo]") {
   s.frames = 1;
   s.type = MotionType::idle;
   REQUIRE_THROWS_AS(make_clip(c, s, rng), samor::error);
+}
+
+TEST_CASE("zoo: part slots agree with each character's own layout", "[zoo][parts]") {
+  // The zoo knows which chain is which limb, on which side, in which pair: ground truth for
+  // part_slots, which sees only the rest pose and the tree. Scored: the side of every
+  // sided limb joint; front for arms, wings and claws; for legs, the first pair front and
+  // the last hind (a lone pair hind); the middle pairs of insects and spiders are ambiguous
+  // by design (half front, half hind) and not scored.
+  std::map<std::string, std::array<index_t, 4>> per_family;  // side ok/total, front-hind ok/total
+  index_t tail_ok = 0, tail_total = 0, head_ok = 0, head_total = 0;
+  for (const Clip& c : make_zoo(600, 7)) {
+    const PartSlots s = part_slots(canonicalize(c.character.skeleton, c.motion, 20.0));
+    const Rig& r = c.character.rig;
+    auto& f = per_family[family_name(c.character.family)];
+    auto score = [&](const zoo::Limb& l, int front) {  // front: 1 front, 0 hind, -1 not scored
+      if (l.side == Side::center) return;
+      for (int j : l.joints) {
+        const PartSlot h = s.hard[static_cast<std::size_t>(j)];
+        const bool left = h == PartSlot::front_left || h == PartSlot::hind_left;
+        const bool right = h == PartSlot::front_right || h == PartSlot::hind_right;
+        ++f[1];
+        f[0] += (l.side == Side::left && left) || (l.side == Side::right && right);
+        if (front < 0) continue;
+        ++f[3];
+        f[2] += (left || right) && (h == PartSlot::front_left || h == PartSlot::front_right) == (front == 1);
+      }
+    };
+    int last_pair = 0;
+    for (const auto& l : r.legs) last_pair = std::max(last_pair, l.pair);
+    for (const auto& l : r.legs) score(l, last_pair == 0 ? 0 : l.pair == 0 ? 1 : l.pair == last_pair ? 0 : -1);
+    for (const auto* limbs : {&r.arms, &r.wings, &r.claws})
+      for (const auto& l : *limbs) score(l, 1);
+    for (int j : r.tail) {
+      ++tail_total;
+      tail_ok += s.hard[static_cast<std::size_t>(j)] == PartSlot::tail;
+    }
+    if (r.head > 0) {
+      ++head_total;
+      head_ok += s.hard[static_cast<std::size_t>(r.head)] == PartSlot::head;
+    }
+  }
+  std::array<index_t, 4> all{};
+  std::string table;
+  for (const auto& [family, f] : per_family) {
+    for (int i = 0; i < 4; ++i) all[static_cast<std::size_t>(i)] += f[static_cast<std::size_t>(i)];
+    if (f[1] > 0)
+      table += family + " " + std::to_string(f[0]) + "/" + std::to_string(f[1]) + " " + std::to_string(f[2]) + "/" +
+               std::to_string(f[3]) + "; ";
+  }
+  WARN("zoo limb joints on the right side " << all[0] << " of " << all[1] << ", front/hind right " << all[2] << " of "
+                                            << all[3] << " (" << table << "); tail joints tail " << tail_ok << " of "
+                                            << tail_total << ", heads head " << head_ok << " of " << head_total);
+  REQUIRE(all[1] > 5000);
+  // Measured 2026-12-14: 11208/11476 sides, 8694/8776 front/hind (before the mirror-plane
+  // search: 6290 and 5891; spiders, crabs and legged robots were mostly wrong).
+  CHECK(static_cast<double>(all[0]) >= 0.95 * static_cast<double>(all[1]));
+  CHECK(static_cast<double>(all[2]) >= 0.97 * static_cast<double>(all[3]));
+  for (const auto& [family, f] : per_family) {
+    INFO(family);
+    CHECK(static_cast<double>(f[0]) >= 0.85 * static_cast<double>(f[1]));
+  }
 }

@@ -4,19 +4,26 @@
 // hind-left, hind-right. Soft labels (J, 8) feed the attention-supervision loss.
 //
 // The method:
-// 1. Rest pose in its body frame (rest_frame.hpp: up, left from mirrored limbs,
-//    forward from toes and head; x = left, y = up, z = forward), scaled to extent 1.
-// 2. The head end is the deepest joint outside mirrored limbs (rest_frame.hpp); a
-//    tail tip the deepest other unpaired joint clearly behind the root. Whatever hangs
-//    below the head end (eyes, jaw) is head.
+// 1. Rest pose in its body frame (rest_frame.hpp: up, left from the plane that mirrors
+//    same-shaped limbs, forward from toes, limbs and head; x = left, y = up, z = forward),
+//    scaled to extent 1. A clip whose own rest pose does not stand uses its first frame;
+//    one whose every pose folds onto a few points (MakeHuman's zeroed position channels)
+//    uses the OFFSETs.
+// 2. The head end is the deepest joint outside mirrored limbs beyond the torso joint
+//    that carries the largest of them (rest_frame.hpp); a tail tip the deepest other
+//    unpaired joint clearly behind the root. Whatever hangs below the head end (eyes,
+//    jaw) is head.
 // 3. The torso path runs from the root to the head tip, the tail path to the tail tip.
-//    Every other subtree hanging off these paths is a limb when it is one of a
-//    mirrored pair or lies off the mid-plane (side from the sign of x), or belongs to
-//    its attachment joint's slot when it stays central (a jaw, face bones).
-// 4. Limbs of one side are ranked by where they attach (forward + up): the upper half
-//    are front limbs, the lower half hind limbs, a middle one of an odd count is half
-//    of each. A single limb per side is hind when it hangs below a low attachment
-//    (legs), front otherwise (arms, wings).
+//    Every other subtree hanging off the torso is a limb when it is one of a mirrored
+//    pair or lies off the mid-plane (side from the sign of x of its first joint off the
+//    mid-plane), or belongs to its attachment joint's slot when it stays central (a jaw,
+//    face bones). Off the tail only what reaches the floor is a limb (feathers, fins are
+//    tail); what reaches less than a quarter as far as the longest limb (face bones in
+//    mirrored pairs, chelicerae) belongs to its attachment too.
+// 4. Limbs of one side are ranked by where they attach (forward + up, then where their
+//    first joint sits): the upper half are front limbs, the lower half hind limbs, a
+//    middle one of an odd count is half of each. A single limb per side is hind when it
+//    hangs below a low attachment (legs), front otherwise (arms, wings).
 // 5. On the torso path, joints after the last front-limb attachment are head (neck and
 //    head); the others spine; with no limbs, the forward 30% of the path is head.
 #pragma once
@@ -89,6 +96,8 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   auto x = [&](index_t j) { return p[static_cast<std::size_t>(j)][0]; };
   auto score = [&](index_t j) { return p[static_cast<std::size_t>(j)][2] + p[static_cast<std::size_t>(j)][1]; };
   const double central_eps = 0.03;
+  double floor_y = 1e300;
+  for (const auto& q : p) floor_y = std::min(floor_y, q[1]);
 
   std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
   for (index_t j = 1; j < J; ++j)
@@ -134,7 +143,7 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   // Subtrees hanging off the paths.
   struct Limb {
     int start, attach;
-    double cx, score;
+    double cx, score, reach;  // side, rank, farthest joint from the attachment
     bool down;
   };
   std::vector<Limb> limbs;
@@ -145,6 +154,16 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       for (int c : kids[static_cast<std::size_t>(out[i])]) out.push_back(c);
     return out;
   };
+  auto torso_index = [&](int j) {
+    const auto it = std::find(torso.begin(), torso.end(), j);
+    return it == torso.end() ? -1 : static_cast<int>(it - torso.begin());
+  };
+  int last_pair_attach = static_cast<int>(torso.size());  // torso index; none: nothing is neck
+  for (std::size_t k = 0; k < torso.size(); ++k)
+    for (int c : kids[static_cast<std::size_t>(torso[k])])
+      if (body.in_pair[static_cast<std::size_t>(c)])
+        last_pair_attach = last_pair_attach == static_cast<int>(torso.size()) ? static_cast<int>(k)
+                                                                              : std::max(last_pair_attach, static_cast<int>(k));
   // Joints that carry limbs: the paths, and central unpaired subtrees hanging off them
   // (a separate pelvis under the root that holds the legs), added as they are found.
   std::vector<bool> trunk(static_cast<std::size_t>(J), false);
@@ -154,36 +173,64 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     for (int c : kids[static_cast<std::size_t>(j)]) {
       if (on_path[static_cast<std::size_t>(c)]) continue;
       const auto st = subtree(c);
-      double cx = 0, miny = 1e300;
+      double cx = 0, miny = 1e300, reach = 0;
       for (int k : st) {
         cx += x(k);
         miny = std::min(miny, p[static_cast<std::size_t>(k)][1]);
+        reach = std::max(reach, norm(p[static_cast<std::size_t>(k)] - p[static_cast<std::size_t>(j)]));
       }
       cx /= static_cast<double>(st.size());
       const bool at_head_end = !torso.empty() && static_cast<int>(j) == torso.back() && head_leaf >= 0;
-      if (at_head_end) {
+      // Beyond the last mirrored limb on the torso (the neck and head), an unpaired
+      // subtree is part of the head however it turns (a chicken's beak bone).
+      const bool on_neck = on_path[static_cast<std::size_t>(j)] == 1 && torso_index(static_cast<int>(j)) > last_pair_attach &&
+                           !body.in_pair[static_cast<std::size_t>(c)];
+      // Off the tail, only what stands on the floor is a limb (hind legs of a rig rooted
+      // in its spine); tail feathers and fins are tail.
+      const bool tail_part = on_path[static_cast<std::size_t>(j)] == 2 && miny > floor_y + 0.1;
+      if (at_head_end || on_neck || tail_part) {
         central_subtrees.push_back({c, static_cast<int>(j)});
       } else if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
         central_subtrees.push_back({c, static_cast<int>(j)});
         trunk[static_cast<std::size_t>(c)] = true;  // children come later in parent order
       } else {
         const double attach_y = p[static_cast<std::size_t>(j)][1];
-        // The side from where the limb leaves the torso (its first joint clearly away from
-        // the attachment): a centroid would follow the gait's swing, not the side.
+        // The side from where the limb leaves the mid-plane (its first joint clearly to one
+        // side): a centroid would follow the gait's swing, and a clavicle that starts on
+        // the mid-plane (pybvh's shoulders sit 0.02 units across it) says nothing.
         double side_x = cx;
         for (int k : st)
-          if (norm(p[static_cast<std::size_t>(k)] - p[static_cast<std::size_t>(j)]) > 0.02) {
+          if (std::abs(x(k)) > central_eps) {
             side_x = x(k);
             break;
           }
-        limbs.push_back({c, static_cast<int>(j), side_x, score(j), miny < attach_y - 0.15 && attach_y <= 0.05});
+        // Ranked by where the limb leaves the torso: its attachment, then its first joint
+        // (a spider's legs all leave one joint).
+        limbs.push_back(
+            {c, static_cast<int>(j), side_x, score(j) + 0.5 * score(c), reach, miny < attach_y - 0.15 && attach_y <= 0.05});
       }
     }
   }
-  // Two same-shaped limbs leaving one joint are a left and a right one.
+  // A limb reaches away from the body: what reaches less than a quarter as far as the
+  // longest limb (a face's bones, which MakeHuman gives in mirrored pairs; a chelicera; a
+  // head's end bone turned aside) belongs to where it attaches.
+  double longest = 0;
+  for (const Limb& l : limbs) longest = std::max(longest, l.reach);
+  std::erase_if(limbs, [&](const Limb& l) {
+    if (l.reach >= 0.25 * longest) return false;
+    central_subtrees.push_back({l.start, l.attach});
+    return true;
+  });
+  // Two same-shaped limbs leaving one joint, and only two, are a left and a right one (a
+  // spider's eight legs leaving one joint are not: four of them share each side).
+  auto paired_at = [&](int attach) {
+    int n = 0;
+    for (const Limb& l : limbs) n += l.attach == attach && body.in_pair[static_cast<std::size_t>(l.start)];
+    return n;
+  };
   for (std::size_t a = 0; a < limbs.size(); ++a)
     for (std::size_t b = a + 1; b < limbs.size(); ++b) {
-      if (limbs[a].attach != limbs[b].attach) continue;
+      if (limbs[a].attach != limbs[b].attach || paired_at(limbs[a].attach) != 2) continue;
       if (!body.in_pair[static_cast<std::size_t>(limbs[a].start)] || !body.in_pair[static_cast<std::size_t>(limbs[b].start)])
         continue;
       if ((limbs[a].cx > 0) != (limbs[b].cx > 0)) continue;
@@ -270,7 +317,37 @@ inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<dou
   for (const auto& e : sk.end_sites) tips.push_back(Vec3{pose(e.parent, 0), pose(e.parent, 1), pose(e.parent, 2)} + e.offset);
   return tips;
 }
+
+// True when more than half of the non-root joints of a pose (J, 3) sit on their parent:
+// a pose that has lost the rig's shape.
+inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
+  const index_t J = sk.joint_count();
+  double extent = 0;
+  for (int a = 0; a < 3; ++a) {
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < J; ++j) {
+      lo = std::min(lo, pose(j, a));
+      hi = std::max(hi, pose(j, a));
+    }
+    extent = std::max(extent, hi - lo);
+  }
+  index_t on_parent = 0;
+  for (index_t j = 1; j < J; ++j) {
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (par < 0) continue;
+    double d2 = 0;
+    for (int a = 0; a < 3; ++a) d2 += (pose(j, a) - pose(par, a)) * (pose(j, a) - pose(par, a));
+    if (std::sqrt(d2) <= 1e-3 * extent) ++on_parent;
+  }
+  return 2 * on_parent > J - 1;
+}
 }  // namespace detail
+
+/// Part slots from the rest pose given by the offsets.
+inline PartSlots part_slots(const Skeleton& sk) {
+  const auto rest = rest_positions(sk);
+  return part_slots(sk, rest, 0, detail::unrotated_end_tips(sk, rest));
+}
 
 /// Part slots of a clip, with the up axis its canonical frame found from the whole motion.
 /// Slots belong to the rig, so they come from its own rest pose (OFFSETs, or frame 0's
@@ -294,18 +371,15 @@ inline PartSlots part_slots(const CanonicalClip& c) {
     }
     return hi - lo;
   };
-  if (detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0))
+  if (!detail::collapsed(c.skeleton, rest) && detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0))
     return part_slots(c.skeleton, rest, up, detail::unrotated_end_tips(c.skeleton, rest));
+  // MakeHuman's poses zero the position channels of most joints: the motion folds the body
+  // into a few points (Blender shows the same) and only the OFFSETs keep the rig's shape.
+  if (detail::collapsed(c.skeleton, f0)) return part_slots(c.skeleton);
   std::vector<Vec3> tips;
   const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
   for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
   return part_slots(c.skeleton, f0, up, tips);
-}
-
-/// Part slots from the rest pose given by the offsets.
-inline PartSlots part_slots(const Skeleton& sk) {
-  const auto rest = rest_positions(sk);
-  return part_slots(sk, rest, 0, detail::unrotated_end_tips(sk, rest));
 }
 
 }  // namespace samor

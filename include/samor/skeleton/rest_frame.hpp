@@ -1,18 +1,16 @@
 // SPDX-License-Identifier: MIT
 // The body frame of a pose (the rest pose, or a clip's first frame where a rig's bind
 // pose is degenerate), from geometry and the tree alone: up (the up-axis
-// cues), left-right (mirrored sibling subtrees: a left and a right leg hang from the
-// same joint, with the same shape), and forward (toes and paws point forward, a head
-// sits ahead of the root). Rest poses do not always face +Z: a dog authored along +X
+// cues), left-right (the vertical plane that best mirrors same-shaped sibling subtrees
+// onto each other: a left and a right leg hang from the same joint, with the same shape),
+// and forward (toes and paws point forward, paired limbs lean forward, a head sits ahead
+// of the root). Rest poses do not always face +Z: a dog authored along +X
 // needs this to tell its forelegs from its hind legs.
 #pragma once
 
-#include <array>
+#include <algorithm>
 #include <cmath>
-#include <functional>
 #include <vector>
-
-#include <Eigen/Dense>
 
 #include <samor/skeleton/canonical.hpp>
 #include <samor/skeleton/kinematics.hpp>
@@ -34,12 +32,21 @@ struct RestFrame {
 };
 
 namespace detail {
-// A signature of a subtree's shape: sizes and depths in child order.
+// A signature of a subtree's shape, the same whatever order the file lists children in
+// (MakeHuman's left hand lists its fingers in another order than its right): each joint's
+// depth and child count, then its children's signatures in sorted order. order collects
+// the subtree's joints, j first.
 inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, int depth, std::vector<int>& out,
                               std::vector<int>& order) {
   out.push_back(depth * 1000 + static_cast<int>(kids[static_cast<std::size_t>(j)].size()));
   order.push_back(j);
-  for (int c : kids[static_cast<std::size_t>(j)]) subtree_signature(kids, c, depth + 1, out, order);
+  std::vector<std::vector<int>> child_sigs;
+  for (int c : kids[static_cast<std::size_t>(j)]) {
+    child_sigs.emplace_back();
+    subtree_signature(kids, c, depth + 1, child_sigs.back(), order);
+  }
+  std::sort(child_sigs.begin(), child_sigs.end());
+  for (const auto& cs : child_sigs) out.insert(out.end(), cs.begin(), cs.end());
 }
 }  // namespace detail
 
@@ -76,48 +83,151 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
   for (index_t j = 1; j < J; ++j)
     if (sk.parents[static_cast<std::size_t>(j)] >= 0)
       kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
-  // Left-right: differences of corresponding joints of mirrored sibling subtrees.
-  Eigen::Matrix3d m = Eigen::Matrix3d::Zero();
-  int pairs = 0;
-  std::vector<bool> in_pair(static_cast<std::size_t>(J), false);  // inside a mirrored limb
+  // Left-right: the vertical plane that mirrors same-shaped sibling subtrees onto each
+  // other best. A left and a right leg hang from one joint with the same shape; so do a
+  // spider's eight legs, four on each side, which is why the plane is searched (a leg's
+  // nearest same-shaped sibling may be on its own side) rather than read off sibling
+  // differences.
+  struct Group {
+    int parent;
+    std::vector<std::vector<int>> members;  // per sibling: its subtree joints in corresponding order
+    Vec3 centre{0, 0, 0};                   // mean of the members' roots
+  };
+  std::vector<Group> groups;
   for (index_t j = 0; j < J; ++j) {
     const auto& ch = kids[static_cast<std::size_t>(j)];
-    for (std::size_t a = 0; a < ch.size(); ++a)
-      for (std::size_t b = a + 1; b < ch.size(); ++b) {
-        std::vector<int> sa, sb, oa, ob;
-        detail::subtree_signature(kids, ch[a], 0, sa, oa);
-        detail::subtree_signature(kids, ch[b], 0, sb, ob);
-        if (sa != sb) continue;
-        // Same shape: a pair of limbs, whatever the pose (this is what the head search
-        // needs). For the left-right axis they must also look mirrored: equally far from
-        // their parent, at the same height.
-        for (int k : oa) in_pair[static_cast<std::size_t>(k)] = true;
-        for (int k : ob) in_pair[static_cast<std::size_t>(k)] = true;
-        const Vec3 pj = P(static_cast<int>(j));
-        const Vec3 da = P(ch[a]) - pj, db = P(ch[b]) - pj;
-        if (std::abs(norm(da) - norm(db)) > 0.1 * extent || std::abs(dot(da, f.up) - dot(db, f.up)) > 0.1 * extent)
-          continue;
-        // Only the two subtree roots (hips, shoulders): attached at the torso, they stay
-        // mirrored in any pose, while the rest of a limb swings with the gait.
-        for (std::size_t k = 0; k < 1; ++k) {
-          Vec3 v = P(oa[k]) - P(ob[k]);
-          v = v - f.up * dot(v, f.up);
-          const Eigen::Vector3d e(v[0], v[1], v[2]);
-          m += e * e.transpose();
+    std::vector<std::pair<std::vector<int>, std::vector<int>>> sigs;  // (signature, joints)
+    for (int c : ch) {
+      sigs.emplace_back();
+      detail::subtree_signature(kids, c, 0, sigs.back().first, sigs.back().second);
+    }
+    std::vector<bool> used(sigs.size(), false);
+    for (std::size_t a = 0; a < sigs.size(); ++a) {
+      if (used[a]) continue;
+      Group g{static_cast<int>(j), {sigs[a].second}};
+      for (std::size_t b = a + 1; b < sigs.size(); ++b)
+        if (!used[b] && sigs[b].first == sigs[a].first) {
+          used[b] = true;
+          g.members.push_back(sigs[b].second);
         }
-        ++pairs;
+      if (g.members.size() < 2) continue;
+      for (const auto& m : g.members) g.centre = g.centre + P(m[0]) * (1.0 / static_cast<double>(g.members.size()));
+      groups.push_back(std::move(g));
+    }
+  }
+  // Groups inside another group's subtrees (the fingers of a hand, the toes of a foot)
+  // spread along the limb, not across the body: they do not vote on the plane.
+  std::vector<bool> in_group(static_cast<std::size_t>(J), false);
+  for (const Group& g : groups)
+    for (const auto& m : g.members)
+      for (int k : m) in_group[static_cast<std::size_t>(k)] = true;
+  // Cost of mirroring sibling a onto sibling b across the plane with normal n through the
+  // centre of their group's roots (on the mid-plane for a mirrored group, which the parent
+  // need not be when the spine bends): the subtree roots (attached at the torso, they stay
+  // mirrored in any pose while the rest of a limb swings with the gait), plus a little of
+  // the whole subtree (which decides when the roots sit on the parent). In units of the
+  // extent, squared.
+  const double inv_e2 = 1.0 / (extent * extent);
+  auto mirror_cost = [&](const Group& g, std::size_t a, std::size_t b, const Vec3& n, bool whole = true) {
+    const Vec3 o = g.centre;
+    auto mirrored_point = [&](int k) {
+      const Vec3 q = P(k) - o;
+      return o + q - n * (2.0 * dot(q, n));
+    };
+    const auto& ma = g.members[a];
+    const auto& mb = g.members[b];
+    const Vec3 d0 = mirrored_point(ma[0]) - P(mb[0]);
+    if (!whole) return dot(d0, d0) * inv_e2;
+    double sub = 0;
+    for (std::size_t k = 0; k < ma.size(); ++k) {
+      const Vec3 d = mirrored_point(ma[k]) - P(mb[k]);
+      sub += dot(d, d);
+    }
+    // A rectangle of four legs has two mirror planes; bodies are longer than wide, so a
+    // faint preference for near partners picks the one across the body.
+    const Vec3 gap = P(ma[0]) - P(mb[0]);
+    return (dot(d0, d0) + 0.1 * sub / static_cast<double>(ma.size()) + 1e-3 * dot(gap, gap)) * inv_e2;
+  };
+  // Each sibling's best partner across the plane; capped so that an unpaired sibling (an
+  // abdomen beside two chelicerae) adds the same whatever the plane.
+  const double cap = 0.01;  // (0.1 extent)^2
+  auto plane_cost = [&](const Vec3& n) {
+    double total = 0;
+    for (const Group& g : groups) {
+      if (in_group[static_cast<std::size_t>(g.parent)]) continue;
+      for (std::size_t a = 0; a < g.members.size(); ++a) {
+        double best = cap;
+        for (std::size_t b = 0; b < g.members.size(); ++b)
+          if (b != a) best = std::min(best, mirror_cost(g, a, b, n));
+        total += best;
       }
-  }
+    }
+    return total;
+  };
+  const Vec3 h0 = f.up_axis == 2 ? Vec3{1, 0, 0} : Vec3{0, 0, 1};  // two horizontal axes
+  const Vec3 h1 = cross(f.up, h0);
+  auto normal_at = [&](double theta) { return h0 * std::cos(theta) + h1 * std::sin(theta); };
   Vec3 lateral{1, 0, 0};
-  if (pairs > 0 && m.trace() > 1e-12 * extent * extent) {
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(m);
-    const Eigen::Vector3d e = es.eigenvectors().col(2);
-    lateral = {e(0), e(1), e(2)};
-    f.mirrored = true;
+  if (!groups.empty()) {
+    const double pi = 3.14159265358979323846;
+    double best_theta = 0, best_cost = 1e300, worst_cost = 0;
+    const int steps = 180;  // 1 degree
+    for (int i = 0; i < steps; ++i) {
+      const double theta = pi * i / steps;
+      const double c = plane_cost(normal_at(theta));
+      worst_cost = std::max(worst_cost, c);
+      if (c < best_cost) {
+        best_cost = c;
+        best_theta = theta;
+      }
+    }
+    for (double step = pi / steps / 2; step > 1e-4; step /= 2) {  // refine by bisection
+      for (double t : {best_theta - step, best_theta + step}) {
+        const double c = plane_cost(normal_at(t));
+        if (c < best_cost) {
+          best_cost = c;
+          best_theta = t;
+        }
+      }
+    }
+    if (worst_cost - best_cost > 1e-9) {  // some plane mirrors the limbs better than others
+      lateral = normal_at(best_theta);
+      f.mirrored = true;
+    }
   }
-  lateral = lateral - f.up * dot(lateral, f.up);
-  if (norm(lateral) < 1e-9) lateral = f.up_axis == 2 ? Vec3{1, 0, 0} : Vec3{1, 0, 0};
-  lateral = lateral * (1.0 / norm(lateral));
+  // Mirrored limbs: same-shaped siblings on either side of the plane that are each other's
+  // best mirror image, with roots the plane maps within 0.1 of the extent (limbs swing in
+  // a gait pose, roots do not). An abdomen that merely has the shape of a chelicera is not
+  // one, nor a neck that has the shape of a clavicle, nor a mouth beside a head's end.
+  std::vector<bool> in_pair(static_cast<std::size_t>(J), false);
+  for (const Group& g : groups) {
+    const std::size_t n = g.members.size();
+    auto best_partner = [&](std::size_t a) {
+      std::size_t best = a;
+      double c = 1e300;
+      for (std::size_t b = 0; b < n; ++b)
+        if (b != a && mirror_cost(g, a, b, lateral) < c) {
+          c = mirror_cost(g, a, b, lateral);
+          best = b;
+        }
+      return best;
+    };
+    // Where a sibling lies across the plane: its subtree's mean (a pelvis.L and a pelvis.R
+    // may start on the plane; their legs do not).
+    auto side = [&](std::size_t a) {
+      Vec3 c{0, 0, 0};
+      for (int k : g.members[a]) c = c + P(k) * (1.0 / static_cast<double>(g.members[a].size()));
+      return dot(c - g.centre, lateral) / extent;
+    };
+    for (std::size_t a = 0; a < n; ++a) {
+      const std::size_t b = best_partner(a);
+      const bool across = side(a) * side(b) < 0 && std::min(std::abs(side(a)), std::abs(side(b))) > 0.01;
+      const bool paired = !f.mirrored ||  // without a plane, shape is all there is
+                          (best_partner(b) == a && across && mirror_cost(g, a, b, lateral, false) < cap);
+      if (paired)
+        for (int k : g.members[a]) in_pair[static_cast<std::size_t>(k)] = true;
+    }
+  }
   // Forward axis candidate: lateral x up; its sign from toes/paws and the head.
   Vec3 fwd = cross(lateral, f.up);
   double cue = 0;
@@ -139,14 +249,64 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
     if (norm(seg - f.up * rise) < std::abs(rise)) continue;
     cue += dot(seg, fwd);
   }
-  // The head: the deepest joint outside the mirrored limbs (the spine and neck are
-  // longer than a tail in the tree; paired eyes or jaw tips below it do not count),
-  // wherever it turns; it counts double.
-  int head = -1;
+  // Paired limbs lean towards the head: a spider's front legs, pedipalps and chelicerae
+  // reach forward, its hind legs less far back; a crab's claws; an insect's antennae.
+  // Each outermost mirrored subtree adds where its deepest joint lies from its root.
+  for (const Group& g : groups) {
+    if (in_pair[static_cast<std::size_t>(g.parent)]) continue;  // fingers, toes: inside a limb
+    for (const auto& m : g.members) {
+      if (!in_pair[static_cast<std::size_t>(m[0])]) continue;
+      int tip = m[0];
+      for (int k : m)
+        if (sk.depth(k) > sk.depth(tip)) tip = k;
+      cue += dot(P(tip) - P(m[0]), fwd);
+    }
+  }
+  // The head end. Mirrored limbs hang off the torso (arms, forelegs, wings, an insect's
+  // antennae on its head) and not off a tail, so the head chain is the one through the
+  // deepest central joint that carries a mirrored limb; its end is the deepest joint
+  // outside the mirrored limbs below that joint (the spine and neck; paired eyes or jaw
+  // tips do not count). Where every limb leaves the root it is the deepest central joint
+  // (a snake's, a fish's without fins too), unless the limbs point away from it. The
+  // head counts double.
+  auto deepest_central = [&](int from) {
+    int best = -1;
+    std::vector<int> todo{from};
+    for (std::size_t i = 0; i < todo.size(); ++i) {
+      const int j = todo[i];
+      if (in_pair[static_cast<std::size_t>(j)]) continue;
+      if (best < 0 || sk.depth(j) > sk.depth(best)) best = j;
+      for (int c : kids[static_cast<std::size_t>(j)]) todo.push_back(c);
+    }
+    return best;
+  };
+  // The carrier of the largest mirrored limb (arms and wings outweigh a bird's two tail
+  // feathers), the deeper one on a tie (forelegs on the chest, hind legs on a pelvis).
+  int carrier = -1;
+  std::size_t carried = 0;
+  bool any_pair = false;
   for (index_t j = 0; j < J; ++j) {
     if (in_pair[static_cast<std::size_t>(j)]) continue;
-    if (head < 0 || sk.depth(static_cast<int>(j)) > sk.depth(head)) head = static_cast<int>(j);
+    std::size_t largest = 0;
+    for (const Group& g : groups)
+      if (g.parent == static_cast<int>(j))
+        for (const auto& m : g.members)
+          if (in_pair[static_cast<std::size_t>(m[0])]) largest = std::max(largest, m.size());
+    if (largest == 0) continue;
+    any_pair = true;
+    if (j == 0 || sk.parents[static_cast<std::size_t>(j)] < 0) continue;
+    if (carrier < 0 || largest > carried || (largest == carried && sk.depth(static_cast<int>(j)) > sk.depth(carrier))) {
+      carrier = static_cast<int>(j);
+      carried = largest;
+    }
   }
+  int head = carrier >= 0 ? carrier : 0;
+  head = deepest_central(head);
+  // Every limb leaves the root: the deepest central chain is the head unless the limbs
+  // and feet clearly say it lies behind (a spider's abdomen), where it is a tail.
+  if (head == 0 ||
+      (carrier < 0 && any_pair && head >= 0 && std::abs(cue) > 0.05 * extent && cue * dot(P(head) - P(0), fwd) < 0))
+    head = -1;
   if (head >= 0) {
     cue += 2.0 * dot(P(head) - P(0), fwd);
     // The face: eyes, jaw, nose hang off the head end and sit ahead of it.
