@@ -6042,6 +6042,22 @@ std::array<double, 3> feet_scores(const Tensor<double, S>& pos, const Skeleton& 
   return score;
 }
 
+/// The largest of a pose's three axis-aligned extents: joint positions (J, 3).
+template <class S>
+double largest_extent(const Tensor<double, S>& pos) {
+  const index_t J = pos.extents()[0];
+  double big = 0;
+  for (int a = 0; a < 3; ++a) {
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < J; ++j) {
+      lo = std::min(lo, pos(j, a));
+      hi = std::max(hi, pos(j, a));
+    }
+    big = std::max(big, hi - lo);
+  }
+  return big;
+}
+
 /// Which axis of these joint positions (J, 3) points up: 1 (Y) or 2 (Z).
 ///
 /// Shape cues first: an elongated body (two thin axes: a snake, a pole) says nothing
@@ -6089,15 +6105,7 @@ inline int detect_clip_up_axis(const Pose& pose, const Skeleton& sk) {
   for (index_t j = 0; j < J; ++j)
     for (int a = 0; a < 3; ++a) frame0(j, a) = pose.positions(0, j, a);
   if (T >= 10 && J > 1) {
-    double big = 0;
-    for (int a = 0; a < 3; ++a) {
-      double lo = 1e300, hi = -1e300;
-      for (index_t j = 0; j < J; ++j) {
-        lo = std::min(lo, frame0(j, a));
-        hi = std::max(hi, frame0(j, a));
-      }
-      big = std::max(big, hi - lo);
-    }
+    const double big = largest_extent(frame0);
     double spread[3] = {0, 0, 0};
     for (int a : {1, 2}) {
       double mean = 0, sq = 0;
@@ -6523,15 +6531,7 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
   f.up_axis = up_axis == 1 || up_axis == 2 ? up_axis : detect_up_axis(rest, sk);
   f.up = f.up_axis == 2 ? Vec3{0, 0, 1} : Vec3{0, 1, 0};
   auto P = [&](int j) { return Vec3{rest(j, 0), rest(j, 1), rest(j, 2)}; };
-  double extent = 0;
-  for (int a = 0; a < 3; ++a) {
-    double lo = 1e300, hi = -1e300;
-    for (index_t j = 0; j < J; ++j) {
-      lo = std::min(lo, rest(j, a));
-      hi = std::max(hi, rest(j, a));
-    }
-    extent = std::max(extent, hi - lo);
-  }
+  const double extent = largest_extent(rest);
   if (extent <= 0) return f;
   std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
   for (index_t j = 1; j < J; ++j)
@@ -7066,15 +7066,7 @@ inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<dou
 // a pose that has lost the rig's shape.
 inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
   const index_t J = sk.joint_count();
-  double extent = 0;
-  for (int a = 0; a < 3; ++a) {
-    double lo = 1e300, hi = -1e300;
-    for (index_t j = 0; j < J; ++j) {
-      lo = std::min(lo, pose(j, a));
-      hi = std::max(hi, pose(j, a));
-    }
-    extent = std::max(extent, hi - lo);
-  }
+  const double extent = largest_extent(pose);
   index_t on_parent = 0;
   for (index_t j = 1; j < J; ++j) {
     const int par = sk.parents[static_cast<std::size_t>(j)];

@@ -69,6 +69,22 @@ std::array<double, 3> feet_scores(const Tensor<double, S>& pos, const Skeleton& 
   return score;
 }
 
+/// The largest of a pose's three axis-aligned extents: joint positions (J, 3).
+template <class S>
+double largest_extent(const Tensor<double, S>& pos) {
+  const index_t J = pos.extents()[0];
+  double big = 0;
+  for (int a = 0; a < 3; ++a) {
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < J; ++j) {
+      lo = std::min(lo, pos(j, a));
+      hi = std::max(hi, pos(j, a));
+    }
+    big = std::max(big, hi - lo);
+  }
+  return big;
+}
+
 /// Which axis of these joint positions (J, 3) points up: 1 (Y) or 2 (Z).
 ///
 /// Shape cues first: an elongated body (two thin axes: a snake, a pole) says nothing
@@ -116,15 +132,7 @@ inline int detect_clip_up_axis(const Pose& pose, const Skeleton& sk) {
   for (index_t j = 0; j < J; ++j)
     for (int a = 0; a < 3; ++a) frame0(j, a) = pose.positions(0, j, a);
   if (T >= 10 && J > 1) {
-    double big = 0;
-    for (int a = 0; a < 3; ++a) {
-      double lo = 1e300, hi = -1e300;
-      for (index_t j = 0; j < J; ++j) {
-        lo = std::min(lo, frame0(j, a));
-        hi = std::max(hi, frame0(j, a));
-      }
-      big = std::max(big, hi - lo);
-    }
+    const double big = largest_extent(frame0);
     double spread[3] = {0, 0, 0};
     for (int a : {1, 2}) {
       double mean = 0, sq = 0;

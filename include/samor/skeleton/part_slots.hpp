@@ -322,15 +322,7 @@ inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<dou
 // a pose that has lost the rig's shape.
 inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
   const index_t J = sk.joint_count();
-  double extent = 0;
-  for (int a = 0; a < 3; ++a) {
-    double lo = 1e300, hi = -1e300;
-    for (index_t j = 0; j < J; ++j) {
-      lo = std::min(lo, pose(j, a));
-      hi = std::max(hi, pose(j, a));
-    }
-    extent = std::max(extent, hi - lo);
-  }
+  const double extent = largest_extent(pose);
   index_t on_parent = 0;
   for (index_t j = 1; j < J; ++j) {
     const int par = sk.parents[static_cast<std::size_t>(j)];

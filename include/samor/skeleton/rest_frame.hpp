@@ -69,15 +69,7 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
   f.up_axis = up_axis == 1 || up_axis == 2 ? up_axis : detect_up_axis(rest, sk);
   f.up = f.up_axis == 2 ? Vec3{0, 0, 1} : Vec3{0, 1, 0};
   auto P = [&](int j) { return Vec3{rest(j, 0), rest(j, 1), rest(j, 2)}; };
-  double extent = 0;
-  for (int a = 0; a < 3; ++a) {
-    double lo = 1e300, hi = -1e300;
-    for (index_t j = 0; j < J; ++j) {
-      lo = std::min(lo, rest(j, a));
-      hi = std::max(hi, rest(j, a));
-    }
-    extent = std::max(extent, hi - lo);
-  }
+  const double extent = largest_extent(rest);
   if (extent <= 0) return f;
   std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
   for (index_t j = 1; j < J; ++j)
