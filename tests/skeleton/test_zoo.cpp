@@ -435,7 +435,12 @@ TEST_CASE("zoo: part slots agree with each character's own layout", "[zoo][parts
   // by design (half front, half hind) and not scored.
   std::map<std::string, std::array<index_t, 4>> per_family;  // side ok/total, front-hind ok/total
   index_t tail_ok = 0, tail_total = 0, head_ok = 0, head_total = 0;
-  for (const Clip& c : make_zoo(600, 7)) {
+#if defined(__SANITIZE_ADDRESS__)
+  const int clips = 300;  // the same code, half the clips: ASan makes this test 10x slower
+#else
+  const int clips = 600;
+#endif
+  for (const Clip& c : make_zoo(clips, 7)) {
     const PartSlots s = part_slots(canonicalize(c.character.skeleton, c.motion, 20.0));
     const Rig& r = c.character.rig;
     auto& f = per_family[family_name(c.character.family)];
@@ -478,8 +483,9 @@ TEST_CASE("zoo: part slots agree with each character's own layout", "[zoo][parts
                                             << all[3] << " (" << table << "); tail joints tail " << tail_ok << " of "
                                             << tail_total << ", heads head " << head_ok << " of " << head_total);
   REQUIRE(all[1] > 5000);
-  // Measured 2026-12-14: 11208/11476 sides, 8694/8776 front/hind (before the mirror-plane
-  // search: 6290 and 5891; spiders, crabs and legged robots were mostly wrong).
+  // Measured 2026-12-14 on 600 clips: 11208/11476 sides, 8704/8776 front/hind (before the
+  // mirror-plane search: 6290 and 5891; spiders, crabs and legged robots were mostly wrong);
+  // on 300: 5612/5732 and 4342/4378, hexapods the lowest family at 552/618.
   CHECK(static_cast<double>(all[0]) >= 0.95 * static_cast<double>(all[1]));
   CHECK(static_cast<double>(all[2]) >= 0.97 * static_cast<double>(all[3]));
   for (const auto& [family, f] : per_family) {
