@@ -3,7 +3,8 @@
 #
 #   <module>.<Catch2 test name>    one executable samor_test_<module> per folder tests/<module>/,
 #                                  built from all its test_*.cpp, each Catch2 test case a ctest
-#                                  test (labels: <module>; plus `long` for Catch2 tag [long])
+#                                  test (labels: <module>; plus `long` for Catch2 tag [long]);
+#                                  tests/native/ is built with -march=native
 #   headers.self_contained         every include/samor/*/**.hpp compiles on its own, twice
 #   io.export_imports_into_blender what samor exports imports into Blender (needs Blender)
 #   fuzz.bvh_reader_60s            libFuzzer over the BVH reader for 60 s (needs clang)
@@ -51,7 +52,11 @@ foreach(_module IN LISTS _modules)
   add_executable(${_target} ${_sources_of_${_module}})
   target_link_libraries(${_target} PRIVATE samor_under_test samor_warnings Catch2::Catch2WithMain)
   target_include_directories(${_target} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")  # "catch.hpp"
-  if(SAMOR_TEST_PCH)
+  if(_module STREQUAL "native")
+    # tests/native/: compiled as the examples and benchmarks are (-march=native), so the
+    # CPU-specific kernels they run are tested too; other flags than the shared PCH's.
+    target_link_libraries(${_target} PRIVATE samor_native)
+  elseif(SAMOR_TEST_PCH)
     if(_pch_owner STREQUAL "")
       target_precompile_headers(${_target} PRIVATE <samor/samor.hpp> "${CMAKE_CURRENT_SOURCE_DIR}/catch.hpp")
       set(_pch_owner ${_target})

@@ -445,14 +445,17 @@ class ThreadPool {
       task_ = &f;
       task_chunks_ = chunks;
       errors_.assign(static_cast<std::size_t>(num_threads_), nullptr);
-      pending_ = num_threads_ - 1;
-      ++generation_;
+      pending_.store(num_threads_ - 1, std::memory_order_relaxed);
+      generation_.fetch_add(1, std::memory_order_release);
     }
     cv_start_.notify_all();
     run_share(0, f);
+    // The workers usually finish within microseconds of this thread: wait for them spinning
+    // first (a sleep and a wake-up through the kernel cost tens of microseconds here).
+    for (int i = 0; i < spin_iterations && pending_.load(std::memory_order_acquire) != 0; ++i) spin_pause();
     {
       std::unique_lock<std::mutex> lk(mutex_);
-      cv_done_.wait(lk, [&] { return pending_ == 0; });
+      cv_done_.wait(lk, [&] { return pending_.load(std::memory_order_acquire) == 0; });
       task_ = nullptr;
       for (auto& e : errors_)
         if (e && !first_error) first_error = e;
@@ -485,32 +488,42 @@ class ThreadPool {
   // restarted pool does not replay the last task.
   void worker(int thread, unsigned long long seen) {
     for (;;) {
+      // Spin a little before sleeping: parallel regions come in quick succession.
+      for (int i = 0; i < spin_iterations && generation_.load(std::memory_order_acquire) == seen &&
+                      !stopping_.load(std::memory_order_relaxed);
+           ++i)
+        spin_pause();
       const std::function<void(int)>* task = nullptr;
       {
         std::unique_lock<std::mutex> lk(mutex_);
-        cv_start_.wait(lk, [&] { return stopping_ || generation_ != seen; });
+        cv_start_.wait(lk, [&] { return stopping_.load() || generation_.load() != seen; });
         if (stopping_) return;
-        seen = generation_;
+        seen = generation_.load();
         task = task_;
       }
       run_share(thread, *task);
-      {
-        std::lock_guard<std::mutex> lk(mutex_);
-        --pending_;
+      if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) {
+        std::lock_guard<std::mutex> lk(mutex_);  // the waiter checks pending_ under this lock
+        cv_done_.notify_one();
       }
-      cv_done_.notify_one();
     }
   }
 
+  static void spin_pause() noexcept {
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#endif
+  }
+
   void start_workers() {
-    stopping_ = false;
-    const unsigned long long gen = generation_;
+    stopping_.store(false);
+    const unsigned long long gen = generation_.load();
     for (int t = 1; t < num_threads_; ++t) workers_.emplace_back([this, t, gen] { worker(t, gen); });
   }
   void stop_workers() {
     {
       std::lock_guard<std::mutex> lk(mutex_);
-      stopping_ = true;
+      stopping_.store(true);
     }
     cv_start_.notify_all();
     for (auto& w : workers_) w.join();
@@ -524,9 +537,12 @@ class ThreadPool {
   std::condition_variable cv_start_, cv_done_;
   const std::function<void(int)>* task_ = nullptr;
   int task_chunks_ = 0;
-  int pending_ = 0;
-  unsigned long long generation_ = 0;
-  bool stopping_ = false;
+  std::atomic<int> pending_{0};
+  std::atomic<unsigned long long> generation_{0};
+  std::atomic<bool> stopping_{false};
+  // About 20-40 microseconds of pause instructions: longer than the gap between the parallel
+  // regions of a training step, short enough not to hold a core that another process needs.
+  static constexpr int spin_iterations = 2000;
   std::vector<std::exception_ptr> errors_;
   static inline thread_local bool in_task_ = false;
 };
@@ -2585,8 +2601,10 @@ auto logsumexp(const E& x, index_t axis) {
 }  // namespace samor
 // ---- end samor/core/reduce.hpp ----
 // ---- begin samor/core/matmul.hpp ----
-// matmul(a, b): (..., M, K) x (..., K, N) -> (..., M, N) through Eigen's GEMM,
-// written straight into the destination. Batch axes broadcast (NumPy rules); a
+// matmul(a, b): (..., M, K) x (..., K, N) -> (..., M, N), written straight into the
+// destination: float products on AVX-512 targets through samor's blocked kernel
+// (core/detail/sgemm_avx512.hpp), small products through a register-tiled kernel, the rest
+// through Eigen's GEMM. Batch axes broadcast (NumPy rules); a
 // batch that only a shares (b of rank 2, the usual x * W) folds into one large
 // GEMM. Transposed operands are views (transpose(w)), mapped to Eigen's column-major
 // layout without copies. Large products are split across the thread pool by rows
@@ -2601,6 +2619,246 @@ auto logsumexp(const E& x, index_t axis) {
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
+
+// ---- begin samor/core/detail/sgemm_avx512.hpp ----
+// A blocked single-precision GEMM for AVX-512: C (unit column stride) = beta C + alpha A B.
+//
+// Eigen's float GEMM (a 48 x 4 register tile, A and B always packed) runs the model's
+// projection shapes, (6144 x 128)(128 x 512) and their backward forms, at 100-150 GFLOP/s on
+// one core of the development machine, whose FMA peak is about 210. This kernel keeps a
+// 6 x 64 tile of C in 24 zmm registers (4 loads of B and 6 broadcasts of A per 24 FMAs) and
+// packs only what needs it:
+//   - A is read in place when its rows are unit-stride (six row pointers; the tile walks k
+//     along them), and packed into k-major 6-row panels when it is a transposed view.
+//   - B is packed into k-major 64-column panels (kc x 64, zero padded) per (kc x nc) block,
+//     except when there are few rows of C to amortize packing over and B's rows are
+//     unit-stride: then the tile reads B in place.
+// Blocking: kc = 512 rows of B per block (one panel, 128 KiB, stays in the 1 MiB L2 while
+// the six-row strips of A stream past it), nc = 256 columns.
+//
+// Empty unless the translation unit targets AVX-512 (-march=native on such a CPU, or
+// -mavx512f); gemm_serial in core/matmul.hpp picks it for float products too large for the
+// small-matrix kernel.
+
+#include <algorithm>
+#include <cstddef>
+#include <cstdlib>
+#include <memory>
+#include <new>
+
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+
+namespace samor::detail::avx512 {
+
+inline constexpr index_t sgemm_mr = 6;    // rows of the register tile
+inline constexpr index_t sgemm_nr = 64;   // columns of the register tile (4 registers)
+inline constexpr index_t sgemm_kc = 512;  // depth of one block
+inline constexpr index_t sgemm_nc = 256;  // columns of one packed block of B
+
+// Per-thread packing memory: one (kc x nc) block of B and one (kc x 6) strip of A.
+inline float* sgemm_scratch() {
+  struct FreeDeleter {
+    void operator()(float* p) const noexcept { std::free(p); }
+  };
+  constexpr std::size_t floats = sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr;
+  thread_local std::unique_ptr<float, FreeDeleter> buf(
+      static_cast<float*>(std::aligned_alloc(64, floats * sizeof(float))));
+  if (!buf) throw std::bad_alloc();
+  return buf.get();
+}
+
+// The register tile: acc (6 x 64) = sum over k < kc of A[r, k] B[k, 0:64], then
+// C[0:mr, 0:nr] = (beta ? C : 0) + alpha acc.
+//   PackedA: a[k * 6 + r]; otherwise row r starts at a + r * ars (rows past mr repeat the last).
+//   PackedB: b[k * 64 + j], 64-byte aligned; otherwise row k at b + k * brs, columns past nr
+//            masked off.
+template <bool PackedA, bool PackedB>
+inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const float* __restrict b, index_t brs,
+                       float* c, index_t crs, float alpha, bool beta, index_t mr, index_t nr) {
+  const float* a0 = a;
+  const float* a1 = a + std::min<index_t>(1, mr - 1) * ars;
+  const float* a2 = a + std::min<index_t>(2, mr - 1) * ars;
+  const float* a3 = a + std::min<index_t>(3, mr - 1) * ars;
+  const float* a4 = a + std::min<index_t>(4, mr - 1) * ars;
+  const float* a5 = a + std::min<index_t>(5, mr - 1) * ars;
+  auto lane_mask = [nr](int q) -> __mmask16 {
+    const index_t w = std::clamp<index_t>(nr - 16 * q, 0, 16);
+    return static_cast<__mmask16>((1u << w) - 1u);
+  };
+  const __mmask16 m0 = lane_mask(0), m1 = lane_mask(1), m2 = lane_mask(2), m3 = lane_mask(3);
+  if (beta)  // the tile's rows of C are read at the end: start fetching them now
+    for (index_t r = 0; r < mr; ++r)
+      for (int q = 0; q < 4; ++q) _mm_prefetch(reinterpret_cast<const char*>(c + r * crs + 16 * q), _MM_HINT_T0);
+
+  __m512 c00 = _mm512_setzero_ps(), c01 = c00, c02 = c00, c03 = c00;
+  __m512 c10 = c00, c11 = c00, c12 = c00, c13 = c00;
+  __m512 c20 = c00, c21 = c00, c22 = c00, c23 = c00;
+  __m512 c30 = c00, c31 = c00, c32 = c00, c33 = c00;
+  __m512 c40 = c00, c41 = c00, c42 = c00, c43 = c00;
+  __m512 c50 = c00, c51 = c00, c52 = c00, c53 = c00;
+  for (index_t k = 0; k < kc; ++k) {
+    __m512 b0, b1, b2, b3;
+    if constexpr (PackedB) {
+      b0 = _mm512_load_ps(b);
+      b1 = _mm512_load_ps(b + 16);
+      b2 = _mm512_load_ps(b + 32);
+      b3 = _mm512_load_ps(b + 48);
+      b += sgemm_nr;
+    } else {
+      b0 = _mm512_maskz_loadu_ps(m0, b);
+      b1 = _mm512_maskz_loadu_ps(m1, b + 16);
+      b2 = _mm512_maskz_loadu_ps(m2, b + 32);
+      b3 = _mm512_maskz_loadu_ps(m3, b + 48);
+      b += brs;
+    }
+    __m512 av;
+#define SAMOR_SGEMM_ROW(r)                                    \
+  av = _mm512_set1_ps(PackedA ? a[r] : a##r[k]);               \
+  c##r##0 = _mm512_fmadd_ps(av, b0, c##r##0);                  \
+  c##r##1 = _mm512_fmadd_ps(av, b1, c##r##1);                  \
+  c##r##2 = _mm512_fmadd_ps(av, b2, c##r##2);                  \
+  c##r##3 = _mm512_fmadd_ps(av, b3, c##r##3);
+    SAMOR_SGEMM_ROW(0)
+    SAMOR_SGEMM_ROW(1)
+    SAMOR_SGEMM_ROW(2)
+    SAMOR_SGEMM_ROW(3)
+    SAMOR_SGEMM_ROW(4)
+    SAMOR_SGEMM_ROW(5)
+#undef SAMOR_SGEMM_ROW
+    if constexpr (PackedA) a += sgemm_mr;
+  }
+
+  const __m512 va = _mm512_set1_ps(alpha);
+  // One row of the tile: C = alpha acc (+ C), four registers, masked past nr.
+  auto store_row = [&](float* cr, __m512 x0, __m512 x1, __m512 x2, __m512 x3) {
+    if (beta) {
+      x0 = _mm512_fmadd_ps(x0, va, _mm512_maskz_loadu_ps(m0, cr));
+      x1 = _mm512_fmadd_ps(x1, va, _mm512_maskz_loadu_ps(m1, cr + 16));
+      x2 = _mm512_fmadd_ps(x2, va, _mm512_maskz_loadu_ps(m2, cr + 32));
+      x3 = _mm512_fmadd_ps(x3, va, _mm512_maskz_loadu_ps(m3, cr + 48));
+    } else {
+      x0 = _mm512_mul_ps(x0, va);
+      x1 = _mm512_mul_ps(x1, va);
+      x2 = _mm512_mul_ps(x2, va);
+      x3 = _mm512_mul_ps(x3, va);
+    }
+    _mm512_mask_storeu_ps(cr, m0, x0);
+    _mm512_mask_storeu_ps(cr + 16, m1, x1);
+    _mm512_mask_storeu_ps(cr + 32, m2, x2);
+    _mm512_mask_storeu_ps(cr + 48, m3, x3);
+  };
+  store_row(c, c00, c01, c02, c03);
+  if (mr > 1) store_row(c + crs, c10, c11, c12, c13);
+  if (mr > 2) store_row(c + 2 * crs, c20, c21, c22, c23);
+  if (mr > 3) store_row(c + 3 * crs, c30, c31, c32, c33);
+  if (mr > 4) store_row(c + 4 * crs, c40, c41, c42, c43);
+  if (mr > 5) store_row(c + 5 * crs, c50, c51, c52, c53);
+}
+
+// B[k0 : k0 + kc, j0 : j0 + nc] (strides brs, bcs) -> panels of 64 columns, each kc x 64
+// k-major, zero padded past nc.
+inline void sgemm_pack_b(const float* b, index_t brs, index_t bcs, index_t kc, index_t nc, float* out) {
+  for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
+    const index_t w = std::min(sgemm_nr, nc - jp);
+    float* panel = out + jp * kc;
+    if (bcs == 1) {
+      const __mmask16 m0 = static_cast<__mmask16>((1u << std::clamp<index_t>(w, 0, 16)) - 1u);
+      const __mmask16 m1 = static_cast<__mmask16>((1u << std::clamp<index_t>(w - 16, 0, 16)) - 1u);
+      const __mmask16 m2 = static_cast<__mmask16>((1u << std::clamp<index_t>(w - 32, 0, 16)) - 1u);
+      const __mmask16 m3 = static_cast<__mmask16>((1u << std::clamp<index_t>(w - 48, 0, 16)) - 1u);
+      for (index_t k = 0; k < kc; ++k) {
+        const float* src = b + k * brs + jp;
+        float* d = panel + k * sgemm_nr;
+        _mm512_store_ps(d, _mm512_maskz_loadu_ps(m0, src));
+        _mm512_store_ps(d + 16, _mm512_maskz_loadu_ps(m1, src + 16));
+        _mm512_store_ps(d + 32, _mm512_maskz_loadu_ps(m2, src + 32));
+        _mm512_store_ps(d + 48, _mm512_maskz_loadu_ps(m3, src + 48));
+      }
+    } else if (brs == 1 && 15 * bcs < (index_t{1} << 31) / 4) {
+      // A transposed view: gather 16 columns of one row of B per instruction.
+      const __m512i idx = _mm512_mullo_epi32(
+          _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+          _mm512_set1_epi32(static_cast<int>(bcs)));
+      for (int q = 0; q < 4; ++q) {
+        const index_t wq = std::clamp<index_t>(w - 16 * q, 0, 16);
+        const __mmask16 m = static_cast<__mmask16>((1u << wq) - 1u);
+        const float* col = b + (jp + 16 * q) * bcs;
+        for (index_t k = 0; k < kc; ++k)
+          _mm512_store_ps(panel + k * sgemm_nr + 16 * q,
+                          wq == 0 ? _mm512_setzero_ps()
+                                  : _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, col + k, 4));
+      }
+    } else {  // any other strides
+      for (index_t k = 0; k < kc; ++k) {
+        float* d = panel + k * sgemm_nr;
+        for (index_t j = w; j < sgemm_nr; ++j) d[j] = 0.f;
+      }
+      for (index_t j = 0; j < w; ++j) {
+        const float* src = b + (jp + j) * bcs;
+        for (index_t k = 0; k < kc; ++k) panel[k * sgemm_nr + j] = src[k * brs];
+      }
+    }
+  }
+}
+
+// A[i0 : i0 + mr, k0 : k0 + kc] (strides ars, acs; a points at element (i0, k0)) -> a k-major
+// strip of 6 rows, rows past mr zero.
+inline void sgemm_pack_a(const float* a, index_t ars, index_t acs, index_t mr, index_t kc, float* out) {
+  for (index_t k = 0; k < kc; ++k) {
+    const float* src = a + k * acs;
+    float* d = out + k * sgemm_mr;
+    for (index_t r = 0; r < sgemm_mr; ++r) d[r] = r < mr ? src[r * ars] : 0.f;
+  }
+}
+
+// C (M x N at c, row stride crs, unit columns) = (beta ? C : 0) + alpha A B, with A (M x K)
+// at a (strides ars, acs) and B (K x N) at b (strides brs, bcs); any strides.
+inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, index_t ars, index_t acs,
+                  const float* b, index_t brs, index_t bcs, bool beta, float* c, index_t crs) {
+  if (M <= 0 || N <= 0) return;
+  if (K <= 0) {
+    if (!beta)
+      for (index_t i = 0; i < M; ++i) std::fill(c + i * crs, c + i * crs + N, 0.f);
+    return;
+  }
+  float* const bpack = sgemm_scratch();
+  float* const apack = bpack + sgemm_kc * sgemm_nc;
+  // Packing B costs K N moves per block; with few rows of C it is not repaid.
+  const bool direct_b = bcs == 1 && M <= 4 * sgemm_mr;
+  const bool direct_a = acs == 1;
+  for (index_t j0 = 0; j0 < N; j0 += sgemm_nc) {
+    const index_t nc = std::min(sgemm_nc, N - j0);
+    for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
+      const index_t kc = std::min(sgemm_kc, K - k0);
+      const bool acc = beta || k0 > 0;
+      const float* bblock = b + k0 * brs + j0 * bcs;
+      if (!direct_b) sgemm_pack_b(bblock, brs, bcs, kc, nc, bpack);
+      for (index_t i0 = 0; i0 < M; i0 += sgemm_mr) {
+        const index_t mr = std::min(sgemm_mr, M - i0);
+        const float* astrip = a + i0 * ars + k0 * acs;
+        float* crow = c + i0 * crs + j0;
+        if (!direct_a) sgemm_pack_a(astrip, ars, acs, mr, kc, apack);
+        for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
+          const index_t nr = std::min(sgemm_nr, nc - jp);
+          if (direct_a && direct_b)
+            sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+          else if (direct_a)
+            sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+          else if (direct_b)
+            sgemm_tile<true, false>(kc, apack, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+          else
+            sgemm_tile<true, true>(kc, apack, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+        }
+      }
+    }
+  }
+}
+
+}  // namespace samor::detail::avx512
+#endif  // __AVX512F__
+// ---- end samor/core/detail/sgemm_avx512.hpp ----
 #endif
 
 
@@ -2795,40 +3053,60 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
   }
 }
 
-// C (row-major, unit column stride) += alpha * A * B for one matrix triple.
+// C (row-major, unit column stride) = alpha * A * B (+ C when `accumulate`) for one
+// matrix triple.
 template <class T>
-void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
+                 bool accumulate) {
   if constexpr (simd::vectorizable_v<T>) {
     if (use_small_gemm<T>(c.rows, c.cols, a.cols) && (c.cs == 1 || c.cols == 1)) {
+      if (!accumulate)
+        for (index_t i = 0; i < c.rows; ++i) std::fill(c.p + i * c.rs, c.p + i * c.rs + c.cols, T(0));
       gemm_small(c, a, b, alpha);
       return;
     }
   }
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, float>) {
+    // Eigen does better only where B must be transposed while packing and there are too
+    // few rows of C to repay it.
+    if ((c.cs == 1 || c.cols == 1) && !(b.cs != 1 && b.cols > 1 && c.rows < 32)) {
+      avx512::sgemm(c.rows, c.cols, a.cols, alpha, a.p, a.rs, a.cs, b.p, b.rs, b.cs, accumulate, c.p, c.rs);
+      return;
+    }
+  }
+#endif
   Eigen::Map<EigenRowMajor<T>, Eigen::Unaligned, EigenStride> cm(c.p, c.rows, c.cols,
                                                                    EigenStride(std::max(c.rs, c.cols)));
   with_eigen_map(a, [&](const auto& am) {
-    with_eigen_map(b, [&](const auto& bm) { cm.noalias() += alpha * (am * bm); });
+    with_eigen_map(b, [&](const auto& bm) {
+      if (accumulate)
+        cm.noalias() += alpha * (am * bm);
+      else
+        cm.noalias() = alpha * (am * bm);
+    });
   });
 }
 
 // Splits one GEMM by rows (or, when there are few, by columns) of C across threads.
 template <class T>
-void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
+                   bool accumulate) {
   const index_t work = c.rows * c.cols * a.cols;
   const index_t threads = num_threads();
   if (threads == 1 || work < parallel_gemm_grain) {
-    gemm_serial(c, a, b, alpha);
+    gemm_serial(c, a, b, alpha, accumulate);
     return;
   }
   if (c.rows >= 16 * threads || c.rows >= c.cols) {
     parallel_for(c.rows, 8, [&](index_t r0, index_t r1) {
       gemm_serial<T>({c.p + r0 * c.rs, r1 - r0, c.cols, c.rs, c.cs},
-                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha);
+                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha, accumulate);
     });
   } else {
     parallel_for(c.cols, 16, [&](index_t c0, index_t c1) {
       gemm_serial<T>({c.p + c0 * c.cs, c.rows, c1 - c0, c.rs, c.cs}, a,
-                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha);
+                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha, accumulate);
     });
   }
 }
@@ -2918,15 +3196,13 @@ class MatmulExpr : public ComputationTag {
     const bool overlap = overlaps(dst, ext, st, a_) || overlaps(dst, ext, st, b_);
     const bool dst_ok = st[rank - 1] == 1 || st[rank - 2] == 1 || ext[rank - 1] == 1 || ext[rank - 2] == 1;
     if (overlap || !dst_ok) {  // compute into a fresh buffer, then combine
-      Tensor<T, dynamic_shape<rank>> tmp(ext_);
-      compute(tmp.data(), tmp.extents(), tmp.strides(), T(1), K);
+      Tensor<T, dynamic_shape<rank>> tmp(ext_, uninitialized);
+      compute(tmp.data(), tmp.extents(), tmp.strides(), T(1), K, false);
       assign_strided(dst, ext, st, tmp, Op{});
       return;
     }
-    if constexpr (std::is_same_v<Op, ops::AssignOp>) {
-      assign_strided(dst, ext, st, ScalarExpr<T>(T(0)), ops::AssignOp{});
-    }
-    compute(dst, ext, st, std::is_same_v<Op, ops::Sub> ? T(-1) : T(1), K);
+    // `=` overwrites (every element of dst is written by the GEMM); += and -= accumulate.
+    compute(dst, ext, st, std::is_same_v<Op, ops::Sub> ? T(-1) : T(1), K, !std::is_same_v<Op, ops::AssignOp>);
   }
 
  private:
@@ -2964,9 +3240,9 @@ class MatmulExpr : public ComputationTag {
     return pack.data();
   }
 
-  // dst (zeroed, or holding what to add to) += alpha a b.
+  // dst = alpha a b (+ dst when `accumulate`).
   void compute(value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, value_type alpha,
-               index_t K) const {
+               index_t K, bool accumulate) const {
     using T = value_type;
     constexpr std::size_t RA = AD::rank, RB = BD::rank;
     Tensor<T, dynamic_shape<RA>> pack_a;
@@ -2991,9 +3267,9 @@ class MatmulExpr : public ComputationTag {
       const auto aa = transpose_all ? b.transposed() : a;
       const auto bb2 = transpose_all ? a.transposed() : b;
       if (parallel)
-        detail::gemm_parallel(cc, aa, bb2, alpha);
+        detail::gemm_parallel(cc, aa, bb2, alpha, accumulate);
       else
-        detail::gemm_serial(cc, aa, bb2, alpha);
+        detail::gemm_serial(cc, aa, bb2, alpha, accumulate);
     };
 
     // Fold the batch into M when b is shared by every batch and a and dst stack their
@@ -3589,6 +3865,19 @@ class Tape {
     return s;
   }
   bool has_grad(int id) const { return node(id).grad != nullptr; }
+  /// For a backward rule about to add its contribution to node id's gradient: the buffer,
+  /// and whether it is fresh (allocated just now and uninitialized, so the rule must assign
+  /// every element instead of adding: no zero fill, no read). Only a node that owns its whole
+  /// gradient buffer gets a fresh one; aliases and parameters' gradients always accumulate.
+  std::pair<T*, bool> grad_for_update(int id) {
+    Node& n = node(id);
+    if (!n.grad && !n.strided && n.count > 0) {
+      n.grad_buf = acquire(n.count, false);
+      n.grad = n.grad_buf.data();
+      return {n.grad, true};
+    }
+    return {grad_ptr(id), false};
+  }
   /// The gradient buffer of a node, allocated zeroed on first use. Aliases share
   /// their source's gradient buffer (same strides as their value).
   T* grad_ptr(int id) {
@@ -3722,7 +4011,7 @@ Var<T, R> detach(const Var<T, R>& v) {
 // ---- end samor/autograd/tape.hpp ----
 // ---- begin samor/autograd/grad_utils.hpp ----
 // Gradient plumbing shared by the backward rules: reducing a broadcast gradient
-// back to an operand's extents and accumulating it.
+// back to an operand's extents and adding it into (or, first, writing) a gradient.
 
 
 namespace samor::detail {
@@ -3759,25 +4048,42 @@ Tensor<T, dynamic_shape<RT>> sum_to(const TensorView<const T, SG>& g, const exte
   return cur;
 }
 
-/// dst += g reduced to dst's extents (g may be of higher rank or broadcast).
+/// dst += g reduced to dst's extents (g may be of higher rank or broadcast; a g with unit
+/// extents where dst has more is broadcast onto it); dst = that instead when `assign`.
 template <class T, class SD, class E>
-void accumulate_grad(const TensorView<T, SD>& dst, const E& g) {
+void accumulate_grad(const TensorView<T, SD>& dst, const E& g, bool assign = false) {
   constexpr std::size_t RD = SD::rank;
   constexpr std::size_t RG = rank_v<E>;
   auto d = dst;
-  if constexpr (RG == RD) {
-    if (g.extents() == dst.extents()) {
-      d += g;
+  if constexpr (RG <= RD) {
+    bool fits = true;  // g broadcasts onto dst (lower rank, or unit extents): nothing to reduce
+    if constexpr (RG == RD)
+      for (std::size_t i = 0; i < RD; ++i) fits = fits && (g.extents()[i] == dst.extents()[i] || g.extents()[i] == 1);
+    if (fits) {
+      if (assign)
+        d = g;
+      else
+        d += g;
       return;
     }
   }
-  if constexpr (RG == 0) {
-    throw shape_error("samor: internal: a scalar gradient cannot reduce to shape " + shape_string(dst.extents()));
-  } else {
+  if constexpr (RG >= RD && RG > 0) {
     const Tensor<T, dynamic_shape<RG>> full = g;
-    d += sum_to<T>(TensorView<const T, dynamic_shape<RG>>(full.data(), full.extents()), dst.extents());
+    auto reduced = sum_to<T>(TensorView<const T, dynamic_shape<RG>>(full.data(), full.extents()), dst.extents());
+    if (assign)
+      d = reduced;
+    else
+      d += reduced;
   }
-  (void)RD;
+}
+
+/// v's gradient += g (reduced to v's extents where g was broadcast). The first contribution
+/// to a gradient buffer is assigned instead (Tape::grad_for_update): no zero fill, no read.
+template <class T, std::size_t R, class E>
+void add_grad(const Var<T, R>& v, const E& g) {
+  const auto [p, fresh] = v.tape().grad_for_update(v.id());
+  const TensorView<T, dynamic_shape<R>> dst(p, v.extents(), v.tape().template strides_of<R>(v.id()));
+  accumulate_grad(dst, g, fresh);
 }
 
 }  // namespace samor::detail
@@ -3821,8 +4127,8 @@ auto operator+(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: add");
   out.value() = a.value() + b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad());
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), out.grad());
+    if (a.requires_grad()) detail::add_grad(a, out.grad());
+    if (b.requires_grad()) detail::add_grad(b, out.grad());
   });
   return out;
 }
@@ -3832,8 +4138,8 @@ auto operator-(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: subtract");
   out.value() = a.value() - b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad());
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), -out.grad());
+    if (a.requires_grad()) detail::add_grad(a, out.grad());
+    if (b.requires_grad()) detail::add_grad(b, -out.grad());
   });
   return out;
 }
@@ -3843,8 +4149,8 @@ auto operator*(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: multiply");
   out.value() = a.value() * b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad() * b.value());
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), out.grad() * a.value());
+    if (a.requires_grad()) detail::add_grad(a, out.grad() * b.value());
+    if (b.requires_grad()) detail::add_grad(b, out.grad() * a.value());
   });
   return out;
 }
@@ -3854,9 +4160,9 @@ auto operator/(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: divide");
   out.value() = a.value() / b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad() / b.value());
+    if (a.requires_grad()) detail::add_grad(a, out.grad() / b.value());
     // d(a/b)/db = -a/b^2 = -out/b
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), -(out.grad() * out.value() / b.value()));
+    if (b.requires_grad()) detail::add_grad(b, -(out.grad() * out.value() / b.value()));
   });
   return out;
 }
@@ -3867,7 +4173,7 @@ template <class T, std::size_t R>
 Var<T, R> operator*(const Var<T, R>& a, T s) {
   auto out = detail::unary_node(a);
   out.value() = a.value() * s;
-  out.tape().set_backward(out.id(), [a, out, s] { a.grad() += out.grad() * s; });
+  out.tape().set_backward(out.id(), [a, out, s] { detail::add_grad(a, out.grad() * s); });
   return out;
 }
 template <class T, std::size_t R>
@@ -3882,7 +4188,7 @@ template <class T, std::size_t R>
 Var<T, R> operator+(const Var<T, R>& a, T s) {
   auto out = detail::unary_node(a);
   out.value() = a.value() + s;
-  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  out.tape().set_backward(out.id(), [a, out] { detail::add_grad(a, out.grad()); });
   return out;
 }
 template <class T, std::size_t R>
@@ -3914,7 +4220,7 @@ Var<T, R> operator-(T s, const Var<T, R>& a) {
       const auto g = out.grad();                                              \
       (void)x;                                                                \
       (void)y;                                                                \
-      a.grad() += GRAD;                                                       \
+      detail::add_grad(a, GRAD);                                                       \
     });                                                                       \
     return out;                                                               \
   }
@@ -3961,7 +4267,7 @@ Var<T, R> contiguous(const Var<T, R>& a) {
   if (a.value().is_contiguous()) return a;
   auto out = a.tape().template make<R>(a.extents(), a.requires_grad());
   out.value() = a.value();
-  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  out.tape().set_backward(out.id(), [a, out] { detail::add_grad(a, out.grad()); });
   return out;
 }
 
@@ -4038,7 +4344,7 @@ Var<T, R> concat(const std::vector<Var<T, R>>& parts, index_t axis) {
     index_t at = 0;
     for (const auto& p : parts) {
       const index_t n = p.extents()[a];
-      if (p.requires_grad()) p.grad() += slice(out.grad(), static_cast<index_t>(a), at, at + n);
+      if (p.requires_grad()) detail::add_grad(p, slice(out.grad(), static_cast<index_t>(a), at, at + n));
       at += n;
     }
   });
@@ -4078,7 +4384,7 @@ template <class T, std::size_t R>
 Var<T, 0> sum(const Var<T, R>& a) {
   auto out = a.tape().template make<0>({}, a.requires_grad());
   out.value()() = sum(a.value());
-  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  out.tape().set_backward(out.id(), [a, out] { detail::add_grad(a, out.grad()); });
   return out;
 }
 /// Mean of all elements (rank 0).
@@ -4088,7 +4394,7 @@ Var<T, 0> mean(const Var<T, R>& a) {
   if (n == 0) throw shape_error("samor::mean: empty variable");
   auto out = a.tape().template make<0>({}, a.requires_grad());
   out.value()() = sum(a.value()) / static_cast<T>(n);
-  out.tape().set_backward(out.id(), [a, out, n] { a.grad() += out.grad() * (T(1) / static_cast<T>(n)); });
+  out.tape().set_backward(out.id(), [a, out, n] { detail::add_grad(a, out.grad() * (T(1) / static_cast<T>(n))); });
   return out;
 }
 /// Sum along axis; the axis is removed.
@@ -4098,7 +4404,7 @@ Var<T, R - 1> sum(const Var<T, R>& a, index_t axis) {
   const auto s = sum(a.value(), static_cast<index_t>(ax));
   auto out = a.tape().template make<R - 1>(s.extents(), a.requires_grad());
   out.value() = s;
-  out.tape().set_backward(out.id(), [a, out, ax] { a.grad() += out.grad().unsqueeze(static_cast<index_t>(ax)); });
+  out.tape().set_backward(out.id(), [a, out, ax] { detail::add_grad(a, out.grad().unsqueeze(static_cast<index_t>(ax))); });
   return out;
 }
 /// Mean along axis; the axis is removed.
@@ -4110,7 +4416,7 @@ Var<T, R - 1> mean(const Var<T, R>& a, index_t axis) {
   auto out = a.tape().template make<R - 1>(s.extents(), a.requires_grad());
   out.value() = s * inv;
   out.tape().set_backward(out.id(), [a, out, ax, inv] {
-    a.grad() += out.grad().unsqueeze(static_cast<index_t>(ax)) * inv;
+    detail::add_grad(a, out.grad().unsqueeze(static_cast<index_t>(ax)) * inv);
   });
   return out;
 }
@@ -4125,7 +4431,7 @@ Var<T, R> softmax(const Var<T, R>& a, index_t axis) {
     const auto y = out.value();
     const auto g = out.grad();
     const auto gy = sum(g * y, static_cast<index_t>(ax));
-    a.grad() += y * (g - gy.unsqueeze(static_cast<index_t>(ax)));
+    detail::add_grad(a, y * (g - gy.unsqueeze(static_cast<index_t>(ax))));
   });
   return out;
 }
@@ -4139,7 +4445,7 @@ Var<T, R> log_softmax(const Var<T, R>& a, index_t axis) {
     const auto y = out.value();
     const auto g = out.grad();
     const auto gs = sum(g, static_cast<index_t>(ax));
-    a.grad() += g - samor::exp(y) * gs.unsqueeze(static_cast<index_t>(ax));
+    detail::add_grad(a, g - samor::exp(y) * gs.unsqueeze(static_cast<index_t>(ax)));
   });
   return out;
 }
@@ -4205,23 +4511,23 @@ auto matmul(const Var<T, RA>& a, const Var<T, RB>& b) {
       bool direct = false;
       if constexpr (RA == R) {
         direct = detail::same_batch<R>(a.extents(), g.extents());
-        if (direct) a.grad() += matmul(g, transpose(b.value()));
+        if (direct) detail::add_grad(a, matmul(g, transpose(b.value())));
       }
-      if (!direct) detail::accumulate_grad(a.grad(), matmul(g, transpose(b.value())).eval());
+      if (!direct) detail::add_grad(a, matmul(g, transpose(b.value())).eval());
     }
     if (b.requires_grad()) {
       if constexpr (RB == 2 && R > 2) {
         // Shared weights: fold every batch into rows, one GEMM (K x rows) x (rows x N).
         const auto a2 = detail::rows_of(a.value());
         const auto g2 = detail::rows_of(g);
-        b.grad() += matmul(transpose(a2.view()), g2.view());
+        detail::add_grad(b, matmul(transpose(a2.view()), g2.view()));
       } else {
         bool direct = false;
         if constexpr (RB == R) {
           direct = detail::same_batch<R>(b.extents(), g.extents());
-          if (direct) b.grad() += matmul(transpose(a.value()), g);
+          if (direct) detail::add_grad(b, matmul(transpose(a.value()), g));
         }
-        if (!direct) detail::accumulate_grad(b.grad(), matmul(transpose(a.value()), g).eval());
+        if (!direct) detail::add_grad(b, matmul(transpose(a.value()), g).eval());
       }
     }
   });
@@ -4249,9 +4555,9 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const std::type_id
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [x, weight, b, has_bias, out] {
     const auto g2 = detail::rows_of(out.grad());  // the output gradient is contiguous: no copy
-    if (x.requires_grad()) x.grad() += matmul(out.grad(), weight.value());
-    if (weight.requires_grad()) weight.grad() += matmul(transpose(g2.view()), detail::rows_of(x.value()).view());
-    if (has_bias && b.requires_grad()) b.grad() += sum(g2.view(), 0);
+    if (x.requires_grad()) detail::add_grad(x, matmul(out.grad(), weight.value()));
+    if (weight.requires_grad()) detail::add_grad(weight, matmul(transpose(g2.view()), detail::rows_of(x.value()).view()));
+    if (has_bias && b.requires_grad()) detail::add_grad(b, sum(g2.view(), 0));
   });
   return out;
 }
@@ -4460,16 +4766,16 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
     });
     if (has_bias && bvar.requires_grad()) {
       if (G == 1) {
-        bvar.grad() += sum(ds, 0);
+        detail::add_grad(bvar, sum(ds, 0));
       } else {
         const TensorView<T, dynamic_shape<5>> grouped(ds.data(), {G, per_group, H, Lq, Lk});
-        bvar.grad() += sum(grouped, 1);  // (G, H, Lq, Lk)
+        detail::add_grad(bvar, sum(grouped, 1));  // (G, H, Lq, Lk)
       }
     }
     if (!q.requires_grad() && !k.requires_grad()) return;
     ds *= scale;  // in place: the products below read scale * dS without a temporary each
-    if (q.requires_grad()) q.grad() += matmul(ds, k.value());
-    if (k.requires_grad()) k.grad() += matmul(transpose(ds), q.value());
+    if (q.requires_grad()) detail::add_grad(q, matmul(ds, k.value()));
+    if (k.requires_grad()) detail::add_grad(k, matmul(transpose(ds), q.value()));
   });
   return p;
 }
@@ -4557,8 +4863,8 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols, N, L, Cin, K, Lout, stride, pad, Cout] {
     const auto g2 = reshape(out.grad(), extents_t<2>{N * Lout, Cout});
-    if (w2.requires_grad()) w2.grad() += matmul(transpose(g2), cols);
-    if (has_bias && b.requires_grad()) b.grad() += sum(g2, 0);
+    if (w2.requires_grad()) detail::add_grad(w2, matmul(transpose(g2), cols));
+    if (has_bias && b.requires_grad()) detail::add_grad(b, sum(g2, 0));
     if (xin.requires_grad()) {
       const Tensor<T, dynamic_shape<2>> dcols = matmul(g2, w2.value());  // (N * Lout, Cin * K)
       T* dx = xin.grad().data();
@@ -4631,7 +4937,7 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [x2, w2, b, has_bias, out, N, L, K, Lout, stride, pad, Cout] {
     const T* g = out.grad().data();
-    if (has_bias && b.requires_grad()) b.grad() += sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0);
+    if (has_bias && b.requires_grad()) detail::add_grad(b, sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0));
     if (!x2.requires_grad() && !w2.requires_grad()) return;
     Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K});  // gathered from the output gradient
     T* dc = dycol.data();
@@ -4646,8 +4952,8 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
         }
       }
     });
-    if (x2.requires_grad()) x2.grad() += matmul(dycol, transpose(w2.value()));
-    if (w2.requires_grad()) w2.grad() += matmul(transpose(x2.value()), dycol);
+    if (x2.requires_grad()) detail::add_grad(x2, matmul(dycol, transpose(w2.value())));
+    if (w2.requires_grad()) detail::add_grad(w2, matmul(transpose(x2.value()), dycol));
   });
   return out;
 }
@@ -4713,7 +5019,7 @@ Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
   for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
   auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
   out.value() = x.value() * mask;
-  out.tape().set_backward(out.id(), [x, out, mask] { x.grad() += out.grad() * mask; });
+  out.tape().set_backward(out.id(), [x, out, mask] { detail::add_grad(x, out.grad() * mask); });
   return out;
 }
 

@@ -41,8 +41,8 @@ auto operator+(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: add");
   out.value() = a.value() + b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad());
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), out.grad());
+    if (a.requires_grad()) detail::add_grad(a, out.grad());
+    if (b.requires_grad()) detail::add_grad(b, out.grad());
   });
   return out;
 }
@@ -52,8 +52,8 @@ auto operator-(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: subtract");
   out.value() = a.value() - b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad());
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), -out.grad());
+    if (a.requires_grad()) detail::add_grad(a, out.grad());
+    if (b.requires_grad()) detail::add_grad(b, -out.grad());
   });
   return out;
 }
@@ -63,8 +63,8 @@ auto operator*(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: multiply");
   out.value() = a.value() * b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad() * b.value());
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), out.grad() * a.value());
+    if (a.requires_grad()) detail::add_grad(a, out.grad() * b.value());
+    if (b.requires_grad()) detail::add_grad(b, out.grad() * a.value());
   });
   return out;
 }
@@ -74,9 +74,9 @@ auto operator/(const Var<T, RA>& a, const Var<T, RB>& b) {
   auto out = detail::binary_node(a, b, "samor: divide");
   out.value() = a.value() / b.value();
   out.tape().set_backward(out.id(), [a, b, out] {
-    if (a.requires_grad()) detail::accumulate_grad(a.grad(), out.grad() / b.value());
+    if (a.requires_grad()) detail::add_grad(a, out.grad() / b.value());
     // d(a/b)/db = -a/b^2 = -out/b
-    if (b.requires_grad()) detail::accumulate_grad(b.grad(), -(out.grad() * out.value() / b.value()));
+    if (b.requires_grad()) detail::add_grad(b, -(out.grad() * out.value() / b.value()));
   });
   return out;
 }
@@ -87,7 +87,7 @@ template <class T, std::size_t R>
 Var<T, R> operator*(const Var<T, R>& a, T s) {
   auto out = detail::unary_node(a);
   out.value() = a.value() * s;
-  out.tape().set_backward(out.id(), [a, out, s] { a.grad() += out.grad() * s; });
+  out.tape().set_backward(out.id(), [a, out, s] { detail::add_grad(a, out.grad() * s); });
   return out;
 }
 template <class T, std::size_t R>
@@ -102,7 +102,7 @@ template <class T, std::size_t R>
 Var<T, R> operator+(const Var<T, R>& a, T s) {
   auto out = detail::unary_node(a);
   out.value() = a.value() + s;
-  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  out.tape().set_backward(out.id(), [a, out] { detail::add_grad(a, out.grad()); });
   return out;
 }
 template <class T, std::size_t R>
@@ -134,7 +134,7 @@ Var<T, R> operator-(T s, const Var<T, R>& a) {
       const auto g = out.grad();                                              \
       (void)x;                                                                \
       (void)y;                                                                \
-      a.grad() += GRAD;                                                       \
+      detail::add_grad(a, GRAD);                                                       \
     });                                                                       \
     return out;                                                               \
   }

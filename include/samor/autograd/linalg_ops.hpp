@@ -62,23 +62,23 @@ auto matmul(const Var<T, RA>& a, const Var<T, RB>& b) {
       bool direct = false;
       if constexpr (RA == R) {
         direct = detail::same_batch<R>(a.extents(), g.extents());
-        if (direct) a.grad() += matmul(g, transpose(b.value()));
+        if (direct) detail::add_grad(a, matmul(g, transpose(b.value())));
       }
-      if (!direct) detail::accumulate_grad(a.grad(), matmul(g, transpose(b.value())).eval());
+      if (!direct) detail::add_grad(a, matmul(g, transpose(b.value())).eval());
     }
     if (b.requires_grad()) {
       if constexpr (RB == 2 && R > 2) {
         // Shared weights: fold every batch into rows, one GEMM (K x rows) x (rows x N).
         const auto a2 = detail::rows_of(a.value());
         const auto g2 = detail::rows_of(g);
-        b.grad() += matmul(transpose(a2.view()), g2.view());
+        detail::add_grad(b, matmul(transpose(a2.view()), g2.view()));
       } else {
         bool direct = false;
         if constexpr (RB == R) {
           direct = detail::same_batch<R>(b.extents(), g.extents());
-          if (direct) b.grad() += matmul(transpose(a.value()), g);
+          if (direct) detail::add_grad(b, matmul(transpose(a.value()), g));
         }
-        if (!direct) detail::accumulate_grad(b.grad(), matmul(transpose(a.value()), g).eval());
+        if (!direct) detail::add_grad(b, matmul(transpose(a.value()), g).eval());
       }
     }
   });
@@ -106,9 +106,9 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const std::type_id
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [x, weight, b, has_bias, out] {
     const auto g2 = detail::rows_of(out.grad());  // the output gradient is contiguous: no copy
-    if (x.requires_grad()) x.grad() += matmul(out.grad(), weight.value());
-    if (weight.requires_grad()) weight.grad() += matmul(transpose(g2.view()), detail::rows_of(x.value()).view());
-    if (has_bias && b.requires_grad()) b.grad() += sum(g2.view(), 0);
+    if (x.requires_grad()) detail::add_grad(x, matmul(out.grad(), weight.value()));
+    if (weight.requires_grad()) detail::add_grad(weight, matmul(transpose(g2.view()), detail::rows_of(x.value()).view()));
+    if (has_bias && b.requires_grad()) detail::add_grad(b, sum(g2.view(), 0));
   });
   return out;
 }

@@ -18,6 +18,7 @@
 #include <samor/autograd/linalg_ops.hpp>
 #include <samor/autograd/reduce_ops.hpp>
 #include <samor/autograd/shape_ops.hpp>
+#include <samor/autograd/grad_utils.hpp>
 #include <samor/autograd/tape.hpp>
 #include <samor/core/random.hpp>
 #include <samor/core/threads.hpp>
@@ -204,16 +205,16 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
     });
     if (has_bias && bvar.requires_grad()) {
       if (G == 1) {
-        bvar.grad() += sum(ds, 0);
+        detail::add_grad(bvar, sum(ds, 0));
       } else {
         const TensorView<T, dynamic_shape<5>> grouped(ds.data(), {G, per_group, H, Lq, Lk});
-        bvar.grad() += sum(grouped, 1);  // (G, H, Lq, Lk)
+        detail::add_grad(bvar, sum(grouped, 1));  // (G, H, Lq, Lk)
       }
     }
     if (!q.requires_grad() && !k.requires_grad()) return;
     ds *= scale;  // in place: the products below read scale * dS without a temporary each
-    if (q.requires_grad()) q.grad() += matmul(ds, k.value());
-    if (k.requires_grad()) k.grad() += matmul(transpose(ds), q.value());
+    if (q.requires_grad()) detail::add_grad(q, matmul(ds, k.value()));
+    if (k.requires_grad()) detail::add_grad(k, matmul(transpose(ds), q.value()));
   });
   return p;
 }
@@ -301,8 +302,8 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols, N, L, Cin, K, Lout, stride, pad, Cout] {
     const auto g2 = reshape(out.grad(), extents_t<2>{N * Lout, Cout});
-    if (w2.requires_grad()) w2.grad() += matmul(transpose(g2), cols);
-    if (has_bias && b.requires_grad()) b.grad() += sum(g2, 0);
+    if (w2.requires_grad()) detail::add_grad(w2, matmul(transpose(g2), cols));
+    if (has_bias && b.requires_grad()) detail::add_grad(b, sum(g2, 0));
     if (xin.requires_grad()) {
       const Tensor<T, dynamic_shape<2>> dcols = matmul(g2, w2.value());  // (N * Lout, Cin * K)
       T* dx = xin.grad().data();
@@ -375,7 +376,7 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [x2, w2, b, has_bias, out, N, L, K, Lout, stride, pad, Cout] {
     const T* g = out.grad().data();
-    if (has_bias && b.requires_grad()) b.grad() += sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0);
+    if (has_bias && b.requires_grad()) detail::add_grad(b, sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0));
     if (!x2.requires_grad() && !w2.requires_grad()) return;
     Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K});  // gathered from the output gradient
     T* dc = dycol.data();
@@ -390,8 +391,8 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
         }
       }
     });
-    if (x2.requires_grad()) x2.grad() += matmul(dycol, transpose(w2.value()));
-    if (w2.requires_grad()) w2.grad() += matmul(transpose(x2.value()), dycol);
+    if (x2.requires_grad()) detail::add_grad(x2, matmul(dycol, transpose(w2.value())));
+    if (w2.requires_grad()) detail::add_grad(w2, matmul(transpose(x2.value()), dycol));
   });
   return out;
 }
@@ -457,7 +458,7 @@ Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
   for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
   auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
   out.value() = x.value() * mask;
-  out.tape().set_backward(out.id(), [x, out, mask] { x.grad() += out.grad() * mask; });
+  out.tape().set_backward(out.id(), [x, out, mask] { detail::add_grad(x, out.grad() * mask); });
   return out;
 }
 

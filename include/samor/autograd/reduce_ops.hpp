@@ -3,6 +3,7 @@
 // softmax family along an axis.
 #pragma once
 
+#include <samor/autograd/grad_utils.hpp>
 #include <samor/autograd/tape.hpp>
 #include <samor/core/reduce.hpp>
 #include <samor/core/views.hpp>
@@ -14,7 +15,7 @@ template <class T, std::size_t R>
 Var<T, 0> sum(const Var<T, R>& a) {
   auto out = a.tape().template make<0>({}, a.requires_grad());
   out.value()() = sum(a.value());
-  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  out.tape().set_backward(out.id(), [a, out] { detail::add_grad(a, out.grad()); });
   return out;
 }
 /// Mean of all elements (rank 0).
@@ -24,7 +25,7 @@ Var<T, 0> mean(const Var<T, R>& a) {
   if (n == 0) throw shape_error("samor::mean: empty variable");
   auto out = a.tape().template make<0>({}, a.requires_grad());
   out.value()() = sum(a.value()) / static_cast<T>(n);
-  out.tape().set_backward(out.id(), [a, out, n] { a.grad() += out.grad() * (T(1) / static_cast<T>(n)); });
+  out.tape().set_backward(out.id(), [a, out, n] { detail::add_grad(a, out.grad() * (T(1) / static_cast<T>(n))); });
   return out;
 }
 /// Sum along axis; the axis is removed.
@@ -34,7 +35,7 @@ Var<T, R - 1> sum(const Var<T, R>& a, index_t axis) {
   const auto s = sum(a.value(), static_cast<index_t>(ax));
   auto out = a.tape().template make<R - 1>(s.extents(), a.requires_grad());
   out.value() = s;
-  out.tape().set_backward(out.id(), [a, out, ax] { a.grad() += out.grad().unsqueeze(static_cast<index_t>(ax)); });
+  out.tape().set_backward(out.id(), [a, out, ax] { detail::add_grad(a, out.grad().unsqueeze(static_cast<index_t>(ax))); });
   return out;
 }
 /// Mean along axis; the axis is removed.
@@ -46,7 +47,7 @@ Var<T, R - 1> mean(const Var<T, R>& a, index_t axis) {
   auto out = a.tape().template make<R - 1>(s.extents(), a.requires_grad());
   out.value() = s * inv;
   out.tape().set_backward(out.id(), [a, out, ax, inv] {
-    a.grad() += out.grad().unsqueeze(static_cast<index_t>(ax)) * inv;
+    detail::add_grad(a, out.grad().unsqueeze(static_cast<index_t>(ax)) * inv);
   });
   return out;
 }
@@ -61,7 +62,7 @@ Var<T, R> softmax(const Var<T, R>& a, index_t axis) {
     const auto y = out.value();
     const auto g = out.grad();
     const auto gy = sum(g * y, static_cast<index_t>(ax));
-    a.grad() += y * (g - gy.unsqueeze(static_cast<index_t>(ax)));
+    detail::add_grad(a, y * (g - gy.unsqueeze(static_cast<index_t>(ax))));
   });
   return out;
 }
@@ -75,7 +76,7 @@ Var<T, R> log_softmax(const Var<T, R>& a, index_t axis) {
     const auto y = out.value();
     const auto g = out.grad();
     const auto gs = sum(g, static_cast<index_t>(ax));
-    a.grad() += g - samor::exp(y) * gs.unsqueeze(static_cast<index_t>(ax));
+    detail::add_grad(a, g - samor::exp(y) * gs.unsqueeze(static_cast<index_t>(ax)));
   });
   return out;
 }

@@ -7,6 +7,7 @@
 
 #include <vector>
 
+#include <samor/autograd/grad_utils.hpp>
 #include <samor/autograd/tape.hpp>
 #include <samor/core/indexing.hpp>
 #include <samor/core/views.hpp>
@@ -28,7 +29,7 @@ Var<T, R> contiguous(const Var<T, R>& a) {
   if (a.value().is_contiguous()) return a;
   auto out = a.tape().template make<R>(a.extents(), a.requires_grad());
   out.value() = a.value();
-  out.tape().set_backward(out.id(), [a, out] { a.grad() += out.grad(); });
+  out.tape().set_backward(out.id(), [a, out] { detail::add_grad(a, out.grad()); });
   return out;
 }
 
@@ -105,7 +106,7 @@ Var<T, R> concat(const std::vector<Var<T, R>>& parts, index_t axis) {
     index_t at = 0;
     for (const auto& p : parts) {
       const index_t n = p.extents()[a];
-      if (p.requires_grad()) p.grad() += slice(out.grad(), static_cast<index_t>(a), at, at + n);
+      if (p.requires_grad()) detail::add_grad(p, slice(out.grad(), static_cast<index_t>(a), at, at + n));
       at += n;
     }
   });

@@ -187,6 +187,19 @@ class Tape {
     return s;
   }
   bool has_grad(int id) const { return node(id).grad != nullptr; }
+  /// For a backward rule about to add its contribution to node id's gradient: the buffer,
+  /// and whether it is fresh (allocated just now and uninitialized, so the rule must assign
+  /// every element instead of adding: no zero fill, no read). Only a node that owns its whole
+  /// gradient buffer gets a fresh one; aliases and parameters' gradients always accumulate.
+  std::pair<T*, bool> grad_for_update(int id) {
+    Node& n = node(id);
+    if (!n.grad && !n.strided && n.count > 0) {
+      n.grad_buf = acquire(n.count, false);
+      n.grad = n.grad_buf.data();
+      return {n.grad, true};
+    }
+    return {grad_ptr(id), false};
+  }
   /// The gradient buffer of a node, allocated zeroed on first use. Aliases share
   /// their source's gradient buffer (same strides as their value).
   T* grad_ptr(int id) {

@@ -1,7 +1,9 @@
 // SPDX-License-Identifier: MIT
 #pragma once
-// matmul(a, b): (..., M, K) x (..., K, N) -> (..., M, N) through Eigen's GEMM,
-// written straight into the destination. Batch axes broadcast (NumPy rules); a
+// matmul(a, b): (..., M, K) x (..., K, N) -> (..., M, N), written straight into the
+// destination: float products on AVX-512 targets through samor's blocked kernel
+// (core/detail/sgemm_avx512.hpp), small products through a register-tiled kernel, the rest
+// through Eigen's GEMM. Batch axes broadcast (NumPy rules); a
 // batch that only a shares (b of rank 2, the usual x * W) folds into one large
 // GEMM. Transposed operands are views (transpose(w)), mapped to Eigen's column-major
 // layout without copies. Large products are split across the thread pool by rows
@@ -16,6 +18,8 @@
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
+
+#include <samor/core/detail/sgemm_avx512.hpp>
 #endif
 
 #include <samor/core/elementwise.hpp>
@@ -215,40 +219,60 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
   }
 }
 
-// C (row-major, unit column stride) += alpha * A * B for one matrix triple.
+// C (row-major, unit column stride) = alpha * A * B (+ C when `accumulate`) for one
+// matrix triple.
 template <class T>
-void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
+                 bool accumulate) {
   if constexpr (simd::vectorizable_v<T>) {
     if (use_small_gemm<T>(c.rows, c.cols, a.cols) && (c.cs == 1 || c.cols == 1)) {
+      if (!accumulate)
+        for (index_t i = 0; i < c.rows; ++i) std::fill(c.p + i * c.rs, c.p + i * c.rs + c.cols, T(0));
       gemm_small(c, a, b, alpha);
       return;
     }
   }
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, float>) {
+    // Eigen does better only where B must be transposed while packing and there are too
+    // few rows of C to repay it.
+    if ((c.cs == 1 || c.cols == 1) && !(b.cs != 1 && b.cols > 1 && c.rows < 32)) {
+      avx512::sgemm(c.rows, c.cols, a.cols, alpha, a.p, a.rs, a.cs, b.p, b.rs, b.cs, accumulate, c.p, c.rs);
+      return;
+    }
+  }
+#endif
   Eigen::Map<EigenRowMajor<T>, Eigen::Unaligned, EigenStride> cm(c.p, c.rows, c.cols,
                                                                    EigenStride(std::max(c.rs, c.cols)));
   with_eigen_map(a, [&](const auto& am) {
-    with_eigen_map(b, [&](const auto& bm) { cm.noalias() += alpha * (am * bm); });
+    with_eigen_map(b, [&](const auto& bm) {
+      if (accumulate)
+        cm.noalias() += alpha * (am * bm);
+      else
+        cm.noalias() = alpha * (am * bm);
+    });
   });
 }
 
 // Splits one GEMM by rows (or, when there are few, by columns) of C across threads.
 template <class T>
-void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
+                   bool accumulate) {
   const index_t work = c.rows * c.cols * a.cols;
   const index_t threads = num_threads();
   if (threads == 1 || work < parallel_gemm_grain) {
-    gemm_serial(c, a, b, alpha);
+    gemm_serial(c, a, b, alpha, accumulate);
     return;
   }
   if (c.rows >= 16 * threads || c.rows >= c.cols) {
     parallel_for(c.rows, 8, [&](index_t r0, index_t r1) {
       gemm_serial<T>({c.p + r0 * c.rs, r1 - r0, c.cols, c.rs, c.cs},
-                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha);
+                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha, accumulate);
     });
   } else {
     parallel_for(c.cols, 16, [&](index_t c0, index_t c1) {
       gemm_serial<T>({c.p + c0 * c.cs, c.rows, c1 - c0, c.rs, c.cs}, a,
-                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha);
+                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha, accumulate);
     });
   }
 }
@@ -338,15 +362,13 @@ class MatmulExpr : public ComputationTag {
     const bool overlap = overlaps(dst, ext, st, a_) || overlaps(dst, ext, st, b_);
     const bool dst_ok = st[rank - 1] == 1 || st[rank - 2] == 1 || ext[rank - 1] == 1 || ext[rank - 2] == 1;
     if (overlap || !dst_ok) {  // compute into a fresh buffer, then combine
-      Tensor<T, dynamic_shape<rank>> tmp(ext_);
-      compute(tmp.data(), tmp.extents(), tmp.strides(), T(1), K);
+      Tensor<T, dynamic_shape<rank>> tmp(ext_, uninitialized);
+      compute(tmp.data(), tmp.extents(), tmp.strides(), T(1), K, false);
       assign_strided(dst, ext, st, tmp, Op{});
       return;
     }
-    if constexpr (std::is_same_v<Op, ops::AssignOp>) {
-      assign_strided(dst, ext, st, ScalarExpr<T>(T(0)), ops::AssignOp{});
-    }
-    compute(dst, ext, st, std::is_same_v<Op, ops::Sub> ? T(-1) : T(1), K);
+    // `=` overwrites (every element of dst is written by the GEMM); += and -= accumulate.
+    compute(dst, ext, st, std::is_same_v<Op, ops::Sub> ? T(-1) : T(1), K, !std::is_same_v<Op, ops::AssignOp>);
   }
 
  private:
@@ -384,9 +406,9 @@ class MatmulExpr : public ComputationTag {
     return pack.data();
   }
 
-  // dst (zeroed, or holding what to add to) += alpha a b.
+  // dst = alpha a b (+ dst when `accumulate`).
   void compute(value_type* dst, const extents_t<rank>& ext, const extents_t<rank>& st, value_type alpha,
-               index_t K) const {
+               index_t K, bool accumulate) const {
     using T = value_type;
     constexpr std::size_t RA = AD::rank, RB = BD::rank;
     Tensor<T, dynamic_shape<RA>> pack_a;
@@ -411,9 +433,9 @@ class MatmulExpr : public ComputationTag {
       const auto aa = transpose_all ? b.transposed() : a;
       const auto bb2 = transpose_all ? a.transposed() : b;
       if (parallel)
-        detail::gemm_parallel(cc, aa, bb2, alpha);
+        detail::gemm_parallel(cc, aa, bb2, alpha, accumulate);
       else
-        detail::gemm_serial(cc, aa, bb2, alpha);
+        detail::gemm_serial(cc, aa, bb2, alpha, accumulate);
     };
 
     // Fold the batch into M when b is shared by every batch and a and dst stack their

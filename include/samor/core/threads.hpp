@@ -56,14 +56,17 @@ class ThreadPool {
       task_ = &f;
       task_chunks_ = chunks;
       errors_.assign(static_cast<std::size_t>(num_threads_), nullptr);
-      pending_ = num_threads_ - 1;
-      ++generation_;
+      pending_.store(num_threads_ - 1, std::memory_order_relaxed);
+      generation_.fetch_add(1, std::memory_order_release);
     }
     cv_start_.notify_all();
     run_share(0, f);
+    // The workers usually finish within microseconds of this thread: wait for them spinning
+    // first (a sleep and a wake-up through the kernel cost tens of microseconds here).
+    for (int i = 0; i < spin_iterations && pending_.load(std::memory_order_acquire) != 0; ++i) spin_pause();
     {
       std::unique_lock<std::mutex> lk(mutex_);
-      cv_done_.wait(lk, [&] { return pending_ == 0; });
+      cv_done_.wait(lk, [&] { return pending_.load(std::memory_order_acquire) == 0; });
       task_ = nullptr;
       for (auto& e : errors_)
         if (e && !first_error) first_error = e;
@@ -96,32 +99,42 @@ class ThreadPool {
   // restarted pool does not replay the last task.
   void worker(int thread, unsigned long long seen) {
     for (;;) {
+      // Spin a little before sleeping: parallel regions come in quick succession.
+      for (int i = 0; i < spin_iterations && generation_.load(std::memory_order_acquire) == seen &&
+                      !stopping_.load(std::memory_order_relaxed);
+           ++i)
+        spin_pause();
       const std::function<void(int)>* task = nullptr;
       {
         std::unique_lock<std::mutex> lk(mutex_);
-        cv_start_.wait(lk, [&] { return stopping_ || generation_ != seen; });
+        cv_start_.wait(lk, [&] { return stopping_.load() || generation_.load() != seen; });
         if (stopping_) return;
-        seen = generation_;
+        seen = generation_.load();
         task = task_;
       }
       run_share(thread, *task);
-      {
-        std::lock_guard<std::mutex> lk(mutex_);
-        --pending_;
+      if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) {
+        std::lock_guard<std::mutex> lk(mutex_);  // the waiter checks pending_ under this lock
+        cv_done_.notify_one();
       }
-      cv_done_.notify_one();
     }
   }
 
+  static void spin_pause() noexcept {
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#endif
+  }
+
   void start_workers() {
-    stopping_ = false;
-    const unsigned long long gen = generation_;
+    stopping_.store(false);
+    const unsigned long long gen = generation_.load();
     for (int t = 1; t < num_threads_; ++t) workers_.emplace_back([this, t, gen] { worker(t, gen); });
   }
   void stop_workers() {
     {
       std::lock_guard<std::mutex> lk(mutex_);
-      stopping_ = true;
+      stopping_.store(true);
     }
     cv_start_.notify_all();
     for (auto& w : workers_) w.join();
@@ -135,9 +148,12 @@ class ThreadPool {
   std::condition_variable cv_start_, cv_done_;
   const std::function<void(int)>* task_ = nullptr;
   int task_chunks_ = 0;
-  int pending_ = 0;
-  unsigned long long generation_ = 0;
-  bool stopping_ = false;
+  std::atomic<int> pending_{0};
+  std::atomic<unsigned long long> generation_{0};
+  std::atomic<bool> stopping_{false};
+  // About 20-40 microseconds of pause instructions: longer than the gap between the parallel
+  // regions of a training step, short enough not to hold a core that another process needs.
+  static constexpr int spin_iterations = 2000;
   std::vector<std::exception_ptr> errors_;
   static inline thread_local bool in_task_ = false;
 };

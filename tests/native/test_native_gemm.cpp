@@ -1,0 +1,137 @@
+// SPDX-License-Identifier: MIT
+// The matrix products as the examples and benchmarks compile them (-march=native): on an
+// AVX-512 machine that is the blocked kernel of core/detail/sgemm_avx512.hpp and the
+// small-matrix AVX-512 kernel, which the other test executables (portable flags) never run.
+// Every case is checked against a naive loop in long double: shapes on both sides of each
+// block edge (6-row strips, 64-column panels, 256-column and 512-deep blocks), operands
+// read in place and packed (transposed views), =, += and -=, batches, and 1 and 2 threads.
+
+#include <cmath>
+#include <string>
+
+#include "../test_util.hpp"
+
+using namespace samor;
+using samor_test::random_tensor;
+
+namespace {
+
+// max |c - ref| / (1 + |ref|) over all elements, ref from a long double loop over the
+// operands as laid out (any strides).
+template <class C, class A, class B>
+double worst_error(const C& c, const A& a, const B& b, double c0_scale, const DTensor<float, 2>& c0, float sign) {
+  const index_t M = a.extents()[0], K = a.extents()[1], N = b.extents()[1];
+  double worst = 0;
+  for (index_t i = 0; i < M; ++i)
+    for (index_t j = 0; j < N; ++j) {
+      long double acc = 0;
+      for (index_t k = 0; k < K; ++k) acc += static_cast<long double>(a(i, k)) * b(k, j);
+      const double ref = static_cast<double>(c0_scale * c0(i, j) + sign * acc);
+      worst = std::max(worst, std::abs(static_cast<double>(c(i, j)) - ref) / (1.0 + std::abs(ref)));
+    }
+  return worst;
+}
+
+struct Case {
+  index_t M, K, N;
+};
+
+// Shapes around every blocking edge of the AVX-512 kernel plus the model's own shapes.
+const Case cases[] = {
+    {1, 1, 1},     {5, 7, 3},      {6, 64, 64},    {7, 65, 63},    {13, 300, 77},  {31, 128, 512},
+    {32, 128, 512}, {48, 96, 130},  {191, 33, 257}, {193, 513, 65}, {200, 1030, 70}, {384, 128, 384},
+    {97, 17, 600},  {600, 5, 40},   {12, 2000, 24}, {250, 64, 1},   {1, 200, 300},
+};
+
+}  // namespace
+
+TEST_CASE("native matmul: every layout and blocking edge against a naive loop", "[native][matmul]") {
+#if defined(__AVX512F__)
+  INFO("the AVX-512 kernels are compiled in");
+#else
+  WARN("this compiler/CPU has no AVX-512: the portable kernels are what runs here");
+#endif
+  for (int threads : {1, 2}) {
+    set_num_threads(threads);
+    std::uint64_t seed = 11;
+    for (const Case& cs : cases) {
+      for (int layout = 0; layout < 4; ++layout) {  // bit 0: A is a transposed view, bit 1: B is
+        const bool ta = layout & 1, tb = layout & 2;
+        const auto a_store = random_tensor<float, 2>(ta ? extents_t<2>{cs.K, cs.M} : extents_t<2>{cs.M, cs.K}, ++seed);
+        const auto b_store = random_tensor<float, 2>(tb ? extents_t<2>{cs.N, cs.K} : extents_t<2>{cs.K, cs.N}, ++seed);
+        const auto c0 = random_tensor<float, 2>({cs.M, cs.N}, ++seed);
+        const auto check = [&](auto&& a, auto&& b) {
+          CAPTURE(threads, cs.M, cs.K, cs.N, ta, tb);
+          const double tol = 4e-7 * static_cast<double>(cs.K) + 1e-6;
+          DTensor<float, 2> c = c0;
+          c = matmul(a, b);
+          CHECK(worst_error(c, a, b, 0.0, c0, 1.f) <= tol);
+          c = c0;
+          c += matmul(a, b);
+          CHECK(worst_error(c, a, b, 1.0, c0, 1.f) <= tol);
+          c = c0;
+          c -= matmul(a, b);
+          CHECK(worst_error(c, a, b, 1.0, c0, -1.f) <= tol);
+          // A column-major destination (the product is computed transposed).
+          DTensor<float, 2> ct = transpose(c0).eval();
+          auto cv = transpose(ct);
+          cv = matmul(a, b);
+          CHECK(worst_error(cv, a, b, 0.0, c0, 1.f) <= tol);
+        };
+        if (ta && tb)
+          check(transpose(a_store), transpose(b_store));
+        else if (ta)
+          check(transpose(a_store), b_store);
+        else if (tb)
+          check(a_store, transpose(b_store));
+        else
+          check(a_store, b_store);
+      }
+    }
+  }
+  set_num_threads(1);
+}
+
+TEST_CASE("native matmul: batched products and the folded x * W path", "[native][matmul]") {
+  for (int threads : {1, 2}) {
+    set_num_threads(threads);
+    const auto x = random_tensor<float, 3>({4, 70, 130}, 3);  // (batch, M, K)
+    const auto w = random_tensor<float, 2>({90, 130}, 4);     // (N, K): y = x w^T
+    const auto bb = random_tensor<float, 3>({4, 130, 33}, 5);  // per-batch B
+    DTensor<float, 3> y({4, 70, 90}), z({4, 70, 33});
+    y = matmul(x, transpose(w));
+    z = matmul(x, bb);
+    double worst_y = 0, worst_z = 0;
+    for (index_t p = 0; p < 4; ++p)
+      for (index_t i = 0; i < 70; ++i) {
+        for (index_t j = 0; j < 90; ++j) {
+          long double acc = 0;
+          for (index_t k = 0; k < 130; ++k) acc += static_cast<long double>(x(p, i, k)) * w(j, k);
+          worst_y = std::max(worst_y, std::abs(static_cast<double>(y(p, i, j) - acc)) / (1.0 + std::abs(double(acc))));
+        }
+        for (index_t j = 0; j < 33; ++j) {
+          long double acc = 0;
+          for (index_t k = 0; k < 130; ++k) acc += static_cast<long double>(x(p, i, k)) * bb(p, k, j);
+          worst_z = std::max(worst_z, std::abs(static_cast<double>(z(p, i, j) - acc)) / (1.0 + std::abs(double(acc))));
+        }
+      }
+    CAPTURE(threads);
+    CHECK(worst_y <= 1e-4);
+    CHECK(worst_z <= 1e-4);
+  }
+  set_num_threads(1);
+}
+
+TEST_CASE("native matmul: results do not depend on the run, only on the thread count", "[native][matmul]") {
+  const auto a = random_tensor<float, 2>({300, 700}, 8);
+  const auto b = random_tensor<float, 2>({700, 333}, 9);
+  for (int threads : {1, 2}) {
+    set_num_threads(threads);
+    const DTensor<float, 2> first = matmul(a, b).eval();
+    const DTensor<float, 2> second = matmul(a, b).eval();
+    bool same = true;
+    for (index_t i = 0; i < first.size(); ++i) same = same && first.data()[i] == second.data()[i];
+    CHECK(same);
+  }
+  set_num_threads(1);
+}
