@@ -2614,6 +2614,7 @@ auto logsumexp(const E& x, index_t axis) {
 #include <algorithm>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include <Eigen/Core>
 
@@ -2656,16 +2657,23 @@ inline constexpr index_t sgemm_mr = 6;    // rows of the register tile
 inline constexpr index_t sgemm_nr = 64;   // columns of the register tile (4 registers)
 inline constexpr index_t sgemm_kc = 512;  // depth of one block
 inline constexpr index_t sgemm_nc = 256;  // columns of one packed block of B
+inline constexpr index_t sgemm_mc = 516;  // rows of one packed block of a transposed A (86 strips)
 
-// Per-thread packing memory: one (kc x nc) block of B and one (kc x 6) strip of A.
-inline float* sgemm_scratch() {
+// Per-thread packing memory of at least `floats` floats (grown on demand, kept for reuse).
+inline float* sgemm_scratch(std::size_t floats) {
   struct FreeDeleter {
     void operator()(float* p) const noexcept { std::free(p); }
   };
-  constexpr std::size_t floats = sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr;
-  thread_local std::unique_ptr<float, FreeDeleter> buf(
-      static_cast<float*>(std::aligned_alloc(64, floats * sizeof(float))));
-  if (!buf) throw std::bad_alloc();
+  thread_local std::unique_ptr<float, FreeDeleter> buf;
+  thread_local std::size_t capacity = 0;
+  if (capacity < floats) {
+    buf.reset(static_cast<float*>(std::aligned_alloc(64, (floats * sizeof(float) + 63) / 64 * 64)));
+    if (!buf) {
+      capacity = 0;
+      throw std::bad_alloc();
+    }
+    capacity = floats;
+  }
   return buf.get();
 }
 
@@ -2803,14 +2811,31 @@ inline void sgemm_pack_b(const float* b, index_t brs, index_t bcs, index_t kc, i
   }
 }
 
-// A[i0 : i0 + mr, k0 : k0 + kc] (strides ars, acs; a points at element (i0, k0)) -> a k-major
-// strip of 6 rows, rows past mr zero.
-inline void sgemm_pack_a(const float* a, index_t ars, index_t acs, index_t mr, index_t kc, float* out) {
-  for (index_t k = 0; k < kc; ++k) {
-    const float* src = a + k * acs;
-    float* d = out + k * sgemm_mr;
-    for (index_t r = 0; r < sgemm_mr; ++r) d[r] = r < mr ? src[r * ars] : 0.f;
+// A[0 : M, k0 : k0 + kc] (strides ars, acs; a points at element (0, k0)) -> k-major strips
+// of 6 rows (strip s at out + s * kc * 6), rows past M zero. A transposed view (ars == 1)
+// is read along its unit-stride rows of memory.
+inline void sgemm_pack_a(const float* a, index_t ars, index_t acs, index_t M, index_t kc, float* out) {
+  const index_t strips = (M + sgemm_mr - 1) / sgemm_mr;
+  if (M % sgemm_mr)
+    for (index_t k = 0; k < kc; ++k)
+      for (index_t r = M % sgemm_mr; r < sgemm_mr; ++r) out[(strips - 1) * kc * sgemm_mr + k * sgemm_mr + r] = 0.f;
+  const index_t full = M / sgemm_mr, rest = M % sgemm_mr;
+  // Strip by strip, so that the writes are sequential (the reads hit the cache: each row of
+  // memory serves about three strips).
+  for (index_t st = 0; st < full; ++st) {
+    float* dst = out + st * kc * sgemm_mr;
+    const float* src = a + st * sgemm_mr * ars;
+    if (ars == 1) {  // six neighbours in memory: one masked load and store per k
+      for (index_t k = 0; k < kc; ++k)
+        _mm256_mask_storeu_ps(dst + k * sgemm_mr, 0x3F, _mm256_maskz_loadu_ps(0x3F, src + k * acs));
+    } else {
+      for (index_t k = 0; k < kc; ++k)
+        for (index_t r = 0; r < sgemm_mr; ++r) dst[k * sgemm_mr + r] = src[k * acs + r * ars];
+    }
   }
+  for (index_t k = 0; k < kc; ++k)
+    for (index_t r = 0; r < rest; ++r)
+      out[full * kc * sgemm_mr + k * sgemm_mr + r] = a[k * acs + (full * sgemm_mr + r) * ars];
 }
 
 // C (M x N at c, row stride crs, unit columns) = (beta ? C : 0) + alpha A B, with A (M x K)
@@ -2823,33 +2848,40 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
       for (index_t i = 0; i < M; ++i) std::fill(c + i * crs, c + i * crs + N, 0.f);
     return;
   }
-  float* const bpack = sgemm_scratch();
-  float* const apack = bpack + sgemm_kc * sgemm_nc;
   // Packing B costs K N moves per block; with few rows of C it is not repaid.
   const bool direct_b = bcs == 1 && M <= 4 * sgemm_mr;
   const bool direct_a = acs == 1;
-  for (index_t j0 = 0; j0 < N; j0 += sgemm_nc) {
-    const index_t nc = std::min(sgemm_nc, N - j0);
-    for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
-      const index_t kc = std::min(sgemm_kc, K - k0);
-      const bool acc = beta || k0 > 0;
-      const float* bblock = b + k0 * brs + j0 * bcs;
-      if (!direct_b) sgemm_pack_b(bblock, brs, bcs, kc, nc, bpack);
-      for (index_t i0 = 0; i0 < M; i0 += sgemm_mr) {
-        const index_t mr = std::min(sgemm_mr, M - i0);
-        const float* astrip = a + i0 * ars + k0 * acs;
-        float* crow = c + i0 * crs + j0;
-        if (!direct_a) sgemm_pack_a(astrip, ars, acs, mr, kc, apack);
-        for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
-          const index_t nr = std::min(sgemm_nr, nc - jp);
-          if (direct_a && direct_b)
-            sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
-          else if (direct_a)
-            sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
-          else if (direct_b)
-            sgemm_tile<true, false>(kc, apack, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
-          else
-            sgemm_tile<true, true>(kc, apack, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+  // A transposed A is packed once per k-block: all of it when it is small (a weight
+  // gradient's M rows), otherwise one block of rows at a time.
+  const index_t mc = direct_a ? M : std::min(M, sgemm_mc);
+  const index_t strips_mc = (mc + sgemm_mr - 1) / sgemm_mr;
+  float* const bpack = sgemm_scratch(static_cast<std::size_t>(sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr * strips_mc));
+  float* const apack = bpack + sgemm_kc * sgemm_nc;
+  for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
+    const index_t kc = std::min(sgemm_kc, K - k0);
+    const bool acc = beta || k0 > 0;
+    for (index_t m0 = 0; m0 < M; m0 += mc) {
+      const index_t mb = std::min(mc, M - m0);
+      if (!direct_a) sgemm_pack_a(a + m0 * ars + k0 * acs, ars, acs, mb, kc, apack);
+      for (index_t j0 = 0; j0 < N; j0 += sgemm_nc) {
+        const index_t nc = std::min(sgemm_nc, N - j0);
+        const float* bblock = b + k0 * brs + j0 * bcs;
+        if (!direct_b) sgemm_pack_b(bblock, brs, bcs, kc, nc, bpack);
+        for (index_t i0 = m0; i0 < m0 + mb; i0 += sgemm_mr) {
+          const index_t mr = std::min(sgemm_mr, m0 + mb - i0);
+          const float* astrip = direct_a ? a + i0 * ars + k0 * acs : apack + (i0 - m0) * kc;
+          float* crow = c + i0 * crs + j0;
+          for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
+            const index_t nr = std::min(sgemm_nr, nc - jp);
+            if (direct_a && direct_b)
+              sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+            else if (direct_a)
+              sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+            else if (direct_b)
+              sgemm_tile<true, false>(kc, astrip, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+            else
+              sgemm_tile<true, true>(kc, astrip, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+          }
         }
       }
     }
@@ -3096,6 +3128,35 @@ void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const M
   const index_t threads = num_threads();
   if (threads == 1 || work < parallel_gemm_grain) {
     gemm_serial(c, a, b, alpha, accumulate);
+    return;
+  }
+  const index_t K = a.cols;
+  if (K >= 8 * std::max(c.rows, c.cols) && c.rows * c.cols <= (index_t{1} << 20)) {
+    // A long inner extent and a small C (weight gradients, x^T g over many rows): split K,
+    // so that each thread packs only its share of the operands; thread 0 writes C, the others
+    // their own partial products, summed into C afterwards in a fixed order.
+    const index_t parts = threads;
+    std::vector<AlignedBuffer<T>> partial(static_cast<std::size_t>(parts - 1));
+    parallel_for(parts, 1, [&](index_t p0, index_t p1) {
+      for (index_t p = p0; p < p1; ++p) {
+        const index_t k0 = K * p / parts, k1 = K * (p + 1) / parts;
+        const MatrixDesc<const T> ap{a.p + k0 * a.cs, a.rows, k1 - k0, a.rs, a.cs};
+        const MatrixDesc<const T> bp{b.p + k0 * b.rs, k1 - k0, b.cols, b.rs, b.cs};
+        if (p == 0) {
+          gemm_serial(c, ap, bp, alpha, accumulate);
+        } else {
+          auto& buf = partial[static_cast<std::size_t>(p - 1)];
+          buf = AlignedBuffer<T>(c.rows * c.cols, uninitialized);
+          gemm_serial<T>({buf.data(), c.rows, c.cols, c.cols, 1}, ap, bp, alpha, false);
+        }
+      }
+    });
+    for (const auto& buf : partial)
+      for (index_t i = 0; i < c.rows; ++i) {
+        T* cr = c.p + i * c.rs;
+        const T* pr = buf.data() + i * c.cols;
+        for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += pr[j];
+      }
     return;
   }
   if (c.rows >= 16 * threads || c.rows >= c.cols) {
@@ -3753,8 +3814,10 @@ class Tape {
   std::size_t size() const noexcept { return nodes_.size(); }
 
   /// Forgets every node; buffers go back to the pool for the next step (and the pooled
-  /// buffers this step did not reuse are freed).
+  /// buffers this step did not reuse are freed). Clearing an empty tape keeps the pool, so
+  /// a loop that clears both before and after each step still reuses last step's memory.
   void clear() {
+    if (nodes_.empty()) return;
     pool_.clear();
     for (auto& n : nodes_) {
       recycle(std::move(n.value_buf));
@@ -4644,7 +4707,7 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
       }
     });
   }
-  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r, rstd_r, rows, d] {
+  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r = std::move(mean_r), rstd_r = std::move(rstd_r), rows, d] {
     const T* xp = xin.value().data();
     const T* gp = gamma.value().data();
     const T* dy = out.grad().data();
@@ -4835,7 +4898,7 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
   const index_t Lout = detail::conv_out_length(L, K, stride, pad);
   const auto xin = contiguous(x);
   // cols: (N * Lout, Cin * K), column ci * K + kk = x[n, t * stride + kk - pad, ci]
-  Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K});
+  Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K}, uninitialized);  // every element written below
   {
     const T* xp = xin.value().data();
     T* cp = cols.data();
@@ -4861,7 +4924,7 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
   }
   const Var<T, 1> b = bias ? *bias : Var<T, 1>();
   const bool has_bias = bias != nullptr;
-  out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols, N, L, Cin, K, Lout, stride, pad, Cout] {
+  out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols = std::move(cols), N, L, Cin, K, Lout, stride, pad, Cout] {
     const auto g2 = reshape(out.grad(), extents_t<2>{N * Lout, Cout});
     if (w2.requires_grad()) detail::add_grad(w2, matmul(transpose(g2), cols));
     if (has_bias && b.requires_grad()) detail::add_grad(b, sum(g2, 0));
@@ -4939,7 +5002,7 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
     const T* g = out.grad().data();
     if (has_bias && b.requires_grad()) detail::add_grad(b, sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0));
     if (!x2.requires_grad() && !w2.requires_grad()) return;
-    Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K});  // gathered from the output gradient
+    Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K}, uninitialized);  // every element gathered below
     T* dc = dycol.data();
     detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
       for (index_t r = r0; r < r1; ++r) {
@@ -5019,7 +5082,7 @@ Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
   for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
   auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
   out.value() = x.value() * mask;
-  out.tape().set_backward(out.id(), [x, out, mask] { detail::add_grad(x, out.grad() * mask); });
+  out.tape().set_backward(out.id(), [x, out, mask = std::move(mask)] { detail::add_grad(x, out.grad() * mask); });
   return out;
 }
 
@@ -5091,7 +5154,7 @@ Var<T, 0> cross_entropy(const Var<T, 2>& logits, const Tensor<index_t, dynamic_s
     if (targets(i) != ignore_index) total -= logp(i, targets(i));
   auto out = logits.tape().template make<0>({}, logits.requires_grad());
   out.value()() = count ? total / static_cast<T>(count) : T(0);
-  out.tape().set_backward(out.id(), [lc, out, logp, targets, ignore_index, count, N, C] {
+  out.tape().set_backward(out.id(), [lc, out, logp = std::move(logp), targets, ignore_index, count, N, C] {
     if (!count) return;
     const T g = out.grad()() / static_cast<T>(count);
     T* gl = lc.grad().data();
@@ -14490,7 +14553,7 @@ class ResidualVQ {
     out.values.value() = sum;
     {
       const auto v = out.values;
-      tape.set_backward(v.id(), [xc, v] { xc.grad() += v.grad(); });
+      tape.set_backward(v.id(), [xc, v] { samor::detail::add_grad(xc, v.grad()); });
     }
     // Commitment: mean over active layers and elements of (r_q - c_q)^2, codes held fixed;
     // d/dx = 2 sum_q (r_q - c_q) / (active M d) (each r_q = x - codes of lower layers).
@@ -14499,7 +14562,9 @@ class ResidualVQ {
     out.commitment.value()() = static_cast<T>(commit) * scale;
     {
       const auto c = out.commitment;
-      tape.set_backward(c.id(), [xc, c, diffs, scale] { xc.grad() += diffs * (T(2) * scale * c.grad()()); });
+      tape.set_backward(c.id(), [xc, c, diffs = std::move(diffs), scale] {
+        samor::detail::add_grad(xc, diffs * (T(2) * scale * c.grad()()));
+      });
     }
     return out;
   }

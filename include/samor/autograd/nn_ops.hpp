@@ -83,7 +83,7 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
       }
     });
   }
-  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r, rstd_r, rows, d] {
+  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r = std::move(mean_r), rstd_r = std::move(rstd_r), rows, d] {
     const T* xp = xin.value().data();
     const T* gp = gamma.value().data();
     const T* dy = out.grad().data();
@@ -274,7 +274,7 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
   const index_t Lout = detail::conv_out_length(L, K, stride, pad);
   const auto xin = contiguous(x);
   // cols: (N * Lout, Cin * K), column ci * K + kk = x[n, t * stride + kk - pad, ci]
-  Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K});
+  Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K}, uninitialized);  // every element written below
   {
     const T* xp = xin.value().data();
     T* cp = cols.data();
@@ -300,7 +300,7 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
   }
   const Var<T, 1> b = bias ? *bias : Var<T, 1>();
   const bool has_bias = bias != nullptr;
-  out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols, N, L, Cin, K, Lout, stride, pad, Cout] {
+  out.tape().set_backward(out.id(), [xin, w2, b, has_bias, out, cols = std::move(cols), N, L, Cin, K, Lout, stride, pad, Cout] {
     const auto g2 = reshape(out.grad(), extents_t<2>{N * Lout, Cout});
     if (w2.requires_grad()) detail::add_grad(w2, matmul(transpose(g2), cols));
     if (has_bias && b.requires_grad()) detail::add_grad(b, sum(g2, 0));
@@ -378,7 +378,7 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
     const T* g = out.grad().data();
     if (has_bias && b.requires_grad()) detail::add_grad(b, sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0));
     if (!x2.requires_grad() && !w2.requires_grad()) return;
-    Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K});  // gathered from the output gradient
+    Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K}, uninitialized);  // every element gathered below
     T* dc = dycol.data();
     detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
       for (index_t r = r0; r < r1; ++r) {
@@ -458,7 +458,7 @@ Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
   for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
   auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
   out.value() = x.value() * mask;
-  out.tape().set_backward(out.id(), [x, out, mask] { detail::add_grad(x, out.grad() * mask); });
+  out.tape().set_backward(out.id(), [x, out, mask = std::move(mask)] { detail::add_grad(x, out.grad() * mask); });
   return out;
 }
 
@@ -530,7 +530,7 @@ Var<T, 0> cross_entropy(const Var<T, 2>& logits, const Tensor<index_t, dynamic_s
     if (targets(i) != ignore_index) total -= logp(i, targets(i));
   auto out = logits.tape().template make<0>({}, logits.requires_grad());
   out.value()() = count ? total / static_cast<T>(count) : T(0);
-  out.tape().set_backward(out.id(), [lc, out, logp, targets, ignore_index, count, N, C] {
+  out.tape().set_backward(out.id(), [lc, out, logp = std::move(logp), targets, ignore_index, count, N, C] {
     if (!count) return;
     const T g = out.grad()() / static_cast<T>(count);
     T* gl = lc.grad().data();

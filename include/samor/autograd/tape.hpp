@@ -75,8 +75,10 @@ class Tape {
   std::size_t size() const noexcept { return nodes_.size(); }
 
   /// Forgets every node; buffers go back to the pool for the next step (and the pooled
-  /// buffers this step did not reuse are freed).
+  /// buffers this step did not reuse are freed). Clearing an empty tape keeps the pool, so
+  /// a loop that clears both before and after each step still reuses last step's memory.
   void clear() {
+    if (nodes_.empty()) return;
     pool_.clear();
     for (auto& n : nodes_) {
       recycle(std::move(n.value_buf));

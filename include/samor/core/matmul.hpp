@@ -13,6 +13,7 @@
 #include <algorithm>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include <Eigen/Core>
 
@@ -262,6 +263,35 @@ void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const M
   const index_t threads = num_threads();
   if (threads == 1 || work < parallel_gemm_grain) {
     gemm_serial(c, a, b, alpha, accumulate);
+    return;
+  }
+  const index_t K = a.cols;
+  if (K >= 8 * std::max(c.rows, c.cols) && c.rows * c.cols <= (index_t{1} << 20)) {
+    // A long inner extent and a small C (weight gradients, x^T g over many rows): split K,
+    // so that each thread packs only its share of the operands; thread 0 writes C, the others
+    // their own partial products, summed into C afterwards in a fixed order.
+    const index_t parts = threads;
+    std::vector<AlignedBuffer<T>> partial(static_cast<std::size_t>(parts - 1));
+    parallel_for(parts, 1, [&](index_t p0, index_t p1) {
+      for (index_t p = p0; p < p1; ++p) {
+        const index_t k0 = K * p / parts, k1 = K * (p + 1) / parts;
+        const MatrixDesc<const T> ap{a.p + k0 * a.cs, a.rows, k1 - k0, a.rs, a.cs};
+        const MatrixDesc<const T> bp{b.p + k0 * b.rs, k1 - k0, b.cols, b.rs, b.cs};
+        if (p == 0) {
+          gemm_serial(c, ap, bp, alpha, accumulate);
+        } else {
+          auto& buf = partial[static_cast<std::size_t>(p - 1)];
+          buf = AlignedBuffer<T>(c.rows * c.cols, uninitialized);
+          gemm_serial<T>({buf.data(), c.rows, c.cols, c.cols, 1}, ap, bp, alpha, false);
+        }
+      }
+    });
+    for (const auto& buf : partial)
+      for (index_t i = 0; i < c.rows; ++i) {
+        T* cr = c.p + i * c.rs;
+        const T* pr = buf.data() + i * c.cols;
+        for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += pr[j];
+      }
     return;
   }
   if (c.rows >= 16 * threads || c.rows >= c.cols) {

@@ -118,7 +118,7 @@ class ResidualVQ {
     out.values.value() = sum;
     {
       const auto v = out.values;
-      tape.set_backward(v.id(), [xc, v] { xc.grad() += v.grad(); });
+      tape.set_backward(v.id(), [xc, v] { samor::detail::add_grad(xc, v.grad()); });
     }
     // Commitment: mean over active layers and elements of (r_q - c_q)^2, codes held fixed;
     // d/dx = 2 sum_q (r_q - c_q) / (active M d) (each r_q = x - codes of lower layers).
@@ -127,7 +127,9 @@ class ResidualVQ {
     out.commitment.value()() = static_cast<T>(commit) * scale;
     {
       const auto c = out.commitment;
-      tape.set_backward(c.id(), [xc, c, diffs, scale] { xc.grad() += diffs * (T(2) * scale * c.grad()()); });
+      tape.set_backward(c.id(), [xc, c, diffs = std::move(diffs), scale] {
+        samor::detail::add_grad(xc, diffs * (T(2) * scale * c.grad()()));
+      });
     }
     return out;
   }

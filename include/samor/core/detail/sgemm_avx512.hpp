@@ -36,16 +36,23 @@ inline constexpr index_t sgemm_mr = 6;    // rows of the register tile
 inline constexpr index_t sgemm_nr = 64;   // columns of the register tile (4 registers)
 inline constexpr index_t sgemm_kc = 512;  // depth of one block
 inline constexpr index_t sgemm_nc = 256;  // columns of one packed block of B
+inline constexpr index_t sgemm_mc = 516;  // rows of one packed block of a transposed A (86 strips)
 
-// Per-thread packing memory: one (kc x nc) block of B and one (kc x 6) strip of A.
-inline float* sgemm_scratch() {
+// Per-thread packing memory of at least `floats` floats (grown on demand, kept for reuse).
+inline float* sgemm_scratch(std::size_t floats) {
   struct FreeDeleter {
     void operator()(float* p) const noexcept { std::free(p); }
   };
-  constexpr std::size_t floats = sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr;
-  thread_local std::unique_ptr<float, FreeDeleter> buf(
-      static_cast<float*>(std::aligned_alloc(64, floats * sizeof(float))));
-  if (!buf) throw std::bad_alloc();
+  thread_local std::unique_ptr<float, FreeDeleter> buf;
+  thread_local std::size_t capacity = 0;
+  if (capacity < floats) {
+    buf.reset(static_cast<float*>(std::aligned_alloc(64, (floats * sizeof(float) + 63) / 64 * 64)));
+    if (!buf) {
+      capacity = 0;
+      throw std::bad_alloc();
+    }
+    capacity = floats;
+  }
   return buf.get();
 }
 
@@ -183,14 +190,31 @@ inline void sgemm_pack_b(const float* b, index_t brs, index_t bcs, index_t kc, i
   }
 }
 
-// A[i0 : i0 + mr, k0 : k0 + kc] (strides ars, acs; a points at element (i0, k0)) -> a k-major
-// strip of 6 rows, rows past mr zero.
-inline void sgemm_pack_a(const float* a, index_t ars, index_t acs, index_t mr, index_t kc, float* out) {
-  for (index_t k = 0; k < kc; ++k) {
-    const float* src = a + k * acs;
-    float* d = out + k * sgemm_mr;
-    for (index_t r = 0; r < sgemm_mr; ++r) d[r] = r < mr ? src[r * ars] : 0.f;
+// A[0 : M, k0 : k0 + kc] (strides ars, acs; a points at element (0, k0)) -> k-major strips
+// of 6 rows (strip s at out + s * kc * 6), rows past M zero. A transposed view (ars == 1)
+// is read along its unit-stride rows of memory.
+inline void sgemm_pack_a(const float* a, index_t ars, index_t acs, index_t M, index_t kc, float* out) {
+  const index_t strips = (M + sgemm_mr - 1) / sgemm_mr;
+  if (M % sgemm_mr)
+    for (index_t k = 0; k < kc; ++k)
+      for (index_t r = M % sgemm_mr; r < sgemm_mr; ++r) out[(strips - 1) * kc * sgemm_mr + k * sgemm_mr + r] = 0.f;
+  const index_t full = M / sgemm_mr, rest = M % sgemm_mr;
+  // Strip by strip, so that the writes are sequential (the reads hit the cache: each row of
+  // memory serves about three strips).
+  for (index_t st = 0; st < full; ++st) {
+    float* dst = out + st * kc * sgemm_mr;
+    const float* src = a + st * sgemm_mr * ars;
+    if (ars == 1) {  // six neighbours in memory: one masked load and store per k
+      for (index_t k = 0; k < kc; ++k)
+        _mm256_mask_storeu_ps(dst + k * sgemm_mr, 0x3F, _mm256_maskz_loadu_ps(0x3F, src + k * acs));
+    } else {
+      for (index_t k = 0; k < kc; ++k)
+        for (index_t r = 0; r < sgemm_mr; ++r) dst[k * sgemm_mr + r] = src[k * acs + r * ars];
+    }
   }
+  for (index_t k = 0; k < kc; ++k)
+    for (index_t r = 0; r < rest; ++r)
+      out[full * kc * sgemm_mr + k * sgemm_mr + r] = a[k * acs + (full * sgemm_mr + r) * ars];
 }
 
 // C (M x N at c, row stride crs, unit columns) = (beta ? C : 0) + alpha A B, with A (M x K)
@@ -203,33 +227,40 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
       for (index_t i = 0; i < M; ++i) std::fill(c + i * crs, c + i * crs + N, 0.f);
     return;
   }
-  float* const bpack = sgemm_scratch();
-  float* const apack = bpack + sgemm_kc * sgemm_nc;
   // Packing B costs K N moves per block; with few rows of C it is not repaid.
   const bool direct_b = bcs == 1 && M <= 4 * sgemm_mr;
   const bool direct_a = acs == 1;
-  for (index_t j0 = 0; j0 < N; j0 += sgemm_nc) {
-    const index_t nc = std::min(sgemm_nc, N - j0);
-    for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
-      const index_t kc = std::min(sgemm_kc, K - k0);
-      const bool acc = beta || k0 > 0;
-      const float* bblock = b + k0 * brs + j0 * bcs;
-      if (!direct_b) sgemm_pack_b(bblock, brs, bcs, kc, nc, bpack);
-      for (index_t i0 = 0; i0 < M; i0 += sgemm_mr) {
-        const index_t mr = std::min(sgemm_mr, M - i0);
-        const float* astrip = a + i0 * ars + k0 * acs;
-        float* crow = c + i0 * crs + j0;
-        if (!direct_a) sgemm_pack_a(astrip, ars, acs, mr, kc, apack);
-        for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
-          const index_t nr = std::min(sgemm_nr, nc - jp);
-          if (direct_a && direct_b)
-            sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
-          else if (direct_a)
-            sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
-          else if (direct_b)
-            sgemm_tile<true, false>(kc, apack, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
-          else
-            sgemm_tile<true, true>(kc, apack, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+  // A transposed A is packed once per k-block: all of it when it is small (a weight
+  // gradient's M rows), otherwise one block of rows at a time.
+  const index_t mc = direct_a ? M : std::min(M, sgemm_mc);
+  const index_t strips_mc = (mc + sgemm_mr - 1) / sgemm_mr;
+  float* const bpack = sgemm_scratch(static_cast<std::size_t>(sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr * strips_mc));
+  float* const apack = bpack + sgemm_kc * sgemm_nc;
+  for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
+    const index_t kc = std::min(sgemm_kc, K - k0);
+    const bool acc = beta || k0 > 0;
+    for (index_t m0 = 0; m0 < M; m0 += mc) {
+      const index_t mb = std::min(mc, M - m0);
+      if (!direct_a) sgemm_pack_a(a + m0 * ars + k0 * acs, ars, acs, mb, kc, apack);
+      for (index_t j0 = 0; j0 < N; j0 += sgemm_nc) {
+        const index_t nc = std::min(sgemm_nc, N - j0);
+        const float* bblock = b + k0 * brs + j0 * bcs;
+        if (!direct_b) sgemm_pack_b(bblock, brs, bcs, kc, nc, bpack);
+        for (index_t i0 = m0; i0 < m0 + mb; i0 += sgemm_mr) {
+          const index_t mr = std::min(sgemm_mr, m0 + mb - i0);
+          const float* astrip = direct_a ? a + i0 * ars + k0 * acs : apack + (i0 - m0) * kc;
+          float* crow = c + i0 * crs + j0;
+          for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
+            const index_t nr = std::min(sgemm_nr, nc - jp);
+            if (direct_a && direct_b)
+              sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+            else if (direct_a)
+              sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+            else if (direct_b)
+              sgemm_tile<true, false>(kc, astrip, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+            else
+              sgemm_tile<true, true>(kc, astrip, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+          }
         }
       }
     }
