@@ -8,6 +8,7 @@
 
 #include <cmath>
 #include <string>
+#include <vector>
 
 #include "../test_util.hpp"
 
@@ -16,17 +17,28 @@ using samor_test::random_tensor;
 
 namespace {
 
-// max |c - ref| / (1 + |ref|) over all elements, ref from a long double loop over the
-// operands as laid out (any strides).
-template <class C, class A, class B>
-double worst_error(const C& c, const A& a, const B& b, double c0_scale, const DTensor<float, 2>& c0, float sign) {
+// The product a b (any strides) in long double, as doubles (M x N, row-major).
+template <class A, class B>
+std::vector<double> naive_product(const A& a, const B& b) {
   const index_t M = a.extents()[0], K = a.extents()[1], N = b.extents()[1];
-  double worst = 0;
+  std::vector<double> ref(static_cast<std::size_t>(M * N));
   for (index_t i = 0; i < M; ++i)
     for (index_t j = 0; j < N; ++j) {
       long double acc = 0;
       for (index_t k = 0; k < K; ++k) acc += static_cast<long double>(a(i, k)) * b(k, j);
-      const double ref = static_cast<double>(c0_scale * c0(i, j) + sign * acc);
+      ref[static_cast<std::size_t>(i * N + j)] = static_cast<double>(acc);
+    }
+  return ref;
+}
+
+// max |c - (c0_scale c0 + sign ab)| / (1 + |that|) over all elements.
+template <class C>
+double worst_error(const C& c, const std::vector<double>& ab, double c0_scale, const DTensor<float, 2>& c0, double sign) {
+  const index_t M = c0.extents()[0], N = c0.extents()[1];
+  double worst = 0;
+  for (index_t i = 0; i < M; ++i)
+    for (index_t j = 0; j < N; ++j) {
+      const double ref = c0_scale * c0(i, j) + sign * ab[static_cast<std::size_t>(i * N + j)];
       worst = std::max(worst, std::abs(static_cast<double>(c(i, j)) - ref) / (1.0 + std::abs(ref)));
     }
   return worst;
@@ -45,7 +57,9 @@ const Case cases[] = {
 
 }  // namespace
 
-TEST_CASE("native matmul: every layout and blocking edge against a naive loop", "[native][matmul]") {
+// [long]: the long-double references take minutes at -O0 under ASan; the sanitizer build runs
+// the two cases below instead.
+TEST_CASE("native matmul: every layout and blocking edge against a naive loop", "[native][matmul][long]") {
 #if defined(__AVX512F__)
   INFO("the AVX-512 kernels are compiled in");
 #else
@@ -62,21 +76,22 @@ TEST_CASE("native matmul: every layout and blocking edge against a naive loop", 
         const auto c0 = random_tensor<float, 2>({cs.M, cs.N}, ++seed);
         const auto check = [&](auto&& a, auto&& b) {
           CAPTURE(threads, cs.M, cs.K, cs.N, ta, tb);
+          const std::vector<double> ab = naive_product(a, b);
           const double tol = 4e-7 * static_cast<double>(cs.K) + 1e-6;
           DTensor<float, 2> c = c0;
           c = matmul(a, b);
-          CHECK(worst_error(c, a, b, 0.0, c0, 1.f) <= tol);
+          CHECK(worst_error(c, ab, 0.0, c0, 1.0) <= tol);
           c = c0;
           c += matmul(a, b);
-          CHECK(worst_error(c, a, b, 1.0, c0, 1.f) <= tol);
+          CHECK(worst_error(c, ab, 1.0, c0, 1.0) <= tol);
           c = c0;
           c -= matmul(a, b);
-          CHECK(worst_error(c, a, b, 1.0, c0, -1.f) <= tol);
+          CHECK(worst_error(c, ab, 1.0, c0, -1.0) <= tol);
           // A column-major destination (the product is computed transposed).
           DTensor<float, 2> ct = transpose(c0).eval();
           auto cv = transpose(ct);
           cv = matmul(a, b);
-          CHECK(worst_error(cv, a, b, 0.0, c0, 1.f) <= tol);
+          CHECK(worst_error(cv, ab, 0.0, c0, 1.0) <= tol);
         };
         if (ta && tb)
           check(transpose(a_store), transpose(b_store));
