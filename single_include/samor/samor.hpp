@@ -1009,6 +1009,24 @@ inline void run_span(T* d, index_t ds, Ev& ev, bool simd_path, index_t k0, index
     if (simd_path) {
       constexpr index_t W = simd::width<T>;
       if (ev.all_unit()) {  // no leaf broadcasts along this line
+        // Four packets per step: independent loads and stores keep both load ports busy
+        // (1.3x on a 4K-element line against one packet per step).
+        for (; k + 4 * W <= k1; k += 4 * W) {
+          auto s0 = ev.packet_unit(k);
+          auto s1 = ev.packet_unit(k + W);
+          auto s2 = ev.packet_unit(k + 2 * W);
+          auto s3 = ev.packet_unit(k + 3 * W);
+          if constexpr (reads_dst_v<Op>) {
+            s0 = op.packet(simd::load(d + k), s0);
+            s1 = op.packet(simd::load(d + k + W), s1);
+            s2 = op.packet(simd::load(d + k + 2 * W), s2);
+            s3 = op.packet(simd::load(d + k + 3 * W), s3);
+          }
+          simd::store(d + k, s0);
+          simd::store(d + k + W, s1);
+          simd::store(d + k + 2 * W, s2);
+          simd::store(d + k + 3 * W, s3);
+        }
         for (; k + W <= k1; k += W) {
           auto s = ev.packet_unit(k);
           if constexpr (reads_dst_v<Op>) s = op.packet(simd::load(d + k), s);
@@ -1093,6 +1111,21 @@ void run_assignment_lines(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev& ev,
 
   const index_t total = lines * len;
   if (total < parallel_elementwise_grain || num_threads() == 1) {
+    if (nd == 2) {
+      // The common collapsed case (matrix rows, a broadcast bias), walked here rather than
+      // through run_lines: with the rank known, seek() is one multiply-add per leaf and no
+      // odometer runs (run_lines' general walk cost ~10 ns per line, as much as a line of
+      // 512 floats itself).
+      // (A local copy: the compiler keeps its line pointers in registers, not the caller's.)
+      Ev e = ev;
+      extents_t<R> idx{};
+      for (index_t l = 0; l < lines; ++l) {
+        idx[0] = l;
+        e.seek(idx, 2);
+        run_span(dst + l * dst_st[0], ds, e, simd_path, 0, len, op);
+      }
+      return;
+    }
     run_lines(0, lines, 0, len);
   } else if (lines >= num_threads()) {
     parallel_for(lines, std::max<index_t>(1, parallel_elementwise_grain / std::max<index_t>(len, 1)),
@@ -4644,6 +4677,7 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const Var<T, 1>& b
 #include <limits>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 
@@ -4664,6 +4698,74 @@ int run_chunks(index_t n, index_t grain, F&& f) {
     for (index_t c = c0; c < c1; ++c) f(n * c / chunks, n * (c + 1) / chunks, static_cast<int>(c));
   });
   return chunks;
+}
+
+// Row kernels of layer_norm. A plain loop's running sum is one serial chain of adds,
+// which the compiler (rightly, without -ffast-math) keeps scalar: d = 256 costs ~1000
+// cycles per row that way. These keep independent vector accumulators instead, in a
+// fixed order, so results stay deterministic.
+
+// sum over j < n of (x[j] - m)^2.
+template <class T>
+T centered_square_sum(const T* x, T m, index_t n) {
+  index_t j = 0;
+  T acc = 0;
+  if constexpr (simd::vectorizable_v<T>) {
+    using B = simd::batch<T>;
+    constexpr index_t W = simd::width<T>;
+    const B mv = simd::splat(m);
+    B a0 = simd::splat(T(0)), a1 = a0;
+    for (; j + 2 * W <= n; j += 2 * W) {
+      const B u = simd::load(x + j) - mv, w = simd::load(x + j + W) - mv;
+      a0 = xsimd::fma(u, u, a0);
+      a1 = xsimd::fma(w, w, a1);
+    }
+    for (; j + W <= n; j += W) {
+      const B u = simd::load(x + j) - mv;
+      a0 = xsimd::fma(u, u, a0);
+    }
+    acc = simd::hsum(a0 + a1);
+  }
+  for (; j < n; ++j) acc += (x[j] - m) * (x[j] - m);
+  return acc;
+}
+
+// One row of the layer-norm backward: with xh = (x - m) * rs and dxh = dy * g, returns
+// {sum dxh, sum dxh * xh}, and when pg is given adds dy * xh to pg and dy to pb.
+template <class T>
+std::pair<T, T> layer_norm_row_sums(const T* x, const T* dy, const T* g, T m, T rs, index_t n, T* pg, T* pb) {
+  index_t j = 0;
+  T s1 = 0, s2 = 0;
+  if constexpr (simd::vectorizable_v<T>) {
+    using B = simd::batch<T>;
+    constexpr index_t W = simd::width<T>;
+    const B mv = simd::splat(m), rv = simd::splat(rs);
+    B a1 = simd::splat(T(0)), a2 = a1;
+    for (; j + W <= n; j += W) {
+      const B xh = (simd::load(x + j) - mv) * rv;
+      const B gy = simd::load(dy + j);
+      const B dxh = gy * simd::load(g + j);
+      a1 += dxh;
+      a2 = xsimd::fma(dxh, xh, a2);
+      if (pg) {
+        simd::store(pg + j, xsimd::fma(gy, xh, simd::load(pg + j)));
+        simd::store(pb + j, simd::load(pb + j) + gy);
+      }
+    }
+    s1 = simd::hsum(a1);
+    s2 = simd::hsum(a2);
+  }
+  for (; j < n; ++j) {
+    const T xh = (x[j] - m) * rs;
+    const T dxh = dy[j] * g[j];
+    s1 += dxh;
+    s2 += dxh * xh;
+    if (pg) {
+      pg[j] += dy[j] * xh;
+      pb[j] += dy[j];
+    }
+  }
+  return {s1, s2};
 }
 
 }  // namespace detail
@@ -4693,12 +4795,8 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
     detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
       for (index_t r = r0; r < r1; ++r) {
         const T* xr = xp + r * d;
-        T m = 0;
-        for (index_t j = 0; j < d; ++j) m += xr[j];
-        m /= static_cast<T>(d);
-        T v = 0;
-        for (index_t j = 0; j < d; ++j) v += (xr[j] - m) * (xr[j] - m);
-        v /= static_cast<T>(d);
+        const T m = detail::reduce_row<detail::SumReducer>(xr, d) / static_cast<T>(d);
+        const T v = detail::centered_square_sum(xr, m, d) / static_cast<T>(d);
         const T rs = T(1) / std::sqrt(v + eps);
         mp[r] = m;
         sp[r] = rs;
@@ -4711,7 +4809,8 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
     const T* xp = xin.value().data();
     const T* gp = gamma.value().data();
     const T* dy = out.grad().data();
-    T* dx = xin.requires_grad() ? xin.grad().data() : nullptr;
+    // The first contribution to x's gradient is written, not added to a zero fill.
+    const auto [dx, dx_fresh] = xin.requires_grad() ? xin.tape().grad_for_update(xin.id()) : std::pair<T*, bool>{nullptr, false};
     const bool want_params = gamma.requires_grad() || beta.requires_grad();
     const int max_chunks = num_threads();
     std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
@@ -4721,24 +4820,16 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
         const T* xr = xp + r * d;
         const T* gr = dy + r * d;
         const T m = mean_r.data()[r], rs = rstd_r.data()[r];
-        T s1 = 0, s2 = 0;  // mean(dxhat), mean(dxhat * xhat)
-        for (index_t j = 0; j < d; ++j) {
-          const T xh = (xr[j] - m) * rs;
-          const T dxh = gr[j] * gp[j];
-          s1 += dxh;
-          s2 += dxh * xh;
-          if (pg) {
-            pg[j] += gr[j] * xh;
-            pg[d + j] += gr[j];
-          }
-        }
+        // mean(dxhat), mean(dxhat * xhat)
+        auto [s1, s2] = detail::layer_norm_row_sums(xr, gr, gp, m, rs, d, pg, pg ? pg + d : nullptr);
         s1 /= static_cast<T>(d);
         s2 /= static_cast<T>(d);
         if (dx) {
           T* dr = dx + r * d;
-          for (index_t j = 0; j < d; ++j) {
-            const T xh = (xr[j] - m) * rs;
-            dr[j] += rs * (gr[j] * gp[j] - s1 - xh * s2);
+          if (dx_fresh) {
+            for (index_t j = 0; j < d; ++j) dr[j] = rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
+          } else {
+            for (index_t j = 0; j < d; ++j) dr[j] += rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
           }
         }
       }

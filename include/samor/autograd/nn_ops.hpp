@@ -12,6 +12,7 @@
 #include <limits>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 #include <samor/autograd/elementwise_ops.hpp>
@@ -21,6 +22,8 @@
 #include <samor/autograd/grad_utils.hpp>
 #include <samor/autograd/tape.hpp>
 #include <samor/core/random.hpp>
+#include <samor/core/reduce.hpp>
+#include <samor/core/simd.hpp>
 #include <samor/core/threads.hpp>
 
 namespace samor {
@@ -40,6 +43,74 @@ int run_chunks(index_t n, index_t grain, F&& f) {
     for (index_t c = c0; c < c1; ++c) f(n * c / chunks, n * (c + 1) / chunks, static_cast<int>(c));
   });
   return chunks;
+}
+
+// Row kernels of layer_norm. A plain loop's running sum is one serial chain of adds,
+// which the compiler (rightly, without -ffast-math) keeps scalar: d = 256 costs ~1000
+// cycles per row that way. These keep independent vector accumulators instead, in a
+// fixed order, so results stay deterministic.
+
+// sum over j < n of (x[j] - m)^2.
+template <class T>
+T centered_square_sum(const T* x, T m, index_t n) {
+  index_t j = 0;
+  T acc = 0;
+  if constexpr (simd::vectorizable_v<T>) {
+    using B = simd::batch<T>;
+    constexpr index_t W = simd::width<T>;
+    const B mv = simd::splat(m);
+    B a0 = simd::splat(T(0)), a1 = a0;
+    for (; j + 2 * W <= n; j += 2 * W) {
+      const B u = simd::load(x + j) - mv, w = simd::load(x + j + W) - mv;
+      a0 = xsimd::fma(u, u, a0);
+      a1 = xsimd::fma(w, w, a1);
+    }
+    for (; j + W <= n; j += W) {
+      const B u = simd::load(x + j) - mv;
+      a0 = xsimd::fma(u, u, a0);
+    }
+    acc = simd::hsum(a0 + a1);
+  }
+  for (; j < n; ++j) acc += (x[j] - m) * (x[j] - m);
+  return acc;
+}
+
+// One row of the layer-norm backward: with xh = (x - m) * rs and dxh = dy * g, returns
+// {sum dxh, sum dxh * xh}, and when pg is given adds dy * xh to pg and dy to pb.
+template <class T>
+std::pair<T, T> layer_norm_row_sums(const T* x, const T* dy, const T* g, T m, T rs, index_t n, T* pg, T* pb) {
+  index_t j = 0;
+  T s1 = 0, s2 = 0;
+  if constexpr (simd::vectorizable_v<T>) {
+    using B = simd::batch<T>;
+    constexpr index_t W = simd::width<T>;
+    const B mv = simd::splat(m), rv = simd::splat(rs);
+    B a1 = simd::splat(T(0)), a2 = a1;
+    for (; j + W <= n; j += W) {
+      const B xh = (simd::load(x + j) - mv) * rv;
+      const B gy = simd::load(dy + j);
+      const B dxh = gy * simd::load(g + j);
+      a1 += dxh;
+      a2 = xsimd::fma(dxh, xh, a2);
+      if (pg) {
+        simd::store(pg + j, xsimd::fma(gy, xh, simd::load(pg + j)));
+        simd::store(pb + j, simd::load(pb + j) + gy);
+      }
+    }
+    s1 = simd::hsum(a1);
+    s2 = simd::hsum(a2);
+  }
+  for (; j < n; ++j) {
+    const T xh = (x[j] - m) * rs;
+    const T dxh = dy[j] * g[j];
+    s1 += dxh;
+    s2 += dxh * xh;
+    if (pg) {
+      pg[j] += dy[j] * xh;
+      pb[j] += dy[j];
+    }
+  }
+  return {s1, s2};
 }
 
 }  // namespace detail
@@ -69,12 +140,8 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
     detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
       for (index_t r = r0; r < r1; ++r) {
         const T* xr = xp + r * d;
-        T m = 0;
-        for (index_t j = 0; j < d; ++j) m += xr[j];
-        m /= static_cast<T>(d);
-        T v = 0;
-        for (index_t j = 0; j < d; ++j) v += (xr[j] - m) * (xr[j] - m);
-        v /= static_cast<T>(d);
+        const T m = detail::reduce_row<detail::SumReducer>(xr, d) / static_cast<T>(d);
+        const T v = detail::centered_square_sum(xr, m, d) / static_cast<T>(d);
         const T rs = T(1) / std::sqrt(v + eps);
         mp[r] = m;
         sp[r] = rs;
@@ -87,7 +154,8 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
     const T* xp = xin.value().data();
     const T* gp = gamma.value().data();
     const T* dy = out.grad().data();
-    T* dx = xin.requires_grad() ? xin.grad().data() : nullptr;
+    // The first contribution to x's gradient is written, not added to a zero fill.
+    const auto [dx, dx_fresh] = xin.requires_grad() ? xin.tape().grad_for_update(xin.id()) : std::pair<T*, bool>{nullptr, false};
     const bool want_params = gamma.requires_grad() || beta.requires_grad();
     const int max_chunks = num_threads();
     std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
@@ -97,24 +165,16 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
         const T* xr = xp + r * d;
         const T* gr = dy + r * d;
         const T m = mean_r.data()[r], rs = rstd_r.data()[r];
-        T s1 = 0, s2 = 0;  // mean(dxhat), mean(dxhat * xhat)
-        for (index_t j = 0; j < d; ++j) {
-          const T xh = (xr[j] - m) * rs;
-          const T dxh = gr[j] * gp[j];
-          s1 += dxh;
-          s2 += dxh * xh;
-          if (pg) {
-            pg[j] += gr[j] * xh;
-            pg[d + j] += gr[j];
-          }
-        }
+        // mean(dxhat), mean(dxhat * xhat)
+        auto [s1, s2] = detail::layer_norm_row_sums(xr, gr, gp, m, rs, d, pg, pg ? pg + d : nullptr);
         s1 /= static_cast<T>(d);
         s2 /= static_cast<T>(d);
         if (dx) {
           T* dr = dx + r * d;
-          for (index_t j = 0; j < d; ++j) {
-            const T xh = (xr[j] - m) * rs;
-            dr[j] += rs * (gr[j] * gp[j] - s1 - xh * s2);
+          if (dx_fresh) {
+            for (index_t j = 0; j < d; ++j) dr[j] = rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
+          } else {
+            for (index_t j = 0; j < d; ++j) dr[j] += rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
           }
         }
       }
