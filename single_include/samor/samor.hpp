@@ -2524,6 +2524,19 @@ T exp_shifted_sum(const T* in, T* out, index_t n, T shift) {
       if (out) simd::store(out + k, v);
       acc += v;
     }
+    if (k < n) {
+      // The tail through one padded register (exp(-inf) = 0 adds nothing): short rows such
+      // as attention over 24 joints would otherwise spend most of their time in scalar exp.
+      alignas(64) T buf[W];
+      for (index_t i = 0; i < W; ++i) buf[i] = k + i < n ? in[k + i] : -std::numeric_limits<T>::infinity();
+      const auto v = xsimd::exp(simd::load(buf) - sh);
+      acc += v;
+      if (out) {
+        simd::store(buf, v);
+        for (index_t i = 0; k + i < n; ++i) out[k + i] = buf[i];
+      }
+      k = n;
+    }
     total = simd::hsum(acc);
   }
   for (; k < n; ++k) {
@@ -4768,6 +4781,50 @@ std::pair<T, T> layer_norm_row_sums(const T* x, const T* dy, const T* g, T m, T 
   return {s1, s2};
 }
 
+// sum over j < n of a[j] * b[j], with a vector accumulator (rows as short as 24).
+template <class T>
+T row_dot(const T* a, const T* b, index_t n) {
+  index_t j = 0;
+  T acc = 0;
+  if constexpr (simd::vectorizable_v<T>) {
+    constexpr index_t W = simd::width<T>;
+    auto av = simd::splat(T(0));
+    for (; j + W <= n; j += W) av = xsimd::fma(simd::load(a + j), simd::load(b + j), av);
+    acc = simd::hsum(av);
+  }
+  for (; j < n; ++j) acc += a[j] * b[j];
+  return acc;
+}
+
+// One row of attention scores before the softmax: row = row * scale + bias + mask, where
+// bias may be null and mask is 0 or -inf per key (null: no mask); returns the row's max.
+template <class T>
+T scale_bias_mask_max(T* row, const T* bias, const T* mask, T scale, index_t n) {
+  index_t j = 0;
+  T mx = -std::numeric_limits<T>::infinity();
+  if constexpr (simd::vectorizable_v<T>) {
+    constexpr index_t W = simd::width<T>;
+    const auto sv = simd::splat(scale);
+    auto mv = simd::splat(mx);
+    for (; j + W <= n; j += W) {
+      auto v = simd::load(row + j) * sv;
+      if (bias) v += simd::load(bias + j);
+      if (mask) v += simd::load(mask + j);
+      simd::store(row + j, v);
+      mv = xsimd::max(mv, v);
+    }
+    mx = simd::hmax(mv);
+  }
+  for (; j < n; ++j) {
+    T v = row[j] * scale;
+    if (bias) v += bias[j];
+    if (mask) v += mask[j];
+    row[j] = v;
+    mx = v > mx ? v : mx;
+  }
+  return mx;
+}
+
 }  // namespace detail
 
 /// Layer normalization over the last axis (PyTorch LayerNorm, biased variance):
@@ -4879,18 +4936,19 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
   const Var<T, 4> bvar = bias ? contiguous(*bias) : Var<T, 4>();
   const T* bp = bias ? bvar.value().data() : nullptr;
   detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
+    // The key padding mask of the current batch item as an additive row (0 or -inf).
+    std::vector<T> mask_add(mp ? static_cast<std::size_t>(Lk) : 0);
+    index_t mask_item = -1;
     for (index_t r = r0; r < r1; ++r) {
       const index_t b = r / (H * Lq), hq = r % (H * Lq);  // hq = h * Lq + i
       T* row = pp + r * Lk;
       const T* brow = bp ? bp + ((b / per_group) * H * Lq + hq) * Lk : nullptr;
-      const std::uint8_t* mrow = mp ? mp + b * Lk : nullptr;
-      T mx = -std::numeric_limits<T>::infinity();
-      for (index_t j = 0; j < Lk; ++j) {
-        T s = row[j] * scale + (brow ? brow[j] : T(0));
-        if (mrow && mrow[j]) s = -std::numeric_limits<T>::infinity();
-        row[j] = s;
-        mx = s > mx ? s : mx;
+      if (mp && b != mask_item) {
+        for (index_t j = 0; j < Lk; ++j)
+          mask_add[static_cast<std::size_t>(j)] = mp[b * Lk + j] ? -std::numeric_limits<T>::infinity() : T(0);
+        mask_item = b;
       }
+      const T mx = detail::scale_bias_mask_max(row, brow, mp ? mask_add.data() : nullptr, scale, Lk);
       if (!std::isfinite(mx)) {
         for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
         continue;
@@ -4912,8 +4970,7 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
       for (index_t r = r0; r < r1; ++r) {
         const T* pr = P + r * Lk;
         const T* gr = dP + r * Lk;
-        T dot = 0;
-        for (index_t j = 0; j < Lk; ++j) dot += pr[j] * gr[j];
+        const T dot = detail::row_dot(pr, gr, Lk);
         T* sr = dS + r * Lk;
         for (index_t j = 0; j < Lk; ++j) sr[j] = pr[j] * (gr[j] - dot);
       }

@@ -300,6 +300,19 @@ T exp_shifted_sum(const T* in, T* out, index_t n, T shift) {
       if (out) simd::store(out + k, v);
       acc += v;
     }
+    if (k < n) {
+      // The tail through one padded register (exp(-inf) = 0 adds nothing): short rows such
+      // as attention over 24 joints would otherwise spend most of their time in scalar exp.
+      alignas(64) T buf[W];
+      for (index_t i = 0; i < W; ++i) buf[i] = k + i < n ? in[k + i] : -std::numeric_limits<T>::infinity();
+      const auto v = xsimd::exp(simd::load(buf) - sh);
+      acc += v;
+      if (out) {
+        simd::store(buf, v);
+        for (index_t i = 0; k + i < n; ++i) out[k + i] = buf[i];
+      }
+      k = n;
+    }
     total = simd::hsum(acc);
   }
   for (; k < n; ++k) {
