@@ -2730,7 +2730,7 @@ inline float* sgemm_scratch(std::size_t floats) {
 //            masked off.
 template <bool PackedA, bool PackedB>
 inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const float* __restrict b, index_t brs,
-                       float* c, index_t crs, float alpha, bool beta, index_t mr, index_t nr) {
+                       float* c, index_t crs, float alpha, bool beta, const float* bias, index_t mr, index_t nr) {
   const float* a0 = a;
   const float* a1 = a + std::min<index_t>(1, mr - 1) * ars;
   const float* a2 = a + std::min<index_t>(2, mr - 1) * ars;
@@ -2785,7 +2785,7 @@ inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const
   }
 
   const __m512 va = _mm512_set1_ps(alpha);
-  // One row of the tile: C = alpha acc (+ C), four registers, masked past nr.
+  // One row of the tile: C = alpha acc (+ C) (+ bias), four registers, masked past nr.
   auto store_row = [&](float* cr, __m512 x0, __m512 x1, __m512 x2, __m512 x3) {
     if (beta) {
       x0 = _mm512_fmadd_ps(x0, va, _mm512_maskz_loadu_ps(m0, cr));
@@ -2797,6 +2797,12 @@ inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const
       x1 = _mm512_mul_ps(x1, va);
       x2 = _mm512_mul_ps(x2, va);
       x3 = _mm512_mul_ps(x3, va);
+    }
+    if (bias) {
+      x0 = _mm512_add_ps(x0, _mm512_maskz_loadu_ps(m0, bias));
+      x1 = _mm512_add_ps(x1, _mm512_maskz_loadu_ps(m1, bias + 16));
+      x2 = _mm512_add_ps(x2, _mm512_maskz_loadu_ps(m2, bias + 32));
+      x3 = _mm512_add_ps(x3, _mm512_maskz_loadu_ps(m3, bias + 48));
     }
     _mm512_mask_storeu_ps(cr, m0, x0);
     _mm512_mask_storeu_ps(cr + 16, m1, x1);
@@ -2884,14 +2890,16 @@ inline void sgemm_pack_a(const float* a, index_t ars, index_t acs, index_t M, in
       out[full * kc * sgemm_mr + k * sgemm_mr + r] = a[k * acs + (full * sgemm_mr + r) * ars];
 }
 
-// C (M x N at c, row stride crs, unit columns) = (beta ? C : 0) + alpha A B, with A (M x K)
-// at a (strides ars, acs) and B (K x N) at b (strides brs, bcs); any strides.
+// C (M x N at c, row stride crs, unit columns) = (beta ? C : 0) + alpha A B (+ bias), with
+// A (M x K) at a (strides ars, acs), B (K x N) at b (strides brs, bcs), any strides, and
+// bias (N) or null added to every row (a linear layer's bias, in the same pass over C).
 inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, index_t ars, index_t acs,
-                  const float* b, index_t brs, index_t bcs, bool beta, float* c, index_t crs) {
+                  const float* b, index_t brs, index_t bcs, bool beta, float* c, index_t crs,
+                  const float* bias = nullptr) {
   if (M <= 0 || N <= 0) return;
   if (K <= 0) {
-    if (!beta)
-      for (index_t i = 0; i < M; ++i) std::fill(c + i * crs, c + i * crs + N, 0.f);
+    for (index_t i = 0; i < M; ++i)
+      for (index_t j = 0; j < N; ++j) c[i * crs + j] = (beta ? c[i * crs + j] : 0.f) + (bias ? bias[j] : 0.f);
     return;
   }
   // Packing B costs K N moves per block; with few rows of C it is not repaid.
@@ -2919,14 +2927,15 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
           float* crow = c + i0 * crs + j0;
           for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
             const index_t nr = std::min(sgemm_nr, nc - jp);
+            const float* tb = bias && k0 == 0 ? bias + j0 + jp : nullptr;  // added once, with the first block
             if (direct_a && direct_b)
-              sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, tb, mr, nr);
             else if (direct_a)
-              sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, tb, mr, nr);
             else if (direct_b)
-              sgemm_tile<true, false>(kc, astrip, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<true, false>(kc, astrip, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, tb, mr, nr);
             else
-              sgemm_tile<true, true>(kc, astrip, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<true, true>(kc, astrip, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, tb, mr, nr);
           }
         }
       }
@@ -2985,11 +2994,12 @@ bool use_small_gemm(index_t m, index_t n, index_t k) {
   return simd::vectorizable_v<T> && n <= small_gemm_max_n && k <= small_gemm_max_k && m * n * k <= small_gemm_max_work;
 }
 
-// ROWS rows of C starting at i0: C[i0 + r, :] += alpha * A[i0 + r, :] * Bp, with Bp the
-// packed (K x NP) copy of B, NP a multiple of the register width, zero padded.
+// ROWS rows of C starting at i0: C[i0 + r, :] (+)= alpha * A[i0 + r, :] * Bp (added when
+// accumulate, else written), with Bp the packed (K x NP) copy of B, NP a multiple of the
+// register width, zero padded.
 template <int ROWS, class T>
 void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const T* bp, index_t np, index_t i0,
-                     T alpha) {
+                     T alpha, bool accumulate) {
   using B = simd::batch<T>;
   constexpr index_t W = static_cast<index_t>(B::size);
   const index_t N = c.cols, K = a.cols;
@@ -3006,11 +3016,12 @@ void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const
     for (int r = 0; r < ROWS; ++r) {
       T* cr = c.p + (i0 + r) * c.rs + jb;
       if (w == W) {
-        (B::load_unaligned(cr) + acc[r] * B(alpha)).store_unaligned(cr);
+        const B v = acc[r] * B(alpha);
+        (accumulate ? B::load_unaligned(cr) + v : v).store_unaligned(cr);
       } else {
         alignas(64) T lanes[B::size];
         acc[r].store_aligned(lanes);
-        for (index_t j = 0; j < w; ++j) cr[j] += alpha * lanes[j];
+        for (index_t j = 0; j < w; ++j) cr[j] = alpha * lanes[j] + (accumulate ? cr[j] : T(0));
       }
     }
   }
@@ -3024,7 +3035,7 @@ void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const
 // is padded.
 template <int ROWS, int CB, bool AUnit>
 void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b,
-                             index_t brs, index_t i0, float alpha) {
+                             index_t brs, index_t i0, float alpha, bool accumulate) {
   const index_t N = c.cols, K = a.cols;
   const index_t acs = AUnit ? 1 : a.cs;
   const float* ar[ROWS];
@@ -3055,40 +3066,48 @@ void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const 
   SAMOR_UNROLL
   for (int r = 0; r < ROWS; ++r) {
     float* cr = c.p + (i0 + r) * c.rs;
-    SAMOR_UNROLL
-    for (int q = 0; q + 1 < CB; ++q)
-      _mm512_storeu_ps(cr + 16 * q, _mm512_fmadd_ps(acc[r][q], va, _mm512_loadu_ps(cr + 16 * q)));
     float* cl = cr + 16 * (CB - 1);
-    _mm512_mask_storeu_ps(cl, ml, _mm512_fmadd_ps(acc[r][CB - 1], va, _mm512_maskz_loadu_ps(ml, cl)));
+    if (accumulate) {
+      SAMOR_UNROLL
+      for (int q = 0; q + 1 < CB; ++q)
+        _mm512_storeu_ps(cr + 16 * q, _mm512_fmadd_ps(acc[r][q], va, _mm512_loadu_ps(cr + 16 * q)));
+      _mm512_mask_storeu_ps(cl, ml, _mm512_fmadd_ps(acc[r][CB - 1], va, _mm512_maskz_loadu_ps(ml, cl)));
+    } else {
+      SAMOR_UNROLL
+      for (int q = 0; q + 1 < CB; ++q) _mm512_storeu_ps(cr + 16 * q, _mm512_mul_ps(acc[r][q], va));
+      _mm512_mask_storeu_ps(cl, ml, _mm512_mul_ps(acc[r][CB - 1], va));
+    }
   }
 }
 template <int CB, bool AUnit>
 void sgemm_small_avx512_cb(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
-                           float alpha) {
+                           float alpha, bool accumulate) {
   constexpr int ROWS = CB == 1 ? 8 : 4;
   const index_t M = c.rows;
   index_t i = 0;
-  for (; i + ROWS <= M; i += ROWS) sgemm_small_rows_avx512<ROWS, CB, AUnit>(c, a, b, brs, i, alpha);
-  for (; i + 2 <= M; i += 2) sgemm_small_rows_avx512<2, CB, AUnit>(c, a, b, brs, i, alpha);
-  for (; i < M; ++i) sgemm_small_rows_avx512<1, CB, AUnit>(c, a, b, brs, i, alpha);
+  for (; i + ROWS <= M; i += ROWS) sgemm_small_rows_avx512<ROWS, CB, AUnit>(c, a, b, brs, i, alpha, accumulate);
+  for (; i + 2 <= M; i += 2) sgemm_small_rows_avx512<2, CB, AUnit>(c, a, b, brs, i, alpha, accumulate);
+  for (; i < M; ++i) sgemm_small_rows_avx512<1, CB, AUnit>(c, a, b, brs, i, alpha, accumulate);
 }
 template <bool AUnit>
 void sgemm_small_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
-                        float alpha) {
+                        float alpha, bool accumulate) {
   switch ((c.cols + 15) / 16) {
-    case 1: sgemm_small_avx512_cb<1, AUnit>(c, a, b, brs, alpha); break;
-    case 2: sgemm_small_avx512_cb<2, AUnit>(c, a, b, brs, alpha); break;
-    case 3: sgemm_small_avx512_cb<3, AUnit>(c, a, b, brs, alpha); break;
-    default: sgemm_small_avx512_cb<4, AUnit>(c, a, b, brs, alpha); break;
+    case 1: sgemm_small_avx512_cb<1, AUnit>(c, a, b, brs, alpha, accumulate); break;
+    case 2: sgemm_small_avx512_cb<2, AUnit>(c, a, b, brs, alpha, accumulate); break;
+    case 3: sgemm_small_avx512_cb<3, AUnit>(c, a, b, brs, alpha, accumulate); break;
+    default: sgemm_small_avx512_cb<4, AUnit>(c, a, b, brs, alpha, accumulate); break;
   }
 }
 #undef SAMOR_UNROLL
 #endif
 
-// C (unit column stride) += alpha * A * B for small products (see use_small_gemm), any
+// C (unit column stride) = alpha * A * B, or += when accumulate, for small products (see
+// use_small_gemm), any
 // strides of A and B: B is packed once, then four rows of C at a time stay in registers.
 template <class T>
-void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
+                bool accumulate) {
   constexpr index_t W = simd::width<T>;
   const index_t M = c.rows, N = c.cols, K = a.cols;
 #if defined(__AVX512F__)
@@ -3103,9 +3122,9 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
       brs = N;
     }
     if (a.cs == 1 || K == 1)
-      sgemm_small_avx512<true>(c, a, bb, brs, alpha);
+      sgemm_small_avx512<true>(c, a, bb, brs, alpha, accumulate);
     else
-      sgemm_small_avx512<false>(c, a, bb, brs, alpha);
+      sgemm_small_avx512<false>(c, a, bb, brs, alpha, accumulate);
     return;
   }
 #endif
@@ -3122,25 +3141,38 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
     for (index_t j = N; j < np; ++j) dst[j] = T(0);
   }
   index_t i = 0;
-  for (; i + 4 <= M; i += 4) gemm_small_rows<4>(c, a, bp, np, i, alpha);
+  for (; i + 4 <= M; i += 4) gemm_small_rows<4>(c, a, bp, np, i, alpha, accumulate);
   switch (M - i) {
-    case 3: gemm_small_rows<3>(c, a, bp, np, i, alpha); break;
-    case 2: gemm_small_rows<2>(c, a, bp, np, i, alpha); break;
-    case 1: gemm_small_rows<1>(c, a, bp, np, i, alpha); break;
+    case 3: gemm_small_rows<3>(c, a, bp, np, i, alpha, accumulate); break;
+    case 2: gemm_small_rows<2>(c, a, bp, np, i, alpha, accumulate); break;
+    case 1: gemm_small_rows<1>(c, a, bp, np, i, alpha, accumulate); break;
     default: break;
   }
 }
 
 // C (row-major, unit column stride) = alpha * A * B (+ C when `accumulate`) for one
 // matrix triple.
+// C[i, :] += bias for every row i of C.
+template <class T>
+void add_column_bias(const MatrixDesc<T>& c, const T* bias) {
+  for (index_t i = 0; i < c.rows; ++i) {
+    T* cr = c.p + i * c.rs;
+    if (c.cs == 1) {
+      for (index_t j = 0; j < c.cols; ++j) cr[j] += bias[j];  // vectorized
+    } else {
+      for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += bias[j];
+    }
+  }
+}
+
+// C = alpha A B (+ C when accumulate) (+ col_bias (N) on every row, when given).
 template <class T>
 void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
-                 bool accumulate) {
+                 bool accumulate, const T* col_bias = nullptr) {
   if constexpr (simd::vectorizable_v<T>) {
     if (use_small_gemm<T>(c.rows, c.cols, a.cols) && (c.cs == 1 || c.cols == 1)) {
-      if (!accumulate)
-        for (index_t i = 0; i < c.rows; ++i) std::fill(c.p + i * c.rs, c.p + i * c.rs + c.cols, T(0));
-      gemm_small(c, a, b, alpha);
+      gemm_small(c, a, b, alpha, accumulate);
+      if (col_bias) add_column_bias(c, col_bias);
       return;
     }
   }
@@ -3149,7 +3181,8 @@ void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Mat
     // Eigen does better only where B must be transposed while packing and there are too
     // few rows of C to repay it.
     if ((c.cs == 1 || c.cols == 1) && !(b.cs != 1 && b.cols > 1 && c.rows < 32)) {
-      avx512::sgemm(c.rows, c.cols, a.cols, alpha, a.p, a.rs, a.cs, b.p, b.rs, b.cs, accumulate, c.p, c.rs);
+      avx512::sgemm(c.rows, c.cols, a.cols, alpha, a.p, a.rs, a.cs, b.p, b.rs, b.cs, accumulate, c.p, c.rs,
+                    col_bias);
       return;
     }
   }
@@ -3164,16 +3197,17 @@ void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Mat
         cm.noalias() = alpha * (am * bm);
     });
   });
+  if (col_bias) add_column_bias(c, col_bias);
 }
 
 // Splits one GEMM by rows (or, when there are few, by columns) of C across threads.
 template <class T>
 void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
-                   bool accumulate) {
+                   bool accumulate, const T* col_bias = nullptr) {
   const index_t work = c.rows * c.cols * a.cols;
   const index_t threads = num_threads();
   if (threads == 1 || work < parallel_gemm_grain) {
-    gemm_serial(c, a, b, alpha, accumulate);
+    gemm_serial(c, a, b, alpha, accumulate, col_bias);
     return;
   }
   const index_t K = a.cols;
@@ -3182,38 +3216,53 @@ void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const M
     // so that each thread packs only its share of the operands; thread 0 writes C, the others
     // their own partial products, summed into C afterwards in a fixed order.
     const index_t parts = threads;
-    std::vector<AlignedBuffer<T>> partial(static_cast<std::size_t>(parts - 1));
+    // The partial products' buffers, kept by the calling thread across calls (a training
+    // step makes dozens of these products; each allocation was a page-faulting mmap).
+    // (Workers reach it through this reference: by name they would see their own instance.)
+    thread_local std::vector<AlignedBuffer<T>> caller_partials;
+    std::vector<AlignedBuffer<T>>& partial = caller_partials;
+    if (partial.size() < static_cast<std::size_t>(parts - 1)) partial.resize(static_cast<std::size_t>(parts - 1));
+    for (index_t p = 1; p < parts; ++p) {
+      auto& buf = partial[static_cast<std::size_t>(p - 1)];
+      if (buf.size() < c.rows * c.cols) buf = AlignedBuffer<T>(c.rows * c.cols, uninitialized);
+    }
     parallel_for(parts, 1, [&](index_t p0, index_t p1) {
       for (index_t p = p0; p < p1; ++p) {
         const index_t k0 = K * p / parts, k1 = K * (p + 1) / parts;
         const MatrixDesc<const T> ap{a.p + k0 * a.cs, a.rows, k1 - k0, a.rs, a.cs};
         const MatrixDesc<const T> bp{b.p + k0 * b.rs, k1 - k0, b.cols, b.rs, b.cs};
         if (p == 0) {
-          gemm_serial(c, ap, bp, alpha, accumulate);
+          gemm_serial(c, ap, bp, alpha, accumulate, col_bias);
         } else {
-          auto& buf = partial[static_cast<std::size_t>(p - 1)];
-          buf = AlignedBuffer<T>(c.rows * c.cols, uninitialized);
-          gemm_serial<T>({buf.data(), c.rows, c.cols, c.cols, 1}, ap, bp, alpha, false);
+          gemm_serial<T>({partial[static_cast<std::size_t>(p - 1)].data(), c.rows, c.cols, c.cols, 1}, ap, bp,
+                         alpha, false);
         }
       }
     });
-    for (const auto& buf : partial)
+    for (index_t p = 1; p < parts; ++p) {
+      const T* buf = partial[static_cast<std::size_t>(p - 1)].data();
       for (index_t i = 0; i < c.rows; ++i) {
         T* cr = c.p + i * c.rs;
-        const T* pr = buf.data() + i * c.cols;
-        for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += pr[j];
+        const T* pr = buf + i * c.cols;
+        if (c.cs == 1) {
+          for (index_t j = 0; j < c.cols; ++j) cr[j] += pr[j];  // vectorized
+        } else {
+          for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += pr[j];
+        }
       }
+    }
     return;
   }
   if (c.rows >= 16 * threads || c.rows >= c.cols) {
     parallel_for(c.rows, 8, [&](index_t r0, index_t r1) {
       gemm_serial<T>({c.p + r0 * c.rs, r1 - r0, c.cols, c.rs, c.cs},
-                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha, accumulate);
+                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha, accumulate, col_bias);
     });
   } else {
     parallel_for(c.cols, 16, [&](index_t c0, index_t c1) {
       gemm_serial<T>({c.p + c0 * c.cs, c.rows, c1 - c0, c.rs, c.cs}, a,
-                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha, accumulate);
+                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha, accumulate,
+                     col_bias ? col_bias + c0 : nullptr);
     });
   }
 }
@@ -3980,11 +4029,7 @@ class Tape {
   /// gradient buffer gets a fresh one; aliases and parameters' gradients always accumulate.
   std::pair<T*, bool> grad_for_update(int id) {
     Node& n = node(id);
-    if (!n.grad && !n.strided && n.count > 0) {
-      n.grad_buf = acquire(n.count, false);
-      n.grad = n.grad_buf.data();
-      return {n.grad, true};
-    }
+    if (!n.grad && !n.strided && n.count > 0) return {allocate_grad(n, false), true};
     return {grad_ptr(id), false};
   }
   /// The gradient buffer of a node, allocated zeroed on first use. Aliases share
@@ -3993,8 +4038,7 @@ class Tape {
     Node& n = node(id);
     if (!n.grad) {
       if (n.strided) throw error("samor::Tape: internal: gradient of an alias requested before its source");
-      n.grad_buf = acquire(n.count, true);
-      n.grad = n.grad_buf.data();
+      allocate_grad(n, true);
     }
     return n.grad;
   }
@@ -4011,6 +4055,14 @@ class Tape {
     AlignedBuffer<T> value_buf, grad_buf;
     std::function<void()> backward;
   };
+
+  // Gives a node its gradient buffer from the pool (zeroed, or uninitialized for a rule that
+  // assigns every element).
+  T* allocate_grad(Node& n, bool zero) {
+    n.grad_buf = acquire(n.count, zero);
+    n.grad = n.grad_buf.data();
+    return n.grad;
+  }
 
   template <std::size_t R>
   Node& push(const extents_t<R>& ext, bool requires_grad) {
@@ -4658,8 +4710,20 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const std::type_id
   const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
   auto out = x.tape().template make<R>(ext, rg);
   auto y = out.value();
-  y = matmul(x.value(), transpose(weight.value()));
-  if (bias) y += bias->value();
+  const auto wv = weight.value();
+  const auto ws = wv.strides();
+  if (bias && (ws[0] == 1 || ws[1] == 1) && bias->value().strides()[0] == 1) {
+    // One GEMM of every row of x with W^T, the bias added where the product is stored (no
+    // second pass over y).
+    const auto x2 = detail::rows_of(x.value());
+    const auto xv = x2.view();  // (rows, in), contiguous
+    const index_t rows = xv.extents()[0];
+    detail::gemm_parallel<T>({y.data(), rows, outf, outf, 1}, {xv.data(), rows, in, in, 1},
+                             {wv.data(), in, outf, ws[1], ws[0]}, T(1), false, bias->value().data());
+  } else {
+    y = matmul(x.value(), transpose(wv));
+    if (bias) y += bias->value();
+  }
   const Var<T, 1> b = bias ? *bias : Var<T, 1>();
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [x, weight, b, has_bias, out] {
@@ -5020,6 +5084,32 @@ Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, 
                     const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                     std::type_identity_t<Var<T, 4>>* probs = nullptr) {
   return attention(q, k, v, static_cast<const Var<T, 4>*>(nullptr), key_padding_mask, probs);
+}
+
+/// Attention's value product with the heads merged into the feature axis: p (B, H, Lq, Lk),
+/// v (B, H, Lk, dv) -> (B, Lq, H * dv) with out[b, i, h * dv + c] = sum_j p[b, h, i, j]
+/// v[b, h, j, c]. The same as reshape(permute(matmul(p, v), {0, 2, 1, 3}), (B, Lq, H * dv))
+/// without that copy (forward and backward): each head's product is written straight into
+/// its columns, and its gradient read from them, as strided matrices.
+template <class T>
+Var<T, 3> attention_values_merged(const Var<T, 4>& p, const Var<T, 4>& v) {
+  const auto ep = p.extents(), ev = v.extents();
+  if (ev[0] != ep[0] || ev[1] != ep[1] || ev[2] != ep[3])
+    throw shape_error("samor::attention_values_merged: probabilities " + shape_string(ep) + " and values " +
+                      shape_string(ev) + " need equal batch and heads, and keys (Lk) on both");
+  const index_t B = ep[0], H = ep[1], Lq = ep[2], dv = ev[3];
+  // The (B, H, Lq, dv) view of a (B, Lq, H * dv) buffer.
+  auto heads = [B, H, Lq, dv](T* data) {
+    return TensorView<T, dynamic_shape<4>>(data, {B, H, Lq, dv}, {Lq * H * dv, dv, H * dv, 1});
+  };
+  auto out = p.tape().template make<3>({B, Lq, H * dv}, p.requires_grad() || v.requires_grad());
+  heads(out.value().data()) = matmul(p.value(), v.value());
+  out.tape().set_backward(out.id(), [p, v, out, heads] {
+    const auto g = heads(out.grad().data());  // (B, H, Lq, dv), rows H * dv apart
+    if (p.requires_grad()) detail::add_grad(p, matmul(g, transpose(v.value())));
+    if (v.requires_grad()) detail::add_grad(v, matmul(transpose(p.value()), g));
+  });
+  return out;
 }
 
 namespace detail {
@@ -5602,6 +5692,7 @@ struct ConvTranspose1d {
 // bias per skeleton, shared by its frames), and a key padding mask (B, Lk)
 // (nonzero = padded) are optional.
 
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <string>
@@ -5709,10 +5800,10 @@ struct MultiHeadAttention {
   Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
                    const AttentionBias<T>& bias, const Tensor<std::uint8_t, dynamic_shape<2>>* mask,
                    Var<T, 4>* probs) {
-    auto o = attention(q, k, v, bias.get(), mask, probs);  // (B, H, Lq, dh)
-    const auto e = o.extents();
-    auto merged = reshape(permute(o, extents_t<4>{0, 2, 1, 3}), extents_t<3>{e[0], e[2], d});  // (B, Lq, d)
-    return out_proj(tape, merged);
+    const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
+    auto p = attention_probs(q, k, bias.get(), mask, scale);  // (B, H, Lq, Lk)
+    if (probs) *probs = p;
+    return out_proj(tape, attention_values_merged(p, v));  // (B, Lq, d): heads side by side
   }
 };
 

@@ -139,6 +139,34 @@ TEST_CASE("gradients of attention with bias and key padding mask", "[autograd][g
     }
 }
 
+TEST_CASE("gradients of the merged-heads value product", "[autograd][gradcheck]") {
+  Tape<double> tape;
+  auto p = random_param<4>({2, 3, 4, 5}, 71);  // (B, H, Lq, Lk)
+  auto v = random_param<4>({2, 3, 5, 2}, 72);  // (B, H, Lk, dv)
+  gradcheck(tape, [&] {
+    auto P = tape.parameter(p);
+    auto V = tape.parameter(v);
+    auto vt = transpose(transpose(V));  // through an alias, as attention's strided head views
+    return weighted_sum(attention_values_merged(P, vt), 1);
+  }, {flat("p", p), flat("v", v)});
+  // The same numbers as the product followed by the head permute and reshape, written out.
+  tape.clear();
+  auto P = tape.parameter(p);
+  auto V = tape.parameter(v);
+  const auto merged = attention_values_merged(P, V).value().eval();  // (B, Lq, H * dv)
+  REQUIRE(merged.extents() == extents_t<3>{2, 4, 6});
+  for (index_t b = 0; b < 2; ++b)
+    for (index_t h = 0; h < 3; ++h)
+      for (index_t i = 0; i < 4; ++i)
+        for (index_t c = 0; c < 2; ++c) {
+          double ref = 0;
+          for (index_t j = 0; j < 5; ++j) ref += p.value(b, h, i, j) * v.value(b, h, j, c);
+          CHECK(merged(b, i, h * 2 + c) == Approx(ref).epsilon(1e-13));
+        }
+  auto wrong = random_param<4>({2, 3, 4, 2}, 73);  // 4 keys against the probabilities' 5
+  CHECK_THROWS_AS(attention_values_merged(P, tape.parameter(wrong)), shape_error);
+}
+
 TEST_CASE("gradients of attention with a grouped bias (one per skeleton, shared by its frames)", "[autograd][gradcheck]") {
   Tape<double> tape;
   auto q = random_param<4>({4, 2, 3, 4}, 61);   // 2 clips x 2 frames

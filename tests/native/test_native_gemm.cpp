@@ -10,6 +10,8 @@
 #include <string>
 #include <vector>
 
+#include <samor/autograd.hpp>
+
 #include "../test_util.hpp"
 
 using namespace samor;
@@ -147,6 +149,39 @@ TEST_CASE("native matmul: results do not depend on the run, only on the thread c
     bool same = true;
     for (index_t i = 0; i < first.size(); ++i) same = same && first.data()[i] == second.data()[i];
     CHECK(same);
+  }
+  set_num_threads(1);
+}
+
+TEST_CASE("native linear: the bias is added in the GEMM's store, once", "[native][matmul]") {
+  // Shapes for each path: the small-matrix kernel, the blocked kernel with one and with
+  // several 512-deep blocks (the bias must be added with the first only) and 256-column
+  // blocks, C read in place (<= 24 rows), and the K split of two threads (K >= 8 max(M, N)).
+  const Case shapes[] = {{5, 7, 3}, {70, 130, 90}, {193, 1030, 300}, {24, 600, 70}, {12, 2000, 24}};
+  for (int threads : {1, 2}) {
+    set_num_threads(threads);
+    std::uint64_t seed = 100;
+    for (const Case& cs : shapes) {
+      const auto x = random_tensor<float, 2>({cs.K, cs.M}, ++seed);  // stored transposed: x^T is a strided view
+      Parameter<float, 2> w({cs.N + 2, cs.K});  // rows 1..N are used
+      Parameter<float, 1> bias({cs.N + 1});      // entries 1..N
+      w.value = random_tensor<float, 2>({cs.N + 2, cs.K}, ++seed);
+      bias.value = random_tensor<float, 1>({cs.N + 1}, ++seed);
+      Tape<float> tape;
+      auto X = tape.constant(x);
+      auto W = slice(tape.parameter(w), 0, 1, cs.N + 1);  // (N, K), a view with rows K apart
+      auto Bv = slice(tape.parameter(bias), 0, 1, cs.N + 1);
+      const auto y = linear(transpose(X), W, Bv).value().eval();  // (M, N)
+      double worst = 0;
+      for (index_t i = 0; i < cs.M; ++i)
+        for (index_t j = 0; j < cs.N; ++j) {
+          long double acc = bias.value(j + 1);
+          for (index_t k = 0; k < cs.K; ++k) acc += static_cast<long double>(x(k, i)) * w.value(j + 1, k);
+          worst = std::max(worst, std::abs(static_cast<double>(y(i, j) - acc)) / (1.0 + std::abs(double(acc))));
+        }
+      CAPTURE(threads, cs.M, cs.K, cs.N);
+      CHECK(worst <= 4e-7 * static_cast<double>(cs.K) + 1e-6);
+    }
   }
   set_num_threads(1);
 }

@@ -100,8 +100,20 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const std::type_id
   const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
   auto out = x.tape().template make<R>(ext, rg);
   auto y = out.value();
-  y = matmul(x.value(), transpose(weight.value()));
-  if (bias) y += bias->value();
+  const auto wv = weight.value();
+  const auto ws = wv.strides();
+  if (bias && (ws[0] == 1 || ws[1] == 1) && bias->value().strides()[0] == 1) {
+    // One GEMM of every row of x with W^T, the bias added where the product is stored (no
+    // second pass over y).
+    const auto x2 = detail::rows_of(x.value());
+    const auto xv = x2.view();  // (rows, in), contiguous
+    const index_t rows = xv.extents()[0];
+    detail::gemm_parallel<T>({y.data(), rows, outf, outf, 1}, {xv.data(), rows, in, in, 1},
+                             {wv.data(), in, outf, ws[1], ws[0]}, T(1), false, bias->value().data());
+  } else {
+    y = matmul(x.value(), transpose(wv));
+    if (bias) y += bias->value();
+  }
   const Var<T, 1> b = bias ? *bias : Var<T, 1>();
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [x, weight, b, has_bias, out] {

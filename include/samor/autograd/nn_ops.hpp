@@ -354,6 +354,32 @@ Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, 
   return attention(q, k, v, static_cast<const Var<T, 4>*>(nullptr), key_padding_mask, probs);
 }
 
+/// Attention's value product with the heads merged into the feature axis: p (B, H, Lq, Lk),
+/// v (B, H, Lk, dv) -> (B, Lq, H * dv) with out[b, i, h * dv + c] = sum_j p[b, h, i, j]
+/// v[b, h, j, c]. The same as reshape(permute(matmul(p, v), {0, 2, 1, 3}), (B, Lq, H * dv))
+/// without that copy (forward and backward): each head's product is written straight into
+/// its columns, and its gradient read from them, as strided matrices.
+template <class T>
+Var<T, 3> attention_values_merged(const Var<T, 4>& p, const Var<T, 4>& v) {
+  const auto ep = p.extents(), ev = v.extents();
+  if (ev[0] != ep[0] || ev[1] != ep[1] || ev[2] != ep[3])
+    throw shape_error("samor::attention_values_merged: probabilities " + shape_string(ep) + " and values " +
+                      shape_string(ev) + " need equal batch and heads, and keys (Lk) on both");
+  const index_t B = ep[0], H = ep[1], Lq = ep[2], dv = ev[3];
+  // The (B, H, Lq, dv) view of a (B, Lq, H * dv) buffer.
+  auto heads = [B, H, Lq, dv](T* data) {
+    return TensorView<T, dynamic_shape<4>>(data, {B, H, Lq, dv}, {Lq * H * dv, dv, H * dv, 1});
+  };
+  auto out = p.tape().template make<3>({B, Lq, H * dv}, p.requires_grad() || v.requires_grad());
+  heads(out.value().data()) = matmul(p.value(), v.value());
+  out.tape().set_backward(out.id(), [p, v, out, heads] {
+    const auto g = heads(out.grad().data());  // (B, H, Lq, dv), rows H * dv apart
+    if (p.requires_grad()) detail::add_grad(p, matmul(g, transpose(v.value())));
+    if (v.requires_grad()) detail::add_grad(v, matmul(transpose(p.value()), g));
+  });
+  return out;
+}
+
 namespace detail {
 inline index_t conv_out_length(index_t L, index_t K, index_t stride, index_t pad) {
   return (L + 2 * pad - K) / stride + 1;

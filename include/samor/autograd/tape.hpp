@@ -195,11 +195,7 @@ class Tape {
   /// gradient buffer gets a fresh one; aliases and parameters' gradients always accumulate.
   std::pair<T*, bool> grad_for_update(int id) {
     Node& n = node(id);
-    if (!n.grad && !n.strided && n.count > 0) {
-      n.grad_buf = acquire(n.count, false);
-      n.grad = n.grad_buf.data();
-      return {n.grad, true};
-    }
+    if (!n.grad && !n.strided && n.count > 0) return {allocate_grad(n, false), true};
     return {grad_ptr(id), false};
   }
   /// The gradient buffer of a node, allocated zeroed on first use. Aliases share
@@ -208,8 +204,7 @@ class Tape {
     Node& n = node(id);
     if (!n.grad) {
       if (n.strided) throw error("samor::Tape: internal: gradient of an alias requested before its source");
-      n.grad_buf = acquire(n.count, true);
-      n.grad = n.grad_buf.data();
+      allocate_grad(n, true);
     }
     return n.grad;
   }
@@ -226,6 +221,14 @@ class Tape {
     AlignedBuffer<T> value_buf, grad_buf;
     std::function<void()> backward;
   };
+
+  // Gives a node its gradient buffer from the pool (zeroed, or uninitialized for a rule that
+  // assigns every element).
+  T* allocate_grad(Node& n, bool zero) {
+    n.grad_buf = acquire(n.count, zero);
+    n.grad = n.grad_buf.data();
+    return n.grad;
+  }
 
   template <std::size_t R>
   Node& push(const extents_t<R>& ext, bool requires_grad) {

@@ -74,11 +74,12 @@ bool use_small_gemm(index_t m, index_t n, index_t k) {
   return simd::vectorizable_v<T> && n <= small_gemm_max_n && k <= small_gemm_max_k && m * n * k <= small_gemm_max_work;
 }
 
-// ROWS rows of C starting at i0: C[i0 + r, :] += alpha * A[i0 + r, :] * Bp, with Bp the
-// packed (K x NP) copy of B, NP a multiple of the register width, zero padded.
+// ROWS rows of C starting at i0: C[i0 + r, :] (+)= alpha * A[i0 + r, :] * Bp (added when
+// accumulate, else written), with Bp the packed (K x NP) copy of B, NP a multiple of the
+// register width, zero padded.
 template <int ROWS, class T>
 void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const T* bp, index_t np, index_t i0,
-                     T alpha) {
+                     T alpha, bool accumulate) {
   using B = simd::batch<T>;
   constexpr index_t W = static_cast<index_t>(B::size);
   const index_t N = c.cols, K = a.cols;
@@ -95,11 +96,12 @@ void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const
     for (int r = 0; r < ROWS; ++r) {
       T* cr = c.p + (i0 + r) * c.rs + jb;
       if (w == W) {
-        (B::load_unaligned(cr) + acc[r] * B(alpha)).store_unaligned(cr);
+        const B v = acc[r] * B(alpha);
+        (accumulate ? B::load_unaligned(cr) + v : v).store_unaligned(cr);
       } else {
         alignas(64) T lanes[B::size];
         acc[r].store_aligned(lanes);
-        for (index_t j = 0; j < w; ++j) cr[j] += alpha * lanes[j];
+        for (index_t j = 0; j < w; ++j) cr[j] = alpha * lanes[j] + (accumulate ? cr[j] : T(0));
       }
     }
   }
@@ -113,7 +115,7 @@ void gemm_small_rows(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const
 // is padded.
 template <int ROWS, int CB, bool AUnit>
 void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b,
-                             index_t brs, index_t i0, float alpha) {
+                             index_t brs, index_t i0, float alpha, bool accumulate) {
   const index_t N = c.cols, K = a.cols;
   const index_t acs = AUnit ? 1 : a.cs;
   const float* ar[ROWS];
@@ -144,40 +146,48 @@ void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const 
   SAMOR_UNROLL
   for (int r = 0; r < ROWS; ++r) {
     float* cr = c.p + (i0 + r) * c.rs;
-    SAMOR_UNROLL
-    for (int q = 0; q + 1 < CB; ++q)
-      _mm512_storeu_ps(cr + 16 * q, _mm512_fmadd_ps(acc[r][q], va, _mm512_loadu_ps(cr + 16 * q)));
     float* cl = cr + 16 * (CB - 1);
-    _mm512_mask_storeu_ps(cl, ml, _mm512_fmadd_ps(acc[r][CB - 1], va, _mm512_maskz_loadu_ps(ml, cl)));
+    if (accumulate) {
+      SAMOR_UNROLL
+      for (int q = 0; q + 1 < CB; ++q)
+        _mm512_storeu_ps(cr + 16 * q, _mm512_fmadd_ps(acc[r][q], va, _mm512_loadu_ps(cr + 16 * q)));
+      _mm512_mask_storeu_ps(cl, ml, _mm512_fmadd_ps(acc[r][CB - 1], va, _mm512_maskz_loadu_ps(ml, cl)));
+    } else {
+      SAMOR_UNROLL
+      for (int q = 0; q + 1 < CB; ++q) _mm512_storeu_ps(cr + 16 * q, _mm512_mul_ps(acc[r][q], va));
+      _mm512_mask_storeu_ps(cl, ml, _mm512_mul_ps(acc[r][CB - 1], va));
+    }
   }
 }
 template <int CB, bool AUnit>
 void sgemm_small_avx512_cb(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
-                           float alpha) {
+                           float alpha, bool accumulate) {
   constexpr int ROWS = CB == 1 ? 8 : 4;
   const index_t M = c.rows;
   index_t i = 0;
-  for (; i + ROWS <= M; i += ROWS) sgemm_small_rows_avx512<ROWS, CB, AUnit>(c, a, b, brs, i, alpha);
-  for (; i + 2 <= M; i += 2) sgemm_small_rows_avx512<2, CB, AUnit>(c, a, b, brs, i, alpha);
-  for (; i < M; ++i) sgemm_small_rows_avx512<1, CB, AUnit>(c, a, b, brs, i, alpha);
+  for (; i + ROWS <= M; i += ROWS) sgemm_small_rows_avx512<ROWS, CB, AUnit>(c, a, b, brs, i, alpha, accumulate);
+  for (; i + 2 <= M; i += 2) sgemm_small_rows_avx512<2, CB, AUnit>(c, a, b, brs, i, alpha, accumulate);
+  for (; i < M; ++i) sgemm_small_rows_avx512<1, CB, AUnit>(c, a, b, brs, i, alpha, accumulate);
 }
 template <bool AUnit>
 void sgemm_small_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
-                        float alpha) {
+                        float alpha, bool accumulate) {
   switch ((c.cols + 15) / 16) {
-    case 1: sgemm_small_avx512_cb<1, AUnit>(c, a, b, brs, alpha); break;
-    case 2: sgemm_small_avx512_cb<2, AUnit>(c, a, b, brs, alpha); break;
-    case 3: sgemm_small_avx512_cb<3, AUnit>(c, a, b, brs, alpha); break;
-    default: sgemm_small_avx512_cb<4, AUnit>(c, a, b, brs, alpha); break;
+    case 1: sgemm_small_avx512_cb<1, AUnit>(c, a, b, brs, alpha, accumulate); break;
+    case 2: sgemm_small_avx512_cb<2, AUnit>(c, a, b, brs, alpha, accumulate); break;
+    case 3: sgemm_small_avx512_cb<3, AUnit>(c, a, b, brs, alpha, accumulate); break;
+    default: sgemm_small_avx512_cb<4, AUnit>(c, a, b, brs, alpha, accumulate); break;
   }
 }
 #undef SAMOR_UNROLL
 #endif
 
-// C (unit column stride) += alpha * A * B for small products (see use_small_gemm), any
+// C (unit column stride) = alpha * A * B, or += when accumulate, for small products (see
+// use_small_gemm), any
 // strides of A and B: B is packed once, then four rows of C at a time stay in registers.
 template <class T>
-void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha) {
+void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
+                bool accumulate) {
   constexpr index_t W = simd::width<T>;
   const index_t M = c.rows, N = c.cols, K = a.cols;
 #if defined(__AVX512F__)
@@ -192,9 +202,9 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
       brs = N;
     }
     if (a.cs == 1 || K == 1)
-      sgemm_small_avx512<true>(c, a, bb, brs, alpha);
+      sgemm_small_avx512<true>(c, a, bb, brs, alpha, accumulate);
     else
-      sgemm_small_avx512<false>(c, a, bb, brs, alpha);
+      sgemm_small_avx512<false>(c, a, bb, brs, alpha, accumulate);
     return;
   }
 #endif
@@ -211,25 +221,38 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
     for (index_t j = N; j < np; ++j) dst[j] = T(0);
   }
   index_t i = 0;
-  for (; i + 4 <= M; i += 4) gemm_small_rows<4>(c, a, bp, np, i, alpha);
+  for (; i + 4 <= M; i += 4) gemm_small_rows<4>(c, a, bp, np, i, alpha, accumulate);
   switch (M - i) {
-    case 3: gemm_small_rows<3>(c, a, bp, np, i, alpha); break;
-    case 2: gemm_small_rows<2>(c, a, bp, np, i, alpha); break;
-    case 1: gemm_small_rows<1>(c, a, bp, np, i, alpha); break;
+    case 3: gemm_small_rows<3>(c, a, bp, np, i, alpha, accumulate); break;
+    case 2: gemm_small_rows<2>(c, a, bp, np, i, alpha, accumulate); break;
+    case 1: gemm_small_rows<1>(c, a, bp, np, i, alpha, accumulate); break;
     default: break;
   }
 }
 
 // C (row-major, unit column stride) = alpha * A * B (+ C when `accumulate`) for one
 // matrix triple.
+// C[i, :] += bias for every row i of C.
+template <class T>
+void add_column_bias(const MatrixDesc<T>& c, const T* bias) {
+  for (index_t i = 0; i < c.rows; ++i) {
+    T* cr = c.p + i * c.rs;
+    if (c.cs == 1) {
+      for (index_t j = 0; j < c.cols; ++j) cr[j] += bias[j];  // vectorized
+    } else {
+      for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += bias[j];
+    }
+  }
+}
+
+// C = alpha A B (+ C when accumulate) (+ col_bias (N) on every row, when given).
 template <class T>
 void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
-                 bool accumulate) {
+                 bool accumulate, const T* col_bias = nullptr) {
   if constexpr (simd::vectorizable_v<T>) {
     if (use_small_gemm<T>(c.rows, c.cols, a.cols) && (c.cs == 1 || c.cols == 1)) {
-      if (!accumulate)
-        for (index_t i = 0; i < c.rows; ++i) std::fill(c.p + i * c.rs, c.p + i * c.rs + c.cols, T(0));
-      gemm_small(c, a, b, alpha);
+      gemm_small(c, a, b, alpha, accumulate);
+      if (col_bias) add_column_bias(c, col_bias);
       return;
     }
   }
@@ -238,7 +261,8 @@ void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Mat
     // Eigen does better only where B must be transposed while packing and there are too
     // few rows of C to repay it.
     if ((c.cs == 1 || c.cols == 1) && !(b.cs != 1 && b.cols > 1 && c.rows < 32)) {
-      avx512::sgemm(c.rows, c.cols, a.cols, alpha, a.p, a.rs, a.cs, b.p, b.rs, b.cs, accumulate, c.p, c.rs);
+      avx512::sgemm(c.rows, c.cols, a.cols, alpha, a.p, a.rs, a.cs, b.p, b.rs, b.cs, accumulate, c.p, c.rs,
+                    col_bias);
       return;
     }
   }
@@ -253,16 +277,17 @@ void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Mat
         cm.noalias() = alpha * (am * bm);
     });
   });
+  if (col_bias) add_column_bias(c, col_bias);
 }
 
 // Splits one GEMM by rows (or, when there are few, by columns) of C across threads.
 template <class T>
 void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
-                   bool accumulate) {
+                   bool accumulate, const T* col_bias = nullptr) {
   const index_t work = c.rows * c.cols * a.cols;
   const index_t threads = num_threads();
   if (threads == 1 || work < parallel_gemm_grain) {
-    gemm_serial(c, a, b, alpha, accumulate);
+    gemm_serial(c, a, b, alpha, accumulate, col_bias);
     return;
   }
   const index_t K = a.cols;
@@ -271,38 +296,53 @@ void gemm_parallel(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const M
     // so that each thread packs only its share of the operands; thread 0 writes C, the others
     // their own partial products, summed into C afterwards in a fixed order.
     const index_t parts = threads;
-    std::vector<AlignedBuffer<T>> partial(static_cast<std::size_t>(parts - 1));
+    // The partial products' buffers, kept by the calling thread across calls (a training
+    // step makes dozens of these products; each allocation was a page-faulting mmap).
+    // (Workers reach it through this reference: by name they would see their own instance.)
+    thread_local std::vector<AlignedBuffer<T>> caller_partials;
+    std::vector<AlignedBuffer<T>>& partial = caller_partials;
+    if (partial.size() < static_cast<std::size_t>(parts - 1)) partial.resize(static_cast<std::size_t>(parts - 1));
+    for (index_t p = 1; p < parts; ++p) {
+      auto& buf = partial[static_cast<std::size_t>(p - 1)];
+      if (buf.size() < c.rows * c.cols) buf = AlignedBuffer<T>(c.rows * c.cols, uninitialized);
+    }
     parallel_for(parts, 1, [&](index_t p0, index_t p1) {
       for (index_t p = p0; p < p1; ++p) {
         const index_t k0 = K * p / parts, k1 = K * (p + 1) / parts;
         const MatrixDesc<const T> ap{a.p + k0 * a.cs, a.rows, k1 - k0, a.rs, a.cs};
         const MatrixDesc<const T> bp{b.p + k0 * b.rs, k1 - k0, b.cols, b.rs, b.cs};
         if (p == 0) {
-          gemm_serial(c, ap, bp, alpha, accumulate);
+          gemm_serial(c, ap, bp, alpha, accumulate, col_bias);
         } else {
-          auto& buf = partial[static_cast<std::size_t>(p - 1)];
-          buf = AlignedBuffer<T>(c.rows * c.cols, uninitialized);
-          gemm_serial<T>({buf.data(), c.rows, c.cols, c.cols, 1}, ap, bp, alpha, false);
+          gemm_serial<T>({partial[static_cast<std::size_t>(p - 1)].data(), c.rows, c.cols, c.cols, 1}, ap, bp,
+                         alpha, false);
         }
       }
     });
-    for (const auto& buf : partial)
+    for (index_t p = 1; p < parts; ++p) {
+      const T* buf = partial[static_cast<std::size_t>(p - 1)].data();
       for (index_t i = 0; i < c.rows; ++i) {
         T* cr = c.p + i * c.rs;
-        const T* pr = buf.data() + i * c.cols;
-        for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += pr[j];
+        const T* pr = buf + i * c.cols;
+        if (c.cs == 1) {
+          for (index_t j = 0; j < c.cols; ++j) cr[j] += pr[j];  // vectorized
+        } else {
+          for (index_t j = 0; j < c.cols; ++j) cr[j * c.cs] += pr[j];
+        }
       }
+    }
     return;
   }
   if (c.rows >= 16 * threads || c.rows >= c.cols) {
     parallel_for(c.rows, 8, [&](index_t r0, index_t r1) {
       gemm_serial<T>({c.p + r0 * c.rs, r1 - r0, c.cols, c.rs, c.cs},
-                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha, accumulate);
+                     {a.p + r0 * a.rs, r1 - r0, a.cols, a.rs, a.cs}, b, alpha, accumulate, col_bias);
     });
   } else {
     parallel_for(c.cols, 16, [&](index_t c0, index_t c1) {
       gemm_serial<T>({c.p + c0 * c.cs, c.rows, c1 - c0, c.rs, c.cs}, a,
-                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha, accumulate);
+                     {b.p + c0 * b.cs, b.rows, c1 - c0, b.rs, b.cs}, alpha, accumulate,
+                     col_bias ? col_bias + c0 : nullptr);
     });
   }
 }

@@ -9,6 +9,7 @@
 // (nonzero = padded) are optional.
 #pragma once
 
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <string>
@@ -119,10 +120,10 @@ struct MultiHeadAttention {
   Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
                    const AttentionBias<T>& bias, const Tensor<std::uint8_t, dynamic_shape<2>>* mask,
                    Var<T, 4>* probs) {
-    auto o = attention(q, k, v, bias.get(), mask, probs);  // (B, H, Lq, dh)
-    const auto e = o.extents();
-    auto merged = reshape(permute(o, extents_t<4>{0, 2, 1, 3}), extents_t<3>{e[0], e[2], d});  // (B, Lq, d)
-    return out_proj(tape, merged);
+    const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
+    auto p = attention_probs(q, k, bias.get(), mask, scale);  // (B, H, Lq, Lk)
+    if (probs) *probs = p;
+    return out_proj(tape, attention_values_merged(p, v));  // (B, Lq, d): heads side by side
   }
 };
 

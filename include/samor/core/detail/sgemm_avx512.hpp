@@ -63,7 +63,7 @@ inline float* sgemm_scratch(std::size_t floats) {
 //            masked off.
 template <bool PackedA, bool PackedB>
 inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const float* __restrict b, index_t brs,
-                       float* c, index_t crs, float alpha, bool beta, index_t mr, index_t nr) {
+                       float* c, index_t crs, float alpha, bool beta, const float* bias, index_t mr, index_t nr) {
   const float* a0 = a;
   const float* a1 = a + std::min<index_t>(1, mr - 1) * ars;
   const float* a2 = a + std::min<index_t>(2, mr - 1) * ars;
@@ -118,7 +118,7 @@ inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const
   }
 
   const __m512 va = _mm512_set1_ps(alpha);
-  // One row of the tile: C = alpha acc (+ C), four registers, masked past nr.
+  // One row of the tile: C = alpha acc (+ C) (+ bias), four registers, masked past nr.
   auto store_row = [&](float* cr, __m512 x0, __m512 x1, __m512 x2, __m512 x3) {
     if (beta) {
       x0 = _mm512_fmadd_ps(x0, va, _mm512_maskz_loadu_ps(m0, cr));
@@ -130,6 +130,12 @@ inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const
       x1 = _mm512_mul_ps(x1, va);
       x2 = _mm512_mul_ps(x2, va);
       x3 = _mm512_mul_ps(x3, va);
+    }
+    if (bias) {
+      x0 = _mm512_add_ps(x0, _mm512_maskz_loadu_ps(m0, bias));
+      x1 = _mm512_add_ps(x1, _mm512_maskz_loadu_ps(m1, bias + 16));
+      x2 = _mm512_add_ps(x2, _mm512_maskz_loadu_ps(m2, bias + 32));
+      x3 = _mm512_add_ps(x3, _mm512_maskz_loadu_ps(m3, bias + 48));
     }
     _mm512_mask_storeu_ps(cr, m0, x0);
     _mm512_mask_storeu_ps(cr + 16, m1, x1);
@@ -217,14 +223,16 @@ inline void sgemm_pack_a(const float* a, index_t ars, index_t acs, index_t M, in
       out[full * kc * sgemm_mr + k * sgemm_mr + r] = a[k * acs + (full * sgemm_mr + r) * ars];
 }
 
-// C (M x N at c, row stride crs, unit columns) = (beta ? C : 0) + alpha A B, with A (M x K)
-// at a (strides ars, acs) and B (K x N) at b (strides brs, bcs); any strides.
+// C (M x N at c, row stride crs, unit columns) = (beta ? C : 0) + alpha A B (+ bias), with
+// A (M x K) at a (strides ars, acs), B (K x N) at b (strides brs, bcs), any strides, and
+// bias (N) or null added to every row (a linear layer's bias, in the same pass over C).
 inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, index_t ars, index_t acs,
-                  const float* b, index_t brs, index_t bcs, bool beta, float* c, index_t crs) {
+                  const float* b, index_t brs, index_t bcs, bool beta, float* c, index_t crs,
+                  const float* bias = nullptr) {
   if (M <= 0 || N <= 0) return;
   if (K <= 0) {
-    if (!beta)
-      for (index_t i = 0; i < M; ++i) std::fill(c + i * crs, c + i * crs + N, 0.f);
+    for (index_t i = 0; i < M; ++i)
+      for (index_t j = 0; j < N; ++j) c[i * crs + j] = (beta ? c[i * crs + j] : 0.f) + (bias ? bias[j] : 0.f);
     return;
   }
   // Packing B costs K N moves per block; with few rows of C it is not repaid.
@@ -252,14 +260,15 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
           float* crow = c + i0 * crs + j0;
           for (index_t jp = 0; jp < nc; jp += sgemm_nr) {
             const index_t nr = std::min(sgemm_nr, nc - jp);
+            const float* tb = bias && k0 == 0 ? bias + j0 + jp : nullptr;  // added once, with the first block
             if (direct_a && direct_b)
-              sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<false, false>(kc, astrip, ars, bblock + jp, brs, crow + jp, crs, alpha, acc, tb, mr, nr);
             else if (direct_a)
-              sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<false, true>(kc, astrip, ars, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, tb, mr, nr);
             else if (direct_b)
-              sgemm_tile<true, false>(kc, astrip, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<true, false>(kc, astrip, 0, bblock + jp, brs, crow + jp, crs, alpha, acc, tb, mr, nr);
             else
-              sgemm_tile<true, true>(kc, astrip, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, mr, nr);
+              sgemm_tile<true, true>(kc, astrip, 0, bpack + jp * kc, 0, crow + jp, crs, alpha, acc, tb, mr, nr);
           }
         }
       }
