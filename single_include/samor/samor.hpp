@@ -4931,7 +4931,12 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
     const T* gp = gamma.value().data();
     const T* dy = out.grad().data();
     // The first contribution to x's gradient is written, not added to a zero fill.
-    const auto [dx, dx_fresh] = xin.requires_grad() ? xin.tape().grad_for_update(xin.id()) : std::pair<T*, bool>{nullptr, false};
+    // (Plain variables, not a structured binding: the chunk lambda below uses them, and
+    // clang 14 cannot capture bindings.)
+    const std::pair<T*, bool> dx_slot =
+        xin.requires_grad() ? xin.tape().grad_for_update(xin.id()) : std::pair<T*, bool>{nullptr, false};
+    T* const dx = dx_slot.first;
+    const bool dx_fresh = dx_slot.second;
     const bool want_params = gamma.requires_grad() || beta.requires_grad();
     const int max_chunks = num_threads();
     std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
