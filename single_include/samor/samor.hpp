@@ -3103,8 +3103,8 @@ void sgemm_small_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float
 #endif
 
 // C (unit column stride) = alpha * A * B, or += when accumulate, for small products (see
-// use_small_gemm), any
-// strides of A and B: B is packed once, then four rows of C at a time stay in registers.
+// use_small_gemm), any strides of A and B: B is packed once, then four rows of C at a time
+// stay in registers.
 template <class T>
 void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
                 bool accumulate) {
@@ -3150,8 +3150,6 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
   }
 }
 
-// C (row-major, unit column stride) = alpha * A * B (+ C when `accumulate`) for one
-// matrix triple.
 // C[i, :] += bias for every row i of C.
 template <class T>
 void add_column_bias(const MatrixDesc<T>& c, const T* bias) {
@@ -3165,7 +3163,8 @@ void add_column_bias(const MatrixDesc<T>& c, const T* bias) {
   }
 }
 
-// C = alpha A B (+ C when accumulate) (+ col_bias (N) on every row, when given).
+// One matrix triple: C = alpha A B (+ C when accumulate) (+ col_bias (N) on every row, when
+// given), through the small-matrix kernel, samor's AVX-512 kernel or Eigen.
 template <class T>
 void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
                  bool accumulate, const T* col_bias = nullptr) {
