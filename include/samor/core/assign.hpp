@@ -61,6 +61,19 @@ bool unsafe_alias(const T* dst, const extents_t<R>& ext, const extents_t<R>& dst
   return unsafe;
 }
 
+// The error paths, out of line so that the checks inline into assign_strided.
+template <std::size_t RS, std::size_t R>
+[[noreturn, gnu::noinline, gnu::cold]] void throw_cannot_assign(const extents_t<RS>& src,
+                                                                const extents_t<R>& dst) {
+  throw shape_error("samor: cannot assign an expression of shape " + shape_string(src) +
+                    " to a destination of shape " + shape_string(dst));
+}
+template <std::size_t R>
+[[noreturn, gnu::noinline, gnu::cold]] void throw_broadcast_destination(const extents_t<R>& ext) {
+  throw shape_error("samor: cannot write into a broadcast view of shape " + shape_string(ext) +
+                    " (several elements share memory)");
+}
+
 template <class Op>
 inline constexpr bool reads_dst_v = !std::is_same_v<Op, ops::AssignOp>;
 
@@ -204,8 +217,9 @@ void run_assignment_lines(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev& ev,
   }
 }
 
+// ev is taken by reference and changed (its strides collapse): pass a copy to reuse one.
 template <class Op, class T, std::size_t R, class Ev>
-void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op) {
+void run_assignment(T* dst, const extents_t<R>& ext, const extents_t<R>& dst_st, Ev& ev, Op op) {
   if constexpr (R == 0) {
     // A scalar destination: every leaf points at its single element already.
     (void)ext;
@@ -228,20 +242,17 @@ void assign_strided(T* dst, const extents_t<R>& ext, const extents_t<R>& dst_st,
   static_assert(std::is_same_v<value_type_t<E>, T>,
                 "samor: element types differ; convert with samor::cast<T>(x)");
   const auto src_ext = e.extents();
-  if (!broadcasts_to(src_ext, ext))
-    throw shape_error("samor: cannot assign an expression of shape " + shape_string(src_ext) +
-                      " to a destination of shape " + shape_string(ext));
+  if (!broadcasts_to(src_ext, ext)) detail::throw_cannot_assign(src_ext, ext);
   if (product(ext) == 0) return;
   for (std::size_t a = 0; a < R; ++a)
-    if (dst_st[a] == 0 && ext[a] > 1)
-      throw shape_error("samor: cannot write into a broadcast view of shape " + shape_string(ext) +
-                        " (several elements share memory)");
+    if (dst_st[a] == 0 && ext[a] > 1) detail::throw_broadcast_destination(ext);
   auto ev = e.template evaluator<R>(ext);
   if (detail::unsafe_alias(dst, ext, dst_st, ev)) {
     AlignedBuffer<T> tmp(product(ext));
     const extents_t<R> tmp_st = contiguous_strides(ext);
     detail::run_assignment(tmp.data(), ext, tmp_st, ev, ops::AssignOp{});
-    detail::run_assignment(dst, ext, dst_st, detail::LeafEval<T, R>(tmp.data(), ext, tmp_st, ext), op);
+    detail::LeafEval<T, R> tmp_ev(tmp.data(), ext, tmp_st, ext);
+    detail::run_assignment(dst, ext, dst_st, tmp_ev, op);
     return;
   }
   detail::run_assignment(dst, ext, dst_st, ev, op);

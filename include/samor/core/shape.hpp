@@ -172,6 +172,17 @@ struct broadcast_shape {
 template <class A, class B>
 using broadcast_shape_t = typename broadcast_shape<A, B>::type;
 
+namespace detail {
+// Out of line and cold, so that the loop of broadcast_extents inlines into its callers.
+template <std::size_t RA, std::size_t RB>
+[[noreturn, gnu::noinline, gnu::cold]] void throw_not_broadcastable(const extents_t<RA>& a,
+                                                                    const extents_t<RB>& b,
+                                                                    const char* what) {
+  throw shape_error(std::string(what) + ": shapes " + shape_string(a) + " and " + shape_string(b) +
+                    " do not broadcast");
+}
+}  // namespace detail
+
 /// Runtime NumPy broadcast of two extents arrays; throws shape_error naming both.
 template <std::size_t RA, std::size_t RB>
 auto broadcast_extents(const extents_t<RA>& a, const extents_t<RB>& b, const char* what) {
@@ -181,9 +192,7 @@ auto broadcast_extents(const extents_t<RA>& a, const extents_t<RB>& b, const cha
     const std::size_t pa = R - RA, pb = R - RB;
     const index_t x = i < pa ? 1 : a[i - pa];
     const index_t y = i < pb ? 1 : b[i - pb];
-    if (x != y && x != 1 && y != 1)
-      throw shape_error(std::string(what) + ": shapes " + shape_string(a) + " and " +
-                        shape_string(b) + " do not broadcast");
+    if (x != y && x != 1 && y != 1) detail::throw_not_broadcastable(a, b, what);
     r[i] = x == 1 ? y : x;
   }
   return r;
