@@ -337,6 +337,19 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
   return attention_probs(q, k, &b4, key_padding_mask, scale);
 }
 
+namespace detail {
+// softmax(q k^T / sqrt(dh) + bias + mask) (B, H, Lq, Lk), also stored in *probs when given:
+// what attention() and attention_merged() share.
+template <class T, std::size_t RB>
+Var<T, 4> scaled_attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, RB>* bias,
+                                 const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, Var<T, 4>* probs) {
+  const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
+  auto p = attention_probs(q, k, bias, key_padding_mask, scale);
+  if (probs) *probs = p;
+  return p;
+}
+}  // namespace detail
+
 /// Multi-head scaled dot-product attention: softmax(q k^T / sqrt(dh) + bias + mask) v.
 /// q (B, H, Lq, dh), k (B, H, Lk, dh), v (B, H, Lk, dv) -> (B, H, Lq, dv); bias (H, Lq, Lk)
 /// or grouped (G, H, Lq, Lk) as attention_probs says.
@@ -347,10 +360,7 @@ template <class T, std::size_t RB = 3>
 Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, RB>* bias,
                     const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                     std::type_identity_t<Var<T, 4>>* probs = nullptr) {
-  const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
-  auto p = attention_probs(q, k, bias, key_padding_mask, scale);
-  if (probs) *probs = p;
-  return matmul(p, v);
+  return matmul(detail::scaled_attention_probs(q, k, bias, key_padding_mask, probs), v);
 }
 template <class T>
 Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, std::nullptr_t = nullptr,
@@ -383,6 +393,17 @@ Var<T, 3> attention_values_merged(const Var<T, 4>& p, const Var<T, 4>& v) {
     if (v.requires_grad()) detail::add_grad(v, matmul(transpose(p.value()), g));
   });
   return out;
+}
+
+/// attention() with the heads merged into the feature axis: q (B, H, Lq, dh), k (B, H, Lk, dh),
+/// v (B, H, Lk, dv) -> (B, Lq, H * dv), ready for the output projection (no permute copy).
+/// bias, key_padding_mask and probs as attention() takes them.
+template <class T, std::size_t RB = 4>
+  requires(RB == 3 || RB == 4)
+Var<T, 3> attention_merged(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, RB>* bias,
+                           const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                           std::type_identity_t<Var<T, 4>>* probs = nullptr) {
+  return attention_values_merged(detail::scaled_attention_probs(q, k, bias, key_padding_mask, probs), v);
 }
 
 namespace detail {

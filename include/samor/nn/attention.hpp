@@ -120,10 +120,7 @@ struct MultiHeadAttention {
   Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
                    const AttentionBias<T>& bias, const Tensor<std::uint8_t, dynamic_shape<2>>* mask,
                    Var<T, 4>* probs) {
-    const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
-    auto p = attention_probs(q, k, bias.get(), mask, scale);  // (B, H, Lq, Lk)
-    if (probs) *probs = p;
-    return out_proj(tape, attention_values_merged(p, v));  // (B, Lq, d): heads side by side
+    return out_proj(tape, attention_merged(q, k, v, bias.get(), mask, probs));  // (B, Lq, d): heads side by side
   }
 };
 
