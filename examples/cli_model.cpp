@@ -46,6 +46,7 @@ struct ModelCommands {
   long long checkpoint_every = 200, validate_every = 200;
   int parts = -1;  // -1: the configuration's
   bool no_attention_supervision = false, no_names = false;
+  double attention_weight = -1;  // -1: the configuration's
   int threads = 0;
   // eval and friends
   std::string model;
@@ -87,6 +88,7 @@ int cmd_train(ModelCommands& c) {
 
   auto cfg = model::TokenizerConfig::named(c.config);
   if (c.parts >= 0) cfg.parts = c.parts;
+  if (c.attention_weight >= 0) cfg.attention_supervision = c.attention_weight;
   if (c.no_attention_supervision) cfg.attention_supervision = 0;
   if (c.no_names) cfg.use_names = false;
   if (cfg.parts <= 1) cfg.attention_supervision = 0;  // no slots to supervise
@@ -195,6 +197,7 @@ int cmd_train(ModelCommands& c) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_eval(ModelCommands& c) {
+  if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   auto loaded = model::load_tokenizer(checkpoint_of(c.model));
   auto& tok = *loaded.model;
@@ -335,6 +338,8 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")->capture_default_str();
   t->add_option("--parts", c->parts, "Override K (1: one global query; 0: per-joint tokens, no pooling)");
   t->add_flag("--no-attention-supervision", c->no_attention_supervision, "Train without attention supervision (baseline)");
+  t->add_option("--attention-weight", c->attention_weight, "Override lambda_att, the attention-supervision weight (0.5 in small)")
+      ->check(CLI::NonNegativeNumber);
   t->add_flag("--no-names", c->no_names, "Train without joint-name embeddings (baseline)");
   t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
 
@@ -342,6 +347,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   e->add_option("--model", c->model, "Run directory or checkpoint")->required();
   e->add_option("inputs", c->inputs, "BVH files or directories")->required();
   e->add_flag("--json", c->json, "Print JSON (files[], skipped[], mean)");
+  e->add_option("--threads", c->threads, "Worker threads (default: all cores)");
 
   auto* r = c->reconstruct = app.add_subcommand("reconstruct", "Encode a BVH file and decode it on its own skeleton");
   r->add_option("--model", c->model, "Run directory or checkpoint")->required();

@@ -253,6 +253,17 @@ struct broadcast_shape {
 template <class A, class B>
 using broadcast_shape_t = typename broadcast_shape<A, B>::type;
 
+namespace detail {
+// Out of line and cold, so that the loop of broadcast_extents inlines into its callers.
+template <std::size_t RA, std::size_t RB>
+[[noreturn, gnu::noinline, gnu::cold]] void throw_not_broadcastable(const extents_t<RA>& a,
+                                                                    const extents_t<RB>& b,
+                                                                    const char* what) {
+  throw shape_error(std::string(what) + ": shapes " + shape_string(a) + " and " + shape_string(b) +
+                    " do not broadcast");
+}
+}  // namespace detail
+
 /// Runtime NumPy broadcast of two extents arrays; throws shape_error naming both.
 template <std::size_t RA, std::size_t RB>
 auto broadcast_extents(const extents_t<RA>& a, const extents_t<RB>& b, const char* what) {
@@ -262,9 +273,7 @@ auto broadcast_extents(const extents_t<RA>& a, const extents_t<RB>& b, const cha
     const std::size_t pa = R - RA, pb = R - RB;
     const index_t x = i < pa ? 1 : a[i - pa];
     const index_t y = i < pb ? 1 : b[i - pb];
-    if (x != y && x != 1 && y != 1)
-      throw shape_error(std::string(what) + ": shapes " + shape_string(a) + " and " +
-                        shape_string(b) + " do not broadcast");
+    if (x != y && x != 1 && y != 1) detail::throw_not_broadcastable(a, b, what);
     r[i] = x == 1 ? y : x;
   }
   return r;
@@ -997,6 +1006,19 @@ bool unsafe_alias(const T* dst, const extents_t<R>& ext, const extents_t<R>& dst
   return unsafe;
 }
 
+// The error paths, out of line so that the checks inline into assign_strided.
+template <std::size_t RS, std::size_t R>
+[[noreturn, gnu::noinline, gnu::cold]] void throw_cannot_assign(const extents_t<RS>& src,
+                                                                const extents_t<R>& dst) {
+  throw shape_error("samor: cannot assign an expression of shape " + shape_string(src) +
+                    " to a destination of shape " + shape_string(dst));
+}
+template <std::size_t R>
+[[noreturn, gnu::noinline, gnu::cold]] void throw_broadcast_destination(const extents_t<R>& ext) {
+  throw shape_error("samor: cannot write into a broadcast view of shape " + shape_string(ext) +
+                    " (several elements share memory)");
+}
+
 template <class Op>
 inline constexpr bool reads_dst_v = !std::is_same_v<Op, ops::AssignOp>;
 
@@ -1140,8 +1162,9 @@ void run_assignment_lines(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev& ev,
   }
 }
 
+// ev is taken by reference and changed (its strides collapse): pass a copy to reuse one.
 template <class Op, class T, std::size_t R, class Ev>
-void run_assignment(T* dst, extents_t<R> ext, extents_t<R> dst_st, Ev ev, Op op) {
+void run_assignment(T* dst, const extents_t<R>& ext, const extents_t<R>& dst_st, Ev& ev, Op op) {
   if constexpr (R == 0) {
     // A scalar destination: every leaf points at its single element already.
     (void)ext;
@@ -1164,20 +1187,17 @@ void assign_strided(T* dst, const extents_t<R>& ext, const extents_t<R>& dst_st,
   static_assert(std::is_same_v<value_type_t<E>, T>,
                 "samor: element types differ; convert with samor::cast<T>(x)");
   const auto src_ext = e.extents();
-  if (!broadcasts_to(src_ext, ext))
-    throw shape_error("samor: cannot assign an expression of shape " + shape_string(src_ext) +
-                      " to a destination of shape " + shape_string(ext));
+  if (!broadcasts_to(src_ext, ext)) detail::throw_cannot_assign(src_ext, ext);
   if (product(ext) == 0) return;
   for (std::size_t a = 0; a < R; ++a)
-    if (dst_st[a] == 0 && ext[a] > 1)
-      throw shape_error("samor: cannot write into a broadcast view of shape " + shape_string(ext) +
-                        " (several elements share memory)");
+    if (dst_st[a] == 0 && ext[a] > 1) detail::throw_broadcast_destination(ext);
   auto ev = e.template evaluator<R>(ext);
   if (detail::unsafe_alias(dst, ext, dst_st, ev)) {
     AlignedBuffer<T> tmp(product(ext));
     const extents_t<R> tmp_st = contiguous_strides(ext);
     detail::run_assignment(tmp.data(), ext, tmp_st, ev, ops::AssignOp{});
-    detail::run_assignment(dst, ext, dst_st, detail::LeafEval<T, R>(tmp.data(), ext, tmp_st, ext), op);
+    detail::LeafEval<T, R> tmp_ev(tmp.data(), ext, tmp_st, ext);
+    detail::run_assignment(dst, ext, dst_st, tmp_ev, op);
     return;
   }
   detail::run_assignment(dst, ext, dst_st, ev, op);
@@ -5068,6 +5088,19 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
   return attention_probs(q, k, &b4, key_padding_mask, scale);
 }
 
+namespace detail {
+// softmax(q k^T / sqrt(dh) + bias + mask) (B, H, Lq, Lk), also stored in *probs when given:
+// what attention() and attention_merged() share.
+template <class T, std::size_t RB>
+Var<T, 4> scaled_attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, RB>* bias,
+                                 const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, Var<T, 4>* probs) {
+  const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
+  auto p = attention_probs(q, k, bias, key_padding_mask, scale);
+  if (probs) *probs = p;
+  return p;
+}
+}  // namespace detail
+
 /// Multi-head scaled dot-product attention: softmax(q k^T / sqrt(dh) + bias + mask) v.
 /// q (B, H, Lq, dh), k (B, H, Lk, dh), v (B, H, Lk, dv) -> (B, H, Lq, dv); bias (H, Lq, Lk)
 /// or grouped (G, H, Lq, Lk) as attention_probs says.
@@ -5078,10 +5111,7 @@ template <class T, std::size_t RB = 3>
 Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, RB>* bias,
                     const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
                     std::type_identity_t<Var<T, 4>>* probs = nullptr) {
-  const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
-  auto p = attention_probs(q, k, bias, key_padding_mask, scale);
-  if (probs) *probs = p;
-  return matmul(p, v);
+  return matmul(detail::scaled_attention_probs(q, k, bias, key_padding_mask, probs), v);
 }
 template <class T>
 Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, std::nullptr_t = nullptr,
@@ -5114,6 +5144,17 @@ Var<T, 3> attention_values_merged(const Var<T, 4>& p, const Var<T, 4>& v) {
     if (v.requires_grad()) detail::add_grad(v, matmul(transpose(p.value()), g));
   });
   return out;
+}
+
+/// attention() with the heads merged into the feature axis: q (B, H, Lq, dh), k (B, H, Lk, dh),
+/// v (B, H, Lk, dv) -> (B, Lq, H * dv), ready for the output projection (no permute copy).
+/// bias, key_padding_mask and probs as attention() takes them.
+template <class T, std::size_t RB = 4>
+  requires(RB == 3 || RB == 4)
+Var<T, 3> attention_merged(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, const Var<T, RB>* bias,
+                           const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr,
+                           std::type_identity_t<Var<T, 4>>* probs = nullptr) {
+  return attention_values_merged(detail::scaled_attention_probs(q, k, bias, key_padding_mask, probs), v);
 }
 
 namespace detail {
@@ -5804,10 +5845,7 @@ struct MultiHeadAttention {
   Var<T, 3> attend(Tape<T>& tape, const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v,
                    const AttentionBias<T>& bias, const Tensor<std::uint8_t, dynamic_shape<2>>* mask,
                    Var<T, 4>* probs) {
-    const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
-    auto p = attention_probs(q, k, bias.get(), mask, scale);  // (B, H, Lq, Lk)
-    if (probs) *probs = p;
-    return out_proj(tape, attention_values_merged(p, v));  // (B, Lq, d): heads side by side
+    return out_proj(tape, attention_merged(q, k, v, bias.get(), mask, probs));  // (B, Lq, d): heads side by side
   }
 };
 
