@@ -147,7 +147,6 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     bool down;
   };
   std::vector<Limb> limbs;
-  std::vector<std::pair<int, int>> central_subtrees;  // (start, attach)
   auto subtree = [&](int s) {
     std::vector<int> out{s};
     for (std::size_t i = 0; i < out.size(); ++i)
@@ -188,27 +187,27 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       // Off the tail, only what stands on the floor is a limb (hind legs of a rig rooted
       // in its spine); tail feathers and fins are tail.
       const bool tail_part = on_path[static_cast<std::size_t>(j)] == 2 && miny > floor_y + 0.1;
-      if (at_head_end || on_neck || tail_part) {
-        central_subtrees.push_back({c, static_cast<int>(j)});
-      } else if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
-        central_subtrees.push_back({c, static_cast<int>(j)});
+      // Central subtrees (the head end, the neck, tail parts, a central pelvis) are no limbs:
+      // they take the slot of where they attach, later, from their parent.
+      if (at_head_end || on_neck || tail_part) continue;
+      if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
         trunk[static_cast<std::size_t>(c)] = true;  // children come later in parent order
-      } else {
-        const double attach_y = p[static_cast<std::size_t>(j)][1];
-        // The side from where the limb leaves the mid-plane (its first joint clearly to one
-        // side): a centroid would follow the gait's swing, and a clavicle that starts on
-        // the mid-plane (pybvh's shoulders sit 0.02 units across it) says nothing.
-        double side_x = cx;
-        for (int k : st)
-          if (std::abs(x(k)) > central_eps) {
-            side_x = x(k);
-            break;
-          }
-        // Ranked by where the limb leaves the torso: its attachment, then its first joint
-        // (a spider's legs all leave one joint).
-        limbs.push_back(
-            {c, static_cast<int>(j), side_x, score(j) + 0.5 * score(c), reach, miny < attach_y - 0.15 && attach_y <= 0.05});
+        continue;
       }
+      const double attach_y = p[static_cast<std::size_t>(j)][1];
+      // The side from where the limb leaves the mid-plane (its first joint clearly to one
+      // side): a centroid would follow the gait's swing, and a clavicle that starts on
+      // the mid-plane (pybvh's shoulders sit 0.02 units across it) says nothing.
+      double side_x = cx;
+      for (int k : st)
+        if (std::abs(x(k)) > central_eps) {
+          side_x = x(k);
+          break;
+        }
+      // Ranked by where the limb leaves the torso: its attachment, then its first joint
+      // (a spider's legs all leave one joint).
+      limbs.push_back(
+          {c, static_cast<int>(j), side_x, score(j) + 0.5 * score(c), reach, miny < attach_y - 0.15 && attach_y <= 0.05});
     }
   }
   // A limb reaches away from the body: what reaches less than a quarter as far as the
@@ -216,11 +215,7 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   // head's end bone turned aside) belongs to where it attaches.
   double longest = 0;
   for (const Limb& l : limbs) longest = std::max(longest, l.reach);
-  std::erase_if(limbs, [&](const Limb& l) {
-    if (l.reach >= 0.25 * longest) return false;
-    central_subtrees.push_back({l.start, l.attach});
-    return true;
-  });
+  std::erase_if(limbs, [&](const Limb& l) { return l.reach < 0.25 * longest; });
   // Two same-shaped limbs leaving one joint, and only two, are a left and a right one (a
   // spider's eight legs leaving one joint are not: four of them share each side).
   auto paired_at = [&](int attach) {

@@ -198,9 +198,12 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
       std::size_t best = a;
       double c = 1e300;
       for (std::size_t b = 0; b < n; ++b)
-        if (b != a && mirror_cost(g, a, b, lateral) < c) {
-          c = mirror_cost(g, a, b, lateral);
-          best = b;
+        if (b != a) {
+          const double cb = mirror_cost(g, a, b, lateral);
+          if (cb < c) {
+            c = cb;
+            best = b;
+          }
         }
       return best;
     };
