@@ -46,7 +46,8 @@ struct ModelCommands {
   long long checkpoint_every = 200, validate_every = 200;
   int parts = -1;  // -1: the configuration's
   bool no_attention_supervision = false, no_names = false;
-  double attention_weight = -1;  // -1: the configuration's
+  double attention_weight = -1;          // -1: the configuration's
+  double decoder_attention_weight = -1;  // -1: the configuration's
   int threads = 0;
   // eval and friends
   std::string model;
@@ -89,9 +90,10 @@ int cmd_train(ModelCommands& c) {
   auto cfg = model::TokenizerConfig::named(c.config);
   if (c.parts >= 0) cfg.parts = c.parts;
   if (c.attention_weight >= 0) cfg.attention_supervision = c.attention_weight;
+  if (c.decoder_attention_weight >= 0) cfg.decoder_attention_supervision = c.decoder_attention_weight;
   if (c.no_attention_supervision) cfg.attention_supervision = 0;
   if (c.no_names) cfg.use_names = false;
-  if (cfg.parts <= 1) cfg.attention_supervision = 0;  // no slots to supervise
+  if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
   auto clips = load_training_clips(c.clips, c.seed, static_cast<double>(cfg.fps), "samor train");
@@ -125,7 +127,7 @@ int cmd_train(ModelCommands& c) {
                cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
                trainer->train_windows(), trainer->validation_windows());
 
-  CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,grad_norm,perplexity,usage,resets,active_layers,seconds"};
+  CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,windows,total,reconstruction,nmpjpe,nmpjpe_global"};
   if (c.resume) {
     log.load(trainer->steps());
@@ -162,7 +164,7 @@ int cmd_train(ModelCommands& c) {
     ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
     log.rows.push_back(std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.reconstruction, 6) +
                        "," + fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," +
-                       fmt(s.attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," +
+                       fmt(s.attention, 6) + "," + fmt(s.decoder_attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," +
                        fmt(s.usage, 4) + "," + std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," +
                        fmt(s.seconds, 4));
     double eta = 0, frac = 0;
@@ -175,7 +177,9 @@ int cmd_train(ModelCommands& c) {
     }
     const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (goal ? "/" + std::to_string(goal) : "") +
                              "  loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) +
-                             " att " + fmt(s.attention, 3) + " commit " + fmt(s.commitment) + "  ppl " +
+                             " att " + fmt(s.attention, 3) +
+                             (cfg.decoder_attention_supervision > 0 ? " datt " + fmt(s.decoder_attention, 3) : std::string()) +
+                             " commit " + fmt(s.commitment) + "  ppl " +
                              fmt(s.perplexity, 1) + " use " + fmt(100 * s.usage, 1) + "%  " + fmt(1.0 / std::max(ema_s, 1e-9), 2) +
                              " steps/s  ETA " + fmt_time(eta);
     if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
@@ -339,6 +343,9 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_option("--parts", c->parts, "Override K (1: one global query; 0: per-joint tokens, no pooling)");
   t->add_flag("--no-attention-supervision", c->no_attention_supervision, "Train without attention supervision (baseline)");
   t->add_option("--attention-weight", c->attention_weight, "Override lambda_att, the attention-supervision weight (0.5 in small)")
+      ->check(CLI::NonNegativeNumber);
+  t->add_option("--decoder-attention-weight", c->decoder_attention_weight,
+                "Weight of the slot labels on the decoder's inverse pooling (0 in small: off)")
       ->check(CLI::NonNegativeNumber);
   t->add_flag("--no-names", c->no_names, "Train without joint-name embeddings (baseline)");
   t->add_option("--threads", c->threads, "Worker threads (default: all cores)");

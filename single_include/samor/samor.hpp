@@ -7310,9 +7310,12 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
       std::size_t best = a;
       double c = 1e300;
       for (std::size_t b = 0; b < n; ++b)
-        if (b != a && mirror_cost(g, a, b, lateral) < c) {
-          c = mirror_cost(g, a, b, lateral);
-          best = b;
+        if (b != a) {
+          const double cb = mirror_cost(g, a, b, lateral);
+          if (cb < c) {
+            c = cb;
+            best = b;
+          }
         }
       return best;
     };
@@ -7541,7 +7544,6 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     bool down;
   };
   std::vector<Limb> limbs;
-  std::vector<std::pair<int, int>> central_subtrees;  // (start, attach)
   auto subtree = [&](int s) {
     std::vector<int> out{s};
     for (std::size_t i = 0; i < out.size(); ++i)
@@ -7582,27 +7584,27 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
       // Off the tail, only what stands on the floor is a limb (hind legs of a rig rooted
       // in its spine); tail feathers and fins are tail.
       const bool tail_part = on_path[static_cast<std::size_t>(j)] == 2 && miny > floor_y + 0.1;
-      if (at_head_end || on_neck || tail_part) {
-        central_subtrees.push_back({c, static_cast<int>(j)});
-      } else if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
-        central_subtrees.push_back({c, static_cast<int>(j)});
+      // Central subtrees (the head end, the neck, tail parts, a central pelvis) are no limbs:
+      // they take the slot of where they attach, later, from their parent.
+      if (at_head_end || on_neck || tail_part) continue;
+      if (!body.in_pair[static_cast<std::size_t>(c)] && std::abs(cx) < central_eps) {
         trunk[static_cast<std::size_t>(c)] = true;  // children come later in parent order
-      } else {
-        const double attach_y = p[static_cast<std::size_t>(j)][1];
-        // The side from where the limb leaves the mid-plane (its first joint clearly to one
-        // side): a centroid would follow the gait's swing, and a clavicle that starts on
-        // the mid-plane (pybvh's shoulders sit 0.02 units across it) says nothing.
-        double side_x = cx;
-        for (int k : st)
-          if (std::abs(x(k)) > central_eps) {
-            side_x = x(k);
-            break;
-          }
-        // Ranked by where the limb leaves the torso: its attachment, then its first joint
-        // (a spider's legs all leave one joint).
-        limbs.push_back(
-            {c, static_cast<int>(j), side_x, score(j) + 0.5 * score(c), reach, miny < attach_y - 0.15 && attach_y <= 0.05});
+        continue;
       }
+      const double attach_y = p[static_cast<std::size_t>(j)][1];
+      // The side from where the limb leaves the mid-plane (its first joint clearly to one
+      // side): a centroid would follow the gait's swing, and a clavicle that starts on
+      // the mid-plane (pybvh's shoulders sit 0.02 units across it) says nothing.
+      double side_x = cx;
+      for (int k : st)
+        if (std::abs(x(k)) > central_eps) {
+          side_x = x(k);
+          break;
+        }
+      // Ranked by where the limb leaves the torso: its attachment, then its first joint
+      // (a spider's legs all leave one joint).
+      limbs.push_back(
+          {c, static_cast<int>(j), side_x, score(j) + 0.5 * score(c), reach, miny < attach_y - 0.15 && attach_y <= 0.05});
     }
   }
   // A limb reaches away from the body: what reaches less than a quarter as far as the
@@ -7610,11 +7612,7 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   // head's end bone turned aside) belongs to where it attaches.
   double longest = 0;
   for (const Limb& l : limbs) longest = std::max(longest, l.reach);
-  std::erase_if(limbs, [&](const Limb& l) {
-    if (l.reach >= 0.25 * longest) return false;
-    central_subtrees.push_back({l.start, l.attach});
-    return true;
-  });
+  std::erase_if(limbs, [&](const Limb& l) { return l.reach < 0.25 * longest; });
   // Two same-shaped limbs leaving one joint, and only two, are a left and a right one (a
   // spider's eight legs leaving one joint are not: four of them share each side).
   auto paired_at = [&](int attach) {
@@ -14468,6 +14466,9 @@ struct TokenizerConfig {
   // Losses.
   double position_weight = 1.0;   // position + velocity term (normalized units)
   double attention_supervision = 0.5;  // lambda_att; 0 = off (a baseline)
+  // Weight of the same slot labels on the decoder's inverse pooling: joint j of the target
+  // attends to the part tokens as its own slot label says. 0 = off (DESIGN.md's method).
+  double decoder_attention_supervision = 0.0;
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
@@ -14539,7 +14540,7 @@ struct TokenizerConfig {
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
   X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight)                     \
-  X(attention_supervision) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+  X(attention_supervision) X(decoder_attention_supervision) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
 inline std::string to_json(const TokenizerConfig& c) {
@@ -15201,7 +15202,7 @@ template <class T>
 struct TokenizerLosses {
   Var<T, 0> total;
   Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
-  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0, decoder_attention = 0;
   QuantizeStats quantizer;
 };
 
@@ -15300,8 +15301,9 @@ class PartTokenizer {
 
   /// Decoder: token values (B T', K, d) (or (B T', Jsrc, d) per joint, with `src` the source
   /// skeletons) on the `dst` skeletons -> features (B, T' downsample, Jdst, 13).
+  /// unpool_probs, if given, receives the inverse pooling's attention (B T', H, Jdst, K).
   Var<T, 4> decode(Tape<T>& tape, const Var<T, 3>& values, const SkeletonInputs& dst, index_t steps,
-                   const SkeletonInputs* src = nullptr) {
+                   const SkeletonInputs* src = nullptr, Var<T, 4>* unpool_probs = nullptr) {
     const index_t B = dst.size(), J = dst.max_joints(), d = cfg_.d_model;
     const auto ev = values.extents();
     if (ev[0] != B * steps || ev[2] != d)
@@ -15326,7 +15328,7 @@ class PartTokenizer {
       memory = values + tape.parameter(part_embed_);
     }
     auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), {},
-                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr);
+                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);
     h3 = h3 + unpool_ff2_(tape, gelu(unpool_ff1_(tape, unpool_ff_ln_(tape, h3))));
     auto h = reshape(h3, extents_t<4>{B, steps, J, d});
     const auto pair_index = pair_bias_index(dst);
@@ -15348,7 +15350,10 @@ class PartTokenizer {
     auto enc = encode(tape, x, src, training);
     auto qz = quantize(tape, enc.tokens, training);
     auto values = reshape(qz.values, enc.tokens.extents());
-    auto pred = decode(tape, values, src, enc.steps, &src);
+    const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
+    Var<T, 4> unpool_probs;
+    auto pred = decode(tape, values, src, enc.steps, &src,
+                       supervise_parts && cfg_.decoder_attention_supervision > 0 ? &unpool_probs : nullptr);
     TokenizerLosses<T> out;
     out.prediction = pred;
     out.quantizer = qz.stats;
@@ -15389,10 +15394,15 @@ class PartTokenizer {
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
-    if (cfg_.attention_supervision > 0 && !cfg_.per_joint_tokens() && cfg_.parts > 1) {
+    if (cfg_.attention_supervision > 0 && supervise_parts) {
       auto att = attention_supervision(tape, enc.probs, src, enc.steps);
       out.attention = att.item();
       total = total + att * static_cast<T>(cfg_.attention_supervision);
+    }
+    if (cfg_.decoder_attention_supervision > 0 && supervise_parts) {
+      auto att = decoder_attention_supervision(tape, unpool_probs, src, enc.steps);
+      out.decoder_attention = att.item();
+      total = total + att * static_cast<T>(cfg_.decoder_attention_supervision);
     }
     out.total = total;
     return out;
@@ -15416,6 +15426,31 @@ class PartTokenizer {
         for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
       }
     auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, K, J});  // (B, T', K, J)
+    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
+    const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
+    return ce * scale;
+  }
+
+  /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
+  /// between the attention of joint j over the part tokens (mean over heads) and j's slot
+  /// label over the first min(K, 8) tokens, for the real joints with a label. probs
+  /// (B T', H, J, K).
+  Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
+                                          index_t steps) {
+    const auto e = probs.extents();
+    const index_t B = dst.size(), J = e[2], K = e[3];
+    const index_t slots = std::min<index_t>(K, part_slot_count);
+    Tensor<T, dynamic_shape<4>> target({B, 1, J, K});
+    index_t targets = 0;
+    for (index_t b = 0; b < B; ++b)
+      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+        double total = 0;
+        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
+        if (total <= 1e-6) continue;
+        ++targets;
+        for (index_t k = 0; k < slots; ++k) target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
+      }
+    auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, J, K});  // (B, T', J, K)
     auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
     const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
     return ce * scale;
@@ -15455,6 +15490,20 @@ class PartTokenizer {
     auto enc = encode(tape, tape.input(x), src, false);
     if (cfg_.per_joint_tokens()) throw error("samor::model::PartTokenizer: per-joint tokens have no pooling attention");
     return mean(enc.probs.value(), 1).eval();
+  }
+
+  /// Inference: the decoder's inverse-pooling attention (B T', J, K) averaged over heads when
+  /// the codes of x (B, T, J, 13) are decoded on their own skeletons: which part token each
+  /// joint reads.
+  Tensor<float, dynamic_shape<3>> unpooling_attention(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    if (cfg_.per_joint_tokens()) throw error("samor::model::PartTokenizer: per-joint tokens have no part tokens to read");
+    auto enc = encode(tape, tape.input(x), src, false);
+    auto qz = quantize(tape, enc.tokens, false);
+    Var<T, 4> probs;
+    decode(tape, reshape(qz.values, enc.tokens.extents()), src, enc.steps, &src, &probs);
+    return mean(probs.value(), 1).eval();
   }
 
   template <class F>
@@ -15818,6 +15867,7 @@ struct TrainingData {
 struct StepLog {
   long long step = 0;  // after this step
   double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  double decoder_attention = 0;
   double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
   index_t resets = 0, active_layers = 0;
 };
@@ -15901,6 +15951,7 @@ class BasicTokenizerTrainer {
     log.velocity = l.velocity;
     log.commitment = l.commitment;
     log.attention = l.attention;
+    log.decoder_attention = l.decoder_attention;
     log.perplexity = l.quantizer.perplexity;
     log.usage = l.quantizer.usage;
     log.resets = l.quantizer.resets;

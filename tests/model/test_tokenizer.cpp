@@ -213,13 +213,19 @@ model::TrainingData tiny_data(int clips, std::uint64_t seed) {
   return d;
 }
 
-// Mean over (sample, present slot k < 8) of the pooling attention mass that part k puts on
-// the joints labelled with slot k: 1 when every part attends only to its own slot.
-double slot_agreement(model::PartTokenizer<float>& tok, const model::TrainingData& d) {
+// Up to 8 normalized validation windows of d.
+data::Batch validation_batch(const model::PartTokenizer<float>& tok, const model::TrainingData& d) {
   const auto windows = data::make_windows(d.validation, tok.config().window, tok.config().window);
   std::vector<data::Window> w(windows.begin(), windows.begin() + std::min<std::ptrdiff_t>(8, std::ssize(windows)));
   auto b = data::make_batch(d.validation, w, tok.config().window);
   data::normalize(b, d.stats);
+  return b;
+}
+
+// Mean over (sample, present slot k < 8) of the pooling attention mass that part k puts on
+// the joints labelled with slot k: 1 when every part attends only to its own slot.
+double slot_agreement(model::PartTokenizer<float>& tok, const model::TrainingData& d) {
+  const auto b = validation_batch(tok, d);
   const auto src = model::skeleton_inputs(b);
   const auto att = tok.pooling_attention(b.features, src);  // (B T', K, J)
   const index_t B = b.size(), Ts = att.extents()[0] / B, J = att.extents()[2];
@@ -233,6 +239,31 @@ double slot_agreement(model::PartTokenizer<float>& tok, const model::TrainingDat
       for (index_t t = 0; t < Ts; ++t) {
         double mass = 0;
         for (index_t j = 0; j < J; ++j) mass += att(i * Ts + t, k, j) * src.part_labels(i, j, k);
+        total += mass;
+        ++n;
+      }
+    }
+  return total / static_cast<double>(n);
+}
+
+// The decoder's side: mean over (sample, real labelled joint j, step) of the inverse-pooling
+// attention mass that j puts on the part tokens of its own slots (weighted by its label):
+// 1 when every joint reads only its own slot's token.
+double decoder_slot_agreement(model::PartTokenizer<float>& tok, const model::TrainingData& d) {
+  const auto b = validation_batch(tok, d);
+  const auto src = model::skeleton_inputs(b);
+  const auto att = tok.unpooling_attention(b.features, src);  // (B T', J, K)
+  const index_t B = b.size(), Ts = att.extents()[0] / B;
+  double total = 0;
+  index_t n = 0;
+  for (index_t i = 0; i < B; ++i)
+    for (index_t j = 0; j < b.joint_counts[static_cast<std::size_t>(i)]; ++j) {
+      double label = 0;
+      for (index_t k = 0; k < 8; ++k) label += src.part_labels(i, j, k);
+      if (label <= 0) continue;
+      for (index_t t = 0; t < Ts; ++t) {
+        double mass = 0;
+        for (index_t k = 0; k < 8; ++k) mass += att(i * Ts + t, j, k) * src.part_labels(i, j, k) / label;
         total += mass;
         ++n;
       }
@@ -301,6 +332,23 @@ TEST_CASE("attention supervision makes the pooling attention follow the part slo
   };
   const double with = run(0.5), without = run(0.0);
   INFO("slot agreement with supervision " << with << ", without " << without);
+  CHECK(with > 0.5);
+  CHECK(with > 2 * without);
+}
+
+TEST_CASE("decoder attention supervision makes each joint read its own slot's part token", "[model][long]") {
+  const auto d = tiny_data(60, 4);
+  auto run = [&](double lambda) {
+    auto cfg = model::TokenizerConfig::named("tiny");
+    cfg.decoder_attention_supervision = lambda;
+    model::TokenizerTrainer t(cfg, d, 6, 150);
+    double term = 0;
+    for (int i = 0; i < 150; ++i) term = t.step().decoder_attention;
+    if (lambda == 0) CHECK(term == 0);  // not computed when off
+    return decoder_slot_agreement(t.model(), t.data());
+  };
+  const double with = run(0.5), without = run(0.0);
+  INFO("decoder slot agreement with supervision " << with << ", without " << without);
   CHECK(with > 0.5);
   CHECK(with > 2 * without);
 }

@@ -44,6 +44,9 @@ struct TokenizerConfig {
   // Losses.
   double position_weight = 1.0;   // position + velocity term (normalized units)
   double attention_supervision = 0.5;  // lambda_att; 0 = off (a baseline)
+  // Weight of the same slot labels on the decoder's inverse pooling: joint j of the target
+  // attends to the part tokens as its own slot label says. 0 = off (DESIGN.md's method).
+  double decoder_attention_supervision = 0.0;
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
@@ -115,7 +118,7 @@ struct TokenizerConfig {
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
   X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight)                     \
-  X(attention_supervision) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+  X(attention_supervision) X(decoder_attention_supervision) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
 inline std::string to_json(const TokenizerConfig& c) {

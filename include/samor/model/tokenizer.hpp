@@ -44,7 +44,7 @@ template <class T>
 struct TokenizerLosses {
   Var<T, 0> total;
   Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
-  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0, decoder_attention = 0;
   QuantizeStats quantizer;
 };
 
@@ -143,8 +143,9 @@ class PartTokenizer {
 
   /// Decoder: token values (B T', K, d) (or (B T', Jsrc, d) per joint, with `src` the source
   /// skeletons) on the `dst` skeletons -> features (B, T' downsample, Jdst, 13).
+  /// unpool_probs, if given, receives the inverse pooling's attention (B T', H, Jdst, K).
   Var<T, 4> decode(Tape<T>& tape, const Var<T, 3>& values, const SkeletonInputs& dst, index_t steps,
-                   const SkeletonInputs* src = nullptr) {
+                   const SkeletonInputs* src = nullptr, Var<T, 4>* unpool_probs = nullptr) {
     const index_t B = dst.size(), J = dst.max_joints(), d = cfg_.d_model;
     const auto ev = values.extents();
     if (ev[0] != B * steps || ev[2] != d)
@@ -169,7 +170,7 @@ class PartTokenizer {
       memory = values + tape.parameter(part_embed_);
     }
     auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), {},
-                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr);
+                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);
     h3 = h3 + unpool_ff2_(tape, gelu(unpool_ff1_(tape, unpool_ff_ln_(tape, h3))));
     auto h = reshape(h3, extents_t<4>{B, steps, J, d});
     const auto pair_index = pair_bias_index(dst);
@@ -191,7 +192,10 @@ class PartTokenizer {
     auto enc = encode(tape, x, src, training);
     auto qz = quantize(tape, enc.tokens, training);
     auto values = reshape(qz.values, enc.tokens.extents());
-    auto pred = decode(tape, values, src, enc.steps, &src);
+    const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
+    Var<T, 4> unpool_probs;
+    auto pred = decode(tape, values, src, enc.steps, &src,
+                       supervise_parts && cfg_.decoder_attention_supervision > 0 ? &unpool_probs : nullptr);
     TokenizerLosses<T> out;
     out.prediction = pred;
     out.quantizer = qz.stats;
@@ -232,10 +236,15 @@ class PartTokenizer {
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
-    if (cfg_.attention_supervision > 0 && !cfg_.per_joint_tokens() && cfg_.parts > 1) {
+    if (cfg_.attention_supervision > 0 && supervise_parts) {
       auto att = attention_supervision(tape, enc.probs, src, enc.steps);
       out.attention = att.item();
       total = total + att * static_cast<T>(cfg_.attention_supervision);
+    }
+    if (cfg_.decoder_attention_supervision > 0 && supervise_parts) {
+      auto att = decoder_attention_supervision(tape, unpool_probs, src, enc.steps);
+      out.decoder_attention = att.item();
+      total = total + att * static_cast<T>(cfg_.decoder_attention_supervision);
     }
     out.total = total;
     return out;
@@ -259,6 +268,31 @@ class PartTokenizer {
         for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
       }
     auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, K, J});  // (B, T', K, J)
+    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
+    const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
+    return ce * scale;
+  }
+
+  /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
+  /// between the attention of joint j over the part tokens (mean over heads) and j's slot
+  /// label over the first min(K, 8) tokens, for the real joints with a label. probs
+  /// (B T', H, J, K).
+  Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
+                                          index_t steps) {
+    const auto e = probs.extents();
+    const index_t B = dst.size(), J = e[2], K = e[3];
+    const index_t slots = std::min<index_t>(K, part_slot_count);
+    Tensor<T, dynamic_shape<4>> target({B, 1, J, K});
+    index_t targets = 0;
+    for (index_t b = 0; b < B; ++b)
+      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+        double total = 0;
+        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
+        if (total <= 1e-6) continue;
+        ++targets;
+        for (index_t k = 0; k < slots; ++k) target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
+      }
+    auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, J, K});  // (B, T', J, K)
     auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
     const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
     return ce * scale;
@@ -298,6 +332,20 @@ class PartTokenizer {
     auto enc = encode(tape, tape.input(x), src, false);
     if (cfg_.per_joint_tokens()) throw error("samor::model::PartTokenizer: per-joint tokens have no pooling attention");
     return mean(enc.probs.value(), 1).eval();
+  }
+
+  /// Inference: the decoder's inverse-pooling attention (B T', J, K) averaged over heads when
+  /// the codes of x (B, T, J, 13) are decoded on their own skeletons: which part token each
+  /// joint reads.
+  Tensor<float, dynamic_shape<3>> unpooling_attention(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    if (cfg_.per_joint_tokens()) throw error("samor::model::PartTokenizer: per-joint tokens have no part tokens to read");
+    auto enc = encode(tape, tape.input(x), src, false);
+    auto qz = quantize(tape, enc.tokens, false);
+    Var<T, 4> probs;
+    decode(tape, reshape(qz.values, enc.tokens.extents()), src, enc.steps, &src, &probs);
+    return mean(probs.value(), 1).eval();
   }
 
   template <class F>

@@ -42,6 +42,7 @@ struct TrainingData {
 struct StepLog {
   long long step = 0;  // after this step
   double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  double decoder_attention = 0;
   double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
   index_t resets = 0, active_layers = 0;
 };
@@ -125,6 +126,7 @@ class BasicTokenizerTrainer {
     log.velocity = l.velocity;
     log.commitment = l.commitment;
     log.attention = l.attention;
+    log.decoder_attention = l.decoder_attention;
     log.perplexity = l.quantizer.perplexity;
     log.usage = l.quantizer.usage;
     log.resets = l.quantizer.resets;
