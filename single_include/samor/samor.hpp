@@ -15425,10 +15425,7 @@ class PartTokenizer {
         ++targets;
         for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
       }
-    auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, K, J});  // (B, T', K, J)
-    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
-    const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
-    return ce * scale;
+    return label_cross_entropy(tape, probs, target, targets, steps);
   }
 
   /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
@@ -15450,10 +15447,7 @@ class PartTokenizer {
         ++targets;
         for (index_t k = 0; k < slots; ++k) target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
       }
-    auto p = reshape(mean(probs, 1), extents_t<4>{B, steps, J, K});  // (B, T', J, K)
-    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
-    const T scale = T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps);
-    return ce * scale;
+    return label_cross_entropy(tape, probs, target, targets, steps);
   }
 
   /// Inference: codes (B, T', tokens, Q) of normalized features x (B, T, J, 13).
@@ -15547,6 +15541,16 @@ class PartTokenizer {
   }
 
  private:
+  // -sum(target log p) / (targets steps) with p the attention (B T', H, A, C) averaged over
+  // heads and target (B, 1, A, C) the labels (rows of `targets` label distributions per step).
+  static Var<T, 0> label_cross_entropy(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
+                                       index_t targets, index_t steps) {
+    const auto e = target.extents();
+    auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
+    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
+    return ce * (T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps));
+  }
+
   void check_inputs(const extents_t<4>& e, const SkeletonInputs& s, const char* what) const {
     if (e[3] != feature_dim || e[0] != s.size() || e[2] != s.max_joints())
       throw shape_error(std::string("samor::model::PartTokenizer::") + what + ": features " + shape_string(e) +
