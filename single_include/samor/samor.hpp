@@ -15410,7 +15410,8 @@ class PartTokenizer {
 
   /// Topology-agnostic attention supervision: cross-entropy between the pooling attention
   /// of part k (mean over heads) and slot k's soft labels normalized over the joints, for
-  /// k < min(K, 8) and the slots each rig has. probs (B T', H, K, J).
+  /// k < min(K, 8) and the slots each rig has, less the labels' entropy (so the KL
+  /// divergence: 0 when the attention matches). probs (B T', H, K, J).
   Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
     const auto e = probs.extents();
     const index_t B = src.size(), K = e[2], J = e[3];
@@ -15429,9 +15430,9 @@ class PartTokenizer {
   }
 
   /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
-  /// between the attention of joint j over the part tokens (mean over heads) and j's slot
-  /// label over the first min(K, 8) tokens, for the real joints with a label. probs
-  /// (B T', H, J, K).
+  /// (less the labels' entropy) between the attention of joint j over the part tokens (mean
+  /// over heads) and j's slot label over the first min(K, 8) tokens, for the real joints
+  /// with a label. probs (B T', H, J, K).
   Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
                                           index_t steps) {
     const auto e = probs.extents();
@@ -15541,14 +15542,24 @@ class PartTokenizer {
   }
 
  private:
-  // -sum(target log p) / (targets steps) with p the attention (B T', H, A, C) averaged over
-  // heads and target (B, 1, A, C) the labels (rows of `targets` label distributions per step).
+  // The mean over label rows of KL(label || p) = cross-entropy - entropy of the label, with p
+  // the attention (B T', H, A, C) averaged over heads and target (B, 1, A, C) the labels
+  // (`targets` rows that are distributions, zero rows elsewhere). The entropy is a constant
+  // (the gradient is the cross-entropy's), taken off so that the logged term reads 0 when
+  // the attention matches the labels: a slot's label spread over 4 joints alone is
+  // log 4 = 1.39 nats of cross-entropy that no attention can remove.
   static Var<T, 0> label_cross_entropy(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
                                        index_t targets, index_t steps) {
     const auto e = target.extents();
     auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
     auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
-    return ce * (T(-1) / static_cast<T>(std::max<index_t>(targets, 1) * steps));
+    double entropy = 0;
+    for (index_t i = 0; i < target.size(); ++i) {
+      const double t = static_cast<double>(target.data()[i]);
+      if (t > 0) entropy -= t * std::log(t);
+    }
+    const double rows = static_cast<double>(std::max<index_t>(targets, 1));
+    return ce * (T(-1) / static_cast<T>(rows * static_cast<double>(steps))) - static_cast<T>(entropy / rows);
   }
 
   void check_inputs(const extents_t<4>& e, const SkeletonInputs& s, const char* what) const {

@@ -90,6 +90,47 @@ TEST_CASE("tokenizer: padded joints never leak into real ones", "[model]") {
   CHECK(worst < 1e-4);
 }
 
+TEST_CASE("attention supervision terms are KL divergences: 0 when the attention is the labels", "[model]") {
+  auto cfg = model::TokenizerConfig::named("tiny");
+  model::PartTokenizer<float> tok(cfg, 5);
+  const auto& z = zoo_data();
+  const auto windows = data::make_windows(z.clips, 16, 16);
+  const auto b = normalized_batch(z.clips, {windows[0], windows[windows.size() / 2]}, 16, z.stats);
+  const auto src = model::skeleton_inputs(b);
+  const index_t B = b.size(), J = src.max_joints(), K = 8, H = 2, steps = 3;
+  // Encoder side: part k's attention over the joints is slot k's label (uniform where a rig
+  // lacks the slot); decoder side: joint j's attention over the parts is j's label.
+  Tensor<float, dynamic_shape<4>> enc({B * steps, H, K, J}), dec({B * steps, H, J, K}), uniform({B * steps, H, K, J});
+  for (index_t i = 0; i < B; ++i)
+    for (index_t t = 0; t < steps; ++t)
+      for (index_t h = 0; h < H; ++h) {
+        const index_t r = i * steps + t, Jr = b.joint_counts[static_cast<std::size_t>(i)];
+        for (index_t k = 0; k < K; ++k) {
+          double total = 0;
+          for (index_t j = 0; j < J; ++j) total += src.part_labels(i, j, k);
+          for (index_t j = 0; j < Jr; ++j) {
+            enc(r, h, k, j) = total > 0 ? static_cast<float>(src.part_labels(i, j, k) / total) : 1.0f / static_cast<float>(Jr);
+            uniform(r, h, k, j) = 1.0f / static_cast<float>(Jr);
+          }
+        }
+        for (index_t j = 0; j < J; ++j) {
+          double total = 0;
+          for (index_t k = 0; k < K; ++k) total += src.part_labels(i, j, k);
+          for (index_t k = 0; k < K; ++k)
+            dec(r, h, j, k) = total > 0 ? static_cast<float>(src.part_labels(i, j, k) / total) : 1.0f / static_cast<float>(K);
+        }
+      }
+  Tape<float> tape;
+  const double at_labels = tok.attention_supervision(tape, tape.constant(enc), src, steps).item();
+  const double at_uniform = tok.attention_supervision(tape, tape.constant(uniform), src, steps).item();
+  const double dec_at_labels = tok.decoder_attention_supervision(tape, tape.constant(dec), src, steps).item();
+  INFO("encoder term at the labels " << at_labels << ", uniform over the joints " << at_uniform
+                                     << "; decoder term at the labels " << dec_at_labels);
+  CHECK(std::abs(at_labels) < 1e-3);  // the 1e-6 inside the log keeps it from exactly 0
+  CHECK(std::abs(dec_at_labels) < 1e-3);
+  CHECK(at_uniform > 0.5);  // spreading every part over the whole rig costs
+}
+
 TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, EMA, dead codes, dropout", "[model]") {
   Rng rng(3);
   model::ResidualVQ<float> vq(rng, 3, 16, 4, 0.9, 1.0);
