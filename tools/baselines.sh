@@ -13,7 +13,8 @@
 #   MODELS="samor_k8 k1_global_query ..."  the rows to run (default: the five below)
 #   JOBS=2                                 runs at once, each with 2 / JOBS threads (default 1)
 # Writes results/baselines/<name>[_s<seed>]/ (runs), <name>[_s<seed>].json (samor eval --json)
-# and table.md.
+# and table.md. Runs with a checkpoint are not trained again, nor evaluated again when their
+# JSON is newer: running it again after an interruption finishes the table.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 steps="${1:-800}"
@@ -59,8 +60,12 @@ run_one() {
       --threads "$threads" --bvh "$shared" --exclude chicken --exclude dog \
       --holdout-family crab --holdout-family bird ${flags[$name]} 2> "$out/$tag.train.log"
   fi
-  "$bin" eval --model "$out/$tag" --json --threads "$threads" "$shared/chicken" "$shared/dog" "$out/unseen" \
-    > "$out/$tag.json"
+  # Evaluated again only when the run is newer than its results (a rerun finishes a table).
+  if [[ ! -s "$out/$tag.json" || "$out/$tag.json" -ot "$out/$tag/checkpoint.safetensors" ]]; then
+    "$bin" eval --model "$out/$tag" --json --threads "$threads" "$shared/chicken" "$shared/dog" "$out/unseen" \
+      > "$out/$tag.json.part"
+    mv "$out/$tag.json.part" "$out/$tag.json"
+  fi
   echo "baselines.sh: $tag done"
 }
 
