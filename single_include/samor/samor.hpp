@@ -15426,7 +15426,7 @@ class PartTokenizer {
         ++targets;
         for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
       }
-    return label_cross_entropy(tape, probs, target, targets, steps);
+    return label_kl_divergence(tape, probs, target, targets, steps);
   }
 
   /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
@@ -15448,7 +15448,7 @@ class PartTokenizer {
         ++targets;
         for (index_t k = 0; k < slots; ++k) target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
       }
-    return label_cross_entropy(tape, probs, target, targets, steps);
+    return label_kl_divergence(tape, probs, target, targets, steps);
   }
 
   /// Inference: codes (B, T', tokens, Q) of normalized features x (B, T, J, 13).
@@ -15548,7 +15548,7 @@ class PartTokenizer {
   // (the gradient is the cross-entropy's), taken off so that the logged term reads 0 when
   // the attention matches the labels: a slot's label spread over 4 joints alone is
   // log 4 = 1.39 nats of cross-entropy that no attention can remove.
-  static Var<T, 0> label_cross_entropy(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
+  static Var<T, 0> label_kl_divergence(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
                                        index_t targets, index_t steps) {
     const auto e = target.extents();
     auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
