@@ -129,6 +129,9 @@ TEST_CASE("attention supervision terms are KL divergences: 0 when the attention 
   CHECK(std::abs(at_labels) < 1e-3);  // the 1e-6 inside the log keeps it from exactly 0
   CHECK(std::abs(dec_at_labels) < 1e-3);
   CHECK(at_uniform > 0.5);  // spreading every part over the whole rig costs
+  auto bad = cfg;
+  bad.decoder_attention_supervision = -0.1;
+  CHECK_THROWS_WITH(bad.validate(), Catch::Contains("attention supervision weights"));
 }
 
 TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, EMA, dead codes, dropout", "[model]") {

@@ -76,6 +76,8 @@ struct TokenizerConfig {
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
     if (!(lr > 0)) fail("lr must be > 0");
+    if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
+      fail("attention supervision weights must be >= 0");
   }
 
   /// "tiny", "small" or "reference"; throws samor::error for another name.
