@@ -45,7 +45,7 @@ struct ModelCommands {
   bool resume = false;
   long long checkpoint_every = 200, validate_every = 200;
   int parts = -1;  // -1: the configuration's
-  bool no_attention_supervision = false, no_names = false;
+  bool no_attention_supervision = false, no_names = false, slot_prior = false;
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
   int threads = 0;
@@ -93,6 +93,7 @@ int cmd_train(ModelCommands& c) {
   if (c.decoder_attention_weight >= 0) cfg.decoder_attention_supervision = c.decoder_attention_weight;
   if (c.no_attention_supervision) cfg.attention_supervision = 0;
   if (c.no_names) cfg.use_names = false;
+  if (c.slot_prior) cfg.slot_attention_prior = true;
   if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
@@ -348,6 +349,8 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
                 "Weight of the slot labels on the decoder's inverse pooling (0 in small: off)")
       ->check(CLI::NonNegativeNumber);
   t->add_flag("--no-names", c->no_names, "Train without joint-name embeddings (baseline)");
+  t->add_flag("--slot-prior", c->slot_prior,
+              "Add the slot labels, log(label + 0.1), to the pooling and inverse-pooling attention logits");
   t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
 
   auto* e = c->eval = app.add_subcommand("eval", "Reconstruction and round-trip errors of BVH files through a trained model");

@@ -63,6 +63,7 @@ TEST_CASE("tokenizer: shapes of codes and decoded features, parameters are named
 
 TEST_CASE("tokenizer: padded joints never leak into real ones", "[model]") {
   auto cfg = model::TokenizerConfig::named("tiny");
+  cfg.slot_attention_prior = GENERATE(false, true);  // the prior is built per rig, padded rows 0
   model::PartTokenizer<float> tok(cfg, 5);
   const auto& z = zoo_data();
   const auto windows = data::make_windows(z.clips, 16, 16);
@@ -395,6 +396,34 @@ TEST_CASE("decoder attention supervision makes each joint read its own slot's pa
   INFO("decoder slot agreement with supervision " << with << ", without " << without);
   CHECK(with > 0.5);
   CHECK(with > 2 * without);
+}
+
+TEST_CASE("slot attention prior: untrained, parts read their slots' joints and joints their slots' tokens", "[model]") {
+  const auto d = tiny_data(30, 5);
+  auto agreement = [&](bool prior) {
+    auto cfg = model::TokenizerConfig::named("tiny");
+    cfg.slot_attention_prior = prior;
+    model::PartTokenizer<float> tok(cfg, 4);
+    return std::pair{slot_agreement(tok, d), decoder_slot_agreement(tok, d)};
+  };
+  const auto [enc_with, dec_with] = agreement(true);
+  const auto [enc_without, dec_without] = agreement(false);
+  INFO("pooling agreement " << enc_with << " with the prior, " << enc_without << " without; inverse pooling "
+                            << dec_with << " with, " << dec_without << " without");
+  CHECK(enc_with > 0.4);
+  CHECK(enc_with > 2 * enc_without);
+  CHECK(dec_with > 0.4);
+  CHECK(dec_with > 2 * dec_without);
+  // K = 1 has no slots to read: the option changes nothing there.
+  auto cfg = model::TokenizerConfig::named("tiny");
+  cfg.parts = 1;
+  model::PartTokenizer<float> plain(cfg, 4);
+  cfg.slot_attention_prior = true;
+  model::PartTokenizer<float> flagged(cfg, 4);
+  const auto b = validation_batch(plain, d);
+  const auto src = model::skeleton_inputs(b);
+  const auto c1 = plain.encode_codes(b.features, src), c2 = flagged.encode_codes(b.features, src);
+  for (index_t i = 0; i < c1.size(); ++i) REQUIRE(c1.data()[i] == c2.data()[i]);
 }
 
 TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader reads, round trip, compose", "[model]") {

@@ -47,6 +47,11 @@ struct TokenizerConfig {
   // Weight of the same slot labels on the decoder's inverse pooling: joint j of the target
   // attends to the part tokens as its own slot label says. 0 = off (DESIGN.md's method).
   double decoder_attention_supervision = 0.0;
+  // The slot labels as an additive attention prior, log(label + 0.1), on the pooling (part k
+  // over the joints) and on the inverse pooling (joint j over the part tokens), for the first
+  // min(K, 8) tokens: a part starts out reading its slot's joints and a joint its slot's
+  // token, on every rig, seen or not. false = off (DESIGN.md's method).
+  bool slot_attention_prior = false;
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
@@ -120,7 +125,7 @@ struct TokenizerConfig {
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
   X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight)                     \
-  X(attention_supervision) X(decoder_attention_supervision) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+  X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
 inline std::string to_json(const TokenizerConfig& c) {

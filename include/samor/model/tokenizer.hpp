@@ -130,7 +130,8 @@ class PartTokenizer {
     }
     const index_t K = cfg_.parts;
     auto q = tape.constant(Tensor<T, dynamic_shape<3>>({B * Ts, K, d})) + tape.parameter(queries_);  // (B T', K, d)
-    auto pooled = pool_.cross(tape, q, pool_ln_(tape, joints), {}, &mask, &out.probs);
+    const auto prior = uses_slot_prior() ? slot_prior(tape, src, false) : Var<T, 4>();  // (B, H, K, J)
+    auto pooled = pool_.cross(tape, q, pool_ln_(tape, joints), uses_slot_prior() ? &prior : nullptr, &mask, &out.probs);
     out.tokens = prequant_(tape, prequant_ln_(tape, q + pooled));  // (B T', K, d)
     return out;
   }
@@ -169,7 +170,8 @@ class PartTokenizer {
                           std::to_string(cfg_.parts) + " parts");
       memory = values + tape.parameter(part_embed_);
     }
-    auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), {},
+    const auto prior = uses_slot_prior() ? slot_prior(tape, dst, true) : Var<T, 4>();  // (B, H, J, K)
+    auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), uses_slot_prior() ? &prior : nullptr,
                                  cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);
     h3 = h3 + unpool_ff2_(tape, gelu(unpool_ff1_(tape, unpool_ff_ln_(tape, h3))));
     auto h = reshape(h3, extents_t<4>{B, steps, J, d});
@@ -402,6 +404,25 @@ class PartTokenizer {
     }
     const double rows = static_cast<double>(std::max<index_t>(targets, 1));
     return ce * (T(-1) / static_cast<T>(rows * static_cast<double>(steps))) - static_cast<T>(entropy / rows);
+  }
+
+  // The slot labels of skeletons s as an attention bias, one per skeleton shared by its
+  // frames and heads: (B, H, K, J) for the pooling (parts over joints), or (B, H, J, K) for
+  // the inverse pooling (joints_query: joints over parts); log(label + 0.1) for the first
+  // min(K, 8) tokens, 0 beyond. A slot a rig lacks has the same bias on every joint, so it
+  // changes nothing there. Used when the configuration asks for it and has part tokens.
+  bool uses_slot_prior() const noexcept { return cfg_.slot_attention_prior && cfg_.parts > 1; }
+  Var<T, 4> slot_prior(Tape<T>& tape, const SkeletonInputs& s, bool joints_query) const {
+    const index_t B = s.size(), J = s.max_joints(), K = cfg_.parts, H = cfg_.heads;
+    const index_t slots = std::min<index_t>(K, part_slot_count);
+    Tensor<T, dynamic_shape<4>> bias(joints_query ? extents_t<4>{B, H, J, K} : extents_t<4>{B, H, K, J});
+    for (index_t b = 0; b < B; ++b)
+      for (index_t j = 0; j < s.joint_counts[static_cast<std::size_t>(b)]; ++j)
+        for (index_t k = 0; k < slots; ++k) {
+          const T v = static_cast<T>(std::log(s.part_labels(b, j, k) + 0.1));
+          for (index_t h = 0; h < H; ++h) (joints_query ? bias(b, h, j, k) : bias(b, h, k, j)) = v;
+        }
+    return tape.constant(std::move(bias));
   }
 
   void check_inputs(const extents_t<4>& e, const SkeletonInputs& s, const char* what) const {
