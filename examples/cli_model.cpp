@@ -218,7 +218,7 @@ int cmd_eval(ModelCommands& c) {
   out["files"] = nlohmann::json::array();
   out["skipped"] = nlohmann::json::array();
   eval::MetricsMean mean;
-  double rt_sum = 0, usage_sum = 0;
+  double rt_sum = 0, usage_sum = 0, unq_sum = 0, entropy_sum = 0;
   index_t rt_n = 0;
   for (std::size_t i = 0; i < files.size(); ++i) {
     const auto& f = files[i];
@@ -240,6 +240,14 @@ int cmd_eval(ModelCommands& c) {
         rt += eval::motion_metrics(positions_of(back), ref, clip.skeleton, model::TokenizerTrainer::rest_of(clip), contacts).nmpjpe;
       }
       rt /= static_cast<double>(vias.size());
+      // Diagnostics: the same reconstruction without the codebook, and how evenly the decoder's
+      // joints read the part tokens.
+      const double unq = eval::motion_metrics(positions_of(codec.reconstruct_unquantized(clip)), ref, clip.skeleton,
+                                              model::TokenizerTrainer::rest_of(clip), contacts).nmpjpe;
+      unq_sum += unq;
+      const bool parts = !tok.config().per_joint_tokens();
+      const double entropy = parts ? codec.unpooling_entropy(clip) : 0.0;
+      entropy_sum += entropy;
       rt_sum += rt;
       ++rt_n;
       std::set<index_t> used;
@@ -254,15 +262,17 @@ int cmd_eval(ModelCommands& c) {
                               {"nmpjpe", m.nmpjpe},
                               {"nmpjpe_global", m.nmpjpe_global},
                               {"roundtrip_nmpjpe", rt},
+                              {"nmpjpe_unquantized", unq},
+                              {"unpooling_entropy", parts ? nlohmann::ordered_json(entropy) : nlohmann::ordered_json()},
                               {"san_error", m.san_error},
                               {"mpjpe_per_bone", m.mpjpe_bone},
                               {"velocity_error", m.velocity},
                               {"foot_slide", m.foot_slide},
                               {"codebook_usage", usage}});
       if (!c.json)
-        std::printf("%-60s J %3lld T %5lld  nMPJPE %.4f  global %.4f  round trip %.4f  SAN %.5f  vel %.4f  slide %.4f\n",
+        std::printf("%-60s J %3lld T %5lld  nMPJPE %.4f  global %.4f  round trip %.4f  unquantized %.4f  SAN %.5f  vel %.4f  slide %.4f\n",
                     f.string().c_str(), static_cast<long long>(clip.joints()), static_cast<long long>(clip.frames()),
-                    m.nmpjpe, m.nmpjpe_global, rt, m.san_error, m.velocity, m.foot_slide);
+                    m.nmpjpe, m.nmpjpe_global, rt, unq, m.san_error, m.velocity, m.foot_slide);
     } catch (const std::exception& e) {
       out["skipped"].push_back({{"path", f.string()}, {"reason", e.what()}});
       if (!c.json) std::printf("%-60s skipped: %s\n", f.string().c_str(), e.what());
@@ -275,6 +285,10 @@ int cmd_eval(ModelCommands& c) {
                  {"nmpjpe", mm.nmpjpe},
                  {"nmpjpe_global", mm.nmpjpe_global},
                  {"roundtrip_nmpjpe", rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0},
+                 {"nmpjpe_unquantized", rt_n ? unq_sum / static_cast<double>(rt_n) : 0.0},
+                 {"unpooling_entropy", tok.config().per_joint_tokens() || !rt_n
+                                           ? nlohmann::ordered_json()
+                                           : nlohmann::ordered_json(entropy_sum / static_cast<double>(rt_n))},
                  {"san_error", mm.san_error},
                  {"mpjpe_per_bone", mm.mpjpe_bone},
                  {"velocity_error", mm.velocity},
@@ -283,9 +297,10 @@ int cmd_eval(ModelCommands& c) {
   if (c.json) {
     std::printf("%s\n", out.dump(2).c_str());
   } else {
-    std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  round trip %.4f  (%zu skipped)\n",
+    std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  round trip %.4f  unquantized %.4f  (%zu skipped)\n",
                 static_cast<long long>(mean.count), mm.nmpjpe, mm.nmpjpe_global,
-                rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0, out["skipped"].size());
+                rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0, rt_n ? unq_sum / static_cast<double>(rt_n) : 0.0,
+                out["skipped"].size());
   }
   return mean.count ? 0 : 1;
 }

@@ -15487,6 +15487,15 @@ class PartTokenizer {
     return out.value().eval();
   }
 
+  /// Inference: x (B, T, J, 13) encoded and decoded on its own skeletons with the continuous
+  /// tokens, skipping the codebook: what the reconstruction would be without quantization.
+  Tensor<float, dynamic_shape<4>> reconstruct_unquantized(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    auto enc = encode(tape, tape.input(x), src, false);
+    return decode(tape, enc.tokens, src, enc.steps, &src).value().eval();
+  }
+
   /// Inference: the pooling attention (B T', K, J) averaged over heads, for inspection.
   Tensor<float, dynamic_shape<3>> pooling_attention(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
     NoGrad ng;
@@ -15663,6 +15672,7 @@ class PartTokenizer {
 //   auto on_human = codec.decode(codes, human_clip);        // (T, J_human, 13), denormalized
 
 #include <algorithm>
+#include <cmath>
 #include <set>
 #include <vector>
 
@@ -15739,6 +15749,47 @@ class ClipCodec {
   Tensor<float, dynamic_shape<3>> decode(const ClipCodes& c, const data::MotionClip& target,
                                          const data::MotionClip* source = nullptr) {
     return stitch(denormalize(decode_windows(c.codes, target, source), stats_), c.starts, c.frames);
+  }
+
+  /// The clip encoded and decoded on its own skeleton with continuous tokens (no codebook),
+  /// denormalized (T, J, 13): set against decode(encode(clip), clip), the codebook's share of
+  /// the reconstruction error.
+  Tensor<float, dynamic_shape<3>> reconstruct_unquantized(const data::MotionClip& clip) {
+    const auto starts = window_starts(clip.frames());
+    const auto x = normalize(windows_of(clip.features, starts), stats_);  // (W, window, J, 13)
+    const index_t W = x.extents()[0];
+    std::vector<Tensor<float, dynamic_shape<4>>> parts;
+    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
+      const index_t n = std::min(chunk_, W - w0);
+      const auto src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &clip));
+      parts.push_back(tok_.reconstruct_unquantized(slice(x, 0, w0, w0 + n).eval(), src));
+    }
+    return stitch(denormalize(join(parts), stats_), starts, clip.frames());
+  }
+
+  /// Mean entropy (nats) over the clip's joints and steps of the decoder's inverse-pooling
+  /// attention over the part tokens (mean over heads) when the clip is reconstructed: log K
+  /// when every joint reads all tokens evenly, 0 when each reads one. Needs part tokens.
+  double unpooling_entropy(const data::MotionClip& clip) {
+    if (tok_.config().per_joint_tokens()) throw error("samor::model::ClipCodec::unpooling_entropy: needs part tokens");
+    const auto starts = window_starts(clip.frames());
+    const auto x = normalize(windows_of(clip.features, starts), stats_);  // (W, window, J, 13)
+    const index_t W = x.extents()[0];
+    double total = 0;
+    index_t rows = 0;
+    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
+      const index_t n = std::min(chunk_, W - w0);
+      const auto src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &clip));
+      const auto att = tok_.unpooling_attention(slice(x, 0, w0, w0 + n).eval(), src);  // (n T', J, K)
+      const auto e = att.extents();
+      for (index_t r = 0; r < e[0]; ++r)
+        for (index_t j = 0; j < e[1]; ++j, ++rows)
+          for (index_t k = 0; k < e[2]; ++k) {
+            const double p = att(r, j, k);
+            if (p > 0) total -= p * std::log(p);
+          }
+    }
+    return total / static_cast<double>(std::max<index_t>(rows, 1));
   }
 
   /// Source -> via (its skeleton) -> source again, denormalized (T, J, 13): the round trip

@@ -426,6 +426,47 @@ TEST_CASE("slot attention prior: untrained, parts read their slots' joints and j
   for (index_t i = 0; i < c1.size(); ++i) REQUIRE(c1.data()[i] == c2.data()[i]);
 }
 
+TEST_CASE("clip codec: reconstruction without the codebook, the inverse pooling's entropy", "[model]") {
+  const auto& z = zoo_data();
+  const auto& clip = z.clips[2];
+  auto cfg = model::TokenizerConfig::named("tiny");
+  model::PartTokenizer<float> tok(cfg, 8);
+  model::ClipCodec<float> codec(tok, z.stats, 4);
+  const auto unq = codec.reconstruct_unquantized(clip);
+  const auto quant = codec.decode(codec.encode(clip), clip);
+  REQUIRE(unq.extents() == extents_t<3>{clip.frames(), clip.joints(), feature_dim});
+  double differ = 0;
+  for (index_t i = 0; i < unq.size(); ++i) {
+    REQUIRE(std::isfinite(unq.data()[i]));
+    differ = std::max(differ, double(std::abs(unq.data()[i] - quant.data()[i])));
+  }
+  CHECK(differ > 1e-4);  // an untrained codebook is far from the tokens
+  // One window by hand: encode, then decode the continuous tokens.
+  const auto x = data::normalize(codec.windows_of(clip.features, {0}), z.stats);
+  const auto src = model::skeleton_inputs(std::vector<const data::MotionClip*>{&clip});
+  const auto direct = tok.reconstruct_unquantized(x, src);
+  const auto first = data::normalize(unq, z.stats);
+  for (index_t t = 0; t < cfg.window; ++t)
+    for (index_t j = 0; j < clip.joints(); ++j)
+      for (index_t d = 0; d < feature_dim; ++d) REQUIRE(first(t, j, d) == Approx(direct(0, t, j, d)).margin(1e-3));  // batched with other windows, denormalized and back
+  // Entropy in [0, log K]; the slot prior concentrates each joint's reading.
+  const double spread = codec.unpooling_entropy(clip);
+  auto with_prior = cfg;
+  with_prior.slot_attention_prior = true;
+  model::PartTokenizer<float> prior_tok(with_prior, 8);
+  model::ClipCodec<float> prior_codec(prior_tok, z.stats, 4);
+  const double focused = prior_codec.unpooling_entropy(clip);
+  INFO("entropy " << spread << " without the prior, " << focused << " with it");
+  CHECK(spread > 0);
+  CHECK(spread <= std::log(8.0) + 1e-6);
+  CHECK(focused < spread - 0.3);
+  cfg.parts = 0;
+  model::PartTokenizer<float> per_joint(cfg, 8);
+  model::ClipCodec<float> pj_codec(per_joint, z.stats, 4);
+  CHECK_THROWS_AS(pj_codec.unpooling_entropy(clip), samor::error);
+  CHECK(pj_codec.reconstruct_unquantized(clip).extents() == unq.extents());
+}
+
 TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader reads, round trip, compose", "[model]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(cfg, 8);

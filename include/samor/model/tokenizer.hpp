@@ -322,6 +322,15 @@ class PartTokenizer {
     return out.value().eval();
   }
 
+  /// Inference: x (B, T, J, 13) encoded and decoded on its own skeletons with the continuous
+  /// tokens, skipping the codebook: what the reconstruction would be without quantization.
+  Tensor<float, dynamic_shape<4>> reconstruct_unquantized(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
+    NoGrad ng;
+    Tape<T> tape;
+    auto enc = encode(tape, tape.input(x), src, false);
+    return decode(tape, enc.tokens, src, enc.steps, &src).value().eval();
+  }
+
   /// Inference: the pooling attention (B T', K, J) averaged over heads, for inspection.
   Tensor<float, dynamic_shape<3>> pooling_attention(const Tensor<float, dynamic_shape<4>>& x, const SkeletonInputs& src) {
     NoGrad ng;
