@@ -15717,13 +15717,10 @@ class ClipCodec {
 
   /// Normalized windowed features (W, window, J, 13) of `skeleton`'s rig -> codes.
   Tensor<index_t, dynamic_shape<4>> encode_windows(const Tensor<float, dynamic_shape<4>>& x, const data::MotionClip& skeleton) {
-    const index_t W = x.extents()[0];
     std::vector<Tensor<index_t, dynamic_shape<4>>> parts;
-    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
-      const index_t n = std::min(chunk_, W - w0);
-      const auto src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &skeleton));
-      parts.push_back(tok_.encode_codes(slice(x, 0, w0, w0 + n).eval(), src));
-    }
+    for_each_chunk(x, skeleton, [&](const Tensor<float, dynamic_shape<4>>& chunk, const SkeletonInputs& src) {
+      parts.push_back(tok_.encode_codes(chunk, src));
+    });
     return join(parts);
   }
 
@@ -15756,14 +15753,11 @@ class ClipCodec {
   /// the reconstruction error.
   Tensor<float, dynamic_shape<3>> reconstruct_unquantized(const data::MotionClip& clip) {
     const auto starts = window_starts(clip.frames());
-    const auto x = normalize(windows_of(clip.features, starts), stats_);  // (W, window, J, 13)
-    const index_t W = x.extents()[0];
     std::vector<Tensor<float, dynamic_shape<4>>> parts;
-    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
-      const index_t n = std::min(chunk_, W - w0);
-      const auto src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &clip));
-      parts.push_back(tok_.reconstruct_unquantized(slice(x, 0, w0, w0 + n).eval(), src));
-    }
+    for_each_chunk(normalize(windows_of(clip.features, starts), stats_), clip,
+                   [&](const Tensor<float, dynamic_shape<4>>& chunk, const SkeletonInputs& src) {
+                     parts.push_back(tok_.reconstruct_unquantized(chunk, src));
+                   });
     return stitch(denormalize(join(parts), stats_), starts, clip.frames());
   }
 
@@ -15773,22 +15767,19 @@ class ClipCodec {
   double unpooling_entropy(const data::MotionClip& clip) {
     if (tok_.config().per_joint_tokens()) throw error("samor::model::ClipCodec::unpooling_entropy: needs part tokens");
     const auto starts = window_starts(clip.frames());
-    const auto x = normalize(windows_of(clip.features, starts), stats_);  // (W, window, J, 13)
-    const index_t W = x.extents()[0];
     double total = 0;
     index_t rows = 0;
-    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
-      const index_t n = std::min(chunk_, W - w0);
-      const auto src = skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &clip));
-      const auto att = tok_.unpooling_attention(slice(x, 0, w0, w0 + n).eval(), src);  // (n T', J, K)
-      const auto e = att.extents();
-      for (index_t r = 0; r < e[0]; ++r)
-        for (index_t j = 0; j < e[1]; ++j, ++rows)
-          for (index_t k = 0; k < e[2]; ++k) {
-            const double p = att(r, j, k);
-            if (p > 0) total -= p * std::log(p);
-          }
-    }
+    for_each_chunk(normalize(windows_of(clip.features, starts), stats_), clip,
+                   [&](const Tensor<float, dynamic_shape<4>>& chunk, const SkeletonInputs& src) {
+                     const auto att = tok_.unpooling_attention(chunk, src);  // (n T', J, K)
+                     const auto e = att.extents();
+                     for (index_t r = 0; r < e[0]; ++r)
+                       for (index_t j = 0; j < e[1]; ++j, ++rows)
+                         for (index_t k = 0; k < e[2]; ++k) {
+                           const double p = att(r, j, k);
+                           if (p > 0) total -= p * std::log(p);
+                         }
+                   });
     return total / static_cast<double>(std::max<index_t>(rows, 1));
   }
 
@@ -15886,6 +15877,16 @@ class ClipCodec {
   }
 
  private:
+  // f(chunk, src) for each run of at most chunk_ windows of x (W, window, J, 13), with src
+  // the skeleton of `clip` once per window of the chunk.
+  template <class F>
+  void for_each_chunk(const Tensor<float, dynamic_shape<4>>& x, const data::MotionClip& clip, F&& f) const {
+    const index_t W = x.extents()[0];
+    for (index_t w0 = 0; w0 < W; w0 += chunk_) {
+      const index_t n = std::min(chunk_, W - w0);
+      f(slice(x, 0, w0, w0 + n).eval(), skeleton_inputs(std::vector<const data::MotionClip*>(static_cast<std::size_t>(n), &clip)));
+    }
+  }
   // Window codes (W, T', tokens, Q) at frame starts -> (S, tokens, Q), each step from the last
   // window that holds it.
   Tensor<index_t, dynamic_shape<3>> stitch_steps(const Tensor<index_t, dynamic_shape<4>>& codes, const std::vector<index_t>& starts,
