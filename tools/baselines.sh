@@ -44,6 +44,7 @@ declare -A flags=(
   [samor_k8_att0.2]="--attention-weight 0.2"
   [samor_k8_dec0.5]="--decoder-attention-weight 0.5"
   [samor_k8_prior]="--slot-prior"
+  [samor_k8_dec0.05]="--decoder-attention-weight 0.05"
 )
 read -r -a models <<< "${MODELS:-samor_k8 k1_global_query per_joint_tokens no_attention_supervision no_joint_names}"
 for name in "${models[@]}"; do
