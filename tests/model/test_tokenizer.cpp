@@ -446,9 +446,10 @@ TEST_CASE("clip codec: reconstruction without the codebook, the inverse pooling'
   const auto src = model::skeleton_inputs(std::vector<const data::MotionClip*>{&clip});
   const auto direct = tok.reconstruct_unquantized(x, src);
   const auto first = data::normalize(unq, z.stats);
+  // Batched with other windows, denormalized and normalized again: equal to float rounding.
   for (index_t t = 0; t < cfg.window; ++t)
     for (index_t j = 0; j < clip.joints(); ++j)
-      for (index_t d = 0; d < feature_dim; ++d) REQUIRE(first(t, j, d) == Approx(direct(0, t, j, d)).margin(1e-3));  // batched with other windows, denormalized and back
+      for (index_t d = 0; d < feature_dim; ++d) REQUIRE(first(t, j, d) == Approx(direct(0, t, j, d)).margin(1e-3));
   // Entropy in [0, log K]; the slot prior concentrates each joint's reading.
   const double spread = codec.unpooling_entropy(clip);
   auto with_prior = cfg;
