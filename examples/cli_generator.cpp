@@ -85,7 +85,7 @@ model::GenerationOptions checked(model::GenerationOptions o) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_train(GeneratorCommands& c) {
-  if (c.minutes <= 0 && c.steps <= 0) c.minutes = 5;
+  if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.minutes = 5;
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors";
@@ -134,14 +134,24 @@ int cmd_train(GeneratorCommands& c) {
   std::unique_ptr<model::GeneratorTrainer> trainer;
   if (c.resume) {
     const auto f = io::SafetensorsFile::open(ckpt);
-    const auto it = f.metadata().find("generator.total_steps");
-    total = it == f.metadata().end() ? 0 : std::atoll(it->second.c_str());
+    optim::RunPlan stored;
+    double stored_seconds = 0;
+    optim::restore_plan(f.metadata(), "generator", stored, stored_seconds);
+    total = stored.total_steps;
+    // Without --steps or --minutes a resumed run finishes its own plan.
+    if (c.steps <= 0 && c.minutes <= 0) {
+      if (stored.total_steps > 0) c.steps = stored.total_steps;
+      else c.minutes = stored.time_budget > 0 ? stored.time_budget / 60 : 5;
+    }
     trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
+    if (total <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
     trainer->resume(ckpt);
-    std::fprintf(stderr, "samor train-generator: resumed %s at step %lld\n", ckpt.string().c_str(), trainer->steps());
+    std::fprintf(stderr, "samor train-generator: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(),
+                 trainer->steps(), fmt_time(trainer->trained_seconds()).c_str());
   } else {
     fs::create_directories(run);
     trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
+    if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
   }
   io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "samor train-generator: config %s, %lld parameters, %zu training clips, %zu validation clips\n",
@@ -158,13 +168,16 @@ int cmd_train(GeneratorCommands& c) {
   }
   const auto start = std::chrono::steady_clock::now();
   const long long first = trainer->steps();
+  // --minutes counts the whole run, earlier processes of a resumed one included.
+  const double before = trainer->trained_seconds(), budget = c.minutes * 60;
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
   auto done = [&] {
     if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
     if (c.steps > 0) return trainer->steps() >= c.steps;
-    return elapsed() >= c.minutes * 60;
+    return before + elapsed() >= budget;
   };
   auto save_all = [&] {
+    trainer->set_trained_seconds(before + elapsed());
     trainer->save(ckpt, meta);
     log.save();
     vlog.save();
@@ -180,14 +193,15 @@ int cmd_train(GeneratorCommands& c) {
   };
   double ema_s = 0;
   while (!done()) {
+    trainer->set_trained_seconds(before + elapsed());
     const auto s = trainer->step();
     if (!std::isfinite(s.total)) throw error("samor train-generator: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
     ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
     log.rows.push_back(std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.base, 6) + "," +
                        fmt(s.residual, 6) + "," + fmt(s.contrastive, 6) + "," + fmt(s.base_accuracy, 4) + "," +
                        fmt(s.residual_accuracy, 4) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.seconds, 4));
-    const double frac = c.steps > 0 ? static_cast<double>(s.step) / static_cast<double>(c.steps) : elapsed() / (c.minutes * 60);
-    const double eta = c.steps > 0 ? static_cast<double>(c.steps - s.step) * ema_s : c.minutes * 60 - elapsed();
+    const double frac = c.steps > 0 ? static_cast<double>(s.step) / static_cast<double>(c.steps) : (before + elapsed()) / budget;
+    const double eta = c.steps > 0 ? static_cast<double>(c.steps - s.step) * ema_s : budget - before - elapsed();
     const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (c.steps ? "/" + std::to_string(c.steps) : "") +
                              "  loss " + fmt(s.total) + " base " + fmt(s.base) + " (acc " + fmt(s.base_accuracy, 3) + ") residual " +
                              fmt(s.residual) + " (acc " + fmt(s.residual_accuracy, 3) + ") nce " + fmt(s.contrastive, 3) + "  " +
@@ -405,7 +419,8 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   t->add_option("--out", c->out, "Generator directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny or small")->capture_default_str();
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
-  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long (default 5 when --steps is not given)");
+  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long in all, a resumed run's earlier time included (default 5 when --steps is not "
+                  "given); the learning rate anneals over the time");
   auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
   mins->excludes(steps);
   t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step; --resume continues");

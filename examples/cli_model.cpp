@@ -80,7 +80,7 @@ std::vector<data::MotionClip> round_trip_rigs(double fps) {
 
 int cmd_train(ModelCommands& c) {
   if (c.out.empty()) throw error("samor train: --out RUN_DIR is required");
-  if (c.minutes <= 0 && c.steps <= 0) c.minutes = 10;
+  if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.minutes = 10;
   const fs::path run(c.out);
   fs::create_directories(run);
   const fs::path ckpt = run / "checkpoint.safetensors";
@@ -110,18 +110,27 @@ int cmd_train(ModelCommands& c) {
   if (c.resume) {
     if (!fs::exists(ckpt)) throw error("samor train --resume: " + ckpt.string() + " does not exist");
     const auto f = io::SafetensorsFile::open(ckpt);
-    const auto it = f.metadata().find("tokenizer.total_steps");
-    const long long stored = it == f.metadata().end() ? 0 : std::atoll(it->second.c_str());
-    if (c.steps > 0 && stored > 0 && stored != c.steps)
+    optim::RunPlan stored;
+    double stored_seconds = 0;
+    optim::restore_plan(f.metadata(), "tokenizer", stored, stored_seconds);
+    if (c.steps > 0 && stored.total_steps > 0 && stored.total_steps != c.steps)
       std::fprintf(stderr, "samor train: the run was planned for %lld steps; continuing to %lld with its schedule\n",
-                   stored, c.steps);
-    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, stored);
+                   stored.total_steps, c.steps);
+    // Without --steps or --minutes a resumed run finishes its own plan.
+    if (c.steps <= 0 && c.minutes <= 0) {
+      if (stored.total_steps > 0) c.steps = stored.total_steps;
+      else c.minutes = stored.time_budget > 0 ? stored.time_budget / 60 : 10;
+    }
+    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, stored.total_steps);
+    if (stored.total_steps <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
     trainer->resume(ckpt);
-    std::fprintf(stderr, "samor train: resumed %s at step %lld\n", ckpt.string().c_str(), trainer->steps());
+    std::fprintf(stderr, "samor train: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(), trainer->steps(),
+                 fmt_time(trainer->trained_seconds()).c_str());
   } else {
     if (fs::exists(ckpt))
       throw error("samor train: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
     trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, total);
+    if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
   }
   io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "samor train: config %s, %lld parameters, %zu training windows, %zu validation windows\n",
@@ -138,13 +147,16 @@ int cmd_train(ModelCommands& c) {
   const auto start = std::chrono::steady_clock::now();
   const long long first = trainer->steps();
   const long long goal = c.steps > 0 ? c.steps : 0;
+  // --minutes counts the whole run, earlier processes of a resumed one included.
+  const double before = trainer->trained_seconds(), budget = c.minutes * 60;
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
   auto done = [&] {
     if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
     if (goal > 0) return trainer->steps() >= goal;
-    return elapsed() >= c.minutes * 60;
+    return before + elapsed() >= budget;
   };
   auto save_all = [&] {
+    trainer->set_trained_seconds(before + elapsed());
     trainer->save(ckpt);
     log.save();
     vlog.save();
@@ -160,6 +172,7 @@ int cmd_train(ModelCommands& c) {
   };
   double ema_s = 0;
   while (!done()) {
+    trainer->set_trained_seconds(before + elapsed());
     const auto s = trainer->step();
     if (!std::isfinite(s.total)) throw error("samor train: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
     ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
@@ -173,8 +186,8 @@ int cmd_train(ModelCommands& c) {
       frac = static_cast<double>(s.step) / static_cast<double>(goal);
       eta = static_cast<double>(goal - s.step) * ema_s;
     } else {
-      frac = elapsed() / (c.minutes * 60);
-      eta = c.minutes * 60 - elapsed();
+      frac = (before + elapsed()) / budget;
+      eta = budget - before - elapsed();
     }
     const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (goal ? "/" + std::to_string(goal) : "") +
                              "  loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) +
@@ -348,7 +361,8 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_option("--out", c->out, "Run directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny, small or reference")->capture_default_str();
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (repeatable)");
-  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long (default 10 when --steps is not given)");
+  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long in all, a resumed run's earlier time included (default 10 when --steps "
+                  "is not given); the learning rate anneals over the time");
   auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
   mins->excludes(steps);
   t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step, keeping the --steps schedule; --resume continues");

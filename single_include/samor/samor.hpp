@@ -6096,7 +6096,11 @@ Adam<T> adamw(AdamOptions o = {.lr = 1e-3, .beta1 = 0.9, .beta2 = 0.999, .eps = 
 // ---- begin samor/optim/schedule.hpp ----
 // Gradient-norm clipping and learning-rate schedules.
 
+#include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <map>
+#include <string>
 #include <numbers>
 #include <vector>
 
@@ -6128,6 +6132,47 @@ inline double warmup_cosine(long long step, long long warmup, long long total, d
   if (step >= total) return min_lr;
   const double progress = static_cast<double>(step - warmup) / static_cast<double>(std::max<long long>(1, total - warmup));
   return min_lr + 0.5 * (base - min_lr) * (1.0 + std::cos(std::numbers::pi * progress));
+}
+
+/// How long a run is planned to be: a number of steps, a wall-time budget in seconds, or
+/// neither (0, 0: the length is unknown). The learning rate anneals over whichever is given.
+struct RunPlan {
+  long long total_steps = 0;
+  double time_budget = 0;  // seconds
+
+  bool timed() const noexcept { return total_steps <= 0 && time_budget > 0; }
+};
+
+/// The learning rate of a planned run: linear warmup over `warmup` steps, then cosine decay
+/// from base to min_lr over the plan. With a step plan this is warmup_cosine; with a time
+/// budget the cosine follows `trained_seconds / time_budget` (the caller's clock, the seconds
+/// trained so far in this and earlier processes), so a run given minutes anneals as one given
+/// steps does; with neither the rate stays at base after warmup.
+inline double planned_lr(const RunPlan& plan, long long step, double trained_seconds, long long warmup, double base,
+                         double min_lr) {
+  if (plan.total_steps > 0) return warmup_cosine(step, warmup, plan.total_steps, base, min_lr);
+  const double ramp = step < warmup ? static_cast<double>(step + 1) / static_cast<double>(warmup) : 1.0;
+  if (!(plan.time_budget > 0)) return base * ramp;
+  const double progress = std::clamp(trained_seconds / plan.time_budget, 0.0, 1.0);
+  return ramp * (min_lr + 0.5 * (base - min_lr) * (1.0 + std::cos(std::numbers::pi * progress)));
+}
+
+/// A resumed run's plan and clock from its checkpoint metadata (`PREFIX.total_steps`,
+/// `PREFIX.time_budget`, `PREFIX.trained_seconds`, written by the trainers' save()): the clock
+/// always; the step plan and time budget where the caller set none.
+inline void restore_plan(const std::map<std::string, std::string>& metadata, const std::string& prefix, RunPlan& plan,
+                         double& trained_seconds) {
+  auto number = [&](const char* key) -> double {
+    const auto it = metadata.find(prefix + "." + key);
+    if (it == metadata.end()) return 0;
+    const double v = std::strtod(it->second.c_str(), nullptr);
+    return std::isfinite(v) && v > 0 ? v : 0;
+  };
+  trained_seconds = number("trained_seconds");
+  if (plan.total_steps <= 0 && plan.time_budget <= 0) {
+    plan.total_steps = static_cast<long long>(number("total_steps"));
+    plan.time_budget = number("time_budget");
+  }
 }
 
 /// base * gamma^(step / step_size): multiplies the rate by gamma every step_size steps.
@@ -15933,7 +15978,8 @@ class ClipCodec {
 // ---- end samor/model/clip_codec.hpp ----
 // ---- begin samor/model/trainer.hpp ----
 // Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
-// warmup (then cosine when the total is known) schedule, validation on whole characters never
+// warmup then cosine schedule over the run's plan (steps, or a wall-time budget on the
+// caller's clock: plan_time / set_trained_seconds), validation on whole characters never
 // seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
 // quantizer's EMA buffers, every random generator, the step).
 //
@@ -15993,11 +16039,11 @@ class BasicTokenizerTrainer {
   static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
 
  public:
-  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown
-  /// (constant lr after warmup). Throws samor::error when no training window fits.
+  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown or when
+  /// the run is planned by time (plan_time). Throws samor::error when no training window fits.
   BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
-        total_steps_(total_steps) {
+        plan_{total_steps, 0.0} {
     cfg_.validate();
     train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
     if (train_windows_.empty())
@@ -16019,9 +16065,16 @@ class BasicTokenizerTrainer {
 
   /// The learning rate at a step.
   double lr_at(long long step) const {
-    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
-    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
   }
+
+  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
+  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
+  void plan_time(double seconds) { plan_.time_budget = seconds; }
+  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
+  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
+  double trained_seconds() const noexcept { return trained_seconds_; }
+  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   /// One optimization step on a random batch.
   StepLog step() {
@@ -16108,7 +16161,9 @@ class BasicTokenizerTrainer {
     st.rngs["model"] = model_.rng().state();
     st.metadata["tokenizer.config"] = to_json(cfg_);
     st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
-    st.metadata["tokenizer.total_steps"] = std::to_string(total_steps_);
+    st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
+    st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
+    st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
     io::save_checkpoint(path, params_, &adam_, st, buffers_);
   }
 
@@ -16122,6 +16177,7 @@ class BasicTokenizerTrainer {
                   " was trained on other data (its normalization statistics differ)");
     const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
     step_ = st.step;
+    optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
     if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
   }
@@ -16139,7 +16195,8 @@ class BasicTokenizerTrainer {
   TrainingData data_;
   PartTokenizer<T> model_;
   Rng data_rng_;
-  long long total_steps_ = 0;
+  optim::RunPlan plan_;
+  double trained_seconds_ = 0;
   long long step_ = 0;
   std::vector<data::Window> train_windows_, val_windows_;
   std::vector<nn::ParamRef<T>> params_, buffers_;
@@ -17375,7 +17432,7 @@ class BasicGeneratorTrainer {
  public:
   BasicGeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
-        total_steps_(total_steps) {
+        plan_{total_steps, 0.0} {
     if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
     if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
       throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
@@ -17394,9 +17451,16 @@ class BasicGeneratorTrainer {
   long long steps() const noexcept { return step_; }
 
   double lr_at(long long step) const {
-    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
-    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
   }
+
+  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
+  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
+  void plan_time(double seconds) { plan_.time_budget = seconds; }
+  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
+  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
+  double trained_seconds() const noexcept { return trained_seconds_; }
+  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   GeneratorStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
@@ -17475,7 +17539,9 @@ class BasicGeneratorTrainer {
     for (std::size_t i = 0; i < drops.size(); ++i) st.rngs["dropout." + std::to_string(i)] = drops[i];
     st.metadata = metadata;
     st.metadata["generator.config"] = to_json(cfg_);
-    st.metadata["generator.total_steps"] = std::to_string(total_steps_);
+    st.metadata["generator.total_steps"] = std::to_string(plan_.total_steps);
+    st.metadata["generator.time_budget"] = std::to_string(plan_.time_budget);
+    st.metadata["generator.trained_seconds"] = std::to_string(trained_seconds_);
     io::save_checkpoint(path, params_, &adam_, st);
   }
 
@@ -17487,6 +17553,7 @@ class BasicGeneratorTrainer {
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
     const auto st = io::load_checkpoint(path, params_, &adam_);
     step_ = st.step;
+    optim::restore_plan(st.metadata, "generator", plan_, trained_seconds_);
     if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
     auto drops = model_.dropout_states();
@@ -17502,7 +17569,9 @@ class BasicGeneratorTrainer {
   GeneratorData data_;
   MaskGenerator<T> model_;
   Rng data_rng_;
-  long long total_steps_ = 0, step_ = 0;
+  optim::RunPlan plan_;
+  double trained_seconds_ = 0;
+  long long step_ = 0;
   std::vector<nn::ParamRef<T>> params_;
   optim::Adam<T> adam_;
   Tape<T> tape_;

@@ -129,7 +129,7 @@ class BasicGeneratorTrainer {
  public:
   BasicGeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
-        total_steps_(total_steps) {
+        plan_{total_steps, 0.0} {
     if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
     if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
       throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
@@ -148,9 +148,16 @@ class BasicGeneratorTrainer {
   long long steps() const noexcept { return step_; }
 
   double lr_at(long long step) const {
-    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
-    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
   }
+
+  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
+  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
+  void plan_time(double seconds) { plan_.time_budget = seconds; }
+  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
+  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
+  double trained_seconds() const noexcept { return trained_seconds_; }
+  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   GeneratorStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
@@ -229,7 +236,9 @@ class BasicGeneratorTrainer {
     for (std::size_t i = 0; i < drops.size(); ++i) st.rngs["dropout." + std::to_string(i)] = drops[i];
     st.metadata = metadata;
     st.metadata["generator.config"] = to_json(cfg_);
-    st.metadata["generator.total_steps"] = std::to_string(total_steps_);
+    st.metadata["generator.total_steps"] = std::to_string(plan_.total_steps);
+    st.metadata["generator.time_budget"] = std::to_string(plan_.time_budget);
+    st.metadata["generator.trained_seconds"] = std::to_string(trained_seconds_);
     io::save_checkpoint(path, params_, &adam_, st);
   }
 
@@ -241,6 +250,7 @@ class BasicGeneratorTrainer {
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
     const auto st = io::load_checkpoint(path, params_, &adam_);
     step_ = st.step;
+    optim::restore_plan(st.metadata, "generator", plan_, trained_seconds_);
     if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
     auto drops = model_.dropout_states();
@@ -256,7 +266,9 @@ class BasicGeneratorTrainer {
   GeneratorData data_;
   MaskGenerator<T> model_;
   Rng data_rng_;
-  long long total_steps_ = 0, step_ = 0;
+  optim::RunPlan plan_;
+  double trained_seconds_ = 0;
+  long long step_ = 0;
   std::vector<nn::ParamRef<T>> params_;
   optim::Adam<T> adam_;
   Tape<T> tape_;

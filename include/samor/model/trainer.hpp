@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: MIT
 #pragma once
 // Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
-// warmup (then cosine when the total is known) schedule, validation on whole characters never
+// warmup then cosine schedule over the run's plan (steps, or a wall-time budget on the
+// caller's clock: plan_time / set_trained_seconds), validation on whole characters never
 // seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
 // quantizer's EMA buffers, every random generator, the step).
 //
@@ -73,11 +74,11 @@ class BasicTokenizerTrainer {
   static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
 
  public:
-  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown
-  /// (constant lr after warmup). Throws samor::error when no training window fits.
+  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown or when
+  /// the run is planned by time (plan_time). Throws samor::error when no training window fits.
   BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
       : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
-        total_steps_(total_steps) {
+        plan_{total_steps, 0.0} {
     cfg_.validate();
     train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
     if (train_windows_.empty())
@@ -99,9 +100,16 @@ class BasicTokenizerTrainer {
 
   /// The learning rate at a step.
   double lr_at(long long step) const {
-    if (total_steps_ > 0) return optim::warmup_cosine(step, cfg_.warmup, total_steps_, cfg_.lr, cfg_.lr / 10);
-    return step < cfg_.warmup ? cfg_.lr * static_cast<double>(step + 1) / static_cast<double>(cfg_.warmup) : cfg_.lr;
+    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
   }
+
+  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
+  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
+  void plan_time(double seconds) { plan_.time_budget = seconds; }
+  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
+  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
+  double trained_seconds() const noexcept { return trained_seconds_; }
+  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   /// One optimization step on a random batch.
   StepLog step() {
@@ -188,7 +196,9 @@ class BasicTokenizerTrainer {
     st.rngs["model"] = model_.rng().state();
     st.metadata["tokenizer.config"] = to_json(cfg_);
     st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
-    st.metadata["tokenizer.total_steps"] = std::to_string(total_steps_);
+    st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
+    st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
+    st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
     io::save_checkpoint(path, params_, &adam_, st, buffers_);
   }
 
@@ -202,6 +212,7 @@ class BasicTokenizerTrainer {
                   " was trained on other data (its normalization statistics differ)");
     const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
     step_ = st.step;
+    optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
     if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
   }
@@ -219,7 +230,8 @@ class BasicTokenizerTrainer {
   TrainingData data_;
   PartTokenizer<T> model_;
   Rng data_rng_;
-  long long total_steps_ = 0;
+  optim::RunPlan plan_;
+  double trained_seconds_ = 0;
   long long step_ = 0;
   std::vector<data::Window> train_windows_, val_windows_;
   std::vector<nn::ParamRef<T>> params_, buffers_;

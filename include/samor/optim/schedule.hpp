@@ -2,7 +2,11 @@
 // Gradient-norm clipping and learning-rate schedules.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <map>
+#include <string>
 #include <numbers>
 #include <vector>
 
@@ -36,6 +40,47 @@ inline double warmup_cosine(long long step, long long warmup, long long total, d
   if (step >= total) return min_lr;
   const double progress = static_cast<double>(step - warmup) / static_cast<double>(std::max<long long>(1, total - warmup));
   return min_lr + 0.5 * (base - min_lr) * (1.0 + std::cos(std::numbers::pi * progress));
+}
+
+/// How long a run is planned to be: a number of steps, a wall-time budget in seconds, or
+/// neither (0, 0: the length is unknown). The learning rate anneals over whichever is given.
+struct RunPlan {
+  long long total_steps = 0;
+  double time_budget = 0;  // seconds
+
+  bool timed() const noexcept { return total_steps <= 0 && time_budget > 0; }
+};
+
+/// The learning rate of a planned run: linear warmup over `warmup` steps, then cosine decay
+/// from base to min_lr over the plan. With a step plan this is warmup_cosine; with a time
+/// budget the cosine follows `trained_seconds / time_budget` (the caller's clock, the seconds
+/// trained so far in this and earlier processes), so a run given minutes anneals as one given
+/// steps does; with neither the rate stays at base after warmup.
+inline double planned_lr(const RunPlan& plan, long long step, double trained_seconds, long long warmup, double base,
+                         double min_lr) {
+  if (plan.total_steps > 0) return warmup_cosine(step, warmup, plan.total_steps, base, min_lr);
+  const double ramp = step < warmup ? static_cast<double>(step + 1) / static_cast<double>(warmup) : 1.0;
+  if (!(plan.time_budget > 0)) return base * ramp;
+  const double progress = std::clamp(trained_seconds / plan.time_budget, 0.0, 1.0);
+  return ramp * (min_lr + 0.5 * (base - min_lr) * (1.0 + std::cos(std::numbers::pi * progress)));
+}
+
+/// A resumed run's plan and clock from its checkpoint metadata (`PREFIX.total_steps`,
+/// `PREFIX.time_budget`, `PREFIX.trained_seconds`, written by the trainers' save()): the clock
+/// always; the step plan and time budget where the caller set none.
+inline void restore_plan(const std::map<std::string, std::string>& metadata, const std::string& prefix, RunPlan& plan,
+                         double& trained_seconds) {
+  auto number = [&](const char* key) -> double {
+    const auto it = metadata.find(prefix + "." + key);
+    if (it == metadata.end()) return 0;
+    const double v = std::strtod(it->second.c_str(), nullptr);
+    return std::isfinite(v) && v > 0 ? v : 0;
+  };
+  trained_seconds = number("trained_seconds");
+  if (plan.total_steps <= 0 && plan.time_budget <= 0) {
+    plan.total_steps = static_cast<long long>(number("total_steps"));
+    plan.time_budget = number("time_budget");
+  }
 }
 
 /// base * gamma^(step / step_size): multiplies the rate by gamma every step_size steps.
