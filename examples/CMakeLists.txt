@@ -12,6 +12,8 @@ samor_add_example(samor_least_squares least_squares.cpp)
 find_package(CLI11 REQUIRED)
 samor_add_example(samor_cli samor_cli.cpp cli_model.cpp cli_generator.cpp)  # the library owns the target name `samor`
 target_link_libraries(samor_cli PRIVATE CLI11::CLI11)
+# The model commands default to the model that ships in the source tree (SAMOR_MODEL_DIR overrides).
+target_compile_definitions(samor_cli PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")
 set_target_properties(samor_cli PROPERTIES OUTPUT_NAME samor)
 
 samor_add_example(samor_train_tokenizer train_tokenizer.cpp)

@@ -77,10 +77,39 @@ inline std::vector<fs::path> expand_inputs(const std::vector<std::string>& input
   return files;
 }
 
-inline fs::path checkpoint_of(const std::string& model) {
+// The model file a --model / --generator argument names: the file itself, or in a directory its
+// training checkpoint (a run directory) or else its shipped form (`shipped_name`: a models/
+// folder holds tokenizer.safetensors and generator.safetensors).
+inline fs::path checkpoint_of(const std::string& model, const char* shipped_name = "tokenizer.safetensors") {
   const fs::path p(model);
   std::error_code ec;
-  if (fs::is_directory(p, ec)) return p / "checkpoint.safetensors";
+  if (!fs::is_directory(p, ec)) return p;
+  if (fs::exists(p / "checkpoint.safetensors", ec) || !fs::exists(p / shipped_name, ec)) return p / "checkpoint.safetensors";
+  return p / shipped_name;
+}
+
+// The folder of the model that ships with samor: $SAMOR_MODEL_DIR, else models/samor-small of
+// the source tree this binary was built from.
+inline fs::path shipped_model_dir() {
+  if (const char* e = std::getenv("SAMOR_MODEL_DIR"); e && *e) return e;
+#ifdef SAMOR_SHIPPED_MODEL_DIR
+  return SAMOR_SHIPPED_MODEL_DIR;
+#else
+  return {};
+#endif
+}
+
+// The model a command uses: the one named (run directory, model folder or file), or the shipped
+// one when none is (said on stderr, so that output piped elsewhere stays clean).
+inline fs::path model_or_shipped(const std::string& named, const char* shipped_name, const std::string& who) {
+  if (!named.empty()) return checkpoint_of(named, shipped_name);
+  const fs::path dir = shipped_model_dir();
+  const fs::path p = dir / shipped_name;
+  std::error_code ec;
+  if (dir.empty() || !fs::is_regular_file(p, ec))
+    throw error(who + ": no model named and no shipped model at '" + p.string() +
+                "' (pass one, or set SAMOR_MODEL_DIR to a folder holding " + shipped_name + ")");
+  std::fprintf(stderr, "%s: using the shipped model %s\n", who.c_str(), p.string().c_str());
   return p;
 }
 

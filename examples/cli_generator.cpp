@@ -25,7 +25,8 @@
 namespace samor_cli {
 
 struct GeneratorCommands {
-  CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr;
+  CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr, *export_ = nullptr;
+  std::string tokenizer_ref;  // export-generator
   std::string tokenizer, out, config = "small", text_table;
   ClipSource clips{"zoo", {}, {}, {}, 2000, 0.05};
   double minutes = 0;
@@ -44,12 +45,14 @@ struct GeneratorCommands {
 
 namespace {
 
-// The tokenizer of a generator: --tokenizer, or the one recorded in its checkpoint.
-fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator<>& g) {
+// The tokenizer of a generator: --tokenizer, or the one recorded in its checkpoint (a relative
+// path, as a shipped generator records it, is relative to the generator file's folder).
+fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator<>& g, const fs::path& generator_file) {
   if (!c.tokenizer.empty()) return checkpoint_of(c.tokenizer);
   const auto it = g.metadata.find("generator.tokenizer");
   if (it == g.metadata.end()) throw error("samor: the generator does not record its tokenizer; pass --tokenizer RUN_DIR");
-  return it->second;
+  const fs::path recorded(it->second);
+  return recorded.is_relative() ? generator_file.parent_path() / recorded : recorded;
 }
 
 // The precomputed text table a generator reads (--text-embeddings, or the one recorded in its
@@ -92,7 +95,7 @@ int cmd_train(GeneratorCommands& c) {
   if (!c.resume && fs::exists(ckpt))
     throw error("samor train-generator: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
   if (c.resume && !fs::exists(ckpt)) throw error("samor train-generator --resume: " + ckpt.string() + " does not exist");
-  const fs::path tok_path = fs::absolute(checkpoint_of(c.tokenizer));
+  const fs::path tok_path = fs::absolute(model_or_shipped(c.tokenizer, "tokenizer.safetensors", "samor train-generator"));
   auto loaded = model::load_tokenizer(tok_path);
   auto& tok = *loaded.model;
   auto cfg = model::GeneratorConfig::named(c.config);
@@ -221,14 +224,44 @@ int cmd_train(GeneratorCommands& c) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// samor export-generator
+// ---------------------------------------------------------------------------------------------
+
+// A generator's training checkpoint in its shipped form (parameters only), recording its
+// tokenizer as --tokenizer-ref (relative paths are relative to the output's folder).
+int cmd_export(GeneratorCommands& c) {
+  const fs::path from = checkpoint_of(c.generator, "generator.safetensors");
+  auto lg = model::load_generator(from);
+  std::map<std::string, std::string> meta;
+  for (const auto& [k, v] : lg.metadata)
+    if (k.rfind("generator.", 0) == 0 && k != "generator.config") meta[k] = v;
+  if (!c.tokenizer_ref.empty()) {
+    const fs::path ref(c.tokenizer_ref);
+    const fs::path resolved = ref.is_relative() ? fs::path(c.out_file).parent_path() / ref : ref;
+    std::error_code ec;
+    if (!fs::is_regular_file(resolved, ec))
+      throw error("samor export-generator: --tokenizer-ref " + c.tokenizer_ref + " does not name a file (" + resolved.string() + ")");
+    meta["generator.tokenizer"] = c.tokenizer_ref;
+  }
+  meta["generator.exported_from"] = from.string();
+  const auto step_it = lg.metadata.find("samor.step");
+  const long long step = step_it == lg.metadata.end() ? 0 : std::atoll(step_it->second.c_str());
+  model::save_generator(c.out_file, *lg.model, step, meta);
+  std::printf("wrote %s (%lld parameters, step %lld, tokenizer %s)\n", c.out_file.c_str(),
+              static_cast<long long>(nn::parameter_count<float>(*lg.model)), step, meta["generator.tokenizer"].c_str());
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
 // samor generate / edit
 // ---------------------------------------------------------------------------------------------
 
 int cmd_generate(GeneratorCommands& c, bool edit) {
   if (c.threads > 0) set_num_threads(c.threads);
-  auto lg = model::load_generator(checkpoint_of(c.generator));
+  const fs::path gen_file = model_or_shipped(c.generator, "generator.safetensors", edit ? "samor edit" : "samor generate");
+  auto lg = model::load_generator(gen_file);
   auto& g = *lg.model;
-  auto lt = model::load_tokenizer(tokenizer_of(c, lg));
+  auto lt = model::load_tokenizer(tokenizer_of(c, lg, gen_file));
   auto& tok = *lt.model;
   if (tok.config().parts != g.config().parts || tok.config().rvq_layers != g.config().rvq_layers ||
       tok.config().codebook_size != g.config().codebook_size)
@@ -308,9 +341,10 @@ Tensor<double, dynamic_shape<2>> rows_as_double(const std::vector<Tensor<float, 
 
 int cmd_eval(GeneratorCommands& c) {
   if (c.threads > 0) set_num_threads(c.threads);
-  auto lg = model::load_generator(checkpoint_of(c.generator));
+  const fs::path gen_file = model_or_shipped(c.generator, "generator.safetensors", "samor eval-generator");
+  auto lg = model::load_generator(gen_file);
   auto& g = *lg.model;
-  auto lt = model::load_tokenizer(tokenizer_of(c, lg));
+  auto lt = model::load_tokenizer(tokenizer_of(c, lg, gen_file));
   auto& tok = *lt.model;
   const double fps = static_cast<double>(tok.config().fps);
   model::ClipCodec<float> codec(tok, lt.stats);
@@ -374,7 +408,7 @@ int cmd_eval(GeneratorCommands& c) {
   const Tensor<double, dynamic_shape<2>> r1 = slice(R, 0, 0, half).eval(), r2 = slice(R, 0, half, 2 * half).eval();
   const double fid_real = eval::frechet_distance(r1, r2);
   nlohmann::ordered_json out;
-  out["generator"] = checkpoint_of(c.generator).string();
+  out["generator"] = gen_file.string();
   out["data"] = data_name;
   out["clips"] = clips.size();
   out["options"] = {{"iterations", opts.iterations}, {"temperature", opts.temperature}, {"top_k", opts.top_k},
@@ -415,7 +449,7 @@ void add_sampling_options(CLI::App* a, GeneratorCommands& c) {
 std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   auto c = std::make_shared<GeneratorCommands>();
   auto* t = c->train = app.add_subcommand("train-generator", "Train the MaskGIT generator on a tokenizer's codes (zoo captions by default)");
-  t->add_option("--tokenizer", c->tokenizer, "Tokenizer run directory or checkpoint")->required();
+  t->add_option("--tokenizer", c->tokenizer, "Tokenizer run directory, model folder or checkpoint (default: the shipped one)");
   t->add_option("--out", c->out, "Generator directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny or small")->capture_default_str();
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
@@ -433,7 +467,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
 
   auto* g = c->generate = app.add_subcommand("generate", "Text to motion on any rig: a clip of TARGET's skeleton doing TEXT");
-  g->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
+  g->add_option("--generator", c->generator, "Generator directory, model folder or checkpoint (default: the shipped one)");
   g->add_option("--text", c->text, "What the character does")->required();
   g->add_option("--target", c->target, "BVH whose skeleton performs it")->required();
   g->add_option("--seconds", c->seconds, "Length of the clip")->capture_default_str();
@@ -442,7 +476,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   add_sampling_options(g, *c);
 
   auto* e = c->edit = app.add_subcommand("edit", "Regenerate some part slots of a clip from a prompt; every other slot's tokens stay");
-  e->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
+  e->add_option("--generator", c->generator, "Generator directory, model folder or checkpoint (default: the shipped one)");
   e->add_option("--source", c->source, "BVH to edit")->required();
   e->add_option("--parts", c->parts, "Slots to regenerate: root,spine,head,tail,front_left,front_right,hind_left,hind_right")
       ->capture_default_str();
@@ -456,17 +490,24 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
 
   auto* v = c->eval = app.add_subcommand("eval-generator",
                                           "Retrieval (R-precision), diversity and Frechet distance of generated motion against real clips");
-  v->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
+  v->add_option("--generator", c->generator, "Generator directory, model folder or checkpoint (default: the shipped one)");
   v->add_option("--count", c->eval_count, "Held-out zoo clips (new characters) to caption and regenerate")->capture_default_str()
       ->check(CLI::Range(4, 100000));
   v->add_option("--zoo-seed", c->eval_seed, "Seed of the held-out zoo clips")->capture_default_str();
   v->add_option("--bvh", c->source, "Evaluate on these BVH files (a file or a directory) instead of zoo clips");
   v->add_flag("--json", c->json, "Print JSON");
   add_sampling_options(v, *c);
+
+  auto* x = c->export_ = app.add_subcommand("export-generator", "Write a trained generator in its shipped form (weights only)");
+  x->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
+  x->add_option("--out", c->out_file, "Output .safetensors")->required();
+  x->add_option("--tokenizer-ref", c->tokenizer_ref,
+                "Tokenizer to record, relative to the output's folder (e.g. tokenizer.safetensors); default: the recorded one");
   return c;
 }
 
 int run_generator_command(GeneratorCommands& c) {
+  if (*c.export_) return cmd_export(c);
   if (*c.train) return cmd_train(c);
   if (*c.generate) return cmd_generate(c, false);
   if (*c.edit) return cmd_generate(c, true);

@@ -35,7 +35,8 @@ template class samor::model::ClipCodec<float>;
 namespace samor_cli {
 
 struct ModelCommands {
-  CLI::App *train = nullptr, *eval = nullptr, *reconstruct = nullptr, *transfer = nullptr, *compose = nullptr;
+  CLI::App *train = nullptr, *eval = nullptr, *reconstruct = nullptr, *transfer = nullptr, *compose = nullptr,
+           *export_ = nullptr;
   // train
   std::string out, config = "small";
   ClipSource clips;
@@ -217,7 +218,8 @@ int cmd_train(ModelCommands& c) {
 int cmd_eval(ModelCommands& c) {
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
-  auto loaded = model::load_tokenizer(checkpoint_of(c.model));
+  const fs::path model_file = model_or_shipped(c.model, "tokenizer.safetensors", "samor eval");
+  auto loaded = model::load_tokenizer(model_file);
   auto& tok = *loaded.model;
   const double fps = static_cast<double>(tok.config().fps);
   model::ClipCodec<float> codec(tok, loaded.stats);
@@ -226,7 +228,7 @@ int cmd_eval(ModelCommands& c) {
   if (files.empty()) throw error("samor eval: no BVH files found in the given inputs");
   const bool tty = isatty(fileno(stderr));
   nlohmann::ordered_json out;
-  out["model"] = checkpoint_of(c.model).string();
+  out["model"] = model_file.string();
   out["config"] = nlohmann::json::parse(model::to_json(tok.config()));
   out["files"] = nlohmann::json::array();
   out["skipped"] = nlohmann::json::array();
@@ -319,11 +321,34 @@ int cmd_eval(ModelCommands& c) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// samor export
+// ---------------------------------------------------------------------------------------------
+
+// A training checkpoint's tokenizer in its shipped form: weights, codebooks, configuration and
+// normalization, no optimizer state; where it came from is kept in its metadata.
+int cmd_export(ModelCommands& c) {
+  const fs::path from = checkpoint_of(c.model);
+  auto loaded = model::load_tokenizer(from);
+  const auto f = io::SafetensorsFile::open(from);
+  std::map<std::string, std::string> meta;
+  for (const auto& [k, v] : f.metadata())
+    if (k.rfind("tokenizer.", 0) == 0 && k != "tokenizer.config" && k != "tokenizer.stats") meta[k] = v;
+  const auto step_it = f.metadata().find("samor.step");
+  const long long step = step_it == f.metadata().end() ? 0 : std::atoll(step_it->second.c_str());
+  meta["tokenizer.exported_from"] = from.string();
+  model::save_tokenizer(c.out_file, *loaded.model, loaded.stats, step, meta);
+  std::printf("wrote %s (%lld parameters, step %lld, no optimizer state)\n", c.out_file.c_str(),
+              static_cast<long long>(nn::parameter_count<float>(*loaded.model)), step);
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
 // samor reconstruct / transfer / compose
 // ---------------------------------------------------------------------------------------------
 
 int cmd_transfer(ModelCommands& c, bool same_rig) {
-  auto loaded = model::load_tokenizer(checkpoint_of(c.model));
+  auto loaded = model::load_tokenizer(
+      model_or_shipped(c.model, "tokenizer.safetensors", same_rig ? "samor reconstruct" : "samor transfer"));
   auto& tok = *loaded.model;
   const double fps = static_cast<double>(tok.config().fps);
   model::ClipCodec<float> codec(tok, loaded.stats);
@@ -336,7 +361,7 @@ int cmd_transfer(ModelCommands& c, bool same_rig) {
 }
 
 int cmd_compose(ModelCommands& c) {
-  auto loaded = model::load_tokenizer(checkpoint_of(c.model));
+  auto loaded = model::load_tokenizer(model_or_shipped(c.model, "tokenizer.safetensors", "samor compose"));
   auto& tok = *loaded.model;
   const double fps = static_cast<double>(tok.config().fps);
   if (tok.config().parts != part_slot_count)
@@ -354,6 +379,9 @@ int cmd_compose(ModelCommands& c) {
 }
 
 }  // namespace
+
+constexpr const char* kModelHelp =
+    "Run directory, model folder or checkpoint (default: the shipped model, models/samor-small; $SAMOR_MODEL_DIR)";
 
 std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   auto c = std::make_shared<ModelCommands>();
@@ -383,26 +411,26 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
 
   auto* e = c->eval = app.add_subcommand("eval", "Reconstruction and round-trip errors of BVH files through a trained model");
-  e->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  e->add_option("--model", c->model, kModelHelp);
   e->add_option("inputs", c->inputs, "BVH files or directories")->required();
   e->add_flag("--json", c->json, "Print JSON (files[], skipped[], mean)");
   e->add_option("--threads", c->threads, "Worker threads (default: all cores)");
 
   auto* r = c->reconstruct = app.add_subcommand("reconstruct", "Encode a BVH file and decode it on its own skeleton");
-  r->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  r->add_option("--model", c->model, kModelHelp);
   r->add_option("--in", c->source, "Input BVH")->required();
   r->add_option("--out", c->out_file, "Output BVH")->required();
   r->add_option("--render", c->render, "Also draw the result as a PNG strip");
 
   auto* x = c->transfer = app.add_subcommand("transfer", "The motion of SOURCE on the skeleton of TARGET");
-  x->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  x->add_option("--model", c->model, kModelHelp);
   x->add_option("--source", c->source, "BVH whose motion is transferred")->required();
   x->add_option("--target", c->target, "BVH whose skeleton receives it")->required();
   x->add_option("--out", c->out_file, "Output BVH")->required();
   x->add_option("--render", c->render, "Also draw the result as a PNG strip");
 
   auto* m = c->compose = app.add_subcommand("compose", "Part slots from clip A, the rest from clip B, decoded on a target rig");
-  m->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  m->add_option("--model", c->model, kModelHelp);
   m->add_option("--a", c->a_file, "BVH giving the listed slots")->required();
   m->add_option("--b", c->b_file, "BVH giving the other slots")->required();
   m->add_option("--slots", c->slots, "Slots taken from A: root,spine,head,tail,front_left,front_right,hind_left,hind_right")
@@ -410,10 +438,15 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   m->add_option("--target", c->target, "BVH whose skeleton receives the result (default: B's)");
   m->add_option("--out", c->out_file, "Output BVH")->required();
   m->add_option("--render", c->render, "Also draw the result as a PNG strip");
+
+  auto* xp = c->export_ = app.add_subcommand("export", "Write a trained tokenizer in its shipped form (weights only, no optimizer state)");
+  xp->add_option("--model", c->model, "Run directory or checkpoint")->required();
+  xp->add_option("--out", c->out_file, "Output .safetensors")->required();
   return c;
 }
 
 int run_model_command(ModelCommands& c) {
+  if (*c.export_) return cmd_export(c);
   if (*c.train) return cmd_train(c);
   if (*c.eval) return cmd_eval(c);
   if (*c.reconstruct) return cmd_transfer(c, true);

@@ -78,8 +78,13 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
                           {"parent", sk.parents[static_cast<std::size_t>(k)]},
                           {"channels", sk.channels[static_cast<std::size_t>(k)].size()},
                           {"slot", part_slot_name(slots.hard[static_cast<std::size_t>(k)])},
+                          {"slot_from", slots.by_name[static_cast<std::size_t>(k)] ? "names" : "geometry"},
+                          {"geometric_slot", part_slot_name(slots.geometric[static_cast<std::size_t>(k)])},
                           {"normalized", normalize_joint_name(name).text()}});
       }
+      index_t disagree = 0;
+      for (index_t k = 0; k < sk.joint_count(); ++k) disagree += slots.names_disagree(k);
+      j["slot_disagreements"] = disagree;
       j["joint_list"] = joints;
       if (json) {
         out.push_back(j);
@@ -89,12 +94,18 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
                     static_cast<long>(d.motion.frames()), d.motion.fps());
         std::printf("  extent %.3f file units (looks like %s), up axis %s\n", extent, units_guess(extent).c_str(),
                     up == 2 ? "Z" : "Y");
+        // Per joint: the slot, whether the name (N) or geometry (G) decided it, the normalized name.
         for (index_t k = 0; k < sk.joint_count(); ++k) {
           const int depth = sk.depth(static_cast<int>(k));
-          std::printf("  %*s%-*s %-12s %s\n", 2 * depth, "", std::max(1, 34 - 2 * depth),
-                      sk.names[static_cast<std::size_t>(k)].c_str(), part_slot_name(slots.hard[static_cast<std::size_t>(k)]),
-                      normalize_joint_name(sk.names[static_cast<std::size_t>(k)]).text().c_str());
+          const auto kk = static_cast<std::size_t>(k);
+          const std::string geo = slots.names_disagree(k) ? std::string("  (geometry says ") + part_slot_name(slots.geometric[kk]) + ")" : "";
+          std::printf("  %*s%-*s %-12s %s %s%s\n", 2 * depth, "", std::max(1, 34 - 2 * depth), sk.names[kk].c_str(),
+                      part_slot_name(slots.hard[kk]), slots.by_name[kk] ? "N" : "G",
+                      normalize_joint_name(sk.names[kk]).text().c_str(), geo.c_str());
         }
+        if (disagree > 0)
+          std::fprintf(stderr, "samor inspect: warning: %s: the names and the geometry disagree on %lld joints' part slots "
+                       "(the names decided; marked 'geometry says')\n", f.c_str(), static_cast<long long>(disagree));
       }
     } catch (const samor::error& e) {
       std::fprintf(stderr, "%s\n", e.what());  // parse errors already read FILE:LINE: message
@@ -185,7 +196,7 @@ int main(int argc, char** argv) {
 
   std::vector<std::string> files;
   bool json = false, lenient = false;
-  auto* inspect = app.add_subcommand("inspect", "Joints, frames, fps, units guess, up axis and part slot of each joint");
+  auto* inspect = app.add_subcommand("inspect", "Joints, frames, fps, units guess, up axis and part slot of each joint (N: its name decided, G: geometry)");
   inspect->add_option("files", files, "BVH files")->required();
   inspect->add_flag("--json", json, "Print JSON instead of text");
   inspect->add_flag("--lenient", lenient, "Accept a frame-count mismatch (reported as a warning)");

@@ -10,6 +10,7 @@
 #   fuzz.bvh_reader_60s            libFuzzer over the BVH reader for 60 s (needs clang)
 #   compile_fail.<name>[.control]  see tests/compile_fail/CMakeLists.txt
 #   consumer.*                     downstream projects using find_package / add_subdirectory
+#   cli.commands                   the samor tool end to end (tests/cli/test_cli.py; examples built)
 #   single_include.up_to_date      single_include/samor/samor.hpp matches include/
 
 find_package(Catch2 2 REQUIRED)
@@ -163,6 +164,18 @@ if(NOT SAMOR_USE_SINGLE_INCLUDE)
               -P "${_consumer_script}")
     set_tests_properties(consumer.${_mode} PROPERTIES LABELS consumer)
   endforeach()
+endif()
+
+# ---------------------------------------------------------------------------------------------
+# The `samor` tool end to end (where the examples are built): timed training, export, the
+# shipped model as the default, inspect's slot report
+# ---------------------------------------------------------------------------------------------
+find_package(Python3 COMPONENTS Interpreter)
+if(SAMOR_BUILD_EXAMPLES AND Python3_Interpreter_FOUND)
+  add_test(NAME cli.commands
+    COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_cli.py" "$<TARGET_FILE:samor_cli>"
+            "${PROJECT_SOURCE_DIR}/models/samor-small")
+  set_tests_properties(cli.commands PROPERTIES LABELS cli TIMEOUT 600)
 endif()
 
 # ---------------------------------------------------------------------------------------------

@@ -7152,6 +7152,14 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
 //    hangs below a low attachment (legs), front otherwise (arms, wings).
 // 5. On the torso path, joints after the last front-limb attachment are head (neck and
 //    head); the others spine; with no limbs, the forward 30% of the path is head.
+// 6. Then the names (slot_names.hpp), where they speak clearly: a joint named for the head
+//    (neck, head, ears, brows, jaw, nose...) and everything below it that no limb word
+//    names is head, a tail-named chain is tail, and a limb joint takes its side from its
+//    name (or its limb's) and front / hind from arm or leg words (an unqualified leg is hind
+//    on rigs whose names also have arms or wings; else geometry ranks it). Geometry decides
+//    every joint whose names are silent; `geometric` keeps what it said alone, `by_name`
+//    marks the joints whose name decided. Names are the same for every clip of a rig, so
+//    the slots of a named rig do not depend on the pose a clip starts in.
 
 #include <algorithm>
 #include <array>
@@ -7481,6 +7489,209 @@ inline RestFrame rest_frame(const Skeleton& sk) { return rest_frame(sk, rest_pos
 
 }  // namespace samor
 // ---- end samor/skeleton/rest_frame.hpp ----
+// ---- begin samor/skeleton/slot_names.hpp ----
+// What a joint's name says about its part slot, in any of the conventions names.hpp
+// normalizes: a side (left / right) and a kind (head, tail, spine, root, arm-like front limb,
+// hind limb, or an unqualified leg). part_slots.hpp lets names decide where they speak
+// clearly and geometry where they are silent.
+//
+//   name_slot_hint(normalize_joint_name("mixamorig:LeftForeArm"));  // {left, front}
+//   name_slot_hint(normalize_joint_name("Bip01 R Thigh"));          // {right, leg}
+//   name_slot_hint(normalize_joint_name("BN_Ear_L_01"));            // {left, head}
+//
+// Words are whole word pieces, so "earth" is no ear and "Hips" is not "hip". Deliberately
+// narrow: a word that names different things on different rigs ("back": a spine joint or,
+// with "leg", a hind leg; "middle": a finger or a hexapod's middle leg) says nothing alone.
+
+#include <algorithm>
+#include <initializer_list>
+#include <string>
+
+// ---- begin samor/skeleton/names.hpp ----
+// Joint-name normalization: "mixamorig:LeftForeArm", "Bip01 L Forearm", "wing_L1",
+// "l_elbow", "DEF-thigh.L" -> lower-case word pieces plus a side. Namespaces (up to
+// the last ':'), rig prefixes (Bip01, ORG_, DEF_, BN_ ...), camelCase, separators and
+// digit runs are split; the side comes from Left/Right words, standalone L/R pieces,
+// and .L / _l / l_ style markers.
+
+#include <algorithm>
+#include <cctype>
+#include <string>
+#include <string_view>
+#include <vector>
+
+namespace samor {
+
+/// Which side of the body a joint name says it is on.
+enum class NameSide { none, left, right };
+
+/// A joint name as the name embedder sees it.
+struct NormalizedName {
+  std::vector<std::string> pieces;  // lower-case words and numbers, side words removed
+  NameSide side = NameSide::none;
+  /// "left fore arm" style text: side word first, then the pieces.
+  std::string text() const {
+    std::string s = side == NameSide::left ? "left" : side == NameSide::right ? "right" : "";
+    for (const auto& p : pieces) s += (s.empty() ? "" : " ") + p;
+    return s;
+  }
+};
+
+namespace detail {
+
+inline std::string lower(std::string_view s) {
+  std::string r(s);
+  for (auto& c : r) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return r;
+}
+
+// Splits on separators, camelCase boundaries and letter/digit boundaries.
+inline std::vector<std::string> split_words(std::string_view s) {
+  std::vector<std::string> out;
+  std::string cur;
+  auto flush = [&] {
+    if (!cur.empty()) out.push_back(cur);
+    cur.clear();
+  };
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    const unsigned char c = static_cast<unsigned char>(s[i]);
+    if (!std::isalnum(c)) {
+      flush();
+      continue;
+    }
+    if (!cur.empty()) {
+      const unsigned char prev = static_cast<unsigned char>(cur.back());
+      const bool digit_change = (std::isdigit(prev) != 0) != (std::isdigit(c) != 0);
+      const bool camel = std::islower(prev) && std::isupper(c);
+      // "HTMLParser" -> "HTML", "Parser": an upper followed by upper+lower starts a word.
+      const bool acronym_end = std::isupper(prev) && std::isupper(c) && i + 1 < s.size() &&
+                               std::islower(static_cast<unsigned char>(s[i + 1]));
+      if (digit_change || camel || acronym_end) flush();
+    }
+    cur.push_back(static_cast<char>(c));
+  }
+  flush();
+  return out;
+}
+
+}  // namespace detail
+
+/// Normalizes a joint name (see the header comment).
+inline NormalizedName normalize_joint_name(std::string_view raw) {
+  NormalizedName n;
+  std::string_view s = raw;
+  if (const auto colon = s.rfind(':'); colon != std::string_view::npos) s = s.substr(colon + 1);  // namespaces
+  // Blender-style suffix side markers: ".L", ".R", "_L", "_R", "-L", " L" at the end (any case).
+  auto strip_suffix_side = [&]() {
+    if (s.size() >= 3) {
+      const char sep = s[s.size() - 2], c = static_cast<char>(std::tolower(static_cast<unsigned char>(s.back())));
+      if ((sep == '.' || sep == '_' || sep == '-' || sep == ' ') && (c == 'l' || c == 'r')) {
+        n.side = c == 'l' ? NameSide::left : NameSide::right;
+        s = s.substr(0, s.size() - 2);
+      }
+    }
+  };
+  strip_suffix_side();
+  auto words = detail::split_words(s);
+  std::vector<std::string> lw;
+  for (const auto& w : words) lw.push_back(detail::lower(w));
+  // Rig prefixes.
+  static const char* prefixes[] = {"bip", "org", "def", "mch", "bn", "jnt", "jt", "bone", "mixamorig", "rig", "cc", "base"};
+  while (!lw.empty()) {
+    const std::string& f = lw.front();
+    bool is_prefix = std::find_if(std::begin(prefixes), std::end(prefixes), [&](const char* p) { return f == p; }) !=
+                     std::end(prefixes);
+    if (f == "bip" && lw.size() > 1 && std::all_of(lw[1].begin(), lw[1].end(), ::isdigit)) {
+      lw.erase(lw.begin(), lw.begin() + 2);  // "Bip01"
+      continue;
+    }
+    if (!is_prefix || lw.size() == 1) break;
+    lw.erase(lw.begin());
+  }
+  // Side words and standalone l / r pieces (only where another piece remains).
+  std::vector<std::string> kept;
+  for (std::size_t i = 0; i < lw.size(); ++i) {
+    const std::string& w = lw[i];
+    const bool single = (w == "l" || w == "r") && lw.size() > 1;
+    if (w == "left" || (single && w == "l")) {
+      if (n.side == NameSide::none) n.side = NameSide::left;
+      continue;
+    }
+    if (w == "right" || (single && w == "r")) {
+      if (n.side == NameSide::none) n.side = NameSide::right;
+      continue;
+    }
+    kept.push_back(w);
+  }
+  // Digits: drop leading zeros ("01" -> "1").
+  for (auto& w : kept)
+    if (std::all_of(w.begin(), w.end(), ::isdigit)) {
+      const auto nz = w.find_first_not_of('0');
+      w = nz == std::string::npos ? "0" : w.substr(nz);
+    }
+  n.pieces = std::move(kept);
+  return n;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/names.hpp ----
+
+namespace samor {
+
+/// The kind of body part a name says a joint belongs to.
+enum class NameKind {
+  none,   // the name says nothing about the part
+  root,   // hips, pelvis, root (no side)
+  spine,  // spine, chest, torso, thorax, back (no side)
+  head,   // neck, head and what is on the head: jaw, eyes, ears, brows, mouth, nose, beak, antennae, horns
+  tail,   // tail
+  front,  // arm-like limbs: clavicle, shoulder, arm, elbow, hand, fingers, wings, claws; "front" / "fore" legs
+  hind,   // "hind" / "rear" / "back" legs
+  leg,    // a leg word without front or hind: hind when it is its side's one leg beside an arm or wing
+};
+
+inline const char* name_kind_name(NameKind k) {
+  static const char* names[] = {"none", "root", "spine", "head", "tail", "front", "hind", "leg"};
+  return names[static_cast<int>(k)];
+}
+
+/// A name's side and kind.
+struct NameSlotHint {
+  NameSide side = NameSide::none;
+  NameKind kind = NameKind::none;
+};
+
+/// What a normalized joint name says (see the header comment).
+inline NameSlotHint name_slot_hint(const NormalizedName& n) {
+  auto has = [&](std::initializer_list<const char*> words) {
+    return std::any_of(n.pieces.begin(), n.pieces.end(), [&](const std::string& p) {
+      return std::any_of(words.begin(), words.end(), [&](const char* w) { return p == w; });
+    });
+  };
+  NameSlotHint h;
+  h.side = n.side;
+  const bool leg_word = has({"leg", "legs", "upleg", "upperleg", "lowerleg", "thigh", "calf", "knee", "shin", "foot", "feet",
+                             "ankle", "toe", "toes", "toebase", "heel", "femur", "tibia", "tarsus", "metatarsus", "horselink",
+                             "hallux"});  // not "paw" or "hoof": a front limb's too
+  if (has({"tail"})) h.kind = NameKind::tail;
+  else if (has({"head", "headend", "headtop", "neck", "skull", "jaw", "chin", "eye", "eyes", "eyelid", "eyeball", "eyebrow",
+                "brow", "ear", "ears", "mouth", "lip", "lips", "tongue", "teeth", "tooth", "nose", "beak", "cheek",
+                "mandible", "antenna", "antennae", "horn", "snout", "muzzle", "forehead"}) &&
+           !leg_word)
+    h.kind = NameKind::head;
+  else if (has({"hind", "rear"}) || (has({"back"}) && leg_word)) h.kind = NameKind::hind;
+  else if (has({"front", "fore", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow", "wrist",
+                "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer", "chela"}))
+    h.kind = NameKind::front;
+  else if (leg_word || (has({"hip"}) && n.side != NameSide::none)) h.kind = NameKind::leg;  // SMPL's L_Hip: the thigh
+  else if (n.side == NameSide::none && has({"hips", "pelvis", "root"})) h.kind = NameKind::root;
+  else if (n.side == NameSide::none && has({"spine", "chest", "torso", "thorax", "back", "lowerback", "upperback", "waist"}))
+    h.kind = NameKind::spine;
+  return h;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/slot_names.hpp ----
 
 namespace samor {
 
@@ -7505,6 +7716,13 @@ inline PartSlot part_slot_from_name(const std::string& n) {
 struct PartSlots {
   Tensor<float, dynamic_shape<2>> labels;  // (J, 8), rows sum to 1
   std::vector<PartSlot> hard;              // argmax per joint
+  std::vector<PartSlot> geometric;         // per joint: what the tree and the pose alone say
+  std::vector<bool> by_name;               // per joint: its name (or its chain's) decided the slot
+  /// True where the name decided a slot other than the one geometry found.
+  bool names_disagree(index_t j) const {
+    const auto k = static_cast<std::size_t>(j);
+    return k < by_name.size() && by_name[k] && hard[k] != geometric[k];
+  }
   /// True when some joint has weight in slot s (slots a rig lacks get no target).
   bool present(PartSlot s) const {
     for (index_t j = 0; j < labels.extents()[0]; ++j)
@@ -7513,20 +7731,58 @@ struct PartSlots {
   }
 };
 
-/// Part slots from the tree and a pose of the skeleton: joint positions (J, 3) in file
+namespace detail {
+// The root chain: joint 0, and while a joint of it has one child sitting where it does, that
+// child (a static root above the real one, as some exporters write "joint_Root" -> "Hips").
+// All of it is the root slot; the last joint is the body's real root.
+inline std::vector<int> root_chain(const Skeleton& sk) {
+  std::vector<int> chain;
+  if (sk.joint_count() == 0) return chain;
+  double longest = 0;
+  for (const auto& o : sk.offsets) longest = std::max(longest, norm(o));
+  chain.push_back(0);
+  for (;;) {
+    int only = -1, count = 0;
+    for (index_t c = chain.back() + 1; c < sk.joint_count(); ++c)
+      if (sk.parents[static_cast<std::size_t>(c)] == chain.back()) {
+        only = static_cast<int>(c);
+        ++count;
+      }
+    if (count != 1 || norm(sk.offsets[static_cast<std::size_t>(only)]) > 1e-3 * longest) return chain;
+    chain.push_back(only);
+  }
+}
+
+// Sets the joints of the root chain to the root slot.
+inline void mark_root_chain(const Skeleton& sk, PartSlots& s) {
+  for (int j : root_chain(sk)) {
+    for (int k = 0; k < part_slot_count; ++k) s.labels(j, k) = k == static_cast<int>(PartSlot::root) ? 1.f : 0.f;
+    s.hard[static_cast<std::size_t>(j)] = PartSlot::root;
+  }
+}
+}  // namespace detail
+
+/// Part slots from the tree and a pose of the skeleton alone (steps 1-5 of the header, no
+/// names): joint positions (J, 3) in file
 /// coordinates. Use the rest pose (part_slots(sk)) when the rig has a natural one, or a
 /// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
 /// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
-inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
-                            const std::vector<Vec3>& end_tips = {}) {
+inline PartSlots geometric_part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
+                                      const std::vector<Vec3>& end_tips = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
-  const RestFrame body = rest_frame(sk, rest0, up_axis, end_tips);
+  // A static root above the real one sits wherever the exporter left it: it takes the real
+  // root's place, so that it changes neither the body axes nor the extent nor the floor.
+  const auto chain = detail::root_chain(sk);
+  Tensor<double, dynamic_shape<2>> pose = rest0;  // (J, 3)
+  for (int j : chain)
+    for (int a = 0; a < 3; ++a) pose(j, a) = rest0(chain.back(), a);
+  const RestFrame body = rest_frame(sk, pose, up_axis, end_tips);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
-    p[static_cast<std::size_t>(j)] = body.to_body(Vec3{rest0(j, 0), rest0(j, 1), rest0(j, 2)});
+    p[static_cast<std::size_t>(j)] = body.to_body(Vec3{pose(j, 0), pose(j, 1), pose(j, 2)});
     for (int a = 0; a < 3; ++a) {
       lo[a] = std::min(lo[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
       hi[a] = std::max(hi[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
@@ -7744,7 +8000,116 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     }
     out.hard[static_cast<std::size_t>(j)] = static_cast<PartSlot>(best);
   }
+  detail::mark_root_chain(sk, out);
+  out.geometric = out.hard;
+  out.by_name.assign(static_cast<std::size_t>(J), false);
   return out;
+}
+
+/// Step 6 of the header: lets the joint names decide where they speak clearly. `s` comes
+/// from geometric_part_slots of the same skeleton.
+inline PartSlots apply_slot_names(const Skeleton& sk, PartSlots s) {
+  const index_t J = sk.joint_count();
+  const auto n = static_cast<std::size_t>(J);
+  std::vector<NameSlotHint> own(n), eff(n);
+  for (std::size_t j = 0; j < n; ++j) own[j] = name_slot_hint(normalize_joint_name(sk.names[j]));
+  // Effective hints, parents first: a joint the name says nothing about inherits its parent's
+  // part kind (fingers below a hand, what hangs below a head, tail tips) and side; root and
+  // spine words describe that joint alone.
+  for (std::size_t j = 0; j < n; ++j) {
+    eff[j] = own[j];
+    const int par = sk.parents[j];
+    if (par < 0) continue;
+    const NameSlotHint& up = eff[static_cast<std::size_t>(par)];
+    const bool inheritable = up.kind != NameKind::none && up.kind != NameKind::root && up.kind != NameKind::spine;
+    if (eff[j].kind == NameKind::none && inheritable) eff[j].kind = up.kind;
+    if (eff[j].side == NameSide::none && eff[j].kind == up.kind && inheritable) eff[j].side = up.side;
+  }
+  // Named limb chains per side (a chain starts where a joint's kind differs from its
+  // parent's): front ones, and legs or hind ones. A side with one leg beside named arms or
+  // wings (a biped, a bird, a 3ds Max quadruped) has that leg behind; where a side has several
+  // legs (a crab's beside its claws, a spider's) geometry ranks them.
+  std::array<int, 2> front_chains{}, leg_chains{};  // [left, right]
+  for (std::size_t j = 0; j < n; ++j) {
+    const NameSlotHint& h = eff[j];
+    if (h.side == NameSide::none) continue;
+    const int par = sk.parents[j];
+    const bool starts = par < 0 || eff[static_cast<std::size_t>(par)].kind != h.kind;
+    const std::size_t side = h.side == NameSide::left ? 0 : 1;
+    if (starts && h.kind == NameKind::front) ++front_chains[side];
+    if (starts && (h.kind == NameKind::leg || h.kind == NameKind::hind)) ++leg_chains[side];
+  }
+  auto limb_slot = [](bool front, bool left) {
+    return front ? (left ? PartSlot::front_left : PartSlot::front_right) : (left ? PartSlot::hind_left : PartSlot::hind_right);
+  };
+  auto is_limb = [](PartSlot p) { return static_cast<int>(p) >= static_cast<int>(PartSlot::front_left); };
+  for (std::size_t j = 0; j < n; ++j) {
+    const NameSlotHint& h = eff[j];
+    const PartSlot geo = s.geometric[j];
+    const auto row = static_cast<index_t>(j);
+    std::array<double, part_slot_count> lab{};
+    for (int k = 0; k < part_slot_count; ++k) lab[static_cast<std::size_t>(k)] = s.labels(row, k);
+    bool decided = true;
+    const bool left = h.side == NameSide::left;
+    switch (h.kind) {
+      case NameKind::head: lab = {}; lab[static_cast<int>(PartSlot::head)] = 1; break;
+      case NameKind::tail: lab = {}; lab[static_cast<int>(PartSlot::tail)] = 1; break;
+      case NameKind::root:
+      case NameKind::spine:
+        lab = {};
+        lab[static_cast<int>(h.kind == NameKind::root ? PartSlot::root : PartSlot::spine)] = 1;
+        break;
+      case NameKind::front:
+      case NameKind::hind:
+      case NameKind::leg: {
+        const std::size_t side = h.side == NameSide::left ? 0 : 1;
+        const bool known_end = h.kind != NameKind::leg ||
+                               (h.side != NameSide::none && front_chains[side] > 0 && leg_chains[side] == 1);
+        if (h.side != NameSide::none && known_end) {
+          lab = {};
+          lab[static_cast<int>(limb_slot(h.kind == NameKind::front, left))] = 1;
+        } else if (h.side != NameSide::none && is_limb(geo)) {
+          // The side from the name, front / hind as geometry weighed them.
+          const double front_w = lab[static_cast<int>(PartSlot::front_left)] + lab[static_cast<int>(PartSlot::front_right)];
+          lab = {};
+          lab[static_cast<int>(limb_slot(true, left))] = front_w;
+          lab[static_cast<int>(limb_slot(false, left))] = 1 - front_w;
+        } else if (h.side != NameSide::none) {
+          lab = {};  // a named leg geometry did not find as a limb: a hind one
+          lab[static_cast<int>(limb_slot(false, left))] = 1;
+        } else if (known_end && is_limb(geo)) {
+          // Front / hind from the name, the side from geometry.
+          const bool geo_left = geo == PartSlot::front_left || geo == PartSlot::hind_left;
+          lab = {};
+          lab[static_cast<int>(limb_slot(h.kind == NameKind::front, geo_left))] = 1;
+        } else {
+          decided = false;
+        }
+        break;
+      }
+      case NameKind::none: decided = false; break;
+    }
+    if (!decided) continue;
+    int best = 0;
+    for (int k = 0; k < part_slot_count; ++k) {
+      s.labels(row, k) = static_cast<float>(lab[static_cast<std::size_t>(k)]);
+      if (lab[static_cast<std::size_t>(k)] > lab[static_cast<std::size_t>(best)]) best = k;
+    }
+    s.hard[j] = static_cast<PartSlot>(best);
+    s.by_name[j] = true;
+  }
+  // The root chain stays the root, whatever it is called: the slot the tokenizer's root
+  // features belong to.
+  for (int j : detail::root_chain(sk)) s.by_name[static_cast<std::size_t>(j)] = false;
+  detail::mark_root_chain(sk, s);
+  return s;
+}
+
+/// Part slots from the tree, a pose of the skeleton (joint positions (J, 3) in file
+/// coordinates, see geometric_part_slots) and the joint names.
+inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
+                            const std::vector<Vec3>& end_tips = {}) {
+  return apply_slot_names(sk, geometric_part_slots(sk, rest0, up_axis, end_tips));
 }
 
 namespace detail {
@@ -7813,134 +8178,6 @@ inline PartSlots part_slots(const CanonicalClip& c) {
 
 }  // namespace samor
 // ---- end samor/skeleton/part_slots.hpp ----
-// ---- begin samor/skeleton/names.hpp ----
-// Joint-name normalization: "mixamorig:LeftForeArm", "Bip01 L Forearm", "wing_L1",
-// "l_elbow", "DEF-thigh.L" -> lower-case word pieces plus a side. Namespaces (up to
-// the last ':'), rig prefixes (Bip01, ORG_, DEF_, BN_ ...), camelCase, separators and
-// digit runs are split; the side comes from Left/Right words, standalone L/R pieces,
-// and .L / _l / l_ style markers.
-
-#include <algorithm>
-#include <cctype>
-#include <string>
-#include <string_view>
-#include <vector>
-
-namespace samor {
-
-/// Which side of the body a joint name says it is on.
-enum class NameSide { none, left, right };
-
-/// A joint name as the name embedder sees it.
-struct NormalizedName {
-  std::vector<std::string> pieces;  // lower-case words and numbers, side words removed
-  NameSide side = NameSide::none;
-  /// "left fore arm" style text: side word first, then the pieces.
-  std::string text() const {
-    std::string s = side == NameSide::left ? "left" : side == NameSide::right ? "right" : "";
-    for (const auto& p : pieces) s += (s.empty() ? "" : " ") + p;
-    return s;
-  }
-};
-
-namespace detail {
-
-inline std::string lower(std::string_view s) {
-  std::string r(s);
-  for (auto& c : r) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return r;
-}
-
-// Splits on separators, camelCase boundaries and letter/digit boundaries.
-inline std::vector<std::string> split_words(std::string_view s) {
-  std::vector<std::string> out;
-  std::string cur;
-  auto flush = [&] {
-    if (!cur.empty()) out.push_back(cur);
-    cur.clear();
-  };
-  for (std::size_t i = 0; i < s.size(); ++i) {
-    const unsigned char c = static_cast<unsigned char>(s[i]);
-    if (!std::isalnum(c)) {
-      flush();
-      continue;
-    }
-    if (!cur.empty()) {
-      const unsigned char prev = static_cast<unsigned char>(cur.back());
-      const bool digit_change = (std::isdigit(prev) != 0) != (std::isdigit(c) != 0);
-      const bool camel = std::islower(prev) && std::isupper(c);
-      // "HTMLParser" -> "HTML", "Parser": an upper followed by upper+lower starts a word.
-      const bool acronym_end = std::isupper(prev) && std::isupper(c) && i + 1 < s.size() &&
-                               std::islower(static_cast<unsigned char>(s[i + 1]));
-      if (digit_change || camel || acronym_end) flush();
-    }
-    cur.push_back(static_cast<char>(c));
-  }
-  flush();
-  return out;
-}
-
-}  // namespace detail
-
-/// Normalizes a joint name (see the header comment).
-inline NormalizedName normalize_joint_name(std::string_view raw) {
-  NormalizedName n;
-  std::string_view s = raw;
-  if (const auto colon = s.rfind(':'); colon != std::string_view::npos) s = s.substr(colon + 1);  // namespaces
-  // Blender-style suffix side markers: ".L", ".R", "_L", "_R", "-L", " L" at the end (any case).
-  auto strip_suffix_side = [&]() {
-    if (s.size() >= 3) {
-      const char sep = s[s.size() - 2], c = static_cast<char>(std::tolower(static_cast<unsigned char>(s.back())));
-      if ((sep == '.' || sep == '_' || sep == '-' || sep == ' ') && (c == 'l' || c == 'r')) {
-        n.side = c == 'l' ? NameSide::left : NameSide::right;
-        s = s.substr(0, s.size() - 2);
-      }
-    }
-  };
-  strip_suffix_side();
-  auto words = detail::split_words(s);
-  std::vector<std::string> lw;
-  for (const auto& w : words) lw.push_back(detail::lower(w));
-  // Rig prefixes.
-  static const char* prefixes[] = {"bip", "org", "def", "mch", "bn", "jnt", "jt", "bone", "mixamorig", "rig", "cc", "base"};
-  while (!lw.empty()) {
-    const std::string& f = lw.front();
-    bool is_prefix = std::find_if(std::begin(prefixes), std::end(prefixes), [&](const char* p) { return f == p; }) !=
-                     std::end(prefixes);
-    if (f == "bip" && lw.size() > 1 && std::all_of(lw[1].begin(), lw[1].end(), ::isdigit)) {
-      lw.erase(lw.begin(), lw.begin() + 2);  // "Bip01"
-      continue;
-    }
-    if (!is_prefix || lw.size() == 1) break;
-    lw.erase(lw.begin());
-  }
-  // Side words and standalone l / r pieces (only where another piece remains).
-  std::vector<std::string> kept;
-  for (std::size_t i = 0; i < lw.size(); ++i) {
-    const std::string& w = lw[i];
-    const bool single = (w == "l" || w == "r") && lw.size() > 1;
-    if (w == "left" || (single && w == "l")) {
-      if (n.side == NameSide::none) n.side = NameSide::left;
-      continue;
-    }
-    if (w == "right" || (single && w == "r")) {
-      if (n.side == NameSide::none) n.side = NameSide::right;
-      continue;
-    }
-    kept.push_back(w);
-  }
-  // Digits: drop leading zeros ("01" -> "1").
-  for (auto& w : kept)
-    if (std::all_of(w.begin(), w.end(), ::isdigit)) {
-      const auto nz = w.find_first_not_of('0');
-      w = nz == std::string::npos ? "0" : w.substr(nz);
-    }
-  n.pieces = std::move(kept);
-  return n;
-}
-
-}  // namespace samor
-// ---- end samor/skeleton/names.hpp ----
 // ---- begin samor/skeleton/ik.hpp ----
 // From decoded positions (and optionally rotations) back to BVH channels of a
 // skeleton: the inverse of the canonical frame, then joint rotations top-down.
@@ -12582,6 +12819,14 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
   w.write(path);
 }
 
+/// Throws samor::error unless the checkpoint carries optimizer state: a model in its shipped
+/// form (weights only) cannot continue a training run exactly. `who` prefixes the message.
+inline void require_training_state(const SafetensorsFile& f, const std::string& where, const std::string& who) {
+  if (!f.metadata().count("samor.adam.steps"))
+    throw error(who + ": " + where + " holds weights only (a shipped model, no optimizer state); training cannot resume "
+                "from it: start a new run");
+}
+
 /// Reads a checkpoint into params (and adam and buffers when given). Every tensor is
 /// checked first; on any mismatch io_error names it and nothing is modified.
 template <class T>
@@ -15989,6 +16234,7 @@ class ClipCodec {
 
 #include <chrono>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <string>
 #include <type_traits>
@@ -16169,6 +16415,7 @@ class BasicTokenizerTrainer {
 
   /// Continues from a checkpoint written by save() with the same configuration and data.
   void resume(const std::filesystem::path& path) {
+    io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
@@ -16222,6 +16469,21 @@ LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
   const auto buffers = nn::buffers<T>(*out.model);
   io::load_checkpoint<T>(path, params, nullptr, buffers);
   return out;
+}
+
+/// Writes a tokenizer the way a model ships: its parameters and codebook buffers (no optimizer
+/// state, a third of a training checkpoint), its configuration and normalization, and
+/// `metadata` beside them (where it came from). load_tokenizer reads it; training cannot
+/// resume from it. `step`: how long it trained.
+template <class T>
+void save_tokenizer(const std::filesystem::path& path, PartTokenizer<T>& model, const data::FeatureStats& stats,
+                    long long step, const std::map<std::string, std::string>& metadata = {}) {
+  io::TrainingState st;
+  st.step = step;
+  st.metadata = metadata;
+  st.metadata["tokenizer.config"] = to_json(model.config());
+  st.metadata["tokenizer.stats"] = data::to_metadata(stats);
+  io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st, nn::buffers<T>(model));
 }
 
 }  // namespace samor::model
@@ -17549,6 +17811,7 @@ class BasicGeneratorTrainer {
     const auto f = io::SafetensorsFile::open(path);
     const auto it = f.metadata().find("generator.config");
     if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
+    io::require_training_state(f, path.string(), "samor::model::GeneratorTrainer::resume");
     if (to_json(generator_config_from_json(it->second)) != to_json(cfg_))
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
     const auto st = io::load_checkpoint(path, params_, &adam_);
@@ -17596,6 +17859,19 @@ LoadedGenerator<T> load_generator(const std::filesystem::path& path) {
   out.model = std::make_unique<MaskGenerator<T>>(generator_config_from_json(it->second), 1);
   io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr);
   return out;
+}
+
+/// Writes a generator the way a model ships: parameters only (no optimizer state), its
+/// configuration, and `metadata` (generator.tokenizer: the tokenizer it was trained on, a
+/// path that may be relative to this file's folder). load_generator reads it.
+template <class T>
+void save_generator(const std::filesystem::path& path, MaskGenerator<T>& model, long long step,
+                    const std::map<std::string, std::string>& metadata = {}) {
+  io::TrainingState st;
+  st.step = step;
+  st.metadata = metadata;
+  st.metadata["generator.config"] = to_json(model.config());
+  io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st);
 }
 
 }  // namespace samor::model

@@ -1,8 +1,9 @@
 // SPDX-License-Identifier: MIT
 // The skeleton pipeline on the real BVH files of ../shared/data/bvh: up-axis
-// detection, features -> positions, IK round trips back to channels, part slots
-// (checked against what the joint names say, which the slot finder never reads) and
-// name normalization on every rig. Skips when ../shared is absent.
+// detection, features -> positions, IK round trips back to channels, part slots (from
+// geometry alone checked against what the joint names say; the same for every clip of a rig
+// and for renamed, unnamed and re-rooted copies of it) and name normalization on every rig.
+// Skips when ../shared is absent.
 
 #include <filesystem>
 #include <map>
@@ -11,6 +12,7 @@
 
 #include "../test_util.hpp"
 
+#include <samor/data/clip.hpp>
 #include <samor/io/bvh.hpp>
 #include <samor/skeleton.hpp>
 
@@ -105,7 +107,7 @@ TEST_CASE("real files: up axis, features and IK round trips", "[skeleton][shared
                                                             << worst_ik_pos << ", IK with 6D rotations " << worst_ik_rot);
 }
 
-TEST_CASE("real rigs: part slots agree with what the names say", "[skeleton][shared][parts]") {
+TEST_CASE("real rigs: part slots from geometry alone agree with what the names say", "[skeleton][shared][parts]") {
   const auto files = shared_bvh_files();
   if (files.empty()) {
     WARN("../shared/data/bvh not found: skipped");
@@ -122,7 +124,9 @@ TEST_CASE("real rigs: part slots agree with what the names say", "[skeleton][sha
       ++total;
       auto& r = per_rig[rig_of(path)];
       ++r.second;
-      if (slots.hard[static_cast<std::size_t>(j)] == *expect) {
+      // Geometry alone: the names decide the final slots where they speak (tested below), so
+      // this is where the slot finder is checked against them independently.
+      if (slots.geometric[static_cast<std::size_t>(j)] == *expect) {
         ++agree;
         ++r.first;
       }
@@ -135,6 +139,129 @@ TEST_CASE("real rigs: part slots agree with what the names say", "[skeleton][sha
   // 1158 of 1158 when measured (2026-12-14; 1026 before the mirror-plane search, the side
   // from the first joint off the mid-plane and MakeHuman's folded poses).
   CHECK(static_cast<double>(agree) >= 0.99 * static_cast<double>(total));
+}
+
+namespace {
+
+// The joint names of a skeleton rewritten in another convention from their normalized pieces:
+// Blender ("upper_arm.L"), 3ds Max Biped ("Bip01 L UpperArm"), a mixamo namespace with
+// CamelCase ("mixamorig:LeftUpperArm"), or none at all ("joint_7").
+Skeleton renamed(Skeleton sk, const std::string& convention) {
+  for (std::size_t j = 0; j < sk.names.size(); ++j) {
+    const NormalizedName n = normalize_joint_name(sk.names[j]);
+    const char* side_short = n.side == NameSide::left ? "L" : n.side == NameSide::right ? "R" : "";
+    const char* side_long = n.side == NameSide::left ? "Left" : n.side == NameSide::right ? "Right" : "";
+    std::string joined, camel;
+    for (const auto& p : n.pieces) {
+      joined += (joined.empty() ? "" : "_") + p;
+      camel += std::string(1, static_cast<char>(std::toupper(static_cast<unsigned char>(p[0])))) + p.substr(1);
+    }
+    std::string out;
+    if (convention == "blender") out = joined + (*side_short ? std::string(".") + side_short : "");
+    else if (convention == "bip01") out = std::string("Bip01 ") + (*side_short ? std::string(side_short) + " " : "") + camel;
+    else if (convention == "mixamo") out = "mixamorig:" + std::string(side_long) + camel;
+    else out = "joint_" + std::to_string(j);
+    if (out.empty() || out == "mixamorig:" || out == "Bip01 ") out = "joint_" + std::to_string(j);
+    sk.names[j] = out + "_" + std::to_string(j);  // unique whatever the pieces were
+  }
+  return sk;
+}
+
+// The skeleton and motion with a static joint above the root ("joint_Root", no channels,
+// at the old root's offset; the old root at zero offset under it), as some exporters write.
+std::pair<Skeleton, Motion> with_static_root(const Skeleton& sk, const Motion& m) {
+  Skeleton out;
+  out.names.push_back("joint_Root");
+  out.parents.push_back(-1);
+  out.offsets.push_back(sk.offsets[0]);
+  out.channels.emplace_back();
+  for (std::size_t j = 0; j < sk.names.size(); ++j) {
+    out.names.push_back(sk.names[j]);
+    out.parents.push_back(sk.parents[j] + 1);
+    out.offsets.push_back(j == 0 ? Vec3{0, 0, 0} : sk.offsets[j]);
+    out.channels.push_back(sk.channels[j]);
+  }
+  for (auto e : sk.end_sites) {
+    ++e.parent;
+    out.end_sites.push_back(e);
+  }
+  return {out, m};  // no channels were added: the motion's columns stay
+}
+
+}  // namespace
+
+TEST_CASE("real rigs: every clip of a rig gets the same part slots", "[skeleton][shared][parts]") {
+  const auto files = shared_bvh_files();
+  if (files.empty()) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  // One rig, whatever the clip does: slots from a clip's start, its middle and its last third,
+  // and from every clip of the same skeleton (its character id) in a folder.
+  std::map<std::string, std::vector<PartSlot>> by_rig;
+  index_t clips = 0, rigs_with_several = 0;
+  std::set<std::string> seen_twice;
+  for (const auto& path : files) {
+    INFO(path.string());
+    const auto d = load_short(path);
+    const PartSlots whole = part_slots(canonicalize(d.skeleton, d.motion, 20.0));
+    const index_t T = d.motion.frames();
+    for (index_t start : {T / 2, (2 * T) / 3}) {
+      if (start == 0) continue;
+      Motion part = d.motion;
+      part.data = d.motion.data.slice(0, start, T).eval();
+      const PartSlots later = part_slots(canonicalize(d.skeleton, part, 20.0));
+      CHECK(later.hard == whole.hard);
+      ++clips;
+    }
+    const std::string key = rig_of(path) + "/" + data::character_id(d.skeleton);
+    const auto [it, fresh] = by_rig.emplace(key, whole.hard);
+    if (!fresh) {
+      CHECK(it->second == whole.hard);
+      if (seen_twice.insert(key).second) ++rigs_with_several;
+    }
+  }
+  WARN("part slots compared over " << clips << " later starts of clips and " << rigs_with_several
+                                   << " rigs with several files");
+  CHECK(rigs_with_several >= 5);
+}
+
+TEST_CASE("real rigs: renamed, unnamed and re-rooted copies keep their part slots", "[skeleton][shared][parts]") {
+  const auto files = shared_bvh_files();
+  if (files.empty()) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  index_t by_name = 0, joints = 0;
+  for (const auto& path : files) {
+    INFO(path.string());
+    const auto d = load_short(path);
+    const CanonicalClip c = canonicalize(d.skeleton, d.motion, 20.0);
+    const PartSlots plain = part_slots(c);
+    for (std::size_t j = 0; j < plain.hard.size(); ++j) by_name += plain.by_name[j];
+    joints += static_cast<index_t>(plain.hard.size());
+    // The same names in other conventions: the same slots.
+    for (const char* convention : {"blender", "bip01", "mixamo"}) {
+      INFO(convention);
+      CanonicalClip r = c;
+      r.skeleton = renamed(d.skeleton, convention);
+      CHECK(part_slots(r).hard == plain.hard);
+    }
+    // No names: geometry alone decides, as it did under the names.
+    CanonicalClip anon = c;
+    anon.skeleton = renamed(d.skeleton, "none");
+    const PartSlots a = part_slots(anon);
+    CHECK(a.hard == plain.geometric);
+    CHECK(std::none_of(a.by_name.begin(), a.by_name.end(), [](bool b) { return b; }));
+    // A static joint above the root: the old joints keep their slots, the new one is root.
+    const auto [sk2, m2] = with_static_root(d.skeleton, d.motion);
+    const PartSlots re = part_slots(canonicalize(sk2, m2, 20.0));
+    REQUIRE(re.hard.size() == plain.hard.size() + 1);
+    CHECK(re.hard[0] == PartSlot::root);
+    CHECK(std::vector<PartSlot>(re.hard.begin() + 1, re.hard.end()) == plain.hard);
+  }
+  WARN("joints whose name decided their slot: " << by_name << " of " << joints);
+  CHECK(by_name > joints / 2);
 }
 
 TEST_CASE("the dog's and the chicken's parts", "[skeleton][shared][parts]") {

@@ -110,6 +110,14 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
   w.write(path);
 }
 
+/// Throws samor::error unless the checkpoint carries optimizer state: a model in its shipped
+/// form (weights only) cannot continue a training run exactly. `who` prefixes the message.
+inline void require_training_state(const SafetensorsFile& f, const std::string& where, const std::string& who) {
+  if (!f.metadata().count("samor.adam.steps"))
+    throw error(who + ": " + where + " holds weights only (a shipped model, no optimizer state); training cannot resume "
+                "from it: start a new run");
+}
+
 /// Reads a checkpoint into params (and adam and buffers when given). Every tensor is
 /// checked first; on any mismatch io_error names it and nothing is modified.
 template <class T>

@@ -246,6 +246,7 @@ class BasicGeneratorTrainer {
     const auto f = io::SafetensorsFile::open(path);
     const auto it = f.metadata().find("generator.config");
     if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
+    io::require_training_state(f, path.string(), "samor::model::GeneratorTrainer::resume");
     if (to_json(generator_config_from_json(it->second)) != to_json(cfg_))
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
     const auto st = io::load_checkpoint(path, params_, &adam_);
@@ -293,6 +294,19 @@ LoadedGenerator<T> load_generator(const std::filesystem::path& path) {
   out.model = std::make_unique<MaskGenerator<T>>(generator_config_from_json(it->second), 1);
   io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr);
   return out;
+}
+
+/// Writes a generator the way a model ships: parameters only (no optimizer state), its
+/// configuration, and `metadata` (generator.tokenizer: the tokenizer it was trained on, a
+/// path that may be relative to this file's folder). load_generator reads it.
+template <class T>
+void save_generator(const std::filesystem::path& path, MaskGenerator<T>& model, long long step,
+                    const std::map<std::string, std::string>& metadata = {}) {
+  io::TrainingState st;
+  st.step = step;
+  st.metadata = metadata;
+  st.metadata["generator.config"] = to_json(model.config());
+  io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st);
 }
 
 }  // namespace samor::model

@@ -12,6 +12,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <string>
 #include <type_traits>
@@ -204,6 +205,7 @@ class BasicTokenizerTrainer {
 
   /// Continues from a checkpoint written by save() with the same configuration and data.
   void resume(const std::filesystem::path& path) {
+    io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
@@ -257,6 +259,21 @@ LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
   const auto buffers = nn::buffers<T>(*out.model);
   io::load_checkpoint<T>(path, params, nullptr, buffers);
   return out;
+}
+
+/// Writes a tokenizer the way a model ships: its parameters and codebook buffers (no optimizer
+/// state, a third of a training checkpoint), its configuration and normalization, and
+/// `metadata` beside them (where it came from). load_tokenizer reads it; training cannot
+/// resume from it. `step`: how long it trained.
+template <class T>
+void save_tokenizer(const std::filesystem::path& path, PartTokenizer<T>& model, const data::FeatureStats& stats,
+                    long long step, const std::map<std::string, std::string>& metadata = {}) {
+  io::TrainingState st;
+  st.step = step;
+  st.metadata = metadata;
+  st.metadata["tokenizer.config"] = to_json(model.config());
+  st.metadata["tokenizer.stats"] = data::to_metadata(stats);
+  io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st, nn::buffers<T>(model));
 }
 
 }  // namespace samor::model

@@ -26,6 +26,14 @@
 //    hangs below a low attachment (legs), front otherwise (arms, wings).
 // 5. On the torso path, joints after the last front-limb attachment are head (neck and
 //    head); the others spine; with no limbs, the forward 30% of the path is head.
+// 6. Then the names (slot_names.hpp), where they speak clearly: a joint named for the head
+//    (neck, head, ears, brows, jaw, nose...) and everything below it that no limb word
+//    names is head, a tail-named chain is tail, and a limb joint takes its side from its
+//    name (or its limb's) and front / hind from arm or leg words (an unqualified leg is hind
+//    on rigs whose names also have arms or wings; else geometry ranks it). Geometry decides
+//    every joint whose names are silent; `geometric` keeps what it said alone, `by_name`
+//    marks the joints whose name decided. Names are the same for every clip of a rig, so
+//    the slots of a named rig do not depend on the pose a clip starts in.
 #pragma once
 
 #include <algorithm>
@@ -39,6 +47,7 @@
 #include <samor/skeleton/kinematics.hpp>
 #include <samor/skeleton/rest_frame.hpp>
 #include <samor/skeleton/skeleton.hpp>
+#include <samor/skeleton/slot_names.hpp>
 
 namespace samor {
 
@@ -63,6 +72,13 @@ inline PartSlot part_slot_from_name(const std::string& n) {
 struct PartSlots {
   Tensor<float, dynamic_shape<2>> labels;  // (J, 8), rows sum to 1
   std::vector<PartSlot> hard;              // argmax per joint
+  std::vector<PartSlot> geometric;         // per joint: what the tree and the pose alone say
+  std::vector<bool> by_name;               // per joint: its name (or its chain's) decided the slot
+  /// True where the name decided a slot other than the one geometry found.
+  bool names_disagree(index_t j) const {
+    const auto k = static_cast<std::size_t>(j);
+    return k < by_name.size() && by_name[k] && hard[k] != geometric[k];
+  }
   /// True when some joint has weight in slot s (slots a rig lacks get no target).
   bool present(PartSlot s) const {
     for (index_t j = 0; j < labels.extents()[0]; ++j)
@@ -71,20 +87,58 @@ struct PartSlots {
   }
 };
 
-/// Part slots from the tree and a pose of the skeleton: joint positions (J, 3) in file
+namespace detail {
+// The root chain: joint 0, and while a joint of it has one child sitting where it does, that
+// child (a static root above the real one, as some exporters write "joint_Root" -> "Hips").
+// All of it is the root slot; the last joint is the body's real root.
+inline std::vector<int> root_chain(const Skeleton& sk) {
+  std::vector<int> chain;
+  if (sk.joint_count() == 0) return chain;
+  double longest = 0;
+  for (const auto& o : sk.offsets) longest = std::max(longest, norm(o));
+  chain.push_back(0);
+  for (;;) {
+    int only = -1, count = 0;
+    for (index_t c = chain.back() + 1; c < sk.joint_count(); ++c)
+      if (sk.parents[static_cast<std::size_t>(c)] == chain.back()) {
+        only = static_cast<int>(c);
+        ++count;
+      }
+    if (count != 1 || norm(sk.offsets[static_cast<std::size_t>(only)]) > 1e-3 * longest) return chain;
+    chain.push_back(only);
+  }
+}
+
+// Sets the joints of the root chain to the root slot.
+inline void mark_root_chain(const Skeleton& sk, PartSlots& s) {
+  for (int j : root_chain(sk)) {
+    for (int k = 0; k < part_slot_count; ++k) s.labels(j, k) = k == static_cast<int>(PartSlot::root) ? 1.f : 0.f;
+    s.hard[static_cast<std::size_t>(j)] = PartSlot::root;
+  }
+}
+}  // namespace detail
+
+/// Part slots from the tree and a pose of the skeleton alone (steps 1-5 of the header, no
+/// names): joint positions (J, 3) in file
 /// coordinates. Use the rest pose (part_slots(sk)) when the rig has a natural one, or a
 /// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
 /// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
-inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
-                            const std::vector<Vec3>& end_tips = {}) {
+inline PartSlots geometric_part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
+                                      const std::vector<Vec3>& end_tips = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
-  const RestFrame body = rest_frame(sk, rest0, up_axis, end_tips);
+  // A static root above the real one sits wherever the exporter left it: it takes the real
+  // root's place, so that it changes neither the body axes nor the extent nor the floor.
+  const auto chain = detail::root_chain(sk);
+  Tensor<double, dynamic_shape<2>> pose = rest0;  // (J, 3)
+  for (int j : chain)
+    for (int a = 0; a < 3; ++a) pose(j, a) = rest0(chain.back(), a);
+  const RestFrame body = rest_frame(sk, pose, up_axis, end_tips);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
-    p[static_cast<std::size_t>(j)] = body.to_body(Vec3{rest0(j, 0), rest0(j, 1), rest0(j, 2)});
+    p[static_cast<std::size_t>(j)] = body.to_body(Vec3{pose(j, 0), pose(j, 1), pose(j, 2)});
     for (int a = 0; a < 3; ++a) {
       lo[a] = std::min(lo[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
       hi[a] = std::max(hi[a], p[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
@@ -302,7 +356,116 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
     }
     out.hard[static_cast<std::size_t>(j)] = static_cast<PartSlot>(best);
   }
+  detail::mark_root_chain(sk, out);
+  out.geometric = out.hard;
+  out.by_name.assign(static_cast<std::size_t>(J), false);
   return out;
+}
+
+/// Step 6 of the header: lets the joint names decide where they speak clearly. `s` comes
+/// from geometric_part_slots of the same skeleton.
+inline PartSlots apply_slot_names(const Skeleton& sk, PartSlots s) {
+  const index_t J = sk.joint_count();
+  const auto n = static_cast<std::size_t>(J);
+  std::vector<NameSlotHint> own(n), eff(n);
+  for (std::size_t j = 0; j < n; ++j) own[j] = name_slot_hint(normalize_joint_name(sk.names[j]));
+  // Effective hints, parents first: a joint the name says nothing about inherits its parent's
+  // part kind (fingers below a hand, what hangs below a head, tail tips) and side; root and
+  // spine words describe that joint alone.
+  for (std::size_t j = 0; j < n; ++j) {
+    eff[j] = own[j];
+    const int par = sk.parents[j];
+    if (par < 0) continue;
+    const NameSlotHint& up = eff[static_cast<std::size_t>(par)];
+    const bool inheritable = up.kind != NameKind::none && up.kind != NameKind::root && up.kind != NameKind::spine;
+    if (eff[j].kind == NameKind::none && inheritable) eff[j].kind = up.kind;
+    if (eff[j].side == NameSide::none && eff[j].kind == up.kind && inheritable) eff[j].side = up.side;
+  }
+  // Named limb chains per side (a chain starts where a joint's kind differs from its
+  // parent's): front ones, and legs or hind ones. A side with one leg beside named arms or
+  // wings (a biped, a bird, a 3ds Max quadruped) has that leg behind; where a side has several
+  // legs (a crab's beside its claws, a spider's) geometry ranks them.
+  std::array<int, 2> front_chains{}, leg_chains{};  // [left, right]
+  for (std::size_t j = 0; j < n; ++j) {
+    const NameSlotHint& h = eff[j];
+    if (h.side == NameSide::none) continue;
+    const int par = sk.parents[j];
+    const bool starts = par < 0 || eff[static_cast<std::size_t>(par)].kind != h.kind;
+    const std::size_t side = h.side == NameSide::left ? 0 : 1;
+    if (starts && h.kind == NameKind::front) ++front_chains[side];
+    if (starts && (h.kind == NameKind::leg || h.kind == NameKind::hind)) ++leg_chains[side];
+  }
+  auto limb_slot = [](bool front, bool left) {
+    return front ? (left ? PartSlot::front_left : PartSlot::front_right) : (left ? PartSlot::hind_left : PartSlot::hind_right);
+  };
+  auto is_limb = [](PartSlot p) { return static_cast<int>(p) >= static_cast<int>(PartSlot::front_left); };
+  for (std::size_t j = 0; j < n; ++j) {
+    const NameSlotHint& h = eff[j];
+    const PartSlot geo = s.geometric[j];
+    const auto row = static_cast<index_t>(j);
+    std::array<double, part_slot_count> lab{};
+    for (int k = 0; k < part_slot_count; ++k) lab[static_cast<std::size_t>(k)] = s.labels(row, k);
+    bool decided = true;
+    const bool left = h.side == NameSide::left;
+    switch (h.kind) {
+      case NameKind::head: lab = {}; lab[static_cast<int>(PartSlot::head)] = 1; break;
+      case NameKind::tail: lab = {}; lab[static_cast<int>(PartSlot::tail)] = 1; break;
+      case NameKind::root:
+      case NameKind::spine:
+        lab = {};
+        lab[static_cast<int>(h.kind == NameKind::root ? PartSlot::root : PartSlot::spine)] = 1;
+        break;
+      case NameKind::front:
+      case NameKind::hind:
+      case NameKind::leg: {
+        const std::size_t side = h.side == NameSide::left ? 0 : 1;
+        const bool known_end = h.kind != NameKind::leg ||
+                               (h.side != NameSide::none && front_chains[side] > 0 && leg_chains[side] == 1);
+        if (h.side != NameSide::none && known_end) {
+          lab = {};
+          lab[static_cast<int>(limb_slot(h.kind == NameKind::front, left))] = 1;
+        } else if (h.side != NameSide::none && is_limb(geo)) {
+          // The side from the name, front / hind as geometry weighed them.
+          const double front_w = lab[static_cast<int>(PartSlot::front_left)] + lab[static_cast<int>(PartSlot::front_right)];
+          lab = {};
+          lab[static_cast<int>(limb_slot(true, left))] = front_w;
+          lab[static_cast<int>(limb_slot(false, left))] = 1 - front_w;
+        } else if (h.side != NameSide::none) {
+          lab = {};  // a named leg geometry did not find as a limb: a hind one
+          lab[static_cast<int>(limb_slot(false, left))] = 1;
+        } else if (known_end && is_limb(geo)) {
+          // Front / hind from the name, the side from geometry.
+          const bool geo_left = geo == PartSlot::front_left || geo == PartSlot::hind_left;
+          lab = {};
+          lab[static_cast<int>(limb_slot(h.kind == NameKind::front, geo_left))] = 1;
+        } else {
+          decided = false;
+        }
+        break;
+      }
+      case NameKind::none: decided = false; break;
+    }
+    if (!decided) continue;
+    int best = 0;
+    for (int k = 0; k < part_slot_count; ++k) {
+      s.labels(row, k) = static_cast<float>(lab[static_cast<std::size_t>(k)]);
+      if (lab[static_cast<std::size_t>(k)] > lab[static_cast<std::size_t>(best)]) best = k;
+    }
+    s.hard[j] = static_cast<PartSlot>(best);
+    s.by_name[j] = true;
+  }
+  // The root chain stays the root, whatever it is called: the slot the tokenizer's root
+  // features belong to.
+  for (int j : detail::root_chain(sk)) s.by_name[static_cast<std::size_t>(j)] = false;
+  detail::mark_root_chain(sk, s);
+  return s;
+}
+
+/// Part slots from the tree, a pose of the skeleton (joint positions (J, 3) in file
+/// coordinates, see geometric_part_slots) and the joint names.
+inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
+                            const std::vector<Vec3>& end_tips = {}) {
+  return apply_slot_names(sk, geometric_part_slots(sk, rest0, up_axis, end_tips));
 }
 
 namespace detail {

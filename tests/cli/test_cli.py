@@ -1,0 +1,101 @@
+#!/usr/bin/env python3
+# SPDX-License-Identifier: MIT
+# The `samor` tool end to end, as a user runs it: a timed run anneals its learning rate; export
+# writes a model without optimizer state that evaluates exactly as its checkpoint and that
+# training refuses to resume; the model commands use the shipped model when --model is not
+# given (and say clearly when there is none); inspect tells which joints their names decided.
+#
+#   test_cli.py SAMOR_BINARY MODEL_DIR
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+samor, shipped_dir = sys.argv[1], sys.argv[2]
+failures = []
+
+
+def check(ok, what):
+    print(("ok   " if ok else "FAIL ") + what)
+    if not ok:
+        failures.append(what)
+
+
+def run(*args, env=None, expect=0):
+    e = dict(os.environ)
+    e.update(env or {})
+    p = subprocess.run([samor, *args], capture_output=True, text=True, env=e)
+    if expect is not None and p.returncode != expect:
+        print(f"'{' '.join(args)}' exited {p.returncode}, expected {expect}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
+    return p
+
+
+with tempfile.TemporaryDirectory() as tmp:
+    zoo = os.path.join(tmp, "zoo")
+    run("zoo", "--out", zoo, "--count", "6", "--seed", "5")
+    clips = sorted(os.path.join(zoo, f) for f in os.listdir(zoo) if f.endswith(".bvh"))
+    check(len(clips) == 6, "zoo wrote 6 clips")
+
+    # A timed run: the learning rate anneals over the minutes (cosine to lr / 10).
+    run_dir = os.path.join(tmp, "run")
+    p = run("train", "--out", run_dir, "--config", "tiny", "--zoo-clips", "16", "--minutes", "0.1", "--threads", "1",
+            "--validate-every", "0", "--checkpoint-every", "0")
+    rows = [r.split(",") for r in open(os.path.join(run_dir, "log.csv")).read().split("\n")[1:] if r]
+    lrs = [float(r[1]) for r in rows]
+    cfg = json.load(open(os.path.join(run_dir, "config.json")))
+    check(p.returncode == 0 and len(lrs) > 20, f"timed training ran {len(lrs)} steps")
+    check(max(lrs) <= cfg["lr"] + 1e-12 and lrs[-1] < 0.25 * cfg["lr"],
+          f"timed training annealed: last lr {lrs[-1]:.2e} of {cfg['lr']:.2e}")
+
+    # export: weights only, the same model.
+    shipped = os.path.join(tmp, "ship", "tokenizer.safetensors")
+    os.makedirs(os.path.dirname(shipped))
+    p = run("export", "--model", run_dir, "--out", shipped)
+    ckpt = os.path.join(run_dir, "checkpoint.safetensors")
+    check(p.returncode == 0 and os.path.getsize(shipped) < 0.5 * os.path.getsize(ckpt),
+          f"export wrote {os.path.getsize(shipped)} bytes against the checkpoint's {os.path.getsize(ckpt)}")
+    a = json.loads(run("eval", "--model", run_dir, "--json", *clips[:3]).stdout)["mean"]
+    b = json.loads(run("eval", "--model", os.path.dirname(shipped), "--json", *clips[:3]).stdout)["mean"]
+    check(a == b, "the exported model evaluates exactly as its checkpoint")
+    # A model folder given by SAMOR_MODEL_DIR is the default model.
+    p = run("eval", "--json", *clips[:3], env={"SAMOR_MODEL_DIR": os.path.dirname(shipped)})
+    check(p.returncode == 0 and json.loads(p.stdout)["mean"] == a and "using the shipped model" in p.stderr,
+          "eval without --model uses $SAMOR_MODEL_DIR and says so")
+    # Training cannot resume from weights alone.
+    fake = os.path.join(tmp, "fake")
+    os.makedirs(fake)
+    os.link(shipped, os.path.join(fake, "checkpoint.safetensors"))
+    p = run("train", "--out", fake, "--config", "tiny", "--zoo-clips", "16", "--resume", expect=None)
+    check(p.returncode != 0 and "weights only" in p.stderr, "resume from an exported model is refused with a reason")
+    # No model anywhere: a clear error, nothing written.
+    out = os.path.join(tmp, "none.bvh")
+    p = run("reconstruct", "--in", clips[0], "--out", out, env={"SAMOR_MODEL_DIR": os.path.join(tmp, "nowhere")},
+            expect=None)
+    check(p.returncode != 0 and "no shipped model" in p.stderr and not os.path.exists(out),
+          "no model named and none shipped: a clear error")
+
+    # inspect says which joints their names decided.
+    froms = set()
+    for clip in clips:
+        for j in json.loads(run("inspect", "--json", clip).stdout)[0]["joint_list"]:
+            froms.add(j["slot_from"])
+    check(froms == {"names", "geometry"}, f"inspect reports who decided each slot: {sorted(froms)}")
+
+    # The shipped model, where it is in the tree: a trained tokenizer a new user can use at once.
+    shipped_tok = os.path.join(shipped_dir, "tokenizer.safetensors")
+    if os.path.exists(shipped_tok):
+        p = run("eval", "--json", *clips, env={"SAMOR_MODEL_DIR": shipped_dir})
+        m = json.loads(p.stdout)["mean"] if p.returncode == 0 else {"nmpjpe": 1e9, "roundtrip_nmpjpe": 1e9}
+        check(m["nmpjpe"] < 0.12 and m["roundtrip_nmpjpe"] < 0.15,
+              f"the shipped tokenizer on 6 new zoo characters: nMPJPE {m['nmpjpe']:.4f}, round trip {m['roundtrip_nmpjpe']:.4f}")
+        out = os.path.join(tmp, "transfer.bvh")
+        p = run("transfer", "--source", clips[0], "--target", clips[1], "--out", out, env={"SAMOR_MODEL_DIR": shipped_dir})
+        check(p.returncode == 0 and run("inspect", out).returncode == 0, "transfer with the shipped model writes a readable BVH")
+    else:
+        print(f"skip: no shipped model at {shipped_tok}")
+
+if failures:
+    print(f"{len(failures)} failed")
+    sys.exit(1)
+print("all passed")
