@@ -53,10 +53,14 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
         }
       const double extent = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
       int up = 1;
+      Vec3 left{1, 0, 0};  // the rig's left in its root's frame
+      bool bind_pose = false;  // a zero pose with the bones along one axis
       PartSlots slots;
       if (d.motion.frames() > 0) {
-        const CanonicalClip c = canonicalize(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0);
+        const CanonicalClip c = canonicalize_with_rig_left(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0);
         up = c.frame.up_axis;
+        left = c.frame.root_left;
+        bind_pose = degenerate_bind_pose(c);
         slots = part_slots(c);
       } else {
         slots = part_slots(sk);
@@ -71,6 +75,8 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
       j["extent"] = extent;
       j["units_guess"] = units_guess(extent);
       j["up_axis"] = up == 2 ? "Z" : "Y";
+      j["root_left"] = {left[0], left[1], left[2]};
+      j["degenerate_bind_pose"] = bind_pose;
       nlohmann::json joints = nlohmann::json::array();
       for (index_t k = 0; k < sk.joint_count(); ++k) {
         const auto& name = sk.names[static_cast<std::size_t>(k)];
@@ -92,8 +98,12 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
         std::printf("%s\n  %ld joints (%zu End Sites), %ld channels, %ld frames at %.2f fps\n", f.c_str(),
                     static_cast<long>(sk.joint_count()), sk.end_sites.size(), static_cast<long>(sk.channel_count()),
                     static_cast<long>(d.motion.frames()), d.motion.fps());
-        std::printf("  extent %.3f file units (looks like %s), up axis %s\n", extent, units_guess(extent).c_str(),
-                    up == 2 ? "Z" : "Y");
+        std::printf("  extent %.3f file units (looks like %s), up axis %s, its left is %s%s of its root\n", extent,
+                    units_guess(extent).c_str(), up == 2 ? "Z" : "Y", left[0] + left[1] + left[2] < 0 ? "-" : "+",
+                    left[0] != 0 ? "X" : left[1] != 0 ? "Y" : "Z");
+        if (bind_pose)
+          std::printf("  its zero pose is a bind pose with the bones along one axis: the body (slots, facing) is read "
+                      "from the motion\n");
         // Per joint: the slot, whether the name (N) or geometry (G) decided it, the normalized name.
         for (index_t k = 0; k < sk.joint_count(); ++k) {
           const int depth = sk.depth(static_cast<int>(k));
@@ -174,7 +184,7 @@ int cmd_render(const std::string& file, const std::string& out, bool gif, const 
       return 2;
     }
     // Render in the canonical frame so every file stands on the floor, Y up, facing +Z.
-    const CanonicalClip c = canonicalize(d.skeleton, d.motion, 20.0);
+    const CanonicalClip c = canonicalize_with_rig_left(d.skeleton, d.motion, 20.0);
     Pose pose;
     pose.positions = c.positions;
     pose.rotations = c.global_rotations;

@@ -34,6 +34,7 @@ std::vector<fs::path> shared_bvh_files() {
 
 std::string rig_of(const fs::path& p) { return p.parent_path().filename().string(); }
 
+
 // At most 200 frames, to keep the suite quick.
 io::BvhData load_short(const fs::path& p) {
   auto d = io::read_bvh(p);
@@ -262,6 +263,38 @@ TEST_CASE("real rigs: renamed, unnamed and re-rooted copies keep their part slot
   }
   WARN("joints whose name decided their slot: " << by_name << " of " << joints);
   CHECK(by_name > joints / 2);
+}
+
+TEST_CASE("real rigs: the canonical frame faces where the rig faces", "[skeleton][shared][parts]") {
+  const auto files = shared_bvh_files();
+  if (files.empty()) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  // The rigs whose root is authored another way than facing +Z: the dog's left is its root's
+  // +Z (its bones lie along +X in the zero pose), LaFAN's too, the chicken's (3ds Max Biped)
+  // +Y. Every clip of one rig finds the same; the others keep the default (+X).
+  const std::map<std::string, Vec3> lefts = {{"dog", {0, 0, 1}}, {"human_lafan22", {0, 0, 1}}, {"chicken", {0, 1, 0}}};
+  std::string changed;
+  for (const auto& path : files) {
+    INFO(path.string());
+    const auto d = load_short(path);
+    const CanonicalClip c = canonicalize_with_rig_left(d.skeleton, d.motion, 20.0);
+    const Vec3 l = c.frame.root_left;
+    // The rigs whose zero pose is a bind pose with the bones along one axis are those three.
+    if (d.motion.frames() > 1) CHECK(degenerate_bind_pose(c) == (lefts.count(rig_of(path)) > 0));
+    if (!(l[0] == 1.0)) changed += path.filename().string() + " ";
+    const auto it = lefts.find(rig_of(path));
+    const Vec3 expect = it == lefts.end() ? Vec3{1, 0, 0} : it->second;
+    if (rig_of(path) != "rigid_object") CHECK((l[0] == expect[0] && l[1] == expect[1] && l[2] == expect[2]));
+    // Facing where it goes: over a walking clip the root travels along +Z of the canonical frame.
+    const std::string name = path.filename().string();
+    if (name == "Dog_example.bvh" || name == "go2props_go2.bvh" || name == "cmu_12_01_walk.bvh") {
+      const index_t T = c.positions.extents()[0];
+      CHECK(c.positions(T - 1, 0, 2) - c.positions(0, 0, 2) > 2 * std::abs(c.positions(T - 1, 0, 0) - c.positions(0, 0, 0)));
+    }
+  }
+  WARN("files whose root's left is not +X: " << (changed.empty() ? "none" : changed));
 }
 
 TEST_CASE("the dog's and the chicken's parts", "[skeleton][shared][parts]") {

@@ -493,3 +493,19 @@ TEST_CASE("zoo: part slots agree with each character's own layout", "[zoo][parts
     CHECK(static_cast<double>(f[0]) >= 0.85 * static_cast<double>(f[1]));
   }
 }
+
+TEST_CASE("zoo: every character keeps its left where it was built (its root's +X)", "[zoo][parts]") {
+  // The zoo builds every character facing +Z with an unrotated root: rig_left must keep its
+  // root's +X (a wrong reading would turn the canonical frame of a training clip). Fish,
+  // snakes and robot arms also have most bones along one axis, as degenerate bind poses do.
+  index_t kept = 0, clips = 0, along = 0;
+  for (const Clip& c : make_zoo(400, 11)) {
+    const CanonicalClip cc = canonicalize(c.character.skeleton, c.motion, 20.0);
+    ++clips;
+    kept += rig_left(cc)[0] == 1.0;
+    along += bones_along_one_axis(c.character.skeleton) >= 0.55;
+  }
+  WARN("zoo: rig_left +X for " << kept << " of " << clips << " (" << along << " with most bones along one axis)");
+  CHECK(along > 20);
+  CHECK(kept == clips);
+}

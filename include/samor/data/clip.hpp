@@ -115,6 +115,9 @@ inline std::string character_id(const Skeleton& sk) {
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
                             double fps = 20) {
+  // The default facing (the root's +Z): turning the shared dog and LaFAN, whose roots are
+  // authored another way, to face where they walk (canonicalize_with_rig_left) made the
+  // shipped tokenizer's error on the dog worse (docs/QUALITY.md), so clips keep it for now.
   const CanonicalClip c = canonicalize(sk, m, fps);
   const index_t J = sk.joint_count();
   MotionClip clip;

@@ -234,6 +234,8 @@ struct CanonicalFrame {
   Vec3 origin{};            // normalized = (rotation() * file - origin) * scale
   double yaw = 0.0;         // radians turned about +Y so that frame 0 faces +Z
   double fps = 20.0;
+  Vec3 root_left{1, 0, 0};  // the rig's left in its root joint's frame (turned axes; rig_left()):
+                            // see facing_yaw
   /// The turn from file axes to Y-up: identity, or -90 degrees about X for Z-up.
   Mat3 axis_turn() const { return up_axis == 2 ? Mat3{{{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}} : identity3(); }
   /// Rotation from the (turned) file frame into the canonical frame: R_y(-yaw) * turn.
@@ -250,21 +252,31 @@ struct CanonicalClip {
   std::vector<Mat3> local_rotations;            // T * J, each joint relative to its parent (root: to the canonical frame)
 };
 
-/// Yaw (radians about +Y) of the direction R * (0, 0, 1) projected on the floor.
-inline double facing_yaw(const Mat3& r) {
-  const Vec3 f = r * Vec3{0, 0, 1};
+/// The facing yaw (radians about +Y) of a root rotation R. For a rig authored facing +Z
+/// (its left, root_left, is the root's +X: the default) the direction R * (0, 0, 1) projected
+/// on the floor; for a rig whose root is authored another way (the shared dog's left is its
+/// root's +Z, the chicken's +Y) the direction left x up of its left R * root_left, which a
+/// pitch of the body (a dog sitting up) does not turn.
+inline double facing_yaw(const Mat3& r, const Vec3& root_left = {1, 0, 0}) {
+  const bool plain = root_left[0] == 1.0 && root_left[1] == 0.0 && root_left[2] == 0.0;
+  const Vec3 l = r * root_left;
+  const Vec3 f = plain ? r * Vec3{0, 0, 1} : Vec3{-l[2], 0, l[0]};  // l x (0, 1, 0)
   if (std::abs(f[0]) + std::abs(f[2]) < 1e-9) return 0.0;  // facing straight up or down
   return std::atan2(f[0], f[2]);
 }
 
 /// Brings a clip into the canonical frame at `fps` frames per second. Needs >= 1 frame.
-inline CanonicalClip canonicalize(const Skeleton& sk, const Motion& m, double fps = 20.0) {
+/// root_left: the rig's left in its root joint's frame (turned axes; +X for rigs authored
+/// facing +Z, the default; rig_left() in rest_frame.hpp finds it from the body).
+inline CanonicalClip canonicalize(const Skeleton& sk, const Motion& m, double fps = 20.0,
+                                  const Vec3& root_left = {1, 0, 0}) {
   sk.validate();
   if (m.frames() < 1) throw error("samor::canonicalize: the motion has no frames");
   CanonicalClip c;
   c.skeleton = sk;
   c.motion = std::abs(m.fps() - fps) < 1e-6 ? m : resample(sk, m, fps);
   c.frame.fps = fps;
+  c.frame.root_left = root_left;
   const Pose pose = forward_kinematics(sk, c.motion);
   const index_t T = c.motion.frames(), J = sk.joint_count();
   c.frame.up_axis = detect_clip_up_axis(pose, sk);
@@ -286,7 +298,7 @@ inline CanonicalClip canonicalize(const Skeleton& sk, const Motion& m, double fp
   // canonical skeleton is the turned one (offsets turn * offset), so a file's rest pose
   // authored Z-up faces the turned +Z (-Y in the file, Blender's convention).
   const Mat3 root0 = turn * pose.rotation(0, 0, J) * transpose(turn);
-  c.frame.yaw = facing_yaw(root0);
+  c.frame.yaw = facing_yaw(root0, root_left);
   const Mat3 rot = c.frame.rotation();
   // Positions: rotate, then origin = root at frame 0 on the floor plane, floor = lowest joint.
   c.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});

@@ -49,7 +49,7 @@ inline Tensor<float, dynamic_shape<3>> encode_features(const CanonicalClip& c, C
   const index_t T = c.positions.extents()[0], J = c.positions.extents()[1];
   Tensor<float, dynamic_shape<3>> f({T, J, feature_dim});
   std::vector<double> yaw(static_cast<std::size_t>(T));
-  for (index_t t = 0; t < T; ++t) yaw[static_cast<std::size_t>(t)] = facing_yaw(c.global_rotations[static_cast<std::size_t>(t * J)]);
+  for (index_t t = 0; t < T; ++t) yaw[static_cast<std::size_t>(t)] = facing_yaw(c.global_rotations[static_cast<std::size_t>(t * J)], c.frame.root_left);
   auto pos = [&](index_t t, index_t j) { return Vec3{c.positions(t, j, 0), c.positions(t, j, 1), c.positions(t, j, 2)}; };
   // Velocity of joint j at t: p[t+1] - p[t]; the last frame repeats the one before.
   auto vel = [&](index_t t, index_t j) -> Vec3 {

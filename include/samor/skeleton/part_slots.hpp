@@ -468,30 +468,6 @@ inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_sha
   return apply_slot_names(sk, geometric_part_slots(sk, rest0, up_axis, end_tips));
 }
 
-namespace detail {
-// End Site tips of a pose without rotations (J, 3): each parent's position plus its offset.
-inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
-  std::vector<Vec3> tips;
-  for (const auto& e : sk.end_sites) tips.push_back(Vec3{pose(e.parent, 0), pose(e.parent, 1), pose(e.parent, 2)} + e.offset);
-  return tips;
-}
-
-// True when more than half of the non-root joints of a pose (J, 3) sit on their parent:
-// a pose that has lost the rig's shape.
-inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
-  const index_t J = sk.joint_count();
-  const double extent = largest_extent(pose);
-  index_t on_parent = 0;
-  for (index_t j = 1; j < J; ++j) {
-    const int par = sk.parents[static_cast<std::size_t>(j)];
-    if (par < 0) continue;
-    double d2 = 0;
-    for (int a = 0; a < 3; ++a) d2 += (pose(j, a) - pose(par, a)) * (pose(j, a) - pose(par, a));
-    if (std::sqrt(d2) <= 1e-3 * extent) ++on_parent;
-  }
-  return 2 * on_parent > J - 1;
-}
-}  // namespace detail
 
 /// Part slots from the rest pose given by the offsets.
 inline PartSlots part_slots(const Skeleton& sk) {
@@ -499,37 +475,13 @@ inline PartSlots part_slots(const Skeleton& sk) {
   return part_slots(sk, rest, 0, detail::unrotated_end_tips(sk, rest));
 }
 
-/// Part slots of a clip, with the up axis its canonical frame found from the whole motion.
-/// Slots belong to the rig, so they come from its own rest pose (OFFSETs, or frame 0's
-/// position channels where a file has them; no rotations) when that pose stands the way the
-/// clip does: the same up axis and at least half of frame 0's height. Some rigs' rests lie
-/// flat or stretch the legs along the body (LAFAN, the shared dog); those use frame 0, which
-/// can be any pose of the motion.
+/// Part slots of a clip: geometry on the rig's standing pose (standing_pose(): its rest
+/// pose where that stands the way the clip does, else frame 0), with the up axis the
+/// canonical frame found from the whole motion, then the names.
 inline PartSlots part_slots(const CanonicalClip& c) {
-  const Pose pose = forward_kinematics(c.skeleton, c.motion);
-  const index_t J = c.skeleton.joint_count();
-  Tensor<double, dynamic_shape<2>> f0({J, 3});  // (J, 3) frame 0, file coordinates
-  for (index_t j = 0; j < J; ++j)
-    for (int a = 0; a < 3; ++a) f0(j, a) = pose.positions(0, j, a);
-  const auto rest = unrotated_pose(c.skeleton, c.motion, 0);  // (J, 3)
-  const int up = c.frame.up_axis;
-  auto height = [&](const Tensor<double, dynamic_shape<2>>& q) {
-    double lo = 1e300, hi = -1e300;
-    for (index_t j = 0; j < J; ++j) {
-      lo = std::min(lo, q(j, up));
-      hi = std::max(hi, q(j, up));
-    }
-    return hi - lo;
-  };
-  if (!detail::collapsed(c.skeleton, rest) && detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0))
-    return part_slots(c.skeleton, rest, up, detail::unrotated_end_tips(c.skeleton, rest));
-  // MakeHuman's poses zero the position channels of most joints: the motion folds the body
-  // into a few points (Blender shows the same) and only the OFFSETs keep the rig's shape.
-  if (detail::collapsed(c.skeleton, f0)) return part_slots(c.skeleton);
-  std::vector<Vec3> tips;
-  const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
-  for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
-  return part_slots(c.skeleton, f0, up, tips);
+  const StandingPose sp = standing_pose(c);
+  if (sp.source == StandingPose::offsets) return part_slots(c.skeleton);
+  return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips);
 }
 
 }  // namespace samor

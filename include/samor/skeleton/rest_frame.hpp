@@ -9,6 +9,7 @@
 #pragma once
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <vector>
 
@@ -321,5 +322,167 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
 
 /// The body frame of the rest pose given by the offsets alone.
 inline RestFrame rest_frame(const Skeleton& sk) { return rest_frame(sk, rest_positions(sk)); }
+
+namespace detail {
+// End Site tips of a pose without rotations (J, 3): each parent's position plus its offset.
+inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
+  std::vector<Vec3> tips;
+  for (const auto& e : sk.end_sites) tips.push_back(Vec3{pose(e.parent, 0), pose(e.parent, 1), pose(e.parent, 2)} + e.offset);
+  return tips;
+}
+
+// True when more than half of the non-root joints of a pose (J, 3) sit on their parent:
+// a pose that has lost the rig's shape.
+inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
+  const index_t J = sk.joint_count();
+  const double extent = largest_extent(pose);
+  index_t on_parent = 0;
+  for (index_t j = 1; j < J; ++j) {
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (par < 0) continue;
+    double d2 = 0;
+    for (int a = 0; a < 3; ++a) d2 += (pose(j, a) - pose(par, a)) * (pose(j, a) - pose(par, a));
+    if (std::sqrt(d2) <= 1e-3 * extent) ++on_parent;
+  }
+  return 2 * on_parent > J - 1;
+}
+}  // namespace detail
+
+/// The pose a rig's body is read from: its own rest pose (OFFSETs, or frame 0's position
+/// channels where a file has them; no rotations) when that pose stands the way the clip
+/// does (the same up axis, at least half of frame 0's height); MakeHuman's folded poses
+/// (the position channels collapse the body) use the OFFSETs alone; rigs whose rest lies
+/// flat or stretches the legs along the body (LAFAN, the shared dog) use frame 0.
+struct StandingPose {
+  enum Source { rest, offsets, first_frame } source = rest;
+  Tensor<double, dynamic_shape<2>> positions;  // (J, 3) file coordinates
+  std::vector<Vec3> end_tips;                  // where each End Site ends in that pose
+  Mat3 root_rotation = identity3();            // the root's global rotation in it (file axes)
+};
+
+inline StandingPose standing_pose(const CanonicalClip& c) {
+  const Pose pose = forward_kinematics(c.skeleton, c.motion);
+  const index_t J = c.skeleton.joint_count();
+  Tensor<double, dynamic_shape<2>> f0({J, 3});  // (J, 3) frame 0, file coordinates
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) f0(j, a) = pose.positions(0, j, a);
+  StandingPose sp;
+  const auto rest = unrotated_pose(c.skeleton, c.motion, 0);  // (J, 3)
+  const int up = c.frame.up_axis;
+  auto height = [&](const Tensor<double, dynamic_shape<2>>& q) {
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < J; ++j) {
+      lo = std::min(lo, q(j, up));
+      hi = std::max(hi, q(j, up));
+    }
+    return hi - lo;
+  };
+  if (!detail::collapsed(c.skeleton, rest) && detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0)) {
+    sp.positions = rest;
+    sp.end_tips = detail::unrotated_end_tips(c.skeleton, rest);
+    return sp;
+  }
+  if (detail::collapsed(c.skeleton, f0)) {
+    sp.source = StandingPose::offsets;
+    sp.positions = rest_positions(c.skeleton);
+    sp.end_tips = detail::unrotated_end_tips(c.skeleton, sp.positions);
+    return sp;
+  }
+  sp.source = StandingPose::first_frame;
+  sp.positions = f0;
+  const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
+  for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) sp.end_tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
+  sp.root_rotation = pose.rotation(0, 0, J);
+  return sp;
+}
+
+/// The rig's left in its root joint's frame (the turned axes of CanonicalFrame), for
+/// canonicalize(): the body's left (rest_frame on the standing pose: the plane that mirrors its
+/// limbs) carried into the root's frame and snapped to the nearest axis (bind poses are
+/// authored along axes). The left rather than the forward, because it stays put when the body
+/// pitches (the shared dog's clips start standing, sitting or rearing: the forward in its root's
+/// frame varies between them, the left is its root's +Z in every one).
+/// Only legged rigs in a degenerate bind pose (degenerate_bind_pose: the shared dog, LaFAN,
+/// the chicken) are read this way: a rig that stands in its rest pose is authored facing +Z,
+/// as BVH has it, and keeps the default +X; so does one without legs (a snake, a fish, a
+/// robot arm, whose bones also lie along one axis), whose left nothing tells reliably.
+/// The fraction of a skeleton's bones (non-root offsets longer than 1e-6 of the longest) that
+/// point along its most common signed axis (within 11 degrees). Rigs built in world space
+/// (the zoo, CMU, mixamo) have at most a half along one axis; bind poses with every bone
+/// along one axis (the shared dog 0.79, LaFAN 0.76, 3ds Max's Biped chicken 0.62) more.
+inline double bones_along_one_axis(const Skeleton& sk) {
+  std::array<int, 6> along{};  // +X, -X, +Y, -Y, +Z, -Z
+  int bones = 0;
+  double longest = 0;
+  for (const auto& o : sk.offsets) longest = std::max(longest, norm(o));
+  for (std::size_t j = 1; j < sk.offsets.size(); ++j) {
+    const Vec3& o = sk.offsets[j];
+    const double l = norm(o);
+    if (l <= 1e-6 * longest) continue;
+    ++bones;
+    int b = 0;
+    for (int a = 1; a < 3; ++a)
+      if (std::abs(o[static_cast<std::size_t>(a)]) > std::abs(o[static_cast<std::size_t>(b)])) b = a;
+    if (std::abs(o[static_cast<std::size_t>(b)]) > 0.98 * l) ++along[static_cast<std::size_t>(2 * b + (o[static_cast<std::size_t>(b)] < 0))];
+  }
+  return bones ? static_cast<double>(*std::max_element(along.begin(), along.end())) / bones : 0.0;
+}
+
+/// True for a rig whose zero-rotation pose is a bind pose no body takes: most bones along one
+/// axis (bones_along_one_axis >= 0.55) and a rest pose that does not stand the way its clips
+/// do (standing_pose reads the body from the first frame).
+inline bool degenerate_bind_pose(const CanonicalClip& c) {
+  return bones_along_one_axis(c.skeleton) >= 0.55 && standing_pose(c).source == StandingPose::first_frame;
+}
+
+inline Vec3 rig_left(const CanonicalClip& c) {
+  const StandingPose sp = standing_pose(c);
+  if (sp.source != StandingPose::first_frame || bones_along_one_axis(c.skeleton) < 0.55) return {1, 0, 0};
+  // A body that rises from the floor (its height at least 0.3 of its largest extent in the
+  // first frame): a swimming fish's fins say nothing reliable about its left.
+  {
+    const int up = c.frame.up_axis;
+    double lo = 1e300, hi = -1e300;
+    for (index_t j = 0; j < sp.positions.extents()[0]; ++j) {
+      lo = std::min(lo, sp.positions(j, up));
+      hi = std::max(hi, sp.positions(j, up));
+    }
+    if (hi - lo < 0.3 * largest_extent(sp.positions)) return {1, 0, 0};
+  }
+  // One pose can mislead the mirror plane (a leg in mid-swing): seven frames spread over the
+  // clip vote, and only a clear majority of them moves the left off the default.
+  const Pose pose = forward_kinematics(c.skeleton, c.motion);
+  const index_t T = c.motion.frames(), J = c.skeleton.joint_count();
+  const index_t n = std::min<index_t>(T, 7);
+  const Mat3 turn = c.frame.axis_turn();
+  std::array<int, 6> votes{};  // +X, -X, +Y, -Y, +Z, -Z
+  Tensor<double, dynamic_shape<2>> at({J, 3});  // (J, 3) one frame, file coordinates
+  for (index_t k = 0; k < n; ++k) {
+    const index_t t = n > 1 ? k * (T - 1) / (n - 1) : 0;
+    for (index_t j = 0; j < J; ++j)
+      for (int a = 0; a < 3; ++a) at(j, a) = pose.positions(t, j, a);
+    const RestFrame body = rest_frame(c.skeleton, at, c.frame.up_axis);
+    if (!body.mirrored) continue;
+    const Vec3 local = turn * (transpose(pose.rotation(t, 0, J)) * body.left);  // root frame, turned axes
+    int best = 0;
+    for (int a = 1; a < 3; ++a)
+      if (std::abs(local[static_cast<std::size_t>(a)]) > std::abs(local[static_cast<std::size_t>(best)]) + 1e-9) best = a;
+    ++votes[static_cast<std::size_t>(2 * best + (local[static_cast<std::size_t>(best)] < 0 ? 1 : 0))];
+  }
+  const auto top = static_cast<int>(std::max_element(votes.begin(), votes.end()) - votes.begin());
+  if (2 * votes[static_cast<std::size_t>(top)] <= n) return {1, 0, 0};
+  Vec3 axis{0, 0, 0};
+  axis[static_cast<std::size_t>(top / 2)] = top % 2 ? -1.0 : 1.0;
+  return axis;
+}
+
+/// canonicalize() with the rig's own left (rig_left): what clips, inspection and rendering
+/// use. Rigs authored facing +Z are canonicalized once, others twice.
+inline CanonicalClip canonicalize_with_rig_left(const Skeleton& sk, const Motion& m, double fps = 20.0) {
+  CanonicalClip c = canonicalize(sk, m, fps);
+  const Vec3 left = rig_left(c);
+  if (left[0] == 1.0) return c;
+  return canonicalize(sk, m, fps, left);
+}
 
 }  // namespace samor
