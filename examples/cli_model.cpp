@@ -276,6 +276,7 @@ int cmd_eval(ModelCommands& c) {
                               {"frames", clip.frames()},
                               {"nmpjpe", m.nmpjpe},
                               {"nmpjpe_global", m.nmpjpe_global},
+                              {"nmpjpe_pose", m.nmpjpe_pose},
                               {"roundtrip_nmpjpe", rt},
                               {"nmpjpe_unquantized", unq},
                               {"unpooling_entropy", parts ? nlohmann::ordered_json(entropy) : nlohmann::ordered_json()},
@@ -285,9 +286,9 @@ int cmd_eval(ModelCommands& c) {
                               {"foot_slide", m.foot_slide},
                               {"codebook_usage", usage}});
       if (!c.json)
-        std::printf("%-60s J %3lld T %5lld  nMPJPE %.4f  global %.4f  round trip %.4f  unquantized %.4f  SAN %.5f  vel %.4f  slide %.4f\n",
+        std::printf("%-60s J %3lld T %5lld  nMPJPE %.4f  global %.4f  pose %.4f  round trip %.4f  unquantized %.4f  SAN %.5f  vel %.4f  slide %.4f\n",
                     f.string().c_str(), static_cast<long long>(clip.joints()), static_cast<long long>(clip.frames()),
-                    m.nmpjpe, m.nmpjpe_global, rt, unq, m.san_error, m.velocity, m.foot_slide);
+                    m.nmpjpe, m.nmpjpe_global, m.nmpjpe_pose, rt, unq, m.san_error, m.velocity, m.foot_slide);
     } catch (const std::exception& e) {
       out["skipped"].push_back({{"path", f.string()}, {"reason", e.what()}});
       if (!c.json) std::printf("%-60s skipped: %s\n", f.string().c_str(), e.what());
@@ -299,6 +300,7 @@ int cmd_eval(ModelCommands& c) {
   out["mean"] = {{"files", mean.count},
                  {"nmpjpe", mm.nmpjpe},
                  {"nmpjpe_global", mm.nmpjpe_global},
+                 {"nmpjpe_pose", mm.nmpjpe_pose},
                  {"roundtrip_nmpjpe", rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0},
                  {"nmpjpe_unquantized", rt_n ? unq_sum / static_cast<double>(rt_n) : 0.0},
                  {"unpooling_entropy", tok.config().per_joint_tokens() || !rt_n
@@ -312,8 +314,8 @@ int cmd_eval(ModelCommands& c) {
   if (c.json) {
     std::printf("%s\n", out.dump(2).c_str());
   } else {
-    std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  round trip %.4f  unquantized %.4f  (%zu skipped)\n",
-                static_cast<long long>(mean.count), mm.nmpjpe, mm.nmpjpe_global,
+    std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  pose %.4f  round trip %.4f  unquantized %.4f  (%zu skipped)\n",
+                static_cast<long long>(mean.count), mm.nmpjpe, mm.nmpjpe_global, mm.nmpjpe_pose,
                 rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0, rt_n ? unq_sum / static_cast<double>(rt_n) : 0.0,
                 out["skipped"].size());
   }

@@ -21,7 +21,9 @@ cmake --build --preset release -j "${SAMOR_JOBS:-$(nproc 2>/dev/null || echo 2)}
 #      evaluate it on 200 new zoo clips (results/eval_generator.json: R-precision, diversity,
 #      Frechet distance);
 #   5. generate "a bird flaps its wings" on a bird and edit a quadruped's walk so that its hind
-#      legs regenerate from a prompt (results/generate/*.bvh, *.png).
+#      legs regenerate from a prompt (results/generate/*.bvh, *.png);
+#   and evaluates the shipped tokenizer (models/samor-small) on the clips of step 2 and makes the
+#   transfers of step 3 with it (results/eval_*_shipped.json, results/transfer_shipped/).
 out="${SAMOR_RESULTS:-results}"
 bin=build/release/examples
 run="$out/run"
@@ -50,6 +52,22 @@ for family in quadruped bird; do
 done
 "$bin/samor" render "$src" --out "$out/transfer/source_biped_walk.png"
 
+# The shipped model (models/samor-small), on the same clips: what a new user gets without training.
+shipped=models/samor-small
+if [[ -f "$shipped/tokenizer.safetensors" ]]; then
+  echo "main.sh: the shipped tokenizer ($shipped) on the same clips"
+  "$bin/samor" eval --model "$shipped" --json "$out"/eval_zoo/*.bvh > "$out/eval_zoo_shipped.json"
+  if [[ -d "$shared" ]]; then
+    "$bin/samor" eval --model "$shipped" --json "$shared/chicken" "$shared/dog" > "$out/eval_real_shipped.json"
+  fi
+  mkdir -p "$out/transfer_shipped"
+  for family in quadruped bird; do
+    dst=$(ls "$out"/eval_zoo/*_"$family"_*.bvh | head -1)
+    "$bin/samor" transfer --model "$shipped" --source "$src" --target "$dst" \
+      --out "$out/transfer_shipped/biped_walk_on_$family.bvh" --render "$out/transfer_shipped/biped_walk_on_$family.png" > /dev/null
+  done
+fi
+
 gen="$out/generator"
 if [[ "${SAMOR_GENERATOR_MINUTES:-4}" != 0 ]]; then
   if [[ -f "$gen/checkpoint.safetensors" && "${SAMOR_FRESH:-0}" != 1 ]]; then
@@ -73,7 +91,7 @@ fi
 python3 - "$out" <<'PY'
 import json, os, sys
 out = sys.argv[1]
-for name in ("eval_zoo", "eval_real"):
+for name in ("eval_zoo", "eval_real", "eval_zoo_shipped", "eval_real_shipped"):
     p = os.path.join(out, name + ".json")
     if os.path.exists(p):
         m = json.load(open(p))["mean"]
@@ -90,4 +108,5 @@ if os.path.exists(p):
 PY
 echo "main.sh: results in $out/: run/ (checkpoint.safetensors, log.csv, validation.csv, loss.png),"
 echo "         eval_zoo.json, eval_real.json, transfer/ (biped walk on a quadruped and a bird: BVH + PNG),"
+echo "         eval_zoo_shipped.json, eval_real_shipped.json, transfer_shipped/ (the same with the shipped model),"
 echo "         generator/ (checkpoint, logs), eval_generator.json, generate/ (text to motion, part editing: BVH + PNG)"

@@ -14573,6 +14573,11 @@ inline FeatureStats stats_from_metadata(const std::string& text) {
 // normalized units (the rest pose's largest extent is 1):
 //   nmpjpe         mean joint-position error, each frame root-aligned
 //   nmpjpe_global  mean joint-position error, global (root trajectory integrated)
+//   nmpjpe_pose    mean joint-position error, each frame root-aligned and turned about the
+//                  vertical by the yaw that fits it best: the body's pose alone. nmpjpe keeps
+//                  the heading the decoder integrated from per-frame facing changes, so on long
+//                  clips it also counts the heading's drift (a 12-second CMU clip: nmpjpe 0.17,
+//                  its 2-second pieces 0.05-0.06; docs/QUALITY.md)
 //   san_error      Skeleton-Aware Networks' error: global MSE / h^2, h = the tree path length
 //                  from the lowest rest-pose joint to the root plus from the highest one (1,
 //                  the rest pose's extent, when both are the root)
@@ -14593,6 +14598,7 @@ namespace samor::eval {
 /// The metrics of one clip (or a mean over clips).
 struct MotionMetrics {
   double nmpjpe = 0, nmpjpe_global = 0, san_error = 0, mpjpe_bone = 0, velocity = 0, foot_slide = 0;
+  double nmpjpe_pose = 0;
 };
 
 /// SAN's height h of a rest pose (J, 3): path length lowest joint -> root + highest -> root.
@@ -14631,6 +14637,25 @@ inline MotionMetrics motion_metrics(const Tensor<double, dynamic_shape<3>>& pred
   if (T == 0) throw shape_error("samor::eval::motion_metrics: no frames");
   MotionMetrics m;
   double sq = 0;
+  for (index_t t = 0; t < T; ++t) {
+    // The yaw turning the predicted root-relative pose onto the reference best (least squares
+    // in the floor plane): angle of sum(p x r, p . r) over the joints.
+    double sin_sum = 0, cos_sum = 0;
+    for (index_t j = 0; j < J; ++j) {
+      const double px = pred(t, j, 0) - pred(t, 0, 0), pz = pred(t, j, 2) - pred(t, 0, 2);
+      const double rx = ref(t, j, 0) - ref(t, 0, 0), rz = ref(t, j, 2) - ref(t, 0, 2);
+      sin_sum += pz * rx - px * rz;
+      cos_sum += px * rx + pz * rz;
+    }
+    const double yaw = std::atan2(sin_sum, cos_sum), cy = std::cos(yaw), sy = std::sin(yaw);
+    for (index_t j = 0; j < J; ++j) {
+      const double px = pred(t, j, 0) - pred(t, 0, 0), py = pred(t, j, 1) - pred(t, 0, 1), pz = pred(t, j, 2) - pred(t, 0, 2);
+      const double qx = cy * px + sy * pz, qz = -sy * px + cy * pz;  // turned about +Y by yaw
+      const double dx = qx - (ref(t, j, 0) - ref(t, 0, 0)), dy = py - (ref(t, j, 1) - ref(t, 0, 1)),
+                   dz = qz - (ref(t, j, 2) - ref(t, 0, 2));
+      m.nmpjpe_pose += std::sqrt(dx * dx + dy * dy + dz * dz);
+    }
+  }
   for (index_t t = 0; t < T; ++t)
     for (index_t j = 0; j < J; ++j) {
       double a = 0, g = 0;
@@ -14647,6 +14672,7 @@ inline MotionMetrics motion_metrics(const Tensor<double, dynamic_shape<3>>& pred
   const double n = static_cast<double>(T * J);
   m.nmpjpe /= n;
   m.nmpjpe_global /= n;
+  m.nmpjpe_pose /= n;
   double h = san_height(sk, rest);
   if (!(h > 1e-6)) h = 1;  // lowest and highest joint are the root (a snake lying flat): the extent
   m.san_error = (sq / n) / (h * h);
@@ -14692,6 +14718,7 @@ struct MetricsMean {
   void add(const MotionMetrics& m) {
     sum.nmpjpe += m.nmpjpe;
     sum.nmpjpe_global += m.nmpjpe_global;
+    sum.nmpjpe_pose += m.nmpjpe_pose;
     sum.san_error += m.san_error;
     sum.mpjpe_bone += m.mpjpe_bone;
     sum.velocity += m.velocity;
@@ -14704,6 +14731,7 @@ struct MetricsMean {
     const double k = 1.0 / static_cast<double>(count);
     m.nmpjpe *= k;
     m.nmpjpe_global *= k;
+    m.nmpjpe_pose *= k;
     m.san_error *= k;
     m.mpjpe_bone *= k;
     m.velocity *= k;

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# SPDX-License-Identifier: MIT
+# Trains the tokenizer that ships in models/samor-small/ (its MODEL_CARD.md has the figures):
+# the `small` configuration on 4000 procedural zoo clips (seed 1) plus the real BVH files of
+# ../shared that its SOURCES.md marks YES or CC0 (CMU, MakeHuman; the chicken and dog folders
+# stay out, so that their figures are unseen-rig figures), then exports the weights.
+#
+#   tools/train_shipped.sh [RUN_DIR] [STEPS]      # default runs/shipped, 16000 steps
+#
+# Run it in the background with one thread (about 1.5 hours on one core of the development
+# machine); run it again to resume exactly where it stopped (it checkpoints every 200 steps).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+run="${1:-runs/shipped}"
+steps="${2:-16000}"
+shared="$(cd .. && pwd)/shared/data/bvh"
+[[ -d "$shared" ]] || { echo "train_shipped.sh: $shared not found (the licensed real files come from there)"; exit 1; }
+# The licensed files, linked into one folder (the training reads directories).
+licensed="$run.licensed_bvh"
+mkdir -p "$licensed"
+for f in human_cmu31/01_01.bvh human_cmu31/01_03.bvh human_cmu31/cmu_12_01_walk.bvh human_cmu43/08_01_trimmed.bvh \
+         human_makehuman163/benchmark.bvh human_makehuman163/face-poseunits.bvh human_makehuman173/tpose.bvh \
+         human_makehuman75/dance1.bvh human_makehuman75/walk1.bvh human_makehuman75/zombieWalk1.bvh; do
+  grep -q "^| $f |.*| \(YES\|YES (CC0)\|YES (CMU[^|]*)\) |" "$shared/SOURCES.md" ||
+    { echo "train_shipped.sh: $f is not marked YES or CC0 in SOURCES.md"; exit 1; }
+  mkdir -p "$licensed/$(dirname "$f")"
+  ln -sf "$shared/$f" "$licensed/$f"
+done
+bin=build/release/examples/samor
+[[ -x "$bin" ]] || { cmake --preset release && cmake --build --preset release --target samor_cli; }
+resume=()
+[[ -f "$run/checkpoint.safetensors" ]] && resume=(--resume)
+"$bin" train --out "$run" --config small --zoo-clips 4000 --bvh "$licensed" --steps "$steps" --seed 1 --threads 1 "${resume[@]}"
+mkdir -p models/samor-small
+"$bin" export --model "$run" --out models/samor-small/tokenizer.safetensors
