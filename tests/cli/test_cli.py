@@ -3,7 +3,8 @@
 # The `samor` tool end to end, as a user runs it: a timed run anneals its learning rate; export
 # writes a model without optimizer state that evaluates exactly as its checkpoint and that
 # training refuses to resume; the model commands use the shipped model when --model is not
-# given (and say clearly when there is none); inspect tells which joints their names decided.
+# given (and say clearly when there is none), the shipped generator its tokenizer beside it;
+# inspect tells which joints their names decided.
 #
 #   test_cli.py SAMOR_BINARY MODEL_DIR
 import json
@@ -92,6 +93,13 @@ with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "transfer.bvh")
         p = run("transfer", "--source", clips[0], "--target", clips[1], "--out", out, env={"SAMOR_MODEL_DIR": shipped_dir})
         check(p.returncode == 0 and run("inspect", out).returncode == 0, "transfer with the shipped model writes a readable BVH")
+        # The shipped generator decodes through the tokenizer it records beside it.
+        if os.path.exists(os.path.join(shipped_dir, "generator.safetensors")):
+            out = os.path.join(tmp, "generated.bvh")
+            p = run("generate", "--text", "a bird flaps its wings", "--target", clips[1], "--seconds", "2", "--out", out,
+                    "--threads", "1", env={"SAMOR_MODEL_DIR": shipped_dir})
+            info = json.loads(run("inspect", "--json", out).stdout)[0] if p.returncode == 0 else {"frames": 0}
+            check(info["frames"] == 40, f"generate with the shipped generator: {info['frames']} frames at 20 fps")
     else:
         print(f"skip: no shipped model at {shipped_tok}")
 
