@@ -188,8 +188,12 @@ int cmd_render(const std::string& file, const std::string& out, bool gif, const 
     Pose pose;
     pose.positions = c.positions;
     pose.rotations = c.global_rotations;
-    if (gif) io::write_gif(out, io::render_frames(d.skeleton, pose, opt, 1));
-    else io::write_png(out, io::render_strip(d.skeleton, pose, opt));
+    // The End Sites hang off the canonical positions: their offsets turned and scaled into
+    // the canonical frame as well (in file units a centimetre rig's toes would be 100x long).
+    Skeleton canonical = d.skeleton;
+    for (auto& e : canonical.end_sites) e.offset = c.frame.axis_turn() * e.offset * c.frame.scale;
+    if (gif) io::write_gif(out, io::render_frames(canonical, pose, opt, 1));
+    else io::write_png(out, io::render_strip(canonical, pose, opt));
     std::printf("wrote %s\n", out.c_str());
     return 0;
   } catch (const samor::error& e) {
