@@ -10,10 +10,12 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <set>
 #include <sstream>
 #include <string>
 #include <system_error>
+#include <thread>
 #include <vector>
 
 #include <CLI/CLI.hpp>
@@ -44,19 +46,92 @@ inline std::string fmt_time(double s) {
   return b;
 }
 
-// A BVH file as a clip (20 fps canonical frame), strict first, lenient with a warning.
-inline data::MotionClip clip_from_file(const fs::path& p, double fps) {
-  io::BvhData d;
-  try {
-    d = io::read_bvh(p);
-  } catch (const parse_error&) {
-    io::BvhOptions o;
-    o.strict = false;
-    d = io::read_bvh(p, o);
-    for (const auto& w : d.warnings) std::fprintf(stderr, "samor: warning: %s\n", w.c_str());
-  }
+// How every command reads BVH: strict (a file that disagrees with itself is refused, FILE:LINE),
+// or with --lenient what can be read is read and each oddity becomes a warning. Training
+// (--bvh) and evaluation share it.
+inline io::BvhOptions bvh_read_options(bool lenient) {
+  io::BvhOptions o;
+  o.strict = !lenient;
+  return o;
+}
+inline constexpr const char* kLenientHelp =
+    "Read BVH files leniently: accept a frame count that disagrees with the data, a repeated joint name or channel "
+    "(each reported as a warning); strict by default";
+
+// A BVH file as a clip (the model's frame rate, canonical frame); warnings go to stderr.
+inline data::MotionClip clip_from_file(const fs::path& p, double fps, bool lenient = false) {
+  const io::BvhData d = io::read_bvh(p, bvh_read_options(lenient));
+  for (const auto& w : d.warnings) std::fprintf(stderr, "samor: warning: %s\n", w.c_str());
   return data::make_clip(d.skeleton, d.motion, p.string(), data::caption_from_path(p.filename()), fps);
 }
+
+// JSON text for the terminal: bytes that are not UTF-8 (a joint name or path in another
+// encoding) become U+FFFD instead of losing the whole report to an exception.
+inline std::string json_text(const nlohmann::json& j) { return j.dump(2, ' ', false, nlohmann::json::error_handler_t::replace); }
+inline std::string json_text(const nlohmann::ordered_json& j) {
+  return j.dump(2, ' ', false, nlohmann::ordered_json::error_handler_t::replace);
+}
+
+// Every output of a command checked before anything is read or written: each may be written
+// (io::check_destination: no link, device, FIFO, directory or read-only file), no two are the
+// same, and none is one of the inputs (the same file through any path). `who` prefixes errors.
+inline void check_outputs(const std::string& who, const std::vector<fs::path>& outputs, const std::vector<fs::path>& inputs) {
+  std::vector<fs::path> seen;
+  for (const auto& o : outputs) {
+    if (o.empty()) continue;
+    try {
+      io::check_destination(o);
+      io::check_not_an_input(o, inputs);
+    } catch (const std::exception& e) {
+      throw error(who + ": " + e.what());
+    }
+    for (const auto& s : seen)
+      if (fs::weakly_canonical(s) == fs::weakly_canonical(o))
+        throw error(who + ": " + o.string() + " is named as two outputs");
+    seen.push_back(o);
+  }
+}
+
+// CLI11 validators for numbers that must be finite (CLI::Range lets NaN through).
+inline std::string fmt_g(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", v);
+  return b;
+}
+inline CLI::Validator finite_range(double lo, double hi) {
+  return CLI::Validator(
+      [lo, hi](std::string& in) -> std::string {
+        double v = 0;
+        try {
+          std::size_t used = 0;
+          v = std::stod(in, &used);
+          if (used != in.size()) return "not a number: " + in;
+        } catch (const std::exception&) {
+          return "not a number: " + in;
+        }
+        if (!std::isfinite(v) || v < lo || v > hi) return "must be a finite number in [" + fmt_g(lo) + ", " + fmt_g(hi) + "], got " + in;
+        return {};
+      },
+      "FINITE in [" + fmt_g(lo) + ", " + fmt_g(hi) + "]");
+}
+inline CLI::Validator finite_positive(double hi = 1e12) {
+  return CLI::Validator(
+      [hi](std::string& in) -> std::string {
+        double v = 0;
+        try {
+          std::size_t used = 0;
+          v = std::stod(in, &used);
+          if (used != in.size()) return "not a number: " + in;
+        } catch (const std::exception&) {
+          return "not a number: " + in;
+        }
+        if (!std::isfinite(v) || !(v > 0) || v > hi) return "must be a finite number > 0 and <= " + fmt_g(hi) + ", got " + in;
+        return {};
+      },
+      "FINITE > 0");
+}
+// Worker threads: 1 up to a sane multiple of the machine's cores.
+inline int max_threads() { return std::max(64, 4 * static_cast<int>(std::thread::hardware_concurrency())); }
 
 // Files named on the command line: BVH files, or directories searched recursively.
 inline std::vector<fs::path> expand_inputs(const std::vector<std::string>& inputs) {
@@ -119,18 +194,26 @@ inline Tensor<double, dynamic_shape<3>> positions_of(const Tensor<float, dynamic
 }
 
 // Writes features decoded on `target` as a BVH of target's skeleton (IK from positions).
+// Both files are made in memory before either is written, so a failure leaves neither.
 inline void write_motion(const fs::path& out, const data::MotionClip& target, const Tensor<float, dynamic_shape<3>>& features,
                   const std::string& render) {
   auto decoded = decode_features(features);
   IkOptions ik;
   ik.use_rotations = false;  // the positions are what the model reconstructs
   const Motion m = motion_from_positions(target.skeleton, target.frame, decoded, ik);
-  io::write_bvh(out, target.skeleton, m);
-  std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(m.frames()),
-              static_cast<long long>(target.joints()));
+  const std::string bvh = io::format_bvh(target.skeleton, m);
+  std::optional<io::Image> strip;
   if (!render.empty()) {
     io::RenderOptions ro;
-    io::write_png(render, io::render_strip(target.skeleton, forward_kinematics(target.skeleton, m), ro));
+    strip = io::render_strip(target.skeleton, forward_kinematics(target.skeleton, m), ro);
+    io::check_destination(render);
+  }
+  io::check_destination(out);
+  io::write_file_atomically(out, bvh);
+  std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(m.frames()),
+              static_cast<long long>(target.joints()));
+  if (strip) {
+    io::write_png(render, *strip);
     std::printf("wrote %s\n", render.c_str());
   }
 }
@@ -196,6 +279,7 @@ struct ClipSource {
   std::vector<std::string> bvh_dirs, exclude, holdout_family;
   int zoo_count = 440;
   double validation_fraction = 0.1;
+  bool lenient = false;  // --lenient: the BVH read policy of every command
 };
 
 inline void add_clip_source_options(CLI::App* t, ClipSource& s, const std::string& bvh_help) {
@@ -230,7 +314,8 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
     clips = data::zoo_clips(s.zoo_count, seed, fps);
   }
   for (const auto& dir : s.bvh_dirs) {
-    auto rep = data::load_bvh_directory(dir, {}, fps);
+    auto rep = data::load_bvh_directory(dir, {}, fps, bvh_read_options(s.lenient));
+    for (const auto& w : rep.warnings) std::fprintf(stderr, "%s: warning: %s\n", who.c_str(), w.c_str());
     std::fprintf(stderr, "%s: %s: %s\n", who.c_str(), dir.c_str(), rep.summary().c_str());
     for (auto& clip : rep.clips) {
       clip.source = (fs::path(dir) / clip.source).generic_string();
@@ -252,6 +337,12 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
   for (auto& v : rest.validation) out.validation.push_back(std::move(v));
   out.validation_characters = by_family.validation_characters.size() + rest.validation_characters.size();
   return out;
+}
+
+// A run directory at the start of training: the temporaries a killed run left are removed.
+inline void clean_run_directory(const fs::path& run, const std::string& who) {
+  for (const auto& p : io::remove_stale_temporaries(run))
+    std::fprintf(stderr, "%s: removed %s, left by a run that was killed while writing\n", who.c_str(), p.string().c_str());
 }
 
 // A one-line progress bar: "[#####.......]" for a fraction in [0, 1].

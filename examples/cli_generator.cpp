@@ -40,26 +40,43 @@ struct GeneratorCommands {
   model::GenerationOptions gen;
   int eval_count = 200;
   std::uint64_t eval_seed = 99;
-  bool json = false;
+  bool json = false, lenient = false;
 };
 
 namespace {
 
 // The tokenizer of a generator: --tokenizer, or the one recorded in its checkpoint (a relative
 // path, as a shipped generator records it, is relative to the generator file's folder).
+// The generator records its tokenizer's identity (model::tokenizer_identity): another
+// tokenizer's codebook would decode its codes into nonsense, so it is refused.
 fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator<>& g, const fs::path& generator_file) {
-  if (!c.tokenizer.empty()) return checkpoint_of(c.tokenizer);
-  const auto it = g.metadata.find("generator.tokenizer");
-  if (it == g.metadata.end()) throw error("samor: the generator does not record its tokenizer; pass --tokenizer RUN_DIR");
-  const fs::path recorded(it->second);
-  return recorded.is_relative() ? generator_file.parent_path() / recorded : recorded;
+  fs::path path;
+  if (!c.tokenizer.empty()) {
+    path = checkpoint_of(c.tokenizer);
+  } else {
+    const auto it = g.metadata.find("generator.tokenizer");
+    if (it == g.metadata.end()) throw error("samor: the generator does not record its tokenizer; pass --tokenizer RUN_DIR");
+    const fs::path recorded(it->second);
+    path = recorded.is_relative() ? generator_file.parent_path() / recorded : recorded;
+  }
+  if (const auto id = g.metadata.find("generator.tokenizer_id"); id != g.metadata.end()) {
+    const std::string found = model::tokenizer_identity(path);
+    if (found != id->second)
+      throw error("samor: " + generator_file.string() + " was trained on the codes of tokenizer " + id->second + "; " +
+                  path.string() + " is tokenizer " + found + " (pass the tokenizer it was trained on)");
+  }
+  return path;
 }
 
 // The precomputed text table a generator reads (--text-embeddings, or the one recorded in its
 // checkpoint), loaded once; an empty table for the built-in text encoder.
 model::TextEmbeddingTable text_table_of(const model::MaskGenerator<float>& g, const model::LoadedGenerator<>& lg,
                                         const std::string& table_arg) {
-  if (g.config().builtin_text()) return {};
+  if (g.config().builtin_text()) {
+    if (!table_arg.empty())
+      throw error("samor: the generator reads text with its built-in encoder; --text-embeddings " + table_arg + " does not apply to it");
+    return {};
+  }
   std::string path = table_arg;
   if (path.empty()) {
     const auto it = lg.metadata.find("generator.text_table");
@@ -92,6 +109,8 @@ int cmd_train(GeneratorCommands& c) {
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors";
+  fs::create_directories(run);
+  clean_run_directory(run, "samor train-generator");
   if (!c.resume && fs::exists(ckpt))
     throw error("samor train-generator: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
   if (c.resume && !fs::exists(ckpt)) throw error("samor train-generator --resume: " + ckpt.string() + " does not exist");
@@ -152,7 +171,6 @@ int cmd_train(GeneratorCommands& c) {
     std::fprintf(stderr, "samor train-generator: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(),
                  trainer->steps(), fmt_time(trainer->trained_seconds()).c_str());
   } else {
-    fs::create_directories(run);
     trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
     if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
   }
@@ -160,7 +178,8 @@ int cmd_train(GeneratorCommands& c) {
   std::fprintf(stderr, "samor train-generator: config %s, %lld parameters, %zu training clips, %zu validation clips\n",
                cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
                trainer->data().train.size(), trainer->data().validation.size());
-  std::map<std::string, std::string> meta{{"generator.tokenizer", tok_path.string()}};
+  std::map<std::string, std::string> meta{{"generator.tokenizer", tok_path.string()},
+                                          {"generator.tokenizer_id", model::tokenizer_identity(tok_path)}};
   if (!c.text_table.empty()) meta["generator.text_table"] = fs::absolute(c.text_table).string();
 
   CsvLog log{run / "log.csv", {}, "step,lr,total,base,residual,contrastive,base_accuracy,residual_accuracy,grad_norm,seconds"};
@@ -180,10 +199,11 @@ int cmd_train(GeneratorCommands& c) {
     return before + elapsed() >= budget;
   };
   auto save_all = [&] {
+    // The checkpoint is the commit point: logs first (a resume keeps their rows up to its step).
     trainer->set_trained_seconds(before + elapsed());
-    trainer->save(ckpt, meta);
     log.save();
     vlog.save();
+    trainer->save(ckpt, meta);
     write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train base cross-entropy", "validation base cross-entropy");
   };
   auto validate = [&] {
@@ -257,6 +277,7 @@ int cmd_export(GeneratorCommands& c) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_generate(GeneratorCommands& c, bool edit) {
+  check_outputs(edit ? "samor edit" : "samor generate", {c.out_file, c.render}, {c.source, c.target});
   if (c.threads > 0) set_num_threads(c.threads);
   const fs::path gen_file = model_or_shipped(c.generator, "generator.safetensors", edit ? "samor edit" : "samor generate");
   auto lg = model::load_generator(gen_file);
@@ -273,7 +294,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
   const auto t0 = std::chrono::steady_clock::now();
   if (!edit) {
     if (!(c.seconds > 0)) throw error("samor generate: --seconds must be > 0");
-    const auto target = clip_from_file(c.target, fps);
+    const auto target = clip_from_file(c.target, fps, c.lenient);
     const index_t steps = std::max<index_t>(1, static_cast<index_t>(std::lround(c.seconds * fps / static_cast<double>(tok.config().downsample))));
     const auto rig = model::skeleton_inputs({&target});
     const auto cond = model::make_condition(g, c.text, text_vector(g, text_table_of(g, lg, c.text_table), c.text), rig);
@@ -287,8 +308,8 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
     write_motion(c.out_file, target, features, c.render);
     return 0;
   }
-  const auto source = clip_from_file(c.source, fps);
-  const auto target = c.target.empty() ? source : clip_from_file(c.target, fps);
+  const auto source = clip_from_file(c.source, fps, c.lenient);
+  const auto target = c.target.empty() ? source : clip_from_file(c.target, fps, c.lenient);
   const auto seq = codec.encode_sequence(source);  // (S, K, Q)
   const index_t S = seq.extents()[0], ds = tok.config().downsample;
   std::set<index_t> slots;
@@ -355,7 +376,7 @@ int cmd_eval(GeneratorCommands& c) {
     clips = data::zoo_clips(c.eval_count, c.eval_seed, fps);
     data_name = "zoo seed " + std::to_string(c.eval_seed) + ", " + std::to_string(c.eval_count) + " clips";
   } else {
-    for (const auto& f : expand_inputs({c.source})) clips.push_back(clip_from_file(f, fps));
+    for (const auto& f : expand_inputs({c.source})) clips.push_back(clip_from_file(f, fps, c.lenient));
     data_name = c.source;
   }
   if (clips.size() < 4) throw error("samor eval-generator: needs at least 4 clips, got " + std::to_string(clips.size()));
@@ -420,7 +441,7 @@ int cmd_eval(GeneratorCommands& c) {
   out["timing"] = {{"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()},
                    {"generation_seconds", gen_seconds}, {"tokens_per_second", static_cast<double>(tokens) / std::max(gen_seconds, 1e-9)}};
   if (c.json) {
-    std::printf("%s\n", out.dump(2).c_str());
+    std::printf("%s\n", json_text(out).c_str());
   } else {
     std::printf("%zu clips (%s)\n", clips.size(), data_name.c_str());
     std::printf("R-precision (pool %lld): generated top-1 %.3f top-3 %.3f; real clips top-1 %.3f top-3 %.3f; chance %.3f\n",
@@ -433,15 +454,21 @@ int cmd_eval(GeneratorCommands& c) {
 }
 
 void add_sampling_options(CLI::App* a, GeneratorCommands& c) {
-  a->add_option("--iterations", c.gen.iterations, "Decoding iterations of the base layer")->capture_default_str();
-  a->add_option("--temperature", c.gen.temperature, "Sampling temperature (0: most likely code)")->capture_default_str();
-  a->add_option("--top-k", c.gen.top_k, "Sample among the k most likely codes (0: all)")->capture_default_str();
-  a->add_option("--cfg", c.gen.cfg_scale, "Classifier-free guidance scale, base layer (1: none)")->capture_default_str();
-  a->add_option("--residual-cfg", c.gen.residual_cfg_scale, "Guidance scale of the residual layers")->capture_default_str();
+  a->add_option("--iterations", c.gen.iterations, "Decoding iterations of the base layer")->capture_default_str()
+      ->check(CLI::Range(1, 10000));
+  a->add_option("--temperature", c.gen.temperature, "Sampling temperature (0: most likely code)")->capture_default_str()
+      ->check(finite_range(0, 100));
+  a->add_option("--top-k", c.gen.top_k, "Sample among the k most likely codes (0: all)")->capture_default_str()
+      ->check(CLI::Range(0, 1000000));
+  a->add_option("--cfg", c.gen.cfg_scale, "Classifier-free guidance scale, base layer (1: none)")->capture_default_str()
+      ->check(finite_range(0, 100));
+  a->add_option("--residual-cfg", c.gen.residual_cfg_scale, "Guidance scale of the residual layers")->capture_default_str()
+      ->check(finite_range(0, 100));
   a->add_option("--seed", c.gen.seed, "Sampling seed")->capture_default_str();
   a->add_option("--tokenizer", c.tokenizer, "Tokenizer run directory (default: the one the generator was trained on)");
   a->add_option("--text-embeddings", c.text_table, "Precomputed text table (default: the one the generator was trained with)");
-  a->add_option("--threads", c.threads, "Worker threads (default: all cores)");
+  a->add_option("--threads", c.threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
+  a->add_flag("--lenient", c.lenient, kLenientHelp);
 }
 
 }  // namespace
@@ -455,22 +482,26 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
   auto* mins = t->add_option("--minutes", c->minutes, "Train for this long in all, a resumed run's earlier time included (default 5 when --steps is not "
                   "given); the learning rate anneals over the time");
-  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
+  mins->check(finite_positive(1e7));
+  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)")->check(CLI::Range(1LL, 1000000000LL));
   mins->excludes(steps);
-  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step; --resume continues");
+  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step; --resume continues")->check(CLI::Range(1LL, 1000000000LL));
   t->add_option("--seed", c->seed, "Seed of data, initialization and noise")->capture_default_str();
   t->add_flag("--resume", c->resume, "Continue GEN_DIR/checkpoint.safetensors exactly where it stopped");
-  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")->capture_default_str();
-  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")->capture_default_str();
+  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
   t->add_option("--text-embeddings", c->text_table,
                 "Precomputed sentence vectors (safetensors: 'embeddings' (N, E), metadata 'captions') instead of the built-in encoder");
-  t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
+  t->add_option("--threads", c->threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
+  t->add_flag("--lenient", c->clips.lenient, kLenientHelp);
 
   auto* g = c->generate = app.add_subcommand("generate", "Text to motion on any rig: a clip of TARGET's skeleton doing TEXT");
   g->add_option("--generator", c->generator, "Generator directory, model folder or checkpoint (default: the shipped one)");
   g->add_option("--text", c->text, "What the character does")->required();
   g->add_option("--target", c->target, "BVH whose skeleton performs it")->required();
-  g->add_option("--seconds", c->seconds, "Length of the clip")->capture_default_str();
+  g->add_option("--seconds", c->seconds, "Length of the clip")->capture_default_str()->check(finite_range(0.05, 3600));
   g->add_option("--out", c->out_file, "Output BVH")->required();
   g->add_option("--render", c->render, "Also draw the result as a PNG strip");
   add_sampling_options(g, *c);
@@ -481,8 +512,8 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   e->add_option("--parts", c->parts, "Slots to regenerate: root,spine,head,tail,front_left,front_right,hind_left,hind_right")
       ->capture_default_str();
   e->add_option("--text", c->text, "What the regenerated parts do")->required();
-  e->add_option("--from", c->from, "Start of the edited time range (seconds)")->capture_default_str();
-  e->add_option("--to", c->to, "End of the edited time range (seconds; default: the end)");
+  e->add_option("--from", c->from, "Start of the edited time range (seconds)")->capture_default_str()->check(finite_range(0, 1e7));
+  e->add_option("--to", c->to, "End of the edited time range (seconds; default: the end)")->check(finite_range(0, 1e7));
   e->add_option("--target", c->target, "BVH whose skeleton receives the result (default: the source's)");
   e->add_option("--out", c->out_file, "Output BVH")->required();
   e->add_option("--render", c->render, "Also draw the result as a PNG strip");

@@ -49,11 +49,12 @@ struct ModelCommands {
   bool no_attention_supervision = false, no_names = false, slot_prior = false;
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
+  double trajectory_weight = -1;         // -1: the configuration's
   int threads = 0;
   // eval and friends
   std::string model;
   std::vector<std::string> inputs;
-  bool json = false;
+  bool json = false, lenient = false;
   std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render;
 };
 
@@ -84,6 +85,7 @@ int cmd_train(ModelCommands& c) {
   if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.minutes = 10;
   const fs::path run(c.out);
   fs::create_directories(run);
+  clean_run_directory(run, "samor train");
   const fs::path ckpt = run / "checkpoint.safetensors";
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
@@ -92,6 +94,7 @@ int cmd_train(ModelCommands& c) {
   if (c.parts >= 0) cfg.parts = c.parts;
   if (c.attention_weight >= 0) cfg.attention_supervision = c.attention_weight;
   if (c.decoder_attention_weight >= 0) cfg.decoder_attention_supervision = c.decoder_attention_weight;
+  if (c.trajectory_weight >= 0) cfg.trajectory_weight = c.trajectory_weight;
   if (c.no_attention_supervision) cfg.attention_supervision = 0;
   if (c.no_names) cfg.use_names = false;
   if (c.slot_prior) cfg.slot_attention_prior = true;
@@ -138,7 +141,7 @@ int cmd_train(ModelCommands& c) {
                cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
                trainer->train_windows(), trainer->validation_windows());
 
-  CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds"};
+  CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds,trajectory"};
   CsvLog vlog{run / "validation.csv", {}, "step,windows,total,reconstruction,nmpjpe,nmpjpe_global"};
   if (c.resume) {
     log.load(trainer->steps());
@@ -157,10 +160,12 @@ int cmd_train(ModelCommands& c) {
     return before + elapsed() >= budget;
   };
   auto save_all = [&] {
+    // The checkpoint is the commit point: the logs go first, and a resume keeps only their rows
+    // up to the checkpoint's step, so a kill between the two loses nothing.
     trainer->set_trained_seconds(before + elapsed());
-    trainer->save(ckpt);
     log.save();
     vlog.save();
+    trainer->save(ckpt);
     write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train reconstruction", "validation reconstruction");
   };
   auto validate = [&] {
@@ -181,7 +186,7 @@ int cmd_train(ModelCommands& c) {
                        "," + fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," +
                        fmt(s.attention, 6) + "," + fmt(s.decoder_attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," +
                        fmt(s.usage, 4) + "," + std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," +
-                       fmt(s.seconds, 4));
+                       fmt(s.seconds, 4) + "," + fmt(s.trajectory, 6));
     double eta = 0, frac = 0;
     if (goal > 0) {
       frac = static_cast<double>(s.step) / static_cast<double>(goal);
@@ -238,7 +243,7 @@ int cmd_eval(ModelCommands& c) {
   for (std::size_t i = 0; i < files.size(); ++i) {
     const auto& f = files[i];
     try {
-      const auto clip = clip_from_file(f, fps);
+      const auto clip = clip_from_file(f, fps, c.lenient);
       if (auto why = data::rejection_reason(clip)) throw error(*why);
       const auto ref = positions_of(clip.features);
       const auto codes = codec.encode(clip);
@@ -311,8 +316,14 @@ int cmd_eval(ModelCommands& c) {
                  {"velocity_error", mm.velocity},
                  {"foot_slide", mm.foot_slide},
                  {"codebook_usage", mean.count ? usage_sum / static_cast<double>(mean.count) : 0.0}};
+  if (mean.count == 0) {  // nothing was measured: no mean that reads like a result
+    out["mean"] = nullptr;
+    if (c.json) std::printf("%s\n", json_text(out).c_str());
+    std::fprintf(stderr, "samor eval: no file could be evaluated (%zu skipped)\n", out["skipped"].size());
+    return 1;
+  }
   if (c.json) {
-    std::printf("%s\n", out.dump(2).c_str());
+    std::printf("%s\n", json_text(out).c_str());
   } else {
     std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  pose %.4f  round trip %.4f  unquantized %.4f  (%zu skipped)\n",
                 static_cast<long long>(mean.count), mm.nmpjpe, mm.nmpjpe_global, mm.nmpjpe_pose,
@@ -330,6 +341,7 @@ int cmd_eval(ModelCommands& c) {
 // normalization, no optimizer state; where it came from is kept in its metadata.
 int cmd_export(ModelCommands& c) {
   const fs::path from = checkpoint_of(c.model);
+  check_outputs("samor export", {c.out_file}, {from});
   auto loaded = model::load_tokenizer(from);
   const auto f = io::SafetensorsFile::open(from);
   std::map<std::string, std::string> meta;
@@ -349,13 +361,14 @@ int cmd_export(ModelCommands& c) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_transfer(ModelCommands& c, bool same_rig) {
+  check_outputs(same_rig ? "samor reconstruct" : "samor transfer", {c.out_file, c.render}, {c.source, c.target});
   auto loaded = model::load_tokenizer(
       model_or_shipped(c.model, "tokenizer.safetensors", same_rig ? "samor reconstruct" : "samor transfer"));
   auto& tok = *loaded.model;
   const double fps = static_cast<double>(tok.config().fps);
   model::ClipCodec<float> codec(tok, loaded.stats);
-  const auto src = clip_from_file(c.source, fps);
-  const auto dst = same_rig ? src : clip_from_file(c.target, fps);
+  const auto src = clip_from_file(c.source, fps, c.lenient);
+  const auto dst = same_rig ? src : clip_from_file(c.target, fps, c.lenient);
   const auto codes = codec.encode(src);
   const auto features = codec.decode(codes, dst, &src);
   write_motion(c.out_file, dst, features, c.render);
@@ -363,6 +376,7 @@ int cmd_transfer(ModelCommands& c, bool same_rig) {
 }
 
 int cmd_compose(ModelCommands& c) {
+  check_outputs("samor compose", {c.out_file, c.render}, {c.a_file, c.b_file, c.target});
   auto loaded = model::load_tokenizer(model_or_shipped(c.model, "tokenizer.safetensors", "samor compose"));
   auto& tok = *loaded.model;
   const double fps = static_cast<double>(tok.config().fps);
@@ -372,9 +386,10 @@ int cmd_compose(ModelCommands& c) {
   std::stringstream ss(c.slots);
   std::string name;
   while (std::getline(ss, name, ',')) from_a.insert(static_cast<index_t>(part_slot_from_name(name)));
+  if (from_a.empty()) throw error("samor compose: --slots names no slot (root,spine,head,tail,front_left,front_right,hind_left,hind_right)");
   model::ClipCodec<float> codec(tok, loaded.stats);
-  const auto a = clip_from_file(c.a_file, fps), b = clip_from_file(c.b_file, fps);
-  const auto dst = c.target.empty() ? b : clip_from_file(c.target, fps);
+  const auto a = clip_from_file(c.a_file, fps, c.lenient), b = clip_from_file(c.b_file, fps, c.lenient);
+  const auto dst = c.target.empty() ? b : clip_from_file(c.target, fps, c.lenient);
   const auto features = codec.compose(a, b, from_a, dst);
   write_motion(c.out_file, dst, features, c.render);
   return 0;
@@ -392,37 +407,46 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_option("--config", c->config, "tiny, small or reference")->capture_default_str();
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (repeatable)");
   auto* mins = t->add_option("--minutes", c->minutes, "Train for this long in all, a resumed run's earlier time included (default 10 when --steps "
-                  "is not given); the learning rate anneals over the time");
-  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)");
+                  "is not given); the learning rate anneals over the time")->check(finite_positive(1e7));
+  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)")->check(CLI::Range(1LL, 1000000000LL));
   mins->excludes(steps);
-  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step, keeping the --steps schedule; --resume continues");
+  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step, keeping the --steps schedule; --resume continues")
+      ->check(CLI::Range(1LL, 1000000000LL));
   t->add_option("--seed", c->seed, "Seed of data, initialization and sampling")->capture_default_str();
   t->add_flag("--resume", c->resume, "Continue RUN_DIR/checkpoint.safetensors exactly where it stopped");
-  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")->capture_default_str();
-  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")->capture_default_str();
+  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
   t->add_option("--parts", c->parts, "Override K (1: one global query; 0: per-joint tokens, no pooling)");
   t->add_flag("--no-attention-supervision", c->no_attention_supervision, "Train without attention supervision (baseline)");
   t->add_option("--attention-weight", c->attention_weight, "Override lambda_att, the attention-supervision weight (0.5 in small)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(finite_range(0, 1e6));
   t->add_option("--decoder-attention-weight", c->decoder_attention_weight,
                 "Weight of the slot labels on the decoder's inverse pooling (0 in small: off)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(finite_range(0, 1e6));
+  t->add_option("--trajectory-weight", c->trajectory_weight,
+                "Override the weight of the start-frame trajectory term (integrated heading and path; 1 in small)")
+      ->check(finite_range(0, 1e6));
   t->add_flag("--no-names", c->no_names, "Train without joint-name embeddings (baseline)");
   t->add_flag("--slot-prior", c->slot_prior,
               "Add the slot labels, log(label + 0.1), to the pooling and inverse-pooling attention logits");
-  t->add_option("--threads", c->threads, "Worker threads (default: all cores)");
+  t->add_option("--threads", c->threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
+  t->add_flag("--lenient", c->clips.lenient, kLenientHelp);
 
   auto* e = c->eval = app.add_subcommand("eval", "Reconstruction and round-trip errors of BVH files through a trained model");
   e->add_option("--model", c->model, kModelHelp);
   e->add_option("inputs", c->inputs, "BVH files or directories")->required();
   e->add_flag("--json", c->json, "Print JSON (files[], skipped[], mean)");
-  e->add_option("--threads", c->threads, "Worker threads (default: all cores)");
+  e->add_flag("--lenient", c->lenient, kLenientHelp);
+  e->add_option("--threads", c->threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
 
   auto* r = c->reconstruct = app.add_subcommand("reconstruct", "Encode a BVH file and decode it on its own skeleton");
   r->add_option("--model", c->model, kModelHelp);
   r->add_option("--in", c->source, "Input BVH")->required();
   r->add_option("--out", c->out_file, "Output BVH")->required();
   r->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  r->add_flag("--lenient", c->lenient, kLenientHelp);
 
   auto* x = c->transfer = app.add_subcommand("transfer", "The motion of SOURCE on the skeleton of TARGET");
   x->add_option("--model", c->model, kModelHelp);
@@ -430,6 +454,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   x->add_option("--target", c->target, "BVH whose skeleton receives it")->required();
   x->add_option("--out", c->out_file, "Output BVH")->required();
   x->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  x->add_flag("--lenient", c->lenient, kLenientHelp);
 
   auto* m = c->compose = app.add_subcommand("compose", "Part slots from clip A, the rest from clip B, decoded on a target rig");
   m->add_option("--model", c->model, kModelHelp);
@@ -440,6 +465,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   m->add_option("--target", c->target, "BVH whose skeleton receives the result (default: B's)");
   m->add_option("--out", c->out_file, "Output BVH")->required();
   m->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  m->add_flag("--lenient", c->lenient, kLenientHelp);
 
   auto* xp = c->export_ = app.add_subcommand("export", "Write a trained tokenizer in its shipped form (weights only, no optimizer state)");
   xp->add_option("--model", c->model, "Run directory or checkpoint")->required();

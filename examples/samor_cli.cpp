@@ -122,7 +122,7 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
       ++failures;
     }
   }
-  if (json) std::printf("%s\n", out.dump(2).c_str());
+  if (json) std::printf("%s\n", out.dump(2, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   return failures ? 1 : 0;
 }
 
@@ -151,22 +151,16 @@ int cmd_zoo(const std::string& dir, int count, std::uint64_t seed) {
     std::fprintf(stderr, "\r[%zu/%zu] %s", i + 1, clips.size(), name);
   }
   std::fprintf(stderr, "\n");
-  {
-    std::ofstream f(fs::path(dir) / "captions.tsv");
-    f << captions;
-    std::ofstream g(fs::path(dir) / "index.json");
-    g << index.dump(2) << "\n";
-    if (!f || !g) {
-      std::fprintf(stderr, "samor zoo: cannot write the index files in %s\n", dir.c_str());
-      return 1;
-    }
-  }
+  io::write_file_atomically(fs::path(dir) / "captions.tsv", captions);
+  io::write_file_atomically(fs::path(dir) / "index.json", index.dump(2) + "\n");
   std::printf("wrote %zu clips, captions.tsv and index.json to %s\n", clips.size(), dir.c_str());
   return 0;
 }
 
 int cmd_render(const std::string& file, const std::string& out, bool gif, const std::string& view, int frames, int size) {
   try {
+    io::check_destination(out);
+    io::check_not_an_input(out, {file});
     const io::BvhData d = io::read_bvh(file);
     if (d.motion.frames() < 1) {
       std::fprintf(stderr, "%s: no frames to render\n", file.c_str());

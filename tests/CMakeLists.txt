@@ -8,9 +8,11 @@
 #   headers.self_contained         every include/samor/*/**.hpp compiles on its own, twice
 #   io.export_imports_into_blender what samor exports imports into Blender (needs Blender)
 #   fuzz.bvh_reader_60s            libFuzzer over the BVH reader for 60 s (needs clang)
+#   fuzz.safetensors_30s, fuzz.config_30s   the checkpoint reader and the configuration JSON
 #   compile_fail.<name>[.control]  see tests/compile_fail/CMakeLists.txt
 #   consumer.*                     downstream projects using find_package / add_subdirectory
 #   cli.commands                   the samor tool end to end (tests/cli/test_cli.py; examples built)
+#   cli.reliability                outputs, refused inputs and arguments, SIGKILLed training (test_reliability.py)
 #   single_include.up_to_date      single_include/samor/samor.hpp matches include/
 
 find_package(Catch2 2 REQUIRED)
@@ -131,7 +133,14 @@ elseif(NOT SAMOR_USE_SINGLE_INCLUDE)
     add_test(NAME fuzz.bvh_reader_60s
       COMMAND "${CMAKE_COMMAND}" -E env "CXX=${SAMOR_FUZZ_CXX}" "FUZZ_BUILD_DIR=${PROJECT_BINARY_DIR}/fuzz" JOBS=1
               bash "${PROJECT_SOURCE_DIR}/tools/fuzz_bvh.sh" 60 "${SAMOR_SHARED_DIR}")
-    set_tests_properties(fuzz.bvh_reader_60s PROPERTIES LABELS fuzz TIMEOUT 600)
+    set_tests_properties(fuzz.bvh_reader_60s PROPERTIES LABELS fuzz TIMEOUT 600 RESOURCE_LOCK samor_fuzz_build)
+    # The safetensors / checkpoint reader and the configuration JSON, 30 s each (same build tree).
+    foreach(target safetensors config)
+      add_test(NAME fuzz.${target}_30s
+        COMMAND "${CMAKE_COMMAND}" -E env "CXX=${SAMOR_FUZZ_CXX}" "FUZZ_BUILD_DIR=${PROJECT_BINARY_DIR}/fuzz" JOBS=1
+                FUZZ_TARGET=${target} bash "${PROJECT_SOURCE_DIR}/tools/fuzz_bvh.sh" 30 "${SAMOR_SHARED_DIR}")
+      set_tests_properties(fuzz.${target}_30s PROPERTIES LABELS fuzz TIMEOUT 600 RESOURCE_LOCK samor_fuzz_build)
+    endforeach()
   else()
     message(STATUS "samor: no clang++; fuzz.bvh_reader_60s is not registered (tools/fuzz_bvh.sh needs clang)")
   endif()
@@ -176,6 +185,10 @@ if(SAMOR_BUILD_EXAMPLES AND Python3_Interpreter_FOUND)
     COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_cli.py" "$<TARGET_FILE:samor_cli>"
             "${PROJECT_SOURCE_DIR}/models/samor-small")
   set_tests_properties(cli.commands PROPERTIES LABELS cli TIMEOUT 600)
+  add_test(NAME cli.reliability
+    COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_reliability.py" "$<TARGET_FILE:samor_cli>" 4)
+  set_tests_properties(cli.reliability PROPERTIES LABELS cli TIMEOUT 600
+                       ENVIRONMENT "SAMOR_MODEL_DIR=${PROJECT_SOURCE_DIR}/models/samor-small")
 endif()
 
 # ---------------------------------------------------------------------------------------------

@@ -6850,12 +6850,31 @@ inline Tensor<double, dynamic_shape<2>> unrotated_pose(const Skeleton& sk, const
 /// Resamples a motion to `fps` (slerp of every joint's local rotation, linear
 /// interpolation of position channels). Rotations are written back as Euler angles
 /// in each joint's own channel order.
+/// The slowest frame rate resampled (a frame time above 1 s is no motion capture), and the
+/// most frames a resampled clip may have (about 14.5 hours at 20 fps): a small file must not
+/// make the program allocate without bound.
+inline constexpr double max_frame_time = 1.0;
+inline constexpr index_t max_resampled_frames = index_t(1) << 20;
+
+/// Frames of a motion of T frames at frame_time seconds resampled to fps; throws samor::error
+/// (naming what and the limit) beyond max_frame_time or max_resampled_frames.
+inline index_t resampled_frame_count(index_t T, double frame_time, double fps) {
+  if (!(fps > 0) || !std::isfinite(fps)) throw error("samor::resample: fps must be a positive number");
+  if (T == 0 || !(frame_time > 0)) throw error("samor::resample: the motion needs frames and a positive frame time");
+  if (!(frame_time <= max_frame_time))
+    throw error("samor::resample: a frame time of " + std::to_string(frame_time) + " s is more than " +
+                std::to_string(max_frame_time) + " s (fewer than one frame per second)");
+  const double frames = std::floor(static_cast<double>(T - 1) * frame_time * fps + 1e-9) + 1;
+  if (!(frames <= static_cast<double>(max_resampled_frames)))
+    throw error("samor::resample: " + std::to_string(T) + " frames of " + std::to_string(frame_time) + " s are " +
+                std::to_string(static_cast<long long>(std::min(frames, 9e18))) + " frames at " + std::to_string(fps) +
+                " fps, more than the limit of " + std::to_string(max_resampled_frames));
+  return static_cast<index_t>(frames);
+}
+
 inline Motion resample(const Skeleton& sk, const Motion& m, double fps) {
-  if (!(fps > 0)) throw error("samor::resample: fps must be > 0");
   const index_t T = m.frames(), C = sk.channel_count(), J = sk.joint_count();
-  if (T == 0 || !(m.frame_time > 0)) throw error("samor::resample: the motion needs frames and a positive frame time");
-  const double duration = (T - 1) * m.frame_time;
-  const index_t T2 = static_cast<index_t>(std::floor(duration * fps + 1e-9)) + 1;
+  const index_t T2 = resampled_frame_count(T, m.frame_time, fps);
   Motion out;
   out.frame_time = 1.0 / fps;
   out.data = Tensor<double, dynamic_shape<2>>({T2, C});
@@ -11431,26 +11450,40 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed) {
 #include <string_view>
 #include <system_error>
 #include <utility>
+#include <unordered_map>
 #include <vector>
 
 
 // ---- begin samor/io/atomic_file.hpp ----
-// write_file_atomically: the one way samor writes a file. The bytes go to
-// `<path>.tmp-<pid>` in the same directory, are flushed and fsynced, then renamed over
-// path (and the directory synced, best effort). On any failure the temporary is removed,
-// path is left as it was, and io_error says "<path>: cannot <step> <tmp>: <OS reason>".
+// write_file_atomically: the one way samor writes a file, and the checks around it.
+//
+// The bytes go to a new temporary `<path>.tmp-<pid>-<random>` in the same directory, created
+// with O_CREAT | O_EXCL | O_NOFOLLOW (a planted file or symbolic link of that name is never
+// followed or reused), written, fsynced, renamed over path, and the directory fsynced. On any
+// failure the temporary is removed, path is left as it was, and io_error says
+// "<path>: cannot <step> <tmp>: <OS reason>".
+//
+// Only nothing or a regular file the caller may write is replaced: a symbolic link, a
+// directory, a FIFO, a device node, a socket or a read-only file at path is refused before
+// anything is written (check_destination, callable up front by a program with several
+// outputs). remove_stale_temporaries cleans the temporaries a killed process left behind.
 
 #include <cerrno>
 #include <cstddef>
+#include <cstdint>
 #include <cstdio>
 #include <filesystem>
+#include <random>
 #include <span>
-#include <string_view>
 #include <string>
+#include <string_view>
 #include <system_error>
+#include <vector>
 
 #if defined(__unix__) || defined(__APPLE__)
 #include <fcntl.h>
+#include <signal.h>
+#include <sys/stat.h>
 #include <unistd.h>
 #define SAMOR_ATOMIC_FILE_POSIX 1
 #elif defined(_WIN32)
@@ -11470,45 +11503,152 @@ inline long current_process_id() noexcept {
   return 0;
 #endif
 }
+
+/// The text of an OS error number (strerror's, but thread-safe).
+inline std::string os_reason(int err) { return std::generic_category().message(err); }
+
+// "<path>.tmp-<pid>-<16 hex digits>": unpredictable, so nobody can plant it in advance.
+inline std::filesystem::path temporary_name(const std::filesystem::path& path) {
+  static thread_local std::mt19937_64 gen{std::random_device{}() ^ (static_cast<std::uint64_t>(current_process_id()) << 32)};
+  char hex[17];
+  std::snprintf(hex, sizeof hex, "%016llx", static_cast<unsigned long long>(gen()));
+  std::filesystem::path tmp = path;
+  tmp += ".tmp-" + std::to_string(current_process_id()) + "-" + hex;
+  return tmp;
+}
+
+// The pid in a temporary's name `<anything>.tmp-<pid>-<16 hex digits>`, or -1.
+inline long temporary_owner(const std::string& name) {
+  const auto at = name.rfind(".tmp-");
+  if (at == std::string::npos) return -1;
+  const std::string rest = name.substr(at + 5);
+  const auto dash = rest.find('-');
+  if (dash == std::string::npos || dash == 0 || rest.size() - dash - 1 != 16) return -1;
+  for (std::size_t i = 0; i < rest.size(); ++i) {
+    const char ch = rest[i];
+    const bool digit = ch >= '0' && ch <= '9', hexd = digit || (ch >= 'a' && ch <= 'f');
+    if (i < dash ? !digit : (i > dash && !hexd)) return -1;
+  }
+  return std::stol(rest.substr(0, dash));
+}
 }  // namespace detail
+
+/// Throws io_error unless `path` may be written by write_file_atomically: its directory
+/// exists and nothing stands at path, or a regular file the caller may write does. A
+/// symbolic link (even to a regular file), a directory, a FIFO, a device node, a socket or a
+/// read-only file is refused, so that `--out /dev/null` or a planted link never turns into
+/// a regular file and the file behind it is never written.
+inline void check_destination(const std::filesystem::path& path) {
+#if defined(SAMOR_ATOMIC_FILE_POSIX)
+  struct stat st {};
+  if (::lstat(path.c_str(), &st) != 0) {
+    const int err = errno;
+    if (err != ENOENT) throw io_error(path.string() + ": cannot inspect the destination: " + detail::os_reason(err));
+    const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : std::filesystem::path(".");
+    struct stat ds {};
+    if (::stat(dir.c_str(), &ds) != 0)
+      throw io_error(path.string() + ": cannot create it in " + dir.string() + ": " + detail::os_reason(errno));
+    if (!S_ISDIR(ds.st_mode)) throw io_error(path.string() + ": cannot create it: " + dir.string() + " is not a directory");
+    return;
+  }
+  const char* what = nullptr;
+  if (S_ISLNK(st.st_mode)) what = "a symbolic link (name the file itself)";
+  else if (S_ISDIR(st.st_mode)) what = "a directory";
+  else if (S_ISFIFO(st.st_mode)) what = "a FIFO";
+  else if (S_ISCHR(st.st_mode) || S_ISBLK(st.st_mode)) what = "a device node";
+  else if (S_ISSOCK(st.st_mode)) what = "a socket";
+  else if (!S_ISREG(st.st_mode)) what = "not a regular file";
+  // Root passes access(W_OK) for any file: the mode bits say read-only for everyone.
+  else if ((st.st_mode & 0222) == 0 || ::access(path.c_str(), W_OK) != 0) what = "a read-only file";
+  if (what) throw io_error(path.string() + ": refusing to replace it: it is " + what);
+#else
+  std::error_code ec;
+  const auto s = std::filesystem::symlink_status(path, ec);
+  if (ec || s.type() == std::filesystem::file_type::not_found) return;
+  if (s.type() != std::filesystem::file_type::regular)
+    throw io_error(path.string() + ": refusing to replace it: it is not a regular file");
+#endif
+}
+
+/// Removes the temporaries (`*.tmp-<pid>-<random>`, regular files) in `dir` whose process
+/// is gone: what a run killed mid-write left behind. Returns the paths it removed.
+inline std::vector<std::filesystem::path> remove_stale_temporaries(const std::filesystem::path& dir) {
+  std::vector<std::filesystem::path> removed;
+  std::error_code ec;
+  for (std::filesystem::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    const long pid = detail::temporary_owner(it->path().filename().string());
+    if (pid < 0 || !it->is_regular_file(ec) || it->is_symlink(ec)) continue;
+#if defined(SAMOR_ATOMIC_FILE_POSIX)
+    if (pid == detail::current_process_id() || ::kill(static_cast<pid_t>(pid), 0) == 0 || errno != ESRCH) continue;
+#else
+    if (pid == detail::current_process_id()) continue;
+#endif
+    std::error_code rm;
+    if (std::filesystem::remove(it->path(), rm)) removed.push_back(it->path());
+  }
+  return removed;
+}
 
 /// Writes the concatenation of `parts` to path atomically (see the header comment).
 inline void write_file_atomically(const std::filesystem::path& path, std::span<const std::span<const std::byte>> parts) {
-  std::filesystem::path tmp = path;
-  tmp += ".tmp-" + std::to_string(detail::current_process_id());
-  auto fail = [&](const char* what, int err) {
-    std::remove(tmp.string().c_str());
-    throw io_error(path.string() + ": " + what + " " + tmp.string() + ": " + std::generic_category().message(err));
-  };
-  std::FILE* f = std::fopen(tmp.string().c_str(), "wb");
-  if (!f)
-    throw io_error(path.string() + ": cannot create " + tmp.string() + ": " + std::generic_category().message(errno));
-  auto close_and_fail = [&](const char* what) {
-    const int err = errno;
-    std::fclose(f);
-    fail(what, err);
-  };
-  for (const auto& p : parts)
-    if (!p.empty() && std::fwrite(p.data(), 1, p.size(), f) != p.size()) close_and_fail("cannot write");
-  if (std::fflush(f) != 0) close_and_fail("cannot write");
+  check_destination(path);
 #if defined(SAMOR_ATOMIC_FILE_POSIX)
-  if (::fsync(::fileno(f)) != 0) close_and_fail("cannot sync");
-#endif
-  if (std::fclose(f) != 0) fail("cannot close", errno);
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::remove(tmp.string().c_str());
-    throw io_error(path.string() + ": cannot rename " + tmp.string() + " over it: " + ec.message());
+  std::filesystem::path tmp;
+  int fd = -1;
+  for (int attempt = 0; attempt < 16 && fd < 0; ++attempt) {
+    tmp = detail::temporary_name(path);
+    fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0666);
+    if (fd < 0 && errno != EEXIST) break;
   }
-#if defined(SAMOR_ATOMIC_FILE_POSIX)
+  if (fd < 0) throw io_error(path.string() + ": cannot create " + tmp.string() + ": " + detail::os_reason(errno));
+  auto fail = [&](const char* what, int err) {
+    if (fd >= 0) ::close(fd);
+    ::unlink(tmp.c_str());
+    throw io_error(path.string() + ": " + what + " " + tmp.string() + ": " + detail::os_reason(err));
+  };
+  // A file replaced keeps its permissions.
+  struct stat old {};
+  if (::stat(path.c_str(), &old) == 0 && ::fchmod(fd, old.st_mode & 07777) != 0) fail("cannot set the mode of", errno);
+  for (const auto& p : parts) {
+    const std::byte* at = p.data();
+    std::size_t left = p.size();
+    while (left > 0) {
+      const ::ssize_t n = ::write(fd, at, left);
+      if (n < 0 && errno == EINTR) continue;
+      if (n <= 0) fail("cannot write", n < 0 ? errno : EIO);
+      at += n;
+      left -= static_cast<std::size_t>(n);
+    }
+  }
+  if (::fsync(fd) != 0) fail("cannot sync", errno);
+  const int closed = ::close(fd);
+  fd = -1;
+  if (closed != 0) fail("cannot close", errno);
+  if (::rename(tmp.c_str(), path.c_str()) != 0) fail("cannot rename", errno);
   // Make the rename itself durable; best effort (some file systems refuse fsync on directories).
   const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : ".";
-  const int dfd = ::open(dir.string().c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
   if (dfd >= 0) {
     (void)::fsync(dfd);
     ::close(dfd);
   }
+#else
+  std::filesystem::path tmp = detail::temporary_name(path);
+  auto fail = [&](const char* what, int err) {
+    std::remove(tmp.string().c_str());
+    throw io_error(path.string() + ": " + what + " " + tmp.string() + ": " + detail::os_reason(err));
+  };
+  std::FILE* f = std::fopen(tmp.string().c_str(), "wbx");
+  if (!f) throw io_error(path.string() + ": cannot create " + tmp.string() + ": " + detail::os_reason(errno));
+  for (const auto& p : parts)
+    if (!p.empty() && std::fwrite(p.data(), 1, p.size(), f) != p.size()) {
+      std::fclose(f);
+      fail("cannot write", errno);
+    }
+  if (std::fclose(f) != 0) fail("cannot close", errno);
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) fail("cannot rename", ec.value());
 #endif
 }
 
@@ -11523,6 +11663,20 @@ inline void write_file_atomically(const std::filesystem::path& path, std::string
   write_file_atomically(path, std::as_bytes(std::span<const char>(text.data(), text.size())));
 }
 
+/// Throws io_error when `out` is the same file as one of `inputs` (the same inode, through
+/// any path or link): writing it would destroy an input before or while it is read.
+inline void check_not_an_input(const std::filesystem::path& out, const std::vector<std::filesystem::path>& inputs,
+                               const std::string& what = "the output") {
+  std::error_code ec;
+  if (!std::filesystem::exists(out, ec)) return;
+  for (const auto& in : inputs) {
+    if (in.empty()) continue;
+    std::error_code e2;
+    if (std::filesystem::equivalent(out, in, e2))
+      throw io_error(out.string() + ": " + what + " is the input " + in.string() + "; refusing to overwrite it");
+  }
+}
+
 }  // namespace samor::io
 // ---- end samor/io/atomic_file.hpp ----
 
@@ -11533,13 +11687,14 @@ struct BvhOptions {
   bool strict = true;            // false: accept a Frames: count that disagrees with the data (warns)
   index_t max_joints = 4096;     // more joints is refused before they are built
   index_t max_frames = 10'000'000;  // a larger Frames: count (or more data lines) is refused
+  std::size_t max_bytes = std::size_t(512) << 20;  // read_bvh refuses a longer file (or stream: /dev/zero)
 };
 
 /// A parsed BVH file.
 struct BvhData {
   Skeleton skeleton;
   Motion motion;                      // data: (frames, skeleton.channel_count())
-  std::vector<std::string> warnings;  // lenient mode only: "SOURCE:LINE: ..."
+  std::vector<std::string> warnings;  // "SOURCE:LINE: ...": what was accepted but looks wrong
 };
 
 /// Most channels one joint may declare.
@@ -11649,7 +11804,17 @@ inline bool parse_double(std::string_view s, double& out) noexcept {
   const auto r = std::from_chars(s.data(), end, out, std::chars_format::general);
   if (r.ptr != end) return false;
   if (r.ec == std::errc::result_out_of_range) return underflows(s, out);
-  return r.ec == std::errc() && std::isfinite(out);
+  // The pipeline computes in float: a value beyond float's range would become infinite.
+  return r.ec == std::errc() && std::isfinite(out) && std::abs(out) <= static_cast<double>(std::numeric_limits<float>::max());
+}
+
+/// "a number", or what parse_double wanted when s is a number beyond float's range.
+inline std::string expected_number(std::string_view s) {
+  double v = 0;
+  const auto r = std::from_chars(s.data(), s.data() + s.size(), v, std::chars_format::general);
+  const bool beyond = (r.ec == std::errc::result_out_of_range && r.ptr == s.data() + s.size()) ||
+                      (r.ec == std::errc() && r.ptr == s.data() + s.size() && std::isfinite(v));
+  return beyond ? "a number within float range (magnitude at most 3.4e38)" : "a number";
 }
 
 /// A non-negative decimal integer, the whole token (no sign, at most 18 digits).
@@ -11724,6 +11889,7 @@ class Reader {
     }
     parse_motion(out, t.line);
     out.skeleton.validate();
+    out.warnings.insert(out.warnings.begin(), warnings_.begin(), warnings_.end());
     return out;
   }
 
@@ -11794,6 +11960,15 @@ class Reader {
     if (sk.joint_count() >= opt_.max_joints)
       fail(line, "expected at most " + std::to_string(opt_.max_joints) +
                      " joints (BvhOptions::max_joints), found more");
+    // Names identify joints (part slots, name embeddings, other programs' readers).
+    if (const auto [it, fresh] = name_lines_.emplace(name, line); !fresh) {
+      const std::string first = "(first on line " + std::to_string(it->second) + ")";
+      if (opt_.strict) fail(line, "expected a joint name not used before, found " + quote(name) + " again " + first);
+      warnings_.push_back(where(line) + "joint name " + quote(name) + " is used again " + first + " (kept)");
+    }
+    if (name.find_first_of(" \t") != std::string::npos)
+      warnings_.push_back(where(line) + "joint name " + quote(name) +
+                          " has spaces: samor keeps the whole line as the name; some readers keep only its first word");
     sk.names.push_back(std::move(name));
     sk.parents.push_back(parent);
     sk.offsets.push_back(Vec3{0, 0, 0});
@@ -11809,7 +11984,7 @@ class Reader {
       if (t.line != line)
         fail(line, "expected 3 numbers after OFFSET of " + what + ", found " + std::to_string(a));
       if (!parse_double(t.text, v[static_cast<std::size_t>(a)]))
-        fail(t.line, std::string("expected a number (OFFSET ") + axes[a] + " of " + what + "), found " + describe(t));
+        fail(t.line, "expected " + expected_number(t.text) + " (OFFSET " + axes[a] + " of " + what + "), found " + describe(t));
     }
     return v;
   }
@@ -11834,6 +12009,12 @@ class Reader {
       if (!channel_from_name(tok[k], c))
         fail(line, "expected a channel name (Xposition Yposition Zposition Xrotation Yrotation Zrotation) as "
                    "channel " + std::to_string(k) + " of " + what + ", found " + quote(tok[k]));
+      // A repeated axis (Xrotation twice) is no rotation order any program agrees on.
+      if (std::find(out.begin(), out.end(), c) != out.end()) {
+        const std::string msg = quote(tok[k]) + " again (channel " + std::to_string(k) + " of " + what + ")";
+        if (opt_.strict) fail(line, "expected each channel once in CHANNELS, found " + msg);
+        warnings_.push_back(where(line) + "CHANNELS has " + msg + " (kept)");
+      }
       out.push_back(c);
     }
     if (names != static_cast<std::size_t>(n))
@@ -11968,7 +12149,7 @@ class Reader {
     const Token tv = labelled_value(ft_first, "Time", "Frame Time:");
     double frame_time = 0;
     if (!parse_double(tv.text, frame_time))
-      fail(tv.line, "expected a number after 'Frame Time:', found " + describe(tv));
+      fail(tv.line, "expected " + expected_number(tv.text) + " after 'Frame Time:', found " + describe(tv));
     if (frame_time < 0) fail(tv.line, "expected a positive frame time, found " + quote(tv.text));
     if (frame_time == 0) {
       if (opt_.strict) fail(tv.line, "expected a positive frame time, found " + quote(tv.text));
@@ -12042,7 +12223,7 @@ class Reader {
       index_t k = 0;
       for_each_token(l, [&](std::string_view s) {
         if (!parse_double(s, dst[k]))
-          fail(static_cast<index_t>(i + 1), "expected a number (frame " + std::to_string(f + 1) + ", value " +
+          fail(static_cast<index_t>(i + 1), "expected " + expected_number(s) + " (frame " + std::to_string(f + 1) + ", value " +
                                                 std::to_string(k + 1) + " of " + std::to_string(C) + "), found " +
                                                 quote(s));
         ++k;
@@ -12056,6 +12237,8 @@ class Reader {
   }
 
   std::string source_;
+  std::vector<std::string> warnings_;                        // the hierarchy's, before the motion's
+  std::unordered_map<std::string, index_t> name_lines_;      // joint name -> line of its first use
   BvhOptions opt_;
   std::vector<std::string_view> lines_;
   std::size_t li_ = 0;   // current line index
@@ -12094,6 +12277,11 @@ inline BvhData read_bvh(const std::filesystem::path& path, BvhOptions options = 
     const std::size_t n = std::fread(buf, 1, sizeof buf, f);
     text.append(buf, n);
     if (n < sizeof buf) break;
+    if (text.size() > options.max_bytes) {
+      std::fclose(f);
+      throw io_error(path.string() + ": more than " + std::to_string(options.max_bytes) +
+                     " bytes (BvhOptions::max_bytes); not read further");
+    }
   }
   if (std::ferror(f)) {
     const int err = errno;
@@ -12390,9 +12578,6 @@ inline std::string shape_text(std::span<const index_t> shape) {
   return s + ")";
 }
 
-/// The text of an OS error number (strerror's, but thread-safe).
-inline std::string os_reason(int err) { return std::generic_category().message(err); }
-
 /// Copies n elements of `size` bytes from host order to little-endian (or back: the same
 /// operation). A plain memcpy on little-endian hosts.
 inline void copy_swap_le(std::byte* dst, const std::byte* src, std::size_t n, std::size_t size) {
@@ -12451,7 +12636,52 @@ inline void require_utf8(const std::string& s, const char* what) {
   }
 }
 
+/// A 64-bit hash of byte strings fed in order (8-byte words, multiply and xor-shift mixing):
+/// detects corruption (flipped, lost or moved bytes), not a forger who recomputes it.
+class ContentHasher {
+ public:
+  void add(std::span<const std::byte> b) {
+    std::size_t i = 0;
+    for (; i + 8 <= b.size(); i += 8) {
+      std::uint64_t w;
+      std::memcpy(&w, b.data() + i, 8);
+      if constexpr (std::endian::native == std::endian::big) w = byteswap64(w);
+      mix(w);
+    }
+    std::uint64_t tail = 0;
+    for (std::size_t k = 0; i + k < b.size(); ++k) tail |= std::uint64_t(std::to_integer<unsigned>(b[i + k])) << (8 * k);
+    mix(tail ^ (std::uint64_t(b.size() & 7) << 56));
+    mix(b.size());  // lengths delimit the strings
+  }
+  void add(std::string_view s) { add(std::as_bytes(std::span<const char>(s.data(), s.size()))); }
+  std::string hex() const {
+    std::uint64_t h = h_;
+    h ^= h >> 33;
+    h *= 0xff51afd7ed558ccdULL;
+    h ^= h >> 33;
+    char out[20];
+    std::snprintf(out, sizeof out, "%016llx", static_cast<unsigned long long>(h));
+    return std::string("h64:") + out;
+  }
+
+ private:
+  static std::uint64_t byteswap64(std::uint64_t v) {
+    std::uint64_t r = 0;
+    for (int k = 0; k < 8; ++k) r |= ((v >> (8 * k)) & 0xff) << (8 * (7 - k));
+    return r;
+  }
+  void mix(std::uint64_t w) {
+    h_ = (h_ ^ w) * 0x9e3779b97f4a7c15ULL;
+    h_ ^= h_ >> 29;
+  }
+  std::uint64_t h_ = 0x243f6a8885a308d3ULL;
+};
+
 }  // namespace detail
+
+/// The metadata key under which samor's checkpoints record their content hash (see
+/// SafetensorsWriter::content_hash).
+inline constexpr const char* content_hash_key = "samor.content_hash";
 
 /// Collects named tensors (copied at add()) and string metadata, then writes one safetensors
 /// file. The output bytes depend only on what was added and in which order.
@@ -12493,6 +12723,25 @@ class SafetensorsWriter {
 
   /// Number of tensors added.
   std::size_t size() const noexcept { return entries_.size(); }
+
+  /// A hash of everything the file will hold but the content_hash_key entry: every tensor's
+  /// name, dtype, shape and bytes in order, and every other metadata entry.
+  /// SafetensorsFile::content_hash computes the same from a file.
+  std::string content_hash() const {
+    detail::ContentHasher h;
+    for (const auto& e : entries_) {
+      h.add(e.name);
+      h.add(dtype_name(e.type));
+      for (auto d : e.shape) h.add(std::to_string(d));
+      h.add(std::span<const std::byte>(e.bytes));
+    }
+    for (const auto& [k, v] : metadata_)
+      if (k != content_hash_key) {
+        h.add(k);
+        h.add(v);
+      }
+    return h.hex();
+  }
 
   /// The JSON header, space-padded to a multiple of 8 bytes: "__metadata__" first (keys
   /// sorted) when there is any, then the tensors in the order they were added.
@@ -12562,12 +12811,23 @@ class SafetensorsFile {
  public:
   /// Header lengths above this are refused as corrupt (the reference implementation's limit).
   static constexpr std::uint64_t max_header_size = 100'000'000;
+  /// Files above this are refused before they are read (a model of 4 G float parameters).
+  static constexpr std::uint64_t max_file_size = std::uint64_t(16) << 30;
 
   /// Reads and validates path. Throws io_error "<path>: <what is wrong>[ (tensor '<name>')]".
   static SafetensorsFile open(const std::filesystem::path& path) {
     SafetensorsFile file;
     file.path_ = path.string();
     file.bytes_ = read_all(path);
+    file.parse();
+    return file;
+  }
+
+  /// The same for bytes already in memory; `name` stands for the path in messages.
+  static SafetensorsFile from_bytes(std::vector<std::byte> bytes, std::string name) {
+    SafetensorsFile file;
+    file.path_ = std::move(name);
+    file.bytes_ = std::move(bytes);
     file.parse();
     return file;
   }
@@ -12582,6 +12842,22 @@ class SafetensorsFile {
   const std::map<std::string, std::string>& metadata() const noexcept { return metadata_; }
   /// Size of the data section in bytes.
   std::uint64_t data_size() const noexcept { return bytes_.size() - data_start_; }
+  /// SafetensorsWriter::content_hash of what this file holds (tensors in header order).
+  std::string content_hash() const {
+    detail::ContentHasher h;
+    for (std::size_t i = 0; i < names_.size(); ++i) {
+      h.add(names_[i]);
+      h.add(dtype_name(infos_[i].dtype));
+      for (auto d : infos_[i].shape) h.add(std::to_string(d));
+      h.add(raw(names_[i]));
+    }
+    for (const auto& [k, v] : metadata_)
+      if (k != content_hash_key) {
+        h.add(k);
+        h.add(v);
+      }
+    return h.hex();
+  }
   /// The raw little-endian bytes of a tensor (for dtypes with no C++ element type: F16, BF16).
   std::span<const std::byte> raw(std::string_view name) const {
     const TensorInfo& i = info(name);
@@ -12628,6 +12904,17 @@ class SafetensorsFile {
   }
 
   static std::vector<std::byte> read_all(const std::filesystem::path& path) {
+    // Only a regular file of bounded size: /dev/zero or a FIFO would be read without end.
+    std::error_code ec;
+    const auto st = std::filesystem::status(path, ec);
+    if (!ec && std::filesystem::exists(st) && !std::filesystem::is_regular_file(st))
+      throw io_error(path.string() + ": not a regular file");
+    if (!ec && std::filesystem::is_regular_file(st)) {
+      const auto size = std::filesystem::file_size(path, ec);
+      if (!ec && size > max_file_size)
+        throw io_error(path.string() + ": " + std::to_string(size) + " bytes, more than the limit of " +
+                       std::to_string(max_file_size) + " bytes for a safetensors file");
+    }
     std::FILE* f = std::fopen(path.string().c_str(), "rb");
     if (!f) throw io_error(path.string() + ": cannot open: " + detail::os_reason(errno));
     std::vector<std::byte> out;
@@ -12644,6 +12931,11 @@ class SafetensorsFile {
         }
         if (std::feof(f)) break;
       } else {
+        if (out.size() > max_file_size) {
+          std::fclose(f);
+          throw io_error(path.string() + ": more than the limit of " + std::to_string(max_file_size) +
+                         " bytes for a safetensors file");
+        }
         out.resize(out.size() * 2);
       }
     }
@@ -12843,9 +13135,11 @@ class SafetensorsFile {
 // Training checkpoints on top of safetensors: parameters ("param.<name>"), Adam
 // moments ("adam.m.<name>", "adam.v.<name>"), and in the metadata the step, the
 // optimizer's step count, named RNG states and the caller's own entries (model
-// configuration, normalization statistics ...). Loading validates every name, dtype
-// and shape before anything is copied, so a mismatch leaves the model untouched.
+// configuration, normalization statistics ...), and a content hash of all of it. Loading
+// checks the hash, every name, dtype and shape and that every value is finite before
+// anything is copied, so a corrupt or mismatched file leaves the model untouched.
 
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -12935,7 +13229,7 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
     }
     w.set_metadata("samor.adam.steps", std::to_string(a.steps()));
   }
-  w.set_metadata("samor.format", "samor-checkpoint-1");
+  w.set_metadata("samor.format", "samor-checkpoint-2");
   w.set_metadata("samor.step", std::to_string(state.step));
   for (const auto& [name, s] : state.rngs) w.set_metadata("samor.rng." + name, detail::rng_to_string(s));
   for (const auto& [k, v] : state.metadata) {
@@ -12943,6 +13237,7 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
       throw error("samor::io::save_checkpoint: metadata key '" + k + "' uses the reserved prefix 'samor.'");
     w.set_metadata(k, v);
   }
+  w.set_metadata(content_hash_key, w.content_hash());
   w.write(path);
 }
 
@@ -12967,8 +13262,17 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     if (it == meta.end()) throw io_error(where + ": missing metadata '" + key + "' (not a samor checkpoint?)");
     return it->second;
   };
-  if (meta_at("samor.format") != "samor-checkpoint-1")
-    throw io_error(where + ": unknown checkpoint format '" + meta_at("samor.format") + "'");
+  // Format 2 records a content hash of everything in the file; format 1 (before 2026-12-18)
+  // has none and is still read.
+  const std::string& format = meta_at("samor.format");
+  if (format != "samor-checkpoint-1" && format != "samor-checkpoint-2")
+    throw io_error(where + ": unknown checkpoint format '" + format + "'");
+  if (format == "samor-checkpoint-2") {
+    const std::string& recorded = meta_at(content_hash_key);
+    if (const std::string computed = f.content_hash(); recorded != computed)
+      throw io_error(where + ": the content does not match its recorded hash (" + recorded + ", computed " + computed +
+                     "): the file is corrupt");
+  }
   auto check = [&](const std::string& name, const std::vector<index_t>& shape) {
     if (!f.has(name)) throw io_error(where + ": missing tensor '" + name + "'");
     const auto& info = f.info(name);
@@ -12997,6 +13301,24 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     if (k.rfind("samor.rng.", 0) == 0) st.rngs[k.substr(10)] = detail::rng_from_string(v, where);
     else if (k.rfind("samor.", 0) != 0) st.metadata[k] = v;
   }
+  // Every value finite: a NaN or infinite weight would poison every output without a word.
+  auto check_finite = [&](const std::string& name, index_t n) {
+    const auto bytes = f.raw(name);
+    for (index_t i = 0; i < n; ++i) {
+      T v;
+      std::memcpy(&v, bytes.data() + sizeof(T) * static_cast<std::size_t>(i), sizeof(T));
+      if (!std::isfinite(v))
+        throw io_error(where + ": tensor '" + name + "' holds " + (std::isnan(v) ? "NaN" : "an infinite value") +
+                       " at element " + std::to_string(i));
+    }
+  };
+  for (const auto& p : params) check_finite("param." + p.name, p.size);
+  for (const auto& b : buffers) check_finite("buffer." + b.name, b.size);
+  if (with_adam)
+    for (const auto& p : params) {
+      check_finite("adam.m." + p.name, p.size);
+      check_finite("adam.v." + p.name, p.size);
+    }
   // Everything is valid: copy.
   auto copy = [&](const std::string& name, T* dst, index_t n) {
     const auto bytes = f.raw(name);
@@ -13790,7 +14112,9 @@ inline std::optional<Rejection> frame_count_rejection(index_t frames, double fps
 inline index_t resampled_frames(const Motion& m, double fps) {
   const index_t T = m.frames();
   if (T == 0 || std::abs(m.fps() - fps) < 1e-6 || !(m.frame_time > 0) || !(fps > 0)) return T;
-  return static_cast<index_t>(std::floor((T - 1) * m.frame_time * fps + 1e-9)) + 1;
+  // Clamped before the cast (a frame time of 1e30 must not overflow); make_clip refuses it.
+  const double frames = std::floor(static_cast<double>(T - 1) * m.frame_time * fps + 1e-9) + 1;
+  return frames > static_cast<double>(max_resampled_frames) ? max_resampled_frames + 1 : static_cast<index_t>(frames);
 }
 
 /// The first curation rule a clip breaks, or nothing. Rules in order: joint count, length,
@@ -13898,9 +14222,9 @@ inline Curated curate(std::vector<MotionClip> clips, const CurationOptions& o = 
 // Loading datasets: a directory tree of BVH files, or the procedural zoo.
 //
 // load_bvh_directory walks the tree (sorted paths: the result does not depend on the file
-// system's order), reads every file whose extension is .bvh in any case with read_bvh in
-// strict mode, builds its clip and curates. A file that cannot be read or parsed, whose clip
-// cannot be built, or that curation rejects is reported in `skipped` with the reason
+// system's order), reads every file whose extension is .bvh in any case with read_bvh
+// (strict unless bvh_options say otherwise), builds its clip and curates. A file that cannot
+// be read or parsed, whose clip cannot be built, or that curation rejects is reported in `skipped` with the reason
 // (parse errors as "FILE:LINE: ...", FILE relative to the directory); one bad file never
 // throws. The joint-count and length rules run before the clip is built, so a 1-joint
 // object or a 173-joint rest pose costs only its parse.
@@ -13917,6 +14241,7 @@ inline Curated curate(std::vector<MotionClip> clips, const CurationOptions& o = 
 #include <cstdint>
 #include <exception>
 #include <filesystem>
+#include <stdexcept>
 #include <string>
 #include <system_error>
 #include <utility>
@@ -13930,6 +14255,7 @@ struct LoadReport {
   std::vector<MotionClip> clips;  // kept, in sorted path order
   std::vector<Skipped> skipped;   // in sorted path order (duplicates last)
   std::size_t files = 0;          // .bvh files seen
+  std::vector<std::string> warnings;  // what the reader accepted but flagged, "FILE:LINE: ..." relative to dir
   /// How many were skipped for this reason.
   std::size_t count(SkipKind k) const {
     return static_cast<std::size_t>(
@@ -13986,7 +14312,8 @@ inline std::string caption_from_path(const std::filesystem::path& relative) {
 
 /// Loads and curates every .bvh file under `dir` (recursively). Throws samor::io_error only
 /// when `dir` itself is not a readable directory.
-inline LoadReport load_bvh_directory(const std::filesystem::path& dir, CurationOptions options = {}, double fps = 20) {
+inline LoadReport load_bvh_directory(const std::filesystem::path& dir, CurationOptions options = {}, double fps = 20,
+                                     io::BvhOptions bvh_options = {}) {
   namespace fs = std::filesystem;
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) throw io_error(dir.string() + ": not a directory");
@@ -14015,9 +14342,8 @@ inline LoadReport load_bvh_directory(const std::filesystem::path& dir, CurationO
     };
     io::BvhData bvh;
     try {
-      io::BvhOptions bo;
-      bo.strict = true;
-      bvh = io::read_bvh(path, bo);
+      bvh = io::read_bvh(path, bvh_options);
+      for (const auto& w : bvh.warnings) report.warnings.push_back(relative_message(std::runtime_error(w)));
     } catch (const parse_error& e) {
       skip(SkipKind::parse_error, relative_message(e));
       continue;
@@ -14913,6 +15239,10 @@ struct TokenizerConfig {
   index_t anchor_frequencies = 6; // sinusoidal frequencies of the rest-pose anchor
   // Losses.
   double position_weight = 1.0;   // position + velocity term (normalized units)
+  // Positions in the window's start frame, the root's facing and path integrated as decoding
+  // does (model::trajectory_loss): penalizes the heading drift of long clips. Halved the zoo's
+  // error in an A/B (docs/QUALITY.md); a configuration stored before the term existed reads 0.
+  double trajectory_weight = 1.0;
   double attention_supervision = 0.5;  // lambda_att; 0 = off (a baseline)
   // Weight of the same slot labels on the decoder's inverse pooling: joint j of the target
   // attends to the part tokens as its own slot label says. 0 = off (DESIGN.md's method).
@@ -14951,6 +15281,7 @@ struct TokenizerConfig {
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
     if (!(lr > 0)) fail("lr must be > 0");
+    if (!(position_weight >= 0) || !(trajectory_weight >= 0)) fail("position and trajectory weights must be >= 0");
     if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
       fail("attention supervision weights must be >= 0");
   }
@@ -14994,7 +15325,7 @@ struct TokenizerConfig {
 #define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
-  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight)                     \
+  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight) X(trajectory_weight)  \
   X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
@@ -15019,6 +15350,7 @@ inline TokenizerConfig config_from_json(const std::string& text) {
   if (!j.is_object() || j.value("format", std::string()) != "samor.tokenizer_config")
     throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
+  c.trajectory_weight = 0;  // absent: the model was trained before the term existed
   try {
 #define SAMOR_CONFIG_FIELD(f) \
   if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
@@ -15649,6 +15981,62 @@ inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) 
 
 }  // namespace samor::model
 // ---- end samor/model/time_embedding.hpp ----
+// ---- begin samor/model/trajectory_loss.hpp ----
+// The tokenizer's trajectory term: decoded and true joint positions compared in the frame of
+// the window's first frame, the root's facing and path integrated as decode_features does.
+//
+//   auto l = samor::model::trajectory_loss(tape, pred, x, body, stats);  // pred, x (B, T, J, 13)
+
+#include <vector>
+
+
+namespace samor::model {
+
+/// Joint positions in the frame of the window's first frame, as decode_features builds
+/// them: the root's facing changes and velocities integrated from the window's start, each
+/// root-relative position turned by the facing so far. A small error in every frame's turn
+/// adds up along a clip; the position term (each frame's own facing frame) cannot see it,
+/// this one does. Smooth-L1 (beta 0.02, normalized units) over the non-root joints of
+/// pred and x (B, T, J, 13), normalized; body (B, 1, J, 1) marks them.
+template <class T>
+Var<T, 0> trajectory_loss(Tape<T>& tape, const Var<T, 4>& pred, const Var<T, 4>& x, const Tensor<T, dynamic_shape<4>>& body,
+                          const data::FeatureStats& stats) {
+  const auto e = x.extents();
+  const index_t Tn = e[1];
+  // Exclusive prefix sums over time as one product: (.., T) x upper (T, T), U[s][t] = [s < t].
+  Tensor<T, dynamic_shape<2>> upper({Tn, Tn});
+  for (index_t s = 0; s < Tn; ++s)
+    for (index_t t = s + 1; t < Tn; ++t) upper(s, t) = T(1);
+  auto up = tape.constant(upper);  // (T, T)
+  Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
+  for (int a = 0; a < 3; ++a) {
+    sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
+    mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
+  }
+  auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
+  auto mb = tape.constant(body);                          // (B, 1, J, 1)
+  auto denorm_root = [&](const Var<T, 4>& f, int dim) {    // (B, T, 1, 1) in feature units
+    const auto k = static_cast<std::size_t>(dim);
+    return slice(slice(f, 2, 0, 1), 3, dim, dim + 1) * static_cast<T>(stats.root_std[k]) + static_cast<T>(stats.root_mean[k]);
+  };
+  auto world = [&](const Var<T, 4>& f) {  // (B, T, J, 3): positions in the window's start frame
+    const index_t B = f.extents()[0];
+    auto turn = reshape(denorm_root(f, 0), {B, index_t(1), Tn});            // facing change per frame
+    auto yaw = reshape(matmul(turn, up), {B, Tn, index_t(1), index_t(1)});  // facing at t, from 0
+    auto c = cos(yaw), s = sin(yaw);
+    auto vx = denorm_root(f, 9), vz = denorm_root(f, 11);                   // root velocity in F_t
+    auto gx = c * vx + s * vz, gz = c * vz - s * vx;                       // ... in the start frame
+    auto px = reshape(matmul(reshape(gx, {B, index_t(1), Tn}), up), {B, Tn, index_t(1), index_t(1)});
+    auto pz = reshape(matmul(reshape(gz, {B, index_t(1), Tn}), up), {B, Tn, index_t(1), index_t(1)});
+    auto rel = (slice(f, 3, 0, 3) * sdv + muv) * mb;                        // (B, T, J, 3) in F_t
+    auto rx = slice(rel, 3, 0, 1), ry = slice(rel, 3, 1, 2), rz = slice(rel, 3, 2, 3);
+    return concat(std::vector<Var<T, 4>>{(c * rx + s * rz + px) * mb, ry, (c * rz - s * rx + pz) * mb}, 3);
+  };
+  return smooth_l1_loss(world(pred), world(x), T(0.02));
+}
+
+}  // namespace samor::model
+// ---- end samor/model/trajectory_loss.hpp ----
 
 namespace samor::model {
 
@@ -15657,7 +16045,7 @@ template <class T>
 struct TokenizerLosses {
   Var<T, 0> total;
   Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
-  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0, decoder_attention = 0;
+  double reconstruction = 0, position = 0, velocity = 0, trajectory = 0, commitment = 0, attention = 0, decoder_attention = 0;
   QuantizeStats quantizer;
 };
 
@@ -15848,6 +16236,11 @@ class PartTokenizer {
       out.position = pos.item();
       out.velocity = vel.item();
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
+    }
+    if (cfg_.trajectory_weight > 0 && Tn > 1) {
+      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      out.trajectory = traj.item();
+      total = total + traj * static_cast<T>(cfg_.trajectory_weight);
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
@@ -16412,7 +16805,7 @@ struct TrainingData {
 struct StepLog {
   long long step = 0;  // after this step
   double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
-  double decoder_attention = 0;
+  double decoder_attention = 0, trajectory = 0;
   double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
   index_t resets = 0, active_layers = 0;
 };
@@ -16432,7 +16825,11 @@ inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const 
   const auto st = meta.find("tokenizer.stats");
   if (cfg == meta.end() || st == meta.end())
     throw io_error(path.string() + ": not a samor tokenizer checkpoint (no tokenizer.config / tokenizer.stats metadata)");
-  return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
+  try {
+    return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
+  } catch (const error& e) {  // name the file the metadata came from
+    throw parse_error(path.string() + ": " + e.what());
+  }
 }
 
 /// A class template only so that including this header instantiates nothing: its members
@@ -16501,6 +16898,7 @@ class BasicTokenizerTrainer {
     log.reconstruction = l.reconstruction;
     log.position = l.position;
     log.velocity = l.velocity;
+    log.trajectory = l.trajectory;
     log.commitment = l.commitment;
     log.attention = l.attention;
     log.decoder_attention = l.decoder_attention;
@@ -16627,6 +17025,19 @@ LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
   const auto buffers = nn::buffers<T>(*out.model);
   io::load_checkpoint<T>(path, params, nullptr, buffers);
   return out;
+}
+
+/// What identifies a tokenizer's codes: a hash of its parameters and codebooks, the same for a
+/// training checkpoint and its export. A generator records it and refuses another tokenizer.
+inline std::string tokenizer_identity(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  io::detail::ContentHasher h;
+  for (const auto& n : f.names())
+    if (n.rfind("param.", 0) == 0 || n.rfind("buffer.", 0) == 0) {
+      h.add(n);
+      h.add(f.raw(n));
+    }
+  return h.hex();
 }
 
 /// Writes a tokenizer the way a model ships: its parameters and codebook buffers (no optimizer
@@ -18014,7 +18425,13 @@ LoadedGenerator<T> load_generator(const std::filesystem::path& path) {
   if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
   LoadedGenerator<T> out;
   out.metadata = f.metadata();
-  out.model = std::make_unique<MaskGenerator<T>>(generator_config_from_json(it->second), 1);
+  GeneratorConfig cfg;
+  try {
+    cfg = generator_config_from_json(it->second);
+  } catch (const error& e) {  // name the file the configuration came from
+    throw parse_error(path.string() + ": " + e.what());
+  }
+  out.model = std::make_unique<MaskGenerator<T>>(cfg, 1);
   io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr);
   return out;
 }

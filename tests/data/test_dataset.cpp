@@ -230,6 +230,17 @@ TEST_CASE("curation: every rule rejects a crafted clip with its reason, a good c
   CHECK_FALSE(rejection_reason(fly, wide));
 }
 
+TEST_CASE("resampled frame counts are clamped, never overflow; make_clip refuses what would not fit", "[data][curation]") {
+  Motion m;
+  m.frame_time = 1e30;  // 'Frame Time 1e30' overflowed the frame count into a negative extent once
+  m.data = Tensor<double, dynamic_shape<2>>({64, 6});
+  CHECK(data::resampled_frames(m, 20.0) == max_resampled_frames + 1);
+  m.frame_time = 0.05;
+  CHECK(data::resampled_frames(m, 20.0) == 64);
+  m.frame_time = 0.5;
+  CHECK(data::resampled_frames(m, 20.0) == 631);
+}
+
 TEST_CASE("curate drops rule breakers and exact duplicates, keeps order", "[data][curation]") {
   std::vector<MotionClip> clips;
   clips.push_back(clip_of(9, 40, "a"));

@@ -1,7 +1,8 @@
 # SPDX-License-Identifier: MIT
-# libFuzzer targets (SAMOR_BUILD_FUZZERS=ON, clang only). tools/fuzz_bvh.sh configures a
-# build directory with clang, builds samor_fuzz_bvh and runs it over a corpus seeded from
-# ../shared/data/bvh. Not registered with ctest: fuzzing runs for a chosen time.
+# libFuzzer targets (SAMOR_BUILD_FUZZERS=ON, clang only): the BVH reader, the safetensors /
+# checkpoint reader and the configuration JSON. tools/fuzz_bvh.sh configures a build directory
+# with clang, builds samor_fuzz_$FUZZ_TARGET and runs it over a seeded corpus (the ctest
+# entries fuzz.* call it for a fixed time).
 
 if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
   message(FATAL_ERROR "SAMOR_BUILD_FUZZERS needs clang (libFuzzer); configure with "
@@ -10,7 +11,9 @@ endif()
 
 set(SAMOR_FUZZ_FLAGS -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g)
 
-add_executable(samor_fuzz_bvh fuzz_bvh.cpp)
-target_link_libraries(samor_fuzz_bvh PRIVATE samor_under_test samor_warnings)
-target_compile_options(samor_fuzz_bvh PRIVATE ${SAMOR_FUZZ_FLAGS})
-target_link_options(samor_fuzz_bvh PRIVATE ${SAMOR_FUZZ_FLAGS})
+foreach(target bvh safetensors config)
+  add_executable(samor_fuzz_${target} fuzz_${target}.cpp)
+  target_link_libraries(samor_fuzz_${target} PRIVATE samor_under_test samor_warnings)
+  target_compile_options(samor_fuzz_${target} PRIVATE ${SAMOR_FUZZ_FLAGS})
+  target_link_options(samor_fuzz_${target} PRIVATE ${SAMOR_FUZZ_FLAGS})
+endforeach()

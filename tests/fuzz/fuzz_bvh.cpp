@@ -25,7 +25,10 @@ void check(const samor::io::BvhData& d, bool strict) {
   const samor::Skeleton& sk = d.skeleton;
   sk.validate();
   if (d.motion.data.extents()[1] != sk.channel_count()) die("motion columns != channel count");
-  if (strict && !d.warnings.empty()) die("strict mode warned");
+  // Strict mode refuses what lenient mode warns about; it warns only of names with spaces.
+  if (strict)
+    for (const auto& w : d.warnings)
+      if (w.find("has spaces") == std::string::npos) die("strict mode warned of something it should refuse");
   if (!(d.motion.frame_time >= 0) || !std::isfinite(d.motion.frame_time)) die("frame time");
   for (samor::index_t i = 0; i < d.motion.data.size(); ++i)
     if (!std::isfinite(d.motion.data.data()[i])) die("non-finite value");
@@ -37,7 +40,9 @@ void check(const samor::io::BvhData& d, bool strict) {
     return;  // a name BVH cannot write back (e.g. one ending in '{')
   }
   if (text.size() > (std::size_t{8} << 20)) return;
-  const samor::io::BvhData b = samor::io::parse_bvh(text, "written");  // must not throw
+  samor::io::BvhOptions same;
+  same.strict = strict;  // lenient input may repeat a name or a channel, and writes it back
+  const samor::io::BvhData b = samor::io::parse_bvh(text, "written", same);  // must not throw
   if (b.skeleton.names != sk.names || b.skeleton.parents != sk.parents || b.skeleton.channels != sk.channels)
     die("round trip changed the hierarchy");
   if (b.skeleton.offsets != sk.offsets) die("round trip changed an OFFSET");

@@ -365,6 +365,15 @@ TEST_CASE("bvh: every kind of malformed text throws parse_error naming its line"
        "t.bvh:22: expected at most 10000000 frames (BvhOptions::max_frames), found 'Frames: 10000001'"},
       {"text after frame time", edit_line(23, "Frame Time: 0.04 0.05"),
        "t.bvh:23: expected end of line after the frame time, found '0.05'"},
+      // The pipeline computes in float: a value float cannot hold is refused like inf.
+      {"value beyond float", edit_line(24, "10 20 30 90 90 0 90 90 0 0 0 1e39"),
+       "t.bvh:24: expected a number within float range (magnitude at most 3.4e38) (frame 1, value 12 of 12), found '1e39'"},
+      {"OFFSET beyond float", edit_line(8, "    OFFSET 0 -4e38 0"),
+       "t.bvh:8: expected a number within float range (magnitude at most 3.4e38) (OFFSET y of JOINT 'a' (line 6)), found '-4e38'"},
+      {"repeated channel", edit_line(9, "    CHANNELS 3 Xrotation Yrotation Xrotation"),
+       "t.bvh:9: expected each channel once in CHANNELS, found 'Xrotation' again (channel 3 of JOINT 'a' (line 6))"},
+      {"repeated joint name", edit_line(10, "    JOINT a"),
+       "t.bvh:10: expected a joint name not used before, found 'a' again (first on line 6)"},
   };
   for (const auto& c : cases) {
     INFO(c.what);
@@ -373,8 +382,26 @@ TEST_CASE("bvh: every kind of malformed text throws parse_error naming its line"
     CHECK_THAT(msg, StartsWith(c.starts));
     // Lenient mode tolerates only a frame-count mismatch (and a zero frame time).
     const std::string w(c.what);
-    if (w != "fewer frames" && w != "more frames" && w != "absurd frame count" && w != "Frame Time zero")
+    const bool lenient_reads = w == "fewer frames" || w == "more frames" || w == "absurd frame count" ||
+                               w == "Frame Time zero" || w == "repeated channel" || w == "repeated joint name";
+    if (!lenient_reads)
       CHECK_THAT(parse_failure(c.text, BvhOptions{.strict = false}), StartsWith(c.starts));
+  }
+  // Lenient mode keeps a repeated channel or joint name, with a warning naming the line; a name
+  // with spaces is kept whole in both modes, with a warning (3ds Max Biped names: "Bip01 L Thigh").
+  {
+    const auto rep_channel = parse_bvh(edit_line(9, "    CHANNELS 3 Xrotation Yrotation Xrotation"), "t.bvh", BvhOptions{.strict = false});
+    REQUIRE(rep_channel.warnings.size() == 1);
+    CHECK_THAT(rep_channel.warnings[0], StartsWith("t.bvh:9: CHANNELS has 'Xrotation' again"));
+    const auto rep_name = parse_bvh(edit_line(10, "    JOINT a"), "t.bvh", BvhOptions{.strict = false});
+    REQUIRE(rep_name.warnings.size() == 1);
+    CHECK_THAT(rep_name.warnings[0], StartsWith("t.bvh:10: joint name 'a' is used again (first on line 6)"));
+    CHECK(rep_name.skeleton.names == std::vector<std::string>{"root", "a", "a"});
+    const auto spaced = parse_bvh(edit_line(10, "    JOINT Bip01 L Thigh"), "t.bvh");
+    REQUIRE(spaced.warnings.size() == 1);
+    CHECK_THAT(spaced.warnings[0], StartsWith("t.bvh:10: joint name 'Bip01 L Thigh' has spaces"));
+    CHECK(spaced.skeleton.names[2] == "Bip01 L Thigh");
+    CHECK(parse_bvh(tiny_bvh, "t.bvh").warnings.empty());
   }
   // CHANNELS after the joint's first child.
   const std::string late = "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nJOINT c\n{\nOFFSET 0 1 0\n}\nCHANNELS 0\n}\n"
@@ -443,7 +470,7 @@ TEST_CASE("bvh: size limits are refused before memory is spent", "[io][bvh]") {
   // A deep chain (no recursion in the parser): 4096 joints nest fine; 4097 are refused.
   auto deep = [](int n) {
     std::string s = "HIERARCHY\nROOT j\n{\nOFFSET 0 0 0\n";
-    for (int i = 1; i < n; ++i) s += "JOINT j\n{\nOFFSET 0 1 0\n";
+    for (int i = 1; i < n; ++i) s += "JOINT j" + std::to_string(i) + "\n{\nOFFSET 0 1 0\n";
     for (int i = 0; i < n; ++i) s += "}\n";
     return s + "MOTION\nFrames: 1\nFrame Time: 0.1\n";
   };
@@ -481,7 +508,8 @@ TEST_CASE("bvh: CRLF, CR, tabs, exponents, BOM, case, braces on the name line, o
     s = replace_all(s, "OFFSET 0 0 2", "OFFSET 1e-400 -0.0 .2e1");  // too small for a double: 0
     require_same(parse_bvh(s, "t.bvh"), ref, 0);
     CHECK_THAT(parse_failure(replace_all(tiny_bvh, "OFFSET 0 0 2", "OFFSET 0 0 2e400")),
-               StartsWith("t.bvh:16: expected a number (OFFSET z of the End Site of 'b' (line 14)), found '2e400'"));
+               StartsWith("t.bvh:16: expected a number within float range (magnitude at most 3.4e38) (OFFSET z of the End Site "
+                          "of 'b' (line 14)), found '2e400'"));
     CHECK_THAT(parse_failure(replace_all(tiny_bvh, "OFFSET 0 0 2", "OFFSET 0 0 ++2")), StartsWith("t.bvh:16:"));
     CHECK_THAT(parse_failure(replace_all(tiny_bvh, "OFFSET 0 0 2", "OFFSET 0 0 0x2")), StartsWith("t.bvh:16:"));
     CHECK_THAT(parse_failure(replace_all(tiny_bvh, "OFFSET 0 0 2", "OFFSET 0 0 2,0")), StartsWith("t.bvh:16:"));

@@ -5,6 +5,10 @@
 
 #include <filesystem>
 #include <fstream>
+#include <limits>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include "../test_util.hpp"
 
@@ -123,5 +127,124 @@ TEST_CASE("mismatched checkpoints are refused and nothing is loaded", "[io][chec
     out.write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
   }
   CHECK_THROWS_AS(io::load_checkpoint(dir / "cut.safetensors", nn::parameters<float>(small), &adam), io_error);
+  fs::remove_all(dir);
+}
+
+namespace {
+std::string bytes_of(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+void put_bytes(const fs::path& p, const std::string& b) {
+  std::ofstream out(p, std::ios::binary | std::ios::trunc);
+  out.write(b.data(), static_cast<std::streamsize>(b.size()));
+}
+}  // namespace
+
+TEST_CASE("a corpus of corrupted checkpoints: every one refused, naming the file, the model untouched",
+          "[io][checkpoint]") {
+  const fs::path dir = temp_dir();
+  const fs::path good = dir / "good.safetensors";
+  Mlp m(1, 16);
+  optim::Adam<float> adam;
+  Tape<float> tape;
+  Rng data_rng(5);
+  train_step(m, adam, data_rng, tape);
+  io::TrainingState st;
+  st.step = 1;
+  st.metadata["model.config"] = "{\"width\": 16}";
+  io::save_checkpoint(good, nn::parameters<float>(m), &adam, st);
+  const std::string bytes = bytes_of(good);
+  std::uint64_t header = 0;
+  for (int i = 0; i < 8; ++i) header |= std::uint64_t(static_cast<unsigned char>(bytes[static_cast<std::size_t>(i)])) << (8 * i);
+  const std::size_t data_start = 8 + static_cast<std::size_t>(header);
+  REQUIRE(bytes.size() > data_start + 64);
+
+  Mlp target(9, 16);
+  const DTensor<float, 2> before = target.l1.weight.value;
+  optim::Adam<float> target_adam;
+  auto refused = [&](const fs::path& p, const std::string& why) {
+    INFO(why);
+    try {
+      io::load_checkpoint(p, nn::parameters<float>(target), &target_adam);
+    } catch (const io_error& e) {
+      INFO(e.what());
+      CHECK(std::string(e.what()).rfind(p.string() + ": ", 0) == 0);
+      CHECK(samor_test::identical(target.l1.weight.value, before));
+      return true;
+    }
+    return false;
+  };
+  Mlp reloaded(9, 16);
+  io::load_checkpoint(good, nn::parameters<float>(reloaded), static_cast<optim::Adam<float>*>(nullptr));
+  CHECK(samor_test::identical(reloaded.l1.weight.value, m.l1.weight.value));
+
+  int cases = 0;
+  const fs::path bad = dir / "bad.safetensors";
+  // Truncations: in the length, in the header, in the data, the last byte.
+  for (std::size_t cut : {std::size_t(0), std::size_t(5), std::size_t(8), std::size_t(20), data_start - 3, data_start,
+                          data_start + 17, bytes.size() / 2, bytes.size() - 1}) {
+    put_bytes(bad, bytes.substr(0, cut));
+    CHECK(refused(bad, "cut at " + std::to_string(cut)));
+    ++cases;
+  }
+  // Every single-bit flip in a sample of the data section, and in every header byte that is not
+  // padding: caught by the content hash when the JSON still parses.
+  Rng flip_rng(11);
+  for (int i = 0; i < 40; ++i) {
+    std::string b = bytes;
+    const std::size_t at = data_start + static_cast<std::size_t>(flip_rng.below(static_cast<std::uint64_t>(bytes.size() - data_start)));
+    b[at] = static_cast<char>(b[at] ^ (1 << (i % 8)));
+    put_bytes(bad, b);
+    CHECK(refused(bad, "data bit flip at " + std::to_string(at)));
+    ++cases;
+  }
+  for (std::size_t at = 8; at < data_start; ++at) {
+    if (bytes[at] == ' ') continue;  // padding: a flip to another space-like byte is not corruption of content
+    for (int bit : {0, 5}) {
+      std::string b = bytes;
+      b[at] = static_cast<char>(b[at] ^ (1 << bit));
+      put_bytes(bad, b);
+      CHECK(refused(bad, "header bit " + std::to_string(bit) + " flipped at " + std::to_string(at) + " ('" + bytes[at] + "')"));
+      ++cases;
+    }
+  }
+  // Header edits that keep valid JSON: a metadata value, a shape, the hash itself.
+  auto edited = [&](const std::string& from, const std::string& to) {
+    std::string h = bytes.substr(8, header);
+    const auto pos = h.find(from);
+    REQUIRE(pos != std::string::npos);
+    h.replace(pos, from.size(), to);
+    h.resize(header, ' ');
+    return bytes.substr(0, 8) + h + bytes.substr(data_start);
+  };
+  for (const auto& [from, to] : std::vector<std::pair<std::string, std::string>>{
+           {"\"samor.step\":\"1\"", "\"samor.step\":\"7\""},
+           {"{\\\"width\\\": 16}", "{\\\"width\\\": 61}"},
+           {"samor.content_hash", "samor.content_hasH"},
+           {"h64:", "h65:"}}) {
+    put_bytes(bad, edited(from, to));
+    CHECK(refused(bad, "header edit " + from + " -> " + to));
+    ++cases;
+  }
+  // NaN and infinite weights, written with a valid hash: refused by tensor name.
+  for (float v : {std::numeric_limits<float>::quiet_NaN(), std::numeric_limits<float>::infinity()}) {
+    Mlp poisoned(1, 16);
+    poisoned.l2.bias.value(0) = v;
+    io::save_checkpoint(bad, nn::parameters<float>(poisoned), static_cast<optim::Adam<float>*>(nullptr), st);
+    try {
+      io::load_checkpoint(bad, nn::parameters<float>(target), static_cast<optim::Adam<float>*>(nullptr));
+      FAIL("a non-finite weight was loaded");
+    } catch (const io_error& e) {
+      CHECK_THAT(e.what(), Catch::Matchers::Contains("tensor 'param.l2.bias' holds"));
+    }
+    CHECK(samor_test::identical(target.l1.weight.value, before));
+    ++cases;
+  }
+  // Not regular files: a directory, /dev/zero (would be read without end), a FIFO.
+  CHECK_THROWS_WITH(io::SafetensorsFile::open(dir), Catch::Matchers::Contains("not a regular file"));
+  CHECK_THROWS_WITH(io::SafetensorsFile::open("/dev/zero"), Catch::Matchers::StartsWith("/dev/zero: not a regular file"));
+  INFO(cases << " corrupted files");
+  CHECK(cases > 100);
   fs::remove_all(dir);
 }

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <nlohmann/json.hpp>
@@ -582,21 +583,64 @@ TEST_CASE("atomic write: replaces an existing file, failures leave it intact and
     CHECK(read_bytes(path) == before);
     CHECK(!has_temp_file(dir.path));
   }
-  SECTION("over a directory: the rename fails after the temporary was written") {
+  SECTION("over a directory: refused before anything is written") {
     const auto target = dir / "a_dir";
     fs::create_directories(target / "inside");
-    CHECK_THROWS_WITH(other.write(target), StartsWith(target.string() + ": ") && Contains("cannot rename"));
+    CHECK_THROWS_WITH(other.write(target), StartsWith(target.string() + ": refusing to replace it: it is a directory"));
     CHECK(fs::is_directory(target / "inside"));
     CHECK(!has_temp_file(dir.path));
     CHECK(read_bytes(path) == before);
   }
-  SECTION("the temporary's name is taken by a directory") {
-    const auto blocker = fs::path(path.string() + ".tmp-" + std::to_string(::getpid()));
-    fs::create_directory(blocker);
-    CHECK_THROWS_WITH(other.write(path), StartsWith(path.string() + ": ") && Contains("cannot create"));
+  SECTION("symbolic links planted at the temporary names a pid would give are never followed") {
+    const auto victim = dir / "victim.txt";
+    { std::ofstream(victim) << "keep me"; }
+    for (long pid = ::getpid(); pid < ::getpid() + 4; ++pid) {
+      fs::create_symlink(victim, fs::path(path.string() + ".tmp-" + std::to_string(pid)));
+      fs::create_symlink(victim, fs::path(path.string() + ".tmp-" + std::to_string(pid) + "-0000000000000000"));
+    }
+    other.write(path);
+    CHECK(read_bytes(victim) == "keep me");
+    CHECK(fs::is_regular_file(fs::symlink_status(path)));
+    CHECK(SafetensorsFile::open(path).names() == std::vector<std::string>{"only"});
+  }
+  SECTION("a symbolic link, a FIFO, a device node or a read-only file at the destination is refused") {
+    const auto victim = dir / "victim.txt";
+    { std::ofstream(victim) << "keep me"; }
+    const auto link = dir / "link.safetensors";
+    fs::create_symlink(victim, link);
+    CHECK_THROWS_WITH(other.write(link), StartsWith(link.string() + ": refusing to replace it: it is a symbolic link"));
+    CHECK(fs::is_symlink(link));
+    CHECK(read_bytes(victim) == "keep me");
+    const auto fifo = dir / "fifo";
+    REQUIRE(::mkfifo(fifo.c_str(), 0644) == 0);
+    CHECK_THROWS_WITH(other.write(fifo), Contains("it is a FIFO"));
+    CHECK(fs::is_fifo(fifo));
+    CHECK_THROWS_WITH(other.write("/dev/null"), StartsWith("/dev/null: refusing to replace it: it is a device node"));
+    CHECK(fs::is_character_file("/dev/null"));
+    fs::permissions(path, fs::perms::owner_read | fs::perms::group_read | fs::perms::others_read);
+    CHECK_THROWS_WITH(other.write(path), Contains("it is a read-only file"));
     CHECK(read_bytes(path) == before);
-    CHECK(fs::is_directory(blocker));  // not ours: left alone
-    fs::remove(blocker);
+    fs::permissions(path, fs::perms::owner_write, fs::perm_options::add);
+    CHECK(!has_temp_file(dir.path));
+  }
+  SECTION("a replaced file keeps its permissions; stale temporaries of dead processes are cleaned") {
+    fs::permissions(path, fs::perms::owner_read | fs::perms::owner_write | fs::perms::group_read);
+    other.write(path);
+    CHECK((fs::status(path).permissions() & fs::perms::all) ==
+          (fs::perms::owner_read | fs::perms::owner_write | fs::perms::group_read));
+    // A pid beyond pid_max is never alive; our own and a live one's (pid 1) are kept.
+    const auto dead = fs::path(path.string() + ".tmp-999999999-0123456789abcdef");
+    const auto mine = fs::path(path.string() + ".tmp-" + std::to_string(::getpid()) + "-0123456789abcdef");
+    const auto alive = fs::path(path.string() + ".tmp-1-0123456789abcdef");
+    const auto not_ours = dir / "notes.tmp-999999999";  // not the pattern
+    for (const auto& p : {dead, mine, alive, not_ours}) std::ofstream(p) << "x";
+    const auto removed = io::remove_stale_temporaries(dir.path);
+    CHECK(removed == std::vector<fs::path>{dead});
+    CHECK(!fs::exists(dead));
+    CHECK(fs::exists(mine));
+    CHECK(fs::exists(alive));
+    CHECK(fs::exists(not_ours));
+    for (const auto& p : {mine, alive, not_ours}) fs::remove(p);
   }
   SECTION("in a read-only directory (not as root)") {
     if (::geteuid() == 0) {

@@ -3,6 +3,7 @@
 
 #include <unistd.h>
 
+#include <array>
 #include <cmath>
 #include <filesystem>
 #include <set>
@@ -133,6 +134,77 @@ TEST_CASE("attention supervision terms are KL divergences: 0 when the attention 
   auto bad = cfg;
   bad.decoder_attention_supervision = -0.1;
   CHECK_THROWS_WITH(bad.validate(), Catch::Contains("attention supervision weights"));
+}
+
+TEST_CASE("trajectory loss: decode_features' start-frame positions, finite-difference gradient", "[model]") {
+  const auto& z = zoo_data();
+  const index_t Tn = 24;
+  const auto windows = data::make_windows(z.clips, Tn, Tn);
+  auto b = normalized_batch(z.clips, {windows[1], windows[9]}, Tn, z.stats);  // two rigs, padded J
+  const auto e = b.features.extents();
+  const index_t B = e[0], J = e[2];
+  // A prediction that differs from the truth everywhere, the root's turn and path included.
+  Tensor<float, dynamic_shape<4>> pred = b.features;
+  for (index_t i = 0; i < pred.size(); ++i) pred.data()[i] += 0.3f * static_cast<float>(std::sin(0.37 * static_cast<double>(i)));
+  Tensor<float, dynamic_shape<4>> body({B, 1, J, 1});
+  for (index_t i = 0; i < B; ++i)
+    for (index_t j = 1; j < b.joint_counts[static_cast<std::size_t>(i)]; ++j) body(i, 0, j, 0) = 1.0f;
+  // Reference: decode_features integrates every window from yaw 0 at the origin, which is the
+  // window's start frame; the term compares root-relative heights, so the root's is taken off.
+  auto world_of = [&](const Tensor<float, dynamic_shape<4>>& f, index_t i) {
+    const index_t Jr = b.joint_counts[static_cast<std::size_t>(i)];
+    Tensor<float, dynamic_shape<3>> one({Tn, Jr, feature_dim});
+    for (index_t t = 0; t < Tn; ++t)
+      for (index_t j = 0; j < Jr; ++j)
+        for (index_t d = 0; d < feature_dim; ++d) one(t, j, d) = f(i, t, j, d);
+    return decode_features(data::denormalize(one, z.stats)).positions;  // (T, Jr, 3)
+  };
+  double reference = 0;
+  for (index_t i = 0; i < B; ++i) {
+    const auto wp = world_of(pred, i), wt = world_of(b.features, i);
+    for (index_t t = 0; t < Tn; ++t)
+      for (index_t j = 1; j < b.joint_counts[static_cast<std::size_t>(i)]; ++j)
+        for (int a = 0; a < 3; ++a) {
+          const double dp = wp(t, j, a) - (a == 1 ? wp(t, 0, 1) : 0.0), dt = wt(t, j, a) - (a == 1 ? wt(t, 0, 1) : 0.0);
+          const double d = std::abs(dp - dt);
+          reference += d < 0.02 ? 0.5 * d * d / 0.02 : d - 0.01;
+        }
+  }
+  reference /= static_cast<double>(B * Tn * J * 3);
+  Tape<float> tape;
+  const double got = model::trajectory_loss(tape, tape.constant(pred), tape.constant(b.features), body, z.stats).item();
+  CHECK(reference > 0.01);
+  CHECK(got == Approx(reference).epsilon(1e-3));
+  Tape<float> same;
+  CHECK(model::trajectory_loss(same, same.constant(b.features), same.constant(b.features), body, z.stats).item() == 0.0);
+
+  // Gradient in double against central differences, at the root's turn and velocity and at
+  // a joint's position, early and late in the window.
+  Tensor<double, dynamic_shape<4>> pd({B, Tn, J, feature_dim}), xd({B, Tn, J, feature_dim}), bd({B, 1, J, 1});
+  for (index_t i = 0; i < pd.size(); ++i) {
+    pd.data()[i] = pred.data()[i];
+    xd.data()[i] = b.features.data()[i];
+  }
+  for (index_t i = 0; i < bd.size(); ++i) bd.data()[i] = body.data()[i];
+  Tensor<double, dynamic_shape<4>> grad({B, Tn, J, feature_dim});
+  Tape<double> gt;
+  backward(model::trajectory_loss(gt, gt.leaf<4>(pd, grad), gt.constant(xd), bd, z.stats));
+  auto loss_at = [&](index_t i, index_t t, index_t j, index_t d, double v) {
+    const double keep = pd(i, t, j, d);
+    pd(i, t, j, d) = v;
+    Tape<double> t2;
+    const double l = model::trajectory_loss(t2, t2.constant(pd), t2.constant(xd), bd, z.stats).item();
+    pd(i, t, j, d) = keep;
+    return l;
+  };
+  const double eps = 1e-6;
+  for (const auto& [i, t, j, d] : std::vector<std::array<index_t, 4>>{{0, 2, 0, 0}, {1, 15, 0, 0}, {0, 5, 0, 9}, {1, 3, 0, 11}, {0, 7, 3, 0}, {1, 20, 2, 2}}) {
+    const double x0 = pd(i, t, j, d);
+    const double fd = (loss_at(i, t, j, d, x0 + eps) - loss_at(i, t, j, d, x0 - eps)) / (2 * eps);
+    INFO("b " << i << " t " << t << " j " << j << " d " << d);
+    CHECK(grad(i, t, j, d) == Approx(fd).margin(1e-7).epsilon(1e-4));
+    CHECK(std::abs(fd) > 1e-6);  // the entry matters
+  }
 }
 
 TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, EMA, dead codes, dropout", "[model]") {
@@ -345,6 +417,25 @@ TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterr
   const auto loaded = model::load_tokenizer(path);
   CHECK(loaded.stats == d.stats);
   CHECK(loaded.model->config().d_model == cfg.d_model);
+  // Its exported form has the same identity (what a generator records), another model not.
+  const auto exported = std::filesystem::path(path.string() + ".export.safetensors");
+  model::save_tokenizer(exported, *loaded.model, loaded.stats, 4);
+  CHECK(model::tokenizer_identity(exported) == model::tokenizer_identity(path));
+  CHECK(model::tokenizer_identity(exported).rfind("h64:", 0) == 0);
+  model::TokenizerTrainer fresh(cfg, d, 6, 8);
+  const auto fresh_path = std::filesystem::path(path.string() + ".fresh.safetensors");
+  fresh.save(fresh_path);
+  CHECK(model::tokenizer_identity(fresh_path) != model::tokenizer_identity(path));
+  // A configuration that does not parse: the error names the file it came from.
+  const auto bad = std::filesystem::path(path.string() + ".bad.safetensors");
+  {
+    io::TrainingState st;
+    st.metadata["tokenizer.config"] = "{\"format\": \"samor.tokenizer_config\", \"d_model\": -1}";
+    st.metadata["tokenizer.stats"] = data::to_metadata(d.stats);
+    io::save_checkpoint<float>(bad, nn::parameters<float>(*loaded.model), nullptr, st);
+  }
+  CHECK_THROWS_WITH(model::load_tokenizer(bad), Catch::StartsWith(bad.string() + ": ") && Catch::Contains("d_model must be >= 8"));
+  for (const auto& p : {exported, fresh_path, bad}) std::filesystem::remove(p);
   std::filesystem::remove(path);
 }
 

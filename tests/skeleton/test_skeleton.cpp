@@ -188,6 +188,16 @@ TEST_CASE("resampling to 20 fps keeps the motion", "[skeleton][canonical]") {
   const Pose ph = forward_kinematics(sk, half);
   CHECK(samor_test::close(ph.positions(2, 5, 0), pm.positions(1, 5, 0), 1e-9));
   CHECK_THROWS_AS(resample(sk, m, 0.0), samor::error);
+  // A small file must not make the program allocate without bound: a frame time above 1 s, or
+  // more than max_resampled_frames frames after resampling, is refused before any allocation;
+  // 1e30 s (an integer overflow once) as well.
+  Motion slow = m;
+  slow.frame_time = 100;  // 61 frames: 120 k frames at 20 fps
+  CHECK_THROWS_WITH(resample(sk, slow, 20.0), Catch::Matchers::Contains("more than 1.000000 s"));
+  slow.frame_time = 1e30;
+  CHECK_THROWS_WITH(resample(sk, slow, 20.0), Catch::Matchers::Contains("fewer than one frame per second"));
+  CHECK_THROWS_WITH(resampled_frame_count(2, 1.0, 1e7), Catch::Matchers::Contains("more than the limit of 1048576"));
+  CHECK(resampled_frame_count(61, 1.0 / 60, 20.0) == 21);
 }
 
 TEST_CASE("features invert: features -> positions match the canonical positions", "[skeleton][features]") {

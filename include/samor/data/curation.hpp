@@ -105,7 +105,9 @@ inline std::optional<Rejection> frame_count_rejection(index_t frames, double fps
 inline index_t resampled_frames(const Motion& m, double fps) {
   const index_t T = m.frames();
   if (T == 0 || std::abs(m.fps() - fps) < 1e-6 || !(m.frame_time > 0) || !(fps > 0)) return T;
-  return static_cast<index_t>(std::floor((T - 1) * m.frame_time * fps + 1e-9)) + 1;
+  // Clamped before the cast (a frame time of 1e30 must not overflow); make_clip refuses it.
+  const double frames = std::floor(static_cast<double>(T - 1) * m.frame_time * fps + 1e-9) + 1;
+  return frames > static_cast<double>(max_resampled_frames) ? max_resampled_frames + 1 : static_cast<index_t>(frames);
 }
 
 /// The first curation rule a clip breaks, or nothing. Rules in order: joint count, length,

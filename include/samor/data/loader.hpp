@@ -3,9 +3,9 @@
 // Loading datasets: a directory tree of BVH files, or the procedural zoo.
 //
 // load_bvh_directory walks the tree (sorted paths: the result does not depend on the file
-// system's order), reads every file whose extension is .bvh in any case with read_bvh in
-// strict mode, builds its clip and curates. A file that cannot be read or parsed, whose clip
-// cannot be built, or that curation rejects is reported in `skipped` with the reason
+// system's order), reads every file whose extension is .bvh in any case with read_bvh
+// (strict unless bvh_options say otherwise), builds its clip and curates. A file that cannot
+// be read or parsed, whose clip cannot be built, or that curation rejects is reported in `skipped` with the reason
 // (parse errors as "FILE:LINE: ...", FILE relative to the directory); one bad file never
 // throws. The joint-count and length rules run before the clip is built, so a 1-joint
 // object or a 173-joint rest pose costs only its parse.
@@ -22,6 +22,7 @@
 #include <cstdint>
 #include <exception>
 #include <filesystem>
+#include <stdexcept>
 #include <string>
 #include <system_error>
 #include <utility>
@@ -40,6 +41,7 @@ struct LoadReport {
   std::vector<MotionClip> clips;  // kept, in sorted path order
   std::vector<Skipped> skipped;   // in sorted path order (duplicates last)
   std::size_t files = 0;          // .bvh files seen
+  std::vector<std::string> warnings;  // what the reader accepted but flagged, "FILE:LINE: ..." relative to dir
   /// How many were skipped for this reason.
   std::size_t count(SkipKind k) const {
     return static_cast<std::size_t>(
@@ -96,7 +98,8 @@ inline std::string caption_from_path(const std::filesystem::path& relative) {
 
 /// Loads and curates every .bvh file under `dir` (recursively). Throws samor::io_error only
 /// when `dir` itself is not a readable directory.
-inline LoadReport load_bvh_directory(const std::filesystem::path& dir, CurationOptions options = {}, double fps = 20) {
+inline LoadReport load_bvh_directory(const std::filesystem::path& dir, CurationOptions options = {}, double fps = 20,
+                                     io::BvhOptions bvh_options = {}) {
   namespace fs = std::filesystem;
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) throw io_error(dir.string() + ": not a directory");
@@ -125,9 +128,8 @@ inline LoadReport load_bvh_directory(const std::filesystem::path& dir, CurationO
     };
     io::BvhData bvh;
     try {
-      io::BvhOptions bo;
-      bo.strict = true;
-      bvh = io::read_bvh(path, bo);
+      bvh = io::read_bvh(path, bvh_options);
+      for (const auto& w : bvh.warnings) report.warnings.push_back(relative_message(std::runtime_error(w)));
     } catch (const parse_error& e) {
       skip(SkipKind::parse_error, relative_message(e));
       continue;

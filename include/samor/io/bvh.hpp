@@ -31,6 +31,7 @@
 #include <string_view>
 #include <system_error>
 #include <utility>
+#include <unordered_map>
 #include <vector>
 
 
@@ -46,13 +47,14 @@ struct BvhOptions {
   bool strict = true;            // false: accept a Frames: count that disagrees with the data (warns)
   index_t max_joints = 4096;     // more joints is refused before they are built
   index_t max_frames = 10'000'000;  // a larger Frames: count (or more data lines) is refused
+  std::size_t max_bytes = std::size_t(512) << 20;  // read_bvh refuses a longer file (or stream: /dev/zero)
 };
 
 /// A parsed BVH file.
 struct BvhData {
   Skeleton skeleton;
   Motion motion;                      // data: (frames, skeleton.channel_count())
-  std::vector<std::string> warnings;  // lenient mode only: "SOURCE:LINE: ..."
+  std::vector<std::string> warnings;  // "SOURCE:LINE: ...": what was accepted but looks wrong
 };
 
 /// Most channels one joint may declare.
@@ -162,7 +164,17 @@ inline bool parse_double(std::string_view s, double& out) noexcept {
   const auto r = std::from_chars(s.data(), end, out, std::chars_format::general);
   if (r.ptr != end) return false;
   if (r.ec == std::errc::result_out_of_range) return underflows(s, out);
-  return r.ec == std::errc() && std::isfinite(out);
+  // The pipeline computes in float: a value beyond float's range would become infinite.
+  return r.ec == std::errc() && std::isfinite(out) && std::abs(out) <= static_cast<double>(std::numeric_limits<float>::max());
+}
+
+/// "a number", or what parse_double wanted when s is a number beyond float's range.
+inline std::string expected_number(std::string_view s) {
+  double v = 0;
+  const auto r = std::from_chars(s.data(), s.data() + s.size(), v, std::chars_format::general);
+  const bool beyond = (r.ec == std::errc::result_out_of_range && r.ptr == s.data() + s.size()) ||
+                      (r.ec == std::errc() && r.ptr == s.data() + s.size() && std::isfinite(v));
+  return beyond ? "a number within float range (magnitude at most 3.4e38)" : "a number";
 }
 
 /// A non-negative decimal integer, the whole token (no sign, at most 18 digits).
@@ -237,6 +249,7 @@ class Reader {
     }
     parse_motion(out, t.line);
     out.skeleton.validate();
+    out.warnings.insert(out.warnings.begin(), warnings_.begin(), warnings_.end());
     return out;
   }
 
@@ -307,6 +320,15 @@ class Reader {
     if (sk.joint_count() >= opt_.max_joints)
       fail(line, "expected at most " + std::to_string(opt_.max_joints) +
                      " joints (BvhOptions::max_joints), found more");
+    // Names identify joints (part slots, name embeddings, other programs' readers).
+    if (const auto [it, fresh] = name_lines_.emplace(name, line); !fresh) {
+      const std::string first = "(first on line " + std::to_string(it->second) + ")";
+      if (opt_.strict) fail(line, "expected a joint name not used before, found " + quote(name) + " again " + first);
+      warnings_.push_back(where(line) + "joint name " + quote(name) + " is used again " + first + " (kept)");
+    }
+    if (name.find_first_of(" \t") != std::string::npos)
+      warnings_.push_back(where(line) + "joint name " + quote(name) +
+                          " has spaces: samor keeps the whole line as the name; some readers keep only its first word");
     sk.names.push_back(std::move(name));
     sk.parents.push_back(parent);
     sk.offsets.push_back(Vec3{0, 0, 0});
@@ -322,7 +344,7 @@ class Reader {
       if (t.line != line)
         fail(line, "expected 3 numbers after OFFSET of " + what + ", found " + std::to_string(a));
       if (!parse_double(t.text, v[static_cast<std::size_t>(a)]))
-        fail(t.line, std::string("expected a number (OFFSET ") + axes[a] + " of " + what + "), found " + describe(t));
+        fail(t.line, "expected " + expected_number(t.text) + " (OFFSET " + axes[a] + " of " + what + "), found " + describe(t));
     }
     return v;
   }
@@ -347,6 +369,12 @@ class Reader {
       if (!channel_from_name(tok[k], c))
         fail(line, "expected a channel name (Xposition Yposition Zposition Xrotation Yrotation Zrotation) as "
                    "channel " + std::to_string(k) + " of " + what + ", found " + quote(tok[k]));
+      // A repeated axis (Xrotation twice) is no rotation order any program agrees on.
+      if (std::find(out.begin(), out.end(), c) != out.end()) {
+        const std::string msg = quote(tok[k]) + " again (channel " + std::to_string(k) + " of " + what + ")";
+        if (opt_.strict) fail(line, "expected each channel once in CHANNELS, found " + msg);
+        warnings_.push_back(where(line) + "CHANNELS has " + msg + " (kept)");
+      }
       out.push_back(c);
     }
     if (names != static_cast<std::size_t>(n))
@@ -481,7 +509,7 @@ class Reader {
     const Token tv = labelled_value(ft_first, "Time", "Frame Time:");
     double frame_time = 0;
     if (!parse_double(tv.text, frame_time))
-      fail(tv.line, "expected a number after 'Frame Time:', found " + describe(tv));
+      fail(tv.line, "expected " + expected_number(tv.text) + " after 'Frame Time:', found " + describe(tv));
     if (frame_time < 0) fail(tv.line, "expected a positive frame time, found " + quote(tv.text));
     if (frame_time == 0) {
       if (opt_.strict) fail(tv.line, "expected a positive frame time, found " + quote(tv.text));
@@ -555,7 +583,7 @@ class Reader {
       index_t k = 0;
       for_each_token(l, [&](std::string_view s) {
         if (!parse_double(s, dst[k]))
-          fail(static_cast<index_t>(i + 1), "expected a number (frame " + std::to_string(f + 1) + ", value " +
+          fail(static_cast<index_t>(i + 1), "expected " + expected_number(s) + " (frame " + std::to_string(f + 1) + ", value " +
                                                 std::to_string(k + 1) + " of " + std::to_string(C) + "), found " +
                                                 quote(s));
         ++k;
@@ -569,6 +597,8 @@ class Reader {
   }
 
   std::string source_;
+  std::vector<std::string> warnings_;                        // the hierarchy's, before the motion's
+  std::unordered_map<std::string, index_t> name_lines_;      // joint name -> line of its first use
   BvhOptions opt_;
   std::vector<std::string_view> lines_;
   std::size_t li_ = 0;   // current line index
@@ -607,6 +637,11 @@ inline BvhData read_bvh(const std::filesystem::path& path, BvhOptions options = 
     const std::size_t n = std::fread(buf, 1, sizeof buf, f);
     text.append(buf, n);
     if (n < sizeof buf) break;
+    if (text.size() > options.max_bytes) {
+      std::fclose(f);
+      throw io_error(path.string() + ": more than " + std::to_string(options.max_bytes) +
+                     " bytes (BvhOptions::max_bytes); not read further");
+    }
   }
   if (std::ferror(f)) {
     const int err = errno;

@@ -2,10 +2,12 @@
 // Training checkpoints on top of safetensors: parameters ("param.<name>"), Adam
 // moments ("adam.m.<name>", "adam.v.<name>"), and in the metadata the step, the
 // optimizer's step count, named RNG states and the caller's own entries (model
-// configuration, normalization statistics ...). Loading validates every name, dtype
-// and shape before anything is copied, so a mismatch leaves the model untouched.
+// configuration, normalization statistics ...), and a content hash of all of it. Loading
+// checks the hash, every name, dtype and shape and that every value is finite before
+// anything is copied, so a corrupt or mismatched file leaves the model untouched.
 #pragma once
 
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -99,7 +101,7 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
     }
     w.set_metadata("samor.adam.steps", std::to_string(a.steps()));
   }
-  w.set_metadata("samor.format", "samor-checkpoint-1");
+  w.set_metadata("samor.format", "samor-checkpoint-2");
   w.set_metadata("samor.step", std::to_string(state.step));
   for (const auto& [name, s] : state.rngs) w.set_metadata("samor.rng." + name, detail::rng_to_string(s));
   for (const auto& [k, v] : state.metadata) {
@@ -107,6 +109,7 @@ void save_checkpoint(const std::filesystem::path& path, const std::vector<nn::Pa
       throw error("samor::io::save_checkpoint: metadata key '" + k + "' uses the reserved prefix 'samor.'");
     w.set_metadata(k, v);
   }
+  w.set_metadata(content_hash_key, w.content_hash());
   w.write(path);
 }
 
@@ -131,8 +134,17 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     if (it == meta.end()) throw io_error(where + ": missing metadata '" + key + "' (not a samor checkpoint?)");
     return it->second;
   };
-  if (meta_at("samor.format") != "samor-checkpoint-1")
-    throw io_error(where + ": unknown checkpoint format '" + meta_at("samor.format") + "'");
+  // Format 2 records a content hash of everything in the file; format 1 (before 2026-12-18)
+  // has none and is still read.
+  const std::string& format = meta_at("samor.format");
+  if (format != "samor-checkpoint-1" && format != "samor-checkpoint-2")
+    throw io_error(where + ": unknown checkpoint format '" + format + "'");
+  if (format == "samor-checkpoint-2") {
+    const std::string& recorded = meta_at(content_hash_key);
+    if (const std::string computed = f.content_hash(); recorded != computed)
+      throw io_error(where + ": the content does not match its recorded hash (" + recorded + ", computed " + computed +
+                     "): the file is corrupt");
+  }
   auto check = [&](const std::string& name, const std::vector<index_t>& shape) {
     if (!f.has(name)) throw io_error(where + ": missing tensor '" + name + "'");
     const auto& info = f.info(name);
@@ -161,6 +173,24 @@ TrainingState load_checkpoint(const std::filesystem::path& path, const std::vect
     if (k.rfind("samor.rng.", 0) == 0) st.rngs[k.substr(10)] = detail::rng_from_string(v, where);
     else if (k.rfind("samor.", 0) != 0) st.metadata[k] = v;
   }
+  // Every value finite: a NaN or infinite weight would poison every output without a word.
+  auto check_finite = [&](const std::string& name, index_t n) {
+    const auto bytes = f.raw(name);
+    for (index_t i = 0; i < n; ++i) {
+      T v;
+      std::memcpy(&v, bytes.data() + sizeof(T) * static_cast<std::size_t>(i), sizeof(T));
+      if (!std::isfinite(v))
+        throw io_error(where + ": tensor '" + name + "' holds " + (std::isnan(v) ? "NaN" : "an infinite value") +
+                       " at element " + std::to_string(i));
+    }
+  };
+  for (const auto& p : params) check_finite("param." + p.name, p.size);
+  for (const auto& b : buffers) check_finite("buffer." + b.name, b.size);
+  if (with_adam)
+    for (const auto& p : params) {
+      check_finite("adam.m." + p.name, p.size);
+      check_finite("adam.v." + p.name, p.size);
+    }
   // Everything is valid: copy.
   auto copy = [&](const std::string& name, T* dst, index_t n) {
     const auto bytes = f.raw(name);

@@ -142,9 +142,6 @@ inline std::string shape_text(std::span<const index_t> shape) {
   return s + ")";
 }
 
-/// The text of an OS error number (strerror's, but thread-safe).
-inline std::string os_reason(int err) { return std::generic_category().message(err); }
-
 /// Copies n elements of `size` bytes from host order to little-endian (or back: the same
 /// operation). A plain memcpy on little-endian hosts.
 inline void copy_swap_le(std::byte* dst, const std::byte* src, std::size_t n, std::size_t size) {
@@ -203,7 +200,52 @@ inline void require_utf8(const std::string& s, const char* what) {
   }
 }
 
+/// A 64-bit hash of byte strings fed in order (8-byte words, multiply and xor-shift mixing):
+/// detects corruption (flipped, lost or moved bytes), not a forger who recomputes it.
+class ContentHasher {
+ public:
+  void add(std::span<const std::byte> b) {
+    std::size_t i = 0;
+    for (; i + 8 <= b.size(); i += 8) {
+      std::uint64_t w;
+      std::memcpy(&w, b.data() + i, 8);
+      if constexpr (std::endian::native == std::endian::big) w = byteswap64(w);
+      mix(w);
+    }
+    std::uint64_t tail = 0;
+    for (std::size_t k = 0; i + k < b.size(); ++k) tail |= std::uint64_t(std::to_integer<unsigned>(b[i + k])) << (8 * k);
+    mix(tail ^ (std::uint64_t(b.size() & 7) << 56));
+    mix(b.size());  // lengths delimit the strings
+  }
+  void add(std::string_view s) { add(std::as_bytes(std::span<const char>(s.data(), s.size()))); }
+  std::string hex() const {
+    std::uint64_t h = h_;
+    h ^= h >> 33;
+    h *= 0xff51afd7ed558ccdULL;
+    h ^= h >> 33;
+    char out[20];
+    std::snprintf(out, sizeof out, "%016llx", static_cast<unsigned long long>(h));
+    return std::string("h64:") + out;
+  }
+
+ private:
+  static std::uint64_t byteswap64(std::uint64_t v) {
+    std::uint64_t r = 0;
+    for (int k = 0; k < 8; ++k) r |= ((v >> (8 * k)) & 0xff) << (8 * (7 - k));
+    return r;
+  }
+  void mix(std::uint64_t w) {
+    h_ = (h_ ^ w) * 0x9e3779b97f4a7c15ULL;
+    h_ ^= h_ >> 29;
+  }
+  std::uint64_t h_ = 0x243f6a8885a308d3ULL;
+};
+
 }  // namespace detail
+
+/// The metadata key under which samor's checkpoints record their content hash (see
+/// SafetensorsWriter::content_hash).
+inline constexpr const char* content_hash_key = "samor.content_hash";
 
 /// Collects named tensors (copied at add()) and string metadata, then writes one safetensors
 /// file. The output bytes depend only on what was added and in which order.
@@ -245,6 +287,25 @@ class SafetensorsWriter {
 
   /// Number of tensors added.
   std::size_t size() const noexcept { return entries_.size(); }
+
+  /// A hash of everything the file will hold but the content_hash_key entry: every tensor's
+  /// name, dtype, shape and bytes in order, and every other metadata entry.
+  /// SafetensorsFile::content_hash computes the same from a file.
+  std::string content_hash() const {
+    detail::ContentHasher h;
+    for (const auto& e : entries_) {
+      h.add(e.name);
+      h.add(dtype_name(e.type));
+      for (auto d : e.shape) h.add(std::to_string(d));
+      h.add(std::span<const std::byte>(e.bytes));
+    }
+    for (const auto& [k, v] : metadata_)
+      if (k != content_hash_key) {
+        h.add(k);
+        h.add(v);
+      }
+    return h.hex();
+  }
 
   /// The JSON header, space-padded to a multiple of 8 bytes: "__metadata__" first (keys
   /// sorted) when there is any, then the tensors in the order they were added.
@@ -314,12 +375,23 @@ class SafetensorsFile {
  public:
   /// Header lengths above this are refused as corrupt (the reference implementation's limit).
   static constexpr std::uint64_t max_header_size = 100'000'000;
+  /// Files above this are refused before they are read (a model of 4 G float parameters).
+  static constexpr std::uint64_t max_file_size = std::uint64_t(16) << 30;
 
   /// Reads and validates path. Throws io_error "<path>: <what is wrong>[ (tensor '<name>')]".
   static SafetensorsFile open(const std::filesystem::path& path) {
     SafetensorsFile file;
     file.path_ = path.string();
     file.bytes_ = read_all(path);
+    file.parse();
+    return file;
+  }
+
+  /// The same for bytes already in memory; `name` stands for the path in messages.
+  static SafetensorsFile from_bytes(std::vector<std::byte> bytes, std::string name) {
+    SafetensorsFile file;
+    file.path_ = std::move(name);
+    file.bytes_ = std::move(bytes);
     file.parse();
     return file;
   }
@@ -334,6 +406,22 @@ class SafetensorsFile {
   const std::map<std::string, std::string>& metadata() const noexcept { return metadata_; }
   /// Size of the data section in bytes.
   std::uint64_t data_size() const noexcept { return bytes_.size() - data_start_; }
+  /// SafetensorsWriter::content_hash of what this file holds (tensors in header order).
+  std::string content_hash() const {
+    detail::ContentHasher h;
+    for (std::size_t i = 0; i < names_.size(); ++i) {
+      h.add(names_[i]);
+      h.add(dtype_name(infos_[i].dtype));
+      for (auto d : infos_[i].shape) h.add(std::to_string(d));
+      h.add(raw(names_[i]));
+    }
+    for (const auto& [k, v] : metadata_)
+      if (k != content_hash_key) {
+        h.add(k);
+        h.add(v);
+      }
+    return h.hex();
+  }
   /// The raw little-endian bytes of a tensor (for dtypes with no C++ element type: F16, BF16).
   std::span<const std::byte> raw(std::string_view name) const {
     const TensorInfo& i = info(name);
@@ -380,6 +468,17 @@ class SafetensorsFile {
   }
 
   static std::vector<std::byte> read_all(const std::filesystem::path& path) {
+    // Only a regular file of bounded size: /dev/zero or a FIFO would be read without end.
+    std::error_code ec;
+    const auto st = std::filesystem::status(path, ec);
+    if (!ec && std::filesystem::exists(st) && !std::filesystem::is_regular_file(st))
+      throw io_error(path.string() + ": not a regular file");
+    if (!ec && std::filesystem::is_regular_file(st)) {
+      const auto size = std::filesystem::file_size(path, ec);
+      if (!ec && size > max_file_size)
+        throw io_error(path.string() + ": " + std::to_string(size) + " bytes, more than the limit of " +
+                       std::to_string(max_file_size) + " bytes for a safetensors file");
+    }
     std::FILE* f = std::fopen(path.string().c_str(), "rb");
     if (!f) throw io_error(path.string() + ": cannot open: " + detail::os_reason(errno));
     std::vector<std::byte> out;
@@ -396,6 +495,11 @@ class SafetensorsFile {
         }
         if (std::feof(f)) break;
       } else {
+        if (out.size() > max_file_size) {
+          std::fclose(f);
+          throw io_error(path.string() + ": more than the limit of " + std::to_string(max_file_size) +
+                         " bytes for a safetensors file");
+        }
         out.resize(out.size() * 2);
       }
     }

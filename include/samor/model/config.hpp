@@ -43,6 +43,10 @@ struct TokenizerConfig {
   index_t anchor_frequencies = 6; // sinusoidal frequencies of the rest-pose anchor
   // Losses.
   double position_weight = 1.0;   // position + velocity term (normalized units)
+  // Positions in the window's start frame, the root's facing and path integrated as decoding
+  // does (model::trajectory_loss): penalizes the heading drift of long clips. Halved the zoo's
+  // error in an A/B (docs/QUALITY.md); a configuration stored before the term existed reads 0.
+  double trajectory_weight = 1.0;
   double attention_supervision = 0.5;  // lambda_att; 0 = off (a baseline)
   // Weight of the same slot labels on the decoder's inverse pooling: joint j of the target
   // attends to the part tokens as its own slot label says. 0 = off (DESIGN.md's method).
@@ -81,6 +85,7 @@ struct TokenizerConfig {
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
     if (!(lr > 0)) fail("lr must be > 0");
+    if (!(position_weight >= 0) || !(trajectory_weight >= 0)) fail("position and trajectory weights must be >= 0");
     if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
       fail("attention supervision weights must be >= 0");
   }
@@ -124,7 +129,7 @@ struct TokenizerConfig {
 #define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
-  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight)                     \
+  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight) X(trajectory_weight)  \
   X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
@@ -149,6 +154,7 @@ inline TokenizerConfig config_from_json(const std::string& text) {
   if (!j.is_object() || j.value("format", std::string()) != "samor.tokenizer_config")
     throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
+  c.trajectory_weight = 0;  // absent: the model was trained before the term existed
   try {
 #define SAMOR_CONFIG_FIELD(f) \
   if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();

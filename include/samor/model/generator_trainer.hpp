@@ -291,7 +291,13 @@ LoadedGenerator<T> load_generator(const std::filesystem::path& path) {
   if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
   LoadedGenerator<T> out;
   out.metadata = f.metadata();
-  out.model = std::make_unique<MaskGenerator<T>>(generator_config_from_json(it->second), 1);
+  GeneratorConfig cfg;
+  try {
+    cfg = generator_config_from_json(it->second);
+  } catch (const error& e) {  // name the file the configuration came from
+    throw parse_error(path.string() + ": " + e.what());
+  }
+  out.model = std::make_unique<MaskGenerator<T>>(cfg, 1);
   io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr);
   return out;
 }

@@ -33,6 +33,7 @@
 #include <samor/model/skeleton_encoding.hpp>
 #include <samor/model/skeleton_inputs.hpp>
 #include <samor/model/time_embedding.hpp>
+#include <samor/model/trajectory_loss.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/skeleton/part_slots.hpp>
@@ -44,7 +45,7 @@ template <class T>
 struct TokenizerLosses {
   Var<T, 0> total;
   Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
-  double reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0, decoder_attention = 0;
+  double reconstruction = 0, position = 0, velocity = 0, trajectory = 0, commitment = 0, attention = 0, decoder_attention = 0;
   QuantizeStats quantizer;
 };
 
@@ -235,6 +236,11 @@ class PartTokenizer {
       out.position = pos.item();
       out.velocity = vel.item();
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
+    }
+    if (cfg_.trajectory_weight > 0 && Tn > 1) {
+      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      out.trajectory = traj.item();
+      total = total + traj * static_cast<T>(cfg_.trajectory_weight);
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);

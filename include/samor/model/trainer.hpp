@@ -44,7 +44,7 @@ struct TrainingData {
 struct StepLog {
   long long step = 0;  // after this step
   double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
-  double decoder_attention = 0;
+  double decoder_attention = 0, trajectory = 0;
   double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
   index_t resets = 0, active_layers = 0;
 };
@@ -64,7 +64,11 @@ inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const 
   const auto st = meta.find("tokenizer.stats");
   if (cfg == meta.end() || st == meta.end())
     throw io_error(path.string() + ": not a samor tokenizer checkpoint (no tokenizer.config / tokenizer.stats metadata)");
-  return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
+  try {
+    return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
+  } catch (const error& e) {  // name the file the metadata came from
+    throw parse_error(path.string() + ": " + e.what());
+  }
 }
 
 /// A class template only so that including this header instantiates nothing: its members
@@ -133,6 +137,7 @@ class BasicTokenizerTrainer {
     log.reconstruction = l.reconstruction;
     log.position = l.position;
     log.velocity = l.velocity;
+    log.trajectory = l.trajectory;
     log.commitment = l.commitment;
     log.attention = l.attention;
     log.decoder_attention = l.decoder_attention;
@@ -259,6 +264,19 @@ LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
   const auto buffers = nn::buffers<T>(*out.model);
   io::load_checkpoint<T>(path, params, nullptr, buffers);
   return out;
+}
+
+/// What identifies a tokenizer's codes: a hash of its parameters and codebooks, the same for a
+/// training checkpoint and its export. A generator records it and refuses another tokenizer.
+inline std::string tokenizer_identity(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  io::detail::ContentHasher h;
+  for (const auto& n : f.names())
+    if (n.rfind("param.", 0) == 0 || n.rfind("buffer.", 0) == 0) {
+      h.add(n);
+      h.add(f.raw(n));
+    }
+  return h.hex();
 }
 
 /// Writes a tokenizer the way a model ships: its parameters and codebook buffers (no optimizer

@@ -182,12 +182,31 @@ inline Tensor<double, dynamic_shape<2>> unrotated_pose(const Skeleton& sk, const
 /// Resamples a motion to `fps` (slerp of every joint's local rotation, linear
 /// interpolation of position channels). Rotations are written back as Euler angles
 /// in each joint's own channel order.
+/// The slowest frame rate resampled (a frame time above 1 s is no motion capture), and the
+/// most frames a resampled clip may have (about 14.5 hours at 20 fps): a small file must not
+/// make the program allocate without bound.
+inline constexpr double max_frame_time = 1.0;
+inline constexpr index_t max_resampled_frames = index_t(1) << 20;
+
+/// Frames of a motion of T frames at frame_time seconds resampled to fps; throws samor::error
+/// (naming what and the limit) beyond max_frame_time or max_resampled_frames.
+inline index_t resampled_frame_count(index_t T, double frame_time, double fps) {
+  if (!(fps > 0) || !std::isfinite(fps)) throw error("samor::resample: fps must be a positive number");
+  if (T == 0 || !(frame_time > 0)) throw error("samor::resample: the motion needs frames and a positive frame time");
+  if (!(frame_time <= max_frame_time))
+    throw error("samor::resample: a frame time of " + std::to_string(frame_time) + " s is more than " +
+                std::to_string(max_frame_time) + " s (fewer than one frame per second)");
+  const double frames = std::floor(static_cast<double>(T - 1) * frame_time * fps + 1e-9) + 1;
+  if (!(frames <= static_cast<double>(max_resampled_frames)))
+    throw error("samor::resample: " + std::to_string(T) + " frames of " + std::to_string(frame_time) + " s are " +
+                std::to_string(static_cast<long long>(std::min(frames, 9e18))) + " frames at " + std::to_string(fps) +
+                " fps, more than the limit of " + std::to_string(max_resampled_frames));
+  return static_cast<index_t>(frames);
+}
+
 inline Motion resample(const Skeleton& sk, const Motion& m, double fps) {
-  if (!(fps > 0)) throw error("samor::resample: fps must be > 0");
   const index_t T = m.frames(), C = sk.channel_count(), J = sk.joint_count();
-  if (T == 0 || !(m.frame_time > 0)) throw error("samor::resample: the motion needs frames and a positive frame time");
-  const double duration = (T - 1) * m.frame_time;
-  const index_t T2 = static_cast<index_t>(std::floor(duration * fps + 1e-9)) + 1;
+  const index_t T2 = resampled_frame_count(T, m.frame_time, fps);
   Motion out;
   out.frame_time = 1.0 / fps;
   out.data = Tensor<double, dynamic_shape<2>>({T2, C});
