@@ -3,9 +3,11 @@
 # Trains the tokenizer that ships in models/samor-small/ (its MODEL_CARD.md has the figures):
 # the `small` configuration on 4000 procedural zoo clips (seed 1) plus the real BVH files of
 # ../shared that its SOURCES.md marks YES or CC0 (CMU, MakeHuman; the chicken and dog folders
-# stay out, so that their figures are unseen-rig figures), then exports the weights.
+# stay out, so that their figures are unseen-rig figures), then exports the weights; then trains
+# the generator on that tokenizer's codes of captioned zoo clips for GEN_MINUTES and exports it,
+# recording the tokenizer beside it.
 #
-#   tools/train_shipped.sh [RUN_DIR] [STEPS]      # default runs/shipped, 16000 steps
+#   tools/train_shipped.sh [RUN_DIR] [STEPS] [GEN_MINUTES]   # default runs/shipped, 16000, 20
 #
 # Run it in the background with one thread (about 1.5 hours on one core of the development
 # machine); run it again to resume exactly where it stopped (it checkpoints every 200 steps).
@@ -33,3 +35,8 @@ resume=()
 "$bin" train --out "$run" --config small --zoo-clips 4000 --bvh "$licensed" --steps "$steps" --seed 1 --threads 1 "${resume[@]}"
 mkdir -p models/samor-small
 "$bin" export --model "$run" --out models/samor-small/tokenizer.safetensors
+gen="$run.generator"
+gen_resume=()
+[[ -f "$gen/checkpoint.safetensors" ]] && gen_resume=(--resume)
+"$bin" train-generator --tokenizer models/samor-small --out "$gen" --minutes "${3:-20}" --seed 1 --threads 1 "${gen_resume[@]}"
+"$bin" export-generator --generator "$gen" --out models/samor-small/generator.safetensors --tokenizer-ref tokenizer.safetensors

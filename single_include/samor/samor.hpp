@@ -14712,6 +14712,7 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -14858,22 +14859,33 @@ inline FeatureStats stats_from_metadata(const std::string& text) {
     return fail(std::string("not JSON: ") + e.what());
   }
   try {
-    if (!j.is_object() || j.value("format", std::string()) != "samor.feature_stats")
+    if (!j.is_object() || j.value("format", nlohmann::json()) != nlohmann::json("samor.feature_stats"))
       return fail("not a samor.feature_stats object");
-    if (j.at("version").get<int>() != 1) return fail("unsupported version " + j.at("version").dump());
-    if (j.at("feature_dim").get<index_t>() != feature_dim)
+    // Types checked before each get: a float where an integer belongs, or a number beyond float,
+    // must be refused, not truncated or cast out of range.
+    auto unsigned_at = [&](const char* key) {
+      const auto& v = j.at(key);
+      if (!v.is_number_unsigned()) fail(std::string(key) + " must be a non-negative integer, found " + v.dump());
+      return v.get<std::uint64_t>();
+    };
+    if (unsigned_at("version") != 1) return fail("unsupported version " + j.at("version").dump());
+    if (unsigned_at("feature_dim") != static_cast<std::uint64_t>(feature_dim))
       return fail("feature_dim " + j.at("feature_dim").dump() + ", this build has 13");
     FeatureStats s;
+    if (!j.at("std_floor").is_number()) return fail("std_floor must be a number");
     s.std_floor = j.at("std_floor").get<double>();
-    s.root_rows = j.at("root_rows").get<std::uint64_t>();
-    s.joint_rows = j.at("joint_rows").get<std::uint64_t>();
+    s.root_rows = unsigned_at("root_rows");
+    s.joint_rows = unsigned_at("joint_rows");
     auto read = [&](const char* group, const char* key, std::array<float, FeatureStats::D>& out) {
       const auto& a = j.at(group).at(key);
       if (!a.is_array() || a.size() != FeatureStats::D)
         fail(std::string(group) + "." + key + " must be an array of 13 numbers");
       for (std::size_t d = 0; d < FeatureStats::D; ++d) {
         if (!a[d].is_number()) fail(std::string(group) + "." + key + "[" + std::to_string(d) + "] is not a number");
-        out[d] = a[d].get<float>();
+        const double v = a[d].get<double>();
+        if (!(std::abs(v) <= static_cast<double>(std::numeric_limits<float>::max())))
+          fail(std::string(group) + "." + key + "[" + std::to_string(d) + "] is beyond float range");
+        out[d] = static_cast<float>(v);
       }
     };
     read("root", "mean", s.root_mean);
@@ -15207,7 +15219,9 @@ double frechet_distance(const Tensor<Real, dynamic_shape<2>>& a, const Tensor<Re
 //   std::string text = samor::model::to_json(cfg);
 
 #include <cstdint>
+#include <limits>
 #include <string>
+#include <type_traits>
 
 #include <nlohmann/json.hpp>
 
@@ -15321,6 +15335,54 @@ struct TokenizerConfig {
   }
 };
 
+namespace detail {
+
+/// True when j is an object whose "format" is the string `format` (a number there is no format).
+inline bool has_format(const nlohmann::json& j, const char* format) {
+  if (!j.is_object()) return false;
+  const auto f = j.find("format");
+  return f != j.end() && f->is_string() && f->get<std::string>() == format;
+}
+
+/// Reads field `key` of j into out when present; throws parse_error "who: field 'key' ..."
+/// unless its JSON type is out's (an integer within range for integers: no silent truncation
+/// of 4.5 or overflow of 1e300).
+template <class T>
+void read_config_field(const nlohmann::json& j, const char* key, T& out, const char* who) {
+  const auto it = j.find(key);
+  if (it == j.end()) return;
+  auto fail = [&](const char* want) {
+    throw parse_error(std::string(who) + ": field '" + key + "' must be " + want + ", found " + it->dump());
+  };
+  if constexpr (std::is_same_v<T, bool>) {
+    if (!it->is_boolean()) fail("true or false");
+    out = it->get<bool>();
+  } else if constexpr (std::is_same_v<T, std::string>) {
+    if (!it->is_string()) fail("a string");
+    out = it->get<std::string>();
+  } else if constexpr (std::is_integral_v<T>) {
+    if (it->is_number_unsigned()) {
+      const auto v = it->get<std::uint64_t>();
+      if (v > static_cast<std::uint64_t>(std::numeric_limits<T>::max())) fail("an integer in range");
+      out = static_cast<T>(v);
+    } else if (it->is_number_integer()) {
+      const auto v = it->get<std::int64_t>();
+      if (v < static_cast<std::int64_t>(std::numeric_limits<T>::min()) ||
+          (v > 0 && static_cast<std::uint64_t>(v) > static_cast<std::uint64_t>(std::numeric_limits<T>::max())))
+        fail("an integer in range");
+      out = static_cast<T>(v);
+    } else {
+      fail("an integer");
+    }
+  } else {
+    static_assert(std::is_floating_point_v<T>, "samor::model::detail::read_config_field: unsupported field type");
+    if (!it->is_number()) fail("a number");
+    out = it->get<T>();
+  }
+}
+
+}  // namespace detail
+
 // Every field, once: what to_json writes and config_from_json reads.
 #define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
@@ -15347,18 +15409,13 @@ inline TokenizerConfig config_from_json(const std::string& text) {
   } catch (const nlohmann::json::exception& e) {
     throw parse_error(std::string("samor::model::config_from_json: not JSON: ") + e.what());
   }
-  if (!j.is_object() || j.value("format", std::string()) != "samor.tokenizer_config")
+  if (!detail::has_format(j, "samor.tokenizer_config"))
     throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
   c.trajectory_weight = 0;  // absent: the model was trained before the term existed
-  try {
-#define SAMOR_CONFIG_FIELD(f) \
-  if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
-    SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::config_from_json");
+  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::config_from_json: mistyped field: ") + e.what());
-  }
   c.validate();
   return c;
 }
@@ -17200,17 +17257,12 @@ inline GeneratorConfig generator_config_from_json(const std::string& text) {
   } catch (const nlohmann::json::exception& e) {
     throw parse_error(std::string("samor::model::generator_config_from_json: not JSON: ") + e.what());
   }
-  if (!j.is_object() || j.value("format", std::string()) != "samor.generator_config")
+  if (!detail::has_format(j, "samor.generator_config"))
     throw parse_error("samor::model::generator_config_from_json: not a samor.generator_config object");
   GeneratorConfig c;
-  try {
-#define SAMOR_CONFIG_FIELD(f) \
-  if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
-    SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::generator_config_from_json");
+  SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::generator_config_from_json: mistyped field: ") + e.what());
-  }
   c.validate();
   return c;
 }

@@ -230,7 +230,7 @@ TEST_CASE("curation: every rule rejects a crafted clip with its reason, a good c
   CHECK_FALSE(rejection_reason(fly, wide));
 }
 
-TEST_CASE("resampled frame counts are clamped, never overflow; make_clip refuses what would not fit", "[data][curation]") {
+TEST_CASE("resampled frame counts are clamped and never overflow", "[data][curation]") {
   Motion m;
   m.frame_time = 1e30;  // 'Frame Time 1e30' overflowed the frame count into a negative extent once
   m.data = Tensor<double, dynamic_shape<2>>({64, 6});

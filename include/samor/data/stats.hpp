@@ -15,6 +15,7 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -166,22 +167,33 @@ inline FeatureStats stats_from_metadata(const std::string& text) {
     return fail(std::string("not JSON: ") + e.what());
   }
   try {
-    if (!j.is_object() || j.value("format", std::string()) != "samor.feature_stats")
+    if (!j.is_object() || j.value("format", nlohmann::json()) != nlohmann::json("samor.feature_stats"))
       return fail("not a samor.feature_stats object");
-    if (j.at("version").get<int>() != 1) return fail("unsupported version " + j.at("version").dump());
-    if (j.at("feature_dim").get<index_t>() != feature_dim)
+    // Types checked before each get: a float where an integer belongs, or a number beyond float,
+    // must be refused, not truncated or cast out of range.
+    auto unsigned_at = [&](const char* key) {
+      const auto& v = j.at(key);
+      if (!v.is_number_unsigned()) fail(std::string(key) + " must be a non-negative integer, found " + v.dump());
+      return v.get<std::uint64_t>();
+    };
+    if (unsigned_at("version") != 1) return fail("unsupported version " + j.at("version").dump());
+    if (unsigned_at("feature_dim") != static_cast<std::uint64_t>(feature_dim))
       return fail("feature_dim " + j.at("feature_dim").dump() + ", this build has 13");
     FeatureStats s;
+    if (!j.at("std_floor").is_number()) return fail("std_floor must be a number");
     s.std_floor = j.at("std_floor").get<double>();
-    s.root_rows = j.at("root_rows").get<std::uint64_t>();
-    s.joint_rows = j.at("joint_rows").get<std::uint64_t>();
+    s.root_rows = unsigned_at("root_rows");
+    s.joint_rows = unsigned_at("joint_rows");
     auto read = [&](const char* group, const char* key, std::array<float, FeatureStats::D>& out) {
       const auto& a = j.at(group).at(key);
       if (!a.is_array() || a.size() != FeatureStats::D)
         fail(std::string(group) + "." + key + " must be an array of 13 numbers");
       for (std::size_t d = 0; d < FeatureStats::D; ++d) {
         if (!a[d].is_number()) fail(std::string(group) + "." + key + "[" + std::to_string(d) + "] is not a number");
-        out[d] = a[d].get<float>();
+        const double v = a[d].get<double>();
+        if (!(std::abs(v) <= static_cast<double>(std::numeric_limits<float>::max())))
+          fail(std::string(group) + "." + key + "[" + std::to_string(d) + "] is beyond float range");
+        out[d] = static_cast<float>(v);
       }
     };
     read("root", "mean", s.root_mean);

@@ -9,7 +9,9 @@
 //   std::string text = samor::model::to_json(cfg);
 
 #include <cstdint>
+#include <limits>
 #include <string>
+#include <type_traits>
 
 #include <nlohmann/json.hpp>
 
@@ -125,6 +127,54 @@ struct TokenizerConfig {
   }
 };
 
+namespace detail {
+
+/// True when j is an object whose "format" is the string `format` (a number there is no format).
+inline bool has_format(const nlohmann::json& j, const char* format) {
+  if (!j.is_object()) return false;
+  const auto f = j.find("format");
+  return f != j.end() && f->is_string() && f->get<std::string>() == format;
+}
+
+/// Reads field `key` of j into out when present; throws parse_error "who: field 'key' ..."
+/// unless its JSON type is out's (an integer within range for integers: no silent truncation
+/// of 4.5 or overflow of 1e300).
+template <class T>
+void read_config_field(const nlohmann::json& j, const char* key, T& out, const char* who) {
+  const auto it = j.find(key);
+  if (it == j.end()) return;
+  auto fail = [&](const char* want) {
+    throw parse_error(std::string(who) + ": field '" + key + "' must be " + want + ", found " + it->dump());
+  };
+  if constexpr (std::is_same_v<T, bool>) {
+    if (!it->is_boolean()) fail("true or false");
+    out = it->get<bool>();
+  } else if constexpr (std::is_same_v<T, std::string>) {
+    if (!it->is_string()) fail("a string");
+    out = it->get<std::string>();
+  } else if constexpr (std::is_integral_v<T>) {
+    if (it->is_number_unsigned()) {
+      const auto v = it->get<std::uint64_t>();
+      if (v > static_cast<std::uint64_t>(std::numeric_limits<T>::max())) fail("an integer in range");
+      out = static_cast<T>(v);
+    } else if (it->is_number_integer()) {
+      const auto v = it->get<std::int64_t>();
+      if (v < static_cast<std::int64_t>(std::numeric_limits<T>::min()) ||
+          (v > 0 && static_cast<std::uint64_t>(v) > static_cast<std::uint64_t>(std::numeric_limits<T>::max())))
+        fail("an integer in range");
+      out = static_cast<T>(v);
+    } else {
+      fail("an integer");
+    }
+  } else {
+    static_assert(std::is_floating_point_v<T>, "samor::model::detail::read_config_field: unsupported field type");
+    if (!it->is_number()) fail("a number");
+    out = it->get<T>();
+  }
+}
+
+}  // namespace detail
+
 // Every field, once: what to_json writes and config_from_json reads.
 #define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
@@ -151,18 +201,13 @@ inline TokenizerConfig config_from_json(const std::string& text) {
   } catch (const nlohmann::json::exception& e) {
     throw parse_error(std::string("samor::model::config_from_json: not JSON: ") + e.what());
   }
-  if (!j.is_object() || j.value("format", std::string()) != "samor.tokenizer_config")
+  if (!detail::has_format(j, "samor.tokenizer_config"))
     throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
   c.trajectory_weight = 0;  // absent: the model was trained before the term existed
-  try {
-#define SAMOR_CONFIG_FIELD(f) \
-  if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
-    SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::config_from_json");
+  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::config_from_json: mistyped field: ") + e.what());
-  }
   c.validate();
   return c;
 }

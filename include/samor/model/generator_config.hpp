@@ -145,17 +145,12 @@ inline GeneratorConfig generator_config_from_json(const std::string& text) {
   } catch (const nlohmann::json::exception& e) {
     throw parse_error(std::string("samor::model::generator_config_from_json: not JSON: ") + e.what());
   }
-  if (!j.is_object() || j.value("format", std::string()) != "samor.generator_config")
+  if (!detail::has_format(j, "samor.generator_config"))
     throw parse_error("samor::model::generator_config_from_json: not a samor.generator_config object");
   GeneratorConfig c;
-  try {
-#define SAMOR_CONFIG_FIELD(f) \
-  if (j.contains(#f)) c.f = j.at(#f).get<decltype(c.f)>();
-    SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::generator_config_from_json");
+  SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::generator_config_from_json: mistyped field: ") + e.what());
-  }
   c.validate();
   return c;
 }
