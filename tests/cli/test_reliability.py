@@ -222,10 +222,9 @@ with tempfile.TemporaryDirectory() as tmp:
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         starts += 1
         if killed < kills:
-            # A random moment of what is left of the run (start-up, steps, checkpoint writes).
-            done = checkpoint_step(ck) if resume else 0
-            left = ref_seconds * (0.15 + 0.85 * (total - done) / total)
-            time.sleep(rng.uniform(0.05, 0.6) * left)
+            # A random moment (start-up, steps, checkpoint and log writes), the kills spread
+            # over about one uninterrupted run.
+            time.sleep(rng.uniform(0.3, 1.5) * ref_seconds / (kills + 1))
             if proc.poll() is None:
                 proc.send_signal(signal.SIGKILL)
                 killed += 1
