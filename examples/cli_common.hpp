@@ -98,37 +98,28 @@ inline std::string fmt_g(double v) {
   std::snprintf(b, sizeof b, "%g", v);
   return b;
 }
+// A finite number in [lo, hi] (lo_open: > lo) or the reason it is not.
+inline std::string finite_number_error(const std::string& in, double lo, double hi, bool lo_open) {
+  double v = 0;
+  try {
+    std::size_t used = 0;
+    v = std::stod(in, &used);
+    if (used != in.size()) return "not a number: " + in;
+  } catch (const std::exception&) {
+    return "not a number: " + in;
+  }
+  if (!std::isfinite(v) || (lo_open ? !(v > lo) : v < lo) || v > hi)
+    return "must be a finite number " + std::string(lo_open ? "> " + fmt_g(lo) + " and <= " + fmt_g(hi)
+                                                            : "in [" + fmt_g(lo) + ", " + fmt_g(hi) + "]") +
+           ", got " + in;
+  return {};
+}
 inline CLI::Validator finite_range(double lo, double hi) {
-  return CLI::Validator(
-      [lo, hi](std::string& in) -> std::string {
-        double v = 0;
-        try {
-          std::size_t used = 0;
-          v = std::stod(in, &used);
-          if (used != in.size()) return "not a number: " + in;
-        } catch (const std::exception&) {
-          return "not a number: " + in;
-        }
-        if (!std::isfinite(v) || v < lo || v > hi) return "must be a finite number in [" + fmt_g(lo) + ", " + fmt_g(hi) + "], got " + in;
-        return {};
-      },
-      "FINITE in [" + fmt_g(lo) + ", " + fmt_g(hi) + "]");
+  return CLI::Validator([lo, hi](std::string& in) { return finite_number_error(in, lo, hi, false); },
+                        "FINITE in [" + fmt_g(lo) + ", " + fmt_g(hi) + "]");
 }
 inline CLI::Validator finite_positive(double hi = 1e12) {
-  return CLI::Validator(
-      [hi](std::string& in) -> std::string {
-        double v = 0;
-        try {
-          std::size_t used = 0;
-          v = std::stod(in, &used);
-          if (used != in.size()) return "not a number: " + in;
-        } catch (const std::exception&) {
-          return "not a number: " + in;
-        }
-        if (!std::isfinite(v) || !(v > 0) || v > hi) return "must be a finite number > 0 and <= " + fmt_g(hi) + ", got " + in;
-        return {};
-      },
-      "FINITE > 0");
+  return CLI::Validator([hi](std::string& in) { return finite_number_error(in, 0, hi, true); }, "FINITE > 0");
 }
 // Worker threads: 1 up to a sane multiple of the machine's cores.
 inline int max_threads() { return std::max(64, 4 * static_cast<int>(std::thread::hardware_concurrency())); }
@@ -206,9 +197,8 @@ inline void write_motion(const fs::path& out, const data::MotionClip& target, co
   if (!render.empty()) {
     io::RenderOptions ro;
     strip = io::render_strip(target.skeleton, forward_kinematics(target.skeleton, m), ro);
-    io::check_destination(render);
+    io::check_destination(render);  // before the BVH is written (write_file_atomically checks out)
   }
-  io::check_destination(out);
   io::write_file_atomically(out, bvh);
   std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(m.frames()),
               static_cast<long long>(target.joints()));

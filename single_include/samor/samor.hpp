@@ -12677,11 +12677,41 @@ class ContentHasher {
   std::uint64_t h_ = 0x243f6a8885a308d3ULL;
 };
 
+/// One tensor as content_hash_of sees it.
+struct HashedTensor {
+  const std::string& name;
+  dtype type;
+  const std::vector<index_t>& shape;
+  std::span<const std::byte> bytes;
+};
+
 }  // namespace detail
 
 /// The metadata key under which samor's checkpoints record their content hash (see
 /// SafetensorsWriter::content_hash).
 inline constexpr const char* content_hash_key = "samor.content_hash";
+
+namespace detail {
+/// The hash of n tensors (tensor(i) -> HashedTensor, in order) and every metadata entry but the
+/// hash's own: what SafetensorsWriter and SafetensorsFile both compute.
+template <class TensorAt>
+std::string content_hash_of(std::size_t n, TensorAt tensor, const std::map<std::string, std::string>& metadata) {
+  ContentHasher h;
+  for (std::size_t i = 0; i < n; ++i) {
+    const HashedTensor t = tensor(i);
+    h.add(t.name);
+    h.add(dtype_name(t.type));
+    for (auto d : t.shape) h.add(std::to_string(d));
+    h.add(t.bytes);
+  }
+  for (const auto& [k, v] : metadata)
+    if (k != content_hash_key) {
+      h.add(k);
+      h.add(v);
+    }
+  return h.hex();
+}
+}  // namespace detail
 
 /// Collects named tensors (copied at add()) and string metadata, then writes one safetensors
 /// file. The output bytes depend only on what was added and in which order.
@@ -12728,19 +12758,10 @@ class SafetensorsWriter {
   /// name, dtype, shape and bytes in order, and every other metadata entry.
   /// SafetensorsFile::content_hash computes the same from a file.
   std::string content_hash() const {
-    detail::ContentHasher h;
-    for (const auto& e : entries_) {
-      h.add(e.name);
-      h.add(dtype_name(e.type));
-      for (auto d : e.shape) h.add(std::to_string(d));
-      h.add(std::span<const std::byte>(e.bytes));
-    }
-    for (const auto& [k, v] : metadata_)
-      if (k != content_hash_key) {
-        h.add(k);
-        h.add(v);
-      }
-    return h.hex();
+    return detail::content_hash_of(entries_.size(), [&](std::size_t i) {
+      const Entry& e = entries_[i];
+      return detail::HashedTensor{e.name, e.type, e.shape, std::span<const std::byte>(e.bytes)};
+    }, metadata_);
   }
 
   /// The JSON header, space-padded to a multiple of 8 bytes: "__metadata__" first (keys
@@ -12844,19 +12865,9 @@ class SafetensorsFile {
   std::uint64_t data_size() const noexcept { return bytes_.size() - data_start_; }
   /// SafetensorsWriter::content_hash of what this file holds (tensors in header order).
   std::string content_hash() const {
-    detail::ContentHasher h;
-    for (std::size_t i = 0; i < names_.size(); ++i) {
-      h.add(names_[i]);
-      h.add(dtype_name(infos_[i].dtype));
-      for (auto d : infos_[i].shape) h.add(std::to_string(d));
-      h.add(raw(names_[i]));
-    }
-    for (const auto& [k, v] : metadata_)
-      if (k != content_hash_key) {
-        h.add(k);
-        h.add(v);
-      }
-    return h.hex();
+    return detail::content_hash_of(names_.size(), [&](std::size_t i) {
+      return detail::HashedTensor{names_[i], infos_[i].dtype, infos_[i].shape, raw(names_[i])};
+    }, metadata_);
   }
   /// The raw little-endian bytes of a tensor (for dtypes with no C++ element type: F16, BF16).
   std::span<const std::byte> raw(std::string_view name) const {
