@@ -8,6 +8,10 @@ endfunction()
 
 samor_add_example(samor_least_squares least_squares.cpp)
 
+# The library API in a dozen lines (the README's C++ usage), on the shipped model.
+samor_add_example(samor_quickstart quickstart.cpp)
+target_compile_definitions(samor_quickstart PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")
+
 # The `samor` command-line tool.
 find_package(CLI11 REQUIRED)
 samor_add_example(samor_cli samor_cli.cpp cli_model.cpp cli_generator.cpp)  # the library owns the target name `samor`

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
-// What the `samor` subcommands share: number formatting, reading BVH files as clips,
-// expanding file arguments, writing decoded motion as BVH (and a PNG strip), CSV logs that
-// survive a resume, loss plots and progress bars.
+// What the `samor` subcommands share: number formatting, the BVH read policy, expanding file
+// arguments, writing decoded clips as BVH (and a PNG strip), CSV logs that survive a resume,
+// loss plots and progress bars. The work itself is the library's (samor/api.hpp).
 #pragma once
 
 #include <algorithm>
@@ -46,24 +46,17 @@ inline std::string fmt_time(double s) {
   return b;
 }
 
-// How every command reads BVH: strict (a file that disagrees with itself is refused, FILE:LINE),
-// or with --lenient what can be read is read and each oddity becomes a warning. Training
-// (--bvh) and evaluation share it.
-inline io::BvhOptions bvh_read_options(bool lenient) {
-  io::BvhOptions o;
-  o.strict = !lenient;
+// How every command reads BVH (samor::ReadOptions): strict, or with --lenient what can be
+// read is read and each oddity becomes a warning on stderr. Training (--bvh) and evaluation share it.
+inline ReadOptions read_options(bool lenient) {
+  ReadOptions o;
+  o.lenient = lenient;
+  o.on_warning = [](const std::string& w) { std::fprintf(stderr, "samor: warning: %s\n", w.c_str()); };
   return o;
 }
 inline constexpr const char* kLenientHelp =
     "Read BVH files leniently: accept a frame count that disagrees with the data, a repeated joint name or channel "
     "(each reported as a warning); strict by default";
-
-// A BVH file as a clip (the model's frame rate, canonical frame); warnings go to stderr.
-inline data::MotionClip clip_from_file(const fs::path& p, double fps, bool lenient = false) {
-  const io::BvhData d = io::read_bvh(p, bvh_read_options(lenient));
-  for (const auto& w : d.warnings) std::fprintf(stderr, "samor: warning: %s\n", w.c_str());
-  return data::make_clip(d.skeleton, d.motion, p.string(), data::caption_from_path(p.filename()), fps);
-}
 
 // JSON text for the terminal: bytes that are not UTF-8 (a joint name or path in another
 // encoding) become U+FFFD instead of losing the whole report to an exception.
@@ -143,40 +136,18 @@ inline std::vector<fs::path> expand_inputs(const std::vector<std::string>& input
   return files;
 }
 
-// The model file a --model / --generator argument names: the file itself, or in a directory its
-// training checkpoint (a run directory) or else its shipped form (`shipped_name`: a models/
-// folder holds tokenizer.safetensors and generator.safetensors).
-inline fs::path checkpoint_of(const std::string& model, const char* shipped_name = "tokenizer.safetensors") {
-  const fs::path p(model);
-  std::error_code ec;
-  if (!fs::is_directory(p, ec)) return p;
-  if (fs::exists(p / "checkpoint.safetensors", ec) || !fs::exists(p / shipped_name, ec)) return p / "checkpoint.safetensors";
-  return p / shipped_name;
-}
-
-// The folder of the model that ships with samor: $SAMOR_MODEL_DIR, else models/samor-small of
-// the source tree this binary was built from.
-inline fs::path shipped_model_dir() {
-  if (const char* e = std::getenv("SAMOR_MODEL_DIR"); e && *e) return e;
-#ifdef SAMOR_SHIPPED_MODEL_DIR
-  return SAMOR_SHIPPED_MODEL_DIR;
-#else
-  return {};
-#endif
-}
-
 // The model a command uses: the one named (run directory, model folder or file), or the shipped
 // one when none is (said on stderr, so that output piped elsewhere stays clean).
 inline fs::path model_or_shipped(const std::string& named, const char* shipped_name, const std::string& who) {
-  if (!named.empty()) return checkpoint_of(named, shipped_name);
-  const fs::path dir = shipped_model_dir();
-  const fs::path p = dir / shipped_name;
-  std::error_code ec;
-  if (dir.empty() || !fs::is_regular_file(p, ec))
-    throw error(who + ": no model named and no shipped model at '" + p.string() +
+  if (!named.empty()) return model_file_of(named, shipped_name);
+  try {
+    const fs::path p = shipped_model_file(shipped_name);
+    std::fprintf(stderr, "%s: using the shipped model %s\n", who.c_str(), p.string().c_str());
+    return p;
+  } catch (const std::exception&) {
+    throw error(who + ": no model named and no shipped model at '" + (shipped_model_dir() / shipped_name).string() +
                 "' (pass one, or set SAMOR_MODEL_DIR to a folder holding " + shipped_name + ")");
-  std::fprintf(stderr, "%s: using the shipped model %s\n", who.c_str(), p.string().c_str());
-  return p;
+  }
 }
 
 // Positions (T, J, 3) of denormalized features.
@@ -184,24 +155,17 @@ inline Tensor<double, dynamic_shape<3>> positions_of(const Tensor<float, dynamic
   return decode_features(f).positions;
 }
 
-// Writes features decoded on `target` as a BVH of target's skeleton (IK from positions).
-// Both files are made in memory before either is written, so a failure leaves neither.
-inline void write_motion(const fs::path& out, const data::MotionClip& target, const Tensor<float, dynamic_shape<3>>& features,
-                  const std::string& render) {
-  auto decoded = decode_features(features);
-  IkOptions ik;
-  ik.use_rotations = false;  // the positions are what the model reconstructs
-  const Motion m = motion_from_positions(target.skeleton, target.frame, decoded, ik);
-  const std::string bvh = io::format_bvh(target.skeleton, m);
+// Writes a decoded clip as BVH (and with `render` a PNG strip of it). Both files are made in
+// memory before either is written, so a failure leaves neither.
+inline void write_clip(const fs::path& out, const Clip& clip, const std::string& render) {
   std::optional<io::Image> strip;
   if (!render.empty()) {
-    io::RenderOptions ro;
-    strip = io::render_strip(target.skeleton, forward_kinematics(target.skeleton, m), ro);
+    strip = render_strip(clip);
     io::check_destination(render);  // before the BVH is written (write_file_atomically checks out)
   }
-  io::write_file_atomically(out, bvh);
-  std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(m.frames()),
-              static_cast<long long>(target.joints()));
+  write_bvh(out, clip);
+  std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(clip.frames()),
+              static_cast<long long>(clip.joints()));
   if (strip) {
     io::write_png(render, *strip);
     std::printf("wrote %s\n", render.c_str());
@@ -264,15 +228,7 @@ inline void write_loss_plot(const fs::path& png, const CsvLog& train, const CsvL
 }
 
 // Where training clips come from: the options `train` and `train-generator` share.
-struct ClipSource {
-  std::string data = "zoo";  // zoo or none
-  std::vector<std::string> bvh_dirs, exclude, holdout_family;
-  int zoo_count = 440;
-  double validation_fraction = 0.1;
-  bool lenient = false;  // --lenient: the BVH read policy of every command
-};
-
-inline void add_clip_source_options(CLI::App* t, ClipSource& s, const std::string& bvh_help) {
+inline void add_clip_source_options(CLI::App* t, data::ClipSource& s, const std::string& bvh_help) {
   t->add_option("--data", s.data, "zoo (procedural clips with captions) or none (only --bvh)")->capture_default_str();
   t->add_option("--bvh", s.bvh_dirs, bvh_help);
   t->add_option("--exclude", s.exclude, "Drop clips whose source path contains this text (repeatable)");
@@ -282,51 +238,9 @@ inline void add_clip_source_options(CLI::App* t, ClipSource& s, const std::strin
       ->capture_default_str()->check(CLI::Range(0.0, 0.9));
 }
 
-// Training and validation clips: the zoo (seed) plus any BVH directories, minus excluded paths;
-// validation holds whole characters never seen in training: the held-out families plus a random
-// fraction of the other characters. `who` prefixes messages ("samor train").
-struct TrainingClips {
-  std::vector<data::MotionClip> train, validation;
-  std::size_t validation_characters = 0;
-};
-inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed, double fps, const std::string& who) {
-  if (s.data != "zoo" && s.data != "none") throw error(who + ": --data must be zoo or none, got '" + s.data + "'");
-  const std::set<std::string> families(s.holdout_family.begin(), s.holdout_family.end());
-  for (const auto& f : families) {
-    bool known = false;
-    for (auto fam : zoo::all_families) known = known || f == zoo::family_name(fam);
-    if (!known) throw error(who + ": unknown zoo family '" + f + "' in --holdout-family");
-  }
-  std::vector<data::MotionClip> clips;
-  if (s.data == "zoo") {
-    std::fprintf(stderr, "%s: building %d zoo clips (seed %llu)...\n", who.c_str(), s.zoo_count,
-                 static_cast<unsigned long long>(seed));
-    clips = data::zoo_clips(s.zoo_count, seed, fps);
-  }
-  for (const auto& dir : s.bvh_dirs) {
-    auto rep = data::load_bvh_directory(dir, {}, fps, bvh_read_options(s.lenient));
-    for (const auto& w : rep.warnings) std::fprintf(stderr, "%s: warning: %s\n", who.c_str(), w.c_str());
-    std::fprintf(stderr, "%s: %s: %s\n", who.c_str(), dir.c_str(), rep.summary().c_str());
-    for (auto& clip : rep.clips) {
-      clip.source = (fs::path(dir) / clip.source).generic_string();
-      clips.push_back(std::move(clip));
-    }
-  }
-  auto excluded = [&](const data::MotionClip& clip) {
-    for (const auto& e : s.exclude)
-      if (clip.source.find(e) != std::string::npos) return true;
-    return false;
-  };
-  clips.erase(std::remove_if(clips.begin(), clips.end(), excluded), clips.end());
-  if (clips.empty()) throw error(who + ": no training clips (use --data zoo or --bvh DIR)");
-  auto by_family = data::split_by_predicate(clips, [&](const data::MotionClip& m) { return families.count(data::zoo_family(m)) > 0; });
-  auto rest = data::split_by_character(by_family.train, s.validation_fraction, seed);
-  TrainingClips out;
-  out.train = std::move(rest.train);
-  out.validation = std::move(by_family.validation);
-  for (auto& v : rest.validation) out.validation.push_back(std::move(v));
-  out.validation_characters = by_family.validation_characters.size() + rest.validation_characters.size();
-  return out;
+// data::load_training_clips with its progress and warnings on stderr, prefixed by `who`.
+inline data::TrainingClips training_clips_for(const data::ClipSource& s, std::uint64_t seed, double fps, const std::string& who) {
+  return data::load_training_clips(s, seed, fps, who, [&](const std::string& line) { std::fprintf(stderr, "%s: %s\n", who.c_str(), line.c_str()); });
 }
 
 // A run directory at the start of training: the temporaries a killed run left are removed.

@@ -28,7 +28,7 @@ struct GeneratorCommands {
   CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr, *export_ = nullptr;
   std::string tokenizer_ref;  // export-generator
   std::string tokenizer, out, config = "small", text_table;
-  ClipSource clips{"zoo", {}, {}, {}, 2000, 0.05};
+  data::ClipSource clips{"zoo", {}, {}, {}, 2000, 0.05};
   double minutes = 0;
   long long steps = 0, stop_at = 0, checkpoint_every = 200, validate_every = 200;
   std::uint64_t seed = 1;
@@ -45,59 +45,12 @@ struct GeneratorCommands {
 
 namespace {
 
-// The tokenizer of a generator: --tokenizer, or the one recorded in its checkpoint (a relative
-// path, as a shipped generator records it, is relative to the generator file's folder).
-// The generator records its tokenizer's identity (model::tokenizer_identity): another
-// tokenizer's codebook would decode its codes into nonsense, so it is refused.
-fs::path tokenizer_of(const GeneratorCommands& c, const model::LoadedGenerator<>& g, const fs::path& generator_file) {
-  fs::path path;
-  if (!c.tokenizer.empty()) {
-    path = checkpoint_of(c.tokenizer);
-  } else {
-    const auto it = g.metadata.find("generator.tokenizer");
-    if (it == g.metadata.end()) throw error("samor: the generator does not record its tokenizer; pass --tokenizer RUN_DIR");
-    const fs::path recorded(it->second);
-    path = recorded.is_relative() ? generator_file.parent_path() / recorded : recorded;
-  }
-  if (const auto id = g.metadata.find("generator.tokenizer_id"); id != g.metadata.end()) {
-    const std::string found = model::tokenizer_identity(path);
-    if (found != id->second)
-      throw error("samor: " + generator_file.string() + " was trained on the codes of tokenizer " + id->second + "; " +
-                  path.string() + " is tokenizer " + found + " (pass the tokenizer it was trained on)");
-  }
-  return path;
-}
-
-// The precomputed text table a generator reads (--text-embeddings, or the one recorded in its
-// checkpoint), loaded once; an empty table for the built-in text encoder.
-model::TextEmbeddingTable text_table_of(const model::MaskGenerator<float>& g, const model::LoadedGenerator<>& lg,
-                                        const std::string& table_arg) {
-  if (g.config().builtin_text()) {
-    if (!table_arg.empty())
-      throw error("samor: the generator reads text with its built-in encoder; --text-embeddings " + table_arg + " does not apply to it");
-    return {};
-  }
-  std::string path = table_arg;
-  if (path.empty()) {
-    const auto it = lg.metadata.find("generator.text_table");
-    if (it == lg.metadata.end()) throw error("samor: the generator reads precomputed text vectors; pass --text-embeddings FILE");
-    path = it->second;
-  }
-  return model::TextEmbeddingTable::load(path);
-}
-
-// The caption's precomputed vector (1, E), or empty for the built-in encoder.
-Tensor<float, dynamic_shape<2>> text_vector(const model::MaskGenerator<float>& g, const model::TextEmbeddingTable& table,
-                                            const std::string& caption) {
-  if (g.config().builtin_text()) return {};
-  return table.lookup({caption});
-}
-
-model::GenerationOptions checked(model::GenerationOptions o) {
-  if (o.iterations < 1) throw error("samor: --iterations must be >= 1");
-  if (o.temperature < 0) throw error("samor: --temperature must be >= 0");
-  if (o.top_k < 0) throw error("samor: --top-k must be >= 0");
-  return o;
+// The generator a command names (or the shipped one) with its tokenizer and text table.
+Generator load_generator(const GeneratorCommands& c, const std::string& who) {
+  GeneratorFiles files;
+  if (!c.tokenizer.empty()) files.tokenizer = c.tokenizer;
+  files.text_table = c.text_table;
+  return Generator::load(model_or_shipped(c.generator, "generator.safetensors", who), files);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -127,7 +80,7 @@ int cmd_train(GeneratorCommands& c) {
   cfg.validate();
   const double fps = static_cast<double>(tok.config().fps);
 
-  auto clips = load_training_clips(c.clips, c.seed, fps, "samor train-generator");
+  auto clips = training_clips_for(c.clips, c.seed, fps, "samor train-generator");
 
   model::ClipCodec<float> codec(tok, loaded.stats);
   const bool tty = isatty(fileno(stderr));
@@ -250,7 +203,7 @@ int cmd_train(GeneratorCommands& c) {
 // A generator's training checkpoint in its shipped form (parameters only), recording its
 // tokenizer as --tokenizer-ref (relative paths are relative to the output's folder).
 int cmd_export(GeneratorCommands& c) {
-  const fs::path from = checkpoint_of(c.generator, "generator.safetensors");
+  const fs::path from = model_file_of(c.generator, "generator.safetensors");
   auto lg = model::load_generator(from);
   std::map<std::string, std::string> meta;
   for (const auto& [k, v] : lg.metadata)
@@ -277,74 +230,56 @@ int cmd_export(GeneratorCommands& c) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_generate(GeneratorCommands& c, bool edit) {
-  check_outputs(edit ? "samor edit" : "samor generate", {c.out_file, c.render}, {c.source, c.target});
+  const std::string who = edit ? "samor edit" : "samor generate";
+  check_outputs(who, {c.out_file, c.render}, {c.source, c.target});
   if (c.threads > 0) set_num_threads(c.threads);
-  const fs::path gen_file = model_or_shipped(c.generator, "generator.safetensors", edit ? "samor edit" : "samor generate");
-  auto lg = model::load_generator(gen_file);
-  auto& g = *lg.model;
-  auto lt = model::load_tokenizer(tokenizer_of(c, lg, gen_file));
-  auto& tok = *lt.model;
-  if (tok.config().parts != g.config().parts || tok.config().rvq_layers != g.config().rvq_layers ||
-      tok.config().codebook_size != g.config().codebook_size)
-    throw error("samor: the generator's tokens (K " + std::to_string(g.config().parts) + ", Q " + std::to_string(g.config().rvq_layers) +
-                ") do not match the tokenizer's");
-  const double fps = static_cast<double>(tok.config().fps);
-  model::ClipCodec<float> codec(tok, lt.stats);
-  const auto opts = checked(c.gen);
+  c.gen.validate();
+  auto gen = load_generator(c, who);
+  auto& tok = gen.tokenizer();
   const auto t0 = std::chrono::steady_clock::now();
   if (!edit) {
-    if (!(c.seconds > 0)) throw error("samor generate: --seconds must be > 0");
-    const auto target = clip_from_file(c.target, fps, c.lenient);
-    const index_t steps = std::max<index_t>(1, static_cast<index_t>(std::lround(c.seconds * fps / static_cast<double>(tok.config().downsample))));
-    const auto rig = model::skeleton_inputs({&target});
-    const auto cond = model::make_condition(g, c.text, text_vector(g, text_table_of(g, lg, c.text_table), c.text), rig);
-    const auto codes = model::generate_codes(g, cond, steps, opts);
+    const Rig target = read_rig(c.target, read_options(c.lenient));
+    const auto tokens = gen.generate(c.text, target, c.seconds, c.gen);
     const double gen_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    const auto features = codec.decode_sequence(codes, target);
+    const Clip motion = tok.decode(tokens, target);
     std::printf("generated \"%s\" on %s: %lld steps x %lld parts x %lld layers in %.2f s (decoded in %.2f s)\n", c.text.c_str(),
-                c.target.c_str(), static_cast<long long>(steps), static_cast<long long>(g.config().parts),
-                static_cast<long long>(g.config().rvq_layers), gen_s,
+                c.target.c_str(), static_cast<long long>(tokens.steps()), static_cast<long long>(tokens.tokens()),
+                static_cast<long long>(tokens.layers()), gen_s,
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() - gen_s);
-    write_motion(c.out_file, target, features, c.render);
+    write_clip(c.out_file, motion, c.render);
     return 0;
   }
-  const auto source = clip_from_file(c.source, fps, c.lenient);
-  const auto target = c.target.empty() ? source : clip_from_file(c.target, fps, c.lenient);
-  const auto seq = codec.encode_sequence(source);  // (S, K, Q)
-  const index_t S = seq.extents()[0], ds = tok.config().downsample;
   std::set<index_t> slots;
   std::stringstream ss(c.parts);
   std::string name;
   while (std::getline(ss, name, ',')) {
     const auto slot = static_cast<index_t>(part_slot_from_name(name));  // throws for an unknown name
-    if (slot >= g.config().parts) throw error("samor edit: slot " + name + " is not among the generator's " + std::to_string(g.config().parts) + " parts");
+    if (slot >= gen.config().parts)
+      throw error("samor edit: slot " + name + " is not among the generator's " + std::to_string(gen.config().parts) + " parts");
     slots.insert(slot);
   }
   if (slots.empty()) throw error("samor edit: --parts names no part slot");
-  const index_t t0s = std::max<index_t>(0, static_cast<index_t>(std::floor(c.from * fps / static_cast<double>(ds))));
-  const index_t t1s = c.to < 0 ? S : std::min<index_t>(S, static_cast<index_t>(std::ceil(c.to * fps / static_cast<double>(ds))));
-  if (t1s <= t0s) throw error("samor edit: the time range " + fmt(c.from, 2) + " .. " + fmt(c.to, 2) + " s holds no token step of the " +
-                              fmt(static_cast<double>(S * ds) / fps, 2) + " s clip");
-  const auto mask = model::part_edit_mask(S, g.config().parts, slots, t0s, t1s);
-  const auto rig = model::skeleton_inputs({&target});
-  const auto cond = model::make_condition(g, c.text, text_vector(g, text_table_of(g, lg, c.text_table), c.text), rig);
-  const auto codes = model::generate_codes(g, cond, S, opts, &seq, &mask);
+  const Clip source = read_clip(c.source, read_options(c.lenient));
+  const Rig target = c.target.empty() ? Rig(source) : read_rig(c.target, read_options(c.lenient));
+  const auto before = tok.encode(source);  // (S, K, Q)
+  const auto r = gen.edit(before, target, c.text, slots, c.from, c.to, c.gen);
   index_t regenerated = 0, kept_same = 0, kept = 0;
-  for (index_t t = 0; t < S; ++t)
-    for (index_t k = 0; k < g.config().parts; ++k) {
-      if (mask(t, k)) {
+  for (index_t t = 0; t < before.steps(); ++t)
+    for (index_t k = 0; k < before.tokens(); ++k) {
+      if (r.mask(t, k)) {
         ++regenerated;
         continue;
       }
       ++kept;
       bool same = true;
-      for (index_t q = 0; q < g.config().rvq_layers; ++q) same = same && codes(t, k, q) == seq(t, k, q);
+      for (index_t q = 0; q < before.layers(); ++q) same = same && r.tokens.codes(t, k, q) == before.codes(t, k, q);
       kept_same += same;
     }
   std::printf("edited %s: %lld of %lld tokens regenerated (slots %s, steps %lld..%lld); %lld of %lld others identical\n",
-              c.source.c_str(), static_cast<long long>(regenerated), static_cast<long long>(S * g.config().parts), c.parts.c_str(),
-              static_cast<long long>(t0s), static_cast<long long>(t1s - 1), static_cast<long long>(kept_same), static_cast<long long>(kept));
-  write_motion(c.out_file, target, codec.decode_sequence(codes, target), c.render);
+              c.source.c_str(), static_cast<long long>(regenerated), static_cast<long long>(before.codes.extents()[0] * before.tokens()),
+              c.parts.c_str(), static_cast<long long>(r.first_step), static_cast<long long>(r.end_step - 1),
+              static_cast<long long>(kept_same), static_cast<long long>(kept));
+  write_clip(c.out_file, tok.decode(r.tokens, target), c.render);
   return 0;
 }
 
@@ -362,25 +297,23 @@ Tensor<double, dynamic_shape<2>> rows_as_double(const std::vector<Tensor<float, 
 
 int cmd_eval(GeneratorCommands& c) {
   if (c.threads > 0) set_num_threads(c.threads);
-  const fs::path gen_file = model_or_shipped(c.generator, "generator.safetensors", "samor eval-generator");
-  auto lg = model::load_generator(gen_file);
-  auto& g = *lg.model;
-  auto lt = model::load_tokenizer(tokenizer_of(c, lg, gen_file));
-  auto& tok = *lt.model;
-  const double fps = static_cast<double>(tok.config().fps);
-  model::ClipCodec<float> codec(tok, lt.stats);
-  const auto opts = checked(c.gen);
+  auto generator = load_generator(c, "samor eval-generator");
+  const fs::path gen_file = generator.file();
+  auto& g = generator.model();
+  const double fps = generator.tokenizer().fps();
+  auto& codec = generator.tokenizer().codec();
+  const auto opts = c.gen;
+  opts.validate();
   std::vector<data::MotionClip> clips;
   std::string data_name;
   if (c.source.empty()) {
     clips = data::zoo_clips(c.eval_count, c.eval_seed, fps);
     data_name = "zoo seed " + std::to_string(c.eval_seed) + ", " + std::to_string(c.eval_count) + " clips";
   } else {
-    for (const auto& f : expand_inputs({c.source})) clips.push_back(clip_from_file(f, fps, c.lenient));
+    for (const auto& f : expand_inputs({c.source})) clips.push_back(read_clip(f, read_options(c.lenient)).at(fps));
     data_name = c.source;
   }
   if (clips.size() < 4) throw error("samor eval-generator: needs at least 4 clips, got " + std::to_string(clips.size()));
-  const auto table = text_table_of(g, lg, c.text_table);
   std::map<std::string, index_t> caption_ids;
   std::vector<index_t> group;
   std::vector<Tensor<float, dynamic_shape<2>>> zt, zr, zg;
@@ -393,9 +326,7 @@ int cmd_eval(GeneratorCommands& c) {
     auto real = codec.encode_sequence(clip);
     const index_t S = std::min(real.extents()[0], g.config().max_steps);
     real = slice(real, 0, 0, S).eval();
-    const auto rig = model::skeleton_inputs({&clip});
-    const auto pre = text_vector(g, table, clip.caption);
-    const auto cond = model::make_condition(g, clip.caption, pre, rig);
+    const auto cond = generator.condition(clip.caption, clip);
     auto o = opts;
     o.seed = c.gen.seed * 1000003 + i;
     const auto tg = std::chrono::steady_clock::now();

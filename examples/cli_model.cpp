@@ -39,7 +39,7 @@ struct ModelCommands {
            *export_ = nullptr;
   // train
   std::string out, config = "small";
-  ClipSource clips;
+  data::ClipSource clips;
   double minutes = 0;
   long long steps = 0, stop_at = 0;
   std::uint64_t seed = 1;
@@ -101,7 +101,7 @@ int cmd_train(ModelCommands& c) {
   if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
-  auto clips = load_training_clips(c.clips, c.seed, static_cast<double>(cfg.fps), "samor train");
+  auto clips = training_clips_for(c.clips, c.seed, static_cast<double>(cfg.fps), "samor train");
   model::TrainingData td;
   td.train = std::move(clips.train);
   td.validation = std::move(clips.validation);
@@ -224,10 +224,10 @@ int cmd_eval(ModelCommands& c) {
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   const fs::path model_file = model_or_shipped(c.model, "tokenizer.safetensors", "samor eval");
-  auto loaded = model::load_tokenizer(model_file);
-  auto& tok = *loaded.model;
-  const double fps = static_cast<double>(tok.config().fps);
-  model::ClipCodec<float> codec(tok, loaded.stats);
+  auto tokenizer = Tokenizer::load(model_file);
+  auto& tok = tokenizer.model();
+  const double fps = tokenizer.fps();
+  auto& codec = tokenizer.codec();
   const auto vias = round_trip_rigs(fps);
   const auto files = expand_inputs(c.inputs);
   if (files.empty()) throw error("samor eval: no BVH files found in the given inputs");
@@ -243,7 +243,8 @@ int cmd_eval(ModelCommands& c) {
   for (std::size_t i = 0; i < files.size(); ++i) {
     const auto& f = files[i];
     try {
-      const auto clip = clip_from_file(f, fps, c.lenient);
+      const Clip file = read_clip(f, read_options(c.lenient));
+      const auto& clip = file.at(fps);
       if (auto why = data::rejection_reason(clip)) throw error(*why);
       const auto ref = positions_of(clip.features);
       const auto codes = codec.encode(clip);
@@ -340,7 +341,7 @@ int cmd_eval(ModelCommands& c) {
 // A training checkpoint's tokenizer in its shipped form: weights, codebooks, configuration and
 // normalization, no optimizer state; where it came from is kept in its metadata.
 int cmd_export(ModelCommands& c) {
-  const fs::path from = checkpoint_of(c.model);
+  const fs::path from = model_file_of(c.model);
   check_outputs("samor export", {c.out_file}, {from});
   auto loaded = model::load_tokenizer(from);
   const auto f = io::SafetensorsFile::open(from);
@@ -361,37 +362,28 @@ int cmd_export(ModelCommands& c) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_transfer(ModelCommands& c, bool same_rig) {
-  check_outputs(same_rig ? "samor reconstruct" : "samor transfer", {c.out_file, c.render}, {c.source, c.target});
-  auto loaded = model::load_tokenizer(
-      model_or_shipped(c.model, "tokenizer.safetensors", same_rig ? "samor reconstruct" : "samor transfer"));
-  auto& tok = *loaded.model;
-  const double fps = static_cast<double>(tok.config().fps);
-  model::ClipCodec<float> codec(tok, loaded.stats);
-  const auto src = clip_from_file(c.source, fps, c.lenient);
-  const auto dst = same_rig ? src : clip_from_file(c.target, fps, c.lenient);
-  const auto codes = codec.encode(src);
-  const auto features = codec.decode(codes, dst, &src);
-  write_motion(c.out_file, dst, features, c.render);
+  const std::string who = same_rig ? "samor reconstruct" : "samor transfer";
+  check_outputs(who, {c.out_file, c.render}, {c.source, c.target});
+  auto tok = Tokenizer::load(model_or_shipped(c.model, "tokenizer.safetensors", who));
+  const Clip src = read_clip(c.source, read_options(c.lenient));
+  const Rig dst = same_rig ? Rig(src) : read_rig(c.target, read_options(c.lenient));
+  write_clip(c.out_file, tok.transfer(src, dst), c.render);
   return 0;
 }
 
 int cmd_compose(ModelCommands& c) {
   check_outputs("samor compose", {c.out_file, c.render}, {c.a_file, c.b_file, c.target});
-  auto loaded = model::load_tokenizer(model_or_shipped(c.model, "tokenizer.safetensors", "samor compose"));
-  auto& tok = *loaded.model;
-  const double fps = static_cast<double>(tok.config().fps);
-  if (tok.config().parts != part_slot_count)
-    throw error("samor compose: the model has " + std::to_string(tok.config().parts) + " part tokens; composition needs the 8 slots");
+  auto tok = Tokenizer::load(model_or_shipped(c.model, "tokenizer.safetensors", "samor compose"));
+  if (tok.parts() != part_slot_count)
+    throw error("samor compose: the model has " + std::to_string(tok.parts()) + " part tokens; composition needs the 8 slots");
   std::set<index_t> from_a;
   std::stringstream ss(c.slots);
   std::string name;
   while (std::getline(ss, name, ',')) from_a.insert(static_cast<index_t>(part_slot_from_name(name)));
   if (from_a.empty()) throw error("samor compose: --slots names no slot (root,spine,head,tail,front_left,front_right,hind_left,hind_right)");
-  model::ClipCodec<float> codec(tok, loaded.stats);
-  const auto a = clip_from_file(c.a_file, fps, c.lenient), b = clip_from_file(c.b_file, fps, c.lenient);
-  const auto dst = c.target.empty() ? b : clip_from_file(c.target, fps, c.lenient);
-  const auto features = codec.compose(a, b, from_a, dst);
-  write_motion(c.out_file, dst, features, c.render);
+  const Clip a = read_clip(c.a_file, read_options(c.lenient)), b = read_clip(c.b_file, read_options(c.lenient));
+  const Rig dst = c.target.empty() ? Rig(b) : read_rig(c.target, read_options(c.lenient));
+  write_clip(c.out_file, tok.decode(tok.compose(tok.encode(a), tok.encode(b), from_a), dst), c.render);
   return 0;
 }
 

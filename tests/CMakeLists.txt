@@ -13,6 +13,7 @@
 #   consumer.*                     downstream projects using find_package / add_subdirectory
 #   cli.commands                   the samor tool end to end (tests/cli/test_cli.py; examples built)
 #   cli.reliability                outputs, refused inputs and arguments, SIGKILLed training (test_reliability.py)
+#   cli.examples                   the example programs against the tool; the README's C++ usage compiled (test_examples.py)
 #   single_include.up_to_date      single_include/samor/samor.hpp matches include/
 
 find_package(Catch2 2 REQUIRED)
@@ -189,6 +190,10 @@ if(SAMOR_BUILD_EXAMPLES AND Python3_Interpreter_FOUND)
     COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_reliability.py" "$<TARGET_FILE:samor_cli>" 4)
   set_tests_properties(cli.reliability PROPERTIES LABELS cli TIMEOUT 600
                        ENVIRONMENT "SAMOR_MODEL_DIR=${PROJECT_SOURCE_DIR}/models/samor-small")
+  add_test(NAME cli.examples
+    COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_examples.py" "$<TARGET_FILE:samor_cli>"
+            "$<TARGET_FILE:samor_quickstart>" "${PROJECT_SOURCE_DIR}/README.md")
+  set_tests_properties(cli.examples PROPERTIES LABELS cli TIMEOUT 600)
 endif()
 
 # ---------------------------------------------------------------------------------------------

@@ -80,7 +80,9 @@ elif [[ -d "$shared/data/bvh" ]]; then
 else
   echo "fuzz_bvh.sh: no $shared/data/bvh; starting from an empty corpus" >&2
 fi
-echo "fuzz_bvh.sh: $target: $(ls "$corpus" | wc -l) seed files, ${FUZZ_RUNS:+$FUZZ_RUNS runs}${FUZZ_RUNS:-${seconds}s}"
+budget="${seconds}s"
+[[ -n "${FUZZ_RUNS:-}" ]] && budget="$FUZZ_RUNS executions"
+echo "fuzz_bvh.sh: $target: $(ls "$corpus" | wc -l) seed files, $budget"
 
 artifacts="$build/artifacts"
 mkdir -p "$artifacts"
@@ -99,4 +101,4 @@ if [[ $rc -ne 0 ]] || grep -qE "ERROR: (AddressSanitizer|LeakSanitizer|libFuzzer
   echo "fuzz_bvh.sh: FAILED (exit $rc); see $log and $artifacts/" >&2
   exit 1
 fi
-echo "fuzz_bvh.sh: no crash, leak or sanitizer report in ${seconds}s"
+echo "fuzz_bvh.sh: no crash, leak or sanitizer report in $budget"

@@ -11,3 +11,4 @@
 #include <samor/data/windows.hpp>
 #include <samor/data/batch.hpp>
 #include <samor/data/stats.hpp>
+#include <samor/data/training_clips.hpp>

@@ -11,3 +11,4 @@
 #include <samor/data.hpp>
 #include <samor/eval.hpp>
 #include <samor/model.hpp>
+#include <samor/api.hpp>

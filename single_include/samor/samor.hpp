@@ -14913,6 +14913,95 @@ inline FeatureStats stats_from_metadata(const std::string& text) {
 
 }  // namespace samor::data
 // ---- end samor/data/stats.hpp ----
+// ---- begin samor/data/training_clips.hpp ----
+// Where training clips come from, for the tokenizer and the generator alike: the procedural
+// zoo (seeded) plus any directories of BVH files (read strictly unless told otherwise, then
+// curated), minus excluded paths, split into training and validation by whole characters
+// (held-out zoo families plus a random fraction of the other characters).
+//
+//   samor::data::ClipSource src;                 // 440 zoo clips, 10 % of characters held out
+//   src.bvh_dirs = {"my_captures"};
+//   auto clips = samor::data::load_training_clips(src, /*seed*/ 1, /*fps*/ 20);
+
+#include <algorithm>
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::data {
+
+/// Where training clips come from.
+struct ClipSource {
+  std::string data = "zoo";  // zoo (procedural clips with captions) or none (only bvh_dirs)
+  std::vector<std::string> bvh_dirs;        // directories of BVH files searched recursively
+  std::vector<std::string> exclude;         // drop clips whose source path contains one of these
+  std::vector<std::string> holdout_family;  // zoo families kept out of training, validated on
+  int zoo_count = 440;
+  double validation_fraction = 0.1;  // of the other characters
+  bool lenient = false;              // read the BVH files leniently (strict by default)
+};
+
+/// Training and validation clips.
+struct TrainingClips {
+  std::vector<MotionClip> train, validation;
+  std::size_t validation_characters = 0;
+};
+
+/// The clips `s` names at `fps`, split by character with `seed`. `who` prefixes errors;
+/// `note` receives progress and warnings (one line each; default: none).
+inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed, double fps,
+                                         const std::string& who = "samor::data::load_training_clips",
+                                         const std::function<void(const std::string&)>& note = {}) {
+  auto say = [&](const std::string& line) {
+    if (note) note(line);
+  };
+  if (s.data != "zoo" && s.data != "none") throw error(who + ": --data must be zoo or none, got '" + s.data + "'");
+  const std::set<std::string> families(s.holdout_family.begin(), s.holdout_family.end());
+  for (const auto& f : families) {
+    bool known = false;
+    for (auto fam : zoo::all_families) known = known || f == zoo::family_name(fam);
+    if (!known) throw error(who + ": unknown zoo family '" + f + "' in --holdout-family");
+  }
+  std::vector<MotionClip> clips;
+  if (s.data == "zoo") {
+    say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + ")...");
+    clips = zoo_clips(s.zoo_count, seed, fps);
+  }
+  io::BvhOptions bvh;
+  bvh.strict = !s.lenient;
+  for (const auto& dir : s.bvh_dirs) {
+    auto rep = load_bvh_directory(dir, {}, fps, bvh);
+    for (const auto& w : rep.warnings) say("warning: " + w);
+    say(dir + ": " + rep.summary());
+    for (auto& clip : rep.clips) {
+      clip.source = (std::filesystem::path(dir) / clip.source).generic_string();
+      clips.push_back(std::move(clip));
+    }
+  }
+  auto excluded = [&](const MotionClip& clip) {
+    for (const auto& e : s.exclude)
+      if (clip.source.find(e) != std::string::npos) return true;
+    return false;
+  };
+  clips.erase(std::remove_if(clips.begin(), clips.end(), excluded), clips.end());
+  if (clips.empty()) throw error(who + ": no training clips (use --data zoo or --bvh DIR)");
+  auto by_family = split_by_predicate(clips, [&](const MotionClip& m) { return families.count(zoo_family(m)) > 0; });
+  auto rest = split_by_character(by_family.train, s.validation_fraction, seed);
+  TrainingClips out;
+  out.train = std::move(rest.train);
+  out.validation = std::move(by_family.validation);
+  for (auto& v : rest.validation) out.validation.push_back(std::move(v));
+  out.validation_characters = by_family.validation_characters.size() + rest.validation_characters.size();
+  return out;
+}
+
+}  // namespace samor::data
+// ---- end samor/data/training_clips.hpp ----
 // ---- end samor/data.hpp ----
 // ---- begin samor/eval.hpp ----
 // Evaluation: motion reconstruction metrics in normalized units; metrics of generated motion.
@@ -16731,16 +16820,25 @@ class ClipCodec {
     if (S < 1)
       throw error("samor::model::ClipCodec::encode_sequence: " + clip.source + " has " + std::to_string(clip.frames()) +
                   " frames, fewer than one token step of " + std::to_string(ds));
-    const auto starts = window_starts(S * ds);  // multiples of ds: S ds and the window are
-    const Tensor<float, dynamic_shape<3>> prefix = slice(clip.features, 0, 0, S * ds).eval();
-    const auto codes = encode_windows(normalize(windows_of(prefix, starts), stats_), clip);  // (W, T', tokens, Q)
-    return stitch_steps(codes, starts, S);
+    return encode_steps_of(clip, S);
+  }
+
+  /// A clip's codes over all of its frames: (S, tokens, Q) with S = ceil(frames / downsample),
+  /// the last step's missing frames repeating the clip's last frame. decode_sequence of them
+  /// gives S downsample frames, the clip's and at most downsample - 1 repeats.
+  Tensor<index_t, dynamic_shape<3>> encode_steps(const data::MotionClip& clip) {
+    if (clip.frames() < 1) throw error("samor::model::ClipCodec::encode_steps: " + clip.source + " has no frames");
+    const index_t ds = tok_.config().downsample;
+    return encode_steps_of(clip, (clip.frames() + ds - 1) / ds);
   }
 
   /// Decodes a code sequence (S, tokens, Q) on `target` -> denormalized features (S downsample,
   /// Jt, 13): cut into windows of the model's length (the last one shifted, a short sequence
   /// padded with its last step), decoded, stitched.
-  Tensor<float, dynamic_shape<3>> decode_sequence(const Tensor<index_t, dynamic_shape<3>>& seq, const data::MotionClip& target) {
+  /// `source`: the clip the codes came from (needed by per-joint tokens).
+  Tensor<float, dynamic_shape<3>> decode_sequence(const Tensor<index_t, dynamic_shape<3>>& seq, const data::MotionClip& target,
+                                                  const data::MotionClip* source = nullptr) {
+    if (seq.extents()[0] < 1) throw error("samor::model::ClipCodec::decode_sequence: no steps to decode");
     const index_t ds = tok_.config().downsample, S = seq.extents()[0], tokens = seq.extents()[1], Q = seq.extents()[2];
     const index_t w = window_steps();
     std::vector<index_t> starts;  // in steps
@@ -16757,7 +16855,7 @@ class ClipCodec {
         std::copy_n(seq.data() + std::min(starts[i] + t, S - 1) * per, per, windows.data() + (static_cast<index_t>(i) * w + t) * per);
     std::vector<index_t> frame_starts;
     for (index_t s : starts) frame_starts.push_back(s * ds);
-    return stitch(denormalize(decode_windows(windows, target), stats_), frame_starts, S * ds);
+    return stitch(denormalize(decode_windows(windows, target, source), stats_), frame_starts, S * ds);
   }
 
   /// Frames (T, J, 13) of `features` cut into windows at `starts` (frames past the end repeat
@@ -16809,6 +16907,17 @@ class ClipCodec {
         std::copy_n(codes.data() + (static_cast<index_t>(i) * e[1] + t) * per, per, out.data() + (s0 + t) * per);
     }
     return out;
+  }
+  // Codes (S, tokens, Q) of the clip's first S downsample frames (frames past its end repeat
+  // the last one).
+  Tensor<index_t, dynamic_shape<3>> encode_steps_of(const data::MotionClip& clip, index_t S) {
+    const index_t ds = tok_.config().downsample, last = clip.frames() - 1, J = clip.joints();
+    const auto starts = window_starts(S * ds);  // multiples of ds: S ds and the window are
+    Tensor<float, dynamic_shape<3>> frames({S * ds, J, feature_dim});  // (S ds, J, 13)
+    for (index_t t = 0; t < S * ds; ++t)
+      std::copy_n(clip.features.data() + std::min(t, last) * J * feature_dim, J * feature_dim, frames.data() + t * J * feature_dim);
+    const auto codes = encode_windows(normalize(windows_of(frames, starts), stats_), clip);  // (W, T', tokens, Q)
+    return stitch_steps(codes, starts, S);
   }
   ClipCodes encode_prefix(const data::MotionClip& c, index_t frames, const std::vector<index_t>& starts) {
     ClipCodes out;
@@ -18027,6 +18136,14 @@ struct GenerationOptions {
   double cfg_scale = 4.0;    // base layer
   double residual_cfg_scale = 5.0;
   std::uint64_t seed = 1;
+
+  /// Throws samor::error naming the first option out of range (NaN included).
+  void validate() const {
+    if (iterations < 1) throw error("samor: generation needs iterations >= 1, got " + std::to_string(iterations));
+    if (!(temperature >= 0) || !std::isfinite(temperature)) throw error("samor: the temperature must be a finite number >= 0");
+    if (top_k < 0) throw error("samor: top_k must be >= 0, got " + std::to_string(top_k));
+    if (!std::isfinite(cfg_scale) || !std::isfinite(residual_cfg_scale)) throw error("samor: the guidance scales must be finite");
+  }
 };
 
 /// One request's conditions, computed once.
@@ -18155,7 +18272,7 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
   const auto& cfg = g.config();
   const index_t K = cfg.parts, Q = cfg.rvq_layers, C = cfg.codebook_size, N = steps * K;
   if (steps < 1) throw error("samor::model::generate_codes: needs at least one step");
-  if (o.iterations < 1) throw error("samor::model::generate_codes: needs at least one iteration");
+  o.validate();
   if ((source == nullptr) != (regenerate == nullptr))
     throw error("samor::model::generate_codes: editing needs both the source codes and the mask of what to regenerate");
   if (source && (source->extents()[0] != steps || source->extents()[1] != K || source->extents()[2] != Q ||
@@ -18515,4 +18632,541 @@ void save_generator(const std::filesystem::path& path, MaskGenerator<T>& model, 
 }  // namespace samor::model
 // ---- end samor/model/generator_trainer.hpp ----
 // ---- end samor/model.hpp ----
+// ---- begin samor/api.hpp ----
+// The library API: clips and rigs (read, write, render), the tokenizer (encode, decode,
+// transfer, compose) and the generator (text to motion, part editing), each an owning
+// object with the shortest honest path. Everything below it stays available in its
+// namespace (samor::model, samor::data, samor::io, ...).
+
+// ---- begin samor/api/clip.hpp ----
+// Clip and Rig: motion and skeletons as a user holds them. A Clip is a BVH file's skeleton
+// and motion as read (file units, file frame rate), with where it came from and a caption; the
+// model-side view (canonical frame, (T, J, 13) features, part slots, graph) is made from it on
+// demand at a model's frame rate and kept. A Rig is a skeleton that receives motion: a file's
+// skeleton with its frames (they fix its up axis and scale), or a skeleton alone in its rest
+// pose.
+//
+//   auto dog = samor::read_clip("dog.bvh");                 // strict; {.lenient = true} to opt in
+//   auto human = samor::read_rig("human.bvh");
+//   samor::write_bvh("dog_again.bvh", dog);                 // atomic: the old file or the new one
+
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
+
+/// How BVH files are read: strict by default (a file that disagrees with itself is refused
+/// with FILE:LINE), or lenient (what can be read is read; each oddity becomes a warning).
+/// Every samor command and the training loader read through this one policy.
+struct ReadOptions {
+  bool lenient = false;
+  std::function<void(const std::string&)> on_warning;  // each warning as it is found (default: kept in Clip::warnings only)
+
+  io::BvhOptions bvh() const {
+    io::BvhOptions o;
+    o.strict = !lenient;
+    return o;
+  }
+};
+
+/// A motion clip as read: skeleton and motion in file units, immutable once made.
+class Clip {
+ public:
+  Clip() = default;
+  Clip(Skeleton skeleton, Motion motion, std::string source = {}, std::string caption = {})
+      : skeleton_(std::move(skeleton)), motion_(std::move(motion)), source_(std::move(source)), caption_(std::move(caption)) {
+    skeleton_.validate();
+    if (motion_.data.extents()[1] != skeleton_.channel_count())
+      throw shape_error("samor::Clip: motion has " + std::to_string(motion_.data.extents()[1]) + " channels, the skeleton " +
+                        std::to_string(skeleton_.channel_count()));
+    if (!(motion_.frame_time > 0)) throw error("samor::Clip: frame time must be > 0");
+  }
+
+  const Skeleton& skeleton() const noexcept { return skeleton_; }
+  const Motion& motion() const noexcept { return motion_; }
+  const std::string& source() const noexcept { return source_; }
+  const std::string& caption() const noexcept { return caption_; }
+  const std::vector<std::string>& warnings() const noexcept { return warnings_; }
+  index_t frames() const noexcept { return motion_.frames(); }
+  index_t joints() const noexcept { return skeleton_.joint_count(); }
+  double fps() const noexcept { return motion_.fps(); }
+  double seconds() const noexcept { return static_cast<double>(frames()) * motion_.frame_time; }
+
+  /// World positions (T, J, 3) of the joints, file units.
+  Tensor<double, dynamic_shape<3>> positions() const { return forward_kinematics(skeleton_, motion_).positions; }
+
+  /// The clip as a model reads it at `fps` (canonical frame, (T, J, 13) features, part slots,
+  /// graph, names): made once per frame rate and shared by copies of this Clip.
+  const data::MotionClip& at(double fps) const {
+    std::lock_guard lock(cache_->mutex);
+    for (const auto& [rate, clip] : cache_->clips)
+      if (rate == fps) return *clip;
+    if (frames() < 1) throw error("samor::Clip: " + name() + " has no frames");
+    cache_->clips.emplace_back(fps, std::make_unique<data::MotionClip>(data::make_clip(skeleton_, motion_, source_, caption_, fps)));
+    return *cache_->clips.back().second;
+  }
+
+  /// The source, or "a clip" when it has none (for messages).
+  std::string name() const { return source_.empty() ? std::string("a clip") : source_; }
+
+ private:
+  friend Clip read_clip(const std::filesystem::path&, const ReadOptions&);
+  struct Cache {
+    std::mutex mutex;
+    std::vector<std::pair<double, std::unique_ptr<data::MotionClip>>> clips;
+  };
+  Skeleton skeleton_;
+  Motion motion_;
+  std::string source_, caption_;
+  std::vector<std::string> warnings_;
+  std::shared_ptr<Cache> cache_ = std::make_shared<Cache>();
+};
+
+/// Reads a BVH file as a Clip; the caption comes from the file name ("dog_trot.bvh" -> "dog
+/// trot"). Throws samor::parse_error (FILE:LINE: what was expected) or samor::io_error.
+inline Clip read_clip(const std::filesystem::path& path, const ReadOptions& options = {}) {
+  io::BvhData d = io::read_bvh(path, options.bvh());
+  Clip c(std::move(d.skeleton), std::move(d.motion), path.string(), data::caption_from_path(path.filename()));
+  c.warnings_ = std::move(d.warnings);
+  if (options.on_warning)
+    for (const auto& w : c.warnings_) options.on_warning(w);
+  return c;
+}
+
+/// A skeleton that receives motion (a decoding target). Made from a clip (its frames fix the
+/// canonical frame: up axis, scale, floor) or from a skeleton alone (one frame, the rest pose).
+class Rig {
+ public:
+  Rig() = default;
+  Rig(Clip clip) : clip_(std::move(clip)) {}  // NOLINT: any clip is a rig
+  explicit Rig(const Skeleton& skeleton, std::string source = {})
+      : clip_(skeleton, rest_motion(skeleton), std::move(source)) {}
+
+  const Clip& clip() const noexcept { return clip_; }
+  const Skeleton& skeleton() const noexcept { return clip_.skeleton(); }
+  index_t joints() const noexcept { return clip_.joints(); }
+  const data::MotionClip& at(double fps) const { return clip_.at(fps); }
+
+  /// One frame of the rest pose: no rotation, and position channels at their joint's OFFSET
+  /// (they replace it), so that forward kinematics gives rest_positions(sk).
+  static Motion rest_motion(const Skeleton& sk) {
+    sk.validate();
+    Motion m;
+    m.frame_time = 1.0 / 30.0;
+    m.data = Tensor<double, dynamic_shape<2>>({1, sk.channel_count()});
+    const auto first = sk.channel_offsets();
+    for (index_t j = 0; j < sk.joint_count(); ++j) {
+      const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+      for (std::size_t c = 0; c < ch.size(); ++c)
+        if (!is_rotation(ch[c]))
+          m.data(0, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c)) =
+              sk.offsets[static_cast<std::size_t>(j)][static_cast<std::size_t>(channel_axis(ch[c]))];
+    }
+    return m;
+  }
+
+ private:
+  Clip clip_;
+};
+
+/// Reads a BVH file as a rig (its skeleton and its frames).
+inline Rig read_rig(const std::filesystem::path& path, const ReadOptions& options = {}) { return Rig(read_clip(path, options)); }
+
+/// Writes a clip as BVH, atomically (the old file or the new one, never half of it).
+inline void write_bvh(const std::filesystem::path& path, const Clip& clip, int precision = 9) {
+  io::write_file_atomically(path, io::format_bvh(clip.skeleton(), clip.motion(), precision));
+}
+
+/// A PNG strip of evenly spaced frames of the clip.
+inline io::Image render_strip(const Clip& clip, const io::RenderOptions& options = {}) {
+  return io::render_strip(clip.skeleton(), forward_kinematics(clip.skeleton(), clip.motion()), options);
+}
+
+}  // namespace samor
+// ---- end samor/api/clip.hpp ----
+// ---- begin samor/api/model_files.hpp ----
+// Where a model is: a checkpoint file, a training run directory (its checkpoint.safetensors),
+// or a model folder (tokenizer.safetensors and generator.safetensors, as models/samor-small);
+// and the folder of the model that ships with samor.
+
+#include <cstdlib>
+#include <filesystem>
+#include <string>
+#include <system_error>
+
+
+namespace samor {
+
+/// The model file `path` names: the file itself, or in a directory its training checkpoint
+/// (a run directory) or else its shipped form `shipped_name`.
+inline std::filesystem::path model_file_of(const std::filesystem::path& path, const char* shipped_name = "tokenizer.safetensors") {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (!fs::is_directory(path, ec)) return path;
+  if (fs::exists(path / "checkpoint.safetensors", ec) || !fs::exists(path / shipped_name, ec)) return path / "checkpoint.safetensors";
+  return path / shipped_name;
+}
+
+/// The folder of the shipped model: $SAMOR_MODEL_DIR, else SAMOR_SHIPPED_MODEL_DIR when the
+/// program was built with it (the samor tool and tests are: models/samor-small of the source
+/// tree), else empty.
+inline std::filesystem::path shipped_model_dir() {
+  if (const char* e = std::getenv("SAMOR_MODEL_DIR"); e && *e) return e;
+#ifdef SAMOR_SHIPPED_MODEL_DIR
+  return SAMOR_SHIPPED_MODEL_DIR;
+#else
+  return {};
+#endif
+}
+
+/// The shipped model's `shipped_name` file; throws when there is none.
+inline std::filesystem::path shipped_model_file(const char* shipped_name = "tokenizer.safetensors") {
+  const auto dir = shipped_model_dir();
+  const auto p = dir / shipped_name;
+  std::error_code ec;
+  if (dir.empty() || !std::filesystem::is_regular_file(p, ec))
+    throw io_error("samor: no shipped model at '" + p.string() + "' (set SAMOR_MODEL_DIR to a folder holding " + shipped_name +
+                   ", or name a model)");
+  return p;
+}
+
+}  // namespace samor
+// ---- end samor/api/model_files.hpp ----
+// ---- begin samor/api/tokenizer.hpp ----
+// Tokenizer: a trained part tokenizer with its normalization, owned, behind the shortest
+// honest path from a clip to tokens and back. Tokens are K part tokens of Q residual layers per
+// step of `downsample` frames, whatever the skeleton; decoding them on another rig is
+// cross-topology transfer. This is what `samor reconstruct`, `transfer` and `compose` run.
+//
+//   auto tok = samor::Tokenizer::load("models/samor-small");     // file, run or model folder
+//   samor::Tokens codes = tok.encode(samor::read_clip("dog.bvh"));  // (S, K, Q)
+//   samor::write_bvh("dog_on_human.bvh", tok.decode(codes, samor::read_rig("human.bvh")));
+
+#include <algorithm>
+#include <filesystem>
+#include <memory>
+#include <set>
+#include <string>
+#include <utility>
+
+
+namespace samor {
+
+/// A clip's tokens and what decoding them needs.
+struct Tokens {
+  Tensor<index_t, dynamic_shape<3>> codes;  // (S, tokens, Q): tokens = K part tokens (J of the source for per-joint models)
+  index_t frames = 0;                       // frames they stand for at `fps`; decode gives this many (<= S downsample)
+  double fps = 0;                           // the tokenizer's frame rate
+  std::string caption;                      // of the clip they came from, or the text they were generated from
+  std::shared_ptr<const Clip> source;       // the clip encoded (per-joint tokens decode only with its skeleton); may be empty
+
+  index_t steps() const noexcept { return codes.extents()[0]; }
+  index_t tokens() const noexcept { return codes.extents()[1]; }
+  index_t layers() const noexcept { return codes.extents()[2]; }
+  double seconds() const noexcept { return fps > 0 ? static_cast<double>(frames) / fps : 0.0; }
+};
+
+/// How decoded positions become BVH channels of the target skeleton.
+struct DecodeOptions {
+  // The model reconstructs positions; its 6D rotations are less accurate than IK from them.
+  IkOptions ik{.use_rotations = false};
+};
+
+class Tokenizer {
+ public:
+  /// Loads a tokenizer: a checkpoint, a training run directory or a model folder; an empty path
+  /// loads the shipped model (shipped_model_dir()).
+  static Tokenizer load(const std::filesystem::path& path = {}) {
+    const auto file = path.empty() ? shipped_model_file("tokenizer.safetensors") : model_file_of(path, "tokenizer.safetensors");
+    auto loaded = model::load_tokenizer<float>(file);
+    return Tokenizer(std::move(loaded.model), std::move(loaded.stats), file);
+  }
+
+  /// A tokenizer made in code (e.g. by a trainer): owned from here on.
+  Tokenizer(std::unique_ptr<model::PartTokenizer<float>> model, data::FeatureStats stats, std::filesystem::path file = {})
+      : model_(std::move(model)), stats_(std::move(stats)), file_(std::move(file)) {
+    if (!model_) throw error("samor::Tokenizer: no model");
+    codec_ = std::make_unique<model::ClipCodec<float>>(*model_, stats_);
+  }
+
+  const model::TokenizerConfig& config() const noexcept { return model_->config(); }
+  double fps() const noexcept { return static_cast<double>(model_->config().fps); }
+  /// Frames per token step.
+  index_t downsample() const noexcept { return model_->config().downsample; }
+  /// Part tokens per step (0: one token per joint of the source).
+  index_t parts() const noexcept { return model_->config().parts; }
+  const std::filesystem::path& file() const noexcept { return file_; }
+  model::PartTokenizer<float>& model() noexcept { return *model_; }
+  const data::FeatureStats& stats() const noexcept { return stats_; }
+  model::ClipCodec<float>& codec() noexcept { return *codec_; }
+
+  /// The clip's tokens over all its frames (windows of the model's length, stitched).
+  Tokens encode(const Clip& clip) {
+    const auto& c = clip.at(fps());
+    Tokens t;
+    t.codes = codec_->encode_steps(c);
+    t.frames = c.frames();
+    t.fps = fps();
+    t.caption = clip.caption();
+    t.source = std::make_shared<const Clip>(clip);
+    return t;
+  }
+
+  /// Denormalized features (frames, J, 13) of the tokens decoded on `rig`'s skeleton (canonical
+  /// frame of the rig).
+  Tensor<float, dynamic_shape<3>> decode_features(const Tokens& tokens, const Rig& rig) {
+    check(tokens);
+    const data::MotionClip* source = tokens.source ? &tokens.source->at(fps()) : nullptr;
+    if (config().per_joint_tokens() && !source)
+      throw error("samor::Tokenizer::decode: per-joint tokens decode only with the clip they came from (Tokens::source)");
+    auto f = codec_->decode_sequence(tokens.codes, rig.at(fps()), source);  // (S ds, J, 13)
+    if (f.extents()[0] == tokens.frames) return f;
+    return slice(f, 0, 0, std::min(tokens.frames, f.extents()[0])).eval();
+  }
+
+  /// The tokens as motion of `rig`'s skeleton, in its file's units and axes (IK from the decoded
+  /// positions), at the tokenizer's frame rate.
+  Clip decode(const Tokens& tokens, const Rig& rig, const DecodeOptions& options = {}) {
+    const auto& target = rig.at(fps());
+    const auto decoded = samor::decode_features(decode_features(tokens, rig));
+    Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    return Clip(target.skeleton, std::move(m), {}, tokens.caption);
+  }
+
+  /// A clip encoded and decoded on its own skeleton.
+  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return decode(encode(clip), Rig(clip), options); }
+  /// A clip's motion on another skeleton.
+  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) { return decode(encode(clip), rig, options); }
+
+  /// Part composition: the slots in `from_a` (part_slot_from_name) take a's tokens, the other
+  /// slots b's, over the steps both have. Needs the 8 part slots.
+  Tokens compose(const Tokens& a, const Tokens& b, const std::set<index_t>& from_a) const {
+    if (parts() != part_slot_count)
+      throw error("samor::Tokenizer::compose: the model has " + std::to_string(parts()) + " part tokens; composition needs the " +
+                  std::to_string(part_slot_count) + " slots");
+    check(a);
+    check(b);
+    for (index_t k : from_a)
+      if (k < 0 || k >= parts()) throw error("samor::Tokenizer::compose: slot " + std::to_string(k) + " out of range");
+    const index_t S = std::min(a.steps(), b.steps()), K = a.tokens(), Q = a.layers();
+    Tokens out;
+    out.codes = Tensor<index_t, dynamic_shape<3>>({S, K, Q});
+    for (index_t t = 0; t < S; ++t)
+      for (index_t k = 0; k < K; ++k)
+        for (index_t q = 0; q < Q; ++q) out.codes(t, k, q) = from_a.count(k) ? a.codes(t, k, q) : b.codes(t, k, q);
+    out.frames = std::min(a.frames, b.frames);
+    out.fps = fps();
+    out.caption = b.caption;
+    return out;
+  }
+
+ private:
+  void check(const Tokens& t) const {
+    const auto& cfg = config();
+    if (t.codes.extents()[0] < 1) throw error("samor::Tokenizer: the tokens hold no steps");
+    if (t.fps != fps())
+      throw error("samor::Tokenizer: tokens at " + std::to_string(t.fps) + " fps, the tokenizer runs at " + std::to_string(fps()));
+    if (!cfg.per_joint_tokens() && t.tokens() != cfg.parts)
+      throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a model of " + std::to_string(cfg.parts) + " parts");
+    if (t.layers() != cfg.rvq_layers)
+      throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a model of " + std::to_string(cfg.rvq_layers) +
+                        " residual layers");
+    for (index_t i = 0; i < t.codes.size(); ++i)
+      if (t.codes.data()[i] < 0 || t.codes.data()[i] >= cfg.codebook_size)
+        throw error("samor::Tokenizer: code " + std::to_string(t.codes.data()[i]) + " outside the codebook of " +
+                    std::to_string(cfg.codebook_size));
+    if (t.frames < 1 || t.frames > t.steps() * cfg.downsample)
+      throw error("samor::Tokenizer: " + std::to_string(t.frames) + " frames for " + std::to_string(t.steps()) + " steps of " +
+                  std::to_string(cfg.downsample));
+  }
+
+  std::unique_ptr<model::PartTokenizer<float>> model_;
+  data::FeatureStats stats_;
+  std::filesystem::path file_;
+  std::unique_ptr<model::ClipCodec<float>> codec_;
+};
+
+}  // namespace samor
+// ---- end samor/api/tokenizer.hpp ----
+// ---- begin samor/api/generator.hpp ----
+// Generator: a trained MaskGIT generator with the tokenizer it was trained on and the text it
+// reads, owned: text to motion on any rig, and part-wise editing of a clip's tokens. This is
+// what `samor generate` and `samor edit` run.
+//
+//   auto gen = samor::Generator::load("models/samor-small");   // its tokenizer comes along
+//   auto rig = samor::read_rig("dog.bvh");
+//   auto tokens = gen.generate("a dog trots forward", rig, 4.0);
+//   samor::write_bvh("trot.bvh", gen.tokenizer().decode(tokens, rig));
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <filesystem>
+#include <limits>
+#include <memory>
+#include <set>
+#include <string>
+#include <utility>
+
+
+namespace samor {
+
+/// Where a generator's parts come from when they are not the ones its checkpoint records.
+struct GeneratorFiles {
+  std::filesystem::path tokenizer;   // default: the tokenizer the generator records (relative to its folder)
+  std::filesystem::path text_table;  // default: the text table it records (generators with precomputed text vectors)
+};
+
+/// What an edit regenerated.
+struct EditResult {
+  Tokens tokens;                                 // the edited tokens (S, K, Q)
+  Tensor<std::uint8_t, dynamic_shape<2>> mask;   // (S, K): 1 where tokens were regenerated
+  index_t first_step = 0, end_step = 0;          // the steps [first, end) edited
+};
+
+class Generator {
+ public:
+  /// Loads a generator (checkpoint, training run directory or model folder; empty: the
+  /// shipped model) and the tokenizer whose codes it generates. A generator records its
+  /// tokenizer's identity (model::tokenizer_identity); another tokenizer is refused, since its
+  /// codebook would decode these codes into nonsense.
+  static Generator load(const std::filesystem::path& path = {}, const GeneratorFiles& files = {}) {
+    namespace fs = std::filesystem;
+    const fs::path file = path.empty() ? shipped_model_file("generator.safetensors") : model_file_of(path, "generator.safetensors");
+    auto lg = model::load_generator<float>(file);
+    // The tokenizer.
+    fs::path tok_file;
+    if (!files.tokenizer.empty()) {
+      tok_file = model_file_of(files.tokenizer, "tokenizer.safetensors");
+    } else {
+      const auto it = lg.metadata.find("generator.tokenizer");
+      if (it == lg.metadata.end())
+        throw error("samor::Generator: " + file.string() + " does not record its tokenizer; name one (GeneratorFiles::tokenizer, --tokenizer)");
+      const fs::path recorded(it->second);
+      tok_file = recorded.is_relative() ? file.parent_path() / recorded : recorded;
+    }
+    if (const auto id = lg.metadata.find("generator.tokenizer_id"); id != lg.metadata.end()) {
+      const std::string found = model::tokenizer_identity(tok_file);
+      if (found != id->second)
+        throw error("samor::Generator: " + file.string() + " was trained on the codes of tokenizer " + id->second + "; " + tok_file.string() +
+                    " is tokenizer " + found + " (name the tokenizer it was trained on)");
+    }
+    Tokenizer tok = Tokenizer::load(tok_file);
+    const auto& g = lg.model->config();
+    if (tok.parts() != g.parts || tok.config().rvq_layers != g.rvq_layers || tok.config().codebook_size != g.codebook_size)
+      throw error("samor::Generator: the generator's tokens (K " + std::to_string(g.parts) + ", Q " + std::to_string(g.rvq_layers) + ", " +
+                  std::to_string(g.codebook_size) + " codes) do not match the tokenizer's (K " + std::to_string(tok.parts()) + ", Q " +
+                  std::to_string(tok.config().rvq_layers) + ", " + std::to_string(tok.config().codebook_size) + " codes)");
+    // The text it reads: its own encoder, or a table of precomputed vectors.
+    model::TextEmbeddingTable table;
+    if (g.builtin_text()) {
+      if (!files.text_table.empty())
+        throw error("samor::Generator: " + file.string() + " reads text with its built-in encoder; the text table " + files.text_table.string() +
+                    " (GeneratorFiles::text_table, --text-embeddings) does not apply to it");
+    } else {
+      fs::path t = files.text_table;
+      if (t.empty()) {
+        const auto it = lg.metadata.find("generator.text_table");
+        if (it == lg.metadata.end())
+          throw error("samor::Generator: " + file.string() + " reads precomputed text vectors; name the table (GeneratorFiles::text_table, --text-embeddings)");
+        t = it->second;
+      }
+      table = model::TextEmbeddingTable::load(t);
+    }
+    return Generator(std::move(lg), std::move(tok), std::move(table), file);
+  }
+
+  Tokenizer& tokenizer() noexcept { return tokenizer_; }
+  const model::GeneratorConfig& config() const noexcept { return model_->config(); }
+  model::MaskGenerator<float>& model() noexcept { return *model_; }
+  const std::filesystem::path& file() const noexcept { return file_; }
+  const std::map<std::string, std::string>& metadata() const noexcept { return metadata_; }
+
+  /// Token steps for `seconds` of motion (at least one).
+  index_t steps_for(double seconds) const {
+    const double steps = seconds * tokenizer_.fps() / static_cast<double>(tokenizer_.downsample());
+    if (!std::isfinite(seconds) || !(seconds > 0) || steps * static_cast<double>(tokenizer_.downsample()) > static_cast<double>(max_resampled_frames))
+      throw error("samor::Generator: the length must be a finite number of seconds > 0 and at most " +
+                  std::to_string(max_resampled_frames) + " frames");
+    return std::max<index_t>(1, static_cast<index_t>(std::lround(steps)));
+  }
+
+  /// Tokens of `seconds` of motion for `text` on `rig`.
+  Tokens generate(const std::string& text, const Rig& rig, double seconds, const model::GenerationOptions& options = {}) {
+    options.validate();
+    const index_t S = steps_for(seconds);
+    const auto cond = condition(text, rig);
+    Tokens t;
+    t.codes = model::generate_codes(*model_, cond, S, options);
+    t.frames = S * tokenizer_.downsample();
+    t.fps = tokenizer_.fps();
+    t.caption = text;
+    return t;
+  }
+
+  /// Regenerates the tokens of the part `slots` (part_slot_from_name) over the seconds
+  /// [from, to) (to < 0: to the end) for `text` on `rig`; every other token stays as it was.
+  EditResult edit(const Tokens& tokens, const Rig& rig, const std::string& text, const std::set<index_t>& slots, double from = 0,
+                  double to = -1, const model::GenerationOptions& options = {}) {
+    options.validate();
+    const index_t S = tokens.steps(), K = config().parts, ds = tokenizer_.downsample();
+    if (tokens.tokens() != K || tokens.layers() != config().rvq_layers)
+      throw shape_error("samor::Generator::edit: tokens " + shape_string(tokens.codes.extents()) + " for a generator of K " +
+                        std::to_string(K) + ", Q " + std::to_string(config().rvq_layers));
+    if (slots.empty()) throw error("samor::Generator::edit: no part slot to regenerate");
+    for (index_t k : slots)
+      if (k < 0 || k >= K) throw error("samor::Generator::edit: slot " + std::to_string(k) + " is not among the generator's " + std::to_string(K) + " parts");
+    if (!std::isfinite(from) || !std::isfinite(to)) throw error("samor::Generator::edit: the time range must be finite");
+    const double fps = tokenizer_.fps();
+    EditResult r;
+    r.first_step = std::max<index_t>(0, static_cast<index_t>(std::floor(from * fps / static_cast<double>(ds))));
+    r.end_step = to < 0 ? S : std::min<index_t>(S, static_cast<index_t>(std::ceil(to * fps / static_cast<double>(ds))));
+    if (r.end_step <= r.first_step)
+      throw error("samor::Generator::edit: the time range " + seconds_text(from) + " .. " + seconds_text(to) + " s holds no token step of the " +
+                  seconds_text(static_cast<double>(S * ds) / fps) + " s clip");
+    r.mask = model::part_edit_mask(S, K, slots, r.first_step, r.end_step);
+    const auto cond = condition(text, rig);
+    r.tokens = tokens;
+    r.tokens.codes = model::generate_codes(*model_, cond, S, options, &tokens.codes, &r.mask);
+    r.tokens.caption = text;
+    return r;
+  }
+
+  /// The text and skeleton conditions of one request.
+  model::GenerationCondition condition(const std::string& text, const Rig& rig) { return condition(text, rig.at(tokenizer_.fps())); }
+  /// The same for a clip made at the tokenizer's frame rate (a zoo or training clip).
+  model::GenerationCondition condition(const std::string& text, const data::MotionClip& rig) {
+    Tensor<float, dynamic_shape<2>> vector;  // (1, E) precomputed, or empty for the built-in encoder
+    if (!config().builtin_text()) vector = table_.lookup({text});
+    return model::make_condition(*model_, text, vector, model::skeleton_inputs({&rig}));
+  }
+
+ private:
+  static std::string seconds_text(double s) {
+    char b[32];
+    std::snprintf(b, sizeof b, "%.2f", s);
+    return b;
+  }
+  Generator(model::LoadedGenerator<float> lg, Tokenizer tok, model::TextEmbeddingTable table, std::filesystem::path file)
+      : model_(std::move(lg.model)), metadata_(std::move(lg.metadata)), tokenizer_(std::move(tok)), table_(std::move(table)),
+        file_(std::move(file)) {}
+
+  std::unique_ptr<model::MaskGenerator<float>> model_;
+  std::map<std::string, std::string> metadata_;
+  Tokenizer tokenizer_;
+  model::TextEmbeddingTable table_;
+  std::filesystem::path file_;
+};
+
+}  // namespace samor
+// ---- end samor/api/generator.hpp ----
+// ---- end samor/api.hpp ----
 // ---- end samor/samor.hpp ----

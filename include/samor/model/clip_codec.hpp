@@ -168,16 +168,25 @@ class ClipCodec {
     if (S < 1)
       throw error("samor::model::ClipCodec::encode_sequence: " + clip.source + " has " + std::to_string(clip.frames()) +
                   " frames, fewer than one token step of " + std::to_string(ds));
-    const auto starts = window_starts(S * ds);  // multiples of ds: S ds and the window are
-    const Tensor<float, dynamic_shape<3>> prefix = slice(clip.features, 0, 0, S * ds).eval();
-    const auto codes = encode_windows(normalize(windows_of(prefix, starts), stats_), clip);  // (W, T', tokens, Q)
-    return stitch_steps(codes, starts, S);
+    return encode_steps_of(clip, S);
+  }
+
+  /// A clip's codes over all of its frames: (S, tokens, Q) with S = ceil(frames / downsample),
+  /// the last step's missing frames repeating the clip's last frame. decode_sequence of them
+  /// gives S downsample frames, the clip's and at most downsample - 1 repeats.
+  Tensor<index_t, dynamic_shape<3>> encode_steps(const data::MotionClip& clip) {
+    if (clip.frames() < 1) throw error("samor::model::ClipCodec::encode_steps: " + clip.source + " has no frames");
+    const index_t ds = tok_.config().downsample;
+    return encode_steps_of(clip, (clip.frames() + ds - 1) / ds);
   }
 
   /// Decodes a code sequence (S, tokens, Q) on `target` -> denormalized features (S downsample,
   /// Jt, 13): cut into windows of the model's length (the last one shifted, a short sequence
   /// padded with its last step), decoded, stitched.
-  Tensor<float, dynamic_shape<3>> decode_sequence(const Tensor<index_t, dynamic_shape<3>>& seq, const data::MotionClip& target) {
+  /// `source`: the clip the codes came from (needed by per-joint tokens).
+  Tensor<float, dynamic_shape<3>> decode_sequence(const Tensor<index_t, dynamic_shape<3>>& seq, const data::MotionClip& target,
+                                                  const data::MotionClip* source = nullptr) {
+    if (seq.extents()[0] < 1) throw error("samor::model::ClipCodec::decode_sequence: no steps to decode");
     const index_t ds = tok_.config().downsample, S = seq.extents()[0], tokens = seq.extents()[1], Q = seq.extents()[2];
     const index_t w = window_steps();
     std::vector<index_t> starts;  // in steps
@@ -194,7 +203,7 @@ class ClipCodec {
         std::copy_n(seq.data() + std::min(starts[i] + t, S - 1) * per, per, windows.data() + (static_cast<index_t>(i) * w + t) * per);
     std::vector<index_t> frame_starts;
     for (index_t s : starts) frame_starts.push_back(s * ds);
-    return stitch(denormalize(decode_windows(windows, target), stats_), frame_starts, S * ds);
+    return stitch(denormalize(decode_windows(windows, target, source), stats_), frame_starts, S * ds);
   }
 
   /// Frames (T, J, 13) of `features` cut into windows at `starts` (frames past the end repeat
@@ -246,6 +255,17 @@ class ClipCodec {
         std::copy_n(codes.data() + (static_cast<index_t>(i) * e[1] + t) * per, per, out.data() + (s0 + t) * per);
     }
     return out;
+  }
+  // Codes (S, tokens, Q) of the clip's first S downsample frames (frames past its end repeat
+  // the last one).
+  Tensor<index_t, dynamic_shape<3>> encode_steps_of(const data::MotionClip& clip, index_t S) {
+    const index_t ds = tok_.config().downsample, last = clip.frames() - 1, J = clip.joints();
+    const auto starts = window_starts(S * ds);  // multiples of ds: S ds and the window are
+    Tensor<float, dynamic_shape<3>> frames({S * ds, J, feature_dim});  // (S ds, J, 13)
+    for (index_t t = 0; t < S * ds; ++t)
+      std::copy_n(clip.features.data() + std::min(t, last) * J * feature_dim, J * feature_dim, frames.data() + t * J * feature_dim);
+    const auto codes = encode_windows(normalize(windows_of(frames, starts), stats_), clip);  // (W, T', tokens, Q)
+    return stitch_steps(codes, starts, S);
   }
   ClipCodes encode_prefix(const data::MotionClip& c, index_t frames, const std::vector<index_t>& starts) {
     ClipCodes out;

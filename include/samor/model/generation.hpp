@@ -40,6 +40,14 @@ struct GenerationOptions {
   double cfg_scale = 4.0;    // base layer
   double residual_cfg_scale = 5.0;
   std::uint64_t seed = 1;
+
+  /// Throws samor::error naming the first option out of range (NaN included).
+  void validate() const {
+    if (iterations < 1) throw error("samor: generation needs iterations >= 1, got " + std::to_string(iterations));
+    if (!(temperature >= 0) || !std::isfinite(temperature)) throw error("samor: the temperature must be a finite number >= 0");
+    if (top_k < 0) throw error("samor: top_k must be >= 0, got " + std::to_string(top_k));
+    if (!std::isfinite(cfg_scale) || !std::isfinite(residual_cfg_scale)) throw error("samor: the guidance scales must be finite");
+  }
 };
 
 /// One request's conditions, computed once.
@@ -168,7 +176,7 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
   const auto& cfg = g.config();
   const index_t K = cfg.parts, Q = cfg.rvq_layers, C = cfg.codebook_size, N = steps * K;
   if (steps < 1) throw error("samor::model::generate_codes: needs at least one step");
-  if (o.iterations < 1) throw error("samor::model::generate_codes: needs at least one iteration");
+  o.validate();
   if ((source == nullptr) != (regenerate == nullptr))
     throw error("samor::model::generate_codes: editing needs both the source codes and the mask of what to regenerate");
   if (source && (source->extents()[0] != steps || source->extents()[1] != K || source->extents()[2] != Q ||

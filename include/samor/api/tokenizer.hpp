@@ -1,0 +1,163 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+// Tokenizer: a trained part tokenizer with its normalization, owned, behind the shortest
+// honest path from a clip to tokens and back. Tokens are K part tokens of Q residual layers per
+// step of `downsample` frames, whatever the skeleton; decoding them on another rig is
+// cross-topology transfer. This is what `samor reconstruct`, `transfer` and `compose` run.
+//
+//   auto tok = samor::Tokenizer::load("models/samor-small");     // file, run or model folder
+//   samor::Tokens codes = tok.encode(samor::read_clip("dog.bvh"));  // (S, K, Q)
+//   samor::write_bvh("dog_on_human.bvh", tok.decode(codes, samor::read_rig("human.bvh")));
+
+#include <algorithm>
+#include <filesystem>
+#include <memory>
+#include <set>
+#include <string>
+#include <utility>
+
+#include <samor/api/clip.hpp>
+#include <samor/api/model_files.hpp>
+#include <samor/core/error.hpp>
+#include <samor/model/clip_codec.hpp>
+#include <samor/model/trainer.hpp>
+#include <samor/skeleton/features.hpp>
+#include <samor/skeleton/ik.hpp>
+
+namespace samor {
+
+/// A clip's tokens and what decoding them needs.
+struct Tokens {
+  Tensor<index_t, dynamic_shape<3>> codes;  // (S, tokens, Q): tokens = K part tokens (J of the source for per-joint models)
+  index_t frames = 0;                       // frames they stand for at `fps`; decode gives this many (<= S downsample)
+  double fps = 0;                           // the tokenizer's frame rate
+  std::string caption;                      // of the clip they came from, or the text they were generated from
+  std::shared_ptr<const Clip> source;       // the clip encoded (per-joint tokens decode only with its skeleton); may be empty
+
+  index_t steps() const noexcept { return codes.extents()[0]; }
+  index_t tokens() const noexcept { return codes.extents()[1]; }
+  index_t layers() const noexcept { return codes.extents()[2]; }
+  double seconds() const noexcept { return fps > 0 ? static_cast<double>(frames) / fps : 0.0; }
+};
+
+/// How decoded positions become BVH channels of the target skeleton.
+struct DecodeOptions {
+  // The model reconstructs positions; its 6D rotations are less accurate than IK from them.
+  IkOptions ik{.use_rotations = false};
+};
+
+class Tokenizer {
+ public:
+  /// Loads a tokenizer: a checkpoint, a training run directory or a model folder; an empty path
+  /// loads the shipped model (shipped_model_dir()).
+  static Tokenizer load(const std::filesystem::path& path = {}) {
+    const auto file = path.empty() ? shipped_model_file("tokenizer.safetensors") : model_file_of(path, "tokenizer.safetensors");
+    auto loaded = model::load_tokenizer<float>(file);
+    return Tokenizer(std::move(loaded.model), std::move(loaded.stats), file);
+  }
+
+  /// A tokenizer made in code (e.g. by a trainer): owned from here on.
+  Tokenizer(std::unique_ptr<model::PartTokenizer<float>> model, data::FeatureStats stats, std::filesystem::path file = {})
+      : model_(std::move(model)), stats_(std::move(stats)), file_(std::move(file)) {
+    if (!model_) throw error("samor::Tokenizer: no model");
+    codec_ = std::make_unique<model::ClipCodec<float>>(*model_, stats_);
+  }
+
+  const model::TokenizerConfig& config() const noexcept { return model_->config(); }
+  double fps() const noexcept { return static_cast<double>(model_->config().fps); }
+  /// Frames per token step.
+  index_t downsample() const noexcept { return model_->config().downsample; }
+  /// Part tokens per step (0: one token per joint of the source).
+  index_t parts() const noexcept { return model_->config().parts; }
+  const std::filesystem::path& file() const noexcept { return file_; }
+  model::PartTokenizer<float>& model() noexcept { return *model_; }
+  const data::FeatureStats& stats() const noexcept { return stats_; }
+  model::ClipCodec<float>& codec() noexcept { return *codec_; }
+
+  /// The clip's tokens over all its frames (windows of the model's length, stitched).
+  Tokens encode(const Clip& clip) {
+    const auto& c = clip.at(fps());
+    Tokens t;
+    t.codes = codec_->encode_steps(c);
+    t.frames = c.frames();
+    t.fps = fps();
+    t.caption = clip.caption();
+    t.source = std::make_shared<const Clip>(clip);
+    return t;
+  }
+
+  /// Denormalized features (frames, J, 13) of the tokens decoded on `rig`'s skeleton (canonical
+  /// frame of the rig).
+  Tensor<float, dynamic_shape<3>> decode_features(const Tokens& tokens, const Rig& rig) {
+    check(tokens);
+    const data::MotionClip* source = tokens.source ? &tokens.source->at(fps()) : nullptr;
+    if (config().per_joint_tokens() && !source)
+      throw error("samor::Tokenizer::decode: per-joint tokens decode only with the clip they came from (Tokens::source)");
+    auto f = codec_->decode_sequence(tokens.codes, rig.at(fps()), source);  // (S ds, J, 13)
+    if (f.extents()[0] == tokens.frames) return f;
+    return slice(f, 0, 0, std::min(tokens.frames, f.extents()[0])).eval();
+  }
+
+  /// The tokens as motion of `rig`'s skeleton, in its file's units and axes (IK from the decoded
+  /// positions), at the tokenizer's frame rate.
+  Clip decode(const Tokens& tokens, const Rig& rig, const DecodeOptions& options = {}) {
+    const auto& target = rig.at(fps());
+    const auto decoded = samor::decode_features(decode_features(tokens, rig));
+    Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    return Clip(target.skeleton, std::move(m), {}, tokens.caption);
+  }
+
+  /// A clip encoded and decoded on its own skeleton.
+  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return decode(encode(clip), Rig(clip), options); }
+  /// A clip's motion on another skeleton.
+  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) { return decode(encode(clip), rig, options); }
+
+  /// Part composition: the slots in `from_a` (part_slot_from_name) take a's tokens, the other
+  /// slots b's, over the steps both have. Needs the 8 part slots.
+  Tokens compose(const Tokens& a, const Tokens& b, const std::set<index_t>& from_a) const {
+    if (parts() != part_slot_count)
+      throw error("samor::Tokenizer::compose: the model has " + std::to_string(parts()) + " part tokens; composition needs the " +
+                  std::to_string(part_slot_count) + " slots");
+    check(a);
+    check(b);
+    for (index_t k : from_a)
+      if (k < 0 || k >= parts()) throw error("samor::Tokenizer::compose: slot " + std::to_string(k) + " out of range");
+    const index_t S = std::min(a.steps(), b.steps()), K = a.tokens(), Q = a.layers();
+    Tokens out;
+    out.codes = Tensor<index_t, dynamic_shape<3>>({S, K, Q});
+    for (index_t t = 0; t < S; ++t)
+      for (index_t k = 0; k < K; ++k)
+        for (index_t q = 0; q < Q; ++q) out.codes(t, k, q) = from_a.count(k) ? a.codes(t, k, q) : b.codes(t, k, q);
+    out.frames = std::min(a.frames, b.frames);
+    out.fps = fps();
+    out.caption = b.caption;
+    return out;
+  }
+
+ private:
+  void check(const Tokens& t) const {
+    const auto& cfg = config();
+    if (t.codes.extents()[0] < 1) throw error("samor::Tokenizer: the tokens hold no steps");
+    if (t.fps != fps())
+      throw error("samor::Tokenizer: tokens at " + std::to_string(t.fps) + " fps, the tokenizer runs at " + std::to_string(fps()));
+    if (!cfg.per_joint_tokens() && t.tokens() != cfg.parts)
+      throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a model of " + std::to_string(cfg.parts) + " parts");
+    if (t.layers() != cfg.rvq_layers)
+      throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a model of " + std::to_string(cfg.rvq_layers) +
+                        " residual layers");
+    for (index_t i = 0; i < t.codes.size(); ++i)
+      if (t.codes.data()[i] < 0 || t.codes.data()[i] >= cfg.codebook_size)
+        throw error("samor::Tokenizer: code " + std::to_string(t.codes.data()[i]) + " outside the codebook of " +
+                    std::to_string(cfg.codebook_size));
+    if (t.frames < 1 || t.frames > t.steps() * cfg.downsample)
+      throw error("samor::Tokenizer: " + std::to_string(t.frames) + " frames for " + std::to_string(t.steps()) + " steps of " +
+                  std::to_string(cfg.downsample));
+  }
+
+  std::unique_ptr<model::PartTokenizer<float>> model_;
+  data::FeatureStats stats_;
+  std::filesystem::path file_;
+  std::unique_ptr<model::ClipCodec<float>> codec_;
+};
+
+}  // namespace samor

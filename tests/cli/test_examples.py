@@ -1,0 +1,62 @@
+#!/usr/bin/env python3
+# SPDX-License-Identifier: MIT
+# The example programs as a user runs them, against the `samor` tool: samor_quickstart's
+# transfer is byte for byte what `samor transfer` writes (the tool and the library API run the
+# same code), its generated clip reads back, and the README's C++ usage section is the
+# quickstart's code between its markers.
+#
+#   test_examples.py SAMOR_BINARY QUICKSTART_BINARY README
+import os
+import re
+import subprocess
+import sys
+import tempfile
+
+samor, quickstart, readme = sys.argv[1], sys.argv[2], sys.argv[3]
+failures = []
+
+
+def check(ok, what):
+    print(("ok   " if ok else "FAIL ") + what)
+    if not ok:
+        failures.append(what)
+
+
+def run(*args, expect=0):
+    p = subprocess.run(list(args), capture_output=True, text=True)
+    if expect is not None and p.returncode != expect:
+        print(f"'{' '.join(args)}' exited {p.returncode}, expected {expect}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
+    return p
+
+
+# The README's C++ block is the quickstart's marked region.
+src = open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "examples", "quickstart.cpp")).read()
+region = re.search(r"// README begin\n(.*?)\n\s*// README end", src, re.S)
+check(region is not None, "quickstart.cpp has README markers")
+body = "\n".join(line[2:] if line.startswith("  ") else line for line in region.group(1).split("\n")) if region else ""
+text = open(readme).read()
+check(body.strip() in text, "README.md shows the quickstart's code as it is compiled")
+
+with tempfile.TemporaryDirectory() as tmp:
+    zoo = os.path.join(tmp, "zoo")
+    run(samor, "zoo", "--out", zoo, "--count", "2", "--seed", "3")
+    clips = sorted(os.path.join(zoo, f) for f in os.listdir(zoo) if f.endswith(".bvh"))
+    check(len(clips) == 2, "zoo wrote 2 clips")
+    out = os.path.join(tmp, "out")
+    os.makedirs(out)
+    p = run(quickstart, clips[0], clips[1], out)
+    check(p.returncode == 0 and "steps x 8 tokens" in p.stdout, "samor_quickstart runs on the shipped model")
+    cli = os.path.join(tmp, "cli.bvh")
+    run(samor, "transfer", "--source", clips[0], "--target", clips[1], "--out", cli)
+    same = os.path.exists(cli) and os.path.exists(os.path.join(out, "transfer.bvh")) and \
+        open(cli, "rb").read() == open(os.path.join(out, "transfer.bvh"), "rb").read()
+    check(same, "the quickstart's transfer is byte for byte `samor transfer`'s")
+    p = run(samor, "inspect", os.path.join(out, "generated.bvh"))
+    check(p.returncode == 0, "the generated clip reads back (samor inspect, strict)")
+    p = run(quickstart, clips[0], os.path.join(tmp, "missing.bvh"), out, expect=1)
+    check(p.returncode == 1 and "missing.bvh" in p.stderr, "a missing file is an error that names it")
+
+if failures:
+    print(f"{len(failures)} failed")
+    sys.exit(1)
+print("all passed")
