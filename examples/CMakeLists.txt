@@ -14,7 +14,9 @@ target_compile_definitions(samor_quickstart PRIVATE SAMOR_SHIPPED_MODEL_DIR="${P
 
 # The `samor` command-line tool.
 find_package(CLI11 REQUIRED)
-samor_add_example(samor_cli samor_cli.cpp cli_model.cpp cli_generator.cpp)  # the library owns the target name `samor`
+# examples/samor/: one file per command group (file_commands, tokenizer_commands, generator_commands).
+samor_add_example(samor_cli samor/main.cpp samor/file_commands.cpp samor/tokenizer_commands.cpp
+                  samor/generator_commands.cpp)  # the library owns the target name `samor`
 target_link_libraries(samor_cli PRIVATE CLI11::CLI11)
 # The model commands default to the model that ships in the source tree (SAMOR_MODEL_DIR overrides).
 target_compile_definitions(samor_cli PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")

@@ -7,7 +7,9 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 bash tools/install_deps.sh
 cmake --preset release
-cmake --build --preset release -j "${SAMOR_JOBS:-$(nproc 2>/dev/null || echo 2)}"
+# Only what the job runs: the samor tool (the tests, benchmarks and other examples are
+# tools/test.sh's and the release preset's).
+cmake --build --preset release --target samor_cli -j "${SAMOR_JOBS:-$(nproc 2>/dev/null || echo 2)}"
 
 # The main job:
 #   1. train the `small` tokenizer on the procedural zoo for SAMOR_MINUTES (default 8) minutes,
@@ -28,6 +30,7 @@ out="${SAMOR_RESULTS:-results}"
 bin=build/release/examples
 run="$out/run"
 mkdir -p "$out/transfer"
+wrote=()  # what this run wrote, for the closing summary
 if [[ -f "$run/checkpoint.safetensors" && "${SAMOR_FRESH:-0}" != 1 ]]; then
   echo "main.sh: $run exists; evaluating it (SAMOR_FRESH=1 retrains from scratch)"
 else
@@ -36,13 +39,18 @@ else
   "$bin/samor" train --out "$run" --config small --minutes "${SAMOR_MINUTES:-8}" --holdout-family crab \
     --seed "${SAMOR_SEED:-1}" "$@"
 fi
+wrote+=("$run/ (checkpoint.safetensors, log.csv, validation.csv, loss.png)")
 echo "main.sh: held-out zoo characters (seed 99) in $out/eval_zoo"
 rm -rf "$out/eval_zoo"
 "$bin/samor" zoo --out "$out/eval_zoo" --count 44 --seed 99 > /dev/null 2>&1
 "$bin/samor" eval --model "$run" --json "$out"/eval_zoo/*.bvh > "$out/eval_zoo.json"
+wrote+=("$out/eval_zoo.json")
 shared="$(cd .. && pwd)/shared/data/bvh"
 if [[ -d "$shared" ]]; then
   "$bin/samor" eval --model "$run" --json "$shared/chicken" "$shared/dog" > "$out/eval_real.json"
+  wrote+=("$out/eval_real.json")
+else
+  rm -f "$out/eval_real.json" "$out/eval_real_shipped.json"  # no stale figures in the summary
 fi
 src=$(ls "$out"/eval_zoo/*_biped_walk.bvh | head -1)
 for family in quadruped bird; do
@@ -51,14 +59,17 @@ for family in quadruped bird; do
     --out "$out/transfer/biped_walk_on_$family.bvh" --render "$out/transfer/biped_walk_on_$family.png" > /dev/null
 done
 "$bin/samor" render "$src" --out "$out/transfer/source_biped_walk.png"
+wrote+=("$out/transfer/ (a biped's walk on a quadruped and a bird: BVH + PNG)")
 
 # The shipped model (models/samor-small), on the same clips: what a new user gets without training.
 shipped=models/samor-small
 if [[ -f "$shipped/tokenizer.safetensors" ]]; then
   echo "main.sh: the shipped tokenizer ($shipped) on the same clips"
   "$bin/samor" eval --model "$shipped" --json "$out"/eval_zoo/*.bvh > "$out/eval_zoo_shipped.json"
+  wrote+=("$out/eval_zoo_shipped.json")
   if [[ -d "$shared" ]]; then
     "$bin/samor" eval --model "$shipped" --json "$shared/chicken" "$shared/dog" > "$out/eval_real_shipped.json"
+    wrote+=("$out/eval_real_shipped.json")
   fi
   mkdir -p "$out/transfer_shipped"
   for family in quadruped bird; do
@@ -66,6 +77,7 @@ if [[ -f "$shipped/tokenizer.safetensors" ]]; then
     "$bin/samor" transfer --model "$shipped" --source "$src" --target "$dst" \
       --out "$out/transfer_shipped/biped_walk_on_$family.bvh" --render "$out/transfer_shipped/biped_walk_on_$family.png" > /dev/null
   done
+  wrote+=("$out/transfer_shipped/ (the same transfers with the shipped model)")
 fi
 
 gen="$out/generator"
@@ -78,7 +90,9 @@ if [[ "${SAMOR_GENERATOR_MINUTES:-4}" != 0 ]]; then
     "$bin/samor" train-generator --tokenizer "$run" --out "$gen" --minutes "${SAMOR_GENERATOR_MINUTES:-4}" \
       --seed "${SAMOR_SEED:-1}"
   fi
+  wrote+=("$gen/ (checkpoint.safetensors, log.csv, validation.csv, loss.png)")
   "$bin/samor" eval-generator --generator "$gen" --count 200 --json > "$out/eval_generator.json"
+  wrote+=("$out/eval_generator.json")
   mkdir -p "$out/generate"
   bird=$(ls "$out"/eval_zoo/*_bird_*.bvh | head -1)
   "$bin/samor" generate --generator "$gen" --text "a bird flaps its wings" --target "$bird" --seconds 4 --seed 1 \
@@ -87,18 +101,21 @@ if [[ "${SAMOR_GENERATOR_MINUTES:-4}" != 0 ]]; then
   "$bin/samor" render "$quad" --out "$out/generate/quadruped_source.png"
   "$bin/samor" edit --generator "$gen" --source "$quad" --parts hind_left,hind_right --text "a dog jumps" --seed 1 \
     --out "$out/generate/quadruped_hind_legs_edited.bvh" --render "$out/generate/quadruped_hind_legs_edited.png"
+  wrote+=("$out/generate/ (text to motion on a bird, a quadruped's hind legs edited: BVH + PNG)")
+else
+  rm -f "$out/eval_generator.json"
 fi
-python3 - "$out" <<'PY'
+python3 - "$out" "${wrote[@]}" <<'PY'
 import json, os, sys
-out = sys.argv[1]
+out, wrote = sys.argv[1], sys.argv[2:]
 for name in ("eval_zoo", "eval_real", "eval_zoo_shipped", "eval_real_shipped"):
     p = os.path.join(out, name + ".json")
-    if os.path.exists(p):
+    if p in wrote:
         m = json.load(open(p))["mean"]
         print(f"main.sh: {name}: {m['files']} files, nMPJPE {m['nmpjpe']:.4f} (global {m['nmpjpe_global']:.4f}), "
               f"round trip {m['roundtrip_nmpjpe']:.4f}")
 p = os.path.join(out, "eval_generator.json")
-if os.path.exists(p):
+if p in wrote:
     g = json.load(open(p))
     r = g["r_precision"]
     print(f"main.sh: eval_generator: {g['clips']} clips, R-precision top-3 generated {r['generated_top3']:.3f} "
@@ -106,7 +123,5 @@ if os.path.exists(p):
           f"(real vs real {g['frechet']['real_half_vs_half']:.3f}), diversity {g['diversity']['generated']:.3f} "
           f"(real {g['diversity']['real']:.3f})")
 PY
-echo "main.sh: results in $out/: run/ (checkpoint.safetensors, log.csv, validation.csv, loss.png),"
-echo "         eval_zoo.json, eval_real.json, transfer/ (biped walk on a quadruped and a bird: BVH + PNG),"
-echo "         eval_zoo_shipped.json, eval_real_shipped.json, transfer_shipped/ (the same with the shipped model),"
-echo "         generator/ (checkpoint, logs), eval_generator.json, generate/ (text to motion, part editing: BVH + PNG)"
+echo "main.sh: wrote"
+for w in "${wrote[@]}"; do echo "  $w"; done

@@ -226,7 +226,7 @@ TEST_CASE("api: Tokenizer composes part slots and refuses tokens that are not it
   CHECK_THROWS_WITH(tok.compose(a, b, {99}), Catch::Contains("out of range"));
 }
 
-TEST_CASE("api: Tokenizer::load takes a file, a model folder or a run directory; empty is the shipped model", "[api]") {
+TEST_CASE("api: Tokenizer::load takes a file, a model folder or a run directory, and nothing the shipped model", "[api]") {
   Scratch s("load");
   const auto folder = s.dir / "model";
   const auto run = s.dir / "run";

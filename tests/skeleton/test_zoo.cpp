@@ -29,7 +29,7 @@ double extent(const Character& c) { return std::max({c.rig.height, c.rig.length,
 Vec3 at(const Tensor<double, dynamic_shape<3>>& p, index_t t, index_t j) { return {p(t, j, 0), p(t, j, 1), p(t, j, 2)}; }
 
 /// Mean over joints of the path length travelled by each joint, in units of the rest extent.
-double mean_path(const Clip& c) {
+double mean_path(const zoo::Clip& c) {
   const auto pose = forward_kinematics(c.character.skeleton, c.motion);
   const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
   double s = 0;
@@ -39,7 +39,7 @@ double mean_path(const Clip& c) {
 }
 
 /// Largest root-relative joint path (pure articulation, no translation), in extents.
-double articulation(const Clip& c) {
+double articulation(const zoo::Clip& c) {
   const auto pose = forward_kinematics(c.character.skeleton, c.motion);
   const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
   double best = 0;
@@ -209,7 +209,7 @@ TEST_CASE("zoo: feet in contact with the floor do not slide", "[zoo]") {
     for (MotionType m : motions_for(f)) {
       if (m == MotionType::flap || m == MotionType::glide) continue;
       for (int k = 0; k < 3; ++k) {
-        const Clip c = make_clip(f, m, rng);
+        const zoo::Clip c = make_clip(f, m, rng);
         const auto& rig = c.character.rig;
         if (rig.legs.empty()) continue;
         const auto pose = forward_kinematics(c.character.skeleton, c.motion);
@@ -254,7 +254,7 @@ TEST_CASE("zoo: gaits have the right phase structure", "[zoo]") {
     }
     return sab / std::sqrt(saa * sbb + 1e-300);
   };
-  auto heights = [](const Clip& c) {
+  auto heights = [](const zoo::Clip& c) {
     const auto pose = forward_kinematics(c.character.skeleton, c.motion);
     const auto ends = end_site_positions(c.character.skeleton, pose);
     std::vector<std::vector<double>> h;
@@ -291,7 +291,7 @@ TEST_CASE("zoo: every motion of every family moves, idle moves a little", "[zoo]
     for (MotionType m : motions_for(f)) {
       double lo = 1e9, hi = 0;
       for (int k = 0; k < 3; ++k) {
-        const Clip c = make_clip(f, m, rng);
+        const zoo::Clip c = make_clip(f, m, rng);
         const double a = articulation(c), p = mean_path(c);
         lo = std::min(lo, std::max(a, p));
         hi = std::max(hi, std::max(a, p));
@@ -312,7 +312,7 @@ TEST_CASE("zoo: speed and style change the motion", "[zoo]") {
     const MotionType m = motions_for(f).front();
     auto travel = [&](double speed, double style) {
       ClipSpec s{m, speed, style, 0.0, 80, 20};
-      const Clip clip = make_clip(c, s, rng);
+      const zoo::Clip clip = make_clip(c, s, rng);
       const auto pose = forward_kinematics(c.skeleton, clip.motion);
       const index_t T = pose.positions.extents()[0];
       return std::hypot(pose.positions(T - 1, 0, 0) - pose.positions(0, 0, 0), pose.positions(T - 1, 0, 2) - pose.positions(0, 0, 2));
@@ -322,7 +322,7 @@ TEST_CASE("zoo: speed and style change the motion", "[zoo]") {
     if (!c.rig.legs.empty()) {
       auto lift = [&](double style) {
         ClipSpec s{m, 1.0, style, 0.0, 80, 20};
-        const Clip clip = make_clip(c, s, rng);
+        const zoo::Clip clip = make_clip(c, s, rng);
         const auto pose = forward_kinematics(c.skeleton, clip.motion);
         const auto ends = end_site_positions(c.skeleton, pose);
         double top = 0;
@@ -340,7 +340,7 @@ TEST_CASE("zoo: turning clips change heading in the asked direction", "[zoo]") {
     for (double dir : {1.0, -1.0}) {
       const Character c = make_character(f, rng);
       ClipSpec s{MotionType::turn, 1.0, 0.5, dir * 0.8, 20, 20};  // about 115 degrees in 1 s
-      const Clip clip = make_clip(c, s, rng);
+      const zoo::Clip clip = make_clip(c, s, rng);
       const auto pose = forward_kinematics(c.skeleton, clip.motion);
       const index_t T = pose.positions.extents()[0], J = pose.positions.extents()[1];
       const Vec3 f0 = pose.rotation(0, 0, J) * Vec3{0, 0, 1}, f1 = pose.rotation(T - 1, 0, J) * Vec3{0, 0, 1};
@@ -440,9 +440,9 @@ TEST_CASE("zoo: part slots agree with each character's own layout", "[zoo][parts
 #else
   const int clips = 600;
 #endif
-  for (const Clip& c : make_zoo(clips, 7)) {
+  for (const zoo::Clip& c : make_zoo(clips, 7)) {
     const PartSlots s = part_slots(canonicalize(c.character.skeleton, c.motion, 20.0));
-    const Rig& r = c.character.rig;
+    const zoo::Rig& r = c.character.rig;
     auto& f = per_family[family_name(c.character.family)];
     auto score = [&](const zoo::Limb& l, int front) {  // front: 1 front, 0 hind, -1 not scored
       if (l.side == Side::center) return;
@@ -499,7 +499,7 @@ TEST_CASE("zoo: every character keeps its left where it was built (its root's +X
   // root's +X (a wrong reading would turn the canonical frame of a training clip). Fish,
   // snakes and robot arms also have most bones along one axis, as degenerate bind poses do.
   index_t kept = 0, clips = 0, along = 0;
-  for (const Clip& c : make_zoo(400, 11)) {
+  for (const zoo::Clip& c : make_zoo(400, 11)) {
     const CanonicalClip cc = canonicalize(c.character.skeleton, c.motion, 20.0);
     ++clips;
     kept += rig_left(cc)[0] == 1.0;

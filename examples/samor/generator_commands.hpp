@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // The generator subcommands of the `samor` tool (train-generator, generate, edit,
 // eval-generator), in their own translation unit: the generator's templates are instantiated
-// once, here, and it compiles beside cli_model.cpp.
+// once, here, and it compiles beside tokenizer_commands.cpp.
 #pragma once
 
 #include <memory>

@@ -22,7 +22,7 @@
 
 #include <samor/samor.hpp>
 
-// The tokenizer's class templates are instantiated once, in cli_model.cpp; the other
+// The tokenizer's class templates are instantiated once, in tokenizer_commands.cpp; the other
 // subcommand sources only call them (compile time: each instantiation costs ~40 s at -O2).
 extern template class samor::model::PartTokenizer<float>;
 extern template class samor::model::ClipCodec<float>;
@@ -116,6 +116,14 @@ inline CLI::Validator finite_positive(double hi = 1e12) {
 }
 // Worker threads: 1 up to a sane multiple of the machine's cores.
 inline int max_threads() { return std::max(64, 4 * static_cast<int>(std::thread::hardware_concurrency())); }
+
+// Options several commands share, each registered here once.
+inline void add_threads_option(CLI::App* a, int& threads) {
+  a->add_option("--threads", threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
+}
+inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenient", lenient, kLenientHelp); }
+inline void add_render_option(CLI::App* a, std::string& png) { a->add_option("--render", png, "Also draw the result as a PNG strip"); }
+inline void add_out_bvh_option(CLI::App* a, std::string& out) { a->add_option("--out", out, "Output BVH")->required(); }
 
 // Files named on the command line: BVH files, or directories searched recursively.
 inline std::vector<fs::path> expand_inputs(const std::vector<std::string>& inputs) {

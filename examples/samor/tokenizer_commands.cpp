@@ -4,9 +4,9 @@
 // normalization, the optimizer and generator states), config.json, log.csv,
 // validation.csv and loss.png.
 
-#include "cli_model.hpp"
+#include "tokenizer_commands.hpp"
 
-#include "cli_common.hpp"
+#include "common.hpp"
 
 #include <chrono>
 #include <cmath>
@@ -28,7 +28,7 @@
 namespace fs = std::filesystem;
 using namespace samor;
 
-// The one instantiation of the tokenizer's class templates (declared extern in cli_common.hpp).
+// The one instantiation of the tokenizer's class templates (declared extern in common.hpp).
 template class samor::model::PartTokenizer<float>;
 template class samor::model::ClipCodec<float>;
 
@@ -423,30 +423,30 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_flag("--no-names", c->no_names, "Train without joint-name embeddings (baseline)");
   t->add_flag("--slot-prior", c->slot_prior,
               "Add the slot labels, log(label + 0.1), to the pooling and inverse-pooling attention logits");
-  t->add_option("--threads", c->threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
-  t->add_flag("--lenient", c->clips.lenient, kLenientHelp);
+  add_threads_option(t, c->threads);
+  add_lenient_flag(t, c->clips.lenient);
 
   auto* e = c->eval = app.add_subcommand("eval", "Reconstruction and round-trip errors of BVH files through a trained model");
   e->add_option("--model", c->model, kModelHelp);
   e->add_option("inputs", c->inputs, "BVH files or directories")->required();
   e->add_flag("--json", c->json, "Print JSON (files[], skipped[], mean)");
-  e->add_flag("--lenient", c->lenient, kLenientHelp);
-  e->add_option("--threads", c->threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
+  add_lenient_flag(e, c->lenient);
+  add_threads_option(e, c->threads);
 
   auto* r = c->reconstruct = app.add_subcommand("reconstruct", "Encode a BVH file and decode it on its own skeleton");
   r->add_option("--model", c->model, kModelHelp);
   r->add_option("--in", c->source, "Input BVH")->required();
-  r->add_option("--out", c->out_file, "Output BVH")->required();
-  r->add_option("--render", c->render, "Also draw the result as a PNG strip");
-  r->add_flag("--lenient", c->lenient, kLenientHelp);
+  add_out_bvh_option(r, c->out_file);
+  add_render_option(r, c->render);
+  add_lenient_flag(r, c->lenient);
 
   auto* x = c->transfer = app.add_subcommand("transfer", "The motion of SOURCE on the skeleton of TARGET");
   x->add_option("--model", c->model, kModelHelp);
   x->add_option("--source", c->source, "BVH whose motion is transferred")->required();
   x->add_option("--target", c->target, "BVH whose skeleton receives it")->required();
-  x->add_option("--out", c->out_file, "Output BVH")->required();
-  x->add_option("--render", c->render, "Also draw the result as a PNG strip");
-  x->add_flag("--lenient", c->lenient, kLenientHelp);
+  add_out_bvh_option(x, c->out_file);
+  add_render_option(x, c->render);
+  add_lenient_flag(x, c->lenient);
 
   auto* m = c->compose = app.add_subcommand("compose", "Part slots from clip A, the rest from clip B, decoded on a target rig");
   m->add_option("--model", c->model, kModelHelp);
@@ -455,9 +455,9 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   m->add_option("--slots", c->slots, "Slots taken from A: root,spine,head,tail,front_left,front_right,hind_left,hind_right")
       ->capture_default_str();
   m->add_option("--target", c->target, "BVH whose skeleton receives the result (default: B's)");
-  m->add_option("--out", c->out_file, "Output BVH")->required();
-  m->add_option("--render", c->render, "Also draw the result as a PNG strip");
-  m->add_flag("--lenient", c->lenient, kLenientHelp);
+  add_out_bvh_option(m, c->out_file);
+  add_render_option(m, c->render);
+  add_lenient_flag(m, c->lenient);
 
   auto* xp = c->export_ = app.add_subcommand("export", "Write a trained tokenizer in its shipped form (weights only, no optimizer state)");
   xp->add_option("--model", c->model, "Run directory or checkpoint")->required();

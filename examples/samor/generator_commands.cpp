@@ -4,9 +4,9 @@
 // checkpoint.safetensors (the model, its configuration, the optimizer and generator states,
 // the tokenizer it was trained on), config.json, log.csv, validation.csv and loss.png.
 
-#include "cli_generator.hpp"
+#include "generator_commands.hpp"
 
-#include "cli_common.hpp"
+#include "common.hpp"
 
 #include <chrono>
 #include <cstdio>
@@ -398,8 +398,8 @@ void add_sampling_options(CLI::App* a, GeneratorCommands& c) {
   a->add_option("--seed", c.gen.seed, "Sampling seed")->capture_default_str();
   a->add_option("--tokenizer", c.tokenizer, "Tokenizer run directory (default: the one the generator was trained on)");
   a->add_option("--text-embeddings", c.text_table, "Precomputed text table (default: the one the generator was trained with)");
-  a->add_option("--threads", c.threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
-  a->add_flag("--lenient", c.lenient, kLenientHelp);
+  add_threads_option(a, c.threads);
+  add_lenient_flag(a, c.lenient);
 }
 
 }  // namespace
@@ -425,16 +425,16 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
       ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
   t->add_option("--text-embeddings", c->text_table,
                 "Precomputed sentence vectors (safetensors: 'embeddings' (N, E), metadata 'captions') instead of the built-in encoder");
-  t->add_option("--threads", c->threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
-  t->add_flag("--lenient", c->clips.lenient, kLenientHelp);
+  add_threads_option(t, c->threads);
+  add_lenient_flag(t, c->clips.lenient);
 
   auto* g = c->generate = app.add_subcommand("generate", "Text to motion on any rig: a clip of TARGET's skeleton doing TEXT");
   g->add_option("--generator", c->generator, "Generator directory, model folder or checkpoint (default: the shipped one)");
   g->add_option("--text", c->text, "What the character does")->required();
   g->add_option("--target", c->target, "BVH whose skeleton performs it")->required();
   g->add_option("--seconds", c->seconds, "Length of the clip")->capture_default_str()->check(finite_range(0.05, 3600));
-  g->add_option("--out", c->out_file, "Output BVH")->required();
-  g->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  add_out_bvh_option(g, c->out_file);
+  add_render_option(g, c->render);
   add_sampling_options(g, *c);
 
   auto* e = c->edit = app.add_subcommand("edit", "Regenerate some part slots of a clip from a prompt; every other slot's tokens stay");
@@ -446,8 +446,8 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   e->add_option("--from", c->from, "Start of the edited time range (seconds)")->capture_default_str()->check(finite_range(0, 1e7));
   e->add_option("--to", c->to, "End of the edited time range (seconds; default: the end)")->check(finite_range(0, 1e7));
   e->add_option("--target", c->target, "BVH whose skeleton receives the result (default: the source's)");
-  e->add_option("--out", c->out_file, "Output BVH")->required();
-  e->add_option("--render", c->render, "Also draw the result as a PNG strip");
+  add_out_bvh_option(e, c->out_file);
+  add_render_option(e, c->render);
   add_sampling_options(e, *c);
 
   auto* v = c->eval = app.add_subcommand("eval-generator",

@@ -1,27 +1,34 @@
 // SPDX-License-Identifier: MIT
-// samor: the command-line tool. One binary, subcommands:
-//   samor inspect FILE... [--json]       joints, frames, fps, units guess, up axis, part slots
-//   samor zoo --out DIR [--count N] [--seed S]   procedural zoo clips as BVH with captions
-//   samor render FILE.bvh --out X.png [--gif] [--view V] [--frames N]   stick-figure strip
-//   samor train / eval / reconstruct / transfer / compose              the part tokenizer (cli_model.cpp)
-// Errors print FILE:LINE: message (for BVH files) and exit non-zero.
+// samor inspect / zoo / render: files without a model (what a BVH file holds, the procedural
+// zoo as BVH, stick-figure strips and GIFs).
 
+#include "file_commands.hpp"
+
+#include "common.hpp"
+
+#include <algorithm>
 #include <cstdio>
-#include <cstring>
 #include <filesystem>
 #include <string>
 #include <vector>
 
-#include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 
 #include <samor/samor.hpp>
 
-#include "cli_generator.hpp"
-#include "cli_model.hpp"
+namespace samor_cli {
 
-namespace fs = std::filesystem;
-using namespace samor;
+struct FileCommands {
+  CLI::App *inspect = nullptr, *zoo = nullptr, *render = nullptr;
+  std::vector<std::string> files;
+  bool json = false, lenient = false;
+  std::string zoo_dir;
+  int count = 16;
+  std::uint64_t seed = 1;
+  std::string render_file, render_out, view = "three_quarter";
+  bool gif = false;
+  int frames = 8, size = 256;
+};
 
 namespace {
 
@@ -38,9 +45,7 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
   int failures = 0;
   for (const auto& f : files) {
     try {
-      io::BvhOptions opt;
-      opt.strict = !lenient;
-      const io::BvhData d = io::read_bvh(f, opt);
+      const io::BvhData d = io::read_bvh(f, read_options(lenient).bvh());
       for (const auto& w : d.warnings) std::fprintf(stderr, "%s\n", w.c_str());
       const Skeleton& sk = d.skeleton;
       const auto rest = unrotated_pose(sk, d.motion, 0);
@@ -156,11 +161,12 @@ int cmd_zoo(const std::string& dir, int count, std::uint64_t seed) {
   return 0;
 }
 
-int cmd_render(const std::string& file, const std::string& out, bool gif, const std::string& view, int frames, int size) {
+int cmd_render(const std::string& file, const std::string& out, bool gif, const std::string& view, int frames, int size, bool lenient) {
   try {
     io::check_destination(out);
     io::check_not_an_input(out, {file});
-    const io::BvhData d = io::read_bvh(file);
+    const io::BvhData d = io::read_bvh(file, read_options(lenient).bvh());
+    for (const auto& w : d.warnings) std::fprintf(stderr, "samor: warning: %s\n", w.c_str());
     if (d.motion.frames() < 1) {
       std::fprintf(stderr, "%s: no frames to render\n", file.c_str());
       return 1;
@@ -197,51 +203,34 @@ int cmd_render(const std::string& file, const std::string& out, bool gif, const 
 
 }  // namespace
 
-int main(int argc, char** argv) {
-  CLI::App app{"samor: motion of articulated characters of any skeleton (BVH tools, procedural zoo, part tokenizer, text-to-motion generator)"};
-  app.require_subcommand(1);
+std::shared_ptr<FileCommands> add_file_commands(CLI::App& app) {
+  auto c = std::make_shared<FileCommands>();
+  c->inspect = app.add_subcommand("inspect", "Joints, frames, fps, units guess, up axis and part slot of each joint (N: its name decided, G: geometry)");
+  c->inspect->add_option("files", c->files, "BVH files")->required();
+  c->inspect->add_flag("--json", c->json, "Print JSON instead of text");
+  add_lenient_flag(c->inspect, c->lenient);
 
-  std::vector<std::string> files;
-  bool json = false, lenient = false;
-  auto* inspect = app.add_subcommand("inspect", "Joints, frames, fps, units guess, up axis and part slot of each joint (N: its name decided, G: geometry)");
-  inspect->add_option("files", files, "BVH files")->required();
-  inspect->add_flag("--json", json, "Print JSON instead of text");
-  inspect->add_flag("--lenient", lenient, "Accept a frame-count mismatch (reported as a warning)");
+  c->zoo = app.add_subcommand("zoo", "Write procedural zoo clips as BVH, with their captions");
+  c->zoo->add_option("--out", c->zoo_dir, "Output directory")->required();
+  c->zoo->add_option("--count", c->count, "Number of clips")->capture_default_str();
+  c->zoo->add_option("--seed", c->seed, "Random seed (same seed, same clips)")->capture_default_str();
 
-  std::string zoo_dir;
-  int count = 16;
-  std::uint64_t seed = 1;
-  auto* zoo_cmd = app.add_subcommand("zoo", "Write procedural zoo clips as BVH, with their captions");
-  zoo_cmd->add_option("--out", zoo_dir, "Output directory")->required();
-  zoo_cmd->add_option("--count", count, "Number of clips")->capture_default_str();
-  zoo_cmd->add_option("--seed", seed, "Random seed (same seed, same clips)")->capture_default_str();
-
-  std::string render_file, render_out, view = "three_quarter";
-  bool gif = false;
-  int frames = 8, size = 256;
-  auto* render = app.add_subcommand("render", "Draw a BVH motion as a strip of stick figures (PNG) or an animated GIF");
-  render->add_option("file", render_file, "BVH file")->required();
-  render->add_option("--out", render_out, "Output .png (or .gif with --gif)")->required();
-  render->add_flag("--gif", gif, "Write an animated GIF of every frame instead of a strip");
-  render->add_option("--view", view, "side, three_quarter, front or top")->capture_default_str();
-  render->add_option("--frames", frames, "Panels in the strip")->capture_default_str()->check(CLI::Range(1, 64));
-  render->add_option("--size", size, "Panel size in pixels")->capture_default_str()->check(CLI::Range(32, 2048));
-
-  auto model_commands = samor_cli::add_model_commands(app);
-  auto generator_commands = samor_cli::add_generator_commands(app);
-
-  CLI11_PARSE(app, argc, argv);
-  try {
-    if (const int rc = samor_cli::run_model_command(*model_commands); rc >= 0) return rc;
-    if (const int rc = samor_cli::run_generator_command(*generator_commands); rc >= 0) return rc;
-    if (*inspect) return cmd_inspect(files, json, lenient);
-    if (*zoo_cmd) return cmd_zoo(zoo_dir, count, seed);
-    if (*render) return cmd_render(render_file, render_out, gif, view, frames, size);
-  } catch (const std::exception& e) {
-    // Our messages already name their source ("samor train: ...", "samor::read_bvh: ...").
-    const bool named = std::strncmp(e.what(), "samor", 5) == 0;
-    std::fprintf(stderr, "%s%s\n", named ? "" : "samor: ", e.what());
-    return 1;
-  }
-  return 0;
+  auto* r = c->render = app.add_subcommand("render", "Draw a BVH motion as a strip of stick figures (PNG) or an animated GIF");
+  r->add_option("file", c->render_file, "BVH file")->required();
+  r->add_option("--out", c->render_out, "Output .png (or .gif with --gif)")->required();
+  r->add_flag("--gif", c->gif, "Write an animated GIF of every frame instead of a strip");
+  r->add_option("--view", c->view, "side, three_quarter, front or top")->capture_default_str();
+  r->add_option("--frames", c->frames, "Panels in the strip")->capture_default_str()->check(CLI::Range(1, 64));
+  r->add_option("--size", c->size, "Panel size in pixels")->capture_default_str()->check(CLI::Range(32, 2048));
+  add_lenient_flag(r, c->lenient);
+  return c;
 }
+
+int run_file_command(FileCommands& c) {
+  if (*c.inspect) return cmd_inspect(c.files, c.json, c.lenient);
+  if (*c.zoo) return cmd_zoo(c.zoo_dir, c.count, c.seed);
+  if (*c.render) return cmd_render(c.render_file, c.render_out, c.gif, c.view, c.frames, c.size, c.lenient);
+  return -1;
+}
+
+}  // namespace samor_cli
