@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: MIT
-// The MaskGIT generator (include/samor/model/generator.hpp) at GeneratorConfig::named("small")
+// The MaskGIT generator (include/samor/generator/mask_generator.hpp) at GeneratorConfig::named("small")
 // with the default token layout: K = 8 parts, Q = 4 RVQ layers, 512 codes; d = 128, 4 heads,
 // FF 4d, 4 base blocks + 2 residual blocks, the built-in text encoder (2 blocks, 8192 hashed
 // buckets), dropout 0.1 in training. A randomly initialized model: the cost does not depend on
@@ -45,11 +45,11 @@
 #include <samor/autograd.hpp>
 #include <samor/core.hpp>
 #include <samor/data/loader.hpp>
-#include <samor/model/generation.hpp>
-#include <samor/model/generator.hpp>
-#include <samor/model/generator_config.hpp>
-#include <samor/model/generator_trainer.hpp>
-#include <samor/model/skeleton_inputs.hpp>
+#include <samor/generator/generation.hpp>
+#include <samor/generator/mask_generator.hpp>
+#include <samor/generator/generator_config.hpp>
+#include <samor/training/generator_trainer.hpp>
+#include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/nn/parameters.hpp>
 
 namespace {

@@ -35,8 +35,8 @@
 #include <samor/data/loader.hpp>
 #include <samor/data/stats.hpp>
 #include <samor/data/windows.hpp>
-#include <samor/model/config.hpp>
-#include <samor/model/tokenizer.hpp>
+#include <samor/tokenizer/tokenizer_config.hpp>
+#include <samor/tokenizer/part_tokenizer.hpp>
 #include <samor/nn/parameters.hpp>
 #include <samor/optim/adam.hpp>
 #include <samor/optim/schedule.hpp>

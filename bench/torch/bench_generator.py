@@ -2,7 +2,7 @@
 # SPDX-License-Identifier: MIT
 """PyTorch counterpart of bench/bench_generator.cpp: the SAMoR MaskGIT generator at
 GeneratorConfig::named("small") (K = 8 parts, Q = 4 RVQ layers, 512 codes), the same
-architecture and layer shapes as include/samor/model/{generator,token_transformer,text_encoder,
+architecture and layer shapes as include/samor/generator/{mask_generator,token_transformer,text_encoder,
 skeleton_pool,generation}.hpp:
 
   text      EmbeddingBag(8192, d, mean) over each word's hashed row + character-trigram rows

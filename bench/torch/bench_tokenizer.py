@@ -2,7 +2,7 @@
 # SPDX-License-Identifier: MIT
 """PyTorch counterpart of bench/bench_tokenizer.cpp: the SAMoR part tokenizer at the reference
 configuration (/work/shared/DESIGN.md, "Reference benchmark configuration"), the same
-architecture and layer shapes as include/samor/model/{tokenizer,graph_block,skeleton_encoding,
+architecture and layer shapes as include/samor/tokenizer/{part_tokenizer,graph_block,skeleton_encoding,
 name_embedding,rvq}.hpp:
 
   encoder   input Linear(13, d) + skeleton encoding (anchor Linear(52, d) of the sinusoidal

@@ -15307,9 +15307,15 @@ double frechet_distance(const Tensor<Real, dynamic_shape<2>>& a, const Tensor<Re
 // ---- end samor/eval/generation_metrics.hpp ----
 // ---- end samor/eval.hpp ----
 // ---- begin samor/model.hpp ----
-// The models: the SAMoR part tokenizer (RVQ-VAE over part tokens) and its building blocks.
+// The models, all in namespace samor::model: the part tokenizer (samor/tokenizer/), the
+// MaskGIT generator (samor/generator/) and their training (samor/training/).
 
-// ---- begin samor/model/config.hpp ----
+// ---- begin samor/tokenizer.hpp ----
+// The SAMoR part tokenizer: configuration, skeleton encoding (rest-pose anchors, joint names,
+// graph bias), graph blocks, pooling into K part tokens, residual vector quantization with one
+// shared codebook, decoding on any target rig, its losses, and whole clips through it.
+
+// ---- begin samor/tokenizer/tokenizer_config.hpp ----
 // The part tokenizer's configuration: every width, count and loss weight, with the named
 // configurations `tiny` (tests), `small` (learns something useful in minutes on 2 cores) and
 // `reference` (DESIGN.md's benchmark configuration), and a JSON form stored with the model.
@@ -15521,63 +15527,39 @@ inline TokenizerConfig config_from_json(const std::string& text) {
 }
 
 }  // namespace samor::model
-// ---- end samor/model/config.hpp ----
-// ---- begin samor/model/graph_block.hpp ----
-// One graph-transformer block over motion laid out (B, T, J, d), pre-LayerNorm residuals:
-//   spatial:  multi-head self-attention over the J joints of each frame, with the graph
-//             bias of the frame's skeleton and its padding mask;
-//   temporal: multi-head self-attention over the T frames of each joint;
-//   feed-forward: Linear, GELU, Linear (width ff_mult d).
-// Padded joints never reach real ones: they are masked keys in the spatial step, and the
-// temporal and feed-forward steps treat each joint by itself.
+// ---- end samor/tokenizer/tokenizer_config.hpp ----
+// ---- begin samor/tokenizer/time_embedding.hpp ----
+// Sinusoidal position features (Vaswani et al.): step t, channel pair i ->
+// sin(t f_i), cos(t f_i) with f_i = 10000^(-2 i / d). Used for time steps of the tokenizer
+// and the generator and for word positions of the text encoder.
 
-#include <string>
+#include <cmath>
+#include <map>
+#include <utility>
 
 
 namespace samor::model {
 
-template <class T>
-struct GraphBlock {
-  index_t d = 0;
-  nn::LayerNorm<T> ln_spatial, ln_temporal, ln_ff;
-  nn::MultiHeadAttention<T> spatial, temporal;
-  nn::Linear<T> ff1, ff2;
-
-  GraphBlock(Rng& rng, index_t d_model, index_t heads, index_t ff_mult)
-      : d(d_model), ln_spatial(d_model), ln_temporal(d_model), ln_ff(d_model), spatial(rng, {d_model, heads}),
-        temporal(rng, {d_model, heads}), ff1(rng, d_model, ff_mult * d_model), ff2(rng, ff_mult * d_model, d_model) {}
-
-  /// x (B, T, J, d) -> (B, T, J, d). graph_bias (B, H, J, J) or null; joint_mask (B * T, J)
-  /// (1 = padded) or null.
-  Var<T, 4> operator()(Tape<T>& tape, const Var<T, 4>& x, const Var<T, 4>* graph_bias,
-                       const Tensor<std::uint8_t, dynamic_shape<2>>* joint_mask) {
-    const auto e = x.extents();
-    const index_t B = e[0], Tn = e[1], J = e[2];
-    auto s = reshape(x, extents_t<3>{B * Tn, J, d});  // frames as attention batches
-    s = s + spatial(tape, ln_spatial(tape, s), nn::AttentionBias<T>(graph_bias), joint_mask);
-    // Joints as attention batches: (B, T, J, d) -> (B, J, T, d) -> (B J, T, d).
-    auto t = reshape(permute(reshape(s, extents_t<4>{B, Tn, J, d}), extents_t<4>{0, 2, 1, 3}),
-                     extents_t<3>{B * J, Tn, d});
-    t = t + temporal(tape, ln_temporal(tape, t));
-    t = t + ff2(tape, gelu(ff1(tape, ln_ff(tape, t))));
-    return contiguous(permute(reshape(t, extents_t<4>{B, J, Tn, d}), extents_t<4>{0, 2, 1, 3}));
-  }
-
-  template <class F>
-  void for_each_parameter(const std::string& prefix, F&& f) {
-    ln_spatial.for_each_parameter(nn::join_name(prefix, "ln_spatial"), f);
-    spatial.for_each_parameter(nn::join_name(prefix, "spatial"), f);
-    ln_temporal.for_each_parameter(nn::join_name(prefix, "ln_temporal"), f);
-    temporal.for_each_parameter(nn::join_name(prefix, "temporal"), f);
-    ln_ff.for_each_parameter(nn::join_name(prefix, "ln_ff"), f);
-    ff1.for_each_parameter(nn::join_name(prefix, "ff1"), f);
-    ff2.for_each_parameter(nn::join_name(prefix, "ff2"), f);
-  }
-};
+/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d). Computed once per (steps, d)
+/// and thread (every forward pass of a model asks for the same few shapes).
+inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
+  thread_local std::map<std::pair<index_t, index_t>, Tensor<float, dynamic_shape<2>>> cache;
+  const auto key = std::make_pair(steps, d);
+  if (const auto it = cache.find(key); it != cache.end()) return it->second;
+  Tensor<float, dynamic_shape<2>> e({steps, d});
+  for (index_t t = 0; t < steps; ++t)
+    for (index_t i = 0; i < d / 2; ++i) {
+      const double f = std::pow(10000.0, -2.0 * static_cast<double>(i) / static_cast<double>(d));
+      e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
+      e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
+    }
+  if (cache.size() < 64) cache.emplace(key, e);
+  return e;
+}
 
 }  // namespace samor::model
-// ---- end samor/model/graph_block.hpp ----
-// ---- begin samor/model/name_embedding.hpp ----
+// ---- end samor/tokenizer/time_embedding.hpp ----
+// ---- begin samor/tokenizer/name_embedding.hpp ----
 // Joint-name embeddings, fastText style: a normalized name ("left fore arm") becomes the
 // mean of learned rows for its word pieces, the character trigrams of each piece ("<fo",
 // "for", "ore", "re>") and its side, all hashed into one table. Row 0 is the learned
@@ -15663,8 +15645,221 @@ struct NameEmbedding {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/name_embedding.hpp ----
-// ---- begin samor/model/rvq.hpp ----
+// ---- end samor/tokenizer/name_embedding.hpp ----
+// ---- begin samor/tokenizer/skeleton_inputs.hpp ----
+// What the tokenizer needs to know about a set of skeletons, padded to the largest: the
+// rest-pose anchor, tree depth, graph hops and edge types, the padding mask, part-slot
+// labels and normalized names. The encoder reads the source skeletons of a batch; the
+// decoder reads target skeletons, which are the same for reconstruction and others for
+// transfer.
+//
+//   auto src = samor::model::skeleton_inputs(batch);            // the batch's own rigs
+//   auto dst = samor::model::skeleton_inputs({&dog, &dog});     // decode both samples on a dog
+
+#include <algorithm>
+#include <cstdint>
+#include <vector>
+
+
+namespace samor::model {
+
+/// B skeletons padded to Jmax joints (data::SkeletonBatch).
+using SkeletonInputs = data::SkeletonBatch;
+
+/// The source skeletons of a batch.
+inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
+  SkeletonInputs s;
+  s.rest = b.rest;
+  s.depth = b.depth;
+  s.hops = b.hops;
+  s.edge_types = b.edge_types;
+  s.joint_mask = b.joint_mask;
+  s.part_labels = b.part_labels;
+  s.joint_counts = b.joint_counts;
+  s.names = b.names;
+  return s;
+}
+
+/// The skeletons of the given clips (one entry per batch item; repeats are fine).
+inline SkeletonInputs skeleton_inputs(const std::vector<const data::MotionClip*>& clips) {
+  return data::make_skeleton_batch(clips);
+}
+
+/// The (B * reps, Jmax) mask of each skeleton repeated `reps` times in a row (skeleton b
+/// covers rows b * reps .. b * reps + reps - 1): the key padding mask of attention over the
+/// joints of every frame, batch items laid out (B, T').
+inline Tensor<std::uint8_t, dynamic_shape<2>> repeat_mask(const Tensor<std::uint8_t, dynamic_shape<2>>& mask,
+                                                          index_t reps) {
+  const index_t B = mask.extents()[0], J = mask.extents()[1];
+  Tensor<std::uint8_t, dynamic_shape<2>> out({B * reps, J});
+  for (index_t b = 0; b < B; ++b)
+    for (index_t r = 0; r < reps; ++r) std::copy_n(mask.data() + b * J, J, out.data() + (b * reps + r) * J);
+  return out;
+}
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/skeleton_inputs.hpp ----
+// ---- begin samor/tokenizer/skeleton_encoding.hpp ----
+// Skeleton conditioning: what the transformer knows about a rig besides its motion.
+//  - SkeletonEncoding: per joint, the rest-pose anchor (position and tree depth ->
+//    sinusoidal features -> linear) plus the joint-name embedding (with whole-skeleton name
+//    dropout in training) -> (B, Jmax, d).
+//  - GraphBias: per attention head, a learned logit bias indexed by (hop distance, edge
+//    type) of every joint pair -> (B, H, Jmax, Jmax), one bias group per skeleton.
+
+#include <cmath>
+#include <numbers>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+/// Width of the anchor features for `frequencies` sinusoid frequencies.
+inline constexpr index_t anchor_width(index_t frequencies) { return 4 * (2 * frequencies + 1); }
+
+/// Anchor features (B * Jmax, anchor_width(F)): for each of x, y, z (normalized rest pose) and
+/// depth / 8, the value and sin / cos at frequencies pi 2^k, k < F.
+inline Tensor<float, dynamic_shape<2>> anchor_features(const SkeletonInputs& s, index_t frequencies) {
+  const index_t B = s.size(), J = s.max_joints(), W = anchor_width(frequencies);
+  Tensor<float, dynamic_shape<2>> out({B * J, W});
+  for (index_t b = 0; b < B; ++b)
+    for (index_t j = 0; j < J; ++j) {
+      const double v[4] = {s.rest(b, j, 0), s.rest(b, j, 1), s.rest(b, j, 2), s.depth(b, j) / 8.0};
+      float* row = out.data() + (b * J + j) * W;
+      index_t at = 0;
+      for (double x : v) {
+        row[at++] = static_cast<float>(x);
+        for (index_t k = 0; k < frequencies; ++k) {
+          const double f = std::numbers::pi * std::ldexp(1.0, static_cast<int>(k));
+          row[at++] = static_cast<float>(std::sin(f * x));
+          row[at++] = static_cast<float>(std::cos(f * x));
+        }
+      }
+    }
+  return out;
+}
+
+/// Per-joint skeleton embedding: anchor + names.
+template <class T>
+struct SkeletonEncoding {
+  index_t d = 0, frequencies = 6;
+  bool use_names = true;
+  nn::Linear<T> anchor;
+  NameEmbedding<T> names;
+
+  SkeletonEncoding(Rng& rng, index_t d_model, index_t anchor_frequencies, index_t name_buckets, bool with_names)
+      : d(d_model), frequencies(anchor_frequencies), use_names(with_names),
+        anchor(rng, anchor_width(anchor_frequencies), d_model), names(rng, with_names ? name_buckets : 8, d_model) {}
+
+  /// s: B skeletons; dropped[b]: skeleton b's names replaced by "unknown" -> (B, Jmax, d).
+  Var<T, 3> operator()(Tape<T>& tape, const SkeletonInputs& s, const std::vector<bool>& dropped) {
+    const index_t B = s.size(), J = s.max_joints();
+    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies)));  // (B * J, W)
+    auto e = anchor(tape, feats);                                  // (B * J, d)
+    if (use_names) e = e + names(tape, s.names, J, dropped);
+    return reshape(e, extents_t<3>{B, J, d});
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    anchor.for_each_parameter(nn::join_name(prefix, "anchor"), f);
+    if (use_names) names.for_each_parameter(nn::join_name(prefix, "names"), f);
+  }
+};
+
+/// (B * Jmax * Jmax) rows of the (hop, edge type) bias table for every joint pair.
+inline Tensor<index_t, dynamic_shape<1>> pair_bias_index(const SkeletonInputs& s) {
+  const index_t B = s.size(), J = s.max_joints();
+  Tensor<index_t, dynamic_shape<1>> idx({B * J * J});
+  for (index_t b = 0; b < B; ++b)
+    for (index_t i = 0; i < J; ++i)
+      for (index_t j = 0; j < J; ++j)
+        idx((b * J + i) * J + j) =
+            static_cast<index_t>(s.hops(b, i, j)) * edge_type_count + static_cast<index_t>(s.edge_types(b, i, j));
+  return idx;
+}
+
+/// Learned per-head bias over (hop, edge type); zero at initialization.
+template <class T>
+struct GraphBias {
+  static constexpr index_t table_rows = 6 * edge_type_count;  // hops 0..5 x edge types
+  Parameter<T, 2> table;                                      // (36, H)
+
+  explicit GraphBias(index_t heads) : table({table_rows, heads}) {}
+
+  /// pair_index: pair_bias_index of B skeletons of Jmax joints -> (B, H, Jmax, Jmax).
+  Var<T, 4> operator()(Tape<T>& tape, const Tensor<index_t, dynamic_shape<1>>& pair_index, index_t B, index_t J) {
+    const index_t H = table.value.extents()[1];
+    auto rows = index_select(tape.parameter(table), 0, pair_index);                    // (B J J, H)
+    auto grid = reshape(rows, extents_t<4>{B, J, J, H});                               // (B, J, J, H)
+    return contiguous(permute(grid, extents_t<4>{0, 3, 1, 2}));                        // (B, H, J, J)
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "table"), table);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/skeleton_encoding.hpp ----
+// ---- begin samor/tokenizer/graph_block.hpp ----
+// One graph-transformer block over motion laid out (B, T, J, d), pre-LayerNorm residuals:
+//   spatial:  multi-head self-attention over the J joints of each frame, with the graph
+//             bias of the frame's skeleton and its padding mask;
+//   temporal: multi-head self-attention over the T frames of each joint;
+//   feed-forward: Linear, GELU, Linear (width ff_mult d).
+// Padded joints never reach real ones: they are masked keys in the spatial step, and the
+// temporal and feed-forward steps treat each joint by itself.
+
+#include <string>
+
+
+namespace samor::model {
+
+template <class T>
+struct GraphBlock {
+  index_t d = 0;
+  nn::LayerNorm<T> ln_spatial, ln_temporal, ln_ff;
+  nn::MultiHeadAttention<T> spatial, temporal;
+  nn::Linear<T> ff1, ff2;
+
+  GraphBlock(Rng& rng, index_t d_model, index_t heads, index_t ff_mult)
+      : d(d_model), ln_spatial(d_model), ln_temporal(d_model), ln_ff(d_model), spatial(rng, {d_model, heads}),
+        temporal(rng, {d_model, heads}), ff1(rng, d_model, ff_mult * d_model), ff2(rng, ff_mult * d_model, d_model) {}
+
+  /// x (B, T, J, d) -> (B, T, J, d). graph_bias (B, H, J, J) or null; joint_mask (B * T, J)
+  /// (1 = padded) or null.
+  Var<T, 4> operator()(Tape<T>& tape, const Var<T, 4>& x, const Var<T, 4>* graph_bias,
+                       const Tensor<std::uint8_t, dynamic_shape<2>>* joint_mask) {
+    const auto e = x.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2];
+    auto s = reshape(x, extents_t<3>{B * Tn, J, d});  // frames as attention batches
+    s = s + spatial(tape, ln_spatial(tape, s), nn::AttentionBias<T>(graph_bias), joint_mask);
+    // Joints as attention batches: (B, T, J, d) -> (B, J, T, d) -> (B J, T, d).
+    auto t = reshape(permute(reshape(s, extents_t<4>{B, Tn, J, d}), extents_t<4>{0, 2, 1, 3}),
+                     extents_t<3>{B * J, Tn, d});
+    t = t + temporal(tape, ln_temporal(tape, t));
+    t = t + ff2(tape, gelu(ff1(tape, ln_ff(tape, t))));
+    return contiguous(permute(reshape(t, extents_t<4>{B, J, Tn, d}), extents_t<4>{0, 2, 1, 3}));
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    ln_spatial.for_each_parameter(nn::join_name(prefix, "ln_spatial"), f);
+    spatial.for_each_parameter(nn::join_name(prefix, "spatial"), f);
+    ln_temporal.for_each_parameter(nn::join_name(prefix, "ln_temporal"), f);
+    temporal.for_each_parameter(nn::join_name(prefix, "temporal"), f);
+    ln_ff.for_each_parameter(nn::join_name(prefix, "ln_ff"), f);
+    ff1.for_each_parameter(nn::join_name(prefix, "ff1"), f);
+    ff2.for_each_parameter(nn::join_name(prefix, "ff2"), f);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/graph_block.hpp ----
+// ---- begin samor/tokenizer/rvq.hpp ----
 // Residual vector quantization with one codebook set shared by every token (all parts, all
 // rigs). Layer q quantizes what layers < q left over: r_0 = x, c_q = nearest code of r_q,
 // r_{q+1} = r_q - c_q; the token's value is the sum of its Q codes.
@@ -15924,221 +16119,8 @@ class ResidualVQ {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/rvq.hpp ----
-// ---- begin samor/model/skeleton_encoding.hpp ----
-// Skeleton conditioning: what the transformer knows about a rig besides its motion.
-//  - SkeletonEncoding: per joint, the rest-pose anchor (position and tree depth ->
-//    sinusoidal features -> linear) plus the joint-name embedding (with whole-skeleton name
-//    dropout in training) -> (B, Jmax, d).
-//  - GraphBias: per attention head, a learned logit bias indexed by (hop distance, edge
-//    type) of every joint pair -> (B, H, Jmax, Jmax), one bias group per skeleton.
-
-#include <cmath>
-#include <numbers>
-#include <string>
-#include <vector>
-
-// ---- begin samor/model/skeleton_inputs.hpp ----
-// What the tokenizer needs to know about a set of skeletons, padded to the largest: the
-// rest-pose anchor, tree depth, graph hops and edge types, the padding mask, part-slot
-// labels and normalized names. The encoder reads the source skeletons of a batch; the
-// decoder reads target skeletons, which are the same for reconstruction and others for
-// transfer.
-//
-//   auto src = samor::model::skeleton_inputs(batch);            // the batch's own rigs
-//   auto dst = samor::model::skeleton_inputs({&dog, &dog});     // decode both samples on a dog
-
-#include <algorithm>
-#include <cstdint>
-#include <vector>
-
-
-namespace samor::model {
-
-/// B skeletons padded to Jmax joints (data::SkeletonBatch).
-using SkeletonInputs = data::SkeletonBatch;
-
-/// The source skeletons of a batch.
-inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
-  SkeletonInputs s;
-  s.rest = b.rest;
-  s.depth = b.depth;
-  s.hops = b.hops;
-  s.edge_types = b.edge_types;
-  s.joint_mask = b.joint_mask;
-  s.part_labels = b.part_labels;
-  s.joint_counts = b.joint_counts;
-  s.names = b.names;
-  return s;
-}
-
-/// The skeletons of the given clips (one entry per batch item; repeats are fine).
-inline SkeletonInputs skeleton_inputs(const std::vector<const data::MotionClip*>& clips) {
-  return data::make_skeleton_batch(clips);
-}
-
-/// The (B * reps, Jmax) mask of each skeleton repeated `reps` times in a row (skeleton b
-/// covers rows b * reps .. b * reps + reps - 1): the key padding mask of attention over the
-/// joints of every frame, batch items laid out (B, T').
-inline Tensor<std::uint8_t, dynamic_shape<2>> repeat_mask(const Tensor<std::uint8_t, dynamic_shape<2>>& mask,
-                                                          index_t reps) {
-  const index_t B = mask.extents()[0], J = mask.extents()[1];
-  Tensor<std::uint8_t, dynamic_shape<2>> out({B * reps, J});
-  for (index_t b = 0; b < B; ++b)
-    for (index_t r = 0; r < reps; ++r) std::copy_n(mask.data() + b * J, J, out.data() + (b * reps + r) * J);
-  return out;
-}
-
-}  // namespace samor::model
-// ---- end samor/model/skeleton_inputs.hpp ----
-
-namespace samor::model {
-
-/// Width of the anchor features for `frequencies` sinusoid frequencies.
-inline constexpr index_t anchor_width(index_t frequencies) { return 4 * (2 * frequencies + 1); }
-
-/// Anchor features (B * Jmax, anchor_width(F)): for each of x, y, z (normalized rest pose) and
-/// depth / 8, the value and sin / cos at frequencies pi 2^k, k < F.
-inline Tensor<float, dynamic_shape<2>> anchor_features(const SkeletonInputs& s, index_t frequencies) {
-  const index_t B = s.size(), J = s.max_joints(), W = anchor_width(frequencies);
-  Tensor<float, dynamic_shape<2>> out({B * J, W});
-  for (index_t b = 0; b < B; ++b)
-    for (index_t j = 0; j < J; ++j) {
-      const double v[4] = {s.rest(b, j, 0), s.rest(b, j, 1), s.rest(b, j, 2), s.depth(b, j) / 8.0};
-      float* row = out.data() + (b * J + j) * W;
-      index_t at = 0;
-      for (double x : v) {
-        row[at++] = static_cast<float>(x);
-        for (index_t k = 0; k < frequencies; ++k) {
-          const double f = std::numbers::pi * std::ldexp(1.0, static_cast<int>(k));
-          row[at++] = static_cast<float>(std::sin(f * x));
-          row[at++] = static_cast<float>(std::cos(f * x));
-        }
-      }
-    }
-  return out;
-}
-
-/// Per-joint skeleton embedding: anchor + names.
-template <class T>
-struct SkeletonEncoding {
-  index_t d = 0, frequencies = 6;
-  bool use_names = true;
-  nn::Linear<T> anchor;
-  NameEmbedding<T> names;
-
-  SkeletonEncoding(Rng& rng, index_t d_model, index_t anchor_frequencies, index_t name_buckets, bool with_names)
-      : d(d_model), frequencies(anchor_frequencies), use_names(with_names),
-        anchor(rng, anchor_width(anchor_frequencies), d_model), names(rng, with_names ? name_buckets : 8, d_model) {}
-
-  /// s: B skeletons; dropped[b]: skeleton b's names replaced by "unknown" -> (B, Jmax, d).
-  Var<T, 3> operator()(Tape<T>& tape, const SkeletonInputs& s, const std::vector<bool>& dropped) {
-    const index_t B = s.size(), J = s.max_joints();
-    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies)));  // (B * J, W)
-    auto e = anchor(tape, feats);                                  // (B * J, d)
-    if (use_names) e = e + names(tape, s.names, J, dropped);
-    return reshape(e, extents_t<3>{B, J, d});
-  }
-
-  template <class F>
-  void for_each_parameter(const std::string& prefix, F&& f) {
-    anchor.for_each_parameter(nn::join_name(prefix, "anchor"), f);
-    if (use_names) names.for_each_parameter(nn::join_name(prefix, "names"), f);
-  }
-};
-
-/// (B * Jmax * Jmax) rows of the (hop, edge type) bias table for every joint pair.
-inline Tensor<index_t, dynamic_shape<1>> pair_bias_index(const SkeletonInputs& s) {
-  const index_t B = s.size(), J = s.max_joints();
-  Tensor<index_t, dynamic_shape<1>> idx({B * J * J});
-  for (index_t b = 0; b < B; ++b)
-    for (index_t i = 0; i < J; ++i)
-      for (index_t j = 0; j < J; ++j)
-        idx((b * J + i) * J + j) =
-            static_cast<index_t>(s.hops(b, i, j)) * edge_type_count + static_cast<index_t>(s.edge_types(b, i, j));
-  return idx;
-}
-
-/// Learned per-head bias over (hop, edge type); zero at initialization.
-template <class T>
-struct GraphBias {
-  static constexpr index_t table_rows = 6 * edge_type_count;  // hops 0..5 x edge types
-  Parameter<T, 2> table;                                      // (36, H)
-
-  explicit GraphBias(index_t heads) : table({table_rows, heads}) {}
-
-  /// pair_index: pair_bias_index of B skeletons of Jmax joints -> (B, H, Jmax, Jmax).
-  Var<T, 4> operator()(Tape<T>& tape, const Tensor<index_t, dynamic_shape<1>>& pair_index, index_t B, index_t J) {
-    const index_t H = table.value.extents()[1];
-    auto rows = index_select(tape.parameter(table), 0, pair_index);                    // (B J J, H)
-    auto grid = reshape(rows, extents_t<4>{B, J, J, H});                               // (B, J, J, H)
-    return contiguous(permute(grid, extents_t<4>{0, 3, 1, 2}));                        // (B, H, J, J)
-  }
-
-  template <class F>
-  void for_each_parameter(const std::string& prefix, F&& f) {
-    f(nn::join_name(prefix, "table"), table);
-  }
-};
-
-}  // namespace samor::model
-// ---- end samor/model/skeleton_encoding.hpp ----
-// ---- begin samor/model/tokenizer.hpp ----
-// The SAMoR part tokenizer (stage 1 of DESIGN.md): an RVQ-VAE that turns motion of any
-// skeleton into K part tokens per (downsampled) time step, and decodes tokens on any
-// target skeleton. Shapes: B clips, T frames, T' = T / downsample, J joints (padded, with a
-// mask), d width, K parts, Q residual layers.
-//
-//   encoder: features (B, T, J, 13) -> linear + skeleton encoding -> temporal downsampling
-//            per joint -> + time embedding -> L graph blocks (spatial attention with graph
-//            bias and mask, temporal attention, feed-forward)
-//   pooling: K learned queries cross-attend to the J joints of each step -> (B, T', K, d)
-//   RVQ:     one shared codebook set -> codes (B, T', K, Q), straight-through values
-//   decoder: the target skeleton's joint encodings (+ time) cross-attend to the K tokens
-//            (+ part embedding) -> L graph blocks on the target -> temporal upsampling ->
-//            layer norm -> head -> features (B, T, J', 13)
-//
-// With parts = 0 the tokens are the joints themselves (no pooling): the per-joint
-// baseline, whose decoder attends to the source's joint tokens instead of K parts.
-
-#include <algorithm>
-#include <cmath>
-#include <memory>
-#include <string>
-#include <vector>
-
-// ---- begin samor/model/time_embedding.hpp ----
-// Sinusoidal position features (Vaswani et al.): step t, channel pair i ->
-// sin(t f_i), cos(t f_i) with f_i = 10000^(-2 i / d). Used for time steps of the tokenizer
-// and the generator and for word positions of the text encoder.
-
-#include <cmath>
-#include <map>
-#include <utility>
-
-
-namespace samor::model {
-
-/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d). Computed once per (steps, d)
-/// and thread (every forward pass of a model asks for the same few shapes).
-inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
-  thread_local std::map<std::pair<index_t, index_t>, Tensor<float, dynamic_shape<2>>> cache;
-  const auto key = std::make_pair(steps, d);
-  if (const auto it = cache.find(key); it != cache.end()) return it->second;
-  Tensor<float, dynamic_shape<2>> e({steps, d});
-  for (index_t t = 0; t < steps; ++t)
-    for (index_t i = 0; i < d / 2; ++i) {
-      const double f = std::pow(10000.0, -2.0 * static_cast<double>(i) / static_cast<double>(d));
-      e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
-      e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
-    }
-  if (cache.size() < 64) cache.emplace(key, e);
-  return e;
-}
-
-}  // namespace samor::model
-// ---- end samor/model/time_embedding.hpp ----
-// ---- begin samor/model/trajectory_loss.hpp ----
+// ---- end samor/tokenizer/rvq.hpp ----
+// ---- begin samor/tokenizer/trajectory_loss.hpp ----
 // The tokenizer's trajectory term: decoded and true joint positions compared in the frame of
 // the window's first frame, the root's facing and path integrated as decode_features does.
 //
@@ -16193,7 +16175,31 @@ Var<T, 0> trajectory_loss(Tape<T>& tape, const Var<T, 4>& pred, const Var<T, 4>&
 }
 
 }  // namespace samor::model
-// ---- end samor/model/trajectory_loss.hpp ----
+// ---- end samor/tokenizer/trajectory_loss.hpp ----
+// ---- begin samor/tokenizer/part_tokenizer.hpp ----
+// The SAMoR part tokenizer (stage 1 of DESIGN.md): an RVQ-VAE that turns motion of any
+// skeleton into K part tokens per (downsampled) time step, and decodes tokens on any
+// target skeleton. Shapes: B clips, T frames, T' = T / downsample, J joints (padded, with a
+// mask), d width, K parts, Q residual layers.
+//
+//   encoder: features (B, T, J, 13) -> linear + skeleton encoding -> temporal downsampling
+//            per joint -> + time embedding -> L graph blocks (spatial attention with graph
+//            bias and mask, temporal attention, feed-forward)
+//   pooling: K learned queries cross-attend to the J joints of each step -> (B, T', K, d)
+//   RVQ:     one shared codebook set -> codes (B, T', K, Q), straight-through values
+//   decoder: the target skeleton's joint encodings (+ time) cross-attend to the K tokens
+//            (+ part embedding) -> L graph blocks on the target -> temporal upsampling ->
+//            layer norm -> head -> features (B, T, J', 13)
+//
+// With parts = 0 the tokens are the joints themselves (no pooling): the per-joint
+// baseline, whose decoder attends to the source's joint tokens instead of K parts.
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
 
 namespace samor::model {
 
@@ -16656,8 +16662,8 @@ class PartTokenizer {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/tokenizer.hpp ----
-// ---- begin samor/model/clip_codec.hpp ----
+// ---- end samor/tokenizer/part_tokenizer.hpp ----
+// ---- begin samor/tokenizer/clip_codec.hpp ----
 // Whole clips through a trained tokenizer: a clip of any length is cut into windows of the
 // model's training length (the last one shifted to end at the clip's last frame; a clip
 // shorter than a window repeats its last frame), encoded window by window into codes, and
@@ -16948,293 +16954,14 @@ class ClipCodec {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/clip_codec.hpp ----
-// ---- begin samor/model/trainer.hpp ----
-// Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
-// warmup then cosine schedule over the run's plan (steps, or a wall-time budget on the
-// caller's clock: plan_time / set_trained_seconds), validation on whole characters never
-// seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
-// quantizer's EMA buffers, every random generator, the step).
-//
-//   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
-//   while (trainer.steps() < total_steps) auto log = trainer.step();
-//   trainer.save("run/checkpoint.safetensors");
+// ---- end samor/tokenizer/clip_codec.hpp ----
+// ---- end samor/tokenizer.hpp ----
+// ---- begin samor/generator.hpp ----
+// The MaskGIT generator over the tokenizer's codes: configuration, the masking schedule, the
+// built-in text encoder and precomputed text tables, the target rig's vector, the token
+// transformer, the masked base stage and residual stage, guided decoding and part editing.
 
-#include <chrono>
-#include <filesystem>
-#include <map>
-#include <memory>
-#include <string>
-#include <type_traits>
-#include <utility>
-#include <vector>
-
-
-namespace samor::model {
-
-/// Clips to train on and to validate with (whole characters), and the normalization.
-struct TrainingData {
-  std::vector<data::MotionClip> train, validation;
-  data::FeatureStats stats;  // computed from `train`
-};
-
-/// What one step did.
-struct StepLog {
-  long long step = 0;  // after this step
-  double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
-  double decoder_attention = 0, trajectory = 0;
-  double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
-  index_t resets = 0, active_layers = 0;
-};
-
-/// A validation pass: mean losses (eval mode) and reconstruction metrics over windows.
-struct ValidationLog {
-  long long step = 0;
-  index_t windows = 0;
-  double total = 0, reconstruction = 0, nmpjpe = 0, nmpjpe_global = 0;
-};
-
-/// Reads the configuration and normalization stored in a checkpoint's metadata.
-inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const std::filesystem::path& path) {
-  const auto f = io::SafetensorsFile::open(path);
-  const auto& meta = f.metadata();
-  const auto cfg = meta.find("tokenizer.config");
-  const auto st = meta.find("tokenizer.stats");
-  if (cfg == meta.end() || st == meta.end())
-    throw io_error(path.string() + ": not a samor tokenizer checkpoint (no tokenizer.config / tokenizer.stats metadata)");
-  try {
-    return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
-  } catch (const error& e) {  // name the file the metadata came from
-    throw parse_error(path.string() + ": " + e.what());
-  }
-}
-
-/// A class template only so that including this header instantiates nothing: its members
-/// instantiate the whole model's forward and backward. T is the model's scalar; the
-/// tokenizer trains in float (`TokenizerTrainer`).
-template <class T>
-class BasicTokenizerTrainer {
-  static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
-
- public:
-  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown or when
-  /// the run is planned by time (plan_time). Throws samor::error when no training window fits.
-  BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
-      : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
-        plan_{total_steps, 0.0} {
-    cfg_.validate();
-    train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
-    if (train_windows_.empty())
-      throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
-    val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
-    params_ = nn::parameters<T>(model_);
-    buffers_ = nn::buffers<T>(model_);
-    optim::AdamOptions ao;
-    ao.lr = cfg_.lr;
-    adam_ = optim::Adam<T>(ao);
-  }
-
-  PartTokenizer<T>& model() noexcept { return model_; }
-  const TrainingData& data() const noexcept { return data_; }
-  const TokenizerConfig& config() const noexcept { return cfg_; }
-  long long steps() const noexcept { return step_; }
-  std::size_t train_windows() const noexcept { return train_windows_.size(); }
-  std::size_t validation_windows() const noexcept { return val_windows_.size(); }
-
-  /// The learning rate at a step.
-  double lr_at(long long step) const {
-    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
-  }
-
-  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
-  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
-  void plan_time(double seconds) { plan_.time_budget = seconds; }
-  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
-  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
-  double trained_seconds() const noexcept { return trained_seconds_; }
-  const optim::RunPlan& plan() const noexcept { return plan_; }
-
-  /// One optimization step on a random batch.
-  StepLog step() {
-    const auto t0 = std::chrono::steady_clock::now();
-    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
-    auto batch = data::make_batch(data_.train, windows, cfg_.window);
-    data::normalize(batch, data_.stats);
-    tape_.clear();
-    nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, data_.stats, true);
-    backward(l.total);
-    StepLog log;
-    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
-    log.lr = lr_at(step_);
-    adam_.options().lr = log.lr;
-    adam_.step(params_);
-    ++step_;
-    log.step = step_;
-    log.total = l.total.item();
-    log.reconstruction = l.reconstruction;
-    log.position = l.position;
-    log.velocity = l.velocity;
-    log.trajectory = l.trajectory;
-    log.commitment = l.commitment;
-    log.attention = l.attention;
-    log.decoder_attention = l.decoder_attention;
-    log.perplexity = l.quantizer.perplexity;
-    log.usage = l.quantizer.usage;
-    log.resets = l.quantizer.resets;
-    log.active_layers = l.quantizer.active_layers;
-    tape_.clear();
-    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    return log;
-  }
-
-  /// Validation over up to max_windows windows of the validation characters (the same
-  /// windows every time): eval-mode losses and root-aligned / global nMPJPE.
-  ValidationLog validate(std::size_t max_windows = 64) {
-    ValidationLog v;
-    v.step = step_;
-    const std::size_t n = std::min(max_windows, val_windows_.size());
-    if (n == 0) return v;
-    // Evenly spread over the list: every validation character is represented.
-    std::vector<data::Window> chosen;
-    for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
-    NoGrad ng;
-    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
-      const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
-                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
-      auto batch = data::make_batch(data_.validation, w, cfg_.window);
-      data::normalize(batch, data_.stats);
-      Tape<T> tape;
-      const auto l = model_.losses(tape, batch, data_.stats, false);
-      const double k = static_cast<double>(w.size());
-      v.total += l.total.item() * k;
-      v.reconstruction += l.reconstruction * k;
-      // Positions of each window: the pass above decoded it already (eval mode).
-      const Tensor<float, dynamic_shape<4>> pred = denormalize(l.prediction.value().eval(), data_.stats);  // (B, T, J, 13)
-      for (std::size_t i = 0; i < w.size(); ++i) {
-        const index_t J = batch.joint_counts[i];
-        const auto& clip = data_.validation[w[i].clip];
-        const Tensor<float, dynamic_shape<3>> p = slice(select(pred, 0, static_cast<index_t>(i)), 1, 0, J).eval();
-        const Tensor<float, dynamic_shape<3>> r = slice(clip.features, 0, w[i].start, w[i].start + cfg_.window).eval();
-        const auto pd = decode_features(p), rd = decode_features(r);
-        Tensor<float, dynamic_shape<2>> no_contacts;
-        const auto m = eval::motion_metrics(pd.positions, rd.positions, clip.skeleton, rest_of(clip), no_contacts);
-        v.nmpjpe += m.nmpjpe;
-        v.nmpjpe_global += m.nmpjpe_global;
-      }
-    }
-    const double inv = 1.0 / static_cast<double>(n);
-    v.windows = static_cast<index_t>(n);
-    v.total *= inv;
-    v.reconstruction *= inv;
-    v.nmpjpe *= inv;
-    v.nmpjpe_global *= inv;
-    return v;
-  }
-
-  /// Writes a checkpoint that resume() continues from exactly.
-  void save(const std::filesystem::path& path) const {
-    io::TrainingState st;
-    st.step = step_;
-    st.rngs["data"] = data_rng_.state();
-    st.rngs["model"] = model_.rng().state();
-    st.metadata["tokenizer.config"] = to_json(cfg_);
-    st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
-    st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
-    st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
-    st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
-    io::save_checkpoint(path, params_, &adam_, st, buffers_);
-  }
-
-  /// Continues from a checkpoint written by save() with the same configuration and data.
-  void resume(const std::filesystem::path& path) {
-    io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
-    const auto [cfg, stats] = read_model_metadata(path);
-    if (to_json(cfg) != to_json(cfg_))
-      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
-    if (!(stats == data_.stats))
-      throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
-                  " was trained on other data (its normalization statistics differ)");
-    const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
-    step_ = st.step;
-    optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
-    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
-    if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
-  }
-
-  /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
-  static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
-    Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
-    for (index_t j = 0; j < c.joints(); ++j)
-      for (int a = 0; a < 3; ++a) r(j, a) = c.rest(j, a);
-    return r;
-  }
-
- private:
-  TokenizerConfig cfg_;
-  TrainingData data_;
-  PartTokenizer<T> model_;
-  Rng data_rng_;
-  optim::RunPlan plan_;
-  double trained_seconds_ = 0;
-  long long step_ = 0;
-  std::vector<data::Window> train_windows_, val_windows_;
-  std::vector<nn::ParamRef<T>> params_, buffers_;
-  optim::Adam<T> adam_;
-  Tape<T> tape_;
-};
-
-using TokenizerTrainer = BasicTokenizerTrainer<float>;
-
-/// Loads a trained tokenizer (parameters and buffers) and its normalization from a checkpoint.
-template <class T = float>
-struct LoadedTokenizer {
-  std::unique_ptr<PartTokenizer<T>> model;
-  data::FeatureStats stats;
-};
-template <class T = float>
-LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
-  auto [cfg, stats] = read_model_metadata(path);
-  LoadedTokenizer<T> out;
-  out.model = std::make_unique<PartTokenizer<T>>(cfg, 1);
-  out.stats = stats;
-  const auto params = nn::parameters<T>(*out.model);
-  const auto buffers = nn::buffers<T>(*out.model);
-  io::load_checkpoint<T>(path, params, nullptr, buffers);
-  return out;
-}
-
-/// What identifies a tokenizer's codes: a hash of its parameters and codebooks, the same for a
-/// training checkpoint and its export. A generator records it and refuses another tokenizer.
-inline std::string tokenizer_identity(const std::filesystem::path& path) {
-  const auto f = io::SafetensorsFile::open(path);
-  io::detail::ContentHasher h;
-  for (const auto& n : f.names())
-    if (n.rfind("param.", 0) == 0 || n.rfind("buffer.", 0) == 0) {
-      h.add(n);
-      h.add(f.raw(n));
-    }
-  return h.hex();
-}
-
-/// Writes a tokenizer the way a model ships: its parameters and codebook buffers (no optimizer
-/// state, a third of a training checkpoint), its configuration and normalization, and
-/// `metadata` beside them (where it came from). load_tokenizer reads it; training cannot
-/// resume from it. `step`: how long it trained.
-template <class T>
-void save_tokenizer(const std::filesystem::path& path, PartTokenizer<T>& model, const data::FeatureStats& stats,
-                    long long step, const std::map<std::string, std::string>& metadata = {}) {
-  io::TrainingState st;
-  st.step = step;
-  st.metadata = metadata;
-  st.metadata["tokenizer.config"] = to_json(model.config());
-  st.metadata["tokenizer.stats"] = data::to_metadata(stats);
-  io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st, nn::buffers<T>(model));
-}
-
-}  // namespace samor::model
-// ---- end samor/model/trainer.hpp ----
-// ---- begin samor/model/generator_config.hpp ----
+// ---- begin samor/generator/generator_config.hpp ----
 // The MaskGIT generator's configuration (stage 2 of DESIGN.md): widths and depths of the
 // text encoder, the masked (base-layer) transformer and the residual transformer, the
 // training noise and the learning schedule, with the named configurations `tiny` (tests)
@@ -17388,8 +17115,8 @@ inline GeneratorConfig generator_config_from_json(const std::string& text) {
 }
 
 }  // namespace samor::model
-// ---- end samor/model/generator_config.hpp ----
-// ---- begin samor/model/mask_schedule.hpp ----
+// ---- end samor/generator/generator_config.hpp ----
+// ---- begin samor/generator/mask_schedule.hpp ----
 // The MaskGIT cosine schedule: the fraction of tokens masked is gamma(r) = cos(pi r / 2)
 // for r in [0, 1]. Training draws r ~ U(0, 1) per sample; decoding in N iterations keeps
 // floor(n gamma((i + 1) / N)) of n tokens masked after iteration i (all n before the first,
@@ -17427,8 +17154,8 @@ inline index_t masked_after_iteration(index_t n, index_t i, index_t iterations) 
 }
 
 }  // namespace samor::model
-// ---- end samor/model/mask_schedule.hpp ----
-// ---- begin samor/model/text_encoder.hpp ----
+// ---- end samor/generator/mask_schedule.hpp ----
+// ---- begin samor/generator/text_encoder.hpp ----
 // The built-in text encoder of the generator: a caption becomes lower-case words
 // ("A spider scuttles to the left, quickly!" -> a spider scuttles to the left quickly),
 // each word the mean of hashed rows for the word and its character trigrams (fastText style, as the joint names), plus a sinusoidal
@@ -17535,8 +17262,8 @@ struct TextEncoder {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/text_encoder.hpp ----
-// ---- begin samor/model/text_table.hpp ----
+// ---- end samor/generator/text_encoder.hpp ----
+// ---- begin samor/generator/text_table.hpp ----
 // Precomputed sentence embeddings (e.g. CLIP or a sentence-transformer run offline) in place
 // of the built-in text encoder: a safetensors file with one F32 tensor "embeddings" (N, E) and
 // the metadata key "captions", a JSON array of the N captions in row order. A generator
@@ -17615,8 +17342,8 @@ class TextEmbeddingTable {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/text_table.hpp ----
-// ---- begin samor/model/skeleton_pool.hpp ----
+// ---- end samor/generator/text_table.hpp ----
+// ---- begin samor/generator/skeleton_pool.hpp ----
 // The generator's view of a target rig: one pooled vector per skeleton, so that generated
 // tokens fit the rig (a bird's front slots are wings, a snake has no legs). The mean over the
 // real joints of a SkeletonEncoding (rest-pose anchor + joint names), plus a linear map of the
@@ -17664,8 +17391,8 @@ struct SkeletonPool {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/skeleton_pool.hpp ----
-// ---- begin samor/model/token_transformer.hpp ----
+// ---- end samor/generator/skeleton_pool.hpp ----
+// ---- begin samor/generator/token_transformer.hpp ----
 // The transformer both generator stages share: a token sequence of S steps x K parts laid
 // out time-major (position t K + k), each position's input embedding plus its time
 // (sinusoid) and part (learned) embedding, after two condition tokens: the text vector and
@@ -17759,8 +17486,8 @@ struct TokenTransformer {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/token_transformer.hpp ----
-// ---- begin samor/model/generator.hpp ----
+// ---- end samor/generator/token_transformer.hpp ----
+// ---- begin samor/generator/mask_generator.hpp ----
 // The MaskGIT generator (stage 2 of DESIGN.md) over a tokenizer's codes: S steps x K part
 // tokens x Q residual layers per clip.
 //
@@ -18099,8 +17826,8 @@ class MaskGenerator {
 };
 
 }  // namespace samor::model
-// ---- end samor/model/generator.hpp ----
-// ---- begin samor/model/generation.hpp ----
+// ---- end samor/generator/mask_generator.hpp ----
+// ---- begin samor/generator/generation.hpp ----
 // Generating and editing code sequences with a trained MaskGenerator.
 //
 // Base layer (MaskGIT): all positions to generate start as [MASK]; each of `iterations`
@@ -18323,8 +18050,299 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
 }
 
 }  // namespace samor::model
-// ---- end samor/model/generation.hpp ----
-// ---- begin samor/model/generator_trainer.hpp ----
+// ---- end samor/generator/generation.hpp ----
+// ---- end samor/generator.hpp ----
+// ---- begin samor/training.hpp ----
+// Training both models: sampling, Adam, the run's plan (steps or a time budget), validation,
+// exact-resume checkpoints, and the shipped (weights-only) forms: load_tokenizer,
+// save_tokenizer, load_generator, save_generator.
+
+// ---- begin samor/training/tokenizer_trainer.hpp ----
+// Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
+// warmup then cosine schedule over the run's plan (steps, or a wall-time budget on the
+// caller's clock: plan_time / set_trained_seconds), validation on whole characters never
+// seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
+// quantizer's EMA buffers, every random generator, the step).
+//
+//   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
+//   while (trainer.steps() < total_steps) auto log = trainer.step();
+//   trainer.save("run/checkpoint.safetensors");
+
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+
+namespace samor::model {
+
+/// Clips to train on and to validate with (whole characters), and the normalization.
+struct TrainingData {
+  std::vector<data::MotionClip> train, validation;
+  data::FeatureStats stats;  // computed from `train`
+};
+
+/// What one step did.
+struct StepLog {
+  long long step = 0;  // after this step
+  double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
+  double decoder_attention = 0, trajectory = 0;
+  double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
+  index_t resets = 0, active_layers = 0;
+};
+
+/// A validation pass: mean losses (eval mode) and reconstruction metrics over windows.
+struct ValidationLog {
+  long long step = 0;
+  index_t windows = 0;
+  double total = 0, reconstruction = 0, nmpjpe = 0, nmpjpe_global = 0;
+};
+
+/// Reads the configuration and normalization stored in a checkpoint's metadata.
+inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  const auto& meta = f.metadata();
+  const auto cfg = meta.find("tokenizer.config");
+  const auto st = meta.find("tokenizer.stats");
+  if (cfg == meta.end() || st == meta.end())
+    throw io_error(path.string() + ": not a samor tokenizer checkpoint (no tokenizer.config / tokenizer.stats metadata)");
+  try {
+    return {config_from_json(cfg->second), data::stats_from_metadata(st->second)};
+  } catch (const error& e) {  // name the file the metadata came from
+    throw parse_error(path.string() + ": " + e.what());
+  }
+}
+
+/// A class template only so that including this header instantiates nothing: its members
+/// instantiate the whole model's forward and backward. T is the model's scalar; the
+/// tokenizer trains in float (`TokenizerTrainer`).
+template <class T>
+class BasicTokenizerTrainer {
+  static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
+
+ public:
+  /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown or when
+  /// the run is planned by time (plan_time). Throws samor::error when no training window fits.
+  BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
+      : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
+        plan_{total_steps, 0.0} {
+    cfg_.validate();
+    train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
+    if (train_windows_.empty())
+      throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
+    val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
+    params_ = nn::parameters<T>(model_);
+    buffers_ = nn::buffers<T>(model_);
+    optim::AdamOptions ao;
+    ao.lr = cfg_.lr;
+    adam_ = optim::Adam<T>(ao);
+  }
+
+  PartTokenizer<T>& model() noexcept { return model_; }
+  const TrainingData& data() const noexcept { return data_; }
+  const TokenizerConfig& config() const noexcept { return cfg_; }
+  long long steps() const noexcept { return step_; }
+  std::size_t train_windows() const noexcept { return train_windows_.size(); }
+  std::size_t validation_windows() const noexcept { return val_windows_.size(); }
+
+  /// The learning rate at a step.
+  double lr_at(long long step) const {
+    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
+  }
+
+  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
+  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
+  void plan_time(double seconds) { plan_.time_budget = seconds; }
+  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
+  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
+  double trained_seconds() const noexcept { return trained_seconds_; }
+  const optim::RunPlan& plan() const noexcept { return plan_; }
+
+  /// One optimization step on a random batch.
+  StepLog step() {
+    const auto t0 = std::chrono::steady_clock::now();
+    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
+    auto batch = data::make_batch(data_.train, windows, cfg_.window);
+    data::normalize(batch, data_.stats);
+    tape_.clear();
+    nn::zero_grad(model_);
+    auto l = model_.losses(tape_, batch, data_.stats, true);
+    backward(l.total);
+    StepLog log;
+    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
+    log.lr = lr_at(step_);
+    adam_.options().lr = log.lr;
+    adam_.step(params_);
+    ++step_;
+    log.step = step_;
+    log.total = l.total.item();
+    log.reconstruction = l.reconstruction;
+    log.position = l.position;
+    log.velocity = l.velocity;
+    log.trajectory = l.trajectory;
+    log.commitment = l.commitment;
+    log.attention = l.attention;
+    log.decoder_attention = l.decoder_attention;
+    log.perplexity = l.quantizer.perplexity;
+    log.usage = l.quantizer.usage;
+    log.resets = l.quantizer.resets;
+    log.active_layers = l.quantizer.active_layers;
+    tape_.clear();
+    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return log;
+  }
+
+  /// Validation over up to max_windows windows of the validation characters (the same
+  /// windows every time): eval-mode losses and root-aligned / global nMPJPE.
+  ValidationLog validate(std::size_t max_windows = 64) {
+    ValidationLog v;
+    v.step = step_;
+    const std::size_t n = std::min(max_windows, val_windows_.size());
+    if (n == 0) return v;
+    // Evenly spread over the list: every validation character is represented.
+    std::vector<data::Window> chosen;
+    for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
+    NoGrad ng;
+    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+      const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
+                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
+      auto batch = data::make_batch(data_.validation, w, cfg_.window);
+      data::normalize(batch, data_.stats);
+      Tape<T> tape;
+      const auto l = model_.losses(tape, batch, data_.stats, false);
+      const double k = static_cast<double>(w.size());
+      v.total += l.total.item() * k;
+      v.reconstruction += l.reconstruction * k;
+      // Positions of each window: the pass above decoded it already (eval mode).
+      const Tensor<float, dynamic_shape<4>> pred = denormalize(l.prediction.value().eval(), data_.stats);  // (B, T, J, 13)
+      for (std::size_t i = 0; i < w.size(); ++i) {
+        const index_t J = batch.joint_counts[i];
+        const auto& clip = data_.validation[w[i].clip];
+        const Tensor<float, dynamic_shape<3>> p = slice(select(pred, 0, static_cast<index_t>(i)), 1, 0, J).eval();
+        const Tensor<float, dynamic_shape<3>> r = slice(clip.features, 0, w[i].start, w[i].start + cfg_.window).eval();
+        const auto pd = decode_features(p), rd = decode_features(r);
+        Tensor<float, dynamic_shape<2>> no_contacts;
+        const auto m = eval::motion_metrics(pd.positions, rd.positions, clip.skeleton, rest_of(clip), no_contacts);
+        v.nmpjpe += m.nmpjpe;
+        v.nmpjpe_global += m.nmpjpe_global;
+      }
+    }
+    const double inv = 1.0 / static_cast<double>(n);
+    v.windows = static_cast<index_t>(n);
+    v.total *= inv;
+    v.reconstruction *= inv;
+    v.nmpjpe *= inv;
+    v.nmpjpe_global *= inv;
+    return v;
+  }
+
+  /// Writes a checkpoint that resume() continues from exactly.
+  void save(const std::filesystem::path& path) const {
+    io::TrainingState st;
+    st.step = step_;
+    st.rngs["data"] = data_rng_.state();
+    st.rngs["model"] = model_.rng().state();
+    st.metadata["tokenizer.config"] = to_json(cfg_);
+    st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
+    st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
+    st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
+    st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
+    io::save_checkpoint(path, params_, &adam_, st, buffers_);
+  }
+
+  /// Continues from a checkpoint written by save() with the same configuration and data.
+  void resume(const std::filesystem::path& path) {
+    io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
+    const auto [cfg, stats] = read_model_metadata(path);
+    if (to_json(cfg) != to_json(cfg_))
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
+    if (!(stats == data_.stats))
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
+                  " was trained on other data (its normalization statistics differ)");
+    const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
+    step_ = st.step;
+    optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
+    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
+  }
+
+  /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
+  static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
+    Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
+    for (index_t j = 0; j < c.joints(); ++j)
+      for (int a = 0; a < 3; ++a) r(j, a) = c.rest(j, a);
+    return r;
+  }
+
+ private:
+  TokenizerConfig cfg_;
+  TrainingData data_;
+  PartTokenizer<T> model_;
+  Rng data_rng_;
+  optim::RunPlan plan_;
+  double trained_seconds_ = 0;
+  long long step_ = 0;
+  std::vector<data::Window> train_windows_, val_windows_;
+  std::vector<nn::ParamRef<T>> params_, buffers_;
+  optim::Adam<T> adam_;
+  Tape<T> tape_;
+};
+
+using TokenizerTrainer = BasicTokenizerTrainer<float>;
+
+/// Loads a trained tokenizer (parameters and buffers) and its normalization from a checkpoint.
+template <class T = float>
+struct LoadedTokenizer {
+  std::unique_ptr<PartTokenizer<T>> model;
+  data::FeatureStats stats;
+};
+template <class T = float>
+LoadedTokenizer<T> load_tokenizer(const std::filesystem::path& path) {
+  auto [cfg, stats] = read_model_metadata(path);
+  LoadedTokenizer<T> out;
+  out.model = std::make_unique<PartTokenizer<T>>(cfg, 1);
+  out.stats = stats;
+  const auto params = nn::parameters<T>(*out.model);
+  const auto buffers = nn::buffers<T>(*out.model);
+  io::load_checkpoint<T>(path, params, nullptr, buffers);
+  return out;
+}
+
+/// What identifies a tokenizer's codes: a hash of its parameters and codebooks, the same for a
+/// training checkpoint and its export. A generator records it and refuses another tokenizer.
+inline std::string tokenizer_identity(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  io::detail::ContentHasher h;
+  for (const auto& n : f.names())
+    if (n.rfind("param.", 0) == 0 || n.rfind("buffer.", 0) == 0) {
+      h.add(n);
+      h.add(f.raw(n));
+    }
+  return h.hex();
+}
+
+/// Writes a tokenizer the way a model ships: its parameters and codebook buffers (no optimizer
+/// state, a third of a training checkpoint), its configuration and normalization, and
+/// `metadata` beside them (where it came from). load_tokenizer reads it; training cannot
+/// resume from it. `step`: how long it trained.
+template <class T>
+void save_tokenizer(const std::filesystem::path& path, PartTokenizer<T>& model, const data::FeatureStats& stats,
+                    long long step, const std::map<std::string, std::string>& metadata = {}) {
+  io::TrainingState st;
+  st.step = step;
+  st.metadata = metadata;
+  st.metadata["tokenizer.config"] = to_json(model.config());
+  st.metadata["tokenizer.stats"] = data::to_metadata(stats);
+  io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st, nn::buffers<T>(model));
+}
+
+}  // namespace samor::model
+// ---- end samor/training/tokenizer_trainer.hpp ----
+// ---- begin samor/training/generator_trainer.hpp ----
 // Training the MaskGIT generator on the codes a trained tokenizer gives: every clip becomes
 // one code sequence (S, K, Q) with its caption and rig; a step samples a batch, crops long
 // sequences to max_steps at a random step, pads the rest (masked), and runs Adam(W) with
@@ -18630,7 +18648,8 @@ void save_generator(const std::filesystem::path& path, MaskGenerator<T>& model, 
 }
 
 }  // namespace samor::model
-// ---- end samor/model/generator_trainer.hpp ----
+// ---- end samor/training/generator_trainer.hpp ----
+// ---- end samor/training.hpp ----
 // ---- end samor/model.hpp ----
 // ---- begin samor/api.hpp ----
 // The library API: clips and rigs (read, write, render), the tokenizer (encode, decode,

@@ -9,8 +9,8 @@
 #include <cstdlib>
 #include <string>
 
-#include <samor/model/config.hpp>
-#include <samor/model/generator_config.hpp>
+#include <samor/tokenizer/tokenizer_config.hpp>
+#include <samor/generator/generator_config.hpp>
 
 namespace {
 [[noreturn]] void die(const char* what) {

@@ -14,8 +14,8 @@
 
 #include <samor/data/stats.hpp>
 #include <samor/io/safetensors.hpp>
-#include <samor/model/config.hpp>
-#include <samor/model/generator_config.hpp>
+#include <samor/tokenizer/tokenizer_config.hpp>
+#include <samor/generator/generator_config.hpp>
 
 namespace {
 [[noreturn]] void die(const char* what) {

@@ -24,10 +24,10 @@
 #include <samor/api/model_files.hpp>
 #include <samor/api/tokenizer.hpp>
 #include <samor/core/error.hpp>
-#include <samor/model/generation.hpp>
-#include <samor/model/generator_trainer.hpp>
-#include <samor/model/skeleton_inputs.hpp>
-#include <samor/model/text_table.hpp>
+#include <samor/generator/generation.hpp>
+#include <samor/training/generator_trainer.hpp>
+#include <samor/tokenizer/skeleton_inputs.hpp>
+#include <samor/generator/text_table.hpp>
 
 namespace samor {
 

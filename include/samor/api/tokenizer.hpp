@@ -19,8 +19,8 @@
 #include <samor/api/clip.hpp>
 #include <samor/api/model_files.hpp>
 #include <samor/core/error.hpp>
-#include <samor/model/clip_codec.hpp>
-#include <samor/model/trainer.hpp>
+#include <samor/tokenizer/clip_codec.hpp>
+#include <samor/training/tokenizer_trainer.hpp>
 #include <samor/skeleton/features.hpp>
 #include <samor/skeleton/ik.hpp>
 

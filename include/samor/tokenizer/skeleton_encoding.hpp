@@ -14,8 +14,8 @@
 
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
-#include <samor/model/name_embedding.hpp>
-#include <samor/model/skeleton_inputs.hpp>
+#include <samor/tokenizer/name_embedding.hpp>
+#include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/skeleton/graph.hpp>
 

@@ -15,7 +15,7 @@
 
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
-#include <samor/model/time_embedding.hpp>
+#include <samor/tokenizer/time_embedding.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
 

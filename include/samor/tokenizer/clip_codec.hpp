@@ -19,8 +19,8 @@
 #include <samor/core/error.hpp>
 #include <samor/data/clip.hpp>
 #include <samor/data/stats.hpp>
-#include <samor/model/skeleton_inputs.hpp>
-#include <samor/model/tokenizer.hpp>
+#include <samor/tokenizer/skeleton_inputs.hpp>
+#include <samor/tokenizer/part_tokenizer.hpp>
 #include <samor/skeleton/features.hpp>
 
 namespace samor::model {

@@ -15,8 +15,8 @@
 
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
-#include <samor/model/name_embedding.hpp>
-#include <samor/model/time_embedding.hpp>
+#include <samor/tokenizer/name_embedding.hpp>
+#include <samor/tokenizer/time_embedding.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
 

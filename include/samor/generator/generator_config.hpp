@@ -17,7 +17,7 @@
 
 #include <samor/core/error.hpp>
 #include <samor/core/shape.hpp>
-#include <samor/model/config.hpp>
+#include <samor/tokenizer/tokenizer_config.hpp>
 
 namespace samor::model {
 

@@ -26,12 +26,12 @@
 
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
-#include <samor/model/generator_config.hpp>
-#include <samor/model/mask_schedule.hpp>
-#include <samor/model/skeleton_inputs.hpp>
-#include <samor/model/skeleton_pool.hpp>
-#include <samor/model/text_encoder.hpp>
-#include <samor/model/token_transformer.hpp>
+#include <samor/generator/generator_config.hpp>
+#include <samor/generator/mask_schedule.hpp>
+#include <samor/tokenizer/skeleton_inputs.hpp>
+#include <samor/generator/skeleton_pool.hpp>
+#include <samor/generator/text_encoder.hpp>
+#include <samor/generator/token_transformer.hpp>
 #include <samor/nn/layers.hpp>
 
 namespace samor::model {

@@ -26,9 +26,9 @@
 #include <samor/data/windows.hpp>
 #include <samor/eval/metrics.hpp>
 #include <samor/io/checkpoint.hpp>
-#include <samor/model/clip_codec.hpp>
-#include <samor/model/config.hpp>
-#include <samor/model/tokenizer.hpp>
+#include <samor/tokenizer/clip_codec.hpp>
+#include <samor/tokenizer/tokenizer_config.hpp>
+#include <samor/tokenizer/part_tokenizer.hpp>
 #include <samor/optim/adam.hpp>
 #include <samor/optim/schedule.hpp>
 

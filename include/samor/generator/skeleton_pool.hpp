@@ -9,7 +9,7 @@
 #include <vector>
 
 #include <samor/autograd.hpp>
-#include <samor/model/skeleton_encoding.hpp>
+#include <samor/tokenizer/skeleton_encoding.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/skeleton/part_slots.hpp>
 

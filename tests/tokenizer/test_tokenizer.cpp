@@ -40,7 +40,7 @@ data::Batch normalized_batch(const std::vector<data::MotionClip>& clips, const s
 
 }  // namespace
 
-TEST_CASE("tokenizer: shapes of codes and decoded features, parameters are named", "[model]") {
+TEST_CASE("tokenizer: shapes of codes and decoded features, parameters are named", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(cfg, 3);
   const auto& z = zoo_data();
@@ -62,7 +62,7 @@ TEST_CASE("tokenizer: shapes of codes and decoded features, parameters are named
   CHECK(nn::parameter_count<float>(tok) > 10000);
 }
 
-TEST_CASE("tokenizer: padded joints never leak into real ones", "[model]") {
+TEST_CASE("tokenizer: padded joints never leak into real ones", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   cfg.slot_attention_prior = GENERATE(false, true);  // the prior is built per rig, padded rows 0
   model::PartTokenizer<float> tok(cfg, 5);
@@ -92,7 +92,7 @@ TEST_CASE("tokenizer: padded joints never leak into real ones", "[model]") {
   CHECK(worst < 1e-4);
 }
 
-TEST_CASE("attention supervision terms are KL divergences: 0 when the attention is the labels", "[model]") {
+TEST_CASE("attention supervision terms are KL divergences: 0 when the attention is the labels", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(cfg, 5);
   const auto& z = zoo_data();
@@ -136,7 +136,7 @@ TEST_CASE("attention supervision terms are KL divergences: 0 when the attention 
   CHECK_THROWS_WITH(bad.validate(), Catch::Contains("attention supervision weights"));
 }
 
-TEST_CASE("trajectory loss: decode_features' start-frame positions, finite-difference gradient", "[model]") {
+TEST_CASE("trajectory loss: decode_features' start-frame positions, finite-difference gradient", "[tokenizer]") {
   const auto& z = zoo_data();
   const index_t Tn = 24;
   const auto windows = data::make_windows(z.clips, Tn, Tn);
@@ -207,7 +207,7 @@ TEST_CASE("trajectory loss: decode_features' start-frame positions, finite-diffe
   }
 }
 
-TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, EMA, dead codes, dropout", "[model]") {
+TEST_CASE("rvq: nearest codes, straight-through gradient, commitment gradient, EMA, dead codes, dropout", "[tokenizer]") {
   Rng rng(3);
   model::ResidualVQ<float> vq(rng, 3, 16, 4, 0.9, 1.0);
   Tensor<float, dynamic_shape<2>> x({40, 4});
@@ -390,7 +390,7 @@ double decoder_slot_agreement(model::PartTokenizer<float>& tok, const model::Tra
 
 }  // namespace
 
-TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterrupted run)", "[model]") {
+TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterrupted run)", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   cfg.batch = 4;
   const auto d = tiny_data(30, 11);
@@ -439,7 +439,7 @@ TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterr
   std::filesystem::remove(path);
 }
 
-TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a clear factor", "[model][long]") {
+TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a clear factor", "[tokenizer][long]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   const auto d = tiny_data(60, 3);
   model::TokenizerTrainer t(cfg, d, 2, 300);
@@ -457,7 +457,7 @@ TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a cl
   CHECK(after.nmpjpe < before.nmpjpe / 2);
 }
 
-TEST_CASE("attention supervision makes the pooling attention follow the part slots", "[model][long]") {
+TEST_CASE("attention supervision makes the pooling attention follow the part slots", "[tokenizer][long]") {
   const auto d = tiny_data(60, 4);
   auto run = [&](double lambda) {
     auto cfg = model::TokenizerConfig::named("tiny");
@@ -472,7 +472,7 @@ TEST_CASE("attention supervision makes the pooling attention follow the part slo
   CHECK(with > 2 * without);
 }
 
-TEST_CASE("decoder attention supervision makes each joint read its own slot's part token", "[model][long]") {
+TEST_CASE("decoder attention supervision makes each joint read its own slot's part token", "[tokenizer][long]") {
   const auto d = tiny_data(60, 4);
   auto run = [&](double lambda) {
     auto cfg = model::TokenizerConfig::named("tiny");
@@ -489,7 +489,7 @@ TEST_CASE("decoder attention supervision makes each joint read its own slot's pa
   CHECK(with > 2 * without);
 }
 
-TEST_CASE("slot attention prior: untrained, parts read their slots' joints and joints their slots' tokens", "[model]") {
+TEST_CASE("slot attention prior: untrained, parts read their slots' joints and joints their slots' tokens", "[tokenizer]") {
   const auto d = tiny_data(30, 5);
   auto agreement = [&](bool prior) {
     auto cfg = model::TokenizerConfig::named("tiny");
@@ -517,7 +517,7 @@ TEST_CASE("slot attention prior: untrained, parts read their slots' joints and j
   for (index_t i = 0; i < c1.size(); ++i) REQUIRE(c1.data()[i] == c2.data()[i]);
 }
 
-TEST_CASE("clip codec: reconstruction without the codebook, the inverse pooling's entropy", "[model]") {
+TEST_CASE("clip codec: reconstruction without the codebook, the inverse pooling's entropy", "[tokenizer]") {
   const auto& z = zoo_data();
   const auto& clip = z.clips[2];
   auto cfg = model::TokenizerConfig::named("tiny");
@@ -559,7 +559,7 @@ TEST_CASE("clip codec: reconstruction without the codebook, the inverse pooling'
   CHECK(pj_codec.reconstruct_unquantized(clip).extents() == unq.extents());
 }
 
-TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader reads, round trip, compose", "[model]") {
+TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader reads, round trip, compose", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(cfg, 8);
   const auto& z = zoo_data();
@@ -602,7 +602,7 @@ TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader rea
   CHECK(joint_codec.decode(jc, b, &a).extents() == extents_t<3>{a.frames(), b.joints(), feature_dim});
 }
 
-TEST_CASE("clip codec: code sequences for the generator invert the windowing", "[model]") {
+TEST_CASE("clip codec: code sequences for the generator invert the windowing", "[tokenizer]") {
   auto tcfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(tcfg, 2);
   auto clips = data::zoo_clips(3, 21);

@@ -28,8 +28,8 @@
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
 #include <samor/core/reduce.hpp>
-#include <samor/model/generator.hpp>
-#include <samor/model/mask_schedule.hpp>
+#include <samor/generator/mask_generator.hpp>
+#include <samor/generator/mask_schedule.hpp>
 
 namespace samor::model {
 

@@ -27,11 +27,11 @@
 #include <samor/data/batch.hpp>
 #include <samor/data/clip.hpp>
 #include <samor/io/checkpoint.hpp>
-#include <samor/model/clip_codec.hpp>
-#include <samor/model/generator.hpp>
-#include <samor/model/generator_config.hpp>
-#include <samor/model/skeleton_inputs.hpp>
-#include <samor/model/text_table.hpp>
+#include <samor/tokenizer/clip_codec.hpp>
+#include <samor/generator/mask_generator.hpp>
+#include <samor/generator/generator_config.hpp>
+#include <samor/tokenizer/skeleton_inputs.hpp>
+#include <samor/generator/text_table.hpp>
 #include <samor/optim/adam.hpp>
 #include <samor/optim/schedule.hpp>
 

@@ -27,7 +27,7 @@ Skeleton chain(index_t J) {
 }
 }  // namespace
 
-TEST_CASE("metrics: the pose error removes the root and the best yaw of every frame", "[data][metrics]") {
+TEST_CASE("metrics: the pose error removes the root and the best yaw of every frame", "[eval][metrics]") {
   const index_t T = 7, J = 6;
   const Skeleton sk = chain(J);
   Rng rng(3);
