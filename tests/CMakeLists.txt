@@ -14,6 +14,7 @@
 #   cli.commands                   the samor tool end to end (tests/cli/test_cli.py; examples built)
 #   cli.reliability                outputs, refused inputs and arguments, SIGKILLed training (test_reliability.py)
 #   cli.examples                   the example programs against the tool; the README's C++ usage compiled (test_examples.py)
+#   cli.view_in_browser            samor view's page in headless Chromium (test_view.py; skipped, said, without Chromium)
 #   single_include.up_to_date      single_include/samor/samor.hpp matches include/
 
 find_package(Catch2 2 REQUIRED)
@@ -194,6 +195,10 @@ if(SAMOR_BUILD_EXAMPLES AND Python3_Interpreter_FOUND)
     COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_examples.py" "$<TARGET_FILE:samor_cli>"
             "$<TARGET_FILE:samor_quickstart>" "${PROJECT_SOURCE_DIR}/README.md")
   set_tests_properties(cli.examples PROPERTIES LABELS cli TIMEOUT 600)
+  add_test(NAME cli.view_in_browser
+    COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_view.py" "$<TARGET_FILE:samor_cli>")
+  set_tests_properties(cli.view_in_browser PROPERTIES LABELS "cli;browser" TIMEOUT 600 SKIP_RETURN_CODE 77
+                       ENVIRONMENT "SAMOR_MODEL_DIR=${PROJECT_SOURCE_DIR}/models/samor-small")
 endif()
 
 # ---------------------------------------------------------------------------------------------

@@ -22,8 +22,17 @@ for p in "${packages[@]}"; do
   fi
 done
 
-if ((${#missing[@]} == 0)); then
-  echo "install_deps: all ${#packages[@]} packages present (${packages[*]})"
+# For one test only (cli.view_in_browser: the viewer page in headless Chromium); when it cannot
+# be installed the test run says that check was skipped.
+optional=(chromium)
+missing_optional=()
+for p in "${optional[@]}"; do
+  status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)
+  [[ "$status" == "install ok installed" ]] || missing_optional+=("$p")
+done
+
+if ((${#missing[@]} == 0 && ${#missing_optional[@]} == 0)); then
+  echo "install_deps: all ${#packages[@]} packages present (${packages[*]}), and ${optional[*]}"
   exit 0
 fi
 
@@ -31,16 +40,26 @@ if [[ "$(id -u)" == 0 ]]; then
   sudo=()
 elif command -v sudo >/dev/null 2>&1; then
   sudo=(sudo)
+elif ((${#missing[@]} == 0)); then
+  echo "install_deps: WARNING: ${missing_optional[*]} missing, and not root and no sudo to install it; cli.view_in_browser will be skipped" >&2
+  exit 0
 else
   echo "install_deps: missing ${missing[*]}, and not root and no sudo to install them" >&2
   exit 1
 fi
 
 export DEBIAN_FRONTEND=noninteractive
-echo "install_deps: installing ${missing[*]}"
-if ! "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"; then
-  echo "install_deps: install failed; running apt-get update and retrying"
-  "${sudo[@]}" apt-get update
-  "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"
+if ((${#missing[@]} > 0)); then
+  echo "install_deps: installing ${missing[*]}"
+  if ! "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"; then
+    echo "install_deps: install failed; running apt-get update and retrying"
+    "${sudo[@]}" apt-get update
+    "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"
+  fi
+fi
+if ((${#missing_optional[@]} > 0)); then
+  echo "install_deps: installing ${missing_optional[*]} (for the browser test)"
+  "${sudo[@]}" apt-get install -y --no-install-recommends "${missing_optional[@]}" ||
+    echo "install_deps: WARNING: could not install ${missing_optional[*]}; cli.view_in_browser will be skipped" >&2
 fi
 echo "install_deps: done"

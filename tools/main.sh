@@ -56,10 +56,11 @@ src=$(ls "$out"/eval_zoo/*_biped_walk.bvh | head -1)
 for family in quadruped bird; do
   dst=$(ls "$out"/eval_zoo/*_"$family"_*.bvh | head -1)
   "$bin/samor" transfer --model "$run" --source "$src" --target "$dst" \
-    --out "$out/transfer/biped_walk_on_$family.bvh" --render "$out/transfer/biped_walk_on_$family.png" > /dev/null
+    --out "$out/transfer/biped_walk_on_$family.bvh" --render "$out/transfer/biped_walk_on_$family.png" \
+    --view "$out/transfer/biped_walk_on_$family.html" > /dev/null
 done
 "$bin/samor" render "$src" --out "$out/transfer/source_biped_walk.png"
-wrote+=("$out/transfer/ (a biped's walk on a quadruped and a bird: BVH + PNG)")
+wrote+=("$out/transfer/ (a biped's walk on a quadruped and a bird: BVH, PNG, and HTML viewer pages to open in a browser)")
 
 # The shipped model (models/samor-small), on the same clips: what a new user gets without training.
 shipped=models/samor-small
@@ -96,12 +97,13 @@ if [[ "${SAMOR_GENERATOR_MINUTES:-4}" != 0 ]]; then
   mkdir -p "$out/generate"
   bird=$(ls "$out"/eval_zoo/*_bird_*.bvh | head -1)
   "$bin/samor" generate --generator "$gen" --text "a bird flaps its wings" --target "$bird" --seconds 4 --seed 1 \
-    --out "$out/generate/bird_flaps.bvh" --render "$out/generate/bird_flaps.png" > /dev/null
+    --out "$out/generate/bird_flaps.bvh" --render "$out/generate/bird_flaps.png" --view "$out/generate/bird_flaps.html" > /dev/null
   quad=$(ls "$out"/eval_zoo/*_quadruped_*.bvh | head -1)
   "$bin/samor" render "$quad" --out "$out/generate/quadruped_source.png"
   "$bin/samor" edit --generator "$gen" --source "$quad" --parts hind_left,hind_right --text "a dog jumps" --seed 1 \
-    --out "$out/generate/quadruped_hind_legs_edited.bvh" --render "$out/generate/quadruped_hind_legs_edited.png"
-  wrote+=("$out/generate/ (text to motion on a bird, a quadruped's hind legs edited: BVH + PNG)")
+    --out "$out/generate/quadruped_hind_legs_edited.bvh" --render "$out/generate/quadruped_hind_legs_edited.png" \
+    --view "$out/generate/quadruped_hind_legs_edited.html"
+  wrote+=("$out/generate/ (text to motion on a bird, a quadruped's hind legs edited: BVH, PNG, HTML viewer pages)")
 else
   rm -f "$out/eval_generator.json"
 fi
@@ -125,3 +127,4 @@ if p in wrote:
 PY
 echo "main.sh: wrote"
 for w in "${wrote[@]}"; do echo "  $w"; done
+echo "main.sh: watch the transfer in a browser: $out/transfer/biped_walk_on_quadruped.html"

@@ -124,6 +124,9 @@ inline void add_threads_option(CLI::App* a, int& threads) {
 inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenient", lenient, kLenientHelp); }
 inline void add_render_option(CLI::App* a, std::string& png) { a->add_option("--render", png, "Also draw the result as a PNG strip"); }
 inline void add_out_bvh_option(CLI::App* a, std::string& out) { a->add_option("--out", out, "Output BVH")->required(); }
+inline void add_view_option(CLI::App* a, std::string& html) {
+  a->add_option("--view", html, "Also write a viewer page (one self-contained HTML file) of the inputs and the result");
+}
 
 // Files named on the command line: BVH files, or directories searched recursively.
 inline std::vector<fs::path> expand_inputs(const std::vector<std::string>& inputs) {
@@ -163,13 +166,23 @@ inline Tensor<double, dynamic_shape<3>> positions_of(const Tensor<float, dynamic
   return decode_features(f).positions;
 }
 
-// Writes a decoded clip as BVH (and with `render` a PNG strip of it). Both files are made in
-// memory before either is written, so a failure leaves neither.
-inline void write_clip(const fs::path& out, const Clip& clip, const std::string& render) {
+// Writes a decoded clip as BVH, with `render` a PNG strip of it and with `view` a viewer page
+// showing the clips in `beside` (name, clip: the inputs) and the result. Every file is made in
+// memory before any is written, so a failure leaves none.
+inline void write_clip(const fs::path& out, const Clip& clip, const std::string& render, const std::string& view = {},
+                       const std::vector<std::pair<std::string, const Clip*>>& beside = {}) {
   std::optional<io::Image> strip;
   if (!render.empty()) {
     strip = render_strip(clip);
     io::check_destination(render);  // before the BVH is written (write_file_atomically checks out)
+  }
+  std::string page;
+  if (!view.empty()) {
+    std::vector<io::ViewClip> shown;
+    for (const auto& [name, c] : beside) shown.push_back(view_clip(*c, name));
+    shown.push_back(view_clip(clip, "result: " + out.filename().string()));
+    page = io::format_view_page(shown);
+    io::check_destination(view);
   }
   write_bvh(out, clip);
   std::printf("wrote %s (%lld frames, %lld joints)\n", out.string().c_str(), static_cast<long long>(clip.frames()),
@@ -177,6 +190,10 @@ inline void write_clip(const fs::path& out, const Clip& clip, const std::string&
   if (strip) {
     io::write_png(render, *strip);
     std::printf("wrote %s\n", render.c_str());
+  }
+  if (!page.empty()) {
+    io::write_file_atomically(view, page);
+    std::printf("wrote %s\n", view.c_str());
   }
 }
 

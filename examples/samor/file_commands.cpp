@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: MIT
-// samor inspect / zoo / render: files without a model (what a BVH file holds, the procedural
-// zoo as BVH, stick-figure strips and GIFs).
+// samor inspect / zoo / render / view: files without a model (what a BVH file holds, the
+// procedural zoo as BVH, stick-figure strips and GIFs, a viewer page in the browser).
 
 #include "file_commands.hpp"
 
@@ -12,6 +12,10 @@
 #include <string>
 #include <vector>
 
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <nlohmann/json.hpp>
 
 #include <samor/samor.hpp>
@@ -19,7 +23,7 @@
 namespace samor_cli {
 
 struct FileCommands {
-  CLI::App *inspect = nullptr, *zoo = nullptr, *render = nullptr;
+  CLI::App *inspect = nullptr, *zoo = nullptr, *render = nullptr, *view_cmd = nullptr;
   std::vector<std::string> files;
   bool json = false, lenient = false;
   std::string zoo_dir;
@@ -28,6 +32,9 @@ struct FileCommands {
   std::string render_file, render_out, view = "three_quarter";
   bool gif = false;
   int frames = 8, size = 256;
+  std::vector<std::string> view_files;
+  std::string view_out;
+  bool overlay = false, open = false;
 };
 
 namespace {
@@ -201,6 +208,35 @@ int cmd_render(const std::string& file, const std::string& out, bool gif, const 
   }
 }
 
+// Opens a file in the desktop's browser (xdg-open), without a shell.
+void open_in_browser(const std::string& path) {
+  pid_t pid = 0;
+  std::string program = "xdg-open", arg = path;
+  char* argv[] = {program.data(), arg.data(), nullptr};
+  if (posix_spawnp(&pid, "xdg-open", nullptr, nullptr, argv, environ) != 0) {
+    std::fprintf(stderr, "samor view: could not run xdg-open; open %s in a browser\n", path.c_str());
+    return;
+  }
+  int status = 0;
+  waitpid(pid, &status, 0);
+}
+
+int cmd_view(const FileCommands& c) {
+  std::vector<fs::path> inputs(c.view_files.begin(), c.view_files.end());
+  check_outputs("samor view", {c.view_out}, inputs);
+  std::vector<Clip> clips;
+  for (const auto& f : c.view_files) clips.push_back(read_clip(f, read_options(c.lenient)));
+  std::vector<std::string> names;
+  for (const auto& f : c.view_files) names.push_back(fs::path(f).filename().string());
+  io::ViewOptions o;
+  o.overlay = c.overlay;
+  o.title = "samor view: " + (names.size() == 1 ? names[0] : std::to_string(names.size()) + " clips");
+  write_view(c.view_out, clips, o, names);
+  std::printf("wrote %s (%zu clip%s)\n", c.view_out.c_str(), clips.size(), clips.size() == 1 ? "" : "s");
+  if (c.open) open_in_browser(c.view_out);
+  return 0;
+}
+
 }  // namespace
 
 std::shared_ptr<FileCommands> add_file_commands(CLI::App& app) {
@@ -223,12 +259,20 @@ std::shared_ptr<FileCommands> add_file_commands(CLI::App& app) {
   r->add_option("--frames", c->frames, "Panels in the strip")->capture_default_str()->check(CLI::Range(1, 64));
   r->add_option("--size", c->size, "Panel size in pixels")->capture_default_str()->check(CLI::Range(32, 2048));
   add_lenient_flag(r, c->lenient);
+
+  auto* v = c->view_cmd = app.add_subcommand("view", "Write a motion viewer page: one self-contained HTML file (play, scrub, orbit, zoom, part slots)");
+  v->add_option("files", c->view_files, "BVH files, shown side by side")->required();
+  v->add_option("--out", c->view_out, "Output .html")->required();
+  v->add_flag("--overlay", c->overlay, "Overlay the clips at one place instead of side by side");
+  v->add_flag("--open", c->open, "Open the page in the desktop's browser (xdg-open)");
+  add_lenient_flag(v, c->lenient);
   return c;
 }
 
 int run_file_command(FileCommands& c) {
   if (*c.inspect) return cmd_inspect(c.files, c.json, c.lenient);
   if (*c.zoo) return cmd_zoo(c.zoo_dir, c.count, c.seed);
+  if (*c.view_cmd) return cmd_view(c);
   if (*c.render) return cmd_render(c.render_file, c.render_out, c.gif, c.view, c.frames, c.size, c.lenient);
   return -1;
 }

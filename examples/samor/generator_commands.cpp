@@ -35,7 +35,7 @@ struct GeneratorCommands {
   bool resume = false;
   int threads = 0;
   // generate / edit / eval
-  std::string generator, text, target, source, parts = "hind_left,hind_right", out_file, render;
+  std::string generator, text, target, source, parts = "hind_left,hind_right", out_file, render, view;
   double seconds = 4, from = 0, to = -1;
   model::GenerationOptions gen;
   int eval_count = 200;
@@ -231,7 +231,7 @@ int cmd_export(GeneratorCommands& c) {
 
 int cmd_generate(GeneratorCommands& c, bool edit) {
   const std::string who = edit ? "samor edit" : "samor generate";
-  check_outputs(who, {c.out_file, c.render}, {c.source, c.target});
+  check_outputs(who, {c.out_file, c.render, c.view}, {c.source, c.target});
   if (c.threads > 0) set_num_threads(c.threads);
   c.gen.validate();
   auto gen = load_generator(c, who);
@@ -246,7 +246,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
                 c.target.c_str(), static_cast<long long>(tokens.steps()), static_cast<long long>(tokens.tokens()),
                 static_cast<long long>(tokens.layers()), gen_s,
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() - gen_s);
-    write_clip(c.out_file, motion, c.render);
+    write_clip(c.out_file, motion, c.render, c.view, {{"target: " + fs::path(c.target).filename().string(), &target.clip()}});
     return 0;
   }
   std::set<index_t> slots;
@@ -279,7 +279,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
               c.source.c_str(), static_cast<long long>(regenerated), static_cast<long long>(before.codes.extents()[0] * before.tokens()),
               c.parts.c_str(), static_cast<long long>(r.first_step), static_cast<long long>(r.end_step - 1),
               static_cast<long long>(kept_same), static_cast<long long>(kept));
-  write_clip(c.out_file, tok.decode(r.tokens, target), c.render);
+  write_clip(c.out_file, tok.decode(r.tokens, target), c.render, c.view, {{"source: " + fs::path(c.source).filename().string(), &source}});
   return 0;
 }
 
@@ -435,6 +435,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   g->add_option("--seconds", c->seconds, "Length of the clip")->capture_default_str()->check(finite_range(0.05, 3600));
   add_out_bvh_option(g, c->out_file);
   add_render_option(g, c->render);
+  add_view_option(g, c->view);
   add_sampling_options(g, *c);
 
   auto* e = c->edit = app.add_subcommand("edit", "Regenerate some part slots of a clip from a prompt; every other slot's tokens stay");
@@ -448,6 +449,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   e->add_option("--target", c->target, "BVH whose skeleton receives the result (default: the source's)");
   add_out_bvh_option(e, c->out_file);
   add_render_option(e, c->render);
+  add_view_option(e, c->view);
   add_sampling_options(e, *c);
 
   auto* v = c->eval = app.add_subcommand("eval-generator",

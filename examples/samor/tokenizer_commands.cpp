@@ -55,7 +55,7 @@ struct ModelCommands {
   std::string model;
   std::vector<std::string> inputs;
   bool json = false, lenient = false;
-  std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render;
+  std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render, view;
 };
 
 namespace {
@@ -363,16 +363,18 @@ int cmd_export(ModelCommands& c) {
 
 int cmd_transfer(ModelCommands& c, bool same_rig) {
   const std::string who = same_rig ? "samor reconstruct" : "samor transfer";
-  check_outputs(who, {c.out_file, c.render}, {c.source, c.target});
+  check_outputs(who, {c.out_file, c.render, c.view}, {c.source, c.target});
   auto tok = Tokenizer::load(model_or_shipped(c.model, "tokenizer.safetensors", who));
   const Clip src = read_clip(c.source, read_options(c.lenient));
   const Rig dst = same_rig ? Rig(src) : read_rig(c.target, read_options(c.lenient));
-  write_clip(c.out_file, tok.transfer(src, dst), c.render);
+  std::vector<std::pair<std::string, const Clip*>> beside{{"source: " + fs::path(c.source).filename().string(), &src}};
+  if (!same_rig) beside.emplace_back("target: " + fs::path(c.target).filename().string(), &dst.clip());
+  write_clip(c.out_file, tok.transfer(src, dst), c.render, c.view, beside);
   return 0;
 }
 
 int cmd_compose(ModelCommands& c) {
-  check_outputs("samor compose", {c.out_file, c.render}, {c.a_file, c.b_file, c.target});
+  check_outputs("samor compose", {c.out_file, c.render, c.view}, {c.a_file, c.b_file, c.target});
   auto tok = Tokenizer::load(model_or_shipped(c.model, "tokenizer.safetensors", "samor compose"));
   if (tok.parts() != part_slot_count)
     throw error("samor compose: the model has " + std::to_string(tok.parts()) + " part tokens; composition needs the 8 slots");
@@ -383,7 +385,8 @@ int cmd_compose(ModelCommands& c) {
   if (from_a.empty()) throw error("samor compose: --slots names no slot (root,spine,head,tail,front_left,front_right,hind_left,hind_right)");
   const Clip a = read_clip(c.a_file, read_options(c.lenient)), b = read_clip(c.b_file, read_options(c.lenient));
   const Rig dst = c.target.empty() ? Rig(b) : read_rig(c.target, read_options(c.lenient));
-  write_clip(c.out_file, tok.decode(tok.compose(tok.encode(a), tok.encode(b), from_a), dst), c.render);
+  write_clip(c.out_file, tok.decode(tok.compose(tok.encode(a), tok.encode(b), from_a), dst), c.render, c.view,
+             {{"a: " + fs::path(c.a_file).filename().string(), &a}, {"b: " + fs::path(c.b_file).filename().string(), &b}});
   return 0;
 }
 
@@ -438,6 +441,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   r->add_option("--in", c->source, "Input BVH")->required();
   add_out_bvh_option(r, c->out_file);
   add_render_option(r, c->render);
+  add_view_option(r, c->view);
   add_lenient_flag(r, c->lenient);
 
   auto* x = c->transfer = app.add_subcommand("transfer", "The motion of SOURCE on the skeleton of TARGET");
@@ -446,6 +450,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   x->add_option("--target", c->target, "BVH whose skeleton receives it")->required();
   add_out_bvh_option(x, c->out_file);
   add_render_option(x, c->render);
+  add_view_option(x, c->view);
   add_lenient_flag(x, c->lenient);
 
   auto* m = c->compose = app.add_subcommand("compose", "Part slots from clip A, the rest from clip B, decoded on a target rig");
@@ -457,6 +462,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   m->add_option("--target", c->target, "BVH whose skeleton receives the result (default: B's)");
   add_out_bvh_option(m, c->out_file);
   add_render_option(m, c->render);
+  add_view_option(m, c->view);
   add_lenient_flag(m, c->lenient);
 
   auto* xp = c->export_ = app.add_subcommand("export", "Write a trained tokenizer in its shipped form (weights only, no optimizer state)");

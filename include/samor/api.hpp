@@ -9,3 +9,4 @@
 #include <samor/api/model_files.hpp>
 #include <samor/api/tokenizer.hpp>
 #include <samor/api/generator.hpp>
+#include <samor/api/view.hpp>

@@ -8,3 +8,4 @@
 #include <samor/io/checkpoint.hpp>
 #include <samor/io/render.hpp>
 #include <samor/io/plot.hpp>
+#include <samor/io/view_page.hpp>
