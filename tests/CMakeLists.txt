@@ -110,6 +110,10 @@ if(NOT SAMOR_USE_SINGLE_INCLUDE AND TARGET samor_test_io)
     COMMAND bash "${PROJECT_SOURCE_DIR}/tools/blender_export_check.sh"
             "$<TARGET_FILE:samor_test_io>" "${SAMOR_SHARED_DIR}")
   set_tests_properties(io.export_imports_into_blender PROPERTIES LABELS "io;blender" SKIP_RETURN_CODE 77)
+  # three.js's BVHLoader (Node; three from tools/threejs/package-lock.json, npm ci on first use).
+  add_test(NAME io.export_reads_in_threejs
+    COMMAND bash "${PROJECT_SOURCE_DIR}/tools/threejs_export_check.sh" "$<TARGET_FILE:samor_test_io>")
+  set_tests_properties(io.export_reads_in_threejs PROPERTIES LABELS "io;threejs" SKIP_RETURN_CODE 77 TIMEOUT 300)
 endif()
 
 # ---------------------------------------------------------------------------------------------

@@ -22,9 +22,12 @@ for p in "${packages[@]}"; do
   fi
 done
 
-# For one test only (cli.view_in_browser: the viewer page in headless Chromium); when it cannot
-# be installed the test run says that check was skipped.
+# For single tests (cli.view_in_browser: the viewer page in headless Chromium; the three.js
+# check); when they cannot be installed the test run says which check was skipped.
 optional=(chromium)
+# Node and npm for io.export_reads_in_threejs, only where no node is on the PATH (a node from
+# elsewhere is kept).
+command -v node >/dev/null 2>&1 || optional+=(nodejs npm)
 missing_optional=()
 for p in "${optional[@]}"; do
   status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)
@@ -41,7 +44,7 @@ if [[ "$(id -u)" == 0 ]]; then
 elif command -v sudo >/dev/null 2>&1; then
   sudo=(sudo)
 elif ((${#missing[@]} == 0)); then
-  echo "install_deps: WARNING: ${missing_optional[*]} missing, and not root and no sudo to install it; cli.view_in_browser will be skipped" >&2
+  echo "install_deps: WARNING: ${missing_optional[*]} missing, and not root and no sudo to install it; the checks that need it will be skipped" >&2
   exit 0
 else
   echo "install_deps: missing ${missing[*]}, and not root and no sudo to install them" >&2
@@ -60,6 +63,6 @@ fi
 if ((${#missing_optional[@]} > 0)); then
   echo "install_deps: installing ${missing_optional[*]} (for the browser test)"
   "${sudo[@]}" apt-get install -y --no-install-recommends "${missing_optional[@]}" ||
-    echo "install_deps: WARNING: could not install ${missing_optional[*]}; cli.view_in_browser will be skipped" >&2
+    echo "install_deps: WARNING: could not install ${missing_optional[*]}; cli.view_in_browser or io.export_reads_in_threejs will be skipped" >&2
 fi
 echo "install_deps: done"

@@ -151,7 +151,7 @@ int cmd_zoo(const std::string& dir, int count, std::uint64_t seed) {
     char name[64];
     std::snprintf(name, sizeof name, "%04zu_%s_%s.bvh", i, zoo::family_name(c.character.family),
                   zoo::motion_name(c.spec.type));
-    io::write_bvh(fs::path(dir) / name, c.character.skeleton, c.motion);
+    io::write_bvh(fs::path(dir) / name, io::portable_skeleton(c.character.skeleton), c.motion);
     index.push_back({{"file", name},
                      {"caption", c.caption},
                      {"family", zoo::family_name(c.character.family)},

@@ -12292,6 +12292,21 @@ inline BvhData read_bvh(const std::filesystem::path& path, BvhOptions options = 
   return parse_bvh(text, path.string(), options);
 }
 
+/// The skeleton as every BVH reader plays it the same: a root's OFFSET zeroed on the axes its
+/// position channels set. samor and Blender take a position channel as the joint's translation
+/// (it replaces OFFSET); three.js's BVHLoader adds OFFSET to it. With a zero root OFFSET both
+/// readings agree, and the motion is unchanged for samor (forward_kinematics gives the same
+/// positions). Position channels below the root cannot be made to agree that way (OFFSET is
+/// also the bone there): samor keeps them as the rig had them.
+inline Skeleton portable_skeleton(Skeleton sk) {
+  for (std::size_t j = 0; j < sk.parents.size(); ++j) {
+    if (sk.parents[j] >= 0) continue;
+    for (Channel c : sk.channels[j])
+      if (!is_rotation(c)) sk.offsets[j][static_cast<std::size_t>(channel_axis(c))] = 0;
+  }
+  return sk;
+}
+
 /// BVH text of a skeleton and its motion. Joints are written depth-first (children in index
 /// order), so a skeleton read from a file comes back in the same order; values use `precision`
 /// significant digits (%.9g by default; <= 0: shortest exact). Throws samor::error for
@@ -19054,9 +19069,11 @@ class Rig {
 /// Reads a BVH file as a rig (its skeleton and its frames).
 inline Rig read_rig(const std::filesystem::path& path, const ReadOptions& options = {}) { return Rig(read_clip(path, options)); }
 
-/// Writes a clip as BVH, atomically (the old file or the new one, never half of it).
+/// Writes a clip as BVH, atomically (the old file or the new one, never half of it), with the
+/// root's OFFSET zeroed where its position channels set it (io::portable_skeleton: readers
+/// that add OFFSET to position channels, such as three.js, play it as samor and Blender do).
 inline void write_bvh(const std::filesystem::path& path, const Clip& clip, int precision = 9) {
-  io::write_file_atomically(path, io::format_bvh(clip.skeleton(), clip.motion(), precision));
+  io::write_file_atomically(path, io::format_bvh(io::portable_skeleton(clip.skeleton()), clip.motion(), precision));
 }
 
 /// A PNG strip of evenly spaced frames of the clip.

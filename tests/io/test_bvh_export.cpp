@@ -103,7 +103,7 @@ TEST_CASE("bvh export: write the export cases for Blender", "[.][write_exports]"
   fs::create_directories(out);
   std::ofstream names(out / "names.txt");
   for (const auto& c : test::export_cases(shared_bvh_dir)) {
-    io::write_bvh(out / (c.name + ".bvh"), c.skeleton, c.motion);
+    io::write_bvh(out / (c.name + ".bvh"), io::portable_skeleton(c.skeleton), c.motion);  // as samor writes them
     nlohmann::json frames = nlohmann::json::array();
     const auto e = c.intended.extents();
     for (index_t t = 0; t < e[0]; ++t) {
@@ -117,3 +117,20 @@ TEST_CASE("bvh export: write the export cases for Blender", "[.][write_exports]"
   REQUIRE(names.good());
 }
 #endif  // !__SANITIZE_ADDRESS__
+
+TEST_CASE("bvh export: the portable skeleton plays the same motion, its roots' position axes at OFFSET 0", "[io][bvh]") {
+  for (const auto& c : test::export_cases(shared_bvh_dir)) {
+    INFO(c.name);
+    const Skeleton p = io::portable_skeleton(c.skeleton);
+    for (std::size_t j = 0; j < p.parents.size(); ++j) {
+      for (Channel ch : c.skeleton.channels[j]) {
+        if (is_rotation(ch) || p.parents[j] >= 0) continue;
+        CHECK(p.offsets[j][static_cast<std::size_t>(channel_axis(ch))] == 0);
+      }
+      if (p.parents[j] >= 0) CHECK(p.offsets[j] == c.skeleton.offsets[j]);  // bones stay as they were
+    }
+    const auto a = forward_kinematics(c.skeleton, c.motion).positions, b = forward_kinematics(p, c.motion).positions;
+    REQUIRE(a.extents() == b.extents());
+    CHECK(std::equal(a.data(), a.data() + a.size(), b.data()));
+  }
+}

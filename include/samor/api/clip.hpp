@@ -148,9 +148,11 @@ class Rig {
 /// Reads a BVH file as a rig (its skeleton and its frames).
 inline Rig read_rig(const std::filesystem::path& path, const ReadOptions& options = {}) { return Rig(read_clip(path, options)); }
 
-/// Writes a clip as BVH, atomically (the old file or the new one, never half of it).
+/// Writes a clip as BVH, atomically (the old file or the new one, never half of it), with the
+/// root's OFFSET zeroed where its position channels set it (io::portable_skeleton: readers
+/// that add OFFSET to position channels, such as three.js, play it as samor and Blender do).
 inline void write_bvh(const std::filesystem::path& path, const Clip& clip, int precision = 9) {
-  io::write_file_atomically(path, io::format_bvh(clip.skeleton(), clip.motion(), precision));
+  io::write_file_atomically(path, io::format_bvh(io::portable_skeleton(clip.skeleton()), clip.motion(), precision));
 }
 
 /// A PNG strip of evenly spaced frames of the clip.

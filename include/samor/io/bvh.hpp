@@ -652,6 +652,21 @@ inline BvhData read_bvh(const std::filesystem::path& path, BvhOptions options = 
   return parse_bvh(text, path.string(), options);
 }
 
+/// The skeleton as every BVH reader plays it the same: a root's OFFSET zeroed on the axes its
+/// position channels set. samor and Blender take a position channel as the joint's translation
+/// (it replaces OFFSET); three.js's BVHLoader adds OFFSET to it. With a zero root OFFSET both
+/// readings agree, and the motion is unchanged for samor (forward_kinematics gives the same
+/// positions). Position channels below the root cannot be made to agree that way (OFFSET is
+/// also the bone there): samor keeps them as the rig had them.
+inline Skeleton portable_skeleton(Skeleton sk) {
+  for (std::size_t j = 0; j < sk.parents.size(); ++j) {
+    if (sk.parents[j] >= 0) continue;
+    for (Channel c : sk.channels[j])
+      if (!is_rotation(c)) sk.offsets[j][static_cast<std::size_t>(channel_axis(c))] = 0;
+  }
+  return sk;
+}
+
 /// BVH text of a skeleton and its motion. Joints are written depth-first (children in index
 /// order), so a skeleton read from a file comes back in the same order; values use `precision`
 /// significant digits (%.9g by default; <= 0: shortest exact). Throws samor::error for
