@@ -116,8 +116,6 @@ TEST_CASE("bvh export: write the export cases for Blender", "[.][write_exports]"
   }
   REQUIRE(names.good());
 }
-#endif  // !__SANITIZE_ADDRESS__
-
 TEST_CASE("bvh export: the portable skeleton plays the same motion, its roots' position axes at OFFSET 0", "[io][bvh]") {
   for (const auto& c : test::export_cases(shared_bvh_dir)) {
     INFO(c.name);
@@ -134,3 +132,4 @@ TEST_CASE("bvh export: the portable skeleton plays the same motion, its roots' p
     CHECK(std::equal(a.data(), a.data() + a.size(), b.data()));
   }
 }
+#endif  // !__SANITIZE_ADDRESS__
