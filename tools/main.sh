@@ -38,8 +38,8 @@ else
   echo "main.sh: training the small tokenizer for ${SAMOR_MINUTES:-8} minutes into $run"
   "$bin/samor" train --out "$run" --config small --minutes "${SAMOR_MINUTES:-8}" --holdout-family crab \
     --seed "${SAMOR_SEED:-1}" "$@"
+  wrote+=("$run/ (checkpoint.safetensors, log.csv, validation.csv, loss.png)")
 fi
-wrote+=("$run/ (checkpoint.safetensors, log.csv, validation.csv, loss.png)")
 echo "main.sh: held-out zoo characters (seed 99) in $out/eval_zoo"
 rm -rf "$out/eval_zoo"
 "$bin/samor" zoo --out "$out/eval_zoo" --count 44 --seed 99 > /dev/null 2>&1
@@ -90,8 +90,8 @@ if [[ "${SAMOR_GENERATOR_MINUTES:-4}" != 0 ]]; then
     echo "main.sh: training the small generator for ${SAMOR_GENERATOR_MINUTES:-4} minutes into $gen"
     "$bin/samor" train-generator --tokenizer "$run" --out "$gen" --minutes "${SAMOR_GENERATOR_MINUTES:-4}" \
       --seed "${SAMOR_SEED:-1}"
+    wrote+=("$gen/ (checkpoint.safetensors, log.csv, validation.csv, loss.png)")
   fi
-  wrote+=("$gen/ (checkpoint.safetensors, log.csv, validation.csv, loss.png)")
   "$bin/samor" eval-generator --generator "$gen" --count 200 --json > "$out/eval_generator.json"
   wrote+=("$out/eval_generator.json")
   mkdir -p "$out/generate"

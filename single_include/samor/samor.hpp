@@ -18966,68 +18966,71 @@ struct ReadOptions {
   }
 };
 
-/// A motion clip as read: skeleton and motion in file units, immutable once made.
+/// A motion clip as read: skeleton and motion in file units, immutable once made. Copies share
+/// the data (a Clip is cheap to pass by value or to make a Rig of).
 class Clip {
  public:
-  Clip() = default;
-  Clip(Skeleton skeleton, Motion motion, std::string source = {}, std::string caption = {})
-      : skeleton_(std::move(skeleton)), motion_(std::move(motion)), source_(std::move(source)), caption_(std::move(caption)) {
-    skeleton_.validate();
-    if (motion_.data.extents()[1] != skeleton_.channel_count())
-      throw shape_error("samor::Clip: motion has " + std::to_string(motion_.data.extents()[1]) + " channels, the skeleton " +
-                        std::to_string(skeleton_.channel_count()));
-    if (!(motion_.frame_time > 0)) throw error("samor::Clip: frame time must be > 0");
+  Clip() : d_(std::make_shared<Data>()) {}
+  Clip(Skeleton skeleton, Motion motion, std::string source = {}, std::string caption = {}, std::vector<std::string> warnings = {})
+      : d_(std::make_shared<Data>()) {
+    skeleton.validate();
+    if (motion.data.extents()[1] != skeleton.channel_count())
+      throw shape_error("samor::Clip: motion has " + std::to_string(motion.data.extents()[1]) + " channels, the skeleton " +
+                        std::to_string(skeleton.channel_count()));
+    if (!(motion.frame_time > 0)) throw error("samor::Clip: frame time must be > 0");
+    d_->skeleton = std::move(skeleton);
+    d_->motion = std::move(motion);
+    d_->source = std::move(source);
+    d_->caption = std::move(caption);
+    d_->warnings = std::move(warnings);
   }
 
-  const Skeleton& skeleton() const noexcept { return skeleton_; }
-  const Motion& motion() const noexcept { return motion_; }
-  const std::string& source() const noexcept { return source_; }
-  const std::string& caption() const noexcept { return caption_; }
-  const std::vector<std::string>& warnings() const noexcept { return warnings_; }
-  index_t frames() const noexcept { return motion_.frames(); }
-  index_t joints() const noexcept { return skeleton_.joint_count(); }
-  double fps() const noexcept { return motion_.fps(); }
-  double seconds() const noexcept { return static_cast<double>(frames()) * motion_.frame_time; }
+  const Skeleton& skeleton() const noexcept { return d_->skeleton; }
+  const Motion& motion() const noexcept { return d_->motion; }
+  const std::string& source() const noexcept { return d_->source; }
+  const std::string& caption() const noexcept { return d_->caption; }
+  const std::vector<std::string>& warnings() const noexcept { return d_->warnings; }
+  index_t frames() const noexcept { return d_->motion.frames(); }
+  index_t joints() const noexcept { return d_->skeleton.joint_count(); }
+  double fps() const noexcept { return d_->motion.fps(); }
+  double seconds() const noexcept { return static_cast<double>(frames()) * d_->motion.frame_time; }
 
   /// World positions (T, J, 3) of the joints, file units.
-  Tensor<double, dynamic_shape<3>> positions() const { return forward_kinematics(skeleton_, motion_).positions; }
+  Tensor<double, dynamic_shape<3>> positions() const { return forward_kinematics(d_->skeleton, d_->motion).positions; }
 
   /// The clip as a model reads it at `fps` (canonical frame, (T, J, 13) features, part slots,
   /// graph, names): made once per frame rate and shared by copies of this Clip.
   const data::MotionClip& at(double fps) const {
-    std::lock_guard lock(cache_->mutex);
-    for (const auto& [rate, clip] : cache_->clips)
+    std::lock_guard lock(d_->mutex);
+    for (const auto& [rate, clip] : d_->views)
       if (rate == fps) return *clip;
     if (frames() < 1) throw error("samor::Clip: " + name() + " has no frames");
-    cache_->clips.emplace_back(fps, std::make_unique<data::MotionClip>(data::make_clip(skeleton_, motion_, source_, caption_, fps)));
-    return *cache_->clips.back().second;
+    d_->views.emplace_back(fps, std::make_unique<data::MotionClip>(data::make_clip(d_->skeleton, d_->motion, d_->source, d_->caption, fps)));
+    return *d_->views.back().second;
   }
 
   /// The source, or "a clip" when it has none (for messages).
-  std::string name() const { return source_.empty() ? std::string("a clip") : source_; }
+  std::string name() const { return d_->source.empty() ? std::string("a clip") : d_->source; }
 
  private:
-  friend Clip read_clip(const std::filesystem::path&, const ReadOptions&);
-  struct Cache {
-    std::mutex mutex;
-    std::vector<std::pair<double, std::unique_ptr<data::MotionClip>>> clips;
+  struct Data {
+    Skeleton skeleton;
+    Motion motion;
+    std::string source, caption;
+    std::vector<std::string> warnings;
+    std::mutex mutex;  // guards views
+    std::vector<std::pair<double, std::unique_ptr<data::MotionClip>>> views;  // at(fps), per frame rate
   };
-  Skeleton skeleton_;
-  Motion motion_;
-  std::string source_, caption_;
-  std::vector<std::string> warnings_;
-  std::shared_ptr<Cache> cache_ = std::make_shared<Cache>();
+  std::shared_ptr<Data> d_;
 };
 
 /// Reads a BVH file as a Clip; the caption comes from the file name ("dog_trot.bvh" -> "dog
 /// trot"). Throws samor::parse_error (FILE:LINE: what was expected) or samor::io_error.
 inline Clip read_clip(const std::filesystem::path& path, const ReadOptions& options = {}) {
   io::BvhData d = io::read_bvh(path, options.bvh());
-  Clip c(std::move(d.skeleton), std::move(d.motion), path.string(), data::caption_from_path(path.filename()));
-  c.warnings_ = std::move(d.warnings);
   if (options.on_warning)
-    for (const auto& w : c.warnings_) options.on_warning(w);
-  return c;
+    for (const auto& w : d.warnings) options.on_warning(w);
+  return Clip(std::move(d.skeleton), std::move(d.motion), path.string(), data::caption_from_path(path.filename()), std::move(d.warnings));
 }
 
 /// A skeleton that receives motion (a decoding target). Made from a clip (its frames fix the
@@ -19157,7 +19160,7 @@ struct Tokens {
   index_t frames = 0;                       // frames they stand for at `fps`; decode gives this many (<= S downsample)
   double fps = 0;                           // the tokenizer's frame rate
   std::string caption;                      // of the clip they came from, or the text they were generated from
-  std::shared_ptr<const Clip> source;       // the clip encoded (per-joint tokens decode only with its skeleton); may be empty
+  std::shared_ptr<const Clip> source;       // per-joint models only: the clip encoded (they decode with its skeleton)
 
   index_t steps() const noexcept { return codes.extents()[0]; }
   index_t tokens() const noexcept { return codes.extents()[1]; }
@@ -19207,7 +19210,7 @@ class Tokenizer {
     t.frames = c.frames();
     t.fps = fps();
     t.caption = clip.caption();
-    t.source = std::make_shared<const Clip>(clip);
+    if (config().per_joint_tokens()) t.source = std::make_shared<const Clip>(clip);  // only they decode with it
     return t;
   }
 
@@ -19215,12 +19218,14 @@ class Tokenizer {
   /// frame of the rig).
   Tensor<float, dynamic_shape<3>> decode_features(const Tokens& tokens, const Rig& rig) {
     check(tokens);
-    const data::MotionClip* source = tokens.source ? &tokens.source->at(fps()) : nullptr;
-    if (config().per_joint_tokens() && !source)
-      throw error("samor::Tokenizer::decode: per-joint tokens decode only with the clip they came from (Tokens::source)");
-    auto f = codec_->decode_sequence(tokens.codes, rig.at(fps()), source);  // (S ds, J, 13)
+    const data::MotionClip* source = nullptr;  // part tokens decode without their source
+    if (config().per_joint_tokens()) {
+      if (!tokens.source) throw error("samor::Tokenizer::decode: per-joint tokens decode only with the clip they came from (Tokens::source)");
+      source = &tokens.source->at(fps());
+    }
+    auto f = codec_->decode_sequence(tokens.codes, rig.at(fps()), source);  // (S ds, J, 13); check(): frames <= S ds
     if (f.extents()[0] == tokens.frames) return f;
-    return slice(f, 0, 0, std::min(tokens.frames, f.extents()[0])).eval();
+    return slice(f, 0, 0, tokens.frames).eval();
   }
 
   /// The tokens as motion of `rig`'s skeleton, in its file's units and axes (IK from the decoded
@@ -19265,6 +19270,9 @@ class Tokenizer {
     if (t.codes.extents()[0] < 1) throw error("samor::Tokenizer: the tokens hold no steps");
     if (t.fps != fps())
       throw error("samor::Tokenizer: tokens at " + std::to_string(t.fps) + " fps, the tokenizer runs at " + std::to_string(fps()));
+    if (cfg.per_joint_tokens() && t.source && t.tokens() != t.source->joints())
+      throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a source of " + std::to_string(t.source->joints()) +
+                        " joints");
     if (!cfg.per_joint_tokens() && t.tokens() != cfg.parts)
       throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a model of " + std::to_string(cfg.parts) + " parts");
     if (t.layers() != cfg.rvq_layers)

@@ -32,7 +32,7 @@ struct Tokens {
   index_t frames = 0;                       // frames they stand for at `fps`; decode gives this many (<= S downsample)
   double fps = 0;                           // the tokenizer's frame rate
   std::string caption;                      // of the clip they came from, or the text they were generated from
-  std::shared_ptr<const Clip> source;       // the clip encoded (per-joint tokens decode only with its skeleton); may be empty
+  std::shared_ptr<const Clip> source;       // per-joint models only: the clip encoded (they decode with its skeleton)
 
   index_t steps() const noexcept { return codes.extents()[0]; }
   index_t tokens() const noexcept { return codes.extents()[1]; }
@@ -82,7 +82,7 @@ class Tokenizer {
     t.frames = c.frames();
     t.fps = fps();
     t.caption = clip.caption();
-    t.source = std::make_shared<const Clip>(clip);
+    if (config().per_joint_tokens()) t.source = std::make_shared<const Clip>(clip);  // only they decode with it
     return t;
   }
 
@@ -90,12 +90,14 @@ class Tokenizer {
   /// frame of the rig).
   Tensor<float, dynamic_shape<3>> decode_features(const Tokens& tokens, const Rig& rig) {
     check(tokens);
-    const data::MotionClip* source = tokens.source ? &tokens.source->at(fps()) : nullptr;
-    if (config().per_joint_tokens() && !source)
-      throw error("samor::Tokenizer::decode: per-joint tokens decode only with the clip they came from (Tokens::source)");
-    auto f = codec_->decode_sequence(tokens.codes, rig.at(fps()), source);  // (S ds, J, 13)
+    const data::MotionClip* source = nullptr;  // part tokens decode without their source
+    if (config().per_joint_tokens()) {
+      if (!tokens.source) throw error("samor::Tokenizer::decode: per-joint tokens decode only with the clip they came from (Tokens::source)");
+      source = &tokens.source->at(fps());
+    }
+    auto f = codec_->decode_sequence(tokens.codes, rig.at(fps()), source);  // (S ds, J, 13); check(): frames <= S ds
     if (f.extents()[0] == tokens.frames) return f;
-    return slice(f, 0, 0, std::min(tokens.frames, f.extents()[0])).eval();
+    return slice(f, 0, 0, tokens.frames).eval();
   }
 
   /// The tokens as motion of `rig`'s skeleton, in its file's units and axes (IK from the decoded
@@ -140,6 +142,9 @@ class Tokenizer {
     if (t.codes.extents()[0] < 1) throw error("samor::Tokenizer: the tokens hold no steps");
     if (t.fps != fps())
       throw error("samor::Tokenizer: tokens at " + std::to_string(t.fps) + " fps, the tokenizer runs at " + std::to_string(fps()));
+    if (cfg.per_joint_tokens() && t.source && t.tokens() != t.source->joints())
+      throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a source of " + std::to_string(t.source->joints()) +
+                        " joints");
     if (!cfg.per_joint_tokens() && t.tokens() != cfg.parts)
       throw shape_error("samor::Tokenizer: tokens " + shape_string(t.codes.extents()) + " for a model of " + std::to_string(cfg.parts) + " parts");
     if (t.layers() != cfg.rvq_layers)
