@@ -12,6 +12,7 @@
 # Environment:
 #   MODELS="samor_k8 k1_global_query ..."  the rows to run (default: the five below)
 #   JOBS=2                                 runs at once, each with 2 / JOBS threads (default 1)
+#   SAMOR_BIN=build/ci/examples/samor      the samor binary (default build/release/examples/samor)
 # Writes results/baselines/<name>[_s<seed>]/ (runs), <name>[_s<seed>].json (samor eval --json)
 # and table.md. Runs with a checkpoint are not trained again, nor evaluated again when their
 # JSON is newer: running it again after an interruption finishes the table.
@@ -21,7 +22,7 @@ steps="${1:-800}"
 shift || true
 seeds=("$@")
 ((${#seeds[@]})) || seeds=(1)
-bin=build/release/examples/samor
+bin="${SAMOR_BIN:-build/release/examples/samor}"
 shared="$(cd .. && pwd)/shared/data/bvh"
 out="${SAMOR_RESULTS:-results}/baselines"
 jobs="${JOBS:-1}"

@@ -66,12 +66,17 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
       int up = 1;
       Vec3 left{1, 0, 0};  // the rig's left in its root's frame
       bool bind_pose = false;  // a zero pose with the bones along one axis
+      const char* body_from = "offsets";  // the pose slots and scale are read from
+      double scale = extent > 0 ? 1 / extent : 1;  // file units -> normalized units
       PartSlots slots;
       if (d.motion.frames() > 0) {
-        const CanonicalClip c = canonicalize_with_rig_left(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0);
+        const CanonicalClip c = canonicalize_rig(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0);
         up = c.frame.up_axis;
         left = c.frame.root_left;
         bind_pose = degenerate_bind_pose(c);
+        const auto source = standing_pose(c).source;
+        body_from = source == StandingPose::rest ? "rest pose" : source == StandingPose::offsets ? "offsets" : "mean pose";
+        scale = c.frame.scale;
         slots = part_slots(c);
       } else {
         slots = part_slots(sk);
@@ -88,6 +93,8 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
       j["up_axis"] = up == 2 ? "Z" : "Y";
       j["root_left"] = {left[0], left[1], left[2]};
       j["degenerate_bind_pose"] = bind_pose;
+      j["body_from"] = body_from;
+      j["canonical_scale"] = scale;
       nlohmann::json joints = nlohmann::json::array();
       for (index_t k = 0; k < sk.joint_count(); ++k) {
         const auto& name = sk.names[static_cast<std::size_t>(k)];
@@ -112,9 +119,11 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
         std::printf("  extent %.3f file units (looks like %s), up axis %s, its left is %s%s of its root\n", extent,
                     units_guess(extent).c_str(), up == 2 ? "Z" : "Y", left[0] + left[1] + left[2] < 0 ? "-" : "+",
                     left[0] != 0 ? "X" : left[1] != 0 ? "Y" : "Z");
+        std::printf("  body read from its %s; canonical scale %.6g (1 / %.4g file units)\n", body_from, scale, 1 / scale);
         if (bind_pose)
           std::printf("  its zero pose is a bind pose with the bones along one axis: the body (slots, facing) is read "
-                      "from the motion\n");
+                      "from the motion's mean pose (each joint's mean rotation), the scale from the rig's stretched "
+                      "length\n");
         // Per joint: the slot, whether the name (N) or geometry (G) decided it, the normalized name.
         for (index_t k = 0; k < sk.joint_count(); ++k) {
           const int depth = sk.depth(static_cast<int>(k));
@@ -190,7 +199,7 @@ int cmd_render(const std::string& file, const std::string& out, bool gif, const 
       return 2;
     }
     // Render in the canonical frame so every file stands on the floor, Y up, facing +Z.
-    const CanonicalClip c = canonicalize_with_rig_left(d.skeleton, d.motion, 20.0);
+    const CanonicalClip c = canonicalize_rig(d.skeleton, d.motion, 20.0);
     Pose pose;
     pose.positions = c.positions;
     pose.rotations = c.global_rotations;

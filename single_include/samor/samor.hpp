@@ -6511,6 +6511,17 @@ inline void local_transform(const Skeleton& sk, index_t j, const double* frame, 
   (void)pos_seen;
 }
 
+/// Writes a local rotation into joint j's rotation channels of one frame of channel values, as
+/// Euler angles in degrees in the joint's own channel order (the inverse of local_transform's
+/// rotation). A joint with fewer than three rotation channels keeps only the angles it has.
+inline void write_rotation_channels(const Skeleton& sk, index_t j, const Mat3& rot, double* frame, index_t first_channel) {
+  const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+  const Vec3 e = matrix_to_euler(rotation_order(ch), rot);
+  // The k-th rotation channel is rotation_order's k-th axis (it keeps file order).
+  for (std::size_t c = 0, k = 0; c < ch.size(); ++c)
+    if (is_rotation(ch[c])) frame[first_channel + static_cast<index_t>(c)] = e[k++];
+}
+
 /// Global positions (T, J, 3) and rotations of every joint in every frame.
 inline Pose forward_kinematics(const Skeleton& sk, const Motion& m) {
   sk.validate();
@@ -6672,7 +6683,8 @@ inline SkeletonGraph build_graph(const Skeleton& sk, int max_hop = 5) {
 // ---- end samor/skeleton/graph.hpp ----
 // ---- begin samor/skeleton/canonical.hpp ----
 // The canonical frame of DESIGN.md: Y up (Z-up files detected and turned), scaled so
-// the rest pose's largest bounding-box extent is 1 ("normalized units"), the lowest
+// the rest pose's largest bounding-box extent is 1 ("normalized units"; canonicalize_rig in
+// rest_frame.hpp scales a degenerate bind pose by its stretched length instead), the lowest
 // joint of the clip on the floor (y = 0), the root at the origin at frame 0, facing
 // +Z at frame 0 (the facing is the root's global rotation applied to +Z, projected on
 // the floor: no joint names needed), resampled to a common frame rate (slerp for
@@ -6900,15 +6912,7 @@ inline Motion resample(const Skeleton& sk, const Motion& m, double fps) {
       Mat3 ra, rb;
       local_transform(sk, j, fa, c0, ta, ra);
       local_transform(sk, j, fb, c0, tb, rb);
-      const Mat3 r = quat_to_matrix(slerp(matrix_to_quat(ra), matrix_to_quat(rb), w));
-      // Write the angles back in this joint's order of rotation channels.
-      const auto order = rotation_order(ch);
-      const Vec3 e = matrix_to_euler(order, r);
-      for (std::size_t c = 0, k = 0; c < ch.size(); ++c)
-        if (is_rotation(ch[c])) {
-          // The k-th rotation channel is order[k] (rotation_order keeps file order).
-          fo[c0 + static_cast<index_t>(c)] = e[k++];
-        }
+      write_rotation_channels(sk, j, quat_to_matrix(slerp(matrix_to_quat(ra), matrix_to_quat(rb), w)), fo, c0);
     }
   }
   return out;
@@ -7163,7 +7167,7 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
 // The method:
 // 1. Rest pose in its body frame (rest_frame.hpp: up, left from the plane that mirrors
 //    same-shaped limbs, forward from toes, limbs and head; x = left, y = up, z = forward),
-//    scaled to extent 1. A clip whose own rest pose does not stand uses its first frame;
+//    scaled to extent 1. A clip whose own rest pose does not stand uses its mean pose;
 //    one whose every pose folds onto a few points (MakeHuman's zeroed position channels)
 //    uses the OFFSETs.
 // 2. The head end is the deepest joint outside mirrored limbs beyond the torso joint
@@ -7195,11 +7199,12 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <optional>
 #include <string>
 #include <vector>
 
 // ---- begin samor/skeleton/rest_frame.hpp ----
-// The body frame of a pose (the rest pose, or a clip's first frame where a rig's bind
+// The body frame of a pose (the rest pose, or a clip's mean pose where a rig's bind
 // pose is degenerate), from geometry and the tree alone: up (the up-axis
 // cues), left-right (the vertical plane that best mirrors same-shaped sibling subtrees
 // onto each other: a left and a right leg hang from the same joint, with the same shape),
@@ -7210,10 +7215,14 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <optional>
 #include <vector>
 
 
 namespace samor {
+
+/// Below this RestFrame::forward_cue a pose does not say clearly where its front is.
+inline constexpr double forward_cue_clear = 1e-3;
 
 /// Orthonormal body axes of a rest pose, in file coordinates.
 struct RestFrame {
@@ -7224,6 +7233,7 @@ struct RestFrame {
   bool mirrored = false;    // true when mirrored limbs fixed left-right (else the file's x)
   std::vector<bool> in_pair;  // per joint: inside one of a pair of mirrored sibling subtrees
   int head_leaf = -1;       // deepest joint outside mirrored limbs: the head end (-1: none)
+  double forward_cue = 0;   // how clearly the pose itself says where its front is (|cue| / extent; 0: not at all)
   /// Coordinates of a file-space vector in the body frame: (left, up, forward).
   Vec3 to_body(const Vec3& v) const { return {dot(v, left), dot(v, up), dot(v, forward)}; }
 };
@@ -7251,8 +7261,11 @@ inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, 
 /// up_axis 1 (Y) or 2 (Z) when known (a clip's canonical frame found it from the whole
 /// motion), 0 to detect it from this pose alone. end_tips: where each of sk.end_sites ends
 /// in the same pose (empty: unknown); feet whose toes are End Sites point forward.
+/// forward_hint: where another pose of the rig says the front is (file axes of this pose), which
+/// decides only where this pose says nothing (a T-pose with its feet straight below the ankles
+/// and its head straight above the hips).
 inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest, int up_axis = 0,
-                            const std::vector<Vec3>& end_tips = {}) {
+                            const std::vector<Vec3>& end_tips = {}, const std::optional<Vec3>& forward_hint = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
   if (rest.extents() != extents_t<2>{J, 3})
@@ -7509,6 +7522,11 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
   }
   f.in_pair = in_pair;
   f.head_leaf = head;
+  f.forward_cue = std::abs(cue) / extent;
+  if (f.forward_cue < forward_cue_clear && forward_hint) {
+    const double d = dot(*forward_hint, fwd) / std::max(norm(*forward_hint), 1e-12);
+    if (std::abs(d) > 0.1) cue = d * extent;
+  }
   if (cue < 0) fwd = fwd * -1.0;
   if (std::abs(cue) < 1e-9 * extent && !f.mirrored) fwd = f.up_axis == 2 ? Vec3{0, -1, 0} : Vec3{0, 0, 1};
   f.forward = fwd;
@@ -7544,24 +7562,105 @@ inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>
 }
 }  // namespace detail
 
+/// A pose the rig takes, whatever one frame of a clip does: each joint's local rotation
+/// averaged over up to 64 frames spread over the clip (unit quaternions brought onto one
+/// hemisphere, summed and normalized: the chordal mean), position channels averaged, and the
+/// heading of every root taken out of each frame before its rotation is averaged (a clip that
+/// turns would otherwise average its facing away). up_axis: 1 (Y) or 2 (Z) of the file.
+/// Returns one frame of channel values (1, C).
+inline Motion mean_pose_motion(const Skeleton& sk, const Motion& m, int up_axis) {
+  sk.validate();
+  const index_t T = m.frames(), J = sk.joint_count(), C = sk.channel_count();
+  if (T < 1) throw error("samor::mean_pose_motion: the motion has no frames");
+  const int up = up_axis == 2 ? 2 : 1;
+  const index_t n = std::min<index_t>(T, 64);
+  std::vector<const double*> frames;  // the sampled frames' channel values
+  for (index_t k = 0; k < n; ++k) frames.push_back(m.data.data() + (n > 1 ? k * (T - 1) / (n - 1) : 0) * C);
+  const auto first = sk.channel_offsets();
+  Motion out;
+  out.frame_time = m.frame_time;
+  out.data = Tensor<double, dynamic_shape<2>>({1, C});
+  for (index_t j = 0; j < J; ++j) {
+    const bool root = sk.parents[static_cast<std::size_t>(j)] < 0;
+    const index_t c0 = first[static_cast<std::size_t>(j)];
+    // A root's heading: that of its local axis that stays nearest the floor plane.
+    int level = 0;
+    if (root) {
+      std::array<double, 3> tilt{};
+      for (const double* f : frames) {
+        Vec3 tr;
+        Mat3 r;
+        local_transform(sk, j, f, c0, tr, r);
+        for (int a = 0; a < 3; ++a) tilt[static_cast<std::size_t>(a)] += std::abs(r[up][a]);
+      }
+      level = static_cast<int>(std::min_element(tilt.begin(), tilt.end()) - tilt.begin());
+    }
+    Quat sum{0, 0, 0, 0}, ref{1, 0, 0, 0};
+    for (std::size_t i = 0; i < frames.size(); ++i) {
+      Vec3 tr;
+      Mat3 r;
+      local_transform(sk, j, frames[i], c0, tr, r);
+      if (root) {
+        const Vec3 v{r[0][level], r[1][level], r[2][level]};
+        const double heading = up == 1 ? std::atan2(v[0], v[2]) : std::atan2(v[1], v[0]);
+        r = axis_rotation(up, -heading) * r;
+      }
+      Quat q = matrix_to_quat(r);
+      if (i == 0) ref = q;
+      const double d = q[0] * ref[0] + q[1] * ref[1] + q[2] * ref[2] + q[3] * ref[3];
+      for (int a = 0; a < 4; ++a) sum[static_cast<std::size_t>(a)] += d < 0 ? -q[static_cast<std::size_t>(a)] : q[static_cast<std::size_t>(a)];
+    }
+    const double len = std::sqrt(sum[0] * sum[0] + sum[1] * sum[1] + sum[2] * sum[2] + sum[3] * sum[3]);
+    const Quat mean = len > 1e-12 ? Quat{sum[0] / len, sum[1] / len, sum[2] / len, sum[3] / len} : ref;
+    write_rotation_channels(sk, j, quat_to_matrix(mean), out.data.data(), c0);
+    const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+    for (std::size_t c = 0; c < ch.size(); ++c) {
+      if (is_rotation(ch[c])) continue;
+      double v = 0;
+      for (const double* f : frames) v += f[c0 + static_cast<index_t>(c)];
+      out.data(0, c0 + static_cast<index_t>(c)) = v / static_cast<double>(frames.size());
+    }
+  }
+  return out;
+}
+
 /// The pose a rig's body is read from: its own rest pose (OFFSETs, or frame 0's position
 /// channels where a file has them; no rotations) when that pose stands the way the clip
-/// does (the same up axis, at least half of frame 0's height); MakeHuman's folded poses
+/// does (the same up axis, at least half the height of the clip's tallest frame); MakeHuman's folded poses
 /// (the position channels collapse the body) use the OFFSETs alone; rigs whose rest lies
-/// flat or stretches the legs along the body (LAFAN, the shared dog) use frame 0.
+/// flat or stretches the legs along the body (LAFAN, the shared dog) use the clip's mean
+/// pose (mean_pose_motion), which one frame's gait phase, a sit or a rear moves less than it
+/// moves frame 0, so that every clip of a rig reads the same body from it.
 struct StandingPose {
-  enum Source { rest, offsets, first_frame } source = rest;
+  enum Source { rest, offsets, mean_of_motion } source = rest;
   Tensor<double, dynamic_shape<2>> positions;  // (J, 3) file coordinates
   std::vector<Vec3> end_tips;                  // where each End Site ends in that pose
   Mat3 root_rotation = identity3();            // the root's global rotation in it (file axes)
 };
 
-inline StandingPose standing_pose(const CanonicalClip& c) {
-  const Pose pose = forward_kinematics(c.skeleton, c.motion);
-  const index_t J = c.skeleton.joint_count();
-  Tensor<double, dynamic_shape<2>> f0({J, 3});  // (J, 3) frame 0, file coordinates
+namespace detail {
+// The pose of a one-frame motion (1, C): positions, End Site tips, the root's rotation.
+inline StandingPose single_pose(const Skeleton& sk, const Motion& one, StandingPose::Source source) {
+  const index_t J = sk.joint_count();
+  const Pose pose = forward_kinematics(sk, one);
+  StandingPose sp;
+  sp.source = source;
+  sp.positions = Tensor<double, dynamic_shape<2>>({J, 3});
   for (index_t j = 0; j < J; ++j)
-    for (int a = 0; a < 3; ++a) f0(j, a) = pose.positions(0, j, a);
+    for (int a = 0; a < 3; ++a) sp.positions(j, a) = pose.positions(0, j, a);
+  const auto ends = end_site_positions(sk, pose);  // (1, E, 3)
+  for (index_t e = 0; e < static_cast<index_t>(sk.end_sites.size()); ++e)
+    sp.end_tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
+  if (J > 0) sp.root_rotation = pose.rotation(0, 0, J);
+  return sp;
+}
+}  // namespace detail
+
+inline StandingPose standing_pose(const CanonicalClip& c) {
+  const index_t J = c.skeleton.joint_count();
+  Motion frame0 = c.motion;
+  frame0.data = c.motion.data.slice(0, 0, 1).eval();
+  const StandingPose f0 = detail::single_pose(c.skeleton, frame0, StandingPose::mean_of_motion);
   StandingPose sp;
   const auto rest = unrotated_pose(c.skeleton, c.motion, 0);  // (J, 3)
   const int up = c.frame.up_axis;
@@ -7573,23 +7672,59 @@ inline StandingPose standing_pose(const CanonicalClip& c) {
     }
     return hi - lo;
   };
-  if (!detail::collapsed(c.skeleton, rest) && detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * height(f0)) {
+  // Against the tallest of up to 16 frames spread over the clip, not frame 0 alone: a clip
+  // that starts crouched (a chicken laying an egg) must not make a bind pose look standing.
+  double tallest = height(f0.positions);
+  const index_t T = c.motion.frames(), n = std::min<index_t>(T, 16);
+  if (n > 1) {
+    const Pose sampled = forward_kinematics(c.skeleton, [&] {
+      Motion m = c.motion;
+      m.data = Tensor<double, dynamic_shape<2>>({n, c.skeleton.channel_count()});
+      for (index_t k = 0; k < n; ++k)
+        for (index_t ch = 0; ch < c.skeleton.channel_count(); ++ch) m.data(k, ch) = c.motion.data(k * (T - 1) / (n - 1), ch);
+      return m;
+    }());
+    for (index_t k = 0; k < n; ++k) {
+      double lo = 1e300, hi = -1e300;
+      for (index_t j = 0; j < J; ++j) {
+        lo = std::min(lo, sampled.positions(k, j, up));
+        hi = std::max(hi, sampled.positions(k, j, up));
+      }
+      tallest = std::max(tallest, hi - lo);
+    }
+  }
+  if (!detail::collapsed(c.skeleton, rest) && detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * tallest) {
     sp.positions = rest;
     sp.end_tips = detail::unrotated_end_tips(c.skeleton, rest);
     return sp;
   }
-  if (detail::collapsed(c.skeleton, f0)) {
+  if (detail::collapsed(c.skeleton, f0.positions)) {
     sp.source = StandingPose::offsets;
     sp.positions = rest_positions(c.skeleton);
     sp.end_tips = detail::unrotated_end_tips(c.skeleton, sp.positions);
     return sp;
   }
-  sp.source = StandingPose::first_frame;
-  sp.positions = f0;
-  const auto ends = end_site_positions(c.skeleton, pose);  // (T, E, 3)
-  for (index_t e = 0; e < static_cast<index_t>(c.skeleton.end_sites.size()); ++e) sp.end_tips.push_back({ends(0, e, 0), ends(0, e, 1), ends(0, e, 2)});
-  sp.root_rotation = pose.rotation(0, 0, J);
-  return sp;
+  return detail::single_pose(c.skeleton, mean_pose_motion(c.skeleton, c.motion, up), StandingPose::mean_of_motion);
+}
+
+/// Where a clip travels, in its root joint's frame (the file axes of the rig's unrotated rest
+/// pose): the root's steps summed in the root's own frame of each frame, along the floor. Legged
+/// characters mostly walk forward. nullopt where the clip travels less than its body's extent
+/// that way (an idle clip). A hint for rest_frame on a rest pose that does not say where its
+/// front is (part_slots).
+inline std::optional<Vec3> travel_forward(const CanonicalClip& c) {
+  const index_t T = c.positions.extents()[0], J = c.skeleton.joint_count();
+  if (T < 2 || J < 1) return std::nullopt;
+  const Mat3 turn = c.frame.axis_turn();
+  Vec3 sum{0, 0, 0};
+  for (index_t t = 0; t + 1 < T; ++t) {
+    const Vec3 step{c.positions(t + 1, 0, 0) - c.positions(t, 0, 0), 0.0, c.positions(t + 1, 0, 2) - c.positions(t, 0, 2)};
+    sum = sum + transpose(turn) * (transpose(c.global_rotations[static_cast<std::size_t>(t * J)]) * step);
+  }
+  const Vec3 up = c.frame.up_axis == 2 ? Vec3{0, 0, 1} : Vec3{0, 1, 0};
+  sum = sum - up * dot(sum, up);  // along the floor of the rest pose
+  if (norm(sum) < 1.0) return std::nullopt;  // normalized units: the rest pose's extent
+  return sum;
 }
 
 /// The rig's left in its root joint's frame (the turned axes of CanonicalFrame), for
@@ -7626,14 +7761,14 @@ inline double bones_along_one_axis(const Skeleton& sk) {
 
 /// True for a rig whose zero-rotation pose is a bind pose no body takes: most bones along one
 /// axis (bones_along_one_axis >= 0.55) and a rest pose that does not stand the way its clips
-/// do (standing_pose reads the body from the first frame).
+/// do (standing_pose reads the body from the motion).
 inline bool degenerate_bind_pose(const CanonicalClip& c) {
-  return bones_along_one_axis(c.skeleton) >= 0.55 && standing_pose(c).source == StandingPose::first_frame;
+  return bones_along_one_axis(c.skeleton) >= 0.55 && standing_pose(c).source == StandingPose::mean_of_motion;
 }
 
 inline Vec3 rig_left(const CanonicalClip& c) {
   const StandingPose sp = standing_pose(c);
-  if (sp.source != StandingPose::first_frame || bones_along_one_axis(c.skeleton) < 0.55) return {1, 0, 0};
+  if (sp.source != StandingPose::mean_of_motion || bones_along_one_axis(c.skeleton) < 0.55) return {1, 0, 0};
   // A body that rises from the floor (its height at least 0.3 of its largest extent in the
   // first frame): a swimming fish's fins say nothing reliable about its left.
   {
@@ -7672,13 +7807,65 @@ inline Vec3 rig_left(const CanonicalClip& c) {
   return axis;
 }
 
-/// canonicalize() with the rig's own left (rig_left): what clips, inspection and rendering
-/// use. Rigs authored facing +Z are canonicalized once, others twice.
-inline CanonicalClip canonicalize_with_rig_left(const Skeleton& sk, const Motion& m, double fps = 20.0) {
+/// The body's stretched length: the longest path between two joints through the tree, as the
+/// sum of the OFFSETs' lengths along it (fingertip to toe of a human, nose to tail tip of a dog,
+/// a snake's length). It depends on the rig alone, not on any pose, and is a fixed multiple of the
+/// extent of a T-pose or of a standing quadruped's rest pose (standing_extent_per_stretched_length).
+inline double stretched_length(const Skeleton& sk) {
+  const auto J = static_cast<std::size_t>(sk.joint_count());
+  std::vector<double> down(J, 0.0), best(J, 0.0), second(J, 0.0);  // longest path below j; its two longest branches
+  double longest = 0;
+  for (std::size_t j = J; j-- > 0;) {  // children come after their parents
+    down[j] = best[j];
+    longest = std::max(longest, best[j] + second[j]);
+    const int par = sk.parents[j];
+    if (par < 0) continue;
+    const double branch = norm(sk.offsets[j]) + down[j];
+    const auto p = static_cast<std::size_t>(par);
+    if (branch > best[p]) {
+      second[p] = best[p];
+      best[p] = branch;
+    } else if (branch > second[p]) {
+      second[p] = branch;
+    }
+  }
+  return longest;
+}
+
+/// The largest extent of a standing rest pose over the rig's stretched length: the median over
+/// the zoo's legged families (humans 0.67-0.71, quadrupeds 0.65, insects 0.62, spiders 0.48,
+/// crabs 0.80, birds 0.90, robot dogs 0.57; 10 characters each) and near what real rigs have
+/// (CMU 0.64, the classic 18-joint rig 0.72). Turns a stretched length into the size the
+/// canonical scale reads off a rest pose.
+inline constexpr double standing_extent_per_stretched_length = 0.66;
+
+/// Which way canonicalize_rig turns a clip at frame 0: the root's +Z to +Z (BVH's convention,
+/// what the tokenizer's clips use), or the rig's own forward (rig_left: rigs whose root is
+/// authored another way face where they walk; what inspection, rendering and viewing use).
+enum class RigFacing { root_z, rig_left };
+
+/// canonicalize() for a rig as a whole. Facing as `facing` says. Scale: from the rest pose as
+/// canonicalize() has it, except for a rig whose zero pose is a degenerate bind pose
+/// (degenerate_bind_pose: bones end to end along one axis, the extent of no pose the
+/// character takes), whose scale comes from its stretched length (times
+/// standing_extent_per_stretched_length: the size a standing rest pose's extent measures), the
+/// same for every clip of the rig whatever the clip does (a mean or first pose is not: a
+/// pecking chicken's differs from a walking one's by 15 %). Positions follow the scale.
+inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, double fps = 20.0,
+                                      RigFacing facing = RigFacing::rig_left) {
   CanonicalClip c = canonicalize(sk, m, fps);
-  const Vec3 left = rig_left(c);
-  if (left[0] == 1.0) return c;
-  return canonicalize(sk, m, fps, left);
+  if (facing == RigFacing::rig_left) {
+    const Vec3 left = rig_left(c);
+    if (!(left[0] == 1.0)) c = canonicalize(sk, m, fps, left);
+  }
+  if (!degenerate_bind_pose(c)) return c;
+  const double extent = standing_extent_per_stretched_length * stretched_length(sk);
+  if (!(extent > 0) || !std::isfinite(extent)) return c;
+  const double k = (1.0 / extent) / c.frame.scale;  // new scale over old
+  c.frame.scale = 1.0 / extent;
+  double* p = c.positions.data();
+  for (index_t i = 0, n = c.positions.size(); i < n; ++i) p[i] *= k;
+  return c;
 }
 
 }  // namespace samor
@@ -7957,13 +8144,13 @@ inline void mark_root_chain(const Skeleton& sk, PartSlots& s) {
 }  // namespace detail
 
 /// Part slots from the tree and a pose of the skeleton alone (steps 1-5 of the header, no
-/// names): joint positions (J, 3) in file
-/// coordinates. Use the rest pose (part_slots(sk)) when the rig has a natural one, or a
-/// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
+/// names): joint positions (J, 3) in file coordinates. Use the rest pose (part_slots(sk)) when
+/// the rig has a natural one, or a pose of its motion (standing_pose): some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
 /// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
+/// forward_hint: see rest_frame.
 inline PartSlots geometric_part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
-                                      const std::vector<Vec3>& end_tips = {}) {
+                                      const std::vector<Vec3>& end_tips = {}, const std::optional<Vec3>& forward_hint = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
   // A static root above the real one sits wherever the exporter left it: it takes the real
@@ -7972,7 +8159,7 @@ inline PartSlots geometric_part_slots(const Skeleton& sk, const Tensor<double, d
   Tensor<double, dynamic_shape<2>> pose = rest0;  // (J, 3)
   for (int j : chain)
     for (int a = 0; a < 3; ++a) pose(j, a) = rest0(chain.back(), a);
-  const RestFrame body = rest_frame(sk, pose, up_axis, end_tips);
+  const RestFrame body = rest_frame(sk, pose, up_axis, end_tips, forward_hint);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
@@ -8302,8 +8489,8 @@ inline PartSlots apply_slot_names(const Skeleton& sk, PartSlots s) {
 /// Part slots from the tree, a pose of the skeleton (joint positions (J, 3) in file
 /// coordinates, see geometric_part_slots) and the joint names.
 inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
-                            const std::vector<Vec3>& end_tips = {}) {
-  return apply_slot_names(sk, geometric_part_slots(sk, rest0, up_axis, end_tips));
+                            const std::vector<Vec3>& end_tips = {}, const std::optional<Vec3>& forward_hint = {}) {
+  return apply_slot_names(sk, geometric_part_slots(sk, rest0, up_axis, end_tips, forward_hint));
 }
 
 
@@ -8314,12 +8501,18 @@ inline PartSlots part_slots(const Skeleton& sk) {
 }
 
 /// Part slots of a clip: geometry on the rig's standing pose (standing_pose(): its rest
-/// pose where that stands the way the clip does, else frame 0), with the up axis the
+/// pose where that stands the way the clip does, else the motion's mean pose), with the up axis the
 /// canonical frame found from the whole motion, then the names.
+/// Where the rest pose does not say where the front is (a T-pose with its feet straight below
+/// the ankles and nothing ahead of the head), the way the clip travels decides (travel_forward).
 inline PartSlots part_slots(const CanonicalClip& c) {
   const StandingPose sp = standing_pose(c);
   if (sp.source == StandingPose::offsets) return part_slots(c.skeleton);
-  return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips);
+  std::optional<Vec3> hint;
+  if (sp.source == StandingPose::rest &&
+      rest_frame(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips).forward_cue < forward_cue_clear)
+    hint = travel_forward(c);
+  return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips, hint);
 }
 
 }  // namespace samor
@@ -14260,16 +14453,17 @@ inline std::string character_id(const Skeleton& sk) {
   return detail::hex64(h);
 }
 
-/// Builds a clip: canonicalizes the motion at `fps`, encodes the (T, J, 13) features, the
-/// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or frame 0)
+/// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the root's +Z facing, the
+/// standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
+/// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or the mean pose)
 /// and the normalized names; the rest anchor is frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
                             double fps = 20) {
   // The default facing (the root's +Z): turning the shared dog and LaFAN, whose roots are
-  // authored another way, to face where they walk (canonicalize_with_rig_left) made the
+  // authored another way, to face where they walk (canonicalize_rig with RigFacing::rig_left) made the
   // shipped tokenizer's error on the dog worse (docs/QUALITY.md), so clips keep it for now.
-  const CanonicalClip c = canonicalize(sk, m, fps);
+  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z);
   const index_t J = sk.joint_count();
   MotionClip clip;
   clip.source = std::move(source);
@@ -14279,7 +14473,7 @@ inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string sou
   clip.frame = c.frame;
   clip.features = encode_features(c);  // (T, J, 13)
   clip.graph = build_graph(sk);
-  // Part slots from frame 0, with the up axis the canonical frame found from the whole clip.
+  // Part slots from the standing pose, with the up axis the canonical frame found from the whole clip.
   clip.slots = part_slots(c);
   clip.names.reserve(static_cast<std::size_t>(J));
   for (const auto& n : sk.names) clip.names.push_back(normalize_joint_name(n));
@@ -15279,7 +15473,7 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
 
 // ---- begin samor/eval/metrics.hpp ----
 // Motion reconstruction metrics (DESIGN.md, Metrics), on decoded joint positions in
-// normalized units (the rest pose's largest extent is 1):
+// normalized units (the rest pose's largest extent is 1; canonicalize_rig for bind poses):
 //   nmpjpe         mean joint-position error, each frame root-aligned
 //   nmpjpe_global  mean joint-position error, global (root trajectory integrated)
 //   nmpjpe_pose    mean joint-position error, each frame root-aligned and turned about the
@@ -19485,7 +19679,7 @@ namespace samor {
 inline io::ViewClip view_clip(const Clip& clip, std::string name = {}) {
   if (clip.frames() < 1) throw error("samor::view_clip: " + clip.name() + " has no frames to show");
   const double fps = clip.fps() > 0 ? clip.fps() : 30.0;
-  const CanonicalClip c = canonicalize_with_rig_left(clip.skeleton(), clip.motion(), fps);
+  const CanonicalClip c = canonicalize_rig(clip.skeleton(), clip.motion(), fps);
   io::ViewClip v;
   v.name = name.empty() ? clip.name() : std::move(name);
   v.positions = c.positions;

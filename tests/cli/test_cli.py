@@ -4,7 +4,7 @@
 # writes a model without optimizer state that evaluates exactly as its checkpoint and that
 # training refuses to resume; the model commands use the shipped model when --model is not
 # given (and say clearly when there is none), the shipped generator its tokenizer beside it;
-# inspect tells which joints their names decided.
+# inspect tells which joints their names decided and where a rig's body and scale are read from.
 #
 #   test_cli.py SAMOR_BINARY MODEL_DIR
 import json
@@ -82,6 +82,22 @@ with tempfile.TemporaryDirectory() as tmp:
         for j in json.loads(run("inspect", "--json", clip).stdout)[0]["joint_list"]:
             froms.add(j["slot_from"])
     check(froms == {"names", "geometry"}, f"inspect reports who decided each slot: {sorted(froms)}")
+    # A rig whose zero pose is a bind pose with its bones along one axis (the shared dog, where
+    # ../shared is beside the repository): inspect says so, that the body comes from the motion's
+    # mean pose and the scale from the rig's stretched length; a zoo rig's come from its rest pose.
+    zoo_info = json.loads(run("inspect", "--json", clips[0]).stdout)[0]
+    check(zoo_info["body_from"] == "rest pose" and not zoo_info["degenerate_bind_pose"]
+          and abs(zoo_info["canonical_scale"] * zoo_info["extent"] - 1) < 1e-9,
+          "inspect: a zoo rig is read from its rest pose, scaled by its extent")
+    dog = os.path.join(os.path.dirname(__file__), "..", "..", "..", "shared", "data", "bvh", "dog", "dog_std.bvh")
+    if os.path.exists(dog):
+        info = json.loads(run("inspect", "--json", dog).stdout)[0]
+        text = run("inspect", dog).stdout
+        check(info["degenerate_bind_pose"] and info["body_from"] == "mean pose" and "bind pose" in text
+              and "mean pose" in text and "stretched length" in text,
+              "inspect: the dog's bind pose is detected, its body read from its mean pose, its scale from its length")
+    else:
+        print("skip the shared dog (../shared not found)")
 
     # The shipped model, where it is in the tree: a trained tokenizer a new user can use at once.
     shipped_tok = os.path.join(shipped_dir, "tokenizer.safetensors")

@@ -114,12 +114,24 @@ TEST_CASE("real rigs: part slots from geometry alone agree with what the names s
     WARN("../shared/data/bvh not found: skipped");
     return;
   }
-  index_t agree = 0, total = 0;
+  index_t agree = 0, total = 0, head_named = 0, head_agree = 0;
   std::map<std::string, std::pair<index_t, index_t>> per_rig;
+  std::string head_misses;
   for (const auto& path : files) {
     const auto d = load_short(path);
     const PartSlots slots = part_slots(canonicalize(d.skeleton, d.motion, 20.0));
     for (index_t j = 0; j < d.skeleton.joint_count(); ++j) {
+      // Joints on the head (neck, head, ears, eyes, jaw, ...): geometry puts them on the head too,
+      // never on a front limb.
+      const auto& name = d.skeleton.names[static_cast<std::size_t>(j)];
+      if (name_slot_hint(normalize_joint_name(name)).kind == NameKind::head) {
+        ++head_named;
+        const PartSlot g = slots.geometric[static_cast<std::size_t>(j)];
+        if (g == PartSlot::head) ++head_agree;
+        else if (head_misses.size() < 600) head_misses += path.filename().string() + ":" + name + "=" + part_slot_name(g) + " ";
+        CHECK(g != PartSlot::front_left);
+        CHECK(g != PartSlot::front_right);
+      }
       const auto expect = slot_from_name(d.skeleton.names[static_cast<std::size_t>(j)]);
       if (!expect) continue;
       ++total;
@@ -136,6 +148,7 @@ TEST_CASE("real rigs: part slots from geometry alone agree with what the names s
   std::string table;
   for (const auto& [rig, r] : per_rig) table += rig + " " + std::to_string(r.first) + "/" + std::to_string(r.second) + "; ";
   WARN("limb joints whose slot matches their name: " << agree << " of " << total << " (" << table << ")");
+  WARN("head-named joints geometry puts on the head: " << head_agree << " of " << head_named << "; others: " << head_misses);
   REQUIRE(total > 500);
   // 1158 of 1158 when measured (2026-12-14; 1026 before the mirror-plane search, the side
   // from the first joint off the mid-plane and MakeHuman's folded poses).
@@ -199,31 +212,54 @@ TEST_CASE("real rigs: every clip of a rig gets the same part slots", "[skeleton]
   }
   // One rig, whatever the clip does: slots from a clip's start, its middle and its last third,
   // and from every clip of the same skeleton (its character id) in a folder.
-  std::map<std::string, std::vector<PartSlot>> by_rig;
+  // The canonical scale too: the rest pose's, or for a degenerate bind pose the standing
+  // pose's, which the motion decides, within 10 % for every clip of the rig.
+  std::map<std::string, std::pair<std::vector<PartSlot>, double>> by_rig;
   index_t clips = 0, rigs_with_several = 0;
+  double worst_scale = 1;
+  std::string up_axis_changes;
   std::set<std::string> seen_twice;
+  auto same_scale = [&](double a, double b) {
+    const double r = a / b;
+    if (std::abs(std::log(r)) > std::abs(std::log(worst_scale))) worst_scale = r;
+    CHECK(r > 1 / 1.1);
+    CHECK(r < 1.1);
+  };
   for (const auto& path : files) {
     INFO(path.string());
     const auto d = load_short(path);
-    const PartSlots whole = part_slots(canonicalize(d.skeleton, d.motion, 20.0));
+    const CanonicalClip c = canonicalize_rig(d.skeleton, d.motion, 20.0, RigFacing::root_z);
+    const PartSlots whole = part_slots(c);
     const index_t T = d.motion.frames();
     for (index_t start : {T / 2, (2 * T) / 3}) {
       if (start == 0) continue;
       Motion part = d.motion;
       part.data = d.motion.data.slice(0, start, T).eval();
-      const PartSlots later = part_slots(canonicalize(d.skeleton, part, 20.0));
+      const CanonicalClip later_clip = canonicalize_rig(d.skeleton, part, 20.0, RigFacing::root_z);
+      const PartSlots later = part_slots(later_clip);
       CHECK(later.hard == whole.hard);
+      // The up axis is still read from each clip: where a later part of a clip reads another one
+      // (the second half of the chicken laying an egg, sitting still, reads as Z up), the scale
+      // follows the other rest pose it then sees.
+      if (later_clip.frame.up_axis == c.frame.up_axis) same_scale(later_clip.frame.scale, c.frame.scale);
+      else up_axis_changes += path.filename().string() + " ";
       ++clips;
     }
+    // Files of one character may be in other units (metres, centimetres): the scale against
+    // the rig's stretched length, which the units scale alike.
     const std::string key = rig_of(path) + "/" + data::character_id(d.skeleton);
-    const auto [it, fresh] = by_rig.emplace(key, whole.hard);
+    const double size = c.frame.scale * stretched_length(d.skeleton);
+    const auto [it, fresh] = by_rig.emplace(key, std::make_pair(whole.hard, size));
     if (!fresh) {
-      CHECK(it->second == whole.hard);
+      CHECK(it->second.first == whole.hard);
+      same_scale(size, it->second.second);
       if (seen_twice.insert(key).second) ++rigs_with_several;
     }
   }
-  WARN("part slots compared over " << clips << " later starts of clips and " << rigs_with_several
-                                   << " rigs with several files");
+  WARN("part slots and scales compared over " << clips << " later starts of clips and " << rigs_with_several
+                                   << " rigs with several files; scale ratio furthest from 1: " << worst_scale
+                                   << "; parts of clips that read another up axis: " << up_axis_changes);
+  CHECK(up_axis_changes.size() < 60);  // Chicken_EggLaying.bvh's two later parts when measured
   CHECK(rigs_with_several >= 5);
 }
 
@@ -265,6 +301,196 @@ TEST_CASE("real rigs: renamed, unnamed and re-rooted copies keep their part slot
   CHECK(by_name > joints / 2);
 }
 
+namespace {
+
+// The same motion on a re-expressed rig: joint j's frame turned by a constant rotation A_j (file
+// axes), so that its new global rotation is G_j A_j. Offsets (and non-root position channels,
+// End Sites) become A_p^T o in the parent's new frame, local rotations A_p^T R_j A_j (a root's
+// parent frame is the file's): every joint lands where it did in every frame. Joints without
+// three rotation channels keep their parent's A. nullopt where the rig cannot be re-expressed
+// (a joint with one or two rotation channels, or with partial position channels).
+std::optional<std::pair<Skeleton, Motion>> reexpressed(const Skeleton& sk, const Motion& m, std::vector<Mat3> A) {
+  const index_t J = sk.joint_count(), T = m.frames();
+  const auto first = sk.channel_offsets();
+  for (index_t j = 0; j < J; ++j) {
+    int rot = 0, pos = 0;
+    for (Channel c : sk.channels[static_cast<std::size_t>(j)]) (is_rotation(c) ? rot : pos)++;
+    if ((rot != 0 && rot != 3) || (pos != 0 && pos != 3)) return std::nullopt;
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (rot == 0) A[static_cast<std::size_t>(j)] = par < 0 ? identity3() : A[static_cast<std::size_t>(par)];
+  }
+  auto A_of_parent = [&](int par) { return par < 0 ? identity3() : A[static_cast<std::size_t>(par)]; };
+  Skeleton out = sk;
+  for (index_t j = 0; j < J; ++j) {
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (par >= 0) out.offsets[static_cast<std::size_t>(j)] = transpose(A_of_parent(par)) * sk.offsets[static_cast<std::size_t>(j)];
+  }
+  for (auto& e : out.end_sites) e.offset = transpose(A[static_cast<std::size_t>(e.parent)]) * e.offset;
+  Motion om = m;
+  for (index_t t = 0; t < T; ++t) {
+    const double* f = m.data.data() + t * sk.channel_count();
+    double* g = om.data.data() + t * sk.channel_count();
+    for (index_t j = 0; j < J; ++j) {
+      const int par = sk.parents[static_cast<std::size_t>(j)];
+      Vec3 tr;
+      Mat3 r;
+      local_transform(sk, j, f, first[static_cast<std::size_t>(j)], tr, r);
+      const Mat3 Ap = A_of_parent(par);
+      write_rotation_channels(sk, j, transpose(Ap) * r * A[static_cast<std::size_t>(j)], g, first[static_cast<std::size_t>(j)]);
+      if (par < 0) continue;  // a root's position channels are in the file's frame
+      const Vec3 tn = transpose(Ap) * tr;
+      const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+      for (std::size_t c = 0; c < ch.size(); ++c)
+        if (!is_rotation(ch[c])) g[first[static_cast<std::size_t>(j)] + static_cast<index_t>(c)] = tn[static_cast<std::size_t>(channel_axis(ch[c]))];
+    }
+  }
+  return std::make_pair(out, om);
+}
+
+// A_j for a zero pose that lies flat: every joint's first child along its +X (the root keeps its
+// frame), as exporters write bind poses with the bones along one axis.
+std::vector<Mat3> flat_zero_pose(const Skeleton& sk) {
+  std::vector<Mat3> A(sk.names.size(), identity3());
+  for (std::size_t j = 1; j < sk.names.size(); ++j) {
+    A[j] = A[static_cast<std::size_t>(sk.parents[j])];
+    for (std::size_t c = j + 1; c < sk.names.size(); ++c)
+      if (sk.parents[c] == static_cast<int>(j) && norm(sk.offsets[c]) > 1e-9) {
+        A[j] = samor::detail::rotation_between(Vec3{1, 0, 0}, sk.offsets[c]);
+        break;
+      }
+  }
+  return A;
+}
+
+// The mirror image of a rig and its motion (x -> -x in file axes): offsets and position channels
+// change sign along x, rotations about Y and Z turn the other way. Names kept.
+std::pair<Skeleton, Motion> mirrored(const Skeleton& sk, const Motion& m) {
+  Skeleton out = sk;
+  for (auto& o : out.offsets) o[0] = -o[0];
+  for (auto& e : out.end_sites) e.offset[0] = -e.offset[0];
+  Motion om = m;
+  const auto first = sk.channel_offsets();
+  for (index_t t = 0; t < m.frames(); ++t)
+    for (index_t j = 0; j < sk.joint_count(); ++j) {
+      const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+      for (std::size_t c = 0; c < ch.size(); ++c) {
+        const bool flip = ch[c] == Channel::x_position || ch[c] == Channel::y_rotation || ch[c] == Channel::z_rotation;
+        if (flip) om.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c)) *= -1;
+      }
+    }
+  return {out, om};
+}
+
+PartSlot other_side(PartSlot s) {
+  switch (s) {
+    case PartSlot::front_left: return PartSlot::front_right;
+    case PartSlot::front_right: return PartSlot::front_left;
+    case PartSlot::hind_left: return PartSlot::hind_right;
+    case PartSlot::hind_right: return PartSlot::hind_left;
+    default: return s;
+  }
+}
+
+bool is_front(PartSlot s) { return s == PartSlot::front_left || s == PartSlot::front_right; }
+
+}  // namespace
+
+TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep their part slots", "[skeleton][shared][parts]") {
+  const auto files = shared_bvh_files();
+  if (files.empty()) {
+    WARN("../shared/data/bvh not found: skipped");
+    return;
+  }
+  index_t flat_rigs = 0, flat_joints = 0, flat_geo_agree = 0, turned_rigs = 0, a_posed = 0;
+  std::string ambiguous;
+  double worst_scale = 1;
+  std::string worst_scale_file;
+  for (const auto& path : files) {
+    INFO(path.string());
+    const auto d = load_short(path);
+    if (d.motion.frames() < 2) continue;
+    const CanonicalClip c = canonicalize_rig(d.skeleton, d.motion, 20.0);
+    if (degenerate_bind_pose(c)) continue;  // the dog, LaFAN, the chicken: already in a bind pose
+    const PartSlots plain = part_slots(c);
+    const int up = c.frame.up_axis;
+    // A rest pose that does not say where its front is (no toes, no face, the head straight above
+    // the hips), in a clip that does not travel: nothing tells its front from its back, and the
+    // file's own axes decide geometry's slots, so turning or mirroring the rig turns them.
+    const StandingPose sp = standing_pose(c);
+    const bool facing_known = sp.source != StandingPose::rest ||
+                              rest_frame(d.skeleton, sp.positions, up, sp.end_tips).forward_cue >= forward_cue_clear ||
+                              travel_forward(c).has_value();
+    if (!facing_known) ambiguous += path.filename().string() + " ";
+    // Turned: the same rig authored facing +X, -X and -Z (the rest pose turned about the up
+    // axis, the motion's root turned back): the same slots, with and without names.
+    for (double degrees : {90.0, -90.0, 180.0}) {
+      INFO("turned " << degrees);
+      const auto r = reexpressed(d.skeleton, d.motion, std::vector<Mat3>(d.skeleton.names.size(), axis_rotation(up, degrees * 3.14159265358979323846 / 180)));
+      if (!r) break;
+      const CanonicalClip ct = canonicalize_rig(r->first, r->second, 20.0);
+      const PartSlots s = part_slots(ct);
+      CHECK(s.hard == plain.hard);
+      if (facing_known) CHECK(s.geometric == plain.geometric);
+      CHECK(ct.frame.scale == Approx(c.frame.scale).epsilon(1e-6));
+      turned_rigs += degrees == 180.0;
+    }
+    // A-pose: the arms of a Y-up human lowered by 45 degrees in the rest pose.
+    if (rig_of(path).rfind("human", 0) == 0 && up == 1 && standing_pose(c).source == StandingPose::rest) {
+      std::vector<Mat3> A(d.skeleton.names.size(), identity3());
+      for (std::size_t j = 0; j < A.size(); ++j)
+        if (is_front(plain.hard[j])) A[j] = axis_rotation(2, (plain.hard[j] == PartSlot::front_left ? 1 : -1) * 3.14159265358979323846 / 4);
+      if (const auto r = reexpressed(d.skeleton, d.motion, A)) {
+        INFO("A-pose");
+        const PartSlots s = part_slots(canonicalize_rig(r->first, r->second, 20.0));
+        CHECK(s.hard == plain.hard);
+        if (facing_known) CHECK(s.geometric == plain.geometric);
+        ++a_posed;
+      }
+    }
+    // Mirrored: the mirror image keeps the named slots (the names say which side), and geometry
+    // alone finds every limb on the other side.
+    {
+      INFO("mirrored");
+      const auto [sk2, m2] = mirrored(d.skeleton, d.motion);
+      const PartSlots s = part_slots(canonicalize_rig(sk2, m2, 20.0));
+      std::vector<PartSlot> swapped;
+      for (PartSlot g : plain.geometric) swapped.push_back(other_side(g));
+      if (facing_known) CHECK(s.geometric == swapped);
+    }
+    // A zero pose that lies flat (each joint's first child along its +X): a degenerate bind
+    // pose, read from the motion; the names' slots stay, geometry on the mean pose mostly agrees
+    // with geometry on the real rest pose, and the scale comes from that standing pose.
+    const auto r = reexpressed(d.skeleton, d.motion, flat_zero_pose(d.skeleton));
+    if (!r) continue;
+    const CanonicalClip cf = canonicalize_rig(r->first, r->second, 20.0);
+    if (bones_along_one_axis(r->first) < 0.55) continue;  // a rig of many branches stays no line
+    INFO("flat bind pose");
+    CHECK(degenerate_bind_pose(cf));
+    const PartSlots s = part_slots(cf);
+    CHECK(s.hard == plain.hard);
+    ++flat_rigs;
+    for (std::size_t j = 0; j < s.geometric.size(); ++j) {
+      ++flat_joints;
+      flat_geo_agree += s.geometric[j] == plain.geometric[j];
+    }
+    const double ratio = cf.frame.scale / c.frame.scale;
+    if (std::abs(std::log(ratio)) > std::abs(std::log(worst_scale))) {
+      worst_scale = ratio;
+      worst_scale_file = path.filename().string();
+    }
+    CHECK(ratio > 0.75);
+    CHECK(ratio < 1.33);
+  }
+  WARN("turned rigs " << turned_rigs << ", A-posed " << a_posed << ", flat bind poses " << flat_rigs << ": geometry agrees on "
+                      << flat_geo_agree << " of " << flat_joints << " joints; scale ratio furthest from 1: " << worst_scale
+                      << " (" << worst_scale_file << "); front and back told by nothing: " << ambiguous);
+  CHECK(ambiguous.size() < 40);  // human_classic18/example.bvh when measured
+  CHECK(turned_rigs >= 10);
+  CHECK(a_posed >= 5);
+  CHECK(flat_rigs >= 10);
+  CHECK(flat_geo_agree >= 0.9 * static_cast<double>(flat_joints));
+}
+
 TEST_CASE("real rigs: the canonical frame faces where the rig faces", "[skeleton][shared][parts]") {
   const auto files = shared_bvh_files();
   if (files.empty()) {
@@ -279,7 +505,7 @@ TEST_CASE("real rigs: the canonical frame faces where the rig faces", "[skeleton
   for (const auto& path : files) {
     INFO(path.string());
     const auto d = load_short(path);
-    const CanonicalClip c = canonicalize_with_rig_left(d.skeleton, d.motion, 20.0);
+    const CanonicalClip c = canonicalize_rig(d.skeleton, d.motion, 20.0);
     const Vec3 l = c.frame.root_left;
     // The rigs whose zero pose is a bind pose with the bones along one axis are those three.
     if (d.motion.frames() > 1) CHECK(degenerate_bind_pose(c) == (lefts.count(rig_of(path)) > 0));

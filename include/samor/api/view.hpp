@@ -21,7 +21,7 @@ namespace samor {
 inline io::ViewClip view_clip(const Clip& clip, std::string name = {}) {
   if (clip.frames() < 1) throw error("samor::view_clip: " + clip.name() + " has no frames to show");
   const double fps = clip.fps() > 0 ? clip.fps() : 30.0;
-  const CanonicalClip c = canonicalize_with_rig_left(clip.skeleton(), clip.motion(), fps);
+  const CanonicalClip c = canonicalize_rig(clip.skeleton(), clip.motion(), fps);
   io::ViewClip v;
   v.name = name.empty() ? clip.name() : std::move(name);
   v.positions = c.positions;

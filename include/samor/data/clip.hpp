@@ -109,16 +109,17 @@ inline std::string character_id(const Skeleton& sk) {
   return detail::hex64(h);
 }
 
-/// Builds a clip: canonicalizes the motion at `fps`, encodes the (T, J, 13) features, the
-/// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or frame 0)
+/// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the root's +Z facing, the
+/// standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
+/// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or the mean pose)
 /// and the normalized names; the rest anchor is frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
                             double fps = 20) {
   // The default facing (the root's +Z): turning the shared dog and LaFAN, whose roots are
-  // authored another way, to face where they walk (canonicalize_with_rig_left) made the
+  // authored another way, to face where they walk (canonicalize_rig with RigFacing::rig_left) made the
   // shipped tokenizer's error on the dog worse (docs/QUALITY.md), so clips keep it for now.
-  const CanonicalClip c = canonicalize(sk, m, fps);
+  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z);
   const index_t J = sk.joint_count();
   MotionClip clip;
   clip.source = std::move(source);
@@ -128,7 +129,7 @@ inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string sou
   clip.frame = c.frame;
   clip.features = encode_features(c);  // (T, J, 13)
   clip.graph = build_graph(sk);
-  // Part slots from frame 0, with the up axis the canonical frame found from the whole clip.
+  // Part slots from the standing pose, with the up axis the canonical frame found from the whole clip.
   clip.slots = part_slots(c);
   clip.names.reserve(static_cast<std::size_t>(J));
   for (const auto& n : sk.names) clip.names.push_back(normalize_joint_name(n));

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 #pragma once
 // Motion reconstruction metrics (DESIGN.md, Metrics), on decoded joint positions in
-// normalized units (the rest pose's largest extent is 1):
+// normalized units (the rest pose's largest extent is 1; canonicalize_rig for bind poses):
 //   nmpjpe         mean joint-position error, each frame root-aligned
 //   nmpjpe_global  mean joint-position error, global (root trajectory integrated)
 //   nmpjpe_pose    mean joint-position error, each frame root-aligned and turned about the

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 // The canonical frame of DESIGN.md: Y up (Z-up files detected and turned), scaled so
-// the rest pose's largest bounding-box extent is 1 ("normalized units"), the lowest
+// the rest pose's largest bounding-box extent is 1 ("normalized units"; canonicalize_rig in
+// rest_frame.hpp scales a degenerate bind pose by its stretched length instead), the lowest
 // joint of the clip on the floor (y = 0), the root at the origin at frame 0, facing
 // +Z at frame 0 (the facing is the root's global rotation applied to +Z, projected on
 // the floor: no joint names needed), resampled to a common frame rate (slerp for
@@ -232,15 +233,7 @@ inline Motion resample(const Skeleton& sk, const Motion& m, double fps) {
       Mat3 ra, rb;
       local_transform(sk, j, fa, c0, ta, ra);
       local_transform(sk, j, fb, c0, tb, rb);
-      const Mat3 r = quat_to_matrix(slerp(matrix_to_quat(ra), matrix_to_quat(rb), w));
-      // Write the angles back in this joint's order of rotation channels.
-      const auto order = rotation_order(ch);
-      const Vec3 e = matrix_to_euler(order, r);
-      for (std::size_t c = 0, k = 0; c < ch.size(); ++c)
-        if (is_rotation(ch[c])) {
-          // The k-th rotation channel is order[k] (rotation_order keeps file order).
-          fo[c0 + static_cast<index_t>(c)] = e[k++];
-        }
+      write_rotation_channels(sk, j, quat_to_matrix(slerp(matrix_to_quat(ra), matrix_to_quat(rb), w)), fo, c0);
     }
   }
   return out;

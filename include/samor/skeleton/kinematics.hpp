@@ -42,6 +42,17 @@ inline void local_transform(const Skeleton& sk, index_t j, const double* frame, 
   (void)pos_seen;
 }
 
+/// Writes a local rotation into joint j's rotation channels of one frame of channel values, as
+/// Euler angles in degrees in the joint's own channel order (the inverse of local_transform's
+/// rotation). A joint with fewer than three rotation channels keeps only the angles it has.
+inline void write_rotation_channels(const Skeleton& sk, index_t j, const Mat3& rot, double* frame, index_t first_channel) {
+  const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+  const Vec3 e = matrix_to_euler(rotation_order(ch), rot);
+  // The k-th rotation channel is rotation_order's k-th axis (it keeps file order).
+  for (std::size_t c = 0, k = 0; c < ch.size(); ++c)
+    if (is_rotation(ch[c])) frame[first_channel + static_cast<index_t>(c)] = e[k++];
+}
+
 /// Global positions (T, J, 3) and rotations of every joint in every frame.
 inline Pose forward_kinematics(const Skeleton& sk, const Motion& m) {
   sk.validate();

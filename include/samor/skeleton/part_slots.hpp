@@ -6,7 +6,7 @@
 // The method:
 // 1. Rest pose in its body frame (rest_frame.hpp: up, left from the plane that mirrors
 //    same-shaped limbs, forward from toes, limbs and head; x = left, y = up, z = forward),
-//    scaled to extent 1. A clip whose own rest pose does not stand uses its first frame;
+//    scaled to extent 1. A clip whose own rest pose does not stand uses its mean pose;
 //    one whose every pose folds onto a few points (MakeHuman's zeroed position channels)
 //    uses the OFFSETs.
 // 2. The head end is the deepest joint outside mirrored limbs beyond the torso joint
@@ -39,6 +39,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -119,13 +120,13 @@ inline void mark_root_chain(const Skeleton& sk, PartSlots& s) {
 }  // namespace detail
 
 /// Part slots from the tree and a pose of the skeleton alone (steps 1-5 of the header, no
-/// names): joint positions (J, 3) in file
-/// coordinates. Use the rest pose (part_slots(sk)) when the rig has a natural one, or a
-/// clip's first frame: some rigs are authored in a degenerate bind pose (every bone
+/// names): joint positions (J, 3) in file coordinates. Use the rest pose (part_slots(sk)) when
+/// the rig has a natural one, or a pose of its motion (standing_pose): some rigs are authored in a degenerate bind pose (every bone
 /// along one axis), where only their motion shows the body.
 /// up_axis: 1 (Y) or 2 (Z) when known (CanonicalFrame::up_axis of a clip), 0 to detect.
+/// forward_hint: see rest_frame.
 inline PartSlots geometric_part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
-                                      const std::vector<Vec3>& end_tips = {}) {
+                                      const std::vector<Vec3>& end_tips = {}, const std::optional<Vec3>& forward_hint = {}) {
   sk.validate();
   const index_t J = sk.joint_count();
   // A static root above the real one sits wherever the exporter left it: it takes the real
@@ -134,7 +135,7 @@ inline PartSlots geometric_part_slots(const Skeleton& sk, const Tensor<double, d
   Tensor<double, dynamic_shape<2>> pose = rest0;  // (J, 3)
   for (int j : chain)
     for (int a = 0; a < 3; ++a) pose(j, a) = rest0(chain.back(), a);
-  const RestFrame body = rest_frame(sk, pose, up_axis, end_tips);
+  const RestFrame body = rest_frame(sk, pose, up_axis, end_tips, forward_hint);
   std::vector<Vec3> p(static_cast<std::size_t>(J));
   double lo[3] = {1e300, 1e300, 1e300}, hi[3] = {-1e300, -1e300, -1e300};
   for (index_t j = 0; j < J; ++j) {
@@ -464,8 +465,8 @@ inline PartSlots apply_slot_names(const Skeleton& sk, PartSlots s) {
 /// Part slots from the tree, a pose of the skeleton (joint positions (J, 3) in file
 /// coordinates, see geometric_part_slots) and the joint names.
 inline PartSlots part_slots(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& rest0, int up_axis = 0,
-                            const std::vector<Vec3>& end_tips = {}) {
-  return apply_slot_names(sk, geometric_part_slots(sk, rest0, up_axis, end_tips));
+                            const std::vector<Vec3>& end_tips = {}, const std::optional<Vec3>& forward_hint = {}) {
+  return apply_slot_names(sk, geometric_part_slots(sk, rest0, up_axis, end_tips, forward_hint));
 }
 
 
@@ -476,12 +477,18 @@ inline PartSlots part_slots(const Skeleton& sk) {
 }
 
 /// Part slots of a clip: geometry on the rig's standing pose (standing_pose(): its rest
-/// pose where that stands the way the clip does, else frame 0), with the up axis the
+/// pose where that stands the way the clip does, else the motion's mean pose), with the up axis the
 /// canonical frame found from the whole motion, then the names.
+/// Where the rest pose does not say where the front is (a T-pose with its feet straight below
+/// the ankles and nothing ahead of the head), the way the clip travels decides (travel_forward).
 inline PartSlots part_slots(const CanonicalClip& c) {
   const StandingPose sp = standing_pose(c);
   if (sp.source == StandingPose::offsets) return part_slots(c.skeleton);
-  return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips);
+  std::optional<Vec3> hint;
+  if (sp.source == StandingPose::rest &&
+      rest_frame(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips).forward_cue < forward_cue_clear)
+    hint = travel_forward(c);
+  return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips, hint);
 }
 
 }  // namespace samor
