@@ -7660,7 +7660,7 @@ inline StandingPose standing_pose(const CanonicalClip& c) {
   const index_t J = c.skeleton.joint_count();
   Motion frame0 = c.motion;
   frame0.data = c.motion.data.slice(0, 0, 1).eval();
-  const StandingPose f0 = detail::single_pose(c.skeleton, frame0, StandingPose::mean_of_motion);
+  const StandingPose f0 = detail::single_pose(c.skeleton, frame0, StandingPose::rest);  // frame 0; its source unused
   StandingPose sp;
   const auto rest = unrotated_pose(c.skeleton, c.motion, 0);  // (J, 3)
   const int up = c.frame.up_axis;

@@ -447,8 +447,8 @@ TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep t
         ++a_posed;
       }
     }
-    // Mirrored: the mirror image keeps the named slots (the names say which side), and geometry
-    // alone finds every limb on the other side.
+    // Mirrored (names kept, so they now name the other side): geometry alone finds every limb on
+    // the other side.
     {
       INFO("mirrored");
       const auto [sk2, m2] = mirrored(d.skeleton, d.motion);
