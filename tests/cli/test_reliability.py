@@ -222,9 +222,20 @@ with tempfile.TemporaryDirectory() as tmp:
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         starts += 1
         if killed < kills:
-            # A random moment (start-up, steps, checkpoint and log writes), the kills spread
-            # over about one uninterrupted run.
-            time.sleep(rng.uniform(0.3, 1.5) * ref_seconds / (kills + 1))
+            # Kill k lands once the logs pass a random step of the k-th of kills + 1 equal stretches
+            # of the run, then a random moment later (a step, a checkpoint or a log write). Driven
+            # by progress, not by the reference run's wall time: a machine busier or quieter than
+            # it was during the reference run must not let the run finish before every kill.
+            lo, hi = (killed + 0.2) * total / (kills + 1), (killed + 0.8) * total / (kills + 1)
+            target = int(rng.uniform(lo, hi))
+            step_seconds = ref_seconds / total
+            deadline = time.time() + 20 * ref_seconds + 60
+            while proc.poll() is None and time.time() < deadline:
+                rows = log_rows(os.path.join(kill_dir, "log.csv"))
+                if rows and int(rows[-1][0]) >= target:
+                    break
+                time.sleep(0.02)
+            time.sleep(rng.uniform(0.0, 8.0) * step_seconds)
             if proc.poll() is None:
                 proc.send_signal(signal.SIGKILL)
                 killed += 1
