@@ -130,6 +130,7 @@ samor::data::Batch pad_joints(const samor::data::Batch& b, index_t J) {
   p.edge_types = samor::Tensor<std::uint8_t, samor::dynamic_shape<3>>({B, J, J});
   p.part_labels = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, S});
   p.rest = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, 3});
+  p.first_pose = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, 3});
   p.depth = samor::Tensor<float, samor::dynamic_shape<2>>({B, J});
   for (index_t i = 0; i < B; ++i) {
     for (index_t t = 0; t < T; ++t)
@@ -142,7 +143,10 @@ samor::data::Batch pad_joints(const samor::data::Batch& b, index_t J) {
         p.edge_types(i, j, k) = b.edge_types(i, j, k);
       }
       for (index_t s = 0; s < S; ++s) p.part_labels(i, j, s) = b.part_labels(i, j, s);
-      for (int a = 0; a < 3; ++a) p.rest(i, j, a) = b.rest(i, j, a);
+      for (int a = 0; a < 3; ++a) {
+        p.rest(i, j, a) = b.rest(i, j, a);
+        p.first_pose(i, j, a) = b.first_pose(i, j, a);
+      }
       p.depth(i, j) = b.depth(i, j);
     }
   }

@@ -46,6 +46,7 @@ declare -A flags=(
   [samor_k8_dec0.5]="--decoder-attention-weight 0.5"
   [samor_k8_prior]="--slot-prior"
   [samor_k8_dec0.05]="--decoder-attention-weight 0.05"
+  [samor_k8_first_frame]="--anchor-pose first_frame"
 )
 read -r -a models <<< "${MODELS:-samor_k8 k1_global_query per_joint_tokens no_attention_supervision no_joint_names}"
 for name in "${models[@]}"; do

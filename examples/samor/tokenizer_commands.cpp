@@ -50,6 +50,7 @@ struct ModelCommands {
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
   double trajectory_weight = -1;         // -1: the configuration's
+  std::string anchor_pose;               // empty: the configuration's
   int threads = 0;
   // eval and friends
   std::string model;
@@ -98,6 +99,7 @@ int cmd_train(ModelCommands& c) {
   if (c.no_attention_supervision) cfg.attention_supervision = 0;
   if (c.no_names) cfg.use_names = false;
   if (c.slot_prior) cfg.slot_attention_prior = true;
+  if (!c.anchor_pose.empty()) cfg.anchor_pose = c.anchor_pose;
   if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
@@ -424,6 +426,10 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
                 "Override the weight of the start-frame trajectory term (integrated heading and path; 1 in small)")
       ->check(finite_range(0, 1e6));
   t->add_flag("--no-names", c->no_names, "Train without joint-name embeddings (baseline)");
+  t->add_option("--anchor-pose", c->anchor_pose,
+                "The pose the skeleton anchor reads: standing (the rig's standing pose, the default) or first_frame "
+                "(each clip's frame 0, as models trained before 2026-12-19)")
+      ->check(CLI::IsMember({"standing", "first_frame"}));
   t->add_flag("--slot-prior", c->slot_prior,
               "Add the slot labels, log(label + 0.1), to the pooling and inverse-pooling attention logits");
   add_threads_option(t, c->threads);

@@ -7762,12 +7762,14 @@ inline double bones_along_one_axis(const Skeleton& sk) {
 /// True for a rig whose zero-rotation pose is a bind pose no body takes: most bones along one
 /// axis (bones_along_one_axis >= 0.55) and a rest pose that does not stand the way its clips
 /// do (standing_pose reads the body from the motion).
-inline bool degenerate_bind_pose(const CanonicalClip& c) {
-  return bones_along_one_axis(c.skeleton) >= 0.55 && standing_pose(c).source == StandingPose::mean_of_motion;
+/// `sp`: the clip's standing_pose(c), where the caller has it already.
+inline bool degenerate_bind_pose(const CanonicalClip& c, const StandingPose& sp) {
+  return bones_along_one_axis(c.skeleton) >= 0.55 && sp.source == StandingPose::mean_of_motion;
 }
+inline bool degenerate_bind_pose(const CanonicalClip& c) { return degenerate_bind_pose(c, standing_pose(c)); }
 
-inline Vec3 rig_left(const CanonicalClip& c) {
-  const StandingPose sp = standing_pose(c);
+/// `sp`: the clip's standing_pose(c).
+inline Vec3 rig_left(const CanonicalClip& c, const StandingPose& sp) {
   if (sp.source != StandingPose::mean_of_motion || bones_along_one_axis(c.skeleton) < 0.55) return {1, 0, 0};
   // A body that rises from the floor (its height at least 0.3 of its largest extent in the
   // first frame): a swimming fish's fins say nothing reliable about its left.
@@ -7806,6 +7808,7 @@ inline Vec3 rig_left(const CanonicalClip& c) {
   axis[static_cast<std::size_t>(top / 2)] = top % 2 ? -1.0 : 1.0;
   return axis;
 }
+inline Vec3 rig_left(const CanonicalClip& c) { return rig_left(c, standing_pose(c)); }
 
 /// The body's stretched length: the longest path between two joints through the tree, as the
 /// sum of the OFFSETs' lengths along it (fingertip to toe of a human, nose to tail tip of a dog,
@@ -7851,14 +7854,20 @@ enum class RigFacing { root_z, rig_left };
 /// standing_extent_per_stretched_length: the size a standing rest pose's extent measures), the
 /// same for every clip of the rig whatever the clip does (a mean or first pose is not: a
 /// pecking chicken's differs from a walking one's by 15 %). Positions follow the scale.
+/// `standing`, where given, receives the clip's standing_pose (it does not depend on the facing
+/// or the scale), so that a caller reading the rig from it (part_slots, standing_anchor) does not
+/// compute it again.
 inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, double fps = 20.0,
-                                      RigFacing facing = RigFacing::rig_left) {
+                                      RigFacing facing = RigFacing::rig_left, StandingPose* standing = nullptr) {
   CanonicalClip c = canonicalize(sk, m, fps);
+  StandingPose sp = standing_pose(c);
   if (facing == RigFacing::rig_left) {
-    const Vec3 left = rig_left(c);
+    const Vec3 left = rig_left(c, sp);
     if (!(left[0] == 1.0)) c = canonicalize(sk, m, fps, left);
   }
-  if (!degenerate_bind_pose(c)) return c;
+  const bool degenerate = degenerate_bind_pose(c, sp);
+  if (standing) *standing = std::move(sp);
+  if (!degenerate) return c;
   const double extent = standing_extent_per_stretched_length * stretched_length(sk);
   if (!(extent > 0) || !std::isfinite(extent)) return c;
   const double k = (1.0 / extent) / c.frame.scale;  // new scale over old
@@ -7866,6 +7875,31 @@ inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, doubl
   double* p = c.positions.data();
   for (index_t i = 0, n = c.positions.size(); i < n; ++i) p[i] *= k;
   return c;
+}
+
+/// The rig's standing pose `sp` (standing_pose(c)) in the clip's canonical frame, normalized
+/// units (J, 3): the file's axes turned Y-up, the pose turned about +Y so that its root faces +Z
+/// as the clip faces at frame 0 (facing_yaw with the clip's root_left), scaled by the clip's
+/// scale, the root above the origin and the lowest joint on the floor. A property of the rig,
+/// where frame 0 is one of the clip's: every clip of a rig that stands in its rest pose gives
+/// the same, and a rig in a degenerate bind pose its mean pose. The tokenizer's pose anchor and
+/// the metrics' body height (data::MotionClip::rest).
+inline Tensor<double, dynamic_shape<2>> standing_anchor(const CanonicalClip& c, const StandingPose& sp) {
+  const index_t J = c.skeleton.joint_count();
+  const Mat3 turn = c.frame.axis_turn();
+  const Mat3 rot = axis_rotation(1, -facing_yaw(turn * sp.root_rotation * transpose(turn), c.frame.root_left)) * turn;
+  Tensor<double, dynamic_shape<2>> out({J, 3});
+  double floor = 1e300;
+  for (index_t j = 0; j < J; ++j) {
+    const Vec3 q = rot * Vec3{sp.positions(j, 0), sp.positions(j, 1), sp.positions(j, 2)};
+    for (int a = 0; a < 3; ++a) out(j, a) = q[static_cast<std::size_t>(a)];
+    floor = std::min(floor, q[1]);
+  }
+  if (J == 0) return out;
+  const Vec3 origin{out(0, 0), floor, out(0, 2)};
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) out(j, a) = (out(j, a) - origin[static_cast<std::size_t>(a)]) * c.frame.scale;
+  return out;
 }
 
 }  // namespace samor
@@ -8505,8 +8539,8 @@ inline PartSlots part_slots(const Skeleton& sk) {
 /// canonical frame found from the whole motion, then the names.
 /// Where the rest pose does not say where the front is (a T-pose with its feet straight below
 /// the ankles and nothing ahead of the head), the way the clip travels decides (travel_forward).
-inline PartSlots part_slots(const CanonicalClip& c) {
-  const StandingPose sp = standing_pose(c);
+/// `sp`: the clip's standing_pose(c), where the caller has it already (canonicalize_rig).
+inline PartSlots part_slots(const CanonicalClip& c, const StandingPose& sp) {
   if (sp.source == StandingPose::offsets) return part_slots(c.skeleton);
   std::optional<Vec3> hint;
   if (sp.source == StandingPose::rest &&
@@ -8514,6 +8548,7 @@ inline PartSlots part_slots(const CanonicalClip& c) {
     hint = travel_forward(c);
   return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips, hint);
 }
+inline PartSlots part_slots(const CanonicalClip& c) { return part_slots(c, standing_pose(c)); }
 
 }  // namespace samor
 // ---- end samor/skeleton/part_slots.hpp ----
@@ -12159,9 +12194,20 @@ class Reader {
       if (opt_.strict) fail(line, "expected a joint name not used before, found " + quote(name) + " again " + first);
       warnings_.push_back(where(line) + "joint name " + quote(name) + " is used again " + first + " (kept)");
     }
-    if (name.find_first_of(" \t") != std::string::npos)
-      warnings_.push_back(where(line) + "joint name " + quote(name) +
-                          " has spaces: samor keeps the whole line as the name; some readers keep only its first word");
+    // One warning per file, naming the first such joint and counting the others (a 3ds Max
+    // Biped rig has dozens: "Bip01 L Thigh").
+    if (name.find_first_of(" \t") != std::string::npos) {
+      const std::string first = where(line) + "joint name " + quote(name) +
+                                " has spaces: samor keeps the whole line as the name; some readers keep only its first word";
+      if (spaced_names_++ == 0) {
+        spaced_warning_ = warnings_.size();
+        warnings_.push_back(first);
+      } else {
+        const std::string& w = warnings_[spaced_warning_];
+        const std::string head = w.substr(0, w.find(" (and "));
+        warnings_[spaced_warning_] = head + " (and " + std::to_string(spaced_names_ - 1) + " more joint names with spaces)";
+      }
+    }
     sk.names.push_back(std::move(name));
     sk.parents.push_back(parent);
     sk.offsets.push_back(Vec3{0, 0, 0});
@@ -12432,6 +12478,7 @@ class Reader {
   std::string source_;
   std::vector<std::string> warnings_;                        // the hierarchy's, before the motion's
   std::unordered_map<std::string, index_t> name_lines_;      // joint name -> line of its first use
+  std::size_t spaced_names_ = 0, spaced_warning_ = 0;        // names with spaces; their one warning in warnings_
   BvhOptions opt_;
   std::vector<std::string_view> lines_;
   std::size_t li_ = 0;   // current line index
@@ -14389,8 +14436,12 @@ struct MotionClip {
   PartSlots slots;                           // labels (J, 8) from the first frame's pose
   SkeletonGraph graph;                       // hops, edge_types (J, J)
   std::vector<NormalizedName> names;         // J normalized joint names
-  Tensor<float, dynamic_shape<2>> rest;      // (J, 3) normalized rest pose: canonical positions of
-                                             // frame 0, used as the pose anchor
+  Tensor<float, dynamic_shape<2>> rest;      // (J, 3) normalized standing pose of the rig (standing_anchor:
+                                             // its rest pose, or its mean pose for a degenerate bind
+                                             // pose): the pose anchor and the metrics' body height
+  Tensor<float, dynamic_shape<2>> first_pose;  // (J, 3) canonical positions of frame 0: the pose anchor of
+                                               // tokenizers trained before the standing one (anchor_pose
+                                               // "first_frame")
 
   index_t frames() const noexcept { return features.extents()[0]; }
   index_t joints() const noexcept { return features.extents()[1]; }
@@ -14456,14 +14507,16 @@ inline std::string character_id(const Skeleton& sk) {
 /// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the root's +Z facing, the
 /// standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
 /// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or the mean pose)
-/// and the normalized names; the rest anchor is frame 0 of the canonical positions.
+/// and the normalized names; the rest anchor is that standing pose in the canonical frame
+/// (standing_anchor), first_pose frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
                             double fps = 20) {
   // The default facing (the root's +Z): turning the shared dog and LaFAN, whose roots are
   // authored another way, to face where they walk (canonicalize_rig with RigFacing::rig_left) made the
   // shipped tokenizer's error on the dog worse (docs/QUALITY.md), so clips keep it for now.
-  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z);
+  StandingPose standing;  // computed once, for the scale, the slots and the anchor
+  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z, &standing);
   const index_t J = sk.joint_count();
   MotionClip clip;
   clip.source = std::move(source);
@@ -14474,12 +14527,17 @@ inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string sou
   clip.features = encode_features(c);  // (T, J, 13)
   clip.graph = build_graph(sk);
   // Part slots from the standing pose, with the up axis the canonical frame found from the whole clip.
-  clip.slots = part_slots(c);
+  clip.slots = part_slots(c, standing);
   clip.names.reserve(static_cast<std::size_t>(J));
   for (const auto& n : sk.names) clip.names.push_back(normalize_joint_name(n));
+  const auto anchor = standing_anchor(c, standing);  // (J, 3)
   clip.rest = Tensor<float, dynamic_shape<2>>({J, 3});
+  clip.first_pose = Tensor<float, dynamic_shape<2>>({J, 3});
   for (index_t j = 0; j < J; ++j)
-    for (int a = 0; a < 3; ++a) clip.rest(j, a) = static_cast<float>(c.positions(0, j, a));
+    for (int a = 0; a < 3; ++a) {
+      clip.rest(j, a) = static_cast<float>(anchor(j, a));
+      clip.first_pose(j, a) = static_cast<float>(c.positions(0, j, a));
+    }
   return clip;
 }
 
@@ -15055,7 +15113,8 @@ struct Batch {
   Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax): clip graph hops; padded entries 0
   Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax): EdgeType; padded entries 0
   Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8): soft part slots; padded rows 0
-  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3): normalized rest pose; padded rows 0
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3): normalized standing pose; padded rows 0
+  Tensor<float, dynamic_shape<3>> first_pose;         // (B, Jmax, 3): normalized frame 0; padded rows 0
   Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax): tree depth (root 0); padded 0
   std::vector<index_t> joint_counts;                  // B real joint counts
   std::vector<std::vector<NormalizedName>> names;     // B lists of joint names (real joints only)
@@ -15072,7 +15131,8 @@ struct Batch {
 /// j < joint_counts[b]. What a model needs to know about the rigs of a batch (the sources) or
 /// of the rigs it decodes onto (the targets).
 struct SkeletonBatch {
-  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized rest pose; padded 0
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized standing pose (MotionClip::rest); padded 0
+  Tensor<float, dynamic_shape<3>> first_pose;         // (B, Jmax, 3) normalized frame 0 (MotionClip::first_pose); padded 0
   Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax) tree depth (root 0); padded 0
   Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax) hop distance clipped at 5; padded 0
   Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax) EdgeType; padded 0
@@ -15098,6 +15158,7 @@ inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& c
   constexpr index_t K = part_slot_count;
   SkeletonBatch s;
   s.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
+  s.first_pose = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
   s.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
   s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
   s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
@@ -15113,7 +15174,10 @@ inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& c
         s.edge_types(i, j, k) = c.graph.edge_types(j, k);
       }
       for (index_t p = 0; p < K; ++p) s.part_labels(i, j, p) = c.slots.labels(j, p);
-      for (int a = 0; a < 3; ++a) s.rest(i, j, a) = c.rest(j, a);
+      for (int a = 0; a < 3; ++a) {
+        s.rest(i, j, a) = c.rest(j, a);
+        s.first_pose(i, j, a) = c.first_pose(j, a);
+      }
       s.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
     }
     s.joint_counts.push_back(J);
@@ -15164,6 +15228,7 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
   b.edge_types = std::move(s.edge_types);
   b.part_labels = std::move(s.part_labels);
   b.rest = std::move(s.rest);
+  b.first_pose = std::move(s.first_pose);
   b.depth = std::move(s.depth);
   b.joint_counts = std::move(s.joint_counts);
   b.names = std::move(s.names);
@@ -15822,6 +15887,10 @@ struct TokenizerConfig {
   double name_dropout = 0.3;      // probability that a whole skeleton's names become "unknown"
   index_t name_buckets = 4096;    // hashed word pieces and character trigrams
   index_t anchor_frequencies = 6; // sinusoidal frequencies of the rest-pose anchor
+  // The pose the anchor reads (anchor_pose.hpp): "standing" (the rig's standing pose, the same
+  // for every clip of a rig) or "first_frame" (each clip's frame 0); a configuration stored
+  // before the field existed reads "first_frame", as it was trained.
+  std::string anchor_pose = "standing";
   // Losses.
   double position_weight = 1.0;   // position + velocity term (normalized units)
   // Positions in the window's start frame, the root's facing and path integrated as decoding
@@ -15863,6 +15932,8 @@ struct TokenizerConfig {
     if (!(quantizer_dropout >= 0 && quantizer_dropout <= 1)) fail("quantizer_dropout must be in [0, 1]");
     if (!(name_dropout >= 0 && name_dropout <= 1)) fail("name_dropout must be in [0, 1]");
     if (name_buckets < 8) fail("name_buckets must be >= 8");
+    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+      fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
     if (!(lr > 0)) fail("lr must be > 0");
@@ -15952,13 +16023,27 @@ void read_config_field(const nlohmann::json& j, const char* key, T& out, const c
   }
 }
 
+/// The fields in which two configurations' JSON objects differ, as "field stored X, not Y" joined
+/// by "; " (empty when none): what a refused resume names.
+inline std::string config_differences(const std::string& stored, const std::string& given) {
+  const auto a = nlohmann::json::parse(stored), b = nlohmann::json::parse(given);
+  std::string out;
+  for (auto it = a.begin(); it != a.end(); ++it) {
+    const auto other = b.find(it.key());
+    if (other != b.end() && *other == it.value()) continue;
+    if (!out.empty()) out += "; ";
+    out += it.key() + " " + it.value().dump() + ", not " + (other == b.end() ? std::string("absent") : other->dump());
+  }
+  return out;
+}
+
 }  // namespace detail
 
 // Every field, once: what to_json writes and config_from_json reads.
 #define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
-  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight) X(trajectory_weight)  \
+  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
   X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
@@ -15983,7 +16068,8 @@ inline TokenizerConfig config_from_json(const std::string& text) {
   if (!detail::has_format(j, "samor.tokenizer_config"))
     throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
-  c.trajectory_weight = 0;  // absent: the model was trained before the term existed
+  c.trajectory_weight = 0;      // absent: the model was trained before the term existed
+  c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
 #define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::config_from_json");
   SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
@@ -16135,6 +16221,7 @@ using SkeletonInputs = data::SkeletonBatch;
 inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
   SkeletonInputs s;
   s.rest = b.rest;
+  s.first_pose = b.first_pose;
   s.depth = b.depth;
   s.hops = b.hops;
   s.edge_types = b.edge_types;
@@ -16177,20 +16264,52 @@ inline Tensor<std::uint8_t, dynamic_shape<2>> repeat_mask(const Tensor<std::uint
 #include <string>
 #include <vector>
 
+// ---- begin samor/tokenizer/anchor_pose.hpp ----
+// Which pose of a rig the skeleton encoding's anchor reads (SkeletonEncoding, SkeletonPool):
+// the rig's standing pose (data::MotionClip::rest: its rest pose, or for a degenerate bind pose
+// its clips' mean pose, in the canonical frame), the same for every clip of a rig, as DESIGN.md
+// has it; or frame 0 of each clip (MotionClip::first_pose), what models trained before the
+// standing anchor existed read, so that they keep decoding as they were trained.
+//
+//   cfg.anchor_pose = "first_frame";
+//   const AnchorPose a = anchor_pose_named(cfg.anchor_pose);  // throws for another name
+
+#include <string>
+
+
+namespace samor::model {
+
+enum class AnchorPose { standing, first_frame };
+
+/// "standing" or "first_frame"; throws samor::error naming the two for another name.
+inline AnchorPose anchor_pose_named(const std::string& name) {
+  if (name == "standing") return AnchorPose::standing;
+  if (name == "first_frame") return AnchorPose::first_frame;
+  throw error("samor::model: unknown anchor pose '" + name + "' (expected standing or first_frame)");
+}
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/anchor_pose.hpp ----
 
 namespace samor::model {
 
 /// Width of the anchor features for `frequencies` sinusoid frequencies.
 inline constexpr index_t anchor_width(index_t frequencies) { return 4 * (2 * frequencies + 1); }
 
-/// Anchor features (B * Jmax, anchor_width(F)): for each of x, y, z (normalized rest pose) and
-/// depth / 8, the value and sin / cos at frequencies pi 2^k, k < F.
-inline Tensor<float, dynamic_shape<2>> anchor_features(const SkeletonInputs& s, index_t frequencies) {
+/// Anchor features (B * Jmax, anchor_width(F)): for each of x, y, z (the normalized pose `pose`
+/// names: s.rest or s.first_pose) and depth / 8, the value and sin / cos at frequencies pi 2^k,
+/// k < F.
+inline Tensor<float, dynamic_shape<2>> anchor_features(const SkeletonInputs& s, index_t frequencies,
+                                                       AnchorPose pose = AnchorPose::standing) {
   const index_t B = s.size(), J = s.max_joints(), W = anchor_width(frequencies);
+  const auto& p = pose == AnchorPose::standing ? s.rest : s.first_pose;  // (B, Jmax, 3)
+  if (p.extents()[0] != B || p.extents()[1] != J)
+    throw error("samor::model::anchor_features: the skeleton batch has no " +
+                std::string(pose == AnchorPose::standing ? "standing pose" : "first pose"));
   Tensor<float, dynamic_shape<2>> out({B * J, W});
   for (index_t b = 0; b < B; ++b)
     for (index_t j = 0; j < J; ++j) {
-      const double v[4] = {s.rest(b, j, 0), s.rest(b, j, 1), s.rest(b, j, 2), s.depth(b, j) / 8.0};
+      const double v[4] = {p(b, j, 0), p(b, j, 1), p(b, j, 2), s.depth(b, j) / 8.0};
       float* row = out.data() + (b * J + j) * W;
       index_t at = 0;
       for (double x : v) {
@@ -16210,17 +16329,19 @@ template <class T>
 struct SkeletonEncoding {
   index_t d = 0, frequencies = 6;
   bool use_names = true;
+  AnchorPose pose = AnchorPose::standing;  // which pose the anchor reads
   nn::Linear<T> anchor;
   NameEmbedding<T> names;
 
-  SkeletonEncoding(Rng& rng, index_t d_model, index_t anchor_frequencies, index_t name_buckets, bool with_names)
-      : d(d_model), frequencies(anchor_frequencies), use_names(with_names),
+  SkeletonEncoding(Rng& rng, index_t d_model, index_t anchor_frequencies, index_t name_buckets, bool with_names,
+                   AnchorPose anchor_pose = AnchorPose::standing)
+      : d(d_model), frequencies(anchor_frequencies), use_names(with_names), pose(anchor_pose),
         anchor(rng, anchor_width(anchor_frequencies), d_model), names(rng, with_names ? name_buckets : 8, d_model) {}
 
   /// s: B skeletons; dropped[b]: skeleton b's names replaced by "unknown" -> (B, Jmax, d).
   Var<T, 3> operator()(Tape<T>& tape, const SkeletonInputs& s, const std::vector<bool>& dropped) {
     const index_t B = s.size(), J = s.max_joints();
-    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies)));  // (B * J, W)
+    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies, pose)));  // (B * J, W)
     auto e = anchor(tape, feats);                                  // (B * J, d)
     if (use_names) e = e + names(tape, s.names, J, dropped);
     return reshape(e, extents_t<3>{B, J, d});
@@ -16690,8 +16811,10 @@ class PartTokenizer {
  public:
   explicit PartTokenizer(const TokenizerConfig& config, std::uint64_t seed = 1)
       : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL),
-        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
-        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
+        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
+                      anchor_pose_named(cfg_.anchor_pose)),
+        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
+                      anchor_pose_named(cfg_.anchor_pose)),
         input_(init_rng_, feature_dim, cfg_.d_model), pool_ln_(cfg_.d_model),
         pool_(init_rng_, {cfg_.d_model, cfg_.heads}), prequant_ln_(cfg_.d_model),
         prequant_(init_rng_, cfg_.d_model, cfg_.d_model),
@@ -17451,6 +17574,9 @@ struct GeneratorConfig {
   index_t parts = 8;            // K tokens per step
   index_t rvq_layers = 4;       // Q codes per token: layer 0 by the masked transformer, 1..Q-1 residual
   index_t codebook_size = 512;  // codes per layer
+  // The pose its skeleton pool's anchor reads (anchor_pose.hpp): its tokenizer's (adopt); a
+  // configuration stored before the field existed reads "first_frame", as it was trained.
+  std::string anchor_pose = "standing";
   // Widths and depths.
   index_t d_model = 128;
   index_t heads = 4;
@@ -17492,11 +17618,14 @@ struct GeneratorConfig {
     parts = t.parts;
     rvq_layers = t.rvq_layers;
     codebook_size = t.codebook_size;
+    anchor_pose = t.anchor_pose;
   }
 
   /// Throws samor::error naming the first invalid field.
   void validate() const {
     auto fail = [&](const std::string& why) { throw error("samor::model::GeneratorConfig '" + name + "': " + why); };
+    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+      fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (parts < 1 || parts > 64) fail("parts must be in [1, 64]");
     if (rvq_layers < 1 || rvq_layers > 16) fail("rvq_layers must be in [1, 16]");
     if (codebook_size < 2) fail("codebook_size must be >= 2");
@@ -17545,7 +17674,7 @@ struct GeneratorConfig {
 };
 
 #define SAMOR_GENERATOR_CONFIG_FIELDS(X)                                                                      \
-  X(name) X(parts) X(rvq_layers) X(codebook_size) X(d_model) X(heads) X(ff_mult) X(layers) X(residual_layers) \
+  X(name) X(parts) X(rvq_layers) X(codebook_size) X(anchor_pose) X(d_model) X(heads) X(ff_mult) X(layers) X(residual_layers) \
   X(max_steps) X(text_dim) X(text_layers) X(text_buckets) X(max_words) X(embed_dim) X(cond_dropout)          \
   X(random_fraction) X(mask_fraction) X(part_mask_probability) X(contrastive_weight) X(residual_weight)       \
   X(dropout) X(batch) X(lr) X(warmup) X(grad_clip) X(weight_decay)
@@ -17572,6 +17701,7 @@ inline GeneratorConfig generator_config_from_json(const std::string& text) {
   if (!detail::has_format(j, "samor.generator_config"))
     throw parse_error("samor::model::generator_config_from_json: not a samor.generator_config object");
   GeneratorConfig c;
+  c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
 #define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::generator_config_from_json");
   SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
@@ -17826,8 +17956,8 @@ struct SkeletonPool {
   nn::Linear<T> slots;  // (8 -> d)
   nn::LayerNorm<T> ln;
 
-  SkeletonPool(Rng& rng, index_t d, index_t name_buckets)
-      : joints(rng, d, 6, name_buckets, true), slots(rng, part_slot_count, d), ln(d) {}
+  SkeletonPool(Rng& rng, index_t d, index_t name_buckets, AnchorPose anchor_pose = AnchorPose::standing)
+      : joints(rng, d, 6, name_buckets, true, anchor_pose), slots(rng, part_slot_count, d), ln(d) {}
 
   /// B skeletons -> (B, d).
   Var<T, 2> operator()(Tape<T>& tape, const SkeletonInputs& s) {
@@ -18005,7 +18135,7 @@ class MaskGenerator {
  public:
   explicit MaskGenerator(const GeneratorConfig& config, std::uint64_t seed = 1)
       : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x6e6e6e6e6eULL),
-        skeleton_(init_rng_, cfg_.d_model, 2048),
+        skeleton_(init_rng_, cfg_.d_model, 2048, anchor_pose_named(cfg_.anchor_pose)),
         base_embed_({cfg_.codebook_size + 1, cfg_.d_model}),
         residual_embed_({std::max<index_t>(1, cfg_.rvq_layers) * cfg_.codebook_size, cfg_.d_model}),
         layer_embed_({cfg_.rvq_layers, cfg_.d_model}),
@@ -18724,7 +18854,8 @@ class BasicTokenizerTrainer {
     io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
-      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
+                  detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
     if (!(stats == data_.stats))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
                   " was trained on other data (its normalization statistics differ)");
@@ -19044,8 +19175,10 @@ class BasicGeneratorTrainer {
     const auto it = f.metadata().find("generator.config");
     if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
     io::require_training_state(f, path.string(), "samor::model::GeneratorTrainer::resume");
-    if (to_json(generator_config_from_json(it->second)) != to_json(cfg_))
-      throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
+    const std::string stored = to_json(generator_config_from_json(it->second));
+    if (stored != to_json(cfg_))
+      throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration (" +
+                  detail::config_differences(stored, to_json(cfg_)) + ")");
     const auto st = io::load_checkpoint(path, params_, &adam_);
     step_ = st.step;
     optim::restore_plan(st.metadata, "generator", plan_, trained_seconds_);

@@ -126,29 +126,55 @@ TEST_CASE("make_clip: shapes, rest anchor, names, graph, part slots", "[data][cl
   const MotionClip c = clip_of(9, 40);
   REQUIRE(c.features.extents() == extents_t<3>{40, 9, 13});
   REQUIRE(c.rest.extents() == extents_t<2>{9, 3});
+  REQUIRE(c.first_pose.extents() == extents_t<2>{9, 3});
   REQUIRE(c.slots.labels.extents() == extents_t<2>{9, 8});
   REQUIRE(c.graph.hops.extents() == extents_t<2>{9, 9});
   REQUIRE(c.names.size() == 9);
   CHECK(c.names[3].side == NameSide::left);
   CHECK(c.caption == "a test rig walks");
   CHECK(c.frame.fps == 20);
-  // The rest anchor is frame 0 of the canonical positions: root at the origin of the floor
-  // plane, the lowest joint of the clip at y >= 0, extent 1.
-  CHECK(std::abs(c.rest(0, 0)) < 1e-6);
-  CHECK(std::abs(c.rest(0, 2)) < 1e-6);
+  // first_pose is frame 0 of the canonical positions: root at the origin of the floor plane,
+  // the lowest joint of the clip at y >= 0, extent 1.
+  CHECK(std::abs(c.first_pose(0, 0)) < 1e-6);
+  CHECK(std::abs(c.first_pose(0, 2)) < 1e-6);
   float lo = 1e9f, hi = -1e9f;
   for (index_t j = 0; j < 9; ++j) {
-    lo = std::min(lo, c.rest(j, 1));
-    hi = std::max(hi, c.rest(j, 1));
+    lo = std::min(lo, c.first_pose(j, 1));
+    hi = std::max(hi, c.first_pose(j, 1));
   }
   CHECK(lo >= -1e-6f);
   CHECK(hi - lo == Approx(1.0).epsilon(0.05));
-  // The root row of the features carries the root height, equal to the anchor's.
-  CHECK(c.features(0, 0, 1) == Approx(c.rest(0, 1)).margin(1e-6));
-  // Non-root rows 0..2 are root-relative positions: equal to rest - rest(root) at frame 0
+  // The root row of the features carries the root height, equal to frame 0's.
+  CHECK(c.features(0, 0, 1) == Approx(c.first_pose(0, 1)).margin(1e-6));
+  // Non-root rows 0..2 are root-relative positions: equal to first_pose - first_pose(root)
   // (facing +Z at frame 0).
   for (index_t j = 1; j < 9; ++j)
-    for (int a = 0; a < 3; ++a) CHECK(c.features(0, j, a) == Approx(c.rest(j, a) - c.rest(0, a)).margin(1e-5));
+    for (int a = 0; a < 3; ++a) CHECK(c.features(0, j, a) == Approx(c.first_pose(j, a) - c.first_pose(0, a)).margin(1e-5));
+  // The anchor (rest) is the rig's rest pose, which stands: the OFFSETs' pose scaled by the
+  // canonical scale (Y up, the root unrotated faces +Z: no turn), root above the origin, its
+  // lowest joint on the floor. The same for a clip of the same rig doing something else.
+  const Skeleton sk = rig(9, -1);
+  const auto offsets_pose = rest_positions(sk);  // (9, 3) file units
+  float rest_lo = 1e9f;
+  for (index_t j = 0; j < 9; ++j) {
+    rest_lo = std::min(rest_lo, c.rest(j, 1));
+    for (int a = 0; a < 3; ++a)
+      CHECK(c.rest(j, a) - c.rest(0, a) ==
+            Approx((offsets_pose(j, a) - offsets_pose(0, a)) * c.frame.scale).margin(1e-5));
+  }
+  CHECK(std::abs(c.rest(0, 0)) < 1e-6);
+  CHECK(std::abs(c.rest(0, 2)) < 1e-6);
+  CHECK(std::abs(rest_lo) < 1e-6);
+  Motion later = walk(sk, 40);
+  later.data = later.data.slice(0, 12, 40).eval();  // starts mid-stride, turned
+  const MotionClip mid = make_clip(sk, later, "synthetic/mid.bvh", "a test rig walks");
+  double first_pose_gap = 0;
+  for (index_t j = 0; j < 9; ++j)
+    for (int a = 0; a < 3; ++a) {
+      CHECK(mid.rest(j, a) == Approx(c.rest(j, a)).margin(1e-5));
+      first_pose_gap = std::max(first_pose_gap, static_cast<double>(std::abs(mid.first_pose(j, a) - c.first_pose(j, a))));
+    }
+  CHECK(first_pose_gap > 0.05);  // frame 0 is not: it is where each clip starts
   // Legs are limbs, not the head.
   CHECK(c.slots.hard[3] != PartSlot::head);
   CHECK(c.slots.hard[0] == PartSlot::root);
@@ -510,7 +536,10 @@ TEST_CASE("batches pad joints: mask, zeros, graph, labels, rest, depth", "[data]
         REQUIRE(b.edge_types(i, j, k) == (both ? c.graph.edge_types(j, k) : 0));
       }
       for (index_t s = 0; s < 8; ++s) CHECK(b.part_labels(i, j, s) == (real ? c.slots.labels(j, s) : 0.0f));
-      for (int a = 0; a < 3; ++a) CHECK(b.rest(i, j, a) == (real ? c.rest(j, a) : 0.0f));
+      for (int a = 0; a < 3; ++a) {
+        CHECK(b.rest(i, j, a) == (real ? c.rest(j, a) : 0.0f));
+        CHECK(b.first_pose(i, j, a) == (real ? c.first_pose(j, a) : 0.0f));
+      }
       CHECK(b.depth(i, j) == (real ? static_cast<float>(c.skeleton.depth(static_cast<int>(j))) : 0.0f));
     }
   }

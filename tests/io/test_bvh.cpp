@@ -35,6 +35,7 @@ using io::write_bvh;
 namespace fs = std::filesystem;
 using Catch::Matchers::Contains;
 using Catch::Matchers::StartsWith;
+using Catch::Matchers::EndsWith;
 
 namespace {
 
@@ -401,6 +402,13 @@ TEST_CASE("bvh: every kind of malformed text throws parse_error naming its line"
     REQUIRE(spaced.warnings.size() == 1);
     CHECK_THAT(spaced.warnings[0], StartsWith("t.bvh:10: joint name 'Bip01 L Thigh' has spaces"));
     CHECK(spaced.skeleton.names[2] == "Bip01 L Thigh");
+    // Several such names: still one warning, the first named and the others counted.
+    std::string two = edit_line(10, "    JOINT Bip01 L Thigh");
+    two.replace(two.find("JOINT a"), 7, "JOINT Bip01 Spine");
+    const auto spaced2 = parse_bvh(two, "t.bvh");
+    REQUIRE(spaced2.warnings.size() == 1);
+    CHECK_THAT(spaced2.warnings[0], StartsWith("t.bvh:6: joint name 'Bip01 Spine' has spaces"));
+    CHECK_THAT(spaced2.warnings[0], EndsWith("(and 1 more joint names with spaces)"));
     CHECK(parse_bvh(tiny_bvh, "t.bvh").warnings.empty());
   }
   // CHANNELS after the joint's first child.

@@ -214,9 +214,14 @@ TEST_CASE("real rigs: every clip of a rig gets the same part slots", "[skeleton]
   // and from every clip of the same skeleton (its character id) in a folder.
   // The canonical scale too: the rest pose's, or for a degenerate bind pose the standing
   // pose's, which the motion decides, within 10 % for every clip of the rig.
+  // The pose anchor (standing_anchor) too: the rest pose's, the same for every part of a clip;
+  // the mean pose's moves with what the part does (the second half of a pecking chicken, of a
+  // LaFAN dance: up to 0.27 of the body's extent at the farthest joint when measured), but less
+  // than frame 0 (the anchor before, measured beside it) moves.
   std::map<std::string, std::pair<std::vector<PartSlot>, double>> by_rig;
   index_t clips = 0, rigs_with_several = 0;
-  double worst_scale = 1;
+  double worst_scale = 1, worst_rest_anchor = 0, worst_mean_anchor = 0, sum_first_pose_gap = 0, sum_anchor_gap = 0;
+  double mean_anchor_gap = 0, mean_first_pose_gap = 0;  // over the clips whose anchor is a mean pose
   std::string up_axis_changes;
   std::set<std::string> seen_twice;
   auto same_scale = [&](double a, double b) {
@@ -228,16 +233,42 @@ TEST_CASE("real rigs: every clip of a rig gets the same part slots", "[skeleton]
   for (const auto& path : files) {
     INFO(path.string());
     const auto d = load_short(path);
-    const CanonicalClip c = canonicalize_rig(d.skeleton, d.motion, 20.0, RigFacing::root_z);
-    const PartSlots whole = part_slots(c);
-    const index_t T = d.motion.frames();
+    StandingPose sp;
+    const CanonicalClip c = canonicalize_rig(d.skeleton, d.motion, 20.0, RigFacing::root_z, &sp);
+    const PartSlots whole = part_slots(c, sp);
+    CHECK(whole.hard == part_slots(c).hard);
+    const auto anchor = standing_anchor(c, sp);  // (J, 3)
+    const index_t T = d.motion.frames(), J = d.skeleton.joint_count();
     for (index_t start : {T / 2, (2 * T) / 3}) {
       if (start == 0) continue;
       Motion part = d.motion;
       part.data = d.motion.data.slice(0, start, T).eval();
-      const CanonicalClip later_clip = canonicalize_rig(d.skeleton, part, 20.0, RigFacing::root_z);
-      const PartSlots later = part_slots(later_clip);
+      StandingPose later_sp;
+      const CanonicalClip later_clip = canonicalize_rig(d.skeleton, part, 20.0, RigFacing::root_z, &later_sp);
+      const PartSlots later = part_slots(later_clip, later_sp);
       CHECK(later.hard == whole.hard);
+      if (later_clip.frame.up_axis == c.frame.up_axis && later_sp.source == sp.source) {
+        const auto later_anchor = standing_anchor(later_clip, later_sp);
+        double gap = 0, first_gap = 0;
+        for (index_t j = 0; j < J; ++j) {
+          double g = 0, f = 0;
+          for (int a = 0; a < 3; ++a) {
+            g += (anchor(j, a) - later_anchor(j, a)) * (anchor(j, a) - later_anchor(j, a));
+            f += (c.positions(0, j, a) - c.positions(0, 0, a) - later_clip.positions(0, j, a) + later_clip.positions(0, 0, a)) *
+                 (c.positions(0, j, a) - c.positions(0, 0, a) - later_clip.positions(0, j, a) + later_clip.positions(0, 0, a));
+          }
+          gap = std::max(gap, std::sqrt(g));
+          first_gap = std::max(first_gap, std::sqrt(f));
+        }
+        sum_anchor_gap += gap;
+        sum_first_pose_gap += first_gap;
+        double& worst = sp.source == StandingPose::mean_of_motion ? worst_mean_anchor : worst_rest_anchor;
+        worst = std::max(worst, gap);
+        if (sp.source == StandingPose::mean_of_motion) {
+          mean_anchor_gap += gap;
+          mean_first_pose_gap += first_gap;
+        }
+      }
       // The up axis is still read from each clip: where a later part of a clip reads another one
       // (the second half of the chicken laying an egg, sitting still, reads as Z up), the scale
       // follows the other rest pose it then sees.
@@ -258,7 +289,15 @@ TEST_CASE("real rigs: every clip of a rig gets the same part slots", "[skeleton]
   }
   WARN("part slots and scales compared over " << clips << " later starts of clips and " << rigs_with_several
                                    << " rigs with several files; scale ratio furthest from 1: " << worst_scale
-                                   << "; parts of clips that read another up axis: " << up_axis_changes);
+                                   << "; parts of clips that read another up axis: " << up_axis_changes
+                                   << "; pose anchor's largest joint gap to the whole clip's: rest pose " << worst_rest_anchor
+                                   << ", mean pose " << worst_mean_anchor << "; summed " << sum_anchor_gap << " (mean poses "
+                                   << mean_anchor_gap << ")"
+                                   << ", frame 0's root-relative " << sum_first_pose_gap << " (" << mean_first_pose_gap << ")");
+  CHECK(worst_rest_anchor < 1e-6);
+  CHECK(worst_mean_anchor < 0.35);
+  CHECK(mean_anchor_gap < 0.5 * mean_first_pose_gap);
+  CHECK(sum_anchor_gap < 0.25 * sum_first_pose_gap);
   CHECK(up_axis_changes.size() < 60);  // Chicken_EggLaying.bvh's two later parts when measured
   CHECK(rigs_with_several >= 5);
 }

@@ -602,6 +602,47 @@ TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader rea
   CHECK(joint_codec.decode(jc, b, &a).extents() == extents_t<3>{a.frames(), b.joints(), feature_dim});
 }
 
+TEST_CASE("clip codec: a rig decodes the same whichever of its clips names it (standing anchor)", "[tokenizer]") {
+  // One zoo character, two motions: the target rig given by either clip. The standing-pose
+  // anchor is a property of the rig, so the decoded motion is the same; each clip's frame 0
+  // (the anchor before, "first_frame") makes it depend on what the target file happens to do.
+  Rng rng(5);
+  const zoo::Character dog = zoo::make_character(zoo::Family::quadruped, rng);
+  const auto motions = zoo::motions_for(zoo::Family::quadruped);
+  REQUIRE(motions.size() >= 2);
+  const auto walk = zoo::make_clip(dog, zoo::random_spec(motions[0], rng), rng);
+  const auto other = zoo::make_clip(dog, zoo::random_spec(motions[1], rng), rng);
+  const auto as_walk = data::make_clip(dog.skeleton, walk.motion, "zoo/walk", walk.caption);
+  const auto as_other = data::make_clip(dog.skeleton, other.motion, "zoo/other", other.caption);
+  REQUIRE(as_walk.character == as_other.character);
+  const auto& z = zoo_data();
+  const auto& source = z.clips[0];
+  double first_frame_gap = 0;
+  for (const char* anchor : {"standing", "first_frame"}) {
+    INFO(anchor);
+    auto cfg = model::TokenizerConfig::named("tiny");
+    cfg.anchor_pose = anchor;
+    model::PartTokenizer<float> tok(cfg, 8);
+    model::ClipCodec<float> codec(tok, z.stats, 4);
+    const auto codes = codec.encode(source);
+    const auto a = codec.decode(codes, as_walk), b = codec.decode(codes, as_other);  // (T, J, 13) each
+    REQUIRE(a.extents() == b.extents());
+    double gap = 0;
+    for (index_t i = 0; i < a.size(); ++i) gap = std::max(gap, static_cast<double>(std::abs(a.data()[i] - b.data()[i])));
+    if (std::string(anchor) == "standing") CHECK(gap == 0.0);
+    else first_frame_gap = gap;
+  }
+  CHECK(first_frame_gap > 1e-3);
+  // The anchor pose is part of the configuration: stored and read back, and a configuration
+  // stored before the field existed reads "first_frame" (what it was trained with).
+  auto cfg = model::TokenizerConfig::named("tiny");
+  CHECK(cfg.anchor_pose == "standing");
+  CHECK(model::config_from_json(model::to_json(cfg)).anchor_pose == "standing");
+  CHECK(model::config_from_json(R"({"format":"samor.tokenizer_config","name":"tiny"})").anchor_pose == "first_frame");
+  cfg.anchor_pose = "frame_zero";
+  CHECK_THROWS_WITH(cfg.validate(), Catch::Contains("anchor_pose must be"));
+}
+
 TEST_CASE("clip codec: code sequences for the generator invert the windowing", "[tokenizer]") {
   auto tcfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(tcfg, 2);

@@ -31,7 +31,8 @@ struct Batch {
   Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax): clip graph hops; padded entries 0
   Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax): EdgeType; padded entries 0
   Tensor<float, dynamic_shape<3>> part_labels;        // (B, Jmax, 8): soft part slots; padded rows 0
-  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3): normalized rest pose; padded rows 0
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3): normalized standing pose; padded rows 0
+  Tensor<float, dynamic_shape<3>> first_pose;         // (B, Jmax, 3): normalized frame 0; padded rows 0
   Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax): tree depth (root 0); padded 0
   std::vector<index_t> joint_counts;                  // B real joint counts
   std::vector<std::vector<NormalizedName>> names;     // B lists of joint names (real joints only)
@@ -48,7 +49,8 @@ struct Batch {
 /// j < joint_counts[b]. What a model needs to know about the rigs of a batch (the sources) or
 /// of the rigs it decodes onto (the targets).
 struct SkeletonBatch {
-  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized rest pose; padded 0
+  Tensor<float, dynamic_shape<3>> rest;               // (B, Jmax, 3) normalized standing pose (MotionClip::rest); padded 0
+  Tensor<float, dynamic_shape<3>> first_pose;         // (B, Jmax, 3) normalized frame 0 (MotionClip::first_pose); padded 0
   Tensor<float, dynamic_shape<2>> depth;              // (B, Jmax) tree depth (root 0); padded 0
   Tensor<std::uint8_t, dynamic_shape<3>> hops;        // (B, Jmax, Jmax) hop distance clipped at 5; padded 0
   Tensor<std::uint8_t, dynamic_shape<3>> edge_types;  // (B, Jmax, Jmax) EdgeType; padded 0
@@ -74,6 +76,7 @@ inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& c
   constexpr index_t K = part_slot_count;
   SkeletonBatch s;
   s.rest = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
+  s.first_pose = Tensor<float, dynamic_shape<3>>({B, Jmax, 3});
   s.depth = Tensor<float, dynamic_shape<2>>({B, Jmax});
   s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
   s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({B, Jmax, Jmax});
@@ -89,7 +92,10 @@ inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& c
         s.edge_types(i, j, k) = c.graph.edge_types(j, k);
       }
       for (index_t p = 0; p < K; ++p) s.part_labels(i, j, p) = c.slots.labels(j, p);
-      for (int a = 0; a < 3; ++a) s.rest(i, j, a) = c.rest(j, a);
+      for (int a = 0; a < 3; ++a) {
+        s.rest(i, j, a) = c.rest(j, a);
+        s.first_pose(i, j, a) = c.first_pose(j, a);
+      }
       s.depth(i, j) = static_cast<float>(c.skeleton.depth(static_cast<int>(j)));
     }
     s.joint_counts.push_back(J);
@@ -140,6 +146,7 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
   b.edge_types = std::move(s.edge_types);
   b.part_labels = std::move(s.part_labels);
   b.rest = std::move(s.rest);
+  b.first_pose = std::move(s.first_pose);
   b.depth = std::move(s.depth);
   b.joint_counts = std::move(s.joint_counts);
   b.names = std::move(s.names);

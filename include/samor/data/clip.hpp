@@ -45,8 +45,12 @@ struct MotionClip {
   PartSlots slots;                           // labels (J, 8) from the first frame's pose
   SkeletonGraph graph;                       // hops, edge_types (J, J)
   std::vector<NormalizedName> names;         // J normalized joint names
-  Tensor<float, dynamic_shape<2>> rest;      // (J, 3) normalized rest pose: canonical positions of
-                                             // frame 0, used as the pose anchor
+  Tensor<float, dynamic_shape<2>> rest;      // (J, 3) normalized standing pose of the rig (standing_anchor:
+                                             // its rest pose, or its mean pose for a degenerate bind
+                                             // pose): the pose anchor and the metrics' body height
+  Tensor<float, dynamic_shape<2>> first_pose;  // (J, 3) canonical positions of frame 0: the pose anchor of
+                                               // tokenizers trained before the standing one (anchor_pose
+                                               // "first_frame")
 
   index_t frames() const noexcept { return features.extents()[0]; }
   index_t joints() const noexcept { return features.extents()[1]; }
@@ -112,14 +116,16 @@ inline std::string character_id(const Skeleton& sk) {
 /// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the root's +Z facing, the
 /// standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
 /// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or the mean pose)
-/// and the normalized names; the rest anchor is frame 0 of the canonical positions.
+/// and the normalized names; the rest anchor is that standing pose in the canonical frame
+/// (standing_anchor), first_pose frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
                             double fps = 20) {
   // The default facing (the root's +Z): turning the shared dog and LaFAN, whose roots are
   // authored another way, to face where they walk (canonicalize_rig with RigFacing::rig_left) made the
   // shipped tokenizer's error on the dog worse (docs/QUALITY.md), so clips keep it for now.
-  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z);
+  StandingPose standing;  // computed once, for the scale, the slots and the anchor
+  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z, &standing);
   const index_t J = sk.joint_count();
   MotionClip clip;
   clip.source = std::move(source);
@@ -130,12 +136,17 @@ inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string sou
   clip.features = encode_features(c);  // (T, J, 13)
   clip.graph = build_graph(sk);
   // Part slots from the standing pose, with the up axis the canonical frame found from the whole clip.
-  clip.slots = part_slots(c);
+  clip.slots = part_slots(c, standing);
   clip.names.reserve(static_cast<std::size_t>(J));
   for (const auto& n : sk.names) clip.names.push_back(normalize_joint_name(n));
+  const auto anchor = standing_anchor(c, standing);  // (J, 3)
   clip.rest = Tensor<float, dynamic_shape<2>>({J, 3});
+  clip.first_pose = Tensor<float, dynamic_shape<2>>({J, 3});
   for (index_t j = 0; j < J; ++j)
-    for (int a = 0; a < 3; ++a) clip.rest(j, a) = static_cast<float>(c.positions(0, j, a));
+    for (int a = 0; a < 3; ++a) {
+      clip.rest(j, a) = static_cast<float>(anchor(j, a));
+      clip.first_pose(j, a) = static_cast<float>(c.positions(0, j, a));
+    }
   return clip;
 }
 

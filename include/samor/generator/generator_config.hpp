@@ -27,6 +27,9 @@ struct GeneratorConfig {
   index_t parts = 8;            // K tokens per step
   index_t rvq_layers = 4;       // Q codes per token: layer 0 by the masked transformer, 1..Q-1 residual
   index_t codebook_size = 512;  // codes per layer
+  // The pose its skeleton pool's anchor reads (anchor_pose.hpp): its tokenizer's (adopt); a
+  // configuration stored before the field existed reads "first_frame", as it was trained.
+  std::string anchor_pose = "standing";
   // Widths and depths.
   index_t d_model = 128;
   index_t heads = 4;
@@ -68,11 +71,14 @@ struct GeneratorConfig {
     parts = t.parts;
     rvq_layers = t.rvq_layers;
     codebook_size = t.codebook_size;
+    anchor_pose = t.anchor_pose;
   }
 
   /// Throws samor::error naming the first invalid field.
   void validate() const {
     auto fail = [&](const std::string& why) { throw error("samor::model::GeneratorConfig '" + name + "': " + why); };
+    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+      fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (parts < 1 || parts > 64) fail("parts must be in [1, 64]");
     if (rvq_layers < 1 || rvq_layers > 16) fail("rvq_layers must be in [1, 16]");
     if (codebook_size < 2) fail("codebook_size must be >= 2");
@@ -121,7 +127,7 @@ struct GeneratorConfig {
 };
 
 #define SAMOR_GENERATOR_CONFIG_FIELDS(X)                                                                      \
-  X(name) X(parts) X(rvq_layers) X(codebook_size) X(d_model) X(heads) X(ff_mult) X(layers) X(residual_layers) \
+  X(name) X(parts) X(rvq_layers) X(codebook_size) X(anchor_pose) X(d_model) X(heads) X(ff_mult) X(layers) X(residual_layers) \
   X(max_steps) X(text_dim) X(text_layers) X(text_buckets) X(max_words) X(embed_dim) X(cond_dropout)          \
   X(random_fraction) X(mask_fraction) X(part_mask_probability) X(contrastive_weight) X(residual_weight)       \
   X(dropout) X(batch) X(lr) X(warmup) X(grad_clip) X(weight_decay)
@@ -148,6 +154,7 @@ inline GeneratorConfig generator_config_from_json(const std::string& text) {
   if (!detail::has_format(j, "samor.generator_config"))
     throw parse_error("samor::model::generator_config_from_json: not a samor.generator_config object");
   GeneratorConfig c;
+  c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
 #define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::generator_config_from_json");
   SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD

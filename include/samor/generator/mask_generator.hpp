@@ -61,7 +61,7 @@ class MaskGenerator {
  public:
   explicit MaskGenerator(const GeneratorConfig& config, std::uint64_t seed = 1)
       : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x6e6e6e6e6eULL),
-        skeleton_(init_rng_, cfg_.d_model, 2048),
+        skeleton_(init_rng_, cfg_.d_model, 2048, anchor_pose_named(cfg_.anchor_pose)),
         base_embed_({cfg_.codebook_size + 1, cfg_.d_model}),
         residual_embed_({std::max<index_t>(1, cfg_.rvq_layers) * cfg_.codebook_size, cfg_.d_model}),
         layer_embed_({cfg_.rvq_layers, cfg_.d_model}),

@@ -21,8 +21,8 @@ struct SkeletonPool {
   nn::Linear<T> slots;  // (8 -> d)
   nn::LayerNorm<T> ln;
 
-  SkeletonPool(Rng& rng, index_t d, index_t name_buckets)
-      : joints(rng, d, 6, name_buckets, true), slots(rng, part_slot_count, d), ln(d) {}
+  SkeletonPool(Rng& rng, index_t d, index_t name_buckets, AnchorPose anchor_pose = AnchorPose::standing)
+      : joints(rng, d, 6, name_buckets, true, anchor_pose), slots(rng, part_slot_count, d), ln(d) {}
 
   /// B skeletons -> (B, d).
   Var<T, 2> operator()(Tape<T>& tape, const SkeletonInputs& s) {

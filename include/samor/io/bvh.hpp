@@ -326,9 +326,20 @@ class Reader {
       if (opt_.strict) fail(line, "expected a joint name not used before, found " + quote(name) + " again " + first);
       warnings_.push_back(where(line) + "joint name " + quote(name) + " is used again " + first + " (kept)");
     }
-    if (name.find_first_of(" \t") != std::string::npos)
-      warnings_.push_back(where(line) + "joint name " + quote(name) +
-                          " has spaces: samor keeps the whole line as the name; some readers keep only its first word");
+    // One warning per file, naming the first such joint and counting the others (a 3ds Max
+    // Biped rig has dozens: "Bip01 L Thigh").
+    if (name.find_first_of(" \t") != std::string::npos) {
+      const std::string first = where(line) + "joint name " + quote(name) +
+                                " has spaces: samor keeps the whole line as the name; some readers keep only its first word";
+      if (spaced_names_++ == 0) {
+        spaced_warning_ = warnings_.size();
+        warnings_.push_back(first);
+      } else {
+        const std::string& w = warnings_[spaced_warning_];
+        const std::string head = w.substr(0, w.find(" (and "));
+        warnings_[spaced_warning_] = head + " (and " + std::to_string(spaced_names_ - 1) + " more joint names with spaces)";
+      }
+    }
     sk.names.push_back(std::move(name));
     sk.parents.push_back(parent);
     sk.offsets.push_back(Vec3{0, 0, 0});
@@ -599,6 +610,7 @@ class Reader {
   std::string source_;
   std::vector<std::string> warnings_;                        // the hierarchy's, before the motion's
   std::unordered_map<std::string, index_t> name_lines_;      // joint name -> line of its first use
+  std::size_t spaced_names_ = 0, spaced_warning_ = 0;        // names with spaces; their one warning in warnings_
   BvhOptions opt_;
   std::vector<std::string_view> lines_;
   std::size_t li_ = 0;   // current line index

@@ -481,8 +481,8 @@ inline PartSlots part_slots(const Skeleton& sk) {
 /// canonical frame found from the whole motion, then the names.
 /// Where the rest pose does not say where the front is (a T-pose with its feet straight below
 /// the ankles and nothing ahead of the head), the way the clip travels decides (travel_forward).
-inline PartSlots part_slots(const CanonicalClip& c) {
-  const StandingPose sp = standing_pose(c);
+/// `sp`: the clip's standing_pose(c), where the caller has it already (canonicalize_rig).
+inline PartSlots part_slots(const CanonicalClip& c, const StandingPose& sp) {
   if (sp.source == StandingPose::offsets) return part_slots(c.skeleton);
   std::optional<Vec3> hint;
   if (sp.source == StandingPose::rest &&
@@ -490,5 +490,6 @@ inline PartSlots part_slots(const CanonicalClip& c) {
     hint = travel_forward(c);
   return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips, hint);
 }
+inline PartSlots part_slots(const CanonicalClip& c) { return part_slots(c, standing_pose(c)); }
 
 }  // namespace samor

@@ -561,12 +561,14 @@ inline double bones_along_one_axis(const Skeleton& sk) {
 /// True for a rig whose zero-rotation pose is a bind pose no body takes: most bones along one
 /// axis (bones_along_one_axis >= 0.55) and a rest pose that does not stand the way its clips
 /// do (standing_pose reads the body from the motion).
-inline bool degenerate_bind_pose(const CanonicalClip& c) {
-  return bones_along_one_axis(c.skeleton) >= 0.55 && standing_pose(c).source == StandingPose::mean_of_motion;
+/// `sp`: the clip's standing_pose(c), where the caller has it already.
+inline bool degenerate_bind_pose(const CanonicalClip& c, const StandingPose& sp) {
+  return bones_along_one_axis(c.skeleton) >= 0.55 && sp.source == StandingPose::mean_of_motion;
 }
+inline bool degenerate_bind_pose(const CanonicalClip& c) { return degenerate_bind_pose(c, standing_pose(c)); }
 
-inline Vec3 rig_left(const CanonicalClip& c) {
-  const StandingPose sp = standing_pose(c);
+/// `sp`: the clip's standing_pose(c).
+inline Vec3 rig_left(const CanonicalClip& c, const StandingPose& sp) {
   if (sp.source != StandingPose::mean_of_motion || bones_along_one_axis(c.skeleton) < 0.55) return {1, 0, 0};
   // A body that rises from the floor (its height at least 0.3 of its largest extent in the
   // first frame): a swimming fish's fins say nothing reliable about its left.
@@ -605,6 +607,7 @@ inline Vec3 rig_left(const CanonicalClip& c) {
   axis[static_cast<std::size_t>(top / 2)] = top % 2 ? -1.0 : 1.0;
   return axis;
 }
+inline Vec3 rig_left(const CanonicalClip& c) { return rig_left(c, standing_pose(c)); }
 
 /// The body's stretched length: the longest path between two joints through the tree, as the
 /// sum of the OFFSETs' lengths along it (fingertip to toe of a human, nose to tail tip of a dog,
@@ -650,14 +653,20 @@ enum class RigFacing { root_z, rig_left };
 /// standing_extent_per_stretched_length: the size a standing rest pose's extent measures), the
 /// same for every clip of the rig whatever the clip does (a mean or first pose is not: a
 /// pecking chicken's differs from a walking one's by 15 %). Positions follow the scale.
+/// `standing`, where given, receives the clip's standing_pose (it does not depend on the facing
+/// or the scale), so that a caller reading the rig from it (part_slots, standing_anchor) does not
+/// compute it again.
 inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, double fps = 20.0,
-                                      RigFacing facing = RigFacing::rig_left) {
+                                      RigFacing facing = RigFacing::rig_left, StandingPose* standing = nullptr) {
   CanonicalClip c = canonicalize(sk, m, fps);
+  StandingPose sp = standing_pose(c);
   if (facing == RigFacing::rig_left) {
-    const Vec3 left = rig_left(c);
+    const Vec3 left = rig_left(c, sp);
     if (!(left[0] == 1.0)) c = canonicalize(sk, m, fps, left);
   }
-  if (!degenerate_bind_pose(c)) return c;
+  const bool degenerate = degenerate_bind_pose(c, sp);
+  if (standing) *standing = std::move(sp);
+  if (!degenerate) return c;
   const double extent = standing_extent_per_stretched_length * stretched_length(sk);
   if (!(extent > 0) || !std::isfinite(extent)) return c;
   const double k = (1.0 / extent) / c.frame.scale;  // new scale over old
@@ -665,6 +674,31 @@ inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, doubl
   double* p = c.positions.data();
   for (index_t i = 0, n = c.positions.size(); i < n; ++i) p[i] *= k;
   return c;
+}
+
+/// The rig's standing pose `sp` (standing_pose(c)) in the clip's canonical frame, normalized
+/// units (J, 3): the file's axes turned Y-up, the pose turned about +Y so that its root faces +Z
+/// as the clip faces at frame 0 (facing_yaw with the clip's root_left), scaled by the clip's
+/// scale, the root above the origin and the lowest joint on the floor. A property of the rig,
+/// where frame 0 is one of the clip's: every clip of a rig that stands in its rest pose gives
+/// the same, and a rig in a degenerate bind pose its mean pose. The tokenizer's pose anchor and
+/// the metrics' body height (data::MotionClip::rest).
+inline Tensor<double, dynamic_shape<2>> standing_anchor(const CanonicalClip& c, const StandingPose& sp) {
+  const index_t J = c.skeleton.joint_count();
+  const Mat3 turn = c.frame.axis_turn();
+  const Mat3 rot = axis_rotation(1, -facing_yaw(turn * sp.root_rotation * transpose(turn), c.frame.root_left)) * turn;
+  Tensor<double, dynamic_shape<2>> out({J, 3});
+  double floor = 1e300;
+  for (index_t j = 0; j < J; ++j) {
+    const Vec3 q = rot * Vec3{sp.positions(j, 0), sp.positions(j, 1), sp.positions(j, 2)};
+    for (int a = 0; a < 3; ++a) out(j, a) = q[static_cast<std::size_t>(a)];
+    floor = std::min(floor, q[1]);
+  }
+  if (J == 0) return out;
+  const Vec3 origin{out(0, 0), floor, out(0, 2)};
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) out(j, a) = (out(j, a) - origin[static_cast<std::size_t>(a)]) * c.frame.scale;
+  return out;
 }
 
 }  // namespace samor

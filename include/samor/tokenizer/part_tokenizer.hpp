@@ -62,8 +62,10 @@ class PartTokenizer {
  public:
   explicit PartTokenizer(const TokenizerConfig& config, std::uint64_t seed = 1)
       : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL),
-        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
-        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names),
+        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
+                      anchor_pose_named(cfg_.anchor_pose)),
+        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
+                      anchor_pose_named(cfg_.anchor_pose)),
         input_(init_rng_, feature_dim, cfg_.d_model), pool_ln_(cfg_.d_model),
         pool_(init_rng_, {cfg_.d_model, cfg_.heads}), prequant_ln_(cfg_.d_model),
         prequant_(init_rng_, cfg_.d_model, cfg_.d_model),

@@ -14,6 +14,7 @@
 
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
+#include <samor/tokenizer/anchor_pose.hpp>
 #include <samor/tokenizer/name_embedding.hpp>
 #include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/nn/layers.hpp>
@@ -24,14 +25,20 @@ namespace samor::model {
 /// Width of the anchor features for `frequencies` sinusoid frequencies.
 inline constexpr index_t anchor_width(index_t frequencies) { return 4 * (2 * frequencies + 1); }
 
-/// Anchor features (B * Jmax, anchor_width(F)): for each of x, y, z (normalized rest pose) and
-/// depth / 8, the value and sin / cos at frequencies pi 2^k, k < F.
-inline Tensor<float, dynamic_shape<2>> anchor_features(const SkeletonInputs& s, index_t frequencies) {
+/// Anchor features (B * Jmax, anchor_width(F)): for each of x, y, z (the normalized pose `pose`
+/// names: s.rest or s.first_pose) and depth / 8, the value and sin / cos at frequencies pi 2^k,
+/// k < F.
+inline Tensor<float, dynamic_shape<2>> anchor_features(const SkeletonInputs& s, index_t frequencies,
+                                                       AnchorPose pose = AnchorPose::standing) {
   const index_t B = s.size(), J = s.max_joints(), W = anchor_width(frequencies);
+  const auto& p = pose == AnchorPose::standing ? s.rest : s.first_pose;  // (B, Jmax, 3)
+  if (p.extents()[0] != B || p.extents()[1] != J)
+    throw error("samor::model::anchor_features: the skeleton batch has no " +
+                std::string(pose == AnchorPose::standing ? "standing pose" : "first pose"));
   Tensor<float, dynamic_shape<2>> out({B * J, W});
   for (index_t b = 0; b < B; ++b)
     for (index_t j = 0; j < J; ++j) {
-      const double v[4] = {s.rest(b, j, 0), s.rest(b, j, 1), s.rest(b, j, 2), s.depth(b, j) / 8.0};
+      const double v[4] = {p(b, j, 0), p(b, j, 1), p(b, j, 2), s.depth(b, j) / 8.0};
       float* row = out.data() + (b * J + j) * W;
       index_t at = 0;
       for (double x : v) {
@@ -51,17 +58,19 @@ template <class T>
 struct SkeletonEncoding {
   index_t d = 0, frequencies = 6;
   bool use_names = true;
+  AnchorPose pose = AnchorPose::standing;  // which pose the anchor reads
   nn::Linear<T> anchor;
   NameEmbedding<T> names;
 
-  SkeletonEncoding(Rng& rng, index_t d_model, index_t anchor_frequencies, index_t name_buckets, bool with_names)
-      : d(d_model), frequencies(anchor_frequencies), use_names(with_names),
+  SkeletonEncoding(Rng& rng, index_t d_model, index_t anchor_frequencies, index_t name_buckets, bool with_names,
+                   AnchorPose anchor_pose = AnchorPose::standing)
+      : d(d_model), frequencies(anchor_frequencies), use_names(with_names), pose(anchor_pose),
         anchor(rng, anchor_width(anchor_frequencies), d_model), names(rng, with_names ? name_buckets : 8, d_model) {}
 
   /// s: B skeletons; dropped[b]: skeleton b's names replaced by "unknown" -> (B, Jmax, d).
   Var<T, 3> operator()(Tape<T>& tape, const SkeletonInputs& s, const std::vector<bool>& dropped) {
     const index_t B = s.size(), J = s.max_joints();
-    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies)));  // (B * J, W)
+    auto feats = tape.constant(cast<T>(anchor_features(s, frequencies, pose)));  // (B * J, W)
     auto e = anchor(tape, feats);                                  // (B * J, d)
     if (use_names) e = e + names(tape, s.names, J, dropped);
     return reshape(e, extents_t<3>{B, J, d});

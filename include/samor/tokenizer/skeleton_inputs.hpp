@@ -28,6 +28,7 @@ using SkeletonInputs = data::SkeletonBatch;
 inline SkeletonInputs skeleton_inputs(const data::Batch& b) {
   SkeletonInputs s;
   s.rest = b.rest;
+  s.first_pose = b.first_pose;
   s.depth = b.depth;
   s.hops = b.hops;
   s.edge_types = b.edge_types;

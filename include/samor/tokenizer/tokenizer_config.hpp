@@ -43,6 +43,10 @@ struct TokenizerConfig {
   double name_dropout = 0.3;      // probability that a whole skeleton's names become "unknown"
   index_t name_buckets = 4096;    // hashed word pieces and character trigrams
   index_t anchor_frequencies = 6; // sinusoidal frequencies of the rest-pose anchor
+  // The pose the anchor reads (anchor_pose.hpp): "standing" (the rig's standing pose, the same
+  // for every clip of a rig) or "first_frame" (each clip's frame 0); a configuration stored
+  // before the field existed reads "first_frame", as it was trained.
+  std::string anchor_pose = "standing";
   // Losses.
   double position_weight = 1.0;   // position + velocity term (normalized units)
   // Positions in the window's start frame, the root's facing and path integrated as decoding
@@ -84,6 +88,8 @@ struct TokenizerConfig {
     if (!(quantizer_dropout >= 0 && quantizer_dropout <= 1)) fail("quantizer_dropout must be in [0, 1]");
     if (!(name_dropout >= 0 && name_dropout <= 1)) fail("name_dropout must be in [0, 1]");
     if (name_buckets < 8) fail("name_buckets must be >= 8");
+    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+      fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
     if (!(lr > 0)) fail("lr must be > 0");
@@ -173,13 +179,27 @@ void read_config_field(const nlohmann::json& j, const char* key, T& out, const c
   }
 }
 
+/// The fields in which two configurations' JSON objects differ, as "field stored X, not Y" joined
+/// by "; " (empty when none): what a refused resume names.
+inline std::string config_differences(const std::string& stored, const std::string& given) {
+  const auto a = nlohmann::json::parse(stored), b = nlohmann::json::parse(given);
+  std::string out;
+  for (auto it = a.begin(); it != a.end(); ++it) {
+    const auto other = b.find(it.key());
+    if (other != b.end() && *other == it.value()) continue;
+    if (!out.empty()) out += "; ";
+    out += it.key() + " " + it.value().dump() + ", not " + (other == b.end() ? std::string("absent") : other->dump());
+  }
+  return out;
+}
+
 }  // namespace detail
 
 // Every field, once: what to_json writes and config_from_json reads.
 #define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
-  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(position_weight) X(trajectory_weight)  \
+  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
   X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
@@ -204,7 +224,8 @@ inline TokenizerConfig config_from_json(const std::string& text) {
   if (!detail::has_format(j, "samor.tokenizer_config"))
     throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
-  c.trajectory_weight = 0;  // absent: the model was trained before the term existed
+  c.trajectory_weight = 0;      // absent: the model was trained before the term existed
+  c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
 #define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::config_from_json");
   SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD

@@ -247,8 +247,10 @@ class BasicGeneratorTrainer {
     const auto it = f.metadata().find("generator.config");
     if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor generator checkpoint (no generator.config metadata)");
     io::require_training_state(f, path.string(), "samor::model::GeneratorTrainer::resume");
-    if (to_json(generator_config_from_json(it->second)) != to_json(cfg_))
-      throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration");
+    const std::string stored = to_json(generator_config_from_json(it->second));
+    if (stored != to_json(cfg_))
+      throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration (" +
+                  detail::config_differences(stored, to_json(cfg_)) + ")");
     const auto st = io::load_checkpoint(path, params_, &adam_);
     step_ = st.step;
     optim::restore_plan(st.metadata, "generator", plan_, trained_seconds_);

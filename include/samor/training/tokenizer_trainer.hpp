@@ -213,7 +213,8 @@ class BasicTokenizerTrainer {
     io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
-      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration");
+      throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
+                  detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
     if (!(stats == data_.stats))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
                   " was trained on other data (its normalization statistics differ)");
