@@ -18681,8 +18681,8 @@ struct TrainingData {
   data::FeatureStats stats;  // computed from `train`
 };
 
-/// What one step did.
-struct StepLog {
+/// What one tokenizer step did (GeneratorStepLog is the generator's).
+struct TokenizerStepLog {
   long long step = 0;  // after this step
   double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
   double decoder_attention = 0, trajectory = 0;
@@ -18690,12 +18690,16 @@ struct StepLog {
   index_t resets = 0, active_layers = 0;
 };
 
-/// A validation pass: mean losses (eval mode) and reconstruction metrics over windows.
-struct ValidationLog {
+/// A tokenizer validation pass: mean losses (eval mode) and reconstruction metrics over windows.
+struct TokenizerValidationLog {
   long long step = 0;
   index_t windows = 0;
   double total = 0, reconstruction = 0, nmpjpe = 0, nmpjpe_global = 0;
 };
+
+/// The names before 2026-12-19, kept for code written against them.
+using StepLog [[deprecated("use TokenizerStepLog")]] = TokenizerStepLog;
+using ValidationLog [[deprecated("use TokenizerValidationLog")]] = TokenizerValidationLog;
 
 /// Reads the configuration and normalization stored in a checkpoint's metadata.
 inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const std::filesystem::path& path) {
@@ -18758,7 +18762,7 @@ class BasicTokenizerTrainer {
   const optim::RunPlan& plan() const noexcept { return plan_; }
 
   /// One optimization step on a random batch.
-  StepLog step() {
+  TokenizerStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
     const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
     auto batch = data::make_batch(data_.train, windows, cfg_.window);
@@ -18767,7 +18771,7 @@ class BasicTokenizerTrainer {
     nn::zero_grad(model_);
     auto l = model_.losses(tape_, batch, data_.stats, true);
     backward(l.total);
-    StepLog log;
+    TokenizerStepLog log;
     log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
     log.lr = lr_at(step_);
     adam_.options().lr = log.lr;
@@ -18793,8 +18797,8 @@ class BasicTokenizerTrainer {
 
   /// Validation over up to max_windows windows of the validation characters (the same
   /// windows every time): eval-mode losses and root-aligned / global nMPJPE.
-  ValidationLog validate(std::size_t max_windows = 64) {
-    ValidationLog v;
+  TokenizerValidationLog validate(std::size_t max_windows = 64) {
+    TokenizerValidationLog v;
     v.step = step_;
     const std::size_t n = std::min(max_windows, val_windows_.size());
     if (n == 0) return v;
