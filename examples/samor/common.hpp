@@ -252,6 +252,17 @@ inline void write_loss_plot(const fs::path& png, const CsvLog& train, const CsvL
   io::write_png(png, p.render(720, 360));
 }
 
+// How far zoo clips depart from clean procedural motion (train, train-generator, zoo, stats).
+inline void add_zoo_variation_options(CLI::App* a, zoo::ZooOptions& o) {
+  a->add_option("--zoo-pace", o.pace_variation, "Most a zoo clip's pace swings (its time runs at 1 +- up to this; 0: constant pace)")
+      ->capture_default_str()->check(finite_range(0, 0.9));
+  a->add_option("--zoo-tremor", o.tremor, "Most a zoo joint's slow random wobble turns it, in degrees (0: none)")
+      ->capture_default_str()->check(finite_range(0, 30));
+  a->add_option("--zoo-flat-bind", o.flat_bind_pose, "Share of zoo characters written in a bind pose with the bones along one axis "
+                                                      "(the same motion; as many real exporters write rigs)")
+      ->capture_default_str()->check(finite_range(0, 1));
+}
+
 // Where training clips come from: the options `train` and `train-generator` share.
 inline void add_clip_source_options(CLI::App* t, data::ClipSource& s, const std::string& bvh_help) {
   t->add_option("--data", s.data, "zoo (procedural clips with captions) or none (only --bvh)")->capture_default_str();
@@ -259,6 +270,7 @@ inline void add_clip_source_options(CLI::App* t, data::ClipSource& s, const std:
   t->add_option("--exclude", s.exclude, "Drop clips whose source path contains this text (repeatable)");
   t->add_option("--holdout-family", s.holdout_family, "Zoo family kept out of training, validated on (repeatable)");
   t->add_option("--zoo-clips", s.zoo_count, "Number of zoo clips")->capture_default_str()->check(CLI::Range(4, 100000));
+  add_zoo_variation_options(t, s.zoo_options);
   t->add_option("--validation", s.validation_fraction, "Fraction of characters held out for validation")
       ->capture_default_str()->check(CLI::Range(0.0, 0.9));
 }

@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: MIT
-// samor inspect / zoo / render / view: files without a model (what a BVH file holds, the
-// procedural zoo as BVH, stick-figure strips and GIFs, a viewer page in the browser).
+// samor inspect / zoo / render / view / stats: files without a model (what a BVH file holds, the
+// procedural zoo as BVH, stick-figure strips and GIFs, a viewer page in the browser, how clips move).
 
 #include "file_commands.hpp"
 
@@ -35,6 +35,14 @@ struct FileCommands {
   std::vector<std::string> view_files;
   std::string view_out;
   bool overlay = false, open = false;
+  CLI::App* stats = nullptr;
+  std::vector<std::string> stats_files;
+  int stats_zoo = 0;
+  std::uint64_t stats_zoo_seed = 1;
+  std::string stats_csv;
+  double stats_window = 0;
+  int stats_pieces = 4;
+  zoo::ZooOptions zoo_options;  // zoo and stats
 };
 
 namespace {
@@ -146,13 +154,13 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
   return failures ? 1 : 0;
 }
 
-int cmd_zoo(const std::string& dir, int count, std::uint64_t seed) {
+int cmd_zoo(const std::string& dir, int count, std::uint64_t seed, const zoo::ZooOptions& options) {
   if (count < 1) {
     std::fprintf(stderr, "samor zoo: --count must be >= 1\n");
     return 2;
   }
   fs::create_directories(dir);
-  const auto clips = zoo::make_zoo(count, seed);
+  const auto clips = zoo::make_zoo(count, seed, options);
   nlohmann::json index = nlohmann::json::array();
   std::string captions;
   for (std::size_t i = 0; i < clips.size(); ++i) {
@@ -246,6 +254,120 @@ int cmd_view(const FileCommands& c) {
   return 0;
 }
 
+// The statistics of a clip in its canonical frame at 20 fps (the tokenizer's: the root's +Z
+// facing), whole (window 0) or of pieces of `window` seconds (a last piece shorter than half a
+// window left out; a clip shorter than a window whole), each piece canonicalized on its own as a
+// training window is; at most `pieces` of them, evenly spread, so that one long capture does not
+// outweigh every other file.
+std::vector<eval::MotionStatistics> statistics_of(const Skeleton& sk, const Motion& m, double window, int pieces) {
+  auto one = [&](const Motion& piece) {
+    StandingPose standing;
+    const CanonicalClip c = canonicalize_rig(sk, piece, 20.0, RigFacing::root_z, &standing);
+    return eval::motion_statistics(c, standing);
+  };
+  const index_t T = m.frames(), C = m.data.extent(1);
+  const index_t n = window > 0 ? std::max<index_t>(2, static_cast<index_t>(std::lround(window * m.fps()))) : T;
+  if (n >= T) return {one(m)};
+  std::vector<index_t> starts;
+  for (index_t t0 = 0; t0 + n / 2 <= T && T - t0 >= 2; t0 += n) starts.push_back(t0);
+  if (static_cast<index_t>(starts.size()) > pieces) {
+    std::vector<index_t> spread;
+    for (int k = 0; k < pieces; ++k)
+      spread.push_back(starts[static_cast<std::size_t>(pieces == 1 ? 0 : k * (static_cast<index_t>(starts.size()) - 1) / (pieces - 1))]);
+    starts = spread;
+  }
+  std::vector<eval::MotionStatistics> out;
+  for (const index_t t0 : starts) {
+    const index_t len = std::min(n, T - t0);
+    Motion piece;
+    piece.frame_time = m.frame_time;
+    piece.data = Tensor<double, dynamic_shape<2>>({len, C});
+    std::copy(m.data.data() + t0 * C, m.data.data() + (t0 + len) * C, piece.data.data());
+    out.push_back(one(piece));
+  }
+  return out;
+}
+
+int cmd_stats(const FileCommands& c) {
+  const auto files = expand_inputs(c.stats_files);
+  if (files.empty() && c.stats_zoo < 1) {
+    std::fprintf(stderr, "samor stats: name BVH files or directories, or --zoo N\n");
+    return 2;
+  }
+  if (!c.stats_csv.empty()) check_outputs("samor stats", {c.stats_csv}, files);
+  struct Row {
+    std::string set, source;
+    eval::MotionStatistics s;
+  };
+  std::vector<Row> rows;
+  int failures = 0;
+  for (std::size_t i = 0; i < files.size(); ++i) {
+    std::fprintf(stderr, "\r[%zu/%zu] files", i + 1, files.size());
+    try {
+      const io::BvhData d = io::read_bvh(files[i], read_options(c.lenient).bvh());
+      if (d.motion.frames() < 2) {
+        std::fprintf(stderr, "\nsamor stats: %s: fewer than 2 frames, skipped\n", files[i].string().c_str());
+        continue;
+      }
+      for (const auto& st : statistics_of(d.skeleton, d.motion, c.stats_window, c.stats_pieces)) rows.push_back({"files", files[i].string(), st});
+    } catch (const samor::error& e) {
+      std::fprintf(stderr, "\n%s\n", e.what());
+      ++failures;
+    }
+  }
+  if (!files.empty()) std::fprintf(stderr, "\n");
+  if (c.stats_zoo > 0) {
+    const auto zoo_clips = zoo::make_zoo(c.stats_zoo, c.stats_zoo_seed, c.zoo_options);
+    for (std::size_t i = 0; i < zoo_clips.size(); ++i) {
+      std::fprintf(stderr, "\r[%zu/%zu] zoo clips", i + 1, zoo_clips.size());
+      const auto& z = zoo_clips[i];
+      const std::string name = std::string("zoo:") + std::to_string(i) + "_" + zoo::family_name(z.character.family) + "_" +
+                               zoo::motion_name(z.spec.type);
+      for (const auto& st : statistics_of(z.character.skeleton, z.motion, c.stats_window, c.stats_pieces)) rows.push_back({"zoo", name, st});
+    }
+    std::fprintf(stderr, "\n");
+  }
+  auto column = [&](const char* set, std::size_t k) {
+    std::vector<double> v;
+    for (const auto& r : rows)
+      if (r.set == set) v.push_back(r.s.values[k]);
+    return v;
+  };
+  const std::size_t n_files = column("files", 0).size(), n_zoo = column("zoo", 0).size();
+  auto summary = [](const std::vector<double>& v) {
+    char b[96];
+    std::snprintf(b, sizeof b, "%9.4g [%9.4g, %9.4g]", eval::finite_quantile(v, 0.5), eval::finite_quantile(v, 0.1),
+                  eval::finite_quantile(v, 0.9));
+    return std::string(b);
+  };
+  if (c.stats_window > 0)
+    std::printf("in pieces of %g s, at most %d a clip (a clip shorter than that whole)\n", c.stats_window, c.stats_pieces);
+  std::printf("%-22s %-36s %-36s %s\n", "statistic", ("files (" + std::to_string(n_files) + "): median [p10, p90]").c_str(),
+              ("zoo (" + std::to_string(n_zoo) + "): median [p10, p90]").c_str(), n_files && n_zoo ? "KS distance" : "");
+  for (std::size_t k = 0; k < eval::motion_statistic_count; ++k) {
+    const auto f = column("files", k), z = column("zoo", k);
+    std::printf("%-22s %-36s %-36s", eval::motion_statistic_info[k].name, n_files ? summary(f).c_str() : "",
+                n_zoo ? summary(z).c_str() : "");
+    if (n_files && n_zoo) std::printf(" %.3f", eval::ks_distance(z, f));
+    std::printf("\n");
+  }
+  if (!c.stats_csv.empty()) {
+    std::string csv = "set,source";
+    for (const auto& info : eval::motion_statistic_info) csv += std::string(",") + info.name;
+    csv += "\n";
+    for (const auto& r : rows) {
+      std::string source = r.source;
+      std::replace(source.begin(), source.end(), ',', ';');
+      csv += r.set + "," + source;
+      for (double v : r.s.values) csv += "," + (std::isfinite(v) ? fmt_g(v) : std::string());
+      csv += "\n";
+    }
+    io::write_file_atomically(c.stats_csv, csv);
+    std::printf("wrote %s (%zu clips)\n", c.stats_csv.c_str(), rows.size());
+  }
+  return failures ? 1 : 0;
+}
+
 }  // namespace
 
 std::shared_ptr<FileCommands> add_file_commands(CLI::App& app) {
@@ -259,6 +381,7 @@ std::shared_ptr<FileCommands> add_file_commands(CLI::App& app) {
   c->zoo->add_option("--out", c->zoo_dir, "Output directory")->required();
   c->zoo->add_option("--count", c->count, "Number of clips")->capture_default_str();
   c->zoo->add_option("--seed", c->seed, "Random seed (same seed, same clips)")->capture_default_str();
+  add_zoo_variation_options(c->zoo, c->zoo_options);
 
   auto* r = c->render = app.add_subcommand("render", "Draw a BVH motion as a strip of stick figures (PNG) or an animated GIF");
   r->add_option("file", c->render_file, "BVH file")->required();
@@ -275,13 +398,28 @@ std::shared_ptr<FileCommands> add_file_commands(CLI::App& app) {
   v->add_flag("--overlay", c->overlay, "Overlay the clips at one place instead of side by side");
   v->add_flag("--open", c->open, "Open the page in the desktop's browser (xdg-open)");
   add_lenient_flag(v, c->lenient);
+
+  auto* st = c->stats = app.add_subcommand("stats", "How clips move (speeds, ranges, rotation from rest, noise, contacts, periodicity): "
+                                                      "per statistic the files' and the zoo's quantiles and their Kolmogorov-Smirnov distance");
+  st->add_option("files", c->stats_files, "BVH files or directories (searched recursively)");
+  st->add_option("--zoo", c->stats_zoo, "Also this many procedural zoo clips, compared with the files")->capture_default_str()->check(CLI::Range(0, 100000));
+  st->add_option("--zoo-seed", c->stats_zoo_seed, "Seed of those zoo clips")->capture_default_str();
+  st->add_option("--csv", c->stats_csv, "Write every clip's (or piece's) statistics to this CSV file");
+  st->add_option("--window", c->stats_window, "Cut every clip into pieces of this many seconds (0: whole clips), so that long "
+                                               "captures and short zoo clips compare at one length")
+      ->capture_default_str()->check(finite_range(0, 3600));
+  st->add_option("--pieces", c->stats_pieces, "With --window: at most this many pieces of a clip, evenly spread")
+      ->capture_default_str()->check(CLI::Range(1, 1000000));
+  add_zoo_variation_options(st, c->zoo_options);
+  add_lenient_flag(st, c->lenient);
   return c;
 }
 
 int run_file_command(FileCommands& c) {
   if (*c.inspect) return cmd_inspect(c.files, c.json, c.lenient);
-  if (*c.zoo) return cmd_zoo(c.zoo_dir, c.count, c.seed);
+  if (*c.zoo) return cmd_zoo(c.zoo_dir, c.count, c.seed, c.zoo_options);
   if (*c.view_cmd) return cmd_view(c);
+  if (*c.stats) return cmd_stats(c);
   if (*c.render) return cmd_render(c.render_file, c.render_out, c.gif, c.view, c.frames, c.size, c.lenient);
   return -1;
 }

@@ -13,4 +13,5 @@
 #include <samor/skeleton/ik.hpp>
 #include <samor/skeleton/static_skeleton.hpp>
 #include <samor/skeleton/rest_frame.hpp>
+#include <samor/skeleton/reexpress.hpp>
 #include <samor/skeleton/zoo.hpp>

@@ -6338,6 +6338,35 @@ inline Mat3 matrix_from_6d(const std::array<double, 6>& r) {
   return {{{c0[0], c1[0], c2[0]}, {c0[1], c1[1], c2[1]}, {c0[2], c1[2], c2[2]}}};
 }
 
+namespace detail {
+
+// Smallest rotation taking unit direction a onto unit direction b.
+inline Mat3 rotation_between(Vec3 a, Vec3 b) {
+  const double na = norm(a), nb = norm(b);
+  if (na < 1e-12 || nb < 1e-12) return identity3();
+  a = a * (1 / na);
+  b = b * (1 / nb);
+  const Vec3 v = cross(a, b);
+  const double c = dot(a, b);
+  if (c < -1 + 1e-12) {  // opposite: half turn about any axis perpendicular to a
+    Vec3 axis = std::abs(a[0]) < 0.9 ? cross(a, Vec3{1, 0, 0}) : cross(a, Vec3{0, 1, 0});
+    axis = axis * (1 / norm(axis));
+    Mat3 r{};
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) r[i][j] = 2 * axis[i] * axis[j] - (i == j ? 1 : 0);
+    return r;
+  }
+  const Mat3 vx{{{0, -v[2], v[1]}, {v[2], 0, -v[0]}, {-v[1], v[0], 0}}};
+  Mat3 r = identity3();
+  const double k = 1 / (1 + c);
+  const Mat3 vx2 = vx * vx;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) r[i][j] += vx[i][j] + vx2[i][j] * k;
+  return r;
+}
+
+}  // namespace detail
+
 }  // namespace samor
 // ---- end samor/skeleton/rotation.hpp ----
 // ---- begin samor/skeleton/skeleton.hpp ----
@@ -8573,31 +8602,6 @@ namespace samor {
 
 namespace detail {
 
-// Smallest rotation taking unit direction a onto unit direction b.
-inline Mat3 rotation_between(Vec3 a, Vec3 b) {
-  const double na = norm(a), nb = norm(b);
-  if (na < 1e-12 || nb < 1e-12) return identity3();
-  a = a * (1 / na);
-  b = b * (1 / nb);
-  const Vec3 v = cross(a, b);
-  const double c = dot(a, b);
-  if (c < -1 + 1e-12) {  // opposite: half turn about any axis perpendicular to a
-    Vec3 axis = std::abs(a[0]) < 0.9 ? cross(a, Vec3{1, 0, 0}) : cross(a, Vec3{0, 1, 0});
-    axis = axis * (1 / norm(axis));
-    Mat3 r{};
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) r[i][j] = 2 * axis[i] * axis[j] - (i == j ? 1 : 0);
-    return r;
-  }
-  const Mat3 vx{{{0, -v[2], v[1]}, {v[2], 0, -v[0]}, {-v[1], v[0], 0}}};
-  Mat3 r = identity3();
-  const double k = 1 / (1 + c);
-  const Mat3 vx2 = vx * vx;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) r[i][j] += vx[i][j] + vx2[i][j] * k;
-  return r;
-}
-
 // Rotation R minimizing sum |R a_i - b_i|^2 (Kabsch), a proper rotation.
 inline Mat3 best_rotation(const std::vector<Vec3>& a, const std::vector<Vec3>& b) {
   Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
@@ -8761,6 +8765,84 @@ struct StaticSkeleton {
 
 }  // namespace samor
 // ---- end samor/skeleton/static_skeleton.hpp ----
+// ---- begin samor/skeleton/reexpress.hpp ----
+// The same motion on a rig whose joint frames are turned: another rest (zero-rotation) pose for
+// the same character doing the same thing, as exporters that write bind poses do. Every joint
+// lands where it did in every frame; only the offsets and the channels' values change.
+//
+//   // the zero pose laid flat: every joint's +X along its first child (a bind pose)
+//   if (auto r = samor::reexpress(sk, m, samor::flat_bind_frames(sk))) use(r->first, r->second);
+
+#include <optional>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
+
+/// The same motion with joint j's frame turned by the constant rotation A[j] (file axes), so
+/// that its new global rotation is G_j A_j: offsets (and non-root position channels, End Sites)
+/// become A_p^T o in the parent's new frame, local rotations A_p^T R_j A_j (a root's parent frame
+/// is the file's). Joints without three rotation channels keep their parent's A (they cannot
+/// turn on their own). nullopt where the rig cannot be re-expressed: a joint with one or two
+/// rotation channels or with one or two position channels, or A of the wrong size.
+inline std::optional<std::pair<Skeleton, Motion>> reexpress(const Skeleton& sk, const Motion& m, std::vector<Mat3> A) {
+  const index_t J = sk.joint_count(), T = m.frames();
+  if (static_cast<index_t>(A.size()) != J) return std::nullopt;
+  const auto first = sk.channel_offsets();
+  for (index_t j = 0; j < J; ++j) {
+    int rot = 0, pos = 0;
+    for (Channel c : sk.channels[static_cast<std::size_t>(j)]) (is_rotation(c) ? rot : pos)++;
+    if ((rot != 0 && rot != 3) || (pos != 0 && pos != 3)) return std::nullopt;
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (rot == 0) A[static_cast<std::size_t>(j)] = par < 0 ? identity3() : A[static_cast<std::size_t>(par)];
+  }
+  auto A_of_parent = [&](int par) { return par < 0 ? identity3() : A[static_cast<std::size_t>(par)]; };
+  Skeleton out = sk;
+  for (index_t j = 0; j < J; ++j) {
+    const int par = sk.parents[static_cast<std::size_t>(j)];
+    if (par >= 0) out.offsets[static_cast<std::size_t>(j)] = transpose(A_of_parent(par)) * sk.offsets[static_cast<std::size_t>(j)];
+  }
+  for (auto& e : out.end_sites) e.offset = transpose(A[static_cast<std::size_t>(e.parent)]) * e.offset;
+  Motion om = m;
+  for (index_t t = 0; t < T; ++t) {
+    const double* f = m.data.data() + t * sk.channel_count();
+    double* g = om.data.data() + t * sk.channel_count();
+    for (index_t j = 0; j < J; ++j) {
+      const int par = sk.parents[static_cast<std::size_t>(j)];
+      Vec3 tr;
+      Mat3 r;
+      local_transform(sk, j, f, first[static_cast<std::size_t>(j)], tr, r);
+      const Mat3 Ap = A_of_parent(par);
+      write_rotation_channels(sk, j, transpose(Ap) * r * A[static_cast<std::size_t>(j)], g, first[static_cast<std::size_t>(j)]);
+      if (par < 0) continue;  // a root's position channels are in the file's frame
+      const Vec3 tn = transpose(Ap) * tr;
+      const auto& ch = sk.channels[static_cast<std::size_t>(j)];
+      for (std::size_t c = 0; c < ch.size(); ++c)
+        if (!is_rotation(ch[c])) g[first[static_cast<std::size_t>(j)] + static_cast<index_t>(c)] = tn[static_cast<std::size_t>(channel_axis(ch[c]))];
+    }
+  }
+  return std::make_pair(std::move(out), std::move(om));
+}
+
+/// Frames A_j (for reexpress) that lay the zero pose flat: every joint's +X along its first
+/// child with a non-zero offset (a joint without one keeps its parent's frame; the root keeps
+/// the file's), as exporters write bind poses with the bones along one axis.
+inline std::vector<Mat3> flat_bind_frames(const Skeleton& sk) {
+  std::vector<Mat3> A(sk.names.size(), identity3());
+  for (std::size_t j = 1; j < sk.names.size(); ++j) {
+    A[j] = A[static_cast<std::size_t>(sk.parents[j])];
+    for (std::size_t c = j + 1; c < sk.names.size(); ++c)
+      if (sk.parents[c] == static_cast<int>(j) && norm(sk.offsets[c]) > 1e-9) {
+        A[j] = detail::rotation_between(Vec3{1, 0, 0}, sk.offsets[c]);
+        break;
+      }
+  }
+  return A;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/reexpress.hpp ----
 // ---- begin samor/skeleton/zoo.hpp ----
 // The procedural character zoo: the library's built-in training data. Randomized skeletons of
 // eleven families (bipeds with and without fingers, quadrupeds, insects, spiders, crabs,
@@ -9128,6 +9210,10 @@ struct ClipSpec {
   double turn = 0.0;   // -1 .. 1: heading change (positive = to the character's left)
   int frames = 80;
   double fps = 20;
+  // How far the clip departs from clean procedural motion, towards real capture (ZooOptions):
+  double pace_variation = 0;         // slow changes of pace: the clip's time runs at 1 +- about this (0: constant)
+  double tremor = 0;                 // degrees: slow random turns of every joint but the root (0: none)
+  std::uint64_t variation_seed = 0;  // draws those two, apart from the clip's own random stream
 };
 
 /// A character, its motion, what was asked for and a caption.
@@ -10513,11 +10599,13 @@ struct Synth {
   std::vector<Mat3> G;
   std::vector<Vec3> P;
   std::vector<LegIK> legs;
+  std::vector<double> tau;  // the motion's time at each frame (s): t * dt, warped by spec.pace_variation
 
   Synth(const Character& c, const ClipSpec& s, Rng& r) : ch(c), sk(c.skeleton), rig(c.rig), spec(s), rng(r) {
     T = std::max(2, spec.frames);
     J = static_cast<int>(sk.joint_count());
     dt = 1.0 / spec.fps;
+    tau = warped_time(T, dt, spec.pace_variation, spec.variation_seed);
     const auto rp = rest_positions(sk);
     for (int j = 0; j < J; ++j) rest.push_back({rp(j, 0), rp(j, 1), rp(j, 2)});
     for (const auto& e : sk.end_sites) rest_site.push_back(rest[static_cast<std::size_t>(e.parent)] + e.offset);
@@ -10526,6 +10614,55 @@ struct Synth {
     G.assign(static_cast<std::size_t>(J), identity3());
     P.assign(static_cast<std::size_t>(J), Vec3{});
     for (const auto& l : rig.legs) legs.push_back(make_leg(l));
+  }
+
+  /// The time (s) frame t shows: t * dt, or with pace variation a warped time whose rate is
+  /// 1 + pace * (a slow random wave of two sinusoids, 0.15-0.9 Hz), at least 0.3, rescaled so
+  /// that the clip lasts as long: a character that speeds up and slows down (gait, trajectory
+  /// and every other time-driven part together, so stance feet stay planted).
+  static std::vector<double> warped_time(int frames, double dt, double pace, std::uint64_t seed) {
+    std::vector<double> out(static_cast<std::size_t>(frames));
+    for (int t = 0; t < frames; ++t) out[static_cast<std::size_t>(t)] = t * dt;
+    if (!(pace > 0) || frames < 2) return out;
+    Rng vr(seed ^ 0x7061636576617279ULL);
+    const double f1 = vr.uniform(0.15, 0.4), f2 = vr.uniform(0.4, 0.9);
+    const double p1 = vr.uniform(0.0, 2 * pi), p2 = vr.uniform(0.0, 2 * pi);
+    double acc = 0;
+    for (int t = 1; t < frames; ++t) {
+      const double x = (t - 0.5) * dt;
+      const double rate = 1 + pace * (0.7 * std::sin(2 * pi * f1 * x + p1) + 0.3 * std::sin(2 * pi * f2 * x + p2));
+      acc += dt * std::max(0.3, rate);
+      out[static_cast<std::size_t>(t)] = acc;
+    }
+    const double k = (frames - 1) * dt / acc;
+    for (double& v : out) v *= k;
+    return out;
+  }
+  double time(int t) const { return tau[static_cast<std::size_t>(t)]; }
+
+  /// spec.tremor: every joint but the root turned by a slow random rotation (each axis two
+  /// sinusoids of 0.2-1.2 Hz, up to spec.tremor degrees): the small idiosyncratic wobble of
+  /// real capture, which also lets planted feet slide a little, as captured feet do.
+  void add_tremor() {
+    if (!(spec.tremor > 0)) return;
+    Rng vr(spec.variation_seed ^ 0x7472656d6f72ULL);
+    for (int j = 0; j < J; ++j) {
+      if (parent(j) < 0) continue;
+      double amp[3], f[3][2], ph[3][2];
+      for (int a = 0; a < 3; ++a) {
+        amp[a] = deg_to_rad(spec.tremor) * vr.uniform(0.3, 1.0);
+        for (int k = 0; k < 2; ++k) {
+          f[a][k] = vr.uniform(0.2, 1.2);
+          ph[a][k] = vr.uniform(0.0, 2 * pi);
+        }
+      }
+      for (int t = 0; t < T; ++t) {
+        double ang[3];
+        for (int a = 0; a < 3; ++a)
+          ang[a] = amp[a] * (0.6 * std::sin(2 * pi * f[a][0] * t * dt + ph[a][0]) + 0.4 * std::sin(2 * pi * f[a][1] * t * dt + ph[a][1]));
+        loc(t, j) = loc(t, j) * rot_x(ang[0]) * rot_y(ang[1]) * rot_z(ang[2]);
+      }
+    }
   }
 
   const Vec3& R(int j) const { return rest[static_cast<std::size_t>(j)]; }
@@ -10641,6 +10778,7 @@ struct Synth {
 
   /// Floor pass, then Euler channels.
   Motion finish() {
+    add_tremor();
     for (int t = 0; t < T; ++t) {
       fk(t);
       double lo = 0;
@@ -10882,7 +11020,7 @@ inline void legged_clip(Synth& s) {
   plan.spread = spread;
 
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const Vec3 base = plan.tr.xz(tau);
     const double psi = plan.tr.yaw(tau);
     const Mat3 Rh = rot_y(psi);
@@ -11118,7 +11256,7 @@ inline void flight_clip(Synth& s) {
   const double ff = std::clamp(2.8 / std::sqrt(BL / 0.3), 1.5, 3.2) * (0.85 + 0.15 * sp);
   const double amp = deg_to_rad(35 + 25 * st);
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const double ph = 2 * pi * ff * tau;
     Vec3 rp = tr.xz(tau);
     rp[1] = s.R(rig.root)[1] + alt + (glide ? 0.05 * BL * std::sin(2 * pi * 0.3 * tau) : 0.06 * BL * std::sin(ph + 1.2));
@@ -11190,7 +11328,7 @@ inline void snake_clip(Synth& s) {
   const double head_lift = m == MotionType::idle ? 0.0 : 0.0;
   (void)head_lift;
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const double u0 = v * tau;
     // sample the path behind the root densely and walk chord lengths
     const int nsamp = 24 * static_cast<int>(body.size()) + 50;
@@ -11243,7 +11381,7 @@ inline void snake_clip(Synth& s) {
   // idle: breathe / shift the S-curve a little so the clip is not static
   if (m == MotionType::idle)
     for (int t = 0; t < s.T; ++t) {
-      const double tau = t * s.dt;
+      const double tau = s.time(t);
       for (std::size_t k = 1; k < body.size(); ++k)
         s.loc(t, body[k]) = s.loc(t, body[k]) * rot_y(deg_to_rad(1.5 + 2 * st) * std::sin(2 * pi * 0.25 * tau - 0.3 * static_cast<double>(k)));
     }
@@ -11267,7 +11405,7 @@ inline void fish_clip(Synth& s) {
   const double depth = rig.height + FL * s.U(0.2, 0.8);
   const std::size_t nb = rig.body.size();
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const double ph = 2 * pi * f * tau;
     Vec3 rp = tr.xz(tau);
     rp[1] = s.R(rig.root)[1] + depth + 0.02 * FL * std::sin(2 * pi * 0.3 * tau);
@@ -11353,7 +11491,7 @@ inline void robot_arm_clip(Synth& s) {
   }
   const double turn_total = (s.spec.turn >= 0 ? 1 : -1) * deg_to_rad(90 + 90 * std::min(1.0, std::abs(s.spec.turn)));
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     std::vector<double> q;
     if (m == MotionType::reach) {
       std::size_t k = 0;
@@ -11614,10 +11752,25 @@ inline std::vector<std::pair<Family, MotionType>> zoo_pairs() {
   return p;
 }
 
+/// How far zoo clips depart from clean procedural motion towards real capture. Each clip draws
+/// its own amount uniformly between 0 and these (ClipSpec::pace_variation, tremor) from a stream
+/// of its own, so that the characters, motions and everything else stay those of the plain zoo
+/// (all zero, the default). `samor stats` measures the zoo against real files (docs/QUALITY.md).
+struct ZooOptions {
+  double pace_variation = 0;  // the most a clip's pace swings (0.3: its time runs at 1 +- 0.3)
+  double tremor = 0;          // degrees: the most a joint's slow random wobble turns it
+  double flat_bind_pose = 0;  // the share of characters written in a bind pose with the bones along
+                              // one axis (reexpress with flat_bind_frames: the same motion, every
+                              // joint's +X along its first child), as many real exporters write rigs
+};
+
 /// count clips, each a new character; every consecutive block of zoo_pairs().size() clips
 /// covers every (family, motion) pair once (in a seeded order). Clip i depends only on
-/// (seed, i), so a longer zoo extends a shorter one.
-inline std::vector<Clip> make_zoo(int count, std::uint64_t seed) {
+/// (seed, i, options), so a longer zoo extends a shorter one.
+inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOptions& options = {}) {
+  if (!(options.pace_variation >= 0 && options.pace_variation <= 0.9) || !(options.tremor >= 0 && options.tremor <= 30) ||
+      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1))
+    throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees and flat_bind_pose in [0, 1]");
   const auto pairs = zoo_pairs();
   const std::size_t P = pairs.size();
   std::vector<Clip> out;
@@ -11635,7 +11788,25 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed) {
     }
     const auto& fm = pairs[perm[static_cast<std::size_t>(i) % P]];
     Rng rng(detail::mix_seed(seed, static_cast<std::uint64_t>(i)));
-    out.push_back(make_clip(fm.first, fm.second, rng));
+    // As make_clip(family, motion, rng) draws, with the variation from a stream of its own.
+    Character c = make_character(fm.first, rng);
+    ClipSpec spec = random_spec(fm.second, rng);
+    bool flat = false;
+    if (options.pace_variation > 0 || options.tremor > 0 || options.flat_bind_pose > 0) {
+      Rng vr(detail::mix_seed(seed ^ 0x7661726961746eULL, static_cast<std::uint64_t>(i)));
+      spec.pace_variation = options.pace_variation * vr.uniform();
+      spec.tremor = options.tremor * vr.uniform();
+      spec.variation_seed = vr.next();
+      flat = vr.uniform() < options.flat_bind_pose;
+    }
+    Clip clip = make_clip(c, spec, rng);
+    if (flat) {  // a rig with a joint of one or two rotation channels stays as it is
+      if (auto r = reexpress(clip.character.skeleton, clip.motion, flat_bind_frames(clip.character.skeleton))) {
+        clip.character.skeleton = std::move(r->first);
+        clip.motion = std::move(r->second);
+      }
+    }
+    out.push_back(std::move(clip));
   }
   return out;
 }
@@ -14930,11 +15101,11 @@ inline std::string zoo_family(const MotionClip& c) {
   return c.source.substr(at, end == std::string::npos ? std::string::npos : end - at);
 }
 
-/// `count` clips of the procedural zoo (zoo::make_zoo(count, seed)), each made into a
+/// `count` clips of the procedural zoo (zoo::make_zoo(count, seed, options)), each made into a
 /// MotionClip at `fps`: character id from the zoo character's skeleton, caption from the zoo,
 /// source zoo_source(seed, i, clip). Not curated (the zoo makes clips that pass).
-inline std::vector<MotionClip> zoo_clips(int count, std::uint64_t seed, double fps = 20) {
-  const std::vector<zoo::Clip> zc = zoo::make_zoo(count, seed);
+inline std::vector<MotionClip> zoo_clips(int count, std::uint64_t seed, double fps = 20, const zoo::ZooOptions& options = {}) {
+  const std::vector<zoo::Clip> zc = zoo::make_zoo(count, seed, options);
   std::vector<MotionClip> out;
   out.reserve(zc.size());
   for (std::size_t i = 0; i < zc.size(); ++i) {
@@ -15472,6 +15643,7 @@ struct ClipSource {
   std::vector<std::string> exclude;         // drop clips whose source path contains one of these
   std::vector<std::string> holdout_family;  // zoo families kept out of training, validated on
   int zoo_count = 440;
+  zoo::ZooOptions zoo_options;       // how far zoo clips depart from clean procedural motion
   double validation_fraction = 0.1;  // of the other characters
   bool lenient = false;              // read the BVH files leniently (strict by default)
 };
@@ -15500,7 +15672,7 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
   std::vector<MotionClip> clips;
   if (s.data == "zoo") {
     say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + ")...");
-    clips = zoo_clips(s.zoo_count, seed, fps);
+    clips = zoo_clips(s.zoo_count, seed, fps, s.zoo_options);
   }
   io::BvhOptions bvh;
   bvh.strict = !s.lenient;
@@ -15534,7 +15706,8 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
 // ---- end samor/data/training_clips.hpp ----
 // ---- end samor/data.hpp ----
 // ---- begin samor/eval.hpp ----
-// Evaluation: motion reconstruction metrics in normalized units; metrics of generated motion.
+// Evaluation: motion reconstruction metrics in normalized units; metrics of generated motion;
+// statistics of how a clip moves (the zoo against real capture).
 
 // ---- begin samor/eval/metrics.hpp ----
 // Motion reconstruction metrics (DESIGN.md, Metrics), on decoded joint positions in
@@ -15835,6 +16008,274 @@ double frechet_distance(const Tensor<Real, dynamic_shape<2>>& a, const Tensor<Re
 
 }  // namespace samor::eval
 // ---- end samor/eval/generation_metrics.hpp ----
+// ---- begin samor/eval/motion_statistics.hpp ----
+// Statistics that say how a clip moves (how fast, how far from its rest pose, how smooth, how
+// regular, how it meets the floor), and how far apart two sets of clips are on each: the
+// procedural zoo against real capture (issue 17: "a zoo-vs-real distance per statistic").
+// Every length is in normalized units of the clip's canonical frame (canonicalize_rig: the rest
+// pose's largest extent is 1), every rate per second.
+//
+//   const auto s = samor::eval::motion_statistics(canonicalize_rig(sk, m, 20.0, RigFacing::root_z));
+//   double d = samor::eval::ks_distance(zoo_values, real_values);  // 0 (same) .. 1 (disjoint)
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <limits>
+#include <vector>
+
+
+namespace samor::eval {
+
+/// What one statistic measures.
+struct MotionStatisticInfo {
+  const char* name;
+  const char* unit;
+  const char* what;
+};
+
+/// Index of each statistic in MotionStatistics::values and motion_statistic_info.
+namespace motion_stat {
+enum Index : std::size_t {
+  joints, seconds, root_speed, root_speed_variation, turn_rate, root_height_range, joint_speed, angular_speed,
+  pose_range, rest_rotation, rest_distance, jerk_ratio, contact_fraction, planted_slide, periodicity
+};
+}  // namespace motion_stat
+
+inline constexpr std::size_t motion_statistic_count = 15;
+
+/// The statistics, in the order of MotionStatistics::values.
+inline constexpr std::array<MotionStatisticInfo, motion_statistic_count> motion_statistic_info = {{
+    {"joints", "", "joints in the rig"},
+    {"seconds", "s", "length of the clip"},
+    {"root_speed", "1/s", "mean horizontal speed of the root"},
+    {"root_speed_variation", "", "std / mean of the root's horizontal speed over 0.5 s windows (moving clips)"},
+    {"turn_rate", "rad/s", "mean absolute change of the facing"},
+    {"root_height_range", "", "5th to 95th percentile of the root's height"},
+    {"joint_speed", "1/s", "mean speed of the joints relative to the root, in the facing frame"},
+    {"angular_speed", "rad/s", "mean rotation speed of the joints relative to their parents"},
+    {"pose_range", "", "mean RMS distance of each joint from its mean place (root-relative, facing frame)"},
+    {"rest_rotation", "deg", "mean angle of the joints' local rotations from the rest pose's"},
+    {"rest_distance", "", "mean distance of the mean pose's joints from the standing pose's (root-relative)"},
+    {"jerk_ratio", "", "mean |third difference| / mean |first difference| of joint positions (noise)"},
+    {"contact_fraction", "", "frames with some joint on the floor and nearly still"},
+    {"planted_slide", "1/s", "median horizontal speed of the lowest joint while it touches the floor"},
+    {"periodicity", "", "highest autocorrelation of the pose at lags of 0.4 to 2.5 s (1: repeats exactly)"},
+}};
+
+/// One clip's statistics; NaN where a statistic is not defined for it (too short to tell, or a
+/// clip that does not travel for root_speed_variation).
+struct MotionStatistics {
+  std::array<double, motion_statistic_count> values{};
+};
+
+namespace detail {
+inline double rotation_angle(const Mat3& r) {
+  const double c = (r[0][0] + r[1][1] + r[2][2] - 1) / 2;
+  return std::acos(std::clamp(c, -1.0, 1.0));
+}
+inline double quantile(std::vector<double> v, double q) {
+  if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
+  std::sort(v.begin(), v.end());
+  const double x = q * static_cast<double>(v.size() - 1);
+  const auto i = static_cast<std::size_t>(x);
+  const double f = x - static_cast<double>(i);
+  return i + 1 < v.size() ? v[i] * (1 - f) + v[i + 1] * f : v[i];
+}
+}  // namespace detail
+
+/// The statistics of a clip in its canonical frame. `standing`: the rig's standing pose
+/// (standing_pose(c)), for rest_distance.
+inline MotionStatistics motion_statistics(const CanonicalClip& c, const StandingPose& standing) {
+  constexpr double nan = std::numeric_limits<double>::quiet_NaN();
+  const index_t T = c.positions.extent(0), J = c.positions.extent(1);
+  const double fps = c.frame.fps, dt = 1 / fps;
+  MotionStatistics out;
+  out.values.fill(nan);
+  auto set = [&](motion_stat::Index s, double v) { out.values[s] = v; };
+  set(motion_stat::joints, static_cast<double>(J));
+  set(motion_stat::seconds, static_cast<double>(T) * dt);
+  if (T < 2 || J < 1) return out;
+
+  // The facing of every frame and the joints relative to the root in its facing frame.
+  std::vector<double> yaw(static_cast<std::size_t>(T));
+  for (index_t t = 0; t < T; ++t) yaw[static_cast<std::size_t>(t)] = facing_yaw(c.global_rotations[static_cast<std::size_t>(t * J)], c.frame.root_left);
+  Tensor<double, dynamic_shape<3>> local({T, J, 3});  // (T, J, 3) root-relative, facing frame
+  for (index_t t = 0; t < T; ++t) {
+    const double cy = std::cos(yaw[static_cast<std::size_t>(t)]), sy = std::sin(yaw[static_cast<std::size_t>(t)]);
+    for (index_t j = 0; j < J; ++j) {
+      const double x = c.positions(t, j, 0) - c.positions(t, 0, 0), y = c.positions(t, j, 1) - c.positions(t, 0, 1),
+                   z = c.positions(t, j, 2) - c.positions(t, 0, 2);
+      local(t, j, 0) = cy * x - sy * z;  // R_y(-yaw)
+      local(t, j, 1) = y;
+      local(t, j, 2) = sy * x + cy * z;
+    }
+  }
+
+  // The root: speed, its variation, turning, height.
+  std::vector<double> speed(static_cast<std::size_t>(T - 1)), height(static_cast<std::size_t>(T));
+  double turn = 0;
+  for (index_t t = 0; t + 1 < T; ++t) {
+    const double dx = c.positions(t + 1, 0, 0) - c.positions(t, 0, 0), dz = c.positions(t + 1, 0, 2) - c.positions(t, 0, 2);
+    speed[static_cast<std::size_t>(t)] = std::hypot(dx, dz) * fps;
+    turn += std::abs(samor::detail::wrap_angle(yaw[static_cast<std::size_t>(t + 1)] - yaw[static_cast<std::size_t>(t)])) * fps;
+  }
+  for (index_t t = 0; t < T; ++t) height[static_cast<std::size_t>(t)] = c.positions(t, 0, 1);
+  double mean_speed = 0;
+  for (double s : speed) mean_speed += s;
+  mean_speed /= static_cast<double>(speed.size());
+  set(motion_stat::root_speed, mean_speed);
+  set(motion_stat::turn_rate, turn / static_cast<double>(T - 1));
+  set(motion_stat::root_height_range, detail::quantile(height, 0.95) - detail::quantile(height, 0.05));
+  const index_t w = std::max<index_t>(1, static_cast<index_t>(std::lround(0.5 * fps)));  // 0.5 s
+  if (mean_speed > 0.05 && T - 1 >= 2 * w) {
+    std::vector<double> windows;
+    for (index_t t = 0; t + w <= T - 1; t += w) {
+      double s = 0;
+      for (index_t k = 0; k < w; ++k) s += speed[static_cast<std::size_t>(t + k)];
+      windows.push_back(s / static_cast<double>(w));
+    }
+    double m = 0, v = 0;
+    for (double s : windows) m += s;
+    m /= static_cast<double>(windows.size());
+    for (double s : windows) v += (s - m) * (s - m);
+    set(motion_stat::root_speed_variation, std::sqrt(v / static_cast<double>(windows.size())) / m);
+  }
+
+  // The joints: speed, rotation speed, range, rotation from rest, smoothness.
+  double jspeed = 0, aspeed = 0, rest_rot = 0, d1 = 0, d3 = 0;
+  index_t n_d3 = 0;
+  for (index_t j = 1; j < J; ++j) {
+    for (index_t t = 0; t + 1 < T; ++t) {
+      double s = 0;
+      for (int a = 0; a < 3; ++a) s += (local(t + 1, j, a) - local(t, j, a)) * (local(t + 1, j, a) - local(t, j, a));
+      jspeed += std::sqrt(s) * fps;
+      d1 += std::sqrt(s);
+      const Mat3& r0 = c.local_rotations[static_cast<std::size_t>(t * J + j)];
+      const Mat3& r1 = c.local_rotations[static_cast<std::size_t>((t + 1) * J + j)];
+      aspeed += detail::rotation_angle(transpose(r0) * r1) * fps;
+    }
+    for (index_t t = 0; t < T; ++t) rest_rot += rad_to_deg(detail::rotation_angle(c.local_rotations[static_cast<std::size_t>(t * J + j)]));
+    for (index_t t = 0; t + 3 < T; ++t) {
+      double s = 0;
+      for (int a = 0; a < 3; ++a) {
+        const double v = local(t + 3, j, a) - 3 * local(t + 2, j, a) + 3 * local(t + 1, j, a) - local(t, j, a);
+        s += v * v;
+      }
+      d3 += std::sqrt(s);
+      ++n_d3;
+    }
+  }
+  if (J > 1) {
+    const double pairs = static_cast<double>((J - 1) * (T - 1));
+    set(motion_stat::joint_speed, jspeed / pairs);
+    set(motion_stat::angular_speed, aspeed / pairs);
+    set(motion_stat::rest_rotation, rest_rot / static_cast<double>((J - 1) * T));
+    if (n_d3 > 0 && d1 > 0) set(motion_stat::jerk_ratio, (d3 / static_cast<double>(n_d3)) / (d1 / pairs));
+  }
+  Tensor<double, dynamic_shape<2>> mean_pose({J, 3});  // (J, 3) root-relative, facing frame
+  mean_pose.fill(0.0);
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j)
+      for (int a = 0; a < 3; ++a) mean_pose(j, a) += local(t, j, a) / static_cast<double>(T);
+  double range = 0;
+  for (index_t j = 1; j < J; ++j) {
+    double s = 0;
+    for (index_t t = 0; t < T; ++t)
+      for (int a = 0; a < 3; ++a) s += (local(t, j, a) - mean_pose(j, a)) * (local(t, j, a) - mean_pose(j, a));
+    range += std::sqrt(s / static_cast<double>(T));
+  }
+  if (J > 1) set(motion_stat::pose_range, range / static_cast<double>(J - 1));
+  {
+    const auto anchor = standing_anchor(c, standing);  // (J, 3), root above the origin, facing +Z
+    double d = 0;
+    for (index_t j = 1; j < J; ++j) {
+      double s = 0;
+      for (int a = 0; a < 3; ++a) {
+        const double v = (anchor(j, a) - anchor(0, a)) - mean_pose(j, a);
+        s += v * v;
+      }
+      d += std::sqrt(s);
+    }
+    if (J > 1) set(motion_stat::rest_distance, d / static_cast<double>(J - 1));
+  }
+
+  // The floor: contacts (the feature codec's label) and how the planted joint slides.
+  const ContactOptions contact;
+  index_t contact_frames = 0;
+  std::vector<double> slide;
+  for (index_t t = 0; t < T; ++t) {
+    const index_t u = t + 1 < T ? t + 1 : t - 1;  // the last frame looks back
+    bool any = false;
+    index_t lowest = 0;
+    for (index_t j = 0; j < J; ++j) {
+      if (c.positions(t, j, 1) < c.positions(t, lowest, 1)) lowest = j;
+      const double h = std::hypot(c.positions(u, j, 0) - c.positions(t, j, 0), c.positions(u, j, 2) - c.positions(t, j, 2));
+      if (c.positions(t, j, 1) <= contact.height && h <= contact.speed) any = true;
+    }
+    contact_frames += any ? 1 : 0;
+    if (c.positions(t, lowest, 1) <= contact.height / 2)
+      slide.push_back(std::hypot(c.positions(u, lowest, 0) - c.positions(t, lowest, 0), c.positions(u, lowest, 2) - c.positions(t, lowest, 2)) * fps);
+  }
+  set(motion_stat::contact_fraction, static_cast<double>(contact_frames) / static_cast<double>(T));
+  if (!slide.empty()) set(motion_stat::planted_slide, detail::quantile(slide, 0.5));
+
+  // Regularity: the pose's autocorrelation (joints about their mean places) at gait-like lags.
+  const index_t lag_lo = static_cast<index_t>(std::lround(0.4 * fps));
+  const index_t lag_hi = std::min<index_t>(static_cast<index_t>(std::lround(2.5 * fps)), T / 2);
+  if (lag_lo >= 1 && lag_hi >= lag_lo && range > 0) {
+    double best = -1;
+    for (index_t lag = lag_lo; lag <= lag_hi; ++lag) {
+      double xy = 0, xx = 0, yy = 0;
+      for (index_t t = 0; t + lag < T; ++t)
+        for (index_t j = 1; j < J; ++j)
+          for (int a = 0; a < 3; ++a) {
+            const double x = local(t, j, a) - mean_pose(j, a), y = local(t + lag, j, a) - mean_pose(j, a);
+            xy += x * y;
+            xx += x * x;
+            yy += y * y;
+          }
+      if (xx > 0 && yy > 0) best = std::max(best, xy / std::sqrt(xx * yy));
+    }
+    if (best > -1) set(motion_stat::periodicity, best);
+  }
+  return out;
+}
+
+/// motion_statistics with the clip's own standing pose.
+inline MotionStatistics motion_statistics(const CanonicalClip& c) { return motion_statistics(c, standing_pose(c)); }
+
+/// The two-sample Kolmogorov-Smirnov distance between two samples (NaNs left out): the largest
+/// gap between their empirical distribution functions, 0 for the same distribution, 1 for
+/// samples that do not overlap. NaN when either sample has no finite value.
+inline double ks_distance(std::vector<double> a, std::vector<double> b) {
+  auto finite = [](std::vector<double>& v) {
+    v.erase(std::remove_if(v.begin(), v.end(), [](double x) { return !std::isfinite(x); }), v.end());
+    std::sort(v.begin(), v.end());
+  };
+  finite(a);
+  finite(b);
+  if (a.empty() || b.empty()) return std::numeric_limits<double>::quiet_NaN();
+  std::size_t i = 0, k = 0;
+  double d = 0;
+  while (i < a.size() && k < b.size()) {
+    const double x = std::min(a[i], b[k]);
+    while (i < a.size() && a[i] <= x) ++i;
+    while (k < b.size() && b[k] <= x) ++k;
+    d = std::max(d, std::abs(static_cast<double>(i) / static_cast<double>(a.size()) - static_cast<double>(k) / static_cast<double>(b.size())));
+  }
+  return d;
+}
+
+/// A quantile (0..1, linear between order statistics) of the finite values; NaN when none.
+inline double finite_quantile(std::vector<double> v, double q) {
+  v.erase(std::remove_if(v.begin(), v.end(), [](double x) { return !std::isfinite(x); }), v.end());
+  return detail::quantile(std::move(v), q);
+}
+
+}  // namespace samor::eval
+// ---- end samor/eval/motion_statistics.hpp ----
 // ---- end samor/eval.hpp ----
 // ---- begin samor/model.hpp ----
 // The models, all in namespace samor::model: the part tokenizer (samor/tokenizer/), the

@@ -38,6 +38,39 @@ with tempfile.TemporaryDirectory() as tmp:
     clips = sorted(os.path.join(zoo, f) for f in os.listdir(zoo) if f.endswith(".bvh"))
     check(len(clips) == 6, "zoo wrote 6 clips")
 
+    # stats: every statistic with the files' and the zoo's quantiles and their KS distance; the
+    # CSV has a row per clip; a varied zoo writes the same characters with other motion.
+    csv_path = os.path.join(tmp, "stats.csv")
+    p = run("stats", zoo, "--zoo", "12", "--zoo-seed", "5", "--csv", csv_path)
+    lines = p.stdout.splitlines()
+    stat_rows = [l.split() for l in lines if l.split() and l.split()[0] in ("root_speed", "periodicity", "rest_rotation")]
+    check(p.returncode == 0 and len(stat_rows) == 3 and all(0 <= float(r[-1]) <= 1 for r in stat_rows),
+          "stats prints each statistic with a KS distance in [0, 1]")
+    rows = open(csv_path).read().splitlines()
+    check(rows[0].startswith("set,source,joints,") and len(rows) == 1 + 6 + 12
+          and sum(r.startswith("files,") for r in rows) == 6, f"stats --csv: a header and {len(rows) - 1} clip rows")
+    # The first 6 clips of the seed-5 zoo are the files in zoo/ (written to BVH and read back):
+    # the same statistics, up to the BVH's printed precision.
+    cells = [r.split(",") for r in rows[1:]]
+    files_rows = [c[2:] for c in cells if c[0] == "files"]
+    zoo_rows = [c[2:] for c in cells if c[0] == "zoo"][:6]
+    def close(a, b):
+        return (a == "" and b == "") or (a != "" and b != "" and abs(float(a) - float(b)) <= 1e-3 * abs(float(b)) + 1e-4)
+    check(all(close(a, b) for fr, zr in zip(files_rows, zoo_rows) for a, b in zip(fr, zr)),
+          "stats: the zoo's clips and their BVH files have the same statistics")
+    p = run("stats", expect=2)
+    check(p.returncode == 2 and "--zoo" in p.stderr, "stats without inputs says what it needs")
+    varied = os.path.join(tmp, "zoo_varied")
+    run("zoo", "--out", varied, "--count", "6", "--seed", "5", "--zoo-pace", "0.6", "--zoo-tremor", "1", "--zoo-flat-bind", "1")
+    same_index = [dict(e, file=None) for e in json.load(open(os.path.join(zoo, "index.json")))]
+    varied_index = [dict(e, file=None) for e in json.load(open(os.path.join(varied, "index.json")))]
+    check(same_index == varied_index, "a varied zoo has the same characters, motions and captions")
+    flat = [json.loads(run("inspect", "--json", os.path.join(varied, f)).stdout)[0]["degenerate_bind_pose"]
+            for f in sorted(os.listdir(varied)) if f.endswith(".bvh")]
+    check(sum(flat) >= 4, f"--zoo-flat-bind 1: {sum(flat)} of 6 rigs in a bind pose with the bones along one axis")
+    p = run("zoo", "--out", varied, "--count", "6", "--zoo-pace", "2", expect=None)
+    check(p.returncode != 0, "zoo --zoo-pace out of range is refused")
+
     # A timed run: the learning rate anneals over the minutes (cosine to lr / 10).
     run_dir = os.path.join(tmp, "run")
     p = run("train", "--out", run_dir, "--config", "tiny", "--zoo-clips", "16", "--minutes", "0.1", "--threads", "1",

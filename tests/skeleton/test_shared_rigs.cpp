@@ -342,65 +342,6 @@ TEST_CASE("real rigs: renamed, unnamed and re-rooted copies keep their part slot
 
 namespace {
 
-// The same motion on a re-expressed rig: joint j's frame turned by a constant rotation A_j (file
-// axes), so that its new global rotation is G_j A_j. Offsets (and non-root position channels,
-// End Sites) become A_p^T o in the parent's new frame, local rotations A_p^T R_j A_j (a root's
-// parent frame is the file's): every joint lands where it did in every frame. Joints without
-// three rotation channels keep their parent's A. nullopt where the rig cannot be re-expressed
-// (a joint with one or two rotation channels, or with partial position channels).
-std::optional<std::pair<Skeleton, Motion>> reexpressed(const Skeleton& sk, const Motion& m, std::vector<Mat3> A) {
-  const index_t J = sk.joint_count(), T = m.frames();
-  const auto first = sk.channel_offsets();
-  for (index_t j = 0; j < J; ++j) {
-    int rot = 0, pos = 0;
-    for (Channel c : sk.channels[static_cast<std::size_t>(j)]) (is_rotation(c) ? rot : pos)++;
-    if ((rot != 0 && rot != 3) || (pos != 0 && pos != 3)) return std::nullopt;
-    const int par = sk.parents[static_cast<std::size_t>(j)];
-    if (rot == 0) A[static_cast<std::size_t>(j)] = par < 0 ? identity3() : A[static_cast<std::size_t>(par)];
-  }
-  auto A_of_parent = [&](int par) { return par < 0 ? identity3() : A[static_cast<std::size_t>(par)]; };
-  Skeleton out = sk;
-  for (index_t j = 0; j < J; ++j) {
-    const int par = sk.parents[static_cast<std::size_t>(j)];
-    if (par >= 0) out.offsets[static_cast<std::size_t>(j)] = transpose(A_of_parent(par)) * sk.offsets[static_cast<std::size_t>(j)];
-  }
-  for (auto& e : out.end_sites) e.offset = transpose(A[static_cast<std::size_t>(e.parent)]) * e.offset;
-  Motion om = m;
-  for (index_t t = 0; t < T; ++t) {
-    const double* f = m.data.data() + t * sk.channel_count();
-    double* g = om.data.data() + t * sk.channel_count();
-    for (index_t j = 0; j < J; ++j) {
-      const int par = sk.parents[static_cast<std::size_t>(j)];
-      Vec3 tr;
-      Mat3 r;
-      local_transform(sk, j, f, first[static_cast<std::size_t>(j)], tr, r);
-      const Mat3 Ap = A_of_parent(par);
-      write_rotation_channels(sk, j, transpose(Ap) * r * A[static_cast<std::size_t>(j)], g, first[static_cast<std::size_t>(j)]);
-      if (par < 0) continue;  // a root's position channels are in the file's frame
-      const Vec3 tn = transpose(Ap) * tr;
-      const auto& ch = sk.channels[static_cast<std::size_t>(j)];
-      for (std::size_t c = 0; c < ch.size(); ++c)
-        if (!is_rotation(ch[c])) g[first[static_cast<std::size_t>(j)] + static_cast<index_t>(c)] = tn[static_cast<std::size_t>(channel_axis(ch[c]))];
-    }
-  }
-  return std::make_pair(out, om);
-}
-
-// A_j for a zero pose that lies flat: every joint's first child along its +X (the root keeps its
-// frame), as exporters write bind poses with the bones along one axis.
-std::vector<Mat3> flat_zero_pose(const Skeleton& sk) {
-  std::vector<Mat3> A(sk.names.size(), identity3());
-  for (std::size_t j = 1; j < sk.names.size(); ++j) {
-    A[j] = A[static_cast<std::size_t>(sk.parents[j])];
-    for (std::size_t c = j + 1; c < sk.names.size(); ++c)
-      if (sk.parents[c] == static_cast<int>(j) && norm(sk.offsets[c]) > 1e-9) {
-        A[j] = samor::detail::rotation_between(Vec3{1, 0, 0}, sk.offsets[c]);
-        break;
-      }
-  }
-  return A;
-}
-
 // The mirror image of a rig and its motion (x -> -x in file axes): offsets and position channels
 // change sign along x, rotations about Y and Z turn the other way. Names kept.
 std::pair<Skeleton, Motion> mirrored(const Skeleton& sk, const Motion& m) {
@@ -464,7 +405,7 @@ TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep t
     // axis, the motion's root turned back): the same slots, with and without names.
     for (double degrees : {90.0, -90.0, 180.0}) {
       INFO("turned " << degrees);
-      const auto r = reexpressed(d.skeleton, d.motion, std::vector<Mat3>(d.skeleton.names.size(), axis_rotation(up, degrees * 3.14159265358979323846 / 180)));
+      const auto r = reexpress(d.skeleton, d.motion, std::vector<Mat3>(d.skeleton.names.size(), axis_rotation(up, degrees * 3.14159265358979323846 / 180)));
       if (!r) break;
       const CanonicalClip ct = canonicalize_rig(r->first, r->second, 20.0);
       const PartSlots s = part_slots(ct);
@@ -478,7 +419,7 @@ TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep t
       std::vector<Mat3> A(d.skeleton.names.size(), identity3());
       for (std::size_t j = 0; j < A.size(); ++j)
         if (is_front(plain.hard[j])) A[j] = axis_rotation(2, (plain.hard[j] == PartSlot::front_left ? 1 : -1) * 3.14159265358979323846 / 4);
-      if (const auto r = reexpressed(d.skeleton, d.motion, A)) {
+      if (const auto r = reexpress(d.skeleton, d.motion, A)) {
         INFO("A-pose");
         const PartSlots s = part_slots(canonicalize_rig(r->first, r->second, 20.0));
         CHECK(s.hard == plain.hard);
@@ -499,7 +440,7 @@ TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep t
     // A zero pose that lies flat (each joint's first child along its +X): a degenerate bind
     // pose, read from the motion; the names' slots stay, geometry on the mean pose mostly agrees
     // with geometry on the real rest pose, and the scale comes from that standing pose.
-    const auto r = reexpressed(d.skeleton, d.motion, flat_zero_pose(d.skeleton));
+    const auto r = reexpress(d.skeleton, d.motion, flat_bind_frames(d.skeleton));
     if (!r) continue;
     const CanonicalClip cf = canonicalize_rig(r->first, r->second, 20.0);
     if (bones_along_one_axis(r->first) < 0.55) continue;  // a rig of many branches stays no line

@@ -1,8 +1,8 @@
 // SPDX-License-Identifier: MIT
 // The procedural zoo: determinism, joint counts per family, skeleton well-formedness, floor
 // and radius checks after FK, planted feet, gait phases, every motion moves, speed and style
-// change the motion, captions, naming conventions, and part slots against the layout each
-// character was built from.
+// change the motion, captions, naming conventions, part slots against the layout each
+// character was built from, and the variation towards real capture (pace, tremor).
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -14,6 +14,7 @@
 #include "../test_util.hpp"
 #include "catch.hpp"
 
+#include <samor/eval/motion_statistics.hpp>
 #include <samor/skeleton/canonical.hpp>
 #include <samor/skeleton/kinematics.hpp>
 #include <samor/skeleton/part_slots.hpp>
@@ -198,11 +199,36 @@ TEST_CASE("zoo: every joint stays above the floor and inside a sane radius", "[z
   REQUIRE(fams.size() == all_families.size());
 }
 
+namespace {
+// The planted feet of a clip: frames in contact and the fastest horizontal motion of a foot in
+// contact, in leg lengths per frame. A foot tip (its End Site) is in contact while it is within
+// 1% of the leg length (rest hip height) of its rest height in two consecutive frames.
+std::pair<int, double> planted_feet(const zoo::Clip& c) {
+  const auto& rig = c.character.rig;
+  const auto pose = forward_kinematics(c.character.skeleton, c.motion);
+  const auto ends = end_site_positions(c.character.skeleton, pose);
+  const auto rest = rest_positions(c.character.skeleton);
+  const double LL = rig.leg_length, h_thr = 0.01 * LL;
+  int contacts = 0;
+  double worst = 0;
+  for (const auto& leg : rig.legs) {
+    const auto e = static_cast<index_t>(leg.tip_site);
+    const auto& es = c.character.skeleton.end_sites[static_cast<std::size_t>(e)];
+    const double rest_y = rest(es.parent, 1) + es.offset[1];
+    for (index_t t = 1; t < pose.positions.extents()[0]; ++t) {
+      const bool in0 = ends(t - 1, e, 1) <= rest_y + h_thr, in1 = ends(t, e, 1) <= rest_y + h_thr;
+      if (!(in0 && in1)) continue;
+      ++contacts;
+      worst = std::max(worst, std::hypot(ends(t, e, 0) - ends(t - 1, e, 0), ends(t, e, 2) - ends(t - 1, e, 2)) / LL);
+    }
+  }
+  return {contacts, worst};
+}
+}  // namespace
+
 TEST_CASE("zoo: feet in contact with the floor do not slide", "[zoo]") {
-  // Thresholds: a foot tip (its End Site) is in contact while it is within 1% of the leg
-  // length (rest hip height) of its rest height in two consecutive frames; while in contact
-  // it may move at most 1% of the leg length per frame horizontally. A sliding foot of a
-  // walking human moves 2-5 cm per frame at 20 fps, well above this.
+  // While in contact a foot may move at most 1% of the leg length per frame horizontally. A
+  // sliding foot of a walking human moves 2-5 cm per frame at 20 fps, well above this.
   Rng rng(5);
   int checked = 0, contacts = 0;
   for (Family f : all_families)
@@ -210,31 +236,88 @@ TEST_CASE("zoo: feet in contact with the floor do not slide", "[zoo]") {
       if (m == MotionType::flap || m == MotionType::glide) continue;
       for (int k = 0; k < 3; ++k) {
         const zoo::Clip c = make_clip(f, m, rng);
-        const auto& rig = c.character.rig;
-        if (rig.legs.empty()) continue;
-        const auto pose = forward_kinematics(c.character.skeleton, c.motion);
-        const auto ends = end_site_positions(c.character.skeleton, pose);
-        const auto rest = rest_positions(c.character.skeleton);
-        const double LL = rig.leg_length, h_thr = 0.01 * LL, v_thr = 0.01 * LL;
+        if (c.character.rig.legs.empty()) continue;
         INFO(c.caption << " (" << family_name(f) << ", " << motion_name(m) << ")");
-        for (const auto& leg : rig.legs) {
-          const auto e = static_cast<index_t>(leg.tip_site);
-          const auto& es = c.character.skeleton.end_sites[static_cast<std::size_t>(e)];
-          const double rest_y = rest(es.parent, 1) + es.offset[1];
-          for (index_t t = 1; t < pose.positions.extents()[0]; ++t) {
-            const bool in0 = ends(t - 1, e, 1) <= rest_y + h_thr, in1 = ends(t, e, 1) <= rest_y + h_thr;
-            if (!(in0 && in1)) continue;
-            ++contacts;
-            const double v = std::hypot(ends(t, e, 0) - ends(t - 1, e, 0), ends(t, e, 2) - ends(t - 1, e, 2));
-            INFO("frame " << t << " speed/leg " << v / LL);
-            REQUIRE(v <= v_thr);
-          }
-        }
+        const auto [n, worst] = planted_feet(c);
+        contacts += n;
+        REQUIRE(worst <= 0.01);
         ++checked;
       }
     }
   REQUIRE(checked > 50);
   REQUIRE(contacts > 1000);
+}
+
+TEST_CASE("zoo: pace variation and tremor change the motion, not the characters", "[zoo]") {
+  const int n = static_cast<int>(zoo_pairs().size());
+  const auto plain = make_zoo(n, 7), also_plain = make_zoo(n, 7, ZooOptions{});
+  const auto paced = make_zoo(n, 7, ZooOptions{0.6, 0}), varied = make_zoo(n, 7, ZooOptions{0.6, 1.0});
+  namespace ms = eval::motion_stat;
+  int differ = 0, moving = 0;
+  std::vector<double> plain_variation, paced_variation, plain_period, varied_period, varied_slide;
+  for (int i = 0; i < n; ++i) {
+    const auto& a = plain[static_cast<std::size_t>(i)];
+    INFO(a.caption);
+    // The plain zoo is the zoo of one clip at a time (make_clip with the clip's own stream).
+    Rng rng(zoo::detail::mix_seed(7, static_cast<std::uint64_t>(i)));
+    REQUIRE(samor_test::identical(a.motion.data, make_clip(a.character.family, a.spec.type, rng).motion.data));
+    REQUIRE(samor_test::identical(a.motion.data, also_plain[static_cast<std::size_t>(i)].motion.data));
+    for (const auto* v : {&paced[static_cast<std::size_t>(i)], &varied[static_cast<std::size_t>(i)]}) {
+      REQUIRE(v->character.skeleton.names == a.character.skeleton.names);
+      REQUIRE(v->character.skeleton.offsets == a.character.skeleton.offsets);
+      REQUIRE(v->caption == a.caption);
+      REQUIRE(v->spec.type == a.spec.type);
+      REQUIRE(v->motion.frames() == a.motion.frames());
+      CHECK(v->spec.pace_variation <= 0.6);
+    }
+    CHECK(varied[static_cast<std::size_t>(i)].spec.tremor <= 1.0);
+    differ += samor_test::identical(varied[static_cast<std::size_t>(i)].motion.data, a.motion.data) ? 0 : 1;
+    // Pace alone keeps planted feet planted (the gait, the trajectory and the footprints all run
+    // on the warped time).
+    if (!a.character.rig.legs.empty() && a.spec.type != MotionType::flap && a.spec.type != MotionType::glide)
+      CHECK(planted_feet(paced[static_cast<std::size_t>(i)]).second <= 0.01);
+    auto stats = [](const zoo::Clip& c) { return eval::motion_statistics(canonicalize(c.character.skeleton, c.motion, 20.0)).values; };
+    const auto sa = stats(a), sp = stats(paced[static_cast<std::size_t>(i)]), sv = stats(varied[static_cast<std::size_t>(i)]);
+    if (std::isfinite(sa[ms::root_speed_variation]) && std::isfinite(sp[ms::root_speed_variation])) {
+      ++moving;
+      plain_variation.push_back(sa[ms::root_speed_variation]);
+      paced_variation.push_back(sp[ms::root_speed_variation]);
+    }
+    if (std::isfinite(sa[ms::periodicity]) && std::isfinite(sv[ms::periodicity])) {
+      plain_period.push_back(sa[ms::periodicity]);
+      varied_period.push_back(sv[ms::periodicity]);
+    }
+    if (std::isfinite(sv[ms::planted_slide])) varied_slide.push_back(sv[ms::planted_slide]);
+  }
+  CHECK(differ > n * 9 / 10);
+  REQUIRE(moving > 10);
+  // A moving plain clip keeps its pace (the median clip's speed varies by less than 1e-6); with
+  // pace variation the median swings by more than 5 %. The pose repeats less, and tremor lets
+  // planted feet slide a little (real capture: docs/QUALITY.md).
+  CHECK(eval::finite_quantile(plain_variation, 0.5) < 1e-6);
+  CHECK(eval::finite_quantile(paced_variation, 0.5) > 0.05);
+  CHECK(eval::finite_quantile(varied_period, 0.5) < eval::finite_quantile(plain_period, 0.5) - 0.1);
+  CHECK(eval::finite_quantile(varied_slide, 0.5) > 1e-4);
+  CHECK_THROWS_AS(make_zoo(2, 7, ZooOptions{-0.1, 0}), samor::error);
+  CHECK_THROWS_AS(make_zoo(2, 7, ZooOptions{0, 1e9}), samor::error);
+}
+
+TEST_CASE("zoo: warped time starts and ends with the clip and never runs backwards", "[zoo]") {
+  for (std::uint64_t seed : {1u, 2u, 3u}) {
+    const auto tau = zoo::detail::Synth::warped_time(120, 0.05, 0.6, seed);
+    REQUIRE(tau.size() == 120);
+    CHECK(tau.front() == 0);
+    CHECK(tau.back() == Approx(119 * 0.05));
+    double lo = 1e9, hi = 0;
+    for (std::size_t t = 1; t < tau.size(); ++t) {
+      REQUIRE(tau[t] > tau[t - 1]);
+      lo = std::min(lo, tau[t] - tau[t - 1]);
+      hi = std::max(hi, tau[t] - tau[t - 1]);
+    }
+    CHECK(hi / lo > 1.3);  // the pace changes
+  }
+  const auto plain = zoo::detail::Synth::warped_time(10, 0.05, 0.0, 1);
+  for (std::size_t t = 0; t < plain.size(); ++t) CHECK(plain[t] == static_cast<double>(t) * 0.05);
 }
 
 TEST_CASE("zoo: gaits have the right phase structure", "[zoo]") {

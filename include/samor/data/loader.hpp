@@ -182,11 +182,11 @@ inline std::string zoo_family(const MotionClip& c) {
   return c.source.substr(at, end == std::string::npos ? std::string::npos : end - at);
 }
 
-/// `count` clips of the procedural zoo (zoo::make_zoo(count, seed)), each made into a
+/// `count` clips of the procedural zoo (zoo::make_zoo(count, seed, options)), each made into a
 /// MotionClip at `fps`: character id from the zoo character's skeleton, caption from the zoo,
 /// source zoo_source(seed, i, clip). Not curated (the zoo makes clips that pass).
-inline std::vector<MotionClip> zoo_clips(int count, std::uint64_t seed, double fps = 20) {
-  const std::vector<zoo::Clip> zc = zoo::make_zoo(count, seed);
+inline std::vector<MotionClip> zoo_clips(int count, std::uint64_t seed, double fps = 20, const zoo::ZooOptions& options = {}) {
+  const std::vector<zoo::Clip> zc = zoo::make_zoo(count, seed, options);
   std::vector<MotionClip> out;
   out.reserve(zc.size());
   for (std::size_t i = 0; i < zc.size(); ++i) {

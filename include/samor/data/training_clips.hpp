@@ -34,6 +34,7 @@ struct ClipSource {
   std::vector<std::string> exclude;         // drop clips whose source path contains one of these
   std::vector<std::string> holdout_family;  // zoo families kept out of training, validated on
   int zoo_count = 440;
+  zoo::ZooOptions zoo_options;       // how far zoo clips depart from clean procedural motion
   double validation_fraction = 0.1;  // of the other characters
   bool lenient = false;              // read the BVH files leniently (strict by default)
 };
@@ -62,7 +63,7 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
   std::vector<MotionClip> clips;
   if (s.data == "zoo") {
     say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + ")...");
-    clips = zoo_clips(s.zoo_count, seed, fps);
+    clips = zoo_clips(s.zoo_count, seed, fps, s.zoo_options);
   }
   io::BvhOptions bvh;
   bvh.strict = !s.lenient;

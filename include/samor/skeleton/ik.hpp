@@ -24,31 +24,6 @@ namespace samor {
 
 namespace detail {
 
-// Smallest rotation taking unit direction a onto unit direction b.
-inline Mat3 rotation_between(Vec3 a, Vec3 b) {
-  const double na = norm(a), nb = norm(b);
-  if (na < 1e-12 || nb < 1e-12) return identity3();
-  a = a * (1 / na);
-  b = b * (1 / nb);
-  const Vec3 v = cross(a, b);
-  const double c = dot(a, b);
-  if (c < -1 + 1e-12) {  // opposite: half turn about any axis perpendicular to a
-    Vec3 axis = std::abs(a[0]) < 0.9 ? cross(a, Vec3{1, 0, 0}) : cross(a, Vec3{0, 1, 0});
-    axis = axis * (1 / norm(axis));
-    Mat3 r{};
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) r[i][j] = 2 * axis[i] * axis[j] - (i == j ? 1 : 0);
-    return r;
-  }
-  const Mat3 vx{{{0, -v[2], v[1]}, {v[2], 0, -v[0]}, {-v[1], v[0], 0}}};
-  Mat3 r = identity3();
-  const double k = 1 / (1 + c);
-  const Mat3 vx2 = vx * vx;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) r[i][j] += vx[i][j] + vx2[i][j] * k;
-  return r;
-}
-
 // Rotation R minimizing sum |R a_i - b_i|^2 (Kabsch), a proper rotation.
 inline Mat3 best_rotation(const std::vector<Vec3>& a, const std::vector<Vec3>& b) {
   Eigen::Matrix3d h = Eigen::Matrix3d::Zero();

@@ -29,6 +29,7 @@
 #include <samor/skeleton/detail/zoo_motion.hpp>
 #include <samor/skeleton/detail/zoo_naming.hpp>
 #include <samor/skeleton/detail/zoo_types.hpp>
+#include <samor/skeleton/reexpress.hpp>
 #include <samor/skeleton/skeleton.hpp>
 
 namespace samor::zoo {
@@ -263,10 +264,25 @@ inline std::vector<std::pair<Family, MotionType>> zoo_pairs() {
   return p;
 }
 
+/// How far zoo clips depart from clean procedural motion towards real capture. Each clip draws
+/// its own amount uniformly between 0 and these (ClipSpec::pace_variation, tremor) from a stream
+/// of its own, so that the characters, motions and everything else stay those of the plain zoo
+/// (all zero, the default). `samor stats` measures the zoo against real files (docs/QUALITY.md).
+struct ZooOptions {
+  double pace_variation = 0;  // the most a clip's pace swings (0.3: its time runs at 1 +- 0.3)
+  double tremor = 0;          // degrees: the most a joint's slow random wobble turns it
+  double flat_bind_pose = 0;  // the share of characters written in a bind pose with the bones along
+                              // one axis (reexpress with flat_bind_frames: the same motion, every
+                              // joint's +X along its first child), as many real exporters write rigs
+};
+
 /// count clips, each a new character; every consecutive block of zoo_pairs().size() clips
 /// covers every (family, motion) pair once (in a seeded order). Clip i depends only on
-/// (seed, i), so a longer zoo extends a shorter one.
-inline std::vector<Clip> make_zoo(int count, std::uint64_t seed) {
+/// (seed, i, options), so a longer zoo extends a shorter one.
+inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOptions& options = {}) {
+  if (!(options.pace_variation >= 0 && options.pace_variation <= 0.9) || !(options.tremor >= 0 && options.tremor <= 30) ||
+      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1))
+    throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees and flat_bind_pose in [0, 1]");
   const auto pairs = zoo_pairs();
   const std::size_t P = pairs.size();
   std::vector<Clip> out;
@@ -284,7 +300,25 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed) {
     }
     const auto& fm = pairs[perm[static_cast<std::size_t>(i) % P]];
     Rng rng(detail::mix_seed(seed, static_cast<std::uint64_t>(i)));
-    out.push_back(make_clip(fm.first, fm.second, rng));
+    // As make_clip(family, motion, rng) draws, with the variation from a stream of its own.
+    Character c = make_character(fm.first, rng);
+    ClipSpec spec = random_spec(fm.second, rng);
+    bool flat = false;
+    if (options.pace_variation > 0 || options.tremor > 0 || options.flat_bind_pose > 0) {
+      Rng vr(detail::mix_seed(seed ^ 0x7661726961746eULL, static_cast<std::uint64_t>(i)));
+      spec.pace_variation = options.pace_variation * vr.uniform();
+      spec.tremor = options.tremor * vr.uniform();
+      spec.variation_seed = vr.next();
+      flat = vr.uniform() < options.flat_bind_pose;
+    }
+    Clip clip = make_clip(c, spec, rng);
+    if (flat) {  // a rig with a joint of one or two rotation channels stays as it is
+      if (auto r = reexpress(clip.character.skeleton, clip.motion, flat_bind_frames(clip.character.skeleton))) {
+        clip.character.skeleton = std::move(r->first);
+        clip.motion = std::move(r->second);
+      }
+    }
+    out.push_back(std::move(clip));
   }
   return out;
 }

@@ -81,11 +81,13 @@ struct Synth {
   std::vector<Mat3> G;
   std::vector<Vec3> P;
   std::vector<LegIK> legs;
+  std::vector<double> tau;  // the motion's time at each frame (s): t * dt, warped by spec.pace_variation
 
   Synth(const Character& c, const ClipSpec& s, Rng& r) : ch(c), sk(c.skeleton), rig(c.rig), spec(s), rng(r) {
     T = std::max(2, spec.frames);
     J = static_cast<int>(sk.joint_count());
     dt = 1.0 / spec.fps;
+    tau = warped_time(T, dt, spec.pace_variation, spec.variation_seed);
     const auto rp = rest_positions(sk);
     for (int j = 0; j < J; ++j) rest.push_back({rp(j, 0), rp(j, 1), rp(j, 2)});
     for (const auto& e : sk.end_sites) rest_site.push_back(rest[static_cast<std::size_t>(e.parent)] + e.offset);
@@ -94,6 +96,55 @@ struct Synth {
     G.assign(static_cast<std::size_t>(J), identity3());
     P.assign(static_cast<std::size_t>(J), Vec3{});
     for (const auto& l : rig.legs) legs.push_back(make_leg(l));
+  }
+
+  /// The time (s) frame t shows: t * dt, or with pace variation a warped time whose rate is
+  /// 1 + pace * (a slow random wave of two sinusoids, 0.15-0.9 Hz), at least 0.3, rescaled so
+  /// that the clip lasts as long: a character that speeds up and slows down (gait, trajectory
+  /// and every other time-driven part together, so stance feet stay planted).
+  static std::vector<double> warped_time(int frames, double dt, double pace, std::uint64_t seed) {
+    std::vector<double> out(static_cast<std::size_t>(frames));
+    for (int t = 0; t < frames; ++t) out[static_cast<std::size_t>(t)] = t * dt;
+    if (!(pace > 0) || frames < 2) return out;
+    Rng vr(seed ^ 0x7061636576617279ULL);
+    const double f1 = vr.uniform(0.15, 0.4), f2 = vr.uniform(0.4, 0.9);
+    const double p1 = vr.uniform(0.0, 2 * pi), p2 = vr.uniform(0.0, 2 * pi);
+    double acc = 0;
+    for (int t = 1; t < frames; ++t) {
+      const double x = (t - 0.5) * dt;
+      const double rate = 1 + pace * (0.7 * std::sin(2 * pi * f1 * x + p1) + 0.3 * std::sin(2 * pi * f2 * x + p2));
+      acc += dt * std::max(0.3, rate);
+      out[static_cast<std::size_t>(t)] = acc;
+    }
+    const double k = (frames - 1) * dt / acc;
+    for (double& v : out) v *= k;
+    return out;
+  }
+  double time(int t) const { return tau[static_cast<std::size_t>(t)]; }
+
+  /// spec.tremor: every joint but the root turned by a slow random rotation (each axis two
+  /// sinusoids of 0.2-1.2 Hz, up to spec.tremor degrees): the small idiosyncratic wobble of
+  /// real capture, which also lets planted feet slide a little, as captured feet do.
+  void add_tremor() {
+    if (!(spec.tremor > 0)) return;
+    Rng vr(spec.variation_seed ^ 0x7472656d6f72ULL);
+    for (int j = 0; j < J; ++j) {
+      if (parent(j) < 0) continue;
+      double amp[3], f[3][2], ph[3][2];
+      for (int a = 0; a < 3; ++a) {
+        amp[a] = deg_to_rad(spec.tremor) * vr.uniform(0.3, 1.0);
+        for (int k = 0; k < 2; ++k) {
+          f[a][k] = vr.uniform(0.2, 1.2);
+          ph[a][k] = vr.uniform(0.0, 2 * pi);
+        }
+      }
+      for (int t = 0; t < T; ++t) {
+        double ang[3];
+        for (int a = 0; a < 3; ++a)
+          ang[a] = amp[a] * (0.6 * std::sin(2 * pi * f[a][0] * t * dt + ph[a][0]) + 0.4 * std::sin(2 * pi * f[a][1] * t * dt + ph[a][1]));
+        loc(t, j) = loc(t, j) * rot_x(ang[0]) * rot_y(ang[1]) * rot_z(ang[2]);
+      }
+    }
   }
 
   const Vec3& R(int j) const { return rest[static_cast<std::size_t>(j)]; }
@@ -209,6 +260,7 @@ struct Synth {
 
   /// Floor pass, then Euler channels.
   Motion finish() {
+    add_tremor();
     for (int t = 0; t < T; ++t) {
       fk(t);
       double lo = 0;
@@ -450,7 +502,7 @@ inline void legged_clip(Synth& s) {
   plan.spread = spread;
 
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const Vec3 base = plan.tr.xz(tau);
     const double psi = plan.tr.yaw(tau);
     const Mat3 Rh = rot_y(psi);
@@ -686,7 +738,7 @@ inline void flight_clip(Synth& s) {
   const double ff = std::clamp(2.8 / std::sqrt(BL / 0.3), 1.5, 3.2) * (0.85 + 0.15 * sp);
   const double amp = deg_to_rad(35 + 25 * st);
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const double ph = 2 * pi * ff * tau;
     Vec3 rp = tr.xz(tau);
     rp[1] = s.R(rig.root)[1] + alt + (glide ? 0.05 * BL * std::sin(2 * pi * 0.3 * tau) : 0.06 * BL * std::sin(ph + 1.2));
@@ -758,7 +810,7 @@ inline void snake_clip(Synth& s) {
   const double head_lift = m == MotionType::idle ? 0.0 : 0.0;
   (void)head_lift;
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const double u0 = v * tau;
     // sample the path behind the root densely and walk chord lengths
     const int nsamp = 24 * static_cast<int>(body.size()) + 50;
@@ -811,7 +863,7 @@ inline void snake_clip(Synth& s) {
   // idle: breathe / shift the S-curve a little so the clip is not static
   if (m == MotionType::idle)
     for (int t = 0; t < s.T; ++t) {
-      const double tau = t * s.dt;
+      const double tau = s.time(t);
       for (std::size_t k = 1; k < body.size(); ++k)
         s.loc(t, body[k]) = s.loc(t, body[k]) * rot_y(deg_to_rad(1.5 + 2 * st) * std::sin(2 * pi * 0.25 * tau - 0.3 * static_cast<double>(k)));
     }
@@ -835,7 +887,7 @@ inline void fish_clip(Synth& s) {
   const double depth = rig.height + FL * s.U(0.2, 0.8);
   const std::size_t nb = rig.body.size();
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     const double ph = 2 * pi * f * tau;
     Vec3 rp = tr.xz(tau);
     rp[1] = s.R(rig.root)[1] + depth + 0.02 * FL * std::sin(2 * pi * 0.3 * tau);
@@ -921,7 +973,7 @@ inline void robot_arm_clip(Synth& s) {
   }
   const double turn_total = (s.spec.turn >= 0 ? 1 : -1) * deg_to_rad(90 + 90 * std::min(1.0, std::abs(s.spec.turn)));
   for (int t = 0; t < s.T; ++t) {
-    const double tau = t * s.dt;
+    const double tau = s.time(t);
     std::vector<double> q;
     if (m == MotionType::reach) {
       std::size_t k = 0;

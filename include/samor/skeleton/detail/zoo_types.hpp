@@ -102,6 +102,10 @@ struct ClipSpec {
   double turn = 0.0;   // -1 .. 1: heading change (positive = to the character's left)
   int frames = 80;
   double fps = 20;
+  // How far the clip departs from clean procedural motion, towards real capture (ZooOptions):
+  double pace_variation = 0;         // slow changes of pace: the clip's time runs at 1 +- about this (0: constant)
+  double tremor = 0;                 // degrees: slow random turns of every joint but the root (0: none)
+  std::uint64_t variation_seed = 0;  // draws those two, apart from the clip's own random stream
 };
 
 /// A character, its motion, what was asked for and a caption.
