@@ -258,6 +258,8 @@ inline void add_zoo_variation_options(CLI::App* a, zoo::ZooOptions& o) {
       ->capture_default_str()->check(finite_range(0, 0.9));
   a->add_option("--zoo-tremor", o.tremor, "Most a zoo joint's slow random wobble turns it, in degrees (0: none)")
       ->capture_default_str()->check(finite_range(0, 30));
+  a->add_option("--zoo-wander", o.heading_wander, "Most a walking zoo clip's yaw rate drifts, in rad/s (0: straight lines and steady arcs)")
+      ->capture_default_str()->check(finite_range(0, 3));
   a->add_option("--zoo-flat-bind", o.flat_bind_pose, "Share of zoo characters written in a bind pose with the bones along one axis "
                                                       "(the same motion; as many real exporters write rigs)")
       ->capture_default_str()->check(finite_range(0, 1));

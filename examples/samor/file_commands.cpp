@@ -42,6 +42,7 @@ struct FileCommands {
   std::string stats_csv;
   double stats_window = 0;
   int stats_pieces = 4;
+  std::vector<std::string> stats_families;
   zoo::ZooOptions zoo_options;  // zoo and stats
 };
 
@@ -321,6 +322,10 @@ int cmd_stats(const FileCommands& c) {
     for (std::size_t i = 0; i < zoo_clips.size(); ++i) {
       std::fprintf(stderr, "\r[%zu/%zu] zoo clips", i + 1, zoo_clips.size());
       const auto& z = zoo_clips[i];
+      const std::string family = zoo::family_name(z.character.family);
+      if (!c.stats_families.empty() &&
+          std::find(c.stats_families.begin(), c.stats_families.end(), family) == c.stats_families.end())
+        continue;
       const std::string name = std::string("zoo:") + std::to_string(i) + "_" + zoo::family_name(z.character.family) + "_" +
                                zoo::motion_name(z.spec.type);
       for (const auto& st : statistics_of(z.character.skeleton, z.motion, c.stats_window, c.stats_pieces)) rows.push_back({"zoo", name, st});
@@ -404,6 +409,10 @@ std::shared_ptr<FileCommands> add_file_commands(CLI::App& app) {
   st->add_option("files", c->stats_files, "BVH files or directories (searched recursively)");
   st->add_option("--zoo", c->stats_zoo, "Also this many procedural zoo clips, compared with the files")->capture_default_str()->check(CLI::Range(0, 100000));
   st->add_option("--zoo-seed", c->stats_zoo_seed, "Seed of those zoo clips")->capture_default_str();
+  std::vector<std::string> families;
+  for (auto f : zoo::all_families) families.push_back(zoo::family_name(f));
+  st->add_option("--zoo-family", c->stats_families, "Keep only the zoo clips of this family (repeatable), to compare like with like")
+      ->check(CLI::IsMember(families));
   st->add_option("--csv", c->stats_csv, "Write every clip's (or piece's) statistics to this CSV file");
   st->add_option("--window", c->stats_window, "Cut every clip into pieces of this many seconds (0: whole clips), so that long "
                                                "captures and short zoo clips compare at one length")

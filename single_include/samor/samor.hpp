@@ -9213,6 +9213,7 @@ struct ClipSpec {
   // How far the clip departs from clean procedural motion, towards real capture (ZooOptions):
   double pace_variation = 0;         // slow changes of pace: the clip's time runs at 1 +- about this (0: constant)
   double tremor = 0;                 // degrees: slow random turns of every joint but the root (0: none)
+  double heading_wander = 0;         // rad/s: how far a walk's yaw rate drifts (0: a straight line or a steady arc)
   std::uint64_t variation_seed = 0;  // draws those two, apart from the clip's own random stream
 };
 
@@ -10571,6 +10572,32 @@ inline Trajectory arc_trajectory(double v, double omega, double alpha) {
   return tr;
 }
 
+/// arc_trajectory whose heading also wanders: the yaw rate omega + wander * (a slow random wave of
+/// two sinusoids, 0.1-0.5 Hz, drawn from `seed`), the path integrated along that heading (midpoint
+/// rule, 10 ms steps, backwards for t < 0): a walk that drifts left and right as real walks do.
+inline Trajectory wandering_trajectory(double v, double omega, double alpha, double wander, std::uint64_t seed) {
+  Rng r(seed ^ 0x77616e646572ULL);
+  const double f1 = r.uniform(0.1, 0.3), f2 = r.uniform(0.3, 0.5);
+  const double p1 = r.uniform(0.0, 2 * pi), p2 = r.uniform(0.0, 2 * pi);
+  Trajectory tr;
+  tr.yaw = [=](double t) {
+    const double w1 = 2 * pi * f1, w2 = 2 * pi * f2;
+    return omega * t + wander * (0.6 * (std::cos(p1) - std::cos(w1 * t + p1)) / w1 + 0.4 * (std::cos(p2) - std::cos(w2 * t + p2)) / w2);
+  };
+  tr.xz = [=, yaw = tr.yaw](double t) -> Vec3 {
+    const int n = std::max(1, static_cast<int>(std::ceil(std::abs(t) / 0.01)));
+    const double h = t / n;
+    double x = 0, z = 0;
+    for (int k = 0; k < n; ++k) {
+      const double a = yaw((k + 0.5) * h) + alpha;
+      x += v * h * std::sin(a);
+      z += v * h * std::cos(a);
+    }
+    return {x, 0, z};
+  };
+  return tr;
+}
+
 struct Gait {
   double freq = 0;  // cycles per second; 0: feet stay planted
   double duty = 1;  // stance fraction of a cycle
@@ -10960,7 +10987,10 @@ inline void legged_clip(Synth& s) {
     if (m == MotionType::idle) gait.lift = std::max(gait.lift, 0.3 * LL);  // a visible shift of the feet
     gait.lift = std::min(gait.lift, 0.6 * LL);
   }
-  plan.tr = arc_trajectory(v, omega, alpha);
+  const bool travels = m == MotionType::walk || m == MotionType::trot || m == MotionType::run || m == MotionType::scuttle;
+  plan.tr = s.spec.heading_wander > 0 && travels && gait.freq > 0
+                ? wandering_trajectory(v, omega, alpha, s.spec.heading_wander, s.spec.variation_seed)
+                : arc_trajectory(v, omega, alpha);
   const double f = gait.freq;
   const double bob = (m == MotionType::run ? 0.035 : 0.012) * LL * (0.5 + st) * (f > 0 ? 1 : 0);
   const double bob_mult = biped ? 2.0 : (gait.phase.size() == 4 && m == MotionType::trot ? 2.0 : 1.0);
@@ -11759,6 +11789,7 @@ inline std::vector<std::pair<Family, MotionType>> zoo_pairs() {
 struct ZooOptions {
   double pace_variation = 0;  // the most a clip's pace swings (0.3: its time runs at 1 +- 0.3)
   double tremor = 0;          // degrees: the most a joint's slow random wobble turns it
+  double heading_wander = 0;  // rad/s: the most a walking, trotting or running clip's yaw rate drifts
   double flat_bind_pose = 0;  // the share of characters written in a bind pose with the bones along
                               // one axis (reexpress with flat_bind_frames: the same motion, every
                               // joint's +X along its first child), as many real exporters write rigs
@@ -11769,8 +11800,9 @@ struct ZooOptions {
 /// (seed, i, options), so a longer zoo extends a shorter one.
 inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOptions& options = {}) {
   if (!(options.pace_variation >= 0 && options.pace_variation <= 0.9) || !(options.tremor >= 0 && options.tremor <= 30) ||
-      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1))
-    throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees and flat_bind_pose in [0, 1]");
+      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1) || !(options.heading_wander >= 0 && options.heading_wander <= 3))
+    throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees, heading_wander in "
+                "[0, 3] rad/s and flat_bind_pose in [0, 1]");
   const auto pairs = zoo_pairs();
   const std::size_t P = pairs.size();
   std::vector<Clip> out;
@@ -11792,12 +11824,13 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOption
     Character c = make_character(fm.first, rng);
     ClipSpec spec = random_spec(fm.second, rng);
     bool flat = false;
-    if (options.pace_variation > 0 || options.tremor > 0 || options.flat_bind_pose > 0) {
+    if (options.pace_variation > 0 || options.tremor > 0 || options.flat_bind_pose > 0 || options.heading_wander > 0) {
       Rng vr(detail::mix_seed(seed ^ 0x7661726961746eULL, static_cast<std::uint64_t>(i)));
       spec.pace_variation = options.pace_variation * vr.uniform();
       spec.tremor = options.tremor * vr.uniform();
       spec.variation_seed = vr.next();
       flat = vr.uniform() < options.flat_bind_pose;
+      spec.heading_wander = options.heading_wander * vr.uniform();
     }
     Clip clip = make_clip(c, spec, rng);
     if (flat) {  // a rig with a joint of one or two rotation channels stays as it is
@@ -16302,6 +16335,35 @@ inline double finite_quantile(std::vector<double> v, double q) {
 
 #include <nlohmann/json.hpp>
 
+// ---- begin samor/tokenizer/anchor_pose.hpp ----
+// Which pose of a rig the skeleton encoding's anchor reads (SkeletonEncoding, SkeletonPool):
+// the rig's standing pose (data::MotionClip::rest: its rest pose, or for a degenerate bind pose
+// its clips' mean pose, in the canonical frame), the same for every clip of a rig, as DESIGN.md
+// has it; or frame 0 of each clip (MotionClip::first_pose), what models trained before the
+// standing anchor existed read, so that they keep decoding as they were trained.
+//
+//   cfg.anchor_pose = "first_frame";
+//   const AnchorPose a = anchor_pose_named(cfg.anchor_pose);  // throws for another name
+
+#include <string>
+
+
+namespace samor::model {
+
+enum class AnchorPose { standing, first_frame };
+
+/// Whether `name` names an anchor pose ("standing" or "first_frame"): what a configuration's
+/// validate() checks.
+inline bool is_anchor_pose_name(const std::string& name) { return name == "standing" || name == "first_frame"; }
+
+/// "standing" or "first_frame"; throws samor::error naming the two for another name.
+inline AnchorPose anchor_pose_named(const std::string& name) {
+  if (!is_anchor_pose_name(name)) throw error("samor::model: unknown anchor pose '" + name + "' (expected standing or first_frame)");
+  return name == "standing" ? AnchorPose::standing : AnchorPose::first_frame;
+}
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/anchor_pose.hpp ----
 
 namespace samor::model {
 
@@ -16373,7 +16435,7 @@ struct TokenizerConfig {
     if (!(quantizer_dropout >= 0 && quantizer_dropout <= 1)) fail("quantizer_dropout must be in [0, 1]");
     if (!(name_dropout >= 0 && name_dropout <= 1)) fail("name_dropout must be in [0, 1]");
     if (name_buckets < 8) fail("name_buckets must be >= 8");
-    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+    if (!is_anchor_pose_name(anchor_pose))
       fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
@@ -16705,32 +16767,6 @@ inline Tensor<std::uint8_t, dynamic_shape<2>> repeat_mask(const Tensor<std::uint
 #include <string>
 #include <vector>
 
-// ---- begin samor/tokenizer/anchor_pose.hpp ----
-// Which pose of a rig the skeleton encoding's anchor reads (SkeletonEncoding, SkeletonPool):
-// the rig's standing pose (data::MotionClip::rest: its rest pose, or for a degenerate bind pose
-// its clips' mean pose, in the canonical frame), the same for every clip of a rig, as DESIGN.md
-// has it; or frame 0 of each clip (MotionClip::first_pose), what models trained before the
-// standing anchor existed read, so that they keep decoding as they were trained.
-//
-//   cfg.anchor_pose = "first_frame";
-//   const AnchorPose a = anchor_pose_named(cfg.anchor_pose);  // throws for another name
-
-#include <string>
-
-
-namespace samor::model {
-
-enum class AnchorPose { standing, first_frame };
-
-/// "standing" or "first_frame"; throws samor::error naming the two for another name.
-inline AnchorPose anchor_pose_named(const std::string& name) {
-  if (name == "standing") return AnchorPose::standing;
-  if (name == "first_frame") return AnchorPose::first_frame;
-  throw error("samor::model: unknown anchor pose '" + name + "' (expected standing or first_frame)");
-}
-
-}  // namespace samor::model
-// ---- end samor/tokenizer/anchor_pose.hpp ----
 
 namespace samor::model {
 
@@ -18065,7 +18101,7 @@ struct GeneratorConfig {
   /// Throws samor::error naming the first invalid field.
   void validate() const {
     auto fail = [&](const std::string& why) { throw error("samor::model::GeneratorConfig '" + name + "': " + why); };
-    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+    if (!is_anchor_pose_name(anchor_pose))
       fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (parts < 1 || parts > 64) fail("parts must be in [1, 64]");
     if (rvq_layers < 1 || rvq_layers > 16) fail("rvq_layers must be in [1, 16]");

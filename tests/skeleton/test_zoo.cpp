@@ -2,7 +2,7 @@
 // The procedural zoo: determinism, joint counts per family, skeleton well-formedness, floor
 // and radius checks after FK, planted feet, gait phases, every motion moves, speed and style
 // change the motion, captions, naming conventions, part slots against the layout each
-// character was built from, and the variation towards real capture (pace, tremor).
+// character was built from, and the variation towards real capture (pace, tremor, wander).
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -248,7 +248,7 @@ TEST_CASE("zoo: feet in contact with the floor do not slide", "[zoo]") {
   REQUIRE(contacts > 1000);
 }
 
-TEST_CASE("zoo: pace variation and tremor change the motion, not the characters", "[zoo]") {
+TEST_CASE("zoo: pace variation, tremor and heading wander change the motion, not the characters", "[zoo]") {
   const int n = static_cast<int>(zoo_pairs().size());
   const auto plain = make_zoo(n, 7), also_plain = make_zoo(n, 7, ZooOptions{});
   const auto paced = make_zoo(n, 7, ZooOptions{0.6, 0}), varied = make_zoo(n, 7, ZooOptions{0.6, 1.0});
@@ -298,6 +298,28 @@ TEST_CASE("zoo: pace variation and tremor change the motion, not the characters"
   CHECK(eval::finite_quantile(paced_variation, 0.5) > 0.05);
   CHECK(eval::finite_quantile(varied_period, 0.5) < eval::finite_quantile(plain_period, 0.5) - 0.1);
   CHECK(eval::finite_quantile(varied_slide, 0.5) > 1e-4);
+  // Heading wander: travelling clips turn more, and their planted feet stay planted (the
+  // footprints follow the same wandering path).
+  ZooOptions wander;
+  wander.heading_wander = 0.8;
+  const auto wandering = make_zoo(n, 7, wander);
+  std::vector<double> plain_turn, wander_turn;
+  for (int i = 0; i < n; ++i) {
+    const auto& a = plain[static_cast<std::size_t>(i)];
+    const auto& w = wandering[static_cast<std::size_t>(i)];
+    const auto t = a.spec.type;
+    if (t != MotionType::walk && t != MotionType::trot && t != MotionType::run && t != MotionType::scuttle) continue;
+    if (a.character.rig.legs.empty()) continue;
+    INFO(w.caption);
+    CHECK(planted_feet(w).second <= 0.01);
+    auto turn = [](const zoo::Clip& c) {
+      return eval::motion_statistics(canonicalize(c.character.skeleton, c.motion, 20.0)).values[eval::motion_stat::turn_rate];
+    };
+    plain_turn.push_back(turn(a));
+    wander_turn.push_back(turn(w));
+  }
+  REQUIRE(plain_turn.size() > 8);
+  CHECK(eval::finite_quantile(wander_turn, 0.5) > eval::finite_quantile(plain_turn, 0.5) + 0.05);
   CHECK_THROWS_AS(make_zoo(2, 7, ZooOptions{-0.1, 0}), samor::error);
   CHECK_THROWS_AS(make_zoo(2, 7, ZooOptions{0, 1e9}), samor::error);
 }

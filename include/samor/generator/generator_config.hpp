@@ -77,7 +77,7 @@ struct GeneratorConfig {
   /// Throws samor::error naming the first invalid field.
   void validate() const {
     auto fail = [&](const std::string& why) { throw error("samor::model::GeneratorConfig '" + name + "': " + why); };
-    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+    if (!is_anchor_pose_name(anchor_pose))
       fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (parts < 1 || parts > 64) fail("parts must be in [1, 64]");
     if (rvq_layers < 1 || rvq_layers > 16) fail("rvq_layers must be in [1, 16]");

@@ -271,6 +271,7 @@ inline std::vector<std::pair<Family, MotionType>> zoo_pairs() {
 struct ZooOptions {
   double pace_variation = 0;  // the most a clip's pace swings (0.3: its time runs at 1 +- 0.3)
   double tremor = 0;          // degrees: the most a joint's slow random wobble turns it
+  double heading_wander = 0;  // rad/s: the most a walking, trotting or running clip's yaw rate drifts
   double flat_bind_pose = 0;  // the share of characters written in a bind pose with the bones along
                               // one axis (reexpress with flat_bind_frames: the same motion, every
                               // joint's +X along its first child), as many real exporters write rigs
@@ -281,8 +282,9 @@ struct ZooOptions {
 /// (seed, i, options), so a longer zoo extends a shorter one.
 inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOptions& options = {}) {
   if (!(options.pace_variation >= 0 && options.pace_variation <= 0.9) || !(options.tremor >= 0 && options.tremor <= 30) ||
-      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1))
-    throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees and flat_bind_pose in [0, 1]");
+      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1) || !(options.heading_wander >= 0 && options.heading_wander <= 3))
+    throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees, heading_wander in "
+                "[0, 3] rad/s and flat_bind_pose in [0, 1]");
   const auto pairs = zoo_pairs();
   const std::size_t P = pairs.size();
   std::vector<Clip> out;
@@ -304,12 +306,13 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOption
     Character c = make_character(fm.first, rng);
     ClipSpec spec = random_spec(fm.second, rng);
     bool flat = false;
-    if (options.pace_variation > 0 || options.tremor > 0 || options.flat_bind_pose > 0) {
+    if (options.pace_variation > 0 || options.tremor > 0 || options.flat_bind_pose > 0 || options.heading_wander > 0) {
       Rng vr(detail::mix_seed(seed ^ 0x7661726961746eULL, static_cast<std::uint64_t>(i)));
       spec.pace_variation = options.pace_variation * vr.uniform();
       spec.tremor = options.tremor * vr.uniform();
       spec.variation_seed = vr.next();
       flat = vr.uniform() < options.flat_bind_pose;
+      spec.heading_wander = options.heading_wander * vr.uniform();
     }
     Clip clip = make_clip(c, spec, rng);
     if (flat) {  // a rig with a joint of one or two rotation channels stays as it is

@@ -17,11 +17,14 @@ namespace samor::model {
 
 enum class AnchorPose { standing, first_frame };
 
+/// Whether `name` names an anchor pose ("standing" or "first_frame"): what a configuration's
+/// validate() checks.
+inline bool is_anchor_pose_name(const std::string& name) { return name == "standing" || name == "first_frame"; }
+
 /// "standing" or "first_frame"; throws samor::error naming the two for another name.
 inline AnchorPose anchor_pose_named(const std::string& name) {
-  if (name == "standing") return AnchorPose::standing;
-  if (name == "first_frame") return AnchorPose::first_frame;
-  throw error("samor::model: unknown anchor pose '" + name + "' (expected standing or first_frame)");
+  if (!is_anchor_pose_name(name)) throw error("samor::model: unknown anchor pose '" + name + "' (expected standing or first_frame)");
+  return name == "standing" ? AnchorPose::standing : AnchorPose::first_frame;
 }
 
 }  // namespace samor::model

@@ -17,6 +17,7 @@
 
 #include <samor/core/error.hpp>
 #include <samor/core/shape.hpp>
+#include <samor/tokenizer/anchor_pose.hpp>
 
 namespace samor::model {
 
@@ -88,7 +89,7 @@ struct TokenizerConfig {
     if (!(quantizer_dropout >= 0 && quantizer_dropout <= 1)) fail("quantizer_dropout must be in [0, 1]");
     if (!(name_dropout >= 0 && name_dropout <= 1)) fail("name_dropout must be in [0, 1]");
     if (name_buckets < 8) fail("name_buckets must be >= 8");
-    if (anchor_pose != "standing" && anchor_pose != "first_frame")
+    if (!is_anchor_pose_name(anchor_pose))
       fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");

@@ -53,6 +53,32 @@ inline Trajectory arc_trajectory(double v, double omega, double alpha) {
   return tr;
 }
 
+/// arc_trajectory whose heading also wanders: the yaw rate omega + wander * (a slow random wave of
+/// two sinusoids, 0.1-0.5 Hz, drawn from `seed`), the path integrated along that heading (midpoint
+/// rule, 10 ms steps, backwards for t < 0): a walk that drifts left and right as real walks do.
+inline Trajectory wandering_trajectory(double v, double omega, double alpha, double wander, std::uint64_t seed) {
+  Rng r(seed ^ 0x77616e646572ULL);
+  const double f1 = r.uniform(0.1, 0.3), f2 = r.uniform(0.3, 0.5);
+  const double p1 = r.uniform(0.0, 2 * pi), p2 = r.uniform(0.0, 2 * pi);
+  Trajectory tr;
+  tr.yaw = [=](double t) {
+    const double w1 = 2 * pi * f1, w2 = 2 * pi * f2;
+    return omega * t + wander * (0.6 * (std::cos(p1) - std::cos(w1 * t + p1)) / w1 + 0.4 * (std::cos(p2) - std::cos(w2 * t + p2)) / w2);
+  };
+  tr.xz = [=, yaw = tr.yaw](double t) -> Vec3 {
+    const int n = std::max(1, static_cast<int>(std::ceil(std::abs(t) / 0.01)));
+    const double h = t / n;
+    double x = 0, z = 0;
+    for (int k = 0; k < n; ++k) {
+      const double a = yaw((k + 0.5) * h) + alpha;
+      x += v * h * std::sin(a);
+      z += v * h * std::cos(a);
+    }
+    return {x, 0, z};
+  };
+  return tr;
+}
+
 struct Gait {
   double freq = 0;  // cycles per second; 0: feet stay planted
   double duty = 1;  // stance fraction of a cycle
@@ -442,7 +468,10 @@ inline void legged_clip(Synth& s) {
     if (m == MotionType::idle) gait.lift = std::max(gait.lift, 0.3 * LL);  // a visible shift of the feet
     gait.lift = std::min(gait.lift, 0.6 * LL);
   }
-  plan.tr = arc_trajectory(v, omega, alpha);
+  const bool travels = m == MotionType::walk || m == MotionType::trot || m == MotionType::run || m == MotionType::scuttle;
+  plan.tr = s.spec.heading_wander > 0 && travels && gait.freq > 0
+                ? wandering_trajectory(v, omega, alpha, s.spec.heading_wander, s.spec.variation_seed)
+                : arc_trajectory(v, omega, alpha);
   const double f = gait.freq;
   const double bob = (m == MotionType::run ? 0.035 : 0.012) * LL * (0.5 + st) * (f > 0 ? 1 : 0);
   const double bob_mult = biped ? 2.0 : (gait.phase.size() == 4 && m == MotionType::trot ? 2.0 : 1.0);

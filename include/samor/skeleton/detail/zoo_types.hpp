@@ -105,6 +105,7 @@ struct ClipSpec {
   // How far the clip departs from clean procedural motion, towards real capture (ZooOptions):
   double pace_variation = 0;         // slow changes of pace: the clip's time runs at 1 +- about this (0: constant)
   double tremor = 0;                 // degrees: slow random turns of every joint but the root (0: none)
+  double heading_wander = 0;         // rad/s: how far a walk's yaw rate drifts (0: a straight line or a steady arc)
   std::uint64_t variation_seed = 0;  // draws those two, apart from the clip's own random stream
 };
 
