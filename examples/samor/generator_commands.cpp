@@ -28,7 +28,12 @@ struct GeneratorCommands {
   CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr, *export_ = nullptr;
   std::string tokenizer_ref;  // export-generator
   std::string tokenizer, out, config = "small", text_table;
-  data::ClipSource clips{"zoo", {}, {}, {}, 2000, 0.05};
+  data::ClipSource clips = [] {
+    data::ClipSource s;
+    s.zoo_count = 2000;
+    s.validation_fraction = 0.05;
+    return s;
+  }();
   double minutes = 0;
   long long steps = 0, stop_at = 0, checkpoint_every = 200, validate_every = 200;
   std::uint64_t seed = 1;

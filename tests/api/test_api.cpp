@@ -327,7 +327,23 @@ TEST_CASE("api: load_training_clips splits the zoo by character and keeps held-o
   std::vector<std::string> notes;
   const auto clips = data::load_training_clips(src, 3, 20, "test", [&](const std::string& l) { notes.push_back(l); });
   CHECK(clips.train.size() + clips.validation.size() == 24);
-  CHECK(!notes.empty());
+  REQUIRE(!notes.empty());
+  // Training reads the varied zoo by default and says so; the plain zoo on request.
+  CHECK_THAT(notes[0], Catch::Contains("30% flat bind poses") && Catch::Contains("pace up to 0.6"));
+  {
+    data::ClipSource plain = src;
+    plain.zoo_options = {};
+    std::vector<std::string> plain_notes;
+    const auto p = data::load_training_clips(plain, 3, 20, "test", [&](const std::string& l) { plain_notes.push_back(l); });
+    CHECK(plain_notes.at(0).find("flat bind") == std::string::npos);
+    REQUIRE(p.train.size() + p.validation.size() == 24);
+    const auto plain_zoo = zoo::make_zoo(24, 3), varied_zoo = zoo::make_zoo(24, 3, data::training_zoo_options());
+    int flat = 0;
+    for (std::size_t i = 0; i < plain_zoo.size(); ++i)
+      flat += plain_zoo[i].character.skeleton.offsets != varied_zoo[i].character.skeleton.offsets;
+    CHECK(flat >= 2);  // about 30 % of 24 re-expressed in a flat bind pose
+    CHECK(flat <= 14);
+  }
   for (const auto& c : clips.train) CHECK(data::zoo_family(c) != "bird");
   std::set<std::string> train_chars;
   for (const auto& c : clips.train) train_chars.insert(c.character);

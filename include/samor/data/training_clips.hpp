@@ -5,12 +5,13 @@
 // curated), minus excluded paths, split into training and validation by whole characters
 // (held-out zoo families plus a random fraction of the other characters).
 //
-//   samor::data::ClipSource src;                 // 440 zoo clips, 10 % of characters held out
+//   samor::data::ClipSource src;                 // 440 zoo clips (training_zoo_options), 10 % of characters held out
 //   src.bvh_dirs = {"my_captures"};
 //   auto clips = samor::data::load_training_clips(src, /*seed*/ 1, /*fps*/ 20);
 
 #include <algorithm>
 #include <cstdint>
+#include <cstdio>
 #include <filesystem>
 #include <functional>
 #include <set>
@@ -27,6 +28,19 @@
 
 namespace samor::data {
 
+/// The zoo's variation that training uses unless told otherwise: a pace that swings by up to 0.6,
+/// a tremor of up to 1 degree, 30 % of the rigs in a bind pose with the bones along one axis.
+/// Against the plain zoo (three seeds of `small`, 2000 steps; docs/QUALITY.md, "The zoo against
+/// real capture"): the real chicken and dog 0.173 against 0.233 nMPJPE (lower in every seed),
+/// real humans never trained on 0.145 against 0.148, new zoo characters 0.064 against 0.057.
+inline zoo::ZooOptions training_zoo_options() {
+  zoo::ZooOptions o;
+  o.pace_variation = 0.6;
+  o.tremor = 1.0;
+  o.flat_bind_pose = 0.3;
+  return o;
+}
+
 /// Where training clips come from.
 struct ClipSource {
   std::string data = "zoo";  // zoo (procedural clips with captions) or none (only bvh_dirs)
@@ -34,9 +48,9 @@ struct ClipSource {
   std::vector<std::string> exclude;         // drop clips whose source path contains one of these
   std::vector<std::string> holdout_family;  // zoo families kept out of training, validated on
   int zoo_count = 440;
-  zoo::ZooOptions zoo_options;       // how far zoo clips depart from clean procedural motion
   double validation_fraction = 0.1;  // of the other characters
   bool lenient = false;              // read the BVH files leniently (strict by default)
+  zoo::ZooOptions zoo_options = training_zoo_options();  // how far zoo clips depart from clean procedural motion
 };
 
 /// Training and validation clips.
@@ -62,7 +76,12 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
   }
   std::vector<MotionClip> clips;
   if (s.data == "zoo") {
-    say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + ")...");
+    const auto& o = s.zoo_options;
+    char variation[160] = "";
+    if (o.pace_variation > 0 || o.tremor > 0 || o.heading_wander > 0 || o.flat_bind_pose > 0)
+      std::snprintf(variation, sizeof variation, "; pace up to %g, tremor up to %g deg, wander up to %g rad/s, %g%% flat bind poses",
+                    o.pace_variation, o.tremor, o.heading_wander, 100 * o.flat_bind_pose);
+    say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + variation + ")...");
     clips = zoo_clips(s.zoo_count, seed, fps, s.zoo_options);
   }
   io::BvhOptions bvh;
