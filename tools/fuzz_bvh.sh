@@ -14,7 +14,9 @@
 # cut to their first 64 KiB) and runs for SECONDS with -max_len=65536. Exits non-zero on any
 # crash, leak, timeout or sanitizer report; the reproducer (crash-*, leak-*, timeout-*) and
 # the log are kept in build/fuzz/artifacts/. Environment: JOBS (build jobs, default 2),
-# FUZZ_BUILD_DIR (default build/fuzz), FUZZ_WORKERS (parallel fuzzing jobs, default 1).
+# FUZZ_BUILD_DIR (default build/fuzz), FUZZ_WORKERS (parallel fuzzing jobs, default 1),
+# FUZZ_TIMEOUT (seconds one input may take, default 10: a wall-clock limit, so a long run on a
+# busy machine wants more; a timeout-* reproducer that runs fast alone was starved, not stuck).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 seconds="${1:-60}"
@@ -91,7 +93,7 @@ set +e
 ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:${ASAN_OPTIONS:-}" \
 UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1:${UBSAN_OPTIONS:-}" \
   "$build/tests/fuzz/samor_fuzz_$target" "$corpus" $([[ "$target" == bvh ]] && echo "-dict=$here/tests/fuzz/bvh.dict") \
-  -max_len=65536 $([[ -n "${FUZZ_RUNS:-}" ]] && echo "-runs=$FUZZ_RUNS" || echo "-max_total_time=$seconds") -timeout=10 \
+  -max_len=65536 $([[ -n "${FUZZ_RUNS:-}" ]] && echo "-runs=$FUZZ_RUNS" || echo "-max_total_time=$seconds") -timeout="${FUZZ_TIMEOUT:-10}" \
   -rss_limit_mb=4096 -print_final_stats=1 -artifact_prefix="$artifacts/" \
   $([[ "$workers" -gt 1 ]] && echo "-jobs=$workers -workers=$workers") >"$log" 2>&1
 rc=$?
