@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 # SPDX-License-Identifier: MIT
 # The example programs as a user runs them, against the `samor` tool: samor_quickstart's
-# transfer is byte for byte what `samor transfer` writes (the tool and the library API run the
-# same code), its generated clip reads back, and the README's C++ usage section is the
+# transfer is what `samor transfer` writes (the tool and the library API run the same code: the
+# same hierarchy, every channel within 1e-9), its generated clip reads back, and the README's C++ usage section is the
 # quickstart's code between its markers.
 #
 #   test_examples.py SAMOR_BINARY QUICKSTART_BINARY README
@@ -48,9 +48,28 @@ with tempfile.TemporaryDirectory() as tmp:
     check(p.returncode == 0 and "steps x 8 tokens" in p.stdout, "samor_quickstart runs on the shipped model")
     cli = os.path.join(tmp, "cli.bvh")
     run(samor, "transfer", "--source", clips[0], "--target", clips[1], "--out", cli)
+    # The same file: the hierarchy and the frame count byte for byte, every channel value within
+    # 1e-9 (the two programs inline the same code into different translation units, and the
+    # compiler may contract a multiply-add in one and not the other: near-zero angles such as
+    # -5.8e-15 then differ in their last digits).
+    def same_bvh(a, b):
+        ta, tb = open(a).read(), open(b).read()
+        ha, ma = ta.split("MOTION", 1)
+        hb, mb = tb.split("MOTION", 1)
+        va, vb = ma.split(), mb.split()
+        if ha != hb or len(va) != len(vb):
+            return False
+        for x, y in zip(va, vb):
+            try:
+                if abs(float(x) - float(y)) > 1e-9:
+                    return False
+            except ValueError:
+                if x != y:
+                    return False
+        return True
     same = os.path.exists(cli) and os.path.exists(os.path.join(out, "transfer.bvh")) and \
-        open(cli, "rb").read() == open(os.path.join(out, "transfer.bvh"), "rb").read()
-    check(same, "the quickstart's transfer is byte for byte `samor transfer`'s")
+        same_bvh(cli, os.path.join(out, "transfer.bvh"))
+    check(same, "the quickstart's transfer is `samor transfer`'s (the same hierarchy, channels within 1e-9)")
     p = run(samor, "inspect", os.path.join(out, "generated.bvh"))
     check(p.returncode == 0, "the generated clip reads back (samor inspect, strict)")
     p = run(quickstart, clips[0], os.path.join(tmp, "missing.bvh"), out, expect=1)
