@@ -166,6 +166,18 @@ TEST_CASE("motion statistics: speeds, rotation from rest and periodicity of a sw
   CHECK(s[ms::jerk_ratio] > 0.05);
   CHECK(s[ms::jerk_ratio] < 0.15);
 
+  // The root is the lowest joint, on the floor: it slides at the walking speed, too fast for the
+  // contact label (0.01 a frame); standing still it is in contact in every frame.
+  CHECK(s[ms::contact_fraction] == 0);
+  CHECK(s[ms::planted_slide] == Approx(speed).epsilon(1e-9));
+  {
+    const auto [sk0, m0] = swinging_bone(T, 0.0, amp, f);
+    const auto still = eval::motion_statistics(canonicalize(sk0, m0, 20.0)).values;
+    CHECK(still[ms::contact_fraction] == 1);
+    CHECK(still[ms::planted_slide] == 0);
+    CHECK(std::isnan(still[ms::root_speed_variation]));  // a clip that does not travel
+  }
+
   SECTION("a pace that changes and a swing that does not repeat") {
     auto [sk2, m2] = swinging_bone(T, speed, amp, f);
     for (index_t t = 0; t < T; ++t) {

@@ -197,7 +197,9 @@ inline MotionStatistics motion_statistics(const CanonicalClip& c, const Standing
     if (J > 1) set(motion_stat::rest_distance, d / static_cast<double>(J - 1));
   }
 
-  // The floor: contacts (the feature codec's label) and how the planted joint slides.
+  // The floor: contacts (the feature codec's own label, encode_features' last column) and how
+  // the planted joint slides.
+  const auto features = encode_features(c);  // (T, J, 13)
   const ContactOptions contact;
   index_t contact_frames = 0;
   std::vector<double> slide;
@@ -207,8 +209,7 @@ inline MotionStatistics motion_statistics(const CanonicalClip& c, const Standing
     index_t lowest = 0;
     for (index_t j = 0; j < J; ++j) {
       if (c.positions(t, j, 1) < c.positions(t, lowest, 1)) lowest = j;
-      const double h = std::hypot(c.positions(u, j, 0) - c.positions(t, j, 0), c.positions(u, j, 2) - c.positions(t, j, 2));
-      if (c.positions(t, j, 1) <= contact.height && h <= contact.speed) any = true;
+      any = any || features(t, j, 12) > 0.5f;
     }
     contact_frames += any ? 1 : 0;
     if (c.positions(t, lowest, 1) <= contact.height / 2)
