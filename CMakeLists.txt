@@ -9,6 +9,8 @@ list(APPEND CMAKE_MODULE_PATH "${PROJECT_SOURCE_DIR}/cmake")
 option(SAMOR_BUILD_TESTS "Build samor's tests" ${PROJECT_IS_TOP_LEVEL})
 option(SAMOR_BUILD_EXAMPLES "Build samor's examples" ${PROJECT_IS_TOP_LEVEL})
 option(SAMOR_BUILD_BENCHMARKS "Build samor's benchmarks" ${PROJECT_IS_TOP_LEVEL})
+option(SAMOR_BUILD_PYTHON "Build the samor Python module (needs python3-dev and pybind11-dev; skipped, said, without them)"
+       ${PROJECT_IS_TOP_LEVEL})
 option(SAMOR_USE_SINGLE_INCLUDE
        "Compile tests, examples and benchmarks against single_include/ instead of include/" OFF)
 
@@ -52,9 +54,9 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   target_compile_options(samor_native INTERFACE -Wno-maybe-uninitialized)
 endif()
 
-# What our tests, examples and benchmarks compile against (see SAMOR_USE_SINGLE_INCLUDE).
+# What our tests, examples, benchmarks and the Python module compile against (see SAMOR_USE_SINGLE_INCLUDE).
 # Also defines samor_warnings, the warning flags of our own code.
-if(SAMOR_BUILD_TESTS OR SAMOR_BUILD_EXAMPLES OR SAMOR_BUILD_BENCHMARKS)
+if(SAMOR_BUILD_TESTS OR SAMOR_BUILD_EXAMPLES OR SAMOR_BUILD_BENCHMARKS OR SAMOR_BUILD_PYTHON)
   include(SamorUnderTest)
 endif()
 
@@ -95,6 +97,23 @@ if(SAMOR_BUILD_TESTS AND EXISTS "${PROJECT_SOURCE_DIR}/tests/CMakeLists.txt")
 endif()
 if(SAMOR_BUILD_EXAMPLES AND EXISTS "${PROJECT_SOURCE_DIR}/examples/CMakeLists.txt")
   add_subdirectory(examples)
+endif()
+if(SAMOR_BUILD_PYTHON AND EXISTS "${PROJECT_SOURCE_DIR}/python/CMakeLists.txt")
+  # tools/install_deps.sh installs NumPy, pytest and pybind11 for Debian's interpreter; an
+  # interpreter earlier on the PATH (pyenv, conda) lacks them. -DPython3_EXECUTABLE=... builds
+  # for another one (a virtual environment: its bin/python).
+  if(NOT DEFINED Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+    set(Python3_EXECUTABLE /usr/bin/python3)
+  endif()
+  find_package(Python3 COMPONENTS Interpreter Development.Module)
+  if(Python3_FOUND)
+    find_package(pybind11 CONFIG QUIET)
+  endif()
+  if(Python3_FOUND AND pybind11_FOUND)
+    add_subdirectory(python)
+  else()
+    message(STATUS "samor: the Python module is not built (needs python3-dev and pybind11-dev: tools/install_deps.sh)")
+  endif()
 endif()
 if(SAMOR_BUILD_BENCHMARKS AND EXISTS "${PROJECT_SOURCE_DIR}/bench/CMakeLists.txt")
   add_subdirectory(bench)

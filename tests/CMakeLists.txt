@@ -7,6 +7,9 @@
 #                                  tests/native/ is built with -march=native
 #   headers.self_contained         every include/samor/*/**.hpp compiles on its own, twice
 #   io.export_imports_into_blender what samor exports imports into Blender (needs Blender)
+#   io.export_reads_in_threejs     ... reads in three.js's BVHLoader (needs Node; npm ci of three)
+#   io.export_reads_in_assimp      ... reads in Assimp (needs assimp-utils)
+#   python.bindings                the Python module under pytest (python/CMakeLists.txt)
 #   fuzz.bvh_reader_60s            libFuzzer over the BVH reader for 60 s (needs clang)
 #   fuzz.safetensors_30s, fuzz.config_30s   the checkpoint reader and the configuration JSON
 #   compile_fail.<name>[.control]  see tests/compile_fail/CMakeLists.txt
@@ -114,6 +117,10 @@ if(NOT SAMOR_USE_SINGLE_INCLUDE AND TARGET samor_test_io)
   add_test(NAME io.export_reads_in_threejs
     COMMAND bash "${PROJECT_SOURCE_DIR}/tools/threejs_export_check.sh" "$<TARGET_FILE:samor_test_io>")
   set_tests_properties(io.export_reads_in_threejs PROPERTIES LABELS "io;threejs" SKIP_RETURN_CODE 77 TIMEOUT 300)
+  # Assimp (Debian assimp-utils: `assimp dump` of each export, world positions from its scene).
+  add_test(NAME io.export_reads_in_assimp
+    COMMAND bash "${PROJECT_SOURCE_DIR}/tools/assimp_export_check.sh" "$<TARGET_FILE:samor_test_io>")
+  set_tests_properties(io.export_reads_in_assimp PROPERTIES LABELS "io;assimp" SKIP_RETURN_CODE 77 TIMEOUT 300)
 endif()
 
 # ---------------------------------------------------------------------------------------------

@@ -7,7 +7,8 @@ set -euo pipefail
 
 packages=(cmake ninja-build g++ python3 libeigen3-dev libxsimd-dev catch2 libbenchmark-dev
           nlohmann-json3-dev libstb-dev libcli11-dev
-          clang libclang-rt-dev)  # clang + libFuzzer: the fuzz.bvh_reader_60s test
+          clang libclang-rt-dev   # clang + libFuzzer: the fuzz.bvh_reader_60s test
+          python3-dev pybind11-dev python3-numpy python3-pytest)  # the Python module and its tests
 
 if ! command -v dpkg-query >/dev/null 2>&1; then
   echo "install_deps: no dpkg-query (not Debian/Ubuntu); install these yourself: ${packages[*]}" >&2
@@ -24,7 +25,9 @@ done
 
 # For single tests (cli.view_in_browser: the viewer page in headless Chromium; the three.js
 # check); when they cannot be installed the test run says which check was skipped.
-optional=(chromium)
+# assimp-utils: io.export_reads_in_assimp (Assimp's reader of what samor writes); assimp-testmodels:
+# three BSD-licensed BVH captures the tests read where ../shared is absent.
+optional=(chromium assimp-utils assimp-testmodels)
 # Node and npm for io.export_reads_in_threejs, only where no node is on the PATH (a node from
 # elsewhere is kept).
 command -v node >/dev/null 2>&1 || optional+=(nodejs npm)

@@ -63,7 +63,7 @@ inline ExportCase zoo_export(const std::string& name, const zoo::Clip& z, index_
 
 /// The cases: zoo clips of four families written directly, and IK exports of zoo and real
 /// rigs (a CMU human, the dog with its body along +Z, the chicken with six channels on every
-/// joint) where ../shared is present.
+/// joint) where ../shared is present, else a CMU human of Debian's assimp-testmodels where that is.
 inline std::vector<ExportCase> export_cases(const std::filesystem::path& shared_bvh_dir, index_t frames = 4) {
   std::vector<ExportCase> out;
   Rng rng(20261213);
@@ -87,6 +87,11 @@ inline std::vector<ExportCase> export_cases(const std::filesystem::path& shared_
       out.push_back(ik_export(name, d.skeleton, d.motion, false, frames));
       out.push_back(ik_export(name, d.skeleton, d.motion, true, frames));
     }
+  } else if (const std::filesystem::path debian = "/usr/share/assimp/models/BVH"; std::filesystem::is_directory(debian)) {
+    // Without ../shared, a real human from Debian's assimp-testmodels (BSD; CMU subject 1).
+    const io::BvhData d = io::read_bvh(debian / "01_01.bvh");
+    out.push_back(ik_export("debian_cmu_01_01", d.skeleton, d.motion, false, frames));
+    out.push_back(ik_export("debian_cmu_01_01", d.skeleton, d.motion, true, frames));
   }
   return out;
 }

@@ -282,6 +282,47 @@ TEST_CASE("bvh: malformed/Boxing_Toes.bvh fails strictly at its extra line, load
   }
 }
 
+// Real captures that need no ../shared: Debian's assimp-testmodels ships three BVH files under a
+// BSD licence (the CMU subject 1 clips as converted by cgspeed, and a boxing clip whose rotation
+// order is ZXY and whose frame count is one short).
+TEST_CASE("bvh: Debian's assimp-testmodels captures: counts, rotation orders, the boxing clip's extra frame", "[io][bvh]") {
+  const fs::path dir = "/usr/share/assimp/models/BVH";
+  if (!fs::is_directory(dir)) {
+    WARN("skipped: no " << dir << " (Debian: apt-get install assimp-testmodels)");
+    return;
+  }
+  for (const char* name : {"01_01.bvh", "01_03.bvh"}) {
+    INFO(name);
+    const BvhData d = read_bvh(dir / name);
+    CHECK(d.warnings.empty());
+    CHECK(d.skeleton.joint_count() == 31);
+    CHECK(d.skeleton.end_sites.size() == 7);
+    CHECK(d.skeleton.channel_count() == 96);
+    CHECK(d.motion.frames() == (std::string(name) == "01_01.bvh" ? 2752 : 4511));
+    CHECK(std::abs(d.motion.fps() - 120) < 1e-3);
+    CHECK(rotation_order(d.skeleton.channels[0]) == std::array<int, 3>{2, 1, 0});  // Zrotation Yrotation Xrotation
+    // A person standing up: in the first frame the head is the highest joint and well above the hips.
+    const Pose p = forward_kinematics(d.skeleton, first_frames(d.motion, 1));
+    const auto head = static_cast<index_t>(std::find(d.skeleton.names.begin(), d.skeleton.names.end(), "Head") - d.skeleton.names.begin());
+    REQUIRE(head < d.skeleton.joint_count());
+    for (index_t j = 0; j < d.skeleton.joint_count(); ++j) CHECK(p.positions(0, j, 1) <= p.positions(0, head, 1) + 1e-9);
+    CHECK(p.positions(0, head, 1) - p.positions(0, 0, 1) > 3);  // CMU units: the body is about 17 tall
+  }
+  const fs::path boxing = dir / "Boxing_Toes.bvh";
+  std::string msg;
+  try {
+    (void)read_bvh(boxing);
+  } catch (const parse_error& e) {
+    msg = e.what();
+  }
+  REQUIRE_THAT(msg, StartsWith(boxing.string() + ":3199: expected 3069 frames ('Frames: 3069' on line 128)"));
+  const BvhData d = read_bvh(boxing, BvhOptions{.strict = false});
+  REQUIRE(d.warnings.size() == 1);
+  CHECK(d.motion.frames() == 3070);
+  CHECK(d.skeleton.joint_count() == 21);
+  CHECK(rotation_order(d.skeleton.channels[0]) == std::array<int, 3>{2, 0, 1});  // Zrotation Xrotation Yrotation
+}
+
 // ---------------------------------------------------------------------------------------------
 // Error kinds, each with its line
 // ---------------------------------------------------------------------------------------------
