@@ -28,6 +28,9 @@ done
 # assimp-utils: io.export_reads_in_assimp (Assimp's reader of what samor writes); assimp-testmodels:
 # three BSD-licensed BVH captures the tests read where ../shared is absent.
 optional=(chromium assimp-utils assimp-testmodels)
+# Blender (io.export_imports_into_blender, the reference BVH client) only on request: 155 packages,
+# 80 MB, minutes of a test run's set-up; without it the test run lists that check as skipped.
+[[ "${SAMOR_WITH_BLENDER:-0}" == 1 ]] && optional+=(blender)
 # Node and npm for io.export_reads_in_threejs, only where no node is on the PATH (a node from
 # elsewhere is kept).
 command -v node >/dev/null 2>&1 || optional+=(nodejs npm)
