@@ -225,6 +225,33 @@ def test_tokenizer_encodes_decodes_and_transfers_as_the_tool_does(tmp_path):
 
 
 @needs_model
+def test_long_calls_release_the_gil():
+    # While another thread encodes, this one keeps running Python: with the GIL held through the
+    # call it would not run at all until the call returned.
+    import threading
+    import time
+    tok = samor.Tokenizer.load()
+    clip = samor.zoo(60, seed=12)[0]
+    long_clip = samor.Clip(clip.skeleton, np.concatenate([clip.motion] * 12), clip.frame_time)
+    long_clip.features(tok.fps)  # the model view is made once, outside the timed call
+    start = time.perf_counter()
+    tok.encode(long_clip)
+    alone = time.perf_counter() - start
+    ticks = []
+    worker = threading.Thread(target=tok.encode, args=(long_clip,))
+    worker.start()
+    began = time.perf_counter()
+    while worker.is_alive():
+        ticks.append(time.perf_counter())
+        time.sleep(0.001)
+    worker.join()
+    # With the GIL released this thread wakes every millisecond or so (every few tens on a busy
+    # machine) all through the call; held, it would not wake between the call's start and its end.
+    middle = [t for t in ticks if 0.2 * alone < t - began < 0.8 * alone]
+    assert alone > 0.05 and len(middle) >= 3, (alone, len(middle))
+
+
+@needs_model
 def test_compose_takes_the_named_slots_from_a():
     tok = samor.Tokenizer.load()
     a, b = (tok.encode(c) for c in samor.zoo(2, seed=8))
