@@ -178,30 +178,37 @@ std::set<index_t> slots_from(const py::iterable& slots) {
   return out;
 }
 
-samor::model::TokenizerConfig config_from(const py::object& config, const py::object& overrides) {
+// A configuration from a preset name or a dict of fields (missing ones from the preset its "name"
+// field gives, else `fallback`), then `overrides`; unknown fields refused. Config is the tokenizer's
+// or the generator's: `named` and `to_json` come from it, `parse` reads the merged JSON.
+template <class Config, class Parse>
+Config config_from(const py::object& config, const py::object& overrides, const char* what, const char* fallback, Parse parse) {
   if (!py::isinstance<py::str>(config) && !py::isinstance<py::dict>(config))
-    throw samor::error("samor: a configuration is a preset name ('tiny', 'small', 'reference') or a dict of fields");
-  nlohmann::json j;
+    throw samor::error(std::string("samor: a ") + what + " configuration is a preset name or a dict of fields");
+  std::string name = fallback;
+  py::dict fields_in;
   if (py::isinstance<py::str>(config)) {
-    j = nlohmann::json::parse(samor::model::to_json(samor::model::TokenizerConfig::named(config.cast<std::string>())));
+    name = config.cast<std::string>();
   } else {
-    const auto base = py::dict(config);
-    const std::string name = base.contains("name") ? py::str(base["name"]).cast<std::string>() : std::string("small");
-    j = nlohmann::json::parse(samor::model::to_json(samor::model::TokenizerConfig::named(name)));
-    const auto fields = nlohmann::json::parse(python_to_json(base));  // named: items() refers into it
+    fields_in = py::dict(config);
+    if (fields_in.contains("name")) name = py::str(fields_in["name"]).cast<std::string>();
+  }
+  nlohmann::json j = nlohmann::json::parse(samor::model::to_json(Config::named(name)));
+  auto merge = [&](const py::handle& d) {
+    const auto fields = nlohmann::json::parse(python_to_json(d));  // named: items() refers into it
     for (const auto& [k, v] : fields.items()) {
-      if (!j.contains(k)) throw samor::error("samor: unknown tokenizer configuration field '" + k + "'");
+      if (!j.contains(k)) throw samor::error(std::string("samor: unknown ") + what + " configuration field '" + k + "'");
       j[k] = v;
     }
-  }
-  if (!overrides.is_none()) {
-    const auto fields = nlohmann::json::parse(python_to_json(overrides));
-    for (const auto& [k, v] : fields.items()) {
-      if (!j.contains(k)) throw samor::error("samor: unknown tokenizer configuration field '" + k + "'");
-      j[k] = v;
-    }
-  }
-  return samor::model::config_from_json(j.dump());
+  };
+  merge(fields_in);
+  if (!overrides.is_none()) merge(overrides);
+  return parse(j.dump());
+}
+
+samor::model::TokenizerConfig tokenizer_config_from(const py::object& config, const py::object& overrides) {
+  return config_from<samor::model::TokenizerConfig>(config, overrides, "tokenizer", "small",
+                                                    [](const std::string& t) { return samor::model::config_from_json(t); });
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -240,6 +247,90 @@ py::dict validation_dict(const samor::model::TokenizerValidationLog& v) {
   return d;
 }
 
+py::dict generator_step_dict(const samor::model::GeneratorStepLog& s) {
+  py::dict d;
+  d["step"] = s.step;
+  d["lr"] = s.lr;
+  d["total"] = s.total;
+  d["base"] = s.base;
+  d["residual"] = s.residual;
+  d["contrastive"] = s.contrastive;
+  d["base_accuracy"] = s.base_accuracy;
+  d["residual_accuracy"] = s.residual_accuracy;
+  d["grad_norm"] = s.grad_norm;
+  d["seconds"] = s.seconds;
+  return d;
+}
+
+py::dict generator_validation_dict(const samor::model::GeneratorValidationLog& v) {
+  py::dict d;
+  d["step"] = v.step;
+  d["clips"] = v.clips;
+  d["total"] = v.total;
+  d["base"] = v.base;
+  d["residual"] = v.residual;
+  d["base_accuracy"] = v.base_accuracy;
+  d["residual_accuracy"] = v.residual_accuracy;
+  return d;
+}
+
+// Where training clips come from, from the trainers' keyword arguments.
+samor::data::ClipSource clip_source(const std::string& data, int zoo_clips, const std::vector<std::string>& bvh,
+                                    const std::vector<std::string>& exclude, const std::vector<std::string>& holdout_family,
+                                    double validation_fraction, bool lenient, bool zoo_variation) {
+  samor::data::ClipSource s;
+  s.data = data;
+  s.bvh_dirs = bvh;
+  s.exclude = exclude;
+  s.holdout_family = holdout_family;
+  s.zoo_count = zoo_clips;
+  s.validation_fraction = validation_fraction;
+  s.lenient = lenient;
+  if (!zoo_variation) s.zoo_options = {};
+  return s;
+}
+
+// The loop both trainers' fit() run: steps with the GIL released, progress(dict) every `every`
+// steps and after each validation, checkpoints, Ctrl-C (or an exception in progress) between steps.
+template <class Trainer, class StepDict, class ValidationDict, class Save>
+py::dict fit_loop(const std::string& who, Trainer& t, long long steps, const std::function<void(py::dict)>& progress, long long every,
+                  long long validate_every, const std::optional<fs::path>& checkpoint, long long checkpoint_every, StepDict step_dict,
+                  ValidationDict validation_dict, Save save) {
+  if (steps < t.steps())
+    throw samor::error(who + ".fit: steps is the step to train to; the trainer is at step " + std::to_string(t.steps()) + " already");
+  if (every < 1) throw samor::error(who + ".fit: every must be >= 1");
+  py::dict last;
+  while (t.steps() < steps) {
+    decltype(t.step()) s;
+    {
+      py::gil_scoped_release nogil;
+      s = t.step();
+    }
+    if (!std::isfinite(s.total))
+      throw samor::error(who + ".fit: the loss became " + std::to_string(s.total) + " at step " + std::to_string(s.step));
+    last = step_dict(s);
+    if (validate_every > 0 && s.step % validate_every == 0) {
+      decltype(t.validate()) v;
+      {
+        py::gil_scoped_release nogil;
+        v = t.validate();
+      }
+      last["validation"] = validation_dict(v);
+    }
+    if (checkpoint && checkpoint_every > 0 && s.step % checkpoint_every == 0) {
+      py::gil_scoped_release nogil;
+      save(with_parent(*checkpoint));
+    }
+    if (progress && (s.step % every == 0 || s.step == steps || last.contains("validation"))) progress(last);
+    if (PyErr_CheckSignals() != 0) throw py::error_already_set();  // Ctrl-C stops between steps
+  }
+  if (checkpoint) {
+    py::gil_scoped_release nogil;
+    save(with_parent(*checkpoint));
+  }
+  return last;
+}
+
 // The tokenizer trainer with the clips it reads (the zoo and BVH folders, split by character).
 class PyTokenizerTrainer {
  public:
@@ -276,6 +367,46 @@ class PyTokenizerTrainer {
   }
   std::unique_ptr<samor::model::TokenizerTrainer> trainer_;
   std::size_t validation_characters_ = 0;
+};
+
+// The generator trainer on the codes a tokenizer file gives of the clips it reads.
+class PyGeneratorTrainer {
+ public:
+  PyGeneratorTrainer(const fs::path& tokenizer, samor::model::GeneratorConfig cfg, const samor::data::ClipSource& source,
+                     std::uint64_t seed, long long steps, const std::optional<fs::path>& text_table) {
+    tokenizer_ = fs::absolute(tokenizer.empty() ? samor::shipped_model_file("tokenizer.safetensors")
+                                                : samor::model_file_of(tokenizer, "tokenizer.safetensors"));
+    auto loaded = samor::model::load_tokenizer(tokenizer_);
+    cfg.adopt(loaded.model->config());
+    samor::model::GeneratorData gd;
+    if (text_table) {
+      gd.text = samor::model::TextEmbeddingTable::load(*text_table);
+      cfg.text_dim = gd.text.width();
+    }
+    cfg.validate();
+    auto clips = samor::data::load_training_clips(source, seed, static_cast<double>(loaded.model->config().fps), "samor.GeneratorTrainer");
+    samor::model::ClipCodec<float> codec(*loaded.model, loaded.stats);
+    gd.train = samor::model::encode_clips(codec, clips.train);
+    gd.validation = samor::model::encode_clips(codec, clips.validation);
+    if (!cfg.builtin_text())
+      for (const auto* set : {&gd.train, &gd.validation})
+        for (const auto& cc : *set)
+          if (!gd.text.contains(cc.caption))
+            throw samor::error("samor.GeneratorTrainer: " + text_table->string() + " has no vector for the caption '" + cc.caption + "' (" +
+                               cc.source + ")");
+    trainer_ = std::make_unique<samor::model::GeneratorTrainer>(cfg, std::move(gd), seed, steps);
+    metadata_ = {{"generator.tokenizer", tokenizer_.string()}, {"generator.tokenizer_id", samor::model::tokenizer_identity(tokenizer_)}};
+    if (text_table) metadata_["generator.text_table"] = fs::absolute(*text_table).string();
+  }
+  samor::model::GeneratorTrainer& get() { return *trainer_; }
+  const fs::path& tokenizer() const { return tokenizer_; }
+  // What a checkpoint records beside the weights: the tokenizer (path and identity), the text table.
+  const std::map<std::string, std::string>& metadata() const { return metadata_; }
+
+ private:
+  std::unique_ptr<samor::model::GeneratorTrainer> trainer_;
+  fs::path tokenizer_;
+  std::map<std::string, std::string> metadata_;
 };
 
 }  // namespace
@@ -708,17 +839,9 @@ PYBIND11_MODULE(_samor, m) {
                        const std::vector<std::string>& bvh, const std::vector<std::string>& exclude,
                        const std::vector<std::string>& holdout_family, double validation_fraction, bool lenient, bool zoo_variation,
                        std::uint64_t seed, long long steps) {
-             const auto cfg = config_from(config, overrides);
+             const auto cfg = tokenizer_config_from(config, overrides);
              if (steps < 0) throw samor::error("samor.TokenizerTrainer: steps must be >= 0 (0: no planned length)");
-             samor::data::ClipSource s;
-             s.data = data;
-             s.bvh_dirs = bvh;
-             s.exclude = exclude;
-             s.holdout_family = holdout_family;
-             s.zoo_count = zoo_clips;
-             s.validation_fraction = validation_fraction;
-             s.lenient = lenient;
-             if (!zoo_variation) s.zoo_options = {};
+             const auto s = clip_source(data, zoo_clips, bvh, exclude, holdout_family, validation_fraction, lenient, zoo_variation);
              py::gil_scoped_release nogil;
              return std::make_unique<PyTokenizerTrainer>(cfg, s, seed, steps);
            }),
@@ -762,39 +885,9 @@ PYBIND11_MODULE(_samor, m) {
           "fit",
           [](PyTokenizerTrainer& t, long long steps, const std::function<void(py::dict)>& progress, long long every,
              long long validate_every, const std::optional<fs::path>& checkpoint, long long checkpoint_every) {
-            if (steps < t.get().steps()) throw samor::error("samor.TokenizerTrainer.fit: steps is the step to train to, already past");
-            if (every < 1) throw samor::error("samor.TokenizerTrainer.fit: every must be >= 1");
-            py::dict last;
-            while (t.get().steps() < steps) {
-              samor::model::TokenizerStepLog s;
-              {
-                py::gil_scoped_release nogil;
-                s = t.get().step();
-              }
-              if (!std::isfinite(s.total))
-                throw samor::error("samor.TokenizerTrainer.fit: the loss became " + std::to_string(s.total) + " at step " +
-                                   std::to_string(s.step));
-              last = step_dict(s);
-              if (validate_every > 0 && s.step % validate_every == 0) {
-                samor::model::TokenizerValidationLog v;
-                {
-                  py::gil_scoped_release nogil;
-                  v = t.get().validate();
-                }
-                last["validation"] = validation_dict(v);
-              }
-              if (checkpoint && checkpoint_every > 0 && s.step % checkpoint_every == 0) {
-                py::gil_scoped_release nogil;
-                t.get().save(with_parent(*checkpoint));
-              }
-              if (progress && (s.step % every == 0 || s.step == steps || last.contains("validation"))) progress(last);
-              if (PyErr_CheckSignals() != 0) throw py::error_already_set();  // Ctrl-C stops between steps
-            }
-            if (checkpoint) {
-              py::gil_scoped_release nogil;
-              t.get().save(with_parent(*checkpoint));
-            }
-            return last;
+            return fit_loop("samor.TokenizerTrainer", t.get(), steps, progress, every, validate_every, checkpoint, checkpoint_every,
+                            step_dict, [](const auto& v) { return validation_dict(v); },
+                            [&](const fs::path& p) { t.get().save(p); });
           },
           py::arg("steps"), py::arg("progress") = nullptr, py::arg("every") = 10, py::arg("validate_every") = 0,
           py::arg("checkpoint") = py::none(), py::arg("checkpoint_every") = 0,
@@ -822,6 +915,92 @@ PYBIND11_MODULE(_samor, m) {
           },
           py::arg("path"), "The weights as a model ships (no optimizer state): Tokenizer.load reads it.")
       .def("tokenizer", &PyTokenizerTrainer::snapshot, "A Tokenizer holding a copy of the weights as they are now.");
+
+  py::class_<PyGeneratorTrainer>(m, "GeneratorTrainer",
+                                 "Trains the MaskGIT generator on a tokenizer's codes of captioned clips, as `samor train-generator` does.")
+      .def(py::init([](const std::optional<fs::path>& tokenizer, const py::object& config, const py::object& overrides, const std::string& data,
+                       int zoo_clips, const std::vector<std::string>& bvh, const std::vector<std::string>& exclude,
+                       const std::vector<std::string>& holdout_family, double validation_fraction, bool lenient, bool zoo_variation,
+                       std::uint64_t seed, long long steps, const std::optional<fs::path>& text_table) {
+             auto cfg = config_from<samor::model::GeneratorConfig>(config, overrides, "generator", "small", [](const std::string& t) {
+               return samor::model::generator_config_from_json(t);
+             });
+             if (steps < 0) throw samor::error("samor.GeneratorTrainer: steps must be >= 0 (0: no planned length)");
+             const auto s = clip_source(data, zoo_clips, bvh, exclude, holdout_family, validation_fraction, lenient, zoo_variation);
+             py::gil_scoped_release nogil;
+             return std::make_unique<PyGeneratorTrainer>(tokenizer.value_or(fs::path{}), cfg, s, seed, steps, text_table);
+           }),
+           py::arg("tokenizer") = py::none(), py::arg("config") = "small", py::arg("overrides") = py::none(), py::arg("data") = "zoo",
+           py::arg("zoo_clips") = 2000, py::arg("bvh") = std::vector<std::string>{}, py::arg("exclude") = std::vector<std::string>{},
+           py::arg("holdout_family") = std::vector<std::string>{}, py::arg("validation_fraction") = 0.05, py::arg("lenient") = false,
+           py::arg("zoo_variation") = true, py::arg("seed") = 1, py::arg("steps") = 0, py::arg("text_table") = py::none(),
+           "tokenizer: the tokenizer file, run directory or model folder whose codes it learns (None: the shipped one);\n"
+           "the clips are encoded once, here. config: 'tiny', 'small' or a dict; overrides: fields to change.\n"
+           "text_table: precomputed caption vectors (safetensors) instead of the built-in text encoder.")
+      .def_property_readonly("config", [](PyGeneratorTrainer& t) { return json_to_python(samor::model::to_json(t.get().model().config())); })
+      .def_property_readonly("tokenizer", [](const PyGeneratorTrainer& t) { return t.tokenizer().string(); }, "the tokenizer file it learns")
+      .def_property_readonly("steps", [](PyGeneratorTrainer& t) { return t.get().steps(); }, "steps trained so far")
+      .def_property_readonly("train_clips", [](PyGeneratorTrainer& t) { return t.get().data().train.size(); })
+      .def_property_readonly("validation_clips", [](PyGeneratorTrainer& t) { return t.get().data().validation.size(); })
+      .def(
+          "step",
+          [](PyGeneratorTrainer& t) {
+            samor::model::GeneratorStepLog s;
+            {
+              py::gil_scoped_release nogil;
+              s = t.get().step();
+            }
+            return generator_step_dict(s);
+          },
+          "One optimization step on a random batch; its losses and accuracies as a dict.")
+      .def(
+          "validate",
+          [](PyGeneratorTrainer& t, std::size_t max_clips) {
+            samor::model::GeneratorValidationLog v;
+            {
+              py::gil_scoped_release nogil;
+              v = t.get().validate(max_clips);
+            }
+            return generator_validation_dict(v);
+          },
+          py::arg("max_clips") = 128, "Masked-token losses and accuracies on the held-out characters (fixed noise) as a dict.")
+      .def(
+          "fit",
+          [](PyGeneratorTrainer& t, long long steps, const std::function<void(py::dict)>& progress, long long every, long long validate_every,
+             const std::optional<fs::path>& checkpoint, long long checkpoint_every) {
+            return fit_loop("samor.GeneratorTrainer", t.get(), steps, progress, every, validate_every, checkpoint, checkpoint_every,
+                            generator_step_dict, [](const auto& v) { return generator_validation_dict(v); },
+                            [&](const fs::path& p) { t.get().save(p, t.metadata()); });
+          },
+          py::arg("steps"), py::arg("progress") = nullptr, py::arg("every") = 10, py::arg("validate_every") = 0,
+          py::arg("checkpoint") = py::none(), py::arg("checkpoint_every") = 0,
+          "Trains until `steps` steps are done, as TokenizerTrainer.fit does (progress(dict) every `every` steps,\n"
+          "validation every `validate_every` under 'validation', checkpoints). Returns the last step's dict.")
+      .def(
+          "save",
+          [](PyGeneratorTrainer& t, const fs::path& p) {
+            py::gil_scoped_release nogil;
+            t.get().save(with_parent(p), t.metadata());
+          },
+          py::arg("path"), "A checkpoint that resume() continues from exactly; Generator.load reads it (with its tokenizer).")
+      .def(
+          "resume",
+          [](PyGeneratorTrainer& t, const fs::path& p) {
+            py::gil_scoped_release nogil;
+            t.get().resume(p);
+          },
+          py::arg("path"), "Continues from a checkpoint of the same configuration and data.")
+      .def(
+          "export",
+          [](PyGeneratorTrainer& t, const fs::path& p, const std::optional<std::string>& tokenizer_ref) {
+            auto meta = t.metadata();
+            if (tokenizer_ref) meta["generator.tokenizer"] = *tokenizer_ref;
+            py::gil_scoped_release nogil;
+            samor::model::save_generator(with_parent(p), t.get().model(), t.get().steps(), meta);
+          },
+          py::arg("path"), py::arg("tokenizer_ref") = py::none(),
+          "The weights as a model ships; tokenizer_ref: how the file names its tokenizer (e.g. 'tokenizer.safetensors'\n"
+          "beside it; default: the absolute path). Generator.load reads it.");
 
   // --- Pictures and pages --------------------------------------------------------------------
   m.def(
@@ -858,6 +1037,6 @@ PYBIND11_MODULE(_samor, m) {
 
   // The types present themselves as samor.X (where users find them), not samor._samor.X.
   for (const char* name : {"Error", "ParseError", "IoError", "ShapeError", "Skeleton", "Clip", "Rig", "Tokens", "Tokenizer",
-                           "EditResult", "Generator", "TokenizerTrainer"})
+                           "EditResult", "Generator", "TokenizerTrainer", "GeneratorTrainer"})
     m.attr(name).attr("__module__") = "samor";
 }

@@ -24,6 +24,7 @@ from ._samor import (  # noqa: E402,F401
     EditResult,
     Error,
     Generator,
+    GeneratorTrainer,
     IoError,
     ParseError,
     Rig,
@@ -47,7 +48,7 @@ from ._samor import (  # noqa: E402,F401
 )
 
 __all__ = [
-    "Clip", "EditResult", "Error", "Generator", "IoError", "ParseError", "Rig", "ShapeError", "Skeleton",
+    "Clip", "EditResult", "Error", "Generator", "GeneratorTrainer", "IoError", "ParseError", "Rig", "ShapeError", "Skeleton",
     "Tokenizer", "TokenizerTrainer", "Tokens", "feature_dim", "num_threads", "part_slots", "read_clip",
     "read_rig", "render_strip", "set_num_threads", "write_bvh", "write_view", "zoo", "zoo_families",
 ]

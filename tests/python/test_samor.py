@@ -326,6 +326,29 @@ def test_training_reports_progress_checkpoints_and_resumes_exactly(tmp_path):
     assert samor.Tokenizer.load(tmp_path / "run").encode(clip).codes.shape == snap.shape
 
 
+@needs_model
+def test_generator_training_resumes_exactly_and_its_export_generates(tmp_path):
+    args = dict(config="tiny", zoo_clips=40, seed=2, steps=6)
+    a = samor.GeneratorTrainer(**args)
+    assert a.config["name"] == "tiny" and a.train_clips > 0 and a.validation_clips > 0
+    assert a.config["parts"] == 8 and pathlib.Path(a.tokenizer).is_absolute()
+    rows = []
+    a.fit(3, progress=rows.append, every=1, validate_every=3, checkpoint=tmp_path / "gen" / "checkpoint.safetensors", checkpoint_every=3)
+    assert [r["step"] for r in rows] == [1, 2, 3] and 0 <= rows[-1]["validation"]["base_accuracy"] <= 1
+    tail_a = [a.step()["total"] for _ in range(2)]
+    b = samor.GeneratorTrainer(**args)
+    b.resume(tmp_path / "gen" / "checkpoint.safetensors")
+    assert b.steps == 3 and [b.step()["total"] for _ in range(2)] == tail_a
+    b.export(tmp_path / "exported" / "generator.safetensors")
+    gen = samor.Generator.load(tmp_path / "exported")
+    rig = samor.zoo(1, seed=5)[0]
+    tokens = gen.generate("a person walks forward", rig, seconds=1.0)
+    assert tokens.codes.shape[1:] == (8, gen.tokenizer.config["rvq_layers"])
+    assert samor.Generator.load(tmp_path / "gen").config["name"] == "tiny"  # the run's checkpoint loads too
+    with pytest.raises(samor.Error, match="unknown generator configuration field"):
+        samor.GeneratorTrainer(config="tiny", overrides={"bogus": 1}, zoo_clips=10)
+
+
 def test_training_stops_on_an_exception_in_progress_and_refuses_bad_configs():
     t = samor.TokenizerTrainer("tiny", zoo_clips=30, seed=1)
 
