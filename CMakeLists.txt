@@ -49,9 +49,10 @@ target_link_libraries(samor_single INTERFACE Eigen3::Eigen xsimd Threads::Thread
 add_library(samor_native INTERFACE)
 target_compile_options(samor_native INTERFACE -march=native)
 # GCC 12 flags the self-initialized `__Y = __Y` inside its own AVX-512 intrinsic headers
-# (reached through xsimd's exp/erf kernels) as maybe-uninitialized: a false positive.
+# (reached through xsimd's exp/erf kernels) as maybe-uninitialized, or, once inlined into a
+# larger function, as uninitialized: false positives, both.
 if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-  target_compile_options(samor_native INTERFACE -Wno-maybe-uninitialized)
+  target_compile_options(samor_native INTERFACE -Wno-maybe-uninitialized -Wno-uninitialized)
 endif()
 
 # What our tests, examples, benchmarks and the Python module compile against (see SAMOR_USE_SINGLE_INCLUDE).

@@ -8,11 +8,6 @@
 # NO_EXTRAS: no link-time optimization (minutes of linking on a 2-core machine for nothing measurable).
 pybind11_add_module(samor_python MODULE NO_EXTRAS samor_module.cpp)
 target_link_libraries(samor_python PRIVATE samor_under_test samor_warnings samor_native)
-# GCC 12 flags the self-initialized `__Y = __Y` of its own AVX-512 intrinsic headers once they are
-# inlined into this module (-Wuninitialized; samor_native silences the maybe- form of the same).
-if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-  target_compile_options(samor_python PRIVATE -Wno-uninitialized)
-endif()
 # The build tree's module loads the source tree's shipped model; the installed package sets
 # SAMOR_MODEL_DIR to the copy installed beside it (__init__.py).
 target_compile_definitions(samor_python PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")
