@@ -375,7 +375,9 @@ bool is_front(PartSlot s) { return s == PartSlot::front_left || s == PartSlot::f
 
 }  // namespace
 
-TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep their part slots", "[skeleton][shared][parts]") {
+// [long]: every shared rig in five transformed copies: 2 s in release, 47 s under ASan, where the
+// renamed / re-rooted copies and the rig-level consistency test still run the same slot code.
+TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep their part slots", "[skeleton][shared][parts][long]") {
   const auto files = shared_bvh_files();
   if (files.empty()) {
     WARN("../shared/data/bvh not found: skipped");

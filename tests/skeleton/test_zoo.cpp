@@ -248,7 +248,9 @@ TEST_CASE("zoo: feet in contact with the floor do not slide", "[zoo]") {
   REQUIRE(contacts > 1000);
 }
 
-TEST_CASE("zoo: pace variation, tremor and heading wander change the motion, not the characters", "[zoo]") {
+// [long]: statistics over the whole zoo five times: 1.3 s in release, 55 s under ASan, where the
+// varied zoo still runs through the training-clip tests (training_zoo_options is the default).
+TEST_CASE("zoo: pace variation, tremor and heading wander change the motion, not the characters", "[zoo][long]") {
   const int n = static_cast<int>(zoo_pairs().size());
   const auto plain = make_zoo(n, 7), also_plain = make_zoo(n, 7, ZooOptions{});
   const auto paced = make_zoo(n, 7, ZooOptions{0.6, 0}), varied = make_zoo(n, 7, ZooOptions{0.6, 1.0});
