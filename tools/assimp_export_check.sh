@@ -19,12 +19,8 @@ set -euo pipefail
 exporter="${1:?usage: assimp_export_check.sh TEST_IO}"
 command -v assimp >/dev/null || { echo "skipped: assimp not found (Debian: apt-get install assimp-utils)"; exit 77; }
 
-tmp="$(mktemp -d)"
-trap 'rm -rf "$tmp"' EXIT
-SAMOR_EXPORT_DIR="$tmp" "$exporter" "[write_exports]" >"$tmp/export.log" 2>&1 ||
-  { echo "writing the export cases failed:" >&2; cat "$tmp/export.log" >&2; exit 1; }
-mapfile -t names <"$tmp/names.txt"
-((${#names[@]})) || { echo "the exporter wrote no cases" >&2; exit 1; }
+source "$(dirname "${BASH_SOURCE[0]}")/export_cases.sh"
+write_export_cases "$exporter"
 for n in "${names[@]}"; do
   assimp dump "$tmp/$n.bvh" "$tmp/$n.assxml" >"$tmp/$n.log" 2>&1 ||
     { echo "assimp could not read $n.bvh:" >&2; tail -5 "$tmp/$n.log" >&2; exit 1; }

@@ -24,12 +24,8 @@ if [[ "${3:-}" == "--fixtures" ]]; then fixtures="${4:?--fixtures needs a direct
 command -v blender >/dev/null || { echo "skipped: blender not found (Debian: apt-get install blender)"; exit 77; }
 [[ -f "$shared/tools/blender_fk.py" ]] || { echo "skipped: no $shared/tools/blender_fk.py"; exit 77; }
 
-tmp="$(mktemp -d)"
-trap 'rm -rf "$tmp"' EXIT
-SAMOR_EXPORT_DIR="$tmp" "$exporter" "[write_exports]" >"$tmp/export.log" 2>&1 ||
-  { echo "writing the export cases failed:" >&2; cat "$tmp/export.log" >&2; exit 1; }
-mapfile -t names <"$tmp/names.txt"
-((${#names[@]})) || { echo "the exporter wrote no cases" >&2; exit 1; }
+source "$(dirname "${BASH_SOURCE[0]}")/export_cases.sh"
+write_export_cases "$exporter"
 for n in "${names[@]}"; do
   blender -b --factory-startup --python "$shared/tools/blender_fk.py" -- "$tmp/$n.bvh" "$tmp/$n.blender.json" \
     >"$tmp/$n.log" 2>&1 || { echo "blender failed on $n.bvh:" >&2; cat "$tmp/$n.log" >&2; exit 1; }

@@ -27,12 +27,8 @@ if [[ ! -f "$tool/node_modules/three/examples/jsm/loaders/BVHLoader.js" ]]; then
   (cd "$tool" && npm ci --no-audit --no-fund >/dev/null 2>&1) || { echo "skipped: npm ci could not install three into $tool"; exit 77; }
 fi
 
-tmp="$(mktemp -d)"
-trap 'rm -rf "$tmp"' EXIT
-SAMOR_EXPORT_DIR="$tmp" "$exporter" "[write_exports]" >"$tmp/export.log" 2>&1 ||
-  { echo "writing the export cases failed:" >&2; cat "$tmp/export.log" >&2; exit 1; }
-mapfile -t names <"$tmp/names.txt"
-((${#names[@]})) || { echo "the exporter wrote no cases" >&2; exit 1; }
+source "$(dirname "${BASH_SOURCE[0]}")/export_cases.sh"
+write_export_cases "$exporter"
 for n in "${names[@]}"; do
   # ':' in ROOT / JOINT names becomes '_' (three's PropertyBinding cannot bind such names).
   sed -E '/^[[:space:]]*(ROOT|JOINT)[[:space:]]/ s/:/_/g' "$tmp/$n.bvh" >"$tmp/$n.three.bvh"
