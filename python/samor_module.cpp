@@ -565,11 +565,15 @@ PYBIND11_MODULE(_samor, m) {
             d["origin"] = std::vector<double>{f.origin[0], f.origin[1], f.origin[2]};
             d["yaw"] = f.yaw;
             d["fps"] = f.fps;
+            std::vector<std::vector<double>> rs;
+            for (const auto& row : f.root_standing) rs.emplace_back(row.begin(), row.end());
+            d["root_standing"] = rs;
             return d;
           },
           py::arg("fps") = 20.0,
           "How the file was brought into the canonical frame: its up axis, scale (1 / rest extent), origin, the\n"
-          "yaw turned so that frame 0 faces +Z, and the frame rate.")
+          "yaw turned so that frame 0 faces +Z, the frame rate, and root_standing (3x3 rows): the root's rotation\n"
+          "relative to its facing when the rig stands, which the features' root rotation is relative to.")
       .def(
           "part_slots",
           [](const samor::Clip& c, double fps) {

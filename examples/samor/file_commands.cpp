@@ -7,6 +7,7 @@
 #include "common.hpp"
 
 #include <algorithm>
+#include <numbers>
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -77,6 +78,7 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
       bool bind_pose = false;  // a zero pose with the bones along one axis
       const char* body_from = "offsets";  // the pose slots and scale are read from
       double scale = extent > 0 ? 1 / extent : 1;  // file units -> normalized units
+      double root_turn = 0;  // degrees the root's standing rotation is from upright (CanonicalFrame::root_standing)
       PartSlots slots;
       if (d.motion.frames() > 0) {
         const CanonicalClip c = canonicalize_rig(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0);
@@ -86,6 +88,8 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
         const auto source = standing_pose(c).source;
         body_from = source == StandingPose::rest ? "rest pose" : source == StandingPose::offsets ? "offsets" : "mean pose";
         scale = c.frame.scale;
+        const Mat3& rs = c.frame.root_standing;
+        root_turn = std::acos(std::clamp((rs[0][0] + rs[1][1] + rs[2][2] - 1) / 2, -1.0, 1.0)) * 180 / std::numbers::pi;
         slots = part_slots(c);
       } else {
         slots = part_slots(sk);
@@ -104,6 +108,7 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
       j["degenerate_bind_pose"] = bind_pose;
       j["body_from"] = body_from;
       j["canonical_scale"] = scale;
+      j["root_standing_degrees"] = root_turn;
       nlohmann::json joints = nlohmann::json::array();
       for (index_t k = 0; k < sk.joint_count(); ++k) {
         const auto& name = sk.names[static_cast<std::size_t>(k)];
@@ -129,6 +134,9 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
                     units_guess(extent).c_str(), up == 2 ? "Z" : "Y", left[0] + left[1] + left[2] < 0 ? "-" : "+",
                     left[0] != 0 ? "X" : left[1] != 0 ? "Y" : "Z");
         std::printf("  body read from its %s; canonical scale %.6g (1 / %.4g file units)\n", body_from, scale, 1 / scale);
+        if (root_turn > 10)
+          std::printf("  its root is authored turned %.0f degrees from upright when the character stands: the "
+                      "features read the root's rotation relative to that\n", root_turn);
         if (bind_pose)
           std::printf("  its zero pose is a bind pose with the bones along one axis: the body (slots, facing) is read "
                       "from the motion's mean pose (each joint's mean rotation), the scale from the rig's stretched "

@@ -51,6 +51,8 @@ struct ModelCommands {
   double decoder_attention_weight = -1;  // -1: the configuration's
   double trajectory_weight = -1;         // -1: the configuration's
   std::string anchor_pose;               // empty: the configuration's
+  double root_augmentation = -1;         // -1: the configuration's
+  std::string init_from;                 // fine-tuning: the model whose weights the run starts from
   int threads = 0;
   // eval and friends
   std::string model;
@@ -100,6 +102,7 @@ int cmd_train(ModelCommands& c) {
   if (c.no_names) cfg.use_names = false;
   if (c.slot_prior) cfg.slot_attention_prior = true;
   if (!c.anchor_pose.empty()) cfg.anchor_pose = c.anchor_pose;
+  if (c.root_augmentation >= 0) cfg.root_augmentation = c.root_augmentation;
   if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
@@ -115,6 +118,8 @@ int cmd_train(ModelCommands& c) {
   std::unique_ptr<model::TokenizerTrainer> trainer;
   if (c.resume) {
     if (!fs::exists(ckpt)) throw error("samor train --resume: " + ckpt.string() + " does not exist");
+    if (!c.init_from.empty())
+      std::fprintf(stderr, "samor train: --resume continues the run's own weights; --init-from is not read again\n");
     const auto f = io::SafetensorsFile::open(ckpt);
     optim::RunPlan stored;
     double stored_seconds = 0;
@@ -137,6 +142,12 @@ int cmd_train(ModelCommands& c) {
       throw error("samor train: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
     trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, total);
     if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
+    if (!c.init_from.empty()) {
+      const fs::path from = model_file_of(c.init_from);
+      trainer->initialize_from(from);
+      std::fprintf(stderr, "samor train: fine-tuning %s (its weights, codebooks and normalization; a fresh optimizer)\n",
+                   from.string().c_str());
+    }
   }
   io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "samor train: config %s, %lld parameters, %zu training windows, %zu validation windows\n",
@@ -430,6 +441,13 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
                 "The pose the skeleton anchor reads: standing (the rig's standing pose, the default) or first_frame "
                 "(each clip's frame 0, as models trained before 2026-12-19)")
       ->check(CLI::IsMember({"standing", "first_frame"}));
+  t->add_option("--root-augmentation", c->root_augmentation,
+                "Share of training windows whose root path is changed (speed x 1/3..3, direction +-20 deg, turn "
+                "+-0.03 rad per frame) while the pose stays, so the model carries the path it is given; 0: off")
+      ->check(finite_range(0, 1));
+  t->add_option("--init-from", c->init_from,
+                "Fine-tune: start from this model's weights, codebooks and normalization (run directory, checkpoint or "
+                "exported tokenizer; same architecture) with a fresh optimizer and this run's schedule");
   t->add_flag("--slot-prior", c->slot_prior,
               "Add the slot labels, log(label + 0.1), to the pooling and inverse-pooling attention logits");
   add_threads_option(t, c->threads);

@@ -10,5 +10,6 @@
 #include <samor/data/split.hpp>
 #include <samor/data/windows.hpp>
 #include <samor/data/batch.hpp>
+#include <samor/data/root_augmentation.hpp>
 #include <samor/data/stats.hpp>
 #include <samor/data/training_clips.hpp>

@@ -6956,6 +6956,11 @@ struct CanonicalFrame {
   double fps = 20.0;
   Vec3 root_left{1, 0, 0};  // the rig's left in its root joint's frame (turned axes; rig_left()):
                             // see facing_yaw
+  // The root's rotation relative to its own facing when the rig stands (canonicalize_rig:
+  // the standing pose; identity for a plain canonicalize and for rigs that stand in their
+  // rest pose). The feature codec's root rotation is relative to it, so that a rig whose
+  // root is authored turned (LAFAN's hips lie on their side) reads upright like the zoo.
+  Mat3 root_standing = identity3();
   /// The turn from file axes to Y-up: identity, or -90 degrees about X for Z-up.
   Mat3 axis_turn() const { return up_axis == 2 ? Mat3{{{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}} : identity3(); }
   /// Rotation from the (turned) file frame into the canonical frame: R_y(-yaw) * turn.
@@ -7064,7 +7069,9 @@ inline CanonicalClip canonicalize(const Skeleton& sk, const Motion& m, double fp
 //   0      facing change yaw[t+1] - yaw[t] (radians per frame)
 //   1      root height
 //   2      0
-//   3..8   6D of the root rotation relative to F_t
+//   3..8   6D of the root rotation relative to F_t and to the rig's standing root
+//          (R = F_t^-1 G_t S^-1, S = CanonicalFrame::root_standing: identity when the rig
+//          stands in its rest pose)
 //   9..11  root velocity in F_t
 //   12     contact, as for other joints
 // Decoding integrates the root: yaw_0 = 0 and the root starts above the origin (the
@@ -7124,7 +7131,7 @@ inline Tensor<float, dynamic_shape<3>> encode_features(const CanonicalClip& c, C
         row[0] = static_cast<float>(dyaw);
         row[1] = static_cast<float>(root[1]);
         row[2] = 0.0f;
-        local = inv_face * c.global_rotations[static_cast<std::size_t>(t * J)];
+        local = inv_face * c.global_rotations[static_cast<std::size_t>(t * J)] * transpose(c.frame.root_standing);
       } else {
         const Vec3 rel = inv_face * (pos(t, j) - root);
         for (int a = 0; a < 3; ++a) row[a] = static_cast<float>(rel[static_cast<std::size_t>(a)]);
@@ -7147,9 +7154,10 @@ struct DecodedMotion {
 };
 
 /// Inverse of encode_features: integrates the root's facing and velocity, then places
-/// every joint at root + F_t * relative position.
+/// every joint at root + F_t * relative position. root_standing: the rig's
+/// (CanonicalFrame::root_standing), for the root's rotation; positions do not depend on it.
 template <class S>
-DecodedMotion decode_features(const Tensor<float, S>& f) {
+DecodedMotion decode_features(const Tensor<float, S>& f, const Mat3& root_standing = identity3()) {
   static_assert(S::rank == 3, "samor::decode_features: features must be (T, J, 13)");
   const index_t T = f.extents()[0], J = f.extents()[1];
   if (f.extents()[2] != feature_dim)
@@ -7170,7 +7178,7 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
       for (int k = 0; k < 6; ++k) r6[static_cast<std::size_t>(k)] = row[3 + k];
       Mat3 r = matrix_from_6d(r6);
       if (j == 0) {
-        r = face * r;
+        r = face * r * root_standing;
       } else {
         const Vec3 p = rp + face * Vec3{row[0], row[1], row[2]};
         for (int a = 0; a < 3; ++a) d.positions(t, j, a) = p[static_cast<std::size_t>(a)];
@@ -7886,6 +7894,15 @@ enum class RigFacing { root_z, rig_left };
 /// `standing`, where given, receives the clip's standing_pose (it does not depend on the facing
 /// or the scale), so that a caller reading the rig from it (part_slots, standing_anchor) does not
 /// compute it again.
+/// The root's rotation relative to its facing in the standing pose `sp`, canonical axes
+/// (CanonicalFrame::root_standing): R_y(-facing) * R, R the standing root's rotation as the
+/// canonical frame writes rotations (conjugated by the axis turn).
+inline Mat3 root_standing_rotation(const CanonicalClip& c, const StandingPose& sp) {
+  const Mat3 turn = c.frame.axis_turn();
+  const Mat3 r = turn * sp.root_rotation * transpose(turn);
+  return axis_rotation(1, -facing_yaw(r, c.frame.root_left)) * r;
+}
+
 inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, double fps = 20.0,
                                       RigFacing facing = RigFacing::rig_left, StandingPose* standing = nullptr) {
   CanonicalClip c = canonicalize(sk, m, fps);
@@ -7895,6 +7912,7 @@ inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, doubl
     if (!(left[0] == 1.0)) c = canonicalize(sk, m, fps, left);
   }
   const bool degenerate = degenerate_bind_pose(c, sp);
+  c.frame.root_standing = root_standing_rotation(c, sp);
   if (standing) *standing = std::move(sp);
   if (!degenerate) return c;
   const double extent = standing_extent_per_stretched_length * stretched_length(sk);
@@ -14708,19 +14726,20 @@ inline std::string character_id(const Skeleton& sk) {
   return detail::hex64(h);
 }
 
-/// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the root's +Z facing, the
-/// standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
+/// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the rig's own facing from
+/// its left (rig_left), the standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
 /// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or the mean pose)
 /// and the normalized names; the rest anchor is that standing pose in the canonical frame
 /// (standing_anchor), first_pose frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
                             double fps = 20) {
-  // The default facing (the root's +Z): turning the shared dog and LaFAN, whose roots are
-  // authored another way, to face where they walk (canonicalize_rig with RigFacing::rig_left) made the
-  // shipped tokenizer's error on the dog worse (docs/QUALITY.md), so clips keep it for now.
+  // The rig's own facing: the shared dog and LaFAN, whose roots are authored another way, face
+  // where they walk, not their root's +Z (the dog's side). Since the root rotation became relative
+  // to the standing root it halved the error on the chicken and the dog (docs/QUALITY.md); before,
+  // it had made the dog worse. Rigs whose left is their root's +X (the zoo, most files) are unchanged.
   StandingPose standing;  // computed once, for the scale, the slots and the anchor
-  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z, &standing);
+  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::rig_left, &standing);
   const index_t J = sk.joint_count();
   MotionClip clip;
   clip.source = std::move(source);
@@ -15441,6 +15460,97 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
 
 }  // namespace samor::data
 // ---- end samor/data/batch.hpp ----
+// ---- begin samor/data/root_augmentation.hpp ----
+// Root-motion augmentation of training windows: the root's path changed while the body's pose
+// stays, so that a tokenizer learns to carry the root channels it is given instead of guessing
+// the path from the gait. Without it a model trained on the zoo read the speed of a real
+// walk off its legs: on an unseen LAFAN walk it decoded the same 0.008 units per frame for
+// inputs moving 0.007 to 0.057 (docs/QUALITY.md).
+//
+// For a window picked with probability `probability`, one draw each:
+//   speed    the root's horizontal velocity scaled by s, log-uniform in [1/speed_range, speed_range]
+//   heading  the velocity's direction turned about +Y by up to +-heading_range radians
+//   turn     up to +-turn_range radians per frame added to the facing change
+// The other joints' velocities (feature dims 9..11) follow exactly, v_j = v_root + R_y(dyaw)
+// rel_j(t+1) - rel_j(t) (features.hpp), rel_j(t+1) of the window's last frame taken as
+// rel_j(t); contacts (dim 12) are relabelled from the new speeds as encode_features does.
+// Runs on features before normalization.
+//
+//   samor::data::RootAugmentation aug{0.5, 3.0, 0.35, 0.03};
+//   samor::data::augment_root_motion(batch, aug, rng);  // batch.features (B, T, Jmax, 13)
+
+#include <cmath>
+#include <string>
+
+
+namespace samor::data {
+
+/// How often and how far the root's path is changed (see the header comment).
+struct RootAugmentation {
+  double probability = 0;     // share of windows changed; 0 = off
+  double speed_range = 3.0;   // >= 1: speed scaled within [1/r, r], log-uniform
+  double heading_range = 0.35;  // radians the velocity's direction turns at most
+  double turn_range = 0.03;   // radians per frame added to the facing change at most
+  ContactOptions contact{};   // the contact label's thresholds (encode_features' defaults)
+
+  /// Throws samor::error naming the first field out of range.
+  void validate() const {
+    auto fail = [](const std::string& why) { throw error("samor::data::RootAugmentation: " + why); };
+    if (!(probability >= 0 && probability <= 1)) fail("probability must be in [0, 1]");
+    if (!(speed_range >= 1 && speed_range <= 100)) fail("speed_range must be in [1, 100]");
+    if (!(heading_range >= 0 && heading_range <= 3.15)) fail("heading_range must be in [0, pi]");
+    if (!(turn_range >= 0 && turn_range <= 0.5)) fail("turn_range must be in [0, 0.5] radians per frame");
+  }
+};
+
+/// Changes the root path of one window, features (T, J, 13) at `f` (row-major, `stride`
+/// rows per frame, the first J real): speed scale s, heading turn phi, extra turn per frame delta.
+inline void change_root_path(float* f, index_t T, index_t J, index_t stride, double s, double phi, double delta,
+                             const ContactOptions& contact) {
+  constexpr index_t D = feature_dim;
+  const Mat3 head = axis_rotation(1, phi);
+  for (index_t t = 0; t < T; ++t) {
+    float* frame = f + t * stride * D;
+    const float* next = t + 1 < T ? frame + stride * D : frame;  // rel_j(t+1); the last frame's own
+    float* root = frame;
+    const double theta = root[0], theta2 = theta + delta;
+    const Vec3 v_old{root[9], root[10], root[11]};
+    Vec3 v_new = head * Vec3{s * v_old[0], v_old[1], s * v_old[2]};
+    const Mat3 turn_old = axis_rotation(1, theta), turn_new = axis_rotation(1, theta2);
+    root[0] = static_cast<float>(theta2);
+    for (int a = 0; a < 3; ++a) root[9 + a] = static_cast<float>(v_new[static_cast<std::size_t>(a)]);
+    const double root_height = root[1];
+    root[12] = (root_height <= contact.height && std::hypot(v_new[0], v_new[2]) <= contact.speed) ? 1.0f : 0.0f;
+    const Vec3 dv = v_new - v_old;
+    for (index_t j = 1; j < J; ++j) {
+      float* row = frame + j * D;
+      const float* nrow = next + j * D;
+      const Vec3 rel_next{nrow[0], nrow[1], nrow[2]};
+      const Vec3 v = Vec3{row[9], row[10], row[11]} + dv + (turn_new * rel_next - turn_old * rel_next);
+      for (int a = 0; a < 3; ++a) row[9 + a] = static_cast<float>(v[static_cast<std::size_t>(a)]);
+      row[12] = (root_height + row[1] <= contact.height && std::hypot(v[0], v[2]) <= contact.speed) ? 1.0f : 0.0f;
+    }
+  }
+}
+
+/// Changes the root path of each window of `b` (unnormalized features) with probability
+/// aug.probability; draws from rng only as many numbers as the batch has windows times four.
+inline void augment_root_motion(Batch& b, const RootAugmentation& aug, Rng& rng) {
+  aug.validate();
+  if (aug.probability <= 0) return;
+  const index_t B = b.size(), T = b.frames(), Jmax = b.max_joints();
+  const double log_range = std::log(aug.speed_range);
+  for (index_t i = 0; i < B; ++i) {
+    // Four draws per window whether it is changed or not: the stream stays aligned.
+    const double pick = rng.uniform(), u_s = rng.uniform(-1, 1), u_h = rng.uniform(-1, 1), u_t = rng.uniform(-1, 1);
+    if (pick >= aug.probability) continue;
+    change_root_path(b.features.data() + i * T * Jmax * feature_dim, T, b.joint_counts[static_cast<std::size_t>(i)], Jmax,
+                     std::exp(u_s * log_range), u_h * aug.heading_range, u_t * aug.turn_range, aug.contact);
+  }
+}
+
+}  // namespace samor::data
+// ---- end samor/data/root_augmentation.hpp ----
 // ---- begin samor/data/stats.hpp ----
 // Normalization statistics of the features (DESIGN.md step 6): mean and standard deviation
 // of each of the 13 feature dimensions over a training set, one set for the root rows
@@ -16429,6 +16539,15 @@ struct TokenizerConfig {
   // min(K, 8) tokens: a part starts out reading its slot's joints and a joint its slot's
   // token, on every rig, seen or not. false = off (DESIGN.md's method).
   bool slot_attention_prior = false;
+  // Root-motion augmentation (data/root_augmentation.hpp): the share of training windows
+  // whose root path is changed (speed scaled within [1/r, r], travel direction turned by up to
+  // the heading range, up to the turn range added to every frame's facing change) while the
+  // body's pose stays: the decoder learns to carry the root channels instead of guessing the
+  // path from the gait. A configuration stored before the fields existed reads 0 (off).
+  double root_augmentation = 0.0;
+  double root_speed_range = 3.0;     // r >= 1
+  double root_heading_range = 0.35;  // radians
+  double root_turn_range = 0.03;     // radians per frame
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
@@ -16463,6 +16582,10 @@ struct TokenizerConfig {
     if (!(position_weight >= 0) || !(trajectory_weight >= 0)) fail("position and trajectory weights must be >= 0");
     if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
       fail("attention supervision weights must be >= 0");
+    if (!(root_augmentation >= 0 && root_augmentation <= 1)) fail("root_augmentation must be in [0, 1]");
+    if (!(root_speed_range >= 1 && root_speed_range <= 100)) fail("root_speed_range must be in [1, 100]");
+    if (!(root_heading_range >= 0 && root_heading_range <= 3.15)) fail("root_heading_range must be in [0, pi]");
+    if (!(root_turn_range >= 0 && root_turn_range <= 0.5)) fail("root_turn_range must be in [0, 0.5]");
   }
 
   /// "tiny", "small" or "reference"; throws samor::error for another name.
@@ -16567,7 +16690,8 @@ inline std::string config_differences(const std::string& stored, const std::stri
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
   X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
-  X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+  X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior)            \
+  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
 inline std::string to_json(const TokenizerConfig& c) {
@@ -16578,6 +16702,24 @@ inline std::string to_json(const TokenizerConfig& c) {
   SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
   return j.dump();
+}
+
+/// The fields of the architecture (what the weights' shapes and the forward pass depend on) in
+/// which two configurations differ, as config_differences writes them; empty when a model of
+/// one can start from the weights of the other (fine-tuning with other losses or schedule).
+inline std::string architecture_differences(const TokenizerConfig& a, const TokenizerConfig& b) {
+  auto arch = [](const TokenizerConfig& c) {
+    nlohmann::ordered_json j;
+#define SAMOR_ARCH_FIELD(f) j[#f] = c.f;
+    SAMOR_ARCH_FIELD(d_model) SAMOR_ARCH_FIELD(heads) SAMOR_ARCH_FIELD(ff_mult) SAMOR_ARCH_FIELD(encoder_blocks)
+    SAMOR_ARCH_FIELD(decoder_blocks) SAMOR_ARCH_FIELD(downsample) SAMOR_ARCH_FIELD(parts) SAMOR_ARCH_FIELD(rvq_layers)
+    SAMOR_ARCH_FIELD(codebook_size) SAMOR_ARCH_FIELD(use_names) SAMOR_ARCH_FIELD(name_buckets)
+    SAMOR_ARCH_FIELD(anchor_frequencies) SAMOR_ARCH_FIELD(anchor_pose) SAMOR_ARCH_FIELD(slot_attention_prior)
+    SAMOR_ARCH_FIELD(fps)
+#undef SAMOR_ARCH_FIELD
+    return j.dump();
+  };
+  return detail::config_differences(arch(a), arch(b));
 }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
@@ -19263,6 +19405,7 @@ class BasicTokenizerTrainer {
     const auto t0 = std::chrono::steady_clock::now();
     const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
     auto batch = data::make_batch(data_.train, windows, cfg_.window);
+    data::augment_root_motion(batch, root_augmentation(), data_rng_);  // draws nothing when off
     data::normalize(batch, data_.stats);
     tape_.clear();
     nn::zero_grad(model_);
@@ -19347,6 +19490,7 @@ class BasicTokenizerTrainer {
     st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
     st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
     st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
+    if (!initialized_from_.empty()) st.metadata["tokenizer.initialized_from"] = initialized_from_;
     io::save_checkpoint(path, params_, &adam_, st, buffers_);
   }
 
@@ -19357,14 +19501,49 @@ class BasicTokenizerTrainer {
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
                   detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
-    if (!(stats == data_.stats))
+    const auto file = io::SafetensorsFile::open(path);
+    const auto init = file.metadata().find("tokenizer.initialized_from");
+    if (init != file.metadata().end()) {
+      // A fine-tuned run normalizes as the model it started from did, not as its data would.
+      initialized_from_ = init->second;
+      data_.stats = stats;
+    } else if (!(stats == data_.stats)) {
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
                   " was trained on other data (its normalization statistics differ)");
+    }
     const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
     step_ = st.step;
     optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
     if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
+  }
+
+  /// Fine-tuning: starts from the weights and codebooks of a trained tokenizer (a training
+  /// checkpoint or an export) with a fresh optimizer and this trainer's schedule and losses.
+  /// The architecture must be this configuration's (the fields training does not change);
+  /// the normalization becomes the checkpoint's, since the weights were trained on it.
+  /// Call before the first step.
+  void initialize_from(const std::filesystem::path& path) {
+    if (step_ != 0) throw error("samor::model::TokenizerTrainer::initialize_from: call it before the first step");
+    const auto [cfg, stats] = read_model_metadata(path);
+    const std::string diff = architecture_differences(cfg, cfg_);
+    if (!diff.empty())
+      throw error("samor::model::TokenizerTrainer::initialize_from: " + path.string() + " has another architecture (" + diff + ")");
+    io::load_checkpoint<T>(path, params_, nullptr, buffers_);
+    data_.stats = stats;
+    initialized_from_ = path.string();
+  }
+  /// The model a fine-tuned run started from (initialize_from's path); empty otherwise.
+  const std::string& initialized_from() const noexcept { return initialized_from_; }
+
+  /// The root-motion augmentation the configuration asks for.
+  data::RootAugmentation root_augmentation() const {
+    data::RootAugmentation a;
+    a.probability = cfg_.root_augmentation;
+    a.speed_range = cfg_.root_speed_range;
+    a.heading_range = cfg_.root_heading_range;
+    a.turn_range = cfg_.root_turn_range;
+    return a;
   }
 
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
@@ -19383,6 +19562,7 @@ class BasicTokenizerTrainer {
   optim::RunPlan plan_;
   double trained_seconds_ = 0;
   long long step_ = 0;
+  std::string initialized_from_;  // fine-tuning: the checkpoint whose weights and normalization it started from
   std::vector<data::Window> train_windows_, val_windows_;
   std::vector<nn::ParamRef<T>> params_, buffers_;
   optim::Adam<T> adam_;
@@ -20060,7 +20240,7 @@ class Tokenizer {
   /// positions), at the tokenizer's frame rate.
   Clip decode(const Tokens& tokens, const Rig& rig, const DecodeOptions& options = {}) {
     const auto& target = rig.at(fps());
-    const auto decoded = samor::decode_features(decode_features(tokens, rig));
+    const auto decoded = samor::decode_features(decode_features(tokens, rig), target.frame.root_standing);
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }

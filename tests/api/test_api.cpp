@@ -175,7 +175,7 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   const Clip on_b = tok.decode(codes, Rig(b));
   IkOptions ik;
   ik.use_rotations = false;
-  const Motion ref = motion_from_positions(mb.skeleton, mb.frame, decode_features(api_path), ik);
+  const Motion ref = motion_from_positions(mb.skeleton, mb.frame, decode_features(api_path, mb.frame.root_standing), ik);
   CHECK(on_b.skeleton().names == b.skeleton().names);
   CHECK(on_b.frames() == 2 * w);
   CHECK(on_b.fps() == Approx(tok.fps()));

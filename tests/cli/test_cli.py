@@ -102,6 +102,26 @@ with tempfile.TemporaryDirectory() as tmp:
     os.link(shipped, os.path.join(fake, "checkpoint.safetensors"))
     p = run("train", "--out", fake, "--config", "tiny", "--zoo-clips", "16", "--resume", expect=None)
     check(p.returncode != 0 and "weights only" in p.stderr, "resume from an exported model is refused with a reason")
+    # Fine-tuning: --init-from starts from a model's weights and normalization with a fresh
+    # optimizer (here on other data, with root-motion augmentation); the run resumes exactly
+    # though its data's statistics are not the ones it normalizes with; another architecture is
+    # refused with the fields that differ.
+    ft = os.path.join(tmp, "finetune")
+    p = run("train", "--out", ft, "--config", "tiny", "--zoo-clips", "20", "--steps", "4", "--threads", "1",
+            "--init-from", run_dir, "--root-augmentation", "1", "--stop-at", "2")
+    cfg = json.load(open(os.path.join(ft, "config.json"))) if p.returncode == 0 else {}
+    check(p.returncode == 0 and "fine-tuning" in p.stderr and cfg.get("root_augmentation") == 1,
+          "train --init-from fine-tunes, with --root-augmentation in its configuration")
+    p = run("train", "--out", ft, "--config", "tiny", "--zoo-clips", "20", "--steps", "4", "--threads", "1",
+            "--root-augmentation", "1", "--resume")
+    rows = [r for r in open(os.path.join(ft, "log.csv")).read().split("\n")[1:] if r]
+    check(p.returncode == 0 and len(rows) == 4, f"a fine-tuned run resumes ({len(rows)} steps logged)")
+    p = run("train", "--out", os.path.join(tmp, "ft_small"), "--config", "small", "--zoo-clips", "16", "--steps", "1",
+            "--init-from", run_dir, expect=None)
+    check(p.returncode != 0 and "another architecture" in p.stderr and "d_model" in p.stderr
+          and not os.path.exists(os.path.join(tmp, "ft_small", "checkpoint.safetensors")),
+          "--init-from a model of another architecture is refused, naming the fields")
+
     # No model anywhere: a clear error, nothing written.
     out = os.path.join(tmp, "none.bvh")
     p = run("reconstruct", "--in", clips[0], "--out", out, env={"SAMOR_MODEL_DIR": os.path.join(tmp, "nowhere")},
@@ -129,6 +149,9 @@ with tempfile.TemporaryDirectory() as tmp:
         check(info["degenerate_bind_pose"] and info["body_from"] == "mean pose" and "bind pose" in text
               and "mean pose" in text and "stretched length" in text,
               "inspect: the dog's bind pose is detected, its body read from its mean pose, its scale from its length")
+        check(abs(info["root_standing_degrees"] - 90) < 5 and "authored turned 90 degrees" in text
+              and zoo_info["root_standing_degrees"] < 1e-6,
+              "inspect: the dog's root is authored turned 90 degrees from upright, a zoo rig's not at all")
     else:
         print("skip the shared dog (../shared not found)")
 

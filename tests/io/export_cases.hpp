@@ -30,7 +30,7 @@ inline ExportCase ik_export(const std::string& name, const Skeleton& sk, const M
   const data::MotionClip clip = data::make_clip(sk, m, name, "");
   const index_t T = std::min<index_t>(frames, clip.frames());
   const Tensor<float, dynamic_shape<3>> f = slice(clip.features, 0, 0, T).eval();  // (T, J, 13)
-  const DecodedMotion d = decode_features(f);
+  const DecodedMotion d = decode_features(f, clip.frame.root_standing);
   IkOptions ik;
   ik.use_rotations = use_rotations;
   ExportCase c;

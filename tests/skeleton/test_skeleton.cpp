@@ -220,6 +220,48 @@ TEST_CASE("features invert: features -> positions match the canonical positions"
   }
 }
 
+// A root authored turned (LAFAN's hips roll 85 degrees about their +Z in a bind pose with the
+// bones along one axis) reads as the same rig's root authored plain: the root's rotation
+// feature is relative to the rig's standing root (CanonicalFrame::root_standing, from the
+// mean pose there), and decoding with it gives the root's canonical rotation back exactly.
+TEST_CASE("features: a root authored turned reads as the plain rig's root", "[skeleton][features]") {
+  for (const Skeleton& sk : {human(), dog()}) {
+    Motion m = walk(sk, 50, 35.0);
+    std::vector<Mat3> frames = flat_bind_frames(sk);
+    const auto flat = reexpress(sk, m, frames);
+    frames[0] = axis_rotation(2, 85.0 * std::numbers::pi / 180);  // about the root's +Z: its facing stays
+    const auto turned = reexpress(sk, m, frames);
+    REQUIRE(flat);
+    REQUIRE(turned);
+    const CanonicalClip plain = canonicalize_rig(flat->first, flat->second, 20.0, RigFacing::root_z);
+    const CanonicalClip c = canonicalize_rig(turned->first, turned->second, 20.0, RigFacing::root_z);
+    double off_identity = 0;
+    for (int r = 0; r < 3; ++r)
+      for (int k = 0; k < 3; ++k) off_identity = std::max(off_identity, std::abs(c.frame.root_standing[r][k] - (r == k ? 1.0 : 0.0)));
+    CHECK(off_identity > 0.5);  // the turn was found
+    const auto fp = encode_features(plain), ft = encode_features(c);
+    REQUIRE(fp.extents() == ft.extents());
+    const index_t T = fp.extents()[0], J = sk.joint_count();
+    double root_diff = 0, pos_diff = 0;
+    for (index_t t = 0; t < T; ++t) {
+      for (int k = 3; k < 9; ++k) root_diff = std::max(root_diff, double(std::abs(ft(t, 0, k) - fp(t, 0, k))));
+      for (index_t j = 1; j < J; ++j)
+        for (int k = 0; k < 3; ++k) pos_diff = std::max(pos_diff, double(std::abs(ft(t, j, k) - fp(t, j, k))));
+    }
+    CHECK(pos_diff < 1e-4);   // the same motion in the same facing frames
+    CHECK(root_diff < 1e-4);  // the 85-degree roll is gone (it moves the 6D by about 1.4)
+    const DecodedMotion d = decode_features(ft, c.frame.root_standing);
+    // The decode integrates the facing from 0, as the canonical frame faces +Z at frame 0.
+    double rot_err = 0;
+    for (index_t t = 0; t < T; t += 7)
+      for (int r = 0; r < 3; ++r)
+        for (int k = 0; k < 3; ++k)
+          rot_err = std::max(rot_err, std::abs(d.rotations[static_cast<std::size_t>(t * J)][r][k] -
+                                               c.global_rotations[static_cast<std::size_t>(t * J)][r][k]));
+    CHECK(rot_err < 1e-4);
+  }
+}
+
 TEST_CASE("foot contact marks planted feet only", "[skeleton][features]") {
   const Skeleton sk = human();
   Motion m = walk(sk, 30, 0.0);

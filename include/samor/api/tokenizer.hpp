@@ -104,7 +104,7 @@ class Tokenizer {
   /// positions), at the tokenizer's frame rate.
   Clip decode(const Tokens& tokens, const Rig& rig, const DecodeOptions& options = {}) {
     const auto& target = rig.at(fps());
-    const auto decoded = samor::decode_features(decode_features(tokens, rig));
+    const auto decoded = samor::decode_features(decode_features(tokens, rig), target.frame.root_standing);
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }

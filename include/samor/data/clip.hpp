@@ -113,19 +113,20 @@ inline std::string character_id(const Skeleton& sk) {
   return detail::hex64(h);
 }
 
-/// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the root's +Z facing, the
-/// standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
+/// Builds a clip: canonicalizes the motion at `fps` (canonicalize_rig: the rig's own facing from
+/// its left (rig_left), the standing pose's scale for a degenerate bind pose), encodes the (T, J, 13) features, the
 /// graph, the part slots (part_slots(CanonicalClip): the standing rest pose or the mean pose)
 /// and the normalized names; the rest anchor is that standing pose in the canonical frame
 /// (standing_anchor), first_pose frame 0 of the canonical positions.
 /// Throws samor::error for an invalid skeleton or a motion without frames.
 inline MotionClip make_clip(const Skeleton& sk, const Motion& m, std::string source, std::string caption,
                             double fps = 20) {
-  // The default facing (the root's +Z): turning the shared dog and LaFAN, whose roots are
-  // authored another way, to face where they walk (canonicalize_rig with RigFacing::rig_left) made the
-  // shipped tokenizer's error on the dog worse (docs/QUALITY.md), so clips keep it for now.
+  // The rig's own facing: the shared dog and LaFAN, whose roots are authored another way, face
+  // where they walk, not their root's +Z (the dog's side). Since the root rotation became relative
+  // to the standing root it halved the error on the chicken and the dog (docs/QUALITY.md); before,
+  // it had made the dog worse. Rigs whose left is their root's +X (the zoo, most files) are unchanged.
   StandingPose standing;  // computed once, for the scale, the slots and the anchor
-  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::root_z, &standing);
+  const CanonicalClip c = canonicalize_rig(sk, m, fps, RigFacing::rig_left, &standing);
   const index_t J = sk.joint_count();
   MotionClip clip;
   clip.source = std::move(source);

@@ -248,6 +248,11 @@ struct CanonicalFrame {
   double fps = 20.0;
   Vec3 root_left{1, 0, 0};  // the rig's left in its root joint's frame (turned axes; rig_left()):
                             // see facing_yaw
+  // The root's rotation relative to its own facing when the rig stands (canonicalize_rig:
+  // the standing pose; identity for a plain canonicalize and for rigs that stand in their
+  // rest pose). The feature codec's root rotation is relative to it, so that a rig whose
+  // root is authored turned (LAFAN's hips lie on their side) reads upright like the zoo.
+  Mat3 root_standing = identity3();
   /// The turn from file axes to Y-up: identity, or -90 degrees about X for Z-up.
   Mat3 axis_turn() const { return up_axis == 2 ? Mat3{{{1, 0, 0}, {0, 0, 1}, {0, -1, 0}}} : identity3(); }
   /// Rotation from the (turned) file frame into the canonical frame: R_y(-yaw) * turn.

@@ -11,7 +11,9 @@
 //   0      facing change yaw[t+1] - yaw[t] (radians per frame)
 //   1      root height
 //   2      0
-//   3..8   6D of the root rotation relative to F_t
+//   3..8   6D of the root rotation relative to F_t and to the rig's standing root
+//          (R = F_t^-1 G_t S^-1, S = CanonicalFrame::root_standing: identity when the rig
+//          stands in its rest pose)
 //   9..11  root velocity in F_t
 //   12     contact, as for other joints
 // Decoding integrates the root: yaw_0 = 0 and the root starts above the origin (the
@@ -75,7 +77,7 @@ inline Tensor<float, dynamic_shape<3>> encode_features(const CanonicalClip& c, C
         row[0] = static_cast<float>(dyaw);
         row[1] = static_cast<float>(root[1]);
         row[2] = 0.0f;
-        local = inv_face * c.global_rotations[static_cast<std::size_t>(t * J)];
+        local = inv_face * c.global_rotations[static_cast<std::size_t>(t * J)] * transpose(c.frame.root_standing);
       } else {
         const Vec3 rel = inv_face * (pos(t, j) - root);
         for (int a = 0; a < 3; ++a) row[a] = static_cast<float>(rel[static_cast<std::size_t>(a)]);
@@ -98,9 +100,10 @@ struct DecodedMotion {
 };
 
 /// Inverse of encode_features: integrates the root's facing and velocity, then places
-/// every joint at root + F_t * relative position.
+/// every joint at root + F_t * relative position. root_standing: the rig's
+/// (CanonicalFrame::root_standing), for the root's rotation; positions do not depend on it.
 template <class S>
-DecodedMotion decode_features(const Tensor<float, S>& f) {
+DecodedMotion decode_features(const Tensor<float, S>& f, const Mat3& root_standing = identity3()) {
   static_assert(S::rank == 3, "samor::decode_features: features must be (T, J, 13)");
   const index_t T = f.extents()[0], J = f.extents()[1];
   if (f.extents()[2] != feature_dim)
@@ -121,7 +124,7 @@ DecodedMotion decode_features(const Tensor<float, S>& f) {
       for (int k = 0; k < 6; ++k) r6[static_cast<std::size_t>(k)] = row[3 + k];
       Mat3 r = matrix_from_6d(r6);
       if (j == 0) {
-        r = face * r;
+        r = face * r * root_standing;
       } else {
         const Vec3 p = rp + face * Vec3{row[0], row[1], row[2]};
         for (int a = 0; a < 3; ++a) d.positions(t, j, a) = p[static_cast<std::size_t>(a)];

@@ -656,6 +656,15 @@ enum class RigFacing { root_z, rig_left };
 /// `standing`, where given, receives the clip's standing_pose (it does not depend on the facing
 /// or the scale), so that a caller reading the rig from it (part_slots, standing_anchor) does not
 /// compute it again.
+/// The root's rotation relative to its facing in the standing pose `sp`, canonical axes
+/// (CanonicalFrame::root_standing): R_y(-facing) * R, R the standing root's rotation as the
+/// canonical frame writes rotations (conjugated by the axis turn).
+inline Mat3 root_standing_rotation(const CanonicalClip& c, const StandingPose& sp) {
+  const Mat3 turn = c.frame.axis_turn();
+  const Mat3 r = turn * sp.root_rotation * transpose(turn);
+  return axis_rotation(1, -facing_yaw(r, c.frame.root_left)) * r;
+}
+
 inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, double fps = 20.0,
                                       RigFacing facing = RigFacing::rig_left, StandingPose* standing = nullptr) {
   CanonicalClip c = canonicalize(sk, m, fps);
@@ -665,6 +674,7 @@ inline CanonicalClip canonicalize_rig(const Skeleton& sk, const Motion& m, doubl
     if (!(left[0] == 1.0)) c = canonicalize(sk, m, fps, left);
   }
   const bool degenerate = degenerate_bind_pose(c, sp);
+  c.frame.root_standing = root_standing_rotation(c, sp);
   if (standing) *standing = std::move(sp);
   if (!degenerate) return c;
   const double extent = standing_extent_per_stretched_length * stretched_length(sk);

@@ -63,6 +63,15 @@ struct TokenizerConfig {
   // min(K, 8) tokens: a part starts out reading its slot's joints and a joint its slot's
   // token, on every rig, seen or not. false = off (DESIGN.md's method).
   bool slot_attention_prior = false;
+  // Root-motion augmentation (data/root_augmentation.hpp): the share of training windows
+  // whose root path is changed (speed scaled within [1/r, r], travel direction turned by up to
+  // the heading range, up to the turn range added to every frame's facing change) while the
+  // body's pose stays: the decoder learns to carry the root channels instead of guessing the
+  // path from the gait. A configuration stored before the fields existed reads 0 (off).
+  double root_augmentation = 0.0;
+  double root_speed_range = 3.0;     // r >= 1
+  double root_heading_range = 0.35;  // radians
+  double root_turn_range = 0.03;     // radians per frame
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
@@ -97,6 +106,10 @@ struct TokenizerConfig {
     if (!(position_weight >= 0) || !(trajectory_weight >= 0)) fail("position and trajectory weights must be >= 0");
     if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
       fail("attention supervision weights must be >= 0");
+    if (!(root_augmentation >= 0 && root_augmentation <= 1)) fail("root_augmentation must be in [0, 1]");
+    if (!(root_speed_range >= 1 && root_speed_range <= 100)) fail("root_speed_range must be in [1, 100]");
+    if (!(root_heading_range >= 0 && root_heading_range <= 3.15)) fail("root_heading_range must be in [0, pi]");
+    if (!(root_turn_range >= 0 && root_turn_range <= 0.5)) fail("root_turn_range must be in [0, 0.5]");
   }
 
   /// "tiny", "small" or "reference"; throws samor::error for another name.
@@ -201,7 +214,8 @@ inline std::string config_differences(const std::string& stored, const std::stri
   X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
   X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
-  X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+  X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior)            \
+  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
 inline std::string to_json(const TokenizerConfig& c) {
@@ -212,6 +226,24 @@ inline std::string to_json(const TokenizerConfig& c) {
   SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
 #undef SAMOR_CONFIG_FIELD
   return j.dump();
+}
+
+/// The fields of the architecture (what the weights' shapes and the forward pass depend on) in
+/// which two configurations differ, as config_differences writes them; empty when a model of
+/// one can start from the weights of the other (fine-tuning with other losses or schedule).
+inline std::string architecture_differences(const TokenizerConfig& a, const TokenizerConfig& b) {
+  auto arch = [](const TokenizerConfig& c) {
+    nlohmann::ordered_json j;
+#define SAMOR_ARCH_FIELD(f) j[#f] = c.f;
+    SAMOR_ARCH_FIELD(d_model) SAMOR_ARCH_FIELD(heads) SAMOR_ARCH_FIELD(ff_mult) SAMOR_ARCH_FIELD(encoder_blocks)
+    SAMOR_ARCH_FIELD(decoder_blocks) SAMOR_ARCH_FIELD(downsample) SAMOR_ARCH_FIELD(parts) SAMOR_ARCH_FIELD(rvq_layers)
+    SAMOR_ARCH_FIELD(codebook_size) SAMOR_ARCH_FIELD(use_names) SAMOR_ARCH_FIELD(name_buckets)
+    SAMOR_ARCH_FIELD(anchor_frequencies) SAMOR_ARCH_FIELD(anchor_pose) SAMOR_ARCH_FIELD(slot_attention_prior)
+    SAMOR_ARCH_FIELD(fps)
+#undef SAMOR_ARCH_FIELD
+    return j.dump();
+  };
+  return detail::config_differences(arch(a), arch(b));
 }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.

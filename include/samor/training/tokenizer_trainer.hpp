@@ -22,6 +22,7 @@
 #include <samor/autograd.hpp>
 #include <samor/data/batch.hpp>
 #include <samor/data/clip.hpp>
+#include <samor/data/root_augmentation.hpp>
 #include <samor/data/stats.hpp>
 #include <samor/data/windows.hpp>
 #include <samor/eval/metrics.hpp>
@@ -125,6 +126,7 @@ class BasicTokenizerTrainer {
     const auto t0 = std::chrono::steady_clock::now();
     const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
     auto batch = data::make_batch(data_.train, windows, cfg_.window);
+    data::augment_root_motion(batch, root_augmentation(), data_rng_);  // draws nothing when off
     data::normalize(batch, data_.stats);
     tape_.clear();
     nn::zero_grad(model_);
@@ -209,6 +211,7 @@ class BasicTokenizerTrainer {
     st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
     st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
     st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
+    if (!initialized_from_.empty()) st.metadata["tokenizer.initialized_from"] = initialized_from_;
     io::save_checkpoint(path, params_, &adam_, st, buffers_);
   }
 
@@ -219,14 +222,49 @@ class BasicTokenizerTrainer {
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
                   detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
-    if (!(stats == data_.stats))
+    const auto file = io::SafetensorsFile::open(path);
+    const auto init = file.metadata().find("tokenizer.initialized_from");
+    if (init != file.metadata().end()) {
+      // A fine-tuned run normalizes as the model it started from did, not as its data would.
+      initialized_from_ = init->second;
+      data_.stats = stats;
+    } else if (!(stats == data_.stats)) {
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
                   " was trained on other data (its normalization statistics differ)");
+    }
     const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
     step_ = st.step;
     optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
     if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
+  }
+
+  /// Fine-tuning: starts from the weights and codebooks of a trained tokenizer (a training
+  /// checkpoint or an export) with a fresh optimizer and this trainer's schedule and losses.
+  /// The architecture must be this configuration's (the fields training does not change);
+  /// the normalization becomes the checkpoint's, since the weights were trained on it.
+  /// Call before the first step.
+  void initialize_from(const std::filesystem::path& path) {
+    if (step_ != 0) throw error("samor::model::TokenizerTrainer::initialize_from: call it before the first step");
+    const auto [cfg, stats] = read_model_metadata(path);
+    const std::string diff = architecture_differences(cfg, cfg_);
+    if (!diff.empty())
+      throw error("samor::model::TokenizerTrainer::initialize_from: " + path.string() + " has another architecture (" + diff + ")");
+    io::load_checkpoint<T>(path, params_, nullptr, buffers_);
+    data_.stats = stats;
+    initialized_from_ = path.string();
+  }
+  /// The model a fine-tuned run started from (initialize_from's path); empty otherwise.
+  const std::string& initialized_from() const noexcept { return initialized_from_; }
+
+  /// The root-motion augmentation the configuration asks for.
+  data::RootAugmentation root_augmentation() const {
+    data::RootAugmentation a;
+    a.probability = cfg_.root_augmentation;
+    a.speed_range = cfg_.root_speed_range;
+    a.heading_range = cfg_.root_heading_range;
+    a.turn_range = cfg_.root_turn_range;
+    return a;
   }
 
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
@@ -245,6 +283,7 @@ class BasicTokenizerTrainer {
   optim::RunPlan plan_;
   double trained_seconds_ = 0;
   long long step_ = 0;
+  std::string initialized_from_;  // fine-tuning: the checkpoint whose weights and normalization it started from
   std::vector<data::Window> train_windows_, val_windows_;
   std::vector<nn::ParamRef<T>> params_, buffers_;
   optim::Adam<T> adam_;
