@@ -3,13 +3,16 @@
 # Trains the tokenizer that ships in models/samor-small/ (its MODEL_CARD.md has the figures):
 # the `small` configuration on 4000 procedural zoo clips (seed 1) plus the real BVH files of
 # ../shared that its SOURCES.md marks YES or CC0 (CMU, MakeHuman; the chicken and dog folders
-# stay out, so that their figures are unseen-rig figures), then exports the weights; then trains
-# the generator on that tokenizer's codes of captioned zoo clips for GEN_MINUTES and exports it,
-# recording the tokenizer beside it.
+# stay out, so that their figures are unseen-rig figures) for STEPS, then a fine-tune of
+# FINETUNE_STEPS on the same data with half the windows' root paths changed
+# (--init-from, --root-augmentation 0.5: a fresh optimizer and schedule), then exports the
+# weights; then trains the generator on that tokenizer's codes of captioned zoo clips for
+# GEN_MINUTES and exports it, recording the tokenizer beside it.
 #
-#   tools/train_shipped.sh [RUN_DIR] [STEPS] [GEN_MINUTES]   # default runs/shipped, 16000, 20
+#   tools/train_shipped.sh [RUN_DIR] [STEPS] [GEN_MINUTES] [FINETUNE_STEPS]
+#                                              # default runs/shipped, 16000, 20, 3000
 #
-# Run it in the background with one thread (about 1.5 hours on one core of the development
+# Run it in the background with one thread (about 2 hours on one core of the development
 # machine); run it again to resume exactly where it stopped (it checkpoints every 200 steps).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -33,8 +36,13 @@ bin=build/release/examples/samor
 resume=()
 [[ -f "$run/checkpoint.safetensors" ]] && resume=(--resume)
 "$bin" train --out "$run" --config small --zoo-clips 4000 --bvh "$licensed" --steps "$steps" --seed 1 --threads 1 "${resume[@]}"
+tuned="$run.finetune"
+tuned_from=(--init-from "$run")
+[[ -f "$tuned/checkpoint.safetensors" ]] && tuned_from=(--resume)
+"$bin" train --out "$tuned" --config small --zoo-clips 4000 --bvh "$licensed" --steps "${4:-3000}" --seed 1 --threads 1 \
+  --root-augmentation 0.5 "${tuned_from[@]}"
 mkdir -p models/samor-small
-"$bin" export --model "$run" --out models/samor-small/tokenizer.safetensors
+"$bin" export --model "$tuned" --out models/samor-small/tokenizer.safetensors
 gen="$run.generator"
 gen_resume=()
 [[ -f "$gen/checkpoint.safetensors" ]] && gen_resume=(--resume)
