@@ -912,6 +912,16 @@ PYBIND11_MODULE(_samor, m) {
           },
           py::arg("path"), "Continues from a checkpoint of the same configuration and data.")
       .def(
+          "initialize_from",
+          [](PyTokenizerTrainer& t, const fs::path& p) {
+            py::gil_scoped_release nogil;
+            t.get().initialize_from(samor::model_file_of(p));
+          },
+          py::arg("model"),
+          "Fine-tuning, before the first step: the weights, codebooks and normalization of a trained tokenizer (a\n"
+          "run directory, checkpoint or exported model of the same architecture), with a fresh optimizer and this\n"
+          "trainer's schedule and losses. A later resume() of its checkpoints continues exactly.")
+      .def(
           "export",
           [](PyTokenizerTrainer& t, const fs::path& p) {
             py::gil_scoped_release nogil;

@@ -326,6 +326,25 @@ def test_training_reports_progress_checkpoints_and_resumes_exactly(tmp_path):
     assert samor.Tokenizer.load(tmp_path / "run").encode(clip).codes.shape == snap.shape
 
 
+def test_fine_tuning_starts_from_a_models_weights(tmp_path):
+    base = samor.TokenizerTrainer(config="tiny", zoo_clips=30, seed=4, steps=3)
+    base.fit(3)
+    base.export(tmp_path / "base" / "tokenizer.safetensors")
+    clip = samor.zoo(1, seed=9)[0]
+    # Other data, root-motion augmentation on: before a step the model is the base model.
+    ft = samor.TokenizerTrainer(config="tiny", zoo_clips=36, seed=5, steps=4, overrides={"root_augmentation": 1.0})
+    assert ft.config["root_augmentation"] == 1.0
+    ft.initialize_from(tmp_path / "base")
+    np.testing.assert_array_equal(ft.tokenizer().encode(clip).codes, base.tokenizer().encode(clip).codes)
+    ft.fit(2, checkpoint=tmp_path / "ft" / "checkpoint.safetensors", checkpoint_every=2)
+    tail = [ft.step()["total"] for _ in range(2)]
+    again = samor.TokenizerTrainer(config="tiny", zoo_clips=36, seed=5, steps=4, overrides={"root_augmentation": 1.0})
+    again.resume(tmp_path / "ft" / "checkpoint.safetensors")  # its data's statistics are not the ones it uses
+    assert [again.step()["total"] for _ in range(2)] == tail
+    with pytest.raises(samor.Error, match="another architecture"):
+        samor.TokenizerTrainer(config="small", zoo_clips=16).initialize_from(tmp_path / "base")
+
+
 @needs_model
 def test_generator_training_resumes_exactly_and_its_export_generates(tmp_path):
     args = dict(config="tiny", zoo_clips=40, seed=2, steps=6)
