@@ -443,7 +443,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
       ->check(CLI::IsMember({"standing", "first_frame"}));
   t->add_option("--root-augmentation", c->root_augmentation,
                 "Share of training windows whose root path is changed (speed x 1/3..3, direction +-20 deg, turn "
-                "+-0.03 rad per frame) while the pose stays, so the model carries the path it is given; 0: off")
+                "+-0.03 rad per frame) while the pose stays (default 0: off; the shipped model's fine-tune used 0.5)")
       ->check(finite_range(0, 1));
   t->add_option("--init-from", c->init_from,
                 "Fine-tune: start from this model's weights, codebooks and normalization (run directory, checkpoint or "

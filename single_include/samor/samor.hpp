@@ -15462,10 +15462,11 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
 // ---- end samor/data/batch.hpp ----
 // ---- begin samor/data/root_augmentation.hpp ----
 // Root-motion augmentation of training windows: the root's path changed while the body's pose
-// stays, so that a tokenizer learns to carry the root channels it is given instead of guessing
-// the path from the gait. Without it a model trained on the zoo read the speed of a real
-// walk off its legs: on an unseen LAFAN walk it decoded the same 0.008 units per frame for
-// inputs moving 0.007 to 0.057 (docs/QUALITY.md).
+// stays, so that a tokenizer cannot tie the root's speed and turning to the gait of the zoo.
+// Written when a model read a real walk's speed off its legs; that turned out to come from the
+// root's features (its rotation relative to the facing alone, the dog facing its side: fixed in
+// canonicalize_rig and make_clip), and on the evaluation sets this augmentation's effect is
+// mixed (docs/QUALITY.md, "Root rotation relative to the standing root"), so it is off by default.
 //
 // For a window picked with probability `probability`, one draw each:
 //   speed    the root's horizontal velocity scaled by s, log-uniform in [1/speed_range, speed_range]
@@ -16542,8 +16543,9 @@ struct TokenizerConfig {
   // Root-motion augmentation (data/root_augmentation.hpp): the share of training windows
   // whose root path is changed (speed scaled within [1/r, r], travel direction turned by up to
   // the heading range, up to the turn range added to every frame's facing change) while the
-  // body's pose stays: the decoder learns to carry the root channels instead of guessing the
-  // path from the gait. A configuration stored before the fields existed reads 0 (off).
+  // body's pose stays. Off by default: its effect on real rigs was mixed (docs/QUALITY.md);
+  // the shipped model's fine-tune used 0.5. A configuration stored before the fields existed
+  // reads 0 (off). RootAugmentation::validate checks the same ranges for direct callers.
   double root_augmentation = 0.0;
   double root_speed_range = 3.0;     // r >= 1
   double root_heading_range = 0.35;  // radians
@@ -19496,12 +19498,12 @@ class BasicTokenizerTrainer {
 
   /// Continues from a checkpoint written by save() with the same configuration and data.
   void resume(const std::filesystem::path& path) {
-    io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
+    const auto file = io::SafetensorsFile::open(path);
+    io::require_training_state(file, path.string(), "samor::model::TokenizerTrainer::resume");
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
                   detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
-    const auto file = io::SafetensorsFile::open(path);
     const auto init = file.metadata().find("tokenizer.initialized_from");
     if (init != file.metadata().end()) {
       // A fine-tuned run normalizes as the model it started from did, not as its data would.
@@ -19533,8 +19535,6 @@ class BasicTokenizerTrainer {
     data_.stats = stats;
     initialized_from_ = path.string();
   }
-  /// The model a fine-tuned run started from (initialize_from's path); empty otherwise.
-  const std::string& initialized_from() const noexcept { return initialized_from_; }
 
   /// The root-motion augmentation the configuration asks for.
   data::RootAugmentation root_augmentation() const {

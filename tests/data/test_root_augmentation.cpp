@@ -10,8 +10,6 @@
 #include "../test_util.hpp"
 
 #include <samor/data.hpp>
-#include <samor/data/root_augmentation.hpp>
-#include <samor/skeleton/features.hpp>
 
 using namespace samor;
 using namespace samor::data;
@@ -88,18 +86,16 @@ TEST_CASE("root augmentation: velocities are the changed motion's finite differe
       CHECK(vel_err < 1e-5 + 1e-4 * vel_scale);
       // Contacts: encode_features' rule (height and horizontal speed) on the changed motion.
       const auto d = decode_features(after);
-      int wrong = 0, on = 0;
+      int wrong = 0;
       for (index_t t = 0; t + 1 < T; ++t)
         for (index_t j = 0; j < J; ++j) {
           const Vec3& v = disp[static_cast<std::size_t>(t * J + j)];
           const bool contact = d.positions(t, j, 1) <= ContactOptions{}.height && std::hypot(v[0], v[2]) <= ContactOptions{}.speed;
           wrong += contact != (after(t, j, 12) > 0.5f);
-          on += contact;
         }
       // Float rounding may flip a label sitting on a threshold, nothing more.
       CHECK(wrong <= 1);
       if (s == 1 && phi == 0 && delta == 0) CHECK(samor_test::identical(b.features, original.features));
-      (void)on;
     }
   }
   CHECK(walking >= 4);  // the speed change was checked on clips that move

@@ -1,10 +1,11 @@
 // SPDX-License-Identifier: MIT
 #pragma once
 // Root-motion augmentation of training windows: the root's path changed while the body's pose
-// stays, so that a tokenizer learns to carry the root channels it is given instead of guessing
-// the path from the gait. Without it a model trained on the zoo read the speed of a real
-// walk off its legs: on an unseen LAFAN walk it decoded the same 0.008 units per frame for
-// inputs moving 0.007 to 0.057 (docs/QUALITY.md).
+// stays, so that a tokenizer cannot tie the root's speed and turning to the gait of the zoo.
+// Written when a model read a real walk's speed off its legs; that turned out to come from the
+// root's features (its rotation relative to the facing alone, the dog facing its side: fixed in
+// canonicalize_rig and make_clip), and on the evaluation sets this augmentation's effect is
+// mixed (docs/QUALITY.md, "Root rotation relative to the standing root"), so it is off by default.
 //
 // For a window picked with probability `probability`, one draw each:
 //   speed    the root's horizontal velocity scaled by s, log-uniform in [1/speed_range, speed_range]

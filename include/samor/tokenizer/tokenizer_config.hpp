@@ -66,8 +66,9 @@ struct TokenizerConfig {
   // Root-motion augmentation (data/root_augmentation.hpp): the share of training windows
   // whose root path is changed (speed scaled within [1/r, r], travel direction turned by up to
   // the heading range, up to the turn range added to every frame's facing change) while the
-  // body's pose stays: the decoder learns to carry the root channels instead of guessing the
-  // path from the gait. A configuration stored before the fields existed reads 0 (off).
+  // body's pose stays. Off by default: its effect on real rigs was mixed (docs/QUALITY.md);
+  // the shipped model's fine-tune used 0.5. A configuration stored before the fields existed
+  // reads 0 (off). RootAugmentation::validate checks the same ranges for direct callers.
   double root_augmentation = 0.0;
   double root_speed_range = 3.0;     // r >= 1
   double root_heading_range = 0.35;  // radians

@@ -217,12 +217,12 @@ class BasicTokenizerTrainer {
 
   /// Continues from a checkpoint written by save() with the same configuration and data.
   void resume(const std::filesystem::path& path) {
-    io::require_training_state(io::SafetensorsFile::open(path), path.string(), "samor::model::TokenizerTrainer::resume");
+    const auto file = io::SafetensorsFile::open(path);
+    io::require_training_state(file, path.string(), "samor::model::TokenizerTrainer::resume");
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
                   detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
-    const auto file = io::SafetensorsFile::open(path);
     const auto init = file.metadata().find("tokenizer.initialized_from");
     if (init != file.metadata().end()) {
       // A fine-tuned run normalizes as the model it started from did, not as its data would.
@@ -254,8 +254,6 @@ class BasicTokenizerTrainer {
     data_.stats = stats;
     initialized_from_ = path.string();
   }
-  /// The model a fine-tuned run started from (initialize_from's path); empty otherwise.
-  const std::string& initialized_from() const noexcept { return initialized_from_; }
 
   /// The root-motion augmentation the configuration asks for.
   data::RootAugmentation root_augmentation() const {
