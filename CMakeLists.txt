@@ -92,6 +92,19 @@ install(FILES "${PROJECT_BINARY_DIR}/samorConfig.cmake" "${PROJECT_BINARY_DIR}/s
 # ---------------------------------------------------------------------------------------------
 # Tests, examples, benchmarks
 # ---------------------------------------------------------------------------------------------
+# Data-parallel `mpirun -np N samor train` where MPI is found (Debian: libopenmpi-dev); the
+# library stays header-only and MPI-free (samor/distributed/mpi_collective.hpp is opt-in).
+option(SAMOR_WITH_MPI "Build the samor tool with MPI (data-parallel training) when MPI is found" ON)
+set(SAMOR_CLI_WITH_MPI OFF)
+if(SAMOR_WITH_MPI AND SAMOR_BUILD_EXAMPLES)
+  find_package(MPI COMPONENTS CXX QUIET)
+  if(MPI_CXX_FOUND)
+    set(SAMOR_CLI_WITH_MPI ON)
+    message(STATUS "samor: the samor tool trains data-parallel over MPI ${MPI_CXX_VERSION} (${MPIEXEC_EXECUTABLE})")
+  else()
+    message(STATUS "samor: MPI not found; the samor tool trains on one process (install libopenmpi-dev for mpirun)")
+  endif()
+endif()
 if(SAMOR_BUILD_TESTS AND EXISTS "${PROJECT_SOURCE_DIR}/tests/CMakeLists.txt")
   enable_testing()
   add_subdirectory(tests)

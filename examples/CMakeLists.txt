@@ -21,5 +21,9 @@ target_link_libraries(samor_cli PRIVATE CLI11::CLI11)
 # The model commands default to the model that ships in the source tree (SAMOR_MODEL_DIR overrides).
 target_compile_definitions(samor_cli PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")
 set_target_properties(samor_cli PROPERTIES OUTPUT_NAME samor)
+if(SAMOR_CLI_WITH_MPI)  # found in the top-level CMakeLists.txt
+  target_link_libraries(samor_cli PRIVATE MPI::MPI_CXX)
+  target_compile_definitions(samor_cli PRIVATE SAMOR_WITH_MPI)
+endif()
 
 samor_add_example(samor_train_tokenizer train_tokenizer.cpp)

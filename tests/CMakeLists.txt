@@ -206,6 +206,15 @@ if(SAMOR_BUILD_EXAMPLES AND Python3_Interpreter_FOUND)
     COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_examples.py" "$<TARGET_FILE:samor_cli>"
             "$<TARGET_FILE:samor_quickstart>" "${PROJECT_SOURCE_DIR}/README.md")
   set_tests_properties(cli.examples PROPERTIES LABELS cli TIMEOUT 600)
+  # Data-parallel training over MPI, where the tool is built with it and a launcher is found.
+  if(SAMOR_CLI_WITH_MPI AND MPIEXEC_EXECUTABLE)
+    add_test(NAME cli.mpi_data_parallel
+      COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_mpi.py" "$<TARGET_FILE:samor_cli>"
+              "${MPIEXEC_EXECUTABLE}")
+    set_tests_properties(cli.mpi_data_parallel PROPERTIES LABELS "cli;mpi" TIMEOUT 600)
+  else()
+    message(STATUS "samor: the samor tool is built without MPI; cli.mpi_data_parallel is not registered")
+  endif()
   add_test(NAME cli.view_in_browser
     COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_view.py" "$<TARGET_FILE:samor_cli>")
   set_tests_properties(cli.view_in_browser PROPERTIES LABELS "cli;browser" TIMEOUT 600 SKIP_RETURN_CODE 77

@@ -12,6 +12,7 @@
 # Environment:
 #   MODELS="samor_k8 k1_global_query ..."  the rows to run (default: the five below)
 #   JOBS=2                                 runs at once, each with 2 / JOBS threads (default 1)
+#   THREADS=1                              threads per run (default nproc / JOBS)
 #   SAMOR_BIN=build/ci/examples/samor      the samor binary (default build/release/examples/samor)
 # Writes results/baselines/<name>[_s<seed>]/ (runs), <name>[_s<seed>].json (samor eval --json)
 # and table.md. Runs with a checkpoint are not trained again, nor evaluated again when their
@@ -26,7 +27,7 @@ bin="${SAMOR_BIN:-build/release/examples/samor}"
 shared="$(cd .. && pwd)/shared/data/bvh"
 out="${SAMOR_RESULTS:-results}/baselines"
 jobs="${JOBS:-1}"
-threads=$(( $(nproc) / jobs ))
+threads="${THREADS:-$(( $(nproc) / jobs ))}"
 ((threads >= 1)) || threads=1
 [[ -x "$bin" ]] || { echo "baselines.sh: build first (cmake --preset release && cmake --build --preset release)"; exit 2; }
 [[ -d "$shared" ]] || { echo "baselines.sh: needs $shared"; exit 2; }

@@ -27,7 +27,8 @@ done
 # check); when they cannot be installed the test run says which check was skipped.
 # assimp-utils: io.export_reads_in_assimp (Assimp's reader of what samor writes); assimp-testmodels:
 # three BSD-licensed BVH captures the tests read where ../shared is absent.
-optional=(chromium assimp-utils assimp-testmodels)
+# libopenmpi-dev, openmpi-bin: `mpirun -np N samor train` (data-parallel) and cli.mpi_data_parallel.
+optional=(chromium assimp-utils assimp-testmodels libopenmpi-dev openmpi-bin)
 # Blender (io.export_imports_into_blender, the reference BVH client) only on request: 155 packages,
 # 80 MB, minutes of a test run's set-up; without it the test run lists that check as skipped.
 [[ "${SAMOR_WITH_BLENDER:-0}" == 1 ]] && optional+=(blender)

@@ -22,6 +22,8 @@
 
 #include <samor/samor.hpp>
 
+#include "job.hpp"
+
 // The tokenizer's class templates are instantiated once, in tokenizer_commands.cpp; the other
 // subcommand sources only call them (compile time: each instantiation costs ~40 s at -O2).
 extern template class samor::model::PartTokenizer<float>;

@@ -86,9 +86,15 @@ std::vector<data::MotionClip> round_trip_rigs(double fps) {
 int cmd_train(ModelCommands& c) {
   if (c.out.empty()) throw error("samor train: --out RUN_DIR is required");
   if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.minutes = 10;
+  // A data-parallel job (mpirun): every process loads the same data and trains its share of
+  // each batch; process 0 alone writes the run directory and prints.
+  Collective& world = job();
+  const bool writer = world.rank() == 0;
   const fs::path run(c.out);
-  fs::create_directories(run);
-  clean_run_directory(run, "samor train");
+  if (writer) {
+    fs::create_directories(run);
+    clean_run_directory(run, "samor train");
+  }
   const fs::path ckpt = run / "checkpoint.safetensors";
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
@@ -137,6 +143,13 @@ int cmd_train(ModelCommands& c) {
     trainer->resume(ckpt);
     std::fprintf(stderr, "samor train: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(), trainer->steps(),
                  fmt_time(trainer->trained_seconds()).c_str());
+    // The checkpoint holds one replica and the step's generators, which every process shares:
+    // it resumes on any number of processes (the batch stays the whole job's).
+    const auto written_by = f.metadata().find("tokenizer.processes");
+    if (written_by != f.metadata().end() && std::atoi(written_by->second.c_str()) != world.size())
+      std::fprintf(stderr, "samor train: the checkpoint was written by a job of %s process(es), this one has %d: the same "
+                           "training (each batch of %d windows is split over the processes), up to the order of float sums\n",
+                   written_by->second.c_str(), world.size(), static_cast<int>(cfg.batch));
   } else {
     if (fs::exists(ckpt))
       throw error("samor train: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
@@ -149,12 +162,18 @@ int cmd_train(ModelCommands& c) {
                    from.string().c_str());
     }
   }
-  io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
+  trainer->distribute(world);
+  if (writer) io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "samor train: config %s, %lld parameters, %zu training windows, %zu validation windows\n",
                cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
                trainer->train_windows(), trainer->validation_windows());
+  if (world.size() > 1)
+    std::fprintf(stderr, "samor train: data-parallel over %d processes, %d threads each: each batch of %d windows split "
+                         "%d or %d per process\n",
+                 world.size(), num_threads(), static_cast<int>(cfg.batch), static_cast<int>(cfg.batch / world.size()),
+                 static_cast<int>(cfg.batch / world.size() + (cfg.batch % world.size() ? 1 : 0)));
 
-  CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds,trajectory"};
+  CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds,trajectory,reduce_seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,windows,total,reconstruction,nmpjpe,nmpjpe_global"};
   if (c.resume) {
     log.load(trainer->steps());
@@ -166,16 +185,23 @@ int cmd_train(ModelCommands& c) {
   const long long goal = c.steps > 0 ? c.steps : 0;
   // --minutes counts the whole run, earlier processes of a resumed one included.
   const double before = trainer->trained_seconds(), budget = c.minutes * 60;
-  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
+  // The run's clock: in a job, the slowest process's, so that every process anneals the
+  // learning rate and stops a timed run at the same step.
+  auto clock = [&] {
+    return world.max(before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  };
+  auto elapsed = [&] { return clock() - before; };
   auto done = [&] {
     if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
     if (goal > 0) return trainer->steps() >= goal;
-    return before + elapsed() >= budget;
+    return clock() >= budget;
   };
   auto save_all = [&] {
     // The checkpoint is the commit point: the logs go first, and a resume keeps only their rows
     // up to the checkpoint's step, so a kill between the two loses nothing.
-    trainer->set_trained_seconds(before + elapsed());
+    trainer->set_trained_seconds(clock());
+    trainer->check_replicas();  // every process, together
+    if (!writer) return;
     log.save();
     vlog.save();
     trainer->save(ckpt);
@@ -191,7 +217,7 @@ int cmd_train(ModelCommands& c) {
   };
   double ema_s = 0;
   while (!done()) {
-    trainer->set_trained_seconds(before + elapsed());
+    trainer->set_trained_seconds(clock());
     const auto s = trainer->step();
     if (!std::isfinite(s.total)) throw error("samor train: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
     ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
@@ -199,14 +225,15 @@ int cmd_train(ModelCommands& c) {
                        "," + fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," +
                        fmt(s.attention, 6) + "," + fmt(s.decoder_attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," +
                        fmt(s.usage, 4) + "," + std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," +
-                       fmt(s.seconds, 4) + "," + fmt(s.trajectory, 6));
+                       fmt(s.seconds, 4) + "," + fmt(s.trajectory, 6) + "," + fmt(s.reduce_seconds, 5));
     double eta = 0, frac = 0;
     if (goal > 0) {
       frac = static_cast<double>(s.step) / static_cast<double>(goal);
       eta = static_cast<double>(goal - s.step) * ema_s;
     } else {
-      frac = (before + elapsed()) / budget;
-      eta = budget - before - elapsed();
+      const double now = before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+      frac = now / budget;
+      eta = budget - now;
     }
     const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (goal ? "/" + std::to_string(goal) : "") +
                              "  loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) +
@@ -223,8 +250,10 @@ int cmd_train(ModelCommands& c) {
   if (tty) std::fprintf(stderr, "\n");
   if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer->steps()) validate();
   save_all();
+  const double took = elapsed();  // every process: a collective
+  if (!writer) return 0;
   std::printf("trained %lld steps in %s; model: %s; logs: %s, %s, %s\n", trainer->steps() - first,
-              fmt_time(elapsed()).c_str(), ckpt.string().c_str(), (run / "log.csv").string().c_str(),
+              fmt_time(took).c_str(), ckpt.string().c_str(), (run / "log.csv").string().c_str(),
               (run / "validation.csv").string().c_str(), (run / "loss.png").string().c_str());
   return 0;
 }

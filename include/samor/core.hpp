@@ -1,13 +1,14 @@
 // SPDX-License-Identifier: MIT
 #pragma once
 // The tensor core: shapes, storage, expressions, views, reductions, matmul,
-// indexing ops, random fill and the thread pool.
+// indexing ops, random fill, the thread pool and the collectives of a data-parallel job.
 
 #include <samor/core/error.hpp>
 #include <samor/core/version.hpp>
 #include <samor/core/shape.hpp>
 #include <samor/core/storage.hpp>
 #include <samor/core/threads.hpp>
+#include <samor/core/collective.hpp>
 #include <samor/core/simd.hpp>
 #include <samor/core/functors.hpp>
 #include <samor/core/expr.hpp>

@@ -7,7 +7,7 @@
 
 // ---- begin samor/core.hpp ----
 // The tensor core: shapes, storage, expressions, views, reductions, matmul,
-// indexing ops, random fill and the thread pool.
+// indexing ops, random fill, the thread pool and the collectives of a data-parallel job.
 
 // ---- begin samor/core/error.hpp ----
 // The exception hierarchy and the internal assertion macro.
@@ -585,6 +585,96 @@ void parallel_for(index_t n, index_t grain, F&& f) {
 
 }  // namespace samor
 // ---- end samor/core/threads.hpp ----
+// ---- begin samor/core/collective.hpp ----
+// The processes of one data-parallel job and the few collective operations training needs:
+// elementwise sums (gradients, the quantizer's EMA statistics, logged losses), maxima (a
+// shared clock) and an all-gather of one integer per process (batch offsets). A single
+// process is a job of one: `single_process()` does nothing and costs nothing, so code written
+// against a Collective runs unchanged without MPI.
+//
+// The MPI implementation is a header of its own (samor/distributed/mpi_collective.hpp), which
+// a program includes only when it links MPI; nothing here includes <mpi.h>.
+//
+//   samor::Collective& comm = samor::single_process();
+//   std::vector<double> counts(C);  ...
+//   comm.sum(counts.data(), counts.size());  // every process now holds the job's totals
+
+#include <algorithm>
+#include <cstddef>
+#include <utility>
+#include <vector>
+
+namespace samor {
+
+class Collective {
+ public:
+  virtual ~Collective() = default;
+  /// This process's index in the job, 0 .. size() - 1.
+  virtual int rank() const noexcept = 0;
+  /// How many processes the job has.
+  virtual int size() const noexcept = 0;
+  /// In place, elementwise over every process's n values; every process receives the same
+  /// bits (data-parallel replicas stay identical only if they do).
+  virtual void sum(float* data, std::size_t n) = 0;
+  virtual void sum(double* data, std::size_t n) = 0;
+  /// In place, the elementwise maximum over every process.
+  virtual void max(double* data, std::size_t n) = 0;
+  /// Every process's value, in rank order.
+  virtual std::vector<long long> all_gather(long long value) = 0;
+
+  double sum(double value) {
+    sum(&value, 1);
+    return value;
+  }
+  double max(double value) {
+    max(&value, 1);
+    return value;
+  }
+  /// The sum of `value` over the processes before this one, and over all of them: where this
+  /// process's share starts in the job's concatenation, and the job's total.
+  struct Share {
+    long long offset = 0, total = 0;
+  };
+  Share share(long long value) {
+    const auto all = all_gather(value);
+    Share s;
+    for (std::size_t r = 0; r < all.size(); ++r) {
+      if (static_cast<int>(r) < rank()) s.offset += all[r];
+      s.total += all[r];
+    }
+    return s;
+  }
+  /// [begin, end) of this process's part when n items are split over the job in rank order,
+  /// as evenly as possible (the first n % size() processes take one more).
+  std::pair<std::size_t, std::size_t> part_of(std::size_t n) const {
+    const auto p = static_cast<std::size_t>(size()), r = static_cast<std::size_t>(rank());
+    const std::size_t base = n / p, extra = n % p;
+    const std::size_t begin = r * base + std::min(r, extra);
+    return {begin, begin + base + (r < extra ? 1 : 0)};
+  }
+};
+
+/// A job of one process: every collective is the identity.
+class SingleProcess final : public Collective {
+ public:
+  int rank() const noexcept override { return 0; }
+  int size() const noexcept override { return 1; }
+  void sum(float*, std::size_t) override {}
+  void sum(double*, std::size_t) override {}
+  void max(double*, std::size_t) override {}
+  std::vector<long long> all_gather(long long value) override { return {value}; }
+  using Collective::max;
+  using Collective::sum;
+};
+
+/// The shared single-process collective (the default wherever a Collective is taken).
+inline Collective& single_process() {
+  static SingleProcess one;
+  return one;
+}
+
+}  // namespace samor
+// ---- end samor/core/collective.hpp ----
 // ---- begin samor/core/simd.hpp ----
 // The SIMD vocabulary of the kernels, on top of xsimd. Only float and double are
 // vectorized; other element types take the scalar path. xsimd types never appear
@@ -13131,13 +13221,16 @@ class ContentHasher {
     mix(b.size());  // lengths delimit the strings
   }
   void add(std::string_view s) { add(std::as_bytes(std::span<const char>(s.data(), s.size()))); }
-  std::string hex() const {
+  std::uint64_t value() const {
     std::uint64_t h = h_;
     h ^= h >> 33;
     h *= 0xff51afd7ed558ccdULL;
     h ^= h >> 33;
+    return h;
+  }
+  std::string hex() const {
     char out[20];
-    std::snprintf(out, sizeof out, "%016llx", static_cast<unsigned long long>(h));
+    std::snprintf(out, sizeof out, "%016llx", static_cast<unsigned long long>(value()));
     return std::string("h64:") + out;
   }
 
@@ -15536,11 +15629,15 @@ inline void change_root_path(float* f, index_t T, index_t J, index_t stride, dou
 
 /// Changes the root path of each window of `b` (unnormalized features) with probability
 /// aug.probability; draws from rng only as many numbers as the batch has windows times four.
-inline void augment_root_motion(Batch& b, const RootAugmentation& aug, Rng& rng) {
+/// before, after: windows of the same step that other processes of a data-parallel job hold
+/// (their share comes before, after this batch's); their draws are made and left unused, so
+/// every process's generator stays in step.
+inline void augment_root_motion(Batch& b, const RootAugmentation& aug, Rng& rng, index_t before = 0, index_t after = 0) {
   aug.validate();
   if (aug.probability <= 0) return;
   const index_t B = b.size(), T = b.frames(), Jmax = b.max_joints();
   const double log_range = std::log(aug.speed_range);
+  for (index_t i = 0; i < 4 * before; ++i) rng.uniform();
   for (index_t i = 0; i < B; ++i) {
     // Four draws per window whether it is changed or not: the stream stays aligned.
     const double pick = rng.uniform(), u_s = rng.uniform(-1, 1), u_h = rng.uniform(-1, 1), u_t = rng.uniform(-1, 1);
@@ -15548,6 +15645,7 @@ inline void augment_root_motion(Batch& b, const RootAugmentation& aug, Rng& rng)
     change_root_path(b.features.data() + i * T * Jmax * feature_dim, T, b.joint_counts[static_cast<std::size_t>(i)], Jmax,
                      std::exp(u_s * log_range), u_h * aug.heading_range, u_t * aug.turn_range, aug.contact);
   }
+  for (index_t i = 0; i < 4 * after; ++i) rng.uniform();
 }
 
 }  // namespace samor::data
@@ -17097,6 +17195,12 @@ struct GraphBlock {
 // only the first n ~ U{1..Q} layers for a step, the commitment loss pulls each residual
 // towards its code, and the straight-through estimator passes the decoder's gradient to the
 // encoder unchanged. The EMA state is a buffer (for_each_buffer), saved with checkpoints.
+//
+// Data-parallel training (a Collective of several processes, each quantizing its share of the
+// job's batch): the EMA counts and sums are summed over the job, dead codes and the vectors
+// that replace them are picked from the whole batch (rows in rank order), the commitment is
+// a share of the job's mean, and the statistics are the job's, so every process holds the
+// same codebook and a job of N processes trains as one process with the whole batch.
 
 #include <algorithm>
 #include <cmath>
@@ -17146,8 +17250,11 @@ class ResidualVQ {
   const Tensor<T, dynamic_shape<2>>& ema_count() const noexcept { return ema_count_; }
 
   /// x (M, d). training: EMA updates, dead-code resets, and quantizer dropout with
-  /// probability `dropout`; rng drives the dropout draw and the reset picks.
-  Quantized<T> operator()(Tape<T>& tape, const Var<T, 2>& x, bool training, double dropout, Rng& rng) {
+  /// probability `dropout`; rng drives the dropout draw and the reset picks (the same on
+  /// every process of `job`). job: the processes whose rows together are the batch (x holds
+  /// this process's rows); used in training only.
+  Quantized<T> operator()(Tape<T>& tape, const Var<T, 2>& x, bool training, double dropout, Rng& rng,
+                          Collective& job = single_process()) {
     const auto e = x.extents();
     const index_t M = e[0];
     if (e[1] != d_)
@@ -17159,7 +17266,9 @@ class ResidualVQ {
     out.stats.active_layers = active;
     const auto xc = contiguous(x);
     const T* xv = xc.value().data();
-    if (training && initialized_(0) == T(0)) init_from(xv, M, rng);
+    // Where this process's rows sit among the job's (offset) and how many rows the job has.
+    const Collective::Share rows = training ? job.share(M) : Collective::Share{0, M};
+    if (training && initialized_(0) == T(0)) init_from(xv, M, rows, rng, job);
 
     Tensor<T, dynamic_shape<2>> residual({M, d_}, uninitialized);  // r_q
     std::memcpy(residual.data(), xv, sizeof(T) * static_cast<std::size_t>(M * d_));
@@ -17186,8 +17295,8 @@ class ResidualVQ {
           s[k] += code[k];
         }
       }
-      if (q == 0) layer_stats(idx, out.stats);
-      if (training) out.stats.resets += ema_update(q, residual, idx, rng);
+      if (training) out.stats.resets += ema_update(q, residual, idx, rows, rng, job, q == 0 ? &out.stats : nullptr);
+      else if (q == 0) layer_stats(local_counts(idx), static_cast<double>(M), out.stats);
       // Next residual: r - c (with the codebook before this step's EMA update, as assigned).
       for (index_t m = 0; m < M; ++m) {
         T* r = residual.data() + m * d_;
@@ -17204,8 +17313,9 @@ class ResidualVQ {
       tape.set_backward(v.id(), [xc, v] { samor::detail::add_grad(xc, v.grad()); });
     }
     // Commitment: mean over active layers and elements of (r_q - c_q)^2, codes held fixed;
-    // d/dx = 2 sum_q (r_q - c_q) / (active M d) (each r_q = x - codes of lower layers).
-    const T scale = T(1) / static_cast<T>(static_cast<double>(active) * static_cast<double>(M * d_));
+    // d/dx = 2 sum_q (r_q - c_q) / (active M d) (each r_q = x - codes of lower layers). M is
+    // the job's row count: the processes' terms add up to the mean over the whole batch.
+    const T scale = T(1) / static_cast<T>(static_cast<double>(active) * static_cast<double>(rows.total * d_));
     out.commitment = tape.template make<0>({}, x.requires_grad());
     out.commitment.value()() = static_cast<T>(commit) * scale;
     {
@@ -17272,12 +17382,16 @@ class ResidualVQ {
     }
   }
 
-  void layer_stats(const std::vector<index_t>& idx, QuantizeStats& st) const {
+  std::vector<double> local_counts(const std::vector<index_t>& idx) const {
     std::vector<double> count(static_cast<std::size_t>(C_));
     for (index_t c : idx) count[static_cast<std::size_t>(c)] += 1;
+    return count;
+  }
+
+  // Perplexity and usage of a layer's code counts over n rows.
+  void layer_stats(const std::vector<double>& count, double n, QuantizeStats& st) const {
     double h = 0;
     index_t used = 0;
-    const double n = static_cast<double>(idx.size());
     for (double k : count)
       if (k > 0) {
         ++used;
@@ -17287,50 +17401,83 @@ class ResidualVQ {
     st.usage = static_cast<double>(used) / static_cast<double>(C_);
   }
 
-  // EMA of counts and sums of the residuals assigned to each code of layer q; dead codes
-  // (EMA count below threshold) take a random residual of the batch. Returns the resets.
-  index_t ema_update(index_t q, const Tensor<T, dynamic_shape<2>>& r, const std::vector<index_t>& idx, Rng& rng) {
+  // Rows `picks` of the job's batch (job-wide row numbers), (picks, d): each process copies
+  // the rows it holds (x: its M rows from rows.offset) and the job sums the zeros around them.
+  std::vector<T> job_rows(const T* x, index_t M, const Collective::Share& rows, const std::vector<long long>& picks,
+                          Collective& job) const {
+    std::vector<T> out(picks.size() * static_cast<std::size_t>(d_), T(0));
+    for (std::size_t i = 0; i < picks.size(); ++i) {
+      const long long m = picks[i] - rows.offset;
+      if (m >= 0 && m < M) std::copy_n(x + m * d_, d_, out.data() + i * static_cast<std::size_t>(d_));
+    }
+    if (job.size() > 1 && !picks.empty()) job.sum(out.data(), out.size());
+    return out;
+  }
+
+  // EMA of counts and sums of the residuals assigned to each code of layer q (summed over the
+  // job); dead codes (EMA count below threshold) take a random residual of the job's batch.
+  // Returns the resets; `stats`, if given, receives the layer's perplexity and usage.
+  index_t ema_update(index_t q, const Tensor<T, dynamic_shape<2>>& r, const std::vector<index_t>& idx,
+                     const Collective::Share& rows, Rng& rng, Collective& job, QuantizeStats* stats) {
     const index_t M = r.extents()[0];
-    std::vector<double> count(static_cast<std::size_t>(C_));
-    std::vector<double> sums(static_cast<std::size_t>(C_ * d_));
+    // counts (C) then sums (C, d), one buffer: one reduction.
+    std::vector<double> acc(static_cast<std::size_t>(C_ + C_ * d_));
+    double* count = acc.data();
+    double* sums = acc.data() + C_;
     for (index_t m = 0; m < M; ++m) {
       const index_t c = idx[static_cast<std::size_t>(m)];
-      count[static_cast<std::size_t>(c)] += 1;
-      for (index_t k = 0; k < d_; ++k) sums[static_cast<std::size_t>(c * d_ + k)] += r(m, k);
+      count[c] += 1;
+      for (index_t k = 0; k < d_; ++k) sums[c * d_ + k] += r(m, k);
     }
+    if (job.size() > 1) job.sum(acc.data(), acc.size());
+    if (stats) layer_stats(std::vector<double>(count, count + C_), static_cast<double>(rows.total), *stats);
     const T a = static_cast<T>(decay_), b = static_cast<T>(1 - decay_);
-    index_t resets = 0;
+    // Dead codes and the job-wide rows that replace them, drawn in code order.
+    std::vector<index_t> dead;
+    std::vector<long long> picks;
     for (index_t c = 0; c < C_; ++c) {
       T& n = ema_count_(q, c);
-      n = a * n + b * static_cast<T>(count[static_cast<std::size_t>(c)]);
+      n = a * n + b * static_cast<T>(count[c]);
+      if (n < static_cast<T>(threshold_) && rows.total > 0) {
+        dead.push_back(c);
+        picks.push_back(static_cast<long long>(rng.below(static_cast<std::uint64_t>(rows.total))));
+      }
+    }
+    const std::vector<T> fresh = job_rows(r.data(), M, rows, picks, job);  // (dead, d)
+    std::size_t next = 0;
+    for (index_t c = 0; c < C_; ++c) {
       T* s = ema_sum_.data() + (q * C_ + c) * d_;
       T* code = codebook_.data() + (q * C_ + c) * d_;
-      if (n < static_cast<T>(threshold_) && M > 0) {
-        const index_t m = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(M)));
-        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = r(m, k);
-        n = T(1);
-        ++resets;
+      if (next < dead.size() && dead[next] == c) {
+        const T* v = fresh.data() + next * static_cast<std::size_t>(d_);
+        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = v[k];
+        ema_count_(q, c) = T(1);
+        ++next;
         continue;
       }
+      const T n = ema_count_(q, c);
       for (index_t k = 0; k < d_; ++k) {
-        s[k] = a * s[k] + b * static_cast<T>(sums[static_cast<std::size_t>(c * d_ + k)]);
+        s[k] = a * s[k] + b * static_cast<T>(sums[c * d_ + k]);
         code[k] = s[k] / n;
       }
     }
-    return resets;
+    return static_cast<index_t>(dead.size());
   }
 
-  // First training batch: every layer's codes start as random input vectors, scaled down for
-  // the deeper layers (their residuals are smaller).
-  void init_from(const T* x, index_t M, Rng& rng) {
-    if (M == 0) return;
+  // First training batch: every layer's codes start as random input vectors of the job's
+  // batch, scaled down for the deeper layers (their residuals are smaller).
+  void init_from(const T* x, index_t M, const Collective::Share& rows, Rng& rng, Collective& job) {
+    if (rows.total == 0) return;
+    std::vector<long long> picks(static_cast<std::size_t>(Q_ * C_));
+    for (auto& m : picks) m = static_cast<long long>(rng.below(static_cast<std::uint64_t>(rows.total)));
+    const std::vector<T> picked = job_rows(x, M, rows, picks, job);  // (Q C, d)
     for (index_t q = 0; q < Q_; ++q) {
       const T scale = static_cast<T>(std::pow(0.5, static_cast<double>(q)));
       for (index_t c = 0; c < C_; ++c) {
-        const index_t m = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(M)));
+        const T* v = picked.data() + (q * C_ + c) * d_;
         T* code = codebook_.data() + (q * C_ + c) * d_;
         T* s = ema_sum_.data() + (q * C_ + c) * d_;
-        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = x[m * d_ + k] * (q == 0 ? T(1) : scale * T(0.1));
+        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = v[k] * (q == 0 ? T(1) : scale * T(0.1));
         ema_count_(q, c) = T(1);
       }
     }
@@ -17492,8 +17639,11 @@ class PartTokenizer {
   Rng& rng() noexcept { return rng_; }
   const Rng& rng() const noexcept { return rng_; }
 
-  /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons.
-  Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training) {
+  /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons. job
+  /// (training only): the processes whose batches together are the step's batch; name
+  /// dropout is drawn for the whole batch, so every process's generator stays in step.
+  Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training,
+                    Collective& job = single_process()) {
     const auto e = x.extents();
     const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
     check_inputs(e, src, "encode");
@@ -17501,8 +17651,13 @@ class PartTokenizer {
       throw shape_error("samor::model::PartTokenizer::encode: " + std::to_string(Tn) +
                         " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
     std::vector<bool> dropped(static_cast<std::size_t>(B));
-    if (training && cfg_.use_names)
-      for (index_t b = 0; b < B; ++b) dropped[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.name_dropout;
+    if (training && cfg_.use_names) {
+      const auto share = job.share(B);  // this batch's windows in the job's batch
+      for (long long b = 0; b < share.total; ++b) {
+        const bool drop = rng_.uniform() < cfg_.name_dropout;
+        if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
+      }
+    }
     auto cond = enc_skeleton_(tape, src, dropped);                         // (B, J, d)
     auto h = input_(tape, x) + unsqueeze(cond, 1);                        // (B, T, J, d)
     h = downsample(tape, h);                                               // (B, T', J, d)
@@ -17530,9 +17685,10 @@ class PartTokenizer {
   }
 
   /// Quantizes tokens (N, K, d) -> (values (N K, d) straight-through, codes (N K, Q), commitment).
-  Quantized<T> quantize(Tape<T>& tape, const Var<T, 3>& tokens, bool training) {
+  /// job (training only): as for encode; the codebook's statistics are the job's.
+  Quantized<T> quantize(Tape<T>& tape, const Var<T, 3>& tokens, bool training, Collective& job = single_process()) {
     const auto e = tokens.extents();
-    return rvq_(tape, reshape(tokens, extents_t<2>{e[0] * e[1], e[2]}), training, cfg_.quantizer_dropout, rng_);
+    return rvq_(tape, reshape(tokens, extents_t<2>{e[0] * e[1], e[2]}), training, cfg_.quantizer_dropout, rng_, job);
   }
 
   /// Decoder: token values (B T', K, d) (or (B T', Jsrc, d) per joint, with `src` the source
@@ -17581,11 +17737,18 @@ class PartTokenizer {
   /// One training (or validation) pass over a normalized batch: reconstruction on the
   /// batch's own skeletons and every loss term. stats: the normalization (for the position
   /// and velocity terms in normalized units).
-  TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training) {
+  ///
+  /// Data-parallel training: with `job` of several processes (training only), `batch` is this
+  /// process's share of the step's batch and every term is this share's part of the mean
+  /// over the whole batch (the denominators are the job's), so the terms, and their
+  /// gradients, summed over the job are those of one process holding the whole batch.
+  TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training,
+                            Collective& job = single_process()) {
+    Collective& share = training ? job : single_process();
     const SkeletonInputs src = skeleton_inputs(batch);
     auto x = tape.input(batch.features);  // (B, T, J, 13)
-    auto enc = encode(tape, x, src, training);
-    auto qz = quantize(tape, enc.tokens, training);
+    auto enc = encode(tape, x, src, training, share);
+    auto qz = quantize(tape, enc.tokens, training, share);
     auto values = reshape(qz.values, enc.tokens.extents());
     const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
     Var<T, 4> unpool_probs;
@@ -17605,8 +17768,17 @@ class PartTokenizer {
         body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
         ++real_count;
       }
+    // The denominators of the means: real joints, windows, slot labels of the pooling and of
+    // the inverse pooling, over the whole batch (the job's).
+    const bool supervise = cfg_.attention_supervision > 0 && supervise_parts;
+    const bool supervise_decoder = cfg_.decoder_attention_supervision > 0 && supervise_parts;
+    double totals[4] = {static_cast<double>(real_count), static_cast<double>(B),
+                        supervise ? static_cast<double>(attention_targets(src)) : 0.0,
+                        supervise_decoder ? static_cast<double>(decoder_attention_targets(src)) : 0.0};
+    if (share.size() > 1) share.sum(totals, 4);
+    const double real_total = totals[0], body_total = totals[0] - totals[1];
     auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
-    const T fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count, 1)));
+    const T fill = static_cast<T>(static_cast<double>(B * J) / std::max(real_total, 1.0));
     auto rec = smooth_l1_loss(pred * m, x * m) * fill;
     Var<T, 0> total = rec;
     out.reconstruction = rec.item();
@@ -17621,7 +17793,7 @@ class PartTokenizer {
       auto mb = tape.constant(body);                          // (B, 1, J, 1)
       auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
       auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
-      const T body_fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      const T body_fill = static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
       auto pos = smooth_l1_loss(pp, tp, T(0.02)) * body_fill;
       auto vel = smooth_l1_loss(slice(pp, 1, 1, Tn) - slice(pp, 1, 0, Tn - 1), slice(tp, 1, 1, Tn) - slice(tp, 1, 0, Tn - 1),
                                 T(0.02)) * (body_fill * T(4));
@@ -17630,19 +17802,19 @@ class PartTokenizer {
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
     }
     if (cfg_.trajectory_weight > 0 && Tn > 1) {
-      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
       out.trajectory = traj.item();
       total = total + traj * static_cast<T>(cfg_.trajectory_weight);
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
-    if (cfg_.attention_supervision > 0 && supervise_parts) {
-      auto att = attention_supervision(tape, enc.probs, src, enc.steps);
+    if (supervise) {
+      auto att = attention_supervision(tape, enc.probs, src, enc.steps, totals[2]);
       out.attention = att.item();
       total = total + att * static_cast<T>(cfg_.attention_supervision);
     }
-    if (cfg_.decoder_attention_supervision > 0 && supervise_parts) {
-      auto att = decoder_attention_supervision(tape, unpool_probs, src, enc.steps);
+    if (supervise_decoder) {
+      auto att = decoder_attention_supervision(tape, unpool_probs, src, enc.steps, totals[3]);
       out.decoder_attention = att.item();
       total = total + att * static_cast<T>(cfg_.decoder_attention_supervision);
     }
@@ -17653,8 +17825,11 @@ class PartTokenizer {
   /// Topology-agnostic attention supervision: cross-entropy between the pooling attention
   /// of part k (mean over heads) and slot k's soft labels normalized over the joints, for
   /// k < min(K, 8) and the slots each rig has, less the labels' entropy (so the KL
-  /// divergence: 0 when the attention matches). probs (B T', H, K, J).
-  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
+  /// divergence: 0 when the attention matches). probs (B T', H, K, J). rows: the mean's
+  /// denominator, the labels of the whole batch (a data-parallel job's); 0: these (the
+  /// batch's own, attention_targets).
+  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps,
+                                  double rows = 0) {
     const auto e = probs.extents();
     const index_t B = src.size(), K = e[2], J = e[3];
     const index_t slots = std::min<index_t>(K, part_slot_count);
@@ -17668,15 +17843,41 @@ class PartTokenizer {
         ++targets;
         for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
       }
-    return label_kl_divergence(tape, probs, target, targets, steps);
+    return label_kl_divergence(tape, probs, target, rows > 0 ? rows : static_cast<double>(targets), steps);
+  }
+
+  /// The pooling's label rows of `src`: the slots each rig has among the first min(K, 8).
+  index_t attention_targets(const SkeletonInputs& src) const {
+    const index_t slots = std::min<index_t>(cfg_.parts, part_slot_count);
+    index_t targets = 0;
+    for (index_t b = 0; b < src.size(); ++b)
+      for (index_t k = 0; k < slots; ++k) {
+        double total = 0;
+        for (index_t j = 0; j < src.max_joints(); ++j) total += src.part_labels(b, j, k);
+        if (total > 1e-6) ++targets;
+      }
+    return targets;
+  }
+
+  /// The inverse pooling's label rows of `dst`: its real joints with a slot label.
+  index_t decoder_attention_targets(const SkeletonInputs& dst) const {
+    const index_t slots = std::min<index_t>(cfg_.parts, part_slot_count);
+    index_t targets = 0;
+    for (index_t b = 0; b < dst.size(); ++b)
+      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+        double total = 0;
+        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
+        if (total > 1e-6) ++targets;
+      }
+    return targets;
   }
 
   /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
   /// (less the labels' entropy) between the attention of joint j over the part tokens (mean
   /// over heads) and j's slot label over the first min(K, 8) tokens, for the real joints
-  /// with a label. probs (B T', H, J, K).
+  /// with a label. probs (B T', H, J, K). rows: as for attention_supervision.
   Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
-                                          index_t steps) {
+                                          index_t steps, double rows = 0) {
     const auto e = probs.extents();
     const index_t B = dst.size(), J = e[2], K = e[3];
     const index_t slots = std::min<index_t>(K, part_slot_count);
@@ -17690,7 +17891,7 @@ class PartTokenizer {
         ++targets;
         for (index_t k = 0; k < slots; ++k) target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
       }
-    return label_kl_divergence(tape, probs, target, targets, steps);
+    return label_kl_divergence(tape, probs, target, rows > 0 ? rows : static_cast<double>(targets), steps);
   }
 
   /// Inference: codes (B, T', tokens, Q) of normalized features x (B, T, J, 13).
@@ -17800,7 +18001,7 @@ class PartTokenizer {
   // the attention matches the labels: a slot's label spread over 4 joints alone is
   // log 4 = 1.39 nats of cross-entropy that no attention can remove.
   static Var<T, 0> label_kl_divergence(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
-                                       index_t targets, index_t steps) {
+                                       double targets, index_t steps) {
     const auto e = target.extents();
     auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
     auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
@@ -17809,7 +18010,7 @@ class PartTokenizer {
       const double t = static_cast<double>(target.data()[i]);
       if (t > 0) entropy -= t * std::log(t);
     }
-    const double rows = static_cast<double>(std::max<index_t>(targets, 1));
+    const double rows = std::max(targets, 1.0);
     return ce * (T(-1) / static_cast<T>(rows * static_cast<double>(steps))) - static_cast<T>(entropy / rows);
   }
 
@@ -19300,6 +19501,13 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
 // seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
 // quantizer's EMA buffers, every random generator, the step).
 //
+// Data-parallel (distribute(job) with a Collective of N processes, each holding the same
+// data and replica): every process draws the same batch and works on its share (batch / N
+// windows, in rank order); the loss terms are shares of the whole batch's means, gradients
+// are summed over the job in buckets, the quantizer's statistics are the job's, so the
+// replicas stay identical and N processes train as one process with the whole batch (up to
+// the order of float sums). Validation is split over the job the same way.
+//
 //   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
 //   while (trainer.steps() < total_steps) auto log = trainer.step();
 //   trainer.save("run/checkpoint.safetensors");
@@ -19308,6 +19516,7 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <span>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -19328,6 +19537,7 @@ struct TokenizerStepLog {
   double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
   double decoder_attention = 0, trajectory = 0;
   double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
+  double reduce_seconds = 0;  // of `seconds`: summing the gradients over a data-parallel job
   index_t resets = 0, active_layers = 0;
 };
 
@@ -19402,32 +19612,54 @@ class BasicTokenizerTrainer {
   double trained_seconds() const noexcept { return trained_seconds_; }
   const optim::RunPlan& plan() const noexcept { return plan_; }
 
-  /// One optimization step on a random batch.
+  /// Trains as one process of a data-parallel job (every process of `job` constructs its
+  /// trainer from the same configuration, data and seed, and calls step() and validate() in
+  /// step). The job must outlive the trainer and have at most `batch` processes. Call before
+  /// the first step.
+  void distribute(Collective& job) {
+    if (job.size() > cfg_.batch)
+      throw error("samor::model::TokenizerTrainer::distribute: " + std::to_string(job.size()) + " processes for a batch of " +
+                  std::to_string(cfg_.batch) + " windows (at most one process per window)");
+    job_ = &job;
+  }
+  Collective& job() const noexcept { return *job_; }
+
+  /// One optimization step on a random batch (this process's share of it, in a job).
   TokenizerStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
     const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
-    auto batch = data::make_batch(data_.train, windows, cfg_.window);
-    data::augment_root_motion(batch, root_augmentation(), data_rng_);  // draws nothing when off
+    const auto [begin, end] = job_->part_of(windows.size());
+    const std::vector<data::Window> mine(windows.begin() + static_cast<std::ptrdiff_t>(begin),
+                                         windows.begin() + static_cast<std::ptrdiff_t>(end));
+    auto batch = data::make_batch(data_.train, mine, cfg_.window);
+    // Draws nothing when off; in a job, also the other processes' draws.
+    data::augment_root_motion(batch, root_augmentation(), data_rng_, static_cast<index_t>(begin),
+                              static_cast<index_t>(windows.size() - end));
     data::normalize(batch, data_.stats);
     tape_.clear();
     nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, data_.stats, true);
+    auto l = model_.losses(tape_, batch, data_.stats, true, *job_);
     backward(l.total);
     TokenizerStepLog log;
+    log.reduce_seconds = reduce_gradients();
     log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
     log.lr = lr_at(step_);
     adam_.options().lr = log.lr;
     adam_.step(params_);
     ++step_;
     log.step = step_;
-    log.total = l.total.item();
-    log.reconstruction = l.reconstruction;
-    log.position = l.position;
-    log.velocity = l.velocity;
-    log.trajectory = l.trajectory;
-    log.commitment = l.commitment;
-    log.attention = l.attention;
-    log.decoder_attention = l.decoder_attention;
+    // This process's shares of the terms; the job's sums are the whole batch's.
+    double terms[8] = {static_cast<double>(l.total.item()), l.reconstruction, l.position, l.velocity, l.trajectory,
+                       l.commitment, l.attention, l.decoder_attention};
+    if (job_->size() > 1) job_->sum(terms, 8);
+    log.total = terms[0];
+    log.reconstruction = terms[1];
+    log.position = terms[2];
+    log.velocity = terms[3];
+    log.trajectory = terms[4];
+    log.commitment = terms[5];
+    log.attention = terms[6];
+    log.decoder_attention = terms[7];
     log.perplexity = l.quantizer.perplexity;
     log.usage = l.quantizer.usage;
     log.resets = l.quantizer.resets;
@@ -19438,7 +19670,10 @@ class BasicTokenizerTrainer {
   }
 
   /// Validation over up to max_windows windows of the validation characters (the same
-  /// windows every time): eval-mode losses and root-aligned / global nMPJPE.
+  /// windows every time): eval-mode losses and root-aligned / global nMPJPE. In a job each
+  /// process takes its share of the windows and every process returns the job's means (the
+  /// losses are means per batch of up to `batch` windows, so they depend a little on the
+  /// split; the nMPJPE is per window and does not).
   TokenizerValidationLog validate(std::size_t max_windows = 64) {
     TokenizerValidationLog v;
     v.step = step_;
@@ -19447,10 +19682,11 @@ class BasicTokenizerTrainer {
     // Evenly spread over the list: every validation character is represented.
     std::vector<data::Window> chosen;
     for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
+    const auto [first, last] = job_->part_of(n);
     NoGrad ng;
-    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+    for (std::size_t b0 = first; b0 < last; b0 += static_cast<std::size_t>(cfg_.batch)) {
       const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
-                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
+                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(last, b0 + static_cast<std::size_t>(cfg_.batch))));
       auto batch = data::make_batch(data_.validation, w, cfg_.window);
       data::normalize(batch, data_.stats);
       Tape<T> tape;
@@ -19471,6 +19707,14 @@ class BasicTokenizerTrainer {
         v.nmpjpe += m.nmpjpe;
         v.nmpjpe_global += m.nmpjpe_global;
       }
+    }
+    if (job_->size() > 1) {
+      double sums[4] = {v.total, v.reconstruction, v.nmpjpe, v.nmpjpe_global};
+      job_->sum(sums, 4);
+      v.total = sums[0];
+      v.reconstruction = sums[1];
+      v.nmpjpe = sums[2];
+      v.nmpjpe_global = sums[3];
     }
     const double inv = 1.0 / static_cast<double>(n);
     v.windows = static_cast<index_t>(n);
@@ -19493,6 +19737,7 @@ class BasicTokenizerTrainer {
     st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
     st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
     if (!initialized_from_.empty()) st.metadata["tokenizer.initialized_from"] = initialized_from_;
+    st.metadata["tokenizer.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
     io::save_checkpoint(path, params_, &adam_, st, buffers_);
   }
 
@@ -19546,6 +19791,32 @@ class BasicTokenizerTrainer {
     return a;
   }
 
+  /// A hash of the parameters, the codebooks and the step: equal on every process of a job
+  /// whose replicas are in step.
+  std::uint64_t replica_hash() const {
+    io::detail::ContentHasher h;
+    for (const auto* list : {&params_, &buffers_})
+      for (const auto& p : *list) {
+        h.add(p.name);
+        h.add(std::as_bytes(std::span<const T>(p.value, static_cast<std::size_t>(p.size))));
+      }
+    h.add(std::to_string(step_));
+    return h.value();
+  }
+
+  /// Every process of the job checks that all replicas are the same (call it on all of them
+  /// together); throws samor::error naming the processes that differ from process 0.
+  void check_replicas() const {
+    if (job_->size() == 1) return;
+    const auto all = job_->all_gather(static_cast<long long>(replica_hash()));
+    std::string differ;
+    for (std::size_t r = 1; r < all.size(); ++r)
+      if (all[r] != all[0]) differ += (differ.empty() ? "" : ", ") + std::to_string(r);
+    if (!differ.empty())
+      throw error("samor::model::TokenizerTrainer: at step " + std::to_string(step_) + " the replicas of process(es) " + differ +
+                  " differ from process 0's (the job's reductions did not give every process the same result)");
+  }
+
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
   static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
     Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
@@ -19567,6 +19838,42 @@ class BasicTokenizerTrainer {
   std::vector<nn::ParamRef<T>> params_, buffers_;
   optim::Adam<T> adam_;
   Tape<T> tape_;
+  Collective* job_ = &single_process();
+  std::vector<T> bucket_;  // gradients on their way through the job's sum
+
+  // Sums the gradients over the job in buckets of about 4 MB, last parameters first (the
+  // order backward finishes them). Returns the seconds it took (0 for one process).
+  double reduce_gradients() {
+    if (job_->size() == 1) return 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    constexpr std::size_t bucket_elements = (std::size_t{4} << 20) / sizeof(T);
+    std::vector<const nn::ParamRef<T>*> pending;
+    std::size_t filled = 0;
+    auto flush = [&] {
+      if (pending.empty()) return;
+      bucket_.resize(filled);
+      std::size_t at = 0;
+      for (const auto* p : pending) {
+        std::copy_n(p->grad, p->size, bucket_.data() + at);
+        at += static_cast<std::size_t>(p->size);
+      }
+      job_->sum(bucket_.data(), filled);
+      at = 0;
+      for (const auto* p : pending) {
+        std::copy_n(bucket_.data() + at, p->size, p->grad);
+        at += static_cast<std::size_t>(p->size);
+      }
+      pending.clear();
+      filled = 0;
+    };
+    for (auto it = params_.rbegin(); it != params_.rend(); ++it) {
+      pending.push_back(&*it);
+      filled += static_cast<std::size_t>(it->size);
+      if (filled >= bucket_elements) flush();
+    }
+    flush();
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;

@@ -4,9 +4,11 @@
 #include <unistd.h>
 
 #include <array>
+#include <barrier>
 #include <cmath>
 #include <filesystem>
 #include <set>
+#include <thread>
 
 #include <catch2/catch.hpp>
 
@@ -437,6 +439,128 @@ TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterr
   CHECK_THROWS_WITH(model::load_tokenizer(bad), Catch::StartsWith(bad.string() + ": ") && Catch::Contains("d_model must be >= 8"));
   for (const auto& p : {exported, fresh_path, bad}) std::filesystem::remove(p);
   std::filesystem::remove(path);
+}
+
+namespace {
+
+// N threads as the processes of a data-parallel job: each collective is an exchange through
+// shared pointers between two barriers, summed in rank order (every member gets the same bits).
+class ThreadJob {
+ public:
+  explicit ThreadJob(int n) : n_(n), sync_(n), slots_(static_cast<std::size_t>(n)) {
+    for (int r = 0; r < n; ++r) members_.emplace_back(*this, r);
+  }
+  Collective& member(int r) { return members_[static_cast<std::size_t>(r)]; }
+
+ private:
+  class Member final : public Collective {
+   public:
+    Member(ThreadJob& job, int rank) : job_(job), rank_(rank) {}
+    int rank() const noexcept override { return rank_; }
+    int size() const noexcept override { return job_.n_; }
+    void sum(float* d, std::size_t n) override { job_.exchange(rank_, d, n, [](float& a, float b) { a += b; }); }
+    void sum(double* d, std::size_t n) override { job_.exchange(rank_, d, n, [](double& a, double b) { a += b; }); }
+    void max(double* d, std::size_t n) override { job_.exchange(rank_, d, n, [](double& a, double b) { a = std::max(a, b); }); }
+    std::vector<long long> all_gather(long long v) override {
+      std::vector<long long> all(static_cast<std::size_t>(job_.n_));
+      all[static_cast<std::size_t>(rank_)] = v;
+      job_.exchange(rank_, all.data(), all.size(), [](long long& a, long long b) { a += b; });  // zeros elsewhere
+      return all;
+    }
+
+   private:
+    ThreadJob& job_;
+    int rank_;
+  };
+
+  template <class V, class Op>
+  void exchange(int rank, V* data, std::size_t n, Op op) {
+    slots_[static_cast<std::size_t>(rank)] = data;
+    sync_.arrive_and_wait();
+    std::vector<V> out(static_cast<const V*>(slots_[0]), static_cast<const V*>(slots_[0]) + n);
+    for (int r = 1; r < n_; ++r)
+      for (std::size_t i = 0; i < n; ++i) op(out[i], static_cast<const V*>(slots_[static_cast<std::size_t>(r)])[i]);
+    sync_.arrive_and_wait();  // everyone has read before anyone writes
+    std::copy(out.begin(), out.end(), data);
+  }
+
+  int n_;
+  std::barrier<> sync_;
+  std::vector<const void*> slots_;
+  std::vector<Member> members_;
+};
+
+}  // namespace
+
+TEST_CASE("trainer: a data-parallel job of 3 processes trains as one process with the whole batch", "[tokenizer]") {
+  // Threads stand in for MPI processes (cli.mpi_data_parallel runs the real thing); root
+  // augmentation and name dropout on, so every process's generators must stay in step.
+  auto cfg = model::TokenizerConfig::named("tiny");
+  cfg.batch = 7;  // split 3 + 2 + 2
+  cfg.root_augmentation = 0.5;
+  cfg.name_dropout = 0.3;
+  const auto d = tiny_data(30, 13);
+  const int threads_before = num_threads();
+  set_num_threads(1);
+  constexpr int steps = 6, N = 3;
+  model::TokenizerTrainer alone(cfg, d, 9, steps);
+  std::vector<model::TokenizerStepLog> expected;
+  for (int i = 0; i < steps; ++i) expected.push_back(alone.step());
+  const auto expected_val = alone.validate(20);
+
+  ThreadJob job(N);
+  std::vector<std::vector<model::TokenizerStepLog>> got(N);
+  std::vector<model::TokenizerValidationLog> val(N);
+  std::vector<std::string> failures(N);
+  std::vector<std::uint64_t> hashes(N);
+  {
+    std::vector<std::jthread> procs;
+    for (int r = 0; r < N; ++r)
+      procs.emplace_back([&, r] {
+        try {
+          model::TokenizerTrainer t(cfg, d, 9, steps);
+          t.distribute(job.member(r));
+          for (int i = 0; i < steps; ++i) got[static_cast<std::size_t>(r)].push_back(t.step());
+          val[static_cast<std::size_t>(r)] = t.validate(20);
+          t.check_replicas();
+          hashes[static_cast<std::size_t>(r)] = t.replica_hash();
+        } catch (const std::exception& e) {
+          failures[static_cast<std::size_t>(r)] = e.what();
+        }
+      });
+  }
+  set_num_threads(threads_before);
+  for (int r = 0; r < N; ++r) {
+    INFO("process " << r);
+    CHECK(failures[static_cast<std::size_t>(r)].empty());
+    REQUIRE(got[static_cast<std::size_t>(r)].size() == static_cast<std::size_t>(steps));
+    CHECK(hashes[static_cast<std::size_t>(r)] == hashes[0]);  // identical replicas
+  }
+  const auto near = [](double a, double b) { return std::abs(a - b) <= 1e-4 * std::max({std::abs(a), std::abs(b), 1e-3}); };
+  int resets = 0;
+  for (int i = 0; i < steps; ++i) {
+    const auto& e = expected[static_cast<std::size_t>(i)];
+    const auto& g = got[1][static_cast<std::size_t>(i)];  // every process logs the job's terms
+    INFO("step " << i + 1);
+    CHECK(near(g.total, e.total));
+    CHECK(near(g.reconstruction, e.reconstruction));
+    CHECK(near(g.position, e.position));
+    CHECK(near(g.trajectory, e.trajectory));
+    CHECK(near(g.commitment, e.commitment));
+    CHECK(near(g.attention, e.attention));
+    CHECK(near(g.grad_norm, e.grad_norm));
+    CHECK(g.resets == e.resets);
+    CHECK(g.active_layers == e.active_layers);
+    CHECK(g.perplexity == Approx(e.perplexity).epsilon(1e-9));
+    resets += static_cast<int>(e.resets);
+  }
+  CHECK(resets > 0);  // the reset path ran
+  CHECK(val[2].windows == expected_val.windows);
+  CHECK(val[2].nmpjpe == Approx(expected_val.nmpjpe).epsilon(1e-4));
+  // More processes than the batch has windows: refused.
+  ThreadJob big(8);
+  model::TokenizerTrainer t(cfg, d, 9, steps);
+  CHECK_THROWS_WITH(t.distribute(big.member(0)), Catch::Contains("8 processes for a batch of 7 windows"));
 }
 
 TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a clear factor", "[tokenizer][long]") {

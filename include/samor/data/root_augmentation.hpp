@@ -80,11 +80,15 @@ inline void change_root_path(float* f, index_t T, index_t J, index_t stride, dou
 
 /// Changes the root path of each window of `b` (unnormalized features) with probability
 /// aug.probability; draws from rng only as many numbers as the batch has windows times four.
-inline void augment_root_motion(Batch& b, const RootAugmentation& aug, Rng& rng) {
+/// before, after: windows of the same step that other processes of a data-parallel job hold
+/// (their share comes before, after this batch's); their draws are made and left unused, so
+/// every process's generator stays in step.
+inline void augment_root_motion(Batch& b, const RootAugmentation& aug, Rng& rng, index_t before = 0, index_t after = 0) {
   aug.validate();
   if (aug.probability <= 0) return;
   const index_t B = b.size(), T = b.frames(), Jmax = b.max_joints();
   const double log_range = std::log(aug.speed_range);
+  for (index_t i = 0; i < 4 * before; ++i) rng.uniform();
   for (index_t i = 0; i < B; ++i) {
     // Four draws per window whether it is changed or not: the stream stays aligned.
     const double pick = rng.uniform(), u_s = rng.uniform(-1, 1), u_h = rng.uniform(-1, 1), u_t = rng.uniform(-1, 1);
@@ -92,6 +96,7 @@ inline void augment_root_motion(Batch& b, const RootAugmentation& aug, Rng& rng)
     change_root_path(b.features.data() + i * T * Jmax * feature_dim, T, b.joint_counts[static_cast<std::size_t>(i)], Jmax,
                      std::exp(u_s * log_range), u_h * aug.heading_range, u_t * aug.turn_range, aug.contact);
   }
+  for (index_t i = 0; i < 4 * after; ++i) rng.uniform();
 }
 
 }  // namespace samor::data

@@ -218,13 +218,16 @@ class ContentHasher {
     mix(b.size());  // lengths delimit the strings
   }
   void add(std::string_view s) { add(std::as_bytes(std::span<const char>(s.data(), s.size()))); }
-  std::string hex() const {
+  std::uint64_t value() const {
     std::uint64_t h = h_;
     h ^= h >> 33;
     h *= 0xff51afd7ed558ccdULL;
     h ^= h >> 33;
+    return h;
+  }
+  std::string hex() const {
     char out[20];
-    std::snprintf(out, sizeof out, "%016llx", static_cast<unsigned long long>(h));
+    std::snprintf(out, sizeof out, "%016llx", static_cast<unsigned long long>(value()));
     return std::string("h64:") + out;
   }
 

@@ -102,8 +102,11 @@ class PartTokenizer {
   Rng& rng() noexcept { return rng_; }
   const Rng& rng() const noexcept { return rng_; }
 
-  /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons.
-  Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training) {
+  /// Encoder and pooling: x (B, T, J, 13) normalized features of the `src` skeletons. job
+  /// (training only): the processes whose batches together are the step's batch; name
+  /// dropout is drawn for the whole batch, so every process's generator stays in step.
+  Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training,
+                    Collective& job = single_process()) {
     const auto e = x.extents();
     const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
     check_inputs(e, src, "encode");
@@ -111,8 +114,13 @@ class PartTokenizer {
       throw shape_error("samor::model::PartTokenizer::encode: " + std::to_string(Tn) +
                         " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
     std::vector<bool> dropped(static_cast<std::size_t>(B));
-    if (training && cfg_.use_names)
-      for (index_t b = 0; b < B; ++b) dropped[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.name_dropout;
+    if (training && cfg_.use_names) {
+      const auto share = job.share(B);  // this batch's windows in the job's batch
+      for (long long b = 0; b < share.total; ++b) {
+        const bool drop = rng_.uniform() < cfg_.name_dropout;
+        if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
+      }
+    }
     auto cond = enc_skeleton_(tape, src, dropped);                         // (B, J, d)
     auto h = input_(tape, x) + unsqueeze(cond, 1);                        // (B, T, J, d)
     h = downsample(tape, h);                                               // (B, T', J, d)
@@ -140,9 +148,10 @@ class PartTokenizer {
   }
 
   /// Quantizes tokens (N, K, d) -> (values (N K, d) straight-through, codes (N K, Q), commitment).
-  Quantized<T> quantize(Tape<T>& tape, const Var<T, 3>& tokens, bool training) {
+  /// job (training only): as for encode; the codebook's statistics are the job's.
+  Quantized<T> quantize(Tape<T>& tape, const Var<T, 3>& tokens, bool training, Collective& job = single_process()) {
     const auto e = tokens.extents();
-    return rvq_(tape, reshape(tokens, extents_t<2>{e[0] * e[1], e[2]}), training, cfg_.quantizer_dropout, rng_);
+    return rvq_(tape, reshape(tokens, extents_t<2>{e[0] * e[1], e[2]}), training, cfg_.quantizer_dropout, rng_, job);
   }
 
   /// Decoder: token values (B T', K, d) (or (B T', Jsrc, d) per joint, with `src` the source
@@ -191,11 +200,18 @@ class PartTokenizer {
   /// One training (or validation) pass over a normalized batch: reconstruction on the
   /// batch's own skeletons and every loss term. stats: the normalization (for the position
   /// and velocity terms in normalized units).
-  TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training) {
+  ///
+  /// Data-parallel training: with `job` of several processes (training only), `batch` is this
+  /// process's share of the step's batch and every term is this share's part of the mean
+  /// over the whole batch (the denominators are the job's), so the terms, and their
+  /// gradients, summed over the job are those of one process holding the whole batch.
+  TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training,
+                            Collective& job = single_process()) {
+    Collective& share = training ? job : single_process();
     const SkeletonInputs src = skeleton_inputs(batch);
     auto x = tape.input(batch.features);  // (B, T, J, 13)
-    auto enc = encode(tape, x, src, training);
-    auto qz = quantize(tape, enc.tokens, training);
+    auto enc = encode(tape, x, src, training, share);
+    auto qz = quantize(tape, enc.tokens, training, share);
     auto values = reshape(qz.values, enc.tokens.extents());
     const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
     Var<T, 4> unpool_probs;
@@ -215,8 +231,17 @@ class PartTokenizer {
         body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
         ++real_count;
       }
+    // The denominators of the means: real joints, windows, slot labels of the pooling and of
+    // the inverse pooling, over the whole batch (the job's).
+    const bool supervise = cfg_.attention_supervision > 0 && supervise_parts;
+    const bool supervise_decoder = cfg_.decoder_attention_supervision > 0 && supervise_parts;
+    double totals[4] = {static_cast<double>(real_count), static_cast<double>(B),
+                        supervise ? static_cast<double>(attention_targets(src)) : 0.0,
+                        supervise_decoder ? static_cast<double>(decoder_attention_targets(src)) : 0.0};
+    if (share.size() > 1) share.sum(totals, 4);
+    const double real_total = totals[0], body_total = totals[0] - totals[1];
     auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
-    const T fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count, 1)));
+    const T fill = static_cast<T>(static_cast<double>(B * J) / std::max(real_total, 1.0));
     auto rec = smooth_l1_loss(pred * m, x * m) * fill;
     Var<T, 0> total = rec;
     out.reconstruction = rec.item();
@@ -231,7 +256,7 @@ class PartTokenizer {
       auto mb = tape.constant(body);                          // (B, 1, J, 1)
       auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
       auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
-      const T body_fill = static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      const T body_fill = static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
       auto pos = smooth_l1_loss(pp, tp, T(0.02)) * body_fill;
       auto vel = smooth_l1_loss(slice(pp, 1, 1, Tn) - slice(pp, 1, 0, Tn - 1), slice(tp, 1, 1, Tn) - slice(tp, 1, 0, Tn - 1),
                                 T(0.02)) * (body_fill * T(4));
@@ -240,19 +265,19 @@ class PartTokenizer {
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
     }
     if (cfg_.trajectory_weight > 0 && Tn > 1) {
-      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / static_cast<double>(std::max<index_t>(real_count - B, 1)));
+      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
       out.trajectory = traj.item();
       total = total + traj * static_cast<T>(cfg_.trajectory_weight);
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
-    if (cfg_.attention_supervision > 0 && supervise_parts) {
-      auto att = attention_supervision(tape, enc.probs, src, enc.steps);
+    if (supervise) {
+      auto att = attention_supervision(tape, enc.probs, src, enc.steps, totals[2]);
       out.attention = att.item();
       total = total + att * static_cast<T>(cfg_.attention_supervision);
     }
-    if (cfg_.decoder_attention_supervision > 0 && supervise_parts) {
-      auto att = decoder_attention_supervision(tape, unpool_probs, src, enc.steps);
+    if (supervise_decoder) {
+      auto att = decoder_attention_supervision(tape, unpool_probs, src, enc.steps, totals[3]);
       out.decoder_attention = att.item();
       total = total + att * static_cast<T>(cfg_.decoder_attention_supervision);
     }
@@ -263,8 +288,11 @@ class PartTokenizer {
   /// Topology-agnostic attention supervision: cross-entropy between the pooling attention
   /// of part k (mean over heads) and slot k's soft labels normalized over the joints, for
   /// k < min(K, 8) and the slots each rig has, less the labels' entropy (so the KL
-  /// divergence: 0 when the attention matches). probs (B T', H, K, J).
-  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
+  /// divergence: 0 when the attention matches). probs (B T', H, K, J). rows: the mean's
+  /// denominator, the labels of the whole batch (a data-parallel job's); 0: these (the
+  /// batch's own, attention_targets).
+  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps,
+                                  double rows = 0) {
     const auto e = probs.extents();
     const index_t B = src.size(), K = e[2], J = e[3];
     const index_t slots = std::min<index_t>(K, part_slot_count);
@@ -278,15 +306,41 @@ class PartTokenizer {
         ++targets;
         for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
       }
-    return label_kl_divergence(tape, probs, target, targets, steps);
+    return label_kl_divergence(tape, probs, target, rows > 0 ? rows : static_cast<double>(targets), steps);
+  }
+
+  /// The pooling's label rows of `src`: the slots each rig has among the first min(K, 8).
+  index_t attention_targets(const SkeletonInputs& src) const {
+    const index_t slots = std::min<index_t>(cfg_.parts, part_slot_count);
+    index_t targets = 0;
+    for (index_t b = 0; b < src.size(); ++b)
+      for (index_t k = 0; k < slots; ++k) {
+        double total = 0;
+        for (index_t j = 0; j < src.max_joints(); ++j) total += src.part_labels(b, j, k);
+        if (total > 1e-6) ++targets;
+      }
+    return targets;
+  }
+
+  /// The inverse pooling's label rows of `dst`: its real joints with a slot label.
+  index_t decoder_attention_targets(const SkeletonInputs& dst) const {
+    const index_t slots = std::min<index_t>(cfg_.parts, part_slot_count);
+    index_t targets = 0;
+    for (index_t b = 0; b < dst.size(); ++b)
+      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+        double total = 0;
+        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
+        if (total > 1e-6) ++targets;
+      }
+    return targets;
   }
 
   /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
   /// (less the labels' entropy) between the attention of joint j over the part tokens (mean
   /// over heads) and j's slot label over the first min(K, 8) tokens, for the real joints
-  /// with a label. probs (B T', H, J, K).
+  /// with a label. probs (B T', H, J, K). rows: as for attention_supervision.
   Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
-                                          index_t steps) {
+                                          index_t steps, double rows = 0) {
     const auto e = probs.extents();
     const index_t B = dst.size(), J = e[2], K = e[3];
     const index_t slots = std::min<index_t>(K, part_slot_count);
@@ -300,7 +354,7 @@ class PartTokenizer {
         ++targets;
         for (index_t k = 0; k < slots; ++k) target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
       }
-    return label_kl_divergence(tape, probs, target, targets, steps);
+    return label_kl_divergence(tape, probs, target, rows > 0 ? rows : static_cast<double>(targets), steps);
   }
 
   /// Inference: codes (B, T', tokens, Q) of normalized features x (B, T, J, 13).
@@ -410,7 +464,7 @@ class PartTokenizer {
   // the attention matches the labels: a slot's label spread over 4 joints alone is
   // log 4 = 1.39 nats of cross-entropy that no attention can remove.
   static Var<T, 0> label_kl_divergence(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
-                                       index_t targets, index_t steps) {
+                                       double targets, index_t steps) {
     const auto e = target.extents();
     auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
     auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
@@ -419,7 +473,7 @@ class PartTokenizer {
       const double t = static_cast<double>(target.data()[i]);
       if (t > 0) entropy -= t * std::log(t);
     }
-    const double rows = static_cast<double>(std::max<index_t>(targets, 1));
+    const double rows = std::max(targets, 1.0);
     return ce * (T(-1) / static_cast<T>(rows * static_cast<double>(steps))) - static_cast<T>(entropy / rows);
   }
 

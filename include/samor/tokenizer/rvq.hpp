@@ -10,6 +10,12 @@
 // only the first n ~ U{1..Q} layers for a step, the commitment loss pulls each residual
 // towards its code, and the straight-through estimator passes the decoder's gradient to the
 // encoder unchanged. The EMA state is a buffer (for_each_buffer), saved with checkpoints.
+//
+// Data-parallel training (a Collective of several processes, each quantizing its share of the
+// job's batch): the EMA counts and sums are summed over the job, dead codes and the vectors
+// that replace them are picked from the whole batch (rows in rank order), the commitment is
+// a share of the job's mean, and the statistics are the job's, so every process holds the
+// same codebook and a job of N processes trains as one process with the whole batch.
 
 #include <algorithm>
 #include <cmath>
@@ -19,6 +25,7 @@
 #include <vector>
 
 #include <samor/autograd.hpp>
+#include <samor/core/collective.hpp>
 #include <samor/core/matmul.hpp>
 #include <samor/core/random.hpp>
 #include <samor/nn/parameters.hpp>
@@ -63,8 +70,11 @@ class ResidualVQ {
   const Tensor<T, dynamic_shape<2>>& ema_count() const noexcept { return ema_count_; }
 
   /// x (M, d). training: EMA updates, dead-code resets, and quantizer dropout with
-  /// probability `dropout`; rng drives the dropout draw and the reset picks.
-  Quantized<T> operator()(Tape<T>& tape, const Var<T, 2>& x, bool training, double dropout, Rng& rng) {
+  /// probability `dropout`; rng drives the dropout draw and the reset picks (the same on
+  /// every process of `job`). job: the processes whose rows together are the batch (x holds
+  /// this process's rows); used in training only.
+  Quantized<T> operator()(Tape<T>& tape, const Var<T, 2>& x, bool training, double dropout, Rng& rng,
+                          Collective& job = single_process()) {
     const auto e = x.extents();
     const index_t M = e[0];
     if (e[1] != d_)
@@ -76,7 +86,9 @@ class ResidualVQ {
     out.stats.active_layers = active;
     const auto xc = contiguous(x);
     const T* xv = xc.value().data();
-    if (training && initialized_(0) == T(0)) init_from(xv, M, rng);
+    // Where this process's rows sit among the job's (offset) and how many rows the job has.
+    const Collective::Share rows = training ? job.share(M) : Collective::Share{0, M};
+    if (training && initialized_(0) == T(0)) init_from(xv, M, rows, rng, job);
 
     Tensor<T, dynamic_shape<2>> residual({M, d_}, uninitialized);  // r_q
     std::memcpy(residual.data(), xv, sizeof(T) * static_cast<std::size_t>(M * d_));
@@ -103,8 +115,8 @@ class ResidualVQ {
           s[k] += code[k];
         }
       }
-      if (q == 0) layer_stats(idx, out.stats);
-      if (training) out.stats.resets += ema_update(q, residual, idx, rng);
+      if (training) out.stats.resets += ema_update(q, residual, idx, rows, rng, job, q == 0 ? &out.stats : nullptr);
+      else if (q == 0) layer_stats(local_counts(idx), static_cast<double>(M), out.stats);
       // Next residual: r - c (with the codebook before this step's EMA update, as assigned).
       for (index_t m = 0; m < M; ++m) {
         T* r = residual.data() + m * d_;
@@ -121,8 +133,9 @@ class ResidualVQ {
       tape.set_backward(v.id(), [xc, v] { samor::detail::add_grad(xc, v.grad()); });
     }
     // Commitment: mean over active layers and elements of (r_q - c_q)^2, codes held fixed;
-    // d/dx = 2 sum_q (r_q - c_q) / (active M d) (each r_q = x - codes of lower layers).
-    const T scale = T(1) / static_cast<T>(static_cast<double>(active) * static_cast<double>(M * d_));
+    // d/dx = 2 sum_q (r_q - c_q) / (active M d) (each r_q = x - codes of lower layers). M is
+    // the job's row count: the processes' terms add up to the mean over the whole batch.
+    const T scale = T(1) / static_cast<T>(static_cast<double>(active) * static_cast<double>(rows.total * d_));
     out.commitment = tape.template make<0>({}, x.requires_grad());
     out.commitment.value()() = static_cast<T>(commit) * scale;
     {
@@ -189,12 +202,16 @@ class ResidualVQ {
     }
   }
 
-  void layer_stats(const std::vector<index_t>& idx, QuantizeStats& st) const {
+  std::vector<double> local_counts(const std::vector<index_t>& idx) const {
     std::vector<double> count(static_cast<std::size_t>(C_));
     for (index_t c : idx) count[static_cast<std::size_t>(c)] += 1;
+    return count;
+  }
+
+  // Perplexity and usage of a layer's code counts over n rows.
+  void layer_stats(const std::vector<double>& count, double n, QuantizeStats& st) const {
     double h = 0;
     index_t used = 0;
-    const double n = static_cast<double>(idx.size());
     for (double k : count)
       if (k > 0) {
         ++used;
@@ -204,50 +221,83 @@ class ResidualVQ {
     st.usage = static_cast<double>(used) / static_cast<double>(C_);
   }
 
-  // EMA of counts and sums of the residuals assigned to each code of layer q; dead codes
-  // (EMA count below threshold) take a random residual of the batch. Returns the resets.
-  index_t ema_update(index_t q, const Tensor<T, dynamic_shape<2>>& r, const std::vector<index_t>& idx, Rng& rng) {
+  // Rows `picks` of the job's batch (job-wide row numbers), (picks, d): each process copies
+  // the rows it holds (x: its M rows from rows.offset) and the job sums the zeros around them.
+  std::vector<T> job_rows(const T* x, index_t M, const Collective::Share& rows, const std::vector<long long>& picks,
+                          Collective& job) const {
+    std::vector<T> out(picks.size() * static_cast<std::size_t>(d_), T(0));
+    for (std::size_t i = 0; i < picks.size(); ++i) {
+      const long long m = picks[i] - rows.offset;
+      if (m >= 0 && m < M) std::copy_n(x + m * d_, d_, out.data() + i * static_cast<std::size_t>(d_));
+    }
+    if (job.size() > 1 && !picks.empty()) job.sum(out.data(), out.size());
+    return out;
+  }
+
+  // EMA of counts and sums of the residuals assigned to each code of layer q (summed over the
+  // job); dead codes (EMA count below threshold) take a random residual of the job's batch.
+  // Returns the resets; `stats`, if given, receives the layer's perplexity and usage.
+  index_t ema_update(index_t q, const Tensor<T, dynamic_shape<2>>& r, const std::vector<index_t>& idx,
+                     const Collective::Share& rows, Rng& rng, Collective& job, QuantizeStats* stats) {
     const index_t M = r.extents()[0];
-    std::vector<double> count(static_cast<std::size_t>(C_));
-    std::vector<double> sums(static_cast<std::size_t>(C_ * d_));
+    // counts (C) then sums (C, d), one buffer: one reduction.
+    std::vector<double> acc(static_cast<std::size_t>(C_ + C_ * d_));
+    double* count = acc.data();
+    double* sums = acc.data() + C_;
     for (index_t m = 0; m < M; ++m) {
       const index_t c = idx[static_cast<std::size_t>(m)];
-      count[static_cast<std::size_t>(c)] += 1;
-      for (index_t k = 0; k < d_; ++k) sums[static_cast<std::size_t>(c * d_ + k)] += r(m, k);
+      count[c] += 1;
+      for (index_t k = 0; k < d_; ++k) sums[c * d_ + k] += r(m, k);
     }
+    if (job.size() > 1) job.sum(acc.data(), acc.size());
+    if (stats) layer_stats(std::vector<double>(count, count + C_), static_cast<double>(rows.total), *stats);
     const T a = static_cast<T>(decay_), b = static_cast<T>(1 - decay_);
-    index_t resets = 0;
+    // Dead codes and the job-wide rows that replace them, drawn in code order.
+    std::vector<index_t> dead;
+    std::vector<long long> picks;
     for (index_t c = 0; c < C_; ++c) {
       T& n = ema_count_(q, c);
-      n = a * n + b * static_cast<T>(count[static_cast<std::size_t>(c)]);
+      n = a * n + b * static_cast<T>(count[c]);
+      if (n < static_cast<T>(threshold_) && rows.total > 0) {
+        dead.push_back(c);
+        picks.push_back(static_cast<long long>(rng.below(static_cast<std::uint64_t>(rows.total))));
+      }
+    }
+    const std::vector<T> fresh = job_rows(r.data(), M, rows, picks, job);  // (dead, d)
+    std::size_t next = 0;
+    for (index_t c = 0; c < C_; ++c) {
       T* s = ema_sum_.data() + (q * C_ + c) * d_;
       T* code = codebook_.data() + (q * C_ + c) * d_;
-      if (n < static_cast<T>(threshold_) && M > 0) {
-        const index_t m = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(M)));
-        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = r(m, k);
-        n = T(1);
-        ++resets;
+      if (next < dead.size() && dead[next] == c) {
+        const T* v = fresh.data() + next * static_cast<std::size_t>(d_);
+        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = v[k];
+        ema_count_(q, c) = T(1);
+        ++next;
         continue;
       }
+      const T n = ema_count_(q, c);
       for (index_t k = 0; k < d_; ++k) {
-        s[k] = a * s[k] + b * static_cast<T>(sums[static_cast<std::size_t>(c * d_ + k)]);
+        s[k] = a * s[k] + b * static_cast<T>(sums[c * d_ + k]);
         code[k] = s[k] / n;
       }
     }
-    return resets;
+    return static_cast<index_t>(dead.size());
   }
 
-  // First training batch: every layer's codes start as random input vectors, scaled down for
-  // the deeper layers (their residuals are smaller).
-  void init_from(const T* x, index_t M, Rng& rng) {
-    if (M == 0) return;
+  // First training batch: every layer's codes start as random input vectors of the job's
+  // batch, scaled down for the deeper layers (their residuals are smaller).
+  void init_from(const T* x, index_t M, const Collective::Share& rows, Rng& rng, Collective& job) {
+    if (rows.total == 0) return;
+    std::vector<long long> picks(static_cast<std::size_t>(Q_ * C_));
+    for (auto& m : picks) m = static_cast<long long>(rng.below(static_cast<std::uint64_t>(rows.total)));
+    const std::vector<T> picked = job_rows(x, M, rows, picks, job);  // (Q C, d)
     for (index_t q = 0; q < Q_; ++q) {
       const T scale = static_cast<T>(std::pow(0.5, static_cast<double>(q)));
       for (index_t c = 0; c < C_; ++c) {
-        const index_t m = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(M)));
+        const T* v = picked.data() + (q * C_ + c) * d_;
         T* code = codebook_.data() + (q * C_ + c) * d_;
         T* s = ema_sum_.data() + (q * C_ + c) * d_;
-        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = x[m * d_ + k] * (q == 0 ? T(1) : scale * T(0.1));
+        for (index_t k = 0; k < d_; ++k) code[k] = s[k] = v[k] * (q == 0 ? T(1) : scale * T(0.1));
         ema_count_(q, c) = T(1);
       }
     }

@@ -6,6 +6,13 @@
 // seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
 // quantizer's EMA buffers, every random generator, the step).
 //
+// Data-parallel (distribute(job) with a Collective of N processes, each holding the same
+// data and replica): every process draws the same batch and works on its share (batch / N
+// windows, in rank order); the loss terms are shares of the whole batch's means, gradients
+// are summed over the job in buckets, the quantizer's statistics are the job's, so the
+// replicas stay identical and N processes train as one process with the whole batch (up to
+// the order of float sums). Validation is split over the job the same way.
+//
 //   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
 //   while (trainer.steps() < total_steps) auto log = trainer.step();
 //   trainer.save("run/checkpoint.safetensors");
@@ -14,12 +21,14 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <span>
 #include <string>
 #include <type_traits>
 #include <utility>
 #include <vector>
 
 #include <samor/autograd.hpp>
+#include <samor/core/collective.hpp>
 #include <samor/data/batch.hpp>
 #include <samor/data/clip.hpp>
 #include <samor/data/root_augmentation.hpp>
@@ -47,6 +56,7 @@ struct TokenizerStepLog {
   double lr = 0, total = 0, reconstruction = 0, position = 0, velocity = 0, commitment = 0, attention = 0;
   double decoder_attention = 0, trajectory = 0;
   double grad_norm = 0, perplexity = 0, usage = 0, seconds = 0;
+  double reduce_seconds = 0;  // of `seconds`: summing the gradients over a data-parallel job
   index_t resets = 0, active_layers = 0;
 };
 
@@ -121,32 +131,54 @@ class BasicTokenizerTrainer {
   double trained_seconds() const noexcept { return trained_seconds_; }
   const optim::RunPlan& plan() const noexcept { return plan_; }
 
-  /// One optimization step on a random batch.
+  /// Trains as one process of a data-parallel job (every process of `job` constructs its
+  /// trainer from the same configuration, data and seed, and calls step() and validate() in
+  /// step). The job must outlive the trainer and have at most `batch` processes. Call before
+  /// the first step.
+  void distribute(Collective& job) {
+    if (job.size() > cfg_.batch)
+      throw error("samor::model::TokenizerTrainer::distribute: " + std::to_string(job.size()) + " processes for a batch of " +
+                  std::to_string(cfg_.batch) + " windows (at most one process per window)");
+    job_ = &job;
+  }
+  Collective& job() const noexcept { return *job_; }
+
+  /// One optimization step on a random batch (this process's share of it, in a job).
   TokenizerStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
     const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
-    auto batch = data::make_batch(data_.train, windows, cfg_.window);
-    data::augment_root_motion(batch, root_augmentation(), data_rng_);  // draws nothing when off
+    const auto [begin, end] = job_->part_of(windows.size());
+    const std::vector<data::Window> mine(windows.begin() + static_cast<std::ptrdiff_t>(begin),
+                                         windows.begin() + static_cast<std::ptrdiff_t>(end));
+    auto batch = data::make_batch(data_.train, mine, cfg_.window);
+    // Draws nothing when off; in a job, also the other processes' draws.
+    data::augment_root_motion(batch, root_augmentation(), data_rng_, static_cast<index_t>(begin),
+                              static_cast<index_t>(windows.size() - end));
     data::normalize(batch, data_.stats);
     tape_.clear();
     nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, data_.stats, true);
+    auto l = model_.losses(tape_, batch, data_.stats, true, *job_);
     backward(l.total);
     TokenizerStepLog log;
+    log.reduce_seconds = reduce_gradients();
     log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
     log.lr = lr_at(step_);
     adam_.options().lr = log.lr;
     adam_.step(params_);
     ++step_;
     log.step = step_;
-    log.total = l.total.item();
-    log.reconstruction = l.reconstruction;
-    log.position = l.position;
-    log.velocity = l.velocity;
-    log.trajectory = l.trajectory;
-    log.commitment = l.commitment;
-    log.attention = l.attention;
-    log.decoder_attention = l.decoder_attention;
+    // This process's shares of the terms; the job's sums are the whole batch's.
+    double terms[8] = {static_cast<double>(l.total.item()), l.reconstruction, l.position, l.velocity, l.trajectory,
+                       l.commitment, l.attention, l.decoder_attention};
+    if (job_->size() > 1) job_->sum(terms, 8);
+    log.total = terms[0];
+    log.reconstruction = terms[1];
+    log.position = terms[2];
+    log.velocity = terms[3];
+    log.trajectory = terms[4];
+    log.commitment = terms[5];
+    log.attention = terms[6];
+    log.decoder_attention = terms[7];
     log.perplexity = l.quantizer.perplexity;
     log.usage = l.quantizer.usage;
     log.resets = l.quantizer.resets;
@@ -157,7 +189,10 @@ class BasicTokenizerTrainer {
   }
 
   /// Validation over up to max_windows windows of the validation characters (the same
-  /// windows every time): eval-mode losses and root-aligned / global nMPJPE.
+  /// windows every time): eval-mode losses and root-aligned / global nMPJPE. In a job each
+  /// process takes its share of the windows and every process returns the job's means (the
+  /// losses are means per batch of up to `batch` windows, so they depend a little on the
+  /// split; the nMPJPE is per window and does not).
   TokenizerValidationLog validate(std::size_t max_windows = 64) {
     TokenizerValidationLog v;
     v.step = step_;
@@ -166,10 +201,11 @@ class BasicTokenizerTrainer {
     // Evenly spread over the list: every validation character is represented.
     std::vector<data::Window> chosen;
     for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
+    const auto [first, last] = job_->part_of(n);
     NoGrad ng;
-    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+    for (std::size_t b0 = first; b0 < last; b0 += static_cast<std::size_t>(cfg_.batch)) {
       const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
-                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(n, b0 + static_cast<std::size_t>(cfg_.batch))));
+                                        chosen.begin() + static_cast<std::ptrdiff_t>(std::min(last, b0 + static_cast<std::size_t>(cfg_.batch))));
       auto batch = data::make_batch(data_.validation, w, cfg_.window);
       data::normalize(batch, data_.stats);
       Tape<T> tape;
@@ -190,6 +226,14 @@ class BasicTokenizerTrainer {
         v.nmpjpe += m.nmpjpe;
         v.nmpjpe_global += m.nmpjpe_global;
       }
+    }
+    if (job_->size() > 1) {
+      double sums[4] = {v.total, v.reconstruction, v.nmpjpe, v.nmpjpe_global};
+      job_->sum(sums, 4);
+      v.total = sums[0];
+      v.reconstruction = sums[1];
+      v.nmpjpe = sums[2];
+      v.nmpjpe_global = sums[3];
     }
     const double inv = 1.0 / static_cast<double>(n);
     v.windows = static_cast<index_t>(n);
@@ -212,6 +256,7 @@ class BasicTokenizerTrainer {
     st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
     st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
     if (!initialized_from_.empty()) st.metadata["tokenizer.initialized_from"] = initialized_from_;
+    st.metadata["tokenizer.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
     io::save_checkpoint(path, params_, &adam_, st, buffers_);
   }
 
@@ -265,6 +310,32 @@ class BasicTokenizerTrainer {
     return a;
   }
 
+  /// A hash of the parameters, the codebooks and the step: equal on every process of a job
+  /// whose replicas are in step.
+  std::uint64_t replica_hash() const {
+    io::detail::ContentHasher h;
+    for (const auto* list : {&params_, &buffers_})
+      for (const auto& p : *list) {
+        h.add(p.name);
+        h.add(std::as_bytes(std::span<const T>(p.value, static_cast<std::size_t>(p.size))));
+      }
+    h.add(std::to_string(step_));
+    return h.value();
+  }
+
+  /// Every process of the job checks that all replicas are the same (call it on all of them
+  /// together); throws samor::error naming the processes that differ from process 0.
+  void check_replicas() const {
+    if (job_->size() == 1) return;
+    const auto all = job_->all_gather(static_cast<long long>(replica_hash()));
+    std::string differ;
+    for (std::size_t r = 1; r < all.size(); ++r)
+      if (all[r] != all[0]) differ += (differ.empty() ? "" : ", ") + std::to_string(r);
+    if (!differ.empty())
+      throw error("samor::model::TokenizerTrainer: at step " + std::to_string(step_) + " the replicas of process(es) " + differ +
+                  " differ from process 0's (the job's reductions did not give every process the same result)");
+  }
+
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
   static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
     Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
@@ -286,6 +357,42 @@ class BasicTokenizerTrainer {
   std::vector<nn::ParamRef<T>> params_, buffers_;
   optim::Adam<T> adam_;
   Tape<T> tape_;
+  Collective* job_ = &single_process();
+  std::vector<T> bucket_;  // gradients on their way through the job's sum
+
+  // Sums the gradients over the job in buckets of about 4 MB, last parameters first (the
+  // order backward finishes them). Returns the seconds it took (0 for one process).
+  double reduce_gradients() {
+    if (job_->size() == 1) return 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    constexpr std::size_t bucket_elements = (std::size_t{4} << 20) / sizeof(T);
+    std::vector<const nn::ParamRef<T>*> pending;
+    std::size_t filled = 0;
+    auto flush = [&] {
+      if (pending.empty()) return;
+      bucket_.resize(filled);
+      std::size_t at = 0;
+      for (const auto* p : pending) {
+        std::copy_n(p->grad, p->size, bucket_.data() + at);
+        at += static_cast<std::size_t>(p->size);
+      }
+      job_->sum(bucket_.data(), filled);
+      at = 0;
+      for (const auto* p : pending) {
+        std::copy_n(bucket_.data() + at, p->size, p->grad);
+        at += static_cast<std::size_t>(p->size);
+      }
+      pending.clear();
+      filled = 0;
+    };
+    for (auto it = params_.rbegin(); it != params_.rend(); ++it) {
+      pending.push_back(&*it);
+      filled += static_cast<std::size_t>(it->size);
+      if (filled >= bucket_elements) flush();
+    }
+    flush();
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;
