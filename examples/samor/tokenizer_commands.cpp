@@ -46,6 +46,7 @@ struct ModelCommands {
   bool resume = false;
   long long checkpoint_every = 200, validate_every = 200;
   int parts = -1;  // -1: the configuration's
+  int batch = 0;   // 0: the configuration's
   bool no_attention_supervision = false, no_names = false, slot_prior = false;
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
@@ -101,6 +102,7 @@ int cmd_train(ModelCommands& c) {
 
   auto cfg = model::TokenizerConfig::named(c.config);
   if (c.parts >= 0) cfg.parts = c.parts;
+  if (c.batch > 0) cfg.batch = c.batch;
   if (c.attention_weight >= 0) cfg.attention_supervision = c.attention_weight;
   if (c.decoder_attention_weight >= 0) cfg.decoder_attention_supervision = c.decoder_attention_weight;
   if (c.trajectory_weight >= 0) cfg.trajectory_weight = c.trajectory_weight;
@@ -455,6 +457,10 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
       ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
   t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")
       ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  t->add_option("--batch", c->batch,
+                "Windows per step, the whole job's under mpirun (split over its processes); default: the configuration's "
+                "(16 in small and reference)")
+      ->check(CLI::Range(1, 65536));
   t->add_option("--parts", c->parts, "Override K (1: one global query; 0: per-joint tokens, no pooling)");
   t->add_flag("--no-attention-supervision", c->no_attention_supervision, "Train without attention supervision (baseline)");
   t->add_option("--attention-weight", c->attention_weight, "Override lambda_att, the attention-supervision weight (0.5 in small)")
