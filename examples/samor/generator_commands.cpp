@@ -67,8 +67,14 @@ int cmd_train(GeneratorCommands& c) {
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors";
-  fs::create_directories(run);
-  clean_run_directory(run, "samor train-generator");
+  // A data-parallel job (mpirun): every process encodes the same clips and trains its share of
+  // each batch; process 0 alone writes the run directory and prints.
+  Collective& world = job();
+  const bool writer = world.rank() == 0;
+  if (writer) {
+    fs::create_directories(run);
+    clean_run_directory(run, "samor train-generator");
+  }
   if (!c.resume && fs::exists(ckpt))
     throw error("samor train-generator: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
   if (c.resume && !fs::exists(ckpt)) throw error("samor train-generator --resume: " + ckpt.string() + " does not exist");
@@ -128,19 +134,30 @@ int cmd_train(GeneratorCommands& c) {
     trainer->resume(ckpt);
     std::fprintf(stderr, "samor train-generator: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(),
                  trainer->steps(), fmt_time(trainer->trained_seconds()).c_str());
+    const auto written_by = f.metadata().find("generator.processes");
+    if (written_by != f.metadata().end() && std::atoi(written_by->second.c_str()) != world.size())
+      std::fprintf(stderr, "samor train-generator: the checkpoint was written by a job of %s process(es), this one has %d: the "
+                           "same training (each batch of %d clips is split over the processes), up to the order of float sums\n",
+                   written_by->second.c_str(), world.size(), static_cast<int>(cfg.batch));
   } else {
     trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
     if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
   }
-  io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
+  trainer->distribute(world);
+  if (writer) io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "samor train-generator: config %s, %lld parameters, %zu training clips, %zu validation clips\n",
                cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
                trainer->data().train.size(), trainer->data().validation.size());
+  if (world.size() > 1)
+    std::fprintf(stderr, "samor train-generator: data-parallel over %d processes, %d threads each: each batch of %d clips split "
+                         "%d or %d per process\n",
+                 world.size(), num_threads(), static_cast<int>(cfg.batch), static_cast<int>(cfg.batch / world.size()),
+                 static_cast<int>(cfg.batch / world.size() + (cfg.batch % world.size() ? 1 : 0)));
   std::map<std::string, std::string> meta{{"generator.tokenizer", tok_path.string()},
                                           {"generator.tokenizer_id", model::tokenizer_identity(tok_path)}};
   if (!c.text_table.empty()) meta["generator.text_table"] = fs::absolute(c.text_table).string();
 
-  CsvLog log{run / "log.csv", {}, "step,lr,total,base,residual,contrastive,base_accuracy,residual_accuracy,grad_norm,seconds"};
+  CsvLog log{run / "log.csv", {}, "step,lr,total,base,residual,contrastive,base_accuracy,residual_accuracy,grad_norm,seconds,reduce_seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,clips,total,base,residual,base_accuracy,residual_accuracy"};
   if (c.resume) {
     log.load(trainer->steps());
@@ -150,15 +167,22 @@ int cmd_train(GeneratorCommands& c) {
   const long long first = trainer->steps();
   // --minutes counts the whole run, earlier processes of a resumed one included.
   const double before = trainer->trained_seconds(), budget = c.minutes * 60;
-  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
+  // The run's clock: in a job, the slowest process's (every process anneals and stops alike).
+  auto clock = [&] {
+    return world.max(before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  };
+  auto elapsed = [&] { return clock() - before; };
+  auto local_now = [&] { return before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
   auto done = [&] {
     if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
     if (c.steps > 0) return trainer->steps() >= c.steps;
-    return before + elapsed() >= budget;
+    return clock() >= budget;
   };
   auto save_all = [&] {
     // The checkpoint is the commit point: logs first (a resume keeps their rows up to its step).
-    trainer->set_trained_seconds(before + elapsed());
+    trainer->set_trained_seconds(clock());
+    trainer->check_replicas();  // every process, together
+    if (!writer) return;
     log.save();
     vlog.save();
     trainer->save(ckpt, meta);
@@ -174,15 +198,16 @@ int cmd_train(GeneratorCommands& c) {
   };
   double ema_s = 0;
   while (!done()) {
-    trainer->set_trained_seconds(before + elapsed());
+    trainer->set_trained_seconds(clock());
     const auto s = trainer->step();
     if (!std::isfinite(s.total)) throw error("samor train-generator: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
     ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
     log.rows.push_back(std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.base, 6) + "," +
                        fmt(s.residual, 6) + "," + fmt(s.contrastive, 6) + "," + fmt(s.base_accuracy, 4) + "," +
-                       fmt(s.residual_accuracy, 4) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.seconds, 4));
-    const double frac = c.steps > 0 ? static_cast<double>(s.step) / static_cast<double>(c.steps) : (before + elapsed()) / budget;
-    const double eta = c.steps > 0 ? static_cast<double>(c.steps - s.step) * ema_s : budget - before - elapsed();
+                       fmt(s.residual_accuracy, 4) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.seconds, 4) + "," +
+                       fmt(s.reduce_seconds, 5));
+    const double frac = c.steps > 0 ? static_cast<double>(s.step) / static_cast<double>(c.steps) : local_now() / budget;
+    const double eta = c.steps > 0 ? static_cast<double>(c.steps - s.step) * ema_s : budget - local_now();
     const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (c.steps ? "/" + std::to_string(c.steps) : "") +
                              "  loss " + fmt(s.total) + " base " + fmt(s.base) + " (acc " + fmt(s.base_accuracy, 3) + ") residual " +
                              fmt(s.residual) + " (acc " + fmt(s.residual_accuracy, 3) + ") nce " + fmt(s.contrastive, 3) + "  " +
@@ -195,7 +220,9 @@ int cmd_train(GeneratorCommands& c) {
   if (tty) std::fprintf(stderr, "\n");
   if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer->steps()) validate();
   save_all();
-  std::printf("trained %lld steps in %s; generator: %s; logs: %s, %s, %s\n", trainer->steps() - first, fmt_time(elapsed()).c_str(),
+  const double took = elapsed();  // every process: a collective
+  if (!writer) return 0;
+  std::printf("trained %lld steps in %s; generator: %s; logs: %s, %s, %s\n", trainer->steps() - first, fmt_time(took).c_str(),
               ckpt.string().c_str(), (run / "log.csv").string().c_str(), (run / "validation.csv").string().c_str(),
               (run / "loss.png").string().c_str());
   return 0;

@@ -8,7 +8,8 @@
 // FILE:LINE: message (for BVH files) and exit non-zero.
 
 // Built with MPI (SAMOR_WITH_MPI, when CMake finds it), `mpirun -np N samor train ...` trains
-// data-parallel: every process trains its share of each batch, process 0 alone prints and writes.
+// (and train-generator) data-parallel: every process trains its share of each batch, process 0
+// alone prints and writes.
 
 #include <cstdio>
 #include <cstring>
@@ -56,9 +57,10 @@ int main(int argc, char** argv) {
     if (!std::freopen("/dev/null", "w", stderr)) error_fd = 2;
   }
   try {
-    if (job.size() > 1 && !app.got_subcommand("train"))
-      throw samor::error("samor " + app.get_subcommands().front()->get_name() + ": runs on one process; only `samor train` trains data-parallel over an MPI job (" +
-                         std::to_string(job.size()) + " processes here)");
+    if (job.size() > 1 && !app.got_subcommand("train") && !app.got_subcommand("train-generator"))
+      throw samor::error("samor " + app.get_subcommands().front()->get_name() +
+                         ": runs on one process; only `samor train` and `samor train-generator` train data-parallel over an "
+                         "MPI job (" + std::to_string(job.size()) + " processes here)");
     if (const int rc = samor_cli::run_model_command(*model_commands); rc >= 0) return rc;
     if (const int rc = samor_cli::run_generator_command(*generator_commands); rc >= 0) return rc;
     if (const int rc = samor_cli::run_file_command(*file_commands); rc >= 0) return rc;

@@ -5756,10 +5756,19 @@ template <class T>
 struct Dropout {
   T p = T(0);
   Rng rng;
+  // Data-parallel: rows of the leading dimension that other processes of the job hold before
+  // and after this process's rows. Their draws are made and left unused, so every process's
+  // generator stays in step and the masks are those of one process with the whole batch.
+  index_t rows_before = 0, rows_after = 0;
   explicit Dropout(T prob = T(0), std::uint64_t seed = 0) : p(prob), rng(seed) {}
   template <std::size_t R>
   Var<T, R> operator()(Tape<T>&, const Var<T, R>& x, bool training) {
-    return dropout(x, p, rng, training);
+    if (!training || p == T(0) || (rows_before == 0 && rows_after == 0)) return dropout(x, p, rng, training);
+    const index_t per_row = x.extents()[0] > 0 ? x.size() / x.extents()[0] : 0;
+    for (index_t i = 0; i < rows_before * per_row; ++i) rng.uniform();
+    auto out = dropout(x, p, rng, training);
+    for (index_t i = 0; i < rows_after * per_row; ++i) rng.uniform();
+    return out;
   }
   template <class F>
   void for_each_parameter(const std::string&, F&&) {}
@@ -15502,6 +15511,24 @@ inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& c
   return s;
 }
 
+/// Skeletons [begin, end) of a skeleton batch (joints padded as in `s`).
+inline SkeletonBatch slice_skeletons(const SkeletonBatch& s, index_t begin, index_t end) {
+  if (begin < 0 || end > s.size() || begin >= end)
+    throw error("samor::data::slice_skeletons: [" + std::to_string(begin) + ", " + std::to_string(end) + ") of " +
+                std::to_string(s.size()) + " skeletons");
+  SkeletonBatch out;
+  out.rest = slice(s.rest, 0, begin, end).eval();
+  out.first_pose = slice(s.first_pose, 0, begin, end).eval();
+  out.depth = slice(s.depth, 0, begin, end).eval();
+  out.hops = slice(s.hops, 0, begin, end).eval();
+  out.edge_types = slice(s.edge_types, 0, begin, end).eval();
+  out.joint_mask = slice(s.joint_mask, 0, begin, end).eval();
+  out.part_labels = slice(s.part_labels, 0, begin, end).eval();
+  out.joint_counts.assign(s.joint_counts.begin() + begin, s.joint_counts.begin() + end);
+  out.names.assign(s.names.begin() + begin, s.names.begin() + end);
+  return out;
+}
+
 /// Builds the batch of `windows` (each T frames of clips[w.clip] from w.start). Throws
 /// samor::error for an empty window list, a clip index out of range or a window that does
 /// not fit its clip.
@@ -19087,31 +19114,40 @@ class MaskGenerator {
   Var<T, 2> text_embedding(Tape<T>& tape, const Var<T, 2>& text) { return l2_normalize(text_proj_(tape, text)); }
 
   /// One training (or validation) pass.
-  GeneratorLosses<T> losses(Tape<T>& tape, const GeneratorBatch& batch, bool training) {
+  ///
+  /// Data-parallel training: with `job` of several processes (training only), every process
+  /// passes the step's whole batch and computes its share of it (samples split in rank
+  /// order). The noise is drawn for the whole batch on every process (the generators stay in
+  /// step), each cross-entropy is this share's part of the whole batch's mean, and the
+  /// contrastive term is the whole batch's, computed on every process with the other
+  /// processes' embeddings as constants (so its gradient, summed over the job, is the whole
+  /// term's). The returned terms are this process's shares, except `contrastive`, which is
+  /// the whole batch's on every process.
+  GeneratorLosses<T> losses(Tape<T>& tape, const GeneratorBatch& batch, bool training, Collective& job = single_process()) {
+    Collective& share = training ? job : single_process();
     const index_t B = batch.size(), S = batch.steps(), K = cfg_.parts, Q = cfg_.rvq_layers, N = S * K;
     check_batch(batch);
-    auto text = text_vectors(tape, batch.captions, batch.text);
-    auto skel = skeleton_vectors(tape, batch.skeletons);
-    ConditionDrop drop;
-    drop.text.resize(static_cast<std::size_t>(B));
-    drop.skeleton.resize(static_cast<std::size_t>(B));
+    // The noise of the whole batch: condition dropout, masks, residual layers.
+    ConditionDrop all_drop;
+    all_drop.text.resize(static_cast<std::size_t>(B));
+    all_drop.skeleton.resize(static_cast<std::size_t>(B));
     if (training)
       for (index_t b = 0; b < B; ++b) {
-        drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
-        drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+        all_drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+        all_drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
       }
-    Tensor<std::uint8_t, dynamic_shape<2>> pad({B, N});
-    Tensor<index_t, dynamic_shape<2>> base_codes({B, N});
+    Tensor<std::uint8_t, dynamic_shape<2>> all_pad({B, N});
+    Tensor<index_t, dynamic_shape<2>> all_base({B, N});
     for (index_t b = 0; b < B; ++b)
       for (index_t n = 0; n < N; ++n) {
-        pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
-        base_codes(b, n) = batch.codes(b, n / K, n % K, 0);
+        all_pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
+        all_base(b, n) = batch.codes(b, n / K, n % K, 0);
       }
     // Base stage: noise the layer-0 tokens.
-    Tensor<index_t, dynamic_shape<2>> tokens = base_codes;
-    Tensor<index_t, dynamic_shape<1>> targets({B * N});
-    targets.fill(-100);
-    index_t masked = 0;
+    Tensor<index_t, dynamic_shape<2>> all_tokens = all_base;
+    Tensor<index_t, dynamic_shape<1>> all_targets({B * N});
+    all_targets.fill(-100);
+    std::vector<index_t> masked_of(static_cast<std::size_t>(B));  // base-stage targets per sample
     for (index_t b = 0; b < B; ++b) {
       const index_t len = batch.lengths[static_cast<std::size_t>(b)], real = len * K;
       std::vector<index_t> chosen;
@@ -19141,44 +19177,82 @@ class MaskGenerator {
         chosen.assign(perm.begin(), perm.begin() + m);
       }
       for (index_t n : chosen) {
-        targets(b * N + n) = base_codes(b, n);
-        ++masked;
+        all_targets(b * N + n) = all_base(b, n);
+        ++masked_of[static_cast<std::size_t>(b)];
         const double r = whole_parts ? 0.5 : rng_.uniform();
         if (!whole_parts && r < cfg_.random_fraction)
-          tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
+          all_tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
         else if (whole_parts || r < cfg_.random_fraction + cfg_.mask_fraction)
-          tokens(b, n) = cfg_.mask_id();
+          all_tokens(b, n) = cfg_.mask_id();
       }
     }
+    const bool residual_stage = Q > 1 && cfg_.residual_weight > 0;
+    std::vector<index_t> all_layer(static_cast<std::size_t>(B));
+    if (residual_stage)
+      for (auto& q : all_layer) q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
+
+    // This process's samples [b0, b1) (all of them alone), with the whole batch's denominators.
+    const auto [p0, p1] = share.part_of(static_cast<std::size_t>(B));
+    const index_t b0 = static_cast<index_t>(p0), b1 = static_cast<index_t>(p1), Bp = b1 - b0;
+    index_t masked = 0, masked_here = 0, real_tokens = 0, real_here = 0;
+    for (index_t b = 0; b < B; ++b) {
+      const index_t m = masked_of[static_cast<std::size_t>(b)], r = batch.lengths[static_cast<std::size_t>(b)] * K;
+      masked += m;
+      real_tokens += r;
+      if (b >= b0 && b < b1) {
+        masked_here += m;
+        real_here += r;
+      }
+    }
+    const bool whole = Bp == B;
+    const std::vector<std::string> captions(batch.captions.begin() + b0, batch.captions.begin() + b1);
+    const Tensor<float, dynamic_shape<2>> text_rows =
+        whole || batch.text.size() == 0 ? batch.text : slice(batch.text, 0, b0, b1).eval();
+    auto text = text_vectors(tape, captions, text_rows);
+    auto skel = skeleton_vectors(tape, whole ? batch.skeletons : data::slice_skeletons(batch.skeletons, b0, b1));
+    ConditionDrop drop;
+    drop.text.assign(all_drop.text.begin() + b0, all_drop.text.begin() + b1);
+    drop.skeleton.assign(all_drop.skeleton.begin() + b0, all_drop.skeleton.begin() + b1);
+    const Tensor<std::uint8_t, dynamic_shape<2>> pad = whole ? all_pad : slice(all_pad, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> base_codes = whole ? all_base : slice(all_base, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> tokens = whole ? all_tokens : slice(all_tokens, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<1>> targets = whole ? all_targets : slice(all_targets, 0, b0 * N, b1 * N).eval();
+    DropoutShare dropout_share(*this, b0, B - b1);  // the other processes' rows of every dropout mask
+
     GeneratorLosses<T> out;
     auto logits = base_logits(tape, tokens, S, text, skel, drop, &pad, training);
-    auto base_loss = cross_entropy(logits, targets);
+    const T base_part = static_cast<T>(static_cast<double>(masked_here) / static_cast<double>(std::max<index_t>(masked, 1)));
+    auto base_loss = cross_entropy(logits, targets) * base_part;
     out.base = base_loss.item();
     out.masked = masked;
-    out.base_accuracy = accuracy(logits.value(), targets);
+    out.base_accuracy = accuracy(logits.value(), targets) * static_cast<double>(base_part);
     Var<T, 0> total = base_loss;
-    if (Q > 1 && cfg_.residual_weight > 0) {
-      Tensor<index_t, dynamic_shape<3>> codes({B, N, Q});
-      std::vector<index_t> layer(static_cast<std::size_t>(B));
-      Tensor<index_t, dynamic_shape<1>> rt({B * N});
+    if (residual_stage) {
+      Tensor<index_t, dynamic_shape<3>> codes({Bp, N, Q});
+      const std::vector<index_t> layer(all_layer.begin() + b0, all_layer.begin() + b1);
+      Tensor<index_t, dynamic_shape<1>> rt({Bp * N});
       rt.fill(-100);
-      for (index_t b = 0; b < B; ++b) {
-        const index_t q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
-        layer[static_cast<std::size_t>(b)] = q;
+      for (index_t b = 0; b < Bp; ++b) {
+        const index_t q = layer[static_cast<std::size_t>(b)];
         for (index_t n = 0; n < N; ++n) {
-          for (index_t l = 0; l < Q; ++l) codes(b, n, l) = batch.codes(b, n / K, n % K, l);
+          for (index_t l = 0; l < Q; ++l) codes(b, n, l) = batch.codes(b0 + b, n / K, n % K, l);
           if (!pad(b, n)) rt(b * N + n) = codes(b, n, q);
         }
       }
       auto rlogits = residual_logits(tape, codes, layer, S, text, skel, drop, &pad, training);
-      auto rloss = cross_entropy(rlogits, rt);
+      const T residual_part = static_cast<T>(static_cast<double>(real_here) / static_cast<double>(std::max<index_t>(real_tokens, 1)));
+      auto rloss = cross_entropy(rlogits, rt) * residual_part;
       out.residual = rloss.item();
-      out.residual_accuracy = accuracy(rlogits.value(), rt);
+      out.residual_accuracy = accuracy(rlogits.value(), rt) * static_cast<double>(residual_part);
       total = total + rloss * static_cast<T>(cfg_.residual_weight);
     }
     if (cfg_.contrastive_weight > 0) {
-      auto zt = text_embedding(tape, text);                              // (B, E)
-      auto zm = motion_embedding(tape, base_codes, batch.lengths, S);   // (B, E)
+      auto zt = text_embedding(tape, text);                              // (Bp, E)
+      auto zm = motion_embedding(tape, base_codes, std::vector<index_t>(batch.lengths.begin() + b0, batch.lengths.begin() + b1), S);
+      if (!whole) {  // the whole batch's embeddings, this process's rows differentiable
+        zt = job_rows(tape, zt, b0, B, share);
+        zm = job_rows(tape, zm, b0, B, share);
+      }
       auto sim = matmul(zt, transpose(zm)) * T(1 / 0.1);                 // (B, B), temperature 0.1
       Tensor<index_t, dynamic_shape<1>> diag({B});
       for (index_t b = 0; b < B; ++b) diag(b) = b;
@@ -19215,6 +19289,36 @@ class MaskGenerator {
     each(self.base_.blocks);
     each(self.residual_.blocks);
   }
+  // Sets the data-parallel rows of every dropout layer for one pass, and clears them after.
+  struct DropoutShare {
+    MaskGenerator& g;
+    DropoutShare(MaskGenerator& gen, index_t before, index_t after) : g(gen) { set(before, after); }
+    DropoutShare(const DropoutShare&) = delete;
+    DropoutShare& operator=(const DropoutShare&) = delete;
+    ~DropoutShare() { set(0, 0); }
+    void set(index_t before, index_t after) {
+      for_each_dropout(g, [&](auto& d) {
+        d.rows_before = before;
+        d.rows_after = after;
+      });
+    }
+  };
+
+  // The job's rows (B, E) of a per-sample embedding: this process's rows (from row `first`)
+  // stay on the tape, the others' arrive through a sum of zero-padded copies as constants.
+  static Var<T, 2> job_rows(Tape<T>& tape, const Var<T, 2>& mine, index_t first, index_t B, Collective& job) {
+    const index_t n = mine.extents()[0], E = mine.extents()[1];
+    Tensor<T, dynamic_shape<2>> all({B, E});
+    const auto v = contiguous(mine);
+    std::copy_n(v.value().data(), n * E, all.data() + first * E);
+    job.sum(all.data(), static_cast<std::size_t>(B * E));
+    std::vector<Var<T, 2>> parts;
+    if (first > 0) parts.push_back(tape.constant(slice(all, 0, 0, first).eval()));
+    parts.push_back(mine);
+    if (first + n < B) parts.push_back(tape.constant(slice(all, 0, first + n, B).eval()));
+    return parts.size() == 1 ? mine : concat(parts, 0);
+  }
+
   void check_batch(const GeneratorBatch& b) const {
     const auto e = b.codes.extents();
     if (e[2] != cfg_.parts || e[3] != cfg_.rvq_layers)
@@ -19522,6 +19626,110 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
 #include <utility>
 #include <vector>
 
+// ---- begin samor/training/data_parallel.hpp ----
+// What both trainers do in a data-parallel job (samor::Collective of several processes):
+// sum the gradients over the job in buckets, and check that every process's replica is the
+// same. Each process computes its share of the step's loss (a share of the whole batch's
+// means), so after the sum every process holds the gradient of one process with the whole
+// batch and takes the same optimizer step.
+//
+//   GradientReducer reduce;
+//   backward(loss);
+//   const double seconds = reduce(params, job);   // before clipping and the optimizer step
+//   check_replicas(job, replica_hash(params, buffers, step), step, "samor::model::TokenizerTrainer");
+
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <initializer_list>
+#include <span>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+/// Sums parameter gradients over a job, in buckets of about `bucket_bytes`, last parameters
+/// first (the order backward finishes them). Keeps its buffer between steps.
+template <class T>
+class GradientReducer {
+ public:
+  explicit GradientReducer(std::size_t bucket_bytes = std::size_t{4} << 20)
+      : bucket_elements_(std::max<std::size_t>(1, bucket_bytes / sizeof(T))) {}
+
+  /// Returns the seconds the sums took (0 for a job of one: nothing to do).
+  double operator()(const std::vector<nn::ParamRef<T>>& params, Collective& job) {
+    if (job.size() == 1) return 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    std::vector<const nn::ParamRef<T>*> pending;
+    std::size_t filled = 0;
+    auto flush = [&] {
+      if (pending.empty()) return;
+      bucket_.resize(filled);
+      std::size_t at = 0;
+      for (const auto* p : pending) {
+        std::copy_n(p->grad, p->size, bucket_.data() + at);
+        at += static_cast<std::size_t>(p->size);
+      }
+      job.sum(bucket_.data(), filled);
+      at = 0;
+      for (const auto* p : pending) {
+        std::copy_n(bucket_.data() + at, p->size, p->grad);
+        at += static_cast<std::size_t>(p->size);
+      }
+      pending.clear();
+      filled = 0;
+    };
+    for (auto it = params.rbegin(); it != params.rend(); ++it) {
+      pending.push_back(&*it);
+      filled += static_cast<std::size_t>(it->size);
+      if (filled >= bucket_elements_) flush();
+    }
+    flush();
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+
+ private:
+  std::size_t bucket_elements_;
+  std::vector<T> bucket_;  // gradients on their way through the job's sum
+};
+
+/// A hash of the named values of `lists` (parameters, buffers) and the step: equal on every
+/// process of a job whose replicas are in step.
+template <class T>
+std::uint64_t replica_hash(std::initializer_list<const std::vector<nn::ParamRef<T>>*> lists, long long step) {
+  io::detail::ContentHasher h;
+  for (const auto* list : lists)
+    for (const auto& p : *list) {
+      h.add(p.name);
+      h.add(std::as_bytes(std::span<const T>(p.value, static_cast<std::size_t>(p.size))));
+    }
+  h.add(std::to_string(step));
+  return h.value();
+}
+
+/// Every process of the job, together: throws samor::error (prefixed `who`) naming the
+/// processes whose hash differs from process 0's.
+inline void check_replicas(Collective& job, std::uint64_t hash, long long step, const std::string& who) {
+  if (job.size() == 1) return;
+  const auto all = job.all_gather(static_cast<long long>(hash));
+  std::string differ;
+  for (std::size_t r = 1; r < all.size(); ++r)
+    if (all[r] != all[0]) differ += (differ.empty() ? "" : ", ") + std::to_string(r);
+  if (!differ.empty())
+    throw error(who + ": at step " + std::to_string(step) + " the replicas of process(es) " + differ +
+                " differ from process 0's (the job's reductions did not give every process the same result)");
+}
+
+/// The check every trainer's distribute() makes: at most one process per batch item.
+inline void check_job_size(const Collective& job, long long batch, const std::string& who, const char* items) {
+  if (job.size() > batch)
+    throw error(who + "::distribute: " + std::to_string(job.size()) + " processes for a batch of " + std::to_string(batch) +
+                " " + items + " (at most one process per " + (std::string(items) == "clips" ? "clip" : "window") + ")");
+}
+
+}  // namespace samor::model
+// ---- end samor/training/data_parallel.hpp ----
 
 namespace samor::model {
 
@@ -19617,9 +19825,7 @@ class BasicTokenizerTrainer {
   /// step). The job must outlive the trainer and have at most `batch` processes. Call before
   /// the first step.
   void distribute(Collective& job) {
-    if (job.size() > cfg_.batch)
-      throw error("samor::model::TokenizerTrainer::distribute: " + std::to_string(job.size()) + " processes for a batch of " +
-                  std::to_string(cfg_.batch) + " windows (at most one process per window)");
+    check_job_size(job, cfg_.batch, "samor::model::TokenizerTrainer", "windows");
     job_ = &job;
   }
   Collective& job() const noexcept { return *job_; }
@@ -19641,7 +19847,7 @@ class BasicTokenizerTrainer {
     auto l = model_.losses(tape_, batch, data_.stats, true, *job_);
     backward(l.total);
     TokenizerStepLog log;
-    log.reduce_seconds = reduce_gradients();
+    log.reduce_seconds = reduce_(params_, *job_);
     log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
     log.lr = lr_at(step_);
     adam_.options().lr = log.lr;
@@ -19793,29 +19999,11 @@ class BasicTokenizerTrainer {
 
   /// A hash of the parameters, the codebooks and the step: equal on every process of a job
   /// whose replicas are in step.
-  std::uint64_t replica_hash() const {
-    io::detail::ContentHasher h;
-    for (const auto* list : {&params_, &buffers_})
-      for (const auto& p : *list) {
-        h.add(p.name);
-        h.add(std::as_bytes(std::span<const T>(p.value, static_cast<std::size_t>(p.size))));
-      }
-    h.add(std::to_string(step_));
-    return h.value();
-  }
+  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_, &buffers_}, step_); }
 
   /// Every process of the job checks that all replicas are the same (call it on all of them
   /// together); throws samor::error naming the processes that differ from process 0.
-  void check_replicas() const {
-    if (job_->size() == 1) return;
-    const auto all = job_->all_gather(static_cast<long long>(replica_hash()));
-    std::string differ;
-    for (std::size_t r = 1; r < all.size(); ++r)
-      if (all[r] != all[0]) differ += (differ.empty() ? "" : ", ") + std::to_string(r);
-    if (!differ.empty())
-      throw error("samor::model::TokenizerTrainer: at step " + std::to_string(step_) + " the replicas of process(es) " + differ +
-                  " differ from process 0's (the job's reductions did not give every process the same result)");
-  }
+  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::TokenizerTrainer"); }
 
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
   static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
@@ -19839,41 +20027,7 @@ class BasicTokenizerTrainer {
   optim::Adam<T> adam_;
   Tape<T> tape_;
   Collective* job_ = &single_process();
-  std::vector<T> bucket_;  // gradients on their way through the job's sum
-
-  // Sums the gradients over the job in buckets of about 4 MB, last parameters first (the
-  // order backward finishes them). Returns the seconds it took (0 for one process).
-  double reduce_gradients() {
-    if (job_->size() == 1) return 0;
-    const auto t0 = std::chrono::steady_clock::now();
-    constexpr std::size_t bucket_elements = (std::size_t{4} << 20) / sizeof(T);
-    std::vector<const nn::ParamRef<T>*> pending;
-    std::size_t filled = 0;
-    auto flush = [&] {
-      if (pending.empty()) return;
-      bucket_.resize(filled);
-      std::size_t at = 0;
-      for (const auto* p : pending) {
-        std::copy_n(p->grad, p->size, bucket_.data() + at);
-        at += static_cast<std::size_t>(p->size);
-      }
-      job_->sum(bucket_.data(), filled);
-      at = 0;
-      for (const auto* p : pending) {
-        std::copy_n(bucket_.data() + at, p->size, p->grad);
-        at += static_cast<std::size_t>(p->size);
-      }
-      pending.clear();
-      filled = 0;
-    };
-    for (auto it = params_.rbegin(); it != params_.rend(); ++it) {
-      pending.push_back(&*it);
-      filled += static_cast<std::size_t>(it->size);
-      if (filled >= bucket_elements) flush();
-    }
-    flush();
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  }
+  GradientReducer<T> reduce_;
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;
@@ -19933,6 +20087,11 @@ void save_tokenizer(const std::filesystem::path& path, PartTokenizer<T>& model, 
 // warmup and cosine decay; validation is the masked-token accuracy and loss on held-out
 // characters with fixed noise; checkpoints resume exactly (parameters, moments, generators,
 // the step).
+//
+// Data-parallel (distribute(job)): every process draws the same batch and noise and computes
+// its share of the samples; gradients are summed over the job, so N processes train as one
+// process with the whole batch (up to the order of float sums). Validation batches are
+// split over the job.
 //
 //   auto train = samor::model::encode_clips(codec, clips);          // CodedClip each
 //   samor::model::GeneratorTrainer trainer(cfg, {train, val, {}}, seed, steps);
@@ -20027,6 +20186,7 @@ struct GeneratorStepLog {
   long long step = 0;
   double lr = 0, total = 0, base = 0, residual = 0, contrastive = 0, base_accuracy = 0, residual_accuracy = 0;
   double grad_norm = 0, seconds = 0;
+  double reduce_seconds = 0;  // of `seconds`: summing the gradients over a data-parallel job
 };
 
 struct GeneratorValidationLog {
@@ -20075,28 +20235,46 @@ class BasicGeneratorTrainer {
   double trained_seconds() const noexcept { return trained_seconds_; }
   const optim::RunPlan& plan() const noexcept { return plan_; }
 
+  /// Trains as one process of a data-parallel job (every process constructs its trainer from
+  /// the same configuration, data and seed, and calls step() and validate() in step). The
+  /// job must outlive the trainer and have at most `batch` processes. Call before the first step.
+  void distribute(Collective& job) {
+    check_job_size(job, cfg_.batch, "samor::model::GeneratorTrainer", "clips");
+    job_ = &job;
+  }
+  Collective& job() const noexcept { return *job_; }
+
+  /// One optimization step on a random batch (this process's share of it, in a job).
   GeneratorStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
     std::vector<std::size_t> picks;
     for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(data_rng_.below(data_.train.size())));
+    // The whole batch on every process (its crops draw from the shared generator); the model
+    // computes this process's share of it.
     const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, data_rng_, text_table());
     tape_.clear();
     nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, true);
+    auto l = model_.losses(tape_, batch, true, *job_);
     backward(l.total);
     GeneratorStepLog log;
+    log.reduce_seconds = reduce_(params_, *job_);
     log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
     log.lr = lr_at(step_);
     adam_.options().lr = log.lr;
     adam_.step(params_);
     ++step_;
     log.step = step_;
-    log.total = l.total.item();
-    log.base = l.base;
-    log.residual = l.residual;
+    // The shares summed over the job; the contrastive term is the whole batch's everywhere.
+    const double contrastive = l.contrastive * cfg_.contrastive_weight;
+    double terms[5] = {static_cast<double>(l.total.item()) - contrastive, l.base, l.residual, l.base_accuracy,
+                       l.residual_accuracy};
+    if (job_->size() > 1) job_->sum(terms, 5);
+    log.total = terms[0] + contrastive;
+    log.base = terms[1];
+    log.residual = terms[2];
     log.contrastive = l.contrastive;
-    log.base_accuracy = l.base_accuracy;
-    log.residual_accuracy = l.residual_accuracy;
+    log.base_accuracy = terms[3];
+    log.residual_accuracy = terms[4];
     tape_.clear();
     log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     return log;
@@ -20114,10 +20292,16 @@ class BasicGeneratorTrainer {
     Rng crop(0xc409);
     NoGrad ng;
     double w = 0;
-    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+    // Batch c of the list is validated by process c % size (the whole job's sums below), with
+    // noise and crops of its own fixed seed: the figures do not depend on the split.
+    std::size_t c = 0;
+    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch), ++c) {
       std::vector<std::size_t> picks;
       for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
       if (picks.size() < 2) break;  // the contrastive term needs two samples
+      if (static_cast<int>(c % static_cast<std::size_t>(job_->size())) != job_->rank()) continue;
+      model_.rng() = Rng(0x7a11da7e + c);
+      crop = Rng(0xc409 + c);
       const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
       Tape<T> tape;
       const auto l = model_.losses(tape, batch, false);
@@ -20130,6 +20314,16 @@ class BasicGeneratorTrainer {
       w += k;
     }
     model_.rng().set_state(saved);
+    if (job_->size() > 1) {
+      double sums[6] = {v.total, v.base, v.residual, v.base_accuracy, v.residual_accuracy, w};
+      job_->sum(sums, 6);
+      v.total = sums[0];
+      v.base = sums[1];
+      v.residual = sums[2];
+      v.base_accuracy = sums[3];
+      v.residual_accuracy = sums[4];
+      w = sums[5];
+    }
     if (w > 0) {
       v.total /= w;
       v.base /= w;
@@ -20155,8 +20349,14 @@ class BasicGeneratorTrainer {
     st.metadata["generator.total_steps"] = std::to_string(plan_.total_steps);
     st.metadata["generator.time_budget"] = std::to_string(plan_.time_budget);
     st.metadata["generator.trained_seconds"] = std::to_string(trained_seconds_);
+    st.metadata["generator.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
     io::save_checkpoint(path, params_, &adam_, st);
   }
+
+  /// A hash of the parameters and the step: equal on every process of a job in step.
+  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_}, step_); }
+  /// Every process of the job, together: throws samor::error if any replica differs.
+  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::GeneratorTrainer"); }
 
   void resume(const std::filesystem::path& path) {
     const auto f = io::SafetensorsFile::open(path);
@@ -20191,6 +20391,8 @@ class BasicGeneratorTrainer {
   std::vector<nn::ParamRef<T>> params_;
   optim::Adam<T> adam_;
   Tape<T> tape_;
+  Collective* job_ = &single_process();
+  GradientReducer<T> reduce_;
 };
 
 using GeneratorTrainer = BasicGeneratorTrainer<float>;

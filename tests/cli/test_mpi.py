@@ -5,6 +5,7 @@
 #   - 2 processes with half the batch each train as 1 process with the whole batch: every
 #     logged loss term of 40 steps, the validation nMPJPE and the final parameters agree within
 #     stated tolerances (float sums in another order), the codebook statistics exactly at first;
+#     the generator's terms and validation too;
 #   - a 2-process run stopped and resumed on 2 processes is the uninterrupted 2-process run,
 #     bit for bit; resumed on 1 process it says so and goes on as the same training;
 #   - a process killed mid-run ends the job (non-zero exit, the launcher's message) and the
@@ -109,6 +110,23 @@ with tempfile.TemporaryDirectory() as tmp:
         print(f"  largest parameter difference after 40 steps: {diff:.2e} (largest parameter {scale:.2f})")
         check(set(ta) == set(tb) and diff < 1e-3 * scale, "the final parameters within 1e-3 of the largest parameter")
 
+    # The generator on the 1-process tokenizer's codes: 2 processes against 1 (tiny: batch 8).
+    if ok:
+        gen = ["train-generator", "--tokenizer", one, "--config", "tiny", "--zoo-clips", "40", "--seed", "3", "--threads", "1",
+               "--steps", "20", "--validate-every", "10"]
+        g1, g2 = os.path.join(tmp, "gen_one"), os.path.join(tmp, "gen_two")
+        ran(solo(*gen, "--out", g1), "1 process trains the generator 20 steps")
+        p = mpi(2, *gen, "--out", g2)
+        if ran(p, "2 processes train the generator 20 steps") and os.path.exists(os.path.join(g1, "log.csv")):
+            a, b = rows(os.path.join(g1, "log.csv")), rows(os.path.join(g2, "log.csv"))
+            worst = max(relative(float(x[k]), float(y[k])) for x, y in zip(a, b)
+                        for k in ("total", "base", "residual", "contrastive", "grad_norm"))
+            print(f"  generator: largest relative difference of a loss term over 20 steps: {worst:.2e}")
+            check(len(a) == len(b) == 20 and worst < 2e-3, "every generator loss term within 2e-3 of the 1-process run")
+            va, vb = rows(os.path.join(g1, "validation.csv")), rows(os.path.join(g2, "validation.csv"))
+            check(len(va) == len(vb) and all(relative(float(x["total"]), float(y["total"])) < 2e-3 for x, y in zip(va, vb)),
+                  "generator validation (batches split over the processes) within 2e-3 of the 1-process run")
+
     # Stop at step 20 and resume on 2 processes: exactly the uninterrupted 2-process run.
     part = os.path.join(tmp, "part")
     ok = ran(mpi(2, *TRAIN, "--out", part, "--steps", "40", "--stop-at", "20"), "2 processes stop at step 20")
@@ -172,7 +190,7 @@ with tempfile.TemporaryDirectory() as tmp:
 
     # Refusals.
     p = mpi(2, "zoo", "--out", os.path.join(tmp, "zoo"), "--count", "2")
-    check(p.returncode != 0 and "only `samor train` trains data-parallel" in p.stderr, "another command under mpirun -np 2 is refused")
+    check(p.returncode != 0 and "train data-parallel over an MPI job" in p.stderr, "another command under mpirun -np 2 is refused")
     p = mpi(9, *TRAIN, "--out", os.path.join(tmp, "nine"), "--steps", "2")
     check(p.returncode != 0 and "9 processes for a batch of 8 windows" in p.stderr, "more processes than windows in a batch are refused")
 

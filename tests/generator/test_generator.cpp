@@ -9,10 +9,13 @@
 #include <filesystem>
 #include <numbers>
 #include <set>
+#include <thread>
 
 #include <catch2/catch.hpp>
 
 #include <samor/samor.hpp>
+
+#include "../thread_job.hpp"
 
 using namespace samor;
 namespace fs = std::filesystem;
@@ -363,6 +366,70 @@ TEST_CASE("generator: a resumed training run continues exactly", "[generator]") 
   model::GeneratorTrainer bad(other, {train, val, {}}, 9, 6);
   CHECK_THROWS_AS(bad.resume(dir / "ckpt.safetensors"), error);
   fs::remove_all(dir);
+}
+
+TEST_CASE("generator: a data-parallel job of 3 processes trains as one process with the whole batch", "[generator]") {
+  // Threads stand in for MPI processes (cli.mpi_data_parallel runs the real thing). Dropout,
+  // condition dropout, masks and crops all draw for the whole batch on every process.
+  auto cfg = toy_config();
+  cfg.dropout = 0.1;
+  cfg.batch = 7;  // split 3 + 2 + 2
+  std::vector<model::CodedClip> train, val;
+  for (int i = 0; i < 9; ++i) train.push_back(coded("caption " + std::to_string(i % 4), 4 + i, rigs()[static_cast<std::size_t>(i % 4)], i % 2));
+  for (int i = 0; i < 5; ++i) val.push_back(coded("caption " + std::to_string(i), 6 + i, rigs()[static_cast<std::size_t>(i % 4)], i % 2));
+  const int threads_before = num_threads();
+  set_num_threads(1);
+  constexpr int steps = 5, N = 3;
+  model::GeneratorTrainer alone(cfg, {train, val, {}}, 4, steps);
+  std::vector<model::GeneratorStepLog> expected;
+  for (int i = 0; i < steps; ++i) expected.push_back(alone.step());
+  const auto expected_val = alone.validate();
+  test::ThreadJob job(N);
+  std::vector<std::vector<model::GeneratorStepLog>> got(N);
+  std::vector<model::GeneratorValidationLog> val_got(N);
+  std::vector<std::string> failures(N);
+  std::vector<std::uint64_t> hashes(N);
+  {
+    std::vector<std::jthread> procs;
+    for (int r = 0; r < N; ++r)
+      procs.emplace_back([&, r] {
+        try {
+          model::GeneratorTrainer t(cfg, {train, val, {}}, 4, steps);
+          t.distribute(job.member(r));
+          for (int i = 0; i < steps; ++i) got[static_cast<std::size_t>(r)].push_back(t.step());
+          val_got[static_cast<std::size_t>(r)] = t.validate();
+          t.check_replicas();
+          hashes[static_cast<std::size_t>(r)] = t.replica_hash();
+        } catch (const std::exception& e) {
+          failures[static_cast<std::size_t>(r)] = e.what();
+        }
+      });
+  }
+  set_num_threads(threads_before);
+  for (int r = 0; r < N; ++r) {
+    INFO("process " << r);
+    CHECK(failures[static_cast<std::size_t>(r)].empty());
+    REQUIRE(got[static_cast<std::size_t>(r)].size() == static_cast<std::size_t>(steps));
+    CHECK(hashes[static_cast<std::size_t>(r)] == hashes[0]);
+  }
+  const auto near = [](double a, double b) { return std::abs(a - b) <= 1e-4 * std::max({std::abs(a), std::abs(b), 1e-3}); };
+  for (int i = 0; i < steps; ++i) {
+    const auto& e = expected[static_cast<std::size_t>(i)];
+    const auto& g = got[2][static_cast<std::size_t>(i)];
+    INFO("step " << i + 1);
+    CHECK(near(g.total, e.total));
+    CHECK(near(g.base, e.base));
+    CHECK(near(g.residual, e.residual));
+    CHECK(near(g.contrastive, e.contrastive));
+    CHECK(near(g.base_accuracy, e.base_accuracy));
+    CHECK(near(g.grad_norm, e.grad_norm));
+  }
+  CHECK(val_got[1].clips == expected_val.clips);
+  CHECK(near(val_got[1].total, expected_val.total));
+  CHECK(near(val_got[1].base_accuracy, expected_val.base_accuracy));
+  test::ThreadJob big(8);
+  model::GeneratorTrainer t(cfg, {train, val, {}}, 4, steps);
+  CHECK_THROWS_WITH(t.distribute(big.member(0)), Catch::Contains("8 processes for a batch of 7 clips"));
 }
 
 TEST_CASE("generator: precomputed sentence vectors from a safetensors table", "[generator]") {

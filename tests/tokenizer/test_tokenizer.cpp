@@ -4,15 +4,15 @@
 #include <unistd.h>
 
 #include <array>
-#include <barrier>
 #include <cmath>
 #include <filesystem>
 #include <set>
-#include <thread>
 
 #include <catch2/catch.hpp>
 
 #include <samor/samor.hpp>
+
+#include "../thread_job.hpp"
 
 using namespace samor;
 
@@ -441,57 +441,6 @@ TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterr
   std::filesystem::remove(path);
 }
 
-namespace {
-
-// N threads as the processes of a data-parallel job: each collective is an exchange through
-// shared pointers between two barriers, summed in rank order (every member gets the same bits).
-class ThreadJob {
- public:
-  explicit ThreadJob(int n) : n_(n), sync_(n), slots_(static_cast<std::size_t>(n)) {
-    for (int r = 0; r < n; ++r) members_.emplace_back(*this, r);
-  }
-  Collective& member(int r) { return members_[static_cast<std::size_t>(r)]; }
-
- private:
-  class Member final : public Collective {
-   public:
-    Member(ThreadJob& job, int rank) : job_(job), rank_(rank) {}
-    int rank() const noexcept override { return rank_; }
-    int size() const noexcept override { return job_.n_; }
-    void sum(float* d, std::size_t n) override { job_.exchange(rank_, d, n, [](float& a, float b) { a += b; }); }
-    void sum(double* d, std::size_t n) override { job_.exchange(rank_, d, n, [](double& a, double b) { a += b; }); }
-    void max(double* d, std::size_t n) override { job_.exchange(rank_, d, n, [](double& a, double b) { a = std::max(a, b); }); }
-    std::vector<long long> all_gather(long long v) override {
-      std::vector<long long> all(static_cast<std::size_t>(job_.n_));
-      all[static_cast<std::size_t>(rank_)] = v;
-      job_.exchange(rank_, all.data(), all.size(), [](long long& a, long long b) { a += b; });  // zeros elsewhere
-      return all;
-    }
-
-   private:
-    ThreadJob& job_;
-    int rank_;
-  };
-
-  template <class V, class Op>
-  void exchange(int rank, V* data, std::size_t n, Op op) {
-    slots_[static_cast<std::size_t>(rank)] = data;
-    sync_.arrive_and_wait();
-    std::vector<V> out(static_cast<const V*>(slots_[0]), static_cast<const V*>(slots_[0]) + n);
-    for (int r = 1; r < n_; ++r)
-      for (std::size_t i = 0; i < n; ++i) op(out[i], static_cast<const V*>(slots_[static_cast<std::size_t>(r)])[i]);
-    sync_.arrive_and_wait();  // everyone has read before anyone writes
-    std::copy(out.begin(), out.end(), data);
-  }
-
-  int n_;
-  std::barrier<> sync_;
-  std::vector<const void*> slots_;
-  std::vector<Member> members_;
-};
-
-}  // namespace
-
 TEST_CASE("trainer: a data-parallel job of 3 processes trains as one process with the whole batch", "[tokenizer]") {
   // Threads stand in for MPI processes (cli.mpi_data_parallel runs the real thing); root
   // augmentation and name dropout on, so every process's generators must stay in step.
@@ -508,7 +457,7 @@ TEST_CASE("trainer: a data-parallel job of 3 processes trains as one process wit
   for (int i = 0; i < steps; ++i) expected.push_back(alone.step());
   const auto expected_val = alone.validate(20);
 
-  ThreadJob job(N);
+  test::ThreadJob job(N);
   std::vector<std::vector<model::TokenizerStepLog>> got(N);
   std::vector<model::TokenizerValidationLog> val(N);
   std::vector<std::string> failures(N);
@@ -558,7 +507,7 @@ TEST_CASE("trainer: a data-parallel job of 3 processes trains as one process wit
   CHECK(val[2].windows == expected_val.windows);
   CHECK(val[2].nmpjpe == Approx(expected_val.nmpjpe).epsilon(1e-4));
   // More processes than the batch has windows: refused.
-  ThreadJob big(8);
+  test::ThreadJob big(8);
   model::TokenizerTrainer t(cfg, d, 9, steps);
   CHECK_THROWS_WITH(t.distribute(big.member(0)), Catch::Contains("8 processes for a batch of 7 windows"));
 }

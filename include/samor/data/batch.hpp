@@ -17,6 +17,7 @@
 
 #include <samor/core/error.hpp>
 #include <samor/core/tensor.hpp>
+#include <samor/core/views.hpp>
 #include <samor/data/clip.hpp>
 #include <samor/data/windows.hpp>
 #include <samor/skeleton/features.hpp>
@@ -102,6 +103,24 @@ inline SkeletonBatch make_skeleton_batch(const std::vector<const MotionClip*>& c
     s.names.push_back(c.names);
   }
   return s;
+}
+
+/// Skeletons [begin, end) of a skeleton batch (joints padded as in `s`).
+inline SkeletonBatch slice_skeletons(const SkeletonBatch& s, index_t begin, index_t end) {
+  if (begin < 0 || end > s.size() || begin >= end)
+    throw error("samor::data::slice_skeletons: [" + std::to_string(begin) + ", " + std::to_string(end) + ") of " +
+                std::to_string(s.size()) + " skeletons");
+  SkeletonBatch out;
+  out.rest = slice(s.rest, 0, begin, end).eval();
+  out.first_pose = slice(s.first_pose, 0, begin, end).eval();
+  out.depth = slice(s.depth, 0, begin, end).eval();
+  out.hops = slice(s.hops, 0, begin, end).eval();
+  out.edge_types = slice(s.edge_types, 0, begin, end).eval();
+  out.joint_mask = slice(s.joint_mask, 0, begin, end).eval();
+  out.part_labels = slice(s.part_labels, 0, begin, end).eval();
+  out.joint_counts.assign(s.joint_counts.begin() + begin, s.joint_counts.begin() + end);
+  out.names.assign(s.names.begin() + begin, s.names.begin() + end);
+  return out;
 }
 
 /// Builds the batch of `windows` (each T frames of clips[w.clip] from w.start). Throws

@@ -25,7 +25,9 @@
 #include <vector>
 
 #include <samor/autograd.hpp>
+#include <samor/core/collective.hpp>
 #include <samor/core/random.hpp>
+#include <samor/data/batch.hpp>
 #include <samor/generator/generator_config.hpp>
 #include <samor/generator/mask_schedule.hpp>
 #include <samor/tokenizer/skeleton_inputs.hpp>
@@ -171,31 +173,40 @@ class MaskGenerator {
   Var<T, 2> text_embedding(Tape<T>& tape, const Var<T, 2>& text) { return l2_normalize(text_proj_(tape, text)); }
 
   /// One training (or validation) pass.
-  GeneratorLosses<T> losses(Tape<T>& tape, const GeneratorBatch& batch, bool training) {
+  ///
+  /// Data-parallel training: with `job` of several processes (training only), every process
+  /// passes the step's whole batch and computes its share of it (samples split in rank
+  /// order). The noise is drawn for the whole batch on every process (the generators stay in
+  /// step), each cross-entropy is this share's part of the whole batch's mean, and the
+  /// contrastive term is the whole batch's, computed on every process with the other
+  /// processes' embeddings as constants (so its gradient, summed over the job, is the whole
+  /// term's). The returned terms are this process's shares, except `contrastive`, which is
+  /// the whole batch's on every process.
+  GeneratorLosses<T> losses(Tape<T>& tape, const GeneratorBatch& batch, bool training, Collective& job = single_process()) {
+    Collective& share = training ? job : single_process();
     const index_t B = batch.size(), S = batch.steps(), K = cfg_.parts, Q = cfg_.rvq_layers, N = S * K;
     check_batch(batch);
-    auto text = text_vectors(tape, batch.captions, batch.text);
-    auto skel = skeleton_vectors(tape, batch.skeletons);
-    ConditionDrop drop;
-    drop.text.resize(static_cast<std::size_t>(B));
-    drop.skeleton.resize(static_cast<std::size_t>(B));
+    // The noise of the whole batch: condition dropout, masks, residual layers.
+    ConditionDrop all_drop;
+    all_drop.text.resize(static_cast<std::size_t>(B));
+    all_drop.skeleton.resize(static_cast<std::size_t>(B));
     if (training)
       for (index_t b = 0; b < B; ++b) {
-        drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
-        drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+        all_drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
+        all_drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
       }
-    Tensor<std::uint8_t, dynamic_shape<2>> pad({B, N});
-    Tensor<index_t, dynamic_shape<2>> base_codes({B, N});
+    Tensor<std::uint8_t, dynamic_shape<2>> all_pad({B, N});
+    Tensor<index_t, dynamic_shape<2>> all_base({B, N});
     for (index_t b = 0; b < B; ++b)
       for (index_t n = 0; n < N; ++n) {
-        pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
-        base_codes(b, n) = batch.codes(b, n / K, n % K, 0);
+        all_pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
+        all_base(b, n) = batch.codes(b, n / K, n % K, 0);
       }
     // Base stage: noise the layer-0 tokens.
-    Tensor<index_t, dynamic_shape<2>> tokens = base_codes;
-    Tensor<index_t, dynamic_shape<1>> targets({B * N});
-    targets.fill(-100);
-    index_t masked = 0;
+    Tensor<index_t, dynamic_shape<2>> all_tokens = all_base;
+    Tensor<index_t, dynamic_shape<1>> all_targets({B * N});
+    all_targets.fill(-100);
+    std::vector<index_t> masked_of(static_cast<std::size_t>(B));  // base-stage targets per sample
     for (index_t b = 0; b < B; ++b) {
       const index_t len = batch.lengths[static_cast<std::size_t>(b)], real = len * K;
       std::vector<index_t> chosen;
@@ -225,44 +236,82 @@ class MaskGenerator {
         chosen.assign(perm.begin(), perm.begin() + m);
       }
       for (index_t n : chosen) {
-        targets(b * N + n) = base_codes(b, n);
-        ++masked;
+        all_targets(b * N + n) = all_base(b, n);
+        ++masked_of[static_cast<std::size_t>(b)];
         const double r = whole_parts ? 0.5 : rng_.uniform();
         if (!whole_parts && r < cfg_.random_fraction)
-          tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
+          all_tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
         else if (whole_parts || r < cfg_.random_fraction + cfg_.mask_fraction)
-          tokens(b, n) = cfg_.mask_id();
+          all_tokens(b, n) = cfg_.mask_id();
       }
     }
+    const bool residual_stage = Q > 1 && cfg_.residual_weight > 0;
+    std::vector<index_t> all_layer(static_cast<std::size_t>(B));
+    if (residual_stage)
+      for (auto& q : all_layer) q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
+
+    // This process's samples [b0, b1) (all of them alone), with the whole batch's denominators.
+    const auto [p0, p1] = share.part_of(static_cast<std::size_t>(B));
+    const index_t b0 = static_cast<index_t>(p0), b1 = static_cast<index_t>(p1), Bp = b1 - b0;
+    index_t masked = 0, masked_here = 0, real_tokens = 0, real_here = 0;
+    for (index_t b = 0; b < B; ++b) {
+      const index_t m = masked_of[static_cast<std::size_t>(b)], r = batch.lengths[static_cast<std::size_t>(b)] * K;
+      masked += m;
+      real_tokens += r;
+      if (b >= b0 && b < b1) {
+        masked_here += m;
+        real_here += r;
+      }
+    }
+    const bool whole = Bp == B;
+    const std::vector<std::string> captions(batch.captions.begin() + b0, batch.captions.begin() + b1);
+    const Tensor<float, dynamic_shape<2>> text_rows =
+        whole || batch.text.size() == 0 ? batch.text : slice(batch.text, 0, b0, b1).eval();
+    auto text = text_vectors(tape, captions, text_rows);
+    auto skel = skeleton_vectors(tape, whole ? batch.skeletons : data::slice_skeletons(batch.skeletons, b0, b1));
+    ConditionDrop drop;
+    drop.text.assign(all_drop.text.begin() + b0, all_drop.text.begin() + b1);
+    drop.skeleton.assign(all_drop.skeleton.begin() + b0, all_drop.skeleton.begin() + b1);
+    const Tensor<std::uint8_t, dynamic_shape<2>> pad = whole ? all_pad : slice(all_pad, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> base_codes = whole ? all_base : slice(all_base, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> tokens = whole ? all_tokens : slice(all_tokens, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<1>> targets = whole ? all_targets : slice(all_targets, 0, b0 * N, b1 * N).eval();
+    DropoutShare dropout_share(*this, b0, B - b1);  // the other processes' rows of every dropout mask
+
     GeneratorLosses<T> out;
     auto logits = base_logits(tape, tokens, S, text, skel, drop, &pad, training);
-    auto base_loss = cross_entropy(logits, targets);
+    const T base_part = static_cast<T>(static_cast<double>(masked_here) / static_cast<double>(std::max<index_t>(masked, 1)));
+    auto base_loss = cross_entropy(logits, targets) * base_part;
     out.base = base_loss.item();
     out.masked = masked;
-    out.base_accuracy = accuracy(logits.value(), targets);
+    out.base_accuracy = accuracy(logits.value(), targets) * static_cast<double>(base_part);
     Var<T, 0> total = base_loss;
-    if (Q > 1 && cfg_.residual_weight > 0) {
-      Tensor<index_t, dynamic_shape<3>> codes({B, N, Q});
-      std::vector<index_t> layer(static_cast<std::size_t>(B));
-      Tensor<index_t, dynamic_shape<1>> rt({B * N});
+    if (residual_stage) {
+      Tensor<index_t, dynamic_shape<3>> codes({Bp, N, Q});
+      const std::vector<index_t> layer(all_layer.begin() + b0, all_layer.begin() + b1);
+      Tensor<index_t, dynamic_shape<1>> rt({Bp * N});
       rt.fill(-100);
-      for (index_t b = 0; b < B; ++b) {
-        const index_t q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
-        layer[static_cast<std::size_t>(b)] = q;
+      for (index_t b = 0; b < Bp; ++b) {
+        const index_t q = layer[static_cast<std::size_t>(b)];
         for (index_t n = 0; n < N; ++n) {
-          for (index_t l = 0; l < Q; ++l) codes(b, n, l) = batch.codes(b, n / K, n % K, l);
+          for (index_t l = 0; l < Q; ++l) codes(b, n, l) = batch.codes(b0 + b, n / K, n % K, l);
           if (!pad(b, n)) rt(b * N + n) = codes(b, n, q);
         }
       }
       auto rlogits = residual_logits(tape, codes, layer, S, text, skel, drop, &pad, training);
-      auto rloss = cross_entropy(rlogits, rt);
+      const T residual_part = static_cast<T>(static_cast<double>(real_here) / static_cast<double>(std::max<index_t>(real_tokens, 1)));
+      auto rloss = cross_entropy(rlogits, rt) * residual_part;
       out.residual = rloss.item();
-      out.residual_accuracy = accuracy(rlogits.value(), rt);
+      out.residual_accuracy = accuracy(rlogits.value(), rt) * static_cast<double>(residual_part);
       total = total + rloss * static_cast<T>(cfg_.residual_weight);
     }
     if (cfg_.contrastive_weight > 0) {
-      auto zt = text_embedding(tape, text);                              // (B, E)
-      auto zm = motion_embedding(tape, base_codes, batch.lengths, S);   // (B, E)
+      auto zt = text_embedding(tape, text);                              // (Bp, E)
+      auto zm = motion_embedding(tape, base_codes, std::vector<index_t>(batch.lengths.begin() + b0, batch.lengths.begin() + b1), S);
+      if (!whole) {  // the whole batch's embeddings, this process's rows differentiable
+        zt = job_rows(tape, zt, b0, B, share);
+        zm = job_rows(tape, zm, b0, B, share);
+      }
       auto sim = matmul(zt, transpose(zm)) * T(1 / 0.1);                 // (B, B), temperature 0.1
       Tensor<index_t, dynamic_shape<1>> diag({B});
       for (index_t b = 0; b < B; ++b) diag(b) = b;
@@ -299,6 +348,36 @@ class MaskGenerator {
     each(self.base_.blocks);
     each(self.residual_.blocks);
   }
+  // Sets the data-parallel rows of every dropout layer for one pass, and clears them after.
+  struct DropoutShare {
+    MaskGenerator& g;
+    DropoutShare(MaskGenerator& gen, index_t before, index_t after) : g(gen) { set(before, after); }
+    DropoutShare(const DropoutShare&) = delete;
+    DropoutShare& operator=(const DropoutShare&) = delete;
+    ~DropoutShare() { set(0, 0); }
+    void set(index_t before, index_t after) {
+      for_each_dropout(g, [&](auto& d) {
+        d.rows_before = before;
+        d.rows_after = after;
+      });
+    }
+  };
+
+  // The job's rows (B, E) of a per-sample embedding: this process's rows (from row `first`)
+  // stay on the tape, the others' arrive through a sum of zero-padded copies as constants.
+  static Var<T, 2> job_rows(Tape<T>& tape, const Var<T, 2>& mine, index_t first, index_t B, Collective& job) {
+    const index_t n = mine.extents()[0], E = mine.extents()[1];
+    Tensor<T, dynamic_shape<2>> all({B, E});
+    const auto v = contiguous(mine);
+    std::copy_n(v.value().data(), n * E, all.data() + first * E);
+    job.sum(all.data(), static_cast<std::size_t>(B * E));
+    std::vector<Var<T, 2>> parts;
+    if (first > 0) parts.push_back(tape.constant(slice(all, 0, 0, first).eval()));
+    parts.push_back(mine);
+    if (first + n < B) parts.push_back(tape.constant(slice(all, 0, first + n, B).eval()));
+    return parts.size() == 1 ? mine : concat(parts, 0);
+  }
+
   void check_batch(const GeneratorBatch& b) const {
     const auto e = b.codes.extents();
     if (e[2] != cfg_.parts || e[3] != cfg_.rvq_layers)

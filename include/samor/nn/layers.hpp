@@ -118,10 +118,19 @@ template <class T>
 struct Dropout {
   T p = T(0);
   Rng rng;
+  // Data-parallel: rows of the leading dimension that other processes of the job hold before
+  // and after this process's rows. Their draws are made and left unused, so every process's
+  // generator stays in step and the masks are those of one process with the whole batch.
+  index_t rows_before = 0, rows_after = 0;
   explicit Dropout(T prob = T(0), std::uint64_t seed = 0) : p(prob), rng(seed) {}
   template <std::size_t R>
   Var<T, R> operator()(Tape<T>&, const Var<T, R>& x, bool training) {
-    return dropout(x, p, rng, training);
+    if (!training || p == T(0) || (rows_before == 0 && rows_after == 0)) return dropout(x, p, rng, training);
+    const index_t per_row = x.extents()[0] > 0 ? x.size() / x.extents()[0] : 0;
+    for (index_t i = 0; i < rows_before * per_row; ++i) rng.uniform();
+    auto out = dropout(x, p, rng, training);
+    for (index_t i = 0; i < rows_after * per_row; ++i) rng.uniform();
+    return out;
   }
   template <class F>
   void for_each_parameter(const std::string&, F&&) {}

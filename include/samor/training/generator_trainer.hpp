@@ -7,6 +7,11 @@
 // characters with fixed noise; checkpoints resume exactly (parameters, moments, generators,
 // the step).
 //
+// Data-parallel (distribute(job)): every process draws the same batch and noise and computes
+// its share of the samples; gradients are summed over the job, so N processes train as one
+// process with the whole batch (up to the order of float sums). Validation batches are
+// split over the job.
+//
 //   auto train = samor::model::encode_clips(codec, clips);          // CodedClip each
 //   samor::model::GeneratorTrainer trainer(cfg, {train, val, {}}, seed, steps);
 //   while (trainer.steps() < steps) trainer.step();
@@ -34,6 +39,7 @@
 #include <samor/generator/text_table.hpp>
 #include <samor/optim/adam.hpp>
 #include <samor/optim/schedule.hpp>
+#include <samor/training/data_parallel.hpp>
 
 namespace samor::model {
 
@@ -111,6 +117,7 @@ struct GeneratorStepLog {
   long long step = 0;
   double lr = 0, total = 0, base = 0, residual = 0, contrastive = 0, base_accuracy = 0, residual_accuracy = 0;
   double grad_norm = 0, seconds = 0;
+  double reduce_seconds = 0;  // of `seconds`: summing the gradients over a data-parallel job
 };
 
 struct GeneratorValidationLog {
@@ -159,28 +166,46 @@ class BasicGeneratorTrainer {
   double trained_seconds() const noexcept { return trained_seconds_; }
   const optim::RunPlan& plan() const noexcept { return plan_; }
 
+  /// Trains as one process of a data-parallel job (every process constructs its trainer from
+  /// the same configuration, data and seed, and calls step() and validate() in step). The
+  /// job must outlive the trainer and have at most `batch` processes. Call before the first step.
+  void distribute(Collective& job) {
+    check_job_size(job, cfg_.batch, "samor::model::GeneratorTrainer", "clips");
+    job_ = &job;
+  }
+  Collective& job() const noexcept { return *job_; }
+
+  /// One optimization step on a random batch (this process's share of it, in a job).
   GeneratorStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
     std::vector<std::size_t> picks;
     for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(data_rng_.below(data_.train.size())));
+    // The whole batch on every process (its crops draw from the shared generator); the model
+    // computes this process's share of it.
     const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, data_rng_, text_table());
     tape_.clear();
     nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, true);
+    auto l = model_.losses(tape_, batch, true, *job_);
     backward(l.total);
     GeneratorStepLog log;
+    log.reduce_seconds = reduce_(params_, *job_);
     log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
     log.lr = lr_at(step_);
     adam_.options().lr = log.lr;
     adam_.step(params_);
     ++step_;
     log.step = step_;
-    log.total = l.total.item();
-    log.base = l.base;
-    log.residual = l.residual;
+    // The shares summed over the job; the contrastive term is the whole batch's everywhere.
+    const double contrastive = l.contrastive * cfg_.contrastive_weight;
+    double terms[5] = {static_cast<double>(l.total.item()) - contrastive, l.base, l.residual, l.base_accuracy,
+                       l.residual_accuracy};
+    if (job_->size() > 1) job_->sum(terms, 5);
+    log.total = terms[0] + contrastive;
+    log.base = terms[1];
+    log.residual = terms[2];
     log.contrastive = l.contrastive;
-    log.base_accuracy = l.base_accuracy;
-    log.residual_accuracy = l.residual_accuracy;
+    log.base_accuracy = terms[3];
+    log.residual_accuracy = terms[4];
     tape_.clear();
     log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     return log;
@@ -198,10 +223,16 @@ class BasicGeneratorTrainer {
     Rng crop(0xc409);
     NoGrad ng;
     double w = 0;
-    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch)) {
+    // Batch c of the list is validated by process c % size (the whole job's sums below), with
+    // noise and crops of its own fixed seed: the figures do not depend on the split.
+    std::size_t c = 0;
+    for (std::size_t b0 = 0; b0 < n; b0 += static_cast<std::size_t>(cfg_.batch), ++c) {
       std::vector<std::size_t> picks;
       for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
       if (picks.size() < 2) break;  // the contrastive term needs two samples
+      if (static_cast<int>(c % static_cast<std::size_t>(job_->size())) != job_->rank()) continue;
+      model_.rng() = Rng(0x7a11da7e + c);
+      crop = Rng(0xc409 + c);
       const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
       Tape<T> tape;
       const auto l = model_.losses(tape, batch, false);
@@ -214,6 +245,16 @@ class BasicGeneratorTrainer {
       w += k;
     }
     model_.rng().set_state(saved);
+    if (job_->size() > 1) {
+      double sums[6] = {v.total, v.base, v.residual, v.base_accuracy, v.residual_accuracy, w};
+      job_->sum(sums, 6);
+      v.total = sums[0];
+      v.base = sums[1];
+      v.residual = sums[2];
+      v.base_accuracy = sums[3];
+      v.residual_accuracy = sums[4];
+      w = sums[5];
+    }
     if (w > 0) {
       v.total /= w;
       v.base /= w;
@@ -239,8 +280,14 @@ class BasicGeneratorTrainer {
     st.metadata["generator.total_steps"] = std::to_string(plan_.total_steps);
     st.metadata["generator.time_budget"] = std::to_string(plan_.time_budget);
     st.metadata["generator.trained_seconds"] = std::to_string(trained_seconds_);
+    st.metadata["generator.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
     io::save_checkpoint(path, params_, &adam_, st);
   }
+
+  /// A hash of the parameters and the step: equal on every process of a job in step.
+  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_}, step_); }
+  /// Every process of the job, together: throws samor::error if any replica differs.
+  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::GeneratorTrainer"); }
 
   void resume(const std::filesystem::path& path) {
     const auto f = io::SafetensorsFile::open(path);
@@ -275,6 +322,8 @@ class BasicGeneratorTrainer {
   std::vector<nn::ParamRef<T>> params_;
   optim::Adam<T> adam_;
   Tape<T> tape_;
+  Collective* job_ = &single_process();
+  GradientReducer<T> reduce_;
 };
 
 using GeneratorTrainer = BasicGeneratorTrainer<float>;

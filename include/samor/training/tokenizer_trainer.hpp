@@ -39,6 +39,7 @@
 #include <samor/tokenizer/clip_codec.hpp>
 #include <samor/tokenizer/tokenizer_config.hpp>
 #include <samor/tokenizer/part_tokenizer.hpp>
+#include <samor/training/data_parallel.hpp>
 #include <samor/optim/adam.hpp>
 #include <samor/optim/schedule.hpp>
 
@@ -136,9 +137,7 @@ class BasicTokenizerTrainer {
   /// step). The job must outlive the trainer and have at most `batch` processes. Call before
   /// the first step.
   void distribute(Collective& job) {
-    if (job.size() > cfg_.batch)
-      throw error("samor::model::TokenizerTrainer::distribute: " + std::to_string(job.size()) + " processes for a batch of " +
-                  std::to_string(cfg_.batch) + " windows (at most one process per window)");
+    check_job_size(job, cfg_.batch, "samor::model::TokenizerTrainer", "windows");
     job_ = &job;
   }
   Collective& job() const noexcept { return *job_; }
@@ -160,7 +159,7 @@ class BasicTokenizerTrainer {
     auto l = model_.losses(tape_, batch, data_.stats, true, *job_);
     backward(l.total);
     TokenizerStepLog log;
-    log.reduce_seconds = reduce_gradients();
+    log.reduce_seconds = reduce_(params_, *job_);
     log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
     log.lr = lr_at(step_);
     adam_.options().lr = log.lr;
@@ -312,29 +311,11 @@ class BasicTokenizerTrainer {
 
   /// A hash of the parameters, the codebooks and the step: equal on every process of a job
   /// whose replicas are in step.
-  std::uint64_t replica_hash() const {
-    io::detail::ContentHasher h;
-    for (const auto* list : {&params_, &buffers_})
-      for (const auto& p : *list) {
-        h.add(p.name);
-        h.add(std::as_bytes(std::span<const T>(p.value, static_cast<std::size_t>(p.size))));
-      }
-    h.add(std::to_string(step_));
-    return h.value();
-  }
+  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_, &buffers_}, step_); }
 
   /// Every process of the job checks that all replicas are the same (call it on all of them
   /// together); throws samor::error naming the processes that differ from process 0.
-  void check_replicas() const {
-    if (job_->size() == 1) return;
-    const auto all = job_->all_gather(static_cast<long long>(replica_hash()));
-    std::string differ;
-    for (std::size_t r = 1; r < all.size(); ++r)
-      if (all[r] != all[0]) differ += (differ.empty() ? "" : ", ") + std::to_string(r);
-    if (!differ.empty())
-      throw error("samor::model::TokenizerTrainer: at step " + std::to_string(step_) + " the replicas of process(es) " + differ +
-                  " differ from process 0's (the job's reductions did not give every process the same result)");
-  }
+  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::TokenizerTrainer"); }
 
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
   static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
@@ -358,41 +339,7 @@ class BasicTokenizerTrainer {
   optim::Adam<T> adam_;
   Tape<T> tape_;
   Collective* job_ = &single_process();
-  std::vector<T> bucket_;  // gradients on their way through the job's sum
-
-  // Sums the gradients over the job in buckets of about 4 MB, last parameters first (the
-  // order backward finishes them). Returns the seconds it took (0 for one process).
-  double reduce_gradients() {
-    if (job_->size() == 1) return 0;
-    const auto t0 = std::chrono::steady_clock::now();
-    constexpr std::size_t bucket_elements = (std::size_t{4} << 20) / sizeof(T);
-    std::vector<const nn::ParamRef<T>*> pending;
-    std::size_t filled = 0;
-    auto flush = [&] {
-      if (pending.empty()) return;
-      bucket_.resize(filled);
-      std::size_t at = 0;
-      for (const auto* p : pending) {
-        std::copy_n(p->grad, p->size, bucket_.data() + at);
-        at += static_cast<std::size_t>(p->size);
-      }
-      job_->sum(bucket_.data(), filled);
-      at = 0;
-      for (const auto* p : pending) {
-        std::copy_n(bucket_.data() + at, p->size, p->grad);
-        at += static_cast<std::size_t>(p->size);
-      }
-      pending.clear();
-      filled = 0;
-    };
-    for (auto it = params_.rbegin(); it != params_.rend(); ++it) {
-      pending.push_back(&*it);
-      filled += static_cast<std::size_t>(it->size);
-      if (filled >= bucket_elements) flush();
-    }
-    flush();
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  }
+  GradientReducer<T> reduce_;
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;
