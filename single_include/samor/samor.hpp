@@ -19598,34 +19598,6 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
 // exact-resume checkpoints, and the shipped (weights-only) forms: load_tokenizer,
 // save_tokenizer, load_generator, save_generator.
 
-// ---- begin samor/training/tokenizer_trainer.hpp ----
-// Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
-// warmup then cosine schedule over the run's plan (steps, or a wall-time budget on the
-// caller's clock: plan_time / set_trained_seconds), validation on whole characters never
-// seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
-// quantizer's EMA buffers, every random generator, the step).
-//
-// Data-parallel (distribute(job) with a Collective of N processes, each holding the same
-// data and replica): every process draws the same batch and works on its share (batch / N
-// windows, in rank order); the loss terms are shares of the whole batch's means, gradients
-// are summed over the job in buckets, the quantizer's statistics are the job's, so the
-// replicas stay identical and N processes train as one process with the whole batch (up to
-// the order of float sums). Validation is split over the job the same way.
-//
-//   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
-//   while (trainer.steps() < total_steps) auto log = trainer.step();
-//   trainer.save("run/checkpoint.safetensors");
-
-#include <chrono>
-#include <filesystem>
-#include <map>
-#include <memory>
-#include <span>
-#include <string>
-#include <type_traits>
-#include <utility>
-#include <vector>
-
 // ---- begin samor/training/data_parallel.hpp ----
 // What both trainers do in a data-parallel job (samor::Collective of several processes):
 // sum the gradients over the job in buckets, and check that every process's replica is the
@@ -19730,6 +19702,34 @@ inline void check_job_size(const Collective& job, long long batch, const std::st
 
 }  // namespace samor::model
 // ---- end samor/training/data_parallel.hpp ----
+// ---- begin samor/training/tokenizer_trainer.hpp ----
+// Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
+// warmup then cosine schedule over the run's plan (steps, or a wall-time budget on the
+// caller's clock: plan_time / set_trained_seconds), validation on whole characters never
+// seen in training, and checkpoints that resume exactly (parameters, Adam moments, the
+// quantizer's EMA buffers, every random generator, the step).
+//
+// Data-parallel (distribute(job) with a Collective of N processes, each holding the same
+// data and replica): every process draws the same batch and works on its share (batch / N
+// windows, in rank order); the loss terms are shares of the whole batch's means, gradients
+// are summed over the job in buckets, the quantizer's statistics are the job's, so the
+// replicas stay identical and N processes train as one process with the whole batch (up to
+// the order of float sums). Validation is split over the job the same way.
+//
+//   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, total_steps);
+//   while (trainer.steps() < total_steps) auto log = trainer.step();
+//   trainer.save("run/checkpoint.safetensors");
+
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <span>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
 
 namespace samor::model {
 
