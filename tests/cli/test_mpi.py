@@ -9,7 +9,7 @@
 #   - a 2-process run stopped and resumed on 2 processes is the uninterrupted 2-process run,
 #     bit for bit; resumed on 1 process it says so and goes on as the same training;
 #   - a process killed mid-run ends the job (non-zero exit, the launcher's message) and the
-#     last checkpoint is intact and resumes;
+#     last checkpoint is intact and resumes; an error on process 0 alone ends the job too;
 #   - commands other than train, and more processes than the batch has windows, are refused.
 #
 #   test_mpi.py SAMOR_BINARY MPIRUN
@@ -187,6 +187,26 @@ with tempfile.TemporaryDirectory() as tmp:
         step = int(json.loads(f.read(n))["__metadata__"]["samor.step"])
     p = solo(*TRAIN, "--out", dead, "--resume", "--steps", "100000", "--stop-at", str(step + 1))
     check(p.returncode == 0 and f"resumed {ckpt} at step {step}" in p.stderr, f"the last checkpoint (step {step}) is intact and resumes")
+
+    # An error on process 0 alone (its log cannot be written): the whole job ends, saying which
+    # process failed and why, instead of leaving process 1 waiting in a reduction.
+    lone = os.path.join(tmp, "lone")
+    job = subprocess.Popen([*launcher, "-np", "2", samor, *TRAIN, "--out", lone, "--steps", "100000",
+                            "--checkpoint-every", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.time() + 120
+    while not os.path.exists(os.path.join(lone, "checkpoint.safetensors")) and time.time() < deadline and job.poll() is None:
+        time.sleep(0.1)
+    os.remove(os.path.join(lone, "log.csv"))
+    os.makedirs(os.path.join(lone, "log.csv", "in_the_way"))
+    try:
+        out, err = job.communicate(timeout=60)
+        ended = True
+    except subprocess.TimeoutExpired:
+        job.kill()
+        out, err = job.communicate()
+        ended = False
+    check(ended and job.returncode != 0 and "[process 0 of 2]" in err and "log.csv" in err,
+          f"an error on process 0 alone ends the job, naming the process and the file (exit {job.returncode})")
 
     # Refusals.
     p = mpi(2, "zoo", "--out", os.path.join(tmp, "zoo"), "--count", "2")
