@@ -5,6 +5,7 @@
 #pragma once
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -17,6 +18,8 @@
 #include <system_error>
 #include <thread>
 #include <vector>
+
+#include <unistd.h>
 
 #include <CLI/CLI.hpp>
 
@@ -294,6 +297,81 @@ inline void clean_run_directory(const fs::path& run, const std::string& who) {
 inline std::string progress_bar(double fraction, int width = 24) {
   const int filled = static_cast<int>(std::min(1.0, std::max(0.0, fraction)) * width);
   return "[" + std::string(static_cast<std::size_t>(filled), '#') + std::string(static_cast<std::size_t>(width - filled), '.') + "]";
+}
+
+// What a `train` command says about its data-parallel job: at the start (more than one process),
+// and on resuming a checkpoint that a job of another size wrote (`written_by`: its metadata value,
+// empty where it has none). items: "windows" or "clips".
+inline void describe_job(const std::string& command, Collective& world, long long batch, const char* items) {
+  if (world.size() > 1)
+    std::fprintf(stderr, "%s: data-parallel over %d processes, %d threads each: each batch of %lld %s split %lld or %lld per process\n",
+                 command.c_str(), world.size(), num_threads(), batch, items, batch / world.size(),
+                 batch / world.size() + (batch % world.size() ? 1 : 0));
+}
+inline void note_other_job_size(const std::string& command, const std::string& written_by, Collective& world, long long batch,
+                                const char* items) {
+  if (!written_by.empty() && std::atoi(written_by.c_str()) != world.size())
+    std::fprintf(stderr, "%s: the checkpoint was written by a job of %s process(es), this one has %d: the same training (each "
+                         "batch of %lld %s is split over the processes), up to the order of float sums\n",
+                 command.c_str(), written_by.c_str(), world.size(), batch, items);
+}
+
+// The loop both `train` commands run: steps until --steps (goal), --stop-at or the --minutes
+// budget (the whole run's, earlier processes of a resumed run included); a progress line on
+// stderr (redrawn on a terminal, every 50 steps otherwise), validation and checkpoints every
+// so many steps, a last validation (unless the last step had one) and a last checkpoint. In a
+// data-parallel job the run's clock is the slowest process's, so every process anneals the
+// learning rate and stops a timed run on the same step, and the replicas are compared at every
+// checkpoint. The command supplies its log row, its progress details, its validation (which
+// appends to vlog) and its writing of logs and checkpoint (process 0 only). Returns the
+// seconds trained by this process.
+struct TrainLoop {
+  std::string command;  // "samor train", for messages
+  long long goal = 0, stop_at = 0, validate_every = 0, checkpoint_every = 0;
+  double budget = 0;  // seconds, when there is no goal
+};
+template <class Trainer, class Row, class Line, class Validate, class Save>
+double run_train_loop(const TrainLoop& o, Collective& world, Trainer& trainer, CsvLog& log, CsvLog& vlog, Row row, Line line,
+                      Validate validate, Save save) {
+  const bool tty = isatty(fileno(stderr));
+  const auto start = std::chrono::steady_clock::now();
+  const long long first = trainer.steps();
+  const double before = trainer.trained_seconds();
+  auto local_now = [&] { return before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
+  auto clock = [&] { return world.max(local_now()); };  // a collective: every process calls it alike
+  auto done = [&] {
+    if (o.stop_at > 0 && trainer.steps() >= o.stop_at) return true;
+    if (o.goal > 0) return trainer.steps() >= o.goal;
+    return clock() >= o.budget;
+  };
+  auto checkpoint = [&] {
+    // The checkpoint is the commit point: the logs go first, and a resume keeps only their rows
+    // up to the checkpoint's step, so a kill between the two loses nothing.
+    trainer.set_trained_seconds(clock());
+    trainer.check_replicas();  // every process, together
+    if (world.rank() == 0) save();
+  };
+  double ema_s = 0;
+  while (!done()) {
+    trainer.set_trained_seconds(clock());
+    const auto s = trainer.step();
+    if (!std::isfinite(s.total)) throw error(o.command + ": the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
+    ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
+    log.rows.push_back(row(s));
+    const double frac = o.goal > 0 ? static_cast<double>(s.step) / static_cast<double>(o.goal) : local_now() / o.budget;
+    const double eta = o.goal > 0 ? static_cast<double>(o.goal - s.step) * ema_s : o.budget - local_now();
+    const std::string text = progress_bar(frac) + " step " + std::to_string(s.step) +
+                             (o.goal ? "/" + std::to_string(o.goal) : std::string()) + "  " + line(s) + "  " +
+                             fmt(1.0 / std::max(ema_s, 1e-9), 2) + " steps/s  ETA " + fmt_time(eta);
+    if (tty) std::fprintf(stderr, "\r\033[K%s", text.c_str());
+    else if (s.step % 50 == 0 || s.step == first + 1) std::fprintf(stderr, "%s\n", text.c_str());
+    if (o.validate_every > 0 && s.step % o.validate_every == 0) validate();
+    if (o.checkpoint_every > 0 && s.step % o.checkpoint_every == 0) checkpoint();
+  }
+  if (tty) std::fprintf(stderr, "\n");
+  if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer.steps()) validate();
+  checkpoint();
+  return clock() - before;
 }
 
 }  // namespace samor_cli

@@ -135,10 +135,7 @@ int cmd_train(GeneratorCommands& c) {
     std::fprintf(stderr, "samor train-generator: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(),
                  trainer->steps(), fmt_time(trainer->trained_seconds()).c_str());
     const auto written_by = f.metadata().find("generator.processes");
-    if (written_by != f.metadata().end() && std::atoi(written_by->second.c_str()) != world.size())
-      std::fprintf(stderr, "samor train-generator: the checkpoint was written by a job of %s process(es), this one has %d: the "
-                           "same training (each batch of %d clips is split over the processes), up to the order of float sums\n",
-                   written_by->second.c_str(), world.size(), static_cast<int>(cfg.batch));
+    note_other_job_size("samor train-generator", written_by == f.metadata().end() ? std::string() : written_by->second, world, cfg.batch, "clips");
   } else {
     trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
     if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
@@ -148,11 +145,7 @@ int cmd_train(GeneratorCommands& c) {
   std::fprintf(stderr, "samor train-generator: config %s, %lld parameters, %zu training clips, %zu validation clips\n",
                cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
                trainer->data().train.size(), trainer->data().validation.size());
-  if (world.size() > 1)
-    std::fprintf(stderr, "samor train-generator: data-parallel over %d processes, %d threads each: each batch of %d clips split "
-                         "%d or %d per process\n",
-                 world.size(), num_threads(), static_cast<int>(cfg.batch), static_cast<int>(cfg.batch / world.size()),
-                 static_cast<int>(cfg.batch / world.size() + (cfg.batch % world.size() ? 1 : 0)));
+  describe_job("samor train-generator", world, cfg.batch, "clips");
   std::map<std::string, std::string> meta{{"generator.tokenizer", tok_path.string()},
                                           {"generator.tokenizer_id", model::tokenizer_identity(tok_path)}};
   if (!c.text_table.empty()) meta["generator.text_table"] = fs::absolute(c.text_table).string();
@@ -163,64 +156,34 @@ int cmd_train(GeneratorCommands& c) {
     log.load(trainer->steps());
     vlog.load(trainer->steps());
   }
-  const auto start = std::chrono::steady_clock::now();
   const long long first = trainer->steps();
-  // --minutes counts the whole run, earlier processes of a resumed one included.
-  const double before = trainer->trained_seconds(), budget = c.minutes * 60;
-  // The run's clock: in a job, the slowest process's (every process anneals and stops alike).
-  auto clock = [&] {
-    return world.max(before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
-  };
-  auto elapsed = [&] { return clock() - before; };
-  auto local_now = [&] { return before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); };
-  auto done = [&] {
-    if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
-    if (c.steps > 0) return trainer->steps() >= c.steps;
-    return clock() >= budget;
-  };
-  auto save_all = [&] {
-    // The checkpoint is the commit point: logs first (a resume keeps their rows up to its step).
-    trainer->set_trained_seconds(clock());
-    trainer->check_replicas();  // every process, together
-    if (!writer) return;
-    log.save();
-    vlog.save();
-    trainer->save(ckpt, meta);
-    write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train base cross-entropy", "validation base cross-entropy");
-  };
-  auto validate = [&] {
-    const auto v = trainer->validate();
-    vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.clips) + "," + fmt(v.total, 6) + "," + fmt(v.base, 6) +
-                        "," + fmt(v.residual, 6) + "," + fmt(v.base_accuracy, 6) + "," + fmt(v.residual_accuracy, 6));
-    std::fprintf(stderr, "%svalidation at step %lld: base CE %.4f (accuracy %.3f), residual CE %.4f (accuracy %.3f) over %lld clips\n",
-                 tty ? "\r\033[K" : "", v.step, v.base, v.base_accuracy, v.residual, v.residual_accuracy,
-                 static_cast<long long>(v.clips));
-  };
-  double ema_s = 0;
-  while (!done()) {
-    trainer->set_trained_seconds(clock());
-    const auto s = trainer->step();
-    if (!std::isfinite(s.total)) throw error("samor train-generator: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
-    ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
-    log.rows.push_back(std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.base, 6) + "," +
-                       fmt(s.residual, 6) + "," + fmt(s.contrastive, 6) + "," + fmt(s.base_accuracy, 4) + "," +
-                       fmt(s.residual_accuracy, 4) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.seconds, 4) + "," +
-                       fmt(s.reduce_seconds, 5));
-    const double frac = c.steps > 0 ? static_cast<double>(s.step) / static_cast<double>(c.steps) : local_now() / budget;
-    const double eta = c.steps > 0 ? static_cast<double>(c.steps - s.step) * ema_s : budget - local_now();
-    const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (c.steps ? "/" + std::to_string(c.steps) : "") +
-                             "  loss " + fmt(s.total) + " base " + fmt(s.base) + " (acc " + fmt(s.base_accuracy, 3) + ") residual " +
-                             fmt(s.residual) + " (acc " + fmt(s.residual_accuracy, 3) + ") nce " + fmt(s.contrastive, 3) + "  " +
-                             fmt(1.0 / std::max(ema_s, 1e-9), 2) + " steps/s  ETA " + fmt_time(eta);
-    if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
-    else if (s.step % 50 == 0 || s.step == first + 1) std::fprintf(stderr, "%s\n", line.c_str());
-    if (c.validate_every > 0 && s.step % c.validate_every == 0) validate();
-    if (c.checkpoint_every > 0 && s.step % c.checkpoint_every == 0) save_all();
-  }
-  if (tty) std::fprintf(stderr, "\n");
-  if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer->steps()) validate();
-  save_all();
-  const double took = elapsed();  // every process: a collective
+  TrainLoop loop{"samor train-generator", c.steps > 0 ? c.steps : 0, c.stop_at, c.validate_every, c.checkpoint_every,
+                 c.minutes * 60};
+  const double took = run_train_loop(
+      loop, world, *trainer, log, vlog,
+      [&](const model::GeneratorStepLog& s) {
+        return std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.base, 6) + "," +
+               fmt(s.residual, 6) + "," + fmt(s.contrastive, 6) + "," + fmt(s.base_accuracy, 4) + "," +
+               fmt(s.residual_accuracy, 4) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.seconds, 4) + "," + fmt(s.reduce_seconds, 5);
+      },
+      [&](const model::GeneratorStepLog& s) {
+        return "loss " + fmt(s.total) + " base " + fmt(s.base) + " (acc " + fmt(s.base_accuracy, 3) + ") residual " +
+               fmt(s.residual) + " (acc " + fmt(s.residual_accuracy, 3) + ") nce " + fmt(s.contrastive, 3);
+      },
+      [&] {
+        const auto v = trainer->validate();
+        vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.clips) + "," + fmt(v.total, 6) + "," + fmt(v.base, 6) +
+                            "," + fmt(v.residual, 6) + "," + fmt(v.base_accuracy, 6) + "," + fmt(v.residual_accuracy, 6));
+        std::fprintf(stderr, "%svalidation at step %lld: base CE %.4f (accuracy %.3f), residual CE %.4f (accuracy %.3f) over %lld clips\n",
+                     tty ? "\r\033[K" : "", v.step, v.base, v.base_accuracy, v.residual, v.residual_accuracy,
+                     static_cast<long long>(v.clips));
+      },
+      [&] {
+        log.save();
+        vlog.save();
+        trainer->save(ckpt, meta);
+        write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train base cross-entropy", "validation base cross-entropy");
+      });
   if (!writer) return 0;
   std::printf("trained %lld steps in %s; generator: %s; logs: %s, %s, %s\n", trainer->steps() - first, fmt_time(took).c_str(),
               ckpt.string().c_str(), (run / "log.csv").string().c_str(), (run / "validation.csv").string().c_str(),

@@ -148,10 +148,7 @@ int cmd_train(ModelCommands& c) {
     // The checkpoint holds one replica and the step's generators, which every process shares:
     // it resumes on any number of processes (the batch stays the whole job's).
     const auto written_by = f.metadata().find("tokenizer.processes");
-    if (written_by != f.metadata().end() && std::atoi(written_by->second.c_str()) != world.size())
-      std::fprintf(stderr, "samor train: the checkpoint was written by a job of %s process(es), this one has %d: the same "
-                           "training (each batch of %d windows is split over the processes), up to the order of float sums\n",
-                   written_by->second.c_str(), world.size(), static_cast<int>(cfg.batch));
+    note_other_job_size("samor train", written_by == f.metadata().end() ? std::string() : written_by->second, world, cfg.batch, "windows");
   } else {
     if (fs::exists(ckpt))
       throw error("samor train: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
@@ -169,11 +166,7 @@ int cmd_train(ModelCommands& c) {
   std::fprintf(stderr, "samor train: config %s, %lld parameters, %zu training windows, %zu validation windows\n",
                cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
                trainer->train_windows(), trainer->validation_windows());
-  if (world.size() > 1)
-    std::fprintf(stderr, "samor train: data-parallel over %d processes, %d threads each: each batch of %d windows split "
-                         "%d or %d per process\n",
-                 world.size(), num_threads(), static_cast<int>(cfg.batch), static_cast<int>(cfg.batch / world.size()),
-                 static_cast<int>(cfg.batch / world.size() + (cfg.batch % world.size() ? 1 : 0)));
+  describe_job("samor train", world, cfg.batch, "windows");
 
   CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds,trajectory,reduce_seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,windows,total,reconstruction,nmpjpe,nmpjpe_global"};
@@ -182,77 +175,36 @@ int cmd_train(ModelCommands& c) {
     vlog.load(trainer->steps());
   }
   const bool tty = isatty(fileno(stderr));
-  const auto start = std::chrono::steady_clock::now();
   const long long first = trainer->steps();
-  const long long goal = c.steps > 0 ? c.steps : 0;
-  // --minutes counts the whole run, earlier processes of a resumed one included.
-  const double before = trainer->trained_seconds(), budget = c.minutes * 60;
-  // The run's clock: in a job, the slowest process's, so that every process anneals the
-  // learning rate and stops a timed run at the same step.
-  auto clock = [&] {
-    return world.max(before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
-  };
-  auto elapsed = [&] { return clock() - before; };
-  auto done = [&] {
-    if (c.stop_at > 0 && trainer->steps() >= c.stop_at) return true;
-    if (goal > 0) return trainer->steps() >= goal;
-    return clock() >= budget;
-  };
-  auto save_all = [&] {
-    // The checkpoint is the commit point: the logs go first, and a resume keeps only their rows
-    // up to the checkpoint's step, so a kill between the two loses nothing.
-    trainer->set_trained_seconds(clock());
-    trainer->check_replicas();  // every process, together
-    if (!writer) return;
-    log.save();
-    vlog.save();
-    trainer->save(ckpt);
-    write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train reconstruction", "validation reconstruction");
-  };
-  auto validate = [&] {
-    const auto v = trainer->validate();
-    vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.windows) + "," + fmt(v.total, 6) + "," +
-                        fmt(v.reconstruction, 6) + "," + fmt(v.nmpjpe, 6) + "," + fmt(v.nmpjpe_global, 6));
-    std::fprintf(stderr, "%svalidation at step %lld: reconstruction %.4f, nMPJPE %.4f (global %.4f) over %lld windows\n",
-                 tty ? "\r\033[K" : "", v.step, v.reconstruction, v.nmpjpe, v.nmpjpe_global,
-                 static_cast<long long>(v.windows));
-  };
-  double ema_s = 0;
-  while (!done()) {
-    trainer->set_trained_seconds(clock());
-    const auto s = trainer->step();
-    if (!std::isfinite(s.total)) throw error("samor train: the loss became " + fmt(s.total) + " at step " + std::to_string(s.step));
-    ema_s = ema_s == 0 ? s.seconds : 0.95 * ema_s + 0.05 * s.seconds;
-    log.rows.push_back(std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.reconstruction, 6) +
-                       "," + fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," +
-                       fmt(s.attention, 6) + "," + fmt(s.decoder_attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," +
-                       fmt(s.usage, 4) + "," + std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," +
-                       fmt(s.seconds, 4) + "," + fmt(s.trajectory, 6) + "," + fmt(s.reduce_seconds, 5));
-    double eta = 0, frac = 0;
-    if (goal > 0) {
-      frac = static_cast<double>(s.step) / static_cast<double>(goal);
-      eta = static_cast<double>(goal - s.step) * ema_s;
-    } else {
-      const double now = before + std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-      frac = now / budget;
-      eta = budget - now;
-    }
-    const std::string line = progress_bar(frac) + " step " + std::to_string(s.step) + (goal ? "/" + std::to_string(goal) : "") +
-                             "  loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) +
-                             " att " + fmt(s.attention, 3) +
-                             (cfg.decoder_attention_supervision > 0 ? " datt " + fmt(s.decoder_attention, 3) : std::string()) +
-                             " commit " + fmt(s.commitment) + "  ppl " +
-                             fmt(s.perplexity, 1) + " use " + fmt(100 * s.usage, 1) + "%  " + fmt(1.0 / std::max(ema_s, 1e-9), 2) +
-                             " steps/s  ETA " + fmt_time(eta);
-    if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
-    else if (s.step % 50 == 0 || s.step == first + 1) std::fprintf(stderr, "%s\n", line.c_str());
-    if (c.validate_every > 0 && s.step % c.validate_every == 0) validate();
-    if (c.checkpoint_every > 0 && s.step % c.checkpoint_every == 0) save_all();
-  }
-  if (tty) std::fprintf(stderr, "\n");
-  if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer->steps()) validate();
-  save_all();
-  const double took = elapsed();  // every process: a collective
+  TrainLoop loop{"samor train", c.steps > 0 ? c.steps : 0, c.stop_at, c.validate_every, c.checkpoint_every, c.minutes * 60};
+  const double took = run_train_loop(
+      loop, world, *trainer, log, vlog,
+      [&](const model::TokenizerStepLog& s) {
+        return std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.reconstruction, 6) + "," +
+               fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," + fmt(s.attention, 6) + "," +
+               fmt(s.decoder_attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," + fmt(s.usage, 4) + "," +
+               std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," + fmt(s.seconds, 4) + "," +
+               fmt(s.trajectory, 6) + "," + fmt(s.reduce_seconds, 5);
+      },
+      [&](const model::TokenizerStepLog& s) {
+        return "loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) + " att " +
+               fmt(s.attention, 3) + (cfg.decoder_attention_supervision > 0 ? " datt " + fmt(s.decoder_attention, 3) : std::string()) +
+               " commit " + fmt(s.commitment) + "  ppl " + fmt(s.perplexity, 1) + " use " + fmt(100 * s.usage, 1) + "%";
+      },
+      [&] {
+        const auto v = trainer->validate();
+        vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.windows) + "," + fmt(v.total, 6) + "," +
+                            fmt(v.reconstruction, 6) + "," + fmt(v.nmpjpe, 6) + "," + fmt(v.nmpjpe_global, 6));
+        std::fprintf(stderr, "%svalidation at step %lld: reconstruction %.4f, nMPJPE %.4f (global %.4f) over %lld windows\n",
+                     tty ? "\r\033[K" : "", v.step, v.reconstruction, v.nmpjpe, v.nmpjpe_global,
+                     static_cast<long long>(v.windows));
+      },
+      [&] {
+        log.save();
+        vlog.save();
+        trainer->save(ckpt);
+        write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train reconstruction", "validation reconstruction");
+      });
   if (!writer) return 0;
   std::printf("trained %lld steps in %s; model: %s; logs: %s, %s, %s\n", trainer->steps() - first,
               fmt_time(took).c_str(), ckpt.string().c_str(), (run / "log.csv").string().c_str(),
