@@ -5,6 +5,8 @@
 
 #include <algorithm>
 #include <barrier>
+#include <exception>
+#include <string>
 #include <thread>
 #include <vector>
 
@@ -22,6 +24,24 @@ class ThreadJob {
     for (int r = 0; r < n; ++r) members_.emplace_back(*this, r);
   }
   Collective& member(int r) { return members_[static_cast<std::size_t>(r)]; }
+
+  /// Runs body(member, rank) on one thread per process, all at once; returns each process's
+  /// error message (empty where it finished).
+  template <class F>
+  std::vector<std::string> run(F body) {
+    std::vector<std::string> failures(static_cast<std::size_t>(n_));
+    std::vector<std::jthread> procs;
+    for (int r = 0; r < n_; ++r)
+      procs.emplace_back([&, r] {
+        try {
+          body(member(r), r);
+        } catch (const std::exception& e) {
+          failures[static_cast<std::size_t>(r)] = e.what();
+        }
+      });
+    procs.clear();  // joins
+    return failures;
+  }
 
  private:
   class Member final : public Collective {

@@ -9,7 +9,6 @@
 #include <filesystem>
 #include <numbers>
 #include <set>
-#include <thread>
 
 #include <catch2/catch.hpp>
 
@@ -387,24 +386,15 @@ TEST_CASE("generator: a data-parallel job of 3 processes trains as one process w
   test::ThreadJob job(N);
   std::vector<std::vector<model::GeneratorStepLog>> got(N);
   std::vector<model::GeneratorValidationLog> val_got(N);
-  std::vector<std::string> failures(N);
   std::vector<std::uint64_t> hashes(N);
-  {
-    std::vector<std::jthread> procs;
-    for (int r = 0; r < N; ++r)
-      procs.emplace_back([&, r] {
-        try {
-          model::GeneratorTrainer t(cfg, {train, val, {}}, 4, steps);
-          t.distribute(job.member(r));
-          for (int i = 0; i < steps; ++i) got[static_cast<std::size_t>(r)].push_back(t.step());
-          val_got[static_cast<std::size_t>(r)] = t.validate();
-          t.check_replicas();
-          hashes[static_cast<std::size_t>(r)] = t.replica_hash();
-        } catch (const std::exception& e) {
-          failures[static_cast<std::size_t>(r)] = e.what();
-        }
-      });
-  }
+  const auto failures = job.run([&](Collective& member, int r) {
+    model::GeneratorTrainer t(cfg, {train, val, {}}, 4, steps);
+    t.distribute(member);
+    for (int i = 0; i < steps; ++i) got[static_cast<std::size_t>(r)].push_back(t.step());
+    val_got[static_cast<std::size_t>(r)] = t.validate();
+    t.check_replicas();
+    hashes[static_cast<std::size_t>(r)] = t.replica_hash();
+  });
   set_num_threads(threads_before);
   for (int r = 0; r < N; ++r) {
     INFO("process " << r);

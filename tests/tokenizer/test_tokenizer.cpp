@@ -460,24 +460,15 @@ TEST_CASE("trainer: a data-parallel job of 3 processes trains as one process wit
   test::ThreadJob job(N);
   std::vector<std::vector<model::TokenizerStepLog>> got(N);
   std::vector<model::TokenizerValidationLog> val(N);
-  std::vector<std::string> failures(N);
   std::vector<std::uint64_t> hashes(N);
-  {
-    std::vector<std::jthread> procs;
-    for (int r = 0; r < N; ++r)
-      procs.emplace_back([&, r] {
-        try {
-          model::TokenizerTrainer t(cfg, d, 9, steps);
-          t.distribute(job.member(r));
-          for (int i = 0; i < steps; ++i) got[static_cast<std::size_t>(r)].push_back(t.step());
-          val[static_cast<std::size_t>(r)] = t.validate(20);
-          t.check_replicas();
-          hashes[static_cast<std::size_t>(r)] = t.replica_hash();
-        } catch (const std::exception& e) {
-          failures[static_cast<std::size_t>(r)] = e.what();
-        }
-      });
-  }
+  const auto failures = job.run([&](Collective& member, int r) {
+    model::TokenizerTrainer t(cfg, d, 9, steps);
+    t.distribute(member);
+    for (int i = 0; i < steps; ++i) got[static_cast<std::size_t>(r)].push_back(t.step());
+    val[static_cast<std::size_t>(r)] = t.validate(20);
+    t.check_replicas();
+    hashes[static_cast<std::size_t>(r)] = t.replica_hash();
+  });
   set_num_threads(threads_before);
   for (int r = 0; r < N; ++r) {
     INFO("process " << r);

@@ -235,9 +235,10 @@ class PartTokenizer {
     // the inverse pooling, over the whole batch (the job's).
     const bool supervise = cfg_.attention_supervision > 0 && supervise_parts;
     const bool supervise_decoder = cfg_.decoder_attention_supervision > 0 && supervise_parts;
-    double totals[4] = {static_cast<double>(real_count), static_cast<double>(B),
-                        supervise ? static_cast<double>(attention_targets(src)) : 0.0,
-                        supervise_decoder ? static_cast<double>(decoder_attention_targets(src)) : 0.0};
+    const SlotLabels pool_labels = supervise ? pooling_labels(src, cfg_.parts, J) : SlotLabels{};
+    const SlotLabels unpool_labels = supervise_decoder ? unpooling_labels(src, J, cfg_.parts) : SlotLabels{};
+    double totals[4] = {static_cast<double>(real_count), static_cast<double>(B), static_cast<double>(pool_labels.rows),
+                        static_cast<double>(unpool_labels.rows)};
     if (share.size() > 1) share.sum(totals, 4);
     const double real_total = totals[0], body_total = totals[0] - totals[1];
     auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
@@ -272,12 +273,12 @@ class PartTokenizer {
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
     if (supervise) {
-      auto att = attention_supervision(tape, enc.probs, src, enc.steps, totals[2]);
+      auto att = label_kl_divergence(tape, enc.probs, pool_labels.target, totals[2], enc.steps);
       out.attention = att.item();
       total = total + att * static_cast<T>(cfg_.attention_supervision);
     }
     if (supervise_decoder) {
-      auto att = decoder_attention_supervision(tape, unpool_probs, src, enc.steps, totals[3]);
+      auto att = label_kl_divergence(tape, unpool_probs, unpool_labels.target, totals[3], enc.steps);
       out.decoder_attention = att.item();
       total = total + att * static_cast<T>(cfg_.decoder_attention_supervision);
     }
@@ -288,73 +289,20 @@ class PartTokenizer {
   /// Topology-agnostic attention supervision: cross-entropy between the pooling attention
   /// of part k (mean over heads) and slot k's soft labels normalized over the joints, for
   /// k < min(K, 8) and the slots each rig has, less the labels' entropy (so the KL
-  /// divergence: 0 when the attention matches). probs (B T', H, K, J). rows: the mean's
-  /// denominator, the labels of the whole batch (a data-parallel job's); 0: these (the
-  /// batch's own, attention_targets).
-  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps,
-                                  double rows = 0) {
-    const auto e = probs.extents();
-    const index_t B = src.size(), K = e[2], J = e[3];
-    const index_t slots = std::min<index_t>(K, part_slot_count);
-    Tensor<T, dynamic_shape<4>> target({B, 1, K, J});
-    index_t targets = 0;
-    for (index_t b = 0; b < B; ++b)
-      for (index_t k = 0; k < slots; ++k) {
-        double total = 0;
-        for (index_t j = 0; j < J; ++j) total += src.part_labels(b, j, k);
-        if (total <= 1e-6) continue;  // the rig lacks this slot
-        ++targets;
-        for (index_t j = 0; j < J; ++j) target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
-      }
-    return label_kl_divergence(tape, probs, target, rows > 0 ? rows : static_cast<double>(targets), steps);
-  }
-
-  /// The pooling's label rows of `src`: the slots each rig has among the first min(K, 8).
-  index_t attention_targets(const SkeletonInputs& src) const {
-    const index_t slots = std::min<index_t>(cfg_.parts, part_slot_count);
-    index_t targets = 0;
-    for (index_t b = 0; b < src.size(); ++b)
-      for (index_t k = 0; k < slots; ++k) {
-        double total = 0;
-        for (index_t j = 0; j < src.max_joints(); ++j) total += src.part_labels(b, j, k);
-        if (total > 1e-6) ++targets;
-      }
-    return targets;
-  }
-
-  /// The inverse pooling's label rows of `dst`: its real joints with a slot label.
-  index_t decoder_attention_targets(const SkeletonInputs& dst) const {
-    const index_t slots = std::min<index_t>(cfg_.parts, part_slot_count);
-    index_t targets = 0;
-    for (index_t b = 0; b < dst.size(); ++b)
-      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
-        double total = 0;
-        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
-        if (total > 1e-6) ++targets;
-      }
-    return targets;
+  /// divergence: 0 when the attention matches). probs (B T', H, K, J).
+  Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
+    const auto labels = pooling_labels(src, probs.extents()[2], probs.extents()[3]);
+    return label_kl_divergence(tape, probs, labels.target, static_cast<double>(labels.rows), steps);
   }
 
   /// The same labels read the other way, on the decoder's inverse pooling: cross-entropy
   /// (less the labels' entropy) between the attention of joint j over the part tokens (mean
   /// over heads) and j's slot label over the first min(K, 8) tokens, for the real joints
-  /// with a label. probs (B T', H, J, K). rows: as for attention_supervision.
+  /// with a label. probs (B T', H, J, K).
   Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
-                                          index_t steps, double rows = 0) {
-    const auto e = probs.extents();
-    const index_t B = dst.size(), J = e[2], K = e[3];
-    const index_t slots = std::min<index_t>(K, part_slot_count);
-    Tensor<T, dynamic_shape<4>> target({B, 1, J, K});
-    index_t targets = 0;
-    for (index_t b = 0; b < B; ++b)
-      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
-        double total = 0;
-        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
-        if (total <= 1e-6) continue;
-        ++targets;
-        for (index_t k = 0; k < slots; ++k) target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
-      }
-    return label_kl_divergence(tape, probs, target, rows > 0 ? rows : static_cast<double>(targets), steps);
+                                          index_t steps) {
+    const auto labels = unpooling_labels(dst, probs.extents()[2], probs.extents()[3]);
+    return label_kl_divergence(tape, probs, labels.target, static_cast<double>(labels.rows), steps);
   }
 
   /// Inference: codes (B, T', tokens, Q) of normalized features x (B, T, J, 13).
@@ -457,6 +405,41 @@ class PartTokenizer {
   }
 
  private:
+  // Slot labels as attention targets: rows that are distributions, zero rows elsewhere.
+  struct SlotLabels {
+    Tensor<T, dynamic_shape<4>> target;
+    index_t rows = 0;  // the rows that are distributions
+  };
+  // For the pooling, (B, 1, K, J): slot k's labels over the joints, for the slots each rig has
+  // among the first min(K, 8).
+  static SlotLabels pooling_labels(const SkeletonInputs& src, index_t K, index_t J) {
+    const index_t B = src.size(), slots = std::min<index_t>(K, part_slot_count);
+    SlotLabels l{Tensor<T, dynamic_shape<4>>({B, 1, K, J}), 0};
+    for (index_t b = 0; b < B; ++b)
+      for (index_t k = 0; k < slots; ++k) {
+        double total = 0;
+        for (index_t j = 0; j < J; ++j) total += src.part_labels(b, j, k);
+        if (total <= 1e-6) continue;  // the rig lacks this slot
+        ++l.rows;
+        for (index_t j = 0; j < J; ++j) l.target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
+      }
+    return l;
+  }
+  // For the inverse pooling, (B, 1, J, K): each real joint's label over the first min(K, 8) tokens.
+  static SlotLabels unpooling_labels(const SkeletonInputs& dst, index_t J, index_t K) {
+    const index_t B = dst.size(), slots = std::min<index_t>(K, part_slot_count);
+    SlotLabels l{Tensor<T, dynamic_shape<4>>({B, 1, J, K}), 0};
+    for (index_t b = 0; b < B; ++b)
+      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+        double total = 0;
+        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
+        if (total <= 1e-6) continue;
+        ++l.rows;
+        for (index_t k = 0; k < slots; ++k) l.target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
+      }
+    return l;
+  }
+
   // The mean over label rows of KL(label || p) = cross-entropy - entropy of the label, with p
   // the attention (B T', H, A, C) averaged over heads and target (B, 1, A, C) the labels
   // (`targets` rows that are distributions, zero rows elsewhere). The entropy is a constant

@@ -21,6 +21,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -209,7 +210,7 @@ class ResidualVQ {
   }
 
   // Perplexity and usage of a layer's code counts over n rows.
-  void layer_stats(const std::vector<double>& count, double n, QuantizeStats& st) const {
+  void layer_stats(std::span<const double> count, double n, QuantizeStats& st) const {
     double h = 0;
     index_t used = 0;
     for (double k : count)
@@ -250,7 +251,7 @@ class ResidualVQ {
       for (index_t k = 0; k < d_; ++k) sums[c * d_ + k] += r(m, k);
     }
     if (job.size() > 1) job.sum(acc.data(), acc.size());
-    if (stats) layer_stats(std::vector<double>(count, count + C_), static_cast<double>(rows.total), *stats);
+    if (stats) layer_stats({count, static_cast<std::size_t>(C_)}, static_cast<double>(rows.total), *stats);
     const T a = static_cast<T>(decay_), b = static_cast<T>(1 - decay_);
     // Dead codes and the job-wide rows that replace them, drawn in code order.
     std::vector<index_t> dead;

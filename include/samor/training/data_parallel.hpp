@@ -99,10 +99,11 @@ inline void check_replicas(Collective& job, std::uint64_t hash, long long step, 
 }
 
 /// The check every trainer's distribute() makes: at most one process per batch item.
+/// items: what the batch holds ("windows", "clips").
 inline void check_job_size(const Collective& job, long long batch, const std::string& who, const char* items) {
   if (job.size() > batch)
     throw error(who + "::distribute: " + std::to_string(job.size()) + " processes for a batch of " + std::to_string(batch) +
-                " " + items + " (at most one process per " + (std::string(items) == "clips" ? "clip" : "window") + ")");
+                " " + items + " (at most one process per batch item)");
 }
 
 }  // namespace samor::model
