@@ -86,7 +86,10 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
         left = c.frame.root_left;
         bind_pose = degenerate_bind_pose(c);
         const auto source = standing_pose(c).source;
-        body_from = source == StandingPose::rest ? "rest pose" : source == StandingPose::offsets ? "offsets" : "mean pose";
+        body_from = source == StandingPose::rest            ? "rest pose"
+                    : source == StandingPose::rest_stood_up ? "rest pose turned upright (it is authored lying down or on its side)"
+                    : source == StandingPose::offsets       ? "offsets"
+                                                            : "mean pose";
         scale = c.frame.scale;
         const Mat3& rs = c.frame.root_standing;
         root_turn = std::acos(std::clamp((rs[0][0] + rs[1][1] + rs[2][2] - 1) / 2, -1.0, 1.0)) * 180 / std::numbers::pi;

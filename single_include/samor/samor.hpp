@@ -7393,6 +7393,131 @@ inline void subtree_signature(const std::vector<std::vector<int>>& kids, int j, 
 }
 }  // namespace detail
 
+/// Same-shaped sibling subtrees of a pose and how well a plane mirrors them onto each other:
+/// what rest_frame searches its left-right plane with, and lies_on_its_side asks whether that
+/// plane stands upright.
+struct MirrorGroups {
+  struct Group {
+    int parent;
+    std::vector<std::vector<int>> members;  // per sibling: its subtree joints in corresponding order
+    Vec3 centre{0, 0, 0};                   // mean of the members' roots
+  };
+  const Tensor<double, dynamic_shape<2>>* pose = nullptr;  // (J, 3) file coordinates, the caller's
+  std::vector<std::vector<int>> kids;                      // per joint: its children
+  std::vector<Group> groups;
+  std::vector<bool> in_group;  // per joint: inside one of the groups' subtrees
+  double extent = 0;           // largest_extent(*pose)
+
+  /// Each sibling's best partner across the plane is capped at this cost, so that an unpaired
+  /// sibling (an abdomen beside two chelicerae) adds the same whatever the plane: (0.1 extent)^2.
+  static constexpr double cap = 0.01;
+
+  Vec3 P(int j) const { return Vec3{(*pose)(j, 0), (*pose)(j, 1), (*pose)(j, 2)}; }
+
+  // Cost of mirroring sibling a onto sibling b across the plane with normal n through the
+  // centre of their group's roots (on the mid-plane for a mirrored group, which the parent
+  // need not be when the spine bends): the subtree roots (attached at the torso, they stay
+  // mirrored in any pose while the rest of a limb swings with the gait), plus a little of
+  // the whole subtree (which decides when the roots sit on the parent). In units of the
+  // extent, squared.
+  double mirror_cost(const Group& g, std::size_t a, std::size_t b, const Vec3& n, bool whole = true) const {
+    const double inv_e2 = 1.0 / (extent * extent);
+    const Vec3 o = g.centre;
+    auto mirrored_point = [&](int k) {
+      const Vec3 q = P(k) - o;
+      return o + q - n * (2.0 * dot(q, n));
+    };
+    const auto& ma = g.members[a];
+    const auto& mb = g.members[b];
+    const Vec3 d0 = mirrored_point(ma[0]) - P(mb[0]);
+    if (!whole) return dot(d0, d0) * inv_e2;
+    double sub = 0;
+    for (std::size_t k = 0; k < ma.size(); ++k) {
+      const Vec3 d = mirrored_point(ma[k]) - P(mb[k]);
+      sub += dot(d, d);
+    }
+    // A rectangle of four legs has two mirror planes; bodies are longer than wide, so a
+    // faint preference for near partners picks the one across the body.
+    const Vec3 gap = P(ma[0]) - P(mb[0]);
+    return (dot(d0, d0) + 0.1 * sub / static_cast<double>(ma.size()) + 1e-3 * dot(gap, gap)) * inv_e2;
+  }
+
+  // The mean squared distance (units of the extent) between sibling a's joints mirrored and
+  // sibling b's: how well the plane maps one whole limb onto the other in a pose that holds
+  // still (a rest pose), where roots that sit close together would let many planes pass.
+  double whole_limb_cost(const Group& g, std::size_t a, std::size_t b, const Vec3& n) const {
+    const auto& ma = g.members[a];
+    const auto& mb = g.members[b];
+    double sum = 0;
+    for (std::size_t k = 0; k < ma.size(); ++k) {
+      const Vec3 q = P(ma[k]) - g.centre;
+      const Vec3 d = g.centre + q - n * (2.0 * dot(q, n)) - P(mb[k]);
+      sum += dot(d, d);
+    }
+    return sum / (static_cast<double>(ma.size()) * extent * extent);
+  }
+
+  // Each sibling's best partner across the plane with normal n, summed (mirror_cost, or
+  // whole_limb_cost where `whole_limbs`). Groups inside another group's subtrees (the fingers
+  // of a hand, the toes of a foot) spread along the limb, not across the body: they do not
+  // vote on the plane.
+  double plane_cost(const Vec3& n, bool whole_limbs = false) const {
+    double total = 0;
+    for (const Group& g : groups) {
+      if (in_group[static_cast<std::size_t>(g.parent)]) continue;
+      for (std::size_t a = 0; a < g.members.size(); ++a) {
+        double best = cap;
+        for (std::size_t b = 0; b < g.members.size(); ++b)
+          if (b != a) best = std::min(best, whole_limbs ? whole_limb_cost(g, a, b, n) : mirror_cost(g, a, b, n));
+        total += best;
+      }
+    }
+    return total;
+  }
+};
+
+/// The mirror groups of a pose (J, 3) of sk: siblings whose subtrees have the same shape. A
+/// left and a right leg hang from the same joint with the same shape; so do a spider's eight
+/// legs, four on each side, which is why a plane is searched (a leg's nearest same-shaped
+/// sibling may be on its own side) rather than read off sibling differences. `pose` must
+/// outlive the result.
+inline MirrorGroups mirror_groups(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
+  const index_t J = sk.joint_count();
+  MirrorGroups m;
+  m.pose = &pose;
+  m.extent = largest_extent(pose);
+  m.kids.resize(static_cast<std::size_t>(J));
+  for (index_t j = 1; j < J; ++j)
+    if (sk.parents[static_cast<std::size_t>(j)] >= 0)
+      m.kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
+  for (index_t j = 0; j < J; ++j) {
+    const auto& ch = m.kids[static_cast<std::size_t>(j)];
+    std::vector<std::pair<std::vector<int>, std::vector<int>>> sigs;  // (signature, joints)
+    for (int c : ch) {
+      sigs.emplace_back();
+      detail::subtree_signature(m.kids, c, 0, sigs.back().first, sigs.back().second);
+    }
+    std::vector<bool> used(sigs.size(), false);
+    for (std::size_t a = 0; a < sigs.size(); ++a) {
+      if (used[a]) continue;
+      MirrorGroups::Group g{static_cast<int>(j), {sigs[a].second}};
+      for (std::size_t b = a + 1; b < sigs.size(); ++b)
+        if (!used[b] && sigs[b].first == sigs[a].first) {
+          used[b] = true;
+          g.members.push_back(sigs[b].second);
+        }
+      if (g.members.size() < 2) continue;
+      for (const auto& mem : g.members) g.centre = g.centre + m.P(mem[0]) * (1.0 / static_cast<double>(g.members.size()));
+      m.groups.push_back(std::move(g));
+    }
+  }
+  m.in_group.assign(static_cast<std::size_t>(J), false);
+  for (const auto& g : m.groups)
+    for (const auto& mem : g.members)
+      for (int k : mem) m.in_group[static_cast<std::size_t>(k)] = true;
+  return m;
+}
+
 /// The body frame of a pose of a skeleton: joint positions (J, 3) in file coordinates.
 /// up_axis 1 (Y) or 2 (Z) when known (a clip's canonical frame found it from the whole
 /// motion), 0 to detect it from this pose alone. end_tips: where each of sk.end_sites ends
@@ -7417,91 +7542,16 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
   auto P = [&](int j) { return Vec3{rest(j, 0), rest(j, 1), rest(j, 2)}; };
   const double extent = largest_extent(rest);
   if (extent <= 0) return f;
-  std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
-  for (index_t j = 1; j < J; ++j)
-    if (sk.parents[static_cast<std::size_t>(j)] >= 0)
-      kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
-  // Left-right: the vertical plane that mirrors same-shaped sibling subtrees onto each
-  // other best. A left and a right leg hang from one joint with the same shape; so do a
-  // spider's eight legs, four on each side, which is why the plane is searched (a leg's
-  // nearest same-shaped sibling may be on its own side) rather than read off sibling
-  // differences.
-  struct Group {
-    int parent;
-    std::vector<std::vector<int>> members;  // per sibling: its subtree joints in corresponding order
-    Vec3 centre{0, 0, 0};                   // mean of the members' roots
-  };
-  std::vector<Group> groups;
-  for (index_t j = 0; j < J; ++j) {
-    const auto& ch = kids[static_cast<std::size_t>(j)];
-    std::vector<std::pair<std::vector<int>, std::vector<int>>> sigs;  // (signature, joints)
-    for (int c : ch) {
-      sigs.emplace_back();
-      detail::subtree_signature(kids, c, 0, sigs.back().first, sigs.back().second);
-    }
-    std::vector<bool> used(sigs.size(), false);
-    for (std::size_t a = 0; a < sigs.size(); ++a) {
-      if (used[a]) continue;
-      Group g{static_cast<int>(j), {sigs[a].second}};
-      for (std::size_t b = a + 1; b < sigs.size(); ++b)
-        if (!used[b] && sigs[b].first == sigs[a].first) {
-          used[b] = true;
-          g.members.push_back(sigs[b].second);
-        }
-      if (g.members.size() < 2) continue;
-      for (const auto& m : g.members) g.centre = g.centre + P(m[0]) * (1.0 / static_cast<double>(g.members.size()));
-      groups.push_back(std::move(g));
-    }
-  }
-  // Groups inside another group's subtrees (the fingers of a hand, the toes of a foot)
-  // spread along the limb, not across the body: they do not vote on the plane.
-  std::vector<bool> in_group(static_cast<std::size_t>(J), false);
-  for (const Group& g : groups)
-    for (const auto& m : g.members)
-      for (int k : m) in_group[static_cast<std::size_t>(k)] = true;
-  // Cost of mirroring sibling a onto sibling b across the plane with normal n through the
-  // centre of their group's roots (on the mid-plane for a mirrored group, which the parent
-  // need not be when the spine bends): the subtree roots (attached at the torso, they stay
-  // mirrored in any pose while the rest of a limb swings with the gait), plus a little of
-  // the whole subtree (which decides when the roots sit on the parent). In units of the
-  // extent, squared.
-  const double inv_e2 = 1.0 / (extent * extent);
+  // Left-right: the vertical plane that mirrors same-shaped sibling subtrees onto each other best.
+  const MirrorGroups mg = mirror_groups(sk, rest);
+  const auto& kids = mg.kids;
+  const auto& groups = mg.groups;
+  using Group = MirrorGroups::Group;
+  const double cap = MirrorGroups::cap;
   auto mirror_cost = [&](const Group& g, std::size_t a, std::size_t b, const Vec3& n, bool whole = true) {
-    const Vec3 o = g.centre;
-    auto mirrored_point = [&](int k) {
-      const Vec3 q = P(k) - o;
-      return o + q - n * (2.0 * dot(q, n));
-    };
-    const auto& ma = g.members[a];
-    const auto& mb = g.members[b];
-    const Vec3 d0 = mirrored_point(ma[0]) - P(mb[0]);
-    if (!whole) return dot(d0, d0) * inv_e2;
-    double sub = 0;
-    for (std::size_t k = 0; k < ma.size(); ++k) {
-      const Vec3 d = mirrored_point(ma[k]) - P(mb[k]);
-      sub += dot(d, d);
-    }
-    // A rectangle of four legs has two mirror planes; bodies are longer than wide, so a
-    // faint preference for near partners picks the one across the body.
-    const Vec3 gap = P(ma[0]) - P(mb[0]);
-    return (dot(d0, d0) + 0.1 * sub / static_cast<double>(ma.size()) + 1e-3 * dot(gap, gap)) * inv_e2;
+    return mg.mirror_cost(g, a, b, n, whole);
   };
-  // Each sibling's best partner across the plane; capped so that an unpaired sibling (an
-  // abdomen beside two chelicerae) adds the same whatever the plane.
-  const double cap = 0.01;  // (0.1 extent)^2
-  auto plane_cost = [&](const Vec3& n) {
-    double total = 0;
-    for (const Group& g : groups) {
-      if (in_group[static_cast<std::size_t>(g.parent)]) continue;
-      for (std::size_t a = 0; a < g.members.size(); ++a) {
-        double best = cap;
-        for (std::size_t b = 0; b < g.members.size(); ++b)
-          if (b != a) best = std::min(best, mirror_cost(g, a, b, n));
-        total += best;
-      }
-    }
-    return total;
-  };
+  auto plane_cost = [&](const Vec3& n) { return mg.plane_cost(n); };
   const Vec3 h0 = f.up_axis == 2 ? Vec3{1, 0, 0} : Vec3{0, 0, 1};  // two horizontal axes
   const Vec3 h1 = cross(f.up, h0);
   auto normal_at = [&](double theta) { return h0 * std::cos(theta) + h1 * std::sin(theta); };
@@ -7673,6 +7723,33 @@ inline RestFrame rest_frame(const Skeleton& sk, const Tensor<double, dynamic_sha
 /// The body frame of the rest pose given by the offsets alone.
 inline RestFrame rest_frame(const Skeleton& sk) { return rest_frame(sk, rest_positions(sk)); }
 
+/// True for a pose (J, 3) whose mirrored limbs mirror across a plane that lies rather than
+/// stands: a T-pose rolled a quarter turn about its facing axis (arms spanning the height, legs
+/// sideways) is as tall as the standing one, but the plane that mirrors its left limbs onto its
+/// right ones is the floor's, not a vertical one. Normals are searched in 5-degree steps of
+/// azimuth and elevation, each plane scored by how well it maps whole limbs onto their
+/// partners (MirrorGroups::whole_limb_cost); the pose lies when the best plane within 45
+/// degrees of the floor mirrors clearly better (a quarter of the cost, and by more than one sibling's cap) than the
+/// best within 30 degrees of the vertical. False where nothing pairs (a snake, a fish).
+/// up_axis: 1 (Y) or 2 (Z) of the file.
+inline bool lies_on_its_side(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose, int up_axis) {
+  const MirrorGroups mg = mirror_groups(sk, pose);
+  if (mg.groups.empty() || !(mg.extent > 0)) return false;
+  const Vec3 up = up_axis == 2 ? Vec3{0, 0, 1} : Vec3{0, 1, 0};
+  const Vec3 h0 = up_axis == 2 ? Vec3{1, 0, 0} : Vec3{0, 0, 1};
+  const Vec3 h1 = cross(up, h0);
+  const double step = 3.14159265358979323846 / 36;  // 5 degrees
+  double upright = 1e300, lying = 1e300;
+  for (int e = 0; e <= 18; ++e)
+    for (int a = 0; a < (e == 18 ? 1 : 36); ++a) {  // azimuths over half a turn: n and -n are one plane
+      const Vec3 n = (h0 * std::cos(a * step) + h1 * std::sin(a * step)) * std::cos(e * step) + up * std::sin(e * step);
+      const double cost = mg.plane_cost(n, true);
+      if (e <= 6) upright = std::min(upright, cost);  // the plane within 30 degrees of the vertical
+      if (e >= 9) lying = std::min(lying, cost);      // within 45 degrees of the floor
+    }
+  return lying < 0.25 * upright && upright - lying > MirrorGroups::cap;
+}
+
 namespace detail {
 // End Site tips of a pose without rotations (J, 3): each parent's position plus its offset.
 inline std::vector<Vec3> unrotated_end_tips(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>& pose) {
@@ -7697,6 +7774,28 @@ inline bool collapsed(const Skeleton& sk, const Tensor<double, dynamic_shape<2>>
   return 2 * on_parent > J - 1;
 }
 }  // namespace detail
+
+/// The fraction of a skeleton's bones (non-root offsets longer than 1e-6 of the longest) that
+/// point along its most common signed axis (within 11 degrees). Rigs built in world space
+/// (the zoo, CMU, mixamo) have at most a half along one axis; bind poses with every bone
+/// along one axis (the shared dog 0.79, LaFAN 0.76, 3ds Max's Biped chicken 0.62) more.
+inline double bones_along_one_axis(const Skeleton& sk) {
+  std::array<int, 6> along{};  // +X, -X, +Y, -Y, +Z, -Z
+  int bones = 0;
+  double longest = 0;
+  for (const auto& o : sk.offsets) longest = std::max(longest, norm(o));
+  for (std::size_t j = 1; j < sk.offsets.size(); ++j) {
+    const Vec3& o = sk.offsets[j];
+    const double l = norm(o);
+    if (l <= 1e-6 * longest) continue;
+    ++bones;
+    int b = 0;
+    for (int a = 1; a < 3; ++a)
+      if (std::abs(o[static_cast<std::size_t>(a)]) > std::abs(o[static_cast<std::size_t>(b)])) b = a;
+    if (std::abs(o[static_cast<std::size_t>(b)]) > 0.98 * l) ++along[static_cast<std::size_t>(2 * b + (o[static_cast<std::size_t>(b)] < 0))];
+  }
+  return bones ? static_cast<double>(*std::max_element(along.begin(), along.end())) / bones : 0.0;
+}
 
 /// A pose the rig takes, whatever one frame of a clip does: each joint's local rotation
 /// averaged over up to 64 frames spread over the clip (unit quaternions brought onto one
@@ -7762,13 +7861,17 @@ inline Motion mean_pose_motion(const Skeleton& sk, const Motion& m, int up_axis)
 
 /// The pose a rig's body is read from: its own rest pose (OFFSETs, or frame 0's position
 /// channels where a file has them; no rotations) when that pose stands the way the clip
-/// does (the same up axis, at least half the height of the clip's tallest frame); MakeHuman's folded poses
+/// does (the same up axis, at least half the height of the clip's tallest frame, its mirror
+/// plane upright); a rest pose that stands tall but lies on its side (lies_on_its_side: a T-pose
+/// authored rolled, its root rolling it back in every frame) turned upright by the quarter or
+/// half turn the root's axes say (rest_stood_up: still the rig's own rest pose, not one
+/// frame's); MakeHuman's folded poses
 /// (the position channels collapse the body) use the OFFSETs alone; rigs whose rest lies
 /// flat or stretches the legs along the body (LAFAN, the shared dog) use the clip's mean
 /// pose (mean_pose_motion), which one frame's gait phase, a sit or a rear moves less than it
 /// moves frame 0, so that every clip of a rig reads the same body from it.
 struct StandingPose {
-  enum Source { rest, offsets, mean_of_motion } source = rest;
+  enum Source { rest, rest_stood_up, offsets, mean_of_motion } source = rest;
   Tensor<double, dynamic_shape<2>> positions;  // (J, 3) file coordinates
   std::vector<Vec3> end_tips;                  // where each End Site ends in that pose
   Mat3 root_rotation = identity3();            // the root's global rotation in it (file axes)
@@ -7811,6 +7914,7 @@ inline StandingPose standing_pose(const CanonicalClip& c) {
   // Against the tallest of up to 16 frames spread over the clip, not frame 0 alone: a clip
   // that starts crouched (a chicken laying an egg) must not make a bind pose look standing.
   double tallest = height(f0.positions);
+  Mat3 tallest_root = f0.root_rotation;  // the root's global rotation in that frame (file axes)
   const index_t T = c.motion.frames(), n = std::min<index_t>(T, 16);
   if (n > 1) {
     const Pose sampled = forward_kinematics(c.skeleton, [&] {
@@ -7826,13 +7930,54 @@ inline StandingPose standing_pose(const CanonicalClip& c) {
         lo = std::min(lo, sampled.positions(k, j, up));
         hi = std::max(hi, sampled.positions(k, j, up));
       }
-      tallest = std::max(tallest, hi - lo);
+      if (hi - lo > tallest) {
+        tallest = hi - lo;
+        tallest_root = sampled.rotation(k, 0, J);
+      }
     }
   }
-  if (!detail::collapsed(c.skeleton, rest) && detect_up_axis(rest, c.skeleton) == up && height(rest) >= 0.5 * tallest) {
+  auto stands_tall = [&](const Tensor<double, dynamic_shape<2>>& q) {
+    return !detail::collapsed(c.skeleton, q) && height(q) >= 0.5 * tallest;
+  };
+  const bool rest_stands = stands_tall(rest) && detect_up_axis(rest, c.skeleton) == up;
+  if (rest_stands && !lies_on_its_side(c.skeleton, rest, up)) {
     sp.positions = rest;
     sp.end_tips = detail::unrotated_end_tips(c.skeleton, rest);
     return sp;
+  }
+  // A rest pose that lies on its side, or one that does not stand but is no bind pose with the
+  // bones along one axis (a bird authored rolled, its wings spanning the height): stood up about
+  // the root by the quarter or half turn that brings up the root axis nearest the world's up in
+  // the clip's tallest frame (rigs are authored along axes; the nearest axis, not the exact
+  // rotation, so that how the clip leans or turns does not move the body it reads), where that
+  // stands.
+  if (rest_stands || bones_along_one_axis(c.skeleton) < 0.55) {
+    Vec3 e_up{0, 0, 0};
+    e_up[static_cast<std::size_t>(up)] = 1;
+    const Vec3 v = transpose(tallest_root) * e_up;  // the world's up in the root's frame = the rest's file axes
+    int axis = 0;
+    for (int a = 1; a < 3; ++a)
+      if (std::abs(v[static_cast<std::size_t>(a)]) > std::abs(v[static_cast<std::size_t>(axis)])) axis = a;
+    Vec3 s_axis{0, 0, 0};
+    s_axis[static_cast<std::size_t>(axis)] = v[static_cast<std::size_t>(axis)] < 0 ? -1.0 : 1.0;
+    if (dot(s_axis, e_up) < 0.5) {  // the rest's up is another axis: the rest is authored turned
+      const Mat3 r = detail::rotation_between(s_axis, e_up);
+      const Vec3 root{rest(0, 0), rest(0, 1), rest(0, 2)};
+      Tensor<double, dynamic_shape<2>> q({J, 3});  // (J, 3) file coordinates
+      for (index_t j = 0; j < J; ++j) {
+        const Vec3 p = root + r * (Vec3{rest(j, 0), rest(j, 1), rest(j, 2)} - root);
+        for (int a = 0; a < 3; ++a) q(j, a) = p[static_cast<std::size_t>(a)];
+      }
+      // Its up axis is the clip's by construction; one pose's up-axis cues would be misled by
+      // a heading the turn leaves (a T-pose facing +X spans Z as far as Y).
+      if (stands_tall(q) && !lies_on_its_side(c.skeleton, q, up)) {
+        sp.source = StandingPose::rest_stood_up;
+        for (const Vec3& tip : detail::unrotated_end_tips(c.skeleton, rest)) sp.end_tips.push_back(root + r * (tip - root));
+        sp.positions = std::move(q);
+        sp.root_rotation = r;
+        return sp;
+      }
+    }
   }
   if (detail::collapsed(c.skeleton, f0.positions)) {
     sp.source = StandingPose::offsets;
@@ -7847,8 +7992,9 @@ inline StandingPose standing_pose(const CanonicalClip& c) {
 /// pose): the root's steps summed in the root's own frame of each frame, along the floor. Legged
 /// characters mostly walk forward. nullopt where the clip travels less than its body's extent
 /// that way (an idle clip). A hint for rest_frame on a rest pose that does not say where its
-/// front is (part_slots).
-inline std::optional<Vec3> travel_forward(const CanonicalClip& c) {
+/// front is (part_slots). `into`: a rotation from the root's frame into the axes of the pose the
+/// hint is for, applied before the floor is taken (a rest pose stood up: its root_rotation).
+inline std::optional<Vec3> travel_forward(const CanonicalClip& c, const Mat3& into = identity3()) {
   const index_t T = c.positions.extents()[0], J = c.skeleton.joint_count();
   if (T < 2 || J < 1) return std::nullopt;
   const Mat3 turn = c.frame.axis_turn();
@@ -7858,43 +8004,13 @@ inline std::optional<Vec3> travel_forward(const CanonicalClip& c) {
     sum = sum + transpose(turn) * (transpose(c.global_rotations[static_cast<std::size_t>(t * J)]) * step);
   }
   const Vec3 up = c.frame.up_axis == 2 ? Vec3{0, 0, 1} : Vec3{0, 1, 0};
-  sum = sum - up * dot(sum, up);  // along the floor of the rest pose
+  sum = into * sum;
+  sum = sum - up * dot(sum, up);  // along the floor of the pose
   if (norm(sum) < 1.0) return std::nullopt;  // normalized units: the rest pose's extent
   return sum;
 }
 
 /// The rig's left in its root joint's frame (the turned axes of CanonicalFrame), for
-/// canonicalize(): the body's left (rest_frame on the standing pose: the plane that mirrors its
-/// limbs) carried into the root's frame and snapped to the nearest axis (bind poses are
-/// authored along axes). The left rather than the forward, because it stays put when the body
-/// pitches (the shared dog's clips start standing, sitting or rearing: the forward in its root's
-/// frame varies between them, the left is its root's +Z in every one).
-/// Only legged rigs in a degenerate bind pose (degenerate_bind_pose: the shared dog, LaFAN,
-/// the chicken) are read this way: a rig that stands in its rest pose is authored facing +Z,
-/// as BVH has it, and keeps the default +X; so does one without legs (a snake, a fish, a
-/// robot arm, whose bones also lie along one axis), whose left nothing tells reliably.
-/// The fraction of a skeleton's bones (non-root offsets longer than 1e-6 of the longest) that
-/// point along its most common signed axis (within 11 degrees). Rigs built in world space
-/// (the zoo, CMU, mixamo) have at most a half along one axis; bind poses with every bone
-/// along one axis (the shared dog 0.79, LaFAN 0.76, 3ds Max's Biped chicken 0.62) more.
-inline double bones_along_one_axis(const Skeleton& sk) {
-  std::array<int, 6> along{};  // +X, -X, +Y, -Y, +Z, -Z
-  int bones = 0;
-  double longest = 0;
-  for (const auto& o : sk.offsets) longest = std::max(longest, norm(o));
-  for (std::size_t j = 1; j < sk.offsets.size(); ++j) {
-    const Vec3& o = sk.offsets[j];
-    const double l = norm(o);
-    if (l <= 1e-6 * longest) continue;
-    ++bones;
-    int b = 0;
-    for (int a = 1; a < 3; ++a)
-      if (std::abs(o[static_cast<std::size_t>(a)]) > std::abs(o[static_cast<std::size_t>(b)])) b = a;
-    if (std::abs(o[static_cast<std::size_t>(b)]) > 0.98 * l) ++along[static_cast<std::size_t>(2 * b + (o[static_cast<std::size_t>(b)] < 0))];
-  }
-  return bones ? static_cast<double>(*std::max_element(along.begin(), along.end())) / bones : 0.0;
-}
-
 /// True for a rig whose zero-rotation pose is a bind pose no body takes: most bones along one
 /// axis (bones_along_one_axis >= 0.55) and a rest pose that does not stand the way its clips
 /// do (standing_pose reads the body from the motion).
@@ -7904,6 +8020,15 @@ inline bool degenerate_bind_pose(const CanonicalClip& c, const StandingPose& sp)
 }
 inline bool degenerate_bind_pose(const CanonicalClip& c) { return degenerate_bind_pose(c, standing_pose(c)); }
 
+/// canonicalize(): the body's left (rest_frame on the standing pose: the plane that mirrors its
+/// limbs) carried into the root's frame and snapped to the nearest axis (bind poses are
+/// authored along axes). The left rather than the forward, because it stays put when the body
+/// pitches (the shared dog's clips start standing, sitting or rearing: the forward in its root's
+/// frame varies between them, the left is its root's +Z in every one).
+/// Only legged rigs in a degenerate bind pose (degenerate_bind_pose: the shared dog, LaFAN,
+/// the chicken) are read this way: a rig that stands in its rest pose is authored facing +Z,
+/// as BVH has it, and keeps the default +X; so does one without legs (a snake, a fish, a
+/// robot arm, whose bones also lie along one axis), whose left nothing tells reliably.
 /// `sp`: the clip's standing_pose(c).
 inline Vec3 rig_left(const CanonicalClip& c, const StandingPose& sp) {
   if (sp.source != StandingPose::mean_of_motion || bones_along_one_axis(c.skeleton) < 0.55) return {1, 0, 0};
@@ -8220,6 +8345,8 @@ inline const char* name_kind_name(NameKind k) {
 struct NameSlotHint {
   NameSide side = NameSide::none;
   NameKind kind = NameKind::none;
+  bool fore_foot = false;  // front only through "fore" beside a foot word ("RightForeFoot"): the
+                           // front of a foot on a leg, a front foot on a foreleg (its parent decides)
 };
 
 /// What a normalized joint name says (see the header comment).
@@ -8242,8 +8369,13 @@ inline NameSlotHint name_slot_hint(const NormalizedName& n) {
     h.kind = NameKind::head;
   else if (has({"hind", "rear"}) || (has({"back"}) && leg_word)) h.kind = NameKind::hind;
   else if (has({"front", "fore", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow", "wrist",
-                "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer", "chela"}))
+                "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer", "chela"})) {
     h.kind = NameKind::front;
+    h.fore_foot = leg_word && has({"fore"}) &&
+                  !has({"front", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow",
+                        "wrist", "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer",
+                        "chela"});
+  }
   else if (leg_word || (has({"hip"}) && n.side != NameSide::none)) h.kind = NameKind::leg;  // SMPL's L_Hip: the thigh
   else if (n.side == NameSide::none && has({"hips", "pelvis", "root"})) h.kind = NameKind::root;
   else if (n.side == NameSide::none && has({"spine", "chest", "torso", "thorax", "back", "lowerback", "upperback", "waist"}))
@@ -8584,6 +8716,8 @@ inline PartSlots apply_slot_names(const Skeleton& sk, PartSlots s) {
     const NameSlotHint& up = eff[static_cast<std::size_t>(par)];
     const bool inheritable = up.kind != NameKind::none && up.kind != NameKind::root && up.kind != NameKind::spine;
     if (eff[j].kind == NameKind::none && inheritable) eff[j].kind = up.kind;
+    // The front of a foot (a human's RightFoot -> RightForeFoot) stays on its leg.
+    if (eff[j].fore_foot && (up.kind == NameKind::leg || up.kind == NameKind::hind)) eff[j].kind = up.kind;
     if (eff[j].side == NameSide::none && eff[j].kind == up.kind && inheritable) eff[j].side = up.side;
   }
   // Named limb chains per side (a chain starts where a joint's kind differs from its
@@ -8681,7 +8815,8 @@ inline PartSlots part_slots(const Skeleton& sk) {
 }
 
 /// Part slots of a clip: geometry on the rig's standing pose (standing_pose(): its rest
-/// pose where that stands the way the clip does, else the motion's mean pose), with the up axis the
+/// pose where that stands the way the clip does, stood up by the root where it lies on its
+/// side, else the motion's mean pose), with the up axis the
 /// canonical frame found from the whole motion, then the names.
 /// Where the rest pose does not say where the front is (a T-pose with its feet straight below
 /// the ankles and nothing ahead of the head), the way the clip travels decides (travel_forward).
@@ -8689,9 +8824,9 @@ inline PartSlots part_slots(const Skeleton& sk) {
 inline PartSlots part_slots(const CanonicalClip& c, const StandingPose& sp) {
   if (sp.source == StandingPose::offsets) return part_slots(c.skeleton);
   std::optional<Vec3> hint;
-  if (sp.source == StandingPose::rest &&
+  if ((sp.source == StandingPose::rest || sp.source == StandingPose::rest_stood_up) &&
       rest_frame(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips).forward_cue < forward_cue_clear)
-    hint = travel_forward(c);
+    hint = travel_forward(c, sp.root_rotation);
   return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips, hint);
 }
 inline PartSlots part_slots(const CanonicalClip& c) { return part_slots(c, standing_pose(c)); }

@@ -377,13 +377,13 @@ bool is_front(PartSlot s) { return s == PartSlot::front_left || s == PartSlot::f
 
 // [long]: every shared rig in five transformed copies: 2 s in release, 47 s under ASan, where the
 // renamed / re-rooted copies and the rig-level consistency test still run the same slot code.
-TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep their part slots", "[skeleton][shared][parts][long]") {
+TEST_CASE("real rigs: turned, rolled, A-posed, mirrored and flat-bind-pose copies keep their part slots", "[skeleton][shared][parts][long]") {
   const auto files = shared_bvh_files();
   if (files.empty()) {
     WARN("../shared/data/bvh not found: skipped");
     return;
   }
-  index_t flat_rigs = 0, flat_joints = 0, flat_geo_agree = 0, turned_rigs = 0, a_posed = 0;
+  index_t flat_rigs = 0, flat_joints = 0, flat_geo_agree = 0, turned_rigs = 0, a_posed = 0, rolled_rigs = 0, rolled_tried = 0;
   std::string ambiguous;
   double worst_scale = 1;
   std::string worst_scale_file;
@@ -415,6 +415,28 @@ TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep t
       if (facing_known) CHECK(s.geometric == plain.geometric);
       CHECK(ct.frame.scale == Approx(c.frame.scale).epsilon(1e-6));
       turned_rigs += degrees == 180.0;
+    }
+    // Rolled: the rest pose turned a quarter turn about its facing axis (a T-pose on its side,
+    // as tall as the standing one), the motion's root rolling it back: the rolled rest is never
+    // read as it is; stood up by the root, it gives the plain rig's slots and scale. (Rigs with
+    // mirrored limbs: a cup has no side to lie on.)
+    if (const RestFrame body = rest_frame(d.skeleton, sp.positions, up, sp.end_tips); sp.source == StandingPose::rest && body.mirrored) {
+      const Vec3 fwd = body.forward;
+      const int roll_axis = up == 1 ? (std::abs(fwd[2]) >= std::abs(fwd[0]) ? 2 : 0) : (std::abs(fwd[1]) >= std::abs(fwd[0]) ? 1 : 0);
+      for (double degrees : {90.0, -90.0}) {
+        INFO("rolled " << degrees << " about file axis " << roll_axis);
+        const auto r = reexpress(d.skeleton, d.motion, std::vector<Mat3>(d.skeleton.names.size(), axis_rotation(roll_axis, degrees * 3.14159265358979323846 / 180)));
+        if (!r) break;
+        StandingPose rolled_sp;
+        const CanonicalClip cr = canonicalize_rig(r->first, r->second, 20.0, RigFacing::rig_left, &rolled_sp);
+        CHECK(rolled_sp.source != StandingPose::rest);
+        const PartSlots s = part_slots(cr, rolled_sp);
+        CHECK(s.hard == plain.hard);
+        if (facing_known && rolled_sp.source == StandingPose::rest_stood_up) CHECK(s.geometric == plain.geometric);
+        CHECK(cr.frame.scale == Approx(c.frame.scale).epsilon(1e-6));
+        rolled_rigs += degrees > 0 && rolled_sp.source == StandingPose::rest_stood_up;
+        rolled_tried += degrees > 0;
+      }
     }
     // A-pose: the arms of a Y-up human lowered by 45 degrees in the rest pose.
     if (rig_of(path).rfind("human", 0) == 0 && up == 1 && standing_pose(c).source == StandingPose::rest) {
@@ -463,11 +485,12 @@ TEST_CASE("real rigs: turned, A-posed, mirrored and flat-bind-pose copies keep t
     CHECK(ratio > 0.75);
     CHECK(ratio < 1.33);
   }
-  WARN("turned rigs " << turned_rigs << ", A-posed " << a_posed << ", flat bind poses " << flat_rigs << ": geometry agrees on "
+  WARN("turned rigs " << turned_rigs << ", rolled " << rolled_rigs << " of " << rolled_tried << " stood up by the root, A-posed " << a_posed << ", flat bind poses " << flat_rigs << ": geometry agrees on "
                       << flat_geo_agree << " of " << flat_joints << " joints; scale ratio furthest from 1: " << worst_scale
                       << " (" << worst_scale_file << "); front and back told by nothing: " << ambiguous);
   CHECK(ambiguous.size() < 40);  // human_classic18/example.bvh when measured
   CHECK(turned_rigs >= 10);
+  CHECK(rolled_rigs == rolled_tried);  // every rig whose rest pose stands, stood up again
   CHECK(a_posed >= 5);
   CHECK(flat_rigs >= 10);
   CHECK(flat_geo_agree >= 0.9 * static_cast<double>(flat_joints));

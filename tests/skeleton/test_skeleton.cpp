@@ -320,6 +320,24 @@ TEST_CASE("part slots of synthetic rigs", "[skeleton][parts]") {
   CHECK_THROWS_AS(part_slot_from_name("wing"), samor::error);
 }
 
+TEST_CASE("a fore foot is the front of a foot on a leg, a front foot on a foreleg", "[skeleton][parts][names]") {
+  // pybvh's 60-joint human has RightFoot -> RightForeFoot: "fore" there is the front of the foot,
+  // not a front limb. A quadruped's LeftForeFoot below its foreleg is a front foot.
+  Skeleton h = human();
+  for (auto& n : h.names)
+    if (n == "LeftToeBase" || n == "RightToeBase") n = n.substr(0, n.size() - 7) + "ForeFoot";
+  const PartSlots ph = part_slots(h);
+  CHECK(ph.hard[static_cast<std::size_t>(h.find("LeftForeFoot"))] == PartSlot::hind_left);
+  CHECK(ph.hard[static_cast<std::size_t>(h.find("RightForeFoot"))] == PartSlot::hind_right);
+  CHECK(name_slot_hint(normalize_joint_name("RightForeFoot")).fore_foot);
+  CHECK_FALSE(name_slot_hint(normalize_joint_name("RightForeArm")).fore_foot);
+  Skeleton d = dog();
+  for (auto& n : d.names)
+    if (n == "fore_l_paw") n = "LeftForeFoot";
+  const PartSlots pd = part_slots(d);
+  CHECK(pd.hard[static_cast<std::size_t>(d.find("LeftForeFoot"))] == PartSlot::front_left);
+}
+
 TEST_CASE("joint names normalize to word pieces and a side", "[skeleton][names]") {
   struct Case {
     const char* raw;

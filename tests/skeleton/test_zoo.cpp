@@ -18,6 +18,8 @@
 #include <samor/skeleton/canonical.hpp>
 #include <samor/skeleton/kinematics.hpp>
 #include <samor/skeleton/part_slots.hpp>
+#include <samor/skeleton/reexpress.hpp>
+#include <samor/skeleton/rest_frame.hpp>
 #include <samor/skeleton/zoo.hpp>
 
 namespace {
@@ -608,11 +610,55 @@ TEST_CASE("zoo: every character keeps its left where it was built (its root's +X
   index_t kept = 0, clips = 0, along = 0;
   for (const zoo::Clip& c : make_zoo(400, 11)) {
     const CanonicalClip cc = canonicalize(c.character.skeleton, c.motion, 20.0);
+    const StandingPose sp = standing_pose(cc);
     ++clips;
-    kept += rig_left(cc)[0] == 1.0;
+    kept += rig_left(cc, sp)[0] == 1.0;
     along += bones_along_one_axis(c.character.skeleton) >= 0.55;
+    // Every zoo rest pose that stands is upright: none lies on its side.
+    INFO(family_name(c.character.family));
+    CHECK(sp.source != StandingPose::rest_stood_up);
   }
   WARN("zoo: rig_left +X for " << kept << " of " << clips << " (" << along << " with most bones along one axis)");
   CHECK(along > 20);
   CHECK(kept == clips);
+}
+
+TEST_CASE("zoo: a character authored rolled onto its side keeps its slots, scale and anchor", "[zoo][parts]") {
+  // A T-pose rolled a quarter turn about its facing axis is as tall as the standing one (the
+  // arms span the height), so height alone passes it as standing; the mirror plane of its limbs
+  // lies flat. The same motion on the rolled rig (reexpress: the root rolls it back in every
+  // frame) must read the rig's body from its rest pose stood up, with the plain rig's slots.
+  index_t rolled = 0;
+  const double quarter = 3.14159265358979323846 / 2;
+  for (const zoo::Clip& c : make_zoo(120, 5)) {
+    const Family fam = c.character.family;
+    if (fam != Family::biped && fam != Family::biped_fingers && fam != Family::bird) continue;
+    const auto& sk = c.character.skeleton;
+    const CanonicalClip plain = canonicalize_rig(sk, c.motion, 20.0, RigFacing::root_z);
+    const StandingPose plain_sp = standing_pose(plain);
+    if (plain_sp.source != StandingPose::rest) continue;
+    const PartSlots want = part_slots(plain, plain_sp);
+    const auto want_anchor = standing_anchor(plain, plain_sp);
+    for (double angle : {quarter, -quarter}) {
+      INFO(family_name(fam) << " " << c.caption << ", rolled " << angle);
+      const auto r = reexpress(sk, c.motion, std::vector<Mat3>(sk.names.size(), axis_rotation(2, angle)));
+      REQUIRE(r);
+      const CanonicalClip cr = canonicalize_rig(r->first, r->second, 20.0, RigFacing::root_z);
+      CHECK(lies_on_its_side(r->first, rest_positions(r->first), plain.frame.up_axis));
+      const StandingPose sp = standing_pose(cr);
+      CHECK(sp.source == StandingPose::rest_stood_up);
+      const PartSlots got = part_slots(cr, sp);
+      CHECK(got.hard == want.hard);
+      CHECK(got.geometric == want.geometric);
+      CHECK(cr.frame.scale == Approx(plain.frame.scale).epsilon(1e-9));
+      // The anchor is the plain rig's: the same rest pose, stood up by a quarter turn exactly
+      // (not by how the clip leans).
+      const auto anchor = standing_anchor(cr, sp);
+      double worst = 0;
+      for (index_t i = 0; i < anchor.size(); ++i) worst = std::max(worst, std::abs(anchor.data()[i] - want_anchor.data()[i]));
+      CHECK(worst < 1e-9);
+      ++rolled;
+    }
+  }
+  CHECK(rolled >= 20);
 }

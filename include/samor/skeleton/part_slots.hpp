@@ -380,6 +380,8 @@ inline PartSlots apply_slot_names(const Skeleton& sk, PartSlots s) {
     const NameSlotHint& up = eff[static_cast<std::size_t>(par)];
     const bool inheritable = up.kind != NameKind::none && up.kind != NameKind::root && up.kind != NameKind::spine;
     if (eff[j].kind == NameKind::none && inheritable) eff[j].kind = up.kind;
+    // The front of a foot (a human's RightFoot -> RightForeFoot) stays on its leg.
+    if (eff[j].fore_foot && (up.kind == NameKind::leg || up.kind == NameKind::hind)) eff[j].kind = up.kind;
     if (eff[j].side == NameSide::none && eff[j].kind == up.kind && inheritable) eff[j].side = up.side;
   }
   // Named limb chains per side (a chain starts where a joint's kind differs from its
@@ -477,7 +479,8 @@ inline PartSlots part_slots(const Skeleton& sk) {
 }
 
 /// Part slots of a clip: geometry on the rig's standing pose (standing_pose(): its rest
-/// pose where that stands the way the clip does, else the motion's mean pose), with the up axis the
+/// pose where that stands the way the clip does, stood up by the root where it lies on its
+/// side, else the motion's mean pose), with the up axis the
 /// canonical frame found from the whole motion, then the names.
 /// Where the rest pose does not say where the front is (a T-pose with its feet straight below
 /// the ankles and nothing ahead of the head), the way the clip travels decides (travel_forward).
@@ -485,9 +488,9 @@ inline PartSlots part_slots(const Skeleton& sk) {
 inline PartSlots part_slots(const CanonicalClip& c, const StandingPose& sp) {
   if (sp.source == StandingPose::offsets) return part_slots(c.skeleton);
   std::optional<Vec3> hint;
-  if (sp.source == StandingPose::rest &&
+  if ((sp.source == StandingPose::rest || sp.source == StandingPose::rest_stood_up) &&
       rest_frame(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips).forward_cue < forward_cue_clear)
-    hint = travel_forward(c);
+    hint = travel_forward(c, sp.root_rotation);
   return part_slots(c.skeleton, sp.positions, c.frame.up_axis, sp.end_tips, hint);
 }
 inline PartSlots part_slots(const CanonicalClip& c) { return part_slots(c, standing_pose(c)); }

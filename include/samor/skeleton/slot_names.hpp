@@ -42,6 +42,8 @@ inline const char* name_kind_name(NameKind k) {
 struct NameSlotHint {
   NameSide side = NameSide::none;
   NameKind kind = NameKind::none;
+  bool fore_foot = false;  // front only through "fore" beside a foot word ("RightForeFoot"): the
+                           // front of a foot on a leg, a front foot on a foreleg (its parent decides)
 };
 
 /// What a normalized joint name says (see the header comment).
@@ -64,8 +66,13 @@ inline NameSlotHint name_slot_hint(const NormalizedName& n) {
     h.kind = NameKind::head;
   else if (has({"hind", "rear"}) || (has({"back"}) && leg_word)) h.kind = NameKind::hind;
   else if (has({"front", "fore", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow", "wrist",
-                "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer", "chela"}))
+                "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer", "chela"})) {
     h.kind = NameKind::front;
+    h.fore_foot = leg_word && has({"fore"}) &&
+                  !has({"front", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow",
+                        "wrist", "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer",
+                        "chela"});
+  }
   else if (leg_word || (has({"hip"}) && n.side != NameSide::none)) h.kind = NameKind::leg;  // SMPL's L_Hip: the thigh
   else if (n.side == NameSide::none && has({"hips", "pelvis", "root"})) h.kind = NameKind::root;
   else if (n.side == NameSide::none && has({"spine", "chest", "torso", "thorax", "back", "lowerback", "upperback", "waist"}))
