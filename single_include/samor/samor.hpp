@@ -19713,8 +19713,9 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
 // ---- end samor/generator/generation.hpp ----
 // ---- end samor/generator.hpp ----
 // ---- begin samor/training.hpp ----
-// Training both models: sampling, Adam, the run's plan (steps or a time budget), validation,
-// exact-resume checkpoints, and the shipped (weights-only) forms: load_tokenizer,
+// Training both models: one training loop (TrainingLoop: Adam, the run's plan in steps or a
+// time budget, the update, the job, the run's part of a checkpoint) under each model's
+// sampling, losses and validation; exact-resume checkpoints, and the shipped (weights-only) forms: load_tokenizer,
 // save_tokenizer, load_generator, save_generator.
 
 // ---- begin samor/training/data_parallel.hpp ----
@@ -19822,6 +19823,182 @@ inline void check_job_size(const Collective& job, long long batch, const std::st
 
 }  // namespace samor::model
 // ---- end samor/training/data_parallel.hpp ----
+// ---- begin samor/training/training_loop.hpp ----
+// What every samor trainer does around its own losses, written once: the learning-rate plan
+// (warmup, then a cosine over the run's steps or over the caller's clock), the update (backward,
+// the gradient sum over a data-parallel job, norm clipping, Adam), the step count, the batch
+// generator, the run's part of a checkpoint (step, generators, plan, clock, job size) and the
+// replica checks of a job. A trainer derives from TrainingLoop<T> and supplies the sampling,
+// the losses, the logging and what its checkpoint holds beyond that.
+//
+//   class MyTrainer : public samor::model::TrainingLoop<float> {
+//     MyTrainer(...) : TrainingLoop({"my.prefix", "MyTrainer", lr, warmup, clip, steps}, adam, seed) {
+//       attach(nn::parameters<float>(model_), nn::buffers<float>(model_));
+//     }
+//     Log step() { auto l = model_.losses(tape(), sample(data_rng()), ...); auto u = update(l.total); ... }
+//   };
+
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <filesystem>
+#include <map>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+
+namespace samor::model {
+
+/// What a trainer tells the loop about itself.
+struct LoopSettings {
+  std::string prefix;     // of its checkpoint metadata keys: "tokenizer" -> tokenizer.total_steps, ...
+  std::string who;        // for messages: "samor::model::TokenizerTrainer"
+  double lr = 0;          // the peak learning rate; the cosine ends at lr / 10
+  long long warmup = 0;   // steps of linear warmup
+  double grad_clip = 0;   // the gradients' global norm is clipped to this
+  long long total_steps = 0;  // the planned length (0: unknown, or planned by time)
+};
+
+/// What one update did.
+struct UpdateLog {
+  double total = 0;  // the loss it followed (this process's share of it, in a job)
+  double lr = 0, grad_norm = 0;
+  double reduce_seconds = 0;  // summing the gradients over a data-parallel job
+};
+
+template <class T>
+class TrainingLoop {
+  static_assert(std::is_floating_point_v<T>, "samor::model::TrainingLoop: T is the model's floating-point type");
+
+ public:
+  long long steps() const noexcept { return step_; }
+
+  /// The learning rate at a step.
+  double lr_at(long long step) const {
+    return optim::planned_lr(plan_, step, trained_seconds_, settings_.warmup, settings_.lr, settings_.lr / 10);
+  }
+
+  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
+  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
+  void plan_time(double seconds) { plan_.time_budget = seconds; }
+  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
+  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
+  double trained_seconds() const noexcept { return trained_seconds_; }
+  const optim::RunPlan& plan() const noexcept { return plan_; }
+
+  Collective& job() const noexcept { return *job_; }
+
+  /// A hash of the parameters, the buffers and the step: equal on every process of a job
+  /// whose replicas are in step.
+  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_, &buffers_}, step_); }
+
+  /// Every process of the job checks that all replicas are the same (call it on all of them
+  /// together); throws samor::error naming the processes that differ from process 0.
+  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, settings_.who); }
+
+ protected:
+  /// data_seed: the batch generator's seed (each trainer derives its own from the run's seed).
+  TrainingLoop(LoopSettings settings, const optim::AdamOptions& adam, std::uint64_t data_seed)
+      : settings_(std::move(settings)), data_rng_(data_seed), plan_{settings_.total_steps, 0.0}, adam_(adam) {}
+
+  // The loop keeps references into the model: a trainer is neither copied nor moved.
+  TrainingLoop(const TrainingLoop&) = delete;
+  TrainingLoop& operator=(const TrainingLoop&) = delete;
+
+  /// The model's parameters (trained) and buffers (saved, hashed, not trained). Call once the
+  /// model exists.
+  void attach(std::vector<nn::ParamRef<T>> params, std::vector<nn::ParamRef<T>> buffers = {}) {
+    params_ = std::move(params);
+    buffers_ = std::move(buffers);
+  }
+
+  /// Trains as one process of `job` (see the trainers' distribute); at most `batch` processes.
+  void join(Collective& job, long long batch, const char* items) {
+    check_job_size(job, batch, settings_.who, items);
+    job_ = &job;
+  }
+
+  /// The tape a step records on, cleared and with the gradients zeroed.
+  Tape<T>& fresh_tape() {
+    tape_.clear();
+    for (const auto& p : params_) std::fill_n(p.grad, p.size, T(0));
+    return tape_;
+  }
+
+  /// Backward from `total` (recorded on fresh_tape()), the job's gradient sum, clipping, the
+  /// step's learning rate and Adam; counts the step and clears the tape (every Var of the step
+  /// is gone after it: read what the log needs first).
+  UpdateLog update(const Var<T, 0>& total) {
+    backward(total);
+    UpdateLog u;
+    u.total = static_cast<double>(total.item());
+    u.reduce_seconds = reduce_(params_, *job_);
+    u.grad_norm = optim::clip_grad_norm(params_, settings_.grad_clip);
+    u.lr = lr_at(step_);
+    adam_.options().lr = u.lr;
+    adam_.step(params_);
+    ++step_;
+    tape_.clear();
+    return u;
+  }
+
+  Rng& data_rng() noexcept { return data_rng_; }
+  const std::vector<nn::ParamRef<T>>& params() const noexcept { return params_; }
+  const std::vector<nn::ParamRef<T>>& buffers() const noexcept { return buffers_; }
+  const LoopSettings& settings() const noexcept { return settings_; }
+
+  /// The run's part of a checkpoint: the step, the batch generator, the plan, the clock and the
+  /// job that wrote it (any job size may resume it). The trainer adds its configuration and
+  /// generators to `st`, then calls write_checkpoint.
+  io::TrainingState run_state() const {
+    io::TrainingState st;
+    st.step = step_;
+    st.rngs["data"] = data_rng_.state();
+    st.metadata[settings_.prefix + ".total_steps"] = std::to_string(plan_.total_steps);
+    st.metadata[settings_.prefix + ".time_budget"] = std::to_string(plan_.time_budget);
+    st.metadata[settings_.prefix + ".trained_seconds"] = std::to_string(trained_seconds_);
+    st.metadata[settings_.prefix + ".processes"] = std::to_string(job_->size());
+    return st;
+  }
+
+  /// Parameters, Adam's moments, buffers and `st` (from run_state) to `path`.
+  void write_checkpoint(const std::filesystem::path& path, const io::TrainingState& st) const {
+    io::save_checkpoint(path, params_, &adam_, st, buffers_);
+  }
+
+  /// Loads what write_checkpoint wrote and restores the step, the plan, the clock and the batch
+  /// generator; returns the state for the trainer's own generators. The caller has checked that
+  /// the checkpoint is a training state of its configuration.
+  io::TrainingState read_checkpoint(const std::filesystem::path& path) {
+    auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
+    step_ = st.step;
+    optim::restore_plan(st.metadata, settings_.prefix, plan_, trained_seconds_);
+    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    return st;
+  }
+
+ private:
+  LoopSettings settings_;
+  Rng data_rng_;
+  optim::RunPlan plan_;
+  double trained_seconds_ = 0;
+  long long step_ = 0;
+  std::vector<nn::ParamRef<T>> params_, buffers_;
+  optim::Adam<T> adam_;
+  Tape<T> tape_;
+  Collective* job_ = &single_process();
+  GradientReducer<T> reduce_;
+};
+
+/// Seconds since `t0` on the steady clock (a step's wall time).
+inline double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace samor::model
+// ---- end samor/training/training_loop.hpp ----
 // ---- begin samor/training/tokenizer_trainer.hpp ----
 // Training the part tokenizer: window sampling, forward, backward, clipping, Adam with a
 // warmup then cosine schedule over the run's plan (steps, or a wall-time budget on the
@@ -19896,87 +20073,72 @@ inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const 
 
 /// A class template only so that including this header instantiates nothing: its members
 /// instantiate the whole model's forward and backward. T is the model's scalar; the
-/// tokenizer trains in float (`TokenizerTrainer`).
+/// tokenizer trains in float (`TokenizerTrainer`). The schedule, the update, the step count,
+/// the plan and clock, the job and the replica checks are TrainingLoop's.
 template <class T>
-class BasicTokenizerTrainer {
-  static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
+class BasicTokenizerTrainer : public TrainingLoop<T> {
+  using Loop = TrainingLoop<T>;
+
+  static LoopSettings loop_settings(const TokenizerConfig& cfg, long long total_steps) {
+    return {"tokenizer", "samor::model::TokenizerTrainer", cfg.lr, cfg.warmup, cfg.grad_clip, total_steps};
+  }
+  static optim::AdamOptions adam_options(const TokenizerConfig& cfg) {
+    optim::AdamOptions ao;
+    ao.lr = cfg.lr;
+    return ao;
+  }
 
  public:
   /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown or when
   /// the run is planned by time (plan_time). Throws samor::error when no training window fits.
   BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
-      : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
-        plan_{total_steps, 0.0} {
+      : Loop(loop_settings(cfg, total_steps), adam_options(cfg), seed * 0x9e3779b97f4a7c15ULL + 1), cfg_(cfg),
+        data_(std::move(data)), model_(cfg, seed) {
     cfg_.validate();
     train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
     if (train_windows_.empty())
       throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
     val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
-    params_ = nn::parameters<T>(model_);
-    buffers_ = nn::buffers<T>(model_);
-    optim::AdamOptions ao;
-    ao.lr = cfg_.lr;
-    adam_ = optim::Adam<T>(ao);
+    this->attach(nn::parameters<T>(model_), nn::buffers<T>(model_));
   }
 
   PartTokenizer<T>& model() noexcept { return model_; }
   const TrainingData& data() const noexcept { return data_; }
   const TokenizerConfig& config() const noexcept { return cfg_; }
-  long long steps() const noexcept { return step_; }
   std::size_t train_windows() const noexcept { return train_windows_.size(); }
   std::size_t validation_windows() const noexcept { return val_windows_.size(); }
-
-  /// The learning rate at a step.
-  double lr_at(long long step) const {
-    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
-  }
-
-  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
-  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
-  void plan_time(double seconds) { plan_.time_budget = seconds; }
-  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
-  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
-  double trained_seconds() const noexcept { return trained_seconds_; }
-  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   /// Trains as one process of a data-parallel job (every process of `job` constructs its
   /// trainer from the same configuration, data and seed, and calls step() and validate() in
   /// step). The job must outlive the trainer and have at most `batch` processes. Call before
   /// the first step.
-  void distribute(Collective& job) {
-    check_job_size(job, cfg_.batch, "samor::model::TokenizerTrainer", "windows");
-    job_ = &job;
-  }
-  Collective& job() const noexcept { return *job_; }
+  void distribute(Collective& job) { this->join(job, cfg_.batch, "windows"); }
 
   /// One optimization step on a random batch (this process's share of it, in a job).
   TokenizerStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
-    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
-    const auto [begin, end] = job_->part_of(windows.size());
+    Collective& job = this->job();
+    Rng& rng = this->data_rng();
+    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), rng);
+    const auto [begin, end] = job.part_of(windows.size());
     const std::vector<data::Window> mine(windows.begin() + static_cast<std::ptrdiff_t>(begin),
                                          windows.begin() + static_cast<std::ptrdiff_t>(end));
     auto batch = data::make_batch(data_.train, mine, cfg_.window);
     // Draws nothing when off; in a job, also the other processes' draws.
-    data::augment_root_motion(batch, root_augmentation(), data_rng_, static_cast<index_t>(begin),
+    data::augment_root_motion(batch, root_augmentation(), rng, static_cast<index_t>(begin),
                               static_cast<index_t>(windows.size() - end));
     data::normalize(batch, data_.stats);
-    tape_.clear();
-    nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, data_.stats, true, *job_);
-    backward(l.total);
+    auto l = model_.losses(this->fresh_tape(), batch, data_.stats, true, job);
+    const UpdateLog u = this->update(l.total);
     TokenizerStepLog log;
-    log.reduce_seconds = reduce_(params_, *job_);
-    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
-    log.lr = lr_at(step_);
-    adam_.options().lr = log.lr;
-    adam_.step(params_);
-    ++step_;
-    log.step = step_;
+    log.reduce_seconds = u.reduce_seconds;
+    log.grad_norm = u.grad_norm;
+    log.lr = u.lr;
+    log.step = this->steps();
     // This process's shares of the terms; the job's sums are the whole batch's.
-    double terms[8] = {static_cast<double>(l.total.item()), l.reconstruction, l.position, l.velocity, l.trajectory,
-                       l.commitment, l.attention, l.decoder_attention};
-    if (job_->size() > 1) job_->sum(terms, 8);
+    double terms[8] = {u.total, l.reconstruction, l.position, l.velocity, l.trajectory, l.commitment, l.attention,
+                       l.decoder_attention};
+    if (job.size() > 1) job.sum(terms, 8);
     log.total = terms[0];
     log.reconstruction = terms[1];
     log.position = terms[2];
@@ -19989,8 +20151,7 @@ class BasicTokenizerTrainer {
     log.usage = l.quantizer.usage;
     log.resets = l.quantizer.resets;
     log.active_layers = l.quantizer.active_layers;
-    tape_.clear();
-    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    log.seconds = seconds_since(t0);
     return log;
   }
 
@@ -20001,13 +20162,14 @@ class BasicTokenizerTrainer {
   /// split; the nMPJPE is per window and does not).
   TokenizerValidationLog validate(std::size_t max_windows = 64) {
     TokenizerValidationLog v;
-    v.step = step_;
+    v.step = this->steps();
+    Collective& job = this->job();
     const std::size_t n = std::min(max_windows, val_windows_.size());
     if (n == 0) return v;
     // Evenly spread over the list: every validation character is represented.
     std::vector<data::Window> chosen;
     for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
-    const auto [first, last] = job_->part_of(n);
+    const auto [first, last] = job.part_of(n);
     NoGrad ng;
     for (std::size_t b0 = first; b0 < last; b0 += static_cast<std::size_t>(cfg_.batch)) {
       const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
@@ -20033,9 +20195,9 @@ class BasicTokenizerTrainer {
         v.nmpjpe_global += m.nmpjpe_global;
       }
     }
-    if (job_->size() > 1) {
+    if (job.size() > 1) {
       double sums[4] = {v.total, v.reconstruction, v.nmpjpe, v.nmpjpe_global};
-      job_->sum(sums, 4);
+      job.sum(sums, 4);
       v.total = sums[0];
       v.reconstruction = sums[1];
       v.nmpjpe = sums[2];
@@ -20052,18 +20214,12 @@ class BasicTokenizerTrainer {
 
   /// Writes a checkpoint that resume() continues from exactly.
   void save(const std::filesystem::path& path) const {
-    io::TrainingState st;
-    st.step = step_;
-    st.rngs["data"] = data_rng_.state();
+    io::TrainingState st = this->run_state();
     st.rngs["model"] = model_.rng().state();
     st.metadata["tokenizer.config"] = to_json(cfg_);
     st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
-    st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
-    st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
-    st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
     if (!initialized_from_.empty()) st.metadata["tokenizer.initialized_from"] = initialized_from_;
-    st.metadata["tokenizer.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
-    io::save_checkpoint(path, params_, &adam_, st, buffers_);
+    this->write_checkpoint(path, st);
   }
 
   /// Continues from a checkpoint written by save() with the same configuration and data.
@@ -20083,10 +20239,7 @@ class BasicTokenizerTrainer {
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
                   " was trained on other data (its normalization statistics differ)");
     }
-    const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
-    step_ = st.step;
-    optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
-    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    const auto st = this->read_checkpoint(path);
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
   }
 
@@ -20096,12 +20249,12 @@ class BasicTokenizerTrainer {
   /// the normalization becomes the checkpoint's, since the weights were trained on it.
   /// Call before the first step.
   void initialize_from(const std::filesystem::path& path) {
-    if (step_ != 0) throw error("samor::model::TokenizerTrainer::initialize_from: call it before the first step");
+    if (this->steps() != 0) throw error("samor::model::TokenizerTrainer::initialize_from: call it before the first step");
     const auto [cfg, stats] = read_model_metadata(path);
     const std::string diff = architecture_differences(cfg, cfg_);
     if (!diff.empty())
       throw error("samor::model::TokenizerTrainer::initialize_from: " + path.string() + " has another architecture (" + diff + ")");
-    io::load_checkpoint<T>(path, params_, nullptr, buffers_);
+    io::load_checkpoint<T>(path, this->params(), nullptr, this->buffers());
     data_.stats = stats;
     initialized_from_ = path.string();
   }
@@ -20116,14 +20269,6 @@ class BasicTokenizerTrainer {
     return a;
   }
 
-  /// A hash of the parameters, the codebooks and the step: equal on every process of a job
-  /// whose replicas are in step.
-  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_, &buffers_}, step_); }
-
-  /// Every process of the job checks that all replicas are the same (call it on all of them
-  /// together); throws samor::error naming the processes that differ from process 0.
-  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::TokenizerTrainer"); }
-
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
   static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
     Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
@@ -20136,17 +20281,8 @@ class BasicTokenizerTrainer {
   TokenizerConfig cfg_;
   TrainingData data_;
   PartTokenizer<T> model_;
-  Rng data_rng_;
-  optim::RunPlan plan_;
-  double trained_seconds_ = 0;
-  long long step_ = 0;
   std::string initialized_from_;  // fine-tuning: the checkpoint whose weights and normalization it started from
   std::vector<data::Window> train_windows_, val_windows_;
-  std::vector<nn::ParamRef<T>> params_, buffers_;
-  optim::Adam<T> adam_;
-  Tape<T> tape_;
-  Collective* job_ = &single_process();
-  GradientReducer<T> reduce_;
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;
@@ -20316,86 +20452,71 @@ struct GeneratorValidationLog {
 
 /// A class template only so that including this header instantiates nothing: its members
 /// instantiate the whole generator's forward and backward. T is the model's scalar; the
-/// generator trains in float (`GeneratorTrainer`).
+/// generator trains in float (`GeneratorTrainer`). The schedule, the update, the step count,
+/// the plan and clock, the job and the replica checks are TrainingLoop's.
 template <class T>
-class BasicGeneratorTrainer {
-  static_assert(std::is_floating_point_v<T>, "samor::model::BasicGeneratorTrainer: T is the model's floating-point type");
+class BasicGeneratorTrainer : public TrainingLoop<T> {
+  using Loop = TrainingLoop<T>;
+
+  static LoopSettings loop_settings(const GeneratorConfig& cfg, long long total_steps) {
+    return {"generator", "samor::model::GeneratorTrainer", cfg.lr, cfg.warmup, cfg.grad_clip, total_steps};
+  }
+  static optim::AdamOptions adam_options(const GeneratorConfig& cfg) {
+    optim::AdamOptions ao;
+    ao.lr = cfg.lr;
+    ao.weight_decay = cfg.weight_decay;
+    ao.decoupled_weight_decay = true;
+    return ao;
+  }
 
  public:
   BasicGeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
-      : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
-        plan_{total_steps, 0.0} {
+      : Loop(loop_settings(cfg, total_steps), adam_options(cfg), seed * 0x9e3779b97f4a7c15ULL + 7),
+        cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed) {
     if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
     if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
       throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
                   ", the table has width " + std::to_string(data_.text.width()));
-    params_ = nn::parameters<T>(model_);
-    optim::AdamOptions ao;
-    ao.lr = cfg_.lr;
-    ao.weight_decay = cfg_.weight_decay;
-    ao.decoupled_weight_decay = true;
-    adam_ = optim::Adam<T>(ao);
+    this->attach(nn::parameters<T>(model_));
   }
 
   MaskGenerator<T>& model() noexcept { return model_; }
   const GeneratorConfig& config() const noexcept { return cfg_; }
   const GeneratorData& data() const noexcept { return data_; }
-  long long steps() const noexcept { return step_; }
-
-  double lr_at(long long step) const {
-    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
-  }
-
-  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
-  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
-  void plan_time(double seconds) { plan_.time_budget = seconds; }
-  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
-  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
-  double trained_seconds() const noexcept { return trained_seconds_; }
-  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   /// Trains as one process of a data-parallel job (every process constructs its trainer from
   /// the same configuration, data and seed, and calls step() and validate() in step). The
   /// job must outlive the trainer and have at most `batch` processes. Call before the first step.
-  void distribute(Collective& job) {
-    check_job_size(job, cfg_.batch, "samor::model::GeneratorTrainer", "clips");
-    job_ = &job;
-  }
-  Collective& job() const noexcept { return *job_; }
+  void distribute(Collective& job) { this->join(job, cfg_.batch, "clips"); }
 
   /// One optimization step on a random batch (this process's share of it, in a job).
   GeneratorStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
+    Collective& job = this->job();
+    Rng& rng = this->data_rng();
     std::vector<std::size_t> picks;
-    for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(data_rng_.below(data_.train.size())));
+    for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(rng.below(data_.train.size())));
     // The whole batch on every process (its crops draw from the shared generator); the model
     // computes this process's share of it.
-    const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, data_rng_, text_table());
-    tape_.clear();
-    nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, true, *job_);
-    backward(l.total);
+    const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, rng, text_table());
+    auto l = model_.losses(this->fresh_tape(), batch, true, job);
+    const UpdateLog u = this->update(l.total);
     GeneratorStepLog log;
-    log.reduce_seconds = reduce_(params_, *job_);
-    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
-    log.lr = lr_at(step_);
-    adam_.options().lr = log.lr;
-    adam_.step(params_);
-    ++step_;
-    log.step = step_;
+    log.reduce_seconds = u.reduce_seconds;
+    log.grad_norm = u.grad_norm;
+    log.lr = u.lr;
+    log.step = this->steps();
     // The shares summed over the job; the contrastive term is the whole batch's everywhere.
     const double contrastive = l.contrastive * cfg_.contrastive_weight;
-    double terms[5] = {static_cast<double>(l.total.item()) - contrastive, l.base, l.residual, l.base_accuracy,
-                       l.residual_accuracy};
-    if (job_->size() > 1) job_->sum(terms, 5);
+    double terms[5] = {u.total - contrastive, l.base, l.residual, l.base_accuracy, l.residual_accuracy};
+    if (job.size() > 1) job.sum(terms, 5);
     log.total = terms[0] + contrastive;
     log.base = terms[1];
     log.residual = terms[2];
     log.contrastive = l.contrastive;
     log.base_accuracy = terms[3];
     log.residual_accuracy = terms[4];
-    tape_.clear();
-    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    log.seconds = seconds_since(t0);
     return log;
   }
 
@@ -20403,7 +20524,8 @@ class BasicGeneratorTrainer {
   /// crops and masks every time; the training generators are left untouched).
   GeneratorValidationLog validate(std::size_t max_clips = 128) {
     GeneratorValidationLog v;
-    v.step = step_;
+    v.step = this->steps();
+    Collective& job = this->job();
     const std::size_t n = std::min(max_clips, data_.validation.size());
     if (n == 0) return v;
     const auto saved = model_.rng().state();
@@ -20418,7 +20540,7 @@ class BasicGeneratorTrainer {
       std::vector<std::size_t> picks;
       for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
       if (picks.size() < 2) break;  // the contrastive term needs two samples
-      if (static_cast<int>(c % static_cast<std::size_t>(job_->size())) != job_->rank()) continue;
+      if (static_cast<int>(c % static_cast<std::size_t>(job.size())) != job.rank()) continue;
       model_.rng() = Rng(0x7a11da7e + c);
       crop = Rng(0xc409 + c);
       const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
@@ -20433,9 +20555,9 @@ class BasicGeneratorTrainer {
       w += k;
     }
     model_.rng().set_state(saved);
-    if (job_->size() > 1) {
+    if (job.size() > 1) {
       double sums[6] = {v.total, v.base, v.residual, v.base_accuracy, v.residual_accuracy, w};
-      job_->sum(sums, 6);
+      job.sum(sums, 6);
       v.total = sums[0];
       v.base = sums[1];
       v.residual = sums[2];
@@ -20457,25 +20579,14 @@ class BasicGeneratorTrainer {
   /// A checkpoint that resume() continues exactly; `metadata` is stored beside the
   /// configuration (the CLI records the tokenizer and the text table there).
   void save(const std::filesystem::path& path, const std::map<std::string, std::string>& metadata = {}) const {
-    io::TrainingState st;
-    st.step = step_;
-    st.rngs["data"] = data_rng_.state();
+    io::TrainingState st = this->run_state();
     st.rngs["model"] = model_.rng().state();
     const auto drops = model_.dropout_states();
     for (std::size_t i = 0; i < drops.size(); ++i) st.rngs["dropout." + std::to_string(i)] = drops[i];
-    st.metadata = metadata;
+    for (const auto& kv : metadata) st.metadata.insert(kv);  // the run's own keys win
     st.metadata["generator.config"] = to_json(cfg_);
-    st.metadata["generator.total_steps"] = std::to_string(plan_.total_steps);
-    st.metadata["generator.time_budget"] = std::to_string(plan_.time_budget);
-    st.metadata["generator.trained_seconds"] = std::to_string(trained_seconds_);
-    st.metadata["generator.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
-    io::save_checkpoint(path, params_, &adam_, st);
+    this->write_checkpoint(path, st);
   }
-
-  /// A hash of the parameters and the step: equal on every process of a job in step.
-  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_}, step_); }
-  /// Every process of the job, together: throws samor::error if any replica differs.
-  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::GeneratorTrainer"); }
 
   void resume(const std::filesystem::path& path) {
     const auto f = io::SafetensorsFile::open(path);
@@ -20486,10 +20597,7 @@ class BasicGeneratorTrainer {
     if (stored != to_json(cfg_))
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration (" +
                   detail::config_differences(stored, to_json(cfg_)) + ")");
-    const auto st = io::load_checkpoint(path, params_, &adam_);
-    step_ = st.step;
-    optim::restore_plan(st.metadata, "generator", plan_, trained_seconds_);
-    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    const auto st = this->read_checkpoint(path);
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
     auto drops = model_.dropout_states();
     for (std::size_t i = 0; i < drops.size(); ++i)
@@ -20503,15 +20611,6 @@ class BasicGeneratorTrainer {
   GeneratorConfig cfg_;
   GeneratorData data_;
   MaskGenerator<T> model_;
-  Rng data_rng_;
-  optim::RunPlan plan_;
-  double trained_seconds_ = 0;
-  long long step_ = 0;
-  std::vector<nn::ParamRef<T>> params_;
-  optim::Adam<T> adam_;
-  Tape<T> tape_;
-  Collective* job_ = &single_process();
-  GradientReducer<T> reduce_;
 };
 
 using GeneratorTrainer = BasicGeneratorTrainer<float>;

@@ -37,9 +37,7 @@
 #include <samor/generator/generator_config.hpp>
 #include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/generator/text_table.hpp>
-#include <samor/optim/adam.hpp>
-#include <samor/optim/schedule.hpp>
-#include <samor/training/data_parallel.hpp>
+#include <samor/training/training_loop.hpp>
 
 namespace samor::model {
 
@@ -128,86 +126,71 @@ struct GeneratorValidationLog {
 
 /// A class template only so that including this header instantiates nothing: its members
 /// instantiate the whole generator's forward and backward. T is the model's scalar; the
-/// generator trains in float (`GeneratorTrainer`).
+/// generator trains in float (`GeneratorTrainer`). The schedule, the update, the step count,
+/// the plan and clock, the job and the replica checks are TrainingLoop's.
 template <class T>
-class BasicGeneratorTrainer {
-  static_assert(std::is_floating_point_v<T>, "samor::model::BasicGeneratorTrainer: T is the model's floating-point type");
+class BasicGeneratorTrainer : public TrainingLoop<T> {
+  using Loop = TrainingLoop<T>;
+
+  static LoopSettings loop_settings(const GeneratorConfig& cfg, long long total_steps) {
+    return {"generator", "samor::model::GeneratorTrainer", cfg.lr, cfg.warmup, cfg.grad_clip, total_steps};
+  }
+  static optim::AdamOptions adam_options(const GeneratorConfig& cfg) {
+    optim::AdamOptions ao;
+    ao.lr = cfg.lr;
+    ao.weight_decay = cfg.weight_decay;
+    ao.decoupled_weight_decay = true;
+    return ao;
+  }
 
  public:
   BasicGeneratorTrainer(const GeneratorConfig& cfg, GeneratorData data, std::uint64_t seed, long long total_steps = 0)
-      : cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 7),
-        plan_{total_steps, 0.0} {
+      : Loop(loop_settings(cfg, total_steps), adam_options(cfg), seed * 0x9e3779b97f4a7c15ULL + 7),
+        cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed) {
     if (data_.train.empty()) throw error("samor::model::GeneratorTrainer: no training clips");
     if (!cfg_.builtin_text() && data_.text.width() != cfg_.text_dim)
       throw error("samor::model::GeneratorTrainer: the configuration reads text vectors of width " + std::to_string(cfg_.text_dim) +
                   ", the table has width " + std::to_string(data_.text.width()));
-    params_ = nn::parameters<T>(model_);
-    optim::AdamOptions ao;
-    ao.lr = cfg_.lr;
-    ao.weight_decay = cfg_.weight_decay;
-    ao.decoupled_weight_decay = true;
-    adam_ = optim::Adam<T>(ao);
+    this->attach(nn::parameters<T>(model_));
   }
 
   MaskGenerator<T>& model() noexcept { return model_; }
   const GeneratorConfig& config() const noexcept { return cfg_; }
   const GeneratorData& data() const noexcept { return data_; }
-  long long steps() const noexcept { return step_; }
-
-  double lr_at(long long step) const {
-    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
-  }
-
-  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
-  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
-  void plan_time(double seconds) { plan_.time_budget = seconds; }
-  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
-  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
-  double trained_seconds() const noexcept { return trained_seconds_; }
-  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   /// Trains as one process of a data-parallel job (every process constructs its trainer from
   /// the same configuration, data and seed, and calls step() and validate() in step). The
   /// job must outlive the trainer and have at most `batch` processes. Call before the first step.
-  void distribute(Collective& job) {
-    check_job_size(job, cfg_.batch, "samor::model::GeneratorTrainer", "clips");
-    job_ = &job;
-  }
-  Collective& job() const noexcept { return *job_; }
+  void distribute(Collective& job) { this->join(job, cfg_.batch, "clips"); }
 
   /// One optimization step on a random batch (this process's share of it, in a job).
   GeneratorStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
+    Collective& job = this->job();
+    Rng& rng = this->data_rng();
     std::vector<std::size_t> picks;
-    for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(data_rng_.below(data_.train.size())));
+    for (index_t i = 0; i < cfg_.batch; ++i) picks.push_back(static_cast<std::size_t>(rng.below(data_.train.size())));
     // The whole batch on every process (its crops draw from the shared generator); the model
     // computes this process's share of it.
-    const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, data_rng_, text_table());
-    tape_.clear();
-    nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, true, *job_);
-    backward(l.total);
+    const auto batch = make_generator_batch(data_.train, picks, cfg_.max_steps, rng, text_table());
+    auto l = model_.losses(this->fresh_tape(), batch, true, job);
+    const UpdateLog u = this->update(l.total);
     GeneratorStepLog log;
-    log.reduce_seconds = reduce_(params_, *job_);
-    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
-    log.lr = lr_at(step_);
-    adam_.options().lr = log.lr;
-    adam_.step(params_);
-    ++step_;
-    log.step = step_;
+    log.reduce_seconds = u.reduce_seconds;
+    log.grad_norm = u.grad_norm;
+    log.lr = u.lr;
+    log.step = this->steps();
     // The shares summed over the job; the contrastive term is the whole batch's everywhere.
     const double contrastive = l.contrastive * cfg_.contrastive_weight;
-    double terms[5] = {static_cast<double>(l.total.item()) - contrastive, l.base, l.residual, l.base_accuracy,
-                       l.residual_accuracy};
-    if (job_->size() > 1) job_->sum(terms, 5);
+    double terms[5] = {u.total - contrastive, l.base, l.residual, l.base_accuracy, l.residual_accuracy};
+    if (job.size() > 1) job.sum(terms, 5);
     log.total = terms[0] + contrastive;
     log.base = terms[1];
     log.residual = terms[2];
     log.contrastive = l.contrastive;
     log.base_accuracy = terms[3];
     log.residual_accuracy = terms[4];
-    tape_.clear();
-    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    log.seconds = seconds_since(t0);
     return log;
   }
 
@@ -215,7 +198,8 @@ class BasicGeneratorTrainer {
   /// crops and masks every time; the training generators are left untouched).
   GeneratorValidationLog validate(std::size_t max_clips = 128) {
     GeneratorValidationLog v;
-    v.step = step_;
+    v.step = this->steps();
+    Collective& job = this->job();
     const std::size_t n = std::min(max_clips, data_.validation.size());
     if (n == 0) return v;
     const auto saved = model_.rng().state();
@@ -230,7 +214,7 @@ class BasicGeneratorTrainer {
       std::vector<std::size_t> picks;
       for (std::size_t i = b0; i < std::min(n, b0 + static_cast<std::size_t>(cfg_.batch)); ++i) picks.push_back(i * data_.validation.size() / n);
       if (picks.size() < 2) break;  // the contrastive term needs two samples
-      if (static_cast<int>(c % static_cast<std::size_t>(job_->size())) != job_->rank()) continue;
+      if (static_cast<int>(c % static_cast<std::size_t>(job.size())) != job.rank()) continue;
       model_.rng() = Rng(0x7a11da7e + c);
       crop = Rng(0xc409 + c);
       const auto batch = make_generator_batch(data_.validation, picks, cfg_.max_steps, crop, text_table());
@@ -245,9 +229,9 @@ class BasicGeneratorTrainer {
       w += k;
     }
     model_.rng().set_state(saved);
-    if (job_->size() > 1) {
+    if (job.size() > 1) {
       double sums[6] = {v.total, v.base, v.residual, v.base_accuracy, v.residual_accuracy, w};
-      job_->sum(sums, 6);
+      job.sum(sums, 6);
       v.total = sums[0];
       v.base = sums[1];
       v.residual = sums[2];
@@ -269,25 +253,14 @@ class BasicGeneratorTrainer {
   /// A checkpoint that resume() continues exactly; `metadata` is stored beside the
   /// configuration (the CLI records the tokenizer and the text table there).
   void save(const std::filesystem::path& path, const std::map<std::string, std::string>& metadata = {}) const {
-    io::TrainingState st;
-    st.step = step_;
-    st.rngs["data"] = data_rng_.state();
+    io::TrainingState st = this->run_state();
     st.rngs["model"] = model_.rng().state();
     const auto drops = model_.dropout_states();
     for (std::size_t i = 0; i < drops.size(); ++i) st.rngs["dropout." + std::to_string(i)] = drops[i];
-    st.metadata = metadata;
+    for (const auto& kv : metadata) st.metadata.insert(kv);  // the run's own keys win
     st.metadata["generator.config"] = to_json(cfg_);
-    st.metadata["generator.total_steps"] = std::to_string(plan_.total_steps);
-    st.metadata["generator.time_budget"] = std::to_string(plan_.time_budget);
-    st.metadata["generator.trained_seconds"] = std::to_string(trained_seconds_);
-    st.metadata["generator.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
-    io::save_checkpoint(path, params_, &adam_, st);
+    this->write_checkpoint(path, st);
   }
-
-  /// A hash of the parameters and the step: equal on every process of a job in step.
-  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_}, step_); }
-  /// Every process of the job, together: throws samor::error if any replica differs.
-  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::GeneratorTrainer"); }
 
   void resume(const std::filesystem::path& path) {
     const auto f = io::SafetensorsFile::open(path);
@@ -298,10 +271,7 @@ class BasicGeneratorTrainer {
     if (stored != to_json(cfg_))
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration (" +
                   detail::config_differences(stored, to_json(cfg_)) + ")");
-    const auto st = io::load_checkpoint(path, params_, &adam_);
-    step_ = st.step;
-    optim::restore_plan(st.metadata, "generator", plan_, trained_seconds_);
-    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    const auto st = this->read_checkpoint(path);
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
     auto drops = model_.dropout_states();
     for (std::size_t i = 0; i < drops.size(); ++i)
@@ -315,15 +285,6 @@ class BasicGeneratorTrainer {
   GeneratorConfig cfg_;
   GeneratorData data_;
   MaskGenerator<T> model_;
-  Rng data_rng_;
-  optim::RunPlan plan_;
-  double trained_seconds_ = 0;
-  long long step_ = 0;
-  std::vector<nn::ParamRef<T>> params_;
-  optim::Adam<T> adam_;
-  Tape<T> tape_;
-  Collective* job_ = &single_process();
-  GradientReducer<T> reduce_;
 };
 
 using GeneratorTrainer = BasicGeneratorTrainer<float>;

@@ -38,9 +38,7 @@
 #include <samor/tokenizer/clip_codec.hpp>
 #include <samor/tokenizer/tokenizer_config.hpp>
 #include <samor/tokenizer/part_tokenizer.hpp>
-#include <samor/training/data_parallel.hpp>
-#include <samor/optim/adam.hpp>
-#include <samor/optim/schedule.hpp>
+#include <samor/training/training_loop.hpp>
 
 namespace samor::model {
 
@@ -88,87 +86,72 @@ inline std::pair<TokenizerConfig, data::FeatureStats> read_model_metadata(const 
 
 /// A class template only so that including this header instantiates nothing: its members
 /// instantiate the whole model's forward and backward. T is the model's scalar; the
-/// tokenizer trains in float (`TokenizerTrainer`).
+/// tokenizer trains in float (`TokenizerTrainer`). The schedule, the update, the step count,
+/// the plan and clock, the job and the replica checks are TrainingLoop's.
 template <class T>
-class BasicTokenizerTrainer {
-  static_assert(std::is_floating_point_v<T>, "samor::model::BasicTokenizerTrainer: T is the model's floating-point type");
+class BasicTokenizerTrainer : public TrainingLoop<T> {
+  using Loop = TrainingLoop<T>;
+
+  static LoopSettings loop_settings(const TokenizerConfig& cfg, long long total_steps) {
+    return {"tokenizer", "samor::model::TokenizerTrainer", cfg.lr, cfg.warmup, cfg.grad_clip, total_steps};
+  }
+  static optim::AdamOptions adam_options(const TokenizerConfig& cfg) {
+    optim::AdamOptions ao;
+    ao.lr = cfg.lr;
+    return ao;
+  }
 
  public:
   /// total_steps: the planned length (cosine decay to lr / 10 over it), 0 when unknown or when
   /// the run is planned by time (plan_time). Throws samor::error when no training window fits.
   BasicTokenizerTrainer(const TokenizerConfig& cfg, TrainingData data, std::uint64_t seed, long long total_steps = 0)
-      : cfg_(cfg), data_(std::move(data)), model_(cfg, seed), data_rng_(seed * 0x9e3779b97f4a7c15ULL + 1),
-        plan_{total_steps, 0.0} {
+      : Loop(loop_settings(cfg, total_steps), adam_options(cfg), seed * 0x9e3779b97f4a7c15ULL + 1), cfg_(cfg),
+        data_(std::move(data)), model_(cfg, seed) {
     cfg_.validate();
     train_windows_ = data::make_windows(data_.train, cfg_.window, std::max<index_t>(1, cfg_.window / 4));
     if (train_windows_.empty())
       throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
     val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
-    params_ = nn::parameters<T>(model_);
-    buffers_ = nn::buffers<T>(model_);
-    optim::AdamOptions ao;
-    ao.lr = cfg_.lr;
-    adam_ = optim::Adam<T>(ao);
+    this->attach(nn::parameters<T>(model_), nn::buffers<T>(model_));
   }
 
   PartTokenizer<T>& model() noexcept { return model_; }
   const TrainingData& data() const noexcept { return data_; }
   const TokenizerConfig& config() const noexcept { return cfg_; }
-  long long steps() const noexcept { return step_; }
   std::size_t train_windows() const noexcept { return train_windows_.size(); }
   std::size_t validation_windows() const noexcept { return val_windows_.size(); }
-
-  /// The learning rate at a step.
-  double lr_at(long long step) const {
-    return optim::planned_lr(plan_, step, trained_seconds_, cfg_.warmup, cfg_.lr, cfg_.lr / 10);
-  }
-
-  /// A run planned by wall time instead of steps: the cosine decay follows the caller's
-  /// clock (set_trained_seconds) over `seconds`. Ignored when the run has a step plan.
-  void plan_time(double seconds) { plan_.time_budget = seconds; }
-  /// The caller's clock: seconds trained so far, earlier processes of a resumed run included.
-  void set_trained_seconds(double seconds) noexcept { trained_seconds_ = seconds; }
-  double trained_seconds() const noexcept { return trained_seconds_; }
-  const optim::RunPlan& plan() const noexcept { return plan_; }
 
   /// Trains as one process of a data-parallel job (every process of `job` constructs its
   /// trainer from the same configuration, data and seed, and calls step() and validate() in
   /// step). The job must outlive the trainer and have at most `batch` processes. Call before
   /// the first step.
-  void distribute(Collective& job) {
-    check_job_size(job, cfg_.batch, "samor::model::TokenizerTrainer", "windows");
-    job_ = &job;
-  }
-  Collective& job() const noexcept { return *job_; }
+  void distribute(Collective& job) { this->join(job, cfg_.batch, "windows"); }
 
   /// One optimization step on a random batch (this process's share of it, in a job).
   TokenizerStepLog step() {
     const auto t0 = std::chrono::steady_clock::now();
-    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), data_rng_);
-    const auto [begin, end] = job_->part_of(windows.size());
+    Collective& job = this->job();
+    Rng& rng = this->data_rng();
+    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), rng);
+    const auto [begin, end] = job.part_of(windows.size());
     const std::vector<data::Window> mine(windows.begin() + static_cast<std::ptrdiff_t>(begin),
                                          windows.begin() + static_cast<std::ptrdiff_t>(end));
     auto batch = data::make_batch(data_.train, mine, cfg_.window);
     // Draws nothing when off; in a job, also the other processes' draws.
-    data::augment_root_motion(batch, root_augmentation(), data_rng_, static_cast<index_t>(begin),
+    data::augment_root_motion(batch, root_augmentation(), rng, static_cast<index_t>(begin),
                               static_cast<index_t>(windows.size() - end));
     data::normalize(batch, data_.stats);
-    tape_.clear();
-    nn::zero_grad(model_);
-    auto l = model_.losses(tape_, batch, data_.stats, true, *job_);
-    backward(l.total);
+    auto l = model_.losses(this->fresh_tape(), batch, data_.stats, true, job);
+    const UpdateLog u = this->update(l.total);
     TokenizerStepLog log;
-    log.reduce_seconds = reduce_(params_, *job_);
-    log.grad_norm = optim::clip_grad_norm(params_, cfg_.grad_clip);
-    log.lr = lr_at(step_);
-    adam_.options().lr = log.lr;
-    adam_.step(params_);
-    ++step_;
-    log.step = step_;
+    log.reduce_seconds = u.reduce_seconds;
+    log.grad_norm = u.grad_norm;
+    log.lr = u.lr;
+    log.step = this->steps();
     // This process's shares of the terms; the job's sums are the whole batch's.
-    double terms[8] = {static_cast<double>(l.total.item()), l.reconstruction, l.position, l.velocity, l.trajectory,
-                       l.commitment, l.attention, l.decoder_attention};
-    if (job_->size() > 1) job_->sum(terms, 8);
+    double terms[8] = {u.total, l.reconstruction, l.position, l.velocity, l.trajectory, l.commitment, l.attention,
+                       l.decoder_attention};
+    if (job.size() > 1) job.sum(terms, 8);
     log.total = terms[0];
     log.reconstruction = terms[1];
     log.position = terms[2];
@@ -181,8 +164,7 @@ class BasicTokenizerTrainer {
     log.usage = l.quantizer.usage;
     log.resets = l.quantizer.resets;
     log.active_layers = l.quantizer.active_layers;
-    tape_.clear();
-    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    log.seconds = seconds_since(t0);
     return log;
   }
 
@@ -193,13 +175,14 @@ class BasicTokenizerTrainer {
   /// split; the nMPJPE is per window and does not).
   TokenizerValidationLog validate(std::size_t max_windows = 64) {
     TokenizerValidationLog v;
-    v.step = step_;
+    v.step = this->steps();
+    Collective& job = this->job();
     const std::size_t n = std::min(max_windows, val_windows_.size());
     if (n == 0) return v;
     // Evenly spread over the list: every validation character is represented.
     std::vector<data::Window> chosen;
     for (std::size_t i = 0; i < n; ++i) chosen.push_back(val_windows_[i * val_windows_.size() / n]);
-    const auto [first, last] = job_->part_of(n);
+    const auto [first, last] = job.part_of(n);
     NoGrad ng;
     for (std::size_t b0 = first; b0 < last; b0 += static_cast<std::size_t>(cfg_.batch)) {
       const std::vector<data::Window> w(chosen.begin() + static_cast<std::ptrdiff_t>(b0),
@@ -225,9 +208,9 @@ class BasicTokenizerTrainer {
         v.nmpjpe_global += m.nmpjpe_global;
       }
     }
-    if (job_->size() > 1) {
+    if (job.size() > 1) {
       double sums[4] = {v.total, v.reconstruction, v.nmpjpe, v.nmpjpe_global};
-      job_->sum(sums, 4);
+      job.sum(sums, 4);
       v.total = sums[0];
       v.reconstruction = sums[1];
       v.nmpjpe = sums[2];
@@ -244,18 +227,12 @@ class BasicTokenizerTrainer {
 
   /// Writes a checkpoint that resume() continues from exactly.
   void save(const std::filesystem::path& path) const {
-    io::TrainingState st;
-    st.step = step_;
-    st.rngs["data"] = data_rng_.state();
+    io::TrainingState st = this->run_state();
     st.rngs["model"] = model_.rng().state();
     st.metadata["tokenizer.config"] = to_json(cfg_);
     st.metadata["tokenizer.stats"] = data::to_metadata(data_.stats);
-    st.metadata["tokenizer.total_steps"] = std::to_string(plan_.total_steps);
-    st.metadata["tokenizer.time_budget"] = std::to_string(plan_.time_budget);
-    st.metadata["tokenizer.trained_seconds"] = std::to_string(trained_seconds_);
     if (!initialized_from_.empty()) st.metadata["tokenizer.initialized_from"] = initialized_from_;
-    st.metadata["tokenizer.processes"] = std::to_string(job_->size());  // the job that wrote it (any may resume)
-    io::save_checkpoint(path, params_, &adam_, st, buffers_);
+    this->write_checkpoint(path, st);
   }
 
   /// Continues from a checkpoint written by save() with the same configuration and data.
@@ -275,10 +252,7 @@ class BasicTokenizerTrainer {
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() +
                   " was trained on other data (its normalization statistics differ)");
     }
-    const auto st = io::load_checkpoint(path, params_, &adam_, buffers_);
-    step_ = st.step;
-    optim::restore_plan(st.metadata, "tokenizer", plan_, trained_seconds_);
-    if (st.rngs.count("data")) data_rng_.set_state(st.rngs.at("data"));
+    const auto st = this->read_checkpoint(path);
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
   }
 
@@ -288,12 +262,12 @@ class BasicTokenizerTrainer {
   /// the normalization becomes the checkpoint's, since the weights were trained on it.
   /// Call before the first step.
   void initialize_from(const std::filesystem::path& path) {
-    if (step_ != 0) throw error("samor::model::TokenizerTrainer::initialize_from: call it before the first step");
+    if (this->steps() != 0) throw error("samor::model::TokenizerTrainer::initialize_from: call it before the first step");
     const auto [cfg, stats] = read_model_metadata(path);
     const std::string diff = architecture_differences(cfg, cfg_);
     if (!diff.empty())
       throw error("samor::model::TokenizerTrainer::initialize_from: " + path.string() + " has another architecture (" + diff + ")");
-    io::load_checkpoint<T>(path, params_, nullptr, buffers_);
+    io::load_checkpoint<T>(path, this->params(), nullptr, this->buffers());
     data_.stats = stats;
     initialized_from_ = path.string();
   }
@@ -308,14 +282,6 @@ class BasicTokenizerTrainer {
     return a;
   }
 
-  /// A hash of the parameters, the codebooks and the step: equal on every process of a job
-  /// whose replicas are in step.
-  std::uint64_t replica_hash() const { return model::replica_hash<T>({&params_, &buffers_}, step_); }
-
-  /// Every process of the job checks that all replicas are the same (call it on all of them
-  /// together); throws samor::error naming the processes that differ from process 0.
-  void check_replicas() const { model::check_replicas(*job_, replica_hash(), step_, "samor::model::TokenizerTrainer"); }
-
   /// The rest pose (J, 3) in normalized units of a clip (its anchor, as double).
   static Tensor<double, dynamic_shape<2>> rest_of(const data::MotionClip& c) {
     Tensor<double, dynamic_shape<2>> r({c.joints(), 3});
@@ -328,17 +294,8 @@ class BasicTokenizerTrainer {
   TokenizerConfig cfg_;
   TrainingData data_;
   PartTokenizer<T> model_;
-  Rng data_rng_;
-  optim::RunPlan plan_;
-  double trained_seconds_ = 0;
-  long long step_ = 0;
   std::string initialized_from_;  // fine-tuning: the checkpoint whose weights and normalization it started from
   std::vector<data::Window> train_windows_, val_windows_;
-  std::vector<nn::ParamRef<T>> params_, buffers_;
-  optim::Adam<T> adam_;
-  Tape<T> tape_;
-  Collective* job_ = &single_process();
-  GradientReducer<T> reduce_;
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;
