@@ -8,9 +8,16 @@ endfunction()
 
 samor_add_example(samor_least_squares least_squares.cpp)
 
-# The library API in a dozen lines (the README's C++ usage), on the shipped model.
-samor_add_example(samor_quickstart quickstart.cpp)
-target_compile_definitions(samor_quickstart PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")
+# Programs on the library API that default to the model shipped in the source tree
+# ($SAMOR_MODEL_DIR overrides): one per use, each run by ctest cli.examples against the tool.
+function(samor_add_model_example name)
+  samor_add_example(${name} ${ARGN})
+  target_compile_definitions(${name} PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")
+endfunction()
+samor_add_model_example(samor_quickstart quickstart.cpp)      # the README's C++ usage: transfer, then text to motion
+samor_add_model_example(samor_reconstruct reconstruct.cpp)    # a clip through the tokens and back
+samor_add_model_example(samor_generate generate.cpp)          # text to motion on a given rig
+samor_add_model_example(samor_edit edit.cpp)                  # part-wise editing
 
 # The `samor` command-line tool.
 find_package(CLI11 REQUIRED)

@@ -204,7 +204,8 @@ if(SAMOR_BUILD_EXAMPLES AND Python3_Interpreter_FOUND)
                        ENVIRONMENT "SAMOR_MODEL_DIR=${PROJECT_SOURCE_DIR}/models/samor-small")
   add_test(NAME cli.examples
     COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cli/test_examples.py" "$<TARGET_FILE:samor_cli>"
-            "$<TARGET_FILE:samor_quickstart>" "${PROJECT_SOURCE_DIR}/README.md")
+            "$<TARGET_FILE:samor_quickstart>" "${PROJECT_SOURCE_DIR}/README.md" "$<TARGET_FILE:samor_reconstruct>"
+            "$<TARGET_FILE:samor_generate>" "$<TARGET_FILE:samor_edit>" "$<TARGET_FILE:samor_train_tokenizer>")
   set_tests_properties(cli.examples PROPERTIES LABELS cli TIMEOUT 600)
   # Data-parallel training over MPI, where the tool is built with it and a launcher is found.
   if(SAMOR_CLI_WITH_MPI AND MPIEXEC_EXECUTABLE)
