@@ -4851,20 +4851,36 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const Var<T, 1>& b
 }  // namespace samor
 // ---- end samor/autograd/linalg_ops.hpp ----
 // ---- begin samor/autograd/nn_ops.hpp ----
-// Fused differentiable kernels for neural networks: layer norm, attention
-// probabilities (scaled scores + additive bias + key padding mask + softmax),
-// temporal convolution and transposed convolution (channels-last), dropout, and
-// the losses (MSE, Smooth-L1, cross-entropy with an ignore index, masked mean).
-// The formulas follow PyTorch's definitions so that its modules are the reference.
+// The fused differentiable kernels for neural networks, one header each: layer norm
+// (normalization_ops.hpp), attention (attention_ops.hpp), temporal convolution and transposed
+// convolution (convolution_ops.hpp), bags of embeddings (embedding_ops.hpp), dropout
+// (dropout_ops.hpp) and the losses (loss_ops.hpp). The formulas follow PyTorch's definitions so
+// that its modules are the reference.
+
+// ---- begin samor/autograd/attention_ops.hpp ----
+// Attention as fused differentiable ops: the probabilities (scaled scores + additive bias + key
+// padding mask + softmax), scaled dot-product attention, and its value product written with the
+// heads merged into the feature axis. PyTorch's definitions are the reference.
 
 #include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <limits>
 #include <string>
 #include <type_traits>
 #include <utility>
 #include <vector>
+
+// ---- begin samor/autograd/detail/row_kernels.hpp ----
+// Row kernels of the fused neural-network ops (autograd/*_ops.hpp): fixed-chunk parallel loops
+// whose partial sums add in a fixed order, and vector-accumulator row reductions (a plain
+// loop's running sum is one serial chain the compiler keeps scalar). Deterministic results.
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <utility>
 
 
 namespace samor {
@@ -5000,87 +5016,10 @@ T scale_bias_mask_max(T* row, const T* bias, const T* mask, T scale, index_t n) 
 
 }  // namespace detail
 
-/// Layer normalization over the last axis (PyTorch LayerNorm, biased variance):
-/// y = (x - mean) / sqrt(var + eps) * gamma + beta. x (..., d), gamma and beta (d).
-template <class T, std::size_t R>
-Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>& beta, T eps = T(1e-5)) {
-  const auto e = x.extents();
-  const index_t d = e[R - 1];
-  if (gamma.extents()[0] != d || beta.extents()[0] != d)
-    throw shape_error("samor::layer_norm: input " + shape_string(e) + " needs gamma and beta of (" +
-                      std::to_string(d) + ",), got " + shape_string(gamma.extents()) + " and " +
-                      shape_string(beta.extents()));
-  const index_t rows = d ? product(e) / d : 0;
-  const auto xin = contiguous(x);
-  const bool rg = x.requires_grad() || gamma.requires_grad() || beta.requires_grad();
-  auto out = x.tape().template make<R>(e, rg);
-  Tensor<T, dynamic_shape<1>> mean_r({rows}), rstd_r({rows});  // per row
-  {
-    const T* xp = xin.value().data();
-    const T* gp = gamma.value().data();
-    const T* bp = beta.value().data();
-    T* yp = out.value().data();
-    T* mp = mean_r.data();
-    T* sp = rstd_r.data();
-    detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
-      for (index_t r = r0; r < r1; ++r) {
-        const T* xr = xp + r * d;
-        const T m = detail::reduce_row<detail::SumReducer>(xr, d) / static_cast<T>(d);
-        const T v = detail::centered_square_sum(xr, m, d) / static_cast<T>(d);
-        const T rs = T(1) / std::sqrt(v + eps);
-        mp[r] = m;
-        sp[r] = rs;
-        T* yr = yp + r * d;
-        for (index_t j = 0; j < d; ++j) yr[j] = (xr[j] - m) * rs * gp[j] + bp[j];
-      }
-    });
-  }
-  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r = std::move(mean_r), rstd_r = std::move(rstd_r), rows, d] {
-    const T* xp = xin.value().data();
-    const T* gp = gamma.value().data();
-    const T* dy = out.grad().data();
-    // The first contribution to x's gradient is written, not added to a zero fill.
-    // (Plain variables, not a structured binding: the chunk lambda below uses them, and
-    // clang 14 cannot capture bindings.)
-    const std::pair<T*, bool> dx_slot =
-        xin.requires_grad() ? xin.tape().grad_for_update(xin.id()) : std::pair<T*, bool>{nullptr, false};
-    T* const dx = dx_slot.first;
-    const bool dx_fresh = dx_slot.second;
-    const bool want_params = gamma.requires_grad() || beta.requires_grad();
-    const int max_chunks = num_threads();
-    std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
-    const int chunks = detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int c) {
-      T* pg = want_params ? partial.data() + 2 * d * c : nullptr;
-      for (index_t r = r0; r < r1; ++r) {
-        const T* xr = xp + r * d;
-        const T* gr = dy + r * d;
-        const T m = mean_r.data()[r], rs = rstd_r.data()[r];
-        // mean(dxhat), mean(dxhat * xhat)
-        auto [s1, s2] = detail::layer_norm_row_sums(xr, gr, gp, m, rs, d, pg, pg ? pg + d : nullptr);
-        s1 /= static_cast<T>(d);
-        s2 /= static_cast<T>(d);
-        if (dx) {
-          T* dr = dx + r * d;
-          if (dx_fresh) {
-            for (index_t j = 0; j < d; ++j) dr[j] = rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
-          } else {
-            for (index_t j = 0; j < d; ++j) dr[j] += rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
-          }
-        }
-      }
-    });
-    if (want_params) {
-      T* dg = gamma.requires_grad() ? gamma.grad().data() : nullptr;
-      T* db = beta.requires_grad() ? beta.grad().data() : nullptr;
-      for (int c = 0; c < chunks; ++c)
-        for (index_t j = 0; j < d; ++j) {
-          if (dg) dg[j] += partial[static_cast<std::size_t>(2 * d * c + j)];
-          if (db) db[j] += partial[static_cast<std::size_t>(2 * d * c + d + j)];
-        }
-    }
-  });
-  return out;
-}
+}  // namespace samor
+// ---- end samor/autograd/detail/row_kernels.hpp ----
+
+namespace samor {
 
 /// Attention probabilities softmax(q k^T * scale + bias + mask) along the keys.
 /// q (B, H, Lq, dh), k (B, H, Lk, dh); bias (G, H, Lq, Lk) or null with B % G == 0: batch
@@ -5247,6 +5186,25 @@ Var<T, 3> attention_merged(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 
   return attention_values_merged(detail::scaled_attention_probs(q, k, bias, key_padding_mask, probs), v);
 }
 
+}  // namespace samor
+// ---- end samor/autograd/attention_ops.hpp ----
+// ---- begin samor/autograd/convolution_ops.hpp ----
+// Temporal convolution and transposed convolution, channels-last, as fused differentiable ops
+// (im2col / col2im around one GEMM each way), in PyTorch's weight layouts.
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
+
 namespace detail {
 inline index_t conv_out_length(index_t L, index_t K, index_t stride, index_t pad) {
   return (L + 2 * pad - K) / stride + 1;
@@ -5394,6 +5352,50 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
   return out;
 }
 
+}  // namespace samor
+// ---- end samor/autograd/convolution_ops.hpp ----
+// ---- begin samor/autograd/dropout_ops.hpp ----
+// Inverted dropout as a differentiable op.
+
+#include <cstddef>
+#include <string>
+
+
+namespace samor {
+
+/// Inverted dropout: zeroes each element with probability p and scales the rest by
+/// 1 / (1 - p). Identity when p == 0 or `training` is false.
+template <class T, std::size_t R>
+Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
+  if (p < T(0) || p >= T(1)) throw error("samor::dropout: p must be in [0, 1), got " + std::to_string(p));
+  if (!training || p == T(0)) return x;
+  Tensor<T, dynamic_shape<R>> mask(x.extents());
+  const T keep = T(1) / (T(1) - p);
+  for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
+  auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
+  out.value() = x.value() * mask;
+  out.tape().set_backward(out.id(), [x, out, mask = std::move(mask)] { detail::add_grad(x, out.grad() * mask); });
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/autograd/dropout_ops.hpp ----
+// ---- begin samor/autograd/embedding_ops.hpp ----
+// Mean of bags of table rows (PyTorch's EmbeddingBag, mode "mean") as a differentiable op.
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
+
 /// Mean of bags of table rows (PyTorch's EmbeddingBag, mode "mean"): bag i is the rows
 /// weight[indices[offsets[i] .. offsets[i + 1])]; weight (N, d), indices (M), offsets
 /// (bags + 1) non-decreasing from 0 to M -> (bags, d). An empty bag gives zeros. The
@@ -5444,20 +5446,25 @@ Var<T, 2> embedding_bag_mean(const Var<T, 2>& weight, const std::vector<index_t>
   return out;
 }
 
-/// Inverted dropout: zeroes each element with probability p and scales the rest by
-/// 1 / (1 - p). Identity when p == 0 or `training` is false.
-template <class T, std::size_t R>
-Var<T, R> dropout(const Var<T, R>& x, T p, Rng& rng, bool training = true) {
-  if (p < T(0) || p >= T(1)) throw error("samor::dropout: p must be in [0, 1), got " + std::to_string(p));
-  if (!training || p == T(0)) return x;
-  Tensor<T, dynamic_shape<R>> mask(x.extents());
-  const T keep = T(1) / (T(1) - p);
-  for (index_t i = 0; i < mask.size(); ++i) mask.data()[i] = rng.uniform() < static_cast<double>(p) ? T(0) : keep;
-  auto out = x.tape().template make<R>(x.extents(), x.requires_grad());
-  out.value() = x.value() * mask;
-  out.tape().set_backward(out.id(), [x, out, mask = std::move(mask)] { detail::add_grad(x, out.grad() * mask); });
-  return out;
-}
+}  // namespace samor
+// ---- end samor/autograd/embedding_ops.hpp ----
+// ---- begin samor/autograd/loss_ops.hpp ----
+// Losses as differentiable ops: MSE, Smooth-L1, cross-entropy with an ignore index (a fused
+// log-softmax), and the masked mean. PyTorch's definitions (and default reductions) are the
+// reference.
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
 
 /// Mean squared error over all elements.
 template <class T, std::size_t R>
@@ -5554,6 +5561,108 @@ Var<T, 0> masked_mean(const Var<T, R>& x, const Tensor<T, S>& mask) {
 }
 
 }  // namespace samor
+// ---- end samor/autograd/loss_ops.hpp ----
+// ---- begin samor/autograd/normalization_ops.hpp ----
+// Layer normalization (PyTorch's LayerNorm) as one fused differentiable op, its forward and
+// backward rows side by side.
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
+
+/// Layer normalization over the last axis (PyTorch LayerNorm, biased variance):
+/// y = (x - mean) / sqrt(var + eps) * gamma + beta. x (..., d), gamma and beta (d).
+template <class T, std::size_t R>
+Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>& beta, T eps = T(1e-5)) {
+  const auto e = x.extents();
+  const index_t d = e[R - 1];
+  if (gamma.extents()[0] != d || beta.extents()[0] != d)
+    throw shape_error("samor::layer_norm: input " + shape_string(e) + " needs gamma and beta of (" +
+                      std::to_string(d) + ",), got " + shape_string(gamma.extents()) + " and " +
+                      shape_string(beta.extents()));
+  const index_t rows = d ? product(e) / d : 0;
+  const auto xin = contiguous(x);
+  const bool rg = x.requires_grad() || gamma.requires_grad() || beta.requires_grad();
+  auto out = x.tape().template make<R>(e, rg);
+  Tensor<T, dynamic_shape<1>> mean_r({rows}), rstd_r({rows});  // per row
+  {
+    const T* xp = xin.value().data();
+    const T* gp = gamma.value().data();
+    const T* bp = beta.value().data();
+    T* yp = out.value().data();
+    T* mp = mean_r.data();
+    T* sp = rstd_r.data();
+    detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
+      for (index_t r = r0; r < r1; ++r) {
+        const T* xr = xp + r * d;
+        const T m = detail::reduce_row<detail::SumReducer>(xr, d) / static_cast<T>(d);
+        const T v = detail::centered_square_sum(xr, m, d) / static_cast<T>(d);
+        const T rs = T(1) / std::sqrt(v + eps);
+        mp[r] = m;
+        sp[r] = rs;
+        T* yr = yp + r * d;
+        for (index_t j = 0; j < d; ++j) yr[j] = (xr[j] - m) * rs * gp[j] + bp[j];
+      }
+    });
+  }
+  out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r = std::move(mean_r), rstd_r = std::move(rstd_r), rows, d] {
+    const T* xp = xin.value().data();
+    const T* gp = gamma.value().data();
+    const T* dy = out.grad().data();
+    // The first contribution to x's gradient is written, not added to a zero fill.
+    // (Plain variables, not a structured binding: the chunk lambda below uses them, and
+    // clang 14 cannot capture bindings.)
+    const std::pair<T*, bool> dx_slot =
+        xin.requires_grad() ? xin.tape().grad_for_update(xin.id()) : std::pair<T*, bool>{nullptr, false};
+    T* const dx = dx_slot.first;
+    const bool dx_fresh = dx_slot.second;
+    const bool want_params = gamma.requires_grad() || beta.requires_grad();
+    const int max_chunks = num_threads();
+    std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
+    const int chunks = detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int c) {
+      T* pg = want_params ? partial.data() + 2 * d * c : nullptr;
+      for (index_t r = r0; r < r1; ++r) {
+        const T* xr = xp + r * d;
+        const T* gr = dy + r * d;
+        const T m = mean_r.data()[r], rs = rstd_r.data()[r];
+        // mean(dxhat), mean(dxhat * xhat)
+        auto [s1, s2] = detail::layer_norm_row_sums(xr, gr, gp, m, rs, d, pg, pg ? pg + d : nullptr);
+        s1 /= static_cast<T>(d);
+        s2 /= static_cast<T>(d);
+        if (dx) {
+          T* dr = dx + r * d;
+          if (dx_fresh) {
+            for (index_t j = 0; j < d; ++j) dr[j] = rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
+          } else {
+            for (index_t j = 0; j < d; ++j) dr[j] += rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
+          }
+        }
+      }
+    });
+    if (want_params) {
+      T* dg = gamma.requires_grad() ? gamma.grad().data() : nullptr;
+      T* db = beta.requires_grad() ? beta.grad().data() : nullptr;
+      for (int c = 0; c < chunks; ++c)
+        for (index_t j = 0; j < d; ++j) {
+          if (dg) dg[j] += partial[static_cast<std::size_t>(2 * d * c + j)];
+          if (db) db[j] += partial[static_cast<std::size_t>(2 * d * c + d + j)];
+        }
+    }
+  });
+  return out;
+}
+
+}  // namespace samor
+// ---- end samor/autograd/normalization_ops.hpp ----
 // ---- end samor/autograd/nn_ops.hpp ----
 // ---- end samor/autograd.hpp ----
 // ---- begin samor/nn.hpp ----
