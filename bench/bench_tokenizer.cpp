@@ -3,6 +3,9 @@
 // "Reference benchmark configuration"): TokenizerConfig::named("reference"), B = 16
 // windows of T = 64 frames, J = 24 joints (padded), D = 13 features, d = 128, 4 heads,
 // 3 + 3 graph blocks, x4 temporal down/upsampling, K = 8, Q = 4, 512 codes, Adam.
+// tokenizer_small/*: the `small` configuration the main job trains (d = 64, 2 + 2 blocks,
+// T = 32, B = 16) at the main job's median padded joint count (main_job_padded_joints), without
+// the trajectory term (as the PyTorch counterpart).
 //
 //   tokenizer/train_step     one TokenizerTrainer::step on a fixed batch: tape.clear(),
 //                            zero_grad, losses(training = true), backward(total),
@@ -25,6 +28,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -154,40 +158,67 @@ samor::data::Batch pad_joints(const samor::data::Batch& b, index_t J) {
 }
 
 struct Fixture {
-  samor::model::TokenizerConfig cfg = samor::model::TokenizerConfig::named("reference");
+  samor::model::TokenizerConfig cfg;
   samor::data::Batch batch;
   samor::data::FeatureStats stats;
   double mean_joints = 0;
 };
 
-Fixture& fixture() {
-  static std::unique_ptr<Fixture> f;
+// The padded joint count of the batches the main job trains on (samor train --config small:
+// 440 zoo clips, windows of the configuration's length every quarter window, batches of 16
+// drawn at random): the median over 201 batches of the largest rig in each.
+index_t main_job_padded_joints(const samor::model::TokenizerConfig& cfg) {
+  const auto clips = samor::data::zoo_clips(440, 1);
+  const auto windows = samor::data::make_windows(clips, cfg.window, std::max<index_t>(1, cfg.window / 4));
+  samor::Rng rng(1);
+  std::vector<index_t> padded;
+  for (int b = 0; b < 201; ++b) {
+    index_t J = 0;
+    for (const auto& w : samor::data::sample_windows(windows, static_cast<std::size_t>(cfg.batch), rng))
+      J = std::max(J, clips[w.clip].joints());
+    padded.push_back(J);
+  }
+  std::nth_element(padded.begin(), padded.begin() + 100, padded.end());
+  return padded[100];
+}
+
+// The fixed batch of a configuration: B windows of zoo clips with at most J joints, the
+// largest rigs first (the batch as full as possible), padded to exactly J. reference: J = 24
+// (DESIGN.md); small: the main job's median padded J, and no trajectory term (the PyTorch
+// counterpart has none; `samor train` steps/s measure the whole step).
+Fixture& fixture(const std::string& config) {
+  static std::map<std::string, std::unique_ptr<Fixture>> made;
+  auto& f = made[config];
   if (f) return *f;
   f = std::make_unique<Fixture>();
+  f->cfg = samor::model::TokenizerConfig::named(config);
+  if (config == "small") f->cfg.trajectory_weight = 0;
   const index_t B = f->cfg.batch, T = f->cfg.window;
+  const index_t J = config == "reference" ? kJoints : main_job_padded_joints(f->cfg);
   auto all = samor::data::zoo_clips(400, 7);
   std::vector<samor::data::MotionClip> clips;
   for (auto& c : all)
-    if (c.joints() <= kJoints && c.frames() >= T) clips.push_back(std::move(c));
-  // Rigs of exactly 24 joints first, then the largest others: the batch is as full as possible.
+    if (c.joints() <= J && c.frames() >= T) clips.push_back(std::move(c));
   std::stable_sort(clips.begin(), clips.end(), [](const auto& a, const auto& b) { return a.joints() > b.joints(); });
   if (static_cast<index_t>(clips.size()) < B) throw samor::error("bench_tokenizer: not enough zoo clips");
   clips.resize(static_cast<std::size_t>(B));
   std::vector<samor::data::Window> windows;
   for (std::size_t i = 0; i < clips.size(); ++i) windows.push_back({i, 0});
   f->stats = samor::data::compute_stats(clips);
-  f->batch = pad_joints(samor::data::make_batch(clips, windows, T), kJoints);
+  f->batch = pad_joints(samor::data::make_batch(clips, windows, T), J);
   samor::data::normalize(f->batch, f->stats);
   for (index_t j : f->batch.joint_counts) f->mean_joints += static_cast<double>(j) / static_cast<double>(B);
   return *f;
 }
+
+
 
 void set_counters(benchmark::State& state, const Fixture& fx, double flops, double params) {
   state.counters["FLOP"] = flops;
   state.counters["FLOP/s"] = benchmark::Counter(flops, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["params"] = params;
   state.counters["joints"] = fx.mean_joints;
-  std::string label = "J=";
+  std::string label = std::string(fx.cfg.name) + " J=";
   for (std::size_t i = 0; i < fx.batch.joint_counts.size(); ++i) {
     if (i > 0) label += ',';
     label += std::to_string(fx.batch.joint_counts[i]);
@@ -195,10 +226,10 @@ void set_counters(benchmark::State& state, const Fixture& fx, double flops, doub
   state.SetLabel(label);
 }
 
-void BM_train_step(benchmark::State& state) {
+void BM_train_step(benchmark::State& state, const char* config) {
   samor::retain_freed_memory();
   samor::set_num_threads(static_cast<int>(state.range(0)));
-  Fixture& fx = fixture();
+  Fixture& fx = fixture(config);
   samor::model::PartTokenizer<float> model(fx.cfg, 1);
   auto params = samor::nn::parameters<float>(model);
   samor::optim::AdamOptions ao;
@@ -225,10 +256,10 @@ void BM_train_step(benchmark::State& state) {
                static_cast<double>(samor::nn::parameter_count<float>(model)));
 }
 
-void BM_encode_decode(benchmark::State& state) {
+void BM_encode_decode(benchmark::State& state, const char* config) {
   samor::retain_freed_memory();
   samor::set_num_threads(static_cast<int>(state.range(0)));
-  Fixture& fx = fixture();
+  Fixture& fx = fixture(config);
   samor::model::PartTokenizer<float> model(fx.cfg, 1);
   const auto src = samor::model::skeleton_inputs(fx.batch);
   auto once = [&] {
@@ -248,17 +279,10 @@ void BM_encode_decode(benchmark::State& state) {
 
 }  // namespace
 
-BENCHMARK(BM_train_step)
-    ->Name("tokenizer/train_step")
-    ->ArgName("threads")
-    ->Arg(1)
-    ->Arg(2)
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
-BENCHMARK(BM_encode_decode)
-    ->Name("tokenizer/encode_decode")
-    ->ArgName("threads")
-    ->Arg(1)
-    ->Arg(2)
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
+// reference: DESIGN.md's configuration (names as before); small: the main job's.
+#define SAMOR_TOKENIZER_BENCH(fn, config, name) \
+  BENCHMARK_CAPTURE(fn, config, #config)->Name(name)->ArgName("threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+SAMOR_TOKENIZER_BENCH(BM_train_step, reference, "tokenizer/train_step")
+SAMOR_TOKENIZER_BENCH(BM_encode_decode, reference, "tokenizer/encode_decode")
+SAMOR_TOKENIZER_BENCH(BM_train_step, small, "tokenizer_small/train_step")
+SAMOR_TOKENIZER_BENCH(BM_encode_decode, small, "tokenizer_small/encode_decode")

@@ -47,6 +47,7 @@ struct ModelCommands {
   long long checkpoint_every = 200, validate_every = 200;
   int parts = -1;  // -1: the configuration's
   int batch = 0;   // 0: the configuration's
+  int joint_groups = 0;  // 0: the configuration's
   bool no_attention_supervision = false, no_names = false, slot_prior = false;
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
@@ -103,6 +104,7 @@ int cmd_train(ModelCommands& c) {
   auto cfg = model::TokenizerConfig::named(c.config);
   if (c.parts >= 0) cfg.parts = c.parts;
   if (c.batch > 0) cfg.batch = c.batch;
+  if (c.joint_groups > 0) cfg.joint_groups = c.joint_groups;
   if (c.attention_weight >= 0) cfg.attention_supervision = c.attention_weight;
   if (c.decoder_attention_weight >= 0) cfg.decoder_attention_supervision = c.decoder_attention_weight;
   if (c.trajectory_weight >= 0) cfg.trajectory_weight = c.trajectory_weight;
@@ -413,6 +415,10 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
                 "Windows per step, the whole job's under mpirun (split over its processes); default: the configuration's "
                 "(16 in small and reference)")
       ->check(CLI::Range(1, 65536));
+  t->add_option("--joint-groups", c->joint_groups,
+                "Draw each batch from one of N groups of rigs of about one size (less joint padding, faster steps); "
+                "default: the configuration's (1: every batch from all rigs)")
+      ->check(CLI::Range(1, 1024));
   t->add_option("--parts", c->parts, "Override K (1: one global query; 0: per-joint tokens, no pooling)");
   t->add_flag("--no-attention-supervision", c->no_attention_supervision, "Train without attention supervision (baseline)");
   t->add_option("--attention-weight", c->attention_weight, "Override lambda_att, the attention-supervision weight (0.5 in small)")

@@ -504,6 +504,51 @@ TEST_CASE("windows: strides, short clips skipped, deterministic sampling", "[dat
   CHECK(uses.size() == 7);
 }
 
+TEST_CASE("joint groups: batches of rigs of about one size, every window as likely as without groups", "[data][windows]") {
+  // Six rigs of 4 to 24 joints, ten windows each.
+  std::vector<MotionClip> clips;
+  for (int j : {24, 4, 12, 8, 20, 16}) clips.push_back(clip_of(j, 25, "rig" + std::to_string(j)));
+  const auto w = make_windows(clips, 16, 1);
+  REQUIRE(w.size() == 60);
+  const JointGroups groups(clips, w, 3);
+  REQUIRE(groups.size() == 3);
+  index_t previous_max = 0;
+  std::size_t total = 0;
+  for (std::size_t g = 0; g < groups.size(); ++g) {
+    CHECK(groups.group(g).size() == 20);
+    index_t lo = 1000, hi = 0;
+    for (const auto& x : groups.group(g)) {
+      lo = std::min(lo, clips[x.clip].joints());
+      hi = std::max(hi, clips[x.clip].joints());
+    }
+    CHECK(lo >= previous_max);  // sorted by size: 4 and 8, 12 and 16, 20 and 24
+    CHECK(hi - lo == 4);
+    previous_max = hi;
+    total += groups.group(g).size();
+  }
+  CHECK(total == w.size());
+  // A batch comes from one group; over many draws every window comes up about equally often.
+  Rng rng(3);
+  std::map<std::pair<std::size_t, index_t>, int> uses;
+  const int draws = 30000;
+  for (int i = 0; i < draws; ++i) {
+    const auto batch = groups.sample(2, rng);
+    REQUIRE(batch.size() == 2);
+    CHECK(std::abs(clips[batch[0].clip].joints() - clips[batch[1].clip].joints()) <= 4);
+    for (const auto& x : batch) ++uses[{x.clip, x.start}];
+  }
+  REQUIRE(uses.size() == w.size());
+  const double expect = 2.0 * draws / static_cast<double>(w.size());  // 1000
+  for (const auto& [k, n] : uses) {
+    CHECK(n > 0.85 * expect);
+    CHECK(n < 1.15 * expect);
+  }
+  Rng a(5), b(5);
+  CHECK(groups.sample(4, a) == groups.sample(4, b));  // deterministic for the generator's state
+  CHECK_THROWS_AS(JointGroups(clips, w, 0), error);
+  CHECK(JointGroups(clips, w, 100).size() == 60);  // never more groups than windows
+}
+
 TEST_CASE("batches pad joints: mask, zeros, graph, labels, rest, depth", "[data][batch]") {
   std::vector<MotionClip> clips{clip_of(9, 40, "a"), clip_of(6, 30, "b"), clip_of(14, 20, "c")};
   const std::vector<Window> w{{1, 3}, {0, 10}, {2, 0}, {1, 0}};

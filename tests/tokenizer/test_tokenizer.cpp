@@ -441,6 +441,33 @@ TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterr
   std::filesystem::remove(path);
 }
 
+TEST_CASE("trainer: batches drawn from joint groups train and resume exactly", "[tokenizer]") {
+  auto cfg = model::TokenizerConfig::named("tiny");
+  cfg.batch = 4;
+  cfg.joint_groups = 3;
+  const auto d = tiny_data(30, 12);
+  const auto path = std::filesystem::temp_directory_path() / ("samor_groups_" + std::to_string(::getpid()) + ".safetensors");
+  model::TokenizerTrainer straight(cfg, d, 5, 6);
+  std::vector<double> a, b;
+  for (int i = 0; i < 6; ++i) a.push_back(straight.step().total);
+  {
+    model::TokenizerTrainer first(cfg, d, 5, 6);
+    for (int i = 0; i < 3; ++i) b.push_back(first.step().total);
+    first.save(path);
+  }
+  model::TokenizerTrainer second(cfg, d, 5, 6);
+  second.resume(path);
+  for (int i = 0; i < 3; ++i) b.push_back(second.step().total);
+  for (int i = 0; i < 6; ++i) CHECK(a[static_cast<std::size_t>(i)] == b[static_cast<std::size_t>(i)]);
+  for (double v : a) CHECK(std::isfinite(v));
+  // Another grouping is another configuration: resuming with it is refused by name.
+  auto ungrouped = cfg;
+  ungrouped.joint_groups = 1;
+  model::TokenizerTrainer wrong(ungrouped, d, 5, 6);
+  CHECK_THROWS_WITH(wrong.resume(path), Catch::Contains("joint_groups 3, not 1"));
+  std::filesystem::remove(path);
+}
+
 TEST_CASE("trainer: a data-parallel job of 3 processes trains as one process with the whole batch", "[tokenizer]") {
   // Threads stand in for MPI processes (cli.mpi_data_parallel runs the real thing); root
   // augmentation and name dropout on, so every process's generators must stay in step.

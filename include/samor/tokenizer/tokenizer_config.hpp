@@ -76,6 +76,9 @@ struct TokenizerConfig {
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
+  // Each batch's windows from one of this many groups of rigs of about one size
+  // (data::JointGroups): its skeletons pad to about the joints they have. 1: from all rigs.
+  index_t joint_groups = 1;
   double lr = 1e-3;
   index_t warmup = 100;
   double grad_clip = 1.0;
@@ -103,6 +106,7 @@ struct TokenizerConfig {
       fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
+    if (joint_groups < 1 || joint_groups > 1024) fail("joint_groups must be in [1, 1024]");
     if (!(lr > 0)) fail("lr must be > 0");
     if (!(position_weight >= 0) || !(trajectory_weight >= 0)) fail("position and trajectory weights must be >= 0");
     if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
@@ -216,7 +220,7 @@ inline std::string config_differences(const std::string& stored, const std::stri
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
   X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
   X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior)            \
-  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(joint_groups) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
 inline std::string to_json(const TokenizerConfig& c) {

@@ -112,6 +112,7 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
     if (train_windows_.empty())
       throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
     val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
+    if (cfg_.joint_groups > 1) joint_groups_ = data::JointGroups(data_.train, train_windows_, cfg_.joint_groups);
     this->attach(nn::parameters<T>(model_), nn::buffers<T>(model_));
   }
 
@@ -132,7 +133,8 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
     const auto t0 = std::chrono::steady_clock::now();
     Collective& job = this->job();
     Rng& rng = this->data_rng();
-    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), rng);
+    const auto windows = cfg_.joint_groups > 1 ? joint_groups_.sample(static_cast<std::size_t>(cfg_.batch), rng)
+                                               : data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), rng);
     const auto [begin, end] = job.part_of(windows.size());
     const std::vector<data::Window> mine(windows.begin() + static_cast<std::ptrdiff_t>(begin),
                                          windows.begin() + static_cast<std::ptrdiff_t>(end));
@@ -296,6 +298,7 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
   PartTokenizer<T> model_;
   std::string initialized_from_;  // fine-tuning: the checkpoint whose weights and normalization it started from
   std::vector<data::Window> train_windows_, val_windows_;
+  data::JointGroups joint_groups_;  // where cfg_.joint_groups > 1
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;
