@@ -15600,7 +15600,7 @@ inline Split split_by_predicate(const std::vector<MotionClip>& clips,
 // clips shorter than T frames give no window at all (they are skipped, not padded in time)
 // and the last frames of a clip whose length is not start + T for some start are not
 // covered. sample_windows draws from the list with a caller's Rng: deterministic for its
-// state.
+// state. JointGroups draws each batch from rigs of about one size (less joint padding).
 //
 //   auto w = samor::data::make_windows(train, 64, 16);
 //   samor::Rng rng(1);
@@ -15653,6 +15653,44 @@ inline std::vector<Window> sample_windows(const std::vector<Window>& windows, st
   }
   return out;
 }
+
+/// Training windows grouped by the size of their rig, so that a batch drawn from one group pads
+/// its skeletons to about the joints they have: a batch is as expensive as its largest rig, and
+/// batches drawn from all the zoo's rigs (5 to 96 joints) pad to ~57 joints where most rigs
+/// have far fewer. The windows sorted by joint count, cut into `groups` runs of equal length.
+class JointGroups {
+ public:
+  JointGroups() = default;
+  /// Throws samor::error unless groups >= 1.
+  JointGroups(const std::vector<MotionClip>& clips, std::vector<Window> windows, index_t groups) {
+    if (groups < 1) throw error("samor::data::JointGroups: groups must be >= 1, got " + std::to_string(groups));
+    std::stable_sort(windows.begin(), windows.end(),
+                     [&](const Window& a, const Window& b) { return clips[a.clip].joints() < clips[b.clip].joints(); });
+    const std::size_t n = windows.size(), g = std::min<std::size_t>(static_cast<std::size_t>(groups), std::max<std::size_t>(n, 1));
+    for (std::size_t i = 0; i < g; ++i)
+      groups_.emplace_back(windows.begin() + static_cast<std::ptrdiff_t>(i * n / g),
+                           windows.begin() + static_cast<std::ptrdiff_t>((i + 1) * n / g));
+    total_ = n;
+  }
+
+  std::size_t size() const noexcept { return groups_.size(); }
+  const std::vector<Window>& group(std::size_t i) const { return groups_.at(i); }
+
+  /// `count` windows of one group, the group drawn with probability proportional to its
+  /// windows: every window is as likely to be drawn as with sample_windows over all of them.
+  /// Advances rng. Throws samor::error when count > 0 and there are no windows.
+  std::vector<Window> sample(std::size_t count, Rng& rng) const {
+    if (count > 0 && total_ == 0) throw error("samor::data::JointGroups::sample: no windows to sample from");
+    if (count == 0) return {};
+    std::size_t r = static_cast<std::size_t>(rng.below(total_)), g = 0;
+    while (r >= groups_[g].size()) r -= groups_[g++].size();
+    return sample_windows(groups_[g], count, rng);
+  }
+
+ private:
+  std::vector<std::vector<Window>> groups_;
+  std::size_t total_ = 0;
+};
 
 }  // namespace samor::data
 // ---- end samor/data/windows.hpp ----
@@ -16922,6 +16960,9 @@ struct TokenizerConfig {
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
+  // Each batch's windows from one of this many groups of rigs of about one size
+  // (data::JointGroups): its skeletons pad to about the joints they have. 1: from all rigs.
+  index_t joint_groups = 1;
   double lr = 1e-3;
   index_t warmup = 100;
   double grad_clip = 1.0;
@@ -16949,6 +16990,7 @@ struct TokenizerConfig {
       fail("anchor_pose must be \"standing\" or \"first_frame\", found \"" + anchor_pose + "\"");
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
+    if (joint_groups < 1 || joint_groups > 1024) fail("joint_groups must be in [1, 1024]");
     if (!(lr > 0)) fail("lr must be > 0");
     if (!(position_weight >= 0) || !(trajectory_weight >= 0)) fail("position and trajectory weights must be >= 0");
     if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
@@ -17062,7 +17104,7 @@ inline std::string config_differences(const std::string& stored, const std::stri
   X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
   X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
   X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior)            \
-  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(lr) X(warmup) X(grad_clip) X(fps)
+  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(joint_groups) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
 inline std::string to_json(const TokenizerConfig& c) {
@@ -20208,6 +20250,7 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
     if (train_windows_.empty())
       throw error("samor::model::TokenizerTrainer: no training clip has " + std::to_string(cfg_.window) + " frames");
     val_windows_ = data::make_windows(data_.validation, cfg_.window, cfg_.window);
+    if (cfg_.joint_groups > 1) joint_groups_ = data::JointGroups(data_.train, train_windows_, cfg_.joint_groups);
     this->attach(nn::parameters<T>(model_), nn::buffers<T>(model_));
   }
 
@@ -20228,7 +20271,8 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
     const auto t0 = std::chrono::steady_clock::now();
     Collective& job = this->job();
     Rng& rng = this->data_rng();
-    const auto windows = data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), rng);
+    const auto windows = cfg_.joint_groups > 1 ? joint_groups_.sample(static_cast<std::size_t>(cfg_.batch), rng)
+                                               : data::sample_windows(train_windows_, static_cast<std::size_t>(cfg_.batch), rng);
     const auto [begin, end] = job.part_of(windows.size());
     const std::vector<data::Window> mine(windows.begin() + static_cast<std::ptrdiff_t>(begin),
                                          windows.begin() + static_cast<std::ptrdiff_t>(end));
@@ -20392,6 +20436,7 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
   PartTokenizer<T> model_;
   std::string initialized_from_;  // fine-tuning: the checkpoint whose weights and normalization it started from
   std::vector<data::Window> train_windows_, val_windows_;
+  data::JointGroups joint_groups_;  // where cfg_.joint_groups > 1
 };
 
 using TokenizerTrainer = BasicTokenizerTrainer<float>;
