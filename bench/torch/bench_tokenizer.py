@@ -30,6 +30,10 @@ features, names, part labels): the cost does not depend on the values. Timed: a 
 (zero_grad, forward, backward, clip_grad_norm_, Adam step) and encode+decode under
 torch.no_grad, for each torch thread count; median of --iters iterations after --warmup.
 
+--config small: the main job's configuration (d = 64, 2 + 2 blocks, T = 32) at its median
+padded joint count, J = 57, the counterpart of bench_tokenizer's tokenizer_small/*; the FLOP
+counts come from the same formula (tokenizer_flops, equal to the C++ one's).
+
 Reproduce (repository root; OpenBLAS as in bench/RESULTS.md, "The PyTorch environment"):
   env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OPENBLAS_NUM_THREADS=1 \\
       MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=67108864 \\
@@ -71,6 +75,44 @@ ANCHOR_WIDTH = 4 * (2 * ANCHOR_FREQ + 1)
 # Real joints of the C++ batch's 16 windows (zoo clips with <= 24 joints, largest first; the
 # label of bench_tokenizer's output).
 DEFAULT_JOINT_COUNTS = [24] * 9 + [23] * 7
+
+# --config small: TokenizerConfig::named("small") at the main job's median padded joint count
+# (bench_tokenizer's tokenizer_small/*: 57 joints, its windows' real joints in its label).
+CONFIGS = {
+    "reference": dict(B=16, T=64, J=24, D=128, ENC_BLOCKS=3, DEC_BLOCKS=3, LR=2e-4, joints=DEFAULT_JOINT_COUNTS),
+    "small": dict(B=16, T=32, J=57, D=64, ENC_BLOCKS=2, DEC_BLOCKS=2, LR=1e-3, joints=[57] * 6 + [56] * 9 + [55]),
+}
+
+
+def tokenizer_flops(b, t, j):
+    """bench/bench_tokenizer.cpp's tokenizer_flops (matrix products, 2 FLOP per multiply-add):
+    (training step, encode+decode) at the module's configuration."""
+    d, f, h, k = D, FF_MULT * D, HEADS, PARTS
+    dh, ts = d / h, t / DOWNSAMPLE
+    r = b * ts * j
+
+    def linear(rows, i, o):
+        return 2 * rows * i * o
+
+    def self_attention(n, length):
+        return linear(n * length, d, 3 * d) + linear(n * length, d, d) + 2 * 2 * n * h * length * length * dh
+
+    block = self_attention(b * ts, j) + self_attention(b * j, ts) + linear(r, d, f) + linear(r, f, d)
+    n, convs, length = b * j, 0.0, t
+    while length > ts:
+        convs += 2 * (n * length / 2) * (d * 4) * d
+        length /= 2
+    length = ts
+    while length < t:
+        convs += 2 * (n * length) * d * (d * 4)
+        length *= 2
+    forward = (linear(b * t * j, 13, d) + 2 * linear(b * j, 52, d) + convs + (ENC_BLOCKS + DEC_BLOCKS) * block
+               + linear(b * ts * k, d, d) + linear(r, d, 2 * d) + 2 * 2 * b * ts * h * k * j * dh + linear(b * ts * k, d, d)
+               + linear(b * ts * k, d, d)
+               + linear(r, d, d) + linear(b * ts * k, d, 2 * d) + 2 * 2 * b * ts * h * j * k * dh + linear(r, d, d)
+               + linear(r, d, f) + linear(r, f, d) + linear(b * t * j, d, 13))
+    rvq = RVQ_LAYERS * 2 * (b * ts * k) * CODES * d
+    return 3 * forward + rvq, forward + rvq
 
 
 def time_embedding(steps, d):
@@ -398,9 +440,16 @@ def main():
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--iters", type=int, default=5)
-    ap.add_argument("--joint-counts", type=int, nargs="+", default=DEFAULT_JOINT_COUNTS,
-                    help="real joints of each of the B windows (padded to 24)")
+    ap.add_argument("--config", choices=sorted(CONFIGS), default="reference",
+                    help="reference (DESIGN.md's) or small (the main job's, at its median padded joint count)")
+    ap.add_argument("--joint-counts", type=int, nargs="+", default=None,
+                    help="real joints of each of the B windows (default: the configuration's C++ batch)")
     args = ap.parse_args()
+    global B, T, J, D, ENC_BLOCKS, DEC_BLOCKS, LR
+    c = CONFIGS[args.config]
+    B, T, J, D, ENC_BLOCKS, DEC_BLOCKS, LR = c["B"], c["T"], c["J"], c["D"], c["ENC_BLOCKS"], c["DEC_BLOCKS"], c["LR"]
+    if args.joint_counts is None:
+        args.joint_counts = c["joints"]
     if len(args.joint_counts) != B or max(args.joint_counts) > J:
         sys.exit(f"--joint-counts: {B} values <= {J}")
     print(f"torch {torch.__version__}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}",
@@ -435,15 +484,17 @@ def main():
         return model.decode_codes(codes, sk)
 
     # FLOP counts of bench/bench_tokenizer.cpp's tokenizer_flops at this configuration.
-    flops = {"train_step": 84.743028736e9, "encode_decode": 28.963504128e9}
+    train_flops, inference_flops = tokenizer_flops(B, T, J)
+    flops = {"train_step": train_flops, "encode_decode": inference_flops}
     rows = []
     for t in args.threads:
         torch.set_num_threads(t)
         for name, fn in (("train_step", train_step), ("encode_decode", encode_decode)):
             med, best = median_time(fn, args.warmup, args.iters)
-            rows.append({"benchmark": f"tokenizer/{name}", "torch_threads": t, "seconds": med, "min_seconds": best,
+            bench_name = f"tokenizer/{name}" if args.config == "reference" else f"tokenizer_{args.config}/{name}"
+            rows.append({"benchmark": bench_name, "torch_threads": t, "seconds": med, "min_seconds": best,
                          "gflop_per_s": flops[name] / med * 1e-9})
-            print(f"tokenizer/{name:14s} threads {t}  {med:8.3f} s  (min {best:.3f})", flush=True)
+            print(f"{bench_name:30s} threads {t}  {med:8.3f} s  (min {best:.3f})", flush=True)
     print("\n| benchmark | torch threads | s / iteration (median) | min | GFLOP/s |\n|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['benchmark']} | {r['torch_threads']} | {r['seconds']:.3f} | {r['min_seconds']:.3f} | "
