@@ -81,11 +81,13 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
       double root_turn = 0;  // degrees the root's standing rotation is from upright (CanonicalFrame::root_standing)
       PartSlots slots;
       if (d.motion.frames() > 0) {
-        const CanonicalClip c = canonicalize_rig(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0);
+        StandingPose standing;  // computed once, read by the canonical frame, the slots and the report
+        const CanonicalClip c =
+            canonicalize_rig(sk, d.motion, d.motion.fps() > 0 ? d.motion.fps() : 20.0, RigFacing::rig_left, &standing);
         up = c.frame.up_axis;
         left = c.frame.root_left;
-        bind_pose = degenerate_bind_pose(c);
-        const auto source = standing_pose(c).source;
+        bind_pose = degenerate_bind_pose(c, standing);
+        const auto source = standing.source;
         body_from = source == StandingPose::rest            ? "rest pose"
                     : source == StandingPose::rest_stood_up ? "rest pose turned upright (it is authored lying down or on its side)"
                     : source == StandingPose::offsets       ? "offsets"
@@ -93,7 +95,7 @@ int cmd_inspect(const std::vector<std::string>& files, bool json, bool lenient) 
         scale = c.frame.scale;
         const Mat3& rs = c.frame.root_standing;
         root_turn = std::acos(std::clamp((rs[0][0] + rs[1][1] + rs[2][2] - 1) / 2, -1.0, 1.0)) * 180 / std::numbers::pi;
-        slots = part_slots(c);
+        slots = part_slots(c, standing);
       } else {
         slots = part_slots(sk);
       }

@@ -8477,13 +8477,12 @@ inline NameSlotHint name_slot_hint(const NormalizedName& n) {
            !leg_word)
     h.kind = NameKind::head;
   else if (has({"hind", "rear"}) || (has({"back"}) && leg_word)) h.kind = NameKind::hind;
-  else if (has({"front", "fore", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow", "wrist",
-                "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer", "chela"})) {
+  else if (const bool front_word = has({"front", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar",
+                                         "shoulder", "elbow", "wrist", "hand", "palm", "metacarpal", "finger", "fingers", "thumb",
+                                         "pinky", "wing", "claw", "pincer", "chela"});
+           front_word || has({"fore"})) {
     h.kind = NameKind::front;
-    h.fore_foot = leg_word && has({"fore"}) &&
-                  !has({"front", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow",
-                        "wrist", "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer",
-                        "chela"});
+    h.fore_foot = !front_word && leg_word;  // "fore" alone beside a foot word
   }
   else if (leg_word || (has({"hip"}) && n.side != NameSide::none)) h.kind = NameKind::leg;  // SMPL's L_Hip: the thigh
   else if (n.side == NameSide::none && has({"hips", "pelvis", "root"})) h.kind = NameKind::root;
@@ -19983,10 +19982,15 @@ inline void check_job_size(const Collective& job, long long batch, const std::st
 // the losses, the logging and what its checkpoint holds beyond that.
 //
 //   class MyTrainer : public samor::model::TrainingLoop<float> {
-//     MyTrainer(...) : TrainingLoop({"my.prefix", "MyTrainer", lr, warmup, clip, steps}, adam, seed) {
+//    public:
+//     MyTrainer(...) : TrainingLoop({"my", "MyTrainer", lr, warmup, clip, steps}, adam_options, seed), model_(...) {
 //       attach(nn::parameters<float>(model_), nn::buffers<float>(model_));
 //     }
-//     Log step() { auto l = model_.losses(tape(), sample(data_rng()), ...); auto u = update(l.total); ... }
+//     Log step() {
+//       auto l = model_.losses(fresh_tape(), sample(data_rng()));  // this trainer's batch and losses
+//       const UpdateLog u = update(l.total);                      // backward, job sum, clip, Adam, ++step
+//       return {steps(), u.lr, u.total};
+//     }
 //   };
 
 #include <algorithm>
@@ -20098,7 +20102,6 @@ class TrainingLoop {
   Rng& data_rng() noexcept { return data_rng_; }
   const std::vector<nn::ParamRef<T>>& params() const noexcept { return params_; }
   const std::vector<nn::ParamRef<T>>& buffers() const noexcept { return buffers_; }
-  const LoopSettings& settings() const noexcept { return settings_; }
 
   /// The run's part of a checkpoint: the step, the batch generator, the plan, the clock and the
   /// job that wrote it (any job size may resume it). The trainer adds its configuration and
@@ -21374,13 +21377,14 @@ namespace samor {
 inline io::ViewClip view_clip(const Clip& clip, std::string name = {}) {
   if (clip.frames() < 1) throw error("samor::view_clip: " + clip.name() + " has no frames to show");
   const double fps = clip.fps() > 0 ? clip.fps() : 30.0;
-  const CanonicalClip c = canonicalize_rig(clip.skeleton(), clip.motion(), fps);
+  StandingPose standing;
+  const CanonicalClip c = canonicalize_rig(clip.skeleton(), clip.motion(), fps, RigFacing::rig_left, &standing);
   io::ViewClip v;
   v.name = name.empty() ? clip.name() : std::move(name);
   v.positions = c.positions;
   v.parents.assign(clip.skeleton().parents.begin(), clip.skeleton().parents.end());
   v.joint_names = clip.skeleton().names;
-  for (PartSlot s : part_slots(c).hard) v.slots.push_back(static_cast<int>(s));
+  for (PartSlot s : part_slots(c, standing).hard) v.slots.push_back(static_cast<int>(s));
   v.fps = fps;
   return v;
 }

@@ -96,6 +96,9 @@ with tempfile.TemporaryDirectory() as tmp:
     same_as_tool("samor_edit", [edit, clips[0], "waves its arms", "front_left,front_right", edit_ex], edit_ex,
                  ["edit", "--source", clips[0], "--text", "waves its arms", "--parts", "front_left,front_right",
                   "--out", edit_cli], edit_cli)
+    p = run(generate, clips[1], "walks", "three", os.path.join(tmp, "bad.bvh"), expect=1)
+    check(p.returncode == 1 and "SECONDS" in p.stderr and "three" in p.stderr and not os.path.exists(os.path.join(tmp, "bad.bvh")),
+          "samor_generate refuses SECONDS that is no number, saying which argument")
     p = run(edit, clips[0], "waves", "wings_only", os.path.join(tmp, "bad.bvh"), expect=1)
     check(p.returncode == 1 and "wings_only" in p.stderr and not os.path.exists(os.path.join(tmp, "bad.bvh")),
           "samor_edit refuses an unknown slot by name and writes nothing")

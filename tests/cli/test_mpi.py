@@ -56,6 +56,17 @@ def ran(p, what):
     return p.returncode == 0
 
 
+def finish(job, timeout=60):
+    """A running job's output once it ends, killed after `timeout` s: (stdout, stderr, ended by itself)."""
+    try:
+        out, err = job.communicate(timeout=timeout)
+        return out, err, True
+    except subprocess.TimeoutExpired:
+        job.kill()
+        out, err = job.communicate()
+        return out, err, False
+
+
 def rows(path):
     lines = open(path).read().split("\n")
     head = lines[0].split(",")
@@ -172,13 +183,7 @@ with tempfile.TemporaryDirectory() as tmp:
     if victim:
         time.sleep(1.0)
         os.kill(victim, signal.SIGKILL)
-    try:
-        out, err = job.communicate(timeout=60)
-        ended = True
-    except subprocess.TimeoutExpired:
-        job.kill()
-        out, err = job.communicate()
-        ended = False
+    out, err, ended = finish(job)
     check(ended and job.returncode != 0, f"killing process 1 ends the job, non-zero (exit {job.returncode})")
     check("signal 9" in err or "Killed" in err, "the launcher says which process died and how")
     # The checkpoint opens and a resume takes one more step from it.
@@ -198,13 +203,7 @@ with tempfile.TemporaryDirectory() as tmp:
         time.sleep(0.1)
     os.remove(os.path.join(lone, "log.csv"))
     os.makedirs(os.path.join(lone, "log.csv", "in_the_way"))
-    try:
-        out, err = job.communicate(timeout=60)
-        ended = True
-    except subprocess.TimeoutExpired:
-        job.kill()
-        out, err = job.communicate()
-        ended = False
+    out, err, ended = finish(job)
     check(ended and job.returncode != 0 and "[process 0 of 2]" in err and "log.csv" in err,
           f"an error on process 0 alone ends the job, naming the process and the file (exit {job.returncode})")
 

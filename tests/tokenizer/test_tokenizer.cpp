@@ -392,24 +392,34 @@ double decoder_slot_agreement(model::PartTokenizer<float>& tok, const model::Tra
 
 }  // namespace
 
+// `steps` steps straight against half of them, a checkpoint at `path`, a fresh trainer resumed
+// from it and the other half: every step's total loss the same, and finite.
+static void check_resumes_exactly(const model::TokenizerConfig& cfg, const model::TrainingData& d, int steps,
+                           const std::filesystem::path& path) {
+  model::TokenizerTrainer straight(cfg, d, 5, steps);
+  std::vector<double> a, b;
+  for (int i = 0; i < steps; ++i) a.push_back(straight.step().total);
+  {
+    model::TokenizerTrainer first(cfg, d, 5, steps);
+    for (int i = 0; i < steps / 2; ++i) b.push_back(first.step().total);
+    first.save(path);
+  }
+  model::TokenizerTrainer second(cfg, d, 5, steps);
+  second.resume(path);
+  CHECK(second.steps() == steps / 2);
+  for (int i = steps / 2; i < steps; ++i) b.push_back(second.step().total);
+  for (int i = 0; i < steps; ++i) {
+    CHECK(a[static_cast<std::size_t>(i)] == b[static_cast<std::size_t>(i)]);
+    CHECK(std::isfinite(a[static_cast<std::size_t>(i)]));
+  }
+}
+
 TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterrupted run)", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   cfg.batch = 4;
   const auto d = tiny_data(30, 11);
   const auto path = std::filesystem::temp_directory_path() / ("samor_resume_" + std::to_string(::getpid()) + ".safetensors");
-  model::TokenizerTrainer straight(cfg, d, 5, 8);
-  std::vector<double> a, b;
-  for (int i = 0; i < 8; ++i) a.push_back(straight.step().total);
-  {
-    model::TokenizerTrainer first(cfg, d, 5, 8);
-    for (int i = 0; i < 4; ++i) b.push_back(first.step().total);
-    first.save(path);
-  }
-  model::TokenizerTrainer second(cfg, d, 5, 8);
-  second.resume(path);
-  CHECK(second.steps() == 4);
-  for (int i = 0; i < 4; ++i) b.push_back(second.step().total);
-  for (int i = 0; i < 8; ++i) CHECK(a[static_cast<std::size_t>(i)] == b[static_cast<std::size_t>(i)]);
+  check_resumes_exactly(cfg, d, 8, path);
   // A checkpoint of another configuration is refused, naming the file.
   auto other = cfg;
   other.d_model = 16;
@@ -447,19 +457,7 @@ TEST_CASE("trainer: batches drawn from joint groups train and resume exactly", "
   cfg.joint_groups = 3;
   const auto d = tiny_data(30, 12);
   const auto path = std::filesystem::temp_directory_path() / ("samor_groups_" + std::to_string(::getpid()) + ".safetensors");
-  model::TokenizerTrainer straight(cfg, d, 5, 6);
-  std::vector<double> a, b;
-  for (int i = 0; i < 6; ++i) a.push_back(straight.step().total);
-  {
-    model::TokenizerTrainer first(cfg, d, 5, 6);
-    for (int i = 0; i < 3; ++i) b.push_back(first.step().total);
-    first.save(path);
-  }
-  model::TokenizerTrainer second(cfg, d, 5, 6);
-  second.resume(path);
-  for (int i = 0; i < 3; ++i) b.push_back(second.step().total);
-  for (int i = 0; i < 6; ++i) CHECK(a[static_cast<std::size_t>(i)] == b[static_cast<std::size_t>(i)]);
-  for (double v : a) CHECK(std::isfinite(v));
+  check_resumes_exactly(cfg, d, 6, path);
   // Another grouping is another configuration: resuming with it is refused by name.
   auto ungrouped = cfg;
   ungrouped.joint_groups = 1;

@@ -21,13 +21,14 @@ namespace samor {
 inline io::ViewClip view_clip(const Clip& clip, std::string name = {}) {
   if (clip.frames() < 1) throw error("samor::view_clip: " + clip.name() + " has no frames to show");
   const double fps = clip.fps() > 0 ? clip.fps() : 30.0;
-  const CanonicalClip c = canonicalize_rig(clip.skeleton(), clip.motion(), fps);
+  StandingPose standing;
+  const CanonicalClip c = canonicalize_rig(clip.skeleton(), clip.motion(), fps, RigFacing::rig_left, &standing);
   io::ViewClip v;
   v.name = name.empty() ? clip.name() : std::move(name);
   v.positions = c.positions;
   v.parents.assign(clip.skeleton().parents.begin(), clip.skeleton().parents.end());
   v.joint_names = clip.skeleton().names;
-  for (PartSlot s : part_slots(c).hard) v.slots.push_back(static_cast<int>(s));
+  for (PartSlot s : part_slots(c, standing).hard) v.slots.push_back(static_cast<int>(s));
   v.fps = fps;
   return v;
 }

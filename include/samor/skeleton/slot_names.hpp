@@ -65,13 +65,12 @@ inline NameSlotHint name_slot_hint(const NormalizedName& n) {
            !leg_word)
     h.kind = NameKind::head;
   else if (has({"hind", "rear"}) || (has({"back"}) && leg_word)) h.kind = NameKind::hind;
-  else if (has({"front", "fore", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow", "wrist",
-                "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer", "chela"})) {
+  else if (const bool front_word = has({"front", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar",
+                                         "shoulder", "elbow", "wrist", "hand", "palm", "metacarpal", "finger", "fingers", "thumb",
+                                         "pinky", "wing", "claw", "pincer", "chela"});
+           front_word || has({"fore"})) {
     h.kind = NameKind::front;
-    h.fore_foot = leg_word && has({"fore"}) &&
-                  !has({"front", "foreleg", "arm", "upperarm", "forearm", "lowerarm", "clavicle", "collar", "shoulder", "elbow",
-                        "wrist", "hand", "palm", "metacarpal", "finger", "fingers", "thumb", "pinky", "wing", "claw", "pincer",
-                        "chela"});
+    h.fore_foot = !front_word && leg_word;  // "fore" alone beside a foot word
   }
   else if (leg_word || (has({"hip"}) && n.side != NameSide::none)) h.kind = NameKind::leg;  // SMPL's L_Hip: the thigh
   else if (n.side == NameSide::none && has({"hips", "pelvis", "root"})) h.kind = NameKind::root;

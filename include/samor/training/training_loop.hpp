@@ -8,10 +8,15 @@
 // the losses, the logging and what its checkpoint holds beyond that.
 //
 //   class MyTrainer : public samor::model::TrainingLoop<float> {
-//     MyTrainer(...) : TrainingLoop({"my.prefix", "MyTrainer", lr, warmup, clip, steps}, adam, seed) {
+//    public:
+//     MyTrainer(...) : TrainingLoop({"my", "MyTrainer", lr, warmup, clip, steps}, adam_options, seed), model_(...) {
 //       attach(nn::parameters<float>(model_), nn::buffers<float>(model_));
 //     }
-//     Log step() { auto l = model_.losses(tape(), sample(data_rng()), ...); auto u = update(l.total); ... }
+//     Log step() {
+//       auto l = model_.losses(fresh_tape(), sample(data_rng()));  // this trainer's batch and losses
+//       const UpdateLog u = update(l.total);                      // backward, job sum, clip, Adam, ++step
+//       return {steps(), u.lr, u.total};
+//     }
 //   };
 
 #include <algorithm>
@@ -130,7 +135,6 @@ class TrainingLoop {
   Rng& data_rng() noexcept { return data_rng_; }
   const std::vector<nn::ParamRef<T>>& params() const noexcept { return params_; }
   const std::vector<nn::ParamRef<T>>& buffers() const noexcept { return buffers_; }
-  const LoopSettings& settings() const noexcept { return settings_; }
 
   /// The run's part of a checkpoint: the step, the batch generator, the plan, the clock and the
   /// job that wrote it (any job size may resume it). The trainer adds its configuration and
