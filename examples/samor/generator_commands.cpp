@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
-// samor train-generator / generate / edit / eval-generator: the MaskGIT generator over a
-// trained tokenizer's codes from the command line. A generator directory holds
+// samor train-generator / generate / edit / eval-generator / train-evaluator: the MaskGIT
+// generator over a trained tokenizer's codes from the command line, and the independent
+// evaluator that grades what it generates. A generator directory holds
 // checkpoint.safetensors (the model, its configuration, the optimizer and generator states,
 // the tokenizer it was trained on), config.json, log.csv, validation.csv and loss.png.
 
@@ -9,6 +10,7 @@
 #include "common.hpp"
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <map>
 #include <set>
@@ -25,7 +27,7 @@
 namespace samor_cli {
 
 struct GeneratorCommands {
-  CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr, *export_ = nullptr;
+  CLI::App *train = nullptr, *generate = nullptr, *edit = nullptr, *eval = nullptr, *export_ = nullptr, *train_evaluator = nullptr;
   std::string tokenizer_ref;  // export-generator
   std::string tokenizer, out, config = "small", text_table;
   data::ClipSource clips = [] {
@@ -46,6 +48,14 @@ struct GeneratorCommands {
   int eval_count = 200;
   std::uint64_t eval_seed = 99;
   bool json = false, lenient = false;
+  // train-evaluator / eval-generator --evaluator
+  std::string evaluator, evaluator_config = "small";
+  data::ClipSource evaluator_clips = [] {
+    data::ClipSource s;
+    s.zoo_count = 4000;
+    s.validation_fraction = 0.1;
+    return s;
+  }();
 };
 
 namespace {
@@ -279,6 +289,92 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// samor train-evaluator
+// ---------------------------------------------------------------------------------------------
+
+// The independent evaluator: motion and text encoders trained contrastively on captioned clips,
+// apart from any generator. EVAL_DIR holds checkpoint.safetensors (resumable), evaluator.safetensors
+// (its shipped form, what eval-generator --evaluator reads), config.json, log.csv,
+// validation.csv and accuracy.png.
+int cmd_train_evaluator(GeneratorCommands& c) {
+  if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.steps = 4000;
+  if (c.threads > 0) set_num_threads(c.threads);
+  const std::string who = "samor train-evaluator";
+  const fs::path run(c.out), ckpt = run / "checkpoint.safetensors", shipped = run / "evaluator.safetensors";
+  fs::create_directories(run);
+  clean_run_directory(run, who);
+  if (!c.resume && fs::exists(ckpt)) throw error(who + ": " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
+  if (c.resume && !fs::exists(ckpt)) throw error(who + " --resume: " + ckpt.string() + " does not exist");
+  const auto cfg = eval::EvaluatorConfig::named(c.evaluator_config);
+  auto clips = training_clips_for(c.evaluator_clips, c.seed, cfg.fps, who);
+  auto data = model::evaluator_data(clips.train, clips.validation, cfg.window);
+  const std::size_t dropped = clips.train.size() + clips.validation.size() - data.train.size() - data.validation.size();
+  if (dropped > 0)
+    std::fprintf(stderr, "%s: %zu clips left out (no caption, or training clips shorter than the %lld-frame window)\n", who.c_str(),
+                 dropped, static_cast<long long>(cfg.window));
+  clips = {};
+  long long total = c.steps;
+  std::unique_ptr<model::EvaluatorTrainer> trainer;
+  if (c.resume) {
+    const auto f = io::SafetensorsFile::open(ckpt);
+    optim::RunPlan stored;
+    double stored_seconds = 0;
+    optim::restore_plan(f.metadata(), "evaluator", stored, stored_seconds);
+    total = stored.total_steps;
+    if (c.steps <= 0 && c.minutes <= 0) {
+      if (stored.total_steps > 0) c.steps = stored.total_steps;
+      else c.minutes = stored.time_budget > 0 ? stored.time_budget / 60 : 5;
+    }
+    trainer = std::make_unique<model::EvaluatorTrainer>(cfg, std::move(data), c.seed, total);
+    if (total <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
+    trainer->resume(ckpt);
+    std::fprintf(stderr, "%s: resumed %s at step %lld (%s trained)\n", who.c_str(), ckpt.string().c_str(), trainer->steps(),
+                 fmt_time(trainer->trained_seconds()).c_str());
+  } else {
+    trainer = std::make_unique<model::EvaluatorTrainer>(cfg, std::move(data), c.seed, total);
+    if (c.minutes > 0) trainer->plan_time(c.minutes * 60);
+  }
+  io::write_file_atomically(run / "config.json", nlohmann::json::parse(eval::to_json(cfg)).dump(2) + "\n");
+  std::fprintf(stderr, "%s: config %s, %lld parameters, %zu training clips, %zu validation clips (characters never trained on)\n",
+               who.c_str(), cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
+               trainer->data().train.size(), trainer->data().validation.size());
+  CsvLog log{run / "log.csv", {}, "step,lr,total,accuracy,grad_norm,seconds"};
+  CsvLog vlog{run / "validation.csv", {}, "step,clips,top1,top3,chance_top1"};
+  if (c.resume) {
+    log.load(trainer->steps());
+    vlog.load(trainer->steps());
+  }
+  const bool tty = isatty(fileno(stderr));
+  const long long first = trainer->steps();
+  TrainLoop loop{who, c.steps > 0 ? c.steps : 0, c.stop_at, c.validate_every, c.checkpoint_every, c.minutes * 60};
+  const double took = run_train_loop(
+      loop, job(), *trainer, log, vlog,
+      [&](const model::EvaluatorStepLog& s) {
+        return std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.accuracy, 4) + "," +
+               fmt(s.grad_norm, 4) + "," + fmt(s.seconds, 4);
+      },
+      [&](const model::EvaluatorStepLog& s) { return "InfoNCE " + fmt(s.total) + " batch accuracy " + fmt(s.accuracy, 3); },
+      [&] {
+        const auto v = trainer->validate();
+        vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.clips) + "," + fmt(v.top1, 6) + "," + fmt(v.top3, 6) +
+                            "," + fmt(v.chance_top1, 6));
+        std::fprintf(stderr, "%svalidation at step %lld: R-precision top-1 %.3f, top-3 %.3f over %lld clips (chance %.3f)\n",
+                     tty ? "\r\033[K" : "", v.step, v.top1, v.top3, static_cast<long long>(v.clips), v.chance_top1);
+      },
+      [&] {
+        log.save();
+        vlog.save();
+        trainer->save(ckpt);
+        eval::save_evaluator(shipped, trainer->model(), trainer->steps());
+        write_loss_plot(run / "accuracy.png", log, vlog, 3, 2, "train in-batch accuracy", "validation R-precision top-1");
+      });
+  std::printf("trained %lld steps in %s; evaluator: %s (checkpoint %s); logs: %s, %s\n", trainer->steps() - first,
+              fmt_time(took).c_str(), shipped.string().c_str(), ckpt.string().c_str(), (run / "log.csv").string().c_str(),
+              (run / "validation.csv").string().c_str());
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
 // samor eval-generator
 // ---------------------------------------------------------------------------------------------
 
@@ -290,9 +386,40 @@ Tensor<double, dynamic_shape<2>> rows_as_double(const std::vector<Tensor<float, 
   return out;
 }
 
+// The evaluator eval-generator grades with: the one named (its folder's evaluator.safetensors, or
+// a file), else the shipped one where it exists, else none (said).
+std::unique_ptr<eval::MotionTextEvaluator<float>> load_evaluator_for(const GeneratorCommands& c, fs::path& file) {
+  const std::string who = "samor eval-generator";
+  std::error_code ec;
+  if (!c.evaluator.empty()) {
+    file = fs::is_directory(c.evaluator, ec) ? fs::path(c.evaluator) / "evaluator.safetensors" : fs::path(c.evaluator);
+    if (!fs::is_regular_file(file, ec)) throw error(who + ": --evaluator " + c.evaluator + ": no evaluator at " + file.string());
+  } else {
+    const auto dir = shipped_model_dir();
+    if (dir.empty() || !fs::is_regular_file(dir / "evaluator.safetensors", ec)) {
+      std::fprintf(stderr, "%s: no independent evaluator (none shipped at '%s'; train one with samor train-evaluator and pass "
+                           "--evaluator): only the generator's own retrieval space is reported\n",
+                   who.c_str(), (dir / "evaluator.safetensors").string().c_str());
+      return nullptr;
+    }
+    file = dir / "evaluator.safetensors";
+    std::fprintf(stderr, "%s: using the shipped evaluator %s\n", who.c_str(), file.string().c_str());
+  }
+  return std::move(eval::load_evaluator(file).model);
+}
+
 int cmd_eval(GeneratorCommands& c) {
   if (c.threads > 0) set_num_threads(c.threads);
   auto generator = load_generator(c, "samor eval-generator");
+  fs::path evaluator_file;
+  auto evaluator = load_evaluator_for(c, evaluator_file);
+  if (evaluator && std::abs(evaluator->config().fps - generator.tokenizer().fps()) > 1e-9)
+    throw error("samor eval-generator: the evaluator reads clips at " + fmt(evaluator->config().fps) + " fps, the generator's tokenizer at " +
+                fmt(generator.tokenizer().fps()));
+  // What the evaluator reads of each clip (descriptors (frames, 123)): as captured, through its
+  // tokens and back (the tokenizer's share of the loss), and generated from its caption.
+  std::vector<Tensor<float, dynamic_shape<2>>> d_real, d_recon, d_gen;
+  std::vector<std::string> captions;
   const fs::path gen_file = generator.file();
   auto& g = generator.model();
   const double fps = generator.tokenizer().fps();
@@ -338,6 +465,17 @@ int cmd_eval(GeneratorCommands& c) {
     zr.push_back(g.motion_embedding(tape, base_of(real), {S}, S).value().eval());
     zg.push_back(g.motion_embedding(tape, base_of(gen), {S}, S).value().eval());
     zt.push_back(g.text_embedding(tape, tape.constant(cond.text)).value().eval());
+    if (evaluator) {
+      // The same span of each: the generated clip's S token steps (the real clip cropped to them).
+      const index_t frames = std::min(clip.frames(), S * generator.tokenizer().downsample());
+      auto described = [&](const Tensor<float, dynamic_shape<3>>& f) {
+        return eval::motion_descriptor(slice(f, 0, 0, std::min(frames, f.extents()[0])).eval(), clip.slots.labels, clip.rest);
+      };
+      d_real.push_back(described(clip.features));
+      d_recon.push_back(described(codec.decode_sequence(real, clip)));
+      d_gen.push_back(described(codec.decode_sequence(gen, clip)));
+      captions.push_back(clip.caption);
+    }
     group.push_back(caption_ids.emplace(clip.caption, static_cast<index_t>(caption_ids.size())).first->second);
     if (tty) std::fprintf(stderr, "\r\033[Ksamor eval-generator: %s %zu/%zu", progress_bar(static_cast<double>(i + 1) / static_cast<double>(clips.size())).c_str(), i + 1, clips.size());
   }
@@ -364,16 +502,58 @@ int cmd_eval(GeneratorCommands& c) {
                         {"real_top1", rp_real.top1}, {"real_top3", rp_real.top3}, {"chance_top1", 1.0 / static_cast<double>(pool)}};
   out["diversity"] = {{"generated", div_gen}, {"real", div_real}};
   out["frechet"] = {{"generated_vs_real", fid}, {"real_half_vs_half", fid_real}};
+  // The independent evaluator's figures (same pool, groups and distractor seed for every set).
+  struct Graded {
+    eval::RetrievalScore real, recon, gen;
+    double div_real = 0, div_recon = 0, div_gen = 0, fid_recon = 0, fid_gen = 0, fid_floor = 0;
+  } ev;
+  if (evaluator) {
+    const auto M = evaluator->embed_motions(d_real), C = evaluator->embed_motions(d_recon), Gm = evaluator->embed_motions(d_gen);
+    const auto Tx = evaluator->embed_texts(captions);
+    auto graded = [&](const Tensor<double, dynamic_shape<2>>& m) {
+      Rng r(c.gen.seed + 17);
+      return eval::r_precision(m, Tx, pool, r, group);
+    };
+    ev.real = graded(M);
+    ev.recon = graded(C);
+    ev.gen = graded(Gm);
+    Rng dr(c.gen.seed + 29);
+    ev.div_real = eval::diversity(M, pairs, dr);
+    ev.div_recon = eval::diversity(C, pairs, dr);
+    ev.div_gen = eval::diversity(Gm, pairs, dr);
+    ev.fid_recon = eval::frechet_distance(C, M);
+    ev.fid_gen = eval::frechet_distance(Gm, M);
+    const Tensor<double, dynamic_shape<2>> m1 = slice(M, 0, 0, half).eval(), m2 = slice(M, 0, half, 2 * half).eval();
+    ev.fid_floor = eval::frechet_distance(m1, m2);
+    out["evaluator"] = {{"file", evaluator_file.string()},
+                        {"r_precision", {{"pool", pool}, {"generated_top1", ev.gen.top1}, {"generated_top3", ev.gen.top3},
+                                         {"reconstructed_top1", ev.recon.top1}, {"reconstructed_top3", ev.recon.top3},
+                                         {"real_top1", ev.real.top1}, {"real_top3", ev.real.top3}}},
+                        {"diversity", {{"generated", ev.div_gen}, {"reconstructed", ev.div_recon}, {"real", ev.div_real}}},
+                        {"frechet", {{"generated_vs_real", ev.fid_gen}, {"reconstructed_vs_real", ev.fid_recon},
+                                     {"real_half_vs_half", ev.fid_floor}}}};
+  }
   out["timing"] = {{"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()},
                    {"generation_seconds", gen_seconds}, {"tokens_per_second", static_cast<double>(tokens) / std::max(gen_seconds, 1e-9)}};
   if (c.json) {
     std::printf("%s\n", json_text(out).c_str());
   } else {
     std::printf("%zu clips (%s)\n", clips.size(), data_name.c_str());
-    std::printf("R-precision (pool %lld): generated top-1 %.3f top-3 %.3f; real clips top-1 %.3f top-3 %.3f; chance %.3f\n",
-                static_cast<long long>(pool), rp_gen.top1, rp_gen.top3, rp_real.top1, rp_real.top3, 1.0 / static_cast<double>(pool));
-    std::printf("diversity: generated %.3f, real %.3f\n", div_gen, div_real);
-    std::printf("Frechet distance: generated vs real %.4f (real half vs half %.4f)\n", fid, fid_real);
+    if (evaluator) {
+      std::printf("independent evaluator (%s), on decoded motion:\n", evaluator_file.string().c_str());
+      std::printf("  R-precision (pool %lld): generated top-1 %.3f top-3 %.3f; reconstructed top-1 %.3f top-3 %.3f; real clips top-1 %.3f "
+                  "top-3 %.3f; chance %.3f\n",
+                  static_cast<long long>(pool), ev.gen.top1, ev.gen.top3, ev.recon.top1, ev.recon.top3, ev.real.top1, ev.real.top3,
+                  1.0 / static_cast<double>(pool));
+      std::printf("  diversity: generated %.3f, reconstructed %.3f, real %.3f\n", ev.div_gen, ev.div_recon, ev.div_real);
+      std::printf("  Frechet distance to the real clips: generated %.4f, reconstructed %.4f (real half vs half %.4f)\n", ev.fid_gen,
+                  ev.fid_recon, ev.fid_floor);
+    }
+    std::printf("%sR-precision (pool %lld): generated top-1 %.3f top-3 %.3f; real clips top-1 %.3f top-3 %.3f; chance %.3f\n",
+                evaluator ? "generator's own retrieval space, on base-layer codes:\n  " : "", static_cast<long long>(pool), rp_gen.top1,
+                rp_gen.top3, rp_real.top1, rp_real.top3, 1.0 / static_cast<double>(pool));
+    std::printf("%sdiversity: generated %.3f, real %.3f\n", evaluator ? "  " : "", div_gen, div_real);
+    std::printf("%sFrechet distance: generated vs real %.4f (real half vs half %.4f)\n", evaluator ? "  " : "", fid, fid_real);
     std::printf("generation: %.1f tokens/s\n", static_cast<double>(tokens) / std::max(gen_seconds, 1e-9));
   }
   return 0;
@@ -454,8 +634,31 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
       ->check(CLI::Range(4, 100000));
   v->add_option("--zoo-seed", c->eval_seed, "Seed of the held-out zoo clips")->capture_default_str();
   v->add_option("--bvh", c->source, "Evaluate on these BVH files (a file or a directory) instead of zoo clips");
+  v->add_option("--evaluator", c->evaluator,
+                "Independent evaluator (a train-evaluator directory or its evaluator.safetensors; default: the shipped one)");
   v->add_flag("--json", c->json, "Print JSON");
   add_sampling_options(v, *c);
+
+  auto* te = c->train_evaluator = app.add_subcommand(
+      "train-evaluator", "Train the independent evaluator of generated motion (motion and text encoders, contrastive, on captioned clips)");
+  te->add_option("--out", c->out, "Evaluator directory (checkpoint, evaluator.safetensors, config.json, log.csv, validation.csv, accuracy.png)")
+      ->required();
+  te->add_option("--config", c->evaluator_config, "tiny or small")->capture_default_str();
+  add_clip_source_options(te, c->evaluator_clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
+  auto* te_mins = te->add_option("--minutes", c->minutes, "Train for this long in all (the learning rate anneals over the time)");
+  te_mins->check(finite_positive(1e7));
+  auto* te_steps = te->add_option("--steps", c->steps, "Train until this step (cosine schedule over it; default 4000)")
+                       ->check(CLI::Range(1LL, 1000000000LL));
+  te_mins->excludes(te_steps);
+  te->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step; --resume continues")->check(CLI::Range(1LL, 1000000000LL));
+  te->add_option("--seed", c->seed, "Seed of data and initialization")->capture_default_str();
+  te->add_flag("--resume", c->resume, "Continue EVAL_DIR/checkpoint.safetensors exactly where it stopped");
+  te->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  te->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  add_threads_option(te, c->threads);
+  add_lenient_flag(te, c->evaluator_clips.lenient);
 
   auto* x = c->export_ = app.add_subcommand("export-generator", "Write a trained generator in its shipped form (weights only)");
   x->add_option("--generator", c->generator, "Generator directory or checkpoint")->required();
@@ -471,6 +674,7 @@ int run_generator_command(GeneratorCommands& c) {
   if (*c.generate) return cmd_generate(c, false);
   if (*c.edit) return cmd_generate(c, true);
   if (*c.eval) return cmd_eval(c);
+  if (*c.train_evaluator) return cmd_train_evaluator(c);
   return -1;
 }
 

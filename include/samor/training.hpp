@@ -9,3 +9,4 @@
 #include <samor/training/training_loop.hpp>
 #include <samor/training/tokenizer_trainer.hpp>
 #include <samor/training/generator_trainer.hpp>
+#include <samor/training/evaluator_trainer.hpp>

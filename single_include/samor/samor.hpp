@@ -16276,7 +16276,8 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
 // ---- end samor/data.hpp ----
 // ---- begin samor/eval.hpp ----
 // Evaluation: motion reconstruction metrics in normalized units; metrics of generated motion;
-// statistics of how a clip moves (the zoo against real capture).
+// statistics of how a clip moves (the zoo against real capture); the independent evaluator of
+// generated motion (a skeleton-agnostic motion descriptor, motion and text encoders trained apart).
 
 // ---- begin samor/eval/metrics.hpp ----
 // Motion reconstruction metrics (DESIGN.md, Metrics), on decoded joint positions in
@@ -16846,16 +16847,359 @@ inline double finite_quantile(std::vector<double> v, double q) {
 
 }  // namespace samor::eval
 // ---- end samor/eval/motion_statistics.hpp ----
-// ---- end samor/eval.hpp ----
-// ---- begin samor/model.hpp ----
-// The models, all in namespace samor::model: the part tokenizer (samor/tokenizer/), the
-// MaskGIT generator (samor/generator/) and their training (samor/training/).
+// ---- begin samor/eval/motion_descriptor.hpp ----
+// A description of motion that is the same size for every skeleton: what the independent
+// evaluator of generated motion reads (motion_text_evaluator.hpp). Whatever the rig, each frame
+// becomes descriptor_dim numbers from the clip codec's features (skeleton/features.hpp, canonical
+// units: extent 1, Y up, facing +Z) and the rig's part slots:
+//
+//   root (11):            facing change per frame, root height, root velocity (3) in the facing
+//                         frame, the root's 6D rotation (6)
+//   per part slot (8 x 14): present (1 when some joint of the rig has weight in the slot),
+//                         the slot's mean position (3) and velocity (3) relative to the root,
+//                         weighted by the joints' slot labels, its mean contact (1), and the
+//                         position (3) and velocity (3) of its tip: the joint of the slot farthest
+//                         from the root in the standing pose (a hand, a wing tip, a tail's end)
+//
+// A slot the rig lacks is all zeros. Joint 0 (the root) enters only the root's numbers. The
+// descriptor sees neither the tokenizer's codes nor its learned features, so a model that grades
+// generated motion through it does not grade the generator by the generator's own yardstick.
+//
+//   auto d = samor::eval::motion_descriptor(clip.features, clip.slots.labels, clip.rest);  // (T, 123)
 
-// ---- begin samor/tokenizer.hpp ----
-// The SAMoR part tokenizer: configuration, skeleton encoding (rest-pose anchors, joint names,
-// graph bias), graph blocks, pooling into K part tokens, residual vector quantization with one
-// shared codebook, decoding on any target rig, its losses, and whole clips through it.
+#include <cmath>
+#include <string>
+#include <vector>
 
+
+namespace samor::eval {
+
+inline constexpr index_t descriptor_root_dim = 11;
+inline constexpr index_t descriptor_slot_dim = 14;
+inline constexpr index_t descriptor_dim = descriptor_root_dim + part_slot_count * descriptor_slot_dim;  // 123
+
+/// features (T, J, 13) in canonical units (a clip's `features`, or a tokenizer's decoded
+/// features on that clip's rig), labels (J, 8) soft part-slot weights, rest (J, 3) the rig's
+/// standing pose -> (T, descriptor_dim). Throws shape_error when the shapes disagree.
+inline Tensor<float, dynamic_shape<2>> motion_descriptor(const Tensor<float, dynamic_shape<3>>& features,
+                                                         const Tensor<float, dynamic_shape<2>>& labels,
+                                                         const Tensor<float, dynamic_shape<2>>& rest) {
+  const index_t T = features.extents()[0], J = features.extents()[1];
+  if (features.extents()[2] != feature_dim) throw shape_error("samor::eval::motion_descriptor: features need 13 channels");
+  if (labels.extents()[0] != J || labels.extents()[1] != part_slot_count)
+    throw shape_error("samor::eval::motion_descriptor: labels " + shape_string(labels.extents()) + " for " + std::to_string(J) +
+                      " joints (expected (J, 8))");
+  if (rest.extents()[0] != J || rest.extents()[1] != 3)
+    throw shape_error("samor::eval::motion_descriptor: rest pose " + shape_string(rest.extents()) + " for " + std::to_string(J) +
+                      " joints (expected (J, 3))");
+  // Per slot: the total label weight and the tip (the hard member farthest from the root at rest).
+  std::vector<double> weight(part_slot_count, 0.0), tip_distance(part_slot_count, -1.0);
+  std::vector<index_t> tip(part_slot_count, -1);
+  for (index_t j = 1; j < J; ++j) {
+    int best = 0;
+    for (int s = 0; s < part_slot_count; ++s) {
+      weight[static_cast<std::size_t>(s)] += labels(j, s);
+      if (labels(j, s) > labels(j, best)) best = s;
+    }
+    if (!(labels(j, best) > 0)) continue;
+    double d2 = 0;
+    for (int a = 0; a < 3; ++a) d2 += (rest(j, a) - rest(0, a)) * (rest(j, a) - rest(0, a));
+    if (d2 > tip_distance[static_cast<std::size_t>(best)]) {
+      tip_distance[static_cast<std::size_t>(best)] = d2;
+      tip[static_cast<std::size_t>(best)] = j;
+    }
+  }
+  Tensor<float, dynamic_shape<2>> out({T, descriptor_dim});  // zeros
+  for (index_t t = 0; t < T; ++t) {
+    out(t, 0) = features(t, 0, 0);
+    out(t, 1) = features(t, 0, 1);
+    for (int a = 0; a < 3; ++a) out(t, 2 + a) = features(t, 0, 9 + a);
+    for (int a = 0; a < 6; ++a) out(t, 5 + a) = features(t, 0, 3 + a);
+    for (int s = 0; s < part_slot_count; ++s) {
+      const double w = weight[static_cast<std::size_t>(s)];
+      if (!(w > 0)) continue;
+      const index_t o = descriptor_root_dim + s * descriptor_slot_dim;
+      double acc[7] = {0, 0, 0, 0, 0, 0, 0};
+      for (index_t j = 1; j < J; ++j) {
+        const double l = labels(j, s);
+        if (l == 0) continue;
+        for (int a = 0; a < 3; ++a) {
+          acc[a] += l * features(t, j, a);
+          acc[3 + a] += l * features(t, j, 9 + a);
+        }
+        acc[6] += l * features(t, j, 12);
+      }
+      out(t, o) = 1;
+      for (int i = 0; i < 7; ++i) out(t, o + 1 + i) = static_cast<float>(acc[i] / w);
+      if (const index_t k = tip[static_cast<std::size_t>(s)]; k >= 0)
+        for (int a = 0; a < 3; ++a) {
+          out(t, o + 8 + a) = features(t, k, a);
+          out(t, o + 11 + a) = features(t, k, 9 + a);
+        }
+    }
+  }
+  return out;
+}
+
+}  // namespace samor::eval
+// ---- end samor/eval/motion_descriptor.hpp ----
+// ---- begin samor/eval/motion_text_evaluator.hpp ----
+// The independent evaluator of generated motion, as HumanML3D's evaluator is to text-to-motion:
+// a motion encoder and a text encoder trained contrastively (symmetric InfoNCE) on captioned
+// clips, apart from any generator, so that R-precision and the Frechet distance of generated
+// motion are measured in a space the generator never shaped.
+//
+//   motion: descriptors (B, L, 123) (motion_descriptor.hpp: any rig, the same size), standardized
+//           by the training set's statistics -> Linear -> GELU -> 2 x [Conv1d k4 s2 -> GELU]
+//           (L / 4 steps) -> mean over time -> LayerNorm -> Linear -> L2-normalized (B, E)
+//   text:   each caption's bag of hashed words, character trigrams and word pairs (its own
+//           table and salts, no transformer: not the generator's encoder) -> mean -> Linear ->
+//           GELU -> Linear -> L2-normalized (B, E)
+//
+// It reads motion, not tokens: a generated clip is graded after the tokenizer decodes it, as a
+// user would see it, and a real clip as it was captured.
+//
+//   samor::eval::MotionTextEvaluator<float> ev(samor::eval::EvaluatorConfig::named("small"), 1);
+//   auto zm = ev.embed_motions({samor::eval::motion_descriptor(clip.features, clip.slots.labels, clip.rest)});  // (1, E)
+//   auto zt = ev.embed_texts({clip.caption});                                                                   // (1, E)
+
+#include <algorithm>
+#include <cstdint>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+// ---- begin samor/generator/text_encoder.hpp ----
+// The built-in text encoder of the generator: a caption becomes lower-case words
+// ("A spider scuttles to the left, quickly!" -> a spider scuttles to the left quickly),
+// each word the mean of hashed rows for the word and its character trigrams (fastText style, as the joint names), plus a sinusoidal
+// word position, then a small pre-LN transformer with a padding mask and a masked mean over
+// the words, layer-normalized -> one (d) vector per caption. It is trained with the
+// generator; precomputed sentence vectors can replace it (text_table.hpp).
+
+#include <algorithm>
+#include <cctype>
+#include <string>
+#include <string_view>
+#include <vector>
+
+// ---- begin samor/tokenizer/name_embedding.hpp ----
+// Joint-name embeddings, fastText style: a normalized name ("left fore arm") becomes the
+// mean of learned rows for its word pieces, the character trigrams of each piece ("<fo",
+// "for", "ore", "re>") and its side, all hashed into one table. Row 0 is the learned
+// "unknown" embedding: a name without pieces, or every name of a skeleton hit by name
+// dropout, maps to it alone.
+//
+// The embedder is pluggable: anything with the same operator() (B skeletons' names ->
+// (B * Jmax, dim) rows) can replace it, e.g. a table of precomputed CLIP vectors.
+
+#include <cstdint>
+#include <string>
+#include <string_view>
+#include <vector>
+
+
+namespace samor::model {
+
+namespace detail {
+inline std::uint64_t fnv1a(std::string_view s, std::uint64_t h = 0xcbf29ce484222325ULL) noexcept {
+  for (unsigned char c : s) {
+    h ^= c;
+    h *= 0x100000001b3ULL;
+  }
+  return h;
+}
+}  // namespace detail
+
+/// The table rows a normalized name pools: side row (1 left, 2 right), then one row per word
+/// piece and per character trigram, hashed into rows 3 .. buckets - 1. No side and no
+/// pieces: the unknown row 0.
+inline std::vector<index_t> name_rows(const NormalizedName& n, index_t buckets) {
+  std::vector<index_t> rows;
+  const auto hashed = [&](std::string_view kind, std::string_view text) {
+    const std::uint64_t h = detail::fnv1a(text, detail::fnv1a(kind));
+    return static_cast<index_t>(3 + h % static_cast<std::uint64_t>(buckets - 3));
+  };
+  if (n.side == NameSide::left) rows.push_back(1);
+  if (n.side == NameSide::right) rows.push_back(2);
+  for (const auto& p : n.pieces) {
+    rows.push_back(hashed("w:", p));
+    const std::string framed = "<" + p + ">";
+    for (std::size_t i = 0; i + 3 <= framed.size(); ++i) rows.push_back(hashed("g:", std::string_view(framed).substr(i, 3)));
+  }
+  if (rows.empty()) rows.push_back(0);  // no name at all: unknown
+  return rows;
+}
+
+/// Learned name embeddings pooled per joint.
+template <class T>
+struct NameEmbedding {
+  Parameter<T, 2> table;  // (buckets, dim)
+
+  NameEmbedding(Rng& rng, index_t buckets, index_t dim) : table({buckets, dim}) {
+    if (buckets < 8) throw error("samor::model::NameEmbedding: needs at least 8 buckets");
+    fill_normal(table.value, rng, 0.0, 0.1);
+    table.zero_grad();
+  }
+  index_t buckets() const { return table.value.extents()[0]; }
+
+  /// names: B lists (at most Jmax each); dropped[b]: skeleton b's names are all unknown.
+  /// -> (B * Jmax, dim); padded joints get the unknown row (they are masked downstream).
+  Var<T, 2> operator()(Tape<T>& tape, const std::vector<std::vector<NormalizedName>>& names, index_t Jmax,
+                       const std::vector<bool>& dropped) {
+    std::vector<index_t> idx, off{0};
+    for (std::size_t b = 0; b < names.size(); ++b)
+      for (index_t j = 0; j < Jmax; ++j) {
+        const bool real = j < static_cast<index_t>(names[b].size());
+        if (real && !(b < dropped.size() && dropped[b])) {
+          const auto rows = name_rows(names[b][static_cast<std::size_t>(j)], buckets());
+          idx.insert(idx.end(), rows.begin(), rows.end());
+        } else {
+          idx.push_back(0);
+        }
+        off.push_back(static_cast<index_t>(idx.size()));
+      }
+    return embedding_bag_mean(tape.parameter(table), idx, off);
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "table"), table);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/name_embedding.hpp ----
+// ---- begin samor/tokenizer/time_embedding.hpp ----
+// Sinusoidal position features (Vaswani et al.): step t, channel pair i ->
+// sin(t f_i), cos(t f_i) with f_i = 10000^(-2 i / d). Used for time steps of the tokenizer
+// and the generator and for word positions of the text encoder.
+
+#include <cmath>
+#include <map>
+#include <utility>
+
+
+namespace samor::model {
+
+/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d). Computed once per (steps, d)
+/// and thread (every forward pass of a model asks for the same few shapes).
+inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
+  thread_local std::map<std::pair<index_t, index_t>, Tensor<float, dynamic_shape<2>>> cache;
+  const auto key = std::make_pair(steps, d);
+  if (const auto it = cache.find(key); it != cache.end()) return it->second;
+  Tensor<float, dynamic_shape<2>> e({steps, d});
+  for (index_t t = 0; t < steps; ++t)
+    for (index_t i = 0; i < d / 2; ++i) {
+      const double f = std::pow(10000.0, -2.0 * static_cast<double>(i) / static_cast<double>(d));
+      e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
+      e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
+    }
+  if (cache.size() < 64) cache.emplace(key, e);
+  return e;
+}
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/time_embedding.hpp ----
+
+namespace samor::model {
+
+/// The words of a text: maximal runs of letters and digits, lower-cased, in order.
+inline std::vector<std::string> text_words(std::string_view text) {
+  std::vector<std::string> out;
+  std::string cur;
+  for (char ch : text) {
+    const auto c = static_cast<unsigned char>(ch);
+    if (std::isalnum(c)) {
+      cur += static_cast<char>(std::tolower(c));
+    } else if (!cur.empty()) {
+      out.push_back(std::move(cur));
+      cur.clear();
+    }
+  }
+  if (!cur.empty()) out.push_back(std::move(cur));
+  return out;
+}
+
+/// The table rows one word pools: the word's own hashed row and one per character trigram of
+/// "<word>", all in rows 1 .. buckets - 1 (row 0 stands for padding).
+inline std::vector<index_t> word_rows(const std::string& word, index_t buckets) {
+  const auto hashed = [&](std::string_view kind, std::string_view s) {
+    return static_cast<index_t>(1 + detail::fnv1a(s, detail::fnv1a(kind)) % static_cast<std::uint64_t>(buckets - 1));
+  };
+  std::vector<index_t> rows{hashed("w:", word)};
+  const std::string framed = "<" + word + ">";
+  for (std::size_t i = 0; i + 3 <= framed.size(); ++i) rows.push_back(hashed("g:", std::string_view(framed).substr(i, 3)));
+  return rows;
+}
+
+template <class T>
+struct TextEncoder {
+  index_t d = 0, max_words = 24;
+  Parameter<T, 2> table;  // (buckets, d)
+  std::vector<nn::TransformerBlock<T>> blocks;
+  nn::LayerNorm<T> out_ln;
+
+  TextEncoder(Rng& rng, index_t buckets, index_t d_model, index_t heads, index_t layers, index_t ff_mult, index_t words)
+      : d(d_model), max_words(words), table({buckets, d_model}), out_ln(d_model) {
+    if (buckets < 8) throw error("samor::model::TextEncoder: needs at least 8 buckets");
+    fill_normal(table.value, rng, 0.0, 0.3);
+    table.zero_grad();
+    for (index_t i = 0; i < layers; ++i) blocks.emplace_back(rng, nn::BlockOptions{d_model, heads, ff_mult, 0.0});
+  }
+  index_t buckets() const { return table.value.extents()[0]; }
+
+  /// B captions -> (B, d). An empty caption encodes as one padding word.
+  Var<T, 2> operator()(Tape<T>& tape, const std::vector<std::string>& captions) {
+    const index_t B = static_cast<index_t>(captions.size());
+    std::vector<std::vector<std::string>> words(captions.size());
+    index_t L = 1;
+    for (std::size_t b = 0; b < captions.size(); ++b) {
+      words[b] = text_words(captions[b]);
+      if (static_cast<index_t>(words[b].size()) > max_words) words[b].resize(static_cast<std::size_t>(max_words));
+      L = std::max<index_t>(L, static_cast<index_t>(words[b].size()));
+    }
+    std::vector<index_t> idx, off{0};
+    Tensor<std::uint8_t, dynamic_shape<2>> pad({B, L});  // nonzero = padding
+    Tensor<T, dynamic_shape<3>> keep({B, L, 1});          // 1 / words on real words
+    for (index_t b = 0; b < B; ++b) {
+      const auto& w = words[static_cast<std::size_t>(b)];
+      const index_t n = static_cast<index_t>(w.size());
+      for (index_t l = 0; l < L; ++l) {
+        if (l < n) {
+          const auto rows = word_rows(w[static_cast<std::size_t>(l)], buckets());
+          idx.insert(idx.end(), rows.begin(), rows.end());
+          keep(b, l, 0) = T(1) / static_cast<T>(n);
+        } else {
+          idx.push_back(0);
+          pad(b, l) = n == 0 && l == 0 ? 0 : 1;  // an empty caption keeps one (padding-row) word
+          if (n == 0 && l == 0) keep(b, l, 0) = T(1);
+        }
+        off.push_back(static_cast<index_t>(idx.size()));
+      }
+    }
+    auto e = embedding_bag_mean(tape.parameter(table), idx, off);  // (B L, d)
+    auto h = reshape(e, extents_t<3>{B, L, d}) + tape.constant(cast<T>(reshape(time_embedding(L, d), extents_t<3>{1, L, d})));
+    for (auto& blk : blocks) h = blk(tape, h, {}, &pad);
+    auto pooled = sum(h * tape.constant(keep), 1);  // (B, d): mean over real words
+    return out_ln(tape, pooled);
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "table"), table);
+    for (std::size_t i = 0; i < blocks.size(); ++i) blocks[i].for_each_parameter(nn::join_name(prefix, "blocks." + std::to_string(i)), f);
+    out_ln.for_each_parameter(nn::join_name(prefix, "out_ln"), f);
+  }
+};
+
+}  // namespace samor::model
+// ---- end samor/generator/text_encoder.hpp ----
 // ---- begin samor/tokenizer/tokenizer_config.hpp ----
 // The part tokenizer's configuration: every width, count and loss weight, with the named
 // configurations `tiny` (tests), `small` (learns something useful in minutes on 2 cores) and
@@ -17156,124 +17500,308 @@ inline TokenizerConfig config_from_json(const std::string& text) {
 
 }  // namespace samor::model
 // ---- end samor/tokenizer/tokenizer_config.hpp ----
-// ---- begin samor/tokenizer/time_embedding.hpp ----
-// Sinusoidal position features (Vaswani et al.): step t, channel pair i ->
-// sin(t f_i), cos(t f_i) with f_i = 10000^(-2 i / d). Used for time steps of the tokenizer
-// and the generator and for word positions of the text encoder.
 
-#include <cmath>
-#include <map>
-#include <utility>
+namespace samor::eval {
 
+struct EvaluatorConfig {
+  std::string name = "small";
+  index_t d_model = 128;        // hidden width of both encoders
+  index_t embed_dim = 64;       // the shared space
+  index_t text_buckets = 8192;  // rows of the hashed text table
+  index_t max_words = 24;       // words of a caption read
+  index_t window = 48;          // frames of a training crop (the zoo's shortest clip)
+  index_t batch = 64;           // clips of distinct captions per step
+  double temperature = 0.1;     // of the InfoNCE logits
+  double lr = 1e-3;
+  long long warmup = 100;
+  double grad_clip = 1.0;
+  double weight_decay = 1e-4;
+  double fps = 20;              // frame rate of the clips it reads
 
-namespace samor::model {
-
-/// Sinusoidal embedding of time steps 0 .. steps - 1: (steps, d). Computed once per (steps, d)
-/// and thread (every forward pass of a model asks for the same few shapes).
-inline Tensor<float, dynamic_shape<2>> time_embedding(index_t steps, index_t d) {
-  thread_local std::map<std::pair<index_t, index_t>, Tensor<float, dynamic_shape<2>>> cache;
-  const auto key = std::make_pair(steps, d);
-  if (const auto it = cache.find(key); it != cache.end()) return it->second;
-  Tensor<float, dynamic_shape<2>> e({steps, d});
-  for (index_t t = 0; t < steps; ++t)
-    for (index_t i = 0; i < d / 2; ++i) {
-      const double f = std::pow(10000.0, -2.0 * static_cast<double>(i) / static_cast<double>(d));
-      e(t, 2 * i) = static_cast<float>(std::sin(static_cast<double>(t) * f));
-      e(t, 2 * i + 1) = static_cast<float>(std::cos(static_cast<double>(t) * f));
+  /// "tiny" (tests) or "small" (the shipped one).
+  static EvaluatorConfig named(const std::string& n) {
+    EvaluatorConfig c;
+    c.name = n;
+    if (n == "tiny") {
+      c.d_model = 32;
+      c.embed_dim = 16;
+      c.text_buckets = 512;
+      c.batch = 16;
+      c.window = 16;
+      c.warmup = 10;
+    } else if (n != "small") {
+      throw error("samor::eval::EvaluatorConfig: unknown configuration '" + n + "' (expected tiny or small)");
     }
-  if (cache.size() < 64) cache.emplace(key, e);
-  return e;
-}
-
-}  // namespace samor::model
-// ---- end samor/tokenizer/time_embedding.hpp ----
-// ---- begin samor/tokenizer/name_embedding.hpp ----
-// Joint-name embeddings, fastText style: a normalized name ("left fore arm") becomes the
-// mean of learned rows for its word pieces, the character trigrams of each piece ("<fo",
-// "for", "ore", "re>") and its side, all hashed into one table. Row 0 is the learned
-// "unknown" embedding: a name without pieces, or every name of a skeleton hit by name
-// dropout, maps to it alone.
-//
-// The embedder is pluggable: anything with the same operator() (B skeletons' names ->
-// (B * Jmax, dim) rows) can replace it, e.g. a table of precomputed CLIP vectors.
-
-#include <cstdint>
-#include <string>
-#include <string_view>
-#include <vector>
-
-
-namespace samor::model {
-
-namespace detail {
-inline std::uint64_t fnv1a(std::string_view s, std::uint64_t h = 0xcbf29ce484222325ULL) noexcept {
-  for (unsigned char c : s) {
-    h ^= c;
-    h *= 0x100000001b3ULL;
+    return c;
   }
-  return h;
-}
-}  // namespace detail
+  void validate() const {
+    if (d_model < 1 || embed_dim < 1) throw error("samor::eval::EvaluatorConfig: widths must be positive");
+    if (text_buckets < 8) throw error("samor::eval::EvaluatorConfig: needs at least 8 text buckets");
+    if (max_words < 1) throw error("samor::eval::EvaluatorConfig: max_words must be positive");
+    if (window < 4) throw error("samor::eval::EvaluatorConfig: window must be at least 4 frames");
+    if (batch < 2) throw error("samor::eval::EvaluatorConfig: the contrastive batch needs at least 2 clips");
+    if (!(temperature > 0) || !(lr > 0) || !(fps > 0)) throw error("samor::eval::EvaluatorConfig: temperature, lr and fps must be positive");
+  }
+};
 
-/// The table rows a normalized name pools: side row (1 left, 2 right), then one row per word
-/// piece and per character trigram, hashed into rows 3 .. buckets - 1. No side and no
-/// pieces: the unknown row 0.
-inline std::vector<index_t> name_rows(const NormalizedName& n, index_t buckets) {
-  std::vector<index_t> rows;
-  const auto hashed = [&](std::string_view kind, std::string_view text) {
-    const std::uint64_t h = detail::fnv1a(text, detail::fnv1a(kind));
-    return static_cast<index_t>(3 + h % static_cast<std::uint64_t>(buckets - 3));
+#define SAMOR_EVALUATOR_CONFIG_FIELDS(X) \
+  X(name) X(d_model) X(embed_dim) X(text_buckets) X(max_words) X(window) X(batch) X(temperature) X(lr) X(warmup) X(grad_clip) \
+  X(weight_decay) X(fps)
+
+/// The configuration as a JSON object string.
+inline std::string to_json(const EvaluatorConfig& c) {
+  nlohmann::ordered_json j;
+  j["format"] = "samor.evaluator_config";
+  j["version"] = 1;
+#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
+  SAMOR_EVALUATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  return j.dump();
+}
+
+/// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
+inline EvaluatorConfig evaluator_config_from_json(const std::string& text) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string("samor::eval::evaluator_config_from_json: not JSON: ") + e.what());
+  }
+  if (!model::detail::has_format(j, "samor.evaluator_config"))
+    throw parse_error("samor::eval::evaluator_config_from_json: not a samor.evaluator_config object");
+  EvaluatorConfig c;
+#define SAMOR_CONFIG_FIELD(f) model::detail::read_config_field(j, #f, c.f, "samor::eval::evaluator_config_from_json");
+  SAMOR_EVALUATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
+#undef SAMOR_CONFIG_FIELD
+  c.validate();
+  return c;
+}
+
+/// The table rows of one caption's bag: per word (at most max_words) its hashed row and its
+/// character trigrams', per adjacent word pair one row; rows 0 .. buckets - 1. An empty caption
+/// is the bag of the empty word's trigram "<>".
+inline std::vector<index_t> caption_bag(std::string_view caption, index_t buckets, index_t max_words) {
+  auto words = model::text_words(caption);
+  if (static_cast<index_t>(words.size()) > max_words) words.resize(static_cast<std::size_t>(max_words));
+  const auto hashed = [&](std::string_view kind, std::string_view s) {
+    return static_cast<index_t>(model::detail::fnv1a(s, model::detail::fnv1a(kind)) % static_cast<std::uint64_t>(buckets));
   };
-  if (n.side == NameSide::left) rows.push_back(1);
-  if (n.side == NameSide::right) rows.push_back(2);
-  for (const auto& p : n.pieces) {
-    rows.push_back(hashed("w:", p));
-    const std::string framed = "<" + p + ">";
-    for (std::size_t i = 0; i + 3 <= framed.size(); ++i) rows.push_back(hashed("g:", std::string_view(framed).substr(i, 3)));
+  std::vector<index_t> rows;
+  for (std::size_t w = 0; w < words.size(); ++w) {
+    rows.push_back(hashed("eval.word:", words[w]));
+    const std::string framed = "<" + words[w] + ">";
+    for (std::size_t i = 0; i + 3 <= framed.size(); ++i) rows.push_back(hashed("eval.gram:", std::string_view(framed).substr(i, 3)));
+    if (w + 1 < words.size()) rows.push_back(hashed("eval.pair:", words[w] + " " + words[w + 1]));
   }
-  if (rows.empty()) rows.push_back(0);  // no name at all: unknown
+  if (rows.empty()) rows.push_back(hashed("eval.gram:", "<>"));
   return rows;
 }
 
-/// Learned name embeddings pooled per joint.
 template <class T>
-struct NameEmbedding {
-  Parameter<T, 2> table;  // (buckets, dim)
-
-  NameEmbedding(Rng& rng, index_t buckets, index_t dim) : table({buckets, dim}) {
-    if (buckets < 8) throw error("samor::model::NameEmbedding: needs at least 8 buckets");
-    fill_normal(table.value, rng, 0.0, 0.1);
-    table.zero_grad();
+class MotionTextEvaluator {
+ public:
+  MotionTextEvaluator(const EvaluatorConfig& cfg, std::uint64_t seed)
+      : cfg_((cfg.validate(), cfg)),
+        rng_(seed),
+        in_(rng_, descriptor_dim, cfg.d_model),
+        down1_(rng_, cfg.d_model, cfg.d_model, 4, 2, 1),
+        down2_(rng_, cfg.d_model, cfg.d_model, 4, 2, 1),
+        motion_ln_(cfg.d_model),
+        motion_out_(rng_, cfg.d_model, cfg.embed_dim),
+        table_({cfg.text_buckets, cfg.d_model}),
+        text_hidden_(rng_, cfg.d_model, cfg.d_model),
+        text_out_(rng_, cfg.d_model, cfg.embed_dim),
+        mean_({descriptor_dim}),
+        scale_({descriptor_dim}) {
+    fill_normal(table_.value, rng_, 0.0, 0.3);
+    table_.zero_grad();
+    for (index_t f = 0; f < descriptor_dim; ++f) scale_(f) = T(1);
   }
-  index_t buckets() const { return table.value.extents()[0]; }
 
-  /// names: B lists (at most Jmax each); dropped[b]: skeleton b's names are all unknown.
-  /// -> (B * Jmax, dim); padded joints get the unknown row (they are masked downstream).
-  Var<T, 2> operator()(Tape<T>& tape, const std::vector<std::vector<NormalizedName>>& names, index_t Jmax,
-                       const std::vector<bool>& dropped) {
-    std::vector<index_t> idx, off{0};
-    for (std::size_t b = 0; b < names.size(); ++b)
-      for (index_t j = 0; j < Jmax; ++j) {
-        const bool real = j < static_cast<index_t>(names[b].size());
-        if (real && !(b < dropped.size() && dropped[b])) {
-          const auto rows = name_rows(names[b][static_cast<std::size_t>(j)], buckets());
-          idx.insert(idx.end(), rows.begin(), rows.end());
-        } else {
-          idx.push_back(0);
+  const EvaluatorConfig& config() const noexcept { return cfg_; }
+
+  /// Standardization of the descriptors (mean and standard deviation per channel of the
+  /// training frames; a channel that hardly varies keeps scale 1).
+  void fit_statistics(const std::vector<Tensor<float, dynamic_shape<2>>>& descriptors) {
+    std::vector<double> s(descriptor_dim, 0.0), s2(descriptor_dim, 0.0);
+    double n = 0;
+    for (const auto& d : descriptors)
+      for (index_t t = 0; t < d.extents()[0]; ++t, n += 1)
+        for (index_t f = 0; f < descriptor_dim; ++f) {
+          s[static_cast<std::size_t>(f)] += d(t, f);
+          s2[static_cast<std::size_t>(f)] += static_cast<double>(d(t, f)) * d(t, f);
         }
-        off.push_back(static_cast<index_t>(idx.size()));
-      }
-    return embedding_bag_mean(tape.parameter(table), idx, off);
+    if (n < 2) throw error("samor::eval::MotionTextEvaluator::fit_statistics: needs at least 2 frames");
+    for (index_t f = 0; f < descriptor_dim; ++f) {
+      const double m = s[static_cast<std::size_t>(f)] / n;
+      const double var = std::max(0.0, s2[static_cast<std::size_t>(f)] / n - m * m);
+      mean_(f) = static_cast<T>(m);
+      scale_(f) = static_cast<T>(std::sqrt(var) > 1e-4 ? std::sqrt(var) : 1.0);
+    }
+  }
+
+  /// descriptors (B, L, 123) as motion_descriptor writes them (L >= 4) -> (B, E), L2-normalized.
+  Var<T, 2> motion_embedding(Tape<T>& tape, const Tensor<float, dynamic_shape<3>>& descriptors) {
+    const index_t B = descriptors.extents()[0], L = descriptors.extents()[1];
+    if (descriptors.extents()[2] != descriptor_dim)
+      throw shape_error("samor::eval::MotionTextEvaluator: descriptors need " + std::to_string(descriptor_dim) + " channels");
+    if (L < 4) throw shape_error("samor::eval::MotionTextEvaluator: a clip of " + std::to_string(L) + " frames (needs at least 4)");
+    Tensor<T, dynamic_shape<3>> x({B, L, descriptor_dim});
+    for (index_t b = 0; b < B; ++b)
+      for (index_t l = 0; l < L; ++l)
+        for (index_t f = 0; f < descriptor_dim; ++f) x(b, l, f) = (static_cast<T>(descriptors(b, l, f)) - mean_(f)) / scale_(f);
+    auto h = gelu(in_(tape, tape.constant(std::move(x))));  // (B, L, d)
+    h = gelu(down1_(tape, h));                              // (B, L / 2, d)
+    h = gelu(down2_(tape, h));                              // (B, L / 4, d)
+    return l2_normalize(motion_out_(tape, motion_ln_(tape, mean(h, 1))));
+  }
+
+  /// B captions -> (B, E), L2-normalized.
+  Var<T, 2> text_embedding(Tape<T>& tape, const std::vector<std::string>& captions) {
+    std::vector<index_t> rows, offsets{0};
+    for (const auto& c : captions) {
+      const auto bag = caption_bag(c, cfg_.text_buckets, cfg_.max_words);
+      rows.insert(rows.end(), bag.begin(), bag.end());
+      offsets.push_back(static_cast<index_t>(rows.size()));
+    }
+    auto e = embedding_bag_mean(tape.parameter(table_), rows, offsets);  // (B, d)
+    return l2_normalize(text_out_(tape, gelu(text_hidden_(tape, e))));
+  }
+
+  /// Symmetric InfoNCE of B clips and their B captions (row i of each belongs together; the
+  /// captions of one batch should differ, or the same text is its own negative).
+  struct Losses {
+    Var<T, 0> total;
+    double text_to_motion_accuracy = 0;  // share of captions whose own clip is the nearest in the batch
+  };
+  Losses losses(Tape<T>& tape, const Tensor<float, dynamic_shape<3>>& descriptors, const std::vector<std::string>& captions) {
+    const index_t B = descriptors.extents()[0];
+    if (static_cast<index_t>(captions.size()) != B)
+      throw shape_error("samor::eval::MotionTextEvaluator: " + std::to_string(B) + " clips and " + std::to_string(captions.size()) + " captions");
+    auto zm = motion_embedding(tape, descriptors);
+    auto zt = text_embedding(tape, captions);
+    auto sim = matmul(zt, transpose(zm)) * static_cast<T>(1 / cfg_.temperature);  // (B, B)
+    Tensor<index_t, dynamic_shape<1>> diag({B});
+    for (index_t b = 0; b < B; ++b) diag(b) = b;
+    Losses out;
+    out.total = (cross_entropy(sim, diag) + cross_entropy(contiguous(transpose(sim)), diag)) * T(0.5);
+    index_t hit = 0;
+    for (index_t i = 0; i < B; ++i) {
+      index_t best = 0;
+      for (index_t j = 1; j < B; ++j)
+        if (sim.value()(i, j) > sim.value()(i, best)) best = j;
+      hit += best == i;
+    }
+    out.text_to_motion_accuracy = static_cast<double>(hit) / static_cast<double>(B);
+    return out;
+  }
+
+  /// Embeddings (N, E) in double of N clips' descriptors (each (T_i, 123), T_i >= 4), one clip
+  /// at a time: a whole clip of any length.
+  Tensor<double, dynamic_shape<2>> embed_motions(const std::vector<Tensor<float, dynamic_shape<2>>>& descriptors) {
+    Tensor<double, dynamic_shape<2>> out({static_cast<index_t>(descriptors.size()), cfg_.embed_dim});
+    NoGrad ng;
+    for (std::size_t i = 0; i < descriptors.size(); ++i) {
+      const auto& d = descriptors[i];
+      Tape<T> tape;
+      const auto z = motion_embedding(tape, reshape(d, extents_t<3>{1, d.extents()[0], d.extents()[1]}).eval());
+      for (index_t e = 0; e < cfg_.embed_dim; ++e) out(static_cast<index_t>(i), e) = static_cast<double>(z.value()(0, e));
+    }
+    return out;
+  }
+
+  /// Embeddings (N, E) in double of N captions.
+  Tensor<double, dynamic_shape<2>> embed_texts(const std::vector<std::string>& captions) {
+    Tensor<double, dynamic_shape<2>> out({static_cast<index_t>(captions.size()), cfg_.embed_dim});
+    NoGrad ng;
+    Tape<T> tape;
+    const auto z = text_embedding(tape, captions);
+    for (index_t i = 0; i < out.extents()[0]; ++i)
+      for (index_t e = 0; e < cfg_.embed_dim; ++e) out(i, e) = static_cast<double>(z.value()(i, e));
+    return out;
   }
 
   template <class F>
   void for_each_parameter(const std::string& prefix, F&& f) {
-    f(nn::join_name(prefix, "table"), table);
+    using nn::join_name;
+    in_.for_each_parameter(join_name(prefix, "motion.in"), f);
+    down1_.for_each_parameter(join_name(prefix, "motion.down1"), f);
+    down2_.for_each_parameter(join_name(prefix, "motion.down2"), f);
+    motion_ln_.for_each_parameter(join_name(prefix, "motion.ln"), f);
+    motion_out_.for_each_parameter(join_name(prefix, "motion.out"), f);
+    f(join_name(prefix, "text.table"), table_);
+    text_hidden_.for_each_parameter(join_name(prefix, "text.hidden"), f);
+    text_out_.for_each_parameter(join_name(prefix, "text.out"), f);
   }
+  template <class F>
+  void for_each_buffer(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "descriptor_mean"), mean_);
+    f(nn::join_name(prefix, "descriptor_scale"), scale_);
+  }
+
+ private:
+  static Var<T, 2> l2_normalize(const Var<T, 2>& x) { return x / unsqueeze(sqrt(sum(square(x), 1) + T(1e-8)), 1); }
+
+  EvaluatorConfig cfg_;
+  Rng rng_;
+  nn::Linear<T> in_;
+  nn::Conv1d<T> down1_, down2_;
+  nn::LayerNorm<T> motion_ln_;
+  nn::Linear<T> motion_out_;
+  Parameter<T, 2> table_;  // (buckets, d)
+  nn::Linear<T> text_hidden_, text_out_;
+  Tensor<T, dynamic_shape<1>> mean_, scale_;  // (123) descriptor standardization
 };
 
-}  // namespace samor::model
-// ---- end samor/tokenizer/name_embedding.hpp ----
+/// Writes an evaluator the way a model ships: parameters and statistics, its configuration
+/// and `metadata` (no optimizer state). load_evaluator reads it.
+template <class T>
+void save_evaluator(const std::filesystem::path& path, MotionTextEvaluator<T>& model, long long step,
+                    const std::map<std::string, std::string>& metadata = {}) {
+  io::TrainingState st;
+  st.step = step;
+  st.metadata = metadata;
+  st.metadata["evaluator.config"] = to_json(model.config());
+  io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st, nn::buffers<T>(model));
+}
+
+/// A trained evaluator (its shipped form or a training checkpoint) and its metadata.
+template <class T = float>
+struct LoadedEvaluator {
+  std::unique_ptr<MotionTextEvaluator<T>> model;
+  std::map<std::string, std::string> metadata;
+};
+
+template <class T = float>
+LoadedEvaluator<T> load_evaluator(const std::filesystem::path& path) {
+  const auto f = io::SafetensorsFile::open(path);
+  const auto it = f.metadata().find("evaluator.config");
+  if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor evaluator (no evaluator.config metadata)");
+  EvaluatorConfig cfg;
+  try {
+    cfg = evaluator_config_from_json(it->second);
+  } catch (const error& e) {
+    throw parse_error(path.string() + ": " + e.what());
+  }
+  LoadedEvaluator<T> out;
+  out.metadata = f.metadata();
+  out.model = std::make_unique<MotionTextEvaluator<T>>(cfg, 1);
+  io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr, nn::buffers<T>(*out.model));
+  return out;
+}
+
+}  // namespace samor::eval
+// ---- end samor/eval/motion_text_evaluator.hpp ----
+// ---- end samor/eval.hpp ----
+// ---- begin samor/model.hpp ----
+// The models, all in namespace samor::model: the part tokenizer (samor/tokenizer/), the
+// MaskGIT generator (samor/generator/) and their training (samor/training/).
+
+// ---- begin samor/tokenizer.hpp ----
+// The SAMoR part tokenizer: configuration, skeleton encoding (rest-pose anchors, joint names,
+// graph bias), graph blocks, pooling into K part tokens, residual vector quantization with one
+// shared codebook, decoding on any target rig, its losses, and whole clips through it.
+
 // ---- begin samor/tokenizer/skeleton_inputs.hpp ----
 // What the tokenizer needs to know about a set of skeletons, padded to the largest: the
 // rest-pose anchor, tree depth, graph hops and edge types, the padding mask, part-slot
@@ -18888,114 +19416,6 @@ inline index_t masked_after_iteration(index_t n, index_t i, index_t iterations) 
 
 }  // namespace samor::model
 // ---- end samor/generator/mask_schedule.hpp ----
-// ---- begin samor/generator/text_encoder.hpp ----
-// The built-in text encoder of the generator: a caption becomes lower-case words
-// ("A spider scuttles to the left, quickly!" -> a spider scuttles to the left quickly),
-// each word the mean of hashed rows for the word and its character trigrams (fastText style, as the joint names), plus a sinusoidal
-// word position, then a small pre-LN transformer with a padding mask and a masked mean over
-// the words, layer-normalized -> one (d) vector per caption. It is trained with the
-// generator; precomputed sentence vectors can replace it (text_table.hpp).
-
-#include <algorithm>
-#include <cctype>
-#include <string>
-#include <string_view>
-#include <vector>
-
-
-namespace samor::model {
-
-/// The words of a text: maximal runs of letters and digits, lower-cased, in order.
-inline std::vector<std::string> text_words(std::string_view text) {
-  std::vector<std::string> out;
-  std::string cur;
-  for (char ch : text) {
-    const auto c = static_cast<unsigned char>(ch);
-    if (std::isalnum(c)) {
-      cur += static_cast<char>(std::tolower(c));
-    } else if (!cur.empty()) {
-      out.push_back(std::move(cur));
-      cur.clear();
-    }
-  }
-  if (!cur.empty()) out.push_back(std::move(cur));
-  return out;
-}
-
-/// The table rows one word pools: the word's own hashed row and one per character trigram of
-/// "<word>", all in rows 1 .. buckets - 1 (row 0 stands for padding).
-inline std::vector<index_t> word_rows(const std::string& word, index_t buckets) {
-  const auto hashed = [&](std::string_view kind, std::string_view s) {
-    return static_cast<index_t>(1 + detail::fnv1a(s, detail::fnv1a(kind)) % static_cast<std::uint64_t>(buckets - 1));
-  };
-  std::vector<index_t> rows{hashed("w:", word)};
-  const std::string framed = "<" + word + ">";
-  for (std::size_t i = 0; i + 3 <= framed.size(); ++i) rows.push_back(hashed("g:", std::string_view(framed).substr(i, 3)));
-  return rows;
-}
-
-template <class T>
-struct TextEncoder {
-  index_t d = 0, max_words = 24;
-  Parameter<T, 2> table;  // (buckets, d)
-  std::vector<nn::TransformerBlock<T>> blocks;
-  nn::LayerNorm<T> out_ln;
-
-  TextEncoder(Rng& rng, index_t buckets, index_t d_model, index_t heads, index_t layers, index_t ff_mult, index_t words)
-      : d(d_model), max_words(words), table({buckets, d_model}), out_ln(d_model) {
-    if (buckets < 8) throw error("samor::model::TextEncoder: needs at least 8 buckets");
-    fill_normal(table.value, rng, 0.0, 0.3);
-    table.zero_grad();
-    for (index_t i = 0; i < layers; ++i) blocks.emplace_back(rng, nn::BlockOptions{d_model, heads, ff_mult, 0.0});
-  }
-  index_t buckets() const { return table.value.extents()[0]; }
-
-  /// B captions -> (B, d). An empty caption encodes as one padding word.
-  Var<T, 2> operator()(Tape<T>& tape, const std::vector<std::string>& captions) {
-    const index_t B = static_cast<index_t>(captions.size());
-    std::vector<std::vector<std::string>> words(captions.size());
-    index_t L = 1;
-    for (std::size_t b = 0; b < captions.size(); ++b) {
-      words[b] = text_words(captions[b]);
-      if (static_cast<index_t>(words[b].size()) > max_words) words[b].resize(static_cast<std::size_t>(max_words));
-      L = std::max<index_t>(L, static_cast<index_t>(words[b].size()));
-    }
-    std::vector<index_t> idx, off{0};
-    Tensor<std::uint8_t, dynamic_shape<2>> pad({B, L});  // nonzero = padding
-    Tensor<T, dynamic_shape<3>> keep({B, L, 1});          // 1 / words on real words
-    for (index_t b = 0; b < B; ++b) {
-      const auto& w = words[static_cast<std::size_t>(b)];
-      const index_t n = static_cast<index_t>(w.size());
-      for (index_t l = 0; l < L; ++l) {
-        if (l < n) {
-          const auto rows = word_rows(w[static_cast<std::size_t>(l)], buckets());
-          idx.insert(idx.end(), rows.begin(), rows.end());
-          keep(b, l, 0) = T(1) / static_cast<T>(n);
-        } else {
-          idx.push_back(0);
-          pad(b, l) = n == 0 && l == 0 ? 0 : 1;  // an empty caption keeps one (padding-row) word
-          if (n == 0 && l == 0) keep(b, l, 0) = T(1);
-        }
-        off.push_back(static_cast<index_t>(idx.size()));
-      }
-    }
-    auto e = embedding_bag_mean(tape.parameter(table), idx, off);  // (B L, d)
-    auto h = reshape(e, extents_t<3>{B, L, d}) + tape.constant(cast<T>(reshape(time_embedding(L, d), extents_t<3>{1, L, d})));
-    for (auto& blk : blocks) h = blk(tape, h, {}, &pad);
-    auto pooled = sum(h * tape.constant(keep), 1);  // (B, d): mean over real words
-    return out_ln(tape, pooled);
-  }
-
-  template <class F>
-  void for_each_parameter(const std::string& prefix, F&& f) {
-    f(nn::join_name(prefix, "table"), table);
-    for (std::size_t i = 0; i < blocks.size(); ++i) blocks[i].for_each_parameter(nn::join_name(prefix, "blocks." + std::to_string(i)), f);
-    out_ln.for_each_parameter(nn::join_name(prefix, "out_ln"), f);
-  }
-};
-
-}  // namespace samor::model
-// ---- end samor/generator/text_encoder.hpp ----
 // ---- begin samor/generator/text_table.hpp ----
 // Precomputed sentence embeddings (e.g. CLIP or a sentence-transformer run offline) in place
 // of the built-in text encoder: a safetensors file with one F32 tensor "embeddings" (N, E) and
@@ -20812,6 +21232,202 @@ void save_generator(const std::filesystem::path& path, MaskGenerator<T>& model, 
 
 }  // namespace samor::model
 // ---- end samor/training/generator_trainer.hpp ----
+// ---- begin samor/training/evaluator_trainer.hpp ----
+// Training the independent evaluator (eval/motion_text_evaluator.hpp) on captioned clips: a
+// step draws `batch` clips whose captions all differ (identical text would be its own negative),
+// crops each to `window` frames at a random start, and follows the symmetric InfoNCE of the
+// batch. Validation is retrieval on clips of held-out characters, whole clips as evaluation reads
+// them: R-precision top-1 / top-3 of each clip's caption among 32 (identical captions are no
+// distractors). The schedule, the update, checkpoints and exact resume are TrainingLoop's.
+//
+//   const auto split = samor::data::split_by_character(clips, 0.1, 1);
+//   auto data = samor::model::evaluator_data(split.train, split.validation, 48);
+//   samor::model::EvaluatorTrainer trainer(samor::eval::EvaluatorConfig::named("small"), std::move(data), 1, 3000);
+//   while (trainer.steps() < 3000) trainer.step();
+//   samor::eval::save_evaluator("evaluator.safetensors", trainer.model(), trainer.steps());
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::model {
+
+/// One captioned clip as the evaluator reads it.
+struct EvaluatorClip {
+  Tensor<float, dynamic_shape<2>> descriptor;  // (T, 123)
+  std::string caption, character, source;
+};
+
+struct EvaluatorData {
+  std::vector<EvaluatorClip> train, validation;
+};
+
+/// A clip's descriptor with its caption (the clip's features, slots and standing pose).
+inline EvaluatorClip evaluator_clip(const data::MotionClip& c) {
+  return {eval::motion_descriptor(c.features, c.slots.labels, c.rest), c.caption, c.character, c.source};
+}
+
+/// The descriptors of training and validation clips. Clips without a caption are left out, and
+/// training clips shorter than `min_frames` (the configuration's window: a crop needs that many)
+/// and validation clips shorter than 4 frames.
+inline EvaluatorData evaluator_data(const std::vector<data::MotionClip>& train, const std::vector<data::MotionClip>& validation,
+                                    index_t min_frames = 48) {
+  EvaluatorData d;
+  auto add = [](const std::vector<data::MotionClip>& in, std::vector<EvaluatorClip>& out, index_t least) {
+    for (const auto& c : in)
+      if (!c.caption.empty() && c.frames() >= least) out.push_back(evaluator_clip(c));
+  };
+  add(train, d.train, std::max<index_t>(4, min_frames));
+  add(validation, d.validation, 4);
+  return d;
+}
+
+struct EvaluatorStepLog {
+  long long step = 0;
+  double lr = 0, total = 0, accuracy = 0, grad_norm = 0, seconds = 0;
+};
+
+struct EvaluatorValidationLog {
+  long long step = 0;
+  index_t clips = 0;
+  double top1 = 0, top3 = 0, chance_top1 = 0;
+};
+
+/// A class template only so that including this header instantiates nothing.
+template <class T>
+class BasicEvaluatorTrainer : public TrainingLoop<T> {
+  using Loop = TrainingLoop<T>;
+
+  static LoopSettings loop_settings(const eval::EvaluatorConfig& cfg, long long total_steps) {
+    return {"evaluator", "samor::model::EvaluatorTrainer", cfg.lr, cfg.warmup, cfg.grad_clip, total_steps};
+  }
+  static optim::AdamOptions adam_options(const eval::EvaluatorConfig& cfg) {
+    optim::AdamOptions ao;
+    ao.lr = cfg.lr;
+    ao.weight_decay = cfg.weight_decay;
+    ao.decoupled_weight_decay = true;
+    return ao;
+  }
+
+ public:
+  BasicEvaluatorTrainer(const eval::EvaluatorConfig& cfg, EvaluatorData data, std::uint64_t seed, long long total_steps = 0)
+      : Loop(loop_settings(cfg, total_steps), adam_options(cfg), seed * 0x9e3779b97f4a7c15ULL + 11),
+        cfg_((cfg.validate(), cfg)), data_(std::move(data)), model_(cfg_, seed) {
+    std::set<std::string> captions;
+    for (const auto& c : data_.train) {
+      if (c.descriptor.extents()[0] < cfg_.window)
+        throw error("samor::model::EvaluatorTrainer: " + c.source + " has " + std::to_string(c.descriptor.extents()[0]) +
+                    " frames, fewer than the training window of " + std::to_string(cfg_.window));
+      captions.insert(c.caption);
+    }
+    if (static_cast<index_t>(captions.size()) < cfg_.batch)
+      throw error("samor::model::EvaluatorTrainer: " + std::to_string(captions.size()) + " distinct captions among " +
+                  std::to_string(data_.train.size()) + " training clips; a batch needs " + std::to_string(cfg_.batch));
+    std::vector<Tensor<float, dynamic_shape<2>>> d;
+    for (const auto& c : data_.train) d.push_back(c.descriptor);
+    model_.fit_statistics(d);
+    this->attach(nn::parameters<T>(model_), nn::buffers<T>(model_));
+  }
+
+  eval::MotionTextEvaluator<T>& model() noexcept { return model_; }
+  const eval::EvaluatorConfig& config() const noexcept { return cfg_; }
+  const EvaluatorData& data() const noexcept { return data_; }
+
+  /// One step on a random batch of clips with distinct captions, each cropped to the window.
+  EvaluatorStepLog step() {
+    const auto t0 = std::chrono::steady_clock::now();
+    Rng& rng = this->data_rng();
+    const index_t B = cfg_.batch, W = cfg_.window;
+    std::set<std::string> taken;
+    std::vector<std::string> captions;
+    Tensor<float, dynamic_shape<3>> x({B, W, eval::descriptor_dim});
+    while (static_cast<index_t>(captions.size()) < B) {
+      const auto& c = data_.train[rng.below(data_.train.size())];
+      if (!taken.insert(c.caption).second) continue;
+      const index_t b = static_cast<index_t>(captions.size());
+      const index_t start = static_cast<index_t>(rng.below(static_cast<std::size_t>(c.descriptor.extents()[0] - W + 1)));
+      for (index_t l = 0; l < W; ++l)
+        for (index_t f = 0; f < eval::descriptor_dim; ++f) x(b, l, f) = c.descriptor(start + l, f);
+      captions.push_back(c.caption);
+    }
+    auto l = model_.losses(this->fresh_tape(), x, captions);
+    const double accuracy = l.text_to_motion_accuracy;
+    const UpdateLog u = this->update(l.total);
+    EvaluatorStepLog log;
+    log.step = this->steps();
+    log.lr = u.lr;
+    log.total = u.total;
+    log.accuracy = accuracy;
+    log.grad_norm = u.grad_norm;
+    log.seconds = seconds_since(t0);
+    return log;
+  }
+
+  /// R-precision over the validation clips (whole clips; at most max_clips of them, spread
+  /// over the list), pool 32 or the clip count, distractors of a fixed seed.
+  EvaluatorValidationLog validate(std::size_t max_clips = 512) {
+    EvaluatorValidationLog v;
+    v.step = this->steps();
+    const std::size_t n = std::min(max_clips, data_.validation.size());
+    if (n < 2) return v;
+    std::vector<Tensor<float, dynamic_shape<2>>> d;
+    std::vector<std::string> captions;
+    std::vector<index_t> group;
+    std::map<std::string, index_t> ids;
+    for (std::size_t i = 0; i < n; ++i) {
+      const auto& c = data_.validation[i * data_.validation.size() / n];
+      d.push_back(c.descriptor);
+      captions.push_back(c.caption);
+      group.push_back(ids.emplace(c.caption, static_cast<index_t>(ids.size())).first->second);
+    }
+    const auto zm = model_.embed_motions(d);
+    const auto zt = model_.embed_texts(captions);
+    Rng rng(0xe7a1);
+    const index_t pool = std::min<index_t>(32, static_cast<index_t>(n));
+    const auto r = eval::r_precision(zm, zt, pool, rng, group);
+    v.clips = static_cast<index_t>(n);
+    v.top1 = r.top1;
+    v.top3 = r.top3;
+    v.chance_top1 = 1.0 / static_cast<double>(pool);
+    return v;
+  }
+
+  /// A checkpoint that resume() continues exactly.
+  void save(const std::filesystem::path& path, const std::map<std::string, std::string>& metadata = {}) const {
+    io::TrainingState st = this->run_state();
+    for (const auto& kv : metadata) st.metadata.insert(kv);
+    st.metadata["evaluator.config"] = to_json(cfg_);
+    this->write_checkpoint(path, st);
+  }
+
+  void resume(const std::filesystem::path& path) {
+    const auto f = io::SafetensorsFile::open(path);
+    const auto it = f.metadata().find("evaluator.config");
+    if (it == f.metadata().end()) throw io_error(path.string() + ": not a samor evaluator checkpoint (no evaluator.config metadata)");
+    io::require_training_state(f, path.string(), "samor::model::EvaluatorTrainer::resume");
+    const std::string stored = to_json(eval::evaluator_config_from_json(it->second));
+    if (stored != to_json(cfg_))
+      throw error("samor::model::EvaluatorTrainer::resume: " + path.string() + " was trained with another configuration (" +
+                  detail::config_differences(stored, to_json(cfg_)) + ")");
+    this->read_checkpoint(path);
+  }
+
+ private:
+  eval::EvaluatorConfig cfg_;
+  EvaluatorData data_;
+  eval::MotionTextEvaluator<T> model_;
+};
+
+using EvaluatorTrainer = BasicEvaluatorTrainer<float>;
+
+}  // namespace samor::model
+// ---- end samor/training/evaluator_trainer.hpp ----
 // ---- end samor/training.hpp ----
 // ---- end samor/model.hpp ----
 // ---- begin samor/api.hpp ----
