@@ -17507,7 +17507,7 @@ struct EvaluatorConfig {
   std::string name = "small";
   index_t d_model = 128;        // hidden width of both encoders
   index_t embed_dim = 64;       // the shared space
-  index_t text_buckets = 8192;  // rows of the hashed text table
+  index_t text_buckets = 4096;  // rows of the hashed text table
   index_t max_words = 24;       // words of a caption read
   index_t window = 48;          // frames of a training crop (the zoo's shortest clip)
   index_t batch = 64;           // clips of distinct captions per step

@@ -172,6 +172,35 @@ with tempfile.TemporaryDirectory() as tmp:
                     "--threads", "1", env={"SAMOR_MODEL_DIR": shipped_dir})
             info = json.loads(run("inspect", "--json", out).stdout)[0] if p.returncode == 0 else {"frames": 0}
             check(info["frames"] == 40, f"generate with the shipped generator: {info['frames']} frames at 20 fps")
+
+            # The independent evaluator, trained apart from the generator (a tiny one, stopped and
+            # resumed half-way), grades the decoded motion of real, reconstructed and generated clips.
+            ev_dir = os.path.join(tmp, "evaluator")
+            train_ev = ["train-evaluator", "--out", ev_dir, "--config", "tiny", "--zoo-clips", "80", "--threads", "1"]
+            p = run(*train_ev, "--steps", "60", "--stop-at", "30")
+            p2 = run(*train_ev, "--resume")
+            log_rows = open(os.path.join(ev_dir, "log.csv")).read().splitlines()[1:] if p2.returncode == 0 else []
+            check(p.returncode == 0 and "resumed" in p2.stderr and "at step 30" in p2.stderr and len(log_rows) == 60
+                  and os.path.exists(os.path.join(ev_dir, "evaluator.safetensors")),
+                  f"train-evaluator stops at 30, resumes and ends at 60 ({len(log_rows)} log rows)")
+            p = run("eval-generator", "--evaluator", ev_dir, "--count", "8", "--threads", "1", "--json",
+                    env={"SAMOR_MODEL_DIR": shipped_dir})
+            e = json.loads(p.stdout).get("evaluator", {}) if p.returncode == 0 else {}
+            rp = e.get("r_precision", {})
+            fr = e.get("frechet", {})
+            check(all(0 <= rp.get(k + "_top" + n, -1) <= 1 for k in ("generated", "reconstructed", "real") for n in ("1", "3"))
+                  and all(fr.get(k, -1) >= 0 for k in ("generated_vs_real", "reconstructed_vs_real", "real_half_vs_half")),
+                  f"eval-generator --evaluator reports R-precision and Frechet distances of real, reconstructed and generated motion: {e}")
+            # A model folder without an evaluator: said, and only the generator's own space is reported.
+            bare = os.path.join(tmp, "bare_models")
+            os.makedirs(bare)
+            for f in ("tokenizer.safetensors", "generator.safetensors"):
+                os.symlink(os.path.join(os.path.abspath(shipped_dir), f), os.path.join(bare, f))
+            p = run("eval-generator", "--count", "4", "--threads", "1", "--json", env={"SAMOR_MODEL_DIR": bare})
+            check(p.returncode == 0 and "no independent evaluator" in p.stderr and "evaluator" not in json.loads(p.stdout)
+                  and "r_precision" in json.loads(p.stdout), "eval-generator without an evaluator says so and reports the generator's space")
+            p = run("eval-generator", "--evaluator", os.path.join(tmp, "nowhere"), "--count", "4", expect=None)
+            check(p.returncode != 0 and "no evaluator at" in p.stderr, "eval-generator --evaluator naming nothing is refused")
     else:
         print(f"skip: no shipped model at {shipped_tok}")
 
