@@ -16,7 +16,11 @@
 // frames, one 64-frame window per clip (24-joint rigs first), padded to exactly 24 joints,
 // normalized with data::compute_stats of those clips. Counters: `FLOP` (the analytic
 // count per iteration, see tokenizer_flops below), `FLOP/s` (per wall-clock second),
-// `params`, `joints` (mean real joints per window); the label lists each window's real joints.
+// `params`, `joints` (mean real joints per window), `peak_MiB` (the most tensor storage live
+// during the timed iterations, tensor_memory(): the model, Adam's moments, the batch and one
+// step's activations and gradients); the label lists each window's real joints.
+// tokenizer_small_growth/*: the small configuration one factor at a time around the main job's
+// shapes (J = 57, T = 32, B = 16; see growth_train_args), one thread: how cost grows.
 // The counterpart in PyTorch: bench/torch/bench_tokenizer.py.
 //
 // Reproduce (repository root):
@@ -211,6 +215,37 @@ Fixture& fixture(const std::string& config) {
   return *f;
 }
 
+// The `small` configuration (no trajectory term) with a window of T frames and a batch of B,
+// padded to J joints: B windows of zoo clips with at most J joints (the largest rigs first,
+// repeated when there are fewer than B), sampled at a rate that gives every clip at least T
+// frames (the zoo's clips last 2.4 s or more). The step's cost does not depend on the motion.
+Fixture& growth_fixture(index_t J, index_t T, index_t B) {
+  static std::map<std::vector<index_t>, std::unique_ptr<Fixture>> made;
+  auto& f = made[{J, T, B}];
+  if (f) return *f;
+  f = std::make_unique<Fixture>();
+  f->cfg = samor::model::TokenizerConfig::named("small");
+  f->cfg.trajectory_weight = 0;
+  f->cfg.window = T;
+  f->cfg.batch = B;
+  const double fps = std::max(20.0, 20.0 * static_cast<double>(T) / 40.0);
+  auto all = samor::data::zoo_clips(200, 7, fps);
+  std::vector<samor::data::MotionClip> clips;
+  for (auto& c : all)
+    if (c.joints() <= J && c.frames() >= T) clips.push_back(std::move(c));
+  if (clips.empty()) throw samor::error("bench_tokenizer: no zoo clip with at most " + std::to_string(J) + " joints");
+  std::stable_sort(clips.begin(), clips.end(), [](const auto& a, const auto& b) { return a.joints() > b.joints(); });
+  std::vector<samor::data::MotionClip> picked;
+  for (index_t i = 0; i < B; ++i) picked.push_back(clips[static_cast<std::size_t>(i) % clips.size()]);
+  std::vector<samor::data::Window> windows;
+  for (std::size_t i = 0; i < picked.size(); ++i) windows.push_back({i, 0});
+  f->stats = samor::data::compute_stats(picked);
+  f->batch = pad_joints(samor::data::make_batch(picked, windows, T), J);
+  samor::data::normalize(f->batch, f->stats);
+  for (index_t j : f->batch.joint_counts) f->mean_joints += static_cast<double>(j) / static_cast<double>(B);
+  return *f;
+}
+
 
 
 void set_counters(benchmark::State& state, const Fixture& fx, double flops, double params) {
@@ -226,10 +261,7 @@ void set_counters(benchmark::State& state, const Fixture& fx, double flops, doub
   state.SetLabel(label);
 }
 
-void BM_train_step(benchmark::State& state, const char* config) {
-  samor::retain_freed_memory();
-  samor::set_num_threads(static_cast<int>(state.range(0)));
-  Fixture& fx = fixture(config);
+void train_step_of(benchmark::State& state, Fixture& fx) {
   samor::model::PartTokenizer<float> model(fx.cfg, 1);
   auto params = samor::nn::parameters<float>(model);
   samor::optim::AdamOptions ao;
@@ -247,6 +279,7 @@ void BM_train_step(benchmark::State& state, const char* config) {
     tape.clear();
   };
   for (int i = 0; i < 2; ++i) step();  // codebook init from the data, tape buffer pool
+  samor::reset_tensor_memory_peak();
   for (auto _ : state) {
     step();
     benchmark::ClobberMemory();
@@ -254,12 +287,23 @@ void BM_train_step(benchmark::State& state, const char* config) {
   const auto e = fx.batch.features.extents();
   set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).train(),
                static_cast<double>(samor::nn::parameter_count<float>(model)));
+  state.counters["peak_MiB"] = static_cast<double>(samor::tensor_memory().peak) / (1 << 20);
 }
 
-void BM_encode_decode(benchmark::State& state, const char* config) {
+void BM_train_step(benchmark::State& state, const char* config) {
   samor::retain_freed_memory();
   samor::set_num_threads(static_cast<int>(state.range(0)));
-  Fixture& fx = fixture(config);
+  train_step_of(state, fixture(config));
+}
+
+// Arguments: J, T, B (one thread).
+void BM_train_step_growth(benchmark::State& state) {
+  samor::retain_freed_memory();
+  samor::set_num_threads(1);
+  train_step_of(state, growth_fixture(state.range(0), state.range(1), state.range(2)));
+}
+
+void encode_decode_of(benchmark::State& state, Fixture& fx) {
   samor::model::PartTokenizer<float> model(fx.cfg, 1);
   const auto src = samor::model::skeleton_inputs(fx.batch);
   auto once = [&] {
@@ -268,6 +312,7 @@ void BM_encode_decode(benchmark::State& state, const char* config) {
     benchmark::DoNotOptimize(out.data());
   };
   for (int i = 0; i < 2; ++i) once();
+  samor::reset_tensor_memory_peak();
   for (auto _ : state) {
     once();
     benchmark::ClobberMemory();
@@ -275,6 +320,20 @@ void BM_encode_decode(benchmark::State& state, const char* config) {
   const auto e = fx.batch.features.extents();
   set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).inference(),
                static_cast<double>(samor::nn::parameter_count<float>(model)));
+  state.counters["peak_MiB"] = static_cast<double>(samor::tensor_memory().peak) / (1 << 20);
+}
+
+void BM_encode_decode(benchmark::State& state, const char* config) {
+  samor::retain_freed_memory();
+  samor::set_num_threads(static_cast<int>(state.range(0)));
+  encode_decode_of(state, fixture(config));
+}
+
+// Arguments: J, T, B (one thread).
+void BM_encode_decode_growth(benchmark::State& state) {
+  samor::retain_freed_memory();
+  samor::set_num_threads(1);
+  encode_decode_of(state, growth_fixture(state.range(0), state.range(1), state.range(2)));
 }
 
 }  // namespace
@@ -286,3 +345,21 @@ SAMOR_TOKENIZER_BENCH(BM_train_step, reference, "tokenizer/train_step")
 SAMOR_TOKENIZER_BENCH(BM_encode_decode, reference, "tokenizer/encode_decode")
 SAMOR_TOKENIZER_BENCH(BM_train_step, small, "tokenizer_small/train_step")
 SAMOR_TOKENIZER_BENCH(BM_encode_decode, small, "tokenizer_small/encode_decode")
+
+// How cost grows (issue: "step time and peak memory against J, T and batch"), one factor at a
+// time around the main job's shapes J = 57, T = 32, B = 16, one thread:
+//   tokenizer_small_growth/train_step/J:T:B     J 16 .. 96, T 32 .. 256, B 4 .. 64
+//   tokenizer_small_growth/encode_decode/J:T:B  also J = 163 and 173 (MakeHuman's rigs), B = 1
+void growth_train_args(benchmark::internal::Benchmark* b) {
+  for (index_t J : {16, 24, 32, 48, 57, 64, 96}) b->Args({J, 32, 16});
+  for (index_t T : {64, 128, 256}) b->Args({57, T, 16});
+  for (index_t B : {4, 8, 32, 64}) b->Args({57, 32, B});
+}
+void growth_inference_args(benchmark::internal::Benchmark* b) {
+  for (index_t J : {16, 32, 57, 96, 163, 173}) b->Args({J, 32, 1});
+  for (index_t T : {64, 128, 256}) b->Args({57, T, 1});
+}
+BENCHMARK(BM_train_step_growth)->Name("tokenizer_small_growth/train_step")->ArgNames({"J", "T", "B"})->Apply(growth_train_args)
+    ->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_encode_decode_growth)->Name("tokenizer_small_growth/encode_decode")->ArgNames({"J", "T", "B"})
+    ->Apply(growth_inference_args)->Unit(benchmark::kMillisecond)->UseRealTime();
