@@ -7,7 +7,8 @@
 # FINETUNE_STEPS on the same data with half the windows' root paths changed
 # (--init-from, --root-augmentation 0.5: a fresh optimizer and schedule), then exports the
 # weights; then trains the generator on that tokenizer's codes of captioned zoo clips for
-# GEN_MINUTES and exports it, recording the tokenizer beside it.
+# GEN_MINUTES and exports it, recording the tokenizer beside it; then trains the independent
+# evaluator that `samor eval-generator` grades generated motion with (about a minute).
 #
 #   tools/train_shipped.sh [RUN_DIR] [STEPS] [GEN_MINUTES] [FINETUNE_STEPS]
 #                                              # default runs/shipped, 16000, 20, 3000
@@ -48,3 +49,10 @@ gen_resume=()
 [[ -f "$gen/checkpoint.safetensors" ]] && gen_resume=(--resume)
 "$bin" train-generator --tokenizer models/samor-small --out "$gen" --minutes "${3:-20}" --seed 1 --threads 1 "${gen_resume[@]}"
 "$bin" export-generator --generator "$gen" --out models/samor-small/generator.safetensors --tokenizer-ref tokenizer.safetensors
+# The independent evaluator of generated motion: trained apart from the generator (its own zoo
+# seed), on motion, not codes, so the tokenizer or the generator changing does not touch it.
+ev="$run.evaluator"
+ev_resume=()
+[[ -f "$ev/checkpoint.safetensors" ]] && ev_resume=(--resume)
+"$bin" train-evaluator --out "$ev" --seed 2 --threads 1 "${ev_resume[@]}"
+cp "$ev/evaluator.safetensors" models/samor-small/evaluator.safetensors
