@@ -20,6 +20,10 @@
 //                          sequence (N = 256 tokens): make_generator_batch, tape.clear, zero_grad,
 //                          losses(training = true) (masked base CE + residual CE + InfoNCE),
 //                          backward, clip_grad_norm, AdamW step.
+//   generator_small/train_step  the same at the `small` configuration's own batch and length
+//                          (24 sequences x 24 steps, N = 192 tokens): what the main job's
+//                          `samor train-generator` runs (bench/torch/bench_generator.py
+//                          --train-shape 24 24 is its counterpart).
 //
 // The rig of generate_4s / base_pass: data::zoo_clips(1, 3) (a 44-joint spider) and its caption.
 // The training data: 32 synthetic model::CodedClip entries whose rigs and captions are those of
@@ -61,24 +65,26 @@ constexpr index_t kTrainClips = 32;
 
 struct Fixture {
   // "small" with the benchmark's batch shape fixed (batch 32 x 32 steps, as in
-  // bench/torch/bench_generator.py), whatever the named configuration's defaults become.
-  samor::model::GeneratorConfig cfg = [] {
-    auto c = samor::model::GeneratorConfig::named("small");
-    c.batch = 32;
-    c.max_steps = 32;
-    c.lr = 5e-4;
-    return c;
-  }();
+  // bench/torch/bench_generator.py), whatever the named configuration's defaults become;
+  // fixture(true): the named configuration's own batch and length (the main job's).
+  samor::model::GeneratorConfig cfg;
   samor::data::MotionClip clip;            // the generation rig and caption
   samor::model::SkeletonInputs rig;        // (1 rig)
   std::vector<samor::model::CodedClip> train;
   double train_joints = 0;                 // mean real joints of the training rigs
 };
 
-Fixture& fixture() {
-  static std::unique_ptr<Fixture> f;
+Fixture& fixture(bool main_job_shape = false) {
+  static std::unique_ptr<Fixture> made[2];
+  auto& f = made[main_job_shape ? 1 : 0];
   if (f) return *f;
   f = std::make_unique<Fixture>();
+  f->cfg = samor::model::GeneratorConfig::named("small");
+  if (!main_job_shape) {
+    f->cfg.lr = 5e-4;
+    f->cfg.batch = 32;
+    f->cfg.max_steps = 32;
+  }
   f->clip = samor::data::zoo_clips(1, 3).front();
   f->rig = samor::model::skeleton_inputs({&f->clip});
   const index_t S = f->cfg.max_steps, K = f->cfg.parts, Q = f->cfg.rvq_layers;
@@ -143,10 +149,10 @@ void BM_base_pass(benchmark::State& state) {
   state.SetLabel("B=2, N=" + std::to_string(N));
 }
 
-void BM_train_step(benchmark::State& state) {
+void BM_train_step(benchmark::State& state, bool main_job_shape) {
   samor::retain_freed_memory();
   samor::set_num_threads(static_cast<int>(state.range(0)));
-  Fixture& fx = fixture();
+  Fixture& fx = fixture(main_job_shape);
   samor::model::GeneratorTrainer trainer(fx.cfg, {fx.train, {}, {}}, 1);
   for (int i = 0; i < 2; ++i) trainer.step();  // tape buffer pool, Adam moments
   for (auto _ : state) {
@@ -177,8 +183,15 @@ BENCHMARK(BM_base_pass)
     ->Arg(2)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
-BENCHMARK(BM_train_step)
+BENCHMARK_CAPTURE(BM_train_step, fixed, false)
     ->Name("generator/train_step")
+    ->ArgName("threads")
+    ->Arg(1)
+    ->Arg(2)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK_CAPTURE(BM_train_step, main_job, true)
+    ->Name("generator_small/train_step")
     ->ArgName("threads")
     ->Arg(1)
     ->Arg(2)

@@ -123,7 +123,14 @@ if p in wrote:
     print(f"main.sh: eval_generator: {g['clips']} clips, R-precision top-3 generated {r['generated_top3']:.3f} "
           f"(real {r['real_top3']:.3f}, chance {3 * r['chance_top1']:.3f}), Frechet {g['frechet']['generated_vs_real']:.3f} "
           f"(real vs real {g['frechet']['real_half_vs_half']:.3f}), diversity {g['diversity']['generated']:.3f} "
-          f"(real {g['diversity']['real']:.3f})")
+          f"(real {g['diversity']['real']:.3f}) in the generator's own retrieval space")
+    if "evaluator" in g:
+        e = g["evaluator"]
+        r, f = e["r_precision"], e["frechet"]
+        print(f"main.sh: eval_generator, independent evaluator on decoded motion: R-precision top-1 generated "
+              f"{r['generated_top1']:.3f}, reconstructed {r['reconstructed_top1']:.3f}, real {r['real_top1']:.3f}; "
+              f"Frechet generated {f['generated_vs_real']:.3f}, reconstructed {f['reconstructed_vs_real']:.3f} "
+              f"(real vs real {f['real_half_vs_half']:.3f})")
 PY
 echo "main.sh: wrote"
 for w in "${wrote[@]}"; do echo "  $w"; done

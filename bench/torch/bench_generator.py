@@ -489,11 +489,17 @@ def median_time(fn, warmup, iters):
 
 
 def main():
+    global BATCH, MAX_STEPS
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--iters", type=int, default=5)
+    ap.add_argument("--train-shape", type=int, nargs=2, metavar=("BATCH", "STEPS"), default=[BATCH, MAX_STEPS],
+                    help="training batch and steps per sequence (24 24: the `small` configuration the main job trains, "
+                         "bench_generator's generator_small/train_step)")
+    ap.add_argument("--only", choices=["generate_4s", "base_pass", "train_step"], help="run one benchmark")
     args = ap.parse_args()
+    BATCH, MAX_STEPS = args.train_shape
     print(f"torch {torch.__version__}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}",
           file=sys.stderr)
     torch.set_num_threads(1)
@@ -549,9 +555,12 @@ def main():
     for t in args.threads:
         torch.set_num_threads(t)
         for name, fn in (("generate_4s", generate_4s), ("base_pass", base_pass), ("train_step", train_step)):
+            if args.only and name != args.only:
+                continue
             med, best = median_time(fn, args.warmup, args.iters)
-            rows.append({"benchmark": f"generator/{name}", "torch_threads": t, "seconds": med, "min_seconds": best})
-            print(f"generator/{name:12s} threads {t}  {med:8.4f} s  (min {best:.4f})", flush=True)
+            label = f"generator/{name}" + (f" B={BATCH} S={MAX_STEPS}" if name == "train_step" else "")
+            rows.append({"benchmark": label, "torch_threads": t, "seconds": med, "min_seconds": best})
+            print(f"{label:32s} threads {t}  {med:8.4f} s  (min {best:.4f})", flush=True)
     print("\n| benchmark | torch threads | s / iteration (median) | min |\n|---|---|---|---|")
     for r in rows:
         print(f"| {r['benchmark']} | {r['torch_threads']} | {r['seconds']:.4f} | {r['min_seconds']:.4f} |")
