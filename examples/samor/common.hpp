@@ -316,7 +316,25 @@ inline void note_other_job_size(const std::string& command, const std::string& w
                  command.c_str(), written_by.c_str(), world.size(), batch, items);
 }
 
-// The loop both `train` commands run: steps until --steps (goal), --stop-at or the --minutes
+// The step plan a resumed run keeps (its checkpoint's, under metadata `prefix`; returned, 0 when
+// the run was planned by time), said when --steps moves it. Without --steps or --minutes the run
+// finishes its own plan: its steps, or its time budget (default_minutes where it has none).
+inline long long resumed_plan(const io::SafetensorsFile& f, const std::string& prefix, const std::string& command,
+                              long long& steps, double& minutes, double default_minutes) {
+  optim::RunPlan stored;
+  double stored_seconds = 0;
+  optim::restore_plan(f.metadata(), prefix, stored, stored_seconds);
+  if (steps > 0 && stored.total_steps > 0 && stored.total_steps != steps)
+    std::fprintf(stderr, "%s: the run was planned for %lld steps; continuing to %lld with its schedule\n", command.c_str(),
+                 stored.total_steps, steps);
+  if (steps <= 0 && minutes <= 0) {
+    if (stored.total_steps > 0) steps = stored.total_steps;
+    else minutes = stored.time_budget > 0 ? stored.time_budget / 60 : default_minutes;
+  }
+  return stored.total_steps;
+}
+
+// The loop the `train` commands run: steps until --steps (goal), --stop-at or the --minutes
 // budget (the whole run's, earlier processes of a resumed run included); a progress line on
 // stderr (redrawn on a terminal, every 50 steps otherwise), validation and checkpoints every
 // so many steps, a last validation (unless the last step had one) and a last checkpoint. In a

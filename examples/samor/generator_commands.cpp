@@ -130,15 +130,7 @@ int cmd_train(GeneratorCommands& c) {
   std::unique_ptr<model::GeneratorTrainer> trainer;
   if (c.resume) {
     const auto f = io::SafetensorsFile::open(ckpt);
-    optim::RunPlan stored;
-    double stored_seconds = 0;
-    optim::restore_plan(f.metadata(), "generator", stored, stored_seconds);
-    total = stored.total_steps;
-    // Without --steps or --minutes a resumed run finishes its own plan.
-    if (c.steps <= 0 && c.minutes <= 0) {
-      if (stored.total_steps > 0) c.steps = stored.total_steps;
-      else c.minutes = stored.time_budget > 0 ? stored.time_budget / 60 : 5;
-    }
+    total = resumed_plan(f, "generator", "samor train-generator", c.steps, c.minutes, 5);
     trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
     if (total <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
     trainer->resume(ckpt);
@@ -316,15 +308,7 @@ int cmd_train_evaluator(GeneratorCommands& c) {
   long long total = c.steps;
   std::unique_ptr<model::EvaluatorTrainer> trainer;
   if (c.resume) {
-    const auto f = io::SafetensorsFile::open(ckpt);
-    optim::RunPlan stored;
-    double stored_seconds = 0;
-    optim::restore_plan(f.metadata(), "evaluator", stored, stored_seconds);
-    total = stored.total_steps;
-    if (c.steps <= 0 && c.minutes <= 0) {
-      if (stored.total_steps > 0) c.steps = stored.total_steps;
-      else c.minutes = stored.time_budget > 0 ? stored.time_budget / 60 : 5;
-    }
+    total = resumed_plan(io::SafetensorsFile::open(ckpt), "evaluator", who, c.steps, c.minutes, 5);
     trainer = std::make_unique<model::EvaluatorTrainer>(cfg, std::move(data), c.seed, total);
     if (total <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
     trainer->resume(ckpt);

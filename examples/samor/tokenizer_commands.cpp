@@ -131,19 +131,9 @@ int cmd_train(ModelCommands& c) {
     if (!c.init_from.empty())
       std::fprintf(stderr, "samor train: --resume continues the run's own weights; --init-from is not read again\n");
     const auto f = io::SafetensorsFile::open(ckpt);
-    optim::RunPlan stored;
-    double stored_seconds = 0;
-    optim::restore_plan(f.metadata(), "tokenizer", stored, stored_seconds);
-    if (c.steps > 0 && stored.total_steps > 0 && stored.total_steps != c.steps)
-      std::fprintf(stderr, "samor train: the run was planned for %lld steps; continuing to %lld with its schedule\n",
-                   stored.total_steps, c.steps);
-    // Without --steps or --minutes a resumed run finishes its own plan.
-    if (c.steps <= 0 && c.minutes <= 0) {
-      if (stored.total_steps > 0) c.steps = stored.total_steps;
-      else c.minutes = stored.time_budget > 0 ? stored.time_budget / 60 : 10;
-    }
-    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, stored.total_steps);
-    if (stored.total_steps <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
+    const long long planned = resumed_plan(f, "tokenizer", "samor train", c.steps, c.minutes, 10);
+    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, planned);
+    if (planned <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
     trainer->resume(ckpt);
     std::fprintf(stderr, "samor train: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(), trainer->steps(),
                  fmt_time(trainer->trained_seconds()).c_str());
