@@ -161,7 +161,7 @@ TEST_CASE("evaluator: gradients match central differences (double)", "[eval]") {
 }
 #endif
 
-TEST_CASE("evaluator: a tiny evaluator learns to retrieve the captions of characters it never saw; save, load, resume",
+TEST_CASE("evaluator: a tiny evaluator learns to retrieve the captions of unseen characters, loads as saved and resumes exactly",
           "[eval][long]") {
   auto clips = data::zoo_clips(400, 21);
   const auto split = data::split_by_character(clips, 0.2, 3);
