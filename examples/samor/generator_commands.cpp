@@ -9,6 +9,7 @@
 
 #include "common.hpp"
 
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -490,6 +491,7 @@ int cmd_eval(GeneratorCommands& c) {
   struct Graded {
     eval::RetrievalScore real, recon, gen;
     double div_real = 0, div_recon = 0, div_gen = 0, fid_recon = 0, fid_gen = 0, fid_floor = 0;
+    nlohmann::ordered_json by_family, by_motion;  // top-1 of each set per zoo family / motion
   } ev;
   if (evaluator) {
     const auto M = evaluator->embed_motions(d_real), C = evaluator->embed_motions(d_recon), Gm = evaluator->embed_motions(d_gen);
@@ -509,13 +511,39 @@ int cmd_eval(GeneratorCommands& c) {
     ev.fid_gen = eval::frechet_distance(Gm, M);
     const Tensor<double, dynamic_shape<2>> m1 = slice(M, 0, 0, half).eval(), m2 = slice(M, 0, half, 2 * half).eval();
     ev.fid_floor = eval::frechet_distance(m1, m2);
+    // Top-1 per zoo family and per zoo motion (where the generator falls short); other clips
+    // (--bvh) have neither.
+    auto by_group = [&](auto key_of) {
+      std::map<std::string, std::array<double, 4>> acc;  // clips, real, reconstructed, generated hits
+      for (std::size_t i = 0; i < clips.size(); ++i) {
+        const std::string key = key_of(clips[i]);
+        if (key.empty() || ev.real.closer[i] < 0) continue;
+        auto& a = acc[key];
+        a[0] += 1;
+        a[1] += ev.real.closer[i] == 0;
+        a[2] += ev.recon.closer[i] == 0;
+        a[3] += ev.gen.closer[i] == 0;
+      }
+      nlohmann::ordered_json j = nlohmann::ordered_json::object();
+      for (const auto& [key, a] : acc)
+        j[key] = {{"clips", a[0]}, {"real_top1", a[1] / a[0]}, {"reconstructed_top1", a[2] / a[0]}, {"generated_top1", a[3] / a[0]}};
+      return j;
+    };
+    const auto family_of = [](const data::MotionClip& m) { return data::zoo_family(m); };
+    const auto motion_of = [](const data::MotionClip& m) {
+      return data::zoo_family(m).empty() ? std::string() : m.source.substr(m.source.rfind('/') + 1);
+    };
+    ev.by_family = by_group(family_of);
+    ev.by_motion = by_group(motion_of);
     out["evaluator"] = {{"file", evaluator_file.string()},
                         {"r_precision", {{"pool", pool}, {"generated_top1", ev.gen.top1}, {"generated_top3", ev.gen.top3},
                                          {"reconstructed_top1", ev.recon.top1}, {"reconstructed_top3", ev.recon.top3},
                                          {"real_top1", ev.real.top1}, {"real_top3", ev.real.top3}}},
                         {"diversity", {{"generated", ev.div_gen}, {"reconstructed", ev.div_recon}, {"real", ev.div_real}}},
                         {"frechet", {{"generated_vs_real", ev.fid_gen}, {"reconstructed_vs_real", ev.fid_recon},
-                                     {"real_half_vs_half", ev.fid_floor}}}};
+                                     {"real_half_vs_half", ev.fid_floor}}},
+                        {"by_family", ev.by_family},
+                        {"by_motion", ev.by_motion}};
   }
   out["timing"] = {{"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()},
                    {"generation_seconds", gen_seconds}, {"tokens_per_second", static_cast<double>(tokens) / std::max(gen_seconds, 1e-9)}};
@@ -532,6 +560,14 @@ int cmd_eval(GeneratorCommands& c) {
       std::printf("  diversity: generated %.3f, reconstructed %.3f, real %.3f\n", ev.div_gen, ev.div_recon, ev.div_real);
       std::printf("  Frechet distance to the real clips: generated %.4f, reconstructed %.4f (real half vs half %.4f)\n", ev.fid_gen,
                   ev.fid_recon, ev.fid_floor);
+      for (const auto* group : {&ev.by_family, &ev.by_motion}) {
+        if (group->empty()) continue;
+        std::printf("  top-1 by %s (generated / reconstructed / real, clips):", group == &ev.by_family ? "family" : "motion");
+        for (const auto& [key, v] : group->items())
+          std::printf(" %s %.2f/%.2f/%.2f (%d)", key.c_str(), v["generated_top1"].get<double>(), v["reconstructed_top1"].get<double>(),
+                      v["real_top1"].get<double>(), static_cast<int>(v["clips"].get<double>()));
+        std::printf("\n");
+      }
     }
     std::printf("%sR-precision (pool %lld): generated top-1 %.3f top-3 %.3f; real clips top-1 %.3f top-3 %.3f; chance %.3f\n",
                 evaluator ? "generator's own retrieval space, on base-layer codes:\n  " : "", static_cast<long long>(pool), rp_gen.top1,

@@ -16521,6 +16521,7 @@ namespace samor::eval {
 struct RetrievalScore {
   double top1 = 0, top3 = 0;
   index_t queries = 0, pool = 0;
+  std::vector<index_t> closer;  // per motion row: distractors nearer than its own caption (0: top-1), -1 without any
 };
 
 namespace detail {
@@ -16566,6 +16567,7 @@ inline RetrievalScore r_precision(const Tensor<double, dynamic_shape<2>>& motion
   if (pool < 2 || N < 2) throw error("samor::eval::r_precision: needs a pool of at least 2 and 2 samples");
   RetrievalScore r;
   r.pool = pool;
+  r.closer.assign(static_cast<std::size_t>(N), -1);
   for (index_t i = 0; i < N; ++i) {
     std::vector<index_t> cand;
     for (index_t j = 0; j < N; ++j)
@@ -16580,6 +16582,7 @@ inline RetrievalScore r_precision(const Tensor<double, dynamic_shape<2>>& motion
     for (index_t k = 0; k < m; ++k) closer += detail::row_distance(motion, i, text, cand[static_cast<std::size_t>(k)]) < own;
     r.top1 += closer < 1;
     r.top3 += closer < 3;
+    r.closer[static_cast<std::size_t>(i)] = closer;
     ++r.queries;
   }
   if (r.queries) {

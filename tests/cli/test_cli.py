@@ -191,6 +191,10 @@ with tempfile.TemporaryDirectory() as tmp:
             check(all(0 <= rp.get(k + "_top" + n, -1) <= 1 for k in ("generated", "reconstructed", "real") for n in ("1", "3"))
                   and all(fr.get(k, -1) >= 0 for k in ("generated_vs_real", "reconstructed_vs_real", "real_half_vs_half")),
                   f"eval-generator --evaluator reports R-precision and Frechet distances of real, reconstructed and generated motion: {e}")
+            groups = [v for k in ("by_family", "by_motion") for v in e.get(k, {}).values()]
+            check(len(e.get("by_family", {})) >= 1 and sum(v["clips"] for v in e.get("by_family", {}).values()) == 8
+                  and all(0 <= v[k] <= 1 for v in groups for k in ("real_top1", "reconstructed_top1", "generated_top1")),
+                  "eval-generator --evaluator breaks top-1 down by zoo family and motion")
             # A model folder without an evaluator: said, and only the generator's own space is reported.
             bare = os.path.join(tmp, "bare_models")
             os.makedirs(bare)

@@ -490,6 +490,17 @@ TEST_CASE("generator: R-precision, diversity and the Frechet distance against re
   const auto chance = eval::r_precision(a, noise, 32, rng);
   CHECK(chance.top1 < 0.15);
   CHECK(chance.top3 < 0.25);
+  // Per query: how many distractors were nearer; the hit rates are their shares below 1 and 3.
+  REQUIRE(chance.closer.size() == 200);
+  double below1 = 0, below3 = 0;
+  for (index_t c : chance.closer) {
+    CHECK((c >= 0 && c <= 31));
+    below1 += c < 1;
+    below3 += c < 3;
+  }
+  CHECK(below1 / 200 == Approx(chance.top1));
+  CHECK(below3 / 200 == Approx(chance.top3));
+  for (index_t c : perfect.closer) CHECK(c == 0);
   // Two independent N(0, I_3) draws lie sqrt(2) chi_3 apart: mean 2 Gamma(2) / Gamma(1.5).
   CHECK(eval::diversity(a, 2000, rng) == Approx(2 * std::tgamma(2.0) / std::tgamma(1.5)).epsilon(0.05));
 }
