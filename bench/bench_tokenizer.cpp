@@ -186,6 +186,28 @@ index_t main_job_padded_joints(const samor::model::TokenizerConfig& cfg) {
   return padded[100];
 }
 
+// The batch of f->cfg (B windows of its T frames) from the zoo clips with at most J joints and
+// at least T frames, the largest rigs first, padded to exactly J and normalized with their own
+// statistics. Fewer than B such clips: an error, or with `repeat` the clips again in turn.
+void fill_batch(Fixture& f, std::vector<samor::data::MotionClip> all, index_t J, bool repeat) {
+  const index_t B = f.cfg.batch, T = f.cfg.window;
+  std::vector<samor::data::MotionClip> clips;
+  for (auto& c : all)
+    if (c.joints() <= J && c.frames() >= T) clips.push_back(std::move(c));
+  std::stable_sort(clips.begin(), clips.end(), [](const auto& a, const auto& b) { return a.joints() > b.joints(); });
+  if (clips.empty() || (!repeat && static_cast<index_t>(clips.size()) < B))
+    throw samor::error("bench_tokenizer: not enough zoo clips with at most " + std::to_string(J) + " joints and " + std::to_string(T) +
+                       " frames");
+  std::vector<samor::data::MotionClip> picked;
+  for (index_t i = 0; i < B; ++i) picked.push_back(clips[static_cast<std::size_t>(i) % clips.size()]);
+  std::vector<samor::data::Window> windows;
+  for (std::size_t i = 0; i < picked.size(); ++i) windows.push_back({i, 0});
+  f.stats = samor::data::compute_stats(picked);
+  f.batch = pad_joints(samor::data::make_batch(picked, windows, T), J);
+  samor::data::normalize(f.batch, f.stats);
+  for (index_t j : f.batch.joint_counts) f.mean_joints += static_cast<double>(j) / static_cast<double>(B);
+}
+
 // The fixed batch of a configuration: B windows of zoo clips with at most J joints, the
 // largest rigs first (the batch as full as possible), padded to exactly J. reference: J = 24
 // (DESIGN.md); small: the main job's median padded J, and no trajectory term (the PyTorch
@@ -197,28 +219,14 @@ Fixture& fixture(const std::string& config) {
   f = std::make_unique<Fixture>();
   f->cfg = samor::model::TokenizerConfig::named(config);
   if (config == "small") f->cfg.trajectory_weight = 0;
-  const index_t B = f->cfg.batch, T = f->cfg.window;
-  const index_t J = config == "reference" ? kJoints : main_job_padded_joints(f->cfg);
-  auto all = samor::data::zoo_clips(400, 7);
-  std::vector<samor::data::MotionClip> clips;
-  for (auto& c : all)
-    if (c.joints() <= J && c.frames() >= T) clips.push_back(std::move(c));
-  std::stable_sort(clips.begin(), clips.end(), [](const auto& a, const auto& b) { return a.joints() > b.joints(); });
-  if (static_cast<index_t>(clips.size()) < B) throw samor::error("bench_tokenizer: not enough zoo clips");
-  clips.resize(static_cast<std::size_t>(B));
-  std::vector<samor::data::Window> windows;
-  for (std::size_t i = 0; i < clips.size(); ++i) windows.push_back({i, 0});
-  f->stats = samor::data::compute_stats(clips);
-  f->batch = pad_joints(samor::data::make_batch(clips, windows, T), J);
-  samor::data::normalize(f->batch, f->stats);
-  for (index_t j : f->batch.joint_counts) f->mean_joints += static_cast<double>(j) / static_cast<double>(B);
+  fill_batch(*f, samor::data::zoo_clips(400, 7), config == "reference" ? kJoints : main_job_padded_joints(f->cfg), false);
   return *f;
 }
 
 // The `small` configuration (no trajectory term) with a window of T frames and a batch of B,
-// padded to J joints: B windows of zoo clips with at most J joints (the largest rigs first,
-// repeated when there are fewer than B), sampled at a rate that gives every clip at least T
-// frames (the zoo's clips last 2.4 s or more). The step's cost does not depend on the motion.
+// padded to J joints (the clips repeated when fewer than B have at most J joints), sampled at a
+// rate that gives every zoo clip at least T frames (they last 2.4 s or more). The step's cost
+// does not depend on the motion.
 Fixture& growth_fixture(index_t J, index_t T, index_t B) {
   static std::map<std::vector<index_t>, std::unique_ptr<Fixture>> made;
   auto& f = made[{J, T, B}];
@@ -228,25 +236,9 @@ Fixture& growth_fixture(index_t J, index_t T, index_t B) {
   f->cfg.trajectory_weight = 0;
   f->cfg.window = T;
   f->cfg.batch = B;
-  const double fps = std::max(20.0, 20.0 * static_cast<double>(T) / 40.0);
-  auto all = samor::data::zoo_clips(200, 7, fps);
-  std::vector<samor::data::MotionClip> clips;
-  for (auto& c : all)
-    if (c.joints() <= J && c.frames() >= T) clips.push_back(std::move(c));
-  if (clips.empty()) throw samor::error("bench_tokenizer: no zoo clip with at most " + std::to_string(J) + " joints");
-  std::stable_sort(clips.begin(), clips.end(), [](const auto& a, const auto& b) { return a.joints() > b.joints(); });
-  std::vector<samor::data::MotionClip> picked;
-  for (index_t i = 0; i < B; ++i) picked.push_back(clips[static_cast<std::size_t>(i) % clips.size()]);
-  std::vector<samor::data::Window> windows;
-  for (std::size_t i = 0; i < picked.size(); ++i) windows.push_back({i, 0});
-  f->stats = samor::data::compute_stats(picked);
-  f->batch = pad_joints(samor::data::make_batch(picked, windows, T), J);
-  samor::data::normalize(f->batch, f->stats);
-  for (index_t j : f->batch.joint_counts) f->mean_joints += static_cast<double>(j) / static_cast<double>(B);
+  fill_batch(*f, samor::data::zoo_clips(200, 7, std::max(20.0, 20.0 * static_cast<double>(T) / 40.0)), J, true);
   return *f;
 }
-
-
 
 void set_counters(benchmark::State& state, const Fixture& fx, double flops, double params) {
   state.counters["FLOP"] = flops;
