@@ -150,10 +150,11 @@ py::array_t<double> offsets_of(const samor::Skeleton& sk) {
 // ---------------------------------------------------------------------------------------------
 
 samor::model::GenerationOptions generation_options(index_t iterations, double temperature, index_t top_k, double cfg,
-                                                   double residual_cfg, std::uint64_t seed) {
+                                                   double residual_cfg, std::uint64_t seed, double residual_temperature) {
   samor::model::GenerationOptions o;
   o.iterations = iterations;
   o.temperature = temperature;
+  o.residual_temperature = residual_temperature;
   o.top_k = top_k;
   o.cfg_scale = cfg;
   o.residual_cfg_scale = residual_cfg;
@@ -812,27 +813,28 @@ PYBIND11_MODULE(_samor, m) {
       .def(
           "generate",
           [](samor::Generator& g, const std::string& text, const samor::Rig& rig, double seconds, index_t iterations, double temperature,
-             index_t top_k, double cfg, double residual_cfg, std::uint64_t seed) {
-            const auto o = generation_options(iterations, temperature, top_k, cfg, residual_cfg, seed);
+             index_t top_k, double cfg, double residual_cfg, std::uint64_t seed, double residual_temperature) {
+            const auto o = generation_options(iterations, temperature, top_k, cfg, residual_cfg, seed, residual_temperature);
             py::gil_scoped_release nogil;
             return g.generate(text, rig, seconds, o);
           },
           py::arg("text"), py::arg("rig"), py::arg("seconds") = 4.0, py::arg("iterations") = 10, py::arg("temperature") = 1.0,
           py::arg("top_k") = 0, py::arg("cfg") = 4.0, py::arg("residual_cfg") = 5.0, py::arg("seed") = 1,
+          py::arg("residual_temperature") = 1.0,
           "Tokens of `seconds` of motion for `text` on `rig` (decode them with .tokenizer.decode).")
       .def(
           "edit",
           [](samor::Generator& g, const samor::Tokens& tokens, const samor::Rig& rig, const std::string& text, const py::iterable& parts,
              double start, double end, index_t iterations, double temperature, index_t top_k, double cfg, double residual_cfg,
-             std::uint64_t seed) {
-            const auto o = generation_options(iterations, temperature, top_k, cfg, residual_cfg, seed);
+             std::uint64_t seed, double residual_temperature) {
+            const auto o = generation_options(iterations, temperature, top_k, cfg, residual_cfg, seed, residual_temperature);
             const auto slots = slots_from(parts);
             py::gil_scoped_release nogil;
             return g.edit(tokens, rig, text, slots, start, end, o);
           },
           py::arg("tokens"), py::arg("rig"), py::arg("text"), py::arg("parts"), py::arg("start") = 0.0, py::arg("end") = -1.0,
           py::arg("iterations") = 10, py::arg("temperature") = 1.0, py::arg("top_k") = 0, py::arg("cfg") = 4.0,
-          py::arg("residual_cfg") = 5.0, py::arg("seed") = 1,
+          py::arg("residual_cfg") = 5.0, py::arg("seed") = 1, py::arg("residual_temperature") = 1.0,
           "Regenerates the tokens of the part slots `parts` over the seconds [start, end) (end < 0: to the end)\n"
           "for `text`; every other token stays as it was.");
 

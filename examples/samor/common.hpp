@@ -268,6 +268,9 @@ inline void add_zoo_variation_options(CLI::App* a, zoo::ZooOptions& o) {
   a->add_option("--zoo-flat-bind", o.flat_bind_pose, "Share of zoo characters written in a bind pose with the bones along one axis "
                                                       "(the same motion; as many real exporters write rigs)")
       ->capture_default_str()->check(finite_range(0, 1));
+  a->add_option("--zoo-bind-roll", o.bind_roll, "Most each joint of those bind-pose rigs is rolled about its bone, in degrees (exporters "
+                                                "orient the other two axes differently; 0: the shortest turn onto the bone)")
+      ->capture_default_str()->check(finite_range(0, 180));
 }
 
 // Where training clips come from: the options `train` and `train-generator` share.
@@ -348,6 +351,7 @@ struct TrainLoop {
   long long goal = 0, stop_at = 0, validate_every = 0, checkpoint_every = 0;
   double budget = 0;  // seconds, when there is no goal
 };
+
 template <class Trainer, class Row, class Line, class Validate, class Save>
 double run_train_loop(const TrainLoop& o, Collective& world, Trainer& trainer, CsvLog& log, CsvLog& vlog, Row row, Line line,
                       Validate validate, Save save) {
@@ -390,6 +394,65 @@ double run_train_loop(const TrainLoop& o, Collective& world, Trainer& trainer, C
   if (vlog.rows.empty() || std::atoll(vlog.rows.back().c_str()) != trainer.steps()) validate();
   checkpoint();
   return clock() - before;
+}
+
+// What every train command (train, train-generator, train-evaluator) asks of a run: how long,
+// where it stops, how often it validates and checkpoints, its seed and whether it resumes.
+// Registered once (add_training_run_options), so the three commands cannot drift apart.
+struct TrainingRun {
+  double minutes = 0;
+  long long steps = 0, stop_at = 0, checkpoint_every = 200, validate_every = 200;
+  std::uint64_t seed = 1;
+  bool resume = false;
+
+  // A new run given neither --steps nor --minutes trains the command's default length
+  // (default_steps when positive, else default_minutes); a resumed one finishes its own plan.
+  void default_length(double default_minutes, long long default_steps = 0) {
+    if (resume || minutes > 0 || steps > 0) return;
+    if (default_steps > 0) steps = default_steps;
+    else minutes = default_minutes;
+  }
+  // A checkpoint already there without --resume, or --resume without one: refused.
+  void check_checkpoint(const fs::path& ckpt, const std::string& command) const {
+    if (!resume && fs::exists(ckpt)) throw error(command + ": " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
+    if (resume && !fs::exists(ckpt)) throw error(command + " --resume: " + ckpt.string() + " does not exist");
+  }
+  // The steps the trainer's schedule runs over: a resumed run's own plan (said when --steps
+  // moves it; see resumed_plan), else --steps (0: planned by time).
+  long long planned_steps(const fs::path& ckpt, const std::string& prefix, const std::string& command, double default_minutes) {
+    return resume ? resumed_plan(io::SafetensorsFile::open(ckpt), prefix, command, steps, minutes, default_minutes) : steps;
+  }
+  // A run planned by time anneals over the clock.
+  template <class Trainer>
+  void plan_time(Trainer& trainer, long long planned) const {
+    if (planned <= 0 && minutes > 0) trainer.plan_time(minutes * 60);
+  }
+  TrainLoop loop(const std::string& command) const {
+    return {command, steps > 0 ? steps : 0, stop_at, validate_every, checkpoint_every, minutes * 60};
+  }
+};
+
+// The help texts that differ between the train commands.
+struct TrainingRunHelp {
+  std::string dir;             // "RUN_DIR": what --resume continues
+  std::string default_length;  // "default 10 when --steps is not given"
+  std::string seed;            // what the seed draws
+};
+
+inline void add_training_run_options(CLI::App* t, TrainingRun& r, const TrainingRunHelp& h) {
+  auto* mins = t->add_option("--minutes", r.minutes, "Train for this long in all, a resumed run's earlier time included (" + h.default_length +
+                                                          "); the learning rate anneals over the time")
+                   ->check(finite_positive(1e7));
+  auto* steps = t->add_option("--steps", r.steps, "Train until this step (cosine schedule over it)")->check(CLI::Range(1LL, 1000000000LL));
+  mins->excludes(steps);
+  t->add_option("--stop-at", r.stop_at, "Stop (with a checkpoint) at this step, keeping the --steps schedule; --resume continues")
+      ->check(CLI::Range(1LL, 1000000000LL));
+  t->add_option("--seed", r.seed, "Seed of " + h.seed)->capture_default_str();
+  t->add_flag("--resume", r.resume, "Continue " + h.dir + "/checkpoint.safetensors exactly where it stopped");
+  t->add_option("--checkpoint-every", r.checkpoint_every, "Steps between checkpoints (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  t->add_option("--validate-every", r.validate_every, "Steps between validations (0: only at the end)")
+      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
 }
 
 }  // namespace samor_cli

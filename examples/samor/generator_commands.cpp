@@ -37,10 +37,7 @@ struct GeneratorCommands {
     s.validation_fraction = 0.05;
     return s;
   }();
-  double minutes = 0;
-  long long steps = 0, stop_at = 0, checkpoint_every = 200, validate_every = 200;
-  std::uint64_t seed = 1;
-  bool resume = false;
+  TrainingRun run;  // train-generator and train-evaluator
   int threads = 0;
   // generate / edit / eval
   std::string generator, text, target, source, parts = "hind_left,hind_right", out_file, render, view;
@@ -74,7 +71,7 @@ Generator load_generator(const GeneratorCommands& c, const std::string& who) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_train(GeneratorCommands& c) {
-  if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.minutes = 5;
+  c.run.default_length(5);
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors";
@@ -86,9 +83,7 @@ int cmd_train(GeneratorCommands& c) {
     fs::create_directories(run);
     clean_run_directory(run, "samor train-generator");
   }
-  if (!c.resume && fs::exists(ckpt))
-    throw error("samor train-generator: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
-  if (c.resume && !fs::exists(ckpt)) throw error("samor train-generator --resume: " + ckpt.string() + " does not exist");
+  c.run.check_checkpoint(ckpt, "samor train-generator");
   const fs::path tok_path = fs::absolute(model_or_shipped(c.tokenizer, "tokenizer.safetensors", "samor train-generator"));
   auto loaded = model::load_tokenizer(tok_path);
   auto& tok = *loaded.model;
@@ -102,7 +97,7 @@ int cmd_train(GeneratorCommands& c) {
   cfg.validate();
   const double fps = static_cast<double>(tok.config().fps);
 
-  auto clips = training_clips_for(c.clips, c.seed, fps, "samor train-generator");
+  auto clips = training_clips_for(c.clips, c.run.seed, fps, "samor train-generator");
 
   model::ClipCodec<float> codec(tok, loaded.stats);
   const bool tty = isatty(fileno(stderr));
@@ -127,21 +122,16 @@ int cmd_train(GeneratorCommands& c) {
         if (!gd.text.contains(cc.caption))
           throw error("samor train-generator: " + c.text_table + " has no vector for the caption '" + cc.caption + "' (" + cc.source + ")");
 
-  long long total = c.steps;
-  std::unique_ptr<model::GeneratorTrainer> trainer;
-  if (c.resume) {
+  const long long planned = c.run.planned_steps(ckpt, "generator", "samor train-generator", 5);
+  auto trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.run.seed, planned);
+  c.run.plan_time(*trainer, planned);
+  if (c.run.resume) {
     const auto f = io::SafetensorsFile::open(ckpt);
-    total = resumed_plan(f, "generator", "samor train-generator", c.steps, c.minutes, 5);
-    trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
-    if (total <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
     trainer->resume(ckpt);
     std::fprintf(stderr, "samor train-generator: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(),
                  trainer->steps(), fmt_time(trainer->trained_seconds()).c_str());
     const auto written_by = f.metadata().find("generator.processes");
     note_other_job_size("samor train-generator", written_by == f.metadata().end() ? std::string() : written_by->second, world, cfg.batch, "clips");
-  } else {
-    trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.seed, total);
-    if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
   }
   trainer->distribute(world);
   if (writer) io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
@@ -155,13 +145,12 @@ int cmd_train(GeneratorCommands& c) {
 
   CsvLog log{run / "log.csv", {}, "step,lr,total,base,residual,contrastive,base_accuracy,residual_accuracy,grad_norm,seconds,reduce_seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,clips,total,base,residual,base_accuracy,residual_accuracy"};
-  if (c.resume) {
+  if (c.run.resume) {
     log.load(trainer->steps());
     vlog.load(trainer->steps());
   }
   const long long first = trainer->steps();
-  TrainLoop loop{"samor train-generator", c.steps > 0 ? c.steps : 0, c.stop_at, c.validate_every, c.checkpoint_every,
-                 c.minutes * 60};
+  const TrainLoop loop = c.run.loop("samor train-generator");
   const double took = run_train_loop(
       loop, world, *trainer, log, vlog,
       [&](const model::GeneratorStepLog& s) {
@@ -290,34 +279,28 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
 // (its shipped form, what eval-generator --evaluator reads), config.json, log.csv,
 // validation.csv and accuracy.png.
 int cmd_train_evaluator(GeneratorCommands& c) {
-  if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.steps = 4000;
+  c.run.default_length(5, 4000);
   if (c.threads > 0) set_num_threads(c.threads);
   const std::string who = "samor train-evaluator";
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors", shipped = run / "evaluator.safetensors";
   fs::create_directories(run);
   clean_run_directory(run, who);
-  if (!c.resume && fs::exists(ckpt)) throw error(who + ": " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
-  if (c.resume && !fs::exists(ckpt)) throw error(who + " --resume: " + ckpt.string() + " does not exist");
+  c.run.check_checkpoint(ckpt, who);
   const auto cfg = eval::EvaluatorConfig::named(c.evaluator_config);
-  auto clips = training_clips_for(c.evaluator_clips, c.seed, cfg.fps, who);
+  auto clips = training_clips_for(c.evaluator_clips, c.run.seed, cfg.fps, who);
   auto data = model::evaluator_data(clips.train, clips.validation, cfg.window);
   const std::size_t dropped = clips.train.size() + clips.validation.size() - data.train.size() - data.validation.size();
   if (dropped > 0)
     std::fprintf(stderr, "%s: %zu clips left out (no caption, or training clips shorter than the %lld-frame window)\n", who.c_str(),
                  dropped, static_cast<long long>(cfg.window));
   clips = {};
-  long long total = c.steps;
-  std::unique_ptr<model::EvaluatorTrainer> trainer;
-  if (c.resume) {
-    total = resumed_plan(io::SafetensorsFile::open(ckpt), "evaluator", who, c.steps, c.minutes, 5);
-    trainer = std::make_unique<model::EvaluatorTrainer>(cfg, std::move(data), c.seed, total);
-    if (total <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
+  const long long planned = c.run.planned_steps(ckpt, "evaluator", who, 5);
+  auto trainer = std::make_unique<model::EvaluatorTrainer>(cfg, std::move(data), c.run.seed, planned);
+  c.run.plan_time(*trainer, planned);
+  if (c.run.resume) {
     trainer->resume(ckpt);
     std::fprintf(stderr, "%s: resumed %s at step %lld (%s trained)\n", who.c_str(), ckpt.string().c_str(), trainer->steps(),
                  fmt_time(trainer->trained_seconds()).c_str());
-  } else {
-    trainer = std::make_unique<model::EvaluatorTrainer>(cfg, std::move(data), c.seed, total);
-    if (c.minutes > 0) trainer->plan_time(c.minutes * 60);
   }
   io::write_file_atomically(run / "config.json", nlohmann::json::parse(eval::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "%s: config %s, %lld parameters, %zu training clips, %zu validation clips (characters never trained on)\n",
@@ -325,13 +308,13 @@ int cmd_train_evaluator(GeneratorCommands& c) {
                trainer->data().train.size(), trainer->data().validation.size());
   CsvLog log{run / "log.csv", {}, "step,lr,total,accuracy,grad_norm,seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,clips,top1,top3,chance_top1"};
-  if (c.resume) {
+  if (c.run.resume) {
     log.load(trainer->steps());
     vlog.load(trainer->steps());
   }
   const bool tty = isatty(fileno(stderr));
   const long long first = trainer->steps();
-  TrainLoop loop{who, c.steps > 0 ? c.steps : 0, c.stop_at, c.validate_every, c.checkpoint_every, c.minutes * 60};
+  const TrainLoop loop = c.run.loop(who);
   const double took = run_train_loop(
       loop, job(), *trainer, log, vlog,
       [&](const model::EvaluatorStepLog& s) {
@@ -371,6 +354,14 @@ Tensor<double, dynamic_shape<2>> rows_as_double(const std::vector<Tensor<float, 
   return out;
 }
 
+// Codes (S, K, Q) with every residual layer dropped (-1: decoding stops after layer 0).
+Tensor<index_t, dynamic_shape<3>> base_layer_only(Tensor<index_t, dynamic_shape<3>> codes) {
+  const auto e = codes.extents();
+  for (index_t n = 0; n < e[0] * e[1]; ++n)
+    for (index_t q = 1; q < e[2]; ++q) codes.data()[n * e[2] + q] = -1;
+  return codes;
+}
+
 // The evaluator eval-generator grades with: the one named (its folder's evaluator.safetensors, or
 // a file), else the shipped one where it exists, else none (said).
 std::unique_ptr<eval::MotionTextEvaluator<float>> load_evaluator_for(const GeneratorCommands& c, fs::path& file) {
@@ -404,6 +395,9 @@ int cmd_eval(GeneratorCommands& c) {
   // What the evaluator reads of each clip (descriptors (frames, 123)): as captured, through its
   // tokens and back (the tokenizer's share of the loss), and generated from its caption.
   std::vector<Tensor<float, dynamic_shape<2>>> d_real, d_recon, d_gen;
+  // The same two decoded from their base layer alone (residual codes dropped): what layers 1..Q-1
+  // add to, or take from, what the evaluator reads.
+  std::vector<Tensor<float, dynamic_shape<2>>> d_recon_base, d_gen_base;
   std::vector<std::string> captions;
   const fs::path gen_file = generator.file();
   auto& g = generator.model();
@@ -459,6 +453,8 @@ int cmd_eval(GeneratorCommands& c) {
       d_real.push_back(described(clip.features));
       d_recon.push_back(described(codec.decode_sequence(real, clip)));
       d_gen.push_back(described(codec.decode_sequence(gen, clip)));
+      d_recon_base.push_back(described(codec.decode_sequence(base_layer_only(real), clip)));
+      d_gen_base.push_back(described(codec.decode_sequence(base_layer_only(gen), clip)));
       captions.push_back(clip.caption);
     }
     group.push_back(caption_ids.emplace(clip.caption, static_cast<index_t>(caption_ids.size())).first->second);
@@ -481,7 +477,8 @@ int cmd_eval(GeneratorCommands& c) {
   out["generator"] = gen_file.string();
   out["data"] = data_name;
   out["clips"] = clips.size();
-  out["options"] = {{"iterations", opts.iterations}, {"temperature", opts.temperature}, {"top_k", opts.top_k},
+  out["options"] = {{"iterations", opts.iterations}, {"temperature", opts.temperature},
+                    {"residual_temperature", opts.residual_temperature}, {"top_k", opts.top_k},
                     {"cfg_scale", opts.cfg_scale}, {"residual_cfg_scale", opts.residual_cfg_scale}};
   out["r_precision"] = {{"pool", pool}, {"generated_top1", rp_gen.top1}, {"generated_top3", rp_gen.top3},
                         {"real_top1", rp_real.top1}, {"real_top3", rp_real.top3}, {"chance_top1", 1.0 / static_cast<double>(pool)}};
@@ -489,8 +486,8 @@ int cmd_eval(GeneratorCommands& c) {
   out["frechet"] = {{"generated_vs_real", fid}, {"real_half_vs_half", fid_real}};
   // The independent evaluator's figures (same pool, groups and distractor seed for every set).
   struct Graded {
-    eval::RetrievalScore real, recon, gen;
-    double div_real = 0, div_recon = 0, div_gen = 0, fid_recon = 0, fid_gen = 0, fid_floor = 0;
+    eval::RetrievalScore real, recon, gen, recon_base, gen_base;
+    double div_real = 0, div_recon = 0, div_gen = 0, fid_recon = 0, fid_gen = 0, fid_floor = 0, fid_recon_base = 0, fid_gen_base = 0;
     nlohmann::ordered_json by_family, by_motion;  // top-1 of each set per zoo family / motion
   } ev;
   if (evaluator) {
@@ -503,6 +500,11 @@ int cmd_eval(GeneratorCommands& c) {
     ev.real = graded(M);
     ev.recon = graded(C);
     ev.gen = graded(Gm);
+    const auto Cb = evaluator->embed_motions(d_recon_base), Gb = evaluator->embed_motions(d_gen_base);
+    ev.recon_base = graded(Cb);
+    ev.gen_base = graded(Gb);
+    ev.fid_recon_base = eval::frechet_distance(Cb, M);
+    ev.fid_gen_base = eval::frechet_distance(Gb, M);
     Rng dr(c.gen.seed + 29);
     ev.div_real = eval::diversity(M, pairs, dr);
     ev.div_recon = eval::diversity(C, pairs, dr);
@@ -542,6 +544,10 @@ int cmd_eval(GeneratorCommands& c) {
                         {"diversity", {{"generated", ev.div_gen}, {"reconstructed", ev.div_recon}, {"real", ev.div_real}}},
                         {"frechet", {{"generated_vs_real", ev.fid_gen}, {"reconstructed_vs_real", ev.fid_recon},
                                      {"real_half_vs_half", ev.fid_floor}}},
+                        {"base_layer_only", {{"generated_top1", ev.gen_base.top1}, {"generated_top3", ev.gen_base.top3},
+                                             {"reconstructed_top1", ev.recon_base.top1}, {"reconstructed_top3", ev.recon_base.top3},
+                                             {"frechet_generated_vs_real", ev.fid_gen_base},
+                                             {"frechet_reconstructed_vs_real", ev.fid_recon_base}}},
                         {"by_family", ev.by_family},
                         {"by_motion", ev.by_motion}};
   }
@@ -560,6 +566,9 @@ int cmd_eval(GeneratorCommands& c) {
       std::printf("  diversity: generated %.3f, reconstructed %.3f, real %.3f\n", ev.div_gen, ev.div_recon, ev.div_real);
       std::printf("  Frechet distance to the real clips: generated %.4f, reconstructed %.4f (real half vs half %.4f)\n", ev.fid_gen,
                   ev.fid_recon, ev.fid_floor);
+      std::printf("  base layer alone (residual codes dropped): generated top-1 %.3f top-3 %.3f, Frechet %.4f; reconstructed top-1 "
+                  "%.3f top-3 %.3f, Frechet %.4f\n",
+                  ev.gen_base.top1, ev.gen_base.top3, ev.fid_gen_base, ev.recon_base.top1, ev.recon_base.top3, ev.fid_recon_base);
       for (const auto* group : {&ev.by_family, &ev.by_motion}) {
         if (group->empty()) continue;
         std::printf("  top-1 by %s (generated / reconstructed / real, clips):", group == &ev.by_family ? "family" : "motion");
@@ -582,8 +591,10 @@ int cmd_eval(GeneratorCommands& c) {
 void add_sampling_options(CLI::App* a, GeneratorCommands& c) {
   a->add_option("--iterations", c.gen.iterations, "Decoding iterations of the base layer")->capture_default_str()
       ->check(CLI::Range(1, 10000));
-  a->add_option("--temperature", c.gen.temperature, "Sampling temperature (0: most likely code)")->capture_default_str()
+  a->add_option("--temperature", c.gen.temperature, "Sampling temperature of the base layer (0: most likely code)")->capture_default_str()
       ->check(finite_range(0, 100));
+  a->add_option("--residual-temperature", c.gen.residual_temperature, "Sampling temperature of the residual layers (0: most likely code)")
+      ->capture_default_str()->check(finite_range(0, 100));
   a->add_option("--top-k", c.gen.top_k, "Sample among the k most likely codes (0: all)")->capture_default_str()
       ->check(CLI::Range(0, 1000000));
   a->add_option("--cfg", c.gen.cfg_scale, "Classifier-free guidance scale, base layer (1: none)")->capture_default_str()
@@ -606,18 +617,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   t->add_option("--out", c->out, "Generator directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny or small")->capture_default_str();
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
-  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long in all, a resumed run's earlier time included (default 5 when --steps is not "
-                  "given); the learning rate anneals over the time");
-  mins->check(finite_positive(1e7));
-  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)")->check(CLI::Range(1LL, 1000000000LL));
-  mins->excludes(steps);
-  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step; --resume continues")->check(CLI::Range(1LL, 1000000000LL));
-  t->add_option("--seed", c->seed, "Seed of data, initialization and noise")->capture_default_str();
-  t->add_flag("--resume", c->resume, "Continue GEN_DIR/checkpoint.safetensors exactly where it stopped");
-  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")
-      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
-  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")
-      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  add_training_run_options(t, c->run, {"GEN_DIR", "default 5 when --steps is not given", "data, initialization and noise"});
   t->add_option("--text-embeddings", c->text_table,
                 "Precomputed sentence vectors (safetensors: 'embeddings' (N, E), metadata 'captions') instead of the built-in encoder");
   add_threads_option(t, c->threads);
@@ -665,18 +665,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
       ->required();
   te->add_option("--config", c->evaluator_config, "tiny or small")->capture_default_str();
   add_clip_source_options(te, c->evaluator_clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
-  auto* te_mins = te->add_option("--minutes", c->minutes, "Train for this long in all (the learning rate anneals over the time)");
-  te_mins->check(finite_positive(1e7));
-  auto* te_steps = te->add_option("--steps", c->steps, "Train until this step (cosine schedule over it; default 4000)")
-                       ->check(CLI::Range(1LL, 1000000000LL));
-  te_mins->excludes(te_steps);
-  te->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step; --resume continues")->check(CLI::Range(1LL, 1000000000LL));
-  te->add_option("--seed", c->seed, "Seed of data and initialization")->capture_default_str();
-  te->add_flag("--resume", c->resume, "Continue EVAL_DIR/checkpoint.safetensors exactly where it stopped");
-  te->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")
-      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
-  te->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")
-      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  add_training_run_options(te, c->run, {"EVAL_DIR", "default 4000 steps when neither this nor --steps is given", "data and initialization"});
   add_threads_option(te, c->threads);
   add_lenient_flag(te, c->evaluator_clips.lenient);
 

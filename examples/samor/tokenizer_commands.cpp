@@ -40,11 +40,7 @@ struct ModelCommands {
   // train
   std::string out, config = "small";
   data::ClipSource clips;
-  double minutes = 0;
-  long long steps = 0, stop_at = 0;
-  std::uint64_t seed = 1;
-  bool resume = false;
-  long long checkpoint_every = 200, validate_every = 200;
+  TrainingRun run;
   int parts = -1;  // -1: the configuration's
   int batch = 0;   // 0: the configuration's
   int joint_groups = 0;  // 0: the configuration's
@@ -87,7 +83,7 @@ std::vector<data::MotionClip> round_trip_rigs(double fps) {
 
 int cmd_train(ModelCommands& c) {
   if (c.out.empty()) throw error("samor train: --out RUN_DIR is required");
-  if (!c.resume && c.minutes <= 0 && c.steps <= 0) c.minutes = 10;
+  c.run.default_length(10);
   // A data-parallel job (mpirun): every process loads the same data and trains its share of
   // each batch; process 0 alone writes the run directory and prints.
   Collective& world = job();
@@ -98,6 +94,7 @@ int cmd_train(ModelCommands& c) {
     clean_run_directory(run, "samor train");
   }
   const fs::path ckpt = run / "checkpoint.safetensors";
+  c.run.check_checkpoint(ckpt, "samor train");
   if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
 
@@ -116,7 +113,7 @@ int cmd_train(ModelCommands& c) {
   if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
-  auto clips = training_clips_for(c.clips, c.seed, static_cast<double>(cfg.fps), "samor train");
+  auto clips = training_clips_for(c.clips, c.run.seed, static_cast<double>(cfg.fps), "samor train");
   model::TrainingData td;
   td.train = std::move(clips.train);
   td.validation = std::move(clips.validation);
@@ -124,16 +121,13 @@ int cmd_train(ModelCommands& c) {
   std::fprintf(stderr, "samor train: %zu training clips, %zu validation clips (%zu held-out characters)\n",
                td.train.size(), td.validation.size(), clips.validation_characters);
 
-  long long total = c.steps;
-  std::unique_ptr<model::TokenizerTrainer> trainer;
-  if (c.resume) {
-    if (!fs::exists(ckpt)) throw error("samor train --resume: " + ckpt.string() + " does not exist");
+  const long long planned = c.run.planned_steps(ckpt, "tokenizer", "samor train", 10);
+  auto trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.run.seed, planned);
+  c.run.plan_time(*trainer, planned);
+  if (c.run.resume) {
     if (!c.init_from.empty())
       std::fprintf(stderr, "samor train: --resume continues the run's own weights; --init-from is not read again\n");
     const auto f = io::SafetensorsFile::open(ckpt);
-    const long long planned = resumed_plan(f, "tokenizer", "samor train", c.steps, c.minutes, 10);
-    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, planned);
-    if (planned <= 0 && c.minutes > 0) trainer->plan_time(c.minutes * 60);
     trainer->resume(ckpt);
     std::fprintf(stderr, "samor train: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(), trainer->steps(),
                  fmt_time(trainer->trained_seconds()).c_str());
@@ -141,17 +135,11 @@ int cmd_train(ModelCommands& c) {
     // it resumes on any number of processes (the batch stays the whole job's).
     const auto written_by = f.metadata().find("tokenizer.processes");
     note_other_job_size("samor train", written_by == f.metadata().end() ? std::string() : written_by->second, world, cfg.batch, "windows");
-  } else {
-    if (fs::exists(ckpt))
-      throw error("samor train: " + ckpt.string() + " exists; pass --resume to continue it or choose another --out");
-    trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.seed, total);
-    if (c.minutes > 0) trainer->plan_time(c.minutes * 60);  // the cosine follows the clock
-    if (!c.init_from.empty()) {
-      const fs::path from = model_file_of(c.init_from);
-      trainer->initialize_from(from);
-      std::fprintf(stderr, "samor train: fine-tuning %s (its weights, codebooks and normalization; a fresh optimizer)\n",
-                   from.string().c_str());
-    }
+  } else if (!c.init_from.empty()) {
+    const fs::path from = model_file_of(c.init_from);
+    trainer->initialize_from(from);
+    std::fprintf(stderr, "samor train: fine-tuning %s (its weights, codebooks and normalization; a fresh optimizer)\n",
+                 from.string().c_str());
   }
   trainer->distribute(world);
   if (writer) io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
@@ -162,13 +150,13 @@ int cmd_train(ModelCommands& c) {
 
   CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds,trajectory,reduce_seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,windows,total,reconstruction,nmpjpe,nmpjpe_global"};
-  if (c.resume) {
+  if (c.run.resume) {
     log.load(trainer->steps());
     vlog.load(trainer->steps());
   }
   const bool tty = isatty(fileno(stderr));
   const long long first = trainer->steps();
-  TrainLoop loop{"samor train", c.steps > 0 ? c.steps : 0, c.stop_at, c.validate_every, c.checkpoint_every, c.minutes * 60};
+  const TrainLoop loop = c.run.loop("samor train");
   const double took = run_train_loop(
       loop, world, *trainer, log, vlog,
       [&](const model::TokenizerStepLog& s) {
@@ -389,18 +377,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_option("--out", c->out, "Run directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny, small or reference")->capture_default_str();
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (repeatable)");
-  auto* mins = t->add_option("--minutes", c->minutes, "Train for this long in all, a resumed run's earlier time included (default 10 when --steps "
-                  "is not given); the learning rate anneals over the time")->check(finite_positive(1e7));
-  auto* steps = t->add_option("--steps", c->steps, "Train until this step (cosine schedule over it)")->check(CLI::Range(1LL, 1000000000LL));
-  mins->excludes(steps);
-  t->add_option("--stop-at", c->stop_at, "Stop (with a checkpoint) at this step, keeping the --steps schedule; --resume continues")
-      ->check(CLI::Range(1LL, 1000000000LL));
-  t->add_option("--seed", c->seed, "Seed of data, initialization and sampling")->capture_default_str();
-  t->add_flag("--resume", c->resume, "Continue RUN_DIR/checkpoint.safetensors exactly where it stopped");
-  t->add_option("--checkpoint-every", c->checkpoint_every, "Steps between checkpoints (0: only at the end)")
-      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
-  t->add_option("--validate-every", c->validate_every, "Steps between validations (0: only at the end)")
-      ->capture_default_str()->check(CLI::Range(0LL, 1000000000LL));
+  add_training_run_options(t, c->run, {"RUN_DIR", "default 10 when --steps is not given", "data, initialization and sampling"});
   t->add_option("--batch", c->batch,
                 "Windows per step, the whole job's under mpirun (split over its processes); default: the configuration's "
                 "(16 in small and reference)")

@@ -312,6 +312,9 @@ TEST_CASE("api: Generator loads its recorded tokenizer, refuses another one, gen
   auto bad = o;
   bad.temperature = std::nan("");
   CHECK_THROWS_WITH(gen.generate("x", rig, 1.0, bad), Catch::Contains("temperature"));
+  bad.temperature = 1;
+  bad.residual_temperature = -0.5;
+  CHECK_THROWS_WITH(gen.generate("x", rig, 1.0, bad), Catch::Contains("temperature"));
   bad = o;
   bad.iterations = 0;
   CHECK_THROWS_WITH(gen.generate("x", rig, 1.0, bad), Catch::Contains("iterations"));

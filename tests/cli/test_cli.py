@@ -191,6 +191,10 @@ with tempfile.TemporaryDirectory() as tmp:
             check(all(0 <= rp.get(k + "_top" + n, -1) <= 1 for k in ("generated", "reconstructed", "real") for n in ("1", "3"))
                   and all(fr.get(k, -1) >= 0 for k in ("generated_vs_real", "reconstructed_vs_real", "real_half_vs_half")),
                   f"eval-generator --evaluator reports R-precision and Frechet distances of real, reconstructed and generated motion: {e}")
+            bl = e.get("base_layer_only", {})
+            check(all(0 <= bl.get(k, -1) <= 1 for k in ("generated_top1", "generated_top3", "reconstructed_top1", "reconstructed_top3"))
+                  and all(bl.get(k, -1) >= 0 for k in ("frechet_generated_vs_real", "frechet_reconstructed_vs_real")),
+                  f"eval-generator --evaluator grades the base layer alone too: {bl}")
             groups = [v for k in ("by_family", "by_motion") for v in e.get(k, {}).values()]
             check(len(e.get("by_family", {})) >= 1 and sum(v["clips"] for v in e.get("by_family", {}).values()) == 8
                   and all(0 <= v[k] <= 1 for v in groups for k in ("real_top1", "reconstructed_top1", "generated_top1")),

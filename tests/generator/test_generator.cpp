@@ -315,6 +315,7 @@ TEST_CASE("generator: a tiny generator learns a two-caption toy task", "[generat
   const auto rig = model::skeleton_inputs({&rigs()[0]});
   model::GenerationOptions o;
   o.temperature = 0.5;
+  o.residual_temperature = 0.5;
   for (int pattern = 0; pattern < 2; ++pattern) {
     const auto cond = model::make_condition(trainer.model(), pattern == 0 ? "a robot waves its arm" : "a snake coils up slowly", {}, rig);
     const auto want = coded("", 6, rigs()[0], pattern).codes;

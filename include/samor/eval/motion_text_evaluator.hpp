@@ -24,6 +24,7 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <concepts>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -36,6 +37,7 @@
 #include <samor/eval/motion_descriptor.hpp>
 #include <samor/generator/text_encoder.hpp>
 #include <samor/io/checkpoint.hpp>
+#include <samor/io/config_json.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/nn/parameters.hpp>
 #include <samor/tokenizer/name_embedding.hpp>
@@ -84,35 +86,23 @@ struct EvaluatorConfig {
   }
 };
 
-#define SAMOR_EVALUATOR_CONFIG_FIELDS(X) \
-  X(name) X(d_model) X(embed_dim) X(text_buckets) X(max_words) X(window) X(batch) X(temperature) X(lr) X(warmup) X(grad_clip) \
-  X(weight_decay) X(fps)
+/// Visits every field once, in the order of its JSON form (io::config_to_json, io::read_config_json).
+template <class C, class F>
+  requires std::same_as<std::remove_const_t<C>, EvaluatorConfig>
+void for_each_config_field(C& c, F&& visit) {
+  visit("name", c.name); visit("d_model", c.d_model); visit("embed_dim", c.embed_dim); visit("text_buckets", c.text_buckets);
+  visit("max_words", c.max_words); visit("window", c.window); visit("batch", c.batch); visit("temperature", c.temperature);
+  visit("lr", c.lr); visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("weight_decay", c.weight_decay);
+  visit("fps", c.fps);
+}
 
 /// The configuration as a JSON object string.
-inline std::string to_json(const EvaluatorConfig& c) {
-  nlohmann::ordered_json j;
-  j["format"] = "samor.evaluator_config";
-  j["version"] = 1;
-#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
-  SAMOR_EVALUATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
-  return j.dump();
-}
+inline std::string to_json(const EvaluatorConfig& c) { return io::config_to_json(c, "samor.evaluator_config"); }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
 inline EvaluatorConfig evaluator_config_from_json(const std::string& text) {
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::eval::evaluator_config_from_json: not JSON: ") + e.what());
-  }
-  if (!model::detail::has_format(j, "samor.evaluator_config"))
-    throw parse_error("samor::eval::evaluator_config_from_json: not a samor.evaluator_config object");
   EvaluatorConfig c;
-#define SAMOR_CONFIG_FIELD(f) model::detail::read_config_field(j, #f, c.f, "samor::eval::evaluator_config_from_json");
-  SAMOR_EVALUATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
+  io::read_config_json(c, text, "samor.evaluator_config", "samor::eval::evaluator_config_from_json");
   c.validate();
   return c;
 }

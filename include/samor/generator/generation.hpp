@@ -35,7 +35,8 @@ namespace samor::model {
 
 struct GenerationOptions {
   index_t iterations = 10;
-  double temperature = 1.0;  // 0: always the most likely code
+  double temperature = 1.0;  // base layer; 0: always the most likely code
+  double residual_temperature = 1.0;  // residual layers; 0: always the most likely code
   index_t top_k = 0;         // sample among the k most likely codes; 0: all
   double cfg_scale = 4.0;    // base layer
   double residual_cfg_scale = 5.0;
@@ -44,7 +45,8 @@ struct GenerationOptions {
   /// Throws samor::error naming the first option out of range (NaN included).
   void validate() const {
     if (iterations < 1) throw error("samor: generation needs iterations >= 1, got " + std::to_string(iterations));
-    if (!(temperature >= 0) || !std::isfinite(temperature)) throw error("samor: the temperature must be a finite number >= 0");
+    if (!(temperature >= 0) || !std::isfinite(temperature) || !(residual_temperature >= 0) || !std::isfinite(residual_temperature))
+      throw error("samor: the temperatures must be finite numbers >= 0");
     if (top_k < 0) throw error("samor: top_k must be >= 0, got " + std::to_string(top_k));
     if (!std::isfinite(cfg_scale) || !std::isfinite(residual_cfg_scale)) throw error("samor: the guidance scales must be finite");
   }
@@ -219,7 +221,7 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
   // Residual layers, one pass each.
   for (index_t q = 1; q < Q; ++q) {
     const auto logits = guided_residual_logits(g, codes, q, steps, c, o.residual_cfg_scale);
-    for (index_t n : todo) codes(0, n, q) = sample_code(logits.data() + n * C, C, o.temperature, o.top_k, rng).first;
+    for (index_t n : todo) codes(0, n, q) = sample_code(logits.data() + n * C, C, o.residual_temperature, o.top_k, rng).first;
   }
   Tensor<index_t, dynamic_shape<3>> out({steps, K, Q});
   std::copy_n(codes.data(), codes.size(), out.data());

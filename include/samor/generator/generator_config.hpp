@@ -11,12 +11,14 @@
 //   auto cfg = samor::model::GeneratorConfig::named("small");
 //   cfg.adopt(tokenizer.config());   // K, Q and the codebook size of that tokenizer
 
+#include <concepts>
 #include <string>
 
 #include <nlohmann/json.hpp>
 
 #include <samor/core/error.hpp>
 #include <samor/core/shape.hpp>
+#include <samor/io/config_json.hpp>
 #include <samor/tokenizer/tokenizer_config.hpp>
 
 namespace samor::model {
@@ -126,38 +128,29 @@ struct GeneratorConfig {
   }
 };
 
-#define SAMOR_GENERATOR_CONFIG_FIELDS(X)                                                                      \
-  X(name) X(parts) X(rvq_layers) X(codebook_size) X(anchor_pose) X(d_model) X(heads) X(ff_mult) X(layers) X(residual_layers) \
-  X(max_steps) X(text_dim) X(text_layers) X(text_buckets) X(max_words) X(embed_dim) X(cond_dropout)          \
-  X(random_fraction) X(mask_fraction) X(part_mask_probability) X(contrastive_weight) X(residual_weight)       \
-  X(dropout) X(batch) X(lr) X(warmup) X(grad_clip) X(weight_decay)
+/// Visits every field once, in the order of its JSON form (io::config_to_json, io::read_config_json).
+template <class C, class F>
+  requires std::same_as<std::remove_const_t<C>, GeneratorConfig>
+void for_each_config_field(C& c, F&& visit) {
+  visit("name", c.name); visit("parts", c.parts); visit("rvq_layers", c.rvq_layers); visit("codebook_size", c.codebook_size);
+  visit("anchor_pose", c.anchor_pose); visit("d_model", c.d_model); visit("heads", c.heads); visit("ff_mult", c.ff_mult);
+  visit("layers", c.layers); visit("residual_layers", c.residual_layers); visit("max_steps", c.max_steps);
+  visit("text_dim", c.text_dim); visit("text_layers", c.text_layers); visit("text_buckets", c.text_buckets);
+  visit("max_words", c.max_words); visit("embed_dim", c.embed_dim); visit("cond_dropout", c.cond_dropout);
+  visit("random_fraction", c.random_fraction); visit("mask_fraction", c.mask_fraction);
+  visit("part_mask_probability", c.part_mask_probability); visit("contrastive_weight", c.contrastive_weight);
+  visit("residual_weight", c.residual_weight); visit("dropout", c.dropout); visit("batch", c.batch); visit("lr", c.lr);
+  visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("weight_decay", c.weight_decay);
+}
 
 /// The configuration as a JSON object string.
-inline std::string to_json(const GeneratorConfig& c) {
-  nlohmann::ordered_json j;
-  j["format"] = "samor.generator_config";
-  j["version"] = 1;
-#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
-  SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
-  return j.dump();
-}
+inline std::string to_json(const GeneratorConfig& c) { return io::config_to_json(c, "samor.generator_config"); }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
 inline GeneratorConfig generator_config_from_json(const std::string& text) {
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::generator_config_from_json: not JSON: ") + e.what());
-  }
-  if (!detail::has_format(j, "samor.generator_config"))
-    throw parse_error("samor::model::generator_config_from_json: not a samor.generator_config object");
   GeneratorConfig c;
   c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
-#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::generator_config_from_json");
-  SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
+  io::read_config_json(c, text, "samor.generator_config", "samor::model::generator_config_from_json");
   c.validate();
   return c;
 }

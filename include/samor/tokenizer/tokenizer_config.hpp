@@ -8,14 +8,15 @@
 //   cfg.parts = 1;                              // the K = 1 baseline
 //   std::string text = samor::model::to_json(cfg);
 
+#include <concepts>
 #include <cstdint>
-#include <limits>
 #include <string>
 #include <type_traits>
 
 #include <nlohmann/json.hpp>
 
 #include <samor/core/error.hpp>
+#include <samor/io/config_json.hpp>
 #include <samor/core/shape.hpp>
 #include <samor/tokenizer/anchor_pose.hpp>
 
@@ -152,86 +153,30 @@ struct TokenizerConfig {
   }
 };
 
-namespace detail {
 
-/// True when j is an object whose "format" is the string `format` (a number there is no format).
-inline bool has_format(const nlohmann::json& j, const char* format) {
-  if (!j.is_object()) return false;
-  const auto f = j.find("format");
-  return f != j.end() && f->is_string() && f->get<std::string>() == format;
+/// Visits every field once, in the order of its JSON form: ("name", c.name), ... (what
+/// io::config_to_json writes and io::read_config_json reads).
+template <class C, class F>
+  requires std::same_as<std::remove_const_t<C>, TokenizerConfig>
+void for_each_config_field(C& c, F&& visit) {
+  visit("name", c.name); visit("d_model", c.d_model); visit("heads", c.heads); visit("ff_mult", c.ff_mult);
+  visit("encoder_blocks", c.encoder_blocks); visit("decoder_blocks", c.decoder_blocks); visit("downsample", c.downsample);
+  visit("parts", c.parts); visit("rvq_layers", c.rvq_layers); visit("codebook_size", c.codebook_size);
+  visit("ema_decay", c.ema_decay); visit("dead_code_threshold", c.dead_code_threshold);
+  visit("quantizer_dropout", c.quantizer_dropout); visit("commitment", c.commitment);
+  visit("use_names", c.use_names); visit("name_dropout", c.name_dropout); visit("name_buckets", c.name_buckets);
+  visit("anchor_frequencies", c.anchor_frequencies); visit("anchor_pose", c.anchor_pose);
+  visit("position_weight", c.position_weight); visit("trajectory_weight", c.trajectory_weight);
+  visit("attention_supervision", c.attention_supervision); visit("decoder_attention_supervision", c.decoder_attention_supervision);
+  visit("slot_attention_prior", c.slot_attention_prior);
+  visit("root_augmentation", c.root_augmentation); visit("root_speed_range", c.root_speed_range);
+  visit("root_heading_range", c.root_heading_range); visit("root_turn_range", c.root_turn_range);
+  visit("window", c.window); visit("batch", c.batch); visit("joint_groups", c.joint_groups); visit("lr", c.lr);
+  visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("fps", c.fps);
 }
-
-/// Reads field `key` of j into out when present; throws parse_error "who: field 'key' ..."
-/// unless its JSON type is out's (an integer within range for integers: no silent truncation
-/// of 4.5 or overflow of 1e300).
-template <class T>
-void read_config_field(const nlohmann::json& j, const char* key, T& out, const char* who) {
-  const auto it = j.find(key);
-  if (it == j.end()) return;
-  auto fail = [&](const char* want) {
-    throw parse_error(std::string(who) + ": field '" + key + "' must be " + want + ", found " + it->dump());
-  };
-  if constexpr (std::is_same_v<T, bool>) {
-    if (!it->is_boolean()) fail("true or false");
-    out = it->get<bool>();
-  } else if constexpr (std::is_same_v<T, std::string>) {
-    if (!it->is_string()) fail("a string");
-    out = it->get<std::string>();
-  } else if constexpr (std::is_integral_v<T>) {
-    if (it->is_number_unsigned()) {
-      const auto v = it->get<std::uint64_t>();
-      if (v > static_cast<std::uint64_t>(std::numeric_limits<T>::max())) fail("an integer in range");
-      out = static_cast<T>(v);
-    } else if (it->is_number_integer()) {
-      const auto v = it->get<std::int64_t>();
-      if (v < static_cast<std::int64_t>(std::numeric_limits<T>::min()) ||
-          (v > 0 && static_cast<std::uint64_t>(v) > static_cast<std::uint64_t>(std::numeric_limits<T>::max())))
-        fail("an integer in range");
-      out = static_cast<T>(v);
-    } else {
-      fail("an integer");
-    }
-  } else {
-    static_assert(std::is_floating_point_v<T>, "samor::model::detail::read_config_field: unsupported field type");
-    if (!it->is_number()) fail("a number");
-    out = it->get<T>();
-  }
-}
-
-/// The fields in which two configurations' JSON objects differ, as "field stored X, not Y" joined
-/// by "; " (empty when none): what a refused resume names.
-inline std::string config_differences(const std::string& stored, const std::string& given) {
-  const auto a = nlohmann::json::parse(stored), b = nlohmann::json::parse(given);
-  std::string out;
-  for (auto it = a.begin(); it != a.end(); ++it) {
-    const auto other = b.find(it.key());
-    if (other != b.end() && *other == it.value()) continue;
-    if (!out.empty()) out += "; ";
-    out += it.key() + " " + it.value().dump() + ", not " + (other == b.end() ? std::string("absent") : other->dump());
-  }
-  return out;
-}
-
-}  // namespace detail
-
-// Every field, once: what to_json writes and config_from_json reads.
-#define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
-  X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
-  X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
-  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
-  X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior)            \
-  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(joint_groups) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
-inline std::string to_json(const TokenizerConfig& c) {
-  nlohmann::ordered_json j;
-  j["format"] = "samor.tokenizer_config";
-  j["version"] = 1;
-#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
-  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
-  return j.dump();
-}
+inline std::string to_json(const TokenizerConfig& c) { return io::config_to_json(c, "samor.tokenizer_config"); }
 
 /// The fields of the architecture (what the weights' shapes and the forward pass depend on) in
 /// which two configurations differ, as config_differences writes them; empty when a model of
@@ -248,25 +193,15 @@ inline std::string architecture_differences(const TokenizerConfig& a, const Toke
 #undef SAMOR_ARCH_FIELD
     return j.dump();
   };
-  return detail::config_differences(arch(a), arch(b));
+  return io::config_differences(arch(a), arch(b));
 }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
 inline TokenizerConfig config_from_json(const std::string& text) {
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::config_from_json: not JSON: ") + e.what());
-  }
-  if (!detail::has_format(j, "samor.tokenizer_config"))
-    throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
-  c.trajectory_weight = 0;      // absent: the model was trained before the term existed
+  c.trajectory_weight = 0;        // absent: the model was trained before the term existed
   c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
-#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::config_from_json");
-  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
+  io::read_config_json(c, text, "samor.tokenizer_config", "samor::model::config_from_json");
   c.validate();
   return c;
 }

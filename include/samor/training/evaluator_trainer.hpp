@@ -188,7 +188,7 @@ class BasicEvaluatorTrainer : public TrainingLoop<T> {
     const std::string stored = to_json(eval::evaluator_config_from_json(it->second));
     if (stored != to_json(cfg_))
       throw error("samor::model::EvaluatorTrainer::resume: " + path.string() + " was trained with another configuration (" +
-                  detail::config_differences(stored, to_json(cfg_)) + ")");
+                  io::config_differences(stored, to_json(cfg_)) + ")");
     this->read_checkpoint(path);
   }
 

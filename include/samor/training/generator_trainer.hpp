@@ -270,7 +270,7 @@ class BasicGeneratorTrainer : public TrainingLoop<T> {
     const std::string stored = to_json(generator_config_from_json(it->second));
     if (stored != to_json(cfg_))
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration (" +
-                  detail::config_differences(stored, to_json(cfg_)) + ")");
+                  io::config_differences(stored, to_json(cfg_)) + ")");
     const auto st = this->read_checkpoint(path);
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
     auto drops = model_.dropout_states();

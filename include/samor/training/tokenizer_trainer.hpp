@@ -244,7 +244,7 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
-                  detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
+                  io::config_differences(to_json(cfg), to_json(cfg_)) + ")");
     const auto init = file.metadata().find("tokenizer.initialized_from");
     if (init != file.metadata().end()) {
       // A fine-tuned run normalizes as the model it started from did, not as its data would.
