@@ -9233,14 +9233,20 @@ inline std::optional<std::pair<Skeleton, Motion>> reexpress(const Skeleton& sk, 
 
 /// Frames A_j (for reexpress) that lay the zero pose flat: every joint's +X along its first
 /// child with a non-zero offset (a joint without one keeps its parent's frame; the root keeps
-/// the file's), as exporters write bind poses with the bones along one axis.
-inline std::vector<Mat3> flat_bind_frames(const Skeleton& sk) {
+/// the file's), as exporters write bind poses with the bones along one axis. `roll` (radians,
+/// one per joint, or empty for none) turns each such frame about its new +X: the bone stays on
+/// +X and the other two axes point elsewhere, as exporters' joint orients differ (the shortest
+/// turn onto the bone, roll 0, is only one of them).
+inline std::vector<Mat3> flat_bind_frames(const Skeleton& sk, const std::vector<double>& roll = {}) {
+  if (!roll.empty() && roll.size() != sk.names.size())
+    throw error("samor::flat_bind_frames: " + std::to_string(roll.size()) + " rolls for " + std::to_string(sk.names.size()) + " joints");
   std::vector<Mat3> A(sk.names.size(), identity3());
   for (std::size_t j = 1; j < sk.names.size(); ++j) {
     A[j] = A[static_cast<std::size_t>(sk.parents[j])];
     for (std::size_t c = j + 1; c < sk.names.size(); ++c)
       if (sk.parents[c] == static_cast<int>(j) && norm(sk.offsets[c]) > 1e-9) {
         A[j] = detail::rotation_between(Vec3{1, 0, 0}, sk.offsets[c]);
+        if (!roll.empty()) A[j] = A[j] * axis_rotation(0, roll[j]);
         break;
       }
   }
@@ -12199,6 +12205,8 @@ struct ZooOptions {
   double flat_bind_pose = 0;  // the share of characters written in a bind pose with the bones along
                               // one axis (reexpress with flat_bind_frames: the same motion, every
                               // joint's +X along its first child), as many real exporters write rigs
+  double bind_roll = 0;       // degrees: the most each joint of such a rig is rolled about its bone
+                              // (exporters orient the other two axes differently; 0: the shortest turn)
 };
 
 /// count clips, each a new character; every consecutive block of zoo_pairs().size() clips
@@ -12206,9 +12214,10 @@ struct ZooOptions {
 /// (seed, i, options), so a longer zoo extends a shorter one.
 inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOptions& options = {}) {
   if (!(options.pace_variation >= 0 && options.pace_variation <= 0.9) || !(options.tremor >= 0 && options.tremor <= 30) ||
-      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1) || !(options.heading_wander >= 0 && options.heading_wander <= 3))
+      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1) || !(options.heading_wander >= 0 && options.heading_wander <= 3) ||
+      !(options.bind_roll >= 0 && options.bind_roll <= 180))
     throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees, heading_wander in "
-                "[0, 3] rad/s and flat_bind_pose in [0, 1]");
+                "[0, 3] rad/s, flat_bind_pose in [0, 1] and bind_roll in [0, 180] degrees");
   const auto pairs = zoo_pairs();
   const std::size_t P = pairs.size();
   std::vector<Clip> out;
@@ -12240,7 +12249,13 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOption
     }
     Clip clip = make_clip(c, spec, rng);
     if (flat) {  // a rig with a joint of one or two rotation channels stays as it is
-      if (auto r = reexpress(clip.character.skeleton, clip.motion, flat_bind_frames(clip.character.skeleton))) {
+      std::vector<double> roll;  // each joint's roll about its bone, from a stream of its own
+      if (options.bind_roll > 0) {
+        Rng rr(detail::mix_seed(spec.variation_seed ^ 0x726f6c6cULL, static_cast<std::uint64_t>(i)));
+        for (index_t j = 0; j < clip.character.skeleton.joint_count(); ++j)
+          roll.push_back((2 * rr.uniform() - 1) * options.bind_roll * std::numbers::pi / 180);
+      }
+      if (auto r = reexpress(clip.character.skeleton, clip.motion, flat_bind_frames(clip.character.skeleton, roll))) {
         clip.character.skeleton = std::move(r->first);
         clip.motion = std::move(r->second);
       }
@@ -16282,10 +16297,10 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
   std::vector<MotionClip> clips;
   if (s.data == "zoo") {
     const auto& o = s.zoo_options;
-    char variation[160] = "";
+    char variation[200] = "";
     if (o.pace_variation > 0 || o.tremor > 0 || o.heading_wander > 0 || o.flat_bind_pose > 0)
-      std::snprintf(variation, sizeof variation, "; pace up to %g, tremor up to %g deg, wander up to %g rad/s, %g%% flat bind poses",
-                    o.pace_variation, o.tremor, o.heading_wander, 100 * o.flat_bind_pose);
+      std::snprintf(variation, sizeof variation, "; pace up to %g, tremor up to %g deg, wander up to %g rad/s, %g%% flat bind poses (rolled up to %g deg)",
+                    o.pace_variation, o.tremor, o.heading_wander, 100 * o.flat_bind_pose, o.bind_roll);
     say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + variation + ")...");
     clips = zoo_clips(s.zoo_count, seed, fps, s.zoo_options);
   }
@@ -17017,6 +17032,7 @@ inline Tensor<float, dynamic_shape<2>> motion_descriptor(const Tensor<float, dyn
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <concepts>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -17249,6 +17265,119 @@ struct TextEncoder {
 
 }  // namespace samor::model
 // ---- end samor/generator/text_encoder.hpp ----
+// ---- begin samor/io/config_json.hpp ----
+// The JSON form of a configuration struct, written once for every model's configuration
+// (tokenizer, generator, evaluator): a struct names its fields in one function,
+// for_each_config_field(config, visit), found by argument-dependent lookup; these templates write
+// and read it as {"format": ..., "version": 1, field: value, ...}. Reading is strict about types
+// (an integer field refuses 4.5 and 1e300) and lenient about absence (a missing field keeps the
+// value the caller set: how older files read).
+//
+//   template <class C, class F> requires std::same_as<std::remove_const_t<C>, MyConfig>
+//   void for_each_config_field(C& c, F&& visit) { visit("width", c.width); visit("lr", c.lr); }
+//   std::string text = samor::io::config_to_json(cfg, "my.config");
+//   MyConfig back;  samor::io::read_config_json(back, text, "my.config", "my_config_from_json");
+
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <type_traits>
+
+#include <nlohmann/json.hpp>
+
+
+namespace samor::io {
+
+namespace detail {
+
+/// True when j is an object whose "format" is the string `format` (a number there is no format).
+inline bool has_format(const nlohmann::json& j, const char* format) {
+  if (!j.is_object()) return false;
+  const auto f = j.find("format");
+  return f != j.end() && f->is_string() && f->get<std::string>() == format;
+}
+
+/// Reads field `key` of j into out when present; throws parse_error "who: field 'key' ..."
+/// unless its JSON type is out's (an integer within range for integers: no silent truncation
+/// of 4.5 or overflow of 1e300).
+template <class T>
+void read_config_field(const nlohmann::json& j, const char* key, T& out, const char* who) {
+  const auto it = j.find(key);
+  if (it == j.end()) return;
+  auto fail = [&](const char* want) {
+    throw parse_error(std::string(who) + ": field '" + key + "' must be " + want + ", found " + it->dump());
+  };
+  if constexpr (std::is_same_v<T, bool>) {
+    if (!it->is_boolean()) fail("true or false");
+    out = it->get<bool>();
+  } else if constexpr (std::is_same_v<T, std::string>) {
+    if (!it->is_string()) fail("a string");
+    out = it->get<std::string>();
+  } else if constexpr (std::is_integral_v<T>) {
+    if (it->is_number_unsigned()) {
+      const auto v = it->get<std::uint64_t>();
+      if (v > static_cast<std::uint64_t>(std::numeric_limits<T>::max())) fail("an integer in range");
+      out = static_cast<T>(v);
+    } else if (it->is_number_integer()) {
+      const auto v = it->get<std::int64_t>();
+      if (v < static_cast<std::int64_t>(std::numeric_limits<T>::min()) ||
+          (v > 0 && static_cast<std::uint64_t>(v) > static_cast<std::uint64_t>(std::numeric_limits<T>::max())))
+        fail("an integer in range");
+      out = static_cast<T>(v);
+    } else {
+      fail("an integer");
+    }
+  } else {
+    static_assert(std::is_floating_point_v<T>, "samor::io::detail::read_config_field: unsupported field type");
+    if (!it->is_number()) fail("a number");
+    out = it->get<T>();
+  }
+}
+
+}  // namespace detail
+
+/// The configuration as a JSON object string: "format", "version" 1, then every field in the
+/// order for_each_config_field visits them.
+template <class Config>
+std::string config_to_json(const Config& c, const char* format) {
+  nlohmann::ordered_json j;
+  j["format"] = format;
+  j["version"] = 1;
+  for_each_config_field(c, [&](const char* key, const auto& value) { j[key] = value; });
+  return j.dump();
+}
+
+/// Reads config_to_json's string into c: fields present overwrite c's, absent ones keep them.
+/// Throws samor::parse_error prefixed by `who` for text that is not JSON, an object of another
+/// format, or a field of the wrong type.
+template <class Config>
+void read_config_json(Config& c, const std::string& text, const char* format, const char* who) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw parse_error(std::string(who) + ": not JSON: " + e.what());
+  }
+  if (!detail::has_format(j, format)) throw parse_error(std::string(who) + ": not a " + format + " object");
+  for_each_config_field(c, [&](const char* key, auto& value) { detail::read_config_field(j, key, value, who); });
+}
+
+/// The fields in which two configurations' JSON objects differ, as "field stored X, not Y" joined
+/// by "; " (empty when none): what a refused resume names.
+inline std::string config_differences(const std::string& stored, const std::string& given) {
+  const auto a = nlohmann::json::parse(stored), b = nlohmann::json::parse(given);
+  std::string out;
+  for (auto it = a.begin(); it != a.end(); ++it) {
+    const auto other = b.find(it.key());
+    if (other != b.end() && *other == it.value()) continue;
+    if (!out.empty()) out += "; ";
+    out += it.key() + " " + it.value().dump() + ", not " + (other == b.end() ? std::string("absent") : other->dump());
+  }
+  return out;
+}
+
+}  // namespace samor::io
+// ---- end samor/io/config_json.hpp ----
 // ---- begin samor/tokenizer/tokenizer_config.hpp ----
 // The part tokenizer's configuration: every width, count and loss weight, with the named
 // configurations `tiny` (tests), `small` (learns something useful in minutes on 2 cores) and
@@ -17258,8 +17387,8 @@ struct TextEncoder {
 //   cfg.parts = 1;                              // the K = 1 baseline
 //   std::string text = samor::model::to_json(cfg);
 
+#include <concepts>
 #include <cstdint>
-#include <limits>
 #include <string>
 #include <type_traits>
 
@@ -17428,86 +17557,30 @@ struct TokenizerConfig {
   }
 };
 
-namespace detail {
 
-/// True when j is an object whose "format" is the string `format` (a number there is no format).
-inline bool has_format(const nlohmann::json& j, const char* format) {
-  if (!j.is_object()) return false;
-  const auto f = j.find("format");
-  return f != j.end() && f->is_string() && f->get<std::string>() == format;
+/// Visits every field once, in the order of its JSON form: ("name", c.name), ... (what
+/// io::config_to_json writes and io::read_config_json reads).
+template <class C, class F>
+  requires std::same_as<std::remove_const_t<C>, TokenizerConfig>
+void for_each_config_field(C& c, F&& visit) {
+  visit("name", c.name); visit("d_model", c.d_model); visit("heads", c.heads); visit("ff_mult", c.ff_mult);
+  visit("encoder_blocks", c.encoder_blocks); visit("decoder_blocks", c.decoder_blocks); visit("downsample", c.downsample);
+  visit("parts", c.parts); visit("rvq_layers", c.rvq_layers); visit("codebook_size", c.codebook_size);
+  visit("ema_decay", c.ema_decay); visit("dead_code_threshold", c.dead_code_threshold);
+  visit("quantizer_dropout", c.quantizer_dropout); visit("commitment", c.commitment);
+  visit("use_names", c.use_names); visit("name_dropout", c.name_dropout); visit("name_buckets", c.name_buckets);
+  visit("anchor_frequencies", c.anchor_frequencies); visit("anchor_pose", c.anchor_pose);
+  visit("position_weight", c.position_weight); visit("trajectory_weight", c.trajectory_weight);
+  visit("attention_supervision", c.attention_supervision); visit("decoder_attention_supervision", c.decoder_attention_supervision);
+  visit("slot_attention_prior", c.slot_attention_prior);
+  visit("root_augmentation", c.root_augmentation); visit("root_speed_range", c.root_speed_range);
+  visit("root_heading_range", c.root_heading_range); visit("root_turn_range", c.root_turn_range);
+  visit("window", c.window); visit("batch", c.batch); visit("joint_groups", c.joint_groups); visit("lr", c.lr);
+  visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("fps", c.fps);
 }
-
-/// Reads field `key` of j into out when present; throws parse_error "who: field 'key' ..."
-/// unless its JSON type is out's (an integer within range for integers: no silent truncation
-/// of 4.5 or overflow of 1e300).
-template <class T>
-void read_config_field(const nlohmann::json& j, const char* key, T& out, const char* who) {
-  const auto it = j.find(key);
-  if (it == j.end()) return;
-  auto fail = [&](const char* want) {
-    throw parse_error(std::string(who) + ": field '" + key + "' must be " + want + ", found " + it->dump());
-  };
-  if constexpr (std::is_same_v<T, bool>) {
-    if (!it->is_boolean()) fail("true or false");
-    out = it->get<bool>();
-  } else if constexpr (std::is_same_v<T, std::string>) {
-    if (!it->is_string()) fail("a string");
-    out = it->get<std::string>();
-  } else if constexpr (std::is_integral_v<T>) {
-    if (it->is_number_unsigned()) {
-      const auto v = it->get<std::uint64_t>();
-      if (v > static_cast<std::uint64_t>(std::numeric_limits<T>::max())) fail("an integer in range");
-      out = static_cast<T>(v);
-    } else if (it->is_number_integer()) {
-      const auto v = it->get<std::int64_t>();
-      if (v < static_cast<std::int64_t>(std::numeric_limits<T>::min()) ||
-          (v > 0 && static_cast<std::uint64_t>(v) > static_cast<std::uint64_t>(std::numeric_limits<T>::max())))
-        fail("an integer in range");
-      out = static_cast<T>(v);
-    } else {
-      fail("an integer");
-    }
-  } else {
-    static_assert(std::is_floating_point_v<T>, "samor::model::detail::read_config_field: unsupported field type");
-    if (!it->is_number()) fail("a number");
-    out = it->get<T>();
-  }
-}
-
-/// The fields in which two configurations' JSON objects differ, as "field stored X, not Y" joined
-/// by "; " (empty when none): what a refused resume names.
-inline std::string config_differences(const std::string& stored, const std::string& given) {
-  const auto a = nlohmann::json::parse(stored), b = nlohmann::json::parse(given);
-  std::string out;
-  for (auto it = a.begin(); it != a.end(); ++it) {
-    const auto other = b.find(it.key());
-    if (other != b.end() && *other == it.value()) continue;
-    if (!out.empty()) out += "; ";
-    out += it.key() + " " + it.value().dump() + ", not " + (other == b.end() ? std::string("absent") : other->dump());
-  }
-  return out;
-}
-
-}  // namespace detail
-
-// Every field, once: what to_json writes and config_from_json reads.
-#define SAMOR_TOKENIZER_CONFIG_FIELDS(X)                                                                   \
-  X(name) X(d_model) X(heads) X(ff_mult) X(encoder_blocks) X(decoder_blocks) X(downsample) X(parts)         \
-  X(rvq_layers) X(codebook_size) X(ema_decay) X(dead_code_threshold) X(quantizer_dropout) X(commitment)      \
-  X(use_names) X(name_dropout) X(name_buckets) X(anchor_frequencies) X(anchor_pose) X(position_weight) X(trajectory_weight)  \
-  X(attention_supervision) X(decoder_attention_supervision) X(slot_attention_prior)            \
-  X(root_augmentation) X(root_speed_range) X(root_heading_range) X(root_turn_range) X(window) X(batch) X(joint_groups) X(lr) X(warmup) X(grad_clip) X(fps)
 
 /// The configuration as a JSON object string.
-inline std::string to_json(const TokenizerConfig& c) {
-  nlohmann::ordered_json j;
-  j["format"] = "samor.tokenizer_config";
-  j["version"] = 1;
-#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
-  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
-  return j.dump();
-}
+inline std::string to_json(const TokenizerConfig& c) { return io::config_to_json(c, "samor.tokenizer_config"); }
 
 /// The fields of the architecture (what the weights' shapes and the forward pass depend on) in
 /// which two configurations differ, as config_differences writes them; empty when a model of
@@ -17524,25 +17597,15 @@ inline std::string architecture_differences(const TokenizerConfig& a, const Toke
 #undef SAMOR_ARCH_FIELD
     return j.dump();
   };
-  return detail::config_differences(arch(a), arch(b));
+  return io::config_differences(arch(a), arch(b));
 }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
 inline TokenizerConfig config_from_json(const std::string& text) {
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::config_from_json: not JSON: ") + e.what());
-  }
-  if (!detail::has_format(j, "samor.tokenizer_config"))
-    throw parse_error("samor::model::config_from_json: not a samor.tokenizer_config object");
   TokenizerConfig c;
-  c.trajectory_weight = 0;      // absent: the model was trained before the term existed
+  c.trajectory_weight = 0;        // absent: the model was trained before the term existed
   c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
-#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::config_from_json");
-  SAMOR_TOKENIZER_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
+  io::read_config_json(c, text, "samor.tokenizer_config", "samor::model::config_from_json");
   c.validate();
   return c;
 }
@@ -17593,35 +17656,23 @@ struct EvaluatorConfig {
   }
 };
 
-#define SAMOR_EVALUATOR_CONFIG_FIELDS(X) \
-  X(name) X(d_model) X(embed_dim) X(text_buckets) X(max_words) X(window) X(batch) X(temperature) X(lr) X(warmup) X(grad_clip) \
-  X(weight_decay) X(fps)
+/// Visits every field once, in the order of its JSON form (io::config_to_json, io::read_config_json).
+template <class C, class F>
+  requires std::same_as<std::remove_const_t<C>, EvaluatorConfig>
+void for_each_config_field(C& c, F&& visit) {
+  visit("name", c.name); visit("d_model", c.d_model); visit("embed_dim", c.embed_dim); visit("text_buckets", c.text_buckets);
+  visit("max_words", c.max_words); visit("window", c.window); visit("batch", c.batch); visit("temperature", c.temperature);
+  visit("lr", c.lr); visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("weight_decay", c.weight_decay);
+  visit("fps", c.fps);
+}
 
 /// The configuration as a JSON object string.
-inline std::string to_json(const EvaluatorConfig& c) {
-  nlohmann::ordered_json j;
-  j["format"] = "samor.evaluator_config";
-  j["version"] = 1;
-#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
-  SAMOR_EVALUATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
-  return j.dump();
-}
+inline std::string to_json(const EvaluatorConfig& c) { return io::config_to_json(c, "samor.evaluator_config"); }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
 inline EvaluatorConfig evaluator_config_from_json(const std::string& text) {
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::eval::evaluator_config_from_json: not JSON: ") + e.what());
-  }
-  if (!model::detail::has_format(j, "samor.evaluator_config"))
-    throw parse_error("samor::eval::evaluator_config_from_json: not a samor.evaluator_config object");
   EvaluatorConfig c;
-#define SAMOR_CONFIG_FIELD(f) model::detail::read_config_field(j, #f, c.f, "samor::eval::evaluator_config_from_json");
-  SAMOR_EVALUATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
+  io::read_config_json(c, text, "samor.evaluator_config", "samor::eval::evaluator_config_from_json");
   c.validate();
   return c;
 }
@@ -19276,6 +19327,7 @@ class ClipCodec {
 //   auto cfg = samor::model::GeneratorConfig::named("small");
 //   cfg.adopt(tokenizer.config());   // K, Q and the codebook size of that tokenizer
 
+#include <concepts>
 #include <string>
 
 #include <nlohmann/json.hpp>
@@ -19388,38 +19440,29 @@ struct GeneratorConfig {
   }
 };
 
-#define SAMOR_GENERATOR_CONFIG_FIELDS(X)                                                                      \
-  X(name) X(parts) X(rvq_layers) X(codebook_size) X(anchor_pose) X(d_model) X(heads) X(ff_mult) X(layers) X(residual_layers) \
-  X(max_steps) X(text_dim) X(text_layers) X(text_buckets) X(max_words) X(embed_dim) X(cond_dropout)          \
-  X(random_fraction) X(mask_fraction) X(part_mask_probability) X(contrastive_weight) X(residual_weight)       \
-  X(dropout) X(batch) X(lr) X(warmup) X(grad_clip) X(weight_decay)
+/// Visits every field once, in the order of its JSON form (io::config_to_json, io::read_config_json).
+template <class C, class F>
+  requires std::same_as<std::remove_const_t<C>, GeneratorConfig>
+void for_each_config_field(C& c, F&& visit) {
+  visit("name", c.name); visit("parts", c.parts); visit("rvq_layers", c.rvq_layers); visit("codebook_size", c.codebook_size);
+  visit("anchor_pose", c.anchor_pose); visit("d_model", c.d_model); visit("heads", c.heads); visit("ff_mult", c.ff_mult);
+  visit("layers", c.layers); visit("residual_layers", c.residual_layers); visit("max_steps", c.max_steps);
+  visit("text_dim", c.text_dim); visit("text_layers", c.text_layers); visit("text_buckets", c.text_buckets);
+  visit("max_words", c.max_words); visit("embed_dim", c.embed_dim); visit("cond_dropout", c.cond_dropout);
+  visit("random_fraction", c.random_fraction); visit("mask_fraction", c.mask_fraction);
+  visit("part_mask_probability", c.part_mask_probability); visit("contrastive_weight", c.contrastive_weight);
+  visit("residual_weight", c.residual_weight); visit("dropout", c.dropout); visit("batch", c.batch); visit("lr", c.lr);
+  visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("weight_decay", c.weight_decay);
+}
 
 /// The configuration as a JSON object string.
-inline std::string to_json(const GeneratorConfig& c) {
-  nlohmann::ordered_json j;
-  j["format"] = "samor.generator_config";
-  j["version"] = 1;
-#define SAMOR_CONFIG_FIELD(f) j[#f] = c.f;
-  SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
-  return j.dump();
-}
+inline std::string to_json(const GeneratorConfig& c) { return io::config_to_json(c, "samor.generator_config"); }
 
 /// Parses to_json's string (missing fields keep their defaults). Throws samor::parse_error.
 inline GeneratorConfig generator_config_from_json(const std::string& text) {
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::exception& e) {
-    throw parse_error(std::string("samor::model::generator_config_from_json: not JSON: ") + e.what());
-  }
-  if (!detail::has_format(j, "samor.generator_config"))
-    throw parse_error("samor::model::generator_config_from_json: not a samor.generator_config object");
   GeneratorConfig c;
   c.anchor_pose = "first_frame";  // absent: trained before the standing anchor existed
-#define SAMOR_CONFIG_FIELD(f) detail::read_config_field(j, #f, c.f, "samor::model::generator_config_from_json");
-  SAMOR_GENERATOR_CONFIG_FIELDS(SAMOR_CONFIG_FIELD)
-#undef SAMOR_CONFIG_FIELD
+  io::read_config_json(c, text, "samor.generator_config", "samor::model::generator_config_from_json");
   c.validate();
   return c;
 }
@@ -20137,7 +20180,8 @@ namespace samor::model {
 
 struct GenerationOptions {
   index_t iterations = 10;
-  double temperature = 1.0;  // 0: always the most likely code
+  double temperature = 1.0;  // base layer; 0: always the most likely code
+  double residual_temperature = 1.0;  // residual layers; 0: always the most likely code
   index_t top_k = 0;         // sample among the k most likely codes; 0: all
   double cfg_scale = 4.0;    // base layer
   double residual_cfg_scale = 5.0;
@@ -20146,7 +20190,8 @@ struct GenerationOptions {
   /// Throws samor::error naming the first option out of range (NaN included).
   void validate() const {
     if (iterations < 1) throw error("samor: generation needs iterations >= 1, got " + std::to_string(iterations));
-    if (!(temperature >= 0) || !std::isfinite(temperature)) throw error("samor: the temperature must be a finite number >= 0");
+    if (!(temperature >= 0) || !std::isfinite(temperature) || !(residual_temperature >= 0) || !std::isfinite(residual_temperature))
+      throw error("samor: the temperatures must be finite numbers >= 0");
     if (top_k < 0) throw error("samor: top_k must be >= 0, got " + std::to_string(top_k));
     if (!std::isfinite(cfg_scale) || !std::isfinite(residual_cfg_scale)) throw error("samor: the guidance scales must be finite");
   }
@@ -20321,7 +20366,7 @@ Tensor<index_t, dynamic_shape<3>> generate_codes(MaskGenerator<T>& g, const Gene
   // Residual layers, one pass each.
   for (index_t q = 1; q < Q; ++q) {
     const auto logits = guided_residual_logits(g, codes, q, steps, c, o.residual_cfg_scale);
-    for (index_t n : todo) codes(0, n, q) = sample_code(logits.data() + n * C, C, o.temperature, o.top_k, rng).first;
+    for (index_t n : todo) codes(0, n, q) = sample_code(logits.data() + n * C, C, o.residual_temperature, o.top_k, rng).first;
   }
   Tensor<index_t, dynamic_shape<3>> out({steps, K, Q});
   std::copy_n(codes.data(), codes.size(), out.data());
@@ -20854,7 +20899,7 @@ class BasicTokenizerTrainer : public TrainingLoop<T> {
     const auto [cfg, stats] = read_model_metadata(path);
     if (to_json(cfg) != to_json(cfg_))
       throw error("samor::model::TokenizerTrainer::resume: " + path.string() + " was trained with another configuration (" +
-                  detail::config_differences(to_json(cfg), to_json(cfg_)) + ")");
+                  io::config_differences(to_json(cfg), to_json(cfg_)) + ")");
     const auto init = file.metadata().find("tokenizer.initialized_from");
     if (init != file.metadata().end()) {
       // A fine-tuned run normalizes as the model it started from did, not as its data would.
@@ -21222,7 +21267,7 @@ class BasicGeneratorTrainer : public TrainingLoop<T> {
     const std::string stored = to_json(generator_config_from_json(it->second));
     if (stored != to_json(cfg_))
       throw error("samor::model::GeneratorTrainer::resume: " + path.string() + " was trained with another configuration (" +
-                  detail::config_differences(stored, to_json(cfg_)) + ")");
+                  io::config_differences(stored, to_json(cfg_)) + ")");
     const auto st = this->read_checkpoint(path);
     if (st.rngs.count("model")) model_.rng().set_state(st.rngs.at("model"));
     auto drops = model_.dropout_states();
@@ -21463,7 +21508,7 @@ class BasicEvaluatorTrainer : public TrainingLoop<T> {
     const std::string stored = to_json(eval::evaluator_config_from_json(it->second));
     if (stored != to_json(cfg_))
       throw error("samor::model::EvaluatorTrainer::resume: " + path.string() + " was trained with another configuration (" +
-                  detail::config_differences(stored, to_json(cfg_)) + ")");
+                  io::config_differences(stored, to_json(cfg_)) + ")");
     this->read_checkpoint(path);
   }
 

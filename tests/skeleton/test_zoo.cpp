@@ -662,3 +662,47 @@ TEST_CASE("zoo: a character authored rolled onto its side keeps its slots, scale
   }
   CHECK(rolled >= 20);
 }
+
+TEST_CASE("zoo: bind-pose rigs rolled about their bones keep every joint where it was", "[zoo]") {
+  // bind_roll turns each joint's frame of a flat bind pose about its bone by up to that many
+  // degrees: the first child stays on the joint's +X, the other axes point elsewhere, and the
+  // motion is rewritten so that every joint lands where it did (reexpress).
+  const int n = 24;
+  ZooOptions flat, rolled;
+  flat.flat_bind_pose = rolled.flat_bind_pose = 1;
+  rolled.bind_roll = 180;
+  const auto plain = make_zoo(n, 11), a = make_zoo(n, 11, flat), b = make_zoo(n, 11, rolled);
+  int turned = 0, joints = 0;
+  for (int i = 0; i < n; ++i) {
+    const auto &p = plain[static_cast<std::size_t>(i)], &f = a[static_cast<std::size_t>(i)], &r = b[static_cast<std::size_t>(i)];
+    INFO(p.caption);
+    const auto& sk = r.character.skeleton;
+    REQUIRE(sk.names == p.character.skeleton.names);
+    REQUIRE(r.caption == f.caption);
+    const auto fp = forward_kinematics(p.character.skeleton, p.motion).positions, fr = forward_kinematics(sk, r.motion).positions;
+    REQUIRE(fp.extents() == fr.extents());
+    double worst = 0;
+    for (index_t k = 0; k < fp.size(); ++k) worst = std::max(worst, std::abs(fp.data()[k] - fr.data()[k]));
+    CHECK(worst < 1e-6 * (1 + std::abs(fp.data()[0])));
+    if (sk.offsets == p.character.skeleton.offsets) continue;  // a rig that cannot be re-expressed stays plain
+    // Each joint's first child with an offset lies on its +X, rolled or not.
+    for (std::size_t j = 1; j < sk.names.size(); ++j) {
+      int rotations = 0;
+      for (Channel ch : sk.channels[j]) rotations += is_rotation(ch);
+      if (rotations != 3) continue;  // a joint that cannot turn keeps its parent's frame
+      for (std::size_t c = j + 1; c < sk.names.size(); ++c)
+        if (sk.parents[c] == static_cast<int>(j) && norm(sk.offsets[c]) > 1e-9) {
+          CHECK(std::abs(sk.offsets[c][1]) + std::abs(sk.offsets[c][2]) < 1e-9 * (1 + norm(sk.offsets[c])));
+          CHECK(sk.offsets[c][0] > 0);
+          ++joints;
+          break;
+        }
+    }
+    turned += sk.offsets != f.character.skeleton.offsets;  // the other children's offsets move with the roll
+  }
+  CHECK(joints > 100);
+  CHECK(turned > n / 2);
+  ZooOptions bad;
+  bad.bind_roll = 181;
+  CHECK_THROWS_AS(make_zoo(2, 7, bad), samor::error);
+}

@@ -64,14 +64,20 @@ inline std::optional<std::pair<Skeleton, Motion>> reexpress(const Skeleton& sk, 
 
 /// Frames A_j (for reexpress) that lay the zero pose flat: every joint's +X along its first
 /// child with a non-zero offset (a joint without one keeps its parent's frame; the root keeps
-/// the file's), as exporters write bind poses with the bones along one axis.
-inline std::vector<Mat3> flat_bind_frames(const Skeleton& sk) {
+/// the file's), as exporters write bind poses with the bones along one axis. `roll` (radians,
+/// one per joint, or empty for none) turns each such frame about its new +X: the bone stays on
+/// +X and the other two axes point elsewhere, as exporters' joint orients differ (the shortest
+/// turn onto the bone, roll 0, is only one of them).
+inline std::vector<Mat3> flat_bind_frames(const Skeleton& sk, const std::vector<double>& roll = {}) {
+  if (!roll.empty() && roll.size() != sk.names.size())
+    throw error("samor::flat_bind_frames: " + std::to_string(roll.size()) + " rolls for " + std::to_string(sk.names.size()) + " joints");
   std::vector<Mat3> A(sk.names.size(), identity3());
   for (std::size_t j = 1; j < sk.names.size(); ++j) {
     A[j] = A[static_cast<std::size_t>(sk.parents[j])];
     for (std::size_t c = j + 1; c < sk.names.size(); ++c)
       if (sk.parents[c] == static_cast<int>(j) && norm(sk.offsets[c]) > 1e-9) {
         A[j] = detail::rotation_between(Vec3{1, 0, 0}, sk.offsets[c]);
+        if (!roll.empty()) A[j] = A[j] * axis_rotation(0, roll[j]);
         break;
       }
   }

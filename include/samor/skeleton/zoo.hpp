@@ -275,6 +275,8 @@ struct ZooOptions {
   double flat_bind_pose = 0;  // the share of characters written in a bind pose with the bones along
                               // one axis (reexpress with flat_bind_frames: the same motion, every
                               // joint's +X along its first child), as many real exporters write rigs
+  double bind_roll = 0;       // degrees: the most each joint of such a rig is rolled about its bone
+                              // (exporters orient the other two axes differently; 0: the shortest turn)
 };
 
 /// count clips, each a new character; every consecutive block of zoo_pairs().size() clips
@@ -282,9 +284,10 @@ struct ZooOptions {
 /// (seed, i, options), so a longer zoo extends a shorter one.
 inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOptions& options = {}) {
   if (!(options.pace_variation >= 0 && options.pace_variation <= 0.9) || !(options.tremor >= 0 && options.tremor <= 30) ||
-      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1) || !(options.heading_wander >= 0 && options.heading_wander <= 3))
+      !(options.flat_bind_pose >= 0 && options.flat_bind_pose <= 1) || !(options.heading_wander >= 0 && options.heading_wander <= 3) ||
+      !(options.bind_roll >= 0 && options.bind_roll <= 180))
     throw error("samor::zoo::make_zoo: pace_variation must be in [0, 0.9], tremor in [0, 30] degrees, heading_wander in "
-                "[0, 3] rad/s and flat_bind_pose in [0, 1]");
+                "[0, 3] rad/s, flat_bind_pose in [0, 1] and bind_roll in [0, 180] degrees");
   const auto pairs = zoo_pairs();
   const std::size_t P = pairs.size();
   std::vector<Clip> out;
@@ -316,7 +319,13 @@ inline std::vector<Clip> make_zoo(int count, std::uint64_t seed, const ZooOption
     }
     Clip clip = make_clip(c, spec, rng);
     if (flat) {  // a rig with a joint of one or two rotation channels stays as it is
-      if (auto r = reexpress(clip.character.skeleton, clip.motion, flat_bind_frames(clip.character.skeleton))) {
+      std::vector<double> roll;  // each joint's roll about its bone, from a stream of its own
+      if (options.bind_roll > 0) {
+        Rng rr(detail::mix_seed(spec.variation_seed ^ 0x726f6c6cULL, static_cast<std::uint64_t>(i)));
+        for (index_t j = 0; j < clip.character.skeleton.joint_count(); ++j)
+          roll.push_back((2 * rr.uniform() - 1) * options.bind_roll * std::numbers::pi / 180);
+      }
+      if (auto r = reexpress(clip.character.skeleton, clip.motion, flat_bind_frames(clip.character.skeleton, roll))) {
         clip.character.skeleton = std::move(r->first);
         clip.motion = std::move(r->second);
       }
