@@ -741,15 +741,17 @@ PYBIND11_MODULE(_samor, m) {
            "The clip's tokens over all its frames.")
       .def(
           "decode",
-          [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig, bool use_rotations) {
+          [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig, bool use_rotations, bool ground) {
             samor::DecodeOptions o;
             o.ik.use_rotations = use_rotations;
+            o.ground = ground;
             py::gil_scoped_release nogil;
             return t.decode(tokens, rig, o);
           },
-          py::arg("tokens"), py::arg("rig"), py::arg("use_rotations") = false,
+          py::arg("tokens"), py::arg("rig"), py::arg("use_rotations") = false, py::arg("ground") = true,
           "The tokens as motion of the rig's skeleton (IK from the decoded positions; use_rotations=True also\n"
-          "reads the decoded rotations), at the tokenizer's frame rate.")
+          "reads the decoded rotations), at the tokenizer's frame rate; ground=True shifts the clip vertically so\n"
+          "that the joints decoded in contact stand on the rig's floor.")
       .def(
           "decode_features",
           [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig) {

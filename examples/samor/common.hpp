@@ -127,6 +127,11 @@ inline void add_threads_option(CLI::App* a, int& threads) {
   a->add_option("--threads", threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
 }
 inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenient", lenient, kLenientHelp); }
+inline void add_no_ground_flag(CLI::App* a, bool& no_ground) {
+  a->add_flag("--no-ground", no_ground,
+              "Write the motion as decoded, without shifting it vertically onto the target's floor (a transfer is grounded to "
+              "meet the floor as its source does, a generated or composed clip where the decoder marks contacts)");
+}
 inline void add_render_option(CLI::App* a, std::string& png) { a->add_option("--render", png, "Also draw the result as a PNG strip"); }
 inline void add_out_bvh_option(CLI::App* a, std::string& out) { a->add_option("--out", out, "Output BVH")->required(); }
 inline void add_view_option(CLI::App* a, std::string& html) {
@@ -200,6 +205,15 @@ inline void write_clip(const fs::path& out, const Clip& clip, const std::string&
     io::write_file_atomically(view, page);
     std::printf("wrote %s\n", view.c_str());
   }
+}
+
+// How `clip` meets the floor of `frame_of` (a rig at `fps`; a transfer's result in its target's
+// frame): one line on stdout, in body extents (the rig's normalized units).
+inline void print_ground_contact(const std::string& label, const Clip& clip, const Rig& frame_of, double fps) {
+  const auto g = eval::ground_contact(clip.skeleton(), clip.motion(), frame_of.at(fps).frame);
+  std::printf("  floor, %s: lowest joint %+.3f (median over frames), deepest %+.3f; below the floor in %.0f %% of frames, in the air in "
+              "%.0f %%; planted joints slide %.3f /s (body extents)\n",
+              label.c_str(), g.lowest_median, g.deepest, 100 * g.below_share, 100 * g.above_share, g.foot_slide);
 }
 
 struct CsvLog {

@@ -55,7 +55,7 @@ struct ModelCommands {
   // eval and friends
   std::string model;
   std::vector<std::string> inputs;
-  bool json = false, lenient = false;
+  bool json = false, lenient = false, no_ground = false;
   std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render, view;
 };
 
@@ -345,7 +345,12 @@ int cmd_transfer(ModelCommands& c, bool same_rig) {
   const Rig dst = same_rig ? Rig(src) : read_rig(c.target, read_options(c.lenient));
   std::vector<std::pair<std::string, const Clip*>> beside{{"source: " + fs::path(c.source).filename().string(), &src}};
   if (!same_rig) beside.emplace_back("target: " + fs::path(c.target).filename().string(), &dst.clip());
-  write_clip(c.out_file, tok.transfer(src, dst), c.render, c.view, beside);
+  DecodeOptions decode;
+  decode.ground = !c.no_ground;
+  const Clip result = tok.transfer(src, dst, decode);
+  write_clip(c.out_file, result, c.render, c.view, beside);
+  print_ground_contact("source", src, Rig(src), tok.fps());
+  print_ground_contact("result", result, dst, tok.fps());
   return 0;
 }
 
@@ -361,8 +366,12 @@ int cmd_compose(ModelCommands& c) {
   if (from_a.empty()) throw error("samor compose: --slots names no slot (root,spine,head,tail,front_left,front_right,hind_left,hind_right)");
   const Clip a = read_clip(c.a_file, read_options(c.lenient)), b = read_clip(c.b_file, read_options(c.lenient));
   const Rig dst = c.target.empty() ? Rig(b) : read_rig(c.target, read_options(c.lenient));
-  write_clip(c.out_file, tok.decode(tok.compose(tok.encode(a), tok.encode(b), from_a), dst), c.render, c.view,
+  DecodeOptions decode;
+  decode.ground = !c.no_ground;
+  const Clip result = tok.decode(tok.compose(tok.encode(a), tok.encode(b), from_a), dst, decode);
+  write_clip(c.out_file, result, c.render, c.view,
              {{"a: " + fs::path(c.a_file).filename().string(), &a}, {"b: " + fs::path(c.b_file).filename().string(), &b}});
+  print_ground_contact("result", result, dst, tok.fps());
   return 0;
 }
 
@@ -427,6 +436,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   add_render_option(r, c->render);
   add_view_option(r, c->view);
   add_lenient_flag(r, c->lenient);
+  add_no_ground_flag(r, c->no_ground);
 
   auto* x = c->transfer = app.add_subcommand("transfer", "The motion of SOURCE on the skeleton of TARGET");
   x->add_option("--model", c->model, kModelHelp);
@@ -436,6 +446,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   add_render_option(x, c->render);
   add_view_option(x, c->view);
   add_lenient_flag(x, c->lenient);
+  add_no_ground_flag(x, c->no_ground);
 
   auto* m = c->compose = app.add_subcommand("compose", "Part slots from clip A, the rest from clip B, decoded on a target rig");
   m->add_option("--model", c->model, kModelHelp);
@@ -448,6 +459,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   add_render_option(m, c->render);
   add_view_option(m, c->view);
   add_lenient_flag(m, c->lenient);
+  add_no_ground_flag(m, c->no_ground);
 
   auto* xp = c->export_ = app.add_subcommand("export", "Write a trained tokenizer in its shipped form (weights only, no optimizer state)");
   xp->add_option("--model", c->model, "Run directory or checkpoint")->required();

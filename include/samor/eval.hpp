@@ -5,6 +5,7 @@
 #pragma once
 
 #include <samor/eval/metrics.hpp>
+#include <samor/eval/ground_contact.hpp>
 #include <samor/eval/generation_metrics.hpp>
 #include <samor/eval/motion_statistics.hpp>
 #include <samor/eval/motion_descriptor.hpp>

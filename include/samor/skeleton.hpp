@@ -8,6 +8,7 @@
 #include <samor/skeleton/graph.hpp>
 #include <samor/skeleton/canonical.hpp>
 #include <samor/skeleton/features.hpp>
+#include <samor/skeleton/grounding.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/names.hpp>
 #include <samor/skeleton/ik.hpp>

@@ -7221,6 +7221,22 @@ struct CanonicalFrame {
   Mat3 rotation() const { return axis_rotation(1, -yaw) * axis_turn(); }
 };
 
+/// Joint positions (T, J, 3) of a motion of `sk` placed by `frame` (normalized units, Y up,
+/// the floor of the clip the frame was made from at y = 0): forward kinematics, then
+/// (rotation() * p - origin) * scale. A transfer's result placed by its target rig's frame
+/// stands where the target's clip stood.
+inline Tensor<double, dynamic_shape<3>> positions_in_frame(const Skeleton& sk, const Motion& m, const CanonicalFrame& frame) {
+  auto p = forward_kinematics(sk, m).positions;  // (T, J, 3) file units
+  const Mat3 rot = frame.rotation();
+  const index_t T = p.extents()[0], J = p.extents()[1];
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      const Vec3 q = rot * Vec3{p(t, j, 0), p(t, j, 1), p(t, j, 2)};
+      for (int a = 0; a < 3; ++a) p(t, j, a) = (q[static_cast<std::size_t>(a)] - frame.origin[static_cast<std::size_t>(a)]) * frame.scale;
+    }
+  return p;
+}
+
 /// A clip in the canonical frame.
 struct CanonicalClip {
   Skeleton skeleton;                            // as read (file units)
@@ -7450,6 +7466,87 @@ DecodedMotion decode_features(const Tensor<float, S>& f, const Mat3& root_standi
 
 }  // namespace samor
 // ---- end samor/skeleton/features.hpp ----
+// ---- begin samor/skeleton/grounding.hpp ----
+// Decoded motion set on the floor. On a rig it never saw, or after a transfer from a body of
+// other proportions, the decoded root can come out too low (feet through the floor) or too high
+// (floating). Two ways to find the one vertical shift of the whole clip that fixes it (one shift,
+// so jumps, crouches and flight keep their shape):
+// - like a source: the decoded clip's lowest joint, in the median frame, as high above the floor
+//   as the source clip's (a transfer: the result meets the floor as the source did);
+// - by contacts: the decoder predicts every joint's floor contact (feature 12) beside its
+//   position; the joints marked in contact go on the floor (minus the median, over the frames
+//   with a contact, of the lowest contact joint's height). For generated or composed clips,
+//   which have no source.
+//
+//   auto d = samor::decode_features(features);
+//   samor::shift_vertically(d, samor::median_lowest_height(source_positions) - samor::median_lowest_height(d.positions));
+//   samor::shift_vertically(d, samor::grounding_offset(features, d));
+
+#include <algorithm>
+#include <vector>
+
+
+namespace samor {
+
+/// features (T, J, 13) and their decoding: the vertical shift (normalized units) that puts the
+/// joints marked in contact (feature 12 above 0.5) on the floor; 0 when fewer than
+/// min_contact_share of the frames have a contact (a swimming or flying clip stays where it is).
+template <class S>
+double grounding_offset(const Tensor<float, S>& features, const DecodedMotion& d, double min_contact_share = 0.1) {
+  static_assert(S::rank == 3, "samor::grounding_offset: features must be (T, J, 13)");
+  const index_t T = features.extents()[0], J = features.extents()[1];
+  if (d.positions.extents()[0] != T || d.positions.extents()[1] != J)
+    throw shape_error("samor::grounding_offset: features " + shape_string(features.extents()) + " and positions " +
+                      shape_string(d.positions.extents()) + " disagree");
+  std::vector<double> lowest;  // per frame with a contact: the lowest contact joint's height
+  for (index_t t = 0; t < T; ++t) {
+    double low = 1e300;
+    for (index_t j = 0; j < J; ++j)
+      if (features(t, j, 12) > 0.5f) low = std::min(low, d.positions(t, j, 1));
+    if (low < 1e300) lowest.push_back(low);
+  }
+  if (lowest.empty() || static_cast<double>(lowest.size()) < min_contact_share * static_cast<double>(T)) return 0;
+  const auto mid = lowest.begin() + static_cast<std::ptrdiff_t>(lowest.size() / 2);
+  std::nth_element(lowest.begin(), mid, lowest.end());
+  return -*mid;
+}
+
+/// positions (T, J, 3), Y up: the median over frames of the lowest joint's height.
+inline double median_lowest_height(const Tensor<double, dynamic_shape<3>>& positions) {
+  const index_t T = positions.extents()[0], J = positions.extents()[1];
+  if (T < 1 || J < 1) throw error("samor::median_lowest_height: no frames or no joints");
+  std::vector<double> lowest(static_cast<std::size_t>(T), 1e300);
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) lowest[static_cast<std::size_t>(t)] = std::min(lowest[static_cast<std::size_t>(t)], positions(t, j, 1));
+  const auto mid = lowest.begin() + static_cast<std::ptrdiff_t>(T / 2);
+  std::nth_element(lowest.begin(), mid, lowest.end());
+  return *mid;
+}
+
+/// Moves every joint of every frame up by `dy` (normalized units).
+inline void shift_vertically(DecodedMotion& d, double dy) {
+  const index_t T = d.positions.extents()[0], J = d.positions.extents()[1];
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) d.positions(t, j, 1) += dy;
+}
+
+/// Moves a motion's root up by `dy` normalized units of `frame` (its position channels, in file
+/// axes and units). false, and nothing moved, where the root has no three position channels.
+inline bool raise_root(const Skeleton& sk, Motion& m, const CanonicalFrame& frame, double dy) {
+  const auto& ch = sk.channels.at(0);
+  int positions = 0;
+  for (Channel c : ch) positions += !is_rotation(c);
+  if (positions != 3) return false;
+  const Vec3 up = transpose(frame.rotation()) * Vec3{0, dy / frame.scale, 0};  // file axes
+  const index_t T = m.frames(), C = sk.channel_count();
+  for (index_t t = 0; t < T; ++t)
+    for (std::size_t c = 0; c < ch.size(); ++c)
+      if (!is_rotation(ch[c])) m.data.data()[t * C + static_cast<index_t>(c)] += up[static_cast<std::size_t>(channel_axis(ch[c]))];
+  return true;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/grounding.hpp ----
 // ---- begin samor/skeleton/part_slots.hpp ----
 // The 8 functional part slots of DESIGN.md for every joint, from the rest pose and
 // the tree alone (no names): root, spine, head, tail, front-left, front-right,
@@ -16514,6 +16611,76 @@ struct MetricsMean {
 
 }  // namespace samor::eval
 // ---- end samor/eval/metrics.hpp ----
+// ---- begin samor/eval/ground_contact.hpp ----
+// How a clip meets the floor, from its joint positions in a rig's canonical frame (Y up, the
+// floor at y = 0, normalized units: the rig's body extent is 1): what a transfer's render shows
+// as feet through the floor, a character floating above it, or planted feet sliding.
+//
+//   lowest_median   median over frames of the lowest joint's height (about 0 when grounded)
+//   deepest         the lowest point of the whole clip (below 0: through the floor)
+//   below_share     share of frames whose lowest joint is more than `tolerance` below the floor
+//   above_share     share of frames with no joint within `tolerance` of the floor (in the air)
+//   foot_slide      mean horizontal speed, normalized units per second, of joints that stay
+//                   within `tolerance` of the floor from one frame to the next (planted joints)
+//
+//   auto g = samor::eval::ground_contact(canonical_positions, 20.0);   // positions (T, J, 3)
+//   auto t = samor::eval::ground_contact(result.skeleton(), result.motion(), target.at(20).frame);
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+
+namespace samor::eval {
+
+struct GroundContact {
+  double lowest_median = 0, deepest = 0, below_share = 0, above_share = 0, foot_slide = 0;
+  index_t frames = 0, planted = 0;  // frames measured; joint-frame pairs counted as planted
+};
+
+/// positions (T, J, 3): canonical frame, Y up, the floor at y = 0, normalized units; fps > 0.
+inline GroundContact ground_contact(const Tensor<double, dynamic_shape<3>>& positions, double fps, double tolerance = 0.02) {
+  const index_t T = positions.extents()[0], J = positions.extents()[1];
+  if (positions.extents()[2] != 3) throw shape_error("samor::eval::ground_contact: positions must be (T, J, 3)");
+  if (T < 1 || J < 1) throw error("samor::eval::ground_contact: no frames or no joints");
+  if (!(fps > 0) || !(tolerance > 0)) throw error("samor::eval::ground_contact: fps and tolerance must be positive");
+  GroundContact g;
+  g.frames = T;
+  std::vector<double> lowest(static_cast<std::size_t>(T));
+  g.deepest = positions(0, 0, 1);
+  index_t below = 0, above = 0;
+  for (index_t t = 0; t < T; ++t) {
+    double low = positions(t, 0, 1);
+    for (index_t j = 1; j < J; ++j) low = std::min(low, positions(t, j, 1));
+    lowest[static_cast<std::size_t>(t)] = low;
+    g.deepest = std::min(g.deepest, low);
+    below += low < -tolerance;
+    above += low > tolerance;
+  }
+  g.below_share = static_cast<double>(below) / static_cast<double>(T);
+  g.above_share = static_cast<double>(above) / static_cast<double>(T);
+  std::nth_element(lowest.begin(), lowest.begin() + T / 2, lowest.end());
+  g.lowest_median = lowest[static_cast<std::size_t>(T / 2)];
+  double slide = 0;
+  for (index_t t = 0; t + 1 < T; ++t)
+    for (index_t j = 0; j < J; ++j)
+      if (std::abs(positions(t, j, 1)) <= tolerance && std::abs(positions(t + 1, j, 1)) <= tolerance) {
+        slide += std::hypot(positions(t + 1, j, 0) - positions(t, j, 0), positions(t + 1, j, 2) - positions(t, j, 2));
+        ++g.planted;
+      }
+  g.foot_slide = g.planted > 0 ? slide / static_cast<double>(g.planted) * fps : 0;
+  return g;
+}
+
+/// The same of a motion of `sk` placed by `frame` (a rig's canonical frame: its rotation,
+/// floor and scale; a transfer's result is measured in its target rig's frame, where its floor
+/// is the target's), at the motion's own frame rate.
+inline GroundContact ground_contact(const Skeleton& sk, const Motion& m, const CanonicalFrame& frame, double tolerance = 0.02) {
+  return ground_contact(positions_in_frame(sk, m, frame), m.fps(), tolerance);
+}
+
+}  // namespace samor::eval
+// ---- end samor/eval/ground_contact.hpp ----
 // ---- begin samor/eval/generation_metrics.hpp ----
 // Metrics of generated motion, over embeddings (N, E) of motions and of their captions
 // (the generator's retrieval space, or any other):
@@ -21749,6 +21916,7 @@ inline std::filesystem::path shipped_model_file(const char* shipped_name = "toke
 #include <algorithm>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <utility>
@@ -21774,6 +21942,13 @@ struct Tokens {
 struct DecodeOptions {
   // The model reconstructs positions; its 6D rotations are less accurate than IK from them.
   IkOptions ik{.use_rotations = false};
+  // Shift the whole clip vertically onto the target's floor (skeleton/grounding.hpp): a transfer
+  // between bodies of other proportions otherwise sinks or floats by the difference in root
+  // height. With floor_height (what transfer and reconstruct set: the source's), the decoded
+  // clip's lowest joint in its median frame goes that high above the floor; without, the joints
+  // the decoder marks in contact go on it.
+  bool ground = true;
+  std::optional<double> floor_height;  // normalized units of the target rig
 };
 
 class Tokenizer {
@@ -21834,15 +22009,33 @@ class Tokenizer {
   /// positions), at the tokenizer's frame rate.
   Clip decode(const Tokens& tokens, const Rig& rig, const DecodeOptions& options = {}) {
     const auto& target = rig.at(fps());
-    const auto decoded = samor::decode_features(decode_features(tokens, rig), target.frame.root_standing);
+    const auto features = decode_features(tokens, rig);  // (T, J, 13)
+    auto decoded = samor::decode_features(features, target.frame.root_standing);
+    if (options.ground)
+      shift_vertically(decoded, options.floor_height ? *options.floor_height - median_lowest_height(decoded.positions)
+                                                     : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    // IK fits the rig's bone lengths, which moves the lowest joint a little: measured again on
+    // what is written.
+    if (options.ground && options.floor_height)
+      raise_root(target.skeleton, m, target.frame,
+                 *options.floor_height - median_lowest_height(positions_in_frame(target.skeleton, m, target.frame)));
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }
 
   /// A clip encoded and decoded on its own skeleton.
-  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return decode(encode(clip), Rig(clip), options); }
-  /// A clip's motion on another skeleton.
-  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) { return decode(encode(clip), rig, options); }
+  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return transfer(clip, Rig(clip), options); }
+  /// A clip's motion on another skeleton; grounded (unless options say otherwise) to meet the
+  /// floor as the clip does.
+  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) {
+    auto o = options;
+    if (o.ground && !o.floor_height) o.floor_height = floor_height_of(clip);
+    return decode(encode(clip), rig, o);
+  }
+  /// How high above its floor a clip's lowest joint is in its median frame (normalized units).
+  double floor_height_of(const Clip& clip) const {
+    return median_lowest_height(samor::decode_features(clip.at(fps()).features).positions);
+  }
 
   /// Part composition: the slots in `from_a` (part_slot_from_name) take a's tokens, the other
   /// slots b's, over the steps both have. Needs the 8 part slots.

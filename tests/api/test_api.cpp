@@ -171,19 +171,39 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   const auto api_path = tok.decode_features(codes, Rig(b));
   REQUIRE(api_path.extents() == window_path.extents());
   CHECK(std::equal(api_path.data(), api_path.data() + api_path.size(), window_path.data()));
-  // decode() is IK (positions only) from those features on the rig's canonical frame.
-  const Clip on_b = tok.decode(codes, Rig(b));
+  // decode() is IK (positions only) from those features on the rig's canonical frame, the clip
+  // first set on the floor where the decoder marks contacts (grounding_offset).
   IkOptions ik;
   ik.use_rotations = false;
-  const Motion ref = motion_from_positions(mb.skeleton, mb.frame, decode_features(api_path, mb.frame.root_standing), ik);
+  DecodeOptions as_decoded;
+  as_decoded.ground = false;
+  const Clip raw = tok.decode(codes, Rig(b), as_decoded);
+  auto d = decode_features(api_path, mb.frame.root_standing);
+  const Motion ref_raw = motion_from_positions(mb.skeleton, mb.frame, d, ik);
+  REQUIRE(ref_raw.data.size() == raw.motion().data.size());
+  CHECK(std::equal(ref_raw.data.data(), ref_raw.data.data() + ref_raw.data.size(), raw.motion().data.data()));
+  const Clip on_b = tok.decode(codes, Rig(b));
+  shift_vertically(d, grounding_offset(api_path, d));
+  const Motion ref = motion_from_positions(mb.skeleton, mb.frame, d, ik);
   CHECK(on_b.skeleton().names == b.skeleton().names);
   CHECK(on_b.frames() == 2 * w);
   CHECK(on_b.fps() == Approx(tok.fps()));
   REQUIRE(ref.data.size() == on_b.motion().data.size());
   CHECK(std::equal(ref.data.data(), ref.data.data() + ref.data.size(), on_b.motion().data.data()));
-  // transfer and reconstruct are encode + decode.
+  // transfer and reconstruct are encode + decode, grounded so that the result's lowest joint in
+  // its median frame is as high above the target's floor as the source's (measured on what is
+  // written, after IK).
   const Clip t = tok.transfer(a, Rig(b));
-  CHECK(std::equal(t.motion().data.data(), t.motion().data.data() + t.motion().data.size(), on_b.motion().data.data()));
+  DecodeOptions like_a;
+  like_a.floor_height = tok.floor_height_of(a);
+  const Clip t_ref = tok.decode(codes, Rig(b), like_a);
+  CHECK(std::equal(t.motion().data.data(), t.motion().data.data() + t.motion().data.size(), t_ref.motion().data.data()));
+  CHECK(median_lowest_height(positions_in_frame(t.skeleton(), t.motion(), mb.frame)) == Approx(*like_a.floor_height).margin(1e-9));
+  CHECK(median_lowest_height(decode_features(ma.features).positions) == Approx(*like_a.floor_height).margin(1e-12));
+  DecodeOptions off;
+  off.ground = false;
+  const Clip t_raw = tok.transfer(a, Rig(b), off);
+  CHECK(std::equal(t_raw.motion().data.data(), t_raw.motion().data.data() + t_raw.motion().data.size(), raw.motion().data.data()));
   CHECK(tok.reconstruct(a).joints() == a.joints());
   // Any other length: every frame comes back (the last step padded with the last frame).
   for (index_t frames : {index_t(1), ds + 1, w - 1, w + ds + 2, 3 * w - 1}) {

@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <utility>
@@ -22,6 +23,7 @@
 #include <samor/tokenizer/clip_codec.hpp>
 #include <samor/training/tokenizer_trainer.hpp>
 #include <samor/skeleton/features.hpp>
+#include <samor/skeleton/grounding.hpp>
 #include <samor/skeleton/ik.hpp>
 
 namespace samor {
@@ -44,6 +46,13 @@ struct Tokens {
 struct DecodeOptions {
   // The model reconstructs positions; its 6D rotations are less accurate than IK from them.
   IkOptions ik{.use_rotations = false};
+  // Shift the whole clip vertically onto the target's floor (skeleton/grounding.hpp): a transfer
+  // between bodies of other proportions otherwise sinks or floats by the difference in root
+  // height. With floor_height (what transfer and reconstruct set: the source's), the decoded
+  // clip's lowest joint in its median frame goes that high above the floor; without, the joints
+  // the decoder marks in contact go on it.
+  bool ground = true;
+  std::optional<double> floor_height;  // normalized units of the target rig
 };
 
 class Tokenizer {
@@ -104,15 +113,33 @@ class Tokenizer {
   /// positions), at the tokenizer's frame rate.
   Clip decode(const Tokens& tokens, const Rig& rig, const DecodeOptions& options = {}) {
     const auto& target = rig.at(fps());
-    const auto decoded = samor::decode_features(decode_features(tokens, rig), target.frame.root_standing);
+    const auto features = decode_features(tokens, rig);  // (T, J, 13)
+    auto decoded = samor::decode_features(features, target.frame.root_standing);
+    if (options.ground)
+      shift_vertically(decoded, options.floor_height ? *options.floor_height - median_lowest_height(decoded.positions)
+                                                     : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    // IK fits the rig's bone lengths, which moves the lowest joint a little: measured again on
+    // what is written.
+    if (options.ground && options.floor_height)
+      raise_root(target.skeleton, m, target.frame,
+                 *options.floor_height - median_lowest_height(positions_in_frame(target.skeleton, m, target.frame)));
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }
 
   /// A clip encoded and decoded on its own skeleton.
-  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return decode(encode(clip), Rig(clip), options); }
-  /// A clip's motion on another skeleton.
-  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) { return decode(encode(clip), rig, options); }
+  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return transfer(clip, Rig(clip), options); }
+  /// A clip's motion on another skeleton; grounded (unless options say otherwise) to meet the
+  /// floor as the clip does.
+  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) {
+    auto o = options;
+    if (o.ground && !o.floor_height) o.floor_height = floor_height_of(clip);
+    return decode(encode(clip), rig, o);
+  }
+  /// How high above its floor a clip's lowest joint is in its median frame (normalized units).
+  double floor_height_of(const Clip& clip) const {
+    return median_lowest_height(samor::decode_features(clip.at(fps()).features).positions);
+  }
 
   /// Part composition: the slots in `from_a` (part_slot_from_name) take a's tokens, the other
   /// slots b's, over the steps both have. Needs the 8 part slots.

@@ -259,6 +259,22 @@ struct CanonicalFrame {
   Mat3 rotation() const { return axis_rotation(1, -yaw) * axis_turn(); }
 };
 
+/// Joint positions (T, J, 3) of a motion of `sk` placed by `frame` (normalized units, Y up,
+/// the floor of the clip the frame was made from at y = 0): forward kinematics, then
+/// (rotation() * p - origin) * scale. A transfer's result placed by its target rig's frame
+/// stands where the target's clip stood.
+inline Tensor<double, dynamic_shape<3>> positions_in_frame(const Skeleton& sk, const Motion& m, const CanonicalFrame& frame) {
+  auto p = forward_kinematics(sk, m).positions;  // (T, J, 3) file units
+  const Mat3 rot = frame.rotation();
+  const index_t T = p.extents()[0], J = p.extents()[1];
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      const Vec3 q = rot * Vec3{p(t, j, 0), p(t, j, 1), p(t, j, 2)};
+      for (int a = 0; a < 3; ++a) p(t, j, a) = (q[static_cast<std::size_t>(a)] - frame.origin[static_cast<std::size_t>(a)]) * frame.scale;
+    }
+  return p;
+}
+
 /// A clip in the canonical frame.
 struct CanonicalClip {
   Skeleton skeleton;                            // as read (file units)
