@@ -57,7 +57,7 @@ for family in quadruped bird; do
   dst=$(ls "$out"/eval_zoo/*_"$family"_*.bvh | head -1)
   "$bin/samor" transfer --model "$run" --source "$src" --target "$dst" \
     --out "$out/transfer/biped_walk_on_$family.bvh" --render "$out/transfer/biped_walk_on_$family.png" \
-    --view "$out/transfer/biped_walk_on_$family.html" > /dev/null
+    --view "$out/transfer/biped_walk_on_$family.html" | sed -n "s/^  floor, result: /main.sh: a biped's walk on the $family meets the floor: /p"
 done
 "$bin/samor" render "$src" --out "$out/transfer/source_biped_walk.png"
 wrote+=("$out/transfer/ (a biped's walk on a quadruped and a bird: BVH, PNG, and HTML viewer pages to open in a browser)")
@@ -76,7 +76,8 @@ if [[ -f "$shipped/tokenizer.safetensors" ]]; then
   for family in quadruped bird; do
     dst=$(ls "$out"/eval_zoo/*_"$family"_*.bvh | head -1)
     "$bin/samor" transfer --model "$shipped" --source "$src" --target "$dst" \
-      --out "$out/transfer_shipped/biped_walk_on_$family.bvh" --render "$out/transfer_shipped/biped_walk_on_$family.png" > /dev/null
+      --out "$out/transfer_shipped/biped_walk_on_$family.bvh" --render "$out/transfer_shipped/biped_walk_on_$family.png" |
+      sed -n "s/^  floor, result: /main.sh: with the shipped model, on the $family: /p"
   done
   wrote+=("$out/transfer_shipped/ (the same transfers with the shipped model)")
 fi
