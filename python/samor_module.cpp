@@ -713,6 +713,8 @@ PYBIND11_MODULE(_samor, m) {
       .def_readwrite("frames", &samor::Tokens::frames, "frames they stand for at `fps`")
       .def_readwrite("fps", &samor::Tokens::fps)
       .def_readwrite("caption", &samor::Tokens::caption)
+      .def_readwrite("floor_height", &samor::Tokens::floor_height,
+                     "how high above its floor the encoded clip's lowest joint was in its median frame (None: tokens from no clip)")
       .def_property_readonly("steps", &samor::Tokens::steps)
       .def_property_readonly("tokens", &samor::Tokens::tokens)
       .def_property_readonly("layers", &samor::Tokens::layers)

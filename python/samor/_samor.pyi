@@ -115,6 +115,7 @@ class Tokens:
     frames: int
     fps: float
     caption: str
+    floor_height: Optional[float]
     @property
     def steps(self) -> int: ...
     @property

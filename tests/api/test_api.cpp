@@ -172,7 +172,9 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   REQUIRE(api_path.extents() == window_path.extents());
   CHECK(std::equal(api_path.data(), api_path.data() + api_path.size(), window_path.data()));
   // decode() is IK (positions only) from those features on the rig's canonical frame, the clip
-  // first set on the floor where the decoder marks contacts (grounding_offset).
+  // first set on the floor: as high as the encoded clip stood (Tokens::floor_height, the lowest
+  // joint in the median frame, measured again after IK), or, for tokens that came from no clip,
+  // where the decoder marks contacts (grounding_offset).
   IkOptions ik;
   ik.use_rotations = false;
   DecodeOptions as_decoded;
@@ -182,24 +184,28 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   const Motion ref_raw = motion_from_positions(mb.skeleton, mb.frame, d, ik);
   REQUIRE(ref_raw.data.size() == raw.motion().data.size());
   CHECK(std::equal(ref_raw.data.data(), ref_raw.data.data() + ref_raw.data.size(), raw.motion().data.data()));
+  REQUIRE(codes.floor_height);
+  CHECK(*codes.floor_height == Approx(median_lowest_height(decode_features(ma.features).positions)).margin(1e-12));
   const Clip on_b = tok.decode(codes, Rig(b));
-  shift_vertically(d, grounding_offset(api_path, d));
-  const Motion ref = motion_from_positions(mb.skeleton, mb.frame, d, ik);
   CHECK(on_b.skeleton().names == b.skeleton().names);
   CHECK(on_b.frames() == 2 * w);
   CHECK(on_b.fps() == Approx(tok.fps()));
-  REQUIRE(ref.data.size() == on_b.motion().data.size());
-  CHECK(std::equal(ref.data.data(), ref.data.data() + ref.data.size(), on_b.motion().data.data()));
-  // transfer and reconstruct are encode + decode, grounded so that the result's lowest joint in
-  // its median frame is as high above the target's floor as the source's (measured on what is
-  // written, after IK).
+  CHECK(median_lowest_height(positions_in_frame(on_b.skeleton(), on_b.motion(), mb.frame)) == Approx(*codes.floor_height).margin(1e-9));
+  auto unsourced = codes;
+  unsourced.floor_height.reset();
+  const Clip by_contacts = tok.decode(unsourced, Rig(b));
+  shift_vertically(d, grounding_offset(api_path, d));
+  const Motion ref = motion_from_positions(mb.skeleton, mb.frame, d, ik);
+  REQUIRE(ref.data.size() == by_contacts.motion().data.size());
+  CHECK(std::equal(ref.data.data(), ref.data.data() + ref.data.size(), by_contacts.motion().data.data()));
+  // DecodeOptions::floor_height overrides the tokens'.
+  DecodeOptions higher;
+  higher.floor_height = *codes.floor_height + 0.05;
+  CHECK(median_lowest_height(positions_in_frame(mb.skeleton, tok.decode(codes, Rig(b), higher).motion(), mb.frame)) ==
+        Approx(*codes.floor_height + 0.05).margin(1e-9));
+  // transfer and reconstruct are encode + decode.
   const Clip t = tok.transfer(a, Rig(b));
-  DecodeOptions like_a;
-  like_a.floor_height = tok.floor_height_of(a);
-  const Clip t_ref = tok.decode(codes, Rig(b), like_a);
-  CHECK(std::equal(t.motion().data.data(), t.motion().data.data() + t.motion().data.size(), t_ref.motion().data.data()));
-  CHECK(median_lowest_height(positions_in_frame(t.skeleton(), t.motion(), mb.frame)) == Approx(*like_a.floor_height).margin(1e-9));
-  CHECK(median_lowest_height(decode_features(ma.features).positions) == Approx(*like_a.floor_height).margin(1e-12));
+  CHECK(std::equal(t.motion().data.data(), t.motion().data.data() + t.motion().data.size(), on_b.motion().data.data()));
   DecodeOptions off;
   off.ground = false;
   const Clip t_raw = tok.transfer(a, Rig(b), off);

@@ -35,6 +35,9 @@ struct Tokens {
   double fps = 0;                           // the tokenizer's frame rate
   std::string caption;                      // of the clip they came from, or the text they were generated from
   std::shared_ptr<const Clip> source;       // per-joint models only: the clip encoded (they decode with its skeleton)
+  std::optional<double> floor_height;       // of the clip encoded: its lowest joint's height above its floor in its median
+                                            // frame (normalized units); decoding sets the result as high. None for
+                                            // generated tokens (they are grounded where the decoder marks contacts)
 
   index_t steps() const noexcept { return codes.extents()[0]; }
   index_t tokens() const noexcept { return codes.extents()[1]; }
@@ -48,11 +51,12 @@ struct DecodeOptions {
   IkOptions ik{.use_rotations = false};
   // Shift the whole clip vertically onto the target's floor (skeleton/grounding.hpp): a transfer
   // between bodies of other proportions otherwise sinks or floats by the difference in root
-  // height. With floor_height (what transfer and reconstruct set: the source's), the decoded
-  // clip's lowest joint in its median frame goes that high above the floor; without, the joints
-  // the decoder marks in contact go on it.
+  // height. With a floor height (the tokens' own, Tokens::floor_height, unless this one is set),
+  // the decoded clip's lowest joint in its median frame goes that high above the floor, so a
+  // transfer meets the floor as its source does; without, the joints the decoder marks in
+  // contact go on it.
   bool ground = true;
-  std::optional<double> floor_height;  // normalized units of the target rig
+  std::optional<double> floor_height;  // overrides the tokens'; normalized units of the target rig
 };
 
 class Tokenizer {
@@ -91,6 +95,7 @@ class Tokenizer {
     t.frames = c.frames();
     t.fps = fps();
     t.caption = clip.caption();
+    t.floor_height = floor_height_of(clip);
     if (config().per_joint_tokens()) t.source = std::make_shared<const Clip>(clip);  // only they decode with it
     return t;
   }
@@ -115,27 +120,22 @@ class Tokenizer {
     const auto& target = rig.at(fps());
     const auto features = decode_features(tokens, rig);  // (T, J, 13)
     auto decoded = samor::decode_features(features, target.frame.root_standing);
+    const std::optional<double> floor = options.floor_height ? options.floor_height : tokens.floor_height;
     if (options.ground)
-      shift_vertically(decoded, options.floor_height ? *options.floor_height - median_lowest_height(decoded.positions)
-                                                     : grounding_offset(features, decoded));
+      shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
     // IK fits the rig's bone lengths, which moves the lowest joint a little: measured again on
     // what is written.
-    if (options.ground && options.floor_height)
-      raise_root(target.skeleton, m, target.frame,
-                 *options.floor_height - median_lowest_height(positions_in_frame(target.skeleton, m, target.frame)));
+    if (options.ground && floor)
+      raise_root(target.skeleton, m, target.frame, *floor - median_lowest_height(positions_in_frame(target.skeleton, m, target.frame)));
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }
 
   /// A clip encoded and decoded on its own skeleton.
-  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return transfer(clip, Rig(clip), options); }
-  /// A clip's motion on another skeleton; grounded (unless options say otherwise) to meet the
-  /// floor as the clip does.
-  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) {
-    auto o = options;
-    if (o.ground && !o.floor_height) o.floor_height = floor_height_of(clip);
-    return decode(encode(clip), rig, o);
-  }
+  Clip reconstruct(const Clip& clip, const DecodeOptions& options = {}) { return decode(encode(clip), Rig(clip), options); }
+  /// A clip's motion on another skeleton (grounded, unless options say otherwise, to meet the
+  /// floor as the clip does).
+  Clip transfer(const Clip& clip, const Rig& rig, const DecodeOptions& options = {}) { return decode(encode(clip), rig, options); }
   /// How high above its floor a clip's lowest joint is in its median frame (normalized units).
   double floor_height_of(const Clip& clip) const {
     return median_lowest_height(samor::decode_features(clip.at(fps()).features).positions);
@@ -160,6 +160,7 @@ class Tokenizer {
     out.frames = std::min(a.frames, b.frames);
     out.fps = fps();
     out.caption = b.caption;
+    out.floor_height = b.floor_height;  // the rest of the body is b's
     return out;
   }
 
