@@ -129,8 +129,9 @@ inline void add_threads_option(CLI::App* a, int& threads) {
 inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenient", lenient, kLenientHelp); }
 inline void add_no_ground_flag(CLI::App* a, bool& no_ground) {
   a->add_flag("--no-ground", no_ground,
-              "Write the motion as decoded, without shifting it vertically onto the target's floor (a transfer is grounded to "
-              "meet the floor as its source does, a generated or composed clip where the decoder marks contacts)");
+              "Write the motion as decoded, without shifting it vertically onto the target's floor (by default a clip meets "
+              "the floor as the clip it was encoded from did: a transfer its source, a composition clip B, an edit its "
+              "source; a generated clip stands where the decoder marks contacts)");
 }
 inline void add_render_option(CLI::App* a, std::string& png) { a->add_option("--render", png, "Also draw the result as a PNG strip"); }
 inline void add_out_bvh_option(CLI::App* a, std::string& out) { a->add_option("--out", out, "Output BVH")->required(); }

@@ -16394,10 +16394,11 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
   std::vector<MotionClip> clips;
   if (s.data == "zoo") {
     const auto& o = s.zoo_options;
-    char variation[200] = "";
+    char variation[200] = "", roll[48] = "";
+    if (o.bind_roll > 0) std::snprintf(roll, sizeof roll, " (rolled up to %g deg)", o.bind_roll);
     if (o.pace_variation > 0 || o.tremor > 0 || o.heading_wander > 0 || o.flat_bind_pose > 0)
-      std::snprintf(variation, sizeof variation, "; pace up to %g, tremor up to %g deg, wander up to %g rad/s, %g%% flat bind poses (rolled up to %g deg)",
-                    o.pace_variation, o.tremor, o.heading_wander, 100 * o.flat_bind_pose, o.bind_roll);
+      std::snprintf(variation, sizeof variation, "; pace up to %g, tremor up to %g deg, wander up to %g rad/s, %g%% flat bind poses%s",
+                    o.pace_variation, o.tremor, o.heading_wander, 100 * o.flat_bind_pose, roll);
     say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + variation + ")...");
     clips = zoo_clips(s.zoo_count, seed, fps, s.zoo_options);
   }
@@ -16628,7 +16629,6 @@ struct MetricsMean {
 
 #include <algorithm>
 #include <cmath>
-#include <vector>
 
 
 namespace samor::eval {
@@ -16646,21 +16646,18 @@ inline GroundContact ground_contact(const Tensor<double, dynamic_shape<3>>& posi
   if (!(fps > 0) || !(tolerance > 0)) throw error("samor::eval::ground_contact: fps and tolerance must be positive");
   GroundContact g;
   g.frames = T;
-  std::vector<double> lowest(static_cast<std::size_t>(T));
   g.deepest = positions(0, 0, 1);
   index_t below = 0, above = 0;
   for (index_t t = 0; t < T; ++t) {
     double low = positions(t, 0, 1);
     for (index_t j = 1; j < J; ++j) low = std::min(low, positions(t, j, 1));
-    lowest[static_cast<std::size_t>(t)] = low;
     g.deepest = std::min(g.deepest, low);
     below += low < -tolerance;
     above += low > tolerance;
   }
   g.below_share = static_cast<double>(below) / static_cast<double>(T);
   g.above_share = static_cast<double>(above) / static_cast<double>(T);
-  std::nth_element(lowest.begin(), lowest.begin() + T / 2, lowest.end());
-  g.lowest_median = lowest[static_cast<std::size_t>(T / 2)];
+  g.lowest_median = median_lowest_height(positions);
   double slide = 0;
   for (index_t t = 0; t + 1 < T; ++t)
     for (index_t j = 0; j < J; ++j)

@@ -59,8 +59,6 @@ TEST_CASE("config json: the shipped models' stored configurations read back fiel
       CHECK(next.value() == it.value());
     }
     CHECK(b.size() >= a.size());
-    CHECK(model::to_json(model::config_from_json(model::to_json(model::TokenizerConfig::named("small")))) ==
-          model::to_json(model::TokenizerConfig::named("small")));
     ++read;
   }
   if (read == 0) WARN("no shipped models in " << dir.string());

@@ -77,10 +77,11 @@ inline TrainingClips load_training_clips(const ClipSource& s, std::uint64_t seed
   std::vector<MotionClip> clips;
   if (s.data == "zoo") {
     const auto& o = s.zoo_options;
-    char variation[200] = "";
+    char variation[200] = "", roll[48] = "";
+    if (o.bind_roll > 0) std::snprintf(roll, sizeof roll, " (rolled up to %g deg)", o.bind_roll);
     if (o.pace_variation > 0 || o.tremor > 0 || o.heading_wander > 0 || o.flat_bind_pose > 0)
-      std::snprintf(variation, sizeof variation, "; pace up to %g, tremor up to %g deg, wander up to %g rad/s, %g%% flat bind poses (rolled up to %g deg)",
-                    o.pace_variation, o.tremor, o.heading_wander, 100 * o.flat_bind_pose, o.bind_roll);
+      std::snprintf(variation, sizeof variation, "; pace up to %g, tremor up to %g deg, wander up to %g rad/s, %g%% flat bind poses%s",
+                    o.pace_variation, o.tremor, o.heading_wander, 100 * o.flat_bind_pose, roll);
     say("building " + std::to_string(s.zoo_count) + " zoo clips (seed " + std::to_string(seed) + variation + ")...");
     clips = zoo_clips(s.zoo_count, seed, fps, s.zoo_options);
   }

@@ -16,11 +16,11 @@
 
 #include <algorithm>
 #include <cmath>
-#include <vector>
 
 #include <samor/core/error.hpp>
 #include <samor/core/tensor.hpp>
 #include <samor/skeleton/canonical.hpp>
+#include <samor/skeleton/grounding.hpp>
 
 namespace samor::eval {
 
@@ -37,21 +37,18 @@ inline GroundContact ground_contact(const Tensor<double, dynamic_shape<3>>& posi
   if (!(fps > 0) || !(tolerance > 0)) throw error("samor::eval::ground_contact: fps and tolerance must be positive");
   GroundContact g;
   g.frames = T;
-  std::vector<double> lowest(static_cast<std::size_t>(T));
   g.deepest = positions(0, 0, 1);
   index_t below = 0, above = 0;
   for (index_t t = 0; t < T; ++t) {
     double low = positions(t, 0, 1);
     for (index_t j = 1; j < J; ++j) low = std::min(low, positions(t, j, 1));
-    lowest[static_cast<std::size_t>(t)] = low;
     g.deepest = std::min(g.deepest, low);
     below += low < -tolerance;
     above += low > tolerance;
   }
   g.below_share = static_cast<double>(below) / static_cast<double>(T);
   g.above_share = static_cast<double>(above) / static_cast<double>(T);
-  std::nth_element(lowest.begin(), lowest.begin() + T / 2, lowest.end());
-  g.lowest_median = lowest[static_cast<std::size_t>(T / 2)];
+  g.lowest_median = median_lowest_height(positions);
   double slide = 0;
   for (index_t t = 0; t + 1 < T; ++t)
     for (index_t j = 0; j < J; ++j)
