@@ -45,6 +45,14 @@ target_compile_features(samor_single INTERFACE cxx_std_20)
 target_compile_definitions(samor_single INTERFACE EIGEN_DONT_PARALLELIZE)
 target_link_libraries(samor_single INTERFACE Eigen3::Eigen xsimd Threads::Threads nlohmann_json::nlohmann_json)
 
+# The optional compiled part (cmake/SamorCompiled.cmake): samor::compiled is the float models,
+# layers, optimizer and trainers prebuilt with this build's flags; linking it makes a program's
+# translation units call them instead of compiling them again. Built only when linked.
+include(SamorCompiled)
+samor_add_compiled(samor_compiled LINK samor)
+set_target_properties(samor_compiled PROPERTIES EXCLUDE_FROM_ALL ON)
+add_library(samor::compiled ALIAS samor_compiled)
+
 # Opt-in helper for our own benchmarks and examples only; never linked into samor itself.
 add_library(samor_native INTERFACE)
 target_compile_options(samor_native INTERFACE -march=native)
@@ -88,6 +96,11 @@ write_basic_package_version_file("${PROJECT_BINARY_DIR}/samorConfigVersion.cmake
   COMPATIBILITY SameMinorVersion ARCH_INDEPENDENT)
 install(FILES "${PROJECT_BINARY_DIR}/samorConfig.cmake" "${PROJECT_BINARY_DIR}/samorConfigVersion.cmake"
         DESTINATION ${SAMOR_INSTALL_CMAKEDIR})
+# The compiled part travels as source (samor_add_compiled builds it with the consumer's flags):
+# beside the config, in the install tree and in the build tree's package.
+install(FILES cmake/SamorCompiled.cmake src/samor_compiled.cpp DESTINATION ${SAMOR_INSTALL_CMAKEDIR})
+configure_file(cmake/SamorCompiled.cmake "${PROJECT_BINARY_DIR}/SamorCompiled.cmake" COPYONLY)
+configure_file(src/samor_compiled.cpp "${PROJECT_BINARY_DIR}/samor_compiled.cpp" COPYONLY)
 
 # ---------------------------------------------------------------------------------------------
 # Tests, examples, benchmarks

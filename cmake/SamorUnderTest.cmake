@@ -46,3 +46,14 @@ add_library(samor_warnings INTERFACE)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(samor_warnings INTERFACE -Wall -Wextra)
 endif()
+
+# The compiled part (cmake/SamorCompiled.cmake) as our code links it: built once per set of
+# flags and ODR-relevant macros, as the code that calls it is compiled.
+#   samor_compiled_tests    the unit tests' flags (SAMOR_ASSERT_THROWS)
+#   samor_compiled_native   the examples, the samor tool and the Python module (-march=native)
+# tests/native/ and the benchmarks stay header-only, so both ways of using samor are built.
+samor_add_compiled(samor_compiled_tests LINK samor_under_test DEFINITIONS SAMOR_ASSERT_THROWS)
+samor_add_compiled(samor_compiled_native LINK samor_under_test samor_native)
+foreach(_t samor_compiled_tests samor_compiled_native)
+  target_link_libraries(${_t} PRIVATE samor_warnings)
+endforeach()

@@ -3,7 +3,8 @@
 
 function(samor_add_example name)
   add_executable(${name} ${ARGN})
-  target_link_libraries(${name} PRIVATE samor_under_test samor_warnings samor_native)
+  # The float models prebuilt once (the compiled part, core/compiled.hpp), -march=native.
+  target_link_libraries(${name} PRIVATE samor_compiled_native samor_warnings)
 endfunction()
 
 samor_add_example(samor_least_squares least_squares.cpp)

@@ -7,7 +7,7 @@
 
 # NO_EXTRAS: no link-time optimization (minutes of linking on a 2-core machine for nothing measurable).
 pybind11_add_module(samor_python MODULE NO_EXTRAS samor_module.cpp)
-target_link_libraries(samor_python PRIVATE samor_under_test samor_warnings samor_native)
+target_link_libraries(samor_python PRIVATE samor_compiled_native samor_warnings)  # the compiled part, -march=native
 # The build tree's module loads the source tree's shipped model; the installed package sets
 # SAMOR_MODEL_DIR to the copy installed beside it (__init__.py).
 target_compile_definitions(samor_python PRIVATE SAMOR_SHIPPED_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/samor-small")

@@ -58,18 +58,23 @@ set(_pch_owner "")
 foreach(_module IN LISTS _modules)
   set(_target samor_test_${_module})
   add_executable(${_target} ${_sources_of_${_module}})
-  target_link_libraries(${_target} PRIVATE samor_under_test samor_warnings Catch2::Catch2WithMain)
+  target_link_libraries(${_target} PRIVATE samor_warnings Catch2::Catch2WithMain)
   target_include_directories(${_target} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")  # "catch.hpp"
   if(_module STREQUAL "native")
     # tests/native/: compiled as the examples and benchmarks are (-march=native), so the
-    # CPU-specific kernels they run are tested too; other flags than the shared PCH's.
-    target_link_libraries(${_target} PRIVATE samor_native)
-  elseif(SAMOR_TEST_PCH)
-    if(_pch_owner STREQUAL "")
-      target_precompile_headers(${_target} PRIVATE <samor/samor.hpp> "${CMAKE_CURRENT_SOURCE_DIR}/catch.hpp")
-      set(_pch_owner ${_target})
-    else()
-      target_precompile_headers(${_target} REUSE_FROM ${_pch_owner})
+    # CPU-specific kernels they run are tested too; other flags than the shared PCH's. Header-only
+    # (no compiled part), so the suite builds samor both ways.
+    target_link_libraries(${_target} PRIVATE samor_under_test samor_native)
+  else()
+    # The float models come prebuilt from the compiled part (core/compiled.hpp).
+    target_link_libraries(${_target} PRIVATE samor_compiled_tests)
+    if(SAMOR_TEST_PCH)
+      if(_pch_owner STREQUAL "")
+        target_precompile_headers(${_target} PRIVATE <samor/samor.hpp> "${CMAKE_CURRENT_SOURCE_DIR}/catch.hpp")
+        set(_pch_owner ${_target})
+      else()
+        target_precompile_headers(${_target} REUSE_FROM ${_pch_owner})
+      endif()
     endif()
   endif()
   target_compile_definitions(${_target} PRIVATE

@@ -27,11 +27,6 @@
 
 #include "job.hpp"
 
-// The tokenizer's class templates are instantiated once, in tokenizer_commands.cpp; the other
-// subcommand sources only call them (compile time: each instantiation costs ~40 s at -O2).
-extern template class samor::model::PartTokenizer<float>;
-extern template class samor::model::ClipCodec<float>;
-
 namespace samor_cli {
 
 namespace fs = std::filesystem;

@@ -28,10 +28,6 @@
 namespace fs = std::filesystem;
 using namespace samor;
 
-// The one instantiation of the tokenizer's class templates (declared extern in common.hpp).
-template class samor::model::PartTokenizer<float>;
-template class samor::model::ClipCodec<float>;
-
 namespace samor_cli {
 
 struct ModelCommands {

@@ -4,6 +4,7 @@
 // indexing ops, random fill, the thread pool and the collectives of a data-parallel job.
 
 #include <samor/core/error.hpp>
+#include <samor/core/compiled.hpp>
 #include <samor/core/version.hpp>
 #include <samor/core/shape.hpp>
 #include <samor/core/storage.hpp>

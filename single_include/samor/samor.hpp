@@ -67,6 +67,27 @@ class assertion_error : public error {
 #endif
 #endif
 // ---- end samor/core/error.hpp ----
+// ---- begin samor/core/compiled.hpp ----
+// The optional compiled part. samor is header-only by default: every translation unit that
+// uses PartTokenizer<float> instantiates and compiles all of it (tens of seconds at -O2 each).
+// Defining SAMOR_COMPILED (the CMake target samor::compiled does, for whoever links it) turns
+// each model header's SAMOR_EXTERN_TEMPLATE line into an explicit instantiation declaration
+// (`extern template class ...<float>;`), so those translation units only call the float
+// instantiations that src/samor_compiled.cpp defines once. Inline member functions may still be
+// inlined where the compiler likes; nothing else changes.
+//
+//   samor::compiled (CMake)          the float models, trainers, optimizer and layers, prebuilt
+//   SAMOR_EXTERN_TEMPLATE(class X<float>);   after the definition of X, in X's namespace
+//
+// Build src/samor_compiled.cpp with the same flags and ODR-relevant macros as the code that
+// links it (-march, SAMOR_ASSERT_THROWS, SAMOR_SHIPPED_MODEL_DIR): it is ordinary source.
+
+#if defined(SAMOR_COMPILED)
+#define SAMOR_EXTERN_TEMPLATE(...) extern template __VA_ARGS__
+#else
+#define SAMOR_EXTERN_TEMPLATE(...) static_assert(true)
+#endif
+// ---- end samor/core/compiled.hpp ----
 // ---- begin samor/core/version.hpp ----
 
 /// Library version, bumped with every release.
@@ -4323,6 +4344,9 @@ Var<T, R> detach(const Var<T, R>& v) {
   return out;
 }
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class Tape<float>);
+
 }  // namespace samor
 // ---- end samor/autograd/tape.hpp ----
 // ---- begin samor/autograd/grad_utils.hpp ----
@@ -5979,6 +6003,11 @@ struct ConvTranspose1d {
   }
 };
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct Linear<float>);
+SAMOR_EXTERN_TEMPLATE(struct LayerNorm<float>);
+SAMOR_EXTERN_TEMPLATE(struct Embedding<float>);
+
 }  // namespace samor::nn
 // ---- end samor/nn/layers.hpp ----
 // ---- begin samor/nn/attention.hpp ----
@@ -6142,6 +6171,11 @@ struct TransformerBlock {
     ff2.for_each_parameter(join_name(prefix, "ff2"), f);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class AttentionBias<float>);
+SAMOR_EXTERN_TEMPLATE(struct MultiHeadAttention<float>);
+SAMOR_EXTERN_TEMPLATE(struct TransformerBlock<float>);
 
 }  // namespace samor::nn
 // ---- end samor/nn/attention.hpp ----
@@ -6344,6 +6378,9 @@ Adam<T> adamw(AdamOptions o = {.lr = 1e-3, .beta1 = 0.9, .beta2 = 0.999, .eps = 
   o.decoupled_weight_decay = true;
   return Adam<T>(o);
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class Adam<float>);
 
 }  // namespace samor::optim
 // ---- end samor/optim/adam.hpp ----
@@ -17302,6 +17339,9 @@ struct NameEmbedding {
   }
 };
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct NameEmbedding<float>);
+
 }  // namespace samor::model
 // ---- end samor/tokenizer/name_embedding.hpp ----
 // ---- begin samor/tokenizer/time_embedding.hpp ----
@@ -17426,6 +17466,9 @@ struct TextEncoder {
     out_ln.for_each_parameter(nn::join_name(prefix, "out_ln"), f);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct TextEncoder<float>);
 
 }  // namespace samor::model
 // ---- end samor/generator/text_encoder.hpp ----
@@ -18054,6 +18097,9 @@ LoadedEvaluator<T> load_evaluator(const std::filesystem::path& path) {
   return out;
 }
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class MotionTextEvaluator<float>);
+
 }  // namespace samor::eval
 // ---- end samor/eval/motion_text_evaluator.hpp ----
 // ---- end samor/eval.hpp ----
@@ -18231,6 +18277,10 @@ struct GraphBias {
   }
 };
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct SkeletonEncoding<float>);
+SAMOR_EXTERN_TEMPLATE(struct GraphBias<float>);
+
 }  // namespace samor::model
 // ---- end samor/tokenizer/skeleton_encoding.hpp ----
 // ---- begin samor/tokenizer/graph_block.hpp ----
@@ -18285,6 +18335,9 @@ struct GraphBlock {
     ff2.for_each_parameter(nn::join_name(prefix, "ff2"), f);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct GraphBlock<float>);
 
 }  // namespace samor::model
 // ---- end samor/tokenizer/graph_block.hpp ----
@@ -18596,6 +18649,9 @@ class ResidualVQ {
   Tensor<T, dynamic_shape<3>> ema_sum_;    // (Q, C, d)
   Tensor<T, dynamic_shape<1>> initialized_;  // (1): 0 until the first training batch
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class ResidualVQ<float>);
 
 }  // namespace samor::model
 // ---- end samor/tokenizer/rvq.hpp ----
@@ -19179,6 +19235,9 @@ class PartTokenizer {
   nn::Linear<T> head_;
 };
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class PartTokenizer<float>);
+
 }  // namespace samor::model
 // ---- end samor/tokenizer/part_tokenizer.hpp ----
 // ---- begin samor/tokenizer/clip_codec.hpp ----
@@ -19470,6 +19529,9 @@ class ClipCodec {
   data::FeatureStats stats_;
   index_t chunk_;
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class ClipCodec<float>);
 
 }  // namespace samor::model
 // ---- end samor/tokenizer/clip_codec.hpp ----
@@ -19799,6 +19861,9 @@ struct SkeletonPool {
   }
 };
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct SkeletonPool<float>);
+
 }  // namespace samor::model
 // ---- end samor/generator/skeleton_pool.hpp ----
 // ---- begin samor/generator/token_transformer.hpp ----
@@ -19893,6 +19958,9 @@ struct TokenTransformer {
     return value * tape.constant(keep) + tape.parameter(null) * tape.constant(off);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct TokenTransformer<float>);
 
 }  // namespace samor::model
 // ---- end samor/generator/token_transformer.hpp ----
@@ -20311,6 +20379,9 @@ class MaskGenerator {
   nn::Linear<T> motion_proj_, text_proj_;
 };
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class MaskGenerator<float>);
+
 }  // namespace samor::model
 // ---- end samor/generator/mask_generator.hpp ----
 // ---- begin samor/generator/generation.hpp ----
@@ -20649,6 +20720,9 @@ inline void check_job_size(const Collective& job, long long batch, const std::st
                 " " + items + " (at most one process per batch item)");
 }
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class GradientReducer<float>);
+
 }  // namespace samor::model
 // ---- end samor/training/data_parallel.hpp ----
 // ---- begin samor/training/training_loop.hpp ----
@@ -20828,6 +20902,9 @@ class TrainingLoop {
 inline double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class TrainingLoop<float>);
 
 }  // namespace samor::model
 // ---- end samor/training/training_loop.hpp ----
@@ -21168,6 +21245,9 @@ void save_tokenizer(const std::filesystem::path& path, PartTokenizer<T>& model, 
   io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st, nn::buffers<T>(model));
 }
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class BasicTokenizerTrainer<float>);
+
 }  // namespace samor::model
 // ---- end samor/training/tokenizer_trainer.hpp ----
 // ---- begin samor/training/generator_trainer.hpp ----
@@ -21488,6 +21568,9 @@ void save_generator(const std::filesystem::path& path, MaskGenerator<T>& model, 
   io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st);
 }
 
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class BasicGeneratorTrainer<float>);
+
 }  // namespace samor::model
 // ---- end samor/training/generator_trainer.hpp ----
 // ---- begin samor/training/evaluator_trainer.hpp ----
@@ -21683,6 +21766,9 @@ class BasicEvaluatorTrainer : public TrainingLoop<T> {
 };
 
 using EvaluatorTrainer = BasicEvaluatorTrainer<float>;
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class BasicEvaluatorTrainer<float>);
 
 }  // namespace samor::model
 // ---- end samor/training/evaluator_trainer.hpp ----

@@ -26,6 +26,7 @@
 #include <samor/core/error.hpp>
 #include <samor/core/storage.hpp>
 #include <samor/core/tensor.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor {
 
@@ -333,5 +334,8 @@ Var<T, R> detach(const Var<T, R>& v) {
   out.value() = v.value();
   return out;
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class Tape<float>);
 
 }  // namespace samor

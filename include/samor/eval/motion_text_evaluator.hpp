@@ -42,6 +42,7 @@
 #include <samor/nn/parameters.hpp>
 #include <samor/tokenizer/name_embedding.hpp>
 #include <samor/tokenizer/tokenizer_config.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::eval {
 
@@ -319,5 +320,8 @@ LoadedEvaluator<T> load_evaluator(const std::filesystem::path& path) {
   io::load_checkpoint<T>(path, nn::parameters<T>(*out.model), nullptr, nn::buffers<T>(*out.model));
   return out;
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class MotionTextEvaluator<float>);
 
 }  // namespace samor::eval

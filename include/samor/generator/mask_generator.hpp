@@ -35,6 +35,7 @@
 #include <samor/generator/text_encoder.hpp>
 #include <samor/generator/token_transformer.hpp>
 #include <samor/nn/layers.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -424,5 +425,8 @@ class MaskGenerator {
   Parameter<T, 2> motion_embed_;  // (codes, embed_dim)
   nn::Linear<T> motion_proj_, text_proj_;
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class MaskGenerator<float>);
 
 }  // namespace samor::model

@@ -12,6 +12,7 @@
 #include <samor/tokenizer/skeleton_encoding.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/skeleton/part_slots.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -49,5 +50,8 @@ struct SkeletonPool {
     ln.for_each_parameter(nn::join_name(prefix, "ln"), f);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct SkeletonPool<float>);
 
 }  // namespace samor::model

@@ -19,6 +19,7 @@
 #include <samor/tokenizer/time_embedding.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -110,5 +111,8 @@ struct TextEncoder {
     out_ln.for_each_parameter(nn::join_name(prefix, "out_ln"), f);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct TextEncoder<float>);
 
 }  // namespace samor::model

@@ -18,6 +18,7 @@
 #include <samor/tokenizer/time_embedding.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -96,5 +97,8 @@ struct TokenTransformer {
     return value * tape.constant(keep) + tape.parameter(null) * tape.constant(off);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct TokenTransformer<float>);
 
 }  // namespace samor::model

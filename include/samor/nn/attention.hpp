@@ -17,6 +17,7 @@
 #include <samor/autograd.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/nn/parameters.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::nn {
 
@@ -163,5 +164,10 @@ struct TransformerBlock {
     ff2.for_each_parameter(join_name(prefix, "ff2"), f);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class AttentionBias<float>);
+SAMOR_EXTERN_TEMPLATE(struct MultiHeadAttention<float>);
+SAMOR_EXTERN_TEMPLATE(struct TransformerBlock<float>);
 
 }  // namespace samor::nn

@@ -10,6 +10,7 @@
 
 #include <samor/autograd.hpp>
 #include <samor/nn/parameters.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::nn {
 
@@ -185,5 +186,10 @@ struct ConvTranspose1d {
     f(join_name(prefix, "bias"), bias);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct Linear<float>);
+SAMOR_EXTERN_TEMPLATE(struct LayerNorm<float>);
+SAMOR_EXTERN_TEMPLATE(struct Embedding<float>);
 
 }  // namespace samor::nn

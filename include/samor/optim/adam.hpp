@@ -12,6 +12,7 @@
 #include <samor/core/error.hpp>
 #include <samor/core/storage.hpp>
 #include <samor/nn/parameters.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::optim {
 
@@ -115,5 +116,8 @@ Adam<T> adamw(AdamOptions o = {.lr = 1e-3, .beta1 = 0.9, .beta2 = 0.999, .eps = 
   o.decoupled_weight_decay = true;
   return Adam<T>(o);
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class Adam<float>);
 
 }  // namespace samor::optim

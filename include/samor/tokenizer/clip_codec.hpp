@@ -22,6 +22,7 @@
 #include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/tokenizer/part_tokenizer.hpp>
 #include <samor/skeleton/features.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -294,5 +295,8 @@ class ClipCodec {
   data::FeatureStats stats_;
   index_t chunk_;
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class ClipCodec<float>);
 
 }  // namespace samor::model

@@ -13,6 +13,7 @@
 #include <samor/autograd.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -54,5 +55,8 @@ struct GraphBlock {
     ff2.for_each_parameter(nn::join_name(prefix, "ff2"), f);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct GraphBlock<float>);
 
 }  // namespace samor::model

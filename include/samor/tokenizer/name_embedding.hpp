@@ -18,6 +18,7 @@
 #include <samor/core/random.hpp>
 #include <samor/nn/parameters.hpp>
 #include <samor/skeleton/names.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -87,5 +88,8 @@ struct NameEmbedding {
     f(nn::join_name(prefix, "table"), table);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct NameEmbedding<float>);
 
 }  // namespace samor::model

@@ -37,6 +37,7 @@
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/skeleton/part_slots.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -536,5 +537,8 @@ class PartTokenizer {
   nn::LayerNorm<T> out_ln_;
   nn::Linear<T> head_;
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class PartTokenizer<float>);
 
 }  // namespace samor::model

@@ -30,6 +30,7 @@
 #include <samor/core/matmul.hpp>
 #include <samor/core/random.hpp>
 #include <samor/nn/parameters.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -312,5 +313,8 @@ class ResidualVQ {
   Tensor<T, dynamic_shape<3>> ema_sum_;    // (Q, C, d)
   Tensor<T, dynamic_shape<1>> initialized_;  // (1): 0 until the first training batch
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class ResidualVQ<float>);
 
 }  // namespace samor::model

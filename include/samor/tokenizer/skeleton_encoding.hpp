@@ -19,6 +19,7 @@
 #include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/nn/layers.hpp>
 #include <samor/skeleton/graph.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -116,5 +117,9 @@ struct GraphBias {
     f(nn::join_name(prefix, "table"), table);
   }
 };
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct SkeletonEncoding<float>);
+SAMOR_EXTERN_TEMPLATE(struct GraphBias<float>);
 
 }  // namespace samor::model

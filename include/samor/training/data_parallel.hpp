@@ -23,6 +23,7 @@
 #include <samor/core/error.hpp>
 #include <samor/io/safetensors.hpp>
 #include <samor/nn/parameters.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -105,5 +106,8 @@ inline void check_job_size(const Collective& job, long long batch, const std::st
     throw error(who + "::distribute: " + std::to_string(job.size()) + " processes for a batch of " + std::to_string(batch) +
                 " " + items + " (at most one process per batch item)");
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class GradientReducer<float>);
 
 }  // namespace samor::model

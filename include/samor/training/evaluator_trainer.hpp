@@ -29,6 +29,7 @@
 #include <samor/eval/motion_descriptor.hpp>
 #include <samor/eval/motion_text_evaluator.hpp>
 #include <samor/training/training_loop.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -199,5 +200,8 @@ class BasicEvaluatorTrainer : public TrainingLoop<T> {
 };
 
 using EvaluatorTrainer = BasicEvaluatorTrainer<float>;
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class BasicEvaluatorTrainer<float>);
 
 }  // namespace samor::model

@@ -38,6 +38,7 @@
 #include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/generator/text_table.hpp>
 #include <samor/training/training_loop.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -326,5 +327,8 @@ void save_generator(const std::filesystem::path& path, MaskGenerator<T>& model, 
   st.metadata["generator.config"] = to_json(model.config());
   io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st);
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class BasicGeneratorTrainer<float>);
 
 }  // namespace samor::model

@@ -39,6 +39,7 @@
 #include <samor/tokenizer/tokenizer_config.hpp>
 #include <samor/tokenizer/part_tokenizer.hpp>
 #include <samor/training/training_loop.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -348,5 +349,8 @@ void save_tokenizer(const std::filesystem::path& path, PartTokenizer<T>& model, 
   st.metadata["tokenizer.stats"] = data::to_metadata(stats);
   io::save_checkpoint<T>(path, nn::parameters<T>(model), nullptr, st, nn::buffers<T>(model));
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class BasicTokenizerTrainer<float>);
 
 }  // namespace samor::model

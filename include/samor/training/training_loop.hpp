@@ -36,6 +36,7 @@
 #include <samor/optim/adam.hpp>
 #include <samor/optim/schedule.hpp>
 #include <samor/training/data_parallel.hpp>
+#include <samor/core/compiled.hpp>
 
 namespace samor::model {
 
@@ -183,5 +184,8 @@ class TrainingLoop {
 inline double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(class TrainingLoop<float>);
 
 }  // namespace samor::model
