@@ -56,4 +56,6 @@ samor_add_compiled(samor_compiled_tests LINK samor_under_test DEFINITIONS SAMOR_
 samor_add_compiled(samor_compiled_native LINK samor_under_test samor_native)
 foreach(_t samor_compiled_tests samor_compiled_native)
   target_link_libraries(${_t} PRIVATE samor_warnings)
+  # Built only where something links it (the asan build has no examples, so no native copy).
+  set_target_properties(${_t} PROPERTIES EXCLUDE_FROM_ALL ON)
 endforeach()

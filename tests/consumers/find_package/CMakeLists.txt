@@ -17,3 +17,19 @@ message(STATUS "samor ${samor_VERSION} from ${samor_DIR}")
 
 add_executable(samor_consumer main.cpp)
 target_link_libraries(samor_consumer PRIVATE samor::samor)
+
+# The optional compiled part travels with the package as source: samor_add_compiled makes a
+# library of it with this project's flags. Built only when linked (compiling it takes a minute;
+# samor's own build compiles the same file through the same function), so check what it made.
+samor_add_compiled(consumer_samor_compiled)
+set_target_properties(consumer_samor_compiled PROPERTIES EXCLUDE_FROM_ALL ON)
+get_target_property(_compiled_sources consumer_samor_compiled SOURCES)
+get_target_property(_compiled_definitions consumer_samor_compiled INTERFACE_COMPILE_DEFINITIONS)
+if(NOT EXISTS "${_compiled_sources}" OR NOT _compiled_definitions MATCHES "SAMOR_COMPILED")
+  message(FATAL_ERROR "samor_add_compiled: source '${_compiled_sources}', definitions '${_compiled_definitions}'")
+endif()
+file(READ "${_compiled_sources}" _compiled_text)
+if(NOT _compiled_text MATCHES "template class PartTokenizer<float>;")
+  message(FATAL_ERROR "samor_add_compiled: ${_compiled_sources} is not samor's compiled part")
+endif()
+message(STATUS "samor's compiled part: ${_compiled_sources}")
