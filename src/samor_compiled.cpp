@@ -29,7 +29,11 @@ template struct SkeletonEncoding<float>;
 template struct GraphBias<float>;
 template struct GraphBlock<float>;
 template struct NameEmbedding<float>;
+template struct TokenizerEncoder<float>;
+template struct PartPooling<float>;
+template struct TokenProjection<float>;
 template class ResidualVQ<float>;
+template struct TokenizerDecoder<float>;
 template class PartTokenizer<float>;
 template class ClipCodec<float>;
 // The generator.

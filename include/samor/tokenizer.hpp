@@ -10,7 +10,11 @@
 #include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/tokenizer/skeleton_encoding.hpp>
 #include <samor/tokenizer/graph_block.hpp>
+#include <samor/tokenizer/tokenizer_encoder.hpp>
+#include <samor/tokenizer/part_pooling.hpp>
+#include <samor/tokenizer/token_projection.hpp>
 #include <samor/tokenizer/rvq.hpp>
+#include <samor/tokenizer/tokenizer_decoder.hpp>
 #include <samor/tokenizer/trajectory_loss.hpp>
 #include <samor/tokenizer/part_tokenizer.hpp>
 #include <samor/tokenizer/clip_codec.hpp>

@@ -4930,13 +4930,16 @@ Var<T, R> linear(const Var<T, R>& x, const Var<T, 2>& weight, const Var<T, 1>& b
 // ---- begin samor/autograd/attention_ops.hpp ----
 // Attention as fused differentiable ops: the probabilities (scaled scores + additive bias + key
 // padding mask + softmax), scaled dot-product attention, and its value product written with the
-// heads merged into the feature axis. PyTorch's definitions are the reference.
+// heads merged into the feature axis. PyTorch's definitions are the reference. The softmax rows
+// and their backward pass are samor::kernels, beside the ops that use them, and callable without
+// a tape (kernels::attention_probs, kernels::attention on tensors).
 
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <optional>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -5091,6 +5094,105 @@ T scale_bias_mask_max(T* row, const T* bias, const T* mask, T scale, index_t n) 
 
 namespace samor {
 
+namespace detail {
+// The shapes attention_probs takes (its comment), or a shape_error naming them.
+inline void check_attention_shapes(const extents_t<4>& eq, const extents_t<4>& ek, const std::optional<extents_t<4>>& bias,
+                                   const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask) {
+  const index_t B = eq[0], H = eq[1], Lq = eq[2], Lk = ek[2];
+  if (ek[0] != B || ek[1] != H || ek[3] != eq[3])
+    throw shape_error("samor::attention: q " + shape_string(eq) + " and k " + shape_string(ek) +
+                      " need equal batch, heads and head width");
+  const index_t G = bias ? (*bias)[0] : 1;
+  if (bias && (G < 1 || B % G != 0 || *bias != extents_t<4>{G, H, Lq, Lk}))
+    throw shape_error("samor::attention: bias must be (G, H, Lq, Lk) = (G, " + std::to_string(H) + ", " +
+                      std::to_string(Lq) + ", " + std::to_string(Lk) + ") with G dividing the batch " +
+                      std::to_string(B) + ", got " + shape_string(*bias));
+  if (key_padding_mask && key_padding_mask->extents() != extents_t<2>{B, Lk})
+    throw shape_error("samor::attention: key_padding_mask must be (B, Lk) = " + shape_string(extents_t<2>{B, Lk}) +
+                      ", got " + shape_string(key_padding_mask->extents()));
+}
+}  // namespace detail
+
+namespace kernels {
+
+/// The softmax rows of attention, no tape, in place: scores (B, H, Lq, Lk) holding q k^T
+/// become softmax(scores * scale + bias + mask) along the keys. bias (G, H, Lq, Lk) or null,
+/// batch item b reading group b / (B / G); key_padding_mask (B, Lk) or null (nonzero =
+/// padded key). A row whose keys are all padded becomes zeros. Rows run on the thread pool.
+template <class T>
+void attention_softmax_rows(T* scores, const T* bias, index_t G, const std::uint8_t* key_padding_mask, T scale, index_t B,
+                            index_t H, index_t Lq, index_t Lk) {
+  const index_t per_group = B / std::max<index_t>(G, 1);
+  detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
+    // The key padding mask of the current batch item as an additive row (0 or -inf).
+    std::vector<T> mask_add(key_padding_mask ? static_cast<std::size_t>(Lk) : 0);
+    index_t mask_item = -1;
+    for (index_t r = r0; r < r1; ++r) {
+      const index_t b = r / (H * Lq), hq = r % (H * Lq);  // hq = h * Lq + i
+      T* row = scores + r * Lk;
+      const T* brow = bias ? bias + ((b / per_group) * H * Lq + hq) * Lk : nullptr;
+      if (key_padding_mask && b != mask_item) {
+        for (index_t j = 0; j < Lk; ++j)
+          mask_add[static_cast<std::size_t>(j)] = key_padding_mask[b * Lk + j] ? -std::numeric_limits<T>::infinity() : T(0);
+        mask_item = b;
+      }
+      const T mx = detail::scale_bias_mask_max(row, brow, key_padding_mask ? mask_add.data() : nullptr, scale, Lk);
+      if (!std::isfinite(mx)) {
+        for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
+        continue;
+      }
+      const T inv = T(1) / samor::detail::exp_shifted_sum(row, row, Lk, mx);
+      for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
+    }
+  });
+}
+
+/// Softmax's backward pass over `rows` rows of width n: ds = p * (dp - rowsum(dp * p)).
+template <class T>
+void softmax_rows_backward(const T* p, const T* dp, T* ds, index_t rows, index_t n) {
+  detail::run_chunks(rows, 64, [&](index_t r0, index_t r1, int) {
+    for (index_t r = r0; r < r1; ++r) {
+      const T* pr = p + r * n;
+      const T* gr = dp + r * n;
+      const T dot = detail::row_dot(pr, gr, n);
+      T* sr = ds + r * n;
+      for (index_t j = 0; j < n; ++j) sr[j] = pr[j] * (gr[j] - dot);
+    }
+  });
+}
+
+/// Attention probabilities without a tape (inference): softmax(q k^T * scale + bias + mask)
+/// along the keys, shapes and semantics as samor::attention_probs. q (B, H, Lq, dh),
+/// k (B, H, Lk, dh), bias (G, H, Lq, Lk) or null -> (B, H, Lq, Lk).
+template <class T>
+Tensor<T, dynamic_shape<4>> attention_probs(const Tensor<T, dynamic_shape<4>>& q, const Tensor<T, dynamic_shape<4>>& k,
+                                            const Tensor<T, dynamic_shape<4>>* bias,
+                                            const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, T scale) {
+  const auto eq = q.extents(), ek = k.extents();
+  const index_t B = eq[0], H = eq[1], Lq = eq[2], Lk = ek[2];
+  detail::check_attention_shapes(eq, ek, bias ? std::optional<extents_t<4>>(bias->extents()) : std::nullopt,
+                                 key_padding_mask);
+  Tensor<T, dynamic_shape<4>> p(matmul(q, transpose(k)));
+  attention_softmax_rows(p.data(), bias ? bias->data() : static_cast<const T*>(nullptr), bias ? bias->extents()[0] : 1,
+                         key_padding_mask ? key_padding_mask->data() : nullptr, scale, B, H, Lq, Lk);
+  return p;
+}
+
+/// Scaled dot-product attention without a tape: softmax(q k^T / sqrt(dh) + bias + mask) v.
+/// v (B, H, Lk, dv) -> (B, H, Lq, dv).
+template <class T>
+Tensor<T, dynamic_shape<4>> attention(const Tensor<T, dynamic_shape<4>>& q, const Tensor<T, dynamic_shape<4>>& k,
+                                      const Tensor<T, dynamic_shape<4>>& v, const Tensor<T, dynamic_shape<4>>* bias = nullptr,
+                                      const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask = nullptr) {
+  if (v.extents()[0] != k.extents()[0] || v.extents()[1] != k.extents()[1] || v.extents()[2] != k.extents()[2])
+    throw shape_error("samor::kernels::attention: k " + shape_string(k.extents()) + " and v " + shape_string(v.extents()) +
+                      " need equal batch, heads and keys");
+  const T scale = T(1) / std::sqrt(static_cast<T>(q.extents()[3]));
+  return Tensor<T, dynamic_shape<4>>(matmul(attention_probs(q, k, bias, key_padding_mask, scale), v));
+}
+
+}  // namespace kernels
+
 /// Attention probabilities softmax(q k^T * scale + bias + mask) along the keys.
 /// q (B, H, Lq, dh), k (B, H, Lk, dh); bias (G, H, Lq, Lk) or null with B % G == 0: batch
 /// item b uses bias group b / (B / G) (G = 1: one bias for all; G = B: one per item; a
@@ -5102,66 +5204,24 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
                           const Tensor<std::uint8_t, dynamic_shape<2>>* key_padding_mask, T scale) {
   const auto eq = q.extents(), ek = k.extents();
   const index_t B = eq[0], H = eq[1], Lq = eq[2], Lk = ek[2];
-  if (ek[0] != B || ek[1] != H || ek[3] != eq[3])
-    throw shape_error("samor::attention: q " + shape_string(eq) + " and k " + shape_string(ek) +
-                      " need equal batch, heads and head width");
+  detail::check_attention_shapes(eq, ek, bias ? std::optional<extents_t<4>>(bias->extents()) : std::nullopt,
+                                 key_padding_mask);
   const index_t G = bias ? bias->extents()[0] : 1;
-  if (bias && (G < 1 || B % G != 0 || bias->extents() != extents_t<4>{G, H, Lq, Lk}))
-    throw shape_error("samor::attention: bias must be (G, H, Lq, Lk) = (G, " + std::to_string(H) + ", " +
-                      std::to_string(Lq) + ", " + std::to_string(Lk) + ") with G dividing the batch " +
-                      std::to_string(B) + ", got " + shape_string(bias->extents()));
   const index_t per_group = B / G;
-  if (key_padding_mask && key_padding_mask->extents() != extents_t<2>{B, Lk})
-    throw shape_error("samor::attention: key_padding_mask must be (B, Lk) = " + shape_string(extents_t<2>{B, Lk}) +
-                      ", got " + shape_string(key_padding_mask->extents()));
   const bool rg = q.requires_grad() || k.requires_grad() || (bias && bias->requires_grad());
   auto p = q.tape().template make<4>({B, H, Lq, Lk}, rg);
   auto pv = p.value();
   pv = matmul(q.value(), transpose(k.value()));
-  T* pp = pv.data();
-  const std::uint8_t* mp = key_padding_mask ? key_padding_mask->data() : nullptr;
   const Var<T, 4> bvar = bias ? contiguous(*bias) : Var<T, 4>();
-  const T* bp = bias ? bvar.value().data() : nullptr;
-  detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
-    // The key padding mask of the current batch item as an additive row (0 or -inf).
-    std::vector<T> mask_add(mp ? static_cast<std::size_t>(Lk) : 0);
-    index_t mask_item = -1;
-    for (index_t r = r0; r < r1; ++r) {
-      const index_t b = r / (H * Lq), hq = r % (H * Lq);  // hq = h * Lq + i
-      T* row = pp + r * Lk;
-      const T* brow = bp ? bp + ((b / per_group) * H * Lq + hq) * Lk : nullptr;
-      if (mp && b != mask_item) {
-        for (index_t j = 0; j < Lk; ++j)
-          mask_add[static_cast<std::size_t>(j)] = mp[b * Lk + j] ? -std::numeric_limits<T>::infinity() : T(0);
-        mask_item = b;
-      }
-      const T mx = detail::scale_bias_mask_max(row, brow, mp ? mask_add.data() : nullptr, scale, Lk);
-      if (!std::isfinite(mx)) {
-        for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
-        continue;
-      }
-      const T inv = T(1) / samor::detail::exp_shifted_sum(row, row, Lk, mx);
-      for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
-    }
-  });
+  kernels::attention_softmax_rows(pv.data(), bias ? bvar.value().data() : static_cast<const T*>(nullptr), G,
+                                  key_padding_mask ? key_padding_mask->data() : nullptr, scale, B, H, Lq, Lk);
   const bool has_bias = bias != nullptr;
   p.tape().set_backward(p.id(), [q, k, bvar, has_bias, p, scale, B, H, Lq, Lk, G, per_group] {
     // dS = P * (dP - rowsum(dP * P)), then dq = scale dS k, dk = scale dS^T q, dbias = sum_B dS.
     const auto pvv = p.value();
     const auto dp = p.grad();
     Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk}, uninitialized);  // every element written below
-    const T* P = pvv.data();
-    const T* dP = dp.data();
-    T* dS = ds.data();
-    detail::run_chunks(B * H * Lq, 64, [&](index_t r0, index_t r1, int) {
-      for (index_t r = r0; r < r1; ++r) {
-        const T* pr = P + r * Lk;
-        const T* gr = dP + r * Lk;
-        const T dot = detail::row_dot(pr, gr, Lk);
-        T* sr = dS + r * Lk;
-        for (index_t j = 0; j < Lk; ++j) sr[j] = pr[j] * (gr[j] - dot);
-      }
-    });
+    kernels::softmax_rows_backward(pvv.data(), dp.data(), ds.data(), B * H * Lq, Lk);
     if (has_bias && bvar.requires_grad()) {
       if (G == 1) {
         detail::add_grad(bvar, sum(ds, 0));
@@ -5260,7 +5320,9 @@ Var<T, 3> attention_merged(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 
 // ---- end samor/autograd/attention_ops.hpp ----
 // ---- begin samor/autograd/convolution_ops.hpp ----
 // Temporal convolution and transposed convolution, channels-last, as fused differentiable ops
-// (im2col / col2im around one GEMM each way), in PyTorch's weight layouts.
+// (im2col / col2im around one GEMM each way), in PyTorch's weight layouts. The im2col and
+// col2im kernels are samor::kernels, beside the ops, and so are both convolutions on tensors
+// without a tape (inference).
 
 #include <algorithm>
 #include <cmath>
@@ -5281,6 +5343,96 @@ inline index_t conv_out_length(index_t L, index_t K, index_t stride, index_t pad
 }
 }  // namespace detail
 
+namespace kernels {
+
+/// im2col for a channels-last temporal convolution, no tape: from src (N, Lsrc, C), cols
+/// (N * Lrows, C * K) with cols[n * Lrows + t][c * K + kk] = src[n, t * stride + kk - pad, c]
+/// (0 outside the sequence). A convolution's forward pass reads its input so (Lrows = Lout),
+/// a transposed convolution's backward pass its output gradient (Lrows = its input length).
+template <class T>
+void im2col_1d(const T* src, T* cols, index_t N, index_t Lsrc, index_t C, index_t K, index_t Lrows, index_t stride,
+               index_t pad) {
+  detail::run_chunks(N * Lrows, 8, [&](index_t r0, index_t r1, int) {
+    for (index_t r = r0; r < r1; ++r) {
+      const index_t n = r / Lrows, t = r % Lrows;
+      T* crow = cols + r * C * K;
+      for (index_t kk = 0; kk < K; ++kk) {
+        const index_t s = t * stride + kk - pad;
+        const T* in = (s >= 0 && s < Lsrc) ? src + (n * Lsrc + s) * C : nullptr;
+        for (index_t c = 0; c < C; ++c) crow[c * K + kk] = in ? in[c] : T(0);
+      }
+    }
+  });
+}
+
+/// col2im, its adjoint, no tape: dst (N, Ldst, C) row (n, s) gathers cols (N * Lcols, C * K)
+/// entries [n * Lcols + t][c * K + kk] with t * stride + kk - pad = s. Each row starts from
+/// itself (accumulate), from `bias` (C) or from 0. A convolution's backward pass writes its
+/// input gradient so, a transposed convolution's forward pass its output (each output row
+/// gathers from the rows that reach it: no write races).
+template <class T>
+void col2im_1d(const T* cols, T* dst, index_t N, index_t Ldst, index_t C, index_t K, index_t Lcols, index_t stride,
+               index_t pad, bool accumulate, const T* bias = nullptr) {
+  detail::run_chunks(N * Ldst, 8, [&](index_t r0, index_t r1, int) {
+    for (index_t r = r0; r < r1; ++r) {
+      const index_t n = r / Ldst, s = r % Ldst;
+      T* out = dst + r * C;
+      if (!accumulate)
+        for (index_t c = 0; c < C; ++c) out[c] = bias ? bias[c] : T(0);
+      for (index_t kk = 0; kk < K; ++kk) {
+        const index_t num = s + pad - kk;  // = t * stride
+        if (num < 0 || num % stride) continue;
+        const index_t t = num / stride;
+        if (t >= Lcols) continue;
+        const T* crow = cols + (n * Lcols + t) * C * K;
+        for (index_t c = 0; c < C; ++c) out[c] += crow[c * K + kk];
+      }
+    }
+  });
+}
+
+/// conv1d without a tape (inference): x (N, L, Cin), weight (Cout, Cin, K), bias (Cout) or
+/// null -> (N, Lout, Cout), as samor::conv1d.
+template <class T>
+Tensor<T, dynamic_shape<3>> conv1d(const Tensor<T, dynamic_shape<3>>& x, const Tensor<T, dynamic_shape<3>>& weight,
+                                   const Tensor<T, dynamic_shape<1>>* bias, index_t stride, index_t pad) {
+  const auto ex = x.extents(), ew = weight.extents();
+  const index_t N = ex[0], L = ex[1], Cin = ex[2], Cout = ew[0], K = ew[2];
+  if (ew[1] != Cin || stride < 1 || pad < 0 || L + 2 * pad < K || (bias && bias->extents()[0] != Cout))
+    throw shape_error("samor::kernels::conv1d: input " + shape_string(ex) + " (N, L, Cin), weight " + shape_string(ew) +
+                      " (Cout, Cin, K), stride " + std::to_string(stride) + " and padding " + std::to_string(pad) +
+                      " do not fit together" + (bias ? ", or the bias is not (Cout)" : ""));
+  const index_t Lout = detail::conv_out_length(L, K, stride, pad);
+  Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K}, uninitialized);
+  im2col_1d(x.data(), cols.data(), N, L, Cin, K, Lout, stride, pad);
+  Tensor<T, dynamic_shape<3>> y({N, Lout, Cout}, uninitialized);
+  auto y2 = reshape(y, extents_t<2>{N * Lout, Cout});
+  y2 = matmul(cols, transpose(reshape(weight, extents_t<2>{Cout, Cin * K})));
+  if (bias) y2 += *bias;
+  return y;
+}
+
+/// conv_transpose1d without a tape (inference): x (N, L, Cin), weight (Cin, Cout, K), bias
+/// (Cout) or null -> (N, (L - 1) stride - 2 pad + K, Cout), as samor::conv_transpose1d.
+template <class T>
+Tensor<T, dynamic_shape<3>> conv_transpose1d(const Tensor<T, dynamic_shape<3>>& x, const Tensor<T, dynamic_shape<3>>& weight,
+                                             const Tensor<T, dynamic_shape<1>>* bias, index_t stride, index_t pad) {
+  const auto ex = x.extents(), ew = weight.extents();
+  const index_t N = ex[0], L = ex[1], Cin = ex[2], Cout = ew[1], K = ew[2];
+  const index_t Lout = (L - 1) * stride - 2 * pad + K;
+  if (ew[0] != Cin || stride < 1 || pad < 0 || Lout < 1 || (bias && bias->extents()[0] != Cout))
+    throw shape_error("samor::kernels::conv_transpose1d: input " + shape_string(ex) + " (N, L, Cin), weight " +
+                      shape_string(ew) + " (Cin, Cout, K), stride " + std::to_string(stride) + " and padding " +
+                      std::to_string(pad) + " do not fit together" + (bias ? ", or the bias is not (Cout)" : ""));
+  const Tensor<T, dynamic_shape<2>> ycol =
+      matmul(reshape(x, extents_t<2>{N * L, Cin}), reshape(weight, extents_t<2>{Cin, Cout * K}));
+  Tensor<T, dynamic_shape<3>> y({N, Lout, Cout}, uninitialized);
+  col2im_1d(ycol.data(), y.data(), N, Lout, Cout, K, L, stride, pad, false, bias ? bias->data() : static_cast<const T*>(nullptr));
+  return y;
+}
+
+}  // namespace kernels
+
 /// Temporal convolution, channels-last: x (N, L, Cin), weight (Cout, Cin, K) in
 /// PyTorch's layout, bias (Cout) or null -> (N, Lout, Cout) with
 /// Lout = (L + 2 pad - K) / stride + 1. Computed as im2col then one GEMM.
@@ -5300,21 +5452,7 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
   const auto xin = contiguous(x);
   // cols: (N * Lout, Cin * K), column ci * K + kk = x[n, t * stride + kk - pad, ci]
   Tensor<T, dynamic_shape<2>> cols({N * Lout, Cin * K}, uninitialized);  // every element written below
-  {
-    const T* xp = xin.value().data();
-    T* cp = cols.data();
-    detail::run_chunks(N * Lout, 8, [&](index_t r0, index_t r1, int) {
-      for (index_t r = r0; r < r1; ++r) {
-        const index_t n = r / Lout, t = r % Lout;
-        T* crow = cp + r * Cin * K;
-        for (index_t kk = 0; kk < K; ++kk) {
-          const index_t s = t * stride + kk - pad;
-          const T* src = (s >= 0 && s < L) ? xp + (n * L + s) * Cin : nullptr;
-          for (index_t ci = 0; ci < Cin; ++ci) crow[ci * K + kk] = src ? src[ci] : T(0);
-        }
-      }
-    });
-  }
+  kernels::im2col_1d(xin.value().data(), cols.data(), N, L, Cin, K, Lout, stride, pad);
   const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
   auto out = x.tape().template make<3>({N, Lout, Cout}, rg);
   const auto w2 = reshape(contiguous(weight), extents_t<2>{Cout, Cin * K});
@@ -5331,23 +5469,7 @@ Var<T, 3> conv1d(const Var<T, 3>& x, const Var<T, 3>& weight, const std::type_id
     if (has_bias && b.requires_grad()) detail::add_grad(b, sum(g2, 0));
     if (xin.requires_grad()) {
       const Tensor<T, dynamic_shape<2>> dcols = matmul(g2, w2.value());  // (N * Lout, Cin * K)
-      T* dx = xin.grad().data();
-      const T* dc = dcols.data();
-      // col2im: each input row gathers from the output rows that read it (no write races).
-      detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
-        for (index_t r = r0; r < r1; ++r) {
-          const index_t n = r / L, s = r % L;
-          T* dxr = dx + r * Cin;
-          for (index_t kk = 0; kk < K; ++kk) {
-            const index_t num = s + pad - kk;  // = t * stride
-            if (num < 0 || num % stride) continue;
-            const index_t t = num / stride;
-            if (t >= Lout) continue;
-            const T* crow = dc + (n * Lout + t) * Cin * K;
-            for (index_t ci = 0; ci < Cin; ++ci) dxr[ci] += crow[ci * K + kk];
-          }
-        }
-      });
+      kernels::col2im_1d(dcols.data(), xin.grad().data(), N, L, Cin, K, Lout, stride, pad, true);
     }
   });
   return out;
@@ -5377,26 +5499,8 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
   const Tensor<T, dynamic_shape<2>> ycol = matmul(x2.value(), w2.value());
   const bool rg = x.requires_grad() || weight.requires_grad() || (bias && bias->requires_grad());
   auto out = x.tape().template make<3>({N, Lout, Cout}, rg);
-  {
-    T* yp = out.value().data();
-    const T* yc = ycol.data();
-    const T* bp = bias ? bias->value().data() : nullptr;
-    detail::run_chunks(N * Lout, 8, [&](index_t r0, index_t r1, int) {
-      for (index_t r = r0; r < r1; ++r) {
-        const index_t n = r / Lout, o = r % Lout;
-        T* yr = yp + r * Cout;
-        for (index_t co = 0; co < Cout; ++co) yr[co] = bp ? bp[co] : T(0);
-        for (index_t kk = 0; kk < K; ++kk) {
-          const index_t num = o + pad - kk;  // = t * stride
-          if (num < 0 || num % stride) continue;
-          const index_t t = num / stride;
-          if (t >= L) continue;
-          const T* crow = yc + (n * L + t) * Cout * K;
-          for (index_t co = 0; co < Cout; ++co) yr[co] += crow[co * K + kk];
-        }
-      }
-    });
-  }
+  kernels::col2im_1d(ycol.data(), out.value().data(), N, Lout, Cout, K, L, stride, pad, false,
+                     bias ? bias->value().data() : static_cast<const T*>(nullptr));
   const Var<T, 1> b = bias ? *bias : Var<T, 1>();
   const bool has_bias = bias != nullptr;
   out.tape().set_backward(out.id(), [x2, w2, b, has_bias, out, N, L, K, Lout, stride, pad, Cout] {
@@ -5404,18 +5508,7 @@ Var<T, 3> conv_transpose1d(const Var<T, 3>& x, const Var<T, 3>& weight, const st
     if (has_bias && b.requires_grad()) detail::add_grad(b, sum(reshape(out.grad(), extents_t<2>{N * Lout, Cout}), 0));
     if (!x2.requires_grad() && !w2.requires_grad()) return;
     Tensor<T, dynamic_shape<2>> dycol({N * L, Cout * K}, uninitialized);  // every element gathered below
-    T* dc = dycol.data();
-    detail::run_chunks(N * L, 8, [&](index_t r0, index_t r1, int) {
-      for (index_t r = r0; r < r1; ++r) {
-        const index_t n = r / L, t = r % L;
-        T* crow = dc + r * Cout * K;
-        for (index_t kk = 0; kk < K; ++kk) {
-          const index_t o = t * stride + kk - pad;
-          const T* gr = (o >= 0 && o < Lout) ? g + (n * Lout + o) * Cout : nullptr;
-          for (index_t co = 0; co < Cout; ++co) crow[co * K + kk] = gr ? gr[co] : T(0);
-        }
-      }
-    });
+    kernels::im2col_1d(g, dycol.data(), N, Lout, Cout, K, L, stride, pad);
     if (x2.requires_grad()) detail::add_grad(x2, matmul(dycol, transpose(w2.value())));
     if (w2.requires_grad()) detail::add_grad(w2, matmul(transpose(x2.value()), dycol));
   });
@@ -5521,7 +5614,8 @@ Var<T, 2> embedding_bag_mean(const Var<T, 2>& weight, const std::vector<index_t>
 // ---- begin samor/autograd/loss_ops.hpp ----
 // Losses as differentiable ops: MSE, Smooth-L1, cross-entropy with an ignore index (a fused
 // log-softmax), and the masked mean. PyTorch's definitions (and default reductions) are the
-// reference.
+// reference. The Smooth-L1 and cross-entropy kernels (samor::kernels) sit beside them and run
+// without a tape.
 
 #include <algorithm>
 #include <cmath>
@@ -5535,6 +5629,49 @@ Var<T, 2> embedding_bag_mean(const Var<T, 2>& weight, const std::vector<index_t>
 
 
 namespace samor {
+
+namespace kernels {
+
+/// Smooth-L1 summed over n elements of a and b, no tape: 0.5 d^2 / beta where |d| < beta,
+/// |d| - 0.5 beta elsewhere, d = a - b.
+template <class T>
+T smooth_l1_sum(const T* a, const T* b, index_t n, T beta) {
+  T total = 0;
+  for (index_t i = 0; i < n; ++i) {
+    const T d = a[i] - b[i], ad = std::abs(d);
+    total += ad < beta ? T(0.5) * d * d / beta : ad - T(0.5) * beta;
+  }
+  return total;
+}
+
+/// Its backward pass for an upstream gradient g of each element's term: adds d/da to ga and
+/// d/db to gb (each null when not wanted).
+template <class T>
+void smooth_l1_backward(const T* a, const T* b, index_t n, T beta, T g, T* ga, T* gb) {
+  for (index_t i = 0; i < n; ++i) {
+    const T d = a[i] - b[i];
+    const T dd = (std::abs(d) < beta ? d / beta : (d > 0 ? T(1) : T(-1))) * g;
+    if (ga) ga[i] += dd;
+    if (gb) gb[i] -= dd;
+  }
+}
+
+/// Cross-entropy's backward pass on rows of log-probabilities logp (N, C): adds
+/// g (exp(logp) - onehot(target)) to the rows of dlogits (N, C) whose target is not
+/// ignore_index.
+template <class T>
+void cross_entropy_backward(const T* logp, const index_t* targets, index_t N, index_t C, index_t ignore_index, T g,
+                            T* dlogits) {
+  for (index_t i = 0; i < N; ++i) {
+    const index_t t = targets[i];
+    if (t == ignore_index) continue;
+    T* row = dlogits + i * C;
+    const T* lp = logp + i * C;
+    for (index_t c = 0; c < C; ++c) row[c] += g * (std::exp(lp[c]) - (c == t ? T(1) : T(0)));
+  }
+}
+
+}  // namespace kernels
 
 /// Mean squared error over all elements.
 template <class T, std::size_t R>
@@ -5553,27 +5690,12 @@ Var<T, 0> smooth_l1_loss(const Var<T, R>& pred, const Var<T, R>& target, T beta 
   const index_t n = pred.size();
   if (n == 0) throw shape_error("samor::smooth_l1_loss: empty input");
   const auto pc = contiguous(pred), tc = contiguous(target);
-  const T* a = pc.value().data();
-  const T* b = tc.value().data();
-  T total = 0;
-  for (index_t i = 0; i < n; ++i) {
-    const T d = a[i] - b[i], ad = std::abs(d);
-    total += ad < beta ? T(0.5) * d * d / beta : ad - T(0.5) * beta;
-  }
   auto out = pred.tape().template make<0>({}, pred.requires_grad() || target.requires_grad());
-  out.value()() = total / static_cast<T>(n);
+  out.value()() = kernels::smooth_l1_sum(pc.value().data(), tc.value().data(), n, beta) / static_cast<T>(n);
   out.tape().set_backward(out.id(), [pc, tc, out, n, beta] {
-    const T g = out.grad()() / static_cast<T>(n);
-    const T* a = pc.value().data();
-    const T* b = tc.value().data();
-    T* ga = pc.requires_grad() ? pc.grad().data() : nullptr;
-    T* gb = tc.requires_grad() ? tc.grad().data() : nullptr;
-    for (index_t i = 0; i < n; ++i) {
-      const T d = a[i] - b[i];
-      const T dd = (std::abs(d) < beta ? d / beta : (d > 0 ? T(1) : T(-1))) * g;
-      if (ga) ga[i] += dd;
-      if (gb) gb[i] -= dd;
-    }
+    kernels::smooth_l1_backward(pc.value().data(), tc.value().data(), n, beta, out.grad()() / static_cast<T>(n),
+                                pc.requires_grad() ? pc.grad().data() : static_cast<T*>(nullptr),
+                                tc.requires_grad() ? tc.grad().data() : static_cast<T*>(nullptr));
   });
   return out;
 }
@@ -5606,15 +5728,8 @@ Var<T, 0> cross_entropy(const Var<T, 2>& logits, const Tensor<index_t, dynamic_s
   out.value()() = count ? total / static_cast<T>(count) : T(0);
   out.tape().set_backward(out.id(), [lc, out, logp = std::move(logp), targets, ignore_index, count, N, C] {
     if (!count) return;
-    const T g = out.grad()() / static_cast<T>(count);
-    T* gl = lc.grad().data();
-    for (index_t i = 0; i < N; ++i) {
-      const index_t t = targets(i);
-      if (t == ignore_index) continue;
-      T* row = gl + i * C;
-      const T* lp = logp.data() + i * C;
-      for (index_t c = 0; c < C; ++c) row[c] += g * (std::exp(lp[c]) - (c == t ? T(1) : T(0)));
-    }
+    kernels::cross_entropy_backward(logp.data(), targets.data(), N, C, ignore_index, out.grad()() / static_cast<T>(count),
+                                    lc.grad().data());
   });
   return out;
 }
@@ -5634,7 +5749,8 @@ Var<T, 0> masked_mean(const Var<T, R>& x, const Tensor<T, S>& mask) {
 // ---- end samor/autograd/loss_ops.hpp ----
 // ---- begin samor/autograd/normalization_ops.hpp ----
 // Layer normalization (PyTorch's LayerNorm) as one fused differentiable op, its forward and
-// backward rows side by side.
+// backward kernels side by side, callable without a tape (samor::kernels: on raw rows, and on
+// a tensor for inference).
 
 #include <algorithm>
 #include <cmath>
@@ -5649,8 +5765,85 @@ Var<T, 0> masked_mean(const Var<T, R>& x, const Tensor<T, S>& mask) {
 
 namespace samor {
 
+namespace kernels {
+
+/// Layer normalization of `rows` rows of width d, no tape: y = (x - mean) / sqrt(var + eps) *
+/// gamma + beta per row (biased variance). x, y (rows, d); gamma, beta (d); mean and rstd
+/// (rows), the row means and 1 / sqrt(var + eps), written when not null (the backward pass
+/// reads them). Rows run on the thread pool.
+template <class T>
+void layer_norm_rows(const T* x, const T* gamma, const T* beta, T* y, T* mean, T* rstd, index_t rows, index_t d, T eps) {
+  detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
+    for (index_t r = r0; r < r1; ++r) {
+      const T* xr = x + r * d;
+      const T m = detail::reduce_row<detail::SumReducer>(xr, d) / static_cast<T>(d);
+      const T v = detail::centered_square_sum(xr, m, d) / static_cast<T>(d);
+      const T rs = T(1) / std::sqrt(v + eps);
+      if (mean) mean[r] = m;
+      if (rstd) rstd[r] = rs;
+      T* yr = y + r * d;
+      for (index_t j = 0; j < d; ++j) yr[j] = (xr[j] - m) * rs * gamma[j] + beta[j];
+    }
+  });
+}
+
+/// Its backward pass: from dy (rows, d) and what the forward pass kept (x, gamma, mean, rstd),
+/// dx (rows, d; written, or with accumulate_dx added to; null: not wanted) and dgamma, dbeta
+/// (d; added to; null: not wanted).
+template <class T>
+void layer_norm_rows_backward(const T* x, const T* gamma, const T* mean, const T* rstd, const T* dy, T* dx,
+                              bool accumulate_dx, T* dgamma, T* dbeta, index_t rows, index_t d) {
+  const bool want_params = dgamma || dbeta;
+  std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * num_threads()) : 0, T(0));
+  const int chunks = detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int c) {
+    T* pg = want_params ? partial.data() + 2 * d * c : nullptr;
+    for (index_t r = r0; r < r1; ++r) {
+      const T* xr = x + r * d;
+      const T* gr = dy + r * d;
+      const T m = mean[r], rs = rstd[r];
+      // mean(dxhat), mean(dxhat * xhat)
+      auto [s1, s2] = detail::layer_norm_row_sums(xr, gr, gamma, m, rs, d, pg, pg ? pg + d : nullptr);
+      s1 /= static_cast<T>(d);
+      s2 /= static_cast<T>(d);
+      if (dx) {
+        T* dr = dx + r * d;
+        if (accumulate_dx) {
+          for (index_t j = 0; j < d; ++j) dr[j] += rs * (gr[j] * gamma[j] - s1 - (xr[j] - m) * rs * s2);
+        } else {
+          for (index_t j = 0; j < d; ++j) dr[j] = rs * (gr[j] * gamma[j] - s1 - (xr[j] - m) * rs * s2);
+        }
+      }
+    }
+  });
+  if (want_params)
+    for (int c = 0; c < chunks; ++c)
+      for (index_t j = 0; j < d; ++j) {
+        if (dgamma) dgamma[j] += partial[static_cast<std::size_t>(2 * d * c + j)];
+        if (dbeta) dbeta[j] += partial[static_cast<std::size_t>(2 * d * c + d + j)];
+      }
+}
+
+/// Layer normalization of a tensor over its last axis, no tape (inference): x (..., d),
+/// gamma and beta (d) -> (..., d).
+template <class T, class S>
+Tensor<T, dynamic_shape<S::rank>> layer_norm(const Tensor<T, S>& x, const Tensor<T, dynamic_shape<1>>& gamma,
+                                             const Tensor<T, dynamic_shape<1>>& beta, T eps = T(1e-5)) {
+  const auto e = x.extents();
+  const index_t d = e[S::rank - 1];
+  if (gamma.extents()[0] != d || beta.extents()[0] != d)
+    throw shape_error("samor::kernels::layer_norm: input " + shape_string(e) + " needs gamma and beta of (" +
+                      std::to_string(d) + ",), got " + shape_string(gamma.extents()) + " and " + shape_string(beta.extents()));
+  Tensor<T, dynamic_shape<S::rank>> y(e, uninitialized);
+  layer_norm_rows(x.data(), gamma.data(), beta.data(), y.data(), static_cast<T*>(nullptr), static_cast<T*>(nullptr),
+                  d ? product(e) / d : 0, d, eps);
+  return y;
+}
+
+}  // namespace kernels
+
 /// Layer normalization over the last axis (PyTorch LayerNorm, biased variance):
 /// y = (x - mean) / sqrt(var + eps) * gamma + beta. x (..., d), gamma and beta (d).
+/// The kernels: kernels::layer_norm_rows and layer_norm_rows_backward.
 template <class T, std::size_t R>
 Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>& beta, T eps = T(1e-5)) {
   const auto e = x.extents();
@@ -5664,69 +5857,16 @@ Var<T, R> layer_norm(const Var<T, R>& x, const Var<T, 1>& gamma, const Var<T, 1>
   const bool rg = x.requires_grad() || gamma.requires_grad() || beta.requires_grad();
   auto out = x.tape().template make<R>(e, rg);
   Tensor<T, dynamic_shape<1>> mean_r({rows}), rstd_r({rows});  // per row
-  {
-    const T* xp = xin.value().data();
-    const T* gp = gamma.value().data();
-    const T* bp = beta.value().data();
-    T* yp = out.value().data();
-    T* mp = mean_r.data();
-    T* sp = rstd_r.data();
-    detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int) {
-      for (index_t r = r0; r < r1; ++r) {
-        const T* xr = xp + r * d;
-        const T m = detail::reduce_row<detail::SumReducer>(xr, d) / static_cast<T>(d);
-        const T v = detail::centered_square_sum(xr, m, d) / static_cast<T>(d);
-        const T rs = T(1) / std::sqrt(v + eps);
-        mp[r] = m;
-        sp[r] = rs;
-        T* yr = yp + r * d;
-        for (index_t j = 0; j < d; ++j) yr[j] = (xr[j] - m) * rs * gp[j] + bp[j];
-      }
-    });
-  }
+  kernels::layer_norm_rows(xin.value().data(), gamma.value().data(), beta.value().data(), out.value().data(), mean_r.data(),
+                           rstd_r.data(), rows, d, eps);
   out.tape().set_backward(out.id(), [xin, gamma, beta, out, mean_r = std::move(mean_r), rstd_r = std::move(rstd_r), rows, d] {
-    const T* xp = xin.value().data();
-    const T* gp = gamma.value().data();
-    const T* dy = out.grad().data();
     // The first contribution to x's gradient is written, not added to a zero fill.
-    // (Plain variables, not a structured binding: the chunk lambda below uses them, and
-    // clang 14 cannot capture bindings.)
-    const std::pair<T*, bool> dx_slot =
+    const std::pair<T*, bool> dx =
         xin.requires_grad() ? xin.tape().grad_for_update(xin.id()) : std::pair<T*, bool>{nullptr, false};
-    T* const dx = dx_slot.first;
-    const bool dx_fresh = dx_slot.second;
-    const bool want_params = gamma.requires_grad() || beta.requires_grad();
-    const int max_chunks = num_threads();
-    std::vector<T> partial(want_params ? static_cast<std::size_t>(2 * d * max_chunks) : 0, T(0));
-    const int chunks = detail::run_chunks(rows, 16, [&](index_t r0, index_t r1, int c) {
-      T* pg = want_params ? partial.data() + 2 * d * c : nullptr;
-      for (index_t r = r0; r < r1; ++r) {
-        const T* xr = xp + r * d;
-        const T* gr = dy + r * d;
-        const T m = mean_r.data()[r], rs = rstd_r.data()[r];
-        // mean(dxhat), mean(dxhat * xhat)
-        auto [s1, s2] = detail::layer_norm_row_sums(xr, gr, gp, m, rs, d, pg, pg ? pg + d : nullptr);
-        s1 /= static_cast<T>(d);
-        s2 /= static_cast<T>(d);
-        if (dx) {
-          T* dr = dx + r * d;
-          if (dx_fresh) {
-            for (index_t j = 0; j < d; ++j) dr[j] = rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
-          } else {
-            for (index_t j = 0; j < d; ++j) dr[j] += rs * (gr[j] * gp[j] - s1 - (xr[j] - m) * rs * s2);
-          }
-        }
-      }
-    });
-    if (want_params) {
-      T* dg = gamma.requires_grad() ? gamma.grad().data() : nullptr;
-      T* db = beta.requires_grad() ? beta.grad().data() : nullptr;
-      for (int c = 0; c < chunks; ++c)
-        for (index_t j = 0; j < d; ++j) {
-          if (dg) dg[j] += partial[static_cast<std::size_t>(2 * d * c + j)];
-          if (db) db[j] += partial[static_cast<std::size_t>(2 * d * c + d + j)];
-        }
-    }
+    kernels::layer_norm_rows_backward(xin.value().data(), gamma.value().data(), mean_r.data(), rstd_r.data(),
+                                      out.grad().data(), dx.first, !dx.second,
+                                      gamma.requires_grad() ? gamma.grad().data() : static_cast<T*>(nullptr),
+                                      beta.requires_grad() ? beta.grad().data() : static_cast<T*>(nullptr), rows, d);
   });
   return out;
 }
@@ -13871,7 +14011,10 @@ class SafetensorsFile {
   }
 
   /// Tensor names in the order of the header (for files samor writes: the order of add()).
-  const std::vector<std::string>& names() const noexcept { return names_; }
+  const std::vector<std::string>& names() const& noexcept { return names_; }
+  /// On a temporary (`for (auto& n : SafetensorsFile::open(p).names())`) a copy, not a
+  /// reference into a file object that is gone before the loop runs.
+  std::vector<std::string> names() && { return std::move(names_); }
   /// True when a tensor of that name exists ("__metadata__" is never a tensor).
   bool has(std::string_view name) const { return index_.find(name) != index_.end(); }
   /// dtype, shape and byte range of a tensor; io_error when there is none of that name.
@@ -18341,6 +18484,174 @@ SAMOR_EXTERN_TEMPLATE(struct GraphBlock<float>);
 
 }  // namespace samor::model
 // ---- end samor/tokenizer/graph_block.hpp ----
+// ---- begin samor/tokenizer/tokenizer_encoder.hpp ----
+// The tokenizer's encoder: motion of one rig to per-joint states at the token rate.
+//
+//   x (B, T, J, 13) normalized features -> linear + the rig's skeleton encoding (B, J, d)
+//   -> temporal downsampling per joint (stride-2 convolutions, GELU between) -> + time
+//   embedding -> L graph blocks (graph bias of the rig, its padding mask) -> (B, T', J, d)
+//
+// Parameters: skeleton, input, down.<i>, blocks.<i>.graph_bias, blocks.<i> (under the
+// tokenizer's "encoder").
+
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+/// Stride-2 convolutions that take T frames to T / downsample (4: two, 2: one, 1: none).
+inline index_t temporal_convolutions(index_t downsample) { return downsample == 4 ? 2 : downsample == 2 ? 1 : 0; }
+
+/// The temporal convolutions `convs` (Conv1d down, ConvTranspose1d up; GELU between) over each
+/// joint's frames: h (B, T, J, d) -> (B, T', J, d). None: h itself.
+template <class T, class Conv>
+Var<T, 4> convolve_each_joint(Tape<T>& tape, const Var<T, 4>& h, std::vector<Conv>& convs) {
+  if (convs.empty()) return h;
+  const auto e = h.extents();
+  const index_t B = e[0], J = e[2], d = e[3];
+  auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});  // (B J, T, d)
+  for (std::size_t i = 0; i < convs.size(); ++i) {
+    t = convs[i](tape, t);
+    if (i + 1 < convs.size()) t = gelu(t);
+  }
+  const index_t steps = t.extents()[1];
+  return contiguous(permute(reshape(t, extents_t<4>{B, J, steps, d}), extents_t<4>{0, 2, 1, 3}));
+}
+
+template <class T>
+struct TokenizerEncoder {
+  SkeletonEncoding<T> skeleton;  // the source rig's joints (anchors, names)
+  nn::Linear<T> input;           // 13 -> d
+  std::vector<nn::Conv1d<T>> down;
+  std::vector<GraphBias<T>> bias;
+  std::vector<GraphBlock<T>> blocks;
+
+  TokenizerEncoder(Rng& rng, const TokenizerConfig& c)
+      : skeleton(rng, c.d_model, c.anchor_frequencies, c.name_buckets, c.use_names, anchor_pose_named(c.anchor_pose)),
+        input(rng, feature_dim, c.d_model) {
+    for (index_t i = 0; i < temporal_convolutions(c.downsample); ++i) down.emplace_back(rng, c.d_model, c.d_model, 4, 2, 1);
+    for (index_t i = 0; i < c.encoder_blocks; ++i) {
+      blocks.emplace_back(rng, c.d_model, c.heads, c.ff_mult);
+      bias.emplace_back(c.heads);
+    }
+  }
+
+  /// x (B, T, J, 13) of the skeletons `src` (dropped[b]: skeleton b's names hidden) ->
+  /// (B, T', J, d). mask: the padding mask (B T', J) of the result's joints.
+  Var<T, 4> operator()(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, const std::vector<bool>& dropped,
+                       const Tensor<std::uint8_t, dynamic_shape<2>>& mask) {
+    const index_t B = x.extents()[0], J = x.extents()[2], d = input.out_features();
+    auto cond = skeleton(tape, src, dropped);                     // (B, J, d)
+    auto h = convolve_each_joint(tape, input(tape, x) + unsqueeze(cond, 1), down);  // (B, T', J, d)
+    const index_t Ts = h.extents()[1];
+    h = h + tape.constant(reshape(time_embedding(Ts, d), extents_t<4>{1, Ts, 1, d}));
+    const auto pair_index = pair_bias_index(src);
+    for (std::size_t i = 0; i < blocks.size(); ++i) {
+      const auto b = bias[i](tape, pair_index, B, J);
+      h = blocks[i](tape, h, &b, &mask);
+    }
+    return h;
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    using nn::join_name;
+    skeleton.for_each_parameter(join_name(prefix, "skeleton"), f);
+    input.for_each_parameter(join_name(prefix, "input"), f);
+    for (std::size_t i = 0; i < down.size(); ++i) down[i].for_each_parameter(join_name(prefix, "down." + std::to_string(i)), f);
+    for (std::size_t i = 0; i < blocks.size(); ++i) {
+      bias[i].for_each_parameter(join_name(prefix, "blocks." + std::to_string(i) + ".graph_bias"), f);
+      blocks[i].for_each_parameter(join_name(prefix, "blocks." + std::to_string(i)), f);
+    }
+  }
+};
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct TokenizerEncoder<float>);
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/tokenizer_encoder.hpp ----
+// ---- begin samor/tokenizer/part_pooling.hpp ----
+// Cross-attention pooling: K learned queries read the J joint states of each token step.
+//
+//   joints (B T', J, d), padding mask (B T', J) -> q + attention(q, LayerNorm(joints))
+//   (B T', K, d), with q the K queries; optionally an attention bias (B, H, K, J) (the slot
+//   prior) and the attention itself (B T', H, K, J) for the supervision and for inspection.
+//
+// Parameters: queries (K, d), ln, attn (under the tokenizer's "pool").
+
+#include <cstdint>
+#include <string>
+
+
+namespace samor::model {
+
+template <class T>
+struct PartPooling {
+  Parameter<T, 2> queries;  // (K, d), N(0, 0.5)
+  nn::LayerNorm<T> ln;
+  nn::MultiHeadAttention<T> attn;
+
+  /// The queries are drawn by init_queries (after every other layer of the tokenizer).
+  PartPooling(Rng& rng, index_t d_model, index_t heads) : ln(d_model), attn(rng, {d_model, heads}) {}
+  void init_queries(Rng& rng, index_t parts, index_t d_model) {
+    queries = Parameter<T, 2>({parts, d_model});
+    fill_normal(queries.value, rng, 0.0, 0.5);
+  }
+
+  /// joints (B T', J, d) -> part tokens (B T', K, d). prior (B, H, K, J) or null, mask
+  /// (B T', J) (1 = padded) or null; probs, if given, receives the attention (B T', H, K, J).
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& joints, const Var<T, 4>* prior,
+                       const Tensor<std::uint8_t, dynamic_shape<2>>* mask, Var<T, 4>* probs) {
+    const index_t N = joints.extents()[0], K = queries.value.extents()[0], d = queries.value.extents()[1];
+    auto q = tape.constant(Tensor<T, dynamic_shape<3>>({N, K, d})) + tape.parameter(queries);  // (B T', K, d)
+    return q + attn.cross(tape, q, ln(tape, joints), prior, mask, probs);
+  }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "queries"), queries);
+    ln.for_each_parameter(nn::join_name(prefix, "ln"), f);
+    attn.for_each_parameter(nn::join_name(prefix, "attn"), f);
+  }
+};
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct PartPooling<float>);
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/part_pooling.hpp ----
+// ---- begin samor/tokenizer/token_projection.hpp ----
+// The last step before the quantizer: LayerNorm then a linear map, token by token.
+//   tokens (N, M, d) -> (N, M, d). Parameters: ln, proj (under the tokenizer's "prequant").
+
+#include <string>
+
+
+namespace samor::model {
+
+template <class T>
+struct TokenProjection {
+  nn::LayerNorm<T> ln;
+  nn::Linear<T> proj;
+
+  TokenProjection(Rng& rng, index_t d_model) : ln(d_model), proj(rng, d_model, d_model) {}
+
+  Var<T, 3> operator()(Tape<T>& tape, const Var<T, 3>& tokens) { return proj(tape, ln(tape, tokens)); }
+
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    ln.for_each_parameter(nn::join_name(prefix, "ln"), f);
+    proj.for_each_parameter(nn::join_name(prefix, "proj"), f);
+  }
+};
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct TokenProjection<float>);
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/token_projection.hpp ----
 // ---- begin samor/tokenizer/rvq.hpp ----
 // Residual vector quantization with one codebook set shared by every token (all parts, all
 // rigs). Layer q quantizes what layers < q left over: r_0 = x, c_q = nearest code of r_q,
@@ -18655,6 +18966,113 @@ SAMOR_EXTERN_TEMPLATE(class ResidualVQ<float>);
 
 }  // namespace samor::model
 // ---- end samor/tokenizer/rvq.hpp ----
+// ---- begin samor/tokenizer/tokenizer_decoder.hpp ----
+// The tokenizer's decoder: tokens to motion of any target rig.
+//
+//   the target's skeleton encoding (B, J, d) + time embedding -> queries (B T', J, d);
+//   inverse pooling: queries cross-attend to the memory (B T', M, d) (the K part tokens plus
+//   their part embedding, or a source's joint tokens), then a feed-forward step -> L graph
+//   blocks on the target -> temporal upsampling (transposed convolutions) -> LayerNorm ->
+//   head -> features (B, T, J, 13)
+//
+// Parameters: part_embedding (K, d), skeleton, unpool.{ln_q, ln_m, attn, ln_ff, ff1, ff2},
+// blocks.<i>.graph_bias, blocks.<i>, up.<i>, out_ln, head (under the tokenizer's "decoder").
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
+
+template <class T>
+struct TokenizerDecoder {
+  Parameter<T, 2> part_embedding;  // (K, d), N(0, 0.5): which part a token is
+  SkeletonEncoding<T> skeleton;    // the target rig's joints
+  nn::LayerNorm<T> unpool_ln_q, unpool_ln_m;
+  nn::MultiHeadAttention<T> unpool;
+  nn::LayerNorm<T> unpool_ln_ff;
+  nn::Linear<T> unpool_ff1, unpool_ff2;
+  std::vector<GraphBias<T>> bias;
+  std::vector<GraphBlock<T>> blocks;
+  std::vector<nn::ConvTranspose1d<T>> up;
+  nn::LayerNorm<T> out_ln;
+  nn::Linear<T> head;  // d -> 13
+
+  /// The part embedding is drawn by init_part_embedding (after every other layer of the tokenizer).
+  TokenizerDecoder(Rng& rng, const TokenizerConfig& c)
+      : skeleton(rng, c.d_model, c.anchor_frequencies, c.name_buckets, c.use_names, anchor_pose_named(c.anchor_pose)),
+        unpool_ln_q(c.d_model), unpool_ln_m(c.d_model), unpool(rng, {c.d_model, c.heads}), unpool_ln_ff(c.d_model),
+        unpool_ff1(rng, c.d_model, c.ff_mult * c.d_model), unpool_ff2(rng, c.ff_mult * c.d_model, c.d_model),
+        out_ln(c.d_model), head(rng, c.d_model, feature_dim) {
+    for (index_t i = 0; i < temporal_convolutions(c.downsample); ++i) up.emplace_back(rng, c.d_model, c.d_model, 4, 2, 1);
+    for (index_t i = 0; i < c.decoder_blocks; ++i) {
+      blocks.emplace_back(rng, c.d_model, c.heads, c.ff_mult);
+      bias.emplace_back(c.heads);
+    }
+  }
+  void init_part_embedding(Rng& rng, index_t parts, index_t d_model) {
+    part_embedding = Parameter<T, 2>({parts, d_model});
+    fill_normal(part_embedding.value, rng, 0.0, 0.5);
+  }
+
+  /// Part token values (B T', K, d) with their part embedding: the memory the joints read.
+  Var<T, 3> part_memory(Tape<T>& tape, const Var<T, 3>& values) { return values + tape.parameter(part_embedding); }
+
+  /// memory (B T', M, d) on the `dst` skeletons, `steps` = T' -> features (B, T' downsample,
+  /// J, 13). prior (B, H, J, M) or null; memory_mask (B T', M) (1 = padded) or null;
+  /// unpool_probs, if given, receives the inverse pooling's attention (B T', H, J, M).
+  Var<T, 4> operator()(Tape<T>& tape, const Var<T, 3>& memory, const SkeletonInputs& dst, index_t steps,
+                       const Var<T, 4>* prior, const Tensor<std::uint8_t, dynamic_shape<2>>* memory_mask,
+                       Var<T, 4>* unpool_probs) {
+    const index_t B = dst.size(), J = dst.max_joints(), d = head.in_features();
+    const std::vector<bool> none(static_cast<std::size_t>(B));
+    auto cond = skeleton(tape, dst, none);  // (B, J, d)
+    auto qry = unsqueeze(cond, 1) + tape.constant(reshape(time_embedding(steps, d), extents_t<4>{1, steps, 1, d}));
+    auto q3 = reshape(qry, extents_t<3>{B * steps, J, d});  // (B T', J, d)
+    auto h3 = q3 + unpool.cross(tape, unpool_ln_q(tape, q3), unpool_ln_m(tape, memory), prior, memory_mask, unpool_probs);
+    h3 = h3 + unpool_ff2(tape, gelu(unpool_ff1(tape, unpool_ln_ff(tape, h3))));
+    auto h = reshape(h3, extents_t<4>{B, steps, J, d});
+    const auto pair_index = pair_bias_index(dst);
+    const auto mask = repeat_mask(dst.joint_mask, steps);
+    for (std::size_t i = 0; i < blocks.size(); ++i) {
+      const auto b = bias[i](tape, pair_index, B, J);
+      h = blocks[i](tape, h, &b, &mask);
+    }
+    return head(tape, out_ln(tape, convolve_each_joint(tape, h, up)));  // (B, T, J, 13)
+  }
+
+  /// Every parameter but the part embedding, which the tokenizer registers ahead of the
+  /// quantizer's projection (for_each_part_embedding): the order checkpoints hold them in.
+  template <class F>
+  void for_each_parameter(const std::string& prefix, F&& f) {
+    using nn::join_name;
+    skeleton.for_each_parameter(join_name(prefix, "skeleton"), f);
+    unpool_ln_q.for_each_parameter(join_name(prefix, "unpool.ln_q"), f);
+    unpool_ln_m.for_each_parameter(join_name(prefix, "unpool.ln_m"), f);
+    unpool.for_each_parameter(join_name(prefix, "unpool.attn"), f);
+    unpool_ln_ff.for_each_parameter(join_name(prefix, "unpool.ln_ff"), f);
+    unpool_ff1.for_each_parameter(join_name(prefix, "unpool.ff1"), f);
+    unpool_ff2.for_each_parameter(join_name(prefix, "unpool.ff2"), f);
+    for (std::size_t i = 0; i < blocks.size(); ++i) {
+      bias[i].for_each_parameter(join_name(prefix, "blocks." + std::to_string(i) + ".graph_bias"), f);
+      blocks[i].for_each_parameter(join_name(prefix, "blocks." + std::to_string(i)), f);
+    }
+    for (std::size_t i = 0; i < up.size(); ++i) up[i].for_each_parameter(join_name(prefix, "up." + std::to_string(i)), f);
+    out_ln.for_each_parameter(join_name(prefix, "out_ln"), f);
+    head.for_each_parameter(join_name(prefix, "head"), f);
+  }
+  template <class F>
+  void for_each_part_embedding(const std::string& prefix, F&& f) {
+    f(nn::join_name(prefix, "part_embedding"), part_embedding);
+  }
+};
+
+// The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
+SAMOR_EXTERN_TEMPLATE(struct TokenizerDecoder<float>);
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/tokenizer_decoder.hpp ----
 // ---- begin samor/tokenizer/trajectory_loss.hpp ----
 // The tokenizer's trajectory term: decoded and true joint positions compared in the frame of
 // the window's first frame, the root's facing and path integrated as decode_features does.
@@ -18728,6 +19146,10 @@ Var<T, 0> trajectory_loss(Tape<T>& tape, const Var<T, 4>& pred, const Var<T, 4>&
 //
 // With parts = 0 the tokens are the joints themselves (no pooling): the per-joint
 // baseline, whose decoder attends to the source's joint tokens instead of K parts.
+//
+// Each stage is a module of its own, its parameter names from its structure: encoder
+// (TokenizerEncoder), pool (PartPooling), prequant (TokenProjection), rvq (ResidualVQ's
+// buffers), decoder (TokenizerDecoder).
 
 #include <algorithm>
 #include <cmath>
@@ -18758,44 +19180,24 @@ struct Encoded {
 template <class T>
 class PartTokenizer {
  public:
+  /// A new tokenizer, its layers drawn from `seed` (encoder, pooling, projection, codebooks,
+  /// decoder, then the pooling queries and part embeddings).
   explicit PartTokenizer(const TokenizerConfig& config, std::uint64_t seed = 1)
-      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL),
-        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
-                      anchor_pose_named(cfg_.anchor_pose)),
-        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
-                      anchor_pose_named(cfg_.anchor_pose)),
-        input_(init_rng_, feature_dim, cfg_.d_model), pool_ln_(cfg_.d_model),
-        pool_(init_rng_, {cfg_.d_model, cfg_.heads}), prequant_ln_(cfg_.d_model),
-        prequant_(init_rng_, cfg_.d_model, cfg_.d_model),
+      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL), encoder_(init_rng_, cfg_),
+        pooling_(init_rng_, cfg_.d_model, cfg_.heads), prequant_(init_rng_, cfg_.d_model),
         rvq_(init_rng_, cfg_.rvq_layers, cfg_.codebook_size, cfg_.d_model, cfg_.ema_decay, cfg_.dead_code_threshold),
-        unpool_ln_q_(cfg_.d_model), unpool_ln_m_(cfg_.d_model), unpool_(init_rng_, {cfg_.d_model, cfg_.heads}),
-        unpool_ff_ln_(cfg_.d_model), unpool_ff1_(init_rng_, cfg_.d_model, cfg_.ff_mult * cfg_.d_model),
-        unpool_ff2_(init_rng_, cfg_.ff_mult * cfg_.d_model, cfg_.d_model), out_ln_(cfg_.d_model),
-        head_(init_rng_, cfg_.d_model, feature_dim) {
-    const index_t d = cfg_.d_model;
-    const index_t convs = cfg_.downsample == 4 ? 2 : cfg_.downsample == 2 ? 1 : 0;
-    for (index_t i = 0; i < convs; ++i) {
-      down_.emplace_back(init_rng_, d, d, 4, 2, 1);
-      up_.emplace_back(init_rng_, d, d, 4, 2, 1);
-    }
-    for (index_t i = 0; i < cfg_.encoder_blocks; ++i) {
-      enc_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
-      enc_bias_.emplace_back(cfg_.heads);
-    }
-    for (index_t i = 0; i < cfg_.decoder_blocks; ++i) {
-      dec_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
-      dec_bias_.emplace_back(cfg_.heads);
-    }
+        decoder_(init_rng_, cfg_) {
     const index_t K = std::max<index_t>(cfg_.parts, 1);
-    queries_ = Parameter<T, 2>({K, d});
-    fill_normal(queries_.value, init_rng_, 0.0, 0.5);
-    part_embed_ = Parameter<T, 2>({K, d});
-    fill_normal(part_embed_.value, init_rng_, 0.0, 0.5);
+    pooling_.init_queries(init_rng_, K, cfg_.d_model);
+    decoder_.init_part_embedding(init_rng_, K, cfg_.d_model);
   }
 
   const TokenizerConfig& config() const noexcept { return cfg_; }
   ResidualVQ<T>& quantizer() noexcept { return rvq_; }
   const ResidualVQ<T>& quantizer() const noexcept { return rvq_; }
+  TokenizerEncoder<T>& encoder() noexcept { return encoder_; }
+  PartPooling<T>& pooling() noexcept { return pooling_; }
+  TokenizerDecoder<T>& decoder() noexcept { return decoder_; }
   /// The generator behind name dropout, quantizer dropout and code resets.
   Rng& rng() noexcept { return rng_; }
   const Rng& rng() const noexcept { return rng_; }
@@ -18819,29 +19221,18 @@ class PartTokenizer {
         if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
       }
     }
-    auto cond = enc_skeleton_(tape, src, dropped);                         // (B, J, d)
-    auto h = input_(tape, x) + unsqueeze(cond, 1);                        // (B, T, J, d)
-    h = downsample(tape, h);                                               // (B, T', J, d)
-    const index_t Ts = h.extents()[1];
-    h = h + tape.constant(reshape(time_embedding(Ts, d), extents_t<4>{1, Ts, 1, d}));
-    const auto pair_index = pair_bias_index(src);
-    const auto mask = repeat_mask(src.joint_mask, Ts);  // (B T', J)
-    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
-      const auto bias = enc_bias_[i](tape, pair_index, B, J);
-      h = enc_blocks_[i](tape, h, &bias, &mask);
-    }
+    const index_t Ts = Tn / cfg_.downsample;
+    const auto mask = repeat_mask(src.joint_mask, Ts);              // (B T', J)
+    auto h = encoder_(tape, x, src, dropped, mask);                 // (B, T', J, d)
     auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
     Encoded<T> out;
     out.steps = Ts;
     if (cfg_.per_joint_tokens()) {
-      out.tokens = prequant_(tape, prequant_ln_(tape, joints));
+      out.tokens = prequant_(tape, joints);
       return out;
     }
-    const index_t K = cfg_.parts;
-    auto q = tape.constant(Tensor<T, dynamic_shape<3>>({B * Ts, K, d})) + tape.parameter(queries_);  // (B T', K, d)
     const auto prior = uses_slot_prior() ? slot_prior(tape, src, false) : Var<T, 4>();  // (B, H, K, J)
-    auto pooled = pool_.cross(tape, q, pool_ln_(tape, joints), uses_slot_prior() ? &prior : nullptr, &mask, &out.probs);
-    out.tokens = prequant_(tape, prequant_ln_(tape, q + pooled));  // (B T', K, d)
+    out.tokens = prequant_(tape, pooling_(tape, joints, uses_slot_prior() ? &prior : nullptr, &mask, &out.probs));  // (B T', K, d)
     return out;
   }
 
@@ -18857,42 +19248,29 @@ class PartTokenizer {
   /// unpool_probs, if given, receives the inverse pooling's attention (B T', H, Jdst, K).
   Var<T, 4> decode(Tape<T>& tape, const Var<T, 3>& values, const SkeletonInputs& dst, index_t steps,
                    const SkeletonInputs* src = nullptr, Var<T, 4>* unpool_probs = nullptr) {
-    const index_t B = dst.size(), J = dst.max_joints(), d = cfg_.d_model;
+    const index_t B = dst.size(), d = cfg_.d_model;
     const auto ev = values.extents();
     if (ev[0] != B * steps || ev[2] != d)
       throw shape_error("samor::model::PartTokenizer::decode: token values " + shape_string(ev) + " for " +
                         std::to_string(B) + " target skeletons and " + std::to_string(steps) + " steps");
-    const std::vector<bool> none(static_cast<std::size_t>(B));
-    auto cond = dec_skeleton_(tape, dst, none);  // (B, J, d)
-    auto qry = unsqueeze(cond, 1) + tape.constant(reshape(time_embedding(steps, d), extents_t<4>{1, steps, 1, d}));
-    auto q3 = reshape(qry, extents_t<3>{B * steps, J, d});  // (B T', J, d)
     Var<T, 3> memory;
     Tensor<std::uint8_t, dynamic_shape<2>> memory_mask;
     if (cfg_.per_joint_tokens()) {
       if (!src || src->size() != B || src->max_joints() != ev[1])
         throw shape_error("samor::model::PartTokenizer::decode: per-joint tokens need the source skeletons");
-      auto src_cond = reshape(enc_skeleton_(tape, *src, none), extents_t<4>{B, 1, ev[1], d});
+      const std::vector<bool> none(static_cast<std::size_t>(B));
+      auto src_cond = reshape(encoder_.skeleton(tape, *src, none), extents_t<4>{B, 1, ev[1], d});
       memory = reshape(reshape(values, extents_t<4>{B, steps, ev[1], d}) + src_cond, extents_t<3>{B * steps, ev[1], d});
       memory_mask = repeat_mask(src->joint_mask, steps);
     } else {
       if (ev[1] != cfg_.parts)
         throw shape_error("samor::model::PartTokenizer::decode: " + std::to_string(ev[1]) + " tokens per step, the model has " +
                           std::to_string(cfg_.parts) + " parts");
-      memory = values + tape.parameter(part_embed_);
+      memory = decoder_.part_memory(tape, values);
     }
     const auto prior = uses_slot_prior() ? slot_prior(tape, dst, true) : Var<T, 4>();  // (B, H, J, K)
-    auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), uses_slot_prior() ? &prior : nullptr,
-                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);
-    h3 = h3 + unpool_ff2_(tape, gelu(unpool_ff1_(tape, unpool_ff_ln_(tape, h3))));
-    auto h = reshape(h3, extents_t<4>{B, steps, J, d});
-    const auto pair_index = pair_bias_index(dst);
-    const auto mask = repeat_mask(dst.joint_mask, steps);
-    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
-      const auto bias = dec_bias_[i](tape, pair_index, B, J);
-      h = dec_blocks_[i](tape, h, &bias, &mask);
-    }
-    h = upsample(tape, h);                     // (B, T, J, d)
-    return head_(tape, out_ln_(tape, h));      // (B, T, J, 13)
+    return decoder_(tape, memory, dst, steps, uses_slot_prior() ? &prior : nullptr,
+                    cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);  // (B, T, J, 13)
   }
 
   /// One training (or validation) pass over a normalized batch: reconstruction on the
@@ -19065,35 +19443,15 @@ class PartTokenizer {
   template <class F>
   void for_each_parameter(const std::string& prefix, F&& f) {
     using nn::join_name;
-    enc_skeleton_.for_each_parameter(join_name(prefix, "encoder.skeleton"), f);
-    input_.for_each_parameter(join_name(prefix, "encoder.input"), f);
-    for (std::size_t i = 0; i < down_.size(); ++i) down_[i].for_each_parameter(join_name(prefix, "encoder.down." + std::to_string(i)), f);
-    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
-      enc_bias_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i) + ".graph_bias"), f);
-      enc_blocks_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i)), f);
-    }
+    encoder_.for_each_parameter(join_name(prefix, "encoder"), f);
     if (!cfg_.per_joint_tokens()) {
-      f(join_name(prefix, "pool.queries"), queries_);
-      pool_ln_.for_each_parameter(join_name(prefix, "pool.ln"), f);
-      pool_.for_each_parameter(join_name(prefix, "pool.attn"), f);
-      f(join_name(prefix, "decoder.part_embedding"), part_embed_);
+      pooling_.for_each_parameter(join_name(prefix, "pool"), f);
+      // Ahead of the projection, where checkpoints hold it: a tokenizer's identity hashes its
+      // tensors in file order (tokenizer_identity), and a generator records that identity.
+      decoder_.for_each_part_embedding(join_name(prefix, "decoder"), f);
     }
-    prequant_ln_.for_each_parameter(join_name(prefix, "prequant.ln"), f);
-    prequant_.for_each_parameter(join_name(prefix, "prequant.proj"), f);
-    dec_skeleton_.for_each_parameter(join_name(prefix, "decoder.skeleton"), f);
-    unpool_ln_q_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_q"), f);
-    unpool_ln_m_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_m"), f);
-    unpool_.for_each_parameter(join_name(prefix, "decoder.unpool.attn"), f);
-    unpool_ff_ln_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_ff"), f);
-    unpool_ff1_.for_each_parameter(join_name(prefix, "decoder.unpool.ff1"), f);
-    unpool_ff2_.for_each_parameter(join_name(prefix, "decoder.unpool.ff2"), f);
-    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
-      dec_bias_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i) + ".graph_bias"), f);
-      dec_blocks_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i)), f);
-    }
-    for (std::size_t i = 0; i < up_.size(); ++i) up_[i].for_each_parameter(join_name(prefix, "decoder.up." + std::to_string(i)), f);
-    out_ln_.for_each_parameter(join_name(prefix, "decoder.out_ln"), f);
-    head_.for_each_parameter(join_name(prefix, "decoder.head"), f);
+    prequant_.for_each_parameter(join_name(prefix, "prequant"), f);
+    decoder_.for_each_parameter(join_name(prefix, "decoder"), f);
   }
 
   /// Non-trained state (the quantizer's codebooks and EMA statistics).
@@ -19183,56 +19541,13 @@ class PartTokenizer {
                         " do not match " + std::to_string(s.size()) + " skeletons of up to " +
                         std::to_string(s.max_joints()) + " joints (expected (B, T, J, 13))");
   }
-  // (B, T, J, d) -> (B, T / downsample, J, d), two stride-2 convolutions per joint.
-  Var<T, 4> downsample(Tape<T>& tape, const Var<T, 4>& h) {
-    if (down_.empty()) return h;
-    const auto e = h.extents();
-    const index_t B = e[0], J = e[2], d = e[3];
-    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});  // (B J, T, d)
-    for (std::size_t i = 0; i < down_.size(); ++i) {
-      t = down_[i](tape, t);
-      if (i + 1 < down_.size()) t = gelu(t);
-    }
-    const index_t Ts = t.extents()[1];
-    return contiguous(permute(reshape(t, extents_t<4>{B, J, Ts, d}), extents_t<4>{0, 2, 1, 3}));
-  }
-  // (B, T', J, d) -> (B, T' downsample, J, d), transposed convolutions per joint.
-  Var<T, 4> upsample(Tape<T>& tape, const Var<T, 4>& h) {
-    if (up_.empty()) return h;
-    const auto e = h.extents();
-    const index_t B = e[0], J = e[2], d = e[3];
-    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});
-    for (std::size_t i = 0; i < up_.size(); ++i) {
-      t = up_[i](tape, t);
-      if (i + 1 < up_.size()) t = gelu(t);
-    }
-    const index_t Tn = t.extents()[1];
-    return contiguous(permute(reshape(t, extents_t<4>{B, J, Tn, d}), extents_t<4>{0, 2, 1, 3}));
-  }
-
   TokenizerConfig cfg_;
   Rng init_rng_, rng_;
-  SkeletonEncoding<T> enc_skeleton_, dec_skeleton_;
-  nn::Linear<T> input_;
-  std::vector<nn::Conv1d<T>> down_;
-  std::vector<GraphBlock<T>> enc_blocks_;
-  std::vector<GraphBias<T>> enc_bias_;
-  Parameter<T, 2> queries_;  // (K, d)
-  nn::LayerNorm<T> pool_ln_;
-  nn::MultiHeadAttention<T> pool_;
-  nn::LayerNorm<T> prequant_ln_;
-  nn::Linear<T> prequant_;
+  TokenizerEncoder<T> encoder_;
+  PartPooling<T> pooling_;  // unused by per-joint tokens
+  TokenProjection<T> prequant_;
   ResidualVQ<T> rvq_;
-  Parameter<T, 2> part_embed_;  // (K, d)
-  nn::LayerNorm<T> unpool_ln_q_, unpool_ln_m_;
-  nn::MultiHeadAttention<T> unpool_;
-  nn::LayerNorm<T> unpool_ff_ln_;
-  nn::Linear<T> unpool_ff1_, unpool_ff2_;
-  std::vector<GraphBlock<T>> dec_blocks_;
-  std::vector<GraphBias<T>> dec_bias_;
-  std::vector<nn::ConvTranspose1d<T>> up_;
-  nn::LayerNorm<T> out_ln_;
-  nn::Linear<T> head_;
+  TokenizerDecoder<T> decoder_;
 };
 
 // The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).

@@ -195,6 +195,11 @@ TEST_CASE("round trip: ranks 0..4, empty, f64, i64, i32, u8, bool, a strided vie
   const auto f = SafetensorsFile::open(path);
   CHECK(f.names() == std::vector<std::string>{"r0", "r1", "r2", "layer.0.r3", "r4", "empty", "f64", "i64",
                                               "i32", "u8", "flags", "strided", "fixed"});
+  // Iterating the names of a file opened in the loop header: the file is gone before the loop
+  // body runs, so names() on a temporary gives a copy (ASan flags a reference into it).
+  std::vector<std::string> iterated;
+  for (const auto& n : SafetensorsFile::open(path).names()) iterated.push_back(n);
+  CHECK(iterated == f.names());
   CHECK(f.metadata() ==
         std::map<std::string, std::string>{{"format", "pt"}, {"note", "quotes \" and \\ and unicode \xc3\xa9"}});
   CHECK(f.has("r2"));

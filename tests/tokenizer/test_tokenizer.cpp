@@ -64,6 +64,45 @@ TEST_CASE("tokenizer: shapes of codes and decoded features, parameters are named
   CHECK(nn::parameter_count<float>(tok) > 10000);
 }
 
+TEST_CASE("tokenizer: the typed stages name the parameters as the shipped checkpoint holds them", "[tokenizer]") {
+  // The shipped model was written before the stages had types of their own: the same names, in
+  // the same order (a tokenizer's identity hashes its tensors in file order).
+  const auto file = std::filesystem::path(SAMOR_TESTS_DIR) / ".." / "models" / "samor-small" / "tokenizer.safetensors";
+  const auto cfg = model::read_model_metadata(file).first;
+  model::PartTokenizer<float> tok(cfg, 1);
+  std::vector<std::string> ours, stored;
+  for (const auto& p : nn::parameters<float>(tok)) ours.push_back(p.name);
+  const auto checkpoint = io::SafetensorsFile::open(file);
+  for (const auto& n : checkpoint.names())
+    if (n.rfind("param.", 0) == 0) stored.push_back(n.substr(6));
+  CHECK(ours == stored);
+  REQUIRE(ours.size() > 50);
+  // Each stage's own names are the tokenizer's under its prefix.
+  auto under = [&](const std::string& prefix) {
+    std::vector<std::string> v;
+    for (const auto& n : ours)
+      if (n.rfind(prefix + ".", 0) == 0 && n != "decoder.part_embedding") v.push_back(n);
+    return v;
+  };
+  auto names_of = [](auto& stage, const std::string& prefix) {
+    std::vector<std::string> v;
+    stage.for_each_parameter(prefix, [&](const std::string& n, auto&) { v.push_back(n); });
+    return v;
+  };
+  CHECK(names_of(tok.encoder(), "encoder") == under("encoder"));
+  CHECK(names_of(tok.pooling(), "pool") == under("pool"));
+  CHECK(names_of(tok.decoder(), "decoder") == under("decoder"));
+  CHECK(tok.encoder().blocks.size() == static_cast<std::size_t>(cfg.encoder_blocks));
+  CHECK(tok.decoder().blocks.size() == static_cast<std::size_t>(cfg.decoder_blocks));
+  CHECK(tok.encoder().down.size() == static_cast<std::size_t>(model::temporal_convolutions(cfg.downsample)));
+  CHECK(tok.decoder().up.size() == tok.encoder().down.size());
+  CHECK(tok.pooling().queries.value.extents() == extents_t<2>{cfg.parts, cfg.d_model});
+  CHECK(tok.decoder().part_embedding.value.extents() == extents_t<2>{cfg.parts, cfg.d_model});
+  // And the shipped weights load into it.
+  auto loaded = model::load_tokenizer<float>(file);
+  CHECK(nn::parameter_count<float>(*loaded.model) == nn::parameter_count<float>(tok));
+}
+
 TEST_CASE("tokenizer: padded joints never leak into real ones", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   cfg.slot_attention_prior = GENERATE(false, true);  // the prior is built per rig, padded rows 0

@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: MIT
 // Losses as differentiable ops: MSE, Smooth-L1, cross-entropy with an ignore index (a fused
 // log-softmax), and the masked mean. PyTorch's definitions (and default reductions) are the
-// reference.
+// reference. The Smooth-L1 and cross-entropy kernels (samor::kernels) sit beside them and run
+// without a tape.
 #pragma once
 
 #include <algorithm>
@@ -23,6 +24,49 @@
 
 namespace samor {
 
+namespace kernels {
+
+/// Smooth-L1 summed over n elements of a and b, no tape: 0.5 d^2 / beta where |d| < beta,
+/// |d| - 0.5 beta elsewhere, d = a - b.
+template <class T>
+T smooth_l1_sum(const T* a, const T* b, index_t n, T beta) {
+  T total = 0;
+  for (index_t i = 0; i < n; ++i) {
+    const T d = a[i] - b[i], ad = std::abs(d);
+    total += ad < beta ? T(0.5) * d * d / beta : ad - T(0.5) * beta;
+  }
+  return total;
+}
+
+/// Its backward pass for an upstream gradient g of each element's term: adds d/da to ga and
+/// d/db to gb (each null when not wanted).
+template <class T>
+void smooth_l1_backward(const T* a, const T* b, index_t n, T beta, T g, T* ga, T* gb) {
+  for (index_t i = 0; i < n; ++i) {
+    const T d = a[i] - b[i];
+    const T dd = (std::abs(d) < beta ? d / beta : (d > 0 ? T(1) : T(-1))) * g;
+    if (ga) ga[i] += dd;
+    if (gb) gb[i] -= dd;
+  }
+}
+
+/// Cross-entropy's backward pass on rows of log-probabilities logp (N, C): adds
+/// g (exp(logp) - onehot(target)) to the rows of dlogits (N, C) whose target is not
+/// ignore_index.
+template <class T>
+void cross_entropy_backward(const T* logp, const index_t* targets, index_t N, index_t C, index_t ignore_index, T g,
+                            T* dlogits) {
+  for (index_t i = 0; i < N; ++i) {
+    const index_t t = targets[i];
+    if (t == ignore_index) continue;
+    T* row = dlogits + i * C;
+    const T* lp = logp + i * C;
+    for (index_t c = 0; c < C; ++c) row[c] += g * (std::exp(lp[c]) - (c == t ? T(1) : T(0)));
+  }
+}
+
+}  // namespace kernels
+
 /// Mean squared error over all elements.
 template <class T, std::size_t R>
 Var<T, 0> mse_loss(const Var<T, R>& pred, const Var<T, R>& target) {
@@ -40,27 +84,12 @@ Var<T, 0> smooth_l1_loss(const Var<T, R>& pred, const Var<T, R>& target, T beta 
   const index_t n = pred.size();
   if (n == 0) throw shape_error("samor::smooth_l1_loss: empty input");
   const auto pc = contiguous(pred), tc = contiguous(target);
-  const T* a = pc.value().data();
-  const T* b = tc.value().data();
-  T total = 0;
-  for (index_t i = 0; i < n; ++i) {
-    const T d = a[i] - b[i], ad = std::abs(d);
-    total += ad < beta ? T(0.5) * d * d / beta : ad - T(0.5) * beta;
-  }
   auto out = pred.tape().template make<0>({}, pred.requires_grad() || target.requires_grad());
-  out.value()() = total / static_cast<T>(n);
+  out.value()() = kernels::smooth_l1_sum(pc.value().data(), tc.value().data(), n, beta) / static_cast<T>(n);
   out.tape().set_backward(out.id(), [pc, tc, out, n, beta] {
-    const T g = out.grad()() / static_cast<T>(n);
-    const T* a = pc.value().data();
-    const T* b = tc.value().data();
-    T* ga = pc.requires_grad() ? pc.grad().data() : nullptr;
-    T* gb = tc.requires_grad() ? tc.grad().data() : nullptr;
-    for (index_t i = 0; i < n; ++i) {
-      const T d = a[i] - b[i];
-      const T dd = (std::abs(d) < beta ? d / beta : (d > 0 ? T(1) : T(-1))) * g;
-      if (ga) ga[i] += dd;
-      if (gb) gb[i] -= dd;
-    }
+    kernels::smooth_l1_backward(pc.value().data(), tc.value().data(), n, beta, out.grad()() / static_cast<T>(n),
+                                pc.requires_grad() ? pc.grad().data() : static_cast<T*>(nullptr),
+                                tc.requires_grad() ? tc.grad().data() : static_cast<T*>(nullptr));
   });
   return out;
 }
@@ -93,15 +122,8 @@ Var<T, 0> cross_entropy(const Var<T, 2>& logits, const Tensor<index_t, dynamic_s
   out.value()() = count ? total / static_cast<T>(count) : T(0);
   out.tape().set_backward(out.id(), [lc, out, logp = std::move(logp), targets, ignore_index, count, N, C] {
     if (!count) return;
-    const T g = out.grad()() / static_cast<T>(count);
-    T* gl = lc.grad().data();
-    for (index_t i = 0; i < N; ++i) {
-      const index_t t = targets(i);
-      if (t == ignore_index) continue;
-      T* row = gl + i * C;
-      const T* lp = logp.data() + i * C;
-      for (index_t c = 0; c < C; ++c) row[c] += g * (std::exp(lp[c]) - (c == t ? T(1) : T(0)));
-    }
+    kernels::cross_entropy_backward(logp.data(), targets.data(), N, C, ignore_index, out.grad()() / static_cast<T>(count),
+                                    lc.grad().data());
   });
   return out;
 }

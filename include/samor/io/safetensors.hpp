@@ -421,7 +421,10 @@ class SafetensorsFile {
   }
 
   /// Tensor names in the order of the header (for files samor writes: the order of add()).
-  const std::vector<std::string>& names() const noexcept { return names_; }
+  const std::vector<std::string>& names() const& noexcept { return names_; }
+  /// On a temporary (`for (auto& n : SafetensorsFile::open(p).names())`) a copy, not a
+  /// reference into a file object that is gone before the loop runs.
+  std::vector<std::string> names() && { return std::move(names_); }
   /// True when a tensor of that name exists ("__metadata__" is never a tensor).
   bool has(std::string_view name) const { return index_.find(name) != index_.end(); }
   /// dtype, shape and byte range of a tensor; io_error when there is none of that name.

@@ -16,6 +16,10 @@
 //
 // With parts = 0 the tokens are the joints themselves (no pooling): the per-joint
 // baseline, whose decoder attends to the source's joint tokens instead of K parts.
+//
+// Each stage is a module of its own, its parameter names from its structure: encoder
+// (TokenizerEncoder), pool (PartPooling), prequant (TokenProjection), rvq (ResidualVQ's
+// buffers), decoder (TokenizerDecoder).
 
 #include <algorithm>
 #include <cmath>
@@ -28,11 +32,13 @@
 #include <samor/data/batch.hpp>
 #include <samor/data/stats.hpp>
 #include <samor/tokenizer/tokenizer_config.hpp>
-#include <samor/tokenizer/graph_block.hpp>
+#include <samor/tokenizer/part_pooling.hpp>
 #include <samor/tokenizer/rvq.hpp>
 #include <samor/tokenizer/skeleton_encoding.hpp>
 #include <samor/tokenizer/skeleton_inputs.hpp>
-#include <samor/tokenizer/time_embedding.hpp>
+#include <samor/tokenizer/token_projection.hpp>
+#include <samor/tokenizer/tokenizer_decoder.hpp>
+#include <samor/tokenizer/tokenizer_encoder.hpp>
 #include <samor/tokenizer/trajectory_loss.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
@@ -61,44 +67,24 @@ struct Encoded {
 template <class T>
 class PartTokenizer {
  public:
+  /// A new tokenizer, its layers drawn from `seed` (encoder, pooling, projection, codebooks,
+  /// decoder, then the pooling queries and part embeddings).
   explicit PartTokenizer(const TokenizerConfig& config, std::uint64_t seed = 1)
-      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL),
-        enc_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
-                      anchor_pose_named(cfg_.anchor_pose)),
-        dec_skeleton_(init_rng_, cfg_.d_model, cfg_.anchor_frequencies, cfg_.name_buckets, cfg_.use_names,
-                      anchor_pose_named(cfg_.anchor_pose)),
-        input_(init_rng_, feature_dim, cfg_.d_model), pool_ln_(cfg_.d_model),
-        pool_(init_rng_, {cfg_.d_model, cfg_.heads}), prequant_ln_(cfg_.d_model),
-        prequant_(init_rng_, cfg_.d_model, cfg_.d_model),
+      : cfg_((config.validate(), config)), init_rng_(seed), rng_(seed ^ 0x5eed5eed5eedULL), encoder_(init_rng_, cfg_),
+        pooling_(init_rng_, cfg_.d_model, cfg_.heads), prequant_(init_rng_, cfg_.d_model),
         rvq_(init_rng_, cfg_.rvq_layers, cfg_.codebook_size, cfg_.d_model, cfg_.ema_decay, cfg_.dead_code_threshold),
-        unpool_ln_q_(cfg_.d_model), unpool_ln_m_(cfg_.d_model), unpool_(init_rng_, {cfg_.d_model, cfg_.heads}),
-        unpool_ff_ln_(cfg_.d_model), unpool_ff1_(init_rng_, cfg_.d_model, cfg_.ff_mult * cfg_.d_model),
-        unpool_ff2_(init_rng_, cfg_.ff_mult * cfg_.d_model, cfg_.d_model), out_ln_(cfg_.d_model),
-        head_(init_rng_, cfg_.d_model, feature_dim) {
-    const index_t d = cfg_.d_model;
-    const index_t convs = cfg_.downsample == 4 ? 2 : cfg_.downsample == 2 ? 1 : 0;
-    for (index_t i = 0; i < convs; ++i) {
-      down_.emplace_back(init_rng_, d, d, 4, 2, 1);
-      up_.emplace_back(init_rng_, d, d, 4, 2, 1);
-    }
-    for (index_t i = 0; i < cfg_.encoder_blocks; ++i) {
-      enc_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
-      enc_bias_.emplace_back(cfg_.heads);
-    }
-    for (index_t i = 0; i < cfg_.decoder_blocks; ++i) {
-      dec_blocks_.emplace_back(init_rng_, d, cfg_.heads, cfg_.ff_mult);
-      dec_bias_.emplace_back(cfg_.heads);
-    }
+        decoder_(init_rng_, cfg_) {
     const index_t K = std::max<index_t>(cfg_.parts, 1);
-    queries_ = Parameter<T, 2>({K, d});
-    fill_normal(queries_.value, init_rng_, 0.0, 0.5);
-    part_embed_ = Parameter<T, 2>({K, d});
-    fill_normal(part_embed_.value, init_rng_, 0.0, 0.5);
+    pooling_.init_queries(init_rng_, K, cfg_.d_model);
+    decoder_.init_part_embedding(init_rng_, K, cfg_.d_model);
   }
 
   const TokenizerConfig& config() const noexcept { return cfg_; }
   ResidualVQ<T>& quantizer() noexcept { return rvq_; }
   const ResidualVQ<T>& quantizer() const noexcept { return rvq_; }
+  TokenizerEncoder<T>& encoder() noexcept { return encoder_; }
+  PartPooling<T>& pooling() noexcept { return pooling_; }
+  TokenizerDecoder<T>& decoder() noexcept { return decoder_; }
   /// The generator behind name dropout, quantizer dropout and code resets.
   Rng& rng() noexcept { return rng_; }
   const Rng& rng() const noexcept { return rng_; }
@@ -122,29 +108,18 @@ class PartTokenizer {
         if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
       }
     }
-    auto cond = enc_skeleton_(tape, src, dropped);                         // (B, J, d)
-    auto h = input_(tape, x) + unsqueeze(cond, 1);                        // (B, T, J, d)
-    h = downsample(tape, h);                                               // (B, T', J, d)
-    const index_t Ts = h.extents()[1];
-    h = h + tape.constant(reshape(time_embedding(Ts, d), extents_t<4>{1, Ts, 1, d}));
-    const auto pair_index = pair_bias_index(src);
-    const auto mask = repeat_mask(src.joint_mask, Ts);  // (B T', J)
-    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
-      const auto bias = enc_bias_[i](tape, pair_index, B, J);
-      h = enc_blocks_[i](tape, h, &bias, &mask);
-    }
+    const index_t Ts = Tn / cfg_.downsample;
+    const auto mask = repeat_mask(src.joint_mask, Ts);              // (B T', J)
+    auto h = encoder_(tape, x, src, dropped, mask);                 // (B, T', J, d)
     auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
     Encoded<T> out;
     out.steps = Ts;
     if (cfg_.per_joint_tokens()) {
-      out.tokens = prequant_(tape, prequant_ln_(tape, joints));
+      out.tokens = prequant_(tape, joints);
       return out;
     }
-    const index_t K = cfg_.parts;
-    auto q = tape.constant(Tensor<T, dynamic_shape<3>>({B * Ts, K, d})) + tape.parameter(queries_);  // (B T', K, d)
     const auto prior = uses_slot_prior() ? slot_prior(tape, src, false) : Var<T, 4>();  // (B, H, K, J)
-    auto pooled = pool_.cross(tape, q, pool_ln_(tape, joints), uses_slot_prior() ? &prior : nullptr, &mask, &out.probs);
-    out.tokens = prequant_(tape, prequant_ln_(tape, q + pooled));  // (B T', K, d)
+    out.tokens = prequant_(tape, pooling_(tape, joints, uses_slot_prior() ? &prior : nullptr, &mask, &out.probs));  // (B T', K, d)
     return out;
   }
 
@@ -160,42 +135,29 @@ class PartTokenizer {
   /// unpool_probs, if given, receives the inverse pooling's attention (B T', H, Jdst, K).
   Var<T, 4> decode(Tape<T>& tape, const Var<T, 3>& values, const SkeletonInputs& dst, index_t steps,
                    const SkeletonInputs* src = nullptr, Var<T, 4>* unpool_probs = nullptr) {
-    const index_t B = dst.size(), J = dst.max_joints(), d = cfg_.d_model;
+    const index_t B = dst.size(), d = cfg_.d_model;
     const auto ev = values.extents();
     if (ev[0] != B * steps || ev[2] != d)
       throw shape_error("samor::model::PartTokenizer::decode: token values " + shape_string(ev) + " for " +
                         std::to_string(B) + " target skeletons and " + std::to_string(steps) + " steps");
-    const std::vector<bool> none(static_cast<std::size_t>(B));
-    auto cond = dec_skeleton_(tape, dst, none);  // (B, J, d)
-    auto qry = unsqueeze(cond, 1) + tape.constant(reshape(time_embedding(steps, d), extents_t<4>{1, steps, 1, d}));
-    auto q3 = reshape(qry, extents_t<3>{B * steps, J, d});  // (B T', J, d)
     Var<T, 3> memory;
     Tensor<std::uint8_t, dynamic_shape<2>> memory_mask;
     if (cfg_.per_joint_tokens()) {
       if (!src || src->size() != B || src->max_joints() != ev[1])
         throw shape_error("samor::model::PartTokenizer::decode: per-joint tokens need the source skeletons");
-      auto src_cond = reshape(enc_skeleton_(tape, *src, none), extents_t<4>{B, 1, ev[1], d});
+      const std::vector<bool> none(static_cast<std::size_t>(B));
+      auto src_cond = reshape(encoder_.skeleton(tape, *src, none), extents_t<4>{B, 1, ev[1], d});
       memory = reshape(reshape(values, extents_t<4>{B, steps, ev[1], d}) + src_cond, extents_t<3>{B * steps, ev[1], d});
       memory_mask = repeat_mask(src->joint_mask, steps);
     } else {
       if (ev[1] != cfg_.parts)
         throw shape_error("samor::model::PartTokenizer::decode: " + std::to_string(ev[1]) + " tokens per step, the model has " +
                           std::to_string(cfg_.parts) + " parts");
-      memory = values + tape.parameter(part_embed_);
+      memory = decoder_.part_memory(tape, values);
     }
     const auto prior = uses_slot_prior() ? slot_prior(tape, dst, true) : Var<T, 4>();  // (B, H, J, K)
-    auto h3 = q3 + unpool_.cross(tape, unpool_ln_q_(tape, q3), unpool_ln_m_(tape, memory), uses_slot_prior() ? &prior : nullptr,
-                                 cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);
-    h3 = h3 + unpool_ff2_(tape, gelu(unpool_ff1_(tape, unpool_ff_ln_(tape, h3))));
-    auto h = reshape(h3, extents_t<4>{B, steps, J, d});
-    const auto pair_index = pair_bias_index(dst);
-    const auto mask = repeat_mask(dst.joint_mask, steps);
-    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
-      const auto bias = dec_bias_[i](tape, pair_index, B, J);
-      h = dec_blocks_[i](tape, h, &bias, &mask);
-    }
-    h = upsample(tape, h);                     // (B, T, J, d)
-    return head_(tape, out_ln_(tape, h));      // (B, T, J, 13)
+    return decoder_(tape, memory, dst, steps, uses_slot_prior() ? &prior : nullptr,
+                    cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);  // (B, T, J, 13)
   }
 
   /// One training (or validation) pass over a normalized batch: reconstruction on the
@@ -368,35 +330,15 @@ class PartTokenizer {
   template <class F>
   void for_each_parameter(const std::string& prefix, F&& f) {
     using nn::join_name;
-    enc_skeleton_.for_each_parameter(join_name(prefix, "encoder.skeleton"), f);
-    input_.for_each_parameter(join_name(prefix, "encoder.input"), f);
-    for (std::size_t i = 0; i < down_.size(); ++i) down_[i].for_each_parameter(join_name(prefix, "encoder.down." + std::to_string(i)), f);
-    for (std::size_t i = 0; i < enc_blocks_.size(); ++i) {
-      enc_bias_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i) + ".graph_bias"), f);
-      enc_blocks_[i].for_each_parameter(join_name(prefix, "encoder.blocks." + std::to_string(i)), f);
-    }
+    encoder_.for_each_parameter(join_name(prefix, "encoder"), f);
     if (!cfg_.per_joint_tokens()) {
-      f(join_name(prefix, "pool.queries"), queries_);
-      pool_ln_.for_each_parameter(join_name(prefix, "pool.ln"), f);
-      pool_.for_each_parameter(join_name(prefix, "pool.attn"), f);
-      f(join_name(prefix, "decoder.part_embedding"), part_embed_);
+      pooling_.for_each_parameter(join_name(prefix, "pool"), f);
+      // Ahead of the projection, where checkpoints hold it: a tokenizer's identity hashes its
+      // tensors in file order (tokenizer_identity), and a generator records that identity.
+      decoder_.for_each_part_embedding(join_name(prefix, "decoder"), f);
     }
-    prequant_ln_.for_each_parameter(join_name(prefix, "prequant.ln"), f);
-    prequant_.for_each_parameter(join_name(prefix, "prequant.proj"), f);
-    dec_skeleton_.for_each_parameter(join_name(prefix, "decoder.skeleton"), f);
-    unpool_ln_q_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_q"), f);
-    unpool_ln_m_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_m"), f);
-    unpool_.for_each_parameter(join_name(prefix, "decoder.unpool.attn"), f);
-    unpool_ff_ln_.for_each_parameter(join_name(prefix, "decoder.unpool.ln_ff"), f);
-    unpool_ff1_.for_each_parameter(join_name(prefix, "decoder.unpool.ff1"), f);
-    unpool_ff2_.for_each_parameter(join_name(prefix, "decoder.unpool.ff2"), f);
-    for (std::size_t i = 0; i < dec_blocks_.size(); ++i) {
-      dec_bias_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i) + ".graph_bias"), f);
-      dec_blocks_[i].for_each_parameter(join_name(prefix, "decoder.blocks." + std::to_string(i)), f);
-    }
-    for (std::size_t i = 0; i < up_.size(); ++i) up_[i].for_each_parameter(join_name(prefix, "decoder.up." + std::to_string(i)), f);
-    out_ln_.for_each_parameter(join_name(prefix, "decoder.out_ln"), f);
-    head_.for_each_parameter(join_name(prefix, "decoder.head"), f);
+    prequant_.for_each_parameter(join_name(prefix, "prequant"), f);
+    decoder_.for_each_parameter(join_name(prefix, "decoder"), f);
   }
 
   /// Non-trained state (the quantizer's codebooks and EMA statistics).
@@ -486,56 +428,13 @@ class PartTokenizer {
                         " do not match " + std::to_string(s.size()) + " skeletons of up to " +
                         std::to_string(s.max_joints()) + " joints (expected (B, T, J, 13))");
   }
-  // (B, T, J, d) -> (B, T / downsample, J, d), two stride-2 convolutions per joint.
-  Var<T, 4> downsample(Tape<T>& tape, const Var<T, 4>& h) {
-    if (down_.empty()) return h;
-    const auto e = h.extents();
-    const index_t B = e[0], J = e[2], d = e[3];
-    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});  // (B J, T, d)
-    for (std::size_t i = 0; i < down_.size(); ++i) {
-      t = down_[i](tape, t);
-      if (i + 1 < down_.size()) t = gelu(t);
-    }
-    const index_t Ts = t.extents()[1];
-    return contiguous(permute(reshape(t, extents_t<4>{B, J, Ts, d}), extents_t<4>{0, 2, 1, 3}));
-  }
-  // (B, T', J, d) -> (B, T' downsample, J, d), transposed convolutions per joint.
-  Var<T, 4> upsample(Tape<T>& tape, const Var<T, 4>& h) {
-    if (up_.empty()) return h;
-    const auto e = h.extents();
-    const index_t B = e[0], J = e[2], d = e[3];
-    auto t = reshape(permute(h, extents_t<4>{0, 2, 1, 3}), extents_t<3>{B * J, e[1], d});
-    for (std::size_t i = 0; i < up_.size(); ++i) {
-      t = up_[i](tape, t);
-      if (i + 1 < up_.size()) t = gelu(t);
-    }
-    const index_t Tn = t.extents()[1];
-    return contiguous(permute(reshape(t, extents_t<4>{B, J, Tn, d}), extents_t<4>{0, 2, 1, 3}));
-  }
-
   TokenizerConfig cfg_;
   Rng init_rng_, rng_;
-  SkeletonEncoding<T> enc_skeleton_, dec_skeleton_;
-  nn::Linear<T> input_;
-  std::vector<nn::Conv1d<T>> down_;
-  std::vector<GraphBlock<T>> enc_blocks_;
-  std::vector<GraphBias<T>> enc_bias_;
-  Parameter<T, 2> queries_;  // (K, d)
-  nn::LayerNorm<T> pool_ln_;
-  nn::MultiHeadAttention<T> pool_;
-  nn::LayerNorm<T> prequant_ln_;
-  nn::Linear<T> prequant_;
+  TokenizerEncoder<T> encoder_;
+  PartPooling<T> pooling_;  // unused by per-joint tokens
+  TokenProjection<T> prequant_;
   ResidualVQ<T> rvq_;
-  Parameter<T, 2> part_embed_;  // (K, d)
-  nn::LayerNorm<T> unpool_ln_q_, unpool_ln_m_;
-  nn::MultiHeadAttention<T> unpool_;
-  nn::LayerNorm<T> unpool_ff_ln_;
-  nn::Linear<T> unpool_ff1_, unpool_ff2_;
-  std::vector<GraphBlock<T>> dec_blocks_;
-  std::vector<GraphBias<T>> dec_bias_;
-  std::vector<nn::ConvTranspose1d<T>> up_;
-  nn::LayerNorm<T> out_ln_;
-  nn::Linear<T> head_;
+  TokenizerDecoder<T> decoder_;
 };
 
 // The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
