@@ -15,6 +15,7 @@
 #include <samor/tokenizer/token_projection.hpp>
 #include <samor/tokenizer/rvq.hpp>
 #include <samor/tokenizer/tokenizer_decoder.hpp>
+#include <samor/tokenizer/tokenizer_losses.hpp>
 #include <samor/tokenizer/trajectory_loss.hpp>
 #include <samor/tokenizer/part_tokenizer.hpp>
 #include <samor/tokenizer/clip_codec.hpp>

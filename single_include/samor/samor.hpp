@@ -19073,6 +19073,118 @@ SAMOR_EXTERN_TEMPLATE(struct TokenizerDecoder<float>);
 
 }  // namespace samor::model
 // ---- end samor/tokenizer/tokenizer_decoder.hpp ----
+// ---- begin samor/tokenizer/tokenizer_losses.hpp ----
+// The tokenizer's loss terms, apart from the model that computes its predictions
+// (PartTokenizer::losses sums them with the configuration's weights):
+//   - TokenizerLosses: the terms of one pass, for logging, and the total to back-propagate;
+//   - joint_position_losses: root-relative joint positions and their per-frame velocities,
+//     Smooth-L1 in normalized units (feature dims 0..2 of the non-root joints);
+//   - the topology-agnostic attention supervision: slot labels of each rig as distributions
+//     over its joints (pooling) or over the part tokens (inverse pooling), and the KL
+//     divergence of an attention from them.
+// The trajectory term (integrated heading and path) is trajectory_loss.hpp.
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+
+namespace samor::model {
+
+/// The loss terms of one forward pass (values for logging; `total` to back-propagate).
+template <class T>
+struct TokenizerLosses {
+  Var<T, 0> total;
+  Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
+  double reconstruction = 0, position = 0, velocity = 0, trajectory = 0, commitment = 0, attention = 0, decoder_attention = 0;
+  QuantizeStats quantizer;
+};
+
+/// Slot labels as attention targets: rows that are distributions, zero rows elsewhere.
+template <class T>
+struct SlotLabels {
+  Tensor<T, dynamic_shape<4>> target;
+  index_t rows = 0;  // the rows that are distributions
+};
+/// For the pooling, (B, 1, K, J): slot k's labels over the joints, for the slots each rig has
+/// among the first min(K, 8).
+template <class T>
+SlotLabels<T> pooling_slot_labels(const SkeletonInputs& src, index_t K, index_t J) {
+  const index_t B = src.size(), slots = std::min<index_t>(K, part_slot_count);
+  SlotLabels<T> l{Tensor<T, dynamic_shape<4>>({B, 1, K, J}), 0};
+  for (index_t b = 0; b < B; ++b)
+    for (index_t k = 0; k < slots; ++k) {
+      double total = 0;
+      for (index_t j = 0; j < J; ++j) total += src.part_labels(b, j, k);
+      if (total <= 1e-6) continue;  // the rig lacks this slot
+      ++l.rows;
+      for (index_t j = 0; j < J; ++j) l.target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
+    }
+  return l;
+}
+/// For the inverse pooling, (B, 1, J, K): each real joint's label over the first min(K, 8) tokens.
+template <class T>
+SlotLabels<T> unpooling_slot_labels(const SkeletonInputs& dst, index_t J, index_t K) {
+  const index_t B = dst.size(), slots = std::min<index_t>(K, part_slot_count);
+  SlotLabels<T> l{Tensor<T, dynamic_shape<4>>({B, 1, J, K}), 0};
+  for (index_t b = 0; b < B; ++b)
+    for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+      double total = 0;
+      for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
+      if (total <= 1e-6) continue;
+      ++l.rows;
+      for (index_t k = 0; k < slots; ++k) l.target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
+    }
+  return l;
+}
+
+/// The mean over label rows of KL(label || p) = cross-entropy - entropy of the label, with p
+/// the attention (B T', H, A, C) averaged over heads and target (B, 1, A, C) the labels
+/// (`targets` rows that are distributions, zero rows elsewhere). The entropy is a constant
+/// (the gradient is the cross-entropy's), taken off so that the logged term reads 0 when
+/// the attention matches the labels: a slot's label spread over 4 joints alone is
+/// log 4 = 1.39 nats of cross-entropy that no attention can remove.
+template <class T>
+Var<T, 0> label_kl_divergence(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
+                              double targets, index_t steps) {
+  const auto e = target.extents();
+  auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
+  auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
+  double entropy = 0;
+  for (index_t i = 0; i < target.size(); ++i) {
+    const double t = static_cast<double>(target.data()[i]);
+    if (t > 0) entropy -= t * std::log(t);
+  }
+  const double rows = std::max(targets, 1.0);
+  return ce * (T(-1) / static_cast<T>(rows * static_cast<double>(steps))) - static_cast<T>(entropy / rows);
+}
+
+/// The position and velocity terms: root-relative joint positions of pred and x (B, T, J, 13)
+/// normalized features, denormalized by `stats`, compared by Smooth-L1 (beta 0.02) over the
+/// joints body (B, 1, J, 1) marks, each scaled by `fill` (what makes a mean over the marked
+/// joints); the velocity term (frame-to-frame differences) weighted 4 times. T >= 2.
+template <class T>
+std::pair<Var<T, 0>, Var<T, 0>> joint_position_losses(Tape<T>& tape, const Var<T, 4>& pred, const Var<T, 4>& x,
+                                                      const Tensor<T, dynamic_shape<4>>& body,
+                                                      const data::FeatureStats& stats, T fill) {
+  const index_t Tn = x.extents()[1];
+  Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
+  for (int a = 0; a < 3; ++a) {
+    sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
+    mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
+  }
+  auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
+  auto mb = tape.constant(body);                          // (B, 1, J, 1)
+  auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;      // (B, T, J, 3)
+  auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
+  auto pos = smooth_l1_loss(pp, tp, T(0.02)) * fill;
+  auto vel = smooth_l1_loss(slice(pp, 1, 1, Tn) - slice(pp, 1, 0, Tn - 1), slice(tp, 1, 1, Tn) - slice(tp, 1, 0, Tn - 1),
+                            T(0.02)) * (fill * T(4));
+  return {pos, vel};
+}
+
+}  // namespace samor::model
+// ---- end samor/tokenizer/tokenizer_losses.hpp ----
 // ---- begin samor/tokenizer/trajectory_loss.hpp ----
 // The tokenizer's trajectory term: decoded and true joint positions compared in the frame of
 // the window's first frame, the root's facing and path integrated as decode_features does.
@@ -19159,15 +19271,6 @@ Var<T, 0> trajectory_loss(Tape<T>& tape, const Var<T, 4>& pred, const Var<T, 4>&
 
 
 namespace samor::model {
-
-/// The loss terms of one forward pass (values for logging; `total` to back-propagate).
-template <class T>
-struct TokenizerLosses {
-  Var<T, 0> total;
-  Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
-  double reconstruction = 0, position = 0, velocity = 0, trajectory = 0, commitment = 0, attention = 0, decoder_attention = 0;
-  QuantizeStats quantizer;
-};
 
 /// What the encoder hands to the quantizer.
 template <class T>
@@ -19311,8 +19414,8 @@ class PartTokenizer {
     // the inverse pooling, over the whole batch (the job's).
     const bool supervise = cfg_.attention_supervision > 0 && supervise_parts;
     const bool supervise_decoder = cfg_.decoder_attention_supervision > 0 && supervise_parts;
-    const SlotLabels pool_labels = supervise ? pooling_labels(src, cfg_.parts, J) : SlotLabels{};
-    const SlotLabels unpool_labels = supervise_decoder ? unpooling_labels(src, J, cfg_.parts) : SlotLabels{};
+    const SlotLabels<T> pool_labels = supervise ? pooling_slot_labels<T>(src, cfg_.parts, J) : SlotLabels<T>{};
+    const SlotLabels<T> unpool_labels = supervise_decoder ? unpooling_slot_labels<T>(src, J, cfg_.parts) : SlotLabels<T>{};
     double totals[4] = {static_cast<double>(real_count), static_cast<double>(B), static_cast<double>(pool_labels.rows),
                         static_cast<double>(unpool_labels.rows)};
     if (share.size() > 1) share.sum(totals, 4);
@@ -19323,20 +19426,8 @@ class PartTokenizer {
     Var<T, 0> total = rec;
     out.reconstruction = rec.item();
     if (cfg_.position_weight > 0) {
-      // Root-relative joint positions in normalized units (feature dims 0..2 of non-root rows).
-      Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
-      for (int a = 0; a < 3; ++a) {
-        sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
-        mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
-      }
-      auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
-      auto mb = tape.constant(body);                          // (B, 1, J, 1)
-      auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
-      auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
       const T body_fill = static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
-      auto pos = smooth_l1_loss(pp, tp, T(0.02)) * body_fill;
-      auto vel = smooth_l1_loss(slice(pp, 1, 1, Tn) - slice(pp, 1, 0, Tn - 1), slice(tp, 1, 1, Tn) - slice(tp, 1, 0, Tn - 1),
-                                T(0.02)) * (body_fill * T(4));
+      auto [pos, vel] = joint_position_losses(tape, pred, x, body, stats, body_fill);
       out.position = pos.item();
       out.velocity = vel.item();
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
@@ -19367,7 +19458,7 @@ class PartTokenizer {
   /// k < min(K, 8) and the slots each rig has, less the labels' entropy (so the KL
   /// divergence: 0 when the attention matches). probs (B T', H, K, J).
   Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
-    const auto labels = pooling_labels(src, probs.extents()[2], probs.extents()[3]);
+    const auto labels = pooling_slot_labels<T>(src, probs.extents()[2], probs.extents()[3]);
     return label_kl_divergence(tape, probs, labels.target, static_cast<double>(labels.rows), steps);
   }
 
@@ -19377,7 +19468,7 @@ class PartTokenizer {
   /// with a label. probs (B T', H, J, K).
   Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
                                           index_t steps) {
-    const auto labels = unpooling_labels(dst, probs.extents()[2], probs.extents()[3]);
+    const auto labels = unpooling_slot_labels<T>(dst, probs.extents()[2], probs.extents()[3]);
     return label_kl_divergence(tape, probs, labels.target, static_cast<double>(labels.rows), steps);
   }
 
@@ -19461,61 +19552,6 @@ class PartTokenizer {
   }
 
  private:
-  // Slot labels as attention targets: rows that are distributions, zero rows elsewhere.
-  struct SlotLabels {
-    Tensor<T, dynamic_shape<4>> target;
-    index_t rows = 0;  // the rows that are distributions
-  };
-  // For the pooling, (B, 1, K, J): slot k's labels over the joints, for the slots each rig has
-  // among the first min(K, 8).
-  static SlotLabels pooling_labels(const SkeletonInputs& src, index_t K, index_t J) {
-    const index_t B = src.size(), slots = std::min<index_t>(K, part_slot_count);
-    SlotLabels l{Tensor<T, dynamic_shape<4>>({B, 1, K, J}), 0};
-    for (index_t b = 0; b < B; ++b)
-      for (index_t k = 0; k < slots; ++k) {
-        double total = 0;
-        for (index_t j = 0; j < J; ++j) total += src.part_labels(b, j, k);
-        if (total <= 1e-6) continue;  // the rig lacks this slot
-        ++l.rows;
-        for (index_t j = 0; j < J; ++j) l.target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
-      }
-    return l;
-  }
-  // For the inverse pooling, (B, 1, J, K): each real joint's label over the first min(K, 8) tokens.
-  static SlotLabels unpooling_labels(const SkeletonInputs& dst, index_t J, index_t K) {
-    const index_t B = dst.size(), slots = std::min<index_t>(K, part_slot_count);
-    SlotLabels l{Tensor<T, dynamic_shape<4>>({B, 1, J, K}), 0};
-    for (index_t b = 0; b < B; ++b)
-      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
-        double total = 0;
-        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
-        if (total <= 1e-6) continue;
-        ++l.rows;
-        for (index_t k = 0; k < slots; ++k) l.target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
-      }
-    return l;
-  }
-
-  // The mean over label rows of KL(label || p) = cross-entropy - entropy of the label, with p
-  // the attention (B T', H, A, C) averaged over heads and target (B, 1, A, C) the labels
-  // (`targets` rows that are distributions, zero rows elsewhere). The entropy is a constant
-  // (the gradient is the cross-entropy's), taken off so that the logged term reads 0 when
-  // the attention matches the labels: a slot's label spread over 4 joints alone is
-  // log 4 = 1.39 nats of cross-entropy that no attention can remove.
-  static Var<T, 0> label_kl_divergence(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
-                                       double targets, index_t steps) {
-    const auto e = target.extents();
-    auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
-    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
-    double entropy = 0;
-    for (index_t i = 0; i < target.size(); ++i) {
-      const double t = static_cast<double>(target.data()[i]);
-      if (t > 0) entropy -= t * std::log(t);
-    }
-    const double rows = std::max(targets, 1.0);
-    return ce * (T(-1) / static_cast<T>(rows * static_cast<double>(steps))) - static_cast<T>(entropy / rows);
-  }
-
   // The slot labels of skeletons s as an attention bias, one per skeleton shared by its
   // frames and heads: (B, H, K, J) for the pooling (parts over joints), or (B, H, J, K) for
   // the inverse pooling (joints_query: joints over parts); log(label + 0.1) for the first
@@ -19854,7 +19890,8 @@ SAMOR_EXTERN_TEMPLATE(class ClipCodec<float>);
 // ---- begin samor/generator.hpp ----
 // The MaskGIT generator over the tokenizer's codes: configuration, the masking schedule, the
 // built-in text encoder and precomputed text tables, the target rig's vector, the token
-// transformer, the masked base stage and residual stage, guided decoding and part editing.
+// transformer, batches of codes and their training noise, the masked base stage and residual
+// stage, guided decoding and part editing.
 
 // ---- begin samor/generator/generator_config.hpp ----
 // The MaskGIT generator's configuration (stage 2 of DESIGN.md): widths and depths of the
@@ -20279,28 +20316,9 @@ SAMOR_EXTERN_TEMPLATE(struct TokenTransformer<float>);
 
 }  // namespace samor::model
 // ---- end samor/generator/token_transformer.hpp ----
-// ---- begin samor/generator/mask_generator.hpp ----
-// The MaskGIT generator (stage 2 of DESIGN.md) over a tokenizer's codes: S steps x K part
-// tokens x Q residual layers per clip.
-//
-//   text:      the built-in TextEncoder (trained with the generator) or precomputed vectors
-//   skeleton:  SkeletonPool of the target rig
-//   base:      TokenTransformer over layer-0 codes with [MASK] tokens -> logits of layer 0
-//   residual:  TokenTransformer over the sum of the embeddings of layers 0 .. q-1 plus a layer
-//              embedding -> logits of layer q (as MoMask)
-//   retrieval: a motion embedding of layer-0 codes and a text embedding in one space,
-//              trained with InfoNCE (the evaluation's R-precision reads it)
-//
-// Training (losses): per sample a mask ratio cos(pi u / 2), u ~ U(0, 1), of the real tokens
-// (or, with part_mask_probability, whole part slots over a time range, as editing asks);
-// of the masked tokens 10% get a random code, 88% [MASK], the rest keep theirs;
-// cross-entropy on the masked positions; the residual stage learns a random layer
-// q in 1..Q-1 from the true lower layers; text and skeleton conditions are each replaced by
-// a learned null vector with probability 0.1 (classifier-free guidance).
+// ---- begin samor/generator/generator_batch.hpp ----
+// A batch of code sequences for the generator: codes, lengths, captions, text vectors, rigs.
 
-#include <algorithm>
-#include <cmath>
-#include <memory>
 #include <string>
 #include <vector>
 
@@ -20317,6 +20335,137 @@ struct GeneratorBatch {
   index_t size() const noexcept { return codes.extents()[0]; }
   index_t steps() const noexcept { return codes.extents()[1]; }
 };
+
+}  // namespace samor::model
+// ---- end samor/generator/generator_batch.hpp ----
+// ---- begin samor/generator/masking_noise.hpp ----
+// The generator's training noise for one batch (MaskGIT with MoMask's residual stage):
+//   - per sample, text and skeleton conditions each dropped with probability cond_dropout
+//     (classifier-free guidance);
+//   - per sample, the base-layer tokens to predict: a share cos(pi u / 2), u ~ U(0, 1), of its
+//     real tokens in random order (u = 0.5 for validation), or, with part_mask_probability,
+//     whole part slots over a time range, as editing asks; of those chosen tokens
+//     random_fraction get a random code, mask_fraction [MASK], the rest keep theirs (whole
+//     slots: all [MASK]);
+//   - per sample, the residual layer q in 1..Q-1 the residual stage learns (when it trains).
+// Drawn for the whole batch in one order from one generator, so every process of a
+// data-parallel job draws the same noise and takes its share.
+//
+//   auto noise = samor::model::draw_masking_noise(batch, cfg, training, rng);
+
+#include <algorithm>
+#include <cstdint>
+#include <vector>
+
+
+namespace samor::model {
+
+/// The noise of a batch of B samples, S steps, K parts (N = S K tokens per sample).
+struct MaskingNoise {
+  ConditionDrop drop;                          // per sample: its text / skeleton condition dropped
+  Tensor<std::uint8_t, dynamic_shape<2>> pad;  // (B, N) 1 = a step past the sample's length
+  Tensor<index_t, dynamic_shape<2>> base;      // (B, N) the true layer-0 codes
+  Tensor<index_t, dynamic_shape<2>> tokens;    // (B, N) base with the chosen tokens masked or replaced
+  Tensor<index_t, dynamic_shape<1>> targets;   // (B N) a chosen token's true code, -100 elsewhere
+  std::vector<index_t> masked;                 // per sample: how many tokens were chosen
+  std::vector<index_t> residual_layer;         // per sample: the layer in 1..Q-1 (0 without a residual stage)
+};
+
+/// Draws the noise of `batch` from `rng` (training: random shares; validation: half the
+/// tokens, no condition dropout), in the one order every process of a job repeats.
+inline MaskingNoise draw_masking_noise(const GeneratorBatch& batch, const GeneratorConfig& cfg, bool training, Rng& rng) {
+  const index_t B = batch.size(), S = batch.steps(), K = cfg.parts, Q = cfg.rvq_layers, N = S * K;
+  MaskingNoise noise;
+  noise.drop.text.resize(static_cast<std::size_t>(B));
+  noise.drop.skeleton.resize(static_cast<std::size_t>(B));
+  if (training)
+    for (index_t b = 0; b < B; ++b) {
+      noise.drop.text[static_cast<std::size_t>(b)] = rng.uniform() < cfg.cond_dropout;
+      noise.drop.skeleton[static_cast<std::size_t>(b)] = rng.uniform() < cfg.cond_dropout;
+    }
+  noise.pad = Tensor<std::uint8_t, dynamic_shape<2>>({B, N});
+  noise.base = Tensor<index_t, dynamic_shape<2>>({B, N});
+  for (index_t b = 0; b < B; ++b)
+    for (index_t n = 0; n < N; ++n) {
+      noise.pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
+      noise.base(b, n) = batch.codes(b, n / K, n % K, 0);
+    }
+  // Base stage: noise the layer-0 tokens.
+  noise.tokens = noise.base;
+  noise.targets = Tensor<index_t, dynamic_shape<1>>({B * N});
+  noise.targets.fill(-100);
+  noise.masked.assign(static_cast<std::size_t>(B), 0);
+  for (index_t b = 0; b < B; ++b) {
+    const index_t len = batch.lengths[static_cast<std::size_t>(b)], real = len * K;
+    std::vector<index_t> chosen;
+    const bool whole_parts = rng.uniform() < cfg.part_mask_probability;
+    if (whole_parts) {
+      // Whole part slots over a time range: what editing asks the model to fill in.
+      std::vector<bool> slot(static_cast<std::size_t>(K));
+      bool any = false;
+      for (auto&& s : slot) any = (s = rng.uniform() < 0.5) || any;
+      if (!any) slot[static_cast<std::size_t>(rng.below(static_cast<std::uint64_t>(K)))] = true;
+      index_t t0 = 0, t1 = len;
+      if (rng.uniform() < 0.5) {
+        t0 = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(len)));
+        t1 = t0 + 1 + static_cast<index_t>(rng.below(static_cast<std::uint64_t>(len - t0)));
+      }
+      for (index_t t = t0; t < t1; ++t)
+        for (index_t k = 0; k < K; ++k)
+          if (slot[static_cast<std::size_t>(k)]) chosen.push_back(t * K + k);
+    } else {
+      const index_t m = training ? training_mask_count(real, rng.uniform()) : training_mask_count(real, 0.5);
+      std::vector<index_t> perm(static_cast<std::size_t>(real));
+      for (index_t i = 0; i < real; ++i) perm[static_cast<std::size_t>(i)] = i;
+      for (index_t i = 0; i < m; ++i) {  // partial Fisher-Yates: the first m of a random order
+        const auto j = static_cast<std::size_t>(i + static_cast<index_t>(rng.below(static_cast<std::uint64_t>(real - i))));
+        std::swap(perm[static_cast<std::size_t>(i)], perm[j]);
+      }
+      chosen.assign(perm.begin(), perm.begin() + m);
+    }
+    for (index_t n : chosen) {
+      noise.targets(b * N + n) = noise.base(b, n);
+      ++noise.masked[static_cast<std::size_t>(b)];
+      const double r = whole_parts ? 0.5 : rng.uniform();
+      if (!whole_parts && r < cfg.random_fraction)
+        noise.tokens(b, n) = static_cast<index_t>(rng.below(static_cast<std::uint64_t>(cfg.codebook_size)));
+      else if (whole_parts || r < cfg.random_fraction + cfg.mask_fraction)
+        noise.tokens(b, n) = cfg.mask_id();
+    }
+  }
+  noise.residual_layer.assign(static_cast<std::size_t>(B), 0);
+  if (Q > 1 && cfg.residual_weight > 0)
+    for (auto& q : noise.residual_layer) q = 1 + static_cast<index_t>(rng.below(static_cast<std::uint64_t>(Q - 1)));
+  return noise;
+}
+
+}  // namespace samor::model
+// ---- end samor/generator/masking_noise.hpp ----
+// ---- begin samor/generator/mask_generator.hpp ----
+// The MaskGIT generator (stage 2 of DESIGN.md) over a tokenizer's codes: S steps x K part
+// tokens x Q residual layers per clip.
+//
+//   text:      the built-in TextEncoder (trained with the generator) or precomputed vectors
+//   skeleton:  SkeletonPool of the target rig
+//   base:      TokenTransformer over layer-0 codes with [MASK] tokens -> logits of layer 0
+//   residual:  TokenTransformer over the sum of the embeddings of layers 0 .. q-1 plus a layer
+//              embedding -> logits of layer q (as MoMask)
+//   retrieval: a motion embedding of layer-0 codes and a text embedding in one space,
+//              trained with InfoNCE (the evaluation's R-precision reads it)
+//
+// Training (losses): the masking noise of generator/masking_noise.hpp (masked or replaced
+// base tokens, whole part slots, a residual layer per sample, dropped conditions), then
+// cross-entropy on the masked positions, the residual stage's on layer q given the true lower
+// layers, and the retrieval term.
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+
+namespace samor::model {
 
 /// What one pass computed.
 template <class T>
@@ -20455,76 +20604,17 @@ class MaskGenerator {
     Collective& share = training ? job : single_process();
     const index_t B = batch.size(), S = batch.steps(), K = cfg_.parts, Q = cfg_.rvq_layers, N = S * K;
     check_batch(batch);
-    // The noise of the whole batch: condition dropout, masks, residual layers.
-    ConditionDrop all_drop;
-    all_drop.text.resize(static_cast<std::size_t>(B));
-    all_drop.skeleton.resize(static_cast<std::size_t>(B));
-    if (training)
-      for (index_t b = 0; b < B; ++b) {
-        all_drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
-        all_drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
-      }
-    Tensor<std::uint8_t, dynamic_shape<2>> all_pad({B, N});
-    Tensor<index_t, dynamic_shape<2>> all_base({B, N});
-    for (index_t b = 0; b < B; ++b)
-      for (index_t n = 0; n < N; ++n) {
-        all_pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
-        all_base(b, n) = batch.codes(b, n / K, n % K, 0);
-      }
-    // Base stage: noise the layer-0 tokens.
-    Tensor<index_t, dynamic_shape<2>> all_tokens = all_base;
-    Tensor<index_t, dynamic_shape<1>> all_targets({B * N});
-    all_targets.fill(-100);
-    std::vector<index_t> masked_of(static_cast<std::size_t>(B));  // base-stage targets per sample
-    for (index_t b = 0; b < B; ++b) {
-      const index_t len = batch.lengths[static_cast<std::size_t>(b)], real = len * K;
-      std::vector<index_t> chosen;
-      const bool whole_parts = rng_.uniform() < cfg_.part_mask_probability;
-      if (whole_parts) {
-        // Whole part slots over a time range: what editing asks the model to fill in.
-        std::vector<bool> slot(static_cast<std::size_t>(K));
-        bool any = false;
-        for (auto&& s : slot) any = (s = rng_.uniform() < 0.5) || any;
-        if (!any) slot[static_cast<std::size_t>(rng_.below(static_cast<std::uint64_t>(K)))] = true;
-        index_t t0 = 0, t1 = len;
-        if (rng_.uniform() < 0.5) {
-          t0 = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len)));
-          t1 = t0 + 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len - t0)));
-        }
-        for (index_t t = t0; t < t1; ++t)
-          for (index_t k = 0; k < K; ++k)
-            if (slot[static_cast<std::size_t>(k)]) chosen.push_back(t * K + k);
-      } else {
-        const index_t m = training ? training_mask_count(real, rng_.uniform()) : training_mask_count(real, 0.5);
-        std::vector<index_t> perm(static_cast<std::size_t>(real));
-        for (index_t i = 0; i < real; ++i) perm[static_cast<std::size_t>(i)] = i;
-        for (index_t i = 0; i < m; ++i) {  // partial Fisher-Yates: the first m of a random order
-          const auto j = static_cast<std::size_t>(i + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(real - i))));
-          std::swap(perm[static_cast<std::size_t>(i)], perm[j]);
-        }
-        chosen.assign(perm.begin(), perm.begin() + m);
-      }
-      for (index_t n : chosen) {
-        all_targets(b * N + n) = all_base(b, n);
-        ++masked_of[static_cast<std::size_t>(b)];
-        const double r = whole_parts ? 0.5 : rng_.uniform();
-        if (!whole_parts && r < cfg_.random_fraction)
-          all_tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
-        else if (whole_parts || r < cfg_.random_fraction + cfg_.mask_fraction)
-          all_tokens(b, n) = cfg_.mask_id();
-      }
-    }
+    // The noise of the whole batch (generator/masking_noise.hpp): condition dropout, masks,
+    // residual layers.
+    const MaskingNoise noise = draw_masking_noise(batch, cfg_, training, rng_);
     const bool residual_stage = Q > 1 && cfg_.residual_weight > 0;
-    std::vector<index_t> all_layer(static_cast<std::size_t>(B));
-    if (residual_stage)
-      for (auto& q : all_layer) q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
 
     // This process's samples [b0, b1) (all of them alone), with the whole batch's denominators.
     const auto [p0, p1] = share.part_of(static_cast<std::size_t>(B));
     const index_t b0 = static_cast<index_t>(p0), b1 = static_cast<index_t>(p1), Bp = b1 - b0;
     index_t masked = 0, masked_here = 0, real_tokens = 0, real_here = 0;
     for (index_t b = 0; b < B; ++b) {
-      const index_t m = masked_of[static_cast<std::size_t>(b)], r = batch.lengths[static_cast<std::size_t>(b)] * K;
+      const index_t m = noise.masked[static_cast<std::size_t>(b)], r = batch.lengths[static_cast<std::size_t>(b)] * K;
       masked += m;
       real_tokens += r;
       if (b >= b0 && b < b1) {
@@ -20539,12 +20629,12 @@ class MaskGenerator {
     auto text = text_vectors(tape, captions, text_rows);
     auto skel = skeleton_vectors(tape, whole ? batch.skeletons : data::slice_skeletons(batch.skeletons, b0, b1));
     ConditionDrop drop;
-    drop.text.assign(all_drop.text.begin() + b0, all_drop.text.begin() + b1);
-    drop.skeleton.assign(all_drop.skeleton.begin() + b0, all_drop.skeleton.begin() + b1);
-    const Tensor<std::uint8_t, dynamic_shape<2>> pad = whole ? all_pad : slice(all_pad, 0, b0, b1).eval();
-    const Tensor<index_t, dynamic_shape<2>> base_codes = whole ? all_base : slice(all_base, 0, b0, b1).eval();
-    const Tensor<index_t, dynamic_shape<2>> tokens = whole ? all_tokens : slice(all_tokens, 0, b0, b1).eval();
-    const Tensor<index_t, dynamic_shape<1>> targets = whole ? all_targets : slice(all_targets, 0, b0 * N, b1 * N).eval();
+    drop.text.assign(noise.drop.text.begin() + b0, noise.drop.text.begin() + b1);
+    drop.skeleton.assign(noise.drop.skeleton.begin() + b0, noise.drop.skeleton.begin() + b1);
+    const Tensor<std::uint8_t, dynamic_shape<2>> pad = whole ? noise.pad : slice(noise.pad, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> base_codes = whole ? noise.base : slice(noise.base, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> tokens = whole ? noise.tokens : slice(noise.tokens, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<1>> targets = whole ? noise.targets : slice(noise.targets, 0, b0 * N, b1 * N).eval();
     DropoutShare dropout_share(*this, b0, B - b1);  // the other processes' rows of every dropout mask
 
     GeneratorLosses<T> out;
@@ -20557,7 +20647,7 @@ class MaskGenerator {
     Var<T, 0> total = base_loss;
     if (residual_stage) {
       Tensor<index_t, dynamic_shape<3>> codes({Bp, N, Q});
-      const std::vector<index_t> layer(all_layer.begin() + b0, all_layer.begin() + b1);
+      const std::vector<index_t> layer(noise.residual_layer.begin() + b0, noise.residual_layer.begin() + b1);
       Tensor<index_t, dynamic_shape<1>> rt({Bp * N});
       rt.fill(-100);
       for (index_t b = 0; b < Bp; ++b) {

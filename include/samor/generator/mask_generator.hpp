@@ -11,12 +11,10 @@
 //   retrieval: a motion embedding of layer-0 codes and a text embedding in one space,
 //              trained with InfoNCE (the evaluation's R-precision reads it)
 //
-// Training (losses): per sample a mask ratio cos(pi u / 2), u ~ U(0, 1), of the real tokens
-// (or, with part_mask_probability, whole part slots over a time range, as editing asks);
-// of the masked tokens 10% get a random code, 88% [MASK], the rest keep theirs;
-// cross-entropy on the masked positions; the residual stage learns a random layer
-// q in 1..Q-1 from the true lower layers; text and skeleton conditions are each replaced by
-// a learned null vector with probability 0.1 (classifier-free guidance).
+// Training (losses): the masking noise of generator/masking_noise.hpp (masked or replaced
+// base tokens, whole part slots, a residual layer per sample, dropped conditions), then
+// cross-entropy on the masked positions, the residual stage's on layer q given the true lower
+// layers, and the retrieval term.
 
 #include <algorithm>
 #include <cmath>
@@ -28,8 +26,10 @@
 #include <samor/core/collective.hpp>
 #include <samor/core/random.hpp>
 #include <samor/data/batch.hpp>
+#include <samor/generator/generator_batch.hpp>
 #include <samor/generator/generator_config.hpp>
 #include <samor/generator/mask_schedule.hpp>
+#include <samor/generator/masking_noise.hpp>
 #include <samor/tokenizer/skeleton_inputs.hpp>
 #include <samor/generator/skeleton_pool.hpp>
 #include <samor/generator/text_encoder.hpp>
@@ -38,17 +38,6 @@
 #include <samor/core/compiled.hpp>
 
 namespace samor::model {
-
-/// A batch of code sequences for the generator.
-struct GeneratorBatch {
-  Tensor<index_t, dynamic_shape<4>> codes;  // (B, S, K, Q), padded steps hold code 0
-  std::vector<index_t> lengths;             // B real step counts (>= 1)
-  std::vector<std::string> captions;        // B
-  Tensor<float, dynamic_shape<2>> text;     // (B, E) precomputed sentence vectors; empty for the built-in encoder
-  SkeletonInputs skeletons;                 // B rigs
-  index_t size() const noexcept { return codes.extents()[0]; }
-  index_t steps() const noexcept { return codes.extents()[1]; }
-};
 
 /// What one pass computed.
 template <class T>
@@ -187,76 +176,17 @@ class MaskGenerator {
     Collective& share = training ? job : single_process();
     const index_t B = batch.size(), S = batch.steps(), K = cfg_.parts, Q = cfg_.rvq_layers, N = S * K;
     check_batch(batch);
-    // The noise of the whole batch: condition dropout, masks, residual layers.
-    ConditionDrop all_drop;
-    all_drop.text.resize(static_cast<std::size_t>(B));
-    all_drop.skeleton.resize(static_cast<std::size_t>(B));
-    if (training)
-      for (index_t b = 0; b < B; ++b) {
-        all_drop.text[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
-        all_drop.skeleton[static_cast<std::size_t>(b)] = rng_.uniform() < cfg_.cond_dropout;
-      }
-    Tensor<std::uint8_t, dynamic_shape<2>> all_pad({B, N});
-    Tensor<index_t, dynamic_shape<2>> all_base({B, N});
-    for (index_t b = 0; b < B; ++b)
-      for (index_t n = 0; n < N; ++n) {
-        all_pad(b, n) = n / K >= batch.lengths[static_cast<std::size_t>(b)] ? 1 : 0;
-        all_base(b, n) = batch.codes(b, n / K, n % K, 0);
-      }
-    // Base stage: noise the layer-0 tokens.
-    Tensor<index_t, dynamic_shape<2>> all_tokens = all_base;
-    Tensor<index_t, dynamic_shape<1>> all_targets({B * N});
-    all_targets.fill(-100);
-    std::vector<index_t> masked_of(static_cast<std::size_t>(B));  // base-stage targets per sample
-    for (index_t b = 0; b < B; ++b) {
-      const index_t len = batch.lengths[static_cast<std::size_t>(b)], real = len * K;
-      std::vector<index_t> chosen;
-      const bool whole_parts = rng_.uniform() < cfg_.part_mask_probability;
-      if (whole_parts) {
-        // Whole part slots over a time range: what editing asks the model to fill in.
-        std::vector<bool> slot(static_cast<std::size_t>(K));
-        bool any = false;
-        for (auto&& s : slot) any = (s = rng_.uniform() < 0.5) || any;
-        if (!any) slot[static_cast<std::size_t>(rng_.below(static_cast<std::uint64_t>(K)))] = true;
-        index_t t0 = 0, t1 = len;
-        if (rng_.uniform() < 0.5) {
-          t0 = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len)));
-          t1 = t0 + 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(len - t0)));
-        }
-        for (index_t t = t0; t < t1; ++t)
-          for (index_t k = 0; k < K; ++k)
-            if (slot[static_cast<std::size_t>(k)]) chosen.push_back(t * K + k);
-      } else {
-        const index_t m = training ? training_mask_count(real, rng_.uniform()) : training_mask_count(real, 0.5);
-        std::vector<index_t> perm(static_cast<std::size_t>(real));
-        for (index_t i = 0; i < real; ++i) perm[static_cast<std::size_t>(i)] = i;
-        for (index_t i = 0; i < m; ++i) {  // partial Fisher-Yates: the first m of a random order
-          const auto j = static_cast<std::size_t>(i + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(real - i))));
-          std::swap(perm[static_cast<std::size_t>(i)], perm[j]);
-        }
-        chosen.assign(perm.begin(), perm.begin() + m);
-      }
-      for (index_t n : chosen) {
-        all_targets(b * N + n) = all_base(b, n);
-        ++masked_of[static_cast<std::size_t>(b)];
-        const double r = whole_parts ? 0.5 : rng_.uniform();
-        if (!whole_parts && r < cfg_.random_fraction)
-          all_tokens(b, n) = static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(cfg_.codebook_size)));
-        else if (whole_parts || r < cfg_.random_fraction + cfg_.mask_fraction)
-          all_tokens(b, n) = cfg_.mask_id();
-      }
-    }
+    // The noise of the whole batch (generator/masking_noise.hpp): condition dropout, masks,
+    // residual layers.
+    const MaskingNoise noise = draw_masking_noise(batch, cfg_, training, rng_);
     const bool residual_stage = Q > 1 && cfg_.residual_weight > 0;
-    std::vector<index_t> all_layer(static_cast<std::size_t>(B));
-    if (residual_stage)
-      for (auto& q : all_layer) q = 1 + static_cast<index_t>(rng_.below(static_cast<std::uint64_t>(Q - 1)));
 
     // This process's samples [b0, b1) (all of them alone), with the whole batch's denominators.
     const auto [p0, p1] = share.part_of(static_cast<std::size_t>(B));
     const index_t b0 = static_cast<index_t>(p0), b1 = static_cast<index_t>(p1), Bp = b1 - b0;
     index_t masked = 0, masked_here = 0, real_tokens = 0, real_here = 0;
     for (index_t b = 0; b < B; ++b) {
-      const index_t m = masked_of[static_cast<std::size_t>(b)], r = batch.lengths[static_cast<std::size_t>(b)] * K;
+      const index_t m = noise.masked[static_cast<std::size_t>(b)], r = batch.lengths[static_cast<std::size_t>(b)] * K;
       masked += m;
       real_tokens += r;
       if (b >= b0 && b < b1) {
@@ -271,12 +201,12 @@ class MaskGenerator {
     auto text = text_vectors(tape, captions, text_rows);
     auto skel = skeleton_vectors(tape, whole ? batch.skeletons : data::slice_skeletons(batch.skeletons, b0, b1));
     ConditionDrop drop;
-    drop.text.assign(all_drop.text.begin() + b0, all_drop.text.begin() + b1);
-    drop.skeleton.assign(all_drop.skeleton.begin() + b0, all_drop.skeleton.begin() + b1);
-    const Tensor<std::uint8_t, dynamic_shape<2>> pad = whole ? all_pad : slice(all_pad, 0, b0, b1).eval();
-    const Tensor<index_t, dynamic_shape<2>> base_codes = whole ? all_base : slice(all_base, 0, b0, b1).eval();
-    const Tensor<index_t, dynamic_shape<2>> tokens = whole ? all_tokens : slice(all_tokens, 0, b0, b1).eval();
-    const Tensor<index_t, dynamic_shape<1>> targets = whole ? all_targets : slice(all_targets, 0, b0 * N, b1 * N).eval();
+    drop.text.assign(noise.drop.text.begin() + b0, noise.drop.text.begin() + b1);
+    drop.skeleton.assign(noise.drop.skeleton.begin() + b0, noise.drop.skeleton.begin() + b1);
+    const Tensor<std::uint8_t, dynamic_shape<2>> pad = whole ? noise.pad : slice(noise.pad, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> base_codes = whole ? noise.base : slice(noise.base, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<2>> tokens = whole ? noise.tokens : slice(noise.tokens, 0, b0, b1).eval();
+    const Tensor<index_t, dynamic_shape<1>> targets = whole ? noise.targets : slice(noise.targets, 0, b0 * N, b1 * N).eval();
     DropoutShare dropout_share(*this, b0, B - b1);  // the other processes' rows of every dropout mask
 
     GeneratorLosses<T> out;
@@ -289,7 +219,7 @@ class MaskGenerator {
     Var<T, 0> total = base_loss;
     if (residual_stage) {
       Tensor<index_t, dynamic_shape<3>> codes({Bp, N, Q});
-      const std::vector<index_t> layer(all_layer.begin() + b0, all_layer.begin() + b1);
+      const std::vector<index_t> layer(noise.residual_layer.begin() + b0, noise.residual_layer.begin() + b1);
       Tensor<index_t, dynamic_shape<1>> rt({Bp * N});
       rt.fill(-100);
       for (index_t b = 0; b < Bp; ++b) {

@@ -39,6 +39,7 @@
 #include <samor/tokenizer/token_projection.hpp>
 #include <samor/tokenizer/tokenizer_decoder.hpp>
 #include <samor/tokenizer/tokenizer_encoder.hpp>
+#include <samor/tokenizer/tokenizer_losses.hpp>
 #include <samor/tokenizer/trajectory_loss.hpp>
 #include <samor/nn/attention.hpp>
 #include <samor/nn/layers.hpp>
@@ -46,15 +47,6 @@
 #include <samor/core/compiled.hpp>
 
 namespace samor::model {
-
-/// The loss terms of one forward pass (values for logging; `total` to back-propagate).
-template <class T>
-struct TokenizerLosses {
-  Var<T, 0> total;
-  Var<T, 4> prediction;  // (B, T, J, 13) normalized features decoded on the batch's own rigs
-  double reconstruction = 0, position = 0, velocity = 0, trajectory = 0, commitment = 0, attention = 0, decoder_attention = 0;
-  QuantizeStats quantizer;
-};
 
 /// What the encoder hands to the quantizer.
 template <class T>
@@ -198,8 +190,8 @@ class PartTokenizer {
     // the inverse pooling, over the whole batch (the job's).
     const bool supervise = cfg_.attention_supervision > 0 && supervise_parts;
     const bool supervise_decoder = cfg_.decoder_attention_supervision > 0 && supervise_parts;
-    const SlotLabels pool_labels = supervise ? pooling_labels(src, cfg_.parts, J) : SlotLabels{};
-    const SlotLabels unpool_labels = supervise_decoder ? unpooling_labels(src, J, cfg_.parts) : SlotLabels{};
+    const SlotLabels<T> pool_labels = supervise ? pooling_slot_labels<T>(src, cfg_.parts, J) : SlotLabels<T>{};
+    const SlotLabels<T> unpool_labels = supervise_decoder ? unpooling_slot_labels<T>(src, J, cfg_.parts) : SlotLabels<T>{};
     double totals[4] = {static_cast<double>(real_count), static_cast<double>(B), static_cast<double>(pool_labels.rows),
                         static_cast<double>(unpool_labels.rows)};
     if (share.size() > 1) share.sum(totals, 4);
@@ -210,20 +202,8 @@ class PartTokenizer {
     Var<T, 0> total = rec;
     out.reconstruction = rec.item();
     if (cfg_.position_weight > 0) {
-      // Root-relative joint positions in normalized units (feature dims 0..2 of non-root rows).
-      Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
-      for (int a = 0; a < 3; ++a) {
-        sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
-        mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
-      }
-      auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
-      auto mb = tape.constant(body);                          // (B, 1, J, 1)
-      auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;  // (B, T, J, 3)
-      auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;
       const T body_fill = static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
-      auto pos = smooth_l1_loss(pp, tp, T(0.02)) * body_fill;
-      auto vel = smooth_l1_loss(slice(pp, 1, 1, Tn) - slice(pp, 1, 0, Tn - 1), slice(tp, 1, 1, Tn) - slice(tp, 1, 0, Tn - 1),
-                                T(0.02)) * (body_fill * T(4));
+      auto [pos, vel] = joint_position_losses(tape, pred, x, body, stats, body_fill);
       out.position = pos.item();
       out.velocity = vel.item();
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
@@ -254,7 +234,7 @@ class PartTokenizer {
   /// k < min(K, 8) and the slots each rig has, less the labels' entropy (so the KL
   /// divergence: 0 when the attention matches). probs (B T', H, K, J).
   Var<T, 0> attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& src, index_t steps) {
-    const auto labels = pooling_labels(src, probs.extents()[2], probs.extents()[3]);
+    const auto labels = pooling_slot_labels<T>(src, probs.extents()[2], probs.extents()[3]);
     return label_kl_divergence(tape, probs, labels.target, static_cast<double>(labels.rows), steps);
   }
 
@@ -264,7 +244,7 @@ class PartTokenizer {
   /// with a label. probs (B T', H, J, K).
   Var<T, 0> decoder_attention_supervision(Tape<T>& tape, const Var<T, 4>& probs, const SkeletonInputs& dst,
                                           index_t steps) {
-    const auto labels = unpooling_labels(dst, probs.extents()[2], probs.extents()[3]);
+    const auto labels = unpooling_slot_labels<T>(dst, probs.extents()[2], probs.extents()[3]);
     return label_kl_divergence(tape, probs, labels.target, static_cast<double>(labels.rows), steps);
   }
 
@@ -348,61 +328,6 @@ class PartTokenizer {
   }
 
  private:
-  // Slot labels as attention targets: rows that are distributions, zero rows elsewhere.
-  struct SlotLabels {
-    Tensor<T, dynamic_shape<4>> target;
-    index_t rows = 0;  // the rows that are distributions
-  };
-  // For the pooling, (B, 1, K, J): slot k's labels over the joints, for the slots each rig has
-  // among the first min(K, 8).
-  static SlotLabels pooling_labels(const SkeletonInputs& src, index_t K, index_t J) {
-    const index_t B = src.size(), slots = std::min<index_t>(K, part_slot_count);
-    SlotLabels l{Tensor<T, dynamic_shape<4>>({B, 1, K, J}), 0};
-    for (index_t b = 0; b < B; ++b)
-      for (index_t k = 0; k < slots; ++k) {
-        double total = 0;
-        for (index_t j = 0; j < J; ++j) total += src.part_labels(b, j, k);
-        if (total <= 1e-6) continue;  // the rig lacks this slot
-        ++l.rows;
-        for (index_t j = 0; j < J; ++j) l.target(b, 0, k, j) = static_cast<T>(src.part_labels(b, j, k) / total);
-      }
-    return l;
-  }
-  // For the inverse pooling, (B, 1, J, K): each real joint's label over the first min(K, 8) tokens.
-  static SlotLabels unpooling_labels(const SkeletonInputs& dst, index_t J, index_t K) {
-    const index_t B = dst.size(), slots = std::min<index_t>(K, part_slot_count);
-    SlotLabels l{Tensor<T, dynamic_shape<4>>({B, 1, J, K}), 0};
-    for (index_t b = 0; b < B; ++b)
-      for (index_t j = 0; j < dst.joint_counts[static_cast<std::size_t>(b)]; ++j) {
-        double total = 0;
-        for (index_t k = 0; k < slots; ++k) total += dst.part_labels(b, j, k);
-        if (total <= 1e-6) continue;
-        ++l.rows;
-        for (index_t k = 0; k < slots; ++k) l.target(b, 0, j, k) = static_cast<T>(dst.part_labels(b, j, k) / total);
-      }
-    return l;
-  }
-
-  // The mean over label rows of KL(label || p) = cross-entropy - entropy of the label, with p
-  // the attention (B T', H, A, C) averaged over heads and target (B, 1, A, C) the labels
-  // (`targets` rows that are distributions, zero rows elsewhere). The entropy is a constant
-  // (the gradient is the cross-entropy's), taken off so that the logged term reads 0 when
-  // the attention matches the labels: a slot's label spread over 4 joints alone is
-  // log 4 = 1.39 nats of cross-entropy that no attention can remove.
-  static Var<T, 0> label_kl_divergence(Tape<T>& tape, const Var<T, 4>& probs, const Tensor<T, dynamic_shape<4>>& target,
-                                       double targets, index_t steps) {
-    const auto e = target.extents();
-    auto p = reshape(mean(probs, 1), extents_t<4>{e[0], steps, e[2], e[3]});  // (B, T', A, C)
-    auto ce = sum(log(p + T(1e-6)) * tape.constant(target));
-    double entropy = 0;
-    for (index_t i = 0; i < target.size(); ++i) {
-      const double t = static_cast<double>(target.data()[i]);
-      if (t > 0) entropy -= t * std::log(t);
-    }
-    const double rows = std::max(targets, 1.0);
-    return ce * (T(-1) / static_cast<T>(rows * static_cast<double>(steps))) - static_cast<T>(entropy / rows);
-  }
-
   // The slot labels of skeletons s as an attention bias, one per skeleton shared by its
   // frames and heads: (B, H, K, J) for the pooling (parts over joints), or (B, H, J, K) for
   // the inverse pooling (joints_query: joints over parts); log(label + 0.1) for the first
