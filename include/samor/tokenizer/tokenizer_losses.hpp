@@ -19,6 +19,7 @@
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/tokenizer/rvq.hpp>
 #include <samor/tokenizer/skeleton_inputs.hpp>
+#include <samor/tokenizer/trajectory_loss.hpp>
 
 namespace samor::model {
 
@@ -99,12 +100,9 @@ std::pair<Var<T, 0>, Var<T, 0>> joint_position_losses(Tape<T>& tape, const Var<T
                                                       const Tensor<T, dynamic_shape<4>>& body,
                                                       const data::FeatureStats& stats, T fill) {
   const index_t Tn = x.extents()[1];
-  Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
-  for (int a = 0; a < 3; ++a) {
-    sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
-    mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
-  }
-  auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
+  const auto scale = joint_position_scale(tape, stats);  // (std (3), mean (3)); plain names: clang 14 cannot capture bindings
+  const Var<T, 1>& sdv = scale.first;
+  const Var<T, 1>& muv = scale.second;
   auto mb = tape.constant(body);                          // (B, 1, J, 1)
   auto pp = (slice(pred, 3, 0, 3) * sdv + muv) * mb;      // (B, T, J, 3)
   auto tp = (slice(x, 3, 0, 3) * sdv + muv) * mb;

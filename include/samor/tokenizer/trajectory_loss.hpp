@@ -5,6 +5,7 @@
 //
 //   auto l = samor::model::trajectory_loss(tape, pred, x, body, stats);  // pred, x (B, T, J, 13)
 
+#include <utility>
 #include <vector>
 
 #include <samor/autograd/elementwise_ops.hpp>
@@ -14,6 +15,18 @@
 #include <samor/data/stats.hpp>
 
 namespace samor::model {
+
+/// The normalization of the root-relative joint positions (feature dims 0..2) as constants:
+/// (std (3), mean (3)); x * std + mean are positions in normalized units.
+template <class T>
+std::pair<Var<T, 1>, Var<T, 1>> joint_position_scale(Tape<T>& tape, const data::FeatureStats& stats) {
+  Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
+  for (int a = 0; a < 3; ++a) {
+    sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
+    mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
+  }
+  return {tape.constant(sd), tape.constant(mu)};
+}
 
 /// Joint positions in the frame of the window's first frame, as decode_features builds
 /// them: the root's facing changes and velocities integrated from the window's start, each
@@ -31,12 +44,9 @@ Var<T, 0> trajectory_loss(Tape<T>& tape, const Var<T, 4>& pred, const Var<T, 4>&
   for (index_t s = 0; s < Tn; ++s)
     for (index_t t = s + 1; t < Tn; ++t) upper(s, t) = T(1);
   auto up = tape.constant(upper);  // (T, T)
-  Tensor<T, dynamic_shape<1>> sd({3}), mu({3});
-  for (int a = 0; a < 3; ++a) {
-    sd(a) = static_cast<T>(stats.joint_std[static_cast<std::size_t>(a)]);
-    mu(a) = static_cast<T>(stats.joint_mean[static_cast<std::size_t>(a)]);
-  }
-  auto sdv = tape.constant(sd), muv = tape.constant(mu);  // (3)
+  const auto scale = joint_position_scale(tape, stats);  // (std (3), mean (3)); plain names: clang 14 cannot capture bindings
+  const Var<T, 1>& sdv = scale.first;
+  const Var<T, 1>& muv = scale.second;
   auto mb = tape.constant(body);                          // (B, 1, J, 1)
   auto denorm_root = [&](const Var<T, 4>& f, int dim) {    // (B, T, 1, 1) in feature units
     const auto k = static_cast<std::size_t>(dim);
