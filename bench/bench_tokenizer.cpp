@@ -11,6 +11,8 @@
 //                            zero_grad, losses(training = true), backward(total),
 //                            clip_grad_norm, Adam step (and tape.clear()).
 //   tokenizer/encode_decode  inference on the same batch: encode_codes + decode_codes.
+// Each at 1 and 2 threads, and with the products at fp32 (bf16:0) and bf16 (bf16:1,
+// core/precision.hpp; skipped where the CPU has no AVX512-BF16).
 //
 // The batch: procedural zoo clips (data::zoo_clips) with at most 24 joints and at least 64
 // frames, one 64-frame window per clip (24-joint rigs first), padded to exactly 24 joints,
@@ -240,6 +242,11 @@ Fixture& growth_fixture(index_t J, index_t T, index_t B) {
   return *f;
 }
 
+// The second argument: 1 runs the products at bf16 (core/precision.hpp), 0 at fp32.
+samor::MatmulPrecision precision_arg(const benchmark::State& state) {
+  return state.range(1) ? samor::MatmulPrecision::bf16 : samor::MatmulPrecision::fp32;
+}
+
 void set_counters(benchmark::State& state, const Fixture& fx, double flops, double params) {
   state.counters["FLOP"] = flops;
   state.counters["FLOP/s"] = benchmark::Counter(flops, benchmark::Counter::kIsIterationInvariantRate);
@@ -285,6 +292,8 @@ void train_step_of(benchmark::State& state, Fixture& fx) {
 void BM_train_step(benchmark::State& state, const char* config) {
   samor::retain_freed_memory();
   samor::set_num_threads(static_cast<int>(state.range(0)));
+  const samor::MatmulPrecisionScope precision(precision_arg(state));
+  if (state.range(1) && !samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
   train_step_of(state, fixture(config));
 }
 
@@ -318,6 +327,8 @@ void encode_decode_of(benchmark::State& state, Fixture& fx) {
 void BM_encode_decode(benchmark::State& state, const char* config) {
   samor::retain_freed_memory();
   samor::set_num_threads(static_cast<int>(state.range(0)));
+  const samor::MatmulPrecisionScope precision(precision_arg(state));
+  if (state.range(1) && !samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
   encode_decode_of(state, fixture(config));
 }
 
@@ -332,7 +343,8 @@ void BM_encode_decode_growth(benchmark::State& state) {
 
 // reference: DESIGN.md's configuration (names as before); small: the main job's.
 #define SAMOR_TOKENIZER_BENCH(fn, config, name) \
-  BENCHMARK_CAPTURE(fn, config, #config)->Name(name)->ArgName("threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+  BENCHMARK_CAPTURE(fn, config, #config)->Name(name)->ArgNames({"threads", "bf16"})->ArgsProduct({{1, 2}, {0, 1}}) \
+      ->Unit(benchmark::kMillisecond)->UseRealTime();
 SAMOR_TOKENIZER_BENCH(BM_train_step, reference, "tokenizer/train_step")
 SAMOR_TOKENIZER_BENCH(BM_encode_decode, reference, "tokenizer/encode_decode")
 SAMOR_TOKENIZER_BENCH(BM_train_step, small, "tokenizer_small/train_step")

@@ -117,9 +117,47 @@ inline CLI::Validator finite_positive(double hi = 1e12) {
 // Worker threads: 1 up to a sane multiple of the machine's cores.
 inline int max_threads() { return std::max(64, 4 * static_cast<int>(std::thread::hardware_concurrency())); }
 
+// How a command computes: --threads and --precision (the float products' precision,
+// core/precision.hpp). A training run records the precision it trains at in its checkpoint
+// (TrainingLoop::run_state); --resume without --precision continues at that one.
+struct ComputeOptions {
+  int threads = 0;        // 0: all cores
+  std::string precision;  // empty: fp32, or a resumed run's own
+
+  // Sets the thread count and the precision (empty: `fallback`), saying on stderr when bf16 was
+  // asked for on a CPU without AVX512-BF16 (the products then stay fp32).
+  void apply(const std::string& command, const std::string& fallback = "fp32") const {
+    if (threads > 0) set_num_threads(threads);
+    const auto p = parse_matmul_precision(precision.empty() ? fallback : precision);
+    set_matmul_precision(p);
+    if (p == MatmulPrecision::bf16)
+      std::fprintf(stderr, bf16_matmul_supported() ? "%s: matrix products at bf16 (bfloat16 inputs, float sums)\n"
+                                                   : "%s: this CPU has no AVX512-BF16; the products run at fp32\n",
+                   command.c_str());
+  }
+  // A training command: a resumed run continues at the precision its checkpoint (`prefix`.
+  // matmul_precision) trained at unless --precision says otherwise (said on stderr).
+  void apply_to_run(const std::string& command, bool resume, const fs::path& ckpt, const std::string& prefix) const {
+    std::string stored;
+    if (resume && fs::exists(ckpt)) {
+      const auto meta = io::SafetensorsFile::open(ckpt).metadata();
+      const auto it = meta.find(prefix + ".matmul_precision");
+      if (it != meta.end()) stored = it->second;
+    }
+    if (!stored.empty() && !precision.empty() && precision != stored)
+      std::fprintf(stderr, "%s: the run trained at %s; continuing at %s (not the steps it would have taken)\n", command.c_str(),
+                   stored.c_str(), precision.c_str());
+    apply(command, stored.empty() ? "fp32" : stored);
+  }
+};
+
 // Options several commands share, each registered here once.
-inline void add_threads_option(CLI::App* a, int& threads) {
-  a->add_option("--threads", threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
+inline void add_compute_options(CLI::App* a, ComputeOptions& c) {
+  a->add_option("--threads", c.threads, "Worker threads (default: all cores)")->check(CLI::Range(1, max_threads()));
+  a->add_option("--precision", c.precision,
+                "Precision of the matrix products: fp32 (the default; a resumed run: its own) or bf16 (bfloat16 inputs, float "
+                "sums, float weights and everything else; through AVX512-BF16 where the CPU has it, fp32 elsewhere)")
+      ->check(CLI::IsMember({"fp32", "bf16"}));
 }
 inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenient", lenient, kLenientHelp); }
 inline void add_no_ground_flag(CLI::App* a, bool& no_ground) {

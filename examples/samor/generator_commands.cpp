@@ -38,7 +38,7 @@ struct GeneratorCommands {
     return s;
   }();
   TrainingRun run;  // train-generator and train-evaluator
-  int threads = 0;
+  ComputeOptions compute;
   // generate / edit / eval
   std::string generator, text, target, source, parts = "hind_left,hind_right", out_file, render, view;
   double seconds = 4, from = 0, to = -1;
@@ -72,9 +72,9 @@ Generator load_generator(const GeneratorCommands& c, const std::string& who) {
 
 int cmd_train(GeneratorCommands& c) {
   c.run.default_length(5);
-  if (c.threads > 0) set_num_threads(c.threads);
   samor::retain_freed_memory();
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors";
+  c.compute.apply_to_run("samor train-generator", c.run.resume, ckpt, "generator");
   // A data-parallel job (mpirun): every process encodes the same clips and trains its share of
   // each batch; process 0 alone writes the run directory and prints.
   Collective& world = job();
@@ -219,7 +219,7 @@ int cmd_export(GeneratorCommands& c) {
 int cmd_generate(GeneratorCommands& c, bool edit) {
   const std::string who = edit ? "samor edit" : "samor generate";
   check_outputs(who, {c.out_file, c.render, c.view}, {c.source, c.target});
-  if (c.threads > 0) set_num_threads(c.threads);
+  c.compute.apply(who);
   c.gen.validate();
   auto gen = load_generator(c, who);
   auto& tok = gen.tokenizer();
@@ -287,9 +287,9 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
 // validation.csv and accuracy.png.
 int cmd_train_evaluator(GeneratorCommands& c) {
   c.run.default_length(5, 4000);
-  if (c.threads > 0) set_num_threads(c.threads);
   const std::string who = "samor train-evaluator";
   const fs::path run(c.out), ckpt = run / "checkpoint.safetensors", shipped = run / "evaluator.safetensors";
+  c.compute.apply_to_run(who, c.run.resume, ckpt, "evaluator");
   fs::create_directories(run);
   clean_run_directory(run, who);
   c.run.check_checkpoint(ckpt, who);
@@ -392,7 +392,7 @@ std::unique_ptr<eval::MotionTextEvaluator<float>> load_evaluator_for(const Gener
 }
 
 int cmd_eval(GeneratorCommands& c) {
-  if (c.threads > 0) set_num_threads(c.threads);
+  c.compute.apply("samor eval-generator");
   auto generator = load_generator(c, "samor eval-generator");
   fs::path evaluator_file;
   auto evaluator = load_evaluator_for(c, evaluator_file);
@@ -611,7 +611,7 @@ void add_sampling_options(CLI::App* a, GeneratorCommands& c) {
   a->add_option("--seed", c.gen.seed, "Sampling seed")->capture_default_str();
   a->add_option("--tokenizer", c.tokenizer, "Tokenizer run directory (default: the one the generator was trained on)");
   a->add_option("--text-embeddings", c.text_table, "Precomputed text table (default: the one the generator was trained with)");
-  add_threads_option(a, c.threads);
+  add_compute_options(a, c.compute);
   add_lenient_flag(a, c.lenient);
 }
 
@@ -627,7 +627,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   add_training_run_options(t, c->run, {"GEN_DIR", "default 5 when --steps is not given", "data, initialization and noise"});
   t->add_option("--text-embeddings", c->text_table,
                 "Precomputed sentence vectors (safetensors: 'embeddings' (N, E), metadata 'captions') instead of the built-in encoder");
-  add_threads_option(t, c->threads);
+  add_compute_options(t, c->compute);
   add_lenient_flag(t, c->clips.lenient);
 
   auto* g = c->generate = app.add_subcommand("generate", "Text to motion on any rig: a clip of TARGET's skeleton doing TEXT");
@@ -675,7 +675,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   te->add_option("--config", c->evaluator_config, "tiny or small")->capture_default_str();
   add_clip_source_options(te, c->evaluator_clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
   add_training_run_options(te, c->run, {"EVAL_DIR", "default 4000 steps when neither this nor --steps is given", "data and initialization"});
-  add_threads_option(te, c->threads);
+  add_compute_options(te, c->compute);
   add_lenient_flag(te, c->evaluator_clips.lenient);
 
   auto* x = c->export_ = app.add_subcommand("export-generator", "Write a trained generator in its shipped form (weights only)");

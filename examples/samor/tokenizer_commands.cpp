@@ -47,7 +47,7 @@ struct ModelCommands {
   std::string anchor_pose;               // empty: the configuration's
   double root_augmentation = -1;         // -1: the configuration's
   std::string init_from;                 // fine-tuning: the model whose weights the run starts from
-  int threads = 0;
+  ComputeOptions compute;
   // eval and friends
   std::string model;
   std::vector<std::string> inputs;
@@ -91,7 +91,7 @@ int cmd_train(ModelCommands& c) {
   }
   const fs::path ckpt = run / "checkpoint.safetensors";
   c.run.check_checkpoint(ckpt, "samor train");
-  if (c.threads > 0) set_num_threads(c.threads);
+  c.compute.apply_to_run("samor train", c.run.resume, ckpt, "tokenizer");
   samor::retain_freed_memory();
 
   auto cfg = model::TokenizerConfig::named(c.config);
@@ -193,7 +193,7 @@ int cmd_train(ModelCommands& c) {
 // ---------------------------------------------------------------------------------------------
 
 int cmd_eval(ModelCommands& c) {
-  if (c.threads > 0) set_num_threads(c.threads);
+  c.compute.apply("samor eval");
   samor::retain_freed_memory();
   const fs::path model_file = model_or_shipped(c.model, "tokenizer.safetensors", "samor eval");
   auto tokenizer = Tokenizer::load(model_file);
@@ -415,7 +415,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
                 "exported tokenizer; same architecture) with a fresh optimizer and this run's schedule");
   t->add_flag("--slot-prior", c->slot_prior,
               "Add the slot labels, log(label + 0.1), to the pooling and inverse-pooling attention logits");
-  add_threads_option(t, c->threads);
+  add_compute_options(t, c->compute);
   add_lenient_flag(t, c->clips.lenient);
 
   auto* e = c->eval = app.add_subcommand("eval", "Reconstruction and round-trip errors of BVH files through a trained model");
@@ -423,7 +423,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   e->add_option("inputs", c->inputs, "BVH files or directories")->required();
   e->add_flag("--json", c->json, "Print JSON (files[], skipped[], mean)");
   add_lenient_flag(e, c->lenient);
-  add_threads_option(e, c->threads);
+  add_compute_options(e, c->compute);
 
   auto* r = c->reconstruct = app.add_subcommand("reconstruct", "Encode a BVH file and decode it on its own skeleton");
   r->add_option("--model", c->model, kModelHelp);

@@ -9,6 +9,7 @@
 #include <samor/core/shape.hpp>
 #include <samor/core/storage.hpp>
 #include <samor/core/threads.hpp>
+#include <samor/core/precision.hpp>
 #include <samor/core/collective.hpp>
 #include <samor/core/simd.hpp>
 #include <samor/core/functors.hpp>

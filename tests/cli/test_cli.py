@@ -9,6 +9,7 @@
 #   test_cli.py SAMOR_BINARY MODEL_DIR
 import json
 import os
+import struct
 import subprocess
 import sys
 import tempfile
@@ -121,6 +122,26 @@ with tempfile.TemporaryDirectory() as tmp:
     check(p.returncode != 0 and "another architecture" in p.stderr and "d_model" in p.stderr
           and not os.path.exists(os.path.join(tmp, "ft_small", "checkpoint.safetensors")),
           "--init-from a model of another architecture is refused, naming the fields")
+
+    # --precision bf16: the products at bfloat16 (fp32 where the CPU lacks AVX512-BF16, said); the
+    # checkpoint records what ran, a resume without --precision continues at it, another is said.
+    pr = os.path.join(tmp, "bf16")
+    p = run("train", "--out", pr, "--config", "tiny", "--zoo-clips", "16", "--steps", "4", "--threads", "1",
+            "--precision", "bf16", "--stop-at", "2")
+    ran = "fp32" if "no AVX512-BF16" in p.stderr else "bf16"
+    with open(os.path.join(pr, "checkpoint.safetensors"), "rb") as f:
+        n = struct.unpack("<Q", f.read(8))[0]
+        meta = json.loads(f.read(n))["__metadata__"]
+    check(p.returncode == 0 and meta.get("tokenizer.matmul_precision") == ran,
+          f"train --precision bf16 ran at {ran} and its checkpoint says {meta.get('tokenizer.matmul_precision')}")
+    p = run("train", "--out", pr, "--config", "tiny", "--zoo-clips", "16", "--threads", "1", "--precision", "fp32",
+            "--resume")
+    check(p.returncode == 0 and (ran == "fp32" or "the run trained at bf16; continuing at fp32" in p.stderr),
+          "resuming a bf16 run at fp32 says so")
+    p = run("train", "--out", os.path.join(tmp, "fp16"), "--config", "tiny", "--steps", "1", "--precision", "fp16",
+            expect=None)
+    check(p.returncode != 0 and "fp16" in p.stderr and not os.path.exists(os.path.join(tmp, "fp16")),
+          "--precision fp16 is refused before anything is written")
 
     # No model anywhere: a clear error, nothing written.
     out = os.path.join(tmp, "none.bvh")

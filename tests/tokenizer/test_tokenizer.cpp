@@ -585,6 +585,47 @@ TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a cl
   CHECK(after.nmpjpe < before.nmpjpe / 2);
 }
 
+TEST_CASE("trainer: bf16 and fp32 runs of one seed end within a stated margin", "[tokenizer][precision]") {
+  if (!bf16_matmul_supported()) {
+    WARN("this CPU has no AVX512-BF16: bf16 training runs at fp32 here (core tests check that)");
+    return;
+  }
+  auto cfg = model::TokenizerConfig::named("tiny");
+  const auto d = tiny_data(40, 21);
+  constexpr int steps = 150;
+  // The mean position loss of the last 20 steps, the validation nMPJPE and the first step's loss.
+  struct Run {
+    double first = 0, last = 0, nmpjpe = 0;
+  };
+  auto train = [&](MatmulPrecision p) {
+    const MatmulPrecisionScope scope(p);
+    model::TokenizerTrainer t(cfg, d, 3, steps);
+    Run r;
+    for (int i = 0; i < steps; ++i) {
+      const auto s = t.step();
+      REQUIRE(std::isfinite(s.total));
+      if (i == 0) r.first = s.total;
+      if (i >= steps - 20) r.last += s.position / 20;
+    }
+    r.nmpjpe = t.validate().nmpjpe;
+    // The checkpoint records what the products ran at (a resumed `samor train` continues at it).
+    const auto path = std::filesystem::temp_directory_path() /
+                      ("samor_precision_" + std::to_string(::getpid()) + std::string(to_string(p)) + ".safetensors");
+    t.save(path);
+    CHECK(io::SafetensorsFile::open(path).metadata().at("tokenizer.matmul_precision") == to_string(p));
+    std::filesystem::remove(path);
+    return r;
+  };
+  const Run fp32 = train(MatmulPrecision::fp32), bf16 = train(MatmulPrecision::bf16);
+  INFO("position loss of the last 20 steps: fp32 " << fp32.last << ", bf16 " << bf16.last << "; validation nMPJPE: fp32 "
+                                                   << fp32.nmpjpe << ", bf16 " << bf16.nmpjpe);
+  CHECK(bf16.first != fp32.first);  // the products really ran at bf16
+  CHECK(std::abs(bf16.first - fp32.first) < 1e-2 * fp32.first);
+  // The margin: within 10 % of the fp32 run's loss and validation error after 150 steps.
+  CHECK(std::abs(bf16.last - fp32.last) < 0.10 * fp32.last);
+  CHECK(std::abs(bf16.nmpjpe - fp32.nmpjpe) < 0.10 * fp32.nmpjpe);
+}
+
 TEST_CASE("attention supervision makes the pooling attention follow the part slots", "[tokenizer][long]") {
   const auto d = tiny_data(60, 4);
   auto run = [&](double lambda) {

@@ -3,8 +3,9 @@
 // matmul(a, b): (..., M, K) x (..., K, N) -> (..., M, N), written straight into the
 // destination: float products on AVX-512 targets through samor's blocked kernel
 // (core/detail/sgemm_avx512.hpp), small products through a register-tiled kernel, the rest
-// through Eigen's GEMM. Batch axes broadcast (NumPy rules); a
-// batch that only a shares (b of rank 2, the usual x * W) folds into one large
+// through Eigen's GEMM; at matmul_precision() bf16 (core/precision.hpp) the float products
+// that are not small through the bfloat16 kernel (core/detail/sbgemm_avx512bf16.hpp). Batch
+// axes broadcast (NumPy rules); a batch that only a shares (b of rank 2, the usual x * W) folds into one large
 // GEMM. Transposed operands are views (transpose(w)), mapped to Eigen's column-major
 // layout without copies. Large products are split across the thread pool by rows
 // (or columns) of the destination, one single-threaded GEMM per part, so the
@@ -23,8 +24,10 @@
 #include <samor/core/detail/sgemm_avx512.hpp>
 #endif
 
+#include <samor/core/detail/sbgemm_avx512bf16.hpp>
 #include <samor/core/elementwise.hpp>
 #include <samor/core/functors.hpp>
+#include <samor/core/precision.hpp>
 #include <samor/core/simd.hpp>
 #include <samor/core/tensor.hpp>
 #include <samor/core/threads.hpp>
@@ -248,6 +251,16 @@ void add_column_bias(const MatrixDesc<T>& c, const T* bias) {
 template <class T>
 void gemm_serial(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
                  bool accumulate, const T* col_bias = nullptr) {
+#if defined(SAMOR_HAS_BF16_KERNEL)
+  if constexpr (std::is_same_v<T, float>) {
+    // bf16 products (core/precision.hpp): everything but the small ones.
+    if (effective_matmul_precision() == MatmulPrecision::bf16 && (c.cs == 1 || c.cols == 1) &&
+        !use_small_gemm<T>(c.rows, c.cols, a.cols)) {
+      bf16::sbgemm(c.rows, c.cols, a.cols, alpha, a.p, a.rs, a.cs, b.p, b.rs, b.cs, accumulate, c.p, c.rs, col_bias);
+      return;
+    }
+  }
+#endif
   if constexpr (simd::vectorizable_v<T>) {
     if (use_small_gemm<T>(c.rows, c.cols, a.cols) && (c.cs == 1 || c.cols == 1)) {
       gemm_small(c, a, b, alpha, accumulate);

@@ -31,6 +31,7 @@
 
 #include <samor/autograd.hpp>
 #include <samor/core/collective.hpp>
+#include <samor/core/precision.hpp>
 #include <samor/core/random.hpp>
 #include <samor/io/checkpoint.hpp>
 #include <samor/optim/adam.hpp>
@@ -148,6 +149,8 @@ class TrainingLoop {
     st.metadata[settings_.prefix + ".time_budget"] = std::to_string(plan_.time_budget);
     st.metadata[settings_.prefix + ".trained_seconds"] = std::to_string(trained_seconds_);
     st.metadata[settings_.prefix + ".processes"] = std::to_string(job_->size());
+    // What the products ran at (core/precision.hpp): a resumed run continues at it (samor train).
+    st.metadata[settings_.prefix + ".matmul_precision"] = std::string(to_string(effective_matmul_precision()));
     return st;
   }
 
