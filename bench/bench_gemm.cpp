@@ -2,7 +2,8 @@
 // C = A * B in float: samor::matmul (Eigen's GEMM underneath, split by samor's pool)
 // against Eigen called directly on row-major maps of the same memory. Eigen here is
 // single-threaded (samor's target defines EIGEN_DONT_PARALLELIZE); Eigen with its own
-// OpenMP threads is bench_gemm_eigen_omp. Shapes: gemm_shapes.hpp.
+// OpenMP threads is bench_gemm_eigen_omp. Shapes: gemm_shapes.hpp. gemm/samor_bf16: the same
+// products at matmul_precision bf16; peak: one core's measured FMA and VDPBF16PS peaks.
 
 #include <benchmark/benchmark.h>
 
@@ -11,6 +12,10 @@
 #include <tuple>
 
 #include <Eigen/Core>
+
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 #include <samor/core.hpp>
 
@@ -65,6 +70,52 @@ void BM_gemm_samor(benchmark::State& state) {
   set_counters(state, m, k, n);
 }
 
+// The same products with matmul_precision bf16 (core/precision.hpp): bfloat16 inputs, float sums.
+void BM_gemm_samor_bf16(benchmark::State& state) {
+  if (!samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
+  const samor::MatmulPrecisionScope precision(samor::MatmulPrecision::bf16);
+  BM_gemm_samor(state);
+}
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// The measured peak of one core, what model FLOP utilization is reported against: 12
+// independent accumulators (enough to cover the latency) of FMA (32 FLOP per zmm instruction)
+// or VDPBF16PS (64 FLOP: 32 bf16 products summed pairwise into 16 floats), registers only.
+__attribute__((target("avx512f"), noinline)) float fma_peak_loop(long iters, float x) {
+  __m512 acc[12];
+  for (int j = 0; j < 12; ++j) acc[j] = _mm512_set1_ps(x * static_cast<float>(j));
+  const __m512 m = _mm512_set1_ps(0.999999f), a = _mm512_set1_ps(1e-7f);
+  for (long i = 0; i < iters; ++i)
+    for (int j = 0; j < 12; ++j) acc[j] = _mm512_fmadd_ps(acc[j], m, a);
+  for (int j = 1; j < 12; ++j) acc[0] = _mm512_add_ps(acc[0], acc[j]);
+  return _mm512_reduce_add_ps(acc[0]);
+}
+__attribute__((target("avx512f,avx512bw,avx512bf16"), noinline)) float bf16_peak_loop(long iters, float x) {
+  __m512 acc[12];
+  for (int j = 0; j < 12; ++j) acc[j] = _mm512_set1_ps(x * static_cast<float>(j));
+  const __m512bh u = _mm512_cvtne2ps_pbh(_mm512_set1_ps(1e-3f), _mm512_set1_ps(x));
+  const __m512bh v = _mm512_cvtne2ps_pbh(_mm512_set1_ps(x), _mm512_set1_ps(1e-3f));
+  for (long i = 0; i < iters; ++i)
+    for (int j = 0; j < 12; ++j) acc[j] = _mm512_dpbf16_ps(acc[j], u, v);
+  for (int j = 1; j < 12; ++j) acc[0] = _mm512_add_ps(acc[0], acc[j]);
+  return _mm512_reduce_add_ps(acc[0]);
+}
+
+void BM_peak(benchmark::State& state) {
+  const bool bf16 = state.range(0) != 0;
+  if (!__builtin_cpu_supports("avx512f")) return state.SkipWithError("this CPU has no AVX-512");
+  if (bf16 && !samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
+  constexpr long iters = 1 << 20;
+  for (auto _ : state) {
+    float x = 1e-3f;
+    benchmark::DoNotOptimize(x);  // else the call, a pure function of constants, is hoisted out
+    benchmark::DoNotOptimize(bf16 ? bf16_peak_loop(iters, x) : fma_peak_loop(iters, x));
+  }
+  state.counters["GFLOP/s"] = benchmark::Counter(static_cast<double>(iters) * 12 * (bf16 ? 64 : 32) * 1e-9,
+                                                 benchmark::Counter::kIsIterationInvariantRate);
+}
+#endif
+
 void BM_gemm_eigen(benchmark::State& state) {
   const index_t m = state.range(0), k = state.range(1), n = state.range(2), mode = state.range(3);
   Operands& op = operands(m, k, n, mode);
@@ -89,6 +140,11 @@ void BM_gemm_eigen(benchmark::State& state) {
 BENCHMARK(BM_gemm_samor)->Name("gemm/samor")->Apply([](auto* b) { gemm_shapes(b, {1}); });
 BENCHMARK(BM_gemm_eigen)->Name("gemm/eigen")->Apply([](auto* b) { gemm_shapes(b, {1}); });
 BENCHMARK(BM_gemm_samor)->Name("gemm/samor")->Apply([](auto* b) { gemm_shapes(b, {2}); })->UseRealTime();
+BENCHMARK(BM_gemm_samor_bf16)->Name("gemm/samor_bf16")->Apply([](auto* b) { gemm_shapes(b, {1}); });
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// One core's peak: peak/bf16:0 (FMA, fp32), peak/bf16:1 (VDPBF16PS).
+BENCHMARK(BM_peak)->Name("peak")->ArgName("bf16")->Arg(0)->Arg(1);
+#endif
 
 // Batched: (kBatches, 24, 32) x (kBatches, 32, 24).
 struct Batched {

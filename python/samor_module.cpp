@@ -448,6 +448,15 @@ PYBIND11_MODULE(_samor, m) {
   m.def("set_num_threads", &samor::set_num_threads, py::arg("threads"),
         "Threads samor's own pool runs each call on (default: the machine's cores).");
   m.def("num_threads", &samor::num_threads, "Threads samor's pool runs on.");
+  m.def(
+      "set_matmul_precision", [](const std::string& p) { samor::set_matmul_precision(samor::parse_matmul_precision(p)); },
+      py::arg("precision"),
+      "'fp32' (the default) or 'bf16': matrix products with bfloat16 inputs and float sums, through AVX512-BF16 where\n"
+      "the CPU has it (fp32 elsewhere; see bf16_matmul_supported), process-wide.");
+  m.def(
+      "matmul_precision", [] { return std::string(samor::to_string(samor::matmul_precision())); },
+      "The matrix products' precision asked for: 'fp32' or 'bf16'.");
+  m.def("bf16_matmul_supported", &samor::bf16_matmul_supported, "Whether bf16 products run here (AVX512-BF16).");
 
   // --- Skeleton ------------------------------------------------------------------------------
   py::class_<samor::Skeleton>(m, "Skeleton",

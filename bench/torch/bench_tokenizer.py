@@ -29,6 +29,8 @@ structure of the C++ batch (random trees of the same real joint counts, padded t
 features, names, part labels): the cost does not depend on the values. Timed: a training step
 (zero_grad, forward, backward, clip_grad_norm_, Adam step) and encode+decode under
 torch.no_grad, for each torch thread count; median of --iters iterations after --warmup.
+--precision fp32 bf16 also times both under torch.autocast("cpu", dtype=torch.bfloat16), torch's
+own mixed precision (the counterpart of bench_tokenizer's bf16:1 rows, core/precision.hpp).
 
 --config small: the main job's configuration (d = 64, 2 + 2 blocks, T = 32) at its median
 padded joint count, J = 57, the counterpart of bench_tokenizer's tokenizer_small/*; the FLOP
@@ -214,6 +216,7 @@ class ResidualVQ(nn.Module):
         return dead.numel()
 
     def forward(self, x, training):  # x (M, d) -> values, codes (M, Q), commitment
+        x = x.float()  # under autocast the projection hands bfloat16: the quantizer runs in fp32
         active = RVQ_LAYERS
         if training and RVQ_LAYERS > 1 and torch.rand(()).item() < QUANT_DROPOUT:
             active = 1 + int(torch.randint(RVQ_LAYERS, ()).item())
@@ -444,6 +447,9 @@ def main():
                     help="reference (DESIGN.md's) or small (the main job's, at its median padded joint count)")
     ap.add_argument("--joint-counts", type=int, nargs="+", default=None,
                     help="real joints of each of the B windows (default: the configuration's C++ batch)")
+    ap.add_argument("--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"],
+                    help="fp32, and/or bf16: the forward under torch.autocast('cpu', dtype=torch.bfloat16) "
+                         "(torch's own mixed precision: its autocast ops in bfloat16, fp32 weights)")
     args = ap.parse_args()
     global B, T, J, D, ENC_BLOCKS, DEC_BLOCKS, LR
     c = CONFIGS[args.config]
@@ -471,33 +477,42 @@ def main():
     x, sk, stats = synthetic_batch(args.joint_counts)
     print(f"{n_params} parameters; batch {tuple(x.shape)}, {sk['real_count']} real joints", file=sys.stderr)
 
+    precision = {"bf16": False}
+
+    def autocast():
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision["bf16"])
+
     def train_step():
         opt.zero_grad(set_to_none=False)
-        loss = model.losses(x, sk, stats, True)
+        with autocast():
+            loss = model.losses(x, sk, stats, True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP)
         opt.step()
         return loss.item()
 
     def encode_decode():
-        codes = model.encode_codes(x, sk)
-        return model.decode_codes(codes, sk)
+        with autocast():
+            codes = model.encode_codes(x, sk)
+            return model.decode_codes(codes, sk)
 
     # FLOP counts of bench/bench_tokenizer.cpp's tokenizer_flops at this configuration.
     train_flops, inference_flops = tokenizer_flops(B, T, J)
     flops = {"train_step": train_flops, "encode_decode": inference_flops}
     rows = []
-    for t in args.threads:
-        torch.set_num_threads(t)
-        for name, fn in (("train_step", train_step), ("encode_decode", encode_decode)):
-            med, best = median_time(fn, args.warmup, args.iters)
-            bench_name = f"tokenizer/{name}" if args.config == "reference" else f"tokenizer_{args.config}/{name}"
-            rows.append({"benchmark": bench_name, "torch_threads": t, "seconds": med, "min_seconds": best,
-                         "gflop_per_s": flops[name] / med * 1e-9})
-            print(f"{bench_name:30s} threads {t}  {med:8.3f} s  (min {best:.3f})", flush=True)
-    print("\n| benchmark | torch threads | s / iteration (median) | min | GFLOP/s |\n|---|---|---|---|---|")
+    for prec in args.precision:
+        precision["bf16"] = prec == "bf16"
+        for t in args.threads:
+            torch.set_num_threads(t)
+            for name, fn in (("train_step", train_step), ("encode_decode", encode_decode)):
+                med, best = median_time(fn, args.warmup, args.iters)
+                bench_name = f"tokenizer/{name}" if args.config == "reference" else f"tokenizer_{args.config}/{name}"
+                rows.append({"benchmark": bench_name, "precision": prec, "torch_threads": t, "seconds": med,
+                             "min_seconds": best, "gflop_per_s": flops[name] / med * 1e-9})
+                print(f"{bench_name:30s} {prec} threads {t}  {med:8.3f} s  (min {best:.3f})", flush=True)
+    print("\n| benchmark | precision | torch threads | s / iteration (median) | min | GFLOP/s |\n|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['benchmark']} | {r['torch_threads']} | {r['seconds']:.3f} | {r['min_seconds']:.3f} | "
+        print(f"| {r['benchmark']} | {r['precision']} | {r['torch_threads']} | {r['seconds']:.3f} | {r['min_seconds']:.3f} | "
               f"{r['gflop_per_s']:.1f} |")
     print(json.dumps({"torch": torch.__version__, "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
                       "gemm_gflops_1t": round(gflops, 1), "params": n_params, "results": rows}))

@@ -106,6 +106,19 @@ def test_forward_kinematics_of_a_chain_in_closed_form():
     assert clip.frames == 2 and clip.joints == 3 and math.isclose(clip.fps, 30) and clip.caption == "a chain"
 
 
+def test_matmul_precision_is_set_checked_and_restored():
+    assert samor.matmul_precision() == "fp32"
+    assert isinstance(samor.bf16_matmul_supported(), bool)
+    with pytest.raises(samor.Error, match="expected fp32 or bf16"):
+        samor.set_matmul_precision("fp16")
+    samor.set_matmul_precision("bf16")
+    try:
+        assert samor.matmul_precision() == "bf16"
+    finally:
+        samor.set_matmul_precision("fp32")
+    assert samor.matmul_precision() == "fp32"
+
+
 def test_clip_arrays_are_read_only_views_and_outlive_the_clip():
     clip = samor.zoo(1, seed=4)[0]
     m1, m2 = clip.motion, clip.motion
