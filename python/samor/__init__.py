@@ -34,12 +34,15 @@ from ._samor import (  # noqa: E402,F401
     TokenizerTrainer,
     Tokens,
     __version__,
+    bf16_matmul_supported,
     feature_dim,
+    matmul_precision,
     num_threads,
     part_slots,
     read_clip,
     read_rig,
     render_strip,
+    set_matmul_precision,
     set_num_threads,
     write_bvh,
     write_view,
@@ -49,6 +52,7 @@ from ._samor import (  # noqa: E402,F401
 
 __all__ = [
     "Clip", "EditResult", "Error", "Generator", "GeneratorTrainer", "IoError", "ParseError", "Rig", "ShapeError", "Skeleton",
-    "Tokenizer", "TokenizerTrainer", "Tokens", "feature_dim", "num_threads", "part_slots", "read_clip",
-    "read_rig", "render_strip", "set_num_threads", "write_bvh", "write_view", "zoo", "zoo_families",
+    "Tokenizer", "TokenizerTrainer", "Tokens", "bf16_matmul_supported", "feature_dim", "matmul_precision", "num_threads",
+    "part_slots", "read_clip", "read_rig", "render_strip", "set_matmul_precision", "set_num_threads", "write_bvh",
+    "write_view", "zoo", "zoo_families",
 ]
