@@ -149,9 +149,12 @@ void BM_base_pass(benchmark::State& state) {
   state.SetLabel("B=2, N=" + std::to_string(N));
 }
 
+// Arguments: threads, and bf16 (1: the products at bf16, core/precision.hpp).
 void BM_train_step(benchmark::State& state, bool main_job_shape) {
   samor::retain_freed_memory();
   samor::set_num_threads(static_cast<int>(state.range(0)));
+  const samor::MatmulPrecisionScope precision(state.range(1) ? samor::MatmulPrecision::bf16 : samor::MatmulPrecision::fp32);
+  if (state.range(1) && !samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
   Fixture& fx = fixture(main_job_shape);
   samor::model::GeneratorTrainer trainer(fx.cfg, {fx.train, {}, {}}, 1);
   for (int i = 0; i < 2; ++i) trainer.step();  // tape buffer pool, Adam moments
@@ -185,15 +188,13 @@ BENCHMARK(BM_base_pass)
     ->UseRealTime();
 BENCHMARK_CAPTURE(BM_train_step, fixed, false)
     ->Name("generator/train_step")
-    ->ArgName("threads")
-    ->Arg(1)
-    ->Arg(2)
+    ->ArgNames({"threads", "bf16"})
+    ->ArgsProduct({{1, 2}, {0, 1}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK_CAPTURE(BM_train_step, main_job, true)
     ->Name("generator_small/train_step")
-    ->ArgName("threads")
-    ->Arg(1)
-    ->Arg(2)
+    ->ArgNames({"threads", "bf16"})
+    ->ArgsProduct({{1, 2}, {0, 1}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();

@@ -50,6 +50,8 @@ Reproduce (repository root; OpenBLAS as in bench/RESULTS.md, "The PyTorch enviro
       MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=67108864 \\
       LD_LIBRARY_PATH=/tmp/openblas/usr/lib/x86_64-linux-gnu/openblas-pthread \\
       /usr/bin/python3 bench/torch/bench_generator.py --threads 1 2 --warmup 2 --iters 5
+--precision fp32 bf16 also times the training step under torch.autocast("cpu", dtype=torch.bfloat16)
+(the counterpart of bench_generator's train_step rows with bf16:1).
 OPENBLAS_NUM_THREADS must be set before torch is imported, so it is set here if absent.
 The script prints its parameter count next to the C++ model's (nn::parameter_count, the
 `params` counter of bench_generator); they must be equal.
@@ -498,6 +500,8 @@ def main():
                     help="training batch and steps per sequence (24 24: the `small` configuration the main job trains, "
                          "bench_generator's generator_small/train_step)")
     ap.add_argument("--only", choices=["generate_4s", "base_pass", "train_step"], help="run one benchmark")
+    ap.add_argument("--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"],
+                    help="train_step at fp32 and/or under torch.autocast('cpu', dtype=torch.bfloat16) (bf16)")
     args = ap.parse_args()
     BATCH, MAX_STEPS = args.train_shape
     print(f"torch {torch.__version__}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}",
@@ -537,6 +541,8 @@ def main():
         model.eval()
         return guided_base_logits(model, all_masked, CLIP_STEPS, cond, CFG_SCALE)
 
+    precision = {"bf16": False}
+
     def train_step():  # GeneratorTrainer::step: sample a batch (every clip is exactly max_steps long), then a step
         model.train()
         picks = [random.randrange(len(TRAIN_RIGS)) for _ in range(BATCH)]
@@ -545,22 +551,25 @@ def main():
                  "captions": [TRAIN_RIGS[i][1] for i in picks],
                  "sk": skeleton_batch([train_rigs[i] for i in picks])}
         opt.zero_grad(set_to_none=False)
-        loss, _, _ = model.losses(batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision["bf16"]):
+            loss, _, _ = model.losses(batch)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP)
         opt.step()
         return loss.item()
 
     rows = []
-    for t in args.threads:
-        torch.set_num_threads(t)
-        for name, fn in (("generate_4s", generate_4s), ("base_pass", base_pass), ("train_step", train_step)):
-            if args.only and name != args.only:
-                continue
-            med, best = median_time(fn, args.warmup, args.iters)
-            label = f"generator/{name}" + (f" B={BATCH} S={MAX_STEPS}" if name == "train_step" else "")
-            rows.append({"benchmark": label, "torch_threads": t, "seconds": med, "min_seconds": best})
-            print(f"{label:32s} threads {t}  {med:8.4f} s  (min {best:.4f})", flush=True)
+    for prec in args.precision:
+        precision["bf16"] = prec == "bf16"
+        for t in args.threads:
+            torch.set_num_threads(t)
+            for name, fn in (("generate_4s", generate_4s), ("base_pass", base_pass), ("train_step", train_step)):
+                if (args.only and name != args.only) or (prec == "bf16" and name != "train_step"):
+                    continue
+                med, best = median_time(fn, args.warmup, args.iters)
+                label = f"generator/{name}" + (f" B={BATCH} S={MAX_STEPS} {prec}" if name == "train_step" else "")
+                rows.append({"benchmark": label, "torch_threads": t, "seconds": med, "min_seconds": best})
+                print(f"{label:32s} threads {t}  {med:8.4f} s  (min {best:.4f})", flush=True)
     print("\n| benchmark | torch threads | s / iteration (median) | min |\n|---|---|---|---|")
     for r in rows:
         print(f"| {r['benchmark']} | {r['torch_threads']} | {r['seconds']:.4f} | {r['min_seconds']:.4f} |")

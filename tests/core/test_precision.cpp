@@ -74,34 +74,47 @@ TEST_CASE("precision: bf16 products are the bf16-rounded inputs' products summed
   }
 #if defined(SAMOR_HAS_BF16_KERNEL)
   const MatmulPrecisionScope scope(MatmulPrecision::bf16);
-  for (int threads : {1, 2}) {
-    set_num_threads(threads);
-    std::uint64_t seed = 100;
-    for (const Case& cs : cases) {
-      for (int layout = 0; layout < 4; ++layout) {  // bit 0: A is a transposed view, bit 1: B is
-        const bool ta = layout & 1, tb = layout & 2;
-        const auto a_store = random_tensor<float, 2>(ta ? extents_t<2>{cs.K, cs.M} : extents_t<2>{cs.M, cs.K}, ++seed);
-        const auto b_store = random_tensor<float, 2>(tb ? extents_t<2>{cs.N, cs.K} : extents_t<2>{cs.K, cs.N}, ++seed);
-        const auto c0 = random_tensor<float, 2>({cs.M, cs.N}, ++seed);
-        const auto bias = random_tensor<float, 1>({cs.N}, ++seed);
-        auto av = [&](index_t i, index_t k) { return ta ? a_store(k, i) : a_store(i, k); };
-        auto bv = [&](index_t k, index_t j) { return tb ? b_store(j, k) : b_store(k, j); };
-        // Per element: the product of the rounded inputs, of the exact ones, and sum |a b|.
-        std::vector<double> rounded(static_cast<std::size_t>(cs.M * cs.N)), exact(rounded.size()), mag(rounded.size());
-        for (index_t i = 0; i < cs.M; ++i)
-          for (index_t j = 0; j < cs.N; ++j) {
-            long double r = 0, e = 0, m = 0;
-            for (index_t k = 0; k < cs.K; ++k) {
-              const long double x = av(i, k), y = bv(k, j);
-              r += static_cast<long double>(bf16_rounded(av(i, k))) * bf16_rounded(bv(k, j));
-              e += x * y;
-              m += std::abs(x * y);
-            }
-            const auto at = static_cast<std::size_t>(i * cs.N + j);
-            rounded[at] = static_cast<double>(r);
-            exact[at] = static_cast<double>(e);
-            mag[at] = static_cast<double>(m);
+  std::uint64_t seed = 100;
+  for (const Case& cs : cases) {
+    for (int layout = 0; layout < 4; ++layout) {  // bit 0: A is a transposed view, bit 1: B is
+      const bool ta = layout & 1, tb = layout & 2;
+      const auto a_store = random_tensor<float, 2>(ta ? extents_t<2>{cs.K, cs.M} : extents_t<2>{cs.M, cs.K}, ++seed);
+      const auto b_store = random_tensor<float, 2>(tb ? extents_t<2>{cs.N, cs.K} : extents_t<2>{cs.K, cs.N}, ++seed);
+      const auto c0 = random_tensor<float, 2>({cs.M, cs.N}, ++seed);
+      const auto bias = random_tensor<float, 1>({cs.N}, ++seed);
+      // A (M x K) and B (K x N) as values, exact and rounded to bfloat16.
+      std::vector<double> ae(static_cast<std::size_t>(cs.M * cs.K)), ar(ae.size());
+      std::vector<double> be(static_cast<std::size_t>(cs.K * cs.N)), br(be.size());
+      for (index_t i = 0; i < cs.M; ++i)
+        for (index_t k = 0; k < cs.K; ++k) {
+          const float x = ta ? a_store(k, i) : a_store(i, k);
+          ae[static_cast<std::size_t>(i * cs.K + k)] = x;
+          ar[static_cast<std::size_t>(i * cs.K + k)] = bf16_rounded(x);
+        }
+      for (index_t k = 0; k < cs.K; ++k)
+        for (index_t j = 0; j < cs.N; ++j) {
+          const float y = tb ? b_store(j, k) : b_store(k, j);
+          be[static_cast<std::size_t>(k * cs.N + j)] = y;
+          br[static_cast<std::size_t>(k * cs.N + j)] = bf16_rounded(y);
+        }
+      // Per element: the product of the rounded inputs, of the exact ones, and sum |a b|.
+      std::vector<double> rounded(static_cast<std::size_t>(cs.M * cs.N)), exact(rounded.size()), mag(rounded.size());
+      for (index_t i = 0; i < cs.M; ++i)
+        for (index_t j = 0; j < cs.N; ++j) {
+          long double r = 0, e = 0, m = 0;
+          for (index_t k = 0; k < cs.K; ++k) {
+            const auto ik = static_cast<std::size_t>(i * cs.K + k), kj = static_cast<std::size_t>(k * cs.N + j);
+            r += static_cast<long double>(ar[ik]) * br[kj];
+            e += static_cast<long double>(ae[ik]) * be[kj];
+            m += std::abs(static_cast<long double>(ae[ik]) * be[kj]);
           }
+          const auto at = static_cast<std::size_t>(i * cs.N + j);
+          rounded[at] = static_cast<double>(r);
+          exact[at] = static_cast<double>(e);
+          mag[at] = static_cast<double>(m);
+        }
+      for (int threads : {1, 2}) {
+        set_num_threads(threads);
         // c = c0_scale c0 + sign a b (+ bias): the worst error against the rounded inputs' product,
         // and against the exact one, each relative to |c0| + sum |a b| (+ |bias|).
         auto check = [&](const DTensor<float, 2>& c, double c0_scale, double sign, bool with_bias) {

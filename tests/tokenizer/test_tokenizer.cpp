@@ -585,7 +585,8 @@ TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a cl
   CHECK(after.nmpjpe < before.nmpjpe / 2);
 }
 
-TEST_CASE("trainer: bf16 and fp32 runs of one seed end within a stated margin", "[tokenizer][precision]") {
+// [long]: 300 training steps; the sanitizer build checks the products themselves (tests/core).
+TEST_CASE("trainer: bf16 and fp32 runs of one seed end within a stated margin", "[tokenizer][precision][long]") {
   if (!bf16_matmul_supported()) {
     WARN("this CPU has no AVX512-BF16: bf16 training runs at fp32 here (core tests check that)");
     return;
