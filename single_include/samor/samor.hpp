@@ -2931,9 +2931,9 @@ auto logsumexp(const E& x, index_t axis) {
 // (core/detail/sgemm_avx512.hpp), small products through a register-tiled kernel, the rest
 // through Eigen's GEMM; at matmul_precision() bf16 (core/precision.hpp) the float products
 // that are not small through the bfloat16 kernel (core/detail/sbgemm_avx512bf16.hpp). Batch
-// axes broadcast (NumPy rules); a batch that only a shares (b of rank 2, the usual x * W) folds into one large
-// GEMM. Transposed operands are views (transpose(w)), mapped to Eigen's column-major
-// layout without copies. Large products are split across the thread pool by rows
+// axes broadcast (NumPy rules); a batch that only a shares (b of rank 2, the usual x * W)
+// folds into one large GEMM. Transposed operands are views (transpose(w)), mapped to Eigen's
+// column-major layout without copies. Large products are split across the thread pool by rows
 // (or columns) of the destination, one single-threaded GEMM per part, so the
 // result depends only on the thread count.
 
