@@ -40,6 +40,7 @@ struct ModelCommands {
   int parts = -1;  // -1: the configuration's
   int batch = 0;   // 0: the configuration's
   int joint_groups = 0;  // 0: the configuration's
+  int padding_groups = 0;  // 0: PartTokenizer's default
   bool no_attention_supervision = false, no_names = false, slot_prior = false;
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
@@ -120,6 +121,7 @@ int cmd_train(ModelCommands& c) {
   const long long planned = c.run.planned_steps(ckpt, "tokenizer", "samor train", 10);
   auto trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.run.seed, planned);
   c.run.plan_time(*trainer, planned);
+  if (c.padding_groups > 0) trainer->model().set_padding_groups(c.padding_groups);
   if (c.run.resume) {
     if (!c.init_from.empty())
       std::fprintf(stderr, "samor train: --resume continues the run's own weights; --init-from is not read again\n");
@@ -391,6 +393,12 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
                 "Draw each batch from one of N groups of rigs of about one size (less joint padding, faster steps); "
                 "default: the configuration's (1: every batch from all rigs)")
       ->check(CLI::Range(1, 1024));
+  t->add_option("--padding-groups", c->padding_groups,
+                "Encode and decode each batch in up to N runs of rigs of about one size, each padded only to its own "
+                "largest (the same batch and gradients, fewer padded rows: faster); 1: the whole batch padded to its "
+                "largest rig")
+      ->default_str("4")
+      ->check(CLI::Range(1, 64));
   t->add_option("--parts", c->parts, "Override K (1: one global query; 0: per-joint tokens, no pooling)");
   t->add_flag("--no-attention-supervision", c->no_attention_supervision, "Train without attention supervision (baseline)");
   t->add_option("--attention-weight", c->attention_weight, "Override lambda_att, the attention-supervision weight (0.5 in small)")

@@ -9075,6 +9075,7 @@ struct NormalizedName {
     for (const auto& p : pieces) s += (s.empty() ? "" : " ") + p;
     return s;
   }
+  bool operator==(const NormalizedName&) const = default;
 };
 
 namespace detail {
@@ -15727,7 +15728,7 @@ inline void write_view_page(const std::filesystem::path& path, const std::vector
 // ---- begin samor/data.hpp ----
 // The dataset layer: clips (canonical frame, features, graph, part slots, names), curation,
 // loading BVH directories and the procedural zoo, splits by character, training windows and
-// padded batches, normalization statistics.
+// padded batches and their runs of one size, normalization statistics.
 
 // ---- begin samor/data/clip.hpp ----
 // MotionClip: one training clip as the tokenizer sees it. A skeleton and its motion go
@@ -16622,8 +16623,158 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
   return b;
 }
 
+/// The batch of items `items` of `b` (in that order, repeats allowed), padded to the largest
+/// of their rigs instead of b's (data/padding_groups.hpp cuts a batch into such runs). Throws
+/// samor::error for an empty list or an item out of range.
+inline Batch select_items(const Batch& b, const std::vector<index_t>& items) {
+  if (items.empty()) throw error("samor::data::select_items: no items");
+  const index_t B = b.size(), Tn = b.frames(), Jb = b.max_joints();
+  index_t J = 0;
+  for (index_t i : items) {
+    if (i < 0 || i >= B)
+      throw error("samor::data::select_items: item " + std::to_string(i) + " of a batch of " + std::to_string(B));
+    J = std::max(J, b.joint_counts[static_cast<std::size_t>(i)]);
+  }
+  constexpr index_t D = feature_dim, K = part_slot_count;
+  const index_t n = static_cast<index_t>(items.size());
+  Batch s;
+  s.features = Tensor<float, dynamic_shape<4>>({n, Tn, J, D});
+  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({n, J});
+  s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({n, J, J});
+  s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({n, J, J});
+  s.part_labels = Tensor<float, dynamic_shape<3>>({n, J, K});
+  s.rest = Tensor<float, dynamic_shape<3>>({n, J, 3});
+  s.first_pose = Tensor<float, dynamic_shape<3>>({n, J, 3});
+  s.depth = Tensor<float, dynamic_shape<2>>({n, J});
+  for (index_t k = 0; k < n; ++k) {
+    const index_t i = items[static_cast<std::size_t>(k)];
+    const auto iu = static_cast<std::size_t>(i);
+    for (index_t t = 0; t < Tn; ++t)  // rows of frame t: (J, 13) of (Jb, 13), padded rows are zeros in both
+      std::copy_n(b.features.data() + ((i * Tn + t) * Jb) * D, J * D, s.features.data() + ((k * Tn + t) * J) * D);
+    for (index_t j = 0; j < J; ++j) {
+      s.joint_mask(k, j) = b.joint_mask(i, j);
+      for (index_t m = 0; m < J; ++m) {
+        s.hops(k, j, m) = b.hops(i, j, m);
+        s.edge_types(k, j, m) = b.edge_types(i, j, m);
+      }
+      for (index_t p = 0; p < K; ++p) s.part_labels(k, j, p) = b.part_labels(i, j, p);
+      for (int a = 0; a < 3; ++a) {
+        s.rest(k, j, a) = b.rest(i, j, a);
+        s.first_pose(k, j, a) = b.first_pose(i, j, a);
+      }
+      s.depth(k, j) = b.depth(i, j);
+    }
+    s.joint_counts.push_back(b.joint_counts[iu]);
+    if (iu < b.names.size()) s.names.push_back(b.names[iu]);
+    if (iu < b.captions.size()) s.captions.push_back(b.captions[iu]);
+    if (iu < b.characters.size()) s.characters.push_back(b.characters[iu]);
+    if (iu < b.windows.size()) s.windows.push_back(b.windows[iu]);
+  }
+  return s;
+}
+
 }  // namespace samor::data
 // ---- end samor/data/batch.hpp ----
+// ---- begin samor/data/padding_groups.hpp ----
+// How to cut one batch of rigs of different sizes into runs that each pad only to their own
+// largest rig. A padded batch costs about (windows x its largest joint count) rows in every
+// layer; the main job's batches of 16 windows from the whole zoo pad to a median of 57 joints,
+// 1.76 padded rows per real one. Sorted by joint count and cut into up to four runs, they pad
+// to about 1.1 rows per real one, while the batch itself (which windows, how many of each
+// size) stays what the sampler drew: only how it is laid out in memory changes.
+//
+//   const auto plan = samor::data::plan_padding_groups(batch.joint_counts, 4);
+//   for (index_t g = 0; g < plan.count(); ++g)
+//     plan.items(g);  // batch items of run g, in ascending joint count
+
+#include <algorithm>
+#include <limits>
+#include <numeric>
+#include <string>
+#include <vector>
+
+
+namespace samor::data {
+
+/// A batch's items in ascending joint count (`order`, a permutation of 0 .. B - 1), cut into
+/// runs: run g is order[bounds[g]] .. order[bounds[g + 1] - 1].
+struct PaddingGroups {
+  std::vector<index_t> order;   // B: batch items, ascending joint count (stable)
+  std::vector<index_t> bounds;  // count() + 1: 0 = bounds[0] < ... < bounds[count()] = B
+
+  index_t count() const noexcept { return bounds.empty() ? 0 : static_cast<index_t>(bounds.size()) - 1; }
+  /// The batch items of run g, in ascending joint count.
+  std::vector<index_t> items(index_t g) const {
+    return {order.begin() + static_cast<std::ptrdiff_t>(bounds.at(static_cast<std::size_t>(g))),
+            order.begin() + static_cast<std::ptrdiff_t>(bounds.at(static_cast<std::size_t>(g) + 1))};
+  }
+  /// Where batch item b sits in `order`.
+  std::vector<index_t> positions() const {
+    std::vector<index_t> pos(order.size());
+    for (std::size_t i = 0; i < order.size(); ++i) pos[static_cast<std::size_t>(order[i])] = static_cast<index_t>(i);
+    return pos;
+  }
+};
+
+/// The padded rows of the plan: sum over runs of (windows x largest joint count).
+inline long long padded_rows(const PaddingGroups& plan, const std::vector<index_t>& joint_counts) {
+  long long rows = 0;
+  for (index_t g = 0; g < plan.count(); ++g) {
+    const auto b0 = static_cast<std::size_t>(plan.bounds[static_cast<std::size_t>(g)]);
+    const auto b1 = static_cast<std::size_t>(plan.bounds[static_cast<std::size_t>(g) + 1]);
+    rows += static_cast<long long>(b1 - b0) * joint_counts[static_cast<std::size_t>(plan.order[b1 - 1])];
+  }
+  return rows;
+}
+
+/// The cut of a batch with these joint counts into at most max_groups runs of ascending
+/// joint count that minimizes padded rows + run_cost x (runs - 1): run_cost is what one more
+/// run costs (its layers' fixed overheads), in padded rows. Exact (dynamic programming over
+/// the sorted counts, O(max_groups B^2)). Throws samor::error for an empty batch, a count
+/// below 1 or max_groups < 1.
+inline PaddingGroups plan_padding_groups(const std::vector<index_t>& joint_counts, index_t max_groups,
+                                         double run_cost = 16.0) {
+  if (joint_counts.empty()) throw error("samor::data::plan_padding_groups: an empty batch");
+  if (max_groups < 1) throw error("samor::data::plan_padding_groups: max_groups must be >= 1, got " + std::to_string(max_groups));
+  for (index_t j : joint_counts)
+    if (j < 1) throw error("samor::data::plan_padding_groups: a joint count of " + std::to_string(j));
+  const std::size_t B = joint_counts.size();
+  PaddingGroups plan;
+  plan.order.resize(B);
+  std::iota(plan.order.begin(), plan.order.end(), index_t{0});
+  std::stable_sort(plan.order.begin(), plan.order.end(), [&](index_t a, index_t b) {
+    return joint_counts[static_cast<std::size_t>(a)] < joint_counts[static_cast<std::size_t>(b)];
+  });
+  auto joints_at = [&](std::size_t i) { return static_cast<double>(joint_counts[static_cast<std::size_t>(plan.order[i])]); };
+  const std::size_t G = std::min(static_cast<std::size_t>(max_groups), B);
+  // cost[g][e]: the least cost of the first e sorted items in g runs; cut[g][e]: where its last run starts.
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  std::vector<std::vector<double>> cost(G + 1, std::vector<double>(B + 1, inf));
+  std::vector<std::vector<std::size_t>> cut(G + 1, std::vector<std::size_t>(B + 1, 0));
+  cost[0][0] = 0;
+  for (std::size_t g = 1; g <= G; ++g)
+    for (std::size_t e = g; e <= B; ++e)
+      for (std::size_t s = g - 1; s < e; ++s) {
+        const double c = cost[g - 1][s] + static_cast<double>(e - s) * joints_at(e - 1) + (g > 1 ? run_cost : 0.0);
+        if (c < cost[g][e]) {
+          cost[g][e] = c;
+          cut[g][e] = s;
+        }
+      }
+  std::size_t best = 1;
+  for (std::size_t g = 2; g <= G; ++g)
+    if (cost[g][B] < cost[best][B]) best = g;  // ties keep fewer runs
+  plan.bounds.assign(best + 1, 0);
+  std::size_t e = B;
+  for (std::size_t g = best; g >= 1; --g) {
+    plan.bounds[g] = static_cast<index_t>(e);
+    e = cut[g][e];
+  }
+  return plan;
+}
+
+}  // namespace samor::data
+// ---- end samor/data/padding_groups.hpp ----
 // ---- begin samor/data/root_augmentation.hpp ----
 // Root-motion augmentation of training windows: the root's path changed while the body's pose
 // stays, so that a tokenizer cannot tie the root's speed and turning to the gait of the zoo.
@@ -19742,33 +19893,8 @@ class PartTokenizer {
   /// dropout is drawn for the whole batch, so every process's generator stays in step.
   Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training,
                     Collective& job = single_process()) {
-    const auto e = x.extents();
-    const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
-    check_inputs(e, src, "encode");
-    if (Tn % cfg_.downsample)
-      throw shape_error("samor::model::PartTokenizer::encode: " + std::to_string(Tn) +
-                        " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
-    std::vector<bool> dropped(static_cast<std::size_t>(B));
-    if (training && cfg_.use_names) {
-      const auto share = job.share(B);  // this batch's windows in the job's batch
-      for (long long b = 0; b < share.total; ++b) {
-        const bool drop = rng_.uniform() < cfg_.name_dropout;
-        if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
-      }
-    }
-    const index_t Ts = Tn / cfg_.downsample;
-    const auto mask = repeat_mask(src.joint_mask, Ts);              // (B T', J)
-    auto h = encoder_(tape, x, src, dropped, mask);                 // (B, T', J, d)
-    auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
-    Encoded<T> out;
-    out.steps = Ts;
-    if (cfg_.per_joint_tokens()) {
-      out.tokens = prequant_(tape, joints);
-      return out;
-    }
-    const auto prior = uses_slot_prior() ? slot_prior(tape, src, false) : Var<T, 4>();  // (B, H, K, J)
-    out.tokens = prequant_(tape, pooling_(tape, joints, uses_slot_prior() ? &prior : nullptr, &mask, &out.probs));  // (B T', K, d)
-    return out;
+    check_inputs(x.extents(), src, "encode");
+    return encode_dropped(tape, x, src, name_dropout(x.extents()[0], training, job));
   }
 
   /// Quantizes tokens (N, K, d) -> (values (N K, d) straight-through, codes (N K, Q), commitment).
@@ -19808,9 +19934,24 @@ class PartTokenizer {
                     cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);  // (B, T, J, 13)
   }
 
+  /// How losses() lays out a batch of rigs of different sizes: its windows sorted by joint
+  /// count and cut into up to this many runs (data::plan_padding_groups), each encoded and
+  /// decoded padded only to its own largest rig, while the quantizer and every loss mean still
+  /// run over the whole batch in its own order: the terms and gradients are those of the one
+  /// padded batch up to float rounding, at about 1.1 padded rows per real one instead of 1.76
+  /// (the main job's batches). 1: the whole batch padded to its largest rig. Per-joint tokens
+  /// always take one run (their tokens are the joints). Throws samor::error below 1.
+  void set_padding_groups(index_t groups) {
+    if (groups < 1) throw error("samor::model::PartTokenizer::set_padding_groups: groups must be >= 1, got " + std::to_string(groups));
+    padding_groups_ = groups;
+  }
+  index_t padding_groups() const noexcept { return padding_groups_; }
+
   /// One training (or validation) pass over a normalized batch: reconstruction on the
   /// batch's own skeletons and every loss term. stats: the normalization (for the position
-  /// and velocity terms in normalized units).
+  /// and velocity terms in normalized units). The batch is encoded and decoded in runs of
+  /// rigs of about one size (set_padding_groups); `prediction` is the whole batch's, in its
+  /// order, padded as the batch is.
   ///
   /// Data-parallel training: with `job` of several processes (training only), `batch` is this
   /// process's share of the step's batch and every term is this share's part of the mean
@@ -19819,67 +19960,127 @@ class PartTokenizer {
   TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training,
                             Collective& job = single_process()) {
     Collective& share = training ? job : single_process();
-    const SkeletonInputs src = skeleton_inputs(batch);
-    auto x = tape.input(batch.features);  // (B, T, J, 13)
-    auto enc = encode(tape, x, src, training, share);
-    auto qz = quantize(tape, enc.tokens, training, share);
-    auto values = reshape(qz.values, enc.tokens.extents());
-    const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
-    Var<T, 4> unpool_probs;
-    auto pred = decode(tape, values, src, enc.steps, &src,
-                       supervise_parts && cfg_.decoder_attention_supervision > 0 ? &unpool_probs : nullptr);
-    TokenizerLosses<T> out;
-    out.prediction = pred;
-    out.quantizer = qz.stats;
     const auto e = batch.features.extents();
     const index_t B = e[0], Tn = e[1], J = e[2];
-    // Reconstruction: Smooth-L1 on normalized features over real joints.
-    Tensor<T, dynamic_shape<4>> real({B, 1, J, 1}), body({B, 1, J, 1});
-    index_t real_count = 0;
-    for (index_t b = 0; b < B; ++b)
-      for (index_t j = 0; j < batch.joint_counts[static_cast<std::size_t>(b)]; ++j) {
-        real(b, 0, j, 0) = T(1);
-        body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
-        ++real_count;
+    check_inputs(e, skeleton_shape_of(batch), "losses");
+    // Runs of rigs of about one size, or the batch as it is.
+    const data::PaddingGroups plan = cfg_.per_joint_tokens() || padding_groups_ == 1
+                                         ? data::PaddingGroups{}
+                                         : data::plan_padding_groups(batch.joint_counts, padding_groups_);
+    const bool split = plan.count() > 1;
+    const index_t G = split ? plan.count() : 1;
+    std::vector<data::Batch> picked;  // the runs' batches, when split
+    if (split)
+      for (index_t g = 0; g < G; ++g) picked.push_back(data::select_items(batch, plan.items(g)));
+    auto run_batch = [&](index_t g) -> const data::Batch& { return split ? picked[static_cast<std::size_t>(g)] : batch; };
+
+    struct Run {
+      SkeletonInputs src;
+      Var<T, 4> x, pred, unpool_probs;  // (Bg, T, Jg, 13); unpool_probs (Bg T', H, Jg, K)
+      Encoded<T> enc;
+    };
+    std::vector<Run> runs(static_cast<std::size_t>(G));
+    const std::vector<bool> dropped = name_dropout(B, training, share);
+    for (index_t g = 0; g < G; ++g) {
+      Run& r = runs[static_cast<std::size_t>(g)];
+      r.src = skeleton_inputs(run_batch(g));
+      // (Bg, T, Jg, 13): the caller's batch is borrowed; a run's, which dies with this call, copied.
+      r.x = split ? tape.constant(run_batch(g).features) : tape.input(batch.features);
+      std::vector<bool> drop = dropped;
+      if (split) {
+        drop.clear();
+        for (index_t i : plan.items(g)) drop.push_back(dropped[static_cast<std::size_t>(i)]);
       }
-    // The denominators of the means: real joints, windows, slot labels of the pooling and of
-    // the inverse pooling, over the whole batch (the job's).
+      r.enc = encode_dropped(tape, r.x, r.src, drop);
+    }
+    const index_t Ts = runs[0].enc.steps;
+    // The quantizer sees the whole batch's tokens in its own order.
+    Var<T, 3> tokens = runs[0].enc.tokens;  // (B T', K, d)
+    if (split) {
+      std::vector<Var<T, 3>> parts;
+      for (const Run& r : runs) parts.push_back(r.enc.tokens);
+      tokens = index_select(concat(parts, 0), 0, step_rows(plan.positions(), Ts));
+    }
+    auto qz = quantize(tape, tokens, training, share);
+    auto values = reshape(qz.values, tokens.extents());  // (B T', K, d), batch order
+    const auto sorted_values = split ? index_select(values, 0, step_rows(plan.order, Ts)) : values;
+    const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
     const bool supervise = cfg_.attention_supervision > 0 && supervise_parts;
     const bool supervise_decoder = cfg_.decoder_attention_supervision > 0 && supervise_parts;
-    const SlotLabels<T> pool_labels = supervise ? pooling_slot_labels<T>(src, cfg_.parts, J) : SlotLabels<T>{};
-    const SlotLabels<T> unpool_labels = supervise_decoder ? unpooling_slot_labels<T>(src, J, cfg_.parts) : SlotLabels<T>{};
-    double totals[4] = {static_cast<double>(real_count), static_cast<double>(B), static_cast<double>(pool_labels.rows),
-                        static_cast<double>(unpool_labels.rows)};
+    for (index_t g = 0; g < G; ++g) {
+      Run& r = runs[static_cast<std::size_t>(g)];
+      const auto v = split ? slice(sorted_values, 0, plan.bounds[static_cast<std::size_t>(g)] * Ts,
+                                   plan.bounds[static_cast<std::size_t>(g) + 1] * Ts)
+                           : values;
+      r.pred = decode(tape, v, r.src, Ts, &r.src, supervise_decoder ? &r.unpool_probs : nullptr);
+    }
+    TokenizerLosses<T> out;
+    out.prediction = split ? batch_order_prediction(tape, runs, plan, J) : runs[0].pred;
+    out.quantizer = qz.stats;
+    // The denominators of the means: real joints, windows, slot labels of the pooling and of
+    // the inverse pooling, over the whole batch (the job's).
+    std::vector<SlotLabels<T>> pool_labels(static_cast<std::size_t>(G)), unpool_labels(static_cast<std::size_t>(G));
+    double totals[4] = {0, static_cast<double>(B), 0, 0};
+    for (index_t b = 0; b < B; ++b) totals[0] += static_cast<double>(batch.joint_counts[static_cast<std::size_t>(b)]);
+    for (index_t g = 0; g < G; ++g) {
+      const Run& r = runs[static_cast<std::size_t>(g)];
+      const index_t Jg = r.src.max_joints();
+      if (supervise) pool_labels[static_cast<std::size_t>(g)] = pooling_slot_labels<T>(r.src, cfg_.parts, Jg);
+      if (supervise_decoder) unpool_labels[static_cast<std::size_t>(g)] = unpooling_slot_labels<T>(r.src, Jg, cfg_.parts);
+      totals[2] += static_cast<double>(pool_labels[static_cast<std::size_t>(g)].rows);
+      totals[3] += static_cast<double>(unpool_labels[static_cast<std::size_t>(g)].rows);
+    }
     if (share.size() > 1) share.sum(totals, 4);
     const double real_total = totals[0], body_total = totals[0] - totals[1];
-    auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
-    const T fill = static_cast<T>(static_cast<double>(B * J) / std::max(real_total, 1.0));
-    auto rec = smooth_l1_loss(pred * m, x * m) * fill;
+    // Each run's part of every mean: its sums over the whole batch's denominators.
+    Var<T, 0> rec, pos, vel, traj, att, datt;
+    // The first run's term starts each sum.
+    auto add = [](Var<T, 0>& sum, const Var<T, 0>& term) { sum = sum.id() >= 0 ? sum + term : term; };
+    for (index_t g = 0; g < G; ++g) {
+      Run& r = runs[static_cast<std::size_t>(g)];
+      const data::Batch& rb = run_batch(g);
+      const index_t Bg = rb.size(), Jg = rb.max_joints();
+      // Reconstruction: Smooth-L1 on normalized features over real joints.
+      Tensor<T, dynamic_shape<4>> real({Bg, 1, Jg, 1}), body({Bg, 1, Jg, 1});
+      for (index_t b = 0; b < Bg; ++b)
+        for (index_t j = 0; j < rb.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+          real(b, 0, j, 0) = T(1);
+          body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
+        }
+      auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
+      const double rows = static_cast<double>(Bg * Jg);
+      add(rec, smooth_l1_loss(r.pred * m, r.x * m) * static_cast<T>(rows / std::max(real_total, 1.0)));
+      const T body_fill = static_cast<T>(rows / std::max(body_total, 1.0));
+      if (cfg_.position_weight > 0) {
+        auto [p, q] = joint_position_losses(tape, r.pred, r.x, body, stats, body_fill);
+        add(pos, p);
+        add(vel, q);
+      }
+      if (cfg_.trajectory_weight > 0 && Tn > 1) add(traj, trajectory_loss(tape, r.pred, r.x, body, stats) * body_fill);
+      if (supervise) add(att, label_kl_divergence(tape, r.enc.probs, pool_labels[static_cast<std::size_t>(g)].target, totals[2], Ts));
+      if (supervise_decoder)
+        add(datt, label_kl_divergence(tape, r.unpool_probs, unpool_labels[static_cast<std::size_t>(g)].target, totals[3], Ts));
+    }
     Var<T, 0> total = rec;
     out.reconstruction = rec.item();
     if (cfg_.position_weight > 0) {
-      const T body_fill = static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
-      auto [pos, vel] = joint_position_losses(tape, pred, x, body, stats, body_fill);
       out.position = pos.item();
       out.velocity = vel.item();
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
     }
-    if (cfg_.trajectory_weight > 0 && Tn > 1) {
-      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
+    if (traj.id() >= 0) {
       out.trajectory = traj.item();
       total = total + traj * static_cast<T>(cfg_.trajectory_weight);
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
     if (supervise) {
-      auto att = label_kl_divergence(tape, enc.probs, pool_labels.target, totals[2], enc.steps);
       out.attention = att.item();
       total = total + att * static_cast<T>(cfg_.attention_supervision);
     }
     if (supervise_decoder) {
-      auto att = label_kl_divergence(tape, unpool_probs, unpool_labels.target, totals[3], enc.steps);
-      out.decoder_attention = att.item();
-      total = total + att * static_cast<T>(cfg_.decoder_attention_supervision);
+      out.decoder_attention = datt.item();
+      total = total + datt * static_cast<T>(cfg_.decoder_attention_supervision);
     }
     out.total = total;
     return out;
@@ -20003,11 +20204,86 @@ class PartTokenizer {
     return tape.constant(std::move(bias));
   }
 
+  // Features (B, T, J, 13) of B skeletons of up to J joints, T a multiple of the downsampling.
+  struct SkeletonShape {
+    index_t size, max_joints;
+  };
+  static SkeletonShape skeleton_shape_of(const data::Batch& b) { return {static_cast<index_t>(b.joint_counts.size()), b.max_joints()}; }
+  static SkeletonShape skeleton_shape_of(const SkeletonInputs& s) { return {s.size(), s.max_joints()}; }
   void check_inputs(const extents_t<4>& e, const SkeletonInputs& s, const char* what) const {
-    if (e[3] != feature_dim || e[0] != s.size() || e[2] != s.max_joints())
+    check_inputs(e, skeleton_shape_of(s), what);
+  }
+  void check_inputs(const extents_t<4>& e, SkeletonShape s, const char* what) const {
+    if (e[3] != feature_dim || e[0] != s.size || e[2] != s.max_joints)
       throw shape_error(std::string("samor::model::PartTokenizer::") + what + ": features " + shape_string(e) +
-                        " do not match " + std::to_string(s.size()) + " skeletons of up to " +
-                        std::to_string(s.max_joints()) + " joints (expected (B, T, J, 13))");
+                        " do not match " + std::to_string(s.size) + " skeletons of up to " +
+                        std::to_string(s.max_joints) + " joints (expected (B, T, J, 13))");
+    if (e[1] % cfg_.downsample)
+      throw shape_error(std::string("samor::model::PartTokenizer::") + what + ": " + std::to_string(e[1]) +
+                        " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
+  }
+
+  // Which of B windows lose their joint names this pass (training with names only): drawn for
+  // the job's whole batch, this process's share kept, so every process's generator stays in step.
+  std::vector<bool> name_dropout(index_t B, bool training, Collective& job) {
+    std::vector<bool> dropped(static_cast<std::size_t>(B));
+    if (training && cfg_.use_names) {
+      const auto share = job.share(B);  // this batch's windows in the job's batch
+      for (long long b = 0; b < share.total; ++b) {
+        const bool drop = rng_.uniform() < cfg_.name_dropout;
+        if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
+      }
+    }
+    return dropped;
+  }
+
+  // encode() once the names to drop are drawn: x (B, T, J, 13) -> tokens (B T', K, d).
+  Encoded<T> encode_dropped(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, const std::vector<bool>& dropped) {
+    const auto e = x.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
+    check_inputs(e, src, "encode");
+    const index_t Ts = Tn / cfg_.downsample;
+    const auto mask = repeat_mask(src.joint_mask, Ts);              // (B T', J)
+    auto h = encoder_(tape, x, src, dropped, mask);                 // (B, T', J, d)
+    auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
+    Encoded<T> out;
+    out.steps = Ts;
+    if (cfg_.per_joint_tokens()) {
+      out.tokens = prequant_(tape, joints);
+      return out;
+    }
+    const auto prior = uses_slot_prior() ? slot_prior(tape, src, false) : Var<T, 4>();  // (B, H, K, J)
+    out.tokens = prequant_(tape, pooling_(tape, joints, uses_slot_prior() ? &prior : nullptr, &mask, &out.probs));  // (B T', K, d)
+    return out;
+  }
+
+  // Rows items[i] * steps + t for i, t: the (B T', ...) rows of those batch items, in that order.
+  static Tensor<index_t, dynamic_shape<1>> step_rows(const std::vector<index_t>& items, index_t steps) {
+    Tensor<index_t, dynamic_shape<1>> rows({static_cast<index_t>(items.size()) * steps});
+    for (std::size_t i = 0; i < items.size(); ++i)
+      for (index_t t = 0; t < steps; ++t) rows(static_cast<index_t>(i) * steps + t) = items[i] * steps + t;
+    return rows;
+  }
+
+  // The runs' predictions (Bg, T, Jg, 13) as the batch's (B, T, J, 13): padded with zeros to J,
+  // in the batch's order.
+  template <class Run>
+  static Var<T, 4> batch_order_prediction(Tape<T>& tape, const std::vector<Run>& runs, const data::PaddingGroups& plan,
+                                          index_t J) {
+    std::vector<Var<T, 4>> parts;
+    for (const Run& r : runs) {
+      const auto e = r.pred.extents();
+      if (e[2] == J) {
+        parts.push_back(r.pred);
+      } else {
+        auto zeros = tape.constant(Tensor<T, dynamic_shape<4>>({e[0], e[1], J - e[2], e[3]}));
+        parts.push_back(concat(std::vector<Var<T, 4>>{r.pred, zeros}, 2));
+      }
+    }
+    const auto pos = plan.positions();
+    Tensor<index_t, dynamic_shape<1>> rows({static_cast<index_t>(pos.size())});
+    std::copy(pos.begin(), pos.end(), rows.data());
+    return index_select(concat(parts, 0), 0, rows);
   }
   TokenizerConfig cfg_;
   Rng init_rng_, rng_;
@@ -20016,6 +20292,7 @@ class PartTokenizer {
   TokenProjection<T> prequant_;
   ResidualVQ<T> rvq_;
   TokenizerDecoder<T> decoder_;
+  index_t padding_groups_ = 4;  // set_padding_groups
 };
 
 // The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).

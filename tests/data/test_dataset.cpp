@@ -6,6 +6,7 @@
 // no character and are deterministic; windows and padded batches; normalization statistics.
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -547,6 +548,91 @@ TEST_CASE("joint groups: batches of rigs of about one size, every window as like
   CHECK(groups.sample(4, a) == groups.sample(4, b));  // deterministic for the generator's state
   CHECK_THROWS_AS(JointGroups(clips, w, 0), error);
   CHECK(JointGroups(clips, w, 100).size() == 60);  // never more groups than windows
+}
+
+TEST_CASE("padding groups: the cut of least padded rows, against every cut", "[data][batch]") {
+  Rng rng(11);
+  for (int trial = 0; trial < 300; ++trial) {
+    const std::size_t B = 1 + static_cast<std::size_t>(rng.below(9));
+    std::vector<index_t> joints(B);
+    for (auto& j : joints) j = 1 + static_cast<index_t>(rng.below(trial % 3 == 0 ? 4 : 60));  // ties too
+    const index_t G = 1 + static_cast<index_t>(rng.below(5));
+    const double run_cost = static_cast<double>(rng.below(40));
+    const auto plan = plan_padding_groups(joints, G, run_cost);
+    INFO("trial " << trial << ", B " << B << ", G " << G << ", run cost " << run_cost);
+    // order: a permutation, ascending, stable among equals.
+    REQUIRE(plan.order.size() == B);
+    std::vector<index_t> seen(plan.order);
+    std::sort(seen.begin(), seen.end());
+    for (std::size_t i = 0; i < B; ++i) CHECK(seen[i] == static_cast<index_t>(i));
+    for (std::size_t i = 1; i < B; ++i) {
+      const index_t a = plan.order[i - 1], b = plan.order[i];
+      CHECK(joints[static_cast<std::size_t>(a)] <= joints[static_cast<std::size_t>(b)]);
+      if (joints[static_cast<std::size_t>(a)] == joints[static_cast<std::size_t>(b)]) CHECK(a < b);
+    }
+    const auto pos = plan.positions();
+    for (std::size_t i = 0; i < B; ++i) CHECK(plan.order[static_cast<std::size_t>(pos[i])] == static_cast<index_t>(i));
+    // bounds: 0 .. B, strictly rising, at most G runs.
+    REQUIRE(plan.count() >= 1);
+    CHECK(plan.count() <= G);
+    CHECK(plan.bounds.front() == 0);
+    CHECK(plan.bounds.back() == static_cast<index_t>(B));
+    for (index_t g = 0; g < plan.count(); ++g) CHECK(plan.bounds[static_cast<std::size_t>(g)] < plan.bounds[static_cast<std::size_t>(g) + 1]);
+    // Its cost is the least over every cut of the sorted items into at most G runs (2^(B-1) cuts).
+    std::vector<index_t> sorted(joints);
+    std::sort(sorted.begin(), sorted.end());
+    double best = 1e300;
+    for (unsigned mask = 0; mask < (1u << (B - 1)); ++mask) {
+      const int runs = 1 + std::popcount(mask);
+      if (runs > G) continue;
+      double c = run_cost * (runs - 1);
+      std::size_t start = 0;
+      for (std::size_t i = 0; i < B; ++i)
+        if (i == B - 1 || (mask >> i & 1u)) {
+          c += static_cast<double>(i + 1 - start) * static_cast<double>(sorted[i]);
+          start = i + 1;
+        }
+      best = std::min(best, c);
+    }
+    CHECK(static_cast<double>(padded_rows(plan, joints)) + run_cost * static_cast<double>(plan.count() - 1) == best);
+  }
+  // One run costs the batch as padded; free runs pad nothing.
+  const std::vector<index_t> j{57, 8, 23, 8, 31};
+  CHECK(padded_rows(plan_padding_groups(j, 1), j) == 5 * 57);
+  CHECK(padded_rows(plan_padding_groups(j, 5, 0.0), j) == 57 + 8 + 23 + 8 + 31);
+  CHECK(plan_padding_groups(j, 5, 0.0).count() == 4);  // the two 8s share a run: a fifth would cost the same
+  CHECK_THROWS_WITH(plan_padding_groups({}, 2), Contains("an empty batch"));
+  CHECK_THROWS_WITH(plan_padding_groups(j, 0), Contains("max_groups must be >= 1"));
+  CHECK_THROWS_WITH(plan_padding_groups({3, 0}, 2), Contains("a joint count of 0"));
+}
+
+TEST_CASE("select_items: the batch those windows make, padded to their own largest rig", "[data][batch]") {
+  std::vector<MotionClip> clips{clip_of(9, 40, "a"), clip_of(6, 30, "b"), clip_of(14, 20, "c"), clip_of(4, 20, "d")};
+  const std::vector<Window> w{{1, 3}, {0, 10}, {2, 0}, {3, 2}, {1, 0}};
+  const index_t T = 16;
+  const Batch b = make_batch(clips, w, T);
+  for (const std::vector<index_t>& items : std::vector<std::vector<index_t>>{{3, 0, 4}, {1}, {2, 2}, {4, 3, 2, 1, 0}}) {
+    std::vector<Window> picked;
+    for (index_t i : items) picked.push_back(w[static_cast<std::size_t>(i)]);
+    const Batch want = make_batch(clips, picked, T), got = select_items(b, items);
+    INFO("items " << items.size() << " from " << items.front());
+    REQUIRE(got.features.extents() == want.features.extents());
+    CHECK(std::equal(got.features.data(), got.features.data() + got.features.size(), want.features.data()));
+    CHECK(std::equal(got.joint_mask.data(), got.joint_mask.data() + got.joint_mask.size(), want.joint_mask.data()));
+    CHECK(std::equal(got.hops.data(), got.hops.data() + got.hops.size(), want.hops.data()));
+    CHECK(std::equal(got.edge_types.data(), got.edge_types.data() + got.edge_types.size(), want.edge_types.data()));
+    CHECK(std::equal(got.part_labels.data(), got.part_labels.data() + got.part_labels.size(), want.part_labels.data()));
+    CHECK(std::equal(got.rest.data(), got.rest.data() + got.rest.size(), want.rest.data()));
+    CHECK(std::equal(got.first_pose.data(), got.first_pose.data() + got.first_pose.size(), want.first_pose.data()));
+    CHECK(std::equal(got.depth.data(), got.depth.data() + got.depth.size(), want.depth.data()));
+    CHECK(got.joint_counts == want.joint_counts);
+    CHECK(got.names == want.names);
+    CHECK(got.captions == want.captions);
+    CHECK(got.characters == want.characters);
+    CHECK(got.windows == want.windows);
+  }
+  CHECK_THROWS_WITH(select_items(b, {}), Contains("no items"));
+  CHECK_THROWS_WITH(select_items(b, {5}), Contains("item 5 of a batch of 5"));
 }
 
 TEST_CASE("batches pad joints: mask, zeros, graph, labels, rest, depth", "[data][batch]") {

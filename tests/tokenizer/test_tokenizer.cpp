@@ -133,6 +133,98 @@ TEST_CASE("tokenizer: padded joints never leak into real ones", "[tokenizer]") {
   CHECK(worst < 1e-4);
 }
 
+TEST_CASE("tokenizer: a batch in runs of one size has the padded batch's losses, gradients and codebooks", "[tokenizer]") {
+  // Two tokenizers of one seed, one padding the whole batch to its largest rig, the other
+  // encoding and decoding runs of rigs of about one size; every loss term on (both attention
+  // supervisions, names dropped at random, the trajectory term), two training passes (the
+  // codebooks' first-batch start, then an EMA update with dead-code resets) and an eval pass.
+  auto cfg = model::TokenizerConfig::named("tiny");
+  cfg.decoder_attention_supervision = 0.5;
+  cfg.name_dropout = 0.3;
+  cfg.dead_code_threshold = 4.0;  // resets in the second pass
+  model::PartTokenizer<float> padded(cfg, 8), runs(cfg, 8);
+  padded.set_padding_groups(1);
+  runs.set_padding_groups(4);
+  CHECK_THROWS_WITH(runs.set_padding_groups(0), Catch::Contains("groups must be >= 1"));
+  const auto& z = zoo_data();
+  const auto windows = data::make_windows(z.clips, 16, 16);
+  // Ten windows of rigs of many sizes, in no order of size.
+  std::vector<data::Window> w;
+  std::set<index_t> sizes;
+  for (const auto& x : windows)
+    if (w.size() < 10 && sizes.insert(z.clips[x.clip].joints()).second) w.push_back(x);
+  REQUIRE(w.size() == 10);
+  std::swap(w[0], w[7]);
+  std::swap(w[2], w[9]);
+  const auto batch = normalized_batch(z.clips, w, 16, z.stats);
+  const auto plan = data::plan_padding_groups(batch.joint_counts, 4);
+  REQUIRE(plan.count() > 1);
+  REQUIRE(data::padded_rows(plan, batch.joint_counts) < batch.size() * batch.max_joints() * 3 / 4);
+
+  const auto pa = nn::parameters<float>(padded), pr = nn::parameters<float>(runs);
+  const auto ba = nn::buffers<float>(padded), br = nn::buffers<float>(runs);
+  REQUIRE(pa.size() == pr.size());
+  REQUIRE(ba.size() == br.size());
+  const auto near = [](double a, double b) { return std::abs(a - b) <= 2e-5 * std::max({std::abs(a), std::abs(b), 1e-2}); };
+  index_t resets = 0;
+  for (int pass = 0; pass < 2; ++pass) {
+    INFO("training pass " << pass);
+    nn::zero_grad(padded);
+    nn::zero_grad(runs);
+    Tape<float> ta, tr;
+    const auto la = padded.losses(ta, batch, z.stats, true), lr = runs.losses(tr, batch, z.stats, true);
+    backward(la.total);
+    backward(lr.total);
+    CHECK(near(lr.total.item(), la.total.item()));
+    CHECK(near(lr.reconstruction, la.reconstruction));
+    CHECK(near(lr.position, la.position));
+    CHECK(near(lr.velocity, la.velocity));
+    CHECK(near(lr.trajectory, la.trajectory));
+    CHECK(near(lr.commitment, la.commitment));
+    CHECK(near(lr.attention, la.attention));
+    CHECK(near(lr.decoder_attention, la.decoder_attention));
+    CHECK(la.attention > 0);
+    CHECK(la.decoder_attention > 0);
+    CHECK(la.trajectory > 0);
+    CHECK(lr.quantizer.resets == la.quantizer.resets);
+    resets += la.quantizer.resets;
+    // Every parameter's gradient, as the largest difference against the largest entry.
+    for (std::size_t i = 0; i < pa.size(); ++i) {
+      double diff = 0, scale = 1e-6;
+      for (index_t k = 0; k < pa[i].size; ++k) {
+        diff = std::max(diff, double(std::abs(pa[i].grad[k] - pr[i].grad[k])));
+        scale = std::max(scale, double(std::abs(pa[i].grad[k])));
+      }
+      INFO(pa[i].name);
+      CHECK(diff <= 1e-4 * scale);
+    }
+    for (std::size_t i = 0; i < ba.size(); ++i) {
+      double diff = 0, scale = 1e-6;
+      for (index_t k = 0; k < ba[i].size; ++k) {
+        diff = std::max(diff, double(std::abs(ba[i].value[k] - br[i].value[k])));
+        scale = std::max(scale, double(std::abs(ba[i].value[k])));
+      }
+      INFO(ba[i].name);
+      CHECK(diff <= 1e-4 * scale);
+    }
+  }
+  CHECK(resets > 0);
+  // Eval: the same prediction of every real joint, in the batch's order (padded joints carry no meaning).
+  Tape<float> ta, tr;
+  const auto la = padded.losses(ta, batch, z.stats, false), lr = runs.losses(tr, batch, z.stats, false);
+  REQUIRE(lr.prediction.extents() == batch.features.extents());
+  const auto a = la.prediction.value(), r = lr.prediction.value();
+  double worst = 0;
+  for (index_t b = 0; b < batch.size(); ++b)
+    for (index_t t = 0; t < batch.frames(); ++t)
+      for (index_t j = 0; j < batch.max_joints(); ++j)
+        for (index_t d = 0; d < feature_dim; ++d) {
+          if (j < batch.joint_counts[static_cast<std::size_t>(b)]) worst = std::max(worst, double(std::abs(a(b, t, j, d) - r(b, t, j, d))));
+        }
+  CHECK(worst < 1e-4);
+  CHECK(near(lr.total.item(), la.total.item()));
+}
+
 TEST_CASE("attention supervision terms are KL divergences: 0 when the attention is the labels", "[tokenizer]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   model::PartTokenizer<float> tok(cfg, 5);

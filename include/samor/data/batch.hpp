@@ -172,4 +172,54 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
   return b;
 }
 
+/// The batch of items `items` of `b` (in that order, repeats allowed), padded to the largest
+/// of their rigs instead of b's (data/padding_groups.hpp cuts a batch into such runs). Throws
+/// samor::error for an empty list or an item out of range.
+inline Batch select_items(const Batch& b, const std::vector<index_t>& items) {
+  if (items.empty()) throw error("samor::data::select_items: no items");
+  const index_t B = b.size(), Tn = b.frames(), Jb = b.max_joints();
+  index_t J = 0;
+  for (index_t i : items) {
+    if (i < 0 || i >= B)
+      throw error("samor::data::select_items: item " + std::to_string(i) + " of a batch of " + std::to_string(B));
+    J = std::max(J, b.joint_counts[static_cast<std::size_t>(i)]);
+  }
+  constexpr index_t D = feature_dim, K = part_slot_count;
+  const index_t n = static_cast<index_t>(items.size());
+  Batch s;
+  s.features = Tensor<float, dynamic_shape<4>>({n, Tn, J, D});
+  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({n, J});
+  s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({n, J, J});
+  s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({n, J, J});
+  s.part_labels = Tensor<float, dynamic_shape<3>>({n, J, K});
+  s.rest = Tensor<float, dynamic_shape<3>>({n, J, 3});
+  s.first_pose = Tensor<float, dynamic_shape<3>>({n, J, 3});
+  s.depth = Tensor<float, dynamic_shape<2>>({n, J});
+  for (index_t k = 0; k < n; ++k) {
+    const index_t i = items[static_cast<std::size_t>(k)];
+    const auto iu = static_cast<std::size_t>(i);
+    for (index_t t = 0; t < Tn; ++t)  // rows of frame t: (J, 13) of (Jb, 13), padded rows are zeros in both
+      std::copy_n(b.features.data() + ((i * Tn + t) * Jb) * D, J * D, s.features.data() + ((k * Tn + t) * J) * D);
+    for (index_t j = 0; j < J; ++j) {
+      s.joint_mask(k, j) = b.joint_mask(i, j);
+      for (index_t m = 0; m < J; ++m) {
+        s.hops(k, j, m) = b.hops(i, j, m);
+        s.edge_types(k, j, m) = b.edge_types(i, j, m);
+      }
+      for (index_t p = 0; p < K; ++p) s.part_labels(k, j, p) = b.part_labels(i, j, p);
+      for (int a = 0; a < 3; ++a) {
+        s.rest(k, j, a) = b.rest(i, j, a);
+        s.first_pose(k, j, a) = b.first_pose(i, j, a);
+      }
+      s.depth(k, j) = b.depth(i, j);
+    }
+    s.joint_counts.push_back(b.joint_counts[iu]);
+    if (iu < b.names.size()) s.names.push_back(b.names[iu]);
+    if (iu < b.captions.size()) s.captions.push_back(b.captions[iu]);
+    if (iu < b.characters.size()) s.characters.push_back(b.characters[iu]);
+    if (iu < b.windows.size()) s.windows.push_back(b.windows[iu]);
+  }
+  return s;
+}
+
 }  // namespace samor::data

@@ -27,6 +27,7 @@ struct NormalizedName {
     for (const auto& p : pieces) s += (s.empty() ? "" : " ") + p;
     return s;
   }
+  bool operator==(const NormalizedName&) const = default;
 };
 
 namespace detail {

@@ -30,6 +30,7 @@
 #include <samor/autograd.hpp>
 #include <samor/core/random.hpp>
 #include <samor/data/batch.hpp>
+#include <samor/data/padding_groups.hpp>
 #include <samor/data/stats.hpp>
 #include <samor/tokenizer/tokenizer_config.hpp>
 #include <samor/tokenizer/part_pooling.hpp>
@@ -86,33 +87,8 @@ class PartTokenizer {
   /// dropout is drawn for the whole batch, so every process's generator stays in step.
   Encoded<T> encode(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, bool training,
                     Collective& job = single_process()) {
-    const auto e = x.extents();
-    const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
-    check_inputs(e, src, "encode");
-    if (Tn % cfg_.downsample)
-      throw shape_error("samor::model::PartTokenizer::encode: " + std::to_string(Tn) +
-                        " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
-    std::vector<bool> dropped(static_cast<std::size_t>(B));
-    if (training && cfg_.use_names) {
-      const auto share = job.share(B);  // this batch's windows in the job's batch
-      for (long long b = 0; b < share.total; ++b) {
-        const bool drop = rng_.uniform() < cfg_.name_dropout;
-        if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
-      }
-    }
-    const index_t Ts = Tn / cfg_.downsample;
-    const auto mask = repeat_mask(src.joint_mask, Ts);              // (B T', J)
-    auto h = encoder_(tape, x, src, dropped, mask);                 // (B, T', J, d)
-    auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
-    Encoded<T> out;
-    out.steps = Ts;
-    if (cfg_.per_joint_tokens()) {
-      out.tokens = prequant_(tape, joints);
-      return out;
-    }
-    const auto prior = uses_slot_prior() ? slot_prior(tape, src, false) : Var<T, 4>();  // (B, H, K, J)
-    out.tokens = prequant_(tape, pooling_(tape, joints, uses_slot_prior() ? &prior : nullptr, &mask, &out.probs));  // (B T', K, d)
-    return out;
+    check_inputs(x.extents(), src, "encode");
+    return encode_dropped(tape, x, src, name_dropout(x.extents()[0], training, job));
   }
 
   /// Quantizes tokens (N, K, d) -> (values (N K, d) straight-through, codes (N K, Q), commitment).
@@ -152,9 +128,24 @@ class PartTokenizer {
                     cfg_.per_joint_tokens() ? &memory_mask : nullptr, unpool_probs);  // (B, T, J, 13)
   }
 
+  /// How losses() lays out a batch of rigs of different sizes: its windows sorted by joint
+  /// count and cut into up to this many runs (data::plan_padding_groups), each encoded and
+  /// decoded padded only to its own largest rig, while the quantizer and every loss mean still
+  /// run over the whole batch in its own order: the terms and gradients are those of the one
+  /// padded batch up to float rounding, at about 1.1 padded rows per real one instead of 1.76
+  /// (the main job's batches). 1: the whole batch padded to its largest rig. Per-joint tokens
+  /// always take one run (their tokens are the joints). Throws samor::error below 1.
+  void set_padding_groups(index_t groups) {
+    if (groups < 1) throw error("samor::model::PartTokenizer::set_padding_groups: groups must be >= 1, got " + std::to_string(groups));
+    padding_groups_ = groups;
+  }
+  index_t padding_groups() const noexcept { return padding_groups_; }
+
   /// One training (or validation) pass over a normalized batch: reconstruction on the
   /// batch's own skeletons and every loss term. stats: the normalization (for the position
-  /// and velocity terms in normalized units).
+  /// and velocity terms in normalized units). The batch is encoded and decoded in runs of
+  /// rigs of about one size (set_padding_groups); `prediction` is the whole batch's, in its
+  /// order, padded as the batch is.
   ///
   /// Data-parallel training: with `job` of several processes (training only), `batch` is this
   /// process's share of the step's batch and every term is this share's part of the mean
@@ -163,67 +154,127 @@ class PartTokenizer {
   TokenizerLosses<T> losses(Tape<T>& tape, const data::Batch& batch, const data::FeatureStats& stats, bool training,
                             Collective& job = single_process()) {
     Collective& share = training ? job : single_process();
-    const SkeletonInputs src = skeleton_inputs(batch);
-    auto x = tape.input(batch.features);  // (B, T, J, 13)
-    auto enc = encode(tape, x, src, training, share);
-    auto qz = quantize(tape, enc.tokens, training, share);
-    auto values = reshape(qz.values, enc.tokens.extents());
-    const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
-    Var<T, 4> unpool_probs;
-    auto pred = decode(tape, values, src, enc.steps, &src,
-                       supervise_parts && cfg_.decoder_attention_supervision > 0 ? &unpool_probs : nullptr);
-    TokenizerLosses<T> out;
-    out.prediction = pred;
-    out.quantizer = qz.stats;
     const auto e = batch.features.extents();
     const index_t B = e[0], Tn = e[1], J = e[2];
-    // Reconstruction: Smooth-L1 on normalized features over real joints.
-    Tensor<T, dynamic_shape<4>> real({B, 1, J, 1}), body({B, 1, J, 1});
-    index_t real_count = 0;
-    for (index_t b = 0; b < B; ++b)
-      for (index_t j = 0; j < batch.joint_counts[static_cast<std::size_t>(b)]; ++j) {
-        real(b, 0, j, 0) = T(1);
-        body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
-        ++real_count;
+    check_inputs(e, skeleton_shape_of(batch), "losses");
+    // Runs of rigs of about one size, or the batch as it is.
+    const data::PaddingGroups plan = cfg_.per_joint_tokens() || padding_groups_ == 1
+                                         ? data::PaddingGroups{}
+                                         : data::plan_padding_groups(batch.joint_counts, padding_groups_);
+    const bool split = plan.count() > 1;
+    const index_t G = split ? plan.count() : 1;
+    std::vector<data::Batch> picked;  // the runs' batches, when split
+    if (split)
+      for (index_t g = 0; g < G; ++g) picked.push_back(data::select_items(batch, plan.items(g)));
+    auto run_batch = [&](index_t g) -> const data::Batch& { return split ? picked[static_cast<std::size_t>(g)] : batch; };
+
+    struct Run {
+      SkeletonInputs src;
+      Var<T, 4> x, pred, unpool_probs;  // (Bg, T, Jg, 13); unpool_probs (Bg T', H, Jg, K)
+      Encoded<T> enc;
+    };
+    std::vector<Run> runs(static_cast<std::size_t>(G));
+    const std::vector<bool> dropped = name_dropout(B, training, share);
+    for (index_t g = 0; g < G; ++g) {
+      Run& r = runs[static_cast<std::size_t>(g)];
+      r.src = skeleton_inputs(run_batch(g));
+      // (Bg, T, Jg, 13): the caller's batch is borrowed; a run's, which dies with this call, copied.
+      r.x = split ? tape.constant(run_batch(g).features) : tape.input(batch.features);
+      std::vector<bool> drop = dropped;
+      if (split) {
+        drop.clear();
+        for (index_t i : plan.items(g)) drop.push_back(dropped[static_cast<std::size_t>(i)]);
       }
-    // The denominators of the means: real joints, windows, slot labels of the pooling and of
-    // the inverse pooling, over the whole batch (the job's).
+      r.enc = encode_dropped(tape, r.x, r.src, drop);
+    }
+    const index_t Ts = runs[0].enc.steps;
+    // The quantizer sees the whole batch's tokens in its own order.
+    Var<T, 3> tokens = runs[0].enc.tokens;  // (B T', K, d)
+    if (split) {
+      std::vector<Var<T, 3>> parts;
+      for (const Run& r : runs) parts.push_back(r.enc.tokens);
+      tokens = index_select(concat(parts, 0), 0, step_rows(plan.positions(), Ts));
+    }
+    auto qz = quantize(tape, tokens, training, share);
+    auto values = reshape(qz.values, tokens.extents());  // (B T', K, d), batch order
+    const auto sorted_values = split ? index_select(values, 0, step_rows(plan.order, Ts)) : values;
+    const bool supervise_parts = !cfg_.per_joint_tokens() && cfg_.parts > 1;
     const bool supervise = cfg_.attention_supervision > 0 && supervise_parts;
     const bool supervise_decoder = cfg_.decoder_attention_supervision > 0 && supervise_parts;
-    const SlotLabels<T> pool_labels = supervise ? pooling_slot_labels<T>(src, cfg_.parts, J) : SlotLabels<T>{};
-    const SlotLabels<T> unpool_labels = supervise_decoder ? unpooling_slot_labels<T>(src, J, cfg_.parts) : SlotLabels<T>{};
-    double totals[4] = {static_cast<double>(real_count), static_cast<double>(B), static_cast<double>(pool_labels.rows),
-                        static_cast<double>(unpool_labels.rows)};
+    for (index_t g = 0; g < G; ++g) {
+      Run& r = runs[static_cast<std::size_t>(g)];
+      const auto v = split ? slice(sorted_values, 0, plan.bounds[static_cast<std::size_t>(g)] * Ts,
+                                   plan.bounds[static_cast<std::size_t>(g) + 1] * Ts)
+                           : values;
+      r.pred = decode(tape, v, r.src, Ts, &r.src, supervise_decoder ? &r.unpool_probs : nullptr);
+    }
+    TokenizerLosses<T> out;
+    out.prediction = split ? batch_order_prediction(tape, runs, plan, J) : runs[0].pred;
+    out.quantizer = qz.stats;
+    // The denominators of the means: real joints, windows, slot labels of the pooling and of
+    // the inverse pooling, over the whole batch (the job's).
+    std::vector<SlotLabels<T>> pool_labels(static_cast<std::size_t>(G)), unpool_labels(static_cast<std::size_t>(G));
+    double totals[4] = {0, static_cast<double>(B), 0, 0};
+    for (index_t b = 0; b < B; ++b) totals[0] += static_cast<double>(batch.joint_counts[static_cast<std::size_t>(b)]);
+    for (index_t g = 0; g < G; ++g) {
+      const Run& r = runs[static_cast<std::size_t>(g)];
+      const index_t Jg = r.src.max_joints();
+      if (supervise) pool_labels[static_cast<std::size_t>(g)] = pooling_slot_labels<T>(r.src, cfg_.parts, Jg);
+      if (supervise_decoder) unpool_labels[static_cast<std::size_t>(g)] = unpooling_slot_labels<T>(r.src, Jg, cfg_.parts);
+      totals[2] += static_cast<double>(pool_labels[static_cast<std::size_t>(g)].rows);
+      totals[3] += static_cast<double>(unpool_labels[static_cast<std::size_t>(g)].rows);
+    }
     if (share.size() > 1) share.sum(totals, 4);
     const double real_total = totals[0], body_total = totals[0] - totals[1];
-    auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
-    const T fill = static_cast<T>(static_cast<double>(B * J) / std::max(real_total, 1.0));
-    auto rec = smooth_l1_loss(pred * m, x * m) * fill;
+    // Each run's part of every mean: its sums over the whole batch's denominators.
+    Var<T, 0> rec, pos, vel, traj, att, datt;
+    // The first run's term starts each sum.
+    auto add = [](Var<T, 0>& sum, const Var<T, 0>& term) { sum = sum.id() >= 0 ? sum + term : term; };
+    for (index_t g = 0; g < G; ++g) {
+      Run& r = runs[static_cast<std::size_t>(g)];
+      const data::Batch& rb = run_batch(g);
+      const index_t Bg = rb.size(), Jg = rb.max_joints();
+      // Reconstruction: Smooth-L1 on normalized features over real joints.
+      Tensor<T, dynamic_shape<4>> real({Bg, 1, Jg, 1}), body({Bg, 1, Jg, 1});
+      for (index_t b = 0; b < Bg; ++b)
+        for (index_t j = 0; j < rb.joint_counts[static_cast<std::size_t>(b)]; ++j) {
+          real(b, 0, j, 0) = T(1);
+          body(b, 0, j, 0) = j > 0 ? T(1) : T(0);
+        }
+      auto m = tape.constant(real);  // constant: a copy (the local dies before backward)
+      const double rows = static_cast<double>(Bg * Jg);
+      add(rec, smooth_l1_loss(r.pred * m, r.x * m) * static_cast<T>(rows / std::max(real_total, 1.0)));
+      const T body_fill = static_cast<T>(rows / std::max(body_total, 1.0));
+      if (cfg_.position_weight > 0) {
+        auto [p, q] = joint_position_losses(tape, r.pred, r.x, body, stats, body_fill);
+        add(pos, p);
+        add(vel, q);
+      }
+      if (cfg_.trajectory_weight > 0 && Tn > 1) add(traj, trajectory_loss(tape, r.pred, r.x, body, stats) * body_fill);
+      if (supervise) add(att, label_kl_divergence(tape, r.enc.probs, pool_labels[static_cast<std::size_t>(g)].target, totals[2], Ts));
+      if (supervise_decoder)
+        add(datt, label_kl_divergence(tape, r.unpool_probs, unpool_labels[static_cast<std::size_t>(g)].target, totals[3], Ts));
+    }
     Var<T, 0> total = rec;
     out.reconstruction = rec.item();
     if (cfg_.position_weight > 0) {
-      const T body_fill = static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
-      auto [pos, vel] = joint_position_losses(tape, pred, x, body, stats, body_fill);
       out.position = pos.item();
       out.velocity = vel.item();
       total = total + (pos + vel) * static_cast<T>(cfg_.position_weight);
     }
-    if (cfg_.trajectory_weight > 0 && Tn > 1) {
-      auto traj = trajectory_loss(tape, pred, x, body, stats) * static_cast<T>(static_cast<double>(B * J) / std::max(body_total, 1.0));
+    if (traj.id() >= 0) {
       out.trajectory = traj.item();
       total = total + traj * static_cast<T>(cfg_.trajectory_weight);
     }
     out.commitment = qz.commitment.item();
     total = total + qz.commitment * static_cast<T>(cfg_.commitment);
     if (supervise) {
-      auto att = label_kl_divergence(tape, enc.probs, pool_labels.target, totals[2], enc.steps);
       out.attention = att.item();
       total = total + att * static_cast<T>(cfg_.attention_supervision);
     }
     if (supervise_decoder) {
-      auto att = label_kl_divergence(tape, unpool_probs, unpool_labels.target, totals[3], enc.steps);
-      out.decoder_attention = att.item();
-      total = total + att * static_cast<T>(cfg_.decoder_attention_supervision);
+      out.decoder_attention = datt.item();
+      total = total + datt * static_cast<T>(cfg_.decoder_attention_supervision);
     }
     out.total = total;
     return out;
@@ -347,11 +398,86 @@ class PartTokenizer {
     return tape.constant(std::move(bias));
   }
 
+  // Features (B, T, J, 13) of B skeletons of up to J joints, T a multiple of the downsampling.
+  struct SkeletonShape {
+    index_t size, max_joints;
+  };
+  static SkeletonShape skeleton_shape_of(const data::Batch& b) { return {static_cast<index_t>(b.joint_counts.size()), b.max_joints()}; }
+  static SkeletonShape skeleton_shape_of(const SkeletonInputs& s) { return {s.size(), s.max_joints()}; }
   void check_inputs(const extents_t<4>& e, const SkeletonInputs& s, const char* what) const {
-    if (e[3] != feature_dim || e[0] != s.size() || e[2] != s.max_joints())
+    check_inputs(e, skeleton_shape_of(s), what);
+  }
+  void check_inputs(const extents_t<4>& e, SkeletonShape s, const char* what) const {
+    if (e[3] != feature_dim || e[0] != s.size || e[2] != s.max_joints)
       throw shape_error(std::string("samor::model::PartTokenizer::") + what + ": features " + shape_string(e) +
-                        " do not match " + std::to_string(s.size()) + " skeletons of up to " +
-                        std::to_string(s.max_joints()) + " joints (expected (B, T, J, 13))");
+                        " do not match " + std::to_string(s.size) + " skeletons of up to " +
+                        std::to_string(s.max_joints) + " joints (expected (B, T, J, 13))");
+    if (e[1] % cfg_.downsample)
+      throw shape_error(std::string("samor::model::PartTokenizer::") + what + ": " + std::to_string(e[1]) +
+                        " frames is not a multiple of the downsampling factor " + std::to_string(cfg_.downsample));
+  }
+
+  // Which of B windows lose their joint names this pass (training with names only): drawn for
+  // the job's whole batch, this process's share kept, so every process's generator stays in step.
+  std::vector<bool> name_dropout(index_t B, bool training, Collective& job) {
+    std::vector<bool> dropped(static_cast<std::size_t>(B));
+    if (training && cfg_.use_names) {
+      const auto share = job.share(B);  // this batch's windows in the job's batch
+      for (long long b = 0; b < share.total; ++b) {
+        const bool drop = rng_.uniform() < cfg_.name_dropout;
+        if (b >= share.offset && b < share.offset + B) dropped[static_cast<std::size_t>(b - share.offset)] = drop;
+      }
+    }
+    return dropped;
+  }
+
+  // encode() once the names to drop are drawn: x (B, T, J, 13) -> tokens (B T', K, d).
+  Encoded<T> encode_dropped(Tape<T>& tape, const Var<T, 4>& x, const SkeletonInputs& src, const std::vector<bool>& dropped) {
+    const auto e = x.extents();
+    const index_t B = e[0], Tn = e[1], J = e[2], d = cfg_.d_model;
+    check_inputs(e, src, "encode");
+    const index_t Ts = Tn / cfg_.downsample;
+    const auto mask = repeat_mask(src.joint_mask, Ts);              // (B T', J)
+    auto h = encoder_(tape, x, src, dropped, mask);                 // (B, T', J, d)
+    auto joints = reshape(h, extents_t<3>{B * Ts, J, d});
+    Encoded<T> out;
+    out.steps = Ts;
+    if (cfg_.per_joint_tokens()) {
+      out.tokens = prequant_(tape, joints);
+      return out;
+    }
+    const auto prior = uses_slot_prior() ? slot_prior(tape, src, false) : Var<T, 4>();  // (B, H, K, J)
+    out.tokens = prequant_(tape, pooling_(tape, joints, uses_slot_prior() ? &prior : nullptr, &mask, &out.probs));  // (B T', K, d)
+    return out;
+  }
+
+  // Rows items[i] * steps + t for i, t: the (B T', ...) rows of those batch items, in that order.
+  static Tensor<index_t, dynamic_shape<1>> step_rows(const std::vector<index_t>& items, index_t steps) {
+    Tensor<index_t, dynamic_shape<1>> rows({static_cast<index_t>(items.size()) * steps});
+    for (std::size_t i = 0; i < items.size(); ++i)
+      for (index_t t = 0; t < steps; ++t) rows(static_cast<index_t>(i) * steps + t) = items[i] * steps + t;
+    return rows;
+  }
+
+  // The runs' predictions (Bg, T, Jg, 13) as the batch's (B, T, J, 13): padded with zeros to J,
+  // in the batch's order.
+  template <class Run>
+  static Var<T, 4> batch_order_prediction(Tape<T>& tape, const std::vector<Run>& runs, const data::PaddingGroups& plan,
+                                          index_t J) {
+    std::vector<Var<T, 4>> parts;
+    for (const Run& r : runs) {
+      const auto e = r.pred.extents();
+      if (e[2] == J) {
+        parts.push_back(r.pred);
+      } else {
+        auto zeros = tape.constant(Tensor<T, dynamic_shape<4>>({e[0], e[1], J - e[2], e[3]}));
+        parts.push_back(concat(std::vector<Var<T, 4>>{r.pred, zeros}, 2));
+      }
+    }
+    const auto pos = plan.positions();
+    Tensor<index_t, dynamic_shape<1>> rows({static_cast<index_t>(pos.size())});
+    std::copy(pos.begin(), pos.end(), rows.data());
+    return index_select(concat(parts, 0), 0, rows);
   }
   TokenizerConfig cfg_;
   Rng init_rng_, rng_;
@@ -360,6 +486,7 @@ class PartTokenizer {
   TokenProjection<T> prequant_;
   ResidualVQ<T> rvq_;
   TokenizerDecoder<T> decoder_;
+  index_t padding_groups_ = 4;  // set_padding_groups
 };
 
 // The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
