@@ -21,6 +21,14 @@
 // `params`, `joints` (mean real joints per window), `peak_MiB` (the most tensor storage live
 // during the timed iterations, tensor_memory(): the model, Adam's moments, the batch and one
 // step's activations and gradients); the label lists each window's real joints.
+// tokenizer_small/main_job_step/threads:bf16:groups: the training step on a batch of the
+// main job's own mix of rigs (16 windows drawn as the trainer draws them from its 440 zoo
+// clips, the first batch whose largest rig has the median padded count, 57 joints; its rigs
+// have far fewer), padded as one batch (groups:1, what tokenizer_small/train_step and the
+// PyTorch counterpart compute at J = 57) or encoded and decoded in up to 4 runs of one size
+// (groups:4, PartTokenizer::set_padding_groups, what `samor train` does); FLOP counts the
+// padded batch in both, so FLOP/s compares the same work.
+// The fixed-shape rows above pad as one batch (groups 1), as their PyTorch counterparts do.
 // tokenizer_small_growth/*: the small configuration one factor at a time around the main job's
 // shapes (J = 57, T = 32, B = 16; see growth_train_args), one thread: how cost grows.
 // The counterpart in PyTorch: bench/torch/bench_tokenizer.py.
@@ -225,6 +233,34 @@ Fixture& fixture(const std::string& config) {
   return *f;
 }
 
+// The main job's kind of batch (see the header): `small` without the trajectory term, 16
+// windows of the 440 zoo clips of seed 1, drawn as sample_windows draws them, the first draw
+// whose largest rig has the median padded joint count; normalized with those clips' statistics.
+Fixture& main_job_fixture() {
+  static const std::unique_ptr<Fixture> f = [] {
+    auto fx = std::make_unique<Fixture>();
+    fx->cfg = samor::model::TokenizerConfig::named("small");
+    fx->cfg.trajectory_weight = 0;
+    const index_t median = main_job_padded_joints(fx->cfg);
+    const auto clips = samor::data::zoo_clips(440, 1);
+    const auto windows = samor::data::make_windows(clips, fx->cfg.window, std::max<index_t>(1, fx->cfg.window / 4));
+    samor::Rng rng(2);
+    for (;;) {
+      const auto w = samor::data::sample_windows(windows, static_cast<std::size_t>(fx->cfg.batch), rng);
+      index_t J = 0;
+      for (const auto& x : w) J = std::max(J, clips[x.clip].joints());
+      if (J != median) continue;
+      fx->stats = samor::data::compute_stats(clips);
+      fx->batch = samor::data::make_batch(clips, w, fx->cfg.window);
+      samor::data::normalize(fx->batch, fx->stats);
+      break;
+    }
+    for (index_t j : fx->batch.joint_counts) fx->mean_joints += static_cast<double>(j) / static_cast<double>(fx->cfg.batch);
+    return fx;
+  }();
+  return *f;
+}
+
 // The `small` configuration (no trajectory term) with a window of T frames and a batch of B,
 // padded to J joints (the clips repeated when fewer than B have at most J joints), sampled at a
 // rate that gives every zoo clip at least T frames (they last 2.4 s or more). The step's cost
@@ -260,8 +296,9 @@ void set_counters(benchmark::State& state, const Fixture& fx, double flops, doub
   state.SetLabel(label);
 }
 
-void train_step_of(benchmark::State& state, Fixture& fx) {
+void train_step_of(benchmark::State& state, Fixture& fx, index_t padding_groups = 1) {
   samor::model::PartTokenizer<float> model(fx.cfg, 1);
+  model.set_padding_groups(padding_groups);
   auto params = samor::nn::parameters<float>(model);
   samor::optim::AdamOptions ao;
   ao.lr = fx.cfg.lr;
@@ -295,6 +332,15 @@ void BM_train_step(benchmark::State& state, const char* config) {
   const samor::MatmulPrecisionScope precision(precision_arg(state));
   if (state.range(1) && !samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
   train_step_of(state, fixture(config));
+}
+
+// Arguments: threads, bf16, padding groups.
+void BM_main_job_step(benchmark::State& state) {
+  samor::retain_freed_memory();
+  samor::set_num_threads(static_cast<int>(state.range(0)));
+  const samor::MatmulPrecisionScope precision(precision_arg(state));
+  if (state.range(1) && !samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
+  train_step_of(state, main_job_fixture(), state.range(2));
 }
 
 // Arguments: J, T, B (one thread).
@@ -349,6 +395,8 @@ SAMOR_TOKENIZER_BENCH(BM_train_step, reference, "tokenizer/train_step")
 SAMOR_TOKENIZER_BENCH(BM_encode_decode, reference, "tokenizer/encode_decode")
 SAMOR_TOKENIZER_BENCH(BM_train_step, small, "tokenizer_small/train_step")
 SAMOR_TOKENIZER_BENCH(BM_encode_decode, small, "tokenizer_small/encode_decode")
+BENCHMARK(BM_main_job_step)->Name("tokenizer_small/main_job_step")->ArgNames({"threads", "bf16", "groups"})
+    ->ArgsProduct({{1, 2}, {0, 1}, {1, 4}})->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // How cost grows (issue: "step time and peak memory against J, T and batch"), one factor at a
 // time around the main job's shapes J = 57, T = 32, B = 16, one thread:
