@@ -138,37 +138,9 @@ FlopCount tokenizer_flops(const samor::model::TokenizerConfig& c, double B, doub
 
 // Pads a batch's joints to J (padded joints: zero features, mask 1, no graph, no labels).
 samor::data::Batch pad_joints(const samor::data::Batch& b, index_t J) {
-  const index_t B = b.size(), T = b.frames(), J0 = b.max_joints(), D = samor::feature_dim,
-                S = samor::part_slot_count;
-  if (J0 == J) return b;
-  samor::data::Batch p = b;
-  p.features = samor::Tensor<float, samor::dynamic_shape<4>>({B, T, J, D});
-  p.joint_mask = samor::Tensor<std::uint8_t, samor::dynamic_shape<2>>({B, J}, std::uint8_t{1});
-  p.hops = samor::Tensor<std::uint8_t, samor::dynamic_shape<3>>({B, J, J});
-  p.edge_types = samor::Tensor<std::uint8_t, samor::dynamic_shape<3>>({B, J, J});
-  p.part_labels = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, S});
-  p.rest = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, 3});
-  p.first_pose = samor::Tensor<float, samor::dynamic_shape<3>>({B, J, 3});
-  p.depth = samor::Tensor<float, samor::dynamic_shape<2>>({B, J});
-  for (index_t i = 0; i < B; ++i) {
-    for (index_t t = 0; t < T; ++t)
-      for (index_t j = 0; j < J0; ++j)
-        for (index_t k = 0; k < D; ++k) p.features(i, t, j, k) = b.features(i, t, j, k);
-    for (index_t j = 0; j < J0; ++j) {
-      p.joint_mask(i, j) = b.joint_mask(i, j);
-      for (index_t k = 0; k < J0; ++k) {
-        p.hops(i, j, k) = b.hops(i, j, k);
-        p.edge_types(i, j, k) = b.edge_types(i, j, k);
-      }
-      for (index_t s = 0; s < S; ++s) p.part_labels(i, j, s) = b.part_labels(i, j, s);
-      for (int a = 0; a < 3; ++a) {
-        p.rest(i, j, a) = b.rest(i, j, a);
-        p.first_pose(i, j, a) = b.first_pose(i, j, a);
-      }
-      p.depth(i, j) = b.depth(i, j);
-    }
-  }
-  return p;
+  std::vector<index_t> all(static_cast<std::size_t>(b.size()));
+  for (std::size_t i = 0; i < all.size(); ++i) all[i] = static_cast<index_t>(i);
+  return samor::data::select_items(b, all, J);
 }
 
 struct Fixture {

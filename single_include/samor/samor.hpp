@@ -16624,22 +16624,27 @@ inline Batch make_batch(const std::vector<MotionClip>& clips, const std::vector<
 }
 
 /// The batch of items `items` of `b` (in that order, repeats allowed), padded to the largest
-/// of their rigs instead of b's (data/padding_groups.hpp cuts a batch into such runs). Throws
-/// samor::error for an empty list or an item out of range.
-inline Batch select_items(const Batch& b, const std::vector<index_t>& items) {
+/// of their rigs instead of b's (data/padding_groups.hpp cuts a batch into such runs), or to
+/// `joints` when given (at least that largest rig; more pads further). Throws samor::error for
+/// an empty list, an item out of range or too few joints.
+inline Batch select_items(const Batch& b, const std::vector<index_t>& items, index_t joints = 0) {
   if (items.empty()) throw error("samor::data::select_items: no items");
   const index_t B = b.size(), Tn = b.frames(), Jb = b.max_joints();
-  index_t J = 0;
+  index_t largest = 0;
   for (index_t i : items) {
     if (i < 0 || i >= B)
       throw error("samor::data::select_items: item " + std::to_string(i) + " of a batch of " + std::to_string(B));
-    J = std::max(J, b.joint_counts[static_cast<std::size_t>(i)]);
+    largest = std::max(largest, b.joint_counts[static_cast<std::size_t>(i)]);
   }
+  if (joints != 0 && joints < largest)
+    throw error("samor::data::select_items: " + std::to_string(joints) + " joints for a rig of " + std::to_string(largest));
+  const index_t J = joints != 0 ? joints : largest;
+  const index_t Jc = std::min(J, Jb);  // joints to copy: b holds no more
   constexpr index_t D = feature_dim, K = part_slot_count;
   const index_t n = static_cast<index_t>(items.size());
   Batch s;
   s.features = Tensor<float, dynamic_shape<4>>({n, Tn, J, D});
-  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({n, J});
+  s.joint_mask = Tensor<std::uint8_t, dynamic_shape<2>>({n, J}, std::uint8_t{1});
   s.hops = Tensor<std::uint8_t, dynamic_shape<3>>({n, J, J});
   s.edge_types = Tensor<std::uint8_t, dynamic_shape<3>>({n, J, J});
   s.part_labels = Tensor<float, dynamic_shape<3>>({n, J, K});
@@ -16649,11 +16654,11 @@ inline Batch select_items(const Batch& b, const std::vector<index_t>& items) {
   for (index_t k = 0; k < n; ++k) {
     const index_t i = items[static_cast<std::size_t>(k)];
     const auto iu = static_cast<std::size_t>(i);
-    for (index_t t = 0; t < Tn; ++t)  // rows of frame t: (J, 13) of (Jb, 13), padded rows are zeros in both
-      std::copy_n(b.features.data() + ((i * Tn + t) * Jb) * D, J * D, s.features.data() + ((k * Tn + t) * J) * D);
-    for (index_t j = 0; j < J; ++j) {
+    for (index_t t = 0; t < Tn; ++t)  // rows of frame t: the first Jc of (Jb, 13); padded rows are zeros in both
+      std::copy_n(b.features.data() + ((i * Tn + t) * Jb) * D, Jc * D, s.features.data() + ((k * Tn + t) * J) * D);
+    for (index_t j = 0; j < Jc; ++j) {
       s.joint_mask(k, j) = b.joint_mask(i, j);
-      for (index_t m = 0; m < J; ++m) {
+      for (index_t m = 0; m < Jc; ++m) {
         s.hops(k, j, m) = b.hops(i, j, m);
         s.edge_types(k, j, m) = b.edge_types(i, j, m);
       }

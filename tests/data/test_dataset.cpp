@@ -631,6 +631,18 @@ TEST_CASE("select_items: the batch those windows make, padded to their own large
     CHECK(got.characters == want.characters);
     CHECK(got.windows == want.windows);
   }
+  // Padded further: the same rows, then padded joints (mask 1, zeros).
+  const Batch wide = select_items(b, {1, 3}, 20);
+  REQUIRE(wide.features.extents() == extents_t<4>{2, T, 20, 13});
+  const Batch tight = select_items(b, {1, 3});
+  for (index_t i = 0; i < 2; ++i)
+    for (index_t j = 0; j < 20; ++j) {
+      const bool real = j < tight.max_joints();
+      CHECK(wide.joint_mask(i, j) == (real ? tight.joint_mask(i, j) : 1));
+      CHECK(wide.depth(i, j) == (real ? tight.depth(i, j) : 0.0f));
+      for (index_t t = 0; t < T; ++t) CHECK(wide.features(i, t, j, 4) == (real ? tight.features(i, t, j, 4) : 0.0f));
+    }
+  CHECK_THROWS_WITH(select_items(b, {2}, 13), Contains("13 joints for a rig of 14"));
   CHECK_THROWS_WITH(select_items(b, {}), Contains("no items"));
   CHECK_THROWS_WITH(select_items(b, {5}), Contains("item 5 of a batch of 5"));
 }

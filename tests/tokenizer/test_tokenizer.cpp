@@ -188,24 +188,23 @@ TEST_CASE("tokenizer: a batch in runs of one size has the padded batch's losses,
     CHECK(la.trajectory > 0);
     CHECK(lr.quantizer.resets == la.quantizer.resets);
     resets += la.quantizer.resets;
-    // Every parameter's gradient, as the largest difference against the largest entry.
-    for (std::size_t i = 0; i < pa.size(); ++i) {
+    // Every parameter's gradient and every codebook buffer: the largest difference against the
+    // largest entry.
+    const auto relative_difference = [](const float* a, const float* b, index_t n) {
       double diff = 0, scale = 1e-6;
-      for (index_t k = 0; k < pa[i].size; ++k) {
-        diff = std::max(diff, double(std::abs(pa[i].grad[k] - pr[i].grad[k])));
-        scale = std::max(scale, double(std::abs(pa[i].grad[k])));
+      for (index_t k = 0; k < n; ++k) {
+        diff = std::max(diff, double(std::abs(a[k] - b[k])));
+        scale = std::max(scale, double(std::abs(a[k])));
       }
+      return diff / scale;
+    };
+    for (std::size_t i = 0; i < pa.size(); ++i) {
       INFO(pa[i].name);
-      CHECK(diff <= 1e-4 * scale);
+      CHECK(relative_difference(pa[i].grad, pr[i].grad, pa[i].size) <= 1e-4);
     }
     for (std::size_t i = 0; i < ba.size(); ++i) {
-      double diff = 0, scale = 1e-6;
-      for (index_t k = 0; k < ba[i].size; ++k) {
-        diff = std::max(diff, double(std::abs(ba[i].value[k] - br[i].value[k])));
-        scale = std::max(scale, double(std::abs(ba[i].value[k])));
-      }
       INFO(ba[i].name);
-      CHECK(diff <= 1e-4 * scale);
+      CHECK(relative_difference(ba[i].value, br[i].value, ba[i].size) <= 1e-4);
     }
   }
   CHECK(resets > 0);
