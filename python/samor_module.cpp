@@ -878,6 +878,11 @@ PYBIND11_MODULE(_samor, m) {
       .def_property_readonly("train_clips", [](PyTokenizerTrainer& t) { return t.get().data().train.size(); })
       .def_property_readonly("validation_clips", [](PyTokenizerTrainer& t) { return t.get().data().validation.size(); })
       .def_property_readonly("validation_characters", &PyTokenizerTrainer::validation_characters)
+      .def_property(
+          "padding_groups", [](PyTokenizerTrainer& t) { return t.get().model().padding_groups(); },
+          [](PyTokenizerTrainer& t, samor::index_t groups) { t.get().model().set_padding_groups(groups); },
+          "how many runs of rigs of about one size each batch is encoded and decoded in (4; 1: one padded batch). "
+          "The same batch and gradients up to float rounding, fewer padded rows.")
       .def(
           "step",
           [](PyTokenizerTrainer& t) {

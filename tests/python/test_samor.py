@@ -339,6 +339,19 @@ def test_training_reports_progress_checkpoints_and_resumes_exactly(tmp_path):
     assert samor.Tokenizer.load(tmp_path / "run").encode(clip).codes.shape == snap.shape
 
 
+def test_batches_in_runs_of_one_size_train_as_one_padded_batch():
+    args = dict(config="tiny", zoo_clips=40, seed=6, steps=3)
+    runs, padded = samor.TokenizerTrainer(**args), samor.TokenizerTrainer(**args)
+    assert runs.padding_groups == 4
+    padded.padding_groups = 1
+    assert padded.padding_groups == 1
+    for _ in range(3):
+        a, b = runs.step(), padded.step()
+        assert math.isclose(a["total"], b["total"], rel_tol=1e-4), (a["total"], b["total"])
+    with pytest.raises(samor.Error, match="groups must be >= 1"):
+        runs.padding_groups = 0
+
+
 def test_fine_tuning_starts_from_a_models_weights(tmp_path):
     base = samor.TokenizerTrainer(config="tiny", zoo_clips=30, seed=4, steps=3)
     base.fit(3)
