@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <numbers>
 #include <set>
 #include <sstream>
 #include <string>
@@ -41,6 +42,8 @@ struct ModelCommands {
   int batch = 0;   // 0: the configuration's
   int joint_groups = 0;  // 0: the configuration's
   int padding_groups = 0;  // 0: PartTokenizer's default
+  int d_model = 0, blocks = -1, downsample = 0, window = 0;  // 0 / -1: the configuration's
+  double rotation_std_floor = 0;  // the normalization's floor on the 6D rotation dimensions (0: none)
   bool no_attention_supervision = false, no_names = false, slot_prior = false;
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
@@ -98,6 +101,10 @@ int cmd_train(ModelCommands& c) {
   auto cfg = model::TokenizerConfig::named(c.config);
   if (c.parts >= 0) cfg.parts = c.parts;
   if (c.batch > 0) cfg.batch = c.batch;
+  if (c.d_model > 0) cfg.d_model = c.d_model;
+  if (c.blocks >= 0) cfg.encoder_blocks = cfg.decoder_blocks = c.blocks;
+  if (c.downsample > 0) cfg.downsample = c.downsample;
+  if (c.window > 0) cfg.window = c.window;
   if (c.joint_groups > 0) cfg.joint_groups = c.joint_groups;
   if (c.attention_weight >= 0) cfg.attention_supervision = c.attention_weight;
   if (c.decoder_attention_weight >= 0) cfg.decoder_attention_supervision = c.decoder_attention_weight;
@@ -114,7 +121,7 @@ int cmd_train(ModelCommands& c) {
   model::TrainingData td;
   td.train = std::move(clips.train);
   td.validation = std::move(clips.validation);
-  td.stats = data::compute_stats(td.train);
+  td.stats = data::compute_stats(td.train, 1e-4, c.rotation_std_floor);
   std::fprintf(stderr, "samor train: %zu training clips, %zu validation clips (%zu held-out characters)\n",
                td.train.size(), td.validation.size(), clips.validation_characters);
 
@@ -212,7 +219,7 @@ int cmd_eval(ModelCommands& c) {
   out["files"] = nlohmann::json::array();
   out["skipped"] = nlohmann::json::array();
   eval::MetricsMean mean;
-  double rt_sum = 0, usage_sum = 0, unq_sum = 0, entropy_sum = 0;
+  double rt_sum = 0, usage_sum = 0, unq_sum = 0, entropy_sum = 0, heading_sum = 0;
   index_t rt_n = 0;
   for (std::size_t i = 0; i < files.size(); ++i) {
     const auto& f = files[i];
@@ -228,6 +235,8 @@ int cmd_eval(ModelCommands& c) {
         for (index_t j = 0; j < clip.joints(); ++j) contacts(t, j) = clip.features(t, j, 12);
       const auto m = eval::motion_metrics(positions_of(rec), ref, clip.skeleton, model::TokenizerTrainer::rest_of(clip), contacts);
       mean.add(m);
+      const double heading = eval::window_heading_error(rec, clip.features, codec.window()) * 180.0 / std::numbers::pi;
+      heading_sum += heading;
       // Round trips through the other rigs.
       double rt = 0;
       for (const auto& via : vias) {
@@ -257,6 +266,7 @@ int cmd_eval(ModelCommands& c) {
                               {"nmpjpe", m.nmpjpe},
                               {"nmpjpe_global", m.nmpjpe_global},
                               {"nmpjpe_pose", m.nmpjpe_pose},
+                              {"heading_error_deg", heading},
                               {"roundtrip_nmpjpe", rt},
                               {"nmpjpe_unquantized", unq},
                               {"unpooling_entropy", parts ? nlohmann::ordered_json(entropy) : nlohmann::ordered_json()},
@@ -266,9 +276,9 @@ int cmd_eval(ModelCommands& c) {
                               {"foot_slide", m.foot_slide},
                               {"codebook_usage", usage}});
       if (!c.json)
-        std::printf("%-60s J %3lld T %5lld  nMPJPE %.4f  global %.4f  pose %.4f  round trip %.4f  unquantized %.4f  SAN %.5f  vel %.4f  slide %.4f\n",
+        std::printf("%-60s J %3lld T %5lld  nMPJPE %.4f  global %.4f  pose %.4f  heading %.1f deg  round trip %.4f  unquantized %.4f  SAN %.5f  vel %.4f  slide %.4f\n",
                     f.string().c_str(), static_cast<long long>(clip.joints()), static_cast<long long>(clip.frames()),
-                    m.nmpjpe, m.nmpjpe_global, m.nmpjpe_pose, rt, unq, m.san_error, m.velocity, m.foot_slide);
+                    m.nmpjpe, m.nmpjpe_global, m.nmpjpe_pose, heading, rt, unq, m.san_error, m.velocity, m.foot_slide);
     } catch (const std::exception& e) {
       out["skipped"].push_back({{"path", f.string()}, {"reason", e.what()}});
       if (!c.json) std::printf("%-60s skipped: %s\n", f.string().c_str(), e.what());
@@ -281,6 +291,7 @@ int cmd_eval(ModelCommands& c) {
                  {"nmpjpe", mm.nmpjpe},
                  {"nmpjpe_global", mm.nmpjpe_global},
                  {"nmpjpe_pose", mm.nmpjpe_pose},
+                 {"heading_error_deg", mean.count ? heading_sum / static_cast<double>(mean.count) : 0.0},
                  {"roundtrip_nmpjpe", rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0},
                  {"nmpjpe_unquantized", rt_n ? unq_sum / static_cast<double>(rt_n) : 0.0},
                  {"unpooling_entropy", tok.config().per_joint_tokens() || !rt_n
@@ -300,8 +311,8 @@ int cmd_eval(ModelCommands& c) {
   if (c.json) {
     std::printf("%s\n", json_text(out).c_str());
   } else {
-    std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  pose %.4f  round trip %.4f  unquantized %.4f  (%zu skipped)\n",
-                static_cast<long long>(mean.count), mm.nmpjpe, mm.nmpjpe_global, mm.nmpjpe_pose,
+    std::printf("mean over %lld files: nMPJPE %.4f  global %.4f  pose %.4f  heading %.1f deg  round trip %.4f  unquantized %.4f  (%zu skipped)\n",
+                static_cast<long long>(mean.count), mm.nmpjpe, mm.nmpjpe_global, mm.nmpjpe_pose, heading_sum / static_cast<double>(mean.count),
                 rt_n ? rt_sum / static_cast<double>(rt_n) : 0.0, rt_n ? unq_sum / static_cast<double>(rt_n) : 0.0,
                 out["skipped"].size());
   }
@@ -389,6 +400,23 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
                 "Windows per step, the whole job's under mpirun (split over its processes); default: the configuration's "
                 "(16 in small and reference)")
       ->check(CLI::Range(1, 65536));
+  t->add_option("--d-model", c->d_model,
+                "Override the model width (a multiple of the heads, 4 in small and reference; 64 in small, 128 in reference)")
+      ->check(CLI::Range(8, 4096));
+  t->add_option("--blocks", c->blocks,
+                "Override the graph-transformer blocks of the encoder and of the decoder, each (2 in small, 3 in reference)")
+      ->check(CLI::Range(0, 64));
+  t->add_option("--downsample", c->downsample,
+                "Override the temporal downsampling of the tokens: 1, 2 or 4 frames per token step (4 in small and reference)")
+      ->check(CLI::IsMember({1, 2, 4}));
+  t->add_option("--window", c->window,
+                "Override the training window in frames, a multiple of the downsampling (32 in small, 64 in reference); "
+                "clips are encoded in windows of this length")
+      ->check(CLI::Range(4, 4096));
+  t->add_option("--rotation-std-floor", c->rotation_std_floor,
+                "The least standard deviation the 6D rotation features are normalized by (0: the data's own); the "
+                "zoo's roots barely tilt (std 0.002-0.04), so without it a real root's tilt comes in at up to 200 std")
+      ->check(finite_range(0, 10));
   t->add_option("--joint-groups", c->joint_groups,
                 "Draw each batch from one of N groups of rigs of about one size (less joint padding, faster steps); "
                 "default: the configuration's (1: every batch from all rigs)")

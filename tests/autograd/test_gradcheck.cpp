@@ -167,6 +167,38 @@ TEST_CASE("gradients of the merged-heads value product", "[autograd][gradcheck]"
   CHECK_THROWS_AS(attention_values_merged(P, tape.parameter(wrong)), shape_error);
 }
 
+TEST_CASE("gradients of attention whose heads are views of one buffer, one node, or overlapping nodes", "[autograd][gradcheck]") {
+  // The backward rules take the (b, h) pairs one at a time where they can: q, k and v as
+  // column slices of one (B, L, 3 H dh) projection (multi-head attention's views, gradients
+  // added into one buffer), q = k = v one node (its pairs' blocks take both products), and q
+  // and k overlapping views of one buffer as two nodes (the rules fall back to whole products).
+  Tape<double> tape;
+  auto x = random_param<3>({2, 5, 12}, 81);  // (B, L, 3 d), d = H dh = 2 x 2
+  auto bias = random_param<3>({2, 5, 5}, 82);
+  Tensor<std::uint8_t, dynamic_shape<2>> mask({2, 5});
+  mask(1, 3) = 1;
+  auto heads = [](const Var<double, 3>& t, index_t c0) {  // (B, L, 2 x 2) columns -> (B, H, L, dh)
+    return permute(split_axis(slice(t, 2, c0, c0 + 4), 2, 2), extents_t<4>{0, 2, 1, 3});
+  };
+  gradcheck(tape, [&] {
+    auto X = tape.parameter(x);
+    auto Bi = tape.parameter(bias);
+    Var<double, 4> probs;
+    auto o = attention_merged(heads(X, 0), heads(X, 4), heads(X, 8), &Bi, &mask, &probs);
+    return weighted_sum(o, 1) + weighted_sum(probs, 2);
+  }, {flat("x", x), flat("bias", bias)});
+  gradcheck(tape, [&] {
+    auto X = tape.parameter(x);
+    auto h = heads(X, 0);
+    return weighted_sum(attention_merged(h, h, h, static_cast<const Var<double, 3>*>(nullptr)), 3);
+  }, {flat("x", x)});
+  gradcheck(tape, [&] {
+    auto X = tape.parameter(x);
+    auto Bi = tape.parameter(bias);
+    return weighted_sum(attention_merged(heads(X, 0), heads(X, 2), heads(X, 8), &Bi), 4);  // q, k share columns 2-3
+  }, {flat("x", x), flat("bias", bias)});
+}
+
 TEST_CASE("gradients of attention with a grouped bias (one per skeleton, shared by its frames)", "[autograd][gradcheck]") {
   Tape<double> tape;
   auto q = random_param<4>({4, 2, 3, 4}, 61);   // 2 clips x 2 frames

@@ -83,6 +83,22 @@ with tempfile.TemporaryDirectory() as tmp:
     check(max(lrs) <= cfg["lr"] + 1e-12 and lrs[-1] < 0.25 * cfg["lr"],
           f"timed training annealed: last lr {lrs[-1]:.2e} of {cfg['lr']:.2e}")
 
+    # The architecture overrides land in the run's configuration and its checkpoint decodes with
+    # them; a window that the downsampling does not divide is refused before anything is written.
+    arch = os.path.join(tmp, "arch")
+    p = run("train", "--out", arch, "--config", "tiny", "--zoo-clips", "16", "--steps", "2", "--threads", "1",
+            "--d-model", "48", "--blocks", "2", "--downsample", "2", "--window", "24", "--validate-every", "0")
+    cfg = json.load(open(os.path.join(arch, "config.json"))) if p.returncode == 0 else {}
+    check(p.returncode == 0 and (cfg.get("d_model"), cfg.get("encoder_blocks"), cfg.get("decoder_blocks"),
+                                  cfg.get("downsample"), cfg.get("window")) == (48, 2, 2, 2, 24),
+          f"train --d-model --blocks --downsample --window: {[cfg.get(k) for k in ('d_model', 'encoder_blocks', 'decoder_blocks', 'downsample', 'window')]}")
+    p = run("eval", "--model", arch, "--json", clips[0])
+    check(p.returncode == 0 and json.loads(p.stdout)["files"][0]["frames"] > 0, "a model of those overrides evaluates")
+    p = run("train", "--out", os.path.join(tmp, "arch_bad"), "--config", "tiny", "--zoo-clips", "16", "--steps", "1",
+            "--downsample", "4", "--window", "18", expect=None)
+    check(p.returncode != 0 and "multiple of downsample" in p.stderr and not os.path.exists(os.path.join(tmp, "arch_bad", "config.json")),
+          "a window the downsampling does not divide is refused, saying why")
+
     # export: weights only, the same model.
     shipped = os.path.join(tmp, "ship", "tokenizer.safetensors")
     os.makedirs(os.path.dirname(shipped))

@@ -3,6 +3,8 @@
 // (coverage of ranges, exceptions, changing the thread count).
 
 #include <atomic>
+#include <chrono>
+#include <thread>
 #include <cmath>
 #include <set>
 #include <stdexcept>
@@ -78,6 +80,27 @@ TEST_CASE("parallel_for covers the range once, in contiguous chunks", "[core][th
     CHECK(small.load() == 5);
   }
   CHECK_THROWS_AS(set_num_threads(0), samor::error);
+}
+
+TEST_CASE("parallel regions in quick succession and after the workers sleep", "[core][threads]") {
+  // The pool hands a region to spinning workers without a lock and wakes sleeping ones through
+  // a condition variable: every region's work must be done, and seen by the caller, on both
+  // paths, with regions back to back and with pauses long enough for the workers to sleep.
+  samor_test::ThreadCountGuard guard;
+  for (int threads : {2, 3}) {
+    set_num_threads(threads);
+    std::vector<long> v(64);
+    long wrong = 0;
+    for (int it = 0; it < 20000; ++it) {
+      const index_t n = 1 + it % 64;
+      parallel_for(n, 1, [&](index_t b, index_t e) {
+        for (index_t i = b; i < e; ++i) v[static_cast<std::size_t>(i)] = it * 100 + i;
+      });
+      for (index_t i = 0; i < n; ++i) wrong += v[static_cast<std::size_t>(i)] != it * 100 + i;
+      if (it % 2000 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(2));  // the workers fall asleep
+    }
+    CHECK(wrong == 0);
+  }
 }
 
 TEST_CASE("exceptions in parallel work reach the caller", "[core][threads]") {

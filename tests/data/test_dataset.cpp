@@ -758,4 +758,18 @@ TEST_CASE("normalization statistics: mean 0 and std 1 per dim, inverse, metadata
   std::string bad = meta;
   bad.replace(bad.find("\"feature_dim\":13"), 16, "\"feature_dim\":12");
   CHECK_THROWS_AS(stats_from_metadata(bad), parse_error);
+  // A floor on the 6D rotation dimensions (3..8) of both groups: the zoo's root barely tilts.
+  const FeatureStats floored = compute_stats(clips, 1e-4, 0.25);
+  for (std::size_t d = 0; d < 13; ++d) {
+    const bool rotation = d >= 3 && d < 9;
+    INFO("dim " << d);
+    CHECK(floored.root_mean[d] == st.root_mean[d]);
+    CHECK(floored.joint_mean[d] == st.joint_mean[d]);
+    CHECK(floored.root_std[d] == (rotation ? std::max(st.root_std[d], 0.25f) : st.root_std[d]));
+    CHECK(floored.joint_std[d] == (rotation ? std::max(st.joint_std[d], 0.25f) : st.joint_std[d]));
+  }
+  CHECK(*std::max_element(st.root_std.begin() + 3, st.root_std.begin() + 9) < 0.25f);  // the floor did something
+  CHECK(stats_from_metadata(to_metadata(floored)) == floored);
+  CHECK_THROWS_AS(compute_stats(clips, 1e-4, -1.0), error);
+  CHECK_THROWS_AS(compute_stats(clips, 0.0), error);
 }

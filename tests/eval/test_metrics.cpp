@@ -122,6 +122,39 @@ std::pair<Skeleton, Motion> swinging_bone(index_t T, double speed, double amp, d
 }
 }  // namespace
 
+TEST_CASE("metrics: the heading error per window against a loop over the windows", "[eval][metrics]") {
+  Rng rng(7);
+  for (index_t T : {5, 32, 70, 96}) {
+    Tensor<float, dynamic_shape<3>> ref({T, 3, 13}), pred({T, 3, 13});
+    fill_normal(ref, rng, 0.0, 0.05);
+    pred = ref;
+    for (index_t t = 0; t < T; ++t) pred(t, 0, 0) += static_cast<float>(0.01 + 0.002 * static_cast<double>(t % 7));
+    for (index_t t = 0; t < T; ++t) pred(t, 1, 0) += 1.0f;  // other joints' dim 0 is not the facing: ignored
+    const index_t w = 32;
+    // Windows [0, 32), [32, 64), ...; the frames after the last whole one are left out, and a clip
+    // shorter than a window is one run of all its frames.
+    double sq = 0;
+    index_t runs = 0;
+    for (index_t t0 = 0; t0 + w <= T || (runs == 0 && t0 == 0); t0 += w) {
+      double d = 0;
+      for (index_t t = t0; t < std::min(T, t0 + w); ++t) d += double(pred(t, 0, 0)) - double(ref(t, 0, 0));
+      sq += d * d;
+      ++runs;
+    }
+    INFO("T " << T);
+    CHECK(runs == std::max<index_t>(1, T / w));
+    CHECK(eval::window_heading_error(pred, ref, w) == Approx(std::sqrt(sq / double(runs))).epsilon(1e-9));
+    CHECK(eval::window_heading_error(ref, ref, w) == 0.0);
+  }
+  // A steady error of 0.01 rad a frame is 0.32 rad a window of 32.
+  Tensor<float, dynamic_shape<3>> ref({64, 2, 13}), pred({64, 2, 13});
+  for (index_t t = 0; t < 64; ++t) pred(t, 0, 0) = 0.01f;
+  CHECK(eval::window_heading_error(pred, ref, 32) == Approx(0.32).epsilon(1e-5));
+  CHECK_THROWS_AS(eval::window_heading_error(pred, ref, 0), error);
+  Tensor<float, dynamic_shape<3>> other({63, 2, 13});
+  CHECK_THROWS_AS(eval::window_heading_error(pred, other, 32), shape_error);
+}
+
 TEST_CASE("motion statistics: speeds, rotation from rest and periodicity of a swinging bone", "[eval][stats]") {
   const double pi = 3.14159265358979323846, amp = 20, f = 1.0, speed = 0.5;
   const index_t T = 200;  // 10 s, ten periods

@@ -13,6 +13,7 @@
 #include <limits>
 #include <optional>
 #include <string>
+#include <tuple>
 #include <type_traits>
 #include <utility>
 #include <vector>
@@ -22,6 +23,7 @@
 #include <samor/autograd/linalg_ops.hpp>
 #include <samor/autograd/shape_ops.hpp>
 #include <samor/autograd/tape.hpp>
+#include <samor/core/matmul.hpp>
 
 namespace samor {
 
@@ -42,9 +44,88 @@ inline void check_attention_shapes(const extents_t<4>& eq, const extents_t<4>& e
     throw shape_error("samor::attention: key_padding_mask must be (B, Lk) = " + shape_string(extents_t<2>{B, Lk}) +
                       ", got " + shape_string(key_padding_mask->extents()));
 }
+
+// One row of attention scores (Lk) holding q k^T -> softmax(row * scale + bias + mask) in place;
+// brow (Lk) or null, mask_add (Lk: 0 or -inf) or null. A row whose keys are all masked becomes zeros.
+template <class T>
+void attention_softmax_row(T* row, const T* brow, const T* mask_add, T scale, index_t Lk) {
+  const T mx = scale_bias_mask_max(row, brow, mask_add, scale, Lk);
+  if (!std::isfinite(mx)) {
+    for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
+    return;
+  }
+  const T inv = T(1) / exp_shifted_sum(row, row, Lk, mx);
+  for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
+}
+
+// The (b, h) matrix of a (B, H, rows, cols) tensor at `base` with strides st.
+template <class T>
+MatrixDesc<T> head_matrix(T* base, const extents_t<4>& e, const extents_t<4>& st, index_t b, index_t h) {
+  return {base + b * st[0] + h * st[1], e[2], e[3], st[2], st[3]};
+}
+
+// Chunk grain over the B H pairs of an attention kernel whose pairs each take `work` multiply-adds:
+// the thread pool only when the batch of products would use it (the batched matmul's rule).
+inline index_t attention_pair_grain(index_t pairs, index_t work) {
+  return pairs * work >= parallel_gemm_grain ? 1 : std::max<index_t>(pairs, 1);
+}
+
+// Whether the (b, h) matrices of a view (strides st) can go to gemm_serial as they are: unit
+// column stride (the row kernels' destinations need it; operands are read with any row stride).
+inline bool unit_head_columns(const extents_t<4>& e, const extents_t<4>& st) { return st[3] == 1 || e[3] == 1; }
+
+// Whether two (B, H, rows, cols) views certainly share no element: their address ranges do not
+// meet, or they are column blocks of one row-major buffer that do not meet within a row (the
+// heads of q, k and v as slices of one projection's rows: same strides, unit columns, batch
+// and row strides multiples of the row length s2, all H heads within it). Otherwise false.
+template <class T>
+bool head_views_disjoint(const T* a, const extents_t<4>& ea, const extents_t<4>& sa, const T* b, const extents_t<4>& eb,
+                         const extents_t<4>& sb) {
+  const auto ra = byte_range<4>(a, ea, sa, sizeof(T)), rb = byte_range<4>(b, eb, sb, sizeof(T));
+  if (ra.lo >= rb.hi || rb.lo >= ra.hi) return true;
+  const index_t s2 = sa[2];
+  if (sa != sb || sa[3] != 1 || s2 <= 0 || sa[0] % s2 != 0 || sa[1] < 0 || ea[1] != eb[1]) return false;
+  const index_t span_a = (ea[1] - 1) * sa[1] + ea[3], span_b = (eb[1] - 1) * sb[1] + eb[3];  // columns a row holds
+  if (span_a > s2 || span_b > s2) return false;
+  const index_t x = (((b - a) % s2) + s2) % s2;  // where b's columns start within a's rows
+  return x >= span_a && x + span_b <= s2;
+}
+
 }  // namespace detail
 
 namespace kernels {
+
+/// Attention probabilities into p (B, H, Lq, Lk), contiguous, one (b, h) pair at a time: the
+/// pair's scores q k^T (Lq x Lk) are still in cache when its softmax rows read them. q (B, H,
+/// Lq, dh) and k (B, H, Lk, dh) with strides sq, sk and unit column strides; bias, G, mask and
+/// scale as attention_softmax_rows takes them.
+template <class T>
+void attention_probs_into(T* p, const T* q, const extents_t<4>& eq, const extents_t<4>& sq, const T* k,
+                          const extents_t<4>& ek, const extents_t<4>& sk, const T* bias, index_t G,
+                          const std::uint8_t* key_padding_mask, T scale) {
+  const index_t B = eq[0], H = eq[1], Lq = eq[2], dh = eq[3], Lk = ek[2];
+  const index_t per_group = B / std::max<index_t>(G, 1);
+  detail::run_chunks(B * H, detail::attention_pair_grain(B * H, Lq * Lk * dh), [&](index_t i0, index_t i1, int) {
+    std::vector<T> mask_add(key_padding_mask ? static_cast<std::size_t>(Lk) : 0);
+    index_t mask_item = -1;
+    for (index_t i = i0; i < i1; ++i) {
+      const index_t b = i / H, h = i % H;
+      T* pi = p + i * Lq * Lk;
+      const auto qm = detail::head_matrix(q, eq, sq, b, h);
+      const auto km = detail::head_matrix(k, ek, sk, b, h);  // (Lk, dh): its transpose is the right operand
+      detail::gemm_serial<T>({pi, Lq, Lk, Lk, 1}, qm, km.transposed(), T(1), false);
+      if (key_padding_mask && b != mask_item) {
+        for (index_t j = 0; j < Lk; ++j)
+          mask_add[static_cast<std::size_t>(j)] = key_padding_mask[b * Lk + j] ? -std::numeric_limits<T>::infinity() : T(0);
+        mask_item = b;
+      }
+      const T* bh = bias ? bias + ((b / per_group) * H + h) * Lq * Lk : nullptr;
+      for (index_t r = 0; r < Lq; ++r)
+        detail::attention_softmax_row(pi + r * Lk, bh ? bh + r * Lk : nullptr, key_padding_mask ? mask_add.data() : nullptr,
+                                      scale, Lk);
+    }
+  });
+}
 
 /// The softmax rows of attention, no tape, in place: scores (B, H, Lq, Lk) holding q k^T
 /// become softmax(scores * scale + bias + mask) along the keys. bias (G, H, Lq, Lk) or null,
@@ -67,13 +148,7 @@ void attention_softmax_rows(T* scores, const T* bias, index_t G, const std::uint
           mask_add[static_cast<std::size_t>(j)] = key_padding_mask[b * Lk + j] ? -std::numeric_limits<T>::infinity() : T(0);
         mask_item = b;
       }
-      const T mx = detail::scale_bias_mask_max(row, brow, key_padding_mask ? mask_add.data() : nullptr, scale, Lk);
-      if (!std::isfinite(mx)) {
-        for (index_t j = 0; j < Lk; ++j) row[j] = T(0);
-        continue;
-      }
-      const T inv = T(1) / samor::detail::exp_shifted_sum(row, row, Lk, mx);
-      for (index_t j = 0; j < Lk; ++j) row[j] *= inv;
+      detail::attention_softmax_row(row, brow, key_padding_mask ? mask_add.data() : nullptr, scale, Lk);
     }
   });
 }
@@ -103,9 +178,16 @@ Tensor<T, dynamic_shape<4>> attention_probs(const Tensor<T, dynamic_shape<4>>& q
   const index_t B = eq[0], H = eq[1], Lq = eq[2], Lk = ek[2];
   detail::check_attention_shapes(eq, ek, bias ? std::optional<extents_t<4>>(bias->extents()) : std::nullopt,
                                  key_padding_mask);
-  Tensor<T, dynamic_shape<4>> p(matmul(q, transpose(k)));
-  attention_softmax_rows(p.data(), bias ? bias->data() : static_cast<const T*>(nullptr), bias ? bias->extents()[0] : 1,
-                         key_padding_mask ? key_padding_mask->data() : nullptr, scale, B, H, Lq, Lk);
+  const T* bias_data = bias ? bias->data() : static_cast<const T*>(nullptr);
+  const index_t G = bias ? bias->extents()[0] : 1;
+  const std::uint8_t* mask_data = key_padding_mask ? key_padding_mask->data() : nullptr;
+  if (!detail::unit_head_columns(eq, q.strides()) || !detail::unit_head_columns(ek, k.strides())) {
+    Tensor<T, dynamic_shape<4>> p(matmul(q, transpose(k)));
+    attention_softmax_rows(p.data(), bias_data, G, mask_data, scale, B, H, Lq, Lk);
+    return p;
+  }
+  Tensor<T, dynamic_shape<4>> p({B, H, Lq, Lk}, uninitialized);  // every element written below
+  attention_probs_into(p.data(), q.data(), eq, q.strides(), k.data(), ek, k.strides(), bias_data, G, mask_data, scale);
   return p;
 }
 
@@ -123,6 +205,78 @@ Tensor<T, dynamic_shape<4>> attention(const Tensor<T, dynamic_shape<4>>& q, cons
 }
 
 }  // namespace kernels
+
+namespace detail {
+// The bias gradient of attention_probs: dS (B, H, Lq, Lk) summed over each group's batch items
+// -> (G, H, Lq, Lk).
+template <class T>
+void add_attention_bias_grad(const Var<T, 4>& bias, const Tensor<T, dynamic_shape<4>>& ds, index_t G, index_t per_group) {
+  const auto e = ds.extents();
+  if (G == 1) {
+    add_grad(bias, sum(ds, 0));
+  } else {
+    const TensorView<const T, dynamic_shape<5>> grouped(ds.data(), {G, per_group, e[1], e[2], e[3]});
+    add_grad(bias, sum(grouped, 1));  // (G, H, Lq, Lk)
+  }
+}
+
+// Whether two nodes' gradients, seen as (B, H, rows, cols) views, may share memory: the pairs
+// the backward rules below write from different threads must not meet.
+template <class T>
+bool head_grads_meet(const Var<T, 4>& a, const Var<T, 4>& b) {
+  if (a.id() == b.id() || !a.requires_grad() || !b.requires_grad()) return false;
+  Tape<T>& tape = a.tape();
+  // A gradient not yet allocated is an owned buffer of its own (an alias's source gets its
+  // buffer when the alias is made).
+  if (!tape.has_grad(a.id()) || !tape.has_grad(b.id())) return false;
+  return !head_views_disjoint<T>(a.grad().data(), a.extents(), tape.template strides_of<4>(a.id()), b.grad().data(),
+                                 b.extents(), tape.template strides_of<4>(b.id()));
+}
+
+// attention_probs' backward one (b, h) pair at a time, while the pair's dS is in cache:
+// dS = P * (dP - rowsum(dP * P)) (also written to ds_all (B, H, Lq, Lk) when given, for the
+// bias), dq (+)= scale dS k, dk (+)= scale dS^T q. p and dp (B, H, Lq, Lk) contiguous.
+// Returns false, having done nothing, where the pairs cannot be taken apart: operands or
+// gradients without unit columns, or q's and k's gradients in memory they share as two nodes.
+template <class T>
+bool attention_probs_backward_pairs(const Var<T, 4>& q, const Var<T, 4>& k, const T* p, const T* dp, T* ds_all, T scale) {
+  const auto eq = q.extents(), ek = k.extents();
+  const index_t B = eq[0], H = eq[1], Lq = eq[2], dh = eq[3], Lk = ek[2];
+  const bool gq = q.requires_grad(), gk = k.requires_grad();
+  const auto sq = q.value().strides(), sk = k.value().strides();
+  const auto gsq = q.tape().template strides_of<4>(q.id()), gsk = k.tape().template strides_of<4>(k.id());
+  if (!unit_head_columns(eq, sq) || !unit_head_columns(ek, sk) || (gq && !unit_head_columns(eq, gsq)) ||
+      (gk && !unit_head_columns(ek, gsk)) || head_grads_meet(q, k))
+    return false;
+  // The first contribution to an owned gradient buffer is written, not added.
+  T* dq = nullptr;
+  T* dk = nullptr;
+  bool dq_fresh = false, dk_fresh = false;
+  if (gq) std::tie(dq, dq_fresh) = q.tape().grad_for_update(q.id());
+  if (gk) std::tie(dk, dk_fresh) = k.tape().grad_for_update(k.id());
+  const T* qd = q.value().data();
+  const T* kd = k.value().data();
+  run_chunks(B * H, attention_pair_grain(B * H, 2 * Lq * Lk * dh), [&](index_t i0, index_t i1, int) {
+    std::vector<T> scratch(ds_all ? 0 : static_cast<std::size_t>(Lq * Lk));
+    for (index_t i = i0; i < i1; ++i) {
+      const index_t b = i / H, h = i % H;
+      const T* pi = p + i * Lq * Lk;
+      const T* gi = dp + i * Lq * Lk;
+      T* si = ds_all ? ds_all + i * Lq * Lk : scratch.data();
+      for (index_t r = 0; r < Lq; ++r) {
+        const T dot = row_dot(pi + r * Lk, gi + r * Lk, Lk);
+        for (index_t j = 0; j < Lk; ++j) si[r * Lk + j] = pi[r * Lk + j] * (gi[r * Lk + j] - dot);
+      }
+      const MatrixDesc<const T> dsm{si, Lq, Lk, Lk, 1};
+      if (gq) gemm_serial<T>(head_matrix(dq, eq, gsq, b, h), dsm, head_matrix(kd, ek, sk, b, h), scale, !dq_fresh);
+      // q and k one node: grad_for_update gave k the buffer q's products just wrote, not fresh.
+      if (gk)
+        gemm_serial<T>(head_matrix(dk, ek, gsk, b, h), dsm.transposed(), head_matrix(qd, eq, sq, b, h), scale, !dk_fresh);
+    }
+  });
+  return true;
+}
+}  // namespace detail
 
 /// Attention probabilities softmax(q k^T * scale + bias + mask) along the keys.
 /// q (B, H, Lq, dh), k (B, H, Lk, dh); bias (G, H, Lq, Lk) or null with B % G == 0: batch
@@ -142,25 +296,34 @@ Var<T, 4> attention_probs(const Var<T, 4>& q, const Var<T, 4>& k, const std::typ
   const bool rg = q.requires_grad() || k.requires_grad() || (bias && bias->requires_grad());
   auto p = q.tape().template make<4>({B, H, Lq, Lk}, rg);
   auto pv = p.value();
-  pv = matmul(q.value(), transpose(k.value()));
   const Var<T, 4> bvar = bias ? contiguous(*bias) : Var<T, 4>();
-  kernels::attention_softmax_rows(pv.data(), bias ? bvar.value().data() : static_cast<const T*>(nullptr), G,
-                                  key_padding_mask ? key_padding_mask->data() : nullptr, scale, B, H, Lq, Lk);
+  const T* bias_data = bias ? bvar.value().data() : static_cast<const T*>(nullptr);
+  const std::uint8_t* mask_data = key_padding_mask ? key_padding_mask->data() : nullptr;
+  const auto qv = q.value(), kv = k.value();
+  if (detail::unit_head_columns(eq, qv.strides()) && detail::unit_head_columns(ek, kv.strides())) {
+    kernels::attention_probs_into(pv.data(), qv.data(), eq, qv.strides(), kv.data(), ek, kv.strides(), bias_data, G,
+                                  mask_data, scale);
+  } else {
+    pv = matmul(qv, transpose(kv));
+    kernels::attention_softmax_rows(pv.data(), bias_data, G, mask_data, scale, B, H, Lq, Lk);
+  }
   const bool has_bias = bias != nullptr;
   p.tape().set_backward(p.id(), [q, k, bvar, has_bias, p, scale, B, H, Lq, Lk, G, per_group] {
     // dS = P * (dP - rowsum(dP * P)), then dq = scale dS k, dk = scale dS^T q, dbias = sum_B dS.
     const auto pvv = p.value();
     const auto dp = p.grad();
-    Tensor<T, dynamic_shape<4>> ds({B, H, Lq, Lk}, uninitialized);  // every element written below
-    kernels::softmax_rows_backward(pvv.data(), dp.data(), ds.data(), B * H * Lq, Lk);
-    if (has_bias && bvar.requires_grad()) {
-      if (G == 1) {
-        detail::add_grad(bvar, sum(ds, 0));
-      } else {
-        const TensorView<T, dynamic_shape<5>> grouped(ds.data(), {G, per_group, H, Lq, Lk});
-        detail::add_grad(bvar, sum(grouped, 1));  // (G, H, Lq, Lk)
-      }
+    const bool bias_grad = has_bias && bvar.requires_grad();
+    if (!bias_grad && !q.requires_grad() && !k.requires_grad()) return;
+    Tensor<T, dynamic_shape<4>> ds;  // (B, H, Lq, Lk): whole only where the bias needs it
+    if (bias_grad) ds = Tensor<T, dynamic_shape<4>>({B, H, Lq, Lk}, uninitialized);  // every element written below
+    if (detail::attention_probs_backward_pairs(q, k, pvv.data(), dp.data(), bias_grad ? ds.data() : nullptr, scale)) {
+      if (bias_grad) detail::add_attention_bias_grad(bvar, ds, G, per_group);
+      return;
     }
+    // The pairs could not be taken apart: dS whole, then the batched products.
+    if (!bias_grad) ds = Tensor<T, dynamic_shape<4>>({B, H, Lq, Lk}, uninitialized);
+    kernels::softmax_rows_backward(pvv.data(), dp.data(), ds.data(), B * H * Lq, Lk);
+    if (bias_grad) detail::add_attention_bias_grad(bvar, ds, G, per_group);
     if (!q.requires_grad() && !k.requires_grad()) return;
     ds *= scale;  // in place: the products below read scale * dS without a temporary each
     if (q.requires_grad()) detail::add_grad(q, matmul(ds, k.value()));
@@ -210,6 +373,41 @@ Var<T, 4> attention(const Var<T, 4>& q, const Var<T, 4>& k, const Var<T, 4>& v, 
   return attention(q, k, v, static_cast<const Var<T, 4>*>(nullptr), key_padding_mask, probs);
 }
 
+namespace detail {
+// attention_values_merged's backward one (b, h) pair at a time, the pair's gradient g (B, H,
+// Lq, dv) read once for both products: dp (+)= g v^T, dv (+)= p^T g. Returns false, having
+// done nothing, where the pairs cannot be taken apart (as attention_probs_backward_pairs).
+template <class T>
+bool attention_values_backward_pairs(const Var<T, 4>& p, const Var<T, 4>& v, const TensorView<T, dynamic_shape<4>>& g) {
+  const auto ep = p.extents(), ev = v.extents(), eg = g.extents();
+  const index_t B = ep[0], H = ep[1], Lq = ep[2], Lk = ep[3], dv = ev[3];
+  const bool gp = p.requires_grad(), gv = v.requires_grad();
+  const auto sp = p.value().strides(), sv = v.value().strides(), sg = g.strides();
+  const auto gsp = p.tape().template strides_of<4>(p.id()), gsv = v.tape().template strides_of<4>(v.id());
+  if (!unit_head_columns(ep, sp) || !unit_head_columns(ev, sv) || !unit_head_columns(eg, sg) ||
+      (gp && !unit_head_columns(ep, gsp)) || (gv && !unit_head_columns(ev, gsv)) || head_grads_meet(p, v) ||
+      p.id() == v.id())
+    return false;
+  T* dp = nullptr;
+  T* dvg = nullptr;
+  bool dp_fresh = false, dv_fresh = false;
+  if (gp) std::tie(dp, dp_fresh) = p.tape().grad_for_update(p.id());
+  if (gv) std::tie(dvg, dv_fresh) = v.tape().grad_for_update(v.id());
+  const T* pd = p.value().data();
+  const T* vd = v.value().data();
+  const T* gd = g.data();
+  run_chunks(B * H, attention_pair_grain(B * H, 2 * Lq * Lk * dv), [&](index_t i0, index_t i1, int) {
+    for (index_t i = i0; i < i1; ++i) {
+      const index_t b = i / H, h = i % H;
+      const auto gm = head_matrix(gd, eg, sg, b, h);  // (Lq, dv)
+      if (gp) gemm_serial<T>(head_matrix(dp, ep, gsp, b, h), gm, head_matrix(vd, ev, sv, b, h).transposed(), T(1), !dp_fresh);
+      if (gv) gemm_serial<T>(head_matrix(dvg, ev, gsv, b, h), head_matrix(pd, ep, sp, b, h).transposed(), gm, T(1), !dv_fresh);
+    }
+  });
+  return true;
+}
+}  // namespace detail
+
 /// Attention's value product with the heads merged into the feature axis: p (B, H, Lq, Lk),
 /// v (B, H, Lk, dv) -> (B, Lq, H * dv) with out[b, i, h * dv + c] = sum_j p[b, h, i, j]
 /// v[b, h, j, c]. The same as reshape(permute(matmul(p, v), {0, 2, 1, 3}), (B, Lq, H * dv))
@@ -230,6 +428,7 @@ Var<T, 3> attention_values_merged(const Var<T, 4>& p, const Var<T, 4>& v) {
   heads(out.value().data()) = matmul(p.value(), v.value());
   out.tape().set_backward(out.id(), [p, v, out, heads] {
     const auto g = heads(out.grad().data());  // (B, H, Lq, dv), rows H * dv apart
+    if (detail::attention_values_backward_pairs(p, v, g)) return;
     if (p.requires_grad()) detail::add_grad(p, matmul(g, transpose(v.value())));
     if (v.requires_grad()) detail::add_grad(v, matmul(transpose(p.value()), g));
   });

@@ -42,9 +42,15 @@ struct FeatureStats {
 };
 
 /// Statistics over every frame of every clip (features (T, J, 13); row 0 of a frame is the
-/// root). Sums in double; std is the population std, floored at std_floor. A group without
-/// rows (no clip has a second joint) gets mean 0, std 1.
-inline FeatureStats compute_stats(const std::vector<MotionClip>& clips, double std_floor = 1e-4) {
+/// root). Sums in double; std is the population std, floored at std_floor, and the 6D rotation
+/// dimensions (3..8) of both groups at rotation_std_floor (0: no more than std_floor): the
+/// zoo's roots barely tilt (their rotation std is 0.002-0.04), so without a floor a real
+/// root's tilt (a dog rearing, a dancer's hips) is normalized to tens or hundreds of standard
+/// deviations. A group without rows (no clip has a second joint) gets mean 0, std 1.
+inline FeatureStats compute_stats(const std::vector<MotionClip>& clips, double std_floor = 1e-4,
+                                  double rotation_std_floor = 0.0) {
+  if (!(std_floor > 0) || !(rotation_std_floor >= 0) || !std::isfinite(rotation_std_floor))
+    throw error("samor::data::compute_stats: std_floor must be > 0 and rotation_std_floor >= 0 and finite");
   constexpr std::size_t D = FeatureStats::D;
   FeatureStats st;
   st.std_floor = std_floor;
@@ -85,6 +91,10 @@ inline FeatureStats compute_stats(const std::vector<MotionClip>& clips, double s
     st.root_std[d] = st.root_rows ? static_cast<float>(std::max(std::sqrt(sq_r[d] / st.root_rows), std_floor)) : 1.0f;
     st.joint_std[d] =
         st.joint_rows ? static_cast<float>(std::max(std::sqrt(sq_j[d] / st.joint_rows), std_floor)) : 1.0f;
+  }
+  for (std::size_t d = 3; d < 9; ++d) {  // the 6D rotation
+    if (st.root_rows) st.root_std[d] = std::max(st.root_std[d], static_cast<float>(rotation_std_floor));
+    if (st.joint_rows) st.joint_std[d] = std::max(st.joint_std[d], static_cast<float>(rotation_std_floor));
   }
   return st;
 }

@@ -16,6 +16,8 @@
 //   velocity       mean error of per-frame joint displacements
 //   foot_slide     mean horizontal displacement per frame of predicted joints at frames where
 //                  the reference marks them in contact with the floor
+//   window_heading_error (features, not positions) the error of the facing change summed over
+//                  each window, RMS over a clip's windows: the heading drift nmpjpe integrates
 //
 //   auto m = samor::eval::motion_metrics(pred_positions, true_positions, clip.skeleton, contacts);
 
@@ -144,6 +146,33 @@ inline MotionMetrics motion_metrics(const Tensor<double, dynamic_shape<3>>& pred
     m.foot_slide = contacts_seen ? slide / static_cast<double>(contacts_seen) : 0;
   }
   return m;
+}
+
+/// The heading error per window: the root's facing change summed over each run of `window`
+/// frames (consecutive, from frame 0; a clip shorter than one window is one run), decoded
+/// against true, root mean square over the runs, in radians. Features pred and ref (T, J, 13),
+/// denormalized (the root row's dim 0 is the facing change per frame). Root-aligned nMPJPE
+/// counts the heading integrated over the whole clip, so on long clips a steady error of a few
+/// degrees a window outweighs the pose (docs/QUALITY.md); this separates it.
+inline double window_heading_error(const Tensor<float, dynamic_shape<3>>& pred, const Tensor<float, dynamic_shape<3>>& ref,
+                                   index_t window) {
+  const auto e = ref.extents();
+  if (pred.extents() != e || e[2] != 13 || e[1] < 1)
+    throw shape_error("samor::eval::window_heading_error: predicted " + shape_string(pred.extents()) + " and reference " +
+                      shape_string(e) + " features must both be (T, J, 13)");
+  if (window < 1) throw error("samor::eval::window_heading_error: the window must be at least one frame");
+  const index_t T = e[0];
+  if (T == 0) throw shape_error("samor::eval::window_heading_error: no frames");
+  double sq = 0;
+  index_t runs = 0;
+  for (index_t t0 = 0; t0 == 0 || t0 + window <= T; t0 += window) {
+    const index_t t1 = std::min(T, t0 + window);
+    double d = 0;
+    for (index_t t = t0; t < t1; ++t) d += static_cast<double>(pred(t, 0, 0)) - static_cast<double>(ref(t, 0, 0));
+    sq += d * d;
+    ++runs;
+  }
+  return std::sqrt(sq / static_cast<double>(runs));
 }
 
 /// Running mean of metrics.
