@@ -20,13 +20,13 @@ int main(int argc, char** argv) try {
   // 1. Data: zoo clips, 15% of the characters held out for validation, normalization from train.
   auto clips = samor::data::zoo_clips(220, seed);
   auto split = samor::data::split_by_character(clips, 0.15, seed);
+  const auto cfg = samor::model::TokenizerConfig::named("small");
   samor::model::TrainingData data;
-  data.stats = samor::data::compute_stats(split.train);
+  data.stats = samor::model::training_stats(cfg, split.train);
   data.train = std::move(split.train);
   data.validation = std::move(split.validation);
 
   // 2. Model and trainer: K = 8 part tokens, RVQ with one shared codebook set.
-  const auto cfg = samor::model::TokenizerConfig::named("small");
   samor::model::TokenizerTrainer trainer(cfg, std::move(data), seed, steps);
   std::printf("%lld parameters, %zu training windows\n",
               static_cast<long long>(samor::nn::parameter_count<float>(trainer.model())), trainer.train_windows());

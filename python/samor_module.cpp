@@ -341,7 +341,7 @@ class PyTokenizerTrainer {
     samor::model::TrainingData td;
     td.train = std::move(clips.train);
     td.validation = std::move(clips.validation);
-    td.stats = samor::data::compute_stats(td.train);
+    td.stats = samor::model::training_stats(cfg, td.train);
     validation_characters_ = clips.validation_characters;
     trainer_ = std::make_unique<samor::model::TokenizerTrainer>(cfg, std::move(td), seed, steps);
   }

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # SPDX-License-Identifier: MIT
 # Trains the tokenizer that ships in models/samor-small/ (its MODEL_CARD.md has the figures):
-# the `small` configuration on 4000 procedural zoo clips (seed 1) plus the real BVH files of
+# the `small` configuration with a token step every 2 frames and the 6D rotation features
+# normalized by at least 0.25 (`--downsample 2 --rotation-std-floor 0.25`: docs/QUALITY.md,
+# "Temporal downsampling, window, and the root's rotation scale") on 4000 procedural zoo clips (seed 1) plus the real BVH files of
 # ../shared that its SOURCES.md marks YES or CC0 (CMU, MakeHuman; the chicken and dog folders
 # stay out, so that their figures are unseen-rig figures) for STEPS, then a fine-tune of
 # FINETUNE_STEPS on the same data with half the windows' root paths changed
@@ -13,8 +15,10 @@
 #   tools/train_shipped.sh [RUN_DIR] [STEPS] [GEN_MINUTES] [FINETUNE_STEPS]
 #                                              # default runs/shipped, 16000, 20, 3000
 #
-# Run it in the background with one thread (about 2 hours on one core of the development
+# Run it in the background with one thread (about 4 hours on one core of the development
 # machine); run it again to resume exactly where it stopped (it checkpoints every 200 steps).
+# SAMOR_BIN names another samor binary (a copy that a rebuild does not replace mid-run),
+# SAMOR_THREADS the threads (1 by default; a resume may change it).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 run="${1:-runs/shipped}"
@@ -32,27 +36,28 @@ for f in human_cmu31/01_01.bvh human_cmu31/01_03.bvh human_cmu31/cmu_12_01_walk.
   mkdir -p "$licensed/$(dirname "$f")"
   ln -sf "$shared/$f" "$licensed/$f"
 done
-bin=build/release/examples/samor
+bin="${SAMOR_BIN:-build/release/examples/samor}"
+threads="${SAMOR_THREADS:-1}"
 [[ -x "$bin" ]] || { cmake --preset release && cmake --build --preset release --target samor_cli; }
+recipe=(--config small --zoo-clips 4000 --bvh "$licensed" --seed 1 --downsample 2 --rotation-std-floor 0.25 --threads "$threads")
 resume=()
 [[ -f "$run/checkpoint.safetensors" ]] && resume=(--resume)
-"$bin" train --out "$run" --config small --zoo-clips 4000 --bvh "$licensed" --steps "$steps" --seed 1 --threads 1 "${resume[@]}"
+"$bin" train --out "$run" "${recipe[@]}" --steps "$steps" "${resume[@]}"
 tuned="$run.finetune"
 tuned_from=(--init-from "$run")
 [[ -f "$tuned/checkpoint.safetensors" ]] && tuned_from=(--resume)
-"$bin" train --out "$tuned" --config small --zoo-clips 4000 --bvh "$licensed" --steps "${4:-3000}" --seed 1 --threads 1 \
-  --root-augmentation 0.5 "${tuned_from[@]}"
+"$bin" train --out "$tuned" "${recipe[@]}" --steps "${4:-3000}" --root-augmentation 0.5 "${tuned_from[@]}"
 mkdir -p models/samor-small
 "$bin" export --model "$tuned" --out models/samor-small/tokenizer.safetensors
 gen="$run.generator"
 gen_resume=()
 [[ -f "$gen/checkpoint.safetensors" ]] && gen_resume=(--resume)
-"$bin" train-generator --tokenizer models/samor-small --out "$gen" --minutes "${3:-20}" --seed 1 --threads 1 "${gen_resume[@]}"
+"$bin" train-generator --tokenizer models/samor-small --out "$gen" --minutes "${3:-20}" --seed 1 --threads "$threads" "${gen_resume[@]}"
 "$bin" export-generator --generator "$gen" --out models/samor-small/generator.safetensors --tokenizer-ref tokenizer.safetensors
 # The independent evaluator of generated motion: trained apart from the generator (its own zoo
 # seed), on motion, not codes, so the tokenizer or the generator changing does not touch it.
 ev="$run.evaluator"
 ev_resume=()
 [[ -f "$ev/checkpoint.safetensors" ]] && ev_resume=(--resume)
-"$bin" train-evaluator --out "$ev" --seed 2 --threads 1 "${ev_resume[@]}"
+"$bin" train-evaluator --out "$ev" --seed 2 --threads "$threads" "${ev_resume[@]}"
 cp "$ev/evaluator.safetensors" models/samor-small/evaluator.safetensors

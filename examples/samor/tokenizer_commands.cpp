@@ -43,7 +43,7 @@ struct ModelCommands {
   int joint_groups = 0;  // 0: the configuration's
   int padding_groups = 0;  // 0: PartTokenizer's default
   int d_model = 0, blocks = -1, downsample = 0, window = 0;  // 0 / -1: the configuration's
-  double rotation_std_floor = 0;  // the normalization's floor on the 6D rotation dimensions (0: none)
+  double rotation_std_floor = -1;  // -1: the configuration's
   bool no_attention_supervision = false, no_names = false, slot_prior = false;
   double attention_weight = -1;          // -1: the configuration's
   double decoder_attention_weight = -1;  // -1: the configuration's
@@ -114,6 +114,7 @@ int cmd_train(ModelCommands& c) {
   if (c.slot_prior) cfg.slot_attention_prior = true;
   if (!c.anchor_pose.empty()) cfg.anchor_pose = c.anchor_pose;
   if (c.root_augmentation >= 0) cfg.root_augmentation = c.root_augmentation;
+  if (c.rotation_std_floor >= 0) cfg.rotation_std_floor = c.rotation_std_floor;
   if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
 
@@ -121,7 +122,7 @@ int cmd_train(ModelCommands& c) {
   model::TrainingData td;
   td.train = std::move(clips.train);
   td.validation = std::move(clips.validation);
-  td.stats = data::compute_stats(td.train, 1e-4, c.rotation_std_floor);
+  td.stats = model::training_stats(cfg, td.train);
   std::fprintf(stderr, "samor train: %zu training clips, %zu validation clips (%zu held-out characters)\n",
                td.train.size(), td.validation.size(), clips.validation_characters);
 
@@ -415,7 +416,8 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
       ->check(CLI::Range(4, 4096));
   t->add_option("--rotation-std-floor", c->rotation_std_floor,
                 "The least standard deviation the 6D rotation features are normalized by (0: the data's own); the "
-                "zoo's roots barely tilt (std 0.002-0.04), so without it a real root's tilt comes in at up to 200 std")
+                "zoo's roots barely tilt (std 0.002-0.04), so without it a real root's tilt comes in at up to 200 std; "
+                "recorded in the run's configuration; default: the configuration's (0)")
       ->check(finite_range(0, 10));
   t->add_option("--joint-groups", c->joint_groups,
                 "Draw each batch from one of N groups of rigs of about one size (less joint padding, faster steps); "

@@ -87,11 +87,16 @@ with tempfile.TemporaryDirectory() as tmp:
     # them; a window that the downsampling does not divide is refused before anything is written.
     arch = os.path.join(tmp, "arch")
     p = run("train", "--out", arch, "--config", "tiny", "--zoo-clips", "16", "--steps", "2", "--threads", "1",
-            "--d-model", "48", "--blocks", "2", "--downsample", "2", "--window", "24", "--validate-every", "0")
+            "--d-model", "48", "--blocks", "2", "--downsample", "2", "--window", "24", "--rotation-std-floor", "0.5",
+            "--validate-every", "0")
     cfg = json.load(open(os.path.join(arch, "config.json"))) if p.returncode == 0 else {}
-    check(p.returncode == 0 and (cfg.get("d_model"), cfg.get("encoder_blocks"), cfg.get("decoder_blocks"),
-                                  cfg.get("downsample"), cfg.get("window")) == (48, 2, 2, 2, 24),
-          f"train --d-model --blocks --downsample --window: {[cfg.get(k) for k in ('d_model', 'encoder_blocks', 'decoder_blocks', 'downsample', 'window')]}")
+    arch_keys = ("d_model", "encoder_blocks", "decoder_blocks", "downsample", "window", "rotation_std_floor")
+    check(p.returncode == 0 and tuple(cfg.get(k) for k in arch_keys) == (48, 2, 2, 2, 24, 0.5),
+          f"train --d-model --blocks --downsample --window --rotation-std-floor: {[cfg.get(k) for k in arch_keys]}")
+    # The floor is part of the run's configuration: a resume without it is refused, naming it.
+    p = run("train", "--out", arch, "--config", "tiny", "--zoo-clips", "16", "--steps", "3", "--threads", "1",
+            "--d-model", "48", "--blocks", "2", "--downsample", "2", "--window", "24", "--resume", expect=None)
+    check(p.returncode != 0 and "rotation_std_floor" in p.stderr, "a resume without the run's --rotation-std-floor names it")
     p = run("eval", "--model", arch, "--json", clips[0])
     check(p.returncode == 0 and json.loads(p.stdout)["files"][0]["frames"] > 0, "a model of those overrides evaluates")
     p = run("train", "--out", os.path.join(tmp, "arch_bad"), "--config", "tiny", "--zoo-clips", "16", "--steps", "1",

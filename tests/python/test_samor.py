@@ -371,6 +371,17 @@ def test_fine_tuning_starts_from_a_models_weights(tmp_path):
         samor.TokenizerTrainer(config="small", zoo_clips=16).initialize_from(tmp_path / "base")
 
 
+def test_rotation_std_floor_is_a_configuration_field_the_trainer_normalizes_with(tmp_path):
+    plain = samor.TokenizerTrainer(config="tiny", zoo_clips=30, seed=4, steps=3)
+    floored = samor.TokenizerTrainer(config="tiny", zoo_clips=30, seed=4, steps=3, overrides={"rotation_std_floor": 0.25})
+    assert plain.config["rotation_std_floor"] == 0 and floored.config["rotation_std_floor"] == 0.25
+    # The same seed, weights and batch; only the normalization of the targets differs.
+    assert plain.step()["total"] != floored.step()["total"]
+    floored.fit(2, checkpoint=tmp_path / "f" / "checkpoint.safetensors", checkpoint_every=1)
+    with pytest.raises(samor.Error, match="rotation_std_floor"):
+        samor.TokenizerTrainer(config="tiny", zoo_clips=30, seed=4, steps=3).resume(tmp_path / "f" / "checkpoint.safetensors")
+
+
 @needs_model
 def test_generator_training_resumes_exactly_and_its_export_generates(tmp_path):
     args = dict(config="tiny", zoo_clips=40, seed=2, steps=6)

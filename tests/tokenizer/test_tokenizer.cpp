@@ -555,6 +555,22 @@ TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterr
   other.d_model = 16;
   model::TokenizerTrainer wrong(other, d, 5, 8);
   CHECK_THROWS_WITH(wrong.resume(path), Catch::Contains("another configuration"));
+  // The normalization's floor on the 6D rotation features is a configuration field:
+  // training_stats applies it, a run of another floor is refused naming the field, and a
+  // configuration stored before the field existed reads 0 (no floor), as it was trained.
+  auto floored = cfg;
+  floored.rotation_std_floor = 0.25;
+  auto floored_data = d;
+  floored_data.stats = model::training_stats(floored, d.train);
+  CHECK(floored_data.stats == data::compute_stats(d.train, 1e-4, 0.25));
+  CHECK(!(floored_data.stats == d.stats));
+  CHECK(model::training_stats(cfg, d.train) == d.stats);
+  model::TokenizerTrainer other_floor(floored, floored_data, 5, 8);
+  CHECK_THROWS_WITH(other_floor.resume(path), Catch::Contains("rotation_std_floor"));
+  CHECK(model::config_from_json(model::to_json(floored)).rotation_std_floor == 0.25);
+  CHECK(model::config_from_json(R"({"format":"samor.tokenizer_config","name":"tiny"})").rotation_std_floor == 0);
+  floored.rotation_std_floor = -1;
+  CHECK_THROWS_WITH(floored.validate(), Catch::Contains("rotation_std_floor"));
   // The trained model loads for inference with its normalization.
   const auto loaded = model::load_tokenizer(path);
   CHECK(loaded.stats == d.stats);

@@ -233,6 +233,31 @@ bool head_grads_meet(const Var<T, 4>& a, const Var<T, 4>& b) {
                                  b.extents(), tape.template strides_of<4>(b.id()));
 }
 
+// One operand of a backward rule that works (b, h) pair by pair: its value and, where it needs
+// one, its gradient, both (B, H, rows, cols) views with their strides.
+template <class T>
+struct PairOperand {
+  const Var<T, 4>& var;
+  extents_t<4> e, value_strides, grad_strides;
+  const T* value;
+  T* grad = nullptr;   // set by take_grad where the node needs a gradient
+  bool fresh = false;  // the buffer is owned and untouched: the first contribution is written, not added
+
+  explicit PairOperand(const Var<T, 4>& x)
+      : var(x), e(x.extents()), value_strides(x.value().strides()), grad_strides(x.tape().template strides_of<4>(x.id())),
+        value(x.value().data()) {}
+  // Whether the pair-wise products can read its value and write its gradient (unit columns).
+  bool unit_columns() const {
+    return unit_head_columns(e, value_strides) && (!var.requires_grad() || unit_head_columns(e, grad_strides));
+  }
+  // Takes the gradient buffer: call once the rule is sure to run (it may allocate).
+  void take_grad() {
+    if (var.requires_grad()) std::tie(grad, fresh) = var.tape().grad_for_update(var.id());
+  }
+  MatrixDesc<const T> value_matrix(index_t b, index_t h) const { return head_matrix(value, e, value_strides, b, h); }
+  MatrixDesc<T> grad_matrix(index_t b, index_t h) const { return head_matrix(grad, e, grad_strides, b, h); }
+};
+
 // attention_probs' backward one (b, h) pair at a time, while the pair's dS is in cache:
 // dS = P * (dP - rowsum(dP * P)) (also written to ds_all (B, H, Lq, Lk) when given, for the
 // bias), dq (+)= scale dS k, dk (+)= scale dS^T q. p and dp (B, H, Lq, Lk) contiguous.
@@ -240,22 +265,11 @@ bool head_grads_meet(const Var<T, 4>& a, const Var<T, 4>& b) {
 // gradients without unit columns, or q's and k's gradients in memory they share as two nodes.
 template <class T>
 bool attention_probs_backward_pairs(const Var<T, 4>& q, const Var<T, 4>& k, const T* p, const T* dp, T* ds_all, T scale) {
-  const auto eq = q.extents(), ek = k.extents();
-  const index_t B = eq[0], H = eq[1], Lq = eq[2], dh = eq[3], Lk = ek[2];
-  const bool gq = q.requires_grad(), gk = k.requires_grad();
-  const auto sq = q.value().strides(), sk = k.value().strides();
-  const auto gsq = q.tape().template strides_of<4>(q.id()), gsk = k.tape().template strides_of<4>(k.id());
-  if (!unit_head_columns(eq, sq) || !unit_head_columns(ek, sk) || (gq && !unit_head_columns(eq, gsq)) ||
-      (gk && !unit_head_columns(ek, gsk)) || head_grads_meet(q, k))
-    return false;
-  // The first contribution to an owned gradient buffer is written, not added.
-  T* dq = nullptr;
-  T* dk = nullptr;
-  bool dq_fresh = false, dk_fresh = false;
-  if (gq) std::tie(dq, dq_fresh) = q.tape().grad_for_update(q.id());
-  if (gk) std::tie(dk, dk_fresh) = k.tape().grad_for_update(k.id());
-  const T* qd = q.value().data();
-  const T* kd = k.value().data();
+  PairOperand<T> qo(q), ko(k);
+  if (!qo.unit_columns() || !ko.unit_columns() || head_grads_meet(q, k)) return false;
+  qo.take_grad();
+  ko.take_grad();  // q and k one node: k gets the buffer q's products write, not fresh
+  const index_t B = qo.e[0], H = qo.e[1], Lq = qo.e[2], dh = qo.e[3], Lk = ko.e[2];
   run_chunks(B * H, attention_pair_grain(B * H, 2 * Lq * Lk * dh), [&](index_t i0, index_t i1, int) {
     std::vector<T> scratch(ds_all ? 0 : static_cast<std::size_t>(Lq * Lk));
     for (index_t i = i0; i < i1; ++i) {
@@ -268,10 +282,8 @@ bool attention_probs_backward_pairs(const Var<T, 4>& q, const Var<T, 4>& k, cons
         for (index_t j = 0; j < Lk; ++j) si[r * Lk + j] = pi[r * Lk + j] * (gi[r * Lk + j] - dot);
       }
       const MatrixDesc<const T> dsm{si, Lq, Lk, Lk, 1};
-      if (gq) gemm_serial<T>(head_matrix(dq, eq, gsq, b, h), dsm, head_matrix(kd, ek, sk, b, h), scale, !dq_fresh);
-      // q and k one node: grad_for_update gave k the buffer q's products just wrote, not fresh.
-      if (gk)
-        gemm_serial<T>(head_matrix(dk, ek, gsk, b, h), dsm.transposed(), head_matrix(qd, eq, sq, b, h), scale, !dk_fresh);
+      if (qo.grad) gemm_serial<T>(qo.grad_matrix(b, h), dsm, ko.value_matrix(b, h), scale, !qo.fresh);
+      if (ko.grad) gemm_serial<T>(ko.grad_matrix(b, h), dsm.transposed(), qo.value_matrix(b, h), scale, !ko.fresh);
     }
   });
   return true;
@@ -379,29 +391,20 @@ namespace detail {
 // done nothing, where the pairs cannot be taken apart (as attention_probs_backward_pairs).
 template <class T>
 bool attention_values_backward_pairs(const Var<T, 4>& p, const Var<T, 4>& v, const TensorView<T, dynamic_shape<4>>& g) {
-  const auto ep = p.extents(), ev = v.extents(), eg = g.extents();
-  const index_t B = ep[0], H = ep[1], Lq = ep[2], Lk = ep[3], dv = ev[3];
-  const bool gp = p.requires_grad(), gv = v.requires_grad();
-  const auto sp = p.value().strides(), sv = v.value().strides(), sg = g.strides();
-  const auto gsp = p.tape().template strides_of<4>(p.id()), gsv = v.tape().template strides_of<4>(v.id());
-  if (!unit_head_columns(ep, sp) || !unit_head_columns(ev, sv) || !unit_head_columns(eg, sg) ||
-      (gp && !unit_head_columns(ep, gsp)) || (gv && !unit_head_columns(ev, gsv)) || head_grads_meet(p, v) ||
-      p.id() == v.id())
+  PairOperand<T> po(p), vo(v);
+  const auto eg = g.extents(), sg = g.strides();
+  if (!po.unit_columns() || !vo.unit_columns() || !unit_head_columns(eg, sg) || head_grads_meet(p, v) || p.id() == v.id())
     return false;
-  T* dp = nullptr;
-  T* dvg = nullptr;
-  bool dp_fresh = false, dv_fresh = false;
-  if (gp) std::tie(dp, dp_fresh) = p.tape().grad_for_update(p.id());
-  if (gv) std::tie(dvg, dv_fresh) = v.tape().grad_for_update(v.id());
-  const T* pd = p.value().data();
-  const T* vd = v.value().data();
+  po.take_grad();
+  vo.take_grad();
+  const index_t B = po.e[0], H = po.e[1], Lq = po.e[2], Lk = po.e[3], dv = vo.e[3];
   const T* gd = g.data();
   run_chunks(B * H, attention_pair_grain(B * H, 2 * Lq * Lk * dv), [&](index_t i0, index_t i1, int) {
     for (index_t i = i0; i < i1; ++i) {
       const index_t b = i / H, h = i % H;
       const auto gm = head_matrix(gd, eg, sg, b, h);  // (Lq, dv)
-      if (gp) gemm_serial<T>(head_matrix(dp, ep, gsp, b, h), gm, head_matrix(vd, ev, sv, b, h).transposed(), T(1), !dp_fresh);
-      if (gv) gemm_serial<T>(head_matrix(dvg, ev, gsv, b, h), head_matrix(pd, ep, sp, b, h).transposed(), gm, T(1), !dv_fresh);
+      if (po.grad) gemm_serial<T>(po.grad_matrix(b, h), gm, vo.value_matrix(b, h).transposed(), T(1), !po.fresh);
+      if (vo.grad) gemm_serial<T>(vo.grad_matrix(b, h), po.value_matrix(b, h).transposed(), gm, T(1), !vo.fresh);
     }
   });
   return true;

@@ -74,6 +74,12 @@ struct TokenizerConfig {
   double root_speed_range = 3.0;     // r >= 1
   double root_heading_range = 0.35;  // radians
   double root_turn_range = 0.03;     // radians per frame
+  // Normalization: the std by which the 6D rotation features (root and joints) are divided is
+  // at least this (data::compute_stats' rotation_std_floor; training_stats applies it). The
+  // zoo's roots barely tilt, so without a floor a real root's tilt arrives tens of stds out of
+  // range (docs/QUALITY.md). 0 = no floor beyond the usual 1e-4; a configuration stored before
+  // the field existed reads 0, as it was trained.
+  double rotation_std_floor = 0.0;
   // Training.
   index_t window = 64;  // frames per training window
   index_t batch = 16;
@@ -116,6 +122,7 @@ struct TokenizerConfig {
     if (!(root_speed_range >= 1 && root_speed_range <= 100)) fail("root_speed_range must be in [1, 100]");
     if (!(root_heading_range >= 0 && root_heading_range <= 3.15)) fail("root_heading_range must be in [0, pi]");
     if (!(root_turn_range >= 0 && root_turn_range <= 0.5)) fail("root_turn_range must be in [0, 0.5]");
+    if (!(rotation_std_floor >= 0 && rotation_std_floor <= 10)) fail("rotation_std_floor must be in [0, 10]");
   }
 
   /// "tiny", "small" or "reference"; throws samor::error for another name.
@@ -171,6 +178,7 @@ void for_each_config_field(C& c, F&& visit) {
   visit("slot_attention_prior", c.slot_attention_prior);
   visit("root_augmentation", c.root_augmentation); visit("root_speed_range", c.root_speed_range);
   visit("root_heading_range", c.root_heading_range); visit("root_turn_range", c.root_turn_range);
+  visit("rotation_std_floor", c.rotation_std_floor);
   visit("window", c.window); visit("batch", c.batch); visit("joint_groups", c.joint_groups); visit("lr", c.lr);
   visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("fps", c.fps);
 }

@@ -46,8 +46,14 @@ namespace samor::model {
 /// Clips to train on and to validate with (whole characters), and the normalization.
 struct TrainingData {
   std::vector<data::MotionClip> train, validation;
-  data::FeatureStats stats;  // computed from `train`
+  data::FeatureStats stats;  // computed from `train` (training_stats)
 };
+
+/// The normalization a tokenizer of `cfg` trains with: data::compute_stats of the training
+/// clips with the configuration's floor on the 6D rotation features.
+inline data::FeatureStats training_stats(const TokenizerConfig& cfg, const std::vector<data::MotionClip>& train) {
+  return data::compute_stats(train, 1e-4, cfg.rotation_std_floor);
+}
 
 /// What one tokenizer step did (GeneratorStepLog is the generator's).
 struct TokenizerStepLog {
