@@ -242,12 +242,23 @@ inline void write_clip(const fs::path& out, const Clip& clip, const std::string&
 }
 
 // How `clip` meets the floor of `frame_of` (a rig at `fps`; a transfer's result in its target's
-// frame): one line on stdout, in body extents (the rig's normalized units).
-inline void print_ground_contact(const std::string& label, const Clip& clip, const Rig& frame_of, double fps) {
-  const auto g = eval::ground_contact(clip.skeleton(), clip.motion(), frame_of.at(fps).frame);
+// frame) and whether its limbs pass through the body (bones apart when that rig stands, come
+// within 0.02 of each other): two lines on stdout, in body extents (the rig's normalized units).
+inline void print_floor_and_limbs(const std::string& label, const Clip& clip, const Rig& frame_of, double fps) {
+  const auto& rig = frame_of.at(fps);
+  const auto g = eval::ground_contact(clip.skeleton(), clip.motion(), rig.frame);
   std::printf("  floor, %s: lowest joint %+.3f (median over frames), deepest %+.3f; below the floor in %.0f %% of frames, in the air in "
               "%.0f %%; planted joints slide %.3f /s (body extents)\n",
               label.c_str(), g.lowest_median, g.deepest, 100 * g.below_share, 100 * g.above_share, g.foot_slide);
+  const auto l = eval::limb_crossings(clip.skeleton(), clip.motion(), rig);
+  const auto& names = clip.skeleton().names;
+  std::printf("  limbs, %s: bones apart when standing cross (within 0.02) in %.0f %% of frames, %.2f pairs a frame, closest %.3f "
+              "(%lld pairs watched)%s\n",
+              label.c_str(), 100 * l.share, l.pairs_per_frame, l.closest, static_cast<long long>(l.watched),
+              l.worst_a < 0 ? ""
+                            : ("; most often the bones to " + names[static_cast<std::size_t>(l.worst_a)] + " and " +
+                               names[static_cast<std::size_t>(l.worst_b)])
+                                  .c_str());
 }
 
 struct CsvLog {

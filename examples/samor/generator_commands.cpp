@@ -236,7 +236,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
                 static_cast<long long>(tokens.layers()), gen_s,
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() - gen_s);
     write_clip(c.out_file, motion, c.render, c.view, {{"target: " + fs::path(c.target).filename().string(), &target.clip()}});
-    print_ground_contact("result", motion, target, tok.fps());
+    print_floor_and_limbs("result", motion, target, tok.fps());
     return 0;
   }
   std::set<index_t> slots;
@@ -273,7 +273,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
   decode.ground = !c.no_ground;
   const Clip result = tok.decode(r.tokens, target, decode);
   write_clip(c.out_file, result, c.render, c.view, {{"source: " + fs::path(c.source).filename().string(), &source}});
-  print_ground_contact("result", result, target, tok.fps());
+  print_floor_and_limbs("result", result, target, tok.fps());
   return 0;
 }
 

@@ -359,8 +359,8 @@ int cmd_transfer(ModelCommands& c, bool same_rig) {
   decode.ground = !c.no_ground;
   const Clip result = tok.transfer(src, dst, decode);
   write_clip(c.out_file, result, c.render, c.view, beside);
-  print_ground_contact("source", src, Rig(src), tok.fps());
-  print_ground_contact("result", result, dst, tok.fps());
+  print_floor_and_limbs("source", src, Rig(src), tok.fps());
+  print_floor_and_limbs("result", result, dst, tok.fps());
   return 0;
 }
 
@@ -381,7 +381,7 @@ int cmd_compose(ModelCommands& c) {
   const Clip result = tok.decode(tok.compose(tok.encode(a), tok.encode(b), from_a), dst, decode);
   write_clip(c.out_file, result, c.render, c.view,
              {{"a: " + fs::path(c.a_file).filename().string(), &a}, {"b: " + fs::path(c.b_file).filename().string(), &b}});
-  print_ground_contact("result", result, dst, tok.fps());
+  print_floor_and_limbs("result", result, dst, tok.fps());
   return 0;
 }
 

@@ -6,6 +6,7 @@
 
 #include <samor/eval/metrics.hpp>
 #include <samor/eval/ground_contact.hpp>
+#include <samor/eval/limb_crossings.hpp>
 #include <samor/eval/generation_metrics.hpp>
 #include <samor/eval/motion_statistics.hpp>
 #include <samor/eval/motion_descriptor.hpp>

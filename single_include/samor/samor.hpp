@@ -17679,6 +17679,172 @@ inline GroundContact ground_contact(const Skeleton& sk, const Motion& m, const C
 
 }  // namespace samor::eval
 // ---- end samor/eval/ground_contact.hpp ----
+// ---- begin samor/eval/limb_crossings.hpp ----
+// Limbs through the body, from the skeleton alone: how often two bones that are apart when the
+// rig stands come so close that the body parts around them would pass through each other (an
+// arm through the chest, a leg through the other leg, a wing through the body). A bone is the
+// segment from a joint to its parent; two bones are watched when they share no joint and their
+// segments are at least `apart` (3 clearances by default) from each other in the rig's standing
+// pose, so that fingers side by side or a clavicle beside the neck, close by construction, are
+// not counted. A watched pair crosses in a frame when its segments come within `clearance`
+// (normalized units: the body's largest extent is 1; 0.02 is 3.5 cm on a 1.75 m human, less
+// than any limb's thickness, so the surfaces around the two bones would be well inside each other).
+//
+//   share            share of frames in which some watched pair crosses
+//   pairs_per_frame  mean number of crossing pairs a frame
+//   closest          the least distance between the segments of a watched pair over the clip
+//   watched          number of pairs watched
+//   worst_a, worst_b the child joints of the bones of the pair that crosses in the most frames
+//                    (-1 when none crosses)
+//
+//   auto c = samor::eval::limb_crossings(positions, sk.parents, clip.rest);  // (T, J, 3), (J, 3)
+//   auto r = samor::eval::limb_crossings(result.skeleton(), result.motion(), target.at(20));
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor::eval {
+
+struct LimbCrossings {
+  double share = 0, pairs_per_frame = 0, closest = 0;
+  index_t frames = 0, watched = 0;
+  int worst_a = -1, worst_b = -1;
+};
+
+namespace detail {
+// The least distance between segments [p0, p1] and [q0, q1] (closest points of two segments,
+// clamped to both; degenerate segments are points).
+inline double segment_distance(const double* p0, const double* p1, const double* q0, const double* q1) {
+  double d1[3], d2[3], r[3];
+  for (int a = 0; a < 3; ++a) {
+    d1[a] = p1[a] - p0[a];
+    d2[a] = q1[a] - q0[a];
+    r[a] = p0[a] - q0[a];
+  }
+  auto dot = [](const double* x, const double* y) { return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]; };
+  const double a = dot(d1, d1), e = dot(d2, d2), f = dot(d2, r);
+  constexpr double tiny = 1e-18;
+  double s = 0, t = 0;
+  if (a <= tiny && e <= tiny) {
+    s = t = 0;
+  } else if (a <= tiny) {
+    t = std::clamp(f / e, 0.0, 1.0);
+  } else {
+    const double c = dot(d1, r);
+    if (e <= tiny) {
+      s = std::clamp(-c / a, 0.0, 1.0);
+    } else {
+      const double b = dot(d1, d2), denom = a * e - b * b;
+      s = denom > tiny * a * e ? std::clamp((b * f - c * e) / denom, 0.0, 1.0) : 0.0;  // parallel: any s
+      t = (b * s + f) / e;
+      if (t < 0) {
+        t = 0;
+        s = std::clamp(-c / a, 0.0, 1.0);
+      } else if (t > 1) {
+        t = 1;
+        s = std::clamp((b - c) / a, 0.0, 1.0);
+      }
+    }
+  }
+  double d2sum = 0;
+  for (int k = 0; k < 3; ++k) {
+    const double x = (p0[k] + s * d1[k]) - (q0[k] + t * d2[k]);
+    d2sum += x * x;
+  }
+  return std::sqrt(d2sum);
+}
+}  // namespace detail
+
+/// positions (T, J, 3) and standing (J, 3): normalized units of one rig (its canonical frame; only
+/// distances are read, so any rotation and origin will do); parents per joint (-1: a root).
+/// Throws samor::shape_error on mismatched shapes, samor::error on bad thresholds.
+template <class S>
+LimbCrossings limb_crossings(const Tensor<double, dynamic_shape<3>>& positions, const std::vector<int>& parents,
+                             const Tensor<S, dynamic_shape<2>>& standing, double clearance = 0.02, double apart = -1) {
+  const index_t T = positions.extents()[0], J = positions.extents()[1];
+  if (positions.extents()[2] != 3 || standing.extents()[0] != J || standing.extents()[1] != 3 ||
+      static_cast<index_t>(parents.size()) != J)
+    throw shape_error("samor::eval::limb_crossings: positions " + shape_string(positions.extents()) + ", standing pose " +
+                      shape_string(standing.extents()) + " and " + std::to_string(parents.size()) +
+                      " parents must be (T, J, 3), (J, 3) and J");
+  if (apart < 0) apart = 3 * clearance;
+  if (!(clearance > 0) || !(apart >= clearance) || !std::isfinite(apart))
+    throw error("samor::eval::limb_crossings: clearance must be > 0 and apart >= clearance");
+  // Bones: (child, parent) with a length in the standing pose.
+  std::vector<int> bone;  // child joint of each bone
+  auto at_rest = [&](index_t j, double* out) {
+    for (int a = 0; a < 3; ++a) out[a] = static_cast<double>(standing(j, a));
+  };
+  for (index_t j = 0; j < J; ++j) {
+    const int p = parents[static_cast<std::size_t>(j)];
+    if (p < 0) continue;
+    if (p >= J) throw error("samor::eval::limb_crossings: joint " + std::to_string(j) + "'s parent is out of range");
+    double a[3], b[3];
+    at_rest(j, a);
+    at_rest(p, b);
+    if (std::hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]) > 1e-9) bone.push_back(static_cast<int>(j));
+  }
+  // Watched pairs: no shared joint, apart in the standing pose.
+  std::vector<std::pair<int, int>> watched;
+  for (std::size_t x = 0; x < bone.size(); ++x)
+    for (std::size_t y = x + 1; y < bone.size(); ++y) {
+      const int a = bone[x], pa = parents[static_cast<std::size_t>(a)], b = bone[y], pb = parents[static_cast<std::size_t>(b)];
+      if (a == pb || b == pa || pa == pb) continue;
+      double a0[3], a1[3], b0[3], b1[3];
+      at_rest(pa, a0);
+      at_rest(a, a1);
+      at_rest(pb, b0);
+      at_rest(b, b1);
+      if (detail::segment_distance(a0, a1, b0, b1) >= apart) watched.push_back({a, b});
+    }
+  LimbCrossings out;
+  out.frames = T;
+  out.watched = static_cast<index_t>(watched.size());
+  out.closest = watched.empty() ? 0 : 1e300;
+  std::vector<index_t> count(watched.size(), 0);
+  index_t frames_crossing = 0, crossings = 0;
+  for (index_t t = 0; t < T; ++t) {
+    const double* f = positions.data() + t * J * 3;  // contiguous (a Tensor)
+    bool any = false;
+    for (std::size_t w = 0; w < watched.size(); ++w) {
+      const auto [a, b] = watched[w];
+      const double d = detail::segment_distance(f + 3 * parents[static_cast<std::size_t>(a)], f + 3 * a,
+                                                f + 3 * parents[static_cast<std::size_t>(b)], f + 3 * b);
+      out.closest = std::min(out.closest, d);
+      if (d < clearance) {
+        ++count[w];
+        ++crossings;
+        any = true;
+      }
+    }
+    frames_crossing += any;
+  }
+  if (T > 0) {
+    out.share = static_cast<double>(frames_crossing) / static_cast<double>(T);
+    out.pairs_per_frame = static_cast<double>(crossings) / static_cast<double>(T);
+  }
+  const auto most = std::max_element(count.begin(), count.end());
+  if (most != count.end() && *most > 0) {
+    out.worst_a = watched[static_cast<std::size_t>(most - count.begin())].first;
+    out.worst_b = watched[static_cast<std::size_t>(most - count.begin())].second;
+  }
+  return out;
+}
+
+/// The same of a motion of `sk` measured against a rig (`rig`: the clip data::make_clip made of
+/// it, whose canonical frame places the motion and whose standing pose picks the pairs; a
+/// transfer's result is measured against its target).
+inline LimbCrossings limb_crossings(const Skeleton& sk, const Motion& m, const data::MotionClip& rig,
+                                    double clearance = 0.02, double apart = -1) {
+  return limb_crossings(positions_in_frame(sk, m, rig.frame), sk.parents, rig.rest, clearance, apart);
+}
+
+}  // namespace samor::eval
+// ---- end samor/eval/limb_crossings.hpp ----
 // ---- begin samor/eval/generation_metrics.hpp ----
 // Metrics of generated motion, over embeddings (N, E) of motions and of their captions
 // (the generator's retrieval space, or any other):

@@ -207,6 +207,9 @@ with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "transfer.bvh")
         p = run("transfer", "--source", clips[0], "--target", clips[1], "--out", out, env={"SAMOR_MODEL_DIR": shipped_dir})
         check(p.returncode == 0 and run("inspect", out).returncode == 0, "transfer with the shipped model writes a readable BVH")
+        limbs = [l for l in p.stdout.splitlines() if l.strip().startswith("limbs, ")]
+        check(len(limbs) == 2 and "limbs, source:" in limbs[0] and "% of frames" in limbs[1] and "pairs watched" in limbs[1],
+              f"transfer reports limbs through the body for the source and the result: {limbs}")
         # The shipped generator decodes through the tokenizer it records beside it.
         if os.path.exists(os.path.join(shipped_dir, "generator.safetensors")):
             out = os.path.join(tmp, "generated.bvh")

@@ -30,7 +30,7 @@ TEST_CASE("config json: every named configuration round trips to the same text",
   // Every field is written, once, after the format and version.
   const auto j = nlohmann::ordered_json::parse(model::to_json(model::TokenizerConfig::named("small")));
   CHECK(j.begin().key() == "format");
-  CHECK(j.size() == 2 + 35);
+  CHECK(j.size() == 2 + 36);
   CHECK(nlohmann::json::parse(model::to_json(model::GeneratorConfig::named("small"))).size() == 2 + 28);
   CHECK(nlohmann::json::parse(eval::to_json(eval::EvaluatorConfig::named("small"))).size() == 2 + 13);
 }
