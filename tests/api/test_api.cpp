@@ -195,7 +195,15 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   unsourced.floor_height.reset();
   const Clip by_contacts = tok.decode(unsourced, Rig(b));
   shift_vertically(d, grounding_offset(api_path, d));
-  const Motion ref = motion_from_positions(mb.skeleton, mb.frame, d, ik);
+  Motion ref = motion_from_positions(mb.skeleton, mb.frame, d, ik);
+  // ... and again after IK, which fits b's bone lengths: the contact joints of what is written
+  // on the floor, no joint of the median frame under it.
+  DecodedMotion written;
+  written.positions = positions_in_frame(mb.skeleton, ref, mb.frame);
+  REQUIRE(raise_root(mb.skeleton, ref, mb.frame, grounding_offset(api_path, written)));
+  written.positions = positions_in_frame(mb.skeleton, ref, mb.frame);
+  CHECK(grounding_offset(api_path, written) == Approx(0).margin(1e-9));
+  CHECK(median_lowest_height(written.positions) >= -1e-9);
   REQUIRE(ref.data.size() == by_contacts.motion().data.size());
   CHECK(std::equal(ref.data.data(), ref.data.data() + ref.data.size(), by_contacts.motion().data.data()));
   // DecodeOptions::floor_height overrides the tokens'.

@@ -9,6 +9,7 @@
 #   test_cli.py SAMOR_BINARY MODEL_DIR
 import json
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -217,6 +218,17 @@ with tempfile.TemporaryDirectory() as tmp:
                     "--threads", "1", env={"SAMOR_MODEL_DIR": shipped_dir})
             info = json.loads(run("inspect", "--json", out).stdout)[0] if p.returncode == 0 else {"frames": 0}
             check(info["frames"] == 40, f"generate with the shipped generator: {info['frames']} frames at 20 fps")
+            # Generated motion on a real rig stands on its floor: the joints the decoder marks in
+            # contact go on it after IK has fitted the rig's bone lengths, and no joint of the
+            # median frame stays under it (the walk on Dog_example sank 0.035 before, under the
+            # floor in 88 % of frames).
+            real_dog = os.path.join(os.path.dirname(dog), "Dog_example.bvh")
+            if os.path.exists(real_dog):
+                p = run("generate", "--text", "a dog walks", "--target", real_dog, "--seconds", "4", "--seed", "1",
+                        "--out", os.path.join(tmp, "dog_walk.bvh"), "--threads", "1", env={"SAMOR_MODEL_DIR": shipped_dir})
+                floor = re.search(r"floor, result: lowest joint ([-+0-9.]+) .*below the floor in ([0-9]+) %", p.stdout)
+                check(floor is not None and float(floor.group(1)) >= -0.002 and int(floor.group(2)) < 25,
+                      f"a walk generated on the real dog stands on its floor: {floor.group(0) if floor else p.stdout[-300:]}")
 
             # The independent evaluator, trained apart from the generator (a tiny one, stopped and
             # resumed half-way), grades the decoded motion of real, reconstructed and generated clips.

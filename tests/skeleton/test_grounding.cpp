@@ -40,6 +40,32 @@ TEST_CASE("grounding: the contact joints go on the floor, one shift for the clip
   CHECK_THROWS_AS(grounding_offset(wrong, d), samor::shape_error);
 }
 
+TEST_CASE("grounding: no joint left under the floor by the contact joints", "[skeleton][grounding]") {
+  // A generated quadruped's pattern: the decoder marks the paws (joint 1) in contact at height
+  // 0.02 in every frame, while the toes (joint 2, never marked) sit lower, at -0.03 in most
+  // frames and 0.05 in a few (lifted). Putting the paws on the floor alone would leave the toes
+  // 0.05 under it; the shift is raised until the median frame's lowest joint is on the floor.
+  const index_t T = 21, J = 3;
+  Tensor<float, dynamic_shape<3>> f({T, J, feature_dim});
+  DecodedMotion d;
+  d.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});
+  for (index_t t = 0; t < T; ++t) {
+    d.positions(t, 0, 1) = 0.5;
+    d.positions(t, 1, 1) = 0.02;
+    d.positions(t, 2, 1) = t < 5 ? 0.05 : -0.03;
+    f(t, 1, 12) = 1;
+  }
+  // By the paws alone: -0.02; by the lowest joint of the median frame (the toes, -0.03): +0.03.
+  CHECK(median_lowest_height(d.positions) == Approx(-0.03));
+  CHECK(grounding_offset(f, d) == Approx(0.03));
+  shift_vertically(d, grounding_offset(f, d));
+  CHECK(median_lowest_height(d.positions) == Approx(0).margin(1e-12));
+  CHECK(d.positions(10, 1, 1) == Approx(0.05));
+  // Toes lifted above the paws in most frames: the paws decide again (the bound does not lower).
+  for (index_t t = 0; t < T; ++t) d.positions(t, 2, 1) = t < 5 ? -0.2 : 0.3;
+  CHECK(grounding_offset(f, d) == Approx(-0.05));
+}
+
 TEST_CASE("grounding: positions in a rig's frame, and its root raised in file axes", "[skeleton][grounding]") {
   int tried = 0;
   for (const auto& clip : zoo::make_zoo(11, 4)) {

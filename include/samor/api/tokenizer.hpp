@@ -124,10 +124,14 @@ class Tokenizer {
     if (options.ground)
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
-    // IK fits the rig's bone lengths, which moves the lowest joint a little: measured again on
-    // what is written.
-    if (options.ground && floor)
-      raise_root(target.skeleton, m, target.frame, *floor - median_lowest_height(positions_in_frame(target.skeleton, m, target.frame)));
+    // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's legs
+    // was 0.035 under the floor after it): measured again on what is written.
+    if (options.ground) {
+      DecodedMotion written;
+      written.positions = positions_in_frame(target.skeleton, m, target.frame);  // (T, J, 3)
+      raise_root(target.skeleton, m, target.frame,
+                 floor ? *floor - median_lowest_height(written.positions) : grounding_offset(features, written));
+    }
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }
 

@@ -8,7 +8,9 @@
 //   as the source clip's (a transfer: the result meets the floor as the source did);
 // - by contacts: the decoder predicts every joint's floor contact (feature 12) beside its
 //   position; the joints marked in contact go on the floor (minus the median, over the frames
-//   with a contact, of the lowest contact joint's height). For generated or composed clips,
+//   with a contact, of the lowest contact joint's height), but never so low that the median
+//   frame's lowest joint is under the floor: a joint below a joint that touches the floor is
+//   through it (a generated dog's toes under its marked paws). For generated or composed clips,
 //   which have no source.
 //
 //   auto d = samor::decode_features(features);
@@ -26,8 +28,21 @@
 
 namespace samor {
 
+/// positions (T, J, 3), Y up: the median over frames of the lowest joint's height.
+inline double median_lowest_height(const Tensor<double, dynamic_shape<3>>& positions) {
+  const index_t T = positions.extents()[0], J = positions.extents()[1];
+  if (T < 1 || J < 1) throw error("samor::median_lowest_height: no frames or no joints");
+  std::vector<double> lowest(static_cast<std::size_t>(T), 1e300);
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) lowest[static_cast<std::size_t>(t)] = std::min(lowest[static_cast<std::size_t>(t)], positions(t, j, 1));
+  const auto mid = lowest.begin() + static_cast<std::ptrdiff_t>(T / 2);
+  std::nth_element(lowest.begin(), mid, lowest.end());
+  return *mid;
+}
+
 /// features (T, J, 13) and their decoding: the vertical shift (normalized units) that puts the
-/// joints marked in contact (feature 12 above 0.5) on the floor; 0 when fewer than
+/// joints marked in contact (feature 12 above 0.5) on the floor, raised where that leaves the
+/// median frame's lowest joint under it (median_lowest_height); 0 when fewer than
 /// min_contact_share of the frames have a contact (a swimming or flying clip stays where it is).
 template <class S>
 double grounding_offset(const Tensor<float, S>& features, const DecodedMotion& d, double min_contact_share = 0.1) {
@@ -46,19 +61,7 @@ double grounding_offset(const Tensor<float, S>& features, const DecodedMotion& d
   if (lowest.empty() || static_cast<double>(lowest.size()) < min_contact_share * static_cast<double>(T)) return 0;
   const auto mid = lowest.begin() + static_cast<std::ptrdiff_t>(lowest.size() / 2);
   std::nth_element(lowest.begin(), mid, lowest.end());
-  return -*mid;
-}
-
-/// positions (T, J, 3), Y up: the median over frames of the lowest joint's height.
-inline double median_lowest_height(const Tensor<double, dynamic_shape<3>>& positions) {
-  const index_t T = positions.extents()[0], J = positions.extents()[1];
-  if (T < 1 || J < 1) throw error("samor::median_lowest_height: no frames or no joints");
-  std::vector<double> lowest(static_cast<std::size_t>(T), 1e300);
-  for (index_t t = 0; t < T; ++t)
-    for (index_t j = 0; j < J; ++j) lowest[static_cast<std::size_t>(t)] = std::min(lowest[static_cast<std::size_t>(t)], positions(t, j, 1));
-  const auto mid = lowest.begin() + static_cast<std::ptrdiff_t>(T / 2);
-  std::nth_element(lowest.begin(), mid, lowest.end());
-  return *mid;
+  return std::max(-*mid, -median_lowest_height(d.positions));
 }
 
 /// Moves every joint of every frame up by `dy` (normalized units).
