@@ -23647,7 +23647,7 @@ class Tokenizer {
     if (options.ground)
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
-    // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's legs
+    // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's toes
     // was 0.035 under the floor after it): measured again on what is written.
     if (options.ground) {
       DecodedMotion written;
