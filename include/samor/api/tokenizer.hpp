@@ -125,7 +125,7 @@ class Tokenizer {
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
     // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's toes
-    // was 0.035 under the floor after it): measured again on what is written.
+    // were 0.035 under the floor after it): measured again on what is written.
     if (options.ground) {
       DecodedMotion written;
       written.positions = positions_in_frame(target.skeleton, m, target.frame);  // (T, J, 3)
