@@ -46,6 +46,7 @@ struct GeneratorCommands {
   int eval_count = 200;
   std::uint64_t eval_seed = 99;
   bool json = false, lenient = false, no_ground = false;
+  index_t max_steps = 0;  // train-generator: 0 keeps the configuration's
   // train-evaluator / eval-generator --evaluator
   std::string evaluator, evaluator_config = "small";
   data::ClipSource evaluator_clips = [] {
@@ -89,6 +90,7 @@ int cmd_train(GeneratorCommands& c) {
   auto& tok = *loaded.model;
   auto cfg = model::GeneratorConfig::named(c.config);
   cfg.adopt(tok.config());
+  if (c.max_steps > 0) cfg.max_steps = c.max_steps;
   model::GeneratorData gd;
   if (!c.text_table.empty()) {
     gd.text = model::TextEmbeddingTable::load(c.text_table);
@@ -623,6 +625,10 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   t->add_option("--tokenizer", c->tokenizer, "Tokenizer run directory, model folder or checkpoint (default: the shipped one)");
   t->add_option("--out", c->out, "Generator directory (checkpoint, config.json, log.csv, validation.csv, loss.png)")->required();
   t->add_option("--config", c->config, "tiny or small")->capture_default_str();
+  t->add_option("--max-steps", c->max_steps,
+                "Longest token sequence trained on (default: the configuration's, 24 for small: 4.8 s of a tokenizer with a "
+                "token step every 4 frames, 2.4 s of one with a step every 2; recorded, so a resume must give the same)")
+      ->check(CLI::Range(1, 4096));
   add_clip_source_options(t, c->clips, "Directory of BVH files to train on as well (captions from folder and file names; repeatable)");
   add_training_run_options(t, c->run, {"GEN_DIR", "default 5 when --steps is not given", "data, initialization and noise"});
   t->add_option("--text-embeddings", c->text_table,

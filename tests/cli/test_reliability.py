@@ -185,6 +185,16 @@ with tempfile.TemporaryDirectory() as tmp:
     p = run("train-generator", "--tokenizer", model, "--out", generator, "--config", "tiny", "--zoo-clips", "16",
             "--steps", "4", "--threads", "1", "--validate-every", "0", "--checkpoint-every", "0")
     check(p.returncode == 0, "a tiny generator trains")
+    # --max-steps overrides the configuration's longest sequence, recorded in the run: a resume
+    # that does not give it again is refused, naming the field.
+    longer = os.path.join(tmp, "gen_longer")
+    p = run("train-generator", "--tokenizer", model, "--out", longer, "--config", "tiny", "--zoo-clips", "16",
+            "--steps", "2", "--max-steps", "16", "--threads", "1", "--validate-every", "0", "--checkpoint-every", "0")
+    recorded = json.load(open(os.path.join(longer, "config.json")))["max_steps"] if p.returncode == 0 else None
+    check(recorded == 16, f"train-generator --max-steps 16 is recorded in config.json: {recorded}")
+    p = run("train-generator", "--tokenizer", model, "--out", longer, "--config", "tiny", "--zoo-clips", "16",
+            "--steps", "3", "--resume", "--threads", "1", "--validate-every", "0", "--checkpoint-every", "0")
+    refused(p, ["max_steps"], "a generator resume without the run's --max-steps names the field")
     other = os.path.join(tmp, "other")
     run("train", "--out", other, "--config", "tiny", "--zoo-clips", "16", "--steps", "3", "--seed", "9", "--threads", "1",
         "--validate-every", "0", "--checkpoint-every", "0")
