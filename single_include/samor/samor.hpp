@@ -18273,6 +18273,7 @@ inline double finite_quantile(std::vector<double> v, double q) {
 namespace samor::eval {
 
 inline constexpr index_t descriptor_root_dim = 11;
+inline constexpr index_t descriptor_root_rotation = 5;  // first of the root's six 6D rotation channels
 inline constexpr index_t descriptor_slot_dim = 14;
 inline constexpr index_t descriptor_dim = descriptor_root_dim + part_slot_count * descriptor_slot_dim;  // 123
 
@@ -18977,11 +18978,19 @@ struct EvaluatorConfig {
   double grad_clip = 1.0;
   double weight_decay = 1e-4;
   double fps = 20;              // frame rate of the clips it reads
+  // Least scale of the root's 6D rotation channels in the standardization. The root hardly tilts
+  // in most clips (those channels' std is about 1e-4 on the zoo), so without a floor half a degree
+  // of tilt in a decoded clip reads as tens of standard deviations and outweighs everything the
+  // motion does (a tokenizer whose root rotation is 0.008 off lost 55 % of its retrievability).
+  // 0.25 is the tokenizer's own floor on those features (TokenizerConfig::rotation_std_floor);
+  // a stored configuration without the field reads 0, as the evaluator was trained then.
+  double rotation_std_floor = 0;
 
   /// "tiny" (tests) or "small" (the shipped one).
   static EvaluatorConfig named(const std::string& n) {
     EvaluatorConfig c;
     c.name = n;
+    c.rotation_std_floor = 0.25;
     if (n == "tiny") {
       c.d_model = 32;
       c.embed_dim = 16;
@@ -19001,6 +19010,8 @@ struct EvaluatorConfig {
     if (window < 4) throw error("samor::eval::EvaluatorConfig: window must be at least 4 frames");
     if (batch < 2) throw error("samor::eval::EvaluatorConfig: the contrastive batch needs at least 2 clips");
     if (!(temperature > 0) || !(lr > 0) || !(fps > 0)) throw error("samor::eval::EvaluatorConfig: temperature, lr and fps must be positive");
+    if (!(rotation_std_floor >= 0 && rotation_std_floor <= 10))
+      throw error("samor::eval::EvaluatorConfig: rotation_std_floor must be in [0, 10]");
   }
 };
 
@@ -19011,7 +19022,7 @@ void for_each_config_field(C& c, F&& visit) {
   visit("name", c.name); visit("d_model", c.d_model); visit("embed_dim", c.embed_dim); visit("text_buckets", c.text_buckets);
   visit("max_words", c.max_words); visit("window", c.window); visit("batch", c.batch); visit("temperature", c.temperature);
   visit("lr", c.lr); visit("warmup", c.warmup); visit("grad_clip", c.grad_clip); visit("weight_decay", c.weight_decay);
-  visit("fps", c.fps);
+  visit("fps", c.fps); visit("rotation_std_floor", c.rotation_std_floor);
 }
 
 /// The configuration as a JSON object string.
@@ -19069,7 +19080,8 @@ class MotionTextEvaluator {
   const EvaluatorConfig& config() const noexcept { return cfg_; }
 
   /// Standardization of the descriptors (mean and standard deviation per channel of the
-  /// training frames; a channel that hardly varies keeps scale 1).
+  /// training frames; a channel that hardly varies keeps scale 1; the root's 6D rotation
+  /// channels at least rotation_std_floor).
   void fit_statistics(const std::vector<Tensor<float, dynamic_shape<2>>>& descriptors) {
     std::vector<double> s(descriptor_dim, 0.0), s2(descriptor_dim, 0.0);
     double n = 0;
@@ -19084,7 +19096,9 @@ class MotionTextEvaluator {
       const double m = s[static_cast<std::size_t>(f)] / n;
       const double var = std::max(0.0, s2[static_cast<std::size_t>(f)] / n - m * m);
       mean_(f) = static_cast<T>(m);
-      scale_(f) = static_cast<T>(std::sqrt(var) > 1e-4 ? std::sqrt(var) : 1.0);
+      double scale = std::sqrt(var) > 1e-4 ? std::sqrt(var) : 1.0;
+      if (f >= descriptor_root_rotation && f < descriptor_root_rotation + 6) scale = std::max(scale, cfg_.rotation_std_floor);
+      scale_(f) = static_cast<T>(scale);
     }
   }
 

@@ -123,6 +123,45 @@ TEST_CASE("evaluator: a zoo clip's descriptor is the same for a uniformly scaled
   }
 }
 
+TEST_CASE("evaluator: the root's 6D rotation channels standardized by at least the floor", "[eval]") {
+  // Descriptors whose root rotation channels hardly vary (std 2e-4, as the zoo's root tilt),
+  // every other channel by about 0.3: with the floor those six channels keep scale 0.25, so a
+  // decoded clip's half-degree tilt (0.008) moves them by 0.03 standardized units, not 40.
+  Rng rng(5);
+  std::vector<Tensor<float, dynamic_shape<2>>> d(3, Tensor<float, dynamic_shape<2>>({400, eval::descriptor_dim}));
+  for (auto& x : d)
+    for (index_t t = 0; t < 400; ++t)
+      for (index_t f = 0; f < eval::descriptor_dim; ++f) {
+        const bool rot = f >= eval::descriptor_root_rotation && f < eval::descriptor_root_rotation + 6;
+        x(t, f) = static_cast<float>((rot ? 2e-4 : 0.3) * rng.normal() + (f == eval::descriptor_root_rotation ? 1 : 0));
+      }
+  auto scales = [&](double floor) {
+    auto cfg = eval::EvaluatorConfig::named("tiny");
+    cfg.rotation_std_floor = floor;
+    eval::MotionTextEvaluator<float> ev(cfg, 1);
+    ev.fit_statistics(d);
+    std::vector<float> out;
+    ev.for_each_buffer("", [&](const std::string& name, auto& t) {
+      if (name == "descriptor_scale") out.assign(t.data(), t.data() + t.size());
+    });
+    return out;
+  };
+  CHECK(eval::EvaluatorConfig::named("small").rotation_std_floor == 0.25);
+  const auto floored = scales(0.25), raw = scales(0);
+  REQUIRE(floored.size() == static_cast<std::size_t>(eval::descriptor_dim));
+  for (index_t f = 0; f < eval::descriptor_dim; ++f) {
+    INFO("channel " << f);
+    const bool rot = f >= eval::descriptor_root_rotation && f < eval::descriptor_root_rotation + 6;
+    CHECK(raw[f] == Approx(rot ? 2e-4 : 0.3).epsilon(0.15));
+    CHECK(floored[f] == (rot ? 0.25f : raw[f]));
+  }
+  // A stored configuration without the field reads 0: the evaluator as it was trained then.
+  CHECK(eval::evaluator_config_from_json(R"({"format":"samor.evaluator_config","version":1,"name":"small"})").rotation_std_floor == 0);
+  auto bad = eval::EvaluatorConfig::named("small");
+  bad.rotation_std_floor = -1;
+  CHECK_THROWS_WITH(bad.validate(), Catch::Contains("rotation_std_floor"));
+}
+
 #if !defined(__SANITIZE_ADDRESS__)
 TEST_CASE("evaluator: gradients match central differences (double)", "[eval]") {
   auto cfg = eval::EvaluatorConfig::named("tiny");

@@ -32,7 +32,7 @@ TEST_CASE("config json: every named configuration round trips to the same text",
   CHECK(j.begin().key() == "format");
   CHECK(j.size() == 2 + 36);
   CHECK(nlohmann::json::parse(model::to_json(model::GeneratorConfig::named("small"))).size() == 2 + 28);
-  CHECK(nlohmann::json::parse(eval::to_json(eval::EvaluatorConfig::named("small"))).size() == 2 + 13);
+  CHECK(nlohmann::json::parse(eval::to_json(eval::EvaluatorConfig::named("small"))).size() == 2 + 14);
 }
 
 TEST_CASE("config json: the shipped models' stored configurations read back field for field", "[io][config]") {

@@ -31,6 +31,7 @@
 namespace samor::eval {
 
 inline constexpr index_t descriptor_root_dim = 11;
+inline constexpr index_t descriptor_root_rotation = 5;  // first of the root's six 6D rotation channels
 inline constexpr index_t descriptor_slot_dim = 14;
 inline constexpr index_t descriptor_dim = descriptor_root_dim + part_slot_count * descriptor_slot_dim;  // 123
 
