@@ -3,6 +3,7 @@
 // (positions_in_frame), against hand-built features and zoo clips moved off the floor.
 #include <cmath>
 #include <numbers>
+#include <utility>
 
 #include "catch.hpp"
 
@@ -13,19 +14,29 @@
 
 using namespace samor;
 
+namespace {
+// Three joints over T frames, joint j of frame t at height height(t, j) (x, z zero), features
+// (T, 3, 13) all zero but joint j's contact where contact(t, j).
+template <class Height, class Contact>
+std::pair<Tensor<float, dynamic_shape<3>>, DecodedMotion> three_joints(index_t T, Height height, Contact contact) {
+  std::pair<Tensor<float, dynamic_shape<3>>, DecodedMotion> out{Tensor<float, dynamic_shape<3>>({T, 3, feature_dim}), DecodedMotion{}};
+  out.second.positions = Tensor<double, dynamic_shape<3>>({T, 3, 3});
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < 3; ++j) {
+      out.second.positions(t, j, 1) = height(t, j);
+      if (contact(t, j)) out.first(t, j, 12) = 1;
+    }
+  return out;
+}
+}  // namespace
+
 TEST_CASE("grounding: the contact joints go on the floor, one shift for the clip", "[skeleton][grounding]") {
   // Three joints over 20 frames: joint 1 marked in contact in the even frames at height -0.05
   // (through the floor), joint 2 never in contact and higher.
   const index_t T = 20, J = 3;
-  Tensor<float, dynamic_shape<3>> f({T, J, feature_dim});
-  DecodedMotion d;
-  d.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});
-  for (index_t t = 0; t < T; ++t) {
-    d.positions(t, 0, 1) = 0.4;
-    d.positions(t, 1, 1) = t % 2 == 0 ? -0.05 : 0.1;
-    d.positions(t, 2, 1) = 0.3;
-    if (t % 2 == 0) f(t, 1, 12) = 1;
-  }
+  auto [f, d] = three_joints(
+      T, [](index_t t, index_t j) { return j == 0 ? 0.4 : j == 2 ? 0.3 : t % 2 == 0 ? -0.05 : 0.1; },
+      [](index_t t, index_t j) { return j == 1 && t % 2 == 0; });
   CHECK(grounding_offset(f, d) == Approx(0.05));
   shift_vertically(d, grounding_offset(f, d));
   CHECK(d.positions(0, 1, 1) == Approx(0));
@@ -45,16 +56,10 @@ TEST_CASE("grounding: no joint left under the floor by the contact joints", "[sk
   // 0.02 in every frame, while the toes (joint 2, never marked) sit lower, at -0.03 in most
   // frames and 0.05 in a few (lifted). Putting the paws on the floor alone would leave the toes
   // 0.05 under it; the shift is raised until the median frame's lowest joint is on the floor.
-  const index_t T = 21, J = 3;
-  Tensor<float, dynamic_shape<3>> f({T, J, feature_dim});
-  DecodedMotion d;
-  d.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});
-  for (index_t t = 0; t < T; ++t) {
-    d.positions(t, 0, 1) = 0.5;
-    d.positions(t, 1, 1) = 0.02;
-    d.positions(t, 2, 1) = t < 5 ? 0.05 : -0.03;
-    f(t, 1, 12) = 1;
-  }
+  const index_t T = 21;
+  auto [f, d] = three_joints(
+      T, [](index_t t, index_t j) { return j == 0 ? 0.5 : j == 1 ? 0.02 : t < 5 ? 0.05 : -0.03; },
+      [](index_t, index_t j) { return j == 1; });
   // By the paws alone: -0.02; by the lowest joint of the median frame (the toes, -0.03): +0.03.
   CHECK(median_lowest_height(d.positions) == Approx(-0.03));
   CHECK(grounding_offset(f, d) == Approx(0.03));
