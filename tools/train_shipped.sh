@@ -10,7 +10,8 @@
 # (--init-from, --root-augmentation 0.5: a fresh optimizer and schedule), then exports the
 # weights; then trains the generator on that tokenizer's codes of captioned zoo clips for
 # GEN_MINUTES (crops of the configuration's 24 token steps: 2.4 s at this tokenizer's step of 2
-# frames; `--max-steps 48` would give 4.8 s at twice the cost a step) and exports it, recording the tokenizer beside it; then trains the independent
+# frames; `--max-steps 48` would give 4.8 s at twice the cost a step) and exports it, recording
+# the tokenizer beside it; then trains the independent
 # evaluator that `samor eval-generator` grades generated motion with (about a minute).
 #
 #   tools/train_shipped.sh [RUN_DIR] [STEPS] [GEN_MINUTES] [FINETUNE_STEPS]
