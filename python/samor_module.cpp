@@ -752,17 +752,23 @@ PYBIND11_MODULE(_samor, m) {
            "The clip's tokens over all its frames.")
       .def(
           "decode",
-          [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig, bool use_rotations, bool ground) {
+          [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig, bool use_rotations, bool ground,
+             double limb_clearance) {
+            if (!(limb_clearance >= 0) || limb_clearance > 0.5)
+              throw samor::error("samor.Tokenizer.decode: limb_clearance must be in [0, 0.5], not " + std::to_string(limb_clearance));
             samor::DecodeOptions o;
             o.ik.use_rotations = use_rotations;
             o.ground = ground;
+            o.limb_clearance = limb_clearance;
             py::gil_scoped_release nogil;
             return t.decode(tokens, rig, o);
           },
           py::arg("tokens"), py::arg("rig"), py::arg("use_rotations") = false, py::arg("ground") = true,
+          py::arg("limb_clearance") = samor::LimbClearanceOptions{}.clearance,
           "The tokens as motion of the rig's skeleton (IK from the decoded positions; use_rotations=True also\n"
           "reads the decoded rotations), at the tokenizer's frame rate; ground=True shifts the clip vertically so\n"
-          "that the joints decoded in contact stand on the rig's floor.")
+          "that the joints decoded in contact stand on the rig's floor; bones that stand apart are kept at least\n"
+          "limb_clearance apart (normalized units; 0: as decoded).")
       .def(
           "decode_features",
           [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig) {

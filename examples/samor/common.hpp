@@ -160,11 +160,28 @@ inline void add_compute_options(CLI::App* a, ComputeOptions& c) {
       ->check(CLI::IsMember({"fp32", "bf16"}));
 }
 inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenient", lenient, kLenientHelp); }
-inline void add_no_ground_flag(CLI::App* a, bool& no_ground) {
-  a->add_flag("--no-ground", no_ground,
+// How the model commands write decoded motion (DecodeOptions), from their flags.
+struct DecodeFlags {
+  bool no_ground = false;
+  double limb_clearance = LimbClearanceOptions{}.clearance;
+  DecodeOptions options() const {
+    DecodeOptions d;
+    d.ground = !no_ground;
+    d.limb_clearance = limb_clearance;
+    return d;
+  }
+};
+inline void add_decode_flags(CLI::App* a, DecodeFlags& d) {
+  a->add_flag("--no-ground", d.no_ground,
               "Write the motion as decoded, without shifting it vertically onto the target's floor (by default a clip meets "
               "the floor as the clip it was encoded from did: a transfer its source, a composition clip B, an edit its "
               "source; a generated clip stands where the decoder marks contacts)");
+  a->add_option("--limb-clearance", d.limb_clearance,
+                "Keep bones that stand apart at least this far apart (normalized units, the body's largest extent 1: 0.03 is "
+                "5 cm on a 1.75 m human), turning the limbs about their roots where they come closer; 0 writes them as "
+                "decoded")
+      ->check(CLI::Range(0.0, 0.5))
+      ->capture_default_str();
 }
 inline void add_render_option(CLI::App* a, std::string& png) { a->add_option("--render", png, "Also draw the result as a PNG strip"); }
 inline void add_out_bvh_option(CLI::App* a, std::string& out) { a->add_option("--out", out, "Output BVH")->required(); }

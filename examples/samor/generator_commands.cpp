@@ -45,7 +45,8 @@ struct GeneratorCommands {
   model::GenerationOptions gen;
   int eval_count = 200;
   std::uint64_t eval_seed = 99;
-  bool json = false, lenient = false, no_ground = false;
+  bool json = false, lenient = false;
+  DecodeFlags decode_flags;
   index_t max_steps = 0;  // train-generator: 0 keeps the configuration's
   // train-evaluator / eval-generator --evaluator
   std::string evaluator, evaluator_config = "small";
@@ -230,8 +231,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
     const Rig target = read_rig(c.target, read_options(c.lenient));
     const auto tokens = gen.generate(c.text, target, c.seconds, c.gen);
     const double gen_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    DecodeOptions decode;
-    decode.ground = !c.no_ground;
+    const DecodeOptions decode = c.decode_flags.options();
     const Clip motion = tok.decode(tokens, target, decode);
     std::printf("generated \"%s\" on %s: %lld steps x %lld parts x %lld layers in %.2f s (decoded in %.2f s)\n", c.text.c_str(),
                 c.target.c_str(), static_cast<long long>(tokens.steps()), static_cast<long long>(tokens.tokens()),
@@ -271,8 +271,7 @@ int cmd_generate(GeneratorCommands& c, bool edit) {
               c.source.c_str(), static_cast<long long>(regenerated), static_cast<long long>(before.codes.extents()[0] * before.tokens()),
               c.parts.c_str(), static_cast<long long>(r.first_step), static_cast<long long>(r.end_step - 1),
               static_cast<long long>(kept_same), static_cast<long long>(kept));
-  DecodeOptions decode;
-  decode.ground = !c.no_ground;
+  const DecodeOptions decode = c.decode_flags.options();
   const Clip result = tok.decode(r.tokens, target, decode);
   write_clip(c.out_file, result, c.render, c.view, {{"source: " + fs::path(c.source).filename().string(), &source}});
   print_floor_and_limbs("result", result, target, tok.fps());
@@ -644,7 +643,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   add_out_bvh_option(g, c->out_file);
   add_render_option(g, c->render);
   add_view_option(g, c->view);
-  add_no_ground_flag(g, c->no_ground);
+  add_decode_flags(g, c->decode_flags);
   add_sampling_options(g, *c);
 
   auto* e = c->edit = app.add_subcommand("edit", "Regenerate some part slots of a clip from a prompt; every other slot's tokens stay");
@@ -659,7 +658,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   add_out_bvh_option(e, c->out_file);
   add_render_option(e, c->render);
   add_view_option(e, c->view);
-  add_no_ground_flag(e, c->no_ground);
+  add_decode_flags(e, c->decode_flags);
   add_sampling_options(e, *c);
 
   auto* v = c->eval = app.add_subcommand("eval-generator",

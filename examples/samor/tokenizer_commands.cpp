@@ -55,7 +55,8 @@ struct ModelCommands {
   // eval and friends
   std::string model;
   std::vector<std::string> inputs;
-  bool json = false, lenient = false, no_ground = false;
+  bool json = false, lenient = false;
+  DecodeFlags decode_flags;
   std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render, view;
 };
 
@@ -355,8 +356,7 @@ int cmd_transfer(ModelCommands& c, bool same_rig) {
   const Rig dst = same_rig ? Rig(src) : read_rig(c.target, read_options(c.lenient));
   std::vector<std::pair<std::string, const Clip*>> beside{{"source: " + fs::path(c.source).filename().string(), &src}};
   if (!same_rig) beside.emplace_back("target: " + fs::path(c.target).filename().string(), &dst.clip());
-  DecodeOptions decode;
-  decode.ground = !c.no_ground;
+  const DecodeOptions decode = c.decode_flags.options();
   const Clip result = tok.transfer(src, dst, decode);
   write_clip(c.out_file, result, c.render, c.view, beside);
   print_floor_and_limbs("source", src, Rig(src), tok.fps());
@@ -376,8 +376,7 @@ int cmd_compose(ModelCommands& c) {
   if (from_a.empty()) throw error("samor compose: --slots names no slot (root,spine,head,tail,front_left,front_right,hind_left,hind_right)");
   const Clip a = read_clip(c.a_file, read_options(c.lenient)), b = read_clip(c.b_file, read_options(c.lenient));
   const Rig dst = c.target.empty() ? Rig(b) : read_rig(c.target, read_options(c.lenient));
-  DecodeOptions decode;
-  decode.ground = !c.no_ground;
+  const DecodeOptions decode = c.decode_flags.options();
   const Clip result = tok.decode(tok.compose(tok.encode(a), tok.encode(b), from_a), dst, decode);
   write_clip(c.out_file, result, c.render, c.view,
              {{"a: " + fs::path(c.a_file).filename().string(), &a}, {"b: " + fs::path(c.b_file).filename().string(), &b}});
@@ -470,7 +469,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   add_render_option(r, c->render);
   add_view_option(r, c->view);
   add_lenient_flag(r, c->lenient);
-  add_no_ground_flag(r, c->no_ground);
+  add_decode_flags(r, c->decode_flags);
 
   auto* x = c->transfer = app.add_subcommand("transfer", "The motion of SOURCE on the skeleton of TARGET");
   x->add_option("--model", c->model, kModelHelp);
@@ -480,7 +479,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   add_render_option(x, c->render);
   add_view_option(x, c->view);
   add_lenient_flag(x, c->lenient);
-  add_no_ground_flag(x, c->no_ground);
+  add_decode_flags(x, c->decode_flags);
 
   auto* m = c->compose = app.add_subcommand("compose", "Part slots from clip A, the rest from clip B, decoded on a target rig");
   m->add_option("--model", c->model, kModelHelp);
@@ -493,7 +492,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   add_render_option(m, c->render);
   add_view_option(m, c->view);
   add_lenient_flag(m, c->lenient);
-  add_no_ground_flag(m, c->no_ground);
+  add_decode_flags(m, c->decode_flags);
 
   auto* xp = c->export_ = app.add_subcommand("export", "Write a trained tokenizer in its shipped form (weights only, no optimizer state)");
   xp->add_option("--model", c->model, "Run directory or checkpoint")->required();

@@ -9,6 +9,8 @@
 #include <samor/skeleton/canonical.hpp>
 #include <samor/skeleton/features.hpp>
 #include <samor/skeleton/grounding.hpp>
+#include <samor/skeleton/bone_pairs.hpp>
+#include <samor/skeleton/limb_clearance.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/names.hpp>
 #include <samor/skeleton/ik.hpp>

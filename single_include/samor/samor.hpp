@@ -8353,6 +8353,144 @@ inline bool raise_root(const Skeleton& sk, Motion& m, const CanonicalFrame& fram
 
 }  // namespace samor
 // ---- end samor/skeleton/grounding.hpp ----
+// ---- begin samor/skeleton/bone_pairs.hpp ----
+// Bones as segments, and the pairs of them that stand apart. A bone is the segment from a joint
+// to its parent (named by its child joint); two bones are "apart" when they share no joint and
+// their segments are at least `apart` from each other in the rig's standing pose, so that fingers
+// side by side or a clavicle beside the neck, close by construction, are never a pair. What
+// eval/limb_crossings.hpp counts (limbs through the body) and skeleton/limb_clearance.hpp
+// mends (keeps those pairs apart in decoded motion).
+//
+//   auto c = samor::closest_points_of_segments(p0, p1, q0, q1);  // c.s, c.t in [0, 1], c.distance
+//   auto pairs = samor::bones_apart(sk.parents, clip.rest, 0.06);  // (child a, child b) per pair
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <utility>
+#include <vector>
+
+
+namespace samor {
+
+/// The closest points of two segments: p0 + s (p1 - p0) and q0 + t (q1 - q0), and their distance.
+struct SegmentClosest {
+  double s = 0, t = 0, distance = 0;
+};
+
+/// The closest points of segments [p0, p1] and [q0, q1] (clamped to both; a degenerate segment
+/// is a point; parallel segments take s = 0 where every s is as close).
+inline SegmentClosest closest_points_of_segments(const double* p0, const double* p1, const double* q0, const double* q1) {
+  double d1[3], d2[3], r[3];
+  for (int a = 0; a < 3; ++a) {
+    d1[a] = p1[a] - p0[a];
+    d2[a] = q1[a] - q0[a];
+    r[a] = p0[a] - q0[a];
+  }
+  auto dot = [](const double* x, const double* y) { return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]; };
+  const double a = dot(d1, d1), e = dot(d2, d2), f = dot(d2, r);
+  constexpr double tiny = 1e-18;
+  double s = 0, t = 0;
+  if (a <= tiny && e <= tiny) {
+    s = t = 0;
+  } else if (a <= tiny) {
+    t = std::clamp(f / e, 0.0, 1.0);
+  } else {
+    const double c = dot(d1, r);
+    if (e <= tiny) {
+      s = std::clamp(-c / a, 0.0, 1.0);
+    } else {
+      const double b = dot(d1, d2), denom = a * e - b * b;
+      s = denom > tiny * a * e ? std::clamp((b * f - c * e) / denom, 0.0, 1.0) : 0.0;  // parallel: any s
+      t = (b * s + f) / e;
+      if (t < 0) {
+        t = 0;
+        s = std::clamp(-c / a, 0.0, 1.0);
+      } else if (t > 1) {
+        t = 1;
+        s = std::clamp((b - c) / a, 0.0, 1.0);
+      }
+    }
+  }
+  double d2sum = 0;
+  for (int k = 0; k < 3; ++k) {
+    const double x = (p0[k] + s * d1[k]) - (q0[k] + t * d2[k]);
+    d2sum += x * x;
+  }
+  return {s, t, std::sqrt(d2sum)};
+}
+
+/// The pairs of bones (child joints a < b) that share no joint and are at least `apart` from each
+/// other in `standing` (J, 3), a pose of the rig; bones of zero length there are left out.
+/// parents per joint (-1: a root). Throws samor::shape_error on mismatched shapes.
+template <class S>
+std::vector<std::pair<int, int>> bones_apart(const std::vector<int>& parents, const Tensor<S, dynamic_shape<2>>& standing, double apart) {
+  const index_t J = standing.extents()[0];
+  if (standing.extents()[1] != 3 || static_cast<index_t>(parents.size()) != J)
+    throw shape_error("samor::bones_apart: standing pose " + shape_string(standing.extents()) + " and " +
+                      std::to_string(parents.size()) + " parents must be (J, 3) and J");
+  auto at = [&](index_t j, double* out) {
+    for (int a = 0; a < 3; ++a) out[a] = static_cast<double>(standing(j, a));
+  };
+  std::vector<int> bone;  // child joint of each bone
+  for (index_t j = 0; j < J; ++j) {
+    const int p = parents[static_cast<std::size_t>(j)];
+    if (p < 0) continue;
+    if (p >= J) throw error("samor::bones_apart: joint " + std::to_string(j) + "'s parent is out of range");
+    double a[3], b[3];
+    at(j, a);
+    at(p, b);
+    if (std::hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]) > 1e-9) bone.push_back(static_cast<int>(j));
+  }
+  std::vector<std::pair<int, int>> pairs;
+  for (std::size_t x = 0; x < bone.size(); ++x)
+    for (std::size_t y = x + 1; y < bone.size(); ++y) {
+      const int a = bone[x], pa = parents[static_cast<std::size_t>(a)], b = bone[y], pb = parents[static_cast<std::size_t>(b)];
+      if (a == pb || b == pa || pa == pb) continue;
+      double a0[3], a1[3], b0[3], b1[3];
+      at(pa, a0);
+      at(a, a1);
+      at(pb, b0);
+      at(b, b1);
+      if (closest_points_of_segments(a0, a1, b0, b1).distance >= apart) pairs.push_back({a, b});
+    }
+  return pairs;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/bone_pairs.hpp ----
+// ---- begin samor/skeleton/limb_clearance.hpp ----
+// Limbs kept apart in decoded motion. A transfer reproduces its source's paths on a body of other
+// proportions: a human's feet that pass close to each other become a chicken's feet whose wide
+// toes go through each other, an arm swung close to a thin chest goes through a broad one. Here
+// every pair of bones that stands apart (skeleton/bone_pairs.hpp's bones_apart: apart in the
+// rig's standing pose, sharing no joint) and comes closer than `clearance` in a frame is pushed
+// back to it by turning the limbs the two bones are on, each about its own root joint:
+//
+// - the limb of a bone is its part slot's chain (part_slots.hpp): from the bone up to the last
+//   joint of the same slot, never up to the joint where the two bones' branches meet; a thigh for
+//   a foot against the other foot, a clavicle for a hand against the other hand or a leg, the
+//   first joint below the hand for two fingers of one hand;
+// - the trunk (root and spine slots) never turns: a limb gives way to the body, and a bone that is
+//   its limb's root joint's own bone turns nothing either; the other limb then takes the whole push;
+// - turning a limb about its root joint is a rigid turn of all of it: bone lengths, the limb's own
+//   pose and the trunk stay as they are, and the result is again joint rotations of the rig (IK from
+//   these positions gives them exactly).
+//
+// The push is continuous in the motion (nothing where bones are at `clearance` or more, growing
+// as they come closer), so a smooth motion stays smooth. Pairs are mended in turn, then again
+// (`passes`), as one push can bring another pair close.
+//
+//   auto p = samor::positions_in_frame(sk, m, rig.frame);            // (T, J, 3) normalized
+//   auto r = samor::keep_limbs_apart(p, sk.parents, rig.rest, rig.slots.hard);
+//   if (r.frames_changed) m = samor::motion_from_positions(sk, rig.frame, {p}, {.use_rotations = false});
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <utility>
+#include <vector>
+
 // ---- begin samor/skeleton/part_slots.hpp ----
 // The 8 functional part slots of DESIGN.md for every joint, from the rest pose and
 // the tree alone (no names): root, spine, head, tail, front-left, front-right,
@@ -9891,6 +10029,192 @@ inline PartSlots part_slots(const CanonicalClip& c) { return part_slots(c, stand
 
 }  // namespace samor
 // ---- end samor/skeleton/part_slots.hpp ----
+
+namespace samor {
+
+/// Options of keep_limbs_apart (normalized units: the body's largest extent is 1).
+struct LimbClearanceOptions {
+  double clearance = 0.03;  // least distance kept between two bones that stand apart (0.02 is where
+                            // eval::limb_crossings counts a crossing: this keeps a margin above it)
+  double apart = 0.06;      // bones at least this far apart in the standing pose are kept apart
+                            // (eval::limb_crossings' default pairs)
+  index_t smooth_frames = 2;  // the pushes are smoothed over this many frames either side (0: frame by frame)
+  int passes = 8;           // rounds over the pairs a frame (at most; it stops when none is close)
+};
+
+/// What keep_limbs_apart did.
+struct LimbClearanceReport {
+  index_t pairs = 0;           // bone pairs kept apart
+  index_t frames_changed = 0;  // frames where some limb turned
+  double largest_push = 0;     // the most a pair was closer than the clearance (normalized units)
+};
+
+namespace detail {
+// A pair's two limbs: the joint each turns about (-1: that side stays) and the joints that turn.
+struct LimbPairSides {
+  int a = -1, b = -1;          // the bones (child joints)
+  int pivot_a = -1, pivot_b = -1;
+  std::vector<int> moving_a, moving_b;  // strict descendants of each pivot
+};
+
+inline bool is_trunk(PartSlot s) { return s == PartSlot::root || s == PartSlot::spine; }
+}  // namespace detail
+
+/// positions (T, J, 3): a motion of one rig in its canonical frame (normalized units, changed in
+/// place); parents per joint (-1: a root); standing (J, 3) the rig's standing pose (MotionClip::rest);
+/// slots the joints' part slots (MotionClip::slots.hard). Throws samor::shape_error on mismatched
+/// shapes, samor::error on bad options.
+template <class S>
+LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions, const std::vector<int>& parents,
+                                     const Tensor<S, dynamic_shape<2>>& standing, const std::vector<PartSlot>& slots,
+                                     const LimbClearanceOptions& opt = {}) {
+  const index_t T = positions.extents()[0], J = positions.extents()[1];
+  if (positions.extents()[2] != 3 || standing.extents()[0] != J || static_cast<index_t>(slots.size()) != J ||
+      static_cast<index_t>(parents.size()) != J)
+    throw shape_error("samor::keep_limbs_apart: positions " + shape_string(positions.extents()) + ", standing pose " +
+                      shape_string(standing.extents()) + ", " + std::to_string(parents.size()) + " parents and " +
+                      std::to_string(slots.size()) + " slots must be (T, J, 3), (J, 3), J and J");
+  if (!(opt.clearance > 0) || !(opt.apart >= opt.clearance) || !std::isfinite(opt.apart) || opt.passes < 1)
+    throw error("samor::keep_limbs_apart: clearance must be > 0, apart >= clearance and passes >= 1");
+  const auto watched = bones_apart(parents, standing, opt.apart);
+  auto parent = [&](int j) { return parents[static_cast<std::size_t>(j)]; };
+  auto slot = [&](int j) { return slots[static_cast<std::size_t>(j)]; };
+  auto is_ancestor = [&](int anc, int j) {  // anc is j or above it
+    for (; j >= 0; j = parent(j))
+      if (j == anc) return true;
+    return false;
+  };
+  // The limbs of each pair, from the tree and the slots alone.
+  std::vector<detail::LimbPairSides> sides;
+  sides.reserve(watched.size());
+  for (const auto& [a, b] : watched) {
+    int meet = a;  // the lowest joint above (or at) both bones' child joints
+    while (meet >= 0 && !is_ancestor(meet, b)) meet = parent(meet);
+    auto pivot_of = [&](int x) {
+      if (x == meet || detail::is_trunk(slot(x))) return -1;
+      int top = x;
+      while (parent(top) >= 0 && parent(top) != meet && slot(parent(top)) == slot(x)) top = parent(top);
+      return top == x ? -1 : top;  // the bone from top's parent to top does not turn about top
+    };
+    detail::LimbPairSides p;
+    p.a = a;
+    p.b = b;
+    p.pivot_a = pivot_of(a);
+    p.pivot_b = pivot_of(b);
+    if (p.pivot_a < 0 && p.pivot_b < 0) continue;  // two trunk bones: nothing to turn
+    for (int j = 0; j < J; ++j) {
+      if (p.pivot_a >= 0 && j != p.pivot_a && is_ancestor(p.pivot_a, j)) p.moving_a.push_back(j);
+      if (p.pivot_b >= 0 && j != p.pivot_b && is_ancestor(p.pivot_b, j)) p.moving_b.push_back(j);
+    }
+    sides.push_back(std::move(p));
+  }
+  LimbClearanceReport report;
+  report.pairs = static_cast<index_t>(sides.size());
+  auto at = [&](double* f, int j) { return Vec3{f[3 * j], f[3 * j + 1], f[3 * j + 2]}; };
+  // Turns the joints `moving` of frame f about joint `pivot` so that point x (on a bone that turns)
+  // moves by `push` (as nearly as a turn about the pivot can).
+  auto turn = [&](double* f, int pivot, const std::vector<int>& moving, const Vec3& x, const Vec3& push) {
+    const Vec3 o = at(f, pivot), r = x - o;
+    const Mat3 rot = detail::rotation_between(r, r + push);
+    for (int j : moving) {
+      const Vec3 q = o + rot * (at(f, j) - o);
+      for (int k = 0; k < 3; ++k) f[3 * j + k] = q[static_cast<std::size_t>(k)];
+    }
+  };
+  // How fast each joint moves in the motion as given (normalized units a frame, central
+  // differences): of two limbs the faster takes more of a push, as a swinging leg passes a planted
+  // one; `still` keeps two resting limbs at half each.
+  std::vector<double> speed(static_cast<std::size_t>(T * J), 0.0);
+  for (index_t t = 0; t < T; ++t) {
+    const index_t u0 = std::max<index_t>(t - 1, 0), u1 = std::min(t + 1, T - 1);
+    if (u1 == u0) break;
+    for (index_t j = 0; j < J; ++j) {
+      double d2 = 0;
+      for (int k = 0; k < 3; ++k) {
+        const double d = positions(u1, j, k) - positions(u0, j, k);
+        d2 += d * d;
+      }
+      speed[static_cast<std::size_t>(t * J + j)] = std::sqrt(d2) / static_cast<double>(u1 - u0);
+    }
+  }
+  constexpr double still = 1e-3;
+  auto mend = [&](index_t t) {  // pushes frame t's pairs apart; true where some limb turned
+    double* f = positions.data() + t * J * 3;  // contiguous (a Tensor)
+    bool changed = false;
+    for (int pass = 0; pass < opt.passes; ++pass) {
+      bool pushed = false;
+      for (const auto& p : sides) {
+        const int pa = parent(p.a), pb = parent(p.b);
+        const auto c = closest_points_of_segments(f + 3 * pa, f + 3 * p.a, f + 3 * pb, f + 3 * p.b);
+        if (c.distance >= opt.clearance) continue;
+        const Vec3 xa = at(f, pa) + (at(f, p.a) - at(f, pa)) * c.s, xb = at(f, pb) + (at(f, p.b) - at(f, pb)) * c.t;
+        Vec3 away = xa - xb;  // from b to a
+        double need = opt.clearance - c.distance;
+        if (p.pivot_a >= 0 && p.pivot_b >= 0) {
+          // Two limbs: a's side of b is the side a's root is on. Where the bones have crossed over
+          // (the limbs scissor), pushing them apart the way they are would push the crossing up
+          // towards the roots, where nothing turns: they go back across instead.
+          const Vec3 between = at(f, p.pivot_a) - at(f, p.pivot_b);
+          if (c.distance < 1e-9) away = between;
+          else if (dot(away, between) < 0) {
+            away = away * -1.0;
+            need = opt.clearance + c.distance;
+          }
+        } else if (c.distance < 1e-9) {  // through the trunk: out across both bones
+          away = cross(at(f, p.a) - at(f, pa), at(f, p.b) - at(f, pb));
+        }
+        if (norm(away) < 1e-12) continue;
+        away = away * (1.0 / norm(away));
+        report.largest_push = std::max(report.largest_push, need);
+        double wa = p.pivot_a >= 0 ? 1.0 : 0.0;
+        if (p.pivot_a >= 0 && p.pivot_b >= 0) {  // the faster limb gives way: a planted foot stays planted
+          const double va = speed[static_cast<std::size_t>(t * J + p.a)] + still, vb = speed[static_cast<std::size_t>(t * J + p.b)] + still;
+          wa = va / (va + vb);
+        }
+        if (wa > 0) turn(f, p.pivot_a, p.moving_a, xa, away * (need * wa));
+        if (wa < 1) turn(f, p.pivot_b, p.moving_b, xb, away * (-need * (1 - wa)));
+        pushed = changed = true;
+      }
+      if (!pushed) break;
+    }
+    return changed;
+  };
+  const Tensor<double, dynamic_shape<3>> as_given = positions;  // (T, J, 3)
+  std::vector<char> changed(static_cast<std::size_t>(T), 0);
+  for (index_t t = 0; t < T; ++t) changed[static_cast<std::size_t>(t)] = mend(t);
+  if (opt.smooth_frames > 0 && T > 1) {
+    // Frame by frame the pushes jitter (closest points move along the bones, a pair falls under
+    // the clearance and out of it): the displacements they made are smoothed over time (a
+    // binomial kernel of 2 smooth_frames + 1 taps), then each frame is mended again, which
+    // restores the clearance where smoothing lowered a peak.
+    const index_t R = opt.smooth_frames;
+    std::vector<double> w(static_cast<std::size_t>(2 * R + 1));
+    for (index_t k = 0; k <= 2 * R; ++k) w[static_cast<std::size_t>(k)] = std::tgamma(2.0 * R + 1) / (std::tgamma(k + 1.0) * std::tgamma(2.0 * R - k + 1));
+    const Tensor<double, dynamic_shape<3>> pushed = positions;
+    for (index_t t = 0; t < T; ++t) {
+      bool near = false;  // only frames near a push move
+      for (index_t k = std::max<index_t>(0, t - R); k <= std::min(T - 1, t + R) && !near; ++k) near = changed[static_cast<std::size_t>(k)];
+      if (!near) continue;
+      for (index_t i = 0; i < J * 3; ++i) {
+        double sum = 0, weight = 0;
+        for (index_t k = -R; k <= R; ++k) {
+          const index_t u = std::clamp<index_t>(t + k, 0, T - 1);
+          const double wk = w[static_cast<std::size_t>(k + R)];
+          sum += wk * (pushed.data()[u * J * 3 + i] - as_given.data()[u * J * 3 + i]);
+          weight += wk;
+        }
+        positions.data()[t * J * 3 + i] = as_given.data()[t * J * 3 + i] + sum / weight;
+      }
+      changed[static_cast<std::size_t>(t)] = 1;
+      mend(t);
+    }
+  }
+  for (char c : changed) report.frames_changed += c;
+  return report;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/limb_clearance.hpp ----
 // ---- begin samor/skeleton/ik.hpp ----
 // From decoded positions (and optionally rotations) back to BVH channels of a
 // skeleton: the inverse of the canonical frame, then joint rotations top-down.
@@ -17685,11 +18009,11 @@ inline GroundContact ground_contact(const Skeleton& sk, const Motion& m, const C
 // ---- begin samor/eval/limb_crossings.hpp ----
 // Limbs through the body, from the skeleton alone: how often two bones that are apart when the
 // rig stands come so close that the body parts around them would pass through each other (an
-// arm through the chest, a leg through the other leg, a wing through the body). A bone is the
-// segment from a joint to its parent; two bones are watched when they share no joint and their
-// segments are at least `apart` (3 clearances by default) from each other in the rig's standing
-// pose, so that fingers side by side or a clavicle beside the neck, close by construction, are
-// not counted. A watched pair crosses in a frame when its segments come within `clearance`
+// arm through the chest, a leg through the other leg, a wing through the body). The pairs watched
+// are skeleton/bone_pairs.hpp's bones_apart: sharing no joint, at least `apart` (3 clearances by
+// default) from each other in the rig's standing pose, so that fingers side by side or a clavicle
+// beside the neck, close by construction, are not counted (skeleton/limb_clearance.hpp keeps
+// them apart in decoded motion). A watched pair crosses in a frame when its segments come within `clearance`
 // (normalized units: the body's largest extent is 1; 0.02 is 3.5 cm on a 1.75 m human, less
 // than any limb's thickness, so the surfaces around the two bones would be well inside each other).
 //
@@ -17718,50 +18042,6 @@ struct LimbCrossings {
   int worst_a = -1, worst_b = -1;
 };
 
-namespace detail {
-// The least distance between segments [p0, p1] and [q0, q1] (closest points of two segments,
-// clamped to both; degenerate segments are points).
-inline double segment_distance(const double* p0, const double* p1, const double* q0, const double* q1) {
-  double d1[3], d2[3], r[3];
-  for (int a = 0; a < 3; ++a) {
-    d1[a] = p1[a] - p0[a];
-    d2[a] = q1[a] - q0[a];
-    r[a] = p0[a] - q0[a];
-  }
-  auto dot = [](const double* x, const double* y) { return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]; };
-  const double a = dot(d1, d1), e = dot(d2, d2), f = dot(d2, r);
-  constexpr double tiny = 1e-18;
-  double s = 0, t = 0;
-  if (a <= tiny && e <= tiny) {
-    s = t = 0;
-  } else if (a <= tiny) {
-    t = std::clamp(f / e, 0.0, 1.0);
-  } else {
-    const double c = dot(d1, r);
-    if (e <= tiny) {
-      s = std::clamp(-c / a, 0.0, 1.0);
-    } else {
-      const double b = dot(d1, d2), denom = a * e - b * b;
-      s = denom > tiny * a * e ? std::clamp((b * f - c * e) / denom, 0.0, 1.0) : 0.0;  // parallel: any s
-      t = (b * s + f) / e;
-      if (t < 0) {
-        t = 0;
-        s = std::clamp(-c / a, 0.0, 1.0);
-      } else if (t > 1) {
-        t = 1;
-        s = std::clamp((b - c) / a, 0.0, 1.0);
-      }
-    }
-  }
-  double d2sum = 0;
-  for (int k = 0; k < 3; ++k) {
-    const double x = (p0[k] + s * d1[k]) - (q0[k] + t * d2[k]);
-    d2sum += x * x;
-  }
-  return std::sqrt(d2sum);
-}
-}  // namespace detail
-
 /// positions (T, J, 3) and standing (J, 3): normalized units of one rig (its canonical frame; only
 /// distances are read, so any rotation and origin will do); parents per joint (-1: a root).
 /// Throws samor::shape_error on mismatched shapes, samor::error on bad thresholds.
@@ -17777,33 +18057,7 @@ LimbCrossings limb_crossings(const Tensor<double, dynamic_shape<3>>& positions, 
   if (apart < 0) apart = 3 * clearance;
   if (!(clearance > 0) || !(apart >= clearance) || !std::isfinite(apart))
     throw error("samor::eval::limb_crossings: clearance must be > 0 and apart >= clearance");
-  // Bones: (child, parent) with a length in the standing pose.
-  std::vector<int> bone;  // child joint of each bone
-  auto at_rest = [&](index_t j, double* out) {
-    for (int a = 0; a < 3; ++a) out[a] = static_cast<double>(standing(j, a));
-  };
-  for (index_t j = 0; j < J; ++j) {
-    const int p = parents[static_cast<std::size_t>(j)];
-    if (p < 0) continue;
-    if (p >= J) throw error("samor::eval::limb_crossings: joint " + std::to_string(j) + "'s parent is out of range");
-    double a[3], b[3];
-    at_rest(j, a);
-    at_rest(p, b);
-    if (std::hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]) > 1e-9) bone.push_back(static_cast<int>(j));
-  }
-  // Watched pairs: no shared joint, apart in the standing pose.
-  std::vector<std::pair<int, int>> watched;
-  for (std::size_t x = 0; x < bone.size(); ++x)
-    for (std::size_t y = x + 1; y < bone.size(); ++y) {
-      const int a = bone[x], pa = parents[static_cast<std::size_t>(a)], b = bone[y], pb = parents[static_cast<std::size_t>(b)];
-      if (a == pb || b == pa || pa == pb) continue;
-      double a0[3], a1[3], b0[3], b1[3];
-      at_rest(pa, a0);
-      at_rest(a, a1);
-      at_rest(pb, b0);
-      at_rest(b, b1);
-      if (detail::segment_distance(a0, a1, b0, b1) >= apart) watched.push_back({a, b});
-    }
+  const auto watched = bones_apart(parents, standing, apart);  // (child a, child b)
   LimbCrossings out;
   out.frames = T;
   out.watched = static_cast<index_t>(watched.size());
@@ -17815,8 +18069,9 @@ LimbCrossings limb_crossings(const Tensor<double, dynamic_shape<3>>& positions, 
     bool any = false;
     for (std::size_t w = 0; w < watched.size(); ++w) {
       const auto [a, b] = watched[w];
-      const double d = detail::segment_distance(f + 3 * parents[static_cast<std::size_t>(a)], f + 3 * a,
-                                                f + 3 * parents[static_cast<std::size_t>(b)], f + 3 * b);
+      const double d = closest_points_of_segments(f + 3 * parents[static_cast<std::size_t>(a)], f + 3 * a,
+                                                  f + 3 * parents[static_cast<std::size_t>(b)], f + 3 * b)
+                           .distance;
       out.closest = std::min(out.closest, d);
       if (d < clearance) {
         ++count[w];
@@ -23594,6 +23849,12 @@ struct DecodeOptions {
   // contact go on it.
   bool ground = true;
   std::optional<double> floor_height;  // overrides the tokens'; normalized units of the target rig
+  // Keep bones that stand apart at least this far apart (skeleton/limb_clearance.hpp: limbs
+  // turned about their roots, normalized units); 0 writes them as decoded. A transfer onto a body
+  // of other proportions otherwise puts a chicken's toes through each other where a human's feet
+  // pass close. Where it turns a limb, the frame's rotations are fitted again from positions
+  // (ik.use_rotations has no effect there).
+  double limb_clearance = LimbClearanceOptions{}.clearance;
 };
 
 class Tokenizer {
@@ -23661,14 +23922,23 @@ class Tokenizer {
     if (options.ground)
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    if (!options.ground && !(options.limb_clearance > 0)) return Clip(target.skeleton, std::move(m), {}, tokens.caption);
+    DecodedMotion written;
+    written.positions = positions_in_frame(target.skeleton, m, target.frame);  // (T, J, 3): what is written
+    if (options.limb_clearance > 0) {
+      LimbClearanceOptions clear;
+      clear.clearance = options.limb_clearance;
+      clear.apart = std::max(clear.apart, clear.clearance);
+      if (keep_limbs_apart(written.positions, target.skeleton.parents, target.rest, target.slots.hard, clear).frames_changed > 0) {
+        m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
+        written.positions = positions_in_frame(target.skeleton, m, target.frame);
+      }
+    }
     // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's toes
     // were 0.035 under the floor after it): measured again on what is written.
-    if (options.ground) {
-      DecodedMotion written;
-      written.positions = positions_in_frame(target.skeleton, m, target.frame);  // (T, J, 3)
+    if (options.ground)
       raise_root(target.skeleton, m, target.frame,
                  floor ? *floor - median_lowest_height(written.positions) : grounding_offset(features, written));
-    }
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }
 

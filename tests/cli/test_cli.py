@@ -211,6 +211,21 @@ with tempfile.TemporaryDirectory() as tmp:
         limbs = [l for l in p.stdout.splitlines() if l.strip().startswith("limbs, ")]
         check(len(limbs) == 2 and "limbs, source:" in limbs[0] and "% of frames" in limbs[1] and "pairs watched" in limbs[1],
               f"transfer reports limbs through the body for the source and the result: {limbs}")
+        # A CMU walk on the real chicken: the decoded toes of both feet go through each other in
+        # 58 % of frames (the source's feet pass close, the chicken's toes are wide); decoding
+        # keeps the bones apart by turning the legs about the hips, and --limb-clearance 0 writes
+        # them as decoded.
+        cmu = os.path.join(os.path.dirname(dog), "..", "human_cmu31", "01_01.bvh")
+        chicken = os.path.join(os.path.dirname(dog), "..", "chicken", "Chicken_Walk.bvh")
+        if os.path.exists(cmu) and os.path.exists(chicken):
+            shares = []
+            for clearance in ("0.03", "0"):
+                p = run("transfer", "--source", cmu, "--target", chicken, "--out", os.path.join(tmp, f"cmu_chicken_{clearance}.bvh"),
+                        "--limb-clearance", clearance, env={"SAMOR_MODEL_DIR": shipped_dir})
+                m = re.search(r"limbs, result: .* in ([0-9]+) % of frames, ([0-9.]+) pairs a frame, closest ([0-9.]+)", p.stdout)
+                shares.append((int(m.group(1)), float(m.group(3))) if m else (100, 0.0))
+            check(shares[0][0] == 0 and shares[0][1] >= 0.02 and shares[1][0] >= 20,
+                  f"a CMU walk on the chicken keeps its legs apart (crossing %, closest: kept {shares[0]}, as decoded {shares[1]})")
         # The shipped generator decodes through the tokenizer it records beside it.
         if os.path.exists(os.path.join(shipped_dir, "generator.safetensors")):
             out = os.path.join(tmp, "generated.bvh")

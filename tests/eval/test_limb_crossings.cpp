@@ -42,7 +42,7 @@ TEST_CASE("limb crossings: segment distance against a dense search", "[eval][lim
       for (int a = 0; a < 3; ++a) p[1][a] = p[0][a];
     if (trial % 10 == 3)  // two points
       for (int a = 0; a < 3; ++a) p[1][a] = p[0][a], p[3][a] = p[2][a];
-    const double d = eval::detail::segment_distance(p[0], p[1], p[2], p[3]);
+    const double d = closest_points_of_segments(p[0], p[1], p[2], p[3]).distance;
     const double g = grid_distance(p[0], p[1], p[2], p[3], 400);
     // The exact minimum is at most the grid's, and the grid's is within half a step of each
     // segment (each at most 2 sqrt(3) long) of it.
@@ -50,9 +50,9 @@ TEST_CASE("limb crossings: segment distance against a dense search", "[eval][lim
     CHECK(d >= g - 2 * std::sqrt(3.0) / 400);
   }
   const double a0[3] = {-1, 0, 0}, a1[3] = {1, 0, 0}, b0[3] = {0, -1, 0.25}, b1[3] = {0, 1, 0.25};
-  CHECK(eval::detail::segment_distance(a0, a1, b0, b1) == Approx(0.25));  // crossing at a height
+  CHECK(closest_points_of_segments(a0, a1, b0, b1).distance == Approx(0.25));  // crossing at a height
   const double c0[3] = {2, 1, 0}, c1[3] = {3, 1, 0};
-  CHECK(eval::detail::segment_distance(a0, a1, c0, c1) == Approx(std::sqrt(2.0)));  // end to end
+  CHECK(closest_points_of_segments(a0, a1, c0, c1).distance == Approx(std::sqrt(2.0)));  // end to end
 }
 
 TEST_CASE("limb crossings: an arm swung through the spine, fingers side by side", "[eval][limbs]") {

@@ -25,6 +25,7 @@
 #include <samor/skeleton/features.hpp>
 #include <samor/skeleton/grounding.hpp>
 #include <samor/skeleton/ik.hpp>
+#include <samor/skeleton/limb_clearance.hpp>
 
 namespace samor {
 
@@ -57,6 +58,12 @@ struct DecodeOptions {
   // contact go on it.
   bool ground = true;
   std::optional<double> floor_height;  // overrides the tokens'; normalized units of the target rig
+  // Keep bones that stand apart at least this far apart (skeleton/limb_clearance.hpp: limbs
+  // turned about their roots, normalized units); 0 writes them as decoded. A transfer onto a body
+  // of other proportions otherwise puts a chicken's toes through each other where a human's feet
+  // pass close. Where it turns a limb, the frame's rotations are fitted again from positions
+  // (ik.use_rotations has no effect there).
+  double limb_clearance = LimbClearanceOptions{}.clearance;
 };
 
 class Tokenizer {
@@ -124,14 +131,23 @@ class Tokenizer {
     if (options.ground)
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    if (!options.ground && !(options.limb_clearance > 0)) return Clip(target.skeleton, std::move(m), {}, tokens.caption);
+    DecodedMotion written;
+    written.positions = positions_in_frame(target.skeleton, m, target.frame);  // (T, J, 3): what is written
+    if (options.limb_clearance > 0) {
+      LimbClearanceOptions clear;
+      clear.clearance = options.limb_clearance;
+      clear.apart = std::max(clear.apart, clear.clearance);
+      if (keep_limbs_apart(written.positions, target.skeleton.parents, target.rest, target.slots.hard, clear).frames_changed > 0) {
+        m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
+        written.positions = positions_in_frame(target.skeleton, m, target.frame);
+      }
+    }
     // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's toes
     // were 0.035 under the floor after it): measured again on what is written.
-    if (options.ground) {
-      DecodedMotion written;
-      written.positions = positions_in_frame(target.skeleton, m, target.frame);  // (T, J, 3)
+    if (options.ground)
       raise_root(target.skeleton, m, target.frame,
                  floor ? *floor - median_lowest_height(written.positions) : grounding_offset(features, written));
-    }
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }
 

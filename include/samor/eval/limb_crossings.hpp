@@ -2,11 +2,11 @@
 #pragma once
 // Limbs through the body, from the skeleton alone: how often two bones that are apart when the
 // rig stands come so close that the body parts around them would pass through each other (an
-// arm through the chest, a leg through the other leg, a wing through the body). A bone is the
-// segment from a joint to its parent; two bones are watched when they share no joint and their
-// segments are at least `apart` (3 clearances by default) from each other in the rig's standing
-// pose, so that fingers side by side or a clavicle beside the neck, close by construction, are
-// not counted. A watched pair crosses in a frame when its segments come within `clearance`
+// arm through the chest, a leg through the other leg, a wing through the body). The pairs watched
+// are skeleton/bone_pairs.hpp's bones_apart: sharing no joint, at least `apart` (3 clearances by
+// default) from each other in the rig's standing pose, so that fingers side by side or a clavicle
+// beside the neck, close by construction, are not counted (skeleton/limb_clearance.hpp keeps
+// them apart in decoded motion). A watched pair crosses in a frame when its segments come within `clearance`
 // (normalized units: the body's largest extent is 1; 0.02 is 3.5 cm on a 1.75 m human, less
 // than any limb's thickness, so the surfaces around the two bones would be well inside each other).
 //
@@ -29,6 +29,7 @@
 #include <samor/core/error.hpp>
 #include <samor/core/tensor.hpp>
 #include <samor/data/clip.hpp>
+#include <samor/skeleton/bone_pairs.hpp>
 #include <samor/skeleton/canonical.hpp>
 
 namespace samor::eval {
@@ -38,50 +39,6 @@ struct LimbCrossings {
   index_t frames = 0, watched = 0;
   int worst_a = -1, worst_b = -1;
 };
-
-namespace detail {
-// The least distance between segments [p0, p1] and [q0, q1] (closest points of two segments,
-// clamped to both; degenerate segments are points).
-inline double segment_distance(const double* p0, const double* p1, const double* q0, const double* q1) {
-  double d1[3], d2[3], r[3];
-  for (int a = 0; a < 3; ++a) {
-    d1[a] = p1[a] - p0[a];
-    d2[a] = q1[a] - q0[a];
-    r[a] = p0[a] - q0[a];
-  }
-  auto dot = [](const double* x, const double* y) { return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]; };
-  const double a = dot(d1, d1), e = dot(d2, d2), f = dot(d2, r);
-  constexpr double tiny = 1e-18;
-  double s = 0, t = 0;
-  if (a <= tiny && e <= tiny) {
-    s = t = 0;
-  } else if (a <= tiny) {
-    t = std::clamp(f / e, 0.0, 1.0);
-  } else {
-    const double c = dot(d1, r);
-    if (e <= tiny) {
-      s = std::clamp(-c / a, 0.0, 1.0);
-    } else {
-      const double b = dot(d1, d2), denom = a * e - b * b;
-      s = denom > tiny * a * e ? std::clamp((b * f - c * e) / denom, 0.0, 1.0) : 0.0;  // parallel: any s
-      t = (b * s + f) / e;
-      if (t < 0) {
-        t = 0;
-        s = std::clamp(-c / a, 0.0, 1.0);
-      } else if (t > 1) {
-        t = 1;
-        s = std::clamp((b - c) / a, 0.0, 1.0);
-      }
-    }
-  }
-  double d2sum = 0;
-  for (int k = 0; k < 3; ++k) {
-    const double x = (p0[k] + s * d1[k]) - (q0[k] + t * d2[k]);
-    d2sum += x * x;
-  }
-  return std::sqrt(d2sum);
-}
-}  // namespace detail
 
 /// positions (T, J, 3) and standing (J, 3): normalized units of one rig (its canonical frame; only
 /// distances are read, so any rotation and origin will do); parents per joint (-1: a root).
@@ -98,33 +55,7 @@ LimbCrossings limb_crossings(const Tensor<double, dynamic_shape<3>>& positions, 
   if (apart < 0) apart = 3 * clearance;
   if (!(clearance > 0) || !(apart >= clearance) || !std::isfinite(apart))
     throw error("samor::eval::limb_crossings: clearance must be > 0 and apart >= clearance");
-  // Bones: (child, parent) with a length in the standing pose.
-  std::vector<int> bone;  // child joint of each bone
-  auto at_rest = [&](index_t j, double* out) {
-    for (int a = 0; a < 3; ++a) out[a] = static_cast<double>(standing(j, a));
-  };
-  for (index_t j = 0; j < J; ++j) {
-    const int p = parents[static_cast<std::size_t>(j)];
-    if (p < 0) continue;
-    if (p >= J) throw error("samor::eval::limb_crossings: joint " + std::to_string(j) + "'s parent is out of range");
-    double a[3], b[3];
-    at_rest(j, a);
-    at_rest(p, b);
-    if (std::hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]) > 1e-9) bone.push_back(static_cast<int>(j));
-  }
-  // Watched pairs: no shared joint, apart in the standing pose.
-  std::vector<std::pair<int, int>> watched;
-  for (std::size_t x = 0; x < bone.size(); ++x)
-    for (std::size_t y = x + 1; y < bone.size(); ++y) {
-      const int a = bone[x], pa = parents[static_cast<std::size_t>(a)], b = bone[y], pb = parents[static_cast<std::size_t>(b)];
-      if (a == pb || b == pa || pa == pb) continue;
-      double a0[3], a1[3], b0[3], b1[3];
-      at_rest(pa, a0);
-      at_rest(a, a1);
-      at_rest(pb, b0);
-      at_rest(b, b1);
-      if (detail::segment_distance(a0, a1, b0, b1) >= apart) watched.push_back({a, b});
-    }
+  const auto watched = bones_apart(parents, standing, apart);  // (child a, child b)
   LimbCrossings out;
   out.frames = T;
   out.watched = static_cast<index_t>(watched.size());
@@ -136,8 +67,9 @@ LimbCrossings limb_crossings(const Tensor<double, dynamic_shape<3>>& positions, 
     bool any = false;
     for (std::size_t w = 0; w < watched.size(); ++w) {
       const auto [a, b] = watched[w];
-      const double d = detail::segment_distance(f + 3 * parents[static_cast<std::size_t>(a)], f + 3 * a,
-                                                f + 3 * parents[static_cast<std::size_t>(b)], f + 3 * b);
+      const double d = closest_points_of_segments(f + 3 * parents[static_cast<std::size_t>(a)], f + 3 * a,
+                                                  f + 3 * parents[static_cast<std::size_t>(b)], f + 3 * b)
+                           .distance;
       out.closest = std::min(out.closest, d);
       if (d < clearance) {
         ++count[w];
