@@ -175,13 +175,26 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   // first set on the floor: as high as the encoded clip stood (Tokens::floor_height, the lowest
   // joint in the median frame, measured again after IK), or, for tokens that came from no clip,
   // where the decoder marks contacts (grounding_offset).
+  // Then the limbs kept apart (skeleton/limb_clearance.hpp) on what IK wrote, fitted again where
+  // a limb turned.
   IkOptions ik;
   ik.use_rotations = false;
+  auto limbs_apart = [&](Motion m) {
+    DecodedMotion p;
+    p.positions = positions_in_frame(mb.skeleton, m, mb.frame);  // (T, Jb, 3)
+    if (keep_limbs_apart(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard).frames_changed > 0)
+      m = motion_from_positions(mb.skeleton, mb.frame, p, ik);
+    return m;
+  };
   DecodeOptions as_decoded;
   as_decoded.ground = false;
   const Clip raw = tok.decode(codes, Rig(b), as_decoded);
   auto d = decode_features(api_path, mb.frame.root_standing);
-  const Motion ref_raw = motion_from_positions(mb.skeleton, mb.frame, d, ik);
+  const Motion ref_raw = limbs_apart(motion_from_positions(mb.skeleton, mb.frame, d, ik));
+  as_decoded.limb_clearance = 0;
+  const Motion unmended = motion_from_positions(mb.skeleton, mb.frame, d, ik);
+  CHECK(std::equal(unmended.data.data(), unmended.data.data() + unmended.data.size(),
+                   tok.decode(codes, Rig(b), as_decoded).motion().data.data()));
   REQUIRE(ref_raw.data.size() == raw.motion().data.size());
   CHECK(std::equal(ref_raw.data.data(), ref_raw.data.data() + ref_raw.data.size(), raw.motion().data.data()));
   REQUIRE(codes.floor_height);
@@ -195,7 +208,7 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   unsourced.floor_height.reset();
   const Clip by_contacts = tok.decode(unsourced, Rig(b));
   shift_vertically(d, grounding_offset(api_path, d));
-  Motion ref = motion_from_positions(mb.skeleton, mb.frame, d, ik);
+  Motion ref = limbs_apart(motion_from_positions(mb.skeleton, mb.frame, d, ik));
   // ... and again after IK, which fits b's bone lengths: the contact joints of what is written
   // on the floor, no joint of the median frame under it.
   DecodedMotion written;

@@ -222,6 +222,11 @@ def test_tokenizer_encodes_decodes_and_transfers_as_the_tool_does(tmp_path):
     assert tokens.codes.min() >= 0 and tokens.codes.max() < tok.config["codebook_size"]
     back = tok.decode(tokens, src)
     assert back.joints == src.joints and back.frames == tokens.frames
+    # limb_clearance=0 writes the limbs as decoded; it changes nothing where no two limbs come close.
+    as_decoded = tok.decode(tokens, src, limb_clearance=0.0)
+    assert as_decoded.frames == back.frames and np.abs(as_decoded.motion - back.motion).max() < 1e-3
+    with pytest.raises(samor.Error, match="limb_clearance"):
+        tok.decode(tokens, src, limb_clearance=-1.0)
     out = tok.transfer(src, target)
     assert out.skeleton.names == target.skeleton.names
     feats = tok.decode_features(tokens, samor.Rig(target.skeleton))

@@ -159,11 +159,13 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
         double need = opt.clearance - c.distance;
         if (p.pivot_a >= 0 && p.pivot_b >= 0) {
           // Two limbs: a's side of b is the side a's root is on. Where the bones have crossed over
-          // (the limbs scissor), pushing them apart the way they are would push the crossing up
-          // towards the roots, where nothing turns: they go back across instead.
+          // (the limbs scissor: a is clearly on the far side of b, within 60 degrees of the
+          // opposite of where its root is), pushing them apart the way they are would push the
+          // crossing up towards the roots, where nothing turns: they go back across instead. A
+          // hand beside a thigh is apart across the line between shoulder and hip: pushed the way it is.
           const Vec3 between = at(f, p.pivot_a) - at(f, p.pivot_b);
           if (c.distance < 1e-9) away = between;
-          else if (dot(away, between) < 0) {
+          else if (dot(away, between) < -0.5 * norm(away) * norm(between)) {
             away = away * -1.0;
             need = opt.clearance + c.distance;
           }
