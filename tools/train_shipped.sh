@@ -15,7 +15,7 @@
 # evaluator that `samor eval-generator` grades generated motion with (about a minute).
 #
 #   tools/train_shipped.sh [RUN_DIR] [STEPS] [GEN_MINUTES] [FINETUNE_STEPS]
-#                                              # default runs/shipped, 16000, 20, 3000
+#                                              # default runs/shipped, 16000, 60, 3000
 #
 # Run it in the background with one thread (about 4 hours on one core of the development
 # machine); run it again to resume exactly where it stopped (it checkpoints every 200 steps).
@@ -54,7 +54,7 @@ mkdir -p models/samor-small
 gen="$run.generator"
 gen_resume=()
 [[ -f "$gen/checkpoint.safetensors" ]] && gen_resume=(--resume)
-"$bin" train-generator --tokenizer models/samor-small --out "$gen" --minutes "${3:-20}" --seed 1 --threads "$threads" "${gen_resume[@]}"
+"$bin" train-generator --tokenizer models/samor-small --out "$gen" --minutes "${3:-60}" --seed 1 --threads "$threads" "${gen_resume[@]}"
 "$bin" export-generator --generator "$gen" --out models/samor-small/generator.safetensors --tokenizer-ref tokenizer.safetensors
 # The independent evaluator of generated motion: trained apart from the generator (its own zoo
 # seed), on motion, not codes, so the tokenizer or the generator changing does not touch it.
