@@ -754,8 +754,6 @@ PYBIND11_MODULE(_samor, m) {
           "decode",
           [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig, bool use_rotations, bool ground,
              double limb_clearance) {
-            if (!(limb_clearance >= 0) || limb_clearance > 0.5)
-              throw samor::error("samor.Tokenizer.decode: limb_clearance must be in [0, 0.5], not " + std::to_string(limb_clearance));
             samor::DecodeOptions o;
             o.ik.use_rotations = use_rotations;
             o.ground = ground;

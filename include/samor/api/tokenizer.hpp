@@ -10,6 +10,7 @@
 //   samor::write_bvh("dog_on_human.bvh", tok.decode(codes, samor::read_rig("human.bvh")));
 
 #include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <memory>
 #include <optional>
@@ -124,6 +125,9 @@ class Tokenizer {
   /// The tokens as motion of `rig`'s skeleton, in its file's units and axes (IK from the decoded
   /// positions), at the tokenizer's frame rate.
   Clip decode(const Tokens& tokens, const Rig& rig, const DecodeOptions& options = {}) {
+    if (!(options.limb_clearance >= 0) || !std::isfinite(options.limb_clearance))
+      throw error("samor::Tokenizer::decode: limb_clearance must be >= 0 (0: limbs as decoded), not " +
+                  std::to_string(options.limb_clearance));
     const auto& target = rig.at(fps());
     const auto features = decode_features(tokens, rig);  // (T, J, 13)
     auto decoded = samor::decode_features(features, target.frame.root_standing);

@@ -15,15 +15,23 @@
 //   its limb's root joint's own bone turns nothing either; the other limb then takes the whole push;
 // - turning a limb about its root joint is a rigid turn of all of it: bone lengths, the limb's own
 //   pose and the trunk stay as they are, and the result is again joint rotations of the rig (IK from
-//   these positions gives them exactly).
+//   these positions gives them exactly);
+// - of two limbs, the faster in the motion as given takes more of the push (a swinging leg gives
+//   way, a planted foot stays), in proportion to the joints' speeds;
+// - two bones that have crossed over (one clearly on the far side of the other from where its
+//   limb's root is: the legs scissor) are pushed back across, not further apart the wrong way.
 //
-// The push is continuous in the motion (nothing where bones are at `clearance` or more, growing
-// as they come closer), so a smooth motion stays smooth. Pairs are mended in turn, then again
-// (`passes`), as one push can bring another pair close.
+// The push grows as bones come closer than `clearance` and is nothing at it or beyond; pairs are
+// mended in turn, then again (`passes`), as one push can bring another pair close. Frame by frame
+// the pushes jitter, so the displacements are then smoothed over 2 smooth_frames + 1 frames and
+// each frame mended once more. A clip where no pair comes close is left exactly as it was, and so
+// is every frame more than smooth_frames from one where a pair did.
 //
 //   auto p = samor::positions_in_frame(sk, m, rig.frame);            // (T, J, 3) normalized
 //   auto r = samor::keep_limbs_apart(p, sk.parents, rig.rest, rig.slots.hard);
-//   if (r.frames_changed) m = samor::motion_from_positions(sk, rig.frame, {p}, {.use_rotations = false});
+//   DecodedMotion d;
+//   d.positions = p;
+//   if (r.frames_changed) m = samor::motion_from_positions(sk, rig.frame, d, {.use_rotations = false});
 
 #include <algorithm>
 #include <cmath>
@@ -53,7 +61,8 @@ struct LimbClearanceOptions {
 struct LimbClearanceReport {
   index_t pairs = 0;           // bone pairs kept apart
   index_t frames_changed = 0;  // frames where some limb turned
-  double largest_push = 0;     // the most a pair was closer than the clearance (normalized units)
+  double largest_push = 0;     // the longest push of a pair (normalized units; up to twice the
+                               // clearance where crossed bones go back across)
 };
 
 namespace detail {
@@ -190,29 +199,32 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
   };
   const Tensor<double, dynamic_shape<3>> as_given = positions;  // (T, J, 3)
   std::vector<char> changed(static_cast<std::size_t>(T), 0);
-  for (index_t t = 0; t < T; ++t) changed[static_cast<std::size_t>(t)] = mend(t);
-  if (opt.smooth_frames > 0 && T > 1) {
+  bool any = false;
+  for (index_t t = 0; t < T; ++t) any |= (changed[static_cast<std::size_t>(t)] = mend(t));
+  if (any && opt.smooth_frames > 0 && T > 1) {
     // Frame by frame the pushes jitter (closest points move along the bones, a pair falls under
     // the clearance and out of it): the displacements they made are smoothed over time (a
     // binomial kernel of 2 smooth_frames + 1 taps), then each frame is mended again, which
     // restores the clearance where smoothing lowered a peak.
     const index_t R = opt.smooth_frames;
-    std::vector<double> w(static_cast<std::size_t>(2 * R + 1));
-    for (index_t k = 0; k <= 2 * R; ++k) w[static_cast<std::size_t>(k)] = std::tgamma(2.0 * R + 1) / (std::tgamma(k + 1.0) * std::tgamma(2.0 * R - k + 1));
+    std::vector<double> w{1.0};  // row 2R of Pascal's triangle, normalized to sum 1
+    for (index_t n = 0; n < 2 * R; ++n) {
+      std::vector<double> next(w.size() + 1, 0.0);
+      for (std::size_t k = 0; k < w.size(); ++k) next[k] += 0.5 * w[k], next[k + 1] += 0.5 * w[k];
+      w = std::move(next);
+    }
     const Tensor<double, dynamic_shape<3>> pushed = positions;
     for (index_t t = 0; t < T; ++t) {
       bool near = false;  // only frames near a push move
       for (index_t k = std::max<index_t>(0, t - R); k <= std::min(T - 1, t + R) && !near; ++k) near = changed[static_cast<std::size_t>(k)];
       if (!near) continue;
       for (index_t i = 0; i < J * 3; ++i) {
-        double sum = 0, weight = 0;
+        double sum = 0;
         for (index_t k = -R; k <= R; ++k) {
-          const index_t u = std::clamp<index_t>(t + k, 0, T - 1);
-          const double wk = w[static_cast<std::size_t>(k + R)];
-          sum += wk * (pushed.data()[u * J * 3 + i] - as_given.data()[u * J * 3 + i]);
-          weight += wk;
+          const index_t u = std::clamp<index_t>(t + k, 0, T - 1);  // the ends held
+          sum += w[static_cast<std::size_t>(k + R)] * (pushed.data()[u * J * 3 + i] - as_given.data()[u * J * 3 + i]);
         }
-        positions.data()[t * J * 3 + i] = as_given.data()[t * J * 3 + i] + sum / weight;
+        positions.data()[t * J * 3 + i] = as_given.data()[t * J * 3 + i] + sum;
       }
       changed[static_cast<std::size_t>(t)] = 1;
       mend(t);
