@@ -163,10 +163,12 @@ inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenien
 // How the model commands write decoded motion (DecodeOptions), from their flags.
 struct DecodeFlags {
   bool no_ground = false;
+  bool no_plant = false;
   double limb_clearance = LimbClearanceOptions{}.clearance;
   DecodeOptions options() const {
     DecodeOptions d;
     d.ground = !no_ground;
+    d.plant_feet = !no_plant;
     d.limb_clearance = limb_clearance;
     return d;
   }
@@ -182,6 +184,9 @@ inline void add_decode_flags(CLI::App* a, DecodeFlags& d) {
                 "decoded")
       ->check(CLI::Range(0.0, 0.5))
       ->capture_default_str();
+  a->add_flag("--no-plant", d.no_plant,
+              "Leave the feet as decoded: by default a foot the decoder marks in contact stands still on the floor for the "
+              "contact, as high as when the rig stands, and no joint of a leg goes under the floor (the legs bend to reach)");
 }
 inline void add_render_option(CLI::App* a, std::string& png) { a->add_option("--render", png, "Also draw the result as a PNG strip"); }
 inline void add_out_bvh_option(CLI::App* a, std::string& out) { a->add_option("--out", out, "Output BVH")->required(); }

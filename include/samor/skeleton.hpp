@@ -10,6 +10,7 @@
 #include <samor/skeleton/features.hpp>
 #include <samor/skeleton/grounding.hpp>
 #include <samor/skeleton/bone_pairs.hpp>
+#include <samor/skeleton/contact_planting.hpp>
 #include <samor/skeleton/limb_clearance.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/names.hpp>

@@ -199,14 +199,16 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   CHECK(std::equal(ref_raw.data.data(), ref_raw.data.data() + ref_raw.data.size(), raw.motion().data.data()));
   REQUIRE(codes.floor_height);
   CHECK(*codes.floor_height == Approx(median_lowest_height(decode_features(ma.features).positions)).margin(1e-12));
-  const Clip on_b = tok.decode(codes, Rig(b));
+  DecodeOptions unplanted;  // the floor alone; the feet planted below
+  unplanted.plant_feet = false;
+  const Clip on_b = tok.decode(codes, Rig(b), unplanted);
   CHECK(on_b.skeleton().names == b.skeleton().names);
   CHECK(on_b.frames() == 2 * w);
   CHECK(on_b.fps() == Approx(tok.fps()));
   CHECK(median_lowest_height(positions_in_frame(on_b.skeleton(), on_b.motion(), mb.frame)) == Approx(*codes.floor_height).margin(1e-9));
   auto unsourced = codes;
   unsourced.floor_height.reset();
-  const Clip by_contacts = tok.decode(unsourced, Rig(b));
+  const Clip by_contacts = tok.decode(unsourced, Rig(b), unplanted);
   shift_vertically(d, grounding_offset(api_path, d));
   Motion ref = limbs_apart(motion_from_positions(mb.skeleton, mb.frame, d, ik));
   // ... and again after IK, which fits b's bone lengths: the contact joints of what is written
@@ -219,14 +221,40 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   CHECK(median_lowest_height(written.positions) >= -1e-9);
   REQUIRE(ref.data.size() == by_contacts.motion().data.size());
   CHECK(std::equal(ref.data.data(), ref.data.data() + ref.data.size(), by_contacts.motion().data.data()));
+  // By default the feet are planted too, after the shift (skeleton/contact_planting.hpp, with the
+  // decoder's contact marks), then the limbs kept apart and the legs lifted again where a limb
+  // turned; fitted again where anything but the shift moved.
+  auto planted = [&](Motion m, double floor) {
+    DecodedMotion p;
+    p.positions = positions_in_frame(mb.skeleton, m, mb.frame);  // (T, Jb, 3)
+    const double rise = floor - median_lowest_height(p.positions);
+    shift_vertically(p, rise);
+    Tensor<float, dynamic_shape<2>> contact({api_path.extents()[0], api_path.extents()[1]});  // (T, Jb)
+    for (index_t t = 0; t < contact.extents()[0]; ++t)
+      for (index_t j = 0; j < contact.extents()[1]; ++j) contact(t, j) = api_path(t, j, 12);
+    bool refit = plant_contacts(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard, contact).frames_changed > 0;
+    if (keep_limbs_apart(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard).frames_changed > 0) {
+      refit = true;
+      lift_legs_onto_floor(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard);
+    }
+    if (refit) m = motion_from_positions(mb.skeleton, mb.frame, p, ik);
+    else raise_root(mb.skeleton, m, mb.frame, rise);
+    return m;
+  };
+  auto d_sourced = decode_features(api_path, mb.frame.root_standing);
+  shift_vertically(d_sourced, *codes.floor_height - median_lowest_height(d_sourced.positions));
+  const Motion ref_planted = planted(motion_from_positions(mb.skeleton, mb.frame, d_sourced, ik), *codes.floor_height);
+  const Clip on_b_planted = tok.decode(codes, Rig(b));
+  REQUIRE(ref_planted.data.size() == on_b_planted.motion().data.size());
+  CHECK(std::equal(ref_planted.data.data(), ref_planted.data.data() + ref_planted.data.size(), on_b_planted.motion().data.data()));
   // DecodeOptions::floor_height overrides the tokens'.
-  DecodeOptions higher;
+  DecodeOptions higher = unplanted;
   higher.floor_height = *codes.floor_height + 0.05;
   CHECK(median_lowest_height(positions_in_frame(mb.skeleton, tok.decode(codes, Rig(b), higher).motion(), mb.frame)) ==
         Approx(*codes.floor_height + 0.05).margin(1e-9));
   // transfer and reconstruct are encode + decode.
   const Clip t = tok.transfer(a, Rig(b));
-  CHECK(std::equal(t.motion().data.data(), t.motion().data.data() + t.motion().data.size(), on_b.motion().data.data()));
+  CHECK(std::equal(t.motion().data.data(), t.motion().data.data() + t.motion().data.size(), on_b_planted.motion().data.data()));
   DecodeOptions off;
   off.ground = false;
   const Clip t_raw = tok.transfer(a, Rig(b), off);

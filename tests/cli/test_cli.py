@@ -217,15 +217,22 @@ with tempfile.TemporaryDirectory() as tmp:
         # them as decoded.
         cmu = os.path.join(os.path.dirname(dog), "..", "human_cmu31", "01_01.bvh")
         chicken = os.path.join(os.path.dirname(dog), "..", "chicken", "Chicken_Walk.bvh")
+        # Its feet also go under the chicken's floor in 14 % of frames as decoded (one vertical
+        # shift cannot follow them); decoding plants the feet (--no-plant leaves them).
         if os.path.exists(cmu) and os.path.exists(chicken):
-            shares = []
-            for clearance in ("0.03", "0"):
-                p = run("transfer", "--source", cmu, "--target", chicken, "--out", os.path.join(tmp, f"cmu_chicken_{clearance}.bvh"),
-                        "--limb-clearance", clearance, env={"SAMOR_MODEL_DIR": shipped_dir})
+            shares, below = [], []
+            for i, flags in enumerate((("--limb-clearance", "0.03"), ("--limb-clearance", "0"), ("--no-plant",))):
+                p = run("transfer", "--source", cmu, "--target", chicken, "--out", os.path.join(tmp, f"cmu_chicken_{i}.bvh"),
+                        *flags, env={"SAMOR_MODEL_DIR": shipped_dir})
                 m = re.search(r"limbs, result: .* in ([0-9]+) % of frames, ([0-9.]+) pairs a frame, closest ([0-9.]+)", p.stdout)
                 shares.append((int(m.group(1)), float(m.group(3))) if m else (100, 0.0))
+                f = re.search(r"floor, result: .*deepest ([-+0-9.]+); below the floor in ([0-9]+) %", p.stdout)
+                below.append((int(f.group(2)), float(f.group(1))) if f else (100, -1.0))
             check(shares[0][0] == 0 and shares[0][1] >= 0.02 and shares[1][0] >= 20,
                   f"a CMU walk on the chicken keeps its legs apart (crossing %, closest: kept {shares[0]}, as decoded {shares[1]})")
+            check(below[0][0] == 0 and below[0][1] >= -0.005 and below[2][0] >= 5,
+                  f"a CMU walk on the chicken stands on its floor (% of frames under it, deepest: planted {below[0]}, "
+                  f"--no-plant {below[2]})")
         # The shipped generator decodes through the tokenizer it records beside it.
         if os.path.exists(os.path.join(shipped_dir, "generator.safetensors")):
             out = os.path.join(tmp, "generated.bvh")
@@ -236,13 +243,14 @@ with tempfile.TemporaryDirectory() as tmp:
             # Generated motion on a real rig stands on its floor: the joints the decoder marks in
             # contact go on it after IK has fitted the rig's bone lengths, and no joint of the
             # median frame stays under it (the walk on Dog_example sank 0.035 before, under the
-            # floor in 88 % of frames).
+            # floor in 88 % of frames), and the feet are planted: no frame under it (20 % with the
+            # one vertical shift alone, the body bobbing more than the legs bend).
             real_dog = os.path.join(os.path.dirname(dog), "Dog_example.bvh")
             if os.path.exists(real_dog):
                 p = run("generate", "--text", "a dog walks", "--target", real_dog, "--seconds", "4", "--seed", "1",
                         "--out", os.path.join(tmp, "dog_walk.bvh"), "--threads", "1", env={"SAMOR_MODEL_DIR": shipped_dir})
                 floor = re.search(r"floor, result: lowest joint ([-+0-9.]+) .*below the floor in ([0-9]+) %", p.stdout)
-                check(floor is not None and float(floor.group(1)) >= -0.002 and int(floor.group(2)) < 25,
+                check(floor is not None and float(floor.group(1)) >= -0.002 and int(floor.group(2)) <= 2,
                       f"a walk generated on the real dog stands on its floor: {floor.group(0) if floor else p.stdout[-300:]}")
 
             # The independent evaluator, trained apart from the generator (a tiny one, stopped and

@@ -227,6 +227,9 @@ def test_tokenizer_encodes_decodes_and_transfers_as_the_tool_does(tmp_path):
     assert as_decoded.frames == back.frames and np.abs(as_decoded.motion - back.motion).max() < 1e-3
     with pytest.raises(samor.Error, match="limb_clearance"):
         tok.decode(tokens, src, limb_clearance=-1.0)
+    # plant_feet=False leaves the feet as decoded (set on the floor by one shift only).
+    unplanted = tok.decode(tokens, src, plant_feet=False)
+    assert unplanted.frames == back.frames and unplanted.joints == back.joints
     out = tok.transfer(src, target)
     assert out.skeleton.names == target.skeleton.names
     feats = tok.decode_features(tokens, samor.Rig(target.skeleton))

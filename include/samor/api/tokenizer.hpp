@@ -26,6 +26,7 @@
 #include <samor/skeleton/features.hpp>
 #include <samor/skeleton/grounding.hpp>
 #include <samor/skeleton/ik.hpp>
+#include <samor/skeleton/contact_planting.hpp>
 #include <samor/skeleton/limb_clearance.hpp>
 
 namespace samor {
@@ -65,6 +66,13 @@ struct DecodeOptions {
   // pass close. Where it turns a limb, the frame's rotations are fitted again from positions
   // (ik.use_rotations has no effect there).
   double limb_clearance = LimbClearanceOptions{}.clearance;
+  // Plant the feet (skeleton/contact_planting.hpp): a foot the decoder marks in contact stands
+  // still on the floor for the run of frames, as high as it is when the rig stands, and no joint
+  // of a leg goes under the floor; the legs bend to reach (bone lengths kept). After the clip is
+  // set on the floor, so a transfer's contacts meet the target's floor however high its source
+  // stood. Only with `ground` (without, the clip stays where the decoder put it). Where it moves
+  // a foot, the frame's rotations are fitted again from positions.
+  bool plant_feet = true;
 };
 
 class Tokenizer {
@@ -135,23 +143,43 @@ class Tokenizer {
     if (options.ground)
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
     Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
-    if (!options.ground && !(options.limb_clearance > 0)) return Clip(target.skeleton, std::move(m), {}, tokens.caption);
+    if (!options.ground && !(options.limb_clearance > 0))
+      return Clip(target.skeleton, std::move(m), {}, tokens.caption);
     DecodedMotion written;
     written.positions = positions_in_frame(target.skeleton, m, target.frame);  // (T, J, 3): what is written
-    if (options.limb_clearance > 0) {
+    auto limbs_kept_apart = [&] {  // true where a limb turned
+      if (!(options.limb_clearance > 0)) return false;
       LimbClearanceOptions clear;
       clear.clearance = options.limb_clearance;
       clear.apart = std::max(clear.apart, clear.clearance);
-      if (keep_limbs_apart(written.positions, target.skeleton.parents, target.rest, target.slots.hard, clear).frames_changed > 0) {
+      return keep_limbs_apart(written.positions, target.skeleton.parents, target.rest, target.slots.hard, clear).frames_changed > 0;
+    };
+    // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's toes
+    // were 0.035 under the floor after it): the floor is measured on what is written.
+    auto rise_onto_floor = [&] { return floor ? *floor - median_lowest_height(written.positions) : grounding_offset(features, written); };
+    if (options.ground && options.plant_feet) {
+      // Set on the floor, then the feet planted, then the limbs kept apart (a swinging limb gives
+      // way to a planted one) and the legs lifted again where that dipped a foot.
+      const double rise = rise_onto_floor();
+      shift_vertically(written, rise);
+      const index_t T = features.extents()[0], J = features.extents()[1];
+      Tensor<float, dynamic_shape<2>> contact({T, J});  // (T, J): the decoder's contact marks
+      for (index_t t = 0; t < T; ++t)
+        for (index_t j = 0; j < J; ++j) contact(t, j) = features(t, j, 12);
+      bool refit = plant_contacts(written.positions, target.skeleton.parents, target.rest, target.slots.hard, contact).frames_changed > 0;
+      if (limbs_kept_apart()) {
+        refit = true;
+        lift_legs_onto_floor(written.positions, target.skeleton.parents, target.rest, target.slots.hard);
+      }
+      if (refit) m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
+      else raise_root(target.skeleton, m, target.frame, rise);
+    } else {
+      if (limbs_kept_apart()) {
         m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
         written.positions = positions_in_frame(target.skeleton, m, target.frame);
       }
+      if (options.ground) raise_root(target.skeleton, m, target.frame, rise_onto_floor());
     }
-    // IK fits the rig's bone lengths, which moves the joints a little (a generated dog's toes
-    // were 0.035 under the floor after it): measured again on what is written.
-    if (options.ground)
-      raise_root(target.skeleton, m, target.frame,
-                 floor ? *floor - median_lowest_height(written.positions) : grounding_offset(features, written));
     return Clip(target.skeleton, std::move(m), {}, tokens.caption);
   }
 

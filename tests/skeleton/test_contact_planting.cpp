@@ -1,0 +1,177 @@
+// SPDX-License-Identifier: MIT
+// Feet planted (skeleton/contact_planting.hpp): a hand-built biped whose body sinks through the
+// floor and whose marked foot slides, checked against what the header promises: no leg joint
+// under the floor, a held foot still and on the floor, bone lengths and the trunk as given,
+// untouched frames exact, eval::ground_contact's slide lower; a doubtful mark and a rig without
+// legs left alone; bad input refused.
+#include <cmath>
+#include <vector>
+
+#include "catch.hpp"
+
+#include <samor/eval/ground_contact.hpp>
+#include <samor/skeleton/contact_planting.hpp>
+
+using namespace samor;
+
+namespace {
+using P = Tensor<double, dynamic_shape<3>>;
+using C = Tensor<float, dynamic_shape<2>>;
+
+// pelvis 0 -> spine 1 -> chest 2 -> shoulder 3 -> elbow 4 -> hand 5 (an arm, not a leg: its
+// lowest joint stands 0.5 above the floor); pelvis -> hip 6 -> knee 7 -> ankle 8 -> toe 9 (left
+// leg), pelvis -> hip 10 -> knee 11 -> ankle 12 -> toe 13 (right leg), the knees a little bent.
+struct Biped {
+  std::vector<int> parents{-1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 0, 10, 11, 12};
+  std::vector<PartSlot> slots{PartSlot::root,      PartSlot::spine,     PartSlot::spine,      PartSlot::front_left,
+                              PartSlot::front_left, PartSlot::front_left, PartSlot::hind_left,  PartSlot::hind_left,
+                              PartSlot::hind_left,  PartSlot::hind_left,  PartSlot::hind_right, PartSlot::hind_right,
+                              PartSlot::hind_right, PartSlot::hind_right};
+  Tensor<double, dynamic_shape<2>> standing{{14, 3}};  // (J, 3)
+  Biped() {
+    const double at[14][3] = {{0, 0.5, 0},     {0, 0.7, 0},      {0, 0.9, 0},     {0.15, 0.9, 0},   {0.15, 0.7, 0},
+                              {0.15, 0.5, 0},  {0.1, 0.5, 0},    {0.1, 0.27, 0.03}, {0.1, 0.04, 0},  {0.1, 0.0, 0.08},
+                              {-0.1, 0.5, 0},  {-0.1, 0.27, 0.03}, {-0.1, 0.04, 0},  {-0.1, 0.0, 0.08}};
+    for (int j = 0; j < 14; ++j)
+      for (int a = 0; a < 3; ++a) standing(j, a) = at[j][a];
+  }
+  index_t joints() const { return 14; }
+};
+
+P frames_of(const Biped& b, index_t T) {  // (T, 14, 3): T frames of the standing pose
+  P p({T, b.joints(), 3});
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < b.joints(); ++j)
+      for (int a = 0; a < 3; ++a) p(t, j, a) = b.standing(j, a);
+  return p;
+}
+
+double bone_length(const P& p, index_t t, int j, int parent) {
+  return std::hypot(p(t, j, 0) - p(t, parent, 0), p(t, j, 1) - p(t, parent, 1), p(t, j, 2) - p(t, parent, 2));
+}
+
+void check_bones_and_trunk(const P& p, const P& given, const Biped& b) {
+  for (index_t t = 0; t < p.extents()[0]; ++t) {
+    for (int j = 1; j < 14; ++j) CHECK(bone_length(p, t, j, b.parents[j]) == Approx(bone_length(given, t, j, b.parents[j])).margin(1e-9));
+    for (int j : {0, 1, 2, 3, 4, 5, 6, 10})  // the trunk, the arm and the hips never move
+      for (int a = 0; a < 3; ++a) CHECK(p(t, j, a) == given(t, j, a));
+  }
+}
+}  // namespace
+
+TEST_CASE("contact planting: a body sunk through the floor bends its legs to stand on it", "[skeleton][contacts]") {
+  const Biped b;
+  const index_t T = 8;
+  P p = frames_of(b, T);
+  // Frames 2..5 sink the whole body 0.01 to 0.04 (a generated walk's bob): the toes, then the ankles,
+  // go under the floor.
+  for (index_t t = 2; t < 6; ++t)
+    for (index_t j = 0; j < b.joints(); ++j) p(t, j, 1) -= 0.01 * static_cast<double>(t - 1);
+  const P given = p;
+  const C none({T, b.joints()});  // no contact marked: only the lifts
+  const auto r = plant_contacts(p, b.parents, b.standing, b.slots, none);
+  CHECK(r.legs == 2);  // the arm is no leg
+  CHECK(r.contacts == 0);
+  CHECK(r.frames_changed == 4);
+  CHECK(r.largest_move > 0.03);
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < b.joints(); ++j) CHECK(p(t, j, 1) >= -1e-6);
+  check_bones_and_trunk(p, given, b);
+  for (index_t t : {0, 1, 6, 7})
+    for (index_t i = 0; i < b.joints() * 3; ++i) CHECK(p.data()[t * b.joints() * 3 + i] == given.data()[t * b.joints() * 3 + i]);
+  // The toes lifted straight up onto the floor, the legs folded to reach: hip to toe shorter.
+  for (index_t t = 2; t < 6; ++t)
+    for (int toe : {9, 13}) {
+      CHECK(p(t, toe, 0) == Approx(given(t, toe, 0)).margin(1e-6));
+      CHECK(p(t, toe, 1) == Approx(0.0).margin(1e-6));
+      CHECK(p(t, toe, 2) == Approx(given(t, toe, 2)).margin(1e-6));
+      CHECK(bone_length(p, t, toe, toe - 3) < bone_length(given, t, toe, toe - 3));
+    }
+  // eval::ground_contact, independently: nothing under the floor now, the sunk clip was.
+  CHECK(eval::ground_contact(given, 20.0).deepest < -0.03);
+  CHECK(eval::ground_contact(p, 20.0).deepest > -1e-6);
+  // lift_legs_onto_floor is the same without marks.
+  P q = given;
+  CHECK(lift_legs_onto_floor(q, b.parents, b.standing, b.slots).frames_changed == 4);
+  CHECK(std::equal(q.data(), q.data() + q.size(), p.data()));
+}
+
+TEST_CASE("contact planting: a foot marked in contact stands still on the floor for the contact", "[skeleton][contacts]") {
+  const Biped b;
+  const index_t T = 24;
+  P p = frames_of(b, T);
+  // The body walks forward (+Z) 0.004 a frame with both legs as they stand, so the right toe,
+  // marked in contact in frames 8..15, slides along the floor; it floats 0.03 above it too.
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < b.joints(); ++j) {
+      p(t, j, 2) += 0.004 * static_cast<double>(t);
+      p(t, j, 1) += 0.03;
+    }
+  const P given = p;
+  C contact({T, b.joints()});
+  for (index_t t = 8; t < 16; ++t) contact(t, 13) = 0.9f;
+  ContactPlantingOptions opt;
+  opt.blend_frames = 2;
+  const auto r = plant_contacts(p, b.parents, b.standing, b.slots, contact, opt);
+  CHECK(r.legs == 2);
+  CHECK(r.contacts == 1);
+  // Held where the blend is whole (frames 8 + 2 .. 15 - 2): one spot, on the floor, the run's mean.
+  for (index_t t = 10; t < 14; ++t) {
+    CHECK(p(t, 13, 0) == Approx(given(8, 13, 0)).margin(1e-6));
+    CHECK(p(t, 13, 1) == Approx(0.0).margin(1e-6));
+    CHECK(p(t, 13, 2) == Approx(given(8, 13, 2) + 0.004 * 3.5).margin(1e-6));
+  }
+  check_bones_and_trunk(p, given, b);
+  for (index_t t = 0; t < T; ++t)
+    for (int j : {7, 8, 9})
+      for (int a = 0; a < 3; ++a) CHECK(p(t, j, a) == given(t, j, a));  // the other leg stays
+  // Frames more than blend_frames from the run are exact; the hold fades in and out.
+  for (index_t t : {0, 1, 2, 3, 4, 5, 18, 19, 20, 21, 22, 23})
+    for (index_t i = 0; i < b.joints() * 3; ++i) CHECK(p.data()[t * b.joints() * 3 + i] == given.data()[t * b.joints() * 3 + i]);
+  CHECK(r.frames_changed == 12);  // 6 .. 17
+  const double toe_move_6 = std::abs(p(6, 13, 2) - given(6, 13, 2)), toe_move_10 = std::abs(p(10, 13, 2) - given(10, 13, 2));
+  CHECK(toe_move_6 > 0);
+  CHECK(toe_move_6 < toe_move_10);
+  // eval::ground_contact, independently: the floating toe was never counted as planted; now it is,
+  // and it barely slides.
+  const auto after = eval::ground_contact(p, 20.0);
+  CHECK(after.planted > 0);
+  CHECK(eval::ground_contact(given, 20.0).planted == 0);
+  CHECK(after.foot_slide < 0.5 * 0.004 * 20.0);  // under half the walk's speed
+}
+
+TEST_CASE("contact planting: a doubtful mark, a rig without legs and bad input", "[skeleton][contacts]") {
+  const Biped b;
+  const index_t T = 6;
+  // A foot marked in contact 0.2 above the floor is not pulled down: farther than max_move.
+  P p = frames_of(b, T);
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < b.joints(); ++j) p(t, j, 1) += 0.2;
+  const P given = p;
+  C contact({T, b.joints()});
+  for (index_t t = 0; t < T; ++t) contact(t, 13) = 1.0f;
+  auto r = plant_contacts(p, b.parents, b.standing, b.slots, contact);
+  CHECK(r.contacts == 0);
+  CHECK(r.frames_changed == 0);
+  CHECK(std::equal(p.data(), p.data() + p.size(), given.data()));
+  // A snake (root and spine only) has no legs: through the floor as it is.
+  const std::vector<int> chain{-1, 0, 1, 2};
+  const std::vector<PartSlot> trunk{PartSlot::root, PartSlot::spine, PartSlot::spine, PartSlot::spine};
+  Tensor<double, dynamic_shape<2>> lying({4, 3});
+  for (int j = 0; j < 4; ++j) lying(j, 2) = 0.3 * j;
+  P s({2, 4, 3});
+  for (int j = 0; j < 4; ++j) s(1, j, 1) = -0.05, s(1, j, 2) = 0.3 * j, s(0, j, 2) = 0.3 * j;
+  const P s_given = s;
+  r = plant_contacts(s, chain, lying, trunk, C({2, 4}, 1.0f));
+  CHECK(r.legs == 0);
+  CHECK(std::equal(s.data(), s.data() + s.size(), s_given.data()));
+  // Shapes that disagree, bad options.
+  CHECK_THROWS_AS(plant_contacts(p, b.parents, b.standing, b.slots, C({T + 1, b.joints()})), shape_error);
+  CHECK_THROWS_AS(plant_contacts(p, chain, b.standing, b.slots, contact), shape_error);
+  ContactPlantingOptions bad;
+  bad.max_move = -1;
+  CHECK_THROWS_AS(plant_contacts(p, b.parents, b.standing, b.slots, contact, bad), error);
+  bad = {};
+  bad.iterations = 0;
+  CHECK_THROWS_AS(plant_contacts(p, b.parents, b.standing, b.slots, contact, bad), error);
+}
