@@ -96,6 +96,23 @@ TEST_CASE("contact planting: a body sunk through the floor bends its legs to sta
   CHECK(std::equal(q.data(), q.data() + q.size(), p.data()));
 }
 
+TEST_CASE("contact planting: a foot joint that stands above the floor goes no lower than half as high", "[skeleton][contacts]") {
+  // The rig stands on paws that are no joints: its lowest joints, the toes, stand 0.05 above the
+  // floor. Sunk so that they are 0.01 above it, they are lifted to 0.025, no higher.
+  Biped b;
+  for (int j = 0; j < 14; ++j) b.standing(j, 1) += 0.05;
+  P p = frames_of(b, 3);
+  for (index_t j = 0; j < b.joints(); ++j) p(1, j, 1) -= 0.04;
+  const P given = p;
+  const auto r = lift_legs_onto_floor(p, b.parents, b.standing, b.slots);
+  CHECK(r.frames_changed == 1);
+  for (int toe : {9, 13}) {
+    CHECK(p(1, toe, 1) == Approx(0.025).margin(1e-6));
+    CHECK(p(0, toe, 1) == given(0, toe, 1));
+  }
+  check_bones_and_trunk(p, given, b);
+}
+
 TEST_CASE("contact planting: a foot marked in contact stands still on the floor for the contact", "[skeleton][contacts]") {
   const Biped b;
   const index_t T = 24;

@@ -14,8 +14,8 @@
 //   about 0). A run whose foot would move farther than
 //   `max_move` to get there is left as it is (a doubtful mark); the holds fade in and out over
 //   `blend_frames` either side (a binomial kernel smooths where a hold applies), so a step does not pop;
-// - in every frame no joint of a leg stays under the floor, and the foot not under its standing
-//   height: the deepest is lifted onto it;
+// - in every frame no joint of a leg stays under the floor, and the foot not under half its
+//   standing height: the deepest is lifted onto it;
 // - the leg reaches each target by FABRIK on the chain from its top joint to the joint moved
 //   (bone lengths kept, the top joint fixed, the knee bending as it already bends); joints off
 //   that chain (other toes, a heel) move rigidly with the bone into the chain joint they hang from.
@@ -244,15 +244,17 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
       reach(t, leg, leg.foot, p + (goal - p) * std::min(w, 1.0));
     }
   }
-  // No joint of a leg under the floor (the foot under its sole height): the deepest lifted onto
-  // it, until none is (at most 8 rounds).
+  // No joint of a leg under the floor, and the foot not under half its sole height (a foot joint
+  // above a paw or toes that are no joints tips lower than it stands: the real dog's hind feet,
+  // standing at 0.053, go down to 0.031): the deepest lifted onto it, until none is (at most 8
+  // rounds).
   for (index_t t = 0; t < T; ++t)
     for (const Leg& leg : legs)
       for (int round = 0; round < 8; ++round) {
         int low = -1;
         double deepest = 1e-9, floor_of_low = 0;
         for (int j : leg.moving) {
-          const double f = j == leg.foot ? leg.sole : 0.0;
+          const double f = j == leg.foot ? 0.5 * leg.sole : 0.0;
           if (f - positions(t, j, 1) > deepest) low = j, deepest = f - positions(t, j, 1), floor_of_low = f;
         }
         if (low < 0) break;
@@ -277,7 +279,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
 }
 
 /// plant_contacts with no contact marked: only the lifts (no joint of a leg under the floor, no
-/// foot under its standing height). For after something else moved the legs.
+/// foot under half its standing height). For after something else moved the legs.
 template <class S>
 ContactPlantingReport lift_legs_onto_floor(Tensor<double, dynamic_shape<3>>& positions, const std::vector<int>& parents,
                                            const Tensor<S, dynamic_shape<2>>& standing, const std::vector<PartSlot>& slots,
