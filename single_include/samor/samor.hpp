@@ -8495,6 +8495,29 @@ std::vector<std::pair<int, int>> bones_apart(const std::vector<int>& parents, co
 #include <string>
 #include <vector>
 
+// ---- begin samor/skeleton/detail/binomial_kernel.hpp ----
+// The smoothing kernel the decode's mends share (limb_clearance.hpp, contact_planting.hpp):
+// row 2R of Pascal's triangle, normalized to sum 1, 2R + 1 taps (R = 0: the one tap 1).
+
+#include <cstddef>
+#include <utility>
+#include <vector>
+
+
+namespace samor::detail {
+
+inline std::vector<double> binomial_kernel(index_t radius) {
+  std::vector<double> w{1.0};
+  for (index_t n = 0; n < 2 * radius; ++n) {
+    std::vector<double> next(w.size() + 1, 0.0);
+    for (std::size_t k = 0; k < w.size(); ++k) next[k] += 0.5 * w[k], next[k + 1] += 0.5 * w[k];
+    w = std::move(next);
+  }
+  return w;
+}
+
+}  // namespace samor::detail
+// ---- end samor/skeleton/detail/binomial_kernel.hpp ----
 // ---- begin samor/skeleton/part_slots.hpp ----
 // The 8 functional part slots of DESIGN.md for every joint, from the rest pose and
 // the tree alone (no names): root, spine, head, tail, front-left, front-right,
@@ -10175,12 +10198,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   // those frames, smoothed over time (a binomial kernel of 2 blend_frames + 1 taps) so that a
   // hold fades in before the run and out after it, towards the nearest run's spot.
   const index_t R = opt.blend_frames;
-  std::vector<double> kernel{1.0};  // row 2R of Pascal's triangle, normalized to sum 1
-  for (index_t n = 0; n < 2 * R; ++n) {
-    std::vector<double> next(kernel.size() + 1, 0.0);
-    for (std::size_t k = 0; k < kernel.size(); ++k) next[k] += 0.5 * kernel[k], next[k + 1] += 0.5 * kernel[k];
-    kernel = std::move(next);
-  }
+  const std::vector<double> kernel = detail::binomial_kernel(R);
   std::vector<Vec3> spot_at(static_cast<std::size_t>(T));
   std::vector<double> held(static_cast<std::size_t>(T));
   for (const Leg& leg : legs) {
@@ -10487,12 +10505,7 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
     // binomial kernel of 2 smooth_frames + 1 taps), then each frame is mended again, which
     // restores the clearance where smoothing lowered a peak.
     const index_t R = opt.smooth_frames;
-    std::vector<double> w{1.0};  // row 2R of Pascal's triangle, normalized to sum 1
-    for (index_t n = 0; n < 2 * R; ++n) {
-      std::vector<double> next(w.size() + 1, 0.0);
-      for (std::size_t k = 0; k < w.size(); ++k) next[k] += 0.5 * w[k], next[k + 1] += 0.5 * w[k];
-      w = std::move(next);
-    }
+    const std::vector<double> w = detail::binomial_kernel(R);
     const Tensor<double, dynamic_shape<3>> pushed = positions;
     for (index_t t = 0; t < T; ++t) {
       bool near = false;  // only frames near a push move

@@ -12,43 +12,20 @@
 #include <samor/eval/ground_contact.hpp>
 #include <samor/skeleton/contact_planting.hpp>
 
+#include "hand_built_biped.hpp"
+
 using namespace samor;
+using samor::test::Biped;
+using samor::test::bone_length;
+using samor::test::frames_of;
 
 namespace {
 using P = Tensor<double, dynamic_shape<3>>;
 using C = Tensor<float, dynamic_shape<2>>;
 
-// pelvis 0 -> spine 1 -> chest 2 -> shoulder 3 -> elbow 4 -> hand 5 (an arm, not a leg: its
-// lowest joint stands 0.5 above the floor); pelvis -> hip 6 -> knee 7 -> ankle 8 -> toe 9 (left
-// leg), pelvis -> hip 10 -> knee 11 -> ankle 12 -> toe 13 (right leg), the knees a little bent.
-struct Biped {
-  std::vector<int> parents{-1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 0, 10, 11, 12};
-  std::vector<PartSlot> slots{PartSlot::root,      PartSlot::spine,     PartSlot::spine,      PartSlot::front_left,
-                              PartSlot::front_left, PartSlot::front_left, PartSlot::hind_left,  PartSlot::hind_left,
-                              PartSlot::hind_left,  PartSlot::hind_left,  PartSlot::hind_right, PartSlot::hind_right,
-                              PartSlot::hind_right, PartSlot::hind_right};
-  Tensor<double, dynamic_shape<2>> standing{{14, 3}};  // (J, 3)
-  Biped() {
-    const double at[14][3] = {{0, 0.5, 0},     {0, 0.7, 0},      {0, 0.9, 0},     {0.15, 0.9, 0},   {0.15, 0.7, 0},
-                              {0.15, 0.5, 0},  {0.1, 0.5, 0},    {0.1, 0.27, 0.03}, {0.1, 0.04, 0},  {0.1, 0.0, 0.08},
-                              {-0.1, 0.5, 0},  {-0.1, 0.27, 0.03}, {-0.1, 0.04, 0},  {-0.1, 0.0, 0.08}};
-    for (int j = 0; j < 14; ++j)
-      for (int a = 0; a < 3; ++a) standing(j, a) = at[j][a];
-  }
-  index_t joints() const { return 14; }
-};
-
-P frames_of(const Biped& b, index_t T) {  // (T, 14, 3): T frames of the standing pose
-  P p({T, b.joints(), 3});
-  for (index_t t = 0; t < T; ++t)
-    for (index_t j = 0; j < b.joints(); ++j)
-      for (int a = 0; a < 3; ++a) p(t, j, a) = b.standing(j, a);
-  return p;
-}
-
-double bone_length(const P& p, index_t t, int j, int parent) {
-  return std::hypot(p(t, j, 0) - p(t, parent, 0), p(t, j, 1) - p(t, parent, 1), p(t, j, 2) - p(t, parent, 2));
-}
+// The biped of hand_built_biped.hpp with its knees a little bent (FABRIK bends a chain that is
+// not straight); its arm is not a leg: its lowest joint stands 0.5 above the floor.
+Biped bent_biped() { return Biped(0.03); }
 
 void check_bones_and_trunk(const P& p, const P& given, const Biped& b) {
   for (index_t t = 0; t < p.extents()[0]; ++t) {
@@ -60,7 +37,7 @@ void check_bones_and_trunk(const P& p, const P& given, const Biped& b) {
 }  // namespace
 
 TEST_CASE("contact planting: a body sunk through the floor bends its legs to stand on it", "[skeleton][contacts]") {
-  const Biped b;
+  const Biped b = bent_biped();
   const index_t T = 8;
   P p = frames_of(b, T);
   // Frames 2..5 sink the whole body 0.01 to 0.04 (a generated walk's bob): the toes, then the ankles,
@@ -99,7 +76,7 @@ TEST_CASE("contact planting: a body sunk through the floor bends its legs to sta
 TEST_CASE("contact planting: a foot joint that stands above the floor goes no lower than half as high", "[skeleton][contacts]") {
   // The rig stands on paws that are no joints: its lowest joints, the toes, stand 0.05 above the
   // floor. Sunk so that they are 0.01 above it, they are lifted to 0.025, no higher.
-  Biped b;
+  Biped b = bent_biped();
   for (int j = 0; j < 14; ++j) b.standing(j, 1) += 0.05;
   P p = frames_of(b, 3);
   for (index_t j = 0; j < b.joints(); ++j) p(1, j, 1) -= 0.04;
@@ -114,7 +91,7 @@ TEST_CASE("contact planting: a foot joint that stands above the floor goes no lo
 }
 
 TEST_CASE("contact planting: a foot marked in contact stands still on the floor for the contact", "[skeleton][contacts]") {
-  const Biped b;
+  const Biped b = bent_biped();
   const index_t T = 24;
   P p = frames_of(b, T);
   // The body walks forward (+Z) 0.004 a frame with both legs as they stand, so the right toe,
@@ -158,7 +135,7 @@ TEST_CASE("contact planting: a foot marked in contact stands still on the floor 
 }
 
 TEST_CASE("contact planting: a doubtful mark, a rig without legs and bad input", "[skeleton][contacts]") {
-  const Biped b;
+  const Biped b = bent_biped();
   const index_t T = 6;
   // A foot marked in contact 0.2 above the floor is not pulled down: farther than max_move.
   P p = frames_of(b, T);

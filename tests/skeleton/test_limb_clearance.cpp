@@ -10,39 +10,15 @@
 #include <samor/eval/limb_crossings.hpp>
 #include <samor/skeleton/limb_clearance.hpp>
 
+#include "hand_built_biped.hpp"
+
 using namespace samor;
+using samor::test::Biped;
+using samor::test::bone_length;
+using samor::test::frames_of;
 
 namespace {
 using P = Tensor<double, dynamic_shape<3>>;
-
-// pelvis 0 -> spine 1 -> chest 2 -> shoulder 3 -> elbow 4 -> hand 5 (the left arm); pelvis ->
-// hip 6 -> knee 7 -> ankle 8 -> toe 9 (left leg), pelvis -> hip 10 -> knee 11 -> ankle 12 ->
-// toe 13 (right leg). Standing: legs 0.2 apart, the arm hanging 0.15 beside the chest.
-struct Biped {
-  std::vector<int> parents{-1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 0, 10, 11, 12};
-  std::vector<PartSlot> slots{PartSlot::root,      PartSlot::spine,     PartSlot::spine,      PartSlot::front_left,
-                              PartSlot::front_left, PartSlot::front_left, PartSlot::hind_left,  PartSlot::hind_left,
-                              PartSlot::hind_left,  PartSlot::hind_left,  PartSlot::hind_right, PartSlot::hind_right,
-                              PartSlot::hind_right, PartSlot::hind_right};
-  Tensor<double, dynamic_shape<2>> standing{{14, 3}};  // (J, 3)
-  Biped() {
-    const double at[14][3] = {{0, 0.5, 0},      {0, 0.7, 0},     {0, 0.9, 0},       {0.15, 0.9, 0},     {0.15, 0.7, 0},
-                              {0.15, 0.5, 0},   {0.1, 0.5, 0},   {0.1, 0.27, 0},    {0.1, 0.04, 0},     {0.1, 0.0, 0.08},
-                              {-0.1, 0.5, 0},   {-0.1, 0.27, 0}, {-0.1, 0.04, 0},   {-0.1, 0.0, 0.08}};
-    for (int j = 0; j < 14; ++j)
-      for (int a = 0; a < 3; ++a) standing(j, a) = at[j][a];
-  }
-  index_t joints() const { return 14; }
-};
-
-// T frames of the standing pose.
-P frames_of(const Biped& b, index_t T) {
-  P p({T, b.joints(), 3});
-  for (index_t t = 0; t < T; ++t)
-    for (index_t j = 0; j < b.joints(); ++j)
-      for (int a = 0; a < 3; ++a) p(t, j, a) = b.standing(j, a);
-  return p;
-}
 
 // Turns joints `moving` of frame t about joint `pivot` by `angle` about the forward (Z) axis.
 void swing(P& p, index_t t, int pivot, const std::vector<int>& moving, double angle) {
@@ -52,10 +28,6 @@ void swing(P& p, index_t t, int pivot, const std::vector<int>& moving, double an
     p(t, j, 0) = ox + c * x - s * y;
     p(t, j, 1) = oy + s * x + c * y;
   }
-}
-
-double bone_length(const P& p, index_t t, int j, int parent) {
-  return std::hypot(p(t, j, 0) - p(t, parent, 0), p(t, j, 1) - p(t, parent, 1), p(t, j, 2) - p(t, parent, 2));
 }
 
 // The least distance of every pair bones_apart watches, in every frame.

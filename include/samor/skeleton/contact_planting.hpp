@@ -37,6 +37,7 @@
 
 #include <samor/core/error.hpp>
 #include <samor/core/tensor.hpp>
+#include <samor/skeleton/detail/binomial_kernel.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/rotation.hpp>
 
@@ -181,12 +182,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   // those frames, smoothed over time (a binomial kernel of 2 blend_frames + 1 taps) so that a
   // hold fades in before the run and out after it, towards the nearest run's spot.
   const index_t R = opt.blend_frames;
-  std::vector<double> kernel{1.0};  // row 2R of Pascal's triangle, normalized to sum 1
-  for (index_t n = 0; n < 2 * R; ++n) {
-    std::vector<double> next(kernel.size() + 1, 0.0);
-    for (std::size_t k = 0; k < kernel.size(); ++k) next[k] += 0.5 * kernel[k], next[k + 1] += 0.5 * kernel[k];
-    kernel = std::move(next);
-  }
+  const std::vector<double> kernel = detail::binomial_kernel(R);
   std::vector<Vec3> spot_at(static_cast<std::size_t>(T));
   std::vector<double> held(static_cast<std::size_t>(T));
   for (const Leg& leg : legs) {

@@ -42,6 +42,7 @@
 #include <samor/core/error.hpp>
 #include <samor/core/tensor.hpp>
 #include <samor/skeleton/bone_pairs.hpp>
+#include <samor/skeleton/detail/binomial_kernel.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/rotation.hpp>
 
@@ -207,12 +208,7 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
     // binomial kernel of 2 smooth_frames + 1 taps), then each frame is mended again, which
     // restores the clearance where smoothing lowered a peak.
     const index_t R = opt.smooth_frames;
-    std::vector<double> w{1.0};  // row 2R of Pascal's triangle, normalized to sum 1
-    for (index_t n = 0; n < 2 * R; ++n) {
-      std::vector<double> next(w.size() + 1, 0.0);
-      for (std::size_t k = 0; k < w.size(); ++k) next[k] += 0.5 * w[k], next[k + 1] += 0.5 * w[k];
-      w = std::move(next);
-    }
+    const std::vector<double> w = detail::binomial_kernel(R);
     const Tensor<double, dynamic_shape<3>> pushed = positions;
     for (index_t t = 0; t < T; ++t) {
       bool near = false;  // only frames near a push move
