@@ -8518,6 +8518,24 @@ inline std::vector<double> binomial_kernel(index_t radius) {
 
 }  // namespace samor::detail
 // ---- end samor/skeleton/detail/binomial_kernel.hpp ----
+// ---- begin samor/skeleton/detail/joint_ancestry.hpp ----
+// Ancestry in a joint tree given as parents per joint (-1 at a root): what the decode's mends
+// (limb_clearance.hpp, contact_planting.hpp) ask of the tree to find the joints a limb moves.
+
+#include <cstddef>
+#include <vector>
+
+namespace samor::detail {
+
+/// Whether joint `anc` is j itself or above it on j's way to the root.
+inline bool is_self_or_ancestor(const std::vector<int>& parents, int anc, int j) {
+  for (; j >= 0; j = parents[static_cast<std::size_t>(j)])
+    if (j == anc) return true;
+  return false;
+}
+
+}  // namespace samor::detail
+// ---- end samor/skeleton/detail/joint_ancestry.hpp ----
 // ---- begin samor/skeleton/part_slots.hpp ----
 // The 8 functional part slots of DESIGN.md for every joint, from the rest pose and
 // the tree alone (no names): root, spine, head, tail, front-left, front-right,
@@ -10129,11 +10147,6 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   auto parent = [&](int j) { return parents[static_cast<std::size_t>(j)]; };
   auto slot = [&](int j) { return slots[static_cast<std::size_t>(j)]; };
   auto is_trunk = [&](int j) { return slot(j) == PartSlot::root || slot(j) == PartSlot::spine; };
-  auto is_ancestor = [&](int anc, int j) {  // anc is j or above it
-    for (; j >= 0; j = parent(j))
-      if (j == anc) return true;
-    return false;
-  };
   double standing_low = 1e300;
   for (index_t j = 0; j < J; ++j) standing_low = std::min(standing_low, static_cast<double>(standing(j, 1)));
   // The legs: a top joint (its parent of another slot, or the trunk) and the joints below it.
@@ -10148,7 +10161,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     Leg leg;
     leg.top = x;
     for (int j = 0; j < static_cast<int>(J); ++j)
-      if (j != x && is_ancestor(x, j)) leg.moving.push_back(j);
+      if (j != x && detail::is_self_or_ancestor(parents, x, j)) leg.moving.push_back(j);
     if (leg.moving.empty()) continue;
     for (int j : leg.moving)
       if (leg.foot < 0 || standing(j, 1) < standing(leg.foot, 1)) leg.foot = j;
@@ -10393,17 +10406,12 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
   const auto watched = bones_apart(parents, standing, opt.apart);
   auto parent = [&](int j) { return parents[static_cast<std::size_t>(j)]; };
   auto slot = [&](int j) { return slots[static_cast<std::size_t>(j)]; };
-  auto is_ancestor = [&](int anc, int j) {  // anc is j or above it
-    for (; j >= 0; j = parent(j))
-      if (j == anc) return true;
-    return false;
-  };
   // The limbs of each pair, from the tree and the slots alone.
   std::vector<detail::LimbPairSides> sides;
   sides.reserve(watched.size());
   for (const auto& [a, b] : watched) {
     int meet = a;  // the lowest joint above (or at) both bones' child joints
-    while (meet >= 0 && !is_ancestor(meet, b)) meet = parent(meet);
+    while (meet >= 0 && !detail::is_self_or_ancestor(parents, meet, b)) meet = parent(meet);
     auto pivot_of = [&](int x) {
       if (x == meet || detail::is_trunk(slot(x))) return -1;
       int top = x;
@@ -10417,8 +10425,8 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
     p.pivot_b = pivot_of(b);
     if (p.pivot_a < 0 && p.pivot_b < 0) continue;  // two trunk bones: nothing to turn
     for (int j = 0; j < J; ++j) {
-      if (p.pivot_a >= 0 && j != p.pivot_a && is_ancestor(p.pivot_a, j)) p.moving_a.push_back(j);
-      if (p.pivot_b >= 0 && j != p.pivot_b && is_ancestor(p.pivot_b, j)) p.moving_b.push_back(j);
+      if (p.pivot_a >= 0 && j != p.pivot_a && detail::is_self_or_ancestor(parents, p.pivot_a, j)) p.moving_a.push_back(j);
+      if (p.pivot_b >= 0 && j != p.pivot_b && detail::is_self_or_ancestor(parents, p.pivot_b, j)) p.moving_b.push_back(j);
     }
     sides.push_back(std::move(p));
   }

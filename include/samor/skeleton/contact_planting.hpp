@@ -38,6 +38,7 @@
 #include <samor/core/error.hpp>
 #include <samor/core/tensor.hpp>
 #include <samor/skeleton/detail/binomial_kernel.hpp>
+#include <samor/skeleton/detail/joint_ancestry.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/rotation.hpp>
 
@@ -113,11 +114,6 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   auto parent = [&](int j) { return parents[static_cast<std::size_t>(j)]; };
   auto slot = [&](int j) { return slots[static_cast<std::size_t>(j)]; };
   auto is_trunk = [&](int j) { return slot(j) == PartSlot::root || slot(j) == PartSlot::spine; };
-  auto is_ancestor = [&](int anc, int j) {  // anc is j or above it
-    for (; j >= 0; j = parent(j))
-      if (j == anc) return true;
-    return false;
-  };
   double standing_low = 1e300;
   for (index_t j = 0; j < J; ++j) standing_low = std::min(standing_low, static_cast<double>(standing(j, 1)));
   // The legs: a top joint (its parent of another slot, or the trunk) and the joints below it.
@@ -132,7 +128,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     Leg leg;
     leg.top = x;
     for (int j = 0; j < static_cast<int>(J); ++j)
-      if (j != x && is_ancestor(x, j)) leg.moving.push_back(j);
+      if (j != x && detail::is_self_or_ancestor(parents, x, j)) leg.moving.push_back(j);
     if (leg.moving.empty()) continue;
     for (int j : leg.moving)
       if (leg.foot < 0 || standing(j, 1) < standing(leg.foot, 1)) leg.foot = j;

@@ -43,6 +43,7 @@
 #include <samor/core/tensor.hpp>
 #include <samor/skeleton/bone_pairs.hpp>
 #include <samor/skeleton/detail/binomial_kernel.hpp>
+#include <samor/skeleton/detail/joint_ancestry.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/rotation.hpp>
 
@@ -96,17 +97,12 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
   const auto watched = bones_apart(parents, standing, opt.apart);
   auto parent = [&](int j) { return parents[static_cast<std::size_t>(j)]; };
   auto slot = [&](int j) { return slots[static_cast<std::size_t>(j)]; };
-  auto is_ancestor = [&](int anc, int j) {  // anc is j or above it
-    for (; j >= 0; j = parent(j))
-      if (j == anc) return true;
-    return false;
-  };
   // The limbs of each pair, from the tree and the slots alone.
   std::vector<detail::LimbPairSides> sides;
   sides.reserve(watched.size());
   for (const auto& [a, b] : watched) {
     int meet = a;  // the lowest joint above (or at) both bones' child joints
-    while (meet >= 0 && !is_ancestor(meet, b)) meet = parent(meet);
+    while (meet >= 0 && !detail::is_self_or_ancestor(parents, meet, b)) meet = parent(meet);
     auto pivot_of = [&](int x) {
       if (x == meet || detail::is_trunk(slot(x))) return -1;
       int top = x;
@@ -120,8 +116,8 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
     p.pivot_b = pivot_of(b);
     if (p.pivot_a < 0 && p.pivot_b < 0) continue;  // two trunk bones: nothing to turn
     for (int j = 0; j < J; ++j) {
-      if (p.pivot_a >= 0 && j != p.pivot_a && is_ancestor(p.pivot_a, j)) p.moving_a.push_back(j);
-      if (p.pivot_b >= 0 && j != p.pivot_b && is_ancestor(p.pivot_b, j)) p.moving_b.push_back(j);
+      if (p.pivot_a >= 0 && j != p.pivot_a && detail::is_self_or_ancestor(parents, p.pivot_a, j)) p.moving_a.push_back(j);
+      if (p.pivot_b >= 0 && j != p.pivot_b && detail::is_self_or_ancestor(parents, p.pivot_b, j)) p.moving_b.push_back(j);
     }
     sides.push_back(std::move(p));
   }
