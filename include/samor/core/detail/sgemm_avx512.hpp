@@ -75,9 +75,15 @@ inline void sgemm_tile(index_t kc, const float* __restrict a, index_t ars, const
     return static_cast<__mmask16>((1u << w) - 1u);
   };
   const __mmask16 m0 = lane_mask(0), m1 = lane_mask(1), m2 = lane_mask(2), m3 = lane_mask(3);
-  if (beta)  // the tile's rows of C are read at the end: start fetching them now
-    for (index_t r = 0; r < mr; ++r)
-      for (int q = 0; q < 4; ++q) _mm_prefetch(reinterpret_cast<const char*>(c + r * crs + 16 * q), _MM_HINT_T0);
+  // The tile's rows of C are read (beta) or written at the end: start fetching them now, so
+  // that the stores do not wait for lines a large C has pushed out of the cache.
+  for (index_t r = 0; r < mr; ++r)
+    for (int q = 0; q < 4; ++q) {
+      if (beta)
+        _mm_prefetch(reinterpret_cast<const char*>(c + r * crs + 16 * q), _MM_HINT_T0);
+      else
+        __builtin_prefetch(c + r * crs + 16 * q, 1, 3);
+    }
 
   __m512 c00 = _mm512_setzero_ps(), c01 = c00, c02 = c00, c03 = c00;
   __m512 c10 = c00, c11 = c00, c12 = c00, c13 = c00;
