@@ -214,9 +214,14 @@ SAMOR_BF16_TARGET inline void tile(index_t kp, const std::uint32_t* __restrict a
   const int* a4 = a0 + (Strips ? 0 : std::min<index_t>(4, rows - 1) * ars);
   const int* a5 = a0 + (Strips ? 0 : std::min<index_t>(5, rows - 1) * ars);
   const __mmask16 m[4] = {lanes(cols), lanes(cols - 16), lanes(cols - 32), lanes(cols - 48)};
-  if (beta)
-    for (index_t r = 0; r < rows; ++r)
-      for (int q = 0; q < 4; ++q) _mm_prefetch(reinterpret_cast<const char*>(c + r * crs + 16 * q), _MM_HINT_T0);
+  // C's lines, read (beta) or written at the end, fetched while the k loop runs (as the fp32 tile).
+  for (index_t r = 0; r < rows; ++r)
+    for (int q = 0; q < 4; ++q) {
+      if (beta)
+        _mm_prefetch(reinterpret_cast<const char*>(c + r * crs + 16 * q), _MM_HINT_T0);
+      else
+        __builtin_prefetch(c + r * crs + 16 * q, 1, 3);
+    }
 
   __m512 c00 = _mm512_setzero_ps(), c01 = c00, c02 = c00, c03 = c00;
   __m512 c10 = c00, c11 = c00, c12 = c00, c13 = c00;
