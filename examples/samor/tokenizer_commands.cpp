@@ -56,6 +56,7 @@ struct ModelCommands {
   std::string model;
   std::vector<std::string> inputs;
   bool json = false, lenient = false;
+  bool no_overlap = false;  // eval: windows side by side (ClipCodec::set_overlap)
   DecodeFlags decode_flags;
   std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render, view;
 };
@@ -211,6 +212,7 @@ int cmd_eval(ModelCommands& c) {
   auto& tok = tokenizer.model();
   const double fps = tokenizer.fps();
   auto& codec = tokenizer.codec();
+  codec.set_overlap(!c.no_overlap);
   const auto vias = round_trip_rigs(fps);
   const auto files = expand_inputs(c.inputs);
   if (files.empty()) throw error("samor eval: no BVH files found in the given inputs");
@@ -218,6 +220,7 @@ int cmd_eval(ModelCommands& c) {
   nlohmann::ordered_json out;
   out["model"] = model_file.string();
   out["config"] = nlohmann::json::parse(model::to_json(tok.config()));
+  out["overlapping_windows"] = codec.overlap();
   out["files"] = nlohmann::json::array();
   out["skipped"] = nlohmann::json::array();
   eval::MetricsMean mean;
@@ -459,6 +462,10 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   e->add_option("--model", c->model, kModelHelp);
   e->add_option("inputs", c->inputs, "BVH files or directories")->required();
   e->add_flag("--json", c->json, "Print JSON (files[], skipped[], mean)");
+  e->add_flag("--no-overlap", c->no_overlap,
+              "Cut clips into windows side by side, each step and frame from the last window holding it (the codec before "
+              "2026-12-25); by default windows overlap by half, each step's code from the window it sits most centrally "
+              "in and the decoded windows blended");
   add_lenient_flag(e, c->lenient);
   add_compute_options(e, c->compute);
 

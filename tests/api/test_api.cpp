@@ -163,10 +163,13 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   CHECK(codes.layers() == tok.config().rvq_layers);
   CHECK(codes.frames == 2 * w);
   CHECK(codes.caption == "a walk");
-  const auto window_codes = codec.encode(ma);  // (2, w / ds, K, Q)
-  for (index_t t = 0; t < codes.steps(); ++t)
-    for (index_t k = 0; k < codes.tokens(); ++k)
-      for (index_t q = 0; q < codes.layers(); ++q) CHECK(codes.codes(t, k, q) == window_codes.codes(t / (w / ds), t % (w / ds), k, q));
+  const auto window_codes = codec.encode(ma);  // (3, w / ds, K, Q): windows half a window apart, one code a step
+  REQUIRE(window_codes.starts == std::vector<index_t>{0, w / 2, w});
+  for (std::size_t i = 0; i < window_codes.starts.size(); ++i)
+    for (index_t t = 0; t < w / ds; ++t)
+      for (index_t k = 0; k < codes.tokens(); ++k)
+        for (index_t q = 0; q < codes.layers(); ++q)
+          CHECK(codes.codes(window_codes.starts[i] / ds + t, k, q) == window_codes.codes(static_cast<index_t>(i), t, k, q));
   const auto window_path = codec.decode(window_codes, mb, &ma);  // (T, Jb, 13)
   const auto api_path = tok.decode_features(codes, Rig(b));
   REQUIRE(api_path.extents() == window_path.extents());

@@ -814,8 +814,9 @@ TEST_CASE("clip codec: reconstruction without the codebook, the inverse pooling'
   const auto src = model::skeleton_inputs(std::vector<const data::MotionClip*>{&clip});
   const auto direct = tok.reconstruct_unquantized(x, src);
   const auto first = data::normalize(unq, z.stats);
-  // Batched with other windows, denormalized and normalized again: equal to float rounding.
-  for (index_t t = 0; t < cfg.window; ++t)
+  // Batched with other windows, denormalized and normalized again: equal to float rounding
+  // (over the first half window, which no other window overlaps).
+  for (index_t t = 0; t < codec.hop(); ++t)
     for (index_t j = 0; j < clip.joints(); ++j)
       for (index_t d = 0; d < feature_dim; ++d) REQUIRE(first(t, j, d) == Approx(direct(0, t, j, d)).margin(1e-3));
   // Entropy in [0, log K]; the slot prior concentrates each joint's reading.
@@ -877,6 +878,108 @@ TEST_CASE("clip codec: whole clips transfer to another rig as BVH our reader rea
   CHECK(jc.codes.extents()[2] == a.joints());
   CHECK_THROWS_WITH(joint_codec.decode(jc, b), Catch::Contains("source skeleton"));
   CHECK(joint_codec.decode(jc, b, &a).extents() == extents_t<3>{a.frames(), b.joints(), feature_dim});
+}
+
+TEST_CASE("clip codec: windows overlap by half, one code a step from its most central window, frames blended", "[tokenizer]") {
+  auto cfg = model::TokenizerConfig::named("tiny");  // window 16 frames, a step every 4
+  model::PartTokenizer<float> tok(cfg, 8);
+  const auto& z = zoo_data();
+  model::ClipCodec<float> codec(tok, z.stats, 3);  // chunks of 3 windows: the chunking is not what is tested
+  const auto& a = z.clips[0];
+  const auto& b = z.clips[1];
+  const index_t w = cfg.window, ds = cfg.downsample, Tw = w / ds;
+  REQUIRE(a.frames() > 3 * w);
+  REQUIRE(codec.overlap());
+  CHECK(codec.hop() == w / 2);
+  // Starts half a window apart, the last one shifted to end at the last frame.
+  const auto starts = codec.window_starts(a.frames());
+  REQUIRE(starts.size() >= 6);
+  CHECK(starts.front() == 0);
+  CHECK(starts.back() == a.frames() - w);
+  for (std::size_t i = 1; i + 1 < starts.size(); ++i) CHECK(starts[i] - starts[i - 1] == w / 2);
+  // windows_of / stitch still invert each other (a blend of equal values is the value).
+  const auto back = codec.stitch(codec.windows_of(a.features, starts), starts, a.frames());
+  for (index_t i = 0; i < back.size(); ++i) REQUIRE(back.data()[i] == a.features.data()[i]);
+
+  // Encoding: windows on whole steps; each step's code is the one its most central window
+  // gives it (the later window on a tie), in every window that holds it.
+  const auto codes = codec.encode(a);
+  const index_t S = (a.frames() + ds - 1) / ds;
+  CHECK(codes.frames == a.frames());
+  CHECK(codes.starts == codec.window_starts(S * ds));
+  const auto raw = codec.encode_windows(data::normalize(codec.windows_of(a.features, codes.starts), z.stats), a);  // (W, Tw, K, Q)
+  const auto e = raw.extents();
+  index_t disagreeing = 0;  // steps whose two windows' own codes differ: what the choice decides
+  for (index_t s = 0; s < S; ++s) {
+    index_t best = -1, best_central = -1;
+    std::vector<index_t> holders;
+    for (index_t i = 0; i < e[0]; ++i) {
+      const index_t t = s - codes.starts[static_cast<std::size_t>(i)] / ds;
+      if (t < 0 || t >= Tw) continue;
+      holders.push_back(i);
+      const index_t central = std::min(t, Tw - 1 - t);
+      if (central >= best_central) best = i, best_central = central;
+    }
+    REQUIRE(!holders.empty());
+    const index_t tb = s - codes.starts[static_cast<std::size_t>(best)] / ds;
+    bool differs = false;
+    for (index_t i : holders) {
+      const index_t t = s - codes.starts[static_cast<std::size_t>(i)] / ds;
+      for (index_t k = 0; k < e[2]; ++k)
+        for (index_t q = 0; q < e[3]; ++q) {
+          REQUIRE(codes.codes(i, t, k, q) == raw(best, tb, k, q));
+          differs = differs || raw(i, t, k, q) != raw(best, tb, k, q);
+        }
+    }
+    disagreeing += differs;
+  }
+  CHECK(disagreeing > 0);
+
+  // Decoding: each frame the weighted mean of the windows holding it, frame t of a window
+  // weighted min(t + 1, window - t); by hand here.
+  const auto on_b = codec.decode(codes, b);  // (T_a, J_b, 13)
+  const auto dec = data::denormalize(codec.decode_windows(codes.codes, b), z.stats);  // (W, w, J_b, 13)
+  const index_t row = b.joints() * feature_dim;
+  REQUIRE(on_b.extents() == extents_t<3>{a.frames(), b.joints(), feature_dim});
+  double worst = 0, seam = 0;
+  for (index_t f = 0; f < a.frames(); ++f)
+    for (index_t k = 0; k < row; ++k) {
+      double sum = 0, weight = 0, lo = 1e30, hi = -1e30;
+      for (index_t i = 0; i < e[0]; ++i) {
+        const index_t t = f - codes.starts[static_cast<std::size_t>(i)];
+        if (t < 0 || t >= w) continue;
+        const double x = dec.data()[(i * w + t) * row + k], wt = static_cast<double>(std::min(t + 1, w - t));
+        sum += wt * x, weight += wt, lo = std::min(lo, x), hi = std::max(hi, x);
+      }
+      worst = std::max(worst, std::abs(sum / weight - static_cast<double>(on_b.data()[f * row + k])));
+      seam = std::max(seam, hi - lo);
+    }
+  CHECK(worst < 1e-5);
+  CHECK(seam > 1e-3);  // the windows do disagree, so the blend is not vacuous
+  // The code sequence decodes through the same windows: decode_sequence is decode.
+  const auto seq = codec.encode_steps(a);  // (S, K, Q)
+  REQUIRE(seq.extents()[0] == S);
+  const auto via_seq = codec.decode_sequence(seq, b);  // (S ds, J_b, 13)
+  for (index_t i = 0; i < on_b.size(); ++i) REQUIRE(via_seq.data()[i] == on_b.data()[i]);
+
+  // Off: windows side by side, each window's own codes, each frame from the last window.
+  codec.set_overlap(false);
+  CHECK(codec.hop() == w);
+  const auto side = codec.window_starts(a.frames());
+  for (std::size_t i = 1; i + 1 < side.size(); ++i) CHECK(side[i] - side[i - 1] == w);
+  const auto plain = codec.encode(a);
+  CHECK(plain.starts == side);
+  const auto plain_raw = codec.encode_windows(data::normalize(codec.windows_of(a.features, side), z.stats), a);
+  for (index_t i = 0; i < plain_raw.size(); ++i) REQUIRE(plain.codes.data()[i] == plain_raw.data()[i]);
+  const auto plain_dec = data::denormalize(codec.decode_windows(plain.codes, b), z.stats);
+  const auto plain_b = codec.decode(plain, b);
+  for (index_t f = 0; f < a.frames(); ++f) {
+    std::size_t last = 0;
+    for (std::size_t i = 0; i < side.size(); ++i)
+      if (side[i] <= f) last = i;
+    for (index_t k = 0; k < row; ++k)
+      REQUIRE(plain_b.data()[f * row + k] == plain_dec.data()[(static_cast<index_t>(last) * w + f - side[last]) * row + k]);
+  }
 }
 
 TEST_CASE("clip codec: a rig decodes the same whichever of its clips names it (standing anchor)", "[tokenizer]") {

@@ -103,7 +103,8 @@ class Tokenizer {
   const data::FeatureStats& stats() const noexcept { return stats_; }
   model::ClipCodec<float>& codec() noexcept { return *codec_; }
 
-  /// The clip's tokens over all its frames (windows of the model's length, stitched).
+  /// The clip's tokens over all its frames, one code a step (windows of the model's length
+  /// overlapping by half, each step's from the window it is most central in: ClipCodec).
   Tokens encode(const Clip& clip) {
     const auto& c = clip.at(fps());
     Tokens t;

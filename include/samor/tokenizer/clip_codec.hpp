@@ -1,9 +1,11 @@
 // SPDX-License-Identifier: MIT
 #pragma once
 // Whole clips through a trained tokenizer: a clip of any length is cut into windows of the
-// model's training length (the last one shifted to end at the clip's last frame; a clip
-// shorter than a window repeats its last frame), encoded window by window into codes, and
-// decoded on any target skeleton, the windows stitched back into one (T, J, 13) motion.
+// model's training length that overlap by half a window (the last one shifted to end at the
+// clip's last step; a clip shorter than a window repeats its last frame), encoded window by
+// window into one code a step (each step's from the window it sits most centrally in), and
+// decoded on any target skeleton, the windows blended back into one (T, J, 13) motion.
+// set_overlap(false): windows side by side, each step and frame from the last window holding it.
 // This is reconstruction (target = source), cross-topology transfer (target = another rig),
 // round trips (A -> B -> A) and part composition (slots from two clips).
 //
@@ -41,12 +43,24 @@ class ClipCodec {
 
   index_t window() const noexcept { return tok_.config().window; }
 
+  /// Windows that overlap by half a window: each step's code comes from the window it sits most
+  /// centrally in (the encoder sees context on both sides of it), and each decoded frame is a
+  /// blend of the windows that hold it, weighted towards their middles (no seam where one
+  /// window's decode ends and the next begins). Off: windows side by side, the last shifted.
+  void set_overlap(bool on) noexcept { overlap_ = on; }
+  bool overlap() const noexcept { return overlap_; }
+  /// Frames between window starts: the window, or half of it (a multiple of downsample) with overlap.
+  index_t hop() const noexcept {
+    const index_t w = window(), ds = tok_.config().downsample;
+    return overlap_ ? std::max(ds, w / 2 / ds * ds) : w;
+  }
+
   /// First frames of the windows covering T frames.
   std::vector<index_t> window_starts(index_t frames) const {
-    const index_t w = window();
+    const index_t w = window(), h = hop();
     std::vector<index_t> s;
     if (frames <= w) return {0};
-    for (index_t t = 0; t + w <= frames; t += w) s.push_back(t);
+    for (index_t t = 0; t + w <= frames; t += h) s.push_back(t);
     if (s.back() + w < frames) s.push_back(frames - w);
     return s;
   }
@@ -56,6 +70,13 @@ class ClipCodec {
     if (clip.frames() < 1) throw error("samor::model::ClipCodec::encode: " + clip.source + " has no frames");
     ClipCodes out;
     out.frames = clip.frames();
+    if (overlap_) {  // windows on whole steps (the last frames repeated to fill one), one code a step
+      const index_t ds = tok_.config().downsample, S = (clip.frames() + ds - 1) / ds;
+      out.starts = window_starts(S * ds);
+      out.codes = encode_windows(normalize(windows_of(clip.features, out.starts), stats_), clip);
+      align_to_steps(out.codes, out.starts, S);
+      return out;
+    }
     out.starts = window_starts(clip.frames());
     const auto x = normalize(windows_of(clip.features, out.starts), stats_);  // (W, window, J, 13)
     out.codes = encode_windows(x, clip);
@@ -134,9 +155,16 @@ class ClipCodec {
   /// through another rig.
   Tensor<float, dynamic_shape<3>> round_trip(const data::MotionClip& source, const data::MotionClip& via) {
     const ClipCodes a = encode(source);
-    const auto on_via = decode_windows(a.codes, via, &source);  // normalized (W, window, Jv, 13)
+    auto on_via = decode_windows(a.codes, via, &source);  // normalized (W, window, Jv, 13)
     ClipCodes b = a;
-    b.codes = encode_windows(on_via, via);
+    if (overlap_) {  // one motion on `via` (the windows blended), encoded as any clip is
+      const index_t ds = tok_.config().downsample, S = (a.frames + ds - 1) / ds;
+      on_via = windows_of(stitch(on_via, a.starts, S * ds), a.starts);
+      b.codes = encode_windows(on_via, via);
+      align_to_steps(b.codes, b.starts, S);
+    } else {
+      b.codes = encode_windows(on_via, via);
+    }
     return decode(b, source, &via);
   }
 
@@ -147,7 +175,8 @@ class ClipCodec {
     if (tok_.config().per_joint_tokens()) throw error("samor::model::ClipCodec::compose: needs part tokens");
     // Both over their common length, so the windows line up.
     const index_t frames = std::min(a.frames(), b.frames());
-    const auto starts = window_starts(frames);
+    const index_t ds = tok_.config().downsample;
+    const auto starts = window_starts(overlap_ ? (frames + ds - 1) / ds * ds : frames);  // whole steps with overlap
     ClipCodes ca = encode_prefix(a, frames, starts), cb = encode_prefix(b, frames, starts);
     const auto e = ca.codes.extents();
     for (index_t w = 0; w < e[0]; ++w)
@@ -182,19 +211,19 @@ class ClipCodec {
   }
 
   /// Decodes a code sequence (S, tokens, Q) on `target` -> denormalized features (S downsample,
-  /// Jt, 13): cut into windows of the model's length (the last one shifted, a short sequence
-  /// padded with its last step), decoded, stitched.
+  /// Jt, 13): cut into windows of the model's length, overlapping as window_starts does (the
+  /// last one shifted, a short sequence padded with its last step), decoded, stitched.
   /// `source`: the clip the codes came from (needed by per-joint tokens).
   Tensor<float, dynamic_shape<3>> decode_sequence(const Tensor<index_t, dynamic_shape<3>>& seq, const data::MotionClip& target,
                                                   const data::MotionClip* source = nullptr) {
     if (seq.extents()[0] < 1) throw error("samor::model::ClipCodec::decode_sequence: no steps to decode");
     const index_t ds = tok_.config().downsample, S = seq.extents()[0], tokens = seq.extents()[1], Q = seq.extents()[2];
-    const index_t w = window_steps();
+    const index_t w = window_steps(), h = hop() / ds;
     std::vector<index_t> starts;  // in steps
     if (S <= w) {
       starts = {0};
     } else {
-      for (index_t t = 0; t + w <= S; t += w) starts.push_back(t);
+      for (index_t t = 0; t + w <= S; t += h) starts.push_back(t);
       if (starts.back() + w < S) starts.push_back(S - w);
     }
     const index_t per = tokens * Q;
@@ -220,11 +249,28 @@ class ClipCodec {
     return out;
   }
 
-  /// Inverse of windows_of: each frame from the last window that holds it -> (frames, J, 13).
+  /// Inverse of windows_of -> (frames, J, 13): each frame from the last window that holds it;
+  /// with overlap, the windows' frames blended, frame t of a window weighted min(t + 1, window - t).
   Tensor<float, dynamic_shape<3>> stitch(const Tensor<float, dynamic_shape<4>>& win, const std::vector<index_t>& starts,
                                          index_t frames) const {
     const index_t w = win.extents()[1], J = win.extents()[2];
     Tensor<float, dynamic_shape<3>> out({frames, J, feature_dim});
+    if (overlap_) {
+      const index_t row = J * feature_dim;
+      std::vector<double> sum(static_cast<std::size_t>(frames * row), 0.0), weight(static_cast<std::size_t>(frames), 0.0);
+      for (std::size_t i = 0; i < starts.size(); ++i)
+        for (index_t t = 0; t < w && starts[i] + t < frames; ++t) {
+          const double wt = static_cast<double>(std::min(t + 1, w - t));
+          const float* src = win.data() + (static_cast<index_t>(i) * w + t) * row;
+          double* dst = sum.data() + (starts[i] + t) * row;
+          for (index_t k = 0; k < row; ++k) dst[k] += wt * src[k];
+          weight[static_cast<std::size_t>(starts[i] + t)] += wt;
+        }
+      for (index_t f = 0; f < frames; ++f)
+        for (index_t k = 0; k < row; ++k)
+          out.data()[f * row + k] = static_cast<float>(sum[static_cast<std::size_t>(f * row + k)] / weight[static_cast<std::size_t>(f)]);
+      return out;
+    }
     for (std::size_t i = 0; i < starts.size(); ++i)
       for (index_t t = 0; t < w && starts[i] + t < frames; ++t)
         std::copy_n(win.data() + (static_cast<index_t>(i) * w + t) * J * feature_dim, J * feature_dim,
@@ -244,18 +290,34 @@ class ClipCodec {
     }
   }
   // Window codes (W, T', tokens, Q) at frame starts -> (S, tokens, Q), each step from the last
-  // window that holds it.
+  // window that holds it; with overlap, from the window it sits most centrally in (the later one
+  // on a tie).
   Tensor<index_t, dynamic_shape<3>> stitch_steps(const Tensor<index_t, dynamic_shape<4>>& codes, const std::vector<index_t>& starts,
                                                  index_t S) const {
     const auto e = codes.extents();
     const index_t ds = tok_.config().downsample, per = e[2] * e[3];
     Tensor<index_t, dynamic_shape<3>> out({S, e[2], e[3]});
+    std::vector<index_t> best(static_cast<std::size_t>(S), -1);  // the centrality of the window each step came from
     for (std::size_t i = 0; i < starts.size(); ++i) {
       const index_t s0 = starts[i] / ds;
-      for (index_t t = 0; t < e[1] && s0 + t < S; ++t)
+      for (index_t t = 0; t < e[1] && s0 + t < S; ++t) {
+        const index_t central = overlap_ ? std::min(t, e[1] - 1 - t) : 0;
+        if (central < best[static_cast<std::size_t>(s0 + t)]) continue;
+        best[static_cast<std::size_t>(s0 + t)] = central;
         std::copy_n(codes.data() + (static_cast<index_t>(i) * e[1] + t) * per, per, out.data() + (s0 + t) * per);
+      }
     }
     return out;
+  }
+  // Overlapping windows' codes (W, T', tokens, Q) made one code a step: each window's steps
+  // rewritten from stitch_steps, so that a step decodes from the same code in every window.
+  void align_to_steps(Tensor<index_t, dynamic_shape<4>>& codes, const std::vector<index_t>& starts, index_t S) const {
+    const auto seq = stitch_steps(codes, starts, S);  // (S, tokens, Q)
+    const auto e = codes.extents();
+    const index_t ds = tok_.config().downsample, per = e[2] * e[3];
+    for (std::size_t i = 0; i < starts.size(); ++i)
+      for (index_t t = 0; t < e[1]; ++t)
+        std::copy_n(seq.data() + std::min(starts[i] / ds + t, S - 1) * per, per, codes.data() + (static_cast<index_t>(i) * e[1] + t) * per);
   }
   // Codes (S, tokens, Q) of the clip's first S downsample frames (frames past its end repeat
   // the last one).
@@ -274,6 +336,7 @@ class ClipCodec {
     out.starts = starts;
     const Tensor<float, dynamic_shape<3>> prefix = slice(c.features, 0, 0, frames).eval();
     out.codes = encode_windows(normalize(windows_of(prefix, starts), stats_), c);
+    if (overlap_) align_to_steps(out.codes, starts, (frames + tok_.config().downsample - 1) / tok_.config().downsample);
     return out;
   }
   template <class E>
@@ -294,6 +357,7 @@ class ClipCodec {
   PartTokenizer<T>& tok_;
   data::FeatureStats stats_;
   index_t chunk_;
+  bool overlap_ = true;
 };
 
 // The float instantiation comes from the compiled part where SAMOR_COMPILED is defined (core/compiled.hpp).
