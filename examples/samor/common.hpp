@@ -123,6 +123,24 @@ inline int max_threads() { return std::max(64, 4 * static_cast<int>(std::thread:
 struct ComputeOptions {
   int threads = 0;        // 0: all cores
   std::string precision;  // empty: fp32, or a resumed run's own
+  int replicas = 0;       // training: data-parallel replicas on threads (0: one a thread; 1: kernels on the threads)
+
+  // How many replicas a training command runs (training/thread_replicas.hpp): --replicas, or by
+  // default one a thread (at most one a batch item), each on one thread; 1 in an MPI job, whose
+  // processes are the replicas.
+  int replicas_for(const std::string& command, Collective& world, long long batch) const {
+    if (world.size() > 1) {
+      if (replicas > 1)
+        throw error(command + ": --replicas " + std::to_string(replicas) + " in an MPI job of " + std::to_string(world.size()) +
+                    " processes: the processes are the replicas (leave --replicas out)");
+      return 1;
+    }
+    if (replicas > batch)
+      throw error(command + ": --replicas " + std::to_string(replicas) + " is more than the batch of " + std::to_string(batch) +
+                  " (each replica trains a share of every batch)");
+    if (replicas > 0) return replicas;
+    return static_cast<int>(std::min<long long>(num_threads(), batch));
+  }
 
   // Sets the thread count and the precision (empty: `fallback`), saying on stderr when bf16 was
   // asked for on a CPU without AVX512-BF16 (the products then stay fp32).
@@ -158,6 +176,15 @@ inline void add_compute_options(CLI::App* a, ComputeOptions& c) {
                 "Precision of the matrix products: fp32 (the default; a resumed run: its own) or bf16 (bfloat16 inputs, float "
                 "sums, float weights and everything else; through AVX512-BF16 where the CPU has it, fp32 elsewhere)")
       ->check(CLI::IsMember({"fp32", "bf16"}));
+}
+// The training commands' --replicas.
+inline void add_replicas_option(CLI::App* a, ComputeOptions& c) {
+  a->add_option("--replicas", c.replicas,
+                "Data-parallel replicas on the threads of this process, each training its share of every batch on one "
+                "thread (default: one a thread, --threads or all cores; 1: one replica whose matrix products and other "
+                "kernels are split over the threads, as before 2026-12-25). The gradients are summed over the replicas, "
+                "which stay identical; results depend on the count as on an MPI job's size")
+      ->check(CLI::Range(1, 4096));
 }
 inline void add_lenient_flag(CLI::App* a, bool& lenient) { a->add_flag("--lenient", lenient, kLenientHelp); }
 // How the model commands write decoded motion (DecodeOptions), from their flags.
@@ -386,11 +413,16 @@ inline std::string progress_bar(double fraction, int width = 24) {
 // What a `train` command says about its data-parallel job: at the start (more than one process),
 // and on resuming a checkpoint that a job of another size wrote (`written_by`: its metadata value,
 // empty where it has none). items: "windows" or "clips".
-inline void describe_job(const std::string& command, Collective& world, long long batch, const char* items) {
-  if (world.size() > 1)
+// `job`: the processes of an MPI job, or the replicas on this process's threads (`threads`).
+inline void describe_job(const std::string& command, Collective& job, long long batch, const char* items, bool threads = false) {
+  if (job.size() == 1) return;
+  const long long least = batch / job.size(), most = least + (batch % job.size() ? 1 : 0);
+  if (threads)
+    std::fprintf(stderr, "%s: data-parallel over %d replicas, one thread each: each batch of %lld %s split %lld or %lld per replica\n",
+                 command.c_str(), job.size(), batch, items, least, most);
+  else
     std::fprintf(stderr, "%s: data-parallel over %d processes, %d threads each: each batch of %lld %s split %lld or %lld per process\n",
-                 command.c_str(), world.size(), num_threads(), batch, items, batch / world.size(),
-                 batch / world.size() + (batch % world.size() ? 1 : 0));
+                 command.c_str(), job.size(), num_threads(), batch, items, least, most);
 }
 inline void note_other_job_size(const std::string& command, const std::string& written_by, Collective& world, long long batch,
                                 const char* items) {

@@ -126,22 +126,40 @@ int cmd_train(GeneratorCommands& c) {
           throw error("samor train-generator: " + c.text_table + " has no vector for the caption '" + cc.caption + "' (" + cc.source + ")");
 
   const long long planned = c.run.planned_steps(ckpt, "generator", "samor train-generator", 5);
-  auto trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(gd), c.run.seed, planned);
-  c.run.plan_time(*trainer, planned);
+  // Replica r's trainer; every replica alike (replica 0 says what it does).
+  auto make_trainer = [&](int r, model::GeneratorData data) {
+    auto trainer = std::make_unique<model::GeneratorTrainer>(cfg, std::move(data), c.run.seed, planned);
+    c.run.plan_time(*trainer, planned);
+    if (c.run.resume) {
+      trainer->resume(ckpt);
+      if (r == 0)
+        std::fprintf(stderr, "samor train-generator: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(),
+                     trainer->steps(), fmt_time(trainer->trained_seconds()).c_str());
+    }
+    return trainer;
+  };
+  const int replicas = c.compute.replicas_for("samor train-generator", world, cfg.batch);
+  std::unique_ptr<model::GeneratorTrainer> single;
+  std::unique_ptr<model::ThreadReplicas<model::GeneratorTrainer>> threaded;
+  if (replicas > 1) {
+    threaded = std::make_unique<model::ThreadReplicas<model::GeneratorTrainer>>(
+        replicas, [&](int r) { return make_trainer(r, r + 1 < replicas ? model::GeneratorData(gd) : std::move(gd)); });
+  } else {
+    single = make_trainer(0, std::move(gd));
+    single->distribute(world);
+  }
+  model::GeneratorTrainer& trainer = threaded ? threaded->primary() : *single;
   if (c.run.resume) {
     const auto f = io::SafetensorsFile::open(ckpt);
-    trainer->resume(ckpt);
-    std::fprintf(stderr, "samor train-generator: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(),
-                 trainer->steps(), fmt_time(trainer->trained_seconds()).c_str());
     const auto written_by = f.metadata().find("generator.processes");
-    note_other_job_size("samor train-generator", written_by == f.metadata().end() ? std::string() : written_by->second, world, cfg.batch, "clips");
+    note_other_job_size("samor train-generator", written_by == f.metadata().end() ? std::string() : written_by->second,
+                        trainer.job(), cfg.batch, "clips");
   }
-  trainer->distribute(world);
   if (writer) io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "samor train-generator: config %s, %lld parameters, %zu training clips, %zu validation clips\n",
-               cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
-               trainer->data().train.size(), trainer->data().validation.size());
-  describe_job("samor train-generator", world, cfg.batch, "clips");
+               cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer.model())),
+               trainer.data().train.size(), trainer.data().validation.size());
+  describe_job("samor train-generator", trainer.job(), cfg.batch, "clips", replicas > 1);
   std::map<std::string, std::string> meta{{"generator.tokenizer", tok_path.string()},
                                           {"generator.tokenizer_id", model::tokenizer_identity(tok_path)}};
   if (!c.text_table.empty()) meta["generator.text_table"] = fs::absolute(c.text_table).string();
@@ -149,13 +167,14 @@ int cmd_train(GeneratorCommands& c) {
   CsvLog log{run / "log.csv", {}, "step,lr,total,base,residual,contrastive,base_accuracy,residual_accuracy,grad_norm,seconds,reduce_seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,clips,total,base,residual,base_accuracy,residual_accuracy"};
   if (c.run.resume) {
-    log.load(trainer->steps());
-    vlog.load(trainer->steps());
+    log.load(trainer.steps());
+    vlog.load(trainer.steps());
   }
-  const long long first = trainer->steps();
+  const long long first = trainer.steps();
   const TrainLoop loop = c.run.loop("samor train-generator");
-  const double took = run_train_loop(
-      loop, world, *trainer, log, vlog,
+  auto train_with = [&](auto& driver) {
+    return run_train_loop(
+      loop, world, driver, log, vlog,
       [&](const model::GeneratorStepLog& s) {
         return std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.base, 6) + "," +
                fmt(s.residual, 6) + "," + fmt(s.contrastive, 6) + "," + fmt(s.base_accuracy, 4) + "," +
@@ -166,7 +185,7 @@ int cmd_train(GeneratorCommands& c) {
                fmt(s.residual) + " (acc " + fmt(s.residual_accuracy, 3) + ") nce " + fmt(s.contrastive, 3);
       },
       [&] {
-        const auto v = trainer->validate();
+        const auto v = driver.validate();
         vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.clips) + "," + fmt(v.total, 6) + "," + fmt(v.base, 6) +
                             "," + fmt(v.residual, 6) + "," + fmt(v.base_accuracy, 6) + "," + fmt(v.residual_accuracy, 6));
         std::fprintf(stderr, "%svalidation at step %lld: base CE %.4f (accuracy %.3f), residual CE %.4f (accuracy %.3f) over %lld clips\n",
@@ -176,11 +195,13 @@ int cmd_train(GeneratorCommands& c) {
       [&] {
         log.save();
         vlog.save();
-        trainer->save(ckpt, meta);
+        trainer.save(ckpt, meta);
         write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train base cross-entropy", "validation base cross-entropy");
       });
+  };
+  const double took = threaded ? train_with(*threaded) : train_with(*single);
   if (!writer) return 0;
-  std::printf("trained %lld steps in %s; generator: %s; logs: %s, %s, %s\n", trainer->steps() - first, fmt_time(took).c_str(),
+  std::printf("trained %lld steps in %s; generator: %s; logs: %s, %s, %s\n", trainer.steps() - first, fmt_time(took).c_str(),
               ckpt.string().c_str(), (run / "log.csv").string().c_str(), (run / "validation.csv").string().c_str(),
               (run / "loss.png").string().c_str());
   return 0;
@@ -633,6 +654,7 @@ std::shared_ptr<GeneratorCommands> add_generator_commands(CLI::App& app) {
   t->add_option("--text-embeddings", c->text_table,
                 "Precomputed sentence vectors (safetensors: 'embeddings' (N, E), metadata 'captions') instead of the built-in encoder");
   add_compute_options(t, c->compute);
+  add_replicas_option(t, c->compute);
   add_lenient_flag(t, c->clips.lenient);
 
   auto* g = c->generate = app.add_subcommand("generate", "Text to motion on any rig: a clip of TARGET's skeleton doing TEXT");

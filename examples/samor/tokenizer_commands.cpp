@@ -129,72 +129,94 @@ int cmd_train(ModelCommands& c) {
                td.train.size(), td.validation.size(), clips.validation_characters);
 
   const long long planned = c.run.planned_steps(ckpt, "tokenizer", "samor train", 10);
-  auto trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(td), c.run.seed, planned);
-  c.run.plan_time(*trainer, planned);
-  if (c.padding_groups > 0) trainer->model().set_padding_groups(c.padding_groups);
-  if (c.run.resume) {
-    if (!c.init_from.empty())
-      std::fprintf(stderr, "samor train: --resume continues the run's own weights; --init-from is not read again\n");
-    const auto f = io::SafetensorsFile::open(ckpt);
-    trainer->resume(ckpt);
-    std::fprintf(stderr, "samor train: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(), trainer->steps(),
-                 fmt_time(trainer->trained_seconds()).c_str());
-    // The checkpoint holds one replica and the step's generators, which every process shares:
-    // it resumes on any number of processes (the batch stays the whole job's).
-    const auto written_by = f.metadata().find("tokenizer.processes");
-    note_other_job_size("samor train", written_by == f.metadata().end() ? std::string() : written_by->second, world, cfg.batch, "windows");
-  } else if (!c.init_from.empty()) {
-    const fs::path from = model_file_of(c.init_from);
-    trainer->initialize_from(from);
-    std::fprintf(stderr, "samor train: fine-tuning %s (its weights, codebooks and normalization; a fresh optimizer)\n",
-                 from.string().c_str());
+  // Replica r's trainer; every replica alike (replica 0 says what it does).
+  auto make_trainer = [&](int r, model::TrainingData data) {
+    auto trainer = std::make_unique<model::TokenizerTrainer>(cfg, std::move(data), c.run.seed, planned);
+    c.run.plan_time(*trainer, planned);
+    if (c.padding_groups > 0) trainer->model().set_padding_groups(c.padding_groups);
+    if (c.run.resume) {
+      if (!c.init_from.empty() && r == 0)
+        std::fprintf(stderr, "samor train: --resume continues the run's own weights; --init-from is not read again\n");
+      trainer->resume(ckpt);
+      if (r == 0)
+        std::fprintf(stderr, "samor train: resumed %s at step %lld (%s trained)\n", ckpt.string().c_str(), trainer->steps(),
+                     fmt_time(trainer->trained_seconds()).c_str());
+    } else if (!c.init_from.empty()) {
+      const fs::path from = model_file_of(c.init_from);
+      trainer->initialize_from(from);
+      if (r == 0)
+        std::fprintf(stderr, "samor train: fine-tuning %s (its weights, codebooks and normalization; a fresh optimizer)\n",
+                     from.string().c_str());
+    }
+    return trainer;
+  };
+  const int replicas = c.compute.replicas_for("samor train", world, cfg.batch);
+  std::unique_ptr<model::TokenizerTrainer> single;
+  std::unique_ptr<model::ThreadReplicas<model::TokenizerTrainer>> threaded;
+  if (replicas > 1) {
+    threaded = std::make_unique<model::ThreadReplicas<model::TokenizerTrainer>>(
+        replicas, [&](int r) { return make_trainer(r, r + 1 < replicas ? model::TrainingData(td) : std::move(td)); });
+  } else {
+    single = make_trainer(0, std::move(td));
+    single->distribute(world);
   }
-  trainer->distribute(world);
+  model::TokenizerTrainer& trainer = threaded ? threaded->primary() : *single;
+  if (c.run.resume) {
+    // The checkpoint holds one replica and the step's generators, which every process shares:
+    // it resumes on any number of processes or replicas (the batch stays the whole job's).
+    const auto f = io::SafetensorsFile::open(ckpt);
+    const auto written_by = f.metadata().find("tokenizer.processes");
+    note_other_job_size("samor train", written_by == f.metadata().end() ? std::string() : written_by->second,
+                        trainer.job(), cfg.batch, "windows");
+  }
   if (writer) io::write_file_atomically(run / "config.json", nlohmann::json::parse(model::to_json(cfg)).dump(2) + "\n");
   std::fprintf(stderr, "samor train: config %s, %lld parameters, %zu training windows, %zu validation windows\n",
-               cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer->model())),
-               trainer->train_windows(), trainer->validation_windows());
-  describe_job("samor train", world, cfg.batch, "windows");
+               cfg.name.c_str(), static_cast<long long>(nn::parameter_count<float>(trainer.model())),
+               trainer.train_windows(), trainer.validation_windows());
+  describe_job("samor train", trainer.job(), cfg.batch, "windows", replicas > 1);
 
   CsvLog log{run / "log.csv", {}, "step,lr,total,reconstruction,position,velocity,commitment,attention,decoder_attention,grad_norm,perplexity,usage,resets,active_layers,seconds,trajectory,reduce_seconds"};
   CsvLog vlog{run / "validation.csv", {}, "step,windows,total,reconstruction,nmpjpe,nmpjpe_global"};
   if (c.run.resume) {
-    log.load(trainer->steps());
-    vlog.load(trainer->steps());
+    log.load(trainer.steps());
+    vlog.load(trainer.steps());
   }
   const bool tty = isatty(fileno(stderr));
-  const long long first = trainer->steps();
+  const long long first = trainer.steps();
   const TrainLoop loop = c.run.loop("samor train");
-  const double took = run_train_loop(
-      loop, world, *trainer, log, vlog,
-      [&](const model::TokenizerStepLog& s) {
-        return std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.reconstruction, 6) + "," +
-               fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," + fmt(s.attention, 6) + "," +
-               fmt(s.decoder_attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," + fmt(s.usage, 4) + "," +
-               std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," + fmt(s.seconds, 4) + "," +
-               fmt(s.trajectory, 6) + "," + fmt(s.reduce_seconds, 5);
-      },
-      [&](const model::TokenizerStepLog& s) {
-        return "loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) + " att " +
-               fmt(s.attention, 3) + (cfg.decoder_attention_supervision > 0 ? " datt " + fmt(s.decoder_attention, 3) : std::string()) +
-               " commit " + fmt(s.commitment) + "  ppl " + fmt(s.perplexity, 1) + " use " + fmt(100 * s.usage, 1) + "%";
-      },
-      [&] {
-        const auto v = trainer->validate();
-        vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.windows) + "," + fmt(v.total, 6) + "," +
-                            fmt(v.reconstruction, 6) + "," + fmt(v.nmpjpe, 6) + "," + fmt(v.nmpjpe_global, 6));
-        std::fprintf(stderr, "%svalidation at step %lld: reconstruction %.4f, nMPJPE %.4f (global %.4f) over %lld windows\n",
-                     tty ? "\r\033[K" : "", v.step, v.reconstruction, v.nmpjpe, v.nmpjpe_global,
-                     static_cast<long long>(v.windows));
-      },
-      [&] {
-        log.save();
-        vlog.save();
-        trainer->save(ckpt);
-        write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train reconstruction", "validation reconstruction");
-      });
+  auto train_with = [&](auto& driver) {
+    return run_train_loop(
+        loop, world, driver, log, vlog,
+        [&](const model::TokenizerStepLog& s) {
+          return std::to_string(s.step) + "," + fmt(s.lr, 8) + "," + fmt(s.total, 6) + "," + fmt(s.reconstruction, 6) + "," +
+                 fmt(s.position, 6) + "," + fmt(s.velocity, 6) + "," + fmt(s.commitment, 6) + "," + fmt(s.attention, 6) + "," +
+                 fmt(s.decoder_attention, 6) + "," + fmt(s.grad_norm, 4) + "," + fmt(s.perplexity, 2) + "," + fmt(s.usage, 4) + "," +
+                 std::to_string(s.resets) + "," + std::to_string(s.active_layers) + "," + fmt(s.seconds, 4) + "," +
+                 fmt(s.trajectory, 6) + "," + fmt(s.reduce_seconds, 5);
+        },
+        [&](const model::TokenizerStepLog& s) {
+          return "loss " + fmt(s.total) + " rec " + fmt(s.reconstruction) + " pos " + fmt(s.position) + " att " +
+                 fmt(s.attention, 3) + (cfg.decoder_attention_supervision > 0 ? " datt " + fmt(s.decoder_attention, 3) : std::string()) +
+                 " commit " + fmt(s.commitment) + "  ppl " + fmt(s.perplexity, 1) + " use " + fmt(100 * s.usage, 1) + "%";
+        },
+        [&] {
+          const auto v = driver.validate();
+          vlog.rows.push_back(std::to_string(v.step) + "," + std::to_string(v.windows) + "," + fmt(v.total, 6) + "," +
+                              fmt(v.reconstruction, 6) + "," + fmt(v.nmpjpe, 6) + "," + fmt(v.nmpjpe_global, 6));
+          std::fprintf(stderr, "%svalidation at step %lld: reconstruction %.4f, nMPJPE %.4f (global %.4f) over %lld windows\n",
+                       tty ? "\r\033[K" : "", v.step, v.reconstruction, v.nmpjpe, v.nmpjpe_global,
+                       static_cast<long long>(v.windows));
+        },
+        [&] {
+          log.save();
+          vlog.save();
+          trainer.save(ckpt);
+          write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train reconstruction", "validation reconstruction");
+        });
+  };
+  const double took = threaded ? train_with(*threaded) : train_with(*single);
   if (!writer) return 0;
-  std::printf("trained %lld steps in %s; model: %s; logs: %s, %s, %s\n", trainer->steps() - first,
+  std::printf("trained %lld steps in %s; model: %s; logs: %s, %s, %s\n", trainer.steps() - first,
               fmt_time(took).c_str(), ckpt.string().c_str(), (run / "log.csv").string().c_str(),
               (run / "validation.csv").string().c_str(), (run / "loss.png").string().c_str());
   return 0;
@@ -456,6 +478,7 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_flag("--slot-prior", c->slot_prior,
               "Add the slot labels, log(label + 0.1), to the pooling and inverse-pooling attention logits");
   add_compute_options(t, c->compute);
+  add_replicas_option(t, c->compute);
   add_lenient_flag(t, c->clips.lenient);
 
   auto* e = c->eval = app.add_subcommand("eval", "Reconstruction and round-trip errors of BVH files through a trained model");

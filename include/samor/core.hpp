@@ -11,6 +11,7 @@
 #include <samor/core/threads.hpp>
 #include <samor/core/precision.hpp>
 #include <samor/core/collective.hpp>
+#include <samor/core/thread_job.hpp>
 #include <samor/core/simd.hpp>
 #include <samor/core/functors.hpp>
 #include <samor/core/expr.hpp>

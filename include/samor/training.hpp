@@ -10,3 +10,4 @@
 #include <samor/training/tokenizer_trainer.hpp>
 #include <samor/training/generator_trainer.hpp>
 #include <samor/training/evaluator_trainer.hpp>
+#include <samor/training/thread_replicas.hpp>

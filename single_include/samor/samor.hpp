@@ -500,6 +500,11 @@ class ThreadPool {
 
   int num_threads() const noexcept { return num_threads_; }
 
+  /// Whether this thread runs its kernels alone, as a process of one thread would (a
+  /// SerialKernels scope); num_threads() is 1 there.
+  static bool serial_here() noexcept { return serial_scope_; }
+  static void set_serial_here(bool on) noexcept { serial_scope_ = on; }
+
   void set_num_threads(int n) {
     if (n < 1) throw error("samor::set_num_threads: the thread count must be >= 1");
     std::lock_guard<std::mutex> run_lock(run_mutex_);
@@ -512,7 +517,7 @@ class ThreadPool {
   // runs on thread c % num_threads. Nested calls from inside a task run serially.
   void run(int chunks, const std::function<void(int)>& f) {
     if (chunks <= 0) return;
-    if (chunks == 1 || num_threads_ == 1 || in_task_) {
+    if (chunks == 1 || num_threads_ == 1 || in_task_ || serial_scope_) {
       for (int c = 0; c < chunks; ++c) f(c);
       return;
     }
@@ -623,15 +628,32 @@ class ThreadPool {
   static constexpr int spin_iterations = 2000;
   std::vector<std::exception_ptr> errors_;
   static inline thread_local bool in_task_ = false;
+  static inline thread_local bool serial_scope_ = false;
 };
 
 }  // namespace detail
 
 /// Number of threads samor's kernels use (default: hardware threads, or $SAMOR_NUM_THREADS).
-inline int num_threads() { return detail::ThreadPool::instance().num_threads(); }
+/// 1 on a thread under SerialKernels.
+inline int num_threads() { return detail::ThreadPool::serial_here() ? 1 : detail::ThreadPool::instance().num_threads(); }
 
 /// Sets the number of threads samor's kernels use (>= 1). Not to be called from inside a kernel.
 inline void set_num_threads(int n) { detail::ThreadPool::instance().set_num_threads(n); }
+
+/// While alive, samor's kernels called from this thread run on this thread alone, never on the
+/// pool, and num_threads() is 1 on it: the thread computes as a process of one thread does. For
+/// a thread that is itself one of several working side by side (the data-parallel replicas of
+/// training/thread_replicas.hpp).
+class SerialKernels {
+ public:
+  SerialKernels() noexcept : before_(detail::ThreadPool::serial_here()) { detail::ThreadPool::set_serial_here(true); }
+  ~SerialKernels() { detail::ThreadPool::set_serial_here(before_); }
+  SerialKernels(const SerialKernels&) = delete;
+  SerialKernels& operator=(const SerialKernels&) = delete;
+
+ private:
+  bool before_;
+};
 
 /// Splits [0, n) into at most num_threads() contiguous ranges of at least `grain`
 /// items and runs f(begin, end) on each, in parallel. The split depends only on
@@ -844,6 +866,167 @@ inline Collective& single_process() {
 
 }  // namespace samor
 // ---- end samor/core/collective.hpp ----
+// ---- begin samor/core/thread_job.hpp ----
+// A data-parallel job of N threads in one process: rank(r) is the Collective that thread r
+// trains through, as a process of an MPI job does through MpiCollective. Each collective is
+// a meeting of all N threads: every thread publishes its buffer, each sums (or takes the
+// maximum of) one slice of the elements over the ranks in rank order, then writes that slice
+// into every rank's buffer, so every thread receives the same bits.
+//
+//   samor::ThreadJob job(2);
+//   // on thread r (0 or 1), each with its own replica:
+//   trainer_r.distribute(job.rank(r));
+//
+// A thread that fails outside a collective calls abort(): the others, waiting in one or
+// arriving at the next, throw JobAborted instead of waiting for it forever.
+
+#include <algorithm>
+#include <atomic>
+#include <condition_variable>
+#include <cstddef>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <vector>
+
+
+namespace samor {
+
+/// Thrown in the threads of a ThreadJob that another thread of it abandoned.
+class JobAborted : public error {
+ public:
+  using error::error;
+};
+
+class ThreadJob {
+ public:
+  explicit ThreadJob(int threads) : size_(threads) {
+    if (threads < 1) throw error("samor::ThreadJob: a job needs at least one thread, not " + std::to_string(threads));
+    slots_.assign(static_cast<std::size_t>(threads), nullptr);
+    counts_.assign(static_cast<std::size_t>(threads), 0);
+    values_.assign(static_cast<std::size_t>(threads), 0);
+    for (int r = 0; r < threads; ++r) ranks_.push_back(std::make_unique<Rank>(*this, r));
+  }
+  ThreadJob(const ThreadJob&) = delete;
+  ThreadJob& operator=(const ThreadJob&) = delete;
+
+  int size() const noexcept { return size_; }
+  /// The Collective of thread r (0 .. size() - 1); valid as long as the job.
+  Collective& rank(int r) {
+    if (r < 0 || r >= size_) throw error("samor::ThreadJob::rank: " + std::to_string(r) + " is not in [0, " + std::to_string(size_) + ")");
+    return *ranks_[static_cast<std::size_t>(r)];
+  }
+  /// Wakes every thread waiting in a collective, and fails every later one, with JobAborted.
+  void abort() {
+    {
+      std::lock_guard<std::mutex> lk(mutex_);
+      aborted_.store(true, std::memory_order_release);
+    }
+    cv_.notify_all();
+  }
+  bool aborted() const noexcept { return aborted_.load(std::memory_order_acquire); }
+
+ private:
+  class Rank final : public Collective {
+   public:
+    Rank(ThreadJob& job, int rank) : job_(job), rank_(rank) {}
+    int rank() const noexcept override { return rank_; }
+    int size() const noexcept override { return job_.size_; }
+    void sum(float* data, std::size_t n) override { job_.reduce(rank_, data, n, partial_f_, [](float a, float b) { return a + b; }); }
+    void sum(double* data, std::size_t n) override { job_.reduce(rank_, data, n, partial_d_, [](double a, double b) { return a + b; }); }
+    void max(double* data, std::size_t n) override {
+      job_.reduce(rank_, data, n, partial_d_, [](double a, double b) { return std::max(a, b); });
+    }
+    std::vector<long long> all_gather(long long value) override { return job_.gather(rank_, value); }
+    using Collective::max;
+    using Collective::sum;
+
+   private:
+    ThreadJob& job_;
+    int rank_;
+    std::vector<float> partial_f_;  // this rank's slice of a sum on its way to every buffer
+    std::vector<double> partial_d_;
+  };
+
+  // Every thread of the job arrives before any leaves. Spins briefly first: the threads of a
+  // training step meet within microseconds of each other, and a sleep and a wake-up through
+  // the kernel cost tens of microseconds.
+  void meet() {
+    if (aborted()) throw JobAborted("samor::ThreadJob: another thread of the job failed");
+    const unsigned long long gen = generation_.load(std::memory_order_acquire);
+    if (arrived_.fetch_add(1, std::memory_order_acq_rel) + 1 == size_) {
+      arrived_.store(0, std::memory_order_relaxed);  // before the others can arrive at the next meeting
+      {
+        std::lock_guard<std::mutex> lk(mutex_);
+        generation_.store(gen + 1, std::memory_order_release);
+      }
+      cv_.notify_all();
+      return;
+    }
+    for (int i = 0; i < spin_iterations && generation_.load(std::memory_order_acquire) == gen && !aborted(); ++i) {
+#if defined(__x86_64__) || defined(__i386__)
+      __builtin_ia32_pause();
+#endif
+    }
+    if (generation_.load(std::memory_order_acquire) == gen) {
+      std::unique_lock<std::mutex> lk(mutex_);
+      cv_.wait(lk, [&] { return generation_.load(std::memory_order_acquire) != gen || aborted(); });
+    }
+    if (generation_.load(std::memory_order_acquire) == gen) throw JobAborted("samor::ThreadJob: another thread of the job failed");
+  }
+
+  // [begin, end) of the n elements that rank r combines.
+  std::pair<std::size_t, std::size_t> slice(int r, std::size_t n) const {
+    const auto p = static_cast<std::size_t>(size_), q = static_cast<std::size_t>(r);
+    return {n * q / p, n * (q + 1) / p};
+  }
+
+  template <class V, class Op>
+  void reduce(int r, V* data, std::size_t n, std::vector<V>& partial, Op op) {
+    if (size_ == 1) return;
+    slots_[static_cast<std::size_t>(r)] = data;
+    counts_[static_cast<std::size_t>(r)] = n;
+    meet();
+    for (int q = 0; q < size_; ++q)
+      if (counts_[static_cast<std::size_t>(q)] != n)  // every thread sees the same counts, so all throw
+        throw error("samor::ThreadJob: a collective of " + std::to_string(n) + " values on thread " + std::to_string(r) + " met one of " +
+                    std::to_string(counts_[static_cast<std::size_t>(q)]) + " on thread " + std::to_string(q));
+    const auto [b, e] = slice(r, n);
+    partial.resize(e - b);
+    for (std::size_t i = b; i < e; ++i) {
+      V acc = static_cast<const V*>(slots_[0])[i];
+      for (int q = 1; q < size_; ++q) acc = op(acc, static_cast<const V*>(slots_[static_cast<std::size_t>(q)])[i]);
+      partial[i - b] = acc;
+    }
+    meet();  // every slice is combined: no thread reads a buffer any more
+    for (int q = 0; q < size_; ++q) std::copy(partial.begin(), partial.end(), static_cast<V*>(slots_[static_cast<std::size_t>(q)]) + b);
+    meet();  // every buffer holds every slice
+  }
+
+  std::vector<long long> gather(int r, long long value) {
+    if (size_ == 1) return {value};
+    values_[static_cast<std::size_t>(r)] = value;
+    meet();
+    std::vector<long long> out = values_;
+    meet();  // all read before a next gather writes
+    return out;
+  }
+
+  static constexpr int spin_iterations = 4000;
+  int size_;
+  std::vector<void*> slots_;         // each rank's buffer in the collective under way
+  std::vector<std::size_t> counts_;  // and its length
+  std::vector<long long> values_;    // all_gather's values
+  std::vector<std::unique_ptr<Rank>> ranks_;
+  std::atomic<int> arrived_{0};
+  std::atomic<unsigned long long> generation_{0};
+  std::atomic<bool> aborted_{false};
+  std::mutex mutex_;
+  std::condition_variable cv_;
+};
+
+}  // namespace samor
+// ---- end samor/core/thread_job.hpp ----
 // ---- begin samor/core/simd.hpp ----
 // The SIMD vocabulary of the kernels, on top of xsimd. Only float and double are
 // vectorized; other element types take the scalar path. xsimd types never appear
@@ -23982,6 +24165,176 @@ SAMOR_EXTERN_TEMPLATE(class BasicEvaluatorTrainer<float>);
 
 }  // namespace samor::model
 // ---- end samor/training/evaluator_trainer.hpp ----
+// ---- begin samor/training/thread_replicas.hpp ----
+// Data-parallel training on the threads of one process: N replicas of a trainer (each built
+// from the same configuration, data and seed), replica r distributed over rank r of a
+// ThreadJob and stepped on a thread of its own, every kernel of it on that thread alone
+// (SerialKernels). It is the MPI job of N processes of one thread each (the trainers'
+// distribute), without MPI: each replica works on its share of every batch, the gradients and
+// the quantizer's statistics are summed over the replicas, and all take the same step. At the
+// training step's small shapes this beats one replica whose kernels are split over the
+// threads (fewer, larger pieces of work per thread and no hand-off per operation;
+// bench/RESULTS.md).
+//
+//   samor::model::ThreadReplicas<TokenizerTrainer> replicas(2, [&](int) {
+//     return std::make_unique<TokenizerTrainer>(cfg, data, seed, steps); });
+//   while (replicas.steps() < steps) auto log = replicas.step();   // replica 0's log
+//   replicas.primary().save("run/checkpoint.safetensors");
+//
+// A replica that throws aborts the job (the others leave their collectives) and the first
+// error that is not that abort is rethrown by the call; the replicas are then out of step.
+
+#include <condition_variable>
+#include <exception>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <thread>
+#include <utility>
+#include <vector>
+
+
+namespace samor::model {
+
+template <class Trainer>
+class ThreadReplicas {
+ public:
+  /// `make(r)` returns replica r's trainer (std::unique_ptr<Trainer>), built alike for every r.
+  template <class Make>
+  ThreadReplicas(int replicas, Make&& make) : job_(replicas) {
+    for (int r = 0; r < replicas; ++r) {
+      trainers_.push_back(make(r));
+      if (!trainers_.back()) throw error("samor::model::ThreadReplicas: the factory returned no trainer for replica " + std::to_string(r));
+      trainers_.back()->distribute(job_.rank(r));
+    }
+    errors_.resize(static_cast<std::size_t>(replicas));
+    for (int r = 1; r < replicas; ++r) workers_.emplace_back([this, r] { work(r); });
+  }
+  ThreadReplicas(const ThreadReplicas&) = delete;
+  ThreadReplicas& operator=(const ThreadReplicas&) = delete;
+  ~ThreadReplicas() {
+    {
+      std::lock_guard<std::mutex> lk(mutex_);
+      stopping_ = true;
+    }
+    start_.notify_all();
+    for (auto& w : workers_) w.join();
+  }
+
+  int size() const noexcept { return job_.size(); }
+  /// Replica 0: what logs, saves and is read.
+  Trainer& primary() noexcept { return *trainers_.front(); }
+  const Trainer& primary() const noexcept { return *trainers_.front(); }
+  Trainer& replica(int r) { return *trainers_.at(static_cast<std::size_t>(r)); }
+
+  /// f(trainer, r) on every replica at once, replica 0 on the calling thread; returns when
+  /// all have finished. Every collective of a replica must be called by all of them in f.
+  void each(const std::function<void(Trainer&, int)>& f) {
+    {
+      std::lock_guard<std::mutex> lk(mutex_);
+      task_ = &f;
+      pending_ = size() - 1;
+      ++generation_;
+      for (auto& e : errors_) e = nullptr;
+    }
+    start_.notify_all();
+    {
+      SerialKernels alone;  // replica 0's kernels on this thread, as the others' on theirs
+      run(0, f);
+    }
+    {
+      std::unique_lock<std::mutex> lk(mutex_);
+      done_.wait(lk, [&] { return pending_ == 0; });
+      task_ = nullptr;
+    }
+    std::exception_ptr first, aborted;
+    for (const auto& e : errors_) {
+      if (!e) continue;
+      try {
+        std::rethrow_exception(e);
+      } catch (const JobAborted&) {
+        if (!aborted) aborted = e;
+      } catch (...) {
+        if (!first) first = e;
+      }
+    }
+    if (first) std::rethrow_exception(first);
+    if (aborted) std::rethrow_exception(aborted);
+  }
+
+  /// One step of every replica (each its share of the batch); replica 0's log.
+  auto step() {
+    decltype(primary().step()) out{};
+    each([&](Trainer& t, int r) {
+      auto s = t.step();
+      if (r == 0) out = std::move(s);
+    });
+    return out;
+  }
+  /// Validation split over the replicas; replica 0's result (the job's means).
+  template <class... A>
+  auto validate(A... args) {
+    decltype(primary().validate(args...)) out{};
+    each([&](Trainer& t, int r) {
+      auto v = t.validate(args...);
+      if (r == 0) out = std::move(v);
+    });
+    return out;
+  }
+  /// Throws where a replica differs from replica 0 (parameters, buffers, step).
+  void check_replicas() {
+    each([](Trainer& t, int) { t.check_replicas(); });
+  }
+  long long steps() const noexcept { return primary().steps(); }
+  double trained_seconds() const noexcept { return primary().trained_seconds(); }
+  void set_trained_seconds(double s) {
+    for (auto& t : trainers_) t->set_trained_seconds(s);
+  }
+
+ private:
+  void run(int r, const std::function<void(Trainer&, int)>& f) {
+    try {
+      f(*trainers_[static_cast<std::size_t>(r)], r);
+    } catch (...) {
+      errors_[static_cast<std::size_t>(r)] = std::current_exception();
+      job_.abort();
+    }
+  }
+  void work(int r) {
+    SerialKernels alone;  // this replica's kernels on this thread
+    unsigned long long seen = 0;
+    for (;;) {
+      const std::function<void(Trainer&, int)>* task = nullptr;
+      {
+        std::unique_lock<std::mutex> lk(mutex_);
+        start_.wait(lk, [&] { return stopping_ || generation_ != seen; });
+        if (stopping_) return;
+        seen = generation_;
+        task = task_;
+      }
+      run(r, *task);
+      {
+        std::lock_guard<std::mutex> lk(mutex_);
+        --pending_;
+      }
+      done_.notify_one();
+    }
+  }
+
+  ThreadJob job_;
+  std::vector<std::unique_ptr<Trainer>> trainers_;
+  std::vector<std::thread> workers_;
+  std::vector<std::exception_ptr> errors_;
+  std::mutex mutex_;
+  std::condition_variable start_, done_;
+  const std::function<void(Trainer&, int)>* task_ = nullptr;
+  int pending_ = 0;
+  unsigned long long generation_ = 0;
+  bool stopping_ = false;
+};
+
+}  // namespace samor::model
+// ---- end samor/training/thread_replicas.hpp ----
 // ---- end samor/training.hpp ----
 // ---- end samor/model.hpp ----
 // ---- begin samor/api.hpp ----

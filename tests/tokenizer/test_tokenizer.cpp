@@ -674,6 +674,58 @@ TEST_CASE("trainer: a data-parallel job of 3 processes trains as one process wit
   CHECK_THROWS_WITH(t.distribute(big.member(0)), Catch::Contains("8 processes for a batch of 7 windows"));
 }
 
+TEST_CASE("trainer: replicas on the threads of one process train as the job of processes does", "[tokenizer]") {
+  // ThreadReplicas (what `samor train` runs by default on several threads): the same steps,
+  // bit for bit, as 3 trainers distributed over a job of 3 by hand, whatever the pool's size.
+  auto cfg = model::TokenizerConfig::named("tiny");
+  cfg.batch = 7;
+  cfg.root_augmentation = 0.5;
+  cfg.name_dropout = 0.3;
+  const auto d = tiny_data(30, 13);
+  constexpr int steps = 4, N = 3;
+  const int threads_before = num_threads();
+  set_num_threads(1);
+  test::ThreadJob job(N);
+  std::vector<model::TokenizerStepLog> by_hand;
+  model::TokenizerValidationLog by_hand_val;
+  const auto failures = job.run([&](Collective& member, int r) {
+    model::TokenizerTrainer t(cfg, d, 9, steps);
+    t.distribute(member);
+    for (int i = 0; i < steps; ++i) {
+      const auto s = t.step();
+      if (r == 0) by_hand.push_back(s);
+    }
+    const auto v = t.validate(20);
+    if (r == 0) by_hand_val = v;
+  });
+  for (const auto& f : failures) CHECK(f.empty());
+  set_num_threads(2);  // the pool has threads; the replicas use none of them
+  {
+    model::ThreadReplicas<model::TokenizerTrainer> replicas(N, [&](int) { return std::make_unique<model::TokenizerTrainer>(cfg, d, 9, steps); });
+    REQUIRE(replicas.size() == N);
+    CHECK(replicas.primary().job().size() == N);
+    for (int i = 0; i < steps; ++i) {
+      const auto s = replicas.step();
+      const auto& e = by_hand[static_cast<std::size_t>(i)];
+      INFO("step " << i + 1);
+      CHECK(s.step == i + 1);
+      CHECK(s.total == e.total);
+      CHECK(s.reconstruction == e.reconstruction);
+      CHECK(s.grad_norm == e.grad_norm);
+      CHECK(s.perplexity == e.perplexity);
+    }
+    CHECK(replicas.steps() == steps);
+    const auto v = replicas.validate(20);
+    CHECK(v.nmpjpe == by_hand_val.nmpjpe);
+    CHECK(v.total == by_hand_val.total);
+    replicas.check_replicas();
+    for (int r = 1; r < N; ++r) CHECK(replicas.replica(r).replica_hash() == replicas.primary().replica_hash());
+    replicas.set_trained_seconds(12.5);
+    CHECK(replicas.replica(2).trained_seconds() == 12.5);
+  }
+  set_num_threads(threads_before);
+}
+
 TEST_CASE("trainer: a short run on the zoo cuts the reconstruction error by a clear factor", "[tokenizer][long]") {
   auto cfg = model::TokenizerConfig::named("tiny");
   const auto d = tiny_data(60, 3);

@@ -33,6 +33,11 @@ class ThreadPool {
 
   int num_threads() const noexcept { return num_threads_; }
 
+  /// Whether this thread runs its kernels alone, as a process of one thread would (a
+  /// SerialKernels scope); num_threads() is 1 there.
+  static bool serial_here() noexcept { return serial_scope_; }
+  static void set_serial_here(bool on) noexcept { serial_scope_ = on; }
+
   void set_num_threads(int n) {
     if (n < 1) throw error("samor::set_num_threads: the thread count must be >= 1");
     std::lock_guard<std::mutex> run_lock(run_mutex_);
@@ -45,7 +50,7 @@ class ThreadPool {
   // runs on thread c % num_threads. Nested calls from inside a task run serially.
   void run(int chunks, const std::function<void(int)>& f) {
     if (chunks <= 0) return;
-    if (chunks == 1 || num_threads_ == 1 || in_task_) {
+    if (chunks == 1 || num_threads_ == 1 || in_task_ || serial_scope_) {
       for (int c = 0; c < chunks; ++c) f(c);
       return;
     }
@@ -156,15 +161,32 @@ class ThreadPool {
   static constexpr int spin_iterations = 2000;
   std::vector<std::exception_ptr> errors_;
   static inline thread_local bool in_task_ = false;
+  static inline thread_local bool serial_scope_ = false;
 };
 
 }  // namespace detail
 
 /// Number of threads samor's kernels use (default: hardware threads, or $SAMOR_NUM_THREADS).
-inline int num_threads() { return detail::ThreadPool::instance().num_threads(); }
+/// 1 on a thread under SerialKernels.
+inline int num_threads() { return detail::ThreadPool::serial_here() ? 1 : detail::ThreadPool::instance().num_threads(); }
 
 /// Sets the number of threads samor's kernels use (>= 1). Not to be called from inside a kernel.
 inline void set_num_threads(int n) { detail::ThreadPool::instance().set_num_threads(n); }
+
+/// While alive, samor's kernels called from this thread run on this thread alone, never on the
+/// pool, and num_threads() is 1 on it: the thread computes as a process of one thread does. For
+/// a thread that is itself one of several working side by side (the data-parallel replicas of
+/// training/thread_replicas.hpp).
+class SerialKernels {
+ public:
+  SerialKernels() noexcept : before_(detail::ThreadPool::serial_here()) { detail::ThreadPool::set_serial_here(true); }
+  ~SerialKernels() { detail::ThreadPool::set_serial_here(before_); }
+  SerialKernels(const SerialKernels&) = delete;
+  SerialKernels& operator=(const SerialKernels&) = delete;
+
+ private:
+  bool before_;
+};
 
 /// Splits [0, n) into at most num_threads() contiguous ranges of at least `grain`
 /// items and runs f(begin, end) on each, in parallel. The split depends only on
