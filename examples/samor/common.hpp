@@ -413,6 +413,32 @@ inline std::string progress_bar(double fraction, int width = 24) {
 // What a `train` command says about its data-parallel job: at the start (more than one process),
 // and on resuming a checkpoint that a job of another size wrote (`written_by`: its metadata value,
 // empty where it has none). items: "windows" or "clips".
+// A training command's trainer: `replicas` of it on this process's threads (ThreadReplicas,
+// built by make(r, data) from copies of `data`, the last one moved), or one trainer distributed
+// over `world` (a process of one, or one process of an MPI job). train(driver) runs the loop on
+// whichever it is.
+template <class Trainer>
+struct TrainerReplicas {
+  std::unique_ptr<Trainer> single;
+  std::unique_ptr<model::ThreadReplicas<Trainer>> threaded;
+
+  template <class Data, class Make>
+  TrainerReplicas(int replicas, Collective& world, Data&& data, Make make) {
+    if (replicas > 1) {
+      threaded = std::make_unique<model::ThreadReplicas<Trainer>>(
+          replicas, [&](int r) { return make(r, r + 1 < replicas ? std::decay_t<Data>(data) : std::move(data)); });
+    } else {
+      single = make(0, std::move(data));
+      single->distribute(world);
+    }
+  }
+  Trainer& primary() { return threaded ? threaded->primary() : *single; }
+  template <class F>
+  auto train(F&& loop) {
+    return threaded ? loop(*threaded) : loop(*single);
+  }
+};
+
 // `job`: the processes of an MPI job, or the replicas on this process's threads (`threads`).
 inline void describe_job(const std::string& command, Collective& job, long long batch, const char* items, bool threads = false) {
   if (job.size() == 1) return;

@@ -139,16 +139,8 @@ int cmd_train(GeneratorCommands& c) {
     return trainer;
   };
   const int replicas = c.compute.replicas_for("samor train-generator", world, cfg.batch);
-  std::unique_ptr<model::GeneratorTrainer> single;
-  std::unique_ptr<model::ThreadReplicas<model::GeneratorTrainer>> threaded;
-  if (replicas > 1) {
-    threaded = std::make_unique<model::ThreadReplicas<model::GeneratorTrainer>>(
-        replicas, [&](int r) { return make_trainer(r, r + 1 < replicas ? model::GeneratorData(gd) : std::move(gd)); });
-  } else {
-    single = make_trainer(0, std::move(gd));
-    single->distribute(world);
-  }
-  model::GeneratorTrainer& trainer = threaded ? threaded->primary() : *single;
+  TrainerReplicas<model::GeneratorTrainer> trainers(replicas, world, std::move(gd), make_trainer);
+  model::GeneratorTrainer& trainer = trainers.primary();
   if (c.run.resume) {
     const auto f = io::SafetensorsFile::open(ckpt);
     const auto written_by = f.metadata().find("generator.processes");
@@ -199,7 +191,7 @@ int cmd_train(GeneratorCommands& c) {
         write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train base cross-entropy", "validation base cross-entropy");
       });
   };
-  const double took = threaded ? train_with(*threaded) : train_with(*single);
+  const double took = trainers.train(train_with);
   if (!writer) return 0;
   std::printf("trained %lld steps in %s; generator: %s; logs: %s, %s, %s\n", trainer.steps() - first, fmt_time(took).c_str(),
               ckpt.string().c_str(), (run / "log.csv").string().c_str(), (run / "validation.csv").string().c_str(),

@@ -151,16 +151,8 @@ int cmd_train(ModelCommands& c) {
     return trainer;
   };
   const int replicas = c.compute.replicas_for("samor train", world, cfg.batch);
-  std::unique_ptr<model::TokenizerTrainer> single;
-  std::unique_ptr<model::ThreadReplicas<model::TokenizerTrainer>> threaded;
-  if (replicas > 1) {
-    threaded = std::make_unique<model::ThreadReplicas<model::TokenizerTrainer>>(
-        replicas, [&](int r) { return make_trainer(r, r + 1 < replicas ? model::TrainingData(td) : std::move(td)); });
-  } else {
-    single = make_trainer(0, std::move(td));
-    single->distribute(world);
-  }
-  model::TokenizerTrainer& trainer = threaded ? threaded->primary() : *single;
+  TrainerReplicas<model::TokenizerTrainer> trainers(replicas, world, std::move(td), make_trainer);
+  model::TokenizerTrainer& trainer = trainers.primary();
   if (c.run.resume) {
     // The checkpoint holds one replica and the step's generators, which every process shares:
     // it resumes on any number of processes or replicas (the batch stays the whole job's).
@@ -214,7 +206,7 @@ int cmd_train(ModelCommands& c) {
           write_loss_plot(run / "loss.png", log, vlog, 3, 3, "train reconstruction", "validation reconstruction");
         });
   };
-  const double took = threaded ? train_with(*threaded) : train_with(*single);
+  const double took = trainers.train(train_with);
   if (!writer) return 0;
   std::printf("trained %lld steps in %s; model: %s; logs: %s, %s, %s\n", trainer.steps() - first,
               fmt_time(took).c_str(), ckpt.string().c_str(), (run / "log.csv").string().c_str(),
