@@ -29,6 +29,9 @@
 // (groups:4, PartTokenizer::set_padding_groups, what `samor train` does); FLOP counts the
 // padded batch in both, so FLOP/s compares the same work.
 // The fixed-shape rows above pad as one batch (groups 1), as their PyTorch counterparts do.
+// tokenizer/train_step_replicas, tokenizer_small/main_job_step_replicas (replicas:bf16:groups):
+// those steps as 2 data-parallel replicas of one thread each (model::ThreadReplicas, what
+// `samor train --threads 2` runs), each its half of the same batch, gradients summed.
 // tokenizer_small_growth/*: the small configuration one factor at a time around the main job's
 // shapes (J = 57, T = 32, B = 16; see growth_train_args), one thread: how cost grows.
 // The counterpart in PyTorch: bench/torch/bench_tokenizer.py.
@@ -58,6 +61,8 @@
 #include <samor/nn/parameters.hpp>
 #include <samor/optim/adam.hpp>
 #include <samor/optim/schedule.hpp>
+#include <samor/training/data_parallel.hpp>
+#include <samor/training/thread_replicas.hpp>
 
 namespace {
 
@@ -315,6 +320,73 @@ void BM_main_job_step(benchmark::State& state) {
   train_step_of(state, main_job_fixture(), state.range(2));
 }
 
+// One replica of the step above for ThreadReplicas: its share of the fixture's batch (rows in
+// order, padded as the whole batch), its own model (the same initial weights in every replica),
+// tape and Adam; the gradients summed over the job before clipping, as TrainingLoop::update
+// does. What `samor train` runs on each thread by default, without sampling the batch.
+struct StepReplica {
+  Fixture* fx = nullptr;
+  index_t padding_groups = 1;
+  samor::model::PartTokenizer<float> model;
+  std::vector<samor::nn::ParamRef<float>> params;
+  samor::optim::Adam<float> adam;
+  samor::Tape<float> tape;
+  samor::data::Batch share;
+  samor::model::GradientReducer<float> reduce;
+  samor::Collective* job = nullptr;
+  double last = 0;
+
+  StepReplica(Fixture& f, index_t groups)
+      : fx(&f), padding_groups(groups), model(f.cfg, 1), params(samor::nn::parameters<float>(model)), adam([&] {
+          samor::optim::AdamOptions ao;
+          ao.lr = f.cfg.lr;
+          return ao;
+        }()) {
+    model.set_padding_groups(groups);
+  }
+  void distribute(samor::Collective& c) {
+    job = &c;
+    const auto [b, e] = c.part_of(static_cast<std::size_t>(fx->batch.size()));
+    std::vector<index_t> rows;
+    for (std::size_t i = b; i < e; ++i) rows.push_back(static_cast<index_t>(i));
+    share = samor::data::select_items(fx->batch, rows, fx->batch.max_joints());
+  }
+  double step() {
+    tape.clear();
+    samor::nn::zero_grad(model);
+    auto l = model.losses(tape, share, fx->stats, true, *job);
+    samor::backward(l.total);
+    reduce(params, *job);
+    benchmark::DoNotOptimize(samor::optim::clip_grad_norm(params, fx->cfg.grad_clip));
+    adam.step(params);
+    last = l.total.item();
+    tape.clear();
+    return last;
+  }
+};
+
+// Arguments: replicas (one thread each), bf16, padding groups.
+void replica_step_of(benchmark::State& state, Fixture& fx) {
+  samor::retain_freed_memory();
+  const int R = static_cast<int>(state.range(0));
+  samor::set_num_threads(R);  // the pool as `samor train --threads R` leaves it; the replicas do not use it
+  const samor::MatmulPrecisionScope precision(precision_arg(state));
+  if (state.range(1) && !samor::bf16_matmul_supported()) return state.SkipWithError("this CPU has no AVX512-BF16");
+  samor::model::ThreadReplicas<StepReplica> reps(R, [&](int) { return std::make_unique<StepReplica>(fx, state.range(2)); });
+  for (int i = 0; i < 2; ++i) reps.step();  // codebook init from the data, tape buffer pools
+  samor::reset_tensor_memory_peak();
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(reps.step());
+    benchmark::ClobberMemory();
+  }
+  const auto e = fx.batch.features.extents();
+  set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).train(),
+               static_cast<double>(samor::nn::parameter_count<float>(reps.primary().model)));
+  state.counters["peak_MiB"] = static_cast<double>(samor::tensor_memory().peak) / (1 << 20);
+}
+void BM_train_step_replicas(benchmark::State& state, const char* config) { replica_step_of(state, fixture(config)); }
+void BM_main_job_step_replicas(benchmark::State& state) { replica_step_of(state, main_job_fixture()); }
+
 // Arguments: J, T, B (one thread).
 void BM_train_step_growth(benchmark::State& state) {
   samor::retain_freed_memory();
@@ -369,6 +441,11 @@ SAMOR_TOKENIZER_BENCH(BM_train_step, small, "tokenizer_small/train_step")
 SAMOR_TOKENIZER_BENCH(BM_encode_decode, small, "tokenizer_small/encode_decode")
 BENCHMARK(BM_main_job_step)->Name("tokenizer_small/main_job_step")->ArgNames({"threads", "bf16", "groups"})
     ->ArgsProduct({{1, 2}, {0, 1}, {1, 4}})->Unit(benchmark::kMillisecond)->UseRealTime();
+// The same steps as data-parallel replicas on the threads (ThreadReplicas: samor train's default).
+BENCHMARK_CAPTURE(BM_train_step_replicas, reference, "reference")->Name("tokenizer/train_step_replicas")
+    ->ArgNames({"replicas", "bf16", "groups"})->ArgsProduct({{2}, {0, 1}, {1}})->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_main_job_step_replicas)->Name("tokenizer_small/main_job_step_replicas")->ArgNames({"replicas", "bf16", "groups"})
+    ->ArgsProduct({{2}, {0, 1}, {4}})->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // How cost grows (issue: "step time and peak memory against J, T and batch"), one factor at a
 // time around the main job's shapes J = 57, T = 32, B = 16, one thread:
