@@ -14,7 +14,9 @@ backward). x requires grad, the bias does not; gradients accumulate (no zero_gra
 
 Run (the project's best setting: torch threads 2 with OpenBLAS single-threaded):
   OPENBLAS_NUM_THREADS=1 /usr/bin/python3 bench/torch/bench_block.py --threads 2 1
-OPENBLAS_NUM_THREADS must be set before torch is imported, so it is set here if absent.
+OpenBLAS's environment is set before torch is imported (openblas_env.py): OPENBLAS_CORETYPE and
+OPENBLAS_L2_SIZE removed; --openblas-threads N [N ...] runs once per OpenBLAS thread count (default:
+OPENBLAS_NUM_THREADS if set, else 1).
 torch must find OpenBLAS as libblas.so.3 (it warns when its GEMM is slow): see
 bench/RESULTS.md, "Autograd and modules vs PyTorch", for the exact environment.
 """
@@ -23,7 +25,10 @@ import os
 import sys
 import time
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import openblas_env  # noqa: E402
+
+openblas_env.configure(default_threads=(1,))  # before torch loads OpenBLAS
 import torch  # noqa: E402
 import torch.nn as nn  # noqa: E402
 

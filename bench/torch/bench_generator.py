@@ -46,13 +46,13 @@ per joint, random part slots); the codes are uniform random; the weights random:
 not depend on the values.
 
 Reproduce (repository root; OpenBLAS as in bench/RESULTS.md, "The PyTorch environment"):
-  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OPENBLAS_NUM_THREADS=1 \\
-      MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=67108864 \\
-      LD_LIBRARY_PATH=/tmp/openblas/usr/lib/x86_64-linux-gnu/openblas-pthread \\
-      /usr/bin/python3 bench/torch/bench_generator.py --threads 1 2 --warmup 2 --iters 5
+  MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=67108864 \\
+      /usr/bin/python3 bench/torch/bench_generator.py --threads 1 2 --openblas-threads 1 2
 --precision fp32 bf16 also times the training step under torch.autocast("cpu", dtype=torch.bfloat16)
 (the counterpart of bench_generator's train_step rows with bf16:1).
-OPENBLAS_NUM_THREADS must be set before torch is imported, so it is set here if absent.
+OpenBLAS's environment is set before torch is imported (openblas_env.py): OPENBLAS_CORETYPE and
+OPENBLAS_L2_SIZE removed; --openblas-threads N [N ...] runs once per OpenBLAS thread count (default:
+OPENBLAS_NUM_THREADS if set, else 1 and 2, the best of each benchmark printed last).
 The script prints its parameter count next to the C++ model's (nn::parameter_count, the
 `params` counter of bench_generator); they must be equal.
 Differences from the C++ benchmark: synthetic rigs instead of zoo skeletons; sampling and
@@ -69,7 +69,10 @@ import statistics
 import sys
 import time
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import openblas_env  # noqa: E402
+
+openblas_env.configure()  # before torch loads OpenBLAS
 import torch  # noqa: E402
 import torch.nn as nn  # noqa: E402
 import torch.nn.functional as F  # noqa: E402

@@ -37,11 +37,13 @@ padded joint count, J = 57, the counterpart of bench_tokenizer's tokenizer_small
 counts come from the same formula (tokenizer_flops, equal to the C++ one's).
 
 Reproduce (repository root; OpenBLAS as in bench/RESULTS.md, "The PyTorch environment"):
-  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OPENBLAS_NUM_THREADS=1 \\
-      MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=67108864 \\
-      LD_LIBRARY_PATH=/tmp/openblas/usr/lib/x86_64-linux-gnu/openblas-pthread \\
-      /usr/bin/python3 bench/torch/bench_tokenizer.py --threads 1 2 --warmup 2 --iters 5
-OPENBLAS_NUM_THREADS must be set before torch is imported, so it is set here if absent.
+  MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=67108864 \\
+      /usr/bin/python3 bench/torch/bench_tokenizer.py --threads 1 2 --openblas-threads 1 2
+(OpenBLAS as the system BLAS: apt-get install libopenblas0-pthread; before 2026-12-25 it was
+unpacked into /tmp/openblas and put first on LD_LIBRARY_PATH.)
+OpenBLAS's environment is set before torch is imported (openblas_env.py): OPENBLAS_CORETYPE and
+OPENBLAS_L2_SIZE removed; --openblas-threads N [N ...] runs once per OpenBLAS thread count (default:
+OPENBLAS_NUM_THREADS if set, else 1 and 2, the best of each benchmark printed last).
 On a machine where another process keeps a core busy, torch threads 2 collapses (seen: 12 s per
 training step against 1.4 s on one thread) because OpenMP's threads spin-wait at every
 barrier; OMP_WAIT_POLICY=PASSIVE avoids that (1.7 s) but is not part of the reference setting.
@@ -58,7 +60,10 @@ import statistics
 import sys
 import time
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import openblas_env  # noqa: E402
+
+openblas_env.configure()  # before torch loads OpenBLAS
 import torch  # noqa: E402
 import torch.nn as nn  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
