@@ -32,6 +32,8 @@ inline void gemm_shapes(benchmark::internal::Benchmark* b, std::initializer_list
     b->Args({6144, 128, 128, kNN, t});   // x Wo
     b->Args({128, 6144, 512, kTN, t});   // dW1 = x^T dy
     b->Args({6144, 512, 128, kNT, t});   // (6144x512) B^T with B stored 128x512
+    b->Args({6144, 128, 384, kNT, t});   // x Wqkv^T as the linear layers store W (out x in)
+    b->Args({6144, 128, 512, kNT, t});   // x W1^T
   }
 }
 

@@ -31,6 +31,7 @@ struct Case {
 const Case cases[] = {
     {5, 7, 300},   {7, 65, 63},   {13, 300, 77},  {6, 64, 257},   {193, 513, 65},
     {270, 33, 70}, {31, 1030, 300}, {600, 5, 40}, {1, 200, 300},  {2000, 64, 1},
+    {9, 300, 900},  // blocks of B wider than 256 columns (a short K), three of them
 };
 
 }  // namespace

@@ -13,7 +13,7 @@
 //     except when there are few rows of C to amortize packing over and B's rows are
 //     unit-stride: then the tile reads B in place.
 // Blocking: kc = 512 rows of B per block (one panel, 128 KiB, stays in the 1 MiB L2 while
-// the six-row strips of A stream past it), nc = 256 columns.
+// the six-row strips of A stream past it), nc = 256 columns (more when K is short).
 //
 // Empty unless the translation unit targets AVX-512 (-march=native on such a CPU, or
 // -mavx512f); gemm_serial in core/matmul.hpp picks it for float products too large for the
@@ -248,6 +248,12 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
   // gradient's M rows), otherwise one block of rows at a time.
   const index_t mc = direct_a ? M : std::min(M, sgemm_mc);
   const index_t strips_mc = (mc + sgemm_mr - 1) / sgemm_mr;
+  // B's blocks: sgemm_nc columns at the full depth, wider when K is short (the packed block kept
+  // at kc x nc floats, 512 KiB), so that A's rows stream past once for all of N: the models'
+  // K = 128 products have N = 384 or 512 and A (6144 x 128) comes from memory.
+  const index_t kc_max = std::min(K, sgemm_kc);
+  const index_t nc_max = std::max(sgemm_nc, std::min((N + sgemm_nr - 1) / sgemm_nr * sgemm_nr,
+                                                     sgemm_kc * sgemm_nc / kc_max / sgemm_nr * sgemm_nr));
   float* const bpack = sgemm_scratch(static_cast<std::size_t>(sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr * strips_mc));
   float* const apack = bpack + sgemm_kc * sgemm_nc;
   for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
@@ -256,8 +262,8 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
     for (index_t m0 = 0; m0 < M; m0 += mc) {
       const index_t mb = std::min(mc, M - m0);
       if (!direct_a) sgemm_pack_a(a + m0 * ars + k0 * acs, ars, acs, mb, kc, apack);
-      for (index_t j0 = 0; j0 < N; j0 += sgemm_nc) {
-        const index_t nc = std::min(sgemm_nc, N - j0);
+      for (index_t j0 = 0; j0 < N; j0 += nc_max) {
+        const index_t nc = std::min(nc_max, N - j0);
         const float* bblock = b + k0 * brs + j0 * bcs;
         if (!direct_b) sgemm_pack_b(bblock, brs, bcs, kc, nc, bpack);
         for (index_t i0 = m0; i0 < m0 + mb; i0 += sgemm_mr) {
