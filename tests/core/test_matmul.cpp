@@ -44,7 +44,9 @@ double mm_tol(index_t K) {
 
 TEMPLATE_TEST_CASE("matmul of matrices and transposed views", "[core][matmul]", float, double) {
   using T = TestType;
-  for (const auto& [M, K, N] : {std::array<index_t, 3>{1, 1, 1}, {3, 5, 7}, {17, 33, 9}, {64, 128, 40}, {130, 70, 1}}) {
+  // The last two: blocks of B wider than 256 columns (a short K: one block of 600, three of 384).
+  for (const auto& [M, K, N] : {std::array<index_t, 3>{1, 1, 1}, {3, 5, 7}, {17, 33, 9}, {64, 128, 40}, {130, 70, 1},
+                                {40, 128, 600}, {31, 300, 1000}}) {
     INFO("M " << M << " K " << K << " N " << N);
     const auto a = random_tensor<T, 2>({M, K}, 1);
     const auto b = random_tensor<T, 2>({K, N}, 2);
