@@ -3144,7 +3144,7 @@ auto logsumexp(const E& x, index_t axis) {
 //     except when there are few rows of C to amortize packing over and B's rows are
 //     unit-stride: then the tile reads B in place.
 // Blocking: kc = 512 rows of B per block (one panel, 128 KiB, stays in the 1 MiB L2 while
-// the six-row strips of A stream past it), nc = 256 columns.
+// the six-row strips of A stream past it), nc = 256 columns (more when K is short).
 //
 // Empty unless the translation unit targets AVX-512 (-march=native on such a CPU, or
 // -mavx512f); gemm_serial in core/matmul.hpp picks it for float products too large for the
@@ -3378,6 +3378,12 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
   // gradient's M rows), otherwise one block of rows at a time.
   const index_t mc = direct_a ? M : std::min(M, sgemm_mc);
   const index_t strips_mc = (mc + sgemm_mr - 1) / sgemm_mr;
+  // B's blocks: sgemm_nc columns at the full depth, wider when K is short (the packed block kept
+  // at kc x nc floats, 512 KiB), so that A's rows stream past once for all of N: the models'
+  // K = 128 products have N = 384 or 512 and A (6144 x 128) comes from memory.
+  const index_t kc_max = std::min(K, sgemm_kc);
+  const index_t nc_max = std::max(sgemm_nc, std::min((N + sgemm_nr - 1) / sgemm_nr * sgemm_nr,
+                                                     sgemm_kc * sgemm_nc / kc_max / sgemm_nr * sgemm_nr));
   float* const bpack = sgemm_scratch(static_cast<std::size_t>(sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr * strips_mc));
   float* const apack = bpack + sgemm_kc * sgemm_nc;
   for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
@@ -3386,8 +3392,8 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
     for (index_t m0 = 0; m0 < M; m0 += mc) {
       const index_t mb = std::min(mc, M - m0);
       if (!direct_a) sgemm_pack_a(a + m0 * ars + k0 * acs, ars, acs, mb, kc, apack);
-      for (index_t j0 = 0; j0 < N; j0 += sgemm_nc) {
-        const index_t nc = std::min(sgemm_nc, N - j0);
+      for (index_t j0 = 0; j0 < N; j0 += nc_max) {
+        const index_t nc = std::min(nc_max, N - j0);
         const float* bblock = b + k0 * brs + j0 * bcs;
         if (!direct_b) sgemm_pack_b(bblock, brs, bcs, kc, nc, bpack);
         for (index_t i0 = m0; i0 < m0 + mb; i0 += sgemm_mr) {
@@ -3426,7 +3432,7 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
 // multiply-adds of one FMA. The kernel pairs along k: the register tile (6 x 64 of C in 24 zmm,
 // the fp32 kernel's shape) broadcasts one (A[r, 2p], A[r, 2p+1]) pair per row and loads four
 // registers of (B[2p, j], B[2p+1, j]) pairs, so one step of the loop covers two k.
-//   - B is packed per (kc x nc) block into 64-column panels of pairs (kc / 2 x 64 x 2), rounded
+//   - B is packed per (kc x nc) block (wider when K is short) into 64-column panels of pairs (kc / 2 x 64 x 2), rounded
 //     to nearest even, zero past K and N.
 //   - A is packed per block of mc rows: when its rows are unit-stride each row is rounded into
 //     a bfloat16 row (its pairs are then adjacent; the tile reads six row pointers), otherwise
@@ -3691,6 +3697,11 @@ SAMOR_BF16_TARGET inline void sbgemm(index_t M, index_t N, index_t K, float alph
   const bool a_rows = acs == 1 || K == 1;  // pack A as bfloat16 rows, else as strips of pairs
   const index_t mcb = std::min(M, mc);
   const index_t strips_mc = (mcb + mr - 1) / mr;
+  // B's blocks: nc columns at the full depth, wider when the depth is short (the packed block
+  // kept at kc / 2 x nc words, 256 KiB), so that A's rows are rounded once for all of N: the
+  // models' K = 128 products have N = 384 or 512, and A (6144 x 128) streams from memory.
+  const index_t kp_max = (std::min(K, kc) + 1) / 2;
+  const index_t ncb_max = std::max(nc, std::min((N + nr - 1) / nr * nr, kc / 2 * nc / kp_max / nr * nr));
   const std::size_t b_words = static_cast<std::size_t>(kc / 2 * nc);
   const std::size_t a_words = static_cast<std::size_t>(kc / 2 * strips_mc * mr);
   std::uint32_t* const bpack = scratch(b_words + a_words);
@@ -3700,10 +3711,10 @@ SAMOR_BF16_TARGET inline void sbgemm(index_t M, index_t N, index_t K, float alph
     const index_t kp = (kcb + 1) / 2;
     const bool acc = beta || k0 > 0;
     // B's block is packed once and A's rows once per block of B: the models' products have
-    // many rows and few columns (N <= nc: A is packed once), and B's transposed views are
-    // packed by the scalar path.
-    for (index_t j0 = 0; j0 < N; j0 += nc) {
-      const index_t ncb = std::min(nc, N - j0);
+    // many rows and few columns (A is packed once), and B's transposed views are packed by the
+    // scalar path.
+    for (index_t j0 = 0; j0 < N; j0 += ncb_max) {
+      const index_t ncb = std::min(ncb_max, N - j0);
       pack_b(b + k0 * brs + j0 * bcs, brs, bcs, kcb, ncb, bpack);
       for (index_t m0 = 0; m0 < M; m0 += mc) {
         const index_t mb = std::min(mc, M - m0);
