@@ -265,6 +265,7 @@ void set_counters(benchmark::State& state, const Fixture& fx, double flops, doub
   state.counters["FLOP/s"] = benchmark::Counter(flops, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["params"] = params;
   state.counters["joints"] = fx.mean_joints;
+  state.counters["peak_MiB"] = static_cast<double>(samor::tensor_memory().peak) / (1 << 20);
   std::string label = std::string(fx.cfg.name) + " J=";
   for (std::size_t i = 0; i < fx.batch.joint_counts.size(); ++i) {
     if (i > 0) label += ',';
@@ -273,34 +274,69 @@ void set_counters(benchmark::State& state, const Fixture& fx, double flops, doub
   state.SetLabel(label);
 }
 
-void train_step_of(benchmark::State& state, Fixture& fx, index_t padding_groups = 1) {
-  samor::model::PartTokenizer<float> model(fx.cfg, 1);
-  model.set_padding_groups(padding_groups);
-  auto params = samor::nn::parameters<float>(model);
-  samor::optim::AdamOptions ao;
-  ao.lr = fx.cfg.lr;
-  samor::optim::Adam<float> adam(ao);
+// TokenizerTrainer::step without sampling the batch, over a job (single_process() for one
+// trainer; a ThreadReplicas rank for replicas): its share of the fixture's batch (rows in order,
+// padded as the whole batch; the batch itself for a job of one), its own model (the same initial
+// weights in every replica), tape and Adam; the gradients summed over the job before clipping, as
+// TrainingLoop::update does.
+struct StepReplica {
+  Fixture* fx = nullptr;
+  index_t padding_groups = 1;
+  samor::model::PartTokenizer<float> model;
+  std::vector<samor::nn::ParamRef<float>> params;
+  samor::optim::Adam<float> adam;
   samor::Tape<float> tape;
-  auto step = [&] {  // TokenizerTrainer::step without sampling the batch
+  samor::data::Batch share;                   // this rank's rows, when the job has several
+  const samor::data::Batch* batch = nullptr;  // what the step trains on
+  samor::model::GradientReducer<float> reduce;
+  samor::Collective* job = nullptr;
+
+  StepReplica(Fixture& f, index_t groups)
+      : fx(&f), padding_groups(groups), model(f.cfg, 1), params(samor::nn::parameters<float>(model)), adam([&] {
+          samor::optim::AdamOptions ao;
+          ao.lr = f.cfg.lr;
+          return ao;
+        }()) {
+    model.set_padding_groups(groups);
+    distribute(samor::single_process());
+  }
+  void distribute(samor::Collective& c) {
+    job = &c;
+    if (c.size() == 1) {
+      batch = &fx->batch;
+      return;
+    }
+    const auto [b, e] = c.part_of(static_cast<std::size_t>(fx->batch.size()));
+    std::vector<index_t> rows;
+    for (std::size_t i = b; i < e; ++i) rows.push_back(static_cast<index_t>(i));
+    share = samor::data::select_items(fx->batch, rows, fx->batch.max_joints());
+    batch = &share;
+  }
+  double step() {
     tape.clear();
     samor::nn::zero_grad(model);
-    auto l = model.losses(tape, fx.batch, fx.stats, true);
+    auto l = model.losses(tape, *batch, fx->stats, true, *job);
     samor::backward(l.total);
-    benchmark::DoNotOptimize(samor::optim::clip_grad_norm(params, fx.cfg.grad_clip));
+    reduce(params, *job);
+    benchmark::DoNotOptimize(samor::optim::clip_grad_norm(params, fx->cfg.grad_clip));
     adam.step(params);
-    benchmark::DoNotOptimize(l.total.item());
+    const double loss = l.total.item();
     tape.clear();
-  };
-  for (int i = 0; i < 2; ++i) step();  // codebook init from the data, tape buffer pool
+    return loss;
+  }
+};
+
+void train_step_of(benchmark::State& state, Fixture& fx, index_t padding_groups = 1) {
+  StepReplica one(fx, padding_groups);
+  for (int i = 0; i < 2; ++i) one.step();  // codebook init from the data, tape buffer pool
   samor::reset_tensor_memory_peak();
   for (auto _ : state) {
-    step();
+    benchmark::DoNotOptimize(one.step());
     benchmark::ClobberMemory();
   }
   const auto e = fx.batch.features.extents();
   set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).train(),
-               static_cast<double>(samor::nn::parameter_count<float>(model)));
-  state.counters["peak_MiB"] = static_cast<double>(samor::tensor_memory().peak) / (1 << 20);
+               static_cast<double>(samor::nn::parameter_count<float>(one.model)));
 }
 
 void BM_train_step(benchmark::State& state, const char* config) {
@@ -320,51 +356,6 @@ void BM_main_job_step(benchmark::State& state) {
   train_step_of(state, main_job_fixture(), state.range(2));
 }
 
-// One replica of the step above for ThreadReplicas: its share of the fixture's batch (rows in
-// order, padded as the whole batch), its own model (the same initial weights in every replica),
-// tape and Adam; the gradients summed over the job before clipping, as TrainingLoop::update
-// does. What `samor train` runs on each thread by default, without sampling the batch.
-struct StepReplica {
-  Fixture* fx = nullptr;
-  index_t padding_groups = 1;
-  samor::model::PartTokenizer<float> model;
-  std::vector<samor::nn::ParamRef<float>> params;
-  samor::optim::Adam<float> adam;
-  samor::Tape<float> tape;
-  samor::data::Batch share;
-  samor::model::GradientReducer<float> reduce;
-  samor::Collective* job = nullptr;
-  double last = 0;
-
-  StepReplica(Fixture& f, index_t groups)
-      : fx(&f), padding_groups(groups), model(f.cfg, 1), params(samor::nn::parameters<float>(model)), adam([&] {
-          samor::optim::AdamOptions ao;
-          ao.lr = f.cfg.lr;
-          return ao;
-        }()) {
-    model.set_padding_groups(groups);
-  }
-  void distribute(samor::Collective& c) {
-    job = &c;
-    const auto [b, e] = c.part_of(static_cast<std::size_t>(fx->batch.size()));
-    std::vector<index_t> rows;
-    for (std::size_t i = b; i < e; ++i) rows.push_back(static_cast<index_t>(i));
-    share = samor::data::select_items(fx->batch, rows, fx->batch.max_joints());
-  }
-  double step() {
-    tape.clear();
-    samor::nn::zero_grad(model);
-    auto l = model.losses(tape, share, fx->stats, true, *job);
-    samor::backward(l.total);
-    reduce(params, *job);
-    benchmark::DoNotOptimize(samor::optim::clip_grad_norm(params, fx->cfg.grad_clip));
-    adam.step(params);
-    last = l.total.item();
-    tape.clear();
-    return last;
-  }
-};
-
 // Arguments: replicas (one thread each), bf16, padding groups.
 void replica_step_of(benchmark::State& state, Fixture& fx) {
   samor::retain_freed_memory();
@@ -382,7 +373,6 @@ void replica_step_of(benchmark::State& state, Fixture& fx) {
   const auto e = fx.batch.features.extents();
   set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).train(),
                static_cast<double>(samor::nn::parameter_count<float>(reps.primary().model)));
-  state.counters["peak_MiB"] = static_cast<double>(samor::tensor_memory().peak) / (1 << 20);
 }
 void BM_train_step_replicas(benchmark::State& state, const char* config) { replica_step_of(state, fixture(config)); }
 void BM_main_job_step_replicas(benchmark::State& state) { replica_step_of(state, main_job_fixture()); }
@@ -411,7 +401,6 @@ void encode_decode_of(benchmark::State& state, Fixture& fx) {
   const auto e = fx.batch.features.extents();
   set_counters(state, fx, tokenizer_flops(fx.cfg, e[0], e[1], e[2]).inference(),
                static_cast<double>(samor::nn::parameter_count<float>(model)));
-  state.counters["peak_MiB"] = static_cast<double>(samor::tensor_memory().peak) / (1 << 20);
 }
 
 void BM_encode_decode(benchmark::State& state, const char* config) {

@@ -3156,6 +3156,24 @@ auto logsumexp(const E& x, index_t axis) {
 #include <memory>
 #include <new>
 
+// ---- begin samor/core/detail/gemm_blocking.hpp ----
+// Blocking shared by the GEMM kernels (sgemm_avx512.hpp, sbgemm_avx512bf16.hpp).
+
+#include <algorithm>
+
+
+namespace samor::detail {
+
+/// Columns of one packed block of B, for a product of N columns whose packed block holds at most
+/// `budget` elements at depth `depth`: `nc` at the full depth, wider when the depth is short, so
+/// that A's rows stream past once for all of N (the models' K = 128 products have N = 384 or 512,
+/// and A, 6144 x 128 activations, comes from memory); a multiple of the register tile's `nr`.
+inline constexpr index_t packed_block_columns(index_t N, index_t depth, index_t budget, index_t nc, index_t nr) {
+  return std::max(nc, std::min((N + nr - 1) / nr * nr, budget / std::max<index_t>(depth, 1) / nr * nr));
+}
+
+}  // namespace samor::detail
+// ---- end samor/core/detail/gemm_blocking.hpp ----
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -3378,12 +3396,8 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
   // gradient's M rows), otherwise one block of rows at a time.
   const index_t mc = direct_a ? M : std::min(M, sgemm_mc);
   const index_t strips_mc = (mc + sgemm_mr - 1) / sgemm_mr;
-  // B's blocks: sgemm_nc columns at the full depth, wider when K is short (the packed block kept
-  // at kc x nc floats, 512 KiB), so that A's rows stream past once for all of N: the models'
-  // K = 128 products have N = 384 or 512 and A (6144 x 128) comes from memory.
-  const index_t kc_max = std::min(K, sgemm_kc);
-  const index_t nc_max = std::max(sgemm_nc, std::min((N + sgemm_nr - 1) / sgemm_nr * sgemm_nr,
-                                                     sgemm_kc * sgemm_nc / kc_max / sgemm_nr * sgemm_nr));
+  // B's blocks: wider than sgemm_nc when K is short (the packed block kept at kc x nc floats).
+  const index_t nc_max = packed_block_columns(N, std::min(K, sgemm_kc), sgemm_kc * sgemm_nc, sgemm_nc, sgemm_nr);
   float* const bpack = sgemm_scratch(static_cast<std::size_t>(sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr * strips_mc));
   float* const apack = bpack + sgemm_kc * sgemm_nc;
   for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
@@ -3697,11 +3711,9 @@ SAMOR_BF16_TARGET inline void sbgemm(index_t M, index_t N, index_t K, float alph
   const bool a_rows = acs == 1 || K == 1;  // pack A as bfloat16 rows, else as strips of pairs
   const index_t mcb = std::min(M, mc);
   const index_t strips_mc = (mcb + mr - 1) / mr;
-  // B's blocks: nc columns at the full depth, wider when the depth is short (the packed block
-  // kept at kc / 2 x nc words, 256 KiB), so that A's rows are rounded once for all of N: the
-  // models' K = 128 products have N = 384 or 512, and A (6144 x 128) streams from memory.
-  const index_t kp_max = (std::min(K, kc) + 1) / 2;
-  const index_t ncb_max = std::max(nc, std::min((N + nr - 1) / nr * nr, kc / 2 * nc / kp_max / nr * nr));
+  // B's blocks: wider than nc when K is short (the packed block kept at kc / 2 x nc pairs), so
+  // that A's rows are also rounded to bfloat16 once for all of N.
+  const index_t ncb_max = packed_block_columns(N, (std::min(K, kc) + 1) / 2, kc / 2 * nc, nc, nr);
   const std::size_t b_words = static_cast<std::size_t>(kc / 2 * nc);
   const std::size_t a_words = static_cast<std::size_t>(kc / 2 * strips_mc * mr);
   std::uint32_t* const bpack = scratch(b_words + a_words);

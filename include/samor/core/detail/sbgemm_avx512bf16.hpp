@@ -28,6 +28,7 @@
 #include <memory>
 #include <new>
 
+#include <samor/core/detail/gemm_blocking.hpp>
 #include <samor/core/precision.hpp>
 #include <samor/core/shape.hpp>
 
@@ -275,11 +276,9 @@ SAMOR_BF16_TARGET inline void sbgemm(index_t M, index_t N, index_t K, float alph
   const bool a_rows = acs == 1 || K == 1;  // pack A as bfloat16 rows, else as strips of pairs
   const index_t mcb = std::min(M, mc);
   const index_t strips_mc = (mcb + mr - 1) / mr;
-  // B's blocks: nc columns at the full depth, wider when the depth is short (the packed block
-  // kept at kc / 2 x nc words, 256 KiB), so that A's rows are rounded once for all of N: the
-  // models' K = 128 products have N = 384 or 512, and A (6144 x 128) streams from memory.
-  const index_t kp_max = (std::min(K, kc) + 1) / 2;
-  const index_t ncb_max = std::max(nc, std::min((N + nr - 1) / nr * nr, kc / 2 * nc / kp_max / nr * nr));
+  // B's blocks: wider than nc when K is short (the packed block kept at kc / 2 x nc pairs), so
+  // that A's rows are also rounded to bfloat16 once for all of N.
+  const index_t ncb_max = packed_block_columns(N, (std::min(K, kc) + 1) / 2, kc / 2 * nc, nc, nr);
   const std::size_t b_words = static_cast<std::size_t>(kc / 2 * nc);
   const std::size_t a_words = static_cast<std::size_t>(kc / 2 * strips_mc * mr);
   std::uint32_t* const bpack = scratch(b_words + a_words);

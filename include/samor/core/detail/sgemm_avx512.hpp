@@ -25,6 +25,7 @@
 #include <memory>
 #include <new>
 
+#include <samor/core/detail/gemm_blocking.hpp>
 #include <samor/core/shape.hpp>
 
 #if defined(__AVX512F__)
@@ -248,12 +249,8 @@ inline void sgemm(index_t M, index_t N, index_t K, float alpha, const float* a, 
   // gradient's M rows), otherwise one block of rows at a time.
   const index_t mc = direct_a ? M : std::min(M, sgemm_mc);
   const index_t strips_mc = (mc + sgemm_mr - 1) / sgemm_mr;
-  // B's blocks: sgemm_nc columns at the full depth, wider when K is short (the packed block kept
-  // at kc x nc floats, 512 KiB), so that A's rows stream past once for all of N: the models'
-  // K = 128 products have N = 384 or 512 and A (6144 x 128) comes from memory.
-  const index_t kc_max = std::min(K, sgemm_kc);
-  const index_t nc_max = std::max(sgemm_nc, std::min((N + sgemm_nr - 1) / sgemm_nr * sgemm_nr,
-                                                     sgemm_kc * sgemm_nc / kc_max / sgemm_nr * sgemm_nr));
+  // B's blocks: wider than sgemm_nc when K is short (the packed block kept at kc x nc floats).
+  const index_t nc_max = packed_block_columns(N, std::min(K, sgemm_kc), sgemm_kc * sgemm_nc, sgemm_nc, sgemm_nr);
   float* const bpack = sgemm_scratch(static_cast<std::size_t>(sgemm_kc * sgemm_nc + sgemm_kc * sgemm_mr * strips_mc));
   float* const apack = bpack + sgemm_kc * sgemm_nc;
   for (index_t k0 = 0; k0 < K; k0 += sgemm_kc) {
