@@ -129,7 +129,8 @@ def main():
     torch.set_num_threads(1)
     a = torch.randn(512, 512)
     gflops = 2 * 512 ** 3 * 5 / (timeit(lambda: a @ a, 0.2) * 5) * 1e-9
-    print(f"torch GEMM 512^3, 1 thread: {gflops:.1f} GFLOP/s", file=sys.stderr)
+    print(f"torch GEMM 512^3, torch threads 1, OpenBLAS threads {os.environ.get('OPENBLAS_NUM_THREADS')}: {gflops:.1f} GFLOP/s",
+          file=sys.stderr)
     if gflops < 20:
         print("WARNING: torch runs on a slow BLAS (netlib?); install libopenblas0-pthread or put its "
               "libblas.so.3 first on LD_LIBRARY_PATH (see bench/RESULTS.md)", file=sys.stderr)

@@ -513,7 +513,8 @@ def main():
     a = torch.randn(512, 512)
     gemm_s, _ = median_time(lambda: a @ a, 3, 10)
     gflops = 2 * 512 ** 3 / gemm_s * 1e-9
-    print(f"torch GEMM 512^3, 1 thread: {gflops:.1f} GFLOP/s", file=sys.stderr)
+    print(f"torch GEMM 512^3, torch threads 1, OpenBLAS threads {os.environ.get('OPENBLAS_NUM_THREADS')}: {gflops:.1f} GFLOP/s",
+          file=sys.stderr)
     if gflops < 20:
         print("WARNING: torch runs on a slow BLAS (netlib?); put OpenBLAS's libblas.so.3 first on "
               "LD_LIBRARY_PATH (see bench/RESULTS.md)", file=sys.stderr)

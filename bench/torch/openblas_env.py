@@ -6,7 +6,7 @@ the library loads (at `import torch`):
 
 - OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE pin the kernels OpenBLAS picks. A development machine of this
   project sets OPENBLAS_CORETYPE=Haswell in its environment: the AVX2 kernels instead of the CPU's
-  own, and torch's tokenizer training step ran 1.25-1.41 s instead of 1.04-1.06 s. `configure`
+  own, and torch's tokenizer training step ran 1.11-1.41 s instead of 0.78-1.06 s. `configure`
   removes both (and says so) unless --keep-openblas-env is given: torch at its best, as the
   comparison needs.
 - OPENBLAS_NUM_THREADS: OpenBLAS's own threads, apart from torch's (torch.set_num_threads). Which
