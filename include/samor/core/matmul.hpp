@@ -18,6 +18,9 @@
 
 #include <Eigen/Core>
 
+// Before the kernels: the single header keeps one copy of it, outside their #if.
+#include <samor/core/detail/gemm_blocking.hpp>
+
 #if defined(__AVX512F__)
 #include <immintrin.h>
 
