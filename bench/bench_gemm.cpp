@@ -3,7 +3,8 @@
 // against Eigen called directly on row-major maps of the same memory. Eigen here is
 // single-threaded (samor's target defines EIGEN_DONT_PARALLELIZE); Eigen with its own
 // OpenMP threads is bench_gemm_eigen_omp. Shapes: gemm_shapes.hpp. gemm/samor_bf16: the same
-// products at matmul_precision bf16; peak: one core's measured FMA and VDPBF16PS peaks.
+// products at matmul_precision bf16; peak: one core's measured FMA and VDPBF16PS peaks;
+// attention_pair_products: the small-matrix kernel at the attention ops' per-(b, h) shapes.
 
 #include <benchmark/benchmark.h>
 
@@ -185,6 +186,40 @@ void BM_bmm_eigen(benchmark::State& state) {
   state.counters["GFLOP/s"] = benchmark::Counter(kBatches * gemm_flops(kBM, kBK, kBN) * 1e-9,
                                                  benchmark::Counter::kIsIterationInvariantRate);
 }
+
+// The six products of one attention (b, h) pair, forward and backward, as the attention ops
+// run them (autograd/attention_ops.hpp): q, k, v and the output gradient are (L x dh) head
+// blocks of (L x 3 H dh) rows (H = 4), P and dS (L x L). S = q k^T and dP = dO v^T read a
+// transposed view, the others plain or transposed left operands. One thread, in cache.
+void BM_attention_pair_products(benchmark::State& state) {
+  using samor::detail::MatrixDesc;
+  const index_t L = state.range(0), dh = state.range(1), rs = 3 * 4 * dh;
+  Mat qkv({L, rs}), g({L, rs}), o({L, rs}), s({L, L});
+  samor::Rng rng(13);
+  samor::fill_normal(qkv, rng);
+  samor::fill_normal(g, rng);
+  samor::fill_normal(s, rng);
+  const MatrixDesc<const float> q{qkv.data(), L, dh, rs, 1}, k{qkv.data() + 4 * dh, L, dh, rs, 1},
+      v{qkv.data() + 8 * dh, L, dh, rs, 1}, dout{g.data(), L, dh, rs, 1}, p{s.data(), L, L, L, 1};
+  const MatrixDesc<float> sm{s.data(), L, L, L, 1}, om{o.data(), L, dh, rs, 1};
+  for (auto _ : state) {
+    samor::detail::gemm_serial<float>(sm, q, k.transposed(), 1.f, false);     // S = q k^T
+    samor::detail::gemm_serial<float>(om, p, v, 1.f, false);                  // O = P v
+    samor::detail::gemm_serial<float>(sm, dout, v.transposed(), 1.f, false);  // dP = dO v^T
+    samor::detail::gemm_serial<float>(om, p.transposed(), dout, 1.f, true);   // dv += P^T dO
+    samor::detail::gemm_serial<float>(om, p, k, 1.f, true);                   // dq += dS k
+    samor::detail::gemm_serial<float>(om, p.transposed(), q, 1.f, true);      // dk += dS^T q
+    benchmark::DoNotOptimize(o.data());
+    benchmark::DoNotOptimize(s.data());
+    benchmark::ClobberMemory();
+  }
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(6 * gemm_flops(L, dh, L) * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+}
+// The reference configuration's spatial (24 joints) and temporal (16 steps) pairs, `small`'s
+// at the main job's median rig (57 joints) and its temporal ones.
+BENCHMARK(BM_attention_pair_products)->Name("attention_pair_products")->ArgNames({"L", "dh"})
+    ->Args({24, 32})->Args({16, 32})->Args({57, 16})->Args({16, 16});
 
 BENCHMARK(BM_bmm_samor)->Name("bmm/samor")->ArgName("threads")->Arg(1);
 BENCHMARK(BM_bmm_eigen)->Name("bmm/eigen")->ArgName("threads")->Arg(1);
