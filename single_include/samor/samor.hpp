@@ -3893,7 +3893,7 @@ void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const 
 template <int CB, bool AUnit>
 void sgemm_small_avx512_cb(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
                            float alpha, bool accumulate) {
-  constexpr int ROWS = CB == 1 ? 8 : 4;
+  constexpr int ROWS = CB == 1 ? 8 : CB == 2 ? 6 : CB == 3 ? 8 : 6;
   const index_t M = c.rows;
   index_t i = 0;
   for (; i + ROWS <= M; i += ROWS) sgemm_small_rows_avx512<ROWS, CB, AUnit>(c, a, b, brs, i, alpha, accumulate);
@@ -3908,6 +3908,54 @@ void sgemm_small_avx512(const MatrixDesc<float>& c, const MatrixDesc<const float
     case 2: sgemm_small_avx512_cb<2, AUnit>(c, a, b, brs, alpha, accumulate); break;
     case 3: sgemm_small_avx512_cb<3, AUnit>(c, a, b, brs, alpha, accumulate); break;
     default: sgemm_small_avx512_cb<4, AUnit>(c, a, b, brs, alpha, accumulate); break;
+  }
+}
+
+// dst (cols x rows, row stride dst_rs) = the transpose of src (rows x cols, row stride src_rs,
+// unit columns), 16 x 16 tiles through registers: what a transposed view of B (k^T in q k^T)
+// is packed with. A tile's missing rows are zeros and its missing columns are not stored, so
+// nothing outside either matrix is read or written.
+inline void transpose_pack_avx512(const float* src, index_t src_rs, index_t rows, index_t cols, float* dst,
+                                  index_t dst_rs) {
+  for (index_t r0 = 0; r0 < rows; r0 += 16) {
+    const index_t nr = std::min<index_t>(16, rows - r0);
+    const __mmask16 row_mask = static_cast<__mmask16>((1u << nr) - 1u);  // the tile's rows: dst's columns
+    for (index_t c0 = 0; c0 < cols; c0 += 16) {
+      const index_t nc = std::min<index_t>(16, cols - c0);
+      const __mmask16 col_mask = static_cast<__mmask16>((1u << nc) - 1u);
+      __m512 r[16], t[16];
+      SAMOR_UNROLL
+      for (int i = 0; i < 16; ++i)
+        r[i] = i < nr ? _mm512_maskz_loadu_ps(col_mask, src + (r0 + i) * src_rs + c0) : _mm512_setzero_ps();
+      // Pairs of rows interleaved, then quadruples: r[4 i + j] holds, in its 128-bit lane L, the
+      // elements of column 4 L + j of rows 4 i .. 4 i + 3.
+      SAMOR_UNROLL
+      for (int i = 0; i < 8; ++i) {
+        t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+        t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+      }
+      SAMOR_UNROLL
+      for (int i = 0; i < 4; ++i) {
+        r[4 * i] = _mm512_shuffle_ps(t[4 * i], t[4 * i + 2], _MM_SHUFFLE(1, 0, 1, 0));
+        r[4 * i + 1] = _mm512_shuffle_ps(t[4 * i], t[4 * i + 2], _MM_SHUFFLE(3, 2, 3, 2));
+        r[4 * i + 2] = _mm512_shuffle_ps(t[4 * i + 1], t[4 * i + 3], _MM_SHUFFLE(1, 0, 1, 0));
+        r[4 * i + 3] = _mm512_shuffle_ps(t[4 * i + 1], t[4 * i + 3], _MM_SHUFFLE(3, 2, 3, 2));
+      }
+      // Then the lanes: column j's four lanes come from r[j], r[4 + j], r[8 + j], r[12 + j].
+      SAMOR_UNROLL
+      for (int j = 0; j < 4; ++j) {
+        const __m512 u0 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0x88), u1 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0xDD);
+        const __m512 u2 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0x88),
+                     u3 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0xDD);
+        t[j] = _mm512_shuffle_f32x4(u0, u2, 0x88);
+        t[8 + j] = _mm512_shuffle_f32x4(u0, u2, 0xDD);
+        t[4 + j] = _mm512_shuffle_f32x4(u1, u3, 0x88);
+        t[12 + j] = _mm512_shuffle_f32x4(u1, u3, 0xDD);
+      }
+      SAMOR_UNROLL
+      for (int j = 0; j < 16; ++j)
+        if (j < nc) _mm512_mask_storeu_ps(dst + (c0 + j) * dst_rs + r0, row_mask, t[j]);
+    }
   }
 }
 #undef SAMOR_UNROLL
@@ -3927,8 +3975,12 @@ void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const Matr
     const float* bb = b.p;
     index_t brs = b.rs;
     if (!(b.cs == 1 || N == 1)) {  // a transposed view: pack B into (K x N) row-major
-      for (index_t k = 0; k < K; ++k)
-        for (index_t j = 0; j < N; ++j) packed[k * N + j] = b.p[k * b.rs + j * b.cs];
+      if (b.rs == 1) {  // B^T is row-major (N x K): 16 x 16 tiles through registers
+        transpose_pack_avx512(b.p, b.cs, N, K, packed, N);
+      } else {
+        for (index_t k = 0; k < K; ++k)
+          for (index_t j = 0; j < N; ++j) packed[k * N + j] = b.p[k * b.rs + j * b.cs];
+      }
       bb = packed;
       brs = N;
     }
