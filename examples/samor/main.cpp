@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // samor: the command-line tool. One binary, subcommands in three groups, one file each:
 //   inspect / zoo / render                                   files without a model (file_commands.cpp)
-//   train / eval / reconstruct / transfer / compose / export the part tokenizer (tokenizer_commands.cpp)
+//   train / eval / reconstruct / transfer / compose / export / average the part tokenizer (tokenizer_commands.cpp)
 //   train-generator / generate / edit / eval-generator / export-generator / train-evaluator
 //                                                            the generator and its evaluator (generator_commands.cpp)
 // The work is the library's (samor/api.hpp); these files parse options and print. Errors print

@@ -33,7 +33,7 @@ namespace samor_cli {
 
 struct ModelCommands {
   CLI::App *train = nullptr, *eval = nullptr, *reconstruct = nullptr, *transfer = nullptr, *compose = nullptr,
-           *export_ = nullptr;
+           *export_ = nullptr, *average = nullptr;
   // train
   std::string out, config = "small";
   data::ClipSource clips;
@@ -58,6 +58,9 @@ struct ModelCommands {
   bool json = false, lenient = false;
   bool no_overlap = false;  // eval: windows side by side (ClipCodec::set_overlap)
   DecodeFlags decode_flags;
+  // average
+  std::vector<std::string> soup_models;
+  int codebooks_from = 0;
   std::string source, target, a_file, b_file, slots = "front_left,front_right", out_file, render, view;
 };
 
@@ -362,6 +365,38 @@ int cmd_export(ModelCommands& c) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// samor average
+// ---------------------------------------------------------------------------------------------
+
+// A model soup (model::average_tokenizers): the mean of the parameters of tokenizers fine-tuned
+// from one model, the codebooks of one of them, written in the shipped form.
+int cmd_average(ModelCommands& c) {
+  std::vector<fs::path> paths;
+  for (const auto& m : c.soup_models) paths.push_back(model_file_of(m));
+  check_outputs("samor average", {c.out_file}, paths);
+  if (c.codebooks_from < 0 || static_cast<std::size_t>(c.codebooks_from) >= paths.size())
+    throw samor::error("samor average: --codebooks-from " + std::to_string(c.codebooks_from) + " names none of the " +
+                       std::to_string(paths.size()) + " models (0 is the first --model)");
+  const auto from = static_cast<std::size_t>(c.codebooks_from);
+  auto soup = model::average_tokenizers(paths, from);
+  std::map<std::string, std::string> meta;
+  std::string list;
+  long long step = 0;
+  for (const auto& p : paths) {
+    list += (list.empty() ? "" : "; ") + p.string();
+    const auto f = io::SafetensorsFile::open(p);
+    const auto it = f.metadata().find("samor.step");
+    if (it != f.metadata().end()) step = std::max(step, std::atoll(it->second.c_str()));
+  }
+  meta["tokenizer.averaged_from"] = list;
+  meta["tokenizer.codebooks_from"] = paths[from].string();
+  model::save_tokenizer(c.out_file, *soup.model, soup.stats, step, meta);
+  std::printf("wrote %s: the mean of %zu models' %lld parameters, codebooks from %s\n", c.out_file.c_str(), paths.size(),
+              static_cast<long long>(nn::parameter_count<float>(*soup.model)), paths[from].string().c_str());
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
 // samor reconstruct / transfer / compose
 // ---------------------------------------------------------------------------------------------
 
@@ -519,11 +554,23 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   auto* xp = c->export_ = app.add_subcommand("export", "Write a trained tokenizer in its shipped form (weights only, no optimizer state)");
   xp->add_option("--model", c->model, "Run directory or checkpoint")->required();
   xp->add_option("--out", c->out_file, "Output .safetensors")->required();
+
+  auto* av = c->average = app.add_subcommand(
+      "average", "Average the weights of tokenizers fine-tuned from one model (a model soup), the codebooks of one of them");
+  av->add_option("--model", c->soup_models,
+                 "Run directory, model folder or checkpoint; two or more (repeat --model), of one configuration and "
+                 "normalization")
+      ->required();
+  av->add_option("--codebooks-from", c->codebooks_from,
+                 "Which --model gives the codebooks (0: the first); codebooks are not averaged")
+      ->capture_default_str();
+  av->add_option("--out", c->out_file, "Output .safetensors (the shipped form: weights only)")->required();
   return c;
 }
 
 int run_model_command(ModelCommands& c) {
   if (*c.export_) return cmd_export(c);
+  if (*c.average) return cmd_average(c);
   if (*c.train) return cmd_train(c);
   if (*c.eval) return cmd_eval(c);
   if (*c.reconstruct) return cmd_transfer(c, true);

@@ -147,32 +147,6 @@ TEST_CASE("matmul shape errors", "[core][matmul][errors]") {
   CHECK_THROWS_AS(wrong += matmul(a, w), shape_error);
 }
 
-TEST_CASE("small products with B a transposed column block, as attention's q k^T", "[core][matmul]") {
-  // B = (a column block of a wider row-major matrix)^T: the small-matrix kernel packs it by
-  // 16 x 16 register tiles. Shapes cover every register count of C's rows (N up to 64), the
-  // row blocks' remainders, partial tiles in both directions, and A row-major or transposed.
-  // The wider matrix's other columns are NaN: reading one would poison the result.
-  const float nan = std::numeric_limits<float>::quiet_NaN();
-  for (const index_t M : {1, 5, 7, 13, 24, 31})
-    for (const index_t K : {1, 16, 17, 33, 64})
-      for (const index_t N : {1, 15, 16, 24, 40, 57, 64}) {
-        INFO("M " << M << " K " << K << " N " << N);
-        const auto a = random_tensor<float, 2>({M, K}, 30);
-        const auto wide = random_tensor<float, 2>({N, K + 7}, 31);  // B^T in columns 3 .. 3 + K
-        DTensor<float, 2> poisoned(extents_t<2>{N, K + 7}, nan);
-        poisoned.slice(1, 3, 3 + K) = wide.slice(1, 3, 3 + K);
-        const auto b = poisoned.slice(1, 3, 3 + K).transpose();  // (K, N), unit row stride
-        const auto ref = naive_mm<float>(a, wide.slice(1, 3, 3 + K).transpose());
-        require_close(DTensor<float, 2>(matmul(a, b)), ref, mm_tol<float>(K));
-        const DTensor<float, 2> at = a.transpose();  // (K, M) stored
-        require_close(DTensor<float, 2>(matmul(at.transpose(), b)), ref, mm_tol<float>(K));
-        DTensor<float, 2> acc(extents_t<2>{M, N}, 2.0f);
-        acc += matmul(a, b);
-        DTensor<float, 2> expect = ref + 2.0f;
-        require_close(acc, expect, mm_tol<float>(K) * 2);
-      }
-}
-
 TEST_CASE("large matmuls are identical for 1 and 2 threads", "[core][matmul][threads]") {
   samor_test::ThreadCountGuard guard;
   const auto a = random_tensor<float, 3>({4, 96, 128}, 15);

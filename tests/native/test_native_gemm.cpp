@@ -7,6 +7,7 @@
 // read in place and packed (transposed views), =, += and -=, batches, and 1 and 2 threads.
 
 #include <cmath>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -107,6 +108,44 @@ TEST_CASE("native matmul: every layout and blocking edge against a naive loop", 
     }
   }
   set_num_threads(1);
+}
+
+TEST_CASE("native matmul: small products with B a transposed column block, as attention's q k^T", "[native][matmul]") {
+  // B = (a column block of a wider row-major matrix)^T: the small-matrix kernel packs it by
+  // 16 x 16 register tiles. Shapes cover every register count of C's rows (N up to 64), the
+  // row blocks' remainders (6 and 8 rows), partial tiles in both directions, and A row-major
+  // or transposed. The wider matrix's other columns are NaN: reading one poisons the result.
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  std::uint64_t seed = 40;
+  for (const index_t M : {1, 5, 7, 13, 24, 31})
+    for (const index_t K : {1, 16, 17, 33, 64})
+      for (const index_t N : {1, 15, 16, 24, 40, 57, 64}) {
+        CAPTURE(M, K, N);
+        const auto a = random_tensor<float, 2>({M, K}, ++seed);
+        const DTensor<float, 2> at = transpose(a).eval();  // (K, M) stored
+        const auto wide = random_tensor<float, 2>({N, K + 7}, ++seed);
+        DTensor<float, 2> poisoned(extents_t<2>{N, K + 7}, nan);
+        poisoned.slice(1, 3, 3 + K) = wide.slice(1, 3, 3 + K);
+        const auto b = transpose(poisoned.slice(1, 3, 3 + K));  // (K, N), unit row stride
+        const std::vector<double> ab = naive_product(a, transpose(wide.slice(1, 3, 3 + K)));
+        const auto c0 = random_tensor<float, 2>({M, N}, ++seed);
+        const double tol = 4e-7 * static_cast<double>(K) + 1e-6;
+        auto all_finite = [](const DTensor<float, 2>& c) {
+          for (index_t i = 0; i < c.size(); ++i)
+            if (!std::isfinite(c.data()[i])) return false;
+          return true;
+        };
+        DTensor<float, 2> c = matmul(a, b);
+        CHECK(all_finite(c));
+        CHECK(worst_error(c, ab, 0.0, c0, 1.0) <= tol);
+        c = matmul(transpose(at), b);
+        CHECK(all_finite(c));
+        CHECK(worst_error(c, ab, 0.0, c0, 1.0) <= tol);
+        c = c0;
+        c += matmul(a, b);
+        CHECK(all_finite(c));
+        CHECK(worst_error(c, ab, 1.0, c0, 1.0) <= tol);
+      }
 }
 
 TEST_CASE("native matmul: batched products and the folded x * W path", "[native][matmul]") {
