@@ -145,6 +145,25 @@ with tempfile.TemporaryDirectory() as tmp:
           and not os.path.exists(os.path.join(tmp, "ft_small", "checkpoint.safetensors")),
           "--init-from a model of another architecture is refused, naming the fields")
 
+    # average: a model soup of the model and its fine-tune (the mean of their weights, the
+    # codebooks of the one named); a lone model, a codebook index past them and a model of
+    # another configuration are refused, nothing written.
+    soup = os.path.join(tmp, "soup.safetensors")
+    p = run("average", "--model", run_dir, "--model", ft, "--codebooks-from", "1", "--out", soup)
+    check(p.returncode == 0 and "the mean of 2 models" in p.stdout and os.path.exists(soup), "average writes a soup")
+    e = run("eval", "--model", soup, "--json", *clips[:3])
+    check(e.returncode == 0 and json.loads(e.stdout)["mean"]["nmpjpe"] > 0, "the soup evaluates")
+    with open(soup, "rb") as f:
+        n = struct.unpack("<Q", f.read(8))[0]
+        meta = json.loads(f.read(n))["__metadata__"]
+    check(meta.get("tokenizer.codebooks_from", "").startswith(ft) and run_dir in meta.get("tokenizer.averaged_from", ""),
+          "the soup records what it averaged and whose codebooks it has")
+    for args, why in ((["--model", run_dir], "two or more"), (["--model", run_dir, "--model", ft, "--codebooks-from", "2"], "names none"),
+                      (["--model", run_dir, "--model", arch], "another architecture")):
+        bad = os.path.join(tmp, "soup_bad.safetensors")
+        p = run("average", *args, "--out", bad, expect=None)
+        check(p.returncode != 0 and why in p.stderr and not os.path.exists(bad), f"average refuses: {why}")
+
     # --precision bf16: the products at bfloat16 (fp32 where the CPU lacks AVX512-BF16, said); the
     # checkpoint records what ran, a resume without --precision continues at it, another is said.
     pr = os.path.join(tmp, "bf16")

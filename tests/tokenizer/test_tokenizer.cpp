@@ -3,9 +3,11 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <filesystem>
+#include <memory>
 #include <set>
 
 #include <catch2/catch.hpp>
@@ -595,6 +597,75 @@ TEST_CASE("trainer: a checkpoint resumes exactly (the same losses as an uninterr
   CHECK_THROWS_WITH(model::load_tokenizer(bad), Catch::StartsWith(bad.string() + ": ") && Catch::Contains("d_model must be >= 8"));
   for (const auto& p : {exported, fresh_path, bad}) std::filesystem::remove(p);
   std::filesystem::remove(path);
+}
+
+TEST_CASE("model soup: the mean of the parameters, the codebooks of one model", "[tokenizer]") {
+  const auto cfg = model::TokenizerConfig::named("tiny");
+  const auto& stats = zoo_data().stats;
+  const auto dir = std::filesystem::temp_directory_path() / ("samor_soup_" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  std::vector<std::filesystem::path> paths;
+  std::vector<std::unique_ptr<model::PartTokenizer<float>>> models;
+  for (int i = 0; i < 3; ++i) {
+    models.push_back(std::make_unique<model::PartTokenizer<float>>(cfg, 11 + i));
+    // Codebooks of their own (a fresh model's are not yet set): which one the soup has shows.
+    for (const auto& b : nn::buffers<float>(*models.back()))
+      for (index_t e = 0; e < b.size; ++e) b.value[e] = static_cast<float>(i + 1) + 0.001f * static_cast<float>(e % 7);
+    paths.push_back(dir / ("m" + std::to_string(i) + ".safetensors"));
+    model::save_tokenizer(paths.back(), *models.back(), stats, 100 * (i + 1));
+  }
+  for (const std::size_t from : {std::size_t{0}, std::size_t{2}}) {
+    CAPTURE(from);
+    const auto soup = model::average_tokenizers(paths, from);
+    CHECK(soup.stats == stats);
+    CHECK(model::to_json(soup.model->config()) == model::to_json(cfg));
+    const auto sp = nn::parameters<float>(*soup.model);
+    std::vector<std::vector<nn::ParamRef<float>>> mp;
+    for (auto& m : models) mp.push_back(nn::parameters<float>(*m));
+    REQUIRE(sp.size() == mp[0].size());
+    std::size_t differing = 0, wrong = 0;
+    for (std::size_t p = 0; p < sp.size(); ++p)
+      for (index_t e = 0; e < sp[p].size; ++e) {
+        const double mean = (static_cast<double>(mp[0][p].value[e]) + mp[1][p].value[e] + mp[2][p].value[e]) / 3.0;
+        if (sp[p].value[e] != static_cast<float>(mean)) ++wrong;
+        if (mp[0][p].value[e] != mp[1][p].value[e]) ++differing;
+      }
+    CHECK(wrong == 0);
+    CHECK(differing > 1000);  // the seeds gave different weights: the mean is not trivially one of them
+    const auto sb = nn::buffers<float>(*soup.model), fb = nn::buffers<float>(*models[from]);
+    REQUIRE(sb.size() == fb.size());
+    for (std::size_t b = 0; b < sb.size(); ++b)
+      CHECK(std::equal(sb[b].value, sb[b].value + sb[b].size, fb[b].value));
+  }
+  // Refused, naming why: one model, a codebook index past them, another configuration, another
+  // normalization.
+  CHECK_THROWS_WITH(model::average_tokenizers({paths[0]}), Catch::Contains("two or more"));
+  CHECK_THROWS_WITH(model::average_tokenizers(paths, 3), Catch::Contains("model 3 of 3"));
+  // Losses and schedule may differ (fine-tunes with other settings); the soup has the first's.
+  auto tuned_cfg = cfg;
+  tuned_cfg.trajectory_weight = 2;
+  tuned_cfg.root_augmentation = 0.5;
+  model::PartTokenizer<float> tuned(tuned_cfg, 14);
+  const auto tuned_path = dir / "tuned.safetensors";
+  model::save_tokenizer(tuned_path, tuned, stats, 1);
+  CHECK(model::to_json(model::average_tokenizers({paths[0], tuned_path}).model->config()) == model::to_json(cfg));
+  for (int arm = 0; arm < 2; ++arm) {
+    auto other_cfg = cfg;
+    if (arm == 0) other_cfg.d_model = 2 * cfg.d_model;
+    else other_cfg.window = 2 * cfg.window;
+    model::PartTokenizer<float> other(other_cfg, 11);
+    const auto other_path = dir / "other.safetensors";
+    model::save_tokenizer(other_path, other, stats, 1);
+    CHECK_THROWS_WITH(model::average_tokenizers({paths[0], other_path}),
+                      Catch::Contains(other_path.string()) && Catch::Contains("another architecture") &&
+                          Catch::Contains(arm == 0 ? "d_model" : "window"));
+  }
+  const auto other_path = dir / "other.safetensors";
+  auto other_stats = stats;
+  other_stats.root_mean[0] += 0.5f;
+  model::save_tokenizer(other_path, *models[1], other_stats, 1);
+  CHECK_THROWS_WITH(model::average_tokenizers({paths[0], other_path}), Catch::Contains("normalizes its features otherwise"));
+  std::filesystem::remove_all(dir);
 }
 
 TEST_CASE("trainer: batches drawn from joint groups train and resume exactly", "[tokenizer]") {

@@ -22,9 +22,11 @@ namespace samor::model {
 
 /// The tokenizer whose every parameter is the mean of those of `paths` (training checkpoints or
 /// exported tokenizers), summed in double; its buffers (the RVQ codebooks and their EMA
-/// statistics) and normalization are those of paths[buffers_from]. Throws samor::error, naming
-/// the files, unless there are at least two models, all of one configuration (every field) and
-/// one normalization, and buffers_from indexes one of them; io_error where a file does not load.
+/// statistics) are those of paths[buffers_from], its configuration the first model's (the
+/// fields training alone reads, losses and schedule, may differ between the models). Throws
+/// samor::error, naming the files, unless there are at least two models, all of one
+/// architecture (architecture_differences), window and normalization, and buffers_from indexes
+/// one of them; io_error where a file does not load.
 template <class T = float>
 LoadedTokenizer<T> average_tokenizers(const std::vector<std::filesystem::path>& paths, std::size_t buffers_from = 0) {
   const std::string who = "samor::model::average_tokenizers: ";
@@ -35,11 +37,15 @@ LoadedTokenizer<T> average_tokenizers(const std::vector<std::filesystem::path>& 
   std::vector<LoadedTokenizer<T>> models;
   models.reserve(paths.size());
   for (const auto& p : paths) models.push_back(load_tokenizer<T>(p));
-  const std::string config = to_json(models[0].model->config());
+  const TokenizerConfig& first = models[0].model->config();
   for (std::size_t i = 1; i < models.size(); ++i) {
-    if (to_json(models[i].model->config()) != config)
-      throw error(who + paths[i].string() + " has another configuration than " + paths[0].string() +
-                  ": only models of one architecture and training configuration average");
+    const TokenizerConfig& cfg = models[i].model->config();
+    std::string diff = architecture_differences(cfg, first);
+    if (cfg.window != first.window) diff += std::string(diff.empty() ? "" : ", ") + "window " + std::to_string(cfg.window) +
+                                            " against " + std::to_string(first.window);
+    if (!diff.empty())
+      throw error(who + paths[i].string() + " has another architecture than " + paths[0].string() + " (" + diff +
+                  "): only models of one architecture and window average");
     if (!(models[i].stats == models[0].stats))
       throw error(who + paths[i].string() + " normalizes its features otherwise than " + paths[0].string() +
                   ": only models fine-tuned from one model (--init-from keeps its normalization) average");
