@@ -50,6 +50,7 @@ struct ModelCommands {
   double trajectory_weight = -1;         // -1: the configuration's
   std::string anchor_pose;               // empty: the configuration's
   double root_augmentation = -1;         // -1: the configuration's
+  double lr = -1;                        // -1: the configuration's
   std::string init_from;                 // fine-tuning: the model whose weights the run starts from
   ComputeOptions compute;
   // eval and friends
@@ -119,6 +120,7 @@ int cmd_train(ModelCommands& c) {
   if (c.slot_prior) cfg.slot_attention_prior = true;
   if (!c.anchor_pose.empty()) cfg.anchor_pose = c.anchor_pose;
   if (c.root_augmentation >= 0) cfg.root_augmentation = c.root_augmentation;
+  if (c.lr >= 0) cfg.lr = c.lr;
   if (c.rotation_std_floor >= 0) cfg.rotation_std_floor = c.rotation_std_floor;
   if (cfg.parts <= 1) cfg.attention_supervision = cfg.decoder_attention_supervision = 0;  // no slots to supervise
   cfg.validate();
@@ -498,6 +500,10 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   t->add_option("--root-augmentation", c->root_augmentation,
                 "Share of training windows whose root path is changed (speed x 1/3..3, direction +-20 deg, turn "
                 "+-0.03 rad per frame) while the pose stays (default 0: off; the shipped model's fine-tune used 0.5)")
+      ->check(finite_range(0, 1));
+  t->add_option("--lr", c->lr,
+                "Override the peak learning rate (the cosine ends at a tenth of it; 1e-3 in small); 0 changes no weight and "
+                "only the codebooks' running means move: re-fits the codebooks of `samor average`'s soup to its encoder")
       ->check(finite_range(0, 1));
   t->add_option("--init-from", c->init_from,
                 "Fine-tune: start from this model's weights, codebooks and normalization (run directory, checkpoint or "

@@ -164,6 +164,24 @@ with tempfile.TemporaryDirectory() as tmp:
         p = run("average", *args, "--out", bad, expect=None)
         check(p.returncode != 0 and why in p.stderr and not os.path.exists(bad), f"average refuses: {why}")
 
+    # --lr 0 from the soup: no weight moves, only the codebooks' running means (re-fitting them).
+    refit = os.path.join(tmp, "refit")
+    p = run("train", "--out", refit, "--config", "tiny", "--zoo-clips", "20", "--steps", "3", "--threads", "1",
+            "--init-from", soup, "--lr", "0", "--validate-every", "0")
+
+    def tensors(path):
+        with open(path, "rb") as f:
+            n = struct.unpack("<Q", f.read(8))[0]
+            header = json.loads(f.read(n))
+            data = f.read()
+        return {k: data[v["data_offsets"][0]:v["data_offsets"][1]] for k, v in header.items() if k != "__metadata__"}
+    before = tensors(soup)
+    after = tensors(os.path.join(refit, "checkpoint.safetensors")) if p.returncode == 0 else {}
+    params = [k for k in before if k.startswith("param.")]
+    check(p.returncode == 0 and params and all(after.get(k) == before[k] for k in params)
+          and after.get("buffer.rvq.ema_count") != before["buffer.rvq.ema_count"],
+          "train --lr 0 leaves every weight as it was and moves the codebooks' running means")
+
     # --precision bf16: the products at bfloat16 (fp32 where the CPU lacks AVX512-BF16, said); the
     # checkpoint records what ran, a resume without --precision continues at it, another is said.
     pr = os.path.join(tmp, "bf16")
