@@ -19576,6 +19576,7 @@ inline std::string config_differences(const std::string& stored, const std::stri
 //   cfg.parts = 1;                              // the K = 1 baseline
 //   std::string text = samor::model::to_json(cfg);
 
+#include <cmath>
 #include <concepts>
 #include <cstdint>
 #include <string>
@@ -19707,7 +19708,7 @@ struct TokenizerConfig {
     if (window < 4 || window % downsample) fail("window must be >= 4 and a multiple of downsample");
     if (batch < 1) fail("batch must be >= 1");
     if (joint_groups < 1 || joint_groups > 1024) fail("joint_groups must be in [1, 1024]");
-    if (!(lr > 0)) fail("lr must be > 0");
+    if (!(lr >= 0) || !std::isfinite(lr)) fail("lr must be finite and >= 0 (0: only the codebooks' running means move)");
     if (!(position_weight >= 0) || !(trajectory_weight >= 0)) fail("position and trajectory weights must be >= 0");
     if (!(attention_supervision >= 0) || !(decoder_attention_supervision >= 0))
       fail("attention supervision weights must be >= 0");
