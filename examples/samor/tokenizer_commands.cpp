@@ -376,10 +376,7 @@ int cmd_average(ModelCommands& c) {
   std::vector<fs::path> paths;
   for (const auto& m : c.soup_models) paths.push_back(model_file_of(m));
   check_outputs("samor average", {c.out_file}, paths);
-  if (c.codebooks_from < 0 || static_cast<std::size_t>(c.codebooks_from) >= paths.size())
-    throw samor::error("samor average: --codebooks-from " + std::to_string(c.codebooks_from) + " names none of the " +
-                       std::to_string(paths.size()) + " models (0 is the first --model)");
-  const auto from = static_cast<std::size_t>(c.codebooks_from);
+  const auto from = static_cast<std::size_t>(c.codebooks_from);  // 0..4095 (the option's check); the library checks the rest
   auto soup = model::average_tokenizers(paths, from);
   std::map<std::string, std::string> meta;
   std::string list;
@@ -564,11 +561,12 @@ std::shared_ptr<ModelCommands> add_model_commands(CLI::App& app) {
   auto* av = c->average = app.add_subcommand(
       "average", "Average the weights of tokenizers fine-tuned from one model (a model soup), the codebooks of one of them");
   av->add_option("--model", c->soup_models,
-                 "Run directory, model folder or checkpoint; two or more (repeat --model), of one configuration and "
-                 "normalization")
+                 "Run directory, model folder or checkpoint; two or more (repeat --model), of one architecture, window "
+                 "and normalization (fine-tunes of one model)")
       ->required();
   av->add_option("--codebooks-from", c->codebooks_from,
                  "Which --model gives the codebooks (0: the first); codebooks are not averaged")
+      ->check(CLI::Range(0, 4095))
       ->capture_default_str();
   av->add_option("--out", c->out_file, "Output .safetensors (the shipped form: weights only)")->required();
   return c;

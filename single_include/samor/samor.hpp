@@ -3893,6 +3893,9 @@ void sgemm_small_rows_avx512(const MatrixDesc<float>& c, const MatrixDesc<const 
 template <int CB, bool AUnit>
 void sgemm_small_avx512_cb(const MatrixDesc<float>& c, const MatrixDesc<const float>& a, const float* b, index_t brs,
                            float alpha, bool accumulate) {
+  // 8 to 24 accumulators: enough independent FMA chains for the latency of both pipes, with the
+  // row pointers, B's registers and a broadcast still in the 32 registers (measured: 6 rows for
+  // two registers of columns 1.5-1.9x 4 rows; 12 rows for one register no better than 8).
   constexpr int ROWS = CB == 1 ? 8 : CB == 2 ? 6 : CB == 3 ? 8 : 6;
   const index_t M = c.rows;
   index_t i = 0;
@@ -3962,8 +3965,8 @@ inline void transpose_pack_avx512(const float* src, index_t src_rs, index_t rows
 #endif
 
 // C (unit column stride) = alpha * A * B, or += when accumulate, for small products (see
-// use_small_gemm), any strides of A and B: B is packed once, then four rows of C at a time
-// stay in registers.
+// use_small_gemm), any strides of A and B: B is packed once where it is a transposed view (by
+// register transposes on AVX-512), then a few rows of C at a time stay in registers.
 template <class T>
 void gemm_small(const MatrixDesc<T>& c, const MatrixDesc<const T>& a, const MatrixDesc<const T>& b, T alpha,
                 bool accumulate) {

@@ -147,7 +147,7 @@ with tempfile.TemporaryDirectory() as tmp:
 
     # average: a model soup of the model and its fine-tune (the mean of their weights, the
     # codebooks of the one named); a lone model, a codebook index past them and a model of
-    # another configuration are refused, nothing written.
+    # another architecture are refused, nothing written.
     soup = os.path.join(tmp, "soup.safetensors")
     p = run("average", "--model", run_dir, "--model", ft, "--codebooks-from", "1", "--out", soup)
     check(p.returncode == 0 and "the mean of 2 models" in p.stdout and os.path.exists(soup), "average writes a soup")
@@ -158,7 +158,7 @@ with tempfile.TemporaryDirectory() as tmp:
         meta = json.loads(f.read(n))["__metadata__"]
     check(meta.get("tokenizer.codebooks_from", "").startswith(ft) and run_dir in meta.get("tokenizer.averaged_from", ""),
           "the soup records what it averaged and whose codebooks it has")
-    for args, why in ((["--model", run_dir], "two or more"), (["--model", run_dir, "--model", ft, "--codebooks-from", "2"], "names none"),
+    for args, why in ((["--model", run_dir], "two or more"), (["--model", run_dir, "--model", ft, "--codebooks-from", "2"], "model 2 of 2"),
                       (["--model", run_dir, "--model", arch], "another architecture")):
         bad = os.path.join(tmp, "soup_bad.safetensors")
         p = run("average", *args, "--out", bad, expect=None)

@@ -637,8 +637,8 @@ TEST_CASE("model soup: the mean of the parameters, the codebooks of one model", 
     for (std::size_t b = 0; b < sb.size(); ++b)
       CHECK(std::equal(sb[b].value, sb[b].value + sb[b].size, fb[b].value));
   }
-  // Refused, naming why: one model, a codebook index past them, another configuration, another
-  // normalization.
+  // Refused, naming why: one model, a codebook index past them, another architecture or window,
+  // another normalization.
   CHECK_THROWS_WITH(model::average_tokenizers({paths[0]}), Catch::Contains("two or more"));
   CHECK_THROWS_WITH(model::average_tokenizers(paths, 3), Catch::Contains("model 3 of 3"));
   // Losses and schedule may differ (fine-tunes with other settings); the soup has the first's.
