@@ -8752,7 +8752,9 @@ std::vector<std::pair<int, int>> bones_apart(const std::vector<int>& parents, co
 //   standing height: the deepest is lifted onto it;
 // - the leg reaches each target by FABRIK on the chain from its top joint to the joint moved
 //   (bone lengths kept, the top joint fixed, the knee bending as it already bends); joints off
-//   that chain (other toes, a heel) move rigidly with the bone into the chain joint they hang from.
+//   that chain (other toes, a heel) move rigidly with the chain's bone into the joint they hang
+//   from, turned on by the least turn that follows the chain's bone out of it, so every joint's
+//   children stay a rigid set.
 //
 // Bone lengths and the trunk stay exactly as they are, so IK from the result gives joint
 // rotations of the rig again. A clip whose feet already stand still on the floor where marked,
@@ -10452,7 +10454,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     for (int k = 0; k < 3; ++k) positions(t, j, k) = v[static_cast<std::size_t>(k)];
   };
   // Moves joint `e` of `leg` in frame t to `goal` with the chain from the leg's top down to it;
-  // the leg's other joints follow the bone of the chain joint they hang from.
+  // the leg's other joints follow the chain joint they hang from (its bones in and out).
   std::vector<Vec3> chain, before;
   std::vector<double> lengths;
   std::vector<int> path;
@@ -10468,15 +10470,23 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     for (std::size_t i = 0; i < n; ++i) lengths[i] = norm(chain[i + 1] - chain[i]);
     before = chain;
     detail::reach_with_chain(chain, lengths, goal, opt.iterations);
-    std::vector<Mat3> turns(n);  // each chain bone's turn
-    for (std::size_t i = 0; i < n; ++i) turns[i] = detail::rotation_between(before[i + 1] - before[i], chain[i + 1] - chain[i]);
+    // How the joints off the chain hanging from chain joint i turn about it: with the chain's
+    // bone into i (a foot's other toes move with the shin), then by the least turn that puts the
+    // chain's bone out of i where FABRIK put it. So each joint's children stay one rigid set
+    // (IK with the rig's bone lengths gives them back exactly: with the shin's turn alone the
+    // chicken's toes were refitted up to 0.05 away) and the foot turns no more than the chain needs.
+    std::vector<Mat3> turns(n + 1);
+    for (std::size_t i = 0; i <= n; ++i) {
+      const Mat3 in = i == 0 ? detail::rotation_between(before[1] - before[0], chain[1] - chain[0])
+                             : detail::rotation_between(before[i] - before[i - 1], chain[i] - chain[i - 1]);
+      turns[i] = i < n ? detail::rotation_between(in * (before[i + 1] - before[i]), chain[i + 1] - chain[i]) * in : in;
+    }
     for (int j : leg.moving) {
       if (std::find(path.begin(), path.end(), j) != path.end()) continue;
       int a = parent(j);  // the chain joint j hangs from
       while (std::find(path.begin(), path.end(), a) == path.end()) a = parent(a);
       const std::size_t i = static_cast<std::size_t>(std::find(path.begin(), path.end(), a) - path.begin());
-      const Mat3& r = turns[i == 0 ? 0 : i - 1];  // the bone into the chain joint: a foot's other toes move with the shin
-      set(t, j, chain[i] + r * (at(t, j) - before[i]));
+      set(t, j, chain[i] + turns[i] * (at(t, j) - before[i]));
     }
     for (std::size_t i = 1; i <= n; ++i) set(t, path[i], chain[i]);
   };
@@ -10819,10 +10829,13 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
 // given. From positions alone, a joint with one child gets the smallest rotation
 // (swing, no twist) that points its bone at the child's position; a joint with several
 // children gets the rotation that best maps all rest offsets onto the observed ones
-// (Kabsch / Wahba, by SVD). Joints with position channels get the observed offset, so
-// bone lengths that differ from the rig's rest are reproduced too.
+// (Kabsch / Wahba, by SVD). A non-root joint with position channels gets the offset
+// IkOptions::channel_offsets gives it (the rig's own: rig_channel_offsets), or else the observed
+// one, so bone lengths that differ from the rig's rest are reproduced too.
 
+#include <algorithm>
 #include <cmath>
+#include <string>
 #include <vector>
 
 #include <Eigen/Dense>
@@ -10853,7 +10866,40 @@ inline Mat3 best_rotation(const std::vector<Vec3>& a, const std::vector<Vec3>& b
 /// Options of motion_from_positions.
 struct IkOptions {
   bool use_rotations = true;  // take the decoded 6D rotations where available
+  // Per joint (J entries, or none): the offset a non-root joint's position channels are written
+  // with, in its parent's frame (file units). None: the observed offset, so the decoded bone
+  // lengths are written. A rig whose every joint has position channels (the chicken, Mixamo,
+  // MakeHuman) otherwise takes every bone length from the decoder, and a bone of length 0 (the
+  // chicken's Hips -> Bip01_Pelvis) from wherever the decoder put its child.
+  std::vector<Vec3> channel_offsets{};
 };
+
+/// The offsets a rig's position channels hold: per joint, the median over the frames of `m` of
+/// each of its position channels (an axis without one keeps the OFFSET), as motion_from_positions
+/// takes them (IkOptions::channel_offsets). The roots' entries are their OFFSET (a root's position
+/// channels are where it goes, not a bone).
+inline std::vector<Vec3> rig_channel_offsets(const Skeleton& sk, const Motion& m) {
+  sk.validate();
+  const index_t J = sk.joint_count(), T = m.frames();
+  if (m.data.extents()[1] != sk.channel_count())
+    throw shape_error("samor::rig_channel_offsets: a motion of " + std::to_string(m.data.extents()[1]) +
+                      " channels for a skeleton of " + std::to_string(sk.channel_count()));
+  std::vector<Vec3> out(sk.offsets.begin(), sk.offsets.end());
+  const auto first = sk.channel_offsets();
+  std::vector<double> column(static_cast<std::size_t>(T));
+  for (index_t j = 0; j < J; ++j) {
+    if (sk.parents[static_cast<std::size_t>(j)] < 0 || T == 0) continue;
+    const auto& chs = sk.channels[static_cast<std::size_t>(j)];
+    for (std::size_t c = 0; c < chs.size(); ++c) {
+      if (is_rotation(chs[c])) continue;
+      for (index_t t = 0; t < T; ++t) column[static_cast<std::size_t>(t)] = m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c));
+      auto mid = column.begin() + T / 2;
+      std::nth_element(column.begin(), mid, column.end());
+      out[static_cast<std::size_t>(j)][static_cast<std::size_t>(channel_axis(chs[c]))] = *mid;
+    }
+  }
+  return out;
+}
 
 /// BVH channels of `sk` for decoded motion `d` (normalized units), undoing `frame`
 /// (the canonical frame of the target rig: canonicalize any clip of that rig, or its
@@ -10866,6 +10912,10 @@ inline Motion motion_from_positions(const Skeleton& sk, const CanonicalFrame& fr
     throw shape_error("samor::motion_from_positions: " + std::to_string(J) + " joints decoded for a skeleton of " +
                       std::to_string(sk.joint_count()));
   const bool have_rot = opt.use_rotations && static_cast<index_t>(d.rotations.size()) == T * J;
+  const bool fixed = !opt.channel_offsets.empty();
+  if (fixed && static_cast<index_t>(opt.channel_offsets.size()) != J)
+    throw shape_error("samor::motion_from_positions: " + std::to_string(opt.channel_offsets.size()) +
+                      " channel offsets for a skeleton of " + std::to_string(J) + " joints");
   const Mat3 turn = frame.axis_turn(), turn_t = transpose(turn);
   const Mat3 rot_t = transpose(frame.rotation());
   Motion m;
@@ -10875,16 +10925,42 @@ inline Motion motion_from_positions(const Skeleton& sk, const CanonicalFrame& fr
   std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
   for (index_t j = 1; j < J; ++j)
     if (sk.parents[static_cast<std::size_t>(j)] >= 0) kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
-  std::vector<Vec3> p(static_cast<std::size_t>(J));
+  std::vector<bool> has_position(static_cast<std::size_t>(J), false);
+  for (index_t j = 0; j < J; ++j)
+    for (Channel c : sk.channels[static_cast<std::size_t>(j)]) has_position[static_cast<std::size_t>(j)] = has_position[static_cast<std::size_t>(j)] || !is_rotation(c);
+  // The offset of joint j in its parent's frame as written: the fixed one where it has position
+  // channels and they are given, else its OFFSET (an observed offset is known only once the
+  // parent is placed).
+  auto rig_offset = [&](index_t j) {
+    return fixed && has_position[static_cast<std::size_t>(j)] ? opt.channel_offsets[static_cast<std::size_t>(j)]
+                                                               : sk.offsets[static_cast<std::size_t>(j)];
+  };
+  auto observed = [&](index_t j) {  // written where it was decoded: a root, or observed position channels
+    return sk.parents[static_cast<std::size_t>(j)] < 0 || (has_position[static_cast<std::size_t>(j)] && !fixed);
+  };
+  double zero_length = 0;  // bones this short are of length 0 (1e-6 of the longest: file values like -9.5e-7)
+  for (index_t j = 0; j < J; ++j) zero_length = std::max(zero_length, 1e-6 * norm(rig_offset(j)));
+  std::vector<Vec3> p(static_cast<std::size_t>(J));   // decoded positions (file units)
+  std::vector<Vec3> at(static_cast<std::size_t>(J));  // where the written channels put each joint
   std::vector<Mat3> g(static_cast<std::size_t>(J));
   for (index_t t = 0; t < T; ++t) {
     for (index_t j = 0; j < J; ++j) {  // back to file units and axes
       const Vec3 q{d.positions(t, j, 0), d.positions(t, j, 1), d.positions(t, j, 2)};
       p[static_cast<std::size_t>(j)] = rot_t * (q * (1.0 / frame.scale) + frame.origin);
+      // A joint the rig keeps on its parent (a bone of length 0 written) is where its parent is,
+      // wherever it was decoded: its children are aimed from there.
+      if (!observed(j) && norm(rig_offset(j)) <= zero_length)
+        p[static_cast<std::size_t>(j)] = p[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])];
     }
     for (index_t j = 0; j < J; ++j) {
       const int par = sk.parents[static_cast<std::size_t>(j)];
       const Mat3 gp = par >= 0 ? g[static_cast<std::size_t>(par)] : identity3();
+      // Where j goes: a root or a joint with observed position channels where it was decoded,
+      // any other joint at its parent plus its (rig's) offset turned by the parent.
+      const Vec3 off = observed(j) ? (par < 0 ? p[static_cast<std::size_t>(j)]
+                                              : transpose(gp) * (p[static_cast<std::size_t>(j)] - at[static_cast<std::size_t>(par)]))
+                                   : rig_offset(j);
+      at[static_cast<std::size_t>(j)] = par < 0 ? p[static_cast<std::size_t>(j)] : at[static_cast<std::size_t>(par)] + gp * off;
       Mat3 gj;
       if (have_rot) {
         // Features carry canonical rotations: the root's global one, the others local.
@@ -10893,10 +10969,12 @@ inline Motion motion_from_positions(const Skeleton& sk, const CanonicalFrame& fr
       } else {
         const auto& ch = kids[static_cast<std::size_t>(j)];
         std::vector<Vec3> rest, seen;
-        for (int c : ch) {
+        for (int c : ch) {  // the decoded bone's direction (the decoder places a joint relative to its parent
+                            // better than in the world: aiming from where j is written was worse)
           const Vec3 obs = p[static_cast<std::size_t>(c)] - p[static_cast<std::size_t>(j)];
-          if (norm(obs) < 1e-12 || norm(sk.offsets[static_cast<std::size_t>(c)]) < 1e-12) continue;
-          rest.push_back(gp * sk.offsets[static_cast<std::size_t>(c)]);
+          const Vec3 o = rig_offset(c);
+          if (norm(obs) < 1e-12 || norm(o) < 1e-12) continue;
+          rest.push_back(gp * o);
           seen.push_back(obs);
         }
         if (rest.empty()) gj = gp;
@@ -10907,8 +10985,6 @@ inline Motion motion_from_positions(const Skeleton& sk, const CanonicalFrame& fr
       const Mat3 local = transpose(gp) * gj;
       const auto& chs = sk.channels[static_cast<std::size_t>(j)];
       const Vec3 e = matrix_to_euler(rotation_order(chs), local);
-      const Vec3 off = par < 0 ? p[static_cast<std::size_t>(j)]
-                               : transpose(gp) * (p[static_cast<std::size_t>(j)] - p[static_cast<std::size_t>(par)]);
       for (std::size_t c = 0, k = 0; c < chs.size(); ++c) {
         double& v = m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c));
         if (is_rotation(chs[c])) v = e[k++];
@@ -24742,6 +24818,11 @@ struct Tokens {
 struct DecodeOptions {
   // The model reconstructs positions; its 6D rotations are less accurate than IK from them.
   IkOptions ik{.use_rotations = false};
+  // Write the rig's own bone lengths where its joints have position channels (the offsets its
+  // clip holds, rig_channel_offsets; unless ik.channel_offsets gives others), as every other rig
+  // gets them; false writes the decoded ones. The chicken's zero-length Hips -> Bip01_Pelvis bone
+  // was written 0.25 body extents long, wherever the decoder put the pelvis.
+  bool rig_bone_lengths = true;
   // Shift the whole clip vertically onto the target's floor (skeleton/grounding.hpp): a transfer
   // between bodies of other proportions otherwise sinks or floats by the difference in root
   // height. With a floor height (the tokens' own, Tokens::floor_height, unless this one is set),
@@ -24749,7 +24830,7 @@ struct DecodeOptions {
   // transfer meets the floor as its source does; without, the joints the decoder marks in
   // contact go on it.
   bool ground = true;
-  std::optional<double> floor_height;  // overrides the tokens'; normalized units of the target rig
+  std::optional<double> floor_height{};  // overrides the tokens'; normalized units of the target rig
   // Keep bones that stand apart at least this far apart (skeleton/limb_clearance.hpp: limbs
   // turned about their roots, normalized units); 0 writes them as decoded. A transfer onto a body
   // of other proportions otherwise puts a chicken's toes through each other where a human's feet
@@ -24833,7 +24914,10 @@ class Tokenizer {
     const std::optional<double> floor = options.floor_height ? options.floor_height : tokens.floor_height;
     if (options.ground)
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
-    Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    IkOptions ik = options.ik;
+    if (options.rig_bone_lengths && ik.channel_offsets.empty()) ik.channel_offsets = rig_channel_offsets(target.skeleton, rig.clip().motion());
+    const IkOptions refit_ik{.use_rotations = false, .channel_offsets = ik.channel_offsets};
+    Motion m = motion_from_positions(target.skeleton, target.frame, decoded, ik);
     if (!options.ground && !(options.limb_clearance > 0))
       return Clip(target.skeleton, std::move(m), {}, tokens.caption);
     DecodedMotion written;
@@ -24858,15 +24942,17 @@ class Tokenizer {
       for (index_t t = 0; t < T; ++t)
         for (index_t j = 0; j < J; ++j) contact(t, j) = features(t, j, 12);
       bool refit = plant_contacts(written.positions, target.skeleton.parents, target.rest, target.slots.hard, contact).frames_changed > 0;
-      if (limbs_kept_apart()) {
+      // A lift can bring two bones close again (01_01 on the chicken: 0.4 % of frames): a second
+      // round where it moved something.
+      for (int round = 0; round < 2 && limbs_kept_apart(); ++round) {
         refit = true;
-        lift_legs_onto_floor(written.positions, target.skeleton.parents, target.rest, target.slots.hard);
+        if (lift_legs_onto_floor(written.positions, target.skeleton.parents, target.rest, target.slots.hard).frames_changed == 0) break;
       }
-      if (refit) m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
+      if (refit) m = motion_from_positions(target.skeleton, target.frame, written, refit_ik);
       else raise_root(target.skeleton, m, target.frame, rise);
     } else {
       if (limbs_kept_apart()) {
-        m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
+        m = motion_from_positions(target.skeleton, target.frame, written, refit_ik);
         written.positions = positions_in_frame(target.skeleton, m, target.frame);
       }
       if (options.ground) raise_root(target.skeleton, m, target.frame, rise_onto_floor());

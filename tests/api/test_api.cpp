@@ -226,7 +226,7 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
   CHECK(std::equal(ref.data.data(), ref.data.data() + ref.data.size(), by_contacts.motion().data.data()));
   // By default the feet are planted too, after the shift (skeleton/contact_planting.hpp, with the
   // decoder's contact marks), then the limbs kept apart and the legs lifted again where a limb
-  // turned; fitted again where anything but the shift moved.
+  // turned (twice where the lift moved a leg); fitted again where anything but the shift moved.
   auto planted = [&](Motion m, double floor) {
     DecodedMotion p;
     p.positions = positions_in_frame(mb.skeleton, m, mb.frame);  // (T, Jb, 3)
@@ -236,9 +236,10 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
     for (index_t t = 0; t < contact.extents()[0]; ++t)
       for (index_t j = 0; j < contact.extents()[1]; ++j) contact(t, j) = api_path(t, j, 12);
     bool refit = plant_contacts(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard, contact).frames_changed > 0;
-    if (keep_limbs_apart(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard).frames_changed > 0) {
+    for (int round = 0; round < 2 && keep_limbs_apart(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard).frames_changed > 0;
+         ++round) {  // a second round where the lift moved something
       refit = true;
-      lift_legs_onto_floor(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard);
+      if (lift_legs_onto_floor(p.positions, mb.skeleton.parents, mb.rest, mb.slots.hard).frames_changed == 0) break;
     }
     if (refit) m = motion_from_positions(mb.skeleton, mb.frame, p, ik);
     else raise_root(mb.skeleton, m, mb.frame, rise);
@@ -273,6 +274,67 @@ TEST_CASE("api: Tokenizer encodes and decodes as the ClipCodec it wraps", "[api]
     bool finite = true;
     for (index_t i = 0; i < back.motion().data.size(); ++i) finite = finite && std::isfinite(back.motion().data.data()[i]);
     CHECK(finite);
+  }
+}
+
+// The clip with position channels on every joint as well (the chicken's, Mixamo's, MakeHuman's
+// way), holding each joint's OFFSET.
+Clip with_position_channels(const Clip& c) {
+  const Skeleton& sk = c.skeleton();
+  Skeleton six = sk;
+  const std::vector<Channel> xyz{Channel::x_position, Channel::y_position, Channel::z_position};
+  for (index_t j = 0; j < sk.joint_count(); ++j)
+    if (sk.parents[static_cast<std::size_t>(j)] >= 0) six.channels[static_cast<std::size_t>(j)].insert(six.channels[static_cast<std::size_t>(j)].begin(), xyz.begin(), xyz.end());
+  Motion m;
+  m.frame_time = c.motion().frame_time;
+  m.data = Tensor<double, dynamic_shape<2>>({c.frames(), six.channel_count()});
+  const auto from = sk.channel_offsets(), to = six.channel_offsets();
+  for (index_t t = 0; t < c.frames(); ++t)
+    for (index_t j = 0; j < sk.joint_count(); ++j) {
+      const auto J = static_cast<std::size_t>(j);
+      const index_t extra = static_cast<index_t>(six.channels[J].size() - sk.channels[J].size());
+      for (index_t a = 0; a < extra; ++a) m.data(t, to[J] + a) = sk.offsets[J][static_cast<std::size_t>(a)];
+      for (std::size_t k = 0; k < sk.channels[J].size(); ++k) m.data(t, to[J] + extra + static_cast<index_t>(k)) = c.motion().data(t, from[J] + static_cast<index_t>(k));
+    }
+  return Clip(six, std::move(m), c.source(), c.caption());
+}
+
+TEST_CASE("api: decoding onto a rig with position channels on every joint writes the rig's bone lengths", "[api]") {
+  Scratch s("lengths");
+  auto tok = Tokenizer::load(save_tiny_tokenizer(s.dir / "tokenizer.safetensors", 5));
+  const Clip a = clip_at_rate(zoo::Family::biped, 1, tok.fps(), tok.config().window);
+  std::vector<Clip> rigs{with_position_channels(clip_at_rate(zoo::Family::quadruped, 2, tok.fps(), tok.config().window))};
+  // The real chicken, whose Hips -> Bip01_Pelvis bone has length 0 (a tiny untrained model
+  // decodes its pelvis anywhere).
+  const fs::path chicken = fs::path(SAMOR_SHARED_DIR) / "data" / "bvh" / "chicken" / "Chicken_Walk.bvh";
+  if (fs::exists(chicken)) rigs.push_back(read_clip(chicken));
+  else WARN("../shared/data/bvh not found: the chicken skipped");
+  const auto codes = tok.encode(a);
+  for (const Clip& b : rigs) {
+    INFO(b.source());
+    const Skeleton& sk = b.skeleton();
+    double longest = 0;
+    for (const Vec3& o : sk.offsets) longest = std::max(longest, norm(o));
+    auto longest_change = [&](const Clip& out) {  // of a bone's length against the rig's OFFSET, over the longest bone
+      const Pose pose = forward_kinematics(out.skeleton(), out.motion());  // (T, J, 3) file units
+      double worst = 0;
+      for (index_t t = 0; t < out.frames(); ++t)
+        for (index_t j = 0; j < sk.joint_count(); ++j) {
+          const int p = sk.parents[static_cast<std::size_t>(j)];
+          if (p < 0) continue;
+          const double l = std::hypot(pose.positions(t, j, 0) - pose.positions(t, p, 0), pose.positions(t, j, 1) - pose.positions(t, p, 1),
+                                      pose.positions(t, j, 2) - pose.positions(t, p, 2));
+          worst = std::max(worst, std::abs(l - norm(sk.offsets[static_cast<std::size_t>(j)])) / longest);
+        }
+      return worst;
+    };
+    for (const DecodeOptions& o : {DecodeOptions{}, DecodeOptions{.ground = false, .limb_clearance = 0}}) {
+      const Clip out = tok.decode(codes, Rig(b), o);
+      CHECK(longest_change(out) < 1e-5);  // the chicken's channels hold its OFFSETs to 1e-5 units (its longest bone: 7.2)
+    }
+    DecodeOptions decoded_lengths;
+    decoded_lengths.rig_bone_lengths = false;
+    CHECK(longest_change(tok.decode(codes, Rig(b), decoded_lengths)) > 0.05);
   }
 }
 

@@ -249,9 +249,9 @@ with tempfile.TemporaryDirectory() as tmp:
         check(len(limbs) == 2 and "limbs, source:" in limbs[0] and "% of frames" in limbs[1] and "pairs watched" in limbs[1],
               f"transfer reports limbs through the body for the source and the result: {limbs}")
         # A CMU walk on the real chicken: the decoded toes of both feet go through each other in
-        # 58 % of frames (the source's feet pass close, the chicken's toes are wide); decoding
-        # keeps the bones apart by turning the legs about the hips, and --limb-clearance 0 writes
-        # them as decoded.
+        # 65 % of frames (the source's feet pass close, the chicken's toes are wide), 18 % once IK
+        # gives them the chicken's bone lengths; decoding keeps the bones apart by turning the
+        # legs about the hips, and --limb-clearance 0 writes them as decoded.
         cmu = os.path.join(os.path.dirname(dog), "..", "human_cmu31", "01_01.bvh")
         chicken = os.path.join(os.path.dirname(dog), "..", "chicken", "Chicken_Walk.bvh")
         # Its feet also go under the chicken's floor in 14 % of frames as decoded (one vertical
@@ -265,7 +265,7 @@ with tempfile.TemporaryDirectory() as tmp:
                 shares.append((int(m.group(1)), float(m.group(3))) if m else (100, 0.0))
                 f = re.search(r"floor, result: .*deepest ([-+0-9.]+); below the floor in ([0-9]+) %", p.stdout)
                 below.append((int(f.group(2)), float(f.group(1))) if f else (100, -1.0))
-            check(shares[0][0] == 0 and shares[0][1] >= 0.02 and shares[1][0] >= 20,
+            check(shares[0][0] == 0 and shares[0][1] >= 0.02 and shares[1][0] >= 10,
                   f"a CMU walk on the chicken keeps its legs apart (crossing %, closest: kept {shares[0]}, as decoded {shares[1]})")
             check(below[0][0] == 0 and below[0][1] >= -0.005 and below[2][0] >= 5,
                   f"a CMU walk on the chicken stands on its floor (% of frames under it, deepest: planted {below[0]}, "

@@ -4,6 +4,7 @@
 // under the floor, a held foot still and on the floor, bone lengths and the trunk as given,
 // untouched frames exact, eval::ground_contact's slide lower; a doubtful mark and a rig without
 // legs left alone; bad input refused.
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -71,6 +72,51 @@ TEST_CASE("contact planting: a body sunk through the floor bends its legs to sta
   P q = given;
   CHECK(lift_legs_onto_floor(q, b.parents, b.standing, b.slots).frames_changed == 4);
   CHECK(std::equal(q.data(), q.data() + q.size(), p.data()));
+}
+
+TEST_CASE("contact planting: a foot of several toes stays one rigid piece", "[skeleton][contacts]") {
+  // The biped's right ankle (12) with two more toes beside toe 13 (the chicken's foot): the
+  // lifts move toe 13 with the chain hip -> knee -> ankle -> toe; the other toes hang from the
+  // ankle. They must turn with the ankle as one piece (IK with the rig's bone lengths can write
+  // nothing else): every distance between the ankle and its toes stays as it was.
+  const Biped base = bent_biped();
+  std::vector<int> parents = base.parents;
+  std::vector<PartSlot> slots = base.slots;
+  parents.insert(parents.end(), {12, 12});
+  slots.insert(slots.end(), {PartSlot::hind_right, PartSlot::hind_right});
+  const index_t J = 16, T = 6;
+  Tensor<double, dynamic_shape<2>> standing({J, 3});  // (J, 3)
+  for (index_t j = 0; j < 14; ++j)
+    for (int a = 0; a < 3; ++a) standing(j, a) = base.standing(j, a);
+  const double toes[2][3] = {{-0.14, 0.005, 0.06}, {-0.06, 0.005, 0.06}};  // a little above toe 13: it stays the foot
+  for (int i = 0; i < 2; ++i)
+    for (int a = 0; a < 3; ++a) standing(14 + i, a) = toes[i][a];
+  P p({T, J, 3});
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j)
+      for (int a = 0; a < 3; ++a) p(t, j, a) = standing(j, a) - (a == 1 ? 0.015 * static_cast<double>(t) : 0.0);  // sinking
+  const P given = p;
+  const auto r = lift_legs_onto_floor(p, parents, standing, slots);
+  CHECK(r.legs == 2);
+  CHECK(r.frames_changed >= 4);
+  const std::vector<int> foot{12, 13, 14, 15};
+  double ankle_turn = 0;  // how much the chain bent at the ankle (the toe bone against the shin)
+  for (index_t t = 0; t < T; ++t) {
+    for (std::size_t x = 0; x < foot.size(); ++x)
+      for (std::size_t y = x + 1; y < foot.size(); ++y)
+        CHECK(bone_length(p, t, foot[x], foot[y]) == Approx(bone_length(given, t, foot[x], foot[y])).margin(1e-9));
+    for (index_t j = 0; j < J; ++j) CHECK(p(t, j, 1) >= -1e-6);
+    auto angle = [&](const P& q) {
+      double d = 0, a = 0, b = 0;
+      for (int k = 0; k < 3; ++k) {
+        const double u = q(t, 12, k) - q(t, 11, k), v = q(t, 13, k) - q(t, 12, k);
+        d += u * v, a += u * u, b += v * v;
+      }
+      return std::acos(std::clamp(d / std::sqrt(a * b), -1.0, 1.0));
+    };
+    ankle_turn = std::max(ankle_turn, std::abs(angle(p) - angle(given)));
+  }
+  CHECK(ankle_turn > 0.01);  // the chain did bend there: a shin-only turn of the other toes would break the piece
 }
 
 TEST_CASE("contact planting: a foot joint that stands above the floor goes no lower than half as high", "[skeleton][contacts]") {

@@ -374,3 +374,94 @@ TEST_CASE("a compile-time skeleton works with the run-time algorithms", "[skelet
   CHECK(p.hard[3] == PartSlot::hind_left);
   CHECK(p.hard[2] == PartSlot::head);
 }
+
+TEST_CASE("IK writes the rig's own bone lengths where every joint has position channels", "[skeleton][ik]") {
+  // The chicken's way: 6 channels on every joint, the position channels as the OFFSET, and a
+  // bone of length 0 under the root (Hips -> Bip01_Pelvis).
+  const std::vector<Channel> six{Channel::x_position, Channel::y_position, Channel::z_position,
+                                 Channel::z_rotation, Channel::x_rotation, Channel::y_rotation};
+  Skeleton sk;
+  auto add = [&](const std::string& name, int parent, Vec3 off) {
+    sk.names.push_back(name);
+    sk.parents.push_back(parent);
+    sk.offsets.push_back(off);
+    sk.channels.push_back(six);
+    return static_cast<int>(sk.names.size()) - 1;
+  };
+  const int hips = add("Hips", -1, {0, 1.0, 0});
+  const int pelvis = add("Pelvis", hips, {0, 0, 0});
+  const int spine = add("Spine", pelvis, {0, 0.2, 0});
+  add("Head", spine, {0, 0.3, 0.05});
+  int leg = -1, foot = -1;  // the left shin: LeftLeg -> LeftFoot
+  for (int side : {1, -1}) {
+    const int up = add(side > 0 ? "LeftUpLeg" : "RightUpLeg", pelvis, {0.1 * side, -0.05, 0});
+    const int knee = add(side > 0 ? "LeftLeg" : "RightLeg", up, {0, -0.45, 0});
+    const int ankle = add(side > 0 ? "LeftFoot" : "RightFoot", knee, {0, -0.45, 0.05});
+    if (side > 0) leg = knee, foot = ankle;
+  }
+  const index_t J = sk.joint_count(), frames = 12;
+  Motion m;
+  m.frame_time = 1.0 / 20.0;
+  m.data = Tensor<double, dynamic_shape<2>>({frames, sk.channel_count()});
+  for (index_t t = 0; t < frames; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      for (int a = 0; a < 3; ++a) m.data(t, 6 * j + a) = sk.offsets[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)];
+      m.data(t, 6 * j + 4) = 25.0 * std::sin(0.4 * static_cast<double>(t) + static_cast<double>(j));  // X rotation
+    }
+  m.data(5, 6 * 2 + 1) = 0.9;  // one frame's Spine channel off its OFFSET (0.2): the median ignores it
+  const CanonicalClip c = canonicalize(sk, m, 20.0);
+  const index_t T = c.positions.extents()[0];
+  // Decoded positions with every bone 25 % too long and the pelvis 0.2 off the hips.
+  DecodedMotion d;
+  d.positions = Tensor<double, dynamic_shape<3>>({T, J, 3});
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j)
+      for (int a = 0; a < 3; ++a) {
+        const int p = sk.parents[static_cast<std::size_t>(j)];
+        d.positions(t, j, a) = p < 0 ? c.positions(t, j, a) : d.positions(t, p, a) + 1.25 * (c.positions(t, j, a) - c.positions(t, p, a));
+      }
+  for (index_t t = 0; t < T; ++t) d.positions(t, pelvis, 1) += 0.2;
+  auto written = [&](const IkOptions& ik) {  // (T, J, 3): FK of what IK writes, in the canonical frame
+    const Pose pose = forward_kinematics(sk, motion_from_positions(sk, c.frame, d, ik));
+    Tensor<double, dynamic_shape<3>> q({T, J, 3});
+    const Mat3 rot = c.frame.rotation();
+    for (index_t t = 0; t < T; ++t)
+      for (index_t j = 0; j < J; ++j) {
+        const Vec3 v = rot * Vec3{pose.positions(t, j, 0), pose.positions(t, j, 1), pose.positions(t, j, 2)};
+        for (int a = 0; a < 3; ++a)
+          q(t, j, a) = (v[static_cast<std::size_t>(a)] - c.frame.origin[static_cast<std::size_t>(a)]) * c.frame.scale;
+      }
+    return q;
+  };
+  auto length = [](const Tensor<double, dynamic_shape<3>>& p, index_t t, index_t j, index_t k) {
+    return std::hypot(p(t, j, 0) - p(t, k, 0), p(t, j, 1) - p(t, k, 1), p(t, j, 2) - p(t, k, 2));
+  };
+  // The rig's offsets: the median of each position channel over the frames.
+  const auto offsets = rig_channel_offsets(sk, m);
+  REQUIRE(static_cast<index_t>(offsets.size()) == J);
+  CHECK(offsets[static_cast<std::size_t>(spine)][1] == 0.2);
+  for (index_t j = 0; j < J; ++j)
+    for (int a = 0; a < 3; ++a) CHECK(offsets[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)] == sk.offsets[static_cast<std::size_t>(j)][static_cast<std::size_t>(a)]);
+  // Given them, every bone is as long as the rig's, the pelvis stays on the hips, and a chain
+  // bone points where the decoded one does (from the decoded parent joint).
+  IkOptions rig_lengths{.use_rotations = false, .channel_offsets = offsets};
+  const auto q = written(rig_lengths);
+  for (index_t t = 0; t < T; ++t) {
+    for (index_t j = 1; j < J; ++j) {
+      const index_t p = sk.parents[static_cast<std::size_t>(j)];
+      CHECK(length(q, t, j, p) == Approx(norm(sk.offsets[static_cast<std::size_t>(j)]) * c.frame.scale).margin(1e-9));
+    }
+    CHECK(length(q, t, pelvis, hips) < 1e-9);
+    for (int a = 0; a < 3; ++a) CHECK(q(t, hips, a) == Approx(d.positions(t, hips, a)).margin(1e-9));
+    for (int a = 0; a < 3; ++a)
+      CHECK((q(t, foot, a) - q(t, leg, a)) / length(q, t, foot, leg) ==
+            Approx((d.positions(t, foot, a) - d.positions(t, leg, a)) / length(d.positions, t, foot, leg)).margin(1e-9));
+  }
+  // Without them, the decoded offsets are written: FK gives the decoded positions back.
+  samor_test::require_close(written(IkOptions{.use_rotations = false}), d.positions, 1e-9);
+  // Bad input.
+  CHECK_THROWS_AS(motion_from_positions(sk, c.frame, d, IkOptions{.use_rotations = false, .channel_offsets = {Vec3{0, 0, 0}}}), shape_error);
+  Motion short_rows = m;
+  short_rows.data = Tensor<double, dynamic_shape<2>>({2, 5});
+  CHECK_THROWS_AS(rig_channel_offsets(sk, short_rows), shape_error);
+}

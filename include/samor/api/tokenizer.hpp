@@ -52,6 +52,11 @@ struct Tokens {
 struct DecodeOptions {
   // The model reconstructs positions; its 6D rotations are less accurate than IK from them.
   IkOptions ik{.use_rotations = false};
+  // Write the rig's own bone lengths where its joints have position channels (the offsets its
+  // clip holds, rig_channel_offsets; unless ik.channel_offsets gives others), as every other rig
+  // gets them; false writes the decoded ones. The chicken's zero-length Hips -> Bip01_Pelvis bone
+  // was written 0.25 body extents long, wherever the decoder put the pelvis.
+  bool rig_bone_lengths = true;
   // Shift the whole clip vertically onto the target's floor (skeleton/grounding.hpp): a transfer
   // between bodies of other proportions otherwise sinks or floats by the difference in root
   // height. With a floor height (the tokens' own, Tokens::floor_height, unless this one is set),
@@ -59,7 +64,7 @@ struct DecodeOptions {
   // transfer meets the floor as its source does; without, the joints the decoder marks in
   // contact go on it.
   bool ground = true;
-  std::optional<double> floor_height;  // overrides the tokens'; normalized units of the target rig
+  std::optional<double> floor_height{};  // overrides the tokens'; normalized units of the target rig
   // Keep bones that stand apart at least this far apart (skeleton/limb_clearance.hpp: limbs
   // turned about their roots, normalized units); 0 writes them as decoded. A transfer onto a body
   // of other proportions otherwise puts a chicken's toes through each other where a human's feet
@@ -143,7 +148,10 @@ class Tokenizer {
     const std::optional<double> floor = options.floor_height ? options.floor_height : tokens.floor_height;
     if (options.ground)
       shift_vertically(decoded, floor ? *floor - median_lowest_height(decoded.positions) : grounding_offset(features, decoded));
-    Motion m = motion_from_positions(target.skeleton, target.frame, decoded, options.ik);
+    IkOptions ik = options.ik;
+    if (options.rig_bone_lengths && ik.channel_offsets.empty()) ik.channel_offsets = rig_channel_offsets(target.skeleton, rig.clip().motion());
+    const IkOptions refit_ik{.use_rotations = false, .channel_offsets = ik.channel_offsets};
+    Motion m = motion_from_positions(target.skeleton, target.frame, decoded, ik);
     if (!options.ground && !(options.limb_clearance > 0))
       return Clip(target.skeleton, std::move(m), {}, tokens.caption);
     DecodedMotion written;
@@ -168,15 +176,17 @@ class Tokenizer {
       for (index_t t = 0; t < T; ++t)
         for (index_t j = 0; j < J; ++j) contact(t, j) = features(t, j, 12);
       bool refit = plant_contacts(written.positions, target.skeleton.parents, target.rest, target.slots.hard, contact).frames_changed > 0;
-      if (limbs_kept_apart()) {
+      // A lift can bring two bones close again (01_01 on the chicken: 0.4 % of frames): a second
+      // round where it moved something.
+      for (int round = 0; round < 2 && limbs_kept_apart(); ++round) {
         refit = true;
-        lift_legs_onto_floor(written.positions, target.skeleton.parents, target.rest, target.slots.hard);
+        if (lift_legs_onto_floor(written.positions, target.skeleton.parents, target.rest, target.slots.hard).frames_changed == 0) break;
       }
-      if (refit) m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
+      if (refit) m = motion_from_positions(target.skeleton, target.frame, written, refit_ik);
       else raise_root(target.skeleton, m, target.frame, rise);
     } else {
       if (limbs_kept_apart()) {
-        m = motion_from_positions(target.skeleton, target.frame, written, IkOptions{.use_rotations = false});
+        m = motion_from_positions(target.skeleton, target.frame, written, refit_ik);
         written.positions = positions_in_frame(target.skeleton, m, target.frame);
       }
       if (options.ground) raise_root(target.skeleton, m, target.frame, rise_onto_floor());

@@ -18,7 +18,9 @@
 //   standing height: the deepest is lifted onto it;
 // - the leg reaches each target by FABRIK on the chain from its top joint to the joint moved
 //   (bone lengths kept, the top joint fixed, the knee bending as it already bends); joints off
-//   that chain (other toes, a heel) move rigidly with the bone into the chain joint they hang from.
+//   that chain (other toes, a heel) move rigidly with the chain's bone into the joint they hang
+//   from, turned on by the least turn that follows the chain's bone out of it, so every joint's
+//   children stay a rigid set.
 //
 // Bone lengths and the trunk stay exactly as they are, so IK from the result gives joint
 // rotations of the rig again. A clip whose feet already stand still on the floor where marked,
@@ -145,7 +147,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     for (int k = 0; k < 3; ++k) positions(t, j, k) = v[static_cast<std::size_t>(k)];
   };
   // Moves joint `e` of `leg` in frame t to `goal` with the chain from the leg's top down to it;
-  // the leg's other joints follow the bone of the chain joint they hang from.
+  // the leg's other joints follow the chain joint they hang from (its bones in and out).
   std::vector<Vec3> chain, before;
   std::vector<double> lengths;
   std::vector<int> path;
@@ -161,15 +163,23 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     for (std::size_t i = 0; i < n; ++i) lengths[i] = norm(chain[i + 1] - chain[i]);
     before = chain;
     detail::reach_with_chain(chain, lengths, goal, opt.iterations);
-    std::vector<Mat3> turns(n);  // each chain bone's turn
-    for (std::size_t i = 0; i < n; ++i) turns[i] = detail::rotation_between(before[i + 1] - before[i], chain[i + 1] - chain[i]);
+    // How the joints off the chain hanging from chain joint i turn about it: with the chain's
+    // bone into i (a foot's other toes move with the shin), then by the least turn that puts the
+    // chain's bone out of i where FABRIK put it. So each joint's children stay one rigid set
+    // (IK with the rig's bone lengths gives them back exactly: with the shin's turn alone the
+    // chicken's toes were refitted up to 0.05 away) and the foot turns no more than the chain needs.
+    std::vector<Mat3> turns(n + 1);
+    for (std::size_t i = 0; i <= n; ++i) {
+      const Mat3 in = i == 0 ? detail::rotation_between(before[1] - before[0], chain[1] - chain[0])
+                             : detail::rotation_between(before[i] - before[i - 1], chain[i] - chain[i - 1]);
+      turns[i] = i < n ? detail::rotation_between(in * (before[i + 1] - before[i]), chain[i + 1] - chain[i]) * in : in;
+    }
     for (int j : leg.moving) {
       if (std::find(path.begin(), path.end(), j) != path.end()) continue;
       int a = parent(j);  // the chain joint j hangs from
       while (std::find(path.begin(), path.end(), a) == path.end()) a = parent(a);
       const std::size_t i = static_cast<std::size_t>(std::find(path.begin(), path.end(), a) - path.begin());
-      const Mat3& r = turns[i == 0 ? 0 : i - 1];  // the bone into the chain joint: a foot's other toes move with the shin
-      set(t, j, chain[i] + r * (at(t, j) - before[i]));
+      set(t, j, chain[i] + turns[i] * (at(t, j) - before[i]));
     }
     for (std::size_t i = 1; i <= n; ++i) set(t, path[i], chain[i]);
   };
