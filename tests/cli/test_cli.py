@@ -240,7 +240,7 @@ with tempfile.TemporaryDirectory() as tmp:
     if os.path.exists(shipped_tok):
         p = run("eval", "--json", *clips, env={"SAMOR_MODEL_DIR": shipped_dir})
         m = json.loads(p.stdout)["mean"] if p.returncode == 0 else {"nmpjpe": 1e9, "roundtrip_nmpjpe": 1e9}
-        check(m["nmpjpe"] < 0.05 and m["roundtrip_nmpjpe"] < 0.1,  # measured 0.022, 0.062 (the model of 2026-12-24); the 8-minute model: ~0.11
+        check(m["nmpjpe"] < 0.05 and m["roundtrip_nmpjpe"] < 0.1,  # measured 0.012, 0.046 (the soup of 2026-12-25; 0.022, 0.062 the model of 2026-12-24); the 8-minute model: ~0.11
               f"the shipped tokenizer on 6 new zoo characters: nMPJPE {m['nmpjpe']:.4f}, round trip {m['roundtrip_nmpjpe']:.4f}")
         out = os.path.join(tmp, "transfer.bvh")
         p = run("transfer", "--source", clips[0], "--target", clips[1], "--out", out, env={"SAMOR_MODEL_DIR": shipped_dir})
