@@ -8748,6 +8748,9 @@ std::vector<std::pair<int, int>> bones_apart(const std::vector<int>& parents, co
 //   about 0). A run whose foot would move farther than
 //   `max_move` to get there is left as it is (a doubtful mark); the holds fade in and out over
 //   `blend_frames` either side (a binomial kernel smooths where a hold applies), so a step does not pop;
+//   a foot of several toes (a joint between the leg's top and its foot with more than one child:
+//   the chicken's ankle) is held as one piece, that joint and all below it in the pose of the
+//   run's middle frame with the foot on the spot, the leg reaching that joint;
 // - in every frame no joint of a leg stays under the floor, and the foot not under half its
 //   standing height: the deepest is lifted onto it;
 // - the leg reaches each target by FABRIK on the chain from its top joint to the joint moved
@@ -8812,6 +8815,182 @@ inline bool is_self_or_ancestor(const std::vector<int>& parents, int anc, int j)
 
 }  // namespace samor::detail
 // ---- end samor/skeleton/detail/joint_ancestry.hpp ----
+// ---- begin samor/skeleton/ik.hpp ----
+// From decoded positions (and optionally rotations) back to BVH channels of a
+// skeleton: the inverse of the canonical frame, then joint rotations top-down.
+//
+// With the 6D rotations of the features, each joint's local rotation is taken as
+// given. From positions alone, a joint with one child gets the smallest rotation
+// (swing, no twist) that points its bone at the child's position; a joint with several
+// children gets the rotation that best maps all rest offsets onto the observed ones
+// (Kabsch / Wahba, by SVD). A non-root joint with position channels gets the offset
+// IkOptions::channel_offsets gives it (the rig's own: rig_channel_offsets), or else the observed
+// one, so bone lengths that differ from the rig's rest are reproduced too.
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+
+
+namespace samor {
+
+namespace detail {
+
+// Rotation R minimizing sum |R a_i - b_i|^2 (Kabsch), a proper rotation.
+inline Mat3 best_rotation(const std::vector<Vec3>& a, const std::vector<Vec3>& b) {
+  Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
+  for (std::size_t i = 0; i < a.size(); ++i)
+    h += Eigen::Vector3d(b[i][0], b[i][1], b[i][2]) * Eigen::Vector3d(a[i][0], a[i][1], a[i][2]).transpose();
+  Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  const Eigen::Matrix3d u = svd.matrixU(), v = svd.matrixV();
+  Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
+  d(2, 2) = (u * v.transpose()).determinant() < 0 ? -1 : 1;
+  const Eigen::Matrix3d r = u * d * v.transpose();
+  Mat3 out{};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) out[i][j] = r(i, j);
+  return out;
+}
+
+}  // namespace detail
+
+/// Options of motion_from_positions.
+struct IkOptions {
+  bool use_rotations = true;  // take the decoded 6D rotations where available
+  // Per joint (J entries, or none): the offset a non-root joint's position channels are written
+  // with, in its parent's frame (file units). None: the observed offset, so the decoded bone
+  // lengths are written. A rig whose every joint has position channels (the chicken, Mixamo,
+  // MakeHuman) otherwise takes every bone length from the decoder, and a bone of length 0 (the
+  // chicken's Hips -> Bip01_Pelvis) from wherever the decoder put its child.
+  std::vector<Vec3> channel_offsets{};
+};
+
+/// The offsets a rig's position channels hold: per joint, the median over the frames of `m` of
+/// each of its position channels (an axis without one keeps the OFFSET), as motion_from_positions
+/// takes them (IkOptions::channel_offsets). The roots' entries are their OFFSET (a root's position
+/// channels are where it goes, not a bone).
+inline std::vector<Vec3> rig_channel_offsets(const Skeleton& sk, const Motion& m) {
+  sk.validate();
+  const index_t J = sk.joint_count(), T = m.frames();
+  if (m.data.extents()[1] != sk.channel_count())
+    throw shape_error("samor::rig_channel_offsets: a motion of " + std::to_string(m.data.extents()[1]) +
+                      " channels for a skeleton of " + std::to_string(sk.channel_count()));
+  std::vector<Vec3> out(sk.offsets.begin(), sk.offsets.end());
+  const auto first = sk.channel_offsets();
+  std::vector<double> column(static_cast<std::size_t>(T));
+  for (index_t j = 0; j < J; ++j) {
+    if (sk.parents[static_cast<std::size_t>(j)] < 0 || T == 0) continue;
+    const auto& chs = sk.channels[static_cast<std::size_t>(j)];
+    for (std::size_t c = 0; c < chs.size(); ++c) {
+      if (is_rotation(chs[c])) continue;
+      for (index_t t = 0; t < T; ++t) column[static_cast<std::size_t>(t)] = m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c));
+      auto mid = column.begin() + T / 2;
+      std::nth_element(column.begin(), mid, column.end());
+      out[static_cast<std::size_t>(j)][static_cast<std::size_t>(channel_axis(chs[c]))] = *mid;
+    }
+  }
+  return out;
+}
+
+/// BVH channels of `sk` for decoded motion `d` (normalized units), undoing `frame`
+/// (the canonical frame of the target rig: canonicalize any clip of that rig, or its
+/// rest pose). Frame time 1 / frame.fps.
+inline Motion motion_from_positions(const Skeleton& sk, const CanonicalFrame& frame, const DecodedMotion& d,
+                                    IkOptions opt = {}) {
+  sk.validate();
+  const index_t T = d.positions.extents()[0], J = d.positions.extents()[1];
+  if (J != sk.joint_count())
+    throw shape_error("samor::motion_from_positions: " + std::to_string(J) + " joints decoded for a skeleton of " +
+                      std::to_string(sk.joint_count()));
+  const bool have_rot = opt.use_rotations && static_cast<index_t>(d.rotations.size()) == T * J;
+  const bool fixed = !opt.channel_offsets.empty();
+  if (fixed && static_cast<index_t>(opt.channel_offsets.size()) != J)
+    throw shape_error("samor::motion_from_positions: " + std::to_string(opt.channel_offsets.size()) +
+                      " channel offsets for a skeleton of " + std::to_string(J) + " joints");
+  const Mat3 turn = frame.axis_turn(), turn_t = transpose(turn);
+  const Mat3 rot_t = transpose(frame.rotation());
+  Motion m;
+  m.frame_time = 1.0 / frame.fps;
+  m.data = Tensor<double, dynamic_shape<2>>({T, sk.channel_count()});
+  const auto first = sk.channel_offsets();
+  std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
+  for (index_t j = 1; j < J; ++j)
+    if (sk.parents[static_cast<std::size_t>(j)] >= 0) kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
+  std::vector<bool> has_position(static_cast<std::size_t>(J), false);
+  for (index_t j = 0; j < J; ++j)
+    for (Channel c : sk.channels[static_cast<std::size_t>(j)]) has_position[static_cast<std::size_t>(j)] = has_position[static_cast<std::size_t>(j)] || !is_rotation(c);
+  // The offset of joint j in its parent's frame as written: the fixed one where it has position
+  // channels and they are given, else its OFFSET (an observed offset is known only once the
+  // parent is placed).
+  auto rig_offset = [&](index_t j) {
+    return fixed && has_position[static_cast<std::size_t>(j)] ? opt.channel_offsets[static_cast<std::size_t>(j)]
+                                                               : sk.offsets[static_cast<std::size_t>(j)];
+  };
+  auto observed = [&](index_t j) {  // written where it was decoded: a root, or observed position channels
+    return sk.parents[static_cast<std::size_t>(j)] < 0 || (has_position[static_cast<std::size_t>(j)] && !fixed);
+  };
+  double zero_length = 0;  // bones this short are of length 0 (1e-6 of the longest: file values like -9.5e-7)
+  for (index_t j = 0; j < J; ++j) zero_length = std::max(zero_length, 1e-6 * norm(rig_offset(j)));
+  std::vector<Vec3> p(static_cast<std::size_t>(J));   // decoded positions (file units)
+  std::vector<Vec3> at(static_cast<std::size_t>(J));  // where the written channels put each joint
+  std::vector<Mat3> g(static_cast<std::size_t>(J));
+  for (index_t t = 0; t < T; ++t) {
+    for (index_t j = 0; j < J; ++j) {  // back to file units and axes
+      const Vec3 q{d.positions(t, j, 0), d.positions(t, j, 1), d.positions(t, j, 2)};
+      p[static_cast<std::size_t>(j)] = rot_t * (q * (1.0 / frame.scale) + frame.origin);
+      // A joint the rig keeps on its parent (a bone of length 0 written) is where its parent is,
+      // wherever it was decoded: its children are aimed from there.
+      if (!observed(j) && norm(rig_offset(j)) <= zero_length)
+        p[static_cast<std::size_t>(j)] = p[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])];
+    }
+    for (index_t j = 0; j < J; ++j) {
+      const int par = sk.parents[static_cast<std::size_t>(j)];
+      const Mat3 gp = par >= 0 ? g[static_cast<std::size_t>(par)] : identity3();
+      // Where j goes: a root or a joint with observed position channels where it was decoded,
+      // any other joint at its parent plus its (rig's) offset turned by the parent.
+      const Vec3 off = observed(j) ? (par < 0 ? p[static_cast<std::size_t>(j)]
+                                              : transpose(gp) * (p[static_cast<std::size_t>(j)] - at[static_cast<std::size_t>(par)]))
+                                   : rig_offset(j);
+      at[static_cast<std::size_t>(j)] = par < 0 ? p[static_cast<std::size_t>(j)] : at[static_cast<std::size_t>(par)] + gp * off;
+      Mat3 gj;
+      if (have_rot) {
+        // Features carry canonical rotations: the root's global one, the others local.
+        const Mat3 r = d.rotations[static_cast<std::size_t>(t * J + j)];
+        gj = par < 0 ? rot_t * r * turn : gp * (turn_t * r * turn);
+      } else {
+        const auto& ch = kids[static_cast<std::size_t>(j)];
+        std::vector<Vec3> rest, seen;
+        for (int c : ch) {  // the decoded bone's direction (the decoder places a joint relative to its parent
+                            // better than in the world: aiming from where j is written was worse)
+          const Vec3 obs = p[static_cast<std::size_t>(c)] - p[static_cast<std::size_t>(j)];
+          const Vec3 o = rig_offset(c);
+          if (norm(obs) < 1e-12 || norm(o) < 1e-12) continue;
+          rest.push_back(gp * o);
+          seen.push_back(obs);
+        }
+        if (rest.empty()) gj = gp;
+        else if (rest.size() == 1) gj = detail::rotation_between(rest[0], seen[0]) * gp;
+        else gj = detail::best_rotation(rest, seen) * gp;
+      }
+      g[static_cast<std::size_t>(j)] = gj;
+      const Mat3 local = transpose(gp) * gj;
+      const auto& chs = sk.channels[static_cast<std::size_t>(j)];
+      const Vec3 e = matrix_to_euler(rotation_order(chs), local);
+      for (std::size_t c = 0, k = 0; c < chs.size(); ++c) {
+        double& v = m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c));
+        if (is_rotation(chs[c])) v = e[k++];
+        else v = off[static_cast<std::size_t>(channel_axis(chs[c]))];
+      }
+    }
+  }
+  return m;
+}
+
+}  // namespace samor
+// ---- end samor/skeleton/ik.hpp ----
 // ---- begin samor/skeleton/part_slots.hpp ----
 // The 8 functional part slots of DESIGN.md for every joint, from the rest pose and
 // the tree alone (no names): root, spine, head, tail, front-left, front-right,
@@ -10428,9 +10607,15 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   // The legs: a top joint (its parent of another slot, or the trunk) and the joints below it.
   struct Leg {
     int top = -1, foot = -1;
-    double sole = 0;          // the foot's height on the floor
-    std::vector<int> moving;  // strict descendants of top
+    int block = -1;            // the lowest joint between top and foot with several children (a
+                               // chicken's ankle above its four toes), or -1
+    double sole = 0;           // the foot's height on the floor
+    std::vector<int> moving;   // strict descendants of top
+    std::vector<int> in_block; // strict descendants of block
   };
+  std::vector<int> children(static_cast<std::size_t>(J), 0);
+  for (index_t j = 0; j < J; ++j)
+    if (parent(static_cast<int>(j)) >= 0) ++children[static_cast<std::size_t>(parent(static_cast<int>(j)))];
   std::vector<Leg> legs;
   for (int x = 0; x < static_cast<int>(J); ++x) {
     if (is_trunk(x) || parent(x) < 0 || slot(parent(x)) == slot(x)) continue;
@@ -10445,6 +10630,11 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     // As high as it is when the rig stands: about 0 for a toe tip; a dog's hind foot joint, whose
     // paw below it is no joint, stays that high.
     leg.sole = std::max(0.0, static_cast<double>(standing(leg.foot, 1)));
+    for (int j = parent(leg.foot); j != leg.top && leg.block < 0; j = parent(j))
+      if (children[static_cast<std::size_t>(j)] > 1) leg.block = j;
+    if (leg.block >= 0)
+      for (int j : leg.moving)
+        if (j != leg.block && detail::is_self_or_ancestor(parents, leg.block, j)) leg.in_block.push_back(j);
     legs.push_back(std::move(leg));
   }
   report.legs = static_cast<index_t>(legs.size());
@@ -10497,6 +10687,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   const index_t R = opt.blend_frames;
   const std::vector<double> kernel = detail::binomial_kernel(R);
   std::vector<Vec3> spot_at(static_cast<std::size_t>(T));
+  std::vector<index_t> shape_at(static_cast<std::size_t>(T));  // the frame whose foot shape a hold keeps
   std::vector<double> held(static_cast<std::size_t>(T));
   for (const Leg& leg : legs) {
     std::fill(held.begin(), held.end(), 0.0);
@@ -10520,7 +10711,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
         farthest = std::max(farthest, norm(spot_at[static_cast<std::size_t>(t)] - p));
       }
       if (farthest <= opt.max_move && farthest > 0) {
-        for (index_t t = a; t < b; ++t) held[static_cast<std::size_t>(t)] = 1;
+        for (index_t t = a; t < b; ++t) held[static_cast<std::size_t>(t)] = 1, shape_at[static_cast<std::size_t>(t)] = a + (b - a) / 2;
         ++report.contacts;
         any = true;
       }
@@ -10534,23 +10725,34 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
         if (u >= 0 && u < T) w += held[static_cast<std::size_t>(u)] * kernel[static_cast<std::size_t>(k + R)];
       }
       if (w <= 0) continue;
-      Vec3 goal = at(t, leg.foot);
-      if (held[static_cast<std::size_t>(t)] > 0) {
-        goal = spot_at[static_cast<std::size_t>(t)];
-      } else {  // fading: towards the nearest held frame's spot (the one before on a tie)
-        for (index_t k = 1; k <= R; ++k) {
-          if (t - k >= 0 && held[static_cast<std::size_t>(t - k)] > 0) {
-            goal = spot_at[static_cast<std::size_t>(t - k)];
-            break;
-          }
-          if (t + k < T && held[static_cast<std::size_t>(t + k)] > 0) {
-            goal = spot_at[static_cast<std::size_t>(t + k)];
-            break;
-          }
-        }
+      index_t from = t;  // the held frame whose spot applies: t, or fading, the nearest (the one before on a tie)
+      for (index_t k = 1; k <= R && !(held[static_cast<std::size_t>(from)] > 0); ++k) {
+        if (t - k >= 0 && held[static_cast<std::size_t>(t - k)] > 0) from = t - k;
+        else if (t + k < T && held[static_cast<std::size_t>(t + k)] > 0) from = t + k;
       }
-      const Vec3 p = at(t, leg.foot);
-      reach(t, leg, leg.foot, p + (goal - p) * std::min(w, 1.0));
+      const Vec3 goal = spot_at[static_cast<std::size_t>(from)];
+      const double blend = std::min(w, 1.0);
+      if (leg.block < 0 || !opt.hold_in_place) {
+        const Vec3 p = at(t, leg.foot);
+        reach(t, leg, leg.foot, p + (goal - p) * blend);
+        continue;
+      }
+      // A foot of several toes stands as one piece: the block joint and everything below it are
+      // held in the pose they have in the run's middle frame, the foot joint on the spot (holding
+      // one toe tip let the other toes swing about it on the floor), and the leg reaches the
+      // block joint. Fading, the piece turns part of the way (slerp) and moves part of the way.
+      const index_t shape = shape_at[static_cast<std::size_t>(from)];
+      auto given = [&](index_t u, int j) { return Vec3{as_given(u, j, 0), as_given(u, j, 1), as_given(u, j, 2)}; };
+      const Vec3 block_now = at(t, leg.block), block_held = goal + (given(shape, leg.block) - given(shape, leg.foot));
+      std::vector<Vec3> now, then;  // the piece's joints from its block joint: in frame t, held
+      for (int j : leg.in_block) {
+        now.push_back(at(t, j) - block_now);
+        then.push_back(given(shape, j) - given(shape, leg.block));
+      }
+      const Mat3 turn = quat_to_matrix(slerp(Quat{1, 0, 0, 0}, matrix_to_quat(detail::best_rotation(now, then)), blend));
+      reach(t, leg, leg.block, block_now + (block_held - block_now) * blend);
+      const Vec3 block_at = at(t, leg.block);
+      for (std::size_t i = 0; i < leg.in_block.size(); ++i) set(t, leg.in_block[i], block_at + turn * now[i]);
     }
   }
   // No joint of a leg under the floor, and the foot not under half its sole height (a foot joint
@@ -10821,182 +11023,6 @@ LimbClearanceReport keep_limbs_apart(Tensor<double, dynamic_shape<3>>& positions
 
 }  // namespace samor
 // ---- end samor/skeleton/limb_clearance.hpp ----
-// ---- begin samor/skeleton/ik.hpp ----
-// From decoded positions (and optionally rotations) back to BVH channels of a
-// skeleton: the inverse of the canonical frame, then joint rotations top-down.
-//
-// With the 6D rotations of the features, each joint's local rotation is taken as
-// given. From positions alone, a joint with one child gets the smallest rotation
-// (swing, no twist) that points its bone at the child's position; a joint with several
-// children gets the rotation that best maps all rest offsets onto the observed ones
-// (Kabsch / Wahba, by SVD). A non-root joint with position channels gets the offset
-// IkOptions::channel_offsets gives it (the rig's own: rig_channel_offsets), or else the observed
-// one, so bone lengths that differ from the rig's rest are reproduced too.
-
-#include <algorithm>
-#include <cmath>
-#include <string>
-#include <vector>
-
-#include <Eigen/Dense>
-
-
-namespace samor {
-
-namespace detail {
-
-// Rotation R minimizing sum |R a_i - b_i|^2 (Kabsch), a proper rotation.
-inline Mat3 best_rotation(const std::vector<Vec3>& a, const std::vector<Vec3>& b) {
-  Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
-  for (std::size_t i = 0; i < a.size(); ++i)
-    h += Eigen::Vector3d(b[i][0], b[i][1], b[i][2]) * Eigen::Vector3d(a[i][0], a[i][1], a[i][2]).transpose();
-  Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
-  const Eigen::Matrix3d u = svd.matrixU(), v = svd.matrixV();
-  Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
-  d(2, 2) = (u * v.transpose()).determinant() < 0 ? -1 : 1;
-  const Eigen::Matrix3d r = u * d * v.transpose();
-  Mat3 out{};
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) out[i][j] = r(i, j);
-  return out;
-}
-
-}  // namespace detail
-
-/// Options of motion_from_positions.
-struct IkOptions {
-  bool use_rotations = true;  // take the decoded 6D rotations where available
-  // Per joint (J entries, or none): the offset a non-root joint's position channels are written
-  // with, in its parent's frame (file units). None: the observed offset, so the decoded bone
-  // lengths are written. A rig whose every joint has position channels (the chicken, Mixamo,
-  // MakeHuman) otherwise takes every bone length from the decoder, and a bone of length 0 (the
-  // chicken's Hips -> Bip01_Pelvis) from wherever the decoder put its child.
-  std::vector<Vec3> channel_offsets{};
-};
-
-/// The offsets a rig's position channels hold: per joint, the median over the frames of `m` of
-/// each of its position channels (an axis without one keeps the OFFSET), as motion_from_positions
-/// takes them (IkOptions::channel_offsets). The roots' entries are their OFFSET (a root's position
-/// channels are where it goes, not a bone).
-inline std::vector<Vec3> rig_channel_offsets(const Skeleton& sk, const Motion& m) {
-  sk.validate();
-  const index_t J = sk.joint_count(), T = m.frames();
-  if (m.data.extents()[1] != sk.channel_count())
-    throw shape_error("samor::rig_channel_offsets: a motion of " + std::to_string(m.data.extents()[1]) +
-                      " channels for a skeleton of " + std::to_string(sk.channel_count()));
-  std::vector<Vec3> out(sk.offsets.begin(), sk.offsets.end());
-  const auto first = sk.channel_offsets();
-  std::vector<double> column(static_cast<std::size_t>(T));
-  for (index_t j = 0; j < J; ++j) {
-    if (sk.parents[static_cast<std::size_t>(j)] < 0 || T == 0) continue;
-    const auto& chs = sk.channels[static_cast<std::size_t>(j)];
-    for (std::size_t c = 0; c < chs.size(); ++c) {
-      if (is_rotation(chs[c])) continue;
-      for (index_t t = 0; t < T; ++t) column[static_cast<std::size_t>(t)] = m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c));
-      auto mid = column.begin() + T / 2;
-      std::nth_element(column.begin(), mid, column.end());
-      out[static_cast<std::size_t>(j)][static_cast<std::size_t>(channel_axis(chs[c]))] = *mid;
-    }
-  }
-  return out;
-}
-
-/// BVH channels of `sk` for decoded motion `d` (normalized units), undoing `frame`
-/// (the canonical frame of the target rig: canonicalize any clip of that rig, or its
-/// rest pose). Frame time 1 / frame.fps.
-inline Motion motion_from_positions(const Skeleton& sk, const CanonicalFrame& frame, const DecodedMotion& d,
-                                    IkOptions opt = {}) {
-  sk.validate();
-  const index_t T = d.positions.extents()[0], J = d.positions.extents()[1];
-  if (J != sk.joint_count())
-    throw shape_error("samor::motion_from_positions: " + std::to_string(J) + " joints decoded for a skeleton of " +
-                      std::to_string(sk.joint_count()));
-  const bool have_rot = opt.use_rotations && static_cast<index_t>(d.rotations.size()) == T * J;
-  const bool fixed = !opt.channel_offsets.empty();
-  if (fixed && static_cast<index_t>(opt.channel_offsets.size()) != J)
-    throw shape_error("samor::motion_from_positions: " + std::to_string(opt.channel_offsets.size()) +
-                      " channel offsets for a skeleton of " + std::to_string(J) + " joints");
-  const Mat3 turn = frame.axis_turn(), turn_t = transpose(turn);
-  const Mat3 rot_t = transpose(frame.rotation());
-  Motion m;
-  m.frame_time = 1.0 / frame.fps;
-  m.data = Tensor<double, dynamic_shape<2>>({T, sk.channel_count()});
-  const auto first = sk.channel_offsets();
-  std::vector<std::vector<int>> kids(static_cast<std::size_t>(J));
-  for (index_t j = 1; j < J; ++j)
-    if (sk.parents[static_cast<std::size_t>(j)] >= 0) kids[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])].push_back(static_cast<int>(j));
-  std::vector<bool> has_position(static_cast<std::size_t>(J), false);
-  for (index_t j = 0; j < J; ++j)
-    for (Channel c : sk.channels[static_cast<std::size_t>(j)]) has_position[static_cast<std::size_t>(j)] = has_position[static_cast<std::size_t>(j)] || !is_rotation(c);
-  // The offset of joint j in its parent's frame as written: the fixed one where it has position
-  // channels and they are given, else its OFFSET (an observed offset is known only once the
-  // parent is placed).
-  auto rig_offset = [&](index_t j) {
-    return fixed && has_position[static_cast<std::size_t>(j)] ? opt.channel_offsets[static_cast<std::size_t>(j)]
-                                                               : sk.offsets[static_cast<std::size_t>(j)];
-  };
-  auto observed = [&](index_t j) {  // written where it was decoded: a root, or observed position channels
-    return sk.parents[static_cast<std::size_t>(j)] < 0 || (has_position[static_cast<std::size_t>(j)] && !fixed);
-  };
-  double zero_length = 0;  // bones this short are of length 0 (1e-6 of the longest: file values like -9.5e-7)
-  for (index_t j = 0; j < J; ++j) zero_length = std::max(zero_length, 1e-6 * norm(rig_offset(j)));
-  std::vector<Vec3> p(static_cast<std::size_t>(J));   // decoded positions (file units)
-  std::vector<Vec3> at(static_cast<std::size_t>(J));  // where the written channels put each joint
-  std::vector<Mat3> g(static_cast<std::size_t>(J));
-  for (index_t t = 0; t < T; ++t) {
-    for (index_t j = 0; j < J; ++j) {  // back to file units and axes
-      const Vec3 q{d.positions(t, j, 0), d.positions(t, j, 1), d.positions(t, j, 2)};
-      p[static_cast<std::size_t>(j)] = rot_t * (q * (1.0 / frame.scale) + frame.origin);
-      // A joint the rig keeps on its parent (a bone of length 0 written) is where its parent is,
-      // wherever it was decoded: its children are aimed from there.
-      if (!observed(j) && norm(rig_offset(j)) <= zero_length)
-        p[static_cast<std::size_t>(j)] = p[static_cast<std::size_t>(sk.parents[static_cast<std::size_t>(j)])];
-    }
-    for (index_t j = 0; j < J; ++j) {
-      const int par = sk.parents[static_cast<std::size_t>(j)];
-      const Mat3 gp = par >= 0 ? g[static_cast<std::size_t>(par)] : identity3();
-      // Where j goes: a root or a joint with observed position channels where it was decoded,
-      // any other joint at its parent plus its (rig's) offset turned by the parent.
-      const Vec3 off = observed(j) ? (par < 0 ? p[static_cast<std::size_t>(j)]
-                                              : transpose(gp) * (p[static_cast<std::size_t>(j)] - at[static_cast<std::size_t>(par)]))
-                                   : rig_offset(j);
-      at[static_cast<std::size_t>(j)] = par < 0 ? p[static_cast<std::size_t>(j)] : at[static_cast<std::size_t>(par)] + gp * off;
-      Mat3 gj;
-      if (have_rot) {
-        // Features carry canonical rotations: the root's global one, the others local.
-        const Mat3 r = d.rotations[static_cast<std::size_t>(t * J + j)];
-        gj = par < 0 ? rot_t * r * turn : gp * (turn_t * r * turn);
-      } else {
-        const auto& ch = kids[static_cast<std::size_t>(j)];
-        std::vector<Vec3> rest, seen;
-        for (int c : ch) {  // the decoded bone's direction (the decoder places a joint relative to its parent
-                            // better than in the world: aiming from where j is written was worse)
-          const Vec3 obs = p[static_cast<std::size_t>(c)] - p[static_cast<std::size_t>(j)];
-          const Vec3 o = rig_offset(c);
-          if (norm(obs) < 1e-12 || norm(o) < 1e-12) continue;
-          rest.push_back(gp * o);
-          seen.push_back(obs);
-        }
-        if (rest.empty()) gj = gp;
-        else if (rest.size() == 1) gj = detail::rotation_between(rest[0], seen[0]) * gp;
-        else gj = detail::best_rotation(rest, seen) * gp;
-      }
-      g[static_cast<std::size_t>(j)] = gj;
-      const Mat3 local = transpose(gp) * gj;
-      const auto& chs = sk.channels[static_cast<std::size_t>(j)];
-      const Vec3 e = matrix_to_euler(rotation_order(chs), local);
-      for (std::size_t c = 0, k = 0; c < chs.size(); ++c) {
-        double& v = m.data(t, first[static_cast<std::size_t>(j)] + static_cast<index_t>(c));
-        if (is_rotation(chs[c])) v = e[k++];
-        else v = off[static_cast<std::size_t>(channel_axis(chs[c]))];
-      }
-    }
-  }
-  return m;
-}
-
-}  // namespace samor
-// ---- end samor/skeleton/ik.hpp ----
 // ---- begin samor/skeleton/static_skeleton.hpp ----
 // StaticSkeleton<P...>: a rig whose joint count and parent table are fixed at compile
 // time (P_j is joint j's parent, -1 for the root), checked by static_assert: one root

@@ -119,6 +119,58 @@ TEST_CASE("contact planting: a foot of several toes stays one rigid piece", "[sk
   CHECK(ankle_turn > 0.01);  // the chain did bend there: a shin-only turn of the other toes would break the piece
 }
 
+TEST_CASE("contact planting: a foot of several toes marked in contact stands still as a whole", "[skeleton][contacts]") {
+  // The three-toed right foot again; the body walks forward and the foot turns about the vertical
+  // (a decoded foot that slides and twists on the floor), toe 13 marked in contact in frames 8..15.
+  // Held, every toe stands still, not only the marked one (holding one toe tip let the others
+  // swing about it), the foot one rigid piece on the floor. The knees bent 0.1, so that the leg
+  // reaches the held ankle as the body walks on.
+  const Biped base(0.1);
+  std::vector<int> parents = base.parents;
+  std::vector<PartSlot> slots = base.slots;
+  parents.insert(parents.end(), {12, 12});
+  slots.insert(slots.end(), {PartSlot::hind_right, PartSlot::hind_right});
+  const index_t J = 16, T = 24;
+  Tensor<double, dynamic_shape<2>> standing({J, 3});  // (J, 3)
+  for (index_t j = 0; j < 14; ++j)
+    for (int a = 0; a < 3; ++a) standing(j, a) = base.standing(j, a);
+  const double toes[2][3] = {{-0.14, 0.005, 0.06}, {-0.06, 0.005, 0.06}};
+  for (int i = 0; i < 2; ++i)
+    for (int a = 0; a < 3; ++a) standing(14 + i, a) = toes[i][a];
+  P p({T, J, 3});
+  for (index_t t = 0; t < T; ++t)
+    for (index_t j = 0; j < J; ++j) {
+      Vec3 v{standing(j, 0), standing(j, 1), standing(j, 2)};
+      if (j >= 12) {  // the foot turns about the ankle's vertical, 0.6 degrees a frame
+        const Vec3 ankle{standing(12, 0), standing(12, 1), standing(12, 2)};
+        v = ankle + axis_rotation(1, deg_to_rad(0.6 * static_cast<double>(t))) * (v - ankle);
+      }
+      v[1] += 0.03;  // floating a little: only what is held counts as planted below
+      for (int a = 0; a < 3; ++a) p(t, j, a) = v[static_cast<std::size_t>(a)] + (a == 2 ? 0.004 * static_cast<double>(t) : 0.0);
+    }
+  const P given = p;
+  C contact({T, J});
+  for (index_t t = 8; t < 16; ++t) contact(t, 13) = 0.9f;
+  ContactPlantingOptions opt;
+  opt.blend_frames = 2;
+  const auto r = plant_contacts(p, parents, standing, slots, contact, opt);
+  CHECK(r.contacts == 1);
+  const std::vector<int> foot{12, 13, 14, 15};
+  for (index_t t = 10; t < 14; ++t)  // where the blend is whole (FABRIK's 24 rounds reach a leg this straight to 1e-5)
+    for (int j : foot)
+      for (int a = 0; a < 3; ++a) CHECK(p(t, j, a) == Approx(p(10, j, a)).margin(1e-5));
+  CHECK(p(12, 13, 1) == Approx(0.0).margin(1e-4));  // the marked toe on the floor (as near as FABRIK reaches the ankle)
+  for (index_t t = 0; t < T; ++t)
+    for (std::size_t x = 0; x < foot.size(); ++x)
+      for (std::size_t y = x + 1; y < foot.size(); ++y)
+        CHECK(bone_length(p, t, foot[x], foot[y]) == Approx(bone_length(given, t, foot[x], foot[y])).margin(1e-9));
+  // The other toes slid before: 0.004 a frame forward and the turn.
+  CHECK(std::abs(given(13, 14, 2) - given(10, 14, 2)) > 0.01);
+  // eval::ground_contact, independently: the floating foot was never planted; held, it is.
+  CHECK(eval::ground_contact(given, 20.0).planted == 0);
+  CHECK(eval::ground_contact(p, 20.0).planted > 0);
+}
+
 TEST_CASE("contact planting: a foot joint that stands above the floor goes no lower than half as high", "[skeleton][contacts]") {
   // The rig stands on paws that are no joints: its lowest joints, the toes, stand 0.05 above the
   // floor. Sunk so that they are 0.01 above it, they are lifted to 0.025, no higher.

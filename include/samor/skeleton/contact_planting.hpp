@@ -14,6 +14,9 @@
 //   about 0). A run whose foot would move farther than
 //   `max_move` to get there is left as it is (a doubtful mark); the holds fade in and out over
 //   `blend_frames` either side (a binomial kernel smooths where a hold applies), so a step does not pop;
+//   a foot of several toes (a joint between the leg's top and its foot with more than one child:
+//   the chicken's ankle) is held as one piece, that joint and all below it in the pose of the
+//   run's middle frame with the foot on the spot, the leg reaching that joint;
 // - in every frame no joint of a leg stays under the floor, and the foot not under half its
 //   standing height: the deepest is lifted onto it;
 // - the leg reaches each target by FABRIK on the chain from its top joint to the joint moved
@@ -41,6 +44,7 @@
 #include <samor/core/tensor.hpp>
 #include <samor/skeleton/detail/binomial_kernel.hpp>
 #include <samor/skeleton/detail/joint_ancestry.hpp>
+#include <samor/skeleton/ik.hpp>
 #include <samor/skeleton/part_slots.hpp>
 #include <samor/skeleton/rotation.hpp>
 
@@ -121,9 +125,15 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   // The legs: a top joint (its parent of another slot, or the trunk) and the joints below it.
   struct Leg {
     int top = -1, foot = -1;
-    double sole = 0;          // the foot's height on the floor
-    std::vector<int> moving;  // strict descendants of top
+    int block = -1;            // the lowest joint between top and foot with several children (a
+                               // chicken's ankle above its four toes), or -1
+    double sole = 0;           // the foot's height on the floor
+    std::vector<int> moving;   // strict descendants of top
+    std::vector<int> in_block; // strict descendants of block
   };
+  std::vector<int> children(static_cast<std::size_t>(J), 0);
+  for (index_t j = 0; j < J; ++j)
+    if (parent(static_cast<int>(j)) >= 0) ++children[static_cast<std::size_t>(parent(static_cast<int>(j)))];
   std::vector<Leg> legs;
   for (int x = 0; x < static_cast<int>(J); ++x) {
     if (is_trunk(x) || parent(x) < 0 || slot(parent(x)) == slot(x)) continue;
@@ -138,6 +148,11 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
     // As high as it is when the rig stands: about 0 for a toe tip; a dog's hind foot joint, whose
     // paw below it is no joint, stays that high.
     leg.sole = std::max(0.0, static_cast<double>(standing(leg.foot, 1)));
+    for (int j = parent(leg.foot); j != leg.top && leg.block < 0; j = parent(j))
+      if (children[static_cast<std::size_t>(j)] > 1) leg.block = j;
+    if (leg.block >= 0)
+      for (int j : leg.moving)
+        if (j != leg.block && detail::is_self_or_ancestor(parents, leg.block, j)) leg.in_block.push_back(j);
     legs.push_back(std::move(leg));
   }
   report.legs = static_cast<index_t>(legs.size());
@@ -190,6 +205,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
   const index_t R = opt.blend_frames;
   const std::vector<double> kernel = detail::binomial_kernel(R);
   std::vector<Vec3> spot_at(static_cast<std::size_t>(T));
+  std::vector<index_t> shape_at(static_cast<std::size_t>(T));  // the frame whose foot shape a hold keeps
   std::vector<double> held(static_cast<std::size_t>(T));
   for (const Leg& leg : legs) {
     std::fill(held.begin(), held.end(), 0.0);
@@ -213,7 +229,7 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
         farthest = std::max(farthest, norm(spot_at[static_cast<std::size_t>(t)] - p));
       }
       if (farthest <= opt.max_move && farthest > 0) {
-        for (index_t t = a; t < b; ++t) held[static_cast<std::size_t>(t)] = 1;
+        for (index_t t = a; t < b; ++t) held[static_cast<std::size_t>(t)] = 1, shape_at[static_cast<std::size_t>(t)] = a + (b - a) / 2;
         ++report.contacts;
         any = true;
       }
@@ -227,23 +243,34 @@ ContactPlantingReport plant_contacts(Tensor<double, dynamic_shape<3>>& positions
         if (u >= 0 && u < T) w += held[static_cast<std::size_t>(u)] * kernel[static_cast<std::size_t>(k + R)];
       }
       if (w <= 0) continue;
-      Vec3 goal = at(t, leg.foot);
-      if (held[static_cast<std::size_t>(t)] > 0) {
-        goal = spot_at[static_cast<std::size_t>(t)];
-      } else {  // fading: towards the nearest held frame's spot (the one before on a tie)
-        for (index_t k = 1; k <= R; ++k) {
-          if (t - k >= 0 && held[static_cast<std::size_t>(t - k)] > 0) {
-            goal = spot_at[static_cast<std::size_t>(t - k)];
-            break;
-          }
-          if (t + k < T && held[static_cast<std::size_t>(t + k)] > 0) {
-            goal = spot_at[static_cast<std::size_t>(t + k)];
-            break;
-          }
-        }
+      index_t from = t;  // the held frame whose spot applies: t, or fading, the nearest (the one before on a tie)
+      for (index_t k = 1; k <= R && !(held[static_cast<std::size_t>(from)] > 0); ++k) {
+        if (t - k >= 0 && held[static_cast<std::size_t>(t - k)] > 0) from = t - k;
+        else if (t + k < T && held[static_cast<std::size_t>(t + k)] > 0) from = t + k;
       }
-      const Vec3 p = at(t, leg.foot);
-      reach(t, leg, leg.foot, p + (goal - p) * std::min(w, 1.0));
+      const Vec3 goal = spot_at[static_cast<std::size_t>(from)];
+      const double blend = std::min(w, 1.0);
+      if (leg.block < 0 || !opt.hold_in_place) {
+        const Vec3 p = at(t, leg.foot);
+        reach(t, leg, leg.foot, p + (goal - p) * blend);
+        continue;
+      }
+      // A foot of several toes stands as one piece: the block joint and everything below it are
+      // held in the pose they have in the run's middle frame, the foot joint on the spot (holding
+      // one toe tip let the other toes swing about it on the floor), and the leg reaches the
+      // block joint. Fading, the piece turns part of the way (slerp) and moves part of the way.
+      const index_t shape = shape_at[static_cast<std::size_t>(from)];
+      auto given = [&](index_t u, int j) { return Vec3{as_given(u, j, 0), as_given(u, j, 1), as_given(u, j, 2)}; };
+      const Vec3 block_now = at(t, leg.block), block_held = goal + (given(shape, leg.block) - given(shape, leg.foot));
+      std::vector<Vec3> now, then;  // the piece's joints from its block joint: in frame t, held
+      for (int j : leg.in_block) {
+        now.push_back(at(t, j) - block_now);
+        then.push_back(given(shape, j) - given(shape, leg.block));
+      }
+      const Mat3 turn = quat_to_matrix(slerp(Quat{1, 0, 0, 0}, matrix_to_quat(detail::best_rotation(now, then)), blend));
+      reach(t, leg, leg.block, block_now + (block_held - block_now) * blend);
+      const Vec3 block_at = at(t, leg.block);
+      for (std::size_t i = 0; i < leg.in_block.size(); ++i) set(t, leg.in_block[i], block_at + turn * now[i]);
     }
   }
   // No joint of a leg under the floor, and the foot not under half its sole height (a foot joint
