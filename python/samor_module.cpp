@@ -753,22 +753,25 @@ PYBIND11_MODULE(_samor, m) {
       .def(
           "decode",
           [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig, bool use_rotations, bool ground,
-             double limb_clearance, bool plant_feet) {
+             double limb_clearance, bool plant_feet, bool rig_bone_lengths) {
             samor::DecodeOptions o;
             o.ik.use_rotations = use_rotations;
             o.ground = ground;
             o.limb_clearance = limb_clearance;
             o.plant_feet = plant_feet;
+            o.rig_bone_lengths = rig_bone_lengths;
             py::gil_scoped_release nogil;
             return t.decode(tokens, rig, o);
           },
           py::arg("tokens"), py::arg("rig"), py::arg("use_rotations") = false, py::arg("ground") = true,
           py::arg("limb_clearance") = samor::LimbClearanceOptions{}.clearance, py::arg("plant_feet") = true,
+          py::arg("rig_bone_lengths") = true,
           "The tokens as motion of the rig's skeleton (IK from the decoded positions; use_rotations=True also\n"
           "reads the decoded rotations), at the tokenizer's frame rate; ground=True shifts the clip vertically so\n"
           "that the joints decoded in contact stand on the rig's floor; bones that stand apart are kept at least\n"
           "limb_clearance apart (normalized units; 0: as decoded); plant_feet=True (with ground) holds a foot\n"
-          "decoded in contact still on the floor and keeps the legs' joints above it.")
+          "decoded in contact still on the floor and keeps the legs' joints above it; rig_bone_lengths=True writes\n"
+          "the rig's own bone lengths where its joints have position channels (False: the decoded ones).")
       .def(
           "decode_features",
           [](samor::Tokenizer& t, const samor::Tokens& tokens, const samor::Rig& rig) {

@@ -230,6 +230,9 @@ def test_tokenizer_encodes_decodes_and_transfers_as_the_tool_does(tmp_path):
     # plant_feet=False leaves the feet as decoded (set on the floor by one shift only).
     unplanted = tok.decode(tokens, src, plant_feet=False)
     assert unplanted.frames == back.frames and unplanted.joints == back.joints
+    # rig_bone_lengths=False writes the decoded bone lengths where joints have position channels;
+    # a zoo rig has them on its root only, so nothing changes there.
+    assert np.array_equal(tok.decode(tokens, src, rig_bone_lengths=False).motion, back.motion)
     out = tok.transfer(src, target)
     assert out.skeleton.names == target.skeleton.names
     feats = tok.decode_features(tokens, samor.Rig(target.skeleton))
