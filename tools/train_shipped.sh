@@ -75,12 +75,14 @@ mkdir -p models/samor-small
 gen="$run.generator"
 gen_resume=()
 [[ -f "$gen/checkpoint.safetensors" ]] && gen_resume=(--resume)
-"$bin" train-generator --tokenizer models/samor-small --out "$gen" --steps "${3:-5235}" --seed 1 --threads "${SAMOR_GEN_THREADS:-2}" "${gen_resume[@]}"
+"$bin" train-generator --tokenizer models/samor-small --out "$gen" --steps "${3:-5235}" --seed 2 --threads "${SAMOR_GEN_THREADS:-2}" "${gen_resume[@]}"
 "$bin" export-generator --generator "$gen" --out models/samor-small/generator.safetensors --tokenizer-ref tokenizer.safetensors
-# The independent evaluator of generated motion: trained apart from the generator (its own zoo
-# seed), on motion, not codes, so the tokenizer or the generator changing does not touch it.
+# The independent evaluator of generated motion: trained apart from the generator, on motion,
+# not codes, so the tokenizer or the generator changing does not touch it, and on clips of a zoo
+# seed no generator trains on (1000: a zoo seed's first clips are the same for any count, so the
+# evaluator of seed 2 had trained on the very clips a generator of seed 2 trains on).
 ev="$run.evaluator"
 ev_resume=()
 [[ -f "$ev/checkpoint.safetensors" ]] && ev_resume=(--resume)
-"$bin" train-evaluator --out "$ev" --seed 2 --threads "$threads" "${ev_resume[@]}"
+"$bin" train-evaluator --out "$ev" --seed 1000 --threads "$threads" "${ev_resume[@]}"
 cp "$ev/evaluator.safetensors" models/samor-small/evaluator.safetensors
