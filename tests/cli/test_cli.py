@@ -249,9 +249,10 @@ with tempfile.TemporaryDirectory() as tmp:
         check(len(limbs) == 2 and "limbs, source:" in limbs[0] and "% of frames" in limbs[1] and "pairs watched" in limbs[1],
               f"transfer reports limbs through the body for the source and the result: {limbs}")
         # A CMU walk on the real chicken: the decoded toes of both feet go through each other in
-        # 65 % of frames (the source's feet pass close, the chicken's toes are wide), 18 % once IK
-        # gives them the chicken's bone lengths; decoding keeps the bones apart by turning the
-        # legs about the hips, and --limb-clearance 0 writes them as decoded.
+        # most frames as decoded (the source's feet pass close, the chicken's toes are wide), 29 %
+        # with the shipped soup once IK gives them the chicken's bone lengths (18 % with the model
+        # of 2026-12-24); decoding keeps the bones apart by turning the legs about the hips, and
+        # --limb-clearance 0 writes them as decoded.
         cmu = os.path.join(os.path.dirname(dog), "..", "human_cmu31", "01_01.bvh")
         chicken = os.path.join(os.path.dirname(dog), "..", "chicken", "Chicken_Walk.bvh")
         # Its feet also go under the chicken's floor in 14 % of frames as decoded (one vertical

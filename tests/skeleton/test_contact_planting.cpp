@@ -28,6 +28,24 @@ using C = Tensor<float, dynamic_shape<2>>;
 // not straight); its arm is not a leg: its lowest joint stands 0.5 above the floor.
 Biped bent_biped() { return Biped(0.03); }
 
+// The biped with two more toes on its right ankle (12) beside toe 13, a little above it so that
+// 13 stays the foot: the chicken's foot of several toes.
+struct ThreeToedBiped {
+  std::vector<int> parents;
+  std::vector<PartSlot> slots;
+  Tensor<double, dynamic_shape<2>> standing{{16, 3}};  // (J, 3)
+  explicit ThreeToedBiped(const Biped& base) : parents(base.parents), slots(base.slots) {
+    parents.insert(parents.end(), {12, 12});
+    slots.insert(slots.end(), {PartSlot::hind_right, PartSlot::hind_right});
+    for (index_t j = 0; j < 14; ++j)
+      for (int a = 0; a < 3; ++a) standing(j, a) = base.standing(j, a);
+    const double toes[2][3] = {{-0.14, 0.005, 0.06}, {-0.06, 0.005, 0.06}};
+    for (int i = 0; i < 2; ++i)
+      for (int a = 0; a < 3; ++a) standing(14 + i, a) = toes[i][a];
+  }
+  static constexpr index_t joints = 16;
+};
+
 void check_bones_and_trunk(const P& p, const P& given, const Biped& b) {
   for (index_t t = 0; t < p.extents()[0]; ++t) {
     for (int j = 1; j < 14; ++j) CHECK(bone_length(p, t, j, b.parents[j]) == Approx(bone_length(given, t, j, b.parents[j])).margin(1e-9));
@@ -79,18 +97,9 @@ TEST_CASE("contact planting: a foot of several toes stays one rigid piece", "[sk
   // lifts move toe 13 with the chain hip -> knee -> ankle -> toe; the other toes hang from the
   // ankle. They must turn with the ankle as one piece (IK with the rig's bone lengths can write
   // nothing else): every distance between the ankle and its toes stays as it was.
-  const Biped base = bent_biped();
-  std::vector<int> parents = base.parents;
-  std::vector<PartSlot> slots = base.slots;
-  parents.insert(parents.end(), {12, 12});
-  slots.insert(slots.end(), {PartSlot::hind_right, PartSlot::hind_right});
-  const index_t J = 16, T = 6;
-  Tensor<double, dynamic_shape<2>> standing({J, 3});  // (J, 3)
-  for (index_t j = 0; j < 14; ++j)
-    for (int a = 0; a < 3; ++a) standing(j, a) = base.standing(j, a);
-  const double toes[2][3] = {{-0.14, 0.005, 0.06}, {-0.06, 0.005, 0.06}};  // a little above toe 13: it stays the foot
-  for (int i = 0; i < 2; ++i)
-    for (int a = 0; a < 3; ++a) standing(14 + i, a) = toes[i][a];
+  const ThreeToedBiped b(bent_biped());
+  const auto& [parents, slots, standing] = b;
+  const index_t J = ThreeToedBiped::joints, T = 6;
   P p({T, J, 3});
   for (index_t t = 0; t < T; ++t)
     for (index_t j = 0; j < J; ++j)
@@ -125,18 +134,9 @@ TEST_CASE("contact planting: a foot of several toes marked in contact stands sti
   // Held, every toe stands still, not only the marked one (holding one toe tip let the others
   // swing about it), the foot one rigid piece on the floor. The knees bent 0.1, so that the leg
   // reaches the held ankle as the body walks on.
-  const Biped base(0.1);
-  std::vector<int> parents = base.parents;
-  std::vector<PartSlot> slots = base.slots;
-  parents.insert(parents.end(), {12, 12});
-  slots.insert(slots.end(), {PartSlot::hind_right, PartSlot::hind_right});
-  const index_t J = 16, T = 24;
-  Tensor<double, dynamic_shape<2>> standing({J, 3});  // (J, 3)
-  for (index_t j = 0; j < 14; ++j)
-    for (int a = 0; a < 3; ++a) standing(j, a) = base.standing(j, a);
-  const double toes[2][3] = {{-0.14, 0.005, 0.06}, {-0.06, 0.005, 0.06}};
-  for (int i = 0; i < 2; ++i)
-    for (int a = 0; a < 3; ++a) standing(14 + i, a) = toes[i][a];
+  const ThreeToedBiped b{Biped(0.1)};
+  const auto& [parents, slots, standing] = b;
+  const index_t J = ThreeToedBiped::joints, T = 24;
   P p({T, J, 3});
   for (index_t t = 0; t < T; ++t)
     for (index_t j = 0; j < J; ++j) {
